@@ -1,0 +1,247 @@
+"""The jamrheo command line: ``python -m pipeline SUBCOMMAND ...``.
+
+Only this module configures logging handlers and progress bars. Every
+:class:`~pipeline.errors.JamrheoError` (and every argument error) ends the
+program with a single line on stderr and a non-zero exit status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+
+from pipeline.errors import InputError, JamrheoError
+
+logger = logging.getLogger(__name__)
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors are a single line (no usage dump)."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _nonnegative_float(text: str) -> float:
+    value = _finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+# --------------------------------------------------------------------------- handlers
+def _cmd_pack(args) -> int:
+    from pipeline.packing import make_packing
+    from pipeline.packing_io import write_packing
+
+    packing = make_packing(
+        args.n,
+        args.pressure,
+        seed=args.seed,
+        distribution=args.distribution,
+        polydispersity=args.polydispersity,
+    )
+    write_packing(packing, args.out)
+    from pipeline.packing import describe_packing
+
+    _print_description(describe_packing(packing), args.out)
+    return 0
+
+
+def _print_description(info: dict, path) -> None:
+    print(f"packing: {path}")
+    width = max(len(k) for k in info)
+    for key, value in info.items():
+        if isinstance(value, float):
+            value = f"{value:.6g}"
+        print(f"  {key:<{width}}  {value}")
+
+
+def _cmd_info(args) -> int:
+    from pipeline.packing import describe_packing
+    from pipeline.packing_io import read_packing
+
+    packing = read_packing(args.file)
+    _print_description(describe_packing(packing), args.file)
+    return 0
+
+
+def _cmd_convert(args) -> int:
+    from pipeline.packing_io import read_packing, write_packing
+
+    write_packing(read_packing(args.file), args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_response(args) -> int:
+    from pipeline.packing_io import read_packing
+    from pipeline.response import response_dataset
+
+    if args.omega_max <= args.omega_min:
+        raise InputError(
+            f"--omega-max ({args.omega_max}) must exceed --omega-min ({args.omega_min})"
+        )
+    ds = response_dataset(
+        read_packing(args.packing),
+        beta=args.beta,
+        omega_min=args.omega_min,
+        omega_max=args.omega_max,
+        n_omega=args.n_omega,
+        prestress=args.prestress,
+        method=args.method,
+        on_failure=args.on_failure,
+    )
+    from pipeline.storage import write_dataset
+
+    write_dataset(ds, args.out)
+    print(
+        f"wrote {args.out}: {ds.sizes['omega']} frequencies, method {ds.attrs['method']}, "
+        f"G0 = {ds.attrs['G0']:.6g}, eta0 = {ds.attrs['eta0']:.6g}, "
+        f"max residual {float(ds['residual'].max()):.2e}"
+    )
+    return 0
+
+
+def _cmd_modes(args) -> int:
+    from pipeline.modes import modes_dataset
+    from pipeline.packing_io import read_packing
+
+    ds = modes_dataset(
+        read_packing(args.packing),
+        beta=args.beta,
+        prestress=args.prestress,
+        k=args.k,
+        method=args.method,
+    )
+    from pipeline.storage import write_dataset
+
+    write_dataset(ds, args.out)
+    print(f"wrote {args.out}: {ds.sizes['mode']} eigenrates by {ds.attrs['method']}")
+    return 0
+
+
+# --------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="python -m pipeline",
+        description="jamrheo: linear viscoelastic response of jammed soft-disk packings.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="SUBCOMMAND", parser_class=_Parser)
+
+    p = sub.add_parser("pack", help="make one jammed packing at a target pressure",
+                       description="Make one jammed packing of N disks at a target pressure "
+                                   "(FIRE energy minimisation; rattlers identified and recorded).")
+    p.add_argument("--n", type=_positive_int, required=True, help="number of disks (>= 16)")
+    p.add_argument("--pressure", type=_positive_float, required=True, help="target pressure p in units of k (> 0)")
+    p.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed (default 0)")
+    p.add_argument("--distribution", choices=["bidisperse", "polydisperse"], default="bidisperse",
+                   help="size distribution: 50:50 bidisperse with radius ratio 1.4 (default), "
+                        "or flat polydisperse")
+    p.add_argument("--polydispersity", type=_positive_float, default=0.2,
+                   help="relative width of the flat polydisperse distribution (default 0.2)")
+    p.add_argument("--out", required=True, help="output file: .nc (netCDF) or .txt (x y radius)")
+    p.set_defaults(func=_cmd_pack)
+
+    p = sub.add_parser("info", help="print N, rattlers, phi, p, z, Delta z and the force residual of a packing",
+                       description="Recompute contacts, rattlers, pressure and force residual of a "
+                                   "packing file (netCDF or text) from positions and radii and print them.")
+    p.add_argument("file", help="packing file (.nc or text)")
+    p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser("convert", help="convert a packing between netCDF and text",
+                       description="Read a packing file of either format and write it in the format "
+                                   "given by the extension of --out (.nc or .txt).")
+    p.add_argument("file", help="input packing file")
+    p.add_argument("--out", required=True, help="output file (.nc or .txt)")
+    p.set_defaults(func=_cmd_convert)
+
+    p = sub.add_parser("response", help="complex shear modulus G*(omega) of one packing",
+                       description="Solve (K + i omega B) Q = sigma (paper eq. osc_eom) on a log grid of "
+                                   "frequencies and write G'(omega), G''(omega) and residuals to netCDF.")
+    p.add_argument("packing", help="packing file (.nc or text); rattlers are removed first")
+    p.add_argument("--beta", type=_nonnegative_float, default=1.0, help="damping ratio b_perp/b_par (>= 0, default 1)")
+    p.add_argument("--omega-min", type=_positive_float, default=1e-5, help="lowest frequency (tau0 = 1)")
+    p.add_argument("--omega-max", type=_positive_float, default=1e2, help="highest frequency")
+    p.add_argument("--n-omega", type=_positive_int, default=36, help="number of log-spaced frequencies")
+    p.add_argument("--prestress", action="store_true", help="include the pre-stress term of eq. V")
+    p.add_argument("--method", choices=["direct", "amg", "spectral", "krylov", "auto"], default="auto",
+                   help="solver (default auto)")
+    p.add_argument("--on-failure", choices=["fallback", "fail"], default="fallback",
+                   help="when an iterative solve does not converge: fall back to direct (default) or fail")
+    p.add_argument("--out", required=True, help="output netCDF file")
+    p.set_defaults(func=_cmd_response)
+
+    p = sub.add_parser("modes", help="relaxational eigenrates, eta_n and Gamma_n of one packing",
+                       description="Solve (K + s B) v = 0 (paper eq. geneigprob) and write eigenrates, "
+                                   "mode viscosities, shear couplings and non-affinities to netCDF.")
+    p.add_argument("packing", help="packing file (.nc or text); rattlers are removed first")
+    p.add_argument("--beta", type=_nonnegative_float, default=1.0, help="damping ratio (>= 0, default 1)")
+    p.add_argument("--prestress", action="store_true", help="include the pre-stress term of eq. V")
+    p.add_argument("--k", type=_positive_int, default=None, help="number of slowest modes (default: all, dense)")
+    p.add_argument("--method", choices=["dense", "lobpcg", "shift-invert"], default=None,
+                   help="eigensolver (default: dense for all modes, lobpcg for --k)")
+    p.add_argument("--out", required=True, help="output netCDF file")
+    p.set_defaults(func=_cmd_modes)
+
+    return parser
+
+
+def _configure_logging(verbosity: int) -> None:
+    level = logging.WARNING if verbosity == 0 else logging.INFO if verbosity == 1 else logging.DEBUG
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+
+
+def main(argv=None) -> int:
+    """Entry point of ``python -m pipeline``; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _configure_logging(args.verbose)
+    try:
+        return int(args.func(args) or 0)
+    except JamrheoError as exc:
+        print(f"{parser.prog} {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{parser.prog} {args.command}: interrupted", file=sys.stderr)
+        return 130
