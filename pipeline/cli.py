@@ -160,6 +160,47 @@ def _cmd_modes(args) -> int:
     return 0
 
 
+def _tqdm_progress(total, description):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=f"{description:>8}", unit="task", file=sys.stderr,
+                disable=None, dynamic_ncols=True)
+
+
+def _load_config(path):
+    from pipeline.config import default_config_path, load_config
+
+    return load_config(path if path is not None else default_config_path())
+
+
+def _cmd_run(args) -> int:
+    from pipeline.study import run_study
+
+    config = _load_config(args.config)
+    if args.scheduler is None and args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    summary = run_study(config, results_root=args.results, workers=args.workers,
+                        scheduler=args.scheduler, progress=_tqdm_progress)
+    for failure in summary.failures:
+        print(f"failed: {failure}", file=sys.stderr)
+    print(f"study {config.name}: {summary.line()}")
+    return 1 if summary.failed else 0
+
+
+def _cmd_status(args) -> int:
+    from pipeline.study import study_dir, task_status
+
+    config = _load_config(args.config)
+    status = task_status(config, results_root=args.results)
+    print(f"study {config.name} ({study_dir(config, args.results)}):")
+    for kind, (done, total) in status.items():
+        print(f"  {kind:<9} {done:>6} done  {total - done:>6} remaining  (of {total})")
+    done = sum(d for d, _ in status.values())
+    total = sum(t for _, t in status.values())
+    print(f"  {'all':<9} {done:>6} done  {total - done:>6} remaining  (of {total})")
+    return 0
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
@@ -223,6 +264,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="eigensolver (default: dense for all modes, lobpcg for --k)")
     p.add_argument("--out", required=True, help="output netCDF file")
     p.set_defaults(func=_cmd_modes)
+
+    p = sub.add_parser("run", help="run (or resume) a study from a TOML config",
+                       description="Make the study's packings, compute response and modes for every "
+                                   "requested beta and omega, and merge them into results/<study>/"
+                                   "{gstar,modes,dos}.nc. Finished tasks are skipped, so an interrupted "
+                                   "run resumes where it stopped.")
+    p.add_argument("config", nargs="?", default=None,
+                   help="study config (default: the embedded configs/quick.toml)")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of a running Dask distributed scheduler, e.g. tcp://host:8786")
+    p.add_argument("--results", default="results", help="results root directory (default results/)")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("status", help="show what is done and what remains of a study, without running",
+                       description="List, per task kind, how many task files of the study are present "
+                                   "and valid and how many remain.")
+    p.add_argument("config", nargs="?", default=None, help="study config (default: configs/quick.toml)")
+    p.add_argument("--results", default="results", help="results root directory (default results/)")
+    p.set_defaults(func=_cmd_status)
 
     return parser
 

@@ -1,0 +1,368 @@
+"""Study configs: TOML files describing an ensemble and what to compute on it.
+
+A config is validated completely on load, before any work starts: an
+unknown table or key, a wrong type, a non-physical value or an impossible
+combination raises :class:`ConfigError` with a message naming the file and
+the key. Defaults are the paper's choices (N = 1024, beta = 1, pre-stress
+off, 36 frequencies from 1e-5 to 1e2 in units of 1/tau0).
+
+Schema (every key optional unless marked required)::
+
+    [study]
+    name = "quick"                 # required; results go to results/<name>/
+    description = "..."
+
+    [ensemble]
+    n_particles = 1024             # N before rattler removal, >= 16
+    distribution = "bidisperse"    # or "polydisperse"
+    polydispersity = 0.2           # relative width of the flat distribution
+    pressures = [1e-2, 1e-3]       # required; target pressures p/k > 0
+    packings_per_pressure = 50
+    seed = 0                       # base seed; each packing's seed is spawned from it
+
+    [response]
+    betas = [1.0]                  # damping ratios b_perp/b_par >= 0
+    omega_min = 1e-5
+    omega_max = 1e2
+    n_omega = 36
+    method = "auto"                # direct | amg | spectral | krylov | auto
+    prestress = false
+    on_failure = "fallback"        # fallback | fail
+
+    [modes]
+    enabled = true
+    method = "dense"               # dense | lobpcg | shift-invert
+    count = 0                      # 0 = all modes (dense); else the k slowest
+
+    [dos]
+    n_bins = 60                    # log-spaced bins of the density of states
+    s_min = 1e-7
+    s_max = 1e1
+
+    [beta_sweep]                   # optional: the paper's sec. V study
+    pressure = 1e-3                # one of ensemble.pressures
+    packings = 20                  # the first packings of that pressure
+    betas = [1e-4, 1e-3, 1e-2, 1e-1, 1.0, 1e1, 1e2]
+
+    [analyses]
+    run = ["collapse", "dos", "nonaffinity", "beta_crossover"]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pipeline.errors import InputError
+
+#: Largest number of particles for which the dense (spectral) methods are allowed:
+#: a dense complex (3N+1)^2 eigenproblem beyond this does not fit the 24 GiB machines.
+DENSE_MAX_PARTICLES = 8192
+
+RESPONSE_METHODS = ("direct", "amg", "spectral", "krylov", "auto")
+MODES_METHODS = ("dense", "lobpcg", "shift-invert")
+ANALYSES = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
+
+
+class ConfigError(InputError):
+    """A study config is malformed; the message names the file and the key."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Ensemble:
+    n_particles: int = 1024
+    distribution: str = "bidisperse"
+    polydispersity: float = 0.2
+    pressures: tuple[float, ...] = ()
+    packings_per_pressure: int = 50
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Response:
+    betas: tuple[float, ...] = (1.0,)
+    omega_min: float = 1e-5
+    omega_max: float = 1e2
+    n_omega: int = 36
+    method: str = "auto"
+    prestress: bool = False
+    on_failure: str = "fallback"
+
+
+@dataclasses.dataclass(frozen=True)
+class Modes:
+    enabled: bool = True
+    method: str = "dense"
+    count: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class DOS:
+    n_bins: int = 60
+    s_min: float = 1e-7
+    s_max: float = 1e1
+
+
+@dataclasses.dataclass(frozen=True)
+class BetaSweep:
+    pressure: float
+    packings: int = 20
+    betas: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 1e1, 1e2)
+
+
+@dataclasses.dataclass(frozen=True)
+class Analyses:
+    run: tuple[str, ...] = ("collapse", "dos", "nonaffinity", "beta_crossover")
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    """A validated study config (see the module docstring for the schema)."""
+
+    name: str
+    ensemble: Ensemble
+    response: Response
+    modes: Modes
+    dos: DOS
+    analyses: Analyses
+    beta_sweep: BetaSweep | None = None
+    description: str = ""
+    source: str = ""  # the config text, recorded as provenance
+    path: str = "<string>"
+
+
+# ----------------------------------------------------------------------------- validation
+class _Checker:
+    def __init__(self, path: str):
+        self.path = path
+
+    def fail(self, key: str, problem: str):
+        raise ConfigError(f"config {self.path}: key '{key}': {problem}")
+
+    def table(self, data: dict, name: str, allowed: set[str], required: bool = False) -> dict:
+        if name not in data:
+            if required:
+                raise ConfigError(f"config {self.path}: missing required table [{name}]")
+            return {}
+        table = data[name]
+        if not isinstance(table, dict):
+            self.fail(name, f"must be a table, got {type(table).__name__}")
+        for key in table:
+            if key not in allowed:
+                self.fail(f"{name}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+        return table
+
+    def number(self, table, name, key, default, *, integer=False, minimum=None, exclusive=False):
+        full = f"{name}.{key}"
+        if key not in table:
+            return default
+        value = table[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(full, f"must be a number, got {type(value).__name__} {value!r}")
+        if integer and not isinstance(value, int):
+            self.fail(full, f"must be an integer, got {value!r}")
+        if not math.isfinite(value):
+            self.fail(full, f"must be finite, got {value!r}")
+        if minimum is not None and (value <= minimum if exclusive else value < minimum):
+            self.fail(full, f"must be {'>' if exclusive else '>='} {minimum}, got {value!r}")
+        return int(value) if integer else float(value)
+
+    def numbers(self, table, name, key, default, *, minimum, exclusive, nonempty=True):
+        full = f"{name}.{key}"
+        if key not in table:
+            return default
+        values = table[key]
+        if not isinstance(values, list):
+            self.fail(full, f"must be a list of numbers, got {type(values).__name__}")
+        if nonempty and not values:
+            self.fail(full, "must not be empty")
+        out = []
+        for k, value in enumerate(values):
+            out.append(self.number({key: value}, name, key, None, minimum=minimum, exclusive=exclusive))
+        if len(set(out)) != len(out):
+            self.fail(full, f"has repeated values {values!r}")
+        return tuple(out)
+
+    def choice(self, table, name, key, default, choices):
+        if key not in table:
+            return default
+        value = table[key]
+        if value not in choices:
+            self.fail(f"{name}.{key}", f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def boolean(self, table, name, key, default):
+        if key not in table:
+            return default
+        value = table[key]
+        if not isinstance(value, bool):
+            self.fail(f"{name}.{key}", f"must be true or false, got {value!r}")
+        return value
+
+    def string(self, table, name, key, default, required=False):
+        if key not in table:
+            if required:
+                self.fail(f"{name}.{key}", "is required")
+            return default
+        value = table[key]
+        if not isinstance(value, str):
+            self.fail(f"{name}.{key}", f"must be a string, got {value!r}")
+        return value
+
+
+_TABLES = {
+    "study": {"name", "description"},
+    "ensemble": {f.name for f in dataclasses.fields(Ensemble)},
+    "response": {f.name for f in dataclasses.fields(Response)},
+    "modes": {f.name for f in dataclasses.fields(Modes)},
+    "dos": {f.name for f in dataclasses.fields(DOS)},
+    "beta_sweep": {f.name for f in dataclasses.fields(BetaSweep)},
+    "analyses": {"run"},
+}
+
+
+def parse_config(text: str, path: str = "<string>") -> StudyConfig:
+    """Parse and validate config text; raise :class:`ConfigError` naming the key.
+
+    Examples
+    --------
+    >>> cfg = parse_config('[study]\\nname = "t"\\n[ensemble]\\npressures = [1e-3]\\n')
+    >>> cfg.ensemble.n_particles, cfg.response.betas
+    (1024, (1.0,))
+    >>> parse_config('[study]\\nname = "t"\\n[ensemble]\\npressures = [-1.0]\\n')
+    Traceback (most recent call last):
+    ...
+    pipeline.config.ConfigError: config <string>: key 'ensemble.pressures': must be > 0, got -1.0
+    """
+    c = _Checker(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config {path}: not valid TOML: {exc}") from None
+    for name in data:
+        if name not in _TABLES:
+            raise ConfigError(
+                f"config {path}: unknown table [{name}] (allowed: {', '.join(sorted(_TABLES))})"
+            )
+
+    t = c.table(data, "study", _TABLES["study"], required=True)
+    name = c.string(t, "study", "name", None, required=True)
+    if not name or any(ch in name for ch in "/\\") or name.startswith("."):
+        c.fail("study.name", f"must be a plain directory name, got {name!r}")
+    description = c.string(t, "study", "description", "")
+
+    t = c.table(data, "ensemble", _TABLES["ensemble"], required=True)
+    d = Ensemble()
+    ensemble = Ensemble(
+        n_particles=c.number(t, "ensemble", "n_particles", d.n_particles, integer=True, minimum=16),
+        distribution=c.choice(t, "ensemble", "distribution", d.distribution, ("bidisperse", "polydisperse")),
+        polydispersity=c.number(t, "ensemble", "polydispersity", d.polydispersity, minimum=0, exclusive=True),
+        pressures=c.numbers(t, "ensemble", "pressures", None, minimum=0, exclusive=True),
+        packings_per_pressure=c.number(t, "ensemble", "packings_per_pressure", d.packings_per_pressure,
+                                       integer=True, minimum=1),
+        seed=c.number(t, "ensemble", "seed", d.seed, integer=True, minimum=0),
+    )
+    if ensemble.pressures is None:
+        c.fail("ensemble.pressures", "is required")
+    if ensemble.polydispersity >= 1:
+        c.fail("ensemble.polydispersity", f"must be < 1 (radii must stay positive), got {ensemble.polydispersity}")
+
+    t = c.table(data, "response", _TABLES["response"])
+    d = Response()
+    response = Response(
+        betas=c.numbers(t, "response", "betas", d.betas, minimum=0, exclusive=False),
+        omega_min=c.number(t, "response", "omega_min", d.omega_min, minimum=0, exclusive=True),
+        omega_max=c.number(t, "response", "omega_max", d.omega_max, minimum=0, exclusive=True),
+        n_omega=c.number(t, "response", "n_omega", d.n_omega, integer=True, minimum=2),
+        method=c.choice(t, "response", "method", d.method, RESPONSE_METHODS),
+        prestress=c.boolean(t, "response", "prestress", d.prestress),
+        on_failure=c.choice(t, "response", "on_failure", d.on_failure, ("fallback", "fail")),
+    )
+    if response.omega_max <= response.omega_min:
+        c.fail("response.omega_max",
+               f"empty omega range: omega_max ({response.omega_max}) must exceed omega_min ({response.omega_min})")
+    if response.method == "spectral" and ensemble.n_particles > DENSE_MAX_PARTICLES:
+        c.fail("response.method",
+               f"spectral needs a dense eigendecomposition, which does not fit at n_particles = "
+               f"{ensemble.n_particles} (limit {DENSE_MAX_PARTICLES}); use direct, amg, krylov or auto")
+
+    t = c.table(data, "modes", _TABLES["modes"])
+    d = Modes()
+    modes = Modes(
+        enabled=c.boolean(t, "modes", "enabled", d.enabled),
+        method=c.choice(t, "modes", "method", d.method, MODES_METHODS),
+        count=c.number(t, "modes", "count", d.count, integer=True, minimum=0),
+    )
+    if modes.enabled and modes.method == "dense" and ensemble.n_particles > DENSE_MAX_PARTICLES:
+        c.fail("modes.method",
+               f"dense eigendecomposition does not fit at n_particles = {ensemble.n_particles} "
+               f"(limit {DENSE_MAX_PARTICLES}); use lobpcg or shift-invert with modes.count > 0")
+    if modes.enabled and modes.method != "dense" and modes.count == 0:
+        c.fail("modes.count", f"method {modes.method!r} computes the k slowest modes: set count > 0")
+
+    t = c.table(data, "dos", _TABLES["dos"])
+    d = DOS()
+    dos = DOS(
+        n_bins=c.number(t, "dos", "n_bins", d.n_bins, integer=True, minimum=2),
+        s_min=c.number(t, "dos", "s_min", d.s_min, minimum=0, exclusive=True),
+        s_max=c.number(t, "dos", "s_max", d.s_max, minimum=0, exclusive=True),
+    )
+    if dos.s_max <= dos.s_min:
+        c.fail("dos.s_max", f"empty range: s_max ({dos.s_max}) must exceed s_min ({dos.s_min})")
+
+    beta_sweep = None
+    if "beta_sweep" in data:
+        t = c.table(data, "beta_sweep", _TABLES["beta_sweep"])
+        if "pressure" not in t:
+            c.fail("beta_sweep.pressure", "is required")
+        d = BetaSweep(pressure=1.0)
+        beta_sweep = BetaSweep(
+            pressure=c.number(t, "beta_sweep", "pressure", None, minimum=0, exclusive=True),
+            packings=c.number(t, "beta_sweep", "packings", d.packings, integer=True, minimum=1),
+            betas=c.numbers(t, "beta_sweep", "betas", d.betas, minimum=0, exclusive=False),
+        )
+        if beta_sweep.pressure not in ensemble.pressures:
+            c.fail("beta_sweep.pressure",
+                   f"{beta_sweep.pressure} is not one of ensemble.pressures {list(ensemble.pressures)}")
+        if beta_sweep.packings > ensemble.packings_per_pressure:
+            c.fail("beta_sweep.packings",
+                   f"{beta_sweep.packings} exceeds ensemble.packings_per_pressure "
+                   f"({ensemble.packings_per_pressure})")
+
+    t = c.table(data, "analyses", _TABLES["analyses"])
+    run = t.get("run", list(Analyses().run))
+    if not isinstance(run, list) or not all(isinstance(a, str) for a in run):
+        c.fail("analyses.run", f"must be a list of names, got {run!r}")
+    for a in run:
+        if a not in ANALYSES:
+            c.fail("analyses.run", f"unknown analysis {a!r} (known: {', '.join(ANALYSES)})")
+    analyses = Analyses(run=tuple(run))
+
+    return StudyConfig(name=name, description=description, ensemble=ensemble, response=response,
+                       modes=modes, dos=dos, beta_sweep=beta_sweep, analyses=analyses,
+                       source=text, path=path)
+
+
+def load_config(path) -> StudyConfig:
+    """Read and validate a config file (see :func:`parse_config`)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"config {path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config {path}: cannot read: {exc}") from None
+    return parse_config(text, str(path))
+
+
+def default_config_path() -> Path:
+    """The embedded default config, ``configs/quick.toml`` of the source tree."""
+    return Path(__file__).resolve().parent.parent / "configs" / "quick.toml"
+
+
+def config_to_dict(config: StudyConfig) -> dict[str, Any]:
+    """Plain-dict view of a config (for hashing and provenance)."""
+    return dataclasses.asdict(config)

@@ -1,0 +1,241 @@
+"""Merged, labelled datasets of a study: ``gstar.nc``, ``modes.nc``, ``dos.nc``.
+
+The schema is stable (other tools read it); it is documented in the README.
+
+``gstar.nc``
+    dims ``(pressure, packing, beta, omega)``;
+    ``storage_modulus``, ``loss_modulus``, ``residual`` over all four;
+    ``G0``, ``eta0``, ``G_inf``, ``eta_inf`` over ``(pressure, packing, beta)``;
+    per-packing coordinates ``delta_z``, ``phi``, ``n_particles`` over ``(pressure, packing)``.
+``modes.nc``
+    dims ``(pressure, packing, beta, mode)``; ``eigenrate`` (ascending),
+    ``mode_viscosity``, ``shear_coupling``, ``nonaffinity``, NaN-padded where
+    packings differ in size; the same per-packing coordinates.
+``dos.nc``
+    dims ``(pressure, beta, s)``; ``dos``: ensemble-averaged relaxational
+    density of states D(s), normalised so that sum(D ds) = 1 over the modes
+    of the ensemble, on log-spaced bins (``s`` are geometric bin centres,
+    ``s_lower``/``s_upper`` the edges); ``mode_count``, ``n_packings``;
+    coordinate ``delta_z`` (ensemble mean) over ``pressure``.
+
+Entries that were not computed (a failed task, a beta only in the beta
+sweep) are NaN.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+
+import numpy as np
+import xarray as xr
+
+from pipeline.config import StudyConfig
+from pipeline.errors import JamrheoWarning
+
+logger = logging.getLogger(__name__)
+
+
+def _open(path):
+    with xr.open_dataset(path, engine="netcdf4") as ds:
+        return ds.load()
+
+
+def _attrs(name, units, long_name):
+    return {"units": units, "long_name": long_name}
+
+
+def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict[str, str]:
+    """Merge the task files of a study into ``gstar.nc``, ``modes.nc``, ``dos.nc``.
+
+    Returns ``{name: path}`` of the datasets written.
+    """
+    from pipeline.packing_io import read_packing
+    from pipeline.storage import write_dataset
+    from pipeline.study import plan_tasks, study_dir, task_file_is_valid
+
+    tasks = plan_tasks(config) if tasks is None else tasks
+    root = study_dir(config, results_root)
+    pressures = list(config.ensemble.pressures)
+    n_pack = config.ensemble.packings_per_pressure
+    pi = {p: i for i, p in enumerate(pressures)}
+    betas = sorted({t.labels["beta"] for t in tasks if t.kind == "response"})
+    bi = {b: i for i, b in enumerate(betas)}
+    shape_pk = (len(pressures), n_pack)
+    delta_z = np.full(shape_pk, np.nan)
+    phi = np.full(shape_pk, np.nan)
+    n_particles = np.full(shape_pk, np.nan)
+
+    def valid(task):
+        return task_file_is_valid(root / task.relpath, task.key)
+
+    for task in tasks:
+        if task.kind == "packing" and valid(task):
+            packing = read_packing(root / task.relpath)
+            idx = pi[task.labels["pressure"]], task.labels["packing"]
+            phi[idx] = packing.phi if packing.phi is not None else np.nan
+            delta_z[idx] = packing.meta.get("delta_z", np.nan)
+            n_particles[idx] = packing.n_particles - int(np.count_nonzero(packing.rattler)) \
+                if packing.rattler is not None else np.nan
+
+    per_packing = {
+        "delta_z": (("pressure", "packing"), delta_z,
+                    _attrs("delta_z", "1", "excess coordination Delta z = z - 4 (rattlers removed)")),
+        "phi": (("pressure", "packing"), phi, _attrs("phi", "1", "packing fraction")),
+        "n_particles": (("pressure", "packing"), n_particles,
+                        _attrs("n_particles", "1", "number of particles after rattler removal")),
+    }
+    base_coords = {
+        "pressure": ("pressure", np.array(pressures), _attrs("pressure", "k", "target pressure p/k")),
+        "packing": ("packing", np.arange(n_pack), _attrs("packing", "1", "packing index")),
+        "beta": ("beta", np.array(betas, dtype=float),
+                 _attrs("beta", "1", "damping ratio beta = b_perp / b_par")),
+    }
+    written = {}
+    common_attrs = {"study": config.name, "config": config.source}
+
+    # ---- gstar.nc
+    resp_tasks = [t for t in tasks if t.kind == "response"]
+    omega = None
+    fields = {}
+    scalars = {}
+    for task in resp_tasks:
+        if not valid(task):
+            continue
+        ds = _open(root / task.relpath)
+        if omega is None:
+            omega = ds["omega"].values
+            nw = omega.size
+            for name in ("storage_modulus", "loss_modulus", "residual"):
+                fields[name] = (np.full(shape_pk + (len(betas), nw), np.nan), ds[name].attrs)
+            for name in ("G0", "eta0", "G_inf", "eta_inf"):
+                scalars[name] = np.full(shape_pk + (len(betas),), np.nan)
+        idx = (pi[task.labels["pressure"]], task.labels["packing"], bi[task.labels["beta"]])
+        for name, (arr, _) in fields.items():
+            arr[idx] = ds[name].values
+        for name, arr in scalars.items():
+            arr[idx] = float(ds.attrs.get(name, np.nan))
+        for name in ("delta_z", "n_particles"):
+            if name in ds.attrs:
+                per_packing[name][1][idx[:2]] = float(ds.attrs[name])
+    if omega is not None:
+        scalar_meta = {
+            "G0": ("k", "quasistatic shear modulus G0 = lim G'(omega -> 0)"),
+            "eta0": ("k tau0", "dynamic viscosity eta0 = lim G''/omega (omega -> 0)"),
+            "G_inf": ("k", "high-frequency storage modulus lim G'(omega -> inf)"),
+            "eta_inf": ("k tau0", "high-frequency viscosity lim G''/omega (omega -> inf)"),
+        }
+        data_vars = {name: (("pressure", "packing", "beta", "omega"), arr, attrs)
+                     for name, (arr, attrs) in fields.items()}
+        data_vars.update({name: (("pressure", "packing", "beta"), arr,
+                                 _attrs(name, *scalar_meta[name])) for name, arr in scalars.items()})
+        coords = dict(base_coords)
+        coords["omega"] = ("omega", omega, _attrs("omega", "1/tau0", "angular frequency"))
+        coords.update(per_packing)
+        gstar = xr.Dataset(data_vars, coords=coords, attrs=dict(common_attrs))
+        write_dataset(gstar, root / "gstar.nc")
+        written["gstar"] = str(root / "gstar.nc")
+
+    # ---- modes.nc and dos.nc
+    mode_tasks = [t for t in tasks if t.kind == "modes"]
+    loaded = []
+    for task in mode_tasks:
+        if valid(task):
+            loaded.append((task, _open(root / task.relpath)))
+    if loaded:
+        n_modes = max(ds.sizes["mode"] for _, ds in loaded)
+        names = ("eigenrate", "mode_viscosity", "shear_coupling", "nonaffinity")
+        arrays = {n: np.full(shape_pk + (len(betas), n_modes), np.nan) for n in names}
+        attrs = {}
+        for task, ds in loaded:
+            idx = (pi[task.labels["pressure"]], task.labels["packing"], bi[task.labels["beta"]])
+            m = ds.sizes["mode"]
+            for n in names:
+                arrays[n][idx + (slice(0, m),)] = ds[n].values
+                attrs[n] = ds[n].attrs
+        coords = dict(base_coords)
+        coords["mode"] = ("mode", np.arange(n_modes), _attrs("mode", "1", "mode index, slowest first"))
+        coords.update(per_packing)
+        modes = xr.Dataset({n: (("pressure", "packing", "beta", "mode"), arrays[n], attrs[n]) for n in names},
+                           coords=coords, attrs=dict(common_attrs))
+        write_dataset(modes, root / "modes.nc")
+        written["modes"] = str(root / "modes.nc")
+        dos = density_of_states(modes["eigenrate"], config.dos.n_bins, config.dos.s_min, config.dos.s_max)
+        dos.attrs.update(common_attrs)
+        write_dataset(dos, root / "dos.nc")
+        written["dos"] = str(root / "dos.nc")
+    logger.info("merged datasets: %s", ", ".join(written) or "none")
+    return written
+
+
+def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max: float) -> xr.Dataset:
+    """Ensemble-averaged relaxational density of states D(s) on log-spaced bins.
+
+    Parameters
+    ----------
+    eigenrate : DataArray with dims (pressure, packing, beta, mode)
+        NaN entries (padding, failed tasks) are ignored.
+
+    Returns
+    -------
+    Dataset with ``dos(pressure, beta, s)`` normalised so that the sum of
+    D ds over the bins equals the fraction of the ensemble's modes that fall
+    inside [s_min, s_max]; ``mode_count(pressure, beta, s)``;
+    ``n_packings(pressure, beta)``.
+
+    Examples
+    --------
+    >>> import numpy as np, xarray as xr
+    >>> s = xr.DataArray(np.logspace(-3, 0, 400).reshape(1, 1, 1, 400),
+    ...                  dims=("pressure", "packing", "beta", "mode"),
+    ...                  coords={"pressure": [1e-3], "beta": [1.0]})
+    >>> d = density_of_states(s, 30, 1e-4, 1e1)
+    >>> float((d.dos * (d.s_upper - d.s_lower)).sum())  # doctest: +ELLIPSIS
+    1.0...
+    """
+    edges = np.logspace(np.log10(s_min), np.log10(s_max), n_bins + 1)
+    widths = np.diff(edges)
+    centres = np.sqrt(edges[1:] * edges[:-1])
+    values = eigenrate.transpose("pressure", "beta", "packing", "mode").values
+    n_p, n_b = values.shape[:2]
+    counts = np.zeros((n_p, n_b, n_bins))
+    dos = np.full((n_p, n_b, n_bins), np.nan)
+    n_packings = np.zeros((n_p, n_b), dtype=int)
+    for a in range(n_p):
+        for b in range(n_b):
+            rates = values[a, b].ravel()
+            rates = rates[np.isfinite(rates)]
+            n_packings[a, b] = int(np.any(np.isfinite(values[a, b]), axis=1).sum())
+            if rates.size == 0:
+                continue
+            outside = np.count_nonzero((rates < s_min) | (rates > s_max))
+            if outside:
+                warnings.warn(f"{outside} of {rates.size} eigenrates at pressure index {a}, beta index {b} "
+                              f"lie outside the DOS range [{s_min}, {s_max}]", JamrheoWarning, stacklevel=2)
+            counts[a, b] = np.histogram(rates, bins=edges)[0]
+            dos[a, b] = counts[a, b] / (rates.size * widths)
+    coords = {
+        "pressure": eigenrate["pressure"].values,
+        "beta": eigenrate["beta"].values,
+        "s": ("s", centres, _attrs("s", "1/tau0", "relaxation rate (geometric bin centre)")),
+        "s_lower": ("s", edges[:-1], _attrs("s_lower", "1/tau0", "lower bin edge")),
+        "s_upper": ("s", edges[1:], _attrs("s_upper", "1/tau0", "upper bin edge")),
+    }
+    if "delta_z" in eigenrate.coords:
+        coords["delta_z"] = ("pressure", np.nanmean(eigenrate["delta_z"].values, axis=1) if
+                             np.isfinite(eigenrate["delta_z"].values).any() else
+                             np.full(n_p, np.nan),
+                             _attrs("delta_z", "1", "ensemble mean excess coordination"))
+    out = xr.Dataset(
+        {
+            "dos": (("pressure", "beta", "s"), dos,
+                    _attrs("dos", "tau0", "relaxational density of states D(s)")),
+            "mode_count": (("pressure", "beta", "s"), counts, _attrs("mode_count", "1", "modes per bin")),
+            "n_packings": (("pressure", "beta"), n_packings,
+                           _attrs("n_packings", "1", "packings contributing")),
+        },
+        coords=coords,
+    )
+    out["pressure"].attrs.update(_attrs("pressure", "k", "target pressure p/k"))
+    out["beta"].attrs.update(_attrs("beta", "1", "damping ratio beta = b_perp / b_par"))
+    return out

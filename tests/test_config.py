@@ -1,0 +1,87 @@
+"""Config validation: every malformed config fails at once, naming file and key."""
+
+import subprocess
+import sys
+
+import pytest
+
+from pipeline.config import ConfigError, default_config_path, load_config, parse_config
+
+MINIMAL = '[study]\nname = "t"\n[ensemble]\npressures = [1e-3]\n'
+
+
+def test_shipped_configs_are_valid():
+    quick = load_config(default_config_path())
+    paper = load_config(default_config_path().parent / "paper.toml")
+    assert quick.name == "quick" and paper.name == "paper"
+    # the paper's study: N = 1024, ~8 pressures, ~50 packings, beta = 1, sweep on 20 packings
+    assert paper.ensemble.n_particles == 1024
+    assert len(paper.ensemble.pressures) == 8
+    assert paper.ensemble.packings_per_pressure == 50
+    assert paper.response.betas == (1.0,) and not paper.response.prestress
+    assert paper.beta_sweep.packings == 20
+    assert min(paper.beta_sweep.betas) == 1e-4 and max(paper.beta_sweep.betas) == 1e2
+
+
+def test_defaults_are_the_papers():
+    cfg = parse_config(MINIMAL)
+    assert cfg.ensemble.n_particles == 1024
+    assert cfg.response.betas == (1.0,)
+    assert cfg.response.n_omega == 36 and not cfg.response.prestress
+    assert cfg.source == MINIMAL
+
+
+BAD = [
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\nfoo = 1\n", "ensemble.foo", "unknown key"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[respons]\n", "respons", "unknown table"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [-1e-3]\n", "ensemble.pressures", "must be > 0"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = []\n", "ensemble.pressures", "must not be empty"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = \"1e-3\"\n", "ensemble.pressures", "list"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\nn_particles = 12.5\n",
+     "ensemble.n_particles", "integer"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\nn_particles = 8\n",
+     "ensemble.n_particles", ">= 16"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[response]\nbetas = [-0.5]\n",
+     "response.betas", ">= 0"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[response]\nomega_min = 1.0\nomega_max = 0.1\n",
+     "response.omega_max", "empty omega range"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[response]\nprestress = 1\n",
+     "response.prestress", "true or false"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[response]\nmethod = \"lu\"\n",
+     "response.method", "must be one of"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\nn_particles = 16384\n[response]\nmethod = \"spectral\"\n",
+     "response.method", "does not fit"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[beta_sweep]\npressure = 1e-2\n",
+     "beta_sweep.pressure", "not one of"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [nan]\n", "ensemble.pressures", "finite"),
+    ("[study]\n[ensemble]\npressures = [1e-3]\n", "study.name", "required"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[analyses]\nrun = [\"fit\"]\n",
+     "analyses.run", "unknown analysis"),
+]
+
+
+@pytest.mark.parametrize("text, key, phrase", BAD)
+def test_malformed_config_names_key_and_problem(text, key, phrase):
+    with pytest.raises(ConfigError) as info:
+        parse_config(text, "bad.toml")
+    message = str(info.value)
+    assert "bad.toml" in message and key in message and phrase in message
+
+
+def test_not_toml_and_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        parse_config("[study\nname=", "x.toml")
+    with pytest.raises(ConfigError, match="no such file"):
+        load_config(tmp_path / "absent.toml")
+
+
+def test_cli_rejects_bad_config_and_writes_nothing(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(BAD[0][0])
+    results = tmp_path / "results"
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "run", str(bad), "--results", str(results)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "ensemble.foo" in lines[0] and "Traceback" not in proc.stderr
+    assert not results.exists()
