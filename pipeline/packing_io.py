@@ -1,0 +1,486 @@
+"""Packing files: read and write :class:`~pipeline.packing.Packing` records.
+
+Two formats are supported; :func:`read_packing` tells them apart by content
+(the netCDF/HDF5 signature bytes), not only by the file name, and
+:func:`write_packing` chooses by extension (``.nc`` -> netCDF, anything else
+-> text). Both carry positions, radii and box length exactly, so
+netCDF -> Packing -> netCDF and text -> Packing -> text round trips reproduce
+them bit for bit.
+
+File schema (stable: other tools read these files)
+--------------------------------------------------
+Lengths are in the length unit of the radii (jamrheo's packings use the
+diameter of the small disks as unit); the pressure is in units of the contact
+stiffness k (harmonic repulsion V = (k/2) delta**2, paper sec. II).
+
+**netCDF** (``.nc``, NETCDF4/HDF5 format; classic netCDF is also read)::
+
+    dimensions:
+        particle = N ;  xy = 2 ;  contact = M ;  pair = 2
+    variables:
+        double position(particle, xy)  ; disk centres, wrapped into [0, box_length)
+        double radius(particle)        ; disk radii, > 0
+        int    contacts(contact, pair) ; optional: 0-based indices i < j of touching
+                                       ;   non-rattler pairs (overlap > 0)
+        byte   rattler(particle)       ; optional: 1 for rattlers, 0 otherwise
+                                       ;   (CF flag_values/flag_meanings)
+    global attributes:
+        box_length    double  required: side L of the periodic square box (area L**2)
+        pressure      double  optional: virial pressure p / k
+        phi           double  optional: packing fraction sum(pi r**2) / L**2
+        residual      double  optional: max |F_i| / mean contact force (non-rattlers)
+        seed          int     optional: seed the packing was made from (a decimal
+                              string if it does not fit in int64)
+        n_iterations  int     optional: FIRE steps used to make it
+        meta_<key>            optional: the entries of ``Packing.meta`` (numbers,
+                              strings, or 1-d arrays of them; bools are stored as 0/1)
+        Conventions, title, jamrheo_version, git_commit, ..., created: provenance
+                              (see :func:`pipeline.storage.provenance`), not read back
+
+Every variable has ``units`` and ``long_name`` attributes. Only ``position``,
+``radius`` and ``box_length`` are required to read a file; ``rattler`` may
+also be stored as 0/1 integers or booleans of any width.
+
+**Text** (``.txt``, ``.dat`` or any other extension)::
+
+    # box_length 12.345
+    # pressure 0.001        <- optional informational comments, ignored on read
+    0.12345 3.4567 0.5      <- one "x y radius" line per particle
+    ...
+
+The ``# box_length L`` comment (also ``# box_length = L`` or ``: L``) is
+required, once, normally as the first line; every other line starting with
+``#`` and blank lines are ignored. Columns are whitespace separated. The text
+format carries geometry only: contacts, rattlers and pressure are recomputed
+by :func:`pipeline.packing.describe_packing`. Numbers are written with
+``%.17g`` so they read back exactly.
+
+In both formats positions outside ``[0, L)`` are wrapped into the box on
+reading. A malformed file raises :class:`~pipeline.errors.PackingFileError`
+whose message names the file (and the line, for text) and the problem.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InputError, PackingFileError
+from pipeline.packing import Packing
+from pipeline.storage import atomic_path, write_dataset
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["read_packing", "write_packing"]
+
+#: Units attribute of lengths (positions, radii, box length).
+LENGTH_UNITS = "1"
+LENGTH_UNITS_NOTE = "length unit of the disk radii"
+
+_NETCDF_SUFFIXES = {".nc", ".nc4", ".cdf", ".netcdf", ".h5", ".hdf5"}
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_META_PREFIX = "meta_"
+_FLOAT_ATTRS = ("pressure", "phi", "residual")
+_INT_ATTRS = ("seed", "n_iterations")
+_BOX_LINE = re.compile(r"^#\s*box_length\b\s*[:=]?\s*(.*?)\s*$")
+
+
+# --------------------------------------------------------------------------- validation
+def _check_geometry(position, radius, box_length, where: str):
+    """Validate and normalise the geometry of a packing; return (position, radius, L).
+
+    ``where`` starts every error message (it names the file). Positions are
+    wrapped into ``[0, L)``.
+    """
+    try:
+        box = float(box_length)
+    except (TypeError, ValueError):
+        raise PackingFileError(f"{where}: box_length is not a number: {box_length!r}") from None
+    if not math.isfinite(box):
+        raise PackingFileError(f"{where}: box_length is not finite: {box}")
+    if box <= 0:
+        raise PackingFileError(f"{where}: box_length must be positive, got {box}")
+    position = np.asarray(position)
+    radius = np.asarray(radius)
+    if position.ndim != 2 or position.shape[1] != 2:
+        raise PackingFileError(f"{where}: position must have shape (N, 2), got {position.shape}")
+    if radius.ndim != 1:
+        raise PackingFileError(f"{where}: radius must have shape (N,), got {radius.shape}")
+    if radius.shape[0] != position.shape[0]:
+        raise PackingFileError(
+            f"{where}: mismatched array shapes: {position.shape[0]} positions but "
+            f"{radius.shape[0]} radii"
+        )
+    if radius.shape[0] < 2:
+        raise PackingFileError(f"{where}: fewer than 2 particles (found {radius.shape[0]})")
+    if not (np.issubdtype(position.dtype, np.number) and np.issubdtype(radius.dtype, np.number)):
+        raise PackingFileError(f"{where}: position and radius must be numeric")
+    position = position.astype(np.float64)
+    radius = radius.astype(np.float64)
+    bad = ~np.isfinite(position).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise PackingFileError(
+            f"{where}: non-finite position (NaN or inf) of particle {i}: {position[i].tolist()} "
+            f"({int(bad.sum())} particle(s) affected)"
+        )
+    bad = ~np.isfinite(radius)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise PackingFileError(f"{where}: non-finite radius (NaN or inf) of particle {i}: {radius[i]}")
+    bad = radius <= 0
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise PackingFileError(
+            f"{where}: negative or zero radius {radius[i]} of particle {i} "
+            f"({int(bad.sum())} particle(s) affected)"
+        )
+    return _wrap(position, box), radius, box
+
+
+def _wrap(position: np.ndarray, box: float) -> np.ndarray:
+    """Wrap positions into ``[0, box)``; values already inside are unchanged bit for bit."""
+    outside = (position < 0) | (position >= box)
+    if not outside.any():
+        return position
+    wrapped = np.mod(position, box)
+    wrapped[wrapped >= box] = 0.0  # np.mod(-tiny, box) rounds to box
+    return wrapped
+
+
+def _check_contacts(contacts, n: int, where: str) -> np.ndarray:
+    contacts = np.asarray(contacts)
+    if contacts.ndim != 2 or contacts.shape[1] != 2:
+        raise PackingFileError(f"{where}: contacts must have shape (M, 2), got {contacts.shape}")
+    if contacts.size and not np.issubdtype(contacts.dtype, np.integer):
+        raise PackingFileError(f"{where}: contacts must be integer particle indices")
+    contacts = contacts.astype(np.int64)
+    if contacts.size and (contacts.min() < 0 or contacts.max() >= n):
+        raise PackingFileError(
+            f"{where}: contact indices out of range [0, {n}): "
+            f"min {contacts.min()}, max {contacts.max()}"
+        )
+    return contacts
+
+
+def _check_rattler(rattler, n: int, where: str) -> np.ndarray:
+    rattler = np.asarray(rattler)
+    if rattler.shape != (n,):
+        raise PackingFileError(
+            f"{where}: mismatched array shapes: rattler has shape {rattler.shape}, expected ({n},)"
+        )
+    if rattler.dtype != bool and not np.isin(rattler, (0, 1)).all():
+        raise PackingFileError(f"{where}: rattler flags must be 0 or 1")
+    return rattler.astype(bool)
+
+
+# --------------------------------------------------------------------------- reading
+def read_packing(path) -> Packing:
+    """Read a packing file of either format (see the module docstring for the schema).
+
+    Parameters
+    ----------
+    path : str or path-like
+        netCDF or text packing file. The format is detected from the file's
+        first bytes (netCDF classic ``CDF`` or HDF5 signature), so a text file
+        named ``.nc`` or a netCDF file named ``.dat`` is read correctly.
+
+    Returns
+    -------
+    Packing
+        Positions wrapped into ``[0, box_length)``. Fields the file does not
+        record are ``None`` (text files carry geometry only).
+
+    Raises
+    ------
+    PackingFileError
+        The file is missing, unreadable, not a packing, or malformed; the
+        message names the file and the problem.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except FileNotFoundError:
+        raise PackingFileError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise PackingFileError(f"{path}: is a directory, not a packing file") from None
+    except OSError as exc:
+        raise PackingFileError(f"{path}: cannot read file: {exc.strerror or exc}") from None
+    if not head:
+        raise PackingFileError(f"{path}: empty file, not a packing")
+    if _is_netcdf(head):
+        packing = _read_netcdf(path)
+    elif path.suffix.lower() in _NETCDF_SUFFIXES and not head.lstrip().startswith(b"#"):
+        raise PackingFileError(
+            f"{path}: corrupt or truncated netCDF file (no netCDF/HDF5 signature at the start)"
+        )
+    else:
+        packing = _read_text(path)
+    logger.debug("read %s: N=%d, L=%g", path, packing.n_particles, packing.box_length)
+    return packing
+
+
+def _is_netcdf(head: bytes) -> bool:
+    return head.startswith(_HDF5_SIGNATURE) or (len(head) >= 4 and head[:3] == b"CDF" and head[3] in (1, 2, 5))
+
+
+def _read_netcdf(path: Path) -> Packing:
+    import xarray as xr
+
+    try:
+        with xr.open_dataset(path, engine="netcdf4", decode_times=False) as ds:
+            variables = {name: ds[name].values for name in ds.variables}
+            attrs = dict(ds.attrs)
+    except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
+        raise PackingFileError(f"{path}: corrupt or truncated netCDF file ({exc})") from None
+    where = str(path)
+    for name in ("position", "radius"):
+        if name not in variables:
+            present = ", ".join(sorted(variables)) or "none"
+            raise PackingFileError(
+                f"{where}: not a packing file: no variable '{name}' (variables present: {present})"
+            )
+    if "box_length" not in attrs:
+        raise PackingFileError(f"{where}: missing global attribute 'box_length'")
+    position, radius, box = _check_geometry(
+        variables["position"], variables["radius"], _scalar(attrs["box_length"]), where
+    )
+    n = radius.shape[0]
+    contacts = variables.get("contacts")
+    if contacts is not None:
+        contacts = _check_contacts(contacts, n, where)
+    rattler = variables.get("rattler")
+    if rattler is not None:
+        rattler = _check_rattler(rattler, n, where)
+    fields = {}
+    for key in _FLOAT_ATTRS:
+        if key in attrs:
+            try:
+                fields[key] = float(_scalar(attrs[key]))
+            except (TypeError, ValueError):
+                raise PackingFileError(f"{where}: attribute '{key}' is not a number: {attrs[key]!r}") from None
+    for key in _INT_ATTRS:
+        if key in attrs:
+            try:
+                fields[key] = int(_scalar(attrs[key]))
+            except (TypeError, ValueError):
+                raise PackingFileError(f"{where}: attribute '{key}' is not an integer: {attrs[key]!r}") from None
+    meta = {
+        key[len(_META_PREFIX):]: _from_attr(value)
+        for key, value in attrs.items()
+        if key.startswith(_META_PREFIX)
+    }
+    return Packing(
+        position=position,
+        radius=radius,
+        box_length=box,
+        contacts=contacts,
+        rattler=rattler,
+        meta=meta,
+        **fields,
+    )
+
+
+def _scalar(value):
+    """A netCDF attribute as a Python scalar (1-element arrays unpacked)."""
+    if isinstance(value, np.ndarray):
+        if value.size != 1:
+            raise ValueError(f"expected a single value, got {value.size}")
+        value = value.reshape(-1)[0]
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _from_attr(value):
+    if isinstance(value, np.ndarray):
+        return value.item() if value.ndim == 0 else value
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _read_text(path: Path) -> Packing:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise PackingFileError(
+            f"{path}: not a packing file: neither netCDF nor UTF-8 text"
+        ) from None
+    except OSError as exc:
+        raise PackingFileError(f"{path}: cannot read file: {exc.strerror or exc}") from None
+    box = None
+    box_line = None
+    rows = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip()
+        if not stripped:
+            continue
+        if stripped.startswith("#"):
+            match = _BOX_LINE.match(stripped)
+            if match is None:
+                continue
+            if box_line is not None:
+                raise PackingFileError(
+                    f"{path}, line {lineno}: box_length given twice (first on line {box_line})"
+                )
+            try:
+                box = float(match.group(1))
+            except ValueError:
+                raise PackingFileError(
+                    f"{path}, line {lineno}: box_length is not a number: {match.group(1)!r}"
+                ) from None
+            if not math.isfinite(box) or box <= 0:
+                raise PackingFileError(
+                    f"{path}, line {lineno}: box_length must be positive and finite, got {box}"
+                )
+            box_line = lineno
+            continue
+        fields = stripped.split()
+        if len(fields) != 3:
+            raise PackingFileError(
+                f"{path}, line {lineno}: wrong column count: expected 3 columns "
+                f"'x y radius', got {len(fields)}"
+            )
+        try:
+            x, y, r = (float(f) for f in fields)
+        except ValueError:
+            raise PackingFileError(
+                f"{path}, line {lineno}: not a number in {stripped!r}"
+            ) from None
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(r)):
+            raise PackingFileError(f"{path}, line {lineno}: non-finite value (NaN or inf) in {stripped!r}")
+        if r <= 0:
+            raise PackingFileError(f"{path}, line {lineno}: negative or zero radius {r}")
+        rows.append((x, y, r))
+    if box is None:
+        raise PackingFileError(
+            f"{path}: missing box length: no '# box_length L' comment line "
+            "(a text packing starts with '# box_length L', then one 'x y radius' line per particle)"
+        )
+    data = np.array(rows, dtype=np.float64).reshape(-1, 3)
+    position, radius, box = _check_geometry(data[:, :2], data[:, 2], box, str(path))
+    return Packing(position=position, radius=radius, box_length=box)
+
+
+# --------------------------------------------------------------------------- writing
+def write_packing(packing: Packing, path) -> None:
+    """Write ``packing`` to ``path`` atomically; netCDF for ``.nc``, text otherwise.
+
+    Parameters
+    ----------
+    packing : Packing
+        Every field that is not ``None`` is recorded in netCDF (schema in the
+        module docstring); the text format records the geometry, plus the
+        scalar fields as comment lines that readers ignore.
+    path : str or path-like
+        Destination. Written under a temporary name and renamed when
+        complete (:func:`pipeline.storage.atomic_path`).
+
+    Raises
+    ------
+    InputError
+        The packing is inconsistent (shapes, non-finite values, radii <= 0)
+        or ``meta`` holds a value netCDF attributes cannot represent.
+    """
+    path = Path(path)
+    where = f"cannot write {path}"
+    position, radius, box = _check_geometry(packing.position, packing.radius, packing.box_length, where)
+    if path.suffix.lower() in _NETCDF_SUFFIXES:
+        _write_netcdf(packing, position, radius, box, path, where)
+    else:
+        _write_text(packing, position, radius, box, path)
+    logger.info("wrote packing %s (N=%d)", path, radius.shape[0])
+
+
+def _write_text(packing: Packing, position, radius, box, path: Path) -> None:
+    header = [f"# box_length {box:.17g}"]
+    header.append(f"# jamrheo packing: {radius.shape[0]} disks, columns: x y radius")
+    for key in _FLOAT_ATTRS + _INT_ATTRS:
+        value = getattr(packing, key)
+        value = None if value is None else float(value) if key in _FLOAT_ATTRS else int(value)
+        if value is not None:
+            header.append(f"# {key} {value!r}")
+    if packing.rattler is not None:
+        header.append(f"# rattlers {int(np.count_nonzero(packing.rattler))}")
+    data = np.column_stack([position, radius])
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write("\n".join(header) + "\n")
+            np.savetxt(fh, data, fmt="%.17g")
+
+
+def _write_netcdf(packing: Packing, position, radius, box, path: Path, where: str) -> None:
+    import xarray as xr
+
+    n = radius.shape[0]
+    length = {"units": LENGTH_UNITS, "comment": f"lengths in the {LENGTH_UNITS_NOTE}"}
+    ds = xr.Dataset(
+        {
+            "position": (("particle", "xy"), position,
+                         {"long_name": "disk centre position", **length}),
+            "radius": (("particle",), radius, {"long_name": "disk radius", **length}),
+        },
+        coords={},
+    )
+    no_fill = {"_FillValue": None}
+    ds["position"].encoding.update(no_fill)
+    ds["radius"].encoding.update(no_fill)
+    if packing.contacts is not None:
+        contacts = _check_contacts(packing.contacts, n, where)
+        ds["contacts"] = (("contact", "pair"), contacts.astype(np.int32),
+                          {"long_name": "indices of contacting non-rattler pairs (0-based, i < j)",
+                           "units": "1"})
+    if packing.rattler is not None:
+        rattler = _check_rattler(packing.rattler, n, where)
+        ds["rattler"] = (("particle",), rattler.astype(np.int8),
+                         {"long_name": "rattler flag (fewer than 3 contacts after iterative removal)",
+                          "units": "1", "flag_values": np.array([0, 1], dtype=np.int8),
+                          "flag_meanings": "backbone rattler"})
+    attrs = {
+        "title": "jammed packing of soft disks in a periodic square box",
+        "Conventions": "CF-1.8",
+        "box_length": box,
+        "box_length_units": LENGTH_UNITS_NOTE,
+    }
+    for key in _FLOAT_ATTRS:
+        value = getattr(packing, key)
+        if value is not None:
+            attrs[key] = float(value)
+    if packing.pressure is not None:
+        attrs["pressure_units"] = "k (contact stiffness)"
+    for key in _INT_ATTRS:
+        value = getattr(packing, key)
+        if value is not None:
+            value = int(value)
+            attrs[key] = value if -(2**63) <= value < 2**63 else str(value)
+    for key, value in (packing.meta or {}).items():
+        converted = _to_attr(key, value, where)
+        if converted is not None:
+            attrs[_META_PREFIX + str(key)] = converted
+    ds.attrs.update(attrs)
+    try:
+        write_dataset(ds, path)
+    except (TypeError, ValueError) as exc:  # e.g. an attribute netCDF cannot store
+        raise InputError(f"{where}: {exc}") from None
+
+
+def _to_attr(key, value, where: str):
+    """A ``meta`` value as a netCDF attribute (None -> omitted, bool -> 0/1)."""
+    if value is None:
+        logger.debug("meta entry %r is None: not written", key)
+        return None
+    if isinstance(value, (bool, np.bool_)):
+        return np.int8(value)
+    if isinstance(value, (str, int, float, np.integer, np.floating)):
+        return value
+    if isinstance(value, (list, tuple, np.ndarray)):
+        array = np.asarray(value)
+        if array.ndim == 1 and array.size and array.dtype.kind in "biufU":
+            return array.astype(np.int8) if array.dtype.kind == "b" else (
+                list(array.tolist()) if array.dtype.kind == "U" else array)
+    raise InputError(
+        f"{where}: meta entry {key!r} of type {type(value).__name__} cannot be stored as a "
+        "netCDF attribute (use numbers, strings, or 1-d sequences of them)"
+    )

@@ -1,0 +1,319 @@
+"""Tests of pipeline.packing_io: packing files (netCDF and text), their schema and their errors."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipeline.errors import InputError, PackingFileError
+from pipeline.packing import Packing
+from pipeline.packing_io import read_packing, write_packing
+
+
+def _random_packing(n=20, seed=0, full=True) -> Packing:
+    rng = np.random.default_rng(seed)
+    box = 7.0 + rng.random()  # not a round number: exercises the %.17g text format
+    packing = Packing(
+        position=rng.random((n, 2)) * box,
+        radius=0.5 + 0.2 * rng.random(n),
+        box_length=box,
+    )
+    if full:
+        packing.pressure = 1.234567890123e-3
+        packing.phi = 0.8412345678901234
+        packing.contacts = np.array([[0, 1], [1, 5], [3, n - 1]], dtype=np.int64)
+        packing.rattler = rng.random(n) < 0.2
+        packing.seed = 12345
+        packing.n_iterations = 4321
+        packing.residual = 3.3e-12
+        packing.meta = {"distribution": "bidisperse", "radius_ratio": 1.4, "target_pressure": 1e-3,
+                        "n_fire": 7, "sizes": np.array([0.5, 0.7])}
+    return packing
+
+
+def _assert_same_geometry(a: Packing, b: Packing):
+    # exact: a round trip must not lose a single bit
+    assert a.box_length == b.box_length
+    assert a.position.dtype == np.float64 and a.radius.dtype == np.float64
+    np.testing.assert_array_equal(a.position, b.position)
+    np.testing.assert_array_equal(a.radius, b.radius)
+
+
+# --------------------------------------------------------------------------- round trips
+def test_netcdf_round_trip_is_exact_and_keeps_every_field(tmp_path):
+    packing = _random_packing()
+    write_packing(packing, tmp_path / "p.nc")
+    back = read_packing(tmp_path / "p.nc")
+    _assert_same_geometry(back, packing)
+    for key in ("pressure", "phi", "seed", "n_iterations", "residual"):
+        assert getattr(back, key) == getattr(packing, key), key
+    np.testing.assert_array_equal(back.contacts, packing.contacts)
+    assert back.contacts.dtype == np.int64
+    np.testing.assert_array_equal(back.rattler, packing.rattler)
+    assert back.rattler.dtype == bool
+    assert back.meta.keys() == packing.meta.keys()
+    for key, value in packing.meta.items():
+        np.testing.assert_array_equal(back.meta[key], value)
+    # netCDF -> Packing -> netCDF: the second file holds the same data
+    write_packing(back, tmp_path / "q.nc")
+    again = read_packing(tmp_path / "q.nc")
+    _assert_same_geometry(again, packing)
+    np.testing.assert_array_equal(again.rattler, packing.rattler)
+
+
+def test_netcdf_schema_has_cf_attributes(tmp_path):
+    write_packing(_random_packing(), tmp_path / "p.nc")
+    with xr.open_dataset(tmp_path / "p.nc", engine="netcdf4") as ds:
+        assert ds["position"].dims == ("particle", "xy")
+        assert ds["position"].dtype == np.float64
+        assert ds["radius"].dims == ("particle",)
+        assert ds["contacts"].dims == ("contact", "pair")
+        for name in ("position", "radius", "contacts", "rattler"):
+            assert "units" in ds[name].attrs and "long_name" in ds[name].attrs, name
+        assert isinstance(ds.attrs["box_length"], float | np.floating)
+        assert "git_commit" in ds.attrs and "created" in ds.attrs
+
+
+def test_text_round_trip_is_exact(tmp_path):
+    packing = _random_packing(full=False)
+    write_packing(packing, tmp_path / "p.txt")
+    back = read_packing(tmp_path / "p.txt")
+    _assert_same_geometry(back, packing)
+    write_packing(back, tmp_path / "q.dat")
+    assert (tmp_path / "q.dat").read_text() == (tmp_path / "p.txt").read_text()
+
+
+def test_netcdf_to_text_to_netcdf_keeps_geometry(tmp_path):
+    packing = _random_packing()
+    write_packing(packing, tmp_path / "p.nc")
+    write_packing(read_packing(tmp_path / "p.nc"), tmp_path / "p.txt")
+    text = read_packing(tmp_path / "p.txt")
+    assert text.pressure is None and text.contacts is None  # text carries geometry only
+    write_packing(text, tmp_path / "back.nc")
+    _assert_same_geometry(read_packing(tmp_path / "back.nc"), packing)
+    first = (tmp_path / "p.txt").read_text().splitlines()[0]
+    assert first.startswith("# box_length ")
+
+
+def test_empty_contact_list_and_huge_seed_round_trip(tmp_path):
+    packing = _random_packing()
+    packing.contacts = np.zeros((0, 2), dtype=np.int64)
+    packing.seed = 2**100 + 7  # e.g. SeedSequence entropy: does not fit in int64
+    write_packing(packing, tmp_path / "p.nc")
+    back = read_packing(tmp_path / "p.nc")
+    assert back.contacts.shape == (0, 2)
+    assert back.seed == packing.seed
+
+
+def test_format_detected_by_content_not_extension(tmp_path):
+    packing = _random_packing()
+    write_packing(packing, tmp_path / "p.nc")
+    os.replace(tmp_path / "p.nc", tmp_path / "netcdf_named.dat")
+    back = read_packing(tmp_path / "netcdf_named.dat")
+    assert back.pressure == packing.pressure  # read as netCDF
+    write_packing(packing, tmp_path / "p.txt")
+    os.replace(tmp_path / "p.txt", tmp_path / "text_named.nc")
+    _assert_same_geometry(read_packing(tmp_path / "text_named.nc"), packing)
+
+
+def test_netcdf_classic_file_made_elsewhere_is_read(tmp_path):
+    # a minimal file as another tool might write it: classic format, float32 radii, int rattler
+    path = tmp_path / "classic.nc"
+    position = np.array([[0.5, 0.5], [1.5, 0.5], [-0.25, 2.75]])
+    ds = xr.Dataset(
+        {"position": (("particle", "xy"), position),
+         "radius": (("particle",), np.array([0.5, 0.5, 0.25], dtype=np.float32)),
+         "rattler": (("particle",), np.array([0, 0, 1], dtype=np.int32))},
+        attrs={"box_length": 2.5},
+    )
+    ds.to_netcdf(path, format="NETCDF3_CLASSIC")
+    back = read_packing(path)
+    assert back.n_particles == 3 and back.box_length == 2.5
+    np.testing.assert_array_equal(back.position[2], [2.25, 0.25])  # wrapped into [0, L)
+    np.testing.assert_array_equal(back.rattler, [False, False, True])
+    assert back.pressure is None and back.contacts is None
+
+
+def test_text_comments_blank_lines_and_wrapping(tmp_path):
+    path = tmp_path / "elsewhere.xyz"
+    path.write_text(
+        "# made by hand\n"
+        "# box_length = 4\n"
+        "#   x   y   r\n"
+        "\n"
+        "0.5 0.5 0.5\n"
+        "  -0.5   4.25\t0.5  \n"
+        "8.5 -4.0 0.75\n"
+        "# trailing comment\n"
+    )
+    packing = read_packing(path)
+    np.testing.assert_array_equal(packing.position, [[0.5, 0.5], [3.5, 0.25], [0.5, 0.0]])
+    np.testing.assert_array_equal(packing.radius, [0.5, 0.5, 0.75])
+    assert packing.box_length == 4.0
+    assert (packing.position >= 0).all() and (packing.position < packing.box_length).all()
+
+
+def test_wrapping_never_returns_the_box_length(tmp_path):
+    path = tmp_path / "edge.txt"
+    path.write_text("# box_length 3\n-1e-300 3.0 0.5\n1.0 1.0 0.5\n")
+    packing = read_packing(path)
+    assert (packing.position >= 0).all() and (packing.position < 3.0).all()
+
+
+# --------------------------------------------------------------------------- malformed files
+_GOOD = "0.5 0.5 0.5\n1.5 0.5 0.5\n"
+
+TEXT_CASES = {
+    "no_box": (_GOOD, "missing box length"),
+    "box_not_number": ("# box_length ten\n" + _GOOD, "box_length is not a number"),
+    "box_negative": ("# box_length -3\n" + _GOOD, "box_length must be positive"),
+    "box_zero": ("# box_length 0\n" + _GOOD, "box_length must be positive"),
+    "box_inf": ("# box_length inf\n" + _GOOD, "box_length must be positive and finite"),
+    "box_nan": ("# box_length nan\n" + _GOOD, "box_length must be positive and finite"),
+    "box_twice": ("# box_length 3\n# box_length 4\n" + _GOOD, "box_length given twice"),
+    "nan_position": ("# box_length 3\n0.5 nan 0.5\n1.5 0.5 0.5\n", "non-finite value"),
+    "inf_radius": ("# box_length 3\n0.5 0.5 inf\n1.5 0.5 0.5\n", "non-finite value"),
+    "negative_radius": ("# box_length 3\n0.5 0.5 0.5\n1.5 0.5 -0.5\n", "negative or zero radius"),
+    "zero_radius": ("# box_length 3\n0.5 0.5 0\n1.5 0.5 0.5\n", "negative or zero radius"),
+    "two_columns": ("# box_length 3\n0.5 0.5\n1.5 0.5 0.5\n", "wrong column count"),
+    "four_columns": ("# box_length 3\n0.5 0.5 0.5 1\n1.5 0.5 0.5\n", "wrong column count"),
+    "not_a_number": ("# box_length 3\n0.5 0,5 0.5\n1.5 0.5 0.5\n", "not a number"),
+    "one_particle": ("# box_length 3\n0.5 0.5 0.5\n", "fewer than 2 particles"),
+    "header_only": ("# box_length 3\n", "fewer than 2 particles"),
+}
+
+# the line the problem is on, where there is one
+TEXT_LINES = {"box_twice": 2, "nan_position": 2, "inf_radius": 2, "negative_radius": 3,
+              "zero_radius": 2, "two_columns": 2, "four_columns": 2, "not_a_number": 2,
+              "box_not_number": 1, "box_negative": 1}
+
+
+@pytest.mark.parametrize("case", sorted(TEXT_CASES))
+def test_malformed_text_file_names_file_and_problem(tmp_path, case):
+    content, phrase = TEXT_CASES[case]
+    path = tmp_path / f"bad_{case}.txt"
+    path.write_text(content)
+    with pytest.raises(PackingFileError) as info:
+        read_packing(path)
+    message = str(info.value)
+    assert path.name in message
+    assert phrase in message
+    assert "\n" not in message
+    if case in TEXT_LINES:
+        assert f"line {TEXT_LINES[case]}:" in message
+
+
+def test_missing_file_directory_empty_and_binary(tmp_path):
+    cases = {
+        tmp_path / "does_not_exist.nc": "no such file",
+        tmp_path: "is a directory",
+    }
+    (tmp_path / "empty.txt").write_bytes(b"")
+    cases[tmp_path / "empty.txt"] = "empty file"
+    (tmp_path / "garbage.bin").write_bytes(bytes(range(256)) * 4)
+    cases[tmp_path / "garbage.bin"] = "neither netCDF nor UTF-8 text"
+    (tmp_path / "garbage.nc").write_bytes(b"\x00\x01 this is not netCDF")
+    cases[tmp_path / "garbage.nc"] = "corrupt or truncated netCDF"
+    for path, phrase in cases.items():
+        with pytest.raises(PackingFileError) as info:
+            read_packing(path)
+        assert path.name in str(info.value) and phrase in str(info.value), (path, str(info.value))
+
+
+def test_truncated_netcdf(tmp_path):
+    write_packing(_random_packing(n=200), tmp_path / "full.nc")
+    data = (tmp_path / "full.nc").read_bytes()
+    (tmp_path / "truncated.nc").write_bytes(data[: len(data) // 2])
+    with pytest.raises(PackingFileError, match="truncated.nc.*corrupt or truncated netCDF"):
+        read_packing(tmp_path / "truncated.nc")
+
+
+def _netcdf(path, variables, attrs):
+    xr.Dataset(variables, attrs=attrs).to_netcdf(path, engine="netcdf4")
+    return path
+
+
+_POS = (("particle", "xy"), np.array([[0.5, 0.5], [1.5, 0.5], [1.0, 1.5]]))
+_RAD = (("particle",), np.array([0.5, 0.5, 0.5]))
+
+NETCDF_CASES = {
+    "no_position": ({"radius": _RAD}, {"box_length": 3.0}, "no variable 'position'"),
+    "no_radius": ({"position": _POS}, {"box_length": 3.0}, "no variable 'radius'"),
+    "no_box": ({"position": _POS, "radius": _RAD}, {}, "missing global attribute 'box_length'"),
+    "box_negative": ({"position": _POS, "radius": _RAD}, {"box_length": -1.0}, "must be positive"),
+    "box_nan": ({"position": _POS, "radius": _RAD}, {"box_length": math.nan}, "not finite"),
+    "box_string": ({"position": _POS, "radius": _RAD}, {"box_length": "big"}, "not a number"),
+    "nan_position": ({"position": (_POS[0], np.array([[0.5, np.nan], [1.5, 0.5], [1, 1]])),
+                      "radius": _RAD}, {"box_length": 3.0}, "non-finite position"),
+    "inf_radius": ({"position": _POS, "radius": (("particle",), np.array([0.5, np.inf, 0.5]))},
+                   {"box_length": 3.0}, "non-finite radius"),
+    "negative_radius": ({"position": _POS, "radius": (("particle",), np.array([0.5, -0.5, 0.5]))},
+                        {"box_length": 3.0}, "negative or zero radius"),
+    "mismatched": ({"position": _POS, "radius": (("disk",), np.array([0.5, 0.5]))},
+                   {"box_length": 3.0}, "mismatched array shapes"),
+    "three_columns": ({"position": (("particle", "xyz"), np.ones((3, 3))), "radius": _RAD},
+                      {"box_length": 3.0}, "position must have shape (N, 2)"),
+    "one_particle": ({"position": (("particle", "xy"), np.ones((1, 2))),
+                      "radius": (("particle",), np.ones(1))}, {"box_length": 3.0},
+                     "fewer than 2 particles"),
+    "contact_out_of_range": ({"position": _POS, "radius": _RAD,
+                              "contacts": (("contact", "pair"), np.array([[0, 3]]))},
+                             {"box_length": 3.0}, "contact indices out of range"),
+    "rattler_wrong_length": ({"position": _POS, "radius": _RAD,
+                              "rattler": (("other",), np.array([0, 1], dtype=np.int8))},
+                             {"box_length": 3.0}, "mismatched array shapes"),
+    "rattler_not_flag": ({"position": _POS, "radius": _RAD,
+                          "rattler": (("particle",), np.array([0, 2, 0], dtype=np.int8))},
+                         {"box_length": 3.0}, "rattler flags must be 0 or 1"),
+    "pressure_string": ({"position": _POS, "radius": _RAD}, {"box_length": 3.0, "pressure": "low"},
+                        "attribute 'pressure' is not a number"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(NETCDF_CASES))
+def test_malformed_netcdf_file_names_file_and_problem(tmp_path, case):
+    variables, attrs, phrase = NETCDF_CASES[case]
+    path = _netcdf(tmp_path / f"bad_{case}.nc", variables, attrs)
+    with pytest.raises(PackingFileError) as info:
+        read_packing(path)
+    assert path.name in str(info.value)
+    assert phrase in str(info.value)
+
+
+# --------------------------------------------------------------------------- writing
+def test_meta_bool_none_and_unsupported(tmp_path):
+    packing = _random_packing()
+    packing.meta = {"converged": True, "note": None, "label": "x"}
+    write_packing(packing, tmp_path / "p.nc")
+    back = read_packing(tmp_path / "p.nc")
+    assert back.meta == {"converged": 1, "label": "x"}
+    packing.meta = {"nested": {"a": 1}}
+    target = tmp_path / "nested.nc"
+    with pytest.raises(InputError, match="meta entry 'nested'"):
+        write_packing(packing, target)
+    # atomic: nothing left behind, neither the file nor a temporary
+    assert not target.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.nc"]
+
+
+@pytest.mark.parametrize("suffix", [".nc", ".txt"])
+def test_writing_an_invalid_packing_fails_and_leaves_no_file(tmp_path, suffix):
+    packing = _random_packing(full=False)
+    packing.position[3, 0] = np.nan
+    target = tmp_path / f"p{suffix}"
+    with pytest.raises(InputError, match="non-finite position"):
+        write_packing(packing, target)
+    assert not any(tmp_path.iterdir())
+
+
+def test_overwrite_replaces_file_atomically(tmp_path):
+    target = tmp_path / "p.nc"
+    write_packing(_random_packing(seed=1), target)
+    second = _random_packing(seed=2)
+    write_packing(second, target)
+    _assert_same_geometry(read_packing(target), second)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.nc"]
