@@ -381,16 +381,20 @@ def write_packing(packing: Packing, path) -> None:
     Raises
     ------
     InputError
-        The packing is inconsistent (shapes, non-finite values, radii <= 0)
-        or ``meta`` holds a value netCDF attributes cannot represent.
+        The packing is inconsistent (shapes, non-finite values, radii <= 0),
+        ``meta`` holds a value netCDF attributes cannot represent, or the
+        file cannot be written (the destination is left untouched).
     """
     path = Path(path)
     where = f"cannot write {path}"
     position, radius, box = _check_geometry(packing.position, packing.radius, packing.box_length, where)
-    if path.suffix.lower() in _NETCDF_SUFFIXES:
-        _write_netcdf(packing, position, radius, box, path, where)
-    else:
-        _write_text(packing, position, radius, box, path)
+    try:
+        if path.suffix.lower() in _NETCDF_SUFFIXES:
+            _write_netcdf(packing, position, radius, box, path, where)
+        else:
+            _write_text(packing, position, radius, box, path)
+    except OSError as exc:  # missing permissions, full disk, a directory in the way
+        raise InputError(f"{where}: {exc.strerror or exc}") from None
     logger.info("wrote packing %s (N=%d)", path, radius.shape[0])
 
 

@@ -317,3 +317,14 @@ def test_overwrite_replaces_file_atomically(tmp_path):
     write_packing(second, target)
     _assert_same_geometry(read_packing(target), second)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.nc"]
+
+
+@pytest.mark.parametrize("suffix", [".nc", ".txt"])
+def test_unwritable_destination_is_an_input_error(tmp_path, suffix):
+    (tmp_path / "a_file").write_text("not a directory")
+    with pytest.raises(InputError, match="cannot write"):
+        write_packing(_random_packing(), tmp_path / "a_file" / f"p{suffix}")
+    (tmp_path / f"a_dir{suffix}").mkdir()
+    with pytest.raises(InputError, match="cannot write"):
+        write_packing(_random_packing(), tmp_path / f"a_dir{suffix}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_dir" + suffix, "a_file"]

@@ -1,0 +1,126 @@
+"""Tests of the command line (``python -m pipeline``), run as a user would: in a subprocess.
+
+Each subprocess pays the Python (and, for pack/info, Numba) start-up, so these
+tests are few and use tiny packings; the library itself is tested elsewhere.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import pytest
+
+import pipeline.packing
+
+# make_packing/describe_packing come from the packing maker (issue 2); these tests need them
+needs_maker = pytest.mark.skipif(
+    not (hasattr(pipeline.packing, "make_packing") and hasattr(pipeline.packing, "describe_packing")),
+    reason="needs pipeline.packing.make_packing and describe_packing",
+)
+
+SUBCOMMANDS = ["pack", "info", "convert", "response", "modes"]
+
+
+def _run(*args, cwd=None, timeout=300):
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *map(str, args)],
+        capture_output=True, text=True, cwd=cwd, timeout=timeout,
+    )
+
+
+def _assert_one_line_error(result):
+    assert result.returncode != 0, result.stdout
+    assert "Traceback" not in result.stderr, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert "error" in lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", [None, *SUBCOMMANDS])
+def test_help_works_for_every_subcommand(command):
+    result = _run(*([command] if command else []), "--help")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("usage: python -m pipeline")
+    assert result.stderr == ""
+    if command is None:
+        for sub in SUBCOMMANDS:
+            assert sub in result.stdout
+
+
+def _info_values(stdout: str) -> dict:
+    """``key  value`` lines of ``info``/``pack`` output as a dict of strings."""
+    values = {}
+    for line in stdout.splitlines()[1:]:
+        parts = line.split(None, 1)
+        if len(parts) == 2:
+            values[parts[0]] = parts[1].strip()
+    return values
+
+
+def _number(values: dict, *patterns) -> float:
+    """The value of the first key matching one of ``patterns`` (regexes, case-insensitive)."""
+    for pattern in patterns:
+        for key, value in values.items():
+            if re.fullmatch(pattern, key, flags=re.IGNORECASE):
+                return float(value.split()[0])
+    raise AssertionError(f"none of {patterns} in {sorted(values)}")
+
+
+@needs_maker
+def test_pack_info_convert_info(tmp_path):
+    made = _run("pack", "--n", 64, "--pressure", 1e-3, "--seed", 1, "--out", "f.nc", cwd=tmp_path)
+    assert made.returncode == 0, made.stderr
+    assert (tmp_path / "f.nc").is_file()
+
+    info = _run("info", "f.nc", cwd=tmp_path)
+    assert info.returncode == 0, info.stderr
+    values = _info_values(info.stdout)
+    n = _number(values, r"n", r"n_particles")
+    rattlers = _number(values, r"n_rattlers", r"rattlers")
+    phi = _number(values, r"phi")
+    p = _number(values, r"p", r"pressure")
+    z = _number(values, r"z")
+    dz = _number(values, r"delta_z", r"dz")
+    residual = _number(values, r"residual.*")
+    assert n == 64
+    assert 0 <= rattlers < 64
+    assert 0.8 < phi < 0.9
+    assert abs(p - 1e-3) <= 0.01 * 1e-3  # within 1% of the target
+    assert z > 4 and dz == pytest.approx(z - 4, abs=1e-5)
+    assert 0 <= residual < 1e-6
+
+    converted = _run("convert", "f.nc", "--out", "f.txt", cwd=tmp_path)
+    assert converted.returncode == 0, converted.stderr
+    assert (tmp_path / "f.txt").read_text().startswith("# box_length ")
+    info_text = _run("info", "f.txt", cwd=tmp_path)
+    assert info_text.returncode == 0, info_text.stderr
+    values_text = _info_values(info_text.stdout)
+    # same positions and radii, so every recomputed number agrees (only the file name differs)
+    assert values_text == values
+
+
+@pytest.mark.parametrize(
+    "args, phrase",
+    [
+        (["pack", "--n", 64, "--pressure", -1e-3, "--out", "x.nc"], "must be > 0"),
+        (["pack", "--n", 64, "--pressure", "nan", "--out", "x.nc"], "not a finite number"),
+        (["pack", "--n", 64, "--pressure", "inf", "--out", "x.nc"], "not a finite number"),
+        (["pack", "--n", 64, "--pressure", "1e-3", "--polydispersity=-inf",
+          "--distribution", "polydisperse", "--out", "x.nc"], "not a finite number"),
+        pytest.param(["pack", "--n", 3, "--pressure", 1e-3, "--out", "x.nc"], "3", marks=needs_maker),
+        pytest.param(["info", "missing.nc"], "missing.nc", marks=needs_maker),
+        pytest.param(["info", "bad.txt"], "bad.txt", marks=needs_maker),
+        (["convert", "bad.txt", "--out", "y.nc"], "bad.txt"),
+    ],
+    ids=["negative-pressure", "nan-pressure", "inf-pressure", "inf-polydispersity", "n3",
+         "missing-file", "bad-file", "convert-bad-file"],
+)
+def test_bad_input_is_one_line_error(tmp_path, args, phrase):
+    (tmp_path / "bad.txt").write_text("# box_length 5\n1 1 0.5\n2 2 -0.5\n")
+    result = _run(*args, cwd=tmp_path)
+    line = _assert_one_line_error(result)
+    assert phrase in line
+    assert not (tmp_path / "x.nc").exists() and not (tmp_path / "y.nc").exists()
