@@ -258,18 +258,13 @@ def _read_netcdf(path: Path) -> Packing:
     if rattler is not None:
         rattler = _check_rattler(rattler, n, where)
     fields = {}
-    for key in _FLOAT_ATTRS:
+    for key in _FLOAT_ATTRS + _INT_ATTRS:
         if key in attrs:
+            kind, noun = (float, "a number") if key in _FLOAT_ATTRS else (int, "an integer")
             try:
-                fields[key] = float(_scalar(attrs[key]))
+                fields[key] = kind(_scalar(attrs[key]))
             except (TypeError, ValueError):
-                raise PackingFileError(f"{where}: attribute '{key}' is not a number: {attrs[key]!r}") from None
-    for key in _INT_ATTRS:
-        if key in attrs:
-            try:
-                fields[key] = int(_scalar(attrs[key]))
-            except (TypeError, ValueError):
-                raise PackingFileError(f"{where}: attribute '{key}' is not an integer: {attrs[key]!r}") from None
+                raise PackingFileError(f"{where}: attribute '{key}' is not {noun}: {attrs[key]!r}") from None
     meta = {
         key[len(_META_PREFIX):]: _from_attr(value)
         for key, value in attrs.items()

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+import pipeline.packing
 from pipeline.errors import InputError, PackingFileError
 from pipeline.packing import Packing
 from pipeline.packing_io import read_packing, write_packing
@@ -328,3 +329,47 @@ def test_unwritable_destination_is_an_input_error(tmp_path, suffix):
     with pytest.raises(InputError, match="cannot write"):
         write_packing(_random_packing(), tmp_path / f"a_dir{suffix}")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_dir" + suffix, "a_file"]
+
+
+# --------------------------------------------------------------------------- packings made elsewhere
+# These need describe_packing (the packing maker of issue 2) to recompute contacts and pressure.
+needs_describe = pytest.mark.skipif(
+    not hasattr(pipeline.packing, "describe_packing"),
+    reason="needs pipeline.packing.describe_packing",
+)
+
+
+def _square_lattice_file(path, n_side=8, radius=0.5, spacing=0.98, offset=(-0.3, 0.2)):
+    """A square crystal of equal disks written by hand, as another program would.
+
+    With spacing a < 2 rho each disk overlaps its 4 lattice neighbours by
+    delta = 2 rho - a (diagonal neighbours at a sqrt(2) > 2 rho do not touch),
+    so z = 4 exactly, there are no rattlers and every force cancels by
+    symmetry. There are M = 2N contacts, each of force k delta at distance a,
+    so the virial pressure is p = sum(f r) / (2 L**2) = 2N k delta a / (2 N a**2)
+    = k delta / a, and phi = pi rho**2 / a**2.
+    """
+    box = n_side * spacing
+    lines = [f"# box_length {box!r}", "# square lattice written by hand; some positions outside [0, L)"]
+    for i in range(n_side):
+        for j in range(n_side):
+            lines.append(f"{i * spacing + offset[0]!r} {j * spacing + offset[1]!r} {radius!r}")
+    path.write_text("\n".join(lines) + "\n")
+    delta = 2 * radius - spacing
+    return {"n": n_side**2, "pressure": delta / spacing, "phi": math.pi * radius**2 / spacing**2}
+
+
+@needs_describe
+def test_square_lattice_made_elsewhere_has_analytic_z_and_pressure(tmp_path):
+    from pipeline.packing import describe_packing
+
+    expected = _square_lattice_file(tmp_path / "square.txt")
+    packing = read_packing(tmp_path / "square.txt")
+    info = describe_packing(packing)
+    assert info["N"] == expected["n"]
+    assert info["rattlers"] == 0
+    assert info["z"] == pytest.approx(4.0, abs=1e-12)
+    assert info["Delta z"] == pytest.approx(0.0, abs=1e-12)
+    assert info["p"] == pytest.approx(expected["pressure"], rel=1e-10)
+    assert info["phi"] == pytest.approx(expected["phi"], rel=1e-12)
+    assert info["residual"] < 1e-10
