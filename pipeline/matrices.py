@@ -1,0 +1,502 @@
+"""Stiffness and damping matrices of a jammed packing (paper sec. II, eqn:V, eqn:R, eqn:KandB).
+
+Model (units k = 1, tau0 = 1)
+-----------------------------
+Degrees of freedom, over the N' particles left after rattler removal::
+
+    Q = (u_1x, u_1y, ..., u_N'x, u_N'y, theta_1 .. theta_N', gamma)
+
+``gamma`` is a pure-shear strain: the relative displacement at a contact is
+``Delta u_ij = u_j - u_i + gamma E r_ij`` with ``E = diag(1/2, -1/2)`` and
+``r_ij = r_j - r_i`` the minimum-image vector; ``Omega = L^2`` and
+``sigma_hat = (0, ..., 0, Omega)`` so that ``G* = sigma / gamma`` (eqn:Gstar,
+eqn:osc_eom).  Per contact ``n = r_ij / |r_ij|`` and ``t = (-n_y, n_x)``
+(``t = z x n``)::
+
+    U = 1/2 sum [k (Delta u_par)^2 - (f_ij / r_ij) (Delta u_perp)^2]           (eqn:V)
+    R = 1/2 sum [b_par (Delta udot_par)^2
+                 + b_perp (Delta udot_perp - rho_i thetadot_i - rho_j thetadot_j)^2]   (eqn:R)
+
+with ``Delta u_par = Delta u . n``, ``Delta u_perp = Delta u . t``,
+``b_par = k tau0``, ``b_perp = beta k tau0`` (``beta >= 0``); the pre-stress
+term (``prestress=True``) is off by default, as in the paper.
+``K = d2U/dQ2`` and ``B = d2R/dQdot2`` (eqn:KandB).
+
+Rotation sign convention: ``theta_i`` is counter-clockwise.  The contact point
+of disk i sits at ``r_i + rho_i n`` and moves with ``udot_i + thetadot_i z x
+(rho_i n) = udot_i + rho_i thetadot_i t``; that of disk j sits at
+``r_j - rho_j n`` and moves with ``udot_j - rho_j thetadot_j t``.  The
+tangential slip velocity of j relative to i is therefore
+``Delta udot_perp - rho_i thetadot_i - rho_j thetadot_j``, the combination in
+eqn:R (counter-rotating gears with ``rho_i thetadot_i = -rho_j thetadot_j``
+do not slip).
+
+Reduced system (:class:`LinearSystem`)
+--------------------------------------
+* Translations: both K and B annihilate the two rigid translations, and
+  ``sigma_hat`` has no component along them.  Grounding one particle (its two
+  displacement DOFs set to zero; particle 0 of the non-rattlers) restricts the
+  quadratic forms to a complement of the translations, on which they equal
+  the forms on the quotient space.  Hence the strain response (``gamma`` for
+  given ``sigma``) and every nonzero eigenvalue of the pencil (K, B) are
+  unchanged, exactly; eigenvectors differ by a rigid translation only, which
+  does not change relative displacements, ``<s|B|s>`` or ``<s|sigma_hat>``.
+* beta = 0: K and B have no rotational entries; the rotations decouple and
+  are dropped.
+* beta > 0: K has no rotational entries, so (K, B) has N' zero eigenrates.
+  Eliminating the rotations exactly gives ``K_kk + i omega S`` with
+  ``S = B_kk - B_k,theta B_theta,theta^-1 B_theta,k`` (k = displacements and
+  strain), independent of omega.  ``B_theta,theta^-1`` is dense, so the
+  sparse system keeps the rotations as unknowns (the elimination is then done
+  exactly by the sparse factorisation or Krylov solve), rescaled to
+  ``phi_i = sqrt(beta) rho_i theta_i`` so that their block of B is O(1);
+  :meth:`LinearSystem.condensed_damping` returns the dense S for dense
+  methods.  For any omega > 0 the two formulations give the same G*.
+* The strain DOF couples to every contact: it is kept as a dense border,
+  ``G* = (c - a^T A^-1 a) / Omega`` with ``A = K + i omega B`` over the
+  interior DOFs, ``a = k_s + i omega b_s`` and ``c = k_c + i omega b_c``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from kernels.assembly import damping_triplets, relative_displacement_kernel, stiffness_triplets
+from pipeline.errors import InputError, SolverError, UnjammedError
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "LinearSystem",
+    "stiffness_matrix",
+    "damping_matrix",
+    "linear_system",
+    "full_dof_count",
+]
+
+_GEOMETRY_FIELDS = ("radius", "i", "j", "rij", "distance", "force", "box_length")
+
+
+def full_dof_count(n_particles: int) -> int:
+    """Number of DOFs of the full model, 3 N' + 1 (displacements, rotations, strain)."""
+    return 3 * int(n_particles) + 1
+
+
+def _check_geometry(geometry) -> None:
+    missing = [f for f in _GEOMETRY_FIELDS if not hasattr(geometry, f)]
+    if missing:
+        raise InputError(
+            f"expected a Packing or a ContactGeometry; object of type {type(geometry).__name__} "
+            f"lacks {', '.join(missing)}"
+        )
+    n = int(np.asarray(geometry.radius).shape[0])
+    i = np.asarray(geometry.i)
+    j = np.asarray(geometry.j)
+    if i.shape != j.shape or i.ndim != 1:
+        raise InputError("contact index arrays i and j must be 1-d of equal length")
+    if i.size and (i.min() < 0 or j.min() < 0 or i.max() >= n or j.max() >= n):
+        raise InputError(f"contact indices out of range 0..{n - 1}")
+    if i.size and np.any(i == j):
+        raise InputError("a contact joins a particle to itself")
+    d = np.asarray(geometry.distance, dtype=float)
+    if d.size and not (np.all(np.isfinite(d)) and d.min() > 0):
+        raise InputError("contact distances must be finite and positive")
+    if not np.all(np.isfinite(np.asarray(geometry.force, dtype=float))):
+        raise InputError("contact forces must be finite")
+
+
+def _arrays(geometry):
+    return (
+        np.ascontiguousarray(geometry.i, dtype=np.int64),
+        np.ascontiguousarray(geometry.j, dtype=np.int64),
+        np.ascontiguousarray(geometry.rij, dtype=np.float64).reshape(-1, 2),
+        np.ascontiguousarray(geometry.distance, dtype=np.float64),
+    )
+
+
+def stiffness_matrix(geometry, *, prestress: bool = False, k: float = 1.0) -> sp.csr_matrix:
+    """Full stiffness matrix K = d2U/dQ2 (eqn:V, eqn:KandB).
+
+    Parameters
+    ----------
+    geometry : ContactGeometry
+        Contact geometry over the non-rattlers (:func:`pipeline.packing.contact_geometry`).
+    prestress : bool, optional
+        Include the pre-stress term ``-(f_ij/r_ij) (Delta u_perp)^2``.
+    k : float, optional
+        Contact stiffness (units: 1).
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix
+        Symmetric, shape (3N'+1, 3N'+1) in the layout
+        ``(u_1x, u_1y, ..., theta_1..theta_N', gamma)``; the rotational rows
+        and columns are zero.
+    """
+    _check_geometry(geometry)
+    n = int(np.asarray(geometry.radius).shape[0])
+    i, j, rij, dist = _arrays(geometry)
+    force = np.ascontiguousarray(geometry.force, dtype=np.float64)
+    rows, cols, vals = stiffness_triplets(i, j, rij, dist, force, float(k), bool(prestress), n)
+    size = full_dof_count(n)
+    return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
+
+
+def damping_matrix(geometry, *, beta: float, tau0: float = 1.0, k: float = 1.0) -> sp.csr_matrix:
+    """Full damping matrix B = d2R/dQdot2 (eqn:R, eqn:KandB).
+
+    Parameters
+    ----------
+    geometry : ContactGeometry
+    beta : float
+        Ratio b_perp / b_par of tangential to normal damping, ``>= 0``.
+    tau0, k : float, optional
+        ``b_par = k tau0``, ``b_perp = beta k tau0``.
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix
+        Symmetric positive semidefinite, shape (3N'+1, 3N'+1), same layout as
+        :func:`stiffness_matrix`.
+    """
+    beta = _check_beta(beta)
+    _check_geometry(geometry)
+    n = int(np.asarray(geometry.radius).shape[0])
+    i, j, rij, dist = _arrays(geometry)
+    radius = np.ascontiguousarray(geometry.radius, dtype=np.float64)
+    b_par = float(k) * float(tau0)
+    rows, cols, vals = damping_triplets(i, j, rij, dist, radius, b_par, beta * b_par, n)
+    size = full_dof_count(n)
+    return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
+
+
+def _check_beta(beta) -> float:
+    try:
+        beta = float(beta)
+    except (TypeError, ValueError):
+        raise InputError(f"beta must be a number, got {beta!r}") from None
+    if not np.isfinite(beta) or beta < 0:
+        raise InputError(f"beta (tangential/normal damping ratio) must be finite and >= 0, got {beta}")
+    return beta
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LinearSystem:
+    """The smallest exact linear model of one packing (see the module docstring).
+
+    Interior DOF layout (length ``n = n_interior``)::
+
+        q[0 : 2N'-2]            u_x, u_y of non-rattlers 1 .. N'-1 (particle 0 grounded)
+        q[2N'-2 : 2N'-2+N']     phi_i = sqrt(beta) rho_i theta_i, i = 0..N'-1 (only if beta > 0)
+
+    and the strain ``gamma`` as a border, index ``n`` of the bordered vectors
+    (length ``n + 1``).  The bordered matrices are
+    ``[[stiffness, stiffness_strain], [stiffness_strain^T, stiffness_corner]]``
+    (likewise for damping); they equal ``P^T K_full P`` and ``P^T B_full P``
+    with ``P`` the (3N'+1) x (n+1) selection-and-scaling matrix
+    ``Q_full[dof_index[c]] = dof_scale[c] q[c]``.
+
+    Attributes
+    ----------
+    geometry : ContactGeometry
+    beta : float
+    prestress : bool
+    stiffness, damping : scipy.sparse.csr_matrix, (n, n)
+        Interior blocks of K and B.
+    stiffness_strain, damping_strain : (n,) float64
+        Couplings of the interior DOFs to gamma (columns of K, B).
+    stiffness_corner, damping_corner : float
+        K_gamma,gamma and B_gamma,gamma.
+    volume : float
+        Omega = L^2.
+    dof_index : (n + 1,) int64
+        Full-layout index of each bordered DOF (last entry 3N').
+    dof_scale : (n + 1,) float64
+        ``Q_full[dof_index] = dof_scale * q``.
+    n_displacement, n_rotation : int
+        2N' - 2 and (N' if beta > 0 else 0).
+    grounded : int
+        Index (among non-rattlers) of the grounded particle.
+    """
+
+    geometry: Any
+    beta: float
+    prestress: bool
+    stiffness: sp.csr_matrix
+    damping: sp.csr_matrix
+    stiffness_strain: np.ndarray
+    damping_strain: np.ndarray
+    stiffness_corner: float
+    damping_corner: float
+    volume: float
+    dof_index: np.ndarray
+    dof_scale: np.ndarray
+    n_displacement: int
+    n_rotation: int
+    grounded: int = 0
+
+    @property
+    def n_particles(self) -> int:
+        """N', particles after rattler removal."""
+        return int(np.asarray(self.geometry.radius).shape[0])
+
+    @property
+    def n_interior(self) -> int:
+        """n: interior DOFs (displacements, rotations), strain excluded."""
+        return self.n_displacement + self.n_rotation
+
+    @property
+    def strain_index(self) -> int:
+        """Index of gamma in bordered vectors (= n_interior)."""
+        return self.n_interior
+
+    @property
+    def displacement_slice(self) -> slice:
+        return slice(0, self.n_displacement)
+
+    @property
+    def rotation_slice(self) -> slice:
+        return slice(self.n_displacement, self.n_interior)
+
+    @property
+    def sigma_hat(self) -> np.ndarray:
+        """Bordered |sigma_hat> = (0, ..., 0, Omega) (eqn:eom)."""
+        s = np.zeros(self.n_interior + 1)
+        s[-1] = self.volume
+        return s
+
+    def _bordered(self, inner, vec, corner) -> sp.csr_matrix:
+        return sp.bmat(
+            [[inner, sp.csr_matrix(vec[:, None])], [sp.csr_matrix(vec[None, :]), sp.csr_matrix([[corner]])]],
+            format="csr",
+        )
+
+    def bordered_stiffness(self) -> sp.csr_matrix:
+        """K over the bordered DOFs (interior + gamma), (n+1, n+1) CSR."""
+        return self._bordered(self.stiffness, self.stiffness_strain, self.stiffness_corner)
+
+    def bordered_damping(self) -> sp.csr_matrix:
+        """B over the bordered DOFs (interior + gamma), (n+1, n+1) CSR."""
+        return self._bordered(self.damping, self.damping_strain, self.damping_corner)
+
+    def to_full(self, q) -> np.ndarray:
+        """Map a bordered vector (or (n+1, k) block) to the full layout (3N'+1, ...).
+
+        The grounded particle's displacement (and, at beta = 0, every rotation)
+        is zero; ``theta_i = phi_i / (sqrt(beta) rho_i)``.
+        """
+        q = np.asarray(q)
+        if q.shape[0] != self.n_interior + 1:
+            raise InputError(f"expected a bordered vector of length {self.n_interior + 1}, got {q.shape[0]}")
+        out = np.zeros((full_dof_count(self.n_particles),) + q.shape[1:], dtype=np.result_type(q, float))
+        scale = self.dof_scale.reshape((-1,) + (1,) * (q.ndim - 1))
+        out[self.dof_index] = scale * q
+        return out
+
+    def relative_displacements(self, q, *, sliding: bool = False):
+        """Per-contact relative displacements of a bordered vector (eqn:V, eqn:Gamma).
+
+        Parameters
+        ----------
+        q : (n+1,) array, real or complex
+            Bordered DOF vector (interior + gamma), e.g. a mode or a response field.
+        sliding : bool, optional
+            Also return the sliding ``Delta u_perp - rho_i theta_i - rho_j theta_j``.
+
+        Returns
+        -------
+        par, perp[, slide] : (M,) arrays
+            ``Delta u_par`` and ``Delta u_perp`` including the affine ``gamma E r_ij``.
+            Translation invariant, so grounding does not affect them.
+        """
+        full = self.to_full(q)
+        if full.ndim != 1:
+            raise InputError("relative_displacements takes one vector at a time")
+        n = self.n_particles
+        i, j, rij, dist = _arrays(self.geometry)
+        radius = np.ascontiguousarray(self.geometry.radius, dtype=np.float64)
+
+        def real(vec):
+            u = vec[: 2 * n].reshape(n, 2)
+            return relative_displacement_kernel(
+                i, j, rij, dist, radius,
+                np.ascontiguousarray(u[:, 0]), np.ascontiguousarray(u[:, 1]),
+                np.ascontiguousarray(vec[2 * n: 3 * n]), float(vec[3 * n]),
+            )
+
+        if np.iscomplexobj(full):
+            re, im = real(full.real), real(full.imag)
+            res = tuple(a + 1j * b for a, b in zip(re, im))
+        else:
+            res = real(full)
+        return res if sliding else res[:2]
+
+    def condensed_damping(self) -> np.ndarray:
+        """Dense damping over (displacements, gamma) with the rotations eliminated exactly.
+
+        ``S = B_kk - B_k,phi B_phi,phi^-1 B_phi,k`` (k = displacements + strain),
+        shape (2N'-1, 2N'-1), strain last.  At beta = 0 this is the bordered B.
+        With ``K_kk`` (rotations dropped from the bordered K) the pencil
+        (K_kk, S) has exactly the nonzero eigenrates of eqn:geneigprob.
+        """
+        bb = self.bordered_damping()
+        if self.n_rotation == 0:
+            return bb.toarray()
+        keep = np.r_[np.arange(self.n_displacement), self.n_interior]
+        rot = np.arange(self.n_displacement, self.n_interior)
+        b_kk = bb[keep][:, keep].toarray()
+        b_kr = bb[keep][:, rot].toarray()
+        b_rr = bb[rot][:, rot].toarray()
+        try:
+            cho = scipy.linalg.cho_factor(b_rr)
+        except np.linalg.LinAlgError:
+            raise SolverError(
+                "the rotational block of B is singular (contact network has a bipartite component)"
+            ) from None
+        return b_kk - b_kr @ scipy.linalg.cho_solve(cho, b_kr.T)
+
+    def condensed_stiffness(self) -> sp.csr_matrix:
+        """Bordered K with the (zero) rotational rows/columns dropped, (2N'-1, 2N'-1), strain last."""
+        kb = self.bordered_stiffness()
+        keep = np.r_[np.arange(self.n_displacement), self.n_interior]
+        return kb[keep][:, keep].tocsr()
+
+
+def _geometry_of(packing_or_geometry):
+    if all(hasattr(packing_or_geometry, f) for f in _GEOMETRY_FIELDS):
+        return packing_or_geometry
+    if hasattr(packing_or_geometry, "position") and hasattr(packing_or_geometry, "radius"):
+        from pipeline.packing import contact_geometry
+
+        return contact_geometry(packing_or_geometry)
+    raise InputError(
+        f"expected a Packing or a ContactGeometry, got {type(packing_or_geometry).__name__}"
+    )
+
+
+def linear_system(packing_or_geometry, *, beta: float, prestress: bool = False) -> LinearSystem:
+    """Assemble the smallest exact linear model (module docstring) of one packing.
+
+    Parameters
+    ----------
+    packing_or_geometry : Packing or ContactGeometry
+        A Packing is reduced to its non-rattlers by
+        :func:`pipeline.packing.contact_geometry` (which raises
+        :class:`~pipeline.errors.UnjammedError` if nothing is left).
+    beta : float
+        Damping ratio ``b_perp / b_par >= 0``.
+    prestress : bool, optional
+        Include the pre-stress term of eqn:V.
+
+    Returns
+    -------
+    LinearSystem
+
+    Raises
+    ------
+    InputError
+        beta < 0 or a malformed geometry.
+    UnjammedError
+        Fewer than two particles, or fewer contacts than the 2(N'-1) needed
+        for a rigid packing.
+    """
+    beta = _check_beta(beta)
+    geometry = _geometry_of(packing_or_geometry)
+    _check_geometry(geometry)
+    n = int(np.asarray(geometry.radius).shape[0])
+    m = int(np.asarray(geometry.i).shape[0])
+    if n < 2 or m < 2 * (n - 1):
+        raise UnjammedError(
+            f"packing is not rigid: {n} non-rattlers with {m} contacts "
+            f"(at least {2 * max(n - 1, 1)} needed)"
+        )
+    radius = np.asarray(geometry.radius, dtype=float)
+    if not np.all(radius > 0):
+        raise InputError("radii must be positive")
+    k_full = stiffness_matrix(geometry, prestress=prestress)
+    b_full = damping_matrix(geometry, beta=beta)
+
+    grounded = 0
+    disp = np.arange(2, 2 * n, dtype=np.int64)
+    index = [disp]
+    scale = [np.ones(disp.size)]
+    n_rot = 0
+    if beta > 0:
+        index.append(2 * n + np.arange(n, dtype=np.int64))
+        scale.append(1.0 / (np.sqrt(beta) * radius))
+        n_rot = n
+    index.append(np.array([3 * n], dtype=np.int64))
+    scale.append(np.ones(1))
+    dof_index = np.concatenate(index)
+    dof_scale = np.concatenate(scale)
+    size = dof_index.size
+    p = sp.csr_matrix((dof_scale, (dof_index, np.arange(size))), shape=(k_full.shape[0], size))
+    kb = (p.T @ k_full @ p).tocsr()
+    bb = (p.T @ b_full @ p).tocsr()
+    ni = size - 1
+
+    def split(mat):
+        inner = mat[:ni, :ni].tocsr()
+        inner.sum_duplicates()
+        inner.sort_indices()
+        vec = np.asarray(mat[:ni, ni].toarray()).ravel()
+        return inner, vec, float(mat[ni, ni])
+
+    k_in, k_s, k_c = split(kb)
+    b_in, b_s, b_c = split(bb)
+    logger.debug(
+        "linear system: N'=%d, contacts=%d, interior DOFs=%d (rotations %d), beta=%g, prestress=%s",
+        n, m, ni, n_rot, beta, prestress,
+    )
+    return LinearSystem(
+        geometry=geometry,
+        beta=beta,
+        prestress=bool(prestress),
+        stiffness=k_in,
+        damping=b_in,
+        stiffness_strain=k_s,
+        damping_strain=b_s,
+        stiffness_corner=k_c,
+        damping_corner=b_c,
+        volume=float(geometry.box_length) ** 2,
+        dof_index=dof_index,
+        dof_scale=dof_scale,
+        n_displacement=2 * n - 2,
+        n_rotation=n_rot,
+        grounded=grounded,
+    )
+
+
+def condensed_damping_operator(system: LinearSystem) -> spla.LinearOperator:
+    """Matrix-free exact Schur complement S over (displacements, gamma) (see :meth:`LinearSystem.condensed_damping`).
+
+    Uses a sparse LU of the rotational block of B (positive definite); O(contacts) memory.
+    """
+    bb = system.bordered_damping()
+    keep = np.r_[np.arange(system.n_displacement), system.n_interior]
+    b_kk = bb[keep][:, keep].tocsr()
+    if system.n_rotation == 0:
+        return spla.aslinearoperator(b_kk)
+    rot = np.arange(system.n_displacement, system.n_interior)
+    b_kr = bb[keep][:, rot].tocsr()
+    b_rr = bb[rot][:, rot].tocsc()
+    try:
+        lu = spla.splu(b_rr, permc_spec="COLAMD", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    except RuntimeError as exc:
+        raise SolverError(f"the rotational block of B is singular: {exc}") from None
+
+    def matvec(x):
+        x = np.asarray(x).reshape(-1)
+        return b_kk @ x - b_kr @ lu.solve(np.asarray(b_kr.T @ x))
+
+    return spla.LinearOperator(b_kk.shape, matvec=matvec, rmatvec=matvec, dtype=float)
+
+
+__all__.append("condensed_damping_operator")

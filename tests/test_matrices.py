@@ -1,0 +1,301 @@
+"""Tests of pipeline.matrices: K and B against the energy and dissipation they derive from."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from pipeline.errors import InputError, UnjammedError
+from pipeline.matrices import (
+    condensed_damping_operator,
+    damping_matrix,
+    linear_system,
+    stiffness_matrix,
+)
+
+E = np.diag([0.5, -0.5])
+
+
+@dataclasses.dataclass(frozen=True)
+class _Geometry:
+    """Minimal ContactGeometry stand-in: any disk configuration with overlaps as contacts."""
+
+    particle: np.ndarray
+    radius: np.ndarray
+    i: np.ndarray
+    j: np.ndarray
+    rij: np.ndarray
+    distance: np.ndarray
+    overlap: np.ndarray
+    force: np.ndarray
+    box_length: float
+
+    @property
+    def n_particles(self):
+        return int(self.radius.size)
+
+    @property
+    def n_contacts(self):
+        return int(self.i.size)
+
+
+def overlapping_disks(rows=6, seed=0):
+    """A disordered, not force-balanced, 6-coordinated state: a jittered triangular lattice.
+
+    K is the Hessian of the contact energy at any configuration, so a generic
+    state tests the algebra more severely than a force-balanced packing.
+    Radii vary by +-10 percent and every overlap is a contact.
+    """
+    rng = np.random.default_rng(seed)
+    cols = rows
+    a = 1.0
+    box = cols * a  # square periodic box (rows even); row spacing box / rows
+    pos = []
+    dy = box / rows
+    for r in range(rows):
+        for c in range(cols):
+            pos.append(((c + 0.5 * (r % 2)) * a, r * dy))
+    pos = np.array(pos) + rng.normal(scale=0.04, size=(rows * cols, 2))
+    n = pos.shape[0]
+    radius = 0.56 * rng.uniform(0.9, 1.1, n)
+    d = pos[None, :, :] - pos[:, None, :]
+    d -= box * np.round(d / box)
+    r = np.linalg.norm(d, axis=-1)
+    ii, jj = np.triu_indices(n, 1)
+    keep = r[ii, jj] < radius[ii] + radius[jj]
+    ii, jj = ii[keep], jj[keep]
+    dist = r[ii, jj]
+    overlap = radius[ii] + radius[jj] - dist
+    return _Geometry(
+        particle=np.arange(n), radius=radius, i=ii.astype(np.int64), j=jj.astype(np.int64),
+        rij=d[ii, jj], distance=dist, overlap=overlap, force=overlap.copy(), box_length=box,
+    )
+
+
+def _unpack(g, q):
+    n = g.n_particles
+    u = q[: 2 * n].reshape(n, 2)
+    theta = q[2 * n: 3 * n]
+    gamma = q[3 * n]
+    return u, theta, gamma
+
+
+def exact_gradient(g, q):
+    """Gradient of the exact harmonic contact energy of the affinely sheared, displaced packing.
+
+    Box deformed by (I + gamma E), positions mapped affinely and displaced by
+    u; contact list frozen; U = 1/2 sum (rho_i + rho_j - |d_ij|)^2.
+    """
+    u, theta, gamma = _unpack(g, q)
+    d = g.rij @ (np.eye(2) + gamma * E).T + u[g.j] - u[g.i]
+    r = np.linalg.norm(d, axis=1)
+    ov = g.radius[g.i] + g.radius[g.j] - r
+    dd = -(ov / r)[:, None] * d  # dU/dd per contact
+    grad = np.zeros_like(q)
+    gu = np.zeros_like(u)
+    np.add.at(gu, g.j, dd)
+    np.add.at(gu, g.i, -dd)
+    grad[: 2 * g.n_particles] = gu.ravel()
+    grad[3 * g.n_particles] = np.sum(dd * (g.rij @ E.T))
+    return grad
+
+
+def exact_energy(g, q):
+    u, theta, gamma = _unpack(g, q)
+    d = g.rij @ (np.eye(2) + gamma * E).T + u[g.j] - u[g.i]
+    r = np.linalg.norm(d, axis=1)
+    return 0.5 * np.sum((g.radius[g.i] + g.radius[g.j] - r) ** 2)
+
+
+def dissipation(g, qdot, beta):
+    """Rayleigh function eqn:R from contact-point velocities (disks rotating counter-clockwise)."""
+    u, theta, gamma = _unpack(g, qdot)
+    n = g.rij / g.distance[:, None]
+    t = np.stack([-n[:, 1], n[:, 0]], axis=1)
+    # contact point of i at r_i + rho_i n, of j at r_j - rho_j n; omega x (rho e) = rho*omega*(z x e)
+    vi = u[g.i] + (g.radius[g.i] * theta[g.i])[:, None] * t
+    vj = u[g.j] - (g.radius[g.j] * theta[g.j])[:, None] * t
+    affine = gamma * (g.rij @ E.T)
+    rel_centre = u[g.j] - u[g.i] + affine
+    slip = vj - vi + affine
+    par = np.sum(rel_centre * n, axis=1)
+    perp_slip = np.sum(slip * t, axis=1)
+    return 0.5 * np.sum(par**2 + beta * perp_slip**2)
+
+
+@pytest.fixture(scope="module")
+def geometry():
+    return overlapping_disks()
+
+
+def test_stiffness_is_finite_difference_hessian_with_prestress(geometry):
+    g = geometry
+    k = stiffness_matrix(g, prestress=True).toarray()
+    size = 3 * g.n_particles + 1
+    q0 = np.zeros(size)
+    h = 1e-6
+    fd = np.empty((size, size))
+    for c in range(size):
+        e = np.zeros(size)
+        e[c] = h
+        fd[:, c] = (exact_gradient(g, q0 + e) - exact_gradient(g, q0 - e)) / (2 * h)
+    scale = np.abs(k).max()
+    assert np.abs(k - fd).max() < 1e-7 * scale
+    # the gradient itself against the energy, along a random direction (second derivative too)
+    rng = np.random.default_rng(1)
+    v = rng.normal(size=size)
+    s = 1e-4
+    e = [exact_energy(g, q0 + m * s * v) for m in (-2, -1, 0, 1, 2)]
+    d2 = (-e[0] + 16 * e[1] - 30 * e[2] + 16 * e[3] - e[4]) / (12 * s**2)
+    assert abs(d2 - v @ k @ v) < 1e-5 * abs(v @ k @ v)
+    # without pre-stress the difference is exactly the pre-stress term, which is not small
+    k0 = stiffness_matrix(g, prestress=False).toarray()
+    assert np.abs(k - k0).max() > 1e-3 * scale
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.1, 1.0])
+def test_damping_reproduces_dissipation(geometry, beta):
+    g = geometry
+    b = damping_matrix(g, beta=beta)
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        qdot = rng.normal(size=b.shape[0])
+        assert 0.5 * qdot @ (b @ qdot) == pytest.approx(dissipation(g, qdot, beta), rel=1e-12)
+
+
+def test_symmetry_and_null_modes(geometry):
+    g = geometry
+    n = g.n_particles
+    k = stiffness_matrix(g, prestress=True)
+    b = damping_matrix(g, beta=0.5)
+    for m in (k, b):
+        assert abs(m - m.T).max() < 1e-14 * abs(m).max()
+    for axis in (0, 1):
+        trans = np.zeros(3 * n + 1)
+        trans[axis: 2 * n: 2] = 1.0
+        assert np.abs(k @ trans).max() < 1e-12
+        assert np.abs(b @ trans).max() < 1e-12
+    rot = np.zeros(3 * n + 1)
+    rot[2 * n: 3 * n] = np.random.default_rng(3).normal(size=n)
+    assert np.abs(k @ rot).max() == 0.0
+    assert np.abs(b @ rot).max() > 0.1
+    # counter-rotating "gears" do not slip: rho_i thetadot_i = -rho_j thetadot_j on one contact
+    c = 0
+    gear = np.zeros(3 * n + 1)
+    gear[2 * n + g.i[c]] = 1.0 / g.radius[g.i[c]]
+    gear[2 * n + g.j[c]] = -1.0 / g.radius[g.j[c]]
+    one = dataclasses.replace(g, i=g.i[:1], j=g.j[:1], rij=g.rij[:1], distance=g.distance[:1])
+    assert abs(gear @ (damping_matrix(one, beta=1.0) @ gear)) < 1e-14
+    gear[2 * n + g.j[c]] *= -1.0  # co-rotating disks slip by 2 at the contact: 2R = b_perp * 4
+    assert gear @ (damping_matrix(one, beta=1.0) @ gear) == pytest.approx(4.0, rel=1e-12)
+    # B is positive semidefinite; K without pre-stress too
+    assert np.linalg.eigvalsh(b.toarray()).min() > -1e-10
+    assert np.linalg.eigvalsh(stiffness_matrix(g).toarray()).min() > -1e-10
+
+
+def _gstar_full(g, omega, beta, prestress):
+    """G* from the unreduced (3N'+1) system by minimum-norm least squares (singular interior block)."""
+    n = g.n_particles
+    a = (stiffness_matrix(g, prestress=prestress) + 1j * omega * damping_matrix(g, beta=beta)).toarray()
+    inner, col, corner = a[:-1, :-1], a[:-1, -1], a[-1, -1]
+    if beta == 0:  # rotations are exactly decoupled and undetermined
+        keep = np.arange(2 * n)
+        inner, col = inner[np.ix_(keep, keep)], col[keep]
+    x = scipy.linalg.lstsq(inner, -col)[0]
+    return (corner + col @ x) / g.box_length**2
+
+
+def _gstar_reduced(system, omega):
+    kb = system.bordered_stiffness().toarray() + 1j * omega * system.bordered_damping().toarray()
+    x = np.linalg.solve(kb[:-1, :-1], -kb[:-1, -1])
+    return (kb[-1, -1] + kb[-1, :-1] @ x) / system.volume
+
+
+@pytest.mark.parametrize("beta,prestress", [(0.0, False), (0.0, True), (1.0, False), (0.1, True)])
+def test_reduced_system_is_exact(geometry, beta, prestress):
+    g = geometry
+    system = linear_system(g, beta=beta, prestress=prestress)
+    n = g.n_particles
+    assert system.n_displacement == 2 * n - 2
+    assert system.n_rotation == (n if beta > 0 else 0)
+    # bordered matrices are P^T K P
+    p = np.zeros((3 * n + 1, system.n_interior + 1))
+    p[system.dof_index, np.arange(system.n_interior + 1)] = system.dof_scale
+    kf = stiffness_matrix(g, prestress=prestress).toarray()
+    bf = damping_matrix(g, beta=beta).toarray()
+    assert np.allclose(system.bordered_stiffness().toarray(), p.T @ kf @ p, rtol=0, atol=1e-13)
+    assert np.allclose(system.bordered_damping().toarray(), p.T @ bf @ p, rtol=0, atol=1e-13)
+    for omega in (1e-3, 0.3, 10.0):
+        full = _gstar_full(g, omega, beta, prestress)
+        red = _gstar_reduced(system, omega)
+        assert abs(red - full) < 1e-9 * abs(full)
+    # the rotational block is O(1) after the sqrt(beta) rho rescaling
+    if beta > 0:
+        diag = system.damping.diagonal()[system.rotation_slice]
+        assert 0.5 < np.median(diag) < 20
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.3])
+def test_condensed_pencil_has_the_nonzero_eigenrates(geometry, beta):
+    g = geometry
+    system = linear_system(g, beta=beta)
+    kc = system.condensed_stiffness().toarray()
+    s = system.condensed_damping()
+    rates = np.sort(scipy.linalg.eigh(kc, s, eigvals_only=True))
+    # full pencil over the bordered DOFs, rotations kept: K v = lambda B v with B positive definite
+    kb = system.bordered_stiffness().toarray()
+    bb = system.bordered_damping().toarray()
+    full = np.sort(scipy.linalg.eigh(kb, bb, eigvals_only=True))
+    nonzero = full[np.abs(full) > 1e-9 * full.max()]
+    assert nonzero.size == rates.size
+    assert np.allclose(nonzero, rates, rtol=1e-8, atol=0)
+    assert np.all(rates > 0)
+    if beta > 0:
+        op = condensed_damping_operator(system)
+        x = np.random.default_rng(4).normal(size=s.shape[0])
+        assert np.allclose(op @ x, s @ x, rtol=1e-10, atol=1e-12)
+
+
+def test_relative_displacements_and_to_full(geometry):
+    g = geometry
+    system = linear_system(g, beta=0.5)
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=system.n_interior + 1) + 1j * rng.normal(size=system.n_interior + 1)
+    full = system.to_full(q)
+    n = g.n_particles
+    assert np.all(full[:2] == 0)  # grounded particle
+    par, perp, slide = system.relative_displacements(q, sliding=True)
+    u, theta, gamma = full[: 2 * n].reshape(n, 2), full[2 * n: 3 * n], full[3 * n]
+    nrm = g.rij / g.distance[:, None]
+    t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+    du = u[g.j] - u[g.i] + gamma * (g.rij @ E.T)
+    assert np.allclose(par, np.sum(du * nrm, axis=1))
+    assert np.allclose(perp, np.sum(du * t, axis=1))
+    assert np.allclose(slide, perp - g.radius[g.i] * theta[g.i] - g.radius[g.j] * theta[g.j])
+    # quadratic forms agree: 2R = b_par |par|^2 + b_perp |slide|^2 for real vectors
+    qr = q.real
+    par, perp, slide = system.relative_displacements(qr, sliding=True)
+    assert qr @ (system.bordered_damping() @ qr) == pytest.approx(
+        np.sum(par**2) + 0.5 * np.sum(slide**2), rel=1e-12
+    )
+
+
+def test_bad_input(geometry):
+    with pytest.raises(InputError, match="beta"):
+        linear_system(geometry, beta=-1.0)
+    with pytest.raises(InputError, match="beta"):
+        damping_matrix(geometry, beta=float("nan"))
+    with pytest.raises(InputError, match="ContactGeometry"):
+        linear_system(object(), beta=1.0)
+    sparse = dataclasses.replace(
+        geometry, i=geometry.i[:10], j=geometry.j[:10], rij=geometry.rij[:10],
+        distance=geometry.distance[:10], overlap=geometry.overlap[:10], force=geometry.force[:10],
+    )
+    with pytest.raises(UnjammedError, match="not rigid"):
+        linear_system(sparse, beta=1.0)
+    bad = dataclasses.replace(geometry, distance=np.zeros_like(geometry.distance))
+    with pytest.raises(InputError, match="distances"):
+        stiffness_matrix(bad)
