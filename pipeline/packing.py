@@ -4,16 +4,83 @@ The :class:`Packing` record is the currency of the whole package: every
 reader, maker and solver takes or returns one. Fields that a file made
 elsewhere does not carry are ``None`` until :func:`describe_packing`
 recomputes them from positions and radii.
+
+Model
+-----
+N disks in a periodic square box of side L, harmonic repulsion
+V = (k/2) delta_ij^2 for overlaps delta_ij = rho_i + rho_j - r_ij > 0
+(eqn:V with k = 1). Size distributions: ``"bidisperse"`` (50:50, radii 0.5
+and 0.7, ratio 1.4) and ``"polydisperse"`` (radii uniform on
+[rho_m (1 - w/2), rho_m (1 + w/2)] with rho_m = 0.5 and relative full width
+w = ``polydispersity``). Pressure is the virial
+p = sum_c f_c r_c / (2 L^2), in units of k.
+
+Pressure control: enthalpy minimisation
+---------------------------------------
+:func:`make_packing` minimises the enthalpy H = U + p L^2 with the box
+log-strain eps (L = L_ref e^eps) as an extra degree of freedom, so that a
+single minimisation reaches force balance *and* the target pressure
+(-dH/d eps = 2 L^2 (p - p_target)). We chose this over secant/bisection in
+phi because the bulk modulus stays finite at jamming, so the box mode is
+stiff and converges as fast as the particles, and no sequence of separate
+minimisations (with re-jamming/unjamming between them) is needed.
+
+1. Random positions at phi = 0.86 (an infinite-temperature quench, O'Hern
+   et al. 2003), then FIRE 2.0 (Guenole et al., Comp. Mat. Sci. 175, 109584
+   (2020), their parameters; semi-implicit Euler, half step back on P <= 0)
+   on the enthalpy with Verlet lists built from a cell list (O(N) per force
+   evaluation), down to a loose residual. Below p = 1e-3 the target is
+   approached down a ladder of pressures (factor 10 per stage), each stage
+   starting from the previous packing.
+2. Newton polish of the enthalpy over the non-rattlers and the box
+   log-strain: sparse Hessian (with the pre-stress term), one particle
+   pinned to remove the translations, SuperLU solve; quadratic convergence
+   to the round-off floor. If Newton fails (contact changes, no decrease),
+   FIRE continues to a tighter residual and Newton is retried.
+
+Convergence criterion and round-off floor
+-----------------------------------------
+Converged means ``residual = max_i |F_i| / <f>`` < ``tolerance`` over the
+non-rattlers (``<f>`` the mean contact force among them) and
+|p / p_target - 1| < ``pressure_tolerance``. Positions are float64 in
+[0, L), so each coordinate is only resolved to ulp(L) ~ 2.2e-16 L, which
+puts a floor of order eps_64 L k / <f> ~ eps_64 L / p on any residual
+computed from stored positions (about 1e-8 at N = 1024, p = 1e-6). The
+requested tolerance is therefore clamped to ``max(tolerance, floor)`` with
+``floor = 8 eps_64 L / <f>`` (recorded in ``meta["residual_floor"]``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from kernels import jamming as _jm
+from pipeline.errors import ConvergenceError, InputError, UnjammedError
 
 logger = logging.getLogger(__name__)
+
+DIM = 2
+#: radii of the bidisperse mixture (ratio 1.4)
+BIDISPERSE_RADII = (0.5, 0.7)
+#: mean radius of the polydisperse mixture
+POLYDISPERSE_MEAN_RADIUS = 0.5
+#: packing fraction of the random initial state
+INITIAL_PHI = 0.86
+#: FIRE time step (units of sqrt(m / k)); dt_max = 10 dt, dt_min = 0.02 dt
+FIRE_DT = 0.05
+#: Verlet skin in units of the mean diameter
+SKIN = 0.2
+#: residual at which FIRE hands over to Newton
+FIRE_HANDOVER = 1e-3
+#: safety factor of the round-off floor of the residual
+FLOOR_FACTOR = 8.0
+PRESSURE_CONTROL = "enthalpy-FIRE2-Newton"
 
 
 @dataclasses.dataclass
@@ -61,3 +128,565 @@ class Packing:
     def n_particles(self) -> int:
         """Number of disks N, rattlers included."""
         return int(self.radius.shape[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactGeometry:
+    """Contact network of the non-rattlers of a packing, reindexed 0..N'-1.
+
+    Attributes
+    ----------
+    particle : (N',) int64
+        Original index of each non-rattler.
+    radius : (N',) float64
+        Radii rho_i of the non-rattlers.
+    i, j : (M,) int64
+        Contacting pairs, ``i < j``, indices into ``particle``.
+    rij : (M, 2) float64
+        Minimum-image vector r_j - r_i.
+    distance : (M,) float64
+        Centre distance Delta r_ij.
+    overlap : (M,) float64
+        delta_ij = rho_i + rho_j - Delta r_ij > 0.
+    force : (M,) float64
+        Contact force f_ij = k delta_ij (k = 1), repulsive.
+    box_length : float
+        Side L of the periodic box.
+    """
+
+    particle: np.ndarray
+    radius: np.ndarray
+    i: np.ndarray
+    j: np.ndarray
+    rij: np.ndarray
+    distance: np.ndarray
+    overlap: np.ndarray
+    force: np.ndarray
+    box_length: float
+
+    @property
+    def n_particles(self) -> int:
+        """Number of non-rattlers N'."""
+        return int(self.particle.shape[0])
+
+    @property
+    def n_contacts(self) -> int:
+        """Number of contacts M among the non-rattlers."""
+        return int(self.i.shape[0])
+
+
+# --------------------------------------------------------------------------- helpers
+def _as_geometry(position, radius, box_length):
+    """Validate and convert (position, radius, box_length) to kernel arrays."""
+    radius = np.ascontiguousarray(radius, dtype=np.float64)
+    position = np.array(position, dtype=np.float64, order="C")
+    box = float(box_length)
+    if radius.ndim != 1 or position.shape != (radius.shape[0], DIM):
+        raise InputError(
+            f"positions must have shape (N, 2) matching N radii, got {position.shape} "
+            f"and {radius.shape}")
+    if not (math.isfinite(box) and box > 0):
+        raise InputError(f"box_length must be finite and > 0, got {box_length}")
+    if not np.all(np.isfinite(position)) or not np.all(np.isfinite(radius)):
+        raise InputError("positions and radii must be finite")
+    if np.any(radius <= 0):
+        raise InputError("radii must be > 0")
+    if radius.shape[0] >= 2 and 2.0 * radius.max() >= 0.5 * box:
+        raise InputError(
+            f"box_length {box:g} is too small for the minimum image convention "
+            f"(need L/2 > largest diameter {2 * radius.max():g})")
+    position = np.mod(position, box)
+    position[position >= box] = 0.0
+    return position, radius, box
+
+
+def _contact_state(position, radius, box):
+    """Contacts, forces and rattlers of a configuration (everything recomputed)."""
+    n = radius.shape[0]
+    ci, cj, rij, dist = _jm.contacts(position, radius, box)
+    force = _jm.net_forces(n, ci, cj, rij, dist, radius)
+    rattler = _jm.remove_rattlers(n, ci, cj, DIM + 1)
+    f = radius[ci] + radius[cj] - dist
+    pressure = float(np.sum(f * dist) / (2.0 * box * box))
+    keep = ~(rattler[ci] | rattler[cj])
+    if np.any(~rattler) and np.any(keep):
+        fmean = float(np.mean(f[keep]))
+        fmax = float(np.sqrt(np.max(np.sum(force[~rattler] ** 2, axis=1))))
+        residual = fmax / fmean
+    else:
+        fmean = 0.0
+        residual = math.inf
+    return dict(ci=ci, cj=cj, rij=rij, dist=dist, f=f, force=force, rattler=rattler,
+                pressure=pressure, keep=keep, fmean=fmean, residual=residual)
+
+
+def z_isostatic(n_nonrattlers: int) -> float:
+    """Isostatic contact number of a jammed periodic packing at p > 0 in d = 2.
+
+    Goodrich, Liu and Nagel, PRL 109, 095704 (2012): a jammed packing of N'
+    non-rattlers under periodic boundaries at positive pressure needs at least
+    N_c,min = d N' - d + 1 contacts (d N' degrees of freedom minus d global
+    translations, plus one for the positive pressure/box degree of freedom),
+    so z_iso = 2 N_c,min / N' = 2 d - 2 (d - 1) / N' = 4 - 2 / N'.
+
+    Parameters
+    ----------
+    n_nonrattlers : int
+        N', the number of particles left after rattler removal.
+
+    Returns
+    -------
+    float
+    """
+    if n_nonrattlers <= 0:
+        return math.nan
+    return 2.0 * (DIM * n_nonrattlers - DIM + 1) / n_nonrattlers
+
+
+def remove_rattlers(contacts, n_particles: int, *, min_contacts: int = DIM + 1) -> np.ndarray:
+    """Iteratively flag rattlers: particles with fewer than d + 1 = 3 contacts.
+
+    A particle with fewer than ``min_contacts`` contacts is removed together
+    with its contacts, which may turn its neighbours into rattlers; repeated
+    until every remaining particle has at least ``min_contacts`` contacts.
+
+    Parameters
+    ----------
+    contacts : (M, 2) int array
+        Contacting pairs (any order).
+    n_particles : int
+        N.
+    min_contacts : int, optional
+        Default d + 1 = 3.
+
+    Returns
+    -------
+    rattler : (N,) bool array
+    """
+    c = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
+    if c.size and (c.min() < 0 or c.max() >= n_particles):
+        raise InputError(f"contact indices out of range 0..{n_particles - 1}")
+    return _jm.remove_rattlers(int(n_particles), np.ascontiguousarray(c[:, 0]),
+                               np.ascontiguousarray(c[:, 1]), int(min_contacts))
+
+
+def describe_packing(packing: Packing) -> dict:
+    """Recompute the characterisation of a packing from positions, radii and L only.
+
+    Contacts (overlap > 0), rattlers (iterative removal, < 3 contacts), the
+    virial pressure p = sum_c f_c r_c / (2 L^2), packing fraction, contact
+    number z = 2 M / N' over the N' non-rattlers, Delta z = z - 4, the
+    finite-N isostatic value z_iso = 4 - 2/N' (:func:`z_isostatic`) and the
+    force residual max_i |F_i| / mean contact force over the non-rattlers.
+    Stored fields of ``packing`` are ignored, so this works on packings
+    made elsewhere.
+
+    Parameters
+    ----------
+    packing : Packing
+
+    Returns
+    -------
+    dict
+        Keys, in order: "N", "rattlers", "phi", "pressure", "z", "delta_z",
+        "z_iso", "contacts", "residual".
+    """
+    position, radius, box = _as_geometry(packing.position, packing.radius, packing.box_length)
+    st = _contact_state(position, radius, box)
+    n = radius.shape[0]
+    n_r = int(np.count_nonzero(st["rattler"]))
+    n_prime = n - n_r
+    m = int(np.count_nonzero(st["keep"]))
+    z = 2.0 * m / n_prime if n_prime > 0 else 0.0
+    return {
+        "N": int(n),
+        "rattlers": n_r,
+        "phi": float(np.pi * np.sum(radius ** 2) / box ** 2),
+        "pressure": st["pressure"],
+        "z": z,
+        "delta_z": z - 2 * DIM,
+        "z_iso": z_isostatic(n_prime),
+        "contacts": m,
+        "residual": float(st["residual"]),
+    }
+
+
+def contact_geometry(packing: Packing) -> ContactGeometry:
+    """Contact network of the non-rattlers, recomputed from positions and radii.
+
+    Parameters
+    ----------
+    packing : Packing
+
+    Returns
+    -------
+    ContactGeometry
+        Non-rattlers reindexed 0..N'-1; pairs i < j with r_ij = r_j - r_i
+        (minimum image), overlaps and forces f = k delta (k = 1).
+
+    Raises
+    ------
+    UnjammedError
+        If no particle is left after rattler removal.
+    """
+    position, radius, box = _as_geometry(packing.position, packing.radius, packing.box_length)
+    st = _contact_state(position, radius, box)
+    rattler = st["rattler"]
+    if np.all(rattler):
+        raise UnjammedError(
+            f"packing of {radius.shape[0]} disks is unjammed: no particle is left after "
+            "rattler removal")
+    particle = np.flatnonzero(~rattler).astype(np.int64)
+    new_index = np.full(radius.shape[0], -1, dtype=np.int64)
+    new_index[particle] = np.arange(particle.shape[0])
+    keep = st["keep"]
+    i = new_index[st["ci"][keep]]
+    j = new_index[st["cj"][keep]]
+    rij = np.ascontiguousarray(st["rij"][keep])
+    swap = i > j  # reindexing keeps order, but be safe
+    if np.any(swap):
+        i[swap], j[swap] = j[swap].copy(), i[swap].copy()
+        rij[swap] = -rij[swap]
+    dist = st["dist"][keep].copy()
+    overlap = radius[particle[i]] + radius[particle[j]] - dist
+    return ContactGeometry(particle=particle, radius=radius[particle].copy(), i=i, j=j,
+                           rij=rij, distance=dist, overlap=overlap, force=overlap.copy(),
+                           box_length=box)
+
+
+# --------------------------------------------------------------------------- making packings
+def _radii(n, distribution, polydispersity, rng):
+    if distribution == "bidisperse":
+        radius = np.where(np.arange(n) < n // 2, *BIDISPERSE_RADII).astype(np.float64)
+        rng.shuffle(radius)
+        return radius, {"radius_ratio": BIDISPERSE_RADII[1] / BIDISPERSE_RADII[0],
+                        "radii": list(BIDISPERSE_RADII)}
+    if distribution == "polydisperse":
+        w = float(polydispersity)
+        radius = POLYDISPERSE_MEAN_RADIUS * (1.0 + w * (rng.random(n) - 0.5))
+        return radius, {"radius_ratio": float(radius.max() / radius.min()),
+                        "polydispersity": w, "mean_radius": POLYDISPERSE_MEAN_RADIUS}
+    raise InputError(f"unknown size distribution {distribution!r} "
+                     "(expected 'bidisperse' or 'polydisperse')")
+
+
+def _floor(box, fmean):
+    return FLOOR_FACTOR * np.finfo(np.float64).eps * box / fmean if fmean > 0 else math.inf
+
+
+def _release_rattlers(position, radius, box, st=None, max_iter=200):
+    """Move rattlers (non-rattlers fixed) until they carry no force.
+
+    Each rattler is displaced by twice its net force (with k = 1 this
+    turns the overlap of a single contact into an equal gap); repeated until no
+    rattler is in contact. Rattlers caught between two collinear contacts may
+    stay loaded; they are left as they are.
+    """
+    if st is None:
+        st = _contact_state(position, radius, box)
+    for _ in range(max_iter):
+        rattler = st["rattler"]
+        touch = rattler[st["ci"]] | rattler[st["cj"]]
+        if not np.any(touch):
+            break
+        loaded = rattler & (np.sum(st["force"] ** 2, axis=1) > 0)
+        if not np.any(loaded):
+            break
+        position = position.copy()
+        position[loaded] += 2.0 * st["force"][loaded]
+        position = np.mod(position, box)
+        position[position >= box] = 0.0
+        st = _contact_state(position, radius, box)
+    return position, st
+
+
+def _newton_enthalpy(position, radius, box, p_target, tol, ptol, max_iter=12):
+    """Newton iterations on the enthalpy over non-rattlers and the box log-strain.
+
+    Variables: displacements u_i of the non-rattlers (first one pinned) and
+    the log-strain eps, r_i -> e^eps (r_i + u_i) (rattlers follow the box
+    affinely). Returns (position, box, state, converged, n_iter).
+    """
+    n = radius.shape[0]
+    position, st = _release_rattlers(position, radius, box)
+    best = None
+    for it in range(max_iter + 1):
+        gp = st["pressure"] / p_target - 1.0
+        floor = _floor(box, st["fmean"])
+        tol_eff = max(tol, floor)
+        if st["residual"] < tol_eff and abs(gp) < ptol:
+            return position, box, st, True, it
+        if it == max_iter or np.all(st["rattler"]):
+            break
+        ci, cj, rij, dist, f = st["ci"], st["cj"], st["rij"], st["dist"], st["f"]
+        rattler = st["rattler"]
+        free = np.flatnonzero(~rattler)
+        index = np.full(n, -1, dtype=np.int64)
+        index[free[1:]] = np.arange(free.shape[0] - 1)  # pin free[0]
+        ndof = 2 * (free.shape[0] - 1) + 1
+        ie = ndof - 1
+        nvec = rij / dist[:, None]
+        # pair blocks k nn - (f/d)(1 - nn)
+        g = f / dist
+        blocks = (1.0 + g)[:, None, None] * nvec[:, :, None] * nvec[:, None, :] \
+            - g[:, None, None] * np.eye(2)[None]
+        rows, cols, vals = [], [], []
+        a = index[ci]
+        b = index[cj]
+        for (p, q, sign) in ((a, a, 1.0), (b, b, 1.0), (a, b, -1.0), (b, a, -1.0)):
+            ok = (p >= 0) & (q >= 0)
+            if not np.any(ok):
+                continue
+            for s in range(2):
+                for t in range(2):
+                    rows.append(2 * p[ok] + s)
+                    cols.append(2 * q[ok] + t)
+                    vals.append(sign * blocks[ok, s, t])
+        # mixed u-eps: -F_i - sum_j k d_ij n_ij  (n_ij from i to j)
+        force = st["force"]
+        mixed = -force.copy()
+        kd = dist[:, None] * nvec
+        np.add.at(mixed, ci, -kd)
+        np.add.at(mixed, cj, kd)
+        mi = free[1:]
+        rows += [2 * index[mi], 2 * index[mi] + 1, np.full(mi.shape[0], ie),
+                 np.full(mi.shape[0], ie)]
+        cols += [np.full(mi.shape[0], ie), np.full(mi.shape[0], ie), 2 * index[mi],
+                 2 * index[mi] + 1]
+        vals += [mixed[mi, 0], mixed[mi, 1], mixed[mi, 0], mixed[mi, 1]]
+        area = box * box
+        kee = np.sum(dist * dist - f * dist) + 4.0 * p_target * area
+        rows.append(np.array([ie]))
+        cols.append(np.array([ie]))
+        vals.append(np.array([kee]))
+        hess = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                             shape=(ndof, ndof))
+        rhs = np.empty(ndof)
+        rhs[:-1] = force[mi].ravel()
+        rhs[-1] = np.sum(f * dist) - 2.0 * p_target * area
+        try:
+            step = spla.splu(hess).solve(rhs)
+        except RuntimeError:
+            logger.debug("Newton: singular Hessian at iteration %d", it)
+            break
+        if not np.all(np.isfinite(step)):
+            break
+        merit = st["residual"] + abs(gp)
+        accepted = False
+        for damp in (1.0, 0.5, 0.25, 0.125):
+            new = position.copy()
+            new[mi] += damp * step[:-1].reshape(-1, 2)
+            de = damp * step[-1]
+            new_box = box * math.exp(de)
+            new = np.mod(new * math.exp(de), new_box)
+            new[new >= new_box] = 0.0
+            new, st_new = _release_rattlers(new, radius, new_box)
+            merit_new = st_new["residual"] + abs(st_new["pressure"] / p_target - 1.0)
+            logger.debug("Newton it %d damp %g: merit %.3g -> %.3g, |step| %.3g, contacts %d -> %d",
+                         it, damp, merit, merit_new, np.abs(step).max(), st["ci"].shape[0],
+                         st_new["ci"].shape[0])
+            if merit_new < merit or (st_new["residual"] < tol_eff and merit_new < 2 * merit):
+                accepted = True
+                break
+        if not accepted:
+            logger.debug("Newton: no decrease at iteration %d (merit %.3g)", it, merit)
+            break
+        position, box, st = new, new_box, st_new
+        best = it
+    return position, box, st, False, best
+
+
+def _validate(n, pressure, distribution, polydispersity, tolerance, pressure_tolerance,
+              max_steps):
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+        raise InputError(f"N must be an integer, got {n!r}")
+    if n < 4:
+        raise InputError(f"N must be at least 4, got {n}")
+    try:
+        pressure = float(pressure)
+    except (TypeError, ValueError):
+        raise InputError(f"pressure must be a number, got {pressure!r}") from None
+    if not math.isfinite(pressure) or pressure <= 0:
+        raise InputError(f"pressure must be finite and > 0, got {pressure}")
+    if pressure >= 1.0:
+        raise InputError(f"pressure must be < 1 (units of k), got {pressure}")
+    if distribution not in ("bidisperse", "polydisperse"):
+        raise InputError(f"unknown size distribution {distribution!r} "
+                         "(expected 'bidisperse' or 'polydisperse')")
+    w = float(polydispersity)
+    if distribution == "polydisperse" and not (math.isfinite(w) and 0 <= w < 2):
+        raise InputError(f"polydispersity must be in [0, 2), got {polydispersity}")
+    for name, value in (("tolerance", tolerance), ("pressure_tolerance", pressure_tolerance)):
+        if not (math.isfinite(float(value)) and float(value) > 0):
+            raise InputError(f"{name} must be finite and > 0, got {value}")
+    if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) < 1):
+        raise InputError(f"max_steps must be a positive integer, got {max_steps!r}")
+    return int(n), pressure
+
+
+def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity=0.2,
+                 tolerance=1e-10, pressure_tolerance=0.01, max_steps=None) -> Packing:
+    """Make a jammed packing of N disks at a target pressure (enthalpy FIRE + Newton).
+
+    See the module docstring for the protocol. Deterministic from ``seed``
+    (``numpy.random.Generator`` from ``SeedSequence(seed)``).
+
+    Parameters
+    ----------
+    n : int
+        Number of disks N (>= 4; N >= 16 recommended).
+    pressure : float
+        Target pressure p in units of k, 0 < p < 1.
+    seed : int
+        Seed of the initial random configuration (and radii).
+    distribution : {"bidisperse", "polydisperse"}
+    polydispersity : float
+        Relative full width w of the flat polydisperse distribution.
+    tolerance : float
+        Target for max_i |F_i| / mean contact force over the non-rattlers;
+        raised to the round-off floor 8 eps_64 L / <f> if larger.
+    pressure_tolerance : float
+        Allowed |p / p_target - 1|.
+    max_steps : int, optional
+        Maximum total number of FIRE steps (default 2000 N + 200000).
+
+    Returns
+    -------
+    Packing
+        With ``meta`` holding distribution, radius_ratio, target_pressure,
+        z, delta_z, z_iso, n_rattlers, n_contacts, pressure_control, the
+        residual floor and the number of Newton iterations.
+
+    Raises
+    ------
+    InputError
+        For N < 4, non-finite or non-positive pressure, bad options.
+    ConvergenceError
+        If FIRE + Newton do not converge within ``max_steps``.
+    UnjammedError
+        If the state reached has no rigid backbone (all rattlers, or fewer
+        contacts than the isostatic minimum d N' - d + 1).
+
+    Examples
+    --------
+    >>> pk = make_packing(16, 1e-2, seed=3)
+    >>> pk.residual < 1e-10, abs(pk.pressure / 1e-2 - 1) < 0.01
+    (True, True)
+    >>> pk.meta["z"] > pk.meta["z_iso"]
+    True
+    """
+    n, p_target = _validate(n, pressure, distribution, polydispersity, tolerance,
+                            pressure_tolerance, max_steps)
+    tolerance = float(tolerance)
+    pressure_tolerance = float(pressure_tolerance)
+    if max_steps is None:
+        max_steps = 2000 * n + 200_000
+    max_steps = int(max_steps)
+    seed_value = seed
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    radius, dist_meta = _radii(n, distribution, polydispersity, rng)
+    box0 = math.sqrt(np.pi * np.sum(radius ** 2) / INITIAL_PHI)
+    if 2.0 * radius.max() + SKIN >= 0.5 * box0 * 0.9:
+        raise InputError(f"N = {n} is too small for the minimum image convention at this "
+                         "size distribution (the box would be narrower than two diameters)")
+    y = rng.random((n, 2)) * box0
+    mean_diam = 2.0 * float(np.mean(radius))
+    skin = SKIN * mean_diam
+    box_mass = float(n)
+
+    # pressure ladder: one decade per stage below 1e-3
+    ladder = []
+    p_stage = 1e-3
+    while p_stage > p_target * 10 ** 0.5:
+        ladder.append(p_stage)
+        p_stage /= 10.0
+    ladder.append(p_target)
+
+    eps = 0.0
+    steps_total = 0
+    n_newton = 0
+
+    def fire(p_goal, ftol, ptol, budget):
+        nonlocal eps, steps_total
+        eps_new, steps, status, ratio, p_now, _ = _jm.fire_minimize(
+            y, radius, box0, eps, p_goal, True, box_mass, ftol, ptol, FIRE_DT, budget, skin)
+        eps = eps_new
+        steps_total += steps
+        if status == _jm.STATUS_BOX_TOO_SMALL:
+            raise InputError(f"N = {n}: the box became too small for the minimum image "
+                             "convention")
+        return status, ratio, p_now
+
+    for p_goal in ladder[:-1]:
+        budget = max_steps - steps_total
+        if budget <= 0:
+            break
+        fire(p_goal, 1e-1, 1e-2, budget)
+
+    converged = False
+    handover = FIRE_HANDOVER
+    position = box = st = None
+    for attempt in range(6):
+        budget = max_steps - steps_total
+        if budget <= 0:
+            break
+        status, ratio, p_now = fire(p_target, handover, min(1e-3, pressure_tolerance / 4), budget)
+        if status == _jm.STATUS_MAX_STEPS and steps_total >= max_steps:
+            break
+        scale = math.exp(eps)
+        box = box0 * scale
+        position = np.mod(y * scale, box)
+        position[position >= box] = 0.0
+        position, box, st, converged, it = _newton_enthalpy(
+            position, radius, box, p_target, tolerance, pressure_tolerance)
+        n_newton += it or 0
+        if converged:
+            break
+        logger.debug("attempt %d: Newton did not converge (residual %.3g); FIRE to %.1e",
+                     attempt, st["residual"], handover / 10)
+        # continue FIRE from the Newton result
+        box0 = box
+        eps = 0.0
+        y[:, :] = position
+        handover /= 10.0
+    if not converged:
+        res = st["residual"] if st is not None else math.inf
+        raise ConvergenceError(
+            f"make_packing(N={n}, p={p_target:g}, seed={seed_value}) did not converge within "
+            f"{steps_total} FIRE steps (max_steps={max_steps}): residual {res:.3g}, "
+            f"tolerance {tolerance:g}")
+
+    rattler = st["rattler"]
+    n_prime = int(np.count_nonzero(~rattler))
+    keep = st["keep"]
+    m = int(np.count_nonzero(keep))
+    if n_prime == 0 or m < DIM * n_prime - DIM + 1:
+        raise UnjammedError(
+            f"N={n}, p={p_target:g}, seed={seed_value}: the minimised state is not jammed "
+            f"({n_prime} non-rattlers, {m} contacts < isostatic minimum "
+            f"{DIM * n_prime - DIM + 1})")
+    contacts = np.stack([st["ci"][keep], st["cj"][keep]], axis=1).astype(np.int64)
+    z = 2.0 * m / n_prime
+    meta = {
+        "distribution": distribution,
+        **dist_meta,
+        "target_pressure": p_target,
+        "z": z,
+        "delta_z": z - 2 * DIM,
+        "z_iso": z_isostatic(n_prime),
+        "n_rattlers": int(n - n_prime),
+        "n_contacts": m,
+        "pressure_control": PRESSURE_CONTROL,
+        "tolerance": tolerance,
+        "residual_floor": float(_floor(box, st["fmean"])),
+        "newton_iterations": int(n_newton),
+    }
+    packing = Packing(
+        position=position, radius=radius, box_length=float(box), pressure=st["pressure"],
+        phi=float(np.pi * np.sum(radius ** 2) / box ** 2), contacts=contacts,
+        rattler=rattler, seed=seed_value, n_iterations=int(steps_total),
+        residual=float(st["residual"]), meta=meta)
+    logger.info("packing N=%d p=%.3g: phi=%.6f z=%.4f rattlers=%d residual=%.2e, "
+                "%d FIRE steps, %d Newton", n, packing.pressure, packing.phi, z, n - n_prime,
+                packing.residual, steps_total, n_newton)
+    return packing

@@ -1,0 +1,524 @@
+"""Numba kernels for jammed packings of harmonic disks (paper sec. II, eqn:V).
+
+Arrays in, arrays out, no I/O. All kernels are ``@njit(cache=True)`` and
+every helper they call lives in this module (Numba's cache does not notice
+edits in other files).
+
+Conventions
+-----------
+* Positions are stored in a *reference* periodic square box of side
+  ``box_ref``; real positions are ``scale * y`` with ``scale = exp(log_strain)``
+  (the box is a degree of freedom of the enthalpy minimisation).  At fixed
+  box ``scale = 1`` and ``y`` are the real positions.
+* The pair potential is V = (k/2) delta^2 with delta = rho_i + rho_j - r_ij > 0
+  and k = 1, so the contact force magnitude is f_ij = delta_ij.
+* Minimum-image differences are formed so that the periodic shift is applied
+  to a coordinate first (exact by Sterbenz' lemma), before the subtraction
+  of the two positions: the rounding error of ``r_j - r_i`` is then relative
+  to the (small) result, not to the box length.  This matters: at p = 1e-6
+  contact forces are ~1e-6 and the force residual is resolved down to
+  ~eps * L only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# FIRE 2.0 parameters, Guenole et al., Comp. Mat. Sci. 175, 109584 (2020), table 1.
+FIRE_N_DELAY = 20
+FIRE_N_NEG_MAX = 2000
+FIRE_F_INC = 1.1
+FIRE_F_DEC = 0.5
+FIRE_ALPHA_START = 0.25
+FIRE_F_ALPHA = 0.99
+FIRE_DT_MAX_FACTOR = 10.0
+FIRE_DT_MIN_FACTOR = 0.02
+
+# status codes returned by fire_minimize
+STATUS_CONVERGED = 0
+STATUS_MAX_STEPS = 1
+STATUS_STALLED = 2  # more than N_neg_max consecutive steps with P <= 0
+STATUS_UNJAMMED = 3  # fixed box, no contact left: zero-energy state
+STATUS_BOX_TOO_SMALL = 4  # minimum image convention would fail
+
+
+@njit(cache=True, inline="always")
+def _min_image(a, b, box, half):
+    """b - a under the minimum image convention, with small rounding error."""
+    d = b - a
+    if d > half:
+        d = (b - box) - a
+    elif d < -half:
+        d = b - (a - box)
+    return d
+
+
+@njit(cache=True)
+def _wrap(y, box):
+    """Wrap coordinates into [0, box) in place."""
+    n = y.shape[0]
+    for i in range(n):
+        for a in range(2):
+            v = y[i, a]
+            if v >= box:
+                v = v - box
+                if v >= box:
+                    v = v - box * np.floor(v / box)
+            elif v < 0.0:
+                v = v + box
+                if v < 0.0:
+                    v = v - box * np.floor(v / box)
+                if v >= box:  # rounding of tiny negatives
+                    v = 0.0
+            y[i, a] = v
+
+
+@njit(cache=True)
+def _fill_pairs(y, radius, box, scale, skin, pi, pj):
+    """Pairs i < j with scale * |y_j - y_i| < rho_i + rho_j + skin.
+
+    Uses a cell list when the box holds at least 3 cells per side, all pairs
+    otherwise. ``y`` must be wrapped into [0, box). Returns the number of
+    pairs, or -(needed) if ``pi``/``pj`` are too short.
+    """
+    n = y.shape[0]
+    half = 0.5 * box
+    rmax = 0.0
+    for i in range(n):
+        if radius[i] > rmax:
+            rmax = radius[i]
+    cut = (2.0 * rmax + skin) / scale  # in reference units
+    cap = pi.shape[0]
+    count = 0
+    ncell = int(np.floor(box / cut))
+    if ncell < 3:
+        for i in range(n):
+            for j in range(i + 1, n):
+                dx = _min_image(y[i, 0], y[j, 0], box, half)
+                dy = _min_image(y[i, 1], y[j, 1], box, half)
+                c = (radius[i] + radius[j] + skin) / scale
+                if dx * dx + dy * dy < c * c:
+                    if count < cap:
+                        pi[count] = i
+                        pj[count] = j
+                    count += 1
+        if count > cap:
+            return -count
+        return count
+    width = box / ncell
+    head = np.full(ncell * ncell, -1, dtype=np.int64)
+    nxt = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        cx = int(y[i, 0] / width)
+        cy = int(y[i, 1] / width)
+        if cx >= ncell:
+            cx = ncell - 1
+        if cy >= ncell:
+            cy = ncell - 1
+        c = cx * ncell + cy
+        nxt[i] = head[c]
+        head[c] = i
+    for cx in range(ncell):
+        for cy in range(ncell):
+            c = cx * ncell + cy
+            i = head[c]
+            while i >= 0:
+                for ox in range(-1, 2):
+                    nx = (cx + ox) % ncell
+                    for oy in range(-1, 2):
+                        ny = (cy + oy) % ncell
+                        j = head[nx * ncell + ny]
+                        while j >= 0:
+                            if j > i:
+                                dx = _min_image(y[i, 0], y[j, 0], box, half)
+                                dy = _min_image(y[i, 1], y[j, 1], box, half)
+                                cc = (radius[i] + radius[j] + skin) / scale
+                                if dx * dx + dy * dy < cc * cc:
+                                    if count < cap:
+                                        pi[count] = i
+                                        pj[count] = j
+                                    count += 1
+                            j = nxt[j]
+                i = nxt[i]
+    if count > cap:
+        return -count
+    return count
+
+
+@njit(cache=True)
+def neighbour_pairs(y, radius, box, scale, skin):
+    """Verlet list: all pairs i < j closer than rho_i + rho_j + skin.
+
+    Parameters
+    ----------
+    y : (N, 2) float64
+        Reference positions, wrapped into [0, box).
+    radius : (N,) float64
+    box : float
+        Reference box side; real distances are ``scale`` times reference ones.
+    scale, skin : float
+
+    Returns
+    -------
+    pi, pj : (P,) int64
+    """
+    n = y.shape[0]
+    cap = 8 * n + 16
+    while True:
+        pi = np.empty(cap, dtype=np.int64)
+        pj = np.empty(cap, dtype=np.int64)
+        count = _fill_pairs(y, radius, box, scale, skin, pi, pj)
+        if count >= 0:
+            return pi[:count].copy(), pj[:count].copy()
+        cap = -count + 16
+
+
+@njit(cache=True)
+def contacts(x, radius, box):
+    """All overlapping pairs of a packing at fixed box.
+
+    Parameters
+    ----------
+    x : (N, 2) float64
+        Positions wrapped into [0, box).
+    radius : (N,) float64
+    box : float
+
+    Returns
+    -------
+    ci, cj : (M,) int64
+        Contacting pairs, i < j.
+    rij : (M, 2) float64
+        Minimum-image vector r_j - r_i.
+    dist : (M,) float64
+        Centre distances (overlap = rho_i + rho_j - dist > 0).
+    """
+    pi, pj = neighbour_pairs(x, radius, box, 1.0, 0.0)
+    half = 0.5 * box
+    m = 0
+    keep = np.zeros(pi.shape[0], dtype=np.bool_)
+    rx = np.empty(pi.shape[0])
+    ry = np.empty(pi.shape[0])
+    dd = np.empty(pi.shape[0])
+    for p in range(pi.shape[0]):
+        i = pi[p]
+        j = pj[p]
+        dx = _min_image(x[i, 0], x[j, 0], box, half)
+        dy = _min_image(x[i, 1], x[j, 1], box, half)
+        d = np.sqrt(dx * dx + dy * dy)
+        rx[p] = dx
+        ry[p] = dy
+        dd[p] = d
+        if radius[i] + radius[j] - d > 0.0:
+            keep[p] = True
+            m += 1
+    ci = np.empty(m, dtype=np.int64)
+    cj = np.empty(m, dtype=np.int64)
+    rij = np.empty((m, 2))
+    dist = np.empty(m)
+    q = 0
+    for p in range(pi.shape[0]):
+        if keep[p]:
+            ci[q] = pi[p]
+            cj[q] = pj[p]
+            rij[q, 0] = rx[p]
+            rij[q, 1] = ry[p]
+            dist[q] = dd[p]
+            q += 1
+    return ci, cj, rij, dist
+
+
+@njit(cache=True)
+def net_forces(n, ci, cj, rij, dist, radius):
+    """Net contact force on every particle, F_i = sum_j f_ij (r_i - r_j)/r_ij.
+
+    Returns
+    -------
+    force : (N, 2) float64
+    """
+    force = np.zeros((n, 2))
+    for c in range(ci.shape[0]):
+        i = ci[c]
+        j = cj[c]
+        f = radius[i] + radius[j] - dist[c]
+        fx = f * rij[c, 0] / dist[c]
+        fy = f * rij[c, 1] / dist[c]
+        force[i, 0] -= fx
+        force[i, 1] -= fy
+        force[j, 0] += fx
+        force[j, 1] += fy
+    return force
+
+
+@njit(cache=True)
+def remove_rattlers(n, ci, cj, min_contacts):
+    """Iteratively flag particles with fewer than ``min_contacts`` contacts.
+
+    Returns
+    -------
+    rattler : (N,) bool
+    """
+    count = np.zeros(n, dtype=np.int64)
+    for c in range(ci.shape[0]):
+        count[ci[c]] += 1
+        count[cj[c]] += 1
+    # adjacency in CSR form
+    start = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        start[i + 1] = start[i] + count[i]
+    fill = start[:-1].copy()
+    nbr = np.empty(2 * ci.shape[0], dtype=np.int64)
+    for c in range(ci.shape[0]):
+        nbr[fill[ci[c]]] = cj[c]
+        fill[ci[c]] += 1
+        nbr[fill[cj[c]]] = ci[c]
+        fill[cj[c]] += 1
+    rattler = np.zeros(n, dtype=np.bool_)
+    stack = np.empty(n, dtype=np.int64)
+    top = 0
+    for i in range(n):
+        if count[i] < min_contacts:
+            rattler[i] = True
+            stack[top] = i
+            top += 1
+    while top > 0:
+        top -= 1
+        i = stack[top]
+        for q in range(start[i], start[i + 1]):
+            j = nbr[q]
+            if not rattler[j]:
+                count[j] -= 1
+                if count[j] < min_contacts:
+                    rattler[j] = True
+                    stack[top] = j
+                    top += 1
+    return rattler
+
+
+@njit(cache=True)
+def _forces(y, radius, box, scale, pi, pj, fy):
+    """Real contact forces (into ``fy``) and sums over contacts.
+
+    Returns (sum of f_ij * r_ij, sum of f_ij, number of contacts, energy).
+    """
+    n = y.shape[0]
+    half = 0.5 * box
+    for i in range(n):
+        fy[i, 0] = 0.0
+        fy[i, 1] = 0.0
+    virial = 0.0
+    fsum = 0.0
+    nc = 0
+    energy = 0.0
+    for p in range(pi.shape[0]):
+        i = pi[p]
+        j = pj[p]
+        dx = _min_image(y[i, 0], y[j, 0], box, half) * scale
+        dy = _min_image(y[i, 1], y[j, 1], box, half) * scale
+        d2 = dx * dx + dy * dy
+        s = radius[i] + radius[j]
+        if d2 < s * s:
+            d = np.sqrt(d2)
+            f = s - d
+            g = f / d
+            fy[i, 0] -= g * dx
+            fy[i, 1] -= g * dy
+            fy[j, 0] += g * dx
+            fy[j, 1] += g * dy
+            virial += f * d
+            fsum += f
+            nc += 1
+            energy += 0.5 * f * f
+    return virial, fsum, nc, energy
+
+
+@njit(cache=True)
+def fire_minimize(
+    y,
+    radius,
+    box_ref,
+    log_strain,
+    p_target,
+    box_dof,
+    box_mass,
+    ftol,
+    ptol,
+    dt0,
+    max_steps,
+    skin,
+):
+    """FIRE 2.0 minimisation of the enthalpy H = U + p_target * L**2 (or of U).
+
+    Semi-implicit Euler integration with the FIRE 2.0 rules of Guenole et al.
+    (2020): mixing after the velocity update, half step back and velocity
+    reset when the power P = F.v is not positive, ``dt`` only reduced after
+    the initial ``N_delay`` steps. Degrees of freedom: the reference
+    positions ``y`` (unit mass, generalised force ``scale * F_i``) and, if
+    ``box_dof``, the log-strain ``eps`` of the box, L = box_ref * exp(eps),
+    with mass ``box_mass`` and generalised force
+    -dH/d eps = sum_c f_c r_c - 2 p_target L**2.
+
+    Converged when max_i |F_i| / mean contact force < ftol and (if
+    ``box_dof``) |p / p_target - 1| < ptol.
+
+    Parameters
+    ----------
+    y : (N, 2) float64
+        Reference positions, modified in place (wrapped on return).
+    radius : (N,) float64
+    box_ref, log_strain, p_target : float
+    box_dof : bool
+    box_mass, ftol, ptol, dt0 : float
+    max_steps : int
+    skin : float
+        Verlet skin (real units).
+
+    Returns
+    -------
+    log_strain : float
+    steps : int
+    status : int
+        STATUS_* code.
+    ratio : float
+        max |F_i| / mean contact force at exit.
+    pressure : float
+        Virial pressure at exit.
+    n_rebuilds : int
+        Number of Verlet-list rebuilds.
+    """
+    n = y.shape[0]
+    dim = 2 * n
+    dt = dt0
+    dt_max = FIRE_DT_MAX_FACTOR * dt0
+    dt_min = FIRE_DT_MIN_FACTOR * dt0
+    alpha = FIRE_ALPHA_START
+    n_pos = 0
+    n_neg = 0
+    eps = log_strain
+    sqm = np.sqrt(box_mass)
+    vy = np.zeros((n, 2))
+    ve = 0.0
+    fy = np.empty((n, 2))
+    rmin = 1e300
+    rmax = 0.0
+    for i in range(n):
+        rmin = min(rmin, radius[i])
+        rmax = max(rmax, radius[i])
+    smin = 2.0 * rmin
+    smax = 2.0 * rmax
+
+    _wrap(y, box_ref)
+    scale = np.exp(eps)
+    if 0.5 * box_ref * scale <= smax + skin:
+        return eps, 0, STATUS_BOX_TOO_SMALL, np.inf, 0.0, 0
+    pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
+    y_build = y.copy()
+    s_build = scale
+    n_rebuilds = 1
+
+    virial, fsum, nc, energy = _forces(y, radius, box_ref, scale, pi, pj, fy)
+    area = (box_ref * scale) ** 2
+    steps = 0
+    status = STATUS_MAX_STEPS
+    ratio = np.inf
+    pressure = virial / (2.0 * area)
+    while True:
+        # ---- convergence test on the current state
+        fmax2 = 0.0
+        for i in range(n):
+            f2 = fy[i, 0] * fy[i, 0] + fy[i, 1] * fy[i, 1]
+            if f2 > fmax2:
+                fmax2 = f2
+        pressure = virial / (2.0 * area)
+        if nc > 0:
+            ratio = np.sqrt(fmax2) / (fsum / nc)
+        else:
+            ratio = np.inf
+        if box_dof:
+            if ratio < ftol and abs(pressure / p_target - 1.0) < ptol:
+                status = STATUS_CONVERGED
+                break
+        else:
+            if nc == 0:
+                status = STATUS_UNJAMMED
+                break
+            if ratio < ftol:
+                status = STATUS_CONVERGED
+                break
+        if steps >= max_steps:
+            status = STATUS_MAX_STEPS
+            break
+        steps += 1
+        # generalised forces: scale * F on y, (virial - 2 p A)/sqrt(m) on eta
+        fe = (virial - 2.0 * p_target * area) / sqm if box_dof else 0.0
+        power = ve * fe
+        for i in range(n):
+            power += scale * (fy[i, 0] * vy[i, 0] + fy[i, 1] * vy[i, 1])
+        if power > 0.0:
+            n_pos += 1
+            n_neg = 0
+            if n_pos > FIRE_N_DELAY:
+                dt = min(dt * FIRE_F_INC, dt_max)
+                alpha *= FIRE_F_ALPHA
+        else:
+            n_pos = 0
+            n_neg += 1
+            if n_neg > FIRE_N_NEG_MAX:
+                status = STATUS_STALLED
+                break
+            if steps >= FIRE_N_DELAY:
+                if dt * FIRE_F_DEC >= dt_min:
+                    dt *= FIRE_F_DEC
+                alpha = FIRE_ALPHA_START
+            # half step back, stop
+            for i in range(n):
+                y[i, 0] -= 0.5 * dt * vy[i, 0]
+                y[i, 1] -= 0.5 * dt * vy[i, 1]
+                vy[i, 0] = 0.0
+                vy[i, 1] = 0.0
+            eps -= 0.5 * dt * ve / sqm
+            ve = 0.0
+        # semi-implicit Euler with FIRE mixing
+        ve += dt * fe
+        vnorm2 = ve * ve
+        fnorm2 = fe * fe
+        for i in range(n):
+            vy[i, 0] += dt * scale * fy[i, 0]
+            vy[i, 1] += dt * scale * fy[i, 1]
+            vnorm2 += vy[i, 0] * vy[i, 0] + vy[i, 1] * vy[i, 1]
+            fnorm2 += scale * scale * (fy[i, 0] * fy[i, 0] + fy[i, 1] * fy[i, 1])
+        if fnorm2 > 0.0:
+            mix = alpha * np.sqrt(vnorm2 / fnorm2)
+        else:
+            mix = 0.0
+        disp2 = 0.0
+        for i in range(n):
+            vy[i, 0] = (1.0 - alpha) * vy[i, 0] + mix * scale * fy[i, 0]
+            vy[i, 1] = (1.0 - alpha) * vy[i, 1] + mix * scale * fy[i, 1]
+            y[i, 0] += dt * vy[i, 0]
+            y[i, 1] += dt * vy[i, 1]
+            ddx = y[i, 0] - y_build[i, 0]
+            ddy = y[i, 1] - y_build[i, 1]
+            dd = ddx * ddx + ddy * ddy
+            if dd > disp2:
+                disp2 = dd
+        ve = (1.0 - alpha) * ve + mix * fe
+        eps += dt * ve / sqm
+        scale = np.exp(eps)
+        area = (box_ref * scale) ** 2
+        # Verlet-list validity under displacement and box scaling
+        ratio_s = scale / s_build
+        margin = min(smin * (ratio_s - 1.0), smax * (ratio_s - 1.0)) + skin * ratio_s
+        if 2.0 * scale * np.sqrt(disp2) >= margin:
+            if 0.5 * box_ref * scale <= smax + skin:
+                status = STATUS_BOX_TOO_SMALL
+                break
+            _wrap(y, box_ref)
+            pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
+            y_build[:, :] = y
+            s_build = scale
+            n_rebuilds += 1
+        virial, fsum, nc, energy = _forces(y, radius, box_ref, scale, pi, pj, fy)
+    _wrap(y, box_ref)
+    return eps, steps, status, ratio, pressure, n_rebuilds
