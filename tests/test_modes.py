@@ -1,0 +1,259 @@
+"""Tests of pipeline.modes: eigenrates (eqn:geneigprob), eqn:UR, eqn:J, eqn:Gamma, eqn:beta0."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import numpy as np
+import pytest
+
+import pipeline.config
+from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
+from pipeline.matrices import linear_system
+from pipeline.modes import (
+    compliance_from_modes,
+    modes_dataset,
+    relaxational_modes,
+    spectral_complex_shear_modulus,
+)
+from pipeline.response import complex_shear_modulus, high_frequency_limits, quasistatic_limits
+
+OMEGA = np.geomspace(1e-5, 1e2, 15)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Geometry:
+    """ContactGeometry stand-in (fields as in pipeline.packing.contact_geometry)."""
+
+    particle: np.ndarray
+    radius: np.ndarray
+    i: np.ndarray
+    j: np.ndarray
+    rij: np.ndarray
+    distance: np.ndarray
+    overlap: np.ndarray
+    force: np.ndarray
+    box_length: float
+
+    @property
+    def n_particles(self):
+        return int(self.radius.size)
+
+
+def jittered_network(rows=8, seed=0, force_scale=1e-4, cut=0.0):
+    """Disordered rigid contact network: a jittered lattice, overlaps as contacts (z ~ 4.3).
+
+    ``force_scale`` multiplies the overlaps to give the contact forces used
+    by the pre-stress term (a small value mimics a low-pressure packing and
+    keeps K positive definite); ``cut`` removes that fraction of contacts at
+    random, bringing z from ~6 towards isostaticity (4).
+    """
+    rng = np.random.default_rng(seed)
+    box = float(rows)
+    pos = np.array([(c + 0.5 * (r % 2), r * box / rows) for r in range(rows) for c in range(rows)], float)
+    pos += rng.normal(scale=0.04, size=pos.shape)
+    n = pos.shape[0]
+    radius = 0.56 * rng.uniform(0.9, 1.1, n)
+    d = pos[None, :, :] - pos[:, None, :]
+    d -= box * np.round(d / box)
+    r = np.linalg.norm(d, axis=-1)
+    ii, jj = np.triu_indices(n, 1)
+    keep = r[ii, jj] < radius[ii] + radius[jj]
+    ii, jj = ii[keep], jj[keep]
+    if cut:
+        sel = rng.random(ii.size) >= cut
+        ii, jj = ii[sel], jj[sel]
+    dist = r[ii, jj]
+    overlap = radius[ii] + radius[jj] - dist
+    return _Geometry(
+        particle=np.arange(n), radius=radius, i=ii.astype(np.int64), j=jj.astype(np.int64),
+        rij=d[ii, jj], distance=dist, overlap=overlap, force=force_scale * overlap, box_length=box,
+    )
+
+
+@pytest.fixture(scope="module")
+def geometry():
+    return jittered_network(rows=8)
+
+
+@pytest.fixture(scope="module")
+def sparse_geometry():
+    """144 particles, z ~ 4.1 (near isostatic, slowest rate ~ 2e-7): slow, strongly non-affine modes."""
+    return jittered_network(rows=12, seed=0)
+
+
+@pytest.mark.parametrize("prestress", [False, True])
+@pytest.mark.parametrize("beta", [1.0, 0.1])
+def test_dense_modes_solve_the_pencil(geometry, beta, prestress):
+    system = linear_system(geometry, beta=beta, prestress=prestress)
+    modes = relaxational_modes(system)
+    n = system.n_particles
+    assert len(modes) == 2 * n - 1 == modes.n_modes_total
+    s = modes.eigenrate
+    assert np.all(np.diff(s) >= 0)
+    assert s[0] > 0  # a rigid, stable network: no zero or negative rates (rotations excluded)
+    # backward-stable dense solve: absolute residual ~ eps ||K||, relative ~ eps / s for slow modes
+    assert modes.residual.max() < 1e-8
+    assert np.max(modes.residual * s / s.max()) < 1e-13
+    # eqn:UR with the bordered matrices and the restored rotations
+    assert modes.ur_residual.max() < 1e-8
+    vb = modes.bordered_vectors(system)
+    kb = system.bordered_stiffness()
+    bb = system.bordered_damping()
+    gram_b = vb.T @ (bb @ vb)
+    gram_k = vb.T @ (kb @ vb)
+    assert np.abs(gram_b - np.eye(s.size)).max() < 1e-10  # B-orthonormal
+    assert np.abs(gram_k - np.diag(s)).max() < 1e-10 * s.max()
+    # the rotations of a mode are the ones that relax the torque balance (rotational rows vanish)
+    rot = system.rotation_slice
+    assert np.abs((bb @ vb)[rot]).max() < 1e-10
+    assert np.all(np.isfinite(modes.nonaffinity)) and np.all(modes.nonaffinity > 0)
+    np.testing.assert_allclose(modes.shear_coupling, system.volume * vb[-1], rtol=1e-14)
+
+
+def test_per_mode_quantities_from_definitions(geometry):
+    system = linear_system(geometry, beta=0.5)
+    modes = relaxational_modes(system)
+    vb = modes.bordered_vectors(system)
+    bb = system.bordered_damping()
+    for n in (0, 7, len(modes) - 1):
+        v = vb[:, n]
+        par, perp = system.relative_displacements(v)
+        assert modes.nonaffinity[n] == pytest.approx(np.sqrt(np.mean(perp**2) / np.mean(par**2)), rel=1e-12)
+        coupling = v @ system.sigma_hat
+        assert modes.mode_viscosity[n] == pytest.approx((v @ (bb @ v)) / coupling**2, rel=1e-10)
+
+
+@pytest.mark.parametrize("prestress", [False, True])
+@pytest.mark.parametrize("beta", [1.0, 0.1])
+def test_spectral_modulus_equals_direct_solve(geometry, beta, prestress):
+    system = linear_system(geometry, beta=beta, prestress=prestress)
+    g_spec, residual = spectral_complex_shear_modulus(system, OMEGA)
+    direct = complex_shear_modulus(system, OMEGA, method="direct")
+    rel = np.abs(g_spec - direct.modulus) / np.abs(direct.modulus)
+    assert rel.max() < 1e-8
+    assert residual.max() < 1e-10
+    # the dispatch of pipeline.response reaches the same function
+    via = complex_shear_modulus(system, OMEGA, method="spectral")
+    np.testing.assert_allclose(via.modulus, g_spec, rtol=1e-12)
+    # sign convention of eqn:J: J'' < 0
+    j_star = compliance_from_modes(relaxational_modes(system), OMEGA, system.volume)
+    assert np.all(j_star.imag < 0)
+    np.testing.assert_allclose(1.0 / j_star, g_spec, rtol=1e-10)
+
+
+def test_beta_zero_every_rate_is_one_and_gstar_is_kelvin_voigt(geometry):
+    system = linear_system(geometry, beta=0.0)
+    modes = relaxational_modes(system)
+    assert len(modes) == 2 * system.n_particles - 1
+    assert np.abs(modes.eigenrate - 1.0).max() < 1e-10
+    g0, _ = quasistatic_limits(system)
+    g_spec, residual = spectral_complex_shear_modulus(system, OMEGA)
+    expected = g0 * (1 + 1j * OMEGA)  # eqn:beta0 with tau0 = 1
+    assert np.abs(g_spec / expected - 1).max() < 1e-10
+    assert residual.max() < 1e-10
+
+
+@pytest.mark.parametrize("beta", [1.0, 1e-3])
+def test_sum_rules_match_closed_form_limits(geometry, beta):
+    system = linear_system(geometry, beta=beta)
+    modes = relaxational_modes(system)
+    inv_eta = 1.0 / modes.mode_viscosity
+    vol = system.volume
+    g0, _ = quasistatic_limits(system)
+    g_inf, eta_inf = high_frequency_limits(system)
+    # J'(0) = 1/G0 = (1/Omega) sum 1/(eta_n s_n)
+    assert vol / np.sum(inv_eta / modes.eigenrate) == pytest.approx(g0, rel=1e-9)
+    # omega -> inf: G* = i omega / A1 + A2 / A1^2, A1 = sum 1/eta_n / Omega, A2 = sum s_n/eta_n / Omega
+    a1 = np.sum(inv_eta) / vol
+    a2 = np.sum(modes.eigenrate * inv_eta) / vol
+    assert 1.0 / a1 == pytest.approx(eta_inf, rel=1e-9)
+    assert a2 / a1**2 == pytest.approx(g_inf, rel=1e-9)
+
+
+@pytest.mark.parametrize("method", ["shift-invert", "lobpcg"])
+@pytest.mark.parametrize("beta", [1.0, 1e-3])
+def test_sparse_eigensolvers_agree_with_dense(sparse_geometry, method, beta):
+    system = linear_system(sparse_geometry, beta=beta)
+    dense = relaxational_modes(system)
+    k = 12
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # scipy's lobpcg warnings must not leak
+        sparse = relaxational_modes(system, k=k, method=method, seed=1)
+    assert sparse.method == method and len(sparse) == k
+    ref = dense.eigenrate[:k]
+    assert np.abs(sparse.eigenrate / ref - 1).max() < 1e-8
+    assert sparse.residual.max() < 1e-8
+    # same modes: couplings agree (non-degenerate slow modes, sign fixed by v_gamma >= 0)
+    np.testing.assert_allclose(np.abs(sparse.shear_coupling), np.abs(dense.shear_coupling[:k]),
+                               rtol=1e-5, atol=1e-6 * np.abs(dense.shear_coupling[:k]).max())
+
+
+def test_slow_modes_are_non_affine(sparse_geometry):
+    """Paper sec. IV B: Gamma grows as s falls (eqn:nonaff)."""
+    system = linear_system(sparse_geometry, beta=1.0)
+    modes = relaxational_modes(system)
+    gam = modes.nonaffinity
+    m = len(modes) // 10
+    assert np.median(gam[:m]) > 3 * np.median(gam[-m:])
+    # and the slowest modes are slow: far below the bare rate 1/tau0
+    assert modes.eigenrate[0] < 1e-2
+
+
+def test_lobpcg_nonconvergence_is_an_error_not_a_warning(sparse_geometry):
+    system = linear_system(sparse_geometry, beta=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ConvergenceError, match="residual"):
+            relaxational_modes(system, k=10, method="lobpcg", maxiter=2, tol=1e-12)
+
+
+def test_dataset_contract(geometry):
+    ds = modes_dataset(geometry, beta=1.0, k=5, method="shift-invert")
+    assert ds.sizes["mode"] == 5
+    for name in ("eigenrate", "mode_viscosity", "shear_coupling", "nonaffinity", "residual"):
+        assert ds[name].dtype == np.float64
+        assert ds[name].dims == ("mode",)
+    for name in list(ds.data_vars) + list(ds.coords):
+        assert "units" in ds[name].attrs and "long_name" in ds[name].attrs
+    assert np.all(np.diff(ds["eigenrate"].values) > 0)
+    for key in ("method", "beta", "prestress", "n_particles", "n_rattlers", "delta_z", "pressure"):
+        assert key in ds.attrs
+    assert ds.attrs["method"] == "shift-invert"
+    assert ds.attrs["n_particles"] == geometry.n_particles
+    full = modes_dataset(geometry, beta=1.0)
+    assert full.attrs["method"] == "dense"
+    assert full.sizes["mode"] == 2 * geometry.n_particles - 1
+    np.testing.assert_allclose(ds["eigenrate"].values, full["eigenrate"].values[:5], rtol=1e-9)
+
+
+def test_bad_input(geometry, monkeypatch):
+    system = linear_system(geometry, beta=1.0)
+    n_modes = 2 * geometry.n_particles - 1
+    with pytest.raises(InputError, match="beta"):
+        modes_dataset(geometry, beta=-1.0)
+    with pytest.raises(InputError, match="exceeds"):
+        relaxational_modes(system, k=n_modes + 1)
+    with pytest.raises(InputError, match="positive integer"):
+        relaxational_modes(system, k=0)
+    with pytest.raises(InputError, match="unknown eigensolver"):
+        relaxational_modes(system, method="arnoldi")
+    with pytest.raises(InputError, match="pass k"):
+        relaxational_modes(system, method="lobpcg")
+    with pytest.raises(InputError, match="dense"):
+        relaxational_modes(system, k=n_modes // 3, method="lobpcg")  # block too large for lobpcg
+    with pytest.raises(InputError):
+        spectral_complex_shear_modulus(system, [0.0, 1.0])
+    # unjammed: most contacts removed
+    loose = dataclasses.replace(geometry, i=geometry.i[:20], j=geometry.j[:20], rij=geometry.rij[:20],
+                                distance=geometry.distance[:20], overlap=geometry.overlap[:20],
+                                force=geometry.force[:20])
+    with pytest.raises(UnjammedError):
+        modes_dataset(loose, beta=1.0)
+    # dense beyond the size limit: a clear error naming the sparse methods
+    monkeypatch.setattr(pipeline.config, "DENSE_MAX_PARTICLES", 10)
+    with pytest.raises(SolverError, match="lobpcg"):
+        relaxational_modes(system)
+    with pytest.raises(SolverError, match="direct"):
+        spectral_complex_shear_modulus(system, OMEGA)
