@@ -1,0 +1,200 @@
+"""Tests of pipeline.response: G*(omega) by independent methods, exact limits, failure handling."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError, JamrheoWarning, SolverError, UnjammedError
+from pipeline.matrices import linear_system
+from pipeline.response import (
+    complex_shear_modulus,
+    frequency_grid,
+    high_frequency_limits,
+    quasistatic_limits,
+    response_dataset,
+)
+
+OMEGA = np.geomspace(1e-5, 1e2, 12)
+
+
+@pytest.fixture(scope="module")
+def packing():
+    from pipeline.packing import make_packing
+
+    return make_packing(64, 1e-2, seed=7)
+
+
+@pytest.fixture(scope="module")
+def geometry(packing):
+    from pipeline.packing import contact_geometry
+
+    return contact_geometry(packing)
+
+
+@pytest.mark.parametrize("beta", [1.0, 0.1])
+@pytest.mark.parametrize("prestress", [False, True])
+def test_methods_agree(geometry, beta, prestress):
+    system = linear_system(geometry, beta=beta, prestress=prestress)
+    ref = complex_shear_modulus(system, OMEGA, method="direct")
+    assert np.all(ref.residual < 1e-12)
+    for method in ("amg", "krylov"):
+        res = complex_shear_modulus(system, OMEGA, method=method, on_failure="raise")
+        assert not res.fallback.any()
+        assert np.all(res.residual <= 1e-10)
+        assert np.all(res.method == method)
+        err = np.abs(res.modulus - ref.modulus) / np.abs(ref.modulus)
+        assert err.max() < 1e-8, method
+        assert res.iterations.min() >= 1
+
+
+def _spectral_available():
+    try:
+        from pipeline.modes import spectral_complex_shear_modulus  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def test_spectral_delegation(geometry):
+    system = linear_system(geometry, beta=1.0)
+    if not _spectral_available():
+        with pytest.raises(InputError, match="spectral"):
+            complex_shear_modulus(system, OMEGA, method="spectral")
+        return
+    ref = complex_shear_modulus(system, OMEGA, method="direct")
+    res = complex_shear_modulus(system, OMEGA, method="spectral")
+    assert np.max(np.abs(res.modulus - ref.modulus) / np.abs(ref.modulus)) < 1e-8
+
+
+@pytest.mark.parametrize("beta,prestress", [(1.0, False), (0.1, True), (0.0, True), (1e-3, False)])
+def test_limits(geometry, beta, prestress):
+    system = linear_system(geometry, beta=beta, prestress=prestress)
+    g0, eta0 = quasistatic_limits(system)
+    g_inf, eta_inf = high_frequency_limits(system)
+    if not prestress:
+        assert g0 > 0
+    assert eta0 > 0 and eta_inf > 0
+    assert eta_inf <= eta0 * (1 + 1e-12)  # the high-frequency field minimises dissipation
+    low = complex_shear_modulus(system, [1e-9, 1e-8], method="direct")
+    high = complex_shear_modulus(system, [1e8, 1e9], method="direct")
+    # O(omega^2) and O(omega^-2) approach: the closer point is much closer
+    for res, ref_g, ref_eta in ((low, g0, eta0), (high, g_inf, eta_inf)):
+        g = res.storage_modulus
+        eta = res.loss_modulus / res.omega
+        assert np.abs(g - ref_g).min() < 1e-6 * abs(ref_g)
+        assert np.abs(eta - ref_eta).min() < 1e-6 * ref_eta
+
+
+def test_beta0_is_proportional_damping(geometry):
+    system = linear_system(geometry, beta=0.0, prestress=False)
+    g0, eta0 = quasistatic_limits(system)
+    assert eta0 == pytest.approx(g0, rel=1e-10)
+    for method in ("direct", "amg", "krylov"):
+        res = complex_shear_modulus(system, OMEGA, method=method)
+        expected = g0 * (1 + 1j * OMEGA)
+        assert np.max(np.abs(res.modulus - expected) / np.abs(expected)) < 1e-10, method
+
+
+def test_forced_nonconvergence_is_detected(geometry):
+    system = linear_system(geometry, beta=1.0)
+    ref = complex_shear_modulus(system, OMEGA, method="direct")
+    res = complex_shear_modulus(system, OMEGA, method="amg", maxiter=1, restart=1)
+    assert res.fallback.all()
+    assert np.all(res.method == "direct")
+    assert np.all(res.residual < 1e-12)
+    assert np.allclose(res.modulus, ref.modulus, rtol=1e-12)
+    assert "fallback_reason" in res.info
+    with pytest.raises(SolverError, match="did not reach"):
+        complex_shear_modulus(system, OMEGA, method="amg", maxiter=1, restart=1, on_failure="raise")
+
+
+def test_bad_input(geometry):
+    system = linear_system(geometry, beta=1.0)
+    for omega in ([], [0.0, 1.0], [-1.0], [np.nan], [[1.0, 2.0]]):
+        with pytest.raises(InputError):
+            complex_shear_modulus(system, omega)
+    with pytest.raises(InputError, match="unknown method"):
+        complex_shear_modulus(system, OMEGA, method="lu")
+    with pytest.raises(InputError, match="on_failure"):
+        complex_shear_modulus(system, OMEGA, on_failure="ignore")
+    with pytest.raises(InputError, match="LinearSystem"):
+        complex_shear_modulus(geometry, OMEGA)
+    with pytest.raises(InputError, match="beta"):
+        linear_system(geometry, beta=-0.5)
+    for lo, hi, n in ((0.0, 1.0, 4), (1.0, 0.5, 4), (1e-3, 1.0, 0), (1e-3, 1.0, 2.5), (1.0, 2.0, 1)):
+        with pytest.raises(InputError):
+            frequency_grid(lo, hi, n)
+
+
+def test_singular_system_is_an_error(geometry):
+    # a dangling particle held by one contact has a zero-stiffness sliding direction
+    g = geometry
+    n = g.n_particles
+    radius = np.append(g.radius, g.radius[0])
+    rij_new = np.array([[0.0, g.radius[0] + radius[-1] - 0.01]])
+    extra = dict(
+        particle=np.append(g.particle, g.particle.max() + 1), radius=radius,
+        i=np.append(g.i, 0), j=np.append(g.j, n), rij=np.vstack([g.rij, rij_new]),
+        distance=np.append(g.distance, np.linalg.norm(rij_new)),
+        overlap=np.append(g.overlap, 0.01), force=np.append(g.force, 0.01),
+    )
+    try:
+        bad = dataclasses.replace(g, **extra)
+    except TypeError:  # geometry record with derived fields: fall back to a plain namespace
+        import types
+
+        bad = types.SimpleNamespace(box_length=g.box_length, **extra)
+    system = linear_system(bad, beta=0.0)
+    with pytest.raises(SolverError, match="singular"):
+        complex_shear_modulus(system, OMEGA, method="direct")
+    with pytest.raises(SolverError, match="singular"):
+        quasistatic_limits(system)
+
+
+def test_unjammed_geometry(geometry):
+    g = geometry
+    import types
+
+    few = types.SimpleNamespace(
+        radius=g.radius, i=g.i[:5], j=g.j[:5], rij=g.rij[:5], distance=g.distance[:5],
+        force=g.force[:5], box_length=g.box_length,
+    )
+    with pytest.raises(UnjammedError):
+        linear_system(few, beta=1.0)
+
+
+def test_response_dataset(packing, geometry):
+    ds = response_dataset(packing, beta=1.0, omega_min=1e-4, omega_max=10.0, n_omega=6, prestress=False,
+                          method="auto", on_failure="fallback")
+    assert ds.sizes["omega"] == 6
+    for name in ("storage_modulus", "loss_modulus", "residual"):
+        assert ds[name].dtype == np.float64
+        assert np.all(np.isfinite(ds[name].values))
+    for name in list(ds.data_vars) + list(ds.coords):
+        assert ds[name].attrs.get("units") and ds[name].attrs.get("long_name"), name
+    for key in ("G0", "eta0", "G_inf", "eta_inf", "method", "beta", "prestress",
+                "n_particles", "n_rattlers", "delta_z"):
+        assert key in ds.attrs
+    assert ds.attrs["n_particles"] == geometry.n_particles
+    assert ds.attrs["n_rattlers"] == packing.n_particles - geometry.n_particles
+    assert ds.attrs["G0"] > 0
+    assert np.all(ds["residual"].values < 1e-10)
+    assert np.all(ds["loss_modulus"].values > 0)
+    # G' rises from G0 towards G_inf on this grid, G'' / omega falls from eta0 to eta_inf
+    g = ds["storage_modulus"].values
+    assert ds.attrs["G0"] * (1 - 1e-6) <= g.min() and g.max() <= ds.attrs["G_inf"] * (1 + 1e-6)
+    with pytest.raises(InputError):
+        response_dataset(packing, beta=1.0, omega_min=-1.0, omega_max=1.0, n_omega=4)
+
+
+def test_negative_g0_is_reported(geometry):
+    """With pre-stress a packing may be unstable to shear; then G0 < 0 comes with a warning, not hidden."""
+    system = linear_system(geometry, beta=1.0, prestress=True)
+    # synthetic: lower K_gamma,gamma by 10 Omega (as a strong pre-stress would)
+    scaled = dataclasses.replace(system, stiffness_corner=system.stiffness_corner - 10 * system.volume)
+    with pytest.warns(JamrheoWarning, match="G0"):
+        g0, _ = quasistatic_limits(scaled)
+    assert g0 < 0
