@@ -9,9 +9,11 @@ them bit for bit.
 
 File schema (stable: other tools read these files)
 --------------------------------------------------
-Lengths are in the length unit of the radii (jamrheo's packings use the
-diameter of the small disks as unit); the pressure is in units of the contact
-stiffness k (harmonic repulsion V = (k/2) delta**2, paper sec. II).
+Lengths are in the length unit of the radii (packings made by
+:func:`pipeline.packing.make_packing` have small-disk diameter 1 when
+bidisperse, mean diameter 1 when polydisperse); the pressure is in units of
+the contact stiffness k (harmonic repulsion V = (k/2) delta**2, paper sec. II),
+p = sum_contacts f r / (2 L**2).
 
 **netCDF** (``.nc``, NETCDF4/HDF5 format; classic netCDF is also read)::
 

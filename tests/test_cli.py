@@ -12,14 +12,6 @@ import sys
 
 import pytest
 
-import pipeline.packing
-
-# make_packing/describe_packing come from the packing maker (issue 2); these tests need them
-needs_maker = pytest.mark.skipif(
-    not (hasattr(pipeline.packing, "make_packing") and hasattr(pipeline.packing, "describe_packing")),
-    reason="needs pipeline.packing.make_packing and describe_packing",
-)
-
 SUBCOMMANDS = ["pack", "info", "convert", "response", "modes"]
 
 
@@ -69,7 +61,6 @@ def _number(values: dict, *patterns) -> float:
     raise AssertionError(f"none of {patterns} in {sorted(values)}")
 
 
-@needs_maker
 def test_pack_info_convert_info(tmp_path):
     made = _run("pack", "--n", 64, "--pressure", 1e-3, "--seed", 1, "--out", "f.nc", cwd=tmp_path)
     assert made.returncode == 0, made.stderr
@@ -110,10 +101,10 @@ def test_pack_info_convert_info(tmp_path):
         (["pack", "--n", 64, "--pressure", "inf", "--out", "x.nc"], "not a finite number"),
         (["pack", "--n", 64, "--pressure", "1e-3", "--polydispersity=-inf",
           "--distribution", "polydisperse", "--out", "x.nc"], "not a finite number"),
-        pytest.param(["pack", "--n", 3, "--pressure", 1e-3, "--out", "x.nc"], "3", marks=needs_maker),
-        pytest.param(["info", "missing.nc"], "missing.nc", marks=needs_maker),
-        pytest.param(["info", "bad.txt"], "bad.txt", marks=needs_maker),
-        (["convert", "bad.txt", "--out", "y.nc"], "bad.txt"),
+        (["pack", "--n", 3, "--pressure", 1e-3, "--out", "x.nc"], "at least 4"),
+        (["info", "missing.nc"], "missing.nc: no such file"),
+        (["info", "bad.txt"], "bad.txt, line 3: negative or zero radius"),
+        (["convert", "bad.txt", "--out", "y.nc"], "bad.txt, line 3"),
     ],
     ids=["negative-pressure", "nan-pressure", "inf-pressure", "inf-polydispersity", "n3",
          "missing-file", "bad-file", "convert-bad-file"],

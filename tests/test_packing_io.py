@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import math
 import os
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 import xarray as xr
 
-import pipeline.packing
 from pipeline.errors import InputError, PackingFileError
-from pipeline.packing import Packing
+from pipeline.packing import Packing, contact_geometry, describe_packing
 from pipeline.packing_io import read_packing, write_packing
 
 
@@ -332,11 +333,8 @@ def test_unwritable_destination_is_an_input_error(tmp_path, suffix):
 
 
 # --------------------------------------------------------------------------- packings made elsewhere
-# These need describe_packing (the packing maker of issue 2) to recompute contacts and pressure.
-needs_describe = pytest.mark.skipif(
-    not hasattr(pipeline.packing, "describe_packing"),
-    reason="needs pipeline.packing.describe_packing",
-)
+# These depend on describe_packing/contact_geometry (pipeline.packing) to recompute
+# contacts and pressure from positions and radii.
 
 
 def _square_lattice_file(path, n_side=8, radius=0.5, spacing=0.98, offset=(-0.3, 0.2)):
@@ -359,17 +357,76 @@ def _square_lattice_file(path, n_side=8, radius=0.5, spacing=0.98, offset=(-0.3,
     return {"n": n_side**2, "pressure": delta / spacing, "phi": math.pi * radius**2 / spacing**2}
 
 
-@needs_describe
 def test_square_lattice_made_elsewhere_has_analytic_z_and_pressure(tmp_path):
-    from pipeline.packing import describe_packing
-
     expected = _square_lattice_file(tmp_path / "square.txt")
     packing = read_packing(tmp_path / "square.txt")
     info = describe_packing(packing)
     assert info["N"] == expected["n"]
     assert info["rattlers"] == 0
+    assert info["contacts"] == 2 * expected["n"]
     assert info["z"] == pytest.approx(4.0, abs=1e-12)
-    assert info["Delta z"] == pytest.approx(0.0, abs=1e-12)
-    assert info["p"] == pytest.approx(expected["pressure"], rel=1e-10)
+    assert info["delta_z"] == pytest.approx(0.0, abs=1e-12)
+    assert info["pressure"] == pytest.approx(expected["pressure"], rel=1e-10)
     assert info["phi"] == pytest.approx(expected["phi"], rel=1e-12)
     assert info["residual"] < 1e-10
+
+
+# --------------------------------------------------------------------------- committed test data
+DATA = Path(__file__).parent / "data"
+COMMITTED = sorted(DATA.glob("*.nc"))
+_NAME = re.compile(r"(?P<dist>[a-z]+)_n(?P<n>\d+)_p(?P<p>[0-9.e+-]+)_seed(?P<seed>\d+)\.nc")
+
+
+def test_committed_packings_are_there():
+    assert len(COMMITTED) >= 3
+    assert (DATA / "bidisperse_n64_p1e-3_seed0.txt").is_file()
+
+
+@pytest.mark.parametrize("path", COMMITTED, ids=lambda p: p.name)
+def test_committed_packing_recomputed_matches_stored(path):
+    packing = read_packing(path)
+    name = _NAME.fullmatch(path.name)
+    assert name, path.name
+    assert packing.n_particles == int(name["n"])
+    assert packing.seed == int(name["seed"])
+    assert packing.meta["distribution"] == name["dist"]
+    assert packing.pressure == pytest.approx(float(name["p"]), rel=0.01)
+
+    info = describe_packing(packing)  # ignores the stored fields: recomputed from geometry
+    assert info["pressure"] == pytest.approx(packing.pressure, rel=1e-9)
+    assert info["phi"] == pytest.approx(packing.phi, rel=1e-12)
+    assert info["rattlers"] == int(packing.rattler.sum())
+    assert info["residual"] < 1e-10 and packing.residual < 1e-10
+
+    geometry = contact_geometry(packing)
+    recomputed = {tuple(sorted(pair)) for pair in
+                  zip(geometry.particle[geometry.i].tolist(), geometry.particle[geometry.j].tolist())}
+    assert (packing.contacts[:, 0] < packing.contacts[:, 1]).all()
+    assert recomputed == {tuple(pair) for pair in packing.contacts.tolist()}
+    backbone = np.zeros(packing.n_particles, dtype=bool)
+    backbone[geometry.particle] = True
+    np.testing.assert_array_equal(~backbone, packing.rattler)
+
+    # force balance, computed here from the stored contacts only: F_i = -sum_j f_ij n_ij
+    i, j = packing.contacts.T
+    rij = packing.position[j] - packing.position[i]
+    rij -= packing.box_length * np.round(rij / packing.box_length)
+    dist = np.hypot(rij[:, 0], rij[:, 1])
+    force = packing.radius[i] + packing.radius[j] - dist
+    assert (force > 0).all()
+    net = np.zeros_like(packing.position)
+    np.add.at(net, i, -(force / dist)[:, None] * rij)
+    np.add.at(net, j, (force / dist)[:, None] * rij)
+    assert np.abs(net).max() / force.mean() < 1e-10
+    pressure = np.sum(force * dist) / (2 * packing.box_length**2)
+    assert pressure == pytest.approx(packing.pressure, rel=1e-9)
+    # every backbone particle keeps at least d + 1 = 3 contacts
+    counts = np.bincount(packing.contacts.ravel(), minlength=packing.n_particles)
+    assert (counts[~packing.rattler] >= 3).all() and (counts[packing.rattler] == 0).all()
+
+
+def test_committed_text_copy_agrees_with_netcdf():
+    netcdf = read_packing(DATA / "bidisperse_n64_p1e-3_seed0.nc")
+    text = read_packing(DATA / "bidisperse_n64_p1e-3_seed0.txt")
+    _assert_same_geometry(text, netcdf)
+    assert describe_packing(text) == describe_packing(netcdf)
