@@ -300,7 +300,7 @@ def _from_attr(value):
 
 def _read_text(path: Path) -> Packing:
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # tolerate a byte-order mark
     except UnicodeDecodeError:
         raise PackingFileError(
             f"{path}: not a packing file: neither netCDF nor UTF-8 text"

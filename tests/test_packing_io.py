@@ -159,6 +159,13 @@ def test_text_comments_blank_lines_and_wrapping(tmp_path):
     assert (packing.position >= 0).all() and (packing.position < packing.box_length).all()
 
 
+def test_text_with_byte_order_mark_and_crlf(tmp_path):
+    path = tmp_path / "windows.txt"
+    path.write_bytes("\ufeff# box_length 3\r\n0.5 0.5 0.5\r\n1.5 0.5 0.5\r\n".encode("utf-8"))
+    packing = read_packing(path)
+    assert packing.box_length == 3.0 and packing.n_particles == 2
+
+
 def test_wrapping_never_returns_the_box_length(tmp_path):
     path = tmp_path / "edge.txt"
     path.write_text("# box_length 3\n-1e-300 3.0 0.5\n1.0 1.0 0.5\n")
