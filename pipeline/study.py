@@ -115,7 +115,8 @@ def task_file_is_valid(path: Path, key: str) -> bool:
         import netCDF4
 
         with netCDF4.Dataset(path) as nc:
-            ok = getattr(nc, "task_key", None) == key
+            # datasets carry `task_key`; packing files store meta entries as `meta_<key>`
+            ok = key in (getattr(nc, "task_key", None), getattr(nc, "meta_task_key", None))
     except Exception as exc:  # noqa: BLE001 - any failure to open means corrupt
         warnings.warn(f"task file {path} is corrupt or partial ({exc.__class__.__name__}); "
                       f"recomputing it", JamrheoWarning, stacklevel=2)
@@ -132,6 +133,16 @@ def execute_task(kind: str, params: dict, key: str, out: str, dep_paths: tuple[s
     A plain top-level function of plain arguments, so that local process
     pools and Dask workers can run it.
     """
+    from threadpoolctl import threadpool_limits
+
+    # One BLAS thread per task: parallelism comes from the workers, and results are
+    # bitwise identical whichever executor runs the task (Dask workers pin BLAS to
+    # one thread; a local process would otherwise use all cores).
+    with threadpool_limits(limits=1):
+        return _execute_task(kind, params, key, out, dep_paths)
+
+
+def _execute_task(kind, params, key, out, dep_paths):
     from pipeline.packing_io import read_packing, write_packing
     from pipeline.storage import write_dataset
 
