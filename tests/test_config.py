@@ -20,7 +20,9 @@ def test_shipped_configs_are_valid():
     assert paper.ensemble.packings_per_pressure == 50
     assert paper.response.betas == (1.0,) and not paper.response.prestress
     assert paper.beta_sweep.packings == 20
-    assert min(paper.beta_sweep.betas) == 1e-4 and max(paper.beta_sweep.betas) == 1e2
+    positive = [b for b in paper.beta_sweep.betas if b > 0]
+    assert min(positive) == 1e-4 and max(positive) == 1e2
+    assert 0.0 in paper.beta_sweep.betas  # the exact beta = 0 law (eq. beta0) is checked on the ensemble
 
 
 def test_defaults_are_the_papers():
