@@ -29,9 +29,12 @@ minimisations (with re-jamming/unjamming between them) is needed.
    et al. 2003), then FIRE 2.0 (Guenole et al., Comp. Mat. Sci. 175, 109584
    (2020), their parameters; semi-implicit Euler, half step back on P <= 0)
    on the enthalpy with Verlet lists built from a cell list (O(N) per force
-   evaluation), down to a loose residual. Below p = 1e-3 the target is
-   approached down a ladder of pressures (factor 10 per stage), each stage
-   starting from the previous packing.
+   evaluation), down to a residual of 1e-3. Below p = 1e-2 the target is
+   approached down a ladder of pressures, a factor 10^(1/2) per stage,
+   each stage relaxed to a residual of 1e-3 from the previous one. Measured
+   at N = 1024, p = 1e-6: 2e6 FIRE steps (not converged) quenching directly
+   at the target, 3.4e4 steps down the ladder; half-decade stages to 1e-3
+   beat decades, and stages to 1e-2 or 1e-4.
 2. Newton polish of the enthalpy over the non-rattlers and the box
    log-strain: sparse Hessian (with the pre-stress term), one particle
    pinned to remove the translations, SuperLU solve; quadratic convergence
@@ -78,8 +81,12 @@ FIRE_DT = 0.05
 SKIN = 0.2
 #: residual at which FIRE hands over to Newton
 FIRE_HANDOVER = 1e-3
+#: first pressure of the decompression ladder (half decades down to the target)
+LADDER_TOP = 1e-2
 #: safety factor of the round-off floor of the residual
 FLOOR_FACTOR = 8.0
+#: rattler forces below RATTLER_EPS * 1e-6 <f> are left alone
+RATTLER_EPS = 1e-10
 PRESSURE_CONTROL = "enthalpy-FIRE2-Newton"
 
 
@@ -374,26 +381,30 @@ def _floor(box, fmean):
     return FLOOR_FACTOR * np.finfo(np.float64).eps * box / fmean if fmean > 0 else math.inf
 
 
-def _release_rattlers(position, radius, box, st=None, max_iter=200):
+def _release_rattlers(position, radius, box, st=None, max_iter=40):
     """Move rattlers (non-rattlers fixed) until they carry no force.
 
-    Each rattler is displaced by twice its net force (with k = 1 this
-    turns the overlap of a single contact into an equal gap); repeated until no
-    rattler is in contact. Rattlers caught between two collinear contacts may
-    stay loaded; they are left as they are.
+    Each loaded rattler is displaced by twice its net force (with k = 1 this
+    turns the overlap of a single contact into an equal gap), every third
+    step by its net force only (a steepest-descent step of length 1/k, which
+    cannot oscillate between two contacts). Stops when no rattler carries a force above
+    ``RATTLER_EPS`` * 1e-6 of the mean contact force, or after ``max_iter``
+    steps; rattlers caught between collinear contacts stay loaded.
     """
     if st is None:
         st = _contact_state(position, radius, box)
-    for _ in range(max_iter):
+    for it in range(max_iter):
         rattler = st["rattler"]
-        touch = rattler[st["ci"]] | rattler[st["cj"]]
-        if not np.any(touch):
-            break
-        loaded = rattler & (np.sum(st["force"] ** 2, axis=1) > 0)
+        load = np.sum(st["force"] ** 2, axis=1)
+        loaded = rattler & (load > 0)
         if not np.any(loaded):
             break
+        if st["fmean"] > 0 and np.sqrt(load[loaded].max()) < 1e-6 * RATTLER_EPS * st["fmean"]:
+            break
         position = position.copy()
-        position[loaded] += 2.0 * st["force"][loaded]
+        # opening steps, with a plain (always stable) step every third one
+        factor = 1.0 if it % 3 == 2 else 2.0
+        position[loaded] += factor * st["force"][loaded]
         position = np.mod(position, box)
         position[position >= box] = 0.0
         st = _contact_state(position, radius, box)
@@ -449,23 +460,27 @@ def _newton_enthalpy(position, radius, box, p_target, tol, ptol, max_iter=12):
         np.add.at(mixed, ci, -kd)
         np.add.at(mixed, cj, kd)
         mi = free[1:]
-        rows += [2 * index[mi], 2 * index[mi] + 1, np.full(mi.shape[0], ie),
-                 np.full(mi.shape[0], ie)]
-        cols += [np.full(mi.shape[0], ie), np.full(mi.shape[0], ie), 2 * index[mi],
-                 2 * index[mi] + 1]
-        vals += [mixed[mi, 0], mixed[mi, 1], mixed[mi, 0], mixed[mi, 1]]
+        nu = ndof - 1
         area = box * box
         kee = np.sum(dist * dist - f * dist) + 4.0 * p_target * area
-        rows.append(np.array([ie]))
-        cols.append(np.array([ie]))
-        vals.append(np.array([kee]))
+        kue = mixed[mi].ravel()
+        # bordered enthalpy Hessian [[Kuu, kue], [kue^T, kee]]; the fixed-box block
+        # alone can be singular (packings that are rigid only thanks to the box),
+        # so factorise the whole matrix; minimum degree on A + A^T orders the
+        # dense border last, and diagonal pivots keep that order.
+        border = np.arange(nu)
+        rows += [border, np.full(nu, ie), np.array([ie])]
+        cols += [np.full(nu, ie), border, np.array([ie])]
+        vals += [kue, kue, np.array([kee])]
         hess = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                              shape=(ndof, ndof))
         rhs = np.empty(ndof)
         rhs[:-1] = force[mi].ravel()
         rhs[-1] = np.sum(f * dist) - 2.0 * p_target * area
         try:
-            step = spla.splu(hess).solve(rhs)
+            lu = spla.splu(hess, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
+                           options={"SymmetricMode": True})
+            step = lu.solve(rhs)
         except RuntimeError:
             logger.debug("Newton: singular Hessian at iteration %d", it)
             break
@@ -590,16 +605,22 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         raise InputError(f"N = {n} is too small for the minimum image convention at this "
                          "size distribution (the box would be narrower than two diameters)")
     y = rng.random((n, 2)) * box0
+    # number the disks along rows of cells (memory locality of the force loop)
+    width = box0 / max(1, int(box0 / (4.0 * radius.max())))
+    cell = np.floor(y / width).astype(np.int64)
+    order = np.lexsort((y[:, 0], cell[:, 1]))
+    y = np.ascontiguousarray(y[order])
+    radius = np.ascontiguousarray(radius[order])
     mean_diam = 2.0 * float(np.mean(radius))
     skin = SKIN * mean_diam
     box_mass = float(n)
 
-    # pressure ladder: one decade per stage below 1e-3
+    # pressure ladder: half decades from LADDER_TOP down to the target
     ladder = []
-    p_stage = 1e-3
-    while p_stage > p_target * 10 ** 0.5:
-        ladder.append(p_stage)
-        p_stage /= 10.0
+    k = 0
+    while LADDER_TOP * 10 ** (-k / 2) > p_target * 10 ** 0.25:
+        ladder.append(LADDER_TOP * 10 ** (-k / 2))
+        k += 1
     ladder.append(p_target)
 
     eps = 0.0
@@ -621,7 +642,7 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         budget = max_steps - steps_total
         if budget <= 0:
             break
-        fire(p_goal, 1e-1, 1e-2, budget)
+        fire(p_goal, FIRE_HANDOVER, 1e-3, budget)
 
     converged = False
     handover = FIRE_HANDOVER
