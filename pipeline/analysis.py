@@ -49,7 +49,7 @@ __all__ = [
     "DosCollapse", "dos_collapse", "NonaffinityCollapse", "nonaffinity_collapse",
     "ModeViscosityStatistics", "mode_viscosity_statistics", "BetaCrossover", "beta_crossover",
     "BetaZeroCheck", "beta_zero_check", "PronySeries", "prony_series", "complex_modulus_from_modes",
-    "relaxation_modulus", "summary",
+    "relaxation_modulus", "cell_volume_from_gstar", "summary",
 ]
 
 LN10 = math.log(10.0)
@@ -155,6 +155,8 @@ def local_log_slope(y, x=None, dim=None):
     x : array_like, optional
         Abscissae (needed for a plain array).
 
+    Non-positive values give NaN slopes next to them.
+
     Examples
     --------
     >>> t = np.logspace(0, 3, 31)
@@ -167,14 +169,21 @@ def local_log_slope(y, x=None, dim=None):
                 raise AnalysisError("local_log_slope of a multi-dimensional DataArray needs dim")
             dim = y.dims[0]
         xs = np.asarray(y[dim].values if x is None else x, float)
-        out = xr.apply_ufunc(lambda v: np.gradient(np.log(v), np.log(xs), axis=-1), y,
+        out = xr.apply_ufunc(lambda v: np.gradient(_safe_log(v), np.log(xs), axis=-1), y,
                              input_core_dims=[[dim]], output_core_dims=[[dim]])
         out.attrs = {"units": "1", "long_name": f"local slope d ln y / d ln {dim}"}
         return out
     y = np.asarray(y, float)
     if x is None:
         raise AnalysisError("local_log_slope of a plain array needs x")
-    return np.gradient(np.log(y), np.log(np.asarray(x, float)), axis=-1)
+    return np.gradient(_safe_log(y), np.log(np.asarray(x, float)), axis=-1)
+
+
+def _safe_log(v):
+    """ln v with NaN (not a warning) where v <= 0."""
+    v = np.asarray(v, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(v > 0, np.log(np.where(v > 0, v, 1.0)), np.nan)
 
 
 def _select_beta(ds, beta, keep_dim=False):
@@ -587,6 +596,9 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
     search when ``regrid`` (default; restarting from the optimum instead gave
     errors about 1.5 times too small on synthetic data). Paper: Delta' = 0.47(5), lambda' = 1.9(1).
 
+    ``modes`` may instead be a ``dos.nc`` dataset (binned, ``mode_count``,
+    ``delta_z``): then no bootstrap is possible and the errors are NaN.
+
     Raises
     ------
     AnalysisError
@@ -595,11 +607,19 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
     CollapseError
         Best objective above ``max_quality``.
     """
-    ds, s = _eigenrates(modes, beta)
-    dz = _delta_z(ds)
-    valid = np.isfinite(s).any(axis=2) & np.isfinite(dz)
-    edges = _bin_edges(np.where(valid[..., None], s, np.nan), n_bins, s_range)
-    pressures = ds["pressure"].values
+    from_dos = "eigenrate" not in modes.variables and "dos" in modes.variables
+    if from_dos:  # an already binned dos.nc: no packings to resample
+        _require(modes, ("mode_count", "delta_z"), "dos_collapse of a dos.nc dataset")
+        dos0 = _select_beta(modes, beta).transpose("pressure", "s")
+        pressures = dos0["pressure"].values
+        n_bootstrap = 0
+    else:
+        ds, s = _eigenrates(modes, beta)
+        dz = _delta_z(ds)
+        valid = np.isfinite(s).any(axis=2) & np.isfinite(dz)
+        edges = _bin_edges(np.where(valid[..., None], s, np.nan), n_bins, s_range)
+        pressures = ds["pressure"].values
+        dos0 = _dos_of(s, _resample(valid, None), pressures, dz, edges)
     Delta_grid = np.linspace(0.0, 1.0, 11) if Delta_grid is None else np.asarray(Delta_grid, float)
     lambda_grid = np.linspace(0.6, 4.0, 18) if lambda_grid is None else np.asarray(lambda_grid, float)
 
@@ -612,8 +632,6 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
             return hh + flat
         return terms_of
 
-    idx0 = _resample(valid, None)
-    dos0 = _dos_of(s, idx0, pressures, dz, edges)
     dzm = dos0["delta_z"].values
     curves, _ = _dos_curves(dos0, dzm, 0.5, 2.0, s_max, min_count, plateau_x_min)
     if sum(c.x.size >= 3 for c in curves) < 2:
@@ -661,25 +679,33 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
 
 @dataclass(frozen=True)
 class NonaffinityCollapse:
-    """Fit of eq. nonaff: ``1/(Gamma^2 p/k) = c + A (s tau0 / (p/k))^slope``."""
+    """Fit of eq. nonaff: ``1/(Gamma^2 p/k) = c + A (s tau0 / (p/k))^slope``.
+
+    ``constant_resolved`` is False when the fitted ``c`` is below a tenth of
+    the smallest binned ``y`` (the data do not reach the plateau x < c, e.g.
+    without the pre-stress term, which is what produces c): the constant's
+    error is then NaN and its value only an upper bound of order that ``y``.
+    """
 
     constant: Estimate
     amplitude: Estimate
     slope: Estimate
     collapse_quality: float
     beta: float
+    s_max: float
+    constant_resolved: bool
     binned: xr.Dataset
     bootstrap: np.ndarray = field(repr=False)
 
 
-def _nonaff_points(ds, idx_per_p, pressures):
+def _nonaff_points(ds, idx_per_p, pressures, s_max):
     xs, ys, ps = [], [], []
     s = ds["eigenrate"].values
     g = ds["nonaffinity"].values
     for a, idx in enumerate(idx_per_p):
         p = float(pressures[a])
         sa, ga = s[a, idx].ravel(), g[a, idx].ravel()
-        ok = np.isfinite(sa) & np.isfinite(ga) & (sa > 0) & (ga > 0)
+        ok = np.isfinite(sa) & np.isfinite(ga) & (sa > 0) & (ga > 0) & (sa <= s_max)
         xs.append(sa[ok] / p)
         ys.append(1.0 / (ga[ok] ** 2 * p))
         ps.append(np.full(ok.sum(), a))
@@ -717,12 +743,14 @@ def _fit_nonaff(lx, ly, dly, start):
     return least_squares(resid, start, method="lm").x
 
 
-def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=24, min_per_bin=5, n_bootstrap=100, seed=0,
-                         max_quality=10.0) -> NonaffinityCollapse:
+def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, min_per_bin=5, n_bootstrap=100,
+                         seed=0, max_quality=10.0) -> NonaffinityCollapse:
     """Collapse of the non-affinity Gamma_n (eq. Gamma) according to eq. nonaff (sec. IV B, Fig. 6).
 
     Each mode gives ``x = s_n tau0 / (p/k)`` and ``y = 1 / (Gamma_n^2 p/k)``, ``p``
-    the pressure coordinate. ``log10 y`` is averaged on common log bins of x
+    the pressure coordinate, for the slow modes ``s_n tau0 <= s_max`` (eq. nonaff
+    is the small-s limit of eq. dispersion00; the band at s tau0 ~ 1 does not
+    scale with p). ``log10 y`` is averaged on common log bins of x
     (geometric mean; error: standard error), per pressure for the collapse
     quality (Houdayer-Hartmann S across pressures, :class:`CollapseError`
     above ``max_quality``) and pooled over pressures for the fit of
@@ -734,9 +762,10 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=24, min_per_bin=
     pressures = ds["pressure"].values.astype(float)
     valid = np.isfinite(ds["eigenrate"].values).any(axis=2) & np.isfinite(ds["nonaffinity"].values).any(axis=2)
     idx0 = _resample(valid, None)
-    x, y, pa = _nonaff_points(ds, idx0, pressures)
+    x, y, pa = _nonaff_points(ds, idx0, pressures, s_max)
     if x.size < 4 * min_per_bin:
-        raise AnalysisError(f"nonaffinity_collapse: only {x.size} modes with finite positive s and Gamma")
+        raise AnalysisError(f"nonaffinity_collapse: only {x.size} modes with finite positive Gamma and "
+                            f"0 < s <= {s_max:g}")
     lx = np.log10(x)
     edges = np.linspace(lx.min(), lx.max() + 1e-9, n_bins + 1)
     curves = []
@@ -757,7 +786,7 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=24, min_per_bin=
     rng = _rng(seed)
     reps = []
     for _ in range(n_bootstrap):
-        xb, yb, _ = _nonaff_points(ds, _resample(valid, rng), pressures)
+        xb, yb, _ = _nonaff_points(ds, _resample(valid, rng), pressures, s_max)
         b = _binned_log_mean(xb, yb, edges, min_per_bin)
         try:
             reps.append(_fit_nonaff(b[0], b[1], b[2], p0))
@@ -765,11 +794,17 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=24, min_per_bin=
             continue
     reps = np.array(reps).reshape(-1, 3)
     c = _bootstrap_estimate(10 ** p0[0], 10 ** reps[:, 0])
+    resolved = bool(10 ** p0[0] > 0.1 * 10 ** np.nanmin(ym))
+    if not resolved:
+        logger.warning("nonaffinity_collapse: the constant c = %.3g is not resolved (smallest binned y = %.3g)",
+                       c.value, 10 ** np.nanmin(ym))
+        c = Estimate(c.value, float("nan"))
     A = _bootstrap_estimate(10 ** p0[1], 10 ** reps[:, 1])
     binned = xr.Dataset({"log10_y": ("bin", ym), "log10_y_error": ("bin", em), "count": ("bin", n)},
                         coords={"log10_x": ("bin", xm)},
                         attrs={"long_name": "binned log10[1/(Gamma^2 p/k)] against log10[s tau0/(p/k)]"})
-    return NonaffinityCollapse(c, A, _bootstrap_estimate(p0[2], reps[:, 2]), quality, float(beta), binned, reps)
+    return NonaffinityCollapse(c, A, _bootstrap_estimate(p0[2], reps[:, 2]), quality, float(beta), float(s_max),
+                               resolved, binned, reps)
 
 
 # --------------------------------------------------------------------------- mode viscosities (text after eq. J)
@@ -932,8 +967,9 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset, delta_z=None, *, strong
     Parameters
     ----------
     delta_z : float, optional
-        Analyse the pressure whose ensemble-mean Delta z is closest to this
-        (paper: 0.063); default the smallest Delta z present.
+        Among the pressures carrying the beta sweep (those with eta0 at the
+        largest number of betas), analyse the one whose ensemble-mean Delta z
+        is closest to this (paper: 0.063); default the smallest Delta z.
     strong_factor, weak_factor, beta_max : float
         Fit windows: strong damping ``strong_factor Delta z^2 < beta <= beta_max``,
         weak damping ``0 < beta < weak_factor Delta z^2``.
@@ -959,9 +995,15 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset, delta_z=None, *, strong
     _require(modes, ("eigenrate",), "beta_crossover")
     _delta_z(gstar)
     dzm = np.nanmean(gstar["delta_z"].transpose("pressure", "packing").values.astype(float), axis=1)
-    if not np.isfinite(dzm).any():
-        raise AnalysisError("beta_crossover: no finite delta_z in gstar")
-    a = int(np.nanargmin(dzm)) if delta_z is None else int(np.nanargmin(np.abs(dzm - delta_z)))
+    # pressures carrying the sweep: the most betas with a finite eta0
+    n_betas = np.isfinite(gstar["eta0"].transpose("pressure", "beta", "packing").values).any(axis=2).sum(axis=1)
+    cand = np.flatnonzero((n_betas == n_betas.max()) & np.isfinite(dzm))
+    if n_betas.max() < 2 or cand.size == 0:
+        raise AnalysisError("beta_crossover: no pressure has eta0 for two or more betas (no beta sweep)")
+    if delta_z is None:
+        a = int(cand[np.argmin(dzm[cand])])
+    else:
+        a = int(cand[np.argmin(np.abs(dzm[cand] - delta_z))])
     pressure = float(gstar["pressure"].values[a])
     dz = float(dzm[a])
     g = gstar.isel(pressure=a)
@@ -1210,7 +1252,9 @@ def relaxation_modulus(modes: xr.Dataset, t, *, volume, beta=None) -> xr.DataArr
     t : array_like
         Times in tau0.
     volume : float or DataArray over (pressure, packing)
-        Normalisation Omega of eq. J, see :func:`prony_series`.
+        Normalisation Omega of eq. J, see :func:`prony_series`. ``modes.nc``
+        holds the paper's eta_n, so this is the cell volume; without it at
+        hand use ``cell_volume_from_gstar(modes, gstar).volume``.
     beta : float, optional
         Only this damping ratio (default: all).
 
@@ -1236,6 +1280,44 @@ def relaxation_modulus(modes: xr.Dataset, t, *, volume, beta=None) -> xr.DataArr
     coords["t"] = ("t", t, {"units": "tau0", "long_name": "time after the step strain"})
     return xr.DataArray(out, dims=("pressure", "packing", "beta", "t"), coords=coords,
                         attrs={"units": "k", "long_name": "stress relaxation modulus G_r(t)"})
+
+
+def cell_volume_from_gstar(modes: xr.Dataset, gstar: xr.Dataset, *, beta=1.0) -> xr.Dataset:
+    """The Omega of eq. J per packing, from the response's G0 and eta_inf and the modes.
+
+    ``modes.nc`` stores the paper's ``eta_n`` (without 1/Omega) but not the cell
+    volume. With *all* modes of a packing (``dense`` method), eq. J gives
+    ``1/G0 = (1/Omega) sum_n 1/(eta_n s_n)`` and
+    ``eta_inf = Omega / sum_n (1/eta_n)``, hence two independent estimates
+    ``volume = G0 sum 1/(eta_n s_n)`` and ``volume_from_eta_inf = eta_inf sum 1/eta_n``.
+    Their relative difference ``mismatch`` is a check that the mode set is
+    complete and consistent with the direct solve (with a partial set of slow
+    modes the second is wrong and the first slightly off).
+
+    Returns
+    -------
+    Dataset over (pressure, packing) with ``volume``, ``volume_from_eta_inf``,
+    ``mismatch``; pass ``volume`` to :func:`relaxation_modulus`.
+    """
+    _require(modes, ("eigenrate", "mode_viscosity"), "cell_volume_from_gstar")
+    _require(gstar, ("G0", "eta_inf"), "cell_volume_from_gstar")
+    m = _select_beta(modes, beta).transpose("pressure", "packing", "mode")
+    g = _select_beta(gstar, beta)
+    g0 = g["G0"].transpose("pressure", "packing").values
+    eta_inf = g["eta_inf"].transpose("pressure", "packing").values
+    s, eta = m["eigenrate"].values, m["mode_viscosity"].values
+    ok = np.isfinite(s) & np.isfinite(eta) & (s > 0) & (eta > 0)
+    inv_eta_s = np.where(ok, 1.0 / np.where(ok, eta * s, 1.0), 0.0).sum(axis=2)
+    inv_eta = np.where(ok, 1.0 / np.where(ok, eta, 1.0), 0.0).sum(axis=2)
+    have = ok.any(axis=2)
+    v1 = np.where(have, g0 * inv_eta_s, np.nan)
+    v2 = np.where(have, eta_inf * inv_eta, np.nan)
+    dims = ("pressure", "packing")
+    return xr.Dataset({
+        "volume": (dims, v1, {"units": "rho^2", "long_name": "cell volume Omega = G0 sum 1/(eta_n s_n)"}),
+        "volume_from_eta_inf": (dims, v2, {"units": "rho^2", "long_name": "Omega = eta_inf sum 1/eta_n"}),
+        "mismatch": (dims, np.abs(v2 / v1 - 1), {"units": "1", "long_name": "relative difference"}),
+    }, coords={"pressure": m["pressure"].values, "packing": m["packing"].values})
 
 
 # --------------------------------------------------------------------------- summary.json

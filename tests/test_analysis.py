@@ -231,7 +231,11 @@ def test_nonaffinity_collapse_recovers_constant_and_slope():
     assert abs(res.constant.value / 0.5 - 1) < 0.15
     assert abs(res.slope.value - 1) < 0.05 and abs(res.amplitude.value - 1) < 0.2
     assert 0 < res.slope.error < 0.05
-    assert res.collapse_quality < 3
+    assert res.collapse_quality < 3 and res.constant_resolved
+    # without the constant (no pre-stress) c is reported as unresolved
+    zero = an.nonaffinity_collapse(_nonaff_modes(np.random.default_rng(11), c=0.0), n_bootstrap=3)
+    assert not zero.constant_resolved and math.isnan(zero.constant.error)
+    assert abs(zero.slope.value - 1) < 0.05
 
 
 def test_nonaffinity_collapse_raises_on_pressure_offsets():
@@ -387,3 +391,26 @@ def test_summary_has_required_names():
     assert need <= set(out)
     assert all(set(v) == {"value", "error"} for v in out.values())
     assert math.isfinite(out["mu"]["value"]) and math.isnan(out["Delta_prime"]["value"])
+
+
+def test_cell_volume_from_gstar_inverts_eq_J():
+    rng = np.random.default_rng(20)
+    vol = 37.0
+
+    def modes_of(a, k, b, dz, m):
+        return {"eigenrate": 10 ** rng.uniform(-3, 0, m), "mode_viscosity": np.exp(rng.standard_normal(m))}
+
+    modes = make_modes(rng, dz_means=DZ[:2], n_packings=3, n_modes=50, modes_of=modes_of)
+    gstar = make_gstar(rng, dz_means=DZ[:2], n_packings=3)
+    for a, k in np.ndindex(2, 3):
+        s, eta = modes.eigenrate.values[a, k, 0], modes.mode_viscosity.values[a, k, 0]
+        ok = np.isfinite(s)
+        pr = an.prony_series(s[ok], eta[ok], volume=vol) if ok.any() else None
+        gstar["G0"][a, k, 0] = pr.G_e if pr else np.nan
+        gstar["eta_inf"][a, k, 0] = pr.eta_inf if pr else np.nan
+    v = an.cell_volume_from_gstar(modes, gstar)
+    good = np.isfinite(v.volume.values)
+    assert good.sum() == 5
+    assert np.allclose(v.volume.values[good], vol) and np.all(v.mismatch.values[good] < 1e-12)
+    gr = an.relaxation_modulus(modes, [1e6], volume=v.volume)
+    assert np.allclose(gr.isel(t=-1, beta=0).values[good], gstar["G0"].isel(beta=0).values[good], rtol=1e-6)
