@@ -273,6 +273,23 @@ class CollapseResult:
     n_failed_replicates: int = 0
 
 
+def _bootstrap_collapse(refit, n_bootstrap, rng, max_quality, grids, what):
+    """Bootstrap replicates ``refit(rng) -> Minimum``; failed ones (quality above
+    ``max_quality`` or optimum outside the grid) are dropped and counted, and
+    more than half failing raises :class:`CollapseError`."""
+    reps, failed = [], 0
+    for _ in range(n_bootstrap):
+        m = refit(rng)
+        inside = all(g[0] <= v <= g[-1] for v, g in zip(m.params, grids))
+        if m.quality > max_quality or not inside:
+            failed += 1
+            continue
+        reps.append(m.params)
+    if n_bootstrap and failed > n_bootstrap // 2:
+        raise CollapseError(f"{what} collapse fails in {failed} of {n_bootstrap} bootstrap replicates")
+    return np.array(reps).reshape(-1, len(grids)), failed
+
+
 def _gstar_curves(omega, dz, mean_gp, mean_gpp, err_gp, err_gpp, mu, lam):
     """Rescaled (log10) curves of G' and G'' per pressure."""
     curves_p, curves_pp = [], []
@@ -386,17 +403,8 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     if best.quality > max_quality:
         raise CollapseError(f"G* does not collapse: best Houdayer-Hartmann quality S = {best.quality:.3g} "
                             f"> {max_quality:g} at mu = {best.params[0]:.3g}, lambda = {best.params[1]:.3g}")
-    rng = _rng(seed)
-    reps, failed = [], 0
-    for _ in range(n_bootstrap):
-        _, m = fit(_resample(valid, rng), None if regrid else best.params)
-        if m.quality > max_quality:
-            failed += 1
-            continue
-        reps.append(m.params)
-    reps = np.array(reps).reshape(-1, 2)
-    if n_bootstrap and failed > n_bootstrap // 2:
-        raise CollapseError(f"G* collapse fails in {failed} of {n_bootstrap} bootstrap replicates")
+    reps, failed = _bootstrap_collapse(lambda rng: fit(_resample(valid, rng), None if regrid else best.params)[1],
+                                       n_bootstrap, _rng(seed), max_quality, (mu_grid, lambda_grid), "G*")
     mu, lam = best.params
     res = CollapseResult(
         mu=_bootstrap_estimate(mu, reps[:, 0]), lambda_=_bootstrap_estimate(lam, reps[:, 1]),
@@ -648,20 +656,13 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
     if best.quality > max_quality:
         raise CollapseError(f"D(s) does not collapse: best objective {best.quality:.3g} > {max_quality:g} "
                             f"(Delta' = {best.params[0]:.3g}, lambda' = {best.params[1]:.3g})")
-    rng = _rng(seed)
-    reps, failed = [], 0
-    for _ in range(n_bootstrap):
-        idx = _resample(valid, rng)
-        d = _dos_of(s, idx, pressures, dz, edges)
-        m = minimise_collapse(terms_for(d, d["delta_z"].values), (Delta_grid, lambda_grid),
-                              min_overlap=min_overlap, start=None if regrid else best.params)
-        if m.quality > max_quality:
-            failed += 1
-            continue
-        reps.append(m.params)
-    reps = np.array(reps).reshape(-1, 2)
-    if n_bootstrap and failed > n_bootstrap // 2:
-        raise CollapseError(f"D(s) collapse fails in {failed} of {n_bootstrap} bootstrap replicates")
+    def refit(rng):
+        d = _dos_of(s, _resample(valid, rng), pressures, dz, edges)
+        return minimise_collapse(terms_for(d, d["delta_z"].values), (Delta_grid, lambda_grid),
+                                 min_overlap=min_overlap, start=None if regrid else best.params)
+
+    reps, failed = _bootstrap_collapse(refit, n_bootstrap, _rng(seed), max_quality, (Delta_grid, lambda_grid),
+                                       "D(s)")
     res = DosCollapse(
         Delta_prime=_bootstrap_estimate(best.params[0], reps[:, 0]),
         lambda_prime=_bootstrap_estimate(best.params[1], reps[:, 1]), quality=best.quality,
