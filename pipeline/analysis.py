@@ -44,7 +44,7 @@ from pipeline.datasets import density_of_states
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "AnalysisError", "CollapseError", "Estimate", "PowerLawFit", "fit_power_law", "local_log_slope",
+    "AnalysisError", "CollapseError", "Estimate", "PowerLawFit", "fit_power_law", "local_log_slope", "slope_window",
     "CollapseResult", "collapse_exponents", "rescale_gstar", "QuasistaticScaling", "quasistatic_scaling",
     "DosCollapse", "dos_collapse", "NonaffinityCollapse", "nonaffinity_collapse",
     "ModeViscosityStatistics", "mode_viscosity_statistics", "BetaCrossover", "beta_crossover",
@@ -929,13 +929,35 @@ class BetaCrossover:
     slope_band: tuple
 
 
-def _thinning_window(omega, gp, band):
-    """Longest run of local slope within band, ends interpolated in log omega."""
-    ok = np.isfinite(gp) & (gp > 0) & (omega > 0)
+def slope_window(x, y, band):
+    """Longest interval of x where the local slope ``d ln y / d ln x`` lies in ``band``.
+
+    The slope is :func:`local_log_slope` on the grid; the ends of the longest
+    contiguous in-band run are interpolated (linearly in log x) to where the
+    slope crosses the band edge. Used for the shear-thinning window of G'
+    (band [0.3, 0.7]) and the ``G_r ~ t^(-1/2)`` regime (e.g. band
+    [-0.6, -0.4]).
+
+    Returns
+    -------
+    (x_lower, x_upper, decades)
+        ``decades = log10(x_upper / x_lower)``; ``(nan, nan, 0.0)`` when the
+        slope never enters the band, ``(nan, nan, nan)`` with fewer than three
+        positive points.
+
+    Examples
+    --------
+    >>> w = np.logspace(-6, 2, 81)
+    >>> lo, hi, dec = slope_window(w, np.sqrt((1 + 1e4 * w) / (1 + w)), (0.3, 0.7))
+    >>> 2.5 < dec < 4.5 and lo < 1e-2 < hi < 10
+    True
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(y) & (y > 0) & (x > 0)
     if ok.sum() < 3:
         return np.nan, np.nan, np.nan
-    lw, lg = np.log10(omega[ok]), np.log10(gp[ok])
-    slope = np.gradient(lg, lw)
+    lx = np.log10(x[ok])
+    slope = local_log_slope(y[ok], x[ok])
     inside = (slope >= band[0]) & (slope <= band[1])
     if not inside.any():
         return np.nan, np.nan, 0.0
@@ -950,14 +972,14 @@ def _thinning_window(omega, gp, band):
     i0, i1 = best
 
     def cross(i_in, i_out):
-        if i_out < 0 or i_out >= lw.size:
-            return lw[i_in]
+        if i_out < 0 or i_out >= lx.size:
+            return lx[i_in]
         edge = band[0] if slope[i_out] < band[0] else band[1]
         f = (edge - slope[i_in]) / (slope[i_out] - slope[i_in])
-        return lw[i_in] + f * (lw[i_out] - lw[i_in])
+        return lx[i_in] + f * (lx[i_out] - lx[i_in])
 
     lo, hi = cross(i0, i0 - 1), cross(i1, i1 + 1)
-    return 10**lo, 10**hi, hi - lo
+    return float(10**lo), float(10**hi), float(hi - lo)
 
 
 def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset, delta_z=None, *, strong_factor=1.0, weak_factor=0.1,
@@ -1061,7 +1083,7 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset, delta_z=None, *, strong
     # shear-thinning window
     omega = g["omega"].values.astype(float)
     gp = g["storage_modulus"].transpose("beta", "packing", "omega").values.astype(float)
-    th = np.array([_thinning_window(omega, np.nanmean(gp[i], axis=0) if np.isfinite(gp[i]).any()
+    th = np.array([slope_window(omega, np.nanmean(gp[i], axis=0) if np.isfinite(gp[i]).any()
                                     else np.full(omega.size, np.nan), slope_band) for i in range(betas.size)])
     cb = {"beta": betas}
     return BetaCrossover(
@@ -1246,7 +1268,8 @@ def relaxation_modulus(modes: xr.Dataset, t, *, volume, beta=None) -> xr.DataArr
     Prony series by :func:`prony_series` (the generalized-Maxwell inverse of
     the series Kelvin-Voigt circuit of eq. J) and evaluated at ``t`` (t > 0;
     the ``eta_inf delta(t)`` term is omitted). Use :func:`local_log_slope` on
-    the ensemble mean to see the ``G_r ~ t^(-Delta)``, Delta = 1/2, regime.
+    the ensemble mean to see the ``G_r ~ t^(-Delta)``, Delta = 1/2, regime, and
+    :func:`slope_window` for its extent.
 
     Parameters
     ----------

@@ -380,6 +380,8 @@ def test_relaxation_modulus_shows_t_minus_half_regime():
     slope = an.local_log_slope(mean, dim="t")
     mid = slope.sel(t=slice(1e1, 3e2))
     assert float(mid.max()) < -0.4 and float(mid.min()) > -0.6
+    lo, hi, decades = an.slope_window(t, mean.values, (-0.6, -0.4))
+    assert lo < 1e1 and hi > 3e2 and decades > 1.5
     assert abs(float(slope[-1])) < 0.05                        # plateau G0 at long times
 
 
