@@ -646,8 +646,17 @@ def _vbv_of(modes: Modes) -> np.ndarray:
     return modes.mode_viscosity * modes.shear_coupling**2
 
 
-def spectral_complex_shear_modulus(system: LinearSystem, omega):
+def spectral_complex_shear_modulus(system: LinearSystem, omega, *, modes: Modes | None = None):
     """G*(omega) = 1/J*(omega) from all modes (eqn:J; the series Kelvin-Voigt circuit).
+
+    Parameters
+    ----------
+    system : LinearSystem
+    omega : array_like
+        Frequencies > 0.
+    modes : Modes, optional
+        All ``2N' - 1`` modes of ``system`` (e.g. from :func:`relaxational_modes`
+        with ``method="dense"``), to reuse one decomposition; computed if None.
 
     Returns
     -------
@@ -672,8 +681,13 @@ def spectral_complex_shear_modulus(system: LinearSystem, omega):
     from pipeline.response import _check_omega
 
     omega = _check_omega(omega)
-    _check_dense_size(system, "spectral G*", "method='direct', 'amg' or 'krylov'")
-    w, v, _, _ = _solve_dense(system)
+    if modes is None:
+        _check_dense_size(system, "spectral G*", "method='direct', 'amg' or 'krylov'")
+        w, v, _, _ = _solve_dense(system)
+    else:
+        if len(modes) != _n_condensed(system):
+            raise InputError(f"spectral G* needs all {_n_condensed(system)} modes, got {len(modes)}")
+        w, v = modes.eigenrate, modes.vectors
     coupling = system.volume * v[-1]
     # J* = (1/Omega) sum c_n^2 / (s_n + i omega), S-normalised v
     denom = w[:, None] + 1j * omega[None, :]

@@ -257,3 +257,57 @@ def test_bad_input(geometry, monkeypatch):
         relaxational_modes(system)
     with pytest.raises(SolverError, match="direct"):
         spectral_complex_shear_modulus(system, OMEGA)
+
+
+# ----------------------------------------------------------------------------- real jammed packings
+
+
+@pytest.mark.parametrize("prestress", [False, True])
+def test_jammed_packing_modes_and_spectral_modulus(packing_factory, prestress):
+    packing = packing_factory(128, 1e-3, seed=2)
+    system = linear_system(packing, beta=1.0, prestress=prestress)
+    modes = relaxational_modes(system)
+    assert len(modes) == 2 * system.n_particles - 1
+    assert modes.eigenrate[0] > 0  # jammed and force balanced: stable even with pre-stress
+    assert modes.ur_residual.max() < 1e-8
+    g_spec, residual = spectral_complex_shear_modulus(system, OMEGA, modes=modes)
+    direct = complex_shear_modulus(system, OMEGA, method="direct")
+    assert np.max(np.abs(g_spec / direct.modulus - 1)) < 1e-8
+    assert residual.max() < 1e-10
+    shift_invert = relaxational_modes(system, k=20, method="shift-invert")
+    assert np.abs(shift_invert.eigenrate / modes.eigenrate[:20] - 1).max() < 1e-8
+
+
+def test_nonaffinity_grows_as_rates_fall_at_low_pressure(packing_factory):
+    """eqn:nonaff: slow modes slide (Gamma >> 1), fast ones do not; more so at lower p."""
+    medians = {}
+    for p in (1e-2, 1e-4):
+        system = linear_system(packing_factory(128, p, seed=2), beta=1.0)
+        modes = relaxational_modes(system)
+        m = len(modes) // 10
+        slow, fast = np.median(modes.nonaffinity[:m]), np.median(modes.nonaffinity[-m:])
+        assert slow > 3 * fast
+        medians[p] = slow
+    assert medians[1e-4] > medians[1e-2]
+
+
+def test_cli_modes_round_trip(packing_factory, tmp_path):
+    import xarray as xr
+
+    from pipeline.cli import main
+    from pipeline.packing_io import write_packing
+
+    packing = packing_factory(64, 1e-2, seed=1)
+    src = tmp_path / "packing.nc"
+    write_packing(packing, src)
+    out = tmp_path / "modes.nc"
+    assert main(["modes", str(src), "--beta", "0.5", "--k", "6", "--method", "shift-invert",
+                 "--out", str(out)]) == 0
+    with xr.open_dataset(out) as ds:
+        assert ds.sizes["mode"] == 6
+        assert ds.attrs["method"] == "shift-invert"
+        assert ds.attrs["n_particles"] + ds.attrs["n_rattlers"] == packing.n_particles
+        assert ds["eigenrate"].attrs["units"] == "1/tau0"
+        direct = modes_dataset(packing, beta=0.5)
+        np.testing.assert_allclose(ds["eigenrate"].values, direct["eigenrate"].values[:6], rtol=1e-8)
+    assert main(["modes", str(src), "--beta", "1", "--k", "100000", "--out", str(tmp_path / "x.nc")]) == 1

@@ -1,0 +1,288 @@
+"""Benchmark of the relaxational-mode solvers (pipeline.modes): speed against accuracy.
+
+For N in {256, 1024, 4096, 16384}, p in {1e-3, 1e-5}, beta in {1, 1e-3}: wall time and
+worst relative error of the ``--k`` (100) slowest eigenrates for
+
+* ``dense``         scipy.linalg.eigh(K_kk, S, driver="gvd") on the condensed pencil (all modes;
+                    the reference where it fits, N <= --dense-max);
+* ``shift-invert``  ARPACK on S v = (1/s) K v with a sparse LU of K (reference beyond --dense-max,
+                    run again at a tight tolerance);
+* ``lobpcg``        LOBPCG + pyamg preconditioner (+ inverse-iteration polish);
+* ``baseline``      what a physicist writes by hand: scipy.linalg.eigh(K, B) on the full
+                    (3N+1)^2 matrices: fails, B is singular (translations, rotations of K);
+* ``baseline-grounded``  eigh on the grounded bordered matrices with the rotations kept
+                    (works; N' zero rates along the rotations come out and must be thrown away).
+
+Targets measured: N = 1024 "everything" (all modes, G* on 36 frequencies, eta_n, Gamma_n)
+<= 2 s; N = 16384 200 slowest eigenrates <= 60 s.  Packings are cached under
+results/benchmarks/packings/.  Writes results/benchmarks/modes.json (incrementally) and
+results/benchmarks/modes.png.
+
+Run: ``.venv/bin/python benchmarks/modes_benchmark.py [--sizes 256 1024 4096 16384] [--threads 2]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+import traceback
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "results" / "benchmarks"
+
+
+def cached_packing(n, pressure, seed=1):
+    """The response benchmark's cached packing maker (same cache, results/benchmarks/packings/)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("response_benchmark", ROOT / "benchmarks" / "response_benchmark.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.get_packing(n, pressure, seed=seed)
+
+
+def _timed(fn, *a, **kw):
+    t = time.perf_counter()
+    out = fn(*a, **kw)
+    return out, time.perf_counter() - t
+
+
+def _relerr(a, ref):
+    a, ref = np.asarray(a), np.asarray(ref)
+    m = min(a.size, ref.size)
+    return float(np.max(np.abs(a[:m] / ref[:m] - 1)))
+
+
+def machine_info(threads):
+    info = {"platform": platform.platform(), "python": sys.version.split()[0],
+            "cpu_count": os.cpu_count(), "blas_threads": threads, "loadavg_start": os.getloadavg()}
+    try:
+        import numpy, scipy, pyamg
+
+        info.update(numpy=numpy.__version__, scipy=scipy.__version__, pyamg=pyamg.__version__)
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    info["cpu"] = line.split(":", 1)[1].strip()
+                    break
+    except Exception:  # pragma: no cover - informational only
+        pass
+    return info
+
+
+def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
+    import scipy.linalg
+
+    from pipeline.matrices import damping_matrix, linear_system, stiffness_matrix
+    from pipeline.modes import relaxational_modes, spectral_complex_shear_modulus
+    from pipeline.packing import contact_geometry
+
+    packing, t_pack = cached_packing(n, pressure)
+    system = linear_system(packing, beta=beta)
+    case = {"n": n, "pressure": pressure, "beta": beta, "k": k, "n_particles": system.n_particles,
+            "n_condensed": system.n_displacement + 1, "packing_time": t_pack, "methods": {}}
+    tag = f"N={n} p={pressure:g} beta={beta:g}"
+    ref = None
+    ref_name = None
+    kk = min(k, system.n_displacement)
+
+    def fail(method, exc):
+        msg = f"{type(exc).__name__}: {str(exc).splitlines()[0][:300]}"
+        case["methods"][method] = {"failed": msg}
+        failures.append({"case": tag, "method": method, "reason": msg})
+        print(f"  {tag} {method}: FAILED {msg}", flush=True)
+
+    def skip(method, why):
+        case["methods"][method] = {"skipped": why}
+        failures.append({"case": tag, "method": method, "reason": "skipped: " + why})
+        print(f"  {tag} {method}: skipped ({why})", flush=True)
+
+    if system.n_particles <= dense_max:
+        try:
+            modes, dt = _timed(relaxational_modes, system)
+            ref, ref_name = modes.eigenrate, "dense"
+            case["methods"]["dense"] = {"time": dt, "n_modes": len(modes), "slowest": float(modes.eigenrate[0]),
+                                        "max_residual": float(modes.residual.max())}
+            print(f"  {tag} dense: {dt:.2f} s, s_min {modes.eigenrate[0]:.3e}", flush=True)
+        except Exception as exc:
+            fail("dense", exc)
+    else:
+        skip("dense", f"N' = {system.n_particles} > --dense-max {dense_max} (time budget on the shared "
+                      f"machine; dense gvd costs ~(n/1000)^3 x 0.7 s at one thread)")
+    for method in ("shift-invert", "lobpcg"):
+        if method == "lobpcg" and system.n_particles > lobpcg_max:
+            skip("lobpcg", f"N' = {system.n_particles} > --lobpcg-max {lobpcg_max}: LOBPCG needed 100-180 s "
+                           f"at N = 1024 (vs ~1 s shift-invert) and grows faster than linearly")
+            continue
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                modes, dt = _timed(relaxational_modes, system, k=kk, method=method, seed=1)
+            entry = {"time": dt, "iterations": modes.iterations, "max_residual": float(modes.residual.max()),
+                     "info": {a: b for a, b in modes.info.items() if a != "rounds"}}
+            if method == "lobpcg":
+                entry["rounds"] = modes.info.get("rounds")
+            if ref is None and method == "shift-invert":
+                tight, dtt = _timed(relaxational_modes, system, k=kk, method=method, tol=1e-11, seed=2)
+                ref, ref_name = tight.eigenrate, "shift-invert(tol=1e-11)"
+                entry["reference_time"] = dtt
+            entry["worst_relerr"] = _relerr(modes.eigenrate, ref)
+            entry["reference"] = ref_name
+            case["methods"][method] = entry
+            print(f"  {tag} {method}: {dt:.2f} s, err {entry['worst_relerr']:.1e} vs {ref_name}", flush=True)
+        except Exception as exc:
+            fail(method, exc)
+    if "dense" in case["methods"] and "time" in case["methods"]["dense"]:
+        for m in ("shift-invert", "lobpcg"):
+            if "time" in case["methods"].get(m, {}):
+                case["methods"][m]["speedup_vs_dense"] = case["methods"]["dense"]["time"] / case["methods"][m]["time"]
+    # baselines by hand (small N only: dense (3N+1)^2)
+    if system.n_particles <= 1024:
+        geom = contact_geometry(packing)
+        kf = stiffness_matrix(geom).toarray()
+        bf = damping_matrix(geom, beta=beta).toarray()
+        t = time.perf_counter()
+        try:
+            scipy.linalg.eigh(kf, bf)
+            case["methods"]["baseline"] = {"time": time.perf_counter() - t}
+        except Exception as exc:
+            case["methods"]["baseline"] = {"time_to_failure": time.perf_counter() - t}
+            fail("baseline", exc)
+            case["methods"]["baseline"]["time_to_failure"] = time.perf_counter() - t
+            case["methods"]["baseline"]["why"] = (
+                "B is singular on the full DOFs: the two translations are null modes of B "
+                "(and of K), so the Cholesky factorisation of B inside eigh fails")
+        kb = system.bordered_stiffness().toarray()
+        bb = system.bordered_damping().toarray()
+        try:
+            (w, _), dt = _timed(scipy.linalg.eigh, kb, bb)
+            n_rot = system.n_rotation
+            nonzero = np.sort(w)[n_rot:] if n_rot else np.sort(w)
+            entry = {"time": dt, "size": kb.shape[0], "n_zero_rates_discarded": n_rot,
+                     "largest_discarded": float(np.abs(np.sort(w)[:n_rot]).max()) if n_rot else 0.0}
+            if ref is not None:
+                entry["worst_relerr"] = _relerr(nonzero[:kk], ref[:kk])
+            case["methods"]["baseline-grounded"] = entry
+            print(f"  {tag} baseline-grounded eigh: {dt:.2f} s", flush=True)
+        except Exception as exc:
+            fail("baseline-grounded", exc)
+        if "baseline-grounded" in case["methods"] and "time" in case["methods"]["baseline-grounded"]:
+            base = case["methods"]["baseline-grounded"]["time"]
+            for m in ("dense", "shift-invert", "lobpcg"):
+                if "time" in case["methods"].get(m, {}):
+                    case["methods"][m]["ratio_to_baseline_grounded"] = case["methods"][m]["time"] / base
+    if n == 1024:
+        try:
+            omega = np.geomspace(1e-5, 1e2, 36)
+            t = time.perf_counter()
+            sys_ = linear_system(packing, beta=beta)
+            modes = relaxational_modes(sys_)
+            g, res = spectral_complex_shear_modulus(sys_, omega, modes=modes)
+            dt = time.perf_counter() - t
+            case["everything_n1024"] = {"time": dt, "target": 2.0, "met": dt <= 2.0,
+                                        "max_gstar_residual": float(res.max())}
+            print(f"  {tag} everything (assembly, all modes, eta, Gamma, G* x36): {dt:.2f} s", flush=True)
+        except Exception as exc:
+            fail("everything_n1024", exc)
+    if n == 16384:
+        for method in ("shift-invert", "lobpcg"):
+            if method == "lobpcg" and system.n_particles > lobpcg_max:
+                continue
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    modes, dt = _timed(relaxational_modes, system, k=200, method=method, seed=3)
+                entry = {"time": dt, "target": 60.0, "met": dt <= 60.0, "iterations": modes.iterations,
+                         "max_residual": float(modes.residual.max())}
+                if ref is not None and ref.size >= 200:
+                    entry["worst_relerr"] = _relerr(modes.eigenrate, ref)
+                case[f"slowest200_{method}"] = entry
+                print(f"  {tag} 200 slowest by {method}: {dt:.1f} s", flush=True)
+            except Exception as exc:
+                fail(f"slowest200_{method}", exc)
+    record["cases"].append(case)
+
+
+def plot(record, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    markers = {"dense": "s", "shift-invert": "o", "lobpcg": "^", "baseline-grounded": "x"}
+    for case in record["cases"]:
+        for m, e in case["methods"].items():
+            if m not in markers:
+                continue
+            t = e.get("time")
+            err = e.get("worst_relerr", 1e-16 if m == "dense" else None)
+            if t is None or err is None:
+                continue
+            ax.loglog(t, max(err, 1e-16), markers[m], color=f"C{list(markers).index(m)}",
+                      alpha=0.8, label=m)
+            ax.annotate(str(case["n"]), (t, max(err, 1e-16)), fontsize=6)
+    h, lab = ax.get_legend_handles_labels()
+    uniq = dict(zip(lab, h))
+    ax.legend(uniq.values(), uniq.keys())
+    ax.set_xlabel("wall time (s)")
+    ax.set_ylabel("worst relative error, k slowest eigenrates")
+    ax.set_title("relaxational modes: time vs accuracy (label = N)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[256, 1024, 4096, 16384])
+    ap.add_argument("--pressures", type=float, nargs="+", default=[1e-3, 1e-5])
+    ap.add_argument("--betas", type=float, nargs="+", default=[1.0, 1e-3])
+    ap.add_argument("--k", type=int, default=100)
+    ap.add_argument("--dense-max", type=int, default=1100, help="largest N' solved densely")
+    ap.add_argument("--lobpcg-max", type=int, default=1100, help="largest N' tried with LOBPCG")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="BLAS threads (threadpoolctl; 1 on a loaded machine: 2 OpenBLAS threads thrash)")
+    ap.add_argument("--out", default=str(OUT / "modes.json"))
+    args = ap.parse_args(argv)
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    failures: list = []
+    record = {"command": " ".join([sys.executable] + sys.argv), "machine": machine_info(args.threads),
+              "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cases": [],
+              "failures": failures}
+    with threadpool_limits(limits=args.threads):
+        record["machine"]["threadpools"] = [{k: d.get(k) for k in ("internal_api", "num_threads", "version")}
+                                            for d in threadpool_info()]
+        for n in args.sizes:
+            for p in args.pressures:
+                for beta in args.betas:
+                    try:
+                        bench_case(n, p, beta, args.k, args.dense_max, args.lobpcg_max, record, failures)
+                    except Exception as exc:
+                        failures.append({"case": f"N={n} p={p:g} beta={beta:g}", "method": "setup",
+                                         "reason": f"{type(exc).__name__}: {exc}",
+                                         "traceback": traceback.format_exc(limit=3)})
+                        print(f"N={n} p={p:g} beta={beta:g}: setup FAILED {exc}", flush=True)
+                    record["machine"]["loadavg_now"] = os.getloadavg()
+                    out.write_text(json.dumps(record, indent=1, default=float))
+    record["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    out.write_text(json.dumps(record, indent=1, default=float))
+    try:
+        plot(record, out.with_suffix(".png"))
+    except Exception as exc:  # pragma: no cover
+        print(f"plot failed: {exc}")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
