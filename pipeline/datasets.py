@@ -6,7 +6,8 @@ The schema is stable (other tools read it); it is documented in the README.
     dims ``(pressure, packing, beta, omega)``;
     ``storage_modulus``, ``loss_modulus``, ``residual`` over all four;
     ``G0``, ``eta0``, ``G_inf``, ``eta_inf`` over ``(pressure, packing, beta)``;
-    per-packing coordinates ``delta_z``, ``phi``, ``n_particles`` over ``(pressure, packing)``.
+    per-packing coordinates ``delta_z``, ``phi``, ``n_particles``, ``volume``
+    (the cell area Omega = L^2 that eq. J divides by) over ``(pressure, packing)``.
 ``modes.nc``
     dims ``(pressure, packing, beta, mode)``; ``eigenrate`` (ascending),
     ``mode_viscosity``, ``shear_coupling``, ``nonaffinity``, NaN-padded where
@@ -65,6 +66,7 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     delta_z = np.full(shape_pk, np.nan)
     phi = np.full(shape_pk, np.nan)
     n_particles = np.full(shape_pk, np.nan)
+    volume = np.full(shape_pk, np.nan)
 
     def valid(task):
         return task_file_is_valid(root / task.relpath, task.key)
@@ -74,6 +76,7 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
             packing = read_packing(root / task.relpath)
             idx = pi[task.labels["pressure"]], task.labels["packing"]
             phi[idx] = packing.phi if packing.phi is not None else np.nan
+            volume[idx] = packing.box_length ** 2
             delta_z[idx] = packing.meta.get("delta_z", np.nan)
             n_particles[idx] = packing.n_particles - int(np.count_nonzero(packing.rattler)) \
                 if packing.rattler is not None else np.nan
@@ -84,6 +87,8 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
         "phi": (("pressure", "packing"), phi, _attrs("phi", "1", "packing fraction")),
         "n_particles": (("pressure", "packing"), n_particles,
                         _attrs("n_particles", "1", "number of particles after rattler removal")),
+        "volume": (("pressure", "packing"), volume,
+                   _attrs("volume", "1", "cell area Omega = L^2 (in the length unit of the disk radii, squared)")),
     }
     base_coords = {
         "pressure": ("pressure", np.array(pressures), _attrs("pressure", "k", "target pressure p/k")),
