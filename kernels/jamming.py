@@ -388,7 +388,6 @@ def fire_minimize(
         Number of Verlet-list rebuilds.
     """
     n = y.shape[0]
-    dim = 2 * n
     dt = dt0
     dt_max = FIRE_DT_MAX_FACTOR * dt0
     dt_min = FIRE_DT_MIN_FACTOR * dt0
@@ -426,10 +425,12 @@ def fire_minimize(
     while True:
         # ---- convergence test on the current state
         fmax2 = 0.0
+        power = 0.0  # P = F.v, fused with the force maximum
         for i in range(n):
             f2 = fy[i, 0] * fy[i, 0] + fy[i, 1] * fy[i, 1]
             if f2 > fmax2:
                 fmax2 = f2
+            power += fy[i, 0] * vy[i, 0] + fy[i, 1] * vy[i, 1]
         pressure = virial / (2.0 * area)
         if nc > 0:
             ratio = np.sqrt(fmax2) / (fsum / nc)
@@ -452,9 +453,7 @@ def fire_minimize(
         steps += 1
         # generalised forces: scale * F on y, (virial - 2 p A)/sqrt(m) on eta
         fe = (virial - 2.0 * p_target * area) / sqm if box_dof else 0.0
-        power = ve * fe
-        for i in range(n):
-            power += scale * (fy[i, 0] * vy[i, 0] + fy[i, 1] * vy[i, 1])
+        power = scale * power + ve * fe
         if power > 0.0:
             n_pos += 1
             n_neg = 0

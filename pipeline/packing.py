@@ -497,9 +497,16 @@ def _newton_enthalpy(position, radius, box, p_target, tol, ptol, max_iter=12):
             new[new >= new_box] = 0.0
             new, st_new = _release_rattlers(new, radius, new_box)
             merit_new = st_new["residual"] + abs(st_new["pressure"] / p_target - 1.0)
-            logger.debug("Newton it %d damp %g: merit %.3g -> %.3g, |step| %.3g, contacts %d -> %d",
-                         it, damp, merit, merit_new, np.abs(step).max(), st["ci"].shape[0],
-                         st_new["ci"].shape[0])
+            if logger.isEnabledFor(logging.DEBUG):
+                pairs_old = set(zip(st["ci"].tolist(), st["cj"].tolist()))
+                pairs_new = set(zip(st_new["ci"].tolist(), st_new["cj"].tolist()))
+                w = int(np.argmax(np.sum(st_new["force"] ** 2, 1) * ~st_new["rattler"]))
+                logger.debug("Newton it %d damp %g: merit %.3g -> %.3g, |step| %.3g, contacts "
+                             "+%d -%d, rattlers %d -> %d, worst %d (was rattler %s, moved %.3g)",
+                             it, damp, merit, merit_new, np.abs(step).max(),
+                             len(pairs_new - pairs_old), len(pairs_old - pairs_new),
+                             st["rattler"].sum(), st_new["rattler"].sum(), w, st["rattler"][w],
+                             float(np.abs(new[w] - position[w] * math.exp(de)).max()))
             if merit_new < merit or (st_new["residual"] < tol_eff and merit_new < 2 * merit):
                 accepted = True
                 break
@@ -511,7 +518,7 @@ def _newton_enthalpy(position, radius, box, p_target, tol, ptol, max_iter=12):
     return position, box, st, False, best
 
 
-def _validate(n, pressure, distribution, polydispersity, tolerance, pressure_tolerance,
+def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressure_tolerance,
               max_steps):
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
         raise InputError(f"N must be an integer, got {n!r}")
@@ -534,6 +541,8 @@ def _validate(n, pressure, distribution, polydispersity, tolerance, pressure_tol
     for name, value in (("tolerance", tolerance), ("pressure_tolerance", pressure_tolerance)):
         if not (math.isfinite(float(value)) and float(value) > 0):
             raise InputError(f"{name} must be finite and > 0, got {value}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"seed must be a non-negative integer, got {seed!r}")
     if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) < 1):
         raise InputError(f"max_steps must be a positive integer, got {max_steps!r}")
     return int(n), pressure
@@ -549,7 +558,9 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     Parameters
     ----------
     n : int
-        Number of disks N (>= 4; N >= 16 recommended).
+        Number of disks N (>= 4). Below N ~ 12 (bidisperse) the box is
+        narrower than four large radii, the minimum image convention fails and
+        an InputError says so; N >= 16 is supported.
     pressure : float
         Target pressure p in units of k, 0 < p < 1.
     seed : int
@@ -590,7 +601,7 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     >>> pk.meta["z"] > pk.meta["z_iso"]
     True
     """
-    n, p_target = _validate(n, pressure, distribution, polydispersity, tolerance,
+    n, p_target = _validate(n, pressure, seed, distribution, polydispersity, tolerance,
                             pressure_tolerance, max_steps)
     tolerance = float(tolerance)
     pressure_tolerance = float(pressure_tolerance)
@@ -645,7 +656,9 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         fire(p_goal, FIRE_HANDOVER, 1e-3, budget)
 
     converged = False
-    handover = FIRE_HANDOVER
+    # Newton's basin shrinks with the soft modes near jamming: measured
+    # hand-over residuals that work are ~1e-3 at p = 1e-2, 1e-4 at 1e-4, 1e-5 at 1e-6
+    handover = min(FIRE_HANDOVER, 1e-2 * math.sqrt(p_target))
     position = box = st = None
     for attempt in range(6):
         budget = max_steps - steps_total
@@ -670,6 +683,10 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         eps = 0.0
         y[:, :] = position
         handover /= 10.0
+    if st is not None and np.all(st["rattler"]):
+        raise UnjammedError(
+            f"make_packing(N={n}, p={p_target:g}, seed={seed_value}): no rigid backbone, every "
+            "particle is a rattler")
     if not converged:
         res = st["residual"] if st is not None else math.inf
         raise ConvergenceError(

@@ -248,6 +248,17 @@ def test_bad_options_rejected():
         make_packing(16, 1e-2, seed=0, tolerance=0.0)
 
 
+@pytest.mark.parametrize("seed", [None, -1, 1.5, "1"])
+def test_bad_seed_rejected(seed):
+    with pytest.raises(InputError, match="seed"):
+        make_packing(16, 1e-2, seed=seed)
+
+
+def test_box_too_small_for_minimum_image_rejected():
+    with pytest.raises(InputError, match="minimum image"):
+        make_packing(6, 1e-2, seed=0)
+
+
 def test_too_few_steps_raise_convergence_error():
     with pytest.raises(ConvergenceError, match="did not converge"):
         make_packing(64, 1e-4, seed=0, max_steps=50)
