@@ -303,8 +303,22 @@ def _diagnostics(system: LinearSystem, s: np.ndarray, vk: np.ndarray):
 
 
 def _dense_pencil(system: LinearSystem):
+    """Dense (K_kk, S); S as in :meth:`LinearSystem.condensed_damping`, built with sparse solves.
+
+    ``S = B_kk - B_k,phi (B_phi,phi^-1 B_phi,k)``: one sparse LU of the
+    rotational block and a sparse-times-dense product (O(N'^2) work instead of
+    the O(N'^3) of dense Cholesky solves).
+    """
     k = system.condensed_stiffness().toarray()
-    s = system.condensed_damping()
+    bb = system.bordered_damping()
+    keep = _keep(system)
+    s = bb[keep][:, keep].toarray()
+    if system.n_rotation:
+        restore = _RotationRestorer(system)
+        b_rk = restore.b_rk
+        x = restore.lu.solve(np.asarray(b_rk.toarray()))
+        s -= np.asarray(b_rk.T @ x)
+        s = 0.5 * (s + s.T)
     return k, s
 
 
@@ -601,12 +615,11 @@ def relaxational_modes(
         raise SolverError(f"{method} eigensolver returned non-finite eigenrates")
 
     d = _diagnostics(system, w, v)
-    # S-normalise (dense eigh already is; iterative solvers to rounding), keep sign: v_gamma >= 0
-    norm = np.sqrt(d["vbv"])
-    sign = np.where(v[-1] < 0, -1.0, 1.0)
-    if np.any(np.abs(norm - 1) > 1e-12) or np.any(sign < 0):
-        v = v * (sign / norm)[None, :]
-        d = _diagnostics(system, w, v)
+    # S-normalise (dense eigh already is; iterative solvers to rounding), sign fixed by v_gamma >= 0;
+    # residuals, eta_n and Gamma_n are invariant under v -> c v, the coupling scales with c
+    factor = np.where(v[-1] < 0, -1.0, 1.0) / np.sqrt(d["vbv"])
+    v = v * factor[None, :]
+    d["shear_coupling"] = d["shear_coupling"] * factor
     bad = np.flatnonzero(~(d["residual"] <= tol))
     if bad.size:
         raise ConvergenceError(

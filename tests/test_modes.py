@@ -311,3 +311,14 @@ def test_cli_modes_round_trip(packing_factory, tmp_path):
         direct = modes_dataset(packing, beta=0.5)
         np.testing.assert_allclose(ds["eigenrate"].values, direct["eigenrate"].values[:6], rtol=1e-8)
     assert main(["modes", str(src), "--beta", "1", "--k", "100000", "--out", str(tmp_path / "x.nc")]) == 1
+
+
+@pytest.mark.parametrize("beta", [0.0, 1.0])
+def test_dense_pencil_is_the_exact_condensation(geometry, beta):
+    from pipeline.modes import _dense_pencil
+
+    system = linear_system(geometry, beta=beta)
+    k, s = _dense_pencil(system)
+    np.testing.assert_allclose(k, system.condensed_stiffness().toarray(), rtol=0, atol=0)
+    ref = system.condensed_damping()
+    assert np.abs(s - ref).max() < 1e-12 * np.abs(ref).max()
