@@ -61,14 +61,25 @@ Methods (:func:`relaxational_modes`)
     ``mu = 1/s``, largest mu, i.e. shift-invert around sigma = 0: ``K_kk^-1``
     from one sparse LU of the grounded displacement block with the strain
     as a dense border (Schur complement), S as a matrix-free operator
-    (:func:`pipeline.matrices.condensed_damping_operator`).
+    (:func:`pipeline.matrices.condensed_damping_operator`).  Returns the k
+    rates of smallest ``|s|``: for an unstable packing (negative rates) these
+    need not be the algebraically smallest that ``dense`` and ``lobpcg`` give.
 ``lobpcg``
-    ``scipy.sparse.linalg.lobpcg`` on ``K v = s S v``, smallest, S as the
-    operator, preconditioned by a pyamg smoothed-aggregation V-cycle of the
-    sparse displacement block ``K_uu + shift B_uu`` (strain entry scaled by
-    its diagonal); block of ``k + guard`` vectors, scipy's soft locking,
-    rounds of warm restarts with an absolute tolerance tightened to the
-    relative target from the current Ritz values.
+    ``scipy.sparse.linalg.lobpcg`` on the Jacobi-scaled pencil
+    ``D K_kk D y = s D S D y`` (``D = diag(B_kk)^-1/2``: the strain DOF has
+    ``B ~ N``), smallest, S as the operator, preconditioned by a pyamg
+    smoothed-aggregation V-cycle of the sparse displacement block
+    ``K_uu + shift B_uu`` (strain entry by its diagonal); a block of
+    ``k + guard`` vectors (guard = min(k, 20), at least 4) with scipy's soft
+    locking; rounds of warm restarts whose absolute tolerance is tightened
+    to the relative target from the current Ritz values, stopped on
+    stagnation.  For rates << 1 scipy's Gram matrices hit their roundoff
+    floor before the relative target (it reports "Failed at iteration"),
+    so unconverged blocks are finished by block inverse iteration with
+    Rayleigh-Ritz on ``[V, K^-1 S V]`` (one sparse LU of K, as for
+    shift-invert; ``info["polish_sweeps"]``).  scipy's warnings are caught
+    and recorded in ``info["rounds"]``.  The benchmark
+    (``benchmarks/modes_benchmark.py``) shows shift-invert 5-100x faster.
 
 Every method's pairs are checked on the bordered sparse matrices; a pair
 whose relative residual exceeds ``tol`` raises
@@ -393,19 +404,12 @@ def _solve_shift_invert(system: LinearSystem, k: int, tol: float, maxiter, seed,
     return w[order], v[:, order], counter[0], {"ncv": int(ncv)}
 
 
-def _lobpcg_preconditioner(system: LinearSystem, shift: float, kind: str, scale: np.ndarray):
+def _lobpcg_preconditioner(system: LinearSystem, shift: float, scale: np.ndarray):
     """Preconditioner of the Jacobi-scaled pencil: T ~ (D K_kk D)^-1, D = diag(scale)."""
+    import pyamg
+
     nd = system.n_displacement
     n = nd + 1
-    if kind == "lu":
-        kinv = _BorderedStiffnessSolve(system)
-
-        def apply(x):
-            x = np.asarray(x).reshape(n, -1)
-            return scale[:, None] * kinv(scale[:, None] * x)
-
-        return spla.LinearOperator((n, n), matvec=apply, matmat=apply, dtype=float), 0
-    import pyamg
 
     mat = system.stiffness[:nd, :nd]
     if shift:
@@ -431,7 +435,7 @@ def _lobpcg_preconditioner(system: LinearSystem, shift: float, kind: str, scale:
 
 
 def _solve_lobpcg(system: LinearSystem, k: int, tol: float, maxiter, seed, guard=None, shift=0.0,
-                  rounds: int = 6, preconditioner: str = "amg"):
+                  rounds: int = 6):
     n = _n_condensed(system)
     if guard is None:
         guard = max(4, min(k, 20))
@@ -441,8 +445,6 @@ def _solve_lobpcg(system: LinearSystem, k: int, tol: float, maxiter, seed, guard
             f"lobpcg with a block of {m} vectors needs at least {5 * m} condensed DOFs, the packing has "
             f"{n}: use method='dense' for this size"
         )
-    if preconditioner not in ("amg", "lu"):
-        raise InputError(f"lobpcg preconditioner must be 'amg' or 'lu', got {preconditioner!r}")
     kk0 = system.condensed_stiffness()
     s_op0 = condensed_damping_operator(system)
     # Jacobi scaling by diag(B_kk): the strain DOF has B ~ N, the displacements O(1)
@@ -460,7 +462,7 @@ def _solve_lobpcg(system: LinearSystem, k: int, tol: float, maxiter, seed, guard
         return (scale[:, None] * out).reshape(shape)
 
     s_op = spla.LinearOperator((n, n), matvec=s_mv, matmat=s_mv, dtype=float)
-    prec, levels = _lobpcg_preconditioner(system, shift, preconditioner, scale)
+    prec, levels = _lobpcg_preconditioner(system, shift, scale)
     rng = np.random.default_rng(seed)
     x = rng.standard_normal((n, m))
     maxiter = 500 if maxiter is None else int(maxiter)
@@ -502,7 +504,7 @@ def _solve_lobpcg(system: LinearSystem, k: int, tol: float, maxiter, seed, guard
             rel = _condensed_residual(kk0, s_op0, w, v)
             polish += 1
     return w[:k], v[:, :k], total, {
-        "block": m, "amg_levels": levels, "rounds": history, "shift": shift, "preconditioner": preconditioner,
+        "block": m, "amg_levels": levels, "rounds": history, "shift": shift, "preconditioner": "amg",
         "polish_sweeps": polish}
 
 
