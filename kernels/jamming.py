@@ -74,6 +74,20 @@ def _wrap(y, box):
             y[i, a] = v
 
 
+@njit(cache=True, inline="always")
+def _add_if_close(y, radius, i, j, box, half, scale, skin, pi, pj, count):
+    """Record pair (i, j) if scale * |y_j - y_i| < rho_i + rho_j + skin; new count."""
+    dx = _min_image(y[i, 0], y[j, 0], box, half)
+    dy = _min_image(y[i, 1], y[j, 1], box, half)
+    c = (radius[i] + radius[j] + skin) / scale
+    if dx * dx + dy * dy < c * c:
+        if count < pi.shape[0]:
+            pi[count] = i
+            pj[count] = j
+        count += 1
+    return count
+
+
 @njit(cache=True)
 def _fill_pairs(y, radius, box, scale, skin, pi, pj):
     """Pairs i < j with scale * |y_j - y_i| < rho_i + rho_j + skin.
@@ -95,14 +109,7 @@ def _fill_pairs(y, radius, box, scale, skin, pi, pj):
     if ncell < 3:
         for i in range(n):
             for j in range(i + 1, n):
-                dx = _min_image(y[i, 0], y[j, 0], box, half)
-                dy = _min_image(y[i, 1], y[j, 1], box, half)
-                c = (radius[i] + radius[j] + skin) / scale
-                if dx * dx + dy * dy < c * c:
-                    if count < cap:
-                        pi[count] = i
-                        pj[count] = j
-                    count += 1
+                count = _add_if_close(y, radius, i, j, box, half, scale, skin, pi, pj, count)
         if count > cap:
             return -count
         return count
@@ -131,14 +138,8 @@ def _fill_pairs(y, radius, box, scale, skin, pi, pj):
                         j = head[nx * ncell + ny]
                         while j >= 0:
                             if j > i:
-                                dx = _min_image(y[i, 0], y[j, 0], box, half)
-                                dy = _min_image(y[i, 1], y[j, 1], box, half)
-                                cc = (radius[i] + radius[j] + skin) / scale
-                                if dx * dx + dy * dy < cc * cc:
-                                    if count < cap:
-                                        pi[count] = i
-                                        pj[count] = j
-                                    count += 1
+                                count = _add_if_close(y, radius, i, j, box, half, scale, skin,
+                                                      pi, pj, count)
                             j = nxt[j]
                 i = nxt[i]
     if count > cap:
