@@ -11,6 +11,7 @@ import pytest
 import pipeline.config
 from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
 from pipeline.matrices import linear_system
+from pipeline.packing import ContactGeometry
 from pipeline.modes import (
     compliance_from_modes,
     modes_dataset,
@@ -20,25 +21,6 @@ from pipeline.modes import (
 from pipeline.response import complex_shear_modulus, high_frequency_limits, quasistatic_limits
 
 OMEGA = np.geomspace(1e-5, 1e2, 15)
-
-
-@dataclasses.dataclass(frozen=True)
-class _Geometry:
-    """ContactGeometry stand-in (fields as in pipeline.packing.contact_geometry)."""
-
-    particle: np.ndarray
-    radius: np.ndarray
-    i: np.ndarray
-    j: np.ndarray
-    rij: np.ndarray
-    distance: np.ndarray
-    overlap: np.ndarray
-    force: np.ndarray
-    box_length: float
-
-    @property
-    def n_particles(self):
-        return int(self.radius.size)
 
 
 def jittered_network(rows=8, seed=0, force_scale=1e-4, cut=0.0):
@@ -66,7 +48,7 @@ def jittered_network(rows=8, seed=0, force_scale=1e-4, cut=0.0):
         ii, jj = ii[sel], jj[sel]
     dist = r[ii, jj]
     overlap = radius[ii] + radius[jj] - dist
-    return _Geometry(
+    return ContactGeometry(
         particle=np.arange(n), radius=radius, i=ii.astype(np.int64), j=jj.astype(np.int64),
         rij=d[ii, jj], distance=dist, overlap=overlap, force=force_scale * overlap, box_length=box,
     )
