@@ -304,3 +304,24 @@ def test_dense_pencil_is_the_exact_condensation(geometry, beta):
     np.testing.assert_allclose(k, system.condensed_stiffness().toarray(), rtol=0, atol=0)
     ref = system.condensed_damping()
     assert np.abs(s - ref).max() < 1e-12 * np.abs(ref).max()
+
+
+def test_unstable_prestressed_network_reports_negative_rates(geometry):
+    """Large contact forces without force balance: K indefinite, s < 0 reported, never hidden."""
+    from pipeline.errors import JamrheoWarning
+
+    loaded = dataclasses.replace(geometry, force=100 * geometry.force)  # forces ~ 1e-2 k
+    system = linear_system(loaded, beta=1.0, prestress=True)
+    with pytest.warns(JamrheoWarning, match="unstable"):
+        modes = relaxational_modes(system)
+    assert modes.eigenrate[0] < 0 and modes.info["n_unstable"] == np.sum(modes.eigenrate <= 0)
+    assert modes.ur_residual.max() < 1e-8
+    # the mode sum still solves the driven problem at omega > 0
+    g_spec, residual = spectral_complex_shear_modulus(system, OMEGA)
+    direct = complex_shear_modulus(system, OMEGA, method="direct")
+    assert np.max(np.abs(g_spec / direct.modulus - 1)) < 1e-8
+    # shift-invert returns the rates of smallest |s|
+    with pytest.warns(JamrheoWarning):
+        near = relaxational_modes(system, k=6, method="shift-invert")
+    ref = modes.eigenrate[np.argsort(np.abs(modes.eigenrate))[:6]]
+    np.testing.assert_allclose(np.sort(near.eigenrate), np.sort(ref), rtol=1e-8)
