@@ -1,0 +1,579 @@
+"""The paper's figures, drawn from a study's datasets and analysis results.
+
+Every ``plot_*`` function takes its data first, draws on ``ax`` (a new
+figure with the Agg backend when ``ax`` is None) and returns the axes, so the
+functions compose into multi-panel figures. Nothing here computes fits: the
+numbers come from :mod:`pipeline.analysis`. Units are k = tau0 = 1 (moduli in
+k, viscosities in k tau0, rates and frequencies in 1/tau0, times in tau0,
+pressure p/k). Axes are logarithmic. Colours run with Delta z (or beta) on
+the viridis map; dashed lines are the paper's guides.
+
+Figures (paper numbering): :func:`plot_regimes` (Fig. 2c),
+:func:`plot_gstar` and :func:`plot_gstar_collapse` (Fig. 4a, b),
+:func:`plot_dos` and :func:`plot_dos_collapse` (Fig. 5a, b),
+:func:`plot_nonaffinity` (Fig. 6), :func:`plot_beta_dos` (Fig. 7a),
+:func:`plot_beta_gstar` and :func:`plot_beta_viscosities` (Fig. 7b and its
+inset), :func:`plot_relaxation_modulus` (G_r(t), the t^(-1/2) regime),
+:func:`plot_mode_viscosities` (eta_n against s_n) and :func:`plot_benchmark`
+(speed against accuracy of the solvers, from the benchmark JSON files).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import xarray as xr  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from pipeline.analysis import AnalysisError  # noqa: E402
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "new_axes", "plot_regimes", "plot_gstar", "plot_gstar_collapse", "plot_dos", "plot_dos_collapse",
+    "plot_nonaffinity", "plot_mode_viscosities", "plot_beta_dos", "plot_beta_gstar", "plot_beta_viscosities",
+    "plot_relaxation_modulus", "benchmark_points", "plot_benchmark", "save_figure",
+]
+
+#: Relative error plotted for exact references (error 0) on the log axis.
+ERROR_FLOOR = 1e-16
+
+
+# --------------------------------------------------------------------------- helpers
+
+def new_axes(ncols=1, *, figsize=None):
+    """A new Agg figure with ``ncols`` axes side by side (one Axes or a list)."""
+    fig = Figure(figsize=figsize or (5.2 * ncols, 4.2), layout="constrained")
+    axes = [fig.add_subplot(1, ncols, i + 1) for i in range(ncols)]
+    return axes[0] if ncols == 1 else axes
+
+
+def _axes(ax):
+    return new_axes() if ax is None else ax
+
+
+def save_figure(ax_or_fig, path, *, dpi=120) -> Path:
+    """Write the figure of ``ax_or_fig`` to ``path`` (PNG) atomically."""
+    from pipeline.storage import atomic_path
+
+    fig = ax_or_fig if isinstance(ax_or_fig, Figure) else ax_or_fig.figure
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+    return path
+
+
+def _colours(n):
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    return [cmap(v) for v in (np.linspace(0.0, 0.9, n) if n > 1 else [0.0])]
+
+
+def _select_beta(ds, beta):
+    if "beta" not in ds.dims:
+        return ds
+    betas = ds["beta"].values.astype(float)
+    hit = np.flatnonzero(np.isclose(betas, beta, rtol=1e-9, atol=1e-12))
+    if hit.size == 0:
+        raise AnalysisError(f"beta = {beta:g} is not in the dataset (betas: {', '.join(f'{b:g}' for b in betas)})")
+    return ds.isel(beta=int(hit[0]))
+
+
+def _mean_dz(ds):
+    dz = ds["delta_z"]
+    return dz.mean("packing", skipna=True) if "packing" in dz.dims else dz
+
+
+def _guide(ax, x0, y0, slope, decades, label, *, ls="--"):
+    """Dashed power law ``y0 (x/x0)^slope`` over ``decades`` decades from x0."""
+    x = np.array([x0, x0 * 10.0**decades])
+    (line,) = ax.plot(x, y0 * (x / x0) ** slope, ls=ls, color="0.3", lw=1.0, label=label)
+    return line
+
+
+def _finite_positive(*arrays):
+    ok = np.ones(np.shape(arrays[0]), bool)
+    for a in arrays:
+        a = np.asarray(a, float)
+        ok &= np.isfinite(a) & (a > 0)
+    return ok
+
+
+def _log_axes(ax, xlabel, ylabel, *, legend=True, title=None):
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title, fontsize=9)
+    if legend and ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, frameon=False)
+    return ax
+
+
+def _anchor(x, y, frac=0.25):
+    """A point inside the data range (a fraction into the log range of x) for a guide."""
+    ok = _finite_positive(x, y)
+    x, y = np.asarray(x, float)[ok], np.asarray(y, float)[ok]
+    if x.size == 0:
+        return None
+    lx = np.log10(x)
+    i = int(np.argmin(np.abs(lx - (lx.min() + frac * (lx.max() - lx.min())))))
+    return float(x[i]), float(y[i]), float(lx.max() - lx.min())
+
+
+# --------------------------------------------------------------------------- Fig. 2c
+
+def plot_regimes(gstar: xr.Dataset, *, pressure=None, packing=0, beta=1.0, ax=None):
+    """Fig. 2c: G' and G'' of one packing with its quasistatic and affine asymptotes.
+
+    Draws G' (open) and G'' (filled) against omega, and the four asymptotes
+    ``G0``, ``eta0 omega`` (quasistatic regime, omega tau* << 1) and ``G_inf``,
+    ``eta_inf omega`` (affine regime, omega tau0 >> 1) of the dataset: six
+    lines. ``pressure`` defaults to the one with the smallest ensemble-mean
+    Delta z (the paper's packing has z = 4.03).
+    """
+    ax = _axes(ax)
+    g = _select_beta(gstar, beta)
+    if pressure is None:
+        dz = _mean_dz(g).values
+        if not np.isfinite(dz).any():
+            raise AnalysisError("plot_regimes: no finite delta_z in the dataset")
+        pressure = float(g["pressure"].values[int(np.nanargmin(dz))])
+    one = g.sel(pressure=pressure, method="nearest").isel(packing=packing)
+    w = one["omega"].values
+    gp, gpp = one["storage_modulus"].values, one["loss_modulus"].values
+    ax.plot(w, gp, "o-", mfc="none", color="C0", ms=4, label="G'")
+    ax.plot(w, gpp, "o-", color="C3", ms=4, label="G''")
+    g0, eta0, ginf, etainf = (float(one[n]) for n in ("G0", "eta0", "G_inf", "eta_inf"))
+    ax.plot(w, np.full_like(w, g0), ":", color="C0", label=f"G0 = {g0:.3g}")
+    ax.plot(w, eta0 * w, ":", color="C3", label=f"eta0 omega, eta0 = {eta0:.3g}")
+    ax.plot(w, np.full_like(w, ginf), "-.", color="C0", label=f"G_inf = {ginf:.3g}")
+    ax.plot(w, etainf * w, "-.", color="C3", label=f"eta_inf omega, eta_inf = {etainf:.3g}")
+    data = np.concatenate([gp[_finite_positive(gp)], gpp[_finite_positive(gpp)]])
+    if data.size:
+        ax.set_ylim(data.min() / 3, data.max() * 3)
+    if g0 > 0 and eta0 > 0:  # the regimes: quasistatic | critical | affine
+        ax.axvspan(w.min(), g0 / eta0, color="0.9", zorder=0)
+    if ginf > 0 and etainf > 0:
+        ax.axvspan(ginf / etainf, w.max(), color="0.95", zorder=0)
+    dz = float(one["delta_z"]) if "delta_z" in one.coords else float("nan")
+    return _log_axes(ax, r"$\omega\tau_0$", r"$G'/k,\ G''/k$",
+                     title=f"one packing, p/k = {pressure:g}, $\\Delta z$ = {dz:.3g}, $\\beta$ = {beta:g}")
+
+
+# --------------------------------------------------------------------------- Fig. 4
+
+def _ensemble_gstar(g):
+    gp = g["storage_modulus"].mean("packing", skipna=True)
+    gpp = g["loss_modulus"].mean("packing", skipna=True)
+    return gp, gpp
+
+
+def plot_gstar(gstar: xr.Dataset, *, beta=1.0, ax=None):
+    """Fig. 4a: ensemble-mean G' (open) and G'' (filled) against omega, one colour per Delta z.
+
+    Two lines per pressure with data plus a slope-1 guide.
+    """
+    ax = _axes(ax)
+    g = _select_beta(gstar, beta)
+    gp, gpp = _ensemble_gstar(g)
+    dz = _mean_dz(g).values
+    w = g["omega"].values
+    order = [a for a in np.argsort(-np.nan_to_num(dz, nan=-1)) if np.isfinite(gp.values[a]).any()]
+    for c, a in zip(_colours(len(order)), order):
+        ax.plot(w, gp.values[a], "o-", mfc="none", ms=3.5, color=c, lw=0.8, label=f"$\\Delta z$ = {dz[a]:.3g}")
+        ax.plot(w, gpp.values[a], "o-", ms=3.5, color=c, lw=0.8)
+    if order:
+        a = order[-1]
+        anc = _anchor(w, gpp.values[a], 0.05)
+        if anc:
+            _guide(ax, anc[0], anc[1] / 3, 1.0, min(3.0, anc[2] / 2), "slope 1")
+    return _log_axes(ax, r"$\omega\tau_0$", r"$G'/k$ (open), $G''/k$ (filled)", title=f"$\\beta$ = {beta:g}")
+
+
+def plot_gstar_collapse(gstar: xr.Dataset, mu, lambda_, *, beta=1.0, omega_max=0.3, ax=None):
+    """Fig. 4b: the critical collapse ``(G*/k)/Delta z^mu`` against ``omega tau0/Delta z^lambda``.
+
+    Uses :func:`pipeline.analysis.rescale_gstar` for ``omega tau0 < omega_max``
+    (the fit window of sec. III B). Two lines per pressure plus the slope-1
+    and slope-Delta (= mu/lambda) guides.
+    """
+    from pipeline.analysis import rescale_gstar
+
+    ax = _axes(ax)
+    r = rescale_gstar(gstar, float(mu), float(lambda_), beta=beta)
+    keep = r["omega"].values < omega_max
+    r = r.isel(omega=keep).transpose("pressure", "omega")
+    dz = r["delta_z"].values
+    order = [a for a in np.argsort(-np.nan_to_num(dz, nan=-1))
+             if np.isfinite(r["storage_scaled"].values[a]).any()]
+    for c, a in zip(_colours(len(order)), order):
+        x = r["x"].values[a]
+        ax.plot(x, r["storage_scaled"].values[a], "o", mfc="none", ms=3.5, color=c, label=f"$\\Delta z$ = {dz[a]:.3g}")
+        ax.plot(x, r["loss_scaled"].values[a], "o", ms=3.5, color=c)
+    delta = float(mu) / float(lambda_)
+    if order:
+        xs = np.concatenate([r["x"].values[a] for a in order])
+        ys = np.concatenate([r["loss_scaled"].values[a] for a in order])
+        ok = _finite_positive(xs, ys)
+        if ok.any():
+            xs, ys = xs[ok], ys[ok]
+            lo, hi = np.log10(xs.min()), np.log10(xs.max())
+            x1 = 10 ** (lo + 0.1 * (hi - lo))
+            y1 = float(np.interp(np.log10(x1), np.log10(np.sort(xs)), np.log10(ys[np.argsort(xs)])))
+            _guide(ax, x1, 10**y1 / 3, 1.0, min(3.0, 0.4 * (hi - lo)), "slope 1", ls=(0, (2, 2)))
+            x2 = 10 ** (lo + 0.6 * (hi - lo))
+            y2 = float(np.interp(np.log10(x2), np.log10(np.sort(xs)), np.log10(ys[np.argsort(xs)])))
+            _guide(ax, x2, 10**y2 * 2, delta, 0.35 * (hi - lo), f"slope $\\Delta$ = {delta:.2f}", ls=(0, (6, 3)))
+    return _log_axes(ax, r"$\omega\tau_0/\Delta z^{\lambda}$", r"$(G^*/k)/\Delta z^{\mu}$",
+                     title=f"$\\mu$ = {float(mu):.3g}, $\\lambda$ = {float(lambda_):.3g}, "
+                           f"$\\omega\\tau_0$ < {omega_max:g}")
+
+
+# --------------------------------------------------------------------------- Fig. 5
+
+def _dos_slice(dos, beta):
+    d = _select_beta(dos, beta) if "beta" in dos.dims else dos
+    return d.transpose("pressure", "s")
+
+
+def plot_dos(dos: xr.Dataset, *, beta=1.0, min_count=1, ax=None):
+    """Fig. 5a: ensemble-averaged D(s) per Delta z with a slope -1/2 guide (D ~ s^-Delta').
+
+    ``dos`` is ``dos.nc`` or the ``dos`` of a :class:`~pipeline.analysis.DosCollapse`;
+    bins with fewer than ``min_count`` modes are not drawn. One line per
+    pressure plus the guide.
+    """
+    ax = _axes(ax)
+    d = _dos_slice(dos, beta)
+    s = d["s"].values
+    D = np.where(d["mode_count"].values >= min_count, d["dos"].values, np.nan)
+    dz = d["delta_z"].values if "delta_z" in d.coords else np.full(D.shape[0], np.nan)
+    order = [a for a in np.argsort(-np.nan_to_num(dz, nan=-1)) if _finite_positive(D[a]).any()]
+    for c, a in zip(_colours(len(order)), order):
+        ax.plot(s, D[a], "o-", ms=3, lw=0.8, color=c, label=f"$\\Delta z$ = {dz[a]:.3g}")
+    if order:
+        anc = _anchor(s, D[order[-1]], 0.35)
+        if anc:
+            _guide(ax, anc[0], anc[1] * 3, -0.5, min(3.0, anc[2] / 3), "slope -1/2")
+    return _log_axes(ax, r"$s\tau_0$", r"$D(s)/\tau_0$", title=f"$\\beta$ = {beta:g}")
+
+
+def plot_dos_collapse(dos: xr.Dataset, Delta_prime, lambda_prime, *, beta=1.0, s_max=None, min_count=1, ax=None):
+    """Fig. 5b: ``s^Delta' D(s)`` against ``s / Delta z^lambda'`` (one line per pressure).
+
+    ``s_max`` (e.g. the fit's 0.1) drops the fast band that does not scale.
+    """
+    ax = _axes(ax)
+    d = _dos_slice(dos, beta)
+    s = d["s"].values
+    D = np.where(d["mode_count"].values >= min_count, d["dos"].values, np.nan)
+    if s_max is not None:
+        D = np.where(s[None, :] <= s_max, D, np.nan)
+    dz = d["delta_z"].values
+    order = [a for a in np.argsort(-np.nan_to_num(dz, nan=-1)) if _finite_positive(D[a]).any() and dz[a] > 0]
+    for c, a in zip(_colours(len(order)), order):
+        ax.plot(s / dz[a] ** float(lambda_prime), s ** float(Delta_prime) * D[a], "o-", ms=3, lw=0.8, color=c,
+                label=f"$\\Delta z$ = {dz[a]:.3g}")
+    return _log_axes(ax, r"$s\tau_0/\Delta z^{\lambda'}$", r"$(s\tau_0)^{\Delta'} D(s)/\tau_0$",
+                     title=f"$\\Delta'$ = {float(Delta_prime):.3g}, $\\lambda'$ = {float(lambda_prime):.3g}")
+
+
+# --------------------------------------------------------------------------- Fig. 6
+
+def plot_nonaffinity(modes: xr.Dataset, *, beta=1.0, packing=0, s_max=None, rescaled=True, fit=None, ax=None):
+    """Fig. 6: non-affinity of the modes of one packing per pressure (no ensemble averaging).
+
+    ``rescaled=True`` (the paper's figure): ``1/(Gamma^2 p/k)`` against
+    ``s tau0/(p/k)`` with a slope-one guide, and the fitted
+    ``c + A x^slope`` of a :class:`~pipeline.analysis.NonaffinityCollapse`
+    passed as ``fit``; ``rescaled=False``: Gamma_n against s_n. One line
+    (markers) per pressure, plus the guide and the fit.
+    """
+    ax = _axes(ax)
+    m = _select_beta(modes, beta)
+    pressures = m["pressure"].values.astype(float)
+    dz = _mean_dz(m).values if "delta_z" in m.coords else np.full(pressures.size, np.nan)
+    order = list(np.argsort(-pressures))
+    cols = _colours(len(order))
+    xs_all, ys_all = [], []
+    for c, a in zip(cols, order):
+        one = m.isel(pressure=a, packing=packing)
+        s, gam = one["eigenrate"].values, one["nonaffinity"].values
+        ok = _finite_positive(s, gam)
+        if s_max is not None:
+            ok &= s <= s_max
+        if not ok.any():
+            continue
+        p = pressures[a]
+        if rescaled:
+            x, y = s[ok] / p, 1.0 / (gam[ok] ** 2 * p)
+        else:
+            x, y = s[ok], gam[ok]
+        ax.plot(x, y, ".", ms=2.5, color=c, label=f"p/k = {p:.2g} ($\\Delta z$ = {dz[a]:.3g})")
+        xs_all.append(x), ys_all.append(y)
+    if rescaled and xs_all:
+        x, y = np.concatenate(xs_all), np.concatenate(ys_all)
+        lo, hi = np.log10(x.min()), np.log10(x.max())
+        x0 = 10 ** (lo + 0.5 * (hi - lo))
+        y0 = 10 ** np.median(np.log10(y[np.abs(np.log10(x) - np.log10(x0)) < 0.25])) if \
+            np.any(np.abs(np.log10(x) - np.log10(x0)) < 0.25) else float(np.median(y))
+        _guide(ax, x0, y0 * 3, 1.0, min(2.0, 0.45 * (hi - lo)), "slope 1")
+        if fit is not None:
+            xf = np.logspace(lo, hi, 100)
+            c_, A_, b_ = float(fit.constant.value), float(fit.amplitude.value), float(fit.slope.value)
+            ax.plot(xf, c_ + A_ * xf**b_, "-", color="k", lw=1.0,
+                    label=f"fit {c_:.2g} + {A_:.2g} x^{b_:.2f}")
+        return _log_axes(ax, r"$s\tau_0/(p/k)$", r"$1/(\Gamma^2 p/k)$", title=f"$\\beta$ = {beta:g}, packing {packing}")
+    return _log_axes(ax, r"$s\tau_0$", r"$\Gamma = \Delta u^\perp/\Delta u^\parallel$",
+                     title=f"$\\beta$ = {beta:g}, packing {packing}")
+
+
+def plot_mode_viscosities(modes: xr.Dataset, *, beta=1.0, ax=None):
+    """Mode viscosities eta_n against eigenrates s_n, all packings, one colour per pressure.
+
+    The paper assumes eta_n random and of order k tau0, independent of s_n
+    (text after eq. J). One line (markers) per pressure.
+    """
+    ax = _axes(ax)
+    m = _select_beta(modes, beta)
+    pressures = m["pressure"].values.astype(float)
+    dz = _mean_dz(m).values if "delta_z" in m.coords else np.full(pressures.size, np.nan)
+    order = list(np.argsort(-pressures))
+    for c, a in zip(_colours(len(order)), order):
+        eta = m["mode_viscosity"].transpose("pressure", ...).values[a].ravel()
+        s = m["eigenrate"].transpose("pressure", ...).values[a].ravel()
+        ok = _finite_positive(s, eta)
+        if ok.any():
+            ax.plot(s[ok], eta[ok], ".", ms=2, alpha=0.6, color=c, label=f"$\\Delta z$ = {dz[a]:.3g}")
+    return _log_axes(ax, r"$s_n\tau_0$", r"$\eta_n/(k\tau_0)$", title=f"mode viscosities, $\\beta$ = {beta:g}")
+
+
+# --------------------------------------------------------------------------- Fig. 7
+
+def plot_beta_dos(crossover, *, rescaled=False, min_count=1, ax=None):
+    """Fig. 7a: D(s) of the beta sweep (one line per beta with modes).
+
+    ``crossover`` is a :class:`~pipeline.analysis.BetaCrossover`.
+    ``rescaled=True`` draws ``D/(beta tau0)`` against ``beta s tau0`` for
+    beta > 0 (the collapse of eq. dos under strong damping); otherwise D(s)
+    with a slope -1/2 guide.
+    """
+    ax = _axes(ax)
+    d = crossover.dos.transpose("beta", "s")
+    s = d["s"].values
+    betas = d["beta"].values.astype(float)
+    D = np.where(d["mode_count"].values >= min_count, d["dos"].values, np.nan)
+    idx = [b for b in range(betas.size) if _finite_positive(D[b]).any() and (betas[b] > 0 or not rescaled)]
+    for c, b in zip(_colours(len(idx)), idx):
+        lab = f"$\\beta$ = {betas[b]:g}"
+        if rescaled:
+            ax.plot(betas[b] * s, D[b] / betas[b], "o-", ms=3, lw=0.8, color=c, label=lab)
+        else:
+            ax.plot(s, D[b], "o-", ms=3, lw=0.8, color=c, label=lab)
+    title = f"p/k = {crossover.pressure:g}, $\\Delta z$ = {crossover.delta_z:.3g}"
+    if rescaled:
+        return _log_axes(ax, r"$\beta s\tau_0$", r"$D(s)/(\beta\tau_0)$", title=title)
+    strong = [b for b in idx if betas[b] >= 1.0] or idx
+    if strong:
+        anc = _anchor(s, D[strong[0]], 0.3)
+        if anc:
+            _guide(ax, anc[0], anc[1] * 3, -0.5, min(2.5, anc[2] / 3), "slope -1/2")
+    return _log_axes(ax, r"$s\tau_0$", r"$D(s)/\tau_0$", title=title)
+
+
+def plot_beta_gstar(gstar: xr.Dataset, *, pressure, ax=None):
+    """Fig. 7b: ensemble-mean G' (open) and G'' (filled) at one pressure for every beta of the sweep.
+
+    Two lines per beta with data.
+    """
+    ax = _axes(ax)
+    g = gstar.sel(pressure=pressure, method="nearest")
+    betas = g["beta"].values.astype(float)
+    gp = g["storage_modulus"].transpose("beta", "packing", "omega").values
+    gpp = g["loss_modulus"].transpose("beta", "packing", "omega").values
+    w = g["omega"].values
+    idx = [b for b in range(betas.size) if np.isfinite(gp[b]).any()]
+    for c, b in zip(_colours(len(idx)), idx):
+        with np.errstate(invalid="ignore"):
+            m1, m2 = np.nanmean(gp[b], axis=0), np.nanmean(gpp[b], axis=0)
+        ax.plot(w, m1, "o-", mfc="none", ms=3, lw=0.8, color=c, label=f"$\\beta$ = {betas[b]:g}")
+        ax.plot(w, m2, "o-", ms=3, lw=0.8, color=c)
+    dz = float(np.nanmean(g["delta_z"].values)) if "delta_z" in g.coords else float("nan")
+    return _log_axes(ax, r"$\omega\tau_0$", r"$G'/k$ (open), $G''/k$ (filled)",
+                     title=f"beta sweep, p/k = {float(g['pressure']):g}, $\\Delta z$ = {dz:.3g}")
+
+
+def plot_beta_viscosities(crossover, *, ax=None):
+    """Fig. 7b inset: eta0 and eta_inf against beta (beta > 0) with the fitted power laws.
+
+    Two data lines (standard errors as bars, no caps) and one fitted line per
+    exponent that was fitted (strong-damping window shaded).
+    """
+    ax = _axes(ax)
+    v = crossover.viscosities
+    b = v["beta"].values.astype(float)
+    pos = b > 0
+    for name, colour, marker in (("eta0", "C0", "o"), ("eta_inf", "C3", "s")):
+        y, e = v[name].values, v[name + "_error"].values
+        ok = pos & _finite_positive(y)
+        ax.errorbar(b[ok], y[ok], yerr=np.where(np.isfinite(e[ok]), e[ok], 0.0), fmt=marker, color=colour,
+                    capsize=0, label=name.replace("eta_inf", r"$\eta_\infty$").replace("eta0", r"$\eta_0$"))
+    lo, hi = crossover.strong_window
+    bmax = float(b[pos].max()) if pos.any() else 1.0
+    for name, est, colour in (("eta0", crossover.eta0_exponent, "C0"), ("eta_inf", crossover.eta_inf_exponent, "C3")):
+        if not math.isfinite(est.value):
+            continue
+        y = v[name].values
+        win = pos & (b > lo) & (b <= hi) & _finite_positive(y)
+        if win.sum() < 2:
+            continue
+        bw = b[win]
+        amp = math.exp(np.mean(np.log(y[win]) - est.value * np.log(bw)))
+        xf = np.logspace(np.log10(bw.min()), np.log10(bw.max()), 20)
+        ax.plot(xf, amp * xf**est.value, "--", color=colour, lw=1.0, label=f"slope {est.value:.2f}({est.error:.2f})")
+    if pos.any():
+        ax.axvspan(max(lo, b[pos].min()), min(hi, bmax), color="0.93", zorder=0)
+    return _log_axes(ax, r"$\beta$", r"$\eta/(k\tau_0)$",
+                     title=f"$\\Delta z$ = {crossover.delta_z:.3g}; shaded: fit window $\\beta > \\Delta z^2$")
+
+
+# --------------------------------------------------------------------------- G_r(t)
+
+def plot_relaxation_modulus(gr: xr.DataArray, *, delta_z=None, beta=1.0, ax=None):
+    """Ensemble-mean stress relaxation modulus G_r(t) per pressure, with a t^(-1/2) guide.
+
+    ``gr`` is :func:`pipeline.analysis.relaxation_modulus` output;
+    ``delta_z`` (per pressure, e.g. ``gstar.delta_z.mean("packing")``) labels
+    the curves (else the pressure does). One line per pressure with data plus
+    the guide, drawn from t = tau0 on the curve closest to jamming.
+    """
+    ax = _axes(ax)
+    g = _select_beta(gr, beta) if "beta" in gr.dims else gr
+    mean = g.mean("packing", skipna=True).transpose("pressure", "t")
+    t = mean["t"].values
+    p = mean["pressure"].values.astype(float)
+    if delta_z is None and "delta_z" in g.coords:
+        delta_z = _mean_dz(g)
+    dz = np.full(p.size, np.nan) if delta_z is None else np.asarray(
+        delta_z.sel(pressure=mean["pressure"]).values if isinstance(delta_z, xr.DataArray) else delta_z, float)
+    key = np.where(np.isfinite(dz), dz, p)
+    order = [a for a in np.argsort(-key) if _finite_positive(mean.values[a]).any()]
+    for c, a in zip(_colours(len(order)), order):
+        lab = f"$\\Delta z$ = {dz[a]:.3g}" if np.isfinite(dz[a]) else f"p/k = {p[a]:.3g}"
+        ax.plot(t, mean.values[a], "-", lw=1.2, color=c, label=lab)
+    if order:
+        y = mean.values[order[-1]]
+        ok = _finite_positive(t, y) & (t >= 1.0)
+        if ok.any():
+            t0 = float(t[ok][0])
+            _guide(ax, t0, float(y[ok][0]) * 1.5, -0.5, 2.0, r"$t^{-1/2}$")
+    return _log_axes(ax, r"$t/\tau_0$", r"$G_r(t)/k$", title=f"stress relaxation modulus, $\\beta$ = {beta:g}")
+
+
+# --------------------------------------------------------------------------- benchmarks
+
+def _load_json(item):
+    if isinstance(item, (str, Path)):
+        return json.loads(Path(item).read_text())
+    return item
+
+
+def benchmark_points(data) -> list[dict]:
+    """Flatten benchmark JSON(s) into points ``{source, method, N, pressure, beta, time, error, ok, reason}``.
+
+    Understands ``results/benchmarks/response.json`` (``gstar`` rows with
+    ``results`` lists; error ``max_rel_error`` against the direct solve) and
+    ``modes.json`` (``cases`` with a ``methods`` map; error ``worst_relerr``;
+    the dense reference has error 0). ``data`` is a loaded dict, a path, or a
+    list of those. Failed or skipped runs have ``ok = False`` and their reason;
+    their ``time`` is the projected or time-to-failure value when recorded.
+
+    Examples
+    --------
+    >>> pts = benchmark_points({"gstar": [{"N": 256, "pressure": 1e-3, "beta": 1.0,
+    ...     "results": [{"method": "direct", "time": 0.1, "max_rel_error": 0.0, "status": "ok"},
+    ...                 {"method": "amg", "status": "failed", "reason": "no convergence"}]}]})
+    >>> [(p["method"], p["ok"]) for p in pts]
+    [('direct', True), ('amg', False)]
+    """
+    items = data if isinstance(data, (list, tuple)) else [data]
+    out = []
+    for item in items:
+        d = _load_json(item)
+        for row in d.get("gstar", []) or []:
+            if "results" not in row:
+                out.append({"source": "response", "method": "packing", "N": row.get("N"),
+                            "pressure": row.get("pressure"), "beta": row.get("beta"), "time": None,
+                            "error": None, "ok": False, "reason": row.get("reason", row.get("status", ""))})
+                continue
+            for rec in row["results"]:
+                status = rec.get("status", "ok")
+                ok = status == "ok" and rec.get("max_rel_error") is not None
+                out.append({"source": "response", "method": rec.get("method"), "N": row.get("N"),
+                            "pressure": row.get("pressure"), "beta": row.get("beta"), "time": rec.get("time"),
+                            "error": rec.get("max_rel_error"), "ok": ok,
+                            "reason": rec.get("reason", "" if ok else status)})
+        for case in d.get("cases", []) or []:
+            for method, e in (case.get("methods") or {}).items():
+                if not isinstance(e, dict):
+                    continue
+                failed = "failed" in e
+                err = e.get("worst_relerr", 0.0 if method == "dense" and not failed else None)
+                out.append({"source": "modes", "method": method, "N": case.get("n", case.get("N")),
+                            "pressure": case.get("pressure"), "beta": case.get("beta"),
+                            "time": e.get("time", e.get("time_to_failure")), "error": err,
+                            "ok": (not failed) and err is not None and e.get("time") is not None,
+                            "reason": e.get("failed", e.get("why", ""))})
+    return out
+
+
+def plot_benchmark(data, *, source=None, ax=None):
+    """Speed against accuracy: wall time against worst relative error, one point per method and size.
+
+    ``data``: anything :func:`benchmark_points` accepts; ``source`` picks
+    ``"response"`` or ``"modes"`` points (default all). One marker line per
+    method with successful points (labelled with N); failed or skipped runs
+    with a recorded time are drawn as red crosses at the top of the axes
+    (one more line) and all failures are listed in the axes.
+    """
+    ax = _axes(ax)
+    pts = [p for p in benchmark_points(data) if source is None or p["source"] == source]
+    good = [p for p in pts if p["ok"] and p["time"] is not None]
+    bad = [p for p in pts if not p["ok"]]
+    markers = "osD^v<>*pXh"
+    methods = sorted({p["method"] for p in good})
+    for i, m in enumerate(methods):
+        mp = [p for p in good if p["method"] == m]
+        x = [p["time"] for p in mp]
+        y = [max(float(p["error"]), ERROR_FLOOR) for p in mp]
+        label = f"{mp[0]['source']}: {m}" if source is None else m
+        ax.plot(x, y, markers[i % len(markers)], ls="none", color=f"C{i}", ms=6, mfc="none", label=label)
+        for p, xi, yi in zip(mp, x, y):
+            ax.annotate(str(p["N"]), (xi, yi), fontsize=6, xytext=(3, 2), textcoords="offset points")
+    top = max([max(float(p["error"]), ERROR_FLOOR) for p in good] + [1e-8]) * 10
+    timed_bad = [p for p in bad if p["time"] is not None]
+    if timed_bad:
+        ax.plot([p["time"] for p in timed_bad], [top] * len(timed_bad), "x", ls="none", color="red", ms=7,
+                label="failed/skipped (time projected or to failure)")
+    if bad:
+        lines = [f"{p['method']} N={p['N']} p={p['pressure']} beta={p['beta']}: {str(p['reason'])[:60]}"
+                 for p in bad[:8]]
+        if len(bad) > 8:
+            lines.append(f"... and {len(bad) - 8} more")
+        ax.text(0.01, 0.01, "not ok:\n" + "\n".join(lines), transform=ax.transAxes, fontsize=5, va="bottom",
+                color="red")
+    if not pts:
+        ax.text(0.5, 0.5, "no benchmark data", transform=ax.transAxes, ha="center")
+    return _log_axes(ax, "wall time (s)", f"worst relative error (exact reference plotted at {ERROR_FLOOR:g})",
+                     title="speed against accuracy" + (f" ({source})" if source else ""))
