@@ -41,6 +41,26 @@ minimisations (with re-jamming/unjamming between them) is needed.
    to the round-off floor. If Newton fails (contact changes, no decrease),
    FIRE continues to a tighter residual and Newton is retried.
 
+Measured cost (one seed, 2 shared cores under load ~7, so wall times are
+upper bounds; FIRE steps are the robust number)::
+
+    N      p      FIRE steps  wall [s]  residual
+    256    1e-2     1.2e3      0.04     4e-11
+    256    1e-4     6.9e3      0.11     9e-11
+    256    1e-6     1.9e4      0.25     9e-9  (floor 3e-8)
+    1024   1e-2     5.1e3      0.5      1e-11
+    1024   1e-4     4.7e4      3.3      2e-10 (floor 6e-10)
+    1024   1e-6     8.3e4      4.0      2e-8  (floor 6e-8)
+    4096   1e-2     9.4e3      3.8      5e-12
+    4096   1e-4     3.7e4     10.9      4e-10 (floor 1e-9)
+    4096   1e-6     1.7e5     43        7e-8  (floor 1e-7)
+    16384  1e-2     2.2e4     42        1e-11
+    16384  1e-4     1.2e5    185        1e-9  (floor 2e-9)
+    16384  1e-6     3.2e5    521        1e-7  (floor 2e-7)
+
+A FIRE step costs ~25 ns per particle on an idle core (50-100 ns under
+load), linear in N.
+
 Convergence criterion and round-off floor
 -----------------------------------------
 Converged means ``residual = max_i |F_i| / <f>`` < ``tolerance`` over the
