@@ -55,6 +55,7 @@ import time
 import warnings
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -294,104 +295,178 @@ def _solve_amg(system, omega, tol, maxiter, restart):
 # rational Krylov
 
 
-def _orthonormal_extend(basis, new, drop=1e-13):
-    """Append the columns of ``new`` orthonormalised against ``basis`` (two Gram-Schmidt passes)."""
-    cols = [] if basis is None else [basis]
-    cur = basis
-    added = 0
-    for v in new.T:
-        v = v.copy()
-        nv0 = np.linalg.norm(v)
-        if nv0 == 0:
-            continue
+class _Basis:
+    """Growing orthonormal real basis V with K V, B V and the projections V^T K V, V^T B V."""
+
+    def __init__(self, k, b, ks, bs, capacity=64):
+        self.k, self.b, self.ks, self.bs = k, b, ks, bs
+        n = k.shape[0]
+        self.m = 0
+        self.v = np.empty((n, capacity))
+        self.kv = np.empty((n, capacity))
+        self.bv = np.empty((n, capacity))
+        self.kr = np.empty((capacity, capacity))
+        self.br = np.empty((capacity, capacity))
+
+    def _grow(self, need):
+        cap = self.v.shape[1]
+        if need <= cap:
+            return
+        new = max(need, 2 * cap)
+        for name in ("v", "kv", "bv"):
+            arr = np.empty((self.v.shape[0], new))
+            arr[:, : self.m] = getattr(self, name)[:, : self.m]
+            setattr(self, name, arr)
+        for name in ("kr", "br"):
+            arr = np.empty((new, new))
+            arr[: self.m, : self.m] = getattr(self, name)[: self.m, : self.m]
+            setattr(self, name, arr)
+
+    def extend(self, block, drop=1e-13):
+        """Orthonormalise the columns of ``block`` against V (block CGS, twice) and append them.
+
+        Columns whose remainder is below ``drop`` of their norm are dropped
+        (rank-revealing pivoted QR of the remainder).  Returns the new
+        orthonormal columns (possibly none).
+        """
+        w = np.array(block, dtype=float, copy=True).reshape(block.shape[0], -1)
+        norms0 = np.linalg.norm(w, axis=0)
+        keep = norms0 > 0
+        w, norms0 = w[:, keep], norms0[keep]
+        if w.shape[1] == 0:
+            return w
+        w /= norms0
+        v = self.v[:, : self.m]
         for _ in range(2):
-            if cur is not None:
-                v -= cur @ (cur.T @ v)
-        nv = np.linalg.norm(v)
-        if nv <= drop * nv0:
-            continue
-        v /= nv
-        cur = v[:, None] if cur is None else np.hstack([cur, v[:, None]])
-        added += 1
-    del cols
-    return cur, added
+            if self.m:
+                w -= v @ (v.T @ w)
+        q, r, _ = scipy.linalg.qr(w, mode="economic", pivoting=True)
+        rank = int(np.sum(np.abs(np.diag(r)) > drop))
+        if rank == 0:
+            return w[:, :0]
+        q = q[:, :rank]
+        m0, m1 = self.m, self.m + rank
+        self._grow(m1)
+        self.v[:, m0:m1] = q
+        kq = np.asarray(self.k @ q)
+        bq = np.asarray(self.b @ q)
+        self.kv[:, m0:m1] = kq
+        self.bv[:, m0:m1] = bq
+        vall = self.v[:, :m1]
+        proj = vall.T @ np.hstack([kq, bq])
+        kr_new, br_new = proj[:, :rank], proj[:, rank:]
+        self.kr[:m1, m0:m1] = kr_new
+        self.kr[m0:m1, :m1] = kr_new.T
+        self.br[:m1, m0:m1] = br_new
+        self.br[m0:m1, :m1] = br_new.T
+        self.m = m1
+        return q
+
+    def residuals(self, omega, y, ks, bs):
+        """True ||A(omega) V y + a(omega)|| for each column of y (m, F), from the stored K V and B V."""
+        m = self.m
+        kv, bv = self.kv[:, :m], self.bv[:, :m]
+        yr, yi = np.ascontiguousarray(y.real), np.ascontiguousarray(y.imag)
+        kyr, kyi, byr, byi = kv @ yr, kv @ yi, bv @ yr, bv @ yi
+        re = kyr - omega[None, :] * byi + ks[:, None]
+        im = kyi + omega[None, :] * byr + omega[None, :] * bs[:, None]
+        return np.sqrt(np.sum(re * re, axis=0) + np.sum(im * im, axis=0))
 
 
-def _solve_krylov(system, omega, tol, depth=3, max_shifts=24, max_basis=800, spacing=10.0,
+def _solve_krylov(system, omega, tol, depth=2, max_shifts=24, max_basis=800, spacing=30.0,
                   n_initial=1):
     """Adaptive rational Krylov (see the module docstring).
 
-    Greedy loop: evaluate the true residual at every frequency from the
-    projected system; at the worst frequency either open a new real shift (if
-    no shift lies within a factor ``spacing``) or extend the nearest shift's
-    Krylov sequence ``((K + sigma B)^-1 B)^m (K + sigma B)^-1 [k_s, b_s]`` by
-    two more blocks (one triangular solve pair per vector).
+    Each shift sigma carries a block Krylov sequence: its first block is
+    ``(K + sigma B)^-1 [k_s, b_s]``, each further block
+    ``(K + sigma B)^-1 B`` applied to the newest orthonormalised columns of
+    that shift (so the sequence does not collapse onto the dominant
+    eigenvectors).  Greedy loop: the Galerkin-projected bordered system is
+    solved for every frequency at once (eigendecomposition of the small
+    pencil), and the true residual ``||K V y + i omega B V y + a||`` is
+    evaluated for the frequencies not yet converged (for all of them before
+    returning); while some exceed ``tol``, a new real shift is opened at the
+    worst frequency if no shift lies within a factor ``spacing``, else every
+    shift nearest to an unconverged frequency is extended.
     """
     k, b, ks, bs, kc, bc = _blocks(system)
     vol = system.volume
     lo, hi = float(omega.min()), float(omega.max())
-    shifts = {}  # shift -> [lu, last block]
+    shifts = {}  # shift -> [lu, newest orthonormal columns or None]
     rhs0 = np.column_stack([ks, bs])
-    state = {"basis": None, "kv": None, "bv": None}
+    basis = _Basis(k, b, ks, bs)
+
+    def extend(s, steps):
+        total = 0
+        for _ in range(steps):
+            lu, last = shifts[s]
+            block = lu.solve(rhs0) if last is None else lu.solve(np.asarray(b @ last))
+            q = basis.extend(block)
+            if q.shape[1] == 0:
+                break
+            total += q.shape[1]
+            shifts[s][1] = q
+        return total
 
     def add_shift(s):
         lu = _splu((k + s * b).tocsc(), f"K + sigma B at sigma = {s:g}")
         shifts[s] = [lu, None]
         return extend(s, depth)
 
-    def extend(s, steps):
-        lu, block = shifts[s]
-        vecs = []
-        for _ in range(steps):
-            block = lu.solve(rhs0) if block is None else lu.solve(np.asarray(b @ block))
-            vecs.append(block)
-        shifts[s][1] = block
-        old = 0 if state["basis"] is None else state["basis"].shape[1]
-        basis, added = _orthonormal_extend(state["basis"], np.hstack(vecs))
-        if added:
-            new = basis[:, old:]
-            kv_new, bv_new = np.asarray(k @ new), np.asarray(b @ new)
-            state["kv"] = kv_new if state["kv"] is None else np.hstack([state["kv"], kv_new])
-            state["bv"] = bv_new if state["bv"] is None else np.hstack([state["bv"], bv_new])
-            state["basis"] = basis
-        return added
-
     initial = np.geomspace(lo, hi, n_initial + 2)[1:-1] if hi > lo else [lo]
     for s in initial:
         add_shift(float(s))
     n_rounds = 0
+    a_norm = np.sqrt(ks @ ks + omega**2 * (bs @ bs))  # ||a(omega)||, a = k_s + i omega b_s real parts
     res = np.full(omega.size, np.inf)
-    out = np.zeros(omega.size, complex)
-    a_norm = np.array([np.linalg.norm(ks + 1j * w * bs) for w in omega])
+    active = np.ones(omega.size, bool)
+    final = True  # True when the residuals about to be computed cover every frequency
     while True:
         n_rounds += 1
-        basis, kv, bv = state["basis"], state["kv"], state["bv"]
-        kr = basis.T @ kv
-        br = basis.T @ bv
-        ksr = basis.T @ ks
-        bsr = basis.T @ bs
-        for n, w in enumerate(omega):
-            y = np.linalg.solve(kr + 1j * w * br, -(ksr + 1j * w * bsr))
-            r = kv @ y + 1j * w * (bv @ y) + ks + 1j * w * bs
-            res[n] = np.linalg.norm(r) / a_norm[n]
-            out[n] = (kc + 1j * w * bc + (ksr + 1j * w * bsr) @ y) / vol
-        if not np.all(np.isfinite(res)):
+        m = basis.m
+        v = basis.v[:, :m]
+        kr, br = basis.kr[:m, :m], basis.br[:m, :m]
+        ksr = v.T @ ks
+        bsr = v.T @ bs
+        # projected pencil: V^T K V z = lam V^T B V z (B positive definite), so that
+        # (kr + i w br)^-1 = Z diag(1 / (lam + i w)) Z^T for every frequency at once
+        try:
+            lam, z = scipy.linalg.eigh(kr, br, driver="gvd")
+            zk, zb = z.T @ ksr, z.T @ bsr
+            y = -z @ ((zk[:, None] + 1j * omega[None, :] * zb[:, None]) / (lam[:, None] + 1j * omega[None, :]))
+        except np.linalg.LinAlgError:
+            mats = kr[None, :, :] + 1j * omega[:, None, None] * br[None, :, :]
+            rhs = -(ksr[None, :] + 1j * omega[:, None] * bsr[None, :])
+            y = np.linalg.solve(mats, rhs[:, :, None])[:, :, 0].T  # (m, F)
+        out = (kc + 1j * omega * bc
+               + np.einsum("mf,mf->f", ksr[:, None] + 1j * omega[None, :] * bsr[:, None], y)) / vol
+        # true residuals, for the frequencies not yet converged (all of them on the last pass)
+        act = np.flatnonzero(active)
+        res[act] = basis.residuals(omega[act], y[:, act], ks, bs) / a_norm[act]
+        if not np.all(np.isfinite(res[act])):
             raise SolverError("rational Krylov produced non-finite values (singular system)")
-        worst = int(np.argmax(res))
-        if res[worst] <= tol or basis.shape[1] >= max_basis:
+        active = res > tol
+        if not active.any() and not final:
+            final = True  # re-check every frequency with the final basis
+            active[:] = True
+            continue
+        bad = np.flatnonzero(active)
+        if bad.size == 0 or m >= max_basis:
             break
-        w_new = float(omega[worst])
-        near = min(shifts, key=lambda s: abs(np.log(w_new / s)))
-        if abs(np.log(w_new / near)) > np.log(spacing) and len(shifts) < max_shifts:
-            added = add_shift(w_new)
+        final = False
+        keys = np.array(sorted(shifts))
+        dist = np.abs(np.log(omega[bad][:, None] / keys[None, :]))
+        iw = int(np.argmax(res[bad]))
+        if dist[iw].min() > np.log(spacing) and len(shifts) < max_shifts:
+            added = add_shift(float(omega[bad][iw]))
         else:
-            added = extend(near, 2)
+            steps = 2 if res[bad].max() > 1e4 * tol else 1
+            added = sum(extend(float(keys[i]), steps) for i in np.unique(np.argmin(dist, axis=1)))
         if added == 0:
             break
-    basis = state["basis"]
-    its = np.full(omega.size, basis.shape[1], np.int64)
+    its = np.full(omega.size, basis.m, np.int64)
     ok = res <= tol
-    info = {"shifts": sorted(shifts), "basis_size": int(basis.shape[1]), "rounds": n_rounds}
+    info = {"shifts": sorted(shifts), "basis_size": int(basis.m), "rounds": n_rounds}
     return out, res, its, ok, info
 
 
