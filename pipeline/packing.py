@@ -676,9 +676,10 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         fire(p_goal, FIRE_HANDOVER, 1e-3, budget)
 
     converged = False
-    # Newton's basin shrinks with the soft modes near jamming: measured
-    # hand-over residuals that work are ~1e-3 at p = 1e-2, 1e-4 at 1e-4, 1e-5 at 1e-6
-    handover = min(FIRE_HANDOVER, 1e-2 * math.sqrt(p_target))
+    # Newton's basin shrinks with the soft modes near jamming and at large N:
+    # measured hand-over residuals that work at N = 1024 are ~1e-3 at p = 1e-2,
+    # 1e-4 at 1e-4, 1e-5 at 1e-6; at N = 4096, p = 1e-2 it needs ~1e-4.
+    handover = min(FIRE_HANDOVER, 1e-2 * math.sqrt(p_target)) * min(1.0, 1024.0 / n)
     position = box = st = None
     for attempt in range(6):
         budget = max_steps - steps_total
