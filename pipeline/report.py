@@ -134,7 +134,8 @@ def _attempt(name, fn, needs=()):
         for lg in watched:
             lg.removeHandler(handler)
     out.seconds = time.perf_counter() - t0
-    out.notes = handler.messages + [f"{w.category.__name__}: {w.message}" for w in caught]
+    notes = handler.messages + [f"{w.category.__name__}: {w.message}" for w in caught]
+    out.notes = [n if notes.count(n) == 1 else f"{n} (x{notes.count(n)})" for n in dict.fromkeys(notes)]
     return out
 
 
@@ -254,7 +255,8 @@ def summary_dict(outcomes) -> dict:
     base = an.summary(collapse=ok.get("collapse"), quasistatic=ok.get("quasistatic"), dos=ok.get("dos"),
                       nonaffinity=ok.get("nonaffinity"), crossover=ok.get("beta_crossover"),
                       viscosity=ok.get("mode_viscosity"), beta_zero=ok.get("beta_zero"))
-    base.setdefault("Gr_exponent", {"value": float("nan"), "error": float("nan")})
+    for name in _FIELD_ANALYSIS:  # every known number, null with a reason when not computed
+        base.setdefault(name, {"value": float("nan"), "error": float("nan")})
     rel = ok.get("relaxation")
     if rel is not None:
         base["Gr_exponent"] = rel.exponent.as_dict()

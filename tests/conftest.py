@@ -32,3 +32,30 @@ def packing_factory():
         return _make(int(n), float(pressure), int(seed), **options)
 
     return factory
+
+
+#: The G* collapse bootstrap needs a few packings per pressure: with 3, replicates that draw
+#: one packing three times have a vanishing standard error and more than half of them fail.
+QUICK_MIN_PACKINGS = 6
+
+
+@pytest.fixture(scope="session")
+def quick_study(tmp_path_factory):
+    """The default (quick) study run once into a temporary results root: ``(config, results_root)``.
+
+    Shared by the report and notebook tests. At least ``QUICK_MIN_PACKINGS``
+    packings per pressure (the quick config is enlarged here if it has fewer).
+    """
+    import dataclasses
+
+    from pipeline.config import default_config_path, load_config
+    from pipeline.study import run_study
+
+    config = load_config(default_config_path())
+    if config.ensemble.packings_per_pressure < QUICK_MIN_PACKINGS:
+        config = dataclasses.replace(config, ensemble=dataclasses.replace(
+            config.ensemble, packings_per_pressure=QUICK_MIN_PACKINGS))
+    root = tmp_path_factory.mktemp("quick_results")
+    summary = run_study(config, results_root=root)
+    assert summary.failed == 0, summary.failures
+    return config, root

@@ -1,0 +1,146 @@
+"""Tests of pipeline.report: the report of the quick study, and failures reported, not hidden."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+
+import pytest
+
+from pipeline import analysis as an
+from pipeline import report as rp
+from pipeline.config import Analyses
+
+ALL = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
+REQUIRED = ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "eta0_beta_exponent", "eta_inf_beta_exponent")
+
+
+@pytest.fixture(scope="module")
+def quick_report(quick_study, tmp_path_factory):
+    config, root = quick_study
+    config = dataclasses.replace(config, analyses=Analyses(run=ALL))
+    bench = tmp_path_factory.mktemp("bench")
+    (bench / "response.json").write_text(json.dumps({"gstar": [{"N": 256, "pressure": 1e-3, "beta": 1.0, "results": [
+        {"method": "direct", "time": 0.2, "max_rel_error": 0.0, "status": "ok"},
+        {"method": "krylov", "status": "failed", "reason": "no convergence"}]}]}))
+    path = rp.write_report(config, root, benchmarks_dir=bench, n_bootstrap=8, seed=1, wall_time=12.5)
+    summary = json.loads((path.parent / "summary.json").read_text())
+    return path, summary
+
+
+def test_report_written_with_table_and_figures(quick_report):
+    path, _ = quick_report
+    text = path.read_text()
+    assert text.startswith("# Reproduction report: study `quick`")
+    assert "| quantity | paper | this run | agrees? |" in text
+    for paper in ("1.05(5)", "1.95(5)", "0.47(5)", "1.9(1)"):
+        assert paper in text
+    figs = sorted(p.name for p in (path.parent / "figures").glob("*.png"))
+    for name in ("fig2c_regimes.png", "fig4a_gstar.png", "fig4b_collapse.png", "fig5a_dos.png",
+                 "fig5b_dos_collapse.png", "fig6_nonaffinity.png", "fig7a_beta_dos.png", "fig7b_beta_gstar.png",
+                 "relaxation_modulus.png", "benchmarks.png"):
+        assert name in figs
+        assert f"(figures/{name})" in text
+    assert "12.5 s" in text and "git commit" in text
+    assert not list(path.parent.glob(".*.tmp"))  # atomic writes leave no temporaries
+
+
+def test_quick_numbers_finite_with_errors(quick_report):
+    _, summary = quick_report
+    for name in REQUIRED:
+        assert name in summary and set(summary[name]) >= {"value", "error"}
+    for name in ("mu", "lambda", "Delta_prime", "lambda_prime"):
+        v, e = summary[name]["value"], summary[name]["error"]
+        assert v is not None and math.isfinite(v), (name, summary[name])
+        assert e is not None and math.isfinite(e) and e > 0, (name, summary[name])
+    # physically sensible ranges (N = 256, 4 pressures): loose bounds around the paper's numbers
+    assert 0.7 < summary["mu"]["value"] < 1.4
+    assert 1.3 < summary["lambda"]["value"] < 2.6
+    assert 0.2 < summary["Delta_prime"]["value"] < 0.8
+
+
+def test_quick_beta_zero_and_eta0_grows_with_beta(quick_report):
+    _, summary = quick_report
+    dev = summary["beta0_max_relative_deviation"]["value"]
+    assert dev is not None and dev < rp.BETA0_TOLERANCE
+    assert summary["eta0_beta_exponent"]["value"] > 0.5
+
+
+def test_quick_eta0_monotone_in_beta(quick_study):
+    import xarray as xr
+
+    config, root = quick_study
+    g = xr.load_dataset(root / config.name / "gstar.nc")
+    bc = an.beta_crossover(g, xr.load_dataset(root / config.name / "modes.nc"))
+    eta0 = bc.viscosities["eta0"].values
+    assert (eta0[1:] > eta0[:-1]).all(), eta0
+
+
+def test_summary_is_strict_json_with_reasons(quick_report):
+    path, summary = quick_report
+    json.loads((path.parent / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(c))
+    for name, rec in summary.items():
+        if rec["value"] is None:
+            assert rec.get("reason"), name
+
+
+def test_missing_data_skipped_with_reason(quick_study, tmp_path):
+    config, root = quick_study
+    (tmp_path / config.name).mkdir()
+    shutil.copy(root / config.name / "gstar.nc", tmp_path / config.name / "gstar.nc")
+    cfg = dataclasses.replace(config, analyses=Analyses(run=("dos", "nonaffinity", "beta_crossover")),
+                              beta_sweep=None)
+    path = rp.write_report(cfg, tmp_path, benchmarks_dir=tmp_path / "none", n_bootstrap=0)
+    summary = json.loads((path.parent / "summary.json").read_text())
+    assert summary["Delta_prime"]["value"] is None and "modes.nc" in summary["Delta_prime"]["reason"]
+    assert "beta_sweep" in summary["eta0_beta_exponent"]["reason"]
+    assert "not in [analyses] run" in summary["mu"]["reason"]
+    text = path.read_text()
+    assert "skipped" in text and "missing modes.nc" in text and "no response.json" in text
+
+
+def test_failed_fit_is_reported_not_hidden(quick_study, tmp_path, monkeypatch):
+    config, root = quick_study
+    (tmp_path / config.name).mkdir()
+    for n in ("gstar", "modes", "dos"):
+        shutil.copy(root / config.name / f"{n}.nc", tmp_path / config.name / f"{n}.nc")
+
+    def no_collapse(*args, **kwargs):
+        raise an.CollapseError("G* does not collapse: best Houdayer-Hartmann quality S = 99 > 10")
+
+    def broken(*args, **kwargs):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(an, "collapse_exponents", no_collapse)
+    monkeypatch.setattr(an, "nonaffinity_collapse", broken)
+    cfg = dataclasses.replace(config, analyses=Analyses(run=("collapse", "nonaffinity")))
+    path = rp.write_report(cfg, tmp_path, benchmarks_dir=tmp_path, n_bootstrap=0)
+    summary = json.loads((path.parent / "summary.json").read_text())
+    assert summary["mu"]["value"] is None and "S = 99" in summary["mu"]["reason"]
+    assert "unexpected ZeroDivisionError" in summary["nonaffinity_slope"]["reason"]
+    text = path.read_text()
+    assert "failed: CollapseError: G* does not collapse" in text
+    # Fig. 4b is still drawn, with the paper's exponents, and says so
+    assert (path.parent / "figures" / "fig4b_collapse.png").exists()
+    assert "rescaled with the paper's" in text
+    # the quasistatic fits of the same analysis group still ran
+    assert summary["mu_quasistatic"]["value"] is not None
+
+
+@pytest.mark.parametrize("value, error, paper, paper_error, verdict", [
+    (1.06, 0.05, 1.05, 0.05, "yes"),
+    (1.15, 0.05, 1.05, 0.05, "within 2 sigma"),
+    (1.40, 0.05, 1.05, 0.05, "no"),
+    (0.51, 0.02, 0.5, None, "yes"),
+    (0.60, 0.02, 0.5, None, "no"),
+    (0.60, float("nan"), 0.5, None, "no error bar"),
+    (float("nan"), 0.1, 0.5, None, "not computed"),
+])
+def test_agreement(value, error, paper, paper_error, verdict):
+    got, z = rp.agreement(value, error, paper, paper_error)
+    assert got == verdict
+    if verdict in ("yes", "within 2 sigma", "no"):
+        sigma = math.hypot(error, paper_error or 0.0)
+        assert z == pytest.approx(abs(value - paper) / sigma)
