@@ -183,8 +183,26 @@ def _cmd_run(args) -> int:
                         scheduler=args.scheduler, progress=_tqdm_progress)
     for failure in summary.failures:
         print(f"failed: {failure}", file=sys.stderr)
+    if not args.no_report:
+        report = _write_report(config, args.results, args.bootstrap)
+        print(f"report: {report}")
     print(f"study {config.name}: {summary.line()}")
     return 1 if summary.failed else 0
+
+
+def _write_report(config, results, bootstrap):
+    from pipeline.report import write_report
+    from pipeline.study import total_wall_time
+
+    n_bootstrap = config.analyses.bootstrap if bootstrap is None else bootstrap
+    return write_report(config, results, n_bootstrap=n_bootstrap, seed=config.analyses.seed,
+                        wall_time=total_wall_time(config, results))
+
+
+def _cmd_report(args) -> int:
+    config = _load_config(args.config)
+    print(f"report: {_write_report(config, args.results, args.bootstrap)}")
+    return 0
 
 
 def _cmd_status(args) -> int:
@@ -276,7 +294,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="address of a running Dask distributed scheduler, e.g. tcp://host:8786")
     p.add_argument("--results", default="results", help="results root directory (default results/)")
+    p.add_argument("--no-report", action="store_true", help="don't write the report at the end")
+    p.add_argument("--bootstrap", type=_positive_int, default=None,
+                   help="bootstrap replicates for the report's error bars (default: the config's)")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("report", help="analyse a study's datasets and write report.md, summary.json, figures",
+                       description="Run the config's analyses on results/<study>/{gstar,modes,dos}.nc and "
+                                   "write results/<study>/report.md, summary.json and figures/*.png. "
+                                   "A fit that fails is reported with its reason.")
+    p.add_argument("config", nargs="?", default=None, help="study config (default: configs/quick.toml)")
+    p.add_argument("--results", default="results", help="results root directory (default results/)")
+    p.add_argument("--bootstrap", type=_positive_int, default=None,
+                   help="bootstrap replicates for the error bars (default: the config's [analyses] bootstrap)")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("status", help="show what is done and what remains of a study, without running",
                        description="List, per task kind, how many task files of the study are present "

@@ -46,6 +46,8 @@ Schema (every key optional unless marked required)::
 
     [analyses]
     run = ["collapse", "dos", "nonaffinity", "beta_crossover"]
+    bootstrap = 100                # bootstrap replicates (over packings) for error bars
+    seed = 0                       # seed of the bootstrap's Generator
 """
 
 from __future__ import annotations
@@ -116,6 +118,8 @@ class BetaSweep:
 @dataclasses.dataclass(frozen=True)
 class Analyses:
     run: tuple[str, ...] = ("collapse", "dos", "nonaffinity", "beta_crossover")
+    bootstrap: int = 100
+    seed: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -220,7 +224,7 @@ _TABLES = {
     "modes": {f.name for f in dataclasses.fields(Modes)},
     "dos": {f.name for f in dataclasses.fields(DOS)},
     "beta_sweep": {f.name for f in dataclasses.fields(BetaSweep)},
-    "analyses": {"run"},
+    "analyses": {"run", "bootstrap", "seed"},
 }
 
 
@@ -339,7 +343,11 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
     for a in run:
         if a not in ANALYSES:
             c.fail("analyses.run", f"unknown analysis {a!r} (known: {', '.join(ANALYSES)})")
-    analyses = Analyses(run=tuple(run))
+    analyses = Analyses(
+        run=tuple(run),
+        bootstrap=c.number(t, "analyses", "bootstrap", Analyses.bootstrap, integer=True, minimum=1),
+        seed=c.number(t, "analyses", "seed", Analyses.seed, integer=True, minimum=0),
+    )
 
     return StudyConfig(name=name, description=description, ensemble=ensemble, response=response,
                        modes=modes, dos=dos, beta_sweep=beta_sweep, analyses=analyses,

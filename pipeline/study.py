@@ -326,4 +326,27 @@ def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
 
         merge_study(config, results_root, tasks=tasks)
     summary.wall_time = time.perf_counter() - start
+    _log_run(root, summary, workers=workers, scheduler=scheduler)
     return summary
+
+
+def _log_run(root: Path, summary: RunSummary, **how) -> None:
+    """Append this run's summary to ``run_log.jsonl`` (the report sums the wall times)."""
+    record = {"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **how,
+              **{k: v for k, v in dataclasses.asdict(summary).items() if k != "failures"}}
+    with open(root / "run_log.jsonl", "a") as fh:
+        fh.write(json.dumps(record) + "\n")
+
+
+def total_wall_time(config: StudyConfig, results_root="results") -> float | None:
+    """Sum of the wall times of every run of this study so far (None if never run)."""
+    path = study_dir(config, results_root) / "run_log.jsonl"
+    if not path.exists():
+        return None
+    total = 0.0
+    for line in path.read_text().splitlines():
+        try:
+            total += float(json.loads(line)["wall_time"])
+        except (ValueError, KeyError):
+            continue
+    return total
