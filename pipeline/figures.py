@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from pipeline.analysis import AnalysisError  # noqa: E402
+from pipeline.analysis import AnalysisError, _select_beta  # noqa: E402
 
 logger = logging.getLogger(__name__)
 
@@ -76,16 +76,6 @@ def _colours(n):
 
     cmap = colormaps["viridis"]
     return [cmap(v) for v in (np.linspace(0.0, 0.9, n) if n > 1 else [0.0])]
-
-
-def _select_beta(ds, beta):
-    if "beta" not in ds.dims:
-        return ds
-    betas = ds["beta"].values.astype(float)
-    hit = np.flatnonzero(np.isclose(betas, beta, rtol=1e-9, atol=1e-12))
-    if hit.size == 0:
-        raise AnalysisError(f"beta = {beta:g} is not in the dataset (betas: {', '.join(f'{b:g}' for b in betas)})")
-    return ds.isel(beta=int(hit[0]))
 
 
 def _mean_dz(ds):

@@ -155,14 +155,20 @@ class RelaxationResult:
     slope_band_window: tuple
 
 
-def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10) -> RelaxationResult:
+def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_bootstrap=100,
+                        seed=0) -> RelaxationResult:
     """G_r(t) from the modes (:func:`pipeline.analysis.relaxation_modulus`) and its critical power law.
 
     The cell volume of eq. J comes from :func:`pipeline.analysis.cell_volume_from_gstar`.
     At the pressure with the smallest Delta z, ``tau* = <eta0>/<G0>`` (eq. eta0)
-    and the ensemble-mean G_r is fitted by a power law over
-    ``tau0 <= t <= tau*/10`` (the critical regime, eq. G_r ~ t^(-Delta); paper
-    Delta = 1/2); errors of the mean are the standard errors over packings.
+    and the ensemble-mean G_r is fitted by a power law over the central half
+    (in log t) of the critical regime ``tau0 < t < tau*``, i.e.
+    ``tau*^(1/4) <= t/tau0 <= tau*^(3/4)`` (away from the affine plateau
+    G_inf at t ~ tau0 and the quasistatic G0 at t ~ tau*; G_r ~ t^(-Delta),
+    paper Delta = 1/2); errors of the mean are the standard errors over
+    packings; the exponent's error is the standard deviation over
+    ``n_bootstrap`` bootstrap replicates of the packings (the fit error when
+    there is one packing).
     Also reported: the extent of the region where the local slope lies in
     [-0.6, -0.4] (:func:`pipeline.analysis.slope_window`).
     """
@@ -180,15 +186,24 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10) -> Rela
     a = int(np.nanargmin(dz.values))
     pressure = float(g1["pressure"].values[a])
     tau_star = float(np.nanmean(g1["eta0"].values[a]) / np.nanmean(g1["G0"].values[a]))
-    window = (1.0, tau_star / 10.0)
+    if not (np.isfinite(tau_star) and tau_star > 100.0):
+        raise an.AnalysisError(f"relaxation: tau* = eta0/G0 = {tau_star:.3g} tau0 at p/k = {pressure:g} leaves no "
+                               "critical regime tau0 << t << tau* to fit")
+    window = (tau_star**0.25, tau_star**0.75)  # the central half, in log t, of tau0 < t < tau*
     one = gr.isel(pressure=a, beta=0).transpose("packing", "t").values
     have = np.isfinite(one).any(axis=1)
     mean = np.nanmean(one[have], axis=0)
     sem = np.nanstd(one[have], axis=0, ddof=1) / math.sqrt(have.sum()) if have.sum() > 1 else None
     fit = an.fit_power_law(t, mean, sem, window=window, min_points=4)
+    rng = np.random.default_rng(seed)
+    packs, reps = np.flatnonzero(have), []
+    for _ in range(n_bootstrap if packs.size > 1 else 0):
+        pick = rng.choice(packs, size=packs.size, replace=True)
+        reps.append(an.fit_power_law(t, np.nanmean(one[pick], axis=0), window=window, min_points=4).exponent.value)
+    exponent = an.Estimate(fit.exponent.value, float(np.std(reps, ddof=1)) if len(reps) > 1 else fit.exponent.error)
     band = an.slope_window(t, mean, (-0.6, -0.4)) if hasattr(an, "slope_window") else (np.nan, np.nan, np.nan)
     mism = float(np.nanmax(vol["mismatch"].values)) if np.isfinite(vol["mismatch"].values).any() else float("nan")
-    return RelaxationResult(gr, dz, mism, pressure, tau_star, fit.exponent, window, tuple(band))
+    return RelaxationResult(gr, dz, mism, pressure, tau_star, exponent, window, tuple(band))
 
 
 # --------------------------------------------------------------------------- running the analyses
@@ -230,7 +245,8 @@ def run_analyses(config, gstar, modes, *, n_bootstrap=100, seed=0) -> dict[str, 
         "beta_crossover": (lambda: an.beta_crossover(gstar, modes), (have_g, have_m, sweep)),
         "beta_zero": (lambda: an.beta_zero_check(gstar),
                       (have_g, ("beta = 0 in the datasets (add 0 to the sweep's betas)", _has_beta(gstar, 0.0)))),
-        "relaxation": (lambda: relaxation_analysis(modes, gstar), (have_g, have_m, beta1)),
+        "relaxation": (lambda: relaxation_analysis(modes, gstar, n_bootstrap=n_bootstrap, seed=seed),
+                       (have_g, have_m, beta1)),
     }
     out = {}
     for cfg_name, names in _CONFIG_ANALYSES.items():
@@ -603,9 +619,10 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
            _md_table(("quantity", "paper", "this run", "agrees?"), _table_rows(outcomes, summ)), "",
            "Agreement: sigma = sqrt(e_ours^2 + e_paper^2), only e_ours where the paper quotes no error; "
            "|ours - paper| <= sigma is *yes*, <= 2 sigma *within 2 sigma*, else *no*. Errors of fitted exponents "
-           f"are bootstrap standard deviations over packings ({n_bootstrap} replicates, resampled within each "
-           "pressure); power-law slopes (quasistatic, beta, G_r) have weighted least-squares errors scaled by "
-           "sqrt(chi2/dof) when above one.", ""]
+           f"(collapses, G_r) are bootstrap standard deviations over packings ({n_bootstrap} replicates, "
+           "resampled within each pressure); the power-law slopes of ensemble means (quasistatic G0 and eta0, "
+           "eta0 and eta_inf against beta) have weighted least-squares errors scaled by sqrt(chi2/dof) when "
+           "above one.", ""]
     md += ["## Analyses", "",
            _md_table(("analysis", "status", "time (s)", "details"),
                      [(o.name, o.status, f"{o.seconds:.1f}", _details(o)) for o in outcomes.values()]), ""]
