@@ -561,9 +561,10 @@ def plot_benchmark(data, *, source=None, ax=None):
                  for p in bad[:8]]
         if len(bad) > 8:
             lines.append(f"... and {len(bad) - 8} more")
-        ax.text(0.01, 0.01, "not ok:\n" + "\n".join(lines), transform=ax.transAxes, fontsize=5, va="bottom",
+        ax.text(0.0, -0.14, "not ok:\n" + "\n".join(lines), transform=ax.transAxes, fontsize=5.5, va="top",
                 color="red")
     if not pts:
         ax.text(0.5, 0.5, "no benchmark data", transform=ax.transAxes, ha="center")
-    return _log_axes(ax, "wall time (s)", f"worst relative error (exact reference plotted at {ERROR_FLOOR:g})",
-                     title="speed against accuracy" + (f" ({source})" if source else ""))
+    return _log_axes(ax, "wall time (s)", "worst relative error",
+                     title="speed against accuracy" + (f" ({source})" if source else "")
+                           + f"; exact references at {ERROR_FLOOR:g}")

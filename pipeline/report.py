@@ -523,21 +523,31 @@ def _draw_figures(config, outcomes, gstar, modes, dos, fig_dir, benchmarks_dir):
     bench = [p for p in bench if p.exists()]
     if bench:
         def draw_bench():
-            axes = fg.new_axes(len(bench))
+            axes = fg.new_axes(len(bench), figsize=(6.5 * len(bench), 6.0))
             axes = axes if isinstance(axes, list) else [axes]
             for ax, p in zip(axes, bench):
                 fg.plot_benchmark(p, ax=ax)
-                ax.set_title(f"{p.name}: speed against accuracy", fontsize=9)
+                ax.set_title(f"{p.name}: speed against accuracy (exact references at 1e-16)", fontsize=9)
             return axes[0].figure
         figure("benchmarks.png", "Speed against accuracy of the solvers", draw_bench,
                "Wall time against worst relative error, one point per method and size (label N) from "
                + ", ".join(f"`{p}`" for p in bench) + ". G* errors are against the direct solve, eigenrate "
                "errors against the dense solver (exact references plotted at 1e-16); red crosses and the "
-               "listed entries are failed or skipped runs.")
+               "listed entries are failed or skipped runs. " + _benchmark_failures(bench))
     else:
         out.append((None, "Speed against accuracy of the solvers",
                     f"Not drawn: no response.json or modes.json in {benchmarks_dir}."))
     return out
+
+
+def _benchmark_failures(paths, most=12):
+    bad = [p for p in fg.benchmark_points(list(paths)) if not p["ok"]]
+    if not bad:
+        return "No benchmark run failed."
+    items = [f"{p['source']} {p['method']} N={p['N']} p={p['pressure']} beta={p['beta']}: {p['reason']}"
+             for p in bad[:most]]
+    more = f"; and {len(bad) - most} more" if len(bad) > most else ""
+    return f"{len(bad)} runs failed or were skipped: " + "; ".join(items) + more + "."
 
 
 def _provenance(datasets):
