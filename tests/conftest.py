@@ -43,18 +43,15 @@ QUICK_MIN_PACKINGS = 6
 def quick_study(tmp_path_factory):
     """The default (quick) study run once into a temporary results root: ``(config, results_root)``.
 
-    Shared by the report and notebook tests. At least ``QUICK_MIN_PACKINGS``
-    packings per pressure (the quick config is enlarged here if it has fewer).
+    Shared by the report and notebook tests. The bootstrap of the G* collapse
+    needs at least ``QUICK_MIN_PACKINGS`` packings per pressure (with 3, a
+    replicate drawing one packing three times has no spread and fails).
     """
-    import dataclasses
-
     from pipeline.config import default_config_path, load_config
     from pipeline.study import run_study
 
     config = load_config(default_config_path())
-    if config.ensemble.packings_per_pressure < QUICK_MIN_PACKINGS:
-        config = dataclasses.replace(config, ensemble=dataclasses.replace(
-            config.ensemble, packings_per_pressure=QUICK_MIN_PACKINGS))
+    assert config.ensemble.packings_per_pressure >= QUICK_MIN_PACKINGS
     root = tmp_path_factory.mktemp("quick_results")
     summary = run_study(config, results_root=root)
     assert summary.failed == 0, summary.failures
