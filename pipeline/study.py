@@ -77,12 +77,18 @@ def packing_seed(base_seed: int, pressure: float, index: int) -> int:
 
 
 def plan_tasks(config: StudyConfig) -> list[Task]:
-    """All tasks of a study, packings first, in a deterministic order."""
+    """All tasks of a study, packings first, in a deterministic order.
+
+    Within each stage the packing index varies slowest, so that a partial run
+    is a smaller but balanced ensemble.
+    """
     ens, resp, modes = config.ensemble, config.response, config.modes
     packings: list[Task] = []
     dependents: list[Task] = []
-    for p in ens.pressures:
-        for k in range(ens.packings_per_pressure):
+    # packing index outermost: a run stopped part-way leaves every pressure with
+    # (nearly) the same number of finished packings, i.e. a balanced ensemble
+    for k in range(ens.packings_per_pressure):
+        for p in ens.pressures:
             params = {"n": ens.n_particles, "distribution": ens.distribution, "pressure": p,
                       "seed": packing_seed(ens.seed, p, k)}
             if ens.distribution == "polydisperse":
