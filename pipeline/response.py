@@ -176,13 +176,40 @@ def _blocks(system: LinearSystem):
     )
 
 
-def _splu(matrix, what):
-    try:
-        lu = spla.splu(sp.csc_matrix(matrix), **_LU_OPTIONS)
-    except RuntimeError as exc:
-        raise SolverError(f"sparse LU of {what} failed ({exc}): the system is singular "
-                          f"(floppy modes or an unjammed packing)") from None
-    return lu
+def _splu(matrix, what, order=None):
+    """SuperLU factorisation without pivoting (SymmetricMode), optionally reusing an ordering.
+
+    ``order`` (from a previous :class:`_LU` with the same sparsity pattern)
+    skips the MMD ordering: the matrix is permuted symmetrically and
+    factorised in natural order, which gives the same factors.
+    """
+    return _LU(matrix, what, order)
+
+
+class _LU:
+    def __init__(self, matrix, what, order=None):
+        a = sp.csc_matrix(matrix)
+        try:
+            if order is None:
+                self.lu = spla.splu(a, **_LU_OPTIONS)
+                self.order = np.argsort(self.lu.perm_c)  # symmetric fill-reducing order, reusable
+                self.q = None
+            else:
+                self.order = order
+                self.q = order
+                opts = dict(_LU_OPTIONS, permc_spec="NATURAL")
+                self.lu = spla.splu(a[order][:, order].tocsc(), **opts)
+        except RuntimeError as exc:
+            raise SolverError(f"sparse LU of {what} failed ({exc}): the system is singular "
+                              f"(floppy modes or an unjammed packing)") from None
+
+    def solve(self, rhs):
+        if self.q is None:
+            return self.lu.solve(rhs)
+        sol = self.lu.solve(rhs[self.q])
+        out = np.empty_like(sol)
+        out[self.q] = sol
+        return out
 
 
 def _finite(x, what):
@@ -206,21 +233,22 @@ def _gstar(kc, bc, ks, bs, w, x, volume):
 # direct
 
 
-def _direct_one(k, b, ks, bs, w):
+def _direct_one(k, b, ks, bs, w, order=None):
     a_mat = (k + 1j * w * b).tocsc()
-    lu = _splu(a_mat, f"K + i omega B at omega = {w:g}")
+    lu = _splu(a_mat, f"K + i omega B at omega = {w:g}", order)
     rhs = -(ks + 1j * w * bs)
     x = lu.solve(rhs)
     x = x + lu.solve(rhs - a_mat @ x)  # one step of iterative refinement
-    return _finite(x, f"direct solve at omega = {w:g}")
+    return _finite(x, f"direct solve at omega = {w:g}"), lu.order
 
 
 def _solve_direct(system, omega):
     k, b, ks, bs, kc, bc = _blocks(system)
     out = np.empty(omega.size, complex)
     res = np.empty(omega.size)
+    order = None  # the sparsity pattern of K + i omega B is the same for every omega > 0
     for n, w in enumerate(omega):
-        x = _direct_one(k, b, ks, bs, w)
+        x, order = _direct_one(k, b, ks, bs, w, order)
         out[n] = _gstar(kc, bc, ks, bs, w, x, system.volume)
         res[n] = _relres(k, b, ks, bs, w, x)
     return out, res, np.zeros(omega.size, np.int64)
@@ -261,8 +289,19 @@ def _amg_one(k, b, ks, bs, w, cand, tol, maxiter, restart):
     def cb(_):
         count[0] += 1
 
-    x, info = spla.gmres(a_mat, rhs, rtol=0.1 * tol, atol=0.0, restart=restart, maxiter=maxiter,
-                         M=m_op, callback=cb, callback_type="pr_norm")
+    # GMRES stops on its (preconditioned) estimate; restart from x while the true residual
+    # misses tol and the iteration budget maxiter * restart is not used up
+    x = np.zeros(n, complex)
+    rnorm = np.linalg.norm(rhs)
+    info = 0
+    for _ in range(3):
+        left = maxiter * restart - count[0]
+        if left <= 0:
+            break
+        x, info = spla.gmres(a_mat, rhs, x0=x, rtol=0.1 * tol, atol=0.0, restart=min(restart, left),
+                             maxiter=max(1, left // restart), M=m_op, callback=cb, callback_type="pr_norm")
+        if not np.all(np.isfinite(x)) or np.linalg.norm(a_mat @ x - rhs) <= tol * rnorm:
+            break
     return x, int(info), count[0], len(ml.levels)
 
 
@@ -408,8 +447,11 @@ def _solve_krylov(system, omega, tol, depth=2, max_shifts=24, max_basis=800, spa
             shifts[s][1] = q
         return total
 
+    order = [None]
+
     def add_shift(s):
-        lu = _splu((k + s * b).tocsc(), f"K + sigma B at sigma = {s:g}")
+        lu = _splu((k + s * b).tocsc(), f"K + sigma B at sigma = {s:g}", order[0])
+        order[0] = lu.order
         shifts[s] = [lu, None]
         return extend(s, depth)
 
@@ -495,8 +537,8 @@ def complex_shear_modulus(
     method: str = "auto",
     tol: float = 1e-10,
     on_failure: str = "fallback",
-    maxiter: int = 20,
-    restart: int = 30,
+    maxiter: int = 10,
+    restart: int = 100,
     krylov_depth: int = 3,
 ) -> ShearModulusResult:
     """G*(omega) = sigma / gamma solving eqn:osc_eom (eqn:Gstar).
