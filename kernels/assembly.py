@@ -52,6 +52,21 @@ def _add_outer(rows, cols, vals, pos, idx, vec, m, coef):
 
 
 @njit(cache=True)
+def _fill_contact_vector(idx, vec, a, b, g, cx, cy, e):
+    """Entries of a contact vector over (u_a, u_b, gamma): (-c at u_a, +c at u_b, e at gamma)."""
+    idx[0] = 2 * a
+    idx[1] = 2 * a + 1
+    idx[2] = 2 * b
+    idx[3] = 2 * b + 1
+    idx[4] = g
+    vec[0] = -cx
+    vec[1] = -cy
+    vec[2] = cx
+    vec[3] = cy
+    vec[4] = e
+
+
+@njit(cache=True)
 def stiffness_triplets(i, j, rij, distance, force, k, prestress, n_particles):
     """COO triplets of K = d2U/dQ2 (eqn:V, eqn:KandB).
 
@@ -92,23 +107,10 @@ def stiffness_triplets(i, j, rij, distance, force, k, prestress, n_particles):
         a = i[c]
         b = j[c]
         nx, ny, tx, ty, e_par, e_perp = _contact_frame(rij[c, 0], rij[c, 1], distance[c])
-        idx[0] = 2 * a
-        idx[1] = 2 * a + 1
-        idx[2] = 2 * b
-        idx[3] = 2 * b + 1
-        idx[4] = g
-        vec[0] = -nx
-        vec[1] = -ny
-        vec[2] = nx
-        vec[3] = ny
-        vec[4] = e_par
+        _fill_contact_vector(idx, vec, a, b, g, nx, ny, e_par)
         pos = _add_outer(rows, cols, vals, pos, idx, vec, 5, k)
         if prestress:
-            vec[0] = -tx
-            vec[1] = -ty
-            vec[2] = tx
-            vec[3] = ty
-            vec[4] = e_perp
+            _fill_contact_vector(idx, vec, a, b, g, tx, ty, e_perp)
             pos = _add_outer(rows, cols, vals, pos, idx, vec, 5, -force[c] / distance[c])
     return rows, cols, vals
 
@@ -151,25 +153,12 @@ def damping_triplets(i, j, rij, distance, radius, b_par, b_perp, n_particles):
         a = i[c]
         b = j[c]
         nx, ny, tx, ty, e_par, e_perp = _contact_frame(rij[c, 0], rij[c, 1], distance[c])
-        idx[0] = 2 * a
-        idx[1] = 2 * a + 1
-        idx[2] = 2 * b
-        idx[3] = 2 * b + 1
-        idx[4] = g
-        vec[0] = -nx
-        vec[1] = -ny
-        vec[2] = nx
-        vec[3] = ny
-        vec[4] = e_par
+        _fill_contact_vector(idx, vec, a, b, g, nx, ny, e_par)
         pos = _add_outer(rows, cols, vals, pos, idx, vec, 5, b_par)
         if sliding:
             idx[5] = 2 * n + a
             idx[6] = 2 * n + b
-            vec[0] = -tx
-            vec[1] = -ty
-            vec[2] = tx
-            vec[3] = ty
-            vec[4] = e_perp
+            _fill_contact_vector(idx, vec, a, b, g, tx, ty, e_perp)
             vec[5] = -radius[a]
             vec[6] = -radius[b]
             pos = _add_outer(rows, cols, vals, pos, idx, vec, 7, b_perp)

@@ -9,6 +9,7 @@ import pytest
 import scipy.linalg
 
 from pipeline.errors import InputError, UnjammedError
+from pipeline.packing import ContactGeometry
 from pipeline.matrices import (
     condensed_damping_operator,
     damping_matrix,
@@ -17,29 +18,6 @@ from pipeline.matrices import (
 )
 
 E = np.diag([0.5, -0.5])
-
-
-@dataclasses.dataclass(frozen=True)
-class _Geometry:
-    """Minimal ContactGeometry stand-in: any disk configuration with overlaps as contacts."""
-
-    particle: np.ndarray
-    radius: np.ndarray
-    i: np.ndarray
-    j: np.ndarray
-    rij: np.ndarray
-    distance: np.ndarray
-    overlap: np.ndarray
-    force: np.ndarray
-    box_length: float
-
-    @property
-    def n_particles(self):
-        return int(self.radius.size)
-
-    @property
-    def n_contacts(self):
-        return int(self.i.size)
 
 
 def overlapping_disks(rows=6, seed=0):
@@ -69,7 +47,7 @@ def overlapping_disks(rows=6, seed=0):
     ii, jj = ii[keep], jj[keep]
     dist = r[ii, jj]
     overlap = radius[ii] + radius[jj] - dist
-    return _Geometry(
+    return ContactGeometry(
         particle=np.arange(n), radius=radius, i=ii.astype(np.int64), j=jj.astype(np.int64),
         rij=d[ii, jj], distance=dist, overlap=overlap, force=overlap.copy(), box_length=box,
     )
