@@ -20,22 +20,27 @@ Methods
 ``direct``
     Sparse LU (SuperLU, ``permc_spec="MMD_AT_PLUS_A"``, ``diag_pivot_thresh=0``,
     ``SymmetricMode``) of ``A(omega)`` per frequency, one step of iterative
-    refinement.
+    refinement; the fill-reducing ordering of the first frequency is reused
+    for the others (same sparsity pattern).  The reference method.
 ``amg``
     GMRES on the complex system, preconditioned by a smoothed-aggregation
     pyamg V-cycle of the real SPD matrix ``K + omega B`` (cycled separately on
     real and imaginary parts; near-null-space candidates: the two rigid
-    translations, and for beta > 0 the uniform rotation).  With the exact
-    inverse of that matrix the preconditioned spectrum lies on the segment
-    [1, i].  Non-convergence is detected on the true residual.
+    translations, and for beta > 0 the uniform rotation); a new hierarchy per
+    frequency.  With the exact inverse of that matrix the preconditioned
+    spectrum lies on the segment [1, i]; the V-cycle is much weaker near
+    jamming (~200 GMRES steps at low omega, N = 1024, p = 1e-3; see the
+    benchmark).  GMRES is restarted from its iterate while the true
+    residual misses ``tol``; non-convergence is detected on the true residual.
 ``krylov``
-    Adaptive rational Krylov (moment matching): a real basis ``V`` spanning
-    ``(K + sigma_j B)^-1 [k_s, b_s]`` and ``((K + sigma_j B)^-1 B)^m`` of those
-    for a few real shifts ``sigma_j``, one real LU per shift; G* at every
-    frequency from the Galerkin projection of the bordered system (exact
-    interpolation at the shifts, variational elsewhere).  Shifts are added
-    greedily at the frequency of worst true residual until every residual
-    is below ``tol``.
+    Adaptive block rational Krylov (moment matching) from real shifts:
+    one real SPD LU ``K + sigma_j B`` per shift, a real orthonormal basis
+    ``V`` of ``(K + sigma_j B)^-1 [k_s, b_s]`` and its continuation by
+    ``(K + sigma_j B)^-1 B``, and G* at every frequency from the Galerkin
+    projection of the bordered system (exact at the shifts, variational
+    elsewhere).  Shifts are opened or extended greedily where the true
+    residual is worst until every residual is below ``tol``
+    (:func:`_solve_krylov`).  Fastest method in the benchmark at every size.
 ``spectral``
     Generalised eigendecomposition and the Kelvin-Voigt series (eqn:J),
     implemented by :func:`pipeline.modes.spectral_complex_shear_modulus`.
@@ -517,12 +522,13 @@ def _solve_krylov(system, omega, tol, depth=2, max_shifts=24, max_basis=800, spa
 
 
 def choose_method(system: LinearSystem, omega) -> str:
-    """Method ``auto`` picks: ``direct`` for few frequencies or small systems, else ``krylov``.
+    """The method ``auto`` picks: ``krylov``, except ``direct`` for <= 3 frequencies or tiny systems.
 
-    Rule from ``benchmarks/response_benchmark.py`` (results/benchmarks/response.json):
-    one rational-Krylov basis serves all frequencies, so it wins as soon as
-    the grid has more points than the shifts it needs (a handful per
-    decade pair); for a single frequency one complex LU is cheapest.
+    From ``benchmarks/response_benchmark.py`` (``results/benchmarks/response.json``):
+    on 36 frequencies the rational Krylov method was the fastest method
+    within 1e-8 of ``direct`` at every size (N = 256 .. 16384), both
+    pressures and both beta; one complex LU is cheaper than building a basis
+    when only a few frequencies are asked for.
     """
     omega = np.atleast_1d(omega)
     if omega.size <= 3 or system.n_interior < 200:
