@@ -131,13 +131,22 @@ def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
             if method == "lobpcg":
                 entry["rounds"] = modes.info.get("rounds")
             if ref is None and method == "shift-invert":
-                tight, dtt = _timed(relaxational_modes, system, k=kk, method=method, tol=1e-11, seed=2)
-                ref, ref_name = tight.eigenrate, "shift-invert(tol=1e-11)"
-                entry["reference_time"] = dtt
-            entry["worst_relerr"] = _relerr(modes.eigenrate, ref)
-            entry["reference"] = ref_name
+                # no dense reference at this size: shift-invert again from another start vector with a
+                # larger Krylov basis and a 100x tighter ARPACK tolerance (the relative eigen-residual
+                # floor is ~ eps ||K|| / s, ~1e-11 for s ~ 1e-5)
+                try:
+                    tight, dtt = _timed(relaxational_modes, system, k=kk, method=method, tol=1e-10, seed=2,
+                                        ncv=min(system.n_displacement, 3 * kk))
+                    ref, ref_name = tight.eigenrate, "shift-invert(tol=1e-10, ncv=3k, other v0)"
+                    entry["reference_time"] = dtt
+                except Exception as exc:
+                    entry["reference_failed"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
+            if ref is not None:
+                entry["worst_relerr"] = _relerr(modes.eigenrate, ref)
+                entry["reference"] = ref_name
             case["methods"][method] = entry
-            print(f"  {tag} {method}: {dt:.2f} s, err {entry['worst_relerr']:.1e} vs {ref_name}", flush=True)
+            print(f"  {tag} {method}: {dt:.2f} s, err {entry.get('worst_relerr', float('nan')):.1e} vs {ref_name}",
+                  flush=True)
         except Exception as exc:
             fail(method, exc)
     if "dense" in case["methods"] and "time" in case["methods"]["dense"]:
@@ -251,6 +260,8 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=1,
                     help="BLAS threads (threadpoolctl; 1 on a loaded machine: 2 OpenBLAS threads thrash)")
     ap.add_argument("--out", default=str(OUT / "modes.json"))
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the cases of an existing --out file that this run does not redo")
     args = ap.parse_args(argv)
     from threadpoolctl import threadpool_info, threadpool_limits
 
@@ -260,6 +271,16 @@ def main(argv=None):
     record = {"command": " ".join([sys.executable] + sys.argv), "machine": machine_info(args.threads),
               "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cases": [],
               "failures": failures}
+    previous = []
+    if args.merge and out.exists():
+        old = json.loads(out.read_text())
+        redo = {(n, p, b) for n in args.sizes for p in args.pressures for b in args.betas}
+        previous = [c for c in old.get("cases", []) if (c["n"], c["pressure"], c["beta"]) not in redo]
+        failures.extend(f for f in old.get("failures", [])
+                        if not any(f["case"] == f"N={n} p={p:g} beta={b:g}" for n, p, b in redo))
+        record["merged_from"] = {"command": old.get("command"), "started": old.get("started"),
+                                 "machine": old.get("machine"), "n_cases_kept": len(previous)}
+    record["cases"].extend(previous)
     with threadpool_limits(limits=args.threads):
         record["machine"]["threadpools"] = [{k: d.get(k) for k in ("internal_api", "num_threads", "version")}
                                             for d in threadpool_info()]
