@@ -38,8 +38,26 @@ minimisations (with re-jamming/unjamming between them) is needed.
 2. Newton polish of the enthalpy over the non-rattlers and the box
    log-strain: sparse Hessian (with the pre-stress term), one particle
    pinned to remove the translations, SuperLU solve; quadratic convergence
-   to the round-off floor. If Newton fails (contact changes, no decrease),
-   FIRE continues to a tighter residual and Newton is retried.
+   to the round-off floor. Before Newton (and after every trial step) each
+   rattler that still carries a force is moved, non-rattlers fixed, to the
+   nearest spot where it overlaps nothing (exclusion-circle projections
+   and pairwise intersections, moves up to one radius). This matters for
+   the commonest failure of the polish: a disk with one contact at
+   near-zero overlap that Newton opens, leaving it squeezed between two
+   nearly collinear contacts. That is a saddle (transverse stiffness
+   -f/r < 0) which a force-proportional release step or FIRE leaves only
+   at a rate set by the tiny net force, and with the rattler held as a
+   fixed wall Newton's residual could not drop below its push. With only
+   force-proportional release steps ~4.5% of N = 1024 packings (w = 0.2
+   polydisperse and bidisperse alike) and ~3% at N = 128-256 did not
+   converge; with the free spots none of 190 + 720 seeds failed.
+3. If Newton fails (contact changes, no decrease), FIRE continues from its
+   last state to a hand-over residual 10x tighter and Newton is retried,
+   down to 1/10 of the tolerance; a FIRE state that already meets the
+   criterion is accepted as is (that finishes loaded rattler clusters
+   in a cage FIRE is still opening, whose forces vanish only in the
+   limit). Continuations get at most as many FIRE steps as were spent so far.
+   A failure raises ConvergenceError saying which of these stopped it.
 
 Measured cost (one seed, 2 shared cores under load ~7, so wall times are
 upper bounds; FIRE steps are the robust number)::
@@ -107,7 +125,14 @@ LADDER_TOP = 1e-2
 FLOOR_FACTOR = 8.0
 #: rattler forces below RATTLER_EPS * 1e-6 <f> are left alone
 RATTLER_EPS = 1e-10
+#: relative gap left between a freed rattler and its cage
+RATTLER_GAP = 1e-9
 PRESSURE_CONTROL = "enthalpy-FIRE2-Newton"
+#: at most this many FIRE + Newton attempts at the target pressure (hand-over
+#: residual / 10 each, down to 1/10 of the tolerance, where FIRE alone converges)
+MAX_ATTEMPTS = 16
+#: minimum FIRE budget of a continuation attempt
+CONTINUATION_STEPS = 20_000
 
 
 @dataclasses.dataclass
@@ -401,30 +426,102 @@ def _floor(box, fmean):
     return FLOOR_FACTOR * np.finfo(np.float64).eps * box / fmean if fmean > 0 else math.inf
 
 
+def _free_spot(q, position, radius, box):
+    """Nearest position of disk ``q`` where it overlaps no other disk (others fixed).
+
+    Candidates: the current position, its projection onto the exclusion
+    circle of each nearby disk (radially out of an overlap), and the two
+    intersections of every pair of exclusion circles (radius rho_q + rho_j,
+    slightly enlarged) of nearby disks. The intersections are what frees a
+    disk squeezed between two nearly collinear contacts, a saddle that
+    steepest descent (and FIRE) leaves only at the rate of its tiny negative
+    transverse stiffness -f/r. Moves are limited to rho_q. Returns the new position, or None if every
+    candidate overlaps.
+    """
+    rq = radius[q]
+    d = position - position[q]
+    d -= box * np.round(d / box)
+    dist = np.hypot(d[:, 0], d[:, 1])
+    reach = radius + rq
+    near = np.flatnonzero(dist < reach + 2.0 * rq)
+    near = near[near != q]
+    a, r = d[near], reach[near] * (1.0 + RATTLER_GAP)
+    rd = dist[near]
+    cand = [np.zeros((1, 2))]
+    pos = rd > 0
+    if np.any(pos):
+        u = a[pos] / rd[pos][:, None]
+        cand.append(a[pos] - u * r[pos][:, None])
+    # pairwise intersections of the exclusion circles of overlapping/close disks
+    close = np.flatnonzero(rd < r + rq)
+    if close.shape[0] >= 2:
+        j, k = np.triu_indices(close.shape[0], 1)
+        j, k = close[j], close[k]
+        c = a[k] - a[j]
+        cc = np.hypot(c[:, 0], c[:, 1])
+        ok = (cc > 0) & (cc < r[j] + r[k]) & (cc > np.abs(r[j] - r[k]))
+        j, k, c, cc = j[ok], k[ok], c[ok], cc[ok]
+        s = (r[j] ** 2 - r[k] ** 2 + cc ** 2) / (2.0 * cc)
+        h = np.sqrt(np.maximum(r[j] ** 2 - s ** 2, 0.0))
+        e = c / cc[:, None]
+        mid = a[j] + s[:, None] * e
+        perp = np.stack([-e[:, 1], e[:, 0]], axis=1)
+        cand += [mid + h[:, None] * perp, mid - h[:, None] * perp]
+    cand = np.concatenate(cand)
+    # moves are limited to rho_q, so that every disk a candidate could overlap is in ``near``
+    cand = cand[np.hypot(cand[:, 0], cand[:, 1]) < rq]
+    # a candidate is free if it keeps at least rho_q + rho_j from every disk
+    gap = np.hypot(cand[:, None, 0] - a[None, :, 0], cand[:, None, 1] - a[None, :, 1]) \
+        - reach[near][None, :]
+    free = np.all(gap > 0.0, axis=1) if near.shape[0] else np.ones(cand.shape[0], bool)
+    if not np.any(free):
+        return None
+    cand = cand[free]
+    best = cand[np.argmin(np.hypot(cand[:, 0], cand[:, 1]))]
+    return position[q] + best
+
+
 def _release_rattlers(position, radius, box, st=None, max_iter=40):
     """Move rattlers (non-rattlers fixed) until they carry no force.
 
-    Each loaded rattler is displaced by twice its net force (with k = 1 this
-    turns the overlap of a single contact into an equal gap), every third
-    step by its net force only (a steepest-descent step of length 1/k, which
-    cannot oscillate between two contacts). Stops when no rattler carries a force above
-    ``RATTLER_EPS`` * 1e-6 of the mean contact force, or after ``max_iter``
-    steps; rattlers caught between collinear contacts stay loaded.
+    Each loaded rattler is moved to the nearest position where it overlaps
+    no other disk (:func:`_free_spot`); a rattler has fewer than 3 contacts,
+    so in an energy minimum it carries no force and such a spot is what
+    the minimisation would reach (a disk that truly cannot be freed would
+    keep >= 3 contacts). If no free spot exists it is displaced by twice its
+    net force (with k = 1 this turns the overlap of a single contact into an
+    equal gap), every third step by its net force only (a steepest-descent
+    step of length 1/k). Stops when no rattler carries a force above
+    ``RATTLER_EPS`` * 1e-6 of the mean contact force, when the largest
+    rattler force has not halved in 7 steps (a cluster of rattlers jammed in
+    a cage that FIRE has not yet opened enough), or after ``max_iter`` steps.
     """
     if st is None:
         st = _contact_state(position, radius, box)
+    best, stale = math.inf, 0
     for it in range(max_iter):
         rattler = st["rattler"]
         load = np.sum(st["force"] ** 2, axis=1)
         loaded = rattler & (load > 0)
         if not np.any(loaded):
             break
-        if st["fmean"] > 0 and np.sqrt(load[loaded].max()) < 1e-6 * RATTLER_EPS * st["fmean"]:
+        worst = np.sqrt(load[loaded].max())
+        if st["fmean"] > 0 and worst < 1e-6 * RATTLER_EPS * st["fmean"]:
             break
+        if worst < 0.5 * best:
+            best, stale = worst, 0
+        else:
+            stale += 1
+            if stale > 6:  # a stuck cluster: leave it loaded
+                break
         position = position.copy()
-        # opening steps, with a plain (always stable) step every third one
-        factor = 1.0 if it % 3 == 2 else 2.0
-        position[loaded] += factor * st["force"][loaded]
+        for q in np.flatnonzero(loaded):
+            spot = _free_spot(q, position, radius, box) if stale < 3 else None
+            if spot is None:
+                # opening steps, with a plain (always stable) step every third one
+                factor = 1.0 if it % 3 == 2 else 2.0
+                spot = position[q] + factor * st["force"][q]
+            position[q] = spot
         position = np.mod(position, box)
         position[position >= box] = 0.0
         st = _contact_state(position, radius, box)
@@ -436,7 +533,8 @@ def _newton_enthalpy(position, radius, box, p_target, tol, ptol, max_iter=12):
 
     Variables: displacements u_i of the non-rattlers (first one pinned) and
     the log-strain eps, r_i -> e^eps (r_i + u_i) (rattlers follow the box
-    affinely). Returns (position, box, state, converged, n_iter).
+    affinely). Returns (position, box, state, converged, n_iter, reason), where
+    ``reason`` says why Newton stopped without converging ("" if it converged).
     """
     n = radius.shape[0]
     position, st = _release_rattlers(position, radius, box)
@@ -446,8 +544,12 @@ def _newton_enthalpy(position, radius, box, p_target, tol, ptol, max_iter=12):
         floor = _floor(box, st["fmean"])
         tol_eff = max(tol, floor)
         if st["residual"] < tol_eff and abs(gp) < ptol:
-            return position, box, st, True, it
-        if it == max_iter or np.all(st["rattler"]):
+            return position, box, st, True, it, ""
+        if it == max_iter:
+            reason = f"no convergence in {max_iter} Newton iterations"
+            break
+        if np.all(st["rattler"]):
+            reason = "every particle is a rattler"
             break
         ci, cj, rij, dist, f = st["ci"], st["cj"], st["rij"], st["dist"], st["f"]
         rattler = st["rattler"]
@@ -503,8 +605,16 @@ def _newton_enthalpy(position, radius, box, p_target, tol, ptol, max_iter=12):
             step = lu.solve(rhs)
         except RuntimeError:
             logger.debug("Newton: singular Hessian at iteration %d", it)
+            reason = f"singular enthalpy Hessian at Newton iteration {it}"
             break
         if not np.all(np.isfinite(step)):
+            reason = f"non-finite Newton step at iteration {it}"
+            break
+        if np.abs(step[:-1]).max() > 0.1 * radius.min():
+            # a near-singular Hessian (e.g. a rattler-like disk kept in the backbone):
+            # such a step would scramble the packing, possibly onto coincident disks
+            reason = (f"Newton step {np.abs(step[:-1]).max():.3g} larger than 1/10 of the "
+                      f"smallest radius at iteration {it} (near-singular Hessian)")
             break
         merit = st["residual"] + abs(gp)
         accepted = False
@@ -532,10 +642,12 @@ def _newton_enthalpy(position, radius, box, p_target, tol, ptol, max_iter=12):
                 break
         if not accepted:
             logger.debug("Newton: no decrease at iteration %d (merit %.3g)", it, merit)
+            reason = (f"no Newton step (damped down to 1/8) decreased residual + pressure error "
+                      f"at iteration {it}")
             break
         position, box, st = new, new_box, st_new
         best = it
-    return position, box, st, False, best
+    return position, box, st, False, best, reason
 
 
 def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressure_tolerance,
@@ -608,7 +720,9 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     InputError
         For N < 4, non-finite or non-positive pressure, bad options.
     ConvergenceError
-        If FIRE + Newton do not converge within ``max_steps``.
+        If FIRE + Newton do not converge; the message says why (``max_steps``
+        used up, FIRE stalled or out of continuation budget, the reason the
+        last Newton polish stopped).
     UnjammedError
         If the state reached has no rigid backbone (all rattlers, or fewer
         contacts than the isostatic minimum d N' - d + 1).
@@ -681,24 +795,48 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     # 1e-4 at 1e-4, 1e-5 at 1e-6; at N = 4096, p = 1e-2 it needs ~1e-4.
     handover = min(FIRE_HANDOVER, 1e-2 * math.sqrt(p_target)) * min(1.0, 1024.0 / n)
     position = box = st = None
-    for attempt in range(6):
+    why = f"max_steps={max_steps} FIRE steps used up during the decompression ladder"
+    for attempt in range(MAX_ATTEMPTS):
         budget = max_steps - steps_total
+        if attempt:
+            # a FIRE continuation gets at most as many steps as were spent so far
+            budget = min(budget, max(CONTINUATION_STEPS, steps_total))
         if budget <= 0:
+            if attempt:
+                why = f"max_steps={max_steps} FIRE steps used up ({why})"
             break
         status, ratio, p_now = fire(p_target, handover, min(1e-3, pressure_tolerance / 4), budget)
         if status == _jm.STATUS_MAX_STEPS and steps_total >= max_steps:
+            why = (f"max_steps={max_steps} FIRE steps used up before FIRE reached the "
+                   f"Newton hand-over residual {handover:.1e} (FIRE residual {ratio:.3g})")
             break
         scale = math.exp(eps)
         box = box0 * scale
         position = np.mod(y * scale, box)
         position[position >= box] = 0.0
-        position, box, st, converged, it = _newton_enthalpy(
+        st = _contact_state(position, radius, box)
+        tol_eff = max(tolerance, _floor(box, st["fmean"]))
+        if st["residual"] < tol_eff and abs(st["pressure"] / p_target - 1.0) < pressure_tolerance:
+            converged = True  # FIRE alone got there (every force, rattlers' too, is small)
+            logger.debug("attempt %d: FIRE state meets the criterion, no Newton needed", attempt)
+            break
+        position, box, st, converged, it, reason = _newton_enthalpy(
             position, radius, box, p_target, tolerance, pressure_tolerance)
         n_newton += it or 0
         if converged:
             break
-        logger.debug("attempt %d: Newton did not converge (residual %.3g); FIRE to %.1e",
-                     attempt, st["residual"], handover / 10)
+        stalled = " (FIRE stalled: %d steps with P <= 0)" % _jm.FIRE_N_NEG_MAX \
+            if status == _jm.STATUS_STALLED else ""
+        if status == _jm.STATUS_MAX_STEPS:
+            stalled = f" (FIRE continuation budget of {budget} steps used up)"
+        why = (f"the Newton polish failed after {attempt + 1} FIRE + Newton attempts "
+               f"(FIRE hand-over residual down to {handover:.1e}{stalled}; last Newton: "
+               f"{reason})")
+        if handover < 0.1 * tol_eff:
+            why += "; FIRE was already asked for 1/10 of the tolerance"
+            break
+        logger.debug("attempt %d: Newton did not converge (residual %.3g: %s); FIRE to %.1e",
+                     attempt, st["residual"], reason, handover / 10)
         # continue FIRE from the Newton result
         box0 = box
         eps = 0.0
@@ -710,10 +848,10 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
             "particle is a rattler")
     if not converged:
         res = st["residual"] if st is not None else math.inf
+        ptxt = f", p/p_target - 1 = {st['pressure'] / p_target - 1:.2g}" if st is not None else ""
         raise ConvergenceError(
-            f"make_packing(N={n}, p={p_target:g}, seed={seed_value}) did not converge within "
-            f"{steps_total} FIRE steps (max_steps={max_steps}): residual {res:.3g}, "
-            f"tolerance {tolerance:g}")
+            f"make_packing(N={n}, p={p_target:g}, seed={seed_value}) did not converge: {why}; "
+            f"{steps_total} FIRE steps, residual {res:.3g} (tolerance {tolerance:g}){ptxt}")
 
     rattler = st["rattler"]
     n_prime = int(np.count_nonzero(~rattler))

@@ -199,6 +199,50 @@ def test_polydisperse_packing():
     assert info["residual"] < 1e-10 and abs(info["pressure"] / 1e-3 - 1) < 0.01
 
 
+# Seeds on which the previous maker raised ConvergenceError: Newton's model kept a rattler
+# squeezed between two nearly collinear contacts (or a loaded rattler cluster) as a fixed wall,
+# the rattler release could not free it, and FIRE attempts stopped short of the tolerance.
+REGRESSION_CASES = [(128, 4e-3, 17), (128, 1e-2, 53), (256, 4e-3, 54)]
+
+
+@pytest.mark.parametrize("n, p, seed", REGRESSION_CASES)
+def test_polydisperse_seeds_with_squeezed_rattlers_converge(n, p, seed):
+    pk = make_packing(n, p, seed=seed, distribution="polydisperse", polydispersity=0.2)
+    info = describe_packing(pk)
+    bound = _residual_bound(pk)
+    assert info["residual"] < bound and abs(info["pressure"] / p - 1) < 0.01
+    # every force, rattlers' included, is balanced: no rattler is left pushing on the backbone
+    ci, cj, rij, dist = jm.contacts(pk.position, pk.radius, pk.box_length)
+    force = jm.net_forces(n, ci, cj, rij, dist, pk.radius)
+    fmean = np.mean((pk.radius[ci] + pk.radius[cj] - dist)[~(pk.rattler[ci] | pk.rattler[cj])])
+    assert np.sqrt((force ** 2).sum(1)).max() < bound * fmean
+    assert info["z"] > info["z_iso"]
+
+
+def test_free_spot_frees_a_disk_squeezed_between_collinear_contacts():
+    """The saddle of a disk pushed from two opposite sides: the net force is ~2e-6 of the
+    contact forces, so steepest descent (and FIRE) barely moves it; the free spot is exact."""
+    from pipeline.packing import _free_spot
+    box = 10.0
+    radius = np.full(3, 0.5)
+    x = np.array([[4.01, 5.0], [5.99, 5.0], [5.0, 5.0 + 1e-6]])
+    ci, cj, rij, dist = jm.contacts(x, radius, box)
+    assert len(ci) == 2  # overlaps 0.01 with both walls
+    force = jm.net_forces(3, ci, cj, rij, dist, radius)
+    assert np.hypot(*force[2]) < 1e-5 * (1.0 - dist.min())
+    spot = _free_spot(2, x, radius, box)
+    assert spot is not None
+    gap = np.hypot(*(x[:2] - spot).T) - 1.0
+    assert np.all(gap > 0) and np.all(gap < 1e-6)
+    # the nearest free spot: on the side of the offset, sqrt(1 - 0.99^2) above the line
+    assert spot[0] == pytest.approx(5.0, abs=1e-9)
+    assert spot[1] - 5.0 == pytest.approx(math.sqrt(1 - 0.99 ** 2), rel=1e-6)
+    # fully enclosed by a tight cage: no free spot within one radius
+    cage = np.array([[5.0 + 0.95 * math.cos(t), 5.0 + 0.95 * math.sin(t)]
+                     for t in np.linspace(0, 2 * np.pi, 7)[:-1]] + [[5.0, 5.0]])
+    assert _free_spot(6, cage, np.full(7, 0.5), box) is None
+
+
 # --------------------------------------------------------------------------- physics
 @pytest.fixture(scope="module")
 def ensemble():
