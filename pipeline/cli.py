@@ -101,7 +101,11 @@ def _cmd_info(args) -> int:
     from pipeline.packing_io import read_packing
 
     packing = read_packing(args.file)
-    _print_description(describe_packing(packing), args.file)
+    try:
+        info = describe_packing(packing)
+    except InputError as exc:  # name the file: describe_packing only sees arrays
+        raise InputError(f"{args.file}: {exc}") from None
+    _print_description(info, args.file)
     return 0
 
 

@@ -256,6 +256,10 @@ def _contact_state(position, radius, box):
     """Contacts, forces and rattlers of a configuration (everything recomputed)."""
     n = radius.shape[0]
     ci, cj, rij, dist = _jm.contacts(position, radius, box)
+    if np.any(dist <= 0.0):
+        k = int(np.argmin(dist))
+        raise InputError(f"disks {int(ci[k])} and {int(cj[k])} sit at the same position "
+                         f"(no contact normal): not a packing")
     force = _jm.net_forces(n, ci, cj, rij, dist, radius)
     rattler = _jm.remove_rattlers(n, ci, cj, DIM + 1)
     f = radius[ci] + radius[cj] - dist

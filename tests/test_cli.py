@@ -105,12 +105,14 @@ def test_pack_info_convert_info(tmp_path):
         (["info", "missing.nc"], "missing.nc: no such file"),
         (["info", "bad.txt"], "bad.txt, line 3: negative or zero radius"),
         (["convert", "bad.txt", "--out", "y.nc"], "bad.txt, line 3"),
+        (["info", "coincident.txt"], "coincident.txt: disks 0 and 1 sit at the same position"),
     ],
     ids=["negative-pressure", "nan-pressure", "inf-pressure", "inf-polydispersity", "n3",
-         "missing-file", "bad-file", "convert-bad-file"],
+         "missing-file", "bad-file", "convert-bad-file", "coincident-disks"],
 )
 def test_bad_input_is_one_line_error(tmp_path, args, phrase):
     (tmp_path / "bad.txt").write_text("# box_length 5\n1 1 0.5\n2 2 -0.5\n")
+    (tmp_path / "coincident.txt").write_text("# box_length 10\n1 1 0.5\n1 1 0.5\n5 5 0.5\n")
     result = _run(*args, cwd=tmp_path)
     line = _assert_one_line_error(result)
     assert phrase in line
