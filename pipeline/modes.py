@@ -61,7 +61,8 @@ Methods (:func:`relaxational_modes`)
     ``mu = 1/s``, largest mu, i.e. shift-invert around sigma = 0: ``K_kk^-1``
     from one sparse LU of the grounded displacement block with the strain
     as a dense border (Schur complement), S as a matrix-free operator
-    (:func:`pipeline.matrices.condensed_damping_operator`).  Returns the k
+    (bordered B applied after restoring the rotations with a sparse LU of
+    ``B_phi,phi``).  Returns the k
     rates of smallest ``|s|``: for an unstable packing (negative rates) these
     need not be the algebraically smallest that ``dense`` and ``lobpcg`` give.
 ``lobpcg``
@@ -245,6 +246,29 @@ def _to_bordered(system: LinearSystem, vk: np.ndarray) -> np.ndarray:
     return _RotationRestorer(system)(vk)
 
 
+def _condensed_damping_operator(system: LinearSystem) -> spla.LinearOperator:
+    """S as an operator: ``S x = (B_bordered (x, phi(x)))_k`` with the rotations restored.
+
+    Exact because the rotational rows of ``B_bordered (x, phi(x))`` vanish by
+    construction of ``phi``; same S as :func:`pipeline.matrices.condensed_damping_operator`,
+    but with a minimum-degree (``MMD_AT_PLUS_A``) LU of the rotational block,
+    ~2x less fill and solve time than COLAMD at N = 16384 (and block solves).
+    """
+    if not system.n_rotation:
+        return condensed_damping_operator(system)
+    restore = _RotationRestorer(system)
+    bb = system.bordered_damping()
+    keep = _keep(system)
+    b_k = bb[keep].tocsr()  # rows k, all bordered columns
+    n = keep.size
+
+    def apply(x):
+        x = np.asarray(x)
+        return np.asarray(b_k @ restore(x.reshape(n, -1))).reshape(x.shape)
+
+    return spla.LinearOperator((n, n), matvec=apply, matmat=apply, rmatvec=apply, dtype=float)
+
+
 def _relative_displacement_operators(system: LinearSystem):
     """Sparse maps from condensed vectors to per-contact ``Delta u_par`` and ``Delta u_perp``.
 
@@ -379,7 +403,7 @@ class _BorderedStiffnessSolve:
 def _solve_shift_invert(system: LinearSystem, k: int, tol: float, maxiter, seed, ncv=None):
     n = _n_condensed(system)
     kinv = _BorderedStiffnessSolve(system)
-    s_op = condensed_damping_operator(system)
+    s_op = _condensed_damping_operator(system)
     counter = [0]
 
     def op(x):
@@ -446,7 +470,7 @@ def _solve_lobpcg(system: LinearSystem, k: int, tol: float, maxiter, seed, guard
             f"{n}: use method='dense' for this size"
         )
     kk0 = system.condensed_stiffness()
-    s_op0 = condensed_damping_operator(system)
+    s_op0 = _condensed_damping_operator(system)
     # Jacobi scaling by diag(B_kk): the strain DOF has B ~ N, the displacements O(1)
     bb = system.bordered_damping()
     keep = _keep(system)
@@ -458,8 +482,7 @@ def _solve_lobpcg(system: LinearSystem, k: int, tol: float, maxiter, seed, guard
         x = np.asarray(x)
         shape = x.shape
         x2 = x.reshape(n, -1)
-        out = np.column_stack([s_op0 @ (scale * x2[:, c]) for c in range(x2.shape[1])])
-        return (scale[:, None] * out).reshape(shape)
+        return (scale[:, None] * np.asarray(s_op0.matmat(scale[:, None] * x2))).reshape(shape)
 
     s_op = spla.LinearOperator((n, n), matvec=s_mv, matmat=s_mv, dtype=float)
     prec, levels = _lobpcg_preconditioner(system, shift, scale)

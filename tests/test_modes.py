@@ -304,6 +304,10 @@ def test_dense_pencil_is_the_exact_condensation(geometry, beta):
     np.testing.assert_allclose(k, system.condensed_stiffness().toarray(), rtol=0, atol=0)
     ref = system.condensed_damping()
     assert np.abs(s - ref).max() < 1e-12 * np.abs(ref).max()
+    from pipeline.modes import _condensed_damping_operator
+
+    op = _condensed_damping_operator(system)
+    assert np.abs(op.matmat(np.eye(ref.shape[0])) - ref).max() < 1e-12 * np.abs(ref).max()
 
 
 def test_unstable_prestressed_network_reports_negative_rates(geometry):
