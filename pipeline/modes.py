@@ -769,12 +769,13 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         Coordinate ``mode`` (0 = slowest); float64 ``eigenrate``,
         ``mode_viscosity``, ``shear_coupling``, ``nonaffinity``, ``residual``,
         ``ur_residual`` (mode); attributes ``method, beta, prestress,
-        n_particles`` (after rattler removal), ``n_rattlers, delta_z,
-        pressure, n_modes_total, iterations, wall_time``.
+        n_particles`` (after rattler removal), ``n_rattlers``, ``delta_z``
+        (``z - z_iso``, ``z_iso = 4 - 2/N'`` as :func:`pipeline.packing.z_isostatic`),
+        ``pressure, n_modes_total, iterations, wall_time``.
     """
     import xarray as xr
 
-    from pipeline.response import _delta_z
+    from pipeline.packing import z_isostatic
 
     system = linear_system(packing, beta=beta, prestress=prestress)
     n_total = getattr(packing, "n_particles", system.n_particles)
@@ -804,7 +805,8 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         attrs={
             "method": modes.method, "beta": float(beta), "prestress": int(bool(prestress)),
             "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
-            "delta_z": _delta_z(system),
+            "delta_z": 2.0 * np.asarray(system.geometry.i).size / system.n_particles
+                       - z_isostatic(system.n_particles),
             "pressure": float(pressure) if pressure is not None else float("nan"),
             "n_modes_total": int(modes.n_modes_total), "iterations": int(modes.iterations),
             "wall_time": float(modes.wall_time),
