@@ -283,7 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prestress", action="store_true", help="include the pre-stress term of eq. V")
     p.add_argument("--k", type=_positive_int, default=None, help="number of slowest modes (default: all, dense)")
     p.add_argument("--method", choices=["dense", "lobpcg", "shift-invert"], default=None,
-                   help="eigensolver (default: dense for all modes, lobpcg for --k)")
+                   help="eigensolver (default: dense for all modes, shift-invert for --k, "
+                        "the benchmark's fastest; lobpcg is the AMG-preconditioned alternative)")
     p.add_argument("--out", required=True, help="output netCDF file")
     p.set_defaults(func=_cmd_modes)
 

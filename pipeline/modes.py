@@ -581,7 +581,9 @@ def relaxational_modes(
     k : int, optional
         Number of slowest modes; None = all ``2N' - 1`` (dense).
     method : {"dense", "lobpcg", "shift-invert"}, optional
-        Default: ``dense`` if ``k`` is None, else ``lobpcg``.  ``dense`` with
+        Default: ``dense`` if ``k`` is None, else ``shift-invert`` (5-100x
+        faster than ``lobpcg`` at equal accuracy in ``results/benchmarks/modes.json``:
+        scipy's LOBPCG stalls when rates are << 1).  ``dense`` with
         ``k`` returns the k slowest of the full decomposition.
     tol : float, optional
         Largest accepted relative eigen-residual
@@ -616,7 +618,7 @@ def relaxational_modes(
     n_total = _n_condensed(system)
     k = _check_k(k, n_total)
     if method is None:
-        method = "dense" if k is None else "lobpcg"
+        method = "dense" if k is None else "shift-invert"
     if method not in MODE_METHODS:
         raise InputError(f"unknown eigensolver {method!r}; choose one of {', '.join(MODE_METHODS)}")
     if k is None and method != "dense":
@@ -770,12 +772,14 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         ``mode_viscosity``, ``shear_coupling``, ``nonaffinity``, ``residual``,
         ``ur_residual`` (mode); attributes ``method, beta, prestress,
         n_particles`` (after rattler removal), ``n_rattlers``, ``delta_z``
-        (``z - z_iso``, ``z_iso = 4 - 2/N'`` as :func:`pipeline.packing.z_isostatic`),
+        (``z - 4`` over the non-rattlers, the paper's Delta z = z - z_c, as in
+        :func:`pipeline.packing.describe_packing` and ``response_dataset``; it can be
+        slightly negative at finite N, where z_iso = 4 - 2/N'),
         ``pressure, n_modes_total, iterations, wall_time``.
     """
     import xarray as xr
 
-    from pipeline.packing import z_isostatic
+    from pipeline.response import _delta_z
 
     system = linear_system(packing, beta=beta, prestress=prestress)
     n_total = getattr(packing, "n_particles", system.n_particles)
@@ -805,8 +809,7 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         attrs={
             "method": modes.method, "beta": float(beta), "prestress": int(bool(prestress)),
             "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
-            "delta_z": 2.0 * np.asarray(system.geometry.i).size / system.n_particles
-                       - z_isostatic(system.n_particles),
+            "delta_z": _delta_z(system),
             "pressure": float(pressure) if pressure is not None else float("nan"),
             "n_modes_total": int(modes.n_modes_total), "iterations": int(modes.iterations),
             "wall_time": float(modes.wall_time),
