@@ -9,7 +9,8 @@ Measured in ONE run (all ratios from the same run, threads pinned to 1):
   recorded and the next higher pressure (x sqrt 10) is tried.
 * seconds per force evaluation versus N: the Numba force kernel
   ``kernels.jamming._forces`` alone on the Verlet list of a made packing
-  (best of several repetitions), and the neighbour-list build
+  (minimum over 100 short batches of calls: robust to preemption on a loaded
+  machine; the median is recorded too), and the neighbour-list build
   ``neighbour_pairs``; fitted exponent t ~ N^a. The peer's force evaluation
   (jitted jax-md gradient with a neighbour list) is timed the same way.
 * the peer: jax-md (``jax_md.minimize.fire_descent``, its default FIRE
@@ -100,8 +101,8 @@ def _machine():
 
 def _git():
     def run(*a):
-        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    return {"commit": run("rev-parse", "HEAD"),
+        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout
+    return {"commit": run("rev-parse", "HEAD").strip(),
             "dirty_files": [ln[3:] for ln in run("status", "--porcelain").splitlines()
                             if ln[3:].startswith(("kernels/", "pipeline/", "benchmarks/"))]}
 
@@ -149,20 +150,26 @@ def _levels(tol):
     return sorted({lv for lv in LEVELS if lv > tol * (1 + 1e-12)} | {tol}, reverse=True)
 
 
-def _best_time(fn, min_total=0.3, batches=5):
-    """Best per-call time over ``batches`` batches, each lasting >= min_total / batches s."""
+def _best_time(fn, batch_s=2e-3, batches=100, max_total=2.0):
+    """Best per-call time over many short batches (``batch_s`` each, >= 1 call).
+
+    On a loaded machine a long batch is always preempted (and its caches
+    flushed by the other processes); the minimum over many short batches is
+    the time of an undisturbed call. Also returns the median, for the record.
+    """
     fn()
     t = time.perf_counter()
     fn()
     one = max(time.perf_counter() - t, 1e-7)
-    reps = max(1, int(min_total / batches / one))
-    best = math.inf
+    reps = max(1, int(batch_s / one))
+    batches = max(5, min(batches, int(max_total / (reps * one))))
+    per = []
     for _ in range(batches):
         t = time.perf_counter()
         for _ in range(reps):
             fn()
-        best = min(best, (time.perf_counter() - t) / reps)
-    return best, reps
+        per.append((time.perf_counter() - t) / reps)
+    return min(per), reps, float(np.median(per)), batches
 
 
 # --------------------------------------------------------------------------- ours
@@ -194,10 +201,10 @@ def numba_compile_times():
 
 
 def run_make_packing(n, p, seed):
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     pk = pkm.make_packing(n, p, seed=seed)
-    wall = time.perf_counter() - t
-    return pk, {"N": n, "pressure_target": p, "wall_s": wall, "fire_steps": pk.n_iterations,
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    return pk, {"N": n, "pressure_target": p, "wall_s": wall, "cpu_s": cpu, "fire_steps": pk.n_iterations,
                 "newton_iterations": pk.meta["newton_iterations"], "residual": pk.residual,
                 "residual_floor": pk.meta["residual_floor"],
                 "pressure": pk.pressure, "pressure_rel_error": pk.pressure / p - 1.0,
@@ -220,21 +227,24 @@ def ours_fixed_box(x0, radius, box, tol, time_limit, s_per_step):
     reached = []
     status = None
     ratio = math.inf
+    cpu = 0.0
     for lv in _levels(tol):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         _, steps, status, ratio, _, _ = jm.fire_minimize(
             y, radius, box, 0.0, 1.0, False, 1.0, lv, 1.0, pkm.FIRE_DT,
             max(budget - steps_total, 1), skin)
         wall += time.perf_counter() - t
+        cpu += time.process_time() - c
         steps_total += steps
         if status != jm.STATUS_CONVERGED:
             break
-        reached.append({"tol": lv, "time_s": wall, "steps": steps_total})
+        reached.append({"tol": lv, "time_s": wall, "cpu_s": cpu, "steps": steps_total})
     res, pres, nc = residual_all(y, radius, box)
     names = {jm.STATUS_CONVERGED: "converged", jm.STATUS_MAX_STEPS: "time limit reached (step budget = limit / s per step)",
              jm.STATUS_STALLED: "stalled", jm.STATUS_UNJAMMED: "unjammed (no contacts left)",
              jm.STATUS_BOX_TOO_SMALL: "box too small"}
-    return {"status": names.get(status, str(status)), "wall_s": wall, "steps": steps_total,
+    return {"status": names.get(status, str(status)), "wall_s": wall, "cpu_s": cpu,
+            "steps": steps_total,
             "residual_reached": res, "residual_kernel": ratio, "pressure": pres,
             "contacts": nc, "levels_reached": reached, "tol": tol,
             "time_limit_s": time_limit}
@@ -247,10 +257,12 @@ def time_force_kernel(pk):
     skin = pkm.SKIN * 2.0 * float(np.mean(radius))
     pi, pj = jm.neighbour_pairs(x, radius, box, 1.0, skin)
     fy = np.empty_like(x)
-    t_force, reps = _best_time(lambda: jm._forces(x, radius, box, 1.0, pi, pj, fy))
-    t_list, _ = _best_time(lambda: jm.neighbour_pairs(x, radius, box, 1.0, skin))
+    t_force, reps, med, nb = _best_time(lambda: jm._forces(x, radius, box, 1.0, pi, pj, fy))
+    t_list, _, med_list, _ = _best_time(lambda: jm.neighbour_pairs(x, radius, box, 1.0, skin))
     return {"N": pk.n_particles, "pairs": int(pi.shape[0]), "s_per_force_eval": t_force,
-            "s_per_neighbour_list_build": t_list, "reps_per_batch": reps}
+            "s_per_force_eval_median": med, "s_per_neighbour_list_build": t_list,
+            "s_per_neighbour_list_build_median": med_list, "calls_per_batch": reps,
+            "batches": nb, "statistic": "minimum over short batches"}
 
 
 # --------------------------------------------------------------------------- peer
@@ -272,6 +284,10 @@ class Peer:
 
     def setup(self, radius, box):
         jax, jnp = self.jax, self.jnp
+        # jax-md's force canonicalisation calls jax.eval_shape, whose cache compares the
+        # neighbour list's pytree metadata with earlier entries of the same shapes, and
+        # that comparison raises (array-valued metadata): start from empty caches
+        jax.clear_caches()
         small, large = float(radius.min()), float(radius.max())
         species = (radius > 0.5 * (small + large)).astype(np.int32)
         rr = np.array([small, large])
@@ -298,6 +314,7 @@ class Peer:
         self.neighbor_fn = neighbor_fn
         self.energy_fn = energy_fn
         self.init_fn = jax.jit(init_fn)
+        self._chunk_raw = chunk
         self.chunk = jax.jit(chunk)
         self.force = jax.jit(lambda x, nbrs: -jax.grad(energy_fn)(x, neighbor=nbrs))
 
@@ -319,8 +336,8 @@ class Peer:
     def time_force(self, x0):
         x = self.jnp.asarray(x0)
         nbrs = self.neighbor_fn.allocate(x)
-        t, _ = _best_time(lambda: self.force(x, nbrs).block_until_ready())
-        return t
+        t, _, med, _ = _best_time(lambda: self.force(x, nbrs).block_until_ready())
+        return t, med
 
     def minimise(self, x0, radius, box, tol, time_limit):
         jnp = self.jnp
@@ -328,10 +345,10 @@ class Peer:
         reached = []
         x = jnp.asarray(x0)
         nbrs = self._nbrs0  # allocated at x0 by warmup()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         state = self.init_fn(x, neighbor=nbrs)
         state.position.block_until_ready()
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         n_recompile_s = 0.0
         check = 0.0
         steps = 0
@@ -341,10 +358,11 @@ class Peer:
         res = math.inf
         nc = -1
         while True:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             new_state, new_nbrs = self.chunk(state, nbrs)
             new_state.position.block_until_ready()
             dt = time.perf_counter() - t
+            cpu += time.process_time() - c
             if bool(new_nbrs.did_buffer_overflow):
                 # larger list: new shapes, so the next chunk re-compiles; the
                 # wasted chunk and the allocation count, the compile does not
@@ -352,6 +370,10 @@ class Peer:
                 nbrs = self.neighbor_fn.allocate(state.position)
                 wall += dt + time.perf_counter() - t
                 n_realloc += 1
+                # fresh jit: comparing the new list's static fields with the cached
+                # trace's raises in jax (array-valued pytree metadata)
+                self.jax.clear_caches()
+                self.chunk = self.jax.jit(self._chunk_raw)
                 t = time.perf_counter()
                 jax_warm = self.chunk(state, nbrs)
                 jax_warm[0].position.block_until_ready()
@@ -368,7 +390,8 @@ class Peer:
                 status = "unjammed (no contacts left)"
                 break
             while levels and res < levels[0]:
-                reached.append({"tol": levels.pop(0), "time_s": wall, "steps": steps})
+                reached.append({"tol": levels.pop(0), "time_s": wall, "cpu_s": cpu,
+                                "steps": steps})
             if not levels:
                 status = "converged"
                 break
@@ -378,7 +401,8 @@ class Peer:
             if wall > time_limit:
                 break
         res, pres, nc = residual_all(np.asarray(state.position), radius, box)
-        return {"status": status, "wall_s": wall, "steps": steps, "residual_reached": res,
+        return {"status": status, "wall_s": wall, "cpu_s": cpu, "steps": steps,
+                "residual_reached": res,
                 "best_residual": best, "pressure": pres, "contacts": nc,
                 "levels_reached": reached, "tol": tol, "time_limit_s": time_limit,
                 "neighbour_list_reallocations": n_realloc,
@@ -396,7 +420,56 @@ def _common(a, b):
         return None
     lv = both[0]
     return {"tol": lv, "time_a_s": ta[lv]["time_s"], "time_b_s": tb[lv]["time_s"],
+            "cpu_a_s": ta[lv]["cpu_s"], "cpu_b_s": tb[lv]["cpu_s"],
             "steps_a": ta[lv]["steps"], "steps_b": tb[lv]["steps"]}
+
+
+def summarise(record):
+    """One row per (N, p) with the ratios and whether ours was faster (derived only)."""
+    rows = []
+    for c in record["cases"]:
+        if "ours" not in c:
+            rows.append({"N": c["N"], "pressure": c["pressure_requested"],
+                         "status": c.get("status")})
+            continue
+        o, q, f = c["ours"], c.get("peer", {}), c.get("ours_fixed_box", {})
+        row = {"N": c["N"], "pressure": c["pressure_used"], "ours_s": o["wall_s"],
+               "ours_cpu_s": o["cpu_s"], "peer_cpu_s": q.get("cpu_s"),
+               "ours_fire_steps": o["fire_steps"], "ours_newton": o["newton_iterations"],
+               "ours_residual": o["residual"], "ours_pressure_rel_error": o["pressure_rel_error"],
+               "tol": f.get("tol", q.get("tol")),
+               "ours_fixed_box_s": f.get("wall_s"), "ours_fixed_box_steps": f.get("steps"),
+               "ours_fixed_box_residual": f.get("residual_reached"),
+               "ours_fixed_box_status": f.get("status"),
+               "ours_fixed_box_pressure": f.get("pressure"),
+               "peer_s": q.get("wall_s"), "peer_steps": q.get("steps"),
+               "peer_residual": q.get("residual_reached"), "peer_status": q.get("status",
+                                                                             q.get("error")),
+               "peer_pressure": q.get("pressure")}
+        if q.get("status") == "converged":
+            row["peer_over_ours"] = q["wall_s"] / o["wall_s"]
+            row["peer_over_ours_cpu"] = q["cpu_s"] / o["cpu_s"]
+            row["faster_than_peer"] = q["wall_s"] > o["wall_s"]
+        elif "wall_s" in q:
+            row["peer_over_ours_at_least"] = q["wall_s"] / o["wall_s"]
+            row["faster_than_peer"] = True if q["wall_s"] >= o["wall_s"] else None
+        com = c.get("common_tolerance")
+        if com:
+            row["common_tol"] = com["tol"]
+            row["kernel_ratio_peer_over_ours_fixed_box"] = \
+                com["kernel_ratio_peer_over_ours_fixed_box"]
+            row["kernel_ratio_cpu"] = com["kernel_ratio_cpu"]
+        rows.append(row)
+    verdict = [r.get("faster_than_peer") for r in rows if "ours_s" in r]
+    return {"rows": rows,
+            "faster_than_peer_all": bool(verdict) and all(v is True for v in verdict),
+            "note": "faster_than_peer: our make_packing (target p, enthalpy) against the peer's "
+                    "fixed-box task at our phi, which lands at a different (mostly higher) "
+                    "pressure, see peer_pressure; None = peer stopped by its time limit "
+                    "before our time was reached (undecided). The like-for-like kernel "
+                    "comparison on the identical fixed-box task is "
+                    "kernel_ratio_peer_over_ours_fixed_box (time to the tightest residual "
+                    "level both reached)."}
 
 
 def fit_exponent(ns, ts):
@@ -431,13 +504,19 @@ def plot(record, path):
                 if q[2] != "converged":
                     ax1.annotate("limit" if "limit" in q[2] else q[2].split()[0], (q[0], q[1]),
                                  fontsize=7, color=col)
-        of = [(c["N"], c["ours_fixed_box"]["wall_s"]) for c in cs if "ours_fixed_box" in c]
+        of = [(c["N"], c["ours_fixed_box"]["wall_s"], c["ours_fixed_box"]["status"])
+              for c in cs if "wall_s" in c.get("ours_fixed_box", {})]
         if of:
             ax1.loglog([q[0] for q in of], [q[1] for q in of], "^:", color=col, mfc="none",
                        label=f"ours FIRE fixed box p={p:g}")
+            for q in of:
+                if q[2] != "converged":
+                    ax1.annotate("limit" if "limit" in q[2] else q[2].split()[0], (q[0], q[1]),
+                                 fontsize=7, color=col, va="top")
     ax1.set_xlabel("N")
     ax1.set_ylabel("wall time to tolerance (s)")
-    ax1.set_title("one packing (open: fixed-box task)")
+    ax1.set_title("one packing (open: fixed-box task; 'limit': time limit, not converged)",
+                  fontsize=9)
     ax1.legend(fontsize=6)
     fe = record["force_eval"]
     if fe["ours"]:
@@ -477,7 +556,7 @@ def main(argv=None):
                     help="fast subset (N = 256, 1024; p = 1e-2, 1e-4) to check the script")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--seed", type=int, default=SEED)
-    ap.add_argument("--peer-time-limit", type=float, default=40.0,
+    ap.add_argument("--peer-time-limit", type=float, default=30.0,
                     help="time limit (s) of each fixed-box minimisation (peer and ours); "
                          "also capped at 3x our make_packing time (min 10 s)")
     ap.add_argument("--no-peer", action="store_true", help="skip jax-md")
@@ -513,6 +592,9 @@ def main(argv=None):
             "time_limit": "each fixed-box run (peer, ours_fixed_box) stops at min(--peer-time-limit, "
                           "max(10 s, 3 x our make_packing time)); residual levels reached are "
                           "recorded with their times",
+            "cpu_time": "cpu_s = time.process_time() of the same intervals (all threads of "
+                        "this process): less sensitive than wall time to the other jobs on "
+                        "the machine; ratios are given for both",
             "timing_exclusions": "jax JIT compile (warm-up at the same N and box), the peer's "
                                  "host-side residual checks every peer_chunk_steps steps, "
                                  "Numba compile (warm-up make_packing(16) first)",
@@ -599,11 +681,13 @@ def main(argv=None):
                       f"residual {pr['residual_reached']:.2e}", flush=True)
                 if pr["status"] == "converged":
                     case["peer_over_ours"] = pr["wall_s"] / ours["wall_s"]
+                    case["peer_over_ours_cpu"] = pr["cpu_s"] / ours["cpu_s"]
                 if "levels_reached" in case.get("ours_fixed_box", {}):
                     com = _common(pr, case["ours_fixed_box"])
                     if com:
                         com["kernel_ratio_peer_over_ours_fixed_box"] = (
                             com["time_a_s"] / com["time_b_s"])
+                        com["kernel_ratio_cpu"] = com["cpu_a_s"] / max(com["cpu_b_s"], 1e-9)
                         com["note"] = "a = peer (jax-md), b = ours_fixed_box"
                     case["common_tolerance"] = com
             except Exception as exc:
@@ -620,8 +704,9 @@ def main(argv=None):
                 try:
                     peer.setup(pk.radius, float(pk.box_length))
                     peer.warmup(pk.position)
+                    t_best, t_med = peer.time_force(pk.position)
                     record["force_eval"]["peer"].append(
-                        {"N": n, "s_per_force_eval": peer.time_force(pk.position)})
+                        {"N": n, "s_per_force_eval": t_best, "s_per_force_eval_median": t_med})
                 except Exception as exc:
                     record["force_eval"]["peer"].append({"N": n, "error": repr(exc)})
             print(f"N={n}: {fr['s_per_force_eval']:.3e} s/force eval", flush=True)
@@ -634,6 +719,7 @@ def main(argv=None):
         [r["N"] for r in fe["ours"]], [r["s_per_neighbour_list_build"] for r in fe["ours"]])
     good = [r for r in fe["peer"] if "s_per_force_eval" in r]
     fe["fit_peer"] = fit_exponent([r["N"] for r in good], [r["s_per_force_eval"] for r in good])
+    record["summary"] = summarise(record)
     save()
     plot(record, png)
     print(f"wrote {args.out} and {png}; load average at end: {record['loadavg_end']}")
