@@ -9,6 +9,7 @@ import pytest
 import scipy.linalg
 
 from pipeline.errors import InputError, UnjammedError
+from pipeline.gallery import jittered_network
 from pipeline.packing import ContactGeometry
 from pipeline.matrices import (
     condensed_damping_operator,
@@ -21,36 +22,12 @@ E = np.diag([0.5, -0.5])
 
 
 def overlapping_disks(rows=6, seed=0):
-    """A disordered, not force-balanced, 6-coordinated state: a jittered triangular lattice.
+    """A disordered, not force-balanced contact network (forces = overlaps).
 
     K is the Hessian of the contact energy at any configuration, so a generic
     state tests the algebra more severely than a force-balanced packing.
-    Radii vary by +-10 percent and every overlap is a contact.
     """
-    rng = np.random.default_rng(seed)
-    cols = rows
-    a = 1.0
-    box = cols * a  # square periodic box (rows even); row spacing box / rows
-    pos = []
-    dy = box / rows
-    for r in range(rows):
-        for c in range(cols):
-            pos.append(((c + 0.5 * (r % 2)) * a, r * dy))
-    pos = np.array(pos) + rng.normal(scale=0.04, size=(rows * cols, 2))
-    n = pos.shape[0]
-    radius = 0.56 * rng.uniform(0.9, 1.1, n)
-    d = pos[None, :, :] - pos[:, None, :]
-    d -= box * np.round(d / box)
-    r = np.linalg.norm(d, axis=-1)
-    ii, jj = np.triu_indices(n, 1)
-    keep = r[ii, jj] < radius[ii] + radius[jj]
-    ii, jj = ii[keep], jj[keep]
-    dist = r[ii, jj]
-    overlap = radius[ii] + radius[jj] - dist
-    return ContactGeometry(
-        particle=np.arange(n), radius=radius, i=ii.astype(np.int64), j=jj.astype(np.int64),
-        rij=d[ii, jj], distance=dist, overlap=overlap, force=overlap.copy(), box_length=box,
-    )
+    return jittered_network(rows, seed, force_scale=1.0)
 
 
 def _unpack(g, q):

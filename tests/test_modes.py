@@ -10,8 +10,8 @@ import pytest
 
 import pipeline.config
 from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
+from pipeline.gallery import jittered_network
 from pipeline.matrices import linear_system
-from pipeline.packing import ContactGeometry
 from pipeline.modes import (
     compliance_from_modes,
     modes_dataset,
@@ -21,37 +21,6 @@ from pipeline.modes import (
 from pipeline.response import complex_shear_modulus, high_frequency_limits, quasistatic_limits
 
 OMEGA = np.geomspace(1e-5, 1e2, 15)
-
-
-def jittered_network(rows=8, seed=0, force_scale=1e-4, cut=0.0):
-    """Disordered rigid contact network: a jittered lattice, overlaps as contacts (z ~ 4.3).
-
-    ``force_scale`` multiplies the overlaps to give the contact forces used
-    by the pre-stress term (a small value mimics a low-pressure packing and
-    keeps K positive definite); ``cut`` removes that fraction of contacts at
-    random, bringing z from ~6 towards isostaticity (4).
-    """
-    rng = np.random.default_rng(seed)
-    box = float(rows)
-    pos = np.array([(c + 0.5 * (r % 2), r * box / rows) for r in range(rows) for c in range(rows)], float)
-    pos += rng.normal(scale=0.04, size=pos.shape)
-    n = pos.shape[0]
-    radius = 0.56 * rng.uniform(0.9, 1.1, n)
-    d = pos[None, :, :] - pos[:, None, :]
-    d -= box * np.round(d / box)
-    r = np.linalg.norm(d, axis=-1)
-    ii, jj = np.triu_indices(n, 1)
-    keep = r[ii, jj] < radius[ii] + radius[jj]
-    ii, jj = ii[keep], jj[keep]
-    if cut:
-        sel = rng.random(ii.size) >= cut
-        ii, jj = ii[sel], jj[sel]
-    dist = r[ii, jj]
-    overlap = radius[ii] + radius[jj] - dist
-    return ContactGeometry(
-        particle=np.arange(n), radius=radius, i=ii.astype(np.int64), j=jj.astype(np.int64),
-        rij=d[ii, jj], distance=dist, overlap=overlap, force=force_scale * overlap, box_length=box,
-    )
 
 
 @pytest.fixture(scope="module")
