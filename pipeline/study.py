@@ -314,25 +314,30 @@ def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
     stages = [[t for t in tasks if t.kind == "packing"], [t for t in tasks if t.kind != "packing"]]
     summary = RunSummary()
     failed_keys: set[str] = set()
-    if scheduler is not None:
-        from distributed import Client
+    finished = False
+    try:
+        if scheduler is not None:
+            from distributed import Client
 
-        with Client(scheduler) as client:
+            with Client(scheduler) as client:
+                for stage in stages:
+                    _run_stage(stage, root, "dask", client, progress, summary, failed_keys)
+        elif workers > 1:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                for stage in stages:
+                    _run_stage(stage, root, "process", pool, progress, summary, failed_keys)
+        else:
             for stage in stages:
-                _run_stage(stage, root, "dask", client, progress, summary, failed_keys)
-    elif workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for stage in stages:
-                _run_stage(stage, root, "process", pool, progress, summary, failed_keys)
-    else:
-        for stage in stages:
-            _run_stage(stage, root, "inline", None, progress, summary, failed_keys)
-    if merge:
-        from pipeline.datasets import merge_study
+                _run_stage(stage, root, "inline", None, progress, summary, failed_keys)
+        if merge:
+            from pipeline.datasets import merge_study
 
-        merge_study(config, results_root, tasks=tasks)
-    summary.wall_time = time.perf_counter() - start
-    _log_run(root, summary, workers=workers, scheduler=scheduler)
+            merge_study(config, results_root, tasks=tasks)
+        finished = True
+    finally:
+        # an interrupted run is logged too, so the study's total wall time stays right
+        summary.wall_time = time.perf_counter() - start
+        _log_run(root, summary, workers=workers, scheduler=scheduler, interrupted=not finished)
     return summary
 
 

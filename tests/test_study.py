@@ -1,5 +1,6 @@
 """End-to-end studies: local processes and Dask give identical datasets; runs resume."""
 
+import json
 import shutil
 
 import numpy as np
@@ -113,6 +114,10 @@ def test_interrupted_run_resumes_to_identical_datasets(reference, tmp_path, monk
     summary = study.run_study(cfg, results_root=tmp_path)
     assert summary.skipped == 5 and summary.failed == 0
     assert_same_datasets(ref, _load(tmp_path / "tiny"))
+    # both runs are in the run log, the first marked interrupted; wall times add up
+    log = [json.loads(line) for line in (tmp_path / "tiny" / "run_log.jsonl").read_text().splitlines()]
+    assert [r["interrupted"] for r in log] == [True, False]
+    assert study.total_wall_time(cfg, tmp_path) == pytest.approx(sum(r["wall_time"] for r in log))
 
 
 def test_truncated_task_file_is_recomputed_with_warning(reference, tmp_path):
