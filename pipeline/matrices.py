@@ -248,6 +248,11 @@ class LinearSystem:
         return int(np.asarray(self.geometry.radius).shape[0])
 
     @property
+    def delta_z(self) -> float:
+        """Excess coordination Delta z = z - 4 over the non-rattlers (z = 2M/N', paper sec. II)."""
+        return 2.0 * int(np.asarray(self.geometry.i).size) / self.n_particles - 4.0
+
+    @property
     def n_interior(self) -> int:
         """n: interior DOFs (displacements, rotations), strain excluded."""
         return self.n_displacement + self.n_rotation

@@ -779,7 +779,6 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
     """
     import xarray as xr
 
-    from pipeline.response import _delta_z
 
     system = linear_system(packing, beta=beta, prestress=prestress)
     n_total = getattr(packing, "n_particles", system.n_particles)
@@ -809,7 +808,7 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         attrs={
             "method": modes.method, "beta": float(beta), "prestress": int(bool(prestress)),
             "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
-            "delta_z": _delta_z(system),
+            "delta_z": system.delta_z,
             "pressure": float(pressure) if pressure is not None else float("nan"),
             "n_modes_total": int(modes.n_modes_total), "iterations": int(modes.iterations),
             "wall_time": float(modes.wall_time),

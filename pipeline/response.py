@@ -732,12 +732,6 @@ def high_frequency_limits(system: LinearSystem):
 # dataset
 
 
-def _delta_z(system: LinearSystem) -> float:
-    n = system.n_particles
-    m = int(np.asarray(system.geometry.i).size)
-    return 2.0 * m / n - 4.0
-
-
 def response_dataset(
     packing,
     *,
@@ -809,7 +803,7 @@ def response_dataset(
             "G0": g0, "eta0": eta0, "G_inf": g_inf, "eta_inf": eta_inf,
             "method": result.requested, "beta": float(beta), "prestress": int(bool(prestress)),
             "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
-            "delta_z": _delta_z(system), "tol": float(tol),
+            "delta_z": system.delta_z, "tol": float(tol),
             "G0_units": "k", "eta0_units": "k tau0",
         },
     )
