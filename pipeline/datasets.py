@@ -42,7 +42,7 @@ def _open(path):
         return ds.load()
 
 
-def _attrs(name, units, long_name):
+def _attrs(units, long_name):
     return {"units": units, "long_name": long_name}
 
 
@@ -83,18 +83,18 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
 
     per_packing = {
         "delta_z": (("pressure", "packing"), delta_z,
-                    _attrs("delta_z", "1", "excess coordination Delta z = z - 4 (rattlers removed)")),
-        "phi": (("pressure", "packing"), phi, _attrs("phi", "1", "packing fraction")),
+                    _attrs("1", "excess coordination Delta z = z - 4 (rattlers removed)")),
+        "phi": (("pressure", "packing"), phi, _attrs("1", "packing fraction")),
         "n_particles": (("pressure", "packing"), n_particles,
-                        _attrs("n_particles", "1", "number of particles after rattler removal")),
+                        _attrs("1", "number of particles after rattler removal")),
         "volume": (("pressure", "packing"), volume,
-                   _attrs("volume", "1", "cell area Omega = L^2 (in the length unit of the disk radii, squared)")),
+                   _attrs("1", "cell area Omega = L^2 (in the length unit of the disk radii, squared)")),
     }
     base_coords = {
-        "pressure": ("pressure", np.array(pressures), _attrs("pressure", "k", "target pressure p/k")),
-        "packing": ("packing", np.arange(n_pack), _attrs("packing", "1", "packing index")),
+        "pressure": ("pressure", np.array(pressures), _attrs("k", "target pressure p/k")),
+        "packing": ("packing", np.arange(n_pack), _attrs("1", "packing index")),
         "beta": ("beta", np.array(betas, dtype=float),
-                 _attrs("beta", "1", "damping ratio beta = b_perp / b_par")),
+                 _attrs("1", "damping ratio beta = b_perp / b_par")),
     }
     written = {}
     common_attrs = {"study": config.name, "config": config.source}
@@ -133,9 +133,9 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
         data_vars = {name: (("pressure", "packing", "beta", "omega"), arr, attrs)
                      for name, (arr, attrs) in fields.items()}
         data_vars.update({name: (("pressure", "packing", "beta"), arr,
-                                 _attrs(name, *scalar_meta[name])) for name, arr in scalars.items()})
+                                 _attrs(*scalar_meta[name])) for name, arr in scalars.items()})
         coords = dict(base_coords)
-        coords["omega"] = ("omega", omega, _attrs("omega", "1/tau0", "angular frequency"))
+        coords["omega"] = ("omega", omega, _attrs("1/tau0", "angular frequency"))
         coords.update(per_packing)
         gstar = xr.Dataset(data_vars, coords=coords, attrs=dict(common_attrs))
         write_dataset(gstar, root / "gstar.nc")
@@ -159,7 +159,7 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
                 arrays[n][idx + (slice(0, m),)] = ds[n].values
                 attrs[n] = ds[n].attrs
         coords = dict(base_coords)
-        coords["mode"] = ("mode", np.arange(n_modes), _attrs("mode", "1", "mode index, slowest first"))
+        coords["mode"] = ("mode", np.arange(n_modes), _attrs("1", "mode index, slowest first"))
         coords.update(per_packing)
         modes = xr.Dataset({n: (("pressure", "packing", "beta", "mode"), arrays[n], attrs[n]) for n in names},
                            coords=coords, attrs=dict(common_attrs))
@@ -222,25 +222,28 @@ def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max:
     coords = {
         "pressure": eigenrate["pressure"].values,
         "beta": eigenrate["beta"].values,
-        "s": ("s", centres, _attrs("s", "1/tau0", "relaxation rate (geometric bin centre)")),
-        "s_lower": ("s", edges[:-1], _attrs("s_lower", "1/tau0", "lower bin edge")),
-        "s_upper": ("s", edges[1:], _attrs("s_upper", "1/tau0", "upper bin edge")),
+        "s": ("s", centres, _attrs("1/tau0", "relaxation rate (geometric bin centre)")),
+        "s_lower": ("s", edges[:-1], _attrs("1/tau0", "lower bin edge")),
+        "s_upper": ("s", edges[1:], _attrs("1/tau0", "upper bin edge")),
     }
     if "delta_z" in eigenrate.coords:
-        coords["delta_z"] = ("pressure", np.nanmean(eigenrate["delta_z"].values, axis=1) if
-                             np.isfinite(eigenrate["delta_z"].values).any() else
-                             np.full(n_p, np.nan),
-                             _attrs("delta_z", "1", "ensemble mean excess coordination"))
+        dz = eigenrate["delta_z"].values
+        finite = np.isfinite(dz)
+        n_finite = finite.sum(axis=1)
+        mean_dz = np.where(n_finite > 0, np.where(finite, dz, 0.0).sum(axis=1) / np.maximum(n_finite, 1),
+                           np.nan)
+        coords["delta_z"] = ("pressure", mean_dz,
+                             _attrs("1", "ensemble mean excess coordination"))
     out = xr.Dataset(
         {
             "dos": (("pressure", "beta", "s"), dos,
-                    _attrs("dos", "tau0", "relaxational density of states D(s)")),
-            "mode_count": (("pressure", "beta", "s"), counts, _attrs("mode_count", "1", "modes per bin")),
+                    _attrs("tau0", "relaxational density of states D(s)")),
+            "mode_count": (("pressure", "beta", "s"), counts, _attrs("1", "modes per bin")),
             "n_packings": (("pressure", "beta"), n_packings,
-                           _attrs("n_packings", "1", "packings contributing")),
+                           _attrs("1", "packings contributing")),
         },
         coords=coords,
     )
-    out["pressure"].attrs.update(_attrs("pressure", "k", "target pressure p/k"))
-    out["beta"].attrs.update(_attrs("beta", "1", "damping ratio beta = b_perp / b_par"))
+    out["pressure"].attrs.update(_attrs("k", "target pressure p/k"))
+    out["beta"].attrs.update(_attrs("1", "damping ratio beta = b_perp / b_par"))
     return out

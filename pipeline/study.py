@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import StudyConfig
-from pipeline.errors import JamrheoError, JamrheoWarning
+from pipeline.errors import JamrheoWarning
 
 logger = logging.getLogger(__name__)
 
@@ -235,7 +235,7 @@ def _run_stage(tasks, root, executor_kind, pool, progress, summary, failed_keys)
             continue
         args = (task.kind, task.params, task.key, str(out), tuple(str(root / f"packing/{d}.nc") for d in task.deps))
         if executor_kind == "inline":
-            submitted[task.key] = (task, _call_inline(args))
+            submitted[task.key] = (task, _Done(execute_task, args))
         elif executor_kind == "dask":
             submitted[task.key] = (task, pool.submit(execute_task, *args, pure=False, key=f"{task.kind}-{task.key}"))
         else:
@@ -254,8 +254,6 @@ def _run_stage(tasks, root, executor_kind, pool, progress, summary, failed_keys)
         try:
             fut.result()
             summary.done += 1
-        except JamrheoError as exc:
-            _record_failure(summary, failed_keys, task, exc)
         except Exception as exc:  # noqa: BLE001 - a failed task must not stop the others
             _record_failure(summary, failed_keys, task, exc)
         bar.update()
@@ -275,10 +273,6 @@ class _Done:
         if self._exc is not None:
             raise self._exc
         return self._value
-
-
-def _call_inline(args):
-    return _Done(execute_task, args)
 
 
 def _record_failure(summary, failed_keys, task, exc):
