@@ -37,7 +37,8 @@ import xarray as xr
 from scipy.optimize import least_squares
 from scipy.stats import rankdata
 
-from pipeline.collapse import (OVERLAP_PENALTY, AnalysisError, CollapseError, Curve, Terms,
+from pipeline.errors import AnalysisError, CollapseError
+from pipeline.collapse import (OVERLAP_PENALTY, Curve, Terms,
                                houdayer_hartmann_terms, minimise_collapse, objective_value)
 from pipeline.datasets import density_of_states
 

@@ -30,20 +30,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from pipeline.errors import JamrheoError
+from pipeline.errors import AnalysisError, CollapseError
 
 logger = logging.getLogger(__name__)
 
 #: Objective value returned when too few points overlap (pushes minimisers back).
 OVERLAP_PENALTY = 1e6
-
-
-class AnalysisError(JamrheoError, ValueError):
-    """An analysis cannot be done: too few points, missing variables or values."""
-
-
-class CollapseError(AnalysisError):
-    """The data do not collapse: the best collapse quality exceeds the threshold."""
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import InputError
+from pipeline.errors import ConfigError
 
 #: Largest number of particles for which the dense (spectral) methods are allowed:
 #: a dense complex (3N+1)^2 eigenproblem beyond this does not fit the 24 GiB machines.
@@ -67,10 +67,6 @@ DENSE_MAX_PARTICLES = 8192
 RESPONSE_METHODS = ("direct", "amg", "spectral", "krylov", "auto")
 MODES_METHODS = ("dense", "lobpcg", "shift-invert")
 ANALYSES = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
-
-
-class ConfigError(InputError):
-    """A study config is malformed; the message names the file and the key."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -30,5 +30,17 @@ class SolverError(JamrheoError, RuntimeError):
     """A linear-response solve failed (singular system, stagnation, out of memory)."""
 
 
+class ConfigError(InputError):
+    """A study config is malformed; the message names the file and the key."""
+
+
+class AnalysisError(JamrheoError, ValueError):
+    """An analysis cannot be done: too few points, missing variables or values."""
+
+
+class CollapseError(AnalysisError):
+    """The data do not collapse: the best collapse quality exceeds the threshold."""
+
+
 class JamrheoWarning(UserWarning):
     """Warnings issued by jamrheo (turned into errors by the test suite)."""

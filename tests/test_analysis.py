@@ -12,7 +12,8 @@ import pytest
 import xarray as xr
 
 from pipeline import analysis as an
-from pipeline.collapse import AnalysisError, CollapseError, Curve, collapse_quality
+from pipeline.collapse import Curve, collapse_quality
+from pipeline.errors import AnalysisError, CollapseError
 from pipeline.errors import JamrheoError
 
 MU, LAM = 1.05, 1.95

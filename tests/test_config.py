@@ -5,7 +5,8 @@ import sys
 
 import pytest
 
-from pipeline.config import ConfigError, default_config_path, load_config, parse_config
+from pipeline.config import default_config_path, load_config, parse_config
+from pipeline.errors import ConfigError
 
 MINIMAL = '[study]\nname = "t"\n[ensemble]\npressures = [1e-3]\n'
 
