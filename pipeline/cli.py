@@ -1,8 +1,10 @@
-"""The jamrheo command line: ``python -m pipeline SUBCOMMAND ...``.
+"""The jamrheo command line: ``python -m pipeline SUBCOMMAND ...`` or ``jamrheo SUBCOMMAND ...``.
 
 Only this module configures logging handlers and progress bars. Every
 :class:`~pipeline.errors.JamrheoError` (and every argument error) ends the
-program with a single line on stderr and a non-zero exit status.
+program with a single line on stderr and a non-zero exit status. The
+library is imported inside the subcommands, so that ``--help`` and argument
+errors answer at once.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import argparse
 import logging
 import math
 import sys
+from pathlib import Path
 
 from pipeline.errors import InputError, JamrheoError
 
@@ -20,12 +23,13 @@ logger = logging.getLogger(__name__)
 class _Parser(argparse.ArgumentParser):
     """ArgumentParser whose errors are a single line (no usage dump)."""
 
-    def error(self, message):  # noqa: D401 - argparse API
+    def error(self, message):
+        """Exit with status 2 and the one line ``PROG: error: MESSAGE`` (argparse API)."""
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def _number(kind, minimum, strict):
-    """argparse type: a finite ``kind`` (float or int) that is > (strict) or >= ``minimum``."""
+    """Argparse type: a finite ``kind`` (float or int) that is > (strict) or >= ``minimum``."""
 
     def parse(text: str):
         try:
@@ -50,7 +54,8 @@ _nonnegative_int = _number(int, 0, strict=False)
 
 # --------------------------------------------------------------------------- handlers
 def _cmd_pack(args) -> int:
-    from pipeline.packing import make_packing
+    from pipeline.jamming import make_packing
+    from pipeline.packing import describe_packing
     from pipeline.packing_io import write_packing
 
     packing = make_packing(
@@ -61,8 +66,6 @@ def _cmd_pack(args) -> int:
         polydispersity=args.polydispersity,
     )
     write_packing(packing, args.out)
-    from pipeline.packing import describe_packing
-
     _print_description(describe_packing(packing), args.out)
     return 0
 
@@ -98,8 +101,9 @@ def _cmd_convert(args) -> int:
 
 
 def _cmd_response(args) -> int:
+    from pipeline.datasets import response_dataset
     from pipeline.packing_io import read_packing
-    from pipeline.response import response_dataset
+    from pipeline.storage import write_dataset
 
     if args.omega_max <= args.omega_min:
         raise InputError(
@@ -115,8 +119,6 @@ def _cmd_response(args) -> int:
         method=args.method,
         on_failure=args.on_failure,
     )
-    from pipeline.storage import write_dataset
-
     write_dataset(ds, args.out)
     print(
         f"wrote {args.out}: {ds.sizes['omega']} frequencies, method {ds.attrs['method']}, "
@@ -127,8 +129,9 @@ def _cmd_response(args) -> int:
 
 
 def _cmd_modes(args) -> int:
-    from pipeline.modes import modes_dataset
+    from pipeline.datasets import modes_dataset
     from pipeline.packing_io import read_packing
+    from pipeline.storage import write_dataset
 
     ds = modes_dataset(
         read_packing(args.packing),
@@ -137,8 +140,6 @@ def _cmd_modes(args) -> int:
         k=args.k,
         method=args.method,
     )
-    from pipeline.storage import write_dataset
-
     write_dataset(ds, args.out)
     print(f"wrote {args.out}: {ds.sizes['mode']} eigenrates by {ds.attrs['method']}")
     return 0
@@ -190,7 +191,8 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_status(args) -> int:
-    from pipeline.study import study_dir, task_status
+    from pipeline.study import task_status
+    from pipeline.tasks import study_dir
 
     config = _load_config(args.config)
     status = task_status(config, results_root=args.results)
@@ -204,9 +206,27 @@ def _cmd_status(args) -> int:
 
 
 # --------------------------------------------------------------------------- parser
-def build_parser() -> argparse.ArgumentParser:
+def program_name(argv0: str | None = None) -> str:
+    """The name the usage line shows: ``jamrheo`` for the console script, else ``python -m pipeline``.
+
+    Parameters
+    ----------
+    argv0 : str, optional
+        The program path (default ``sys.argv[0]``).
+
+    Examples
+    --------
+    >>> program_name("/usr/local/bin/jamrheo"), program_name("/src/pipeline/__main__.py")
+    ('jamrheo', 'python -m pipeline')
+    """
+    path = Path(sys.argv[0] if argv0 is None else argv0)
+    return "jamrheo" if path.stem == "jamrheo" else "python -m pipeline"
+
+
+def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser of every subcommand; ``prog`` defaults to :func:`program_name`."""
     parser = _Parser(
-        prog="python -m pipeline",
+        prog=program_name() if prog is None else prog,
         description="jamrheo: linear viscoelastic response of jammed soft-disk packings.",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
@@ -310,7 +330,7 @@ def _configure_logging(verbosity: int) -> None:
 
 
 def main(argv=None) -> int:
-    """Entry point of ``python -m pipeline``; returns the exit status."""
+    """Entry point of ``python -m pipeline`` and of the ``jamrheo`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     _configure_logging(args.verbose)

@@ -70,7 +70,9 @@ ANALYSES = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
 
 
 @dataclasses.dataclass(frozen=True)
-class Ensemble:
+class EnsembleSettings:
+    """The ``[ensemble]`` table: which packings to make."""
+
     n_particles: int = 1024
     distribution: str = "bidisperse"
     polydispersity: float = 0.2
@@ -80,7 +82,9 @@ class Ensemble:
 
 
 @dataclasses.dataclass(frozen=True)
-class Response:
+class ResponseSettings:
+    """The ``[response]`` table: how to compute G*(omega) (eq. osc_eom)."""
+
     betas: tuple[float, ...] = (1.0,)
     omega_min: float = 1e-5
     omega_max: float = 1e2
@@ -91,28 +95,36 @@ class Response:
 
 
 @dataclasses.dataclass(frozen=True)
-class Modes:
+class ModesSettings:
+    """The ``[modes]`` table: whether and how to compute the relaxational modes (eq. geneigprob)."""
+
     enabled: bool = True
     method: str = "dense"
     count: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
-class DOS:
+class DOSSettings:
+    """The ``[dos]`` table: the log-spaced bins of the density of states D(s)."""
+
     n_bins: int = 60
     s_min: float = 1e-7
     s_max: float = 1e1
 
 
 @dataclasses.dataclass(frozen=True)
-class BetaSweep:
+class BetaSweepSettings:
+    """The optional ``[beta_sweep]`` table: the paper's sec. V study on the first packings of one pressure."""
+
     pressure: float
     packings: int = 20
     betas: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 1e1, 1e2)
 
 
 @dataclasses.dataclass(frozen=True)
-class Analyses:
+class AnalysesSettings:
+    """The ``[analyses]`` table: which analyses the report runs, and its bootstrap."""
+
     run: tuple[str, ...] = ("collapse", "dos", "nonaffinity", "beta_crossover")
     bootstrap: int = 100
     seed: int = 0
@@ -123,12 +135,12 @@ class StudyConfig:
     """A validated study config (see the module docstring for the schema)."""
 
     name: str
-    ensemble: Ensemble
-    response: Response
-    modes: Modes
-    dos: DOS
-    analyses: Analyses
-    beta_sweep: BetaSweep | None = None
+    ensemble: EnsembleSettings
+    response: ResponseSettings
+    modes: ModesSettings
+    dos: DOSSettings
+    analyses: AnalysesSettings
+    beta_sweep: BetaSweepSettings | None = None
     description: str = ""
     source: str = ""  # the config text, recorded as provenance
     path: str = "<string>"
@@ -180,7 +192,7 @@ class _Checker:
         if nonempty and not values:
             self.fail(full, "must not be empty")
         out = []
-        for k, value in enumerate(values):
+        for value in values:
             out.append(self.number({key: value}, name, key, None, minimum=minimum, exclusive=exclusive))
         if len(set(out)) != len(out):
             self.fail(full, f"has repeated values {values!r}")
@@ -215,27 +227,27 @@ class _Checker:
 
 _TABLES = {
     "study": {"name", "description"},
-    "ensemble": {f.name for f in dataclasses.fields(Ensemble)},
-    "response": {f.name for f in dataclasses.fields(Response)},
-    "modes": {f.name for f in dataclasses.fields(Modes)},
-    "dos": {f.name for f in dataclasses.fields(DOS)},
-    "beta_sweep": {f.name for f in dataclasses.fields(BetaSweep)},
+    "ensemble": {f.name for f in dataclasses.fields(EnsembleSettings)},
+    "response": {f.name for f in dataclasses.fields(ResponseSettings)},
+    "modes": {f.name for f in dataclasses.fields(ModesSettings)},
+    "dos": {f.name for f in dataclasses.fields(DOSSettings)},
+    "beta_sweep": {f.name for f in dataclasses.fields(BetaSweepSettings)},
     "analyses": {"run", "bootstrap", "seed"},
 }
 
 
 def parse_config(text: str, path: str = "<string>") -> StudyConfig:
-    """Parse and validate config text; raise :class:`ConfigError` naming the key.
+    r"""Parse and validate config text; raise :class:`~pipeline.errors.ConfigError` naming the key.
 
     Examples
     --------
-    >>> cfg = parse_config('[study]\\nname = "t"\\n[ensemble]\\npressures = [1e-3]\\n')
+    >>> cfg = parse_config('[study]\nname = "t"\n[ensemble]\npressures = [1e-3]\n')
     >>> cfg.ensemble.n_particles, cfg.response.betas
     (1024, (1.0,))
-    >>> parse_config('[study]\\nname = "t"\\n[ensemble]\\npressures = [-1.0]\\n')
+    >>> parse_config('[study]\nname = "t"\n[ensemble]\npressures = [-1.0]\n')
     Traceback (most recent call last):
     ...
-    pipeline.config.ConfigError: config <string>: key 'ensemble.pressures': must be > 0, got -1.0
+    pipeline.errors.ConfigError: config <string>: key 'ensemble.pressures': must be > 0, got -1.0
     """
     c = _Checker(path)
     try:
@@ -255,8 +267,8 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
     description = c.string(t, "study", "description", "")
 
     t = c.table(data, "ensemble", _TABLES["ensemble"], required=True)
-    d = Ensemble()
-    ensemble = Ensemble(
+    d = EnsembleSettings()
+    ensemble = EnsembleSettings(
         n_particles=c.number(t, "ensemble", "n_particles", d.n_particles, integer=True, minimum=16),
         distribution=c.choice(t, "ensemble", "distribution", d.distribution, ("bidisperse", "polydisperse")),
         polydispersity=c.number(t, "ensemble", "polydispersity", d.polydispersity, minimum=0, exclusive=True),
@@ -271,8 +283,8 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         c.fail("ensemble.polydispersity", f"must be < 1 (radii must stay positive), got {ensemble.polydispersity}")
 
     t = c.table(data, "response", _TABLES["response"])
-    d = Response()
-    response = Response(
+    d = ResponseSettings()
+    response = ResponseSettings(
         betas=c.numbers(t, "response", "betas", d.betas, minimum=0, exclusive=False),
         omega_min=c.number(t, "response", "omega_min", d.omega_min, minimum=0, exclusive=True),
         omega_max=c.number(t, "response", "omega_max", d.omega_max, minimum=0, exclusive=True),
@@ -290,8 +302,8 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
                f"{ensemble.n_particles} (limit {DENSE_MAX_PARTICLES}); use direct, amg, krylov or auto")
 
     t = c.table(data, "modes", _TABLES["modes"])
-    d = Modes()
-    modes = Modes(
+    d = ModesSettings()
+    modes = ModesSettings(
         enabled=c.boolean(t, "modes", "enabled", d.enabled),
         method=c.choice(t, "modes", "method", d.method, MODES_METHODS),
         count=c.number(t, "modes", "count", d.count, integer=True, minimum=0),
@@ -304,8 +316,8 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         c.fail("modes.count", f"method {modes.method!r} computes the k slowest modes: set count > 0")
 
     t = c.table(data, "dos", _TABLES["dos"])
-    d = DOS()
-    dos = DOS(
+    d = DOSSettings()
+    dos = DOSSettings(
         n_bins=c.number(t, "dos", "n_bins", d.n_bins, integer=True, minimum=2),
         s_min=c.number(t, "dos", "s_min", d.s_min, minimum=0, exclusive=True),
         s_max=c.number(t, "dos", "s_max", d.s_max, minimum=0, exclusive=True),
@@ -318,8 +330,8 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         t = c.table(data, "beta_sweep", _TABLES["beta_sweep"])
         if "pressure" not in t:
             c.fail("beta_sweep.pressure", "is required")
-        d = BetaSweep(pressure=1.0)
-        beta_sweep = BetaSweep(
+        d = BetaSweepSettings(pressure=1.0)
+        beta_sweep = BetaSweepSettings(
             pressure=c.number(t, "beta_sweep", "pressure", None, minimum=0, exclusive=True),
             packings=c.number(t, "beta_sweep", "packings", d.packings, integer=True, minimum=1),
             betas=c.numbers(t, "beta_sweep", "betas", d.betas, minimum=0, exclusive=False),
@@ -333,16 +345,16 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
                    f"({ensemble.packings_per_pressure})")
 
     t = c.table(data, "analyses", _TABLES["analyses"])
-    run = t.get("run", list(Analyses().run))
+    run = t.get("run", list(AnalysesSettings().run))
     if not isinstance(run, list) or not all(isinstance(a, str) for a in run):
         c.fail("analyses.run", f"must be a list of names, got {run!r}")
     for a in run:
         if a not in ANALYSES:
             c.fail("analyses.run", f"unknown analysis {a!r} (known: {', '.join(ANALYSES)})")
-    analyses = Analyses(
+    analyses = AnalysesSettings(
         run=tuple(run),
-        bootstrap=c.number(t, "analyses", "bootstrap", Analyses.bootstrap, integer=True, minimum=1),
-        seed=c.number(t, "analyses", "seed", Analyses.seed, integer=True, minimum=0),
+        bootstrap=c.number(t, "analyses", "bootstrap", AnalysesSettings.bootstrap, integer=True, minimum=1),
+        seed=c.number(t, "analyses", "seed", AnalysesSettings.seed, integer=True, minimum=0),
     )
 
     return StudyConfig(name=name, description=description, ensemble=ensemble, response=response,
@@ -363,8 +375,14 @@ def load_config(path) -> StudyConfig:
 
 
 def default_config_path() -> Path:
-    """The embedded default config, ``configs/quick.toml`` of the source tree."""
-    return Path(__file__).resolve().parent.parent / "configs" / "quick.toml"
+    """The embedded default config, ``configs/quick.toml``.
+
+    The package holds it as ``pipeline/quick.toml``: in the source tree a
+    symbolic link to ``configs/quick.toml`` (resolved here, so the path is the
+    one file that is edited), in an installed package the copy that packaging
+    made of it.
+    """
+    return (Path(__file__).resolve().parent / "quick.toml").resolve()
 
 
 def config_to_dict(config: StudyConfig) -> dict[str, Any]:

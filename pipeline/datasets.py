@@ -33,8 +33,15 @@ import xarray as xr
 
 from pipeline.config import StudyConfig
 from pipeline.errors import JamrheoWarning
+from pipeline.modes import modes_dataset
+from pipeline.packing_io import read_packing
+from pipeline.response import response_dataset
+from pipeline.storage import write_dataset
+from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 
 logger = logging.getLogger(__name__)
+
+__all__ = ["response_dataset", "modes_dataset", "merge_study", "density_of_states"]
 
 
 def _open(path):
@@ -46,33 +53,63 @@ def _attrs(units, long_name):
     return {"units": units, "long_name": long_name}
 
 
+#: The labels of a response or modes task, which place its file in the merged datasets.
+_TASK_DIMS = ("pressure", "packing", "beta")
+_GSTAR_FIELDS = ("storage_modulus", "loss_modulus", "residual")
+_GSTAR_SCALARS = {
+    "G0": ("k", "quasistatic shear modulus G0 = lim G'(omega -> 0)"),
+    "eta0": ("k tau0", "dynamic viscosity eta0 = lim G''/omega (omega -> 0)"),
+    "G_inf": ("k", "high-frequency storage modulus lim G'(omega -> inf)"),
+    "eta_inf": ("k tau0", "high-frequency viscosity lim G''/omega (omega -> inf)"),
+}
+_MODES_FIELDS = ("eigenrate", "mode_viscosity", "shear_coupling", "nonaffinity")
+
+
+def _task_files(tasks, root, kind):
+    """``(task, dataset)`` for every valid task file of ``kind``, in task order."""
+    for task in tasks:
+        if task.kind == kind and task_file_is_valid(root / task.relpath, task.key):
+            yield task, _open(root / task.relpath)
+
+
+def _combine(parts, grid: dict, dims: tuple[str, ...]) -> xr.Dataset:
+    """Task-file datasets that carry their own coordinates, combined onto the study's full grid.
+
+    :func:`xarray.combine_by_coords` places each part by its coordinates (an
+    outer join: shorter ``mode`` axes are NaN-padded); ``reindex`` then puts
+    the coordinates of ``grid`` in the config's order and makes every entry
+    that no valid file provides NaN.
+    """
+    combined = xr.combine_by_coords(parts, join="outer", combine_attrs="drop")
+    return combined.reindex(grid, fill_value=np.nan).transpose(*dims, ...)
+
+
 def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict[str, str]:
     """Merge the task files of a study into ``gstar.nc``, ``modes.nc``, ``dos.nc``.
 
+    Each response or modes file is labelled with its task's pressure, packing
+    index and beta and the labelled files are combined by their coordinates
+    (:func:`xarray.combine_by_coords`); the per-packing coordinates come from
+    the packing files, with ``delta_z`` and ``n_particles`` as the response
+    files record them where they do.
+
     Returns ``{name: path}`` of the datasets written.
     """
-    from pipeline.packing_io import read_packing
-    from pipeline.storage import write_dataset
-    from pipeline.study import plan_tasks, study_dir, task_file_is_valid
-
     tasks = plan_tasks(config) if tasks is None else tasks
     root = study_dir(config, results_root)
     pressures = list(config.ensemble.pressures)
     n_pack = config.ensemble.packings_per_pressure
-    pi = {p: i for i, p in enumerate(pressures)}
     betas = sorted({t.labels["beta"] for t in tasks if t.kind == "response"})
-    bi = {b: i for i, b in enumerate(betas)}
+    grid = {"pressure": pressures, "packing": np.arange(n_pack), "beta": betas}
+    pi = {p: i for i, p in enumerate(pressures)}
     shape_pk = (len(pressures), n_pack)
     delta_z = np.full(shape_pk, np.nan)
     phi = np.full(shape_pk, np.nan)
     n_particles = np.full(shape_pk, np.nan)
     volume = np.full(shape_pk, np.nan)
 
-    def valid(task):
-        return task_file_is_valid(root / task.relpath, task.key)
-
     for task in tasks:
-        if task.kind == "packing" and valid(task):
+        if task.kind == "packing" and task_file_is_valid(root / task.relpath, task.key):
             packing = read_packing(root / task.relpath)
             idx = pi[task.labels["pressure"]], task.labels["packing"]
             phi[idx] = packing.phi if packing.phi is not None else np.nan
@@ -100,69 +137,41 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     common_attrs = {"study": config.name, "config": config.source}
 
     # ---- gstar.nc
-    resp_tasks = [t for t in tasks if t.kind == "response"]
-    omega = None
-    fields = {}
-    scalars = {}
-    for task in resp_tasks:
-        if not valid(task):
-            continue
-        ds = _open(root / task.relpath)
-        if omega is None:
-            omega = ds["omega"].values
-            nw = omega.size
-            for name in ("storage_modulus", "loss_modulus", "residual"):
-                fields[name] = (np.full(shape_pk + (len(betas), nw), np.nan), ds[name].attrs)
-            for name in ("G0", "eta0", "G_inf", "eta_inf"):
-                scalars[name] = np.full(shape_pk + (len(betas),), np.nan)
-        idx = (pi[task.labels["pressure"]], task.labels["packing"], bi[task.labels["beta"]])
-        for name, (arr, _) in fields.items():
-            arr[idx] = ds[name].values
-        for name, arr in scalars.items():
-            arr[idx] = float(ds.attrs.get(name, np.nan))
-        for name in ("delta_z", "n_particles"):
+    parts, field_attrs = [], {}
+    for task, ds in _task_files(tasks, root, "response"):
+        part = ds[list(_GSTAR_FIELDS)]
+        for name in _GSTAR_SCALARS:
+            part[name] = float(ds.attrs.get(name, np.nan))
+        parts.append(part.expand_dims({d: [task.labels[d]] for d in _TASK_DIMS}))
+        field_attrs = field_attrs or {name: ds[name].attrs for name in _GSTAR_FIELDS}
+        for name in ("delta_z", "n_particles"):  # as the response solver counted them
             if name in ds.attrs:
-                per_packing[name][1][idx[:2]] = float(ds.attrs[name])
-    if omega is not None:
-        scalar_meta = {
-            "G0": ("k", "quasistatic shear modulus G0 = lim G'(omega -> 0)"),
-            "eta0": ("k tau0", "dynamic viscosity eta0 = lim G''/omega (omega -> 0)"),
-            "G_inf": ("k", "high-frequency storage modulus lim G'(omega -> inf)"),
-            "eta_inf": ("k tau0", "high-frequency viscosity lim G''/omega (omega -> inf)"),
-        }
-        data_vars = {name: (("pressure", "packing", "beta", "omega"), arr, attrs)
-                     for name, (arr, attrs) in fields.items()}
-        data_vars.update({name: (("pressure", "packing", "beta"), arr,
-                                 _attrs(*scalar_meta[name])) for name, arr in scalars.items()})
+                per_packing[name][1][pi[task.labels["pressure"]], task.labels["packing"]] = float(ds.attrs[name])
+    if parts:
+        combined = _combine(parts, grid, _TASK_DIMS + ("omega",))
+        data_vars = {name: (_TASK_DIMS + ("omega",), combined[name].values, field_attrs[name])
+                     for name in _GSTAR_FIELDS}
+        data_vars.update({name: (_TASK_DIMS, combined[name].values, _attrs(*meta))
+                          for name, meta in _GSTAR_SCALARS.items()})
         coords = dict(base_coords)
-        coords["omega"] = ("omega", omega, _attrs("1/tau0", "angular frequency"))
+        coords["omega"] = ("omega", combined["omega"].values, _attrs("1/tau0", "angular frequency"))
         coords.update(per_packing)
         gstar = xr.Dataset(data_vars, coords=coords, attrs=dict(common_attrs))
         write_dataset(gstar, root / "gstar.nc")
         written["gstar"] = str(root / "gstar.nc")
 
     # ---- modes.nc and dos.nc
-    mode_tasks = [t for t in tasks if t.kind == "modes"]
-    loaded = []
-    for task in mode_tasks:
-        if valid(task):
-            loaded.append((task, _open(root / task.relpath)))
-    if loaded:
-        n_modes = max(ds.sizes["mode"] for _, ds in loaded)
-        names = ("eigenrate", "mode_viscosity", "shear_coupling", "nonaffinity")
-        arrays = {n: np.full(shape_pk + (len(betas), n_modes), np.nan) for n in names}
-        attrs = {}
-        for task, ds in loaded:
-            idx = (pi[task.labels["pressure"]], task.labels["packing"], bi[task.labels["beta"]])
-            m = ds.sizes["mode"]
-            for n in names:
-                arrays[n][idx + (slice(0, m),)] = ds[n].values
-                attrs[n] = ds[n].attrs
+    parts, field_attrs = [], {}
+    for task, ds in _task_files(tasks, root, "modes"):
+        parts.append(ds[list(_MODES_FIELDS)].expand_dims({d: [task.labels[d]] for d in _TASK_DIMS}))
+        field_attrs = {name: ds[name].attrs for name in _MODES_FIELDS}
+    if parts:
+        combined = _combine(parts, grid, _TASK_DIMS + ("mode",))
         coords = dict(base_coords)
-        coords["mode"] = ("mode", np.arange(n_modes), _attrs("1", "mode index, slowest first"))
+        coords["mode"] = ("mode", np.arange(combined.sizes["mode"]), _attrs("1", "mode index, slowest first"))
         coords.update(per_packing)
-        modes = xr.Dataset({n: (("pressure", "packing", "beta", "mode"), arrays[n], attrs[n]) for n in names},
-                           coords=coords, attrs=dict(common_attrs))
+        modes = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values, field_attrs[name])
+                            for name in _MODES_FIELDS}, coords=coords, attrs=dict(common_attrs))
         write_dataset(modes, root / "modes.nc")
         written["modes"] = str(root / "modes.nc")
         dos = density_of_states(modes["eigenrate"], config.dos.n_bins, config.dos.s_min, config.dos.s_max)

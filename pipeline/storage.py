@@ -3,7 +3,10 @@
 Every file jamrheo writes goes through :func:`atomic_path`: it is written
 under a temporary name in the destination directory and renamed into place
 only when complete, so an interrupted run never leaves a partial file under
-the final name.
+the final name. (The one exception is a study's ``run_log.jsonl``, to which
+each run appends one line; its reader skips a line that is incomplete.)
+Datasets are written by :func:`write_dataset`, which adds the
+:func:`provenance` attributes.
 """
 
 from __future__ import annotations
@@ -15,6 +18,12 @@ import os
 import subprocess
 import tempfile
 from pathlib import Path
+
+import numba
+import numpy
+import scipy
+
+import pipeline
 
 logger = logging.getLogger(__name__)
 
@@ -66,13 +75,19 @@ def _git_commit() -> str:
 
 
 def provenance() -> dict:
-    """Provenance attributes: jamrheo version, git commit, library versions, creation time."""
-    import numba
-    import numpy
-    import pyamg
-    import scipy
+    """Provenance attributes: jamrheo version, git commit, library versions, creation time.
 
-    import pipeline
+    Every dataset that :func:`write_dataset` writes carries them.
+
+    Examples
+    --------
+    >>> sorted(provenance())  # doctest: +NORMALIZE_WHITESPACE
+    ['created', 'git_commit', 'jamrheo_version', 'numba_version', 'numpy_version',
+     'pyamg_version', 'scipy_version']
+    """
+    # imported here, not at the top: only writers need its version, and reading
+    # a packing (``info``) should not pay the 0.4 s that importing pyamg takes
+    import pyamg
 
     return {
         "jamrheo_version": pipeline.__version__,
@@ -86,7 +101,12 @@ def provenance() -> dict:
 
 
 def write_dataset(ds, path) -> None:
-    """Write an xarray Dataset to netCDF atomically, adding provenance attributes."""
+    """Write an xarray Dataset to netCDF atomically, adding provenance attributes.
+
+    Attributes already set on ``ds`` win over :func:`provenance`'s; boolean
+    attributes are stored as 0/1 and None attributes are dropped (netCDF has
+    neither). ``ds`` itself is not modified.
+    """
     ds = ds.copy()
     for key, value in provenance().items():
         ds.attrs.setdefault(key, value)

@@ -8,6 +8,11 @@ re-making them::
         packing = packing_factory(64, 1e-2, seed=1)
 
 The cached packings must not be modified by the tests (copy them first).
+
+``tiny_study`` (a 4-packing study, run once; the study and dataset tests) and
+``quick_study`` (the default config; the report and notebook tests) are
+studies run once into temporary results roots; tests must not modify their
+files (copy the directory first).
 """
 
 from __future__ import annotations
@@ -15,12 +20,17 @@ from __future__ import annotations
 import functools
 
 import pytest
+import xarray as xr
+
+from pipeline.config import default_config_path, load_config, parse_config
+from pipeline.jamming import make_packing
+from pipeline.study import run_study
+from pipeline.tasks import plan_tasks
 
 
 @pytest.fixture(scope="session")
 def packing_factory():
     """Cached ``make_packing(n, pressure, seed=..., **options)`` (small N only)."""
-    from pipeline.packing import make_packing
 
     @functools.lru_cache(maxsize=None)
     def _make(n, pressure, seed=0, **options):
@@ -32,6 +42,58 @@ def packing_factory():
         return _make(int(n), float(pressure), int(seed), **options)
 
     return factory
+
+
+#: A study small enough to run in seconds: 2 pressures x 2 packings of 48 disks, direct G*, dense modes.
+TINY = """
+[study]
+name = "tiny"
+[ensemble]
+n_particles = 48
+pressures = [1e-1, 1e-2]
+packings_per_pressure = 2
+seed = 7
+[response]
+betas = [1.0]
+omega_min = 1e-4
+omega_max = 1e1
+n_omega = 8
+method = "direct"
+[modes]
+method = "dense"
+[dos]
+n_bins = 12
+s_min = 1e-6
+s_max = 1e1
+"""
+
+#: The merged datasets of a study.
+DATASETS = ("gstar.nc", "modes.nc", "dos.nc")
+
+
+def _load_datasets(root):
+    out = {}
+    for name in DATASETS:
+        with xr.open_dataset(root / name) as ds:
+            out[name] = ds.load()
+    return out
+
+
+@pytest.fixture(scope="session")
+def load_datasets():
+    """``load(study_dir)``: the merged datasets of a study directory, in memory, as ``{file name: Dataset}``."""
+    return _load_datasets
+
+
+@pytest.fixture(scope="session")
+def tiny_study(tmp_path_factory):
+    """The tiny study run once in-process: ``(config, results_root, datasets)``; its datasets are the reference."""
+    root = tmp_path_factory.mktemp("tiny_results")
+    cfg = parse_config(TINY, "tiny.toml")
+    summary = run_study(cfg, results_root=root)
+    assert summary.failed == 0 and summary.skipped == 0
+    assert summary.done == len(plan_tasks(cfg))
+    return cfg, root, _load_datasets(root / "tiny")
 
 
 #: The G* collapse bootstrap needs a few packings per pressure: with 3, replicates that draw
@@ -47,9 +109,6 @@ def quick_study(tmp_path_factory):
     needs at least ``QUICK_MIN_PACKINGS`` packings per pressure (with 3, a
     replicate drawing one packing three times has no spread and fails).
     """
-    from pipeline.config import default_config_path, load_config
-    from pipeline.study import run_study
-
     config = load_config(default_config_path())
     assert config.ensemble.packings_per_pressure >= QUICK_MIN_PACKINGS
     root = tmp_path_factory.mktemp("quick_results")

@@ -7,10 +7,15 @@ tests are few and use tiny packings; the library itself is tested elsewhere.
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+from pipeline.cli import build_parser
+from pipeline.config import MODES_METHODS, RESPONSE_METHODS
 
 SUBCOMMANDS = ["pack", "info", "convert", "response", "modes"]
 
@@ -40,6 +45,29 @@ def test_help_works_for_every_subcommand(command):
     if command is None:
         for sub in SUBCOMMANDS:
             assert sub in result.stdout
+
+
+def test_console_script_usage_says_jamrheo(tmp_path):
+    script = shutil.which("jamrheo", path=str(Path(sys.executable).parent))
+    if script is None:
+        pytest.skip("the jamrheo console script is not installed beside this Python")
+    result = subprocess.run([script, "modes", "--help"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("usage: jamrheo modes")
+    bad = subprocess.run([script, "pack", "--n", "0", "--pressure", "1e-3", "--out", "x.nc"],
+                         capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert _assert_one_line_error(bad).startswith("jamrheo pack: error: argument --n")
+
+
+def _choices(parser, command, option):
+    sub = next(a for a in parser._actions if a.dest == "command").choices[command]
+    return next(a for a in sub._actions if option in a.option_strings).choices
+
+
+def test_method_choices_are_the_solvers():
+    parser = build_parser("python -m pipeline")
+    assert set(_choices(parser, "response", "--method")) == set(RESPONSE_METHODS)
+    assert set(_choices(parser, "modes", "--method")) == set(MODES_METHODS)
 
 
 def _info_values(stdout: str) -> dict:

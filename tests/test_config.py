@@ -2,11 +2,14 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-from pipeline.config import default_config_path, load_config, parse_config
+from pipeline.config import ModesSettings, ResponseSettings, default_config_path, load_config, parse_config
 from pipeline.errors import ConfigError
+
+REPO = Path(__file__).resolve().parent.parent
 
 MINIMAL = '[study]\nname = "t"\n[ensemble]\npressures = [1e-3]\n'
 
@@ -26,12 +29,20 @@ def test_shipped_configs_are_valid():
     assert 0.0 in paper.beta_sweep.betas  # the exact beta = 0 law (eq. beta0) is checked on the ensemble
 
 
+def test_default_config_has_one_source():
+    # the package's quick.toml is a link to configs/quick.toml, not a copy that could drift
+    assert default_config_path() == REPO / "configs" / "quick.toml"
+    link = REPO / "pipeline" / "quick.toml"
+    assert link.is_symlink() and link.resolve() == default_config_path()
+
+
 def test_defaults_are_the_papers():
     cfg = parse_config(MINIMAL)
     assert cfg.ensemble.n_particles == 1024
     assert cfg.response.betas == (1.0,)
     assert cfg.response.n_omega == 36 and not cfg.response.prestress
     assert cfg.source == MINIMAL
+    assert cfg.response == ResponseSettings() and cfg.modes == ModesSettings()
 
 
 BAD = [

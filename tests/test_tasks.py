@@ -1,0 +1,123 @@
+"""Planning a study: task order, content keys, seeds, task files."""
+
+import dataclasses
+import warnings
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipeline.config import parse_config
+from pipeline.errors import JamrheoWarning
+from pipeline.packing_io import write_packing
+from pipeline.storage import write_dataset
+from pipeline.tasks import KINDS, Task, packing_seed, plan_tasks, study_dir, task_file_is_valid
+
+CONFIG = """
+[study]
+name = "plan"
+[ensemble]
+n_particles = 64
+pressures = [1e-2, 1e-3]
+packings_per_pressure = 3
+seed = 5
+[response]
+betas = [1.0, 0.1]
+n_omega = 10
+[beta_sweep]
+pressure = 1e-3
+packings = 2
+betas = [1.0, 1e-2]
+"""
+
+
+def _keys(tasks, kind):
+    return {tuple(t.labels.items()): t.key for t in tasks if t.kind == kind}
+
+
+def test_plan_order_and_counts():
+    tasks = plan_tasks(parse_config(CONFIG))
+    kinds = [t.kind for t in tasks]
+    n_pack = 2 * 3
+    assert kinds[:n_pack] == ["packing"] * n_pack and "packing" not in kinds[n_pack:]
+    assert set(kinds) == set(KINDS)
+    # the packing index varies slowest: a run stopped part-way is a balanced ensemble
+    assert [t.labels["packing"] for t in tasks[:n_pack]] == [0, 0, 1, 1, 2, 2]
+    packings = [t.labels["packing"] for t in tasks[n_pack:]]
+    assert packings == sorted(packings)
+    # two betas everywhere, plus the sweep's extra beta on the first two packings at p = 1e-3
+    n_response = n_pack * 2 + 2
+    assert kinds.count("response") == kinds.count("modes") == n_response
+    swept = {(t.labels["pressure"], t.labels["packing"]) for t in tasks if t.labels.get("beta") == 1e-2}
+    assert swept == {(1e-3, 0), (1e-3, 1)}
+    # every dependent reads a packing of the plan, with the same pressure and index
+    by_key = {t.key: t for t in tasks}
+    for t in tasks[n_pack:]:
+        (dep,) = t.deps
+        assert by_key[dep].kind == "packing"
+        assert {k: by_key[dep].labels[k] for k in ("pressure", "packing")} == \
+            {k: t.labels[k] for k in ("pressure", "packing")}
+    assert len(by_key) == len(tasks)  # keys are unique
+
+
+def test_plan_is_deterministic_and_keys_follow_their_parameters():
+    cfg = parse_config(CONFIG)
+    assert plan_tasks(cfg) == plan_tasks(parse_config(CONFIG))
+    # changing a response parameter changes the response keys only
+    other = plan_tasks(parse_config(CONFIG.replace("n_omega = 10", "n_omega = 12")))
+    base = plan_tasks(cfg)
+    assert _keys(other, "packing") == _keys(base, "packing")
+    assert _keys(other, "modes") == _keys(base, "modes")
+    assert set(_keys(other, "response").values()).isdisjoint(_keys(base, "response").values())
+    # changing the base seed changes every key (all depend on the packings)
+    reseeded = plan_tasks(parse_config(CONFIG.replace("seed = 5", "seed = 6")))
+    assert {t.key for t in reseeded}.isdisjoint({t.key for t in base})
+
+
+def test_adding_a_pressure_or_packings_keeps_existing_tasks():
+    base = plan_tasks(parse_config(CONFIG))
+    more = plan_tasks(parse_config(CONFIG.replace("pressures = [1e-2, 1e-3]", "pressures = [1e-2, 1e-3, 1e-4]")
+                                   .replace("packings_per_pressure = 3", "packings_per_pressure = 4")))
+    assert {t.key for t in base} < {t.key for t in more}
+
+
+def test_packing_seed():
+    assert packing_seed(0, 1e-3, 0) == packing_seed(0, 1e-3, 0)
+    seeds = {packing_seed(base, p, k) for base in (0, 1) for p in (1e-2, 1e-3) for k in range(5)}
+    assert len(seeds) == 20
+    assert all(0 <= s < 2**32 for s in seeds)
+
+
+def test_task_relpath_describe_and_study_dir(tmp_path):
+    task = Task(kind="modes", params={}, key="abc", labels={"pressure": 0.01, "packing": 2, "beta": 1.0})
+    assert task.relpath == "modes/abc.nc"
+    assert task.describe() == "modes pressure=0.01 packing=2 beta=1.0"
+    assert study_dir(parse_config(CONFIG), tmp_path) == tmp_path / "plan"
+
+
+def _task_file(path, key):
+    ds = xr.Dataset({"x": ("i", np.arange(3.0), {"units": "1", "long_name": "x"})}, attrs={"task_key": key})
+    write_dataset(ds, path)
+    return path
+
+
+def test_task_file_is_valid(tmp_path):
+    path = _task_file(tmp_path / "response" / "k1.nc", "k1")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert task_file_is_valid(path, "k1")
+        assert not task_file_is_valid(tmp_path / "response" / "absent.nc", "k1")
+    with pytest.warns(JamrheoWarning, match="does not belong to task k2"):
+        assert not task_file_is_valid(path, "k2")
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.warns(JamrheoWarning, match="corrupt or partial"):
+        assert not task_file_is_valid(path, "k1")
+
+
+def test_packing_task_file_is_valid(tmp_path, packing_factory):
+    # packing files store the key as the meta entry `task_key` (netCDF attribute `meta_task_key`)
+    cached = packing_factory(32, 1e-2, seed=0)
+    write_packing(dataclasses.replace(cached, meta={**cached.meta, "task_key": "pk"}), tmp_path / "p.nc")
+    assert task_file_is_valid(tmp_path / "p.nc", "pk")
+    with pytest.warns(JamrheoWarning, match="does not belong"):
+        assert not task_file_is_valid(tmp_path / "p.nc", "other")
