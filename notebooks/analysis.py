@@ -34,6 +34,7 @@ import numpy as np
 import xarray as xr
 
 from pipeline import analysis, figures
+from pipeline.errors import AnalysisError
 
 argv_study = sys.argv[1] if __name__ == "__main__" and len(sys.argv) > 1 and not sys.argv[1].startswith("-") else None
 STUDY = Path(os.environ.get("JAMRHEO_STUDY") or argv_study or "results/quick")
@@ -42,6 +43,7 @@ OUT.mkdir(parents=True, exist_ok=True)
 
 
 def load(name):
+    """The merged dataset ``<STUDY>/<name>.nc``, loaded into memory (None when missing)."""
     path = STUDY / f"{name}.nc"
     if not path.exists():
         print(f"{path}: missing")
@@ -75,17 +77,18 @@ else:
             c = analysis.collapse_exponents(gstar, n_bootstrap=0)
             summary.update(mu=c.mu.as_dict(), Delta=c.Delta.as_dict())
             summary["lambda"] = c.lambda_.as_dict()
-        except analysis.AnalysisError as exc:
+        except AnalysisError as exc:
             print("G* collapse:", exc)
     if modes is not None:
         try:
             d = analysis.dos_collapse(modes, n_bootstrap=0)
             summary.update(Delta_prime=d.Delta_prime.as_dict(), lambda_prime=d.lambda_prime.as_dict())
-        except analysis.AnalysisError as exc:
+        except AnalysisError as exc:
             print("D(s) collapse:", exc)
 
 
 def show(rec):
+    """One ``summary.json`` entry as text: value +- error, or why it was not computed."""
     v, e = rec.get("value"), rec.get("error")
     if v is None or not np.isfinite(v):
         return "not computed" + (f" ({rec['reason']})" if rec.get("reason") else "")
@@ -99,6 +102,7 @@ for name in ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "eta0_beta_
 
 
 def value(name, default):
+    """The summary's value of ``name``, or ``default`` when it was not computed."""
     v = summary.get(name, {}).get("value")
     return v if v is not None and np.isfinite(v) else default
 
@@ -138,7 +142,7 @@ if modes is not None:
 if gstar is not None and modes is not None:
     try:
         bc = analysis.beta_crossover(gstar, modes)
-    except analysis.AnalysisError as exc:  # e.g. no beta sweep in this study
+    except AnalysisError as exc:  # e.g. no beta sweep in this study
         print("beta crossover:", exc)
     else:
         axes = figures.new_axes(3)

@@ -59,13 +59,10 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import ConfigError
+from pipeline.modes import DENSE_MAX_PARTICLES, MODES_METHODS
+from pipeline.response import RESPONSE_METHODS
 
-#: Largest number of particles for which the dense (spectral) methods are allowed:
-#: a dense complex (3N+1)^2 eigenproblem beyond this does not fit the 24 GiB machines.
-DENSE_MAX_PARTICLES = 8192
-
-RESPONSE_METHODS = ("direct", "amg", "spectral", "krylov", "auto")
-MODES_METHODS = ("dense", "lobpcg", "shift-invert")
+#: The analyses that ``[analyses] run`` may name.
 ANALYSES = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
 
 

@@ -25,15 +25,15 @@ import logging
 import math
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import xarray as xr
+from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-
-import numpy as np  # noqa: E402
-import xarray as xr  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from pipeline.analysis import AnalysisError, _select_beta  # noqa: E402
+from pipeline.analysis import rescale_gstar, select_beta
+from pipeline.errors import AnalysisError
+from pipeline.storage import atomic_path
 
 logger = logging.getLogger(__name__)
 
@@ -52,6 +52,7 @@ ERROR_FLOOR = 1e-16
 def new_axes(ncols=1, *, figsize=None):
     """A new Agg figure with ``ncols`` axes side by side (one Axes or a list)."""
     fig = Figure(figsize=figsize or (5.2 * ncols, 4.2), layout="constrained")
+    FigureCanvasAgg(fig)  # draws without pyplot and without switching matplotlib's global backend
     axes = [fig.add_subplot(1, ncols, i + 1) for i in range(ncols)]
     return axes[0] if ncols == 1 else axes
 
@@ -62,8 +63,6 @@ def _axes(ax):
 
 def save_figure(ax_or_fig, path, *, dpi=120) -> Path:
     """Write the figure of ``ax_or_fig`` to ``path`` (PNG) atomically."""
-    from pipeline.storage import atomic_path
-
     fig = ax_or_fig if isinstance(ax_or_fig, Figure) else ax_or_fig.figure
     path = Path(path)
     with atomic_path(path) as tmp:
@@ -72,8 +71,6 @@ def save_figure(ax_or_fig, path, *, dpi=120) -> Path:
 
 
 def _colours(n):
-    from matplotlib import colormaps
-
     cmap = colormaps["viridis"]
     return [cmap(v) for v in (np.linspace(0.0, 0.9, n) if n > 1 else [0.0])]
 
@@ -133,7 +130,7 @@ def plot_regimes(gstar: xr.Dataset, *, pressure=None, packing=0, beta=1.0, ax=No
     Delta z (the paper's packing has z = 4.03).
     """
     ax = _axes(ax)
-    g = _select_beta(gstar, beta)
+    g = select_beta(gstar, beta)
     if pressure is None:
         dz = _mean_dz(g).values
         if not np.isfinite(dz).any():
@@ -175,7 +172,7 @@ def plot_gstar(gstar: xr.Dataset, *, beta=1.0, ax=None):
     Two lines per pressure with data plus a slope-1 guide.
     """
     ax = _axes(ax)
-    g = _select_beta(gstar, beta)
+    g = select_beta(gstar, beta)
     gp, gpp = _ensemble_gstar(g)
     dz = _mean_dz(g).values
     w = g["omega"].values
@@ -198,8 +195,6 @@ def plot_gstar_collapse(gstar: xr.Dataset, mu, lambda_, *, beta=1.0, omega_max=0
     (the fit window of sec. III B). Two lines per pressure plus the slope-1
     and slope-Delta (= mu/lambda) guides.
     """
-    from pipeline.analysis import rescale_gstar
-
     ax = _axes(ax)
     r = rescale_gstar(gstar, float(mu), float(lambda_), beta=beta)
     keep = r["omega"].values < omega_max
@@ -233,7 +228,7 @@ def plot_gstar_collapse(gstar: xr.Dataset, mu, lambda_, *, beta=1.0, omega_max=0
 # --------------------------------------------------------------------------- Fig. 5
 
 def _dos_slice(dos, beta):
-    d = _select_beta(dos, beta) if "beta" in dos.dims else dos
+    d = select_beta(dos, beta) if "beta" in dos.dims else dos
     return d.transpose("pressure", "s")
 
 
@@ -291,7 +286,7 @@ def plot_nonaffinity(modes: xr.Dataset, *, beta=1.0, packing=0, s_max=None, resc
     (markers) per pressure, plus the guide and the fit.
     """
     ax = _axes(ax)
-    m = _select_beta(modes, beta)
+    m = select_beta(modes, beta)
     pressures = m["pressure"].values.astype(float)
     dz = _mean_dz(m).values if "delta_z" in m.coords else np.full(pressures.size, np.nan)
     order = list(np.argsort(-pressures))
@@ -336,7 +331,7 @@ def plot_mode_viscosities(modes: xr.Dataset, *, beta=1.0, ax=None):
     (text after eq. J). One line (markers) per pressure.
     """
     ax = _axes(ax)
-    m = _select_beta(modes, beta)
+    m = select_beta(modes, beta)
     pressures = m["pressure"].values.astype(float)
     dz = _mean_dz(m).values if "delta_z" in m.coords else np.full(pressures.size, np.nan)
     order = list(np.argsort(-pressures))
@@ -449,7 +444,7 @@ def plot_relaxation_modulus(gr: xr.DataArray, *, delta_z=None, beta=1.0, ax=None
     the guide, drawn from t = tau0 on the curve closest to jamming.
     """
     ax = _axes(ax)
-    g = _select_beta(gr, beta) if "beta" in gr.dims else gr
+    g = select_beta(gr, beta) if "beta" in gr.dims else gr
     mean = g.mean("packing", skipna=True).transpose("pressure", "t")
     t = mean["t"].values
     p = mean["pressure"].values.astype(float)

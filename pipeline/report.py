@@ -36,8 +36,10 @@ import xarray as xr
 
 from pipeline import analysis as an
 from pipeline import figures as fg
+from pipeline.config import config_to_dict
 from pipeline.errors import JamrheoError
-from pipeline.storage import atomic_path
+from pipeline.storage import atomic_path, provenance
+from pipeline.tasks import study_dir
 
 logger = logging.getLogger(__name__)
 
@@ -113,9 +115,8 @@ def _attempt(name, fn, needs=()):
     if missing:
         return AnalysisOutcome(name, "skipped", reason="missing " + ", ".join(missing))
     handler = _Collect()
-    watched = [logging.getLogger("pipeline.analysis"), logging.getLogger("pipeline.collapse")]
-    for lg in watched:
-        lg.addHandler(handler)
+    watched = logging.getLogger("pipeline.analysis")  # and, by propagation, its modules' loggers
+    watched.addHandler(handler)
     t0 = time.perf_counter()
     try:
         with warnings.catch_warnings(record=True) as caught:
@@ -131,79 +132,11 @@ def _attempt(name, fn, needs=()):
         out = AnalysisOutcome(name, "failed", reason=f"unexpected {type(exc).__name__}: {exc}")
         logger.exception("analysis %s raised unexpectedly", name)
     finally:
-        for lg in watched:
-            lg.removeHandler(handler)
+        watched.removeHandler(handler)
     out.seconds = time.perf_counter() - t0
     notes = handler.messages + [f"{w.category.__name__}: {w.message}" for w in caught]
     out.notes = [n if notes.count(n) == 1 else f"{n} (x{notes.count(n)})" for n in dict.fromkeys(notes)]
     return out
-
-
-# --------------------------------------------------------------------------- G_r(t) analysis
-
-@dataclasses.dataclass(frozen=True)
-class RelaxationResult:
-    """G_r(t) of every packing and the t^(-Delta) fit at the pressure closest to jamming."""
-
-    gr: xr.DataArray
-    delta_z: xr.DataArray
-    volume_mismatch: float
-    pressure: float
-    tau_star: float
-    exponent: an.Estimate
-    window: tuple
-    slope_band_window: tuple
-
-
-def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_bootstrap=100,
-                        seed=0) -> RelaxationResult:
-    """G_r(t) from the modes (:func:`pipeline.analysis.relaxation_modulus`) and its critical power law.
-
-    The cell volume of eq. J comes from :func:`pipeline.analysis.cell_volume_from_gstar`.
-    At the pressure with the smallest Delta z, ``tau* = <eta0>/<G0>`` (eq. eta0)
-    and the ensemble-mean G_r is fitted by a power law over the central half
-    (in log t) of the critical regime ``tau0 < t < tau*``, i.e.
-    ``tau*^(1/4) <= t/tau0 <= tau*^(3/4)`` (away from the affine plateau
-    G_inf at t ~ tau0 and the quasistatic G0 at t ~ tau*; G_r ~ t^(-Delta),
-    paper Delta = 1/2); errors of the mean are the standard errors over
-    packings; the exponent's error is the standard deviation over
-    ``n_bootstrap`` bootstrap replicates of the packings (the fit error when
-    there is one packing).
-    Also reported: the extent of the region where the local slope lies in
-    [-0.6, -0.4] (:func:`pipeline.analysis.slope_window`).
-    """
-    vol = an.cell_volume_from_gstar(modes, gstar, beta=beta)
-    s = an._select_beta(modes, beta)["eigenrate"].values
-    s = s[np.isfinite(s) & (s > 0)]
-    if s.size == 0:
-        raise an.AnalysisError("relaxation: no positive eigenrates at this beta")
-    t_hi = 10.0 / s.min()
-    n = int(points_per_decade * (math.log10(t_hi) + 2)) + 1
-    t = np.logspace(-2, math.log10(t_hi), n)
-    gr = an.relaxation_modulus(modes, t, volume=vol["volume"], beta=beta)
-    g1 = an._select_beta(gstar, beta)
-    dz = g1["delta_z"].mean("packing", skipna=True)
-    a = int(np.nanargmin(dz.values))
-    pressure = float(g1["pressure"].values[a])
-    tau_star = float(np.nanmean(g1["eta0"].values[a]) / np.nanmean(g1["G0"].values[a]))
-    if not (np.isfinite(tau_star) and tau_star > 100.0):
-        raise an.AnalysisError(f"relaxation: tau* = eta0/G0 = {tau_star:.3g} tau0 at p/k = {pressure:g} leaves no "
-                               "critical regime tau0 << t << tau* to fit")
-    window = (tau_star**0.25, tau_star**0.75)  # the central half, in log t, of tau0 < t < tau*
-    one = gr.isel(pressure=a, beta=0).transpose("packing", "t").values
-    have = np.isfinite(one).any(axis=1)
-    mean = np.nanmean(one[have], axis=0)
-    sem = np.nanstd(one[have], axis=0, ddof=1) / math.sqrt(have.sum()) if have.sum() > 1 else None
-    fit = an.fit_power_law(t, mean, sem, window=window, min_points=4)
-    rng = np.random.default_rng(seed)
-    packs, reps = np.flatnonzero(have), []
-    for _ in range(n_bootstrap if packs.size > 1 else 0):
-        pick = rng.choice(packs, size=packs.size, replace=True)
-        reps.append(an.fit_power_law(t, np.nanmean(one[pick], axis=0), window=window, min_points=4).exponent.value)
-    exponent = an.Estimate(fit.exponent.value, float(np.std(reps, ddof=1)) if len(reps) > 1 else fit.exponent.error)
-    band = an.slope_window(t, mean, (-0.6, -0.4)) if hasattr(an, "slope_window") else (np.nan, np.nan, np.nan)
-    mism = float(np.nanmax(vol["mismatch"].values)) if np.isfinite(vol["mismatch"].values).any() else float("nan")
-    return RelaxationResult(gr, dz, mism, pressure, tau_star, exponent, window, tuple(band))
 
 
 # --------------------------------------------------------------------------- running the analyses
@@ -214,11 +147,6 @@ def _open(path):
         return None
     with xr.open_dataset(path, engine="netcdf4") as ds:
         return ds.load()
-
-
-def _has_beta(ds, beta):
-    return ds is not None and "beta" in ds.coords and bool(
-        np.isclose(ds["beta"].values.astype(float), beta, rtol=1e-9, atol=1e-12).any())
 
 
 def run_analyses(config, gstar, modes, *, n_bootstrap=100, seed=0) -> dict[str, AnalysisOutcome]:
@@ -232,7 +160,7 @@ def run_analyses(config, gstar, modes, *, n_bootstrap=100, seed=0) -> dict[str, 
     requested = set(config.analyses.run)
     have_g = ("gstar.nc", gstar is not None)
     have_m = ("modes.nc", modes is not None)
-    beta1 = ("beta = 1 data", _has_beta(gstar, 1.0) or _has_beta(modes, 1.0))
+    beta1 = ("beta = 1 data", an.has_beta(gstar, 1.0) or an.has_beta(modes, 1.0))
     sweep = ("a [beta_sweep] in the config", config.beta_sweep is not None)
     jobs = {
         "collapse": (lambda: an.collapse_exponents(gstar, n_bootstrap=n_bootstrap, seed=seed), (have_g, beta1)),
@@ -244,8 +172,8 @@ def run_analyses(config, gstar, modes, *, n_bootstrap=100, seed=0) -> dict[str, 
                         (have_m, beta1)),
         "beta_crossover": (lambda: an.beta_crossover(gstar, modes), (have_g, have_m, sweep)),
         "beta_zero": (lambda: an.beta_zero_check(gstar),
-                      (have_g, ("beta = 0 in the datasets (add 0 to the sweep's betas)", _has_beta(gstar, 0.0)))),
-        "relaxation": (lambda: relaxation_analysis(modes, gstar, n_bootstrap=n_bootstrap, seed=seed),
+                      (have_g, ("beta = 0 in the datasets (add 0 to the sweep's betas)", an.has_beta(gstar, 0.0)))),
+        "relaxation": (lambda: an.relaxation_analysis(modes, gstar, n_bootstrap=n_bootstrap, seed=seed),
                        (have_g, have_m, beta1)),
     }
     out = {}
@@ -426,7 +354,7 @@ def _draw_figures(config, outcomes, gstar, modes, dos, fig_dir, benchmarks_dir):
             logger.warning("figure %s not drawn: %s", fname, exc)
             out.append((None, title, f"Not drawn: {type(exc).__name__}: {exc}"))
 
-    g1 = gstar is not None and _has_beta(gstar, 1.0)
+    g1 = gstar is not None and an.has_beta(gstar, 1.0)
     if "collapse" in run and g1:
         figure("fig2c_regimes.png", "Fig. 2c: three regimes of one packing",
                lambda: fg.plot_regimes(gstar),
@@ -462,12 +390,12 @@ def _draw_figures(config, outcomes, gstar, modes, dos, fig_dir, benchmarks_dir):
                 f"{dp:.3g}, lambda' = {lp:.3g}: the crossovers collapse and a plateau forms above them. " if r else
                 "The D(s) fit failed (see the analyses table); rescaled with the paper's Delta' = 0.47, "
                 "lambda' = 1.9. "))
-        if modes is not None and _has_beta(modes, 1.0):
+        if modes is not None and an.has_beta(modes, 1.0):
             figure("mode_viscosities.png", "Mode viscosities eta_n against s_n",
                    lambda: fg.plot_mode_viscosities(modes),
                    "Every mode of every packing at beta = 1: the paper assumes eta_n random, of order k tau0 "
                    "and independent of s_n (text after eq. J); the table gives the rank correlation.")
-    if "nonaffinity" in run and modes is not None and _has_beta(modes, 1.0):
+    if "nonaffinity" in run and modes is not None and an.has_beta(modes, 1.0):
         na = ok.get("nonaffinity")
         s_max = na.s_max if na is not None and hasattr(na, "s_max") else 0.1
 
@@ -551,8 +479,6 @@ def _benchmark_failures(paths, most=12):
 
 
 def _provenance(datasets):
-    from pipeline.storage import provenance
-
     now = provenance()
     lines = [f"- report generated {now['created']} by jamrheo {now['jamrheo_version']} at git commit "
              f"`{now['git_commit']}` (numpy {now['numpy_version']}, scipy {now['scipy_version']}, numba "
@@ -569,8 +495,6 @@ def _provenance(datasets):
 
 
 def _parameters(config):
-    from pipeline.config import config_to_dict
-
     d = config_to_dict(config)
     rows = []
     for section, values in d.items():
@@ -609,8 +533,6 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     Path of ``report.md``. Missing datasets and failing fits never raise:
     they are reported with their reason.
     """
-    from pipeline.study import study_dir
-
     t0 = time.perf_counter()
     root = study_dir(config, results_root)
     fig_dir = root / "figures"

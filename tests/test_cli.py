@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 from pipeline.cli import build_parser
-from pipeline.config import MODES_METHODS, RESPONSE_METHODS
+from pipeline.modes import MODES_METHODS
+from pipeline.response import RESPONSE_METHODS
 
 SUBCOMMANDS = ["pack", "info", "convert", "response", "modes"]
 

@@ -8,6 +8,8 @@ import pytest
 
 from pipeline.config import ModesSettings, ResponseSettings, default_config_path, load_config, parse_config
 from pipeline.errors import ConfigError
+from pipeline.modes import MODES_METHODS
+from pipeline.response import RESPONSE_METHODS
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -43,6 +45,15 @@ def test_defaults_are_the_papers():
     assert cfg.response.n_omega == 36 and not cfg.response.prestress
     assert cfg.source == MINIMAL
     assert cfg.response == ResponseSettings() and cfg.modes == ModesSettings()
+
+
+def test_method_names_are_the_solvers():
+    for method in RESPONSE_METHODS:
+        assert parse_config(MINIMAL + f'[response]\nmethod = "{method}"\n').response.method == method
+    for method in MODES_METHODS:
+        count = 0 if method == "dense" else 10
+        cfg = parse_config(MINIMAL + f'[modes]\nmethod = "{method}"\ncount = {count}\n')
+        assert cfg.modes.method == method
 
 
 BAD = [

@@ -35,7 +35,9 @@ def test_datasets_schema(tiny_study):
 
 
 def _drop_created(ds):
-    return ds.drop_attrs(deep=False).assign_attrs({k: v for k, v in ds.attrs.items() if k != "created"})
+    """``ds`` without the provenance that differs between two writes: time, and commit (others may commit meanwhile)."""
+    return ds.drop_attrs(deep=False).assign_attrs({k: v for k, v in ds.attrs.items()
+                                                   if k not in ("created", "git_commit")})
 
 
 def test_merge_is_repeatable_and_follows_the_config(tiny_study, load_datasets, tmp_path):

@@ -12,6 +12,7 @@ from matplotlib.axes import Axes
 from pipeline import analysis as an
 from pipeline import figures as fg
 from pipeline.datasets import density_of_states
+from pipeline.errors import AnalysisError
 
 PRESSURES = np.array([1e-2, 1e-3, 1e-4])
 DZ = np.array([0.25, 0.1, 0.03])
@@ -154,7 +155,7 @@ def test_ax_is_respected(data):
 
 def test_missing_beta_raises(data):
     gstar, _, _ = data
-    with pytest.raises(an.AnalysisError, match="beta = 0.5"):
+    with pytest.raises(AnalysisError, match="beta = 0.5"):
         fg.plot_gstar(gstar, beta=0.5)
 
 

@@ -8,10 +8,12 @@ import math
 import shutil
 
 import pytest
+import xarray as xr
 
 from pipeline import analysis as an
 from pipeline import report as rp
-from pipeline.config import Analyses
+from pipeline.config import AnalysesSettings
+from pipeline.errors import CollapseError
 
 ALL = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
 REQUIRED = ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "eta0_beta_exponent", "eta_inf_beta_exponent")
@@ -20,7 +22,7 @@ REQUIRED = ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "eta0_beta_e
 @pytest.fixture(scope="module")
 def quick_report(quick_study, tmp_path_factory):
     config, root = quick_study
-    config = dataclasses.replace(config, analyses=Analyses(run=ALL))
+    config = dataclasses.replace(config, analyses=AnalysesSettings(run=ALL))
     bench = tmp_path_factory.mktemp("bench")
     (bench / "response.json").write_text(json.dumps({"gstar": [{"N": 256, "pressure": 1e-3, "beta": 1.0, "results": [
         {"method": "direct", "time": 0.2, "max_rel_error": 0.0, "status": "ok"},
@@ -69,8 +71,6 @@ def test_quick_beta_zero_and_eta0_grows_with_beta(quick_report):
 
 
 def test_quick_eta0_monotone_in_beta(quick_study):
-    import xarray as xr
-
     config, root = quick_study
     g = xr.load_dataset(root / config.name / "gstar.nc")
     bc = an.beta_crossover(g, xr.load_dataset(root / config.name / "modes.nc"))
@@ -90,7 +90,7 @@ def test_missing_data_skipped_with_reason(quick_study, tmp_path):
     config, root = quick_study
     (tmp_path / config.name).mkdir()
     shutil.copy(root / config.name / "gstar.nc", tmp_path / config.name / "gstar.nc")
-    cfg = dataclasses.replace(config, analyses=Analyses(run=("dos", "nonaffinity", "beta_crossover")),
+    cfg = dataclasses.replace(config, analyses=AnalysesSettings(run=("dos", "nonaffinity", "beta_crossover")),
                               beta_sweep=None)
     path = rp.write_report(cfg, tmp_path, benchmarks_dir=tmp_path / "none", n_bootstrap=0)
     summary = json.loads((path.parent / "summary.json").read_text())
@@ -108,14 +108,14 @@ def test_failed_fit_is_reported_not_hidden(quick_study, tmp_path, monkeypatch):
         shutil.copy(root / config.name / f"{n}.nc", tmp_path / config.name / f"{n}.nc")
 
     def no_collapse(*args, **kwargs):
-        raise an.CollapseError("G* does not collapse: best Houdayer-Hartmann quality S = 99 > 10")
+        raise CollapseError("G* does not collapse: best Houdayer-Hartmann quality S = 99 > 10")
 
     def broken(*args, **kwargs):
         raise ZeroDivisionError("a bug")
 
     monkeypatch.setattr(an, "collapse_exponents", no_collapse)
     monkeypatch.setattr(an, "nonaffinity_collapse", broken)
-    cfg = dataclasses.replace(config, analyses=Analyses(run=("collapse", "nonaffinity")))
+    cfg = dataclasses.replace(config, analyses=AnalysesSettings(run=("collapse", "nonaffinity")))
     path = rp.write_report(cfg, tmp_path, benchmarks_dir=tmp_path, n_bootstrap=0)
     summary = json.loads((path.parent / "summary.json").read_text())
     assert summary["mu"]["value"] is None and "S = 99" in summary["mu"]["reason"]

@@ -1,4 +1,4 @@
-"""Objective data-collapse measure and its minimisation.
+r"""Objective data-collapse measure, its minimisation and the bootstrap of a collapse.
 
 The quality of a finite-size-scaling style collapse is measured with the
 quality function S of Houdayer and Hartmann [HH04]_: for every point
@@ -8,14 +8,18 @@ through the two points of each other curve that bracket ``x_ij``; then
 
 .. math::
 
-    S = \\frac{1}{\\mathcal N} \\sum_{j} \\sum_{i}
-        \\frac{(y_{ij} - Y_{ij})^2}{dy_{ij}^2 + dY_{ij}^2},
+    S = \frac{1}{\mathcal N} \sum_{j} \sum_{i}
+        \frac{(y_{ij} - Y_{ij})^2}{dy_{ij}^2 + dY_{ij}^2},
 
 where the sum runs over the points at which at least one other curve overlaps
 and ``N`` counts those terms. ``S ~ 1`` for a collapse within the error bars;
 ``S >> 1`` means the curves do not collapse. The scaling analyses of the paper
-(sec. III B, sec. IV B, sec. V) are all fits of exponents minimising S, in
-:mod:`pipeline.analysis`.
+(sec. III B, sec. IV B, sec. V) are all fits of exponents minimising S
+(:mod:`pipeline.analysis.gstar`, :mod:`pipeline.analysis.spectrum`,
+:mod:`pipeline.analysis.crossover`): :func:`minimise_collapse` finds the best
+exponents, :func:`check_inside_grid` rejects an optimum outside the search
+range and :func:`bootstrap_collapse` turns refits of resampled ensembles into
+replicates (:class:`~pipeline.errors.CollapseError` when most of them fail).
 
 .. [HH04] J. Houdayer and A. K. Hartmann, "Low-temperature behavior of
    two-dimensional Gaussian Ising spin glasses", Phys. Rev. B 70, 014418
@@ -30,9 +34,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from pipeline.errors import AnalysisError, CollapseError
+from pipeline.errors import CollapseError
 
 logger = logging.getLogger(__name__)
+
+__all__ = [
+    "OVERLAP_PENALTY", "Curve", "Terms", "houdayer_hartmann_terms", "collapse_quality", "objective_value",
+    "Minimum", "minimise_collapse", "check_inside_grid", "bootstrap_collapse",
+]
 
 #: Objective value returned when too few points overlap (pushes minimisers back).
 OVERLAP_PENALTY = 1e6
@@ -98,10 +107,10 @@ def houdayer_hartmann_terms(curves) -> Terms:
             continue
         # weighted sums of the bracketing points of every other curve
         K = np.zeros(cj.x.size)
-        Kx = np.zeros_like(K)
-        Ky = np.zeros_like(K)
-        Kxx = np.zeros_like(K)
-        Kxy = np.zeros_like(K)
+        K_x = np.zeros_like(K)
+        K_y = np.zeros_like(K)
+        K_xx = np.zeros_like(K)
+        K_xy = np.zeros_like(K)
         for k, ck in enumerate(curves):
             if k == j or ck.x.size < 2:
                 continue
@@ -113,22 +122,22 @@ def houdayer_hartmann_terms(curves) -> Terms:
                 w = 1.0 / ck.dy[idx] ** 2
                 xv, yv = ck.x[idx], ck.y[idx]
                 K[inside] += w
-                Kx[inside] += w * xv
-                Ky[inside] += w * yv
-                Kxx[inside] += w * xv * xv
-                Kxy[inside] += w * xv * yv
-        det = K * Kxx - Kx * Kx
-        ok = (K > 0) & (det > 1e-300 * np.maximum(K * Kxx, 1e-300))
+                K_x[inside] += w * xv
+                K_y[inside] += w * yv
+                K_xx[inside] += w * xv * xv
+                K_xy[inside] += w * xv * yv
+        det = K * K_xx - K_x * K_x
+        ok = (K > 0) & (det > 1e-300 * np.maximum(K * K_xx, 1e-300))
         ok &= det > 0
         if not ok.any():
             continue
         x = cj.x[ok]
         d = det[ok]
-        slope = (K[ok] * Kxy[ok] - Kx[ok] * Ky[ok]) / d
-        icpt = (Kxx[ok] * Ky[ok] - Kx[ok] * Kxy[ok]) / d
+        slope = (K[ok] * K_xy[ok] - K_x[ok] * K_y[ok]) / d
+        icpt = (K_xx[ok] * K_y[ok] - K_x[ok] * K_xy[ok]) / d
         Y = icpt + slope * x
-        dY2 = (Kxx[ok] - 2 * x * Kx[ok] + x * x * K[ok]) / d
-        chi2 += float(np.sum((cj.y[ok] - Y) ** 2 / (cj.dy[ok] ** 2 + np.maximum(dY2, 0.0))))
+        Y_var = (K_xx[ok] - 2 * x * K_x[ok] + x * x * K[ok]) / d  # dY^2
+        chi2 += float(np.sum((cj.y[ok] - Y) ** 2 / (cj.dy[ok] ** 2 + np.maximum(Y_var, 0.0))))
         n_terms += int(ok.sum())
     return Terms(chi2, n_terms, n_points)
 
@@ -201,3 +210,70 @@ def minimise_collapse(terms_of, grid, *, min_overlap=0.5, start=None, xatol=1e-4
                    options={"xatol": xatol, "fatol": 1e-8, "initial_simplex": simplex, "maxiter": 2000})
     params = np.asarray(res.x, dtype=float)
     return Minimum(params, float(res.fun), terms_of(params))
+
+
+def check_inside_grid(params, grids, names, what):
+    """CollapseError when the optimum left the search range (no genuine minimum).
+
+    Parameters
+    ----------
+    params : sequence of float
+        The optimum, one value per parameter.
+    grids : sequence of 1-D arrays
+        The search grids of :func:`minimise_collapse` (their ends are the range).
+    names : sequence of str
+        Parameter names for the message.
+    what : str
+        The collapse (e.g. ``"G*"``), for the message.
+
+    Raises
+    ------
+    CollapseError
+        A parameter lies outside its grid's range.
+    """
+    for v, g, n in zip(params, grids, names):
+        if not (g[0] <= v <= g[-1]):
+            raise CollapseError(f"{what} does not collapse: the best {n} = {v:.3g} lies outside the search "
+                                f"range [{g[0]:g}, {g[-1]:g}]")
+
+
+def bootstrap_collapse(refit, n_bootstrap, rng, max_quality, grids, what):
+    """Bootstrap replicates of a collapse fit.
+
+    Parameters
+    ----------
+    refit : callable
+        ``refit(rng) -> Minimum``: resample the ensemble with ``rng`` and redo the fit.
+    n_bootstrap : int
+        Number of replicates.
+    rng : numpy.random.Generator
+        Drives the resampling.
+    max_quality : float
+        Replicates whose quality exceeds it fail.
+    grids : sequence of 1-D arrays
+        The search grids; replicates whose optimum lies outside fail.
+    what : str
+        The collapse, for the message.
+
+    Returns
+    -------
+    (replicates, n_failed)
+        The parameters of the successful replicates, shape (n, len(grids)),
+        and the number of failed ones (dropped).
+
+    Raises
+    ------
+    CollapseError
+        More than half of the replicates fail.
+    """
+    reps, failed = [], 0
+    for _ in range(n_bootstrap):
+        m = refit(rng)
+        inside = all(g[0] <= v <= g[-1] for v, g in zip(m.params, grids))
+        if m.quality > max_quality or not inside:
+            failed += 1
+            continue
+        reps.append(m.params)
+    if n_bootstrap and failed > n_bootstrap // 2:
+        raise CollapseError(f"{what} collapse fails in {failed} of {n_bootstrap} bootstrap replicates")
+    return np.array(reps).reshape(-1, len(grids)), failed

@@ -1,0 +1,89 @@
+"""Analyses of a study's datasets: the paper's exponents, with error bars.
+
+Every analysis takes the merged datasets of :mod:`pipeline.datasets`
+(``gstar.nc``, ``modes.nc``, ``dos.nc``; read that module's docstring for the
+schema) and returns a small frozen dataclass holding
+:class:`~pipeline.analysis.stats.Estimate` numbers (value and error) and
+xarray objects for the figures. Nothing here plots (:mod:`pipeline.figures`
+does). The modules follow the paper:
+
+* :mod:`~pipeline.analysis.gstar`: the critical collapse of G*(omega)
+  (sec. III B), eqs. G0 and eta0, the beta = 0 law (eq. beta0);
+* :mod:`~pipeline.analysis.spectrum`: D(s) (sec. IV B, eq. dos), the
+  non-affinity of the modes (eqs. Gamma, nonaff), the mode viscosities;
+* :mod:`~pipeline.analysis.crossover`: strong against weak damping (sec. V);
+* :mod:`~pipeline.analysis.relaxation`: G_r(t) from the modes (eq. J, sec. IV D);
+* :mod:`~pipeline.analysis.headline`: the numbers of ``summary.json``;
+
+built on :mod:`~pipeline.analysis.collapse` (the Houdayer-Hartmann collapse
+measure, its minimiser and bootstrap), :mod:`~pipeline.analysis.stats`
+(estimates, ensembles, bootstrap, power-law fits, local slopes, Spearman) and
+:mod:`~pipeline.analysis.selection` (a beta slice, required variables, Delta z).
+This package re-exports the analyses and their result types, so
+``from pipeline import analysis as an; an.collapse_exponents(gstar)`` works.
+
+Conventions
+-----------
+* Units: k = tau0 = 1; ``omega`` and eigenrates ``s`` in 1/tau0, moduli in k,
+  viscosities in k tau0; the ``pressure`` coordinate is p/k.
+* Ensemble averages are over the packings of one pressure; packings whose
+  entries are all NaN (failed tasks, padding) are ignored.
+* Error bars of fitted exponents come from a bootstrap over packings:
+  packings are resampled with replacement *within each pressure* with an
+  explicit :class:`numpy.random.Generator` (``seed``), the ensemble averages
+  recomputed and the fit redone; the error is the standard deviation of the
+  replicates. Power-law fits of ensemble means use weighted least squares
+  (errors: standard error of the mean) with the covariance scaled by the
+  reduced chi-square when it exceeds one.
+* Failure style: every fit raises. Too few points or missing data raise
+  :class:`~pipeline.errors.AnalysisError`; a best collapse whose
+  Houdayer-Hartmann quality S exceeds ``max_quality`` raises
+  :class:`~pipeline.errors.CollapseError` (both are
+  :class:`~pipeline.errors.JamrheoError`). Collapse measure: see
+  :mod:`pipeline.analysis.collapse` (Houdayer & Hartmann, PRB 70, 014418 (2004)).
+* Logging: every module logs to ``pipeline.analysis.<module>``, so a handler
+  on ``pipeline.analysis`` sees them all (the report collects their warnings).
+"""
+
+from pipeline.analysis.crossover import BetaCrossover, beta_crossover
+from pipeline.analysis.gstar import (
+    BetaZeroCheck,
+    CollapseResult,
+    QuasistaticScaling,
+    beta_zero_check,
+    collapse_exponents,
+    quasistatic_scaling,
+    rescale_gstar,
+)
+from pipeline.analysis.headline import summary
+from pipeline.analysis.relaxation import (
+    PronySeries,
+    RelaxationResult,
+    cell_volume_from_gstar,
+    complex_modulus_from_modes,
+    prony_series,
+    relaxation_analysis,
+    relaxation_modulus,
+)
+from pipeline.analysis.selection import has_beta, select_beta
+from pipeline.analysis.spectrum import (
+    DosCollapse,
+    ModeViscosityStatistics,
+    NonaffinityCollapse,
+    dos_collapse,
+    mode_viscosity_statistics,
+    nonaffinity_collapse,
+)
+from pipeline.analysis.stats import Estimate, PowerLawFit, fit_power_law, local_log_slope, slope_window
+
+__all__ = [
+    "Estimate", "PowerLawFit", "fit_power_law", "local_log_slope", "slope_window", "select_beta", "has_beta",
+    "CollapseResult", "collapse_exponents", "rescale_gstar", "QuasistaticScaling", "quasistatic_scaling",
+    "BetaZeroCheck", "beta_zero_check",
+    "DosCollapse", "dos_collapse", "NonaffinityCollapse", "nonaffinity_collapse",
+    "ModeViscosityStatistics", "mode_viscosity_statistics",
+    "BetaCrossover", "beta_crossover",
+    "PronySeries", "prony_series", "complex_modulus_from_modes", "relaxation_modulus", "cell_volume_from_gstar",
+    "RelaxationResult", "relaxation_analysis",
+    "summary",
+]
