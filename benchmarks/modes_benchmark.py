@@ -25,28 +25,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import sys
+import logging
 import time
 import traceback
 import warnings
 from pathlib import Path
 
+import _harness
 import numpy as np
+import response_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "benchmarks"
 
+logger = logging.getLogger("modes_benchmark")
+
 
 def cached_packing(n, pressure, seed=1):
     """The response benchmark's cached packing maker (same cache, results/benchmarks/packings/)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("response_benchmark", ROOT / "benchmarks" / "response_benchmark.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.get_packing(n, pressure, seed=seed)
+    return response_benchmark.get_packing(n, pressure, seed=seed)
 
 
 def _timed(fn, *a, **kw):
@@ -61,29 +58,13 @@ def _relerr(a, ref):
     return float(np.max(np.abs(a[:m] / ref[:m] - 1)))
 
 
-def machine_info(threads):
-    info = {"platform": platform.platform(), "python": sys.version.split()[0],
-            "cpu_count": os.cpu_count(), "blas_threads": threads, "loadavg_start": os.getloadavg()}
-    try:
-        import numpy, scipy, pyamg
-
-        info.update(numpy=numpy.__version__, scipy=scipy.__version__, pyamg=pyamg.__version__)
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    info["cpu"] = line.split(":", 1)[1].strip()
-                    break
-    except Exception:  # pragma: no cover - informational only
-        pass
-    return info
-
-
 def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
     import scipy.linalg
 
     from pipeline.matrices import damping_matrix, linear_system, stiffness_matrix
-    from pipeline.modes import relaxational_modes, spectral_complex_shear_modulus
+    from pipeline.modes import relaxational_modes
     from pipeline.packing import contact_geometry
+    from pipeline.response_methods import spectral
 
     packing, t_pack = cached_packing(n, pressure)
     system = linear_system(packing, beta=beta)
@@ -112,7 +93,8 @@ def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
             case["methods"]["dense"] = {"time": dt, "n_modes": len(modes), "slowest": float(modes.eigenrate[0]),
                                         "max_residual": float(modes.residual.max())}
             print(f"  {tag} dense: {dt:.2f} s, s_min {modes.eigenrate[0]:.3e}", flush=True)
-        except Exception as exc:
+        except Exception as exc:  # recorded, the run goes on
+            logger.debug("%s: %s failed", tag, "dense", exc_info=True)
             fail("dense", exc)
     else:
         skip("dense", f"N' = {system.n_particles} > --dense-max {dense_max} (time budget on the shared "
@@ -139,7 +121,8 @@ def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
                                         ncv=min(system.n_displacement, 3 * kk))
                     ref, ref_name = tight.eigenrate, "shift-invert(tol=1e-10, ncv=3k, other v0)"
                     entry["reference_time"] = dtt
-                except Exception as exc:
+                except Exception as exc:  # recorded, the run goes on
+                    logger.debug("%s: %s failed", tag, "tight reference", exc_info=True)
                     entry["reference_failed"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
             if ref is not None:
                 entry["worst_relerr"] = _relerr(modes.eigenrate, ref)
@@ -147,7 +130,8 @@ def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
             case["methods"][method] = entry
             print(f"  {tag} {method}: {dt:.2f} s, err {entry.get('worst_relerr', float('nan')):.1e} vs {ref_name}",
                   flush=True)
-        except Exception as exc:
+        except Exception as exc:  # recorded, the run goes on
+            logger.debug("%s: %s failed", tag, method, exc_info=True)
             fail(method, exc)
     if "dense" in case["methods"] and "time" in case["methods"]["dense"]:
         for m in ("shift-invert", "lobpcg"):
@@ -162,7 +146,8 @@ def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
         try:
             scipy.linalg.eigh(kf, bf)
             case["methods"]["baseline"] = {"time": time.perf_counter() - t}
-        except Exception as exc:
+        except Exception as exc:  # recorded, the run goes on
+            logger.debug("%s: %s failed", tag, "baseline", exc_info=True)
             case["methods"]["baseline"] = {"time_to_failure": time.perf_counter() - t}
             fail("baseline", exc)
             case["methods"]["baseline"]["time_to_failure"] = time.perf_counter() - t
@@ -181,7 +166,8 @@ def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
                 entry["worst_relerr"] = _relerr(nonzero[:kk], ref[:kk])
             case["methods"]["baseline-grounded"] = entry
             print(f"  {tag} baseline-grounded eigh: {dt:.2f} s", flush=True)
-        except Exception as exc:
+        except Exception as exc:  # recorded, the run goes on
+            logger.debug("%s: %s failed", tag, "baseline-grounded", exc_info=True)
             fail("baseline-grounded", exc)
         if "baseline-grounded" in case["methods"] and "time" in case["methods"]["baseline-grounded"]:
             base = case["methods"]["baseline-grounded"]["time"]
@@ -194,12 +180,13 @@ def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
             t = time.perf_counter()
             sys_ = linear_system(packing, beta=beta)
             modes = relaxational_modes(sys_)
-            g, res = spectral_complex_shear_modulus(sys_, omega, modes=modes)
+            res = spectral(sys_, omega, modes=modes).residual
             dt = time.perf_counter() - t
             case["everything_n1024"] = {"time": dt, "target": 2.0, "met": dt <= 2.0,
                                         "max_gstar_residual": float(res.max())}
             print(f"  {tag} everything (assembly, all modes, eta, Gamma, G* x36): {dt:.2f} s", flush=True)
-        except Exception as exc:
+        except Exception as exc:  # recorded, the run goes on
+            logger.debug("%s: %s failed", tag, "everything_n1024", exc_info=True)
             fail("everything_n1024", exc)
     if n == 16384:
         for method in ("shift-invert", "lobpcg"):
@@ -215,7 +202,8 @@ def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
                     entry["worst_relerr"] = _relerr(modes.eigenrate, ref)
                 case[f"slowest200_{method}"] = entry
                 print(f"  {tag} 200 slowest by {method}: {dt:.1f} s", flush=True)
-            except Exception as exc:
+            except Exception as exc:  # recorded, the run goes on
+                logger.debug("%s: %s failed", tag, f"slowest200_{method}", exc_info=True)
                 fail(f"slowest200_{method}", exc)
     record["cases"].append(case)
 
@@ -263,14 +251,17 @@ def main(argv=None):
     ap.add_argument("--merge", action="store_true",
                     help="keep the cases of an existing --out file that this run does not redo")
     args = ap.parse_args(argv)
-    from threadpoolctl import threadpool_info, threadpool_limits
+    with _harness.pin_threads(args.threads):
+        run(args)
 
+
+def run(args):
+    """One benchmark run with the options of :func:`main` (threads pinned by it)."""
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     failures: list = []
-    record = {"command": " ".join([sys.executable] + sys.argv), "machine": machine_info(args.threads),
-              "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cases": [],
-              "failures": failures}
+    record = {**_harness.run_info(("numpy", "scipy", "numba", "pyamg")), "blas_threads": args.threads,
+              "cases": [], "failures": failures}
     previous = []
     if args.merge and out.exists():
         old = json.loads(out.read_text())
@@ -278,32 +269,32 @@ def main(argv=None):
         previous = [c for c in old.get("cases", []) if (c["n"], c["pressure"], c["beta"]) not in redo]
         failures.extend(f for f in old.get("failures", [])
                         if not any(f["case"] == f"N={n} p={p:g} beta={b:g}" for n, p, b in redo))
-        record["merged_from"] = {"command": old.get("command"), "started": old.get("started"),
+        record["merged_from"] = {"command": old.get("command"),
+                                 "date_utc": old.get("date_utc", old.get("started")),
                                  "machine": old.get("machine"), "n_cases_kept": len(previous)}
     record["cases"].extend(previous)
-    with threadpool_limits(limits=args.threads):
-        record["machine"]["threadpools"] = [{k: d.get(k) for k in ("internal_api", "num_threads", "version")}
-                                            for d in threadpool_info()]
-        for n in args.sizes:
-            for p in args.pressures:
-                for beta in args.betas:
-                    try:
-                        bench_case(n, p, beta, args.k, args.dense_max, args.lobpcg_max, record, failures)
-                    except Exception as exc:
-                        failures.append({"case": f"N={n} p={p:g} beta={beta:g}", "method": "setup",
-                                         "reason": f"{type(exc).__name__}: {exc}",
-                                         "traceback": traceback.format_exc(limit=3)})
-                        print(f"N={n} p={p:g} beta={beta:g}: setup FAILED {exc}", flush=True)
-                    record["machine"]["loadavg_now"] = os.getloadavg()
-                    out.write_text(json.dumps(record, indent=1, default=float))
-    record["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    out.write_text(json.dumps(record, indent=1, default=float))
+    for n in args.sizes:
+        for p in args.pressures:
+            for beta in args.betas:
+                try:
+                    bench_case(n, p, beta, args.k, args.dense_max, args.lobpcg_max, record, failures)
+                except Exception as exc:  # recorded as a failure, the run goes on
+                    logger.debug("N=%d p=%g beta=%g: setup failed", n, p, beta, exc_info=True)
+                    failures.append({"case": f"N={n} p={p:g} beta={beta:g}", "method": "setup",
+                                     "reason": f"{type(exc).__name__}: {exc}",
+                                     "traceback": traceback.format_exc(limit=3)})
+                    print(f"N={n} p={p:g} beta={beta:g}: setup FAILED {exc}", flush=True)
+                record["loadavg_now"] = _harness.load_average()
+                _harness.write_json(record, out)
+    record["finished"] = _harness.utc_now()
+    record["loadavg_end"] = _harness.load_average()
+    _harness.write_json(record, out)
     try:
         plot(record, out.with_suffix(".png"))
-    except Exception as exc:  # pragma: no cover
+    except Exception as exc:  # the numbers are written; a chart failure is reported only
+        logger.debug("plot failed", exc_info=True)
         print(f"plot failed: {exc}")
     print(f"wrote {out}")
-
 
 if __name__ == "__main__":
     main()

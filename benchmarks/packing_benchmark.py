@@ -2,13 +2,13 @@
 
 Measured in ONE run (all ratios from the same run, threads pinned to 1):
 
-* ``make_packing`` (enthalpy FIRE 2.0 + Newton polish, pipeline.packing) at
+* ``make_packing`` (enthalpy FIRE 2.0 + Newton polish, pipeline.jamming) at
   N in --sizes and p in --pressures: wall time, FIRE steps, Newton iterations,
   residual max|F| / <f> over the non-rattlers, pressure error. If a pressure
   cannot be reached at some N (ConvergenceError / UnjammedError) the error is
   recorded and the next higher pressure (x sqrt 10) is tried.
 * seconds per force evaluation versus N: the Numba force kernel
-  ``kernels.jamming._forces`` alone on the Verlet list of a made packing
+  ``kernels.jamming.verlet_forces`` alone on the Verlet list of a made packing
   (minimum over 100 short batches of calls: robust to preemption on a loaded
   machine; the median is recorded too), and the neighbour-list build
   ``neighbour_pairs``; fitted exponent t ~ N^a. The peer's force evaluation
@@ -18,7 +18,8 @@ Measured in ONE run (all ratios from the same run, threads pinned to 1):
   sigma = rho_i + rho_j and epsilon = sigma^2 so that V = (k/2) delta^2 with
   k = 1, ``space.periodic``, float64, CPU). jax-md's FIRE works at fixed box,
   so the peer gets the equivalent fixed-box task: the *same* random initial
-  positions that make_packing started from, rescaled to the final box of our
+  positions that make_packing started from (``pipeline.jamming.initial_state``),
+  rescaled to the final box of our
   packing (same phi), minimised until max_i |F_i| / <f> (all particles, all
   contacts) < tol with tol = max(our achieved residual, 1e-10). The same
   fixed-box task is also done by our own FIRE kernel (``fire_minimize`` with
@@ -38,92 +39,43 @@ results/benchmarks/packing.json and packing.png) or ``--quick``.
 
 from __future__ import annotations
 
+import argparse
+import logging
+import math
 import os
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
 
-# pin threads before numpy / numba / jax are imported
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
+import _harness
+import numpy as np
 
-import argparse  # noqa: E402
-import datetime  # noqa: E402
-import importlib.metadata  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import platform  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-import traceback  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from kernels import jamming as jm  # noqa: E402
-from pipeline import packing as pkm  # noqa: E402
-from pipeline.errors import ConvergenceError, UnjammedError  # noqa: E402
+from kernels import jamming as jm
+from pipeline.errors import ConvergenceError, UnjammedError
+from pipeline.jamming import FIRE_DT, SKIN, initial_state, make_packing
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "benchmarks" / "packing.json"
 SEED = 1
 LEVELS = (1e-2, 1e-4, 1e-6, 1e-8, 1e-10)
 PEER_CHUNK = 100  # jax-md FIRE steps per jitted chunk between residual checks
+PACKAGES = ("numpy", "scipy", "numba", "jax", "jaxlib", "jax-md")
 
-
-# --------------------------------------------------------------------------- info
-def _versions():
-    out = {"python": sys.version.split()[0]}
-    for name in ("numpy", "scipy", "numba", "jax", "jaxlib", "jax-md"):
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = None
-    return out
-
-
-def _machine():
-    info = {"platform": platform.platform(), "nproc": os.cpu_count(),
-            "threads": {v: os.environ.get(v) for v in (
-                "OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "XLA_FLAGS", "JAX_PLATFORMS")}}
-    try:
-        info["nproc_available"] = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover
-        pass
-    with open("/proc/cpuinfo") as f:
-        for line in f:
-            if line.startswith("model name"):
-                info["cpu"] = line.split(":", 1)[1].strip()
-                break
-    return info
-
-
-def _git():
-    def run(*a):
-        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout
-    return {"commit": run("rev-parse", "HEAD").strip(),
-            "dirty_files": [ln[3:] for ln in run("status", "--porcelain").splitlines()
-                            if ln[3:].startswith(("kernels/", "pipeline/", "benchmarks/"))]}
-
-
-def _loadavg():
-    return list(os.getloadavg())
+logger = logging.getLogger("packing_benchmark")
 
 
 # --------------------------------------------------------------------------- helpers
-def initial_state(n, seed, packing):
-    """The random initial positions make_packing started from, in its particle order,
-    rescaled to the final box of ``packing`` (so phi is the packing's phi)."""
-    rng = np.random.default_rng(np.random.SeedSequence(seed))
-    radius, _ = pkm._radii(n, "bidisperse", 0.2, rng)
-    box0 = math.sqrt(np.pi * np.sum(radius ** 2) / pkm.INITIAL_PHI)
-    y = rng.random((n, 2)) * box0
-    width = box0 / max(1, int(box0 / (4.0 * radius.max())))
-    cell = np.floor(y / width).astype(np.int64)
-    order = np.lexsort((y[:, 0], cell[:, 1]))
-    y = y[order]
-    radius = radius[order]
+def fixed_box_task(n, seed, packing):
+    """The random initial positions make_packing started from, rescaled to the final box.
+
+    In make_packing's particle order (``pipeline.jamming.initial_state``), scaled to the
+    box of ``packing``, so that phi is the packing's phi.
+    """
+    state, _ = initial_state(n, seed=seed)
+    y, radius, box0 = state.reference, state.radius, state.box_reference
     if not np.array_equal(radius, packing.radius):
         raise RuntimeError("could not reproduce make_packing's initial state (radii differ)")
     box = float(packing.box_length)
@@ -176,15 +128,15 @@ def _best_time(fn, batch_s=2e-3, batches=100, max_total=2.0):
 def numba_compile_times():
     """Numba first-call time in this process (cache load) and cold compile in a subprocess."""
     t = time.perf_counter()
-    pkm.make_packing(16, 1e-2, seed=0)
+    make_packing(16, 1e-2, seed=0)
     warm = time.perf_counter() - t
     t = time.perf_counter()
-    pkm.make_packing(16, 1e-2, seed=0)
+    make_packing(16, 1e-2, seed=0)
     run = time.perf_counter() - t
     cold = None
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, NUMBA_CACHE_DIR=tmp)
-        code = ("import time; t=time.perf_counter(); from pipeline.packing import make_packing; "
+        code = ("import time; t=time.perf_counter(); from pipeline.jamming import make_packing; "
                 "make_packing(16, 1e-2, seed=0); t1=time.perf_counter()-t; "
                 "t=time.perf_counter(); make_packing(16, 1e-2, seed=0); "
                 "print(t1 - (time.perf_counter()-t))")
@@ -192,7 +144,7 @@ def numba_compile_times():
             r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                                text=True, timeout=600, cwd=tempfile.gettempdir())
             cold = float(r.stdout.strip().splitlines()[-1])
-        except Exception as exc:  # pragma: no cover - informational
+        except (OSError, subprocess.SubprocessError, ValueError, IndexError) as exc:  # informational
             cold = f"failed: {exc!r}"
     return {"first_call_in_process_s": warm - run, "cold_compile_subprocess_s": cold,
             "note": "kernels are @njit(cache=True): the in-process first call loads the "
@@ -202,7 +154,7 @@ def numba_compile_times():
 
 def run_make_packing(n, p, seed):
     t, c = time.perf_counter(), time.process_time()
-    pk = pkm.make_packing(n, p, seed=seed)
+    pk = make_packing(n, p, seed=seed)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     return pk, {"N": n, "pressure_target": p, "wall_s": wall, "cpu_s": cpu, "fire_steps": pk.n_iterations,
                 "newton_iterations": pk.meta["newton_iterations"], "residual": pk.residual,
@@ -220,7 +172,7 @@ def ours_fixed_box(x0, radius, box, tol, time_limit, s_per_step):
     the time limit and the measured cost per step.
     """
     y = x0.copy()
-    skin = pkm.SKIN * 2.0 * float(np.mean(radius))
+    skin = SKIN * 2.0 * float(np.mean(radius))
     budget = int(max(1000, time_limit / s_per_step))
     steps_total = 0
     wall = 0.0
@@ -231,7 +183,7 @@ def ours_fixed_box(x0, radius, box, tol, time_limit, s_per_step):
     for lv in _levels(tol):
         t, c = time.perf_counter(), time.process_time()
         _, steps, status, ratio, _, _ = jm.fire_minimize(
-            y, radius, box, 0.0, 1.0, False, 1.0, lv, 1.0, pkm.FIRE_DT,
+            y, radius, box, 0.0, 1.0, False, 1.0, lv, 1.0, FIRE_DT,
             max(budget - steps_total, 1), skin)
         wall += time.perf_counter() - t
         cpu += time.process_time() - c
@@ -240,7 +192,8 @@ def ours_fixed_box(x0, radius, box, tol, time_limit, s_per_step):
             break
         reached.append({"tol": lv, "time_s": wall, "cpu_s": cpu, "steps": steps_total})
     res, pres, nc = residual_all(y, radius, box)
-    names = {jm.STATUS_CONVERGED: "converged", jm.STATUS_MAX_STEPS: "time limit reached (step budget = limit / s per step)",
+    names = {jm.STATUS_CONVERGED: "converged",
+             jm.STATUS_MAX_STEPS: "time limit reached (step budget = limit / s per step)",
              jm.STATUS_STALLED: "stalled", jm.STATUS_UNJAMMED: "unjammed (no contacts left)",
              jm.STATUS_BOX_TOO_SMALL: "box too small"}
     return {"status": names.get(status, str(status)), "wall_s": wall, "cpu_s": cpu,
@@ -254,10 +207,10 @@ def time_force_kernel(pk):
     x = np.ascontiguousarray(pk.position)
     radius = np.ascontiguousarray(pk.radius)
     box = float(pk.box_length)
-    skin = pkm.SKIN * 2.0 * float(np.mean(radius))
+    skin = SKIN * 2.0 * float(np.mean(radius))
     pi, pj = jm.neighbour_pairs(x, radius, box, 1.0, skin)
     fy = np.empty_like(x)
-    t_force, reps, med, nb = _best_time(lambda: jm._forces(x, radius, box, 1.0, pi, pj, fy))
+    t_force, reps, med, nb = _best_time(lambda: jm.verlet_forces(x, radius, box, 1.0, pi, pj, fy))
     t_list, _, med_list, _ = _best_time(lambda: jm.neighbour_pairs(x, radius, box, 1.0, skin))
     return {"N": pk.n_particles, "pairs": int(pi.shape[0]), "s_per_force_eval": t_force,
             "s_per_force_eval_median": med, "s_per_neighbour_list_build": t_list,
@@ -283,6 +236,7 @@ class Peer:
                             "note": "jax_md.minimize.fire_descent defaults (FIRE 1.0, Bitzek 2006)"}
 
     def setup(self, radius, box):
+        """Build the energy, neighbour list and FIRE functions for these radii and box."""
         jax, jnp = self.jax, self.jnp
         # jax-md's force canonicalisation calls jax.eval_shape, whose cache compares the
         # neighbour list's pytree metadata with earlier entries of the same shapes, and
@@ -296,7 +250,7 @@ class Peer:
         # so k = 1 needs eps = sigma^2 (force magnitude f = sigma - r = delta)
         eps = sigma ** 2
         displacement, shift = self.space.periodic(box)
-        skin = pkm.SKIN * 2.0 * float(np.mean(radius))
+        skin = SKIN * 2.0 * float(np.mean(radius))
         neighbor_fn, energy_fn = self.energy.soft_sphere_neighbor_list(
             displacement, box, species=jnp.asarray(species), sigma=jnp.asarray(sigma),
             epsilon=jnp.asarray(eps), alpha=2.0, dr_threshold=skin,
@@ -334,12 +288,14 @@ class Peer:
         return time.perf_counter() - t
 
     def time_force(self, x0):
+        """Best and median seconds per jitted force evaluation at positions ``x0``."""
         x = self.jnp.asarray(x0)
         nbrs = self.neighbor_fn.allocate(x)
         t, _, med, _ = _best_time(lambda: self.force(x, nbrs).block_until_ready())
         return t, med
 
     def minimise(self, x0, radius, box, tol, time_limit):
+        """Fixed-box FIRE from ``x0`` until residual < ``tol`` or ``time_limit``; the levels reached."""
         jnp = self.jnp
         levels = _levels(tol)
         reached = []
@@ -561,6 +517,12 @@ def main(argv=None):
                          "also capped at 3x our make_packing time (min 10 s)")
     ap.add_argument("--no-peer", action="store_true", help="skip jax-md")
     args = ap.parse_args(argv)
+    with _harness.pin_threads():  # before jax is imported: it reads XLA_FLAGS then
+        run(args)
+
+
+def run(args):
+    """One benchmark run with the options of :func:`main` (threads pinned by it)."""
     if args.quick:
         args.sizes = [256, 1024]
         args.pressures = [1e-2, 1e-4]
@@ -570,12 +532,9 @@ def main(argv=None):
 
     record = {
         "benchmark": "packing (issue 2)",
-        "command": " ".join([Path(sys.executable).name, *sys.argv]),
-        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "git": _git(), "machine": _machine(), "versions": _versions(),
-        "loadavg_start": _loadavg(), "seed": args.seed,
+        **_harness.run_info(PACKAGES), "seed": args.seed,
         "protocol": {
-            "ours": "pipeline.packing.make_packing(N, p, seed) (enthalpy FIRE 2.0 with the box "
+            "ours": "pipeline.jamming.make_packing(N, p, seed) (enthalpy FIRE 2.0 with the box "
                     "as a dof down a half-decade pressure ladder, Newton polish); residual = "
                     "max|F_i| / <f> over non-rattlers, clamped to the round-off floor "
                     "8 eps_64 L / <f>",
@@ -603,8 +562,8 @@ def main(argv=None):
     }
 
     def save():
-        record["loadavg_end"] = _loadavg()
-        args.out.write_text(json.dumps(record, indent=1, default=float))
+        record["loadavg_end"] = _harness.load_average()
+        _harness.write_json(record, args.out)
 
     print(f"load average at start: {record['loadavg_start']}", flush=True)
     record["compile"]["numba"] = numba_compile_times()
@@ -614,7 +573,8 @@ def main(argv=None):
         try:
             peer = Peer()
             record["peer_fire_parameters"] = peer.fire_params
-        except Exception as exc:
+        except Exception as exc:  # recorded: the benchmark runs without its peer
+            logger.debug("peer unavailable", exc_info=True)
             record["peer_error"] = repr(exc)
             print("peer unavailable:", exc, flush=True)
     record["compile"]["jax"] = {}
@@ -651,7 +611,7 @@ def main(argv=None):
                   f"{ours['newton_iterations']} Newton, residual {ours['residual']:.2e}",
                   flush=True)
             save()
-            x0, radius, box = initial_state(n, args.seed, pk)
+            x0, radius, box = fixed_box_task(n, args.seed, pk)
             tol = max(float(pk.residual), 1e-10)
             # fixed-box time limit: the run budget, and no more than 3x our make_packing
             # time (reaching it already says the fixed-box minimiser is > 3x slower)
@@ -663,7 +623,8 @@ def main(argv=None):
                 o = case["ours_fixed_box"]
                 print(f"   ours fixed box: {o['status']} {o['wall_s']:.2f} s {o['steps']} steps "
                       f"residual {o['residual_reached']:.2e}", flush=True)
-            except Exception as exc:
+            except Exception as exc:  # recorded in the case, the run goes on
+                logger.debug("N=%d p=%g: ours fixed box failed", n, p_try, exc_info=True)
                 case["ours_fixed_box"] = {"error": repr(exc)}
             save()
             if peer is None:
@@ -690,7 +651,8 @@ def main(argv=None):
                         com["kernel_ratio_cpu"] = com["cpu_a_s"] / max(com["cpu_b_s"], 1e-9)
                         com["note"] = "a = peer (jax-md), b = ours_fixed_box"
                     case["common_tolerance"] = com
-            except Exception as exc:
+            except Exception as exc:  # recorded in the case, the run goes on
+                logger.debug("N=%d p=%g: peer failed", n, p_try, exc_info=True)
                 case["peer"] = {"error": repr(exc), "traceback": traceback.format_exc()[-2000:]}
                 print("   peer error:", exc, flush=True)
             save()
@@ -707,7 +669,8 @@ def main(argv=None):
                     t_best, t_med = peer.time_force(pk.position)
                     record["force_eval"]["peer"].append(
                         {"N": n, "s_per_force_eval": t_best, "s_per_force_eval_median": t_med})
-                except Exception as exc:
+                except Exception as exc:  # recorded, the run goes on
+                    logger.debug("N=%d: peer force timing failed", n, exc_info=True)
                     record["force_eval"]["peer"].append({"N": n, "error": repr(exc)})
             print(f"N={n}: {fr['s_per_force_eval']:.3e} s/force eval", flush=True)
             save()

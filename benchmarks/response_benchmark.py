@@ -12,7 +12,7 @@ LOBPCG) and is filled by :func:`modes_section` if present.
 
 Writes ``results/benchmarks/response.json`` and ``response.png`` (time
 against error, one point per method and size).  Packings are made with
-:func:`pipeline.packing.make_packing` and cached (netCDF) under
+:func:`pipeline.jamming.make_packing` and cached (netCDF) under
 ``results/benchmarks/packings/`` (not versioned).
 
 Usage::
@@ -27,12 +27,18 @@ import argparse
 import json
 import logging
 import os
-import platform
-import sys
 import time
 from pathlib import Path
 
+import _harness
 import numpy as np
+import scipy.sparse.linalg as spla
+
+from pipeline.jamming import make_packing
+from pipeline.matrices import linear_system
+from pipeline.packing import contact_geometry
+from pipeline.packing_io import read_packing, write_packing
+from pipeline.response import complex_shear_modulus
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT_DIR = ROOT / "results" / "benchmarks"
@@ -46,20 +52,8 @@ REF_SUBSET_ABOVE = 20000
 logger = logging.getLogger("response_benchmark")
 
 
-def _pin_threads():
-    try:
-        from threadpoolctl import threadpool_limits
-
-        return threadpool_limits(limits=int(os.environ.get("OMP_NUM_THREADS", "1")))
-    except ImportError:  # pragma: no cover
-        return None
-
-
 def get_packing(n, pressure, seed=1):
     """make_packing(n, pressure, seed=seed), cached as netCDF under results/benchmarks/packings/."""
-    from pipeline.packing import make_packing
-    from pipeline.packing_io import read_packing, write_packing
-
     PACK_DIR.mkdir(parents=True, exist_ok=True)
     path = PACK_DIR / f"N{n}_p{pressure:.0e}_s{seed}.nc"
     if path.exists():
@@ -78,8 +72,6 @@ def _spsolve_baseline(system, omega, budget):
     Stops when the time budget is exhausted; the total is then extrapolated
     from the frequencies done (recorded).
     """
-    import scipy.sparse.linalg as spla
-
     k, b = system.stiffness.tocsc(), system.damping.tocsc()
     ks, bs = system.stiffness_strain, system.damping_strain
     out, res = [], []
@@ -102,8 +94,6 @@ def _run_method(system, method, budget, ref, subset=None):
     For ``direct`` with a ``subset`` only those frequencies are solved (the
     reference at the largest size) and the time is scaled to 36.
     """
-    from pipeline.response import complex_shear_modulus
-
     rec = {"method": method}
     sub = np.arange(len(OMEGA)) if subset is None else np.asarray(subset)
     try:
@@ -130,7 +120,8 @@ def _run_method(system, method, budget, ref, subset=None):
             try:  # probe at the hardest (lowest) frequency, at most 300 GMRES steps
                 r1 = complex_shear_modulus(system, OMEGA[:1], method="amg", tol=TOL, on_failure="raise",
                                            maxiter=3, restart=100)
-            except Exception as exc:
+            except Exception as exc:  # recorded, part of the result map
+                logger.debug("amg probe failed", exc_info=True)
                 rec.update(status="failed", reason=f"probe at omega = {OMEGA[0]:g}: {exc}",
                            time=(time.perf_counter() - t0) * len(OMEGA), extrapolated=True)
                 return rec, None
@@ -155,20 +146,20 @@ def _run_method(system, method, budget, ref, subset=None):
     except MemoryError as exc:
         rec.update(status="failed", reason=f"out of memory: {exc}")
     except Exception as exc:  # recorded, part of the result map
+        logger.debug("%s failed", method, exc_info=True)
         rec.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
     return rec, None
 
 
 def gstar_section(sizes, pressures, betas, budget, methods, kept=()):
-    from pipeline.matrices import linear_system
-    from pipeline.packing import contact_geometry
-
+    """Time and error of every method for every (N, p, beta); one row each (module docstring)."""
     rows = list(kept)
     for n in sizes:
         for p in pressures:
             try:
                 packing, t_pack = get_packing(n, p)
-            except Exception as exc:
+            except Exception as exc:  # recorded as a failed row
+                logger.debug("packing N=%d p=%g failed", n, p, exc_info=True)
                 rows.append({"N": n, "pressure": p, "status": "failed",
                              "reason": f"packing: {type(exc).__name__}: {exc}"})
                 continue
@@ -205,14 +196,18 @@ def gstar_section(sizes, pressures, betas, budget, methods, kept=()):
                         r["speedup_vs_spsolve"] = base["time"] / r["time"]
                 row = dict(head, results=recs, fastest_accurate=best["method"] if best else None)
                 rows.append(row)
-                logger.info("N=%d p=%g beta=%g: %s", n, p, beta,
-                            ", ".join(f"{r['method']} {r.get('time', float('nan')):.2f}s "
-                                      f"err {r.get('max_rel_error', float('nan')) if r.get('max_rel_error') is not None else float('nan'):.1e}"
-                                      f" [{r.get('status', 'extrap' if r.get('extrapolated') else 'ok')}]"
-                                      for r in recs))
+                logger.info("N=%d p=%g beta=%g: %s", n, p, beta, ", ".join(_summary(r) for r in recs))
                 _write(rows_gstar=rows)
                 plot()
     return rows
+
+
+def _summary(rec):
+    """One method's time, error and status, for the log."""
+    err = rec.get("max_rel_error")
+    err = float("nan") if err is None else err
+    status = rec.get("status", "extrap" if rec.get("extrapolated") else "ok")
+    return f"{rec['method']} {rec.get('time', float('nan')):.2f}s err {err:.1e} [{status}]"
 
 
 _STATE = {"gstar": [], "modes": None, "meta": {}}
@@ -223,13 +218,10 @@ def _write(rows_gstar=None, modes=None):
         _STATE["gstar"] = rows_gstar
     if modes is not None:
         _STATE["modes"] = modes
-    OUT_DIR.mkdir(parents=True, exist_ok=True)
     data = {"meta": _STATE["meta"], "gstar": _STATE["gstar"]}
     if _STATE["modes"] is not None:
         data["modes"] = _STATE["modes"]
-    tmp = OUT_DIR / "response.json.tmp"
-    tmp.write_text(json.dumps(data, indent=1, default=float))
-    tmp.replace(OUT_DIR / "response.json")
+    _harness.write_json(data, OUT_DIR / "response.json")
 
 
 def plot(path=OUT_DIR / "response.png"):
@@ -283,12 +275,15 @@ def main(argv=None):
                     help="keep rows of the existing response.json for cases not rerun")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    limits = _pin_threads()
+    with _harness.pin_threads():
+        run(args)
+
+
+def run(args):
+    """One benchmark run with the options of :func:`main` (threads pinned by it)."""
     _STATE["meta"] = {
-        "script": "benchmarks/response_benchmark.py", "argv": sys.argv[1:],
+        **_harness.run_info(("numpy", "scipy", "numba", "pyamg")),
         "omega": [float(OMEGA[0]), float(OMEGA[-1]), len(OMEGA)], "tol": TOL,
-        "threads": os.environ.get("OMP_NUM_THREADS", "unpinned"), "machine": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(), "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "reference": "direct (SuperLU, MMD_AT_PLUS_A, no pivoting, SymmetricMode, 1 refinement step)",
         "baseline": "spsolve: scipy.sparse.linalg.spsolve per frequency with default options",
     }
@@ -308,9 +303,9 @@ def main(argv=None):
         modes_section = globals().get("modes_section")
         if modes_section is not None:
             _write(modes=modes_section(args))
-    _STATE["meta"]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    _STATE["meta"]["finished"] = _harness.utc_now()
+    _STATE["meta"]["loadavg_end"] = _harness.load_average()
     _write()
-    del limits
 
 
 if __name__ == "__main__":

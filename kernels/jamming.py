@@ -45,7 +45,7 @@ STATUS_BOX_TOO_SMALL = 4  # minimum image convention would fail
 
 @njit(cache=True, inline="always")
 def _min_image(a, b, box, half):
-    """b - a under the minimum image convention, with small rounding error."""
+    """Difference b - a under the minimum image convention, with small rounding error."""
     d = b - a
     if d > half:
         d = (b - box) - a
@@ -298,10 +298,32 @@ def remove_rattlers(n, ci, cj, min_contacts):
 
 
 @njit(cache=True)
-def _forces(y, radius, box, scale, pi, pj, fy):
-    """Real contact forces (into ``fy``) and sums over contacts.
+def verlet_forces(y, radius, box, scale, pi, pj, fy):
+    """Net contact forces over a Verlet list (the force evaluation of FIRE).
 
-    Returns (sum of f_ij * r_ij, sum of f_ij, number of contacts, energy).
+    Parameters
+    ----------
+    y : (N, 2) float64
+        Reference positions in the reference box of side ``box``.
+    radius : (N,) float64
+    box : float
+        Reference box side; real distances are ``scale`` times reference ones.
+    scale : float
+        e^eps, the box scale.
+    pi, pj : (P,) int64
+        Verlet list (:func:`neighbour_pairs`); the pairs that overlap are the contacts.
+    fy : (N, 2) float64
+        Output: the real net contact force on every particle (overwritten).
+
+    Returns
+    -------
+    virial : float
+        sum_c f_c r_c (real units).
+    fsum : float
+        sum_c f_c.
+    n_contacts : int
+    energy : float
+        U = sum_c f_c^2 / 2 (k = 1).
     """
     n = y.shape[0]
     half = 0.5 * box
@@ -417,7 +439,7 @@ def fire_minimize(
     s_build = scale
     n_rebuilds = 1
 
-    virial, fsum, nc, energy = _forces(y, radius, box_ref, scale, pi, pj, fy)
+    virial, fsum, nc, energy = verlet_forces(y, radius, box_ref, scale, pi, pj, fy)
     area = (box_ref * scale) ** 2
     steps = 0
     status = STATUS_MAX_STEPS
@@ -519,6 +541,6 @@ def fire_minimize(
             y_build[:, :] = y
             s_build = scale
             n_rebuilds += 1
-        virial, fsum, nc, energy = _forces(y, radius, box_ref, scale, pi, pj, fy)
+        virial, fsum, nc, energy = verlet_forces(y, radius, box_ref, scale, pi, pj, fy)
     _wrap(y, box_ref)
     return eps, steps, status, ratio, pressure, n_rebuilds

@@ -1,6 +1,6 @@
 """Canonical small problems, reused by the tests, the docs and notebooks (pyamg style).
 
-Made packings come from :func:`pipeline.packing.make_packing`; the networks
+Made packings come from :func:`pipeline.jamming.make_packing`; the networks
 here are deliberately *not* force balanced, which tests the algebra of the
 stiffness and damping matrices more severely than a packing would.
 """

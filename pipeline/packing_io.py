@@ -10,7 +10,7 @@ them bit for bit.
 File schema (stable: other tools read these files)
 --------------------------------------------------
 Lengths are in the length unit of the radii (packings made by
-:func:`pipeline.packing.make_packing` have small-disk diameter 1 when
+:func:`pipeline.jamming.make_packing` have small-disk diameter 1 when
 bidisperse, mean diameter 1 when polydisperse); the pressure is in units of
 the contact stiffness k (harmonic repulsion V = (k/2) delta**2, paper sec. II),
 p = sum_contacts f r / (2 L**2).
@@ -72,7 +72,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError, PackingFileError
-from pipeline.packing import Packing
+from pipeline.packing import Packing, validate_geometry
 from pipeline.storage import atomic_path, write_dataset
 
 logger = logging.getLogger(__name__)
@@ -92,68 +92,6 @@ _BOX_LINE = re.compile(r"^#\s*box_length\b\s*[:=]?\s*(.*?)\s*$")
 
 
 # --------------------------------------------------------------------------- validation
-def _check_geometry(position, radius, box_length, where: str):
-    """Validate and normalise the geometry of a packing; return (position, radius, L).
-
-    ``where`` starts every error message (it names the file). Positions are
-    wrapped into ``[0, L)``.
-    """
-    try:
-        box = float(box_length)
-    except (TypeError, ValueError):
-        raise PackingFileError(f"{where}: box_length is not a number: {box_length!r}") from None
-    if not math.isfinite(box):
-        raise PackingFileError(f"{where}: box_length is not finite: {box}")
-    if box <= 0:
-        raise PackingFileError(f"{where}: box_length must be positive, got {box}")
-    position = np.asarray(position)
-    radius = np.asarray(radius)
-    if position.ndim != 2 or position.shape[1] != 2:
-        raise PackingFileError(f"{where}: position must have shape (N, 2), got {position.shape}")
-    if radius.ndim != 1:
-        raise PackingFileError(f"{where}: radius must have shape (N,), got {radius.shape}")
-    if radius.shape[0] != position.shape[0]:
-        raise PackingFileError(
-            f"{where}: mismatched array shapes: {position.shape[0]} positions but "
-            f"{radius.shape[0]} radii"
-        )
-    if radius.shape[0] < 2:
-        raise PackingFileError(f"{where}: fewer than 2 particles (found {radius.shape[0]})")
-    if not (np.issubdtype(position.dtype, np.number) and np.issubdtype(radius.dtype, np.number)):
-        raise PackingFileError(f"{where}: position and radius must be numeric")
-    position = position.astype(np.float64)
-    radius = radius.astype(np.float64)
-    bad = ~np.isfinite(position).all(axis=1)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise PackingFileError(
-            f"{where}: non-finite position (NaN or inf) of particle {i}: {position[i].tolist()} "
-            f"({int(bad.sum())} particle(s) affected)"
-        )
-    bad = ~np.isfinite(radius)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise PackingFileError(f"{where}: non-finite radius (NaN or inf) of particle {i}: {radius[i]}")
-    bad = radius <= 0
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise PackingFileError(
-            f"{where}: negative or zero radius {radius[i]} of particle {i} "
-            f"({int(bad.sum())} particle(s) affected)"
-        )
-    return _wrap(position, box), radius, box
-
-
-def _wrap(position: np.ndarray, box: float) -> np.ndarray:
-    """Wrap positions into ``[0, box)``; values already inside are unchanged bit for bit."""
-    outside = (position < 0) | (position >= box)
-    if not outside.any():
-        return position
-    wrapped = np.mod(position, box)
-    wrapped[wrapped >= box] = 0.0  # np.mod(-tiny, box) rounds to box
-    return wrapped
-
-
 def _check_contacts(contacts, n: int, where: str) -> np.ndarray:
     contacts = np.asarray(contacts)
     if contacts.ndim != 2 or contacts.shape[1] != 2:
@@ -249,7 +187,7 @@ def _read_netcdf(path: Path) -> Packing:
             )
     if "box_length" not in attrs:
         raise PackingFileError(f"{where}: missing global attribute 'box_length'")
-    position, radius, box = _check_geometry(
+    position, radius, box = validate_geometry(
         variables["position"], variables["radius"], _scalar(attrs["box_length"]), where
     )
     n = radius.shape[0]
@@ -357,7 +295,7 @@ def _read_text(path: Path) -> Packing:
             "(a text packing starts with '# box_length L', then one 'x y radius' line per particle)"
         )
     data = np.array(rows, dtype=np.float64).reshape(-1, 3)
-    position, radius, box = _check_geometry(data[:, :2], data[:, 2], box, str(path))
+    position, radius, box = validate_geometry(data[:, :2], data[:, 2], box, str(path))
     return Packing(position=position, radius=radius, box_length=box)
 
 
@@ -384,7 +322,7 @@ def write_packing(packing: Packing, path) -> None:
     """
     path = Path(path)
     where = f"cannot write {path}"
-    position, radius, box = _check_geometry(packing.position, packing.radius, packing.box_length, where)
+    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, where)
     try:
         if path.suffix.lower() in _NETCDF_SUFFIXES:
             _write_netcdf(packing, position, radius, box, path, where)

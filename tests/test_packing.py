@@ -1,20 +1,24 @@
-"""Tests of jammed packings: pipeline.packing and kernels.jamming (issue 2)."""
+"""Tests of pipeline.packing: records, the geometry validator, contacts and rattlers (issue 2, 8)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from kernels import jamming as jm
-from pipeline.errors import ConvergenceError, InputError, UnjammedError
+from pipeline.errors import InputError, PackingFileError, UnjammedError
 from pipeline.packing import (
+    ContactState,
     Packing,
     contact_geometry,
+    contact_state,
     describe_packing,
-    make_packing,
     remove_rattlers,
+    validate_geometry,
+    wrap_positions,
     z_isostatic,
 )
 
@@ -84,26 +88,6 @@ def test_z_isostatic_goodrich():
 
 # --------------------------------------------------------------------------- made packings
 @pytest.mark.parametrize("n, p, seed", CASES)
-def test_made_packing_is_balanced_at_target_pressure(packing_factory, n, p, seed):
-    pk = packing_factory(n, p, seed)
-    assert isinstance(pk, Packing)
-    assert pk.position.shape == (n, 2) and pk.radius.shape == (n,)
-    assert np.all((pk.position >= 0) & (pk.position < pk.box_length))
-    info = describe_packing(pk)  # recomputed from positions only
-    assert info["residual"] < _residual_bound(pk)
-    assert pk.residual < _residual_bound(pk)
-    assert abs(info["pressure"] / p - 1) < 0.01
-    # the round-off floor only matters at low pressure
-    if p >= 1e-3:
-        assert info["residual"] < 1e-10
-    for key in ("distribution", "radius_ratio", "target_pressure", "z", "delta_z", "z_iso",
-                "n_rattlers", "n_contacts", "pressure_control"):
-        assert key in pk.meta
-    assert pk.seed == seed and pk.n_iterations > 0
-    assert pk.meta["radius_ratio"] == pytest.approx(1.4)
-
-
-@pytest.mark.parametrize("n, p, seed", CASES)
 def test_describe_agrees_with_recorded_fields(packing_factory, n, p, seed):
     pk = packing_factory(n, p, seed)
     info = describe_packing(pk)
@@ -127,29 +111,6 @@ def test_describe_agrees_with_recorded_fields(packing_factory, n, p, seed):
     bare = Packing(position=pk.position.copy(), radius=pk.radius.copy(),
                    box_length=pk.box_length)
     assert describe_packing(bare) == info
-
-
-@pytest.mark.parametrize("n, p, seed", CASES)
-def test_non_rattlers_have_at_least_three_contacts_and_z_above_isostatic(packing_factory,
-                                                                         n, p, seed):
-    pk = packing_factory(n, p, seed)
-    count = np.bincount(pk.contacts.ravel(), minlength=n)
-    assert np.all(count[~pk.rattler] >= 3)
-    assert np.all(count[pk.rattler] == 0)
-    info = describe_packing(pk)
-    # at least the Goodrich et al. minimum d N' - d + 1 contacts, strictly more at p >= 1e-4
-    assert info["contacts"] >= 2 * (n - info["rattlers"]) - 1
-    if p >= 1e-4:
-        assert info["z"] > info["z_iso"]
-
-
-def test_same_seed_same_packing_other_seed_differs(packing_factory):
-    a = packing_factory(64, 1e-2, 1)
-    b = make_packing(64, 1e-2, seed=1)
-    assert np.array_equal(a.position, b.position) and np.array_equal(a.radius, b.radius)
-    assert a.box_length == b.box_length and a.n_iterations == b.n_iterations
-    c = make_packing(64, 1e-2, seed=2)
-    assert not np.allclose(a.position, c.position)
 
 
 def test_contact_geometry_consistency(packing_factory):
@@ -190,124 +151,7 @@ def test_contact_geometry_of_unjammed_packing_raises():
     assert info["rattlers"] == n and info["contacts"] == 0 and info["residual"] == math.inf
 
 
-def test_polydisperse_packing():
-    pk = make_packing(64, 1e-3, seed=7, distribution="polydisperse", polydispersity=0.3)
-    assert pk.radius.min() >= 0.5 * (1 - 0.15) and pk.radius.max() <= 0.5 * (1 + 0.15)
-    assert len(np.unique(pk.radius)) == 64
-    assert pk.meta["polydispersity"] == 0.3 and pk.meta["distribution"] == "polydisperse"
-    info = describe_packing(pk)
-    assert info["residual"] < 1e-10 and abs(info["pressure"] / 1e-3 - 1) < 0.01
-
-
-# Seeds on which the previous maker raised ConvergenceError: Newton's model kept a rattler
-# squeezed between two nearly collinear contacts (or a loaded rattler cluster) as a fixed wall,
-# the rattler release could not free it, and FIRE attempts stopped short of the tolerance.
-REGRESSION_CASES = [(128, 4e-3, 17), (128, 1e-2, 53), (256, 4e-3, 54)]
-
-
-@pytest.mark.parametrize("n, p, seed", REGRESSION_CASES)
-def test_polydisperse_seeds_with_squeezed_rattlers_converge(n, p, seed):
-    pk = make_packing(n, p, seed=seed, distribution="polydisperse", polydispersity=0.2)
-    info = describe_packing(pk)
-    bound = _residual_bound(pk)
-    assert info["residual"] < bound and abs(info["pressure"] / p - 1) < 0.01
-    # every force, rattlers' included, is balanced: no rattler is left pushing on the backbone
-    ci, cj, rij, dist = jm.contacts(pk.position, pk.radius, pk.box_length)
-    force = jm.net_forces(n, ci, cj, rij, dist, pk.radius)
-    fmean = np.mean((pk.radius[ci] + pk.radius[cj] - dist)[~(pk.rattler[ci] | pk.rattler[cj])])
-    assert np.sqrt((force ** 2).sum(1)).max() < bound * fmean
-    assert info["z"] > info["z_iso"]
-
-
-def test_free_spot_frees_a_disk_squeezed_between_collinear_contacts():
-    """The saddle of a disk pushed from two opposite sides: the net force is ~2e-6 of the
-    contact forces, so steepest descent (and FIRE) barely moves it; the free spot is exact."""
-    from pipeline.packing import _free_spot
-    box = 10.0
-    radius = np.full(3, 0.5)
-    x = np.array([[4.01, 5.0], [5.99, 5.0], [5.0, 5.0 + 1e-6]])
-    ci, cj, rij, dist = jm.contacts(x, radius, box)
-    assert len(ci) == 2  # overlaps 0.01 with both walls
-    force = jm.net_forces(3, ci, cj, rij, dist, radius)
-    assert np.hypot(*force[2]) < 1e-5 * (1.0 - dist.min())
-    spot = _free_spot(2, x, radius, box)
-    assert spot is not None
-    gap = np.hypot(*(x[:2] - spot).T) - 1.0
-    assert np.all(gap > 0) and np.all(gap < 1e-6)
-    # the nearest free spot: on the side of the offset, sqrt(1 - 0.99^2) above the line
-    assert spot[0] == pytest.approx(5.0, abs=1e-9)
-    assert spot[1] - 5.0 == pytest.approx(math.sqrt(1 - 0.99 ** 2), rel=1e-6)
-    # fully enclosed by a tight cage: no free spot within one radius
-    cage = np.array([[5.0 + 0.95 * math.cos(t), 5.0 + 0.95 * math.sin(t)]
-                     for t in np.linspace(0, 2 * np.pi, 7)[:-1]] + [[5.0, 5.0]])
-    assert _free_spot(6, cage, np.full(7, 0.5), box) is None
-
-
-# --------------------------------------------------------------------------- physics
-@pytest.fixture(scope="module")
-def ensemble():
-    """Delta z and phi averaged over seeds for N = 128 at a range of pressures."""
-    pressures = np.array([1e-3, 2e-3, 5e-3, 1e-2, 3e-2, 1e-1])
-    seeds = range(6)
-    packs = [[make_packing(128, p, seed=s) for s in seeds] for p in pressures]
-    delta_z = np.array([np.mean([k.meta["delta_z"] for k in row]) for row in packs])
-    phi = np.array([np.mean([k.phi for k in row]) for row in packs])
-    return pressures, delta_z, phi
-
-
-def test_delta_z_grows_like_square_root_of_pressure(ensemble):
-    pressures, delta_z, _ = ensemble
-    assert np.all(np.diff(delta_z) > 0)
-    exponent = np.polyfit(np.log(pressures), np.log(delta_z), 1)[0]
-    assert abs(exponent - 0.5) < 0.1, exponent
-
-
-def test_phi_extrapolates_to_phi_c(ensemble):
-    pressures, _, phi = ensemble
-    low = pressures <= 1e-2  # p ~ (phi - phi_c) for harmonic disks
-    slope, phi_c = np.polyfit(pressures[low], phi[low], 1)
-    assert 0.835 <= phi_c <= 0.848, phi_c
-    assert slope > 0
-
-
-# --------------------------------------------------------------------------- bad inputs
-@pytest.mark.parametrize("n", [3, 0, -5, 2.5, "16"])
-def test_bad_n_rejected(n):
-    with pytest.raises(InputError, match="N"):
-        make_packing(n, 1e-2, seed=0)
-
-
-@pytest.mark.parametrize("p", [0.0, -1e-3, math.nan, math.inf, -math.inf, 2.0])
-def test_bad_pressure_rejected(p):
-    with pytest.raises(InputError, match="pressure"):
-        make_packing(16, p, seed=0)
-
-
-def test_bad_options_rejected():
-    with pytest.raises(InputError, match="distribution"):
-        make_packing(16, 1e-2, seed=0, distribution="tridisperse")
-    with pytest.raises(InputError, match="polydispersity"):
-        make_packing(16, 1e-2, seed=0, distribution="polydisperse", polydispersity=-0.1)
-    with pytest.raises(InputError, match="tolerance"):
-        make_packing(16, 1e-2, seed=0, tolerance=0.0)
-
-
-@pytest.mark.parametrize("seed", [None, -1, 1.5, "1"])
-def test_bad_seed_rejected(seed):
-    with pytest.raises(InputError, match="seed"):
-        make_packing(16, 1e-2, seed=seed)
-
-
-def test_box_too_small_for_minimum_image_rejected():
-    with pytest.raises(InputError, match="minimum image"):
-        make_packing(6, 1e-2, seed=0)
-
-
-def test_too_few_steps_raise_convergence_error():
-    with pytest.raises(ConvergenceError, match="did not converge"):
-        make_packing(64, 1e-4, seed=0, max_steps=50)
-
-
+# --------------------------------------------------------------------------- validation
 def test_describe_rejects_bad_geometry():
     with pytest.raises(InputError):
         describe_packing(Packing(position=np.zeros((4, 3)), radius=np.ones(4), box_length=10.0))
@@ -315,3 +159,107 @@ def test_describe_rejects_bad_geometry():
         describe_packing(Packing(position=np.zeros((4, 2)), radius=-np.ones(4), box_length=10.0))
     with pytest.raises(InputError):
         describe_packing(Packing(position=np.zeros((4, 2)), radius=np.ones(4), box_length=3.0))
+
+
+MEMORY_CASES = [
+    (np.zeros((4, 3)), np.ones(4), 10.0,
+     "positions must have shape (N, 2) matching N radii, got (4, 3) and (4,)"),
+    (np.zeros((4, 2)), np.ones(3), 10.0,
+     "positions must have shape (N, 2) matching N radii, got (4, 2) and (3,)"),
+    (np.zeros((4, 2)), np.ones(4), math.nan, "box_length must be finite and > 0, got nan"),
+    (np.zeros((4, 2)), np.ones(4), -2.0, "box_length must be finite and > 0, got -2.0"),
+    (np.array([[0.0, 0.0], [1.0, math.inf]]), np.ones(2), 10.0, "positions and radii must be finite"),
+    (np.zeros((2, 2)), np.array([0.5, math.nan]), 10.0, "positions and radii must be finite"),
+    (np.zeros((2, 2)), np.array([0.5, 0.0]), 10.0, "radii must be > 0"),
+    (np.zeros((2, 2)), np.ones(2), 3.0,
+     "box_length 3 is too small for the minimum image convention (need L/2 > largest diameter 2)"),
+]
+
+
+@pytest.mark.parametrize("position, radius, box, message", MEMORY_CASES)
+def test_validate_geometry_of_arrays_raises_input_error(position, radius, box, message):
+    with pytest.raises(InputError) as info:
+        validate_geometry(position, radius, box)
+    assert str(info.value) == message
+    assert not isinstance(info.value, PackingFileError)
+
+
+FILE_CASES = [
+    (np.zeros((2, 2)), np.ones(2), "x", "f.nc: box_length is not a number: 'x'"),
+    (np.zeros((2, 2)), np.ones(2), math.inf, "f.nc: box_length is not finite: inf"),
+    (np.zeros((2, 2)), np.ones(2), 0.0, "f.nc: box_length must be positive, got 0.0"),
+    (np.zeros((2, 3)), np.ones(2), 10.0, "f.nc: position must have shape (N, 2), got (2, 3)"),
+    (np.zeros((2, 2)), np.ones((2, 1)), 10.0, "f.nc: radius must have shape (N,), got (2, 1)"),
+    (np.zeros((3, 2)), np.ones(2), 10.0,
+     "f.nc: mismatched array shapes: 3 positions but 2 radii"),
+    (np.zeros((1, 2)), np.ones(1), 10.0, "f.nc: fewer than 2 particles (found 1)"),
+    (np.zeros((2, 2)), np.array(["a", "b"]), 10.0, "f.nc: position and radius must be numeric"),
+    (np.array([[0.0, 0.0], [math.nan, 1.0]]), np.ones(2), 10.0,
+     "f.nc: non-finite position (NaN or inf) of particle 1: [nan, 1.0] (1 particle(s) affected)"),
+    (np.zeros((2, 2)), np.array([0.5, math.inf]), 10.0,
+     "f.nc: non-finite radius (NaN or inf) of particle 1: inf"),
+    (np.zeros((3, 2)), np.array([0.5, -1.0, 0.0]), 10.0,
+     "f.nc: negative or zero radius -1.0 of particle 1 (2 particle(s) affected)"),
+]
+
+
+@pytest.mark.parametrize("position, radius, box, message", FILE_CASES)
+def test_validate_geometry_of_a_file_names_the_file(position, radius, box, message):
+    with pytest.raises(PackingFileError) as info:
+        validate_geometry(position, radius, box, where="f.nc")
+    assert str(info.value) == message
+
+
+def test_validate_geometry_of_a_file_accepts_any_box_width():
+    """Files may hold geometries the contact kernels cannot handle; computations may not."""
+    position, radius, box = validate_geometry(np.zeros((2, 2)), np.ones(2), 3.0, where="f.nc")
+    assert box == 3.0 and radius.tolist() == [1.0, 1.0]
+    with pytest.raises(InputError, match="minimum image"):
+        validate_geometry(np.zeros((2, 2)), np.ones(2), 3.0)
+
+
+def test_validate_geometry_returns_new_wrapped_c_arrays():
+    box = 5.0
+    position = np.asfortranarray([[5.5, -0.5], [1.0, 1.0], [-0.0, 4.0]])
+    radius = np.array([0.5, 0.5, 0.5], dtype=np.float32)
+    x, r, b = validate_geometry(position, radius, box)
+    assert x.flags.c_contiguous and r.flags.c_contiguous
+    assert x.dtype == np.float64 and r.dtype == np.float64 and b == 5.0
+    assert x.tolist() == [[0.5, 4.5], [1.0, 1.0], [0.0, 4.0]]
+    assert position[0, 0] == 5.5  # the input is left alone
+    inside = np.array([[0.25, 1.0], [-0.0, 4.75]])
+    x, _, _ = validate_geometry(inside, np.full(2, 0.5), box)
+    assert x is not inside and x.tobytes() == inside.tobytes()  # bit for bit, -0.0 included
+
+
+def test_wrap_positions_never_returns_the_box_length():
+    box = 7.3
+    x = np.array([[-1e-300, box], [3 * box + 0.25, -2 * box - 0.5]])
+    w = wrap_positions(x, box)
+    assert np.all((w >= 0) & (w < box))
+    assert w[0].tolist() == [0.0, 0.0]
+    inside = np.array([[0.0, 1.0]])
+    assert wrap_positions(inside, box) is inside
+
+
+def test_contact_state_agrees_with_the_packing_record(packing_factory):
+    pk = packing_factory(128, 1e-3, 2)
+    st = contact_state(pk.position, pk.radius, pk.box_length)
+    assert isinstance(st, ContactState)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        st.pressure = 0.0
+    assert np.array_equal(st.rattler, pk.rattler)
+    assert np.array_equal(st.backbone, ~(pk.rattler[st.i] | pk.rattler[st.j]))
+    assert np.array_equal(np.stack([st.i[st.backbone], st.j[st.backbone]], 1), pk.contacts)
+    np.testing.assert_array_equal(st.overlap, pk.radius[st.i] + pk.radius[st.j] - st.distance)
+    assert st.pressure == pk.pressure and st.residual == pk.residual
+    assert st.mean_force == pytest.approx(np.mean(st.overlap[st.backbone]), rel=1e-15)
+    assert st.net_force.shape == (128, 2)
+    assert np.sqrt((st.net_force[~st.rattler] ** 2).sum(1)).max() == pytest.approx(
+        st.residual * st.mean_force, rel=1e-15)
+
+
+def test_contact_state_rejects_coincident_disks():
+    x = np.array([[1.0, 1.0], [1.0, 1.0], [3.0, 3.0]])
+    with pytest.raises(InputError, match="same position"):
+        contact_state(x, np.full(3, 0.5), 10.0)

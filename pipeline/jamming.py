@@ -1,0 +1,848 @@
+"""The jamming protocol: :func:`make_packing` (the packings of paper sec. II and III).
+
+Method
+------
+:func:`make_packing` minimises the enthalpy H = U + p L^2, U the elastic
+energy of harmonic disks (eqn:V with k = 1, summed over the overlaps), with
+the box log-strain eps (L = L_ref e^eps) as an extra degree of freedom, so
+that one minimisation reaches force balance *and* the target pressure
+(-dH/d eps = 2 L^2 (p - p_target)). The bulk modulus stays finite at
+jamming, so the box mode is stiff and converges as fast as the particles,
+and no sequence of separate minimisations at fixed packing fraction (with
+re-jamming and unjamming between them) is needed. The steps, each a
+function of this module:
+
+1. :func:`initial_state`: radii from :func:`sample_radii`, random positions
+   at phi = 0.86 (an infinite-temperature quench, O'Hern et al. 2003),
+   disks numbered along rows of cells (memory locality of the force loop).
+2. FIRE stages: FIRE 2.0 (Guenole et al., Comp. Mat. Sci. 175, 109584
+   (2020), their parameters; semi-implicit Euler, half step back on P <= 0)
+   on the enthalpy, :func:`kernels.jamming.fire_minimize`, with Verlet lists
+   built from a cell list (O(N) per force evaluation). Below p = 1e-2 the
+   target is approached down a ladder of pressures
+   (:func:`pressure_ladder`, a factor 10^(1/2) per stage), each stage
+   relaxed to the residual ``FIRE_HANDOVER`` from the previous one.
+3. Newton polish of the enthalpy over the non-rattlers and the box
+   log-strain: the sparse Hessian (the stiffness of eqn:V with its
+   pre-stress term, bordered by the box row, :func:`enthalpy_system`), one
+   particle pinned to remove the translations, a SuperLU solve; quadratic
+   convergence to the round-off floor.
+4. Rattler release: before Newton, and after every trial step, each rattler
+   that still carries a force is moved, non-rattlers fixed, to the nearest
+   spot where it overlaps nothing (:func:`free_spot`). A disk left with one
+   contact at near-zero overlap is otherwise squeezed between two nearly
+   collinear contacts: a saddle (transverse stiffness -f/r < 0) that FIRE
+   leaves only at the rate of its tiny net force, and which held as a fixed
+   wall would keep Newton's residual above its push.
+5. Pressure control at the target: if Newton fails (contact changes, no
+   decrease), FIRE continues from its last state to a hand-over residual 10x
+   tighter and Newton is retried, down to 1/10 of the tolerance; a FIRE
+   state that already meets the criterion is accepted as it is (loaded
+   rattler clusters in a cage FIRE is still opening, whose forces vanish
+   only in the limit). Continuations get at most as many FIRE steps as were
+   spent so far. A failure raises ConvergenceError saying which of these
+   stopped it.
+
+Measured costs and the evidence for these choices (ladder spacing,
+hand-over residuals, rattler release) are in
+``results/benchmarks/packing_notes.md`` and ``results/benchmarks/packing.json``.
+
+Convergence criterion and round-off floor
+-----------------------------------------
+Converged means ``residual = max_i |F_i| / <f>`` < ``tolerance`` over the
+non-rattlers (``<f>`` the mean contact force among them) and
+|p / p_target - 1| < ``pressure_tolerance``. Positions are float64 in
+[0, L), so each coordinate is only resolved to ulp(L) ~ 2.2e-16 L, which
+puts a floor of order eps_64 L k / <f> ~ eps_64 L / p on any residual
+computed from stored positions. The requested tolerance is therefore
+clamped to ``max(tolerance, floor)`` with ``floor = 8 eps_64 L / <f>``
+(recorded in ``meta["residual_floor"]``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from kernels import jamming as _jm
+from pipeline.errors import ConvergenceError, InputError, UnjammedError
+from pipeline.packing import DIM, ContactState, Packing, contact_state, z_isostatic
+
+logger = logging.getLogger(__name__)
+
+#: radii of the bidisperse mixture (ratio 1.4)
+BIDISPERSE_RADII = (0.5, 0.7)
+#: mean radius of the polydisperse mixture
+POLYDISPERSE_MEAN_RADIUS = 0.5
+#: size distributions :func:`sample_radii` knows
+DISTRIBUTIONS = ("bidisperse", "polydisperse")
+#: packing fraction of the random initial state
+INITIAL_PHI = 0.86
+#: FIRE time step (units of sqrt(m / k)); dt_max = 10 dt, dt_min = 0.02 dt
+FIRE_DT = 0.05
+#: Verlet skin in units of the mean diameter
+SKIN = 0.2
+#: residual at which FIRE hands over to Newton
+FIRE_HANDOVER = 1e-3
+#: first pressure of the decompression ladder (half decades down to the target)
+LADDER_TOP = 1e-2
+#: safety factor of the round-off floor of the residual
+FLOOR_FACTOR = 8.0
+#: rattler forces below RATTLER_EPS * 1e-6 <f> are left alone
+RATTLER_EPS = 1e-10
+#: relative gap left between a freed rattler and its cage
+RATTLER_GAP = 1e-9
+PRESSURE_CONTROL = "enthalpy-FIRE2-Newton"
+#: at most this many FIRE + Newton attempts at the target pressure (hand-over
+#: residual / 10 each, down to 1/10 of the tolerance, where FIRE alone converges)
+MAX_ATTEMPTS = 16
+#: minimum FIRE budget of a continuation attempt
+CONTINUATION_STEPS = 20_000
+#: Newton iterations of one polish
+NEWTON_MAX_ITER = 12
+
+
+# --------------------------------------------------------------------------- state
+@dataclasses.dataclass
+class JammingState:
+    """The state of the jamming protocol between its steps.
+
+    FIRE works on reference positions in a reference box whose real side is
+    ``box_reference * exp(log_strain)``; :meth:`configuration` gives the real
+    positions, :meth:`restart_from` makes a real configuration the new
+    reference (log-strain 0).
+
+    Attributes
+    ----------
+    reference : (N, 2) float64
+        Reference positions y (real positions e^eps y), modified in place by
+        the FIRE kernel.
+    radius : (N,) float64
+        Disk radii, in the order of ``reference``.
+    box_reference : float
+        Reference box side L_ref.
+    log_strain : float
+        Box log-strain eps, L = L_ref e^eps.
+    skin : float
+        Verlet skin in real units (``SKIN`` mean diameters).
+    box_mass : float
+        FIRE mass of the box degree of freedom (N).
+    fire_steps : int
+        FIRE steps so far.
+    newton_iterations : int
+        Newton iterations so far.
+    """
+
+    reference: np.ndarray
+    radius: np.ndarray
+    box_reference: float
+    log_strain: float = 0.0
+    skin: float = 0.0
+    box_mass: float = 1.0
+    fire_steps: int = 0
+    newton_iterations: int = 0
+
+    @property
+    def n_particles(self) -> int:
+        """Number of disks N."""
+        return int(self.radius.shape[0])
+
+    def configuration(self):
+        """Real positions (wrapped into [0, L)) and box side L of the current state."""
+        scale = math.exp(self.log_strain)
+        box = self.box_reference * scale
+        return _wrap(self.reference * scale, box), box
+
+    def restart_from(self, position: np.ndarray, box_length: float) -> None:
+        """Make ``position`` in a box of side ``box_length`` the new reference state."""
+        self.box_reference = box_length
+        self.log_strain = 0.0
+        self.reference[:, :] = position
+
+
+class _Polish(NamedTuple):
+    """Result of :func:`_newton_polish`."""
+
+    position: np.ndarray
+    box_length: float
+    state: ContactState
+    converged: bool
+    iterations: int | None
+    reason: str
+
+
+class _Outcome(NamedTuple):
+    """Result of :func:`_settle_at_target`: the last configuration and why it is not converged."""
+
+    position: np.ndarray | None
+    box_length: float | None
+    state: ContactState | None
+    converged: bool
+    why: str
+
+
+# --------------------------------------------------------------------------- set-up
+def sample_radii(n: int, distribution: str, polydispersity: float, rng: np.random.Generator):
+    """Disk radii of a size distribution (paper sec. II: bidisperse or weakly polydisperse).
+
+    ``"bidisperse"``: N // 2 disks of radius 0.5 and the rest 0.7 (ratio
+    1.4), shuffled. ``"polydisperse"``: radii uniform on
+    [rho_m (1 - w/2), rho_m (1 + w/2)], rho_m = 0.5, w = ``polydispersity``.
+
+    Parameters
+    ----------
+    n : int
+        Number of disks N.
+    distribution : {"bidisperse", "polydisperse"}
+    polydispersity : float
+        Relative full width w (polydisperse only).
+    rng : numpy.random.Generator
+        Source of the shuffle (bidisperse) or the radii (polydisperse).
+
+    Returns
+    -------
+    radius : (N,) float64
+    meta : dict
+        ``radius_ratio`` and the parameters of the distribution, recorded in
+        ``Packing.meta``.
+
+    Raises
+    ------
+    InputError
+        For an unknown distribution.
+
+    Examples
+    --------
+    >>> radius, meta = sample_radii(4, "bidisperse", 0.2, np.random.default_rng(0))
+    >>> sorted(radius.tolist()), meta["radius_ratio"]
+    ([0.5, 0.5, 0.7, 0.7], 1.4)
+    """
+    if distribution == "bidisperse":
+        radius = np.where(np.arange(n) < n // 2, *BIDISPERSE_RADII).astype(np.float64)
+        rng.shuffle(radius)
+        return radius, {"radius_ratio": BIDISPERSE_RADII[1] / BIDISPERSE_RADII[0],
+                        "radii": list(BIDISPERSE_RADII)}
+    if distribution == "polydisperse":
+        w = float(polydispersity)
+        radius = POLYDISPERSE_MEAN_RADIUS * (1.0 + w * (rng.random(n) - 0.5))
+        return radius, {"radius_ratio": float(radius.max() / radius.min()),
+                        "polydispersity": w, "mean_radius": POLYDISPERSE_MEAN_RADIUS}
+    raise InputError(f"unknown size distribution {distribution!r} "
+                     "(expected 'bidisperse' or 'polydisperse')")
+
+
+def initial_state(n: int, *, seed: int, distribution: str = "bidisperse",
+                  polydispersity: float = 0.2):
+    """The random initial state :func:`make_packing` starts from (step 1 of the module docstring).
+
+    Radii from :func:`sample_radii`, then uniform random positions in a box
+    at packing fraction ``INITIAL_PHI``, both drawn from
+    ``numpy.random.default_rng(SeedSequence(seed))``; the disks are then
+    numbered along rows of cells. The arguments are those of
+    :func:`make_packing` and are not validated again.
+
+    Parameters
+    ----------
+    n : int
+    seed : int
+    distribution : {"bidisperse", "polydisperse"}
+    polydispersity : float
+
+    Returns
+    -------
+    state : JammingState
+        Log-strain 0, no steps yet.
+    meta : dict
+        The size distribution's record (:func:`sample_radii`).
+
+    Raises
+    ------
+    InputError
+        If the box would be too narrow for the minimum image convention.
+
+    Examples
+    --------
+    >>> state, meta = initial_state(64, seed=1)
+    >>> state.reference.shape, round(float(np.pi * np.sum(state.radius ** 2)) / state.box_reference ** 2, 2)
+    ((64, 2), 0.86)
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    radius, meta = sample_radii(n, distribution, polydispersity, rng)
+    box0 = math.sqrt(np.pi * np.sum(radius ** 2) / INITIAL_PHI)
+    if 2.0 * radius.max() + SKIN >= 0.5 * box0 * 0.9:
+        raise InputError(f"N = {n} is too small for the minimum image convention at this "
+                         "size distribution (the box would be narrower than two diameters)")
+    y = rng.random((n, 2)) * box0
+    # number the disks along rows of cells (memory locality of the force loop)
+    width = box0 / max(1, int(box0 / (4.0 * radius.max())))
+    cell = np.floor(y / width).astype(np.int64)
+    order = np.lexsort((y[:, 0], cell[:, 1]))
+    y = np.ascontiguousarray(y[order])
+    radius = np.ascontiguousarray(radius[order])
+    mean_diam = 2.0 * float(np.mean(radius))
+    state = JammingState(reference=y, radius=radius, box_reference=box0, log_strain=0.0,
+                         skin=SKIN * mean_diam, box_mass=float(n))
+    return state, meta
+
+
+def pressure_ladder(p_target: float) -> list[float]:
+    """Pressures of the FIRE stages: half decades from ``LADDER_TOP`` down to the target.
+
+    Parameters
+    ----------
+    p_target : float
+
+    Returns
+    -------
+    list of float
+        Ends with ``p_target``; a stage within a quarter decade of it is left out.
+
+    Examples
+    --------
+    >>> [f"{p:.3g}" for p in pressure_ladder(1e-3)]
+    ['0.01', '0.00316', '0.001']
+    >>> pressure_ladder(0.05)
+    [0.05]
+    """
+    ladder = []
+    k = 0
+    while LADDER_TOP * 10 ** (-k / 2) > p_target * 10 ** 0.25:
+        ladder.append(LADDER_TOP * 10 ** (-k / 2))
+        k += 1
+    ladder.append(p_target)
+    return ladder
+
+
+# --------------------------------------------------------------------------- steps
+def _wrap(position: np.ndarray, box: float) -> np.ndarray:
+    """``np.mod`` into [0, box), with the rounding of tiny negatives to ``box`` undone."""
+    position = np.mod(position, box)
+    position[position >= box] = 0.0
+    return position
+
+
+def _residual_floor(box: float, mean_force: float) -> float:
+    """Round-off floor 8 eps_64 L / <f> of the force residual (module docstring)."""
+    return FLOOR_FACTOR * np.finfo(np.float64).eps * box / mean_force if mean_force > 0 else math.inf
+
+
+def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, budget: int):
+    """FIRE 2.0 on the enthalpy at ``p_goal`` until residual < ftol and |p/p_goal - 1| < ptol.
+
+    Updates ``state`` (reference positions, log-strain, step count); returns
+    the kernel's (status, residual).
+    """
+    log_strain, steps, status, ratio, _, _ = _jm.fire_minimize(
+        state.reference, state.radius, state.box_reference, state.log_strain, p_goal, True,
+        state.box_mass, ftol, ptol, FIRE_DT, budget, state.skin)
+    state.log_strain = log_strain
+    state.fire_steps += steps
+    if status == _jm.STATUS_BOX_TOO_SMALL:
+        raise InputError(f"N = {state.n_particles}: the box became too small for the minimum image "
+                         "convention")
+    return status, ratio
+
+
+def free_spot(q: int, position: np.ndarray, radius: np.ndarray, box: float):
+    """Nearest position of disk ``q`` where it overlaps no other disk (others fixed).
+
+    Candidates: the current position, its projection onto the exclusion
+    circle of each nearby disk (radially out of an overlap), and the two
+    intersections of every pair of exclusion circles (radius rho_q + rho_j,
+    slightly enlarged by ``RATTLER_GAP``) of nearby disks. The intersections
+    are what frees a disk squeezed between two nearly collinear contacts, a
+    saddle that steepest descent (and FIRE) leaves only at the rate of its
+    tiny negative transverse stiffness -f/r. Moves are limited to rho_q.
+
+    Parameters
+    ----------
+    q : int
+        The disk to move.
+    position : (N, 2) float64
+        Positions in [0, box).
+    radius : (N,) float64
+    box : float
+
+    Returns
+    -------
+    (2,) float64 or None
+        The new position of disk ``q`` (not wrapped), or None if every
+        candidate overlaps.
+    """
+    rq = radius[q]
+    d = position - position[q]
+    d -= box * np.round(d / box)
+    dist = np.hypot(d[:, 0], d[:, 1])
+    reach = radius + rq
+    near = np.flatnonzero(dist < reach + 2.0 * rq)
+    near = near[near != q]
+    a, r = d[near], reach[near] * (1.0 + RATTLER_GAP)
+    rd = dist[near]
+    cand = [np.zeros((1, 2))]
+    pos = rd > 0
+    if np.any(pos):
+        u = a[pos] / rd[pos][:, None]
+        cand.append(a[pos] - u * r[pos][:, None])
+    # pairwise intersections of the exclusion circles of overlapping/close disks
+    close = np.flatnonzero(rd < r + rq)
+    if close.shape[0] >= 2:
+        j, k = np.triu_indices(close.shape[0], 1)
+        j, k = close[j], close[k]
+        c = a[k] - a[j]
+        cc = np.hypot(c[:, 0], c[:, 1])
+        ok = (cc > 0) & (cc < r[j] + r[k]) & (cc > np.abs(r[j] - r[k]))
+        j, k, c, cc = j[ok], k[ok], c[ok], cc[ok]
+        s = (r[j] ** 2 - r[k] ** 2 + cc ** 2) / (2.0 * cc)
+        h = np.sqrt(np.maximum(r[j] ** 2 - s ** 2, 0.0))
+        e = c / cc[:, None]
+        mid = a[j] + s[:, None] * e
+        perp = np.stack([-e[:, 1], e[:, 0]], axis=1)
+        cand += [mid + h[:, None] * perp, mid - h[:, None] * perp]
+    cand = np.concatenate(cand)
+    # moves are limited to rho_q, so that every disk a candidate could overlap is in ``near``
+    cand = cand[np.hypot(cand[:, 0], cand[:, 1]) < rq]
+    # a candidate is free if it keeps at least rho_q + rho_j from every disk
+    gap = np.hypot(cand[:, None, 0] - a[None, :, 0], cand[:, None, 1] - a[None, :, 1]) \
+        - reach[near][None, :]
+    free = np.all(gap > 0.0, axis=1) if near.shape[0] else np.ones(cand.shape[0], bool)
+    if not np.any(free):
+        return None
+    cand = cand[free]
+    best = cand[np.argmin(np.hypot(cand[:, 0], cand[:, 1]))]
+    return position[q] + best
+
+
+def _release_rattlers(position, radius, box, st=None, max_iter=40):
+    """Move rattlers (non-rattlers fixed) until they carry no force (step 4).
+
+    Each loaded rattler is moved to the nearest position where it overlaps
+    no other disk (:func:`free_spot`); a rattler has fewer than 3 contacts,
+    so in an energy minimum it carries no force and such a spot is what
+    the minimisation would reach (a disk that truly cannot be freed would
+    keep >= 3 contacts). If no free spot exists it is displaced by twice its
+    net force (with k = 1 this turns the overlap of a single contact into an
+    equal gap), every third step by its net force only (a steepest-descent
+    step of length 1/k). Stops when no rattler carries a force above
+    ``RATTLER_EPS`` * 1e-6 of the mean contact force, when the largest
+    rattler force has not halved in 7 steps (a cluster of rattlers jammed in
+    a cage that FIRE has not yet opened enough), or after ``max_iter`` steps.
+    Returns the new (position, ContactState).
+    """
+    if st is None:
+        st = contact_state(position, radius, box)
+    best, stale = math.inf, 0
+    for it in range(max_iter):
+        load = np.sum(st.net_force ** 2, axis=1)
+        loaded = st.rattler & (load > 0)
+        if not np.any(loaded):
+            break
+        worst = np.sqrt(load[loaded].max())
+        if st.mean_force > 0 and worst < 1e-6 * RATTLER_EPS * st.mean_force:
+            break
+        if worst < 0.5 * best:
+            best, stale = worst, 0
+        else:
+            stale += 1
+            if stale > 6:  # a stuck cluster: leave it loaded
+                break
+        position = position.copy()
+        for q in np.flatnonzero(loaded):
+            spot = free_spot(q, position, radius, box) if stale < 3 else None
+            if spot is None:
+                # opening steps, with a plain (always stable) step every third one
+                factor = 1.0 if it % 3 == 2 else 2.0
+                spot = position[q] + factor * st.net_force[q]
+            position[q] = spot
+        position = _wrap(position, box)
+        st = contact_state(position, radius, box)
+    return position, st
+
+
+def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: float):
+    """Newton's bordered enthalpy Hessian and right-hand side at one configuration (step 3).
+
+    Variables: displacements u_i of the non-rattlers, the first one pinned,
+    then the box log-strain eps. The u-u block is the stiffness of eqn:V
+    with its pre-stress term, pair blocks k n n^T - (f / Delta r)(1 - n n^T)
+    (rattlers held fixed); the u-eps column is -F_i - sum_j k Delta r_ij n_ij
+    and the eps-eps corner sum_c (Delta r_c^2 - f_c Delta r_c) + 4 p L^2.
+
+    The pair blocks are the u-u part of
+    :func:`kernels.assembly.stiffness_triplets` with ``prestress=True``
+    (tests/test_jamming.py checks that they agree to round-off), evaluated
+    here as (1 + g) n n^T - g 1 with g = f / Delta r. The kernel rounds
+    n n^T - g t t^T instead; with it the made packings move by ~1e-16 L
+    (up to ~1e-13 L), which near jamming changes their G0 by up to ~1e-11
+    relative, so the kernel is not used here while packings must stay
+    bitwise reproducible.
+
+    Parameters
+    ----------
+    st : ContactState
+        The configuration (:func:`pipeline.packing.contact_state`).
+    radius : (N,) float64
+    box : float
+        Box side L.
+    p_target : float
+
+    Returns
+    -------
+    hessian : scipy.sparse.csc_matrix
+        Shape (2 N' - 1, 2 N' - 1), N' the number of non-rattlers.
+    rhs : ndarray
+        The generalised forces (F_i of the unpinned non-rattlers, then
+        sum_c f_c Delta r_c - 2 p L^2): Newton's step solves hessian @ step = rhs.
+    mi : (N' - 1,) int64
+        The particle of each pair of u rows.
+    """
+    n = radius.shape[0]
+    ci, cj, rij, dist, f = st.i, st.j, st.rij, st.distance, st.overlap
+    free = np.flatnonzero(~st.rattler)
+    index = np.full(n, -1, dtype=np.int64)
+    index[free[1:]] = np.arange(free.shape[0] - 1)  # pin free[0]
+    ndof = 2 * (free.shape[0] - 1) + 1
+    ie = ndof - 1
+    nvec = rij / dist[:, None]
+    # pair blocks k nn - (f/d)(1 - nn)
+    g = f / dist
+    blocks = (1.0 + g)[:, None, None] * nvec[:, :, None] * nvec[:, None, :] \
+        - g[:, None, None] * np.eye(2)[None]
+    rows, cols, vals = [], [], []
+    a = index[ci]
+    b = index[cj]
+    for (p, q, sign) in ((a, a, 1.0), (b, b, 1.0), (a, b, -1.0), (b, a, -1.0)):
+        ok = (p >= 0) & (q >= 0)
+        if not np.any(ok):
+            continue
+        for s in range(2):
+            for t in range(2):
+                rows.append(2 * p[ok] + s)
+                cols.append(2 * q[ok] + t)
+                vals.append(sign * blocks[ok, s, t])
+    # mixed u-eps: -F_i - sum_j k d_ij n_ij  (n_ij from i to j)
+    force = st.net_force
+    mixed = -force.copy()
+    kd = dist[:, None] * nvec
+    np.add.at(mixed, ci, -kd)
+    np.add.at(mixed, cj, kd)
+    mi = free[1:]
+    nu = ndof - 1
+    area = box * box
+    kee = np.sum(dist * dist - f * dist) + 4.0 * p_target * area
+    kue = mixed[mi].ravel()
+    # bordered enthalpy Hessian [[Kuu, kue], [kue^T, kee]]; the fixed-box block
+    # alone can be singular (packings that are rigid only thanks to the box),
+    # so factorise the whole matrix; minimum degree on A + A^T orders the
+    # dense border last, and diagonal pivots keep that order.
+    border = np.arange(nu)
+    rows += [border, np.full(nu, ie), np.array([ie])]
+    cols += [np.full(nu, ie), border, np.array([ie])]
+    vals += [kue, kue, np.array([kee])]
+    hess = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(ndof, ndof))
+    rhs = np.empty(ndof)
+    rhs[:-1] = force[mi].ravel()
+    rhs[-1] = np.sum(f * dist) - 2.0 * p_target * area
+    return hess, rhs, mi
+
+
+def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_MAX_ITER) -> _Polish:
+    """Newton iterations on the enthalpy over non-rattlers and the box log-strain (step 3).
+
+    r_i -> e^eps (r_i + u_i) (rattlers follow the box affinely and are then
+    released, :func:`_release_rattlers`). A trial step is damped down to 1/8
+    until the merit residual + |p / p_target - 1| decreases.
+    """
+    position, st = _release_rattlers(position, radius, box)
+    best = None
+    for it in range(max_iter + 1):
+        gp = st.pressure / p_target - 1.0
+        tol_eff = max(tol, _residual_floor(box, st.mean_force))
+        if st.residual < tol_eff and abs(gp) < ptol:
+            return _Polish(position, box, st, True, it, "")
+        if it == max_iter:
+            reason = f"no convergence in {max_iter} Newton iterations"
+            break
+        if np.all(st.rattler):
+            reason = "every particle is a rattler"
+            break
+        hess, rhs, mi = enthalpy_system(st, radius, box, p_target)
+        try:
+            lu = spla.splu(hess, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
+                           options={"SymmetricMode": True})
+            step = lu.solve(rhs)
+        except RuntimeError:
+            logger.debug("Newton: singular Hessian at iteration %d", it)
+            reason = f"singular enthalpy Hessian at Newton iteration {it}"
+            break
+        if not np.all(np.isfinite(step)):
+            reason = f"non-finite Newton step at iteration {it}"
+            break
+        if np.abs(step[:-1]).max() > 0.1 * radius.min():
+            # a near-singular Hessian (e.g. a rattler-like disk kept in the backbone):
+            # such a step would scramble the packing, possibly onto coincident disks
+            reason = (f"Newton step {np.abs(step[:-1]).max():.3g} larger than 1/10 of the "
+                      f"smallest radius at iteration {it} (near-singular Hessian)")
+            break
+        merit = st.residual + abs(gp)
+        accepted = False
+        for damp in (1.0, 0.5, 0.25, 0.125):
+            new = position.copy()
+            new[mi] += damp * step[:-1].reshape(-1, 2)
+            de = damp * step[-1]
+            new_box = box * math.exp(de)
+            new = _wrap(new * math.exp(de), new_box)
+            new, st_new = _release_rattlers(new, radius, new_box)
+            merit_new = st_new.residual + abs(st_new.pressure / p_target - 1.0)
+            if logger.isEnabledFor(logging.DEBUG):
+                _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de)
+            if merit_new < merit or (st_new.residual < tol_eff and merit_new < 2 * merit):
+                accepted = True
+                break
+        if not accepted:
+            logger.debug("Newton: no decrease at iteration %d (merit %.3g)", it, merit)
+            reason = (f"no Newton step (damped down to 1/8) decreased residual + pressure error "
+                      f"at iteration {it}")
+            break
+        position, box, st = new, new_box, st_new
+        best = it
+    return _Polish(position, box, st, False, best, reason)
+
+
+def _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de):
+    """Debug record of one damped Newton trial step."""
+    pairs_old = set(zip(st.i.tolist(), st.j.tolist()))
+    pairs_new = set(zip(st_new.i.tolist(), st_new.j.tolist()))
+    w = int(np.argmax(np.sum(st_new.net_force ** 2, 1) * ~st_new.rattler))
+    logger.debug("Newton it %d damp %g: merit %.3g -> %.3g, |step| %.3g, contacts "
+                 "+%d -%d, rattlers %d -> %d, worst %d (was rattler %s, moved %.3g)",
+                 it, damp, merit, merit_new, np.abs(step).max(),
+                 len(pairs_new - pairs_old), len(pairs_old - pairs_new),
+                 st.rattler.sum(), st_new.rattler.sum(), w, st.rattler[w],
+                 float(np.abs(new[w] - position[w] * math.exp(de)).max()))
+
+
+def _decompress(state: JammingState, ladder: list[float], max_steps: int) -> None:
+    """FIRE stages down the pressure ladder (all but its last rung, the target; step 2)."""
+    for p_goal in ladder[:-1]:
+        budget = max_steps - state.fire_steps
+        if budget <= 0:
+            break
+        _fire_stage(state, p_goal, FIRE_HANDOVER, 1e-3, budget)
+
+
+def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
+                      pressure_tolerance: float, max_steps: int) -> _Outcome:
+    """Pressure control at the target: FIRE to the hand-over residual, then Newton (step 5).
+
+    Repeated from Newton's last state with a 10x tighter hand-over residual
+    until it converges, the FIRE budget is used up, or the hand-over residual
+    is below 1/10 of the tolerance.
+    """
+    n = state.n_particles
+    radius = state.radius
+    # Newton's basin shrinks with the soft modes near jamming and at large N
+    # (hand-over residuals measured in results/benchmarks/packing_notes.md)
+    handover = min(FIRE_HANDOVER, 1e-2 * math.sqrt(p_target)) * min(1.0, 1024.0 / n)
+    position = box = st = None
+    why = f"max_steps={max_steps} FIRE steps used up during the decompression ladder"
+    for attempt in range(MAX_ATTEMPTS):
+        budget = max_steps - state.fire_steps
+        if attempt:
+            # a FIRE continuation gets at most as many steps as were spent so far
+            budget = min(budget, max(CONTINUATION_STEPS, state.fire_steps))
+        if budget <= 0:
+            if attempt:
+                why = f"max_steps={max_steps} FIRE steps used up ({why})"
+            break
+        status, ratio = _fire_stage(state, p_target, handover, min(1e-3, pressure_tolerance / 4), budget)
+        if status == _jm.STATUS_MAX_STEPS and state.fire_steps >= max_steps:
+            why = (f"max_steps={max_steps} FIRE steps used up before FIRE reached the "
+                   f"Newton hand-over residual {handover:.1e} (FIRE residual {ratio:.3g})")
+            break
+        position, box = state.configuration()
+        st = contact_state(position, radius, box)
+        tol_eff = max(tolerance, _residual_floor(box, st.mean_force))
+        if st.residual < tol_eff and abs(st.pressure / p_target - 1.0) < pressure_tolerance:
+            # FIRE alone got there (every force, rattlers' too, is small)
+            logger.debug("attempt %d: FIRE state meets the criterion, no Newton needed", attempt)
+            return _Outcome(position, box, st, True, "")
+        polish = _newton_polish(position, radius, box, p_target, tolerance, pressure_tolerance)
+        position, box, st = polish.position, polish.box_length, polish.state
+        state.newton_iterations += polish.iterations or 0
+        if polish.converged:
+            return _Outcome(position, box, st, True, "")
+        stalled = " (FIRE stalled: %d steps with P <= 0)" % _jm.FIRE_N_NEG_MAX \
+            if status == _jm.STATUS_STALLED else ""
+        if status == _jm.STATUS_MAX_STEPS:
+            stalled = f" (FIRE continuation budget of {budget} steps used up)"
+        why = (f"the Newton polish failed after {attempt + 1} FIRE + Newton attempts "
+               f"(FIRE hand-over residual down to {handover:.1e}{stalled}; last Newton: "
+               f"{polish.reason})")
+        if handover < 0.1 * tol_eff:
+            why += "; FIRE was already asked for 1/10 of the tolerance"
+            break
+        logger.debug("attempt %d: Newton did not converge (residual %.3g: %s); FIRE to %.1e",
+                     attempt, st.residual, polish.reason, handover / 10)
+        # continue FIRE from the Newton result
+        state.restart_from(position, box)
+        handover /= 10.0
+    return _Outcome(position, box, st, False, why)
+
+
+# --------------------------------------------------------------------------- make_packing
+def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressure_tolerance,
+              max_steps):
+    """Check make_packing's arguments; return (N, p_target)."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+        raise InputError(f"N must be an integer, got {n!r}")
+    if n < 4:
+        raise InputError(f"N must be at least 4, got {n}")
+    try:
+        pressure = float(pressure)
+    except (TypeError, ValueError):
+        raise InputError(f"pressure must be a number, got {pressure!r}") from None
+    if not math.isfinite(pressure) or pressure <= 0:
+        raise InputError(f"pressure must be finite and > 0, got {pressure}")
+    if pressure >= 1.0:
+        raise InputError(f"pressure must be < 1 (units of k), got {pressure}")
+    if distribution not in DISTRIBUTIONS:
+        raise InputError(f"unknown size distribution {distribution!r} "
+                         "(expected 'bidisperse' or 'polydisperse')")
+    w = float(polydispersity)
+    if distribution == "polydisperse" and not (math.isfinite(w) and 0 <= w < 2):
+        raise InputError(f"polydispersity must be in [0, 2), got {polydispersity}")
+    for name, value in (("tolerance", tolerance), ("pressure_tolerance", pressure_tolerance)):
+        if not (math.isfinite(float(value)) and float(value) > 0):
+            raise InputError(f"{name} must be finite and > 0, got {value}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"seed must be a non-negative integer, got {seed!r}")
+    if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) < 1):
+        raise InputError(f"max_steps must be a positive integer, got {max_steps!r}")
+    return int(n), pressure
+
+
+def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity=0.2,
+                 tolerance=1e-10, pressure_tolerance=0.01, max_steps=None) -> Packing:
+    """Make a jammed packing of N disks at a target pressure (enthalpy FIRE + Newton).
+
+    See the module docstring for the protocol. Deterministic from ``seed``
+    (``numpy.random.Generator`` from ``SeedSequence(seed)``).
+
+    Parameters
+    ----------
+    n : int
+        Number of disks N (>= 4). Below N ~ 12 (bidisperse) the box is
+        narrower than four large radii, the minimum image convention fails and
+        an InputError says so; N >= 16 is supported.
+    pressure : float
+        Target pressure p in units of k, 0 < p < 1.
+    seed : int
+        Seed of the initial random configuration (and radii).
+    distribution : {"bidisperse", "polydisperse"}
+        Size distribution (:func:`sample_radii`).
+    polydispersity : float
+        Relative full width w of the flat polydisperse distribution.
+    tolerance : float
+        Target for max_i |F_i| / mean contact force over the non-rattlers;
+        raised to the round-off floor 8 eps_64 L / <f> if larger.
+    pressure_tolerance : float
+        Allowed |p / p_target - 1|.
+    max_steps : int, optional
+        Maximum total number of FIRE steps (default 2000 N + 200000).
+
+    Returns
+    -------
+    Packing
+        With ``meta`` holding distribution, radius_ratio, target_pressure,
+        z, delta_z, z_iso, n_rattlers, n_contacts, pressure_control, the
+        residual floor and the number of Newton iterations.
+
+    Raises
+    ------
+    InputError
+        For N < 4, non-finite or non-positive pressure, bad options.
+    ConvergenceError
+        If FIRE + Newton do not converge; the message says why (``max_steps``
+        used up, FIRE stalled or out of continuation budget, the reason the
+        last Newton polish stopped).
+    UnjammedError
+        If the state reached has no rigid backbone (all rattlers, or fewer
+        contacts than the isostatic minimum d N' - d + 1).
+
+    Examples
+    --------
+    >>> pk = make_packing(16, 1e-2, seed=3)
+    >>> pk.residual < 1e-10, abs(pk.pressure / 1e-2 - 1) < 0.01
+    (True, True)
+    >>> pk.meta["z"] > pk.meta["z_iso"]
+    True
+    """
+    n, p_target = _validate(n, pressure, seed, distribution, polydispersity, tolerance,
+                            pressure_tolerance, max_steps)
+    tolerance = float(tolerance)
+    pressure_tolerance = float(pressure_tolerance)
+    max_steps = 2000 * n + 200_000 if max_steps is None else int(max_steps)
+    state, dist_meta = initial_state(n, seed=seed, distribution=distribution,
+                                     polydispersity=polydispersity)
+    _decompress(state, pressure_ladder(p_target), max_steps)
+    outcome = _settle_at_target(state, p_target, tolerance, pressure_tolerance, max_steps)
+    label = f"N={n}, p={p_target:g}, seed={seed}"
+    st = outcome.state
+    if st is not None and np.all(st.rattler):
+        raise UnjammedError(f"make_packing({label}): no rigid backbone, every particle is a rattler")
+    if not outcome.converged:
+        res = st.residual if st is not None else math.inf
+        ptxt = f", p/p_target - 1 = {st.pressure / p_target - 1:.2g}" if st is not None else ""
+        raise ConvergenceError(
+            f"make_packing({label}) did not converge: {outcome.why}; "
+            f"{state.fire_steps} FIRE steps, residual {res:.3g} (tolerance {tolerance:g}){ptxt}")
+    return _packing_record(state, outcome, seed=seed, p_target=p_target, tolerance=tolerance,
+                           meta={"distribution": distribution, **dist_meta})
+
+
+def _packing_record(state: JammingState, outcome: _Outcome, *, seed: int, p_target: float,
+                    tolerance: float, meta: dict) -> Packing:
+    """The Packing of a converged state, after the jamming check (isostatic minimum)."""
+    st, box = outcome.state, outcome.box_length
+    n = state.n_particles
+    rattler = st.rattler
+    n_prime = int(np.count_nonzero(~rattler))
+    keep = st.backbone
+    m = int(np.count_nonzero(keep))
+    if n_prime == 0 or m < DIM * n_prime - DIM + 1:
+        raise UnjammedError(
+            f"N={n}, p={p_target:g}, seed={seed}: the minimised state is not jammed "
+            f"({n_prime} non-rattlers, {m} contacts < isostatic minimum "
+            f"{DIM * n_prime - DIM + 1})")
+    contacts = np.stack([st.i[keep], st.j[keep]], axis=1).astype(np.int64)
+    z = 2.0 * m / n_prime
+    meta = {
+        **meta,
+        "target_pressure": p_target,
+        "z": z,
+        "delta_z": z - 2 * DIM,
+        "z_iso": z_isostatic(n_prime),
+        "n_rattlers": int(n - n_prime),
+        "n_contacts": m,
+        "pressure_control": PRESSURE_CONTROL,
+        "tolerance": tolerance,
+        "residual_floor": float(_residual_floor(box, st.mean_force)),
+        "newton_iterations": int(state.newton_iterations),
+    }
+    radius = state.radius
+    packing = Packing(
+        position=outcome.position, radius=radius, box_length=float(box), pressure=st.pressure,
+        phi=float(np.pi * np.sum(radius ** 2) / box ** 2), contacts=contacts,
+        rattler=rattler, seed=seed, n_iterations=int(state.fire_steps),
+        residual=float(st.residual), meta=meta)
+    logger.info("packing N=%d p=%.3g: phi=%.6f z=%.4f rattlers=%d residual=%.2e, "
+                "%d FIRE steps, %d Newton", n, packing.pressure, packing.phi, z, n - n_prime,
+                packing.residual, state.fire_steps, state.newton_iterations)
+    return packing

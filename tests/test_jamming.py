@@ -1,0 +1,255 @@
+"""Tests of pipeline.jamming: make_packing and its steps (issue 2, 8)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from kernels import jamming as jm
+from kernels.assembly import stiffness_triplets
+from pipeline.errors import ConvergenceError, InputError
+from pipeline.jamming import (
+    INITIAL_PHI,
+    enthalpy_system,
+    free_spot,
+    initial_state,
+    make_packing,
+    pressure_ladder,
+    sample_radii,
+)
+from pipeline.packing import Packing, contact_state, describe_packing
+
+CASES = [(64, 1e-2, 1), (128, 1e-3, 2), (256, 1e-4, 3), (128, 1e-6, 4)]
+
+
+def _residual_bound(packing):
+    """Requested tolerance, clamped to the recorded round-off floor."""
+    return max(packing.meta["tolerance"], packing.meta["residual_floor"])
+
+
+# --------------------------------------------------------------------------- made packings
+@pytest.mark.parametrize("n, p, seed", CASES)
+def test_made_packing_is_balanced_at_target_pressure(packing_factory, n, p, seed):
+    pk = packing_factory(n, p, seed)
+    assert isinstance(pk, Packing)
+    assert pk.position.shape == (n, 2) and pk.radius.shape == (n,)
+    assert np.all((pk.position >= 0) & (pk.position < pk.box_length))
+    info = describe_packing(pk)  # recomputed from positions only
+    assert info["residual"] < _residual_bound(pk)
+    assert pk.residual < _residual_bound(pk)
+    assert abs(info["pressure"] / p - 1) < 0.01
+    # the round-off floor only matters at low pressure
+    if p >= 1e-3:
+        assert info["residual"] < 1e-10
+    for key in ("distribution", "radius_ratio", "target_pressure", "z", "delta_z", "z_iso",
+                "n_rattlers", "n_contacts", "pressure_control"):
+        assert key in pk.meta
+    assert pk.seed == seed and pk.n_iterations > 0
+    assert pk.meta["radius_ratio"] == pytest.approx(1.4)
+
+
+@pytest.mark.parametrize("n, p, seed", CASES)
+def test_non_rattlers_have_at_least_three_contacts_and_z_above_isostatic(packing_factory,
+                                                                         n, p, seed):
+    pk = packing_factory(n, p, seed)
+    count = np.bincount(pk.contacts.ravel(), minlength=n)
+    assert np.all(count[~pk.rattler] >= 3)
+    assert np.all(count[pk.rattler] == 0)
+    info = describe_packing(pk)
+    # at least the Goodrich et al. minimum d N' - d + 1 contacts, strictly more at p >= 1e-4
+    assert info["contacts"] >= 2 * (n - info["rattlers"]) - 1
+    if p >= 1e-4:
+        assert info["z"] > info["z_iso"]
+
+
+def test_same_seed_same_packing_other_seed_differs(packing_factory):
+    a = packing_factory(64, 1e-2, 1)
+    b = make_packing(64, 1e-2, seed=1)
+    assert np.array_equal(a.position, b.position) and np.array_equal(a.radius, b.radius)
+    assert a.box_length == b.box_length and a.n_iterations == b.n_iterations
+    c = make_packing(64, 1e-2, seed=2)
+    assert not np.allclose(a.position, c.position)
+
+
+def test_polydisperse_packing():
+    pk = make_packing(64, 1e-3, seed=7, distribution="polydisperse", polydispersity=0.3)
+    assert pk.radius.min() >= 0.5 * (1 - 0.15) and pk.radius.max() <= 0.5 * (1 + 0.15)
+    assert len(np.unique(pk.radius)) == 64
+    assert pk.meta["polydispersity"] == 0.3 and pk.meta["distribution"] == "polydisperse"
+    info = describe_packing(pk)
+    assert info["residual"] < 1e-10 and abs(info["pressure"] / 1e-3 - 1) < 0.01
+
+
+# Seeds on which the previous maker raised ConvergenceError: Newton's model kept a rattler
+# squeezed between two nearly collinear contacts (or a loaded rattler cluster) as a fixed wall,
+# the rattler release could not free it, and FIRE attempts stopped short of the tolerance.
+REGRESSION_CASES = [(128, 4e-3, 17), (128, 1e-2, 53), (256, 4e-3, 54)]
+
+
+@pytest.mark.parametrize("n, p, seed", REGRESSION_CASES)
+def test_polydisperse_seeds_with_squeezed_rattlers_converge(n, p, seed):
+    pk = make_packing(n, p, seed=seed, distribution="polydisperse", polydispersity=0.2)
+    info = describe_packing(pk)
+    bound = _residual_bound(pk)
+    assert info["residual"] < bound and abs(info["pressure"] / p - 1) < 0.01
+    # every force, rattlers' included, is balanced: no rattler is left pushing on the backbone
+    ci, cj, rij, dist = jm.contacts(pk.position, pk.radius, pk.box_length)
+    force = jm.net_forces(n, ci, cj, rij, dist, pk.radius)
+    fmean = np.mean((pk.radius[ci] + pk.radius[cj] - dist)[~(pk.rattler[ci] | pk.rattler[cj])])
+    assert np.sqrt((force ** 2).sum(1)).max() < bound * fmean
+    assert info["z"] > info["z_iso"]
+
+
+def test_free_spot_frees_a_disk_squeezed_between_collinear_contacts():
+    """The saddle of a disk pushed from two opposite sides, freed exactly.
+
+    The net force is ~2e-6 of the contact forces, so steepest descent (and FIRE)
+    barely moves it; the free spot is exact.
+    """
+    box = 10.0
+    radius = np.full(3, 0.5)
+    x = np.array([[4.01, 5.0], [5.99, 5.0], [5.0, 5.0 + 1e-6]])
+    ci, cj, rij, dist = jm.contacts(x, radius, box)
+    assert len(ci) == 2  # overlaps 0.01 with both walls
+    force = jm.net_forces(3, ci, cj, rij, dist, radius)
+    assert np.hypot(*force[2]) < 1e-5 * (1.0 - dist.min())
+    spot = free_spot(2, x, radius, box)
+    assert spot is not None
+    gap = np.hypot(*(x[:2] - spot).T) - 1.0
+    assert np.all(gap > 0) and np.all(gap < 1e-6)
+    # the nearest free spot: on the side of the offset, sqrt(1 - 0.99^2) above the line
+    assert spot[0] == pytest.approx(5.0, abs=1e-9)
+    assert spot[1] - 5.0 == pytest.approx(math.sqrt(1 - 0.99 ** 2), rel=1e-6)
+    # fully enclosed by a tight cage: no free spot within one radius
+    cage = np.array([[5.0 + 0.95 * math.cos(t), 5.0 + 0.95 * math.sin(t)]
+                     for t in np.linspace(0, 2 * np.pi, 7)[:-1]] + [[5.0, 5.0]])
+    assert free_spot(6, cage, np.full(7, 0.5), box) is None
+
+
+# --------------------------------------------------------------------------- steps
+def test_sample_radii():
+    rng = np.random.default_rng(0)
+    radius, meta = sample_radii(9, "bidisperse", 0.2, rng)
+    assert sorted(radius.tolist()) == [0.5] * 4 + [0.7] * 5
+    assert meta == {"radius_ratio": pytest.approx(1.4), "radii": [0.5, 0.7]}
+    radius, meta = sample_radii(1000, "polydisperse", 0.3, rng)
+    assert radius.min() >= 0.5 * (1 - 0.15) and radius.max() <= 0.5 * (1 + 0.15)
+    assert meta["polydispersity"] == 0.3 and meta["mean_radius"] == 0.5
+    assert meta["radius_ratio"] == radius.max() / radius.min()
+    with pytest.raises(InputError, match="distribution"):
+        sample_radii(10, "tridisperse", 0.2, rng)
+
+
+def test_pressure_ladder_goes_down_in_half_decades():
+    ladder = pressure_ladder(1e-6)
+    assert ladder[0] == 1e-2 and ladder[-1] == 1e-6
+    np.testing.assert_allclose(np.diff(np.log10(ladder[:-1])), -0.5)
+    assert ladder[-2] > 1e-6 * 10 ** 0.25
+    assert pressure_ladder(0.1) == [0.1] and pressure_ladder(1e-2) == [1e-2]
+
+
+def test_initial_state_is_where_make_packing_starts(packing_factory):
+    pk = packing_factory(64, 1e-2, 1)
+    state, meta = initial_state(64, seed=1)
+    assert np.array_equal(state.radius, pk.radius)
+    assert meta["radius_ratio"] == pk.meta["radius_ratio"]
+    assert state.log_strain == 0.0 and state.fire_steps == 0 and state.newton_iterations == 0
+    assert np.pi * np.sum(state.radius ** 2) / state.box_reference ** 2 == pytest.approx(INITIAL_PHI)
+    x, box = state.configuration()
+    assert box == state.box_reference and np.array_equal(x, state.reference)
+    assert np.all((x >= 0) & (x < box))
+    with pytest.raises(InputError, match="minimum image"):
+        initial_state(6, seed=0)
+
+
+def test_enthalpy_hessian_pair_blocks_agree_with_the_assembly_kernel(packing_factory):
+    """Newton's u-u block is the pre-stressed stiffness of eqn:V that the kernel assembles."""
+    pk = packing_factory(128, 1e-3, 2)
+    assert pk.rattler.any()  # rattlers' contacts are left out of the variables
+    n = pk.n_particles
+    st = contact_state(pk.position, pk.radius, pk.box_length)
+    hess, rhs, mi = enthalpy_system(st, pk.radius, pk.box_length, 1e-3)
+    free = np.flatnonzero(~pk.rattler)
+    assert np.array_equal(mi, free[1:]) and hess.shape == (2 * free.size - 1,) * 2
+    assert abs(hess - hess.T).max() <= 1e-15 * abs(hess).max()  # duplicates summed in any order
+    rows, cols, vals = stiffness_triplets(st.i, st.j, st.rij, st.distance, st.overlap, 1.0, True, n)
+    dof = np.full(3 * n + 1, -1)
+    dof[2 * mi] = np.arange(0, 2 * mi.size, 2)
+    dof[2 * mi + 1] = np.arange(1, 2 * mi.size, 2)
+    keep = (dof[rows] >= 0) & (dof[cols] >= 0)
+    kernel = sp.csc_matrix((vals[keep], (dof[rows][keep], dof[cols][keep])), shape=hess.shape)
+    block = hess.tolil()
+    block[:, -1] = 0.0
+    block[-1, :] = 0.0
+    assert abs(block.tocsc() - kernel).max() <= 1e-14 * abs(kernel).max()
+    # a force-balanced packing at its target pressure: the right-hand side is (almost) zero
+    assert np.abs(rhs[:-1]).max() < _residual_bound(pk) * st.mean_force
+    assert abs(rhs[-1]) <= 0.01 * 2 * 1e-3 * pk.box_length ** 2
+
+
+# --------------------------------------------------------------------------- physics
+@pytest.fixture(scope="module")
+def ensemble():
+    """Delta z and phi averaged over seeds for N = 128 at a range of pressures."""
+    pressures = np.array([1e-3, 2e-3, 5e-3, 1e-2, 3e-2, 1e-1])
+    seeds = range(6)
+    packs = [[make_packing(128, p, seed=s) for s in seeds] for p in pressures]
+    delta_z = np.array([np.mean([k.meta["delta_z"] for k in row]) for row in packs])
+    phi = np.array([np.mean([k.phi for k in row]) for row in packs])
+    return pressures, delta_z, phi
+
+
+def test_delta_z_grows_like_square_root_of_pressure(ensemble):
+    pressures, delta_z, _ = ensemble
+    assert np.all(np.diff(delta_z) > 0)
+    exponent = np.polyfit(np.log(pressures), np.log(delta_z), 1)[0]
+    assert abs(exponent - 0.5) < 0.1, exponent
+
+
+def test_phi_extrapolates_to_phi_c(ensemble):
+    pressures, _, phi = ensemble
+    low = pressures <= 1e-2  # p ~ (phi - phi_c) for harmonic disks
+    slope, phi_c = np.polyfit(pressures[low], phi[low], 1)
+    assert 0.835 <= phi_c <= 0.848, phi_c
+    assert slope > 0
+
+
+# --------------------------------------------------------------------------- bad inputs
+@pytest.mark.parametrize("n", [3, 0, -5, 2.5, "16"])
+def test_bad_n_rejected(n):
+    with pytest.raises(InputError, match="N"):
+        make_packing(n, 1e-2, seed=0)
+
+
+@pytest.mark.parametrize("p", [0.0, -1e-3, math.nan, math.inf, -math.inf, 2.0])
+def test_bad_pressure_rejected(p):
+    with pytest.raises(InputError, match="pressure"):
+        make_packing(16, p, seed=0)
+
+
+def test_bad_options_rejected():
+    with pytest.raises(InputError, match="distribution"):
+        make_packing(16, 1e-2, seed=0, distribution="tridisperse")
+    with pytest.raises(InputError, match="polydispersity"):
+        make_packing(16, 1e-2, seed=0, distribution="polydisperse", polydispersity=-0.1)
+    with pytest.raises(InputError, match="tolerance"):
+        make_packing(16, 1e-2, seed=0, tolerance=0.0)
+
+
+@pytest.mark.parametrize("seed", [None, -1, 1.5, "1"])
+def test_bad_seed_rejected(seed):
+    with pytest.raises(InputError, match="seed"):
+        make_packing(16, 1e-2, seed=seed)
+
+
+def test_box_too_small_for_minimum_image_rejected():
+    with pytest.raises(InputError, match="minimum image"):
+        make_packing(6, 1e-2, seed=0)
+
+
+def test_too_few_steps_raise_convergence_error():
+    with pytest.raises(ConvergenceError, match="did not converge"):
+        make_packing(64, 1e-4, seed=0, max_steps=50)
