@@ -55,6 +55,20 @@ Reduced system (:class:`LinearSystem`)
 * The strain DOF couples to every contact: it is kept as a dense border,
   ``G* = (c - a^T A^-1 a) / Omega`` with ``A = K + i omega B`` over the
   interior DOFs, ``a = k_s + i omega b_s`` and ``c = k_c + i omega b_c``.
+
+Condensations
+-------------
+:class:`RotationCondensation` is the one implementation of the exact
+elimination of the rotations: ``phi = -B_phi,phi^-1 B_phi,k v_k`` (the
+rotations that relax the torque balance of a field with displacements and
+strain ``v_k``), the condensed damping S as a dense matrix, as a matrix-free
+operator and as the quadratic form ``v_k^T S v_k = min_phi Q^T B Q``, all from
+one sparse LU of ``B_phi,phi`` (:func:`pipeline.linalg.factorize`).  The
+condensed layout is ``k = (displacements of particles 1..N'-1, gamma)``,
+length :attr:`LinearSystem.n_condensed`.
+:func:`relative_displacement_operators` gives the per-contact relative
+displacements of eqn:V and the sliding of eqn:R as sparse maps of bordered
+vectors.
 """
 
 from __future__ import annotations
@@ -64,21 +78,26 @@ import logging
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from kernels.assembly import damping_triplets, relative_displacement_kernel, stiffness_triplets
-from pipeline.errors import InputError, SolverError, UnjammedError
+from kernels.assembly import damping_triplets, stiffness_triplets
+from pipeline.errors import InputError, UnjammedError
+from pipeline.linalg import factorize
+from pipeline.packing import contact_geometry
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
     "LinearSystem",
+    "RotationCondensation",
     "stiffness_matrix",
     "damping_matrix",
     "linear_system",
     "full_dof_count",
+    "check_system",
+    "condensed_damping_operator",
+    "relative_displacement_operators",
 ]
 
 _GEOMETRY_FIELDS = ("radius", "i", "j", "rij", "distance", "force", "box_length")
@@ -263,11 +282,23 @@ class LinearSystem:
         return self.n_interior
 
     @property
+    def n_condensed(self) -> int:
+        """2N' - 1: condensed DOFs (displacements and gamma, rotations eliminated)."""
+        return self.n_displacement + 1
+
+    @property
+    def condensed_index(self) -> np.ndarray:
+        """Bordered index of each condensed DOF (the displacements, then gamma)."""
+        return np.r_[np.arange(self.n_displacement), self.n_interior]
+
+    @property
     def displacement_slice(self) -> slice:
+        """Slice of the displacements in bordered vectors."""
         return slice(0, self.n_displacement)
 
     @property
     def rotation_slice(self) -> slice:
+        """Slice of the (rescaled) rotations phi in bordered vectors (empty at beta = 0)."""
         return slice(self.n_displacement, self.n_interior)
 
     @property
@@ -318,59 +349,33 @@ class LinearSystem:
         Returns
         -------
         par, perp[, slide] : (M,) arrays
-            ``Delta u_par`` and ``Delta u_perp`` including the affine ``gamma E r_ij``.
-            Translation invariant, so grounding does not affect them.
+            ``Delta u_par`` and ``Delta u_perp`` including the affine ``gamma E r_ij``
+            (:func:`relative_displacement_operators`).  Translation invariant, so
+            grounding does not affect them.
         """
-        full = self.to_full(q)
-        if full.ndim != 1:
+        q = np.asarray(q)
+        if q.shape[0] != self.n_interior + 1:
+            raise InputError(f"expected a bordered vector of length {self.n_interior + 1}, got {q.shape[0]}")
+        if q.ndim != 1:
             raise InputError("relative_displacements takes one vector at a time")
-        n = self.n_particles
-        i, j, rij, dist = _arrays(self.geometry)
-        radius = np.ascontiguousarray(self.geometry.radius, dtype=np.float64)
-
-        def real(vec):
-            u = vec[: 2 * n].reshape(n, 2)
-            return relative_displacement_kernel(
-                i, j, rij, dist, radius,
-                np.ascontiguousarray(u[:, 0]), np.ascontiguousarray(u[:, 1]),
-                np.ascontiguousarray(vec[2 * n: 3 * n]), float(vec[3 * n]),
-            )
-
-        if np.iscomplexobj(full):
-            re, im = real(full.real), real(full.imag)
-            res = tuple(a + 1j * b for a, b in zip(re, im))
-        else:
-            res = real(full)
-        return res if sliding else res[:2]
+        ops = relative_displacement_operators(self)
+        return tuple(op @ q for op in (ops if sliding else ops[:2]))
 
     def condensed_damping(self) -> np.ndarray:
         """Dense damping over (displacements, gamma) with the rotations eliminated exactly.
 
         ``S = B_kk - B_k,phi B_phi,phi^-1 B_phi,k`` (k = displacements + strain),
-        shape (2N'-1, 2N'-1), strain last.  At beta = 0 this is the bordered B.
-        With ``K_kk`` (rotations dropped from the bordered K) the pencil
-        (K_kk, S) has exactly the nonzero eigenrates of eqn:geneigprob.
+        shape (2N'-1, 2N'-1), strain last (:meth:`RotationCondensation.dense`).
+        At beta = 0 this is the bordered B.  With ``K_kk`` (rotations dropped
+        from the bordered K) the pencil (K_kk, S) has exactly the nonzero
+        eigenrates of eqn:geneigprob.
         """
-        bb = self.bordered_damping()
-        if self.n_rotation == 0:
-            return bb.toarray()
-        keep = np.r_[np.arange(self.n_displacement), self.n_interior]
-        rot = np.arange(self.n_displacement, self.n_interior)
-        b_kk = bb[keep][:, keep].toarray()
-        b_kr = bb[keep][:, rot].toarray()
-        b_rr = bb[rot][:, rot].toarray()
-        try:
-            cho = scipy.linalg.cho_factor(b_rr)
-        except np.linalg.LinAlgError:
-            raise SolverError(
-                "the rotational block of B is singular (contact network has a bipartite component)"
-            ) from None
-        return b_kk - b_kr @ scipy.linalg.cho_solve(cho, b_kr.T)
+        return RotationCondensation(self).dense()
 
     def condensed_stiffness(self) -> sp.csr_matrix:
         """Bordered K with the (zero) rotational rows/columns dropped, (2N'-1, 2N'-1), strain last."""
         kb = self.bordered_stiffness()
-        keep = np.r_[np.arange(self.n_displacement), self.n_interior]
+        keep = self.condensed_index
         return kb[keep][:, keep].tocsr()
 
 
@@ -378,8 +383,6 @@ def _geometry_of(packing_or_geometry):
     if all(hasattr(packing_or_geometry, f) for f in _GEOMETRY_FIELDS):
         return packing_or_geometry
     if hasattr(packing_or_geometry, "position") and hasattr(packing_or_geometry, "radius"):
-        from pipeline.packing import contact_geometry
-
         return contact_geometry(packing_or_geometry)
     raise InputError(
         f"expected a Packing or a ContactGeometry, got {type(packing_or_geometry).__name__}"
@@ -479,29 +482,182 @@ def linear_system(packing_or_geometry, *, beta: float, prestress: bool = False) 
     )
 
 
-def condensed_damping_operator(system: LinearSystem) -> spla.LinearOperator:
-    """Matrix-free exact Schur complement S over (displacements, gamma) (see :meth:`LinearSystem.condensed_damping`).
+def check_system(system) -> LinearSystem:
+    """Return ``system`` if it is a :class:`LinearSystem`, else raise :class:`~pipeline.errors.InputError`."""
+    if not isinstance(system, LinearSystem):
+        raise InputError(
+            f"expected a LinearSystem (pipeline.matrices.linear_system), got {type(system).__name__}"
+        )
+    return system
 
-    Uses a sparse LU of the rotational block of B (positive definite); O(contacts) memory.
+
+# ----------------------------------------------------------------------------------------------
+# condensations
+
+
+class RotationCondensation:
+    """Exact elimination of the rotations from the damping (module docstring, eqn:geneigprob).
+
+    For a field with displacements and strain ``v_k`` (condensed layout,
+    :attr:`LinearSystem.condensed_index`) the rotations that make the
+    rotational rows of ``B Q`` vanish are ``phi = -B_phi,phi^-1 B_phi,k v_k``
+    (:meth:`restore`); the damping left on ``v_k`` is the Schur complement
+
+        S = B_kk - B_k,phi B_phi,phi^-1 B_phi,k,
+
+    available dense (:meth:`dense`), matrix-free (:meth:`operator`) and as the
+    quadratic form ``v_k^T S v_k = min_phi Q^T B Q`` (:meth:`quadratic_form`).
+    One sparse LU of ``B_phi,phi`` (positive definite for a contact network
+    without a bipartite component) serves all of them, in minimum-degree
+    order (``MMD_AT_PLUS_A``: ~2x less fill and solve time than COLAMD at
+    N = 16384).  At beta = 0 there are no rotations and S is the bordered B.
+
+    Parameters
+    ----------
+    system : LinearSystem
+
+    Raises
+    ------
+    SolverError
+        ``B_phi,phi`` is singular.
     """
-    bb = system.bordered_damping()
-    keep = np.r_[np.arange(system.n_displacement), system.n_interior]
-    b_kk = bb[keep][:, keep].tocsr()
-    if system.n_rotation == 0:
-        return spla.aslinearoperator(b_kk)
-    rot = np.arange(system.n_displacement, system.n_interior)
-    b_kr = bb[keep][:, rot].tocsr()
-    b_rr = bb[rot][:, rot].tocsc()
-    try:
-        lu = spla.splu(b_rr, permc_spec="COLAMD", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
-    except RuntimeError as exc:
-        raise SolverError(f"the rotational block of B is singular: {exc}") from None
 
-    def matvec(x):
-        x = np.asarray(x).reshape(-1)
-        return b_kk @ x - b_kr @ lu.solve(np.asarray(b_kr.T @ x))
+    def __init__(self, system: LinearSystem):
+        self.system = system
+        self.bordered_damping = system.bordered_damping()
+        self.keep = system.condensed_index
+        if system.n_rotation:
+            bb = self.bordered_damping
+            rot = np.arange(system.n_displacement, system.n_interior)
+            self.rot = rot
+            self.b_rk = bb[rot][:, self.keep].tocsr()
+            self.lu = factorize(bb[rot][:, rot].tocsc(), "the rotational block of B", ordering="MMD_AT_PLUS_A",
+                                reason="the rotational block of B is singular")
 
-    return spla.LinearOperator(b_kk.shape, matvec=matvec, rmatvec=matvec, dtype=float)
+    def restore(self, vk) -> np.ndarray:
+        """Bordered vector(s) ``(v_k, phi)`` with ``phi = -B_phi,phi^-1 B_phi,k v_k``.
+
+        Parameters
+        ----------
+        vk : (2N'-1,) or (2N'-1, m) array, real or complex
+            Condensed vector(s) (displacements, gamma).
+
+        Returns
+        -------
+        (n+1,) or (n+1, m) array
+            In the bordered layout of :class:`LinearSystem`.
+        """
+        system = self.system
+        vk = np.asarray(vk)
+        out = np.zeros((system.n_interior + 1,) + vk.shape[1:], dtype=vk.dtype)
+        out[self.keep] = vk
+        if system.n_rotation:
+            out[system.rotation_slice] = -self.lu.solve(np.ascontiguousarray(self.b_rk @ vk))
+        return out
+
+    def dense(self) -> np.ndarray:
+        """S as a dense (2N'-1, 2N'-1) array, symmetrised.
+
+        ``S = B_kk - B_k,phi (B_phi,phi^-1 B_phi,k)``: one solve with the
+        sparse LU and a sparse-times-dense product (O(N'^2) work instead of
+        the O(N'^3) of dense Cholesky solves).
+        """
+        bb, keep = self.bordered_damping, self.keep
+        s = bb[keep][:, keep].toarray()
+        if self.system.n_rotation:
+            x = self.lu.solve(np.asarray(self.b_rk.toarray()))
+            s -= np.asarray(self.b_rk.T @ x)
+            s = 0.5 * (s + s.T)
+        return s
+
+    def operator(self) -> spla.LinearOperator:
+        """S as a matrix-free operator: ``S x = (B_bordered (x, phi(x)))_k``, O(contacts) memory.
+
+        Exact because the rotational rows of ``B_bordered (x, phi(x))`` vanish
+        by construction of ``phi``.  Applies to vectors and to blocks.
+        """
+        bb, keep = self.bordered_damping, self.keep
+        if not self.system.n_rotation:
+            return spla.aslinearoperator(bb[keep][:, keep].tocsr())
+        b_k = bb[keep].tocsr()  # rows k, all bordered columns
+        n = keep.size
+
+        def apply(x):
+            x = np.asarray(x)
+            return np.asarray(b_k @ self.restore(x.reshape(n, -1))).reshape(x.shape)
+
+        return spla.LinearOperator((n, n), matvec=apply, matmat=apply, rmatvec=apply, dtype=float)
+
+    def quadratic_form(self, vk) -> float:
+        """``v_k^T S v_k = min_phi Q^T B Q`` over the rotations at ``Q = (v_k, phi)``, real ``v_k``."""
+        system = self.system
+        bb = self.bordered_damping
+        q = np.zeros(system.n_interior + 1)
+        q[self.keep] = vk
+        val = float(q @ (bb @ q))
+        if system.n_rotation == 0:
+            return val
+        g = np.asarray(bb @ q)[self.rot]
+        return val - float(g @ self.lu.solve(g))
 
 
-__all__.append("condensed_damping_operator")
+def condensed_damping_operator(system: LinearSystem) -> spla.LinearOperator:
+    """Matrix-free exact Schur complement S over (displacements, gamma) (:meth:`RotationCondensation.operator`)."""
+    return RotationCondensation(system).operator()
+
+
+def relative_displacement_operators(system: LinearSystem):
+    """Sparse maps from bordered vectors to per-contact relative displacements (eqn:V, eqn:R).
+
+    ``Delta u = u_j - u_i + gamma E r_ij`` (the grounded particle has
+    ``u = 0``), ``Delta u_par = Delta u . n``, ``Delta u_perp = Delta u . t``
+    and the sliding ``Delta u_perp - rho_i theta_i - rho_j theta_j`` with
+    ``theta`` from the rescaled rotations (``= Delta u_perp`` at beta = 0).
+
+    Parameters
+    ----------
+    system : LinearSystem
+
+    Returns
+    -------
+    par, perp, slide : scipy.sparse.csr_matrix, (M, n+1)
+        Applied to a bordered vector or a block of them (real or complex).
+        Translation invariant, so grounding does not affect them.
+    """
+    g = system.geometry
+    i = np.asarray(g.i, dtype=np.int64)
+    j = np.asarray(g.j, dtype=np.int64)
+    rij = np.asarray(g.rij, dtype=float).reshape(-1, 2)
+    dist = np.asarray(g.distance, dtype=float)
+    nrm = rij / dist[:, None]
+    tng = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+    erij = rij * np.array([0.5, -0.5])
+    m = i.size
+    shape = (m, system.n_interior + 1)
+    triplets = []
+    for e in (nrm, tng):
+        rows, cols, vals = [], [], []
+        for part, sign in ((j, 1.0), (i, -1.0)):
+            free = part != system.grounded
+            # particle p >= 1 has its displacement at 2 (p - 1) + axis (particle 0 grounded)
+            idx = np.where(part > system.grounded, part - 1, part)
+            for axis in (0, 1):
+                rows.append(np.flatnonzero(free))
+                cols.append(2 * idx[free] + axis)
+                vals.append(sign * e[free, axis])
+        rows.append(np.arange(m))
+        cols.append(np.full(m, system.strain_index))
+        vals.append(np.sum(e * erij, axis=1))
+        triplets.append((rows, cols, vals))
+    rows, cols, vals = (list(t) for t in triplets[1])
+    if system.n_rotation:
+        # rho_i theta_i = rho_i dof_scale q (see LinearSystem.to_full)
+        radius = np.asarray(g.radius, dtype=float)
+        for part in (i, j):
+            col = system.n_displacement + part
+            rows.append(np.arange(m))
+            cols.append(col)
+            vals.append(-radius[part] * system.dof_scale[col])
+    triplets.append((rows, cols, vals))
+    return tuple(sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=shape)
+                 for r, c, v in triplets)

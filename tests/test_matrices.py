@@ -1,4 +1,4 @@
-"""Tests of pipeline.matrices: K and B against the energy and dissipation they derive from."""
+"""Tests of pipeline.matrices: K and B against the energy and dissipation they derive from, condensations."""
 
 from __future__ import annotations
 
@@ -10,11 +10,14 @@ import scipy.linalg
 
 from pipeline.errors import InputError, UnjammedError
 from pipeline.gallery import jittered_network
-from pipeline.packing import ContactGeometry
 from pipeline.matrices import (
+    LinearSystem,
+    RotationCondensation,
+    check_system,
     condensed_damping_operator,
     damping_matrix,
     linear_system,
+    relative_displacement_operators,
     stiffness_matrix,
 )
 
@@ -254,3 +257,91 @@ def test_bad_input(geometry):
     bad = dataclasses.replace(geometry, distance=np.zeros_like(geometry.distance))
     with pytest.raises(InputError, match="distances"):
         stiffness_matrix(bad)
+
+
+def _schur_reference(system):
+    """S = B_kk - B_k,phi B_phi,phi^-1 B_phi,k by dense Cholesky solves (independent of the sparse LU)."""
+    bb = system.bordered_damping().toarray()
+    keep = np.r_[np.arange(system.n_displacement), system.n_interior]
+    if system.n_rotation == 0:
+        return bb[np.ix_(keep, keep)]
+    rot = np.arange(system.n_displacement, system.n_interior)
+    b_kr = bb[np.ix_(keep, rot)]
+    cho = scipy.linalg.cho_factor(bb[np.ix_(rot, rot)])
+    return bb[np.ix_(keep, keep)] - b_kr @ scipy.linalg.cho_solve(cho, b_kr.T)
+
+
+@pytest.mark.parametrize("beta", [0.0, 1.0])
+def test_rotation_condensation_is_the_exact_schur_complement(geometry, beta):
+    system = linear_system(geometry, beta=beta)
+    ref = _schur_reference(system)
+    condensation = RotationCondensation(system)
+    s = condensation.dense()
+    assert np.abs(s - ref).max() < 1e-12 * np.abs(ref).max()
+    if beta > 0:
+        assert np.array_equal(s, s.T)  # symmetrised after the rotational solve
+    np.testing.assert_array_equal(system.condensed_damping(), s)
+    op = condensed_damping_operator(system)
+    assert np.abs(op.matmat(np.eye(ref.shape[0])) - ref).max() < 1e-12 * np.abs(ref).max()
+    assert np.abs(condensation.operator().matmat(np.eye(ref.shape[0])) - ref).max() < 1e-12 * np.abs(ref).max()
+    x = np.random.default_rng(6).normal(size=system.n_condensed)
+    assert condensation.quadratic_form(x) == pytest.approx(x @ ref @ x, rel=1e-12)
+    # restored rotations relax the torque balance: the rotational rows of B (x, phi) vanish
+    q = condensation.restore(x)
+    assert q.shape == (system.n_interior + 1,)
+    np.testing.assert_array_equal(q[system.condensed_index], x)
+    bq = system.bordered_damping() @ q
+    assert np.abs(bq[system.rotation_slice]).max(initial=0.0) < 1e-12 * np.abs(bq).max()
+    np.testing.assert_allclose(bq[system.condensed_index], ref @ x, rtol=1e-10, atol=1e-12 * np.abs(bq).max())
+    # and minimise the dissipation over the rotations
+    if beta > 0:
+        other = q.copy()
+        other[system.rotation_slice] += 1e-3 * np.random.default_rng(7).normal(size=system.n_rotation)
+        assert other @ (system.bordered_damping() @ other) > q @ bq
+    # blocks and complex vectors
+    block = np.random.default_rng(8).normal(size=(system.n_condensed, 3))
+    cb = condensation.restore(block + 1j * block[:, ::-1])
+    np.testing.assert_array_equal(cb.real, condensation.restore(block))
+    np.testing.assert_array_equal(cb.imag, condensation.restore(block[:, ::-1]))
+
+
+def test_condensed_layout(geometry):
+    system = linear_system(geometry, beta=0.5)
+    assert system.n_condensed == 2 * geometry.n_particles - 1
+    np.testing.assert_array_equal(system.condensed_index,
+                                  np.r_[np.arange(system.n_displacement), system.strain_index])
+    kc = system.condensed_stiffness().toarray()
+    kb = system.bordered_stiffness().toarray()
+    np.testing.assert_array_equal(kc, kb[np.ix_(system.condensed_index, system.condensed_index)])
+
+
+def test_relative_displacement_operators(geometry):
+    system = linear_system(geometry, beta=0.5)
+    par, perp, slide = relative_displacement_operators(system)
+    for op in (par, perp, slide):
+        assert op.shape == (geometry.n_contacts, system.n_interior + 1)
+    rng = np.random.default_rng(9)
+    block = rng.normal(size=(system.n_interior + 1, 4))
+    for c in range(4):
+        p1, p2, p3 = system.relative_displacements(block[:, c], sliding=True)
+        np.testing.assert_array_equal((par @ block)[:, c], p1)
+        np.testing.assert_array_equal((slide @ block)[:, c], p3)
+    # rotations enter the sliding only; at beta = 0 sliding and Delta u_perp coincide
+    rot = np.zeros(system.n_interior + 1)
+    rot[system.rotation_slice] = 1.0
+    assert np.abs(par @ rot).max() == 0 and np.abs(perp @ rot).max() == 0 and np.abs(slide @ rot).max() > 0
+    s0 = linear_system(geometry, beta=0.0)
+    _, perp0, slide0 = relative_displacement_operators(s0)
+    assert (perp0 != slide0).nnz == 0
+    with pytest.raises(InputError, match="one vector"):
+        system.relative_displacements(block)
+    with pytest.raises(InputError, match="bordered vector"):
+        system.relative_displacements(block[:-1, 0])
+
+
+def test_check_system(geometry):
+    system = linear_system(geometry, beta=1.0)
+    assert check_system(system) is system
+    assert isinstance(system, LinearSystem)
+    with pytest.raises(InputError, match="LinearSystem"):
+        check_system(geometry)

@@ -8,17 +8,29 @@ import warnings
 import numpy as np
 import pytest
 
-import pipeline.config
+import pipeline.modes
 from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
 from pipeline.gallery import jittered_network
 from pipeline.matrices import linear_system
 from pipeline.modes import (
+    DENSE_MAX_PARTICLES,
+    MODES_METHODS,
+    check_dense_size,
     compliance_from_modes,
+    dense_size_limit,
+    modal_compliance,
     modes_dataset,
     relaxational_modes,
-    spectral_complex_shear_modulus,
 )
+from pipeline.modes_methods import METHODS as EIGENSOLVERS
 from pipeline.response import complex_shear_modulus, high_frequency_limits, quasistatic_limits
+from pipeline.response_methods import spectral
+
+
+def spectral_gstar(system, omega, *, modes=None):
+    """G* and residual of the G* method ``spectral`` (eqn:J)."""
+    res = spectral(system, omega, modes=modes)
+    return res.modulus, res.residual
 
 OMEGA = np.geomspace(1e-5, 1e2, 15)
 
@@ -76,31 +88,13 @@ def test_per_mode_quantities_from_definitions(geometry):
         assert modes.mode_viscosity[n] == pytest.approx((v @ (bb @ v)) / coupling**2, rel=1e-10)
 
 
-@pytest.mark.parametrize("prestress", [False, True])
-@pytest.mark.parametrize("beta", [1.0, 0.1])
-def test_spectral_modulus_equals_direct_solve(geometry, beta, prestress):
-    system = linear_system(geometry, beta=beta, prestress=prestress)
-    g_spec, residual = spectral_complex_shear_modulus(system, OMEGA)
-    direct = complex_shear_modulus(system, OMEGA, method="direct")
-    rel = np.abs(g_spec - direct.modulus) / np.abs(direct.modulus)
-    assert rel.max() < 1e-8
-    assert residual.max() < 1e-10
-    # the dispatch of pipeline.response reaches the same function
-    via = complex_shear_modulus(system, OMEGA, method="spectral")
-    np.testing.assert_allclose(via.modulus, g_spec, rtol=1e-12)
-    # sign convention of eqn:J: J'' < 0
-    j_star = compliance_from_modes(relaxational_modes(system), OMEGA, system.volume)
-    assert np.all(j_star.imag < 0)
-    np.testing.assert_allclose(1.0 / j_star, g_spec, rtol=1e-10)
-
-
 def test_beta_zero_every_rate_is_one_and_gstar_is_kelvin_voigt(geometry):
     system = linear_system(geometry, beta=0.0)
     modes = relaxational_modes(system)
     assert len(modes) == 2 * system.n_particles - 1
     assert np.abs(modes.eigenrate - 1.0).max() < 1e-10
     g0, _ = quasistatic_limits(system)
-    g_spec, residual = spectral_complex_shear_modulus(system, OMEGA)
+    g_spec, residual = spectral_gstar(system, OMEGA)
     expected = g0 * (1 + 1j * OMEGA)  # eqn:beta0 with tau0 = 1
     assert np.abs(g_spec / expected - 1).max() < 1e-10
     assert residual.max() < 1e-10
@@ -121,24 +115,6 @@ def test_sum_rules_match_closed_form_limits(geometry, beta):
     a2 = np.sum(modes.eigenrate * inv_eta) / vol
     assert 1.0 / a1 == pytest.approx(eta_inf, rel=1e-9)
     assert a2 / a1**2 == pytest.approx(g_inf, rel=1e-9)
-
-
-@pytest.mark.parametrize("method", ["shift-invert", "lobpcg"])
-@pytest.mark.parametrize("beta", [1.0, 1e-3])
-def test_sparse_eigensolvers_agree_with_dense(sparse_geometry, method, beta):
-    system = linear_system(sparse_geometry, beta=beta)
-    dense = relaxational_modes(system)
-    k = 12
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # scipy's lobpcg warnings must not leak
-        sparse = relaxational_modes(system, k=k, method=method, seed=1)
-    assert sparse.method == method and len(sparse) == k
-    ref = dense.eigenrate[:k]
-    assert np.abs(sparse.eigenrate / ref - 1).max() < 1e-8
-    assert sparse.residual.max() < 1e-8
-    # same modes: couplings agree (non-degenerate slow modes, sign fixed by v_gamma >= 0)
-    np.testing.assert_allclose(np.abs(sparse.shear_coupling), np.abs(dense.shear_coupling[:k]),
-                               rtol=1e-5, atol=1e-6 * np.abs(dense.shear_coupling[:k]).max())
 
 
 def test_slow_modes_are_non_affine(sparse_geometry):
@@ -194,8 +170,6 @@ def test_bad_input(geometry, monkeypatch):
         relaxational_modes(system, method="lobpcg")
     with pytest.raises(InputError, match="dense"):
         relaxational_modes(system, k=n_modes // 3, method="lobpcg")  # block too large for lobpcg
-    with pytest.raises(InputError):
-        spectral_complex_shear_modulus(system, [0.0, 1.0])
     # unjammed: most contacts removed
     loose = dataclasses.replace(geometry, i=geometry.i[:20], j=geometry.j[:20], rij=geometry.rij[:20],
                                 distance=geometry.distance[:20], overlap=geometry.overlap[:20],
@@ -203,11 +177,10 @@ def test_bad_input(geometry, monkeypatch):
     with pytest.raises(UnjammedError):
         modes_dataset(loose, beta=1.0)
     # dense beyond the size limit: a clear error naming the sparse methods
-    monkeypatch.setattr(pipeline.config, "DENSE_MAX_PARTICLES", 10)
+    monkeypatch.setattr(pipeline.modes, "DENSE_MAX_PARTICLES", 10)
     with pytest.raises(SolverError, match="lobpcg"):
         relaxational_modes(system)
-    with pytest.raises(SolverError, match="direct"):
-        spectral_complex_shear_modulus(system, OMEGA)
+    assert relaxational_modes(system, method="shift-invert", k=3).method == "shift-invert"
 
 
 # ----------------------------------------------------------------------------- real jammed packings
@@ -221,7 +194,7 @@ def test_jammed_packing_modes_and_spectral_modulus(packing_factory, prestress):
     assert len(modes) == 2 * system.n_particles - 1
     assert modes.eigenrate[0] > 0  # jammed and force balanced: stable even with pre-stress
     assert modes.ur_residual.max() < 1e-8
-    g_spec, residual = spectral_complex_shear_modulus(system, OMEGA, modes=modes)
+    g_spec, residual = spectral_gstar(system, OMEGA, modes=modes)
     direct = complex_shear_modulus(system, OMEGA, method="direct")
     assert np.max(np.abs(g_spec / direct.modulus - 1)) < 1e-8
     assert residual.max() < 1e-10
@@ -266,21 +239,6 @@ def test_cli_modes_round_trip(packing_factory, tmp_path):
     assert main(["modes", str(src), "--beta", "1", "--k", "100000", "--out", str(tmp_path / "x.nc")]) == 1
 
 
-@pytest.mark.parametrize("beta", [0.0, 1.0])
-def test_dense_pencil_is_the_exact_condensation(geometry, beta):
-    from pipeline.modes import _dense_pencil
-
-    system = linear_system(geometry, beta=beta)
-    k, s = _dense_pencil(system)
-    np.testing.assert_allclose(k, system.condensed_stiffness().toarray(), rtol=0, atol=0)
-    ref = system.condensed_damping()
-    assert np.abs(s - ref).max() < 1e-12 * np.abs(ref).max()
-    from pipeline.modes import _condensed_damping_operator
-
-    op = _condensed_damping_operator(system)
-    assert np.abs(op.matmat(np.eye(ref.shape[0])) - ref).max() < 1e-12 * np.abs(ref).max()
-
-
 def test_unstable_prestressed_network_reports_negative_rates(geometry):
     """Large contact forces without force balance: K indefinite, s < 0 reported, never hidden."""
     from pipeline.errors import JamrheoWarning
@@ -292,7 +250,7 @@ def test_unstable_prestressed_network_reports_negative_rates(geometry):
     assert modes.eigenrate[0] < 0 and modes.info["n_unstable"] == np.sum(modes.eigenrate <= 0)
     assert modes.ur_residual.max() < 1e-8
     # the mode sum still solves the driven problem at omega > 0
-    g_spec, residual = spectral_complex_shear_modulus(system, OMEGA)
+    g_spec, residual = spectral_gstar(system, OMEGA)
     direct = complex_shear_modulus(system, OMEGA, method="direct")
     assert np.max(np.abs(g_spec / direct.modulus - 1)) < 1e-8
     # shift-invert returns the rates of smallest |s|
@@ -300,3 +258,21 @@ def test_unstable_prestressed_network_reports_negative_rates(geometry):
         near = relaxational_modes(system, k=6, method="shift-invert")
     ref = modes.eigenrate[np.argsort(np.abs(modes.eigenrate))[:6]]
     np.testing.assert_allclose(np.sort(near.eigenrate), np.sort(ref), rtol=1e-8)
+
+
+def test_method_names_and_dense_limit(geometry):
+    assert MODES_METHODS == tuple(EIGENSOLVERS) == ("dense", "lobpcg", "shift-invert")
+    assert dense_size_limit() == DENSE_MAX_PARTICLES
+    system = linear_system(geometry, beta=1.0)
+    check_dense_size(system, "x", "y")  # small: no error
+
+
+def test_modal_compliance_is_eqn_j(geometry):
+    system = linear_system(geometry, beta=0.5)
+    modes = relaxational_modes(system)
+    weight = 1.0 / (system.volume * modes.mode_viscosity)
+    np.testing.assert_allclose(modal_compliance(modes.eigenrate, weight, OMEGA),
+                               compliance_from_modes(modes, OMEGA, system.volume), rtol=1e-12)
+    # J'(0) = 1/G0 (eqn:J at omega = 0)
+    g0, _ = quasistatic_limits(system)
+    assert modal_compliance(modes.eigenrate, weight, 0.0)[0].real == pytest.approx(1.0 / g0, rel=1e-9)

@@ -1,4 +1,4 @@
-"""Tests of pipeline.response: G*(omega) by independent methods, exact limits, failure handling."""
+"""Tests of pipeline.response: dispatch of G*(omega) to independent methods, exact limits, failure handling."""
 
 from __future__ import annotations
 
@@ -7,30 +7,33 @@ import dataclasses
 import numpy as np
 import pytest
 
+import pipeline.response_methods
 from pipeline.errors import InputError, JamrheoWarning, SolverError, UnjammedError
+from pipeline.jamming import make_packing
 from pipeline.matrices import linear_system
+from pipeline.packing import contact_geometry
 from pipeline.response import (
+    RESPONSE_METHODS,
+    check_omega,
+    choose_method,
     complex_shear_modulus,
     frequency_grid,
     high_frequency_limits,
     quasistatic_limits,
     response_dataset,
 )
+from pipeline.response_methods import METHODS
 
 OMEGA = np.geomspace(1e-5, 1e2, 12)
 
 
 @pytest.fixture(scope="module")
 def packing():
-    from pipeline.packing import make_packing
-
     return make_packing(64, 1e-2, seed=7)
 
 
 @pytest.fixture(scope="module")
 def geometry(packing):
-    from pipeline.packing import contact_geometry
-
     return contact_geometry(packing)
 
 
@@ -50,23 +53,43 @@ def test_methods_agree(geometry, beta, prestress):
         assert res.iterations.min() >= 1
 
 
-def _spectral_available():
-    try:
-        from pipeline.modes import spectral_complex_shear_modulus  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def test_spectral_delegation(geometry):
     system = linear_system(geometry, beta=1.0)
-    if not _spectral_available():
-        with pytest.raises(InputError, match="spectral"):
-            complex_shear_modulus(system, OMEGA, method="spectral")
-        return
     ref = complex_shear_modulus(system, OMEGA, method="direct")
     res = complex_shear_modulus(system, OMEGA, method="spectral")
     assert np.max(np.abs(res.modulus - ref.modulus) / np.abs(ref.modulus)) < 1e-8
+    assert np.all(res.method == "spectral") and not res.fallback.any()
+
+
+def test_dispatch_reaches_the_registry(geometry, monkeypatch):
+    assert RESPONSE_METHODS == (*METHODS, "auto")
+    system = linear_system(geometry, beta=1.0)
+    for name, solve in METHODS.items():
+        res = complex_shear_modulus(system, OMEGA[:4], method=name)
+        direct = solve(system, OMEGA[:4], tol=1e-10)
+        assert res.requested == name and direct.method == name
+        if name != "amg":  # amg is not deterministic run to run
+            np.testing.assert_array_equal(res.modulus, direct.modulus)
+            np.testing.assert_array_equal(res.residual, direct.residual)
+    assert choose_method(system, OMEGA[:3]) == "direct"
+    assert complex_shear_modulus(system, OMEGA, method="auto").requested == choose_method(system, OMEGA)
+    np.testing.assert_array_equal(check_omega([1.0, 2.0]), [1.0, 2.0])
+
+
+def test_unconverged_dense_methods(geometry, monkeypatch):
+    """Below their round-off floor: spectral is kept and flagged (no fallback) or raised; direct always raises."""
+    system = linear_system(geometry, beta=1.0)
+    res = complex_shear_modulus(system, OMEGA, method="spectral")
+    monkeypatch.setattr(pipeline.response_methods, "DIRECT_TOL", 1e-30)
+    flagged = complex_shear_modulus(system, OMEGA, method="spectral", tol=1e-20)
+    assert flagged.info["failure"].startswith("spectral residual")
+    np.testing.assert_array_equal(flagged.modulus, res.modulus)
+    assert not flagged.fallback.any() and np.all(flagged.method == "spectral")
+    with pytest.raises(SolverError, match="spectral residual"):
+        complex_shear_modulus(system, OMEGA, method="spectral", tol=1e-20, on_failure="raise")
+    for on_failure in ("fallback", "raise"):
+        with pytest.raises(SolverError, match="direct solve residual"):
+            complex_shear_modulus(system, OMEGA, method="direct", tol=1e-20, on_failure=on_failure)
 
 
 @pytest.mark.parametrize("beta,prestress", [(1.0, False), (0.1, True), (0.0, True), (1e-3, False)])

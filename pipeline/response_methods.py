@@ -1,0 +1,623 @@
+"""The G*(omega) methods (paper eqn:Gstar, eqn:osc_eom) behind one signature.
+
+Every method is called as::
+
+    method(system, omega, *, tol, **options) -> MethodResult
+
+with ``system`` a :class:`pipeline.matrices.LinearSystem`, ``omega`` the
+frequencies (> 0) and ``tol`` the relative residual ``||A x + a|| / ||a||``
+the method must reach to count as converged at a frequency (see
+:mod:`pipeline.response` for the bordered system ``A x = -a``).  The
+:class:`MethodResult` holds G*, the true residual and a converged flag per
+frequency; what happens where a method did not converge (fall back to
+``direct``, keep and flag, or raise) is decided once, by
+:func:`pipeline.response.complex_shear_modulus`.  :data:`METHODS` maps the
+names to the functions; the methods are described in the module docstring
+of :mod:`pipeline.response`.
+
+``direct``
+    :func:`direct`: a sparse LU of ``K + i omega B`` per frequency, the reference.
+``amg``
+    :func:`amg`: GMRES with a smoothed-aggregation V-cycle of ``K + omega B``.
+``krylov``
+    :func:`krylov`: adaptive block rational Krylov from real shifts.
+``spectral``
+    :func:`spectral`: all modes and the Kelvin-Voigt series of eqn:J.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse.linalg as spla
+
+from pipeline.errors import InputError, SolverError
+from pipeline.linalg import check_finite, factorize
+from pipeline.matrices import LinearSystem, RotationCondensation, check_system
+from pipeline.modes import Modes, check_dense_size, modal_compliance
+from pipeline.modes_methods import dense as dense_modes
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "METHODS",
+    "MethodResult",
+    "direct",
+    "amg",
+    "krylov",
+    "spectral",
+    "check_omega",
+    "frequency_grid",
+]
+
+#: Residual a dense or direct solve must reach whatever the ``tol`` asked for.
+DIRECT_TOL = 1e-8
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodResult:
+    """G*(omega) from one method, with per-frequency diagnostics.
+
+    Attributes
+    ----------
+    method : str
+        Name of the method (a key of :data:`METHODS`).
+    modulus : (F,) complex128
+        G*(omega) (0 where the method produced no value).
+    residual : (F,) float64
+        ``||A x + a|| / ||a||`` of the bordered system at each frequency
+        (``inf`` where there is no value).
+    converged : (F,) bool
+        True where the method reached its tolerance.
+    iterations : (F,) int64
+        GMRES steps (``amg``), basis size (``krylov``), 0 otherwise.
+    failure : str
+        One-line account of the frequencies that did not converge ("" if none).
+    info : dict
+        Method details: ``failures`` (per-frequency messages, ``amg``),
+        ``shifts``, ``basis_size``, ``rounds`` (``krylov``).
+    """
+
+    method: str
+    modulus: np.ndarray
+    residual: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+    failure: str = ""
+    info: dict = dataclasses.field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------
+# input
+
+
+def check_omega(omega) -> np.ndarray:
+    """Validate frequencies: a non-empty 1-d float array of finite ``omega > 0``.
+
+    Raises
+    ------
+    InputError
+        Empty, not 1-d, not numbers, or a frequency that is not finite and positive.
+
+    Examples
+    --------
+    >>> check_omega(0.5)
+    array([0.5])
+    """
+    try:
+        w = np.atleast_1d(np.asarray(omega, dtype=float))
+    except (TypeError, ValueError):
+        raise InputError(f"omega must be an array of numbers, got {omega!r}") from None
+    if w.ndim != 1 or w.size == 0:
+        raise InputError("omega must be a non-empty 1-d array of frequencies")
+    if not np.all(np.isfinite(w)) or np.any(w <= 0):
+        bad = w[~(np.isfinite(w) & (w > 0))]
+        raise InputError(f"frequencies must be finite and > 0, got {bad[0]!r}")
+    return w
+
+
+def frequency_grid(omega_min, omega_max, n_omega) -> np.ndarray:
+    """Log-spaced grid of ``n_omega`` frequencies from ``omega_min`` to ``omega_max`` (inclusive).
+
+    Raises
+    ------
+    InputError
+        Bounds that are not finite, ``omega_min <= 0``, an empty range, or a
+        count that is not a positive integer.
+
+    Examples
+    --------
+    >>> frequency_grid(1e-2, 1.0, 3)
+    array([0.01, 0.1 , 1.  ])
+    """
+    try:
+        lo, hi = float(omega_min), float(omega_max)
+    except (TypeError, ValueError):
+        raise InputError("omega_min and omega_max must be numbers") from None
+    if isinstance(n_omega, bool) or int(n_omega) != n_omega or int(n_omega) < 1:
+        raise InputError(f"n_omega must be a positive integer, got {n_omega!r}")
+    n_omega = int(n_omega)
+    if not (np.isfinite(lo) and np.isfinite(hi)) or lo <= 0:
+        raise InputError(f"omega_min must be finite and > 0, got {omega_min}")
+    if n_omega == 1:
+        if hi != lo:
+            raise InputError("with n_omega = 1, omega_min and omega_max must be equal")
+        return np.array([lo])
+    if hi <= lo:
+        raise InputError(f"omega_max ({omega_max}) must exceed omega_min ({omega_min})")
+    return np.geomspace(lo, hi, n_omega)
+
+
+def _validated(system, omega, tol):
+    system = check_system(system)
+    omega = check_omega(omega)
+    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and 0 < tol < 1):
+        raise InputError(f"tol must be in (0, 1), got {tol!r}")
+    return system, omega
+
+
+def _missed(name, tol, res, ok):
+    """The failure line of an iterative method (``""`` where every frequency converged)."""
+    bad = np.flatnonzero(~ok)
+    if not bad.size:
+        return ""
+    return (f"{name} did not reach tol {tol:.1e} at {bad.size} of {ok.size} frequencies "
+            f"(worst residual {np.max(res[bad]):.2e})")
+
+
+# ----------------------------------------------------------------------------------------------
+# shared
+
+
+def _blocks(system: LinearSystem):
+    return (
+        system.stiffness.tocsc(),
+        system.damping.tocsc(),
+        system.stiffness_strain,
+        system.damping_strain,
+        system.stiffness_corner,
+        system.damping_corner,
+    )
+
+
+def _relres(k, b, ks, bs, w, x):
+    a = ks + 1j * w * bs
+    r = k @ x + 1j * w * (b @ x) + a
+    return float(np.linalg.norm(r) / np.linalg.norm(a))
+
+
+def _gstar(kc, bc, ks, bs, w, x, volume):
+    a = ks + 1j * w * bs
+    return (kc + 1j * w * bc + a @ x) / volume
+
+
+# ----------------------------------------------------------------------------------------------
+# direct
+
+
+def _direct_one(k, b, ks, bs, w, order=None):
+    a_mat = (k + 1j * w * b).tocsc()
+    lu = factorize(a_mat, f"K + i omega B at omega = {w:g}", order=order)
+    rhs = -(ks + 1j * w * bs)
+    x = lu.solve(rhs)
+    x = x + lu.solve(rhs - a_mat @ x)  # one step of iterative refinement
+    return check_finite(x, f"direct solve at omega = {w:g}"), lu.order
+
+
+def direct(system: LinearSystem, omega, *, tol: float = 1e-10) -> MethodResult:
+    """G* by a sparse LU of ``A(omega) = K + i omega B`` per frequency (the reference method).
+
+    SuperLU without pivoting (:func:`pipeline.linalg.factorize`), one step of
+    iterative refinement; the fill-reducing order of the first frequency is
+    reused for the others (the sparsity pattern does not depend on omega).
+
+    Parameters
+    ----------
+    system : LinearSystem
+    omega : array_like
+        Frequencies > 0.
+    tol : float
+        Converged where the residual is at most ``max(tol, DIRECT_TOL)``.
+
+    Returns
+    -------
+    MethodResult
+
+    Raises
+    ------
+    SolverError
+        ``A(omega)`` is singular.
+    """
+    system, omega = _validated(system, omega, tol)
+    k, b, ks, bs, kc, bc = _blocks(system)
+    out = np.empty(omega.size, complex)
+    res = np.empty(omega.size)
+    order = None  # the sparsity pattern of K + i omega B is the same for every omega > 0
+    for n, w in enumerate(omega):
+        x, order = _direct_one(k, b, ks, bs, w, order)
+        out[n] = _gstar(kc, bc, ks, bs, w, x, system.volume)
+        res[n] = _relres(k, b, ks, bs, w, x)
+    limit = max(tol, DIRECT_TOL)
+    ok = res <= limit
+    failure = "" if np.all(ok) else (
+        f"direct solve residual {res.max():.2e} exceeds {limit:.1e} (ill-conditioned system)")
+    return MethodResult("direct", out, res, ok, np.zeros(omega.size, np.int64), failure)
+
+
+# ----------------------------------------------------------------------------------------------
+# amg
+
+
+def _candidates(system):
+    nd = system.n_displacement
+    cand = np.zeros((system.n_interior, 3 if system.n_rotation else 2))
+    cand[0:nd:2, 0] = 1.0
+    cand[1:nd:2, 1] = 1.0
+    if system.n_rotation:
+        cand[system.rotation_slice, 2] = 1.0
+    return cand
+
+
+def _amg_one(k, b, ks, bs, w, cand, tol, maxiter, restart):
+    import pyamg  # 0.4-1 s to import: only when a pyamg method runs
+
+    real = (k + w * b).tocsr()
+    ml = pyamg.smoothed_aggregation_solver(real, B=cand, symmetry="hermitian", max_coarse=300,
+                                         coarse_solver="splu")
+    prec_real = ml.aspreconditioner(cycle="V")
+
+    def prec(r):
+        r = np.asarray(r).reshape(-1)
+        return prec_real @ np.ascontiguousarray(r.real) + 1j * (prec_real @ np.ascontiguousarray(r.imag))
+
+    n = real.shape[0]
+    m_op = spla.LinearOperator((n, n), matvec=prec, dtype=complex)
+    a_mat = (k + 1j * w * b).tocsr()
+    rhs = -(ks + 1j * w * bs)
+    count = [0]
+
+    def cb(_):
+        count[0] += 1
+
+    # GMRES stops on its (preconditioned) estimate; restart from x while the true residual
+    # misses tol and the iteration budget maxiter * restart is not used up
+    x = np.zeros(n, complex)
+    rnorm = np.linalg.norm(rhs)
+    info = 0
+    for _ in range(3):
+        left = maxiter * restart - count[0]
+        if left <= 0:
+            break
+        x, info = spla.gmres(a_mat, rhs, x0=x, rtol=0.1 * tol, atol=0.0, restart=min(restart, left),
+                             maxiter=max(1, left // restart), M=m_op, callback=cb, callback_type="pr_norm")
+        if not np.all(np.isfinite(x)) or np.linalg.norm(a_mat @ x - rhs) <= tol * rnorm:
+            break
+    return x, int(info), count[0], len(ml.levels)
+
+
+def amg(system: LinearSystem, omega, *, tol: float = 1e-10, maxiter: int = 10, restart: int = 100) -> MethodResult:
+    """G* by GMRES preconditioned with a smoothed-aggregation V-cycle of ``K + omega B``.
+
+    A new pyamg hierarchy per frequency; GMRES is restarted from its iterate
+    while the true residual misses ``tol`` (at most ``maxiter * restart``
+    iterations).
+
+    Parameters
+    ----------
+    system : LinearSystem
+    omega : array_like
+        Frequencies > 0.
+    tol : float
+        Target relative residual.
+    maxiter, restart : int
+        GMRES restarts and restart length.
+
+    Returns
+    -------
+    MethodResult
+        ``info["failures"]``: a message per frequency that missed ``tol``.
+    """
+    system, omega = _validated(system, omega, tol)
+    k, b, ks, bs, kc, bc = _blocks(system)
+    cand = _candidates(system)
+    out = np.empty(omega.size, complex)
+    res = np.empty(omega.size)
+    its = np.zeros(omega.size, np.int64)
+    ok = np.ones(omega.size, bool)
+    msgs = {}
+    for n, w in enumerate(omega):
+        x, info, it, _ = _amg_one(k, b, ks, bs, w, cand, tol, maxiter, restart)
+        its[n] = it
+        if not np.all(np.isfinite(x)):
+            ok[n] = False
+            msgs[float(w)] = "non-finite iterate"
+            res[n] = np.inf
+            out[n] = 0.0
+            continue
+        res[n] = _relres(k, b, ks, bs, w, x)
+        out[n] = _gstar(kc, bc, ks, bs, w, x, system.volume)
+        if res[n] > tol:
+            ok[n] = False
+            msgs[float(w)] = f"GMRES info {info} after {it} iterations, residual {res[n]:.2e} > tol {tol:.1e}"
+    return MethodResult("amg", out, res, ok, its, _missed("amg", tol, res, ok), {"failures": msgs} if msgs else {})
+
+
+# ----------------------------------------------------------------------------------------------
+# rational Krylov
+
+
+class _Basis:
+    """Growing orthonormal real basis V with K V, B V and the projections V^T K V, V^T B V."""
+
+    def __init__(self, k, b, ks, bs, capacity=64):
+        self.k, self.b, self.ks, self.bs = k, b, ks, bs
+        n = k.shape[0]
+        self.m = 0
+        self.v = np.empty((n, capacity))
+        self.kv = np.empty((n, capacity))
+        self.bv = np.empty((n, capacity))
+        self.kr = np.empty((capacity, capacity))
+        self.br = np.empty((capacity, capacity))
+
+    def _grow(self, need):
+        cap = self.v.shape[1]
+        if need <= cap:
+            return
+        new = max(need, 2 * cap)
+        for name in ("v", "kv", "bv"):
+            arr = np.empty((self.v.shape[0], new))
+            arr[:, : self.m] = getattr(self, name)[:, : self.m]
+            setattr(self, name, arr)
+        for name in ("kr", "br"):
+            arr = np.empty((new, new))
+            arr[: self.m, : self.m] = getattr(self, name)[: self.m, : self.m]
+            setattr(self, name, arr)
+
+    def extend(self, block, drop=1e-13):
+        """Orthonormalise the columns of ``block`` against V (block CGS, twice) and append them.
+
+        Columns whose remainder is below ``drop`` of their norm are dropped
+        (rank-revealing pivoted QR of the remainder).  Returns the new
+        orthonormal columns (possibly none).
+        """
+        w = np.array(block, dtype=float, copy=True).reshape(block.shape[0], -1)
+        norms0 = np.linalg.norm(w, axis=0)
+        keep = norms0 > 0
+        w, norms0 = w[:, keep], norms0[keep]
+        if w.shape[1] == 0:
+            return w
+        w /= norms0
+        v = self.v[:, : self.m]
+        for _ in range(2):
+            if self.m:
+                w -= v @ (v.T @ w)
+        q, r, _ = scipy.linalg.qr(w, mode="economic", pivoting=True)
+        rank = int(np.sum(np.abs(np.diag(r)) > drop))
+        if rank == 0:
+            return w[:, :0]
+        q = q[:, :rank]
+        m0, m1 = self.m, self.m + rank
+        self._grow(m1)
+        self.v[:, m0:m1] = q
+        kq = np.asarray(self.k @ q)
+        bq = np.asarray(self.b @ q)
+        self.kv[:, m0:m1] = kq
+        self.bv[:, m0:m1] = bq
+        vall = self.v[:, :m1]
+        proj = vall.T @ np.hstack([kq, bq])
+        kr_new, br_new = proj[:, :rank], proj[:, rank:]
+        self.kr[:m1, m0:m1] = kr_new
+        self.kr[m0:m1, :m1] = kr_new.T
+        self.br[:m1, m0:m1] = br_new
+        self.br[m0:m1, :m1] = br_new.T
+        self.m = m1
+        return q
+
+    def residuals(self, omega, y, ks, bs):
+        """True ||A(omega) V y + a(omega)|| for each column of y (m, F), from the stored K V and B V."""
+        m = self.m
+        kv, bv = self.kv[:, :m], self.bv[:, :m]
+        yr, yi = np.ascontiguousarray(y.real), np.ascontiguousarray(y.imag)
+        kyr, kyi, byr, byi = kv @ yr, kv @ yi, bv @ yr, bv @ yi
+        re = kyr - omega[None, :] * byi + ks[:, None]
+        im = kyi + omega[None, :] * byr + omega[None, :] * bs[:, None]
+        return np.sqrt(np.sum(re * re, axis=0) + np.sum(im * im, axis=0))
+
+
+def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, max_shifts: int = 24,
+           max_basis: int = 800, spacing: float = 30.0, n_initial: int = 1) -> MethodResult:
+    """G* by adaptive block rational Krylov (moment matching) from real shifts.
+
+    Each shift sigma carries a block Krylov sequence: its first block is
+    ``(K + sigma B)^-1 [k_s, b_s]``, each further block
+    ``(K + sigma B)^-1 B`` applied to the newest orthonormalised columns of
+    that shift (so the sequence does not collapse onto the dominant
+    eigenvectors).  Greedy loop: the Galerkin-projected bordered system is
+    solved for every frequency at once (eigendecomposition of the small
+    pencil), and the true residual ``||K V y + i omega B V y + a||`` is
+    evaluated for the frequencies not yet converged (for all of them before
+    returning); while some exceed ``tol``, a new real shift is opened at the
+    worst frequency if no shift lies within a factor ``spacing``, else every
+    shift nearest to an unconverged frequency is extended.
+
+    Parameters
+    ----------
+    system : LinearSystem
+    omega : array_like
+        Frequencies > 0.
+    tol : float
+        Target relative residual at every frequency.
+    depth : int
+        Krylov blocks per new shift.
+    max_shifts, max_basis : int
+        Budget: shifts (real LUs) and basis columns.
+    spacing : float
+        A new shift opens at an unconverged frequency farther than this
+        factor from every shift.
+    n_initial : int
+        Initial shifts, log-spaced inside the frequency range.
+
+    Returns
+    -------
+    MethodResult
+        ``info``: ``shifts``, ``basis_size``, ``rounds``.
+
+    Raises
+    ------
+    SolverError
+        A singular ``K + sigma B`` or non-finite projected solutions.
+    """
+    system, omega = _validated(system, omega, tol)
+    k, b, ks, bs, kc, bc = _blocks(system)
+    vol = system.volume
+    lo, hi = float(omega.min()), float(omega.max())
+    shifts = {}  # shift -> [lu, newest orthonormal columns or None]
+    rhs0 = np.column_stack([ks, bs])
+    basis = _Basis(k, b, ks, bs)
+
+    def extend(s, steps):
+        total = 0
+        for _ in range(steps):
+            lu, last = shifts[s]
+            block = lu.solve(rhs0) if last is None else lu.solve(np.asarray(b @ last))
+            q = basis.extend(block)
+            if q.shape[1] == 0:
+                break
+            total += q.shape[1]
+            shifts[s][1] = q
+        return total
+
+    order = [None]
+
+    def add_shift(s):
+        lu = factorize((k + s * b).tocsc(), f"K + sigma B at sigma = {s:g}", order=order[0])
+        order[0] = lu.order
+        shifts[s] = [lu, None]
+        return extend(s, depth)
+
+    initial = np.geomspace(lo, hi, n_initial + 2)[1:-1] if hi > lo else [lo]
+    for s in initial:
+        add_shift(float(s))
+    n_rounds = 0
+    a_norm = np.sqrt(ks @ ks + omega**2 * (bs @ bs))  # ||a(omega)||, a = k_s + i omega b_s real parts
+    res = np.full(omega.size, np.inf)
+    active = np.ones(omega.size, bool)
+    final = True  # True when the residuals about to be computed cover every frequency
+    while True:
+        n_rounds += 1
+        m = basis.m
+        v = basis.v[:, :m]
+        kr, br = basis.kr[:m, :m], basis.br[:m, :m]
+        ksr = v.T @ ks
+        bsr = v.T @ bs
+        # projected pencil: V^T K V z = lam V^T B V z (B positive definite), so that
+        # (kr + i w br)^-1 = Z diag(1 / (lam + i w)) Z^T for every frequency at once
+        try:
+            lam, z = scipy.linalg.eigh(kr, br, driver="gvd")
+            zk, zb = z.T @ ksr, z.T @ bsr
+            y = -z @ ((zk[:, None] + 1j * omega[None, :] * zb[:, None]) / (lam[:, None] + 1j * omega[None, :]))
+        except np.linalg.LinAlgError:
+            mats = kr[None, :, :] + 1j * omega[:, None, None] * br[None, :, :]
+            rhs = -(ksr[None, :] + 1j * omega[:, None] * bsr[None, :])
+            y = np.linalg.solve(mats, rhs[:, :, None])[:, :, 0].T  # (m, F)
+        out = (kc + 1j * omega * bc
+               + np.einsum("mf,mf->f", ksr[:, None] + 1j * omega[None, :] * bsr[:, None], y)) / vol
+        # true residuals, for the frequencies not yet converged (all of them on the last pass)
+        act = np.flatnonzero(active)
+        res[act] = basis.residuals(omega[act], y[:, act], ks, bs) / a_norm[act]
+        if not np.all(np.isfinite(res[act])):
+            raise SolverError("rational Krylov produced non-finite values (singular system)")
+        active = res > tol
+        if not active.any() and not final:
+            final = True  # re-check every frequency with the final basis
+            active[:] = True
+            continue
+        bad = np.flatnonzero(active)
+        if bad.size == 0 or m >= max_basis:
+            break
+        final = False
+        keys = np.array(sorted(shifts))
+        dist = np.abs(np.log(omega[bad][:, None] / keys[None, :]))
+        iw = int(np.argmax(res[bad]))
+        if dist[iw].min() > np.log(spacing) and len(shifts) < max_shifts:
+            added = add_shift(float(omega[bad][iw]))
+        else:
+            steps = 2 if res[bad].max() > 1e4 * tol else 1
+            added = sum(extend(float(keys[i]), steps) for i in np.unique(np.argmin(dist, axis=1)))
+        if added == 0:
+            break
+    its = np.full(omega.size, basis.m, np.int64)
+    ok = res <= tol
+    info = {"shifts": sorted(shifts), "basis_size": int(basis.m), "rounds": n_rounds}
+    return MethodResult("krylov", out, res, ok, its, _missed("krylov", tol, res, ok), info)
+
+
+# ----------------------------------------------------------------------------------------------
+# spectral
+
+
+def spectral(system: LinearSystem, omega, *, tol: float = 1e-10, modes: Modes | None = None) -> MethodResult:
+    """G*(omega) = 1/J*(omega) from all modes (eqn:J; the series Kelvin-Voigt circuit).
+
+    Parameters
+    ----------
+    system : LinearSystem
+    omega : array_like
+        Frequencies > 0.
+    tol : float
+        Converged where the residual is at most ``max(tol, DIRECT_TOL)``.
+    modes : Modes, optional
+        All ``2N' - 1`` modes of ``system`` (e.g. from
+        :func:`pipeline.modes.relaxational_modes` with ``method="dense"``), to
+        reuse one decomposition; computed by the dense eigensolver if None.
+
+    Returns
+    -------
+    MethodResult
+        ``residual`` is ``||A x + a|| / ||a||`` of the strain-controlled
+        bordered system that every method reports (``A = K + i omega B``
+        over the interior DOFs, ``a = k_s + i omega b_s``, gamma = 1), with
+        ``x`` the modal field ``Q(omega) = sum_n v_n <v_n|sigma_hat> / (s_n + i omega)``
+        rescaled to gamma = 1, rotations restored: the proof that the mode
+        sum solves eqn:osc_eom.
+
+    Raises
+    ------
+    InputError
+        ``modes`` is not the full set.
+    SolverError
+        N' above the dense limit (use the sparse G* methods), singular S.
+    """
+    system, omega = _validated(system, omega, tol)
+    if modes is None:
+        check_dense_size(system, "spectral G*", "method='direct', 'amg' or 'krylov'")
+        pairs = dense_modes(system)
+        w, v = pairs.eigenrate, pairs.vectors
+    else:
+        if len(modes) != system.n_condensed:
+            raise InputError(f"spectral G* needs all {system.n_condensed} modes, got {len(modes)}")
+        w, v = modes.eigenrate, modes.vectors
+    coupling = system.volume * v[-1]
+    # J* = (1/Omega) sum c_n^2 / (s_n + i omega), S-normalised v
+    g_star = 1.0 / modal_compliance(w, coupling**2 / system.volume, omega)
+    coeff = coupling[:, None] / (w[:, None] + 1j * omega[None, :])  # (modes, F): modal amplitudes at sigma = 1
+    # residual: Q = V C in the bordered layout, rescaled to gamma = 1
+    q = RotationCondensation(system).restore(v.astype(complex) @ coeff)
+    q = q / q[-1][None, :]
+    kq = system.bordered_stiffness() @ q
+    bq = system.bordered_damping() @ q
+    n = system.n_interior
+    r = kq[:n] + 1j * omega[None, :] * bq[:n]
+    a = system.stiffness_strain[:, None] + 1j * omega[None, :] * system.damping_strain[:, None]
+    residual = np.linalg.norm(r, axis=0) / np.linalg.norm(a, axis=0)
+    limit = max(tol, DIRECT_TOL)
+    ok = residual <= limit
+    failure = "" if np.all(ok) else f"spectral residual {residual.max():.2e} exceeds {limit:.1e}"
+    return MethodResult("spectral", g_star, residual, ok, np.zeros(omega.size, np.int64), failure)
+
+
+#: Name -> G* method, in the order of the error messages.
+METHODS = {"direct": direct, "amg": amg, "krylov": krylov, "spectral": spectral}
