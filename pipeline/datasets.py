@@ -1,6 +1,11 @@
-"""Merged, labelled datasets of a study: ``gstar.nc``, ``modes.nc``, ``dos.nc``.
+"""The netCDF schema: per-task datasets and the merged datasets of a study.
 
 The schema is stable (other tools read it); it is documented in the README.
+
+Per task (one packing, one beta): :func:`response_dataset` (G*(omega), the
+``response`` command and task) and :func:`modes_dataset` (the relaxational
+modes, the ``modes`` command and task). :func:`merge_study` combines a
+study's task files into:
 
 ``gstar.nc``
     dims ``(pressure, packing, beta, omega)``;
@@ -33,9 +38,10 @@ import xarray as xr
 
 from pipeline.config import StudyConfig
 from pipeline.errors import JamrheoWarning
-from pipeline.modes import modes_dataset
+from pipeline.matrices import linear_system
+from pipeline.modes import relaxational_modes
 from pipeline.packing_io import read_packing
-from pipeline.response import response_dataset
+from pipeline.response import complex_shear_modulus, frequency_grid, high_frequency_limits, quasistatic_limits
 from pipeline.storage import write_dataset
 from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 
@@ -53,6 +59,148 @@ def _attrs(units, long_name):
     return {"units": units, "long_name": long_name}
 
 
+# ----------------------------------------------------------------------------- per-task datasets
+def _system_without_rattlers(packing, *, beta: float, prestress: bool):
+    """The linear system of ``packing`` (rattlers removed) and the number of rattlers removed."""
+    system = linear_system(packing, beta=beta, prestress=prestress)
+    n_total = int(getattr(packing, "n_particles", system.n_particles))
+    n_rattlers = n_total - system.n_particles
+    logger.info("removed %d rattlers: %d of %d particles remain", n_rattlers, system.n_particles, n_total)
+    return system, n_rattlers
+
+
+def response_dataset(
+    packing,
+    *,
+    beta: float,
+    omega_min: float,
+    omega_max: float,
+    n_omega: int,
+    prestress: bool = False,
+    method: str = "auto",
+    on_failure: str = "fallback",
+    tol: float = 1e-10,
+):
+    """G*(omega) of one packing as an xarray Dataset (the ``response`` CLI contract).
+
+    Parameters
+    ----------
+    packing : Packing or ContactGeometry
+        Rattlers are removed (:func:`pipeline.packing.contact_geometry`).
+    beta : float
+        Damping ratio ``b_perp / b_par >= 0``.
+    omega_min, omega_max, n_omega :
+        Log-spaced frequency grid (:func:`pipeline.response.frequency_grid`).
+    prestress : bool
+        Pre-stress term of eqn:V.
+    method, on_failure, tol :
+        Passed to :func:`pipeline.response.complex_shear_modulus`.
+
+    Returns
+    -------
+    xarray.Dataset
+        Coordinate ``omega``; float64 ``storage_modulus``, ``loss_modulus``,
+        ``residual`` (omega), ``iterations`` (int), ``fallback`` (0/1) and
+        ``solver`` (str) per frequency; attributes ``G0, eta0, G_inf,
+        eta_inf, method, beta, prestress, n_particles`` (after rattler
+        removal), ``n_rattlers``, ``delta_z`` (``2 M / N' - 4``).
+    """
+    omega = frequency_grid(omega_min, omega_max, n_omega)
+    system, n_rattlers = _system_without_rattlers(packing, beta=beta, prestress=prestress)
+    result = complex_shear_modulus(system, omega, method=method, tol=tol, on_failure=on_failure)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", JamrheoWarning)
+        g0, eta0 = quasistatic_limits(system)
+    for w in caught:  # re-issue so the caller sees it once, from here
+        warnings.warn(str(w.message), JamrheoWarning, stacklevel=2)
+    g_inf, eta_inf = high_frequency_limits(system)
+    ds = xr.Dataset(
+        {
+            "storage_modulus": ("omega", result.storage_modulus.astype(np.float64),
+                                {"units": "k", "long_name": "storage modulus G'"}),
+            "loss_modulus": ("omega", result.loss_modulus.astype(np.float64),
+                             {"units": "k", "long_name": "loss modulus G''"}),
+            "residual": ("omega", result.residual.astype(np.float64),
+                         {"units": "1", "long_name": "relative residual ||(K + i omega B) Q - sigma|| / ||sigma||"}),
+            "iterations": ("omega", result.iterations.astype(np.int64),
+                           {"units": "1", "long_name": "Krylov iterations (0 for direct)"}),
+            "fallback": ("omega", result.fallback.astype(np.int8),
+                         {"units": "1", "long_name": "1 where the iterative method failed and direct was used"}),
+            "solver": ("omega", result.method.astype(str),
+                       {"units": "1", "long_name": "method that produced the value"}),
+        },
+        coords={"omega": ("omega", omega, {"units": "1/tau0", "long_name": "angular frequency"})},
+        attrs={
+            "G0": g0, "eta0": eta0, "G_inf": g_inf, "eta_inf": eta_inf,
+            "method": result.requested, "beta": float(beta), "prestress": int(bool(prestress)),
+            "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
+            "delta_z": system.delta_z, "tol": float(tol),
+            "G0_units": "k", "eta0_units": "k tau0",
+        },
+    )
+    return ds
+
+
+def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | None = None,
+                  method: str | None = None, tol: float | None = None, seed: int = 0):
+    """Relaxational modes of one packing as an xarray Dataset (the ``modes`` CLI contract).
+
+    Parameters
+    ----------
+    packing : Packing or ContactGeometry
+        Rattlers are removed first.
+    beta : float
+        Damping ratio ``b_perp / b_par >= 0``.
+    prestress : bool
+        Pre-stress term of eqn:V.
+    k, method, tol, seed :
+        Passed to :func:`pipeline.modes.relaxational_modes`.
+
+    Returns
+    -------
+    xarray.Dataset
+        Coordinate ``mode`` (0 = slowest); float64 ``eigenrate``,
+        ``mode_viscosity``, ``shear_coupling``, ``nonaffinity``, ``residual``,
+        ``ur_residual`` (mode); attributes ``method, beta, prestress,
+        n_particles`` (after rattler removal), ``n_rattlers``, ``delta_z``
+        (``z - 4`` over the non-rattlers, the paper's Delta z = z - z_c, as in
+        :func:`pipeline.packing.describe_packing` and :func:`response_dataset`; it can be
+        slightly negative at finite N, where z_iso = 4 - 2/N'),
+        ``pressure, n_modes_total, iterations, wall_time``.
+    """
+    system, n_rattlers = _system_without_rattlers(packing, beta=beta, prestress=prestress)
+    modes = relaxational_modes(system, k=k, method=method, tol=tol, seed=seed)
+    pressure = getattr(packing, "pressure", None)
+    mode = np.arange(len(modes), dtype=np.int64)
+
+    def var(values, units, long_name):
+        return ("mode", np.asarray(values, dtype=np.float64), {"units": units, "long_name": long_name})
+
+    return xr.Dataset(
+        {
+            "eigenrate": var(modes.eigenrate, "1/tau0", "relaxation rate s_n of (K + s B) v = 0"),
+            "mode_viscosity": var(modes.mode_viscosity, "k tau0",
+                                  "mode viscosity eta_n = k <s_n|B|s_n> / |<s_n|sigma_hat>|^2"),
+            "shear_coupling": var(modes.shear_coupling, "L^2 (B-normalised mode)",
+                                  "coupling to shear <s_n|sigma_hat>"),
+            "nonaffinity": var(modes.nonaffinity, "1",
+                               "non-affinity Gamma_n = sqrt(mean (Delta u_perp)^2 / mean (Delta u_par)^2)"),
+            "residual": var(modes.residual, "1", "relative eigen-residual ||K v - s B v|| / (||K v|| + s ||B v||)"),
+            "ur_residual": var(modes.ur_residual, "1", "relative deviation of s_n from <K>/<B> (eq. UR)"),
+        },
+        coords={"mode": ("mode", mode, {"units": "1", "long_name": "mode index, slowest first"})},
+        attrs={
+            "method": modes.method, "beta": float(beta), "prestress": int(bool(prestress)),
+            "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
+            "delta_z": system.delta_z,
+            "pressure": float(pressure) if pressure is not None else float("nan"),
+            "n_modes_total": int(modes.n_modes_total), "iterations": int(modes.iterations),
+            "wall_time": float(modes.wall_time),
+        },
+    )
+
+
+# ----------------------------------------------------------------------------- the merge
 #: The labels of a response or modes task, which place its file in the merged datasets.
 _TASK_DIMS = ("pressure", "packing", "beta")
 _GSTAR_FIELDS = ("storage_modulus", "loss_modulus", "residual")

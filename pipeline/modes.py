@@ -103,7 +103,6 @@ from pipeline.matrices import (
     LinearSystem,
     RotationCondensation,
     check_system,
-    linear_system,
     relative_displacement_operators,
 )
 from pipeline.modes_methods import METHODS as EIGENSOLVERS
@@ -117,7 +116,6 @@ __all__ = [
     "relaxational_modes",
     "compliance_from_modes",
     "modal_compliance",
-    "modes_dataset",
     "dense_size_limit",
     "check_dense_size",
 ]
@@ -399,71 +397,3 @@ def compliance_from_modes(modes: Modes, omega, volume: float) -> np.ndarray:
 
 def _vbv_of(modes: Modes) -> np.ndarray:
     return modes.mode_viscosity * modes.shear_coupling**2
-
-
-# ---------------------------------------------------------------------------------------------
-# dataset
-
-
-def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | None = None,
-                  method: str | None = None, tol: float | None = None, seed: int = 0):
-    """Relaxational modes of one packing as an xarray Dataset (the ``modes`` CLI contract).
-
-    Parameters
-    ----------
-    packing : Packing or ContactGeometry
-        Rattlers are removed first.
-    beta : float
-        Damping ratio ``b_perp / b_par >= 0``.
-    prestress : bool
-        Pre-stress term of eqn:V.
-    k, method, tol, seed :
-        Passed to :func:`relaxational_modes`.
-
-    Returns
-    -------
-    xarray.Dataset
-        Coordinate ``mode`` (0 = slowest); float64 ``eigenrate``,
-        ``mode_viscosity``, ``shear_coupling``, ``nonaffinity``, ``residual``,
-        ``ur_residual`` (mode); attributes ``method, beta, prestress,
-        n_particles`` (after rattler removal), ``n_rattlers``, ``delta_z``
-        (``z - 4`` over the non-rattlers, the paper's Delta z = z - z_c, as in
-        :func:`pipeline.packing.describe_packing` and ``response_dataset``; it can be
-        slightly negative at finite N, where z_iso = 4 - 2/N'),
-        ``pressure, n_modes_total, iterations, wall_time``.
-    """
-    import xarray as xr
-
-    system = linear_system(packing, beta=beta, prestress=prestress)
-    n_total = int(getattr(packing, "n_particles", system.n_particles))
-    n_rattlers = n_total - system.n_particles
-    logger.info("removed %d rattlers: %d of %d particles remain", n_rattlers, system.n_particles, n_total)
-    modes = relaxational_modes(system, k=k, method=method, tol=tol, seed=seed)
-    pressure = getattr(packing, "pressure", None)
-    mode = np.arange(len(modes), dtype=np.int64)
-
-    def var(values, units, long_name):
-        return ("mode", np.asarray(values, dtype=np.float64), {"units": units, "long_name": long_name})
-
-    return xr.Dataset(
-        {
-            "eigenrate": var(modes.eigenrate, "1/tau0", "relaxation rate s_n of (K + s B) v = 0"),
-            "mode_viscosity": var(modes.mode_viscosity, "k tau0",
-                                  "mode viscosity eta_n = k <s_n|B|s_n> / |<s_n|sigma_hat>|^2"),
-            "shear_coupling": var(modes.shear_coupling, "L^2 (B-normalised mode)",
-                                  "coupling to shear <s_n|sigma_hat>"),
-            "nonaffinity": var(modes.nonaffinity, "1",
-                               "non-affinity Gamma_n = sqrt(mean (Delta u_perp)^2 / mean (Delta u_par)^2)"),
-            "residual": var(modes.residual, "1", "relative eigen-residual ||K v - s B v|| / (||K v|| + s ||B v||)"),
-            "ur_residual": var(modes.ur_residual, "1", "relative deviation of s_n from <K>/<B> (eq. UR)"),
-        },
-        coords={"mode": ("mode", mode, {"units": "1", "long_name": "mode index, slowest first"})},
-        attrs={
-            "method": modes.method, "beta": float(beta), "prestress": int(bool(prestress)),
-            "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
-            "delta_z": system.delta_z,
-            "pressure": float(pressure) if pressure is not None else float("nan"),
-            "n_modes_total": int(modes.n_modes_total), "iterations": int(modes.iterations),
-            "wall_time": float(modes.wall_time),
-        },
-    )

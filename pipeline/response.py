@@ -69,7 +69,7 @@ import numpy as np
 
 from pipeline.errors import InputError, JamrheoWarning, SolverError
 from pipeline.linalg import check_finite, factorize
-from pipeline.matrices import LinearSystem, RotationCondensation, check_system, linear_system
+from pipeline.matrices import LinearSystem, RotationCondensation, check_system
 from pipeline.response_methods import METHODS, check_omega, frequency_grid
 
 logger = logging.getLogger(__name__)
@@ -80,7 +80,6 @@ __all__ = [
     "complex_shear_modulus",
     "quasistatic_limits",
     "high_frequency_limits",
-    "response_dataset",
     "choose_method",
     "check_omega",
     "frequency_grid",
@@ -305,84 +304,3 @@ def high_frequency_limits(system: LinearSystem):
     q = np.append(y, 1.0)
     g_inf = float(q @ (system.bordered_stiffness() @ q)) / system.volume
     return float(g_inf), float(eta_inf)
-
-
-# ----------------------------------------------------------------------------------------------
-# dataset
-
-
-def response_dataset(
-    packing,
-    *,
-    beta: float,
-    omega_min: float,
-    omega_max: float,
-    n_omega: int,
-    prestress: bool = False,
-    method: str = "auto",
-    on_failure: str = "fallback",
-    tol: float = 1e-10,
-):
-    """G*(omega) of one packing as an xarray Dataset (the ``response`` CLI contract).
-
-    Parameters
-    ----------
-    packing : Packing or ContactGeometry
-        Rattlers are removed (:func:`pipeline.packing.contact_geometry`).
-    beta : float
-        Damping ratio ``b_perp / b_par >= 0``.
-    omega_min, omega_max, n_omega :
-        Log-spaced frequency grid (:func:`frequency_grid`).
-    prestress : bool
-        Pre-stress term of eqn:V.
-    method, on_failure, tol :
-        Passed to :func:`complex_shear_modulus`.
-
-    Returns
-    -------
-    xarray.Dataset
-        Coordinate ``omega``; float64 ``storage_modulus``, ``loss_modulus``,
-        ``residual`` (omega), ``iterations`` (int), ``fallback`` (0/1) and
-        ``solver`` (str) per frequency; attributes ``G0, eta0, G_inf,
-        eta_inf, method, beta, prestress, n_particles`` (after rattler
-        removal), ``n_rattlers``, ``delta_z`` (``2 M / N' - 4``).
-    """
-    import xarray as xr
-
-    omega = frequency_grid(omega_min, omega_max, n_omega)
-    system = linear_system(packing, beta=beta, prestress=prestress)
-    n_total = int(getattr(packing, "n_particles", system.n_particles))
-    n_rattlers = n_total - system.n_particles
-    logger.info("removed %d rattlers: %d of %d particles remain", n_rattlers, system.n_particles, n_total)
-    result = complex_shear_modulus(system, omega, method=method, tol=tol, on_failure=on_failure)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", JamrheoWarning)
-        g0, eta0 = quasistatic_limits(system)
-    for w in caught:  # re-issue so the caller sees it once, from here
-        warnings.warn(str(w.message), JamrheoWarning, stacklevel=2)
-    g_inf, eta_inf = high_frequency_limits(system)
-    ds = xr.Dataset(
-        {
-            "storage_modulus": ("omega", result.storage_modulus.astype(np.float64),
-                                {"units": "k", "long_name": "storage modulus G'"}),
-            "loss_modulus": ("omega", result.loss_modulus.astype(np.float64),
-                             {"units": "k", "long_name": "loss modulus G''"}),
-            "residual": ("omega", result.residual.astype(np.float64),
-                         {"units": "1", "long_name": "relative residual ||(K + i omega B) Q - sigma|| / ||sigma||"}),
-            "iterations": ("omega", result.iterations.astype(np.int64),
-                           {"units": "1", "long_name": "Krylov iterations (0 for direct)"}),
-            "fallback": ("omega", result.fallback.astype(np.int8),
-                         {"units": "1", "long_name": "1 where the iterative method failed and direct was used"}),
-            "solver": ("omega", result.method.astype(str),
-                       {"units": "1", "long_name": "method that produced the value"}),
-        },
-        coords={"omega": ("omega", omega, {"units": "1/tau0", "long_name": "angular frequency"})},
-        attrs={
-            "G0": g0, "eta0": eta0, "G_inf": g_inf, "eta_inf": eta_inf,
-            "method": result.requested, "beta": float(beta), "prestress": int(bool(prestress)),
-            "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
-            "delta_z": system.delta_z, "tol": float(tol),
-            "G0_units": "k", "eta0_units": "k tau0",
-        },
-    )
-    return ds

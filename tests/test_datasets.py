@@ -1,14 +1,100 @@
 """The netCDF schema: per-task datasets, the merged gstar/modes/dos datasets, the density of states."""
 
+import dataclasses
 import shutil
 
 import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline.datasets import density_of_states, merge_study
-from pipeline.errors import JamrheoWarning
+from pipeline.datasets import density_of_states, merge_study, modes_dataset, response_dataset
+from pipeline.errors import InputError, JamrheoWarning, UnjammedError
+from pipeline.gallery import jittered_network
+from pipeline.packing import contact_geometry
 from pipeline.tasks import plan_tasks
+
+
+# ----------------------------------------------------------------------------- per-task datasets
+@pytest.fixture(scope="module")
+def packing(packing_factory):
+    return packing_factory(64, 1e-2, seed=7)
+
+
+@pytest.fixture(scope="module")
+def geometry(packing):
+    return contact_geometry(packing)
+
+
+@pytest.fixture(scope="module")
+def network():
+    return jittered_network(rows=8)
+
+
+def test_response_dataset(packing, geometry):
+    ds = response_dataset(packing, beta=1.0, omega_min=1e-4, omega_max=10.0, n_omega=6, prestress=False,
+                          method="auto", on_failure="fallback")
+    assert ds.sizes["omega"] == 6
+    for name in ("storage_modulus", "loss_modulus", "residual"):
+        assert ds[name].dtype == np.float64
+        assert np.all(np.isfinite(ds[name].values))
+    for name in list(ds.data_vars) + list(ds.coords):
+        assert ds[name].attrs.get("units") and ds[name].attrs.get("long_name"), name
+    for key in ("G0", "eta0", "G_inf", "eta_inf", "method", "beta", "prestress",
+                "n_particles", "n_rattlers", "delta_z"):
+        assert key in ds.attrs
+    assert ds.attrs["n_particles"] == geometry.n_particles
+    assert ds.attrs["n_rattlers"] == packing.n_particles - geometry.n_particles
+    assert ds.attrs["G0"] > 0
+    assert np.all(ds["residual"].values < 1e-10)
+    assert np.all(ds["loss_modulus"].values > 0)
+    # G' rises from G0 towards G_inf on this grid, G'' / omega falls from eta0 to eta_inf
+    g = ds["storage_modulus"].values
+    assert ds.attrs["G0"] * (1 - 1e-6) <= g.min() and g.max() <= ds.attrs["G_inf"] * (1 + 1e-6)
+    with pytest.raises(InputError):
+        response_dataset(packing, beta=1.0, omega_min=-1.0, omega_max=1.0, n_omega=4)
+
+
+def test_modes_dataset_contract(network):
+    geometry = network
+    ds = modes_dataset(geometry, beta=1.0, k=5, method="shift-invert")
+    assert ds.sizes["mode"] == 5
+    for name in ("eigenrate", "mode_viscosity", "shear_coupling", "nonaffinity", "residual"):
+        assert ds[name].dtype == np.float64
+        assert ds[name].dims == ("mode",)
+    for name in list(ds.data_vars) + list(ds.coords):
+        assert "units" in ds[name].attrs and "long_name" in ds[name].attrs
+    assert np.all(np.diff(ds["eigenrate"].values) > 0)
+    for key in ("method", "beta", "prestress", "n_particles", "n_rattlers", "delta_z", "pressure"):
+        assert key in ds.attrs
+    assert ds.attrs["method"] == "shift-invert"
+    assert ds.attrs["n_particles"] == geometry.n_particles
+    full = modes_dataset(geometry, beta=1.0)
+    assert full.attrs["method"] == "dense"
+    assert full.sizes["mode"] == 2 * geometry.n_particles - 1
+    np.testing.assert_allclose(ds["eigenrate"].values, full["eigenrate"].values[:5], rtol=1e-9)
+
+
+def test_modes_dataset_bad_input(network):
+    geometry = network
+    with pytest.raises(InputError, match="beta"):
+        modes_dataset(geometry, beta=-1.0)
+    # unjammed: most contacts removed
+    loose = dataclasses.replace(geometry, i=geometry.i[:20], j=geometry.j[:20], rij=geometry.rij[:20],
+                                distance=geometry.distance[:20], overlap=geometry.overlap[:20],
+                                force=geometry.force[:20])
+    with pytest.raises(UnjammedError):
+        modes_dataset(loose, beta=1.0)
+
+
+def test_modes_dataset_of_a_packing_counts_rattlers(packing, geometry):
+    ds = modes_dataset(packing, beta=0.5, k=6, method="shift-invert")
+    assert ds.attrs["n_particles"] == geometry.n_particles
+    assert ds.attrs["n_particles"] + ds.attrs["n_rattlers"] == packing.n_particles
+    assert ds.attrs["pressure"] == packing.pressure
+    assert ds["eigenrate"].attrs["units"] == "1/tau0"
+
+
+# ----------------------------------------------------------------------------- merged datasets
 
 
 def test_datasets_schema(tiny_study):
