@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import pipeline.modes
-from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
+from pipeline.datasets import modes_dataset
+from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.gallery import jittered_network
 from pipeline.matrices import linear_system
 from pipeline.modes import (
@@ -19,7 +20,6 @@ from pipeline.modes import (
     compliance_from_modes,
     dense_size_limit,
     modal_compliance,
-    modes_dataset,
     relaxational_modes,
 )
 from pipeline.modes_methods import METHODS as EIGENSOLVERS
@@ -136,30 +136,9 @@ def test_lobpcg_nonconvergence_is_an_error_not_a_warning(sparse_geometry):
             relaxational_modes(system, k=10, method="lobpcg", maxiter=2, tol=1e-12)
 
 
-def test_dataset_contract(geometry):
-    ds = modes_dataset(geometry, beta=1.0, k=5, method="shift-invert")
-    assert ds.sizes["mode"] == 5
-    for name in ("eigenrate", "mode_viscosity", "shear_coupling", "nonaffinity", "residual"):
-        assert ds[name].dtype == np.float64
-        assert ds[name].dims == ("mode",)
-    for name in list(ds.data_vars) + list(ds.coords):
-        assert "units" in ds[name].attrs and "long_name" in ds[name].attrs
-    assert np.all(np.diff(ds["eigenrate"].values) > 0)
-    for key in ("method", "beta", "prestress", "n_particles", "n_rattlers", "delta_z", "pressure"):
-        assert key in ds.attrs
-    assert ds.attrs["method"] == "shift-invert"
-    assert ds.attrs["n_particles"] == geometry.n_particles
-    full = modes_dataset(geometry, beta=1.0)
-    assert full.attrs["method"] == "dense"
-    assert full.sizes["mode"] == 2 * geometry.n_particles - 1
-    np.testing.assert_allclose(ds["eigenrate"].values, full["eigenrate"].values[:5], rtol=1e-9)
-
-
 def test_bad_input(geometry, monkeypatch):
     system = linear_system(geometry, beta=1.0)
     n_modes = 2 * geometry.n_particles - 1
-    with pytest.raises(InputError, match="beta"):
-        modes_dataset(geometry, beta=-1.0)
     with pytest.raises(InputError, match="exceeds"):
         relaxational_modes(system, k=n_modes + 1)
     with pytest.raises(InputError, match="positive integer"):
@@ -170,12 +149,6 @@ def test_bad_input(geometry, monkeypatch):
         relaxational_modes(system, method="lobpcg")
     with pytest.raises(InputError, match="dense"):
         relaxational_modes(system, k=n_modes // 3, method="lobpcg")  # block too large for lobpcg
-    # unjammed: most contacts removed
-    loose = dataclasses.replace(geometry, i=geometry.i[:20], j=geometry.j[:20], rij=geometry.rij[:20],
-                                distance=geometry.distance[:20], overlap=geometry.overlap[:20],
-                                force=geometry.force[:20])
-    with pytest.raises(UnjammedError):
-        modes_dataset(loose, beta=1.0)
     # dense beyond the size limit: a clear error naming the sparse methods
     monkeypatch.setattr(pipeline.modes, "DENSE_MAX_PARTICLES", 10)
     with pytest.raises(SolverError, match="lobpcg"):

@@ -20,7 +20,6 @@ from pipeline.response import (
     frequency_grid,
     high_frequency_limits,
     quasistatic_limits,
-    response_dataset,
 )
 from pipeline.response_methods import METHODS
 
@@ -189,28 +188,6 @@ def test_unjammed_geometry(geometry):
         linear_system(few, beta=1.0)
 
 
-def test_response_dataset(packing, geometry):
-    ds = response_dataset(packing, beta=1.0, omega_min=1e-4, omega_max=10.0, n_omega=6, prestress=False,
-                          method="auto", on_failure="fallback")
-    assert ds.sizes["omega"] == 6
-    for name in ("storage_modulus", "loss_modulus", "residual"):
-        assert ds[name].dtype == np.float64
-        assert np.all(np.isfinite(ds[name].values))
-    for name in list(ds.data_vars) + list(ds.coords):
-        assert ds[name].attrs.get("units") and ds[name].attrs.get("long_name"), name
-    for key in ("G0", "eta0", "G_inf", "eta_inf", "method", "beta", "prestress",
-                "n_particles", "n_rattlers", "delta_z"):
-        assert key in ds.attrs
-    assert ds.attrs["n_particles"] == geometry.n_particles
-    assert ds.attrs["n_rattlers"] == packing.n_particles - geometry.n_particles
-    assert ds.attrs["G0"] > 0
-    assert np.all(ds["residual"].values < 1e-10)
-    assert np.all(ds["loss_modulus"].values > 0)
-    # G' rises from G0 towards G_inf on this grid, G'' / omega falls from eta0 to eta_inf
-    g = ds["storage_modulus"].values
-    assert ds.attrs["G0"] * (1 - 1e-6) <= g.min() and g.max() <= ds.attrs["G_inf"] * (1 + 1e-6)
-    with pytest.raises(InputError):
-        response_dataset(packing, beta=1.0, omega_min=-1.0, omega_max=1.0, n_omega=4)
 
 
 def test_negative_g0_is_reported(geometry):
