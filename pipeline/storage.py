@@ -6,13 +6,19 @@ only when complete, so an interrupted run never leaves a partial file under
 the final name. (The one exception is a study's ``run_log.jsonl``, to which
 each run appends one line; its reader skips a line that is incomplete.)
 Datasets are written by :func:`write_dataset`, which adds the
-:func:`provenance` attributes.
+:func:`provenance` attributes, compresses every numeric variable losslessly
+(zlib level 4 with the shuffle filter, :data:`DEFAULT_COMPRESSION`) and
+stores a SHA-256 checksum of the file's data in the global attribute
+:data:`CHECKSUM_ATTR` (:func:`data_checksum`); :func:`verify_checksum`
+recomputes it, so a file whose bytes changed after it was written (a flipped
+bit, a partial copy) is detected before it is used.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime
+import hashlib
 import logging
 import os
 import subprocess
@@ -26,6 +32,15 @@ import scipy
 import pipeline
 
 logger = logging.getLogger(__name__)
+
+#: Global attribute holding the SHA-256 of a file's data (see :func:`data_checksum`).
+CHECKSUM_ATTR = "data_sha256"
+#: Encoding :func:`write_dataset` gives every numeric variable with at least one dimension.
+DEFAULT_COMPRESSION = {"zlib": True, "complevel": 4, "shuffle": True}
+# encoding keys of a variable that describe its values, not its storage layout: kept from
+# ``variable.encoding`` (compression, chunks and contiguity are chosen by write_dataset)
+_VALUE_ENCODINGS = ("_FillValue", "dtype", "units", "calendar", "scale_factor", "add_offset",
+                    "missing_value")
 
 
 @contextlib.contextmanager
@@ -100,22 +115,138 @@ def provenance() -> dict:
     }
 
 
-def write_dataset(ds, path) -> None:
-    """Write an xarray Dataset to netCDF atomically, adding provenance attributes.
+def write_dataset(ds, path, *, encoding=None, checksum: bool = True) -> None:
+    """Write an xarray Dataset to netCDF atomically, with provenance, compression and a checksum.
 
-    Attributes already set on ``ds`` win over :func:`provenance`'s; boolean
-    attributes are stored as 0/1 and None attributes are dropped (netCDF has
-    neither). ``ds`` itself is not modified.
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Not modified. Attributes already set on ``ds`` win over
+        :func:`provenance`'s; boolean attributes are stored as 0/1 and None
+        attributes are dropped (netCDF has neither).
+    path : str or path-like
+        Destination, written under a temporary name and renamed when
+        complete (:func:`atomic_path`).
+    encoding : dict, optional
+        ``{variable name: {netCDF4 encoding key: value}}``, merged over the
+        defaults per variable: every numeric variable with at least one
+        dimension gets :data:`DEFAULT_COMPRESSION` (lossless: the values read
+        back are bit for bit those written), e.g. ``{"eigenrate":
+        {"chunksizes": (1, 1, 2, 512)}}`` keeps zlib and sets the chunks,
+        ``{"x": {"zlib": False}}`` stores ``x`` uncompressed. Of a variable's
+        own ``.encoding`` only the keys that describe its values
+        (``_FillValue``, ``dtype``, ``units``, ...) are kept; the storage
+        layout comes from the defaults and ``encoding``.
+    checksum : bool
+        Store the SHA-256 of the file's data (:func:`data_checksum`) in the
+        global attribute :data:`CHECKSUM_ATTR`, computed from the complete
+        temporary file before it is renamed into place.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile, numpy, xarray
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "d.nc"
+    >>> write_dataset(xarray.Dataset({"x": ("i", numpy.zeros(100_000))}), path)
+    >>> path.stat().st_size < 0.1 * 800_000, verify_checksum(path)  # 800 kB of float64
+    (True, True)
     """
     ds = ds.copy()
     for key, value in provenance().items():
         ds.attrs.setdefault(key, value)
+    ds.attrs.pop(CHECKSUM_ATTR, None)  # a dataset read from a file carries the old one
     # netCDF attributes cannot be bool or None
     for key, value in list(ds.attrs.items()):
         if isinstance(value, bool):
             ds.attrs[key] = int(value)
         elif value is None:
             del ds.attrs[key]
+    encoding = dict(encoding or {})
+    unknown = set(encoding) - set(ds.variables)
+    if unknown:
+        raise ValueError(f"encoding given for variables not in the dataset: {', '.join(sorted(unknown))}")
+    full = {}
+    for name, variable in ds.variables.items():
+        enc = {k: v for k, v in variable.encoding.items() if k in _VALUE_ENCODINGS}
+        if variable.dtype.kind in "biuf" and variable.ndim >= 1:
+            enc.update(DEFAULT_COMPRESSION)
+        enc.update(encoding.get(name, {}))
+        full[name] = enc
     with atomic_path(path) as tmp:
-        ds.to_netcdf(tmp, engine="netcdf4")
+        ds.to_netcdf(tmp, engine="netcdf4", encoding=full)
+        if checksum:
+            import netCDF4
+
+            digest = data_checksum(tmp)
+            with netCDF4.Dataset(tmp, "a") as nc:
+                nc.setncattr(CHECKSUM_ATTR, digest)
     logger.info("wrote %s", path)
+
+
+def _hash_attributes(digest, obj) -> None:
+    for name in sorted(obj.ncattrs()):
+        if name == CHECKSUM_ATTR:
+            continue
+        value = obj.getncattr(name)
+        digest.update(b"\0attr\0" + name.encode())
+        if isinstance(value, str):
+            digest.update(b"s" + value.encode("utf-8", "surrogatepass"))
+        else:
+            array = numpy.asarray(value)
+            digest.update(array.dtype.str.encode() + repr(array.shape).encode())
+            digest.update(numpy.ascontiguousarray(array).tobytes())
+
+
+def data_checksum(path) -> str:
+    """SHA-256 (hex) of a netCDF file's data: dimensions, variables and attributes.
+
+    Every variable's name, type, dimensions, attributes and values as stored
+    (no masking, scaling or decoding) are hashed in name order, then the
+    global attributes except :data:`CHECKSUM_ATTR`. The digest does not
+    depend on the compression or chunking, only on what a reader gets back.
+
+    Raises whatever :mod:`netCDF4` raises for a file that cannot be read.
+    """
+    import netCDF4
+
+    digest = hashlib.sha256()
+    with netCDF4.Dataset(path) as nc:
+        nc.set_auto_maskandscale(False)
+        nc.set_auto_chartostring(False)
+        for name in sorted(nc.dimensions):
+            digest.update(f"\0dim\0{name}\0{len(nc.dimensions[name])}".encode())
+        for name in sorted(nc.variables):
+            var = nc.variables[name]
+            digest.update(f"\0var\0{name}\0{var.dtype}\0{var.dimensions}".encode())
+            _hash_attributes(digest, var)
+            values = var[...]
+            if var.dtype is str or numpy.asarray(values).dtype.kind == "O":
+                for item in numpy.asarray(values, dtype=object).reshape(-1):
+                    digest.update(str(item).encode("utf-8", "surrogatepass") + b"\0")
+            else:
+                digest.update(numpy.ascontiguousarray(values).tobytes())
+        _hash_attributes(digest, nc)
+    return digest.hexdigest()
+
+
+def verify_checksum(path) -> bool | None:
+    """Whether a netCDF file's data still match the checksum stored in it.
+
+    Returns
+    -------
+    True or False
+        The recomputed :func:`data_checksum` does or does not match the
+        :data:`CHECKSUM_ATTR` attribute.
+    None
+        The file has no checksum (written by another tool, or before
+        checksums were stored): it cannot be verified.
+
+    Raises whatever :mod:`netCDF4` raises for a file that cannot be read
+    (truncated, not netCDF, or data that no longer decompress).
+    """
+    import netCDF4
+
+    with netCDF4.Dataset(path) as nc:
+        stored = getattr(nc, CHECKSUM_ATTR, None)
+    if stored is None:
+        return None
+    return data_checksum(path) == str(stored)

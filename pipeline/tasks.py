@@ -8,9 +8,10 @@ task's result depends on (its parameters and the keys of the tasks it reads):
 * ``modes``    relaxational modes of one packing at one beta (eq. geneigprob).
 
 Each task has one file, ``results/<study>/<kind>/<key>.nc``, that records
-its key inside (:func:`task_file_is_valid`): changing one beta changes only
-the keys that depend on it, and a file whose key does not match, or that
-cannot be read, is recomputed. Running the tasks is :mod:`pipeline.study`'s
+its key and a checksum of its data inside (:func:`task_file_is_valid`):
+changing one beta changes only the keys that depend on it, and a file whose
+key does not match, that cannot be read, or whose data no longer match their
+checksum (:func:`pipeline.storage.verify_checksum`) is recomputed. Running the tasks is :mod:`pipeline.study`'s
 job; merging their files is :func:`pipeline.datasets.merge_study`'s.
 
 Seeds: packing ``k`` at pressure ``p`` gets the seed spawned from
@@ -33,6 +34,7 @@ import numpy as np
 
 from pipeline.config import StudyConfig
 from pipeline.errors import JamrheoWarning
+from pipeline.storage import verify_checksum
 
 logger = logging.getLogger(__name__)
 
@@ -123,11 +125,13 @@ def study_dir(config: StudyConfig, results_root="results") -> Path:
 
 
 def task_file_is_valid(path: Path, key: str) -> bool:
-    """True if ``path`` is a complete task file written for ``key``.
+    """True if ``path`` is a complete, intact task file written for ``key``.
 
-    A file that cannot be opened, or that belongs to another key, is warned
-    about (:class:`~pipeline.errors.JamrheoWarning`) and reported invalid, so
-    that the caller recomputes it.
+    A file that cannot be opened, that belongs to another key, or whose data
+    do not match the checksum stored with them is warned about
+    (:class:`~pipeline.errors.JamrheoWarning`) and reported invalid, so that
+    the caller recomputes it. A file without a checksum (written before
+    checksums were stored) is accepted on its key.
     """
     if not path.exists():
         return False
@@ -135,6 +139,7 @@ def task_file_is_valid(path: Path, key: str) -> bool:
         with netCDF4.Dataset(path) as nc:
             # datasets carry `task_key`; packing files store meta entries as `meta_<key>`
             ok = key in (getattr(nc, "task_key", None), getattr(nc, "meta_task_key", None))
+        intact = verify_checksum(path) if ok else None
     except Exception as exc:  # noqa: BLE001 - netCDF4/HDF5 fail in many ways on a partial file: all mean recompute
         warnings.warn(f"task file {path} is corrupt or partial ({exc.__class__.__name__}); "
                       f"recomputing it", JamrheoWarning, stacklevel=2)
@@ -142,4 +147,10 @@ def task_file_is_valid(path: Path, key: str) -> bool:
     if not ok:
         warnings.warn(f"task file {path} does not belong to task {key}; recomputing it",
                       JamrheoWarning, stacklevel=2)
+    elif intact is False:
+        warnings.warn(f"task file {path} is corrupt: its data do not match their checksum; "
+                      f"recomputing it", JamrheoWarning, stacklevel=2)
+        return False
+    elif intact is None:
+        logger.debug("task file %s has no checksum: accepted on its key", path)
     return ok

@@ -8,7 +8,7 @@ import pytest
 import xarray as xr
 
 import pipeline
-from pipeline.storage import atomic_path, provenance, write_dataset
+from pipeline.storage import atomic_path, data_checksum, provenance, verify_checksum, write_dataset
 
 PROVENANCE_KEYS = {"jamrheo_version", "git_commit", "numpy_version", "scipy_version", "numba_version",
                    "pyamg_version", "created"}
@@ -79,3 +79,54 @@ def test_write_dataset_failure_leaves_no_file(tmp_path):
     with pytest.raises(TypeError):
         write_dataset(bad, tmp_path / "d.nc")
     assert os.listdir(tmp_path) == []
+
+
+def test_write_dataset_compresses_losslessly_and_takes_encoding_overrides(tmp_path):
+    rng = np.random.default_rng(0)
+    ds = xr.Dataset({"smooth": ("i", np.linspace(0.0, 1.0, 20_000)),
+                     "noise": ("i", rng.standard_normal(20_000)),
+                     "flag": ("i", np.arange(20_000) % 3 == 0),
+                     "name": ((), "text")},
+                    coords={"i": np.arange(20_000)})
+    write_dataset(ds, tmp_path / "z.nc")
+    write_dataset(ds, tmp_path / "raw.nc", encoding={k: {"zlib": False, "shuffle": False}
+                                                      for k in ("smooth", "noise", "flag", "i")})
+    with xr.open_dataset(tmp_path / "z.nc") as z, xr.open_dataset(tmp_path / "raw.nc") as raw:
+        for name in ("smooth", "noise", "flag", "i"):
+            np.testing.assert_array_equal(z[name].values, ds[name].values)  # bit for bit
+            assert z[name].dtype == ds[name].dtype
+            assert z[name].encoding["zlib"] and z[name].encoding["complevel"] == 4 and z[name].encoding["shuffle"]
+            assert not raw[name].encoding["zlib"]
+        assert str(z["name"].values) == "text"
+    assert (tmp_path / "z.nc").stat().st_size < 0.75 * (tmp_path / "raw.nc").stat().st_size
+    # an override keeps the other defaults; a variable's own value encoding (_FillValue) is kept
+    ds["smooth"].encoding = {"_FillValue": None, "contiguous": True, "source": "elsewhere"}
+    write_dataset(ds, tmp_path / "c.nc", encoding={"smooth": {"chunksizes": (1000,)}})
+    with xr.open_dataset(tmp_path / "c.nc") as c:
+        assert c["smooth"].encoding["chunksizes"] == (1000,) and c["smooth"].encoding["zlib"]
+        assert "_FillValue" not in c["smooth"].attrs and "_FillValue" not in c["smooth"].encoding
+    with pytest.raises(ValueError, match="not in the dataset: absent"):
+        write_dataset(ds, tmp_path / "bad.nc", encoding={"absent": {"zlib": False}})
+    assert not (tmp_path / "bad.nc").exists()
+
+
+def test_checksum_detects_changed_data_and_ignores_the_storage_layout(tmp_path):
+    values = np.arange(1.0, 1001.0)
+    ds = xr.Dataset({"x": ("i", values)}, attrs={"created": "fixed"})
+    write_dataset(ds, tmp_path / "z.nc")
+    write_dataset(ds, tmp_path / "raw.nc", encoding={"x": {"zlib": False, "shuffle": False}})
+    assert verify_checksum(tmp_path / "z.nc") and verify_checksum(tmp_path / "raw.nc")
+    # the digest hashes what a reader gets back, not how it is stored
+    assert data_checksum(tmp_path / "z.nc") == data_checksum(tmp_path / "raw.nc")
+    # flip one byte of one stored value (uncompressed, so the file still opens)
+    blob = bytearray((tmp_path / "raw.nc").read_bytes())
+    at = blob.find(np.float64(500.0).tobytes())
+    assert at > 0
+    blob[at + 7] ^= 0x01
+    (tmp_path / "raw.nc").write_bytes(bytes(blob))
+    with xr.open_dataset(tmp_path / "raw.nc") as back:
+        assert back["x"].values[499] != 500.0  # readable, silently different
+    assert verify_checksum(tmp_path / "raw.nc") is False
+    # a file without a checksum cannot be verified
+    write_dataset(ds, tmp_path / "plain.nc", checksum=False)
+    assert verify_checksum(tmp_path / "plain.nc") is None

@@ -121,3 +121,36 @@ def test_packing_task_file_is_valid(tmp_path, packing_factory):
     assert task_file_is_valid(tmp_path / "p.nc", "pk")
     with pytest.warns(JamrheoWarning, match="does not belong"):
         assert not task_file_is_valid(tmp_path / "p.nc", "other")
+
+
+def test_task_file_with_changed_data_is_recomputed(tmp_path):
+    # bytes flipped in the middle of a finished file: it still opens, the checksum catches it
+    path = tmp_path / "k1.nc"
+    ds = xr.Dataset({"x": ("i", np.arange(1.0, 501.0), {"units": "1", "long_name": "x"})}, attrs={"task_key": "k1"})
+    write_dataset(ds, path, encoding={"x": {"zlib": False, "shuffle": False}})
+    assert task_file_is_valid(path, "k1")
+    blob = bytearray(path.read_bytes())
+    at = blob.find(np.float64(250.0).tobytes())
+    blob[at + 6] ^= 0x10
+    path.write_bytes(bytes(blob))
+    with pytest.warns(JamrheoWarning, match="do not match their checksum"):
+        assert not task_file_is_valid(path, "k1")
+    # wherever a byte of a (compressed) task file is flipped, the file is either reported
+    # invalid or still reads back exactly the data written (most of a small HDF5 file is
+    # reserved space): never silently different
+    write_dataset(ds, path)
+    original = path.read_bytes()
+    silent = 0
+    for at in range(0, len(original), max(1, len(original) // 150)):
+        blob = bytearray(original)
+        blob[at] ^= 0x5A
+        path.write_bytes(bytes(blob))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", JamrheoWarning)
+            valid = task_file_is_valid(path, "k1")
+        if valid:
+            with xr.open_dataset(path) as back:
+                np.testing.assert_array_equal(back["x"].values, ds["x"].values)
+                assert back.attrs["task_key"] == "k1"
+            silent += 1
+    assert silent < len(range(0, len(original), max(1, len(original) // 150)))  # some flips are caught
