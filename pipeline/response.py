@@ -49,10 +49,10 @@ Methods (implemented in :mod:`pipeline.response_methods`)
     The fastest method accurate on the benchmark for this size (see
     :func:`choose_method`).
 
-Where ``amg`` or ``krylov`` miss ``tol`` at some frequencies,
-:func:`complex_shear_modulus` solves those with ``direct`` (``on_failure="fallback"``)
-or raises; ``spectral`` results that miss it are kept and flagged in
-``info["failure"]``; ``direct`` is the reference and always raises.
+Where ``amg``, ``krylov`` or ``spectral`` miss ``tol`` at some frequencies,
+:func:`complex_shear_modulus` solves those with ``direct`` (``on_failure="fallback"``:
+marked in ``fallback``, the reason in ``info["fallback_reason"]``) or raises;
+``direct`` is the reference and always raises.
 
 Closed-form limits (:func:`quasistatic_limits`, :func:`high_frequency_limits`)
 follow from the block structure.
@@ -89,8 +89,8 @@ __all__ = [
 RESPONSE_METHODS = (*METHODS, "auto")
 _ON_FAILURE = ("fallback", "raise", "fail")
 #: What a method's unconverged frequencies lead to with ``on_failure="fallback"``: solved again by
-#: ``direct``, kept and flagged (``keep``), or an error whatever ``on_failure`` says (``raise``).
-_WHEN_UNCONVERGED = {"direct": "raise", "spectral": "keep", "amg": "direct", "krylov": "direct"}
+#: ``direct``, or an error whatever ``on_failure`` says (``raise``: direct is the reference).
+_WHEN_UNCONVERGED = {"direct": "raise", "spectral": "direct", "amg": "direct", "krylov": "direct"}
 
 
 @dataclasses.dataclass
@@ -186,8 +186,9 @@ def complex_shear_modulus(
         methods (``amg``, ``krylov``); also the threshold above which any
         method's result counts as failed.
     on_failure : {"fallback", "raise", "fail"}
-        What to do where ``amg`` or ``krylov`` do not reach ``tol``: solve
-        those frequencies with ``direct`` (recorded in ``fallback``), or
+        What to do where ``amg``, ``krylov`` or ``spectral`` do not reach
+        ``tol``: solve those frequencies with ``direct`` (recorded in
+        ``fallback``), or
         (``"raise"`` or its CLI synonym ``"fail"``) raise :class:`~pipeline.errors.SolverError`.
     maxiter, restart : int
         GMRES restarts and restart length (``amg``; at most
@@ -229,16 +230,15 @@ def complex_shear_modulus(
         if policy == "raise":
             raise SolverError(msg)
         if on_failure != "fallback":
-            raise SolverError(msg + ("; use method='direct' or on_failure='fallback'" if policy == "direct" else ""))
-        if policy == "keep":
-            info["failure"] = msg
-        else:
-            logger.warning("%s; falling back to direct there", msg)
-            info["fallback_reason"] = msg
-            rescue = METHODS["direct"](system, omega[bad], tol=tol)
-            g[bad], res[bad] = rescue.modulus, rescue.residual
-            used[bad] = "direct"
-            fallback[bad] = True
+            raise SolverError(msg + "; use method='direct' or on_failure='fallback'")
+        logger.warning("%s; falling back to direct there", msg)
+        info["fallback_reason"] = msg
+        rescue = METHODS["direct"](system, omega[bad], tol=tol)
+        if not rescue.converged.all():
+            raise SolverError(f"{msg}; the direct fallback failed too: {rescue.failure}")
+        g[bad], res[bad] = rescue.modulus, rescue.residual
+        used[bad] = "direct"
+        fallback[bad] = True
     wall = time.perf_counter() - t0
     logger.info("G*(omega) at %d frequencies by %s in %.3g s (max residual %.2e)",
                 omega.size, requested, wall, float(np.max(res)))

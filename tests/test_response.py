@@ -76,15 +76,15 @@ def test_dispatch_reaches_the_registry(geometry, monkeypatch):
 
 
 def test_unconverged_dense_methods(geometry, monkeypatch):
-    """Below their round-off floor: spectral is kept and flagged (no fallback) or raised; direct always raises."""
+    """Below their round-off floor: spectral falls back to direct, which fails too and says so; direct always raises.
+
+    (tests/test_response_failures.py forces a spectral failure that direct rescues.)
+    """
     system = linear_system(geometry, beta=1.0)
-    res = complex_shear_modulus(system, OMEGA, method="spectral")
     monkeypatch.setattr(pipeline.response_methods, "DIRECT_TOL", 1e-30)
-    flagged = complex_shear_modulus(system, OMEGA, method="spectral", tol=1e-20)
-    assert flagged.info["failure"].startswith("spectral residual")
-    np.testing.assert_array_equal(flagged.modulus, res.modulus)
-    assert not flagged.fallback.any() and np.all(flagged.method == "spectral")
-    with pytest.raises(SolverError, match="spectral residual"):
+    with pytest.raises(SolverError, match="spectral residual .*the direct fallback failed too: direct solve residual"):
+        complex_shear_modulus(system, OMEGA, method="spectral", tol=1e-20)
+    with pytest.raises(SolverError, match="spectral residual .*on_failure='fallback'"):
         complex_shear_modulus(system, OMEGA, method="spectral", tol=1e-20, on_failure="raise")
     for on_failure in ("fallback", "raise"):
         with pytest.raises(SolverError, match="direct solve residual"):
