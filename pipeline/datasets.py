@@ -26,16 +26,38 @@ study's task files into:
 
 Entries that were not computed (a failed task, a beta only in the beta
 sweep) are NaN.
+
+Conventions (CF-1.10)
+---------------------
+Every dataset built here carries the global attributes ``Conventions``
+(``"CF-1.10"``), ``title``, ``history`` (creation time and command line),
+``source``, ``references`` (the paper) and ``units_system``, besides the
+provenance that :func:`pipeline.storage.write_dataset` adds. All quantities
+are in the paper's reduced units (k = 1, tau0 = 1, lengths in the unit of
+the disk radii), so every variable has ``units = "1"`` (a UDUNITS string);
+the attribute ``reduced_units`` of a variable names its scale (``"k"`` for a
+modulus, ``"k tau0"`` for a viscosity, ``"1/tau0"`` for a rate, ``"L^2"`` for
+an area), and its ``long_name`` says it too. The merged datasets are written
+zlib-compressed (lossless) in chunks of at most :data:`CHUNK_BYTES` that
+keep whole omega and mode axes (:func:`chunked_encoding`; variables under
+:data:`COMPRESS_MIN_BYTES` stay uncompressed); ``modes.nc`` keeps its
+NaN-padded layout, which compresses well (2.4 MB -> 0.46 MB for the quick
+study).
 """
 
 from __future__ import annotations
 
+import datetime
 import logging
+import os
+import shlex
+import sys
 import warnings
 
 import numpy as np
 import xarray as xr
 
+import pipeline
 from pipeline.config import StudyConfig
 from pipeline.errors import JamrheoWarning
 from pipeline.matrices import linear_system
@@ -47,7 +69,8 @@ from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["response_dataset", "modes_dataset", "merge_study", "density_of_states"]
+__all__ = ["response_dataset", "modes_dataset", "merge_study", "density_of_states", "cf_attributes",
+           "chunked_encoding"]
 
 
 def _open(path):
@@ -55,11 +78,129 @@ def _open(path):
         return ds.load()
 
 
-def _attrs(units, long_name):
-    return {"units": units, "long_name": long_name}
+#: The CF version the datasets follow (global attribute ``Conventions``).
+CONVENTIONS = "CF-1.10"
+#: The paper the datasets reproduce (global attribute ``references``); its source gives no journal reference.
+REFERENCES = "B. P. Tighe, Critical viscoelastic response in jammed solids"
+#: The reduced units of every quantity (global attribute ``units_system``).
+UNITS_SYSTEM = ("k = 1, tau0 = 1 (contact stiffness k, microscopic time tau0 = b_par / k), L = 1 (the length "
+                "unit of the disk radii): every quantity is dimensionless in these units, units = \"1\"; the "
+                "attribute reduced_units of a variable names its scale (a value v of reduced_units \"k tau0\" "
+                "is v k tau0)")
+#: Upper bound on the uncompressed size of one chunk of a merged dataset's variable.
+CHUNK_BYTES = 2**20
+#: Variables of a merged dataset smaller than this are stored uncompressed (zlib would make them larger).
+COMPRESS_MIN_BYTES = 8192
+
+
+def _attrs(reduced_units, long_name):
+    """CF variable attributes of a quantity in the reduced units ``reduced_units`` ("1": dimensionless)."""
+    if reduced_units == "1":
+        return {"units": "1", "long_name": long_name}
+    return {"units": "1", "long_name": f"{long_name}, in units of {reduced_units}",
+            "reduced_units": reduced_units}
+
+
+def _command_line() -> str:
+    """The command line of this process, ``python -m pipeline ...`` for the package's entry point."""
+    argv = list(sys.argv) or [""]
+    if argv[0].endswith(os.path.join("pipeline", "__main__.py")):
+        argv[:1] = ["python", "-m", "pipeline"]
+    else:
+        argv[0] = os.path.basename(argv[0]) or "python"
+    return shlex.join(argv)
+
+
+def cf_attributes(title: str) -> dict:
+    """The CF-1.10 global attributes (sec. 2.6.2) of a dataset called ``title``, created now.
+
+    Examples
+    --------
+    >>> attrs = cf_attributes("G*(omega) of one packing")
+    >>> attrs["Conventions"], sorted(attrs)  # doctest: +NORMALIZE_WHITESPACE
+    ('CF-1.10', ['Conventions', 'history', 'references', 'source', 'title', 'units_system'])
+    """
+    now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    return {
+        "Conventions": CONVENTIONS,
+        "title": title,
+        "history": f"{now}: {_command_line()}",
+        "source": f"jamrheo {pipeline.__version__}: linear viscoelastic response of jammed packings of "
+                  "frictionless viscous soft disks (2d), from their stiffness and damping matrices",
+        "references": REFERENCES,
+        "units_system": UNITS_SYSTEM,
+    }
+
+
+def chunked_encoding(ds: xr.Dataset, split=("pressure", "beta", "packing"), max_bytes: int | None = None) -> dict:
+    """How :func:`pipeline.storage.write_dataset` should store each numeric variable of ``ds``.
+
+    A variable smaller than :data:`COMPRESS_MIN_BYTES` is stored contiguous
+    and uncompressed: the chunk index that compression needs costs about 2 kB
+    per variable, more than zlib saves on a few hundred values. A larger
+    multi-dimensional variable is compressed (the storage default) in chunks:
+    the whole variable, cut to size 1 along the dimensions of ``split``, in
+    that order, until a chunk holds at most ``max_bytes`` (uncompressed;
+    default :data:`CHUNK_BYTES`); a
+    chunk thus keeps whole frequency or mode axes, which is how the analyses
+    read them. Larger one-dimensional variables keep the library's chunks.
+
+    Returns
+    -------
+    dict
+        ``{variable name: netCDF4 encoding}``, for ``write_dataset(...,
+        encoding=...)``.
+
+    Examples
+    --------
+    >>> import numpy as np, xarray as xr
+    >>> ds = xr.Dataset({"x": (("pressure", "packing", "beta", "mode"), np.zeros((8, 50, 8, 2047))),
+    ...                  "y": ("s", np.zeros(60))})
+    >>> chunked_encoding(ds)  # doctest: +NORMALIZE_WHITESPACE
+    {'x': {'chunksizes': (1, 50, 1, 2047)},
+     'y': {'zlib': False, 'shuffle': False, 'contiguous': True}}
+    """
+    max_bytes = CHUNK_BYTES if max_bytes is None else max_bytes
+    encoding = {}
+    for name, var in ds.variables.items():
+        if var.dtype.kind not in "biuf" or var.ndim == 0:
+            continue
+        if var.size * var.dtype.itemsize < COMPRESS_MIN_BYTES:
+            encoding[name] = {"zlib": False, "shuffle": False, "contiguous": True}
+        elif var.ndim >= 2:
+            chunks = dict(var.sizes)
+            for dim in split:
+                if int(np.prod(list(chunks.values()))) * var.dtype.itemsize <= max_bytes:
+                    break
+                if dim in chunks:
+                    chunks[dim] = 1
+            encoding[name] = {"chunksizes": tuple(chunks[d] for d in var.dims)}
+    return encoding
 
 
 # ----------------------------------------------------------------------------- per-task datasets
+#: ``(reduced_units, long_name)`` of the per-frequency variables of a response dataset (and gstar.nc).
+_RESPONSE_VARIABLES = {
+    "storage_modulus": ("k", "storage modulus G'"),
+    "loss_modulus": ("k", "loss modulus G''"),
+    "residual": ("1", "relative residual ||(K + i omega B) Q - sigma|| / ||sigma||"),
+    "iterations": ("1", "Krylov iterations (0 for direct)"),
+    "fallback": ("1", "1 where the iterative method failed and direct was used"),
+    "solver": ("1", "method that produced the value"),
+}
+#: ``(reduced_units, long_name)`` of the per-mode variables of a modes dataset (and modes.nc).
+_MODES_VARIABLES = {
+    "eigenrate": ("1/tau0", "relaxation rate s_n of (K + s B) v = 0"),
+    "mode_viscosity": ("k tau0", "mode viscosity eta_n = k <s_n|B|s_n> / |<s_n|sigma_hat>|^2"),
+    "shear_coupling": ("L^2", "coupling to shear <s_n|sigma_hat> of the B-normalised mode"),
+    "nonaffinity": ("1", "non-affinity Gamma_n = sqrt(mean (Delta u_perp)^2 / mean (Delta u_par)^2)"),
+    "residual": ("1", "relative eigen-residual ||K v - s B v|| / (||K v|| + s ||B v||)"),
+    "ur_residual": ("1", "relative deviation of s_n from <K>/<B> (eq. UR)"),
+}
+_OMEGA = ("1/tau0", "angular frequency omega")
+_MODE_INDEX = ("1", "mode index, slowest first")
+
+
 def _system_without_rattlers(packing, *, beta: float, prestress: bool):
     """The linear system of ``packing`` (rattlers removed) and the number of rattlers removed."""
     system = linear_system(packing, beta=beta, prestress=prestress)
@@ -103,7 +244,10 @@ def response_dataset(
         ``residual`` (omega), ``iterations`` (int), ``fallback`` (0/1) and
         ``solver`` (str) per frequency; attributes ``G0, eta0, G_inf,
         eta_inf, method, beta, prestress, n_particles`` (after rattler
-        removal), ``n_rattlers``, ``delta_z`` (``2 M / N' - 4``).
+        removal), ``n_rattlers``, ``delta_z`` (``2 M / N' - 4``),
+        ``linalg_backend`` (the sparse factorisation libraries used,
+        :func:`pipeline.linalg.backend_names`; "" if none) and the CF
+        attributes of :func:`cf_attributes`.
     """
     omega = frequency_grid(omega_min, omega_max, n_omega)
     system, n_rattlers = _system_without_rattlers(packing, beta=beta, prestress=prestress)
@@ -114,30 +258,32 @@ def response_dataset(
     for w in caught:  # re-issue so the caller sees it once, from here
         warnings.warn(str(w.message), JamrheoWarning, stacklevel=2)
     g_inf, eta_inf = high_frequency_limits(system)
+    values = {
+        "storage_modulus": result.storage_modulus.astype(np.float64),
+        "loss_modulus": result.loss_modulus.astype(np.float64),
+        "residual": result.residual.astype(np.float64),
+        "iterations": result.iterations.astype(np.int64),
+        "fallback": result.fallback.astype(np.int8),
+        "solver": result.method.astype(str),
+    }
+    data_vars = {name: ("omega", v, _attrs(*_RESPONSE_VARIABLES[name])) for name, v in values.items()}
+    data_vars["fallback"][2].update(flag_values=np.array([0, 1], dtype=np.int8),
+                                    flag_meanings="requested_method direct_fallback")
     ds = xr.Dataset(
-        {
-            "storage_modulus": ("omega", result.storage_modulus.astype(np.float64),
-                                {"units": "k", "long_name": "storage modulus G'"}),
-            "loss_modulus": ("omega", result.loss_modulus.astype(np.float64),
-                             {"units": "k", "long_name": "loss modulus G''"}),
-            "residual": ("omega", result.residual.astype(np.float64),
-                         {"units": "1", "long_name": "relative residual ||(K + i omega B) Q - sigma|| / ||sigma||"}),
-            "iterations": ("omega", result.iterations.astype(np.int64),
-                           {"units": "1", "long_name": "Krylov iterations (0 for direct)"}),
-            "fallback": ("omega", result.fallback.astype(np.int8),
-                         {"units": "1", "long_name": "1 where the iterative method failed and direct was used"}),
-            "solver": ("omega", result.method.astype(str),
-                       {"units": "1", "long_name": "method that produced the value"}),
-        },
-        coords={"omega": ("omega", omega, {"units": "1/tau0", "long_name": "angular frequency"})},
+        data_vars,
+        coords={"omega": ("omega", omega, _attrs(*_OMEGA))},
         attrs={
+            **cf_attributes("jamrheo: complex shear modulus G*(omega) of one packing"),
             "G0": g0, "eta0": eta0, "G_inf": g_inf, "eta_inf": eta_inf,
             "method": result.requested, "beta": float(beta), "prestress": int(bool(prestress)),
             "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
             "delta_z": system.delta_z, "tol": float(tol),
             "G0_units": "k", "eta0_units": "k tau0",
+            "linalg_backend": result.info.get("backend", ""),
         },
     )
+    # a char array, not netCDF-4's variable-length string, which tools older than CF-1.8 reject
+    ds["solver"].encoding["dtype"] = "S1"
     return ds
 
 
@@ -166,36 +312,27 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         (``z - 4`` over the non-rattlers, the paper's Delta z = z - z_c, as in
         :func:`pipeline.packing.describe_packing` and :func:`response_dataset`; it can be
         slightly negative at finite N, where z_iso = 4 - 2/N'),
-        ``pressure, n_modes_total, iterations, wall_time``.
+        ``pressure, n_modes_total, iterations, wall_time``, ``linalg_backend``
+        (as in :func:`response_dataset`) and the CF attributes of
+        :func:`cf_attributes`.
     """
     system, n_rattlers = _system_without_rattlers(packing, beta=beta, prestress=prestress)
     modes = relaxational_modes(system, k=k, method=method, tol=tol, seed=seed)
     pressure = getattr(packing, "pressure", None)
     mode = np.arange(len(modes), dtype=np.int64)
 
-    def var(values, units, long_name):
-        return ("mode", np.asarray(values, dtype=np.float64), {"units": units, "long_name": long_name})
-
     return xr.Dataset(
-        {
-            "eigenrate": var(modes.eigenrate, "1/tau0", "relaxation rate s_n of (K + s B) v = 0"),
-            "mode_viscosity": var(modes.mode_viscosity, "k tau0",
-                                  "mode viscosity eta_n = k <s_n|B|s_n> / |<s_n|sigma_hat>|^2"),
-            "shear_coupling": var(modes.shear_coupling, "L^2 (B-normalised mode)",
-                                  "coupling to shear <s_n|sigma_hat>"),
-            "nonaffinity": var(modes.nonaffinity, "1",
-                               "non-affinity Gamma_n = sqrt(mean (Delta u_perp)^2 / mean (Delta u_par)^2)"),
-            "residual": var(modes.residual, "1", "relative eigen-residual ||K v - s B v|| / (||K v|| + s ||B v||)"),
-            "ur_residual": var(modes.ur_residual, "1", "relative deviation of s_n from <K>/<B> (eq. UR)"),
-        },
-        coords={"mode": ("mode", mode, {"units": "1", "long_name": "mode index, slowest first"})},
+        {name: ("mode", np.asarray(getattr(modes, name), dtype=np.float64), _attrs(*meta))
+         for name, meta in _MODES_VARIABLES.items()},
+        coords={"mode": ("mode", mode, _attrs(*_MODE_INDEX))},
         attrs={
+            **cf_attributes("jamrheo: relaxational modes of one packing"),
             "method": modes.method, "beta": float(beta), "prestress": int(bool(prestress)),
             "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
             "delta_z": system.delta_z,
             "pressure": float(pressure) if pressure is not None else float("nan"),
             "n_modes_total": int(modes.n_modes_total), "iterations": int(modes.iterations),
-            "wall_time": float(modes.wall_time),
+            "wall_time": float(modes.wall_time), "linalg_backend": modes.info.get("backend", ""),
         },
     )
 
@@ -220,6 +357,12 @@ def _task_files(tasks, root, kind):
             yield task, _open(root / task.relpath)
 
 
+def _backends(task_datasets) -> str:
+    """The distinct ``linalg_backend`` entries of task datasets, comma-separated in order of first use."""
+    names = (name for ds in task_datasets for name in str(ds.attrs.get("linalg_backend", "")).split(","))
+    return ",".join(dict.fromkeys(name for name in names if name))
+
+
 def _combine(parts, grid: dict, dims: tuple[str, ...]) -> xr.Dataset:
     """Task-file datasets that carry their own coordinates, combined onto the study's full grid.
 
@@ -240,6 +383,11 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     (:func:`xarray.combine_by_coords`); the per-packing coordinates come from
     the packing files, with ``delta_z`` and ``n_particles`` as the response
     files record them where they do.
+
+    The datasets carry the CF attributes of :func:`cf_attributes`, the
+    study's name and config, and ``linalg_backend`` (the distinct backends
+    of their task files); they are written compressed in the chunks of
+    :func:`chunked_encoding`.
 
     Returns ``{name: path}`` of the datasets written.
     """
@@ -273,10 +421,10 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
         "n_particles": (("pressure", "packing"), n_particles,
                         _attrs("1", "number of particles after rattler removal")),
         "volume": (("pressure", "packing"), volume,
-                   _attrs("1", "cell area Omega = L^2 (in the length unit of the disk radii, squared)")),
+                   _attrs("L^2", "cell area Omega = L_box^2")),
     }
     base_coords = {
-        "pressure": ("pressure", np.array(pressures), _attrs("k", "target pressure p/k")),
+        "pressure": ("pressure", np.array(pressures), _attrs("k", "target pressure p")),
         "packing": ("packing", np.arange(n_pack), _attrs("1", "packing index")),
         "beta": ("beta", np.array(betas, dtype=float),
                  _attrs("1", "damping ratio beta = b_perp / b_par")),
@@ -284,47 +432,53 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     written = {}
     common_attrs = {"study": config.name, "config": config.source}
 
+    def dataset_attrs(what):
+        return {**cf_attributes(f"jamrheo study {config.name}: {what}"), **common_attrs}
+
     # ---- gstar.nc
-    parts, field_attrs = [], {}
+    parts, sources = [], []
     for task, ds in _task_files(tasks, root, "response"):
+        sources.append(ds)
         part = ds[list(_GSTAR_FIELDS)]
         for name in _GSTAR_SCALARS:
             part[name] = float(ds.attrs.get(name, np.nan))
         parts.append(part.expand_dims({d: [task.labels[d]] for d in _TASK_DIMS}))
-        field_attrs = field_attrs or {name: ds[name].attrs for name in _GSTAR_FIELDS}
         for name in ("delta_z", "n_particles"):  # as the response solver counted them
             if name in ds.attrs:
                 per_packing[name][1][pi[task.labels["pressure"]], task.labels["packing"]] = float(ds.attrs[name])
     if parts:
         combined = _combine(parts, grid, _TASK_DIMS + ("omega",))
-        data_vars = {name: (_TASK_DIMS + ("omega",), combined[name].values, field_attrs[name])
+        data_vars = {name: (_TASK_DIMS + ("omega",), combined[name].values, _attrs(*_RESPONSE_VARIABLES[name]))
                      for name in _GSTAR_FIELDS}
         data_vars.update({name: (_TASK_DIMS, combined[name].values, _attrs(*meta))
                           for name, meta in _GSTAR_SCALARS.items()})
         coords = dict(base_coords)
-        coords["omega"] = ("omega", combined["omega"].values, _attrs("1/tau0", "angular frequency"))
+        coords["omega"] = ("omega", combined["omega"].values, _attrs(*_OMEGA))
         coords.update(per_packing)
-        gstar = xr.Dataset(data_vars, coords=coords, attrs=dict(common_attrs))
-        write_dataset(gstar, root / "gstar.nc")
+        gstar = xr.Dataset(data_vars, coords=coords,
+                           attrs=dataset_attrs("complex shear modulus G*(omega) of jammed disk packings"))
+        gstar.attrs["linalg_backend"] = _backends(sources)
+        write_dataset(gstar, root / "gstar.nc", encoding=chunked_encoding(gstar))
         written["gstar"] = str(root / "gstar.nc")
 
     # ---- modes.nc and dos.nc
-    parts, field_attrs = [], {}
-    for task, ds in _task_files(tasks, root, "modes"):
-        parts.append(ds[list(_MODES_FIELDS)].expand_dims({d: [task.labels[d]] for d in _TASK_DIMS}))
-        field_attrs = {name: ds[name].attrs for name in _MODES_FIELDS}
+    labelled = list(_task_files(tasks, root, "modes"))
+    parts = [ds[list(_MODES_FIELDS)].expand_dims({d: [task.labels[d]] for d in _TASK_DIMS}) for task, ds in labelled]
     if parts:
         combined = _combine(parts, grid, _TASK_DIMS + ("mode",))
         coords = dict(base_coords)
-        coords["mode"] = ("mode", np.arange(combined.sizes["mode"]), _attrs("1", "mode index, slowest first"))
+        coords["mode"] = ("mode", np.arange(combined.sizes["mode"]), _attrs(*_MODE_INDEX))
         coords.update(per_packing)
-        modes = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values, field_attrs[name])
-                            for name in _MODES_FIELDS}, coords=coords, attrs=dict(common_attrs))
-        write_dataset(modes, root / "modes.nc")
+        modes = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values, _attrs(*_MODES_VARIABLES[name]))
+                            for name in _MODES_FIELDS}, coords=coords,
+                           attrs=dataset_attrs("relaxational modes of jammed disk packings"))
+        modes.attrs["linalg_backend"] = _backends(ds for _, ds in labelled)
+        write_dataset(modes, root / "modes.nc", encoding=chunked_encoding(modes))
         written["modes"] = str(root / "modes.nc")
         dos = density_of_states(modes["eigenrate"], config.dos.n_bins, config.dos.s_min, config.dos.s_max)
-        dos.attrs.update(common_attrs)
-        write_dataset(dos, root / "dos.nc")
+        dos.attrs.update(dataset_attrs("relaxational density of states D(s) of jammed disk packings"))
+        dos.attrs["linalg_backend"] = modes.attrs["linalg_backend"]
+        write_dataset(dos, root / "dos.nc", encoding=chunked_encoding(dos))
         written["dos"] = str(root / "dos.nc")
     logger.info("merged datasets: %s", ", ".join(written) or "none")
     return written
@@ -401,6 +555,6 @@ def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max:
         },
         coords=coords,
     )
-    out["pressure"].attrs.update(_attrs("k", "target pressure p/k"))
+    out["pressure"].attrs.update(_attrs("k", "target pressure p"))
     out["beta"].attrs.update(_attrs("1", "damping ratio beta = b_perp / b_par"))
     return out

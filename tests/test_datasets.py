@@ -1,17 +1,31 @@
 """The netCDF schema: per-task datasets, the merged gstar/modes/dos datasets, the density of states."""
 
 import dataclasses
+import datetime
+import re
 import shutil
+import sys
 
 import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline.datasets import density_of_states, merge_study, modes_dataset, response_dataset
+from pipeline import datasets
+from pipeline.config import parse_config
+from pipeline.datasets import (
+    COMPRESS_MIN_BYTES,
+    cf_attributes,
+    chunked_encoding,
+    density_of_states,
+    merge_study,
+    modes_dataset,
+    response_dataset,
+)
 from pipeline.errors import InputError, JamrheoWarning, UnjammedError
 from pipeline.gallery import jittered_network
 from pipeline.packing import contact_geometry
-from pipeline.tasks import plan_tasks
+from pipeline.storage import write_dataset
+from pipeline.tasks import plan_tasks, study_dir
 
 
 # ----------------------------------------------------------------------------- per-task datasets
@@ -91,7 +105,7 @@ def test_modes_dataset_of_a_packing_counts_rattlers(packing, geometry):
     assert ds.attrs["n_particles"] == geometry.n_particles
     assert ds.attrs["n_particles"] + ds.attrs["n_rattlers"] == packing.n_particles
     assert ds.attrs["pressure"] == packing.pressure
-    assert ds["eigenrate"].attrs["units"] == "1/tau0"
+    assert ds["eigenrate"].attrs["units"] == "1" and ds["eigenrate"].attrs["reduced_units"] == "1/tau0"
 
 
 # ----------------------------------------------------------------------------- merged datasets
@@ -121,9 +135,13 @@ def test_datasets_schema(tiny_study):
 
 
 def _drop_created(ds):
-    """``ds`` without the provenance that differs between two writes: time, and commit (others may commit meanwhile)."""
+    """``ds`` without the provenance that differs between two writes.
+
+    That is the time (also in ``history``), the commit (others may commit meanwhile) and the
+    checksum of the file (it covers those attributes).
+    """
     return ds.drop_attrs(deep=False).assign_attrs({k: v for k, v in ds.attrs.items()
-                                                   if k not in ("created", "git_commit")})
+                                                   if k not in ("created", "git_commit", "history", "data_sha256")})
 
 
 def test_merge_is_repeatable_and_follows_the_config(tiny_study, load_datasets, tmp_path):
@@ -203,3 +221,177 @@ def test_density_of_states_warns_about_rates_outside_its_range():
         d = density_of_states(_rates([1e-9, 1e-3, 1e-2, 1e-1, 1e3]), 10, 1e-4, 1e1)
     # the fraction inside the range: 3 of 5
     assert float((d.dos * (d.s_upper - d.s_lower)).sum()) == pytest.approx(0.6, rel=1e-12)
+
+
+# ----------------------------------------------------------------------------- CF conventions and storage
+#: The UDUNITS strings the datasets may use (CF-1.10 sec. 3.1). Every quantity is in the reduced
+#: units k = tau0 = L = 1, hence dimensionless; "k", "tau0" or "L^2" would not parse.
+UDUNITS_USED = {"1"}
+_REDUCED_TOKEN = re.compile(r"^(k|tau0|L)(?:\^(-?[1-9]))?$")
+
+
+def _dimension(reduced_units: str) -> dict:
+    """Exponents of k, tau0, L in a ``reduced_units`` string such as "k tau0", "1/tau0", "L^2"."""
+    sign, text = (-1, reduced_units[2:]) if reduced_units.startswith("1/") else (1, reduced_units)
+    exponents = {"k": 0, "tau0": 0, "L": 0}
+    for token in text.split():
+        match = _REDUCED_TOKEN.match(token)
+        assert match, f"reduced_units {reduced_units!r}: {token!r} is not k, tau0 or L to a power"
+        exponents[match[1]] += sign * int(match[2] or 1)
+    return exponents
+
+
+def _units(var) -> dict:
+    return _dimension(var.attrs.get("reduced_units", "1")) if var.attrs.get("reduced_units") else \
+        {"k": 0, "tau0": 0, "L": 0}
+
+
+def _plus(a, b):
+    return {key: a[key] + b[key] for key in a}
+
+
+def _task_datasets(cfg, root):
+    """The response and modes task files of a study, opened: ``{relpath: Dataset}``."""
+    out = {}
+    for task in plan_tasks(cfg):
+        if task.kind in ("response", "modes"):
+            with xr.open_dataset(root / cfg.name / task.relpath) as ds:
+                out[task.relpath] = ds.load()
+    return out
+
+
+def test_datasets_follow_cf_conventions(tiny_study):
+    cfg, root, data = tiny_study
+    for name, ds in {**data, **_task_datasets(cfg, root)}.items():
+        assert ds.attrs["Conventions"] == "CF-1.10", name
+        for key in ("title", "history", "source", "references", "units_system"):
+            assert isinstance(ds.attrs.get(key), str) and ds.attrs[key].strip(), (name, key)
+        assert "Critical viscoelastic response in jammed solids" in ds.attrs["references"]
+        when, command = ds.attrs["history"].split(": ", 1)
+        assert datetime.datetime.fromisoformat(when).tzinfo is not None and command, name
+        assert "linalg_backend" in ds.attrs, name
+        for var_name, var in ds.variables.items():
+            assert var.attrs.get("long_name"), (name, var_name)
+            assert var.attrs.get("units") in UDUNITS_USED, (name, var_name, var.attrs.get("units"))
+            if "reduced_units" in var.attrs:
+                assert var.attrs["long_name"].endswith(f"in units of {var.attrs['reduced_units']}")
+                _dimension(var.attrs["reduced_units"])
+
+
+def test_reduced_units_are_dimensionally_consistent(tiny_study):
+    """G' and G0 are moduli like the 2d pressure, eta = G tau0, omega and s are rates, D(s) ds is a number."""
+    _, _, data = tiny_study
+    g, m, d = data["gstar.nc"], data["modes.nc"], data["dos.nc"]
+    modulus, time = _units(g["G0"]), {"k": 0, "tau0": 1, "L": 0}
+    assert modulus == {"k": 1, "tau0": 0, "L": 0}
+    for var in (g["storage_modulus"], g["loss_modulus"], g["G_inf"], g["pressure"], m["pressure"], d["pressure"]):
+        assert _units(var) == modulus, var.name
+    for var in (g["eta0"], g["eta_inf"], m["mode_viscosity"]):
+        assert _units(var) == _plus(modulus, time), var.name
+    rate = _units(g["omega"])
+    assert _plus(rate, time) == {"k": 0, "tau0": 0, "L": 0}
+    for var in (m["eigenrate"], d["s"], d["s_lower"], d["s_upper"]):
+        assert _units(var) == rate, var.name
+    assert _plus(_units(d["dos"]), _units(d["s"])) == {"k": 0, "tau0": 0, "L": 0}
+    assert _units(g["volume"]) == {"k": 0, "tau0": 0, "L": 2}
+    for var in (g["residual"], g["delta_z"], g["phi"], m["nonaffinity"], d["mode_count"]):
+        assert "reduced_units" not in var.attrs, var.name
+
+
+def test_history_names_the_command(monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["/x/pipeline/__main__.py", "run", "my config.toml"])
+    assert cf_attributes("t")["history"].endswith(": python -m pipeline run 'my config.toml'")
+    monkeypatch.setattr(sys, "argv", ["/usr/bin/jamrheo", "merge"])
+    assert cf_attributes("t")["history"].endswith(": jamrheo merge")
+
+
+def test_small_variables_are_stored_uncompressed(tiny_study):
+    """A chunk index costs more than zlib saves on a few hundred values: the tiny study's merged variables."""
+    _, root, data = tiny_study
+    for name in data:
+        with xr.open_dataset(root / "tiny" / name) as ds:
+            for var_name, var in ds.variables.items():
+                if var.dtype.kind in "biuf" and var.ndim and var.size * var.dtype.itemsize < COMPRESS_MIN_BYTES:
+                    assert not var.encoding["zlib"] and var.encoding["contiguous"], (name, var_name)
+
+
+SYNTHETIC = """
+[study]
+name = "synthetic"
+[ensemble]
+n_particles = 128
+pressures = [1e-1, 1e-2, 1e-3]
+packings_per_pressure = 4
+seed = 3
+[response]
+betas = [1.0]
+[modes]
+method = "dense"
+[dos]
+n_bins = 10
+s_min = 1e-7
+s_max = 1e1
+[beta_sweep]
+pressure = 1e-2
+packings = 2
+betas = [0.1, 1.0, 10.0]
+"""
+
+
+def _synthetic_modes_study(results_root, toml, seed=0):
+    """A study directory whose modes task files hold random spectra of the study's shapes (nothing computed).
+
+    Each packing keeps a random number of particles (rattlers removed), so the
+    spectra have different lengths, as in a real study.
+    """
+    cfg = parse_config(toml, "synthetic.toml")
+    rng = np.random.default_rng(seed)
+    n = cfg.ensemble.n_particles
+    root = study_dir(cfg, results_root)
+    for task in plan_tasks(cfg):
+        if task.kind != "modes":
+            continue
+        n_modes = 2 * (n - int(rng.integers(0, n // 20 + 1))) - 1
+        values = {"eigenrate": np.sort(10 ** rng.uniform(-6, 0, n_modes)),
+                  "mode_viscosity": rng.lognormal(size=n_modes), "shear_coupling": rng.normal(size=n_modes),
+                  "nonaffinity": rng.lognormal(size=n_modes)}
+        ds = xr.Dataset({k: ("mode", v) for k, v in values.items()}, coords={"mode": np.arange(n_modes)},
+                        attrs={"task_key": task.key})
+        write_dataset(ds, root / task.relpath)
+    return cfg, root
+
+
+def test_merged_modes_are_compressed_in_whole_spectra_and_read_back_unchanged(tmp_path, monkeypatch):
+    monkeypatch.setattr(datasets, "CHUNK_BYTES", 16 * 1024)  # small, so that this small study is cut into chunks
+    cfg, root = _synthetic_modes_study(tmp_path, SYNTHETIC)
+    assert sorted(merge_study(cfg, tmp_path)) == ["dos", "modes"]
+    with xr.open_dataset(root / "modes.nc") as m:
+        m = m.load()
+    eigenrate = m["eigenrate"]
+    assert eigenrate.shape[:3] == (3, 4, 3) and 0.3 < float(np.isnan(eigenrate).mean()) < 0.7
+    for name in ("eigenrate", "mode_viscosity", "shear_coupling", "nonaffinity"):
+        encoding = m[name].encoding
+        assert encoding["zlib"] and encoding["shuffle"], name
+        chunk = encoding["chunksizes"]
+        assert chunk == (1, 4, 1, m.sizes["mode"]), name  # whole spectra of all packings, split by pressure, beta
+    # the same dataset, uncompressed and contiguous: identical on reading, larger on disk
+    plain = tmp_path / "plain.nc"
+    write_dataset(m, plain, encoding={name: {"zlib": False, "shuffle": False, "contiguous": True}
+                                      for name, var in m.variables.items() if var.dtype.kind in "biuf"})
+    with xr.open_dataset(plain) as p:
+        p = p.load()
+        assert not p["eigenrate"].encoding["zlib"]
+        xr.testing.assert_identical(p, m)
+    assert (root / "modes.nc").stat().st_size < 0.75 * plain.stat().st_size
+
+
+def test_chunks_keep_whole_axes_and_bound_their_size():
+    ds = xr.Dataset({"x": (("pressure", "packing", "beta", "omega"), np.zeros((8, 50, 8, 36))),
+                     "y": (("pressure", "packing", "beta", "mode"), np.zeros((8, 50, 8, 2047)))})
+    enc = chunked_encoding(ds)
+    assert enc["x"]["chunksizes"] == (8, 50, 8, 36)  # 0.9 MB: one chunk
+    assert enc["y"]["chunksizes"] == (1, 50, 1, 2047)
+    huge = xr.Dataset({"z": (("pressure", "packing", "beta", "mode"), np.zeros((2, 3, 1, 200_000)))})
+    assert chunked_encoding(huge)["z"]["chunksizes"] == (1, 1, 1, 200_000)  # over the bound: a spectrum stays whole
+    for name in ("x", "y"):
+        assert np.prod(enc[name]["chunksizes"]) * 8 <= datasets.CHUNK_BYTES

@@ -206,7 +206,7 @@ def test_cli_modes_round_trip(packing_factory, tmp_path):
         assert ds.attrs["n_particles"] + ds.attrs["n_rattlers"] == packing.n_particles
         # jammed: more contacts than the isostatic 2N' - 1, i.e. Delta z = z - 4 > -2/N'
         assert ds.attrs["delta_z"] > -2.0 / ds.attrs["n_particles"]
-        assert ds["eigenrate"].attrs["units"] == "1/tau0"
+        assert ds["eigenrate"].attrs["reduced_units"] == "1/tau0"
         direct = modes_dataset(packing, beta=0.5)
         np.testing.assert_allclose(ds["eigenrate"].values, direct["eigenrate"].values[:6], rtol=1e-8)
     assert main(["modes", str(src), "--beta", "1", "--k", "100000", "--out", str(tmp_path / "x.nc")]) == 1
