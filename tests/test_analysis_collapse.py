@@ -19,7 +19,7 @@ def test_houdayer_hartmann_quality_is_one_for_noise_and_large_for_offsets():
     x = np.linspace(0, 1, 200)
     curves = [Curve(x + 0.003 * j, np.sin(3 * (x + 0.003 * j)) + 0.01 * rng.standard_normal(200),
                     np.full(200, 0.01)) for j in range(4)]
-    assert 0.6 < collapse_quality(curves) < 1.6
+    assert 0.85 < collapse_quality(curves) < 1.15  # 1 +- 3.4 sigma (0.044 over seeds; by-hand S: *_reference.py)
     shifted = [Curve(c.x, c.y + 0.1 * j, c.dy) for j, c in enumerate(curves)]
     assert collapse_quality(shifted) > 50
 

@@ -1,0 +1,78 @@
+"""The Houdayer-Hartmann quality S computed by hand on three tiny curves, and its normalisation on noise."""
+
+import numpy as np
+import pytest
+
+from pipeline.analysis.collapse import (
+    OVERLAP_PENALTY,
+    Curve,
+    collapse_quality,
+    houdayer_hartmann_terms,
+    objective_value,
+)
+
+#: chi2 of THREE, by hand (test docstring): 1/2 + 122^2/8632 + 1/2 + 41^2/8632 + 4/5
+CHI2 = 0.5 + 122**2 / 8632 + 0.5 + 41**2 / 8632 + 0.8
+
+THREE = [
+    Curve(np.array([0.0, 1.0]), np.array([0.0, 2.0]), np.ones(2)),   # curve 1
+    Curve(np.array([0.0, 1.0]), np.array([1.0, 1.0]), np.ones(2)),   # curve 2
+    Curve(np.array([0.5, 3.0]), np.array([0.0, 0.0]), np.ones(2)),   # curve 3
+]
+
+
+def test_houdayer_hartmann_by_hand():
+    """Three two-point curves, all errors 1; each term is ``(y - Y)^2 / (dy^2 + dY^2)``.
+
+    The master curve at a point of curve j is the weighted least-squares line
+    through both points of every other curve whose x range contains it, with
+    sums K, K_x, K_y, K_xx, K_xy, det = K K_xx - K_x^2, and
+    ``dY^2 = (K_xx - 2 x K_x + x^2 K) / det``:
+
+    * curve 1, x = 0: only curve 2 spans it; Y = 1, dY^2 = 1: (0 - 1)^2 / 2 = 1/2.
+    * curve 1, x = 1: curves 2 and 3, points (0,1), (1,1), (0.5,0), (3,0):
+      K = 4, K_x = 9/2, K_y = 2, K_xx = 41/4, K_xy = 1, det = 83/4;
+      Y(1) = [(K_xx K_y - K_x K_xy) + (K K_xy - K_x K_y)] / det = (16 - 5) / (83/4) = 44/83,
+      dY^2 = (41/4 - 9 + 4) / (83/4) = 21/83: (2 - 44/83)^2 / (104/83) = 122^2 / 8632.
+    * curve 2, x = 0: only curve 1; Y = 0, dY^2 = 1: 1/2.
+    * curve 2, x = 1: curves 1 and 3, points (0,0), (1,2), (0.5,0), (3,0): K_xy = 2, the
+      rest as above; Y(1) = (11.5 - 1) / (83/4) = 42/83, dY^2 = 21/83: (41/83)^2 (83/104) = 41^2 / 8632.
+    * curve 3, x = 0.5: curves 1 and 2, points (0,0), (1,2), (0,1), (1,1): K = 4, K_x = 2,
+      K_y = 4, K_xx = 2, K_xy = 3, det = 4; Y = 0.5 + 0.5 = 1, dY^2 = (2 - 2 + 1) / 4 = 1/4:
+      (0 - 1)^2 / (5/4) = 4/5.
+    * curve 3, x = 3: no other curve reaches it, no term.
+
+    chi2 = 1.8 + 16565/8632 = 3.71902..., 5 terms out of 6 points, S = chi2 / 5
+    (not / 6: normalised by terms, not points).
+    """
+    t = houdayer_hartmann_terms(THREE)
+    assert (t.n_terms, t.n_points) == (5, 6)
+    assert t.chi2 == pytest.approx(CHI2, rel=1e-13)
+    assert collapse_quality(THREE) == pytest.approx(CHI2 / 5, rel=1e-13)
+    # the order of the curves does not matter
+    assert collapse_quality(THREE[::-1]) == pytest.approx(CHI2 / 5, rel=1e-13)
+
+
+def test_objective_penalises_too_little_overlap():
+    """5 of 6 points overlap: admissible for min_overlap <= 5/6, else the penalty 1e6 (1 + (need - 5)/need)."""
+    t = houdayer_hartmann_terms(THREE)
+    assert objective_value(t, 0.8) == pytest.approx(CHI2 / 5, rel=1e-13)   # need ceil(4.8) = 5
+    assert objective_value(t, 0.9) == pytest.approx(OVERLAP_PENALTY * (1 + 1 / 6))  # need 6
+
+
+def test_quality_of_pure_noise_averages_to_one():
+    """Four curves of one master curve plus Gaussian noise of the stated dy: the mean S over 20 seeds is 1 +- 0.03.
+
+    That is ~3 standard errors (S scatters by 0.044 per seed with 800 points).
+    Without the master curve's variance dY^2 in the denominator the mean is
+    1.16. (Normalised by points instead of terms it would change only by the
+    0.25 % of points without overlap: the hand-computed test catches that.)
+    """
+    x = np.linspace(0, 1, 200)
+    values = []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        curves = [Curve(x + 0.003 * j, np.sin(3 * (x + 0.003 * j)) + 0.01 * rng.standard_normal(200),
+                        np.full(200, 0.01)) for j in range(4)]
+        values.append(collapse_quality(curves))
+    assert abs(np.mean(values) - 1.0) < 0.03
