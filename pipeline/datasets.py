@@ -106,6 +106,8 @@ def _command_line() -> str:
     argv = list(sys.argv) or [""]
     if argv[0].endswith(os.path.join("pipeline", "__main__.py")):
         argv[:1] = ["python", "-m", "pipeline"]
+    elif argv[0] == "-c":
+        argv[:1] = ["python", "-c"]
     else:
         argv[0] = os.path.basename(argv[0]) or "python"
     return shlex.join(argv)
