@@ -9,19 +9,20 @@ off, 36 frequencies from 1e-5 to 1e2 in units of 1/tau0).
 Schema (every key optional unless marked required)::
 
     [study]
-    name = "quick"                 # required; results go to results/<name>/
+    name = "quick"                 # required; results go to results/<name>/ (letters, digits, . _ + -)
     description = "..."
 
     [ensemble]
     n_particles = 1024             # N before rattler removal, >= 16
     distribution = "bidisperse"    # or "polydisperse"
     polydispersity = 0.2           # relative width of the flat distribution
-    pressures = [1e-2, 1e-3]       # required; target pressures p/k > 0
+    pressures = [1e-2, 1e-3]       # required; target pressures p/k in [1e-9, 0.1]
+                                   #   (pipeline.packing.MODEL_PRESSURE_RANGE: small overlaps)
     packings_per_pressure = 50
     seed = 0                       # base seed; each packing's seed is spawned from it
 
     [response]
-    betas = [1.0]                  # damping ratios b_perp/b_par >= 0
+    betas = [1.0]                  # damping ratios b_perp/b_par in [0, 1e12]
     omega_min = 1e-5
     omega_max = 1e2
     n_omega = 36
@@ -44,26 +45,55 @@ Schema (every key optional unless marked required)::
     packings = 20                  # the first packings of that pressure
     betas = [1e-4, 1e-3, 1e-2, 1e-1, 1.0, 1e1, 1e2]
 
+    [nonaffinity]                  # optional: Fig. 6 with the pre-stress term of eq. V
+    prestress = true               # extra modes tasks with the pre-stress term (beta = 1)
+    packings = 6                   # on the first `packings` packings of every pressure
+
     [analyses]
     run = ["collapse", "dos", "nonaffinity", "beta_crossover"]
     bootstrap = 100                # bootstrap replicates (over packings) for error bars
     seed = 0                       # seed of the bootstrap's Generator
+    variants_omega_max = [0.3, 0.1, 0.03]    # G* collapse fit windows omega tau0 < x (first: main)
+    variants_s_max = [0.1, 0.03]             # D(s) collapse windows s tau0 <= x (first: main)
+    variants_delta_z = ["z-4", "z-z_iso"]    # definitions of Delta z (DELTA_Z_DEFINITIONS)
+    variants_pressures = ["all", "drop_highest", "drop_lowest", "drop_both", "drop_two_highest"]
+                                             # pressure subsets (PRESSURE_SUBSETS)
+    beta_min_factor = 10.0         # beta crossover fit over beta_min_factor * Delta z^2 < beta
+    beta_max = 1.0                 #   ... <= beta_max
+    spearman_threshold = 0.1       # |Spearman(eta_n, s_n)| below this is "uncorrelated"
+
+Besides the types and ranges of each key, a config is checked against the
+range of the model: pressures in :data:`pipeline.packing.MODEL_PRESSURE_RANGE`
+(harmonic contacts with overlaps small against the disk size) and betas up to
+:data:`MAX_BETA` (beyond it b_par is below the round-off of b_perp in the
+damping matrix).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, InputError
 from pipeline.modes import DENSE_MAX_PARTICLES, MODES_METHODS
+from pipeline.packing import check_model_pressure
 from pipeline.response import RESPONSE_METHODS
 
 #: The analyses that ``[analyses] run`` may name.
 ANALYSES = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
+#: Definitions of Delta z that ``[analyses] variants_delta_z`` may name.
+DELTA_Z_DEFINITIONS = ("z-4", "z-z_iso")
+#: Pressure subsets that ``[analyses] variants_pressures`` may name.
+PRESSURE_SUBSETS = ("all", "drop_highest", "drop_lowest", "drop_both", "drop_two_highest")
+#: Largest damping ratio beta = b_perp / b_par: beyond it the b_par part of the
+#: damping matrix is below the round-off (1e-16) of the b_perp part times 1e4.
+MAX_BETA = 1e12
+#: A study name: a plain directory name.
+_STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,6 +155,23 @@ class AnalysesSettings:
     run: tuple[str, ...] = ("collapse", "dos", "nonaffinity", "beta_crossover")
     bootstrap: int = 100
     seed: int = 0
+    # systematic errors: the analysis variants whose spread is the systematic error of each
+    # exponent; the first entry of each list is the main analysis (the reported value)
+    variants_omega_max: tuple[float, ...] = (0.3, 0.1, 0.03)
+    variants_s_max: tuple[float, ...] = (0.1, 0.03)
+    variants_delta_z: tuple[str, ...] = DELTA_Z_DEFINITIONS
+    variants_pressures: tuple[str, ...] = PRESSURE_SUBSETS
+    beta_min_factor: float = 10.0
+    beta_max: float = 1.0
+    spearman_threshold: float = 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class NonaffinitySettings:
+    """The optional ``[nonaffinity]`` table: modes with the pre-stress term for Fig. 6 (eq. nonaff)."""
+
+    prestress: bool = True
+    packings: int = 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,6 +185,7 @@ class StudyConfig:
     dos: DOSSettings
     analyses: AnalysesSettings
     beta_sweep: BetaSweepSettings | None = None
+    nonaffinity: NonaffinitySettings | None = None
     description: str = ""
     source: str = ""  # the config text, recorded as provenance
     path: str = "<string>"
@@ -195,6 +243,37 @@ class _Checker:
             self.fail(full, f"has repeated values {values!r}")
         return tuple(out)
 
+    def names(self, table, name, key, default, choices):
+        full = f"{name}.{key}"
+        if key not in table:
+            return default
+        values = table[key]
+        if not isinstance(values, list) or not all(isinstance(v, str) for v in values):
+            self.fail(full, f"must be a list of names, got {values!r}")
+        if not values:
+            self.fail(full, "must not be empty")
+        for value in values:
+            if value not in choices:
+                self.fail(full, f"unknown name {value!r} (known: {', '.join(choices)})")
+        if len(set(values)) != len(values):
+            self.fail(full, f"has repeated values {values!r}")
+        return tuple(values)
+
+    def pressures(self, values, key):
+        for value in values or ():
+            try:
+                check_model_pressure(value)
+            except InputError as exc:
+                self.fail(key, str(exc))
+        return values
+
+    def betas(self, values, key):
+        for value in values:
+            if value > MAX_BETA:
+                self.fail(key, f"beta = {value!r} exceeds {MAX_BETA:g}: beyond it b_par is below the "
+                               "round-off of b_perp in the damping matrix")
+        return values
+
     def choice(self, table, name, key, default, choices):
         if key not in table:
             return default
@@ -229,7 +308,8 @@ _TABLES = {
     "modes": {f.name for f in dataclasses.fields(ModesSettings)},
     "dos": {f.name for f in dataclasses.fields(DOSSettings)},
     "beta_sweep": {f.name for f in dataclasses.fields(BetaSweepSettings)},
-    "analyses": {"run", "bootstrap", "seed"},
+    "nonaffinity": {f.name for f in dataclasses.fields(NonaffinitySettings)},
+    "analyses": {f.name for f in dataclasses.fields(AnalysesSettings)},
 }
 
 
@@ -259,8 +339,9 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
 
     t = c.table(data, "study", _TABLES["study"], required=True)
     name = c.string(t, "study", "name", None, required=True)
-    if not name or any(ch in name for ch in "/\\") or name.startswith("."):
-        c.fail("study.name", f"must be a plain directory name, got {name!r}")
+    if not _STUDY_NAME.fullmatch(name):
+        c.fail("study.name", f"must be a plain directory name (letters, digits, '.', '_', '+', '-', "
+                             f"starting with a letter or digit), got {name!r}")
     description = c.string(t, "study", "description", "")
 
     t = c.table(data, "ensemble", _TABLES["ensemble"], required=True)
@@ -276,6 +357,7 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
     )
     if ensemble.pressures is None:
         c.fail("ensemble.pressures", "is required")
+    c.pressures(ensemble.pressures, "ensemble.pressures")
     if ensemble.polydispersity >= 1:
         c.fail("ensemble.polydispersity", f"must be < 1 (radii must stay positive), got {ensemble.polydispersity}")
 
@@ -290,6 +372,7 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         prestress=c.boolean(t, "response", "prestress", d.prestress),
         on_failure=c.choice(t, "response", "on_failure", d.on_failure, ("fallback", "fail")),
     )
+    c.betas(response.betas, "response.betas")
     if response.omega_max <= response.omega_min:
         c.fail("response.omega_max",
                f"empty omega range: omega_max ({response.omega_max}) must exceed omega_min ({response.omega_min})")
@@ -333,6 +416,7 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
             packings=c.number(t, "beta_sweep", "packings", d.packings, integer=True, minimum=1),
             betas=c.numbers(t, "beta_sweep", "betas", d.betas, minimum=0, exclusive=False),
         )
+        c.betas(beta_sweep.betas, "beta_sweep.betas")
         if beta_sweep.pressure not in ensemble.pressures:
             c.fail("beta_sweep.pressure",
                    f"{beta_sweep.pressure} is not one of ensemble.pressures {list(ensemble.pressures)}")
@@ -348,15 +432,41 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
     for a in run:
         if a not in ANALYSES:
             c.fail("analyses.run", f"unknown analysis {a!r} (known: {', '.join(ANALYSES)})")
+    d = AnalysesSettings()
     analyses = AnalysesSettings(
         run=tuple(run),
-        bootstrap=c.number(t, "analyses", "bootstrap", AnalysesSettings.bootstrap, integer=True, minimum=1),
-        seed=c.number(t, "analyses", "seed", AnalysesSettings.seed, integer=True, minimum=0),
+        bootstrap=c.number(t, "analyses", "bootstrap", d.bootstrap, integer=True, minimum=1),
+        seed=c.number(t, "analyses", "seed", d.seed, integer=True, minimum=0),
+        variants_omega_max=c.numbers(t, "analyses", "variants_omega_max", d.variants_omega_max,
+                                     minimum=0, exclusive=True),
+        variants_s_max=c.numbers(t, "analyses", "variants_s_max", d.variants_s_max, minimum=0, exclusive=True),
+        variants_delta_z=c.names(t, "analyses", "variants_delta_z", d.variants_delta_z, DELTA_Z_DEFINITIONS),
+        variants_pressures=c.names(t, "analyses", "variants_pressures", d.variants_pressures, PRESSURE_SUBSETS),
+        beta_min_factor=c.number(t, "analyses", "beta_min_factor", d.beta_min_factor, minimum=0, exclusive=True),
+        beta_max=c.number(t, "analyses", "beta_max", d.beta_max, minimum=0, exclusive=True),
+        spearman_threshold=c.number(t, "analyses", "spearman_threshold", d.spearman_threshold,
+                                    minimum=0, exclusive=True),
     )
+    if analyses.spearman_threshold >= 1:
+        c.fail("analyses.spearman_threshold", f"must be < 1, got {analyses.spearman_threshold!r}")
+
+    nonaffinity = None
+    if "nonaffinity" in data:
+        t = c.table(data, "nonaffinity", _TABLES["nonaffinity"])
+        d = NonaffinitySettings()
+        nonaffinity = NonaffinitySettings(
+            prestress=c.boolean(t, "nonaffinity", "prestress", d.prestress),
+            packings=c.number(t, "nonaffinity", "packings", d.packings, integer=True, minimum=1),
+        )
+        if nonaffinity.packings > ensemble.packings_per_pressure:
+            c.fail("nonaffinity.packings", f"{nonaffinity.packings} exceeds ensemble.packings_per_pressure "
+                                           f"({ensemble.packings_per_pressure})")
+        if not modes.enabled:
+            c.fail("nonaffinity", "needs [modes] enabled = true")
 
     return StudyConfig(name=name, description=description, ensemble=ensemble, response=response,
-                       modes=modes, dos=dos, beta_sweep=beta_sweep, analyses=analyses,
-                       source=text, path=path)
+                       modes=modes, dos=dos, beta_sweep=beta_sweep, nonaffinity=nonaffinity,
+                       analyses=analyses, source=text, path=path)
 
 
 def load_config(path) -> StudyConfig:

@@ -24,7 +24,20 @@ boundaries and p > 0 the bound is z_iso = 4 - 2 / N' (:func:`z_isostatic`).
 The force residual of a configuration is max_i |F_i| / <f> over the
 non-rattlers (F_i the net contact force on particle i, <f> the mean force
 of the backbone contacts): the convergence measure of the jamming protocol
-and of :func:`describe_packing`.
+and of :func:`describe_packing`. The linear response of eqn:osc_eom is that
+of a packing in force balance: :func:`check_force_balance` refuses one
+whose residual exceeds :data:`FORCE_BALANCE_TOLERANCE` (or the round-off
+floor :func:`residual_floor`, if larger).
+
+Range of the model
+------------------
+Harmonic contacts describe soft disks whose overlaps are small against
+their size; overlaps scale with the pressure (delta ~ p in units of the
+small-disk diameter), so the model holds for p << 1:
+:data:`MODEL_PRESSURE_RANGE` (checked by :func:`check_model_pressure`) is
+the range studies and the CLI accept, up to overlaps of ~10% of a diameter
+and down to where the round-off of positions (eps L) approaches the
+overlaps of packings of up to ~10^5 disks.
 """
 
 from __future__ import annotations
@@ -41,6 +54,12 @@ from pipeline.errors import InputError, PackingFileError, UnjammedError
 logger = logging.getLogger(__name__)
 
 DIM = 2
+#: Pressures p/k the model is used at (overlaps small against the disk size; module docstring).
+MODEL_PRESSURE_RANGE = (1e-9, 0.1)
+#: Largest force residual max_i |F_i| / <f> of a packing accepted for linear response.
+FORCE_BALANCE_TOLERANCE = 1e-8
+#: The round-off floor of the force residual, in units of eps_64 L / <f> (:func:`residual_floor`).
+RESIDUAL_FLOOR_FACTOR = 8.0
 
 
 @dataclasses.dataclass
@@ -451,6 +470,97 @@ def describe_packing(packing: Packing) -> dict:
         "contacts": m,
         "residual": float(st.residual),
     }
+
+
+def check_model_pressure(pressure) -> float:
+    """Return ``pressure`` as a float if it lies in :data:`MODEL_PRESSURE_RANGE`; else raise.
+
+    Raises
+    ------
+    InputError
+        The pressure is not a finite number in the range, with the range in the message.
+
+    Examples
+    --------
+    >>> check_model_pressure(1e-3)
+    0.001
+    >>> check_model_pressure(5.0)
+    Traceback (most recent call last):
+    ...
+    pipeline.errors.InputError: pressure 5 is outside 1e-09 <= p <= 0.1 (units of k), the range in \
+which the harmonic soft-disk model (overlaps small against the disk size) holds
+    """
+    lo, hi = MODEL_PRESSURE_RANGE
+    try:
+        value = float(pressure)
+    except (TypeError, ValueError):
+        raise InputError(f"pressure must be a number, got {pressure!r}") from None
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise InputError(f"pressure {value:g} is outside {lo:g} <= p <= {hi:g} (units of k), the range in "
+                         "which the harmonic soft-disk model (overlaps small against the disk size) holds")
+    return value
+
+
+def residual_floor(box_length: float, mean_force: float) -> float:
+    """Round-off floor ``8 eps_64 L / <f>`` of the force residual (inf without contacts).
+
+    Positions are known to ``eps_64 L``, so net forces to about that times
+    the contact stiffness k = 1: a residual below this floor cannot be
+    asked for.
+
+    Examples
+    --------
+    >>> residual_floor(32.0, 1e-4) < 1e-9
+    True
+    """
+    if mean_force <= 0:
+        return math.inf
+    return float(RESIDUAL_FLOOR_FACTOR * np.finfo(np.float64).eps * box_length / mean_force)
+
+
+def check_force_balance(packing: Packing, *, tolerance: float = FORCE_BALANCE_TOLERANCE,
+                        where: str | None = None) -> float:
+    """Recompute the force residual of ``packing``; raise if it is not in force balance.
+
+    Parameters
+    ----------
+    packing : Packing
+    tolerance : float
+        Largest accepted max_i |F_i| / <f> over the non-rattlers; raised to
+        :func:`residual_floor` when that is larger.
+    where : str, optional
+        Names the packing in the message (a file name).
+
+    Returns
+    -------
+    float
+        The residual.
+
+    Raises
+    ------
+    InputError
+        The residual exceeds the tolerance; the message names both.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> pk = Packing(position=np.array([[0.0, 0.0], [0.5, 0.0]]), radius=np.array([0.5, 0.5]), box_length=3.0)
+    >>> check_force_balance(pk)
+    Traceback (most recent call last):
+    ...
+    pipeline.errors.InputError: not in force balance: force residual max|F_i|/<f> = inf > tolerance 1e-08 \
+(no rigid backbone: every disk is a rattler)
+    """
+    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, where)
+    st = contact_state(position, radius, box)
+    limit = max(float(tolerance), residual_floor(box, st.mean_force)) if st.mean_force > 0 else float(tolerance)
+    residual = float(st.residual)
+    if not residual <= limit:
+        why = " (no rigid backbone: every disk is a rattler)" if not math.isfinite(residual) else ""
+        prefix = f"{where}: " if where else ""
+        raise InputError(f"{prefix}not in force balance: force residual max|F_i|/<f> = {residual:.3g} > "
+                         f"tolerance {limit:.3g}{why}")
+    return residual
 
 
 def contact_geometry(packing: Packing) -> ContactGeometry:

@@ -5,7 +5,10 @@ task's result depends on (its parameters and the keys of the tasks it reads):
 
 * ``packing``  one jammed packing (N, size distribution, pressure, seed),
 * ``response`` G*(omega) of one packing at one beta (eq. osc_eom),
-* ``modes``    relaxational modes of one packing at one beta (eq. geneigprob).
+* ``modes``    relaxational modes of one packing at one beta (eq. geneigprob);
+  with a ``[nonaffinity]`` table (and ``response.prestress`` off), also
+  modes with the pre-stress term of eq. V at beta = 1 on the first packings
+  of every pressure, labelled ``prestress=True`` (Fig. 6).
 
 Each task has one file, ``results/<study>/<kind>/<key>.nc``, that records
 its key and a checksum of its data inside (:func:`task_file_is_valid`):
@@ -115,6 +118,12 @@ def plan_tasks(config: StudyConfig) -> list[Task]:
                     mparams = {"beta": beta, "method": modes.method, "count": modes.count,
                                "prestress": resp.prestress}
                     dependents.append(_task("modes", mparams, (pack.key,), labels))
+            nonaff = config.nonaffinity
+            if (nonaff is not None and nonaff.prestress and not resp.prestress and modes.enabled
+                    and k < nonaff.packings):
+                mparams = {"beta": 1.0, "method": modes.method, "count": modes.count, "prestress": True}
+                labels = {"pressure": p, "packing": k, "beta": 1.0, "prestress": True}
+                dependents.append(_task("modes", mparams, (pack.key,), labels))
     return packings + dependents
 
 

@@ -6,7 +6,16 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.config import ModesSettings, ResponseSettings, default_config_path, load_config, parse_config
+from pipeline.config import (
+    DELTA_Z_DEFINITIONS,
+    PRESSURE_SUBSETS,
+    ModesSettings,
+    NonaffinitySettings,
+    ResponseSettings,
+    default_config_path,
+    load_config,
+    parse_config,
+)
 from pipeline.errors import ConfigError
 from pipeline.modes import MODES_METHODS
 from pipeline.response import RESPONSE_METHODS
@@ -47,6 +56,18 @@ def test_defaults_are_the_papers():
     assert cfg.response == ResponseSettings() and cfg.modes == ModesSettings()
 
 
+def test_analysis_variants_and_nonaffinity_defaults():
+    cfg = parse_config(MINIMAL)
+    assert cfg.nonaffinity is None
+    assert cfg.analyses.variants_delta_z == DELTA_Z_DEFINITIONS and cfg.analyses.variants_pressures == PRESSURE_SUBSETS
+    assert cfg.analyses.variants_omega_max[0] == 0.3  # the first entry is the main analysis
+    cfg = parse_config(MINIMAL + "[nonaffinity]\npackings = 1\n[analyses]\nvariants_s_max = [0.05]\n")
+    assert cfg.nonaffinity == NonaffinitySettings(prestress=True, packings=1)
+    assert cfg.analyses.variants_s_max == (0.05,)
+    # the edges of the model's range are accepted
+    assert parse_config(MINIMAL.replace("[1e-3]", "[0.1, 1e-9]")).ensemble.pressures == (0.1, 1e-9)
+
+
 def test_method_names_are_the_solvers():
     for method in RESPONSE_METHODS:
         assert parse_config(MINIMAL + f'[response]\nmethod = "{method}"\n').response.method == method
@@ -82,6 +103,28 @@ BAD = [
     ("[study]\n[ensemble]\npressures = [1e-3]\n", "study.name", "required"),
     ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[analyses]\nrun = [\"fit\"]\n",
      "analyses.run", "unknown analysis"),
+    # the range of the model, a name that is no directory name, analysis variants, [nonaffinity]
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [5.0]\n", "ensemble.pressures",
+     "outside 1e-09 <= p <= 0.1"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3, 1e-12]\n", "ensemble.pressures", "small against"),
+    ("[study]\nname = \" \"\n[ensemble]\npressures = [1e-3]\n", "study.name", "plain directory name"),
+    ("[study]\nname = \"a b\"\n[ensemble]\npressures = [1e-3]\n", "study.name", "plain directory name"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[response]\nbetas = [1e13]\n",
+     "response.betas", "round-off"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[beta_sweep]\npressure = 1e-3\nbetas = [1e300]\n",
+     "beta_sweep.betas", "exceeds"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[analyses]\nvariants_delta_z = [\"z\"]\n",
+     "analyses.variants_delta_z", "unknown name"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[analyses]\nvariants_pressures = [\"all\", \"all\"]\n",
+     "analyses.variants_pressures", "repeated"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[analyses]\nvariants_s_max = [0.0]\n",
+     "analyses.variants_s_max", "> 0"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[analyses]\nspearman_threshold = 1.0\n",
+     "analyses.spearman_threshold", "< 1"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\npackings_per_pressure = 3\n[nonaffinity]\npackings = 4\n",
+     "nonaffinity.packings", "exceeds"),
+    ("[study]\nname = \"t\"\n[ensemble]\npressures = [1e-3]\n[modes]\nenabled = false\n[nonaffinity]\n",
+     "nonaffinity", "needs [modes] enabled"),
 ]
 
 

@@ -154,3 +154,24 @@ def test_task_file_with_changed_data_is_recomputed(tmp_path):
                 assert back.attrs["task_key"] == "k1"
             silent += 1
     assert silent < len(range(0, len(original), max(1, len(original) // 150)))  # some flips are caught
+
+
+def test_nonaffinity_table_adds_prestressed_modes_tasks():
+    base = plan_tasks(parse_config(CONFIG))
+    extra = plan_tasks(parse_config(CONFIG + "[nonaffinity]\npackings = 2\n"))
+    added = [t for t in extra if t.key not in {b.key for b in base}]
+    # one pre-stressed beta = 1 modes task on each of the first two packings of both pressures
+    assert sorted((t.labels["pressure"], t.labels["packing"]) for t in added) == \
+        [(1e-3, 0), (1e-3, 1), (1e-2, 0), (1e-2, 1)]
+    assert all(t.kind == "modes" and t.params["prestress"] and t.labels["prestress"]
+               and t.params["beta"] == 1.0 for t in added)
+    by_key = {t.key: t for t in extra}
+    for t in added:  # the pre-stressed task reads the same packing as the plain beta = 1 one
+        plain = [u for u in base if u.kind == "modes" and u.labels == {k: v for k, v in t.labels.items()
+                                                                      if k != "prestress"}]
+        assert len(plain) == 1 and plain[0].deps == t.deps and plain[0].key != t.key
+        assert by_key[t.deps[0]].kind == "packing"
+    # nothing is added when the response (and so every modes task) is already pre-stressed
+    stressed = CONFIG.replace("n_omega = 10", "n_omega = 10\nprestress = true")
+    assert len(plan_tasks(parse_config(stressed + "[nonaffinity]\npackings = 2\n"))) == \
+        len(plan_tasks(parse_config(stressed)))
