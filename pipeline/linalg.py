@@ -1,108 +1,356 @@
-"""The one sparse factorisation helper: factorise once, solve many right-hand sides.
+"""The one sparse factorisation interface: analyse a pattern once, factorise per shift, solve many right-hand sides.
 
-Every sparse direct solve of the project goes through :func:`factorize`:
-the complex ``K + i omega B`` of the ``direct`` G* method, the real shifted
-``K + sigma B`` of ``krylov``, the grounded stiffness block ``K_uu`` of the
-quasistatic limit and of shift-invert, the damping block of the
-high-frequency limit and the rotational block ``B_phi,phi`` of the
-rotation condensation (:class:`pipeline.matrices.RotationCondensation`).
+Every sparse direct solve of the project goes through :func:`analyze` and
+:func:`factorize`: the complex ``K + i omega B`` of the ``direct`` G*
+method, the real shifted ``K + sigma B`` of ``krylov``, the grounded
+stiffness block ``K_uu`` of the quasistatic limit and of shift-invert, the
+damping block of the high-frequency limit and the rotational block
+``B_phi,phi`` of the rotation condensation
+(:class:`pipeline.matrices.RotationCondensation`).
 
-All these matrices are symmetric (complex symmetric for ``K + i omega B``)
-with a stable diagonal (``e^{-i pi/4} (K + i omega B)`` has positive definite
-Hermitian part once the translations are grounded), so the factorisation is
-an LU without pivoting in a symmetric fill-reducing order.
+All these matrices are symmetric: the real ones are positive definite once
+the translations are grounded (``K + sigma B``, ``K_uu`` without
+pre-stress, ``B``, ``B_phi,phi``), ``K + i omega B`` is complex symmetric
+with a stable diagonal (``e^{-i pi/4} (K + i omega B)`` has positive
+definite Hermitian part).  So a real matrix is factorised by sparse
+Cholesky where a Cholesky library is installed, a complex one (or a real
+one that turns out indefinite, e.g. ``K_uu`` with pre-stress) by LU
+without pivoting.
+
+An :class:`Analysis` holds what depends only on the sparsity pattern (the
+fill-reducing order and the backend's symbolic factorisation); its
+:meth:`Analysis.factorize` makes a numeric :class:`Factorization` of any
+matrix with that pattern (one per Krylov shift or frequency).
 
 Backends
 --------
 ``superlu``
-    :func:`scipy.sparse.linalg.splu` with ``diag_pivot_thresh=0`` and
-    ``SymmetricMode``; the column ordering is ``MMD_AT_PLUS_A`` (least fill),
-    or ``COLAMD`` above :data:`COLAMD_ABOVE` unknowns where MMD's small
-    supernodes make it ~3x slower (``ordering="auto"``).  The symmetric
-    order of one factorisation can be reused for another matrix of the same
-    sparsity pattern (``order=``): the matrix is permuted and factorised in
-    natural order, which gives the same factors without a new ordering.
+    :func:`scipy.sparse.linalg.splu` (always available; real or complex):
+    a minimum-degree order of ``A + A^T`` (SuperLU's ``MMD_AT_PLUS_A``,
+    obtained from an incomplete factorisation that drops everything, so it
+    costs O(nnz)), postordered by the elimination tree
+    (:mod:`kernels.ordering`), then LU without pivoting in that order
+    (``permc_spec="NATURAL"``, ``diag_pivot_thresh=0``).  The postorder is
+    what makes it fast: SuperLU in ``SymmetricMode`` does not postorder, so
+    the chains of the elimination tree of a minimum-degree order are
+    scattered and the supernodes stay small; postordered, the same fill is
+    factorised ~10x faster (N = 16384: 0.3 s instead of 3.3 s, measured in
+    ``benchmarks/linalg_benchmark.py``).
+``cvxopt``
+    CHOLMOD's supernodal Cholesky in the ``cvxopt`` wheel (``pip install
+    cvxopt``; GPL-3), AMD order computed once per pattern.
+``pardiso``
+    MKL PARDISO (``pip install pypardiso``, which brings the ``mkl`` wheel;
+    Intel Simplified Software License), real SPD type, METIS order; one
+    analysis serves every numeric factor of the pattern.
+``cholmod``
+    CHOLMOD through scikit-sparse (``pip install scikit-sparse`` after
+    ``apt-get install libsuitesparse-dev``; an optional extra, never
+    required).
 
-The backend that made a factorisation is recorded in
-:attr:`Factorization.backend`.
+``backend="auto"`` (the default, see :data:`PREFERENCE`) takes the first
+installed backend of the preference list for a real matrix and ``superlu``
+for a complex one; a missing optional backend is skipped silently, and a
+Cholesky factorisation that finds the matrix not positive definite is
+redone by ``superlu`` (logged).  :func:`use_backend` (or the environment
+variable ``JAMRHEO_LINALG_BACKEND``) changes the default for a block of
+code, e.g. a benchmark of each backend.  The backend that made a
+factorisation is recorded in :attr:`Factorization.backend`; the solvers
+report it in their ``info["backend"]`` and the datasets in the attribute
+``linalg_backend``.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import ctypes
+import importlib
 import logging
+import os
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from kernels.ordering import elimination_tree, postorder
 from pipeline.errors import InputError, SolverError
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["BACKENDS", "COLAMD_ABOVE", "ORDERINGS", "Factorization", "factorize", "check_finite"]
+__all__ = [
+    "BACKENDS",
+    "PREFERENCE",
+    "ORDERINGS",
+    "Analysis",
+    "Factorization",
+    "analyze",
+    "factorize",
+    "available_backends",
+    "default_backend",
+    "use_backend",
+    "backend_names",
+    "check_finite",
+]
 
-#: Factorisation backends (the name recorded in :attr:`Factorization.backend`).
-BACKENDS = ("superlu",)
-#: Column orderings: ``auto`` picks MMD_AT_PLUS_A, or COLAMD above :data:`COLAMD_ABOVE` unknowns.
+#: Factorisation backends, with the module each needs (``superlu``: scipy, always there).
+BACKENDS = {"cholmod": "sksparse.cholmod", "pardiso": "pypardiso", "cvxopt": "cvxopt.cholmod", "superlu": "scipy"}
+#: Order in which ``backend="auto"`` tries the backends for a real matrix (fastest first, from
+#: ``benchmarks/linalg_benchmark.py``: ``results/benchmarks/linalg.json``).
+PREFERENCE = ("cholmod", "pardiso", "cvxopt", "superlu")
+#: Fill-reducing orders of the ``superlu`` backend (``auto`` = ``MMD_AT_PLUS_A``), each
+#: postordered by the elimination tree; ``NATURAL`` keeps the matrix as given.
 ORDERINGS = ("auto", "MMD_AT_PLUS_A", "COLAMD", "NATURAL")
-#: Unknowns above which ``ordering="auto"`` uses COLAMD: MMD_AT_PLUS_A gives the least fill, but
-#: above ~2e4 DOFs its factors have small supernodes and COLAMD factorises 3x faster at
-#: N = 16384 (1.4 s vs 4.1 s, real).
-COLAMD_ABOVE = 20000
+#: Environment variable naming the default backend (``auto`` or a key of :data:`BACKENDS`).
+BACKEND_VARIABLE = "JAMRHEO_LINALG_BACKEND"
 
 _SUPERLU_OPTIONS = dict(diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
 _SINGULAR = "the system is singular (floppy modes or an unjammed packing)"
+_DEFAULT = contextvars.ContextVar("jamrheo_linalg_backend", default=None)
+_MODULES = {}
+
+
+# ----------------------------------------------------------------------------------------------
+# choosing a backend
+
+
+def _module(name):
+    """The imported module of backend ``name``, or None if it is not installed (imported once per module path)."""
+    path = BACKENDS[name]
+    if path not in _MODULES:
+        try:
+            mod = importlib.import_module(path)
+            if name == "pardiso":
+                mod = _MklPardiso(mod)
+        except (ImportError, OSError) as exc:  # OSError: a wheel without its shared library
+            logger.debug("linalg backend %s unavailable: %s", name, exc)
+            mod = None
+        _MODULES[path] = mod
+    return _MODULES[path]
+
+
+def available_backends() -> tuple:
+    """The installed backends, in the order of :data:`PREFERENCE`.
+
+    Examples
+    --------
+    >>> "superlu" in available_backends()
+    True
+    """
+    return tuple(name for name in PREFERENCE if _module(name) is not None)
+
+
+def _check_backend(name):
+    if name != "auto" and name not in BACKENDS:
+        raise InputError(f"unknown linear-algebra backend {name!r}; choose auto or one of {', '.join(BACKENDS)}")
+    return name
+
+
+def default_backend() -> str:
+    """What ``backend="auto"`` means now: :func:`use_backend`'s, else ``$JAMRHEO_LINALG_BACKEND``, else ``auto``."""
+    name = _DEFAULT.get()
+    if name is None:
+        name = os.environ.get(BACKEND_VARIABLE, "").strip() or "auto"
+    return _check_backend(name)
+
+
+@contextlib.contextmanager
+def use_backend(name: str):
+    """Make ``name`` the default backend inside a ``with`` block (``auto`` restores the preference list).
+
+    Examples
+    --------
+    >>> import scipy.sparse as sp
+    >>> with use_backend("superlu"):
+    ...     factorize(sp.eye(3, format="csc"), "an identity").backend
+    'superlu'
+    """
+    token = _DEFAULT.set(_check_backend(name))
+    try:
+        yield
+    finally:
+        _DEFAULT.reset(token)
+
+
+def _resolve(backend, complex_matrix):
+    """The backend that will factorise: ``superlu`` for complex matrices, else the request or the preference."""
+    backend = _check_backend(backend)
+    if backend == "auto":
+        backend = default_backend()
+    if complex_matrix:
+        return "superlu"
+    if backend == "auto":
+        return available_backends()[0]
+    if _module(backend) is None:
+        logger.info("linalg backend %s is not installed (%s); using superlu", backend, BACKENDS[backend])
+        return "superlu"
+    return backend
+
+
+def backend_names(factorizations) -> str:
+    """The distinct backends of some factorisations, comma-separated in order of first use (for ``info``).
+
+    Examples
+    --------
+    >>> import scipy.sparse as sp
+    >>> a = factorize(sp.eye(2, format="csc") * (1 + 1j), "complex")
+    >>> backend_names([a, a])
+    'superlu'
+    """
+    names = []
+    for f in factorizations:
+        if f is not None and f.backend not in names:
+            names.append(f.backend)
+    return ",".join(names)
+
+
+# ----------------------------------------------------------------------------------------------
+# the interface
 
 
 class Factorization:
-    """A sparse LU factorisation without pivoting; made by :func:`factorize`.
+    """A numeric sparse factorisation, made by :meth:`Analysis.factorize` or :func:`factorize`.
 
     Attributes
     ----------
     backend : str
-        The library that factorised the matrix (one of :data:`BACKENDS`).
+        The library that factorised the matrix (a key of :data:`BACKENDS`).
     ordering : str
-        The column ordering used (``NATURAL`` after a reused ``order``).
-    order : (n,) int64
-        Symmetric fill-reducing order of the unknowns, reusable (``order=``
-        of :func:`factorize`) for any matrix with the same sparsity pattern.
+        The fill-reducing order used (``MMD_AT_PLUS_A+postorder``, ``AMD``, ``METIS``, ...).
+    analysis : Analysis
+        The symbolic analysis, reusable for another matrix of the same pattern.
     shape : tuple of int
     dtype : numpy.dtype
         Float or complex, that of the factorised matrix.
+    fallback_reason : str
+        Why ``superlu`` made it although another backend was asked for ("" if none).
     """
 
-    def __init__(self, lu, *, backend: str, ordering: str, order: np.ndarray, permutation, shape, dtype):
-        self._lu = lu
-        self._permutation = permutation  # None: the backend permutes internally
-        self.backend = backend
-        self.ordering = ordering
-        self.order = order
-        self.shape = shape
+    def __init__(self, analysis, numeric, dtype, fallback_reason=""):
+        self.analysis = analysis
+        self.backend = analysis.backend
+        self.ordering = analysis.ordering
+        self.shape = analysis.shape
         self.dtype = np.dtype(dtype)
+        self.fallback_reason = fallback_reason
+        self._factor = numeric
 
     def solve(self, rhs) -> np.ndarray:
         """Solve ``A x = rhs`` for one right-hand side ``(n,)`` or several ``(n, k)``.
 
         A complex right-hand side of a real factorisation is solved as its
-        real and imaginary parts.
+        real and imaginary parts (two solves, each bitwise that of the part alone).
         """
         rhs = np.asarray(rhs)
+        if rhs.shape[0] != self.shape[0]:
+            raise InputError(f"right-hand side of length {rhs.shape[0]} for a matrix of order {self.shape[0]}")
         if np.iscomplexobj(rhs) and self.dtype.kind != "c":
             return self._solve(np.ascontiguousarray(rhs.real)) + 1j * self._solve(np.ascontiguousarray(rhs.imag))
+        if self.dtype.kind != "c":
+            rhs = rhs.astype(float, copy=False)
         return self._solve(rhs)
 
     def _solve(self, rhs):
-        if self._permutation is None:
-            return self._lu.solve(rhs)
-        q = self._permutation
-        sol = self._lu.solve(rhs[q])
-        out = np.empty_like(sol)
-        out[q] = sol
-        return out
+        vec = rhs.ndim == 1
+        b = rhs.reshape(rhs.shape[0], -1)
+        x = self.analysis.solve(self._factor, b)
+        return x.ravel() if vec else x
 
 
-def factorize(matrix, what: str, *, ordering: str = "auto", order=None, reason: str = _SINGULAR) -> Factorization:
-    """Factorise a sparse square matrix once, for many solves (see the module docstring).
+class Analysis:
+    """Symbolic analysis of one sparsity pattern for one backend; made by :func:`analyze`.
+
+    Attributes
+    ----------
+    backend : str
+    ordering : str
+    shape : tuple of int
+    what : str
+        What the matrix is, for error messages.
+    """
+
+    def __init__(self, backend, ordering, shape, what, reason):
+        self.backend = backend
+        self.ordering = ordering
+        self.shape = shape
+        self.what = what
+        self.reason = reason
+
+    def factorize(self, matrix) -> Factorization:
+        """Numeric factorisation of ``matrix`` (same sparsity pattern as the analysed one).
+
+        Raises
+        ------
+        SolverError
+            The matrix is singular.
+        """
+        a = _csc(matrix, self.shape)
+        if np.iscomplexobj(a.data) and self.backend != "superlu":
+            raise InputError(f"the {self.backend} backend factorises real matrices only ({self.what} is complex)")
+        numeric = self._numeric(a)  # a str: a Cholesky backend found the matrix not positive definite
+        if isinstance(numeric, str):
+            why = f"{self.backend}: {self.what} is not positive definite ({numeric})"
+            logger.info("%s; factorising it with superlu (LU without pivoting) instead", why)
+            lu = analyze(a, self.what, backend="superlu", reason=self.reason).factorize(a)
+            lu.fallback_reason = why
+            return lu
+        return Factorization(self, numeric, a.dtype)
+
+    def _fail(self, detail):
+        raise SolverError(f"sparse factorisation of {self.what} failed ({detail}): {self.reason}") from None
+
+
+def _csc(matrix, shape=None):
+    a = sp.csc_matrix(matrix)
+    if a.shape[0] != a.shape[1]:
+        raise InputError(f"expected a square matrix, got shape {a.shape}")
+    if shape is not None and a.shape != shape:
+        raise InputError(f"matrix of shape {a.shape} for an analysis of shape {shape}")
+    a.sum_duplicates()
+    a.sort_indices()
+    return a
+
+
+def analyze(matrix, what: str, *, backend: str = "auto", ordering: str = "auto", reason: str = _SINGULAR) -> Analysis:
+    """Symbolic analysis of a sparse symmetric matrix's pattern (see the module docstring).
+
+    Parameters
+    ----------
+    matrix : scipy.sparse matrix, (n, n)
+        Real or complex, structurally symmetric; only its pattern (and
+        whether it is complex) matters.
+    what : str
+        What the matrix is, for the error messages (``"K_uu"``, ...).
+    backend : {"auto", "cholmod", "pardiso", "cvxopt", "superlu"}, optional
+        ``auto``: :func:`default_backend`, i.e. the first installed backend of
+        :data:`PREFERENCE` for a real matrix, ``superlu`` for a complex one.
+        A backend that is not installed is replaced by ``superlu`` (logged).
+    ordering : {"auto", "MMD_AT_PLUS_A", "COLAMD", "NATURAL"}, optional
+        Fill-reducing order of the ``superlu`` backend (the Cholesky backends
+        use their own: AMD, METIS, CHOLMOD's choice).
+    reason : str, optional
+        End of the error message when a factorisation fails.
+
+    Returns
+    -------
+    Analysis
+
+    Raises
+    ------
+    InputError
+        Unknown backend or ordering, a matrix that is not square.
+    """
+    if ordering not in ORDERINGS:
+        raise InputError(f"unknown ordering {ordering!r}; choose one of {', '.join(ORDERINGS)}")
+    a = _csc(matrix)
+    name = _resolve(backend, np.iscomplexobj(a.data))
+    cls = {"superlu": _SuperLU, "cvxopt": _Cvxopt, "pardiso": _Pardiso, "cholmod": _Cholmod}[name]
+    return cls(a, what, reason, ordering)
+
+
+def factorize(matrix, what: str, *, backend: str = "auto", ordering: str = "auto", analysis: Analysis | None = None,
+              reason: str = _SINGULAR) -> Factorization:
+    """Factorise a sparse symmetric matrix once, for many solves: ``analyze(...).factorize(matrix)``.
 
     Parameters
     ----------
@@ -110,14 +358,11 @@ def factorize(matrix, what: str, *, ordering: str = "auto", order=None, reason: 
         Real or complex; converted to CSC.
     what : str
         What the matrix is, for the error message (``"K_uu"``, ...).
-    ordering : {"auto", "MMD_AT_PLUS_A", "COLAMD", "NATURAL"}, optional
-        Fill-reducing column ordering (``auto``: MMD_AT_PLUS_A, COLAMD above
-        :data:`COLAMD_ABOVE` unknowns).  Ignored when ``order`` is given.
-    order : (n,) int array, optional
-        :attr:`Factorization.order` of a previous factorisation of a matrix
-        with the same sparsity pattern, to skip the ordering step.
-    reason : str, optional
-        End of the error message when the factorisation fails.
+    backend, ordering, reason : str, optional
+        As for :func:`analyze`; ignored when ``analysis`` is given.
+    analysis : Analysis, optional
+        A previous analysis of a matrix with the same sparsity pattern
+        (:attr:`Factorization.analysis`), to skip the symbolic step.
 
     Returns
     -------
@@ -126,38 +371,23 @@ def factorize(matrix, what: str, *, ordering: str = "auto", order=None, reason: 
     Raises
     ------
     InputError
-        Unknown ``ordering``.
+        Unknown backend or ordering.
     SolverError
-        The matrix is singular: ``"sparse LU of {what} failed (...): {reason}"``.
+        The matrix is singular: ``"sparse factorisation of {what} failed (...): {reason}"``.
 
     Examples
     --------
     >>> import scipy.sparse as sp
     >>> a = sp.csc_matrix([[4.0, 1.0], [1.0, 3.0]])
     >>> lu = factorize(a, "a 2 x 2 example")
-    >>> lu.backend, lu.solve([1.0, 2.0]).round(6).tolist()
-    ('superlu', [0.090909, 0.636364])
-    >>> factorize(2 * a, "its double", order=lu.order).solve([1.0, 2.0]).round(6).tolist()
+    >>> lu.backend in available_backends(), lu.solve([1.0, 2.0]).round(6).tolist()
+    (True, [0.090909, 0.636364])
+    >>> factorize(2 * a, "its double", analysis=lu.analysis).solve([1.0, 2.0]).round(6).tolist()
     [0.045455, 0.318182]
     """
-    if order is None and ordering not in ORDERINGS:
-        raise InputError(f"unknown ordering {ordering!r}; choose one of {', '.join(ORDERINGS)}")
-    a = sp.csc_matrix(matrix)
-    try:
-        if order is None:
-            spec = ordering
-            if ordering == "auto":
-                spec = "COLAMD" if a.shape[0] > COLAMD_ABOVE else "MMD_AT_PLUS_A"
-            lu = spla.splu(a, permc_spec=spec, **_SUPERLU_OPTIONS)
-            perm, permutation = np.argsort(lu.perm_c), None  # symmetric fill-reducing order, reusable
-        else:
-            spec, perm = "NATURAL", order
-            permutation = order
-            lu = spla.splu(a[order][:, order].tocsc(), permc_spec=spec, **_SUPERLU_OPTIONS)
-    except RuntimeError as exc:
-        raise SolverError(f"sparse LU of {what} failed ({exc}): {reason}") from None
-    return Factorization(lu, backend="superlu", ordering=spec, order=perm, permutation=permutation,
-                         shape=a.shape, dtype=a.dtype)
+    if analysis is None:
+        analysis = analyze(matrix, what, backend=backend, ordering=ordering, reason=reason)
+    return analysis.factorize(matrix)
 
 
 def check_finite(x, what: str):
@@ -171,3 +401,199 @@ def check_finite(x, what: str):
     if not np.all(np.isfinite(x)):
         raise SolverError(f"{what} produced non-finite values (singular or badly conditioned system)")
     return x
+
+
+# ----------------------------------------------------------------------------------------------
+# superlu
+
+
+def _postordered(a, order):
+    """``order`` followed by the postorder of the elimination tree of ``a[order][:, order]``."""
+    p = a[order][:, order]
+    p = (p + p.T).tocsc()  # the pattern of A + A^T (the matrices are structurally symmetric anyway)
+    p.sort_indices()
+    parent = elimination_tree(p.indptr.astype(np.int64), p.indices.astype(np.int64), p.shape[0])
+    return order[postorder(parent)]
+
+
+class _SuperLU(Analysis):
+    """SuperLU without pivoting in a postordered minimum-degree order (module docstring)."""
+
+    def __init__(self, a, what, reason, ordering):
+        spec = "MMD_AT_PLUS_A" if ordering == "auto" else ordering
+        n = a.shape[0]
+        if spec == "NATURAL":
+            order, label = np.arange(n), "NATURAL"
+        else:
+            # SuperLU's column order without its factorisation: an ILU that drops every entry
+            pattern = a.copy()
+            pattern.data = np.ones_like(pattern.data, dtype=float)
+            pattern = pattern + sp.eye(n, format="csc") * (2.0 * np.diff(a.indptr).max() + 1.0)
+            try:
+                ilu = spla.spilu(pattern.tocsc(), drop_tol=1e300, fill_factor=1.0, permc_spec=spec,
+                                 **_SUPERLU_OPTIONS)
+            except RuntimeError as exc:  # pragma: no cover - a diagonally dominant pattern matrix
+                self._fail(exc)
+            order, label = _postordered(a, np.argsort(ilu.perm_c)), spec + "+postorder"
+        super().__init__("superlu", label, a.shape, what, reason)
+        self.order = order
+        self.inverse = np.argsort(order)
+
+    def _numeric(self, a):
+        p = a[self.order][:, self.order].tocsc()
+        try:
+            return spla.splu(p, permc_spec="NATURAL", **_SUPERLU_OPTIONS)
+        except RuntimeError as exc:
+            self._fail(f"sparse LU: {exc}")
+
+    def solve(self, lu, b):
+        return lu.solve(np.ascontiguousarray(b[self.order]))[self.inverse]
+
+
+# ----------------------------------------------------------------------------------------------
+# cvxopt (CHOLMOD in the cvxopt wheel)
+
+
+class _Cvxopt(Analysis):
+    """CHOLMOD supernodal Cholesky of the cvxopt wheel, AMD order once per pattern."""
+
+    def __init__(self, a, what, reason, ordering):
+        super().__init__("cvxopt", "AMD", a.shape, what, reason)
+        self.cvxopt = importlib.import_module("cvxopt")
+        self.cholmod = _module("cvxopt")
+        self.amd = importlib.import_module("cvxopt.amd")
+        self.perm = self.amd.order(self._lower(a))
+
+    def _lower(self, a):
+        cv = self.cvxopt
+        low = sp.tril(a, format="csc")
+        low.sort_indices()
+        cols = np.repeat(np.arange(low.shape[0], dtype=np.int64), np.diff(low.indptr))
+        return cv.spmatrix(cv.matrix(np.ascontiguousarray(low.data, dtype=float)),
+                           cv.matrix(low.indices.astype(np.int64)), cv.matrix(cols), low.shape)
+
+    def _numeric(self, a):
+        s = self._lower(a)
+        f = self.cholmod.symbolic(s, p=self.perm, uplo="L")  # one symbolic object per live factor
+        try:
+            self.cholmod.numeric(s, f)
+        except ArithmeticError as exc:
+            return str(exc) or "non-positive pivot"
+        return f
+
+    def solve(self, f, b):
+        x = self.cvxopt.matrix(np.asfortranarray(b, dtype=float))
+        self.cholmod.solve(f, x)
+        return np.asarray(x).reshape(b.shape)
+
+
+# ----------------------------------------------------------------------------------------------
+# pardiso (MKL PARDISO, loaded by pypardiso)
+
+
+class _MklPardiso:
+    """MKL's ``pardiso`` C function, from the ``mkl_rt`` that pypardiso finds (its public ``libmkl``)."""
+
+    def __init__(self, pypardiso):
+        lib = pypardiso.PyPardisoSolver().libmkl
+        fn = lib.pardiso
+        i32 = ctypes.POINTER(ctypes.c_int32)
+        fn.argtypes = [ctypes.POINTER(ctypes.c_int64), i32, i32, i32, i32, i32, ctypes.c_void_p, i32, i32, i32,
+                       i32, i32, i32, ctypes.c_void_p, ctypes.c_void_p, i32]
+        fn.restype = None
+        self.pardiso = fn
+
+
+class _Pardiso(Analysis):
+    """MKL PARDISO, real symmetric positive definite (mtype 2), METIS order; one analysis, many factors."""
+
+    MAX_FACTORS = 64  # PARDISO's maxfct: numeric factors that share the analysis
+    _ERRORS = {-4: "zero pivot", -2: "not enough memory", -3: "reordering problem"}
+
+    def __init__(self, a, what, reason, ordering):
+        super().__init__("pardiso", "METIS", a.shape, what, reason)
+        self.lib = _module("pardiso")
+        up = sp.triu(a, format="csr")
+        up.sort_indices()
+        self.ia = (up.indptr + 1).astype(np.int32)
+        self.ja = (up.indices + 1).astype(np.int32)
+        self.pt = np.zeros(64, np.int64)
+        self.iparm = np.zeros(64, np.int32)
+        self.iparm[0] = 1  # iparm given
+        self.iparm[1] = 2  # METIS nested dissection
+        self.iparm[9] = 8  # pivot perturbation 1e-8 (not used by a positive definite matrix)
+        self.iparm[17] = -1  # report nnz(L)
+        self.perm = np.zeros(a.shape[0], np.int32)
+        self.used = 0  # numeric factors made (PARDISO's mnum of the next one)
+        self._call(11, 1, up.data, np.zeros((a.shape[0], 1), order="F"))
+
+    def _call(self, phase, mnum, data, b):
+        i32 = ctypes.POINTER(ctypes.c_int32)
+        x = np.zeros_like(b)
+        err = ctypes.c_int32(0)
+        ref = ctypes.byref
+
+        def c(v):
+            return ref(ctypes.c_int32(v))
+
+        self.lib.pardiso(self.pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), c(self.MAX_FACTORS), c(mnum), c(2),
+                         c(phase), c(self.shape[0]), data.ctypes.data, self.ia.ctypes.data_as(i32),
+                         self.ja.ctypes.data_as(i32), self.perm.ctypes.data_as(i32), c(b.shape[1]),
+                         self.iparm.ctypes.data_as(i32), c(0), b.ctypes.data, x.ctypes.data, ref(err))
+        if err.value == -4 and phase == 22:
+            return "PARDISO error -4, zero or negative pivot"
+        if err.value:
+            self._fail(f"PARDISO error {err.value}: {self._ERRORS.get(err.value, 'see the MKL documentation')}")
+        return x
+
+    def _numeric(self, a):
+        if self.used >= self.MAX_FACTORS:  # PARDISO's maxfct reached: a new analysis for the next factors
+            return _Pardiso(a, self.what, self.reason, "auto")._numeric(a)
+        self.used += 1
+        data = np.ascontiguousarray(sp.triu(a, format="csr").data, dtype=float)
+        failed = self._call(22, self.used, data, np.zeros((a.shape[0], 1), order="F"))
+        return failed if isinstance(failed, str) else _PardisoFactor(self, self.used, data)
+
+    def solve(self, factor, b):
+        return np.ascontiguousarray(factor.owner._call(33, factor.mnum, factor.data, np.asfortranarray(b, dtype=float)))
+
+    def __del__(self):
+        pt = getattr(self, "pt", None)
+        if pt is not None and pt.any():
+            with contextlib.suppress(Exception):  # interpreter shutdown: nothing left to free
+                self._call(-1, 1, np.zeros(1), np.zeros((self.shape[0], 1), order="F"))
+
+
+class _PardisoFactor:
+    """Numeric factor ``mnum`` of a PARDISO analysis; its memory is released with it (phase 0)."""
+
+    def __init__(self, owner, mnum, data):
+        self.owner, self.mnum, self.data = owner, mnum, data
+
+    def __del__(self):
+        with contextlib.suppress(Exception):  # interpreter shutdown: nothing left to free
+            self.owner._call(0, self.mnum, self.data, np.zeros((self.owner.shape[0], 1), order="F"))
+
+
+# ----------------------------------------------------------------------------------------------
+# cholmod (scikit-sparse, optional: needs libsuitesparse-dev)
+
+
+class _Cholmod(Analysis):
+    """CHOLMOD through scikit-sparse: its analysis (ordering and supernodes) once, a copy per factor."""
+
+    def __init__(self, a, what, reason, ordering):
+        self.mod = _module("cholmod")
+        self.symbolic = self.mod.analyze(a, mode="supernodal")
+        super().__init__("cholmod", "CHOLMOD", a.shape, what, reason)
+
+    def _numeric(self, a):
+        f = self.symbolic.copy()
+        try:
+            f.cholesky_inplace(a)
+        except self.mod.CholmodNotPositiveDefiniteError as exc:
+            return str(exc)
+        return f
+
+    def solve(self, f, b):
+        return np.asarray(f.solve_A(b)).reshape(b.shape)

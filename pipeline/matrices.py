@@ -63,7 +63,7 @@ elimination of the rotations: ``phi = -B_phi,phi^-1 B_phi,k v_k`` (the
 rotations that relax the torque balance of a field with displacements and
 strain ``v_k``), the condensed damping S as a dense matrix, as a matrix-free
 operator and as the quadratic form ``v_k^T S v_k = min_phi Q^T B Q``, all from
-one sparse LU of ``B_phi,phi`` (:func:`pipeline.linalg.factorize`).  The
+one sparse factorisation of ``B_phi,phi`` (:func:`pipeline.linalg.factorize`).  The
 condensed layout is ``k = (displacements of particles 1..N'-1, gamma)``,
 length :attr:`LinearSystem.n_condensed`.
 :func:`relative_displacement_operators` gives the per-contact relative
@@ -507,10 +507,10 @@ class RotationCondensation:
 
     available dense (:meth:`dense`), matrix-free (:meth:`operator`) and as the
     quadratic form ``v_k^T S v_k = min_phi Q^T B Q`` (:meth:`quadratic_form`).
-    One sparse LU of ``B_phi,phi`` (positive definite for a contact network
-    without a bipartite component) serves all of them, in minimum-degree
-    order (``MMD_AT_PLUS_A``: ~2x less fill and solve time than COLAMD at
-    N = 16384).  At beta = 0 there are no rotations and S is the bordered B.
+    One sparse factorisation of ``B_phi,phi`` (positive definite for a
+    contact network without a bipartite component; Cholesky where a backend
+    is installed, :func:`pipeline.linalg.factorize`) serves all of them.  At
+    beta = 0 there are no rotations and S is the bordered B.
 
     Parameters
     ----------
@@ -531,7 +531,7 @@ class RotationCondensation:
             rot = np.arange(system.n_displacement, system.n_interior)
             self.rot = rot
             self.b_rk = bb[rot][:, self.keep].tocsr()
-            self.lu = factorize(bb[rot][:, rot].tocsc(), "the rotational block of B", ordering="MMD_AT_PLUS_A",
+            self.lu = factorize(bb[rot][:, rot].tocsc(), "the rotational block of B",
                                 reason="the rotational block of B is singular")
 
     def restore(self, vk) -> np.ndarray:

@@ -118,12 +118,12 @@ def dense(system: LinearSystem, k: int | None = None, *, tol: float = 1e-8, maxi
 
 
 class _BorderedStiffnessSolve:
-    """x = K_kk^-1 b with one sparse LU of the grounded block K_uu and the strain as a dense border."""
+    """x = K_kk^-1 b with one sparse factorisation of the grounded block K_uu and the strain as a dense border."""
 
     def __init__(self, system: LinearSystem):
         nd = system.n_displacement
         k_uu = system.stiffness[:nd, :nd].tocsc()
-        self.lu = factorize(k_uu, "K_uu", ordering="MMD_AT_PLUS_A",
+        self.lu = factorize(k_uu, "K_uu",
                             reason="K is singular (floppy modes or an unjammed packing); shift-invert around 0 "
                                    "needs an invertible K")
         self.k_u = system.stiffness_strain[:nd]
@@ -150,7 +150,7 @@ def shift_invert(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     """The k rates of smallest ``|s|`` by ARPACK Lanczos in shift-invert mode around 0.
 
     ``S v = mu K v`` with ``mu = 1/s``, largest mu: ``K_kk^-1`` from one
-    sparse LU of ``K_uu`` with the strain as a dense border, S matrix-free.
+    sparse factorisation of ``K_uu`` with the strain as a dense border, S matrix-free.
 
     Parameters
     ----------
@@ -327,11 +327,11 @@ def lobpcg(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, see
     v = scale[:, None] * v
     polish = 0
     rel = _condensed_residual(kk0, s_op0, w, v)
-    if not np.all(rel[:k] <= 0.5 * tol):
+    if not np.all(rel[:k] <= 0.2 * tol):
         # LOBPCG stalls at the roundoff floor of its own Gram matrices for rates << 1: finish with
-        # block inverse iteration + Rayleigh-Ritz on [V, K^-1 S V] (one sparse LU of K)
+        # block inverse iteration + Rayleigh-Ritz on [V, K^-1 S V] (one sparse factorisation of K)
         kinv = _BorderedStiffnessSolve(system)
-        while polish < 4 and not np.all(rel[:k] <= 0.5 * tol):
+        while polish < 10 and not np.all(rel[:k] <= 0.2 * tol):
             sv = np.asarray(s_op0.matmat(v))
             w, v = _rayleigh_ritz(kk0, s_op0, np.hstack([v, kinv(sv)]), m)
             rel = _condensed_residual(kk0, s_op0, w, v)

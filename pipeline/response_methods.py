@@ -35,7 +35,7 @@ import scipy.linalg
 import scipy.sparse.linalg as spla
 
 from pipeline.errors import InputError, SolverError
-from pipeline.linalg import check_finite, factorize
+from pipeline.linalg import backend_names, check_finite, factorize
 from pipeline.matrices import LinearSystem, RotationCondensation, check_system
 from pipeline.modes import Modes, check_dense_size, modal_compliance
 from pipeline.modes_methods import dense as dense_modes
@@ -198,21 +198,22 @@ def _gstar(kc, bc, ks, bs, w, x, volume):
 # direct
 
 
-def _direct_one(k, b, ks, bs, w, order=None):
+def _direct_one(k, b, ks, bs, w, analysis=None):
     a_mat = (k + 1j * w * b).tocsc()
-    lu = factorize(a_mat, f"K + i omega B at omega = {w:g}", order=order)
+    lu = factorize(a_mat, f"K + i omega B at omega = {w:g}", analysis=analysis)
     rhs = -(ks + 1j * w * bs)
     x = lu.solve(rhs)
     x = x + lu.solve(rhs - a_mat @ x)  # one step of iterative refinement
-    return check_finite(x, f"direct solve at omega = {w:g}"), lu.order
+    return check_finite(x, f"direct solve at omega = {w:g}"), lu
 
 
 def direct(system: LinearSystem, omega, *, tol: float = 1e-10) -> MethodResult:
     """G* by a sparse LU of ``A(omega) = K + i omega B`` per frequency (the reference method).
 
-    SuperLU without pivoting (:func:`pipeline.linalg.factorize`), one step of
-    iterative refinement; the fill-reducing order of the first frequency is
-    reused for the others (the sparsity pattern does not depend on omega).
+    SuperLU without pivoting (:func:`pipeline.linalg.factorize`, complex
+    symmetric), one step of iterative refinement; the symbolic analysis of
+    the first frequency is reused for the others (the sparsity pattern does
+    not depend on omega).
 
     Parameters
     ----------
@@ -235,16 +236,18 @@ def direct(system: LinearSystem, omega, *, tol: float = 1e-10) -> MethodResult:
     k, b, ks, bs, kc, bc = _blocks(system)
     out = np.empty(omega.size, complex)
     res = np.empty(omega.size)
-    order = None  # the sparsity pattern of K + i omega B is the same for every omega > 0
+    analysis = None  # the sparsity pattern of K + i omega B is the same for every omega > 0
     for n, w in enumerate(omega):
-        x, order = _direct_one(k, b, ks, bs, w, order)
+        x, lu = _direct_one(k, b, ks, bs, w, analysis)
+        analysis = lu.analysis
         out[n] = _gstar(kc, bc, ks, bs, w, x, system.volume)
         res[n] = _relres(k, b, ks, bs, w, x)
     limit = max(tol, DIRECT_TOL)
     ok = res <= limit
     failure = "" if np.all(ok) else (
         f"direct solve residual {res.max():.2e} exceeds {limit:.1e} (ill-conditioned system)")
-    return MethodResult("direct", out, res, ok, np.zeros(omega.size, np.int64), failure)
+    return MethodResult("direct", out, res, ok, np.zeros(omega.size, np.int64), failure,
+                        {"backend": analysis.backend})
 
 
 # ----------------------------------------------------------------------------------------------
@@ -350,98 +353,106 @@ def amg(system: LinearSystem, omega, *, tol: float = 1e-10, maxiter: int = 10, r
 
 
 class _Basis:
-    """Growing orthonormal real basis V with K V, B V and the projections V^T K V, V^T B V."""
+    """Growing orthonormal real basis V (stored by rows, ``vt = V^T``) with ``V^T K V`` and ``V^T B V``."""
 
-    def __init__(self, k, b, ks, bs, capacity=64):
-        self.k, self.b, self.ks, self.bs = k, b, ks, bs
-        n = k.shape[0]
+    def __init__(self, k, b, capacity=64):
+        self.k, self.b = k.tocsr(), b.tocsr()  # CSR: fast products with blocks of vectors
         self.m = 0
-        self.v = np.empty((n, capacity))
-        self.kv = np.empty((n, capacity))
-        self.bv = np.empty((n, capacity))
+        self.vt = np.empty((capacity, k.shape[0]))
         self.kr = np.empty((capacity, capacity))
         self.br = np.empty((capacity, capacity))
 
     def _grow(self, need):
-        cap = self.v.shape[1]
+        cap = self.vt.shape[0]
         if need <= cap:
             return
         new = max(need, 2 * cap)
-        for name in ("v", "kv", "bv"):
-            arr = np.empty((self.v.shape[0], new))
-            arr[:, : self.m] = getattr(self, name)[:, : self.m]
-            setattr(self, name, arr)
+        vt = np.empty((new, self.vt.shape[1]))
+        vt[: self.m] = self.vt[: self.m]
+        self.vt = vt
         for name in ("kr", "br"):
             arr = np.empty((new, new))
             arr[: self.m, : self.m] = getattr(self, name)[: self.m, : self.m]
             setattr(self, name, arr)
 
-    def extend(self, block, drop=1e-13):
-        """Orthonormalise the columns of ``block`` against V (block CGS, twice) and append them.
+    def extend(self, blocks, drop=1e-13):
+        """Orthonormalise the columns of each block against V and the blocks before it, and append them.
 
-        Columns whose remainder is below ``drop`` of their norm are dropped
-        (rank-revealing pivoted QR of the remainder).  Returns the new
-        orthonormal columns (possibly none).
+        The blocks (one per shift) are orthogonalised against V together
+        (block classical Gram-Schmidt, twice: four passes over V for all of
+        them), then one after the other against the new columns of the
+        blocks before them; columns whose remainder is below ``drop`` of
+        their norm are dropped (rank-revealing pivoted QR).  Returns the new
+        orthonormal columns of each block (possibly none).
         """
-        w = np.array(block, dtype=float, copy=True).reshape(block.shape[0], -1)
-        norms0 = np.linalg.norm(w, axis=0)
-        keep = norms0 > 0
-        w, norms0 = w[:, keep], norms0[keep]
-        if w.shape[1] == 0:
-            return w
-        w /= norms0
-        v = self.v[:, : self.m]
+        sizes = [blk.shape[1] for blk in blocks]
+        w = np.hstack(blocks).astype(float, copy=True)
+        norms = np.linalg.norm(w, axis=0)
+        w /= np.where(norms > 0, norms, 1.0)
+        vt = self.vt[: self.m]
         for _ in range(2):
             if self.m:
-                w -= v @ (v.T @ w)
-        q, r, _ = scipy.linalg.qr(w, mode="economic", pivoting=True)
-        rank = int(np.sum(np.abs(np.diag(r)) > drop))
-        if rank == 0:
-            return w[:, :0]
-        q = q[:, :rank]
+                w -= vt.T @ (vt @ w)
+        out, done = [], []
+        start = 0
+        for size in sizes:
+            wi = w[:, start:start + size]
+            start += size
+            for _ in range(2):
+                for q in done:
+                    wi = wi - q @ (q.T @ wi)
+            q, r, _ = scipy.linalg.qr(wi, mode="economic", pivoting=True)
+            rank = int(np.sum(np.abs(np.diag(r)) > drop)) if r.size else 0
+            q = q[:, :rank]
+            out.append(q)
+            if rank:
+                done.append(q)
+        if not done:
+            return out
+        q = np.hstack(done)
+        rank = q.shape[1]
         m0, m1 = self.m, self.m + rank
         self._grow(m1)
-        self.v[:, m0:m1] = q
-        kq = np.asarray(self.k @ q)
-        bq = np.asarray(self.b @ q)
-        self.kv[:, m0:m1] = kq
-        self.bv[:, m0:m1] = bq
-        vall = self.v[:, :m1]
-        proj = vall.T @ np.hstack([kq, bq])
+        self.vt[m0:m1] = q.T
+        proj = self.vt[:m1] @ np.hstack([np.asarray(self.k @ q), np.asarray(self.b @ q)])
         kr_new, br_new = proj[:, :rank], proj[:, rank:]
         self.kr[:m1, m0:m1] = kr_new
         self.kr[m0:m1, :m1] = kr_new.T
         self.br[:m1, m0:m1] = br_new
         self.br[m0:m1, :m1] = br_new.T
         self.m = m1
-        return q
+        return out
 
     def residuals(self, omega, y, ks, bs):
-        """True ||A(omega) V y + a(omega)|| for each column of y (m, F), from the stored K V and B V."""
-        m = self.m
-        kv, bv = self.kv[:, :m], self.bv[:, :m]
-        yr, yi = np.ascontiguousarray(y.real), np.ascontiguousarray(y.imag)
-        kyr, kyi, byr, byi = kv @ yr, kv @ yi, bv @ yr, bv @ yi
-        re = kyr - omega[None, :] * byi + ks[:, None]
-        im = kyi + omega[None, :] * byr + omega[None, :] * bs[:, None]
+        """True ||A(omega) V y + a(omega)|| for each column of y (m, F)."""
+        vt = self.vt[: self.m]
+        xr, xi = vt.T @ np.ascontiguousarray(y.real), vt.T @ np.ascontiguousarray(y.imag)
+        kxr, kxi, bxr, bxi = (np.asarray(mat @ x) for mat in (self.k, self.b) for x in (xr, xi))
+        re = kxr - omega[None, :] * bxi + ks[:, None]
+        im = kxi + omega[None, :] * bxr + omega[None, :] * bs[:, None]
         return np.sqrt(np.sum(re * re, axis=0) + np.sum(im * im, axis=0))
 
 
-def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, max_shifts: int = 24,
-           max_basis: int = 800, spacing: float = 30.0, n_initial: int = 1) -> MethodResult:
-    """G* by adaptive block rational Krylov (moment matching) from real shifts.
+def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 4, max_shifts: int = 24,
+           max_basis: int = 800, spacing: float = 1e4, n_initial: int | None = None,
+           growth: float = 0.5) -> MethodResult:
+    """G* by adaptive block rational Krylov (moment matching) from one or two real shifts.
 
     Each shift sigma carries a block Krylov sequence: its first block is
     ``(K + sigma B)^-1 [k_s, b_s]``, each further block
     ``(K + sigma B)^-1 B`` applied to the newest orthonormalised columns of
     that shift (so the sequence does not collapse onto the dominant
-    eigenvectors).  Greedy loop: the Galerkin-projected bordered system is
+    eigenvectors); the blocks of all shifts are orthogonalised against the
+    basis together.  Greedy loop: the Galerkin-projected bordered system is
     solved for every frequency at once (eigendecomposition of the small
     pencil), and the true residual ``||K V y + i omega B V y + a||`` is
     evaluated for the frequencies not yet converged (for all of them before
-    returning); while some exceed ``tol``, a new real shift is opened at the
-    worst frequency if no shift lies within a factor ``spacing``, else every
-    shift nearest to an unconverged frequency is extended.
+    returning); while some exceed ``tol``, every shift nearest to an
+    unconverged frequency is extended by ``growth`` times its blocks so far
+    (the residual falls geometrically with the blocks, so few rounds are
+    needed), and a new shift (one more real factorisation) is opened only at
+    a frequency farther than a factor ``spacing`` from every shift.  One
+    factorisation per shift: the symbolic analysis is shared.
 
     Parameters
     ----------
@@ -451,19 +462,22 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, m
     tol : float
         Target relative residual at every frequency.
     depth : int
-        Krylov blocks per new shift.
+        Krylov blocks of a new shift.
     max_shifts, max_basis : int
-        Budget: shifts (real LUs) and basis columns.
+        Budget: shifts (real factorisations) and basis columns.
     spacing : float
         A new shift opens at an unconverged frequency farther than this
         factor from every shift.
-    n_initial : int
-        Initial shifts, log-spaced inside the frequency range.
+    n_initial : int, optional
+        Initial shifts, log-spaced inside the frequency range (default: 2 if
+        it spans more than three decades, else 1).
+    growth : float
+        Blocks added to a shift per round, as a fraction of its blocks (at least one).
 
     Returns
     -------
     MethodResult
-        ``info``: ``shifts``, ``basis_size``, ``rounds``.
+        ``info``: ``shifts``, ``basis_size``, ``rounds``, ``backend``.
 
     Raises
     ------
@@ -474,33 +488,45 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, m
     k, b, ks, bs, kc, bc = _blocks(system)
     vol = system.volume
     lo, hi = float(omega.min()), float(omega.max())
-    shifts = {}  # shift -> [lu, newest orthonormal columns or None]
+    shifts = {}  # shift -> [factorisation, newest orthonormal columns or None, blocks so far]
     rhs0 = np.column_stack([ks, bs])
-    basis = _Basis(k, b, ks, bs)
+    basis = _Basis(k, b)
+    analysis = [None]
+    factors = []
 
-    def extend(s, steps):
+    def extend(steps):
+        """Extend shift s by steps[s] blocks, all shifts' blocks orthogonalised together."""
         total = 0
-        for _ in range(steps):
-            lu, last = shifts[s]
-            block = lu.solve(rhs0) if last is None else lu.solve(np.asarray(b @ last))
-            q = basis.extend(block)
-            if q.shape[1] == 0:
-                break
-            total += q.shape[1]
-            shifts[s][1] = q
+        going = dict(steps)
+        while going:
+            keys = list(going)
+            blocks = []
+            for s in keys:
+                lu, last, _ = shifts[s]
+                blocks.append(lu.solve(rhs0) if last is None else lu.solve(np.asarray(b @ last)))
+            for s, q in zip(keys, basis.extend(blocks)):
+                going[s] -= 1
+                if q.shape[1] == 0:
+                    going[s] = 0
+                    continue
+                total += q.shape[1]
+                shifts[s][1] = q
+                shifts[s][2] += 1
+            going = {s: left for s, left in going.items() if left > 0}
         return total
 
-    order = [None]
-
     def add_shift(s):
-        lu = factorize((k + s * b).tocsc(), f"K + sigma B at sigma = {s:g}", order=order[0])
-        order[0] = lu.order
-        shifts[s] = [lu, None]
-        return extend(s, depth)
+        lu = factorize((k + s * b).tocsc(), f"K + sigma B at sigma = {s:g}", analysis=analysis[0])
+        analysis[0] = lu.analysis
+        factors.append(lu)
+        shifts[s] = [lu, None, 0]
 
+    if n_initial is None:
+        n_initial = 2 if hi > 1e3 * lo else 1
     initial = np.geomspace(lo, hi, n_initial + 2)[1:-1] if hi > lo else [lo]
     for s in initial:
         add_shift(float(s))
+    extend({float(s): depth for s in initial})
     n_rounds = 0
     a_norm = np.sqrt(ks @ ks + omega**2 * (bs @ bs))  # ||a(omega)||, a = k_s + i omega b_s real parts
     res = np.full(omega.size, np.inf)
@@ -509,10 +535,10 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, m
     while True:
         n_rounds += 1
         m = basis.m
-        v = basis.v[:, :m]
+        vt = basis.vt[:m]
         kr, br = basis.kr[:m, :m], basis.br[:m, :m]
-        ksr = v.T @ ks
-        bsr = v.T @ bs
+        ksr = vt @ ks
+        bsr = vt @ bs
         # projected pencil: V^T K V z = lam V^T B V z (B positive definite), so that
         # (kr + i w br)^-1 = Z diag(1 / (lam + i w)) Z^T for every frequency at once
         try:
@@ -543,15 +569,18 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, m
         dist = np.abs(np.log(omega[bad][:, None] / keys[None, :]))
         iw = int(np.argmax(res[bad]))
         if dist[iw].min() > np.log(spacing) and len(shifts) < max_shifts:
-            added = add_shift(float(omega[bad][iw]))
+            s_new = float(omega[bad][iw])
+            add_shift(s_new)
+            added = extend({s_new: depth})
         else:
-            steps = 2 if res[bad].max() > 1e4 * tol else 1
-            added = sum(extend(float(keys[i]), steps) for i in np.unique(np.argmin(dist, axis=1)))
+            near = [float(keys[i]) for i in np.unique(np.argmin(dist, axis=1))]
+            added = extend({s: max(1, int(growth * shifts[s][2])) for s in near})
         if added == 0:
             break
     its = np.full(omega.size, basis.m, np.int64)
     ok = res <= tol
-    info = {"shifts": sorted(shifts), "basis_size": int(basis.m), "rounds": n_rounds}
+    info = {"shifts": sorted(shifts), "basis_size": int(basis.m), "rounds": n_rounds,
+            "backend": backend_names(factors)}
     return MethodResult("krylov", out, res, ok, its, _missed("krylov", tol, res, ok), info)
 
 

@@ -5,12 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 import pipeline.linalg
+from kernels.ordering import elimination_tree, postorder
 from pipeline.errors import InputError, SolverError
 from pipeline.gallery import jittered_network
-from pipeline.linalg import BACKENDS, Factorization, check_finite, factorize
+from pipeline.linalg import Factorization, available_backends, check_finite, default_backend, factorize, use_backend
 from pipeline.matrices import linear_system
+from pipeline.response_methods import direct, krylov
 
 
 @pytest.fixture(scope="module")
@@ -22,60 +25,139 @@ def _residual(a, x, b):
     return np.linalg.norm(a @ x - b) / np.linalg.norm(b)
 
 
-def test_real_and_complex_solves(system):
+def _close(x, y):
+    np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * np.abs(y).max())
+
+
+INSTALLED = available_backends()
+
+
+@pytest.mark.parametrize("backend", INSTALLED)
+def test_real_solves_of_every_installed_backend_agree_with_superlu(system, backend):
     k, b = system.stiffness.tocsc(), system.damping.tocsc()
+    a = (k + 0.5 * b).tocsc()
     rng = np.random.default_rng(0)
     rhs = rng.normal(size=k.shape[0])
-    real = factorize(k + 0.5 * b, "K + B/2")
-    assert isinstance(real, Factorization) and real.backend in BACKENDS and real.backend == "superlu"
-    assert real.ordering == "MMD_AT_PLUS_A" and real.shape == k.shape and real.dtype == np.float64
-    assert _residual(k + 0.5 * b, real.solve(rhs), rhs) < 1e-12
-    # several right-hand sides at once, column by column the same
+    real = factorize(a, "K + B/2", backend=backend)
+    assert isinstance(real, Factorization) and real.backend == backend and real.fallback_reason == ""
+    assert real.shape == k.shape and real.dtype == np.float64
+    assert _residual(a, real.solve(rhs), rhs) < 1e-12
+    reference = factorize(a, "K + B/2", backend="superlu").solve(rhs)
+    np.testing.assert_allclose(real.solve(rhs), reference, rtol=1e-10, atol=1e-12 * np.abs(reference).max())
+    # several right-hand sides at once: column by column the same
     block = rng.normal(size=(k.shape[0], 3))
     x = real.solve(block)
     for c in range(3):
-        np.testing.assert_array_equal(x[:, c], real.solve(np.ascontiguousarray(block[:, c])))
-    # a complex right-hand side of a real factorisation: real and imaginary parts
+        _close(x[:, c], real.solve(np.ascontiguousarray(block[:, c])))
+    # a complex right-hand side of a real factorisation: its real and imaginary parts
     z = real.solve(rhs + 2j * rhs[::-1])
-    np.testing.assert_array_equal(z.real, real.solve(rhs))
-    np.testing.assert_array_equal(z.imag, real.solve(np.ascontiguousarray(2 * rhs[::-1])))
-    # complex symmetric K + i omega B, no pivoting
+    _close(z.real, real.solve(rhs))
+    _close(z.imag, real.solve(np.ascontiguousarray(2 * rhs[::-1])))
+    # the analysis serves another matrix of the same pattern
+    other = (k + 7.0 * b).tocsc()
+    again = real.analysis.factorize(other)
+    assert again.backend == backend and _residual(other, again.solve(rhs), rhs) < 1e-12
+
+
+def test_complex_symmetric_matrices_go_to_superlu_without_pivoting(system):
+    k, b = system.stiffness.tocsc(), system.damping.tocsc()
     a = (k + 1j * 3.0 * b).tocsc()
     lu = factorize(a, "K + i omega B")
-    assert lu.dtype.kind == "c"
-    crhs = rhs + 1j * rng.normal(size=rhs.size)
-    assert _residual(a, lu.solve(crhs), crhs) < 1e-12
-
-
-def test_reused_order_gives_the_same_solution(system):
-    k, b = system.stiffness.tocsc(), system.damping.tocsc()
-    rhs = np.random.default_rng(1).normal(size=k.shape[0]) * (1 + 1j)
-    first = factorize((k + 1j * b).tocsc(), "first")
-    assert np.array_equal(np.sort(first.order), np.arange(k.shape[0]))
-    other = (k + 1j * 7.0 * b).tocsc()  # same sparsity pattern
-    reused = factorize(other, "reused", order=first.order)
+    assert lu.dtype.kind == "c" and lu.backend == "superlu"
+    rhs = np.random.default_rng(1).normal(size=(k.shape[0], 2)) * (1 + 1j)
+    assert _residual(a, lu.solve(rhs), rhs) < 1e-12
+    other = (k + 1j * 7.0 * b).tocsc()  # same sparsity pattern: the analysis is reused
+    reused = factorize(other, "reused", analysis=lu.analysis)
     fresh = factorize(other, "fresh")
-    assert reused.ordering == "NATURAL" and np.array_equal(reused.order, first.order)
+    assert reused.analysis is lu.analysis
     np.testing.assert_allclose(reused.solve(rhs), fresh.solve(rhs), rtol=1e-12, atol=0)
-    assert _residual(other, reused.solve(rhs), rhs) < 1e-12
 
 
-def test_orderings(system, monkeypatch):
-    k = (system.stiffness + system.damping).tocsc()
-    assert factorize(k, "K", ordering="COLAMD").ordering == "COLAMD"
-    assert factorize(k, "K", ordering="NATURAL").ordering == "NATURAL"
-    monkeypatch.setattr(pipeline.linalg, "COLAMD_ABOVE", 10)  # "auto" switches on size
-    assert factorize(k, "K").ordering == "COLAMD"
+def test_superlu_orderings_and_postorder_keep_the_minimum_degree_fill(system):
+    a = (system.stiffness + system.damping).tocsc()
+    rhs = np.random.default_rng(2).normal(size=a.shape[0])
+    ref = spla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    lu = factorize(a, "K + B", backend="superlu")
+    assert lu.ordering == "MMD_AT_PLUS_A+postorder"
+    # the postorder is an equivalent reordering of the elimination tree: the same fill as SuperLU's own MMD
+    assert lu._factor.L.nnz + lu._factor.U.nnz == ref.L.nnz + ref.U.nnz
+    for ordering in ("COLAMD", "NATURAL"):
+        other = factorize(a, "K + B", backend="superlu", ordering=ordering)
+        assert other.ordering.startswith(ordering)
+        np.testing.assert_allclose(other.solve(rhs), lu.solve(rhs), rtol=1e-10, atol=0)
     with pytest.raises(InputError, match="ordering"):
-        factorize(k, "K", ordering="METIS")
+        factorize(a, "K", ordering="METIS")
+    with pytest.raises(InputError, match="backend"):
+        factorize(a, "K", backend="umfpack")
 
 
-def test_singular_matrix_is_an_error():
+def test_postorder_is_a_postorder_of_the_elimination_tree():
+    a = sp.random(40, 40, density=0.08, random_state=3)
+    a = (a + a.T + sp.eye(40)).tocsc()
+    parent = elimination_tree(a.indptr.astype(np.int64), a.indices.astype(np.int64), 40)
+    # the parent of a column is the first row below the diagonal of its Cholesky factor column
+    chol = np.linalg.cholesky((a + 40 * sp.eye(40)).toarray())
+    for j in range(40):
+        below = np.flatnonzero(np.abs(chol[j + 1:, j]) > 0)
+        assert parent[j] == (j + 1 + below[0] if below.size else -1)
+    post = postorder(parent)
+    assert np.array_equal(np.sort(post), np.arange(40))
+    rank = np.empty(40, int)
+    rank[post] = np.arange(40)
+    assert all(rank[j] < rank[parent[j]] for j in range(40) if parent[j] >= 0)  # children first
+
+
+@pytest.mark.parametrize("backend", [b for b in INSTALLED if b != "superlu"])
+def test_indefinite_matrix_falls_back_to_superlu(backend):
+    a = sp.csc_matrix(np.array([[2.0, 1.0, 0.0], [1.0, -3.0, 1.0], [0.0, 1.0, 2.0]]))
+    f = factorize(a, "an indefinite matrix", backend=backend)
+    assert f.backend == "superlu" and "not positive definite" in f.fallback_reason
+    rhs = np.array([1.0, 2.0, 3.0])
+    np.testing.assert_allclose(a @ f.solve(rhs), rhs, rtol=1e-13)
+
+
+def test_missing_backend_falls_back_without_error(system, monkeypatch):
+    a = (system.stiffness + system.damping).tocsc()
+    for name in ("cholmod", "pardiso", "cvxopt"):  # the import of every optional backend fails
+        monkeypatch.setitem(pipeline.linalg.BACKENDS, name, f"jamrheo_missing_{name}")
+    assert available_backends() == ("superlu",)
+    for backend in ("auto", "cholmod", "pardiso", "cvxopt"):
+        f = factorize(a, "K + B", backend=backend)
+        assert f.backend == "superlu"
+        rhs = np.ones(a.shape[0])
+        assert _residual(a, f.solve(rhs), rhs) < 1e-12
+
+
+def test_default_backend_from_context_and_environment(system, monkeypatch):
+    a = (system.stiffness + system.damping).tocsc()
+    assert factorize(a, "K + B").backend == INSTALLED[0]  # the first installed of the preference list
+    with use_backend("superlu"):
+        assert default_backend() == "superlu" and factorize(a, "K + B").backend == "superlu"
+    monkeypatch.setenv("JAMRHEO_LINALG_BACKEND", "superlu")
+    assert factorize(a, "K + B").backend == "superlu"
+    monkeypatch.setenv("JAMRHEO_LINALG_BACKEND", "lapack")
+    with pytest.raises(InputError, match="lapack"):
+        factorize(a, "K + B")
+
+
+@pytest.mark.parametrize("backend", INSTALLED)
+def test_singular_matrix_is_an_error(backend):
     a = sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]]))
-    with pytest.raises(SolverError, match=r"sparse LU of a rank-one matrix failed .*: the system is singular"):
-        factorize(a, "a rank-one matrix")
+    with pytest.raises(SolverError, match=r"factorisation of a rank-one matrix failed .*: the system is singular"):
+        factorize(a, "a rank-one matrix", backend=backend)
     with pytest.raises(SolverError, match="no good"):
-        factorize(a, "it", reason="no good")
+        factorize(a, "it", reason="no good", backend=backend)
+
+
+@pytest.mark.parametrize("backend", INSTALLED)
+def test_krylov_gstar_of_every_backend_agrees_with_direct_and_records_it(system, backend):
+    omega = np.geomspace(1e-4, 1e2, 12)
+    ref = direct(system, omega)
+    assert ref.info["backend"] == "superlu"
+    with use_backend(backend):
+        res = krylov(system, omega, tol=1e-10)
+    assert res.info["backend"] == backend and np.all(res.converged)
+    assert np.max(np.abs(res.modulus - ref.modulus) / np.abs(ref.modulus)) < 1e-8
 
 
 def test_check_finite():
