@@ -1,11 +1,23 @@
 """Packing files: read and write :class:`~pipeline.packing.Packing` records.
 
-Two formats are supported; :func:`read_packing` tells them apart by content
-(the netCDF/HDF5 signature bytes), not only by the file name, and
-:func:`write_packing` chooses by extension (``.nc`` -> netCDF, anything else
--> text). Both carry positions, radii and box length exactly, so
-netCDF -> Packing -> netCDF and text -> Packing -> text round trips reproduce
-them bit for bit.
+Two native formats, netCDF and text, and the exchange formats of
+:mod:`pipeline.exchange` (extended XYZ ``.xyz``/``.extxyz``, HOOMD-blue GSD
+``.gsd``, LAMMPS data ``.data``) are read and written here.
+:func:`read_packing` tells them apart by content, not only by the file name,
+in this order:
+
+1. the netCDF classic (``CDF``) or HDF5 signature bytes: netCDF;
+2. the GSD magic bytes: GSD (:func:`pipeline.exchange.read_gsd`), whatever the suffix;
+3. suffix ``.xyz``, ``.extxyz`` or ``.data`` and a first non-blank line that
+   does not start with ``#``: that exchange format
+   (:func:`pipeline.exchange.read_exchange`);
+4. anything else: text (so a text packing named ``.xyz`` is still read as text).
+
+:func:`write_packing` chooses by extension: ``.nc`` (and the other netCDF
+suffixes) -> netCDF, :data:`pipeline.exchange.EXCHANGE_SUFFIXES` -> that
+exchange format, anything else -> text. netCDF and text carry positions,
+radii and box length exactly, so netCDF -> Packing -> netCDF and
+text -> Packing -> text round trips reproduce them bit for bit.
 
 File schema (stable: other tools read these files)
 --------------------------------------------------
@@ -46,16 +58,23 @@ also be stored as 0/1 integers or booleans of any width.
 **Text** (``.txt``, ``.dat`` or any other extension)::
 
     # box_length 12.345
-    # pressure 0.001        <- optional informational comments, ignored on read
+    # jamrheo packing: 64 disks, columns: x y radius
+    # pressure 0.001        <- optional scalar fields, read back
+    # phi 0.8412
+    # seed 12
     0.12345 3.4567 0.5      <- one "x y radius" line per particle
     ...
 
 The ``# box_length L`` comment (also ``# box_length = L`` or ``: L``) is
-required, once, normally as the first line; every other line starting with
-``#`` and blank lines are ignored. Columns are whitespace separated. The text
-format carries geometry only: contacts, rattlers and pressure are recomputed
-by :func:`pipeline.packing.describe_packing`. Numbers are written with
-``%.17g`` so they read back exactly.
+required, once, normally as the first line. The comments ``# pressure``,
+``# phi``, ``# residual`` (numbers) and ``# seed``, ``# n_iterations``
+(integers), in the same forms, are optional, at most once each, and read
+back into the packing's fields; every other line starting with ``#`` and
+blank lines are ignored. Columns are whitespace separated. The text format
+carries the geometry and these scalar fields: contacts and rattlers are
+recomputed by :func:`pipeline.packing.describe_packing`, ``meta`` is not kept
+(``.xyz`` keeps its scalar entries, netCDF all of it). Numbers are written
+with ``%.17g`` (fields with ``repr``) so they read back exactly.
 
 In both formats positions outside ``[0, L)`` are wrapped into the box on
 reading. A malformed file raises :class:`~pipeline.errors.PackingFileError`
@@ -72,6 +91,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError, PackingFileError
+from pipeline.exchange import EXCHANGE_SUFFIXES, read_exchange, read_gsd, write_exchange
 from pipeline.packing import Packing, validate_geometry
 from pipeline.storage import atomic_path, write_dataset
 
@@ -85,10 +105,13 @@ LENGTH_UNITS_NOTE = "length unit of the disk radii"
 
 _NETCDF_SUFFIXES = {".nc", ".nc4", ".cdf", ".netcdf", ".h5", ".hdf5"}
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_GSD_MAGIC = (0x65DF65DF65DF65DF).to_bytes(8, "little")  # the GSD file header's magic number
+_TEXT_EXCHANGE_SUFFIXES = {".xyz", ".extxyz", ".data"}
 _META_PREFIX = "meta_"
 _FLOAT_ATTRS = ("pressure", "phi", "residual")
 _INT_ATTRS = ("seed", "n_iterations")
 _BOX_LINE = re.compile(r"^#\s*box_length\b\s*[:=]?\s*(.*?)\s*$")
+_FIELD_LINE = re.compile(r"^#\s*(pressure|phi|residual|seed|n_iterations)\b\s*[:=]?\s*(.*?)\s*$")
 
 
 # --------------------------------------------------------------------------- validation
@@ -125,9 +148,10 @@ def read_packing(path) -> Packing:
     Parameters
     ----------
     path : str or path-like
-        netCDF or text packing file. The format is detected from the file's
-        first bytes (netCDF classic ``CDF`` or HDF5 signature), so a text file
-        named ``.nc`` or a netCDF file named ``.dat`` is read correctly.
+        netCDF, text or exchange-format packing file. The format is detected
+        from the file's content in the order of the module docstring (netCDF
+        or GSD signature bytes first), so a text file named ``.nc`` or a
+        netCDF file named ``.dat`` is read correctly.
 
     Returns
     -------
@@ -153,16 +177,36 @@ def read_packing(path) -> Packing:
         raise PackingFileError(f"{path}: cannot read file: {exc.strerror or exc}") from None
     if not head:
         raise PackingFileError(f"{path}: empty file, not a packing")
+    suffix = path.suffix.lower()
     if _is_netcdf(head):
         packing = _read_netcdf(path)
-    elif path.suffix.lower() in _NETCDF_SUFFIXES and not head.lstrip().startswith(b"#"):
+    elif head.startswith(_GSD_MAGIC):
+        packing = read_gsd(path)
+    elif suffix in _NETCDF_SUFFIXES and not head.lstrip().startswith(b"#"):
         raise PackingFileError(
             f"{path}: corrupt or truncated netCDF file (no netCDF/HDF5 signature at the start)"
         )
+    elif suffix == ".gsd":
+        raise PackingFileError(f"{path}: corrupt or truncated GSD file (no GSD signature at the start)")
+    elif suffix in _TEXT_EXCHANGE_SUFFIXES and not _first_line_is_comment(path):
+        packing = read_exchange(path)
     else:
         packing = _read_text(path)
     logger.debug("read %s: N=%d, L=%g", path, packing.n_particles, packing.box_length)
     return packing
+
+
+def _first_line_is_comment(path: Path) -> bool:
+    """Whether the first non-blank line of ``path`` starts with ``#`` (a text packing's header)."""
+    try:
+        with open(path, "rb") as fh:
+            for line in fh:
+                line = line.strip().lstrip(b"\xef\xbb\xbf")  # a byte-order mark
+                if line:
+                    return line.startswith(b"#")
+    except OSError as exc:
+        raise PackingFileError(f"{path}: cannot read file: {exc.strerror or exc}") from None
+    return False
 
 
 def _is_netcdf(head: bytes) -> bool:
@@ -248,11 +292,21 @@ def _read_text(path: Path) -> Packing:
     box = None
     box_line = None
     rows = []
+    header, header_lines = {}, {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
         if not stripped:
             continue
         if stripped.startswith("#"):
+            field = _FIELD_LINE.match(stripped)
+            if field is not None:
+                key, value = field.groups()
+                if key in header_lines:
+                    raise PackingFileError(
+                        f"{path}, line {lineno}: {key} given twice (first on line {header_lines[key]})")
+                header[key] = _text_field(path, lineno, key, value)
+                header_lines[key] = lineno
+                continue
             match = _BOX_LINE.match(stripped)
             if match is None:
                 continue
@@ -296,19 +350,30 @@ def _read_text(path: Path) -> Packing:
         )
     data = np.array(rows, dtype=np.float64).reshape(-1, 3)
     position, radius, box = validate_geometry(data[:, :2], data[:, 2], box, str(path))
-    return Packing(position=position, radius=radius, box_length=box)
+    return Packing(position=position, radius=radius, box_length=box, **header)
+
+
+def _text_field(path: Path, lineno: int, key: str, value: str):
+    """The value of a ``# key value`` header line of a text packing (a float or an int field)."""
+    kind, noun = (float, "a number") if key in _FLOAT_ATTRS else (int, "an integer")
+    try:
+        return kind(value)
+    except ValueError:
+        raise PackingFileError(f"{path}, line {lineno}: {key} is not {noun}: {value!r}") from None
 
 
 # --------------------------------------------------------------------------- writing
 def write_packing(packing: Packing, path) -> None:
-    """Write ``packing`` to ``path`` atomically; netCDF for ``.nc``, text otherwise.
+    """Write ``packing`` to ``path`` atomically; the format chosen by the suffix.
 
     Parameters
     ----------
     packing : Packing
-        Every field that is not ``None`` is recorded in netCDF (schema in the
-        module docstring); the text format records the geometry, plus the
-        scalar fields as comment lines that readers ignore.
+        Every field that is not ``None`` is recorded in netCDF (``.nc``,
+        schema in the module docstring); the text format (any suffix that is
+        neither netCDF nor an exchange format) records the geometry and the
+        scalar fields in its header; ``.xyz``/``.extxyz``, ``.gsd`` and
+        ``.data`` are written by :func:`pipeline.exchange.write_exchange`.
     path : str or path-like
         Destination. Written under a temporary name and renamed when
         complete (:func:`pipeline.storage.atomic_path`).
@@ -326,6 +391,8 @@ def write_packing(packing: Packing, path) -> None:
     try:
         if path.suffix.lower() in _NETCDF_SUFFIXES:
             _write_netcdf(packing, position, radius, box, path, where)
+        elif path.suffix.lower() in EXCHANGE_SUFFIXES:
+            write_exchange(packing, path)
         else:
             _write_text(packing, position, radius, box, path)
     except OSError as exc:  # missing permissions, full disk, a directory in the way

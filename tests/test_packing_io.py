@@ -94,11 +94,54 @@ def test_netcdf_to_text_to_netcdf_keeps_geometry(tmp_path):
     write_packing(packing, tmp_path / "p.nc")
     write_packing(read_packing(tmp_path / "p.nc"), tmp_path / "p.txt")
     text = read_packing(tmp_path / "p.txt")
-    assert text.pressure is None and text.contacts is None  # text carries geometry only
+    assert text.contacts is None and text.rattler is None  # recomputed, not stored
+    # the scalar fields travel in the header and read back exactly (issue 10: convert kept no metadata)
+    for key in ("pressure", "phi", "residual", "seed", "n_iterations"):
+        assert getattr(text, key) == getattr(packing, key) is not None
     write_packing(text, tmp_path / "back.nc")
-    _assert_same_geometry(read_packing(tmp_path / "back.nc"), packing)
+    back = read_packing(tmp_path / "back.nc")
+    _assert_same_geometry(back, packing)
+    assert (back.pressure, back.phi, back.seed) == (packing.pressure, packing.phi, packing.seed)
     first = (tmp_path / "p.txt").read_text().splitlines()[0]
     assert first.startswith("# box_length ")
+
+
+def test_text_header_fields_are_checked(tmp_path):
+    body = "# box_length 3\n0 0 0.5\n1.5 1.5 0.5\n"
+    (tmp_path / "a.txt").write_text("# pressure = 2e-3\n# seed: 7\n" + body)
+    back = read_packing(tmp_path / "a.txt")
+    assert (back.pressure, back.seed, back.phi) == (2e-3, 7, None)
+    (tmp_path / "b.txt").write_text("# seed 1.5\n" + body)
+    with pytest.raises(PackingFileError, match=r"b.txt, line 1: seed is not an integer: '1.5'"):
+        read_packing(tmp_path / "b.txt")
+    (tmp_path / "c.txt").write_text(body + "# phi 0.8\n# phi 0.9\n")
+    with pytest.raises(PackingFileError, match="line 5: phi given twice"):
+        read_packing(tmp_path / "c.txt")
+
+
+def test_exchange_formats_by_content_and_suffix(tmp_path):
+    packing = _random_packing()
+    for suffix in (".xyz", ".extxyz", ".data", ".gsd"):
+        write_packing(packing, tmp_path / f"p{suffix}")
+        back = read_packing(tmp_path / f"p{suffix}")
+        _assert_same_geometry(back, packing)
+        assert (back.pressure, back.seed) == (packing.pressure, packing.seed)
+    # a GSD file is recognised by its magic bytes whatever its name
+    os.replace(tmp_path / "p.gsd", tmp_path / "gsd_named.dat")
+    _assert_same_geometry(read_packing(tmp_path / "gsd_named.dat"), packing)
+    # a text packing named .xyz or .data (first line '# box_length') is read as text
+    write_packing(packing, tmp_path / "p.txt")
+    for suffix in (".xyz", ".data"):
+        os.replace(tmp_path / "p.txt", tmp_path / f"text{suffix}")
+        _assert_same_geometry(read_packing(tmp_path / f"text{suffix}"), packing)
+        os.replace(tmp_path / f"text{suffix}", tmp_path / "p.txt")
+    # a broken file of an exchange format gets the exchange reader's one-line error
+    (tmp_path / "bad.xyz").write_text("2\nno lattice here\nX 0 0 0 0.5\nX 1 1 0 0.5\n")
+    with pytest.raises(PackingFileError, match="bad.xyz"):
+        read_packing(tmp_path / "bad.xyz")
+    (tmp_path / "bad.gsd").write_bytes(b"not a gsd file at all")
+    with pytest.raises(PackingFileError, match="bad.gsd: corrupt or truncated GSD"):
+        read_packing(tmp_path / "bad.gsd")
 
 
 def test_empty_contact_list_and_huge_seed_round_trip(tmp_path):
