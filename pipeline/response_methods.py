@@ -433,6 +433,24 @@ class _Basis:
         return np.sqrt(np.sum(re * re, axis=0) + np.sum(im * im, axis=0))
 
 
+def _krylov_steps(history, blocks, worst, tol, growth):
+    """Blocks to add to a shift: extrapolated from the geometric fall of its worst residual with its blocks.
+
+    ``history`` lists (blocks, worst residual) of the earlier rounds of this
+    shift (appended to).  With two points the rate per block predicts the
+    blocks that bring ``worst`` to ``tol / 4``; the step is kept between 1
+    and the blocks so far; otherwise ``growth`` times the blocks so far.
+    """
+    history.append((blocks, worst))
+    steps = max(1, int(growth * blocks))
+    if len(history) >= 2:
+        (b0, r0), (b1, r1) = history[-2], history[-1]
+        if b1 > b0 and 0 < r1 < r0:
+            rate = (r1 / r0) ** (1.0 / (b1 - b0))
+            steps = int(np.ceil(np.log(0.25 * tol / r1) / np.log(rate)))
+    return int(min(max(steps, 1), max(blocks, 1)))
+
+
 def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 4, max_shifts: int = 24,
            max_basis: int = 800, spacing: float = 1e4, n_initial: int | None = None,
            growth: float = 0.5) -> MethodResult:
@@ -528,6 +546,7 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 4, m
         add_shift(float(s))
     extend({float(s): depth for s in initial})
     n_rounds = 0
+    history = {}  # shift -> [(blocks, worst residual of the frequencies nearest to it)]
     a_norm = np.sqrt(ks @ ks + omega**2 * (bs @ bs))  # ||a(omega)||, a = k_s + i omega b_s real parts
     res = np.full(omega.size, np.inf)
     active = np.ones(omega.size, bool)
@@ -573,8 +592,13 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 4, m
             add_shift(s_new)
             added = extend({s_new: depth})
         else:
-            near = [float(keys[i]) for i in np.unique(np.argmin(dist, axis=1))]
-            added = extend({s: max(1, int(growth * shifts[s][2])) for s in near})
+            nearest = np.argmin(dist, axis=1)
+            steps = {}
+            for i in np.unique(nearest):
+                s = float(keys[i])
+                worst = float(res[bad][nearest == i].max())
+                steps[s] = _krylov_steps(history.setdefault(s, []), shifts[s][2], worst, tol, growth)
+            added = extend(steps)
         if added == 0:
             break
     its = np.full(omega.size, basis.m, np.int64)
