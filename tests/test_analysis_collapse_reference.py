@@ -6,10 +6,15 @@ import pytest
 from pipeline.analysis.collapse import (
     OVERLAP_PENALTY,
     Curve,
+    Minimum,
+    Terms,
+    bootstrap_collapse,
+    check_inside_grid,
     collapse_quality,
     houdayer_hartmann_terms,
     objective_value,
 )
+from pipeline.errors import CollapseError
 
 #: chi2 of THREE, by hand (test docstring): 1/2 + 122^2/8632 + 1/2 + 41^2/8632 + 4/5
 CHI2 = 0.5 + 122**2 / 8632 + 0.5 + 41**2 / 8632 + 0.8
@@ -76,3 +81,48 @@ def test_quality_of_pure_noise_averages_to_one():
                         np.full(200, 0.01)) for j in range(4)]
         values.append(collapse_quality(curves))
     assert abs(np.mean(values) - 1.0) < 0.03
+
+
+def test_curves_without_overlap_or_with_one_point():
+    """A far curve adds points but no terms, wherever it stands; a one-point curve is compared, never compared to.
+
+    One point (0.5, 0) against the line through (0, 0), (1, 2): Y = 1,
+    K = 2, K_x = 1, K_xx = 1, det = 1, dY^2 = 1 - 1 + 1/4 * 2 = 1/2, term
+    (0 - 1)^2 / (1 + 1/2) = 2/3; the two-point curve has no other curve of
+    two points to be compared with. Curves that overlap nothing give NaN.
+    """
+    far = Curve(np.array([10.0, 11.0]), np.array([0.0, 0.0]), np.ones(2))
+    for family in ([far, *THREE], [THREE[0], far, *THREE[1:]], [*THREE, far]):
+        t = houdayer_hartmann_terms(family)
+        assert (t.n_terms, t.n_points) == (5, 8) and t.chi2 == pytest.approx(CHI2, rel=1e-13)
+    single = [Curve(np.array([0.0, 1.0]), np.array([0.0, 2.0]), np.ones(2)),
+              Curve(np.array([0.5]), np.array([0.0]), np.ones(1))]
+    t = houdayer_hartmann_terms(single)
+    assert (t.n_terms, t.n_points) == (1, 3) and t.chi2 == pytest.approx(2 / 3, rel=1e-13)
+    assert np.isnan(collapse_quality([THREE[0], far]))
+
+
+def test_objective_with_no_overlap_requirement_accepts_one_term():
+    assert objective_value(Terms(2.0, 1, 10), 0.0) == 2.0
+    assert objective_value(Terms(2.0, 0, 10), 0.0) == pytest.approx(2 * OVERLAP_PENALTY)
+
+
+def test_check_inside_grid_accepts_the_whole_closed_range():
+    grids = (np.linspace(0, 1, 5), np.linspace(1, 3, 5))
+    for params in ((0.0, 1.0), (0.1, 1.1), (1.0, 3.0), (0.9, 2.9)):
+        check_inside_grid(params, grids, ("a", "b"), "test")
+    for params in ((-0.01, 2.0), (0.5, 3.01)):
+        with pytest.raises(CollapseError, match="lies outside the search range"):
+            check_inside_grid(params, grids, ("a", "b"), "test")
+
+
+def test_bootstrap_hands_its_generator_to_every_refit():
+    rng = np.random.default_rng(0)
+    seen = []
+
+    def refit(r):
+        seen.append(r)
+        return Minimum(np.array([0.5]), 1.0, Terms(1.0, 1, 1))
+
+    reps, failed = bootstrap_collapse(refit, 3, rng, 10.0, (np.linspace(0, 1, 3),), "test")
+    assert failed == 0 and reps.shape == (3, 1) and all(r is rng for r in seen)
