@@ -129,18 +129,18 @@ def test_failed_fit_is_reported_not_hidden(quick_study, tmp_path, monkeypatch):
     assert summary["mu_quasistatic"]["value"] is not None
 
 
-@pytest.mark.parametrize("value, error, paper, paper_error, verdict", [
-    (1.06, 0.05, 1.05, 0.05, "yes"),
-    (1.15, 0.05, 1.05, 0.05, "within 2 sigma"),
-    (1.40, 0.05, 1.05, 0.05, "no"),
-    (0.51, 0.02, 0.5, None, "yes"),
-    (0.60, 0.02, 0.5, None, "no"),
-    (0.60, float("nan"), 0.5, None, "no error bar"),
-    (float("nan"), 0.1, 0.5, None, "not computed"),
+# z by hand: 0.01 / (0.05 sqrt 2), 0.1 / (0.05 sqrt 2), 0.35 / (0.05 sqrt 2), 0.01 / 0.02, 0.1 / 0.02
+@pytest.mark.parametrize("value, error, paper, paper_error, verdict, z_expected", [
+    (1.06, 0.05, 1.05, 0.05, "yes", 0.1414213562),
+    (1.15, 0.05, 1.05, 0.05, "within 2 sigma", 1.414213562),
+    (1.40, 0.05, 1.05, 0.05, "no", 4.949747468),
+    (0.51, 0.02, 0.5, None, "yes", 0.5),
+    (0.60, 0.02, 0.5, None, "no", 5.0),
+    (0.60, float("nan"), 0.5, None, "no error bar", None),
+    (float("nan"), 0.1, 0.5, None, "not computed", None),
 ])
-def test_agreement(value, error, paper, paper_error, verdict):
+def test_agreement(value, error, paper, paper_error, verdict, z_expected):
     got, z = rp.agreement(value, error, paper, paper_error)
     assert got == verdict
-    if verdict in ("yes", "within 2 sigma", "no"):
-        sigma = math.hypot(error, paper_error or 0.0)
-        assert z == pytest.approx(abs(value - paper) / sigma)
+    if z_expected is not None:
+        assert z == pytest.approx(z_expected, rel=1e-9)
