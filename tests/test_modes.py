@@ -76,16 +76,30 @@ def test_dense_modes_solve_the_pencil(geometry, beta, prestress):
 
 
 def test_per_mode_quantities_from_definitions(geometry):
-    system = linear_system(geometry, beta=0.5)
+    """Gamma_n (eqn:Gamma) and eta_n = <B>/<sigma_hat>^2 from the contact vectors, not the code's operators.
+
+    Per contact ``Delta u = u_j - u_i + gamma E r_ij`` with ``E = diag(1/2, -1/2)``,
+    ``n = r_ij / |r_ij|``, ``t = (-n_y, n_x)``; ``2R`` of eqn:R at the mode's
+    velocities is ``sum b_par (Delta u . n)^2 + beta (Delta u . t - rho_i theta_i - rho_j theta_j)^2``.
+    """
+    beta = 0.5
+    system = linear_system(geometry, beta=beta)
     modes = relaxational_modes(system)
     vb = modes.bordered_vectors(system)
-    bb = system.bordered_damping()
+    n_p = geometry.n_particles
+    r = np.asarray(geometry.rij, float)
+    nrm = r / np.linalg.norm(r, axis=1)[:, None]
+    tan = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+    i, j, rho = geometry.i, geometry.j, geometry.radius
     for n in (0, 7, len(modes) - 1):
-        v = vb[:, n]
-        par, perp = system.relative_displacements(v)
-        assert modes.nonaffinity[n] == pytest.approx(np.sqrt(np.mean(perp**2) / np.mean(par**2)), rel=1e-12)
-        coupling = v @ system.sigma_hat
-        assert modes.mode_viscosity[n] == pytest.approx((v @ (bb @ v)) / coupling**2, rel=1e-10)
+        q = system.to_full(vb[:, n])
+        u, theta, gamma = q[: 2 * n_p].reshape(n_p, 2), q[2 * n_p: 3 * n_p], q[-1]
+        du = u[j] - u[i] + gamma * r * np.array([0.5, -0.5])
+        par, perp = np.sum(du * nrm, axis=1), np.sum(du * tan, axis=1)
+        assert modes.nonaffinity[n] == pytest.approx(np.sqrt(np.mean(perp**2) / np.mean(par**2)), rel=1e-10)
+        two_r = np.sum(par**2 + beta * (perp - rho[i] * theta[i] - rho[j] * theta[j]) ** 2)
+        coupling = system.volume * gamma  # <s_n|sigma_hat>
+        assert modes.mode_viscosity[n] == pytest.approx(two_r / coupling**2, rel=1e-10)
 
 
 def test_beta_zero_every_rate_is_one_and_gstar_is_kelvin_voigt(geometry):
