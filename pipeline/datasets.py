@@ -31,8 +31,10 @@ Conventions (CF-1.10)
 ---------------------
 Every dataset built here carries the global attributes ``Conventions``
 (``"CF-1.10"``), ``title``, ``history`` (creation time and command line),
-``source``, ``references`` (the paper) and ``units_system``, besides the
-provenance that :func:`pipeline.storage.write_dataset` adds. All quantities
+``source``, ``references`` (the paper), ``units_system`` and
+``linalg_backend`` (the factorisation libraries that made its numbers),
+besides the provenance that :func:`pipeline.storage.write_dataset` adds.
+All quantities
 are in the paper's reduced units (k = 1, tau0 = 1, lengths in the unit of
 the disk radii), so every variable has ``units = "1"`` (a UDUNITS string);
 the attribute ``reduced_units`` of a variable names its scale (``"k"`` for a
