@@ -370,6 +370,8 @@ def fire_minimize(
     dt0,
     max_steps,
     skin,
+    vy,
+    ctrl,
 ):
     """FIRE 2.0 minimisation of the enthalpy H = U + p_target * L**2 (or of U).
 
@@ -396,6 +398,14 @@ def fire_minimize(
     max_steps : int
     skin : float
         Verlet skin (real units).
+    vy : (N, 2) float64
+        Velocities of ``y``, in and out (a continued minimisation resumes from them).
+    ctrl : (6,) float64
+        FIRE's own state, in and out: box velocity, dt, alpha, the counts of
+        steps with P > 0 and with P <= 0, and the steps since the start.
+        ``dt = ctrl[1] = 0`` starts afresh (zero velocities, dt = dt0,
+        alpha = alpha_start), so that a minimisation split into calls of a
+        few steps each follows the same FIRE rules as one call.
 
     Returns
     -------
@@ -411,16 +421,26 @@ def fire_minimize(
         Number of Verlet-list rebuilds.
     """
     n = y.shape[0]
-    dt = dt0
     dt_max = FIRE_DT_MAX_FACTOR * dt0
     dt_min = FIRE_DT_MIN_FACTOR * dt0
-    alpha = FIRE_ALPHA_START
-    n_pos = 0
-    n_neg = 0
+    if ctrl[1] == 0.0:  # a fresh start
+        for i in range(n):
+            vy[i, 0] = 0.0
+            vy[i, 1] = 0.0
+        ctrl[0] = 0.0
+        ctrl[1] = dt0
+        ctrl[2] = FIRE_ALPHA_START
+        ctrl[3] = 0.0
+        ctrl[4] = 0.0
+        ctrl[5] = 0.0
+    ve = ctrl[0]
+    dt = ctrl[1]
+    alpha = ctrl[2]
+    n_pos = int(ctrl[3])
+    n_neg = int(ctrl[4])
+    total = int(ctrl[5])
     eps = log_strain
     sqm = np.sqrt(box_mass)
-    vy = np.zeros((n, 2))
-    ve = 0.0
     fy = np.empty((n, 2))
     rmin = 1e300
     rmax = 0.0
@@ -474,6 +494,7 @@ def fire_minimize(
             status = STATUS_MAX_STEPS
             break
         steps += 1
+        total += 1
         # generalised forces: scale * F on y, (virial - 2 p A)/sqrt(m) on eta
         fe = (virial - 2.0 * p_target * area) / sqm if box_dof else 0.0
         power = scale * power + ve * fe
@@ -489,7 +510,7 @@ def fire_minimize(
             if n_neg > FIRE_N_NEG_MAX:
                 status = STATUS_STALLED
                 break
-            if steps >= FIRE_N_DELAY:
+            if total >= FIRE_N_DELAY:
                 if dt * FIRE_F_DEC >= dt_min:
                     dt *= FIRE_F_DEC
                 alpha = FIRE_ALPHA_START
@@ -543,4 +564,10 @@ def fire_minimize(
             n_rebuilds += 1
         virial, fsum, nc, energy = verlet_forces(y, radius, box_ref, scale, pi, pj, fy)
     _wrap(y, box_ref)
+    ctrl[0] = ve
+    ctrl[1] = dt
+    ctrl[2] = alpha
+    ctrl[3] = n_pos
+    ctrl[4] = n_neg
+    ctrl[5] = total
     return eps, steps, status, ratio, pressure, n_rebuilds

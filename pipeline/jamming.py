@@ -106,6 +106,16 @@ MAX_ATTEMPTS = 16
 CONTINUATION_STEPS = 20_000
 #: Newton iterations of one polish
 NEWTON_MAX_ITER = 12
+#: step lengths a Newton trial step is damped through
+NEWTON_DAMPING = (1.0, 0.5, 0.25, 0.125, 1 / 16, 1 / 32, 1 / 64)
+#: residual + |p / p_target - 1| above which a Newton step that lowers the enthalpy is accepted
+NEWTON_ENERGY_BELOW = 1e-7
+#: FIRE steps x particles per kernel call (~0.2 s of work; see :func:`_fire_stage`)
+FIRE_CHUNK_WORK = 8_000_000
+#: minimum FIRE steps per kernel call
+FIRE_CHUNK_MIN = 200
+#: residual to which the ladder's FIRE stages (above the target) are relaxed
+RUNG_RESIDUAL = 1e-2
 
 
 # --------------------------------------------------------------------------- state
@@ -137,6 +147,12 @@ class JammingState:
         FIRE steps so far.
     newton_iterations : int
         Newton iterations so far.
+    velocity : (N, 2) float64
+        FIRE velocities of ``reference`` (carried between the calls of one stage).
+    fire_control : (6,) float64
+        FIRE's own state between those calls (:func:`kernels.jamming.fire_minimize`).
+    progress : callable, optional
+        ``progress(stage, step, residual, pressure)`` (:func:`make_packing`).
     """
 
     reference: np.ndarray
@@ -147,6 +163,18 @@ class JammingState:
     box_mass: float = 1.0
     fire_steps: int = 0
     newton_iterations: int = 0
+    velocity: np.ndarray | None = None
+    fire_control: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6))
+    progress: object = None
+
+    def __post_init__(self):
+        if self.velocity is None:
+            self.velocity = np.zeros_like(self.reference)
+
+    def report(self, stage: str, step: int, residual: float, pressure: float) -> None:
+        """Call the ``progress`` callable of :func:`make_packing`, if any."""
+        if self.progress is not None:
+            self.progress(stage, int(step), float(residual), float(pressure))
 
     @property
     def n_particles(self) -> int:
@@ -332,17 +360,31 @@ def _residual_floor(box: float, mean_force: float) -> float:
     return FLOOR_FACTOR * np.finfo(np.float64).eps * box / mean_force if mean_force > 0 else math.inf
 
 
-def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, budget: int):
+def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, budget: int,
+                stage: str = "fire"):
     """FIRE 2.0 on the enthalpy at ``p_goal`` until residual < ftol and |p/p_goal - 1| < ptol.
 
-    Updates ``state`` (reference positions, log-strain, step count); returns
-    the kernel's (status, residual).
+    One fresh FIRE minimisation, run as kernel calls of ``FIRE_CHUNK_WORK / N``
+    steps (at least ``FIRE_CHUNK_MIN``) that carry FIRE's velocities and
+    controls over, so that ``state.progress`` is told every ~0.2 s; the
+    chunking is the same with or without a progress callable.  Updates
+    ``state`` (reference positions, log-strain, step count); returns the
+    kernel's (status, residual).
     """
-    log_strain, steps, status, ratio, _, _ = _jm.fire_minimize(
-        state.reference, state.radius, state.box_reference, state.log_strain, p_goal, True,
-        state.box_mass, ftol, ptol, FIRE_DT, budget, state.skin)
-    state.log_strain = log_strain
-    state.fire_steps += steps
+    chunk = max(FIRE_CHUNK_MIN, FIRE_CHUNK_WORK // state.n_particles)
+    state.fire_control[1] = 0.0  # dt = 0: a fresh start
+    done = 0
+    while True:
+        log_strain, steps, status, ratio, pressure, _ = _jm.fire_minimize(
+            state.reference, state.radius, state.box_reference, state.log_strain, p_goal, True,
+            state.box_mass, ftol, ptol, FIRE_DT, min(chunk, budget - done), state.skin, state.velocity,
+            state.fire_control)
+        state.log_strain = log_strain
+        state.fire_steps += steps
+        done += steps
+        state.report(stage, state.fire_steps, ratio, pressure)
+        if status != _jm.STATUS_MAX_STEPS or done >= budget:
+            break
     if status == _jm.STATUS_BOX_TOO_SMALL:
         raise InputError(f"N = {state.n_particles}: the box became too small for the minimum image "
                          "convention")
@@ -552,7 +594,7 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
     return hess, rhs, mi
 
 
-def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_MAX_ITER) -> _Polish:
+def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_MAX_ITER, report=None) -> _Polish:
     """Newton iterations on the enthalpy over non-rattlers and the box log-strain (step 3).
 
     r_i -> e^eps (r_i + u_i) (rattlers follow the box affinely and are then
@@ -562,6 +604,8 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
     position, st = _release_rattlers(position, radius, box)
     best = None
     for it in range(max_iter + 1):
+        if report is not None:
+            report("newton", it, st.residual, st.pressure)
         gp = st.pressure / p_target - 1.0
         tol_eff = max(tol, _residual_floor(box, st.mean_force))
         if st.residual < tol_eff and abs(gp) < ptol:
@@ -591,8 +635,9 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
                       f"smallest radius at iteration {it} (near-singular Hessian)")
             break
         merit = st.residual + abs(gp)
+        energy = 0.5 * float(np.sum(st.overlap ** 2))
         accepted = False
-        for damp in (1.0, 0.5, 0.25, 0.125):
+        for damp in NEWTON_DAMPING:
             new = position.copy()
             new[mi] += damp * step[:-1].reshape(-1, 2)
             de = damp * step[-1]
@@ -602,7 +647,13 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
             merit_new = st_new.residual + abs(st_new.pressure / p_target - 1.0)
             if logger.isEnabledFor(logging.DEBUG):
                 _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de)
-            if merit_new < merit or (st_new.residual < tol_eff and merit_new < 2 * merit):
+            # enthalpy change dH = dU + p d(L^2), exact while it is far above round-off: far from the
+            # minimum (contacts still changing) a step that lowers H is progress even if the largest
+            # force grows; near it the residual decides
+            d_enthalpy = (0.5 * float(np.sum(st_new.overlap ** 2)) - energy
+                          + p_target * box * box * math.expm1(2.0 * de))
+            descent = merit > NEWTON_ENERGY_BELOW and d_enthalpy < 0.0
+            if merit_new < merit or descent or (st_new.residual < tol_eff and merit_new < 2 * merit):
                 accepted = True
                 break
         if not accepted:
@@ -634,7 +685,12 @@ def _decompress(state: JammingState, ladder: list[float], max_steps: int) -> Non
         budget = max_steps - state.fire_steps
         if budget <= 0:
             break
-        _fire_stage(state, p_goal, FIRE_HANDOVER, 1e-3, budget)
+        _fire_stage(state, p_goal, RUNG_RESIDUAL, 1e-3, budget, "decompress")
+
+
+def _target_handover(p_target: float, n: int) -> float:
+    """FIRE residual at which the first Newton polish at the target is tried."""
+    return min(FIRE_HANDOVER, 1e-2 * math.sqrt(p_target)) * min(1.0, 1024.0 / n)
 
 
 def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
@@ -649,7 +705,7 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
     radius = state.radius
     # Newton's basin shrinks with the soft modes near jamming and at large N
     # (hand-over residuals measured in results/benchmarks/packing_notes.md)
-    handover = min(FIRE_HANDOVER, 1e-2 * math.sqrt(p_target)) * min(1.0, 1024.0 / n)
+    handover = _target_handover(p_target, n)
     position = box = st = None
     why = f"max_steps={max_steps} FIRE steps used up during the decompression ladder"
     for attempt in range(MAX_ATTEMPTS):
@@ -661,7 +717,8 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
             if attempt:
                 why = f"max_steps={max_steps} FIRE steps used up ({why})"
             break
-        status, ratio = _fire_stage(state, p_target, handover, min(1e-3, pressure_tolerance / 4), budget)
+        status, ratio = _fire_stage(state, p_target, handover, min(1e-3, pressure_tolerance / 4), budget,
+                                    "settle")
         if status == _jm.STATUS_MAX_STEPS and state.fire_steps >= max_steps:
             why = (f"max_steps={max_steps} FIRE steps used up before FIRE reached the "
                    f"Newton hand-over residual {handover:.1e} (FIRE residual {ratio:.3g})")
@@ -673,7 +730,8 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
             # FIRE alone got there (every force, rattlers' too, is small)
             logger.debug("attempt %d: FIRE state meets the criterion, no Newton needed", attempt)
             return _Outcome(position, box, st, True, "")
-        polish = _newton_polish(position, radius, box, p_target, tolerance, pressure_tolerance)
+        polish = _newton_polish(position, radius, box, p_target, tolerance, pressure_tolerance,
+                                report=state.report)
         position, box, st = polish.position, polish.box_length, polish.state
         state.newton_iterations += polish.iterations or 0
         if polish.converged:
@@ -729,7 +787,7 @@ def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressu
 
 
 def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity=0.2,
-                 tolerance=1e-10, pressure_tolerance=0.01, max_steps=None) -> Packing:
+                 tolerance=1e-10, pressure_tolerance=0.01, max_steps=None, progress=None) -> Packing:
     """Make a jammed packing of N disks at a target pressure (enthalpy FIRE + Newton).
 
     See the module docstring for the protocol. Deterministic from ``seed``
@@ -756,6 +814,14 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         Allowed |p / p_target - 1|.
     max_steps : int, optional
         Maximum total number of FIRE steps (default 2000 N + 200000).
+    progress : callable, optional
+        Called as ``progress(stage, step, residual, pressure)`` every ~0.2 s of
+        FIRE work and at every Newton iteration: ``stage`` is
+        ``"decompress"`` (the ladder above the target), ``"settle"`` (FIRE at
+        the target) or ``"newton"``; ``step`` the FIRE steps so far (Newton:
+        the iteration of the current polish); ``residual`` max |F_i| / <f>
+        and ``pressure`` the virial pressure.  The packing does not depend on
+        it.
 
     Returns
     -------
@@ -789,8 +855,11 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     tolerance = float(tolerance)
     pressure_tolerance = float(pressure_tolerance)
     max_steps = 2000 * n + 200_000 if max_steps is None else int(max_steps)
+    if progress is not None and not callable(progress):
+        raise InputError(f"progress must be callable, got {type(progress).__name__}")
     state, dist_meta = initial_state(n, seed=seed, distribution=distribution,
                                      polydispersity=polydispersity)
+    state.progress = progress
     _decompress(state, pressure_ladder(p_target), max_steps)
     outcome = _settle_at_target(state, p_target, tolerance, pressure_tolerance, max_steps)
     label = f"N={n}, p={p_target:g}, seed={seed}"

@@ -76,11 +76,12 @@ def test_fire_stall_and_newton_failure_end_in_a_clear_error(monkeypatch):
     real = kernels.jamming.fire_minimize
     calls = []
 
-    def stalling(y, radius, box_ref, log_strain, p_goal, box_dof, box_mass, ftol, ptol, dt0, max_steps, skin):
+    def stalling(*args):
+        ftol, max_steps = args[7], args[10]
         calls.append(ftol)
         if ftol >= 1e-3:  # the first hand-over (1e-3 at N = 16, p = 1e-2) is reached as usual
-            return real(y, radius, box_ref, log_strain, p_goal, box_dof, box_mass, ftol, ptol, dt0, max_steps, skin)
-        out = real(y, radius, box_ref, log_strain, p_goal, box_dof, box_mass, ftol, ptol, dt0, min(max_steps, 20), skin)
+            return real(*args)
+        out = real(*args[:10], min(max_steps, 20), *args[11:])
         return (out[0], out[1], kernels.jamming.STATUS_STALLED, *out[3:])
 
     monkeypatch.setattr(kernels.jamming, "fire_minimize", stalling)
