@@ -72,7 +72,7 @@ import scipy.sparse.linalg as spla
 
 from kernels import jamming as _jm
 from pipeline.errors import ConvergenceError, InputError, UnjammedError
-from pipeline.packing import DIM, ContactState, Packing, contact_state, z_isostatic
+from pipeline.packing import DIM, ContactState, Packing, contact_state, residual_floor, z_isostatic
 
 logger = logging.getLogger(__name__)
 
@@ -92,8 +92,6 @@ SKIN = 0.2
 FIRE_HANDOVER = 1e-3
 #: first pressure of the decompression ladder (half decades down to the target)
 LADDER_TOP = 1e-2
-#: safety factor of the round-off floor of the residual
-FLOOR_FACTOR = 8.0
 #: rattler forces below RATTLER_EPS * 1e-6 <f> are left alone
 RATTLER_EPS = 1e-10
 #: relative gap left between a freed rattler and its cage
@@ -355,11 +353,6 @@ def _wrap(position: np.ndarray, box: float) -> np.ndarray:
     return position
 
 
-def _residual_floor(box: float, mean_force: float) -> float:
-    """Round-off floor 8 eps_64 L / <f> of the force residual (module docstring)."""
-    return FLOOR_FACTOR * np.finfo(np.float64).eps * box / mean_force if mean_force > 0 else math.inf
-
-
 def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, budget: int,
                 stage: str = "fire"):
     """FIRE 2.0 on the enthalpy at ``p_goal`` until residual < ftol and |p/p_goal - 1| < ptol.
@@ -607,7 +600,7 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
         if report is not None:
             report("newton", it, st.residual, st.pressure)
         gp = st.pressure / p_target - 1.0
-        tol_eff = max(tol, _residual_floor(box, st.mean_force))
+        tol_eff = max(tol, residual_floor(box, st.mean_force))
         if st.residual < tol_eff and abs(gp) < ptol:
             return _Polish(position, box, st, True, it, "")
         if it == max_iter:
@@ -725,7 +718,7 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
             break
         position, box = state.configuration()
         st = contact_state(position, radius, box)
-        tol_eff = max(tolerance, _residual_floor(box, st.mean_force))
+        tol_eff = max(tolerance, residual_floor(box, st.mean_force))
         if st.residual < tol_eff and abs(st.pressure / p_target - 1.0) < pressure_tolerance:
             # FIRE alone got there (every force, rattlers' too, is small)
             logger.debug("attempt %d: FIRE state meets the criterion, no Newton needed", attempt)
@@ -902,7 +895,7 @@ def _packing_record(state: JammingState, outcome: _Outcome, *, seed: int, p_targ
         "n_contacts": m,
         "pressure_control": PRESSURE_CONTROL,
         "tolerance": tolerance,
-        "residual_floor": float(_residual_floor(box, st.mean_force)),
+        "residual_floor": float(residual_floor(box, st.mean_force)),
         "newton_iterations": int(state.newton_iterations),
     }
     radius = state.radius
