@@ -216,6 +216,7 @@ def test_krylov_basis_never_exceeds_the_dimension(system):
     assert res.info["basis_size"] <= system.n_interior
     assert res.residual.max() < 1e-12  # the whole space solves the system to round-off
 
+
 # ----------------------------------------------------------------------------- mode solvers
 
 
