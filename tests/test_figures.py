@@ -84,7 +84,13 @@ def test_regimes_six_lines_and_asymptotes(data):
 
 def test_gstar_and_collapse_line_counts(data):
     gstar, _, _ = data
-    assert _n_lines(fg.plot_gstar(gstar)) == 2 * PRESSURES.size + 1
+    ax = fg.plot_gstar(gstar)
+    assert _n_lines(ax) == 2 * PRESSURES.size + 1
+    # what is drawn: the ensemble means of G' and G'' against omega, largest Delta z (pressure 0) first
+    g = gstar.sel(beta=1.0)
+    for line, name in zip(ax.lines[:2], ("storage_modulus", "loss_modulus")):
+        np.testing.assert_array_equal(line.get_xdata(), gstar["omega"].values)
+        np.testing.assert_allclose(line.get_ydata(), np.mean(g[name].values[0], axis=0), rtol=1e-14)
     ax = fg.plot_gstar_collapse(gstar, 1.0, 2.0)
     assert _n_lines(ax) == 2 * PRESSURES.size + 2
     # the rescaled abscissa is omega / Delta z^lambda, restricted to omega < 0.3
@@ -94,7 +100,15 @@ def test_gstar_and_collapse_line_counts(data):
 
 def test_dos_plots(data):
     _, _, dos = data
-    assert _n_lines(fg.plot_dos(dos)) == PRESSURES.size + 1
+    ax = fg.plot_dos(dos)
+    assert _n_lines(ax) == PRESSURES.size + 1
+    # the first line is D(s) of the largest Delta z (pressure 0) at beta = 1, bins with modes only
+    d = dos.sel(beta=1.0).isel(pressure=0)
+    drawn = np.asarray(ax.lines[0].get_ydata(), float)
+    np.testing.assert_array_equal(ax.lines[0].get_xdata(), d["s"].values)
+    have = d["mode_count"].values >= 1
+    np.testing.assert_allclose(drawn[have], d["dos"].values[have], rtol=1e-14)
+    assert np.all(np.isnan(drawn[~have]))
     ax = fg.plot_dos_collapse(dos, 0.5, 2.0, s_max=0.1)
     assert _n_lines(ax) == PRESSURES.size
     # first line: the largest Delta z, x = s / Delta z^2, y = s^(1/2) D(s), only s <= 0.1
