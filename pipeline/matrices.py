@@ -243,6 +243,8 @@ class LinearSystem:
         2N' - 2 and (N' if beta > 0 else 0).
     grounded : int
         Index (among non-rattlers) of the grounded particle.
+    factors : dict
+        Factorisations made by :meth:`factorization`, by block.
     """
 
     geometry: Any
@@ -260,6 +262,44 @@ class LinearSystem:
     n_displacement: int
     n_rotation: int
     grounded: int = 0
+    factors: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
+
+    def factorization(self, block: str):
+        """The sparse factorisation of one SPD block, made once per system and shared by its users.
+
+        Parameters
+        ----------
+        block : {"K_uu", "B", "B_phi_phi"}
+            The grounded displacement block of K (quasistatic limit,
+            shift-invert, the LOBPCG polish), the interior damping B
+            (high-frequency limit), or its rotational block
+            (:class:`RotationCondensation`).
+
+        Returns
+        -------
+        pipeline.linalg.Factorization
+            Cached in :attr:`factors`.
+
+        Raises
+        ------
+        SolverError
+            The block is singular (floppy modes, an unjammed packing, a
+            bipartite contact network for ``B_phi_phi``).
+        """
+        if block not in self.factors:
+            nd = self.n_displacement
+            if block == "K_uu":
+                mat = self.stiffness[:nd, :nd]
+                reason = "K is singular (floppy modes or an unjammed packing)"
+            elif block == "B":
+                mat, reason = self.damping, "B is singular (floppy modes or an unjammed packing)"
+            elif block == "B_phi_phi" and self.n_rotation:
+                rot = slice(nd, self.n_interior)
+                mat, reason = self.damping[rot, rot], "the rotational block of B is singular"
+            else:
+                raise InputError(f"unknown block {block!r} (K_uu, B, or B_phi_phi with beta > 0)")
+            self.factors[block] = factorize(mat.tocsc(), block, reason=reason)
+        return self.factors[block]
 
     @property
     def n_particles(self) -> int:
@@ -531,8 +571,7 @@ class RotationCondensation:
             rot = np.arange(system.n_displacement, system.n_interior)
             self.rot = rot
             self.b_rk = bb[rot][:, self.keep].tocsr()
-            self.lu = factorize(bb[rot][:, rot].tocsc(), "the rotational block of B",
-                                reason="the rotational block of B is singular")
+            self.lu = system.factorization("B_phi_phi")
 
     def restore(self, vk) -> np.ndarray:
         """Bordered vector(s) ``(v_k, phi)`` with ``phi = -B_phi,phi^-1 B_phi,k v_k``.

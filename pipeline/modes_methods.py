@@ -36,7 +36,6 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pipeline.errors import ConvergenceError, InputError, SolverError
-from pipeline.linalg import factorize
 from pipeline.matrices import LinearSystem, RotationCondensation, condensed_damping_operator
 
 logger = logging.getLogger(__name__)
@@ -122,10 +121,7 @@ class _BorderedStiffnessSolve:
 
     def __init__(self, system: LinearSystem):
         nd = system.n_displacement
-        k_uu = system.stiffness[:nd, :nd].tocsc()
-        self.lu = factorize(k_uu, "K_uu",
-                            reason="K is singular (floppy modes or an unjammed packing); shift-invert around 0 "
-                                   "needs an invertible K")
+        self.lu = system.factorization("K_uu")  # shared with the quasistatic limit
         self.k_u = system.stiffness_strain[:nd]
         self.w = self.lu.solve(self.k_u)
         self.schur = system.stiffness_corner - self.k_u @ self.w

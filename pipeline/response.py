@@ -18,10 +18,10 @@ internal estimate).
 Methods (implemented in :mod:`pipeline.response_methods`)
 --------------------------------------------------------
 ``direct``
-    Sparse LU (:func:`pipeline.linalg.factorize`: SuperLU, ``permc_spec="MMD_AT_PLUS_A"``,
-    ``"COLAMD"`` above 2e4 DOFs, ``diag_pivot_thresh=0``, ``SymmetricMode``) of ``A(omega)``
-    per frequency, one step of iterative refinement; the fill-reducing ordering of the first frequency is reused
-    for the others (same sparsity pattern).  The reference method.
+    Sparse LU without pivoting (:func:`pipeline.linalg.factorize`: SuperLU in a postordered
+    minimum-degree order) of ``A(omega)`` per frequency, one step of iterative refinement; the
+    symbolic analysis of the first frequency is reused for the others (same sparsity pattern).
+    The reference method.
 ``amg``
     GMRES on the complex system, preconditioned by a smoothed-aggregation
     pyamg V-cycle of the real SPD matrix ``K + omega B`` (cycled separately on
@@ -68,7 +68,7 @@ import warnings
 import numpy as np
 
 from pipeline.errors import InputError, JamrheoWarning, SolverError
-from pipeline.linalg import check_finite, factorize
+from pipeline.linalg import check_finite
 from pipeline.matrices import LinearSystem, RotationCondensation, check_system
 from pipeline.response_methods import METHODS, check_omega, frequency_grid
 
@@ -261,7 +261,10 @@ def quasistatic_limits(system: LinearSystem):
     K).  To first order in omega, ``eta0 Omega = min_theta Q^T B Q`` at
     ``Q = (Q0, theta)``: the dissipation of the quasistatic field with the
     rotations relaxed, ``Q0^T S Q0`` with the condensed damping S
-    (:meth:`pipeline.matrices.RotationCondensation.quadratic_form`).
+    (:meth:`pipeline.matrices.RotationCondensation.quadratic_form`).  The
+    factorisations of ``K_uu`` and ``B_phi,phi`` are the system's own
+    (:meth:`pipeline.matrices.LinearSystem.factorization`), shared with
+    shift-invert and every other user.
 
     Returns
     -------
@@ -270,9 +273,8 @@ def quasistatic_limits(system: LinearSystem):
         with pre-stress) is returned with a :class:`JamrheoWarning`.
     """
     nd = system.n_displacement
-    k_uu = system.stiffness[:nd, :nd]
     k_u = system.stiffness_strain[:nd]
-    x0 = check_finite(factorize(k_uu, "K_uu (quasistatic limit)").solve(-k_u), "quasistatic solve")
+    x0 = check_finite(system.factorization("K_uu").solve(-k_u), "quasistatic solve")
     g0 = (system.stiffness_corner + k_u @ x0) / system.volume
     eta0 = RotationCondensation(system).quadratic_form(np.append(x0, 1.0)) / system.volume
     if g0 <= 0:
@@ -292,14 +294,14 @@ def high_frequency_limits(system: LinearSystem):
     ``eta_inf Omega = b_c - b_s^T B^-1 b_s = Q_inf^T B Q_inf``,
     ``G_inf Omega = Q_inf^T K Q_inf``.  Q_inf is affine only if B does not
     couple the strain to the displacements; at beta = 0 without pre-stress
-    B = tau0 K, so ``G_inf = G0`` (eqn:beta0).
+    B = tau0 K, so ``G_inf = G0`` (eqn:beta0).  One factorisation of B per
+    system (:meth:`pipeline.matrices.LinearSystem.factorization`).
 
     Returns
     -------
     G_inf, eta_inf : float
     """
-    y = check_finite(factorize(system.damping, "B (high-frequency limit)").solve(-system.damping_strain),
-                     "high-frequency solve")
+    y = check_finite(system.factorization("B").solve(-system.damping_strain), "high-frequency solve")
     eta_inf = (system.damping_corner + system.damping_strain @ y) / system.volume
     q = np.append(y, 1.0)
     g_inf = float(q @ (system.bordered_stiffness() @ q)) / system.volume

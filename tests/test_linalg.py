@@ -13,6 +13,8 @@ from pipeline.errors import InputError, SolverError
 from pipeline.gallery import jittered_network
 from pipeline.linalg import Factorization, available_backends, check_finite, default_backend, factorize, use_backend
 from pipeline.matrices import linear_system
+from pipeline.modes_methods import shift_invert
+from pipeline.response import high_frequency_limits, quasistatic_limits
 from pipeline.response_methods import direct, krylov
 
 
@@ -165,3 +167,24 @@ def test_check_finite():
     assert check_finite(x, "x") is x
     with pytest.raises(SolverError, match="non-finite"):
         check_finite(np.array([1.0, np.nan]), "a solve")
+
+
+def test_system_factorizations_are_made_once_and_shared(system):
+    fresh = linear_system(jittered_network(rows=8), beta=1.0)
+    nd = fresh.n_displacement
+    g0, eta0 = quasistatic_limits(fresh)  # factorises K_uu and B_phi,phi
+    assert set(fresh.factors) == {"K_uu", "B_phi_phi"}
+    k_uu = fresh.factors["K_uu"]
+    shift_invert(fresh, 4)  # shift-invert reuses the quasistatic limit's K_uu
+    assert fresh.factorization("K_uu") is k_uu and set(fresh.factors) == {"K_uu", "B_phi_phi"}
+    rhs = fresh.stiffness_strain[:nd]
+    assert _residual(fresh.stiffness[:nd, :nd], k_uu.solve(rhs), rhs) < 1e-12
+    high_frequency_limits(fresh)
+    b = fresh.factorization("B")
+    assert _residual(fresh.damping, b.solve(fresh.damping_strain), fresh.damping_strain) < 1e-12
+    # the shared factors give the same limits as a system that factorises afresh
+    assert quasistatic_limits(linear_system(jittered_network(rows=8), beta=1.0)) == pytest.approx((g0, eta0), rel=1e-12)
+    with pytest.raises(InputError, match="unknown block"):
+        fresh.factorization("K")
+    with pytest.raises(InputError, match="unknown block"):
+        linear_system(jittered_network(rows=8), beta=0.0).factorization("B_phi_phi")
