@@ -4,7 +4,17 @@ Only this module configures logging handlers and progress bars. Every
 :class:`~pipeline.errors.JamrheoError` (and every argument error) ends the
 program with a single line on stderr and a non-zero exit status. The
 library is imported inside the subcommands, so that ``--help`` and argument
-errors answer at once.
+errors answer at once, and each subcommand imports only what it uses.
+
+Before computing anything, a subcommand checks what could make it fail
+late or lose data: an output path that is one of the inputs, a directory,
+or not writable (:func:`check_output`); a request larger than the memory
+available (:mod:`pipeline.resources`); a packing out of force balance
+(``response``, ``modes``: refused unless ``--allow-unbalanced``, which is
+recorded in the output's attributes); an unreachable ``--scheduler``; a
+study that was never run or whose merged datasets are corrupt (``report``).
+Negative numbers are accepted as option values (``--pressure -1e-3``), so
+that the physics check, not the argument parser, answers.
 """
 
 from __future__ import annotations
@@ -12,7 +22,10 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
+import re
 import sys
+import time
 from pathlib import Path
 
 from pipeline.errors import InputError, JamrheoError
@@ -29,16 +42,26 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _number(kind, minimum, strict):
-    """Argparse type: a finite ``kind`` (float or int) that is > (strict) or >= ``minimum``."""
+    """Argparse type: a finite ``kind`` (float or int) that is > (strict) or >= ``minimum``.
+
+    Integers may be written as integral floats (``1e6``).
+    """
+    noun = "an integer" if kind is int else "a number"
 
     def parse(text: str):
         try:
-            value = kind(text)
+            value = float(text)
         except ValueError:
-            noun = "an integer" if kind is int else "a number"
             raise argparse.ArgumentTypeError(f"not {noun}: {text!r}") from None
         if not math.isfinite(value):
             raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+        if kind is int:
+            try:
+                value = int(text)
+            except ValueError:
+                if not value.is_integer():
+                    raise argparse.ArgumentTypeError(f"not {noun}: {text!r}") from None
+                value = int(value)
         if minimum is not None and (value <= minimum if strict else value < minimum):
             raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {minimum}, got {text}")
         return value
@@ -48,26 +71,174 @@ def _number(kind, minimum, strict):
 
 _positive_float = _number(float, 0, strict=True)
 _nonnegative_float = _number(float, 0, strict=False)
+_finite_float = _number(float, None, strict=False)
 _positive_int = _number(int, 0, strict=True)
 _nonnegative_int = _number(int, 0, strict=False)
+#: The smallest N ``pack`` accepts (below it the minimum image convention fails for bidisperse disks).
+MIN_PARTICLES = 16
+_particle_count = _number(int, MIN_PARTICLES, strict=False)
+_NEGATIVE_NUMBER = re.compile(r"-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|-inf(inity)?|-nan", re.IGNORECASE)
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """``["--pressure", "-1e-3"]`` -> ``["--pressure=-1e-3"]``, which argparse reads as a value.
+
+    argparse takes ``-1e-3`` for an option (it knows only ``-1`` and ``-.5``
+    as negative numbers), so the physics check would never see it.
+    """
+    out: list[str] = []
+    for arg in argv:
+        if (out and _NEGATIVE_NUMBER.fullmatch(arg) and out[-1].startswith("--") and "=" not in out[-1]
+                and out[-1] != "--"):
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
+# --------------------------------------------------------------------------- checks
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def check_output(out, *inputs) -> Path:
+    """Refuse an output path that would lose data or fail only after the computation.
+
+    Refused, with one line: ``out`` is one of ``inputs`` (the same file, also
+    through a link), an existing directory, or in a directory that cannot be
+    written. A missing directory is created when the output is written.
+
+    Raises
+    ------
+    InputError
+    """
+    out = Path(out)
+    for source in inputs:
+        if _same_file(out, Path(source)):
+            raise InputError(f"--out {out} is the input file {source}: refusing to overwrite an input "
+                             "(give another output name)")
+    if out.is_dir():
+        raise InputError(f"--out {out} is a directory: give a file name")
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"--out {out}: {parent} is not a directory")
+    try:  # the way the output will be written: a new file in that directory, renamed
+        import tempfile
+
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot write in {parent} ({exc.strerror or exc})") from None
+    return out
+
+
+def _check_beta(beta: float) -> None:
+    from pipeline.config import MAX_BETA
+
+    if beta > MAX_BETA:
+        raise InputError(f"--beta {beta:g} exceeds {MAX_BETA:g}: beyond it b_par is below the round-off "
+                         "of b_perp in the damping matrix")
+
+
+def _balanced_packing(path, allow_unbalanced: bool):
+    """Read a packing for response/modes; refuse it out of force balance unless allowed.
+
+    Returns the packing and the attributes that record the check.
+    """
+    from pipeline.packing import FORCE_BALANCE_TOLERANCE, check_force_balance, describe_packing
+    from pipeline.packing_io import read_packing
+
+    packing = read_packing(path)
+    if allow_unbalanced:
+        try:
+            residual = describe_packing(packing)["residual"]
+        except InputError as exc:
+            raise InputError(f"{path}: {exc}") from None
+        logger.warning("%s: force residual %.3g, not checked (--allow-unbalanced)", path, residual)
+    else:
+        residual = check_force_balance(packing, where=str(path))
+    return packing, {"allow_unbalanced": int(allow_unbalanced), "packing_residual": float(residual),
+                     "force_balance_tolerance": FORCE_BALANCE_TOLERANCE}
 
 
 # --------------------------------------------------------------------------- handlers
 def _cmd_pack(args) -> int:
+    from pipeline.packing import check_model_pressure
+    from pipeline.resources import check_memory, packing_memory
+
+    check_output(args.out)
+    check_model_pressure(args.pressure)
+    check_memory(packing_memory(args.n), f"a packing of {args.n} disks")
+
     from pipeline.jamming import make_packing
     from pipeline.packing import describe_packing
     from pipeline.packing_io import write_packing
 
-    packing = make_packing(
-        args.n,
-        args.pressure,
-        seed=args.seed,
-        distribution=args.distribution,
-        polydispersity=args.polydispersity,
-    )
+    kwargs = dict(seed=args.seed, distribution=args.distribution, polydispersity=args.polydispersity)
+    with _PackingProgress(args.n) as progress:
+        if progress.wanted and _accepts(make_packing, "progress"):
+            kwargs["progress"] = progress
+        packing = make_packing(args.n, args.pressure, **kwargs)
     write_packing(packing, args.out)
     _print_description(describe_packing(packing), args.out)
     return 0
+
+
+def _accepts(function, name: str) -> bool:
+    import inspect
+
+    return name in inspect.signature(function).parameters
+
+
+class _PackingProgress:
+    """Progress of ``make_packing``: ``progress(stage, step, residual, pressure)`` shown on stderr.
+
+    A tqdm status line when stderr is a terminal, else an INFO log line at
+    most every 10 s; with the FIRE step budget (2000 N + 200000) as the
+    upper estimate of the steps left. Shown only for N >= 4096 (smaller
+    packings take seconds).
+    """
+
+    MIN_N = 4096
+    LOG_EVERY = 10.0
+
+    def __init__(self, n: int):
+        self.n = n
+        self.budget = 2000 * n + 200_000
+        self.wanted = n >= self.MIN_N
+        self.bar = None
+        self.start = self.last = time.perf_counter()
+
+    def __enter__(self):
+        if self.wanted and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.budget, desc="packing", unit="step", file=sys.stderr,
+                            dynamic_ncols=True, bar_format="{desc}: {n_fmt} FIRE steps [{elapsed}] {postfix}")
+        return self
+
+    def __call__(self, stage, step, residual, pressure):
+        now = time.perf_counter()
+        text = f"{stage}, residual {residual:.2e}, p {pressure:.3e}"
+        if self.bar is not None:
+            self.bar.n = min(int(step), self.budget)
+            self.bar.set_postfix_str(text, refresh=True)
+        elif now - self.last >= self.LOG_EVERY:
+            self.last = now
+            elapsed = now - self.start
+            rate = step / elapsed if elapsed > 0 and step else 0.0
+            left = f", at most {(self.budget - step) / rate / 60:.0f} min left" if rate else ""
+            logger.warning("packing N=%d: %s, %d FIRE steps in %.0f s%s", self.n, text, step, elapsed, left)
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.close()
+        return False
 
 
 def _print_description(info: dict, path) -> None:
@@ -93,6 +264,7 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_convert(args) -> int:
+    check_output(args.out, args.file)
     from pipeline.packing_io import read_packing, write_packing
 
     write_packing(read_packing(args.file), args.out)
@@ -101,16 +273,21 @@ def _cmd_convert(args) -> int:
 
 
 def _cmd_response(args) -> int:
-    from pipeline.datasets import response_dataset
-    from pipeline.packing_io import read_packing
-    from pipeline.storage import write_dataset
-
+    check_output(args.out, args.packing)
     if args.omega_max <= args.omega_min:
         raise InputError(
             f"--omega-max ({args.omega_max}) must exceed --omega-min ({args.omega_min})"
         )
+    from pipeline.datasets import response_dataset
+    from pipeline.resources import check_memory, response_memory
+    from pipeline.storage import write_dataset
+
+    _check_beta(args.beta)
+    packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
+    check_memory(response_memory(packing.n_particles, args.n_omega, args.method),
+                 f"G*(omega) of {packing.n_particles} disks at {args.n_omega} frequencies by {args.method}")
     ds = response_dataset(
-        read_packing(args.packing),
+        packing,
         beta=args.beta,
         omega_min=args.omega_min,
         omega_max=args.omega_max,
@@ -119,6 +296,7 @@ def _cmd_response(args) -> int:
         method=args.method,
         on_failure=args.on_failure,
     )
+    ds.attrs.update(checked)
     write_dataset(ds, args.out)
     print(
         f"wrote {args.out}: {ds.sizes['omega']} frequencies, method {ds.attrs['method']}, "
@@ -129,17 +307,28 @@ def _cmd_response(args) -> int:
 
 
 def _cmd_modes(args) -> int:
+    check_output(args.out, args.packing)
     from pipeline.datasets import modes_dataset
-    from pipeline.packing_io import read_packing
+    from pipeline.resources import check_memory, modes_memory
     from pipeline.storage import write_dataset
 
+    _check_beta(args.beta)
+    packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
+    what = "all modes" if args.k is None else f"the {args.k} slowest modes"
+    check_memory(modes_memory(packing.n_particles, args.k, args.method),
+                 f"{what} of {packing.n_particles} disks by {args.method or 'the default method'}")
+    options = {} if args.maxiter is None else {"maxiter": args.maxiter}
+    if options and not _accepts(modes_dataset, "maxiter"):
+        raise InputError("--maxiter is not supported by this version's modes_dataset")
     ds = modes_dataset(
-        read_packing(args.packing),
+        packing,
         beta=args.beta,
         prestress=args.prestress,
         k=args.k,
         method=args.method,
+        **options,
     )
+    ds.attrs.update(checked)
     write_dataset(ds, args.out)
     print(f"wrote {args.out}: {ds.sizes['mode']} eigenrates by {ds.attrs['method']}")
     return 0
@@ -159,11 +348,15 @@ def _load_config(path):
 
 
 def _cmd_run(args) -> int:
+    if args.scheduler is not None:
+        from pipeline.resources import check_scheduler
+
+        check_scheduler(args.scheduler)  # in seconds, before the slow imports
+    elif args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    config = _load_config(args.config)
     from pipeline.study import run_study
 
-    config = _load_config(args.config)
-    if args.scheduler is None and args.workers < 1:
-        raise InputError(f"--workers must be >= 1, got {args.workers}")
     summary = run_study(config, results_root=args.results, workers=args.workers,
                         scheduler=args.scheduler, progress=_tqdm_progress)
     for failure in summary.failures:
@@ -184,8 +377,30 @@ def _write_report(config, results, bootstrap):
                         wall_time=total_wall_time(config, results))
 
 
+def _check_datasets(config, results, prog: str) -> None:
+    """Refuse a report of a study that was never run, or whose merged datasets are corrupt."""
+    from pipeline.storage import verify_checksum
+    from pipeline.tasks import study_dir
+
+    root = study_dir(config, results)
+    present = [root / f"{name}.nc" for name in ("gstar", "modes", "dos") if (root / f"{name}.nc").exists()]
+    if not present:
+        raise InputError(f"study {config.name} has no datasets in {root} (gstar.nc, modes.nc, dos.nc): "
+                         f"run '{prog} run {config.path}' first")
+    for path in present:
+        try:
+            intact = verify_checksum(path)
+        except Exception as exc:  # noqa: BLE001 - netCDF4/HDF5 fail in many ways on a damaged file
+            intact, why = False, f"cannot be read ({exc.__class__.__name__})"
+        else:
+            why = "its data do not match their checksum"
+        if intact is False:
+            raise InputError(f"{path} is corrupt: {why}; run '{prog} run {config.path}' to merge it again")
+
+
 def _cmd_report(args) -> int:
     config = _load_config(args.config)
+    _check_datasets(config, args.results, args.prog)
     print(f"report: {_write_report(config, args.results, args.bootstrap)}")
     return 0
 
@@ -223,6 +438,12 @@ def program_name(argv0: str | None = None) -> str:
     return "jamrheo" if path.stem == "jamrheo" else "python -m pipeline"
 
 
+_FORMATS = (".nc (netCDF), .xyz/.extxyz (extended XYZ), .gsd (HOOMD-blue), .data (LAMMPS data), "
+            "anything else text (x y radius)")
+_UNBALANCED = ("accept a packing out of force balance (force residual above 1e-8); recorded in the "
+               "output's attributes (allow_unbalanced = 1)")
+
+
 def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     """The argument parser of every subcommand; ``prog`` defaults to :func:`program_name`."""
     parser = _Parser(
@@ -235,35 +456,38 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("pack", help="make one jammed packing at a target pressure",
                        description="Make one jammed packing of N disks at a target pressure "
                                    "(FIRE energy minimisation; rattlers identified and recorded).")
-    p.add_argument("--n", type=_positive_int, required=True, help="number of disks (>= 16)")
-    p.add_argument("--pressure", type=_positive_float, required=True, help="target pressure p in units of k (> 0)")
+    p.add_argument("--n", type=_particle_count, required=True, help=f"number of disks (>= {MIN_PARTICLES})")
+    p.add_argument("--pressure", type=_finite_float, required=True,
+                   help="target pressure p in units of k (1e-9 <= p <= 0.1, where the model of small "
+                        "overlaps holds)")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed (default 0)")
     p.add_argument("--distribution", choices=["bidisperse", "polydisperse"], default="bidisperse",
                    help="size distribution: 50:50 bidisperse with radius ratio 1.4 (default), "
                         "or flat polydisperse")
     p.add_argument("--polydispersity", type=_positive_float, default=0.2,
                    help="relative width of the flat polydisperse distribution (default 0.2)")
-    p.add_argument("--out", required=True, help="output file: .nc (netCDF) or .txt (x y radius)")
+    p.add_argument("--out", required=True, help=f"output file: {_FORMATS}")
     p.set_defaults(func=_cmd_pack)
 
     p = sub.add_parser("info", help="print N, rattlers, phi, p, z, Delta z and the force residual of a packing",
                        description="Recompute contacts, rattlers, pressure and force residual of a "
-                                   "packing file (netCDF or text) from positions and radii and print them.")
-    p.add_argument("file", help="packing file (.nc or text)")
+                                   "packing file from positions and radii and print them.")
+    p.add_argument("file", help=f"packing file: {_FORMATS} (detected from the content)")
     p.set_defaults(func=_cmd_info)
 
-    p = sub.add_parser("convert", help="convert a packing between netCDF and text",
-                       description="Read a packing file of either format and write it in the format "
-                                   "given by the extension of --out (.nc or .txt).")
-    p.add_argument("file", help="input packing file")
-    p.add_argument("--out", required=True, help="output file (.nc or .txt)")
+    p = sub.add_parser("convert", help="convert a packing between netCDF, text, extended XYZ, GSD and LAMMPS data",
+                       description="Read a packing file of any format and write it in the format "
+                                   "given by the extension of --out.")
+    p.add_argument("file", help="input packing file (format detected from the content)")
+    p.add_argument("--out", required=True, help=f"output file: {_FORMATS}; not the input")
     p.set_defaults(func=_cmd_convert)
 
     p = sub.add_parser("response", help="complex shear modulus G*(omega) of one packing",
                        description="Solve (K + i omega B) Q = sigma (paper eq. osc_eom) on a log grid of "
                                    "frequencies and write G'(omega), G''(omega) and residuals to netCDF.")
-    p.add_argument("packing", help="packing file (.nc or text); rattlers are removed first")
-    p.add_argument("--beta", type=_nonnegative_float, default=1.0, help="damping ratio b_perp/b_par (>= 0, default 1)")
+    p.add_argument("packing", help="packing file (any format of 'info'); rattlers are removed first")
+    p.add_argument("--beta", type=_nonnegative_float, default=1.0,
+                   help="damping ratio b_perp/b_par (0 <= beta <= 1e12, default 1)")
     p.add_argument("--omega-min", type=_positive_float, default=1e-5, help="lowest frequency (tau0 = 1)")
     p.add_argument("--omega-max", type=_positive_float, default=1e2, help="highest frequency")
     p.add_argument("--n-omega", type=_positive_int, default=36, help="number of log-spaced frequencies")
@@ -272,20 +496,24 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                    help="solver (default auto)")
     p.add_argument("--on-failure", choices=["fallback", "fail"], default="fallback",
                    help="when an iterative solve does not converge: fall back to direct (default) or fail")
-    p.add_argument("--out", required=True, help="output netCDF file")
+    p.add_argument("--allow-unbalanced", action="store_true", help=_UNBALANCED)
+    p.add_argument("--out", required=True, help="output netCDF file (not the input)")
     p.set_defaults(func=_cmd_response)
 
     p = sub.add_parser("modes", help="relaxational eigenrates, eta_n and Gamma_n of one packing",
                        description="Solve (K + s B) v = 0 (paper eq. geneigprob) and write eigenrates, "
                                    "mode viscosities, shear couplings and non-affinities to netCDF.")
-    p.add_argument("packing", help="packing file (.nc or text); rattlers are removed first")
-    p.add_argument("--beta", type=_nonnegative_float, default=1.0, help="damping ratio (>= 0, default 1)")
+    p.add_argument("packing", help="packing file (any format of 'info'); rattlers are removed first")
+    p.add_argument("--beta", type=_nonnegative_float, default=1.0, help="damping ratio (0 <= beta <= 1e12, default 1)")
     p.add_argument("--prestress", action="store_true", help="include the pre-stress term of eq. V")
     p.add_argument("--k", type=_positive_int, default=None, help="number of slowest modes (default: all, dense)")
     p.add_argument("--method", choices=["dense", "lobpcg", "shift-invert"], default=None,
                    help="eigensolver (default: dense for all modes, shift-invert for --k, "
                         "the benchmark's fastest; lobpcg is the AMG-preconditioned alternative)")
-    p.add_argument("--out", required=True, help="output netCDF file")
+    p.add_argument("--maxiter", type=_positive_int, default=None,
+                   help="iteration limit of lobpcg / shift-invert (default: the method's own)")
+    p.add_argument("--allow-unbalanced", action="store_true", help=_UNBALANCED)
+    p.add_argument("--out", required=True, help="output netCDF file (not the input)")
     p.set_defaults(func=_cmd_modes)
 
     p = sub.add_parser("run", help="run (or resume) a study from a TOML config",
@@ -332,7 +560,8 @@ def _configure_logging(verbosity: int) -> None:
 def main(argv=None) -> int:
     """Entry point of ``python -m pipeline`` and of the ``jamrheo`` console script; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
+    args.prog = parser.prog
     _configure_logging(args.verbose)
     try:
         return int(args.func(args) or 0)

@@ -12,6 +12,14 @@ stores a SHA-256 checksum of the file's data in the global attribute
 :data:`CHECKSUM_ATTR` (:func:`data_checksum`); :func:`verify_checksum`
 recomputes it, so a file whose bytes changed after it was written (a flipped
 bit, a partial copy) is detected before it is used.
+
+Temporary files are named ``.<name>.<host>~<pid>.<random>.tmp``: a run that
+was killed (``kill -9``) leaves one behind, and :func:`clean_stale_temporaries`
+removes those whose process is gone. :func:`exclusive_lock` is the per-task
+lock of concurrent runs: an ``O_EXCL`` lock file holding the owner's host
+and PID; a lock whose process on this host is gone is stale and broken.
+A path that cannot be written (a directory in the way, no permission, no
+such parent) raises :class:`~pipeline.errors.InputError` naming it.
 """
 
 from __future__ import annotations
@@ -19,10 +27,14 @@ from __future__ import annotations
 import contextlib
 import datetime
 import hashlib
+import json
 import logging
 import os
+import re
+import socket
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 import numba
@@ -30,6 +42,7 @@ import numpy
 import scipy
 
 import pipeline
+from pipeline.errors import InputError
 
 logger = logging.getLogger(__name__)
 
@@ -43,11 +56,34 @@ _VALUE_ENCODINGS = ("_FillValue", "dtype", "units", "calendar", "scale_factor", 
                     "missing_value")
 
 
+#: Temporaries older than this (seconds) whose owner cannot be checked (another host) are stale.
+STALE_AGE = 24 * 3600
+_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?P<host>[^.~/]*)~(?P<pid>\d+)\.[^.]+\.tmp$")
+
+
+def _owner() -> str:
+    """``<host>~<pid>`` of this process (dots in the host name replaced), as temporaries record it."""
+    return f"{socket.gethostname().replace('.', '_')}~{os.getpid()}"
+
+
+def _cannot_write(path: Path, exc: OSError) -> InputError:
+    if isinstance(exc, IsADirectoryError) or path.is_dir():
+        return InputError(f"cannot write {path}: it is a directory (give a file name)")
+    return InputError(f"cannot write {path}: {exc.strerror or exc}")
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path beside ``path``; rename it to ``path`` on success.
 
-    On an exception the temporary file is removed and ``path`` is untouched.
+    The parent directory is created if missing. On an exception the
+    temporary file is removed and ``path`` is untouched.
+
+    Raises
+    ------
+    InputError
+        ``path`` is a directory, or its directory cannot be created or
+        written (the message names the path and the reason).
 
     Examples
     --------
@@ -59,8 +95,13 @@ def atomic_path(path):
     'done'
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    if path.is_dir():
+        raise InputError(f"cannot write {path}: it is a directory (give a file name)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{_owner()}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise _cannot_write(path, exc) from None
     os.close(fd)
     tmp = Path(tmp)
     # mkstemp creates 0600 files; give the result the permissions a plain open() would
@@ -69,10 +110,125 @@ def atomic_path(path):
     os.chmod(tmp, 0o666 & ~umask)
     try:
         yield tmp
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise _cannot_write(path, exc) from None
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    except OSError:
+        return True
+    return True
+
+
+def clean_stale_temporaries(directory, *, max_age: float = STALE_AGE) -> list[Path]:
+    """Remove the temporaries that interrupted writes left under ``directory``; return them.
+
+    A temporary of :func:`atomic_path` is stale when its process, on this
+    host, is gone; one from another host (or without an owner, written by an
+    older version) when it is older than ``max_age`` seconds. Temporaries of
+    live writers are kept.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    host, now, removed = _owner().split("~")[0], time.time(), []
+    for tmp in directory.rglob(".*.tmp"):
+        match = _TEMPORARY.match(tmp.name)
+        try:
+            if match and match["host"] == host:
+                stale = not _process_alive(int(match["pid"]))
+            else:
+                stale = now - tmp.stat().st_mtime > max_age
+            if stale:
+                tmp.unlink()
+                removed.append(tmp)
+        except OSError:  # gone meanwhile, or not ours to remove
+            continue
+    if removed:
+        logger.info("removed %d stale temporary files under %s", len(removed), directory)
+    return removed
+
+
+def lock_owner(lock) -> dict | None:
+    """The ``{"host", "pid", "started"}`` record of a lock file, None if absent or unreadable."""
+    try:
+        record = json.loads(Path(lock).read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
+
+
+def _lock_is_stale(record: dict | None, lock: Path, max_age: float) -> bool:
+    if record is None:  # being written, or garbage: stale only when old
+        try:
+            return time.time() - lock.stat().st_mtime > max_age
+        except OSError:
+            return True
+    if record.get("host") == socket.gethostname():
+        return not _process_alive(int(record.get("pid", -1)))
+    return time.time() - float(record.get("started", 0)) > max_age
+
+
+@contextlib.contextmanager
+def exclusive_lock(lock, *, max_age: float = STALE_AGE):
+    """Hold the lock file ``lock`` for the block; yield True, or False if another process holds it.
+
+    The lock is created with ``O_CREAT | O_EXCL`` (its directory too, if
+    missing) and records this
+    process's host, PID and start time (:func:`lock_owner`); it is removed
+    when the block ends. A lock of a process that is gone (same host), or
+    older than ``max_age`` seconds (another host, where the PID cannot be
+    checked), is stale: it is broken and taken.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> lock = pathlib.Path(tempfile.mkdtemp()) / "task.lock"
+    >>> with exclusive_lock(lock) as mine:
+    ...     with exclusive_lock(lock) as again:
+    ...         mine, again, lock.exists()
+    (True, False, True)
+    >>> lock.exists()
+    False
+    """
+    lock = Path(lock)
+    record = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()}
+    acquired = False
+    for _ in range(2):  # the second attempt after breaking a stale lock
+        try:
+            lock.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            held = lock_owner(lock)
+            if not _lock_is_stale(held, lock, max_age):
+                break
+            logger.warning("breaking the stale lock %s (%s)", lock, held or "unreadable")
+            with contextlib.suppress(FileNotFoundError):
+                lock.unlink()
+            continue
+        except OSError as exc:
+            raise _cannot_write(lock, exc) from None
+        with os.fdopen(fd, "w") as fh:
+            json.dump(record, fh)
+        acquired = True
+        break
+    try:
+        yield acquired
+    finally:
+        if acquired and lock_owner(lock) == record:
+            with contextlib.suppress(FileNotFoundError):
+                lock.unlink()
 
 
 def _git_commit() -> str:

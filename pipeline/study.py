@@ -11,6 +11,25 @@ cluster (``scheduler=ADDRESS``): every path calls the same
 :func:`execute_task`, so they give identical files. The finished task files
 are merged by :func:`pipeline.datasets.merge_study`; every run appends its
 summary to ``run_log.jsonl`` (:func:`total_wall_time`).
+
+Safety (issue 10):
+
+* two runs of one study share the work: each task runs under a lock file
+  ``<kind>/<key>.nc.lock`` (:func:`pipeline.storage.exclusive_lock`, PID and
+  host inside; the lock of a process that died is broken), so a second run
+  skips the tasks the first is computing, and the tasks that depend on them;
+* a run first removes the temporaries that killed runs left behind
+  (:func:`pipeline.storage.clean_stale_temporaries`), and refuses a study
+  whose estimated memory (:func:`pipeline.resources.study_memory`) exceeds
+  what is available;
+* paths are resolved on the client: Dask workers get absolute paths, a
+  marker file written by the client must be visible to every worker before
+  any task runs, and every task file a worker reports written must be
+  visible to the client afterwards; otherwise the run fails with one line
+  saying the results directory must be on a file system the workers share;
+* the packing of a response or modes task must be in force balance
+  (:func:`pipeline.packing.check_force_balance`); its residual is recorded
+  in the task file (``packing_residual``).
 """
 
 from __future__ import annotations
@@ -18,7 +37,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import time
+import uuid
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -26,12 +48,20 @@ from threadpoolctl import threadpool_limits
 
 from pipeline.config import StudyConfig
 from pipeline.datasets import merge_study, modes_dataset, response_dataset
+from pipeline.errors import InputError, JamrheoWarning
 from pipeline.jamming import make_packing
+from pipeline.packing import check_force_balance
 from pipeline.packing_io import read_packing, write_packing
-from pipeline.storage import atomic_path, write_dataset
+from pipeline.resources import check_memory, study_memory
+from pipeline.storage import atomic_path, clean_stale_temporaries, exclusive_lock, write_dataset
 from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 
 logger = logging.getLogger(__name__)
+
+#: Seconds to wait for a Dask scheduler to answer before giving up.
+SCHEDULER_TIMEOUT = 5
+_SHARED_FS = ("the results directory {root} must be on a file system the Dask workers share "
+              "(give --results a path on a shared file system)")
 
 
 def execute_task(kind: str, params: dict, key: str, out: str, dep_paths: tuple[str, ...]) -> str:
@@ -55,29 +85,59 @@ def _execute_task(kind, params, key, out, dep_paths):
         packing.meta["task_key"] = key
         write_packing(packing, out)
     elif kind == "response":
-        ds = response_dataset(read_packing(dep_paths[0]), **params)
-        ds.attrs["task_key"] = key
+        packing = read_packing(dep_paths[0])
+        residual = check_force_balance(packing, where=dep_paths[0])
+        ds = response_dataset(packing, **params)
+        ds.attrs.update(task_key=key, packing_residual=residual)
         write_dataset(ds, out)
     elif kind == "modes":
         kwargs = dict(params)
         count = kwargs.pop("count")
-        ds = modes_dataset(read_packing(dep_paths[0]), k=count or None, **kwargs)
-        ds.attrs["task_key"] = key
+        packing = read_packing(dep_paths[0])
+        residual = check_force_balance(packing, where=dep_paths[0])
+        ds = modes_dataset(packing, k=count or None, **kwargs)
+        ds.attrs.update(task_key=key, packing_residual=residual)
         write_dataset(ds, out)
     else:  # pragma: no cover - plan_tasks makes only the kinds above
         raise ValueError(f"unknown task kind {kind!r}")
     return out
 
 
+def lock_path(out) -> Path:
+    """The lock file of the task whose file is ``out``: ``out`` + ``.lock``."""
+    return Path(f"{out}.lock")
+
+
+def run_task(kind: str, params: dict, key: str, out: str, dep_paths: tuple[str, ...]) -> str:
+    """Run one task under its lock; return ``"done"``, ``"skipped"`` or ``"locked"``.
+
+    ``"locked"``: another process holds the task's lock (it is computing
+    it); ``"skipped"``: the task's file became valid while this run waited
+    (another run finished it). A plain top-level function of plain arguments,
+    like :func:`execute_task`, which it calls.
+    """
+    with exclusive_lock(lock_path(out)) as mine:
+        if not mine:
+            return "locked"
+        if Path(out).exists():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", JamrheoWarning)  # the runner warned already
+                if task_file_is_valid(Path(out), key):
+                    return "skipped"
+        execute_task(kind, params, key, out, dep_paths)
+        return "done"
+
+
 # ----------------------------------------------------------------------------- running
 @dataclasses.dataclass
 class RunSummary:
-    """What one run did: tasks done, skipped (already done), failed and blocked, and its wall time."""
+    """What one run did: tasks done, skipped (already done), failed, blocked and locked, and its wall time."""
 
     done: int = 0
     skipped: int = 0
     failed: int = 0
     blocked: int = 0
+    locked: int = 0
     wall_time: float = 0.0
     failures: list[str] = dataclasses.field(default_factory=list)
 
@@ -87,6 +147,8 @@ class RunSummary:
                 f"{self.failed} failed")
         if self.blocked:
             text += f", {self.blocked} not run (their packing failed)"
+        if self.locked:
+            text += f", {self.locked} left to another run of this study (locked)"
         return text + f", wall time {self.wall_time:.1f} s"
 
 
@@ -110,60 +172,65 @@ class _NoProgress:
         pass
 
 
-def _run_stage(tasks, root, executor_kind, pool, progress, summary, failed_keys):
+def _run_stage(tasks, root, executor_kind, pool, progress, summary, failed_keys, waiting_keys, written):
     bar = progress(len(tasks), tasks[0].kind if tasks else "") if progress else _NoProgress()
-    submitted = {}
-    for task in tasks:
-        out = root / task.relpath
-        if task_file_is_valid(out, task.key):
-            summary.skipped += 1
-            bar.update()
-            continue
-        if any(d in failed_keys for d in task.deps):
-            summary.blocked += 1
-            failed_keys.add(task.key)
-            bar.update()
-            continue
-        args = (task.kind, task.params, task.key, str(out), tuple(str(root / f"packing/{d}.nc") for d in task.deps))
-        if executor_kind == "inline":
-            submitted[task.key] = (task, _Done(execute_task, args))
-        elif executor_kind == "dask":
-            submitted[task.key] = (task, pool.submit(execute_task, *args, pure=False, key=f"{task.kind}-{task.key}"))
-        else:
-            submitted[task.key] = (task, pool.submit(execute_task, *args))
-    futures = {fut: task for task, fut in submitted.values()}
-    if executor_kind == "dask":
-        from distributed import as_completed as dask_as_completed
+    futures = {}
 
-        iterator = dask_as_completed(list(futures))
-    elif executor_kind == "inline":
-        iterator = list(futures)
-    else:
-        iterator = as_completed(futures)
-    for fut in iterator:
-        task = futures[fut]
-        try:
-            fut.result()
+    def finish(task, result):
+        if result == "done":
             summary.done += 1
-        except Exception as exc:  # noqa: BLE001 - a failed task must not stop the others
-            _record_failure(summary, failed_keys, task, exc)
+            written.append(task)
+        elif result == "skipped":
+            summary.skipped += 1
+        else:  # "locked": another run computes it
+            summary.locked += 1
+            waiting_keys.add(task.key)
         bar.update()
-    bar.close()
 
+    try:
+        for task in tasks:
+            out = root / task.relpath
+            if task_file_is_valid(out, task.key):
+                summary.skipped += 1
+                bar.update()
+                continue
+            if any(d in failed_keys for d in task.deps):
+                summary.blocked += 1
+                failed_keys.add(task.key)
+                bar.update()
+                continue
+            if any(d in waiting_keys for d in task.deps):  # its packing is another run's
+                summary.locked += 1
+                waiting_keys.add(task.key)
+                bar.update()
+                continue
+            args = (task.kind, task.params, task.key, str(out),
+                    tuple(str(root / f"packing/{d}.nc") for d in task.deps))
+            if executor_kind == "inline":  # run now, so that the bar advances per task
+                try:
+                    finish(task, run_task(*args))
+                except Exception as exc:  # noqa: BLE001 - a failed task must not stop the others
+                    _record_failure(summary, failed_keys, task, exc)
+                    bar.update()
+            elif executor_kind == "dask":
+                futures[pool.submit(run_task, *args, pure=False, key=f"{task.kind}-{task.key}")] = task
+            else:
+                futures[pool.submit(run_task, *args)] = task
+        if executor_kind == "dask":
+            from distributed import as_completed as dask_as_completed
 
-class _Done:
-    """A completed 'future' for inline execution (same interface as concurrent.futures)."""
-
-    def __init__(self, fn, args):
-        try:
-            self._value, self._exc = fn(*args), None
-        except Exception as exc:  # noqa: BLE001 - raised again by result(): a failed task must not stop the others
-            self._value, self._exc = None, exc
-
-    def result(self):
-        if self._exc is not None:
-            raise self._exc
-        return self._value
+            iterator = dask_as_completed(list(futures))
+        else:
+            iterator = as_completed(futures)
+        for fut in iterator:
+            task = futures[fut]
+            try:
+                finish(task, fut.result())
+            except Exception as exc:  # noqa: BLE001 - a failed task must not stop the others
+                _record_failure(summary, failed_keys, task, exc)
+                bar.update()
+    finally:
+        bar.close()
 
 
 def _record_failure(summary, failed_keys, task, exc):
@@ -182,41 +249,63 @@ def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
     ----------
     config : StudyConfig
     results_root : path
-        Results go to ``results_root/<study name>/``.
+        Results go to ``results_root/<study name>/`` (resolved to an absolute
+        path here, on the client).
     workers : int
         1 runs tasks in this process; more uses a local process pool.
     scheduler : str, optional
         Address of a running Dask distributed scheduler (overrides ``workers``).
     progress : callable, optional
         ``progress(total, description)`` returning an object with ``update()``
-        and ``close()`` (the CLI passes tqdm).
+        and ``close()`` (the CLI passes tqdm); updated once per task.
+
+    Raises
+    ------
+    InputError
+        The study directory cannot be written; the study needs more memory
+        than is available (local runs); the scheduler cannot be reached; the
+        results directory is not shared with the Dask workers.
     """
     start = time.perf_counter()
-    root = study_dir(config, results_root)
-    root.mkdir(parents=True, exist_ok=True)
+    root = study_dir(config, Path(results_root).expanduser().resolve())
+    if scheduler is None:
+        check_memory(study_memory(config, workers),
+                     f"study {config.name!r} with {workers} worker{'s' if workers != 1 else ''}")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the study directory {root}: {exc.strerror or exc}") from None
     with atomic_path(root / "config.toml") as tmp:
         tmp.write_text(config.source)
+    clean_stale_temporaries(root)
     tasks = plan_tasks(config)
     stages = [[t for t in tasks if t.kind == "packing"], [t for t in tasks if t.kind != "packing"]]
     summary = RunSummary()
     failed_keys: set[str] = set()
+    waiting_keys: set[str] = set()
+    written: list = []
     finished = False
     try:
         if scheduler is not None:
-            from distributed import Client
-
-            with Client(scheduler) as client:
+            with _dask_client(scheduler) as client:
+                _check_shared(client, root)
                 for stage in stages:
-                    _run_stage(stage, root, "dask", client, progress, summary, failed_keys)
+                    _run_stage(stage, root, "dask", client, progress, summary, failed_keys, waiting_keys,
+                               written)
+            missing = [t for t in written if not (root / t.relpath).exists()]
+            if missing:
+                raise InputError(f"{len(missing)} of {len(written)} task files the Dask workers wrote are "
+                                 f"not visible here: " + _SHARED_FS.format(root=root))
         elif workers > 1:
             with ProcessPoolExecutor(max_workers=workers) as pool:
                 for stage in stages:
-                    _run_stage(stage, root, "process", pool, progress, summary, failed_keys)
+                    _run_stage(stage, root, "process", pool, progress, summary, failed_keys, waiting_keys,
+                               written)
         else:
             for stage in stages:
-                _run_stage(stage, root, "inline", None, progress, summary, failed_keys)
+                _run_stage(stage, root, "inline", None, progress, summary, failed_keys, waiting_keys, written)
         if merge:
-            merge_study(config, results_root, tasks=tasks)
+            merge_study(config, root.parent, tasks=tasks)
         finished = True
     finally:
         # an interrupted run is logged too, so the study's total wall time stays right
@@ -225,12 +314,45 @@ def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
     return summary
 
 
+def _dask_client(address: str):
+    """A Dask ``Client`` of the scheduler at ``address``, or one line saying why there is none."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise InputError("--scheduler needs the 'distributed' package (pip install distributed)") from None
+    try:
+        return Client(address, timeout=SCHEDULER_TIMEOUT)
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        detail = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
+        raise InputError(f"cannot reach the Dask scheduler at {address!r} within {SCHEDULER_TIMEOUT} s: "
+                         f"{detail}") from None
+
+
+def _check_shared(client, root: Path) -> None:
+    """Fail unless every Dask worker sees a marker file the client wrote in ``root``."""
+    marker = root / f".workers-see-this-{uuid.uuid4().hex}"
+    marker.write_text("written by the client of a jamrheo run\n")
+    try:
+        seen = client.run(os.path.exists, str(marker))
+    finally:
+        marker.unlink()
+    blind = sorted(worker for worker, ok in seen.items() if not ok)
+    if not seen:
+        raise InputError("the Dask scheduler has no workers")
+    if blind:
+        raise InputError(f"{len(blind)} of {len(seen)} Dask workers do not see {root}: "
+                         + _SHARED_FS.format(root=root))
+
+
 def _log_run(root: Path, summary: RunSummary, **how) -> None:
     """Append this run's summary to ``run_log.jsonl`` (the report sums the wall times)."""
     record = {"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **how,
               **{k: v for k, v in dataclasses.asdict(summary).items() if k != "failures"}}
-    with open(root / "run_log.jsonl", "a") as fh:
-        fh.write(json.dumps(record) + "\n")
+    try:
+        with open(root / "run_log.jsonl", "a") as fh:
+            fh.write(json.dumps(record) + "\n")
+    except OSError as exc:  # never hide the run's own outcome
+        logger.warning("could not append to %s: %s", root / "run_log.jsonl", exc.strerror or exc)
 
 
 def total_wall_time(config: StudyConfig, results_root="results") -> float | None:

@@ -125,18 +125,21 @@ def test_pack_info_convert_info(tmp_path):
 @pytest.mark.parametrize(
     "args, phrase",
     [
-        (["pack", "--n", 64, "--pressure", -1e-3, "--out", "x.nc"], "must be > 0"),
+        (["pack", "--n", 64, "--pressure", "-1e-3", "--out", "x.nc"], "pressure -0.001 is outside 1e-09 <= p"),
+        (["pack", "--n", 64, "--pressure", "5", "--out", "x.nc"], "the range in which the harmonic soft-disk model"),
         (["pack", "--n", 64, "--pressure", "nan", "--out", "x.nc"], "not a finite number"),
         (["pack", "--n", 64, "--pressure", "inf", "--out", "x.nc"], "not a finite number"),
         (["pack", "--n", 64, "--pressure", "1e-3", "--polydispersity=-inf",
           "--distribution", "polydisperse", "--out", "x.nc"], "not a finite number"),
-        (["pack", "--n", 3, "--pressure", 1e-3, "--out", "x.nc"], "at least 4"),
+        (["pack", "--n", 15, "--pressure", 1e-3, "--out", "x.nc"], "argument --n: must be >= 16, got 15"),
+        (["pack", "--n", "64.5", "--pressure", 1e-3, "--out", "x.nc"], "argument --n: not an integer"),
         (["info", "missing.nc"], "missing.nc: no such file"),
         (["info", "bad.txt"], "bad.txt, line 3: negative or zero radius"),
         (["convert", "bad.txt", "--out", "y.nc"], "bad.txt, line 3"),
         (["info", "coincident.txt"], "coincident.txt: disks 0 and 1 sit at the same position"),
     ],
-    ids=["negative-pressure", "nan-pressure", "inf-pressure", "inf-polydispersity", "n3",
+    ids=["negative-pressure", "pressure-out-of-model", "nan-pressure", "inf-pressure", "inf-polydispersity",
+         "n15", "n-not-integer",
          "missing-file", "bad-file", "convert-bad-file", "coincident-disks"],
 )
 def test_bad_input_is_one_line_error(tmp_path, args, phrase):

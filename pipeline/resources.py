@@ -1,0 +1,322 @@
+"""Resources: the memory a request needs against what is available, and a reachable Dask scheduler.
+
+A request that cannot fit is refused with one line naming the estimate and
+the limit (:func:`check_memory`), before the kernel's out-of-memory killer
+ends the process (and other jobs on a shared node with it) or NumPy raises a
+MemoryError deep inside a solver.
+
+The estimates are of the *extra* memory a computation allocates, from the
+shapes alone: with ``n = 3 N + 1`` unknowns of the full model (eq. osc_eom)
+and ``n_c = 2 N`` of the condensed one (eq. geneigprob), N the number of
+disks before rattler removal (an upper bound of N')::
+
+    sparse factor (complex LU)   2 * 16 * FILL * n log2 n        (direct, per frequency in turn)
+    sparse factor (real)         8 * FILL * n log2 n             (krylov, shift-invert, packings)
+    krylov                       KRYLOV_BYTES * n * n_omega      (every frequency at once)
+    dense eigendecomposition     DENSE_COPIES * 8 * n_c**2        (modes "dense", G* "spectral")
+    shift-invert, lobpcg         8 * n_c * 3 * max(2 k + 1, 20)  (Krylov / LOBPCG blocks)
+    make_packing                 N * (2 kB + 400 B log2 N)
+
+with ``FILL = 10`` (fill of a nested-dissection factor of a 2d contact
+network, measured 7-8 at N = 1024..16384) and the constants measured as the
+peak resident-set growth of each method at N = 256 and 1024 (krylov 65
+bytes per unknown and frequency, dense modes 6.6 copies of an ``n_c x n_c``
+matrix, spectral G* 5.1), rounded up. They are estimates: their use is to
+refuse requests that cannot fit by far (``--n-omega 1e8`` would need
+terabytes), not to pack a node to the last byte. A study's estimate is its
+largest task times the number of tasks that run at once, plus the merge.
+
+The limit is the memory available to this process (:func:`available_memory`):
+on Linux ``MemAvailable`` of ``/proc/meminfo``, lowered to what the cgroup
+(v2 ``memory.max``, v1 ``memory.limit_in_bytes``) leaves; elsewhere
+``os.sysconf`` (available or, lacking that, half of the physical pages);
+where neither answers, a conservative :data:`FALLBACK_LIMIT`. The
+environment variable :data:`LIMIT_VARIABLE` (``JAMRHEO_MEMORY_LIMIT``, bytes
+or a number with ``K``, ``M``, ``G`` or ``T``) sets the limit explicitly.
+
+:func:`check_scheduler` checks a ``--scheduler`` address and that something
+answers there within seconds, before the (slow) import of :mod:`distributed`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+from pathlib import Path
+
+from pipeline.errors import InputError
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["response_memory", "modes_memory", "packing_memory", "study_memory", "available_memory",
+           "check_memory", "format_bytes", "parse_bytes", "check_scheduler", "LIMIT_VARIABLE"]
+
+#: Environment variable that sets the memory limit explicitly.
+LIMIT_VARIABLE = "JAMRHEO_MEMORY_LIMIT"
+#: The limit where the operating system tells nothing (bytes).
+FALLBACK_LIMIT = 2 * 2**30
+FILL = 10.0
+KRYLOV_BYTES = 80
+DENSE_COPIES = 7
+_SPARSE_BYTES_PER_UNKNOWN = 2 * 40 * 12  # K and B: ~40 entries per row (value and index)
+_UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+
+
+def _unknowns(n_particles: int) -> int:
+    return 3 * int(n_particles) + 1
+
+
+def _factor(n: int, complex_values: bool) -> float:
+    size = FILL * n * math.log2(max(n, 2))
+    return size * (2 * 16 if complex_values else 8)
+
+
+def _dense(n_particles: int, copies: int) -> float:
+    n_c = 2 * int(n_particles)
+    return copies * 8.0 * n_c * n_c
+
+
+def response_memory(n_particles: int, n_omega: int, method: str = "auto") -> int:
+    """Estimated extra bytes of G*(omega) of one packing (eq. osc_eom), by method.
+
+    ``auto`` takes the largest of the methods it may choose.
+
+    Examples
+    --------
+    >>> format_bytes(response_memory(1024, 2000, "krylov"))  # measured: 398 MiB
+    '475 MiB'
+    >>> response_memory(64, 10**8) > 10**12  # the issue's --n-omega 1e8
+    True
+    """
+    n = _unknowns(n_particles)
+    n_omega = int(n_omega)
+    matrices = _SPARSE_BYTES_PER_UNKNOWN * n
+    per_omega = 64 * n_omega  # the result arrays
+    estimates = {
+        "direct": _factor(n, True) + 16 * n * 4,
+        "krylov": _factor(n, False) + KRYLOV_BYTES * n * n_omega,
+        "amg": 16 * n * 120 + 10 * matrices,
+        "spectral": _dense(n_particles, 6) + 16 * 2 * int(n_particles) * n_omega,
+    }
+    if method == "auto":
+        chosen = max(estimates["direct"], estimates["krylov"])
+    else:
+        chosen = estimates.get(method, max(estimates.values()))
+    return int(matrices + per_omega + chosen)
+
+
+def modes_memory(n_particles: int, k: int | None = None, method: str | None = None) -> int:
+    """Estimated extra bytes of the relaxational modes of one packing (eq. geneigprob).
+
+    ``method`` None is the CLI's default: dense for all modes, shift-invert for ``k``.
+
+    Examples
+    --------
+    >>> format_bytes(modes_memory(1024))  # measured: 213 MiB
+    '227 MiB'
+    >>> modes_memory(1024, 200) < modes_memory(1024)
+    True
+    """
+    if method is None:
+        method = "dense" if k is None else "shift-invert"
+    n = _unknowns(n_particles)
+    matrices = _SPARSE_BYTES_PER_UNKNOWN * n
+    if method == "dense":
+        return int(matrices + _dense(n_particles, DENSE_COPIES))
+    k = int(k or 1)
+    block = 8.0 * 2 * int(n_particles) * 3 * max(2 * k + 1, 20)
+    factor = _factor(n, False) if method == "shift-invert" else 10 * matrices  # lobpcg: AMG hierarchy
+    return int(matrices + factor + block + 8.0 * k * k * 4)
+
+
+def packing_memory(n_particles: int) -> int:
+    """Estimated extra bytes of :func:`pipeline.jamming.make_packing` for N disks.
+
+    Examples
+    --------
+    >>> format_bytes(packing_memory(4096))  # measured: 26 MiB at p = 1e-4
+    '27 MiB'
+    """
+    n = int(n_particles)
+    return int(n * (2048 + 400 * math.log2(max(n, 2))))
+
+
+def study_memory(config, workers: int = 1) -> int:
+    """Estimated peak bytes of running a study: its largest task times the tasks at once, plus the merge.
+
+    Parameters
+    ----------
+    config : StudyConfig
+    workers : int
+        Tasks that run at once (local processes).
+    """
+    ens, resp, modes = config.ensemble, config.response, config.modes
+    n = ens.n_particles
+    task = max(packing_memory(n), response_memory(n, resp.n_omega, resp.method))
+    n_packings = len(ens.pressures) * ens.packings_per_pressure
+    betas = set(resp.betas) | set(config.beta_sweep.betas if config.beta_sweep is not None else ())
+    merged = 4 * 8 * n_packings * len(betas) * (resp.n_omega * 3 + 4)  # gstar.nc: a few copies
+    if modes.enabled:
+        count = modes.count or None
+        task = max(task, modes_memory(n, count, modes.method))
+        n_modes = count or 2 * n
+        merged += 4 * 8 * n_packings * len(betas) * n_modes * 4  # modes.nc: four fields
+    return int(max(1, workers) * task + merged)
+
+
+# ----------------------------------------------------------------------------- the limit
+def parse_bytes(text: str) -> int:
+    """Bytes from ``"12G"``, ``"512M"``, ``"1e9"`` (binary units K, M, G, T).
+
+    Examples
+    --------
+    >>> parse_bytes("1.5G"), parse_bytes("1e9")
+    (1610612736, 1000000000)
+    """
+    match = re.fullmatch(r"\s*([0-9.eE+]+)\s*([KMGT]?)i?B?\s*", str(text), re.IGNORECASE)
+    try:
+        value = float(match.group(1)) * _UNITS[match.group(2).upper()] if match else math.nan
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise InputError(f"{LIMIT_VARIABLE}: not a memory size: {text!r} (e.g. 8G, 512M or bytes)")
+    return int(value)
+
+
+def _meminfo(path=Path("/proc/meminfo")) -> int | None:
+    try:
+        for line in path.read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _read_int(path: Path) -> int | None:
+    try:
+        text = path.read_text().strip()
+    except OSError:
+        return None
+    return int(text) if text.isdigit() else None
+
+
+def _cgroup_room(root=Path("/sys/fs/cgroup")) -> int | None:
+    """Bytes the cgroup still allows (v2, then v1), None when unlimited or unknown."""
+    for limit, usage in ((root / "memory.max", root / "memory.current"),
+                         (root / "memory" / "memory.limit_in_bytes", root / "memory" / "memory.usage_in_bytes")):
+        cap = _read_int(limit)
+        if cap is not None and cap < 2**60:
+            return max(0, cap - (_read_int(usage) or 0))
+    return None
+
+
+def _sysconf() -> int | None:
+    try:
+        page = os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return None
+    for name, share in (("SC_AVPHYS_PAGES", 1.0), ("SC_PHYS_PAGES", 0.5)):
+        try:
+            pages = os.sysconf(name)
+        except (ValueError, OSError):
+            continue
+        if pages > 0:
+            return int(pages * page * share)
+    return None
+
+
+def available_memory() -> tuple[int, str]:
+    """Bytes available to this process, and where the number comes from (module docstring)."""
+    explicit = os.environ.get(LIMIT_VARIABLE)
+    if explicit:
+        return parse_bytes(explicit), f"${LIMIT_VARIABLE}"
+    found, source = _meminfo(), "available memory, /proc/meminfo"
+    if found is None:
+        found, source = _sysconf(), "available memory, os.sysconf"
+    room = _cgroup_room()
+    if room is not None and (found is None or room < found):
+        found, source = room, "the cgroup's memory limit"
+    if found is None:
+        return FALLBACK_LIMIT, "a conservative default: the system does not tell"
+    return found, source
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes in binary units, 2-3 significant digits.
+
+    Examples
+    --------
+    >>> format_bytes(512), format_bytes(3 * 2**30), format_bytes(1.5e15)
+    ('512 B', '3.0 GiB', '1.3 PiB')
+    """
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024:
+            break
+        n /= 1024
+    else:
+        unit = "PiB"
+    return f"{n:.0f} {unit}" if unit == "B" or n >= 10 else f"{n:.1f} {unit}"
+
+
+def check_memory(estimate: int, what: str) -> None:
+    """Raise :class:`~pipeline.errors.InputError` if ``estimate`` bytes exceed the available memory.
+
+    The message names the request, the estimate and the limit with its source.
+    """
+    limit, source = available_memory()
+    logger.debug("%s: estimated %s, limit %s (%s)", what, format_bytes(estimate), format_bytes(limit), source)
+    if estimate > limit:
+        raise InputError(f"{what} needs about {format_bytes(estimate)} of memory (estimate), more than the "
+                         f"{format_bytes(limit)} available ({source}); set ${LIMIT_VARIABLE} to override")
+
+
+# ----------------------------------------------------------------------------- a Dask scheduler
+#: Address schemes of Dask's comm layer.
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
+
+
+def check_scheduler(address: str, *, timeout: float = 3.0) -> None:
+    """Fail fast, with one line, if ``address`` is no Dask scheduler address or nothing listens there.
+
+    The address is ``[scheme://]host:port`` (:data:`SCHEDULER_SCHEMES`,
+    default ``tcp``); for the socket schemes a plain TCP connection is tried
+    within ``timeout`` seconds, so an unreachable scheduler is reported in
+    seconds, before :mod:`distributed` is even imported.
+
+    Raises
+    ------
+    InputError
+        Malformed address, unknown host, or no answer (refused, timed out).
+
+    Examples
+    --------
+    >>> check_scheduler("tcp://scheduler")
+    Traceback (most recent call last):
+    ...
+    pipeline.errors.InputError: --scheduler 'tcp://scheduler': not a Dask scheduler address \
+([scheme://]host:port, e.g. tcp://node1:8786)
+    """
+    import socket
+
+    match = re.fullmatch(r"(?:(?P<scheme>[a-z]+)://)?(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\s]+):(?P<port>\d{1,5})/?",
+                         address.strip())
+    hint = "[scheme://]host:port, e.g. tcp://node1:8786"
+    if match is None or not 0 < int(match["port"]) < 65536:
+        raise InputError(f"--scheduler {address!r}: not a Dask scheduler address ({hint})")
+    scheme = match["scheme"] or "tcp"
+    if scheme not in SCHEDULER_SCHEMES:
+        raise InputError(f"--scheduler {address!r}: unknown scheme {scheme!r} "
+                         f"(known: {', '.join(SCHEDULER_SCHEMES)})")
+    if scheme in ("tcp", "tls", "ws", "wss"):
+        host = match["host"].strip("[]")
+        try:
+            socket.create_connection((host, int(match["port"])), timeout=timeout).close()
+        except socket.gaierror as exc:
+            raise InputError(f"--scheduler {address!r}: unknown host {host!r} ({exc.strerror})") from None
+        except OSError as exc:
+            why = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or exc.__class__.__name__
+            raise InputError(f"--scheduler {address!r}: cannot reach the Dask scheduler within {timeout:g} s "
+                             f"({why})") from None
