@@ -13,7 +13,11 @@ Figures (paper numbering): :func:`plot_regimes` (Fig. 2c),
 :func:`plot_dos` and :func:`plot_dos_collapse` (Fig. 5a, b),
 :func:`plot_nonaffinity` (Fig. 6), :func:`plot_beta_dos` (Fig. 7a),
 :func:`plot_beta_gstar` and :func:`plot_beta_viscosities` (Fig. 7b and its
-inset), :func:`plot_relaxation_modulus` (G_r(t), the t^(-1/2) regime),
+inset), :func:`plot_beta_local_slopes` (their local slopes, with the exact
+beta -> infinity limit of eta_inf in :func:`plot_beta_viscosities`),
+:func:`plot_delta_z_scaling` (the scaling variable Delta z against p),
+:func:`plot_relaxation_modulus` (G_r(t), the t^(-1/2) regime),
+:func:`plot_critical_relaxation` (G_r - G0 and its fit),
 :func:`plot_mode_viscosities` (eta_n against s_n) and :func:`plot_benchmark`
 (speed against accuracy of the solvers, from the benchmark JSON files).
 """
@@ -40,7 +44,8 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "new_axes", "plot_regimes", "plot_gstar", "plot_gstar_collapse", "plot_dos", "plot_dos_collapse",
     "plot_nonaffinity", "plot_mode_viscosities", "plot_beta_dos", "plot_beta_gstar", "plot_beta_viscosities",
-    "plot_relaxation_modulus", "benchmark_points", "plot_benchmark", "save_figure",
+    "plot_beta_local_slopes", "plot_delta_z_scaling", "plot_relaxation_modulus", "plot_critical_relaxation",
+    "benchmark_points", "plot_benchmark", "save_figure",
 ]
 
 #: Relative error plotted for exact references (error 0) on the log axis.
@@ -429,8 +434,88 @@ def plot_beta_viscosities(crossover, *, ax=None):
         ax.plot(xf, amp * xf**est.value, "--", color=colour, lw=1.0, label=f"slope {est.value:.2f}({est.error:.2f})")
     if pos.any():
         ax.axvspan(max(lo, b[pos].min()), min(hi, bmax), color="0.93", zorder=0)
+    limit = getattr(crossover, "eta_inf_limit", None)
+    if limit is not None and math.isfinite(limit.value):
+        ax.axhline(limit.value, color="C3", ls=":", lw=1.0, label=r"exact $\beta\to\infty$ limit of $\eta_\infty$")
+        ax.legend(fontsize=7, frameon=False)
     return _log_axes(ax, r"$\beta$", r"$\eta/(k\tau_0)$",
-                     title=f"$\\Delta z$ = {crossover.delta_z:.3g}; shaded: fit window $\\beta > \\Delta z^2$")
+                     title=f"$\\Delta z$ = {crossover.delta_z:.3g}; shaded: fit window "
+                           f"{lo:.2g} < $\\beta$ <= {hi:g}")
+
+
+def plot_beta_local_slopes(crossover, *, ax=None):
+    """Local slopes ``d ln eta / d ln beta`` of eta0 and eta_inf against beta, with the paper's 1 and 1/2.
+
+    Two data lines (markers), the guides at 1 and 1/2 (dotted) and the
+    strong-damping fit window (shaded); linear ordinate.
+    """
+    ax = _axes(ax)
+    ls = crossover.local_slopes
+    b = ls["beta"].values.astype(float)
+    for name, colour, marker, guide in (("eta0", "C0", "o", 1.0), ("eta_inf", "C3", "s", 0.5)):
+        y = ls[name].values
+        ok = (b > 0) & np.isfinite(y)
+        ax.plot(b[ok], y[ok], marker + "-", color=colour, ms=4, lw=0.8,
+                label=name.replace("eta_inf", r"$\eta_\infty$").replace("eta0", r"$\eta_0$"))
+        ax.axhline(guide, color=colour, ls=":", lw=0.8)
+    lo, hi = crossover.strong_window
+    pos = b > 0
+    if pos.any():
+        ax.axvspan(max(lo, b[pos].min()), min(hi, b[pos].max()), color="0.93", zorder=0)
+    ax.axvline(crossover.delta_z**2, color="0.5", lw=0.8, ls="--", label=r"$\beta = \Delta z^2$")
+    ax.set_xscale("log")
+    ax.set_xlabel(r"$\beta$")
+    ax.set_ylabel(r"local slope $d\ln\eta/d\ln\beta$")
+    ax.set_title(f"$\\Delta z$ = {crossover.delta_z:.3g}; dotted: the paper's 1 and 1/2", fontsize=9)
+    ax.legend(fontsize=7, frameon=False)
+    return ax
+
+
+def plot_delta_z_scaling(scaling, *, ax=None):
+    """The ensemble's Delta z against p/k with the fitted power law and a p^(1/2) guide.
+
+    ``scaling`` is a :class:`~pipeline.analysis.gstar.DeltaZScaling`. One data
+    line (standard errors as bars), the fit and the guide.
+    """
+    ax = _axes(ax)
+    t = scaling.table
+    p, dz, e = t["pressure"].values, t["delta_z"].values, t["delta_z_error"].values
+    ok = _finite_positive(p, dz)
+    ax.errorbar(p[ok], dz[ok], yerr=np.where(np.isfinite(e[ok]), e[ok], 0.0), fmt="o", color="C0", capsize=0,
+                label=f"$\\Delta z$ ({scaling.definition})")
+    pf = np.logspace(np.log10(p[ok].min()), np.log10(p[ok].max()), 20)
+    x = scaling.exponent.value
+    ax.plot(pf, scaling.amplitude.value * pf**x, "-", color="k", lw=1.0, label=f"fit: slope {x:.3f}")
+    anc = _anchor(p[ok], dz[ok], 0.0)
+    if anc:
+        _guide(ax, anc[0], anc[1] / 1.5, 0.5, anc[2], r"$p^{1/2}$")
+    return _log_axes(ax, r"$p/k$", r"$\Delta z$", title="the scaling variable: excess coordination against pressure")
+
+
+def plot_critical_relaxation(result, *, ax=None):
+    """``G_r - G0`` (the critical part) and ``G_r`` at the pressure closest to jamming, with both fits.
+
+    ``result`` is a :class:`~pipeline.analysis.RelaxationResult`. Two data lines,
+    the two fitted power laws over the fit window (shaded) and tau* (dotted).
+    """
+    ax = _axes(ax)
+    crit = result.critical
+    t = crit["t"].values
+    one = result.gr.sel(pressure=result.pressure).mean("packing", skipna=True)
+    one = one.isel(beta=0) if "beta" in one.dims else one
+    ax.plot(t, one.values, "-", color="C0", lw=1.2, label=r"$G_r$")
+    ax.plot(t, crit.values, "-", color="C3", lw=1.2, label=r"$G_r - G_0$")
+    lo, hi = result.window
+    win = (t >= lo) & (t <= hi)
+    for y, est, colour in ((one.values, result.exponent, "C0"), (crit.values, result.critical_exponent, "C3")):
+        ok = win & _finite_positive(y)
+        if ok.sum() >= 2 and math.isfinite(est.value):
+            amp = math.exp(np.mean(np.log(y[ok]) - est.value * np.log(t[ok])))
+            ax.plot(t[ok], amp * t[ok] ** est.value * 1.6, "--", color=colour, lw=1.0,
+                    label=f"slope {est.value:.3f}")
+    ax.axvspan(lo, hi, color="0.93", zorder=0)
+    ax.axvline(result.tau_star, color="0.5", ls=":", lw=0.8, label=r"$\tau^*$")
+    return _log_axes(ax, r"$t/\tau_0$", r"$G/k$", title=f"critical relaxation at p/k = {result.pressure:g}")
 
 
 # --------------------------------------------------------------------------- G_r(t)

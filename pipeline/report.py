@@ -1,29 +1,53 @@
 """The reproduction report of a study: ``report.md``, ``summary.json`` and the figures.
 
-:func:`write_report` opens ``results/<study>/{gstar,modes,dos}.nc``, runs the
-analyses named in the config's ``[analyses] run`` list (:mod:`pipeline.analysis`),
-draws the paper's figures (:mod:`pipeline.figures`) into
-``results/<study>/figures/*.png`` and writes
+:func:`write_report` opens ``results/<study>/{gstar,modes,dos}.nc`` (and
+``modes_prestress.nc``, the pre-stressed modes of the non-affinity analysis,
+when there is one), runs the analyses named in the config's ``[analyses] run``
+list (:mod:`pipeline.analysis`), draws the paper's figures
+(:mod:`pipeline.figures`) into ``results/<study>/figures/*.png`` and writes
 
-* ``report.md``: a table of the paper's numbers against this run's (with
-  errors and whether they agree), the status of every analysis (a fit that
-  fails is reported with its reason, never hidden), the figures with
-  captions, the study parameters and the provenance;
-* ``summary.json``: ``{name: {"value": v, "error": e}}``, always with ``mu``,
-  ``lambda``, ``Delta``, ``Delta_prime``, ``lambda_prime``,
-  ``eta0_beta_exponent``, ``eta_inf_beta_exponent``; a number that was not
-  computed has ``"value": null`` and a ``"reason"``.
+* ``report.md``: a table of the paper's numbers against this run's, each
+  error split into its statistical part (bootstrap over packings) and its
+  systematic part (spread over the analysis variants the config declares:
+  fit windows, the definition of Delta z, pressure subsets), the tolerance
+  used for every prediction the paper states without an error, and why; the
+  scaling variable Delta z(p) and the collapse exponents in (p/k)^(1/2); the
+  beta sweep with its local slopes and the exact beta -> infinity limit of
+  eta_inf; the status of every analysis (a fit that fails is reported with
+  its reason, never hidden); the figures with captions, the study parameters
+  and the provenance;
+* ``summary.json``: ``{name: {"value": v, "error": e}}`` with at least the
+  names of :data:`pipeline.analysis.headline.REQUIRED`, the collapse
+  exponents also with ``error_statistical`` and ``error_systematic``; a
+  number that was not computed has ``"value": null`` and a ``"reason"``.
 
 All files are written atomically (:func:`pipeline.storage.atomic_path`).
 
-Agreement rule of the table: with ``sigma = sqrt(e_ours^2 + e_paper^2)``
-(only ``e_ours`` where the paper quotes no error), ``|ours - paper| <= sigma``
-is "yes", ``<= 2 sigma`` "within 2 sigma", otherwise "no".
+Agreement rule of the table: with ``sigma = sqrt(e_ours^2 + e_paper^2)``,
+where ``e_paper`` is the paper's quoted error or, for a prediction without
+one, the stated tolerance of :data:`PAPER`, ``|ours - paper| <= sigma`` is
+"yes", ``<= 2 sigma`` "within 2 sigma", otherwise "no". The rank correlation
+of eta_n and s_n is judged by its size (an effect size, not a significance).
+
+Safety and caching:
+
+* a report never replaces a committed one with less: when a number of the
+  existing ``summary.json`` would become null (a dataset it was computed
+  from is missing, or its analysis now fails), :func:`write_report` raises
+  :class:`~pipeline.errors.InputError` with one line saying what is missing
+  and writes nothing (``force=True`` overrides);
+* the report of unchanged inputs is not recomputed: a SHA-256 of the
+  config, the bootstrap settings, the datasets' contents, the packing files
+  used, the benchmark files and the analysis code is kept in
+  ``report_inputs.json``; when it matches and the report's files exist,
+  :func:`write_report` returns at once.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 import json
 import logging
 import math
@@ -37,54 +61,88 @@ import xarray as xr
 from pipeline import analysis as an
 from pipeline import figures as fg
 from pipeline.config import config_to_dict
-from pipeline.errors import JamrheoError
-from pipeline.storage import atomic_path, provenance
-from pipeline.tasks import study_dir
+from pipeline.datasets import modes_dataset
+from pipeline.errors import InputError, JamrheoError
+from pipeline.packing_io import read_packing
+from pipeline.storage import atomic_path, provenance, write_dataset
+from pipeline.tasks import plan_tasks, study_dir
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["AnalysisOutcome", "PAPER", "agreement", "run_analyses", "summary_dict", "write_report"]
+__all__ = [
+    "AnalysisOutcome", "PAPER", "TOLERANCE", "RENAMED", "agreement", "analysis_options", "inputs_hash",
+    "run_analyses", "summary_dict", "write_report",
+]
 
-#: The paper's numbers: name -> (value, error or None, how the paper states it).
+#: The tolerance held to a prediction the paper states without an error: the precision (+-0.05) to which
+#: the paper quotes its measured exponents (mu = 1.05(5), lambda = 1.95(5), Delta' = 0.47(5)).
+TOLERANCE = 0.05
+_TOL = (f"no error given; tolerance {TOLERANCE:g}, the precision to which the paper quotes its measured "
+        "exponents (mu = 1.05(5), lambda = 1.95(5), Delta' = 0.47(5))")
+
+#: The paper's numbers: name -> (value, error or tolerance, how the paper states it, where the error comes from).
 PAPER = {
-    "mu": (1.05, 0.05, "1.05(5)"),
-    "lambda": (1.95, 0.05, "1.95(5)"),
-    "Delta": (0.54, None, "0.54 (= mu/lambda, no error given)"),
-    "mu_quasistatic": (1.05, 0.05, "1.05(5) (eq. G0; the collapse value, 'mu ~ 1.0' in the text)"),
+    "mu": (1.05, 0.05, "1.05(5)", "quoted"),
+    "lambda": (1.95, 0.05, "1.95(5)", "quoted"),
+    "Delta": (0.54, 0.54 * math.hypot(0.05 / 1.05, 0.05 / 1.95), "0.54 (= mu/lambda)",
+              "no error given; 0.029 propagated from mu = 1.05(5) and lambda = 1.95(5)"),
+    "mu_quasistatic": (1.05, 0.05, "1.05(5) (eq. G0; the collapse value, 'mu ~ 1.0' in the text)", "quoted"),
     "lambda_minus_mu_quasistatic": (0.90, math.hypot(0.05, 0.05),
-                                    "0.90(7) (eq. eta0; from 1.95(5) - 1.05(5), predicted 1)"),
-    "Delta_prime": (0.47, 0.05, "0.47(5)"),
-    "lambda_prime": (1.9, 0.1, "1.9(1)"),
-    "nonaffinity_slope": (1.0, None, "1 (eq. nonaff, no error given)"),
-    "eta0_beta_exponent": (1.0, None, "1 (eta0 ~ beta, no error given)"),
-    "eta_inf_beta_exponent": (0.5, None, "1/2 (eta_inf ~ beta^(1/2), no error given)"),
-    "Gr_exponent": (-0.5, None, "-1/2 (G_r ~ t^(-1/2), no error given)"),
-    "eta_s_spearman": (0.0, None, "0 (eta_n independent of s_n, 'verified numerically')"),
+                                    "0.90(7) (eq. eta0; from 1.95(5) - 1.05(5), predicted 1)",
+                                    "propagated from mu and lambda"),
+    "Delta_prime": (0.47, 0.05, "0.47(5)", "quoted"),
+    "lambda_prime": (1.9, 0.1, "1.9(1)", "quoted"),
+    "mu_sqrtp": (1.05, 0.05, "1.05(5) (the paper's mu; the same exponent only if Delta z ~ p^(1/2))", "quoted"),
+    "lambda_sqrtp": (1.95, 0.05, "1.95(5) (the paper's lambda, likewise)", "quoted"),
+    "lambda_prime_sqrtp": (1.9, 0.1, "1.9(1) (the paper's lambda', likewise)", "quoted"),
+    "delta_z_pressure_exponent": (0.5, TOLERANCE, "1/2 (Delta z ~ Delta phi^(1/2) ~ p^(1/2), assumed)", _TOL),
+    "nonaffinity_slope": (1.0, TOLERANCE, "1 (eq. nonaff)", _TOL),
+    "eta0_beta_exponent": (1.0, TOLERANCE, "1 (eta0 ~ beta)", _TOL),
+    "eta_inf_beta_exponent": (0.5, TOLERANCE, "1/2 (eta_inf ~ beta^(1/2))", _TOL),
+    "relaxation_exponent": (-0.5, TOLERANCE, "-1/2 (G_r ~ t^(-Delta), Delta = 1/2)", _TOL),
+    "Gr_exponent": (-0.5, TOLERANCE, "-1/2 (G_r ~ t^(-1/2))", _TOL),
+    "loss_modulus_exponent": (0.5, TOLERANCE, "1/2 (G* ~ (i omega)^Delta, Delta = 1/2)", _TOL),
+    "eta_n_spearman": (0.0, 0.1, "0 (eta_n independent of s_n, 'verified numerically')",
+                       "no number given; |rho| + 2 sigma < 0.1 counts as uncorrelated ([analyses] "
+                       "spearman_threshold: 0.1 is Cohen's conventional boundary of a small effect)"),
 }
+
+#: Names of earlier reports' numbers that this version gives under another name (for the "never less" check).
+RENAMED = {"eta_s_spearman": "eta_n_spearman"}
 
 #: beta = 0 (eq. beta0) counts as exact below this max relative deviation (solver tolerance ~1e-10).
 BETA0_TOLERANCE = 1e-6
 
+_COLLAPSE_FIELDS = {"mu": "mu", "lambda": "lambda_", "Delta": "Delta"}
+_DOS_FIELDS = {"Delta_prime": "Delta_prime", "lambda_prime": "lambda_prime"}
+
 _FIELD_ANALYSIS = {
     "mu": "collapse", "lambda": "collapse", "Delta": "collapse", "collapse_quality": "collapse",
+    "mu_sqrtp": "collapse_sqrtp", "lambda_sqrtp": "collapse_sqrtp", "Delta_sqrtp": "collapse_sqrtp",
+    "collapse_sqrtp_quality": "collapse_sqrtp",
     "mu_quasistatic": "quasistatic", "lambda_minus_mu_quasistatic": "quasistatic",
     "lambda_quasistatic": "quasistatic",
+    "delta_z_pressure_exponent": "delta_z",
     "Delta_prime": "dos", "lambda_prime": "dos", "dos_collapse_quality": "dos",
-    "nonaffinity_constant": "nonaffinity", "nonaffinity_slope": "nonaffinity",
+    "lambda_prime_sqrtp": "dos_sqrtp", "Delta_prime_sqrtp": "dos_sqrtp",
+    "nonaffinity_constant": "nonaffinity", "nonaffinity_slope": "nonaffinity", "nonaffinity_quality": "nonaffinity",
+    "nonaffinity_dex_spread": "nonaffinity",
     "eta0_beta_exponent": "beta_crossover", "eta_inf_beta_exponent": "beta_crossover",
     "eta0_weak_beta_exponent": "beta_crossover", "eta_inf_weak_beta_exponent": "beta_crossover",
-    "beta_dos_collapse_quality": "beta_crossover",
-    "eta_s_spearman": "mode_viscosity", "beta0_max_relative_deviation": "beta_zero",
-    "Gr_exponent": "relaxation", "Gr_power_law_decades": "relaxation",
+    "beta_dos_collapse_quality": "beta_crossover", "eta_inf_no_sliding": "beta_crossover",
+    "eta_inf_saturation": "beta_crossover",
+    "eta_n_spearman": "mode_viscosity", "beta0_max_relative_deviation": "beta_zero",
+    "relaxation_exponent": "relaxation", "Gr_exponent": "relaxation", "Gr_power_law_decades": "relaxation",
+    "loss_modulus_exponent": "loss_slope",
 }
 
 #: Which analyses each config name runs (``[analyses] run``).
 _CONFIG_ANALYSES = {
-    "collapse": ("collapse", "quasistatic"),
-    "dos": ("dos", "mode_viscosity"),
+    "collapse": ("collapse", "collapse_sqrtp", "quasistatic", "delta_z"),
+    "dos": ("dos", "dos_sqrtp", "mode_viscosity"),
     "nonaffinity": ("nonaffinity",),
     "beta_crossover": ("beta_crossover", "beta_zero"),
-    "relaxation": ("relaxation",),
+    "relaxation": ("relaxation", "loss_slope"),
 }
 
 
@@ -139,7 +197,51 @@ def _attempt(name, fn, needs=()):
     return out
 
 
-# --------------------------------------------------------------------------- running the analyses
+def _attempt(name, fn, needs=()):
+    """Run ``fn()``; a missing input skips it, an AnalysisError/JamrheoError fails it (with the reason)."""
+    missing = [what for what, ok in needs if not ok]
+    if missing:
+        return AnalysisOutcome(name, "skipped", reason="missing " + ", ".join(missing))
+    handler = _Collect()
+    watched = logging.getLogger("pipeline.analysis")  # and, by propagation, its modules' loggers
+    watched.addHandler(handler)
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = fn()
+        out = AnalysisOutcome(name, "ok", result)
+    except JamrheoError as exc:  # AnalysisError, CollapseError: a reported failure
+        caught = []
+        out = AnalysisOutcome(name, "failed", reason=f"{type(exc).__name__}: {exc}")
+        logger.warning("analysis %s failed: %s", name, out.reason)
+    except Exception as exc:  # noqa: BLE001 - a bug in one analysis must not lose the whole report
+        caught = []
+        out = AnalysisOutcome(name, "failed", reason=f"unexpected {type(exc).__name__}: {exc}")
+        logger.exception("analysis %s raised unexpectedly", name)
+    finally:
+        watched.removeHandler(handler)
+    out.seconds = time.perf_counter() - t0
+    notes = handler.messages + [f"{w.category.__name__}: {w.message}" for w in caught]
+    out.notes = [n if notes.count(n) == 1 else f"{n} (x{notes.count(n)})" for n in dict.fromkeys(notes)]
+    return out
+
+
+# --------------------------------------------------------------------------- options and extra inputs
+
+def analysis_options(config) -> dict:
+    """The analysis options of a config: its ``[analyses]`` settings as a dict, plus the ``[nonaffinity]`` ones.
+
+    ``nonaffinity_prestress`` and ``nonaffinity_packings`` come from the
+    optional ``[nonaffinity]`` table (False and None without it: the
+    non-affinity analysis then uses the study's own modes).
+    """
+    out = dataclasses.asdict(config.analyses)
+    na = config.nonaffinity
+    out["nonaffinity_prestress"] = bool(na is not None and na.prestress)
+    out["nonaffinity_packings"] = None if na is None else int(na.packings)
+    return out
+
 
 def _open(path):
     path = Path(path)
@@ -149,33 +251,187 @@ def _open(path):
         return ds.load()
 
 
-def run_analyses(config, gstar, modes, *, n_bootstrap=100, seed=0) -> dict[str, AnalysisOutcome]:
+def _packing_files(config, root, pressure=None, packings=None):
+    """``[(pressure, packing index, path)]`` of the study's packing task files that exist (optionally filtered)."""
+    out = []
+    for task in plan_tasks(config):
+        if task.kind != "packing":
+            continue
+        p, k = task.labels["pressure"], task.labels["packing"]
+        if pressure is not None and p != pressure:
+            continue
+        if packings is not None and k >= packings:
+            continue
+        path = Path(root) / task.relpath
+        if path.exists():
+            out.append((p, k, path))
+    return out
+
+
+def _prestress_tasks(config, root):
+    """``[(pressure, packing, modes task file or None, packing file)]`` of the pre-stressed modes of Fig. 6."""
+    tasks = plan_tasks(config)
+    packs = {t.key: t for t in tasks if t.kind == "packing"}
+    out = []
+    for t in tasks:
+        if t.kind == "modes" and t.labels.get("prestress"):
+            f = Path(root) / t.relpath
+            out.append((t.labels["pressure"], t.labels["packing"], f if f.exists() else None,
+                        Path(root) / packs[t.deps[0]].relpath))
+    return out
+
+
+def _prestress_modes(config, root, options):
+    """The pre-stressed beta = 1 modes of the first packings of each pressure, for Fig. 6 (or None).
+
+    ``modes_prestress.nc`` when the study's merge made it; else the study's
+    pre-stressed modes task files (``[nonaffinity]``), combined here in the
+    modes.nc schema, any missing one computed from its packing file, and
+    stored as ``modes_prestress.nc`` so that the next report reads them. None
+    without a ``[nonaffinity]`` table asking for pre-stress (or when the
+    study's own modes already have it, ``response.prestress``).
+    """
+    path = Path(root) / "modes_prestress.nc"
+    ds = _open(path)
+    if ds is not None or config.response.prestress or not options["nonaffinity_prestress"]:
+        return ds
+    todo = [x for x in _prestress_tasks(config, root) if x[2] is not None or x[3].exists()]
+    if not todo:
+        return None
+    n = int(options["nonaffinity_packings"])
+    pressures = list(config.ensemble.pressures)
+    parts = {}
+    for p, k, mfile, pfile in todo:
+        parts[(p, k)] = _open(mfile) if mfile is not None else modes_dataset(read_packing(pfile), beta=1.0,
+                                                                              prestress=True)
+    m_max = max(d.sizes["mode"] for d in parts.values())
+    names = ("eigenrate", "mode_viscosity", "shear_coupling", "nonaffinity")
+    arr = {v: np.full((len(pressures), n, 1, m_max), np.nan) for v in names}
+    coords = {c: np.full((len(pressures), n), np.nan) for c in ("delta_z", "n_particles")}
+    for (p, k), d in parts.items():
+        a = pressures.index(p)
+        for v in names:
+            arr[v][a, k, 0, : d.sizes["mode"]] = d[v].values
+        coords["delta_z"][a, k] = d.attrs.get("delta_z", np.nan)
+        coords["n_particles"][a, k] = d.attrs.get("n_particles", np.nan)
+    dims = ("pressure", "packing", "beta", "mode")
+    first = next(iter(parts.values()))
+    out = xr.Dataset({v: (dims, arr[v], dict(first[v].attrs)) for v in names},
+                     coords={"pressure": pressures, "packing": np.arange(n), "beta": [1.0],
+                             "mode": np.arange(m_max), "delta_z": (dims[:2], coords["delta_z"]),
+                             "n_particles": (dims[:2], coords["n_particles"])},
+                     attrs={"prestress": 1, "study": config.name,
+                            "source": "the study's pre-stressed modes ([nonaffinity]), combined by the report"})
+    write_dataset(out, path)
+    logger.info("combined the pre-stressed modes of %d packings into %s", len(parts), path)
+    return out
+
+
+def _no_sliding(config, root):
+    """Per packing of the beta sweep: the exact beta -> infinity limit of eta_inf (None without packing files)."""
+    sweep = config.beta_sweep
+    if sweep is None:
+        return None
+    files = _packing_files(config, root, pressure=sweep.pressure, packings=sweep.packings)
+    if not files:
+        return None
+    return [an.no_sliding_viscosity(read_packing(f)).viscosity for _, _, f in files]
+
+
+# --------------------------------------------------------------------------- running the analyses
+
+def _jobs(config, gstar, modes, dos, prestress, no_sliding, n_bootstrap, seed):
+    """``{name: (callable, needs)}`` of every analysis the report knows (needs: [(what, available)])."""
+    opt = analysis_options(config)
+    om, sm = list(opt["variants_omega_max"]), list(opt["variants_s_max"])
+    dzd, ps = list(opt["variants_delta_z"]), list(opt["variants_pressures"])
+    boot = {"n_bootstrap": n_bootstrap, "seed": seed}
+    coarse = {"variant_options": {"n_bootstrap": 0, "xatol": 1e-3}}   # variants: their spread is what counts
+    have_g = ("gstar.nc", gstar is not None)
+    have_m = ("modes.nc", modes is not None)
+    spectrum = modes if modes is not None else dos
+    if spectrum is dos and dos is not None and gstar is not None and "n_particles" in gstar.coords:
+        spectrum = dos.assign_coords(n_particles=("pressure", gstar["n_particles"].mean("packing").values))
+    have_spectrum = ("modes.nc or dos.nc", spectrum is not None)
+    beta1 = ("beta = 1 data", an.has_beta(gstar, 1.0) or an.has_beta(modes, 1.0))
+    sweep = ("a [beta_sweep] in the config", config.beta_sweep is not None)
+    fig6 = prestress if prestress is not None else modes
+
+    def with_variants(fit, axes, fields, **main):
+        return an.fit_with_systematics(fit, axes, fields, **main)
+
+    def nonaffinity():
+        res = with_variants(functools.partial(an.nonaffinity_collapse, fig6, packings=opt["nonaffinity_packings"]),
+                            {"s_max": sm},
+                            {"nonaffinity_slope": "slope", "nonaffinity_constant": "constant"}, **boot)
+        if not res.constant_resolved:  # an unresolved constant is an upper bound, not a number with an error
+            res = dataclasses.replace(res, constant=an.Estimate(res.constant.value, float("nan")))
+        return res
+
+    return {
+        "collapse": (lambda: with_variants(functools.partial(an.collapse_exponents, gstar),
+                                           {"omega_max": om, "distance": dzd, "pressures": ps}, _COLLAPSE_FIELDS,
+                                           **coarse, **boot), (have_g, beta1)),
+        "collapse_sqrtp": (lambda: with_variants(functools.partial(an.collapse_exponents, gstar),
+                                                 {"omega_max": om, "distance": ["sqrt_p"], "pressures": ps},
+                                                 _COLLAPSE_FIELDS, **coarse, **boot), (have_g, beta1)),
+        "quasistatic": (lambda: with_variants(functools.partial(an.quasistatic_scaling, gstar),
+                                              {"distance": dzd, "pressures": ps},
+                                              {"mu_quasistatic": "mu", "lambda_minus_mu_quasistatic": "lambda_minus_mu",
+                                               "lambda_quasistatic": "lambda_"}), (have_g, beta1)),
+        "delta_z": (lambda: with_variants(functools.partial(an.delta_z_scaling, gstar),
+                                          {"definition": dzd, "pressures": ps},
+                                          {"delta_z_pressure_exponent": "exponent"}, **boot), (have_g, beta1)),
+        "dos": (lambda: with_variants(functools.partial(an.dos_collapse, spectrum),
+                                      {"s_max": sm, "distance": dzd, "pressures": ps}, _DOS_FIELDS, **coarse,
+                                      **boot),
+                (have_spectrum, beta1)),
+        "dos_sqrtp": (lambda: with_variants(functools.partial(an.dos_collapse, spectrum),
+                                            {"s_max": sm, "distance": ["sqrt_p"], "pressures": ps}, _DOS_FIELDS,
+                                            **coarse, **boot), (have_spectrum, beta1)),
+        "mode_viscosity": (lambda: an.mode_viscosity_statistics(modes, threshold=opt["spearman_threshold"], **boot),
+                           (have_m, beta1)),
+        "nonaffinity": (nonaffinity, (("modes.nc (or modes_prestress.nc)", fig6 is not None), beta1)),
+        "beta_crossover": (lambda: an.beta_crossover(gstar, spectrum, beta_min_factor=opt["beta_min_factor"],
+                                                     beta_max=opt["beta_max"], no_sliding=no_sliding, min_points=2,
+                                                     **boot),
+                           (have_g, sweep)),
+        "beta_zero": (lambda: an.beta_zero_check(gstar),
+                      (have_g, ("beta = 0 in the datasets (add 0 to the sweep's betas)", an.has_beta(gstar, 0.0)))),
+        "relaxation": (lambda: an.relaxation_analysis(modes, gstar, **boot), (have_g, have_m, beta1)),
+        "loss_slope": (lambda: an.critical_loss_slope(gstar, **boot), (have_g, beta1)),
+    }
+
+
+def _would_skip(config, jobs):
+    """``{name: reason}`` of the requested analyses that would be skipped for a missing input."""
+    requested = set(config.analyses.run)
+    out = {}
+    for cfg_name, names in _CONFIG_ANALYSES.items():
+        if cfg_name not in requested:
+            continue
+        for name in names:
+            missing = [what for what, ok in jobs[name][1] if not ok]
+            if missing:
+                out[name] = "missing " + ", ".join(missing)
+    return out
+
+
+def run_analyses(config, gstar, modes, *, dos=None, prestress_modes=None, no_sliding=None, n_bootstrap=100,
+                 seed=0) -> dict[str, AnalysisOutcome]:
     """Run the analyses of ``config.analyses.run`` on the datasets (None when missing).
 
     Returns ``{name: AnalysisOutcome}`` for every analysis the report knows
-    (``collapse``, ``quasistatic``, ``dos``, ``mode_viscosity``,
-    ``nonaffinity``, ``beta_crossover``, ``beta_zero``, ``relaxation``);
-    those not requested have status "not run".
+    (``collapse``, ``collapse_sqrtp``, ``quasistatic``, ``delta_z``, ``dos``,
+    ``dos_sqrtp``, ``mode_viscosity``, ``nonaffinity``, ``beta_crossover``,
+    ``beta_zero``, ``relaxation``, ``loss_slope``); those not requested have
+    status "not run". ``dos`` (``dos.nc``) stands in for ``modes`` in the
+    D(s) analyses when ``modes`` is None (no bootstrap then: statistical
+    errors are NaN); ``prestress_modes`` are the modes of Fig. 6;
+    ``no_sliding`` the per-packing beta -> infinity limits of eta_inf.
     """
     requested = set(config.analyses.run)
-    have_g = ("gstar.nc", gstar is not None)
-    have_m = ("modes.nc", modes is not None)
-    beta1 = ("beta = 1 data", an.has_beta(gstar, 1.0) or an.has_beta(modes, 1.0))
-    sweep = ("a [beta_sweep] in the config", config.beta_sweep is not None)
-    jobs = {
-        "collapse": (lambda: an.collapse_exponents(gstar, n_bootstrap=n_bootstrap, seed=seed), (have_g, beta1)),
-        "quasistatic": (lambda: an.quasistatic_scaling(gstar), (have_g, beta1)),
-        "dos": (lambda: an.dos_collapse(modes, n_bootstrap=n_bootstrap, seed=seed), (have_m, beta1)),
-        "mode_viscosity": (lambda: an.mode_viscosity_statistics(modes, n_bootstrap=n_bootstrap, seed=seed),
-                           (have_m, beta1)),
-        "nonaffinity": (lambda: an.nonaffinity_collapse(modes, n_bootstrap=n_bootstrap, seed=seed),
-                        (have_m, beta1)),
-        "beta_crossover": (lambda: an.beta_crossover(gstar, modes), (have_g, have_m, sweep)),
-        "beta_zero": (lambda: an.beta_zero_check(gstar),
-                      (have_g, ("beta = 0 in the datasets (add 0 to the sweep's betas)", an.has_beta(gstar, 0.0)))),
-        "relaxation": (lambda: an.relaxation_analysis(modes, gstar, n_bootstrap=n_bootstrap, seed=seed),
-                       (have_g, have_m, beta1)),
-    }
+    jobs = _jobs(config, gstar, modes, dos, prestress_modes, no_sliding, n_bootstrap, seed)
     out = {}
     for cfg_name, names in _CONFIG_ANALYSES.items():
         for name in names:
@@ -194,21 +450,19 @@ def _finite(x):
 
 
 def summary_dict(outcomes) -> dict:
-    """``summary.json`` content: :func:`pipeline.analysis.summary` plus G_r; nulls with reasons."""
+    """``summary.json`` content: :func:`pipeline.analysis.summary`; nulls with reasons."""
     ok = {k: o.result for k, o in outcomes.items() if o.status == "ok"}
-    base = an.summary(collapse=ok.get("collapse"), quasistatic=ok.get("quasistatic"), dos=ok.get("dos"),
-                      nonaffinity=ok.get("nonaffinity"), crossover=ok.get("beta_crossover"),
-                      viscosity=ok.get("mode_viscosity"), beta_zero=ok.get("beta_zero"))
+    base = an.summary(collapse=ok.get("collapse"), collapse_sqrtp=ok.get("collapse_sqrtp"),
+                      quasistatic=ok.get("quasistatic"), delta_z=ok.get("delta_z"), dos=ok.get("dos"),
+                      dos_sqrtp=ok.get("dos_sqrtp"), nonaffinity=ok.get("nonaffinity"),
+                      crossover=ok.get("beta_crossover"), viscosity=ok.get("mode_viscosity"),
+                      beta_zero=ok.get("beta_zero"), relaxation=ok.get("relaxation"),
+                      loss_slope=ok.get("loss_slope"))
     for name in _FIELD_ANALYSIS:  # every known number, null with a reason when not computed
         base.setdefault(name, {"value": float("nan"), "error": float("nan")})
-    rel = ok.get("relaxation")
-    if rel is not None:
-        base["Gr_exponent"] = rel.exponent.as_dict()
-        base["Gr_power_law_decades"] = {"value": float(rel.slope_band_window[2]), "error": float("nan")}
     out = {}
     for name, entry in base.items():
-        v, e = entry.get("value"), entry.get("error")
-        rec = {"value": float(v) if _finite(v) else None, "error": float(e) if _finite(e) else None}
+        rec = {k: (float(v) if _finite(v) else None) for k, v in entry.items()}
         if rec["value"] is None:
             o = outcomes.get(_FIELD_ANALYSIS.get(name, ""))
             if o is None:
@@ -242,11 +496,21 @@ def _fmt(v, e=None, digits=3):
     return s + (f" ± {float(e):.2g}" if _finite(e) else " (no error)")
 
 
+def _fmt_entry(entry):
+    """``value ± error`` and, when split, ``(stat s, syst y)``."""
+    text = _fmt(entry["value"], entry.get("error"))
+    if "error_statistical" in entry or "error_systematic" in entry:
+        st, sy = entry.get("error_statistical"), entry.get("error_systematic")
+        text += f" (stat {st:.2g}, syst {sy:.2g})" if _finite(st) else (
+            f" (syst {sy:.2g}; no bootstrap)" if _finite(sy) else "")
+    return text
+
+
 def _table_rows(outcomes, summ):
     rows = []
 
     def row(label, name, analysis):
-        pv, pe, ptext = PAPER[name]
+        pv, pe, ptext, basis = PAPER[name]
         o = outcomes[analysis]
         entry = summ.get(name, {"value": None, "error": None})
         if o.status != "ok":
@@ -254,24 +518,42 @@ def _table_rows(outcomes, summ):
         elif entry["value"] is None:
             ours, verdict = "—", entry.get("reason", "not computed")
         else:
-            ours = _fmt(entry["value"], entry["error"])
+            ours = _fmt_entry(entry)
             verdict, z = agreement(entry["value"], entry["error"], pv, pe)
             if math.isfinite(z):
                 verdict += f" ({z:.1f} sigma)"
-        rows.append((label, ptext, ours, verdict))
+        rows.append((label, ptext + ("" if basis == "quoted" else " [tolerance " + f"{pe:.2g}]"), ours, verdict))
 
-    row("mu (G* collapse, sec. III B)", "mu", "collapse")
-    row("lambda (G* collapse)", "lambda", "collapse")
+    row("mu (G* collapse in Delta z, sec. III B)", "mu", "collapse")
+    row("lambda (G* collapse in Delta z)", "lambda", "collapse")
     row("Delta = mu/lambda", "Delta", "collapse")
+    row("mu of the G* collapse in (p/k)^(1/2)", "mu_sqrtp", "collapse_sqrtp")
+    row("lambda of the G* collapse in (p/k)^(1/2)", "lambda_sqrtp", "collapse_sqrtp")
     row("mu from G0 ~ Delta z^mu (eq. G0)", "mu_quasistatic", "quasistatic")
     row("lambda - mu from eta0 ~ Delta z^-(lambda-mu) (eq. eta0)", "lambda_minus_mu_quasistatic", "quasistatic")
+    row("Delta z ~ (p/k)^x: the scaling variable", "delta_z_pressure_exponent", "delta_z")
     row("Delta' (D(s) collapse, sec. IV B)", "Delta_prime", "dos")
-    row("lambda' (D(s) collapse)", "lambda_prime", "dos")
+    row("lambda' (D(s) collapse in Delta z)", "lambda_prime", "dos")
+    row("lambda' of the D(s) collapse in (p/k)^(1/2)", "lambda_prime_sqrtp", "dos_sqrtp")
     row("slope of 1/(Gamma^2 p) against s/p (eq. nonaff, Fig. 6)", "nonaffinity_slope", "nonaffinity")
-    row("eta0 ~ beta^x, strong damping (sec. V)", "eta0_beta_exponent", "beta_crossover")
-    row("eta_inf ~ beta^x, strong damping (sec. V)", "eta_inf_beta_exponent", "beta_crossover")
-    row("G_r ~ t^x in the critical regime (sec. IV D)", "Gr_exponent", "relaxation")
-    row("Spearman correlation of eta_n and s_n", "eta_s_spearman", "mode_viscosity")
+    row("eta0 ~ beta^x, Delta z^2 << beta <= beta_max (sec. V)", "eta0_beta_exponent", "beta_crossover")
+    row("eta_inf ~ beta^x, Delta z^2 << beta <= beta_max (sec. V)", "eta_inf_beta_exponent", "beta_crossover")
+    row("G_r - G0 ~ t^x in the critical regime (sec. IV D)", "relaxation_exponent", "relaxation")
+    row("G_r ~ t^x fitted directly (the G0 plateau included)", "Gr_exponent", "relaxation")
+    row("G'' ~ omega^x in the critical regime (from gstar.nc)", "loss_modulus_exponent", "loss_slope")
+    # the rank correlation: an effect size against the stated threshold
+    o = outcomes["mode_viscosity"]
+    pv, pe, ptext, _ = PAPER["eta_n_spearman"]
+    if o.status == "ok":
+        r = o.result
+        rho = r.spearman_pooled
+        verdict = (f"yes: negligible (|rho| + 2 sigma = {abs(rho.value) + 2 * rho.error:.2g} < {r.threshold:g})"
+                   if r.uncorrelated else f"no: |rho| + 2 sigma = {abs(rho.value) + 2 * rho.error:.2g} >= "
+                   f"{r.threshold:g}")
+        rows.append(("Spearman correlation of eta_n and s_n (effect size)", f"{ptext} [threshold {r.threshold:g}]",
+                     _fmt(rho.value, rho.error), verdict))
+    else:
+        rows.append(("Spearman correlation of eta_n and s_n (effect size)", ptext, "—", f"{o.status}: {o.reason}"))
     # beta = 0: exact law
     o = outcomes["beta_zero"]
     if o.status == "ok":
@@ -285,9 +567,15 @@ def _table_rows(outcomes, summ):
     if o.status == "ok":
         c = o.result.constant
         resolved = getattr(o.result, "constant_resolved", True)
-        rows.append(("constant c of eq. nonaff", "order one (no number)",
+        rows.append(("constant c of eq. nonaff (the plateau of 1/(Gamma^2 p))", "order one (no number)",
                      _fmt(c.value, c.error) + ("" if resolved else " (not resolved: an upper bound)"),
                      "n/a (no paper number)"))
+    o = outcomes["beta_crossover"]
+    if o.status == "ok" and math.isfinite(o.result.eta_inf_limit.value):
+        lim = o.result.eta_inf_limit
+        rows.append(("exact beta -> infinity limit of eta_inf (no-sliding field)", "not discussed",
+                     _fmt(lim.value, lim.error) + f" k tau0; eta_inf at the largest beta = {o.result.saturation:.3g} "
+                     "of it", "n/a (no paper number)"))
     return rows
 
 
@@ -299,47 +587,169 @@ def _md_table(header, rows):
     return "\n".join(lines)
 
 
+def _variant_note(r):
+    v = getattr(r, "variants", None)
+    if v is None:
+        return ""
+    return f"; {len(v.options)} analysis variants ({v.n_failed} failed)"
+
+
 def _details(o):
     r = o.result
     if o.status != "ok":
         return o.reason
-    if o.name == "collapse":
-        return (f"Houdayer-Hartmann S = {r.quality:.3g} over {r.n_terms} of {r.n_points} points, "
-                f"omega tau0 < {r.omega_max:g}; bootstrap {len(r.bootstrap)} replicates used, "
-                f"{r.n_failed_replicates} failed")
+    if o.name in ("collapse", "collapse_sqrtp"):
+        return (f"distance {r.distance}; Houdayer-Hartmann S = {r.quality:.3g} over {r.n_terms} of {r.n_points} "
+                f"points, omega tau0 < {r.omega_max:g}; bootstrap {len(r.bootstrap)} replicates used, "
+                f"{r.n_failed_replicates} failed" + _variant_note(r))
     if o.name == "quasistatic":
         return (f"G0 fit chi2/dof = {r.G0_fit.chi2_reduced:.3g} ({r.G0_fit.n_points} pressures); "
                 f"eta0 fit chi2/dof = {r.eta0_fit.chi2_reduced:.3g}; lambda = mu + (lambda - mu) = "
-                f"{_fmt(r.lambda_.value, r.lambda_.error)}")
-    if o.name == "dos":
-        return (f"objective {r.quality:.3g} (collapse S {r.collapse_quality:.3g}, plateau flatness "
-                f"{r.flatness:.3g}, {r.n_plateau_points} plateau points), s tau0 <= {r.s_max:g}; bootstrap "
-                f"{len(r.bootstrap)} used, {r.n_failed_replicates} failed")
+                f"{_fmt(r.lambda_.value, r.lambda_.error)}" + _variant_note(r))
+    if o.name == "delta_z":
+        loc = ", ".join(f"{x:.3f}" for x in r.table["local_exponent"].values if np.isfinite(x))
+        return (f"Delta z ({r.definition}) ~ p^{r.exponent.value:.3f}, chi2/dof = {r.chi2_reduced:.3g}; local "
+                f"exponents from high to low p: {loc}" + _variant_note(r))
+    if o.name in ("dos", "dos_sqrtp"):
+        src = "modes.nc" if r.bootstrap.size or r.n_failed_replicates else "the binned dos.nc (no bootstrap)"
+        return (f"distance {r.distance}, from {src}; objective {r.quality:.3g} (collapse S {r.collapse_quality:.3g}, "
+                f"plateau flatness {r.flatness:.3g}, {r.n_plateau_points} plateau points), s tau0 <= {r.s_max:g}; "
+                f"bootstrap {len(r.bootstrap)} used, {r.n_failed_replicates} failed" + _variant_note(r))
     if o.name == "mode_viscosity":
         med = ", ".join(f"{v:.3g}" for v in r.median.values)
-        return (f"median eta_n per pressure (k tau0): {med}; pooled Spearman(eta_n, s_n) = "
-                f"{r.spearman_pooled.value:.3f} ± {r.spearman_pooled.error:.2g}")
+        rho = ", ".join(f"{v:.3f}" for v in r.spearman.values)
+        return (f"median eta_n per pressure (k tau0): {med}; Spearman(eta_n, s_n) per pressure: {rho}; pooled "
+                f"{r.spearman_pooled.value:.3f} ± {r.spearman_pooled.error:.2g} (threshold {r.threshold:g})")
     if o.name == "nonaffinity":
-        return (f"S across pressures = {r.collapse_quality:.3g}; fit c = {r.constant.value:.3g}, "
-                f"A = {r.amplitude.value:.3g}, slope = {r.slope.value:.3f} ± {r.slope.error:.2g}")
+        pm = r.plateau_modes.values if r.plateau_modes is not None else np.array([np.nan])
+        pre = {True: "with the pre-stress term", False: "without the pre-stress term",
+               None: "pre-stress flag not recorded"}[r.prestress]
+        rng_s = (f"{np.min(r.packing_qualities):.3g}-{np.max(r.packing_qualities):.3g}"
+                 if r.packing_qualities.size else "n/a")
+        return (f"modes {pre}, {r.n_packings} packings; median S of one packing per pressure = "
+                f"{r.collapse_quality:.3g} (range {rng_s} over {r.packing_qualities.size} packing indices); spread "
+                f"between pressures {r.dex_spread:.2g} decades; S of the ensemble means {r.pooled_quality:.3g} "
+                f"(grows with the sample size, not used); fit c = {r.constant.value:.3g}, A = "
+                f"{r.amplitude.value:.3g}, slope = {r.slope.value:.3f} ± {r.slope.error:.2g}; modes with "
+                f"s tau0 < p/k per packing: median {np.nanmedian(pm):.3g}, max {np.nanmax(pm):.3g}"
+                + _variant_note(r))
     if o.name == "beta_crossover":
         return (f"p/k = {r.pressure:g}, Delta z = {r.delta_z:.3g}; D/beta against beta s collapse S = "
                 f"{r.collapse_quality:.3g} over betas {', '.join(f'{b:g}' for b in r.collapse_betas)}; "
-                f"strong window beta in ({r.strong_window[0]:.3g}, {r.strong_window[1]:g}]; weak-damping "
-                f"exponents eta0 {r.eta0_weak_exponent.value:.3g}, eta_inf {r.eta_inf_weak_exponent.value:.3g}")
+                f"strong window {r.strong_window[0]:.3g} < beta <= {r.strong_window[1]:g} (betas "
+                f"{', '.join(f'{b:g}' for b in r.window_betas)}); weak-damping exponents eta0 "
+                f"{r.eta0_weak_exponent.value:.3g}, eta_inf {r.eta_inf_weak_exponent.value:.3g}")
     if o.name == "beta_zero":
         return f"{r.n_packings} packings at beta = 0, max relative deviation {r.max_relative_deviation:.3g}"
     if o.name == "relaxation":
         lo, hi, dec = r.slope_band_window
+        sl = ", ".join(f"[{w[0]:.2g}, {w[1]:.2g}]: {v:.3f}" for w, v in zip(r.critical_windows, r.critical_slopes))
         return (f"p/k = {r.pressure:g}, tau* = eta0/G0 = {r.tau_star:.3g} tau0, fit window t in "
-                f"[{r.window[0]:g}, {r.window[1]:.3g}]; local slope within [-0.6, -0.4] over {dec:.2g} decades; "
-                f"eq. J volume consistency (G0 vs eta_inf) {r.volume_mismatch:.2g}")
+                f"[{r.window[0]:.3g}, {r.window[1]:.3g}]; G_r - G0 slopes over windows tau*^[a, b]: {sl}; local "
+                f"slope of G_r within [-0.6, -0.4] over {dec:.2g} decades; eq. J volume consistency (G0 vs "
+                f"eta_inf) {r.volume_mismatch:.2g}")
+    if o.name == "loss_slope":
+        sl = ", ".join(f"[{w[0]:.2g}, {w[1]:.2g}]: {v:.3f}" for w, v in zip(r.windows, r.slopes))
+        return f"p/k = {r.pressure:g}, tau* = {r.tau_star:.3g} tau0; slopes over omega tau0 in tau*^-[b, a]: {sl}"
     return ""
+
+
+def _variants_section(outcomes):
+    """Markdown: the values of each fitted exponent over the analysis variants."""
+    md = []
+    fields = {"collapse": ("mu", "lambda", "Delta"), "collapse_sqrtp": ("mu", "lambda", "Delta"),
+              "quasistatic": ("mu_quasistatic", "lambda_minus_mu_quasistatic"),
+              "delta_z": ("delta_z_pressure_exponent",), "dos": ("Delta_prime", "lambda_prime"),
+              "dos_sqrtp": ("Delta_prime", "lambda_prime"),
+              "nonaffinity": ("nonaffinity_slope", "nonaffinity_constant")}
+    for name, cols in fields.items():
+        o = outcomes.get(name)
+        if o is None or o.status != "ok" or getattr(o.result, "variants", None) is None:
+            continue
+        v = o.result.variants
+        rows = []
+        for i, label in enumerate(v.labels):
+            vals = [f"{v.values[c][i]:.4g}" if np.isfinite(v.values[c][i]) else "—" for c in cols]
+            rows.append(((label + (" (main)" if i == 0 else "")), *vals, v.reasons[i] or ""))
+        spread = "; ".join(f"{c}: {v.spread(c)[0]:.4g} to {v.spread(c)[1]:.4g}" for c in cols)
+        md += [f"**{name}** ({spread})", "", _md_table(("variant", *cols, "failure"), rows), ""]
+    return md
+
+
+def _scaling_section(outcomes, summ):
+    """Markdown: the ensemble's Delta z(p) and how the Delta z and (p/k)^(1/2) exponents relate."""
+    o = outcomes.get("delta_z")
+    if o is None or o.status != "ok":
+        return []
+    r = o.result
+    x = r.exponent
+    md = ["## The scaling variable", "",
+          _md_table(("p/k", "Delta z (" + r.definition + ")", "local exponent d ln Delta z / d ln p"),
+                    [(f"{p:g}", _fmt(d, e), f"{s:.3f}" if np.isfinite(s) else "—")
+                     for p, d, e, s in zip(r.table["pressure"].values, r.table["delta_z"].values,
+                                           r.table["delta_z_error"].values, r.table["local_exponent"].values)]), ""]
+    text = (f"The paper measures the distance to jamming by Delta z and relates it to the pressure through "
+            f"Delta z ~ Delta phi^(1/2) ~ (p/k)^(1/2). In this ensemble Delta z ~ (p/k)^x with "
+            f"x = {_fmt_entry(summ['delta_z_pressure_exponent'])}. A collapse exponent e measured in Delta z is "
+            f"2 x e when measured in (p/k)^(1/2): ")
+    pairs = []
+    for name, twin in (("mu", "mu_sqrtp"), ("lambda", "lambda_sqrtp"), ("lambda_prime", "lambda_prime_sqrtp")):
+        a, b = summ.get(name, {}), summ.get(twin, {})
+        if a.get("value") is not None and b.get("value") is not None:
+            pairs.append(f"{name} = {a['value']:.3f} in Delta z gives 2 x {name} = {2 * x.value * a['value']:.3f}, "
+                         f"and the direct collapse in (p/k)^(1/2) gives {twin} = {_fmt_entry(b)}")
+    text += ("; ".join(pairs) + ". ") if pairs else "(the twin collapses were not computed). "
+    text += ("Where the (p/k)^(1/2) exponents are closer to the paper's numbers than the Delta z ones, the "
+             "difference to the paper lies in how Delta z depends on p in these packings (x differs from 1/2), "
+             "not in G* itself. Finite size is one candidate: at the lowest pressures 1/Delta z approaches the "
+             "box size; this report does not measure it.")
+    return md + [text, ""]
+
+
+def _crossover_section(outcomes):
+    o = outcomes.get("beta_crossover")
+    if o is None or o.status != "ok":
+        return []
+    r = o.result
+    v, th, ls = r.viscosities, r.thinning, r.local_slopes
+    rows = [(f"{b:g}", _fmt(v["eta0"].values[i], v["eta0_error"].values[i]),
+             _fmt(v["eta_inf"].values[i], v["eta_inf_error"].values[i]),
+             f"{ls['eta0'].values[i]:.3f}" if np.isfinite(ls["eta0"].values[i]) else "—",
+             f"{ls['eta_inf'].values[i]:.3f}" if np.isfinite(ls["eta_inf"].values[i]) else "—",
+             f"{th['width_decades'].values[i]:.2g}" if np.isfinite(th["width_decades"].values[i]) else "n/a")
+            for i, b in enumerate(v["beta"].values)]
+    md = [f"## Beta sweep at p/k = {r.pressure:g} (Delta z = {r.delta_z:.3g}, Delta z^2 = {r.delta_z**2:.2g})", "",
+          _md_table(("beta", "eta0 (k tau0)", "eta_inf (k tau0)", "d ln eta0/d ln beta", "d ln eta_inf/d ln beta",
+                     f"shear-thinning window (decades of omega with d ln G'/d ln omega in "
+                     f"[{r.slope_band[0]:g}, {r.slope_band[1]:g}])"), rows), ""]
+    text = (f"The exponents are fitted over {r.strong_window[0]:.3g} < beta <= {r.strong_window[1]:g} "
+            f"([analyses] beta_min_factor x Delta z^2 < beta <= beta_max: the paper's Delta z^2 << beta, below the "
+            f"saturation of eta_inf): eta0 ~ beta^{r.eta0_exponent.value:.3f}, eta_inf ~ "
+            f"beta^{r.eta_inf_exponent.value:.3f}. ")
+    if math.isfinite(r.eta_inf_limit.value):
+        text += (f"Above beta ~ 1 eta_inf saturates. That is physics of the model, not noise: with rotations a "
+                 f"packing has 3N' - 2 degrees of freedom and about 2N' contacts, so a deformation with no sliding "
+                 f"at any contact exists, and its dissipation bounds eta_inf for every beta. Its exact value "
+                 f"(the constrained minimisation, not an extrapolation) is eta_inf(beta -> inf) = "
+                 f"{_fmt(r.eta_inf_limit.value, r.eta_inf_limit.error)} k tau0; at the largest beta of the sweep "
+                 f"eta_inf has reached {r.saturation:.3f} of it.")
+    else:
+        text += ("The exact beta -> infinity limit of eta_inf was not computed (it needs the packing files of the "
+                 "sweep).")
+    return md + [text, ""]
+
+
+def _tolerance_section():
+    rows = [(name, f"{pv:g}", f"{pe:.2g}", basis) for name, (pv, pe, _, basis) in PAPER.items() if basis != "quoted"]
+    return ["### Tolerances of the predictions without a quoted error", "",
+            "A prediction the paper states without an error is not treated as exact (with our small statistical "
+            "errors any deviation would become many sigma); it gets the tolerance below, combined in quadrature "
+            "with our error.", "", _md_table(("quantity", "paper", "tolerance", "why"), rows), ""]
 
 
 # --------------------------------------------------------------------------- figures
 
-def _draw_figures(config, outcomes, gstar, modes, dos, fig_dir, benchmarks_dir):
+def _draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, benchmarks_dir):
     """Draw and save the figures; returns a list of (file name or None, title, caption)."""
     run = set(config.analyses.run)
     ok = {k: o.result for k, o in outcomes.items() if o.status == "ok"}
@@ -376,6 +786,13 @@ def _draw_figures(config, outcomes, gstar, modes, dos, fig_dir, benchmarks_dir):
                 "The collapse fit failed (see the analyses table), so the data are rescaled with the paper's "
                 "mu = 1.05, lambda = 1.95. ")
                + "Short dashes: slope 1; long dashes: slope Delta = mu/lambda.")
+        dzs = ok.get("delta_z")
+        if dzs is not None:
+            figure("delta_z_pressure.png", "The scaling variable: Delta z against p",
+                   lambda: fg.plot_delta_z_scaling(dzs),
+                   f"Ensemble-mean Delta z ({dzs.definition}) against p/k with standard errors, the fitted power "
+                   f"law (slope {dzs.exponent.value:.3f}) and, dashed, the p^(1/2) that the paper's scaling "
+                   "variable assumes.")
     if "dos" in run and (dos is not None or ok.get("dos")):
         d = ok["dos"].dos if ok.get("dos") else dos
         figure("fig5a_dos.png", "Fig. 5a: relaxational density of states",
@@ -395,24 +812,27 @@ def _draw_figures(config, outcomes, gstar, modes, dos, fig_dir, benchmarks_dir):
                    lambda: fg.plot_mode_viscosities(modes),
                    "Every mode of every packing at beta = 1: the paper assumes eta_n random, of order k tau0 "
                    "and independent of s_n (text after eq. J); the table gives the rank correlation.")
-    if "nonaffinity" in run and modes is not None and an.has_beta(modes, 1.0):
+    fig6 = prestress if prestress is not None else modes
+    if "nonaffinity" in run and fig6 is not None and an.has_beta(fig6, 1.0):
         na = ok.get("nonaffinity")
         s_max = na.s_max if na is not None and hasattr(na, "s_max") else 0.1
+        pre = "with" if (prestress is not None or config.response.prestress) else "without"
 
         def draw6():
             a1, a2 = fg.new_axes(2)
-            fg.plot_nonaffinity(modes, rescaled=False, ax=a1)
-            fg.plot_nonaffinity(modes, s_max=s_max, fit=na, ax=a2)
+            fg.plot_nonaffinity(fig6, rescaled=False, ax=a1)
+            fg.plot_nonaffinity(fig6, s_max=s_max, fit=na, ax=a2)
             return a1.figure
         figure("fig6_nonaffinity.png", "Fig. 6: non-affinity Gamma of the modes", draw6,
-               "Left: Gamma = Delta u_perp/Delta u_par of every mode of one packing per pressure (no "
-               "ensemble averaging) against its eigenrate. Right: the rescaling of eq. nonaff, "
-               f"1/(Gamma^2 p/k) against s tau0/(p/k) for s tau0 <= {s_max:g}; dashed: slope one"
-               + (f"; solid: the fit c + A x^slope (slope {na.slope.value:.3f})." if na else
+               f"Modes {pre} the pre-stress term of eq. V. Left: Gamma = Delta u_perp/Delta u_par of every mode of "
+               "one packing per pressure (no ensemble averaging) against its eigenrate. Right: the rescaling of "
+               f"eq. nonaff, 1/(Gamma^2 p/k) against s tau0/(p/k) for s tau0 <= {s_max:g}; dashed: slope one"
+               + (f"; solid: the fit c + A x^slope (c = {na.constant.value:.3g}, slope {na.slope.value:.3f}): "
+                  "the plateau at x < c is the pre-stress term c p/k of eq. dispersion00." if na else
                   "; the fit failed (see the analyses table)."))
     if "beta_crossover" in run:
         bc = ok.get("beta_crossover")
-        if bc is not None:
+        if bc is not None and bc.dos is not None:
             def draw7a():
                 a1, a2 = fg.new_axes(2)
                 fg.plot_beta_dos(bc, ax=a1)
@@ -428,16 +848,22 @@ def _draw_figures(config, outcomes, gstar, modes, dos, fig_dir, benchmarks_dir):
             def draw7b():
                 if bc is None:
                     return fg.plot_beta_gstar(gstar, pressure=p_sweep)
-                a1, a2 = fg.new_axes(2)
+                a1, a2, a3 = fg.new_axes(3)
                 fg.plot_beta_gstar(gstar, pressure=p_sweep, ax=a1)
                 fg.plot_beta_viscosities(bc, ax=a2)
+                fg.plot_beta_local_slopes(bc, ax=a3)
                 return a1.figure
             figure("fig7b_beta_gstar.png", "Fig. 7b: G* of the beta sweep, eta0 and eta_inf against beta", draw7b,
                    "Left: ensemble-mean G' (open) and G'' (filled) for each beta of the sweep; the shear-thinning "
                    "window narrows as beta falls. "
-                   + (f"Right: eta0 and eta_inf against beta with power laws fitted in the shaded strong-damping "
-                      f"window (exponents {bc.eta0_exponent.value:.3g} and {bc.eta_inf_exponent.value:.3g}; "
-                      "paper: 1 and 1/2)." if bc is not None else
+                   + (f"Middle: eta0 and eta_inf against beta with power laws fitted in the shaded window "
+                      f"{bc.strong_window[0]:.2g} < beta <= {bc.strong_window[1]:g} (exponents "
+                      f"{bc.eta0_exponent.value:.3g} and {bc.eta_inf_exponent.value:.3g}; paper: 1 and 1/2)"
+                      + (f"; dotted: the exact beta -> infinity limit of eta_inf, {bc.eta_inf_limit.value:.3g}"
+                         if math.isfinite(bc.eta_inf_limit.value) else "")
+                      + ". Right: the local slopes d ln eta / d ln beta with the paper's 1 and 1/2 (dotted): eta_inf "
+                      "follows beta^(1/2) only in the window Delta z^2 << beta <~ 1 and saturates above it."
+                      if bc is not None else
                       "The beta-crossover analysis failed (see the analyses table), so no viscosity panel."))
     if "relaxation" in run and ok.get("relaxation") is not None:
         rr = ok["relaxation"]
@@ -446,7 +872,12 @@ def _draw_figures(config, outcomes, gstar, modes, dos, fig_dir, benchmarks_dir):
                "Ensemble-mean G_r(t) at beta = 1 from each packing's modes (exact Prony inversion of the series "
                "Kelvin-Voigt circuit of eq. J; the eta_inf delta(t) term omitted); dashed: t^(-1/2), Hatano's "
                f"critical relaxation. Fitted exponent {rr.exponent.value:.3f} ± {rr.exponent.error:.2g} over "
-               f"t in [{rr.window[0]:g}, {rr.window[1]:.3g}] tau0 at p/k = {rr.pressure:g}.")
+               f"t in [{rr.window[0]:.3g}, {rr.window[1]:.3g}] tau0 at p/k = {rr.pressure:g}.")
+        if rr.critical is not None:
+            figure("relaxation_critical.png", "The critical part G_r - G0", lambda: fg.plot_critical_relaxation(rr),
+                   f"G_r and G_r - G0 at p/k = {rr.pressure:g} with the power laws fitted over the shaded window "
+                   f"(slopes {rr.exponent.value:.3f} and {rr.critical_exponent.value:.3f}); dotted: tau*. The "
+                   "plateau G0 flattens G_r itself towards tau*; G_r - G0 is the critical relaxation.")
     bench = [Path(benchmarks_dir) / n for n in ("response.json", "modes.json")]
     bench = [p for p in bench if p.exists()]
     if bench:
@@ -511,8 +942,72 @@ def _parameters(config):
     return rows
 
 
+# --------------------------------------------------------------------------- safety and caching
+
+#: The source files whose content is part of the report's input hash (the analyses, the report, the figures).
+CODE_FILES = tuple(sorted((Path(__file__).resolve().parent / "analysis").glob("*.py"))) + (
+    Path(__file__).resolve(), Path(__file__).resolve().parent / "figures.py")
+
+
+def _dataset_digest(ds, h):
+    """Feed the data of ``ds`` (variables and coordinates, not the attributes) into the hash ``h``."""
+    for name in sorted(map(str, ds.variables)):
+        v = ds[name]
+        h.update(name.encode())
+        h.update(str(v.dims).encode())
+        values = np.ascontiguousarray(v.values)
+        h.update(values.tobytes() if values.dtype.kind != "O" else repr(values.tolist()).encode())
+
+
+def inputs_hash(config, datasets, *, n_bootstrap, seed, benchmarks=(), packing_files=()) -> str:
+    """SHA-256 of everything a report depends on (the module docstring lists it).
+
+    ``datasets`` maps names to Datasets (None for missing ones); their data,
+    not their attributes (creation times, commits), enter the hash, so that
+    re-merging unchanged task files does not invalidate the report.
+    """
+    h = hashlib.sha256()
+    h.update(config.source.encode())
+    h.update(f"bootstrap={n_bootstrap} seed={seed}".encode())
+    for name in sorted(datasets):
+        h.update(f"dataset {name}".encode())
+        if datasets[name] is not None:
+            _dataset_digest(datasets[name], h)
+    for path in sorted(str(p) for p in packing_files):
+        h.update(f"packing {Path(path).name}".encode())
+    for path in benchmarks:
+        h.update(Path(path).read_bytes())
+    for path in CODE_FILES:
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _old_summary(root):
+    path = Path(root) / "summary.json"
+    if not path.exists():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _lost(old, new_values):
+    """Names with a value in the old summary that the new one would not have (``new_values``: name -> bool)."""
+    return [name for name, rec in old.items()
+            if isinstance(rec, dict) and rec.get("value") is not None
+            and not new_values.get(RENAMED.get(name, name), False)]
+
+
+def _refuse(root, lost, why):
+    raise InputError(f"refusing to replace {Path(root) / 'report.md'} with a report that has less: {why}; "
+                     f"{len(lost)} of its numbers would be lost ({', '.join(lost[:6])}"
+                     f"{', ...' if len(lost) > 6 else ''}). Restore the missing data, or move the old report "
+                     "away (or pass force=True) to write a partial one")
+
+
 def write_report(config, results_root="results", *, benchmarks_dir="results/benchmarks", n_bootstrap=100,
-                 seed=0, wall_time=None) -> Path:
+                 seed=0, wall_time=None, force=False, cache=True) -> Path:
     """Analyse a study's datasets and write ``report.md``, ``summary.json`` and ``figures/*.png``.
 
     Parameters
@@ -527,19 +1022,67 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
         Bootstrap replicates (over packings) for the fit errors, and the seed of their Generator.
     wall_time : float, optional
         Wall time of the study run in seconds (written into the report when given).
+    force : bool
+        Write even if the new report has fewer numbers than the existing one.
+    cache : bool
+        Return the existing report when its inputs are unchanged (``report_inputs.json``).
 
     Returns
     -------
     Path of ``report.md``. Missing datasets and failing fits never raise:
     they are reported with their reason.
+
+    Raises
+    ------
+    InputError
+        The report would replace an existing one with less (module docstring).
     """
     t0 = time.perf_counter()
     root = study_dir(config, results_root)
     fig_dir = root / "figures"
     gstar, modes, dos = (_open(root / f"{n}.nc") for n in ("gstar", "modes", "dos"))
-    outcomes = run_analyses(config, gstar, modes, n_bootstrap=n_bootstrap, seed=seed)
+    opts = analysis_options(config)
+    bench = [Path(benchmarks_dir) / n for n in ("response.json", "modes.json")]
+    bench = [p for p in bench if p.exists()]
+    sweep_files = ([f for _, _, f in _packing_files(config, root, pressure=config.beta_sweep.pressure,
+                                                     packings=config.beta_sweep.packings)]
+                   if config.beta_sweep is not None and "beta_crossover" in config.analyses.run else [])
+    # the pre-stressed modes of Fig. 6 first: combining their task files is cheap and makes them an input
+    prestress = _prestress_modes(config, root, opts) if "nonaffinity" in config.analyses.run else None
+    digest = inputs_hash(config, {"gstar": gstar, "modes": modes, "dos": dos, "modes_prestress": prestress},
+                         n_bootstrap=n_bootstrap, seed=seed, benchmarks=bench, packing_files=sweep_files)
+    cache_path = root / "report_inputs.json"
+    report_path, summary_path = root / "report.md", root / "summary.json"
+    if cache and cache_path.exists() and report_path.exists() and summary_path.exists():
+        try:
+            cached = json.loads(cache_path.read_text())
+        except (OSError, ValueError):
+            cached = {}
+        if cached.get("hash") == digest and all((fig_dir / f).exists() for f in cached.get("figures", [])):
+            logger.info("report of %s is up to date (inputs unchanged, %s): not recomputed", root, digest[:12])
+            return report_path
+    old = {} if force else _old_summary(root)
+    if old:  # before any work: would a missing dataset lose a committed number?
+        jobs = _jobs(config, gstar, modes, dos, prestress, None, 0, seed)
+        skipped = _would_skip(config, jobs)
+        if skipped:
+            new_possible = {name: _FIELD_ANALYSIS.get(name) not in skipped for name in _FIELD_ANALYSIS}
+            new_possible.update({name: True for name in old if name not in _FIELD_ANALYSIS
+                                 and RENAMED.get(name, name) not in _FIELD_ANALYSIS})
+            lost = _lost(old, new_possible)
+            if lost:
+                why = "; ".join(sorted({f"{name}: {reason}" for name, reason in skipped.items()
+                                        if any(_FIELD_ANALYSIS.get(RENAMED.get(k, k)) == name for k in lost)}))
+                _refuse(root, lost, why)
+    no_sliding = _no_sliding(config, root) if sweep_files else None
+    outcomes = run_analyses(config, gstar, modes, dos=dos, prestress_modes=prestress, no_sliding=no_sliding,
+                            n_bootstrap=n_bootstrap, seed=seed)
     summ = summary_dict(outcomes)
-    figures = _draw_figures(config, outcomes, gstar, modes, dos, fig_dir, benchmarks_dir)
+    lost = _lost(old, {k: v["value"] is not None for k, v in summ.items()})
+    if lost:
+        why = "; ".join(sorted({summ.get(RENAMED.get(k, k), {}).get("reason", "not computed") for k in lost}))
+        _refuse(root, lost, why)
+    figures = _draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, benchmarks_dir)
     analysis_time = time.perf_counter() - t0
 
     md = [f"# Reproduction report: study `{config.name}`", ""]
@@ -549,30 +1092,28 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
            f"Datasets: `{root}/{{gstar,modes,dos}}.nc`; numbers also in `summary.json`.", ""]
     md += ["## The paper's numbers against this run", "",
            _md_table(("quantity", "paper", "this run", "agrees?"), _table_rows(outcomes, summ)), "",
-           "Agreement: sigma = sqrt(e_ours^2 + e_paper^2), only e_ours where the paper quotes no error; "
-           "|ours - paper| <= sigma is *yes*, <= 2 sigma *within 2 sigma*, else *no*. Errors of fitted exponents "
-           f"(collapses, G_r) are bootstrap standard deviations over packings ({n_bootstrap} replicates, "
-           "resampled within each pressure); the power-law slopes of ensemble means (quasistatic G0 and eta0, "
-           "eta0 and eta_inf against beta) have weighted least-squares errors scaled by sqrt(chi2/dof) when "
-           "above one.", ""]
+           "Errors: value ± total (stat = bootstrap standard deviation over packings, "
+           f"{n_bootstrap} replicates resampled within each pressure; syst = the largest deviation of an analysis "
+           "variant from the main value: fit windows, Delta z = z - 4 or z - z_iso, pressure subsets, listed "
+           "below), added in quadrature. Agreement: sigma = sqrt(e_ours^2 + e_paper^2), e_paper the quoted error "
+           "or the stated tolerance of a prediction without one (table below); |ours - paper| <= sigma is *yes*, "
+           "<= 2 sigma *within 2 sigma*, else *no*.", ""]
+    md += _tolerance_section()
+    md += _scaling_section(outcomes, summ)
+    md += _crossover_section(outcomes)
     md += ["## Analyses", "",
            _md_table(("analysis", "status", "time (s)", "details"),
                      [(o.name, o.status, f"{o.seconds:.1f}", _details(o)) for o in outcomes.values()]), ""]
     notes = [(o.name, n) for o in outcomes.values() for n in o.notes]
     if notes:
         md += ["Warnings raised during the analyses:", ""] + [f"- {name}: {n}" for name, n in notes] + [""]
-    bc = outcomes["beta_crossover"]
-    if bc.status == "ok":
-        r = bc.result
-        v, th = r.viscosities, r.thinning
-        rows = [(f"{b:g}", _fmt(v["eta0"].values[i], v["eta0_error"].values[i]),
-                 _fmt(v["eta_inf"].values[i], v["eta_inf_error"].values[i]),
-                 f"{th['width_decades'].values[i]:.2g}" if np.isfinite(th["width_decades"].values[i]) else "n/a")
-                for i, b in enumerate(v["beta"].values)]
-        md += [f"### Beta sweep at p/k = {r.pressure:g} (Delta z = {r.delta_z:.3g})", "",
-               _md_table(("beta", "eta0 (k tau0)", "eta_inf (k tau0)",
-                          f"shear-thinning window (decades of omega with d ln G'/d ln omega in "
-                          f"[{r.slope_band[0]:g}, {r.slope_band[1]:g}])"), rows), ""]
+    variants = _variants_section(outcomes)
+    if variants:
+        md += ["## Systematic errors: the analysis variants", "",
+               "Each exponent refitted for every combination of the config's `[analyses]` variant lists "
+               f"(omega_max {list(opts['variants_omega_max'])}, s_max {list(opts['variants_s_max'])}, Delta z "
+               f"{list(opts['variants_delta_z'])}, pressures {list(opts['variants_pressures'])}); the first row is "
+               "the main analysis.", ""] + variants
     md += ["## Figures", ""]
     for fname, title, caption in figures:
         md += [f"### {title}", ""]
@@ -583,17 +1124,18 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     md += ["## Provenance", "",
            f"- study wall time: {wall_time:.1f} s on this machine" if wall_time is not None else
            "- study wall time: not recorded (report made separately from the run)",
-           f"- analyses and figures of this report: {analysis_time:.1f} s"]
-    md += _provenance({"gstar": gstar, "modes": modes, "dos": dos})
+           f"- analyses and figures of this report: {analysis_time:.1f} s",
+           f"- report inputs SHA-256 `{digest}` (`report_inputs.json`)"]
+    md += _provenance({"gstar": gstar, "modes": modes, "dos": dos, "modes_prestress": prestress})
     md += ["", "Config:", "", "```toml", config.source.rstrip(), "```", ""]
 
-    summary_path = root / "summary.json"
     with atomic_path(summary_path) as tmp:
         tmp.write_text(json.dumps(summ, indent=1, allow_nan=False) + "\n")
-    report_path = root / "report.md"
     with atomic_path(report_path) as tmp:
         tmp.write_text("\n".join(md))
+    with atomic_path(cache_path) as tmp:
+        tmp.write_text(json.dumps({"hash": digest, "figures": [f[0] for f in figures if f[0]],
+                                   "seconds": analysis_time}, indent=1) + "\n")
     logger.info("wrote %s, %s and %d figures (%.1f s)", report_path, summary_path,
                 sum(1 for f in figures if f[0]), analysis_time)
     return report_path
-

@@ -22,7 +22,10 @@ REQUIRED = ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "eta0_beta_e
 @pytest.fixture(scope="module")
 def quick_report(quick_study, tmp_path_factory):
     config, root = quick_study
-    config = dataclasses.replace(config, analyses=AnalysesSettings(run=ALL))
+    # a few variants of each kind keep the fixture fast; the systematic error machinery is the same
+    config = dataclasses.replace(config, analyses=AnalysesSettings(
+        run=ALL, variants_omega_max=(0.3, 0.1), variants_s_max=(0.1,), variants_delta_z=("z-4", "z-z_iso"),
+        variants_pressures=("all", "drop_highest"), beta_min_factor=1.0))
     bench = tmp_path_factory.mktemp("bench")
     (bench / "response.json").write_text(json.dumps({"gstar": [{"N": 256, "pressure": 1e-3, "beta": 1.0, "results": [
         {"method": "direct", "time": 0.2, "max_rel_error": 0.0, "status": "ok"},

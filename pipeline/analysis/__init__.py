@@ -14,6 +14,7 @@ does). The modules follow the paper:
 * :mod:`~pipeline.analysis.crossover`: strong against weak damping (sec. V);
 * :mod:`~pipeline.analysis.relaxation`: G_r(t) from the modes (eq. J, sec. IV D);
 * :mod:`~pipeline.analysis.headline`: the numbers of ``summary.json``;
+* :mod:`~pipeline.analysis.variants`: the analysis variants behind the systematic errors;
 
 built on :mod:`~pipeline.analysis.collapse` (the Houdayer-Hartmann collapse
 measure, its minimiser and bootstrap), :mod:`~pipeline.analysis.stats`
@@ -35,6 +36,11 @@ Conventions
   replicates. Power-law fits of ensemble means use weighted least squares
   (errors: standard error of the mean) with the covariance scaled by the
   reduced chi-square when it exceeds one.
+* Systematic errors: :mod:`~pipeline.analysis.variants` refits every
+  exponent over a declared list of analysis variants (fit windows, the
+  definition of Delta z, pressure subsets) and adds the largest deviation
+  from the main value in quadrature (``Estimate.error_statistical``,
+  ``Estimate.error_systematic``).
 * Failure style: every fit raises. Too few points or missing data raise
   :class:`~pipeline.errors.AnalysisError`; a best collapse whose
   Houdayer-Hartmann quality S exceeds ``max_quality`` raises
@@ -45,17 +51,21 @@ Conventions
   on ``pipeline.analysis`` sees them all (the report collects their warnings).
 """
 
-from pipeline.analysis.crossover import BetaCrossover, beta_crossover
+from pipeline.analysis.crossover import BetaCrossover, NoSlidingLimit, beta_crossover, no_sliding_viscosity
 from pipeline.analysis.gstar import (
     BetaZeroCheck,
     CollapseResult,
+    DeltaZScaling,
+    LossModulusSlope,
     QuasistaticScaling,
     beta_zero_check,
     collapse_exponents,
+    critical_loss_slope,
+    delta_z_scaling,
     quasistatic_scaling,
     rescale_gstar,
 )
-from pipeline.analysis.headline import summary
+from pipeline.analysis.headline import REQUIRED, SPLIT_ERRORS, summary
 from pipeline.analysis.relaxation import (
     PronySeries,
     RelaxationResult,
@@ -65,7 +75,7 @@ from pipeline.analysis.relaxation import (
     relaxation_analysis,
     relaxation_modulus,
 )
-from pipeline.analysis.selection import has_beta, select_beta
+from pipeline.analysis.selection import DISTANCES, PRESSURE_SUBSETS, has_beta, select_beta
 from pipeline.analysis.spectrum import (
     DosCollapse,
     ModeViscosityStatistics,
@@ -74,16 +84,26 @@ from pipeline.analysis.spectrum import (
     mode_viscosity_statistics,
     nonaffinity_collapse,
 )
-from pipeline.analysis.stats import Estimate, PowerLawFit, fit_power_law, local_log_slope, slope_window
+from pipeline.analysis.stats import (
+    Estimate,
+    PowerLawFit,
+    combine_errors,
+    fit_power_law,
+    local_log_slope,
+    slope_window,
+)
+from pipeline.analysis.variants import VariantTable, fit_with_systematics, variant_grid
 
 __all__ = [
-    "Estimate", "PowerLawFit", "fit_power_law", "local_log_slope", "slope_window", "select_beta", "has_beta",
+    "Estimate", "PowerLawFit", "combine_errors", "fit_power_law", "local_log_slope", "slope_window", "select_beta",
+    "has_beta", "DISTANCES", "PRESSURE_SUBSETS", "VariantTable", "variant_grid", "fit_with_systematics",
     "CollapseResult", "collapse_exponents", "rescale_gstar", "QuasistaticScaling", "quasistatic_scaling",
-    "BetaZeroCheck", "beta_zero_check",
+    "DeltaZScaling", "delta_z_scaling", "LossModulusSlope", "critical_loss_slope",
+    "BetaZeroCheck", "beta_zero_check", "NoSlidingLimit", "no_sliding_viscosity",
     "DosCollapse", "dos_collapse", "NonaffinityCollapse", "nonaffinity_collapse",
     "ModeViscosityStatistics", "mode_viscosity_statistics",
     "BetaCrossover", "beta_crossover",
     "PronySeries", "prony_series", "complex_modulus_from_modes", "relaxation_modulus", "cell_volume_from_gstar",
     "RelaxationResult", "relaxation_analysis",
-    "summary",
+    "summary", "REQUIRED", "SPLIT_ERRORS",
 ]

@@ -16,8 +16,10 @@ and ``N`` counts those terms. ``S ~ 1`` for a collapse within the error bars;
 ``S >> 1`` means the curves do not collapse. The scaling analyses of the paper
 (sec. III B, sec. IV B, sec. V) are all fits of exponents minimising S
 (:mod:`pipeline.analysis.gstar`, :mod:`pipeline.analysis.spectrum`,
-:mod:`pipeline.analysis.crossover`): :func:`minimise_collapse` finds the best
-exponents, :func:`check_inside_grid` rejects an optimum outside the search
+:mod:`pipeline.analysis.crossover`): :func:`minimise_collapse` finds the
+best exponents (a batched grid search over :class:`ScalingFamily`
+rescalings, vectorised in :func:`houdayer_hartmann_batch`, then
+Nelder-Mead), :func:`check_inside_grid` rejects an optimum outside the search
 range and :func:`bootstrap_collapse` turns refits of resampled ensembles into
 replicates (:class:`~pipeline.errors.CollapseError` when most of them fail).
 
@@ -39,8 +41,9 @@ from pipeline.errors import CollapseError
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "OVERLAP_PENALTY", "Curve", "Terms", "houdayer_hartmann_terms", "collapse_quality", "objective_value",
-    "Minimum", "minimise_collapse", "check_inside_grid", "bootstrap_collapse",
+    "OVERLAP_PENALTY", "GRID_CHUNK", "Curve", "Terms", "houdayer_hartmann_batch", "pad_curves",
+    "houdayer_hartmann_terms", "ScalingFamily", "collapse_quality", "objective_value", "Minimum",
+    "minimise_collapse", "grid_around", "check_inside_grid", "bootstrap_collapse",
 ]
 
 #: Objective value returned when too few points overlap (pushes minimisers back).
@@ -66,7 +69,7 @@ class Curve:
 
 @dataclass(frozen=True)
 class Terms:
-    """Sum of squared normalised residuals, number of terms, number of points."""
+    """Sum of squared normalised residuals, number of terms, number of points (arrays for a batch)."""
 
     chi2: float
     n_terms: int
@@ -74,6 +77,136 @@ class Terms:
 
     def __add__(self, other):
         return Terms(self.chi2 + other.chi2, self.n_terms + other.n_terms, self.n_points + other.n_points)
+
+
+def houdayer_hartmann_batch(x, y, dy, valid=None):
+    """Houdayer-Hartmann residual terms [HH04]_ of a batch of curve families, vectorised.
+
+    Parameters
+    ----------
+    x, y, dy : array_like, shape (..., C, n)
+        ``C`` curves of ``n`` points each (pad short curves and mark the
+        padding invalid); leading dimensions are a batch (e.g. the points of a
+        parameter grid), each batch entry one family of curves.
+    valid : array_like of bool, broadcastable to (..., C, n), optional
+        Points that take part; default: finite ``x``, ``y``, ``dy`` with ``dy > 0``.
+
+    Returns
+    -------
+    (chi2, n_terms, n_points) : arrays of the batch shape
+        As :class:`Terms`: for every valid point of curve ``j`` the master
+        curve ``Y`` is the weighted least-squares line through the two
+        bracketing points of every other curve that spans it (the points of
+        curve ``k`` at positions ``searchsorted(x_k, x, "right") - 1`` and
+        ``+ 0``, clipped to the curve); ``chi2`` sums ``(y - Y)^2 / (dy^2 +
+        dY^2)`` over the points with at least one such curve, ``n_terms``
+        counts them, ``n_points`` counts all valid points.
+
+    Examples
+    --------
+    >>> x = np.linspace(0, 1, 11)
+    >>> X = np.stack([x, x + 0.05]); Y = 2 * X
+    >>> chi2, n, m = houdayer_hartmann_batch(X, Y, np.full(X.shape, 0.1))
+    >>> int(n), int(m), round(float(chi2), 12)
+    (20, 22, 0.0)
+    """
+    x, y, dy = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (x, y, dy)))
+    if valid is None:
+        valid = np.isfinite(x) & np.isfinite(y) & np.isfinite(dy) & (dy > 0)
+    valid = np.broadcast_to(np.asarray(valid, bool), x.shape)
+    # the valid points of each curve first, ascending in x (invalid ones at +inf)
+    order = np.argsort(np.where(valid, x, np.inf), axis=-1, kind="stable")
+    xs, ys, ds, vs = (np.take_along_axis(a, order, axis=-1) for a in (x, y, dy, valid))
+    return _sorted_terms(xs, ys, ds, vs)
+
+
+def _sorted_terms(xs, ys, ds, vs):
+    """:func:`houdayer_hartmann_batch` of curves whose valid points ``vs`` come first, ascending in ``xs``."""
+    n_curves, n = xs.shape[-2], xs.shape[-1]
+    nk = vs.sum(axis=-1)                                              # (..., C)
+    xs = np.where(vs, xs, np.inf)
+    ys = np.where(vs, ys, 0.0)
+    w = np.where(vs, 1.0 / np.where(vs, ds, 1.0) ** 2, 0.0)
+    # count[..., j, i, k] = number of points of curve k with x <= x_ji  (searchsorted side="right")
+    count = (xs[..., None, None, :, :] <= xs[..., :, :, None, None]).sum(axis=-1)   # (..., C, n, C)
+    hi = np.minimum(np.clip(count, 1, np.maximum(nk[..., None, None, :] - 1, 1)), n - 1)
+    first = xs[..., None, None, :, 0]
+    last = np.take_along_axis(xs, np.maximum(nk - 1, 0)[..., None], axis=-1)[..., None, None, :, 0]
+    qx = xs[..., :, :, None]
+    inside = ((qx >= first) & (qx <= last) & (nk[..., None, None, :] >= 2)
+              & ~np.eye(n_curves, dtype=bool)[:, None, :])            # qx = inf (invalid) is never inside
+    lead = xs.shape[:-2]
+    flat = np.moveaxis(hi, -1, -3).reshape(lead + (n_curves, -1))     # (..., C_k, C_j n)
+    xw = np.where(vs, xs, 0.0)
+    sums = np.zeros((5,) + xs.shape)
+    for idx in (flat - (flat > 0), flat):  # the two bracketing points (lo = max(hi - 1, 0), hi)
+
+        def gather(a, idx=idx):  # a[..., k, idx[..., j, i, k]] as (..., C_j, n, C_k)
+            return np.moveaxis(np.take_along_axis(a, idx, axis=-1).reshape(lead + (n_curves, n_curves, n)), -3, -1)
+
+        wv = np.where(inside, gather(w), 0.0)
+        xv, yv = gather(xw), gather(ys)
+        wx = wv * xv
+        sums += np.stack([wv.sum(-1), wx.sum(-1), (wv * yv).sum(-1), (wx * xv).sum(-1), (wx * yv).sum(-1)])
+    K, K_x, K_y, K_xx, K_xy = sums
+    det = K * K_xx - K_x * K_x
+    ok = vs & (K > 0) & (det > 1e-300 * np.maximum(K * K_xx, 1e-300)) & (det > 0)
+    d = np.where(ok, det, 1.0)
+    xv = np.where(ok, xs, 0.0)
+    Y = ((K_xx * K_y - K_x * K_xy) + (K * K_xy - K_x * K_y) * xv) / d
+    Y_var = np.maximum((K_xx - 2 * xv * K_x + xv * xv * K) / d, 0.0)
+    r = np.where(ok, (ys - Y) ** 2 / (np.where(ok, ds, 1.0) ** 2 + Y_var), 0.0)
+    return r.sum(axis=(-2, -1)), ok.sum(axis=(-2, -1)), vs.sum(axis=(-2, -1))
+
+
+class ScalingFamily:
+    """Curves to be collapsed by per-curve shifts in log-log, prepared once for fast evaluation.
+
+    Curve ``j`` has points ``(X_ji, Y_ji, dy_ji)`` (log10 abscissa and
+    ordinate, NaN where missing); a candidate collapse maps them to
+    ``x = X - a_j`` and ``y = Y - b_j + t X`` (the scaling ansaetze of
+    sec. III B and sec. IV B are of this form: ``a_j = lambda log10 Delta z_j``,
+    ``b_j = mu log10 Delta z_j``, and ``t = Delta'`` for ``s^Delta' D(s)``).
+    Shifts keep each curve's order, so the valid points are sorted once here.
+
+    Examples
+    --------
+    >>> X = np.tile(np.linspace(-2, 2, 9), (3, 1)) + np.array([[0.0], [1.0], [2.0]])
+    >>> fam = ScalingFamily(X, 0.5 * X, np.full(X.shape, 0.01))
+    >>> chi2, n, _ = fam.terms(np.array([[0.0, 1.0, 2.0]]), np.array([[0.0, 0.5, 1.0]]))
+    >>> round(float(chi2[0]), 9), int(n[0])   # x = X - a, y = Y - b: one straight line
+    (0.0, 27)
+    """
+
+    def __init__(self, X, Y, dy):
+        X, Y, dy = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (X, Y, dy)))
+        valid = np.isfinite(X) & np.isfinite(Y) & np.isfinite(dy) & (dy > 0)
+        order = np.argsort(np.where(valid, X, np.inf), axis=-1, kind="stable")
+        self.X, self.Y, self.dy, self.valid = (np.take_along_axis(a, order, axis=-1) for a in (X, Y, dy, valid))
+        self.X = np.where(self.valid, self.X, 0.0)
+        self.n_curves = X.shape[-2]
+
+    def rescaled(self, x_shift, y_shift, tilt=0.0):
+        """``(x, y)`` of the rescaled curves for shifts of shape (..., C) and tilts of shape (...)."""
+        a = np.asarray(x_shift, float)[..., None]
+        b = np.asarray(y_shift, float)[..., None]
+        t = np.asarray(tilt, float)[..., None, None]
+        return self.X - a, self.Y - b + t * self.X
+
+    def terms(self, x_shift, y_shift, tilt=0.0):
+        """``(chi2, n_terms, n_points)`` of the rescaled curves (:func:`houdayer_hartmann_batch`)."""
+        x, y = self.rescaled(x_shift, y_shift, tilt)
+        shape = x.shape
+        return _sorted_terms(x, y, np.broadcast_to(self.dy, shape), np.broadcast_to(self.valid, shape))
+
+
+def pad_curves(curves):
+    """``(x, y, dy)`` arrays of shape (C, n_max) from a list of :class:`Curve` (NaN padding)."""
+    n_max = max([c.x.size for c in curves] + [1])
+    out = np.full((3, len(curves), n_max), np.nan)
+    for j, c in enumerate(curves):
+        out[:, j, : c.x.size] = (c.x, c.y, c.dy)
+    return out[0], out[1], out[2]
 
 
 def houdayer_hartmann_terms(curves) -> Terms:
@@ -89,7 +222,7 @@ def houdayer_hartmann_terms(curves) -> Terms:
     Terms
         ``chi2`` the sum over overlapping points of ``(y - Y)^2 / (dy^2 + dY^2)``,
         ``n_terms`` the number of such points, ``n_points`` all points. The
-        quality is ``S = chi2 / n_terms``.
+        quality is ``S = chi2 / n_terms`` (:func:`houdayer_hartmann_batch`).
 
     Examples
     --------
@@ -99,47 +232,10 @@ def houdayer_hartmann_terms(curves) -> Terms:
     >>> t.n_terms, round(t.chi2, 12)
     (20, 0.0)
     """
-    chi2 = 0.0
-    n_terms = 0
-    n_points = sum(c.x.size for c in curves)
-    for j, cj in enumerate(curves):
-        if cj.x.size == 0:
-            continue
-        # weighted sums of the bracketing points of every other curve
-        K = np.zeros(cj.x.size)
-        K_x = np.zeros_like(K)
-        K_y = np.zeros_like(K)
-        K_xx = np.zeros_like(K)
-        K_xy = np.zeros_like(K)
-        for k, ck in enumerate(curves):
-            if k == j or ck.x.size < 2:
-                continue
-            inside = (cj.x >= ck.x[0]) & (cj.x <= ck.x[-1])
-            if not inside.any():
-                continue
-            hi = np.clip(np.searchsorted(ck.x, cj.x[inside], side="right"), 1, ck.x.size - 1)
-            for idx in (hi - 1, hi):
-                w = 1.0 / ck.dy[idx] ** 2
-                xv, yv = ck.x[idx], ck.y[idx]
-                K[inside] += w
-                K_x[inside] += w * xv
-                K_y[inside] += w * yv
-                K_xx[inside] += w * xv * xv
-                K_xy[inside] += w * xv * yv
-        det = K * K_xx - K_x * K_x
-        ok = (K > 0) & (det > 1e-300 * np.maximum(K * K_xx, 1e-300))
-        ok &= det > 0
-        if not ok.any():
-            continue
-        x = cj.x[ok]
-        d = det[ok]
-        slope = (K[ok] * K_xy[ok] - K_x[ok] * K_y[ok]) / d
-        icpt = (K_xx[ok] * K_y[ok] - K_x[ok] * K_xy[ok]) / d
-        Y = icpt + slope * x
-        Y_var = (K_xx[ok] - 2 * x * K_x[ok] + x * x * K[ok]) / d  # dY^2
-        chi2 += float(np.sum((cj.y[ok] - Y) ** 2 / (cj.dy[ok] ** 2 + np.maximum(Y_var, 0.0))))
-        n_terms += int(ok.sum())
-    return Terms(chi2, n_terms, n_points)
+    if not curves:
+        return Terms(0.0, 0, 0)
+    chi2, n_terms, n_points = houdayer_hartmann_batch(*pad_curves(curves))
+    return Terms(float(chi2), int(n_terms), int(n_points))
 
 
 def collapse_quality(curves) -> float:
@@ -156,12 +252,22 @@ def collapse_quality(curves) -> float:
     return t.chi2 / t.n_terms if t.n_terms else float("nan")
 
 
-def objective_value(terms: Terms, min_overlap: float) -> float:
-    """``chi2 / n_terms``, or a large penalty when fewer than ``min_overlap * n_points`` terms."""
-    need = max(1, int(np.ceil(min_overlap * terms.n_points)))
-    if terms.n_terms < need:
-        return OVERLAP_PENALTY * (1.0 + (need - terms.n_terms) / need)
-    return terms.chi2 / terms.n_terms
+def objective_value(terms: Terms, min_overlap: float):
+    """``chi2 / n_terms``, or a large penalty when fewer than ``min_overlap * n_points`` terms.
+
+    Element-wise for :class:`Terms` of arrays (a batch of parameters); a float for scalar terms.
+
+    Examples
+    --------
+    >>> objective_value(Terms(3.0, 3, 4), 0.5), objective_value(Terms(3.0, 1, 4), 0.5)
+    (1.0, 1500000.0)
+    """
+    chi2, n_terms, n_points = (np.asarray(v, float) for v in (terms.chi2, terms.n_terms, terms.n_points))
+    need = np.maximum(1.0, np.ceil(min_overlap * n_points))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(n_terms < need, OVERLAP_PENALTY * (1.0 + (need - n_terms) / need),
+                       chi2 / np.maximum(n_terms, 1.0))
+    return float(out) if out.ndim == 0 else out
 
 
 @dataclass(frozen=True)
@@ -173,14 +279,19 @@ class Minimum:
     terms: Terms
 
 
+#: Parameter points evaluated per batch in the grid search (bounds the memory of the batched objective).
+GRID_CHUNK = 64
+
+
 def minimise_collapse(terms_of, grid, *, min_overlap=0.5, start=None, xatol=1e-4) -> Minimum:
     """Minimise a collapse objective over parameters.
 
     Parameters
     ----------
     terms_of : callable
-        ``terms_of(params) -> Terms`` (e.g. summed :func:`houdayer_hartmann_terms`
-        of the rescaled curves).
+        ``terms_of(params) -> Terms`` for a batch of parameter points,
+        ``params`` of shape (P, n_params), the Terms holding arrays of length P
+        (e.g. :meth:`ScalingFamily.terms` of the rescaled curves).
     grid : sequence of 1-D arrays
         A coarse grid searched first (ignored when ``start`` is given), one array
         per parameter; the best grid point starts a Nelder-Mead refinement.
@@ -194,14 +305,17 @@ def minimise_collapse(terms_of, grid, *, min_overlap=0.5, start=None, xatol=1e-4
         can leave shallow local minima of the (piecewise smooth) objective.
     """
 
+    def f_batch(points):
+        return np.asarray(objective_value(terms_of(points), min_overlap), float).reshape(-1)
+
     def f(p):
-        return objective_value(terms_of(np.asarray(p, dtype=float)), min_overlap)
+        return float(f_batch(np.asarray(p, dtype=float)[None])[0])
 
     step = np.array([(g[1] - g[0]) if len(g) > 1 else 0.1 for g in grid], dtype=float)
     if start is None:
         mesh = np.meshgrid(*grid, indexing="ij")
         points = np.stack([m.ravel() for m in mesh], axis=1)
-        values = np.array([f(p) for p in points])
+        values = np.concatenate([f_batch(points[c:c + GRID_CHUNK]) for c in range(0, len(points), GRID_CHUNK)])
         start = points[int(np.argmin(values))]
     else:
         start = np.asarray(start, dtype=float)
@@ -209,7 +323,33 @@ def minimise_collapse(terms_of, grid, *, min_overlap=0.5, start=None, xatol=1e-4
     res = minimize(f, start, method="Nelder-Mead",
                    options={"xatol": xatol, "fatol": 1e-8, "initial_simplex": simplex, "maxiter": 2000})
     params = np.asarray(res.x, dtype=float)
-    return Minimum(params, float(res.fun), terms_of(params))
+    t = terms_of(params[None])
+    terms = Terms(float(np.sum(t.chi2)), int(np.sum(t.n_terms)), int(np.sum(t.n_points)))
+    return Minimum(params, float(res.fun), terms)
+
+
+def grid_around(grids, centre, radius):
+    """The points of each grid within ``radius`` grid steps of ``centre`` (a local search grid).
+
+    ``radius=None`` returns the grids unchanged. Used by the bootstrap
+    replicates: a resampled ensemble's optimum lies close to the main one,
+    so a local grid search (then Nelder-Mead) finds it at a fraction of the
+    cost of the full grid, while still letting the replicate leave a shallow
+    local minimum of the piecewise smooth objective.
+
+    Examples
+    --------
+    >>> [g.tolist() for g in grid_around((np.arange(10.0),), (4.2,), 2)]
+    [[2.0, 3.0, 4.0, 5.0, 6.0]]
+    """
+    if radius is None:
+        return tuple(np.asarray(g, float) for g in grids)
+    out = []
+    for g, c in zip(grids, centre):
+        g = np.asarray(g, float)
+        i = int(np.argmin(np.abs(g - c)))
+        out.append(g[max(0, i - radius): i + radius + 1])
+    return tuple(out)
 
 
 def check_inside_grid(params, grids, names, what):

@@ -24,25 +24,43 @@ from pipeline.analysis.stats import (
     LN10,
     NAN_ESTIMATE,
     Estimate,
+    as_generator,
+    bootstrap_estimate,
+    combine_errors,
     fit_power_law,
+    local_log_slope,
     mean_sem,
-    resample_packings,
     slope_window,
 )
 from pipeline.datasets import density_of_states
 from pipeline.errors import AnalysisError, CollapseError
+from pipeline.linalg import factorize
+from pipeline.matrices import LinearSystem, linear_system, relative_displacement_operators
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["BetaCrossover", "beta_crossover"]
+__all__ = ["BetaCrossover", "beta_crossover", "NoSlidingLimit", "no_sliding_viscosity", "DENSE_CONSTRAINTS_MAX"]
+
+#: Largest number of contacts for which :func:`no_sliding_viscosity` forms its dense M x M Schur complement.
+DENSE_CONSTRAINTS_MAX = 12000
 
 
 @dataclass(frozen=True)
 class BetaCrossover:
     """The beta sweep of sec. V at one pressure (Fig. 7).
 
-    ``strong_window`` / ``weak_window`` are the beta ranges of the fits
-    (``beta > strong_factor Delta z^2``, ``0 < beta < weak_factor Delta z^2``);
+    ``strong_window`` is the beta range of the strong-damping fits,
+    ``beta_min_factor Delta z^2 < beta <= beta_max`` (the paper's
+    ``Delta z^2 << beta``; above beta ~ 1 eta_inf saturates, see
+    ``eta_inf_limit``), ``weak_window`` that of the weak-damping fits
+    ``0 < beta < weak_factor Delta z^2``. The exponents have a bootstrap error
+    over packings and a systematic one from refitting without the lowest,
+    and without the highest, beta of the window (two-point slopes allowed).
+    ``local_slopes`` holds ``d ln eta / d ln beta`` of the ensemble means
+    (centred differences in ln beta over beta > 0) for eta0 and eta_inf.
+    ``eta_inf_limit`` is the ensemble mean (standard error) of the exact
+    beta -> infinity limit (:func:`no_sliding_viscosity`) when the packings
+    were given, ``saturation`` the ratio of eta_inf at the largest beta to it.
     ``thinning`` holds, per beta, the shear-thinning window: the longest
     frequency interval where the local slope d ln G' / d ln omega of the
     ensemble-mean G' lies in ``slope_band`` (ends interpolated),
@@ -64,33 +82,59 @@ class BetaCrossover:
     weak_window: tuple
     thinning: xr.Dataset
     slope_band: tuple
+    local_slopes: xr.Dataset | None = None
+    eta_inf_limit: Estimate = NAN_ESTIMATE
+    saturation: float = float("nan")
+    window_betas: tuple = ()
 
 
-def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset, delta_z=None, *, strong_factor=1.0, weak_factor=0.1,
-                   beta_max=np.inf, s_max=0.1, n_bins=40, s_range=None, min_count=5, slope_band=(0.3, 0.7),
-                   max_quality=10.0, min_points=3) -> BetaCrossover:
+def _viscosity_means(v, idx):
+    """Per beta: ensemble mean and standard error of v (beta, packing) over the packings idx."""
+    st = [mean_sem(v[i], idx) for i in range(v.shape[0])]
+    return np.array([x[0] for x in st]), np.array([x[1] for x in st])
+
+
+def _window_exponent(betas, mean, err, mask, min_points):
+    return fit_power_law(betas[mask], mean[mask], err[mask], min_points=min_points).exponent.value
+
+
+def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset | None, delta_z=None, *, beta_min_factor=1.0,
+                   beta_max=np.inf, weak_factor=0.1, s_max=0.1, n_bins=40, s_range=None, min_count=5,
+                   slope_band=(0.3, 0.7), max_quality=10.0, min_points=3, n_bootstrap=100, seed=0,
+                   no_sliding=None, strong_factor=None) -> BetaCrossover:
     """The crossover from strong to weak tangential damping (sec. V, eq. dos, Fig. 7).
 
     Parameters
     ----------
+    modes : Dataset or None
+        ``modes.nc`` with the sweep's eigenrates (the D(s) collapse), or
+        ``dos.nc`` (already binned per beta; same bins for every beta), or
+        None (no D(s) collapse: its quality is NaN).
     delta_z : float, optional
         Among the pressures carrying the beta sweep (those with eta0 at the
         largest number of betas), analyse the one whose ensemble-mean Delta z
         is closest to this (paper: 0.063); default the smallest Delta z.
-    strong_factor, weak_factor, beta_max : float
-        Fit windows: strong damping ``strong_factor Delta z^2 < beta <= beta_max``,
-        weak damping ``0 < beta < weak_factor Delta z^2``.
+    beta_min_factor, beta_max, weak_factor : float
+        Fit windows: strong damping ``beta_min_factor Delta z^2 < beta <= beta_max``,
+        weak damping ``0 < beta < weak_factor Delta z^2``. ``strong_factor``
+        is the former name of ``beta_min_factor``.
     s_max : float
         Slow modes used in the D(s) collapse: ``s tau0 < s_max`` (paper 0.1).
+    n_bootstrap, seed : int
+        Bootstrap over packings of the viscosity exponents.
+    no_sliding : array_like, optional
+        Per packing of the sweep, the exact beta -> infinity limit of eta_inf
+        (:func:`no_sliding_viscosity`).
 
     Notes
     -----
     * D(s) per beta: :func:`pipeline.datasets.density_of_states` of this
       pressure's eigenrates (common log bins).
-    * Collapse of ``D / (beta tau0)`` against ``beta s tau0`` for the betas of
-      the strong window and bins with ``s <= s_max`` and ``min_count`` modes
-      (eq. dos): no free parameter, its Houdayer-Hartmann S is returned and
-      :class:`CollapseError` raised above ``max_quality``.
+    * Collapse of ``D / (beta tau0)`` against ``beta s tau0`` for the betas
+      above ``Delta z^2`` (the paper's inset: beta > Delta z^2) and bins with
+      ``s <= s_max`` and ``min_count`` modes (eq. dos): no free parameter, its
+      Houdayer-Hartmann S is returned and :class:`CollapseError` raised above
+      ``max_quality``.
     * ``eta0(beta)``, ``eta_inf(beta)``: ensemble means (standard errors) of
       ``gstar.nc``'s ``eta0``/``eta_inf``, power laws fitted by
       :func:`fit_power_law` in each window (paper: exponents 1 and 1/2 under
@@ -98,8 +142,9 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset, delta_z=None, *, strong
       ``min_points`` betas gives a NaN estimate for the weak window and raises
       :class:`AnalysisError` for the strong one.
     """
+    if strong_factor is not None:
+        beta_min_factor = strong_factor
     require_variables(gstar, ("storage_modulus", "eta0", "eta_inf"), "beta_crossover")
-    require_variables(modes, ("eigenrate",), "beta_crossover")
     packing_delta_z(gstar)
     dzm = np.nanmean(gstar["delta_z"].transpose("pressure", "packing").values.astype(float), axis=1)
     # pressures carrying the sweep: the most betas with a finite eta0
@@ -114,55 +159,65 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset, delta_z=None, *, strong
     pressure = float(gstar["pressure"].values[a])
     dz = float(dzm[a])
     g = gstar.isel(pressure=a)
-    m = modes.sel(pressure=pressure, method="nearest")
     betas = g["beta"].values.astype(float)
-    lo_strong, lo_weak = strong_factor * dz**2, weak_factor * dz**2
+    lo_strong, lo_weak = beta_min_factor * dz**2, weak_factor * dz**2
     strong = (betas > lo_strong) & (betas <= beta_max)
     weak = (betas > 0) & (betas < lo_weak)
+    dos, quality, used = _beta_dos(modes, pressure, betas, dz, s_max, n_bins, s_range, min_count, max_quality)
 
-    # D(s) per beta
-    s = m["eigenrate"].transpose("beta", "packing", "mode").values.astype(float)
-    s = np.where(np.isfinite(s) & (s > 0), s, np.nan)
-    s_lo, s_hi, nb = dos_bin_range(s, n_bins, s_range)
-    rates = xr.DataArray(np.where((s >= s_lo) & (s <= s_hi), s, np.nan)[None].transpose(0, 2, 1, 3),
-                         dims=("pressure", "packing", "beta", "mode"),
-                         coords={"pressure": [pressure], "beta": m["beta"].values})
-    dos = density_of_states(rates, nb, s_lo, s_hi).isel(pressure=0, drop=True)
-    curves, used = [], []
-    for b in np.flatnonzero(np.isin(m["beta"].values, betas[strong])):
-        beta = float(m["beta"].values[b])
-        D, cnt, sc = dos["dos"].values[b], dos["mode_count"].values[b], dos["s"].values
-        ok = (cnt >= min_count) & (sc <= s_max) & (D > 0)
-        if ok.sum() >= 2:
-            curves.append(Curve.clean(np.log10(beta * sc[ok]), np.log10(D[ok] / beta),
-                                      1.0 / (np.sqrt(cnt[ok]) * LN10)))
-            used.append(beta)
-    if len(curves) < 2:
-        raise AnalysisError(f"beta_crossover: the D(s) collapse needs two betas > {lo_strong:.3g} with slow "
-                            f"modes (s <= {s_max:g}); got {len(curves)}")
-    quality = objective_value(houdayer_hartmann_terms(curves), 0.0)
-    if quality > max_quality:
-        raise CollapseError(f"D/beta against beta s does not collapse at Delta z = {dz:.3g}: "
-                            f"Houdayer-Hartmann S = {quality:.3g} > {max_quality:g}")
-
-    # viscosities
+    # viscosities: ensemble means, exponents with bootstrap and window-end variants
+    values = {name: g[name].transpose("beta", "packing").values.astype(float) for name in ("eta0", "eta_inf")}
+    # the packings of the sweep: those with viscosities at the most betas
+    count = (np.isfinite(values["eta0"]) & np.isfinite(values["eta_inf"])).sum(axis=0)
+    packs = np.flatnonzero(count == count.max())
     visc = {}
-    for name in ("eta0", "eta_inf"):
-        v = g[name].transpose("beta", "packing").values.astype(float)
-        idx = resample_packings(np.isfinite(v), None)
-        st = [mean_sem(v[i], idx[i]) for i in range(v.shape[0])]
-        visc[name] = np.array([x[0] for x in st])
-        visc[name + "_error"] = np.array([x[1] for x in st])
+    for name, v in values.items():
+        visc[name], visc[name + "_error"] = _viscosity_means(v, packs)
+    rng = as_generator(seed)
+    picks = [rng.choice(packs, size=packs.size, replace=True) for _ in range(n_bootstrap if packs.size > 1 else 0)]
+    window_idx = np.flatnonzero(strong)
 
-    def fit(name, mask, required):
+    def exponent(name, mask, required):
         try:
-            return fit_power_law(betas[mask], visc[name][mask], visc[name + "_error"][mask],
-                                 min_points=min_points).exponent
+            main = fit_power_law(betas[mask], visc[name][mask], visc[name + "_error"][mask], min_points=min_points)
         except AnalysisError as exc:
             if required:
                 raise AnalysisError(f"beta_crossover: {name}(beta) in the strong-damping window "
-                                    f"beta > {lo_strong:.3g}: {exc}") from exc
+                                    f"{lo_strong:.3g} < beta <= {beta_max:g}: {exc}") from exc
             return NAN_ESTIMATE
+        reps = []
+        for pick in picks:
+            m, e = _viscosity_means(values[name], pick)
+            try:
+                reps.append(_window_exponent(betas, m, e, mask, min_points))
+            except AnalysisError:
+                continue
+        stat = bootstrap_estimate(main.exponent.value, reps) if len(reps) > 1 else main.exponent
+        idx = np.flatnonzero(mask)
+        variants = []
+        for drop in (idx[:1], idx[-1:]):
+            sub = mask.copy()
+            sub[drop] = False
+            if sub.sum() >= 2:
+                variants.append(_window_exponent(betas, visc[name], visc[name + "_error"], sub, 2))
+        return combine_errors(stat, variants)
+
+    positive = betas > 0
+    slopes = {}
+    for name in ("eta0", "eta_inf"):
+        ls = np.full(betas.size, np.nan)
+        if positive.sum() >= 2:
+            ls[positive] = local_log_slope(visc[name][positive], betas[positive])
+        slopes[name] = ("beta", ls, {"units": "1", "long_name": f"d ln {name} / d ln beta"})
+    limit, saturation = NAN_ESTIMATE, float("nan")
+    if no_sliding is not None:
+        lim = np.asarray(no_sliding, float)
+        lim = lim[np.isfinite(lim)]
+        if lim.size:
+            mean, sem = mean_sem(lim[:, None], np.arange(lim.size))
+            limit = Estimate(float(mean[0]), float(sem[0]))
+            top = int(np.argmax(np.where(positive & np.isfinite(visc["eta_inf"]), betas, -np.inf)))
+            saturation = float(visc["eta_inf"][top] / limit.value)
 
     # shear-thinning window
     omega = g["omega"].values.astype(float)
@@ -173,10 +228,135 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset, delta_z=None, *, strong
     return BetaCrossover(
         pressure=pressure, delta_z=dz, dos=dos, collapse_quality=quality, collapse_betas=tuple(used),
         viscosities=xr.Dataset({k: ("beta", v) for k, v in visc.items()}, coords=cb),
-        eta0_exponent=fit("eta0", strong, True), eta_inf_exponent=fit("eta_inf", strong, True),
-        eta0_weak_exponent=fit("eta0", weak, False), eta_inf_weak_exponent=fit("eta_inf", weak, False),
+        eta0_exponent=exponent("eta0", strong, True), eta_inf_exponent=exponent("eta_inf", strong, True),
+        eta0_weak_exponent=exponent("eta0", weak, False), eta_inf_weak_exponent=exponent("eta_inf", weak, False),
         strong_window=(lo_strong, float(beta_max)), weak_window=(0.0, lo_weak),
         thinning=xr.Dataset({"omega_lower": ("beta", th[:, 0]), "omega_upper": ("beta", th[:, 1]),
                              "width_decades": ("beta", th[:, 2])}, coords=cb),
-        slope_band=tuple(slope_band))
+        slope_band=tuple(slope_band), local_slopes=xr.Dataset(slopes, coords=cb), eta_inf_limit=limit,
+        saturation=saturation, window_betas=tuple(float(b) for b in betas[window_idx]))
 
+
+def _beta_dos(modes, pressure, betas, dz, s_max, n_bins, s_range, min_count, max_quality):
+    """D(s) per beta at ``pressure`` and the collapse of D/beta against beta s for beta > Delta z^2 (eq. dos)."""
+    if modes is None:
+        return None, float("nan"), ()
+    if "eigenrate" in modes.variables:
+        m = modes.sel(pressure=pressure, method="nearest")
+        s = m["eigenrate"].transpose("beta", "packing", "mode").values.astype(float)
+        s = np.where(np.isfinite(s) & (s > 0), s, np.nan)
+        s_lo, s_hi, nb = dos_bin_range(s, n_bins, s_range)
+        rates = xr.DataArray(np.where((s >= s_lo) & (s <= s_hi), s, np.nan)[None].transpose(0, 2, 1, 3),
+                             dims=("pressure", "packing", "beta", "mode"),
+                             coords={"pressure": [pressure], "beta": m["beta"].values})
+        dos = density_of_states(rates, nb, s_lo, s_hi).isel(pressure=0, drop=True)
+    else:
+        require_variables(modes, ("dos", "mode_count"), "beta_crossover's D(s) of a dos.nc dataset")
+        dos = modes.sel(pressure=pressure, method="nearest")
+        dos = dos.drop_vars([c for c in ("pressure", "delta_z") if c in dos.coords])
+    curves, used = [], []
+    dos_betas = dos["beta"].values.astype(float)
+    for b in np.flatnonzero((dos_betas > dz**2) & np.isin(dos_betas, betas)):
+        beta = float(dos_betas[b])
+        D, cnt, sc = dos["dos"].values[b], dos["mode_count"].values[b], dos["s"].values
+        ok = (cnt >= min_count) & (sc <= s_max) & (D > 0)
+        if ok.sum() >= 2:
+            curves.append(Curve.clean(np.log10(beta * sc[ok]), np.log10(D[ok] / beta),
+                                      1.0 / (np.sqrt(cnt[ok]) * LN10)))
+            used.append(beta)
+    if len(curves) < 2:
+        raise AnalysisError(f"beta_crossover: the D(s) collapse needs two betas > Delta z^2 = {dz**2:.3g} with "
+                            f"slow modes (s <= {s_max:g}); got {len(curves)}")
+    quality = objective_value(houdayer_hartmann_terms(curves), 0.0)
+    if quality > max_quality:
+        raise CollapseError(f"D/beta against beta s does not collapse at Delta z = {dz:.3g}: "
+                            f"Houdayer-Hartmann S = {quality:.3g} > {max_quality:g}")
+    return dos, quality, used
+
+
+# --------------------------------------------------------------------------- the beta -> infinity limit of eta_inf
+
+@dataclass(frozen=True)
+class NoSlidingLimit:
+    """The exact beta -> infinity limit of the high-frequency viscosity of one packing.
+
+    ``viscosity`` is ``eta_inf(beta -> inf)`` in k tau0 (NaN if no field
+    without sliding exists: then eta_inf grows without bound, ~ beta);
+    ``sliding_residual`` the largest |sliding| of the minimising field
+    relative to its largest |normal| relative displacement (the check that
+    the constraint holds), ``n_contacts`` the constraints, ``n_unknowns`` the
+    displacements and rotations (3N' - 2), ``rank_deficiency`` the redundant
+    no-sliding constraints (0 generically).
+    """
+
+    viscosity: float
+    sliding_residual: float
+    n_contacts: int
+    n_unknowns: int
+    rank_deficiency: int
+
+
+def no_sliding_viscosity(packing_or_system, *, rcond=1e-12) -> NoSlidingLimit:
+    """``eta_inf`` as beta -> infinity: the dissipation of the best field that does not slide at any contact.
+
+    At high frequency the response minimises the dissipation R of eqn:R at
+    unit strain rate (:func:`pipeline.response.high_frequency_limits`):
+    ``eta_inf(beta) Omega = min_y |P y + p|^2 + beta |S y + s|^2`` over the
+    displacements and rotations ``y`` (strain gamma = 1), ``P`` the normal
+    relative motion and ``S`` the sliding of every contact. It increases
+    with beta and, when a field without sliding exists, saturates at
+
+    ``eta_inf(inf) Omega = min |P y + p|^2  subject to  S y + s = 0``
+
+    (with rotations there are 3N' - 2 unknowns and about 2N' constraints, so
+    such fields exist below z ~ 6). Solved exactly by the range-space method:
+    on the feasible set the objective equals the damping form at any beta = r
+    (the added ``r |S y + s|^2`` vanishes there), which is positive definite,
+    so with ``B_r`` the interior damping block at beta = r = 1 (one sparse
+    factorisation, :func:`pipeline.linalg.factorize`) the multipliers solve
+    ``(S B_r^-1 S^T) lam = s - S B_r^-1 b_r`` (dense, M x M, SPD; redundant
+    constraints handled by a pseudo-inverse) and ``y = -B_r^-1 (b_r + S^T lam)``.
+
+    Parameters
+    ----------
+    packing_or_system : Packing, ContactGeometry or LinearSystem
+        A LinearSystem is rebuilt at beta = 1 from its geometry (its pre-stress
+        flag is irrelevant here: the damping does not contain it).
+    rcond : float
+        Relative cut-off of the eigenvalues of ``S B^-1 S^T`` treated as zero.
+
+    Raises
+    ------
+    AnalysisError
+        More contacts than :data:`DENSE_CONSTRAINTS_MAX`.
+    """
+    geometry = packing_or_system.geometry if isinstance(packing_or_system, LinearSystem) else packing_or_system
+    system = linear_system(geometry, beta=1.0)   # rotations stored as phi = rho theta at beta = 1
+    n = system.n_interior
+    par, _, slide = relative_displacement_operators(system)
+    par, slide = par.tocsc(), slide.tocsc()
+    P, p_g = par[:, :n], np.asarray(par[:, n].toarray()).ravel()
+    S, s_g = slide[:, :n], np.asarray(slide[:, n].toarray()).ravel()
+    m = S.shape[0]
+    if m > DENSE_CONSTRAINTS_MAX:
+        raise AnalysisError(f"no_sliding_viscosity: {m} contacts exceed the dense limit {DENSE_CONSTRAINTS_MAX}")
+    lu = factorize(system.damping, "B (no-sliding limit)")
+    binv_st = lu.solve(S.T.toarray())                       # (n, M)
+    binv_b = lu.solve(system.damping_strain)
+    schur = np.asarray(S @ binv_st)
+    schur = 0.5 * (schur + schur.T)
+    rhs = s_g - S @ binv_b
+    w, v = np.linalg.eigh(schur)
+    keep = w > rcond * w.max()
+    lam = v[:, keep] @ ((v[:, keep].T @ rhs) / w[keep])
+    y = -(binv_b + binv_st @ lam)
+    sliding = S @ y + s_g
+    normal = P @ y + p_g
+    scale = max(float(np.max(np.abs(normal))), 1e-300)
+    residual = float(np.max(np.abs(sliding))) / scale
+    eta = float(normal @ normal) / system.volume
+    if residual > 1e-6:   # s_g not in the range of S: no field without sliding
+        logger.warning("no_sliding_viscosity: no field without sliding (residual %.2g): eta_inf grows ~ beta",
+                       residual)
+        eta = float("nan")
+    return NoSlidingLimit(eta, residual, int(m), int(n), int(np.count_nonzero(~keep)))

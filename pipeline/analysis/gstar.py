@@ -6,7 +6,13 @@
   :func:`rescale_gstar` gives the rescaled curves of Fig. 4b.
 * :func:`quasistatic_scaling` fits eq. G0 (``G0 ~ Delta z^mu``) and eq. eta0
   (``eta0 ~ Delta z^-(lambda - mu)``) directly.
+* :func:`delta_z_scaling` fits the ensemble's ``Delta z ~ (p/k)^x`` (the
+  paper's scaling variable assumes x = 1/2);
 * :func:`beta_zero_check` checks eq. beta0, ``G* = G0 (1 + i omega tau0)`` at beta = 0.
+
+Every fit takes ``distance`` (how the distance to jamming is measured) and
+``pressures`` (a pressure subset), the choices that
+:mod:`pipeline.analysis.variants` varies for the systematic errors.
 
 Input: ``gstar.nc`` (:mod:`pipeline.datasets`); statistics conventions in
 :mod:`pipeline.analysis.stats`.
@@ -22,30 +28,35 @@ import numpy as np
 import xarray as xr
 
 from pipeline.analysis.collapse import (
-    Curve,
+    ScalingFamily,
+    Terms,
     bootstrap_collapse,
     check_inside_grid,
-    houdayer_hartmann_terms,
+    grid_around,
     minimise_collapse,
 )
-from pipeline.analysis.selection import packing_delta_z, require_variables, select_beta
+from pipeline.analysis.selection import distance_to_jamming, pressure_subset, require_variables, select_beta
 from pipeline.analysis.stats import (
     LN10,
+    NAN_ESTIMATE,
     Estimate,
     PowerLawFit,
     as_generator,
     bootstrap_estimate,
+    combine_errors,
     fit_power_law,
     mean_sem,
     resample_packings,
 )
+from pipeline.analysis.variants import VariantTable
 from pipeline.errors import AnalysisError, CollapseError
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
     "CollapseResult", "collapse_exponents", "rescale_gstar", "QuasistaticScaling", "quasistatic_scaling",
-    "BetaZeroCheck", "beta_zero_check",
+    "DeltaZScaling", "delta_z_scaling", "LossModulusSlope", "critical_loss_slope", "BetaZeroCheck",
+    "beta_zero_check",
 ]
 
 
@@ -56,7 +67,11 @@ class CollapseResult:
     """Critical collapse of G*(omega) (sec. III B).
 
     ``quality`` is the Houdayer-Hartmann S at the optimum (G' and G'' jointly);
-    ``bootstrap`` holds the (mu, lambda) replicates.
+    ``bootstrap`` holds the (mu, lambda) replicates; ``distance`` says how the
+    distance to jamming was measured (:data:`pipeline.analysis.selection.DISTANCES`:
+    with ``"sqrt_p"`` the exponents are those of ``(p/k)^(1/2)``), ``pressures``
+    the pressure subset; ``variants`` the analysis variants behind the
+    systematic errors (:func:`pipeline.analysis.variants.with_systematics`), if any.
     """
 
     mu: Estimate
@@ -70,6 +85,9 @@ class CollapseResult:
     delta_z: xr.DataArray
     bootstrap: np.ndarray = field(repr=False)
     n_failed_replicates: int = 0
+    distance: str = "z-4"
+    pressures: str = "all"
+    variants: VariantTable | None = field(default=None, repr=False)
 
 
 def _valid_packings(arr):
@@ -86,37 +104,32 @@ def _log_error(mean, sem, floor):
     return rel / LN10
 
 
-def _gstar_curves(omega, dz, mean_gp, mean_gpp, err_gp, err_gpp, mu, lam):
-    """Rescaled (log10) curves of G' and G'' per pressure."""
-    curves_p, curves_pp = [], []
-    lw = np.log10(omega)
-    for a in range(dz.size):
-        if not np.isfinite(dz[a]) or dz[a] <= 0:
-            continue
-        ldz = math.log10(dz[a])
-        x = lw - lam * ldz
-        with np.errstate(invalid="ignore", divide="ignore"):
-            curves_p.append(Curve.clean(x, np.log10(mean_gp[a]) - mu * ldz, err_gp[a]))
-            curves_pp.append(Curve.clean(x, np.log10(mean_gpp[a]) - mu * ldz, err_gpp[a]))
-    return curves_p, curves_pp
+def _log10_positive(v):
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), np.nan)
 
 
-def _gstar_ensemble(gp, gpp, dz, idx, floor):
-    n_p = gp.shape[0]
-    mgp, mgpp, egp, egpp, mdz = [], [], [], [], np.full(n_p, np.nan)
-    for a in range(n_p):
-        m1, s1 = mean_sem(gp[a], idx[a])
-        m2, s2 = mean_sem(gpp[a], idx[a])
-        mgp.append(m1), mgpp.append(m2)
-        egp.append(_log_error(m1, s1, floor)), egpp.append(_log_error(m2, s2, floor))
-        if idx[a].size:
-            mdz[a] = np.nanmean(dz[a][idx[a]])
-    return mdz, np.array(mgp), np.array(mgpp), np.array(egp), np.array(egpp)
+def _ensemble_means(values, idx):
+    """Per pressure a: mean and standard error over the packings idx[a] of values[a] (packing first)."""
+    stats = [mean_sem(values[a], idx[a]) for a in range(values.shape[0])]
+    return np.array([m for m, _ in stats]), np.array([e for _, e in stats])
 
 
-def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstrap=100, seed=0,
-                       mu_grid=None, lambda_grid=None, relative_error_floor=0.01, min_overlap=0.5,
-                       max_quality=10.0, min_points_per_curve=3, regrid=True) -> CollapseResult:
+def _gstar_family(omega, gp, gpp, dist, idx, floor):
+    """The ensemble-mean G', G'' curves (log10) as one :class:`ScalingFamily` and the mean distances."""
+    m1, s1 = _ensemble_means(gp, idx)
+    m2, s2 = _ensemble_means(gpp, idx)
+    mdist = np.array([np.nanmean(dist[a][i]) if i.size else np.nan for a, i in enumerate(idx)])
+    lw = np.broadcast_to(np.log10(omega), m1.shape)
+    fam = ScalingFamily(np.stack([lw, lw]), np.stack([_log10_positive(m1), _log10_positive(m2)]),
+                        np.stack([_log_error(m1, s1, floor), _log_error(m2, s2, floor)]))
+    return fam, mdist
+
+
+def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstrap=100, seed=0, distance="z-4",
+                       pressures="all", mu_grid=None, lambda_grid=None, relative_error_floor=0.01, min_overlap=0.5,
+                       max_quality=10.0, min_points_per_curve=3, regrid=True, grid_radius=3,
+                       xatol=1e-4) -> CollapseResult:
     """Fit mu and lambda of the critical scaling ansatz of G*(omega) (sec. III B).
 
     The ansatz ``G*/k = Delta z^mu  G*(omega tau0 / Delta z^lambda)`` is tested by
@@ -127,12 +140,14 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     quality S (:mod:`pipeline.analysis.collapse`) of the G' and G'' families together
     (their residual terms are pooled). Errors of the log ordinates are the
     standard errors of the ensemble means, at least ``relative_error_floor``.
-    The minimum is located on the grid ``mu_grid x lambda_grid`` and refined by
-    Nelder-Mead; bootstrap replicates (packings resampled within each
-    pressure) repeat the grid search (``regrid=True``; with ``False`` they
-    restart from the optimum, faster but the objective is piecewise smooth
-    and such errors can come out too small). Paper: mu = 1.05(5),
-    lambda = 1.95(5), Delta = mu / lambda = 0.54.
+    The minimum is located on the grid ``mu_grid x lambda_grid`` (one batched
+    evaluation) and refined by Nelder-Mead; bootstrap replicates (packings
+    resampled within each pressure) repeat the grid search (``regrid=True``)
+    on the grid points within ``grid_radius`` steps of the main optimum
+    (``None``: the whole grid); with ``regrid=False`` they restart
+    Nelder-Mead from the optimum, faster but the objective is piecewise
+    smooth and such errors can come out too small. Paper:
+    mu = 1.05(5), lambda = 1.95(5), Delta = mu / lambda = 0.54.
 
     Parameters
     ----------
@@ -144,11 +159,21 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
         Bootstrap replicates (0: no errors).
     seed : int or numpy Generator
         Seed of the bootstrap's Generator.
+    distance : str
+        The distance to jamming in the ansatz
+        (:func:`pipeline.analysis.selection.distance_to_jamming`): ``"z-4"``
+        (the paper's Delta z), ``"z-z_iso"`` or ``"sqrt_p"`` (then mu and lambda
+        are the exponents of ``(p/k)^(1/2)``).
+    pressures : str
+        The pressure subset (:func:`pipeline.analysis.selection.pressure_subset`).
     max_quality : float
         Raise :class:`CollapseError` when the best S exceeds it (S ~ 1 is a
         collapse within error bars).
     min_overlap : float
         Fraction of points that must overlap another curve.
+    xatol : float
+        Nelder-Mead's tolerance in the exponents (bootstrap replicates use ten
+        times it: their spread, not their last digit, is the error).
 
     Returns
     -------
@@ -165,6 +190,7 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     """
     require_variables(gstar, ("storage_modulus", "loss_modulus"), "collapse_exponents")
     ds = select_beta(gstar, beta).transpose("pressure", "packing", "omega")
+    ds = ds.isel(pressure=np.flatnonzero(pressure_subset(ds["pressure"].values, pressures)))
     omega = ds["omega"].values.astype(float)
     win = (omega > 0) & (omega < omega_max)
     if win.sum() < min_points_per_curve:
@@ -172,46 +198,52 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     omega = omega[win]
     gp = ds["storage_modulus"].values[..., win]
     gpp = ds["loss_modulus"].values[..., win]
-    dz = packing_delta_z(ds)
-    valid = _valid_packings(gp) & _valid_packings(gpp) & np.isfinite(dz)
+    dist = distance_to_jamming(ds, distance)
+    valid = _valid_packings(gp) & _valid_packings(gpp) & np.isfinite(dist)
     mu_grid = np.linspace(0.2, 2.6, 13) if mu_grid is None else np.asarray(mu_grid, float)
     lambda_grid = np.linspace(0.6, 4.0, 18) if lambda_grid is None else np.asarray(lambda_grid, float)
 
-    def fit(idx, start):
-        mdz, m1, m2, e1, e2 = _gstar_ensemble(gp, gpp, dz, idx, relative_error_floor)
+    def fit(idx, start, grids=(mu_grid, lambda_grid), tol=xatol):
+        fam, mdist = _gstar_family(omega, gp, gpp, dist, idx, relative_error_floor)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ld = np.where(mdist > 0, np.log10(np.where(mdist > 0, mdist, 1.0)), np.nan)
+        keep = np.isfinite(ld)
+        ld = np.where(keep, ld, 0.0)
+        valid_curves = np.broadcast_to(keep[None, :, None], fam.valid.shape)
+        fam.valid = fam.valid & valid_curves
 
-        def terms_of(p):
-            c1, c2 = _gstar_curves(omega, mdz, m1, m2, e1, e2, p[0], p[1])
-            return houdayer_hartmann_terms(c1) + houdayer_hartmann_terms(c2)
+        def terms_of(p):  # p (P, 2) = (mu, lambda): x = log w - lambda log d, y = log G - mu log d
+            chi2, n_terms, n_points = fam.terms((p[:, 1:2] * ld)[:, None, :], (p[:, 0:1] * ld)[:, None, :])
+            return Terms(chi2.sum(-1), n_terms.sum(-1), n_points.sum(-1))
 
-        return mdz, minimise_collapse(terms_of, (mu_grid, lambda_grid), min_overlap=min_overlap, start=start)
+        return mdist, fam, minimise_collapse(terms_of, grids, min_overlap=min_overlap, start=start, xatol=tol)
 
     idx0 = resample_packings(valid, None)
-    mdz, m1, m2, _, _ = _gstar_ensemble(gp, gpp, dz, idx0, relative_error_floor)
-    usable = [a for a in range(len(idx0)) if np.isfinite(mdz[a]) and mdz[a] > 0
-              and min(np.isfinite(np.log10(np.where(m1[a] > 0, m1[a], np.nan))).sum(),
-                      np.isfinite(np.log10(np.where(m2[a] > 0, m2[a], np.nan))).sum()) >= min_points_per_curve]
-    if len(usable) < 2:
+    fam0, mdist0 = _gstar_family(omega, gp, gpp, dist, idx0, relative_error_floor)
+    per_curve = fam0.valid.sum(axis=-1).min(axis=0)          # points of the poorer of G', G'' per pressure
+    usable = np.isfinite(mdist0) & (mdist0 > 0) & (per_curve >= min_points_per_curve)
+    if usable.sum() < 2:
         raise AnalysisError(f"collapse_exponents needs at least two pressures with {min_points_per_curve} "
-                            f"points at beta = {beta:g}, omega < {omega_max}; got {len(usable)}")
-    mdz, best = fit(idx0, None)
+                            f"points at beta = {beta:g}, omega < {omega_max}; got {int(usable.sum())}")
+    mdist, _, best = fit(idx0, None)
     check_inside_grid(best.params, (mu_grid, lambda_grid), ("mu", "lambda"), "G*")
     if best.quality > max_quality:
         raise CollapseError(f"G* does not collapse: best Houdayer-Hartmann quality S = {best.quality:.3g} "
                             f"> {max_quality:g} at mu = {best.params[0]:.3g}, lambda = {best.params[1]:.3g}")
+    local = grid_around((mu_grid, lambda_grid), best.params, grid_radius)
     reps, failed = bootstrap_collapse(
-        lambda rng: fit(resample_packings(valid, rng), None if regrid else best.params)[1],
+        lambda rng: fit(resample_packings(valid, rng), None if regrid else best.params, local, 10 * xatol)[2],
         n_bootstrap, as_generator(seed), max_quality, (mu_grid, lambda_grid), "G*")
     mu, lam = best.params
     res = CollapseResult(
         mu=bootstrap_estimate(mu, reps[:, 0]), lambda_=bootstrap_estimate(lam, reps[:, 1]),
         Delta=bootstrap_estimate(mu / lam, reps[:, 0] / reps[:, 1]), quality=best.quality,
         n_terms=best.terms.n_terms, n_points=best.terms.n_points, beta=float(beta), omega_max=float(omega_max),
-        delta_z=xr.DataArray(mdz, dims="pressure", coords={"pressure": ds["pressure"].values},
-                             attrs={"units": "1", "long_name": "ensemble mean Delta z"}),
-        bootstrap=reps, n_failed_replicates=failed)
-    logger.info("G* collapse: mu = %s, lambda = %s, Delta = %s, S = %.3g", res.mu, res.lambda_, res.Delta,
-                res.quality)
+        delta_z=xr.DataArray(mdist, dims="pressure", coords={"pressure": ds["pressure"].values},
+                             attrs={"units": "1", "long_name": f"ensemble mean distance to jamming ({distance})"}),
+        bootstrap=reps, n_failed_replicates=failed, distance=distance, pressures=pressures)
+    logger.info("G* collapse (%s, %s, omega < %g): mu = %s, lambda = %s, Delta = %s, S = %.3g", distance, pressures,
+                omega_max, res.mu, res.lambda_, res.Delta, res.quality)
     return res
 
 
@@ -245,35 +277,183 @@ class QuasistaticScaling:
     G0_fit: PowerLawFit
     eta0_fit: PowerLawFit
     table: xr.Dataset
+    distance: str = "z-4"
+    pressures: str = "all"
+    variants: VariantTable | None = field(default=None, repr=False)
 
 
-def quasistatic_scaling(gstar: xr.Dataset, *, beta=1.0, min_points=3) -> QuasistaticScaling:
+def _per_pressure(ds, name, dist):
+    v = np.where(np.isfinite(dist), ds[name].transpose("pressure", "packing").values.astype(float), np.nan)
+    return _ensemble_means(v, resample_packings(np.isfinite(v), None))
+
+
+def quasistatic_scaling(gstar: xr.Dataset, *, beta=1.0, distance="z-4", pressures="all",
+                        min_points=3) -> QuasistaticScaling:
     """Fit G0 ~ Delta z^mu (eq. G0) and eta0 ~ Delta z^-(lambda - mu) (eq. eta0) directly.
 
     Ensemble means of ``G0`` and ``eta0`` per pressure (errors: standard errors
-    of the mean) against the ensemble mean Delta z, weighted least squares in
-    log-log (:func:`fit_power_law`). ``lambda = mu + (lambda - mu)`` with the
-    two errors added in quadrature (an approximation: the fits share Delta z).
-    Paper: mu = 1, lambda - mu = 1.
+    of the mean) against the ensemble mean distance to jamming (``distance``,
+    :func:`pipeline.analysis.selection.distance_to_jamming`; pressure subset
+    ``pressures``), weighted least squares in log-log (:func:`fit_power_law`).
+    ``lambda = mu + (lambda - mu)`` with the two errors added in quadrature (an
+    approximation: the fits share Delta z). Paper: mu = 1, lambda - mu = 1.
     """
     require_variables(gstar, ("G0", "eta0"), "quasistatic_scaling")
     ds = select_beta(gstar, beta)
-    dz = ds["delta_z"].transpose("pressure", "packing").values.astype(float)
+    ds = ds.isel(pressure=np.flatnonzero(pressure_subset(ds["pressure"].values, pressures)))
+    dist = distance_to_jamming(ds.transpose("pressure", "packing", ...), distance)
     table = {}
     for name in ("G0", "eta0"):
-        v = np.where(np.isfinite(dz), ds[name].transpose("pressure", "packing").values.astype(float), np.nan)
-        idx = resample_packings(np.isfinite(v), None)
-        stats = [mean_sem(v[a], idx[a]) for a in range(v.shape[0])]
-        table[name] = np.array([s[0] for s in stats], float)
-        table[name + "_error"] = np.array([s[1] for s in stats], float)
-    mdz = np.array([np.nanmean(row) if np.isfinite(row).any() else np.nan for row in dz])
+        table[name], table[name + "_error"] = _per_pressure(ds, name, dist)
+    mdz = np.array([np.nanmean(row) if np.isfinite(row).any() else np.nan for row in dist])
     g0 = fit_power_law(mdz, table["G0"], table["G0_error"], min_points=min_points)
     eta = fit_power_law(mdz, table["eta0"], table["eta0_error"], min_points=min_points)
     lmm = Estimate(-eta.exponent.value, eta.exponent.error)
     lam = Estimate(g0.exponent.value + lmm.value, math.hypot(g0.exponent.error, lmm.error))
     tab = xr.Dataset({k: ("pressure", v) for k, v in table.items()},
                      coords={"pressure": ds["pressure"].values, "delta_z": ("pressure", mdz)})
-    return QuasistaticScaling(g0.exponent, lmm, lam, g0, eta, tab)
+    return QuasistaticScaling(g0.exponent, lmm, lam, g0, eta, tab, distance, pressures)
+
+
+# --------------------------------------------------------------------------- Delta z against p
+
+@dataclass(frozen=True)
+class DeltaZScaling:
+    """The ensemble's distance to jamming against pressure: ``Delta z ~ (p/k)^exponent``.
+
+    ``table`` holds, per pressure, the ensemble mean ``delta_z``, its standard
+    error and the local exponent ``local_exponent`` between neighbouring
+    pressures (assigned to the geometric mean pressure of the pair, NaN at the
+    last). The paper's scaling variable assumes ``exponent = 1/2``; a collapse
+    exponent x measured in Delta z then corresponds to ``2 exponent x`` in
+    ``(p/k)^(1/2)``.
+    """
+
+    exponent: Estimate
+    amplitude: Estimate
+    chi2_reduced: float
+    table: xr.Dataset
+    definition: str = "z-4"
+    pressures: str = "all"
+    variants: VariantTable | None = field(default=None, repr=False)
+
+
+def delta_z_scaling(gstar: xr.Dataset, *, beta=1.0, definition="z-4", pressures="all", n_bootstrap=100,
+                    seed=0, min_points=3) -> DeltaZScaling:
+    """Fit the ensemble's ``Delta z ~ (p/k)^exponent`` (the paper assumes 1/2: Delta z ~ Delta phi^(1/2) ~ p^(1/2)).
+
+    Ensemble mean Delta z per pressure (``definition``: ``"z-4"`` or
+    ``"z-z_iso"``) against the pressure coordinate, weighted least squares in
+    log-log; the exponent's error is the standard deviation over
+    ``n_bootstrap`` replicates of the packings resampled within each pressure
+    (the fit error without bootstrap).
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> p = np.array([1e-2, 1e-3, 1e-4]); dz = 2 * p[:, None] ** 0.55 * np.array([[0.99, 1.01]])
+    >>> g = xr.Dataset(coords={"pressure": p, "delta_z": (("pressure", "packing"), dz)})
+    >>> round(delta_z_scaling(g, n_bootstrap=0).exponent.value, 6)
+    0.55
+    """
+    if definition == "sqrt_p":
+        raise AnalysisError("delta_z_scaling: the distance must be a Delta z (z-4 or z-z_iso), not sqrt_p")
+    ds = select_beta(gstar, beta) if "beta" in gstar.dims else gstar
+    ds = ds.isel(pressure=np.flatnonzero(pressure_subset(ds["pressure"].values, pressures)))
+    p = ds["pressure"].values.astype(float)
+    dz = distance_to_jamming(ds, definition)
+    valid = np.isfinite(dz)
+    mean, sem = _ensemble_means(dz, resample_packings(valid, None))
+    fit = fit_power_law(p, mean, sem, min_points=min_points)
+    rng = as_generator(seed)
+    reps = []
+    for _ in range(n_bootstrap):
+        m, e = _ensemble_means(dz, resample_packings(valid, rng))
+        try:
+            reps.append(fit_power_law(p, m, e, min_points=min_points).exponent.value)
+        except AnalysisError:
+            continue
+    exponent = bootstrap_estimate(fit.exponent.value, reps) if n_bootstrap else fit.exponent
+    order = np.argsort(p)
+    local = np.full(p.size, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ls = np.diff(np.log(mean[order])) / np.diff(np.log(p[order]))
+    local[order[:-1]] = ls
+    table = xr.Dataset({"delta_z": ("pressure", mean), "delta_z_error": ("pressure", sem),
+                        "local_exponent": ("pressure", local)}, coords={"pressure": p})
+    table["local_exponent"].attrs["long_name"] = "d ln Delta z / d ln p between this and the next higher pressure"
+    return DeltaZScaling(exponent, fit.amplitude, fit.chi2_reduced, table, definition, pressures)
+
+
+# --------------------------------------------------------------------------- the critical regime of G''
+
+@dataclass(frozen=True)
+class LossModulusSlope:
+    """``G'' ~ omega^Delta`` in the critical regime ``1/tau* << omega << 1/tau0`` at the pressure closest to jamming.
+
+    The frequency-domain twin of ``G_r ~ t^-Delta`` (sec. IV D): it needs
+    only ``gstar.nc``. ``exponent`` (paper: Delta = 1/2 predicted, 0.54 from
+    the collapse) has a bootstrap error over packings and a systematic one
+    over ``windows`` (fractions ``(a, b)``: ``tau*^-b <= omega tau0 <= tau*^-a``);
+    ``slopes`` are the values in each window.
+    """
+
+    exponent: Estimate
+    pressure: float
+    tau_star: float
+    windows: tuple
+    slopes: tuple
+
+
+def critical_loss_slope(gstar: xr.Dataset, *, beta=1.0, n_bootstrap=100, seed=0,
+                        window_fractions=((0.25, 0.75), (1 / 3, 2 / 3), (0.25, 0.5), (0.5, 0.75))) -> LossModulusSlope:
+    """Fit ``G'' ~ omega^Delta`` over the central part of the critical regime (sec. III B, sec. IV D).
+
+    At the pressure with the smallest ensemble-mean Delta z, ``tau* = <eta0>/<G0>``
+    (eq. eta0) and the ensemble-mean G'' (standard errors over packings) is
+    fitted by :func:`fit_power_law` for ``tau*^-b <= omega tau0 <= tau*^-a``
+    with ``(a, b)`` the first of ``window_fractions`` (the central half in
+    log omega, away from the Kelvin-Voigt ends); error: bootstrap over
+    packings, in quadrature with the largest deviation of the other windows
+    (a window with fewer than three frequencies is left out).
+
+    Raises
+    ------
+    AnalysisError
+        tau* <= 100 tau0 (no critical regime) or too few frequencies in a window.
+    """
+    require_variables(gstar, ("loss_modulus", "G0", "eta0"), "critical_loss_slope")
+    g = select_beta(gstar, beta)
+    dz = g["delta_z"].transpose("pressure", "packing").values.astype(float)
+    a = int(np.nanargmin(np.nanmean(dz, axis=1)))
+    one = g.isel(pressure=a)
+    tau = float(np.nanmean(one["eta0"].values) / np.nanmean(one["G0"].values))
+    if not (np.isfinite(tau) and tau > 100.0):
+        raise AnalysisError(f"critical_loss_slope: tau* = {tau:.3g} tau0 leaves no critical regime")
+    w = one["omega"].values.astype(float)
+    gpp = one["loss_modulus"].transpose("packing", "omega").values.astype(float)
+    packs = np.flatnonzero(np.isfinite(gpp).any(axis=1))
+    mean, sem = mean_sem(gpp, packs)
+
+    def fit(m, e, fr, need=4):
+        return fit_power_law(w, m, e, window=(tau ** -fr[1], tau ** -fr[0]), min_points=need).exponent
+
+    def variant(fr):  # a window variant with too few frequencies is left out
+        try:
+            return fit(mean, sem, fr, 3)
+        except AnalysisError:
+            return NAN_ESTIMATE
+
+    slopes = [fit(mean, sem, window_fractions[0])] + [variant(fr) for fr in window_fractions[1:]]
+    rng = as_generator(seed)
+    reps = []
+    for _ in range(n_bootstrap if packs.size > 1 else 0):
+        pick = rng.choice(packs, size=packs.size, replace=True)
+        reps.append(fit(*mean_sem(gpp, pick), window_fractions[0]).value)
+    stat = bootstrap_estimate(slopes[0].value, reps) if len(reps) > 1 else slopes[0]
+    return LossModulusSlope(combine_errors(stat, [e.value for e in slopes[1:]]), float(g["pressure"].values[a]),
+                            tau, tuple(tuple(float(x) for x in f) for f in window_fractions),
+                            tuple(float(e.value) for e in slopes))
 
 
 # --------------------------------------------------------------------------- beta = 0 (eq. beta0)

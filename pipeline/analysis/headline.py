@@ -2,52 +2,97 @@
 
 :func:`summary` gathers the :class:`~pipeline.analysis.stats.Estimate` numbers
 of the analysis results (:mod:`pipeline.analysis.gstar`,
-:mod:`pipeline.analysis.spectrum`, :mod:`pipeline.analysis.crossover`) into
-``{name: {"value": v, "error": e}}``; :mod:`pipeline.report` adds G_r and
-the reasons of the numbers that were not computed.
+:mod:`pipeline.analysis.spectrum`, :mod:`pipeline.analysis.crossover`,
+:mod:`pipeline.analysis.relaxation`) into ``{name: {"value": v, "error": e}}``;
+the collapse exponents (:data:`SPLIT_ERRORS`) also carry ``error_statistical``
+(bootstrap over packings) and ``error_systematic`` (spread over the analysis
+variants, :mod:`pipeline.analysis.variants`). :mod:`pipeline.report` adds the
+reasons of the numbers that were not computed.
 """
 
 from __future__ import annotations
 
 from pipeline.analysis.stats import NAN_ESTIMATE, Estimate
 
-__all__ = ["summary"]
+__all__ = ["REQUIRED", "SPLIT_ERRORS", "summary"]
+
+#: Names ``summary.json`` always holds (null values when not computed): the contract other tools read.
+REQUIRED = ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "eta0_beta_exponent", "eta_inf_beta_exponent",
+            "relaxation_exponent", "nonaffinity_slope", "nonaffinity_constant", "eta_n_spearman",
+            "delta_z_pressure_exponent", "mu_sqrtp", "lambda_sqrtp", "lambda_prime_sqrtp")
+
+#: Names whose entries always split the error into its statistical and systematic parts.
+SPLIT_ERRORS = ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "mu_sqrtp", "lambda_sqrtp",
+                "lambda_prime_sqrtp")
+
+_NAN = float("nan")
 
 
-def summary(*, collapse=None, quasistatic=None, dos=None, nonaffinity=None, crossover=None, viscosity=None,
-            beta_zero=None) -> dict:
-    """``{name: {"value": v, "error": e}}`` of the headline numbers (for ``summary.json``).
+def _number(x):
+    return Estimate(float(x), _NAN)
 
-    Always has ``mu``, ``lambda``, ``Delta``, ``Delta_prime``, ``lambda_prime``,
-    ``eta0_beta_exponent``, ``eta_inf_beta_exponent`` (NaN when the analysis
-    was not given), plus the other numbers of the results passed.
+
+def summary(*, collapse=None, collapse_sqrtp=None, quasistatic=None, quasistatic_sqrtp=None, delta_z=None,
+            dos=None, dos_sqrtp=None, nonaffinity=None, crossover=None, viscosity=None, beta_zero=None,
+            relaxation=None, loss_slope=None) -> dict:
+    """``{name: {"value": v, "error": e, ...}}`` of the headline numbers (for ``summary.json``).
+
+    Always has the names of :data:`REQUIRED` (NaN when the analysis was not
+    given), the entries of :data:`SPLIT_ERRORS` with ``error_statistical``
+    and ``error_systematic``, plus the other numbers of the results passed.
 
     Examples
     --------
-    >>> sorted(summary())[:3]
-    ['Delta', 'Delta_prime', 'eta0_beta_exponent']
+    >>> out = summary()
+    >>> sorted(out)[:3], sorted(out["mu"])
+    (['Delta', 'Delta_prime', 'delta_z_pressure_exponent'], ['error', 'error_statistical', 'error_systematic', 'value'])
     """
-    out = {k: NAN_ESTIMATE for k in ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime",
-                                     "eta0_beta_exponent", "eta_inf_beta_exponent")}
+    out = {k: NAN_ESTIMATE for k in REQUIRED}
     if collapse is not None:
-        out.update(mu=collapse.mu, Delta=collapse.Delta, collapse_quality=Estimate(collapse.quality, float("nan")))
+        out.update(mu=collapse.mu, Delta=collapse.Delta, collapse_quality=_number(collapse.quality))
         out["lambda"] = collapse.lambda_
+    if collapse_sqrtp is not None:
+        out.update(mu_sqrtp=collapse_sqrtp.mu, lambda_sqrtp=collapse_sqrtp.lambda_,
+                   Delta_sqrtp=collapse_sqrtp.Delta, collapse_sqrtp_quality=_number(collapse_sqrtp.quality))
     if quasistatic is not None:
         out.update(mu_quasistatic=quasistatic.mu, lambda_minus_mu_quasistatic=quasistatic.lambda_minus_mu,
                    lambda_quasistatic=quasistatic.lambda_)
+    if quasistatic_sqrtp is not None:
+        out.update(mu_quasistatic_sqrtp=quasistatic_sqrtp.mu,
+                   lambda_minus_mu_quasistatic_sqrtp=quasistatic_sqrtp.lambda_minus_mu)
+    if delta_z is not None:
+        out["delta_z_pressure_exponent"] = delta_z.exponent
     if dos is not None:
         out.update(Delta_prime=dos.Delta_prime, lambda_prime=dos.lambda_prime,
-                   dos_collapse_quality=Estimate(dos.quality, float("nan")))
+                   dos_collapse_quality=_number(dos.quality))
+    if dos_sqrtp is not None:
+        out.update(lambda_prime_sqrtp=dos_sqrtp.lambda_prime, Delta_prime_sqrtp=dos_sqrtp.Delta_prime)
     if nonaffinity is not None:
-        out.update(nonaffinity_constant=nonaffinity.constant, nonaffinity_slope=nonaffinity.slope)
+        out.update(nonaffinity_constant=nonaffinity.constant, nonaffinity_slope=nonaffinity.slope,
+                   nonaffinity_quality=_number(nonaffinity.collapse_quality),
+                   nonaffinity_dex_spread=_number(nonaffinity.dex_spread))
     if crossover is not None:
         out.update(eta0_beta_exponent=crossover.eta0_exponent, eta_inf_beta_exponent=crossover.eta_inf_exponent,
                    eta0_weak_beta_exponent=crossover.eta0_weak_exponent,
                    eta_inf_weak_beta_exponent=crossover.eta_inf_weak_exponent,
-                   beta_dos_collapse_quality=Estimate(crossover.collapse_quality, float("nan")))
+                   beta_dos_collapse_quality=_number(crossover.collapse_quality),
+                   eta_inf_no_sliding=crossover.eta_inf_limit,
+                   eta_inf_saturation=_number(crossover.saturation))
     if viscosity is not None:
-        out["eta_s_spearman"] = viscosity.spearman_pooled
+        out["eta_n_spearman"] = viscosity.spearman_pooled
     if beta_zero is not None:
-        out["beta0_max_relative_deviation"] = Estimate(beta_zero.max_relative_deviation, float("nan"))
-    return {k: v.as_dict() for k, v in out.items()}
+        out["beta0_max_relative_deviation"] = _number(beta_zero.max_relative_deviation)
+    if relaxation is not None:
+        out.update(relaxation_exponent=relaxation.critical_exponent, Gr_exponent=relaxation.exponent,
+                   Gr_power_law_decades=_number(relaxation.slope_band_window[2]))
+    if loss_slope is not None:
+        out["loss_modulus_exponent"] = loss_slope.exponent
+    result = {}
+    for k, v in out.items():
+        d = v.as_dict()
+        if k in SPLIT_ERRORS:
+            d.setdefault("error_statistical", _NAN)
+            d.setdefault("error_systematic", _NAN)
+        result[k] = d
+    return result
 

@@ -23,7 +23,7 @@ import numpy as np
 import xarray as xr
 
 from pipeline.analysis.selection import require_variables, select_beta
-from pipeline.analysis.stats import Estimate, fit_power_law, slope_window
+from pipeline.analysis.stats import NAN_ESTIMATE, Estimate, combine_errors, fit_power_law, slope_window
 from pipeline.errors import AnalysisError
 
 logger = logging.getLogger(__name__)
@@ -250,7 +250,16 @@ def cell_volume_from_gstar(modes: xr.Dataset, gstar: xr.Dataset, *, beta=1.0) ->
 
 @dataclass(frozen=True)
 class RelaxationResult:
-    """G_r(t) of every packing and the t^(-Delta) fit at the pressure closest to jamming."""
+    """G_r(t) of every packing and the t^(-Delta) fits at the pressure closest to jamming.
+
+    ``exponent`` is the slope of G_r itself over ``window``; the G0 plateau
+    that G_r approaches at t ~ tau* flattens it. ``critical_exponent`` is the
+    slope of ``G_r - G0`` (the critical part, ``G_r - G0 ~ t^(-Delta)`` for
+    tau0 << t << tau*) over the same window, with a systematic error over
+    ``critical_windows`` (the fractions ``(a, b)`` of the window
+    ``tau*^a <= t/tau0 <= tau*^b``; ``critical_slopes`` their values);
+    ``critical`` is the ensemble mean of ``G_r - G0`` at that pressure.
+    """
 
     gr: xr.DataArray
     delta_z: xr.DataArray
@@ -260,10 +269,14 @@ class RelaxationResult:
     exponent: Estimate
     window: tuple
     slope_band_window: tuple
+    critical_exponent: Estimate = NAN_ESTIMATE
+    critical_windows: tuple = ()
+    critical_slopes: tuple = ()
+    critical: xr.DataArray | None = None
 
 
-def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_bootstrap=100,
-                        seed=0) -> RelaxationResult:
+def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_bootstrap=100, seed=0,
+                        window_fractions=((0.25, 0.75), (1 / 3, 2 / 3), (0.25, 0.5), (0.5, 0.75))) -> RelaxationResult:
     """G_r(t) from the modes (:func:`relaxation_modulus`) and its critical power law.
 
     The cell volume of eq. J comes from :func:`cell_volume_from_gstar`.
@@ -278,6 +291,12 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
     there is one packing).
     Also reported: the extent of the region where the local slope lies in
     [-0.6, -0.4] (:func:`pipeline.analysis.stats.slope_window`).
+
+    The critical regime proper: ``G_r - G0`` (G0 of each packing from
+    ``gstar.nc``, equal to the Prony series' G_e by the choice of the volume)
+    fitted over the same window, bootstrap error likewise, and a systematic
+    error from the other ``window_fractions`` (the largest deviation, in
+    quadrature): ``critical_exponent`` (paper -Delta = -1/2).
 
     Parameters
     ----------
@@ -336,4 +355,34 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
     exponent = Estimate(fit.exponent.value, float(np.std(reps, ddof=1)) if len(reps) > 1 else fit.exponent.error)
     band = slope_window(t, mean, (-0.6, -0.4))
     mism = float(np.nanmax(vol["mismatch"].values)) if np.isfinite(vol["mismatch"].values).any() else float("nan")
-    return RelaxationResult(gr, dz, mism, pressure, tau_star, exponent, window, tuple(band))
+    # the critical part G_r - G0
+    g0 = g1["G0"].transpose("pressure", "packing").values[a]
+    crit = one - g0[:, None]
+    crit_mean = np.nanmean(crit[have], axis=0)
+    crit_sem = np.nanstd(crit[have], axis=0, ddof=1) / math.sqrt(have.sum()) if have.sum() > 1 else None
+    slopes = []
+    for lo, hi in window_fractions:
+        w = (tau_star**lo, tau_star**hi)
+        try:
+            slopes.append(fit_power_law(t, crit_mean, crit_sem, window=w, min_points=4).exponent)
+        except AnalysisError:
+            if not slopes:
+                raise
+            slopes.append(NAN_ESTIMATE)
+    reps = []
+    rng = np.random.default_rng(seed)
+    w0 = (tau_star ** window_fractions[0][0], tau_star ** window_fractions[0][1])
+    for _ in range(n_bootstrap if packs.size > 1 else 0):
+        pick = rng.choice(packs, size=packs.size, replace=True)
+        try:
+            reps.append(fit_power_law(t, np.nanmean(crit[pick], axis=0), window=w0, min_points=4).exponent.value)
+        except AnalysisError:
+            continue
+    main = slopes[0]
+    stat = Estimate(main.value, float(np.std(reps, ddof=1)) if len(reps) > 1 else main.error)
+    critical = combine_errors(stat, [e.value for e in slopes[1:]])
+    return RelaxationResult(gr, dz, mism, pressure, tau_star, exponent, window, tuple(band), critical,
+                            tuple(tuple(float(x) for x in f) for f in window_fractions),
+                            tuple(float(e.value) for e in slopes),
+                            xr.DataArray(crit_mean, dims="t", coords={"t": t},
+                                         attrs={"units": "k", "long_name": "ensemble mean G_r(t) - G0"}))

@@ -3,18 +3,38 @@
 Every analysis of :mod:`pipeline.analysis` starts from the merged datasets of
 :mod:`pipeline.datasets` (``gstar.nc``, ``modes.nc``, ``dos.nc``) and picks
 one damping ratio beta, checks that the variables it needs are there and
-reads the per-packing excess coordination Delta z = z - z_iso (a coordinate
-over (pressure, packing), not a dimension). Missing inputs raise
-:class:`~pipeline.errors.AnalysisError`, so a report can say what was missing.
+reads the per-packing excess coordination Delta z (a coordinate over
+(pressure, packing), not a dimension; ``gstar.nc`` stores z - 4). Missing
+inputs raise :class:`~pipeline.errors.AnalysisError`, so a report can say
+what was missing.
+
+The analysis variants behind the systematic errors (:mod:`pipeline.analysis.variants`)
+choose here how the distance to jamming is measured (:data:`DISTANCES`,
+:func:`distance_to_jamming`) and which pressures enter a fit
+(:data:`PRESSURE_SUBSETS`, :func:`pressure_subset`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from pipeline.config import DELTA_Z_DEFINITIONS, PRESSURE_SUBSETS
 from pipeline.errors import AnalysisError
+from pipeline.packing import z_isostatic
 
-__all__ = ["has_beta", "packing_delta_z", "require_variables", "select_beta"]
+__all__ = [
+    "DISTANCES", "PRESSURE_SUBSETS", "distance_to_jamming", "has_beta", "packing_delta_z", "pressure_subset",
+    "require_variables", "select_beta",
+]
+
+#: How the distance to jamming of a packing is measured: the excess coordination
+#: Delta z = z - 4 (as stored), Delta z = z - z_iso (z_iso = 4 - 2/N',
+#: :func:`pipeline.packing.z_isostatic`) (the config's
+#: :data:`pipeline.config.DELTA_Z_DEFINITIONS`), or the square root of the pressure
+#: (the paper's Delta z ~ (p/k)^(1/2)). The pressure subsets of the fit variants are
+#: :data:`pipeline.config.PRESSURE_SUBSETS`: all pressures, or dropping the highest
+#: pressure, the lowest, both, or the two highest.
+DISTANCES = tuple(DELTA_Z_DEFINITIONS) + ("sqrt_p",)
 
 #: Tolerances of matching a requested beta against the dataset's beta coordinate.
 BETA_RTOL, BETA_ATOL = 1e-9, 1e-12
@@ -80,3 +100,60 @@ def packing_delta_z(ds):
         raise AnalysisError("the dataset has no delta_z coordinate (per-packing excess coordination)")
     dz = np.asarray(ds["delta_z"].values, float)
     return dz
+
+
+def distance_to_jamming(ds, definition="z-4"):
+    """Per-packing distance to jamming, float array (pressure, packing), as :data:`DISTANCES` defines it.
+
+    ``"z-4"`` is the stored ``delta_z``; ``"z-z_iso"`` adds ``4 - z_iso = 2/N'``
+    with ``N'`` the ``n_particles`` coordinate (non-rattlers); ``"sqrt_p"`` is
+    ``(p/k)^(1/2)`` of the ``pressure`` coordinate, wherever ``delta_z`` is
+    finite. ``dos.nc`` has only the ensemble mean ``delta_z`` over pressure
+    and gives a (pressure,) array (``"z-z_iso"`` needs an ``n_particles``
+    coordinate there too).
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> ds = xr.Dataset(coords={"pressure": [1e-2, 1e-4], "delta_z": (("pressure", "packing"), [[0.5], [0.05]]),
+    ...                         "n_particles": (("pressure", "packing"), [[100.0], [200.0]])})
+    >>> np.round(distance_to_jamming(ds, "z-z_iso").ravel(), 12).tolist()   # + 2/N'
+    [0.52, 0.06]
+    >>> distance_to_jamming(ds, "sqrt_p").ravel().tolist()
+    [0.1, 0.01]
+    """
+    if definition not in DISTANCES:
+        raise AnalysisError(f"unknown distance to jamming {definition!r} (known: {', '.join(DISTANCES)})")
+    dz = packing_delta_z(ds)
+    if definition == "z-4":
+        return dz
+    if definition == "sqrt_p":
+        p = np.asarray(ds["pressure"].values, float)
+        return np.where(np.isfinite(dz), np.sqrt(p).reshape((-1,) + (1,) * (dz.ndim - 1)), np.nan)
+    if "n_particles" not in ds.coords and "n_particles" not in ds.variables:
+        raise AnalysisError("Delta z = z - z_iso needs the n_particles coordinate (non-rattlers per packing)")
+    n = np.asarray(ds["n_particles"].values, float)
+    return dz + (4.0 - np.vectorize(z_isostatic, otypes=[float])(n))
+
+
+def pressure_subset(pressures, name="all"):
+    """Boolean mask over ``pressures`` keeping the subset :data:`PRESSURE_SUBSETS` names.
+
+    Examples
+    --------
+    >>> pressure_subset([1e-2, 1e-4, 1e-3, 1e-5], "drop_both").tolist()
+    [False, True, True, False]
+    >>> pressure_subset([1e-2, 1e-4, 1e-3, 1e-5], "drop_two_highest").tolist()
+    [False, True, False, True]
+    """
+    if name not in PRESSURE_SUBSETS:
+        raise AnalysisError(f"unknown pressure subset {name!r} (known: {', '.join(PRESSURE_SUBSETS)})")
+    p = np.asarray(pressures, float)
+    order = np.argsort(p)                                   # ascending pressure
+    drop = {"all": (), "drop_highest": (-1,), "drop_lowest": (0,), "drop_both": (0, -1),
+            "drop_two_highest": (-1, -2)}[name]
+    keep = np.ones(p.size, bool)
+    for d in drop:
+        if p.size > len(drop):
+            keep[order[d]] = False
+    return keep

@@ -25,14 +25,16 @@ from scipy.stats import rankdata
 from pipeline.analysis.collapse import (
     OVERLAP_PENALTY,
     Curve,
+    ScalingFamily,
     Terms,
     bootstrap_collapse,
     check_inside_grid,
+    grid_around,
     houdayer_hartmann_terms,
     minimise_collapse,
     objective_value,
 )
-from pipeline.analysis.selection import packing_delta_z, require_variables, select_beta
+from pipeline.analysis.selection import distance_to_jamming, pressure_subset, require_variables, select_beta
 from pipeline.analysis.stats import (
     LN10,
     Estimate,
@@ -41,6 +43,7 @@ from pipeline.analysis.stats import (
     resample_packings,
     spearman,
 )
+from pipeline.analysis.variants import VariantTable
 from pipeline.datasets import density_of_states
 from pipeline.errors import AnalysisError, CollapseError
 
@@ -71,6 +74,9 @@ class DosCollapse:
     delta_z: xr.DataArray
     bootstrap: np.ndarray = field(repr=False)
     n_failed_replicates: int = 0
+    distance: str = "z-4"
+    pressures: str = "all"
+    variants: VariantTable | None = field(default=None, repr=False)
 
 
 def _eigenrates(modes, beta):
@@ -118,6 +124,48 @@ def _dos_of(s, idx, pressures, dz, edges):
     return out.assign_coords(delta_z=("pressure", dzm))
 
 
+def _dos_family(dos, s_max, min_count):
+    """The binned D(s) per pressure as a :class:`ScalingFamily` (x = log10 s, y = log10 D, Poisson errors)."""
+    s = dos["s"].values
+    D = dos["dos"].values
+    cnt = dos["mode_count"].values
+    ls = np.broadcast_to(np.log10(s), D.shape)
+    ok = (cnt >= min_count) & (s <= s_max) & (D > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Y = np.where(ok, np.log10(np.where(ok, D, 1.0)), np.nan)
+        dy = np.where(ok, 1.0 / (np.sqrt(np.maximum(cnt, 1)) * LN10), np.nan)
+    return ScalingFamily(ls, Y, dy)
+
+
+def _dos_terms(fam, ldz, plateau_x_min, min_plateau_points):
+    """Batched objective terms of the D(s) collapse: Houdayer-Hartmann plus plateau flatness (see dos_collapse).
+
+    ``terms_of(p)`` for p (P, 2) = (Delta', lambda'): ``x = log10 s - lambda' log10 Delta z``,
+    ``y = log10 D + Delta' log10 s``; parameter points with fewer than
+    ``min_plateau_points`` plateau points (``x >= log10 plateau_x_min``) get the penalty.
+    """
+    xmin = math.log10(plateau_x_min)
+
+    def terms_of(p):
+        x_shift = p[:, 1:2] * ldz
+        chi2, n_hh, _ = fam.terms(x_shift, np.zeros_like(x_shift), p[:, 0])
+        x, y = fam.rescaled(x_shift, np.zeros_like(x_shift), p[:, 0])
+        pl = fam.valid & (x >= xmin)
+        w = np.where(pl, 1.0 / np.where(pl, fam.dy, 1.0) ** 2, 0.0)
+        n_pl = pl.sum(axis=(-2, -1))
+        sw = np.maximum(w.sum(axis=(-2, -1)), 1e-300)
+        yv = np.where(pl, y, 0.0)
+        ybar = (w * yv).sum(axis=(-2, -1)) / sw
+        flat = (w * (yv - ybar[:, None, None]) ** 2).sum(axis=(-2, -1)) * n_pl / np.maximum(n_pl - 1, 1)
+        flat = np.where(n_pl >= 2, flat, 0.0)
+        bad = n_pl < min_plateau_points      # no plateau: not an admissible collapse
+        n = n_hh + n_pl
+        return Terms(np.where(bad, OVERLAP_PENALTY * (n_hh + 1), chi2 + flat), np.where(bad, n_hh + 1, n),
+                     np.where(bad, n_hh + 1, n))
+
+    return terms_of
+
+
 def _dos_curves(dos, dzm, dprime, lprime, s_max, min_count, plateau_x_min):
     s = dos["s"].values
     D = dos["dos"].values
@@ -150,8 +198,9 @@ def _flatness_terms(plateau) -> Terms:
 
 
 def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=0.1, plateau_x_min=10.0,
-                 min_count=5, n_bootstrap=100, seed=0, Delta_grid=None, lambda_grid=None, min_overlap=0.3,
-                 max_quality=10.0, min_plateau_points=3, regrid=True) -> DosCollapse:
+                 min_count=5, n_bootstrap=100, seed=0, distance="z-4", pressures="all", Delta_grid=None,
+                 lambda_grid=None, min_overlap=0.3, max_quality=10.0, min_plateau_points=3, regrid=True,
+                 grid_radius=3, xatol=1e-4) -> DosCollapse:
     """Fit Delta' and lambda' of the relaxational density of states (sec. IV B, eq. dos).
 
     D(s) per pressure is re-binned from the eigenrates of ``modes.nc`` with
@@ -174,10 +223,16 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
     divided by the number of terms (so the measure is ~1 for a flat plateau
     and a collapse within errors). Parameters leaving fewer than
     ``min_plateau_points`` plateau points are inadmissible (penalty), so the
-    minimiser cannot dodge the flatness condition. Grid search then Nelder-Mead; bootstrap
-    over packings within each pressure, each replicate repeating the grid
-    search when ``regrid`` (default; restarting from the optimum instead gave
-    errors about 1.5 times too small on synthetic data). Paper: Delta' = 0.47(5), lambda' = 1.9(1).
+    minimiser cannot dodge the flatness condition. Grid search (batched) then
+    Nelder-Mead; bootstrap over packings within each pressure, each replicate
+    repeating the grid search on the points within ``grid_radius`` steps of
+    the optimum (``None``: the whole grid) when ``regrid`` (default;
+    restarting from the optimum instead gave errors about 1.5 times too small
+    on synthetic data; replicates use ten times Nelder-Mead's tolerance
+    ``xatol``). ``distance`` and ``pressures`` as in
+    :func:`pipeline.analysis.gstar.collapse_exponents` (with ``"sqrt_p"``
+    lambda' is the exponent of ``(p/k)^(1/2)``). Paper: Delta' = 0.47(5),
+    lambda' = 1.9(1).
 
     ``modes`` may instead be a ``dos.nc`` dataset (binned, ``mode_count``,
     ``delta_z``): then no bootstrap is possible and the errors are NaN.
@@ -191,63 +246,67 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
         Best objective above ``max_quality``.
     """
     from_dos = "eigenrate" not in modes.variables and "dos" in modes.variables
+    keep_p = np.flatnonzero(pressure_subset(modes["pressure"].values, pressures))
+    modes = modes.isel(pressure=keep_p)
     if from_dos:  # an already binned dos.nc: no packings to resample
         require_variables(modes, ("mode_count", "delta_z"), "dos_collapse of a dos.nc dataset")
         dos0 = select_beta(modes, beta).transpose("pressure", "s")
-        pressures = dos0["pressure"].values
+        pressures_p = dos0["pressure"].values
+        dos0 = dos0.assign_coords(delta_z=("pressure", distance_to_jamming(dos0, distance)))
         n_bootstrap = 0
     else:
         ds, s = _eigenrates(modes, beta)
-        dz = packing_delta_z(ds)
+        dz = distance_to_jamming(ds, distance)
         valid = np.isfinite(s).any(axis=2) & np.isfinite(dz)
         edges = dos_bin_range(np.where(valid[..., None], s, np.nan), n_bins, s_range)
-        pressures = ds["pressure"].values
-        dos0 = _dos_of(s, resample_packings(valid, None), pressures, dz, edges)
+        pressures_p = ds["pressure"].values
+        dos0 = _dos_of(s, resample_packings(valid, None), pressures_p, dz, edges)
     Delta_grid = np.linspace(0.0, 1.0, 11) if Delta_grid is None else np.asarray(Delta_grid, float)
     lambda_grid = np.linspace(0.6, 4.0, 18) if lambda_grid is None else np.asarray(lambda_grid, float)
+    grids = (Delta_grid, lambda_grid)
 
-    def terms_for(dos, dzm):
-        def terms_of(p):
-            curves, plateau = _dos_curves(dos, dzm, p[0], p[1], s_max, min_count, plateau_x_min)
-            hh, flat = houdayer_hartmann_terms(curves), _flatness_terms(plateau)
-            if flat.n_terms < min_plateau_points:  # no plateau: not an admissible collapse
-                return Terms(OVERLAP_PENALTY * (hh.n_terms + 1), hh.n_terms + 1, hh.n_terms + 1)
-            return hh + flat
-        return terms_of
+    def minimise(dos, grid, start, tol=xatol):
+        dzm = dos["delta_z"].values
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ldz = np.where(dzm > 0, np.log10(np.where(dzm > 0, dzm, 1.0)), np.nan)
+        fam = _dos_family(dos, s_max, min_count)
+        fam.valid = fam.valid & np.isfinite(ldz)[:, None]
+        terms_of = _dos_terms(fam, np.where(np.isfinite(ldz), ldz, 0.0), plateau_x_min, min_plateau_points)
+        return minimise_collapse(terms_of, grid, min_overlap=min_overlap, start=start, xatol=tol)
 
     dzm = dos0["delta_z"].values
     curves, _ = _dos_curves(dos0, dzm, 0.5, 2.0, s_max, min_count, plateau_x_min)
     if sum(c.x.size >= 3 for c in curves) < 2:
         raise AnalysisError(f"dos_collapse needs at least two pressures with 3 bins of >= {min_count} modes "
                             f"below s = {s_max:g} at beta = {beta:g}")
-    best = minimise_collapse(terms_for(dos0, dzm), (Delta_grid, lambda_grid), min_overlap=min_overlap)
+    best = minimise(dos0, grids, None)
     curves, plateau = _dos_curves(dos0, dzm, *best.params, s_max, min_count, plateau_x_min)
     hh = houdayer_hartmann_terms(curves)
     flat = _flatness_terms(plateau)
-    check_inside_grid(best.params, (Delta_grid, lambda_grid), ("Delta'", "lambda'"), "D(s)")
+    check_inside_grid(best.params, grids, ("Delta'", "lambda'"), "D(s)")
     if flat.n_terms < min_plateau_points:
         raise AnalysisError(f"dos_collapse: only {flat.n_terms} plateau points (s / Delta z^lambda' >= "
                             f"{plateau_x_min:g}, s <= {s_max:g}); need {min_plateau_points}")
     if best.quality > max_quality:
         raise CollapseError(f"D(s) does not collapse: best objective {best.quality:.3g} > {max_quality:g} "
                             f"(Delta' = {best.params[0]:.3g}, lambda' = {best.params[1]:.3g})")
-    def refit(rng):
-        d = _dos_of(s, resample_packings(valid, rng), pressures, dz, edges)
-        return minimise_collapse(terms_for(d, d["delta_z"].values), (Delta_grid, lambda_grid),
-                                 min_overlap=min_overlap, start=None if regrid else best.params)
+    local = grid_around(grids, best.params, grid_radius)
 
-    reps, failed = bootstrap_collapse(refit, n_bootstrap, as_generator(seed), max_quality, (Delta_grid, lambda_grid),
-                                       "D(s)")
+    def refit(rng):
+        return minimise(_dos_of(s, resample_packings(valid, rng), pressures_p, dz, edges), local,
+                        None if regrid else best.params, 10 * xatol)
+
+    reps, failed = bootstrap_collapse(refit, n_bootstrap, as_generator(seed), max_quality, grids, "D(s)")
     res = DosCollapse(
         Delta_prime=bootstrap_estimate(best.params[0], reps[:, 0]),
         lambda_prime=bootstrap_estimate(best.params[1], reps[:, 1]), quality=best.quality,
         collapse_quality=hh.chi2 / hh.n_terms if hh.n_terms else float("nan"),
         flatness=flat.chi2 / flat.n_terms, n_plateau_points=flat.n_terms, beta=float(beta), s_max=float(s_max),
         plateau_x_min=float(plateau_x_min), dos=dos0,
-        delta_z=xr.DataArray(dzm, dims="pressure", coords={"pressure": pressures}),
-        bootstrap=reps, n_failed_replicates=failed)
-    logger.info("D(s) collapse: Delta' = %s, lambda' = %s, objective %.3g", res.Delta_prime, res.lambda_prime,
-                res.quality)
+        delta_z=xr.DataArray(dzm, dims="pressure", coords={"pressure": pressures_p}),
+        bootstrap=reps, n_failed_replicates=failed, distance=distance, pressures=pressures)
+    logger.info("D(s) collapse (%s, %s, s <= %g): Delta' = %s, lambda' = %s, objective %.3g", distance, pressures,
+                s_max, res.Delta_prime, res.lambda_prime, res.quality)
     return res
 
 
@@ -257,10 +316,22 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
 class NonaffinityCollapse:
     """Fit of eq. nonaff: ``1/(Gamma^2 p/k) = c + A (s tau0 / (p/k))^slope``.
 
+    Collapse quality, judged as the paper's Fig. 6 does (one packing per
+    pressure, no ensemble average), so that it does not grow with the number
+    of packings: ``collapse_quality`` is the median over packing indices k of
+    the Houdayer-Hartmann S across pressures of the k-th packings
+    (``packing_qualities``); ``dex_spread`` is the typical spread between
+    pressures, in decades of y, of the per-pressure binned means
+    (``pooled_quality``, the S of those ensemble means, grows with the sample
+    size for any collapse that is not exact and is given for information).
+
     ``constant_resolved`` is False when the fitted ``c`` is below a tenth of
     the smallest binned ``y`` (the data do not reach the plateau x < c, e.g.
     without the pre-stress term, which is what produces c): the constant's
     error is then NaN and its value only an upper bound of order that ``y``.
+    ``plateau_modes`` counts, per packing, the modes with ``s tau0 < p/k``
+    (x < 1: where eq. nonaff's plateau lies when c ~ 1). ``prestress`` is the
+    modes dataset's pre-stress flag (None when it does not say).
     """
 
     constant: Estimate
@@ -272,6 +343,18 @@ class NonaffinityCollapse:
     constant_resolved: bool
     binned: xr.Dataset
     bootstrap: np.ndarray = field(repr=False)
+    packing_qualities: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False)
+    dex_spread: float = float("nan")
+    pooled_quality: float = float("nan")
+    plateau_modes: xr.DataArray | None = field(default=None, repr=False)
+    prestress: bool | None = None
+    n_packings: int = 0
+    variants: VariantTable | None = field(default=None, repr=False)
+
+    @property
+    def crossover(self) -> float:
+        """``x_c = (c/A)^(1/slope)``: where the plateau c meets the power law (in s tau0 / (p/k))."""
+        return float((self.constant.value / self.amplitude.value) ** (1.0 / self.slope.value))
 
 
 def _nonaff_points(ds, idx_per_p, pressures, s_max):
@@ -319,22 +402,70 @@ def _fit_nonaff(lx, ly, dly, start):
     return least_squares(resid, start, method="lm").x
 
 
+def _pressure_curves(x, y, pa, n_pressures, edges, min_per_bin):
+    """Per pressure: the binned mean log10 y (Curve) on the common bins; None where too few points."""
+    out = []
+    for a in range(n_pressures):
+        m = pa == a
+        if m.sum() >= min_per_bin:
+            xm, ym, em, _ = _binned_log_mean(x[m], y[m], edges, min_per_bin)
+            out.append(Curve.clean(xm, ym, em))
+        else:
+            out.append(None)
+    return out
+
+
+def _dex_spread(curves, edges):
+    """Root mean square over bins (with >= 2 pressures) of the standard deviation across pressures of log10 y."""
+    nb = edges.size - 1
+    table = np.full((len(curves), nb), np.nan)
+    for a, c in enumerate(curves):
+        if c is None or c.x.size == 0:
+            continue
+        b = np.clip(np.digitize(c.x, edges) - 1, 0, nb - 1)
+        table[a, b] = c.y
+    n = np.isfinite(table).sum(axis=0)
+    table = table[:, n >= 2]
+    sd = np.nanstd(table, axis=0, ddof=1) if table.size else np.empty(0)
+    return float(np.sqrt(np.mean(sd**2))) if sd.size else float("nan")
+
+
 def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, min_per_bin=5, n_bootstrap=100,
-                         seed=0, max_quality=10.0) -> NonaffinityCollapse:
+                         seed=0, max_quality=10.0, packings=None, packing_bins=12,
+                         packing_min_per_bin=3) -> NonaffinityCollapse:
     """Collapse of the non-affinity Gamma_n (eq. Gamma) according to eq. nonaff (sec. IV B, Fig. 6).
 
     Each mode gives ``x = s_n tau0 / (p/k)`` and ``y = 1 / (Gamma_n^2 p/k)``, ``p``
     the pressure coordinate, for the slow modes ``s_n tau0 <= s_max`` (eq. nonaff
     is the small-s limit of eq. dispersion00; the band at s tau0 ~ 1 does not
     scale with p). ``log10 y`` is averaged on common log bins of x
-    (geometric mean; error: standard error), per pressure for the collapse
-    quality (Houdayer-Hartmann S across pressures, :class:`CollapseError`
-    above ``max_quality``) and pooled over pressures for the fit of
-    ``y = c + A x^slope`` (weighted least squares in log10 y; paper: slope one,
-    ``c`` of order one). Errors: bootstrap over packings within each pressure.
+    (geometric mean; error: standard error). The collapse is judged as in
+    the paper's Fig. 6, one packing per pressure: for each packing index k the
+    Houdayer-Hartmann S across pressures of the binned curves of the k-th
+    packings, and ``collapse_quality`` their median (independent of how many
+    packings there are; :class:`CollapseError` above ``max_quality``). The
+    fit of ``y = c + A x^slope`` uses the bins pooled over pressures and
+    packings (weighted least squares in log10 y; paper: slope one, ``c`` of
+    order one, from the pre-stress term c p/k of eq. dispersion00). Errors:
+    bootstrap over packings within each pressure.
+
+    Parameters
+    ----------
+    modes : Dataset
+        ``modes.nc``-like (``eigenrate``, ``nonaffinity``); for the plateau,
+        modes computed with the pre-stress term (``modes_prestress.nc``).
+    packings : int, optional
+        Use only the first ``packings`` packings of each pressure (the paper
+        shows one per pressure).
+    packing_bins, packing_min_per_bin : int
+        The coarser common bins (over the same x range) and the minimum count
+        per bin of the one-packing-per-pressure curves of ``collapse_quality``
+        (one packing has far fewer slow modes than the ensemble).
     """
     require_variables(modes, ("eigenrate", "nonaffinity"), "nonaffinity_collapse")
     ds = select_beta(modes, beta).transpose("pressure", "packing", "mode")
+    if packings is not None:
+        ds = ds.isel(packing=slice(0, int(packings)))
     pressures = ds["pressure"].values.astype(float)
     valid = np.isfinite(ds["eigenrate"].values).any(axis=2) & np.isfinite(ds["nonaffinity"].values).any(axis=2)
     idx0 = resample_packings(valid, None)
@@ -344,18 +475,27 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, m
                             f"0 < s <= {s_max:g}")
     lx = np.log10(x)
     edges = np.linspace(lx.min(), lx.max() + 1e-9, n_bins + 1)
-    curves = []
-    for a in range(pressures.size):
-        m = pa == a
-        if m.sum() >= min_per_bin:
-            xm, ym, em, _ = _binned_log_mean(x[m], y[m], edges, min_per_bin)
-            curves.append(Curve.clean(xm, ym, em))
-    if sum(c.x.size >= 2 for c in curves) < 2:
+    curves = _pressure_curves(x, y, pa, pressures.size, edges, min_per_bin)
+    if sum(c is not None and c.x.size >= 2 for c in curves) < 2:
         raise AnalysisError("nonaffinity_collapse needs at least two pressures with two populated bins")
-    quality = objective_value(houdayer_hartmann_terms(curves), 0.0)
+    pooled = objective_value(houdayer_hartmann_terms([c for c in curves if c is not None]), 0.0)
+    spread = _dex_spread(curves, edges)
+    per_packing = []
+    pedges = np.linspace(edges[0], edges[-1], packing_bins + 1)
+    for k in range(valid.shape[1]):
+        rows = [np.array([k]) if valid[a, k] else np.empty(0, int) for a in range(pressures.size)]
+        if sum(r.size for r in rows) < 2:
+            continue
+        xk, yk, pk = _nonaff_points(ds, rows, pressures, s_max)
+        ck = [c for c in _pressure_curves(xk, yk, pk, pressures.size, pedges, packing_min_per_bin) if c is not None]
+        if sum(c.x.size >= 2 for c in ck) >= 2:
+            per_packing.append(objective_value(houdayer_hartmann_terms(ck), 0.0))
+    per_packing = np.array(per_packing, float)
+    quality = float(np.median(per_packing)) if per_packing.size else pooled
     if quality > max_quality:
-        raise CollapseError(f"1/(Gamma^2 p) against s/p does not collapse: Houdayer-Hartmann S = {quality:.3g} "
-                            f"> {max_quality:g}")
+        raise CollapseError(f"1/(Gamma^2 p) against s/p does not collapse: median Houdayer-Hartmann S of one "
+                            f"packing per pressure = {quality:.3g} > {max_quality:g} (spread between pressures "
+                            f"{spread:.2g} decades)")
     xm, ym, em, n = _binned_log_mean(x, y, edges, min_per_bin)
     start = np.array([np.nanmin(ym), 0.0, 1.0])
     p0 = _fit_nonaff(xm, ym, em, start)
@@ -379,15 +519,30 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, m
     binned = xr.Dataset({"log10_y": ("bin", ym), "log10_y_error": ("bin", em), "count": ("bin", n)},
                         coords={"log10_x": ("bin", xm)},
                         attrs={"long_name": "binned log10[1/(Gamma^2 p/k)] against log10[s tau0/(p/k)]"})
-    return NonaffinityCollapse(c, A, bootstrap_estimate(p0[2], reps[:, 2]), quality, float(beta), float(s_max),
-                               resolved, binned, reps)
+    s_all = ds["eigenrate"].values
+    below = np.where(valid, (np.isfinite(s_all) & (s_all > 0) & (s_all < pressures[:, None, None])).sum(axis=2),
+                     -1).astype(float)
+    plateau_modes = xr.DataArray(np.where(below >= 0, below, np.nan), dims=("pressure", "packing"),
+                                 coords={"pressure": pressures}, attrs={"long_name": "modes with s tau0 < p/k"})
+    flag = modes.attrs.get("prestress")
+    return NonaffinityCollapse(
+        c, A, bootstrap_estimate(p0[2], reps[:, 2]), quality, float(beta), float(s_max), resolved, binned, reps,
+        packing_qualities=per_packing, dex_spread=spread, pooled_quality=float(pooled), plateau_modes=plateau_modes,
+        prestress=None if flag is None else bool(int(flag)), n_packings=int(valid.sum()))
 
 
 # --------------------------------------------------------------------------- mode viscosities (text after eq. J)
 
 @dataclass(frozen=True)
 class ModeViscosityStatistics:
-    """Distribution of eta_n and its rank correlation with s_n (per pressure and pooled)."""
+    """Distribution of eta_n and its rank correlation with s_n (per pressure and pooled).
+
+    The correlation is judged by its size, not its significance: with 10^5
+    modes any nonzero rho is "significant". ``threshold`` is the |rho| below
+    which eta_n and s_n count as uncorrelated (default 0.1, Cohen's
+    conventional boundary of a small effect); ``uncorrelated`` says whether
+    the pooled rho plus two standard errors stays below it.
+    """
 
     histogram: xr.DataArray
     median: xr.DataArray
@@ -396,10 +551,54 @@ class ModeViscosityStatistics:
     spearman_error: xr.DataArray
     permutation_p: xr.DataArray
     spearman_pooled: Estimate
+    threshold: float = 0.1
+
+    @property
+    def uncorrelated(self) -> bool:
+        """``|rho| + 2 error < threshold`` for the pooled Spearman correlation."""
+        rho = self.spearman_pooled
+        err = rho.error if math.isfinite(rho.error) else 0.0
+        return bool(abs(rho.value) + 2 * err < self.threshold)
+
+
+def _weighted_midranks(order, w):
+    """Mid-ranks of points repeated ``w`` times (bootstrap multiplicities), given their ascending ``order``."""
+    ranks = np.empty(w.size)
+    c = np.cumsum(w[order])
+    ranks[order] = c - (w[order] - 1) / 2.0
+    return ranks
+
+
+def _weighted_spearman(order_x, order_y, w):
+    """Spearman correlation of a sample in which point i appears ``w[i]`` times (ties only among copies)."""
+    keep = w > 0
+    rx, ry = _weighted_midranks(order_x, w), _weighted_midranks(order_y, w)
+    W = w.sum()
+    mx, my = (w * rx).sum() / W, (w * ry).sum() / W
+    dx, dy = np.where(keep, rx - mx, 0.0), np.where(keep, ry - my, 0.0)
+    den = math.sqrt(float((w * dx * dx).sum() * (w * dy * dy).sum()))
+    return float((w * dx * dy).sum() / den) if den > 0 else float("nan")
+
+
+def _bootstrap_spearman(s, eta, pack, n_bootstrap, rng):
+    """Bootstrap replicates of Spearman(s, eta) with packings (labels ``pack``) resampled with replacement.
+
+    A packing drawn j times contributes its modes with multiplicity j; the
+    ranks of the replicate are the mid-ranks of that weighted sample
+    (:func:`_weighted_midranks`), computed from one sort of the data, so a
+    replicate costs O(n) instead of a new ranking.
+    """
+    labels, inverse = np.unique(pack, return_inverse=True)
+    order_s, order_e = np.argsort(s, kind="stable"), np.argsort(eta, kind="stable")
+    reps = []
+    for _ in range(n_bootstrap):
+        counts = np.bincount(rng.integers(0, labels.size, labels.size), minlength=labels.size)
+        reps.append(_weighted_spearman(order_s, order_e, counts[inverse].astype(float)))
+    return np.array(reps)
 
 
 def mode_viscosity_statistics(modes: xr.Dataset, *, beta=1.0, n_bins=30, n_bootstrap=100, n_permutations=200,
-                              seed=0) -> ModeViscosityStatistics:
+                              seed=0, threshold=0.1) -> ModeViscosityStatistics:
     """Distribution of the mode viscosities eta_n and their (lack of) correlation with s_n.
 
     The paper assumes (text after eq. J) that eta_n is random, independent of
@@ -407,8 +606,11 @@ def mode_viscosity_statistics(modes: xr.Dataset, *, beta=1.0, n_bins=30, n_boots
     ``log10 eta_n`` (probability density per decade on common bins), the median
     and the standard deviation of ``log10 eta_n``, and the Spearman rank
     correlation between eta_n and s_n with a bootstrap error (packings
-    resampled) and a two-sided permutation p-value (eta_n shuffled). Modes with
-    non-finite or non-positive eta_n (modes not coupling to shear) are dropped.
+    resampled; :func:`_bootstrap_spearman`) and a two-sided permutation
+    p-value (eta_n shuffled). Modes with non-finite or non-positive eta_n
+    (modes not coupling to shear) are dropped. ``threshold``: the effect size
+    below which the correlation counts as negligible
+    (:class:`ModeViscosityStatistics`).
     """
     require_variables(modes, ("eigenrate", "mode_viscosity"), "mode_viscosity_statistics")
     ds = select_beta(modes, beta).transpose("pressure", "packing", "mode")
@@ -421,6 +623,7 @@ def mode_viscosity_statistics(modes: xr.Dataset, *, beta=1.0, n_bins=30, n_boots
     edges = np.linspace(le_all.min(), le_all.max() + 1e-9, n_bins + 1)
     rng = as_generator(seed)
     n_p = s.shape[0]
+    pack_of = np.broadcast_to(np.arange(s.shape[0] * s.shape[1]).reshape(s.shape[:2])[..., None], s.shape)
     hist = np.full((n_p, n_bins), np.nan)
     med, spread, rho, rho_err, pval = (np.full(n_p, np.nan) for _ in range(5))
     for a in range(n_p):
@@ -431,25 +634,15 @@ def mode_viscosity_statistics(modes: xr.Dataset, *, beta=1.0, n_bins=30, n_boots
         hist[a] = np.histogram(le, bins=edges, density=True)[0]
         med[a], spread[a] = 10 ** np.median(le), np.std(le, ddof=1)
         rho[a] = spearman(sa, le)
-        packs = np.flatnonzero(m.any(axis=1))
-        reps = []
-        for _ in range(n_bootstrap):
-            pick = rng.choice(packs, size=packs.size, replace=True)
-            mb = m[pick]
-            reps.append(spearman(s[a][pick][mb], eta[a][pick][mb]))
-        rho_err[a] = np.std(reps, ddof=1) if len(reps) > 1 else np.nan
+        reps = _bootstrap_spearman(sa, le, pack_of[a][m], n_bootstrap, rng)
+        rho_err[a] = np.std(reps, ddof=1) if reps.size > 1 else np.nan
         rs, re = rankdata(sa), rankdata(le)
         rs, re = rs - rs.mean(), re - re.mean()
         norm = math.sqrt(np.sum(rs * rs) * np.sum(re * re))
         perm = np.array([np.sum(rs * rng.permutation(re)) / norm for _ in range(n_permutations)])
         pval[a] = (1 + np.sum(np.abs(perm) >= abs(rho[a]))) / (1 + n_permutations) if n_permutations else np.nan
     pooled = spearman(s[ok], eta[ok])
-    packs_ok = np.argwhere(ok.any(axis=2))
-    reps = []
-    for _ in range(n_bootstrap):
-        pick = packs_ok[rng.integers(0, len(packs_ok), len(packs_ok))]
-        mb = ok[pick[:, 0], pick[:, 1]]
-        reps.append(spearman(s[pick[:, 0], pick[:, 1]][mb], eta[pick[:, 0], pick[:, 1]][mb]))
+    reps = _bootstrap_spearman(s[ok], eta[ok], pack_of[ok], n_bootstrap, rng)
     coords = {"pressure": ds["pressure"].values}
     centres = 0.5 * (edges[1:] + edges[:-1])
 
@@ -464,5 +657,4 @@ def mode_viscosity_statistics(modes: xr.Dataset, *, beta=1.0, n_bins=30, n_boots
         spearman=da(rho, "Spearman rank correlation of eta_n and s_n", "1"),
         spearman_error=da(rho_err, "bootstrap error of the Spearman correlation", "1"),
         permutation_p=da(pval, "two-sided permutation p-value of the Spearman correlation", "1"),
-        spearman_pooled=bootstrap_estimate(pooled, reps))
-
+        spearman_pooled=bootstrap_estimate(pooled, reps), threshold=float(threshold))

@@ -13,6 +13,10 @@ Conventions (shared by every module of :mod:`pipeline.analysis`):
 * Power-law fits of ensemble means (:func:`fit_power_law`) use weighted least
   squares (errors: standard error of the mean, :func:`mean_sem`) with the
   covariance scaled by the reduced chi-square when it exceeds one.
+* Systematic errors (:func:`combine_errors`): the largest deviation from the
+  main value over a declared list of analysis variants (fit windows, the
+  definition of Delta z, pressure subsets: :mod:`pipeline.analysis.variants`),
+  added in quadrature to the statistical error.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ from scipy.stats import rankdata
 from pipeline.errors import AnalysisError
 
 __all__ = [
-    "LN10", "Estimate", "NAN_ESTIMATE", "bootstrap_estimate", "as_generator", "resample_packings", "mean_sem",
+    "LN10", "Estimate", "NAN_ESTIMATE", "bootstrap_estimate", "combine_errors", "as_generator",
+    "resample_packings", "mean_sem",
     "PowerLawFit", "fit_power_law", "local_log_slope", "slope_window", "spearman",
 ]
 
@@ -39,14 +44,30 @@ LN10 = math.log(10.0)
 
 @dataclass(frozen=True)
 class Estimate:
-    """A number with its (one standard deviation) error."""
+    """A number with its (one standard deviation) error.
+
+    When the error has a statistical and a systematic part
+    (:func:`combine_errors`), ``error`` is their sum in quadrature and
+    ``error_statistical``, ``error_systematic`` hold the parts (NaN when not
+    split).
+    """
 
     value: float
     error: float
+    error_statistical: float = float("nan")
+    error_systematic: float = float("nan")
+
+    @property
+    def split(self) -> bool:
+        """Whether the error has been split into statistical and systematic parts."""
+        return bool(math.isfinite(self.error_statistical) or math.isfinite(self.error_systematic))
 
     def as_dict(self) -> dict:
-        """``{"value": v, "error": e}`` as plain floats (for ``summary.json``)."""
-        return {"value": float(self.value), "error": float(self.error)}
+        """``{"value": v, "error": e}`` as plain floats (for ``summary.json``), plus the parts when split."""
+        out = {"value": float(self.value), "error": float(self.error)}
+        if self.split:
+            out.update(error_statistical=float(self.error_statistical), error_systematic=float(self.error_systematic))
+        return out
 
     def __format__(self, spec):
         return f"{format(self.value, spec)} +- {format(self.error, spec)}"
@@ -70,6 +91,39 @@ def bootstrap_estimate(value, replicates) -> Estimate:
     replicates = replicates[np.isfinite(replicates)]
     err = float(np.std(replicates, ddof=1)) if replicates.size > 1 else float("nan")
     return Estimate(float(value), err)
+
+
+def combine_errors(statistical: Estimate, variant_values) -> Estimate:
+    """The main estimate with a systematic error from analysis variants, in quadrature with the statistical one.
+
+    Parameters
+    ----------
+    statistical : Estimate
+        The main analysis: its value and statistical (bootstrap) error.
+    variant_values : array_like
+        The values of the same quantity from the other analysis variants
+        (non-finite ones, failed variants, are ignored).
+
+    Returns
+    -------
+    Estimate
+        ``error_systematic = max |variant - value|`` (0 without variants: every
+        variant lies within ``value +- error_systematic``), ``error =
+        sqrt(error_statistical^2 + error_systematic^2)`` (the systematic part
+        alone when the statistical error is not known).
+
+    Examples
+    --------
+    >>> e = combine_errors(Estimate(1.0, 0.03), [1.02, 0.96, float("nan")])
+    >>> round(e.error_systematic, 12), round(e.error, 12)
+    (0.04, 0.05)
+    """
+    v = np.asarray(variant_values, dtype=float).ravel()
+    v = v[np.isfinite(v)]
+    sys_err = float(np.max(np.abs(v - statistical.value))) if v.size else 0.0
+    stat = float(statistical.error)
+    total = math.hypot(stat, sys_err) if math.isfinite(stat) else sys_err
+    return Estimate(float(statistical.value), total, stat, sys_err)
 
 
 def as_generator(seed):
