@@ -20,6 +20,7 @@ that the physics check, not the argument parser, answers.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import os
@@ -557,14 +558,40 @@ def _configure_logging(verbosity: int) -> None:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
 
 
+#: Optional modules that only ``run --scheduler`` needs. xarray imports dask.array whenever it
+#: makes a variable, if dask is installed (the ``cluster`` extra), and dask.distributed when it
+#: writes a file: ~1 s of start-up that no other subcommand uses.
+CLUSTER_MODULES = ("dask", "distributed")
+
+
+@contextlib.contextmanager
+def _without(modules):
+    """Make ``import`` of ``modules`` fail (``sys.modules[name] = None``) inside the block.
+
+    Libraries that import them optionally then run without; a module
+    already imported is left alone, and the entries are removed afterwards.
+    """
+    added = [name for name in modules if name not in sys.modules]
+    for name in added:
+        sys.modules[name] = None
+    try:
+        yield
+    finally:
+        for name in added:
+            if sys.modules.get(name, 0) is None:
+                del sys.modules[name]
+
+
 def main(argv=None) -> int:
     """Entry point of ``python -m pipeline`` and of the ``jamrheo`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
     args.prog = parser.prog
     _configure_logging(args.verbose)
+    needs_cluster = args.command == "run" and args.scheduler is not None
     try:
-        return int(args.func(args) or 0)
+        with contextlib.nullcontext() if needs_cluster else _without(CLUSTER_MODULES):
+            return int(args.func(args) or 0)
     except JamrheoError as exc:
         print(f"{parser.prog} {args.command}: error: {exc}", file=sys.stderr)
         return 1

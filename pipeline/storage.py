@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import functools
 import hashlib
+import importlib.metadata
 import json
 import logging
 import os
@@ -37,9 +39,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import numba
 import numpy
-import scipy
 
 import pipeline
 from pipeline.errors import InputError
@@ -231,7 +231,16 @@ def exclusive_lock(lock, *, max_age: float = STALE_AGE):
                 lock.unlink()
 
 
+def _version(distribution: str) -> str:
+    try:
+        return importlib.metadata.version(distribution)
+    except importlib.metadata.PackageNotFoundError:
+        return "not installed"
+
+
+@functools.lru_cache(maxsize=1)
 def _git_commit() -> str:
+    """The commit of the code this process runs (asked once: later commits are not its code)."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "HEAD"],
@@ -256,17 +265,15 @@ def provenance() -> dict:
     ['created', 'git_commit', 'jamrheo_version', 'numba_version', 'numpy_version',
      'pyamg_version', 'scipy_version']
     """
-    # imported here, not at the top: only writers need its version, and reading
-    # a packing (``info``) should not pay the 0.4 s that importing pyamg takes
-    import pyamg
-
+    # versions from the installed distributions' metadata: a writer need not import
+    # pyamg (0.4 s) or scipy just to name their versions
     return {
         "jamrheo_version": pipeline.__version__,
         "git_commit": _git_commit(),
         "numpy_version": numpy.__version__,
-        "scipy_version": scipy.__version__,
-        "numba_version": numba.__version__,
-        "pyamg_version": pyamg.__version__,
+        "scipy_version": _version("scipy"),
+        "numba_version": _version("numba"),
+        "pyamg_version": _version("pyamg"),
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }
 

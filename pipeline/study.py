@@ -328,12 +328,17 @@ def _dask_client(address: str):
                          f"{detail}") from None
 
 
+def path_visible(path: str) -> bool:
+    """Whether ``path`` exists here (run on each Dask worker by the shared-file-system check)."""
+    return os.path.exists(path)
+
+
 def _check_shared(client, root: Path) -> None:
     """Fail unless every Dask worker sees a marker file the client wrote in ``root``."""
     marker = root / f".workers-see-this-{uuid.uuid4().hex}"
     marker.write_text("written by the client of a jamrheo run\n")
     try:
-        seen = client.run(os.path.exists, str(marker))
+        seen = client.run(path_visible, str(marker))
     finally:
         marker.unlink()
     blind = sorted(worker for worker, ok in seen.items() if not ok)
