@@ -103,3 +103,33 @@ def test_failed_task_is_reported_and_others_finish(tiny_study, tmp_path, monkeyp
     assert "synthetic failure" in summary.failures[0] and "beta=1.0" in summary.failures[0]
     with xr.open_dataset(tmp_path / "tiny" / "gstar.nc") as g:
         assert int(np.isnan(g["storage_modulus"].values).any(axis=-1).sum()) == 1
+
+
+def test_progress_advances_once_per_task_as_it_finishes(tiny_study, tmp_path, monkeypatch):
+    # issue 10: the bar stayed at 0% for a whole stage and jumped to 100%
+    cfg, _, _ = tiny_study
+    events = []
+    real = study.execute_task
+
+    def traced(kind, params, key, out, deps):
+        events.append(("task", kind))
+        return real(kind, params, key, out, deps)
+
+    class Bar:
+        def __init__(self, total, description):
+            events.append(("open", description, total))
+
+        def update(self, n=1):
+            events.append(("update",))
+
+        def close(self):
+            events.append(("close",))
+
+    monkeypatch.setattr(study, "execute_task", traced)
+    study.run_study(cfg, results_root=tmp_path, progress=Bar, merge=False)
+    n_packings = sum(t.kind == "packing" for t in plan_tasks(cfg))
+    assert events[0] == ("open", "packing", n_packings)
+    # every task is followed by its update before the next task starts
+    body = [e[0] for e in events if e[0] in ("task", "update")]
+    assert body == ["task", "update"] * len(plan_tasks(cfg))
+    assert [e for e in events if e[0] == "close"] == [("close",)] * 2
