@@ -465,8 +465,29 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
         write_dataset(gstar, root / "gstar.nc", encoding=chunked_encoding(gstar))
         written["gstar"] = str(root / "gstar.nc")
 
-    # ---- modes.nc and dos.nc
-    labelled = list(_task_files(tasks, root, "modes"))
+    # ---- modes.nc and dos.nc; the pre-stressed modes of a [nonaffinity] table (tasks labelled
+    # prestress=True) go to modes_prestress.nc, never into modes.nc
+    every = list(_task_files(tasks, root, "modes"))
+    stressed = [(task, ds) for task, ds in every if task.labels.get("prestress")]
+    if stressed:
+        parts = [ds[list(_MODES_FIELDS)].expand_dims({d: [task.labels[d]] for d in _TASK_DIMS})
+                 for task, ds in stressed]
+        n_stressed = config.nonaffinity.packings
+        sub_grid = {**grid, "packing": np.arange(n_stressed), "beta": [1.0]}
+        combined = _combine(parts, sub_grid, _TASK_DIMS + ("mode",))
+        coords = {**base_coords, "packing": ("packing", np.arange(n_stressed), base_coords["packing"][2]),
+                  "beta": ("beta", np.array([1.0]), base_coords["beta"][2]),
+                  "mode": ("mode", np.arange(combined.sizes["mode"]), _attrs(*_MODE_INDEX))}
+        coords.update({name: (dims, values[:, :n_stressed], attrs)
+                       for name, (dims, values, attrs) in per_packing.items()})
+        extra = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values, _attrs(*_MODES_VARIABLES[name]))
+                            for name in _MODES_FIELDS}, coords=coords,
+                           attrs=dataset_attrs("relaxational modes with the pre-stress term of eq. V"))
+        extra.attrs["prestress"] = 1
+        extra.attrs["linalg_backend"] = _backends(ds for _, ds in stressed)
+        write_dataset(extra, root / "modes_prestress.nc", encoding=chunked_encoding(extra))
+        written["modes_prestress"] = str(root / "modes_prestress.nc")
+    labelled = [(task, ds) for task, ds in every if not task.labels.get("prestress")]
     parts = [ds[list(_MODES_FIELDS)].expand_dims({d: [task.labels[d]] for d in _TASK_DIMS}) for task, ds in labelled]
     if parts:
         combined = _combine(parts, grid, _TASK_DIMS + ("mode",))
