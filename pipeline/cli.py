@@ -318,16 +318,13 @@ def _cmd_modes(args) -> int:
     what = "all modes" if args.k is None else f"the {args.k} slowest modes"
     check_memory(modes_memory(packing.n_particles, args.k, args.method),
                  f"{what} of {packing.n_particles} disks by {args.method or 'the default method'}")
-    options = {} if args.maxiter is None else {"maxiter": args.maxiter}
-    if options and not _accepts(modes_dataset, "maxiter"):
-        raise InputError("--maxiter is not supported by this version's modes_dataset")
     ds = modes_dataset(
         packing,
         beta=args.beta,
         prestress=args.prestress,
         k=args.k,
         method=args.method,
-        **options,
+        maxiter=args.maxiter,
     )
     ds.attrs.update(checked)
     write_dataset(ds, args.out)
@@ -363,19 +360,19 @@ def _cmd_run(args) -> int:
     for failure in summary.failures:
         print(f"failed: {failure}", file=sys.stderr)
     if not args.no_report:
-        report = _write_report(config, args.results, args.bootstrap)
+        report = _write_report(config, args.results, args.bootstrap, args.force)
         print(f"report: {report}")
     print(f"study {config.name}: {summary.line()}")
     return 1 if summary.failed else 0
 
 
-def _write_report(config, results, bootstrap):
+def _write_report(config, results, bootstrap, force):
     from pipeline.report import write_report
     from pipeline.study import total_wall_time
 
     n_bootstrap = config.analyses.bootstrap if bootstrap is None else bootstrap
     return write_report(config, results, n_bootstrap=n_bootstrap, seed=config.analyses.seed,
-                        wall_time=total_wall_time(config, results))
+                        wall_time=total_wall_time(config, results), force=force)
 
 
 def _check_datasets(config, results, prog: str) -> None:
@@ -402,7 +399,7 @@ def _check_datasets(config, results, prog: str) -> None:
 def _cmd_report(args) -> int:
     config = _load_config(args.config)
     _check_datasets(config, args.results, args.prog)
-    print(f"report: {_write_report(config, args.results, args.bootstrap)}")
+    print(f"report: {_write_report(config, args.results, args.bootstrap, args.force)}")
     return 0
 
 
@@ -441,6 +438,8 @@ def program_name(argv0: str | None = None) -> str:
 
 _FORMATS = (".nc (netCDF), .xyz/.extxyz (extended XYZ), .gsd (HOOMD-blue), .data (LAMMPS data), "
             "anything else text (x y radius)")
+_FORCE = ("replace the study's report even if the new one has fewer results than the one there "
+          "(refused otherwise)")
 _UNBALANCED = ("accept a packing out of force balance (force residual above 1e-8); recorded in the "
                "output's attributes (allow_unbalanced = 1)")
 
@@ -529,6 +528,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                    help="address of a running Dask distributed scheduler, e.g. tcp://host:8786")
     p.add_argument("--results", default="results", help="results root directory (default results/)")
     p.add_argument("--no-report", action="store_true", help="don't write the report at the end")
+    p.add_argument("--force", action="store_true", help=_FORCE)
     p.add_argument("--bootstrap", type=_positive_int, default=None,
                    help="bootstrap replicates for the report's error bars (default: the config's)")
     p.set_defaults(func=_cmd_run)
@@ -541,6 +541,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--results", default="results", help="results root directory (default results/)")
     p.add_argument("--bootstrap", type=_positive_int, default=None,
                    help="bootstrap replicates for the error bars (default: the config's [analyses] bootstrap)")
+    p.add_argument("--force", action="store_true", help=_FORCE)
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("status", help="show what is done and what remains of a study, without running",

@@ -292,7 +292,8 @@ def response_dataset(
 
 
 def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | None = None,
-                  method: str | None = None, tol: float | None = None, seed: int = 0):
+                  method: str | None = None, tol: float | None = None, seed: int = 0,
+                  maxiter: int | None = None):
     """Relaxational modes of one packing as an xarray Dataset (the ``modes`` CLI contract).
 
     Parameters
@@ -303,7 +304,7 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         Damping ratio ``b_perp / b_par >= 0``.
     prestress : bool
         Pre-stress term of eqn:V.
-    k, method, tol, seed :
+    k, method, tol, seed, maxiter :
         Passed to :func:`pipeline.modes.relaxational_modes`.
 
     Returns
@@ -321,7 +322,7 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         :func:`cf_attributes`.
     """
     system, n_rattlers = _system_without_rattlers(packing, beta=beta, prestress=prestress)
-    modes = relaxational_modes(system, k=k, method=method, tol=tol, seed=seed)
+    modes = relaxational_modes(system, k=k, method=method, tol=tol, seed=seed, maxiter=maxiter)
     pressure = getattr(packing, "pressure", None)
     mode = np.arange(len(modes), dtype=np.int64)
 

@@ -389,3 +389,47 @@ def test_text_format_keeps_pressure_seed_and_phi(capsys, packing_file, tmp_path)
     for key in ("pressure", "seed", "phi", "residual", "n_iterations"):
         assert getattr(back, key) == getattr(original, key) is not None
     np.testing.assert_array_equal(back.position, original.position)
+
+
+def test_maxiter_option_reaches_the_eigensolver(capsys, packing_file, tmp_path, monkeypatch):
+    # the lobpcg / shift-invert failure says "raise maxiter": the CLI has the option to do it
+    import pipeline.datasets as datasets
+
+    seen = {}
+    real = datasets.relaxational_modes
+
+    def spy(system, **kwargs):
+        seen.update(kwargs)
+        return real(system, **kwargs)
+
+    monkeypatch.setattr(datasets, "relaxational_modes", spy)
+    code, _, _ = _cli(capsys, "modes", packing_file, "--k", 4, "--method", "shift-invert", "--maxiter", 321,
+                      "--out", tmp_path / "m.nc")
+    assert code == 0 and seen["maxiter"] == 321
+
+
+def test_report_force_is_passed_on(capsys, study_copy, monkeypatch):
+    import pipeline.report as report
+
+    _, results, config = study_copy
+    seen = []
+    monkeypatch.setattr(report, "write_report", lambda *a, **k: seen.append(k["force"]) or Path("r.md"))
+    assert _cli(capsys, "report", config, "--results", results)[0] == 0
+    assert _cli(capsys, "report", config, "--results", results, "--force")[0] == 0
+    assert seen == [False, True]
+
+
+def test_prestressed_modes_never_enter_modes_nc(tiny_study, study_copy):
+    # [nonaffinity] adds pre-stressed modes tasks with the labels of plain ones: they get their own file
+    cfg, results, _ = study_copy
+    _, ref_root, _ = tiny_study
+    with_table = parse_config(cfg.source + "[nonaffinity]\npackings = 1\n", "tiny.toml")
+    summary = study.run_study(with_table, results_root=results)
+    assert summary.done == 2 and summary.skipped == len(plan_tasks(cfg))  # one per pressure
+    _assert_same_datasets(ref_root / "tiny", results / "tiny")  # modes.nc unchanged
+    with xr.open_dataset(results / "tiny" / "modes_prestress.nc") as extra, \
+            xr.open_dataset(results / "tiny" / "modes.nc") as plain:
+        assert extra.attrs["prestress"] == 1 and extra.sizes["packing"] == 1
+        stressed = extra["eigenrate"].sel(beta=1.0).isel(packing=0).values
+        unstressed = plain["eigenrate"].sel(beta=1.0).isel(packing=0).values
+        assert np.all(np.isfinite(stressed)) and not np.allclose(stressed, unstressed)
