@@ -66,7 +66,7 @@ from pipeline.matrices import linear_system
 from pipeline.modes import relaxational_modes
 from pipeline.packing_io import read_packing
 from pipeline.response import complex_shear_modulus, frequency_grid, high_frequency_limits, quasistatic_limits
-from pipeline.storage import write_dataset
+from pipeline.storage import COMPRESS_MIN_BYTES, write_dataset
 from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 
 logger = logging.getLogger(__name__)
@@ -91,8 +91,6 @@ UNITS_SYSTEM = ("k = 1, tau0 = 1 (contact stiffness k, microscopic time tau0 = b
                 "is v k tau0)")
 #: Upper bound on the uncompressed size of one chunk of a merged dataset's variable.
 CHUNK_BYTES = 2**20
-#: Variables of a merged dataset smaller than this are stored uncompressed (zlib would make them larger).
-COMPRESS_MIN_BYTES = 8192
 
 
 def _attrs(reduced_units, long_name):

@@ -6,8 +6,9 @@ only when complete, so an interrupted run never leaves a partial file under
 the final name. (The one exception is a study's ``run_log.jsonl``, to which
 each run appends one line; its reader skips a line that is incomplete.)
 Datasets are written by :func:`write_dataset`, which adds the
-:func:`provenance` attributes, compresses every numeric variable losslessly
-(zlib level 4 with the shuffle filter, :data:`DEFAULT_COMPRESSION`) and
+:func:`provenance` attributes, compresses every numeric variable of at least
+:data:`COMPRESS_MIN_BYTES` losslessly (zlib level 4 with the shuffle filter,
+:data:`DEFAULT_COMPRESSION`) and
 stores a SHA-256 checksum of the file's data in the global attribute
 :data:`CHECKSUM_ATTR` (:func:`data_checksum`); :func:`verify_checksum`
 recomputes it, so a file whose bytes changed after it was written (a flipped
@@ -48,8 +49,11 @@ logger = logging.getLogger(__name__)
 
 #: Global attribute holding the SHA-256 of a file's data (see :func:`data_checksum`).
 CHECKSUM_ATTR = "data_sha256"
-#: Encoding :func:`write_dataset` gives every numeric variable with at least one dimension.
+#: Encoding :func:`write_dataset` gives every numeric variable of at least :data:`COMPRESS_MIN_BYTES`.
 DEFAULT_COMPRESSION = {"zlib": True, "complevel": 4, "shuffle": True}
+#: Smaller variables are stored contiguous and uncompressed: the chunk index that compression
+#: needs costs ~2 kB per variable, more than zlib saves below ~1000 float64 values (measured).
+COMPRESS_MIN_BYTES = 8192
 # encoding keys of a variable that describe its values, not its storage layout: kept from
 # ``variable.encoding`` (compression, chunks and contiguity are chosen by write_dataset)
 _VALUE_ENCODINGS = ("_FillValue", "dtype", "units", "calendar", "scale_factor", "add_offset",
@@ -292,9 +296,10 @@ def write_dataset(ds, path, *, encoding=None, checksum: bool = True) -> None:
         complete (:func:`atomic_path`).
     encoding : dict, optional
         ``{variable name: {netCDF4 encoding key: value}}``, merged over the
-        defaults per variable: every numeric variable with at least one
-        dimension gets :data:`DEFAULT_COMPRESSION` (lossless: the values read
-        back are bit for bit those written), e.g. ``{"eigenrate":
+        defaults per variable: every numeric variable of at least
+        :data:`COMPRESS_MIN_BYTES` gets :data:`DEFAULT_COMPRESSION`
+        (lossless: the values read back are bit for bit those written),
+        smaller ones are stored contiguous and uncompressed, e.g. ``{"eigenrate":
         {"chunksizes": (1, 1, 2, 512)}}`` keeps zlib and sets the chunks,
         ``{"x": {"zlib": False}}`` stores ``x`` uncompressed. Of a variable's
         own ``.encoding`` only the keys that describe its values
@@ -330,7 +335,7 @@ def write_dataset(ds, path, *, encoding=None, checksum: bool = True) -> None:
     full = {}
     for name, variable in ds.variables.items():
         enc = {k: v for k, v in variable.encoding.items() if k in _VALUE_ENCODINGS}
-        if variable.dtype.kind in "biuf" and variable.ndim >= 1:
+        if variable.dtype.kind in "biuf" and variable.ndim >= 1 and variable.nbytes >= COMPRESS_MIN_BYTES:
             enc.update(DEFAULT_COMPRESSION)
         enc.update(encoding.get(name, {}))
         full[name] = enc

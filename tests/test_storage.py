@@ -8,7 +8,15 @@ import pytest
 import xarray as xr
 
 import pipeline
-from pipeline.storage import atomic_path, data_checksum, provenance, verify_checksum, write_dataset
+from pipeline.storage import (
+    COMPRESS_MIN_BYTES,
+    DEFAULT_COMPRESSION,
+    atomic_path,
+    data_checksum,
+    provenance,
+    verify_checksum,
+    write_dataset,
+)
 
 PROVENANCE_KEYS = {"jamrheo_version", "git_commit", "numpy_version", "scipy_version", "numba_version",
                    "pyamg_version", "created"}
@@ -130,3 +138,17 @@ def test_checksum_detects_changed_data_and_ignores_the_storage_layout(tmp_path):
     # a file without a checksum cannot be verified
     write_dataset(ds, tmp_path / "plain.nc", checksum=False)
     assert verify_checksum(tmp_path / "plain.nc") is None
+
+
+def test_small_variables_stay_contiguous_and_uncompressed(tmp_path):
+    # a chunked (zlib) variable costs ~2 kB of index: on a few hundred values (36 frequencies of
+    # a task file, a 1000-mode spectrum) compression makes the file larger, not smaller
+    rng = np.random.default_rng(1)
+    for n in (36, COMPRESS_MIN_BYTES // 8 - 1):
+        small = xr.Dataset({f"x{k}": ("i", np.sort(rng.lognormal(size=n))) for k in range(4)})
+        write_dataset(small, tmp_path / "s.nc")
+        write_dataset(small, tmp_path / "z.nc", encoding={f"x{k}": dict(DEFAULT_COMPRESSION) for k in range(4)})
+        with xr.open_dataset(tmp_path / "s.nc") as back:
+            assert not back["x0"].encoding["zlib"] and back["x0"].encoding["contiguous"]
+            np.testing.assert_array_equal(back["x0"].values, small["x0"].values)
+        assert (tmp_path / "s.nc").stat().st_size < (tmp_path / "z.nc").stat().st_size
