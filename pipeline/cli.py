@@ -181,8 +181,8 @@ def _cmd_pack(args) -> int:
     from pipeline.packing_io import write_packing
 
     kwargs = dict(seed=args.seed, distribution=args.distribution, polydispersity=args.polydispersity)
-    with _PackingProgress(args.n) as progress:
-        if progress.wanted and _accepts(make_packing, "progress"):
+    with _PackingProgress(args.n, args.pressure) as progress:
+        if progress.wanted:
             kwargs["progress"] = progress
         packing = make_packing(args.n, args.pressure, **kwargs)
     write_packing(packing, args.out)
@@ -190,51 +190,61 @@ def _cmd_pack(args) -> int:
     return 0
 
 
-def _accepts(function, name: str) -> bool:
-    import inspect
-
-    return name in inspect.signature(function).parameters
-
-
 class _PackingProgress:
     """Progress of ``make_packing``: ``progress(stage, step, residual, pressure)`` shown on stderr.
 
-    A tqdm status line when stderr is a terminal, else an INFO log line at
-    most every 10 s; with the FIRE step budget (2000 N + 200000) as the
-    upper estimate of the steps left. Shown only for N >= 4096 (smaller
-    packings take seconds).
+    A tqdm status line when stderr is a terminal, else one line every
+    :attr:`EVERY` seconds: the stage, the force residual, the pressure
+    against its target (the ``decompress`` stage walks a ladder of pressures
+    down to it), the elapsed time and, from the FIRE step rate and the step
+    budget (2000 N + 200000), an upper bound of the time left.
+    Only for N >= :attr:`MIN_N` (smaller packings take seconds).
     """
 
     MIN_N = 4096
-    LOG_EVERY = 10.0
+    EVERY = 10.0
 
-    def __init__(self, n: int):
+    def __init__(self, n: int, target: float):
         self.n = n
+        self.target = target
         self.budget = 2000 * n + 200_000
         self.wanted = n >= self.MIN_N
         self.bar = None
+        self.fire_steps = 0
         self.start = self.last = time.perf_counter()
 
     def __enter__(self):
         if self.wanted and sys.stderr.isatty():
             from tqdm import tqdm
 
-            self.bar = tqdm(total=self.budget, desc="packing", unit="step", file=sys.stderr,
-                            dynamic_ncols=True, bar_format="{desc}: {n_fmt} FIRE steps [{elapsed}] {postfix}")
+            self.bar = tqdm(total=self.budget, desc="packing", unit="step", file=sys.stderr, dynamic_ncols=True,
+                            bar_format="{desc}: {n_fmt} FIRE steps [{elapsed}] {postfix}")
         return self
+
+    def line(self, stage, step, residual, pressure, now) -> str:
+        """``packing N=...: STAGE, residual R, p P, S FIRE steps in T s, at most M min left``.
+
+        ``step`` counts FIRE steps, except in the ``newton`` stage, where it is the iteration.
+        """
+        if stage != "newton":
+            self.fire_steps = int(step)
+        elapsed = now - self.start
+        rate = self.fire_steps / elapsed if elapsed > 0 else 0.0
+        left = f", at most {max(self.budget - self.fire_steps, 0) / rate / 60:.0f} min left" if rate > 0 else ""
+        newton = f", Newton iteration {step}" if stage == "newton" else ""
+        return (f"packing N={self.n}: {stage}, residual {residual:.2e}, p {pressure:.3e} (target {self.target:g}), "
+                f"{self.fire_steps} FIRE steps in {elapsed:.0f} s{newton}{left}")
 
     def __call__(self, stage, step, residual, pressure):
         now = time.perf_counter()
-        text = f"{stage}, residual {residual:.2e}, p {pressure:.3e}"
         if self.bar is not None:
-            self.bar.n = min(int(step), self.budget)
-            self.bar.set_postfix_str(text, refresh=True)
-        elif now - self.last >= self.LOG_EVERY:
+            if stage != "newton":
+                self.bar.n = min(int(step), self.budget)
+            self.bar.set_postfix_str(f"{stage}, residual {residual:.2e}, p {pressure:.3e} (target {self.target:g})",
+                                     refresh=True)
+        elif now - self.last >= self.EVERY:
             self.last = now
-            elapsed = now - self.start
-            rate = step / elapsed if elapsed > 0 and step else 0.0
-            left = f", at most {(self.budget - step) / rate / 60:.0f} min left" if rate else ""
-            logger.warning("packing N=%d: %s, %d FIRE steps in %.0f s%s", self.n, text, step, elapsed, left)
+            print(self.line(stage, step, residual, pressure, now), file=sys.stderr, flush=True)
 
     def __exit__(self, *exc):
         if self.bar is not None:
@@ -571,8 +581,10 @@ def _without(modules):
 
     Libraries that import them optionally then run without; a module
     already imported is left alone, and the entries are removed afterwards.
+    Nothing is blocked once xarray is imported (``main`` called in a session
+    that uses it): xarray caches whether dask is available.
     """
-    added = [name for name in modules if name not in sys.modules]
+    added = [] if "xarray" in sys.modules else [name for name in modules if name not in sys.modules]
     for name in added:
         sys.modules[name] = None
     try:

@@ -433,3 +433,19 @@ def test_prestressed_modes_never_enter_modes_nc(tiny_study, study_copy):
         stressed = extra["eigenrate"].sel(beta=1.0).isel(packing=0).values
         unstressed = plain["eigenrate"].sel(beta=1.0).isel(packing=0).values
         assert np.all(np.isfinite(stressed)) and not np.allclose(stressed, unstressed)
+
+
+def test_long_packings_show_progress(capsys, tmp_path, monkeypatch):
+    # issue 10: `pack --n 1e7` ran silently; here the threshold is lowered so that N = 64 reports
+    import pipeline.cli as cli
+
+    monkeypatch.setattr(cli._PackingProgress, "MIN_N", 16)
+    monkeypatch.setattr(cli._PackingProgress, "EVERY", 0.0)
+    code, _, lines = _cli(capsys, "pack", "--n", 64, "--pressure", 1e-3, "--seed", 2, "--out", tmp_path / "k.nc")
+    assert code == 0 and lines
+    stages = [line.split(": ", 1)[1].split(",")[0] for line in lines]
+    assert set(stages) <= {"decompress", "settle", "newton"} and "newton" in stages
+    steps = [int(line.split(" FIRE steps")[0].rsplit(" ", 1)[1]) for line in lines]
+    assert steps == sorted(steps) and steps[-1] == read_packing(tmp_path / "k.nc").n_iterations
+    assert all("residual" in line and "min left" in line for line in lines if " 0 FIRE steps" not in line)
+    assert all("Newton iteration" in line for line, stage in zip(lines, stages) if stage == "newton")
