@@ -184,7 +184,7 @@ def ours_fixed_box(x0, radius, box, tol, time_limit, s_per_step):
         t, c = time.perf_counter(), time.process_time()
         _, steps, status, ratio, _, _ = jm.fire_minimize(
             y, radius, box, 0.0, 1.0, False, 1.0, lv, 1.0, FIRE_DT,
-            max(budget - steps_total, 1), skin)
+            max(budget - steps_total, 1), skin, np.zeros_like(y), np.zeros(6))
         wall += time.perf_counter() - t
         cpu += time.process_time() - c
         steps_total += steps

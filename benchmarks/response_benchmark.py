@@ -1,7 +1,8 @@
 """Speed against accuracy of the linear-response solvers (issue 3, "Benchmark").
 
 Section ``gstar``: G*(omega) on 36 log-spaced frequencies (1e-5 .. 1e2 / tau0)
-for every method of :func:`pipeline.response.complex_shear_modulus`, plus the
+for every method of :func:`pipeline.response.complex_shear_modulus` (``krylov``
+under every installed linear-algebra backend, ``krylov@cvxopt`` etc.), plus the
 baseline a physicist would write by hand (``scipy.sparse.linalg.spsolve`` per
 frequency on K + i omega B), for N = 256 .. 16384, two pressures and
 beta in {1, 1e-3}.  Each method's wall time and worst relative error against
@@ -34,6 +35,7 @@ import _harness
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from pipeline import linalg
 from pipeline.jamming import make_packing
 from pipeline.matrices import linear_system
 from pipeline.packing import contact_geometry
@@ -95,6 +97,12 @@ def _run_method(system, method, budget, ref, subset=None):
     reference at the largest size) and the time is scaled to 36.
     """
     rec = {"method": method}
+    if "@" in method:  # method@backend: the method with that linear-algebra backend as the default
+        name, backend = method.split("@", 1)
+        with linalg.use_backend(backend):
+            rec, g = _run_method(system, name, budget, ref, subset)
+        rec["method"] = method
+        return rec, g
     sub = np.arange(len(OMEGA)) if subset is None else np.asarray(subset)
     try:
         if method == "direct" and subset is not None:
@@ -102,7 +110,8 @@ def _run_method(system, method, budget, ref, subset=None):
             r = complex_shear_modulus(system, OMEGA[sub], method="direct", tol=TOL)
             dt = time.perf_counter() - t0
             rec.update(status="ok", time=dt * len(OMEGA) / len(sub), extrapolated=True,
-                       frequencies_done=int(len(sub)), max_residual=float(r.residual.max()))
+                       frequencies_done=int(len(sub)), max_residual=float(r.residual.max()),
+                       backend=r.info.get("backend"))
             return rec, r.modulus
         if method == "spsolve":
             g, res, dt, done = _spsolve_baseline(system, OMEGA, budget)
@@ -136,7 +145,7 @@ def _run_method(system, method, budget, ref, subset=None):
         dt = time.perf_counter() - t0
         rec.update(time=dt, max_residual=float(r.residual.max()),
                    iterations_max=int(r.iterations.max()), iterations_mean=float(r.iterations.mean()))
-        for key in ("shifts", "basis_size", "rounds"):
+        for key in ("shifts", "basis_size", "rounds", "backend"):
             if key in r.info:
                 rec[key] = r.info[key]
         if ref is not None:
@@ -231,7 +240,8 @@ def plot(path=OUT_DIR / "response.png"):
     import matplotlib.pyplot as plt
 
     rows = _STATE["gstar"]
-    markers = {"direct": "o", "amg": "s", "krylov": "*", "spectral": "D", "spsolve": "x"}
+    markers = {"direct": "o", "amg": "s", "krylov": "*", "spectral": "D", "spsolve": "x",
+               "krylov@superlu": "*", "krylov@cvxopt": "P", "krylov@pardiso": "X", "krylov@cholmod": "h"}
     sizes = sorted({r["N"] for r in rows if "results" in r})
     colours = dict(zip(sizes, plt.cm.viridis(np.linspace(0, 0.9, max(len(sizes), 1)))))
     fig, ax = plt.subplots(figsize=(7, 5))
@@ -268,7 +278,10 @@ def main(argv=None):
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 1024, 4096, 16384])
     ap.add_argument("--pressures", type=float, nargs="+", default=[1e-3, 1e-5])
     ap.add_argument("--betas", type=float, nargs="+", default=[1.0, 1e-3])
-    ap.add_argument("--methods", nargs="+", default=["spsolve", "direct", "amg", "krylov", "spectral"])
+    ap.add_argument("--methods", nargs="+",
+                    default=["spsolve", "direct", "amg", *(f"krylov@{b}" for b in linalg.available_backends()),
+                             "spectral"],
+                    help="method or method@backend (the linear-algebra backend, pipeline.linalg)")
     ap.add_argument("--budget", type=float, default=300.0, help="seconds per method and case before extrapolating")
     ap.add_argument("--sections", nargs="+", default=["gstar", "modes"])
     ap.add_argument("--merge", action="store_true",
@@ -284,7 +297,8 @@ def run(args):
     _STATE["meta"] = {
         **_harness.run_info(("numpy", "scipy", "numba", "pyamg")),
         "omega": [float(OMEGA[0]), float(OMEGA[-1]), len(OMEGA)], "tol": TOL,
-        "reference": "direct (SuperLU, MMD_AT_PLUS_A, no pivoting, SymmetricMode, 1 refinement step)",
+        "reference": "direct (SuperLU, postordered MMD_AT_PLUS_A, no pivoting, 1 refinement step)",
+        "backends": list(linalg.available_backends()),
         "baseline": "spsolve: scipy.sparse.linalg.spsolve per frequency with default options",
     }
     if args.merge and (OUT_DIR / "response.json").exists():

@@ -224,6 +224,10 @@ class Factorization:
         Float or complex, that of the factorised matrix.
     fallback_reason : str
         Why ``superlu`` made it although another backend was asked for ("" if none).
+    positive_definite : bool or None
+        Whether the (real symmetric) matrix is positive definite: True for a
+        Cholesky factorisation, the sign of the pivots for ``superlu`` (LU
+        without pivoting: ``diag(U)`` is the D of ``L D L^T``), None if complex.
     """
 
     def __init__(self, analysis, numeric, dtype, fallback_reason=""):
@@ -234,6 +238,15 @@ class Factorization:
         self.dtype = np.dtype(dtype)
         self.fallback_reason = fallback_reason
         self._factor = numeric
+
+    @property
+    def positive_definite(self):
+        """Whether the matrix is positive definite (class docstring)."""
+        if self.dtype.kind == "c":
+            return None
+        if self.backend != "superlu":
+            return True
+        return bool(np.all(self._factor.U.diagonal() > 0))
 
     def solve(self, rhs) -> np.ndarray:
         """Solve ``A x = rhs`` for one right-hand side ``(n,)`` or several ``(n, k)``.
@@ -558,9 +571,8 @@ class _Pardiso(Analysis):
         return np.ascontiguousarray(factor.owner._call(33, factor.mnum, factor.data, np.asfortranarray(b, dtype=float)))
 
     def __del__(self):
-        pt = getattr(self, "pt", None)
-        if pt is not None and pt.any():
-            with contextlib.suppress(Exception):  # interpreter shutdown: nothing left to free
+        with contextlib.suppress(Exception):  # at interpreter shutdown there is nothing left to free
+            if self.pt.any():
                 self._call(-1, 1, np.zeros(1), np.zeros((self.shape[0], 1), order="F"))
 
 

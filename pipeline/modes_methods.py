@@ -36,6 +36,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pipeline.errors import ConvergenceError, InputError, SolverError
+from pipeline.linalg import backend_names
 from pipeline.matrices import LinearSystem, RotationCondensation, condensed_damping_operator
 
 logger = logging.getLogger(__name__)
@@ -109,7 +110,8 @@ def dense(system: LinearSystem, k: int | None = None, *, tol: float = 1e-8, maxi
         ) from None
     if k is not None:
         w, v = w[:k], v[:, :k]
-    return EigenResult("dense", w, v, 0, {"driver": driver})
+    backend = backend_names([system.factors.get("B_phi_phi")])
+    return EigenResult("dense", w, v, 0, {"driver": driver, "backend": backend})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -188,16 +190,18 @@ def shift_invert(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     v0 = rng.standard_normal(n)
     if ncv is None:
         ncv = min(n - 1, max(2 * k + 1, k + 32))
+    maxiter = maxiter if maxiter is not None else max(300, 10 * n // max(ncv, 1))
     try:
         w, v = spla.eigsh(kk, k=k, M=s_op, sigma=0.0, which="LM", OPinv=opinv, v0=v0, ncv=ncv,
-                          tol=tol * 1e-2, maxiter=maxiter if maxiter is not None else max(300, 10 * n // max(ncv, 1)))
+                          tol=tol * 1e-2, maxiter=maxiter)
     except spla.ArpackNoConvergence as exc:
         raise ConvergenceError(
             f"shift-invert Lanczos (ARPACK) did not converge: {len(exc.eigenvalues)} of {k} eigenrates "
             f"after {counter[0]} operator applications; raise maxiter or use method='dense'"
         ) from None
     order = np.argsort(w)
-    return EigenResult("shift-invert", w[order], v[:, order], counter[0], {"ncv": int(ncv)})
+    return EigenResult("shift-invert", w[order], v[:, order], counter[0],
+                       {"ncv": int(ncv), "backend": backend_names([kinv.lu, system.factors.get("B_phi_phi")])})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -334,7 +338,8 @@ def lobpcg(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, see
             polish += 1
     return EigenResult("lobpcg", w[:k], v[:, :k], total, {
         "block": m, "amg_levels": levels, "rounds": history, "shift": shift, "preconditioner": "amg",
-        "polish_sweeps": polish})
+        "polish_sweeps": polish,
+        "backend": backend_names([system.factors.get("K_uu") if polish else None, system.factors.get("B_phi_phi")])})
 
 
 def _rayleigh_ritz(kk, s_op, basis, m):

@@ -47,7 +47,9 @@ def test_common_signature_and_registry(sparse_geometry, beta):
             np.linalg.norm(kv, axis=0) + np.abs(res.eigenrate) * np.linalg.norm(sv, axis=0))
         assert rel.max() < 1e-7, name
     assert shift_invert(system, k, tol=1e-8, ncv=40).info["ncv"] == 40
-    assert dense(system, 3, driver="gv").info == {"driver": "gv"}
+    info = dense(system, 3, driver="gv").info
+    assert info["driver"] == "gv"
+    assert info["backend"] == (system.factorization("B_phi_phi").backend if beta else "")
 
 
 def test_lobpcg_block_too_large(sparse_geometry):

@@ -1,0 +1,513 @@
+"""Speed at scale (issue 11): every target with its baseline timed in the same run.
+
+Sections (``--sections``, all by default):
+
+``linalg``
+    One factorisation of ``K + sigma B`` (the matrix of the krylov shifts) by
+    every installed backend of :mod:`pipeline.linalg`: analysis, factor,
+    refactor at another shift, solves with 1, 2 and 36 right-hand sides, in
+    units of the hand-written reference, and the project's SuperLU call before
+    the fix (``MMD_AT_PLUS_A`` in ``SymmetricMode``, no postorder).
+``gstar``
+    G*(36 omega) (1e-5 .. 1e2) by ``auto`` under every installed backend:
+    at N = 4096 (p = 1e-3, beta = 1) against the hand-written SuperLU per
+    omega (``splu`` of ``K + i omega B`` with scipy's defaults, one solve per
+    frequency; target >= 15x), and at N = 16384 (p = 1e-4) in units (target
+    <= 1 unit).  The worst relative difference to ``direct`` is recorded.
+``modes``
+    The 200 slowest eigenrates at N = 16384 (shift-invert) under every
+    installed backend, in units (target <= 10).
+``packing``
+    ``make_packing`` N = 1024, p = 1e-4 on ``--seeds`` seeds against a plain
+    numba FIRE + bisection generator on the same seeds (target >= 3x), and
+    ``make_packing`` at ``--pack-sizes`` (targets 30 s at 16384, 180 s at
+    65536).
+``large``
+    N = 65536 (p = 1e-4, beta = 1): G*(36 omega) and the 200 slowest
+    eigenrates, each in its own process: wall time and peak memory (target
+    24 GiB).
+
+The **unit** of a packing is one hand-written real SuperLU factorisation of
+the full (u, theta, gamma) ``K + B``: ``splu(K_full + B_full,
+permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0)``, timed in the same run
+(median of ``--repeat``).  Every timing records the load average; all
+alternatives are timed in interleaved rounds.  Writes
+``results/benchmarks/scale.json``.  Packings are cached under
+``results/benchmarks/packings/`` (``N{N}_p{p:.0e}_s{seed}.nc``).
+
+Usage (one BLAS thread; on a quiet machine for the numbers of record)::
+
+    OMP_NUM_THREADS=1 python benchmarks/scale_benchmark.py [--sections gstar modes ...] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import _harness
+import numpy as np
+import scipy.sparse.linalg as spla
+
+from kernels import jamming as jm
+from pipeline import linalg
+from pipeline.jamming import FIRE_DT, SKIN, initial_state, make_packing
+from pipeline.matrices import damping_matrix, linear_system, stiffness_matrix
+from pipeline.modes import relaxational_modes
+from pipeline.packing import contact_geometry, contact_state, residual_floor
+from pipeline.packing_io import read_packing, write_packing
+from pipeline.response import complex_shear_modulus
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "results" / "benchmarks" / "scale.json"
+PACK_DIR = ROOT / "results" / "benchmarks" / "packings"
+OMEGA = np.geomspace(1e-5, 1e2, 36)
+TOL = 1e-10
+logger = logging.getLogger("scale_benchmark")
+
+
+def load():
+    """The 1-minute load average now."""
+    return os.getloadavg()[0]
+
+
+def get_packing(n, pressure, seed=1):
+    """make_packing(n, pressure, seed=seed), cached as netCDF (module docstring); (packing, seconds to make)."""
+    PACK_DIR.mkdir(parents=True, exist_ok=True)
+    path = PACK_DIR / f"N{n}_p{pressure:.0e}_s{seed}.nc"
+    if path.exists():
+        return read_packing(path), 0.0
+    t0 = time.perf_counter()
+    packing = make_packing(n, pressure, seed=seed)
+    dt = time.perf_counter() - t0
+    write_packing(packing, path)
+    logger.info("made packing N=%d p=%g in %.1f s -> %s", n, pressure, dt, path)
+    return packing, dt
+
+
+def unit_matrix(geometry):
+    """The full (u, theta, gamma) K + B at beta = 1 (the unit's matrix), CSC."""
+    return (stiffness_matrix(geometry) + damping_matrix(geometry, beta=1.0)).tocsc()
+
+
+def time_unit(full):
+    """One hand-written real SuperLU factorisation of the full K + B: (seconds, fill)."""
+    t0 = time.perf_counter()
+    lu = spla.splu(full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0)
+    return time.perf_counter() - t0, int(lu.L.nnz + lu.U.nnz)
+
+
+def rounds(cases, repeat):
+    """Run the zero-argument callables ``cases`` in ``repeat`` interleaved rounds.
+
+    Returns name -> {"times", "median", "loads", "last"} (``last``: the
+    callable's last return value).
+    """
+    out = {name: {"times": [], "loads": []} for name in cases}
+    for _ in range(repeat):
+        for name, fn in cases.items():
+            t0 = time.perf_counter()
+            value = fn()
+            out[name]["times"].append(time.perf_counter() - t0)
+            out[name]["loads"].append(load())
+            out[name]["last"] = value
+    for rec in out.values():
+        rec["median"] = float(np.median(rec["times"]))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# linalg
+
+
+def linalg_section(sizes, repeat):
+    rows = []
+    for n in sizes:
+        packing, _ = get_packing(n, 1e-4)
+        geom = contact_geometry(packing)
+        system = linear_system(geom, beta=1.0)
+        full = unit_matrix(geom)
+        k, b = system.stiffness.tocsc(), system.damping.tocsc()
+        a1, a2 = (k + b).tocsc(), (k + math.sqrt(1e-3) * b).tocsc()
+        rng = np.random.default_rng(1)
+        rhs = {m: rng.standard_normal((a1.shape[0], m)) for m in (1, 2, 36)}
+
+        def backend_case(name):
+            def run():
+                t0 = time.perf_counter()
+                an = linalg.analyze(a1, "K + B", backend=name)
+                t1 = time.perf_counter()
+                f1 = an.factorize(a1)
+                t2 = time.perf_counter()
+                f2 = an.factorize(a2)
+                t3 = time.perf_counter()
+                rec = {"analyze": t1 - t0, "factor": t2 - t1, "refactor": t3 - t2, "backend": f1.backend,
+                       "ordering": f1.ordering}
+                for m, r in rhs.items():
+                    t = time.perf_counter()
+                    x = f2.solve(r[:, 0] if m == 1 else r)
+                    rec[f"solve{m}"] = time.perf_counter() - t
+                rec["residual"] = float(np.linalg.norm(a2 @ x - rhs[36]) / np.linalg.norm(rhs[36]))
+                return rec
+            return run
+
+        def old_superlu():
+            lu = spla.splu(a1, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+            return {"fill": int(lu.L.nnz + lu.U.nnz)}
+
+        cases = {"unit": lambda: {"fill": time_unit(full)[1]},
+                 "superlu before the fix (MMD_AT_PLUS_A, SymmetricMode, no postorder)": old_superlu}
+        cases.update({f"backend {name}": backend_case(name) for name in linalg.available_backends()})
+        res = rounds(cases, repeat)
+        unit = res["unit"]["median"]
+        row = {"N": n, "n_interior": int(a1.shape[0]), "nnz": int(a1.nnz), "unit_s": unit,
+               "unit_fill": res["unit"]["last"]["fill"], "loads": res["unit"]["loads"], "cases": {}}
+        for name, rec in res.items():
+            if name == "unit":
+                continue
+            last = rec.pop("last")
+            rec["units"] = rec["median"] / unit
+            rec.update(last)
+            row["cases"][name] = rec
+        rows.append(row)
+        logger.info("linalg N=%d unit %.3f s: %s", n, unit,
+                    ", ".join(f"{k} {v['median']:.3f} s" for k, v in row["cases"].items()))
+    return rows
+
+
+# ----------------------------------------------------------------------------------------------
+# G* and modes
+
+
+def handwritten_superlu_gstar(system, omega):
+    """The baseline: scipy's splu (default options) of K + i omega B at each frequency, one solve each."""
+    k, b = system.stiffness.tocsc(), system.damping.tocsc()
+    ks, bs = system.stiffness_strain, system.damping_strain
+    out = np.empty(omega.size, complex)
+    for n, w in enumerate(omega):
+        a = ks + 1j * w * bs
+        x = spla.splu((k + 1j * w * b).tocsc()).solve(-a)
+        out[n] = (system.stiffness_corner + 1j * w * system.damping_corner + a @ x) / system.volume
+    return out
+
+
+def _auto_gstar(system, backend):
+    def run():
+        with linalg.use_backend(backend):
+            r = complex_shear_modulus(linear_system(system.geometry, beta=system.beta), OMEGA, tol=TOL)
+        return {"method": r.requested, "backend": r.info.get("backend"), "shifts": r.info.get("shifts"),
+                "basis_size": r.info.get("basis_size"), "max_residual": float(r.residual.max()),
+                "fallback": bool(r.fallback.any()), "modulus": r.modulus}
+    return run
+
+
+def gstar_section(repeat, quick=False):
+    rows = []
+    for n, p, baseline in ((4096, 1e-3, "handwritten"), (16384, 1e-4, "unit")):
+        if quick and n > 4096:
+            continue
+        packing, _ = get_packing(n, p)
+        geom = contact_geometry(packing)
+        system = linear_system(geom, beta=1.0)
+        t0 = time.perf_counter()
+        ref = complex_shear_modulus(system, OMEGA, method="direct", tol=TOL)
+        t_direct = time.perf_counter() - t0
+        cases = {f"auto {be}": _auto_gstar(system, be) for be in linalg.available_backends()}
+        if baseline == "handwritten":
+            cases["hand-written SuperLU per omega"] = lambda: {"modulus": handwritten_superlu_gstar(system, OMEGA)}
+        else:
+            full = unit_matrix(geom)
+            cases["unit"] = lambda: {"fill": time_unit(full)[1]}
+        res = rounds(cases, repeat)
+        base = res["hand-written SuperLU per omega" if baseline == "handwritten" else "unit"]["median"]
+        row = {"N": n, "pressure": p, "beta": 1.0, "n_interior": system.n_interior, "direct_s": t_direct,
+               "direct_backend": ref.info.get("backend"), "baseline": baseline, "baseline_s": base, "cases": {}}
+        for name, rec in res.items():
+            last = rec.pop("last")
+            g = last.pop("modulus", None)
+            if g is not None:
+                rec["max_rel_diff_vs_direct"] = float(np.max(np.abs(g - ref.modulus) / np.abs(ref.modulus)))
+            rec.update(last)
+            if baseline == "handwritten":
+                rec["speedup_vs_handwritten"] = base / rec["median"]
+            else:
+                rec["units"] = rec["median"] / base
+            row["cases"][name] = rec
+        rows.append(row)
+        logger.info("G* N=%d: baseline %.3f s; %s", n, base,
+                    ", ".join(f"{k} {v['median']:.3f} s" for k, v in row["cases"].items()))
+    return rows
+
+
+def _modes_case(system, backend, k):
+    def run():
+        with linalg.use_backend(backend):
+            m = relaxational_modes(linear_system(system.geometry, beta=system.beta), k=k, method="shift-invert")
+        return {"backend": m.info.get("backend"), "max_residual": float(np.max(m.residual)),
+                "slowest": float(m.eigenrate[0]), "fastest_of_k": float(m.eigenrate[-1]),
+                "iterations": int(m.iterations), "eigenrate": m.eigenrate}
+    return run
+
+
+def modes_section(repeat, k=200, n=16384):
+    packing, _ = get_packing(n, 1e-4)
+    geom = contact_geometry(packing)
+    system = linear_system(geom, beta=1.0)
+    full = unit_matrix(geom)
+    cases = {"unit": lambda: {"fill": time_unit(full)[1]}}
+    cases.update({f"shift-invert {be}": _modes_case(system, be, k) for be in linalg.available_backends()})
+    res = rounds(cases, repeat)
+    unit = res["unit"]["median"]
+    ref = None
+    row = {"N": n, "pressure": 1e-4, "beta": 1.0, "k": k, "unit_s": unit, "cases": {}}
+    for name, rec in res.items():
+        last = rec.pop("last")
+        w = last.pop("eigenrate", None)
+        if w is not None:
+            ref = w if ref is None else ref
+            rec["max_rel_diff_vs_first_backend"] = float(np.max(np.abs(w / ref - 1)))
+        rec.update(last)
+        rec["units"] = rec["median"] / unit
+        row["cases"][name] = rec
+    logger.info("modes N=%d k=%d: unit %.3f s; %s", n, k, unit,
+                ", ".join(f"{k_} {v['median']:.3f} s" for k_, v in row["cases"].items()))
+    return row
+
+
+# ----------------------------------------------------------------------------------------------
+# packing
+
+
+def bisection_packing(n, p_target, seed, tolerance=1e-10, pressure_tolerance=0.01, max_steps=10**7):
+    """Baseline: plain numba FIRE at fixed box + bisection (then secant) in phi for the target pressure.
+
+    Starts from make_packing's own initial state (same seed, phi = 0.86); each
+    trial phi rescales the last minimised positions affinely and runs the
+    fixed-box FIRE kernel to ``max |F| / <f> < tolerance`` (clamped to the
+    round-off floor; at most ``100 N + 50000`` steps, else a phi 1e-4 away is
+    tried) or to an unjammed state (p = 0).  The bracket is
+    bisected in phi (secant in log p once both ends have p > 0) until
+    ``|p / p_target - 1| < pressure_tolerance``.  Returns (steps, minimisations,
+    pressure, residual).
+    """
+    state, _ = initial_state(n, seed=seed)
+    radius = state.radius
+    area = np.pi * np.sum(radius ** 2)
+    y = state.reference.copy()
+    box = state.box_reference
+    skin = SKIN * 2.0 * float(np.mean(radius))
+    steps = runs = 0
+    per_run = 100 * n + 50_000  # FIRE steps of one minimisation at most
+    lo, hi = None, None  # (phi, log p) with p < target / p > target
+    phi = area / box ** 2
+    while steps < max_steps:
+        new_box = math.sqrt(area / phi)
+        y = y * (new_box / box)
+        box = new_box
+        ftol = tolerance
+        for _ in range(4):  # the kernel's residual counts every particle: tighten until the criterion is met
+            _, s, status, ratio, _, _ = jm.fire_minimize(y, radius, box, 0.0, 1.0, False, 1.0, ftol, 1.0, FIRE_DT,
+                                                         min(per_run, max_steps - steps), skin, np.zeros_like(y),
+                                                         np.zeros(6))
+            steps += s
+            runs += 1
+            if status != jm.STATUS_CONVERGED:
+                break
+            st = contact_state(y, radius, box)
+            target = max(tolerance, residual_floor(box, st.mean_force))
+            if st.residual < target:
+                break
+            ftol = 0.5 * min(ftol, target)
+        if status in (jm.STATUS_MAX_STEPS, jm.STATUS_STALLED):  # stuck at this phi: a slightly different one
+            phi *= 1.0 + 1e-4 * (1 if lo is None else -1)
+            continue
+        if status == jm.STATUS_UNJAMMED:
+            p = 0.0
+        else:
+            st = contact_state(y, radius, box)
+            p = st.pressure
+        if p > 0 and abs(p / p_target - 1) < pressure_tolerance and status == jm.STATUS_CONVERGED:
+            return {"steps": steps, "minimisations": runs, "pressure": p, "residual": float(st.residual)}
+        if p < p_target:
+            lo = (phi, math.log(p) if p > 0 else None)
+        else:
+            hi = (phi, math.log(p))
+        if hi is None:
+            phi *= 1.01
+        elif lo is None:
+            phi *= 0.995
+        elif lo[1] is not None:  # secant in log p
+            t = (math.log(p_target) - lo[1]) / (hi[1] - lo[1])
+            phi = lo[0] + min(max(t, 0.1), 0.9) * (hi[0] - lo[0])
+        else:
+            phi = 0.5 * (lo[0] + hi[0])
+    return {"steps": steps, "minimisations": runs, "pressure": None, "residual": None, "failed": True}
+
+
+def packing_section(seeds, sizes):
+    make_packing(64, 1e-2, seed=1)  # compiled / cache loaded outside the timings
+    bisection_packing(64, 1e-2, 1)
+    rows = {"N1024": []}
+    for seed in seeds:
+        rec = {"seed": seed}
+        for name, fn in (("make_packing", lambda: make_packing(1024, 1e-4, seed=seed)),
+                         ("fire_bisection", lambda: bisection_packing(1024, 1e-4, seed))):
+            t0, c0 = time.perf_counter(), time.process_time()
+            out = fn()
+            rec[name] = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "load": load()}
+            if name == "make_packing":
+                rec[name].update(steps=out.n_iterations, residual=out.residual, newton=out.meta["newton_iterations"])
+            else:
+                rec[name].update(out)
+        rec["speedup_cpu"] = rec["fire_bisection"]["cpu_s"] / rec["make_packing"]["cpu_s"]
+        rows["N1024"].append(rec)
+        logger.info("packing N=1024 seed %d: make_packing %.2f s, fire+bisection %.2f s (cpu)", seed,
+                    rec["make_packing"]["cpu_s"], rec["fire_bisection"]["cpu_s"])
+    mk = sum(r["make_packing"]["cpu_s"] for r in rows["N1024"])
+    fb = sum(r["fire_bisection"]["cpu_s"] for r in rows["N1024"])
+    rows["N1024_speedup_cpu_total"] = fb / mk
+    for n in sizes:
+        t0, c0, l0 = time.perf_counter(), time.process_time(), load()
+        pk = make_packing(n, 1e-4, seed=1)
+        rows[f"N{n}"] = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                         "load_start": l0, "load_end": load(), "steps": pk.n_iterations, "residual": pk.residual,
+                         "newton": pk.meta["newton_iterations"]}
+        logger.info("packing N=%d: %s", n, rows[f"N{n}"])
+    return rows
+
+
+# ----------------------------------------------------------------------------------------------
+# N = 65536 in subprocesses (peak memory)
+
+
+def _child(task, n, k):
+    """Run one large task in this process; print its record as JSON."""
+    packing, t_pack = get_packing(n, 1e-4)
+    system = linear_system(contact_geometry(packing), beta=1.0)
+    t0 = time.perf_counter()
+    if task == "gstar":
+        r = complex_shear_modulus(system, OMEGA, tol=TOL)
+        rec = {"method": r.requested, "backend": r.info.get("backend"), "shifts": r.info.get("shifts"),
+               "basis_size": r.info.get("basis_size"), "max_residual": float(r.residual.max()),
+               "fallback": bool(r.fallback.any())}
+    elif task == "modes":
+        m = relaxational_modes(system, k=k, method="shift-invert")
+        rec = {"backend": m.info.get("backend"), "max_residual": float(np.max(m.residual)),
+               "slowest": float(m.eigenrate[0]), "k": k}
+    else:
+        full = unit_matrix(system.geometry)
+        rec = {"fill": time_unit(full)[1]}
+    rec.update(task=task, N=n, n_interior=system.n_interior, wall_s=time.perf_counter() - t0,
+               packing_s=t_pack, peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+               load_end=load())
+    print(json.dumps(rec))
+
+
+def large_section(n=65536, k=200):
+    rows = []
+    for task in ("unit", "gstar", "modes"):
+        l0 = load()
+        proc = subprocess.run([sys.executable, __file__, "--child", task, "--child-n", str(n), "--child-k", str(k)],
+                              capture_output=True, text=True)
+        if proc.returncode:
+            rows.append({"task": task, "status": "failed", "stderr": proc.stderr[-2000:]})
+            continue
+        rec = json.loads(proc.stdout.strip().splitlines()[-1])
+        rec["load_start"] = l0
+        rows.append(rec)
+        logger.info("N=%d %s: %s", n, task, rec)
+    return rows
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+def targets(record):
+    """The issue's targets, each with the measured value and whether it is met."""
+    out = {}
+    for row in record.get("gstar", []):
+        best = min((v for k, v in row["cases"].items() if k.startswith("auto")), key=lambda v: v["median"])
+        if row["baseline"] == "handwritten":
+            out["gstar_4096_speedup_vs_handwritten_superlu"] = {
+                "value": best["speedup_vs_handwritten"], "target": ">= 15", "met": best["speedup_vs_handwritten"] >= 15,
+                "backend": best.get("backend")}
+        else:
+            out["gstar_16384_units"] = {"value": best["units"], "target": "<= 1", "met": best["units"] <= 1,
+                                        "backend": best.get("backend")}
+    if record.get("modes"):
+        best = min((v for k, v in record["modes"]["cases"].items() if k != "unit"), key=lambda v: v["median"])
+        out["eigenrates200_16384_units"] = {"value": best["units"], "target": "<= 10", "met": best["units"] <= 10,
+                                            "backend": best.get("backend")}
+    pk = record.get("packing")
+    if pk:
+        out["make_packing_1024_speedup_vs_fire_bisection"] = {
+            "value": pk["N1024_speedup_cpu_total"], "target": ">= 3", "met": pk["N1024_speedup_cpu_total"] >= 3}
+        for n, limit in ((16384, 30.0), (65536, 180.0)):
+            if f"N{n}" in pk:
+                out[f"make_packing_{n}_s"] = {"value": pk[f"N{n}"]["wall_s"], "target": f"<= {limit:g}",
+                                              "met": pk[f"N{n}"]["wall_s"] <= limit}
+    for rec in record.get("large", []):
+        if "peak_rss_gib" in rec and rec["task"] != "unit":
+            out[f"N65536_{rec['task']}"] = {"value_s": rec["wall_s"], "peak_rss_gib": rec["peak_rss_gib"],
+                                            "target": "within 24 GiB", "met": rec["peak_rss_gib"] <= 24}
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sections", nargs="+", default=["linalg", "gstar", "modes", "packing", "large"])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    ap.add_argument("--pack-sizes", type=int, nargs="*", default=[16384, 65536])
+    ap.add_argument("--linalg-sizes", type=int, nargs="+", default=[4096, 16384])
+    ap.add_argument("--quick", action="store_true", help="1 round, N <= 4096 only, 2 seeds, no large packings")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--child-n", type=int, default=65536, help=argparse.SUPPRESS)
+    ap.add_argument("--child-k", type=int, default=200, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    with _harness.pin_threads():
+        if args.child:
+            _child(args.child, args.child_n, args.child_k)
+            return
+        if args.quick:
+            args.repeat, args.seeds, args.pack_sizes = 1, args.seeds[:2], []
+            args.linalg_sizes = [n for n in args.linalg_sizes if n <= 4096]
+            args.sections = [s for s in args.sections if s not in ("modes", "large")]
+        record = json.loads(OUT.read_text()) if OUT.exists() else {}
+        record["meta"] = {**_harness.run_info(("numpy", "scipy", "numba", "cvxopt", "pypardiso", "mkl",
+                                                "scikit-sparse")),
+                          "backends": list(linalg.available_backends()), "quick": args.quick,
+                          "unit": "splu(K_full + B_full, permc_spec='MMD_AT_PLUS_A', diag_pivot_thresh=0)",
+                          "omega": [float(OMEGA[0]), float(OMEGA[-1]), len(OMEGA)], "tol": TOL}
+        if "linalg" in args.sections:
+            record["linalg"] = linalg_section(args.linalg_sizes, args.repeat)
+            _harness.write_json(record, OUT)
+        if "gstar" in args.sections:
+            record["gstar"] = gstar_section(args.repeat, args.quick)
+            _harness.write_json(record, OUT)
+        if "modes" in args.sections:
+            record["modes"] = modes_section(args.repeat)
+            _harness.write_json(record, OUT)
+        if "packing" in args.sections:
+            record["packing"] = packing_section(args.seeds, args.pack_sizes)
+            _harness.write_json(record, OUT)
+        if "large" in args.sections:
+            record["large"] = large_section()
+        record["targets"] = targets(record)
+        record["meta"]["loadavg_end"] = _harness.load_average()
+        record["meta"]["finished"] = _harness.utc_now()
+        _harness.write_json(record, OUT)
+        logger.info("targets: %s", json.dumps(record["targets"], indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
