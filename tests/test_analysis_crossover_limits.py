@@ -52,7 +52,7 @@ def test_beta_window_recovers_one_half_despite_the_saturating_tail():
 def test_no_sliding_limit_is_eta_inf_at_infinite_beta():
     net = jittered_network(8, seed=0)
     lim = no_sliding_viscosity(net)
-    assert lim.sliding_residual < 1e-10 and lim.rank_deficiency == 0
+    assert lim.sliding_residual < 1e-10 and lim.iterations < 50
     assert lim.n_unknowns == 3 * 64 - 2 and lim.n_contacts < lim.n_unknowns
     eta = {b: high_frequency_limits(linear_system(net, beta=b))[1] for b in (1.0, 1e2, 1e4, 1e6)}
     assert eta[1.0] < eta[1e2] < eta[1e4] < eta[1e6] < lim.viscosity       # bounded by the limit, increasing

@@ -39,10 +39,7 @@ from pipeline.matrices import LinearSystem, linear_system, relative_displacement
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["BetaCrossover", "beta_crossover", "NoSlidingLimit", "no_sliding_viscosity", "DENSE_CONSTRAINTS_MAX"]
-
-#: Largest number of contacts for which :func:`no_sliding_viscosity` forms its dense M x M Schur complement.
-DENSE_CONSTRAINTS_MAX = 12000
+__all__ = ["BetaCrossover", "beta_crossover", "NoSlidingLimit", "no_sliding_viscosity"]
 
 
 @dataclass(frozen=True)
@@ -285,18 +282,18 @@ class NoSlidingLimit:
     ``sliding_residual`` the largest |sliding| of the minimising field
     relative to its largest |normal| relative displacement (the check that
     the constraint holds), ``n_contacts`` the constraints, ``n_unknowns`` the
-    displacements and rotations (3N' - 2), ``rank_deficiency`` the redundant
-    no-sliding constraints (0 generically).
+    displacements and rotations (3N' - 2), ``iterations`` those of the
+    method of multipliers.
     """
 
     viscosity: float
     sliding_residual: float
     n_contacts: int
     n_unknowns: int
-    rank_deficiency: int
+    iterations: int
 
 
-def no_sliding_viscosity(packing_or_system, *, rcond=1e-12) -> NoSlidingLimit:
+def no_sliding_viscosity(packing_or_system, *, penalty=1e6, tol=1e-12, max_iter=100) -> NoSlidingLimit:
     """``eta_inf`` as beta -> infinity: the dissipation of the best field that does not slide at any contact.
 
     At high frequency the response minimises the dissipation R of eqn:R at
@@ -309,26 +306,29 @@ def no_sliding_viscosity(packing_or_system, *, rcond=1e-12) -> NoSlidingLimit:
     ``eta_inf(inf) Omega = min |P y + p|^2  subject to  S y + s = 0``
 
     (with rotations there are 3N' - 2 unknowns and about 2N' constraints, so
-    such fields exist below z ~ 6). Solved exactly by the range-space method:
-    on the feasible set the objective equals the damping form at any beta = r
-    (the added ``r |S y + s|^2`` vanishes there), which is positive definite,
-    so with ``B_r`` the interior damping block at beta = r = 1 (one sparse
-    factorisation, :func:`pipeline.linalg.factorize`) the multipliers solve
-    ``(S B_r^-1 S^T) lam = s - S B_r^-1 b_r`` (dense, M x M, SPD; redundant
-    constraints handled by a pseudo-inverse) and ``y = -B_r^-1 (b_r + S^T lam)``.
+    such fields exist below z ~ 6). On the feasible set the objective equals
+    ``Q(y) = |P y + p|^2 + |S y + s|^2``, which is positive definite (the
+    damping form at beta = 1), and the constrained minimum is found exactly by
+    the method of multipliers (augmented Lagrangian): with one sparse
+    factorisation of ``P^T P + (1 + r) S^T S`` (r = ``penalty``,
+    :func:`pipeline.linalg.factorize`), repeat
+    ``y = -(P^T P + (1 + r) S^T S)^-1 (P^T p + (1 + r) S^T s + S^T lam)``,
+    ``lam += r (S y + s)`` until the sliding is below ``tol`` relative to the
+    normal motion. This is the limit itself, not an extrapolation in beta:
+    the multipliers converge to the constrained minimiser for any r > 0
+    (r only sets the speed), redundant constraints included.
 
     Parameters
     ----------
     packing_or_system : Packing, ContactGeometry or LinearSystem
         A LinearSystem is rebuilt at beta = 1 from its geometry (its pre-stress
         flag is irrelevant here: the damping does not contain it).
-    rcond : float
-        Relative cut-off of the eigenvalues of ``S B^-1 S^T`` treated as zero.
 
     Raises
     ------
-    AnalysisError
-        More contacts than :data:`DENSE_CONSTRAINTS_MAX`.
+    SolverError
+        The damping form is singular (a floppy cluster that neither slides nor
+        compresses: not a rigid packing).
     """
     geometry = packing_or_system.geometry if isinstance(packing_or_system, LinearSystem) else packing_or_system
     system = linear_system(geometry, beta=1.0)   # rotations stored as phi = rho theta at beta = 1
@@ -337,26 +337,22 @@ def no_sliding_viscosity(packing_or_system, *, rcond=1e-12) -> NoSlidingLimit:
     par, slide = par.tocsc(), slide.tocsc()
     P, p_g = par[:, :n], np.asarray(par[:, n].toarray()).ravel()
     S, s_g = slide[:, :n], np.asarray(slide[:, n].toarray()).ravel()
-    m = S.shape[0]
-    if m > DENSE_CONSTRAINTS_MAX:
-        raise AnalysisError(f"no_sliding_viscosity: {m} contacts exceed the dense limit {DENSE_CONSTRAINTS_MAX}")
-    lu = factorize(system.damping, "B (no-sliding limit)")
-    binv_st = lu.solve(S.T.toarray())                       # (n, M)
-    binv_b = lu.solve(system.damping_strain)
-    schur = np.asarray(S @ binv_st)
-    schur = 0.5 * (schur + schur.T)
-    rhs = s_g - S @ binv_b
-    w, v = np.linalg.eigh(schur)
-    keep = w > rcond * w.max()
-    lam = v[:, keep] @ ((v[:, keep].T @ rhs) / w[keep])
-    y = -(binv_b + binv_st @ lam)
-    sliding = S @ y + s_g
-    normal = P @ y + p_g
-    scale = max(float(np.max(np.abs(normal))), 1e-300)
-    residual = float(np.max(np.abs(sliding))) / scale
+    w = 1.0 + float(penalty)
+    lu = factorize((P.T @ P + w * (S.T @ S)).tocsc(), "P^T P + (1 + r) S^T S (no-sliding limit)")
+    base = P.T @ p_g + w * (S.T @ s_g)
+    lam = np.zeros(S.shape[0])
+    residual = float("inf")
+    for it in range(1, max_iter + 1):
+        y = -lu.solve(base + S.T @ lam)
+        sliding = S @ y + s_g
+        normal = P @ y + p_g
+        residual = float(np.max(np.abs(sliding))) / max(float(np.max(np.abs(normal))), 1e-300)
+        if residual < tol:
+            break
+        lam += penalty * sliding
     eta = float(normal @ normal) / system.volume
-    if residual > 1e-6:   # s_g not in the range of S: no field without sliding
+    if residual > 1e-8:   # the multipliers diverge or stall: no field without sliding exists
         logger.warning("no_sliding_viscosity: no field without sliding (residual %.2g): eta_inf grows ~ beta",
                        residual)
         eta = float("nan")
-    return NoSlidingLimit(eta, residual, int(m), int(n), int(np.count_nonzero(~keep)))
+    return NoSlidingLimit(eta, residual, int(S.shape[0]), int(n), it)
