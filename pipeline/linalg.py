@@ -33,9 +33,10 @@ Backends
     (``permc_spec="NATURAL"``, ``diag_pivot_thresh=0``).  The postorder is
     what makes it fast: SuperLU in ``SymmetricMode`` does not postorder, so
     the chains of the elimination tree of a minimum-degree order are
-    scattered and the supernodes stay small; postordered, the same fill is
-    factorised ~10x faster (N = 16384: 0.3 s instead of 3.3 s, measured in
-    ``benchmarks/linalg_benchmark.py``).
+    scattered and SuperLU's relaxed supernodes (which assume a postordered
+    tree) span unrelated columns; postordered, the same fill is factorised
+    ~10x faster (N = 16384: 0.3 s instead of 3.3 s; section ``linalg`` of
+    ``benchmarks/scale_benchmark.py``).
 ``cvxopt``
     CHOLMOD's supernodal Cholesky in the ``cvxopt`` wheel (``pip install
     cvxopt``; GPL-3), AMD order computed once per pattern.
@@ -95,9 +96,11 @@ __all__ = [
 
 #: Factorisation backends, with the module each needs (``superlu``: scipy, always there).
 BACKENDS = {"cholmod": "sksparse.cholmod", "pardiso": "pypardiso", "cvxopt": "cvxopt.cholmod", "superlu": "scipy"}
-#: Order in which ``backend="auto"`` tries the backends for a real matrix (fastest first, from
-#: ``benchmarks/linalg_benchmark.py``: ``results/benchmarks/linalg.json``).
-PREFERENCE = ("cholmod", "pardiso", "cvxopt", "superlu")
+#: Order in which ``backend="auto"`` tries the backends for a real matrix, fastest first
+#: (``benchmarks/scale_benchmark.py``, ``results/benchmarks/scale.json``: at N = 16384 one numeric
+#: factorisation of K + sigma B takes ~0.08 s with PARDISO, ~0.12 s with cvxopt's CHOLMOD, 0.2-0.5 s
+#: with Debian's CHOLMOD (OpenBLAS or netlib BLAS) and ~0.3 s with the postordered SuperLU).
+PREFERENCE = ("pardiso", "cvxopt", "cholmod", "superlu")
 #: Fill-reducing orders of the ``superlu`` backend (``auto`` = ``MMD_AT_PLUS_A``), each
 #: postordered by the elimination tree; ``NATURAL`` keeps the matrix as given.
 ORDERINGS = ("auto", "MMD_AT_PLUS_A", "COLAMD", "NATURAL")
