@@ -61,10 +61,9 @@ import xarray as xr
 from pipeline import analysis as an
 from pipeline import figures as fg
 from pipeline.config import config_to_dict
-from pipeline.datasets import modes_dataset
 from pipeline.errors import InputError, JamrheoError
 from pipeline.packing_io import read_packing
-from pipeline.storage import atomic_path, provenance, write_dataset
+from pipeline.storage import atomic_path, provenance
 from pipeline.tasks import plan_tasks, study_dir
 
 logger = logging.getLogger(__name__)
@@ -268,65 +267,6 @@ def _packing_files(config, root, pressure=None, packings=None):
     return out
 
 
-def _prestress_tasks(config, root):
-    """``[(pressure, packing, modes task file or None, packing file)]`` of the pre-stressed modes of Fig. 6."""
-    tasks = plan_tasks(config)
-    packs = {t.key: t for t in tasks if t.kind == "packing"}
-    out = []
-    for t in tasks:
-        if t.kind == "modes" and t.labels.get("prestress"):
-            f = Path(root) / t.relpath
-            out.append((t.labels["pressure"], t.labels["packing"], f if f.exists() else None,
-                        Path(root) / packs[t.deps[0]].relpath))
-    return out
-
-
-def _prestress_modes(config, root, options):
-    """The pre-stressed beta = 1 modes of the first packings of each pressure, for Fig. 6 (or None).
-
-    ``modes_prestress.nc`` when the study's merge made it; else the study's
-    pre-stressed modes task files (``[nonaffinity]``), combined here in the
-    modes.nc schema, any missing one computed from its packing file, and
-    stored as ``modes_prestress.nc`` so that the next report reads them. None
-    without a ``[nonaffinity]`` table asking for pre-stress (or when the
-    study's own modes already have it, ``response.prestress``).
-    """
-    path = Path(root) / "modes_prestress.nc"
-    ds = _open(path)
-    if ds is not None or config.response.prestress or not options["nonaffinity_prestress"]:
-        return ds
-    todo = [x for x in _prestress_tasks(config, root) if x[2] is not None or x[3].exists()]
-    if not todo:
-        return None
-    n = int(options["nonaffinity_packings"])
-    pressures = list(config.ensemble.pressures)
-    parts = {}
-    for p, k, mfile, pfile in todo:
-        parts[(p, k)] = _open(mfile) if mfile is not None else modes_dataset(read_packing(pfile), beta=1.0,
-                                                                              prestress=True)
-    m_max = max(d.sizes["mode"] for d in parts.values())
-    names = ("eigenrate", "mode_viscosity", "shear_coupling", "nonaffinity")
-    arr = {v: np.full((len(pressures), n, 1, m_max), np.nan) for v in names}
-    coords = {c: np.full((len(pressures), n), np.nan) for c in ("delta_z", "n_particles")}
-    for (p, k), d in parts.items():
-        a = pressures.index(p)
-        for v in names:
-            arr[v][a, k, 0, : d.sizes["mode"]] = d[v].values
-        coords["delta_z"][a, k] = d.attrs.get("delta_z", np.nan)
-        coords["n_particles"][a, k] = d.attrs.get("n_particles", np.nan)
-    dims = ("pressure", "packing", "beta", "mode")
-    first = next(iter(parts.values()))
-    out = xr.Dataset({v: (dims, arr[v], dict(first[v].attrs)) for v in names},
-                     coords={"pressure": pressures, "packing": np.arange(n), "beta": [1.0],
-                             "mode": np.arange(m_max), "delta_z": (dims[:2], coords["delta_z"]),
-                             "n_particles": (dims[:2], coords["n_particles"])},
-                     attrs={"prestress": 1, "study": config.name,
-                            "source": "the study's pre-stressed modes ([nonaffinity]), combined by the report"})
-    write_dataset(out, path)
-    logger.info("combined the pre-stressed modes of %d packings into %s", len(parts), path)
-    return out
-
-
 def _no_sliding(config, root):
     """Per packing of the beta sweep: the exact beta -> infinity limit of eta_inf (None without packing files)."""
     sweep = config.beta_sweep
@@ -355,7 +295,11 @@ def _jobs(config, gstar, modes, dos, prestress, no_sliding, n_bootstrap, seed):
     have_spectrum = ("modes.nc or dos.nc", spectrum is not None)
     beta1 = ("beta = 1 data", an.has_beta(gstar, 1.0) or an.has_beta(modes, 1.0))
     sweep = ("a [beta_sweep] in the config", config.beta_sweep is not None)
-    fig6 = prestress if prestress is not None else modes
+    # Fig. 6: the pre-stressed modes when [nonaffinity] asks for them, else the study's own modes
+    wants_prestress = opt["nonaffinity_prestress"] and not config.response.prestress
+    fig6 = prestress if wants_prestress else modes
+    fig6_need = (("modes_prestress.nc (the pre-stressed modes of [nonaffinity]; run the study to make them)",
+                  prestress is not None) if wants_prestress else ("modes.nc", modes is not None))
 
     def with_variants(fit, axes, fields, **main):
         return an.fit_with_systematics(fit, axes, fields, **main)
@@ -391,7 +335,7 @@ def _jobs(config, gstar, modes, dos, prestress, no_sliding, n_bootstrap, seed):
                                             **coarse, **boot), (have_spectrum, beta1)),
         "mode_viscosity": (lambda: an.mode_viscosity_statistics(modes, threshold=opt["spearman_threshold"], **boot),
                            (have_m, beta1)),
-        "nonaffinity": (nonaffinity, (("modes.nc (or modes_prestress.nc)", fig6 is not None), beta1)),
+        "nonaffinity": (nonaffinity, (fig6_need, beta1)),
         "beta_crossover": (lambda: an.beta_crossover(gstar, spectrum, beta_min_factor=opt["beta_min_factor"],
                                                      beta_max=opt["beta_max"], no_sliding=no_sliding, min_points=2,
                                                      **boot),
@@ -812,11 +756,12 @@ def _draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, bench
                    lambda: fg.plot_mode_viscosities(modes),
                    "Every mode of every packing at beta = 1: the paper assumes eta_n random, of order k tau0 "
                    "and independent of s_n (text after eq. J); the table gives the rank correlation.")
-    fig6 = prestress if prestress is not None else modes
+    fig6 = prestress if (analysis_options(config)["nonaffinity_prestress"] and not config.response.prestress) \
+        else modes
     if "nonaffinity" in run and fig6 is not None and an.has_beta(fig6, 1.0):
         na = ok.get("nonaffinity")
         s_max = na.s_max if na is not None and hasattr(na, "s_max") else 0.1
-        pre = "with" if (prestress is not None or config.response.prestress) else "without"
+        pre = "with" if (fig6 is prestress or config.response.prestress) else "without"
 
         def draw6():
             a1, a2 = fg.new_axes(2)
@@ -1047,8 +992,7 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     sweep_files = ([f for _, _, f in _packing_files(config, root, pressure=config.beta_sweep.pressure,
                                                      packings=config.beta_sweep.packings)]
                    if config.beta_sweep is not None and "beta_crossover" in config.analyses.run else [])
-    # the pre-stressed modes of Fig. 6 first: combining their task files is cheap and makes them an input
-    prestress = _prestress_modes(config, root, opts) if "nonaffinity" in config.analyses.run else None
+    prestress = _open(root / "modes_prestress.nc")   # Fig. 6's pre-stressed modes ([nonaffinity]), if any
     digest = inputs_hash(config, {"gstar": gstar, "modes": modes, "dos": dos, "modes_prestress": prestress},
                          n_bootstrap=n_bootstrap, seed=seed, benchmarks=bench, packing_files=sweep_files)
     cache_path = root / "report_inputs.json"

@@ -107,7 +107,7 @@ def test_missing_data_skipped_with_reason(quick_study, tmp_path):
 def test_failed_fit_is_reported_not_hidden(quick_study, tmp_path, monkeypatch):
     config, root = quick_study
     (tmp_path / config.name).mkdir()
-    for n in ("gstar", "modes", "dos"):
+    for n in ("gstar", "modes", "dos", "modes_prestress"):   # modes_prestress: Fig. 6 of the [nonaffinity] table
         shutil.copy(root / config.name / f"{n}.nc", tmp_path / config.name / f"{n}.nc")
 
     def no_collapse(*args, **kwargs):

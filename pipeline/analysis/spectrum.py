@@ -501,7 +501,8 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, m
     p0 = _fit_nonaff(xm, ym, em, start)
     rng = as_generator(seed)
     reps = []
-    for _ in range(n_bootstrap):
+    # with one packing per pressure every replicate is the data itself: no bootstrap error (NaN)
+    for _ in range(n_bootstrap if valid.sum(axis=1).max() > 1 else 0):
         xb, yb, _ = _nonaff_points(ds, resample_packings(valid, rng), pressures, s_max)
         b = _binned_log_mean(xb, yb, edges, min_per_bin)
         try:
