@@ -521,7 +521,7 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 4, m
             blocks = []
             for s in keys:
                 lu, last, _ = shifts[s]
-                blocks.append(lu.solve(rhs0) if last is None else lu.solve(np.asarray(b @ last)))
+                blocks.append(lu.solve(rhs0) if last is None else lu.solve(np.asarray(basis.b @ last)))
             for s, q in zip(keys, basis.extend(blocks)):
                 going[s] -= 1
                 if q.shape[1] == 0:
