@@ -93,7 +93,7 @@ import numpy as np
 from pipeline.errors import InputError, PackingFileError
 from pipeline.exchange import EXCHANGE_SUFFIXES, read_exchange, read_gsd, write_exchange
 from pipeline.packing import Packing, validate_geometry
-from pipeline.storage import atomic_path, write_dataset
+from pipeline.storage import atomic_path, write_variables
 
 logger = logging.getLogger(__name__)
 
@@ -214,15 +214,22 @@ def _is_netcdf(head: bytes) -> bool:
 
 
 def _read_netcdf(path: Path) -> Packing:
-    import xarray as xr
+    # netCDF4 directly, not xarray: reading a packing (info, convert, a study's tasks)
+    # should not pay xarray's import
+    import netCDF4
 
     try:
-        with xr.open_dataset(path, engine="netcdf4", decode_times=False) as ds:
-            variables = {name: ds[name].values for name in ds.variables}
-            attrs = dict(ds.attrs)
-    except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
+        with netCDF4.Dataset(path) as nc:
+            nc.set_auto_scale(True)
+            variables = {name: _values(var) for name, var in nc.variables.items()}
+            attrs = {name: nc.getncattr(name) for name in nc.ncattrs()}
+    except (OSError, RuntimeError, ValueError, KeyError, TypeError, IndexError) as exc:
         raise PackingFileError(f"{path}: corrupt or truncated netCDF file ({exc})") from None
     where = str(path)
+    for name, value in variables.items():
+        if isinstance(value, np.ma.MaskedArray):
+            raise PackingFileError(f"{where}: variable '{name}' has missing values ({int(value.mask.sum())} "
+                                   "entries equal its _FillValue)")
     for name in ("position", "radius"):
         if name not in variables:
             present = ", ".join(sorted(variables)) or "none"
@@ -263,6 +270,18 @@ def _read_netcdf(path: Path) -> Packing:
         meta=meta,
         **fields,
     )
+
+
+def _values(var):
+    """A netCDF4 variable's values: missing floats as NaN (as xarray decodes them), else masked integers."""
+    values = var[...]
+    if isinstance(values, np.ma.MaskedArray):
+        if not np.ma.count_masked(values):
+            return np.asarray(values.data)
+        if values.dtype.kind == "f":
+            return values.filled(np.nan)
+        return values
+    return np.asarray(values)
 
 
 def _scalar(value):
@@ -418,32 +437,23 @@ def _write_text(packing: Packing, position, radius, box, path: Path) -> None:
 
 
 def _write_netcdf(packing: Packing, position, radius, box, path: Path, where: str) -> None:
-    import xarray as xr
-
     n = radius.shape[0]
     length = {"units": LENGTH_UNITS, "comment": f"lengths in the {LENGTH_UNITS_NOTE}"}
-    ds = xr.Dataset(
-        {
-            "position": (("particle", "xy"), position,
-                         {"long_name": "disk centre position", **length}),
-            "radius": (("particle",), radius, {"long_name": "disk radius", **length}),
-        },
-        coords={},
-    )
-    no_fill = {"_FillValue": None}
-    ds["position"].encoding.update(no_fill)
-    ds["radius"].encoding.update(no_fill)
+    variables = {
+        "position": (("particle", "xy"), position, {"long_name": "disk centre position", **length}),
+        "radius": (("particle",), radius, {"long_name": "disk radius", **length}),
+    }
     if packing.contacts is not None:
         contacts = _check_contacts(packing.contacts, n, where)
-        ds["contacts"] = (("contact", "pair"), contacts.astype(np.int32),
-                          {"long_name": "indices of contacting non-rattler pairs (0-based, i < j)",
-                           "units": "1"})
+        variables["contacts"] = (("contact", "pair"), contacts.astype(np.int32),
+                                 {"long_name": "indices of contacting non-rattler pairs (0-based, i < j)",
+                                  "units": "1"})
     if packing.rattler is not None:
         rattler = _check_rattler(packing.rattler, n, where)
-        ds["rattler"] = (("particle",), rattler.astype(np.int8),
-                         {"long_name": "rattler flag (fewer than 3 contacts after iterative removal)",
-                          "units": "1", "flag_values": np.array([0, 1], dtype=np.int8),
-                          "flag_meanings": "backbone rattler"})
+        variables["rattler"] = (("particle",), rattler.astype(np.int8),
+                                {"long_name": "rattler flag (fewer than 3 contacts after iterative removal)",
+                                 "units": "1", "flag_values": np.array([0, 1], dtype=np.int8),
+                                 "flag_meanings": "backbone rattler"})
     attrs = {
         "title": "jammed packing of soft disks in a periodic square box",
         "Conventions": "CF-1.8",
@@ -465,9 +475,8 @@ def _write_netcdf(packing: Packing, position, radius, box, path: Path, where: st
         converted = _to_attr(key, value, where)
         if converted is not None:
             attrs[_META_PREFIX + str(key)] = converted
-    ds.attrs.update(attrs)
     try:
-        write_dataset(ds, path)
+        write_variables(path, variables, attrs)
     except (TypeError, ValueError) as exc:  # e.g. an attribute netCDF cannot store
         raise InputError(f"{where}: {exc}") from None
 

@@ -319,15 +319,7 @@ def write_dataset(ds, path, *, encoding=None, checksum: bool = True) -> None:
     (True, True)
     """
     ds = ds.copy()
-    for key, value in provenance().items():
-        ds.attrs.setdefault(key, value)
-    ds.attrs.pop(CHECKSUM_ATTR, None)  # a dataset read from a file carries the old one
-    # netCDF attributes cannot be bool or None
-    for key, value in list(ds.attrs.items()):
-        if isinstance(value, bool):
-            ds.attrs[key] = int(value)
-        elif value is None:
-            del ds.attrs[key]
+    ds.attrs = _global_attributes(ds.attrs)
     encoding = dict(encoding or {})
     unknown = set(encoding) - set(ds.variables)
     if unknown:
@@ -342,11 +334,91 @@ def write_dataset(ds, path, *, encoding=None, checksum: bool = True) -> None:
     with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, engine="netcdf4", encoding=full)
         if checksum:
-            import netCDF4
+            _store_checksum(tmp)
+    logger.info("wrote %s", path)
 
-            digest = data_checksum(tmp)
-            with netCDF4.Dataset(tmp, "a") as nc:
-                nc.setncattr(CHECKSUM_ATTR, digest)
+
+def _global_attributes(attrs: dict) -> dict:
+    """``attrs`` with the provenance added (``attrs`` win), the old checksum dropped, bool -> 0/1, None dropped."""
+    out = dict(attrs)
+    for key, value in provenance().items():
+        out.setdefault(key, value)
+    out.pop(CHECKSUM_ATTR, None)  # a dataset read from a file carries the old one
+    # netCDF attributes cannot be bool or None
+    for key, value in list(out.items()):
+        if isinstance(value, bool):
+            out[key] = int(value)
+        elif value is None:
+            del out[key]
+    return out
+
+
+def _store_checksum(path: Path) -> None:
+    import netCDF4
+
+    digest = data_checksum(path)
+    with netCDF4.Dataset(path, "a") as nc:
+        nc.setncattr(CHECKSUM_ATTR, digest)
+
+
+def write_variables(path, variables: dict, attrs: dict, *, checksum: bool = True) -> None:
+    """Write plain arrays to netCDF atomically, as :func:`write_dataset` does, without xarray.
+
+    For files of a small fixed schema (packings), whose writers should not
+    pay xarray's import: the same provenance, attribute cleaning,
+    compression rule (:data:`DEFAULT_COMPRESSION` from
+    :data:`COMPRESS_MIN_BYTES` up) and checksum. No fill values are
+    declared: every value is written.
+
+    Parameters
+    ----------
+    path : str or path-like
+    variables : dict
+        ``{name: (dimension names, array, attributes)}``; arrays of numeric
+        dtypes; a dimension's length is taken from the first array that has it.
+    attrs : dict
+        Global attributes (numbers, strings, 1-d numeric arrays; bool -> 0/1, None dropped).
+
+    Raises
+    ------
+    ValueError
+        Inconsistent dimension lengths, or a non-numeric array.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile, numpy, netCDF4
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "v.nc"
+    >>> write_variables(path, {"x": (("i",), numpy.arange(3.0), {"units": "1"})}, {"title": "t"})
+    >>> with netCDF4.Dataset(path) as nc:
+    ...     nc["x"][:].tolist(), nc.title, verify_checksum(path)
+    ([0.0, 1.0, 2.0], 't', True)
+    """
+    import netCDF4
+
+    sizes: dict[str, int] = {}
+    for name, (dims, data, _) in variables.items():
+        data = numpy.asarray(data)
+        if data.dtype.kind not in "biuf" or data.ndim != len(dims):
+            raise ValueError(f"variable {name!r}: need a numeric array with dimensions {dims}, "
+                             f"got {data.dtype} of shape {data.shape}")
+        for dim, size in zip(dims, data.shape):
+            if sizes.setdefault(dim, size) != size:
+                raise ValueError(f"variable {name!r}: dimension {dim!r} has length {size}, not {sizes[dim]}")
+    with atomic_path(path) as tmp:
+        with netCDF4.Dataset(tmp, "w", format="NETCDF4") as nc:
+            for dim, size in sizes.items():
+                nc.createDimension(dim, size)
+            for name, (dims, data, vattrs) in variables.items():
+                data = numpy.asarray(data)
+                layout = dict(DEFAULT_COMPRESSION) if data.nbytes >= COMPRESS_MIN_BYTES and data.ndim else {}
+                if not layout and data.ndim and data.size:  # (HDF5 has no contiguous empty variables)
+                    layout = {"contiguous": True}
+                var = nc.createVariable(name, data.dtype, dims, fill_value=False, **layout)
+                var.setncatts(dict(vattrs))
+                var[...] = data
+            nc.setncatts(_global_attributes(attrs))
+        if checksum:
+            _store_checksum(tmp)
     logger.info("wrote %s", path)
 
 
