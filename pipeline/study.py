@@ -289,13 +289,13 @@ def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
         if scheduler is not None:
             with _dask_client(scheduler) as client:
                 _check_shared(client, root)
-                for stage in stages:
+                for stage in stages:  # each stage's files must be visible before the next reads them
                     _run_stage(stage, root, "dask", client, progress, summary, failed_keys, waiting_keys,
                                written)
-            missing = [t for t in written if not (root / t.relpath).exists()]
-            if missing:
-                raise InputError(f"{len(missing)} of {len(written)} task files the Dask workers wrote are "
-                                 f"not visible here: " + _SHARED_FS.format(root=root))
+                    missing = [t for t in written if not (root / t.relpath).exists()]
+                    if missing:
+                        raise InputError(f"{len(missing)} of {len(written)} task files the Dask workers wrote "
+                                         f"are not visible here: " + _SHARED_FS.format(root=root))
         elif workers > 1:
             with ProcessPoolExecutor(max_workers=workers) as pool:
                 for stage in stages:

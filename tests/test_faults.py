@@ -195,17 +195,22 @@ def test_report_on_a_study_never_run_is_one_line(capsys, tmp_path):
 
 
 # ----------------------------------------------------------------------------- 4. remote workers
-def test_results_not_shared_with_dask_workers_fail_before_any_task(tiny_study, tmp_path, monkeypatch):
+def test_results_not_shared_with_dask_workers_fail_with_one_line(tiny_study, tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     cfg, _, _ = tiny_study
     # the workers do not see the marker file the client writes: a results directory they do not share
-    monkeypatch.setattr(study, "path_visible", lambda path: False)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:
-        with pytest.raises(InputError, match="must be on a file system the Dask workers share"):
+        with monkeypatch.context() as patch:
+            patch.setattr(study, "path_visible", lambda path: False)
+            with pytest.raises(InputError, match="must be on a file system the Dask workers share"):
+                study.run_study(cfg, results_root=tmp_path / "results", scheduler=cluster.scheduler_address)
+        assert not list((tmp_path / "results" / "tiny").glob("*/*.nc"))  # nothing computed
+        assert not list((tmp_path / "results" / "tiny").glob(".workers-see-this-*"))  # the marker is gone
+        # workers that report files written where the client cannot see them (here: nowhere)
+        monkeypatch.setattr(study, "execute_task", lambda kind, params, key, out, deps: out)
+        with pytest.raises(InputError, match=r"4 of 4 task files the Dask workers wrote are not visible here"):
             study.run_study(cfg, results_root=tmp_path / "results", scheduler=cluster.scheduler_address)
-    assert not list((tmp_path / "results" / "tiny").glob("*/*.nc"))  # nothing computed
-    assert not list((tmp_path / "results" / "tiny").glob(".workers-see-this-*"))  # the marker is gone
 
 
 @pytest.mark.parametrize("address, phrase", [
