@@ -43,7 +43,8 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "OVERLAP_PENALTY", "GRID_CHUNK", "Curve", "Terms", "houdayer_hartmann_batch", "pad_curves",
     "houdayer_hartmann_terms", "ScalingFamily", "collapse_quality", "objective_value", "Minimum",
-    "minimise_collapse", "grid_around", "check_inside_grid", "bootstrap_collapse",
+    "minimise_collapse", "minimise_batch", "BATCH_POINTS", "grid_around", "check_inside_grid",
+    "replicate_minima", "bootstrap_collapse",
 ]
 
 #: Objective value returned when too few points overlap (pushes minimisers back).
@@ -185,6 +186,27 @@ class ScalingFamily:
         self.X, self.Y, self.dy, self.valid = (np.take_along_axis(a, order, axis=-1) for a in (X, Y, dy, valid))
         self.X = np.where(self.valid, self.X, 0.0)
         self.n_curves = X.shape[-2]
+
+    @classmethod
+    def stack(cls, families):
+        """One family whose leading axis runs over ``families`` (e.g. the bootstrap replicates)."""
+        out = cls.__new__(cls)
+        out.X, out.Y, out.dy, out.valid = (np.stack([getattr(f, a) for f in families])
+                                           for a in ("X", "Y", "dy", "valid"))
+        out.n_curves = families[0].n_curves
+        return out
+
+    def take(self, rows, *, new_axis=False):
+        """The family restricted to the leading-axis entries ``rows`` (of a :meth:`stack`).
+
+        ``new_axis`` inserts an axis of length one after the leading one, for
+        shifts with a parameter-point axis (shape (rows, points, ..., C)).
+        """
+        out = type(self).__new__(type(self))
+        out.X, out.Y, out.dy, out.valid = ((a[rows][:, None] if new_axis else a[rows])
+                                           for a in (self.X, self.Y, self.dy, self.valid))
+        out.n_curves = self.n_curves
+        return out
 
     def rescaled(self, x_shift, y_shift, tilt=0.0):
         """``(x, y)`` of the rescaled curves for shifts of shape (..., C) and tilts of shape (...)."""
@@ -328,6 +350,83 @@ def minimise_collapse(terms_of, grid, *, min_overlap=0.5, start=None, xatol=1e-4
     return Minimum(params, float(res.fun), terms)
 
 
+#: Parameter points evaluated per call of a batched objective in :func:`minimise_batch` (bounds the memory).
+BATCH_POINTS = 256
+
+
+def minimise_batch(objective, grids, starts, *, radius=3, min_step=1e-3, max_steps=200):
+    """Minimise many collapse objectives at once (the bootstrap replicates): local grid, then compass search.
+
+    Parameters
+    ----------
+    objective : callable
+        ``objective(rows, points) -> values``: the objective values of the
+        problems ``rows`` (R' indices) at ``points`` of shape (R', P, d), as an
+        (R', P) array (e.g. :meth:`ScalingFamily.terms` of a stacked family
+        through :func:`objective_value`).
+    grids : sequence of 1-D arrays
+        The search grid (its spacing is the initial step).
+    starts : array, (R, d)
+        Where each problem's search begins (e.g. the optimum of the full data).
+    radius : int or None
+        Each problem first evaluates the points of ``grids`` within ``radius``
+        steps of its start (:func:`grid_around`; 0: none), all problems in one
+        batched call, and moves to the best.
+    min_step : float
+        The compass search (steps +-h along each axis; h halves when no step
+        improves) stops when every h is below it.
+
+    Returns
+    -------
+    (params, values) : arrays (R, d) and (R,)
+
+    Examples
+    --------
+    >>> f = lambda rows, p: ((p - np.array([0.3, -0.2]) - 0.01 * rows[:, None, None]) ** 2).sum(-1)
+    >>> x, v = minimise_batch(f, (np.linspace(-1, 1, 11),) * 2, np.zeros((3, 2)), min_step=1e-6)
+    >>> np.round(x, 4).tolist()
+    [[0.3, -0.2], [0.31, -0.19], [0.32, -0.18]]
+    """
+    starts = np.atleast_2d(np.asarray(starts, float))
+    n_prob, d = starts.shape
+    steps = np.array([(g[1] - g[0]) if len(g) > 1 else 0.1 for g in grids], float)
+
+    def evaluate(rows, points):
+        out = np.empty(points.shape[:2])
+        per = max(1, BATCH_POINTS // points.shape[1])
+        for c in range(0, rows.size, per):
+            out[c:c + per] = objective(rows[c:c + per], points[c:c + per])
+        return out
+
+    x = starts.copy()
+    rows = np.arange(n_prob)
+    fx = evaluate(rows, x[:, None, :])[:, 0]
+    if radius:
+        local = [grid_around(grids, x[r], radius) for r in rows]
+        meshes = [np.stack([m.ravel() for m in np.meshgrid(*g, indexing="ij")], axis=1) for g in local]
+        size = max(m.shape[0] for m in meshes)
+        pts = np.stack([np.vstack([m, np.repeat(m[-1:], size - m.shape[0], axis=0)]) for m in meshes])
+        vals = evaluate(rows, pts)
+        best = np.argmin(vals, axis=1)
+        better = vals[rows, best] < fx
+        x[better], fx[better] = pts[better, best[better]], vals[better, best[better]]
+    h = np.tile(steps, (n_prob, 1))
+    directions = np.vstack([np.eye(d), -np.eye(d)])
+    for _ in range(max_steps):
+        active = np.flatnonzero(h.max(axis=1) >= min_step)
+        if active.size == 0:
+            break
+        cand = x[active, None, :] + directions[None] * h[active, None, :]
+        vals = evaluate(active, cand)
+        best = np.argmin(vals, axis=1)
+        improve = vals[np.arange(active.size), best] < fx[active] - 1e-12 * np.abs(fx[active])
+        moved = active[improve]
+        x[moved] = cand[improve, best[improve]]
+        fx[moved] = vals[improve, best[improve]]
+        h[active[~improve]] /= 2.0
+    return x, fx
+
+
 def grid_around(grids, centre, radius):
     """The points of each grid within ``radius`` grid steps of ``centre`` (a local search grid).
 
@@ -375,6 +474,13 @@ def check_inside_grid(params, grids, names, what):
         if not (g[0] <= v <= g[-1]):
             raise CollapseError(f"{what} does not collapse: the best {n} = {v:.3g} lies outside the search "
                                 f"range [{g[0]:g}, {g[-1]:g}]")
+
+
+def replicate_minima(params, values, terms=None):
+    """An iterator of :class:`Minimum` over batched results (:func:`minimise_batch`), for :func:`bootstrap_collapse`."""
+    blank = Terms(float("nan"), 0, 0)
+    return iter([Minimum(np.asarray(p, float), float(v), blank if terms is None else terms[i])
+                 for i, (p, v) in enumerate(zip(params, values))])
 
 
 def bootstrap_collapse(refit, n_bootstrap, rng, max_quality, grids, what):

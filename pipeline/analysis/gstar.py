@@ -32,8 +32,10 @@ from pipeline.analysis.collapse import (
     Terms,
     bootstrap_collapse,
     check_inside_grid,
-    grid_around,
+    minimise_batch,
     minimise_collapse,
+    objective_value,
+    replicate_minima,
 )
 from pipeline.analysis.selection import distance_to_jamming, pressure_subset, require_variables, select_beta
 from pipeline.analysis.stats import (
@@ -203,37 +205,54 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     mu_grid = np.linspace(0.2, 2.6, 13) if mu_grid is None else np.asarray(mu_grid, float)
     lambda_grid = np.linspace(0.6, 4.0, 18) if lambda_grid is None else np.asarray(lambda_grid, float)
 
-    def fit(idx, start, grids=(mu_grid, lambda_grid), tol=xatol):
+    def prepared(idx):
+        """The rescalable family of the ensemble idx and the log10 of its mean distances."""
         fam, mdist = _gstar_family(omega, gp, gpp, dist, idx, relative_error_floor)
         with np.errstate(invalid="ignore", divide="ignore"):
             ld = np.where(mdist > 0, np.log10(np.where(mdist > 0, mdist, 1.0)), np.nan)
         keep = np.isfinite(ld)
-        ld = np.where(keep, ld, 0.0)
-        valid_curves = np.broadcast_to(keep[None, :, None], fam.valid.shape)
-        fam.valid = fam.valid & valid_curves
+        fam.valid = fam.valid & np.broadcast_to(keep[None, :, None], fam.valid.shape)
+        return fam, np.where(keep, ld, 0.0), mdist
 
-        def terms_of(p):  # p (P, 2) = (mu, lambda): x = log w - lambda log d, y = log G - mu log d
-            chi2, n_terms, n_points = fam.terms((p[:, 1:2] * ld)[:, None, :], (p[:, 0:1] * ld)[:, None, :])
-            return Terms(chi2.sum(-1), n_terms.sum(-1), n_points.sum(-1))
-
-        return mdist, fam, minimise_collapse(terms_of, grids, min_overlap=min_overlap, start=start, xatol=tol)
+    def objective(fam, ld, p):
+        """S at parameter points p (..., P, 2) = (mu, lambda): x = log w - lambda log d, y = log G - mu log d."""
+        chi2, n_terms, n_points = fam.terms((p[..., 1:2] * ld)[..., None, :], (p[..., 0:1] * ld)[..., None, :])
+        return objective_value(Terms(chi2.sum(-1), n_terms.sum(-1), n_points.sum(-1)), min_overlap)
 
     idx0 = resample_packings(valid, None)
-    fam0, mdist0 = _gstar_family(omega, gp, gpp, dist, idx0, relative_error_floor)
+    fam0, mdist0 = _gstar_family(omega, gp, gpp, dist, idx0, relative_error_floor)   # for the checks
     per_curve = fam0.valid.sum(axis=-1).min(axis=0)          # points of the poorer of G', G'' per pressure
     usable = np.isfinite(mdist0) & (mdist0 > 0) & (per_curve >= min_points_per_curve)
     if usable.sum() < 2:
         raise AnalysisError(f"collapse_exponents needs at least two pressures with {min_points_per_curve} "
                             f"points at beta = {beta:g}, omega < {omega_max}; got {int(usable.sum())}")
-    mdist, _, best = fit(idx0, None)
+    fam0, ld0, mdist = prepared(idx0)
+
+    def terms_of(p):
+        chi2, n_terms, n_points = fam0.terms((p[:, 1:2] * ld0)[:, None, :], (p[:, 0:1] * ld0)[:, None, :])
+        return Terms(chi2.sum(-1), n_terms.sum(-1), n_points.sum(-1))
+
+    best = minimise_collapse(terms_of, (mu_grid, lambda_grid), min_overlap=min_overlap, xatol=xatol)
     check_inside_grid(best.params, (mu_grid, lambda_grid), ("mu", "lambda"), "G*")
     if best.quality > max_quality:
         raise CollapseError(f"G* does not collapse: best Houdayer-Hartmann quality S = {best.quality:.3g} "
                             f"> {max_quality:g} at mu = {best.params[0]:.3g}, lambda = {best.params[1]:.3g}")
-    local = grid_around((mu_grid, lambda_grid), best.params, grid_radius)
-    reps, failed = bootstrap_collapse(
-        lambda rng: fit(resample_packings(valid, rng), None if regrid else best.params, local, 10 * xatol)[2],
-        n_bootstrap, as_generator(seed), max_quality, (mu_grid, lambda_grid), "G*")
+    # bootstrap: all replicates minimised together (a local grid around the optimum, then compass search)
+    rng = as_generator(seed)
+    reps_in = [prepared(resample_packings(valid, rng)) for _ in range(n_bootstrap)]
+    minima = iter(())
+    if reps_in:
+        stack = ScalingFamily.stack([r[0] for r in reps_in])
+        lds = np.stack([r[1] for r in reps_in])
+
+        def batch(rows, points):
+            return objective(stack.take(rows, new_axis=True), lds[rows][:, None, :], points)
+
+        params, values = minimise_batch(batch, (mu_grid, lambda_grid), np.tile(best.params, (n_bootstrap, 1)),
+                                        radius=grid_radius if regrid else 0, min_step=10 * xatol)
+        minima = replicate_minima(params, values)
+    reps, failed = bootstrap_collapse(lambda _rng: next(minima), n_bootstrap, rng, max_quality,
+                                      (mu_grid, lambda_grid), "G*")
     mu, lam = best.params
     res = CollapseResult(
         mu=bootstrap_estimate(mu, reps[:, 0]), lambda_=bootstrap_estimate(lam, reps[:, 1]),

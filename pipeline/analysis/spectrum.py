@@ -29,10 +29,11 @@ from pipeline.analysis.collapse import (
     Terms,
     bootstrap_collapse,
     check_inside_grid,
-    grid_around,
     houdayer_hartmann_terms,
+    minimise_batch,
     minimise_collapse,
     objective_value,
+    replicate_minima,
 )
 from pipeline.analysis.selection import distance_to_jamming, pressure_subset, require_variables, select_beta
 from pipeline.analysis.stats import (
@@ -146,17 +147,17 @@ def _dos_terms(fam, ldz, plateau_x_min, min_plateau_points):
     """
     xmin = math.log10(plateau_x_min)
 
-    def terms_of(p):
-        x_shift = p[:, 1:2] * ldz
-        chi2, n_hh, _ = fam.terms(x_shift, np.zeros_like(x_shift), p[:, 0])
-        x, y = fam.rescaled(x_shift, np.zeros_like(x_shift), p[:, 0])
+    def terms_of(p):   # p (..., P, 2); ldz (..., C) broadcast against p's leading axes
+        x_shift = p[..., 1:2] * ldz
+        chi2, n_hh, _ = fam.terms(x_shift, np.zeros_like(x_shift), p[..., 0])
+        x, y = fam.rescaled(x_shift, np.zeros_like(x_shift), p[..., 0])
         pl = fam.valid & (x >= xmin)
         w = np.where(pl, 1.0 / np.where(pl, fam.dy, 1.0) ** 2, 0.0)
         n_pl = pl.sum(axis=(-2, -1))
         sw = np.maximum(w.sum(axis=(-2, -1)), 1e-300)
         yv = np.where(pl, y, 0.0)
         ybar = (w * yv).sum(axis=(-2, -1)) / sw
-        flat = (w * (yv - ybar[:, None, None]) ** 2).sum(axis=(-2, -1)) * n_pl / np.maximum(n_pl - 1, 1)
+        flat = (w * (yv - ybar[..., None, None]) ** 2).sum(axis=(-2, -1)) * n_pl / np.maximum(n_pl - 1, 1)
         flat = np.where(n_pl >= 2, flat, 0.0)
         bad = n_pl < min_plateau_points      # no plateau: not an admissible collapse
         n = n_hh + n_pl
@@ -265,21 +266,23 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
     lambda_grid = np.linspace(0.6, 4.0, 18) if lambda_grid is None else np.asarray(lambda_grid, float)
     grids = (Delta_grid, lambda_grid)
 
-    def minimise(dos, grid, start, tol=xatol):
+    def prepared(dos):
+        """The rescalable family of a binned D(s) and the log10 of its mean distances."""
         dzm = dos["delta_z"].values
         with np.errstate(invalid="ignore", divide="ignore"):
             ldz = np.where(dzm > 0, np.log10(np.where(dzm > 0, dzm, 1.0)), np.nan)
         fam = _dos_family(dos, s_max, min_count)
         fam.valid = fam.valid & np.isfinite(ldz)[:, None]
-        terms_of = _dos_terms(fam, np.where(np.isfinite(ldz), ldz, 0.0), plateau_x_min, min_plateau_points)
-        return minimise_collapse(terms_of, grid, min_overlap=min_overlap, start=start, xatol=tol)
+        return fam, np.where(np.isfinite(ldz), ldz, 0.0)
 
     dzm = dos0["delta_z"].values
     curves, _ = _dos_curves(dos0, dzm, 0.5, 2.0, s_max, min_count, plateau_x_min)
     if sum(c.x.size >= 3 for c in curves) < 2:
         raise AnalysisError(f"dos_collapse needs at least two pressures with 3 bins of >= {min_count} modes "
                             f"below s = {s_max:g} at beta = {beta:g}")
-    best = minimise(dos0, grids, None)
+    fam0, ldz0 = prepared(dos0)
+    best = minimise_collapse(_dos_terms(fam0, ldz0, plateau_x_min, min_plateau_points), grids,
+                             min_overlap=min_overlap, xatol=xatol)
     curves, plateau = _dos_curves(dos0, dzm, *best.params, s_max, min_count, plateau_x_min)
     hh = houdayer_hartmann_terms(curves)
     flat = _flatness_terms(plateau)
@@ -290,13 +293,24 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
     if best.quality > max_quality:
         raise CollapseError(f"D(s) does not collapse: best objective {best.quality:.3g} > {max_quality:g} "
                             f"(Delta' = {best.params[0]:.3g}, lambda' = {best.params[1]:.3g})")
-    local = grid_around(grids, best.params, grid_radius)
+    # bootstrap: every replicate re-binned, then all minimised together (local grid, then compass search)
+    rng = as_generator(seed)
+    reps_in = [prepared(_dos_of(s, resample_packings(valid, rng), pressures_p, dz, edges))
+               for _ in range(n_bootstrap)]
+    minima = iter(())
+    if reps_in:
+        stack = ScalingFamily.stack([r[0] for r in reps_in])
+        ldzs = np.stack([r[1] for r in reps_in])
 
-    def refit(rng):
-        return minimise(_dos_of(s, resample_packings(valid, rng), pressures_p, dz, edges), local,
-                        None if regrid else best.params, 10 * xatol)
+        def batch(rows, points):
+            terms = _dos_terms(stack.take(rows, new_axis=True), ldzs[rows][:, None, :], plateau_x_min,
+                               min_plateau_points)(points)
+            return objective_value(terms, min_overlap)
 
-    reps, failed = bootstrap_collapse(refit, n_bootstrap, as_generator(seed), max_quality, grids, "D(s)")
+        params, values = minimise_batch(batch, grids, np.tile(best.params, (n_bootstrap, 1)),
+                                        radius=grid_radius if regrid else 0, min_step=10 * xatol)
+        minima = replicate_minima(params, values)
+    reps, failed = bootstrap_collapse(lambda _rng: next(minima), n_bootstrap, rng, max_quality, grids, "D(s)")
     res = DosCollapse(
         Delta_prime=bootstrap_estimate(best.params[0], reps[:, 0]),
         lambda_prime=bootstrap_estimate(best.params[1], reps[:, 1]), quality=best.quality,
