@@ -21,12 +21,20 @@ function of this module:
    built from a cell list (O(N) per force evaluation). Below p = 1e-2 the
    target is approached down a ladder of pressures
    (:func:`pressure_ladder`, a factor 10^(1/2) per stage), each stage
-   relaxed to the residual ``FIRE_HANDOVER`` from the previous one.
+   relaxed only to the residual ``RUNG_RESIDUAL`` = 1e-2 from the previous
+   one (a rung only has to keep the state near force balance while the
+   pressure falls; relaxing rungs to 1e-3 cost 4x the FIRE steps, and at
+   N = 16384 more than the target stage itself). Each stage is one FIRE
+   minimisation run as chunked kernel calls that carry FIRE's state over,
+   so that ``progress`` is called every ~0.2 s.
 3. Newton polish of the enthalpy over the non-rattlers and the box
    log-strain: the sparse Hessian (the stiffness of eqn:V with its
    pre-stress term, bordered by the box row, :func:`enthalpy_system`), one
    particle pinned to remove the translations, a SuperLU solve; quadratic
-   convergence to the round-off floor.
+   convergence to the round-off floor. Far from the minimum (residual +
+   pressure error > ``NEWTON_ENERGY_BELOW``) a damped step that lowers the
+   enthalpy is accepted even if the largest force grows (contacts still
+   change there); near it the residual must fall.
 4. Rattler release: before Newton, and after every trial step, each rattler
    that still carries a force is moved, non-rattlers fixed, to the nearest
    spot where it overlaps nothing (:func:`free_spot`). A disk left with one
