@@ -815,7 +815,8 @@ def _draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, bench
         figure("relaxation_modulus.png", "Stress relaxation modulus G_r(t)",
                lambda: fg.plot_relaxation_modulus(rr.gr, delta_z=rr.delta_z),
                "Ensemble-mean G_r(t) at beta = 1 from each packing's modes (exact Prony inversion of the series "
-               "Kelvin-Voigt circuit of eq. J; the eta_inf delta(t) term omitted); dashed: t^(-1/2), Hatano's "
+               "Kelvin-Voigt circuit of eq. J; the eta_inf delta(t) term omitted; every packing at the fitted "
+               "pressure, the first 10 at the others); dashed: t^(-1/2), Hatano's "
                f"critical relaxation. Fitted exponent {rr.exponent.value:.3f} ± {rr.exponent.error:.2g} over "
                f"t in [{rr.window[0]:.3g}, {rr.window[1]:.3g}] tau0 at p/k = {rr.pressure:g}.")
         if rr.critical is not None:

@@ -108,8 +108,9 @@ def prony_series(eigenrate, mode_viscosity, *, volume, tol=4e-16) -> PronySeries
     ``a_n = 1/(volume eta_n) > 0``. The modulus kernel ``1/H(p)`` is rational;
     its poles are the zeros ``-z_k`` of ``H``, one in each interval
     ``(s_k, s_{k+1})`` between consecutive eigenrates (H decreases
-    monotonically from +inf to -inf there), found by vectorised bisection, so no
-    polynomial root finding is needed. Residues give
+    monotonically from +inf to -inf there), bracketed by vectorised bisection
+    and polished by safeguarded Newton steps, so no polynomial root finding
+    is needed. Residues give
     ``g_k = 1 / (z_k |H'(-z_k)|) > 0``; ``G_e = 1/H(0) = (sum 1/G_n)^-1 = G0``
     and ``eta_inf = 1 / sum a_n``. Hence
     ``G_r(t) = G_e + sum_k g_k exp(-z_k t)`` decreases monotonically from
@@ -138,32 +139,41 @@ def prony_series(eigenrate, mode_viscosity, *, volume, tol=4e-16) -> PronySeries
         return PronySeries(G_e, 1.0 / A, np.empty(0), np.empty(0))
     lo, hi = s[:-1].copy(), s[1:].copy()
 
-    def H(z):  # H(-z) = sum a_n / (s_n - z), chunked over roots
-        out = np.empty_like(z)
+    def H(z, slope=False):  # H(-z) = sum a_n / (s_n - z) and its derivative sum a_n / (s_n - z)^2, chunked
+        out, der = np.empty_like(z), np.empty_like(z)
         for c in range(0, z.size, 256):
-            zc = z[c:c + 256]
-            out[c:c + 256] = (a / (s - zc[:, None])).sum(axis=1)
-        return out
+            r = 1.0 / (s - z[c:c + 256, None])
+            out[c:c + 256] = r @ a
+            if slope:
+                der[c:c + 256] = (r * r) @ a
+        return (out, der) if slope else out
 
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        h = H(mid)
-        # on (s_k, s_k+1), H(-z) runs from -inf (z -> s_k+) to +inf (z -> s_k+1-)
-        neg = h < 0
-        lo = np.where(neg, mid, lo)
-        hi = np.where(neg, hi, mid)
-        if np.all(hi - lo <= tol * hi):
-            break
+    # on (s_k, s_k+1), H(-z) increases from -inf (z -> s_k+) to +inf (z -> s_k+1-). Newton steps on
+    # (z - s_k)(s_k+1 - z) H(-z), smooth across the two nearest poles, kept inside the bracket that the
+    # sign of H maintains (a step leaving it is a bisection); a root stops when its step is below tol.
+    left, right = s[:-1], s[1:]
     z = 0.5 * (lo + hi)
-    H_slope = np.empty_like(z)  # |H'(-z)| = sum a_n / (s_n - z)^2
-    for c in range(0, z.size, 256):
-        zc = z[c:c + 256]
-        H_slope[c:c + 256] = (a / (s - zc[:, None]) ** 2).sum(axis=1)
+    active = np.arange(z.size)
+    for _ in range(200):
+        if active.size == 0:
+            break
+        za, la, ha = z[active], lo[active], hi[active]
+        h, dh = H(za, slope=True)
+        q, dq = (za - left[active]) * (right[active] - za), right[active] + left[active] - 2 * za
+        neg = h < 0
+        la, ha = np.where(neg, za, la), np.where(neg, ha, za)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step = za - q * h / (dq * h + q * dh)
+        new = np.where((step >= la) & (step <= ha) & np.isfinite(step), step, 0.5 * (la + ha))
+        done = (np.abs(new - za) <= tol * za) | (ha - la <= tol * ha)
+        z[active], lo[active], hi[active] = new, la, ha
+        active = active[~done]
+    H_slope = H(z, slope=True)[1]  # |H'(-z)| = sum a_n / (s_n - z)^2
     g = 1.0 / (z * H_slope)
     return PronySeries(float(G_e), float(1.0 / A), g, z)
 
 
-def relaxation_modulus(modes: xr.Dataset, t, *, volume, beta=None) -> xr.DataArray:
+def relaxation_modulus(modes: xr.Dataset, t, *, volume, beta=None, where=None) -> xr.DataArray:
     """Stress relaxation modulus G_r(t) of every packing from its modes (sec. IV D, Hatano's t^-1/2).
 
     Each packing's ``(eigenrate, mode_viscosity)`` is turned into an exact
@@ -183,6 +193,8 @@ def relaxation_modulus(modes: xr.Dataset, t, *, volume, beta=None) -> xr.DataArr
         hand use ``cell_volume_from_gstar(modes, gstar).volume``.
     beta : float, optional
         Only this damping ratio (default: all).
+    where : array_like of bool (pressure, packing), optional
+        Only these packings (the others are NaN); default all.
 
     Returns
     -------
@@ -197,7 +209,10 @@ def relaxation_modulus(modes: xr.Dataset, t, *, volume, beta=None) -> xr.DataArr
     vol = vol.broadcast_like(ds["eigenrate"].isel(beta=0, mode=0, drop=True)).transpose("pressure", "packing")
     s, eta = ds["eigenrate"].values, ds["mode_viscosity"].values
     out = np.full(s.shape[:3] + (t.size,), np.nan)
+    where = np.ones(s.shape[:2], bool) if where is None else np.asarray(where, bool)
     for i, j, b in np.ndindex(*s.shape[:3]):
+        if not where[i, j]:
+            continue
         ok = np.isfinite(s[i, j, b]) & np.isfinite(eta[i, j, b]) & (s[i, j, b] > 0) & (eta[i, j, b] > 0)
         if ok.any():
             out[i, j, b] = prony_series(s[i, j, b], eta[i, j, b],
@@ -276,7 +291,8 @@ class RelaxationResult:
 
 
 def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_bootstrap=100, seed=0,
-                        window_fractions=((0.25, 0.75), (1 / 3, 2 / 3), (0.25, 0.5), (0.5, 0.75))) -> RelaxationResult:
+                        window_fractions=((0.25, 0.75), (1 / 3, 2 / 3), (0.25, 0.5), (0.5, 0.75)),
+                        figure_packings=10) -> RelaxationResult:
     """G_r(t) from the modes (:func:`relaxation_modulus`) and its critical power law.
 
     The cell volume of eq. J comes from :func:`cell_volume_from_gstar`.
@@ -309,6 +325,10 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
         Times: log grid from 0.01 tau0 to 10 / (slowest eigenrate).
     n_bootstrap, seed : int
         Bootstrap replicates of the exponent and the seed of their Generator.
+    figure_packings : int or None
+        G_r of every packing at the fitted pressure; at the other pressures
+        (only drawn, not fitted) of the first ``figure_packings`` (None: all),
+        since each packing's Prony series costs O(modes^2) per iteration.
 
     Returns
     -------
@@ -332,7 +352,6 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
     t_hi = 10.0 / s.min()
     n = int(points_per_decade * (math.log10(t_hi) + 2)) + 1
     t = np.logspace(-2, math.log10(t_hi), n)
-    gr = relaxation_modulus(modes, t, volume=vol["volume"], beta=beta)
     g1 = select_beta(gstar, beta)
     dz = g1["delta_z"].mean("packing", skipna=True)
     a = int(np.nanargmin(dz.values))
@@ -341,6 +360,11 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
     if not (np.isfinite(tau_star) and tau_star > 100.0):
         raise AnalysisError(f"relaxation: tau* = eta0/G0 = {tau_star:.3g} tau0 at p/k = {pressure:g} leaves no "
                             "critical regime tau0 << t << tau* to fit")
+    where = np.ones((modes.sizes["pressure"], modes.sizes["packing"]), bool)
+    if figure_packings is not None:
+        where[:, figure_packings:] = False
+    where[int(np.argmin(np.abs(modes["pressure"].values.astype(float) - pressure)))] = True
+    gr = relaxation_modulus(modes, t, volume=vol["volume"], beta=beta, where=where)
     window = (tau_star**0.25, tau_star**0.75)  # the central half, in log t, of tau0 < t < tau*
     one = gr.isel(pressure=a, beta=0).transpose("packing", "t").values
     have = np.isfinite(one).any(axis=1)
