@@ -34,6 +34,7 @@ import numpy as np
 import xarray as xr
 
 from pipeline import analysis, figures
+from pipeline.config import load_config
 from pipeline.errors import AnalysisError
 
 argv_study = sys.argv[1] if __name__ == "__main__" and len(sys.argv) > 1 and not sys.argv[1].startswith("-") else None
@@ -52,8 +53,9 @@ def load(name):
         return ds.load()
 
 
-gstar, modes, dos = load("gstar"), load("modes"), load("dos")
-for name, ds in (("gstar", gstar), ("modes", modes), ("dos", dos)):
+gstar, modes, dos, prestress = load("gstar"), load("modes"), load("dos"), load("modes_prestress")
+config = load_config(STUDY / "config.toml") if (STUDY / "config.toml").exists() else None
+for name, ds in (("gstar", gstar), ("modes", modes), ("dos", dos), ("modes_prestress", prestress)):
     if ds is not None:
         print(f"{name}.nc:", dict(ds.sizes), "| git", ds.attrs.get("git_commit", "?")[:10])
 if gstar is not None:
@@ -63,7 +65,8 @@ if gstar is not None:
 
 # %% [markdown]
 # ## The headline numbers
-# From `summary.json` when the report has been written (with bootstrap errors);
+# From `summary.json` when the report has been written (errors: bootstrap over
+# packings "stat" and spread over the analysis variants "syst", in quadrature);
 # otherwise the collapse fits are redone here without errors (fast).
 
 # %%
@@ -88,15 +91,19 @@ else:
 
 
 def show(rec):
-    """One ``summary.json`` entry as text: value +- error, or why it was not computed."""
+    """One ``summary.json`` entry as text: value +- error (stat, syst), or why it was not computed."""
     v, e = rec.get("value"), rec.get("error")
     if v is None or not np.isfinite(v):
         return "not computed" + (f" ({rec['reason']})" if rec.get("reason") else "")
-    return f"{v:.4g}" + (f" +- {e:.2g}" if e is not None and np.isfinite(e) else "")
+    text = f"{v:.4g}" + (f" +- {e:.2g}" if e is not None and np.isfinite(e) else "")
+    st, sy = rec.get("error_statistical"), rec.get("error_systematic")
+    if sy is not None:
+        text += f" (stat {st:.2g}, syst {sy:.2g})" if st is not None else f" (syst {sy:.2g})"
+    return text
 
 
-for name in ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "eta0_beta_exponent",
-             "eta_inf_beta_exponent", "Gr_exponent", "beta0_max_relative_deviation"):
+for name in analysis.REQUIRED + ("Gr_exponent", "loss_modulus_exponent", "eta_inf_no_sliding",
+                                 "beta0_max_relative_deviation"):
     if name in summary:
         print(f"{name:>30s}: {show(summary[name])}")
 
@@ -115,6 +122,8 @@ drawn = []
 if gstar is not None:
     ax = figures.plot_regimes(gstar)
     drawn.append(figures.save_figure(ax, OUT / "fig2c_regimes.png"))
+    ax = figures.plot_delta_z_scaling(analysis.delta_z_scaling(gstar, n_bootstrap=0))
+    drawn.append(figures.save_figure(ax, OUT / "delta_z_pressure.png"))
     a1, a2 = figures.new_axes(2)
     figures.plot_gstar(gstar, ax=a1)
     figures.plot_gstar_collapse(gstar, value("mu", 1.05), value("lambda", 1.95), ax=a2)
@@ -122,6 +131,7 @@ if gstar is not None:
 
 # %% [markdown]
 # ## Relaxational density of states (Fig. 5) and non-affinity (Fig. 6)
+# Fig. 6 from the pre-stressed modes of a `[nonaffinity]` table when the study has them.
 
 # %%
 if dos is not None:
@@ -129,10 +139,11 @@ if dos is not None:
     figures.plot_dos(dos, ax=a1)
     figures.plot_dos_collapse(dos, value("Delta_prime", 0.47), value("lambda_prime", 1.9), s_max=0.1, ax=a2)
     drawn.append(figures.save_figure(a1, OUT / "fig5_dos.png"))
-if modes is not None:
+fig6 = prestress if prestress is not None else modes
+if fig6 is not None:
     a1, a2 = figures.new_axes(2)
-    figures.plot_nonaffinity(modes, rescaled=False, ax=a1)
-    figures.plot_nonaffinity(modes, s_max=0.1, ax=a2)
+    figures.plot_nonaffinity(fig6, rescaled=False, ax=a1)
+    figures.plot_nonaffinity(fig6, s_max=0.1, ax=a2)
     drawn.append(figures.save_figure(a1, OUT / "fig6_nonaffinity.png"))
 
 # %% [markdown]
@@ -140,15 +151,18 @@ if modes is not None:
 
 # %%
 if gstar is not None and modes is not None:
+    window = ({"beta_min_factor": config.analyses.beta_min_factor, "beta_max": config.analyses.beta_max}
+              if config is not None else {})
     try:
-        bc = analysis.beta_crossover(gstar, modes)
+        bc = analysis.beta_crossover(gstar, modes, min_points=2, n_bootstrap=0, **window)
     except AnalysisError as exc:  # e.g. no beta sweep in this study
         print("beta crossover:", exc)
     else:
-        axes = figures.new_axes(3)
+        axes = figures.new_axes(4)
         figures.plot_beta_dos(bc, ax=axes[0])
         figures.plot_beta_gstar(gstar, pressure=bc.pressure, ax=axes[1])
         figures.plot_beta_viscosities(bc, ax=axes[2])
+        figures.plot_beta_local_slopes(bc, ax=axes[3])
         drawn.append(figures.save_figure(axes[0], OUT / "fig7_beta.png"))
         print(f"eta0 ~ beta^{bc.eta0_exponent.value:.3f}, eta_inf ~ beta^{bc.eta_inf_exponent.value:.3f} "
               f"at Delta z = {bc.delta_z:.3g}")

@@ -670,6 +670,10 @@ def _crossover_section(outcomes):
             f"([analyses] beta_min_factor x Delta z^2 < beta <= beta_max: the paper's Delta z^2 << beta, below the "
             f"saturation of eta_inf): eta0 ~ beta^{r.eta0_exponent.value:.3f}, eta_inf ~ "
             f"beta^{r.eta_inf_exponent.value:.3f}. ")
+    if len(r.window_betas) < 3:
+        text += (f"Only {len(r.window_betas)} betas of the sweep lie in this window, so these are "
+                 f"{len(r.window_betas)}-point slopes without a systematic error (the window cannot lose an end); "
+                 "betas between the decades in [beta_sweep] betas would resolve it. ")
     if math.isfinite(r.eta_inf_limit.value):
         text += (f"Above beta ~ 1 eta_inf saturates. That is physics of the model, not noise: with rotations a "
                  f"packing has 3N' - 2 degrees of freedom and about 2N' contacts, so a deformation with no sliding "
