@@ -12,6 +12,7 @@ from pipeline.analysis.collapse import (
     check_inside_grid,
     collapse_quality,
     houdayer_hartmann_terms,
+    minimise_collapse,
     objective_value,
 )
 from pipeline.errors import CollapseError
@@ -126,3 +127,32 @@ def test_bootstrap_hands_its_generator_to_every_refit():
 
     reps, failed = bootstrap_collapse(refit, 3, rng, 10.0, (np.linspace(0, 1, 3),), "test")
     assert failed == 0 and reps.shape == (3, 1) and all(r is rng for r in seen)
+
+
+def test_terms_add_up():
+    assert Terms(1.5, 2, 3) + Terms(4.0, 5, 6) == Terms(5.5, 7, 9)
+
+
+def test_minimise_collapse_finds_a_known_minimum_to_its_tolerance():
+    """chi2 = 1e4 [(a - 0.3)^2 + (b - 1.7)^2] + 5 over 5 terms: minimum 1 at (0.3, 1.7), found to ~xatol."""
+
+    def terms_of(p):  # one point (n_params,) or a batch (P, n_params)
+        p = np.asarray(p, float)
+        chi2 = 1e4 * ((p[..., 0] - 0.3) ** 2 + (p[..., 1] - 1.7) ** 2) + 5.0
+        return Terms(chi2, np.full(np.shape(chi2), 5), np.full(np.shape(chi2), 6))
+
+    grid = (np.linspace(0, 1, 6), np.linspace(1, 3, 5))
+    best = minimise_collapse(terms_of, grid, min_overlap=0.5, xatol=1e-7)
+    np.testing.assert_allclose(best.params, [0.3, 1.7], atol=1e-6)
+    assert best.quality == pytest.approx(1.0, abs=1e-9)
+    again = minimise_collapse(terms_of, grid, start=[0.9, 2.9], xatol=1e-7)
+    np.testing.assert_allclose(again.params, [0.3, 1.7], atol=1e-6)
+
+
+def test_bootstrap_replicates_on_the_edges_count():
+    """Closed range (as check_inside_grid) and quality up to max_quality included."""
+    grids = (np.linspace(0, 1, 5),)
+    fits = iter([Minimum(np.array([0.0]), 10.0, Terms(10.0, 1, 1)), Minimum(np.array([1.0]), 1.0, Terms(1.0, 1, 1)),
+                 Minimum(np.array([0.9]), 1.0, Terms(1.0, 1, 1)), Minimum(np.array([0.1]), 1.0, Terms(1.0, 1, 1))])
+    reps, failed = bootstrap_collapse(lambda rng: next(fits), 4, None, 10.0, grids, "test")
+    assert failed == 0 and reps[:, 0].tolist() == [0.0, 1.0, 0.9, 0.1]
