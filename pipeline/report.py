@@ -643,10 +643,28 @@ def _scaling_section(outcomes, summ):
             pairs.append(f"{name} = {a['value']:.3f} in Delta z gives 2 x {name} = {2 * x.value * a['value']:.3f}, "
                          f"and the direct collapse in (p/k)^(1/2) gives {twin} = {_fmt_entry(b)}")
     text += ("; ".join(pairs) + ". ") if pairs else "(the twin collapses were not computed). "
-    text += ("Where the (p/k)^(1/2) exponents are closer to the paper's numbers than the Delta z ones, the "
-             "difference to the paper lies in how Delta z depends on p in these packings (x differs from 1/2), "
-             "not in G* itself. Finite size is one candidate: at the lowest pressures 1/Delta z approaches the "
-             "box size; this report does not measure it.")
+    closer, farther = [], []
+    for name, twin in (("mu", "mu_sqrtp"), ("lambda", "lambda_sqrtp"), ("lambda_prime", "lambda_prime_sqrtp")):
+        a, b = summ.get(name, {}).get("value"), summ.get(twin, {}).get("value")
+        if a is not None and b is not None:
+            paper = PAPER[name][0]
+            (closer if abs(b - paper) < abs(a - paper) else farther).append(
+                f"{name} ({a:.3f} -> {b:.3f}, paper {paper:g})")
+    off_half = abs(x.value - 0.5) > 2 * x.error if math.isfinite(x.error) else False
+    if closer:
+        text += ("Measured in (p/k)^(1/2) the exponents move towards the paper's for " + ", ".join(closer)
+                 + (("; not for " + ", ".join(farther)) if farther else "") + ". ")
+        if not farther and off_half:
+            text += ("So the gap between this run's Delta z exponents and the paper's lies in how Delta z depends "
+                     "on p in these packings (x differs from 1/2 by more than two standard errors), not in G* "
+                     "itself. ")
+    elif farther:
+        text += "Measured in (p/k)^(1/2) none of the exponents moves towards the paper's. "
+    if off_half:
+        text += ("Finite size is one candidate for x != 1/2 (at the lowest pressures 1/Delta z approaches the box "
+                 "size); this report does not measure it.")
+    else:
+        text += "x is consistent with 1/2 within two standard errors."
     return md + [text, ""]
 
 
@@ -953,7 +971,7 @@ def _refuse(root, lost, why):
     raise InputError(f"refusing to replace {Path(root) / 'report.md'} with a report that has less: {why}; "
                      f"{len(lost)} of its numbers would be lost ({', '.join(lost[:6])}"
                      f"{', ...' if len(lost) > 6 else ''}). Restore the missing data, or move the old report "
-                     "away (or pass force=True) to write a partial one")
+                     "away, or force it (--force) to write a partial one")
 
 
 def write_report(config, results_root="results", *, benchmarks_dir="results/benchmarks", n_bootstrap=100,

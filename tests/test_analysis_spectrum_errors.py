@@ -3,7 +3,6 @@
 import warnings
 
 import numpy as np
-import pytest
 import xarray as xr
 
 from pipeline.analysis.spectrum import dos_collapse, nonaffinity_collapse
@@ -47,9 +46,6 @@ def test_binned_error_is_the_standard_error_of_the_mean():
     np.testing.assert_allclose(ratio, np.sqrt((n[ok] - 1) / (2 * n[ok] - 1)), rtol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="spectrum._dos_of drops the rates outside s_range before binning, so D(s) is "
-                                       "normalised over the in-range modes (pipeline.datasets.density_of_states "
-                                       "normalises over all modes)")
 def test_dos_with_a_bin_range_is_normalised_over_all_modes():
     """With ``s_range`` cutting the fast band, sum D ds per pressure is the fraction of modes inside the range.
 

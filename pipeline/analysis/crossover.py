@@ -12,6 +12,7 @@ Input: ``gstar.nc`` and ``modes.nc`` with several betas at one pressure
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +34,7 @@ from pipeline.analysis.stats import (
     slope_window,
 )
 from pipeline.datasets import density_of_states
-from pipeline.errors import AnalysisError, CollapseError
+from pipeline.errors import AnalysisError, CollapseError, JamrheoWarning
 from pipeline.linalg import factorize
 from pipeline.matrices import LinearSystem, linear_system, relative_displacement_operators
 
@@ -243,10 +244,11 @@ def _beta_dos(modes, pressure, betas, dz, s_max, n_bins, s_range, min_count, max
         s = m["eigenrate"].transpose("beta", "packing", "mode").values.astype(float)
         s = np.where(np.isfinite(s) & (s > 0), s, np.nan)
         s_lo, s_hi, nb = dos_bin_range(s, n_bins, s_range)
-        rates = xr.DataArray(np.where((s >= s_lo) & (s <= s_hi), s, np.nan)[None].transpose(0, 2, 1, 3),
-                             dims=("pressure", "packing", "beta", "mode"),
+        rates = xr.DataArray(s[None].transpose(0, 2, 1, 3), dims=("pressure", "packing", "beta", "mode"),
                              coords={"pressure": [pressure], "beta": m["beta"].values})
-        dos = density_of_states(rates, nb, s_lo, s_hi).isel(pressure=0, drop=True)
+        with warnings.catch_warnings():   # rates outside s_range count in the normalisation, unbinned
+            warnings.filterwarnings("ignore", message=r".* lie outside the DOS range", category=JamrheoWarning)
+            dos = density_of_states(rates, nb, s_lo, s_hi).isel(pressure=0, drop=True)
     else:
         require_variables(modes, ("dos", "mode_count"), "beta_crossover's D(s) of a dos.nc dataset")
         dos = modes.sel(pressure=pressure, method="nearest")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,7 +47,7 @@ from pipeline.analysis.stats import (
 )
 from pipeline.analysis.variants import VariantTable
 from pipeline.datasets import density_of_states
-from pipeline.errors import AnalysisError, CollapseError
+from pipeline.errors import AnalysisError, CollapseError, JamrheoWarning
 
 logger = logging.getLogger(__name__)
 
@@ -118,10 +119,13 @@ def _dos_of(s, idx, pressures, dz, edges):
             dzm[a] = np.nanmean(dz[a, i])
     rates = xr.DataArray(arr, dims=("pressure", "packing", "beta", "mode"),
                          coords={"pressure": pressures, "beta": [0.0]})
-    # rates outside the range are dropped from the histogram deliberately by the caller's choice of range
+    # D(s) is a density per mode of the ensemble: rates outside the caller's range (e.g. the fast band) are
+    # not binned but still count in the normalisation, as density_of_states does; its warning about them is
+    # expected here
     s_lo, s_hi, n_bins = edges
-    arr_in = np.where((arr >= s_lo) & (arr <= s_hi), arr, np.nan)
-    out = density_of_states(rates.copy(data=arr_in), n_bins, s_lo, s_hi).isel(beta=0, drop=True)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".* lie outside the DOS range", category=JamrheoWarning)
+        out = density_of_states(rates, n_bins, s_lo, s_hi).isel(beta=0, drop=True)
     return out.assign_coords(delta_z=("pressure", dzm))
 
 
