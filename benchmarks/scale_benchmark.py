@@ -388,9 +388,9 @@ def packing_section(seeds, sizes):
 # N = 65536 in subprocesses (peak memory)
 
 
-def _child(task, n, k):
+def _child(task, n, k, path=None):
     """Run one large task in this process; print its record as JSON."""
-    packing, t_pack = get_packing(n, 1e-4)
+    packing, t_pack = (read_packing(path), 0.0) if path else get_packing(n, 1e-4)
     system = linear_system(contact_geometry(packing), beta=1.0)
     t0 = time.perf_counter()
     if task == "gstar":
@@ -405,18 +405,20 @@ def _child(task, n, k):
     else:
         full = unit_matrix(system.geometry)
         rec = {"fill": time_unit(full)[1]}
-    rec.update(task=task, N=n, n_interior=system.n_interior, wall_s=time.perf_counter() - t0,
+    rec.update(task=task, N=packing.n_particles, packing=str(path or "cached make_packing"),
+               n_interior=system.n_interior, wall_s=time.perf_counter() - t0,
                packing_s=t_pack, peak_rss_gib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
                load_end=load())
     print(json.dumps(rec))
 
 
-def large_section(n=65536, k=200):
+def large_section(n=65536, k=200, path=None):
     rows = []
     for task in ("unit", "gstar", "modes"):
         l0 = load()
-        proc = subprocess.run([sys.executable, __file__, "--child", task, "--child-n", str(n), "--child-k", str(k)],
-                              capture_output=True, text=True)
+        extra = ["--large-packing", str(path)] if path else []
+        proc = subprocess.run([sys.executable, __file__, "--child", task, "--child-n", str(n), "--child-k", str(k),
+                               *extra], capture_output=True, text=True)
         if proc.returncode:
             rows.append({"task": task, "status": "failed", "stderr": proc.stderr[-2000:]})
             continue
@@ -469,6 +471,8 @@ def main(argv=None):
     ap.add_argument("--pack-sizes", type=int, nargs="*", default=[16384, 65536])
     ap.add_argument("--linalg-sizes", type=int, nargs="+", default=[4096, 16384])
     ap.add_argument("--quick", action="store_true", help="1 round, N <= 4096 only, 2 seeds, no large packings")
+    ap.add_argument("--large-packing", help="packing file for the large section (default: make_packing N=65536, "
+                                            "cached)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--child-n", type=int, default=65536, help=argparse.SUPPRESS)
     ap.add_argument("--child-k", type=int, default=200, help=argparse.SUPPRESS)
@@ -476,7 +480,7 @@ def main(argv=None):
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     with _harness.pin_threads():
         if args.child:
-            _child(args.child, args.child_n, args.child_k)
+            _child(args.child, args.child_n, args.child_k, args.large_packing)
             return
         if args.quick:
             args.repeat, args.seeds, args.pack_sizes = 1, args.seeds[:2], []
@@ -501,7 +505,7 @@ def main(argv=None):
             record["packing"] = packing_section(args.seeds, args.pack_sizes)
             _harness.write_json(record, OUT)
         if "large" in args.sections:
-            record["large"] = large_section()
+            record["large"] = large_section(path=args.large_packing)
         record["targets"] = targets(record)
         record["meta"]["loadavg_end"] = _harness.load_average()
         record["meta"]["finished"] = _harness.utc_now()
