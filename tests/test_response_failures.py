@@ -150,6 +150,28 @@ def test_amg_just_above_and_below_its_tolerance(system, reference):
     np.testing.assert_allclose(rescued.modulus, reference.modulus, rtol=1e-12)
 
 
+
+def test_amg_with_a_non_finite_iterate_fails_and_says_so(system, reference, monkeypatch):
+    """GMRES (scipy) returning NaN: no value, residual inf, the message per frequency, direct takes over."""
+
+    def nan_gmres(a, b, **kwargs):
+        return np.full(b.shape, np.nan, complex), 0
+
+    monkeypatch.setattr(pipeline.response_methods.spla, "gmres", nan_gmres)
+    res = amg(system, OMEGA, tol=1e-10)
+    assert not res.converged.any() and np.all(np.isinf(res.residual)) and np.all(res.modulus == 0)
+    assert set(res.info["failures"].values()) == {"non-finite iterate"}
+    out = complex_shear_modulus(system, OMEGA, method="amg")
+    assert out.fallback.all()
+    np.testing.assert_allclose(out.modulus, reference.modulus, rtol=1e-12)
+
+
+def test_amg_failure_messages_name_the_residual(system):
+    res = amg(system, OMEGA[:2], tol=1e-10, maxiter=1, restart=3)
+    for w, r in zip(OMEGA[:2], res.residual):
+        msg = res.info["failures"][float(w)]
+        assert msg.startswith("GMRES info") and f"residual {r:.2e} > tol 1.0e-10" in msg
+
 # ----------------------------------------------------------------------------- krylov
 
 
