@@ -233,12 +233,13 @@ def _write(rows_gstar=None, modes=None):
     _harness.write_json(data, OUT_DIR / "response.json")
 
 
-def plot(path=OUT_DIR / "response.png"):
+def plot(path=None):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    path = OUT_DIR / "response.png" if path is None else path
     rows = _STATE["gstar"]
     markers = {"direct": "o", "amg": "s", "krylov": "*", "spectral": "D", "spsolve": "x",
                "krylov@superlu": "*", "krylov@cvxopt": "P", "krylov@pardiso": "X", "krylov@cholmod": "h"}
