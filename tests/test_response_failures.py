@@ -230,8 +230,6 @@ def test_krylov_below_round_off_falls_back_to_direct():
     assert out.info["fallback_reason"].startswith(f"krylov did not reach tol 1.0e-17 at {OMEGA.size} of")
 
 
-@pytest.mark.xfail(strict=True, reason="krylov's _Basis.extend keeps round-off columns once V spans the space: "
-                                       "926 columns in R^190 at tol 1e-14, residual 1e-8 (reported to H11)")
 def test_krylov_basis_never_exceeds_the_dimension(system):
     """An orthonormal basis of the n interior DOFs has at most n columns, however tight the tolerance."""
     res = krylov(system, OMEGA, tol=1e-14)
