@@ -11,9 +11,11 @@ from pipeline.analysis.collapse import (
     bootstrap_collapse,
     check_inside_grid,
     collapse_quality,
+    houdayer_hartmann_batch,
     houdayer_hartmann_terms,
     minimise_collapse,
     objective_value,
+    pad_curves,
 )
 from pipeline.errors import CollapseError
 
@@ -156,3 +158,41 @@ def test_bootstrap_replicates_on_the_edges_count():
                  Minimum(np.array([0.9]), 1.0, Terms(1.0, 1, 1)), Minimum(np.array([0.1]), 1.0, Terms(1.0, 1, 1))])
     reps, failed = bootstrap_collapse(lambda rng: next(fits), 4, None, 10.0, grids, "test")
     assert failed == 0 and reps[:, 0].tolist() == [0.0, 1.0, 0.9, 0.1]
+
+
+#: A three-point curve and a two-point one (test below): chi2 = 2/3 + 1/6 + 1/6 = 1 over 3 terms, 5 points
+UNEVEN = [Curve(np.array([0.0, 1.0, 2.0]), np.array([0.0, 1.0, 0.0]), np.ones(3)),
+          Curve(np.array([0.5, 1.5]), np.array([0.0, 0.0]), np.ones(2))]
+
+
+def test_bracketing_points_of_a_longer_curve_by_hand():
+    """Each point of the short curve is compared with the two points of the long one that bracket it.
+
+    * long curve, x = 1: the short one spans it; line through (0.5, 0), (1.5, 0): K = 2,
+      K_x = 2, K_xx = 5/2, det = 1, Y = 0, dY^2 = 5/2 - 4 + 2 = 1/2: 1 / (3/2) = 2/3.
+      x = 0 and x = 2 lie outside the short curve: no term.
+    * short curve, x = 0.5: bracket (0, 0), (1, 1): Y = 1/2, dY^2 = 1 - 1 + 1/2 = 1/2: (1/4) / (3/2) = 1/6.
+    * short curve, x = 1.5: bracket (1, 1), (2, 0): Y = 1/2, K_x = 3, K_xx = 5, det = 1,
+      dY^2 = 5 - 9 + 9/2 = 1/2: 1/6.
+    """
+    t = houdayer_hartmann_terms(UNEVEN)
+    assert (t.n_terms, t.n_points) == (3, 5) and t.chi2 == pytest.approx(1.0, rel=1e-13)
+
+
+def test_batch_with_padding_invalid_points_and_a_batch_axis():
+    """The vectorised form: NaN padding and points with dy <= 0 or NaN take no part; leading axes are a batch."""
+    x = np.array([[0.0, 1.0, 2.0, 7.0], [0.5, 1.5, np.nan, 3.0]])
+    y = np.array([[0.0, 1.0, 0.0, 9.0], [0.0, 0.0, 1.0, np.nan]])
+    dy = np.array([[1.0, 1.0, 1.0, 0.0], [1.0, 1.0, 1.0, 1.0]])  # (7, 9) has dy = 0, (3, nan) y = nan
+    chi2, n_terms, n_points = houdayer_hartmann_batch(x, y, dy)
+    assert (int(n_terms), int(n_points)) == (3, 5) and float(chi2) == pytest.approx(1.0, rel=1e-13)
+    two = [np.pad(a, ((0, 0), (0, 2)), constant_values=np.nan) for a in pad_curves(THREE[:2])]  # (2, 4)
+    xb, yb, db = (np.stack([p, q]) for p, q in zip(two, (x, y, dy)))
+    chi2, n_terms, n_points = houdayer_hartmann_batch(xb, yb, db)  # (2 families, 2 curves, 4 points)
+    first = houdayer_hartmann_terms(THREE[:2])
+    np.testing.assert_allclose(chi2, [first.chi2, 1.0], rtol=1e-13)
+    assert n_terms.tolist() == [first.n_terms, 3] and n_points.tolist() == [4, 5]
+
+
+def test_no_curves_no_terms():
+    assert houdayer_hartmann_terms([]) == Terms(0.0, 0, 0)
