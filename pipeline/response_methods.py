@@ -395,6 +395,7 @@ class _Basis:
                 w -= vt.T @ (vt @ w)
         out, done = [], []
         start = 0
+        room = self.vt.shape[1] - self.m  # an orthonormal basis of R^n has at most n columns
         for size in sizes:
             wi = w[:, start:start + size]
             start += size
@@ -403,7 +404,19 @@ class _Basis:
                     wi = wi - q @ (q.T @ wi)
             q, r, _ = scipy.linalg.qr(wi, mode="economic", pivoting=True)
             rank = int(np.sum(np.abs(np.diag(r)) > drop)) if r.size else 0
+            rank = min(rank, room - sum(d.shape[1] for d in done))
             q = q[:, :rank]
+            if rank and np.abs(r[rank - 1, rank - 1]) < 1e-6:
+                # a column that was nearly in span(V) is mostly round-off once normalised:
+                # orthogonalise the normalised columns once more ("twice is enough" again)
+                if self.m:
+                    q = q - vt.T @ (vt @ q)
+                for d in done:
+                    q = q - d @ (d.T @ q)
+                q, r2 = np.linalg.qr(q)
+                keep = np.abs(np.diag(r2)) > 0.5  # columns that were round-off through and through go
+                q = q[:, keep]
+                rank = q.shape[1]
             out.append(q)
             if rank:
                 done.append(q)
