@@ -90,3 +90,28 @@ def test_local_log_slope_and_slope_window_by_hand():
     # non-positive values give NaN slopes next to them, not warnings
     s = local_log_slope(np.array([1.0, 0.0, 4.0, 8.0]), np.array([1.0, 2.0, 4.0, 8.0]))
     assert np.isnan(s[:3]).all() and s[3] == pytest.approx(1.0)
+
+
+def test_slope_window_picks_the_longest_run_and_interpolates_both_edges():
+    """Segment slopes 0 x4, 1/2 x4, 1 x4, 1/2 x2, 1 x2 on ln-uniform points (lx = k/4), y from 0.01.
+
+    Centred differences at the points: 0 (k <= 3), 1/4, 1/2 (k = 5..7), 3/4, 1 (k = 9..11),
+    3/4, 1/2 (k = 13), 3/4, 1, 1. In the band [0.3, 0.7]: k = 5..7 (the longest run) and k = 13.
+    Lower edge: from 1/2 (k = 5) down to 1/4 (k = 4) through 0.3: lx = 1.25 - 0.25 (0.2 / 0.25) = 1.05;
+    upper edge: from 1/2 (k = 7) up to 3/4 (k = 8) through 0.7: lx = 1.75 + 0.25 (0.2 / 0.25) = 1.95.
+    """
+    seg = np.array([0.0] * 4 + [0.5] * 4 + [1.0] * 4 + [0.5] * 2 + [1.0] * 2)
+    lx = np.arange(seg.size + 1) / 4
+    y = 0.01 * 10 ** np.concatenate([[0.0], np.cumsum(seg / 4)])
+    x = 10**lx
+    expected = [0, 0, 0, 0, 0.25, 0.5, 0.5, 0.5, 0.75, 1, 1, 1, 0.75, 0.5, 0.75, 1, 1]
+    np.testing.assert_allclose(local_log_slope(y, x), expected, atol=1e-12)
+    lo, hi, decades = slope_window(x, y, (0.3, 0.7))
+    assert (math.log10(lo), math.log10(hi), decades) == (pytest.approx(1.05), pytest.approx(1.95), pytest.approx(0.9))
+    # three positive points suffice (here none is in the band)
+    assert slope_window(x[:3], y[:3], (0.3, 0.7))[2] == 0.0
+
+
+def test_mean_sem_of_one_column():
+    mean, sem = mean_sem(np.array([[1.0], [3.0]]), np.array([0, 1]))
+    assert mean.tolist() == [2.0] and sem == pytest.approx([1.0])
