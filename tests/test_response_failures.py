@@ -18,10 +18,10 @@ import scipy.sparse.linalg as spla
 import pipeline.modes
 import pipeline.modes_methods
 import pipeline.response_methods
-from pipeline.errors import ConvergenceError, SolverError
+from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.gallery import jittered_network
 from pipeline.linalg import factorize
-from pipeline.matrices import linear_system
+from pipeline.matrices import RotationCondensation, linear_system
 from pipeline.modes import relaxational_modes
 from pipeline.modes_methods import EigenResult
 from pipeline.response import complex_shear_modulus
@@ -72,8 +72,8 @@ def test_direct_reports_the_residual_of_an_inaccurate_factorisation(system, refe
     # x2 = x* (1 - (eps/(1+eps))^2): G* = (c + a.x) / Omega is off too
     err = np.abs(res.modulus / reference.modulus - 1)
     assert np.all(err > 0.1 * expected)
-    for on_failure in ("fallback", "raise"):
-        with pytest.raises(SolverError, match="direct solve residual"):
+    for on_failure in ("fallback", "raise"):  # direct is the reference: no fallback is even tried
+        with pytest.raises(SolverError, match=r"^direct solve residual [^;]*$"):
             complex_shear_modulus(system, OMEGA, method="direct", on_failure=on_failure)
 
 
@@ -109,6 +109,16 @@ def test_spectral_with_wrong_rates_fails_and_falls_back_to_direct(system, refere
     _rates_off_by(monkeypatch, 1e-3)
     res = spectral(system, OMEGA, tol=1e-10)
     assert not res.converged.any()
+    # the residual is that of the modal field with the wrong rates, gamma = 1 (the definition, recomputed)
+    pairs = pipeline.response_methods.dense_modes(system)
+    c = system.volume * pairs.vectors[-1]
+    field = pairs.vectors @ (c[:, None] / (pairs.eigenrate[:, None] + 1j * OMEGA[None, :]))
+    q = RotationCondensation(system).restore(field)
+    q = q / q[-1]
+    n = system.n_interior
+    r = (system.bordered_stiffness() @ q)[:n] + 1j * OMEGA * (system.bordered_damping() @ q)[:n]
+    a = system.stiffness_strain[:, None] + 1j * OMEGA * system.damping_strain[:, None]
+    np.testing.assert_allclose(res.residual, np.linalg.norm(r, axis=0) / np.linalg.norm(a, axis=0), rtol=1e-6)
     assert np.all((res.residual > 1e-6) & (res.residual < 1.0))
     assert np.all(np.abs(res.modulus / reference.modulus - 1) > 1e-6)  # the values really are wrong
     fixed = complex_shear_modulus(system, OMEGA, method="spectral")
@@ -312,3 +322,14 @@ def test_dense_eigensolver_failure_from_lapack(system, monkeypatch):
     monkeypatch.setattr(pipeline.modes_methods.scipy.linalg, "eigh", fails)
     with pytest.raises(SolverError, match="leading minor of order 3"):
         relaxational_modes(system, method="dense")
+
+
+def test_dispatch_validates_tol_picks_auto_and_times_itself(system):
+    for tol in (0.0, 1.0, float("nan"), -1e-10, "1e-10"):
+        with pytest.raises(InputError, match="tol must be in"):
+            complex_shear_modulus(system, OMEGA, tol=tol)
+    big = linear_system(jittered_network(rows=12), beta=1.0)  # n_interior > 200
+    assert complex_shear_modulus(big, OMEGA, method="auto").requested == "krylov"
+    assert complex_shear_modulus(big, OMEGA[:3], method="auto").requested == "direct"
+    res = complex_shear_modulus(system, OMEGA, method="direct")
+    assert 0 < res.wall_time < 60 and res.requested == "direct" and not res.fallback.any()
