@@ -21,12 +21,10 @@ function of this module:
    built from a cell list (O(N) per force evaluation). Below p = 1e-2 the
    target is approached down a ladder of pressures
    (:func:`pressure_ladder`, a factor 10^(1/2) per stage), each stage
-   relaxed from the previous one to the residual ``RUNG_RESIDUAL`` = 1e-2
-   at p >= 1e-3 and to ``FIRE_HANDOVER`` = 1e-3 below (a high rung only has
-   to keep the state near force balance while the pressure falls: relaxing
-   it to 1e-3 cost 4x the FIRE steps, at N = 16384 more than the target
-   stage; loose low rungs slow the target stage down, 2x at p = 1e-6;
-   ``results/benchmarks/packing_notes.md``). Each stage is one FIRE
+   relaxed to the residual ``FIRE_HANDOVER`` from the previous one (looser
+   rungs were measured and not adopted: fewer rung steps, but a slower
+   target stage on average, ``results/benchmarks/packing_notes.md``).
+   Each stage is one FIRE
    minimisation run as chunked kernel calls that carry FIRE's state over,
    so that ``progress`` is called every ~0.2 s.
 3. Newton polish of the enthalpy over the non-rattlers and the box
@@ -122,10 +120,7 @@ NEWTON_ENERGY_BELOW = 1e-7
 FIRE_CHUNK_WORK = 8_000_000
 #: minimum FIRE steps per kernel call
 FIRE_CHUNK_MIN = 200
-#: residual to which the ladder's FIRE stages (above the target) at p >= RUNG_LOOSE_ABOVE are relaxed;
-#: the lower rungs are relaxed to FIRE_HANDOVER
-RUNG_RESIDUAL = 1e-2
-RUNG_LOOSE_ABOVE = 1e-3
+
 
 
 # --------------------------------------------------------------------------- state
@@ -690,8 +685,7 @@ def _decompress(state: JammingState, ladder: list[float], max_steps: int) -> Non
         budget = max_steps - state.fire_steps
         if budget <= 0:
             break
-        rung = RUNG_RESIDUAL if p_goal >= RUNG_LOOSE_ABOVE else FIRE_HANDOVER
-        _fire_stage(state, p_goal, rung, 1e-3, budget, "decompress")
+        _fire_stage(state, p_goal, FIRE_HANDOVER, 1e-3, budget, "decompress")
 
 
 def _target_handover(p_target: float, n: int) -> float:
