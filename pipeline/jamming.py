@@ -31,10 +31,7 @@ function of this module:
    log-strain: the sparse Hessian (the stiffness of eqn:V with its
    pre-stress term, bordered by the box row, :func:`enthalpy_system`), one
    particle pinned to remove the translations, a SuperLU solve; quadratic
-   convergence to the round-off floor. Far from the minimum (residual +
-   pressure error > ``NEWTON_ENERGY_BELOW``) a damped step that lowers the
-   enthalpy is accepted even if the largest force grows (contacts still
-   change there); near it the residual must fall.
+   convergence to the round-off floor.
 4. Rattler release: before Newton, and after every trial step, each rattler
    that still carries a force is moved, non-rattlers fixed, to the nearest
    spot where it overlaps nothing (:func:`free_spot`). A disk left with one
@@ -112,15 +109,10 @@ MAX_ATTEMPTS = 16
 CONTINUATION_STEPS = 20_000
 #: Newton iterations of one polish
 NEWTON_MAX_ITER = 12
-#: step lengths a Newton trial step is damped through
-NEWTON_DAMPING = (1.0, 0.5, 0.25, 0.125, 1 / 16, 1 / 32, 1 / 64)
-#: residual + |p / p_target - 1| above which a Newton step that lowers the enthalpy is accepted
-NEWTON_ENERGY_BELOW = 1e-7
 #: FIRE steps x particles per kernel call (~0.2 s of work; see :func:`_fire_stage`)
 FIRE_CHUNK_WORK = 8_000_000
 #: minimum FIRE steps per kernel call
 FIRE_CHUNK_MIN = 200
-
 
 
 # --------------------------------------------------------------------------- state
@@ -635,9 +627,8 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
                       f"smallest radius at iteration {it} (near-singular Hessian)")
             break
         merit = st.residual + abs(gp)
-        energy = 0.5 * float(np.sum(st.overlap ** 2))
         accepted = False
-        for damp in NEWTON_DAMPING:
+        for damp in (1.0, 0.5, 0.25, 0.125):
             new = position.copy()
             new[mi] += damp * step[:-1].reshape(-1, 2)
             de = damp * step[-1]
@@ -647,13 +638,7 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
             merit_new = st_new.residual + abs(st_new.pressure / p_target - 1.0)
             if logger.isEnabledFor(logging.DEBUG):
                 _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de)
-            # enthalpy change dH = dU + p d(L^2), exact while it is far above round-off: far from the
-            # minimum (contacts still changing) a step that lowers H is progress even if the largest
-            # force grows; near it the residual decides
-            d_enthalpy = (0.5 * float(np.sum(st_new.overlap ** 2)) - energy
-                          + p_target * box * box * math.expm1(2.0 * de))
-            descent = merit > NEWTON_ENERGY_BELOW and d_enthalpy < 0.0
-            if merit_new < merit or descent or (st_new.residual < tol_eff and merit_new < 2 * merit):
+            if merit_new < merit or (st_new.residual < tol_eff and merit_new < 2 * merit):
                 accepted = True
                 break
         if not accepted:
