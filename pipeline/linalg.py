@@ -50,8 +50,9 @@ Backends
     required).
 
 ``backend="auto"`` (the default, see :data:`PREFERENCE`) takes the first
-installed backend of the preference list for a real matrix and ``superlu``
-for a complex one; a missing optional backend is skipped silently, and a
+installed backend of the preference list for a real matrix of at least
+:data:`SMALL_BELOW` unknowns, and ``superlu`` for a smaller or a complex
+one; a missing optional backend is skipped silently, and a
 Cholesky factorisation that finds the matrix not positive definite is
 redone by ``superlu`` (logged).  :func:`use_backend` (or the environment
 variable ``JAMRHEO_LINALG_BACKEND``) changes the default for a block of
@@ -82,6 +83,7 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "BACKENDS",
     "PREFERENCE",
+    "SMALL_BELOW",
     "ORDERINGS",
     "Analysis",
     "Factorization",
@@ -101,6 +103,8 @@ BACKENDS = {"cholmod": "sksparse.cholmod", "pardiso": "pypardiso", "cvxopt": "cv
 #: factorisation of K + sigma B takes ~0.08 s with PARDISO, ~0.12 s with cvxopt's CHOLMOD, 0.2-0.5 s
 #: with Debian's CHOLMOD (OpenBLAS or netlib BLAS) and ~0.3 s with the postordered SuperLU).
 PREFERENCE = ("pardiso", "cvxopt", "cholmod", "superlu")
+#: Unknowns below which ``backend="auto"`` uses ``superlu`` without importing any optional backend
+SMALL_BELOW = 2000
 #: Fill-reducing orders of the ``superlu`` backend (``auto`` = ``MMD_AT_PLUS_A``), each
 #: postordered by the elimination tree; ``NATURAL`` keeps the matrix as given.
 ORDERINGS = ("auto", "MMD_AT_PLUS_A", "COLAMD", "NATURAL")
@@ -175,15 +179,22 @@ def use_backend(name: str):
         _DEFAULT.reset(token)
 
 
-def _resolve(backend, complex_matrix):
-    """The backend that will factorise: ``superlu`` for complex matrices, else the request or the preference."""
+def _resolve(backend, complex_matrix, n):
+    """The backend that will factorise: ``superlu`` for complex matrices, else the request or the preference.
+
+    ``auto`` takes ``superlu`` below :data:`SMALL_BELOW` unknowns (milliseconds for every backend:
+    no optional library is imported), else the first backend of :data:`PREFERENCE` that imports
+    (the later ones are not probed).
+    """
     backend = _check_backend(backend)
     if backend == "auto":
         backend = default_backend()
     if complex_matrix:
         return "superlu"
     if backend == "auto":
-        return available_backends()[0]
+        if n < SMALL_BELOW:
+            return "superlu"
+        return next(name for name in PREFERENCE if _module(name) is not None)
     if _module(backend) is None:
         logger.info("linalg backend %s is not installed (%s); using superlu", backend, BACKENDS[backend])
         return "superlu"
@@ -359,7 +370,7 @@ def analyze(matrix, what: str, *, backend: str = "auto", ordering: str = "auto",
     if ordering not in ORDERINGS:
         raise InputError(f"unknown ordering {ordering!r}; choose one of {', '.join(ORDERINGS)}")
     a = _csc(matrix)
-    name = _resolve(backend, np.iscomplexobj(a.data))
+    name = _resolve(backend, np.iscomplexobj(a.data), a.shape[0])
     cls = {"superlu": _SuperLU, "cvxopt": _Cvxopt, "pardiso": _Pardiso, "cholmod": _Cholmod}[name]
     return cls(a, what, reason, ordering)
 

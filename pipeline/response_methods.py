@@ -594,7 +594,7 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 4, m
             active[:] = True
             continue
         bad = np.flatnonzero(active)
-        if bad.size == 0 or m >= max_basis:
+        if bad.size == 0 or m >= min(max_basis, system.n_interior):  # an orthonormal basis has at most n columns
             break
         final = False
         keys = np.array(sorted(shifts))

@@ -123,6 +123,7 @@ def test_missing_backend_falls_back_without_error(system, monkeypatch):
     for name in ("cholmod", "pardiso", "cvxopt"):  # the import of every optional backend fails
         monkeypatch.setitem(pipeline.linalg.BACKENDS, name, f"jamrheo_missing_{name}")
     assert available_backends() == ("superlu",)
+    monkeypatch.setattr(pipeline.linalg, "SMALL_BELOW", 10)
     for backend in ("auto", "cholmod", "pardiso", "cvxopt"):
         f = factorize(a, "K + B", backend=backend)
         assert f.backend == "superlu"
@@ -132,6 +133,8 @@ def test_missing_backend_falls_back_without_error(system, monkeypatch):
 
 def test_default_backend_from_context_and_environment(system, monkeypatch):
     a = (system.stiffness + system.damping).tocsc()
+    assert a.shape[0] < pipeline.linalg.SMALL_BELOW and factorize(a, "K + B").backend == "superlu"  # small: superlu
+    monkeypatch.setattr(pipeline.linalg, "SMALL_BELOW", 10)
     assert factorize(a, "K + B").backend == INSTALLED[0]  # the first installed of the preference list
     with use_backend("superlu"):
         assert default_backend() == "superlu" and factorize(a, "K + B").backend == "superlu"
