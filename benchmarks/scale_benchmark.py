@@ -11,8 +11,10 @@ Sections (``--sections``, all by default):
 ``gstar``
     G*(36 omega) (1e-5 .. 1e2) by ``auto`` under every installed backend:
     at N = 4096 (p = 1e-3, beta = 1) against the hand-written SuperLU per
-    omega (``splu`` of ``K + i omega B`` with scipy's defaults, one solve per
-    frequency; target >= 15x), and at N = 16384 (p = 1e-4) in units (target
+    omega (the faster of ``splu`` of the interior ``K + i omega B`` with
+    scipy's defaults and ``splu`` of the full (u, theta, gamma) matrix with
+    ``MMD_AT_PLUS_A`` and no pivoting, one solve per frequency; target >=
+    15x), and at N = 16384 (p = 1e-4) in units (target
     <= 1 unit).  The worst relative difference to ``direct`` is recorded.
 ``modes``
     The 200 slowest eigenrates at N = 16384 (shift-invert) under every
@@ -199,6 +201,26 @@ def handwritten_superlu_gstar(system, omega):
     return out
 
 
+def handwritten_full_superlu_gstar(system, omega):
+    """The issue's hand-written variant of the baseline, G* = 1/gamma at unit stress.
+
+    The full (u, theta, gamma) ``K + i omega B`` with one particle grounded,
+    ``splu(permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0)`` per frequency.
+    """
+    g = system.geometry
+    k_full, b_full = stiffness_matrix(g), damping_matrix(g, beta=system.beta)
+    keep = np.r_[2:k_full.shape[0]]  # ground particle 0 (its u_x, u_y): removes the rigid translations
+    k_full, b_full = k_full[keep][:, keep].tocsc(), b_full[keep][:, keep].tocsc()
+    rhs = np.zeros(k_full.shape[0])
+    rhs[-1] = system.volume  # sigma_hat = (0, ..., 0, Omega), sigma = 1
+    out = np.empty(omega.size, complex)
+    for n, w in enumerate(omega):
+        q = spla.splu((k_full + 1j * w * b_full).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0).solve(
+            rhs.astype(complex))
+        out[n] = 1.0 / q[-1]
+    return out
+
+
 def _auto_gstar(system, backend):
     def run():
         with linalg.use_backend(backend):
@@ -223,11 +245,17 @@ def gstar_section(repeat, quick=False):
         cases = {f"auto {be}": _auto_gstar(system, be) for be in linalg.available_backends()}
         if baseline == "handwritten":
             cases["hand-written SuperLU per omega"] = lambda: {"modulus": handwritten_superlu_gstar(system, OMEGA)}
+            cases["hand-written full-matrix SuperLU per omega (MMD_AT_PLUS_A, no pivoting)"] = lambda: {
+                "modulus": handwritten_full_superlu_gstar(system, OMEGA)}
         else:
             full = unit_matrix(geom)
             cases["unit"] = lambda: {"fill": time_unit(full)[1]}
         res = rounds(cases, repeat)
-        base = res["hand-written SuperLU per omega" if baseline == "handwritten" else "unit"]["median"]
+        full_name = "hand-written full-matrix SuperLU per omega (MMD_AT_PLUS_A, no pivoting)"
+        if baseline == "handwritten":  # the faster of the two hand-written variants
+            base = min(res["hand-written SuperLU per omega"]["median"], res[full_name]["median"])
+        else:
+            base = res["unit"]["median"]
         row = {"N": n, "pressure": p, "beta": 1.0, "n_interior": system.n_interior, "direct_s": t_direct,
                "direct_backend": ref.info.get("backend"), "baseline": baseline, "baseline_s": base, "cases": {}}
         for name, rec in res.items():

@@ -382,8 +382,8 @@ class _Basis:
         (block classical Gram-Schmidt, twice: four passes over V for all of
         them), then one after the other against the new columns of the
         blocks before them; columns whose remainder is below ``drop`` of
-        their norm are dropped (rank-revealing pivoted QR).  Returns the new
-        orthonormal columns of each block (possibly none).
+        their norm are dropped (rank-revealing pivoted QR).  Returns, for each
+        block, its new orthonormal columns (possibly none) and B times them.
         """
         sizes = [blk.shape[1] for blk in blocks]
         w = np.hstack(blocks).astype(float, copy=True)
@@ -421,20 +421,25 @@ class _Basis:
             if rank:
                 done.append(q)
         if not done:
-            return out
+            return [(q, q) for q in out]
         q = np.hstack(done)
         rank = q.shape[1]
         m0, m1 = self.m, self.m + rank
         self._grow(m1)
         self.vt[m0:m1] = q.T
-        proj = self.vt[:m1] @ np.hstack([np.asarray(self.k @ q), np.asarray(self.b @ q)])
+        bq = np.asarray(self.b @ q)
+        proj = self.vt[:m1] @ np.hstack([np.asarray(self.k @ q), bq])
         kr_new, br_new = proj[:, :rank], proj[:, rank:]
         self.kr[:m1, m0:m1] = kr_new
         self.kr[m0:m1, :m1] = kr_new.T
         self.br[:m1, m0:m1] = br_new
         self.br[m0:m1, :m1] = br_new.T
         self.m = m1
-        return out
+        result, start = [], 0
+        for qi in out:
+            result.append((qi, bq[:, start:start + qi.shape[1]]))
+            start += qi.shape[1]
+        return result
 
     def residuals(self, omega, y, ks, bs):
         """True ||A(omega) V y + a(omega)|| for each column of y (m, F)."""
@@ -519,7 +524,7 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 4, m
     k, b, ks, bs, kc, bc = _blocks(system)
     vol = system.volume
     lo, hi = float(omega.min()), float(omega.max())
-    shifts = {}  # shift -> [factorisation, newest orthonormal columns or None, blocks so far]
+    shifts = {}  # shift -> [factorisation, B times its newest orthonormal columns or None, blocks so far]
     rhs0 = np.column_stack([ks, bs])
     basis = _Basis(k, b)
     analysis = [None]
@@ -533,15 +538,15 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 4, m
             keys = list(going)
             blocks = []
             for s in keys:
-                lu, last, _ = shifts[s]
-                blocks.append(lu.solve(rhs0) if last is None else lu.solve(np.asarray(basis.b @ last)))
-            for s, q in zip(keys, basis.extend(blocks)):
+                lu, b_last, _ = shifts[s]
+                blocks.append(lu.solve(rhs0 if b_last is None else b_last))
+            for s, (q, bq) in zip(keys, basis.extend(blocks)):
                 going[s] -= 1
                 if q.shape[1] == 0:
                     going[s] = 0
                     continue
                 total += q.shape[1]
-                shifts[s][1] = q
+                shifts[s][1] = np.ascontiguousarray(bq)  # the next block solves (K + sigma B) x = B q
                 shifts[s][2] += 1
             going = {s: left for s, left in going.items() if left > 0}
         return total
