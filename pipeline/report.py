@@ -196,36 +196,6 @@ def _attempt(name, fn, needs=()):
     return out
 
 
-def _attempt(name, fn, needs=()):
-    """Run ``fn()``; a missing input skips it, an AnalysisError/JamrheoError fails it (with the reason)."""
-    missing = [what for what, ok in needs if not ok]
-    if missing:
-        return AnalysisOutcome(name, "skipped", reason="missing " + ", ".join(missing))
-    handler = _Collect()
-    watched = logging.getLogger("pipeline.analysis")  # and, by propagation, its modules' loggers
-    watched.addHandler(handler)
-    t0 = time.perf_counter()
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            result = fn()
-        out = AnalysisOutcome(name, "ok", result)
-    except JamrheoError as exc:  # AnalysisError, CollapseError: a reported failure
-        caught = []
-        out = AnalysisOutcome(name, "failed", reason=f"{type(exc).__name__}: {exc}")
-        logger.warning("analysis %s failed: %s", name, out.reason)
-    except Exception as exc:  # noqa: BLE001 - a bug in one analysis must not lose the whole report
-        caught = []
-        out = AnalysisOutcome(name, "failed", reason=f"unexpected {type(exc).__name__}: {exc}")
-        logger.exception("analysis %s raised unexpectedly", name)
-    finally:
-        watched.removeHandler(handler)
-    out.seconds = time.perf_counter() - t0
-    notes = handler.messages + [f"{w.category.__name__}: {w.message}" for w in caught]
-    out.notes = [n if notes.count(n) == 1 else f"{n} (x{notes.count(n)})" for n in dict.fromkeys(notes)]
-    return out
-
-
 # --------------------------------------------------------------------------- options and extra inputs
 
 def analysis_options(config) -> dict:
