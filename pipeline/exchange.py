@@ -177,7 +177,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError, PackingFileError
-from pipeline.packing import Packing, validate_geometry
+from pipeline.packing import Packing, validate_contacts, validate_geometry, validate_rattler
 from pipeline.storage import atomic_path
 
 logger = logging.getLogger(__name__)
@@ -306,28 +306,6 @@ def write_exchange(packing: Packing, path) -> None:
 
 
 # --------------------------------------------------------------------------- shared helpers
-def _check_contacts(contacts, n: int, where: str) -> np.ndarray:
-    contacts = np.asarray(contacts)
-    if contacts.ndim != 2 or contacts.shape[1] != 2:
-        raise PackingFileError(f"{where}: contacts must have shape (M, 2), got {contacts.shape}")
-    if contacts.size and not np.issubdtype(contacts.dtype, np.integer):
-        raise PackingFileError(f"{where}: contacts must be integer particle indices")
-    contacts = contacts.astype(np.int64)
-    if contacts.size and (contacts.min() < 0 or contacts.max() >= n):
-        raise PackingFileError(f"{where}: contact indices out of range [0, {n}): "
-                               f"min {contacts.min()}, max {contacts.max()}")
-    return contacts
-
-
-def _check_rattler(rattler, n: int, where: str) -> np.ndarray:
-    rattler = np.asarray(rattler)
-    if rattler.shape != (n,):
-        raise PackingFileError(f"{where}: rattler has shape {rattler.shape}, expected ({n},)")
-    if rattler.dtype != bool and not np.isin(rattler, (0, 1)).all():
-        raise PackingFileError(f"{where}: rattler flags must be 0 or 1")
-    return rattler.astype(bool)
-
-
 def _write_text(path: Path, text: str, where: str) -> None:
     try:
         with atomic_path(path) as tmp:
@@ -763,9 +741,9 @@ def write_gsd(packing: Packing, path, *, float64_copy: bool = True) -> None:
         log[_GSD_LOG + "radius"] = np.ascontiguousarray(radius, dtype=np.float64)
         log[_GSD_LOG + "box_length"] = np.array([box], dtype=np.float64)
         if packing.contacts is not None:
-            log[_GSD_LOG + "contacts"] = _check_contacts(packing.contacts, n, where)
+            log[_GSD_LOG + "contacts"] = validate_contacts(packing.contacts, n, where)
         if packing.rattler is not None:
-            log[_GSD_LOG + "rattler"] = _check_rattler(packing.rattler, n, where).astype(np.uint8)
+            log[_GSD_LOG + "rattler"] = validate_rattler(packing.rattler, n, where).astype(np.uint8)
         log[_GSD_LOG + "metadata"] = np.frombuffer(_gsd_metadata(packing, path), dtype=np.uint8)
     try:
         with atomic_path(path) as tmp:
@@ -859,9 +837,9 @@ def _gsd_exact(log: dict, box32, xyz, diameter, where: str) -> Packing | None:
     position, radius, box = validate_geometry(position, radius, box, where)
     fields = {}
     if _GSD_LOG + "contacts" in log:
-        fields["contacts"] = _check_contacts(np.asarray(log[_GSD_LOG + "contacts"]).reshape(-1, 2), n, where)
+        fields["contacts"] = validate_contacts(np.asarray(log[_GSD_LOG + "contacts"]).reshape(-1, 2), n, where)
     if _GSD_LOG + "rattler" in log:
-        fields["rattler"] = _check_rattler(np.asarray(log[_GSD_LOG + "rattler"]).reshape(-1), n, where)
+        fields["rattler"] = validate_rattler(np.asarray(log[_GSD_LOG + "rattler"]).reshape(-1), n, where)
     meta = {}
     if _GSD_LOG + "metadata" in log:
         raw = np.asarray(log[_GSD_LOG + "metadata"]).reshape(-1).astype(np.uint8).tobytes()

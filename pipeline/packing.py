@@ -200,6 +200,34 @@ class ContactState:
 
 
 # --------------------------------------------------------------------------- validation
+def validate_contacts(contacts, n: int, where: str) -> np.ndarray:
+    """Contact pairs of a packing file as an (M, 2) int64 array of indices in [0, n); else PackingFileError."""
+    contacts = np.asarray(contacts)
+    if contacts.ndim != 2 or contacts.shape[1] != 2:
+        raise PackingFileError(f"{where}: contacts must have shape (M, 2), got {contacts.shape}")
+    if contacts.size and not np.issubdtype(contacts.dtype, np.integer):
+        raise PackingFileError(f"{where}: contacts must be integer particle indices")
+    contacts = contacts.astype(np.int64)
+    if contacts.size and (contacts.min() < 0 or contacts.max() >= n):
+        raise PackingFileError(
+            f"{where}: contact indices out of range [0, {n}): "
+            f"min {contacts.min()}, max {contacts.max()}"
+        )
+    return contacts
+
+
+def validate_rattler(rattler, n: int, where: str) -> np.ndarray:
+    """Rattler flags of a packing file as an (n,) bool array (0/1 or bool accepted); else PackingFileError."""
+    rattler = np.asarray(rattler)
+    if rattler.shape != (n,):
+        raise PackingFileError(
+            f"{where}: mismatched array shapes: rattler has shape {rattler.shape}, expected ({n},)"
+        )
+    if rattler.dtype != bool and not np.isin(rattler, (0, 1)).all():
+        raise PackingFileError(f"{where}: rattler flags must be 0 or 1")
+    return rattler.astype(bool)
+
+
 def validate_geometry(position, radius, box_length, where: str | None = None):
     """Check and normalise the geometry of a packing: the one validator of positions, radii and L.
 

@@ -92,7 +92,7 @@ import numpy as np
 
 from pipeline.errors import InputError, PackingFileError
 from pipeline.exchange import EXCHANGE_SUFFIXES, read_exchange, read_gsd, write_exchange
-from pipeline.packing import Packing, validate_geometry
+from pipeline.packing import Packing, validate_contacts, validate_geometry, validate_rattler
 from pipeline.storage import atomic_path, write_variables
 
 logger = logging.getLogger(__name__)
@@ -115,30 +115,6 @@ _FIELD_LINE = re.compile(r"^#\s*(pressure|phi|residual|seed|n_iterations)\b\s*[:
 
 
 # --------------------------------------------------------------------------- validation
-def _check_contacts(contacts, n: int, where: str) -> np.ndarray:
-    contacts = np.asarray(contacts)
-    if contacts.ndim != 2 or contacts.shape[1] != 2:
-        raise PackingFileError(f"{where}: contacts must have shape (M, 2), got {contacts.shape}")
-    if contacts.size and not np.issubdtype(contacts.dtype, np.integer):
-        raise PackingFileError(f"{where}: contacts must be integer particle indices")
-    contacts = contacts.astype(np.int64)
-    if contacts.size and (contacts.min() < 0 or contacts.max() >= n):
-        raise PackingFileError(
-            f"{where}: contact indices out of range [0, {n}): "
-            f"min {contacts.min()}, max {contacts.max()}"
-        )
-    return contacts
-
-
-def _check_rattler(rattler, n: int, where: str) -> np.ndarray:
-    rattler = np.asarray(rattler)
-    if rattler.shape != (n,):
-        raise PackingFileError(
-            f"{where}: mismatched array shapes: rattler has shape {rattler.shape}, expected ({n},)"
-        )
-    if rattler.dtype != bool and not np.isin(rattler, (0, 1)).all():
-        raise PackingFileError(f"{where}: rattler flags must be 0 or 1")
-    return rattler.astype(bool)
 
 
 # --------------------------------------------------------------------------- reading
@@ -244,10 +220,10 @@ def _read_netcdf(path: Path) -> Packing:
     n = radius.shape[0]
     contacts = variables.get("contacts")
     if contacts is not None:
-        contacts = _check_contacts(contacts, n, where)
+        contacts = validate_contacts(contacts, n, where)
     rattler = variables.get("rattler")
     if rattler is not None:
-        rattler = _check_rattler(rattler, n, where)
+        rattler = validate_rattler(rattler, n, where)
     fields = {}
     for key in _FLOAT_ATTRS + _INT_ATTRS:
         if key in attrs:
@@ -444,12 +420,12 @@ def _write_netcdf(packing: Packing, position, radius, box, path: Path, where: st
         "radius": (("particle",), radius, {"long_name": "disk radius", **length}),
     }
     if packing.contacts is not None:
-        contacts = _check_contacts(packing.contacts, n, where)
+        contacts = validate_contacts(packing.contacts, n, where)
         variables["contacts"] = (("contact", "pair"), contacts.astype(np.int32),
                                  {"long_name": "indices of contacting non-rattler pairs (0-based, i < j)",
                                   "units": "1"})
     if packing.rattler is not None:
-        rattler = _check_rattler(packing.rattler, n, where)
+        rattler = validate_rattler(packing.rattler, n, where)
         variables["rattler"] = (("particle",), rattler.astype(np.int8),
                                 {"long_name": "rattler flag (fewer than 3 contacts after iterative removal)",
                                  "units": "1", "flag_values": np.array([0, 1], dtype=np.int8),
