@@ -57,6 +57,7 @@ from pathlib import Path
 
 import _harness
 import numpy as np
+import response_benchmark
 import scipy.sparse.linalg as spla
 
 from kernels import jamming as jm
@@ -65,12 +66,11 @@ from pipeline.jamming import FIRE_DT, SKIN, initial_state, make_packing
 from pipeline.matrices import damping_matrix, linear_system, stiffness_matrix
 from pipeline.modes import relaxational_modes
 from pipeline.packing import contact_geometry, contact_state, residual_floor
-from pipeline.packing_io import read_packing, write_packing
+from pipeline.packing_io import read_packing
 from pipeline.response import complex_shear_modulus
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "benchmarks" / "scale.json"
-PACK_DIR = ROOT / "results" / "benchmarks" / "packings"
 OMEGA = np.geomspace(1e-5, 1e2, 36)
 TOL = 1e-10
 logger = logging.getLogger("scale_benchmark")
@@ -82,17 +82,8 @@ def load():
 
 
 def get_packing(n, pressure, seed=1):
-    """make_packing(n, pressure, seed=seed), cached as netCDF (module docstring); (packing, seconds to make)."""
-    PACK_DIR.mkdir(parents=True, exist_ok=True)
-    path = PACK_DIR / f"N{n}_p{pressure:.0e}_s{seed}.nc"
-    if path.exists():
-        return read_packing(path), 0.0
-    t0 = time.perf_counter()
-    packing = make_packing(n, pressure, seed=seed)
-    dt = time.perf_counter() - t0
-    write_packing(packing, path)
-    logger.info("made packing N=%d p=%g in %.1f s -> %s", n, pressure, dt, path)
-    return packing, dt
+    """make_packing(n, pressure, seed=seed), cached as netCDF: the response benchmark's cache (one copy)."""
+    return response_benchmark.get_packing(n, pressure, seed=seed)
 
 
 def unit_matrix(geometry):
