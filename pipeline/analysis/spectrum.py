@@ -52,7 +52,8 @@ from pipeline.errors import AnalysisError, CollapseError, JamrheoWarning
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "DosCollapse", "dos_collapse", "dos_bin_range", "NonaffinityCollapse", "nonaffinity_collapse",
+    "DosCollapse", "dos_collapse", "dos_bin_range", "DosSource", "dos_source", "PACKING_COUNTS",
+    "NonaffinityCollapse", "nonaffinity_collapse",
     "ModeViscosityStatistics", "mode_viscosity_statistics",
 ]
 
@@ -79,6 +80,7 @@ class DosCollapse:
     distance: str = "z-4"
     pressures: str = "all"
     variants: VariantTable | None = field(default=None, repr=False)
+    source: str = "eigenrates"
 
 
 def _eigenrates(modes, beta):
@@ -202,6 +204,114 @@ def _flatness_terms(plateau) -> Terms:
     return Terms(float(np.sum(w * (y - ybar) ** 2) * y.size / (y.size - 1)), int(y.size), int(y.size))
 
 
+#: The per-packing bin counts of a ``dos.nc``-style dataset that allow the bootstrap over packings:
+#: ``packing_mode_count(pressure, packing, beta, s)`` (modes of each packing per bin) and
+#: ``packing_n_modes(pressure, packing, beta)`` (all non-zero modes of each packing, the normalisation of
+#: D(s), in or out of the bins). The per-packing distance to jamming comes from ``packing_delta_z(pressure,
+#: packing)`` (and ``packing_n_particles`` for z - z_iso), else from a ``delta_z(pressure, packing)``.
+PACKING_COUNTS = ("packing_mode_count", "packing_n_modes")
+
+
+@dataclass(frozen=True)
+class DosSource:
+    """Where a D(s) collapse gets its binned D(s) from (:func:`dos_source`).
+
+    ``binned(idx)`` is the ensemble D(s) of the packings ``idx[a]`` of each
+    pressure ``a`` (``None``: all of them), as :func:`pipeline.datasets.density_of_states`
+    normalises it, with the mean distance to jamming as the ``delta_z``
+    coordinate; ``valid`` the (pressure, packing) mask of the packings that
+    can be resampled (None: the source has no packings, no bootstrap).
+    ``kind`` is ``"eigenrates"``, ``"packing counts"`` or ``"pressure counts"``.
+    """
+
+    kind: str
+    pressures: np.ndarray
+    valid: np.ndarray | None
+    binned: object = field(repr=False)
+
+
+def _per_packing_distance(ds, distance):
+    """(pressure, packing) distance to jamming of a per-packing count dataset (see :data:`PACKING_COUNTS`)."""
+    coords = {"pressure": ds["pressure"].values}
+    if "packing_delta_z" in ds.variables:
+        coords["delta_z"] = (("pressure", "packing"), ds["packing_delta_z"].transpose("pressure", "packing").values)
+    elif "delta_z" in ds.variables and ds["delta_z"].dims == ("pressure", "packing"):
+        coords["delta_z"] = (("pressure", "packing"), ds["delta_z"].values)
+    else:
+        raise AnalysisError("per-packing D(s) counts need the per-packing distance packing_delta_z(pressure, packing)")
+    for name in ("packing_n_particles", "n_particles"):
+        if name in ds.variables and set(ds[name].dims) == {"pressure", "packing"}:
+            coords["n_particles"] = (("pressure", "packing"), ds[name].transpose("pressure", "packing").values)
+            break
+    return distance_to_jamming(xr.Dataset(coords=coords), distance)
+
+
+def _counts_of(cnt, n_modes, idx, pressures, dz, bins):
+    """The ensemble D(s) of the packings idx[a] from per-packing bin counts (normalised as density_of_states)."""
+    n_p, n_s = cnt.shape[0], cnt.shape[2]
+    counts = np.zeros((n_p, n_s))
+    dos = np.full((n_p, n_s), np.nan)
+    dzm = np.full(n_p, np.nan)
+    widths = bins["s_upper"].values - bins["s_lower"].values
+    for a, i in enumerate(idx):
+        if not i.size:
+            continue
+        counts[a] = cnt[a, i].sum(axis=0)
+        total = n_modes[a, i].sum()
+        if total > 0:
+            dos[a] = counts[a] / (total * widths)
+        dzm[a] = np.nanmean(dz[a, i])
+    return xr.Dataset({"dos": (("pressure", "s"), dos), "mode_count": (("pressure", "s"), counts)},
+                      coords={"pressure": pressures, "delta_z": ("pressure", dzm), **bins.coords})
+
+
+def dos_source(ds: xr.Dataset, *, beta=1.0, distance="z-4", n_bins=40, s_range=None) -> DosSource:
+    """The binned D(s) of ``modes.nc``, of per-packing bin counts or of a ``dos.nc`` (see :func:`dos_collapse`).
+
+    Parameters
+    ----------
+    ds : Dataset
+        ``modes.nc``-like (``eigenrate``), a count dataset with
+        :data:`PACKING_COUNTS`, or ``dos.nc``-like (``dos``, ``mode_count``,
+        ``delta_z(pressure)``).
+    distance : str
+        The distance to jamming of the ``delta_z`` coordinate of the binned D(s)
+        (:func:`pipeline.analysis.selection.distance_to_jamming`).
+    n_bins, s_range
+        The log bins of eigenrates (:func:`dos_bin_range`); bin counts keep their own bins.
+
+    Raises
+    ------
+    AnalysisError
+        A variable the source needs is missing, or ``beta`` is not in it.
+    """
+    if "eigenrate" in ds.variables:
+        sel, s = _eigenrates(ds, beta)
+        dz = distance_to_jamming(sel, distance)
+        valid = np.isfinite(s).any(axis=2) & np.isfinite(dz)
+        edges = dos_bin_range(np.where(valid[..., None], s, np.nan), n_bins, s_range)
+        pressures = sel["pressure"].values
+        return DosSource("eigenrates", pressures, valid,
+                         lambda idx: _dos_of(s, resample_packings(valid, None) if idx is None else idx, pressures,
+                                             dz, edges))
+    if all(name in ds.variables for name in PACKING_COUNTS):
+        sel = select_beta(ds, beta)
+        cnt = np.nan_to_num(sel[PACKING_COUNTS[0]].transpose("pressure", "packing", "s").values.astype(float))
+        n_modes = np.nan_to_num(sel[PACKING_COUNTS[1]].transpose("pressure", "packing").values.astype(float))
+        dz = _per_packing_distance(sel, distance)
+        valid = (n_modes > 0) & np.isfinite(dz)
+        pressures = sel["pressure"].values
+        bins = xr.Dataset(coords={"s": sel["s"].values, "s_lower": ("s", sel["s_lower"].values),
+                                  "s_upper": ("s", sel["s_upper"].values)})
+        return DosSource("packing counts", pressures, valid,
+                         lambda idx: _counts_of(cnt, n_modes, resample_packings(valid, None) if idx is None else idx,
+                                                pressures, dz, bins))
+    require_variables(ds, ("dos", "mode_count", "delta_z"), "dos_collapse of a dos.nc dataset")
+    dos0 = select_beta(ds, beta).transpose("pressure", "s", ...)
+    dos0 = dos0.assign_coords(delta_z=("pressure", distance_to_jamming(dos0, distance)))
+    return DosSource("pressure counts", dos0["pressure"].values, None, lambda idx: dos0)
+
+
 def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=0.1, plateau_x_min=10.0,
                  min_count=5, n_bootstrap=100, seed=0, distance="z-4", pressures="all", Delta_grid=None,
                  lambda_grid=None, min_overlap=0.3, max_quality=10.0, min_plateau_points=3, regrid=True,
@@ -239,8 +349,17 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
     lambda' is the exponent of ``(p/k)^(1/2)``). Paper: Delta' = 0.47(5),
     lambda' = 1.9(1).
 
-    ``modes`` may instead be a ``dos.nc`` dataset (binned, ``mode_count``,
-    ``delta_z``): then no bootstrap is possible and the errors are NaN.
+    ``modes`` may instead be a ``dos.nc``-style dataset of bin counts (the
+    only D(s) at sizes where not all modes can be computed: spectrum
+    slicing). Three sources, one analysis (:func:`dos_source`): the
+    eigenrates of ``modes.nc`` (binned here), per-packing bin counts
+    (``packing_mode_count`` and ``packing_n_modes``, :data:`PACKING_COUNTS`:
+    resampled like the eigenrates, so the bootstrap is the same and, on the
+    bins of the eigenrates, the fit is identical), or only the ensemble's
+    counts per pressure (``mode_count``, ``delta_z``, the committed
+    ``dos.nc``): then no bootstrap is possible and the statistical errors are
+    NaN. ``n_bins`` and ``s_range`` apply to eigenrates only (counts keep
+    their bins).
 
     Raises
     ------
@@ -250,22 +369,12 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
     CollapseError
         Best objective above ``max_quality``.
     """
-    from_dos = "eigenrate" not in modes.variables and "dos" in modes.variables
     keep_p = np.flatnonzero(pressure_subset(modes["pressure"].values, pressures))
-    modes = modes.isel(pressure=keep_p)
-    if from_dos:  # an already binned dos.nc: no packings to resample
-        require_variables(modes, ("mode_count", "delta_z"), "dos_collapse of a dos.nc dataset")
-        dos0 = select_beta(modes, beta).transpose("pressure", "s")
-        pressures_p = dos0["pressure"].values
-        dos0 = dos0.assign_coords(delta_z=("pressure", distance_to_jamming(dos0, distance)))
+    src = dos_source(modes.isel(pressure=keep_p), beta=beta, distance=distance, n_bins=n_bins, s_range=s_range)
+    if src.valid is None:
         n_bootstrap = 0
-    else:
-        ds, s = _eigenrates(modes, beta)
-        dz = distance_to_jamming(ds, distance)
-        valid = np.isfinite(s).any(axis=2) & np.isfinite(dz)
-        edges = dos_bin_range(np.where(valid[..., None], s, np.nan), n_bins, s_range)
-        pressures_p = ds["pressure"].values
-        dos0 = _dos_of(s, resample_packings(valid, None), pressures_p, dz, edges)
+    pressures_p = src.pressures
+    dos0 = src.binned(None)
     Delta_grid = np.linspace(0.0, 1.0, 11) if Delta_grid is None else np.asarray(Delta_grid, float)
     lambda_grid = np.linspace(0.6, 4.0, 18) if lambda_grid is None else np.asarray(lambda_grid, float)
     grids = (Delta_grid, lambda_grid)
@@ -299,8 +408,7 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
                             f"(Delta' = {best.params[0]:.3g}, lambda' = {best.params[1]:.3g})")
     # bootstrap: every replicate re-binned, then all minimised together (local grid, then compass search)
     rng = as_generator(seed)
-    reps_in = [prepared(_dos_of(s, resample_packings(valid, rng), pressures_p, dz, edges))
-               for _ in range(n_bootstrap)]
+    reps_in = [prepared(src.binned(resample_packings(src.valid, rng))) for _ in range(n_bootstrap)]
     minima = iter(())
     if reps_in:
         stack = ScalingFamily.stack([r[0] for r in reps_in])
@@ -322,7 +430,7 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
         flatness=flat.chi2 / flat.n_terms, n_plateau_points=flat.n_terms, beta=float(beta), s_max=float(s_max),
         plateau_x_min=float(plateau_x_min), dos=dos0,
         delta_z=xr.DataArray(dzm, dims="pressure", coords={"pressure": pressures_p}),
-        bootstrap=reps, n_failed_replicates=failed, distance=distance, pressures=pressures)
+        bootstrap=reps, n_failed_replicates=failed, distance=distance, pressures=pressures, source=src.kind)
     logger.info("D(s) collapse (%s, %s, s <= %g): Delta' = %s, lambda' = %s, objective %.3g", distance, pressures,
                 s_max, res.Delta_prime, res.lambda_prime, res.quality)
     return res
