@@ -1,0 +1,637 @@
+"""Finite-size scaling: the exponents at several N, the collapse N Delta z against p N^2, and N -> infinity.
+
+The paper measures at one size, N = 1024, where the lowest pressures have
+1/Delta z larger than the box and Delta z(p) does not follow p^(1/2). A study
+at several sizes (``[ensemble] n_particles = [256, 1024, ...]``) answers how
+the exponents depend on N:
+
+* :func:`size_exponents`: at one size, Delta z(p) and its exponent
+  (:func:`~pipeline.analysis.gstar.delta_z_scaling`), mu and lambda of the G*
+  collapse in Delta z and in (p/k)^(1/2)
+  (:func:`~pipeline.analysis.gstar.collapse_exponents`), Delta' and lambda' of
+  the D(s) collapse (:func:`~pipeline.analysis.spectrum.dos_collapse`, from the
+  eigenrates or from bin counts), each with the honest errors of
+  :func:`~pipeline.analysis.variants.fit_with_systematics` (bootstrap over
+  packings, spread over the config's analysis variants), as the paper's
+  report does; a failed fit is kept with its reason;
+* :func:`finite_size_collapse`: the finite-size collapse of Goodrich, Liu and
+  Nagel, PRL 109, 095704 (2012): ``N Delta z = F(p N^2)`` with
+  ``Delta z = z - z_iso`` (:func:`pipeline.packing.z_isostatic`), F ~ const for
+  p N^2 << 1 and F ~ (p N^2)^(1/2) for p N^2 >> 1. Quality: the
+  Houdayer-Hartmann S (:mod:`~pipeline.analysis.collapse`) of the sizes'
+  curves and, because S grows with the sample size for any collapse that is
+  not exact (issue 12), the spread in decades between the sizes' curves,
+  which does not; the large-p N^2 slope of ``N Delta z`` against ``p N^2``
+  with a bootstrap error and a systematic one (fit window, Delta z
+  definition);
+* :func:`extrapolate`: the drift of an exponent with N and its N -> infinity
+  limit from weighted fits of ``x(N) = x_inf + a N^(-omega)`` with omega fixed
+  (:data:`EXTRAPOLATION_OMEGA`, the main form, and
+  :data:`EXTRAPOLATION_OMEGA_VARIANTS`, whose spread is the systematic
+  error); a bad main fit or forms that disagree beyond their errors leave the
+  limit *not decided*;
+* :func:`plain_answer`: "lambda -> 2?", "mu -> 1?" answered yes / no / not
+  decided at a stated confidence, from the extrapolation alone (never tuned
+  towards the paper's numbers).
+
+Why omega = 1 is the main form: with the GLN scaling ``N Delta z = c0 + c1
+(p N^2)^(1/2)`` for p N^2 >> 1, ``Delta z = c1 p^(1/2) + c0 / N``: at fixed
+pressures the corrections to Delta z, and to exponents measured in Delta z,
+fall as 1/N. omega = 1/2 (corrections in 1/sqrt(N), the scale of
+packing-to-packing fluctuations and of 1/(N p^(1/2)) at the lowest pressures
+of a window that moves with N) is the second form.
+
+Statistics conventions: :mod:`pipeline.analysis.stats`.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import xarray as xr
+from scipy.stats import chi2 as chi2_distribution
+
+from pipeline.analysis.collapse import Curve, houdayer_hartmann_terms
+from pipeline.analysis.gstar import collapse_exponents, delta_z_scaling
+from pipeline.analysis.selection import PRESSURE_SUBSETS, distance_to_jamming
+from pipeline.analysis.spectrum import PACKING_COUNTS, dos_collapse
+from pipeline.analysis.stats import (
+    LN10,
+    NAN_ESTIMATE,
+    Estimate,
+    as_generator,
+    bootstrap_estimate,
+    combine_errors,
+    fit_power_law,
+    mean_sem,
+    resample_packings,
+)
+from pipeline.analysis.variants import VariantTable, fit_with_systematics, run_variants, variant_grid
+from pipeline.errors import AnalysisError, JamrheoError
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "QUANTITIES", "SIZE_ANALYSES", "SizeExponents", "size_exponents", "FiniteSizeCollapse", "finite_size_collapse",
+    "ExtrapolationForm", "Extrapolation", "extrapolate", "PlainAnswer", "plain_answer", "EXTRAPOLATION_OMEGA",
+    "EXTRAPOLATION_OMEGA_VARIANTS", "BAD_FIT_P", "FORMS_AGREE_SIGMA", "ANSWER_SIGMA", "ANSWER_RESOLUTION",
+    "SLOPE_X_MIN", "SLOPE_X_MIN_VARIANTS", "COLLAPSE_DEX_TOLERANCE", "dex_deviation",
+]
+
+#: The exponents measured at every size (the names of ``summary.json``'s ``by_size`` entries).
+QUANTITIES = ("mu", "lambda", "lambda_prime", "Delta_prime", "delta_z_pressure_exponent", "mu_sqrtp",
+              "lambda_sqrtp", "lambda_prime_sqrtp")
+
+#: quantity -> (analysis, attribute of its result).
+_SOURCES = {
+    "mu": ("collapse", "mu"), "lambda": ("collapse", "lambda_"),
+    "mu_sqrtp": ("collapse_sqrtp", "mu"), "lambda_sqrtp": ("collapse_sqrtp", "lambda_"),
+    "Delta_prime": ("dos", "Delta_prime"), "lambda_prime": ("dos", "lambda_prime"),
+    "lambda_prime_sqrtp": ("dos_sqrtp", "lambda_prime"),
+    "delta_z_pressure_exponent": ("delta_z", "exponent"),
+}
+#: The analyses of one size, in the order they run.
+SIZE_ANALYSES = ("delta_z", "collapse", "collapse_sqrtp", "dos", "dos_sqrtp")
+
+#: Main correction exponent of the extrapolation x(N) = x_inf + a N^-omega (module docstring: why).
+EXTRAPOLATION_OMEGA = 1.0
+#: The other forms; their deviation from the main x_inf is the systematic error of the limit.
+EXTRAPOLATION_OMEGA_VARIANTS = (0.5,)
+#: A main fit with a chi-square p-value below this is bad: the limit is not decided.
+BAD_FIT_P = 0.01
+#: Forms whose limits differ by more than this many combined (fit) standard errors disagree: not decided.
+FORMS_AGREE_SIGMA = 2.0
+#: Confidence of the plain answers: a limit more than this many standard errors from the target is "no".
+ANSWER_SIGMA = 2.0
+#: A "yes" needs the limit's error at or below this: the precision (+-0.05) to which the paper quotes its
+#: exponents; a larger error consistent with the target is "not decided".
+ANSWER_RESOLUTION = 0.05
+#: The large-p N^2 slope of N Delta z is fitted over p N^2 >= this (main window) ...
+SLOPE_X_MIN = 100.0
+#: ... and over these windows for its systematic error.
+SLOPE_X_MIN_VARIANTS = (30.0, 300.0)
+#: The sizes collapse when their curves N Delta z(p N^2) deviate by at most this many decades (rms): well
+#: below the 0.06-0.08 decades (15-20 %) by which z - z_iso differs between N = 256 and 1024 at fixed p.
+COLLAPSE_DEX_TOLERANCE = 0.03
+
+
+def _attempt(fn):
+    """``(result, "", seconds)`` or ``(None, reason, seconds)`` when ``fn()`` raises a JamrheoError."""
+    t0 = time.perf_counter()
+    try:
+        return fn(), "", time.perf_counter() - t0
+    except JamrheoError as exc:
+        logger.warning("finite-size analysis failed: %s: %s", type(exc).__name__, exc)
+        return None, f"{type(exc).__name__}: {exc}", time.perf_counter() - t0
+
+
+# --------------------------------------------------------------------------- the exponents at one size
+
+@dataclass(frozen=True)
+class SizeExponents:
+    """The analyses of one size: ``results[a]`` the result of analysis ``a`` (:data:`SIZE_ANALYSES`) or None.
+
+    ``failures[a]`` says why analysis ``a`` has no result ("" when it has one;
+    a missing dataset or a failed fit), ``seconds[a]`` how long it took.
+    """
+
+    n_particles: int
+    results: dict
+    failures: dict
+    seconds: dict
+
+    def estimate(self, name) -> Estimate:
+        """The :class:`Estimate` of quantity ``name`` (:data:`QUANTITIES`); NaN when its analysis failed."""
+        analysis, attr = _SOURCES[name]
+        r = self.results.get(analysis)
+        return NAN_ESTIMATE if r is None else getattr(r, attr)
+
+    def reason(self, name) -> str:
+        """Why quantity ``name`` has no value ("" when it has one)."""
+        analysis, _ = _SOURCES[name]
+        if self.results.get(analysis) is not None:
+            return "" if math.isfinite(self.estimate(name).value) else f"{analysis} gave no finite value"
+        return f"{analysis}: {self.failures.get(analysis) or 'not run'}"
+
+
+def _spectrum(dos, gstar):
+    """The D(s) dataset with what it lacks from gstar.nc: N' for z - z_iso, per-packing Delta z for counts."""
+    if dos is None or "eigenrate" in dos.variables or gstar is None:
+        return dos
+    if all(n in dos.variables for n in PACKING_COUNTS) and "packing_delta_z" not in dos.variables:
+        extra = {}
+        for name in ("delta_z", "n_particles"):
+            if name in gstar.variables:
+                v = gstar[name].reset_coords(drop=True).reindex(pressure=dos["pressure"].values)
+                if "packing" in dos.coords:
+                    v = v.reindex(packing=dos["packing"].values)
+                extra[f"packing_{name}"] = (("pressure", "packing"), v.transpose("pressure", "packing").values)
+        dos = dos.assign(extra)
+    if "n_particles" not in dos.variables and "n_particles" in gstar.variables:
+        n = gstar["n_particles"].reset_coords(drop=True).mean("packing").reindex(pressure=dos["pressure"].values)
+        dos = dos.assign_coords(n_particles=("pressure", n.values))
+    return dos
+
+
+def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), s_max=(0.1, 0.03),
+                   delta_z=("z-4", "z-z_iso"), pressures=PRESSURE_SUBSETS, n_bootstrap=100, seed=0,
+                   beta=1.0) -> SizeExponents:
+    """The exponents of one size with statistical and systematic errors (the reproduction's analyses).
+
+    Parameters
+    ----------
+    gstar : Dataset or None
+        The size's ``gstar.nc`` (None: missing; its analyses fail with that reason).
+    dos : Dataset or None
+        The size's ``modes.nc``, or its ``dos.nc`` of bin counts
+        (:func:`~pipeline.analysis.spectrum.dos_source`; per-packing counts
+        get their per-packing Delta z from ``gstar``, per-pressure counts the
+        mean N' for z - z_iso).
+    n_particles : int
+        N of the size (before rattler removal).
+    omega_max, s_max, delta_z, pressures : sequences
+        The analysis variants (``[analyses] variants_*``; first entries: the main analysis).
+    n_bootstrap, seed : int
+        Bootstrap over packings of the main fits.
+
+    Returns
+    -------
+    SizeExponents
+        Delta z ~ p^x (``delta_z``), the G* collapse in Delta z
+        (``collapse``: mu, lambda) and in (p/k)^(1/2) (``collapse_sqrtp``), the
+        D(s) collapse (``dos``: Delta', lambda'; ``dos_sqrtp``).
+    """
+    boot = {"n_bootstrap": n_bootstrap, "seed": seed}
+    coarse = {"variant_options": {"n_bootstrap": 0, "xatol": 1e-3}}   # variants: their spread is what counts
+    om, sm, dzd, ps = list(omega_max), list(s_max), list(delta_z), list(pressures)
+    spectrum = _spectrum(dos, gstar)
+    collapse_fields = {"mu": "mu", "lambda": "lambda_", "Delta": "Delta"}
+    dos_fields = {"Delta_prime": "Delta_prime", "lambda_prime": "lambda_prime"}
+    g = functools.partial(collapse_exponents, gstar, beta=beta)
+    d = functools.partial(dos_collapse, spectrum, beta=beta)
+    jobs = {
+        "delta_z": (gstar, "gstar.nc", lambda: fit_with_systematics(
+            functools.partial(delta_z_scaling, gstar, beta=beta), {"definition": dzd, "pressures": ps},
+            {"delta_z_pressure_exponent": "exponent"}, **boot)),
+        "collapse": (gstar, "gstar.nc", lambda: fit_with_systematics(
+            g, {"omega_max": om, "distance": dzd, "pressures": ps}, collapse_fields, **coarse, **boot)),
+        "collapse_sqrtp": (gstar, "gstar.nc", lambda: fit_with_systematics(
+            g, {"omega_max": om, "distance": ["sqrt_p"], "pressures": ps}, collapse_fields, **coarse, **boot)),
+        "dos": (spectrum, "dos.nc (or modes.nc)", lambda: fit_with_systematics(
+            d, {"s_max": sm, "distance": dzd, "pressures": ps}, dos_fields, **coarse, **boot)),
+        "dos_sqrtp": (spectrum, "dos.nc (or modes.nc)", lambda: fit_with_systematics(
+            d, {"s_max": sm, "distance": ["sqrt_p"], "pressures": ps}, dos_fields, **coarse, **boot)),
+    }
+    results, failures, seconds = {}, {}, {}
+    for name in SIZE_ANALYSES:
+        data, what, fn = jobs[name]
+        if data is None:
+            results[name], failures[name], seconds[name] = None, f"missing {what} of N = {n_particles}", 0.0
+            continue
+        results[name], failures[name], seconds[name] = _attempt(fn)
+        logger.info("N = %d, %s: %s (%.1f s)", n_particles, name, failures[name] or "ok", seconds[name])
+    return SizeExponents(int(n_particles), results, failures, seconds)
+
+
+# --------------------------------------------------------------------------- N Delta z against p N^2
+
+def dex_deviation(curves) -> float:
+    """Root-mean-square deviation, in decades, between curves where they overlap.
+
+    For every point of every curve and every *other* curve whose x range
+    brackets it, the difference between the point's y and that curve's y
+    interpolated linearly at the same x; the result is the rms over all such
+    pairs (NaN without overlap). Unlike the Houdayer-Hartmann S it has no
+    error bars in it, so it tends to the true deviation between the curves,
+    not to infinity, as the samples grow.
+
+    Examples
+    --------
+    >>> x = np.linspace(0.0, 2.0, 9)
+    >>> round(dex_deviation([Curve(x, x, x * 0 + 1), Curve(x + 0.1, x + 0.13, x * 0 + 1)]), 12)
+    0.03
+    """
+    devs = []
+    for j, c in enumerate(curves):
+        for k, o in enumerate(curves):
+            if k == j or o.x.size < 2:
+                continue
+            inside = (c.x >= o.x[0]) & (c.x <= o.x[-1])
+            if inside.any():
+                devs.append(c.y[inside] - np.interp(c.x[inside], o.x, o.y))
+    if not devs:
+        return float("nan")
+    d = np.concatenate(devs)
+    return float(np.sqrt(np.mean(d**2)))
+
+
+@dataclass(frozen=True)
+class FiniteSizeCollapse:
+    """The collapse ``N Delta z = F(p N^2)`` over the sizes (Goodrich, Liu and Nagel 2012).
+
+    ``table`` (dims size, pressure): the ensemble means ``delta_z`` and their
+    standard errors, ``x = p N^2`` and ``y = N Delta z`` with ``y_error``.
+    ``quality`` is the Houdayer-Hartmann S of the sizes' curves in log-log
+    (``n_terms`` overlapping points), ``dex_spread`` the rms deviation in
+    decades between them (:func:`dex_deviation`), ``raw_dex_spread`` the same
+    for Delta z against p *without* the scaling (the finite-size effect the
+    collapse removes), ``collapses`` whether ``dex_spread`` is at most
+    ``tolerance``. ``slope`` is ``d ln(N Delta z) / d ln(p N^2)`` fitted to all
+    sizes' points with ``p N^2 >= slope_window[0]`` (GLN: 1/2), its
+    statistical error from a bootstrap over packings (within each size and
+    pressure) and its systematic one from the ``variants`` (fit windows,
+    Delta z definition). ``failed`` maps the sizes left out to the reason.
+    """
+
+    table: xr.Dataset
+    quality: float
+    n_terms: int
+    dex_spread: float
+    raw_dex_spread: float
+    collapses: bool
+    tolerance: float
+    slope: Estimate
+    slope_window: tuple
+    n_slope_points: int
+    slope_chi2_reduced: float
+    definition: str
+    sizes: tuple
+    failed: dict
+    variants: VariantTable | None = field(default=None, repr=False)
+
+
+def _size_table(data, definition):
+    """Per size: pressures, per-packing distance (pressure, packing) and validity; failures with reasons."""
+    out, failed = {}, {}
+    for n, ds in sorted(data.items()):
+        if ds is None:
+            failed[int(n)] = "missing dataset (gstar.nc)"
+            continue
+        try:
+            dz = distance_to_jamming(ds.transpose("pressure", "packing", ...), definition)
+        except AnalysisError as exc:
+            failed[int(n)] = str(exc)
+            continue
+        if dz.ndim != 2:
+            failed[int(n)] = "no per-packing delta_z (pressure, packing)"
+            continue
+        valid = np.isfinite(dz)
+        if valid.sum() == 0:
+            failed[int(n)] = "no finite Delta z"
+            continue
+        out[int(n)] = (np.asarray(ds["pressure"].values, float), dz, valid)
+    return out, failed
+
+
+def _scaled(per_size, idx_of, floor):
+    """Per size: x = p N^2, y = N <Delta z>, dy (SEM, at least ``floor`` relative) from packings ``idx_of(n)``."""
+    out = {}
+    for n, (p, dz, valid) in per_size.items():
+        idx = idx_of(n, valid)
+        stats = [mean_sem(dz[a], idx[a]) for a in range(p.size)]
+        m = np.array([s[0] for s in stats], float)
+        e = np.array([s[1] for s in stats], float)
+        e = np.where(np.isfinite(e), np.maximum(e, floor * np.abs(m)), floor * np.abs(m))
+        out[n] = (p * n**2, n * m, n * e, m, e)
+    return out
+
+
+def _log_curves(scaled, raw=False):
+    curves = []
+    for n, (x, y, dy, m, e) in sorted(scaled.items()):
+        xx, yy, ee = (x / n**2, m, e) if raw else (x, y, dy)
+        ok = (xx > 0) & (yy > 0) & np.isfinite(yy)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            curves.append(Curve.clean(np.log10(np.where(ok, xx, np.nan)), np.log10(np.where(ok, yy, np.nan)),
+                                      ee / (np.where(ok, yy, np.nan) * LN10)))
+    return curves
+
+
+def _pooled_slope(scaled, x_min, min_points):
+    x = np.concatenate([s[0] for s in scaled.values()])
+    y = np.concatenate([s[1] for s in scaled.values()])
+    dy = np.concatenate([s[2] for s in scaled.values()])
+    return fit_power_law(x, y, dy, window=(x_min, np.inf), min_points=min_points)
+
+
+def finite_size_collapse(data, *, definition="z-z_iso", slope_x_min=SLOPE_X_MIN,
+                         variants_x_min=SLOPE_X_MIN_VARIANTS, variants_definition=("z-4",), n_bootstrap=100, seed=0,
+                         relative_error_floor=0.01, tolerance=COLLAPSE_DEX_TOLERANCE,
+                         min_slope_points=3) -> FiniteSizeCollapse:
+    """The finite-size collapse N Delta z against p N^2 and its large-p N^2 slope (GLN, PRL 109, 095704).
+
+    Parameters
+    ----------
+    data : mapping
+        ``{N: Dataset or None}``: per size a dataset with the per-packing
+        ``delta_z(pressure, packing)`` (and ``n_particles`` for z - z_iso),
+        e.g. its ``gstar.nc``; None for a size whose data are missing (kept
+        in ``failed``, not dropped silently).
+    definition : str
+        Delta z of the main analysis: ``"z-z_iso"`` (GLN's excess over the
+        finite-N isostatic value, so that ``N Delta z`` stays positive down to
+        p -> 0) or ``"z-4"``.
+    slope_x_min : float
+        The slope is fitted over ``p N^2 >= slope_x_min`` (:data:`SLOPE_X_MIN`).
+    variants_x_min, variants_definition : sequences
+        The other windows and definitions; their largest deviation is the
+        systematic error of the slope (a variant that fails is left out).
+    n_bootstrap, seed : int
+        Bootstrap over packings within each size and pressure.
+    relative_error_floor : float
+        Smallest relative error of an ensemble mean (and its error when a
+        pressure has one packing, whose standard error is unknown).
+    tolerance : float
+        The rms deviation in decades below which the sizes collapse (:data:`COLLAPSE_DEX_TOLERANCE`).
+
+    Raises
+    ------
+    AnalysisError
+        Fewer than two sizes with data, or too few points for the slope.
+    """
+    per_size, failed = _size_table(data, definition)
+    if len(per_size) < 2:
+        raise AnalysisError(f"finite_size_collapse needs at least two sizes with Delta z; got {len(per_size)}"
+                            + (f" (left out: {', '.join(f'N = {n}: {r}' for n, r in failed.items())})"
+                               if failed else ""))
+    def all_packings(n, valid):
+        return resample_packings(valid, None)
+
+    scaled = _scaled(per_size, all_packings, relative_error_floor)
+    curves = _log_curves(scaled)
+    hh = houdayer_hartmann_terms(curves)
+    spread = dex_deviation(curves)
+    raw = dex_deviation(_log_curves(scaled, raw=True))
+    fit = _pooled_slope(scaled, slope_x_min, min_slope_points)
+    rng = as_generator(seed)
+    reps = []
+    for _ in range(n_bootstrap):
+        s = _scaled(per_size, lambda n, valid: resample_packings(valid, rng), relative_error_floor)
+        try:
+            reps.append(_pooled_slope(s, slope_x_min, min_slope_points).exponent.value)
+        except AnalysisError:
+            continue
+    stat = bootstrap_estimate(fit.exponent.value, reps) if n_bootstrap else fit.exponent
+
+    def variant(x_min, definition):
+        per, _ = _size_table(data, definition)
+        if len(per) < 2:
+            raise AnalysisError(f"fewer than two sizes with Delta z ({definition})")
+        s = _scaled(per, all_packings, relative_error_floor)
+        return _SlopeOnly(_pooled_slope(s, x_min, min_slope_points).exponent)
+
+    options = variant_grid(x_min=[slope_x_min, *variants_x_min], definition=[definition, *variants_definition])
+    table = run_variants(variant, options, {"slope": "slope"}, main=_SlopeOnly(stat))
+    slope = combine_errors(stat, np.asarray(table.values["slope"])[1:])
+    sizes = tuple(sorted(per_size))
+    xs = np.concatenate([s[0] for s in scaled.values()])
+    x_top = float(np.nanmax(xs[xs >= slope_x_min])) if np.any(xs >= slope_x_min) else float("nan")
+    n_p = max(s[0].size for s in scaled.values())
+
+    def pad(v):
+        out = np.full(n_p, np.nan)
+        out[: v.size] = v
+        return out
+
+    tab = xr.Dataset(
+        {"p_N2": (("size", "index"), np.array([pad(scaled[n][0]) for n in sizes])),
+         "N_delta_z": (("size", "index"), np.array([pad(scaled[n][1]) for n in sizes])),
+         "N_delta_z_error": (("size", "index"), np.array([pad(scaled[n][2]) for n in sizes])),
+         "delta_z": (("size", "index"), np.array([pad(scaled[n][3]) for n in sizes])),
+         "delta_z_error": (("size", "index"), np.array([pad(scaled[n][4]) for n in sizes])),
+         "pressure": (("size", "index"), np.array([pad(per_size[n][0]) for n in sizes]))},
+        coords={"size": list(sizes)}, attrs={"definition": definition})
+    res = FiniteSizeCollapse(
+        table=tab, quality=hh.chi2 / hh.n_terms if hh.n_terms else float("nan"), n_terms=hh.n_terms,
+        dex_spread=spread, raw_dex_spread=raw, collapses=bool(np.isfinite(spread) and spread <= tolerance),
+        tolerance=float(tolerance), slope=slope, slope_window=(float(slope_x_min), x_top),
+        n_slope_points=fit.n_points, slope_chi2_reduced=fit.chi2_reduced, definition=definition, sizes=sizes,
+        failed=failed, variants=table)
+    logger.info("finite-size collapse over N = %s: S = %.3g, spread %.3g decades (unscaled %.3g), slope %s",
+                sizes, res.quality, spread, raw, slope)
+    return res
+
+
+@dataclass(frozen=True)
+class _SlopeOnly:
+    slope: Estimate
+
+
+# --------------------------------------------------------------------------- N -> infinity
+
+@dataclass(frozen=True)
+class ExtrapolationForm:
+    """One weighted fit ``x(N) = x_inf + a N^(-omega)`` (omega fixed): the limit, the amplitude, chi-square."""
+
+    omega: float
+    limit: Estimate
+    amplitude: Estimate
+    chi2: float
+    dof: int
+    p_value: float
+
+
+@dataclass(frozen=True)
+class Extrapolation:
+    """The N -> infinity limit of one exponent (:func:`extrapolate`).
+
+    ``value``: the main form's limit, ``error_statistical`` its fit error,
+    ``error_systematic`` the largest deviation of the other forms' limits.
+    ``decided`` is False (``reason`` says why) with fewer than three sizes, a
+    bad main fit (chi-square p-value below :data:`BAD_FIT_P`) or forms that
+    disagree by more than :data:`FORMS_AGREE_SIGMA` combined standard errors.
+    ``drift`` is the main form's amplitude a (x changes with N when it differs
+    from zero by more than two errors). ``sizes``/``values`` are the sizes
+    used and their estimates; ``excluded`` the sizes left out, with reasons.
+    """
+
+    name: str
+    value: Estimate
+    forms: tuple
+    sizes: tuple
+    values: tuple
+    excluded: dict
+    decided: bool
+    reason: str
+    method: str
+
+    @property
+    def drift(self) -> Estimate:
+        """The amplitude a of the main form (NaN without a fit)."""
+        return self.forms[0].amplitude if self.forms else NAN_ESTIMATE
+
+    @property
+    def drifts(self) -> bool:
+        """Whether the main form's amplitude differs from zero by more than two standard errors."""
+        a = self.drift
+        return bool(math.isfinite(a.error) and a.error > 0 and abs(a.value) > 2 * a.error)
+
+
+def _linear_fit(t, y, e, omega):
+    """Weighted least squares y = x_inf + a t (errors scaled by sqrt(chi2/dof) when that exceeds one)."""
+    w = 1.0 / e**2
+    A = np.stack([np.ones_like(t), t], axis=1)
+    cov = np.linalg.inv(A.T @ (A * w[:, None]))
+    coef = cov @ (A.T @ (w * y))
+    dof = t.size - 2
+    chi2 = float(np.sum(w * (y - A @ coef) ** 2))
+    scale = max(1.0, chi2 / dof) if dof > 0 else 1.0
+    err = np.sqrt(np.diag(cov) * scale)
+    p = float(chi2_distribution.sf(chi2, dof)) if dof > 0 else float("nan")
+    return ExtrapolationForm(float(omega), Estimate(float(coef[0]), float(err[0])),
+                             Estimate(float(coef[1]), float(err[1])), chi2, int(dof), p)
+
+
+def extrapolate(name, estimates, *, omega=EXTRAPOLATION_OMEGA, variant_omegas=EXTRAPOLATION_OMEGA_VARIANTS,
+                reasons=None, min_sizes=3, bad_fit_p=BAD_FIT_P, agree_sigma=FORMS_AGREE_SIGMA) -> Extrapolation:
+    """The N -> infinity limit of an exponent from its values at several sizes.
+
+    Parameters
+    ----------
+    name : str
+        The quantity (for messages).
+    estimates : mapping
+        ``{N: Estimate}``; a size whose value or error is not finite is
+        excluded, with ``reasons[N]`` (or "no value") as the reason.
+    omega, variant_omegas : float, sequence
+        The main and the other fixed correction exponents of
+        ``x(N) = x_inf + a N^(-omega)`` (each a weighted linear fit in
+        ``N^(-omega)`` with the total errors of the sizes).
+    min_sizes : int
+        Fewer sizes leave the limit not decided (two sizes still give a
+        number: a straight line through them, with no test of the form).
+
+    Returns
+    -------
+    Extrapolation
+        ``value.error`` = sqrt(fit error^2 + spread of the forms^2).
+    """
+    reasons = reasons or {}
+    sizes, vals, excluded = [], [], {}
+    for n, e in sorted(estimates.items()):
+        if math.isfinite(e.value) and math.isfinite(e.error) and e.error > 0:
+            sizes.append(int(n))
+            vals.append(e)
+        else:
+            excluded[int(n)] = reasons.get(n) or ("no error bar" if math.isfinite(e.value) else "no value")
+    method = (f"weighted least-squares fit of x(N) = x_inf + a N^-{omega:g} over the sizes (errors: each size's "
+              f"total error); systematic error: the largest deviation of the limit with omega = "
+              f"{', '.join(f'{w:g}' for w in variant_omegas)}")
+    if len(sizes) < 2:
+        return Extrapolation(name, NAN_ESTIMATE, (), tuple(sizes), tuple(vals), excluded, False,
+                             f"fewer than two sizes with a value ({len(sizes)})", method)
+    n = np.array(sizes, float)
+    y = np.array([v.value for v in vals])
+    e = np.array([v.error for v in vals])
+    forms = tuple(_linear_fit(n ** -w, y, e, w) for w in (omega, *variant_omegas))
+    main = forms[0]
+    value = combine_errors(main.limit, [f.limit.value for f in forms[1:]])
+    why = []
+    if len(sizes) < min_sizes:
+        why.append(f"only {len(sizes)} sizes with a value: the form of the N dependence cannot be tested")
+    elif main.p_value < bad_fit_p:
+        why.append(f"the main fit (omega = {omega:g}) is bad: chi2 = {main.chi2:.3g} for {main.dof} degrees of "
+                   f"freedom, p = {main.p_value:.2g} < {bad_fit_p:g}")
+    for f in forms[1:]:
+        z = abs(f.limit.value - main.limit.value) / math.hypot(f.limit.error, main.limit.error)
+        if z > agree_sigma:
+            why.append(f"the forms disagree: x_inf = {main.limit.value:.3f} ± {main.limit.error:.2g} (omega = "
+                       f"{omega:g}) against {f.limit.value:.3f} ± {f.limit.error:.2g} (omega = {f.omega:g}), "
+                       f"{z:.1f} sigma > {agree_sigma:g}")
+    return Extrapolation(name, value, forms, tuple(sizes), tuple(vals), excluded, not why, "; ".join(why), method)
+
+
+# --------------------------------------------------------------------------- plain answers
+
+@dataclass(frozen=True)
+class PlainAnswer:
+    """The answer to "x -> target?" from an extrapolation: ``answer`` is "yes", "no" or "not decided"."""
+
+    question: str
+    name: str
+    target: float
+    answer: str
+    value: Estimate
+    z: float
+    statement: str
+
+
+def plain_answer(extrapolation: Extrapolation, target, *, question=None, sigma=ANSWER_SIGMA,
+                 resolution=ANSWER_RESOLUTION) -> PlainAnswer:
+    """Whether the N -> infinity limit of an exponent is ``target``, at ``sigma`` standard errors.
+
+    "no": the limit lies more than ``sigma`` errors from the target (and the
+    extrapolation is decided); "yes": within ``sigma`` errors *and* the error
+    is at most ``resolution``; otherwise "not decided" (the extrapolation is
+    not decided, or its error is too large to tell). The statement gives the
+    numbers.
+
+    Examples
+    --------
+    >>> ex = Extrapolation("lambda", Estimate(1.99, 0.02), (), (256, 1024, 4096), (), {}, True, "", "")
+    >>> plain_answer(ex, 2.0).answer
+    'yes'
+    """
+    v = extrapolation.value
+    q = question or f"{extrapolation.name} -> {target:g}?"
+    conf = f"{sigma:g} sigma"
+    if not math.isfinite(v.value):
+        return PlainAnswer(q, extrapolation.name, float(target), "not decided", v, float("nan"),
+                           f"not decided: no limit ({extrapolation.reason})")
+    z = abs(v.value - target) / v.error if v.error > 0 else float("inf")
+    nums = f"x_inf = {v.value:.3f} ± {v.error:.2g}, {z:.1f} sigma from {target:g}"
+    if not extrapolation.decided:
+        answer, text = "not decided", f"not decided: {extrapolation.reason} ({nums})"
+    elif z > sigma:
+        answer, text = "no", f"no at {conf}: {nums}"
+    elif v.error > resolution:
+        answer, text = "not decided", (f"not decided: consistent at {conf} ({nums}) but the error exceeds the "
+                                        f"resolution {resolution:g} needed to tell")
+    else:
+        answer, text = "yes", f"yes at {conf}: {nums}, error <= {resolution:g}"
+    return PlainAnswer(q, extrapolation.name, float(target), answer, v, z, text)
