@@ -260,7 +260,54 @@ class Factorization:
             return None
         if self.backend != "superlu":
             return True
-        return bool(np.all(self._factor.U.diagonal() > 0))
+        return bool(np.all(self._factor.lu.U.diagonal() > 0))
+
+    def inertia(self, rtol: float = 0.0) -> tuple[int, int, int]:
+        """Sylvester's inertia ``(n_negative, n_zero, n_positive)`` of the factorised real symmetric matrix.
+
+        ``superlu`` factorises ``P^T A P = L U`` without pivoting in a
+        symmetric order, so ``U = D L^T`` with ``D = diag(U)`` the pivots of
+        ``L D L^T``, a congruence: the signs of the pivots are the signs of
+        the eigenvalues of A (Sylvester's law of inertia).  That holds only if
+        SuperLU kept the diagonal pivots: it swaps rows (with
+        ``diag_pivot_thresh = 0``) only where a pivot is exactly zero, and then
+        the row order differs from the column order; this raises
+        :class:`~pipeline.errors.SolverError`.  A Cholesky backend factorises
+        positive definite matrices only (an indefinite one falls back to
+        ``superlu``, :meth:`Analysis.factorize`), so its inertia is ``(0, 0, n)``.
+
+        Parameters
+        ----------
+        rtol : float, optional
+            A ``superlu`` pivot ``d_j`` with ``|d_j| <= rtol * max_k |A_jk|`` (the
+            largest entry of its row of A) counts as zero (default 0: only exact
+            zeros).  A tiny pivot means A is nearly singular or the elimination
+            without pivoting grew: its sign is not to be trusted.
+
+        Returns
+        -------
+        tuple of int
+
+        Raises
+        ------
+        InputError
+            Complex matrix (inertia is defined for real symmetric ones here).
+        SolverError
+            SuperLU swapped rows (an exactly zero pivot).
+
+        Examples
+        --------
+        >>> import scipy.sparse as sp
+        >>> a = sp.csc_matrix([[2.0, 1.0, 0.0], [1.0, -3.0, 0.0], [0.0, 0.0, 1.0]])
+        >>> factorize(a, "an indefinite example", backend="superlu").inertia()
+        (1, 0, 2)
+        """
+        if self.dtype.kind == "c":
+            raise InputError("inertia is defined here for real symmetric matrices; the factorised matrix is complex")
+        n = self.shape[0]
+        if self.backend != "superlu":
+            return 0, 0, n
+        return self._factor.inertia(rtol, self.analysis.what)
 
     def solve(self, rhs) -> np.ndarray:
         """Solve ``A x = rhs`` for one right-hand side ``(n,)`` or several ``(n, k)``.
@@ -469,12 +516,38 @@ class _SuperLU(Analysis):
     def _numeric(self, a):
         p = a[self.order][:, self.order].tocsc()
         try:
-            return spla.splu(p, permc_spec="NATURAL", **_SUPERLU_OPTIONS)
+            return _SuperLUFactor(spla.splu(p, permc_spec="NATURAL", **_SUPERLU_OPTIONS), p)
         except RuntimeError as exc:
             self._fail(f"sparse LU: {exc}")
 
-    def solve(self, lu, b):
-        return lu.solve(np.ascontiguousarray(b[self.order]))[self.inverse]
+    def solve(self, f, b):
+        return f.lu.solve(np.ascontiguousarray(b[self.order]))[self.inverse]
+
+
+class _SuperLUFactor:
+    """A SuperLU factor and the row scale of the factorised (ordered) matrix, for :meth:`Factorization.inertia`."""
+
+    def __init__(self, lu, p):
+        self.lu = lu
+        # largest |entry| per column of the symmetric matrix p = its row scale, O(nnz)
+        self.scale = np.asarray(abs(p).max(axis=0).toarray()).ravel() if p.dtype.kind != "c" else None
+
+    def __getattr__(self, name):  # L, U, perm_r, perm_c, solve, ... of the SuperLU object
+        return getattr(self.__dict__["lu"], name)
+
+    def inertia(self, rtol, what):
+        lu = self.lu
+        if not np.array_equal(lu.perm_r, lu.perm_c):
+            swapped = int(np.count_nonzero(lu.perm_r != lu.perm_c))
+            raise SolverError(f"inertia of {what}: SuperLU swapped {swapped} rows (an exactly zero pivot): "
+                              "the matrix is singular or its elimination without pivoting broke down")
+        d = lu.U.diagonal()
+        scale = np.empty_like(d)
+        scale[lu.perm_c] = self.scale  # Pr p Pc = L U: U[perm_c[i], perm_c[i]] is the pivot of p's row i
+        zero = np.abs(d) <= rtol * scale
+        neg = int(np.count_nonzero((d < 0) & ~zero))
+        n_zero = int(np.count_nonzero(zero))
+        return neg, n_zero, int(d.size) - neg - n_zero
 
 
 # ----------------------------------------------------------------------------------------------

@@ -1,0 +1,650 @@
+"""The relaxational density of states D(s) from bin counts, without all the modes (issue 13).
+
+D(s) of one packing is the histogram of the eigenrates of the condensed pencil
+``K_kk v = s S v`` (eqn:geneigprob, :mod:`pipeline.modes`) on log-spaced bins,
+normalised as ``dos.nc`` is (:func:`pipeline.datasets.density_of_states`):
+``D = count / (n_modes * bin width)`` with ``n_modes = 2N' - 1`` the number of
+nonzero-rate modes (the translations are grounded and the N' rotational zero
+rates condensed exactly, as in :mod:`pipeline.modes`).  A bin holds the rates
+``e_i <= s < e_{i+1}``, the last one ``e_{M-1} <= s <= e_M`` (``numpy.histogram``).
+
+Methods (:data:`DOS_METHODS`, all called as ``method(system, edges, *, seed=0,
+**options) -> DOSCounts``)
+------------------------------------------------------------------------------
+``dense``
+    All ``2N' - 1`` eigenrates by ``scipy.linalg.eigh(K_kk, S, eigvals_only=True)``
+    (the dense solve of :mod:`pipeline.modes` without the eigenvectors), then
+    a histogram.  Exact to the rounding of the dense solve; refused beyond
+    :data:`pipeline.modes.DENSE_MAX_PARTICLES`.
+``slicing``
+    Spectrum slicing by Sylvester's law of inertia: one sparse symmetric
+    factorisation per bin edge, exact counts (:func:`slicing_counts`).
+``auto``
+    ``dense`` for fewer than :data:`AUTO_DENSE_BELOW` particles, ``slicing``
+    from there on (the crossover measured by ``benchmarks/dos_benchmark.py``).
+
+Spectrum slicing
+----------------
+S is positive definite on the kept unknowns, so for any sigma the number of
+eigenrates below sigma is the number of negative eigenvalues of
+``K_kk - sigma S`` (Sylvester).  The slicing works on the sparse bordered
+matrices of :class:`pipeline.matrices.LinearSystem` instead of the dense S:
+
+* Rotations.  ``M(sigma) = K_b - sigma B_b`` over (u, phi, gamma) has the
+  block ``M_phi,phi = -sigma B_phi,phi``, negative definite for sigma > 0
+  (K has no rotational entries), and its Schur complement is
+  ``K_kk - sigma B_kk + sigma B_k,phi B_phi,phi^-1 B_phi,k = K_kk - sigma S``.
+  Haynsworth's inertia additivity gives
+  ``neg(M) = N'_rot + neg(K_kk - sigma S)`` (``N'_rot = N'`` at beta > 0, 0 at beta = 0).
+* Strain.  gamma is a dense border of the interior block ``A = M_int``:
+  ``neg(M) = neg(A) + [c - a^T A^-1 a < 0]`` with ``a, c`` the strain column
+  and corner of M; the scalar Schur complement costs one solve with A's factor.
+* ``neg(A)`` is read from the pivots of ``A = L D L^T``: the ``superlu``
+  backend of :mod:`pipeline.linalg` factorises in a postordered minimum-degree
+  symmetric order without pivoting, so ``diag(U) = D``
+  (:meth:`pipeline.linalg.Factorization.inertia`).  One symbolic analysis
+  serves every edge (the pattern of ``K - sigma B`` does not depend on sigma).
+
+The counts ``C(e) = #{s_n < e}`` at the edges give the bins by differences;
+``C(s_min)`` counts the modes below the range (zero or floppy rates, negative
+rates of an unstable packing), ``n_modes - C(s_max)`` those above, and both
+are warned about as :func:`pipeline.datasets.density_of_states` warns.
+
+Every count is checked before it is used: SuperLU must not have swapped a row,
+no pivot may be below ``PIVOT_RTOL`` times its row of A, and two random probes
+``x = M^-1 b`` certify the sign pattern: their backward error ``eta =
+||M x - b|| / (||M|| ||x|| + ||b||)`` must be small (no harmful growth
+without pivoting) and ``zeta = ||b|| / (||M|| ||x||)``, an estimate of the
+distance of M to a singular matrix, must exceed ``CERTIFY_FACTOR * sqrt(n) *
+max(eta, eps)`` (sigma is not within the resolution of an eigenrate).  An
+edge that fails is moved off by a relative ``delta`` of :data:`EDGE_SHIFTS`
+(down, the last edge up: a rate on an edge counts in the bin above it, the
+last edge's in the last bin, as ``numpy.histogram`` has it) and counted
+again; the move, the number of rates within ``delta`` of the edge and the
+reason are recorded in ``info["shifted_edges"]``.  If no shift gives a
+certified count, :class:`~pipeline.errors.SolverError` is raised: a wrong
+count is never returned.
+
+Where slicing can fail
+    * An edge on an eigenrate (or on a cluster of them): moved as above.  The
+      model has an exactly degenerate rate ``s = 1/tau0`` (about N'/2 modes
+      without normal relative motion relax at ``k / b_par``; without pre-stress), so an edge
+      at 1 is the common case: its modes go to the bin above 1, where the
+      dense histogram splits them by rounding.
+    * Growth without pivoting: the LDL^T is not backward stable for every
+      indefinite matrix; the probes detect it and the edge is moved.
+    * An unstable packing (pre-stress can make ``K_kk`` indefinite): the
+      counts stay exact, the negative rates count as below ``s_min``.
+    * ``B_phi,phi`` or S singular (a floppy damping network): then Sylvester's
+      count is not the number of eigenrates; refused with
+      :class:`~pipeline.errors.SolverError` before any slicing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+import warnings
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+import xarray as xr
+
+from pipeline import linalg
+from pipeline.datasets import cf_attributes
+from pipeline.errors import InputError, JamrheoWarning, SolverError
+from pipeline.matrices import LinearSystem, RotationCondensation, check_system, linear_system
+from pipeline.modes import check_dense_size
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "AUTO_DENSE_BELOW",
+    "DOS_METHODS",
+    "DOSCounts",
+    "EDGE_SHIFTS",
+    "check_dos_request",
+    "dos_edges",
+    "dos_counts",
+    "dense_counts",
+    "slicing_counts",
+    "dos_dataset",
+]
+
+#: ``auto`` uses ``dense`` below this many particles N' (after rattler removal) and ``slicing``
+#: from there on: at 60 bins the two take about the same time near N' = 512-1024 (``benchmarks/dos_benchmark.py``).
+AUTO_DENSE_BELOW = 512
+#: Relative moves of an edge whose count cannot be certified, tried in turn (:func:`slicing_counts`).
+EDGE_SHIFTS = (1e-9, 1e-7, 1e-5, 1e-3)
+#: A pivot of the LDL^T below this fraction of the largest entry of its row counts as zero.
+PIVOT_RTOL = 1e-13
+#: A count is certified when the probes' relative residual is below 1 / (CERTIFY_FACTOR sqrt(n)) (module docstring).
+CERTIFY_FACTOR = 1e3
+#: Random probe vectors per factorisation.
+N_PROBES = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class DOSCounts:
+    """Eigenrates of eqn:geneigprob per bin, from one method.
+
+    Attributes
+    ----------
+    edges : (M + 1,) float64
+        Bin edges, ascending (the nominal ones; moved edges are in ``info``).
+    count : (M,) float64
+        Modes per bin: ``e_i <= s < e_{i+1}``, the last bin closed.
+    count_error : (M,) float64
+        One standard error of ``count`` (0 where exact: ``dense``, ``slicing``).
+    method : str
+        The method that counted (a key of :data:`DOS_METHODS`).
+    n_modes : int
+        Number of nonzero-rate modes, ``2N' - 1`` (the length of the
+        spectrum :func:`pipeline.modes.relaxational_modes` returns).
+    info : dict
+        ``backend``, ``wall_time``, ``n_below``, ``n_above`` and the method's
+        details (``n_factorizations``, ``shifted_edges``, ``factorization_time``, ...).
+    """
+
+    edges: np.ndarray
+    count: np.ndarray
+    count_error: np.ndarray
+    method: str
+    n_modes: int
+    info: dict = dataclasses.field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------
+# input
+
+
+def check_dos_request(s_min, s_max, n_bins, method="auto", beta=None):
+    """Validate a D(s) request; return ``(s_min, s_max, n_bins, method)`` as float, float, int, str.
+
+    Raises
+    ------
+    InputError
+        ``s_min <= 0``, ``s_max <= s_min``, ``n_bins < 1``, an unknown method,
+        or ``beta < 0`` (one line naming the problem).
+
+    Examples
+    --------
+    >>> check_dos_request(1e-6, 10, 60)
+    (1e-06, 10.0, 60, 'auto')
+    >>> check_dos_request(0, 10, 60)
+    Traceback (most recent call last):
+    ...
+    pipeline.errors.InputError: s_min must be a finite number > 0, got 0
+    """
+    def number(name, value):
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise InputError(f"{name} must be a number, got {value!r}") from None
+        if not math.isfinite(value):
+            raise InputError(f"{name} must be finite, got {value}")
+        return value
+
+    s_min, s_max = number("s_min", s_min), number("s_max", s_max)
+    if not s_min > 0:
+        raise InputError(f"s_min must be a finite number > 0, got {s_min:g}")
+    if not s_max > s_min:
+        raise InputError(f"s_max ({s_max:g}) must exceed s_min ({s_min:g})")
+    if isinstance(n_bins, bool) or not isinstance(n_bins, (int, np.integer)) or n_bins < 1:
+        raise InputError(f"n_bins must be an integer >= 1, got {n_bins!r}")
+    if method != "auto" and method not in DOS_METHODS:
+        raise InputError(f"unknown DOS method {method!r}; choose auto or one of {', '.join(DOS_METHODS)}")
+    if beta is not None and not number("beta", beta) >= 0:
+        raise InputError(f"beta (tangential/normal damping ratio) must be >= 0, got {beta}")
+    return s_min, s_max, int(n_bins), method
+
+
+def dos_edges(s_min: float, s_max: float, n_bins: int) -> np.ndarray:
+    """The bin edges of :func:`pipeline.datasets.density_of_states`: ``logspace(log10 s_min, log10 s_max, n_bins+1)``.
+
+    Examples
+    --------
+    >>> dos_edges(1e-2, 1e1, 3).round(12).tolist()
+    [0.01, 0.1, 1.0, 10.0]
+    """
+    s_min, s_max, n_bins, _ = check_dos_request(s_min, s_max, n_bins)
+    return np.logspace(np.log10(s_min), np.log10(s_max), n_bins + 1)
+
+
+def _check_edges(edges) -> np.ndarray:
+    e = np.asarray(edges, dtype=float)
+    if e.ndim != 1 or e.size < 2:
+        raise InputError(f"edges must be a 1-d array of at least 2 bin edges, got shape {e.shape}")
+    if not (np.all(np.isfinite(e)) and e[0] > 0 and np.all(np.diff(e) > 0)):
+        raise InputError("edges must be finite, > 0 and strictly increasing")
+    return e
+
+
+def _warn_outside(n_below, n_above, n_modes, edges, stacklevel=3):
+    outside = int(n_below + n_above)
+    if outside:
+        msg = (f"{outside} of {n_modes} eigenrates lie outside the DOS range [{edges[0]:g}, {edges[-1]:g}] "
+               f"({n_below} below, {n_above} above)")
+        logger.warning(msg)
+        warnings.warn(msg, JamrheoWarning, stacklevel=stacklevel)
+
+
+# ---------------------------------------------------------------------------------------------
+# dense
+
+
+def dense_counts(system: LinearSystem, edges, *, seed: int = 0, driver: str = "gvd") -> DOSCounts:
+    """All eigenrates by dense ``eigh(K_kk, S, eigvals_only=True)``, then a histogram (exact).
+
+    Parameters
+    ----------
+    system : LinearSystem
+    edges : (M + 1,) array
+        Bin edges, ascending, > 0.
+    seed : int
+        Unused (the common signature).
+    driver : str
+        LAPACK driver of :func:`scipy.linalg.eigh`.
+
+    Returns
+    -------
+    DOSCounts
+
+    Raises
+    ------
+    SolverError
+        Beyond the dense size limit, or S not positive definite.
+    """
+    t0 = time.perf_counter()
+    system = check_system(system)
+    edges = _check_edges(edges)
+    check_dense_size(system, "the dense DOS", "method='slicing'")
+    kk = system.condensed_stiffness().toarray()
+    s = RotationCondensation(system).dense()
+    try:
+        w = scipy.linalg.eigh(kk, s, eigvals_only=True, driver=driver, overwrite_a=True, overwrite_b=True,
+                              check_finite=False)
+    except np.linalg.LinAlgError as exc:
+        raise SolverError(f"dense generalized eigh failed ({exc}): the condensed damping S is not positive "
+                          "definite (floppy contact network or an unjammed packing)") from None
+    count = np.histogram(w, bins=edges)[0].astype(float)
+    n_below = int(np.count_nonzero(w < edges[0]))
+    n_above = int(np.count_nonzero(w > edges[-1]))
+    info = {"backend": linalg.backend_names([system.factors.get("B_phi_phi")]), "driver": driver,
+            "n_below": n_below, "n_above": n_above, "wall_time": time.perf_counter() - t0}
+    return DOSCounts(edges, count, np.zeros_like(count), "dense", int(w.size), info)
+
+
+# ---------------------------------------------------------------------------------------------
+# spectrum slicing
+
+
+def _on_pattern(pattern: sp.csc_matrix, a) -> np.ndarray:
+    """The entries of ``a`` at the positions of ``pattern`` (CSC, sorted; a's pattern inside it)."""
+    a = sp.coo_matrix(a)
+    n = pattern.shape[0]
+    lin_p = np.repeat(np.arange(n, dtype=np.int64), np.diff(pattern.indptr)) * n + pattern.indices
+    lin_a = a.col.astype(np.int64) * n + a.row
+    pos = np.searchsorted(lin_p, lin_a)
+    out = np.zeros(pattern.nnz)
+    np.add.at(out, pos, a.data)
+    return out
+
+
+@dataclasses.dataclass
+class _Count:
+    count: int | None
+    reason: str = ""
+    residual: float = float("nan")
+    seconds: float = 0.0
+
+
+class _ShiftedPencil:
+    """``M(sigma) = K_b - sigma B_b`` over the bordered DOFs, scaled, factorised per sigma, counted, certified.
+
+    What is factorised is the congruent ``M^ = D M D`` (same inertia): the
+    rotations scaled by ``1/sqrt(sigma)`` (their block becomes ``-B_phi,phi``,
+    O(1) at any sigma, so the rotational eigenvalues ``~ -sigma`` do not look
+    like a near-singular M at small sigma), then every DOF by ``1 /
+    sqrt(P_ii)``, ``P = K_b + D_rot B_b D_rot`` the positive companion (unit
+    diagonal: the strain border, ``~ N``, is O(1) too).
+    """
+
+    def __init__(self, system: LinearSystem, backend: str, rng):
+        self.system = system
+        k_in = system.stiffness.tocsc()
+        b_in = system.damping.tocsc()
+        pattern = (abs(k_in) + abs(b_in)).tocsc()
+        pattern.sum_duplicates()
+        pattern.sort_indices()
+        self.indices, self.indptr, self.shape = pattern.indices, pattern.indptr, pattern.shape
+        self.columns = np.repeat(np.arange(self.shape[0], dtype=np.int64), np.diff(self.indptr))
+        self.k_data = _on_pattern(pattern, k_in)
+        self.b_data = _on_pattern(pattern, b_in)
+        self.rot = np.zeros(self.shape[0], dtype=bool)
+        self.rot[system.rotation_slice] = True
+        self.k_diag, self.b_diag = k_in.diagonal(), b_in.diagonal()
+        self.k_s, self.b_s = system.stiffness_strain, system.damping_strain
+        self.k_c, self.b_c = system.stiffness_corner, system.damping_corner
+        t0 = time.perf_counter()
+        self.analysis = linalg.analyze(pattern, "K - sigma B", backend=backend,
+                                       reason="sigma is an eigenrate or the packing is floppy")
+        self.analysis_time = time.perf_counter() - t0
+        self.rng = rng
+        self.n = self.shape[0] + 1
+        self.factorizations = 0
+        self.factorization_time = 0.0
+        self.backends = []
+
+    def scaled(self, sigma):
+        """``(A^, a^, c^)``: the interior block, strain column and corner of ``D M(sigma) D``."""
+        rot_scale = np.where(self.rot, 1.0 / math.sqrt(sigma), 1.0)
+        d = rot_scale / np.sqrt(self.k_diag * rot_scale**2 + sigma * self.b_diag * rot_scale**2)
+        d_g = 1.0 / math.sqrt(self.k_c + sigma * self.b_c)
+        data = (self.k_data - sigma * self.b_data) * d[self.indices] * d[self.columns]
+        a_mat = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
+        a = (self.k_s - sigma * self.b_s) * d * d_g  # K has no strain-rotation coupling
+        return a_mat, a, (self.k_c - sigma * self.b_c) * d_g**2
+
+    def count(self, sigma: float) -> _Count:
+        """``neg(M(sigma))``, or a count of None with the reason it cannot be certified."""
+        t0 = time.perf_counter()
+        a_mat, a, c = self.scaled(sigma)
+        t1 = time.perf_counter()
+        try:
+            f = self.analysis.factorize(a_mat)
+        except SolverError as exc:
+            return _Count(None, f"factorisation failed ({exc})", seconds=time.perf_counter() - t0)
+        finally:
+            self.factorizations += 1
+            self.factorization_time += time.perf_counter() - t1
+        if f.backend not in self.backends:
+            self.backends.append(f.backend)
+        try:
+            neg, zero, _ = f.inertia(rtol=PIVOT_RTOL)
+        except SolverError as exc:
+            return _Count(None, str(exc), seconds=time.perf_counter() - t0)
+        if zero:
+            return _Count(None, f"{zero} pivots below {PIVOT_RTOL:g} of their row", seconds=time.perf_counter() - t0)
+        w = f.solve(a)
+        schur = c - a @ w
+        if not (np.isfinite(schur) and schur != 0):
+            return _Count(None, "the strain Schur complement is zero", seconds=time.perf_counter() - t0)
+        # probes: x = M^-1 b through the bordered solve; r = M x - b = -E x for the factorised M + E
+        b = self.rng.standard_normal((self.n, N_PROBES))
+        y = f.solve(b[:-1])
+        xg = (b[-1] - a @ y) / schur
+        x_in = y - w[:, None] * xg[None, :]
+        r = np.vstack([a_mat @ x_in + a[:, None] * xg[None, :], (a @ x_in + c * xg)[None, :]]) - b
+        residual = float(np.max(np.linalg.norm(r, axis=0) / np.linalg.norm(b, axis=0)))
+        seconds = time.perf_counter() - t0
+        if not residual < 1.0 / (CERTIFY_FACTOR * math.sqrt(self.n)):
+            return _Count(None, f"probe residual {residual:.1e}: sigma within the resolution of an eigenrate, "
+                                "or growth without pivoting", residual, seconds)
+        return _Count(int(neg + (schur < 0)), "", residual, seconds)
+
+
+def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str = "superlu",
+                   shifts=EDGE_SHIFTS) -> DOSCounts:
+    """Exact bin counts by spectrum slicing (Sylvester's law of inertia; module docstring).
+
+    Parameters
+    ----------
+    system : LinearSystem
+    edges : (M + 1,) array
+        Bin edges, ascending, > 0.
+    seed : int
+        Seed of the probe vectors and of the norm estimates.
+    backend : {"superlu"}
+        The factorisation with an inertia (:meth:`pipeline.linalg.Factorization.inertia`);
+        the Cholesky backends cannot factorise the indefinite ``K - sigma B``.
+    shifts : sequence of float
+        Relative moves of an edge whose count cannot be certified (:data:`EDGE_SHIFTS`).
+
+    Returns
+    -------
+    DOSCounts
+        ``info``: ``backend``, ``ordering``, ``n_factorizations``,
+        ``analysis_time``, ``factorization_time`` (total), ``shifted_edges``
+        (one dict per moved edge: ``index``, ``nominal``, ``used``,
+        ``delta``, ``reason``, ``n_on_edge``), ``worst_probe_residual``,
+        ``n_below``, ``n_above``, ``wall_time``.
+
+    Raises
+    ------
+    InputError
+        Bad edges or backend.
+    SolverError
+        ``B_phi,phi`` or S is singular, or an edge's count cannot be certified
+        with any of ``shifts``.
+    """
+    t0 = time.perf_counter()
+    system = check_system(system)
+    edges = _check_edges(edges)
+    if backend != "superlu":
+        raise InputError(f"slicing needs the inertia of an indefinite LDL^T: backend 'superlu', got {backend!r}")
+    _check_damping(system)
+    rng = np.random.default_rng(seed)
+    pencil = _ShiftedPencil(system, backend, rng)
+    n_rot = system.n_rotation
+    n_modes = system.n_condensed
+    last = edges.size - 1
+    cumulative = np.zeros(edges.size, dtype=np.int64)
+    used = edges.copy()
+    shifted = []
+    residuals = []
+    for i, edge in enumerate(edges):
+        res = pencil.count(edge)
+        if res.count is None:
+            direction = 1.0 if i == last else -1.0  # numpy.histogram: [e_i, e_i+1), the last bin closed
+            first_reason = res.reason
+            for delta in shifts:
+                sigma = edge * (1.0 + direction * delta)
+                res = pencil.count(sigma)
+                logger.debug("edge %d (%.6g) moved by %+.0e: %s", i, edge, direction * delta,
+                             res.reason or "certified")
+                if res.count is not None:
+                    other = pencil.count(edge * (1.0 - direction * delta))
+                    on_edge = abs(other.count - res.count) if other.count is not None else None
+                    shifted.append({"index": i, "nominal": float(edge), "used": float(sigma),
+                                    "delta": float(direction * delta), "reason": first_reason,
+                                    "n_on_edge": on_edge})
+                    used[i] = sigma
+                    break
+            else:
+                raise SolverError(
+                    f"spectrum slicing: the count at edge {i} (s = {edge:.6g}) cannot be certified even with the "
+                    f"edge moved by {max(shifts):g} ({res.reason}; first: {first_reason}): an eigenrate cluster "
+                    "on the edge or an unstable elimination; use method='dense' or other edges")
+        cumulative[i] = res.count - n_rot
+        residuals.append(res.residual)
+        if not 0 <= cumulative[i] <= n_modes:
+            raise SolverError(f"spectrum slicing: {cumulative[i]} eigenrates below s = {used[i]:.6g} is outside "
+                              f"0..{n_modes}: the rotational damping block is not positive definite")
+    if np.any(np.diff(used) <= 0) or np.any(np.diff(cumulative) < 0):
+        raise SolverError("spectrum slicing: the counts at the edges are not monotonic (edges closer than the "
+                          "edge moves, or an uncertified count); use fewer bins or method='dense'")
+    count = np.diff(cumulative).astype(float)
+    n_below, n_above = int(cumulative[0]), int(n_modes - cumulative[-1])
+    for s in shifted:
+        logger.info("slicing: edge %d moved from %.6g to %.6g (%d eigenrates within the move; %s)", s["index"],
+                    s["nominal"], s["used"], -1 if s["n_on_edge"] is None else s["n_on_edge"], s["reason"])
+    info = {
+        "backend": ",".join(dict.fromkeys(pencil.backends + _damping_backends(system))),
+        "ordering": pencil.analysis.ordering,
+        "n_factorizations": pencil.factorizations,
+        "analysis_time": pencil.analysis_time,
+        "factorization_time": pencil.factorization_time,
+        "shifted_edges": shifted,
+        "worst_probe_residual": float(np.nanmax(residuals)),
+        "n_below": n_below, "n_above": n_above,
+        "wall_time": time.perf_counter() - t0,
+    }
+    return DOSCounts(edges, count, np.zeros_like(count), "slicing", int(n_modes), info)
+
+
+def _damping_backends(system):
+    return [f.backend for f in (system.factors.get("B"), system.factors.get("B_phi_phi")) if f is not None]
+
+
+def _check_damping(system: LinearSystem) -> None:
+    """Refuse a pencil whose bordered damping is not positive definite (Sylvester's count needs S > 0)."""
+    factor = system.factorization("B")
+    if not factor.positive_definite:
+        raise SolverError("the damping matrix B is not positive definite on the grounded DOFs (a floppy damping "
+                          "network): spectrum slicing cannot count eigenrates")
+    schur = system.damping_corner - system.damping_strain @ factor.solve(system.damping_strain)
+    if not schur > 0:
+        raise SolverError("the strain Schur complement of B is not positive: S is singular")
+    if system.n_rotation and not system.factorization("B_phi_phi").positive_definite:
+        raise SolverError("the rotational block B_phi,phi is not positive definite (a bipartite contact network): "
+                          "spectrum slicing cannot count eigenrates")
+
+
+# ---------------------------------------------------------------------------------------------
+# the interface
+
+
+#: Name -> counting method (``auto`` resolves to one of them by :data:`AUTO_DENSE_BELOW`).
+DOS_METHODS = {"dense": dense_counts, "slicing": slicing_counts}
+
+
+def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int = 0, **options) -> DOSCounts:
+    """Eigenrates of eqn:geneigprob per bin (module docstring).
+
+    Parameters
+    ----------
+    system : LinearSystem
+        From :func:`pipeline.matrices.linear_system`.
+    edges : (M + 1,) array
+        Bin edges, ascending, > 0 (:func:`dos_edges` for the log-spaced bins of ``dos.nc``).
+    method : {"auto", "dense", "slicing"}
+        ``auto``: ``dense`` below :data:`AUTO_DENSE_BELOW` particles, else ``slicing``.
+    seed : int
+        Seed of the method's random vectors.
+    **options
+        Passed to the method (``driver`` for dense; ``shifts``, ``backend`` for slicing).
+
+    Returns
+    -------
+    DOSCounts
+
+    Raises
+    ------
+    InputError
+        Bad edges or method.
+    SolverError
+        The method failed (see :func:`dense_counts`, :func:`slicing_counts`).
+
+    Warns
+    -----
+    JamrheoWarning
+        Eigenrates outside ``[edges[0], edges[-1]]``.
+
+    Examples
+    --------
+    Slicing counts every bin exactly as the dense spectrum does:
+
+    >>> from pipeline.jamming import make_packing
+    >>> from pipeline.matrices import linear_system
+    >>> system = linear_system(make_packing(32, 1e-2, seed=1), beta=1.0)
+    >>> edges = dos_edges(1e-6, 20.0, 12)
+    >>> sliced = dos_counts(system, edges, method="slicing")
+    >>> dense = dos_counts(system, edges, method="dense")
+    >>> bool((sliced.count == dense.count).all()), int(sliced.count.sum()) == sliced.n_modes
+    (True, True)
+    """
+    system = check_system(system)
+    edges = _check_edges(edges)
+    if method == "auto":
+        method = "dense" if system.n_particles < AUTO_DENSE_BELOW else "slicing"
+    elif method not in DOS_METHODS:
+        raise InputError(f"unknown DOS method {method!r}; choose auto or one of {', '.join(DOS_METHODS)}")
+    result = DOS_METHODS[method](system, edges, seed=seed, **options)
+    logger.info("D(s) of N'=%d by %s: %d bins, %d modes (%d below, %d above) in %.3g s", system.n_particles,
+                method, edges.size - 1, result.n_modes, result.info["n_below"], result.info["n_above"],
+                result.info["wall_time"])
+    _warn_outside(result.info["n_below"], result.info["n_above"], result.n_modes, edges)
+    return result
+
+
+def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, s_max: float, n_bins: int,
+                method: str = "auto", seed: int = 0):
+    """D(s) of one packing as an xarray Dataset (the ``dos`` CLI contract).
+
+    Parameters
+    ----------
+    packing : Packing or ContactGeometry
+        Rattlers are removed first (:func:`pipeline.matrices.linear_system`), as for ``modes``.
+    beta : float
+        Damping ratio ``b_perp / b_par >= 0``.
+    prestress : bool
+        Pre-stress term of eqn:V.
+    s_min, s_max, n_bins :
+        Log-spaced bins, the edges of :func:`pipeline.datasets.density_of_states` (:func:`dos_edges`).
+    method : {"auto", "dense", "slicing"}
+    seed : int
+
+    Returns
+    -------
+    xarray.Dataset
+        Coordinate ``s`` (geometric bin centres) with ``s_lower``, ``s_upper``;
+        ``count(s)`` (modes per bin), ``dos(s) = count / (n_modes * width)``,
+        ``dos_error(s)`` (0 where exact); attributes ``method``, ``n_modes``,
+        ``n_below``, ``n_above``, ``beta``, ``prestress``, ``n_particles``
+        (after rattler removal), ``n_rattlers``, ``delta_z``, ``pressure``,
+        ``s_min``, ``s_max``, ``n_bins``, ``seed``, ``wall_time``,
+        ``n_factorizations``, ``n_shifted_edges``, ``linalg_backend`` and the CF
+        attributes of :func:`pipeline.datasets.cf_attributes`.
+
+    Examples
+    --------
+    >>> from pipeline.jamming import make_packing
+    >>> ds = dos_dataset(make_packing(32, 1e-2, seed=1), beta=1.0, s_min=1e-6, s_max=20.0, n_bins=12)
+    >>> round(float((ds.dos * (ds.s_upper - ds.s_lower)).sum()), 12), int(ds["count"].sum()) == ds.attrs["n_modes"]
+    (1.0, True)
+    """
+    s_min, s_max, n_bins, method = check_dos_request(s_min, s_max, n_bins, method, beta)
+    edges = dos_edges(s_min, s_max, n_bins)
+    system = linear_system(packing, beta=beta, prestress=prestress)  # rattlers removed
+    n_total = int(getattr(packing, "n_particles", system.n_particles))
+    n_rattlers = n_total - system.n_particles
+    logger.info("removed %d rattlers: %d of %d particles remain", n_rattlers, system.n_particles, n_total)
+    result = dos_counts(system, edges, method=method, seed=seed)
+    widths = np.diff(edges)
+    norm = result.n_modes * widths
+    pressure = getattr(packing, "pressure", None)
+    rate = {"units": "1", "reduced_units": "1/tau0"}
+    density = {"units": "1", "reduced_units": "tau0"}
+    return xr.Dataset(
+        {
+            "count": ("s", result.count, {"units": "1", "long_name": "modes per bin"}),
+            "dos": ("s", result.count / norm,
+                    {**density, "long_name": "relaxational density of states D(s), in units of tau0"}),
+            "dos_error": ("s", result.count_error / norm,
+                          {**density, "long_name": "standard error of D(s) (0 where exact), in units of tau0"}),
+        },
+        coords={
+            "s": ("s", np.sqrt(edges[1:] * edges[:-1]),
+                  {**rate, "long_name": "relaxation rate (geometric bin centre), in units of 1/tau0"}),
+            "s_lower": ("s", edges[:-1], {**rate, "long_name": "lower bin edge, in units of 1/tau0"}),
+            "s_upper": ("s", edges[1:], {**rate, "long_name": "upper bin edge, in units of 1/tau0"}),
+        },
+        attrs={
+            **cf_attributes("jamrheo: relaxational density of states D(s) of one packing"),
+            "method": result.method, "n_modes": int(result.n_modes),
+            "n_below": int(result.info["n_below"]), "n_above": int(result.info["n_above"]),
+            "beta": float(beta), "prestress": int(bool(prestress)),
+            "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
+            "delta_z": system.delta_z,
+            "pressure": float(pressure) if pressure is not None else float("nan"),
+            "s_min": s_min, "s_max": s_max, "n_bins": n_bins, "seed": int(seed),
+            "wall_time": float(result.info["wall_time"]),
+            "n_factorizations": int(result.info.get("n_factorizations", 0)),
+            "n_shifted_edges": len(result.info.get("shifted_edges", ())),
+            "linalg_backend": result.info.get("backend", ""),
+        },
+    )
