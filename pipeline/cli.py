@@ -342,6 +342,32 @@ def _cmd_modes(args) -> int:
     return 0
 
 
+def _cmd_dos(args) -> int:
+    check_output(args.out, args.packing)
+    from pipeline.dos import AUTO_DENSE_BELOW, check_dos_request, dos_dataset
+    from pipeline.resources import check_memory, modes_memory
+    from pipeline.storage import write_dataset
+
+    check_dos_request(args.s_min, args.s_max, args.n_bins, args.method, args.beta)
+    _check_beta(args.beta)
+    packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
+    method = args.method
+    if method == "auto":  # N before rattler removal: an upper bound of N'
+        method = "dense" if packing.n_particles < AUTO_DENSE_BELOW else "slicing"
+    # dense: the eigendecomposition's matrices; slicing: one real sparse factor at a time
+    estimate = modes_memory(packing.n_particles) if method == "dense" else modes_memory(packing.n_particles, 1,
+                                                                                          "shift-invert")
+    check_memory(estimate, f"D(s) of {packing.n_particles} disks by {method}")
+    ds = dos_dataset(packing, beta=args.beta, prestress=args.prestress, s_min=args.s_min, s_max=args.s_max,
+                     n_bins=args.n_bins, method=args.method, seed=args.seed)
+    ds.attrs.update(checked)
+    write_dataset(ds, args.out)
+    inside = int(ds["count"].sum())
+    print(f"wrote {args.out}: {ds.sizes['s']} bins, {inside} of {ds.attrs['n_modes']} modes in "
+          f"[{args.s_min:g}, {args.s_max:g}] by {ds.attrs['method']} in {ds.attrs['wall_time']:.3g} s")
+    return 0
+
+
 def _tqdm_progress(total, description):
     from tqdm import tqdm
 
@@ -525,6 +551,26 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--allow-unbalanced", action="store_true", help=_UNBALANCED)
     p.add_argument("--out", required=True, help="output netCDF file (not the input)")
     p.set_defaults(func=_cmd_modes)
+
+    p = sub.add_parser("dos", help="relaxational density of states D(s) of one packing, from bin counts",
+                       description="Count the eigenrates of (K + s B) v = 0 (paper eq. geneigprob) in log-spaced "
+                                   "bins, exactly (dense eigenvalues, or spectrum slicing: one sparse LDL^T per "
+                                   "bin edge, Sylvester's law of inertia, no eigenvectors), and write count(s), "
+                                   "dos(s) = count / (n_modes * width), dos_error(s), s_lower(s), s_upper(s) to "
+                                   "netCDF.")
+    p.add_argument("packing", help="packing file (any format of 'info'); rattlers are removed first")
+    p.add_argument("--beta", type=_nonnegative_float, default=1.0, help="damping ratio (0 <= beta <= 1e12, default 1)")
+    p.add_argument("--prestress", action="store_true", help="include the pre-stress term of eq. V")
+    p.add_argument("--s-min", type=_positive_float, required=True, help="lowest bin edge (rate, 1/tau0)")
+    p.add_argument("--s-max", type=_positive_float, required=True, help="highest bin edge (> --s-min)")
+    p.add_argument("--n-bins", type=_positive_int, required=True, help="number of log-spaced bins")
+    p.add_argument("--method", choices=["auto", "dense", "slicing"], default="auto",
+                   help="dense eigenvalues, spectrum slicing, or auto (default: dense for small packings, "
+                        "slicing above)")
+    p.add_argument("--seed", type=_nonnegative_int, default=0, help="seed of the slicing's probe vectors (default 0)")
+    p.add_argument("--allow-unbalanced", action="store_true", help=_UNBALANCED)
+    p.add_argument("--out", required=True, help="output netCDF file (not the input)")
+    p.set_defaults(func=_cmd_dos)
 
     p = sub.add_parser("run", help="run (or resume) a study from a TOML config",
                        description="Make the study's packings, compute response and modes for every "

@@ -228,7 +228,6 @@ def _warn_outside(n_below, n_above, n_modes, edges, stacklevel=3):
     if outside:
         msg = (f"{outside} of {n_modes} eigenrates lie outside the DOS range [{edges[0]:g}, {edges[-1]:g}] "
                f"({n_below} below, {n_above} above)")
-        logger.warning(msg)
         warnings.warn(msg, JamrheoWarning, stacklevel=stacklevel)
 
 
@@ -349,6 +348,29 @@ class _ShiftedPencil:
         a = (self.k_s - sigma * self.b_s) * d * d_g  # K has no strain-rotation coupling
         return a_mat, a, (self.k_c - sigma * self.b_c) * d_g**2
 
+    def check_damping(self) -> None:
+        """Refuse a bordered damping that is not positive definite: Sylvester's count needs S and B_phi,phi > 0.
+
+        One factorisation of the Jacobi-scaled interior B with the same analysis, and its strain Schur complement.
+        """
+        d = 1.0 / np.sqrt(self.b_diag)
+        data = self.b_data * d[self.indices] * d[self.columns]
+        bhat = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
+        why = ("the damping matrix B is not positive definite on the grounded DOFs (a floppy damping network or a "
+               "bipartite contact network, B_phi,phi singular): spectrum slicing cannot count eigenrates")
+        if not np.all(self.b_diag > 0):
+            raise SolverError(why)
+        try:
+            f = self.analysis.factorize(bhat)
+            neg, zero, _ = f.inertia(rtol=PIVOT_RTOL)
+        except SolverError:
+            raise SolverError(why) from None
+        finally:
+            self.factorizations += 1
+        b_s = self.b_s * d
+        if neg or zero or not self.b_c - b_s @ f.solve(b_s) > PIVOT_RTOL * self.b_c:
+            raise SolverError(why)
+
     def count(self, sigma: float) -> _Count:
         """``neg(M(sigma))``, or a count of None with the reason it cannot be certified."""
         t0 = time.perf_counter()
@@ -369,13 +391,13 @@ class _ShiftedPencil:
             return _Count(None, str(exc), seconds=time.perf_counter() - t0)
         if zero:
             return _Count(None, f"{zero} pivots below {PIVOT_RTOL:g} of their row", seconds=time.perf_counter() - t0)
-        w = f.solve(a)
+        # probes: x = M^-1 b through the bordered solve; r = M x - b = -E x for the factorised M + E
+        b = self.rng.standard_normal((self.n, N_PROBES))
+        solved = f.solve(np.column_stack([a, b[:-1]]))
+        w, y = solved[:, 0], solved[:, 1:]
         schur = c - a @ w
         if not (np.isfinite(schur) and schur != 0):
             return _Count(None, "the strain Schur complement is zero", seconds=time.perf_counter() - t0)
-        # probes: x = M^-1 b through the bordered solve; r = M x - b = -E x for the factorised M + E
-        b = self.rng.standard_normal((self.n, N_PROBES))
-        y = f.solve(b[:-1])
         xg = (b[-1] - a @ y) / schur
         x_in = y - w[:, None] * xg[None, :]
         r = np.vstack([a_mat @ x_in + a[:, None] * xg[None, :], (a @ x_in + c * xg)[None, :]]) - b
@@ -426,9 +448,9 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
     edges = _check_edges(edges)
     if backend != "superlu":
         raise InputError(f"slicing needs the inertia of an indefinite LDL^T: backend 'superlu', got {backend!r}")
-    _check_damping(system)
     rng = np.random.default_rng(seed)
     pencil = _ShiftedPencil(system, backend, rng)
+    pencil.check_damping()
     n_rot = system.n_rotation
     n_modes = system.n_condensed
     last = edges.size - 1
@@ -473,7 +495,7 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
         logger.info("slicing: edge %d moved from %.6g to %.6g (%d eigenrates within the move; %s)", s["index"],
                     s["nominal"], s["used"], -1 if s["n_on_edge"] is None else s["n_on_edge"], s["reason"])
     info = {
-        "backend": ",".join(dict.fromkeys(pencil.backends + _damping_backends(system))),
+        "backend": ",".join(pencil.backends),
         "ordering": pencil.analysis.ordering,
         "n_factorizations": pencil.factorizations,
         "analysis_time": pencil.analysis_time,
@@ -484,24 +506,6 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
         "wall_time": time.perf_counter() - t0,
     }
     return DOSCounts(edges, count, np.zeros_like(count), "slicing", int(n_modes), info)
-
-
-def _damping_backends(system):
-    return [f.backend for f in (system.factors.get("B"), system.factors.get("B_phi_phi")) if f is not None]
-
-
-def _check_damping(system: LinearSystem) -> None:
-    """Refuse a pencil whose bordered damping is not positive definite (Sylvester's count needs S > 0)."""
-    factor = system.factorization("B")
-    if not factor.positive_definite:
-        raise SolverError("the damping matrix B is not positive definite on the grounded DOFs (a floppy damping "
-                          "network): spectrum slicing cannot count eigenrates")
-    schur = system.damping_corner - system.damping_strain @ factor.solve(system.damping_strain)
-    if not schur > 0:
-        raise SolverError("the strain Schur complement of B is not positive: S is singular")
-    if system.n_rotation and not system.factorization("B_phi_phi").positive_definite:
-        raise SolverError("the rotational block B_phi,phi is not positive definite (a bipartite contact network): "
-                          "spectrum slicing cannot count eigenrates")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -529,8 +529,7 @@ class _SuperLUFactor:
 
     def __init__(self, lu, p):
         self.lu = lu
-        # largest |entry| per column of the symmetric matrix p = its row scale, O(nnz)
-        self.scale = np.asarray(abs(p).max(axis=0).toarray()).ravel() if p.dtype.kind != "c" else None
+        self.p = p  # the ordered matrix, for the row scale of inertia (computed only there)
 
     def __getattr__(self, name):  # L, U, perm_r, perm_c, solve, ... of the SuperLU object
         return getattr(self.__dict__["lu"], name)
@@ -542,9 +541,14 @@ class _SuperLUFactor:
             raise SolverError(f"inertia of {what}: SuperLU swapped {swapped} rows (an exactly zero pivot): "
                               "the matrix is singular or its elimination without pivoting broke down")
         d = lu.U.diagonal()
-        scale = np.empty_like(d)
-        scale[lu.perm_c] = self.scale  # Pr p Pc = L U: U[perm_c[i], perm_c[i]] is the pivot of p's row i
-        zero = np.abs(d) <= rtol * scale
+        if rtol:
+            scale = np.empty_like(d)
+            # largest |entry| per column of the symmetric p = its row scale; Pr p Pc = L U, so
+            # U[perm_c[i], perm_c[i]] is the pivot of p's row i
+            scale[lu.perm_c] = np.asarray(abs(self.p).max(axis=0).toarray()).ravel()
+            zero = np.abs(d) <= rtol * scale
+        else:
+            zero = d == 0
         neg = int(np.count_nonzero((d < 0) & ~zero))
         n_zero = int(np.count_nonzero(zero))
         return neg, n_zero, int(d.size) - neg - n_zero
