@@ -19,7 +19,10 @@ beta -> infinity limit of eta_inf in :func:`plot_beta_viscosities`),
 :func:`plot_relaxation_modulus` (G_r(t), the t^(-1/2) regime),
 :func:`plot_critical_relaxation` (G_r - G0 and its fit),
 :func:`plot_mode_viscosities` (eta_n against s_n) and :func:`plot_benchmark`
-(speed against accuracy of the solvers, from the benchmark JSON files).
+(speed against accuracy of the solvers, from the benchmark JSON files). A
+finite-size study adds :func:`plot_delta_z_sizes` (Delta z(p) per size),
+:func:`plot_finite_size_collapse` (N Delta z against p N^2) and
+:func:`plot_extrapolation` (an exponent against N^(-omega) and its limit).
 """
 
 from __future__ import annotations
@@ -45,7 +48,8 @@ __all__ = [
     "new_axes", "plot_regimes", "plot_gstar", "plot_gstar_collapse", "plot_dos", "plot_dos_collapse",
     "plot_nonaffinity", "plot_mode_viscosities", "plot_beta_dos", "plot_beta_gstar", "plot_beta_viscosities",
     "plot_beta_local_slopes", "plot_delta_z_scaling", "plot_relaxation_modulus", "plot_critical_relaxation",
-    "benchmark_points", "plot_benchmark", "save_figure",
+    "benchmark_points", "plot_benchmark", "save_figure", "plot_delta_z_sizes", "plot_finite_size_collapse",
+    "plot_extrapolation",
 ]
 
 #: Relative error plotted for exact references (error 0) on the log axis.
@@ -648,3 +652,102 @@ def plot_benchmark(data, *, source=None, ax=None):
     return _log_axes(ax, "wall time (s)", "worst relative error",
                      title="speed against accuracy" + (f" ({source})" if source else "")
                            + f"; exact references at {ERROR_FLOOR:g}")
+
+
+# --------------------------------------------------------------------------- several sizes (finite-size study)
+
+def plot_delta_z_sizes(scalings: dict, *, ax=None):
+    """Delta z against p/k for each size N, with each size's fitted power law and a p^(1/2) guide.
+
+    ``scalings`` maps N to a :class:`~pipeline.analysis.gstar.DeltaZScaling`
+    (None for a size whose fit failed: left out of the plot). One errorbar
+    line and one fit line per size, colours running with N.
+    """
+    ax = _axes(ax)
+    items = [(n, s) for n, s in sorted(scalings.items()) if s is not None]
+    anc = None
+    for c, (n, s) in zip(_colours(len(items)), items):
+        t = s.table
+        p, dz, e = t["pressure"].values, t["delta_z"].values, t["delta_z_error"].values
+        ok = _finite_positive(p, dz)
+        if not ok.any():
+            continue
+        ax.errorbar(p[ok], dz[ok], yerr=np.where(np.isfinite(e[ok]), e[ok], 0.0), fmt="o", ms=3.5, color=c,
+                    capsize=0, label=f"N = {n}: slope {s.exponent.value:.3f}")
+        pf = np.logspace(np.log10(p[ok].min()), np.log10(p[ok].max()), 20)
+        ax.plot(pf, s.amplitude.value * pf ** s.exponent.value, "-", color=c, lw=0.8)
+        anc = anc or _anchor(p[ok], dz[ok], 0.0)
+    if anc:
+        _guide(ax, anc[0], anc[1] / 2, 0.5, anc[2], r"$p^{1/2}$")
+    definition = items[0][1].definition if items else "z-4"
+    return _log_axes(ax, r"$p/k$", f"$\\Delta z$ ({definition})", title="excess coordination against pressure per size")
+
+
+def plot_finite_size_collapse(collapse, *, ax=None):
+    """N Delta z against p N^2 per size (Goodrich, Liu and Nagel 2012), with the fitted large-p N^2 slope.
+
+    ``collapse`` is a :class:`~pipeline.analysis.finite_size.FiniteSizeCollapse`:
+    one errorbar line per size, the pooled power-law fit over its window
+    (solid) and a slope-1/2 guide (dashed).
+    """
+    ax = _axes(ax)
+    t = collapse.table
+    sizes = [int(n) for n in t["size"].values]
+    xs, ys = [], []
+    for c, n in zip(_colours(len(sizes)), sizes):
+        row = t.sel(size=n)
+        x, y, e = row["p_N2"].values, row["N_delta_z"].values, row["N_delta_z_error"].values
+        ok = _finite_positive(x, y)
+        ax.errorbar(x[ok], y[ok], yerr=np.where(np.isfinite(e[ok]), e[ok], 0.0), fmt="o", ms=3.5, color=c,
+                    capsize=0, label=f"N = {n}")
+        xs.append(x[ok])
+        ys.append(y[ok])
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    lo, hi = collapse.slope_window
+    win = (x >= lo) & (x <= hi)
+    if win.sum() >= 2 and math.isfinite(collapse.slope.value):
+        b = collapse.slope.value
+        amp = math.exp(np.mean(np.log(y[win]) - b * np.log(x[win])))
+        xf = np.logspace(np.log10(x[win].min()), np.log10(x[win].max()), 20)
+        ax.plot(xf, amp * xf**b, "-", color="k", lw=1.0, label=f"fit: slope {b:.3f} ± {collapse.slope.error:.2g}")
+        _guide(ax, float(x[win].min()), amp * float(x[win].min()) ** b / 2, 0.5,
+               math.log10(x[win].max() / x[win].min()), "slope 1/2")
+        ax.axvline(lo, color="0.6", ls=":", lw=0.8)
+    return _log_axes(ax, r"$p N^2/k$", f"$N \\Delta z$ ({collapse.definition})",
+                     title=f"finite-size collapse: spread {collapse.dex_spread:.2g} decades, "
+                           f"S = {collapse.quality:.3g}")
+
+
+def plot_extrapolation(extrapolation, *, target=None, ax=None):
+    """An exponent against N^(-omega) (omega of the main form) with the extrapolation forms and the limit.
+
+    ``extrapolation`` is a :class:`~pipeline.analysis.finite_size.Extrapolation`:
+    the sizes' values with their total errors, each form's fitted line
+    (a curve for the other omegas), the limit at N^(-omega) = 0 with its total
+    error, and ``target`` (dotted) if given. Linear axes.
+    """
+    ax = _axes(ax)
+    ex = extrapolation
+    w0 = ex.forms[0].omega if ex.forms else 1.0
+    n = np.array(ex.sizes, float)
+    if n.size:
+        ax.errorbar(n**-w0, [v.value for v in ex.values], yerr=[v.error for v in ex.values], fmt="o", color="C0",
+                    capsize=2, label="per size (total error)")
+        for nn, v in zip(ex.sizes, ex.values):
+            ax.annotate(f"N={nn}", (nn**-w0, v.value), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    t = np.linspace(0.0, float(n.max() ** -w0) * 1.05 if n.size else 1.0, 50)
+    for i, f in enumerate(ex.forms):
+        ax.plot(t, f.limit.value + f.amplitude.value * t ** (f.omega / w0), "-" if i == 0 else "--",
+                color=f"C{i + 1}", lw=1.0, label=f"$x_\\infty + a N^{{-{f.omega:g}}}$: {f.limit.value:.3f}")
+    if math.isfinite(ex.value.value):
+        ax.errorbar([0.0], [ex.value.value], yerr=[ex.value.error], fmt="s", color="k", capsize=3,
+                    label=f"N -> inf: {ex.value.value:.3f} ± {ex.value.error:.2g}"
+                          + ("" if ex.decided else " (not decided)"))
+    if target is not None:
+        ax.axhline(target, color="0.4", ls=":", lw=1.0, label=f"{target:g}")
+    ax.set_xlabel(f"$N^{{-{w0:g}}}$")
+    ax.set_ylabel(ex.name)
+    ax.set_title(f"{ex.name} against N", fontsize=9)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6.5, frameon=False)
+    return ax

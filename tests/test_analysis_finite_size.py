@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from pipeline.analysis.collapse import Curve
 from pipeline.analysis.finite_size import (
     QUANTITIES,
     Extrapolation,
@@ -82,8 +83,6 @@ def test_the_dex_spread_does_not_grow_with_the_sample_size_but_the_houdayer_hart
 
 def test_dex_deviation_by_hand():
     x = np.linspace(0.0, 1.0, 5)
-    from pipeline.analysis.collapse import Curve
-
     a, b = Curve(x, 2 * x, np.ones(5)), Curve(x, 2 * x + 0.1, np.ones(5))
     assert dex_deviation([a, b]) == pytest.approx(0.1)
     assert math.isnan(dex_deviation([a, Curve(x + 5, x, np.ones(5))]))   # no overlap
@@ -145,6 +144,10 @@ def test_failed_sizes_are_excluded_with_their_reason():
     assert ex.sizes == (256, 1024, 4096) and "CollapseError" in ex.excluded[16384]
     ex2 = extrapolate("lambda", {256: est[256], 1024: est[1024], 4096: Estimate(1.9, float("nan"))})
     assert not ex2.decided and "only 2 sizes" in ex2.reason and ex2.excluded == {4096: "no error bar"}
+    # a size without a bootstrap has only the variants' spread as error (here ~0): it would dominate the fit
+    est[16384] = Estimate(1.5, 1e-9, float("nan"), 1e-9)
+    ex3 = extrapolate("lambda", est)
+    assert ex3.sizes == (256, 1024, 4096) and "no statistical error" in ex3.excluded[16384]
     ex1 = extrapolate("lambda", {256: est[256]})
     assert math.isnan(ex1.value.value) and "fewer than two" in ex1.reason
 

@@ -15,6 +15,8 @@ does). The modules follow the paper:
 * :mod:`~pipeline.analysis.relaxation`: G_r(t) from the modes (eq. J, sec. IV D);
 * :mod:`~pipeline.analysis.headline`: the numbers of ``summary.json``;
 * :mod:`~pipeline.analysis.variants`: the analysis variants behind the systematic errors;
+* :mod:`~pipeline.analysis.finite_size`: several sizes N: the exponents per size, the collapse
+  N Delta z against p N^2 (Goodrich, Liu and Nagel 2012), the extrapolation N -> infinity;
 
 built on :mod:`~pipeline.analysis.collapse` (the Houdayer-Hartmann collapse
 measure, its minimiser and bootstrap), :mod:`~pipeline.analysis.stats`
@@ -52,6 +54,16 @@ Conventions
 """
 
 from pipeline.analysis.crossover import BetaCrossover, NoSlidingLimit, beta_crossover, no_sliding_viscosity
+from pipeline.analysis.finite_size import (
+    Extrapolation,
+    FiniteSizeCollapse,
+    PlainAnswer,
+    SizeExponents,
+    extrapolate,
+    finite_size_collapse,
+    plain_answer,
+    size_exponents,
+)
 from pipeline.analysis.gstar import (
     BetaZeroCheck,
     CollapseResult,
@@ -78,9 +90,11 @@ from pipeline.analysis.relaxation import (
 from pipeline.analysis.selection import DISTANCES, PRESSURE_SUBSETS, has_beta, select_beta
 from pipeline.analysis.spectrum import (
     DosCollapse,
+    DosSource,
     ModeViscosityStatistics,
     NonaffinityCollapse,
     dos_collapse,
+    dos_source,
     mode_viscosity_statistics,
     nonaffinity_collapse,
 )
@@ -100,10 +114,12 @@ __all__ = [
     "CollapseResult", "collapse_exponents", "rescale_gstar", "QuasistaticScaling", "quasistatic_scaling",
     "DeltaZScaling", "delta_z_scaling", "LossModulusSlope", "critical_loss_slope",
     "BetaZeroCheck", "beta_zero_check", "NoSlidingLimit", "no_sliding_viscosity",
-    "DosCollapse", "dos_collapse", "NonaffinityCollapse", "nonaffinity_collapse",
+    "DosCollapse", "dos_collapse", "DosSource", "dos_source", "NonaffinityCollapse", "nonaffinity_collapse",
     "ModeViscosityStatistics", "mode_viscosity_statistics",
     "BetaCrossover", "beta_crossover",
     "PronySeries", "prony_series", "complex_modulus_from_modes", "relaxation_modulus", "cell_volume_from_gstar",
     "RelaxationResult", "relaxation_analysis",
     "summary", "REQUIRED", "SPLIT_ERRORS",
+    "SizeExponents", "size_exponents", "FiniteSizeCollapse", "finite_size_collapse", "Extrapolation", "extrapolate",
+    "PlainAnswer", "plain_answer",
 ]

@@ -516,7 +516,7 @@ def _linear_fit(t, y, e, omega):
     """Weighted least squares y = x_inf + a t (errors scaled by sqrt(chi2/dof) when that exceeds one)."""
     w = 1.0 / e**2
     A = np.stack([np.ones_like(t), t], axis=1)
-    cov = np.linalg.inv(A.T @ (A * w[:, None]))
+    cov = np.linalg.pinv(A.T @ (A * w[:, None]))
     coef = cov @ (A.T @ (w * y))
     dof = t.size - 2
     chi2 = float(np.sum(w * (y - A @ coef) ** 2))
@@ -537,7 +537,9 @@ def extrapolate(name, estimates, *, omega=EXTRAPOLATION_OMEGA, variant_omegas=EX
         The quantity (for messages).
     estimates : mapping
         ``{N: Estimate}``; a size whose value or error is not finite is
-        excluded, with ``reasons[N]`` (or "no value") as the reason.
+        excluded, with ``reasons[N]`` (or "no value") as the reason, and so
+        is a size with a systematic but no statistical error (no bootstrap:
+        its error is not an error of its value).
     omega, variant_omegas : float, sequence
         The main and the other fixed correction exponents of
         ``x(N) = x_inf + a N^(-omega)`` (each a weighted linear fit in
@@ -554,11 +556,17 @@ def extrapolate(name, estimates, *, omega=EXTRAPOLATION_OMEGA, variant_omegas=EX
     reasons = reasons or {}
     sizes, vals, excluded = [], [], {}
     for n, e in sorted(estimates.items()):
-        if math.isfinite(e.value) and math.isfinite(e.error) and e.error > 0:
+        if not math.isfinite(e.value):
+            excluded[int(n)] = reasons.get(n) or "no value"
+        elif e.split and not math.isfinite(e.error_statistical):
+            # its error would be the spread of the variants alone, possibly ~0: it would dominate the fit
+            excluded[int(n)] = ("no statistical error (no bootstrap over packings, e.g. a dos.nc without "
+                                "per-packing counts)")
+        elif not (math.isfinite(e.error) and e.error > 0):
+            excluded[int(n)] = "no error bar"
+        else:
             sizes.append(int(n))
             vals.append(e)
-        else:
-            excluded[int(n)] = reasons.get(n) or ("no error bar" if math.isfinite(e.value) else "no value")
     method = (f"weighted least-squares fit of x(N) = x_inf + a N^-{omega:g} over the sizes (errors: each size's "
               f"total error); systematic error: the largest deviation of the limit with omega = "
               f"{', '.join(f'{w:g}' for w in variant_omegas)}")

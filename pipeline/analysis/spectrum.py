@@ -307,7 +307,7 @@ def dos_source(ds: xr.Dataset, *, beta=1.0, distance="z-4", n_bins=40, s_range=N
                          lambda idx: _counts_of(cnt, n_modes, resample_packings(valid, None) if idx is None else idx,
                                                 pressures, dz, bins))
     require_variables(ds, ("dos", "mode_count", "delta_z"), "dos_collapse of a dos.nc dataset")
-    dos0 = select_beta(ds, beta).transpose("pressure", "s", ...)
+    dos0 = select_beta(ds, beta).drop_dims("packing", errors="ignore").transpose("pressure", "s")
     dos0 = dos0.assign_coords(delta_z=("pressure", distance_to_jamming(dos0, distance)))
     return DosSource("pressure counts", dos0["pressure"].values, None, lambda idx: dos0)
 
