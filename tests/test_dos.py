@@ -1,0 +1,298 @@
+"""D(s) from bin counts (pipeline.dos): spectrum slicing against the dense spectrum, bin by bin.
+
+The reference is the spectrum of :func:`pipeline.modes.relaxational_modes` (dense, all modes):
+slicing must give the same count in every bin, the same numbers below and above the range and
+the same total. Bin edges avoid s = 1 (the degenerate rate 1/tau0 of the modes without normal
+relative motion: there the dense histogram splits the cluster by rounding), except in the test
+that puts an edge there on purpose.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import xarray as xr
+
+from pipeline.datasets import density_of_states
+from pipeline.dos import (
+    AUTO_DENSE_BELOW,
+    DOS_METHODS,
+    check_dos_request,
+    dos_counts,
+    dos_dataset,
+    dos_edges,
+)
+from pipeline.errors import InputError, JamrheoWarning, SolverError
+from pipeline.linalg import available_backends, factorize
+from pipeline.matrices import linear_system
+from pipeline.modes import relaxational_modes
+from pipeline.packing_io import write_packing
+
+#: log-spaced edges from 1e-7 to 20 (no edge at 1: 7 * 40 / log10(2e8) is not an integer)
+EDGES = dos_edges(1e-7, 20.0, 40)
+
+
+def _counted(system, edges, method):
+    """dos_counts with its JamrheoWarning recorded: (result, [messages])."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", JamrheoWarning)
+        result = dos_counts(system, edges, method=method)
+    return result, [str(w.message) for w in caught if issubclass(w.category, JamrheoWarning)]
+
+
+def _spectrum(system):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", JamrheoWarning)  # an unstable pre-stressed packing
+        return relaxational_modes(system, method="dense").eigenrate
+
+
+def _assert_same_counts(result, rates, edges):
+    np.testing.assert_array_equal(result.count, np.histogram(rates, bins=edges)[0])
+    assert result.n_modes == rates.size
+    assert result.info["n_below"] == np.count_nonzero(rates < edges[0])
+    assert result.info["n_above"] == np.count_nonzero(rates > edges[-1])
+    assert result.count.sum() + result.info["n_below"] + result.info["n_above"] == rates.size
+    np.testing.assert_array_equal(result.count_error, 0.0)
+
+
+@pytest.mark.parametrize("n, pressure", [(64, 1e-2), (128, 1e-3), (256, 1e-4)])
+@pytest.mark.parametrize("beta", [0.0, 1.0, 10.0])
+@pytest.mark.parametrize("prestress", [False, True])
+def test_slicing_counts_equal_the_dense_spectrum_in_every_bin(packing_factory, n, pressure, beta, prestress):
+    system = linear_system(packing_factory(n, pressure, seed=2), beta=beta, prestress=prestress)
+    rates = _spectrum(system)
+    for method in ("slicing", "dense"):
+        result, warned = _counted(system, EDGES, method)
+        assert result.method == method
+        _assert_same_counts(result, rates, EDGES)
+        outside = result.info["n_below"] + result.info["n_above"]
+        assert bool(warned) == bool(outside), warned  # warned exactly when modes fall outside
+    sliced = _counted(system, EDGES, "slicing")[0]
+    assert sliced.info["backend"] == "superlu"
+    assert sliced.info["n_factorizations"] >= EDGES.size + 1  # every edge and the damping check
+
+
+def test_slicing_counts_equal_dense_at_n1024(packing_factory):
+    system = linear_system(packing_factory(1024, 1e-2, seed=0), beta=1.0)
+    edges = dos_edges(1e-7, 20.0, 30)
+    dense = dos_counts(system, edges, method="dense")
+    sliced = dos_counts(system, edges, method="slicing")
+    np.testing.assert_array_equal(sliced.count, dense.count)
+    assert sliced.n_modes == dense.n_modes == 2 * system.n_particles - 1
+
+
+def test_slicing_counts_below_a_range_that_cuts_the_spectrum(packing_factory):
+    system = linear_system(packing_factory(128, 1e-3, seed=2), beta=1.0)
+    rates = _spectrum(system)
+    edges = dos_edges(np.quantile(rates, 0.1), np.quantile(rates, 0.35), 7)
+    result, warned = _counted(system, edges, "slicing")
+    _assert_same_counts(result, rates, edges)
+    assert result.info["n_below"] > 0 and result.info["n_above"] > 0
+    assert len(warned) == 1 and "below" in warned[0] and "above" in warned[0]
+
+
+# ----------------------------------------------------------------------------- inertia
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_inertia_of_a_random_symmetric_matrix_matches_eigvalsh(seed):
+    rng = np.random.default_rng(seed)
+    n = 120
+    r = sp.random(n, n, density=0.05, random_state=rng, data_rvs=rng.standard_normal)
+    a = (r + r.T + sp.diags(rng.standard_normal(n) * 2.0)).tocsc()
+    eig = np.linalg.eigvalsh(a.toarray())
+    assert np.min(np.abs(eig)) > 1e-8  # a generic matrix: no eigenvalue at zero
+    neg, zero, pos = factorize(a, "a random symmetric matrix", backend="superlu").inertia()
+    assert (neg, zero, pos) == (np.count_nonzero(eig < 0), 0, np.count_nonzero(eig > 0))
+    assert 0 < neg < n  # indefinite: the test can fail
+
+
+def test_inertia_refuses_a_row_swap_and_counts_tiny_pivots():
+    swap = sp.csc_matrix([[0.0, 1.0], [1.0, 0.0]])  # zero first pivot: SuperLU must swap rows
+    with pytest.raises(SolverError, match="swapped"):
+        factorize(swap, "a zero pivot", backend="superlu").inertia()
+    # the second pivot 1 - 1/(1 - 4e-15) = -4e-15 is a cancellation, tiny against its row's entries
+    tiny = sp.csc_matrix([[1.0 - 4e-15, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 3.0]])
+    f = factorize(tiny, "a tiny pivot", backend="superlu")
+    assert f.inertia() == (1, 0, 2)
+    assert f.inertia(rtol=1e-12) == (0, 1, 2)
+    assert factorize(sp.csc_matrix(np.diag([1.0, -1e-15])), "a small diagonal", backend="superlu").inertia(
+        rtol=1e-12) == (1, 0, 1)  # small, but not against its own row: its sign is exact
+
+
+@pytest.mark.skipif("cvxopt" not in available_backends() and "pardiso" not in available_backends(),
+                    reason="no Cholesky backend installed")
+def test_inertia_of_a_cholesky_factor_is_positive_definite():
+    backend = "cvxopt" if "cvxopt" in available_backends() else "pardiso"
+    a = sp.csc_matrix(sp.diags([2.0, 3.0, 4.0]) + sp.eye(3, k=1) * 0.5 + sp.eye(3, k=-1) * 0.5)
+    f = factorize(a, "an SPD matrix", backend=backend)
+    assert f.backend == backend and f.inertia() == (0, 0, 3)
+    indefinite = factorize(sp.csc_matrix(np.diag([1.0, -2.0, 3.0])), "indefinite", backend=backend)
+    assert indefinite.backend == "superlu" and indefinite.inertia() == (1, 0, 2)  # the Cholesky fell back
+
+
+# ----------------------------------------------------------------------------- edges on eigenrates
+
+
+def _isolated_rate(rates):
+    """A simple eigenrate in the middle of the spectrum, far (relative gap > 1e-3) from its neighbours and 1."""
+    gaps = np.minimum(np.diff(rates)[:-1], np.diff(rates)[1:]) / rates[1:-1]
+    ok = np.flatnonzero((gaps > 1e-3) & (np.abs(rates[1:-1] - 1) > 1e-2) & (rates[1:-1] > 1e-3)) + 1
+    return rates[ok[ok.size // 2]]
+
+
+@pytest.mark.parametrize("beta, prestress", [(1.0, False), (10.0, True)])
+def test_an_edge_exactly_on_an_eigenrate_counts_it_in_the_bin_above(packing_factory, beta, prestress):
+    system = linear_system(packing_factory(128, 1e-3, seed=2), beta=beta, prestress=prestress)
+    rates = _spectrum(system)
+    s_k = _isolated_rate(rates)
+    lo = min(1e-7, rates[0] / 2) if rates[0] > 0 else 1e-7
+    edges = np.concatenate([np.geomspace(lo, s_k, 5)[:-1], [s_k], np.geomspace(s_k, 20.0, 5)[1:]])
+    i = int(np.flatnonzero(edges == s_k)[0])
+    try:
+        result, _ = _counted(system, edges, "slicing")
+    except SolverError as exc:  # the documented alternative: a clear refusal, never a wrong count
+        assert "cannot be certified" in str(exc)
+        return
+    _assert_same_counts(result, rates, edges)  # numpy.histogram: the rate on edge i is in bin i
+    moved = {s["index"]: s for s in result.info["shifted_edges"]}
+    assert i in moved and moved[i]["used"] < s_k and moved[i]["n_on_edge"] == 1
+
+
+def test_the_last_edge_on_an_eigenrate_keeps_it_in_the_last_bin(packing_factory):
+    system = linear_system(packing_factory(64, 1e-2, seed=2), beta=1.0)
+    rates = _spectrum(system)
+    s_k = _isolated_rate(rates)
+    edges = np.geomspace(1e-7, s_k, 9)
+    result, _ = _counted(system, edges, "slicing")
+    _assert_same_counts(result, rates, edges)  # the last bin is closed: s_k counts in it
+    assert result.info["shifted_edges"][-1]["used"] > s_k
+
+
+def test_an_edge_on_the_degenerate_rate_one_counts_the_whole_cluster_above(packing_factory):
+    # without pre-stress about N'/2 modes relax at exactly s = 1/tau0 = 1 (no normal relative motion)
+    system = linear_system(packing_factory(64, 1e-2, seed=2), beta=1.0)
+    rates = _spectrum(system)
+    cluster = np.count_nonzero(np.abs(rates - 1.0) < 1e-9)
+    assert cluster > system.n_particles / 4
+    edges = np.array([1e-7, 0.5, 1.0, 2.0, 20.0])
+    result, _ = _counted(system, edges, "slicing")
+    strictly = np.histogram(rates[np.abs(rates - 1.0) >= 1e-9], bins=edges)[0]
+    np.testing.assert_array_equal(result.count, strictly + np.array([0, 0, cluster, 0]))
+    moved = {s["index"]: s for s in result.info["shifted_edges"]}
+    assert moved[2]["n_on_edge"] == cluster
+
+
+# ----------------------------------------------------------------------------- the dataset
+
+
+def test_dataset_normalisation_equals_density_of_states_and_obeys_the_sum_rule(packing_factory):
+    packing = packing_factory(128, 1e-3, seed=2)
+    s_min, s_max, n_bins = 3e-3, 0.5, 9  # cuts the spectrum on both sides
+    with pytest.warns(JamrheoWarning, match="outside the DOS range"):
+        ds = dos_dataset(packing, beta=1.0, s_min=s_min, s_max=s_max, n_bins=n_bins, method="slicing")
+    rates = _spectrum(linear_system(packing, beta=1.0))
+    ref_in = xr.DataArray(rates.reshape(1, 1, 1, -1), dims=("pressure", "packing", "beta", "mode"),
+                          coords={"pressure": [1e-3], "beta": [1.0]})
+    with pytest.warns(JamrheoWarning):
+        ref = density_of_states(ref_in, n_bins, s_min, s_max)
+    np.testing.assert_allclose(ds["dos"].values, ref["dos"].values[0, 0], rtol=1e-14)
+    np.testing.assert_array_equal(ds["count"].values, ref["mode_count"].values[0, 0])
+    np.testing.assert_array_equal(ds["s"].values, ref["s"].values)
+    np.testing.assert_array_equal(ds["s_lower"].values, ref["s_lower"].values)
+    np.testing.assert_array_equal(ds["s_upper"].values, ref["s_upper"].values)
+    inside = np.count_nonzero((rates >= s_min) & (rates <= s_max))
+    width = ds["s_upper"] - ds["s_lower"]
+    assert float((ds["dos"] * width).sum()) == pytest.approx(inside / rates.size, rel=1e-13)
+    assert 0 < inside < rates.size
+    assert ds.attrs["n_modes"] == rates.size == 2 * ds.attrs["n_particles"] - 1
+    assert ds.attrs["n_below"] + ds.attrs["n_above"] == rates.size - inside
+    np.testing.assert_array_equal(ds["dos_error"].values, 0.0)
+    for name in ("method", "beta", "prestress", "n_particles", "delta_z", "Conventions", "linalg_backend"):
+        assert name in ds.attrs
+    assert ds.attrs["method"] == "slicing"
+
+
+def test_dataset_removes_rattlers_as_modes_dataset_does(packing_factory):
+    packing = packing_factory(128, 1e-4, seed=3)
+    assert packing.rattler is not None and packing.rattler.any()  # the test needs rattlers
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", JamrheoWarning)
+        ds = dos_dataset(packing, beta=1.0, s_min=1e-9, s_max=20.0, n_bins=5, method="dense")
+    n_prime = packing.n_particles - int(packing.rattler.sum())
+    assert ds.attrs["n_particles"] == n_prime and ds.attrs["n_rattlers"] == int(packing.rattler.sum())
+    assert ds.attrs["n_modes"] == 2 * n_prime - 1
+
+
+def test_auto_is_dense_for_small_systems_and_slicing_above(packing_factory):
+    small = linear_system(packing_factory(64, 1e-2, seed=2), beta=1.0)
+    assert small.n_particles < AUTO_DENSE_BELOW
+    assert dos_counts(small, EDGES).method == "dense"
+    assert set(DOS_METHODS) >= {"dense", "slicing"}
+
+
+@pytest.mark.parametrize("args, match", [
+    ((0.0, 1.0, 10), "s_min"), ((1e-3, 1e-3, 10), "must exceed"), ((1e-3, 1.0, 0), "n_bins"),
+    ((1e-3, 1.0, 2.5), "n_bins"), ((1e-3, 1.0, 10, "lanczos"), "unknown DOS method"),
+    ((1e-3, 1.0, 10, "auto", -1.0), "beta"), ((float("nan"), 1.0, 10), "finite"),
+])
+def test_bad_requests_are_refused_in_one_place(args, match):
+    with pytest.raises(InputError, match=match):
+        check_dos_request(*args)
+
+
+def test_bad_edges_and_methods_are_refused(packing_factory):
+    system = linear_system(packing_factory(64, 1e-2, seed=2), beta=1.0)
+    for edges in ([1.0], [1.0, 0.5], [0.0, 1.0], [[1.0, 2.0]]):
+        with pytest.raises(InputError, match="edges"):
+            dos_counts(system, edges)
+    with pytest.raises(InputError, match="unknown DOS method"):
+        dos_counts(system, EDGES, method="lanczos")
+    with pytest.raises(InputError, match="superlu"):
+        dos_counts(system, EDGES, method="slicing", backend="cvxopt")
+
+
+# ----------------------------------------------------------------------------- the CLI
+
+
+def _run(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def test_cli_round_trip_and_bad_input(packing_factory, tmp_path):
+    packing = packing_factory(64, 1e-2, seed=2)
+    write_packing(packing, tmp_path / "p.nc")
+    out = tmp_path / "d.nc"
+    result = _run("dos", "p.nc", "--beta", "1", "--s-min", "1e-7", "--s-max", "20", "--n-bins", "12",
+                  "--method", "slicing", "--out", out.name, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith(f"wrote {out.name}: 12 bins")
+    with xr.open_dataset(out) as ds:
+        ds = ds.load()
+    direct = dos_dataset(packing, beta=1.0, s_min=1e-7, s_max=20.0, n_bins=12, method="dense")
+    for name in ("count", "dos", "dos_error", "s_lower", "s_upper", "s"):
+        np.testing.assert_array_equal(ds[name].values, direct[name].values)
+    assert ds.attrs["method"] == "slicing" and ds.attrs["prestress"] == 0 and ds.attrs["beta"] == 1.0
+    assert ds.attrs["n_modes"] == direct.attrs["n_modes"]
+    bad = [
+        ("--s-min", "1e-2", "--s-max", "1e-3", "--n-bins", "4"),  # s_max < s_min
+        ("--s-min", "0", "--s-max", "1", "--n-bins", "4"),  # s_min = 0
+        ("--s-min", "1e-3", "--s-max", "1", "--n-bins", "0"),  # no bins
+        ("--s-min", "1e-3", "--s-max", "1", "--n-bins", "4", "--method", "lanczos"),
+        ("--s-min", "1e-3", "--s-max", "1", "--n-bins", "4", "--beta", "-1"),
+    ]
+    for options in bad:
+        res = _run("dos", "p.nc", *options, "--out", "e.nc", cwd=tmp_path)
+        assert res.returncode != 0, options
+        assert "Traceback" not in res.stderr
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and "error" in lines[0], res.stderr
+    assert not (tmp_path / "e.nc").exists()
+    res = _run("dos", "p.nc", "--s-min", "1e-3", "--s-max", "1", "--n-bins", "4", "--out", "p.nc", cwd=tmp_path)
+    assert res.returncode != 0 and "refusing to overwrite" in res.stderr
