@@ -329,7 +329,7 @@ class _ShiftedPencil:
         self.k_s, self.b_s = system.stiffness_strain, system.damping_strain
         self.k_c, self.b_c = system.stiffness_corner, system.damping_corner
         t0 = time.perf_counter()
-        self.analysis = linalg.analyze(pattern, "K - sigma B", backend=backend,
+        self.analysis = linalg.analyze(pattern, "K - sigma B", backend=backend, indefinite=True,
                                        reason="sigma is an eigenrate or the packing is floppy")
         self.analysis_time = time.perf_counter() - t0
         self.rng = rng
@@ -409,7 +409,7 @@ class _ShiftedPencil:
         return _Count(int(neg + (schur < 0)), "", residual, seconds)
 
 
-def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str = "superlu",
+def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str = "auto",
                    shifts=EDGE_SHIFTS) -> DOSCounts:
     """Exact bin counts by spectrum slicing (Sylvester's law of inertia; module docstring).
 
@@ -420,9 +420,13 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
         Bin edges, ascending, > 0.
     seed : int
         Seed of the probe vectors and of the norm estimates.
-    backend : {"superlu"}
-        The factorisation with an inertia (:meth:`pipeline.linalg.Factorization.inertia`);
-        the Cholesky backends cannot factorise the indefinite ``K - sigma B``.
+    backend : {"auto", "superlu", "pardiso"}
+        The symmetric indefinite factorisation whose inertia is read
+        (:meth:`pipeline.linalg.Factorization.inertia`): ``superlu`` (LDL^T
+        without pivoting), ``pardiso`` (MKL, Bunch-Kaufman, where installed);
+        ``auto`` as :func:`pipeline.linalg.analyze` with ``indefinite=True``
+        chooses (pardiso for large systems if installed).  The Cholesky backends cannot
+        factorise the indefinite ``K - sigma B``.
     shifts : sequence of float
         Relative moves of an edge whose count cannot be certified (:data:`EDGE_SHIFTS`).
 
@@ -446,8 +450,9 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
     t0 = time.perf_counter()
     system = check_system(system)
     edges = _check_edges(edges)
-    if backend != "superlu":
-        raise InputError(f"slicing needs the inertia of an indefinite LDL^T: backend 'superlu', got {backend!r}")
+    if backend not in ("auto", "superlu", "pardiso"):
+        raise InputError(f"slicing needs the inertia of an indefinite LDL^T: backend auto, superlu or pardiso, "
+                         f"got {backend!r}")
     rng = np.random.default_rng(seed)
     pencil = _ShiftedPencil(system, backend, rng)
     pencil.check_damping()

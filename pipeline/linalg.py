@@ -179,21 +179,26 @@ def use_backend(name: str):
         _DEFAULT.reset(token)
 
 
-def _resolve(backend, complex_matrix, n):
+def _resolve(backend, complex_matrix, n, indefinite=False):
     """The backend that will factorise: ``superlu`` for complex matrices, else the request or the preference.
 
     ``auto`` takes ``superlu`` below :data:`SMALL_BELOW` unknowns (milliseconds for every backend:
     no optional library is imported), else the first backend of :data:`PREFERENCE` that imports
-    (the later ones are not probed).
+    (the later ones are not probed); for an ``indefinite`` matrix ``pardiso`` or ``superlu``.
     """
     backend = _check_backend(backend)
     if backend == "auto":
         backend = default_backend()
     if complex_matrix:
         return "superlu"
+    if indefinite and backend in ("cvxopt", "cholmod"):
+        logger.info("linalg backend %s factorises positive definite matrices only; using superlu", backend)
+        return "superlu"
     if backend == "auto":
         if n < SMALL_BELOW:
             return "superlu"
+        if indefinite:
+            return "pardiso" if _module("pardiso") is not None else "superlu"
         return next(name for name in PREFERENCE if _module(name) is not None)
     if _module(backend) is None:
         logger.info("linalg backend %s is not installed (%s); using superlu", backend, BACKENDS[backend])
@@ -275,6 +280,10 @@ class Factorization:
         :class:`~pipeline.errors.SolverError`.  A Cholesky backend factorises
         positive definite matrices only (an indefinite one falls back to
         ``superlu``, :meth:`Analysis.factorize`), so its inertia is ``(0, 0, n)``.
+        ``pardiso`` of an ``indefinite`` analysis reports the inertia of its
+        Bunch-Kaufman factor (``iparm(22)``, ``iparm(23)``); if it had to
+        perturb pivots (``iparm(14) > 0``) the factor is of a perturbed matrix and
+        this raises :class:`~pipeline.errors.SolverError`.
 
         Parameters
         ----------
@@ -282,7 +291,8 @@ class Factorization:
             A ``superlu`` pivot ``d_j`` with ``|d_j| <= rtol * max_k |A_jk|`` (the
             largest entry of its row of A) counts as zero (default 0: only exact
             zeros).  A tiny pivot means A is nearly singular or the elimination
-            without pivoting grew: its sign is not to be trusted.
+            without pivoting grew: its sign is not to be trusted.  Unused by
+            ``pardiso``.
 
         Returns
         -------
@@ -293,7 +303,7 @@ class Factorization:
         InputError
             Complex matrix (inertia is defined for real symmetric ones here).
         SolverError
-            SuperLU swapped rows (an exactly zero pivot).
+            SuperLU swapped rows (an exactly zero pivot); PARDISO perturbed pivots.
 
         Examples
         --------
@@ -305,9 +315,9 @@ class Factorization:
         if self.dtype.kind == "c":
             raise InputError("inertia is defined here for real symmetric matrices; the factorised matrix is complex")
         n = self.shape[0]
-        if self.backend != "superlu":
-            return 0, 0, n
-        return self._factor.inertia(rtol, self.analysis.what)
+        if self.backend == "superlu" or isinstance(self._factor, _PardisoFactor) and self._factor.inertia:
+            return self._factor.inertia_of(rtol, self.analysis.what)
+        return 0, 0, n
 
     def solve(self, rhs) -> np.ndarray:
         """Solve ``A x = rhs`` for one right-hand side ``(n,)`` or several ``(n, k)``.
@@ -385,7 +395,8 @@ def _csc(matrix, shape=None):
     return a
 
 
-def analyze(matrix, what: str, *, backend: str = "auto", ordering: str = "auto", reason: str = _SINGULAR) -> Analysis:
+def analyze(matrix, what: str, *, backend: str = "auto", ordering: str = "auto", reason: str = _SINGULAR,
+            indefinite: bool = False) -> Analysis:
     """Symbolic analysis of a sparse symmetric matrix's pattern (see the module docstring).
 
     Parameters
@@ -404,6 +415,13 @@ def analyze(matrix, what: str, *, backend: str = "auto", ordering: str = "auto",
         use their own: AMD, METIS, CHOLMOD's choice).
     reason : str, optional
         End of the error message when a factorisation fails.
+    indefinite : bool, optional
+        The real symmetric matrices may be indefinite (e.g. ``K - sigma B``
+        of spectrum slicing, :mod:`pipeline.dos`): ``pardiso`` then factorises
+        them as real symmetric indefinite (mtype -2: Bunch-Kaufman pivoting
+        inside the supernodes, the inertia reported), ``superlu`` as always
+        (LU without pivoting, the inertia from the pivots), and the Cholesky
+        backends, which cannot, are replaced by ``superlu``.
 
     Returns
     -------
@@ -417,13 +435,15 @@ def analyze(matrix, what: str, *, backend: str = "auto", ordering: str = "auto",
     if ordering not in ORDERINGS:
         raise InputError(f"unknown ordering {ordering!r}; choose one of {', '.join(ORDERINGS)}")
     a = _csc(matrix)
-    name = _resolve(backend, np.iscomplexobj(a.data), a.shape[0])
+    name = _resolve(backend, np.iscomplexobj(a.data), a.shape[0], indefinite)
     cls = {"superlu": _SuperLU, "cvxopt": _Cvxopt, "pardiso": _Pardiso, "cholmod": _Cholmod}[name]
+    if indefinite and name == "pardiso":
+        cls = _PardisoIndefinite
     return cls(a, what, reason, ordering)
 
 
 def factorize(matrix, what: str, *, backend: str = "auto", ordering: str = "auto", analysis: Analysis | None = None,
-              reason: str = _SINGULAR) -> Factorization:
+              reason: str = _SINGULAR, indefinite: bool = False) -> Factorization:
     """Factorise a sparse symmetric matrix once, for many solves: ``analyze(...).factorize(matrix)``.
 
     Parameters
@@ -433,6 +453,8 @@ def factorize(matrix, what: str, *, backend: str = "auto", ordering: str = "auto
     what : str
         What the matrix is, for the error message (``"K_uu"``, ...).
     backend, ordering, reason : str, optional
+        As for :func:`analyze`; ignored when ``analysis`` is given.
+    indefinite : bool, optional
         As for :func:`analyze`; ignored when ``analysis`` is given.
     analysis : Analysis, optional
         A previous analysis of a matrix with the same sparsity pattern
@@ -460,7 +482,7 @@ def factorize(matrix, what: str, *, backend: str = "auto", ordering: str = "auto
     [0.045455, 0.318182]
     """
     if analysis is None:
-        analysis = analyze(matrix, what, backend=backend, ordering=ordering, reason=reason)
+        analysis = analyze(matrix, what, backend=backend, ordering=ordering, reason=reason, indefinite=indefinite)
     return analysis.factorize(matrix)
 
 
@@ -534,7 +556,7 @@ class _SuperLUFactor:
     def __getattr__(self, name):  # L, U, perm_r, perm_c, solve, ... of the SuperLU object
         return getattr(self.__dict__["lu"], name)
 
-    def inertia(self, rtol, what):
+    def inertia_of(self, rtol, what):
         lu = self.lu
         if not np.array_equal(lu.perm_r, lu.perm_c):
             swapped = int(np.count_nonzero(lu.perm_r != lu.perm_c))
@@ -611,6 +633,8 @@ class _MklPardiso:
 class _Pardiso(Analysis):
     """MKL PARDISO, real symmetric positive definite (mtype 2), METIS order; one analysis, many factors."""
 
+    MTYPE = 2
+
     MAX_FACTORS = 64  # PARDISO's maxfct: numeric factors that share the analysis
     _ERRORS = {-4: "zero pivot", -2: "not enough memory", -3: "reordering problem"}
 
@@ -627,6 +651,7 @@ class _Pardiso(Analysis):
         self.iparm[1] = 2  # METIS nested dissection
         self.iparm[9] = 8  # pivot perturbation 1e-8 (not used by a positive definite matrix)
         self.iparm[17] = -1  # report nnz(L)
+        self.iparm[20] = 1  # symmetric indefinite (mtype -2): 1x1 and 2x2 Bunch-Kaufman pivots
         self.perm = np.zeros(a.shape[0], np.int32)
         self.used = 0  # numeric factors made (PARDISO's mnum of the next one)
         self._call(11, 1, up.data, np.zeros((a.shape[0], 1), order="F"))
@@ -640,8 +665,8 @@ class _Pardiso(Analysis):
         def c(v):
             return ref(ctypes.c_int32(v))
 
-        self.lib.pardiso(self.pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), c(self.MAX_FACTORS), c(mnum), c(2),
-                         c(phase), c(self.shape[0]), data.ctypes.data, self.ia.ctypes.data_as(i32),
+        self.lib.pardiso(self.pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), c(self.MAX_FACTORS), c(mnum),
+                         c(self.MTYPE), c(phase), c(self.shape[0]), data.ctypes.data, self.ia.ctypes.data_as(i32),
                          self.ja.ctypes.data_as(i32), self.perm.ctypes.data_as(i32), c(b.shape[1]),
                          self.iparm.ctypes.data_as(i32), c(0), b.ctypes.data, x.ctypes.data, ref(err))
         if err.value == -4 and phase == 22:
@@ -652,11 +677,18 @@ class _Pardiso(Analysis):
 
     def _numeric(self, a):
         if self.used >= self.MAX_FACTORS:  # PARDISO's maxfct reached: a new analysis for the next factors
-            return _Pardiso(a, self.what, self.reason, "auto")._numeric(a)
+            return type(self)(a, self.what, self.reason, "auto")._numeric(a)
         self.used += 1
         data = np.ascontiguousarray(sp.triu(a, format="csr").data, dtype=float)
         failed = self._call(22, self.used, data, np.zeros((a.shape[0], 1), order="F"))
-        return failed if isinstance(failed, str) else _PardisoFactor(self, self.used, data)
+        if isinstance(failed, str):
+            return failed
+        factor = _PardisoFactor(self, self.used, data)
+        if self.MTYPE == -2:  # inertia and perturbed pivots of this numeric factorisation
+            factor.inertia = (int(self.iparm[22]), int(self.shape[0] - self.iparm[21] - self.iparm[22]),
+                              int(self.iparm[21]))
+            factor.perturbed = int(self.iparm[13])
+        return factor
 
     def solve(self, factor, b):
         return np.ascontiguousarray(factor.owner._call(33, factor.mnum, factor.data, np.asfortranarray(b, dtype=float)))
@@ -667,11 +699,26 @@ class _Pardiso(Analysis):
                 self._call(-1, 1, np.zeros(1), np.zeros((self.shape[0], 1), order="F"))
 
 
+class _PardisoIndefinite(_Pardiso):
+    """MKL PARDISO, real symmetric indefinite (mtype -2, Bunch-Kaufman), METIS order; reports the inertia."""
+
+    MTYPE = -2
+
+
 class _PardisoFactor:
     """Numeric factor ``mnum`` of a PARDISO analysis; its memory is released with it (phase 0)."""
 
+    inertia = None  # (negative, zero, positive) of an indefinite (mtype -2) factorisation
+    perturbed = 0
+
     def __init__(self, owner, mnum, data):
         self.owner, self.mnum, self.data = owner, mnum, data
+
+    def inertia_of(self, rtol, what):
+        if self.perturbed:
+            raise SolverError(f"inertia of {what}: PARDISO perturbed {self.perturbed} pivots (the factor is of a "
+                              "perturbed matrix): the matrix is singular or nearly so")
+        return self.inertia
 
     def __del__(self):
         with contextlib.suppress(Exception):  # interpreter shutdown: nothing left to free

@@ -77,6 +77,23 @@ def test_slicing_counts_equal_the_dense_spectrum_in_every_bin(packing_factory, n
     assert sliced.info["n_factorizations"] >= EDGES.size + 1  # every edge and the damping check
 
 
+@pytest.mark.skipif("pardiso" not in available_backends(), reason="pypardiso (MKL PARDISO) not installed")
+@pytest.mark.parametrize("beta, prestress", [(0.0, True), (1.0, False), (10.0, True)])
+def test_slicing_with_pardiso_counts_as_superlu_and_dense(packing_factory, beta, prestress):
+    system = linear_system(packing_factory(256, 1e-4, seed=2), beta=beta, prestress=prestress)
+    rates = _spectrum(system)
+    result, _ = _counted_with(system, EDGES, backend="pardiso")
+    assert result.info["backend"] == "pardiso"
+    _assert_same_counts(result, rates, EDGES)
+
+
+def _counted_with(system, edges, **options):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", JamrheoWarning)
+        result = dos_counts(system, edges, method="slicing", **options)
+    return result, [str(w.message) for w in caught]
+
+
 def test_slicing_counts_equal_dense_at_n1024(packing_factory):
     system = linear_system(packing_factory(1024, 1e-2, seed=0), beta=1.0)
     edges = dos_edges(1e-7, 20.0, 30)
@@ -99,15 +116,21 @@ def test_slicing_counts_below_a_range_that_cuts_the_spectrum(packing_factory):
 # ----------------------------------------------------------------------------- inertia
 
 
+INDEFINITE_BACKENDS = ["superlu"] + (["pardiso"] if "pardiso" in available_backends() else [])
+
+
+@pytest.mark.parametrize("backend", INDEFINITE_BACKENDS)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_inertia_of_a_random_symmetric_matrix_matches_eigvalsh(seed):
+def test_inertia_of_a_random_symmetric_matrix_matches_eigvalsh(seed, backend):
     rng = np.random.default_rng(seed)
     n = 120
     r = sp.random(n, n, density=0.05, random_state=rng, data_rvs=rng.standard_normal)
     a = (r + r.T + sp.diags(rng.standard_normal(n) * 2.0)).tocsc()
     eig = np.linalg.eigvalsh(a.toarray())
     assert np.min(np.abs(eig)) > 1e-8  # a generic matrix: no eigenvalue at zero
-    neg, zero, pos = factorize(a, "a random symmetric matrix", backend="superlu").inertia()
+    f = factorize(a, "a random symmetric matrix", backend=backend, indefinite=True)
+    assert f.backend == backend
+    neg, zero, pos = f.inertia()
     assert (neg, zero, pos) == (np.count_nonzero(eig < 0), 0, np.count_nonzero(eig > 0))
     assert 0 < neg < n  # indefinite: the test can fail
 
