@@ -13,12 +13,13 @@ Schema (every key optional unless marked required)::
     description = "..."
 
     [ensemble]
-    n_particles = 1024             # N before rattler removal, >= 16
+    n_particles = 1024             # N before rattler removal, >= 16; or a list of sizes, ascending,
+                                   #   for a finite-size study: [256, 1024, 4096] (see below)
     distribution = "bidisperse"    # or "polydisperse"
     polydispersity = 0.2           # relative width of the flat distribution
     pressures = [1e-2, 1e-3]       # required; target pressures p/k in [1e-9, 0.1]
                                    #   (pipeline.packing.MODEL_PRESSURE_RANGE: small overlaps)
-    packings_per_pressure = 50
+    packings_per_pressure = 50     # or, with a list of sizes, a list of the same length (one per size)
     seed = 0                       # base seed; each packing's seed is spawned from it
 
     [response]
@@ -34,11 +35,14 @@ Schema (every key optional unless marked required)::
     enabled = true
     method = "dense"               # dense | lobpcg | shift-invert
     count = 0                      # 0 = all modes (dense); else the k slowest
+    dense_limit = 8192             # largest N with dense modes tasks (pipeline.modes.dense_size_limit());
+                                   #   above it D(s) comes from dos tasks
 
     [dos]
     n_bins = 60                    # log-spaced bins of the density of states
     s_min = 1e-7
     s_max = 1e1
+    method = "auto"                # auto | dense | slicing | slq: how dos tasks count the modes per bin
 
     [beta_sweep]                   # optional: the paper's sec. V study
     pressure = 1e-3                # one of ensemble.pressures
@@ -62,6 +66,18 @@ Schema (every key optional unless marked required)::
     beta_max = 1.0                 #   ... <= beta_max
     spearman_threshold = 0.1       # |Spearman(eta_n, s_n)| below this is "uncorrelated"
 
+Several sizes (a finite-size study): with ``n_particles = [256, 1024]`` every
+size is a study of its own, :func:`size_config` (name ``<study>/N<n>``, files
+in ``results/<study>/N<n>/``), planned and run in one queue
+(:func:`pipeline.tasks.plan_tasks`); :func:`study_sizes` lists the sizes. A
+single int keeps the one-size layout ``results/<study>/`` (and every task key).
+
+Modes or dos tasks: a size gets modes tasks (eq. geneigprob) when ``[modes]``
+is enabled and either the method is not dense or N <= ``modes.dense_limit``
+(:func:`plans_modes`); otherwise, when ``"dos"`` is in ``[analyses] run``, it
+gets dos tasks (:func:`plans_dos`), which count the modes per bin of D(s)
+without computing them (:func:`pipeline.dos.dos_dataset`).
+
 Besides the types and ranges of each key, a config is checked against the
 range of the model: pressures in :data:`pipeline.packing.MODEL_PRESSURE_RANGE`
 (harmonic contacts with overlaps small against the disk size) and betas up to
@@ -79,10 +95,12 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import ConfigError, InputError
-from pipeline.modes import DENSE_MAX_PARTICLES, MODES_METHODS
+from pipeline.modes import DENSE_MAX_PARTICLES, MODES_METHODS, dense_size_limit
 from pipeline.packing import check_model_pressure
 from pipeline.response import RESPONSE_METHODS
 
+#: How a dos task may count the modes per bin of D(s) (``[dos] method``; :func:`pipeline.dos.dos_dataset`).
+DOS_METHODS = ("auto", "dense", "slicing", "slq")
 #: The analyses that ``[analyses] run`` may name.
 ANALYSES = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
 #: Definitions of Delta z that ``[analyses] variants_delta_z`` may name.
@@ -98,13 +116,18 @@ _STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
 
 @dataclasses.dataclass(frozen=True)
 class EnsembleSettings:
-    """The ``[ensemble]`` table: which packings to make."""
+    """The ``[ensemble]`` table: which packings to make.
 
-    n_particles: int = 1024
+    ``n_particles`` is an int (one size) or a tuple of ascending sizes (a
+    finite-size study, :func:`study_sizes`); ``packings_per_pressure`` is then
+    an int (every size) or a tuple of one count per size.
+    """
+
+    n_particles: int | tuple[int, ...] = 1024
     distribution: str = "bidisperse"
     polydispersity: float = 0.2
     pressures: tuple[float, ...] = ()
-    packings_per_pressure: int = 50
+    packings_per_pressure: int | tuple[int, ...] = 50
     seed: int = 0
 
 
@@ -128,6 +151,7 @@ class ModesSettings:
     enabled: bool = True
     method: str = "dense"
     count: int = 0
+    dense_limit: int = DENSE_MAX_PARTICLES  # largest N with dense modes tasks; above: dos tasks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,6 +161,7 @@ class DOSSettings:
     n_bins: int = 60
     s_min: float = 1e-7
     s_max: float = 1e1
+    method: str = "auto"  # how dos tasks count the modes per bin (DOS_METHODS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -243,6 +268,17 @@ class _Checker:
             self.fail(full, f"has repeated values {values!r}")
         return tuple(out)
 
+    def integers(self, table, name, key, default, *, minimum):
+        """An integer, or a non-empty list of integers (returned as a tuple), each >= ``minimum``."""
+        full = f"{name}.{key}"
+        if key not in table or not isinstance(table[key], list):
+            return self.number(table, name, key, default, integer=True, minimum=minimum)
+        values = table[key]
+        if not values:
+            self.fail(full, "must not be empty")
+        return tuple(self.number({key: value}, name, key, None, integer=True, minimum=minimum)
+                     for value in values)
+
     def names(self, table, name, key, default, choices):
         full = f"{name}.{key}"
         if key not in table:
@@ -347,12 +383,12 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
     t = c.table(data, "ensemble", _TABLES["ensemble"], required=True)
     d = EnsembleSettings()
     ensemble = EnsembleSettings(
-        n_particles=c.number(t, "ensemble", "n_particles", d.n_particles, integer=True, minimum=16),
+        n_particles=c.integers(t, "ensemble", "n_particles", d.n_particles, minimum=16),
         distribution=c.choice(t, "ensemble", "distribution", d.distribution, ("bidisperse", "polydisperse")),
         polydispersity=c.number(t, "ensemble", "polydispersity", d.polydispersity, minimum=0, exclusive=True),
         pressures=c.numbers(t, "ensemble", "pressures", None, minimum=0, exclusive=True),
-        packings_per_pressure=c.number(t, "ensemble", "packings_per_pressure", d.packings_per_pressure,
-                                       integer=True, minimum=1),
+        packings_per_pressure=c.integers(t, "ensemble", "packings_per_pressure", d.packings_per_pressure,
+                                         minimum=1),
         seed=c.number(t, "ensemble", "seed", d.seed, integer=True, minimum=0),
     )
     if ensemble.pressures is None:
@@ -360,6 +396,19 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
     c.pressures(ensemble.pressures, "ensemble.pressures")
     if ensemble.polydispersity >= 1:
         c.fail("ensemble.polydispersity", f"must be < 1 (radii must stay positive), got {ensemble.polydispersity}")
+    sizes = ensemble.n_particles if isinstance(ensemble.n_particles, tuple) else (ensemble.n_particles,)
+    if list(sizes) != sorted(set(sizes)):
+        c.fail("ensemble.n_particles", f"sizes must be distinct and ascending, got {list(sizes)}")
+    counts = ensemble.packings_per_pressure
+    if isinstance(counts, tuple):
+        if not isinstance(ensemble.n_particles, tuple):
+            c.fail("ensemble.packings_per_pressure",
+                   f"a list (one count per size) needs a list of sizes in ensemble.n_particles, got "
+                   f"n_particles = {ensemble.n_particles}")
+        if len(counts) != len(sizes):
+            c.fail("ensemble.packings_per_pressure",
+                   f"needs one count per size: {len(counts)} counts for the {len(sizes)} sizes {list(sizes)}")
+    fewest = min(counts) if isinstance(counts, tuple) else counts
 
     t = c.table(data, "response", _TABLES["response"])
     d = ResponseSettings()
@@ -376,10 +425,10 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
     if response.omega_max <= response.omega_min:
         c.fail("response.omega_max",
                f"empty omega range: omega_max ({response.omega_max}) must exceed omega_min ({response.omega_min})")
-    if response.method == "spectral" and ensemble.n_particles > DENSE_MAX_PARTICLES:
+    if response.method == "spectral" and max(sizes) > DENSE_MAX_PARTICLES:
         c.fail("response.method",
                f"spectral needs a dense eigendecomposition, which does not fit at n_particles = "
-               f"{ensemble.n_particles} (limit {DENSE_MAX_PARTICLES}); use direct, amg, krylov or auto")
+               f"{max(sizes)} (limit {DENSE_MAX_PARTICLES}); use direct, amg, krylov or auto")
 
     t = c.table(data, "modes", _TABLES["modes"])
     d = ModesSettings()
@@ -387,11 +436,11 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         enabled=c.boolean(t, "modes", "enabled", d.enabled),
         method=c.choice(t, "modes", "method", d.method, MODES_METHODS),
         count=c.number(t, "modes", "count", d.count, integer=True, minimum=0),
+        dense_limit=c.number(t, "modes", "dense_limit", d.dense_limit, integer=True, minimum=16),
     )
-    if modes.enabled and modes.method == "dense" and ensemble.n_particles > DENSE_MAX_PARTICLES:
-        c.fail("modes.method",
-               f"dense eigendecomposition does not fit at n_particles = {ensemble.n_particles} "
-               f"(limit {DENSE_MAX_PARTICLES}); use lobpcg or shift-invert with modes.count > 0")
+    if modes.dense_limit > dense_size_limit():
+        c.fail("modes.dense_limit", f"{modes.dense_limit} exceeds the largest size dense eigensolves allow "
+                                    f"({dense_size_limit()}, pipeline.modes.dense_size_limit())")
     if modes.enabled and modes.method != "dense" and modes.count == 0:
         c.fail("modes.count", f"method {modes.method!r} computes the k slowest modes: set count > 0")
 
@@ -401,6 +450,7 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         n_bins=c.number(t, "dos", "n_bins", d.n_bins, integer=True, minimum=2),
         s_min=c.number(t, "dos", "s_min", d.s_min, minimum=0, exclusive=True),
         s_max=c.number(t, "dos", "s_max", d.s_max, minimum=0, exclusive=True),
+        method=c.choice(t, "dos", "method", d.method, DOS_METHODS),
     )
     if dos.s_max <= dos.s_min:
         c.fail("dos.s_max", f"empty range: s_max ({dos.s_max}) must exceed s_min ({dos.s_min})")
@@ -420,10 +470,9 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         if beta_sweep.pressure not in ensemble.pressures:
             c.fail("beta_sweep.pressure",
                    f"{beta_sweep.pressure} is not one of ensemble.pressures {list(ensemble.pressures)}")
-        if beta_sweep.packings > ensemble.packings_per_pressure:
+        if beta_sweep.packings > fewest:
             c.fail("beta_sweep.packings",
-                   f"{beta_sweep.packings} exceeds ensemble.packings_per_pressure "
-                   f"({ensemble.packings_per_pressure})")
+                   f"{beta_sweep.packings} exceeds ensemble.packings_per_pressure ({fewest})")
 
     t = c.table(data, "analyses", _TABLES["analyses"])
     run = t.get("run", list(AnalysesSettings().run))
@@ -449,6 +498,12 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
     )
     if analyses.spearman_threshold >= 1:
         c.fail("analyses.spearman_threshold", f"must be < 1, got {analyses.spearman_threshold!r}")
+    too_big = [n for n in sizes if modes.enabled and modes.method == "dense" and n > modes.dense_limit]
+    if too_big and "dos" not in analyses.run:
+        c.fail("modes.method",
+               f"dense eigendecomposition does not fit at n_particles = {too_big[0]} (modes.dense_limit "
+               f"{modes.dense_limit}); use lobpcg or shift-invert with modes.count > 0, or put \"dos\" in "
+               f"analyses.run for D(s) from dos tasks")
 
     nonaffinity = None
     if "nonaffinity" in data:
@@ -458,15 +513,99 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
             prestress=c.boolean(t, "nonaffinity", "prestress", d.prestress),
             packings=c.number(t, "nonaffinity", "packings", d.packings, integer=True, minimum=1),
         )
-        if nonaffinity.packings > ensemble.packings_per_pressure:
+        if nonaffinity.packings > fewest:
             c.fail("nonaffinity.packings", f"{nonaffinity.packings} exceeds ensemble.packings_per_pressure "
-                                           f"({ensemble.packings_per_pressure})")
+                                           f"({fewest})")
         if not modes.enabled:
             c.fail("nonaffinity", "needs [modes] enabled = true")
+        if too_big:
+            c.fail("nonaffinity", f"needs the modes of every packing, which are not computed at n_particles = "
+                                  f"{too_big[0]} (above modes.dense_limit {modes.dense_limit})")
 
     return StudyConfig(name=name, description=description, ensemble=ensemble, response=response,
                        modes=modes, dos=dos, beta_sweep=beta_sweep, nonaffinity=nonaffinity,
                        analyses=analyses, source=text, path=path)
+
+
+# ----------------------------------------------------------------------------- several sizes
+def multi_size(config: StudyConfig) -> bool:
+    """Whether ``config`` is a finite-size study (``[ensemble] n_particles`` a list of sizes)."""
+    return isinstance(config.ensemble.n_particles, tuple)
+
+
+def study_sizes(config: StudyConfig) -> tuple[int, ...]:
+    r"""The sizes N of a study, ascending: the list ``[ensemble] n_particles``, or its one int.
+
+    Examples
+    --------
+    >>> cfg = parse_config('[study]\nname = "t"\n[ensemble]\nn_particles = [64, 256]\npressures = [1e-3]\n')
+    >>> study_sizes(cfg), size_config(cfg, 256).name
+    ((64, 256), 't/N256')
+    """
+    n = config.ensemble.n_particles
+    return tuple(n) if isinstance(n, tuple) else (int(n),)
+
+
+def size_packings(config: StudyConfig, n: int) -> int:
+    """Packings per pressure at size ``n`` of ``config``."""
+    sizes = study_sizes(config)
+    if n not in sizes:
+        raise ConfigError(f"config {config.path}: key 'ensemble.n_particles': {n} is not one of the sizes "
+                          f"{list(sizes)}")
+    counts = config.ensemble.packings_per_pressure
+    return int(counts[sizes.index(n)]) if isinstance(counts, tuple) else int(counts)
+
+
+def size_config(config: StudyConfig, n: int) -> StudyConfig:
+    """The single-size study of size ``n`` of a finite-size study.
+
+    Its ``name`` is ``<study>/N<n>``, so that
+    :func:`pipeline.tasks.study_dir` is ``results/<study>/N<n>/``; its
+    ensemble has ``n_particles = n`` and that size's packings per pressure;
+    everything else (tables, ``source``, ``path``) is ``config``'s. Every
+    single-size function (:func:`pipeline.tasks.plan_tasks`,
+    :func:`pipeline.datasets.merge_study`, the report) works on it. A
+    single-size ``config`` is returned as it is (its files are in
+    ``results/<study>/``).
+
+    Raises
+    ------
+    ConfigError
+        ``n`` is not one of the study's sizes.
+    """
+    count = size_packings(config, n)
+    if not multi_size(config):
+        return config
+    ensemble = dataclasses.replace(config.ensemble, n_particles=int(n), packings_per_pressure=count)
+    return dataclasses.replace(config, name=f"{config.name}/N{int(n)}", ensemble=ensemble)
+
+
+def _single(config: StudyConfig, what: str) -> int:
+    if multi_size(config):
+        raise ValueError(f"{what} takes a single-size config; use size_config(config, n) for each of "
+                         f"the sizes {list(study_sizes(config))}")
+    return int(config.ensemble.n_particles)
+
+
+def plans_modes(config: StudyConfig) -> bool:
+    """Whether the (single-size) study computes modes tasks (eq. geneigprob).
+
+    Yes when ``[modes]`` is enabled, unless its method is dense and N exceeds
+    ``modes.dense_limit`` (then D(s) comes from dos tasks, :func:`plans_dos`).
+    """
+    n = _single(config, "plans_modes")
+    modes = config.modes
+    return modes.enabled and (modes.method != "dense" or n <= modes.dense_limit)
+
+
+def plans_dos(config: StudyConfig) -> bool:
+    """Whether the (single-size) study computes dos tasks (:func:`pipeline.dos.dos_dataset`).
+
+    Yes when D(s) is wanted (``"dos"`` in ``[analyses] run``) and no modes
+    tasks give it (:func:`plans_modes`).
+    """
+    _single(config, "plans_dos")
+    return "dos" in config.analyses.run and not plans_modes(config)
 
 
 def load_config(path) -> StudyConfig:

@@ -22,7 +22,11 @@ study's task files into:
     density of states D(s), normalised so that sum(D ds) = 1 over the modes
     of the ensemble, on log-spaced bins (``s`` are geometric bin centres,
     ``s_lower``/``s_upper`` the edges); ``mode_count``, ``n_packings``;
-    coordinate ``delta_z`` (ensemble mean) over ``pressure``.
+    coordinate ``delta_z`` (ensemble mean) over ``pressure``. From the modes
+    (:func:`density_of_states`) or, in a study with dos tasks instead of
+    modes tasks, from their counts per bin (:func:`dos_from_counts`): the
+    same numbers, plus the attribute ``dos_method`` and, where a count is
+    estimated (``slq``), ``dos_error``.
 
 Entries that were not computed (a failed task, a beta only in the beta
 sweep) are NaN.
@@ -61,7 +65,7 @@ import xarray as xr
 
 import pipeline
 from pipeline.config import StudyConfig
-from pipeline.errors import JamrheoWarning
+from pipeline.errors import InputError, JamrheoWarning
 from pipeline.matrices import linear_system
 from pipeline.modes import relaxational_modes
 from pipeline.packing_io import read_packing
@@ -71,8 +75,8 @@ from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["response_dataset", "modes_dataset", "merge_study", "density_of_states", "cf_attributes",
-           "chunked_encoding"]
+__all__ = ["response_dataset", "modes_dataset", "merge_study", "density_of_states", "dos_from_counts",
+           "cf_attributes", "chunked_encoding"]
 
 
 def _open(path):
@@ -504,8 +508,146 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
         dos.attrs["linalg_backend"] = modes.attrs["linalg_backend"]
         write_dataset(dos, root / "dos.nc", encoding=chunked_encoding(dos))
         written["dos"] = str(root / "dos.nc")
+    if "dos" not in written:
+        counted = list(_task_files(tasks, root, "dos"))
+        if counted:
+            dos = dos_from_counts(counted, grid, config.dos.n_bins, config.dos.s_min, config.dos.s_max,
+                                  delta_z=per_packing["delta_z"][1], n_particles=per_packing["n_particles"][1])
+            dos.attrs.update(dataset_attrs("relaxational density of states D(s) of jammed disk packings"))
+            dos.attrs["linalg_backend"] = _backends(ds for _, ds in counted)
+            dos.attrs["dos_method"] = ",".join(dict.fromkeys(str(ds.attrs.get("method", "")) for _, ds in counted))
+            write_dataset(dos, root / "dos.nc", encoding=chunked_encoding(dos))
+            written["dos"] = str(root / "dos.nc")
     logger.info("merged datasets: %s", ", ".join(written) or "none")
     return written
+
+
+def _dos_coordinates(n_bins: int, s_min: float, s_max: float):
+    """Edges, widths and geometric centres of the log-spaced bins of D(s)."""
+    edges = np.logspace(np.log10(s_min), np.log10(s_max), n_bins + 1)
+    return edges, np.diff(edges), np.sqrt(edges[1:] * edges[:-1])
+
+
+def _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delta_z) -> xr.Dataset:
+    """The ``dos.nc`` layout (module docstring) of ensemble counts and densities."""
+    coords = {
+        "pressure": np.asarray(pressures),
+        "beta": np.asarray(betas),
+        "s": ("s", centres, _attrs("1/tau0", "relaxation rate (geometric bin centre)")),
+        "s_lower": ("s", edges[:-1], _attrs("1/tau0", "lower bin edge")),
+        "s_upper": ("s", edges[1:], _attrs("1/tau0", "upper bin edge")),
+    }
+    if delta_z is not None:
+        finite = np.isfinite(delta_z)
+        n_finite = finite.sum(axis=1)
+        mean_dz = np.where(n_finite > 0, np.where(finite, delta_z, 0.0).sum(axis=1) / np.maximum(n_finite, 1),
+                           np.nan)
+        coords["delta_z"] = ("pressure", mean_dz, _attrs("1", "ensemble mean excess coordination"))
+    out = xr.Dataset(
+        {
+            "dos": (("pressure", "beta", "s"), dos,
+                    _attrs("tau0", "relaxational density of states D(s)")),
+            "mode_count": (("pressure", "beta", "s"), counts, _attrs("1", "modes per bin")),
+            "n_packings": (("pressure", "beta"), n_packings,
+                           _attrs("1", "packings contributing")),
+        },
+        coords=coords,
+    )
+    out["pressure"].attrs.update(_attrs("k", "target pressure p"))
+    out["beta"].attrs.update(_attrs("1", "damping ratio beta = b_perp / b_par"))
+    return out
+
+
+def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max: float, *, delta_z=None,
+                    n_particles=None) -> xr.Dataset:
+    """The ensemble D(s) of a study from its dos tasks' counts per bin (:func:`pipeline.dos.dos_dataset`).
+
+    The counts of every packing at one pressure and beta are summed and
+    normalised as :func:`density_of_states` normalises the modes: ``dos =
+    count / (n_modes * ds)``, with ``n_modes`` the number of modes of those
+    packings (inside the bins or not), so that the result equals the
+    modes-derived ``dos.nc`` bin for bin where the counts are exact.
+
+    Parameters
+    ----------
+    task_datasets : iterable of (Task, Dataset)
+        The dos task files with their tasks (labels ``pressure``, ``packing``, ``beta``); each has
+        ``count(s)``, ``s_lower(s)``, ``s_upper(s)``, optionally ``dos_error(s)`` (an
+        estimate's standard error of its ``dos``) and the attribute ``n_modes``.
+    grid : dict
+        ``{"pressure": [...], "packing": [...], "beta": [...]}``: the study's grid.
+    n_bins, s_min, s_max :
+        The bins (``[dos]``): every task's bin edges must be these.
+    delta_z, n_particles : array (pressure, packing), optional
+        Per-packing Delta z (averaged into the coordinate ``delta_z``) and N' (after rattler removal).
+
+    Returns
+    -------
+    Dataset in the ``dos.nc`` layout (module docstring); with ``dos_error(pressure, beta, s)``
+    (the task errors propagated in quadrature) where a task's error is non-zero; and the
+    per-packing counts that the bootstrap over packings of the D(s) collapse resamples
+    (:data:`pipeline.analysis.spectrum.PACKING_COUNTS`): ``packing_mode_count(pressure, packing,
+    beta, s)``, ``packing_n_modes(pressure, packing, beta)`` (NaN: no task file),
+    ``packing_delta_z`` and ``packing_n_particles`` (pressure, packing).
+
+    Raises
+    ------
+    InputError
+        A task file's bins are not the study's.
+    """
+    edges, widths, centres = _dos_coordinates(n_bins, s_min, s_max)
+    pressures, betas = list(grid["pressure"]), list(grid["beta"])
+    pi, bi = {p: i for i, p in enumerate(pressures)}, {b: i for i, b in enumerate(betas)}
+    packings = list(grid["packing"])
+    ki = {k: i for i, k in enumerate(packings)}
+    shape = (len(pressures), len(betas))
+    per_count = np.full((len(pressures), len(packings), len(betas), n_bins), np.nan)
+    per_modes = np.full((len(pressures), len(packings), len(betas)), np.nan)
+    counts = np.zeros(shape + (n_bins,))
+    count_var = np.zeros(shape + (n_bins,))
+    n_modes = np.zeros(shape)
+    n_packings = np.zeros(shape, dtype=int)
+    for task, ds in task_datasets:
+        labels = task.labels
+        if labels["pressure"] not in pi or labels["beta"] not in bi:
+            continue
+        if ds.sizes.get("s") != n_bins or not np.allclose(ds["s_lower"].values, edges[:-1], rtol=1e-12) \
+                or not np.allclose(ds["s_upper"].values, edges[1:], rtol=1e-12):
+            raise InputError(f"dos task {task.describe()}: its bins are not the study's {n_bins} log-spaced "
+                             f"bins on [{s_min}, {s_max}]")
+        a, b = pi[labels["pressure"]], bi[labels["beta"]]
+        total = float(ds.attrs["n_modes"])
+        counts[a, b] += ds["count"].values
+        if "dos_error" in ds:  # the error of this packing's D(s), as an error of its counts
+            count_var[a, b] += (np.nan_to_num(ds["dos_error"].values) * total * widths) ** 2
+        n_modes[a, b] += total
+        n_packings[a, b] += 1
+        per_count[a, ki[labels["packing"]], b] = ds["count"].values
+        per_modes[a, ki[labels["packing"]], b] = total
+    with np.errstate(invalid="ignore", divide="ignore"):
+        norm = np.where(n_modes > 0, n_modes, np.nan)[..., None] * widths
+        dos = counts / norm
+        error = np.sqrt(count_var) / norm
+    for a, b in zip(*np.nonzero(n_modes > 0)):
+        outside = n_modes[a, b] - counts[a, b].sum()
+        if outside > 0.5:
+            warnings.warn(f"{outside:.0f} of {n_modes[a, b]:.0f} modes at pressure {pressures[a]}, beta "
+                          f"{betas[b]} lie outside the DOS range [{s_min}, {s_max}]", JamrheoWarning, stacklevel=2)
+    out = _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delta_z)
+    out = out.assign_coords(packing=("packing", np.asarray(packings), _attrs("1", "packing index")))
+    out["packing_mode_count"] = (("pressure", "packing", "beta", "s"), per_count,
+                                 _attrs("1", "modes per bin of each packing"))
+    out["packing_n_modes"] = (("pressure", "packing", "beta"), per_modes,
+                              _attrs("1", "non-zero modes of each packing (in the bins or not)"))
+    for name, values, what in (("packing_delta_z", delta_z, "excess coordination Delta z = z - 4 of each packing"),
+                               ("packing_n_particles", n_particles,
+                                "particles of each packing after rattler removal")):
+        if values is not None:
+            out[name] = (("pressure", "packing"), np.asarray(values, dtype=float), _attrs("1", what))
+    if np.any(count_var > 0):
+        out["dos_error"] = (("pressure", "beta", "s"), error,
+                            _attrs("tau0", "standard error of D(s) (estimated counts, in quadrature)"))
+    return out
 
 
 def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max: float) -> xr.Dataset:
@@ -533,9 +675,7 @@ def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max:
     >>> float((d.dos * (d.s_upper - d.s_lower)).sum())  # doctest: +ELLIPSIS
     1.0...
     """
-    edges = np.logspace(np.log10(s_min), np.log10(s_max), n_bins + 1)
-    widths = np.diff(edges)
-    centres = np.sqrt(edges[1:] * edges[:-1])
+    edges, widths, centres = _dos_coordinates(n_bins, s_min, s_max)
     values = eigenrate.transpose("pressure", "beta", "packing", "mode").values
     n_p, n_b = values.shape[:2]
     counts = np.zeros((n_p, n_b, n_bins))
@@ -554,31 +694,6 @@ def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max:
                               f"lie outside the DOS range [{s_min}, {s_max}]", JamrheoWarning, stacklevel=2)
             counts[a, b] = np.histogram(rates, bins=edges)[0]
             dos[a, b] = counts[a, b] / (rates.size * widths)
-    coords = {
-        "pressure": eigenrate["pressure"].values,
-        "beta": eigenrate["beta"].values,
-        "s": ("s", centres, _attrs("1/tau0", "relaxation rate (geometric bin centre)")),
-        "s_lower": ("s", edges[:-1], _attrs("1/tau0", "lower bin edge")),
-        "s_upper": ("s", edges[1:], _attrs("1/tau0", "upper bin edge")),
-    }
-    if "delta_z" in eigenrate.coords:
-        dz = eigenrate["delta_z"].values
-        finite = np.isfinite(dz)
-        n_finite = finite.sum(axis=1)
-        mean_dz = np.where(n_finite > 0, np.where(finite, dz, 0.0).sum(axis=1) / np.maximum(n_finite, 1),
-                           np.nan)
-        coords["delta_z"] = ("pressure", mean_dz,
-                             _attrs("1", "ensemble mean excess coordination"))
-    out = xr.Dataset(
-        {
-            "dos": (("pressure", "beta", "s"), dos,
-                    _attrs("tau0", "relaxational density of states D(s)")),
-            "mode_count": (("pressure", "beta", "s"), counts, _attrs("1", "modes per bin")),
-            "n_packings": (("pressure", "beta"), n_packings,
-                           _attrs("1", "packings contributing")),
-        },
-        coords=coords,
-    )
-    out["pressure"].attrs.update(_attrs("k", "target pressure p"))
-    out["beta"].attrs.update(_attrs("1", "damping ratio beta = b_perp / b_par"))
-    return out
+    delta_z = eigenrate["delta_z"].values if "delta_z" in eigenrate.coords else None
+    return _dos_dataset(eigenrate["pressure"].values, eigenrate["beta"].values, edges, centres, dos, counts,
+                        n_packings, delta_z)

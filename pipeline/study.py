@@ -41,12 +41,13 @@ import os
 import time
 import uuid
 import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor
+from concurrent.futures import wait as futures_wait
 from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
-from pipeline.config import StudyConfig
+from pipeline.config import StudyConfig, plans_modes, size_config, study_sizes
 from pipeline.datasets import merge_study, modes_dataset, response_dataset
 from pipeline.errors import InputError, JamrheoWarning
 from pipeline.jamming import make_packing
@@ -78,28 +79,34 @@ def execute_task(kind: str, params: dict, key: str, out: str, dep_paths: tuple[s
 
 
 def _execute_task(kind, params, key, out, dep_paths):
+    start, cpu = time.perf_counter(), time.process_time()
+
+    def spent():  # the task's cost, recorded in its file: a study's budget is made of them
+        return {"task_wall_time": time.perf_counter() - start, "task_cpu_time": time.process_time() - cpu}
+
     if kind == "packing":
         kwargs = dict(params)
         n, pressure = kwargs.pop("n"), kwargs.pop("pressure")
         packing = make_packing(n, pressure, **kwargs)
-        packing.meta["task_key"] = key
+        packing.meta.update(task_key=key, **spent())
         write_packing(packing, out)
-    elif kind == "response":
-        packing = read_packing(dep_paths[0])
-        residual = check_force_balance(packing, where=dep_paths[0])
+        return out
+    packing = read_packing(dep_paths[0])
+    residual = check_force_balance(packing, where=dep_paths[0])
+    if kind == "response":
         ds = response_dataset(packing, **params)
-        ds.attrs.update(task_key=key, packing_residual=residual)
-        write_dataset(ds, out)
     elif kind == "modes":
         kwargs = dict(params)
         count = kwargs.pop("count")
-        packing = read_packing(dep_paths[0])
-        residual = check_force_balance(packing, where=dep_paths[0])
         ds = modes_dataset(packing, k=count or None, **kwargs)
-        ds.attrs.update(task_key=key, packing_residual=residual)
-        write_dataset(ds, out)
+    elif kind == "dos":
+        from pipeline.dos import dos_dataset  # noqa: PLC0415 - TODO: top level once pipeline/dos.py lands
+
+        ds = dos_dataset(packing, **params)
     else:  # pragma: no cover - plan_tasks makes only the kinds above
         raise ValueError(f"unknown task kind {kind!r}")
+    ds.attrs.update(task_key=key, packing_residual=residual, **spent())
+    write_dataset(ds, out)
     return out
 
 
@@ -172,78 +179,173 @@ class _NoProgress:
         pass
 
 
-def _run_stage(tasks, root, executor_kind, pool, progress, summary, failed_keys, waiting_keys, written):
-    bar = progress(len(tasks), tasks[0].kind if tasks else "") if progress else _NoProgress()
-    futures = {}
+class _Queue:
+    """The tasks of a run in priority order, started as their packings are done.
 
-    def finish(task, result):
-        if result == "done":
-            summary.done += 1
-            written.append(task)
-        elif result == "skipped":
-            summary.skipped += 1
-        else:  # "locked": another run computes it
-            summary.locked += 1
-            waiting_keys.add(task.key)
-        bar.update()
+    A task runs once every task it reads is done (or was already); a task
+    whose packing failed is blocked, one whose packing another run holds is
+    left to that run (locked). At most ``limit`` tasks are in flight, always
+    the first ready ones of the plan's order (:func:`pipeline.tasks.plan_tasks`),
+    so that the workers stay busy without stage barriers and a partial run is
+    the ensemble the plan's order promises.
+    """
 
-    try:
+    def __init__(self, tasks, root, summary, bar):
+        self.root, self.summary, self.bar = root, summary, bar
+        self.state: dict[str, str] = {}  # key -> done | failed | waiting
+        self.written: list = []
+        self.invisible: list = []  # done by a Dask worker, but not visible here
+        self.pending = []
         for task in tasks:
-            out = root / task.relpath
-            if task_file_is_valid(out, task.key):
+            if task_file_is_valid(root / task.relpath, task.key):
                 summary.skipped += 1
+                self.state[task.key] = "done"
                 bar.update()
-                continue
-            if any(d in failed_keys for d in task.deps):
-                summary.blocked += 1
-                failed_keys.add(task.key)
-                bar.update()
-                continue
-            if any(d in waiting_keys for d in task.deps):  # its packing is another run's
-                summary.locked += 1
-                waiting_keys.add(task.key)
-                bar.update()
-                continue
-            args = (task.kind, task.params, task.key, str(out),
-                    tuple(str(root / f"packing/{d}.nc") for d in task.deps))
-            if executor_kind == "inline":  # run now, so that the bar advances per task
-                try:
-                    finish(task, run_task(*args))
-                except Exception as exc:  # noqa: BLE001 - a failed task must not stop the others
-                    _record_failure(summary, failed_keys, task, exc)
-                    bar.update()
-            elif executor_kind == "dask":
-                futures[pool.submit(run_task, *args, pure=False, key=f"{task.kind}-{task.key}")] = task
             else:
-                futures[pool.submit(run_task, *args)] = task
-        if executor_kind == "dask":
-            from distributed import as_completed as dask_as_completed
+                self.pending.append(task)
 
-            iterator = dask_as_completed(list(futures))
+    def args(self, task):
+        return (task.kind, task.params, task.key, str(self.root / task.relpath),
+                tuple(str(self.root / d) for d in task.dep_relpaths))
+
+    def ready(self, room: int):
+        """Up to ``room`` tasks to start now, in plan order; settles blocked and locked tasks on the way."""
+        out, keep = [], []
+        for i, task in enumerate(self.pending):
+            if len(out) >= room:
+                keep.extend(self.pending[i:])
+                break
+            deps = [self.state.get(d) for d in task.deps]
+            if "failed" in deps:
+                self.summary.blocked += 1
+                self.state[task.key] = "failed"
+                self.bar.update()
+            elif "waiting" in deps:  # its packing is another run's
+                self.summary.locked += 1
+                self.state[task.key] = "waiting"
+                self.bar.update()
+            elif all(d == "done" for d in deps):
+                out.append(task)
+            else:
+                keep.append(task)
+        self.pending = keep
+        return out
+
+    def finish(self, task, result, check_visible=False):
+        if result == "done":
+            self.summary.done += 1
+            self.written.append(task)
+            if check_visible and not (self.root / task.relpath).exists():
+                self.invisible.append(task)
+                self.state[task.key] = "failed"  # its dependents could not read it
+            else:
+                self.state[task.key] = "done"
+        elif result == "skipped":
+            self.summary.skipped += 1
+            self.state[task.key] = "done"
+        else:  # "locked": another run computes it
+            self.summary.locked += 1
+            self.state[task.key] = "waiting"
+        self.bar.update()
+
+    def fail(self, task, exc):
+        _record_failure(self.summary, task, exc)
+        self.state[task.key] = "failed"
+        self.bar.update()
+
+    def stuck(self):
+        """Tasks that can never start (a dependency outside the plan): failed, so that the run ends."""
+        for task in self.pending:
+            self.fail(task, InputError(f"reads tasks that are not in the plan: {', '.join(task.deps)}"))
+        self.pending = []
+
+
+def _run_queue(tasks, root, executor_kind, pool, limit, progress, summary) -> _Queue:
+    """Run ``tasks`` (plan order) inline, in a process pool or on Dask with at most ``limit`` in flight."""
+    bar = progress(len(tasks), "tasks") if progress else _NoProgress()
+    try:
+        queue = _Queue(tasks, root, summary, bar)
+        if executor_kind == "inline":  # run now, in plan order, so that the bar advances per task
+            while queue.pending:
+                batch = queue.ready(1)  # the first ready task: each task's packing runs before it
+                if not batch:
+                    queue.stuck()
+                for task in batch:
+                    try:
+                        queue.finish(task, run_task(*queue.args(task)))
+                    except Exception as exc:  # noqa: BLE001 - a failed task must not stop the others
+                        queue.fail(task, exc)
+            return queue
+        if executor_kind == "dask":
+            from distributed import wait as dask_wait
+
+            def wait(futures):
+                return dask_wait(futures, return_when="FIRST_COMPLETED").done
         else:
-            iterator = as_completed(futures)
-        for fut in iterator:
-            task = futures[fut]
-            try:
-                finish(task, fut.result())
-            except Exception as exc:  # noqa: BLE001 - a failed task must not stop the others
-                _record_failure(summary, failed_keys, task, exc)
-                bar.update()
+            def wait(futures):
+                return futures_wait(futures, return_when=FIRST_COMPLETED).done
+        order = {task.key: i for i, task in enumerate(tasks)}
+        in_flight = {}
+        while queue.pending or in_flight:
+            if not queue.invisible:  # files the client cannot see: finish what runs, start nothing
+                for task in queue.ready(limit - len(in_flight)):
+                    if executor_kind == "dask":  # higher runs first: the plan's order
+                        fut = pool.submit(run_task, *queue.args(task), pure=False, key=f"{task.kind}-{task.key}",
+                                          priority=-order[task.key])
+                    else:
+                        fut = pool.submit(run_task, *queue.args(task))
+                    in_flight[fut] = task
+            if not in_flight:
+                if queue.invisible:
+                    break
+                queue.stuck()
+                continue
+            for fut in wait(list(in_flight)):
+                task = in_flight.pop(fut)
+                try:
+                    queue.finish(task, fut.result(), check_visible=executor_kind == "dask")
+                except Exception as exc:  # noqa: BLE001 - a failed task must not stop the others
+                    queue.fail(task, exc)
+        return queue
     finally:
         bar.close()
 
 
-def _record_failure(summary, failed_keys, task, exc):
+def _record_failure(summary, task, exc):
     summary.failed += 1
-    failed_keys.add(task.key)
     message = f"{task.describe()}: {exc.__class__.__name__}: {exc}"
     summary.failures.append(message)
     logger.error("task failed: %s", message)
 
 
+def _size_configs(config: StudyConfig) -> list[StudyConfig]:
+    """The single-size studies of ``config`` (itself when it has one size)."""
+    return [size_config(config, n) for n in study_sizes(config)]
+
+
+def _memory_estimate(config: StudyConfig, workers: int) -> int:
+    """:func:`pipeline.resources.study_memory` of the largest of ``config``'s sizes.
+
+    A size whose modes are replaced by dos tasks (:func:`pipeline.config.plans_modes`) is
+    estimated without modes tasks.
+    """
+    estimates = []
+    for sub in _size_configs(config):
+        if sub.modes.enabled and not plans_modes(sub):
+            sub = dataclasses.replace(sub, modes=dataclasses.replace(sub.modes, enabled=False))
+        estimates.append(study_memory(sub, workers))
+    return max(estimates)
+
+
 def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
               scheduler: str | None = None, progress=None, merge: bool = True) -> RunSummary:
     """Run (or resume) every task of a study, then merge the datasets.
+
+    The tasks run in the order of :func:`pipeline.tasks.plan_tasks`, each as
+    soon as the packing it reads is done, in one queue: a finite-size study
+    (several sizes) runs every size's tasks in it, then merges each size into
+    ``results/<study>/N<n>/`` (:func:`pipeline.datasets.merge_study` of
+    :func:`pipeline.config.size_config`).
 
     Parameters
     ----------
@@ -267,9 +369,10 @@ def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
         results directory is not shared with the Dask workers.
     """
     start = time.perf_counter()
-    root = study_dir(config, Path(results_root).expanduser().resolve())
+    results_root = Path(results_root).expanduser().resolve()
+    root = study_dir(config, results_root)
     if scheduler is None:
-        check_memory(study_memory(config, workers),
+        check_memory(_memory_estimate(config, workers),
                      f"study {config.name!r} with {workers} worker{'s' if workers != 1 else ''}")
     try:
         root.mkdir(parents=True, exist_ok=True)
@@ -279,33 +382,24 @@ def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
         tmp.write_text(config.source)
     clean_stale_temporaries(root)
     tasks = plan_tasks(config)
-    stages = [[t for t in tasks if t.kind == "packing"], [t for t in tasks if t.kind != "packing"]]
     summary = RunSummary()
-    failed_keys: set[str] = set()
-    waiting_keys: set[str] = set()
-    written: list = []
     finished = False
     try:
         if scheduler is not None:
             with _dask_client(scheduler) as client:
                 _check_shared(client, root)
-                for stage in stages:  # each stage's files must be visible before the next reads them
-                    _run_stage(stage, root, "dask", client, progress, summary, failed_keys, waiting_keys,
-                               written)
-                    missing = [t for t in written if not (root / t.relpath).exists()]
-                    if missing:
-                        raise InputError(f"{len(missing)} of {len(written)} task files the Dask workers wrote "
-                                         f"are not visible here: " + _SHARED_FS.format(root=root))
+                queue = _run_queue(tasks, root, "dask", client, len(tasks), progress, summary)
+                if queue.invisible:
+                    raise InputError(f"{len(queue.invisible)} of {len(queue.written)} task files the Dask workers "
+                                     f"wrote are not visible here: " + _SHARED_FS.format(root=root))
         elif workers > 1:
             with ProcessPoolExecutor(max_workers=workers) as pool:
-                for stage in stages:
-                    _run_stage(stage, root, "process", pool, progress, summary, failed_keys, waiting_keys,
-                               written)
+                _run_queue(tasks, root, "process", pool, workers, progress, summary)
         else:
-            for stage in stages:
-                _run_stage(stage, root, "inline", None, progress, summary, failed_keys, waiting_keys, written)
+            _run_queue(tasks, root, "inline", None, 1, progress, summary)
         if merge:
-            merge_study(config, root.parent, tasks=tasks)
+            for sub in _size_configs(config):
+                merge_study(sub, results_root, tasks=plan_tasks(sub))
         finished = True
     finally:
         # an interrupted run is logged too, so the study's total wall time stays right

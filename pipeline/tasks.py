@@ -8,7 +8,17 @@ task's result depends on (its parameters and the keys of the tasks it reads):
 * ``modes``    relaxational modes of one packing at one beta (eq. geneigprob);
   with a ``[nonaffinity]`` table (and ``response.prestress`` off), also
   modes with the pre-stress term of eq. V at beta = 1 on the first packings
-  of every pressure, labelled ``prestress=True`` (Fig. 6).
+  of every pressure, labelled ``prestress=True`` (Fig. 6);
+* ``dos``      the modes per bin of D(s) of one packing at one beta, counted
+  without computing the modes (:func:`pipeline.dos.dos_dataset`), instead of
+  ``modes`` tasks where these are not computed (:func:`pipeline.config.plans_dos`:
+  N above ``modes.dense_limit``, or ``[modes]`` disabled).
+
+A finite-size study (several sizes, :func:`pipeline.config.study_sizes`) is
+the union of its sizes' studies (:func:`pipeline.config.size_config`): their
+tasks keep their keys and live in ``N<n>/`` below the study directory
+(:attr:`Task.subdir`), in one queue ordered so that a partial run is a
+balanced, smaller ensemble at every size (:func:`plan_tasks`).
 
 Each task has one file, ``results/<study>/<kind>/<key>.nc``, that records
 its key and a checksum of its data inside (:func:`task_file_is_valid`):
@@ -35,7 +45,7 @@ from pathlib import Path
 import netCDF4
 import numpy as np
 
-from pipeline.config import StudyConfig
+from pipeline.config import StudyConfig, multi_size, plans_dos, plans_modes, size_config, study_sizes
 from pipeline.errors import JamrheoWarning
 from pipeline.storage import verify_checksum
 
@@ -43,7 +53,7 @@ logger = logging.getLogger(__name__)
 
 #: Bump when the meaning of a task's output changes, to invalidate old files.
 TASK_FORMAT = 1
-KINDS = ("packing", "response", "modes")
+KINDS = ("packing", "response", "modes", "dos")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,11 +65,18 @@ class Task:
     deps: tuple[str, ...] = ()
     key: str = ""
     labels: dict = dataclasses.field(default_factory=dict)  # pressure, packing, beta: for merging
+    subdir: str = ""  # N<n> for the tasks of one size of a finite-size study; not part of the key
 
     @property
     def relpath(self) -> str:
-        """Path of the task's file relative to the study directory: ``<kind>/<key>.nc``."""
-        return f"{self.kind}/{self.key}.nc"
+        """Path of the task's file relative to the study directory: ``[<subdir>/]<kind>/<key>.nc``."""
+        return f"{self.subdir}/{self.kind}/{self.key}.nc" if self.subdir else f"{self.kind}/{self.key}.nc"
+
+    @property
+    def dep_relpaths(self) -> tuple[str, ...]:
+        """Paths of the packing files the task reads, relative to the study directory."""
+        prefix = f"{self.subdir}/" if self.subdir else ""
+        return tuple(f"{prefix}packing/{d}.nc" for d in self.deps)
 
     def describe(self) -> str:
         """The kind and labels, e.g. ``response pressure=0.001 packing=3 beta=1.0``."""
@@ -86,12 +103,25 @@ def packing_seed(base_seed: int, pressure: float, index: int) -> int:
 
 
 def plan_tasks(config: StudyConfig) -> list[Task]:
-    """All tasks of a study, packings first, in a deterministic order.
+    """All tasks of a study in a deterministic order: the queue that :func:`pipeline.study.run_study` runs.
 
-    Within each stage the packing index varies slowest, so that a partial run
-    is a smaller but balanced ensemble.
+    One size: packings first, then the response, modes and dos tasks that
+    read them; within each, the packing index varies slowest, so that a
+    partial run is a smaller but balanced ensemble.
+
+    Several sizes: the union of the tasks of every size's study
+    (:func:`pipeline.config.size_config`), keys unchanged, each with
+    ``subdir = "N<n>"`` and the label ``n_particles``. Each packing is
+    followed by its dependents, and the packings are ordered by the fraction
+    of their size's ensemble that is complete once they are done
+    (``(k + 1) / packings``), then by size, packing index and pressure: a run
+    stopped part-way is about the same fraction of the ensemble at every
+    size, and of two sizes the smaller finishes first.
     """
+    if multi_size(config):
+        return _plan_sizes(config)
     ens, resp, modes = config.ensemble, config.response, config.modes
+    with_modes, with_dos = plans_modes(config), plans_dos(config)
     packings: list[Task] = []
     dependents: list[Task] = []
     # packing index outermost: a run stopped part-way leaves every pressure with
@@ -114,17 +144,40 @@ def plan_tasks(config: StudyConfig) -> list[Task]:
                            "n_omega": resp.n_omega, "method": resp.method, "prestress": resp.prestress,
                            "on_failure": resp.on_failure}
                 dependents.append(_task("response", rparams, (pack.key,), labels))
-                if modes.enabled:
+                if with_modes:
                     mparams = {"beta": beta, "method": modes.method, "count": modes.count,
                                "prestress": resp.prestress}
                     dependents.append(_task("modes", mparams, (pack.key,), labels))
+                if with_dos:
+                    dparams = {"beta": beta, "prestress": resp.prestress, "s_min": config.dos.s_min,
+                               "s_max": config.dos.s_max, "n_bins": config.dos.n_bins,
+                               "method": config.dos.method}
+                    dependents.append(_task("dos", dparams, (pack.key,), labels))
             nonaff = config.nonaffinity
-            if (nonaff is not None and nonaff.prestress and not resp.prestress and modes.enabled
+            if (nonaff is not None and nonaff.prestress and not resp.prestress and with_modes
                     and k < nonaff.packings):
                 mparams = {"beta": 1.0, "method": modes.method, "count": modes.count, "prestress": True}
                 labels = {"pressure": p, "packing": k, "beta": 1.0, "prestress": True}
                 dependents.append(_task("modes", mparams, (pack.key,), labels))
     return packings + dependents
+
+
+def _plan_sizes(config: StudyConfig) -> list[Task]:
+    """The tasks of a finite-size study (:func:`plan_tasks`)."""
+    groups = []  # (order, [packing task, its dependents...])
+    for n in study_sizes(config):
+        sub = size_config(config, n)
+        count = sub.ensemble.packings_per_pressure
+        pressure_index = {p: i for i, p in enumerate(sub.ensemble.pressures)}
+        by_packing: dict[str, list[Task]] = {}
+        for task in plan_tasks(sub):
+            placed = dataclasses.replace(task, subdir=f"N{n}", labels={"n_particles": n, **task.labels})
+            by_packing.setdefault(task.deps[0] if task.deps else task.key, []).append(placed)
+        for members in by_packing.values():
+            k, p = members[0].labels["packing"], members[0].labels["pressure"]
+            groups.append((((k + 1) / count, n, k, pressure_index[p]), members))
+    groups.sort(key=lambda group: group[0])
+    return [task for _, members in groups for task in members]
 
 
 # ----------------------------------------------------------------------------- task files

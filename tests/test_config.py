@@ -153,3 +153,100 @@ def test_cli_rejects_bad_config_and_writes_nothing(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "ensemble.foo" in lines[0] and "Traceback" not in proc.stderr
     assert not results.exists()
+
+
+# ----------------------------------------------------------------------------- several sizes
+SIZES = '[study]\nname = "fs"\n[ensemble]\npressures = [1e-3]\nn_particles = [64, 256, 1024]\n'
+
+BAD_SIZES = [
+    ("n_particles = [64, 256, 1024]", "n_particles = []", "ensemble.n_particles", "must not be empty"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [256, 64]", "ensemble.n_particles", "distinct and ascending"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64, 64]", "ensemble.n_particles", "distinct and ascending"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64, 8]", "ensemble.n_particles", ">= 16"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64, 100.5]", "ensemble.n_particles", "integer"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64, 256, 1024]\npackings_per_pressure = [4, 2]",
+     "ensemble.packings_per_pressure", "one count per size"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64, 256, 1024]\npackings_per_pressure = [4, 0, 1]",
+     "ensemble.packings_per_pressure", ">= 1"),
+    ("n_particles = [64, 256, 1024]", "n_particles = 64\npackings_per_pressure = [4]",
+     "ensemble.packings_per_pressure", "needs a list of sizes"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64, 256, 1024]\npackings_per_pressure = [4, 3, 2]\n"
+     "[nonaffinity]\npackings = 3", "nonaffinity.packings", "exceeds"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64, 256, 16384]\n[modes]\nmethod = \"dense\"\n"
+     "[nonaffinity]\npackings = 1", "nonaffinity", "above modes.dense_limit"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64, 256, 16384]\n[analyses]\nrun = [\"collapse\"]",
+     "modes.method", "does not fit"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64, 16384]\n[response]\nmethod = \"spectral\"",
+     "response.method", "does not fit"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64]\n[modes]\ndense_limit = 100000",
+     "modes.dense_limit", "exceeds"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64]\n[dos]\nmethod = \"kpm\"", "dos.method", "must be one of"),
+]
+
+
+@pytest.mark.parametrize("old, new, key, phrase", BAD_SIZES)
+def test_malformed_sizes_name_key_and_problem(old, new, key, phrase):
+    with pytest.raises(ConfigError) as info:
+        parse_config(SIZES.replace(old, new), "bad.toml")
+    message = str(info.value)
+    assert "bad.toml" in message and f"key '{key}'" in message and phrase in message
+    assert "\n" not in message
+
+
+def test_several_sizes_and_their_studies(tmp_path):
+    from pipeline.config import plans_dos, plans_modes, size_config, size_packings, study_sizes
+    from pipeline.tasks import study_dir
+
+    cfg = parse_config(SIZES + "packings_per_pressure = [8, 4, 2]\n", "fs.toml")
+    assert study_sizes(cfg) == (64, 256, 1024)
+    assert [size_packings(cfg, n) for n in study_sizes(cfg)] == [8, 4, 2]
+    for n, count in zip((64, 256, 1024), (8, 4, 2)):
+        sub = size_config(cfg, n)
+        assert sub.name == f"fs/N{n}" and study_sizes(sub) == (n,)
+        assert sub.ensemble.n_particles == n and sub.ensemble.packings_per_pressure == count
+        assert study_dir(sub, tmp_path) == tmp_path / "fs" / f"N{n}"
+        # everything else is the study's
+        assert (sub.response, sub.modes, sub.dos, sub.analyses, sub.source) == \
+            (cfg.response, cfg.modes, cfg.dos, cfg.analyses, cfg.source)
+        assert sub.ensemble.pressures == cfg.ensemble.pressures and sub.ensemble.seed == cfg.ensemble.seed
+        assert plans_modes(sub) and not plans_dos(sub)
+    # one count for every size
+    one = parse_config(SIZES + "packings_per_pressure = 5\n")
+    assert [size_config(one, n).ensemble.packings_per_pressure for n in study_sizes(one)] == [5, 5, 5]
+    with pytest.raises(ConfigError, match="key 'ensemble.n_particles': 512 is not one of the sizes"):
+        size_config(one, 512)
+    with pytest.raises(ValueError, match="single-size config"):
+        plans_modes(one)
+    # a single int keeps the one-size layout: size_config is the config itself
+    single = parse_config(MINIMAL)
+    assert study_sizes(single) == (1024,) and size_config(single, 1024) is single
+
+
+def test_sizes_above_the_dense_limit_get_dos_tasks():
+    from pipeline.config import plans_dos, plans_modes, size_config
+
+    cfg = parse_config(SIZES.replace("[64, 256, 1024]", "[64, 256, 16384]"))
+    assert [(plans_modes(size_config(cfg, n)), plans_dos(size_config(cfg, n))) for n in (64, 256, 16384)] == \
+        [(True, False), (True, False), (False, True)]
+    low = parse_config(SIZES + "[modes]\ndense_limit = 100\n")  # a lower limit of one's own
+    assert [plans_modes(size_config(low, n)) for n in (64, 256, 1024)] == [True, False, False]
+    off = parse_config(SIZES + "[modes]\nenabled = false\n")
+    assert [plans_dos(size_config(off, n)) for n in (64, 256, 1024)] == [True, True, True]
+    assert parse_config(MINIMAL + '[dos]\nmethod = "slq"\n').dos.method == "slq"
+    assert parse_config(MINIMAL).dos.method == "auto"
+
+
+def test_finite_size_config_is_valid():
+    from pipeline.config import study_sizes
+
+    cfg = load_config(REPO / "configs" / "finite_size.toml")
+    assert study_sizes(cfg) == (256, 1024, 4096, 16384)
+    assert cfg.response.betas == (1.0,) and cfg.response.n_omega == 36 and not cfg.modes.enabled
+    paper = load_config(REPO / "configs" / "paper.toml")
+    for name in ("variants_omega_max", "variants_s_max", "variants_delta_z", "variants_pressures"):
+        assert getattr(cfg.analyses, name) == getattr(paper.analyses, name)  # the honest errors of issue 12
+    counts = cfg.ensemble.packings_per_pressure
+    assert list(counts) == sorted(counts, reverse=True) and min(counts) >= 2  # fewer at large N, errors at all
+    # p N^2 from order 1 (the lowest pressure at the smallest size) to >> 1
+    p = sorted(cfg.ensemble.pressures)
+    assert p[0] * 256**2 < 3 and p[-1] * 256**2 > 100

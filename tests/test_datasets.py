@@ -395,3 +395,66 @@ def test_chunks_keep_whole_axes_and_bound_their_size():
     assert chunked_encoding(huge)["z"]["chunksizes"] == (1, 1, 1, 200_000)  # over the bound: a spectrum stays whole
     for name in ("x", "y"):
         assert np.prod(enc[name]["chunksizes"]) * 8 <= datasets.CHUNK_BYTES
+
+
+# ----------------------------------------------------------------------------- D(s) from dos-task counts
+def _counted(rates_per_packing, n_bins=8, s_min=1e-4, s_max=10.0, rel_error=None):
+    """(task, dataset) pairs of dos tasks holding the histogram of the given rates, as dos_dataset writes."""
+    from pipeline.tasks import Task
+
+    edges = np.logspace(np.log10(s_min), np.log10(s_max), n_bins + 1)
+    out = []
+    for (p, k), rates in rates_per_packing.items():
+        count = np.histogram(rates, bins=edges)[0].astype(float)
+        norm = len(rates) * np.diff(edges)
+        ds = xr.Dataset({"count": ("s", count), "dos": ("s", count / norm),
+                         "dos_error": ("s", (rel_error or 0.0) * count / norm)},
+                        coords={"s": ("s", np.sqrt(edges[1:] * edges[:-1])), "s_lower": ("s", edges[:-1]),
+                                "s_upper": ("s", edges[1:])},
+                        attrs={"n_modes": len(rates), "method": "slicing"})
+        out.append((Task("dos", {}, ("pk",), f"k{p}{k}", {"pressure": p, "packing": k, "beta": 1.0}), ds))
+    return out
+
+
+def test_dos_from_counts_is_density_of_states_of_the_same_rates():
+    from pipeline.datasets import dos_from_counts
+
+    rng = np.random.default_rng(3)
+    rates = {(p, k): 10 ** rng.uniform(-3.5, 0.9, size=40 + 7 * k) for p in (1e-2, 1e-3) for k in range(3)}
+    rates[(1e-3, 2)] = rates[(1e-3, 2)][:5]  # packings of different sizes weigh by their modes
+    del rates[(1e-2, 1)]  # a missing task (failed): the others count
+    grid = {"pressure": [1e-2, 1e-3], "packing": np.arange(3), "beta": [1.0]}
+    delta_z = np.array([[0.3, 0.4, np.nan], [0.1, 0.2, 0.3]])
+    counted = dos_from_counts(_counted(rates), grid, 8, 1e-4, 10.0, delta_z=delta_z)
+    padded = np.full((2, 3, 1, 60), np.nan)
+    for (p, k), r in rates.items():
+        padded[grid["pressure"].index(p), k, 0, :r.size] = r
+    eigenrate = xr.DataArray(padded, dims=("pressure", "packing", "beta", "mode"),
+                             coords={"pressure": grid["pressure"], "beta": [1.0],
+                                     "delta_z": (("pressure", "packing"), delta_z)})
+    reference = density_of_states(eigenrate, 8, 1e-4, 10.0)
+    for name in ("dos", "mode_count", "n_packings", "delta_z", "s", "s_lower", "s_upper"):
+        np.testing.assert_array_equal(counted[name].values, reference[name].values, err_msg=name)
+    assert counted["n_packings"].values.ravel().tolist() == [2, 3]
+    assert np.isnan(counted["packing_n_modes"].values[0, 1, 0]) and counted["packing_n_modes"].values[1, 2, 0] == 5
+    assert "dos_error" not in counted  # exact counts
+
+
+def test_dos_from_counts_propagates_errors_and_refuses_other_bins():
+    from pipeline.datasets import dos_from_counts
+
+    rates = {(1e-2, 0): np.logspace(-3, 0.5, 30), (1e-2, 1): np.logspace(-3, 0.5, 50)}
+    grid = {"pressure": [1e-2], "packing": np.arange(2), "beta": [1.0]}
+    counted = dos_from_counts(_counted(rates, rel_error=0.1), grid, 8, 1e-4, 10.0)
+    # each packing's count error 0.1 count, added in quadrature, over the ensemble's modes and the width
+    count = {k: np.histogram(r, bins=np.logspace(-4, 1, 9))[0] for (_, k), r in rates.items()}
+    widths = np.diff(np.logspace(-4, 1, 9))
+    expected = np.sqrt((0.1 * count[0]) ** 2 + (0.1 * count[1]) ** 2) / (80 * widths)
+    np.testing.assert_allclose(counted["dos_error"].values[0, 0], expected, rtol=1e-12)
+    with pytest.raises(InputError, match="its bins are not the study's 8 log-spaced bins"):
+        dos_from_counts(_counted(rates, n_bins=8, s_max=20.0), grid, 8, 1e-4, 10.0)
+    # modes outside the bins count in the normalisation, and are warned about as density_of_states does
+    wide = {(1e-2, 0): np.logspace(-6, 0.5, 30)}
+    with pytest.warns(JamrheoWarning, match="outside the DOS range"):
+        counted = dos_from_counts(_counted(wide), {**grid, "packing": np.arange(1)}, 8, 1e-4, 10.0)
+    assert float((counted["dos"] * (counted["s_upper"] - counted["s_lower"])).sum()) < 1

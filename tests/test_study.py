@@ -5,6 +5,7 @@ The tiny study (``tiny_study`` in conftest.py) is run once; its merged datasets 
 
 import json
 import shutil
+import time
 
 import numpy as np
 import pytest
@@ -127,9 +128,38 @@ def test_progress_advances_once_per_task_as_it_finishes(tiny_study, tmp_path, mo
 
     monkeypatch.setattr(study, "execute_task", traced)
     study.run_study(cfg, results_root=tmp_path, progress=Bar, merge=False)
-    n_packings = sum(t.kind == "packing" for t in plan_tasks(cfg))
-    assert events[0] == ("open", "packing", n_packings)
+    # one bar over the one queue of every task
+    assert events[0] == ("open", "tasks", len(plan_tasks(cfg)))
     # every task is followed by its update before the next task starts
     body = [e[0] for e in events if e[0] in ("task", "update")]
     assert body == ["task", "update"] * len(plan_tasks(cfg))
-    assert [e for e in events if e[0] == "close"] == [("close",)] * 2
+    assert [e[1] for e in events if e[0] == "task"] == [t.kind for t in plan_tasks(cfg)]  # in plan order
+    assert [e for e in events if e[0] == "close"] == [("close",)]
+
+
+def test_process_pool_starts_dependents_before_the_last_packing(tiny_study, tmp_path, monkeypatch):
+    # one queue, no stage barrier: while one worker makes a slow last packing, the other runs the
+    # response and modes tasks of the packings that are done
+    cfg, _, _ = tiny_study
+    tasks = plan_tasks(cfg)
+    slow = [t for t in tasks if t.kind == "packing"][-1]
+    log = tmp_path / "log.txt"
+    real = study.execute_task
+
+    def traced(kind, params, key, out, deps):  # the forked workers inherit it
+        start = time.time()
+        if key == slow.key:
+            time.sleep(3.0)
+        result = real(kind, params, key, out, deps)
+        with open(log, "a") as fh:
+            fh.write(f"{kind} {key} {start} {time.time()}\n")
+        return result
+
+    monkeypatch.setattr(study, "execute_task", traced)
+    summary = study.run_study(cfg, results_root=tmp_path, workers=2, merge=False)
+    assert summary.done == len(tasks) and summary.failed == 0
+    runs = [line.split() for line in log.read_text().splitlines()]
+    slow_end = next(float(end) for _, key, _, end in runs if key == slow.key)
+    early = [kind for kind, key, start, _ in runs if kind != "packing" and float(start) < slow_end]
+    # dependents of the three other packings started while the slow one was made (a stage barrier: none)
+    assert early and len(early) <= sum(1 for t in tasks if t.deps and t.deps[0] != slow.key)

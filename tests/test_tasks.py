@@ -40,7 +40,7 @@ def test_plan_order_and_counts():
     kinds = [t.kind for t in tasks]
     n_pack = 2 * 3
     assert kinds[:n_pack] == ["packing"] * n_pack and "packing" not in kinds[n_pack:]
-    assert set(kinds) == set(KINDS)
+    assert set(kinds) == set(KINDS) - {"dos"}  # modes are computed here, so no dos tasks
     # the packing index varies slowest: a run stopped part-way is a balanced ensemble
     assert [t.labels["packing"] for t in tasks[:n_pack]] == [0, 0, 1, 1, 2, 2]
     packings = [t.labels["packing"] for t in tasks[n_pack:]]
@@ -89,8 +89,11 @@ def test_packing_seed():
 
 
 def test_task_relpath_describe_and_study_dir(tmp_path):
-    task = Task(kind="modes", params={}, key="abc", labels={"pressure": 0.01, "packing": 2, "beta": 1.0})
-    assert task.relpath == "modes/abc.nc"
+    task = Task(kind="modes", params={}, key="abc", labels={"pressure": 0.01, "packing": 2, "beta": 1.0},
+                deps=("pk",))
+    assert task.relpath == "modes/abc.nc" and task.dep_relpaths == ("packing/pk.nc",)
+    placed = dataclasses.replace(task, subdir="N64")
+    assert placed.relpath == "N64/modes/abc.nc" and placed.dep_relpaths == ("N64/packing/pk.nc",)
     assert task.describe() == "modes pressure=0.01 packing=2 beta=1.0"
     assert study_dir(parse_config(CONFIG), tmp_path) == tmp_path / "plan"
 
@@ -175,3 +178,80 @@ def test_nonaffinity_table_adds_prestressed_modes_tasks():
     stressed = CONFIG.replace("n_omega = 10", "n_omega = 10\nprestress = true")
     assert len(plan_tasks(parse_config(stressed + "[nonaffinity]\npackings = 2\n"))) == \
         len(plan_tasks(parse_config(stressed)))
+
+
+# ----------------------------------------------------------------------------- dos tasks and several sizes
+#: Two sizes: 3 packings per pressure at N = 32, 2 at N = 64.
+SIZES = CONFIG.replace("n_particles = 64", "n_particles = [32, 64]").replace(
+    "packings_per_pressure = 3", "packings_per_pressure = [3, 2]")
+
+
+def _without_sizes(tasks):
+    """The tasks as one size's plan has them: no subdir, no size label."""
+    return [dataclasses.replace(t, subdir="", labels={k: v for k, v in t.labels.items() if k != "n_particles"})
+            for t in tasks]
+
+
+def test_new_settings_leave_the_keys_of_a_study_with_modes_unchanged():
+    # [dos] method and [modes] dense_limit only decide which tasks exist where modes are computed
+    base = plan_tasks(parse_config(CONFIG))
+    other = plan_tasks(parse_config(CONFIG + '[dos]\nmethod = "slicing"\n[modes]\ndense_limit = 64\n'))
+    assert other == base
+
+
+def test_dos_tasks_replace_modes_above_the_dense_limit_or_without_modes():
+    base = plan_tasks(parse_config(CONFIG))
+    for extra in ("[modes]\ndense_limit = 32\n", "[modes]\nenabled = false\n"):
+        tasks = plan_tasks(parse_config(CONFIG + extra + '[dos]\nmethod = "slicing"\nn_bins = 20\n'))
+        assert "modes" not in {t.kind for t in tasks}
+        # the packing and response tasks are the same; each modes task became a dos task with its labels
+        assert [t for t in tasks if t.kind != "dos"] == [t for t in base if t.kind != "modes"]
+        assert [(t.labels, t.deps) for t in tasks if t.kind == "dos"] == \
+            [(t.labels, t.deps) for t in base if t.kind == "modes"]
+        dos = next(t for t in tasks if t.kind == "dos")
+        assert dos.params == {"beta": dos.labels["beta"], "prestress": False, "s_min": 1e-7, "s_max": 10.0,
+                              "n_bins": 20, "method": "slicing"}
+    # D(s) not wanted: no modes, no dos tasks
+    tasks = plan_tasks(parse_config(CONFIG + '[modes]\nenabled = false\n[analyses]\nrun = ["collapse"]\n'))
+    assert {t.kind for t in tasks} == {"packing", "response"}
+    # the dos parameters are part of the key
+    a = plan_tasks(parse_config(CONFIG + "[modes]\nenabled = false\n"))
+    b = plan_tasks(parse_config(CONFIG + "[modes]\nenabled = false\n[dos]\nn_bins = 61\n"))
+    assert set(_keys(a, "dos").values()).isdisjoint(_keys(b, "dos").values())
+    assert _keys(a, "response") == _keys(b, "response")
+
+
+def test_several_sizes_are_the_union_of_their_studies():
+    from pipeline.config import size_config
+
+    cfg = parse_config(SIZES, "sizes.toml")
+    tasks = plan_tasks(cfg)
+    for n in (32, 64):
+        mine = [t for t in tasks if t.labels["n_particles"] == n]
+        assert {t.subdir for t in mine} == {f"N{n}"}
+        assert all(t.relpath.startswith(f"N{n}/{t.kind}/") for t in mine)
+        # the same tasks, keys and parameters as the size's own study (in another order)
+        alone = plan_tasks(size_config(cfg, n))
+        assert sorted(_without_sizes(mine), key=lambda t: t.key) == sorted(alone, key=lambda t: t.key)
+    # a size's study does not depend on the other sizes
+    single = plan_tasks(parse_config(SIZES.replace("[32, 64]", "[32]").replace("[3, 2]", "[3]")))
+    assert {t.key for t in single} == {t.key for t in tasks if t.labels["n_particles"] == 32}
+    assert len({t.key for t in tasks}) == len(tasks)
+
+
+def test_several_sizes_queue_order():
+    tasks = plan_tasks(parse_config(SIZES, "sizes.toml"))
+    # every packing is followed by its dependents, and nothing reads a packing before it
+    seen = set()
+    for t in tasks:
+        assert set(t.deps) <= seen or not t.deps
+        seen.add(t.key)
+    packings = [(t.labels["n_particles"], t.labels["packing"]) for t in tasks if t.kind == "packing"]
+    # fraction of each size's ensemble done after each packing: 1/3, 1/2 (N = 64), 2/3, 1 (32), 1 (64)
+    fractions = [(k + 1) / {32: 3, 64: 2}[n] for n, k in packings]
+    assert fractions == sorted(fractions)
+    assert [n for n, _ in packings] == [32, 32, 64, 64, 32, 32, 32, 32, 64, 64]
+    # a run stopped after any packing has done about the same fraction at both sizes
+    for stop in range(1, len(packings) + 1):
+        done = {n: sum(1 for m, _ in packings[:stop] if m == n) / (2 * {32: 3, 64: 2}[n]) for n in (32, 64)}
+        assert abs(done[32] - done[64]) <= 0.5
