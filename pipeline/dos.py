@@ -39,24 +39,36 @@ matrices of :class:`pipeline.matrices.LinearSystem` instead of the dense S:
 * Strain.  gamma is a dense border of the interior block ``A = M_int``:
   ``neg(M) = neg(A) + [c - a^T A^-1 a < 0]`` with ``a, c`` the strain column
   and corner of M; the scalar Schur complement costs one solve with A's factor.
-* ``neg(A)`` is read from the pivots of ``A = L D L^T``: the ``superlu``
-  backend of :mod:`pipeline.linalg` factorises in a postordered minimum-degree
-  symmetric order without pivoting, so ``diag(U) = D``
-  (:meth:`pipeline.linalg.Factorization.inertia`).  One symbolic analysis
-  serves every edge (the pattern of ``K - sigma B`` does not depend on sigma).
+* ``neg(A)`` is read from a symmetric indefinite factorisation
+  (:meth:`pipeline.linalg.Factorization.inertia`, ``indefinite=True``): the
+  ``superlu`` backend of :mod:`pipeline.linalg` factorises in a postordered
+  minimum-degree symmetric order without pivoting, so ``diag(U)`` is the D of
+  ``L D L^T``; MKL PARDISO (``pardiso``, where installed; ``auto`` takes it
+  for large systems) factorises with Bunch-Kaufman pivots inside its
+  supernodes and reports the inertia itself, ~3x faster.  One symbolic
+  analysis serves every edge (the pattern of ``K - sigma B`` does not depend
+  on sigma).
 
 The counts ``C(e) = #{s_n < e}`` at the edges give the bins by differences;
 ``C(s_min)`` counts the modes below the range (zero or floppy rates, negative
 rates of an unstable packing), ``n_modes - C(s_max)`` those above, and both
 are warned about as :func:`pipeline.datasets.density_of_states` warns.
 
-Every count is checked before it is used: SuperLU must not have swapped a row,
-no pivot may be below ``PIVOT_RTOL`` times its row of A, and two random probes
-``x = M^-1 b`` certify the sign pattern: their backward error ``eta =
-||M x - b|| / (||M|| ||x|| + ||b||)`` must be small (no harmful growth
-without pivoting) and ``zeta = ||b|| / (||M|| ||x||)``, an estimate of the
-distance of M to a singular matrix, must exceed ``CERTIFY_FACTOR * sqrt(n) *
-max(eta, eps)`` (sigma is not within the resolution of an eigenrate).  An
+What is factorised is the congruent ``D M D`` (the rotations scaled by
+``1/sqrt(sigma)``, then unit diagonal of ``K + sigma B``): same inertia, and
+the probes below measure the conditioning of ``K_kk - sigma S``, not the
+``-sigma B_phi,phi`` of the rotations or the size of the strain border.
+Every count is checked before it is used: SuperLU must not have swapped a row
+(PARDISO not have perturbed a pivot), no SuperLU pivot may be below
+``PIVOT_RTOL`` times its row of A, and two random probes
+``x = (M + E)^-1 b`` through the factor (the factor is exactly that of
+some ``M + E``) certify the count: their relative residual ``||M x - b|| /
+||b|| = ||E (M + E)^-1 b|| / ||b||`` must be below ``1 / (CERTIFY_FACTOR
+sqrt(n))``.  For a Gaussian b that bounds ``||E (M + E)^-1||_2 < 1`` but with
+probability ~``(1/CERTIFY_FACTOR)^2``, and then every ``M + t E``, t in
+[0, 1], is nonsingular: M has the inertia of the factor.  The test fails
+when sigma is within the resolution of an eigenrate (M nearly singular) or
+the elimination without pivoting grew; it needs no norm estimate.  An
 edge that fails is moved off by a relative ``delta`` of :data:`EDGE_SHIFTS`
 (down, the last edge up: a rate on an edge counts in the bin above it, the
 last edge's in the last bin, as ``numpy.histogram`` has it) and counted
@@ -115,8 +127,10 @@ __all__ = [
 ]
 
 #: ``auto`` uses ``dense`` below this many particles N' (after rattler removal) and ``slicing``
-#: from there on: at 60 bins the two take about the same time near N' = 512-1024 (``benchmarks/dos_benchmark.py``).
-AUTO_DENSE_BELOW = 512
+#: from there on. Measured at 60 bins, p = 1e-4, beta = 1 (``benchmarks/dos_benchmark.py``, section
+#: ``crossover``, one thread, load ~5): N = 512 dense 0.50 s, slicing 0.72 s; N = 1024 dense 3.3 s,
+#: slicing 1.4 s; N = 2048 dense 41 s, slicing 2.2 s.
+AUTO_DENSE_BELOW = 768
 #: Relative moves of an edge whose count cannot be certified, tried in turn (:func:`slicing_counts`).
 EDGE_SHIFTS = (1e-9, 1e-7, 1e-5, 1e-3)
 #: A pivot of the LDL^T below this fraction of the largest entry of its row counts as zero.

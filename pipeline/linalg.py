@@ -49,6 +49,12 @@ Backends
     ``apt-get install libsuitesparse-dev``; an optional extra, never
     required).
 
+Symmetric indefinite matrices (``indefinite=True``: the ``K - sigma B``
+of spectrum slicing, :mod:`pipeline.dos`) are factorised by ``pardiso`` as
+real symmetric indefinite (mtype -2, Bunch-Kaufman pivots) or by
+``superlu``; :meth:`Factorization.inertia` gives their inertia (Sylvester's
+law), from PARDISO's report or from SuperLU's pivots.
+
 ``backend="auto"`` (the default, see :data:`PREFERENCE`) takes the first
 installed backend of the preference list for a real matrix of at least
 :data:`SMALL_BELOW` unknowns, and ``superlu`` for a smaller or a complex
