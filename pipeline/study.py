@@ -49,6 +49,7 @@ from threadpoolctl import threadpool_limits
 
 from pipeline.config import StudyConfig, plans_modes, size_config, study_sizes
 from pipeline.datasets import merge_study, modes_dataset, response_dataset
+from pipeline.dos import dos_dataset
 from pipeline.errors import InputError, JamrheoWarning
 from pipeline.jamming import make_packing
 from pipeline.packing import check_force_balance
@@ -100,8 +101,6 @@ def _execute_task(kind, params, key, out, dep_paths):
         count = kwargs.pop("count")
         ds = modes_dataset(packing, k=count or None, **kwargs)
     elif kind == "dos":
-        from pipeline.dos import dos_dataset  # noqa: PLC0415 - TODO: top level once pipeline/dos.py lands
-
         ds = dos_dataset(packing, **params)
     else:  # pragma: no cover - plan_tasks makes only the kinds above
         raise ValueError(f"unknown task kind {kind!r}")

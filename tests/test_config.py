@@ -181,6 +181,7 @@ BAD_SIZES = [
     ("n_particles = [64, 256, 1024]", "n_particles = [64]\n[modes]\ndense_limit = 100000",
      "modes.dense_limit", "exceeds"),
     ("n_particles = [64, 256, 1024]", "n_particles = [64]\n[dos]\nmethod = \"kpm\"", "dos.method", "must be one of"),
+    ("n_particles = [64, 256, 1024]", "n_particles = [64]\n[dos]\nmethod = \"slq\"", "dos.method", "must be one of"),
 ]
 
 
@@ -232,8 +233,16 @@ def test_sizes_above_the_dense_limit_get_dos_tasks():
     assert [plans_modes(size_config(low, n)) for n in (64, 256, 1024)] == [True, False, False]
     off = parse_config(SIZES + "[modes]\nenabled = false\n")
     assert [plans_dos(size_config(off, n)) for n in (64, 256, 1024)] == [True, True, True]
-    assert parse_config(MINIMAL + '[dos]\nmethod = "slq"\n').dos.method == "slq"
     assert parse_config(MINIMAL).dos.method == "auto"
+
+
+def test_dos_methods_are_the_dos_tasks():
+    from pipeline.config import DOS_METHODS
+    from pipeline.dos import DOS_METHODS as COUNTERS
+
+    assert DOS_METHODS == ("auto", *COUNTERS)
+    for method in DOS_METHODS:
+        assert parse_config(MINIMAL + f'[dos]\nmethod = "{method}"\n').dos.method == method
 
 
 def test_finite_size_config_is_valid():

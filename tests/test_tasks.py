@@ -255,3 +255,15 @@ def test_several_sizes_queue_order():
     for stop in range(1, len(packings) + 1):
         done = {n: sum(1 for m, _ in packings[:stop] if m == n) / (2 * {32: 3, 64: 2}[n]) for n in (32, 64)}
         assert abs(done[32] - done[64]) <= 0.5
+
+
+def test_dos_task_parameters_bind_to_dos_dataset():
+    import inspect
+
+    from pipeline.dos import dos_dataset
+
+    tasks = plan_tasks(parse_config(SIZES.replace("seed = 5", "seed = 5\n[modes]\nenabled = false"), "s.toml"))
+    dos = [t for t in tasks if t.kind == "dos"]
+    assert len(dos) == len([t for t in tasks if t.kind == "response"])
+    for t in dos:
+        inspect.signature(dos_dataset).bind(None, **t.params)
