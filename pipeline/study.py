@@ -45,6 +45,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor
 from concurrent.futures import wait as futures_wait
 from pathlib import Path
 
+import netCDF4
 from threadpoolctl import threadpool_limits
 
 from pipeline.config import StudyConfig, plans_modes, size_config, study_sizes
@@ -451,6 +452,39 @@ def _log_run(root: Path, summary: RunSummary, **how) -> None:
             fh.write(json.dumps(record) + "\n")
     except OSError as exc:  # never hide the run's own outcome
         logger.warning("could not append to %s: %s", root / "run_log.jsonl", exc.strerror or exc)
+
+
+def task_times(config: StudyConfig, results_root="results") -> list[dict]:
+    """The cost of every finished task of a study that recorded it, in plan order.
+
+    Each task file records the wall and CPU seconds of its task
+    (``task_wall_time``, ``task_cpu_time``; a packing file as the meta entries
+    of the same names); files written before they were recorded are left out.
+
+    Returns
+    -------
+    list of dict
+        ``{"kind", **labels, "wall_time", "cpu_time"}`` per task (labels: ``pressure``,
+        ``packing``, ``beta``, and ``n_particles`` in a finite-size study).
+    """
+    root = study_dir(config, results_root)
+    rows = []
+    for task in plan_tasks(config):
+        path = root / task.relpath
+        if not path.exists():
+            continue
+        try:
+            with netCDF4.Dataset(path) as nc:
+                attrs = {name: nc.getncattr(name) for name in nc.ncattrs()}
+        except OSError:  # a partial file: not finished
+            continue
+        wall = attrs.get("task_wall_time", attrs.get("meta_task_wall_time"))
+        cpu = attrs.get("task_cpu_time", attrs.get("meta_task_cpu_time"))
+        if wall is None or attrs.get("task_key", attrs.get("meta_task_key")) != task.key:
+            continue
+        rows.append({"kind": task.kind, **task.labels, "wall_time": float(wall),
+                     "cpu_time": float(cpu) if cpu is not None else float("nan")})
+    return rows
 
 
 def total_wall_time(config: StudyConfig, results_root="results") -> float | None:

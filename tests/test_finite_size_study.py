@@ -6,6 +6,7 @@ same packings' dense modes (the same study with [modes] enabled), and each size 
 the study that its size_config is on its own.
 """
 
+import json
 import shutil
 
 import numpy as np
@@ -116,6 +117,21 @@ def test_each_size_is_its_own_study(finite_size, tmp_path):
         xr.testing.assert_identical(a.drop_attrs(deep=False), b.drop_attrs(deep=False))
 
 
+def test_task_files_record_their_cost(finite_size):
+    # the first run (with modes) ran in this process: its tasks' wall times add up to less than the run's
+    cfg, root, _ = finite_size
+    with_modes = parse_config(WITH_MODES, "fs_modes.toml")
+    rows = study.task_times(with_modes, results_root=root)
+    assert len(rows) == len(plan_tasks(with_modes))
+    assert {r["kind"] for r in rows} == {"packing", "response", "modes"}
+    assert all(0 < r["cpu_time"] and 0 < r["wall_time"] for r in rows)
+    first_run = json.loads((root / "fs" / "run_log.jsonl").read_text().splitlines()[0])
+    assert sum(r["wall_time"] for r in rows) <= first_run["wall_time"]
+    dos = [r for r in study.task_times(cfg, results_root=root) if r["kind"] == "dos"]
+    assert sorted((r["n_particles"], r["pressure"], r["packing"]) for r in dos) == \
+        sorted((n, p, k) for n in (32, 64) for p in (1e-1, 1e-2) for k in (0, 1))
+
+
 def test_status_and_resume(finite_size, tmp_path):
     cfg, root, _ = finite_size
     shutil.copytree(root / "fs", tmp_path / "fs")
@@ -169,3 +185,16 @@ def test_interrupted_run_is_a_balanced_smaller_ensemble(tmp_path, monkeypatch):
     packed = {t.key for t in done if t.kind == "packing"}
     assert all(t.deps[0] in packed for t in done if t.deps)
     assert sum(t.kind != "packing" for t in done) == 2 * len(packed)  # each with its G* and D(s)
+
+
+def test_dask_runs_every_size_to_the_same_datasets(finite_size, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    cfg, root, _ = finite_size
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        summary = study.run_study(cfg, results_root=tmp_path, scheduler=cluster.scheduler_address)
+    assert (summary.done, summary.failed) == (len(plan_tasks(cfg)), 0)
+    for n in (32, 64):
+        for name in ("gstar.nc", "dos.nc"):
+            a, b = _load(root / "fs" / f"N{n}" / name), _load(tmp_path / "fs" / f"N{n}" / name)
+            xr.testing.assert_identical(a.drop_attrs(deep=False), b.drop_attrs(deep=False))
