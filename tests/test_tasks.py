@@ -267,3 +267,18 @@ def test_dos_task_parameters_bind_to_dos_dataset():
     assert len(dos) == len([t for t in tasks if t.kind == "response"])
     for t in dos:
         inspect.signature(dos_dataset).bind(None, **t.params)
+
+
+@pytest.mark.parametrize("name", ["paper.toml", "quick.toml"])
+def test_shipped_single_size_plans_do_not_depend_on_the_new_settings(name):
+    # a running study resumes on these keys: the dos method and the dense limit (at or above N) change nothing
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "configs" / name).read_text()
+    base = plan_tasks(parse_config(text, name))
+    assert "dos" not in {t.kind for t in base} and {t.subdir for t in base} == {""}
+    n = parse_config(text, name).ensemble.n_particles
+    changed = text.replace("[dos]\n", '[dos]\nmethod = "slicing"\n').replace(
+        '[modes]\nmethod = "dense"\n', f'[modes]\nmethod = "dense"\ndense_limit = {n}\n')
+    assert changed != text
+    assert plan_tasks(parse_config(changed, name)) == base
