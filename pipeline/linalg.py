@@ -651,13 +651,21 @@ class _Pardiso(Analysis):
         up.sort_indices()
         self.ia = (up.indptr + 1).astype(np.int32)
         self.ja = (up.indices + 1).astype(np.int32)
+        # the analysed pattern, and where each entry of its upper triangle (CSR) sits in a CSC matrix's data
+        self.indptr, self.indices = a.indptr.copy(), a.indices.copy()
+        where = sp.csc_matrix((np.arange(1, a.nnz + 1, dtype=float), a.indices, a.indptr), shape=a.shape)
+        where = sp.triu(where, format="csr")
+        where.sort_indices()
+        self.upper = where.data.astype(np.int64) - 1
+        self.next = None  # the analysis that takes the factors beyond MAX_FACTORS
         self.pt = np.zeros(64, np.int64)
         self.iparm = np.zeros(64, np.int32)
         self.iparm[0] = 1  # iparm given
         self.iparm[1] = 2  # METIS nested dissection
         self.iparm[9] = 8  # pivot perturbation 1e-8 (not used by a positive definite matrix)
         self.iparm[17] = -1  # report nnz(L)
-        self.iparm[20] = 1  # symmetric indefinite (mtype -2): 1x1 and 2x2 Bunch-Kaufman pivots
+        if self.MTYPE == -2:
+            self.iparm[20] = 1  # symmetric indefinite: 1x1 and 2x2 Bunch-Kaufman pivots
         self.perm = np.zeros(a.shape[0], np.int32)
         self.used = 0  # numeric factors made (PARDISO's mnum of the next one)
         self._call(11, 1, up.data, np.zeros((a.shape[0], 1), order="F"))
@@ -681,11 +689,27 @@ class _Pardiso(Analysis):
             self._fail(f"PARDISO error {err.value}: {self._ERRORS.get(err.value, 'see the MKL documentation')}")
         return x
 
+    def _upper_data(self, a):
+        """The upper triangle of ``a`` (CSC, sorted) in the analysed CSR pattern, entries outside it refused."""
+        if np.array_equal(a.indptr, self.indptr) and np.array_equal(a.indices, self.indices):
+            return np.ascontiguousarray(a.data[self.upper], dtype=float)
+        n = self.shape[0]  # a sub-pattern (e.g. an entry that cancelled exactly and was dropped): scatter
+        ref = np.repeat(np.arange(n, dtype=np.int64), np.diff(self.indptr)) * n + self.indices
+        lin = np.repeat(np.arange(n, dtype=np.int64), np.diff(a.indptr)) * n + a.indices
+        pos = np.minimum(np.searchsorted(ref, lin), ref.size - 1)
+        if not np.array_equal(ref[pos], lin):
+            raise InputError(f"{self.what}: the matrix has entries outside the analysed sparsity pattern")
+        full = np.zeros(ref.size)
+        full[pos] = a.data
+        return np.ascontiguousarray(full[self.upper])
+
     def _numeric(self, a):
-        if self.used >= self.MAX_FACTORS:  # PARDISO's maxfct reached: a new analysis for the next factors
-            return type(self)(a, self.what, self.reason, "auto")._numeric(a)
+        if self.used >= self.MAX_FACTORS:  # PARDISO's maxfct reached: the next analysis takes the next factors
+            if self.next is None:
+                self.next = type(self)(a, self.what, self.reason, "auto")
+            return self.next._numeric(a)
+        data = self._upper_data(a)
         self.used += 1
-        data = np.ascontiguousarray(sp.triu(a, format="csr").data, dtype=float)
         failed = self._call(22, self.used, data, np.zeros((a.shape[0], 1), order="F"))
         if isinstance(failed, str):
             return failed
