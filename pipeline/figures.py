@@ -718,26 +718,27 @@ def plot_finite_size_collapse(collapse, *, ax=None):
                            f"S = {collapse.quality:.3g}")
 
 
-def plot_extrapolation(extrapolation, *, target=None, ax=None):
-    """An exponent against N^(-omega) (omega of the main form) with the extrapolation forms and the limit.
+def plot_extrapolation(extrapolation, *, target=None, axis_omega=0.5, ax=None):
+    """An exponent against N^(-axis_omega) with the extrapolation forms and the limit N -> infinity.
 
     ``extrapolation`` is a :class:`~pipeline.analysis.finite_size.Extrapolation`:
-    the sizes' values with their total errors, each form's fitted line
-    (a curve for the other omegas), the limit at N^(-omega) = 0 with its total
-    error, and ``target`` (dotted) if given. Linear axes.
+    the sizes' values with their total errors (labelled with N), each form
+    ``x_inf + a N^(-omega)`` (solid: the main form, dashed: the others; a
+    curve where omega differs from ``axis_omega``), the limit at
+    N^(-axis_omega) = 0 with its total error, and ``target`` (dotted) if given.
+    Linear axes; N^(-1/2) spreads four sizes from 256 to 16384 evenly enough.
     """
     ax = _axes(ax)
     ex = extrapolation
-    w0 = ex.forms[0].omega if ex.forms else 1.0
     n = np.array(ex.sizes, float)
     if n.size:
-        ax.errorbar(n**-w0, [v.value for v in ex.values], yerr=[v.error for v in ex.values], fmt="o", color="C0",
-                    capsize=2, label="per size (total error)")
+        ax.errorbar(n**-axis_omega, [v.value for v in ex.values], yerr=[v.error for v in ex.values], fmt="o",
+                    color="C0", capsize=2, label="per size (total error)")
         for nn, v in zip(ex.sizes, ex.values):
-            ax.annotate(f"N={nn}", (nn**-w0, v.value), fontsize=6, xytext=(3, 3), textcoords="offset points")
-    t = np.linspace(0.0, float(n.max() ** -w0) * 1.05 if n.size else 1.0, 50)
+            ax.annotate(f"N={nn}", (nn**-axis_omega, v.value), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    t = np.linspace(0.0, float(n.min() ** -axis_omega) * 1.05 if n.size else 1.0, 60)
     for i, f in enumerate(ex.forms):
-        ax.plot(t, f.limit.value + f.amplitude.value * t ** (f.omega / w0), "-" if i == 0 else "--",
+        ax.plot(t, f.limit.value + f.amplitude.value * t ** (f.omega / axis_omega), "-" if i == 0 else "--",
                 color=f"C{i + 1}", lw=1.0, label=f"$x_\\infty + a N^{{-{f.omega:g}}}$: {f.limit.value:.3f}")
     if math.isfinite(ex.value.value):
         ax.errorbar([0.0], [ex.value.value], yerr=[ex.value.error], fmt="s", color="k", capsize=3,
@@ -745,7 +746,7 @@ def plot_extrapolation(extrapolation, *, target=None, ax=None):
                           + ("" if ex.decided else " (not decided)"))
     if target is not None:
         ax.axhline(target, color="0.4", ls=":", lw=1.0, label=f"{target:g}")
-    ax.set_xlabel(f"$N^{{-{w0:g}}}$")
+    ax.set_xlabel(f"$N^{{-{axis_omega:g}}}$")
     ax.set_ylabel(ex.name)
     ax.set_title(f"{ex.name} against N", fontsize=9)
     if ax.get_legend_handles_labels()[0]:

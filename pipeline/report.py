@@ -60,8 +60,9 @@ import xarray as xr
 
 from pipeline import analysis as an
 from pipeline import figures as fg
-from pipeline.config import config_to_dict
+from pipeline.config import config_to_dict, multi_size
 from pipeline.errors import InputError, JamrheoError
+from pipeline.finite_size_report import write_finite_size_report
 from pipeline.packing_io import read_packing
 from pipeline.storage import atomic_path, provenance
 from pipeline.tasks import plan_tasks, study_dir
@@ -968,13 +969,18 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     Returns
     -------
     Path of ``report.md``. Missing datasets and failing fits never raise:
-    they are reported with their reason.
+    they are reported with their reason. A finite-size study (several
+    sizes, :func:`pipeline.config.multi_size`) gets the report of
+    :func:`pipeline.finite_size_report.write_finite_size_report` instead.
 
     Raises
     ------
     InputError
         The report would replace an existing one with less (module docstring).
     """
+    if multi_size(config):  # a finite-size study: one report over its sizes (pipeline.finite_size_report)
+        return write_finite_size_report(config, results_root, n_bootstrap=n_bootstrap, seed=seed,
+                                        wall_time=wall_time, force=force, cache=cache, paper=PAPER)
     t0 = time.perf_counter()
     root = study_dir(config, results_root)
     fig_dir = root / "figures"

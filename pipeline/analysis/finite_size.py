@@ -121,13 +121,21 @@ COLLAPSE_DEX_TOLERANCE = 0.03
 
 
 def _attempt(fn):
-    """``(result, "", seconds)`` or ``(None, reason, seconds)`` when ``fn()`` raises a JamrheoError."""
+    """``(result, "", seconds)``, or ``(None, reason, seconds)`` when ``fn()`` raises (as the report's analyses).
+
+    A :class:`~pipeline.errors.JamrheoError` is a reported failure; any other
+    exception is a bug of that one analysis, reported as "unexpected ..." so
+    that it does not lose the other sizes and analyses.
+    """
     t0 = time.perf_counter()
     try:
         return fn(), "", time.perf_counter() - t0
     except JamrheoError as exc:
         logger.warning("finite-size analysis failed: %s: %s", type(exc).__name__, exc)
         return None, f"{type(exc).__name__}: {exc}", time.perf_counter() - t0
+    except Exception as exc:  # noqa: BLE001 - a bug in one analysis must not lose the whole report
+        logger.exception("finite-size analysis raised unexpectedly")
+        return None, f"unexpected {type(exc).__name__}: {exc}", time.perf_counter() - t0
 
 
 # --------------------------------------------------------------------------- the exponents at one size

@@ -1,0 +1,582 @@
+"""The report of a finite-size study: ``report.md``, ``summary.json`` and figures over several sizes N.
+
+A config with ``[ensemble] n_particles = [256, 1024, ...]`` is one study per
+size (:func:`pipeline.config.size_config`, files in ``results/<study>/N<n>/``);
+:func:`pipeline.report.write_report` hands it to
+:func:`write_finite_size_report`, which reads every size's ``gstar.nc`` and
+``modes.nc`` or ``dos.nc`` (bin counts where the modes were not computed), runs
+the analyses of :mod:`pipeline.analysis.finite_size` and writes into
+``results/<study>/``
+
+* ``report.md``: the parameters and the wall time; per size the exponents mu,
+  lambda (G* collapse), lambda', Delta' (D(s) collapse) and Delta z ~ p^x, in
+  Delta z and in (p/k)^(1/2), each with its statistical (bootstrap over
+  packings) and systematic (analysis variants) error; the extrapolation
+  N -> infinity with its method, forms and whether it is decided; the
+  finite-size collapse N Delta z against p N^2 (Goodrich, Liu and Nagel,
+  PRL 109, 095704 (2012)); plain answers to "lambda -> 2?" and "mu -> 1?";
+  a paragraph relating them to the paper's N = 1024 numbers; the figures; the
+  analyses' status and times (a failed fit is shown as failed, with its
+  reason);
+* ``summary.json``: ``{"sizes": [...], "by_size": {"<N>": {name: {"value",
+  "error", "error_statistical", "error_systematic"}}}, "extrapolated": {name:
+  {"value", "error", "error_statistical", "error_systematic", "method",
+  "decided", "reason", ...}}, "finite_size_collapse": {...}, "answers":
+  {...}}`` with the names of :data:`pipeline.analysis.finite_size.QUANTITIES`;
+  a number not computed is null with a ``"failed"`` reason;
+* ``figures/*.png``.
+
+Conventions of :mod:`pipeline.report`: files written atomically
+(:func:`pipeline.storage.atomic_path`); the report of unchanged inputs is not
+recomputed (a SHA-256 of the config, the bootstrap settings, every size's
+datasets and the analysis code, kept in ``report_inputs.json``); a report is
+never replaced by one with fewer numbers (:class:`~pipeline.errors.InputError`
+naming what would be lost, unless ``force``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from threadpoolctl import threadpool_limits
+
+from pipeline import figures as fg
+from pipeline.analysis import finite_size as fs
+from pipeline.analysis.stats import NAN_ESTIMATE
+from pipeline.config import config_to_dict, multi_size, size_config, size_packings, study_sizes
+from pipeline.errors import InputError, JamrheoError
+from pipeline.storage import atomic_path, provenance
+from pipeline.study import total_wall_time
+from pipeline.tasks import study_dir
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["ANSWERS", "LABELS", "CODE_FILES", "SizeInputs", "finite_size_inputs_hash", "finite_size_summary",
+           "write_finite_size_report"]
+
+#: The plain questions: (quantity, target, question).
+ANSWERS = (("lambda", 2.0, "lambda -> 2? (G* collapse in Delta z)"),
+           ("mu", 1.0, "mu -> 1? (G* collapse in Delta z)"),
+           ("lambda_sqrtp", 2.0, "lambda -> 2 in (p/k)^(1/2)?"),
+           ("mu_sqrtp", 1.0, "mu -> 1 in (p/k)^(1/2)?"))
+
+#: Labels of the quantities in the tables.
+LABELS = {
+    "mu": "mu (G* collapse in Delta z)", "lambda": "lambda (G* collapse in Delta z)",
+    "lambda_prime": "lambda' (D(s) collapse in Delta z)", "Delta_prime": "Delta' (D(s) collapse)",
+    "delta_z_pressure_exponent": "x of Delta z ~ (p/k)^x", "mu_sqrtp": "mu in (p/k)^(1/2)",
+    "lambda_sqrtp": "lambda in (p/k)^(1/2)", "lambda_prime_sqrtp": "lambda' in (p/k)^(1/2)",
+}
+
+#: The source files whose content enters the report's input hash.
+CODE_FILES = tuple(sorted((Path(__file__).resolve().parent / "analysis").glob("*.py"))) + (
+    Path(__file__).resolve(), Path(__file__).resolve().parent / "figures.py")
+
+
+class SizeInputs:
+    """The datasets of one size: ``gstar`` and the D(s) source ``spectrum`` (modes.nc, else dos.nc), or None."""
+
+    def __init__(self, n, directory, gstar, modes, dos):
+        self.n, self.directory, self.gstar, self.modes, self.dos = int(n), Path(directory), gstar, modes, dos
+
+    @property
+    def spectrum(self):
+        """``modes.nc`` when there is one (the eigenrates), else ``dos.nc`` (bin counts), else None."""
+        return self.modes if self.modes is not None else self.dos
+
+    @property
+    def spectrum_name(self) -> str:
+        """The file :attr:`spectrum` comes from (``"none"`` without one)."""
+        return "modes.nc" if self.modes is not None else "dos.nc" if self.dos is not None else "none"
+
+
+def _open(path):
+    path = Path(path)
+    if not path.exists():
+        return None
+    with xr.open_dataset(path, engine="netcdf4") as ds:
+        return ds.load()
+
+
+def _digest(ds, h):
+    for name in sorted(map(str, ds.variables)):
+        v = ds[name]
+        h.update(name.encode() + str(v.dims).encode())
+        values = np.ascontiguousarray(v.values)
+        h.update(values.tobytes() if values.dtype.kind != "O" else repr(values.tolist()).encode())
+
+
+def finite_size_inputs_hash(config, inputs, *, n_bootstrap, seed) -> str:
+    """SHA-256 of the config, the bootstrap settings, every size's datasets (data, not attributes) and the code."""
+    h = hashlib.sha256()
+    h.update(config.source.encode())
+    h.update(f"bootstrap={n_bootstrap} seed={seed}".encode())
+    for size in inputs:
+        for name in ("gstar", "modes", "dos"):
+            ds = getattr(size, name)
+            h.update(f"N{size.n} {name} {ds is not None}".encode())
+            if ds is not None:
+                _digest(ds, h)
+    for path in CODE_FILES:
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------- summary.json
+
+def _number(x):
+    return float(x) if x is not None and math.isfinite(float(x)) else None
+
+
+def _entry(est, reason=""):
+    rec = {"value": _number(est.value), "error": _number(est.error),
+           "error_statistical": _number(est.error_statistical), "error_systematic": _number(est.error_systematic)}
+    if rec["value"] is None:
+        rec["failed"] = reason or "not computed"
+    return rec
+
+
+def finite_size_summary(sizes, per_size, extrapolations, collapse, collapse_reason, answers) -> dict:
+    """The content of ``summary.json`` (module docstring); NaN as null with a ``"failed"`` reason."""
+    by_size = {}
+    for n in sizes:
+        r = per_size[n]
+        by_size[str(n)] = {q: _entry(r.estimate(q), r.reason(q)) for q in fs.QUANTITIES}
+    extrapolated = {}
+    for q, ex in extrapolations.items():
+        rec = _entry(ex.value, ex.reason)
+        rec.update(method=ex.method, decided=bool(ex.decided), reason=ex.reason, sizes=list(ex.sizes),
+                   excluded={str(k): v for k, v in ex.excluded.items()},
+                   forms=[{"omega": f.omega, "value": _number(f.limit.value), "error": _number(f.limit.error),
+                           "amplitude": _number(f.amplitude.value), "amplitude_error": _number(f.amplitude.error),
+                           "chi2": _number(f.chi2), "dof": f.dof, "p_value": _number(f.p_value)}
+                          for f in ex.forms])
+        extrapolated[q] = rec
+    if collapse is not None:
+        c = collapse
+        fss = {"slope": _entry(c.slope), "slope_window_p_N2": [_number(c.slope_window[0]), _number(c.slope_window[1])],
+               "dex_spread": _number(c.dex_spread), "unscaled_dex_spread": _number(c.raw_dex_spread),
+               "houdayer_hartmann_S": _number(c.quality), "collapses": bool(c.collapses),
+               "tolerance_decades": c.tolerance, "definition": c.definition, "sizes": list(c.sizes),
+               "failed_sizes": {str(k): v for k, v in c.failed.items()}}
+    else:
+        fss = {"slope": {"value": None, "error": None, "failed": collapse_reason}, "failed": collapse_reason}
+    return {"sizes": [int(n) for n in sizes], "by_size": by_size, "extrapolated": extrapolated,
+            "finite_size_collapse": fss,
+            "answers": {a.question: {"answer": a.answer, "statement": a.statement, "target": a.target,
+                                     "quantity": a.name} for a in answers}}
+
+
+def _values(summ) -> dict:
+    """``{"by_size/<N>/<name>" or "extrapolated/<name>": has a value}`` of a summary (the "never less" check)."""
+    out = {}
+    for n, rec in (summ.get("by_size") or {}).items():
+        for q, e in rec.items():
+            out[f"by_size/{n}/{q}"] = isinstance(e, dict) and e.get("value") is not None
+    for q, e in (summ.get("extrapolated") or {}).items():
+        out[f"extrapolated/{q}"] = isinstance(e, dict) and e.get("value") is not None
+    slope = (summ.get("finite_size_collapse") or {}).get("slope")
+    out["finite_size_collapse/slope"] = isinstance(slope, dict) and slope.get("value") is not None
+    return out
+
+
+def _refuse_less(root, old, new):
+    lost = [k for k, had in _values(old).items() if had and not _values(new).get(k, False)]
+    if lost:
+        raise InputError(f"refusing to replace {Path(root) / 'report.md'} with a report that has less: "
+                         f"{len(lost)} of its numbers would be lost ({', '.join(lost[:6])}"
+                         f"{', ...' if len(lost) > 6 else ''}). Restore the missing data, or move the old report "
+                         "away, or force it (--force) to write a partial one")
+
+
+# --------------------------------------------------------------------------- the text
+
+def _fmt(est, digits=3):
+    if not math.isfinite(est.value):
+        return "—"
+    text = f"{est.value:.{digits}g}"
+    if math.isfinite(est.error):
+        text += f" ± {est.error:.2g}"
+    st, sy = est.error_statistical, est.error_systematic
+    if math.isfinite(st) or math.isfinite(sy):
+        text += f" (stat {st:.2g}, syst {sy:.2g})" if math.isfinite(st) else f" (syst {sy:.2g}; no bootstrap)"
+    return text
+
+
+def _md_table(header, rows):
+    def clean(x):
+        return str(x).replace("|", "\\|").replace("\n", " ")
+    return "\n".join(["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+                     + ["| " + " | ".join(clean(c) for c in r) + " |" for r in rows])
+
+
+def _size_table(sizes, per_size, extrapolations):
+    rows = []
+    for q in fs.QUANTITIES:
+        cells = []
+        for n in sizes:
+            r = per_size[n]
+            e = r.estimate(q)
+            cells.append(_fmt(e) if math.isfinite(e.value) else f"failed: {r.reason(q)}")
+        ex = extrapolations[q]
+        lim = _fmt(ex.value) + ("" if ex.decided or not math.isfinite(ex.value.value) else " (not decided)")
+        rows.append((LABELS[q], *cells, lim))
+    return _md_table(("quantity", *[f"N = {n}" for n in sizes], "N -> infinity"), rows)
+
+
+def _extrapolation_table(extrapolations):
+    rows = []
+    for q, ex in extrapolations.items():
+        forms = "; ".join(f"omega = {f.omega:g}: {f.limit.value:.3f} ± {f.limit.error:.2g}, a = "
+                          f"{f.amplitude.value:.3g} ± {f.amplitude.error:.2g}, chi2 = {f.chi2:.3g}/{f.dof}"
+                          + (f" (p = {f.p_value:.2g})" if math.isfinite(f.p_value) else "") for f in ex.forms)
+        excl = "; ".join(f"N = {n}: {r}" for n, r in ex.excluded.items())
+        rows.append((LABELS[q], _fmt(ex.value), "yes" if ex.decided else f"no: {ex.reason}",
+                     ("drifts" if ex.drifts else "no significant drift") if ex.forms else "—",
+                     forms or "—", excl or "none"))
+    return _md_table(("quantity", "x_inf (main form; syst = spread of the forms)", "decided?",
+                      "drift with N (main-form a, 2 sigma)", "forms", "sizes left out"), rows)
+
+
+def _collapse_section(c, reason):
+    md = ["## The finite-size collapse N Delta z against p N^2", ""]
+    if c is None:
+        return md + [f"Failed: {reason}.", ""]
+    md += [f"Goodrich, Liu and Nagel (PRL 109, 095704 (2012)): N Delta z = F(p N^2), F ~ constant for p N^2 << 1 "
+           f"and F ~ (p N^2)^(1/2) for p N^2 >> 1, with Delta z = {c.definition} (z_iso = 4 - 2/N', "
+           "`pipeline.packing.z_isostatic`; N the nominal size).", "",
+           f"- sizes: {', '.join(f'N = {n}' for n in c.sizes)}"
+           + ("" if not c.failed else "; left out: " + "; ".join(f"N = {n}: {r}" for n, r in c.failed.items())),
+           f"- do the sizes collapse? **{'yes' if c.collapses else 'no'}**: the curves deviate by "
+           f"{c.dex_spread:.3g} decades (rms between sizes where they overlap; tolerance {c.tolerance:g} "
+           f"decades); without the scaling (Delta z against p) they deviate by {c.raw_dex_spread:.3g} decades. "
+           f"Houdayer-Hartmann S = {c.quality:.3g} over {c.n_terms} overlapping points (it grows with the "
+           "sample size for any collapse that is not exact, so the verdict uses the spread)",
+           f"- large-p N^2 slope of N Delta z against p N^2 (p N^2 >= {c.slope_window[0]:g}, "
+           f"{c.n_slope_points} points, chi2/dof = {c.slope_chi2_reduced:.3g}): **{_fmt(c.slope)}** "
+           f"(GLN: 1/2; stat: bootstrap over packings; syst: fit windows and the Delta z definition)", ""]
+    if c.variants is not None:
+        rows = [(lab + (" (main)" if i == 0 else ""), f"{c.variants.values['slope'][i]:.4f}"
+                 if math.isfinite(c.variants.values['slope'][i]) else "—", c.variants.reasons[i] or "")
+                for i, lab in enumerate(c.variants.labels)]
+        md += ["Slope over the variants:", "", _md_table(("variant", "slope", "failure"), rows), ""]
+    return md
+
+
+def _answers_section(answers):
+    md = ["## Plain answers", "",
+          f"From the extrapolations N -> infinity alone. *no*: the limit lies more than {fs.ANSWER_SIGMA:g} "
+          f"standard errors from the target; *yes*: within {fs.ANSWER_SIGMA:g} errors and the error is at most "
+          f"{fs.ANSWER_RESOLUTION:g} (the precision of the paper's exponents); otherwise *not decided*, as is "
+          f"every limit whose extrapolation is not decided (bad main fit, p < {fs.BAD_FIT_P:g}, or forms "
+          f"disagreeing by more than {fs.FORMS_AGREE_SIGMA:g} sigma).", ""]
+    md += [f"- **{a.question}** {a.statement}" for a in answers]
+    return md + [""]
+
+
+def _paper_paragraph(paper, per_size, extrapolations, collapse):
+    if not paper:
+        return []
+    parts = []
+    for q in ("mu", "lambda", "lambda_prime", "Delta_prime", "delta_z_pressure_exponent"):
+        if q not in paper:
+            continue
+        pv, pe, ptext = paper[q][0], paper[q][1], paper[q][2]
+        at = per_size.get(1024)
+        here = at.estimate(q) if at is not None else NAN_ESTIMATE
+        ex = extrapolations[q]
+        s = f"{LABELS[q]}: paper {ptext}"
+        if math.isfinite(here.value):
+            z = abs(here.value - pv) / math.hypot(here.error, pe) if math.isfinite(here.error) else float("nan")
+            s += f"; this study at N = 1024 {here.value:.3f} ± {here.error:.2g} ({z:.1f} sigma from the paper)"
+        if math.isfinite(ex.value.value):
+            z = abs(ex.value.value - pv) / math.hypot(ex.value.error, pe)
+            s += (f"; N -> infinity {ex.value.value:.3f} ± {ex.value.error:.2g} ({z:.1f} sigma from the paper"
+                  + ("" if ex.decided else "; extrapolation not decided") + ")")
+        parts.append(s)
+    text = ("The paper measured at N = 1024 only. " + ". ".join(parts) + ". " if parts else "")
+    if collapse is not None:
+        text += (f"The paper's scaling variable assumes Delta z ~ p^(1/2); the finite-size collapse gives the "
+                 f"large-p N^2 slope {collapse.slope.value:.3f} ± {collapse.slope.error:.2g}, so a Delta z(p) "
+                 "exponent that differs from 1/2 at one size is "
+                 + ("a finite-size effect where the sizes collapse" if collapse.collapses else
+                    "not explained by GLN finite-size scaling alone (the sizes do not collapse)") + ".")
+    return ["## Relation to the paper's N = 1024 numbers", "", text, ""]
+
+
+def _figures(inputs, per_size, extrapolations, collapse, fig_dir):
+    out = []
+
+    def figure(fname, title, draw, caption):
+        try:
+            fg.save_figure(draw(), fig_dir / fname)
+            out.append((fname, title, caption))
+        except Exception as exc:  # noqa: BLE001 - a figure that cannot be drawn is reported, not fatal
+            logger.warning("figure %s not drawn: %s", fname, exc)
+            out.append((None, title, f"Not drawn: {type(exc).__name__}: {exc}"))
+
+    dzs = {n: r.results.get("delta_z") for n, r in per_size.items()}
+    figure("delta_z_sizes.png", "Delta z against p per size", lambda: fg.plot_delta_z_sizes(dzs),
+           "Ensemble-mean Delta z (z - 4) against p/k for every size, with each size's fitted power law "
+           "(slopes in the legend) and, dashed, p^(1/2).")
+    if collapse is not None:
+        figure("finite_size_collapse.png", "N Delta z against p N^2", lambda: fg.plot_finite_size_collapse(collapse),
+               f"The finite-size collapse of Goodrich, Liu and Nagel: N Delta z ({collapse.definition}) against "
+               f"p N^2, one colour per size; solid: the power law fitted for p N^2 >= {collapse.slope_window[0]:g} "
+               f"(slope {collapse.slope.value:.3f}); dashed: slope 1/2.")
+    groups = (("exponents_delta_z.png", "The exponents in Delta z against N", ("mu", "lambda", "lambda_prime",
+                                                                                "Delta_prime")),
+              ("exponents_sqrtp.png", "The exponents in (p/k)^(1/2) and of Delta z(p) against N",
+               ("mu_sqrtp", "lambda_sqrtp", "lambda_prime_sqrtp", "delta_z_pressure_exponent")))
+    targets = {"mu": 1.0, "lambda": 2.0, "mu_sqrtp": 1.0, "lambda_sqrtp": 2.0, "lambda_prime": 2.0,
+               "lambda_prime_sqrtp": 2.0, "Delta_prime": 0.5, "delta_z_pressure_exponent": 0.5}
+
+    for fname, title, names in groups:
+        def draw(names=names):
+            axes = fg.new_axes(len(names), figsize=(4.6 * len(names), 4.0))
+            for ax, q in zip(axes, names):
+                fg.plot_extrapolation(extrapolations[q], target=targets[q], ax=ax)
+            return axes[0].figure
+        figure(fname, title, draw,
+               "Each exponent against N^-1/2 with its total error, the fits x_inf + a "
+               f"N^-omega (solid: omega = {fs.EXTRAPOLATION_OMEGA:g}, the main form; dashed: omega = "
+               f"{', '.join(f'{w:g}' for w in fs.EXTRAPOLATION_OMEGA_VARIANTS)}) and the limit at N -> infinity "
+               "(square); dotted: the mean-field values (2 for lambda and lambda', 1 for mu, 1/2 for Delta' and "
+               "the Delta z(p) exponent), for orientation, not fitted.")
+    with_g = [s for s in inputs if s.gstar is not None]
+    if with_g:
+        def draw_g():
+            axes = fg.new_axes(len(with_g), figsize=(4.8 * len(with_g), 4.2))
+            axes = axes if isinstance(axes, list) else [axes]
+            for ax, s in zip(axes, with_g):
+                c = per_size[s.n].results.get("collapse")
+                mu, lam = (c.mu.value, c.lambda_.value) if c is not None else (1.05, 1.95)
+                fg.plot_gstar_collapse(s.gstar, mu, lam, ax=ax)
+                ax.set_title(f"N = {s.n}: " + (f"mu = {mu:.3g}, lambda = {lam:.3g}" if c is not None else
+                                               "fit failed; the paper's mu, lambda"), fontsize=9)
+            return axes[0].figure
+        figure("gstar_collapse_sizes.png", "The G* collapse per size", draw_g,
+               "(G*/k)/Delta z^mu against omega tau0/Delta z^lambda (omega tau0 < 0.3) at each size with that "
+               "size's fitted exponents (open: G', filled: G''); a size whose fit failed is drawn with the paper's "
+               "mu = 1.05, lambda = 1.95 and says so.")
+    with_d = [(n, r.results.get("dos")) for n, r in per_size.items() if r.results.get("dos") is not None]
+    if with_d:
+        def draw_d():
+            axes = fg.new_axes(len(with_d), figsize=(4.8 * len(with_d), 4.2))
+            axes = axes if isinstance(axes, list) else [axes]
+            for ax, (n, d) in zip(axes, with_d):
+                fg.plot_dos_collapse(d.dos, d.Delta_prime.value, d.lambda_prime.value, s_max=d.s_max, ax=ax)
+                ax.set_title(f"N = {n}: Delta' = {d.Delta_prime.value:.3g}, lambda' = {d.lambda_prime.value:.3g}",
+                             fontsize=9)
+            return axes[0].figure
+        figure("dos_collapse_sizes.png", "The D(s) collapse per size", draw_d,
+               "s^Delta' D(s) against s/Delta z^lambda' at each size with that size's fitted exponents "
+               "(from the eigenrates or from the bin counts of dos.nc).")
+    return out
+
+
+def _parameters(config):
+    rows = []
+    for section, values in config_to_dict(config).items():
+        if section in ("source", "path", "name", "description"):
+            continue
+        if isinstance(values, dict):
+            for k, v in values.items():
+                rows.append((f"{section}.{k}", ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v)
+                             if isinstance(v, (list, tuple)) else v))
+        else:
+            rows.append((section, "none" if values is None else values))
+    return rows
+
+
+def _dos_source_note(s, r):
+    d = r.results.get("dos")
+    if s.spectrum is None:
+        return "no D(s) data"
+    if d is None:
+        return f"{s.spectrum_name}: failed"
+    return {"eigenrates": "eigenrates of modes.nc (bootstrap over packings)",
+            "packing counts": "per-packing bin counts of dos.nc (bootstrap over packings)",
+            "pressure counts": "per-pressure bin counts of dos.nc (no per-packing counts: no bootstrap, "
+                               "statistical error not available)"}.get(d.source, d.source)
+
+
+# --------------------------------------------------------------------------- the report
+
+def _size_exponents(job):
+    """:func:`pipeline.analysis.finite_size.size_exponents` of one size (a top-level function: process pools)."""
+    gstar, spectrum, n, options = job
+    logger.info("finite-size report: analysing N = %d", n)
+    with threadpool_limits(limits=1):
+        return fs.size_exponents(gstar, spectrum, n_particles=n, **options)
+
+
+def write_finite_size_report(config, results_root="results", *, n_bootstrap=100, seed=0, wall_time=None,
+                             force=False, cache=True, paper=None, workers=None) -> Path:
+    """Analyse a finite-size study and write ``report.md``, ``summary.json`` and ``figures/*.png``.
+
+    Parameters
+    ----------
+    config : StudyConfig
+        A multi-size config (:func:`pipeline.config.multi_size`).
+    results_root : path
+        Each size's datasets are in ``results_root/<study>/N<n>/``; the report goes to ``results_root/<study>/``.
+    n_bootstrap, seed : int
+        Bootstrap replicates over packings of every fit, and the seed of their Generator.
+    wall_time : float, optional
+        The study's wall time (else the sum of the sizes' run logs).
+    force, cache : bool
+        As :func:`pipeline.report.write_report`.
+    paper : dict, optional
+        The paper's numbers, ``{name: (value, error, text, basis)}`` (:data:`pipeline.report.PAPER`, which
+        :func:`~pipeline.report.write_report` passes): the paragraph relating the sizes to them.
+    workers : int, optional
+        Processes analysing the sizes in parallel (default: one per size, at most the CPU count; 1: in
+        turn). The numbers do not depend on it (every size has its own seeded bootstrap).
+
+    Returns
+    -------
+    Path of ``report.md``. Missing datasets and failing fits never raise: they are reported with their reason.
+
+    Raises
+    ------
+    InputError
+        ``config`` has one size, or the report would replace an existing one with less.
+    """
+    if not multi_size(config):
+        raise InputError(f"study {config.name!r} has one size: its report is pipeline.report.write_report's")
+    t0 = time.perf_counter()
+    sizes = study_sizes(config)
+    root = study_dir(config, results_root)
+    fig_dir = root / "figures"
+    inputs = []
+    for n in sizes:
+        d = study_dir(size_config(config, n), results_root)
+        inputs.append(SizeInputs(n, d, *(_open(d / f"{name}.nc") for name in ("gstar", "modes", "dos"))))
+    digest = finite_size_inputs_hash(config, inputs, n_bootstrap=n_bootstrap, seed=seed)
+    cache_path, report_path, summary_path = root / "report_inputs.json", root / "report.md", root / "summary.json"
+    if cache and cache_path.exists() and report_path.exists() and summary_path.exists():
+        try:
+            cached = json.loads(cache_path.read_text())
+        except (OSError, ValueError):
+            cached = {}
+        if cached.get("hash") == digest and all((fig_dir / f).exists() for f in cached.get("figures", [])):
+            logger.info("report of %s is up to date (inputs unchanged, %s): not recomputed", root, digest[:12])
+            return report_path
+    old = {}
+    if not force and summary_path.exists():
+        try:
+            old = json.loads(summary_path.read_text())
+        except (OSError, ValueError):
+            old = {}
+    if old:  # before any work: a size whose gstar.nc is gone would lose its numbers
+        gone = {str(s.n) for s in inputs if s.gstar is None}
+        _refuse_less(root, old, {**old, "by_size": {n: ({} if n in gone else rec)
+                                                    for n, rec in (old.get("by_size") or {}).items()}})
+    opts = config.analyses
+    options = {"omega_max": opts.variants_omega_max, "s_max": opts.variants_s_max, "delta_z": opts.variants_delta_z,
+               "pressures": opts.variants_pressures, "n_bootstrap": n_bootstrap, "seed": seed}
+    jobs = [(s.gstar, s.spectrum, s.n, options) for s in inputs]
+    workers = min(len(jobs), os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    if workers > 1:   # the sizes are independent: one process each, the same numbers as in turn
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            per_size = dict(zip(sizes, pool.map(_size_exponents, jobs)))
+    else:
+        per_size = {s.n: _size_exponents(job) for s, job in zip(inputs, jobs)}
+    t_fss = time.perf_counter()
+    try:
+        collapse, collapse_reason = fs.finite_size_collapse({s.n: s.gstar for s in inputs}, n_bootstrap=n_bootstrap,
+                                                            seed=seed), ""
+    except JamrheoError as exc:
+        collapse, collapse_reason = None, f"{type(exc).__name__}: {exc}"
+        logger.warning("finite-size collapse failed: %s", collapse_reason)
+    t_fss = time.perf_counter() - t_fss
+    extrapolations = {q: fs.extrapolate(q, {n: per_size[n].estimate(q) for n in sizes},
+                                        reasons={n: per_size[n].reason(q) for n in sizes}) for q in fs.QUANTITIES}
+    answers = [fs.plain_answer(extrapolations[q], target, question=question) for q, target, question in ANSWERS]
+    summ = finite_size_summary(sizes, per_size, extrapolations, collapse, collapse_reason, answers)
+    if old:
+        _refuse_less(root, old, summ)
+    figures = _figures(inputs, per_size, extrapolations, collapse, fig_dir)
+    analysis_time = time.perf_counter() - t0
+
+    size_times = {s.n: total_wall_time(size_config(config, s.n), results_root) for s in inputs}
+    study_time = wall_time if wall_time is not None else total_wall_time(config, results_root)
+    md = [f"# Finite-size study `{config.name}`", ""]
+    if config.description:
+        md += [config.description, ""]
+    md += ["Beyond B. P. Tighe, *Critical viscoelastic response in jammed solids*, which measured at N = 1024: the "
+           "same analyses at every size, their drift with N and their limit N -> infinity. Units k = tau0 = 1. "
+           f"Datasets: `{root}/N<n>/{{gstar,dos,modes}}.nc`; numbers also in `summary.json`.", ""]
+    md += ["## The sizes", "",
+           _md_table(("N", "packings per pressure", "pressures", "p N^2 range", "D(s) from", "analyses (s)"),
+                     [(s.n, size_packings(config, s.n), len(config.ensemble.pressures),
+                       f"{min(config.ensemble.pressures) * s.n**2:.3g} to "
+                       f"{max(config.ensemble.pressures) * s.n**2:.3g}",
+                       _dos_source_note(s, per_size[s.n]), f"{sum(per_size[s.n].seconds.values()):.1f}")
+                      for s in inputs]), ""]
+    md += ["## The exponents per size", "", _size_table(sizes, per_size, extrapolations), "",
+           f"Errors: value ± total (stat = bootstrap standard deviation over packings, {n_bootstrap} replicates "
+           "resampled within each pressure; syst = the largest deviation of an analysis variant from the main "
+           f"value: omega_max {list(opts.variants_omega_max)}, s_max {list(opts.variants_s_max)}, Delta z "
+           f"{list(opts.variants_delta_z)}, pressures {list(opts.variants_pressures)}), added in quadrature.", ""]
+    md += ["## The extrapolation N -> infinity", "",
+           f"Method: {extrapolations[fs.QUANTITIES[0]].method}. Why omega = {fs.EXTRAPOLATION_OMEGA:g}: with "
+           "N Delta z = c0 + c1 (p N^2)^(1/2), Delta z = c1 p^(1/2) + c0/N, so at fixed pressures the corrections "
+           "fall as 1/N; omega = 1/2 allows corrections of the scale of the fluctuations. The error of the limit "
+           "is the main fit's (scaled by sqrt(chi2/dof) when that exceeds one) in quadrature with the spread "
+           f"between the forms. Not decided: fewer than 3 sizes, a main fit with p < {fs.BAD_FIT_P:g}, or forms "
+           f"disagreeing by more than {fs.FORMS_AGREE_SIGMA:g} combined standard errors. The sizes' errors "
+           "include their systematic parts, which are correlated between sizes: the fits' chi2 is then small "
+           "and the limits' errors conservative.", "", _extrapolation_table(extrapolations), ""]
+    md += _collapse_section(collapse, collapse_reason)
+    md += _answers_section(answers)
+    md += _paper_paragraph(paper, per_size, extrapolations, collapse)
+    md += ["## Analyses", ""]
+    rows = [(f"N = {n}", a, "ok" if per_size[n].results.get(a) is not None else "failed",
+             f"{per_size[n].seconds.get(a, 0.0):.1f}", per_size[n].failures.get(a) or "")
+            for n in sizes for a in fs.SIZE_ANALYSES]
+    rows.append(("all sizes", "finite_size_collapse", "ok" if collapse is not None else "failed", f"{t_fss:.1f}",
+                 collapse_reason))
+    md += [_md_table(("size", "analysis", "status", "time (s)", "reason"), rows), ""]
+    md += ["## Figures", ""]
+    for fname, title, caption in figures:
+        md += [f"### {title}", ""] + ([f"![{title}](figures/{fname})", ""] if fname else []) + [caption, ""]
+    md += ["## Study parameters", "", _md_table(("parameter", "value"), _parameters(config)), ""]
+    md += ["## Provenance", "",
+           f"- study wall time: {study_time:.1f} s on this machine" if study_time is not None else
+           "- study wall time: not recorded in the study's run_log.jsonl",
+           "- per size (each size's run_log.jsonl): " + ", ".join(
+               f"N = {n}: {t:.1f} s" if t is not None else f"N = {n}: not recorded" for n, t in size_times.items()),
+           f"- analyses and figures of this report: {analysis_time:.1f} s",
+           f"- report inputs SHA-256 `{digest}` (`report_inputs.json`)"]
+    now = provenance()
+    md += [f"- report generated {now['created']} by jamrheo {now['jamrheo_version']} at git commit "
+           f"`{now['git_commit']}`"]
+    for s in inputs:
+        for name in ("gstar", "modes", "dos"):
+            ds = getattr(s, name)
+            md.append(f"- `N{s.n}/{name}.nc`: " + ("missing" if ds is None else ", ".join(
+                f"{k} {ds.attrs[k]}" for k in ("jamrheo_version", "git_commit", "created", "dos_method")
+                if k in ds.attrs)))
+    md += ["", "Config:", "", "```toml", config.source.rstrip(), "```", ""]
+
+    with atomic_path(summary_path) as tmp:
+        tmp.write_text(json.dumps(summ, indent=1, allow_nan=False) + "\n")
+    with atomic_path(report_path) as tmp:
+        tmp.write_text("\n".join(md))
+    with atomic_path(cache_path) as tmp:
+        tmp.write_text(json.dumps({"hash": digest, "figures": [f[0] for f in figures if f[0]],
+                                   "seconds": analysis_time}, indent=1) + "\n")
+    logger.info("wrote %s, %s and %d figures (%.1f s)", report_path, summary_path,
+                sum(1 for f in figures if f[0]), analysis_time)
+    return report_path
