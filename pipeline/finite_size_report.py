@@ -55,7 +55,7 @@ from pipeline.analysis.stats import NAN_ESTIMATE
 from pipeline.config import config_to_dict, multi_size, size_config, size_packings, study_sizes
 from pipeline.errors import InputError, JamrheoError
 from pipeline.storage import atomic_path, provenance
-from pipeline.study import total_wall_time
+from pipeline.study import task_times, total_wall_time
 from pipeline.tasks import study_dir
 
 logger = logging.getLogger(__name__)
@@ -410,6 +410,17 @@ def _dos_source_note(s, r):
                                "statistical error not available)"}.get(d.source, d.source)
 
 
+def _task_costs(config, results_root):
+    """Rows (N, kind, tasks, summed wall s, summed CPU s) of the finished tasks' recorded costs."""
+    sums = {}
+    for row in task_times(config, results_root):
+        key = (int(row.get("n_particles", 0)), row["kind"])
+        n, wall, cpu = sums.get(key, (0, 0.0, 0.0))
+        sums[key] = (n + 1, wall + row["wall_time"], cpu + (row["cpu_time"] if math.isfinite(row["cpu_time"]) else 0))
+    return [(f"N = {n}" if n else "?", kind, count, f"{wall:.1f}", f"{cpu:.1f}")
+            for (n, kind), (count, wall, cpu) in sorted(sums.items())]
+
+
 # --------------------------------------------------------------------------- the report
 
 def _size_exponents(job):
@@ -555,9 +566,11 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
     md += ["## Provenance", "",
            f"- study wall time: {study_time:.1f} s on this machine" if study_time is not None else
            "- study wall time: not recorded in the study's run_log.jsonl",
-           "- per size (each size's run_log.jsonl): " + ", ".join(
-               f"N = {n}: {t:.1f} s" if t is not None else f"N = {n}: not recorded" for n, t in size_times.items()),
-           f"- analyses and figures of this report: {analysis_time:.1f} s",
+           *(["- runs of single sizes (each size's own run_log.jsonl): " + ", ".join(
+               f"N = {n}: {t:.1f} s" for n, t in size_times.items() if t is not None)]
+             if any(t is not None for t in size_times.values()) else []),
+           f"- analyses and figures of this report: {analysis_time:.1f} s ({workers} process"
+           f"{'es' if workers > 1 else ''} for the sizes)",
            f"- report inputs SHA-256 `{digest}` (`report_inputs.json`)"]
     now = provenance()
     md += [f"- report generated {now['created']} by jamrheo {now['jamrheo_version']} at git commit "
@@ -568,6 +581,11 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
             md.append(f"- `N{s.n}/{name}.nc`: " + ("missing" if ds is None else ", ".join(
                 f"{k} {ds.attrs[k]}" for k in ("jamrheo_version", "git_commit", "created", "dos_method")
                 if k in ds.attrs)))
+    costs = _task_costs(config, results_root)
+    if costs:
+        md += ["", "Cost of the study's tasks as each task file records it (seconds of one task summed; wall "
+               "time of the study is less with parallel workers):", "",
+               _md_table(("size", "task kind", "tasks", "wall s", "CPU s"), costs)]
     md += ["", "Config:", "", "```toml", config.source.rstrip(), "```", ""]
 
     with atomic_path(summary_path) as tmp:

@@ -7,8 +7,11 @@
 * :func:`mode_viscosity_statistics` checks the assumption (text after eq. J)
   that the mode viscosities eta_n are random and independent of s_n.
 
-Input: ``modes.nc`` (or ``dos.nc`` for the D(s) collapse without errors,
-:mod:`pipeline.datasets`); statistics conventions in :mod:`pipeline.analysis.stats`.
+Input: ``modes.nc``, or for the D(s) collapse the bin counts of ``dos.nc``
+(:func:`dos_source`: per-packing counts, as spectrum slicing gives them at
+sizes where not all modes can be computed, with the same bootstrap over
+packings; per-pressure counts without it; :mod:`pipeline.datasets`);
+statistics conventions in :mod:`pipeline.analysis.stats`.
 """
 
 from __future__ import annotations
