@@ -77,6 +77,11 @@ LABELS = {
     "lambda_sqrtp": "lambda in (p/k)^(1/2)", "lambda_prime_sqrtp": "lambda' in (p/k)^(1/2)",
 }
 
+#: The ``[analyses] run`` name that turns each analysis of a size on (the others of the list, e.g. the beta
+#: sweep or G_r(t), belong to the single-size report and are not part of this one).
+_CONFIG_NAME = {"delta_z": "collapse", "collapse": "collapse", "collapse_sqrtp": "collapse", "dos": "dos",
+                "dos_sqrtp": "dos"}
+
 #: The source files whose content enters the report's input hash.
 CODE_FILES = tuple(sorted((Path(__file__).resolve().parent / "analysis").glob("*.py"))) + (
     Path(__file__).resolve(), Path(__file__).resolve().parent / "figures.py")
@@ -494,8 +499,9 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
         _refuse_less(root, old, {**old, "by_size": {n: ({} if n in gone else rec)
                                                     for n, rec in (old.get("by_size") or {}).items()}})
     opts = config.analyses
+    run = [a for a in fs.SIZE_ANALYSES if _CONFIG_NAME[a] in opts.run]
     options = {"omega_max": opts.variants_omega_max, "s_max": opts.variants_s_max, "delta_z": opts.variants_delta_z,
-               "pressures": opts.variants_pressures, "n_bootstrap": n_bootstrap, "seed": seed}
+               "pressures": opts.variants_pressures, "n_bootstrap": n_bootstrap, "seed": seed, "analyses": run}
     jobs = [(s.gstar, s.spectrum, s.n, options) for s in inputs]
     workers = min(len(jobs), os.cpu_count() or 1) if workers is None else max(1, int(workers))
     if workers > 1:   # the sizes are independent: one process each, the same numbers as in turn
@@ -553,12 +559,17 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
     md += _answers_section(answers)
     md += _paper_paragraph(paper, per_size, extrapolations, collapse)
     md += ["## Analyses", ""]
-    rows = [(f"N = {n}", a, "ok" if per_size[n].results.get(a) is not None else "failed",
+    rows = [(f"N = {n}", a, "ok" if per_size[n].results.get(a) is not None else
+             "not run" if per_size[n].failures.get(a) == "not run" else "failed",
              f"{per_size[n].seconds.get(a, 0.0):.1f}", per_size[n].failures.get(a) or "")
             for n in sizes for a in fs.SIZE_ANALYSES]
     rows.append(("all sizes", "finite_size_collapse", "ok" if collapse is not None else "failed", f"{t_fss:.1f}",
                  collapse_reason))
     md += [_md_table(("size", "analysis", "status", "time (s)", "reason"), rows), ""]
+    other = [a for a in opts.run if a not in _CONFIG_NAME.values()]
+    if other:
+        md += [f"Not part of a finite-size report: {', '.join(other)} of `[analyses] run` (the single-size "
+               "report of one size's study gives them: `pipeline.report.write_report(size_config(config, n))`).", ""]
     md += ["## Figures", ""]
     for fname, title, caption in figures:
         md += [f"### {title}", ""] + ([f"![{title}](figures/{fname})", ""] if fname else []) + [caption, ""]

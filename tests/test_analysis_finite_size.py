@@ -182,3 +182,5 @@ def test_size_exponents_recovers_the_collapse_and_reports_what_failed():
     assert one.results["collapse"] is None and "AnalysisError" in one.reason("mu")
     none = size_exponents(None, None, n_particles=4096)
     assert "missing gstar.nc of N = 4096" in none.reason("lambda")
+    only = size_exponents(None, None, n_particles=256, analyses=("delta_z",))
+    assert only.reason("lambda") == "collapse: not run" and "missing" in only.reason("delta_z_pressure_exponent")

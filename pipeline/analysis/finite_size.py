@@ -188,7 +188,7 @@ def _spectrum(dos, gstar):
 
 def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), s_max=(0.1, 0.03),
                    delta_z=("z-4", "z-z_iso"), pressures=PRESSURE_SUBSETS, n_bootstrap=100, seed=0,
-                   beta=1.0) -> SizeExponents:
+                   beta=1.0, analyses=SIZE_ANALYSES) -> SizeExponents:
     """The exponents of one size with statistical and systematic errors (the reproduction's analyses).
 
     Parameters
@@ -206,6 +206,8 @@ def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), 
         The analysis variants (``[analyses] variants_*``; first entries: the main analysis).
     n_bootstrap, seed : int
         Bootstrap over packings of the main fits.
+    analyses : sequence
+        The analyses to run (:data:`SIZE_ANALYSES`); the others are "not run".
 
     Returns
     -------
@@ -238,6 +240,9 @@ def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), 
     results, failures, seconds = {}, {}, {}
     for name in SIZE_ANALYSES:
         data, what, fn = jobs[name]
+        if name not in analyses:
+            results[name], failures[name], seconds[name] = None, "not run", 0.0
+            continue
         if data is None:
             results[name], failures[name], seconds[name] = None, f"missing {what} of N = {n_particles}", 0.0
             continue
