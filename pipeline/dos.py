@@ -79,10 +79,14 @@ count is never returned.
 
 Where slicing can fail
     * An edge on an eigenrate (or on a cluster of them): moved as above.  The
-      model has an exactly degenerate rate ``s = 1/tau0`` (about N'/2 modes
-      without normal relative motion relax at ``k / b_par``; without pre-stress), so an edge
-      at 1 is the common case: its modes go to the bin above 1, where the
-      dense histogram splits them by rounding.
+      model has an exactly degenerate rate ``s = 1/tau0``: without pre-stress
+      ``K - B/tau0 = -b_perp sum (sliding)^2``, so every field without sliding
+      at any contact (the disks roll on each other; about ``3N' - M =
+      N'(1 - Delta z/2)`` of the ``2N' - 1`` modes, 61058 of 125065 at
+      N = 65536) relaxes at ``k / b_par``.  An edge at 1 (the paper's bins
+      have one, to rounding) is the common case: the cluster goes to the bin
+      above 1, where the dense histogram splits it between the two bins by
+      rounding; ``info["shifted_edges"]`` gives its size (``n_on_edge``).
     * Growth without pivoting: the LDL^T is not backward stable for every
       indefinite matrix; the probes detect it and the edge is moved.
     * An unstable packing (pre-stress can make ``K_kk`` indefinite): the

@@ -2,8 +2,8 @@
 
 The reference is the spectrum of :func:`pipeline.modes.relaxational_modes` (dense, all modes):
 slicing must give the same count in every bin, the same numbers below and above the range and
-the same total. Bin edges avoid s = 1 (the degenerate rate 1/tau0 of the modes without normal
-relative motion: there the dense histogram splits the cluster by rounding), except in the test
+the same total. Bin edges avoid s = 1 (the degenerate rate 1/tau0 of the modes without sliding
+at any contact: there the dense histogram splits the cluster by rounding), except in the test
 that puts an edge there on purpose.
 """
 
@@ -198,7 +198,7 @@ def test_the_last_edge_on_an_eigenrate_keeps_it_in_the_last_bin(packing_factory)
 
 
 def test_an_edge_on_the_degenerate_rate_one_counts_the_whole_cluster_above(packing_factory):
-    # without pre-stress about N'/2 modes relax at exactly s = 1/tau0 = 1 (no normal relative motion)
+    # without pre-stress the ~3N' - M modes without sliding relax at exactly s = 1/tau0 = 1
     system = linear_system(packing_factory(64, 1e-2, seed=2), beta=1.0)
     rates = _spectrum(system)
     cluster = np.count_nonzero(np.abs(rates - 1.0) < 1e-9)
