@@ -326,8 +326,8 @@ class _ShiftedPencil:
     rotations scaled by ``1/sqrt(sigma)`` (their block becomes ``-B_phi,phi``,
     O(1) at any sigma, so the rotational eigenvalues ``~ -sigma`` do not look
     like a near-singular M at small sigma), then every DOF by ``1 /
-    sqrt(P_ii)``, ``P = K_b + D_rot B_b D_rot`` the positive companion (unit
-    diagonal: the strain border, ``~ N``, is O(1) too).
+    sqrt(P_ii)``, ``P_ii = |K_ii| + sigma (D_rot B_b D_rot)_ii`` (unit
+    diagonal of the positive companion: the strain border, ``~ N``, is O(1) too).
     """
 
     def __init__(self, system: LinearSystem, backend: str, rng):
@@ -359,8 +359,9 @@ class _ShiftedPencil:
     def scaled(self, sigma):
         """``(A^, a^, c^)``: the interior block, strain column and corner of ``D M(sigma) D``."""
         rot_scale = np.where(self.rot, 1.0 / math.sqrt(sigma), 1.0)
-        d = rot_scale / np.sqrt(self.k_diag * rot_scale**2 + sigma * self.b_diag * rot_scale**2)
-        d_g = 1.0 / math.sqrt(self.k_c + sigma * self.b_c)
+        # |K_ii|: with pre-stress a diagonal entry of K can be negative; any positive scaling is a congruence
+        d = rot_scale / np.sqrt((np.abs(self.k_diag) + sigma * self.b_diag) * rot_scale**2)
+        d_g = 1.0 / math.sqrt(abs(self.k_c) + sigma * self.b_c)
         data = (self.k_data - sigma * self.b_data) * d[self.indices] * d[self.columns]
         a_mat = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
         a = (self.k_s - sigma * self.b_s) * d * d_g  # K has no strain-rotation coupling
