@@ -5,7 +5,11 @@ module runs them. Each task writes ``results/<study>/<kind>/<key>.nc``
 atomically (temporary name, then rename) and records its key inside the
 file. Re-running a config skips every task whose file is present and valid;
 killing a run loses at most the tasks in flight; a corrupt or partial file
-is detected, warned about and recomputed. Tasks run in-process
+is detected, warned about and recomputed. The tasks form one queue in the
+order of :func:`pipeline.tasks.plan_tasks`, each started as soon as the
+packing it reads is done (no stage barrier; a finite-size study runs every
+size's tasks in it, :func:`run_study`); each task file records the task's
+wall and CPU seconds (:func:`task_times`). Tasks run in-process
 (``workers=1``), in local processes (``workers>1``) or on a Dask distributed
 cluster (``scheduler=ADDRESS``): every path calls the same
 :func:`execute_task`, so they give identical files. The finished task files
