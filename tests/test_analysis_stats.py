@@ -50,3 +50,28 @@ def test_resample_packings_and_mean_sem():
     assert np.allclose(mean, [3.0, 3.0]) and np.allclose(sem, [2.0 / np.sqrt(3), np.sqrt(2) / np.sqrt(2)])
     mean, sem = mean_sem(values, np.array([0]))
     assert np.allclose(mean, [1.0, 2.0]) and np.isnan(sem).all()
+
+
+def test_a_resample_of_one_packing_has_an_unknown_error_and_the_fit_stays_weighted():
+    # three copies of one packing (a bootstrap draw): sd is round-off (~1e-17 * mean), not an error
+    row = np.array([0.1, 0.2, 0.3])
+    values = np.vstack([row, row * (1 + 2e-16), row])
+    mean, sem = mean_sem(values, np.array([0, 1, 2]))
+    assert np.isnan(sem).all() and np.allclose(mean, row)
+    # a power law with one point whose error is unknown: the others' largest relative error is used,
+    # so the fit is the weighted fit with that error (not an unweighted one, not a singular one)
+    x = np.logspace(-3, 0, 8)
+    rng = np.random.default_rng(5)
+    rel = 0.02 + 0.08 * rng.random(x.size)
+    y = 3 * x**0.5 * (1 + rel * rng.standard_normal(x.size))
+    dy = rel * y
+    dy_missing = dy.copy()
+    dy_missing[3] = np.nan
+    fit = fit_power_law(x, y, dy_missing)
+    dy_filled = dy.copy()
+    dy_filled[3] = np.delete(rel, 3).max() * y[3]
+    expect = fit_power_law(x, y, dy_filled)
+    assert fit.exponent.value == pytest.approx(expect.exponent.value, rel=1e-12)
+    assert fit.exponent.error == pytest.approx(expect.exponent.error, rel=1e-12)
+    unweighted = fit_power_law(x, y)
+    assert abs(fit.exponent.value - unweighted.exponent.value) > 1e-6

@@ -142,6 +142,10 @@ def resample_packings(valid, rng):
     return out
 
 
+#: standard errors at or below this fraction of the mean are round-off of identical samples
+ROUNDOFF_SEM = 1e-12
+
+
 def mean_sem(values, idx):
     """Ensemble mean and standard error over packings ``idx`` (axis 0 of ``values``)."""
     v = values[idx]
@@ -150,6 +154,9 @@ def mean_sem(values, idx):
         mean = np.nanmean(v, axis=0) if v.size else np.full(values.shape[1:], np.nan)
         sd = np.nanstd(v, axis=0, ddof=1) if v.shape[0] > 1 else np.full(values.shape[1:], np.nan)
         sem = np.where(n > 1, sd / np.sqrt(np.maximum(n, 1)), np.nan)
+        # a resample that drew one packing n times has sd = 0 up to round-off: its error is
+        # unknown, not zero (a weight of 1e34 would make the fit singular or silently dominant)
+        sem = np.where(sem > ROUNDOFF_SEM * np.abs(mean), sem, np.nan)
     return mean, sem
 
 
@@ -175,7 +182,9 @@ def fit_power_law(x, y, dy=None, *, window=(0.0, np.inf), min_points=3) -> Power
         Positive data (non-positive or non-finite points are dropped).
     dy : array_like, optional
         Absolute errors of ``y`` (relative error ``dy / y`` is the error of
-        ``ln y``); unit weights without them.
+        ``ln y``); unit weights without them. A point whose error is
+        missing or zero (while others have one) gets the largest relative
+        error of the others.
     min_points : int
         Raise :class:`AnalysisError` with fewer usable points.
 
@@ -195,7 +204,14 @@ def fit_power_law(x, y, dy=None, *, window=(0.0, np.inf), min_points=3) -> Power
     x, y = np.asarray(x, float), np.asarray(y, float)
     dy = np.full_like(y, np.nan) if dy is None else np.asarray(dy, float)
     keep = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0) & (x >= window[0]) & (x <= window[1])
-    have_errors = bool(np.all(np.isfinite(dy[keep]) & (dy[keep] > 0))) and keep.any()
+    known = np.isfinite(dy) & (dy > 0)
+    have_errors = bool(np.any(known[keep]))
+    if have_errors and not np.all(known[keep]):
+        # points whose error is unknown (one distinct packing in a bootstrap replicate) get the
+        # largest relative error of the others: conservative, and the weighting stays the same
+        # kind as in the fit of the full ensemble instead of silently turning unweighted
+        rel = np.max(dy[keep & known] / y[keep & known])
+        dy = np.where(known, dy, rel * np.abs(y))
     if keep.sum() < min_points:
         raise AnalysisError(f"power-law fit needs at least {min_points} positive points in the window "
                             f"[{window[0]:g}, {window[1]:g}], got {int(keep.sum())}")
