@@ -413,13 +413,17 @@ def _write_report(config, results, bootstrap, force):
 
 def _check_datasets(config, results, prog: str) -> None:
     """Refuse a report of a study that was never run, or whose merged datasets are corrupt."""
+    from pipeline.config import multi_size, size_config, study_sizes
     from pipeline.storage import verify_checksum
     from pipeline.tasks import study_dir
 
     root = study_dir(config, results)
-    present = [root / f"{name}.nc" for name in ("gstar", "modes", "dos") if (root / f"{name}.nc").exists()]
+    # a finite-size study keeps each size's datasets in results/<study>/N<n>/
+    roots = [study_dir(size_config(config, n), results) for n in study_sizes(config)] if multi_size(config) else [root]
+    present = [r / f"{name}.nc" for r in roots for name in ("gstar", "modes", "dos") if (r / f"{name}.nc").exists()]
     if not present:
-        raise InputError(f"study {config.name} has no datasets in {root} (gstar.nc, modes.nc, dos.nc): "
+        where = f"{root}/N<n>/" if multi_size(config) else str(root)
+        raise InputError(f"study {config.name} has no datasets in {where} (gstar.nc, modes.nc, dos.nc): "
                          f"run '{prog} run {config.path}' first")
     for path in present:
         try:

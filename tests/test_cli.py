@@ -149,3 +149,16 @@ def test_bad_input_is_one_line_error(tmp_path, args, phrase):
     line = _assert_one_line_error(result)
     assert phrase in line
     assert not (tmp_path / "x.nc").exists() and not (tmp_path / "y.nc").exists()
+
+
+def test_report_of_a_finite_size_study_looks_for_each_size_dir(tmp_path):
+    cfg = tmp_path / "fs.toml"
+    cfg.write_text('[study]\nname = "fs"\n[ensemble]\nn_particles = [32, 64]\npressures = [1e-2]\n'
+                   'packings_per_pressure = 1\n')
+    line = _assert_one_line_error(_run("report", cfg, "--results", tmp_path / "res", cwd=tmp_path))
+    assert "fs/N<n>/" in line and "has no datasets" in line
+    # a size dir with a damaged dataset is found there (not reported as 'no datasets')
+    (tmp_path / "res" / "fs" / "N64").mkdir(parents=True)
+    (tmp_path / "res" / "fs" / "N64" / "gstar.nc").write_bytes(b"not a netCDF file")
+    line = _assert_one_line_error(_run("report", cfg, "--results", tmp_path / "res", cwd=tmp_path))
+    assert "N64/gstar.nc is corrupt" in line
