@@ -492,14 +492,23 @@ def task_times(config: StudyConfig, results_root="results") -> list[dict]:
 
 
 def total_wall_time(config: StudyConfig, results_root="results") -> float | None:
-    """Sum of the wall times of every run of this study so far (None if never run)."""
+    """Wall time of the runs that made the study's current task files (None if never run).
+
+    The sum over the runs of ``run_log.jsonl`` since the last one that skipped
+    no task: a run that found nothing finished computed everything from
+    scratch (a regeneration), so the runs before it made other files.
+    """
     path = study_dir(config, results_root) / "run_log.jsonl"
     if not path.exists():
         return None
-    total = 0.0
+    walls = []
     for line in path.read_text().splitlines():
         try:
-            total += float(json.loads(line)["wall_time"])
-        except (ValueError, KeyError):
+            record = json.loads(line)
+            wall = float(record["wall_time"])
+        except (ValueError, KeyError, TypeError):
             continue
-    return total
+        if record.get("skipped") == 0:
+            walls = []
+        walls.append(wall)
+    return float(sum(walls))

@@ -163,3 +163,24 @@ def test_process_pool_starts_dependents_before_the_last_packing(tiny_study, tmp_
     early = [kind for kind, key, start, _ in runs if kind != "packing" and float(start) < slow_end]
     # dependents of the three other packings started while the slow one was made (a stage barrier: none)
     assert early and len(early) <= sum(1 for t in tasks if t.deps and t.deps[0] != slow.key)
+
+
+def test_a_regeneration_restarts_the_wall_time(tiny_study, tmp_path):
+    cfg, ref_root, _ = tiny_study
+    root = tmp_path / "res"
+    shutil.copytree(ref_root, root)
+    first = study.total_wall_time(cfg, root)
+    assert first is not None and first > 0
+    # every task file removed and the study run again: it skips nothing, so the old runs made other files
+    for kind in ("packing", "response", "modes"):
+        shutil.rmtree(root / "tiny" / kind, ignore_errors=True)
+    summary = study.run_study(cfg, results_root=root)
+    assert summary.skipped == 0
+    log = [json.loads(line) for line in (root / "tiny" / "run_log.jsonl").read_text().splitlines()]
+    assert len(log) == 2
+    assert study.total_wall_time(cfg, root) == pytest.approx(log[-1]["wall_time"])
+    # a resume adds to it
+    again = study.run_study(cfg, results_root=root)
+    assert again.skipped > 0
+    assert study.total_wall_time(cfg, root) == pytest.approx(log[-1]["wall_time"] + json.loads(
+        (root / "tiny" / "run_log.jsonl").read_text().splitlines()[-1])["wall_time"])
