@@ -277,7 +277,7 @@ def _collapse_section(c, reason):
     return md
 
 
-def _answers_section(answers):
+def _answers_section(answers, config=None):
     md = ["## Plain answers", "",
           f"From the extrapolations N -> infinity alone. *no*: the limit lies more than {fs.ANSWER_SIGMA:g} "
           f"standard errors from the target; *yes*: within {fs.ANSWER_SIGMA:g} errors and the error is at most "
@@ -285,6 +285,15 @@ def _answers_section(answers):
           f"every limit whose extrapolation is not decided (bad main fit, p < {fs.BAD_FIT_P:g}, or forms "
           f"disagreeing by more than {fs.FORMS_AGREE_SIGMA:g} sigma).", ""]
     md += [f"- **{a.question}** {a.statement}" for a in answers]
+    pressures = sorted(config.ensemble.pressures) if config is not None else None
+    if pressures:
+        # the limit is in N at the study's pressures: an effective exponent set by corrections to
+        # scaling in p (Delta z = a p^(1/2) + b p + ...) is not removed by it
+        md += ["", f"These limits are taken in N at the study's pressures (p/k = {pressures[0]:g} to "
+                   f"{pressures[-1]:g}); they do not extrapolate in p. An exponent in Delta z can differ from "
+                   f"its value in (p/k)^(1/2) in the limit N -> infinity if Delta z(p) has corrections to "
+                   f"scaling in p over that range (an effective exponent above 1/2), which only lower "
+                   f"pressures at large N can separate from the asymptotic law."]
     return md + [""]
 
 
@@ -556,7 +565,7 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
            "include their systematic parts, which are correlated between sizes: the fits' chi2 is then small "
            "and the limits' errors conservative.", "", _extrapolation_table(extrapolations), ""]
     md += _collapse_section(collapse, collapse_reason)
-    md += _answers_section(answers)
+    md += _answers_section(answers, config)
     md += _paper_paragraph(paper, per_size, extrapolations, collapse)
     md += ["## Analyses", ""]
     rows = [(f"N = {n}", a, "ok" if per_size[n].results.get(a) is not None else

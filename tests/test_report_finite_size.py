@@ -116,7 +116,8 @@ def test_the_report_of_a_finite_size_study(study, tmp_path):
     assert all(a["answer"] in ("yes", "no", "not decided") for a in summ["answers"].values())
     text = path.read_text()
     for piece in ("## The exponents per size", "## The extrapolation N -> infinity", "N Delta z against p N^2",
-                  "## Plain answers", "paper 1.05(5)", "per-pressure bin counts of dos.nc", "wall time"):
+                  "## Plain answers", "paper 1.05(5)", "per-pressure bin counts of dos.nc", "wall time",
+                  "they do not extrapolate in p"):
         assert piece in text
     figs = {p.name for p in (root / "fs_test" / "figures").glob("*.png")}
     assert figs >= {"delta_z_sizes.png", "finite_size_collapse.png", "exponents_delta_z.png", "exponents_sqrtp.png",
