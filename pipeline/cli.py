@@ -568,9 +568,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--s-min", type=_positive_float, required=True, help="lowest bin edge (rate, 1/tau0)")
     p.add_argument("--s-max", type=_positive_float, required=True, help="highest bin edge (> --s-min)")
     p.add_argument("--n-bins", type=_positive_int, required=True, help="number of log-spaced bins")
-    p.add_argument("--method", choices=["auto", "dense", "slicing"], default="auto",
-                   help="dense eigenvalues, spectrum slicing, or auto (default: dense for small packings, "
-                        "slicing above)")
+    p.add_argument("--method", choices=["auto", "dense", "slicing", "slq"], default="auto",
+                   help="dense eigenvalues, spectrum slicing, stochastic Lanczos quadrature (estimates with "
+                        "errors, unresolved bins NaN), or auto (default: dense for small packings, slicing above)")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="seed of the slicing's probe vectors (default 0)")
     p.add_argument("--allow-unbalanced", action="store_true", help=_UNBALANCED)
     p.add_argument("--out", required=True, help="output netCDF file (not the input)")

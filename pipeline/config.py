@@ -42,7 +42,7 @@ Schema (every key optional unless marked required)::
     n_bins = 60                    # log-spaced bins of the density of states
     s_min = 1e-7
     s_max = 1e1
-    method = "auto"                # auto | dense | slicing: how dos tasks count the modes per bin
+    method = "auto"                # auto | dense | slicing | slq: how dos tasks count the modes per bin
 
     [beta_sweep]                   # optional: the paper's sec. V study
     pressure = 1e-3                # one of ensemble.pressures
@@ -102,7 +102,7 @@ from pipeline.response import RESPONSE_METHODS
 #: How a dos task may count the modes per bin of D(s) (``[dos] method``): ``auto`` and the methods of
 #: :data:`pipeline.dos.DOS_METHODS` (which imports this module's dependants, hence the copy; a test keeps
 #: them equal).
-DOS_METHODS = ("auto", "dense", "slicing")
+DOS_METHODS = ("auto", "dense", "slicing", "slq")
 #: The analyses that ``[analyses] run`` may name.
 ANALYSES = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
 #: Definitions of Delta z that ``[analyses] variants_delta_z`` may name.

@@ -19,9 +19,14 @@ Methods (:data:`DOS_METHODS`, all called as ``method(system, edges, *, seed=0,
 ``slicing``
     Spectrum slicing by Sylvester's law of inertia: one sparse symmetric
     factorisation per bin edge, exact counts (:func:`slicing_counts`).
+``slq``
+    Stochastic Lanczos quadrature: estimated counts with a standard error,
+    one factorisation of B in all (:func:`slq_counts`); bins the quadrature
+    cannot resolve are NaN.
 ``auto``
     ``dense`` for fewer than :data:`AUTO_DENSE_BELOW` particles, ``slicing``
     from there on (the crossover measured by ``benchmarks/dos_benchmark.py``).
+    Never ``slq``: ``auto`` is exact.
 
 Spectrum slicing
 ----------------
@@ -94,6 +99,48 @@ Where slicing can fail
     * ``B_phi,phi`` or S singular (a floppy damping network): then Sylvester's
       count is not the number of eigenrates; refused with
       :class:`~pipeline.errors.SolverError` before any slicing.
+
+Stochastic Lanczos quadrature
+-----------------------------
+The count in a bin is ``tr h(A)`` for ``A = S^-1 K_kk`` (S-self-adjoint,
+eigenvalues the 2N' - 1 eigenrates) and ``h`` the bin's indicator; for a
+probe v of covariance S^-1, ``E[v^T S h(A) v] = tr h(A)`` (Hutchinson).
+
+* Probes without a square root of S.  The dissipation (eqn:R) is a sum of
+  per-contact rank-one terms, ``B_b = D^T W D`` over the bordered DOFs
+  (:func:`probe_covariance_operator`), so ``y = D^T W^(1/2) g``, ``g ~ N(0, I)``,
+  has covariance B_b, ``x = B_b^-1 y`` covariance ``B_b^-1``, and its
+  condensed part ``v = x_k`` covariance ``(B_b^-1)_kk = S^-1`` (the inverse of
+  the Schur complement S is the kk block of ``B_b^-1``).  Working on the
+  condensed pencil, the N'_rot zero rates of the bordered pencil never enter:
+  ``n_modes = 2N' - 1`` as for ``dense`` and ``slicing``.
+* The probe is scaled to ``||v||_S^2 = 2N' - 1``: ``S^(1/2) v`` is then uniform on
+  a sphere, still ``E[z z^T] = I`` (unbiased), and every probe's weights sum
+  to the number of modes exactly (less variance; the counts in, below and
+  above the range add up to ``n_modes``).
+* m Lanczos steps on A in the S inner product (S^-1 through the one cached
+  factorisation of B, :meth:`pipeline.matrices.LinearSystem.factorization`,
+  and its strain Schur complement; S by
+  :meth:`pipeline.matrices.RotationCondensation.operator`), with full
+  reorthogonalisation; the Gauss rule of the tridiagonal T (nodes theta_j,
+  weights tau_j^2 = first components of its eigenvectors squared) gives the
+  probe's count ``(2N' - 1) sum_j tau_j^2 1[e_i <= theta_j < e_i+1]``; the
+  count is the mean over probes, ``count_error`` their standard error.
+* Resolution.  m nodes cannot resolve bins much narrower than the node
+  spacing near them: Lanczos converges at the ends of the spectrum (in
+  linear s, so the slowest isolated rates first), and between them, where
+  log bins at small s are narrow in linear s, one node stands for many bins.
+  A bin is *unresolved* (count and error NaN, listed in ``info["unresolved"]``)
+  when fewer than one Ritz node per probe lies in it widened by its own log
+  width on each side, when no probe has a node in it (a 0 with no error
+  would be a guess), or when its estimate from the first m/2 steps differs
+  from that of m steps by more than :data:`SLQ_CHANGE_SIGMAS` standard errors.  Nothing outside
+  those tests is guaranteed: the standard error holds the quadrature's
+  probe-to-probe scatter, not a bias common to all probes.
+
+Use ``slq`` where factorisations per edge are too costly; it gives no exact
+counts and leaves the slow tail of log bins (down to 1e-9) unresolved by
+construction; ``slicing`` counts them exactly.
 """
 
 from __future__ import annotations
@@ -112,7 +159,13 @@ import xarray as xr
 from pipeline import linalg
 from pipeline.datasets import cf_attributes
 from pipeline.errors import InputError, JamrheoWarning, SolverError
-from pipeline.matrices import LinearSystem, RotationCondensation, check_system, linear_system
+from pipeline.matrices import (
+    LinearSystem,
+    RotationCondensation,
+    check_system,
+    linear_system,
+    relative_displacement_operators,
+)
 from pipeline.modes import check_dense_size
 
 logger = logging.getLogger(__name__)
@@ -127,6 +180,10 @@ __all__ = [
     "dos_counts",
     "dense_counts",
     "slicing_counts",
+    "slq_counts",
+    "probe_covariance_operator",
+    "SLQ_PROBES",
+    "SLQ_STEPS",
     "dos_dataset",
 ]
 
@@ -143,6 +200,17 @@ PIVOT_RTOL = 1e-13
 CERTIFY_FACTOR = 1e3
 #: Random probe vectors per factorisation.
 N_PROBES = 2
+#: Default probe vectors of :func:`slq_counts`.
+SLQ_PROBES = 30
+#: Default Lanczos steps per probe of :func:`slq_counts`.
+SLQ_STEPS = 150
+#: A bin of :func:`slq_counts` is unresolved with fewer Ritz nodes per probe near it (module docstring).
+SLQ_MIN_NODES = 1.0
+#: ... or when its m/2-step estimate differs from the m-step one by more than this many standard errors
+#: (the difference holds the probes' quadrature scatter too: 1 flagged resolved bins at random).
+SLQ_CHANGE_SIGMAS = 2.0
+#: Bytes :func:`slq_counts` may use for the Lanczos bases of a batch of probes.
+SLQ_MEMORY = 256e6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -533,11 +601,262 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
 
 
 # ---------------------------------------------------------------------------------------------
+# stochastic Lanczos quadrature
+
+
+def probe_covariance_operator(system: LinearSystem):
+    """``D`` and ``w`` with ``D^T diag(w) D`` the bordered damping B (eqn:R), for probes of covariance B.
+
+    The Rayleigh dissipation is a sum of per-contact rank-one terms,
+    ``R = 1/2 sum_c b_par (Delta u_par)^2 + b_perp (sliding)^2`` (eqn:R), so
+    over bordered vectors ``B = par^T b_par par + slide^T b_perp slide`` with
+    the maps of :func:`pipeline.matrices.relative_displacement_operators`
+    (``b_par = k tau0 = 1``, ``b_perp = beta``, as :func:`pipeline.matrices.damping_matrix`).
+    ``y = D^T diag(w)^(1/2) g`` with ``g ~ N(0, I)`` then has covariance exactly B.
+
+    Parameters
+    ----------
+    system : LinearSystem
+
+    Returns
+    -------
+    d : scipy.sparse.csr_matrix, (2M, n+1)
+        The normal relative displacements, then the sliding.
+    w : (2M,) float64
+        ``b_par`` for the normal rows, ``b_perp`` for the sliding rows.
+    """
+    system = check_system(system)
+    par, _, slide = relative_displacement_operators(system)
+    m = par.shape[0]
+    d = sp.vstack([par, slide], format="csr")
+    w = np.concatenate([np.ones(m), np.full(m, float(system.beta))])
+    return d, w
+
+
+class _CondensedPencil:
+    """The condensed pencil ``(K_kk, S)`` of eqn:geneigprob with S applied and inverted through B's factor.
+
+    ``S^-1 = (B_b^-1)_kk`` (the inverse of a Schur complement is a block of
+    the inverse), so one factorisation of the interior B
+    (:meth:`LinearSystem.factorization`) and its scalar strain Schur complement
+    invert S; ``S x`` is :meth:`RotationCondensation.operator`.
+    """
+
+    def __init__(self, system: LinearSystem):
+        self.system = system
+        self.keep = system.condensed_index
+        self.n = self.keep.size
+        self.k_kk = system.condensed_stiffness().tocsr()
+        self.s_op = RotationCondensation(system).operator()
+        self.factor = system.factorization("B")
+        self.b_s = np.asarray(system.damping_strain, dtype=float)
+        self.w0 = self.factor.solve(self.b_s)
+        self.schur = float(system.damping_corner - self.b_s @ self.w0)
+        if not self.schur > PIVOT_RTOL * abs(system.damping_corner):
+            raise SolverError("the damping matrix B is not positive definite on the strain (a floppy damping "
+                              "network): stochastic Lanczos quadrature needs S > 0")
+
+    def solve_bordered(self, y: np.ndarray) -> np.ndarray:
+        """``B_b^-1 y`` for a block ``y`` of bordered vectors, (n+1, k)."""
+        z = self.factor.solve(np.ascontiguousarray(y[:-1]))
+        xg = (y[-1] - self.b_s @ z) / self.schur
+        return np.vstack([z - self.w0[:, None] * xg[None, :], xg[None, :]])
+
+    def solve_s(self, r: np.ndarray) -> np.ndarray:
+        """``S^-1 r`` for a block of condensed vectors, (2N'-1, k)."""
+        y = np.zeros((self.system.n_interior + 1, r.shape[1]))
+        y[self.keep] = r
+        return self.solve_bordered(y)[self.keep]
+
+    def apply_s(self, x: np.ndarray) -> np.ndarray:
+        """``S x`` for a block of condensed vectors."""
+        return np.asarray(self.s_op.matmat(np.ascontiguousarray(x))).reshape(x.shape)
+
+
+def _lanczos_block(pencil: _CondensedPencil, v: np.ndarray, steps: int):
+    """``steps`` Lanczos steps on ``S^-1 K_kk`` in the S inner product from each column of ``v``.
+
+    Full reorthogonalisation (one classical Gram-Schmidt pass in the S inner
+    product after the three-term recurrence, against every earlier vector).
+
+    Returns
+    -------
+    alpha : (k, steps) ; beta : (k, steps - 1) ; length : (k,) int
+        The tridiagonals ``T`` of the probes and how many steps each ran
+        (fewer where the Krylov space became invariant: ``beta`` below
+        ``1e-10`` of the largest ``|alpha|``).
+    orthogonality_loss : float
+        ``max |Q^T S Q - I|`` over the probes.
+    """
+    n, k = v.shape
+    q_basis = np.zeros((k, steps, n))
+    p_basis = np.zeros((k, steps, n))  # S q
+    sv = pencil.apply_s(v)
+    norm = np.sqrt(np.einsum("ik,ik->k", v, sv))
+    q, p = v / norm, sv / norm
+    alpha = np.zeros((k, steps))
+    beta = np.zeros((k, steps))
+    length = np.full(k, steps)
+    active = np.ones(k, dtype=bool)
+    scale = np.zeros(k)
+    for j in range(steps):
+        q_basis[:, j], p_basis[:, j] = q.T, p.T
+        r = np.asarray(pencil.k_kk @ q)
+        alpha[:, j] = np.einsum("ik,ik->k", q, r)
+        scale = np.maximum(scale, np.abs(alpha[:, j]))
+        if j == steps - 1:
+            break
+        w = pencil.solve_s(r) - q * alpha[:, j]
+        if j:
+            w -= q_basis[:, j - 1].T * beta[:, j - 1]
+        wt = np.ascontiguousarray(w.T)
+        c = np.einsum("kjn,kn->kj", p_basis[:, : j + 1], wt)  # <q_i, w>_S = (S q_i)^T w
+        wt -= np.einsum("kj,kjn->kn", c, q_basis[:, : j + 1])
+        w = wt.T
+        sw = pencil.apply_s(w)
+        b = np.sqrt(np.maximum(np.einsum("ik,ik->k", w, sw), 0.0))
+        stop = active & ~(b > 1e-10 * scale)
+        length[stop] = j + 1
+        active &= ~stop
+        beta[:, j] = np.where(active, b, 0.0)
+        inv = np.where(active, 1.0 / np.where(b > 0, b, 1.0), 0.0)
+        q, p = w * inv, sw * inv
+    gram = np.einsum("kin,kjn->kij", q_basis, p_basis)
+    loss = 0.0
+    for i in range(k):
+        m = length[i]
+        loss = max(loss, float(np.max(np.abs(gram[i, :m, :m] - np.eye(m)))))
+    return alpha, beta[:, : steps - 1], length, loss
+
+
+def _gauss_nodes(alpha, beta, m):
+    """Nodes and weights of the m-point Gauss rule of one probe: eigenpairs of its leading m x m T."""
+    if m == 1:
+        return alpha[:1].copy(), np.ones(1)
+    theta, u = scipy.linalg.eigh_tridiagonal(alpha[:m], beta[: m - 1])
+    return theta, u[0] ** 2
+
+
+def slq_counts(system: LinearSystem, edges, *, seed: int = 0, n_probe: int = SLQ_PROBES,
+               lanczos_steps: int = SLQ_STEPS, memory: float = SLQ_MEMORY) -> DOSCounts:
+    """Bin counts by stochastic Lanczos quadrature (Hutchinson + Gauss), with their errors (module docstring).
+
+    Parameters
+    ----------
+    system : LinearSystem
+    edges : (M + 1,) array
+        Bin edges, ascending, > 0.
+    seed : int
+        Seed of the probes (a result is reproducible for a seed).
+    n_probe : int
+        Probe vectors (>= 2: the error is their standard error).
+    lanczos_steps : int
+        Lanczos steps per probe, m (at most ``2N' - 1``; >= 4).
+    memory : float
+        Bytes for the Lanczos bases; the probes run in batches that fit.
+
+    Returns
+    -------
+    DOSCounts
+        ``count`` and ``count_error`` NaN in the bins the quadrature cannot
+        resolve; ``info``: ``n_probe``, ``lanczos_steps``, ``seed``,
+        ``unresolved`` (bin indices), ``unresolved_below`` (the upper edge
+        of the highest unresolved bin below the resolved bin with the most
+        modes, NaN if none), ``unresolved_above`` (the lower edge of the
+        lowest unresolved bin above it), ``coverage`` (mean Ritz nodes per
+        probe near each bin), ``nodes_in_bin``, ``half_step_change``,
+        ``orthogonality_loss``, ``n_below``, ``n_above`` (rounded
+        estimates) with ``n_below_estimate``, ``n_above_estimate`` and their
+        errors, ``backend``, ``wall_time``.
+
+    Raises
+    ------
+    InputError
+        Bad edges, ``n_probe`` or ``lanczos_steps``.
+    SolverError
+        B or S not positive definite.
+    """
+    t0 = time.perf_counter()
+    system = check_system(system)
+    edges = _check_edges(edges)
+    for name, value, low in (("n_probe", n_probe, 2), ("lanczos_steps", lanczos_steps, 4)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise InputError(f"{name} must be an integer >= {low}, got {value!r}")
+    pencil = _CondensedPencil(system)
+    n = pencil.n
+    steps = int(min(lanczos_steps, n))
+    rng = np.random.default_rng(seed)
+    d, w = probe_covariance_operator(system)
+    g = rng.standard_normal((d.shape[0], n_probe))
+    y = np.asarray(d.T @ (np.sqrt(w)[:, None] * g))  # covariance B_b
+    v = pencil.solve_bordered(y)[pencil.keep]  # covariance (B_b^-1)_kk = S^-1
+    batch = int(max(1, min(n_probe, memory // (2 * 8 * n * steps))))
+    n_bins = edges.size - 1
+    lo = edges[:-1] ** 2 / edges[1:]  # the bin widened by its own (log) width on each side
+    hi = edges[1:] ** 2 / edges[:-1]
+    est = np.zeros((2, n_probe, n_bins))  # m steps, m/2 steps
+    below = np.zeros((2, n_probe))
+    above = np.zeros((2, n_probe))
+    nodes_near = np.zeros(n_bins)
+    nodes_in = np.zeros(n_bins)
+    loss = 0.0
+    lengths = []
+    for start in range(0, n_probe, batch):
+        cols = slice(start, min(start + batch, n_probe))
+        alpha, beta, length, lost = _lanczos_block(pencil, v[:, cols], steps)
+        loss = max(loss, lost)
+        lengths.extend(length.tolist())
+        for b, i in enumerate(range(cols.start, cols.stop)):
+            for level, m in enumerate((length[b], max(1, length[b] // 2))):
+                theta, tau2 = _gauss_nodes(alpha[b], beta[b], int(m))
+                weight = n * tau2  # the probe normalised to ||v||_S^2 = n (module docstring)
+                est[level, i] = np.histogram(theta, bins=edges, weights=weight)[0]
+                below[level, i] = weight[theta < edges[0]].sum()
+                above[level, i] = weight[theta > edges[-1]].sum()
+                if level == 0:
+                    nodes = np.sort(theta)
+                    nodes_near += np.searchsorted(nodes, hi, "right") - np.searchsorted(nodes, lo, "left")
+                    nodes_in += np.histogram(theta, bins=edges)[0]
+    count = est[0].mean(axis=0)
+    error = est[0].std(axis=0, ddof=1) / math.sqrt(n_probe)
+    change = np.abs(count - est[1].mean(axis=0))
+    coverage = nodes_near / n_probe
+    unresolved = (coverage < SLQ_MIN_NODES) | (nodes_in == 0) | (change > SLQ_CHANGE_SIGMAS * error)
+    count[unresolved] = np.nan
+    error[unresolved] = np.nan
+    idx = np.flatnonzero(unresolved)
+    resolved = np.flatnonzero(~unresolved)
+    peak = int(resolved[np.argmax(count[resolved])]) if resolved.size else n_bins  # the bulk of the spectrum
+    low, high = idx[idx < peak], idx[idx > peak]
+    n_below, n_above = float(below[0].mean()), float(above[0].mean())
+    info = {
+        "backend": linalg.backend_names([pencil.factor]),
+        "n_probe": int(n_probe), "lanczos_steps": steps, "seed": int(seed), "batch": batch,
+        "lanczos_lengths": lengths,
+        "unresolved": idx.tolist(),
+        "unresolved_below": float(edges[low[-1] + 1]) if low.size else float("nan"),
+        "unresolved_above": float(edges[high[0]]) if high.size else float("nan"),
+        "coverage": coverage, "nodes_in_bin": nodes_in / n_probe, "half_step_change": change,
+        "orthogonality_loss": loss,
+        "n_below": int(round(n_below)), "n_above": int(round(n_above)),
+        "n_below_estimate": n_below, "n_above_estimate": n_above,
+        "n_below_error": float(below[0].std(ddof=1) / math.sqrt(n_probe)),
+        "n_above_error": float(above[0].std(ddof=1) / math.sqrt(n_probe)),
+        "n_factorizations": 1,
+        "wall_time": time.perf_counter() - t0,
+    }
+    if idx.size:
+        logger.info("slq: %d of %d bins unresolved by %d Lanczos steps (below s = %.3g, above s = %.3g)",
+                    idx.size, n_bins, steps, info["unresolved_below"], info["unresolved_above"])
+    return DOSCounts(edges, count, error, "slq", int(n), info)
+
+
+# ---------------------------------------------------------------------------------------------
 # the interface
 
 
 #: Name -> counting method (``auto`` resolves to one of them by :data:`AUTO_DENSE_BELOW`).
-DOS_METHODS = {"dense": dense_counts, "slicing": slicing_counts}
+DOS_METHODS = {"dense": dense_counts, "slicing": slicing_counts, "slq": slq_counts}
 
 
 def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int = 0, **options) -> DOSCounts:
@@ -549,12 +868,13 @@ def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int =
         From :func:`pipeline.matrices.linear_system`.
     edges : (M + 1,) array
         Bin edges, ascending, > 0 (:func:`dos_edges` for the log-spaced bins of ``dos.nc``).
-    method : {"auto", "dense", "slicing"}
-        ``auto``: ``dense`` below :data:`AUTO_DENSE_BELOW` particles, else ``slicing``.
+    method : {"auto", "dense", "slicing", "slq"}
+        ``auto``: ``dense`` below :data:`AUTO_DENSE_BELOW` particles, else ``slicing`` (never ``slq``).
     seed : int
         Seed of the method's random vectors.
     **options
-        Passed to the method (``driver`` for dense; ``shifts``, ``backend`` for slicing).
+        Passed to the method (``driver`` for dense; ``shifts``, ``backend`` for slicing;
+        ``n_probe``, ``lanczos_steps``, ``memory`` for slq).
 
     Returns
     -------
@@ -565,7 +885,7 @@ def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int =
     InputError
         Bad edges or method.
     SolverError
-        The method failed (see :func:`dense_counts`, :func:`slicing_counts`).
+        The method failed (see :func:`dense_counts`, :func:`slicing_counts`, :func:`slq_counts`).
 
     Warns
     -----
@@ -600,7 +920,7 @@ def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int =
 
 
 def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, s_max: float, n_bins: int,
-                method: str = "auto", seed: int = 0):
+                method: str = "auto", seed: int = 0, **options):
     """D(s) of one packing as an xarray Dataset (the ``dos`` CLI contract).
 
     Parameters
@@ -613,8 +933,10 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
         Pre-stress term of eqn:V.
     s_min, s_max, n_bins :
         Log-spaced bins, the edges of :func:`pipeline.datasets.density_of_states` (:func:`dos_edges`).
-    method : {"auto", "dense", "slicing"}
+    method : {"auto", "dense", "slicing", "slq"}
     seed : int
+    **options
+        Passed to the method (:func:`dos_counts`).
 
     Returns
     -------
@@ -626,7 +948,11 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
         (after rattler removal), ``n_rattlers``, ``delta_z``, ``pressure``,
         ``s_min``, ``s_max``, ``n_bins``, ``seed``, ``wall_time``,
         ``n_factorizations``, ``n_shifted_edges``, ``linalg_backend`` and the CF
-        attributes of :func:`pipeline.datasets.cf_attributes`.
+        attributes of :func:`pipeline.datasets.cf_attributes`; for ``slq`` also
+        ``slq_n_probe``, ``slq_lanczos_steps``, ``slq_n_unresolved``,
+        ``slq_unresolved_bins`` (comma-separated bin indices, count and
+        dos NaN there), ``slq_unresolved_below``, ``slq_unresolved_above``
+        (NaN if none; :func:`slq_counts`).
 
     Examples
     --------
@@ -641,19 +967,28 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
     n_total = int(getattr(packing, "n_particles", system.n_particles))
     n_rattlers = n_total - system.n_particles
     logger.info("removed %d rattlers: %d of %d particles remain", n_rattlers, system.n_particles, n_total)
-    result = dos_counts(system, edges, method=method, seed=seed)
+    result = dos_counts(system, edges, method=method, seed=seed, **options)
     widths = np.diff(edges)
     norm = result.n_modes * widths
     pressure = getattr(packing, "pressure", None)
     rate = {"units": "1", "reduced_units": "1/tau0"}
     density = {"units": "1", "reduced_units": "tau0"}
+    extra = {}
+    if result.method == "slq":
+        info = result.info
+        extra = {"slq_n_probe": int(info["n_probe"]), "slq_lanczos_steps": int(info["lanczos_steps"]),
+                 "slq_n_unresolved": len(info["unresolved"]),
+                 "slq_unresolved_bins": ",".join(map(str, info["unresolved"])),
+                 "slq_unresolved_below": float(info["unresolved_below"]),
+                 "slq_unresolved_above": float(info["unresolved_above"])}
     return xr.Dataset(
         {
             "count": ("s", result.count, {"units": "1", "long_name": "modes per bin"}),
             "dos": ("s", result.count / norm,
                     {**density, "long_name": "relaxational density of states D(s), in units of tau0"}),
             "dos_error": ("s", result.count_error / norm,
-                          {**density, "long_name": "standard error of D(s) (0 where exact), in units of tau0"}),
+                          {**density, "long_name": "standard error of D(s) (0 where exact, NaN where unresolved), "
+                                                   "in units of tau0"}),
         },
         coords={
             "s": ("s", np.sqrt(edges[1:] * edges[:-1]),
@@ -674,5 +1009,6 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
             "n_factorizations": int(result.info.get("n_factorizations", 0)),
             "n_shifted_edges": len(result.info.get("shifted_edges", ())),
             "linalg_backend": result.info.get("backend", ""),
+            **extra,
         },
     )

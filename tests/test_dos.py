@@ -9,6 +9,7 @@ that puts an edge there on purpose.
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import warnings
@@ -26,10 +27,12 @@ from pipeline.dos import (
     dos_counts,
     dos_dataset,
     dos_edges,
+    probe_covariance_operator,
+    slq_counts,
 )
 from pipeline.errors import InputError, JamrheoWarning, SolverError
 from pipeline.linalg import available_backends, factorize
-from pipeline.matrices import linear_system
+from pipeline.matrices import RotationCondensation, linear_system
 from pipeline.modes import relaxational_modes
 from pipeline.packing_io import write_packing
 
@@ -256,7 +259,7 @@ def test_auto_is_dense_for_small_systems_and_slicing_above(packing_factory):
     small = linear_system(packing_factory(64, 1e-2, seed=2), beta=1.0)
     assert small.n_particles < AUTO_DENSE_BELOW
     assert dos_counts(small, EDGES).method == "dense"
-    assert set(DOS_METHODS) >= {"dense", "slicing"}
+    assert set(DOS_METHODS) >= {"dense", "slicing", "slq"}
 
 
 @pytest.mark.parametrize("args, match", [
@@ -319,3 +322,125 @@ def test_cli_round_trip_and_bad_input(packing_factory, tmp_path):
     assert not (tmp_path / "e.nc").exists()
     res = _run("dos", "p.nc", "--s-min", "1e-3", "--s-max", "1", "--n-bins", "4", "--out", "p.nc", cwd=tmp_path)
     assert res.returncode != 0 and "refusing to overwrite" in res.stderr
+
+
+# ----------------------------------------------------------------------------- stochastic Lanczos quadrature
+
+
+@pytest.mark.parametrize("beta", [0.0, 1.0])
+def test_the_probe_covariance_is_exactly_the_damping_matrix(packing_factory, beta):
+    # y = D^T W^(1/2) g has covariance D^T W D: it must be the bordered B of eqn:R
+    system = linear_system(packing_factory(64, 1e-2, seed=2), beta=beta)
+    d, w = probe_covariance_operator(system)
+    bb = system.bordered_damping().toarray()
+    dwd = (d.T @ sp.diags(w) @ d).toarray()
+    assert np.max(np.abs(dwd - bb)) <= 1e-12 * np.max(np.abs(bb))
+    # and the condensed part of B^-1 is S^-1 (the probes' covariance on the condensed pencil)
+    keep = system.condensed_index
+    s = RotationCondensation(system).dense()
+    np.testing.assert_allclose(np.linalg.inv(bb)[np.ix_(keep, keep)] @ s, np.eye(keep.size), atol=1e-9)
+
+
+def _slq_and_exact(packing_factory, edges, seed=3, **options):
+    system = linear_system(packing_factory(256, 1e-4, seed=2), beta=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", JamrheoWarning)
+        result = dos_counts(system, edges, method="slq", seed=seed, **options)
+    return system, result, _spectrum(system)
+
+
+def test_slq_agrees_with_the_dense_spectrum_within_its_errors(packing_factory):
+    # 30 probes: a standard error from 30 chi-square-like samples; 4 sigma over ~15 resolved bins is
+    # generous for the t-like tails and still fails for a bias of a few modes per bin
+    system, result, rates = _slq_and_exact(packing_factory, EDGES)
+    exact = np.histogram(rates, bins=EDGES)[0]
+    ok = ~np.isnan(result.count)
+    assert result.method == "slq" and result.n_modes == rates.size == system.n_condensed
+    np.testing.assert_array_equal(np.isnan(result.count_error), ~ok)  # NaN count <=> NaN error
+    assert 10 <= ok.sum() < EDGES.size - 1  # something resolved, not everything
+    assert np.all(result.count_error[ok] > 0)
+    z = (result.count[ok] - exact[ok]) / result.count_error[ok]
+    assert np.max(np.abs(z)) < 4.0, z
+    total_error = math.sqrt(np.sum(result.count_error[ok] ** 2))  # bins anticorrelated: conservative
+    assert abs(result.count[ok].sum() - exact[ok].sum()) < 4.0 * total_error
+    # the modes in the whole range: n_modes minus the estimates below and above
+    inside = result.n_modes - result.info["n_below_estimate"] - result.info["n_above_estimate"]
+    err = result.info["n_below_error"] + result.info["n_above_error"]
+    exact_inside = np.count_nonzero((rates >= EDGES[0]) & (rates <= EDGES[-1]))
+    assert abs(inside - exact_inside) <= max(4.0 * err, 1e-9 * rates.size)
+    # Ritz values lie in [s_1, s_max]: bins below the slowest rate hold no node and must be NaN
+    empty_below = EDGES[1:] < rates[rates > 0].min()
+    assert empty_below.any() and np.all(np.isnan(result.count[empty_below]))
+    assert result.info["unresolved_below"] >= EDGES[1:][empty_below].max()
+    assert set(result.info["unresolved"]) == set(np.flatnonzero(~ok).tolist())
+
+
+def test_slq_coarse_bins_agree_with_dense(packing_factory):
+    edges = np.geomspace(1e-2, 0.8, 7)  # 6 bins where m = 150 steps resolve the N = 256 spectrum; no edge at 1
+    _, result, rates = _slq_and_exact(packing_factory, edges, seed=5)
+    exact = np.histogram(rates, bins=edges)[0]
+    ok = ~np.isnan(result.count)
+    assert ok.sum() >= 5
+    assert np.all(np.abs(result.count[ok] - exact[ok]) < 4.0 * result.count_error[ok])
+
+
+def test_slq_is_reproducible_for_a_seed_and_differs_between_seeds(packing_factory):
+    system = linear_system(packing_factory(128, 1e-3, seed=2), beta=1.0)
+    edges = np.geomspace(1e-2, 0.8, 5)
+    runs = [slq_counts(system, edges, seed=s, n_probe=8, lanczos_steps=60) for s in (7, 7, 8)]
+    np.testing.assert_array_equal(runs[0].count, runs[1].count)
+    np.testing.assert_array_equal(runs[0].count_error, runs[1].count_error)
+    both = ~np.isnan(runs[0].count) & ~np.isnan(runs[2].count)
+    assert both.any() and not np.array_equal(runs[0].count[both], runs[2].count[both])
+    # the batch size (memory) does not change the result
+    small = slq_counts(system, edges, seed=7, n_probe=8, lanczos_steps=60, memory=1.0)
+    assert small.info["batch"] == 1 and runs[0].info["batch"] == 8
+    np.testing.assert_allclose(small.count, runs[0].count, rtol=1e-10)
+
+
+def test_slq_full_reorthogonalisation_and_exact_limits(packing_factory):
+    # beta = 0 without pre-stress: K = B (k = b_par = 1), every rate is exactly 1/tau0, one Ritz node
+    system = linear_system(packing_factory(64, 1e-2, seed=2), beta=0.0)
+    result = slq_counts(system, np.array([0.5, 0.99, 1.01, 2.0]), n_probe=4, lanczos_steps=20)
+    assert result.count[1] == pytest.approx(result.n_modes, rel=1e-10)
+    assert np.isnan(result.count[0]) and np.isnan(result.count[2])  # no node: unresolved, not 0
+    assert max(result.info["lanczos_lengths"]) <= 2  # the Krylov space is invariant at once
+    # more steps than modes: Lanczos stops at 2N' - 1 with an S-orthonormal basis
+    system = linear_system(packing_factory(32, 1e-2, seed=1), beta=1.0)
+    result = slq_counts(system, dos_edges(1e-6, 20.0, 8), n_probe=3, lanczos_steps=500)
+    assert result.info["lanczos_steps"] == system.n_condensed
+    assert result.info["orthogonality_loss"] < 1e-8
+
+
+def test_auto_never_picks_slq_and_slq_options_are_checked(packing_factory, monkeypatch):
+    import pipeline.dos
+
+    system = linear_system(packing_factory(64, 1e-2, seed=2), beta=1.0)
+    monkeypatch.setattr(pipeline.dos, "AUTO_DENSE_BELOW", 0)
+    assert dos_counts(system, EDGES).method == "slicing"
+    for options, match in (({"n_probe": 1}, "n_probe"), ({"lanczos_steps": 2}, "lanczos_steps"),
+                           ({"n_probe": 2.5}, "n_probe")):
+        with pytest.raises(InputError, match=match):
+            dos_counts(system, EDGES, method="slq", **options)
+
+
+def test_cli_slq_round_trip_writes_errors_where_resolved(packing_factory, tmp_path):
+    packing = packing_factory(128, 1e-3, seed=2)
+    write_packing(packing, tmp_path / "p.nc")
+    result = _run("dos", "p.nc", "--beta", "1", "--s-min", "1e-7", "--s-max", "20", "--n-bins", "16",
+                  "--method", "slq", "--seed", "4", "--out", "d.nc", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "by slq" in result.stdout
+    with xr.open_dataset(tmp_path / "d.nc") as ds:
+        ds = ds.load()
+    resolved = np.isfinite(ds["count"].values)
+    assert resolved.any() and not resolved.all()
+    assert np.all(ds["dos_error"].values[resolved] > 0)
+    assert np.all(np.isnan(ds["dos_error"].values[~resolved]))
+    assert ds.attrs["method"] == "slq" and ds.attrs["slq_n_unresolved"] == int((~resolved).sum())
+    assert ds.attrs["slq_unresolved_bins"] == ",".join(map(str, np.flatnonzero(~resolved)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", JamrheoWarning)
+        direct = dos_dataset(packing, beta=1.0, s_min=1e-7, s_max=20.0, n_bins=16, method="slq", seed=4)
+    for name in ("count", "dos", "dos_error"):
+        np.testing.assert_array_equal(ds[name].values, direct[name].values)
