@@ -125,7 +125,13 @@ probe v of covariance S^-1, ``E[v^T S h(A) v] = tr h(A)`` (Hutchinson).
   reorthogonalisation; the Gauss rule of the tridiagonal T (nodes theta_j,
   weights tau_j^2 = first components of its eigenvectors squared) gives the
   probe's count ``(2N' - 1) sum_j tau_j^2 1[e_i <= theta_j < e_i+1]``; the
-  count is the mean over probes, ``count_error`` their standard error.
+  count is the mean over probes, ``count_error`` their standard error, but
+  not below ``sqrt(2 c (n - c) / ((n + 2) n_probe))`` at the estimate c (n = 2N' - 1), the
+  exact standard error of the sphere probes with exact quadrature (a bin's
+  count per probe is n Beta(c/2, (n-c)/2)): the estimates are chi-square-like with
+  few degrees of freedom in sparse bins, and a low sample comes with a low
+  sample variance (N = 256, 6 bins, 12 seeds: the sample error alone put one
+  bin 4.4 errors from the dense count; 400 probes agree within 0.3 of theirs).
 * Resolution.  m nodes cannot resolve bins much narrower than the node
   spacing near them: Lanczos converges at the ends of the spectrum (in
   linear s, so the slowest isolated rates first), and between them, where
@@ -134,9 +140,12 @@ probe v of covariance S^-1, ``E[v^T S h(A) v] = tr h(A)`` (Hutchinson).
   when fewer than one Ritz node per probe lies in it widened by its own log
   width on each side, when no probe has a node in it (a 0 with no error
   would be a guess), or when its estimate from the first m/2 steps differs
-  from that of m steps by more than :data:`SLQ_CHANGE_SIGMAS` standard errors.  Nothing outside
-  those tests is guaranteed: the standard error holds the quadrature's
-  probe-to-probe scatter, not a bias common to all probes.
+  from that of m steps by more than :data:`SLQ_CHANGE_SIGMAS` of its standard
+  errors (if the quadrature converges monotonically, the bias left after m
+  steps is below that change).  Nothing beyond those tests is guaranteed:
+  the standard error holds the quadrature's probe-to-probe scatter, not a
+  bias common to all probes, and a bias below ~2 errors that m/2 and m
+  steps share goes unflagged.
 
 Use ``slq`` where factorisations per edge are too costly; it gives no exact
 counts and leaves the slow tail of log bins (down to 1e-9) unresolved by
@@ -206,8 +215,9 @@ SLQ_PROBES = 30
 SLQ_STEPS = 150
 #: A bin of :func:`slq_counts` is unresolved with fewer Ritz nodes per probe near it (module docstring).
 SLQ_MIN_NODES = 1.0
-#: ... or when its m/2-step estimate differs from the m-step one by more than this many standard errors
-#: (the difference holds the probes' quadrature scatter too: 1 flagged resolved bins at random).
+#: ... or when its m/2-step estimate differs from the m-step one by more than this many of its standard errors.
+#: (Against the standard error of the difference itself, nearly every bulk bin fails at N = 1024: the m/2
+#: rule is significantly worse there while the m-step estimates agree with the dense counts, rms z ~ 1.)
 SLQ_CHANGE_SIGMAS = 2.0
 #: Bytes :func:`slq_counts` may use for the Lanczos bases of a batch of probes.
 SLQ_MEMORY = 256e6
@@ -710,8 +720,8 @@ def _lanczos_block(pencil: _CondensedPencil, v: np.ndarray, steps: int):
         if j:
             w -= q_basis[:, j - 1].T * beta[:, j - 1]
         wt = np.ascontiguousarray(w.T)
-        c = np.einsum("kjn,kn->kj", p_basis[:, : j + 1], wt)  # <q_i, w>_S = (S q_i)^T w
-        wt -= np.einsum("kj,kjn->kn", c, q_basis[:, : j + 1])
+        c = np.matmul(p_basis[:, : j + 1], wt[:, :, None])  # <q_i, w>_S = (S q_i)^T w, (k, j+1, 1)
+        wt -= np.matmul(c.transpose(0, 2, 1), q_basis[:, : j + 1])[:, 0]
         w = wt.T
         sw = pencil.apply_s(w)
         b = np.sqrt(np.maximum(np.einsum("ik,ik->k", w, sw), 0.0))
@@ -721,7 +731,7 @@ def _lanczos_block(pencil: _CondensedPencil, v: np.ndarray, steps: int):
         beta[:, j] = np.where(active, b, 0.0)
         inv = np.where(active, 1.0 / np.where(b > 0, b, 1.0), 0.0)
         q, p = w * inv, sw * inv
-    gram = np.einsum("kin,kjn->kij", q_basis, p_basis)
+    gram = np.matmul(q_basis, p_basis.transpose(0, 2, 1))
     loss = 0.0
     for i in range(k):
         m = length[i]
@@ -764,7 +774,9 @@ def slq_counts(system: LinearSystem, edges, *, seed: int = 0, n_probe: int = SLQ
         of the highest unresolved bin below the resolved bin with the most
         modes, NaN if none), ``unresolved_above`` (the lower edge of the
         lowest unresolved bin above it), ``coverage`` (mean Ritz nodes per
-        probe near each bin), ``nodes_in_bin``, ``half_step_change``,
+        probe near each bin), ``nodes_in_bin``, ``half_step_change`` and its
+        ``half_step_change_error``, ``sample_error`` (over probes) and
+        ``error_floor`` (``count_error`` is the larger),
         ``orthogonality_loss``, ``n_below``, ``n_above`` (rounded
         estimates) with ``n_below_estimate``, ``n_above_estimate`` and their
         errors, ``backend``, ``wall_time``.
@@ -818,8 +830,13 @@ def slq_counts(system: LinearSystem, edges, *, seed: int = 0, n_probe: int = SLQ
                     nodes_near += np.searchsorted(nodes, hi, "right") - np.searchsorted(nodes, lo, "left")
                     nodes_in += np.histogram(theta, bins=edges)[0]
     count = est[0].mean(axis=0)
-    error = est[0].std(axis=0, ddof=1) / math.sqrt(n_probe)
-    change = np.abs(count - est[1].mean(axis=0))
+    sample_error = est[0].std(axis=0, ddof=1) / math.sqrt(n_probe)
+    c = np.clip(count, 0.0, n)
+    floor = np.sqrt(2.0 * c * (n - c) / (n + 2.0) / n_probe)  # exact quadrature, probes uniform on the sphere
+    error = np.maximum(sample_error, floor)
+    diff = est[0] - est[1]
+    change = np.abs(diff.mean(axis=0))
+    change_error = diff.std(axis=0, ddof=1) / math.sqrt(n_probe)
     coverage = nodes_near / n_probe
     unresolved = (coverage < SLQ_MIN_NODES) | (nodes_in == 0) | (change > SLQ_CHANGE_SIGMAS * error)
     count[unresolved] = np.nan
@@ -837,6 +854,7 @@ def slq_counts(system: LinearSystem, edges, *, seed: int = 0, n_probe: int = SLQ
         "unresolved_below": float(edges[low[-1] + 1]) if low.size else float("nan"),
         "unresolved_above": float(edges[high[0]]) if high.size else float("nan"),
         "coverage": coverage, "nodes_in_bin": nodes_in / n_probe, "half_step_change": change,
+        "half_step_change_error": change_error, "sample_error": sample_error, "error_floor": floor,
         "orthogonality_loss": loss,
         "n_below": int(round(n_below)), "n_above": int(round(n_above)),
         "n_below_estimate": n_below, "n_above_estimate": n_above,

@@ -350,8 +350,9 @@ def _slq_and_exact(packing_factory, edges, seed=3, **options):
 
 
 def test_slq_agrees_with_the_dense_spectrum_within_its_errors(packing_factory):
-    # 30 probes: a standard error from 30 chi-square-like samples; 4 sigma over ~15 resolved bins is
-    # generous for the t-like tails and still fails for a bias of a few modes per bin
+    # 30 probes; count_error is the larger of the sample error and the exact Hutchinson error of sphere
+    # probes (pipeline.dos docstring). 4 errors over ~17 resolved bins: seeds 0..11 give max |z| 1.2..2.2,
+    # 400 probes agree with dense within 0.3 of theirs; a bias of a few modes per bin fails it
     system, result, rates = _slq_and_exact(packing_factory, EDGES)
     exact = np.histogram(rates, bins=EDGES)[0]
     ok = ~np.isnan(result.count)
@@ -376,7 +377,9 @@ def test_slq_agrees_with_the_dense_spectrum_within_its_errors(packing_factory):
 
 
 def test_slq_coarse_bins_agree_with_dense(packing_factory):
-    edges = np.geomspace(1e-2, 0.8, 7)  # 6 bins where m = 150 steps resolve the N = 256 spectrum; no edge at 1
+    # 6 bins where m = 150 steps resolve the N = 256 spectrum; no edge at 1. 4 errors: seeds 0..11 give
+    # max |z| 0.5..3.1 over the 6 bins (3.1 once: the estimates are chi-square-like with ~20 dof)
+    edges = np.geomspace(1e-2, 0.8, 7)
     _, result, rates = _slq_and_exact(packing_factory, edges, seed=5)
     exact = np.histogram(rates, bins=edges)[0]
     ok = ~np.isnan(result.count)
