@@ -571,7 +571,8 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--method", choices=["auto", "dense", "slicing", "slq"], default="auto",
                    help="dense eigenvalues, spectrum slicing, stochastic Lanczos quadrature (estimates with "
                         "errors, unresolved bins NaN), or auto (default: dense for small packings, slicing above)")
-    p.add_argument("--seed", type=_nonnegative_int, default=0, help="seed of the slicing's probe vectors (default 0)")
+    p.add_argument("--seed", type=_nonnegative_int, default=0,
+                   help="seed of the probe vectors of slicing (its certificate) and slq (default 0)")
     p.add_argument("--allow-unbalanced", action="store_true", help=_UNBALANCED)
     p.add_argument("--out", required=True, help="output netCDF file (not the input)")
     p.set_defaults(func=_cmd_dos)

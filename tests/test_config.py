@@ -181,7 +181,6 @@ BAD_SIZES = [
     ("n_particles = [64, 256, 1024]", "n_particles = [64]\n[modes]\ndense_limit = 100000",
      "modes.dense_limit", "exceeds"),
     ("n_particles = [64, 256, 1024]", "n_particles = [64]\n[dos]\nmethod = \"kpm\"", "dos.method", "must be one of"),
-    ("n_particles = [64, 256, 1024]", "n_particles = [64]\n[dos]\nmethod = \"slq\"", "dos.method", "must be one of"),
 ]
 
 
