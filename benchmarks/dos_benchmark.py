@@ -5,7 +5,9 @@ bins of the paper's study (``configs/paper.toml``: 60 log-spaced bins from 1e-9 
 
 * ``dense``            ``scipy.linalg.eigh(K_kk, S, eigvals_only=True)`` and a histogram (N <= --dense-max);
 * ``slicing@superlu``  one SuperLU LDL^T (no pivoting) of the scaled ``K - sigma B`` per edge;
-* ``slicing@pardiso``  the same with MKL PARDISO's symmetric indefinite factorisation (if installed).
+* ``slicing@pardiso``  the same with MKL PARDISO's symmetric indefinite factorisation (if installed);
+* ``slq`` (with ``--slq``)  stochastic Lanczos quadrature: estimates with errors, NaN where unresolved,
+  compared with the exact counts in the bins it resolves (z-scores, resolved bins, time against slicing).
 
 Section ``crossover`` (N = 128 .. 2048): dense against ``slicing`` with the backend ``auto`` picks,
 which sets :data:`pipeline.dos.AUTO_DENSE_BELOW`.  Section ``large`` (N = 4096, 16384 and 65536):
@@ -64,7 +66,7 @@ def child(n, pressure, beta, method, backend, threads):
         t0 = time.perf_counter()
         system = linear_system(packing, beta=beta)
         t_assemble = time.perf_counter() - t0
-        options = {} if method == "dense" else {"backend": backend}
+        options = {} if method in ("dense", "slq") else {"backend": backend}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             t0 = time.perf_counter()
@@ -76,7 +78,10 @@ def child(n, pressure, beta, method, backend, threads):
                   "n_interior": system.n_interior, "n_modes": result.n_modes, "threads": threads,
                   "wall_s": wall, "assembly_s": t_assemble, "packing_s": t_pack,
                   "n_below": info["n_below"], "n_above": info["n_above"],
-                  "count": result.count.astype(int).tolist(),
+                  # slq leaves the bins it cannot resolve NaN (null in the JSON)
+                  "count": [(float(c) if method == "slq" else int(c)) if np.isfinite(c) else None
+                            for c in result.count],
+                  "count_error": [float(e) if np.isfinite(e) else None for e in result.count_error],
                   "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
                   "loadavg_before": load_before, "loadavg_after": _harness.load_average()}
         if method == "slicing":
@@ -85,6 +90,9 @@ def child(n, pressure, beta, method, backend, threads):
                           factorization_s=info["factorization_time"],
                           per_factorization_s=info["factorization_time"] / max(nf, 1),
                           shifted_edges=info["shifted_edges"], worst_probe_residual=info["worst_probe_residual"])
+        if method == "slq":
+            record.update(n_probe=info["n_probe"], lanczos_steps=info["lanczos_steps"],
+                          n_unresolved=len(info["unresolved"]))
         print(json.dumps(record, default=float))
 
 
@@ -136,6 +144,8 @@ def main(argv=None):
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per case")
     ap.add_argument("--out", default=str(OUT))
     ap.add_argument("--merge", action="store_true", help="keep the cases of --out that this run does not redo")
+    ap.add_argument("--slq", action="store_true",
+                    help="also run slq (stochastic Lanczos quadrature) and compare it with the exact counts")
     args = ap.parse_args(argv)
     if args.child:
         n, p, beta, method, backend, threads = args.child
@@ -143,6 +153,27 @@ def main(argv=None):
         return
     with _harness.pin_threads(args.threads):
         run(args)
+
+
+def compare_estimate(record, exact):
+    """An slq record against exact counts (dense or slicing) in the bins it resolved: z = (estimate - exact) / error."""
+    from pipeline.dos import dos_edges
+
+    est = np.array([np.nan if c is None else c for c in record["count"]], float)
+    err = np.array([np.nan if e is None else e for e in record["count_error"]], float)
+    ref = np.array(exact["count"], float)
+    ok = np.isfinite(est) & np.isfinite(err) & (err > 0)
+    edges = dos_edges(S_MIN, S_MAX, N_BINS)
+    on_one = int(np.argmin(np.abs(edges - 1.0)))
+    if abs(edges[on_one] - 1.0) < 1e-12 and 0 < on_one < est.size:
+        # the no-sliding cluster at exactly s = 1 sits on that edge: each method splits it its own way
+        ok[[on_one - 1, on_one]] = False
+    z = (est[ok] - ref[ok]) / err[ok]
+    return {"reference": exact["method"], "n_resolved": int(ok.sum()), "n_bins": int(est.size),
+            "modes_in_resolved_bins": int(ref[ok].sum()), "max_abs_z": float(np.max(np.abs(z))) if z.size else None,
+            "rms_z": float(np.sqrt(np.mean(z**2))) if z.size else None,
+            "median_relative_error": float(np.median(np.abs(est[ok] - ref[ok]) / np.maximum(ref[ok], 1)))
+            if z.size else None}
 
 
 def run(args):
@@ -173,7 +204,9 @@ def run(args):
     for n, section in plan:
         methods = [("dense", "")] if n <= args.dense_max else []
         methods += [("slicing", "auto")] if section == "crossover" else [("slicing", b) for b in backends]
-        dense = None
+        if args.slq:
+            methods += [("slq", "")]
+        dense = exact = None
         for method, backend in methods:
             rec = run_case(n, args.pressure, 1.0, method, backend, args.threads, args.timeout)
             rec["section"] = section
@@ -182,14 +215,23 @@ def run(args):
                 print(f"N={n} {method}@{backend}: FAILED {rec['failed']}", flush=True)
             else:
                 if method == "dense":
-                    dense = rec
+                    dense = exact = rec
+                elif method == "slq":
+                    if exact is not None:
+                        rec["against_exact"] = compare_estimate(rec, exact)
+                        rec["time_vs_exact"] = rec["wall_s"] / exact["wall_s"]
                 elif dense is not None:
                     rec["against_dense"] = compare(rec, dense)
                     rec["speedup_vs_dense"] = dense["wall_s"] / rec["wall_s"]
+                if method == "slicing" and (exact is None or exact["method"] == "dense" or
+                                            rec["wall_s"] < exact["wall_s"]):
+                    exact = rec  # the fastest exact counts are slq's reference and its time's yardstick
                 if method == "slicing" and n == TARGET_N:
                     rec["target_met"] = rec["wall_s"] <= TARGET_S
                 extra = (f", {rec['n_factorizations']} factorisations at {rec['per_factorization_s']:.3f} s"
                          if method == "slicing" else "")
+                if "against_exact" in rec:
+                    extra += f", against {rec['against_exact']['reference']}: {rec['against_exact']}"
                 print(f"N={n} {method}@{rec['backend']}: {rec['wall_s']:.2f} s{extra}, peak "
                       f"{rec['peak_rss_gib']:.2f} GiB, load {rec['loadavg_before'][0]:.1f}"
                       + (f", vs dense {rec['against_dense']}" if "against_dense" in rec else ""), flush=True)
