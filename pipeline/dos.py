@@ -781,6 +781,14 @@ def slq_counts(system: LinearSystem, edges, *, seed: int = 0, n_probe: int = SLQ
         estimates) with ``n_below_estimate``, ``n_above_estimate`` and their
         errors, ``backend``, ``wall_time``.
 
+    Notes
+    -----
+    ``count_error`` is the spread over probes (with the Hutchinson floor); it
+    does not include the bias of the m-node Gauss rule. At N = 256-1024 the
+    errors are calibrated, but at N = 16384 (``results/benchmarks/dos.json``)
+    a resolved bulk bin was 6 errors from the exact count: treat the estimates
+    as indicative and use ``slicing`` for numbers with error bars.
+
     Raises
     ------
     InputError
