@@ -747,6 +747,10 @@ def _gauss_nodes(alpha, beta, m):
     return theta, u[0] ** 2
 
 
+#: Modes (2N' - 1) up to which slq's errors were found calibrated (N = 256-1024 tested; wrong by 6 errors at 16384)
+SLQ_CALIBRATED_MODES = 2048
+
+
 def slq_counts(system: LinearSystem, edges, *, seed: int = 0, n_probe: int = SLQ_PROBES,
                lanczos_steps: int = SLQ_STEPS, memory: float = SLQ_MEMORY) -> DOSCounts:
     """Bin counts by stochastic Lanczos quadrature (Hutchinson + Gauss), with their errors (module docstring).
@@ -804,6 +808,11 @@ def slq_counts(system: LinearSystem, edges, *, seed: int = 0, n_probe: int = SLQ
             raise InputError(f"{name} must be an integer >= {low}, got {value!r}")
     pencil = _CondensedPencil(system)
     n = pencil.n
+    if n > SLQ_CALIBRATED_MODES:
+        # measured: at N = 16384 a resolved bulk bin was 6 errors off (results/benchmarks/dos.json)
+        warnings.warn(f"slq on {n} modes: above {SLQ_CALIBRATED_MODES} its errors were not found calibrated "
+                      f"(they omit the Gauss-rule bias); treat the counts as indicative, or use method='slicing'",
+                      JamrheoWarning, stacklevel=2)
     steps = int(min(lanczos_steps, n))
     rng = np.random.default_rng(seed)
     d, w = probe_covariance_operator(system)
