@@ -45,16 +45,15 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-import xarray as xr
 from threadpoolctl import threadpool_limits
 
 from pipeline import figures as fg
 from pipeline.analysis import finite_size as fs
 from pipeline.analysis.stats import NAN_ESTIMATE
-from pipeline.config import config_to_dict, multi_size, size_config, size_packings, study_sizes
+from pipeline.config import multi_size, size_config, size_packings, study_sizes
 from pipeline.errors import InputError, JamrheoError
-from pipeline.storage import atomic_path, provenance
+from pipeline.reporting import code_files, dataset_digest, md_table, open_merged, parameter_rows, write_report_files
+from pipeline.storage import provenance
 from pipeline.study import task_times, total_wall_time
 from pipeline.tasks import study_dir
 
@@ -83,8 +82,7 @@ _CONFIG_NAME = {"delta_z": "collapse", "collapse": "collapse", "collapse_sqrtp":
                 "dos_sqrtp": "dos"}
 
 #: The source files whose content enters the report's input hash.
-CODE_FILES = tuple(sorted((Path(__file__).resolve().parent / "analysis").glob("*.py"))) + (
-    Path(__file__).resolve(), Path(__file__).resolve().parent / "figures.py")
+CODE_FILES = code_files(__file__)
 
 
 class SizeInputs:
@@ -104,22 +102,6 @@ class SizeInputs:
         return "modes.nc" if self.modes is not None else "dos.nc" if self.dos is not None else "none"
 
 
-def _open(path):
-    path = Path(path)
-    if not path.exists():
-        return None
-    with xr.open_dataset(path, engine="netcdf4") as ds:
-        return ds.load()
-
-
-def _digest(ds, h):
-    for name in sorted(map(str, ds.variables)):
-        v = ds[name]
-        h.update(name.encode() + str(v.dims).encode())
-        values = np.ascontiguousarray(v.values)
-        h.update(values.tobytes() if values.dtype.kind != "O" else repr(values.tolist()).encode())
-
-
 def finite_size_inputs_hash(config, inputs, *, n_bootstrap, seed) -> str:
     """SHA-256 of the config, the bootstrap settings, every size's datasets (data, not attributes) and the code."""
     h = hashlib.sha256()
@@ -130,7 +112,7 @@ def finite_size_inputs_hash(config, inputs, *, n_bootstrap, seed) -> str:
             ds = getattr(size, name)
             h.update(f"N{size.n} {name} {ds is not None}".encode())
             if ds is not None:
-                _digest(ds, h)
+                dataset_digest(ds, h)
     for path in CODE_FILES:
         h.update(path.read_bytes())
     return h.hexdigest()
@@ -217,13 +199,6 @@ def _fmt(est, digits=3):
     return text
 
 
-def _md_table(header, rows):
-    def clean(x):
-        return str(x).replace("|", "\\|").replace("\n", " ")
-    return "\n".join(["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-                     + ["| " + " | ".join(clean(c) for c in r) + " |" for r in rows])
-
-
 def _size_table(sizes, per_size, extrapolations):
     rows = []
     for q in fs.QUANTITIES:
@@ -235,7 +210,7 @@ def _size_table(sizes, per_size, extrapolations):
         ex = extrapolations[q]
         lim = _fmt(ex.value) + ("" if ex.decided or not math.isfinite(ex.value.value) else " (not decided)")
         rows.append((LABELS[q], *cells, lim))
-    return _md_table(("quantity", *[f"N = {n}" for n in sizes], "N -> infinity"), rows)
+    return md_table(("quantity", *[f"N = {n}" for n in sizes], "N -> infinity"), rows)
 
 
 def _extrapolation_table(extrapolations):
@@ -248,7 +223,7 @@ def _extrapolation_table(extrapolations):
         rows.append((LABELS[q], _fmt(ex.value), "yes" if ex.decided else f"no: {ex.reason}",
                      ("drifts" if ex.drifts else "no significant drift") if ex.forms else "—",
                      forms or "—", excl or "none"))
-    return _md_table(("quantity", "x_inf (main form; syst = spread of the forms)", "decided?",
+    return md_table(("quantity", "x_inf (main form; syst = spread of the forms)", "decided?",
                       "drift with N (main-form a, 2 sigma)", "forms", "sizes left out"), rows)
 
 
@@ -273,7 +248,7 @@ def _collapse_section(c, reason):
         rows = [(lab + (" (main)" if i == 0 else ""), f"{c.variants.values['slope'][i]:.4f}"
                  if math.isfinite(c.variants.values['slope'][i]) else "—", c.variants.reasons[i] or "")
                 for i, lab in enumerate(c.variants.labels)]
-        md += ["Slope over the variants:", "", _md_table(("variant", "slope", "failure"), rows), ""]
+        md += ["Slope over the variants:", "", md_table(("variant", "slope", "failure"), rows), ""]
     return md
 
 
@@ -398,20 +373,6 @@ def _figures(inputs, per_size, extrapolations, collapse, fig_dir):
     return out
 
 
-def _parameters(config):
-    rows = []
-    for section, values in config_to_dict(config).items():
-        if section in ("source", "path", "name", "description"):
-            continue
-        if isinstance(values, dict):
-            for k, v in values.items():
-                rows.append((f"{section}.{k}", ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v)
-                             if isinstance(v, (list, tuple)) else v))
-        else:
-            rows.append((section, "none" if values is None else values))
-    return rows
-
-
 def _dos_source_note(s, r):
     d = r.results.get("dos")
     if s.spectrum is None:
@@ -486,7 +447,7 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
     inputs = []
     for n in sizes:
         d = study_dir(size_config(config, n), results_root)
-        inputs.append(SizeInputs(n, d, *(_open(d / f"{name}.nc") for name in ("gstar", "modes", "dos"))))
+        inputs.append(SizeInputs(n, d, *(open_merged(d / f"{name}.nc") for name in ("gstar", "modes", "dos"))))
     digest = finite_size_inputs_hash(config, inputs, n_bootstrap=n_bootstrap, seed=seed)
     cache_path, report_path, summary_path = root / "report_inputs.json", root / "report.md", root / "summary.json"
     if cache and cache_path.exists() and report_path.exists() and summary_path.exists():
@@ -544,7 +505,7 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
            "same analyses at every size, their drift with N and their limit N -> infinity. Units k = tau0 = 1. "
            f"Datasets: `{root}/N<n>/{{gstar,dos,modes}}.nc`; numbers also in `summary.json`.", ""]
     md += ["## The sizes", "",
-           _md_table(("N", "packings per pressure", "pressures", "p N^2 range", "D(s) from", "analyses (s)"),
+           md_table(("N", "packings per pressure", "pressures", "p N^2 range", "D(s) from", "analyses (s)"),
                      [(s.n, size_packings(config, s.n), len(config.ensemble.pressures),
                        f"{min(config.ensemble.pressures) * s.n**2:.3g} to "
                        f"{max(config.ensemble.pressures) * s.n**2:.3g}",
@@ -574,7 +535,7 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
             for n in sizes for a in fs.SIZE_ANALYSES]
     rows.append(("all sizes", "finite_size_collapse", "ok" if collapse is not None else "failed", f"{t_fss:.1f}",
                  collapse_reason))
-    md += [_md_table(("size", "analysis", "status", "time (s)", "reason"), rows), ""]
+    md += [md_table(("size", "analysis", "status", "time (s)", "reason"), rows), ""]
     other = [a for a in opts.run if a not in _CONFIG_NAME.values()]
     if other:
         md += [f"Not part of a finite-size report: {', '.join(other)} of `[analyses] run` (the single-size "
@@ -582,7 +543,7 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
     md += ["## Figures", ""]
     for fname, title, caption in figures:
         md += [f"### {title}", ""] + ([f"![{title}](figures/{fname})", ""] if fname else []) + [caption, ""]
-    md += ["## Study parameters", "", _md_table(("parameter", "value"), _parameters(config)), ""]
+    md += ["## Study parameters", "", md_table(("parameter", "value"), parameter_rows(config)), ""]
     md += ["## Provenance", "",
            f"- study wall time: {study_time:.1f} s on this machine" if study_time is not None else
            "- study wall time: not recorded in the study's run_log.jsonl",
@@ -605,16 +566,7 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
     if costs:
         md += ["", "Cost of the study's tasks as each task file records it (seconds of one task summed; wall "
                "time of the study is less with parallel workers):", "",
-               _md_table(("size", "task kind", "tasks", "wall s", "CPU s"), costs)]
+               md_table(("size", "task kind", "tasks", "wall s", "CPU s"), costs)]
     md += ["", "Config:", "", "```toml", config.source.rstrip(), "```", ""]
 
-    with atomic_path(summary_path) as tmp:
-        tmp.write_text(json.dumps(summ, indent=1, allow_nan=False) + "\n")
-    with atomic_path(report_path) as tmp:
-        tmp.write_text("\n".join(md))
-    with atomic_path(cache_path) as tmp:
-        tmp.write_text(json.dumps({"hash": digest, "figures": [f[0] for f in figures if f[0]],
-                                   "seconds": analysis_time}, indent=1) + "\n")
-    logger.info("wrote %s, %s and %d figures (%.1f s)", report_path, summary_path,
-                sum(1 for f in figures if f[0]), analysis_time)
-    return report_path
+    return write_report_files(root, summ, md, digest=digest, figures=figures, seconds=analysis_time)

@@ -60,11 +60,12 @@ import xarray as xr
 
 from pipeline import analysis as an
 from pipeline import figures as fg
-from pipeline.config import config_to_dict, multi_size
+from pipeline.config import multi_size
 from pipeline.errors import InputError, JamrheoError
 from pipeline.finite_size_report import write_finite_size_report
 from pipeline.packing_io import read_packing
-from pipeline.storage import atomic_path, provenance
+from pipeline.reporting import code_files, dataset_digest, md_table, open_merged, parameter_rows, write_report_files
+from pipeline.storage import provenance
 from pipeline.tasks import plan_tasks, study_dir
 
 logger = logging.getLogger(__name__)
@@ -211,14 +212,6 @@ def analysis_options(config) -> dict:
     out["nonaffinity_prestress"] = bool(na is not None and na.prestress)
     out["nonaffinity_packings"] = None if na is None else int(na.packings)
     return out
-
-
-def _open(path):
-    path = Path(path)
-    if not path.exists():
-        return None
-    with xr.open_dataset(path, engine="netcdf4") as ds:
-        return ds.load()
 
 
 def _packing_files(config, root, pressure=None, packings=None):
@@ -494,14 +487,6 @@ def _table_rows(outcomes, summ):
     return rows
 
 
-def _md_table(header, rows):
-    def clean(x):
-        return str(x).replace("|", "\\|").replace("\n", " ")
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(clean(c) for c in r) + " |" for r in rows]
-    return "\n".join(lines)
-
-
 def _variant_note(r):
     v = getattr(r, "variants", None)
     if v is None:
@@ -587,7 +572,7 @@ def _variants_section(outcomes):
             vals = [f"{v.values[c][i]:.4g}" if np.isfinite(v.values[c][i]) else "—" for c in cols]
             rows.append(((label + (" (main)" if i == 0 else "")), *vals, v.reasons[i] or ""))
         spread = "; ".join(f"{c}: {v.spread(c)[0]:.4g} to {v.spread(c)[1]:.4g}" for c in cols)
-        md += [f"**{name}** ({spread})", "", _md_table(("variant", *cols, "failure"), rows), ""]
+        md += [f"**{name}** ({spread})", "", md_table(("variant", *cols, "failure"), rows), ""]
     return md
 
 
@@ -599,7 +584,7 @@ def _scaling_section(outcomes, summ):
     r = o.result
     x = r.exponent
     md = ["## The scaling variable", "",
-          _md_table(("p/k", "Delta z (" + r.definition + ")", "local exponent d ln Delta z / d ln p"),
+          md_table(("p/k", "Delta z (" + r.definition + ")", "local exponent d ln Delta z / d ln p"),
                     [(f"{p:g}", _fmt(d, e), f"{s:.3f}" if np.isfinite(s) else "—")
                      for p, d, e, s in zip(r.table["pressure"].values, r.table["delta_z"].values,
                                            r.table["delta_z_error"].values, r.table["local_exponent"].values)]), ""]
@@ -652,7 +637,7 @@ def _crossover_section(outcomes):
              f"{th['width_decades'].values[i]:.2g}" if np.isfinite(th["width_decades"].values[i]) else "n/a")
             for i, b in enumerate(v["beta"].values)]
     md = [f"## Beta sweep at p/k = {r.pressure:g} (Delta z = {r.delta_z:.3g}, Delta z^2 = {r.delta_z**2:.2g})", "",
-          _md_table(("beta", "eta0 (k tau0)", "eta_inf (k tau0)", "d ln eta0/d ln beta", "d ln eta_inf/d ln beta",
+          md_table(("beta", "eta0 (k tau0)", "eta_inf (k tau0)", "d ln eta0/d ln beta", "d ln eta_inf/d ln beta",
                      f"shear-thinning window (decades of omega with d ln G'/d ln omega in "
                      f"[{r.slope_band[0]:g}, {r.slope_band[1]:g}])"), rows), ""]
     text = (f"The exponents are fitted over {r.strong_window[0]:.3g} < beta <= {r.strong_window[1]:g} "
@@ -681,7 +666,7 @@ def _tolerance_section():
     return ["### Tolerances of the predictions without a quoted error", "",
             "A prediction the paper states without an error is not treated as exact (with our small statistical "
             "errors any deviation would become many sigma); it gets the tolerance below, combined in quadrature "
-            "with our error.", "", _md_table(("quantity", "paper", "tolerance", "why"), rows), ""]
+            "with our error.", "", md_table(("quantity", "paper", "tolerance", "why"), rows), ""]
 
 
 # --------------------------------------------------------------------------- figures
@@ -864,38 +849,10 @@ def _provenance(datasets):
     return lines
 
 
-def _parameters(config):
-    d = config_to_dict(config)
-    rows = []
-    for section, values in d.items():
-        if section in ("source", "path", "name", "description"):
-            continue
-        if isinstance(values, dict):
-            for k, v in values.items():
-                rows.append((f"{section}.{k}", ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v)
-                             if isinstance(v, (list, tuple)) else v))
-        elif values is not None:
-            rows.append((section, values))
-        else:
-            rows.append((section, "none"))
-    return rows
-
-
 # --------------------------------------------------------------------------- safety and caching
 
 #: The source files whose content is part of the report's input hash (the analyses, the report, the figures).
-CODE_FILES = tuple(sorted((Path(__file__).resolve().parent / "analysis").glob("*.py"))) + (
-    Path(__file__).resolve(), Path(__file__).resolve().parent / "figures.py")
-
-
-def _dataset_digest(ds, h):
-    """Feed the data of ``ds`` (variables and coordinates, not the attributes) into the hash ``h``."""
-    for name in sorted(map(str, ds.variables)):
-        v = ds[name]
-        h.update(name.encode())
-        h.update(str(v.dims).encode())
-        values = np.ascontiguousarray(v.values)
-        h.update(values.tobytes() if values.dtype.kind != "O" else repr(values.tolist()).encode())
+CODE_FILES = code_files(__file__)
 
 
 def inputs_hash(config, datasets, *, n_bootstrap, seed, benchmarks=(), packing_files=()) -> str:
@@ -911,7 +868,7 @@ def inputs_hash(config, datasets, *, n_bootstrap, seed, benchmarks=(), packing_f
     for name in sorted(datasets):
         h.update(f"dataset {name}".encode())
         if datasets[name] is not None:
-            _dataset_digest(datasets[name], h)
+            dataset_digest(datasets[name], h)
     for path in sorted(str(p) for p in packing_files):
         h.update(f"packing {Path(path).name}".encode())
     for path in benchmarks:
@@ -984,14 +941,14 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     t0 = time.perf_counter()
     root = study_dir(config, results_root)
     fig_dir = root / "figures"
-    gstar, modes, dos = (_open(root / f"{n}.nc") for n in ("gstar", "modes", "dos"))
+    gstar, modes, dos = (open_merged(root / f"{n}.nc") for n in ("gstar", "modes", "dos"))
     opts = analysis_options(config)
     bench = [Path(benchmarks_dir) / n for n in ("response.json", "modes.json")]
     bench = [p for p in bench if p.exists()]
     sweep_files = ([f for _, _, f in _packing_files(config, root, pressure=config.beta_sweep.pressure,
                                                      packings=config.beta_sweep.packings)]
                    if config.beta_sweep is not None and "beta_crossover" in config.analyses.run else [])
-    prestress = _open(root / "modes_prestress.nc")   # Fig. 6's pre-stressed modes ([nonaffinity]), if any
+    prestress = open_merged(root / "modes_prestress.nc")   # Fig. 6's pre-stressed modes ([nonaffinity]), if any
     digest = inputs_hash(config, {"gstar": gstar, "modes": modes, "dos": dos, "modes_prestress": prestress},
                          n_bootstrap=n_bootstrap, seed=seed, benchmarks=bench, packing_files=sweep_files)
     cache_path = root / "report_inputs.json"
@@ -1034,7 +991,7 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     md += ["Reproducing B. P. Tighe, *Critical viscoelastic response in jammed solids*. Units k = tau0 = 1. "
            f"Datasets: `{root}/{{gstar,modes,dos}}.nc`; numbers also in `summary.json`.", ""]
     md += ["## The paper's numbers against this run", "",
-           _md_table(("quantity", "paper", "this run", "agrees?"), _table_rows(outcomes, summ)), "",
+           md_table(("quantity", "paper", "this run", "agrees?"), _table_rows(outcomes, summ)), "",
            "Errors: value ± total (stat = bootstrap standard deviation over packings, "
            f"{n_bootstrap} replicates resampled within each pressure; syst = the largest deviation of an analysis "
            "variant from the main value: fit windows, Delta z = z - 4 or z - z_iso, pressure subsets, listed "
@@ -1045,7 +1002,7 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     md += _scaling_section(outcomes, summ)
     md += _crossover_section(outcomes)
     md += ["## Analyses", "",
-           _md_table(("analysis", "status", "time (s)", "details"),
+           md_table(("analysis", "status", "time (s)", "details"),
                      [(o.name, o.status, f"{o.seconds:.1f}", _details(o)) for o in outcomes.values()]), ""]
     notes = [(o.name, n) for o in outcomes.values() for n in o.notes]
     if notes:
@@ -1063,7 +1020,7 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
         if fname:
             md += [f"![{title}](figures/{fname})", ""]
         md += [caption, ""]
-    md += ["## Study parameters", "", _md_table(("parameter", "value"), _parameters(config)), ""]
+    md += ["## Study parameters", "", md_table(("parameter", "value"), parameter_rows(config)), ""]
     md += ["## Provenance", "",
            f"- study wall time: {wall_time:.1f} s on this machine" if wall_time is not None else
            "- study wall time: not recorded (report made separately from the run)",
@@ -1072,13 +1029,4 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     md += _provenance({"gstar": gstar, "modes": modes, "dos": dos, "modes_prestress": prestress})
     md += ["", "Config:", "", "```toml", config.source.rstrip(), "```", ""]
 
-    with atomic_path(summary_path) as tmp:
-        tmp.write_text(json.dumps(summ, indent=1, allow_nan=False) + "\n")
-    with atomic_path(report_path) as tmp:
-        tmp.write_text("\n".join(md))
-    with atomic_path(cache_path) as tmp:
-        tmp.write_text(json.dumps({"hash": digest, "figures": [f[0] for f in figures if f[0]],
-                                   "seconds": analysis_time}, indent=1) + "\n")
-    logger.info("wrote %s, %s and %d figures (%.1f s)", report_path, summary_path,
-                sum(1 for f in figures if f[0]), analysis_time)
-    return report_path
+    return write_report_files(root, summ, md, digest=digest, figures=figures, seconds=analysis_time)

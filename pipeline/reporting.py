@@ -1,0 +1,105 @@
+r"""The pieces both reports share.
+
+The study report (:mod:`pipeline.report`) and the finite-size report
+(:mod:`pipeline.finite_size_report`) share: reading merged datasets, the
+digest of their data for the inputs hash, markdown tables, the config's
+parameter table and the atomic writing of ``report.md``, ``summary.json`` and
+``report_inputs.json``.
+
+Examples
+--------
+>>> print(md_table(("a", "b"), [(1, "x|y")]))
+| a | b |
+|---|---|
+| 1 | x\|y |
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from pipeline.config import config_to_dict
+from pipeline.storage import atomic_path
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["code_files", "dataset_digest", "md_table", "open_merged", "parameter_rows", "write_report_files"]
+
+_HERE = Path(__file__).resolve().parent
+
+
+def code_files(report_module: str) -> tuple[Path, ...]:
+    """The source files whose content enters a report's inputs hash.
+
+    The analyses, the figures, this module and the report module ``report_module`` (its ``__file__``).
+    """
+    return tuple(sorted((_HERE / "analysis").glob("*.py"))) + (
+        Path(report_module).resolve(), _HERE / "figures.py", Path(__file__).resolve())
+
+
+def open_merged(path):
+    """A merged dataset loaded into memory, or None if ``path`` does not exist."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    with xr.open_dataset(path, engine="netcdf4") as ds:
+        return ds.load()
+
+
+def dataset_digest(ds, h) -> None:
+    """Feed the data of ``ds`` (variables and coordinates, not the attributes) into the hash ``h``."""
+    for name in sorted(map(str, ds.variables)):
+        v = ds[name]
+        h.update(name.encode())
+        h.update(str(v.dims).encode())
+        values = np.ascontiguousarray(v.values)
+        h.update(values.tobytes() if values.dtype.kind != "O" else repr(values.tolist()).encode())
+
+
+def md_table(header, rows) -> str:
+    """A markdown table; ``|`` and newlines in the cells are escaped."""
+    def clean(x):
+        return str(x).replace("|", "\\|").replace("\n", " ")
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(clean(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def parameter_rows(config) -> list[tuple]:
+    """``(key, value)`` rows of every config setting but the study's name, description and source."""
+    rows = []
+    for section, values in config_to_dict(config).items():
+        if section in ("source", "path", "name", "description"):
+            continue
+        if isinstance(values, dict):
+            for k, v in values.items():
+                rows.append((f"{section}.{k}", ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v)
+                             if isinstance(v, (list, tuple)) else v))
+        else:
+            rows.append((section, "none" if values is None else values))
+    return rows
+
+
+def write_report_files(root, summary: dict, lines: list[str], *, digest: str, figures, seconds: float) -> Path:
+    """Write ``summary.json``, ``report.md`` and the cache ``report_inputs.json`` into ``root``, each atomically.
+
+    ``figures`` are ``(file name or None, ...)`` tuples; ``seconds`` the time of the analyses and figures.
+    Returns the path of ``report.md``.
+    """
+    root = Path(root)
+    summary_path, report_path = root / "summary.json", root / "report.md"
+    with atomic_path(summary_path) as tmp:
+        tmp.write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
+    with atomic_path(report_path) as tmp:
+        tmp.write_text("\n".join(lines))
+    with atomic_path(root / "report_inputs.json") as tmp:
+        tmp.write_text(json.dumps({"hash": digest, "figures": [f[0] for f in figures if f[0]],
+                                   "seconds": seconds}, indent=1) + "\n")
+    logger.info("wrote %s, %s and %d figures (%.1f s)", report_path, summary_path,
+                sum(1 for f in figures if f[0]), seconds)
+    return report_path
