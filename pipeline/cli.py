@@ -444,14 +444,22 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_status(args) -> int:
+    from pipeline.config import multi_size
     from pipeline.study import task_status
     from pipeline.tasks import study_dir
 
     config = _load_config(args.config)
-    status = task_status(config, results_root=args.results)
+    per_size = task_status(config, results_root=args.results, per_size=True)
+    status = {}
+    for (_, kind), (done, total) in per_size.items():
+        d, t = status.get(kind, (0, 0))
+        status[kind] = (d + done, t + total)
     print(f"study {config.name} ({study_dir(config, args.results)}):")
     for kind, (done, total) in status.items():
         print(f"  {kind:<9} {done:>6} done  {total - done:>6} remaining  (of {total})")
+    if multi_size(config):
+        for (n, kind), (done, total) in per_size.items():
+            print(f"  {f'N={n} {kind}':<16} {done:>6} done  {total - done:>6} remaining  (of {total})")
     done = sum(d for d, _ in status.values())
     total = sum(t for _, t in status.values())
     print(f"  {'all':<9} {done:>6} done  {total - done:>6} remaining  (of {total})")
@@ -547,7 +555,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--beta", type=_nonnegative_float, default=1.0, help="damping ratio (0 <= beta <= 1e12, default 1)")
     p.add_argument("--prestress", action="store_true", help="include the pre-stress term of eq. V")
     p.add_argument("--k", type=_positive_int, default=None, help="number of slowest modes (default: all, dense)")
-    p.add_argument("--method", choices=["dense", "lobpcg", "shift-invert"], default=None,
+    p.add_argument("--method", choices=["dense", "lobpcg", "shift-invert", "block-krylov"], default=None,
                    help="eigensolver (default: dense for all modes, shift-invert for --k, "
                         "the benchmark's fastest; lobpcg is the AMG-preconditioned alternative)")
     p.add_argument("--maxiter", type=_positive_int, default=None,

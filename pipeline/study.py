@@ -163,13 +163,19 @@ class RunSummary:
         return text + f", wall time {self.wall_time:.1f} s"
 
 
-def task_status(config: StudyConfig, results_root="results") -> dict[str, tuple[int, int]]:
-    """``{kind: (done, total)}`` without running anything."""
+def task_status(config: StudyConfig, results_root="results", *, per_size: bool = False) -> dict:
+    """``{kind: (done, total)}`` without running anything.
+
+    With ``per_size``, keyed by ``(n_particles, kind)`` instead (the sizes
+    of a finite-size study counted apart).
+    """
     root = study_dir(config, results_root)
     status = {}
+    one_size = study_sizes(config)[0]
     for task in plan_tasks(config):
-        done, total = status.get(task.kind, (0, 0))
-        status[task.kind] = (done + task_file_is_valid(root / task.relpath, task.key), total + 1)
+        key = (task.labels.get("n_particles", one_size), task.kind) if per_size else task.kind
+        done, total = status.get(key, (0, 0))
+        status[key] = (done + task_file_is_valid(root / task.relpath, task.key), total + 1)
     return status
 
 

@@ -150,6 +150,9 @@ def test_status_and_resume(finite_size, tmp_path):
             (tmp_path / "fs" / task.relpath).unlink()
     before = study.task_status(cfg, results_root=tmp_path)
     assert before["packing"] == (6, 8) and before["dos"] == (5, 8) and before["response"] == (6, 8)
+    per_size = study.task_status(cfg, results_root=tmp_path, per_size=True)
+    assert per_size[(32, "packing")] == (3, 4) and per_size[(64, "packing")] == (3, 4)
+    assert sum(per_size[(n, "dos")][0] for n in (32, 64)) == 5
     summary = study.run_study(cfg, results_root=tmp_path)
     assert (summary.done, summary.failed) == (2 + 2 * 2 + 1, 0)
     assert summary.skipped == len(tasks) - summary.done
