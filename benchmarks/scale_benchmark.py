@@ -65,6 +65,7 @@ from pipeline import linalg
 from pipeline.jamming import FIRE_DT, SKIN, initial_state, make_packing
 from pipeline.matrices import damping_matrix, linear_system, stiffness_matrix
 from pipeline.modes import relaxational_modes
+from pipeline.modes_methods import METHODS as MODES_METHODS
 from pipeline.packing import contact_geometry, contact_state, residual_floor
 from pipeline.packing_io import read_packing
 from pipeline.response import complex_shear_modulus
@@ -73,6 +74,10 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "benchmarks" / "scale.json"
 OMEGA = np.geomspace(1e-5, 1e2, 36)
 TOL = 1e-10
+#: The sparse eigensolvers timed in the modes section (those the package has).
+SPARSE_EIGENSOLVERS = ("shift-invert", "block-krylov")
+#: The eigensolver of the N = 65536 row (the fastest at N = 16384).
+LARGE_EIGENSOLVER = "shift-invert"
 logger = logging.getLogger("scale_benchmark")
 
 
@@ -102,14 +107,19 @@ def rounds(cases, repeat):
     """Run the zero-argument callables ``cases`` in ``repeat`` interleaved rounds.
 
     Returns name -> {"times", "median", "loads", "last"} (``last``: the
-    callable's last return value).
+    callable's last return value).  A callable that returns a dict with
+    ``"seconds"`` timed its own computation (set-up such as assembly
+    excluded): that time is used instead of the whole call's.
     """
     out = {name: {"times": [], "loads": []} for name in cases}
     for _ in range(repeat):
         for name, fn in cases.items():
             t0 = time.perf_counter()
             value = fn()
-            out[name]["times"].append(time.perf_counter() - t0)
+            took = time.perf_counter() - t0
+            if isinstance(value, dict) and "seconds" in value:
+                took = value.pop("seconds")
+            out[name]["times"].append(took)
             out[name]["loads"].append(load())
             out[name]["last"] = value
     for rec in out.values():
@@ -192,16 +202,22 @@ def handwritten_superlu_gstar(system, omega):
     return out
 
 
-def handwritten_full_superlu_gstar(system, omega):
-    """The issue's hand-written variant of the baseline, G* = 1/gamma at unit stress.
-
-    The full (u, theta, gamma) ``K + i omega B`` with one particle grounded,
-    ``splu(permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0)`` per frequency.
-    """
+def full_matrices(system):
+    """The full (u, theta, gamma) K and B with particle 0 grounded (its u_x, u_y: the rigid translations)."""
     g = system.geometry
     k_full, b_full = stiffness_matrix(g), damping_matrix(g, beta=system.beta)
-    keep = np.r_[2:k_full.shape[0]]  # ground particle 0 (its u_x, u_y): removes the rigid translations
-    k_full, b_full = k_full[keep][:, keep].tocsc(), b_full[keep][:, keep].tocsc()
+    keep = np.r_[2:k_full.shape[0]]
+    return k_full[keep][:, keep].tocsc(), b_full[keep][:, keep].tocsc()
+
+
+def handwritten_full_superlu_gstar(system, omega, full):
+    """The issue's hand-written variant of the baseline, G* = 1/gamma at unit stress.
+
+    The full (u, theta, gamma) ``K + i omega B`` (``full``, from
+    :func:`full_matrices`, assembled outside the timing like the project's
+    matrices), ``splu(permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0)`` per frequency.
+    """
+    k_full, b_full = full
     rhs = np.zeros(k_full.shape[0])
     rhs[-1] = system.volume  # sigma_hat = (0, ..., 0, Omega), sigma = 1
     out = np.empty(omega.size, complex)
@@ -214,9 +230,13 @@ def handwritten_full_superlu_gstar(system, omega):
 
 def _auto_gstar(system, backend):
     def run():
+        t0 = time.perf_counter()
+        fresh = linear_system(system.geometry, beta=system.beta)  # no cached factors; assembly not timed
+        t1 = time.perf_counter()
         with linalg.use_backend(backend):
-            r = complex_shear_modulus(linear_system(system.geometry, beta=system.beta), OMEGA, tol=TOL)
-        return {"method": r.requested, "backend": r.info.get("backend"), "shifts": r.info.get("shifts"),
+            r = complex_shear_modulus(fresh, OMEGA, tol=TOL)
+        return {"seconds": time.perf_counter() - t1, "assembly_s": t1 - t0,
+                "method": r.requested, "backend": r.info.get("backend"), "shifts": r.info.get("shifts"),
                 "basis_size": r.info.get("basis_size"), "max_residual": float(r.residual.max()),
                 "fallback": bool(r.fallback.any()), "modulus": r.modulus}
     return run
@@ -236,8 +256,9 @@ def gstar_section(repeat, quick=False):
         cases = {f"auto {be}": _auto_gstar(system, be) for be in linalg.available_backends()}
         if baseline == "handwritten":
             cases["hand-written SuperLU per omega"] = lambda: {"modulus": handwritten_superlu_gstar(system, OMEGA)}
+            full = full_matrices(system)
             cases["hand-written full-matrix SuperLU per omega (MMD_AT_PLUS_A, no pivoting)"] = lambda: {
-                "modulus": handwritten_full_superlu_gstar(system, OMEGA)}
+                "modulus": handwritten_full_superlu_gstar(system, OMEGA, full)}
         else:
             full = unit_matrix(geom)
             cases["unit"] = lambda: {"fill": time_unit(full)[1]}
@@ -266,11 +287,15 @@ def gstar_section(repeat, quick=False):
     return rows
 
 
-def _modes_case(system, backend, k):
+def _modes_case(system, backend, k, method="shift-invert"):
     def run():
+        t0 = time.perf_counter()
+        fresh = linear_system(system.geometry, beta=system.beta)  # no cached factors; assembly not timed
+        t1 = time.perf_counter()
         with linalg.use_backend(backend):
-            m = relaxational_modes(linear_system(system.geometry, beta=system.beta), k=k, method="shift-invert")
-        return {"backend": m.info.get("backend"), "max_residual": float(np.max(m.residual)),
+            m = relaxational_modes(fresh, k=k, method=method)
+        return {"seconds": time.perf_counter() - t1, "assembly_s": t1 - t0, "method": method,
+                "backend": m.info.get("backend"), "max_residual": float(np.max(m.residual)),
                 "slowest": float(m.eigenrate[0]), "fastest_of_k": float(m.eigenrate[-1]),
                 "iterations": int(m.iterations), "eigenrate": m.eigenrate}
     return run
@@ -282,7 +307,9 @@ def modes_section(repeat, k=200, n=16384):
     system = linear_system(geom, beta=1.0)
     full = unit_matrix(geom)
     cases = {"unit": lambda: {"fill": time_unit(full)[1]}}
-    cases.update({f"shift-invert {be}": _modes_case(system, be, k) for be in linalg.available_backends()})
+    for method in SPARSE_EIGENSOLVERS:
+        if method in MODES_METHODS:
+            cases.update({f"{method} {be}": _modes_case(system, be, k, method) for be in linalg.available_backends()})
     res = rounds(cases, repeat)
     unit = res["unit"]["median"]
     ref = None
@@ -418,8 +445,8 @@ def _child(task, n, k, path=None):
                "basis_size": r.info.get("basis_size"), "max_residual": float(r.residual.max()),
                "fallback": bool(r.fallback.any())}
     elif task == "modes":
-        m = relaxational_modes(system, k=k, method="shift-invert")
-        rec = {"backend": m.info.get("backend"), "max_residual": float(np.max(m.residual)),
+        m = relaxational_modes(system, k=k, method=LARGE_EIGENSOLVER)
+        rec = {"method": LARGE_EIGENSOLVER, "backend": m.info.get("backend"), "max_residual": float(np.max(m.residual)),
                "slowest": float(m.eigenrate[0]), "k": k}
     else:
         full = unit_matrix(system.geometry)
