@@ -83,6 +83,15 @@ Methods (:func:`relaxational_modes`; implemented in :mod:`pipeline.modes_methods
     shift-invert; ``info["polish_sweeps"]``).  scipy's warnings are caught
     and recorded in ``info["rounds"]``.  The benchmark
     (``benchmarks/modes_benchmark.py``) shows shift-invert 5-100x faster.
+``block-krylov``
+    Block shift-invert Lanczos on ``T = K_kk^-1 S`` (self-adjoint in the S
+    inner product) with the factorisations of ``shift-invert``: one
+    multi-right-hand-side K solve and one S application per block of
+    vectors, S-orthogonalisation against the whole basis (BLAS-3), the
+    relative residuals estimated from the block-Lanczos relation and checked
+    on the condensed pencil before return
+    (:func:`pipeline.modes_methods.block_krylov`).  At N = 16384 and k = 200
+    4x faster than ``shift-invert`` (``benchmarks/modes_benchmark.py --eig``).
 
 Every method's pairs are checked on the bordered sparse matrices; a pair
 whose relative residual exceeds ``tol`` raises
@@ -126,7 +135,7 @@ __all__ = [
 DENSE_MAX_PARTICLES = 8192
 #: Names of the eigensolvers of :func:`relaxational_modes`.
 MODES_METHODS = tuple(EIGENSOLVERS)
-_DEFAULT_TOL = {"dense": 1e-8, "lobpcg": 1e-8, "shift-invert": 1e-8}
+_DEFAULT_TOL = {"dense": 1e-8, "lobpcg": 1e-8, "shift-invert": 1e-8, "block-krylov": 1e-8}
 
 
 def dense_size_limit() -> int:
@@ -272,7 +281,7 @@ def relaxational_modes(
         From :func:`pipeline.matrices.linear_system`.
     k : int, optional
         Number of slowest modes; None = all ``2N' - 1`` (dense).
-    method : {"dense", "lobpcg", "shift-invert"}, optional
+    method : {"dense", "lobpcg", "shift-invert", "block-krylov"}, optional
         Default: ``dense`` if ``k`` is None, else ``shift-invert`` (5-100x
         faster than ``lobpcg`` at equal accuracy in ``results/benchmarks/modes.json``:
         scipy's LOBPCG stalls when rates are << 1).  ``dense`` with
@@ -282,7 +291,8 @@ def relaxational_modes(
         ``||K v - s B v|| / (||K v|| + |s| ||B v||)`` of every returned pair
         (default 1e-8).
     maxiter : int, optional
-        LOBPCG iterations per round (default 500) or ARPACK restarts.
+        LOBPCG iterations per round (default 500), ARPACK restarts, or the
+        largest block-krylov basis (operator applications).
     seed : int
         Seed of the random starting block (numpy Generator).
     driver : str
@@ -324,7 +334,8 @@ def relaxational_modes(
 
     if method == "dense":
         check_dense_size(system, "the dense eigensolver", "method='lobpcg' or 'shift-invert' with k")
-    options = {"dense": {"driver": driver}, "shift-invert": {"ncv": ncv}, "lobpcg": {"shift": lobpcg_shift}}[method]
+    options = {"dense": {"driver": driver}, "shift-invert": {"ncv": ncv}, "lobpcg": {"shift": lobpcg_shift},
+               "block-krylov": {}}[method]
     pairs = EIGENSOLVERS[method](system, k, tol=tol, maxiter=maxiter, seed=seed, **options)
     w, v, its, info = pairs.eigenrate, pairs.vectors, pairs.iterations, dict(pairs.info)
     if not np.all(np.isfinite(w)):

@@ -22,12 +22,16 @@ docstring of :mod:`pipeline.modes`.
 ``lobpcg``
     :func:`lobpcg`: scipy's LOBPCG with a pyamg preconditioner and a
     block-inverse-iteration polish.
+``block-krylov``
+    :func:`block_krylov`: block shift-invert Lanczos with full
+    S-reorthogonalisation, multi-right-hand-side solves, BLAS-3.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import time
 import warnings
 
 import numpy as np
@@ -41,7 +45,7 @@ from pipeline.matrices import LinearSystem, RotationCondensation, condensed_damp
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["EigenResult", "METHODS", "dense", "shift_invert", "lobpcg"]
+__all__ = ["EigenResult", "METHODS", "dense", "shift_invert", "lobpcg", "block_krylov"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -361,5 +365,377 @@ def _condensed_residual(kk, s_op, w, v):
     return np.linalg.norm(r, axis=0) / (np.linalg.norm(kv, axis=0) + np.abs(w) * np.linalg.norm(sv, axis=0))
 
 
+
+# ---------------------------------------------------------------------------------------------
+# block-krylov
+
+
+class _Basis:
+    """Growing S-orthonormal basis ``V`` with ``S V`` stored beside it (Fortran order: column blocks contiguous)."""
+
+    def __init__(self, n, capacity):
+        self.n = n
+        self.v = np.empty((n, capacity), order="F")
+        self.sv = np.empty((n, capacity), order="F")
+        self.m = 0
+
+    def append(self, v, sv):
+        c = v.shape[1]
+        if self.m + c > self.v.shape[1]:
+            cap = min(self.n, max(2 * self.v.shape[1], self.m + c))
+            for name in ("v", "sv"):
+                new = np.empty((self.n, cap), order="F")
+                new[:, :self.m] = getattr(self, name)[:, :self.m]
+                setattr(self, name, new)
+        self.v[:, self.m:self.m + c] = v
+        self.sv[:, self.m:self.m + c] = sv
+        self.m += c
+
+
+def _project_out(basis, w, lo, hi):
+    """One classical Gram-Schmidt pass in the S inner product: ``w -= V C``, ``C = (S V)^T w`` over columns lo:hi."""
+    c = basis.sv[:, lo:hi].T @ w
+    w -= basis.v[:, lo:hi] @ c
+    return c
+
+
+def _sym(a):
+    return 0.5 * (a + a.T)
+
+
+def _cholqr_step(w, sw, ell):
+    """``q = w L^-T``, ``S q = S w L^-T`` and ``R = L^T`` for the Cholesky factor L of ``w^T S w``."""
+    inv = scipy.linalg.solve_triangular(ell, np.eye(ell.shape[0]), lower=True, check_finite=False).T
+    return w @ inv, sw @ inv, ell.T.copy()
+
+
+def _s_orthonormalise(w, sw, rank, rng, basis):
+    """S-orthonormal ``Q`` (and ``S Q``) with ``w = Q R`` for a block already S-orthogonal to the basis.
+
+    An eigen-decomposition of the S-Gram matrix keeps the ``rank`` leading directions (fewer columns
+    than ``w`` only where the basis is about to span the whole space), followed by one Cholesky-QR
+    pass (CholQR2).  A direction at the roundoff floor of the Gram matrix (an exactly invariant
+    subspace, e.g. ``S = tau0 K`` at beta = 0) is replaced by a random one S-orthogonalised
+    against the basis, with a zero row in R.  Returns ``q, sq, r, kappa`` (kappa: condition number
+    of the kept part of ``w``), or raises :class:`SolverError` if S is not positive definite.
+    """
+    gram = w.T @ sw
+    gram = 0.5 * (gram + gram.T)
+    if rank == w.shape[1]:  # fast path: Cholesky QR twice (CholQR2) of a well-conditioned block
+        try:
+            ell = np.linalg.cholesky(gram)
+            d = np.diag(ell)
+            if d.min() > 1e-3 * d.max():
+                q, sq, r = _cholqr_step(w, sw, ell)
+                ell2 = np.linalg.cholesky(_sym(q.T @ sq))
+                q, sq, r2 = _cholqr_step(q, sq, ell2)
+                return q, sq, r2 @ r, float(d.max() / d.min()), 0
+        except np.linalg.LinAlgError:
+            pass
+    lam, vec = np.linalg.eigh(gram)
+    lam, vec = lam[::-1][:rank], vec[:, ::-1][:, :rank]
+    top = lam[0] if lam.size else 0.0
+    if not np.isfinite(top) or (top <= 0 and np.any(np.diag(gram) != 0)):
+        raise SolverError("block-krylov: the S-Gram matrix of a Krylov block is not positive: the condensed damping "
+                          "S is not positive definite (floppy contact network or an unjammed packing)")
+    floor = max(top, 0.0) * 1e-24
+    good = lam > floor
+    r = np.zeros((rank, w.shape[1]))
+    q = np.empty((w.shape[0], rank))
+    sq = np.empty_like(q)
+    inv = 1.0 / np.sqrt(lam[good])
+    q[:, good] = w @ (vec[:, good] * inv)
+    sq[:, good] = sw @ (vec[:, good] * inv)
+    r[good] = np.sqrt(lam[good])[:, None] * vec[:, good].T
+    bad = np.flatnonzero(~good)
+    if bad.size:  # deflation: random directions, S-orthogonal to the basis and to the kept ones
+        x = rng.standard_normal((w.shape[0], bad.size))
+        for _ in range(2):
+            _project_out(basis, x, 0, basis.m)
+            x -= q[:, good] @ (sq[:, good].T @ x)
+        q[:, bad] = x
+        sq[:, bad] = basis.apply_s(x)
+        # Cholesky-QR of the random part (its R does not enter the Krylov relation)
+        g = q[:, bad].T @ sq[:, bad]
+        ell = np.linalg.cholesky(0.5 * (g + g.T))
+        q[:, bad] = scipy.linalg.solve_triangular(ell, q[:, bad].T, lower=True).T
+        sq[:, bad] = scipy.linalg.solve_triangular(ell, sq[:, bad].T, lower=True).T
+    # second pass: Cholesky QR of the (nearly S-orthonormal) q
+    g = q.T @ sq
+    try:
+        ell = np.linalg.cholesky(0.5 * (g + g.T))
+    except np.linalg.LinAlgError:
+        raise SolverError("block-krylov: Cholesky-QR of a Krylov block failed: S is not positive definite "
+                          "(floppy contact network or an unjammed packing)") from None
+    q = scipy.linalg.solve_triangular(ell, q.T, lower=True, check_finite=False).T
+    sq = scipy.linalg.solve_triangular(ell, sq.T, lower=True, check_finite=False).T
+    r = ell.T @ r
+    kept = lam[good]
+    kappa = float(np.sqrt(kept[0] / kept[-1])) if kept.size else 1.0
+    return q, sq, r, kappa, int(bad.size)
+
+
+def _wanted_ritz(h, k):
+    """The k Ritz pairs of the symmetric ``h`` of largest ``|mu|``, ``|mu|`` descending."""
+    m = h.shape[0]
+    kk = min(k, m)
+    if kk < m:
+        mu, y = scipy.linalg.eigh(h, subset_by_index=[m - kk, m - 1], check_finite=False)
+        # no eigenvalue below -mu_k (an unstable packing): H + |mu_k| I positive definite
+        try:
+            np.linalg.cholesky(h + (abs(mu[0]) * (1 + 1e-12)) * np.eye(m))
+        except np.linalg.LinAlgError:
+            mu, y = scipy.linalg.eigh(h, check_finite=False)
+    else:
+        mu, y = scipy.linalg.eigh(h, check_finite=False)
+    order = np.argsort(-np.abs(mu))[:kk]
+    return mu[order], y[:, order]
+
+
+def _pencil_residual(kk, x, s, sx):
+    """Relative residual ``||K x - s S x|| / (||K x|| + |s| ||S x||)`` of each column on the condensed pencil."""
+    kx = np.asarray(kk @ x)
+    r = kx - sx * s[None, :]
+
+    def norm(a):
+        return np.sqrt(np.einsum("ij,ij->j", a, a))
+
+    return norm(r) / (norm(kx) + np.abs(s) * norm(sx))
+
+
+def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, seed: int = 0,
+                 block: int = 8, sketch: int = 64, reorth: float = 1e-12) -> EigenResult:
+    """The k rates of smallest ``|s|`` by block shift-invert Lanczos with full S-reorthogonalisation.
+
+    The pencil ``K_kk v = s S v`` of eqn:geneigprob is solved as the largest-``|mu|``
+    eigenproblem of ``T = K_kk^-1 S`` (``mu = 1/s``), self-adjoint in the S inner
+    product.  From a seeded random block of ``block`` vectors, each step applies
+    ``K_kk^-1`` (one multi-right-hand-side solve with the factorisation of
+    ``shift-invert``) to the stored ``S V_j`` of the newest block, S-orthogonalises
+    the result against the two newest blocks and then against the whole basis
+    (classical Gram-Schmidt with the stored ``S V``; a further pass where the test
+    "twice is enough" asks for one), applies S once to it and S-orthonormalises it
+    (Gram eigen-decomposition, then Cholesky QR).  So each step costs one K solve
+    and one S application on a block and BLAS-3 products with the basis; the
+    projected matrix ``H = V^T S K^-1 S V`` is symmetric.
+
+    Convergence is estimated from the block-Lanczos relation
+    ``T V = V H + V_{j+1} R_{j+1} E_j^T``: for a Ritz pair ``(mu, y)`` the purified
+    vector ``x = T V y / mu = V y + V_{j+1} R_{j+1} E_j^T y / mu`` (ARPACK's mode-3
+    purification) has ``K x - s S x = -s^2 S V_{j+1} R_{j+1} E_j^T y`` up to the
+    backward error of the K solves, so its relative residual is about
+    ``s ||S V_{j+1} R_{j+1} E_j^T y|| / (2 ||S x||)``, with ``||S x||`` from a random
+    sketch of ``S V``.  Checks are scheduled by extrapolating the worst estimate.
+    When the k wanted pairs' estimates reach ``tol / 100`` (as ARPACK in
+    ``shift-invert``) their Ritz vectors are formed and their true relative
+    residuals on the condensed pencil computed (one S application); a pair above
+    ``tol / 10`` (a vector at the rounding floor of very slow rates) gets one step of
+    inverse iteration, and if any is still above, the iteration goes on.
+
+    Parameters
+    ----------
+    system : LinearSystem
+    k : int
+        Number of modes, ``k <= 2N' - 1``.
+    tol : float
+        Target relative eigen-residual; the iteration stops at ``tol / 100`` (estimated)
+        and checks ``tol / 10`` (true).
+    maxiter : int, optional
+        Largest basis (operator applications), default ``min(n, max(6 k, k + 20 block))``.
+    seed : int
+        Seed of the random starting block and sketch.
+    block : int
+        Block size (vectors per K solve and S application).  Smaller blocks need a
+        smaller basis (N = 16384, k = 200: 608 vectors at 8, 704 at 16, 896 at 32),
+        larger ones cheaper solves per vector; 8 was fastest at N = 4096 and 16384.
+    sketch : int
+        Rows of the Gaussian sketches that estimate ``||S x||`` and ``||x||``.
+    reorth : float
+        Loss of S-orthogonality of a new block (its largest coefficient against the
+        basis over its S-norm) above which it is orthogonalised against the whole basis.
+
+    Returns
+    -------
+    EigenResult
+        ``iterations``: operator applications (one vector through ``K_kk^-1`` each,
+        refinement included); ``info``: block, basis size, steps, checks, extra
+        orthogonalisation passes, deflated directions, refined pairs, the worst
+        estimated and true condensed residuals, time per part.
+
+    Raises
+    ------
+    InputError
+        A bad ``block`` or a ``maxiter`` below k.
+    SolverError
+        K (or its strain Schur complement) is singular, or S is not positive definite.
+    ConvergenceError
+        The k pairs did not converge within ``maxiter`` operator applications.
+    """
+    t_start = time.perf_counter()
+    n = system.n_condensed
+    if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1:
+        raise InputError(f"block-krylov: block must be a positive integer, got {block!r}")
+    b = int(min(block, n))
+    limit = int(min(n, max(6 * k, k + 20 * b))) if maxiter is None else int(min(n, maxiter))
+    if limit < k:
+        raise InputError(f"block-krylov: maxiter = {maxiter} operator applications cannot give {k} eigenpairs")
+    timers = {"factor": 0.0, "solve": 0.0, "s": 0.0, "orth": 0.0, "check": 0.0, "vectors": 0.0}
+    t = time.perf_counter()
+    kinv = _BorderedStiffnessSolve(system)
+    s_op = condensed_damping_operator(system)
+    kk = system.condensed_stiffness()
+    timers["factor"] = time.perf_counter() - t
+
+    def apply_s(x):
+        t0 = time.perf_counter()
+        out = np.asarray(s_op.matmat(x))
+        timers["s"] += time.perf_counter() - t0
+        return out
+
+    def solve_k(x):
+        t0 = time.perf_counter()
+        out = kinv(x)
+        timers["solve"] += time.perf_counter() - t0
+        return out
+
+    target = tol * 1e-2
+    rng = np.random.default_rng(seed)
+    cap = min(n, limit + b)
+    basis = _Basis(n, cap)
+    basis.apply_s = apply_s
+    omega = rng.standard_normal((sketch, n)) / np.sqrt(sketch)
+    osv = np.empty((sketch, cap))  # sketch of S V
+    ov = np.empty((sketch, cap))  # sketch of V
+    k_norm = float(abs(kk).sum(axis=0).max())  # ||K||_1 >= ||K||_2 (symmetric)
+    x0 = rng.standard_normal((n, b))
+    q, sq, _, _, _ = _s_orthonormalise(x0, apply_s(x0), b, rng, basis)
+    hmat = np.zeros((cap, cap))
+    applications = steps = checks = extra_passes = deflated = refined = global_passes = 0
+    next_check = min(n, k + max(b, (3 * k) // 4))
+    history = []
+    converged = False
+    est = true = None
+    lo = 0
+    x = s_out = None
+    while True:
+        osv[:, basis.m:basis.m + q.shape[1]] = omega @ sq
+        ov[:, basis.m:basis.m + q.shape[1]] = omega @ q
+        basis.append(q, sq)
+        m_old = basis.m  # the T-image of the newest block [j0, m_old) is computed in this step
+        j0 = m_old - q.shape[1]
+        w = solve_k(basis.sv[:, j0:m_old])
+        applications += m_old - j0
+        t = time.perf_counter()
+        hcol = np.zeros((m_old, w.shape[1]))
+        hcol[lo:] = _project_out(basis, w, lo, m_old)  # local: the two newest blocks (three-term recurrence)
+        timers["orth"] += time.perf_counter() - t
+        sw = apply_s(w)
+        t = time.perf_counter()
+        # global: the coefficients against the whole basis measure the loss of S-orthogonality; they are
+        # removed (with S w updated alongside) only above ``reorth`` times the S-norm of w
+        for npass in range(4):
+            c_glob = basis.sv[:, :m_old].T @ w
+            wnorm = np.sqrt(np.maximum(np.einsum("ij,ij->j", w, sw), 0.0))
+            loss = np.abs(c_glob).max(axis=0) / np.maximum(wnorm, 1e-300)
+            if np.all(loss <= reorth):
+                break
+            w -= basis.v[:, :m_old] @ c_glob
+            hcol += c_glob
+            global_passes += 1
+            if np.all(loss <= 1e-3):  # "twice is enough": a pass that removed little leaves w orthogonal
+                sw -= basis.sv[:, :m_old] @ c_glob  # a small correction: its roundoff is negligible
+                break
+            sw = apply_s(w)  # afresh: an update by S V C would carry the roundoff of the larger w
+            extra_passes += 1
+        rank = min(w.shape[1], n - m_old)
+        if rank > 0:
+            q, sq, r, kappa, nbad = _s_orthonormalise(w, sw, rank, rng, basis)
+            deflated += nbad
+            if kappa > 1e4:  # an ill-conditioned block: its normalisation amplified the roundoff against V
+                c = _project_out(basis, q, 0, m_old)
+                sq = apply_s(q)  # afresh: q = w M carried the roundoff of S w amplified by kappa
+                q, sq, r2, _, _ = _s_orthonormalise(q, sq, rank, rng, basis)
+                hcol += c @ r  # w = q_old r = (V c + q_new r2) r
+                r = r2 @ r
+                extra_passes += 1
+            hmat[m_old:m_old + rank, j0:m_old] = r
+        hmat[:m_old, j0:m_old] = hcol
+        timers["orth"] += time.perf_counter() - t
+        steps += 1
+        lo = j0
+        last = rank == 0 or m_old + rank > limit
+        if not (last or m_old >= next_check):
+            continue
+        t = time.perf_counter()
+        checks += 1
+        h = hmat[:m_old, :m_old]
+        mu, y = _wanted_ritz(0.5 * (h + h.T), k)
+        rb = r @ y[j0:m_old] if rank > 0 else None
+        if rb is not None:
+            srb = sq @ rb
+            sz = np.sqrt(np.einsum("ij,ij->j", srb, srb)) / np.abs(mu)  # s ||S V_{j+1} R E^T y||
+            sxn = np.linalg.norm(osv[:, :m_old] @ y, axis=0)
+            est = sz / np.maximum(2.0 * sxn - sz, 1e-300)
+        else:
+            sxn = np.linalg.norm(osv[:, :m_old] @ y, axis=0)
+            est = np.zeros(mu.size)  # the basis spans the space: exact up to rounding
+        # the rounding floor of a vector of a slow rate: K applied to the roundoff eps |x| of x
+        # (sqrt(m) terms of the sum V y): stopping ignores it, the refinement below removes it
+        floor = (np.finfo(float).eps * np.sqrt(m_old) * k_norm * np.linalg.norm(ov[:, :m_old] @ y, axis=0)
+                 * np.abs(mu) / (2 * sxn))
+        krylov_est = est
+        krylov_worst = float(np.max(est)) if est.size else np.inf
+        est = np.maximum(est, floor)
+        worst = float(np.max(est)) if est.size else np.inf
+        timers["check"] += time.perf_counter() - t
+        history.append((m_old, krylov_worst))
+        logger.debug("block-krylov: basis %d, %d applications, worst estimated residual %.2e", m_old, applications,
+                     worst)
+        if mu.size == k and krylov_worst <= target:
+            t = time.perf_counter()
+            x = basis.v[:, :m_old] @ y
+            if rb is not None:
+                x += q @ (rb / mu)
+            s_out = 1.0 / mu
+            true = _pencil_residual(kk, x, s_out, apply_s(x))
+            redo = np.flatnonzero(~(true <= tol * 0.1))
+            if redo.size:  # at the rounding floor of a very slow rate: one step of inverse iteration
+                xr = solve_k(apply_s(x[:, redo])) * (1.0 / mu[redo])[None, :]
+                applications += redo.size
+                refined += redo.size
+                x[:, redo] = xr
+                true[redo] = _pencil_residual(kk, xr, s_out[redo], apply_s(xr))
+            timers["vectors"] += time.perf_counter() - t
+            if np.all(true <= tol * 0.1) or (last and np.all(true <= tol)):
+                converged = True
+                break
+            logger.info("block-krylov: %d of %d pairs above %.1e after refinement; iterating on",
+                        int(np.sum(~(true <= tol * 0.1))), k, tol * 0.1)
+        if last:
+            break
+        # next check: extrapolate log(estimate) linearly in the basis size, 1 to max(4, 96 / block) blocks ahead
+        ahead = 2 * b
+        if len(history) >= 2 and 0 < krylov_worst < history[-2][1] < np.inf:
+            (m1, w1), (m2, w2) = history[-2], history[-1]
+            slope = (np.log(w2) - np.log(w1)) / (m2 - m1)
+            ahead = (np.log(target) - np.log(krylov_worst)) / slope
+        next_check = m_old + int(np.clip(np.ceil(ahead / b), 1, max(4, 96 // b))) * b
+    if not converged:
+        nconv = int(np.sum(krylov_est <= target)) if est is not None else 0
+        raise ConvergenceError(
+            f"block-krylov did not converge: {nconv} of {k} eigenpairs reached the estimated residual {target:.1e} "
+            f"after {applications} operator applications (basis {basis.m} of {n}); raise maxiter or use "
+            f"method='dense'"
+        )
+    order = np.argsort(s_out)
+    info = {"block": b, "basis": int(basis.m), "steps": steps, "checks": checks, "extra_passes": extra_passes,
+            "deflated": deflated, "refined": refined, "global_passes": global_passes,
+            "estimated_residual": float(np.max(est)),
+            "condensed_residual": float(np.max(true)), "times": {a: round(v, 4) for a, v in timers.items()},
+            "wall": time.perf_counter() - t_start,
+            "backend": backend_names([kinv.lu, system.factors.get("B_phi_phi")])}
+    return EigenResult("block-krylov", s_out[order], x[:, order], applications, info)
+
+
 #: Name -> eigensolver, in the order of the error messages (``dense``, ``lobpcg``, ``shift-invert``).
-METHODS = {"dense": dense, "lobpcg": lobpcg, "shift-invert": shift_invert}
+METHODS = {"dense": dense, "lobpcg": lobpcg, "shift-invert": shift_invert, "block-krylov": block_krylov}
