@@ -352,18 +352,19 @@ def amg(system: LinearSystem, omega, *, tol: float = 1e-10, maxiter: int = 10, r
 # rational Krylov
 
 
-def _orthonormal(x, drop=1e-13):
+def _orthonormal(x, drop=1e-13, passes=2):
     """Orthonormal columns spanning the columns of ``x`` (n, c), c small.
 
-    Cholesky QR twice (two BLAS-3 passes, stable for a well-conditioned
-    ``x``); where the Gram matrix is ill-conditioned, Householder QR with
-    the columns whose ``|R_ii|`` is below ``drop`` (relative) dropped.
+    Cholesky QR ``passes`` times (BLAS-3, stable for a well-conditioned
+    ``x``; one pass leaves an error ~ eps cond(x)^2); where the Gram matrix
+    is ill-conditioned, Householder QR with the columns whose ``|R_ii|`` is
+    below ``drop`` (relative) dropped.
     """
     if x.shape[1] == 0:
         return x
     try:
         q = x
-        for _ in range(2):
+        for _ in range(passes):
             r = np.linalg.cholesky(q.T @ q).T
             d = np.abs(np.diag(r))
             if d.min() < 1e-6 * d.max():
@@ -379,11 +380,12 @@ def _orthonormal(x, drop=1e-13):
 class _Basis:
     """Growing orthonormal real basis V (stored by rows, ``vt = V^T``), K V, B V, ``V^T K V`` and ``V^T B V``."""
 
-    def __init__(self, k, b, capacity=64):
+    def __init__(self, k, b, capacity=128):
         self.k, self.b = k.tocsr(), b.tocsr()  # CSR: fast products with blocks of vectors
         self.m = 0
         n = k.shape[0]
-        self.vt, self.kvt, self.bvt = (np.empty((capacity, n)) for _ in range(3))
+        self.vt = np.empty((capacity, n))
+        self.kbt = np.empty((capacity, 2, n))  # K v_i and B v_i interleaved: one GEMM for the residuals
         self.kr = np.empty((capacity, capacity))
         self.br = np.empty((capacity, capacity))
 
@@ -391,10 +393,11 @@ class _Basis:
         cap = self.vt.shape[0]
         if need <= cap:
             return
-        new = max(need, 2 * cap)
-        for name in ("vt", "kvt", "bvt"):
-            arr = np.empty((new, self.vt.shape[1]))
-            arr[: self.m] = getattr(self, name)[: self.m]
+        new = max(need, cap + cap // 2)
+        for name in ("vt", "kbt"):
+            old = getattr(self, name)
+            arr = np.empty((new,) + old.shape[1:])
+            arr[: self.m] = old[: self.m]
             setattr(self, name, arr)
         for name in ("kr", "br"):
             arr = np.empty((new, new))
@@ -421,6 +424,7 @@ class _Basis:
         if self.m:
             for _ in range(2):
                 w -= vt.T @ (vt @ w)
+        nearly_in_span = self.m and np.linalg.norm(w, axis=0).min() < 1e-6
         out, done, start = [], [], 0
         room = self.vt.shape[1] - self.m  # an orthonormal basis of R^n has at most n columns
         for size in sizes:
@@ -437,13 +441,13 @@ class _Basis:
         if not done:
             return [(np.zeros((w.shape[0], 0)),) * 2 for _ in blocks]
         q = np.hstack(done)
-        if self.m:  # columns that were nearly in span(V) are mostly round-off once normalised
+        if nearly_in_span:  # such columns are mostly round-off once normalised: once more against V
             q = _orthonormal(q - vt.T @ (vt @ q), drop)
         rank = q.shape[1]
         m0, m1 = self.m, self.m + rank
         self._grow(m1)
         kq, bq = np.asarray(self.k @ q), np.asarray(self.b @ q)
-        self.vt[m0:m1], self.kvt[m0:m1], self.bvt[m0:m1] = q.T, kq.T, bq.T
+        self.vt[m0:m1], self.kbt[m0:m1, 0], self.kbt[m0:m1, 1] = q.T, kq.T, bq.T
         proj = self.vt[:m1] @ np.hstack([kq, bq])
         kr_new, br_new = proj[:, :rank], proj[:, rank:]
         self.kr[:m1, m0:m1] = kr_new
@@ -460,10 +464,13 @@ class _Basis:
 
     def residuals(self, omega, y, ks, bs):
         """True ``||A(omega) V y + a(omega)||`` for each column of y (m, F), from the stored K V and B V."""
-        kv, bv = self.kvt[: self.m], self.bvt[: self.m]
-        yr, yi = np.ascontiguousarray(y.real), np.ascontiguousarray(y.imag)
-        re = kv.T @ yr - bv.T @ (yi * omega[None, :]) + ks[:, None]
-        im = kv.T @ yi + bv.T @ (yr * omega[None, :]) + omega[None, :] * bs[:, None]
+        m, f = self.m, omega.size
+        coef = np.empty((m, 2, 2 * f))  # [K V, B V] times (Re, Im) of (1, i omega) y
+        coef[:, 0, :f], coef[:, 1, :f] = y.real, -omega[None, :] * y.imag
+        coef[:, 0, f:], coef[:, 1, f:] = y.imag, omega[None, :] * y.real
+        x = self.kbt[:m].reshape(2 * m, -1).T @ coef.reshape(2 * m, 2 * f)
+        re = x[:, :f] + ks[:, None]
+        im = x[:, f:] + omega[None, :] * bs[:, None]
         return np.sqrt(np.sum(re * re, axis=0) + np.sum(im * im, axis=0))
 
 
@@ -570,11 +577,10 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, m
             for _ in range(steps[s]):
                 x = lu.solve(rhs)
                 x = x / np.where((nx := np.linalg.norm(x, axis=0)) > 0, nx, 1.0)
-                if c:
+                if c:  # only to keep the sequence well conditioned: the round's end orthonormalises again
                     d = cols[:, :c]
-                    for _ in range(2):
-                        x = x - d @ (d.T @ x)
-                q = _orthonormal(x)
+                    x = x - d @ (d.T @ x)
+                q = _orthonormal(x, passes=1)
                 if q.shape[1] == 0 or c + q.shape[1] > cols.shape[1]:
                     break
                 cols[:, c:c + q.shape[1]] = q
