@@ -35,6 +35,27 @@ cache), and jax's (JIT warm-up at the same N, since XLA specialises on shapes).
 
 Run: ``.venv/bin/python benchmarks/packing_benchmark.py`` (full, writes
 results/benchmarks/packing.json and packing.png) or ``--quick``.
+
+``--targets`` runs instead the rows of the issue-11 targets and writes
+results/benchmarks/packing_targets.json (:func:`run_targets`):
+
+* N = 1024, p = 1e-4 on ``--seeds``: make_packing against the plain Numba FIRE
+  + bisection generator (``scale_benchmark.bisection_packing``: fixed-box FIRE,
+  bisection then secant in phi), CPU time of each and their ratio (target
+  >= 3x); one thread (both run the serial kernel at this N).
+* make_packing(N, 1e-4, seed=1) at ``--target-sizes`` (default 16384 and
+  65536; targets 30 s and 180 s wall on 2 cores) with ``--threads`` Numba
+  threads: wall and CPU time, FIRE steps and Newton iterations, seconds per
+  FIRE step and ns per particle per step, load before and after.
+* the cost of one FIRE step at each of those N, on the state of the made
+  packing (a fixed number of steps with an unreachable tolerance): the serial
+  kernel (``fire_minimize``) and the parallel one (``fire_minimize_parallel``)
+  at 1 and at ``--threads`` threads, ns per particle per step (minimum over
+  short repeats).
+
+Command of record (quiet machine, 2 cores)::
+
+    nice -n 0 .venv/bin/python benchmarks/packing_benchmark.py --targets --threads 2
 """
 
 from __future__ import annotations
@@ -503,6 +524,117 @@ def plot(record, path):
     plt.close(fig)
 
 
+# --------------------------------------------------------------------------- issue 11 targets
+TARGETS_OUT = ROOT / "results" / "benchmarks" / "packing_targets.json"
+
+
+def _with_threads(n_threads, fn):
+    """``fn()`` with Numba's thread count set to ``n_threads`` (restored after)."""
+    import numba
+
+    old = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(int(n_threads), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        return fn()
+    finally:
+        numba.set_num_threads(old)
+
+
+def fire_step_cost(pk, threads, steps=200, repeats=5):
+    """Cost (ns per particle per FIRE step) of both kernels on the state of packing ``pk``.
+
+    Each kernel runs ``steps`` steps ``repeats`` times from the packing's positions
+    (tolerance 1e-30: it never converges), minimum over the repeats.
+    """
+    n = pk.n_particles
+    radius = np.ascontiguousarray(pk.radius)
+    skin = SKIN * 2.0 * float(np.mean(radius))
+    out = {}
+    kernels = [("serial", jm.fire_minimize, 1), ("parallel", jm.fire_minimize_parallel, 1)]
+    if threads > 1:
+        kernels.append(("parallel", jm.fire_minimize_parallel, threads))
+    for name, kernel, th in kernels:
+        def one():
+            y = np.ascontiguousarray(pk.position.copy())
+            t = time.perf_counter()
+            _, done, _, _, _, rebuilds = kernel(y, radius, float(pk.box_length), 0.0, float(pk.pressure), True,
+                                                float(n), 1e-30, 1e-30, FIRE_DT, steps, skin,
+                                                np.zeros_like(y), np.zeros(6))
+            return (time.perf_counter() - t) / max(done, 1), rebuilds
+        _with_threads(th, one)  # compiled / cache loaded outside the timing
+        best = min(_with_threads(th, one)[0] for _ in range(repeats))
+        out[f"{name}_{th}thread"] = {"s_per_step": best, "ns_per_particle_step": best / n * 1e9,
+                                     "threads": th}
+    return out
+
+
+def run_targets(args):
+    """The issue-11 rows (module docstring, ``--targets``); writes ``args.targets_out``."""
+    import numba
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from scale_benchmark import bisection_packing
+
+    record = {"benchmark": "packing targets (issue 11)", **_harness.run_info(PACKAGES[:3]),
+              "numba_threads": {"requested": args.threads, "available": numba.config.NUMBA_NUM_THREADS,
+                                "threading_layer_note": "numba.threading_layer() after the first parallel call"},
+              "pressure": 1e-4, "rows": {}}
+
+    def save():
+        record["loadavg_end"] = _harness.load_average()
+        _harness.write_json(record, args.targets_out)
+
+    make_packing(64, 1e-2, seed=1)  # compiled / cache loaded outside the timings
+    _with_threads(args.threads, lambda: make_packing(8192, 1e-2, seed=1))  # the parallel kernel too
+    record["numba_threads"]["threading_layer"] = numba.threading_layer()
+    bisection_packing(64, 1e-2, 1)
+    rows = []
+    for seed in args.seeds:
+        row = {"seed": seed}
+        for name, fn in (("make_packing", lambda: make_packing(1024, 1e-4, seed=seed)),
+                         ("fire_bisection", lambda: bisection_packing(1024, 1e-4, seed))):
+            load0 = _harness.load_average()[0]
+            t, c = time.perf_counter(), time.process_time()
+            out = _with_threads(1, fn)
+            row[name] = {"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - c,
+                         "load_start": load0, "load_end": _harness.load_average()[0]}
+            if name == "make_packing":
+                row[name].update(steps=out.n_iterations, residual=out.residual,
+                                 newton=out.meta["newton_iterations"])
+            else:
+                row[name].update(out)
+        row["speedup_cpu"] = row["fire_bisection"]["cpu_s"] / row["make_packing"]["cpu_s"]
+        rows.append(row)
+        print(f"N=1024 seed {seed}: make_packing {row['make_packing']['cpu_s']:.2f} s cpu, "
+              f"fire+bisection {row['fire_bisection']['cpu_s']:.2f} s cpu ({row['speedup_cpu']:.1f}x)",
+              flush=True)
+        record["rows"]["N1024_vs_fire_bisection"] = rows
+        save()
+    record["rows"]["N1024_speedup_cpu_total"] = (sum(r["fire_bisection"]["cpu_s"] for r in rows)
+                                                 / sum(r["make_packing"]["cpu_s"] for r in rows))
+    for n in args.target_sizes:
+        load0 = _harness.load_average()
+        t, c = time.perf_counter(), time.process_time()
+        pk = _with_threads(args.threads, lambda: make_packing(n, 1e-4, seed=1))
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        row = {"N": n, "threads": args.threads, "wall_s": wall, "cpu_s": cpu,
+               "fire_steps": pk.n_iterations, "newton_iterations": pk.meta["newton_iterations"],
+               "s_per_fire_step": wall / pk.n_iterations,
+               "ns_per_particle_step": wall / pk.n_iterations / n * 1e9,
+               "residual": pk.residual, "residual_floor": pk.meta["residual_floor"],
+               "pressure_rel_error": pk.pressure / 1e-4 - 1.0,
+               "load_start": load0, "load_end": _harness.load_average(),
+               "target_wall_s": {16384: 30.0, 65536: 180.0}.get(n)}
+        print(f"N={n}: {wall:.1f} s wall, {cpu:.1f} s cpu, {pk.n_iterations} FIRE steps, "
+              f"{row['ns_per_particle_step']:.1f} ns/particle/step, {args.threads} threads", flush=True)
+        row["fire_step_cost"] = fire_step_cost(pk, args.threads)
+        print(f"   step cost: {row['fire_step_cost']}", flush=True)
+        record["rows"][f"N{n}"] = row
+        save()
+    save()
+    print(f"wrote {args.targets_out}; load average at end: {record['loadavg_end']}")
+
+
 # --------------------------------------------------------------------------- main
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -516,9 +648,21 @@ def main(argv=None):
                     help="time limit (s) of each fixed-box minimisation (peer and ours); "
                          "also capped at 3x our make_packing time (min 10 s)")
     ap.add_argument("--no-peer", action="store_true", help="skip jax-md")
+    ap.add_argument("--targets", action="store_true",
+                    help="the issue-11 target rows instead (module docstring); writes --targets-out")
+    ap.add_argument("--targets-out", type=Path, default=TARGETS_OUT)
+    ap.add_argument("--threads", type=int, default=2,
+                    help="Numba threads of the make_packing target rows (--targets)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3],
+                    help="seeds of the N = 1024 comparison with FIRE + bisection (--targets)")
+    ap.add_argument("--target-sizes", type=int, nargs="+", default=[16384, 65536],
+                    help="N of the make_packing target rows (--targets)")
     args = ap.parse_args(argv)
     with _harness.pin_threads():  # before jax is imported: it reads XLA_FLAGS then
-        run(args)
+        if args.targets:
+            run_targets(args)
+        else:
+            run(args)
 
 
 def run(args):

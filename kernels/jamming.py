@@ -23,7 +23,7 @@ Conventions
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # FIRE 2.0 parameters, Guenole et al., Comp. Mat. Sci. 175, 109584 (2020), table 1.
 FIRE_N_DELAY = 20
@@ -356,6 +356,409 @@ def verlet_forces(y, radius, box, scale, pi, pj, fy):
     return virial, fsum, nc, energy
 
 
+#: particles per block of the parallel loops: sums over particles are formed per block in a
+#: fixed order and then added block by block, so that they do not depend on the thread count
+BLOCK = 256
+#: pairs per block of the parallel pair sums (same reason)
+PAIR_BLOCK = 4096
+
+
+@njit(cache=True)
+def incidence_table(n, pi, pj):
+    """For every particle, the pairs of a Verlet list it belongs to, padded to a fixed width.
+
+    Parameters
+    ----------
+    n : int
+    pi, pj : (P,) int64
+        Verlet list (:func:`neighbour_pairs`).
+
+    Returns
+    -------
+    slot : (N, K) int32
+        The pairs of particle i in ascending order, as 2 p for the first particle
+        of pair p and 2 p + 1 for the second, padded with 2 P (a pair with no
+        force, :func:`gather_forces`); K the largest number of pairs of a particle.
+    """
+    deg = np.zeros(n, dtype=np.int64)
+    for p in range(pi.shape[0]):
+        deg[pi[p]] += 1
+        deg[pj[p]] += 1
+    width = 1
+    for i in range(n):
+        if deg[i] > width:
+            width = deg[i]
+    npair = pi.shape[0]
+    slot = np.full((n, width), 2 * npair, dtype=np.int32)
+    fill = np.zeros(n, dtype=np.int64)
+    for p in range(npair):
+        i = pi[p]
+        j = pj[p]
+        slot[i, fill[i]] = 2 * p
+        fill[i] += 1
+        slot[j, fill[j]] = 2 * p + 1
+        fill[j] += 1
+    return slot
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _pair_terms(y, radius, box, scale, pi, pj, gxy, fdf):
+    """Per pair of the Verlet list: ``gxy[p]`` = (f/r) r_ij and ``fdf[p]`` = (f r, f), zero if not in contact.
+
+    Branch-free (vectorisable); ``gxy`` has a last row P of zeros (padding).
+    """
+    half = 0.5 * box
+    for p in prange(pi.shape[0]):
+        i = pi[p]
+        j = pj[p]
+        dx = _min_image(y[i, 0], y[j, 0], box, half) * scale
+        dy = _min_image(y[i, 1], y[j, 1], box, half) * scale
+        d2 = dx * dx + dy * dy
+        s = radius[i] + radius[j]
+        d = np.sqrt(d2)
+        touch = d2 < s * s
+        f = s - d if touch else 0.0
+        g = f / d if touch else 0.0
+        gxy[p, 0] = g * dx
+        gxy[p, 1] = g * dy
+        fdf[p, 0] = f * d
+        fdf[p, 1] = f
+
+
+@njit(cache=True, parallel=True)
+def _pair_sums(fdf, sums):
+    """``sums[b, :3]``: sum f r, sum f and the number of contacts of pairs ``b * PAIR_BLOCK`` ..
+
+    Four interleaved partial sums per block (fixed order, so deterministic).
+    """
+    npair = fdf.shape[0]
+    for b in prange(sums.shape[0]):
+        v = np.zeros(4)
+        f = np.zeros(4)
+        c = np.zeros(4)
+        for p in range(b * PAIR_BLOCK, min(npair, (b + 1) * PAIR_BLOCK)):
+            lane = p & 3
+            v[lane] += fdf[p, 0]
+            f[lane] += fdf[p, 1]
+            c[lane] += 1.0 if fdf[p, 1] > 0.0 else 0.0
+        sums[b, 0] = (v[0] + v[1]) + (v[2] + v[3])
+        sums[b, 1] = (f[0] + f[1]) + (f[2] + f[3])
+        sums[b, 2] = (c[0] + c[1]) + (c[2] + c[3])
+
+
+@njit(cache=True, parallel=True)
+def _gather_blocks(slot, gxy, fy, vy, sums):
+    """Net forces by gather (each particle sums its own pairs in their order) and block sums.
+
+    ``sums[b, 3:]`` of block b (particles ``b * BLOCK`` ..): P = F.v, |v|^2, the
+    largest |F|^2 and sum |F|^2.
+    """
+    n = fy.shape[0]
+    width = slot.shape[1]
+    for b in prange(sums.shape[0]):
+        p_sum = 0.0
+        vv_sum = 0.0
+        f2_max = 0.0
+        ff_sum = 0.0
+        for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
+            ax = 0.0
+            ay = 0.0
+            for k in range(width):
+                e = slot[i, k]
+                q = e >> 1
+                s = 2.0 * (e & 1) - 1.0  # -1: i is the first particle of pair q
+                ax += s * gxy[q, 0]
+                ay += s * gxy[q, 1]
+            fy[i, 0] = ax
+            fy[i, 1] = ay
+            p_sum += ax * vy[i, 0] + ay * vy[i, 1]
+            vv_sum += vy[i, 0] * vy[i, 0] + vy[i, 1] * vy[i, 1]
+            f2 = ax * ax + ay * ay
+            ff_sum += f2
+            if f2 > f2_max:
+                f2_max = f2
+        sums[b, 3] = p_sum
+        sums[b, 4] = vv_sum
+        sums[b, 5] = f2_max
+        sums[b, 6] = ff_sum
+
+
+@njit(cache=True)
+def gather_forces(y, radius, box, scale, pi, pj, slot, gxy, fdf, fy, vy, sums, psums):
+    """Net contact forces over a Verlet list, in parallel (the force evaluation of FIRE).
+
+    The same forces as :func:`verlet_forces`, bit for bit (each particle adds
+    its pair forces in the order of the list), computed as pair terms
+    (:func:`_pair_terms`, in parallel over pairs) gathered per particle
+    (:func:`_gather_blocks`, in parallel over blocks of ``BLOCK`` particles):
+    deterministic and independent of the number of threads, since every sum
+    over particles is formed per block in a fixed order and then block by block.
+
+    Parameters
+    ----------
+    y, radius, box, scale, pi, pj : as for :func:`verlet_forces`
+    slot : the table of :func:`incidence_table` for ``pi``, ``pj``
+    gxy : (P + 1, 2) float64
+        Work array; its last row must be zero.
+    fdf : (P, 2) float64
+        Work array.
+    fy : (N, 2) float64
+        Output: the real net contact force on every particle.
+    vy : (N, 2) float64
+        Velocities (for the power P = F.v).
+    sums : (ceil(N / BLOCK), 7) float64
+        Work array.
+    psums : (ceil(P / PAIR_BLOCK), 3) float64
+        Work array.
+
+    Returns
+    -------
+    virial, fsum : float
+        sum_c f_c r_c and sum_c f_c over the contacts.
+    n_contacts : int
+    power : float
+        sum_i F_i . v_i.
+    vnorm2 : float
+        sum_i |v_i|^2.
+    fmax2 : float
+        max_i |F_i|^2.
+    fnorm2 : float
+        sum_i |F_i|^2.
+    """
+    _pair_terms(y, radius, box, scale, pi, pj, gxy, fdf)
+    _gather_blocks(slot, gxy, fy, vy, sums)
+    _pair_sums(fdf, psums)
+    virial = 0.0
+    fsum = 0.0
+    contacts = 0.0
+    for b in range(psums.shape[0]):
+        virial += psums[b, 0]
+        fsum += psums[b, 1]
+        contacts += psums[b, 2]
+    power = 0.0
+    vnorm2 = 0.0
+    fmax2 = 0.0
+    fnorm2 = 0.0
+    for b in range(sums.shape[0]):
+        power += sums[b, 3]
+        vnorm2 += sums[b, 4]
+        if sums[b, 5] > fmax2:
+            fmax2 = sums[b, 5]
+        fnorm2 += sums[b, 6]
+    return virial, fsum, int(contacts), power, vnorm2, fmax2, fnorm2
+
+
+@njit(cache=True, parallel=True)
+def _fire_update_blocks(y, vy, fy, y_build, scale, dt, alpha, mix, back, out):
+    """One FIRE position update, with the half step back first if ``back``.
+
+    ``out[b]``: the largest squared displacement in block b since the last list build.
+    """
+    n = y.shape[0]
+    for b in prange(out.shape[0]):
+        disp2 = 0.0
+        for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
+            vx = vy[i, 0]
+            vz = vy[i, 1]
+            if back:
+                y[i, 0] -= 0.5 * dt * vx
+                y[i, 1] -= 0.5 * dt * vz
+                vx = 0.0
+                vz = 0.0
+            fx = scale * fy[i, 0]
+            fz = scale * fy[i, 1]
+            vx = (1.0 - alpha) * (vx + dt * fx) + mix * fx
+            vz = (1.0 - alpha) * (vz + dt * fz) + mix * fz
+            vy[i, 0] = vx
+            vy[i, 1] = vz
+            y[i, 0] += dt * vx
+            y[i, 1] += dt * vz
+            ddx = y[i, 0] - y_build[i, 0]
+            ddy = y[i, 1] - y_build[i, 1]
+            dd = ddx * ddx + ddy * ddy
+            if dd > disp2:
+                disp2 = dd
+        out[b] = disp2
+
+
+@njit(cache=True)
+def fire_minimize_parallel(
+    y,
+    radius,
+    box_ref,
+    log_strain,
+    p_target,
+    box_dof,
+    box_mass,
+    ftol,
+    ptol,
+    dt0,
+    max_steps,
+    skin,
+    vy,
+    ctrl,
+):
+    """:func:`fire_minimize` in parallel: the same arguments, results and FIRE 2.0 rules.
+
+    Forces by :func:`gather_forces` and the update by :func:`_fire_update_blocks`,
+    both in parallel over blocks of ``BLOCK`` particles, every sum formed per block
+    in a fixed order and then block by block: the trajectory does not depend on
+    the number of threads (Numba's, ``NUMBA_NUM_THREADS`` or
+    ``numba.set_num_threads``). It is not bit for bit the trajectory of
+    :func:`fire_minimize`, whose sums run over pairs and particles in one order.
+    Starting the parallel loops costs some microseconds per step, so that this
+    pays off only at large N (``pipeline.jamming.PARALLEL_MIN_N``).
+    """
+    n = y.shape[0]
+    dt_max = FIRE_DT_MAX_FACTOR * dt0
+    dt_min = FIRE_DT_MIN_FACTOR * dt0
+    if ctrl[1] == 0.0:  # a fresh start
+        for i in range(n):
+            vy[i, 0] = 0.0
+            vy[i, 1] = 0.0
+        ctrl[0] = 0.0
+        ctrl[1] = dt0
+        ctrl[2] = FIRE_ALPHA_START
+        ctrl[3] = 0.0
+        ctrl[4] = 0.0
+        ctrl[5] = 0.0
+    ve = ctrl[0]
+    dt = ctrl[1]
+    alpha = ctrl[2]
+    n_pos = int(ctrl[3])
+    n_neg = int(ctrl[4])
+    total = int(ctrl[5])
+    eps = log_strain
+    sqm = np.sqrt(box_mass)
+    fy = np.empty((n, 2))
+    nblock = (n + BLOCK - 1) // BLOCK
+    sums = np.empty((nblock, 7))
+    disp_block = np.empty(nblock)
+    rmin = 1e300
+    rmax = 0.0
+    for i in range(n):
+        rmin = min(rmin, radius[i])
+        rmax = max(rmax, radius[i])
+    smin = 2.0 * rmin
+    smax = 2.0 * rmax
+
+    _wrap(y, box_ref)
+    scale = np.exp(eps)
+    if 0.5 * box_ref * scale <= smax + skin:
+        return eps, 0, STATUS_BOX_TOO_SMALL, np.inf, 0.0, 0
+    pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
+    slot = incidence_table(n, pi, pj)
+    gxy = np.zeros((pi.shape[0] + 1, 2))
+    fdf = np.empty((pi.shape[0], 2))
+    psums = np.empty(((pi.shape[0] + PAIR_BLOCK - 1) // PAIR_BLOCK, 3))
+    y_build = y.copy()
+    s_build = scale
+    n_rebuilds = 1
+
+    virial, fsum, nc, power_y, vv, fmax2, ff = gather_forces(y, radius, box_ref, scale, pi, pj, slot,
+                                                             gxy, fdf, fy, vy, sums, psums)
+    area = (box_ref * scale) ** 2
+    steps = 0
+    status = STATUS_MAX_STEPS
+    ratio = np.inf
+    pressure = virial / (2.0 * area)
+    while True:
+        # ---- convergence test on the current state
+        pressure = virial / (2.0 * area)
+        if nc > 0:
+            ratio = np.sqrt(fmax2) / (fsum / nc)
+        else:
+            ratio = np.inf
+        if box_dof:
+            if ratio < ftol and abs(pressure / p_target - 1.0) < ptol:
+                status = STATUS_CONVERGED
+                break
+        else:
+            if nc == 0:
+                status = STATUS_UNJAMMED
+                break
+            if ratio < ftol:
+                status = STATUS_CONVERGED
+                break
+        if steps >= max_steps:
+            status = STATUS_MAX_STEPS
+            break
+        steps += 1
+        total += 1
+        # generalised forces: scale * F on y, (virial - 2 p A)/sqrt(m) on eta
+        fe = (virial - 2.0 * p_target * area) / sqm if box_dof else 0.0
+        power = scale * power_y + ve * fe
+        back = False
+        if power > 0.0:
+            n_pos += 1
+            n_neg = 0
+            if n_pos > FIRE_N_DELAY:
+                dt = min(dt * FIRE_F_INC, dt_max)
+                alpha *= FIRE_F_ALPHA
+        else:
+            n_pos = 0
+            n_neg += 1
+            if n_neg > FIRE_N_NEG_MAX:
+                status = STATUS_STALLED
+                break
+            if total >= FIRE_N_DELAY:
+                if dt * FIRE_F_DEC >= dt_min:
+                    dt *= FIRE_F_DEC
+                alpha = FIRE_ALPHA_START
+            # half step back, stop (done in the update below)
+            back = True
+            eps -= 0.5 * dt * ve / sqm
+            ve = 0.0
+        # semi-implicit Euler with FIRE mixing: |v|^2 after the Euler step from the sums
+        # of the force evaluation, |v + dt s F|^2 = |v|^2 + 2 dt s F.v + (dt s)^2 |F|^2
+        ve += dt * fe
+        ds2 = dt * dt * scale * scale * ff
+        if back:
+            vnorm2 = ve * ve + ds2
+        else:
+            vnorm2 = ve * ve + max(0.0, vv + 2.0 * dt * scale * power_y + ds2)
+        fnorm2 = fe * fe + scale * scale * ff
+        if fnorm2 > 0.0:
+            mix = alpha * np.sqrt(vnorm2 / fnorm2)
+        else:
+            mix = 0.0
+        _fire_update_blocks(y, vy, fy, y_build, scale, dt, alpha, mix, back, disp_block)
+        disp2 = 0.0
+        for b in range(nblock):
+            if disp_block[b] > disp2:
+                disp2 = disp_block[b]
+        ve = (1.0 - alpha) * ve + mix * fe
+        eps += dt * ve / sqm
+        scale = np.exp(eps)
+        area = (box_ref * scale) ** 2
+        # Verlet-list validity under displacement and box scaling
+        ratio_s = scale / s_build
+        margin = min(smin * (ratio_s - 1.0), smax * (ratio_s - 1.0)) + skin * ratio_s
+        if 2.0 * scale * np.sqrt(disp2) >= margin:
+            if 0.5 * box_ref * scale <= smax + skin:
+                status = STATUS_BOX_TOO_SMALL
+                break
+            _wrap(y, box_ref)
+            pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
+            slot = incidence_table(n, pi, pj)
+            gxy = np.zeros((pi.shape[0] + 1, 2))
+            fdf = np.empty((pi.shape[0], 2))
+            psums = np.empty(((pi.shape[0] + PAIR_BLOCK - 1) // PAIR_BLOCK, 3))
+            y_build[:, :] = y
+            s_build = scale
+            n_rebuilds += 1
+        virial, fsum, nc, power_y, vv, fmax2, ff = gather_forces(y, radius, box_ref, scale, pi, pj,
+                                                                 slot, gxy, fdf, fy, vy, sums, psums)
+    _wrap(y, box_ref)
+    ctrl[0] = ve
+    ctrl[1] = dt
+    ctrl[2] = alpha
+    ctrl[3] = n_pos
+    ctrl[4] = n_neg
+    ctrl[5] = total
+    return eps, steps, status, ratio, pressure, n_rebuilds
+
+
 @njit(cache=True)
 def fire_minimize(
     y,
@@ -386,6 +789,8 @@ def fire_minimize(
 
     Converged when max_i |F_i| / mean contact force < ftol and (if
     ``box_dof``) |p / p_target - 1| < ptol.
+
+    Serial; :func:`fire_minimize_parallel` is the same minimisation in parallel.
 
     Parameters
     ----------

@@ -26,7 +26,11 @@ function of this module:
    target stage on average, ``results/benchmarks/packing_notes.md``).
    Each stage is one FIRE
    minimisation run as chunked kernel calls that carry FIRE's state over,
-   so that ``progress`` is called every ~0.2 s.
+   so that ``progress`` is called every ~0.2 s. From N = ``PARALLEL_MIN_N``
+   on the kernel runs in parallel over Numba's threads
+   (:func:`kernels.jamming.fire_minimize_parallel`: forces gathered per
+   particle, sums per fixed block of particles, so the packing does not
+   depend on the number of threads; :func:`fire_kernel`).
 3. Newton polish of the enthalpy over the non-rattlers and the box
    log-strain: the sparse Hessian (the stiffness of eqn:V with its
    pre-stress term, bordered by the box row, :func:`enthalpy_system`), one
@@ -113,6 +117,9 @@ NEWTON_MAX_ITER = 12
 FIRE_CHUNK_WORK = 8_000_000
 #: minimum FIRE steps per kernel call
 FIRE_CHUNK_MIN = 200
+#: from this N on FIRE runs in parallel (:func:`fire_kernel`); below, starting the parallel
+#: loops costs more than they gain (results/benchmarks/packing_notes.md)
+PARALLEL_MIN_N = 8192
 
 
 # --------------------------------------------------------------------------- state
@@ -352,6 +359,16 @@ def _wrap(position: np.ndarray, box: float) -> np.ndarray:
     return position
 
 
+def fire_kernel(n: int):
+    """The FIRE kernel of N disks: the parallel one from ``PARALLEL_MIN_N`` on, else the serial one.
+
+    :func:`kernels.jamming.fire_minimize_parallel` gives the same trajectory
+    with any number of threads, but not the serial kernel's (its sums are
+    ordered differently), so a packing depends on N and the seed only.
+    """
+    return _jm.fire_minimize_parallel if n >= PARALLEL_MIN_N else _jm.fire_minimize
+
+
 def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, budget: int,
                 stage: str = "fire"):
     """FIRE 2.0 on the enthalpy at ``p_goal`` until residual < ftol and |p/p_goal - 1| < ptol.
@@ -364,10 +381,11 @@ def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, bu
     kernel's (status, residual).
     """
     chunk = max(FIRE_CHUNK_MIN, FIRE_CHUNK_WORK // state.n_particles)
+    kernel = fire_kernel(state.n_particles)
     state.fire_control[1] = 0.0  # dt = 0: a fresh start
     done = 0
     while True:
-        log_strain, steps, status, ratio, pressure, _ = _jm.fire_minimize(
+        log_strain, steps, status, ratio, pressure, _ = kernel(
             state.reference, state.radius, state.box_reference, state.log_strain, p_goal, True,
             state.box_mass, ftol, ptol, FIRE_DT, min(chunk, budget - done), state.skin, state.velocity,
             state.fire_control)

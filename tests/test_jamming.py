@@ -253,3 +253,68 @@ def test_box_too_small_for_minimum_image_rejected():
 def test_too_few_steps_raise_convergence_error():
     with pytest.raises(ConvergenceError, match="did not converge"):
         make_packing(64, 1e-4, seed=0, max_steps=50)
+
+
+# --------------------------------------------------------------------------- parallel FIRE (issue 11)
+def _with_threads(n_threads, fn):
+    """``fn()`` with Numba's thread count set to ``n_threads`` (restored after)."""
+    import numba
+
+    old = numba.get_num_threads()
+    numba.set_num_threads(min(n_threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        return fn()
+    finally:
+        numba.set_num_threads(old)
+
+
+def test_gather_forces_equal_the_serial_force_loop_bit_for_bit():
+    state, _ = initial_state(700, seed=5)  # 3 blocks of BLOCK particles
+    y, radius, box = state.reference, state.radius, state.box_reference
+    scale = 0.97  # compressed: many contacts
+    pi, pj = jm.neighbour_pairs(y, radius, box, scale, state.skin)
+    slot = jm.incidence_table(700, pi, pj)
+    assert slot.shape[0] == 700 and np.all(slot[:, -1] <= 2 * pi.shape[0])
+    fy, fy_gather = np.empty_like(y), np.empty_like(y)
+    vy = np.random.default_rng(0).standard_normal(y.shape)
+    virial, fsum, nc, _ = jm.verlet_forces(y, radius, box, scale, pi, pj, fy)
+    out = jm.gather_forces(y, radius, box, scale, pi, pj, slot, np.zeros((pi.shape[0] + 1, 2)),
+                           np.empty((pi.shape[0], 2)), fy_gather, vy,
+                           np.empty((3, 7)), np.empty((1, 3)))
+    assert np.array_equal(fy, fy_gather)  # each particle adds its pairs in the list's order
+    assert out[2] == nc > 700
+    assert out[0] == pytest.approx(virial, rel=1e-13) and out[1] == pytest.approx(fsum, rel=1e-13)
+    assert out[3] == pytest.approx(np.sum(fy * vy), rel=1e-12)
+    assert out[4] == pytest.approx(np.sum(vy * vy), rel=1e-13)
+    assert out[5] == np.max(np.sum(fy ** 2, axis=1))
+    assert out[6] == pytest.approx(np.sum(fy ** 2), rel=1e-13)
+
+
+def test_parallel_fire_does_not_depend_on_the_thread_count(monkeypatch):
+    """The same seed gives a bit-identical packing with 1 and 2 Numba threads (parallel kernel forced)."""
+    import pipeline.jamming as pj
+
+    monkeypatch.setattr(pj, "PARALLEL_MIN_N", 0)
+    assert pj.fire_kernel(600) is jm.fire_minimize_parallel
+    one = _with_threads(1, lambda: make_packing(600, 1e-3, seed=2))
+    two = _with_threads(2, lambda: make_packing(600, 1e-3, seed=2))
+    assert np.array_equal(one.position, two.position) and one.box_length == two.box_length
+    assert one.n_iterations == two.n_iterations
+    assert one.meta["newton_iterations"] == two.meta["newton_iterations"]
+    info = describe_packing(one)
+    assert info["residual"] < _residual_bound(one) and abs(info["pressure"] / 1e-3 - 1) < 0.01
+
+
+def test_parallel_fire_kernel_minimises_like_the_serial_one():
+    """Both kernels take the same state to the same residual; their trajectories differ only by round-off."""
+    state, _ = initial_state(512, seed=3)
+    runs = {}
+    for kernel in (jm.fire_minimize, jm.fire_minimize_parallel):
+        y, v, ctrl = state.reference.copy(), np.zeros_like(state.reference), np.zeros(6)
+        out = _with_threads(2, lambda: kernel(y, state.radius, state.box_reference, 0.0, 1e-2, True,
+                                              512.0, 1e-4, 1e-3, 0.05, 100_000, state.skin, v, ctrl))
+        assert out[2] == jm.STATUS_CONVERGED and out[3] < 1e-4
+        assert abs(out[4] / 1e-2 - 1) < 1e-3
+        runs[kernel.__name__] = out
+    a, b = runs["fire_minimize"], runs["fire_minimize_parallel"]
+    assert a[0] == pytest.approx(b[0], abs=1e-4)  # the same box within the pressure tolerance
