@@ -411,8 +411,8 @@ class _Basis:
         orthogonalised against V together (block classical Gram-Schmidt,
         twice: four BLAS-3 passes over V per call), then one after the other
         against the new columns of the blocks before them, column order kept
-        (Cholesky QR; columns that were in the span to round-off are dropped);
-        one more pass over V for what was nearly in its span.  Returns, for
+        (Householder QR; columns that were in the span to round-off are
+        dropped); then all once more against V (Cholesky QR).  Returns, for
         each block, its new orthonormal columns and B times them (the last
         columns continue that shift's Krylov sequence).
         """
@@ -424,7 +424,6 @@ class _Basis:
         if self.m:
             for _ in range(2):
                 w -= vt.T @ (vt @ w)
-        nearly_in_span = self.m and np.linalg.norm(w, axis=0).min() < 1e-6
         out, done, start = [], [], 0
         room = self.vt.shape[1] - self.m  # an orthonormal basis of R^n has at most n columns
         for size in sizes:
@@ -434,14 +433,17 @@ class _Basis:
                 d = np.hstack(done)
                 for _ in range(2):
                     wi = wi - d @ (d.T @ wi)
-            q = _orthonormal(wi, drop)[:, : max(0, room - sum(x.shape[1] for x in done))]
+            q, r = np.linalg.qr(wi)  # Householder: orthonormal even where wi is nearly rank deficient
+            q = q[:, np.abs(np.diag(r)) > drop][:, : max(0, room - sum(x.shape[1] for x in done))]
             out.append(q.shape[1])
             if q.shape[1]:
                 done.append(q)
         if not done:
             return [(np.zeros((w.shape[0], 0)),) * 2 for _ in blocks]
         q = np.hstack(done)
-        if nearly_in_span:  # such columns are mostly round-off once normalised: once more against V
+        if self.m:
+            # columns that were nearly in the span carry its rounding, amplified by their normalisation
+            # (measured: 1e-6 of V after a block whose remainders were 1e-5): once more against V, once per round
             q = _orthonormal(q - vt.T @ (vt @ q), drop)
         rank = q.shape[1]
         m0, m1 = self.m, self.m + rank
