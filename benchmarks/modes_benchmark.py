@@ -19,6 +19,16 @@ results/benchmarks/packings/.  Writes results/benchmarks/modes.json (incremental
 results/benchmarks/modes.png.
 
 Run: ``.venv/bin/python benchmarks/modes_benchmark.py [--sizes 256 1024 4096 16384] [--threads 2]``
+
+``--eig`` (issue 11, item 3) instead times ``block-krylov`` against ``shift-invert`` for the 200
+slowest eigenrates at p = 1e-4, beta = 1, N in ``--sizes`` (default 4096 16384), with every
+installed factorisation backend, in units of one hand-written real SuperLU factorisation of the
+full K + B (``splu(K_full + B_full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0)``) timed in the
+same interleaved rounds (median of ``--repeat``), load averages recorded; the worst relative
+difference of the two methods' eigenrates and their residuals.  Writes
+``results/benchmarks/modes_eig.json``::
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/modes_benchmark.py --eig --repeat 3
 """
 
 from __future__ import annotations
@@ -26,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 import time
 import traceback
 import warnings
@@ -237,6 +248,68 @@ def plot(record, path):
     fig.savefig(path, dpi=120)
 
 
+def eig_section(sizes, repeat, backends=None, k=200, methods=("block-krylov", "shift-invert")):
+    """block-krylov vs shift-invert, k slowest at p = 1e-4, beta = 1, in units (module docstring)."""
+    import os
+
+    import scipy.sparse.linalg as spla
+
+    from pipeline import linalg
+    from pipeline.matrices import damping_matrix, linear_system, stiffness_matrix
+    from pipeline.modes import relaxational_modes
+    from pipeline.packing import contact_geometry
+
+    rows = []
+    backends = backends or list(linalg.available_backends())
+    for n in sizes:
+        packing, _ = cached_packing(n, 1e-4)
+        geom = contact_geometry(packing)
+        full = (stiffness_matrix(geom) + damping_matrix(geom, beta=1.0)).tocsc()
+        for backend in backends:
+            times = {m: [] for m in ("unit",) + tuple(methods)}
+            loads = {m: [] for m in times}
+            last = {}
+            with linalg.use_backend(backend):
+                for _ in range(repeat):
+                    for name in times:
+                        if name == "unit":
+                            t0 = time.perf_counter()
+                            spla.splu(full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0)
+                        else:
+                            system = linear_system(geom, beta=1.0)  # fresh: factorisations inside the timing
+                            t0 = time.perf_counter()
+                            last[name] = relaxational_modes(system, k=k, method=name, seed=1)
+                        times[name].append(time.perf_counter() - t0)
+                        loads[name].append(os.getloadavg()[0])
+            unit = float(np.median(times["unit"]))
+            row = {"n": n, "backend": backend, "k": k, "unit_s": unit, "unit_times": times["unit"], "methods": {}}
+            for name in methods:
+                modes = last[name]
+                med = float(np.median(times[name]))
+                row["methods"][name] = {
+                    "median_s": med, "units": med / unit, "times": times[name], "loads": loads[name],
+                    "iterations": modes.iterations, "max_residual": float(modes.residual.max()),
+                    "info": {a: b for a, b in modes.info.items() if a not in ("rounds",)}}
+            if len(methods) == 2:
+                a, b = (last[m].eigenrate for m in methods)
+                row["worst_relative_difference"] = float(np.max(np.abs(a / b - 1)))
+            rows.append(row)
+            print(f"  eig N={n} {backend}: unit {unit:.3f} s; "
+                  + "; ".join(f"{m} {r['median_s']:.2f} s = {r['units']:.1f} units" for m, r in row["methods"].items())
+                  + f"; rates differ by {row.get('worst_relative_difference', float('nan')):.1e}", flush=True)
+    return rows
+
+
+def eig_main(args):
+    out = OUT / "modes_eig.json"
+    record = {**_harness.run_info(("numpy", "scipy")), "blas_threads": args.threads,
+              "loads_before": _harness.load_average()}
+    record["rows"] = eig_section(args.sizes, args.repeat, args.backends)
+    record["loads_after"] = _harness.load_average()
+    _harness.write_json(record, out)
+    print(f"wrote {out}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 1024, 4096, 16384])
@@ -250,9 +323,14 @@ def main(argv=None):
     ap.add_argument("--out", default=str(OUT / "modes.json"))
     ap.add_argument("--merge", action="store_true",
                     help="keep the cases of an existing --out file that this run does not redo")
+    ap.add_argument("--eig", action="store_true", help="block-krylov vs shift-invert in units (module docstring)")
+    ap.add_argument("--repeat", type=int, default=3, help="--eig: interleaved rounds (median)")
+    ap.add_argument("--backends", nargs="+", default=None, help="--eig: factorisation backends (default: all)")
     args = ap.parse_args(argv)
+    if args.eig and "--sizes" not in (sys.argv[1:] if argv is None else argv):
+        args.sizes = [4096, 16384]
     with _harness.pin_threads(args.threads):
-        run(args)
+        eig_main(args) if args.eig else run(args)
 
 
 def run(args):
