@@ -18,6 +18,11 @@ Conventions
   to the (small) result, not to the box length.  This matters: at p = 1e-6
   contact forces are ~1e-6 and the force residual is resolved down to
   ~eps * L only.
+* The parallel kernels (``parallel=True``, :func:`fire_minimize_parallel`
+  and its helpers) never reduce across threads: each particle gathers its
+  own pair terms in a fixed order, and every sum is formed per fixed block
+  (``BLOCK`` particles; pairs in as many blocks) and then block by block, so
+  their results do not depend on the number of threads.
 """
 
 from __future__ import annotations
@@ -359,8 +364,6 @@ def verlet_forces(y, radius, box, scale, pi, pj, fy):
 #: particles per block of the parallel loops: sums over particles are formed per block in a
 #: fixed order and then added block by block, so that they do not depend on the thread count
 BLOCK = 256
-#: pairs per block of the parallel pair sums (same reason)
-PAIR_BLOCK = 4096
 
 
 @njit(cache=True)
@@ -402,10 +405,11 @@ def incidence_table(n, pi, pj):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _pair_terms(y, radius, box, scale, pi, pj, gxy, fdf):
-    """Per pair of the Verlet list: ``gxy[p]`` = (f/r) r_ij and ``fdf[p]`` = (f r, f), zero if not in contact.
+def _pair_terms(y, radius, box, scale, pi, pj, gx, gy, fd, ff):
+    """Per pair p of the Verlet list: (gx, gy)[p] = (f/r) r_ij, fd[p] = f r, ff[p] = f (zero if not in contact).
 
-    Branch-free (vectorisable); ``gxy`` has a last row P of zeros (padding).
+    Branch-free, one array per term (the loop vectorises); ``gx`` and ``gy``
+    have a last entry P of zero (padding).
     """
     half = 0.5 * box
     for p in prange(pi.shape[0]):
@@ -419,43 +423,58 @@ def _pair_terms(y, radius, box, scale, pi, pj, gxy, fdf):
         touch = d2 < s * s
         f = s - d if touch else 0.0
         g = f / d if touch else 0.0
-        gxy[p, 0] = g * dx
-        gxy[p, 1] = g * dy
-        fdf[p, 0] = f * d
-        fdf[p, 1] = f
+        gx[p] = g * dx
+        gy[p] = g * dy
+        fd[p] = f * d
+        ff[p] = f
 
 
-@njit(cache=True, parallel=True)
-def _pair_sums(fdf, sums):
-    """``sums[b, :3]``: sum f r, sum f and the number of contacts of pairs ``b * PAIR_BLOCK`` ..
+@njit(cache=True)
+def _pair_block_sums(fd, ff, lo, hi, sums, b):
+    """``sums[b, :3]``: sum f r, sum f and the number of contacts of the pairs lo .. hi - 1.
 
-    Four interleaved partial sums per block (fixed order, so deterministic).
+    Four interleaved partial sums (a fixed order, so deterministic).
     """
-    npair = fdf.shape[0]
-    for b in prange(sums.shape[0]):
-        v = np.zeros(4)
-        f = np.zeros(4)
-        c = np.zeros(4)
-        for p in range(b * PAIR_BLOCK, min(npair, (b + 1) * PAIR_BLOCK)):
-            lane = p & 3
-            v[lane] += fdf[p, 0]
-            f[lane] += fdf[p, 1]
-            c[lane] += 1.0 if fdf[p, 1] > 0.0 else 0.0
-        sums[b, 0] = (v[0] + v[1]) + (v[2] + v[3])
-        sums[b, 1] = (f[0] + f[1]) + (f[2] + f[3])
-        sums[b, 2] = (c[0] + c[1]) + (c[2] + c[3])
+    v0 = v1 = v2 = v3 = 0.0
+    f0 = f1 = f2 = f3 = 0.0
+    c = 0
+    p = lo
+    while p + 4 <= hi:
+        v0 += fd[p]
+        v1 += fd[p + 1]
+        v2 += fd[p + 2]
+        v3 += fd[p + 3]
+        f0 += ff[p]
+        f1 += ff[p + 1]
+        f2 += ff[p + 2]
+        f3 += ff[p + 3]
+        c += (ff[p] > 0.0) + (ff[p + 1] > 0.0) + (ff[p + 2] > 0.0) + (ff[p + 3] > 0.0)
+        p += 4
+    while p < hi:
+        v0 += fd[p]
+        f0 += ff[p]
+        c += ff[p] > 0.0
+        p += 1
+    sums[b, 0] = (v0 + v1) + (v2 + v3)
+    sums[b, 1] = (f0 + f1) + (f2 + f3)
+    sums[b, 2] = c
 
 
 @njit(cache=True, parallel=True)
-def _gather_blocks(slot, gxy, fy, vy, sums):
+def _gather_blocks(slot, gx, gy, fd, ff, fy, vy, sums):
     """Net forces by gather (each particle sums its own pairs in their order) and block sums.
 
     ``sums[b, 3:]`` of block b (particles ``b * BLOCK`` ..): P = F.v, |v|^2, the
-    largest |F|^2 and sum |F|^2.
+    largest |F|^2 and sum |F|^2; ``sums[b, :3]``: sum f r, sum f and the number of
+    contacts of the pairs ``b * m`` .. ``(b + 1) * m`` with m = ceil(P / blocks)
+    (:func:`_pair_block_sums`), in the same parallel loop.
     """
     n = fy.shape[0]
     width = slot.shape[1]
-    for b in prange(sums.shape[0]):
+    nb = sums.shape[0]
+    per = (fd.shape[0] + nb - 1) // nb
+    for b in prange(nb):
+        _pair_block_sums(fd, ff, b * per, min(fd.shape[0], (b + 1) * per), sums, b)
         p_sum = 0.0
         vv_sum = 0.0
         f2_max = 0.0
@@ -467,8 +486,8 @@ def _gather_blocks(slot, gxy, fy, vy, sums):
                 e = slot[i, k]
                 q = e >> 1
                 s = 2.0 * (e & 1) - 1.0  # -1: i is the first particle of pair q
-                ax += s * gxy[q, 0]
-                ay += s * gxy[q, 1]
+                ax += s * gx[q]
+                ay += s * gy[q]
             fy[i, 0] = ax
             fy[i, 1] = ay
             p_sum += ax * vy[i, 0] + ay * vy[i, 1]
@@ -484,13 +503,14 @@ def _gather_blocks(slot, gxy, fy, vy, sums):
 
 
 @njit(cache=True)
-def gather_forces(y, radius, box, scale, pi, pj, slot, gxy, fdf, fy, vy, sums, psums):
+def gather_forces(y, radius, box, scale, pi, pj, slot, gx, gy, fd, ff, fy, vy, sums):
     """Net contact forces over a Verlet list, in parallel (the force evaluation of FIRE).
 
     The same forces as :func:`verlet_forces`, bit for bit (each particle adds
     its pair forces in the order of the list), computed as pair terms
     (:func:`_pair_terms`, in parallel over pairs) gathered per particle
-    (:func:`_gather_blocks`, in parallel over blocks of ``BLOCK`` particles):
+    (:func:`_gather_blocks`, in parallel over blocks of ``BLOCK`` particles,
+    with the pair sums over as many blocks of pairs):
     deterministic and independent of the number of threads, since every sum
     over particles is formed per block in a fixed order and then block by block.
 
@@ -498,17 +518,15 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gxy, fdf, fy, vy, sums, p
     ----------
     y, radius, box, scale, pi, pj : as for :func:`verlet_forces`
     slot : the table of :func:`incidence_table` for ``pi``, ``pj``
-    gxy : (P + 1, 2) float64
-        Work array; its last row must be zero.
-    fdf : (P, 2) float64
-        Work array.
+    gx, gy : (P + 1,) float64
+        Work arrays; their last entry must be zero.
+    fd, ff : (P,) float64
+        Work arrays.
     fy : (N, 2) float64
         Output: the real net contact force on every particle.
     vy : (N, 2) float64
         Velocities (for the power P = F.v).
     sums : (ceil(N / BLOCK), 7) float64
-        Work array.
-    psums : (ceil(P / PAIR_BLOCK), 3) float64
         Work array.
 
     Returns
@@ -525,21 +543,19 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gxy, fdf, fy, vy, sums, p
     fnorm2 : float
         sum_i |F_i|^2.
     """
-    _pair_terms(y, radius, box, scale, pi, pj, gxy, fdf)
-    _gather_blocks(slot, gxy, fy, vy, sums)
-    _pair_sums(fdf, psums)
+    _pair_terms(y, radius, box, scale, pi, pj, gx, gy, fd, ff)
+    _gather_blocks(slot, gx, gy, fd, ff, fy, vy, sums)
     virial = 0.0
     fsum = 0.0
     contacts = 0.0
-    for b in range(psums.shape[0]):
-        virial += psums[b, 0]
-        fsum += psums[b, 1]
-        contacts += psums[b, 2]
     power = 0.0
     vnorm2 = 0.0
     fmax2 = 0.0
     fnorm2 = 0.0
     for b in range(sums.shape[0]):
+        virial += sums[b, 0]
+        fsum += sums[b, 1]
+        contacts += sums[b, 2]
         power += sums[b, 3]
         vnorm2 += sums[b, 4]
         if sums[b, 5] > fmax2:
@@ -648,15 +664,16 @@ def fire_minimize_parallel(
         return eps, 0, STATUS_BOX_TOO_SMALL, np.inf, 0.0, 0
     pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
     slot = incidence_table(n, pi, pj)
-    gxy = np.zeros((pi.shape[0] + 1, 2))
-    fdf = np.empty((pi.shape[0], 2))
-    psums = np.empty(((pi.shape[0] + PAIR_BLOCK - 1) // PAIR_BLOCK, 3))
+    gx = np.zeros(pi.shape[0] + 1)
+    gy = np.zeros(pi.shape[0] + 1)
+    fd = np.empty(pi.shape[0])
+    ff = np.empty(pi.shape[0])
     y_build = y.copy()
     s_build = scale
     n_rebuilds = 1
 
-    virial, fsum, nc, power_y, vv, fmax2, ff = gather_forces(y, radius, box_ref, scale, pi, pj, slot,
-                                                             gxy, fdf, fy, vy, sums, psums)
+    virial, fsum, nc, power_y, vv, fmax2, f2sum = gather_forces(y, radius, box_ref, scale, pi, pj, slot,
+                                                             gx, gy, fd, ff, fy, vy, sums)
     area = (box_ref * scale) ** 2
     steps = 0
     status = STATUS_MAX_STEPS
@@ -712,12 +729,12 @@ def fire_minimize_parallel(
         # semi-implicit Euler with FIRE mixing: |v|^2 after the Euler step from the sums
         # of the force evaluation, |v + dt s F|^2 = |v|^2 + 2 dt s F.v + (dt s)^2 |F|^2
         ve += dt * fe
-        ds2 = dt * dt * scale * scale * ff
+        ds2 = dt * dt * scale * scale * f2sum
         if back:
             vnorm2 = ve * ve + ds2
         else:
             vnorm2 = ve * ve + max(0.0, vv + 2.0 * dt * scale * power_y + ds2)
-        fnorm2 = fe * fe + scale * scale * ff
+        fnorm2 = fe * fe + scale * scale * f2sum
         if fnorm2 > 0.0:
             mix = alpha * np.sqrt(vnorm2 / fnorm2)
         else:
@@ -741,14 +758,15 @@ def fire_minimize_parallel(
             _wrap(y, box_ref)
             pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
             slot = incidence_table(n, pi, pj)
-            gxy = np.zeros((pi.shape[0] + 1, 2))
-            fdf = np.empty((pi.shape[0], 2))
-            psums = np.empty(((pi.shape[0] + PAIR_BLOCK - 1) // PAIR_BLOCK, 3))
+            gx = np.zeros(pi.shape[0] + 1)
+            gy = np.zeros(pi.shape[0] + 1)
+            fd = np.empty(pi.shape[0])
+            ff = np.empty(pi.shape[0])
             y_build[:, :] = y
             s_build = scale
             n_rebuilds += 1
-        virial, fsum, nc, power_y, vv, fmax2, ff = gather_forces(y, radius, box_ref, scale, pi, pj,
-                                                                 slot, gxy, fdf, fy, vy, sums, psums)
+        virial, fsum, nc, power_y, vv, fmax2, f2sum = gather_forces(y, radius, box_ref, scale, pi, pj,
+                                                                 slot, gx, gy, fd, ff, fy, vy, sums)
     _wrap(y, box_ref)
     ctrl[0] = ve
     ctrl[1] = dt

@@ -22,8 +22,9 @@ function of this module:
    target is approached down a ladder of pressures
    (:func:`pressure_ladder`, a factor 10^(1/2) per stage), each stage
    relaxed to the residual ``FIRE_HANDOVER`` from the previous one (looser
-   rungs were measured and not adopted: fewer rung steps, but a slower
-   target stage on average, ``results/benchmarks/packing_notes.md``).
+   rungs were measured and not adopted below N = 16384: fewer rung steps, but
+   a slower target stage on average, ``results/benchmarks/packing_notes.md``;
+   from ``LOOSE_RUNG_MIN_N`` = 16384 on, 1e-2, :func:`rung_residual`).
    Each stage is one FIRE
    minimisation run as chunked kernel calls that carry FIRE's state over,
    so that ``progress`` is called every ~0.2 s. From N = ``PARALLEL_MIN_N``
@@ -101,6 +102,9 @@ SKIN = 0.2
 FIRE_HANDOVER = 1e-3
 #: first pressure of the decompression ladder (half decades down to the target)
 LADDER_TOP = 1e-2
+#: from this N on the ladder's rungs are relaxed to LOOSE_RUNG_RESIDUAL only (:func:`rung_residual`)
+LOOSE_RUNG_MIN_N = 16384
+LOOSE_RUNG_RESIDUAL = 1e-2
 #: rattler forces below RATTLER_EPS * 1e-6 <f> are left alone
 RATTLER_EPS = 1e-10
 #: relative gap left between a freed rattler and its cage
@@ -682,13 +686,24 @@ def _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de):
                  float(np.abs(new[w] - position[w] * math.exp(de)).max()))
 
 
+def rung_residual(n: int) -> float:
+    """FIRE residual to which each ladder rung above the target is relaxed (step 2).
+
+    ``FIRE_HANDOVER``; from N = ``LOOSE_RUNG_MIN_N`` on ``LOOSE_RUNG_RESIDUAL``,
+    which saves ~35k FIRE steps of rungs at N = 16384 for ~10k more at the target
+    on average (results/benchmarks/packing_notes.md).
+    """
+    return LOOSE_RUNG_RESIDUAL if n >= LOOSE_RUNG_MIN_N else FIRE_HANDOVER
+
+
 def _decompress(state: JammingState, ladder: list[float], max_steps: int) -> None:
     """FIRE stages down the pressure ladder (all but its last rung, the target; step 2)."""
+    ftol = rung_residual(state.n_particles)
     for p_goal in ladder[:-1]:
         budget = max_steps - state.fire_steps
         if budget <= 0:
             break
-        _fire_stage(state, p_goal, FIRE_HANDOVER, 1e-3, budget, "decompress")
+        _fire_stage(state, p_goal, ftol, 1e-3, budget, "decompress")
 
 
 def _target_handover(p_target: float, n: int) -> float:

@@ -278,9 +278,9 @@ def test_gather_forces_equal_the_serial_force_loop_bit_for_bit():
     fy, fy_gather = np.empty_like(y), np.empty_like(y)
     vy = np.random.default_rng(0).standard_normal(y.shape)
     virial, fsum, nc, _ = jm.verlet_forces(y, radius, box, scale, pi, pj, fy)
-    out = jm.gather_forces(y, radius, box, scale, pi, pj, slot, np.zeros((pi.shape[0] + 1, 2)),
-                           np.empty((pi.shape[0], 2)), fy_gather, vy,
-                           np.empty((3, 7)), np.empty((1, 3)))
+    npair = pi.shape[0]
+    out = jm.gather_forces(y, radius, box, scale, pi, pj, slot, np.zeros(npair + 1), np.zeros(npair + 1),
+                           np.empty(npair), np.empty(npair), fy_gather, vy, np.empty((3, 7)))
     assert np.array_equal(fy, fy_gather)  # each particle adds its pairs in the list's order
     assert out[2] == nc > 700
     assert out[0] == pytest.approx(virial, rel=1e-13) and out[1] == pytest.approx(fsum, rel=1e-13)
@@ -318,3 +318,10 @@ def test_parallel_fire_kernel_minimises_like_the_serial_one():
         runs[kernel.__name__] = out
     a, b = runs["fire_minimize"], runs["fire_minimize_parallel"]
     assert a[0] == pytest.approx(b[0], abs=1e-4)  # the same box within the pressure tolerance
+
+
+def test_ladder_rungs_are_looser_from_16384_disks():
+    import pipeline.jamming as pj
+
+    assert pj.rung_residual(1024) == pj.rung_residual(pj.LOOSE_RUNG_MIN_N - 1) == pj.FIRE_HANDOVER
+    assert pj.rung_residual(pj.LOOSE_RUNG_MIN_N) == pj.LOOSE_RUNG_RESIDUAL > pj.FIRE_HANDOVER
