@@ -553,6 +553,8 @@ def fire_step_cost(pk, threads, steps=200, repeats=5):
     kernels = [("serial", jm.fire_minimize, 1), ("parallel", jm.fire_minimize_parallel, 1)]
     if threads > 1:
         kernels.append(("parallel", jm.fire_minimize_parallel, threads))
+    import numba
+
     for name, kernel, th in kernels:
         def one():
             y = np.ascontiguousarray(pk.position.copy())
@@ -564,7 +566,7 @@ def fire_step_cost(pk, threads, steps=200, repeats=5):
         _with_threads(th, one)  # compiled / cache loaded outside the timing
         best = min(_with_threads(th, one)[0] for _ in range(repeats))
         out[f"{name}_{th}thread"] = {"s_per_step": best, "ns_per_particle_step": best / n * 1e9,
-                                     "threads": th}
+                                     "threads": _with_threads(th, numba.get_num_threads)}
     return out
 
 
@@ -615,9 +617,10 @@ def run_targets(args):
     for n in args.target_sizes:
         load0 = _harness.load_average()
         t, c = time.perf_counter(), time.process_time()
+        used = _with_threads(args.threads, numba.get_num_threads)
         pk = _with_threads(args.threads, lambda: make_packing(n, 1e-4, seed=1))
         wall, cpu = time.perf_counter() - t, time.process_time() - c
-        row = {"N": n, "threads": args.threads, "wall_s": wall, "cpu_s": cpu,
+        row = {"N": n, "threads": used, "threads_requested": args.threads, "wall_s": wall, "cpu_s": cpu,
                "fire_steps": pk.n_iterations, "newton_iterations": pk.meta["newton_iterations"],
                "s_per_fire_step": wall / pk.n_iterations,
                "ns_per_particle_step": wall / pk.n_iterations / n * 1e9,
@@ -626,7 +629,7 @@ def run_targets(args):
                "load_start": load0, "load_end": _harness.load_average(),
                "target_wall_s": {16384: 30.0, 65536: 180.0}.get(n)}
         print(f"N={n}: {wall:.1f} s wall, {cpu:.1f} s cpu, {pk.n_iterations} FIRE steps, "
-              f"{row['ns_per_particle_step']:.1f} ns/particle/step, {args.threads} threads", flush=True)
+              f"{row['ns_per_particle_step']:.1f} ns/particle/step, {used} threads", flush=True)
         row["fire_step_cost"] = fire_step_cost(pk, args.threads)
         print(f"   step cost: {row['fire_step_cost']}", flush=True)
         record["rows"][f"N{n}"] = row
