@@ -76,8 +76,8 @@ OMEGA = np.geomspace(1e-5, 1e2, 36)
 TOL = 1e-10
 #: The sparse eigensolvers timed in the modes section (those the package has).
 SPARSE_EIGENSOLVERS = ("shift-invert", "block-krylov")
-#: The eigensolver of the N = 65536 row (the fastest at N = 16384).
-LARGE_EIGENSOLVER = "shift-invert"
+#: The eigensolver of the N = 65536 row (the fastest at N = 16384 in the modes section).
+LARGE_EIGENSOLVER = "block-krylov"
 logger = logging.getLogger("scale_benchmark")
 
 
@@ -493,7 +493,7 @@ def targets(record):
     if record.get("modes"):
         best = min((v for k, v in record["modes"]["cases"].items() if k != "unit"), key=lambda v: v["median"])
         out["eigenrates200_16384_units"] = {"value": best["units"], "target": "<= 10", "met": best["units"] <= 10,
-                                            "backend": best.get("backend")}
+                                            "method": best.get("method"), "backend": best.get("backend")}
     pk = record.get("packing")
     if pk:
         out["make_packing_1024_speedup_vs_fire_bisection"] = {
