@@ -367,6 +367,30 @@ BLOCK = 256
 
 
 @njit(cache=True)
+def pairs_by_particle(n, pi, pj):
+    """The Verlet pairs sorted by their first particle (stable counting sort).
+
+    :func:`neighbour_pairs` lists them cell column by cell column, while the
+    disks are numbered along rows of cells (:func:`pipeline.jamming.initial_state`):
+    in that order the parallel kernel's pair and gather loops jump across the
+    whole box. Sorted by particle they walk through memory (the gain grows with N).
+    """
+    count = np.zeros(n + 1, dtype=np.int64)
+    for p in range(pi.shape[0]):
+        count[pi[p] + 1] += 1
+    for i in range(n):
+        count[i + 1] += count[i]
+    si = np.empty_like(pi)
+    sj = np.empty_like(pj)
+    for p in range(pi.shape[0]):
+        q = count[pi[p]]
+        si[q] = pi[p]
+        sj[q] = pj[p]
+        count[pi[p]] = q + 1
+    return si, sj
+
+
+@njit(cache=True)
 def incidence_table(n, pi, pj):
     """For every particle, the pairs of a Verlet list it belongs to, padded to a fixed width.
 
@@ -663,6 +687,7 @@ def fire_minimize_parallel(
     if 0.5 * box_ref * scale <= smax + skin:
         return eps, 0, STATUS_BOX_TOO_SMALL, np.inf, 0.0, 0
     pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
+    pi, pj = pairs_by_particle(n, pi, pj)
     slot = incidence_table(n, pi, pj)
     gx = np.zeros(pi.shape[0] + 1)
     gy = np.zeros(pi.shape[0] + 1)
@@ -757,6 +782,7 @@ def fire_minimize_parallel(
                 break
             _wrap(y, box_ref)
             pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
+            pi, pj = pairs_by_particle(n, pi, pj)
             slot = incidence_table(n, pi, pj)
             gx = np.zeros(pi.shape[0] + 1)
             gy = np.zeros(pi.shape[0] + 1)
