@@ -50,6 +50,7 @@ from concurrent.futures import wait as futures_wait
 from pathlib import Path
 
 import netCDF4
+import numba
 from threadpoolctl import threadpool_limits
 
 from pipeline.config import StudyConfig, plans_modes, size_config, study_sizes
@@ -119,14 +120,27 @@ def lock_path(out) -> Path:
     return Path(f"{out}.lock")
 
 
-def run_task(kind: str, params: dict, key: str, out: str, dep_paths: tuple[str, ...]) -> str:
+def run_task(kind: str, params: dict, key: str, out: str, dep_paths: tuple[str, ...],
+             numba_threads: int | None = None) -> str:
     """Run one task under its lock; return ``"done"``, ``"skipped"`` or ``"locked"``.
 
     ``"locked"``: another process holds the task's lock (it is computing
     it); ``"skipped"``: the task's file became valid while this run waited
     (another run finished it). A plain top-level function of plain arguments,
-    like :func:`execute_task`, which it calls.
+    like :func:`execute_task`, which it calls.  ``numba_threads``: threads of
+    the parallel FIRE kernel (large packings) for this task, default all of
+    Numba's; the packing does not depend on it.
     """
+    previous = numba.get_num_threads()
+    if numba_threads is not None:
+        numba.set_num_threads(max(1, min(int(numba_threads), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        return _run_locked(kind, params, key, out, dep_paths)
+    finally:
+        numba.set_num_threads(previous)
+
+
+def _run_locked(kind, params, key, out, dep_paths):
     with exclusive_lock(lock_path(out)) as mine:
         if not mine:
             return "locked"
@@ -299,11 +313,13 @@ def _run_queue(tasks, root, executor_kind, pool, limit, progress, summary) -> _Q
         while queue.pending or in_flight:
             if not queue.invisible:  # files the client cannot see: finish what runs, start nothing
                 for task in queue.ready(limit - len(in_flight)):
+                    # one Numba thread per task where the workers are the parallelism (several threads per
+                    # process on shared cores wait at the parallel kernel's barriers: measured 24x slower)
                     if executor_kind == "dask":  # higher runs first: the plan's order
-                        fut = pool.submit(run_task, *queue.args(task), pure=False, key=f"{task.kind}-{task.key}",
+                        fut = pool.submit(run_task, *queue.args(task), 1, pure=False, key=f"{task.kind}-{task.key}",
                                           priority=-order[task.key])
                     else:
-                        fut = pool.submit(run_task, *queue.args(task))
+                        fut = pool.submit(run_task, *queue.args(task), 1)
                     in_flight[fut] = task
             if not in_flight:
                 if queue.invisible:
