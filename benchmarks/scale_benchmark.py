@@ -431,6 +431,66 @@ def packing_section(seeds, sizes):
 
 
 # ----------------------------------------------------------------------------------------------
+# start-up of the command line on a tiny input
+
+
+def _wall(cmd, cwd):
+    t0 = time.perf_counter()
+    out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, check=True)
+    return time.perf_counter() - t0, out.stdout
+
+
+def startup_section(repeat=5):
+    """``pipeline pack`` / ``response`` on N = 16 as processes against the computation itself.
+
+    The computation is timed inside a fresh process (imports excluded, the
+    first call's loading of Numba's cached kernels included, as the command
+    pays it); the overhead is the command's wall time minus that, the
+    target 0.5 s.  Also the bare interpreter and ``import numba``.
+    """
+    import tempfile
+
+    py = sys.executable
+    with tempfile.TemporaryDirectory() as tmp:
+        pk = str(Path(tmp) / "p16.nc")
+        inner_pack = ("import time; from pipeline.jamming import make_packing; t = time.perf_counter(); "
+                      "make_packing(16, 1e-2, seed=1); print(time.perf_counter() - t)")
+        inner_resp = ("import time; from pipeline.packing_io import read_packing; "
+                      "from pipeline.datasets import response_dataset; t = time.perf_counter(); "
+                      f"response_dataset(read_packing({pk!r}), beta=1.0, omega_min=1e-5, omega_max=1e2, n_omega=36)"
+                      "; print(time.perf_counter() - t)")
+        cases = {
+            "python -c pass": [py, "-c", "pass"],
+            "import numba": [py, "-c", "import numba"],
+            "pack command": [py, "-m", "pipeline", "pack", "--n", "16", "--pressure", "1e-2", "--seed", "1",
+                             "--out", pk],
+            "pack computation": [py, "-c", inner_pack],
+            "response command": [py, "-m", "pipeline", "response", pk, "--out", str(Path(tmp) / "r.nc")],
+            "response computation": [py, "-c", inner_resp],
+            "info command": [py, "-m", "pipeline", "info", pk],
+        }
+        _wall(cases["pack command"], ROOT)  # warm the kernel cache and the page cache
+        rec = {name: {"wall": [], "inner": []} for name in cases}
+        for _ in range(repeat):
+            for name, cmd in cases.items():
+                if name == "response command":
+                    Path(tmp, "r.nc").unlink(missing_ok=True)
+                wall, out = _wall(cmd, ROOT)
+                rec[name]["wall"].append(wall)
+                if name.endswith("computation"):
+                    rec[name]["inner"].append(float(out.strip().splitlines()[-1]))
+    row = {name: {"wall_median_s": float(np.median(v["wall"])),
+                  **({"computation_median_s": float(np.median(v["inner"]))} if v["inner"] else {})}
+           for name, v in rec.items()}
+    for what in ("pack", "response"):
+        row[f"{what} overhead"] = {"value_s": row[f"{what} command"]["wall_median_s"]
+                                   - row[f"{what} computation"]["computation_median_s"]}
+    row["load"] = load()
+    logger.info("start-up: %s", row)
+    return row
+
+
+# ----------------------------------------------------------------------------------------------
 # N = 65536 in subprocesses (peak memory)
 
 
@@ -502,6 +562,10 @@ def targets(record):
             if f"N{n}" in pk:
                 out[f"make_packing_{n}_s"] = {"value": pk[f"N{n}"]["wall_s"], "target": f"<= {limit:g}",
                                               "met": pk[f"N{n}"]["wall_s"] <= limit}
+    for what in ("pack", "response"):
+        if record.get("startup"):
+            over = record["startup"][f"{what} overhead"]["value_s"]
+            out[f"{what}_startup_overhead_s"] = {"value": over, "target": "<= 0.5", "met": over <= 0.5}
     for rec in record.get("large", []):
         if "peak_rss_gib" in rec and rec["task"] != "unit":
             out[f"N65536_{rec['task']}"] = {"value_s": rec["wall_s"], "peak_rss_gib": rec["peak_rss_gib"],
@@ -552,6 +616,8 @@ def main(argv=None):
             _harness.write_json(record, OUT)
         if "large" in args.sections:
             record["large"] = large_section(path=args.large_packing)
+        if "startup" in args.sections:
+            record["startup"] = startup_section()
         record["targets"] = targets(record)
         record["meta"]["loadavg_end"] = _harness.load_average()
         record["meta"]["finished"] = _harness.utc_now()
