@@ -72,6 +72,8 @@ from pipeline.response import complex_shear_modulus
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "benchmarks" / "scale.json"
+#: The make_packing target rows of record (``benchmarks/packing_benchmark.py --targets``), where present.
+PACKING_TARGETS = OUT.parent / "packing_targets.json"
 OMEGA = np.geomspace(1e-5, 1e2, 36)
 TOL = 1e-10
 #: The sparse eigensolvers timed in the modes section (those the package has).
@@ -555,6 +557,20 @@ def targets(record):
         out["eigenrates200_16384_units"] = {"value": best["units"], "target": "<= 10", "met": best["units"] <= 10,
                                             "method": best.get("method"), "backend": best.get("backend")}
     pk = record.get("packing")
+    if PACKING_TARGETS.exists():  # the packing rows of record (packing_benchmark.py --targets, Numba threads)
+        rows = json.loads(PACKING_TARGETS.read_text())["rows"]
+        speedup = rows["N1024_speedup_cpu_total"]
+        out["make_packing_1024_speedup_vs_fire_bisection"] = {
+            "value": speedup, "target": ">= 3", "met": speedup >= 3, "source": PACKING_TARGETS.name,
+            "seeds": [r["seed"] for r in rows["N1024_vs_fire_bisection"]]}
+        for n, limit in ((16384, 30.0), (65536, 180.0)):
+            if f"N{n}" in rows:
+                r = rows[f"N{n}"]
+                out[f"make_packing_{n}_s"] = {"value": r["wall_s"], "target": f"<= {limit:g}",
+                                              "met": r["wall_s"] <= limit, "threads": r["threads"],
+                                              "fire_steps": r["fire_steps"], "seed": 1,
+                                              "source": PACKING_TARGETS.name}
+        pk = None
     if pk:
         out["make_packing_1024_speedup_vs_fire_bisection"] = {
             "value": pk["N1024_speedup_cpu_total"], "target": ">= 3", "met": pk["N1024_speedup_cpu_total"] >= 3}
@@ -597,6 +613,8 @@ def main(argv=None):
             args.linalg_sizes = [n for n in args.linalg_sizes if n <= 4096]
             args.sections = [s for s in args.sections if s not in ("modes", "large")]
         record = json.loads(OUT.read_text()) if OUT.exists() else {}
+        if PACKING_TARGETS.exists() and "packing" not in args.sections:
+            record.pop("packing", None)  # superseded by packing_targets.json (threads, newer kernels)
         record["meta"] = {**_harness.run_info(("numpy", "scipy", "numba", "cvxopt", "pypardiso", "mkl",
                                                 "scikit-sparse")),
                           "backends": list(linalg.available_backends()), "quick": args.quick,
