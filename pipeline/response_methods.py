@@ -352,40 +352,13 @@ def amg(system: LinearSystem, omega, *, tol: float = 1e-10, maxiter: int = 10, r
 # rational Krylov
 
 
-def _orthonormal(x, drop=1e-13, passes=2):
-    """Orthonormal columns spanning the columns of ``x`` (n, c), c small.
-
-    Cholesky QR ``passes`` times (BLAS-3, stable for a well-conditioned
-    ``x``; one pass leaves an error ~ eps cond(x)^2); where the Gram matrix
-    is ill-conditioned, Householder QR with the columns whose ``|R_ii|`` is
-    below ``drop`` (relative) dropped.
-    """
-    if x.shape[1] == 0:
-        return x
-    try:
-        q = x
-        for _ in range(passes):
-            r = np.linalg.cholesky(q.T @ q).T
-            d = np.abs(np.diag(r))
-            if d.min() < 1e-6 * d.max():
-                raise np.linalg.LinAlgError
-            q = q @ np.linalg.inv(r)
-        return q
-    except np.linalg.LinAlgError:
-        q, r = np.linalg.qr(x)
-        d = np.abs(np.diag(r))
-        return q[:, d > drop * max(1.0, d.max())]
-
-
 class _Basis:
-    """Growing orthonormal real basis V (stored by rows, ``vt = V^T``), K V, B V, ``V^T K V`` and ``V^T B V``."""
+    """Growing orthonormal real basis V (stored by rows, ``vt = V^T``) with ``V^T K V`` and ``V^T B V``."""
 
-    def __init__(self, k, b, capacity=128):
+    def __init__(self, k, b, capacity=64):
         self.k, self.b = k.tocsr(), b.tocsr()  # CSR: fast products with blocks of vectors
         self.m = 0
-        n = k.shape[0]
-        self.vt = np.empty((capacity, n))
-        self.kbt = np.empty((capacity, 2, n))  # K v_i and B v_i interleaved: one GEMM for the residuals
+        self.vt = np.empty((capacity, k.shape[0]))
         self.kr = np.empty((capacity, capacity))
         self.br = np.empty((capacity, capacity))
 
@@ -393,64 +366,69 @@ class _Basis:
         cap = self.vt.shape[0]
         if need <= cap:
             return
-        new = max(need, cap + cap // 2)
-        for name in ("vt", "kbt"):
-            old = getattr(self, name)
-            arr = np.empty((new,) + old.shape[1:])
-            arr[: self.m] = old[: self.m]
-            setattr(self, name, arr)
+        new = max(need, 2 * cap)
+        vt = np.empty((new, self.vt.shape[1]))
+        vt[: self.m] = self.vt[: self.m]
+        self.vt = vt
         for name in ("kr", "br"):
             arr = np.empty((new, new))
             arr[: self.m, : self.m] = getattr(self, name)[: self.m, : self.m]
             setattr(self, name, arr)
 
     def extend(self, blocks, drop=1e-13):
-        """Orthonormalise each block's columns against V and the blocks before it, and append them.
+        """Orthonormalise the columns of each block against V and the blocks before it, and append them.
 
-        All blocks (one per shift, each already orthonormal in itself) are
-        orthogonalised against V together (block classical Gram-Schmidt,
-        twice: four BLAS-3 passes over V per call), then one after the other
-        against the new columns of the blocks before them, column order kept
-        (Householder QR; columns that were in the span to round-off are
-        dropped); then all once more against V (Cholesky QR).  Returns, for
-        each block, its new orthonormal columns and B times them (the last
-        columns continue that shift's Krylov sequence).
+        The blocks (one per shift) are orthogonalised against V together
+        (block classical Gram-Schmidt, twice: four passes over V for all of
+        them), then one after the other against the new columns of the
+        blocks before them; columns whose remainder is below ``drop`` of
+        their norm are dropped (rank-revealing pivoted QR).  Returns, for each
+        block, its new orthonormal columns (possibly none) and B times them.
         """
         sizes = [blk.shape[1] for blk in blocks]
         w = np.hstack(blocks).astype(float, copy=True)
         norms = np.linalg.norm(w, axis=0)
         w /= np.where(norms > 0, norms, 1.0)
         vt = self.vt[: self.m]
-        if self.m:
-            for _ in range(2):
+        for _ in range(2):
+            if self.m:
                 w -= vt.T @ (vt @ w)
-        out, done, start = [], [], 0
+        out, done = [], []
+        start = 0
         room = self.vt.shape[1] - self.m  # an orthonormal basis of R^n has at most n columns
         for size in sizes:
             wi = w[:, start:start + size]
             start += size
-            if done:
-                d = np.hstack(done)
-                for _ in range(2):
-                    wi = wi - d @ (d.T @ wi)
-            q, r = np.linalg.qr(wi)  # Householder: orthonormal even where wi is nearly rank deficient
-            q = q[:, np.abs(np.diag(r)) > drop][:, : max(0, room - sum(x.shape[1] for x in done))]
-            out.append(q.shape[1])
-            if q.shape[1]:
+            for _ in range(2):
+                for q in done:
+                    wi = wi - q @ (q.T @ wi)
+            q, r, _ = scipy.linalg.qr(wi, mode="economic", pivoting=True)
+            rank = int(np.sum(np.abs(np.diag(r)) > drop)) if r.size else 0
+            rank = min(rank, room - sum(d.shape[1] for d in done))
+            q = q[:, :rank]
+            if rank and np.abs(r[rank - 1, rank - 1]) < 1e-6:
+                # a column that was nearly in span(V) is mostly round-off once normalised:
+                # orthogonalise the normalised columns once more ("twice is enough" again)
+                if self.m:
+                    q = q - vt.T @ (vt @ q)
+                for d in done:
+                    q = q - d @ (d.T @ q)
+                q, r2 = np.linalg.qr(q)
+                keep = np.abs(np.diag(r2)) > 0.5  # columns that were round-off through and through go
+                q = q[:, keep]
+                rank = q.shape[1]
+            out.append(q)
+            if rank:
                 done.append(q)
         if not done:
-            return [(np.zeros((w.shape[0], 0)),) * 2 for _ in blocks]
+            return [(q, q) for q in out]
         q = np.hstack(done)
-        if self.m:
-            # columns that were nearly in the span carry its rounding, amplified by their normalisation
-            # (measured: 1e-6 of V after a block whose remainders were 1e-5): once more against V, once per round
-            q = _orthonormal(q - vt.T @ (vt @ q), drop)
         rank = q.shape[1]
         m0, m1 = self.m, self.m + rank
         self._grow(m1)
-        kq, bq = np.asarray(self.k @ q), np.asarray(self.b @ q)
-        self.vt[m0:m1], self.kbt[m0:m1, 0], self.kbt[m0:m1, 1] = q.T, kq.T, bq.T
-        proj = self.vt[:m1] @ np.hstack([kq, bq])
+        self.vt[m0:m1] = q.T
+        bq = np.asarray(self.b @ q)
+        proj = self.vt[:m1] @ np.hstack([np.asarray(self.k @ q), bq])
         kr_new, br_new = proj[:, :rank], proj[:, rank:]
         self.kr[:m1, m0:m1] = kr_new
         self.kr[m0:m1, :m1] = kr_new.T
@@ -458,21 +436,18 @@ class _Basis:
         self.br[m0:m1, :m1] = br_new.T
         self.m = m1
         result, start = [], 0
-        for c in out:
-            c = min(c, rank - start)
-            result.append((q[:, start:start + c], bq[:, start:start + c]))
-            start += c
+        for qi in out:
+            result.append((qi, bq[:, start:start + qi.shape[1]]))
+            start += qi.shape[1]
         return result
 
     def residuals(self, omega, y, ks, bs):
-        """True ``||A(omega) V y + a(omega)||`` for each column of y (m, F), from the stored K V and B V."""
-        m, f = self.m, omega.size
-        coef = np.empty((m, 2, 2 * f))  # [K V, B V] times (Re, Im) of (1, i omega) y
-        coef[:, 0, :f], coef[:, 1, :f] = y.real, -omega[None, :] * y.imag
-        coef[:, 0, f:], coef[:, 1, f:] = y.imag, omega[None, :] * y.real
-        x = self.kbt[:m].reshape(2 * m, -1).T @ coef.reshape(2 * m, 2 * f)
-        re = x[:, :f] + ks[:, None]
-        im = x[:, f:] + omega[None, :] * bs[:, None]
+        """True ||A(omega) V y + a(omega)|| for each column of y (m, F)."""
+        vt = self.vt[: self.m]
+        xr, xi = vt.T @ np.ascontiguousarray(y.real), vt.T @ np.ascontiguousarray(y.imag)
+        kxr, kxi, bxr, bxi = (np.asarray(mat @ x) for mat in (self.k, self.b) for x in (xr, xi))
+        re = kxr - omega[None, :] * bxi + ks[:, None]
+        im = kxi + omega[None, :] * bxr + omega[None, :] * bs[:, None]
         return np.sqrt(np.sum(re * re, axis=0) + np.sum(im * im, axis=0))
 
 
@@ -503,12 +478,8 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, m
     ``(K + sigma B)^-1 [k_s, b_s]``, each further block
     ``(K + sigma B)^-1 B`` applied to the newest orthonormalised columns of
     that shift (so the sequence does not collapse onto the dominant
-    eigenvectors).  Within a round the new blocks of a shift are
-    orthonormalised against that round's columns of the shift only, and the
-    columns of all shifts join the basis together at the end of the round
-    (block Gram-Schmidt, BLAS-3: the basis is read a few times per round,
-    not per block); K V and B V are kept, so the true residuals cost dense
-    products only.  Greedy loop: the Galerkin-projected bordered system is
+    eigenvectors); the blocks of all shifts are orthogonalised against the
+    basis together.  Greedy loop: the Galerkin-projected bordered system is
     solved for every frequency at once (eigendecomposition of the small
     pencil), and the true residual ``||K V y + i omega B V y + a||`` is
     evaluated for the frequencies not yet converged (for all of them before
@@ -556,49 +527,28 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, m
     shifts = {}  # shift -> [factorisation, B times its newest orthonormal columns or None, blocks so far]
     rhs0 = np.column_stack([ks, bs])
     basis = _Basis(k, b)
-    b_csr = basis.b
     analysis = [None]
     factors = []
 
     def extend(steps):
-        """Extend shift s by steps[s] blocks; the round's columns of all shifts orthogonalised together.
-
-        Within a round each shift's blocks are orthonormalised only against
-        that round's earlier columns of the same shift (cheap: a few
-        columns), which keeps its sequence from collapsing onto the dominant
-        eigenvectors; the round's columns then join the basis in one
-        :meth:`_Basis.extend` (passes over V once per round, not per block).
-        """
-        keys = list(steps)
-        blocks, done = [], []
-        for s in keys:
-            lu, b_last, _ = shifts[s]
-            rhs = rhs0 if b_last is None else b_last
-            cols = np.empty((k.shape[0], rhs0.shape[1] * steps[s]))
-            c = n_done = 0
-            for _ in range(steps[s]):
-                x = lu.solve(rhs)
-                x = x / np.where((nx := np.linalg.norm(x, axis=0)) > 0, nx, 1.0)
-                if c:  # only to keep the sequence well conditioned: the round's end orthonormalises again
-                    d = cols[:, :c]
-                    x = x - d @ (d.T @ x)
-                q = _orthonormal(x, passes=1)
-                if q.shape[1] == 0 or c + q.shape[1] > cols.shape[1]:
-                    break
-                cols[:, c:c + q.shape[1]] = q
-                c += q.shape[1]
-                rhs = np.asarray(b_csr @ q)
-                n_done += 1
-            blocks.append(cols[:, :c])
-            done.append(n_done)
+        """Extend shift s by steps[s] blocks, all shifts' blocks orthogonalised together."""
         total = 0
-        for s, n_steps, (q, bq) in zip(keys, done, basis.extend(blocks)):
-            if q.shape[1] == 0:
-                continue
-            total += q.shape[1]
-            # the next block solves (K + sigma B) x = B q for the newest orthonormal columns of this shift
-            shifts[s][1] = np.ascontiguousarray(bq[:, -rhs0.shape[1]:])
-            shifts[s][2] += n_steps
+        going = dict(steps)
+        while going:
+            keys = list(going)
+            blocks = []
+            for s in keys:
+                lu, b_last, _ = shifts[s]
+                blocks.append(lu.solve(rhs0 if b_last is None else b_last))
+            for s, (q, bq) in zip(keys, basis.extend(blocks)):
+                going[s] -= 1
+                if q.shape[1] == 0:
+                    going[s] = 0
+                    continue
+                total += q.shape[1]
+                shifts[s][1] = np.ascontiguousarray(bq)  # the next block solves (K + sigma B) x = B q
+                shifts[s][2] += 1
+            going = {s: left for s, left in going.items() if left > 0}
         return total
 
     def add_shift(s):
