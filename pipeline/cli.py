@@ -556,10 +556,11 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--prestress", action="store_true", help="include the pre-stress term of eq. V")
     p.add_argument("--k", type=_positive_int, default=None, help="number of slowest modes (default: all, dense)")
     p.add_argument("--method", choices=["dense", "lobpcg", "shift-invert", "block-krylov"], default=None,
-                   help="eigensolver (default: dense for all modes, shift-invert for --k, "
-                        "the benchmark's fastest; lobpcg is the AMG-preconditioned alternative)")
+                   help="eigensolver (default: dense for all modes, block-krylov for --k, "
+                        "the benchmark's fastest; shift-invert is ARPACK's Lanczos, lobpcg the AMG-preconditioned "
+                        "alternative)")
     p.add_argument("--maxiter", type=_positive_int, default=None,
-                   help="iteration limit of lobpcg / shift-invert (default: the method's own)")
+                   help="iteration limit of lobpcg / shift-invert / block-krylov (default: the method's own)")
     p.add_argument("--allow-unbalanced", action="store_true", help=_UNBALANCED)
     p.add_argument("--out", required=True, help="output netCDF file (not the input)")
     p.set_defaults(func=_cmd_modes)

@@ -90,8 +90,11 @@ Methods (:func:`relaxational_modes`; implemented in :mod:`pipeline.modes_methods
     vectors, S-orthogonalisation against the whole basis (BLAS-3), the
     relative residuals estimated from the block-Lanczos relation and checked
     on the condensed pencil before return
-    (:func:`pipeline.modes_methods.block_krylov`).  At N = 16384 and k = 200
-    4x faster than ``shift-invert`` (``benchmarks/modes_benchmark.py --eig``).
+    (:func:`pipeline.modes_methods.block_krylov`).  For k = 200, 1.3x
+    (N = 4096) and 2.3x (N = 16384) faster than ``shift-invert`` on a quiet
+    machine (``benchmarks/modes_benchmark.py --eig``, ``scale_benchmark.py``),
+    its pairs converged to ~1e-9 rather than ~1e-11 (both within ``tol``):
+    the default for ``k``.
 
 Every method's pairs are checked on the bordered sparse matrices; a pair
 whose relative residual exceeds ``tol`` raises
@@ -282,10 +285,13 @@ def relaxational_modes(
     k : int, optional
         Number of slowest modes; None = all ``2N' - 1`` (dense).
     method : {"dense", "lobpcg", "shift-invert", "block-krylov"}, optional
-        Default: ``dense`` if ``k`` is None, else ``shift-invert`` (5-100x
-        faster than ``lobpcg`` at equal accuracy in ``results/benchmarks/modes.json``:
-        scipy's LOBPCG stalls when rates are << 1).  ``dense`` with
-        ``k`` returns the k slowest of the full decomposition.
+        Default: ``dense`` if ``k`` is None, else ``block-krylov`` (the fastest
+        in the benchmark at every size and backend measured: k = 200 at
+        N = 4096 1.3x and at N = 16384 2.3x faster than ``shift-invert``,
+        ``results/benchmarks/modes_eig.json`` and ``scale.json``; ``shift-invert``
+        5-100x faster than ``lobpcg``, ``modes.json``: scipy's LOBPCG stalls
+        when rates are << 1).  ``dense`` with ``k`` returns the k slowest of
+        the full decomposition.
     tol : float, optional
         Largest accepted relative eigen-residual
         ``||K v - s B v|| / (||K v|| + |s| ||B v||)`` of every returned pair
@@ -320,7 +326,7 @@ def relaxational_modes(
     n_total = system.n_condensed
     k = _check_k(k, n_total)
     if method is None:
-        method = "dense" if k is None else "shift-invert"
+        method = "dense" if k is None else "block-krylov"
     if method not in MODES_METHODS:
         raise InputError(f"unknown eigensolver {method!r}; choose one of {', '.join(MODES_METHODS)}")
     if k is None and method != "dense":

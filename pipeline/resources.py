@@ -110,7 +110,7 @@ def response_memory(n_particles: int, n_omega: int, method: str = "auto") -> int
 def modes_memory(n_particles: int, k: int | None = None, method: str | None = None) -> int:
     """Estimated extra bytes of the relaxational modes of one packing (eq. geneigprob).
 
-    ``method`` None is the CLI's default: dense for all modes, shift-invert for ``k``.
+    ``method`` None is the CLI's default: dense for all modes, block-krylov for ``k``.
 
     Examples
     --------
@@ -120,14 +120,17 @@ def modes_memory(n_particles: int, k: int | None = None, method: str | None = No
     True
     """
     if method is None:
-        method = "dense" if k is None else "shift-invert"
+        method = "dense" if k is None else "block-krylov"
     n = _unknowns(n_particles)
     matrices = _SPARSE_BYTES_PER_UNKNOWN * n
     if method == "dense":
         return int(matrices + _dense(n_particles, DENSE_COPIES))
     k = int(k or 1)
     block = 8.0 * 2 * int(n_particles) * 3 * max(2 * k + 1, 20)
-    factor = _factor(n, False) if method == "shift-invert" else 10 * matrices  # lobpcg: AMG hierarchy
+    if method == "block-krylov":  # V and S V of up to max(6k, k + 160) columns, and the projected matrix
+        cols = min(2 * int(n_particles), max(6 * k, k + 160))
+        block = 8.0 * 2 * 2 * int(n_particles) * cols + 8.0 * cols * cols
+    factor = _factor(n, False) if method in ("shift-invert", "block-krylov") else 10 * matrices  # lobpcg: AMG
     return int(matrices + factor + block + 8.0 * k * k * 4)
 
 
