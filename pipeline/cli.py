@@ -345,7 +345,7 @@ def _cmd_modes(args) -> int:
 def _cmd_dos(args) -> int:
     check_output(args.out, args.packing)
     from pipeline.dos import AUTO_DENSE_BELOW, check_dos_request, dos_dataset
-    from pipeline.resources import check_memory, modes_memory
+    from pipeline.resources import check_memory, dos_memory
     from pipeline.storage import write_dataset
 
     check_dos_request(args.s_min, args.s_max, args.n_bins, args.method, args.beta)
@@ -354,10 +354,7 @@ def _cmd_dos(args) -> int:
     method = args.method
     if method == "auto":  # N before rattler removal: an upper bound of N'
         method = "dense" if packing.n_particles < AUTO_DENSE_BELOW else "slicing"
-    # dense: the eigendecomposition's matrices; slicing: one real sparse factor at a time
-    estimate = modes_memory(packing.n_particles) if method == "dense" else modes_memory(packing.n_particles, 1,
-                                                                                          "shift-invert")
-    check_memory(estimate, f"D(s) of {packing.n_particles} disks by {method}")
+    check_memory(dos_memory(packing.n_particles, method), f"D(s) of {packing.n_particles} disks by {method}")
     ds = dos_dataset(packing, beta=args.beta, prestress=args.prestress, s_min=args.s_min, s_max=args.s_max,
                      n_bins=args.n_bins, method=args.method, seed=args.seed)
     ds.attrs.update(checked)

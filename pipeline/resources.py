@@ -146,7 +146,21 @@ def packing_memory(n_particles: int) -> int:
     return int(n * (2048 + 400 * math.log2(max(n, 2))))
 
 
-def study_memory(config, workers: int = 1) -> int:
+def dos_memory(n_particles: int, method: str) -> int:
+    """Estimated extra bytes of one dos task (:func:`pipeline.dos.dos_dataset`), ``method`` resolved.
+
+    ``dense``: the dense eigendecomposition; ``slicing`` and ``slq``: one
+    real sparse factorisation (or Lanczos vectors) at a time, as shift-invert's.
+
+    Examples
+    --------
+    >>> dos_memory(16384, "slicing") < dos_memory(4096, "dense")
+    True
+    """
+    return modes_memory(n_particles) if method == "dense" else modes_memory(n_particles, 1, "shift-invert")
+
+
+def study_memory(config, workers: int = 1, *, dos_method: str | None = None) -> int:
     """Estimated peak bytes of running a study: its largest task times the tasks at once, plus the merge.
 
     Parameters
@@ -154,10 +168,14 @@ def study_memory(config, workers: int = 1) -> int:
     config : StudyConfig
     workers : int
         Tasks that run at once (local processes).
+    dos_method : str, optional
+        The resolved method of the study's dos tasks (None: it has none).
     """
     ens, resp, modes = config.ensemble, config.response, config.modes
     n = ens.n_particles
     task = max(packing_memory(n), response_memory(n, resp.n_omega, resp.method))
+    if dos_method is not None:
+        task = max(task, dos_memory(n, dos_method))
     n_packings = len(ens.pressures) * ens.packings_per_pressure
     betas = set(resp.betas) | set(config.beta_sweep.betas if config.beta_sweep is not None else ())
     merged = 4 * 8 * n_packings * len(betas) * (resp.n_omega * 3 + 4)  # gstar.nc: a few copies

@@ -53,9 +53,9 @@ import netCDF4
 import numba
 from threadpoolctl import threadpool_limits
 
-from pipeline.config import StudyConfig, plans_modes, size_config, study_sizes
+from pipeline.config import StudyConfig, plans_dos, plans_modes, size_config, study_sizes
 from pipeline.datasets import merge_study, modes_dataset, response_dataset
-from pipeline.dos import dos_dataset
+from pipeline.dos import AUTO_DENSE_BELOW, dos_dataset
 from pipeline.errors import InputError, JamrheoWarning
 from pipeline.jamming import make_packing
 from pipeline.packing import check_force_balance
@@ -353,13 +353,18 @@ def _memory_estimate(config: StudyConfig, workers: int) -> int:
     """:func:`pipeline.resources.study_memory` of the largest of ``config``'s sizes.
 
     A size whose modes are replaced by dos tasks (:func:`pipeline.config.plans_modes`) is
-    estimated without modes tasks.
+    estimated without modes tasks, with its dos tasks (:func:`pipeline.config.plans_dos`).
     """
     estimates = []
     for sub in _size_configs(config):
         if sub.modes.enabled and not plans_modes(sub):
             sub = dataclasses.replace(sub, modes=dataclasses.replace(sub.modes, enabled=False))
-        estimates.append(study_memory(sub, workers))
+        dos_method = None
+        if plans_dos(sub):
+            n = study_sizes(sub)[0]
+            dos_method = sub.dos.method if sub.dos.method != "auto" else (
+                "dense" if n < AUTO_DENSE_BELOW else "slicing")
+        estimates.append(study_memory(sub, workers, dos_method=dos_method))
     return max(estimates)
 
 

@@ -201,3 +201,20 @@ def test_dask_runs_every_size_to_the_same_datasets(finite_size, tmp_path):
         for name in ("gstar.nc", "dos.nc"):
             a, b = _load(root / "fs" / f"N{n}" / name), _load(tmp_path / "fs" / f"N{n}" / name)
             xr.testing.assert_identical(a.drop_attrs(deep=False), b.drop_attrs(deep=False))
+
+
+def test_memory_estimate_counts_the_dos_tasks():
+    """A size whose D(s) comes from dos tasks is estimated with them: dense below AUTO_DENSE_BELOW, slicing above."""
+    from pipeline.dos import AUTO_DENSE_BELOW
+    from pipeline.resources import dos_memory, study_memory
+
+    big = SIZES.replace("n_particles = [32, 64]", f"n_particles = [64, {4 * AUTO_DENSE_BELOW}]").replace(
+        'method = "slicing"', 'method = "auto"')
+    cfg = parse_config(big, "fs_big.toml")
+    sub = size_config(cfg, 4 * AUTO_DENSE_BELOW)
+    without = study_memory(sub, 1)
+    estimate = study._memory_estimate(cfg, 1)
+    assert estimate == study_memory(sub, 1, dos_method="slicing") >= without
+    assert estimate >= dos_memory(4 * AUTO_DENSE_BELOW, "slicing")
+    # a dense dos task of the same size would need the dense decomposition
+    assert dos_memory(4 * AUTO_DENSE_BELOW, "dense") > estimate
