@@ -76,7 +76,7 @@ from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 logger = logging.getLogger(__name__)
 
 __all__ = ["response_dataset", "modes_dataset", "merge_study", "density_of_states", "dos_from_counts",
-           "cf_attributes", "chunked_encoding"]
+           "cf_attributes", "chunked_encoding", "system_without_rattlers"]
 
 
 def _open(path):
@@ -207,7 +207,7 @@ _OMEGA = ("1/tau0", "angular frequency omega")
 _MODE_INDEX = ("1", "mode index, slowest first")
 
 
-def _system_without_rattlers(packing, *, beta: float, prestress: bool):
+def system_without_rattlers(packing, *, beta: float, prestress: bool):
     """The linear system of ``packing`` (rattlers removed) and the number of rattlers removed."""
     system = linear_system(packing, beta=beta, prestress=prestress)
     n_total = int(getattr(packing, "n_particles", system.n_particles))
@@ -256,7 +256,7 @@ def response_dataset(
         attributes of :func:`cf_attributes`.
     """
     omega = frequency_grid(omega_min, omega_max, n_omega)
-    system, n_rattlers = _system_without_rattlers(packing, beta=beta, prestress=prestress)
+    system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
     result = complex_shear_modulus(system, omega, method=method, tol=tol, on_failure=on_failure)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", JamrheoWarning)
@@ -323,7 +323,7 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         (as in :func:`response_dataset`) and the CF attributes of
         :func:`cf_attributes`.
     """
-    system, n_rattlers = _system_without_rattlers(packing, beta=beta, prestress=prestress)
+    system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
     modes = relaxational_modes(system, k=k, method=method, tol=tol, seed=seed, maxiter=maxiter)
     pressure = getattr(packing, "pressure", None)
     mode = np.arange(len(modes), dtype=np.int64)

@@ -166,13 +166,12 @@ import scipy.sparse as sp
 import xarray as xr
 
 from pipeline import linalg
-from pipeline.datasets import cf_attributes
+from pipeline.datasets import cf_attributes, system_without_rattlers
 from pipeline.errors import InputError, JamrheoWarning, SolverError
 from pipeline.matrices import (
     LinearSystem,
     RotationCondensation,
     check_system,
-    linear_system,
     relative_displacement_operators,
 )
 from pipeline.modes import check_dense_size
@@ -998,10 +997,7 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
     """
     s_min, s_max, n_bins, method = check_dos_request(s_min, s_max, n_bins, method, beta)
     edges = dos_edges(s_min, s_max, n_bins)
-    system = linear_system(packing, beta=beta, prestress=prestress)  # rattlers removed
-    n_total = int(getattr(packing, "n_particles", system.n_particles))
-    n_rattlers = n_total - system.n_particles
-    logger.info("removed %d rattlers: %d of %d particles remain", n_rattlers, system.n_particles, n_total)
+    system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
     result = dos_counts(system, edges, method=method, seed=seed, **options)
     widths = np.diff(edges)
     norm = result.n_modes * widths
