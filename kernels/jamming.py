@@ -588,6 +588,101 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gx, gy, fd, ff, fy, vy, s
     return virial, fsum, int(contacts), power, vnorm2, fmax2, fnorm2
 
 
+# ---- the FIRE 2.0 rules both minimisers share (scalars only; inlined into each kernel)
+
+
+@njit(cache=True, inline="always")
+def _fire_state(vy, ctrl, dt0):
+    """FIRE's state from ``ctrl`` (``ctrl[1] = 0``: a fresh start, velocities zeroed first)."""
+    if ctrl[1] == 0.0:
+        for i in range(vy.shape[0]):
+            vy[i, 0] = 0.0
+            vy[i, 1] = 0.0
+        ctrl[0] = 0.0
+        ctrl[1] = dt0
+        ctrl[2] = FIRE_ALPHA_START
+        ctrl[3] = 0.0
+        ctrl[4] = 0.0
+        ctrl[5] = 0.0
+    return ctrl[0], ctrl[1], ctrl[2], int(ctrl[3]), int(ctrl[4]), int(ctrl[5])
+
+
+@njit(cache=True, inline="always")
+def _save_fire_state(ctrl, ve, dt, alpha, n_pos, n_neg, total):
+    ctrl[0] = ve
+    ctrl[1] = dt
+    ctrl[2] = alpha
+    ctrl[3] = n_pos
+    ctrl[4] = n_neg
+    ctrl[5] = total
+
+
+@njit(cache=True, inline="always")
+def _contact_diameters(radius):
+    """Smallest and largest contact distance 2 r of the disks (the Verlet list's validity margin)."""
+    rmin = 1e300
+    rmax = 0.0
+    for i in range(radius.shape[0]):
+        rmin = min(rmin, radius[i])
+        rmax = max(rmax, radius[i])
+    return 2.0 * rmin, 2.0 * rmax
+
+
+@njit(cache=True, inline="always")
+def _fire_test(virial, area, nc, fsum, fmax2, box_dof, p_target, ftol, ptol, steps, max_steps):
+    """The convergence test on the current state: ``(status, ratio, pressure)``, status -1 to go on."""
+    pressure = virial / (2.0 * area)
+    if nc > 0:
+        ratio = np.sqrt(fmax2) / (fsum / nc)
+    else:
+        ratio = np.inf
+    if box_dof:
+        if ratio < ftol and abs(pressure / p_target - 1.0) < ptol:
+            return STATUS_CONVERGED, ratio, pressure
+    else:
+        if nc == 0:
+            return STATUS_UNJAMMED, ratio, pressure
+        if ratio < ftol:
+            return STATUS_CONVERGED, ratio, pressure
+    if steps >= max_steps:
+        return STATUS_MAX_STEPS, ratio, pressure
+    return -1, ratio, pressure
+
+
+@njit(cache=True, inline="always")
+def _fire_adapt(power, n_pos, n_neg, total, dt, alpha, dt_max, dt_min):
+    """FIRE 2.0's response to the power P: ``(n_pos, n_neg, dt, alpha, stalled, back)``.
+
+    P > 0: after ``N_delay`` such steps dt grows and alpha shrinks; P <= 0:
+    dt shrinks (not in the first ``N_delay`` steps), alpha resets and the
+    caller steps half back and stops (``back``); too many in a row stall.
+    """
+    if power > 0.0:
+        n_pos += 1
+        n_neg = 0
+        if n_pos > FIRE_N_DELAY:
+            dt = min(dt * FIRE_F_INC, dt_max)
+            alpha *= FIRE_F_ALPHA
+        return n_pos, n_neg, dt, alpha, False, False
+    n_pos = 0
+    n_neg += 1
+    if n_neg > FIRE_N_NEG_MAX:
+        return n_pos, n_neg, dt, alpha, True, False
+    if total >= FIRE_N_DELAY:
+        if dt * FIRE_F_DEC >= dt_min:
+            dt *= FIRE_F_DEC
+        alpha = FIRE_ALPHA_START
+    return n_pos, n_neg, dt, alpha, False, True
+
+
+@njit(cache=True, inline="always")
+def _list_expired(scale, s_build, smin, smax, skin, disp2):
+    """Whether the Verlet list may miss a contact after displacements disp2 (squared, max) and box scaling."""
+    ratio_s = scale / s_build
+    margin = min(smin * (ratio_s - 1.0), smax * (ratio_s - 1.0)) + skin * ratio_s
+    return 2.0 * scale * np.sqrt(disp2) >= margin
+
+
 @njit(cache=True, parallel=True)
 def _fire_update_blocks(y, vy, fy, y_build, scale, dt, alpha, mix, back, out):
     """One FIRE position update, with the half step back first if ``back``.
@@ -652,35 +747,14 @@ def fire_minimize_parallel(
     n = y.shape[0]
     dt_max = FIRE_DT_MAX_FACTOR * dt0
     dt_min = FIRE_DT_MIN_FACTOR * dt0
-    if ctrl[1] == 0.0:  # a fresh start
-        for i in range(n):
-            vy[i, 0] = 0.0
-            vy[i, 1] = 0.0
-        ctrl[0] = 0.0
-        ctrl[1] = dt0
-        ctrl[2] = FIRE_ALPHA_START
-        ctrl[3] = 0.0
-        ctrl[4] = 0.0
-        ctrl[5] = 0.0
-    ve = ctrl[0]
-    dt = ctrl[1]
-    alpha = ctrl[2]
-    n_pos = int(ctrl[3])
-    n_neg = int(ctrl[4])
-    total = int(ctrl[5])
+    ve, dt, alpha, n_pos, n_neg, total = _fire_state(vy, ctrl, dt0)
     eps = log_strain
     sqm = np.sqrt(box_mass)
     fy = np.empty((n, 2))
     nblock = (n + BLOCK - 1) // BLOCK
     sums = np.empty((nblock, 7))
     disp_block = np.empty(nblock)
-    rmin = 1e300
-    rmax = 0.0
-    for i in range(n):
-        rmin = min(rmin, radius[i])
-        rmax = max(rmax, radius[i])
-    smin = 2.0 * rmin
-    smax = 2.0 * rmax
+    smin, smax = _contact_diameters(radius)
 
     _wrap(y, box_ref)
     scale = np.exp(eps)
@@ -706,49 +780,20 @@ def fire_minimize_parallel(
     pressure = virial / (2.0 * area)
     while True:
         # ---- convergence test on the current state
-        pressure = virial / (2.0 * area)
-        if nc > 0:
-            ratio = np.sqrt(fmax2) / (fsum / nc)
-        else:
-            ratio = np.inf
-        if box_dof:
-            if ratio < ftol and abs(pressure / p_target - 1.0) < ptol:
-                status = STATUS_CONVERGED
-                break
-        else:
-            if nc == 0:
-                status = STATUS_UNJAMMED
-                break
-            if ratio < ftol:
-                status = STATUS_CONVERGED
-                break
-        if steps >= max_steps:
-            status = STATUS_MAX_STEPS
+        status, ratio, pressure = _fire_test(virial, area, nc, fsum, fmax2, box_dof, p_target, ftol, ptol,
+                                             steps, max_steps)
+        if status >= 0:
             break
         steps += 1
         total += 1
         # generalised forces: scale * F on y, (virial - 2 p A)/sqrt(m) on eta
         fe = (virial - 2.0 * p_target * area) / sqm if box_dof else 0.0
         power = scale * power_y + ve * fe
-        back = False
-        if power > 0.0:
-            n_pos += 1
-            n_neg = 0
-            if n_pos > FIRE_N_DELAY:
-                dt = min(dt * FIRE_F_INC, dt_max)
-                alpha *= FIRE_F_ALPHA
-        else:
-            n_pos = 0
-            n_neg += 1
-            if n_neg > FIRE_N_NEG_MAX:
-                status = STATUS_STALLED
-                break
-            if total >= FIRE_N_DELAY:
-                if dt * FIRE_F_DEC >= dt_min:
-                    dt *= FIRE_F_DEC
-                alpha = FIRE_ALPHA_START
-            # half step back, stop (done in the update below)
-            back = True
+        n_pos, n_neg, dt, alpha, stalled, back = _fire_adapt(power, n_pos, n_neg, total, dt, alpha, dt_max, dt_min)
+        if stalled:
+            status = STATUS_STALLED
+            break
+        if back:  # half step back, stop (the particles' in the update below)
             eps -= 0.5 * dt * ve / sqm
             ve = 0.0
         # semi-implicit Euler with FIRE mixing: |v|^2 after the Euler step from the sums
@@ -774,9 +819,7 @@ def fire_minimize_parallel(
         scale = np.exp(eps)
         area = (box_ref * scale) ** 2
         # Verlet-list validity under displacement and box scaling
-        ratio_s = scale / s_build
-        margin = min(smin * (ratio_s - 1.0), smax * (ratio_s - 1.0)) + skin * ratio_s
-        if 2.0 * scale * np.sqrt(disp2) >= margin:
+        if _list_expired(scale, s_build, smin, smax, skin, disp2):
             if 0.5 * box_ref * scale <= smax + skin:
                 status = STATUS_BOX_TOO_SMALL
                 break
@@ -794,12 +837,7 @@ def fire_minimize_parallel(
         virial, fsum, nc, power_y, vv, fmax2, f2sum = gather_forces(y, radius, box_ref, scale, pi, pj,
                                                                  slot, gx, gy, fd, ff, fy, vy, sums)
     _wrap(y, box_ref)
-    ctrl[0] = ve
-    ctrl[1] = dt
-    ctrl[2] = alpha
-    ctrl[3] = n_pos
-    ctrl[4] = n_neg
-    ctrl[5] = total
+    _save_fire_state(ctrl, ve, dt, alpha, n_pos, n_neg, total)
     return eps, steps, status, ratio, pressure, n_rebuilds
 
 
@@ -872,32 +910,11 @@ def fire_minimize(
     n = y.shape[0]
     dt_max = FIRE_DT_MAX_FACTOR * dt0
     dt_min = FIRE_DT_MIN_FACTOR * dt0
-    if ctrl[1] == 0.0:  # a fresh start
-        for i in range(n):
-            vy[i, 0] = 0.0
-            vy[i, 1] = 0.0
-        ctrl[0] = 0.0
-        ctrl[1] = dt0
-        ctrl[2] = FIRE_ALPHA_START
-        ctrl[3] = 0.0
-        ctrl[4] = 0.0
-        ctrl[5] = 0.0
-    ve = ctrl[0]
-    dt = ctrl[1]
-    alpha = ctrl[2]
-    n_pos = int(ctrl[3])
-    n_neg = int(ctrl[4])
-    total = int(ctrl[5])
+    ve, dt, alpha, n_pos, n_neg, total = _fire_state(vy, ctrl, dt0)
     eps = log_strain
     sqm = np.sqrt(box_mass)
     fy = np.empty((n, 2))
-    rmin = 1e300
-    rmax = 0.0
-    for i in range(n):
-        rmin = min(rmin, radius[i])
-        rmax = max(rmax, radius[i])
-    smin = 2.0 * rmin
-    smax = 2.0 * rmax
+    smin, smax = _contact_diameters(radius)
 
     _wrap(y, box_ref)
     scale = np.exp(eps)
@@ -923,47 +940,20 @@ def fire_minimize(
             if f2 > fmax2:
                 fmax2 = f2
             power += fy[i, 0] * vy[i, 0] + fy[i, 1] * vy[i, 1]
-        pressure = virial / (2.0 * area)
-        if nc > 0:
-            ratio = np.sqrt(fmax2) / (fsum / nc)
-        else:
-            ratio = np.inf
-        if box_dof:
-            if ratio < ftol and abs(pressure / p_target - 1.0) < ptol:
-                status = STATUS_CONVERGED
-                break
-        else:
-            if nc == 0:
-                status = STATUS_UNJAMMED
-                break
-            if ratio < ftol:
-                status = STATUS_CONVERGED
-                break
-        if steps >= max_steps:
-            status = STATUS_MAX_STEPS
+        status, ratio, pressure = _fire_test(virial, area, nc, fsum, fmax2, box_dof, p_target, ftol, ptol,
+                                             steps, max_steps)
+        if status >= 0:
             break
         steps += 1
         total += 1
         # generalised forces: scale * F on y, (virial - 2 p A)/sqrt(m) on eta
         fe = (virial - 2.0 * p_target * area) / sqm if box_dof else 0.0
         power = scale * power + ve * fe
-        if power > 0.0:
-            n_pos += 1
-            n_neg = 0
-            if n_pos > FIRE_N_DELAY:
-                dt = min(dt * FIRE_F_INC, dt_max)
-                alpha *= FIRE_F_ALPHA
-        else:
-            n_pos = 0
-            n_neg += 1
-            if n_neg > FIRE_N_NEG_MAX:
-                status = STATUS_STALLED
-                break
-            if total >= FIRE_N_DELAY:
-                if dt * FIRE_F_DEC >= dt_min:
-                    dt *= FIRE_F_DEC
-                alpha = FIRE_ALPHA_START
-            # half step back, stop
+        n_pos, n_neg, dt, alpha, stalled, back = _fire_adapt(power, n_pos, n_neg, total, dt, alpha, dt_max, dt_min)
+        if stalled:
+            status = STATUS_STALLED
+            break
+        if back:  # half step back, stop
             for i in range(n):
                 y[i, 0] -= 0.5 * dt * vy[i, 0]
                 y[i, 1] -= 0.5 * dt * vy[i, 1]
@@ -1000,9 +990,7 @@ def fire_minimize(
         scale = np.exp(eps)
         area = (box_ref * scale) ** 2
         # Verlet-list validity under displacement and box scaling
-        ratio_s = scale / s_build
-        margin = min(smin * (ratio_s - 1.0), smax * (ratio_s - 1.0)) + skin * ratio_s
-        if 2.0 * scale * np.sqrt(disp2) >= margin:
+        if _list_expired(scale, s_build, smin, smax, skin, disp2):
             if 0.5 * box_ref * scale <= smax + skin:
                 status = STATUS_BOX_TOO_SMALL
                 break
@@ -1013,10 +1001,5 @@ def fire_minimize(
             n_rebuilds += 1
         virial, fsum, nc, energy = verlet_forces(y, radius, box_ref, scale, pi, pj, fy)
     _wrap(y, box_ref)
-    ctrl[0] = ve
-    ctrl[1] = dt
-    ctrl[2] = alpha
-    ctrl[3] = n_pos
-    ctrl[4] = n_neg
-    ctrl[5] = total
+    _save_fire_state(ctrl, ve, dt, alpha, n_pos, n_neg, total)
     return eps, steps, status, ratio, pressure, n_rebuilds
