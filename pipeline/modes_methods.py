@@ -359,10 +359,8 @@ def _rayleigh_ritz(kk, s_op, basis, m):
 
 
 def _condensed_residual(kk, s_op, w, v):
-    kv = np.asarray(kk @ v)
-    sv = np.asarray(s_op.matmat(v))
-    r = kv - sv * w[None, :]
-    return np.linalg.norm(r, axis=0) / (np.linalg.norm(kv, axis=0) + np.abs(w) * np.linalg.norm(sv, axis=0))
+    """:func:`_pencil_residual` of the pairs ``(w, v)``, S applied by the operator ``s_op``."""
+    return _pencil_residual(kk, v, w, np.asarray(s_op.matmat(v)))
 
 
 
