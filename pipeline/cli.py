@@ -344,16 +344,14 @@ def _cmd_modes(args) -> int:
 
 def _cmd_dos(args) -> int:
     check_output(args.out, args.packing)
-    from pipeline.dos import AUTO_DENSE_BELOW, check_dos_request, dos_dataset
+    from pipeline.dos import check_dos_request, dos_dataset, resolve_method
     from pipeline.resources import check_memory, dos_memory
     from pipeline.storage import write_dataset
 
     check_dos_request(args.s_min, args.s_max, args.n_bins, args.method, args.beta)
     _check_beta(args.beta)
     packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
-    method = args.method
-    if method == "auto":  # N before rattler removal: an upper bound of N'
-        method = "dense" if packing.n_particles < AUTO_DENSE_BELOW else "slicing"
+    method = resolve_method(args.method, packing.n_particles)  # N before rattler removal: an upper bound of N'
     check_memory(dos_memory(packing.n_particles, method), f"D(s) of {packing.n_particles} disks by {method}")
     ds = dos_dataset(packing, beta=args.beta, prestress=args.prestress, s_min=args.s_min, s_max=args.s_max,
                      n_bins=args.n_bins, method=args.method, seed=args.seed)

@@ -181,6 +181,7 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "AUTO_DENSE_BELOW",
     "DOS_METHODS",
+    "resolve_method",
     "DOSCounts",
     "EDGE_SHIFTS",
     "check_dos_request",
@@ -200,6 +201,17 @@ __all__ = [
 #: ``crossover``, one thread, load ~5): N = 512 dense 0.50 s, slicing 0.72 s; N = 1024 dense 3.3 s,
 #: slicing 1.4 s; N = 2048 dense 41 s, slicing 2.2 s.
 AUTO_DENSE_BELOW = 768
+
+
+def resolve_method(method: str, n_particles: int) -> str:
+    """The counting method ``auto`` stands for at ``n_particles`` (:data:`AUTO_DENSE_BELOW`); others as given.
+
+    >>> resolve_method("auto", 256), resolve_method("auto", 4096), resolve_method("slq", 256)
+    ('dense', 'slicing', 'slq')
+    """
+    if method != "auto":
+        return method
+    return "dense" if n_particles < AUTO_DENSE_BELOW else "slicing"
 #: Relative moves of an edge whose count cannot be certified, tried in turn (:func:`slicing_counts`).
 EDGE_SHIFTS = (1e-9, 1e-7, 1e-5, 1e-3)
 #: A pivot of the LDL^T below this fraction of the largest entry of its row counts as zero.
@@ -941,9 +953,8 @@ def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int =
     """
     system = check_system(system)
     edges = _check_edges(edges)
-    if method == "auto":
-        method = "dense" if system.n_particles < AUTO_DENSE_BELOW else "slicing"
-    elif method not in DOS_METHODS:
+    method = resolve_method(method, system.n_particles)
+    if method not in DOS_METHODS:
         raise InputError(f"unknown DOS method {method!r}; choose auto or one of {', '.join(DOS_METHODS)}")
     result = DOS_METHODS[method](system, edges, seed=seed, **options)
     logger.info("D(s) of N'=%d by %s: %d bins, %d modes (%d below, %d above) in %.3g s", system.n_particles,

@@ -55,7 +55,8 @@ from threadpoolctl import threadpool_limits
 
 from pipeline.config import StudyConfig, plans_dos, plans_modes, size_config, study_sizes
 from pipeline.datasets import merge_study, modes_dataset, response_dataset
-from pipeline.dos import AUTO_DENSE_BELOW, dos_dataset
+from pipeline.dos import dos_dataset
+from pipeline.dos import resolve_method as resolve_dos_method
 from pipeline.errors import InputError, JamrheoWarning
 from pipeline.jamming import make_packing
 from pipeline.packing import check_force_balance
@@ -359,11 +360,7 @@ def _memory_estimate(config: StudyConfig, workers: int) -> int:
     for sub in _size_configs(config):
         if sub.modes.enabled and not plans_modes(sub):
             sub = dataclasses.replace(sub, modes=dataclasses.replace(sub.modes, enabled=False))
-        dos_method = None
-        if plans_dos(sub):
-            n = study_sizes(sub)[0]
-            dos_method = sub.dos.method if sub.dos.method != "auto" else (
-                "dense" if n < AUTO_DENSE_BELOW else "slicing")
+        dos_method = resolve_dos_method(sub.dos.method, study_sizes(sub)[0]) if plans_dos(sub) else None
         estimates.append(study_memory(sub, workers, dos_method=dos_method))
     return max(estimates)
 
