@@ -1,6 +1,6 @@
 """Speed at scale (issue 11): every target with its baseline timed in the same run.
 
-Sections (``--sections``, all by default):
+Sections (``--sections``; all but ``packing`` by default):
 
 ``linalg``
     One factorisation of ``K + sigma B`` (the matrix of the krylov shifts) by
@@ -17,17 +17,25 @@ Sections (``--sections``, all by default):
     15x), and at N = 16384 (p = 1e-4) in units (target
     <= 1 unit).  The worst relative difference to ``direct`` is recorded.
 ``modes``
-    The 200 slowest eigenrates at N = 16384 (shift-invert) under every
-    installed backend, in units (target <= 10).
+    The 200 slowest eigenrates at N = 16384 by every sparse eigensolver
+    (``SPARSE_EIGENSOLVERS``) under every installed backend, in units (target <= 10).
 ``packing``
     ``make_packing`` N = 1024, p = 1e-4 on ``--seeds`` seeds against a plain
     numba FIRE + bisection generator on the same seeds (target >= 3x), and
     ``make_packing`` at ``--pack-sizes`` (targets 30 s at 16384, 180 s at
-    65536).
+    65536), one Numba thread.  Superseded by ``packing_benchmark.py --targets
+    --threads 2`` (``packing_targets.json``, read for the targets when present).
 ``large``
     N = 65536 (p = 1e-4, beta = 1): G*(36 omega) and the 200 slowest
     eigenrates, each in its own process: wall time and peak memory (target
     24 GiB).
+``startup``
+    ``pipeline pack`` / ``response`` on N = 16 as processes against the
+    computation itself (target: overhead <= 0.5 s).
+
+Each section's run (command, commit, start and end time, load) is recorded in
+``section_runs``, so a file merged from several runs says where each number
+comes from.
 
 The **unit** of a packing is one hand-written real SuperLU factorisation of
 the full (u, theta, gamma) ``K + B``: ``splu(K_full + B_full,
@@ -591,7 +599,8 @@ def targets(record):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sections", nargs="+", default=["linalg", "gstar", "modes", "packing", "large"])
+    ap.add_argument("--sections", nargs="+", default=["linalg", "gstar", "modes", "large", "startup"],
+                    choices=["linalg", "gstar", "modes", "packing", "large", "startup"])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     ap.add_argument("--pack-sizes", type=int, nargs="*", default=[16384, 65536])
@@ -620,22 +629,23 @@ def main(argv=None):
                           "backends": list(linalg.available_backends()), "quick": args.quick,
                           "unit": "splu(K_full + B_full, permc_spec='MMD_AT_PLUS_A', diag_pivot_thresh=0)",
                           "omega": [float(OMEGA[0]), float(OMEGA[-1]), len(OMEGA)], "tol": TOL}
-        if "linalg" in args.sections:
-            record["linalg"] = linalg_section(args.linalg_sizes, args.repeat)
+        # each section records its own run (commit, time, load): a file merged from several runs says
+        # which run each number comes from, not only the last one's meta
+        runs = record.setdefault("section_runs", {})
+        builders = {"linalg": lambda: linalg_section(args.linalg_sizes, args.repeat),
+                    "gstar": lambda: gstar_section(args.repeat, args.quick),
+                    "modes": lambda: modes_section(args.repeat),
+                    "packing": lambda: packing_section(args.seeds, args.pack_sizes),
+                    "large": lambda: large_section(path=args.large_packing),
+                    "startup": startup_section}
+        for name, build in builders.items():
+            if name not in args.sections:
+                continue
+            run = {"command": record["meta"]["command"], "git": _harness.git_state(),
+                   "started": _harness.utc_now(), "loadavg_start": _harness.load_average()}
+            record[name] = build()
+            runs[name] = {**run, "finished": _harness.utc_now(), "loadavg_end": _harness.load_average()}
             _harness.write_json(record, OUT)
-        if "gstar" in args.sections:
-            record["gstar"] = gstar_section(args.repeat, args.quick)
-            _harness.write_json(record, OUT)
-        if "modes" in args.sections:
-            record["modes"] = modes_section(args.repeat)
-            _harness.write_json(record, OUT)
-        if "packing" in args.sections:
-            record["packing"] = packing_section(args.seeds, args.pack_sizes)
-            _harness.write_json(record, OUT)
-        if "large" in args.sections:
-            record["large"] = large_section(path=args.large_packing)
-        if "startup" in args.sections:
-            record["startup"] = startup_section()
         record["targets"] = targets(record)
         record["meta"]["loadavg_end"] = _harness.load_average()
         record["meta"]["finished"] = _harness.utc_now()

@@ -25,13 +25,6 @@ True
 """
 
 from importlib import import_module
-from importlib.metadata import PackageNotFoundError
-from importlib.metadata import version as _version
-
-try:
-    __version__ = _version("jamrheo")
-except PackageNotFoundError:  # pragma: no cover - only when run from a bare tree
-    __version__ = "0+unknown"
 
 #: public name -> module that defines it (one way to reach each)
 _API = {
@@ -67,6 +60,15 @@ __all__ = sorted(_API) + ["__version__"]
 
 def __getattr__(name):
     """Import a public name from its module on first use (PEP 562)."""
+    if name == "__version__":  # importlib.metadata costs ~40 ms: only when asked for
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            value = version("jamrheo")
+        except PackageNotFoundError:  # pragma: no cover - only when run from a bare tree
+            value = "0+unknown"
+        globals()[name] = value
+        return value
     try:
         module = _API[name]
     except KeyError:
