@@ -374,14 +374,15 @@ def pairs_by_particle(n, pi, pj):
     disks are numbered along rows of cells (:func:`pipeline.jamming.initial_state`):
     in that order the parallel kernel's pair and gather loops jump across the
     whole box. Sorted by particle they walk through memory (the gain grows with N).
+    Returned as int32 (the parallel kernel reads them every step).
     """
     count = np.zeros(n + 1, dtype=np.int64)
     for p in range(pi.shape[0]):
         count[pi[p] + 1] += 1
     for i in range(n):
         count[i + 1] += count[i]
-    si = np.empty_like(pi)
-    sj = np.empty_like(pj)
+    si = np.empty(pi.shape[0], dtype=np.int32)  # int32: less memory traffic per step at large N
+    sj = np.empty(pj.shape[0], dtype=np.int32)
     for p in range(pi.shape[0]):
         q = count[pi[p]]
         si[q] = pi[p]
@@ -403,9 +404,11 @@ def incidence_table(n, pi, pj):
     Returns
     -------
     slot : (N, K) int32
-        The pairs of particle i in ascending order, as 2 p for the first particle
-        of pair p and 2 p + 1 for the second, padded with 2 P (a pair with no
-        force, :func:`gather_forces`); K the largest number of pairs of a particle.
+        The pairs of particle i in ascending order, as indices into the signed
+        pair-term arrays of :func:`gather_forces` (length 2 (P + 1)): P + 1 + p
+        where i is the first particle of pair p (the term enters with a minus
+        sign), p where it is the second; padded with P (a zero entry). K is the
+        largest number of pairs of a particle.
     """
     deg = np.zeros(n, dtype=np.int64)
     for p in range(pi.shape[0]):
@@ -416,24 +419,32 @@ def incidence_table(n, pi, pj):
         if deg[i] > width:
             width = deg[i]
     npair = pi.shape[0]
-    slot = np.full((n, width), 2 * npair, dtype=np.int32)
+    slot = np.full((n, width), npair, dtype=np.int32)
     fill = np.zeros(n, dtype=np.int64)
     for p in range(npair):
         i = pi[p]
         j = pj[p]
-        slot[i, fill[i]] = 2 * p
+        slot[i, fill[i]] = npair + 1 + p
         fill[i] += 1
-        slot[j, fill[j]] = 2 * p + 1
+        slot[j, fill[j]] = p
         fill[j] += 1
     return slot
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def _pair_terms(y, radius, box, scale, pi, pj, gx, gy, fd, ff):
-    """Per pair p of the Verlet list: (gx, gy)[p] = (f/r) r_ij, fd[p] = f r, ff[p] = f (zero if not in contact).
+@njit(cache=True)
+def pair_work(npair):
+    """The work arrays of :func:`gather_forces` for a list of ``npair`` pairs: gxs, gys, fd, ff."""
+    return np.zeros(2 * npair + 2), np.zeros(2 * npair + 2), np.empty(npair), np.empty(npair)
 
-    Branch-free, one array per term (the loop vectorises); ``gx`` and ``gy``
-    have a last entry P of zero (padding).
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _pair_terms(y, radius, box, scale, pi, pj, gx, gy, ngx, ngy, fd, ff):
+    """Per pair p of the Verlet list: (gx, gy)[p] = (f/r) r_ij, (ngx, ngy)[p] = -(f/r) r_ij, fd[p] = f r, ff[p] = f.
+
+    All zero if the pair is not in contact. Branch-free, one array per term
+    (the loop vectorises: ``gx`` and ``ngx`` are distinct views, not one array
+    indexed at p and P + 1 + p, which defeats the vectoriser). Storing both
+    signs saves the gather the sign of each term (a third of its work).
     """
     half = 0.5 * box
     for p in prange(pi.shape[0]):
@@ -449,6 +460,8 @@ def _pair_terms(y, radius, box, scale, pi, pj, gx, gy, fd, ff):
         g = f / d if touch else 0.0
         gx[p] = g * dx
         gy[p] = g * dy
+        ngx[p] = -(g * dx)
+        ngy[p] = -(g * dy)
         fd[p] = f * d
         ff[p] = f
 
@@ -485,7 +498,7 @@ def _pair_block_sums(fd, ff, lo, hi, sums, b):
 
 
 @njit(cache=True, parallel=True)
-def _gather_blocks(slot, gx, gy, fd, ff, fy, vy, sums):
+def _gather_blocks(slot, gxs, gys, fd, ff, fy, vy, sums):
     """Net forces by gather (each particle sums its own pairs in their order) and block sums.
 
     ``sums[b, 3:]`` of block b (particles ``b * BLOCK`` ..): P = F.v, |v|^2, the
@@ -507,11 +520,9 @@ def _gather_blocks(slot, gx, gy, fd, ff, fy, vy, sums):
             ax = 0.0
             ay = 0.0
             for k in range(width):
-                e = slot[i, k]
-                q = e >> 1
-                s = 2.0 * (e & 1) - 1.0  # -1: i is the first particle of pair q
-                ax += s * gx[q]
-                ay += s * gy[q]
+                e = slot[i, k]  # the term with its sign (incidence_table)
+                ax += gxs[e]
+                ay += gys[e]
             fy[i, 0] = ax
             fy[i, 1] = ay
             p_sum += ax * vy[i, 0] + ay * vy[i, 1]
@@ -527,12 +538,12 @@ def _gather_blocks(slot, gx, gy, fd, ff, fy, vy, sums):
 
 
 @njit(cache=True)
-def gather_forces(y, radius, box, scale, pi, pj, slot, gx, gy, fd, ff, fy, vy, sums):
+def gather_forces(y, radius, box, scale, pi, pj, slot, gxs, gys, fd, ff, fy, vy, sums):
     """Net contact forces over a Verlet list, in parallel (the force evaluation of FIRE).
 
     The same forces as :func:`verlet_forces`, bit for bit (each particle adds
     its pair forces in the order of the list), computed as pair terms
-    (:func:`_pair_terms`, in parallel over pairs) gathered per particle
+    (:func:`_pair_terms`, in parallel over pairs, stored with both signs) gathered per particle
     (:func:`_gather_blocks`, in parallel over blocks of ``BLOCK`` particles,
     with the pair sums over as many blocks of pairs):
     deterministic and independent of the number of threads, since every sum
@@ -542,8 +553,9 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gx, gy, fd, ff, fy, vy, s
     ----------
     y, radius, box, scale, pi, pj : as for :func:`verlet_forces`
     slot : the table of :func:`incidence_table` for ``pi``, ``pj``
-    gx, gy : (P + 1,) float64
-        Work arrays; their last entry must be zero.
+    gxs, gys : (2 (P + 1),) float64
+        Work arrays (:func:`pair_work`): the pair terms with both signs, entries
+        P and 2 P + 1 zero (the padding of ``slot``).
     fd, ff : (P,) float64
         Work arrays.
     fy : (N, 2) float64
@@ -567,8 +579,10 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gx, gy, fd, ff, fy, vy, s
     fnorm2 : float
         sum_i |F_i|^2.
     """
-    _pair_terms(y, radius, box, scale, pi, pj, gx, gy, fd, ff)
-    _gather_blocks(slot, gx, gy, fd, ff, fy, vy, sums)
+    m = pi.shape[0] + 1
+    _pair_terms(y, radius, box, scale, pi, pj, gxs[:m - 1], gys[:m - 1], gxs[m:2 * m - 1], gys[m:2 * m - 1],
+                fd, ff)
+    _gather_blocks(slot, gxs, gys, fd, ff, fy, vy, sums)
     virial = 0.0
     fsum = 0.0
     contacts = 0.0
@@ -763,10 +777,7 @@ def fire_minimize_parallel(
     pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
     pi, pj = pairs_by_particle(n, pi, pj)
     slot = incidence_table(n, pi, pj)
-    gx = np.zeros(pi.shape[0] + 1)
-    gy = np.zeros(pi.shape[0] + 1)
-    fd = np.empty(pi.shape[0])
-    ff = np.empty(pi.shape[0])
+    gx, gy, fd, ff = pair_work(pi.shape[0])
     y_build = y.copy()
     s_build = scale
     n_rebuilds = 1
@@ -827,10 +838,7 @@ def fire_minimize_parallel(
             pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
             pi, pj = pairs_by_particle(n, pi, pj)
             slot = incidence_table(n, pi, pj)
-            gx = np.zeros(pi.shape[0] + 1)
-            gy = np.zeros(pi.shape[0] + 1)
-            fd = np.empty(pi.shape[0])
-            ff = np.empty(pi.shape[0])
+            gx, gy, fd, ff = pair_work(pi.shape[0])
             y_build[:, :] = y
             s_build = scale
             n_rebuilds += 1

@@ -274,13 +274,16 @@ def test_gather_forces_equal_the_serial_force_loop_bit_for_bit():
     scale = 0.97  # compressed: many contacts
     pi, pj = jm.neighbour_pairs(y, radius, box, scale, state.skin)
     slot = jm.incidence_table(700, pi, pj)
-    assert slot.shape[0] == 700 and np.all(slot[:, -1] <= 2 * pi.shape[0])
+    npair = pi.shape[0]
+    assert slot.shape[0] == 700 and np.all((slot >= 0) & (slot <= 2 * npair))
+    # every pair once with each sign (P + 1 + p: first particle), the rest padding (P)
+    signed = np.sort(slot[slot != npair])
+    assert np.array_equal(signed, np.r_[np.arange(npair), npair + 1 + np.arange(npair)])
     fy, fy_gather = np.empty_like(y), np.empty_like(y)
     vy = np.random.default_rng(0).standard_normal(y.shape)
     virial, fsum, nc, _ = jm.verlet_forces(y, radius, box, scale, pi, pj, fy)
-    npair = pi.shape[0]
-    out = jm.gather_forces(y, radius, box, scale, pi, pj, slot, np.zeros(npair + 1), np.zeros(npair + 1),
-                           np.empty(npair), np.empty(npair), fy_gather, vy, np.empty((3, 7)))
+    out = jm.gather_forces(y, radius, box, scale, pi, pj, slot, *jm.pair_work(npair), fy_gather, vy,
+                           np.empty((3, 7)))
     assert np.array_equal(fy, fy_gather)  # each particle adds its pairs in the list's order
     assert out[2] == nc > 700
     assert out[0] == pytest.approx(virial, rel=1e-13) and out[1] == pytest.approx(fsum, rel=1e-13)
