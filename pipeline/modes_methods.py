@@ -36,6 +36,7 @@ import warnings
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.blas as blas
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -139,7 +140,7 @@ class _BorderedStiffnessSolve:
         b = np.asarray(b, dtype=float)
         vec = b.ndim == 1
         b2 = b.reshape(self.n, -1)
-        y = self.lu.solve(np.ascontiguousarray(b2[:-1]))
+        y = self.lu.solve(b2[:-1])
         xg = (b2[-1] - self.k_u @ y) / self.schur
         x = np.empty_like(b2)
         x[:-1] = y - self.w[:, None] * xg[None, :]
@@ -390,10 +391,29 @@ class _Basis:
         self.m += c
 
 
+def _tdot(a, w):
+    """``a^T w`` for a Fortran-ordered basis slice ``a`` and a Fortran-ordered block ``w`` (one BLAS call).
+
+    numpy's ``a.T @ w`` and ``a @ c`` with Fortran-ordered operands took about twice the time of the
+    memory-bound dgemm they are (N = 16384, a basis of 600: 42 against 23 ms).
+    """
+    return blas.dgemm(1.0, a, w, trans_a=1)
+
+
+def _gemm_sub(w, a, c):
+    """``w -= a c`` in place (dgemm with ``beta = 1``) for a Fortran-ordered float64 ``w``; returns ``w``."""
+    if w.dtype == np.float64 and w.flags.f_contiguous:
+        out = blas.dgemm(-1.0, a, c, 1.0, w, overwrite_c=1)
+        if out is w:
+            return w
+    w -= blas.dgemm(1.0, a, c)  # a C-ordered block (deflation, refinement): not in place
+    return w
+
+
 def _project_out(basis, w, lo, hi):
     """One classical Gram-Schmidt pass in the S inner product: ``w -= V C``, ``C = (S V)^T w`` over columns lo:hi."""
-    c = basis.sv[:, lo:hi].T @ w
-    w -= basis.v[:, lo:hi] @ c
+    c = _tdot(basis.sv[:, lo:hi], w)
+    _gemm_sub(w, basis.v[:, lo:hi], c)
     return c
 
 
@@ -404,7 +424,7 @@ def _sym(a):
 def _cholqr_step(w, sw, ell):
     """``q = w L^-T``, ``S q = S w L^-T`` and ``R = L^T`` for the Cholesky factor L of ``w^T S w``."""
     inv = scipy.linalg.solve_triangular(ell, np.eye(ell.shape[0]), lower=True, check_finite=False).T
-    return w @ inv, sw @ inv, ell.T.copy()
+    return blas.dgemm(1.0, w, inv), blas.dgemm(1.0, sw, inv), ell.T.copy()  # Fortran: appended to the basis
 
 
 def _s_orthonormalise(w, sw, rank, rng, basis):
@@ -417,7 +437,7 @@ def _s_orthonormalise(w, sw, rank, rng, basis):
     against the basis, with a zero row in R.  Returns ``q, sq, r, kappa`` (kappa: condition number
     of the kept part of ``w``), or raises :class:`SolverError` if S is not positive definite.
     """
-    gram = w.T @ sw
+    gram = _tdot(w, sw)
     gram = 0.5 * (gram + gram.T)
     if rank == w.shape[1]:  # fast path: Cholesky QR twice (CholQR2) of a well-conditioned block
         try:
@@ -425,7 +445,7 @@ def _s_orthonormalise(w, sw, rank, rng, basis):
             d = np.diag(ell)
             if d.min() > 1e-3 * d.max():
                 q, sq, r = _cholqr_step(w, sw, ell)
-                ell2 = np.linalg.cholesky(_sym(q.T @ sq))
+                ell2 = np.linalg.cholesky(_sym(_tdot(q, sq)))
                 q, sq, r2 = _cholqr_step(q, sq, ell2)
                 return q, sq, r2 @ r, float(d.max() / d.min()), 0
         except np.linalg.LinAlgError:
@@ -487,7 +507,11 @@ def _wanted_ritz(h, k):
     else:
         mu, y = scipy.linalg.eigh(h, check_finite=False)
     order = np.argsort(-np.abs(mu))[:kk]
-    return mu[order], y[:, order]
+    y = y[:, order]
+    # the components of converged vectors along the newest blocks decay to subnormal numbers, which make
+    # every product with them ~15x slower (BLAS at N = 16384): below 1e-200 of a unit vector they are nothing
+    y[np.abs(y) < 1e-200] = 0.0
+    return mu[order], y
 
 
 def _pencil_residual(kk, x, s, sx):
@@ -502,7 +526,7 @@ def _pencil_residual(kk, x, s, sx):
 
 
 def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, seed: int = 0,
-                 block: int = 8, sketch: int = 64, reorth: float = 1e-12) -> EigenResult:
+                 block: int = 8, sketch: int = 64, reorth: float = 1e-12, skip: bool = True) -> EigenResult:
     """The k rates of smallest ``|s|`` by block shift-invert Lanczos with full S-reorthogonalisation.
 
     The pencil ``K_kk v = s S v`` of eqn:geneigprob is solved as the largest-``|mu|``
@@ -586,7 +610,7 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
 
     def apply_s(x):
         t0 = time.perf_counter()
-        out = np.asarray(s_op.matmat(x))
+        out = np.asfortranarray(s_op.matmat(x))  # Fortran: updated in place by _gemm_sub
         timers["s"] += time.perf_counter() - t0
         return out
 
@@ -601,23 +625,25 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     cap = min(n, limit + b)
     basis = _Basis(n, cap)
     basis.apply_s = apply_s
-    omega = rng.standard_normal((sketch, n)) / np.sqrt(sketch)
+    omega = np.asfortranarray(rng.standard_normal((sketch, n)) / np.sqrt(sketch))
     osv = np.empty((sketch, cap))  # sketch of S V
     ov = np.empty((sketch, cap))  # sketch of V
     k_norm = float(abs(kk).sum(axis=0).max())  # ||K||_1 >= ||K||_2 (symmetric)
     x0 = rng.standard_normal((n, b))
     q, sq, _, _, _ = _s_orthonormalise(x0, apply_s(x0), b, rng, basis)
     hmat = np.zeros((cap, cap))
-    applications = steps = checks = extra_passes = deflated = refined = global_passes = 0
+    applications = steps = checks = extra_passes = deflated = refined = global_passes = skipped_tests = 0
+    skip_next = prev_cleaned = after_skip = False
+    may_skip = True
+    worst_loss = step_loss = 0.0
     next_check = min(n, k + max(b, (3 * k) // 4))
     history = []
     converged = False
     est = true = None
     lo = 0
+    sketched = 0  # columns of V whose sketches are in osv, ov
     x = s_out = None
     while True:
-        osv[:, basis.m:basis.m + q.shape[1]] = omega @ sq
-        ov[:, basis.m:basis.m + q.shape[1]] = omega @ q
         basis.append(q, sq)
         m_old = basis.m  # the T-image of the newest block [j0, m_old) is computed in this step
         j0 = m_old - q.shape[1]
@@ -630,26 +656,51 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
         sw = apply_s(w)
         t = time.perf_counter()
         # global: the coefficients against the whole basis measure the loss of S-orthogonality; they are
-        # removed (with S w updated alongside) only above ``reorth`` times the S-norm of w
-        for npass in range(4):
-            c_glob = basis.sv[:, :m_old].T @ w
+        # removed (with S w updated alongside) above ``reorth`` times the S-norm of w, and always in the
+        # step after such a pass.  With two consecutive blocks orthogonal to the basis, the three-term
+        # recurrence passes on to the next block only rounding (partial reorthogonalisation, Simon 1984):
+        # its test is skipped (at N = 16384 the loss then grew ~10x per block, from ~1e-15)
+        skipped = skip_next
+        skip_next = cleaned = False
+        if skipped:
+            skipped_tests += 1
+        for npass in range(0 if skipped else 4):
+            c_glob = _tdot(basis.sv[:, :m_old], w)
             wnorm = np.sqrt(np.maximum(np.einsum("ij,ij->j", w, sw), 0.0))
             loss = np.abs(c_glob).max(axis=0) / np.maximum(wnorm, 1e-300)
-            if np.all(loss <= reorth):
+            if npass == 0:
+                step_loss = float(loss.max())
+                worst_loss = max(worst_loss, step_loss)
+                if after_skip and step_loss > 10 * reorth:  # the skip let the loss grow: no more skips
+                    may_skip = False
+                    logger.info("block-krylov: loss of S-orthogonality %.1e after a skipped test; testing every "
+                                "block from here", loss.max())
+            if np.all(loss <= reorth) and not (prev_cleaned and npass == 0):
                 break
-            w -= basis.v[:, :m_old] @ c_glob
+            _gemm_sub(w, basis.v[:, :m_old], c_glob)
             hcol += c_glob
             global_passes += 1
+            cleaned = True
             if np.all(loss <= 1e-3):  # "twice is enough": a pass that removed little leaves w orthogonal
-                sw -= basis.sv[:, :m_old] @ c_glob  # a small correction: its roundoff is negligible
+                _gemm_sub(sw, basis.sv[:, :m_old], c_glob)  # a small correction: its roundoff is negligible
                 break
             sw = apply_s(w)  # afresh: an update by S V C would carry the roundoff of the larger w
             extra_passes += 1
+        after_skip = skipped
+        if cleaned and prev_cleaned:
+            # the forced block's own loss came from one uncleaned block two back: below ``reorth``, one step
+            # of growth from rounding stays below it too (where every block loses more, nothing is skipped)
+            skip_next = may_skip and skip and step_loss <= reorth
+            prev_cleaned = False
+        else:
+            prev_cleaned = cleaned
         rank = min(w.shape[1], n - m_old)
         if rank > 0:
             q, sq, r, kappa, nbad = _s_orthonormalise(w, sw, rank, rng, basis)
             deflated += nbad
-            if kappa > 1e4:  # an ill-conditioned block: its normalisation amplified the roundoff against V
+            # an ill-conditioned block: its normalisation amplified the roundoff against V (by up to kappa;
+            # a block whose test was skipped is trusted only when well conditioned)
+            if kappa > (1e2 if skipped else 1e4):
                 c = _project_out(basis, q, 0, m_old)
                 sq = apply_s(q)  # afresh: q = w M carried the roundoff of S w amplified by kappa
                 q, sq, r2, _, _ = _s_orthonormalise(q, sq, rank, rng, basis)
@@ -666,12 +717,19 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
             continue
         t = time.perf_counter()
         checks += 1
+        # the sketches of the columns added since the last check, in one product each (per block, the
+        # product read all of omega for 8 columns: about 1 s of 9 at N = 16384)
+        osv[:, sketched:m_old] = blas.dgemm(1.0, omega, basis.sv[:, sketched:m_old])
+        ov[:, sketched:m_old] = blas.dgemm(1.0, omega, basis.v[:, sketched:m_old])
+        sketched = m_old
         h = hmat[:m_old, :m_old]
         mu, y = _wanted_ritz(0.5 * (h + h.T), k)
         rb = r @ y[j0:m_old] if rank > 0 else None
         if rb is not None:
-            srb = sq @ rb
-            sz = np.sqrt(np.einsum("ij,ij->j", srb, srb)) / np.abs(mu)  # s ||S V_{j+1} R E^T y||
+            # s ||S V_{j+1} R E^T y|| through the Gram matrix of S V_{j+1} (b x b): the (n x k) product took
+            # 0.1 s per check at N = 16384 (it can be full of subnormal numbers: converged pairs' rb ~ 1e-300)
+            gram = _tdot(sq, sq)
+            sz = np.sqrt(np.maximum(np.einsum("ij,ik,kj->j", rb, gram, rb), 0.0)) / np.abs(mu)
             sxn = np.linalg.norm(osv[:, :m_old] @ y, axis=0)
             est = sz / np.maximum(2.0 * sxn - sz, 1e-300)
         else:
@@ -691,14 +749,17 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
                      worst)
         if mu.size == k and krylov_worst <= target:
             t = time.perf_counter()
-            x = basis.v[:, :m_old] @ y
+            x = blas.dgemm(1.0, basis.v[:, :m_old], y)
             if rb is not None:
-                x += q @ (rb / mu)
+                x = _gemm_sub(x, q, -rb / mu)
             s_out = 1.0 / mu
-            true = _pencil_residual(kk, x, s_out, apply_s(x))
+            # S applied afresh: (S V) y carries the rounding of S on every basis vector, up to eps cond(S)
+            # relative to S x where V y cancels (beta = 1e-3: the true residuals missed tol with it)
+            sx = apply_s(x)
+            true = _pencil_residual(kk, x, s_out, sx)
             redo = np.flatnonzero(~(true <= tol * 0.1))
             if redo.size:  # at the rounding floor of a very slow rate: one step of inverse iteration
-                xr = solve_k(apply_s(x[:, redo])) * (1.0 / mu[redo])[None, :]
+                xr = solve_k(sx[:, redo]) * (1.0 / mu[redo])[None, :]
                 applications += redo.size
                 refined += redo.size
                 x[:, redo] = xr
@@ -728,6 +789,7 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     order = np.argsort(s_out)
     info = {"block": b, "basis": int(basis.m), "steps": steps, "checks": checks, "extra_passes": extra_passes,
             "deflated": deflated, "refined": refined, "global_passes": global_passes,
+            "skipped_tests": skipped_tests, "worst_loss": worst_loss,
             "estimated_residual": float(np.max(est)),
             "condensed_residual": float(np.max(true)), "times": {a: round(v, 4) for a, v in timers.items()},
             "wall": time.perf_counter() - t_start,
