@@ -78,6 +78,7 @@ import logging
 import os
 
 import numpy as np
+import scipy.linalg.blas as blas
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -100,6 +101,9 @@ __all__ = [
     "use_backend",
     "backend_names",
     "check_finite",
+    "tdot",
+    "gemm",
+    "gemm_sub",
 ]
 
 #: Factorisation backends, with the module each needs (``superlu``: scipy, always there).
@@ -503,6 +507,60 @@ def check_finite(x, what: str):
     if not np.all(np.isfinite(x)):
         raise SolverError(f"{what} produced non-finite values (singular or badly conditioned system)")
     return x
+
+
+# ----------------------------------------------------------------------------------------------
+# dense products with a tall basis (the Krylov methods' orthogonalisation)
+#
+# V^T W, V C and W -= V C with V tall (n x m, m up to ~10^3) and W, C narrow are memory-bound: one
+# read of V.  numpy's ``@`` on these shapes takes about twice as long as the one dgemm call
+# (N = 16384, n = 46834, m = 132, two columns: 12.5 against 6.5 ms, reading V alone 5.3 ms), and
+# ``w -= a @ c`` adds a temporary; so the Krylov methods call BLAS directly.  Every operand is
+# float64 and Fortran-ordered (a basis stored by rows, ``vt``, is Fortran-ordered as ``vt.T``);
+# BLAS would copy a C-ordered operand first.
+
+
+def tdot(a, w):
+    """``a^T w`` in one dgemm call (``a`` tall and Fortran-ordered, ``w`` Fortran-ordered).
+
+    Examples
+    --------
+    >>> a = np.asfortranarray(np.arange(6.0).reshape(3, 2))
+    >>> tdot(a, np.ones((3, 1), order="F")).ravel().tolist()
+    [6.0, 9.0]
+    """
+    return blas.dgemm(1.0, a, w, trans_a=1)
+
+
+def gemm(a, c):
+    """``a c`` in one dgemm call, Fortran-ordered result.
+
+    Examples
+    --------
+    >>> a = np.asfortranarray(np.arange(6.0).reshape(3, 2))
+    >>> gemm(a, np.ones((2, 1), order="F")).ravel().tolist()
+    [1.0, 5.0, 9.0]
+    """
+    return blas.dgemm(1.0, a, c)
+
+
+def gemm_sub(w, a, c):
+    """``w -= a c``, in place (dgemm with ``beta = 1``) when ``w`` is a Fortran-ordered float64 array.
+
+    Returns ``w`` (a new array when ``w`` cannot be overwritten: C-ordered or not float64).
+
+    Examples
+    --------
+    >>> w = np.ones((3, 1), order="F")
+    >>> out = gemm_sub(w, np.asfortranarray(np.eye(3)[:, :1]), np.ones((1, 1), order="F"))
+    >>> out is w, w.ravel().tolist()
+    (True, [0.0, 1.0, 1.0])
+    """
+    if w.dtype == np.float64 and w.flags.f_contiguous:
+        out = blas.dgemm(-1.0, a, c, 1.0, w, overwrite_c=1)
+        if out is w:
+            return w
+    return w - blas.dgemm(1.0, a, c)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -35,7 +35,7 @@ import scipy.linalg
 import scipy.sparse.linalg as spla
 
 from pipeline.errors import InputError, SolverError
-from pipeline.linalg import backend_names, check_finite, factorize
+from pipeline.linalg import backend_names, check_finite, factorize, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, RotationCondensation, check_system
 from pipeline.modes import Modes, check_dense_size, modal_compliance
 from pipeline.modes_methods import dense as dense_modes
@@ -386,13 +386,13 @@ class _Basis:
         block, its new orthonormal columns (possibly none) and B times them.
         """
         sizes = [blk.shape[1] for blk in blocks]
-        w = np.hstack(blocks).astype(float, copy=True)
+        w = np.asfortranarray(np.hstack(blocks), dtype=float)
         norms = np.linalg.norm(w, axis=0)
         w /= np.where(norms > 0, norms, 1.0)
-        vt = self.vt[: self.m]
+        v = self.vt[: self.m].T  # V, Fortran-ordered: one dgemm per product (pipeline.linalg.tdot)
         for _ in range(2):
             if self.m:
-                w -= vt.T @ (vt @ w)
+                w = gemm_sub(w, v, tdot(v, w))
         out, done = [], []
         start = 0
         room = self.vt.shape[1] - self.m  # an orthonormal basis of R^n has at most n columns
@@ -410,7 +410,7 @@ class _Basis:
                 # a column that was nearly in span(V) is mostly round-off once normalised:
                 # orthogonalise the normalised columns once more ("twice is enough" again)
                 if self.m:
-                    q = q - vt.T @ (vt @ q)
+                    q = gemm_sub(np.asfortranarray(q), v, tdot(v, np.asfortranarray(q)))
                 for d in done:
                     q = q - d @ (d.T @ q)
                 q, r2 = np.linalg.qr(q)
@@ -428,7 +428,7 @@ class _Basis:
         self._grow(m1)
         self.vt[m0:m1] = q.T
         bq = np.asarray(self.b @ q)
-        proj = self.vt[:m1] @ np.hstack([np.asarray(self.k @ q), bq])
+        proj = tdot(self.vt[:m1].T, np.asfortranarray(np.hstack([np.asarray(self.k @ q), bq])))
         kr_new, br_new = proj[:, :rank], proj[:, rank:]
         self.kr[:m1, m0:m1] = kr_new
         self.kr[m0:m1, :m1] = kr_new.T
@@ -443,12 +443,12 @@ class _Basis:
 
     def residuals(self, omega, y, ks, bs):
         """True ||A(omega) V y + a(omega)|| for each column of y (m, F)."""
-        vt = self.vt[: self.m]
-        xr, xi = vt.T @ np.ascontiguousarray(y.real), vt.T @ np.ascontiguousarray(y.imag)
-        kxr, kxi, bxr, bxi = (np.asarray(mat @ x) for mat in (self.k, self.b) for x in (xr, xi))
-        re = kxr - omega[None, :] * bxi + ks[:, None]
-        im = kxi + omega[None, :] * bxr + omega[None, :] * bs[:, None]
-        return np.sqrt(np.sum(re * re, axis=0) + np.sum(im * im, axis=0))
+        f = y.shape[1]
+        x = gemm(self.vt[: self.m].T, np.asfortranarray(np.hstack([y.real, y.imag])))  # V [Re y, Im y]
+        kx, bx = np.asarray(self.k @ x), np.asarray(self.b @ x)
+        re = kx[:, :f] - omega[None, :] * bx[:, f:] + ks[:, None]
+        im = kx[:, f:] + omega[None, :] * (bx[:, :f] + bs[:, None])
+        return np.sqrt(np.einsum("ij,ij->j", re, re) + np.einsum("ij,ij->j", im, im))
 
 
 def _krylov_steps(history, blocks, worst, tol, growth):
@@ -525,7 +525,7 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, m
     vol = system.volume
     lo, hi = float(omega.min()), float(omega.max())
     shifts = {}  # shift -> [factorisation, B times its newest orthonormal columns or None, blocks so far]
-    rhs0 = np.column_stack([ks, bs])
+    rhs0 = np.asfortranarray(np.column_stack([ks, bs]))
     basis = _Basis(k, b)
     analysis = [None]
     factors = []
@@ -572,10 +572,8 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, m
     while True:
         n_rounds += 1
         m = basis.m
-        vt = basis.vt[:m]
         kr, br = basis.kr[:m, :m], basis.br[:m, :m]
-        ksr = vt @ ks
-        bsr = vt @ bs
+        ksr, bsr = tdot(basis.vt[:m].T, rhs0).T  # V^T k_s, V^T b_s: one read of V
         # projected pencil: V^T K V z = lam V^T B V z (B positive definite), so that
         # (kr + i w br)^-1 = Z diag(1 / (lam + i w)) Z^T for every frequency at once
         try:

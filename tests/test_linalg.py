@@ -191,3 +191,20 @@ def test_system_factorizations_are_made_once_and_shared(system):
         fresh.factorization("K")
     with pytest.raises(InputError, match="unknown block"):
         linear_system(jittered_network(rows=8), beta=0.0).factorization("B_phi_phi")
+
+
+@pytest.mark.parametrize("order", ["F", "C"])
+def test_basis_products_agree_with_numpy_and_update_in_place(order):
+    rng = np.random.default_rng(3)
+    v = np.asfortranarray(rng.standard_normal((500, 40)))
+    w = np.asarray(rng.standard_normal((500, 3)), order=order)
+    c = np.asfortranarray(rng.standard_normal((40, 3)))
+    np.testing.assert_allclose(pipeline.linalg.tdot(v, w), v.T @ w, rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(pipeline.linalg.gemm(v, c), v @ c, rtol=1e-13, atol=1e-12)
+    expect = w - v @ c
+    out = pipeline.linalg.gemm_sub(w, v, c)
+    np.testing.assert_allclose(out, expect, rtol=1e-13, atol=1e-12)
+    # in place exactly when w is a Fortran float64 block; a C-ordered w is left as it was
+    assert (out is w) == (order == "F")
+    if order == "C":
+        assert not np.allclose(w, expect)
