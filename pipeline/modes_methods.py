@@ -23,8 +23,8 @@ docstring of :mod:`pipeline.modes`.
     :func:`lobpcg`: scipy's LOBPCG with a pyamg preconditioner and a
     block-inverse-iteration polish.
 ``block-krylov``
-    :func:`block_krylov`: block shift-invert Lanczos with full
-    S-reorthogonalisation, multi-right-hand-side solves, BLAS-3.
+    :func:`block_krylov`: block shift-invert Lanczos with partial
+    S-reorthogonalisation against the whole basis, multi-right-hand-side solves, BLAS-3.
 """
 
 from __future__ import annotations
@@ -527,19 +527,31 @@ def _pencil_residual(kk, x, s, sx):
 
 def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, seed: int = 0,
                  block: int = 8, sketch: int = 64, reorth: float = 1e-12, skip: bool = True) -> EigenResult:
-    """The k rates of smallest ``|s|`` by block shift-invert Lanczos with full S-reorthogonalisation.
+    """The k rates of smallest ``|s|`` by block shift-invert Lanczos with partial S-reorthogonalisation.
 
     The pencil ``K_kk v = s S v`` of eqn:geneigprob is solved as the largest-``|mu|``
     eigenproblem of ``T = K_kk^-1 S`` (``mu = 1/s``), self-adjoint in the S inner
     product.  From a seeded random block of ``block`` vectors, each step applies
     ``K_kk^-1`` (one multi-right-hand-side solve with the factorisation of
     ``shift-invert``) to the stored ``S V_j`` of the newest block, S-orthogonalises
-    the result against the two newest blocks and then against the whole basis
-    (classical Gram-Schmidt with the stored ``S V``; a further pass where the test
-    "twice is enough" asks for one), applies S once to it and S-orthonormalises it
-    (Gram eigen-decomposition, then Cholesky QR).  So each step costs one K solve
-    and one S application on a block and BLAS-3 products with the basis; the
+    the result against the two newest blocks, applies S once to it, S-orthogonalises
+    it against the whole basis where needed and S-orthonormalises it (Gram
+    eigen-decomposition, then Cholesky QR).  So each step costs one K solve and one S
+    application on a block and memory-bound BLAS products with the basis; the
     projected matrix ``H = V^T S K^-1 S V`` is symmetric.
+
+    The global S-orthogonalisation is partial (Simon's partial reorthogonalisation,
+    per block): the coefficients of the new block against the whole basis (classical
+    Gram-Schmidt with the stored ``S V``) measure its loss of S-orthogonality and are
+    removed where it exceeds ``reorth`` (a further pass where the test "twice is
+    enough" asks for one), and always in the block after such a pass.  With two
+    consecutive blocks orthogonal to the basis the three-term recurrence passes only
+    rounding on to the next block, whose test is then skipped (``skip``) if the
+    second of the two had lost less than ``reorth`` itself; a test after a skip that
+    finds more than ``10 reorth`` ends the skipping.  The loss must stay far below
+    semi-orthogonality (sqrt(eps)): the pencil residual of a slow pair amplifies an
+    error of its vector by about ``||K|| / s`` (``reorth = 1e-8`` did not converge at
+    N = 16384, 1e-10 needed 33 refinements against 2-3 at 1e-12).
 
     Convergence is estimated from the block-Lanczos relation
     ``T V = V H + V_{j+1} R_{j+1} E_j^T``: for a Ritz pair ``(mu, y)`` the purified
@@ -575,13 +587,17 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     reorth : float
         Loss of S-orthogonality of a new block (its largest coefficient against the
         basis over its S-norm) above which it is orthogonalised against the whole basis.
+    skip : bool
+        Skip the test of the block after two consecutive orthogonalised ones (above);
+        False tests every block.
 
     Returns
     -------
     EigenResult
         ``iterations``: operator applications (one vector through ``K_kk^-1`` each,
         refinement included); ``info``: block, basis size, steps, checks, extra
-        orthogonalisation passes, deflated directions, refined pairs, the worst
+        orthogonalisation passes, deflated directions, refined pairs, global passes,
+        skipped tests, the worst measured loss of S-orthogonality, the worst
         estimated and true condensed residuals, time per part.
 
     Raises

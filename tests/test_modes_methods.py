@@ -190,3 +190,20 @@ def test_block_krylov_unstable_packing_smallest_abs_rates(sparse_geometry):
     np.testing.assert_allclose(res.eigenrate, ref, rtol=1e-8)
     with pytest.warns(JamrheoWarning, match="unstable"):
         relaxational_modes(system, k=8, method="block-krylov")
+
+
+@pytest.mark.parametrize("k", [60, 120])
+def test_block_krylov_partial_reorthogonalisation(jammed_system, k):
+    """Skipping the test after two orthogonalised blocks changes neither the rates nor the residuals."""
+    system = jammed_system
+    full = dense(system, None).eigenrate[:k]
+    runs = {skip: block_krylov(system, k, tol=1e-8, seed=2, block=8, skip=skip) for skip in (True, False)}
+    assert runs[False].info["skipped_tests"] == 0 and runs[True].info["skipped_tests"] > 0
+    for res in runs.values():
+        np.testing.assert_allclose(res.eigenrate, full, rtol=1e-10)
+        assert _condensed_residual(system, res.eigenrate, res.vectors).max() < 1e-9
+        # the untested blocks did not cost the Ritz vectors their S-orthogonality
+        s = system.condensed_damping()
+        gram = res.vectors.T @ s @ res.vectors
+        d = np.sqrt(np.diag(gram))
+        assert np.abs(gram / np.outer(d, d) - np.eye(k)).max() < 1e-8
