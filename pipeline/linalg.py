@@ -532,16 +532,21 @@ def tdot(a, w):
     return blas.dgemm(1.0, a, w, trans_a=1)
 
 
-def gemm(a, c):
-    """``a c`` in one dgemm call, Fortran-ordered result.
+def gemm(a, c, *, trans_a=False, trans_c=False):
+    """``a c`` (``a^T``, ``c^T`` with ``trans_a``, ``trans_c``) in one dgemm call, Fortran-ordered result.
+
+    ``gemm(y, v, trans_a=True, trans_c=True)`` is ``(v y)^T`` as a Fortran array, i.e. ``v y`` in C
+    order (the layout scipy's sparse products take without a copy).
 
     Examples
     --------
     >>> a = np.asfortranarray(np.arange(6.0).reshape(3, 2))
     >>> gemm(a, np.ones((2, 1), order="F")).ravel().tolist()
     [1.0, 5.0, 9.0]
+    >>> gemm(np.ones((2, 1), order="F"), a, trans_a=True, trans_c=True).T.flags.c_contiguous
+    True
     """
-    return blas.dgemm(1.0, a, c)
+    return blas.dgemm(1.0, a, c, trans_a=int(trans_a), trans_b=int(trans_c))
 
 
 def gemm_sub(w, a, c):

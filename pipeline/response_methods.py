@@ -444,10 +444,15 @@ class _Basis:
     def residuals(self, omega, y, ks, bs):
         """True ||A(omega) V y + a(omega)|| for each column of y (m, F)."""
         f = y.shape[1]
-        x = gemm(self.vt[: self.m].T, np.asfortranarray(np.hstack([y.real, y.imag])))  # V [Re y, Im y]
+        # x = V [Re y, Im y], formed as a C-ordered array (no copy before the sparse products)
+        x = gemm(np.asfortranarray(np.hstack([y.real, y.imag])), self.vt[: self.m].T, trans_a=True, trans_c=True).T
         kx, bx = np.asarray(self.k @ x), np.asarray(self.b @ x)
-        re = kx[:, :f] - omega[None, :] * bx[:, f:] + ks[:, None]
-        im = kx[:, f:] + omega[None, :] * (bx[:, :f] + bs[:, None])
+        bx[:, :f] += bs[:, None]
+        bx *= np.concatenate([omega, omega])[None, :]
+        re, im = kx[:, :f], kx[:, f:]  # in place: kx is ours
+        re -= bx[:, f:]
+        re += ks[:, None]
+        im += bx[:, :f]
         return np.sqrt(np.einsum("ij,ij->j", re, re) + np.einsum("ij,ij->j", im, im))
 
 
