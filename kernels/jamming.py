@@ -441,12 +441,15 @@ def pair_work(npair):
 def _pair_terms(y, radius, box, scale, pi, pj, gx, gy, ngx, ngy, fd, ff):
     """Per pair p of the Verlet list: (gx, gy)[p] = (f/r) r_ij, (ngx, ngy)[p] = -(f/r) r_ij, fd[p] = f r, ff[p] = f.
 
-    All zero if the pair is not in contact. Branch-free, one array per term
+    All zero if the pair is not in contact; returns the number of contacts (an
+    integer reduction: exact in any order, and it costs the vectorised loop
+    nothing, against a third of :func:`_pair_block_sums`). Branch-free, one array per term
     (the loop vectorises: ``gx`` and ``ngx`` are distinct views, not one array
     indexed at p and P + 1 + p, which defeats the vectoriser). Storing both
     signs saves the gather the sign of each term (a third of its work).
     """
     half = 0.5 * box
+    nc = 0
     for p in prange(pi.shape[0]):
         i = pi[p]
         j = pj[p]
@@ -464,17 +467,18 @@ def _pair_terms(y, radius, box, scale, pi, pj, gx, gy, ngx, ngy, fd, ff):
         ngy[p] = -(g * dy)
         fd[p] = f * d
         ff[p] = f
+        nc += touch
+    return nc
 
 
 @njit(cache=True)
 def _pair_block_sums(fd, ff, lo, hi, sums, b):
-    """``sums[b, :3]``: sum f r, sum f and the number of contacts of the pairs lo .. hi - 1.
+    """``sums[b, :2]``: sum f r and sum f of the pairs lo .. hi - 1.
 
     Four interleaved partial sums (a fixed order, so deterministic).
     """
     v0 = v1 = v2 = v3 = 0.0
     f0 = f1 = f2 = f3 = 0.0
-    c = 0
     p = lo
     while p + 4 <= hi:
         v0 += fd[p]
@@ -485,26 +489,23 @@ def _pair_block_sums(fd, ff, lo, hi, sums, b):
         f1 += ff[p + 1]
         f2 += ff[p + 2]
         f3 += ff[p + 3]
-        c += (ff[p] > 0.0) + (ff[p + 1] > 0.0) + (ff[p + 2] > 0.0) + (ff[p + 3] > 0.0)
         p += 4
     while p < hi:
         v0 += fd[p]
         f0 += ff[p]
-        c += ff[p] > 0.0
         p += 1
     sums[b, 0] = (v0 + v1) + (v2 + v3)
     sums[b, 1] = (f0 + f1) + (f2 + f3)
-    sums[b, 2] = c
 
 
 @njit(cache=True, parallel=True)
 def _gather_blocks(slot, gxs, gys, fd, ff, fy, vy, sums):
     """Net forces by gather (each particle sums its own pairs in their order) and block sums.
 
-    ``sums[b, 3:]`` of block b (particles ``b * BLOCK`` ..): P = F.v, |v|^2, the
-    largest |F|^2 and sum |F|^2; ``sums[b, :3]``: sum f r, sum f and the number of
-    contacts of the pairs ``b * m`` .. ``(b + 1) * m`` with m = ceil(P / blocks)
-    (:func:`_pair_block_sums`), in the same parallel loop.
+    ``sums[b, 2:]`` of block b (particles ``b * BLOCK`` ..): P = F.v, |v|^2, the
+    largest |F|^2 and sum |F|^2; ``sums[b, :2]``: sum f r and sum f of the pairs
+    ``b * m`` .. ``(b + 1) * m`` with m = ceil(P / blocks) (:func:`_pair_block_sums`),
+    in the same parallel loop.
     """
     n = fy.shape[0]
     width = slot.shape[1]
@@ -531,10 +532,10 @@ def _gather_blocks(slot, gxs, gys, fd, ff, fy, vy, sums):
             ff_sum += f2
             if f2 > f2_max:
                 f2_max = f2
-        sums[b, 3] = p_sum
-        sums[b, 4] = vv_sum
-        sums[b, 5] = f2_max
-        sums[b, 6] = ff_sum
+        sums[b, 2] = p_sum
+        sums[b, 3] = vv_sum
+        sums[b, 4] = f2_max
+        sums[b, 5] = ff_sum
 
 
 @njit(cache=True)
@@ -562,7 +563,7 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gxs, gys, fd, ff, fy, vy,
         Output: the real net contact force on every particle.
     vy : (N, 2) float64
         Velocities (for the power P = F.v).
-    sums : (ceil(N / BLOCK), 7) float64
+    sums : (ceil(N / BLOCK), 6) float64
         Work array.
 
     Returns
@@ -580,12 +581,11 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gxs, gys, fd, ff, fy, vy,
         sum_i |F_i|^2.
     """
     m = pi.shape[0] + 1
-    _pair_terms(y, radius, box, scale, pi, pj, gxs[:m - 1], gys[:m - 1], gxs[m:2 * m - 1], gys[m:2 * m - 1],
-                fd, ff)
+    contacts = _pair_terms(y, radius, box, scale, pi, pj, gxs[:m - 1], gys[:m - 1], gxs[m:2 * m - 1],
+                           gys[m:2 * m - 1], fd, ff)
     _gather_blocks(slot, gxs, gys, fd, ff, fy, vy, sums)
     virial = 0.0
     fsum = 0.0
-    contacts = 0.0
     power = 0.0
     vnorm2 = 0.0
     fmax2 = 0.0
@@ -593,13 +593,12 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gxs, gys, fd, ff, fy, vy,
     for b in range(sums.shape[0]):
         virial += sums[b, 0]
         fsum += sums[b, 1]
-        contacts += sums[b, 2]
-        power += sums[b, 3]
-        vnorm2 += sums[b, 4]
-        if sums[b, 5] > fmax2:
-            fmax2 = sums[b, 5]
-        fnorm2 += sums[b, 6]
-    return virial, fsum, int(contacts), power, vnorm2, fmax2, fnorm2
+        power += sums[b, 2]
+        vnorm2 += sums[b, 3]
+        if sums[b, 4] > fmax2:
+            fmax2 = sums[b, 4]
+        fnorm2 += sums[b, 5]
+    return virial, fsum, contacts, power, vnorm2, fmax2, fnorm2
 
 
 # ---- the FIRE 2.0 rules both minimisers share (scalars only; inlined into each kernel)
@@ -731,6 +730,24 @@ def _fire_update_blocks(y, vy, fy, y_build, scale, dt, alpha, mix, back, out):
 
 
 @njit(cache=True)
+def no_verlet_list():
+    """The empty Verlet list of :func:`fire_minimize_verlet` (the first call builds one)."""
+    return (np.empty(0, dtype=np.int32), np.empty(0, dtype=np.int32), np.empty((0, 1), dtype=np.int32),
+            np.empty((0, 2)), np.zeros(1))
+
+
+@njit(cache=True)
+def _max_displacement2(y, y_build):
+    """The largest squared displacement |y_i - y_build_i|^2."""
+    disp2 = 0.0
+    for i in range(y.shape[0]):
+        ddx = y[i, 0] - y_build[i, 0]
+        ddy = y[i, 1] - y_build[i, 1]
+        disp2 = max(disp2, ddx * ddx + ddy * ddy)
+    return disp2
+
+
+@njit(cache=True)
 def fire_minimize_parallel(
     y,
     radius,
@@ -749,6 +766,48 @@ def fire_minimize_parallel(
 ):
     """:func:`fire_minimize` in parallel: the same arguments, results and FIRE 2.0 rules.
 
+    One call of :func:`fire_minimize_verlet` with a fresh Verlet list (see there).
+    """
+    out = fire_minimize_verlet(y, radius, box_ref, log_strain, p_target, box_dof, box_mass, ftol, ptol, dt0,
+                               max_steps, skin, vy, ctrl, no_verlet_list())
+    _wrap(y, box_ref)
+    return out[0], out[1], out[2], out[3], out[4], out[5]
+
+
+@njit(cache=True)
+def fire_minimize_verlet(
+    y,
+    radius,
+    box_ref,
+    log_strain,
+    p_target,
+    box_dof,
+    box_mass,
+    ftol,
+    ptol,
+    dt0,
+    max_steps,
+    skin,
+    vy,
+    ctrl,
+    verlet,
+):
+    """:func:`fire_minimize_parallel` with its Verlet list carried between calls.
+
+    ``verlet`` is the list a previous call returned (or :func:`no_verlet_list`):
+    kept if still valid for ``y`` and the box, else rebuilt. Returns the six
+    results of :func:`fire_minimize` and the list, to pass to the next call of
+    the same minimisation; ``y`` must not be changed in between (a new state
+    needs :func:`no_verlet_list`). ``y`` is wrapped into the box only when a
+    list is built (wrapping changes the round-off of the later updates), so on
+    return it may lie outside [0, box_ref) by up to the displacements since the
+    last build. A minimisation run as several calls is then bit for bit the one
+    call, and the calls spare the rebuild a fresh list costs: ~30 ms at
+    N = 65536 (serial), against ~220 ms for a ``pipeline.jamming`` chunk of
+    200 steps on two threads.
+
+    The kernel itself:
+
     Forces by :func:`gather_forces` and the update by :func:`_fire_update_blocks`,
     both in parallel over blocks of ``BLOCK`` particles, every sum formed per block
     in a fixed order and then block by block: the trajectory does not depend on
@@ -766,21 +825,30 @@ def fire_minimize_parallel(
     sqm = np.sqrt(box_mass)
     fy = np.empty((n, 2))
     nblock = (n + BLOCK - 1) // BLOCK
-    sums = np.empty((nblock, 7))
+    sums = np.empty((nblock, 6))
     disp_block = np.empty(nblock)
     smin, smax = _contact_diameters(radius)
 
-    _wrap(y, box_ref)
+    pi, pj, slot, y_build, built = verlet
+    carried = built[0] > 0.0 and y_build.shape[0] == n
+    if not carried:
+        _wrap(y, box_ref)
     scale = np.exp(eps)
     if 0.5 * box_ref * scale <= smax + skin:
-        return eps, 0, STATUS_BOX_TOO_SMALL, np.inf, 0.0, 0
-    pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
-    pi, pj = pairs_by_particle(n, pi, pj)
-    slot = incidence_table(n, pi, pj)
+        return eps, 0, STATUS_BOX_TOO_SMALL, np.inf, 0.0, 0, verlet
+    if carried and _list_expired(scale, built[0], smin, smax, skin, _max_displacement2(y, y_build)):
+        carried = False
+    n_rebuilds = 0
+    if carried:
+        s_build = built[0]
+    else:
+        pi, pj = neighbour_pairs(y, radius, box_ref, scale, skin)
+        pi, pj = pairs_by_particle(n, pi, pj)
+        slot = incidence_table(n, pi, pj)
+        y_build = y.copy()
+        s_build = scale
+        n_rebuilds = 1
     gx, gy, fd, ff = pair_work(pi.shape[0])
-    y_build = y.copy()
-    s_build = scale
-    n_rebuilds = 1
 
     virial, fsum, nc, power_y, vv, fmax2, f2sum = gather_forces(y, radius, box_ref, scale, pi, pj, slot,
                                                              gx, gy, fd, ff, fy, vy, sums)
@@ -844,9 +912,9 @@ def fire_minimize_parallel(
             n_rebuilds += 1
         virial, fsum, nc, power_y, vv, fmax2, f2sum = gather_forces(y, radius, box_ref, scale, pi, pj,
                                                                  slot, gx, gy, fd, ff, fy, vy, sums)
-    _wrap(y, box_ref)
     _save_fire_state(ctrl, ve, dt, alpha, n_pos, n_neg, total)
-    return eps, steps, status, ratio, pressure, n_rebuilds
+    built = np.full(1, s_build)
+    return eps, steps, status, ratio, pressure, n_rebuilds, (pi, pj, slot, y_build, built)
 
 
 @njit(cache=True)

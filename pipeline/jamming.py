@@ -159,6 +159,11 @@ class JammingState:
         FIRE velocities of ``reference`` (carried between the calls of one stage).
     fire_control : (6,) float64
         FIRE's own state between those calls (:func:`kernels.jamming.fire_minimize`).
+    verlet : tuple, optional
+        The parallel kernel's Verlet list between its calls
+        (:func:`kernels.jamming.fire_minimize_verlet`; None: build a new one).
+        While it is carried, ``reference`` is wrapped into the box only when the
+        list is rebuilt.
     progress : callable, optional
         ``progress(stage, step, residual, pressure)`` (:func:`make_packing`).
     """
@@ -174,6 +179,7 @@ class JammingState:
     velocity: np.ndarray | None = None
     fire_control: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6))
     progress: object = None
+    verlet: tuple | None = None
 
     def __post_init__(self):
         if self.velocity is None:
@@ -200,6 +206,7 @@ class JammingState:
         self.box_reference = box_length
         self.log_strain = 0.0
         self.reference[:, :] = position
+        self.verlet = None
 
 
 class _Polish(NamedTuple):
@@ -380,19 +387,32 @@ def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, bu
     One fresh FIRE minimisation, run as kernel calls of ``FIRE_CHUNK_WORK / N``
     steps (at least ``FIRE_CHUNK_MIN``) that carry FIRE's velocities and
     controls over, so that ``state.progress`` is told every ~0.2 s; the
-    chunking is the same with or without a progress callable.  Updates
+    chunking is the same with or without a progress callable. The parallel
+    kernel also carries its Verlet list over, so that there the chunks make
+    the same trajectory as one call; the serial kernel builds a new list per
+    call (kept: the packings below ``PARALLEL_MIN_N`` stay bit for bit).  Updates
     ``state`` (reference positions, log-strain, step count); returns the
     kernel's (status, residual).
     """
     chunk = max(FIRE_CHUNK_MIN, FIRE_CHUNK_WORK // state.n_particles)
     kernel = fire_kernel(state.n_particles)
+    # the parallel kernel carries its Verlet list from call to call (and stage to stage):
+    # a fresh list per chunk (serial, ~30 ms at N = 65536) cost ~12% of a chunk's time on
+    # two threads, and with the list carried the chunks are bit for bit one call
+    carry = kernel is _jm.fire_minimize_parallel
     state.fire_control[1] = 0.0  # dt = 0: a fresh start
     done = 0
     while True:
-        log_strain, steps, status, ratio, pressure, _ = kernel(
-            state.reference, state.radius, state.box_reference, state.log_strain, p_goal, True,
-            state.box_mass, ftol, ptol, FIRE_DT, min(chunk, budget - done), state.skin, state.velocity,
-            state.fire_control)
+        args = (state.reference, state.radius, state.box_reference, state.log_strain, p_goal, True,
+                state.box_mass, ftol, ptol, FIRE_DT, min(chunk, budget - done), state.skin, state.velocity,
+                state.fire_control)
+        if carry:
+            if state.verlet is None:
+                state.verlet = _jm.no_verlet_list()
+            log_strain, steps, status, ratio, pressure, _, state.verlet = _jm.fire_minimize_verlet(
+                *args, state.verlet)
+        else:
+            log_strain, steps, status, ratio, pressure, _ = kernel(*args)
         state.log_strain = log_strain
         state.fire_steps += steps
         done += steps

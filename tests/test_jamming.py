@@ -283,7 +283,7 @@ def test_gather_forces_equal_the_serial_force_loop_bit_for_bit():
     vy = np.random.default_rng(0).standard_normal(y.shape)
     virial, fsum, nc, _ = jm.verlet_forces(y, radius, box, scale, pi, pj, fy)
     out = jm.gather_forces(y, radius, box, scale, pi, pj, slot, *jm.pair_work(npair), fy_gather, vy,
-                           np.empty((3, 7)))
+                           np.empty((3, 6)))
     assert np.array_equal(fy, fy_gather)  # each particle adds its pairs in the list's order
     assert out[2] == nc > 700
     assert out[0] == pytest.approx(virial, rel=1e-13) and out[1] == pytest.approx(fsum, rel=1e-13)
@@ -306,6 +306,22 @@ def test_parallel_fire_does_not_depend_on_the_thread_count(monkeypatch):
     assert one.meta["newton_iterations"] == two.meta["newton_iterations"]
     info = describe_packing(one)
     assert info["residual"] < _residual_bound(one) and abs(info["pressure"] / 1e-3 - 1) < 0.01
+
+
+def test_parallel_fire_in_chunks_is_one_call(monkeypatch):
+    """With its Verlet list carried between the calls, the parallel kernel's chunks are bit for bit one call."""
+    import pipeline.jamming as pj
+
+    monkeypatch.setattr(pj, "PARALLEL_MIN_N", 0)
+    monkeypatch.setattr(pj, "FIRE_CHUNK_MIN", 1)
+    packings = []
+    for work in (256 * 37, 10 ** 12):  # chunks of 37 steps, one call per stage
+        monkeypatch.setattr(pj, "FIRE_CHUNK_WORK", work)
+        packings.append(make_packing(256, 1e-4, seed=7))
+    a, b = packings
+    assert a.n_iterations == b.n_iterations > 37
+    assert np.array_equal(a.position, b.position) and a.box_length == b.box_length
+    assert a.residual < _residual_bound(a)
 
 
 def test_parallel_fire_kernel_minimises_like_the_serial_one():
