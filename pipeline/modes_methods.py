@@ -624,9 +624,11 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     kk = system.condensed_stiffness()
     timers["factor"] = time.perf_counter() - t
 
-    def apply_s(x):
+    def apply_s(x, fortran=True):
         t0 = time.perf_counter()
-        out = np.asfortranarray(s_op.matmat(x))  # Fortran: updated in place by _gemm_sub
+        out = np.asarray(s_op.matmat(x))
+        if fortran:  # a block: updated in place by _gemm_sub
+            out = np.asfortranarray(out)
         timers["s"] += time.perf_counter() - t0
         return out
 
@@ -768,10 +770,12 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
             x = blas.dgemm(1.0, basis.v[:, :m_old], y)
             if rb is not None:
                 x = _gemm_sub(x, q, -rb / mu)
+            # C order for the sparse products and the element-wise residual (mixed orders took 0.3 s of it)
+            x = np.ascontiguousarray(x)
             s_out = 1.0 / mu
             # S applied afresh: (S V) y carries the rounding of S on every basis vector, up to eps cond(S)
             # relative to S x where V y cancels (beta = 1e-3: the true residuals missed tol with it)
-            sx = apply_s(x)
+            sx = apply_s(x, fortran=False)
             true = _pencil_residual(kk, x, s_out, sx)
             redo = np.flatnonzero(~(true <= tol * 0.1))
             if redo.size:  # at the rounding floor of a very slow rate: one step of inverse iteration
