@@ -793,7 +793,7 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
         if last:
             break
         # next check: extrapolate log(estimate) linearly in the basis size, 1 to max(4, 96 / block) blocks ahead
-        ahead = 2 * b
+        ahead = max(2 * b, k // 4)  # no slope yet: a quarter of k further (k = 200: the check 2 blocks on was wasted)
         if len(history) >= 2 and 0 < krylov_worst < history[-2][1] < np.inf:
             (m1, w1), (m2, w2) = history[-2], history[-1]
             slope = (np.log(w2) - np.log(w1)) / (m2 - m1)
