@@ -547,8 +547,12 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     enough" asks for one), and always in the block after such a pass.  With two
     consecutive blocks orthogonal to the basis the three-term recurrence passes only
     rounding on to the next block, whose test is then skipped (``skip``) if the
-    second of the two had lost less than ``reorth`` itself; a test after a skip that
-    finds more than ``10 reorth`` ends the skipping.  The loss must stay far below
+    second of the two had lost less than ``reorth`` itself, and the following
+    block's too once the first test after a single skip found less than
+    ``reorth / 10``; a test after a double skip that finds more than ``10 reorth``
+    goes back to single skips, after a single skip it ends the skipping (at
+    N = 16384, k = 200: 27 of 75 tests skipped, the loss never above 2.2e-11, the
+    same 30 passes as without skipping).  The loss must stay far below
     semi-orthogonality (sqrt(eps)): the pencil residual of a slow pair amplifies an
     error of its vector by about ``||K|| / s`` (``reorth = 1e-8`` did not converge at
     N = 16384, 1e-10 needed 33 refinements against 2-3 at 1e-12).
@@ -588,8 +592,8 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
         Loss of S-orthogonality of a new block (its largest coefficient against the
         basis over its S-norm) above which it is orthogonalised against the whole basis.
     skip : bool
-        Skip the test of the block after two consecutive orthogonalised ones (above);
-        False tests every block.
+        Skip the tests of the one or two blocks after two consecutive orthogonalised
+        ones (above); False tests every block.
 
     Returns
     -------
@@ -651,8 +655,10 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     q, sq, _, _, _ = _s_orthonormalise(x0, apply_s(x0), b, rng, basis)
     hmat = np.zeros((cap, cap))
     applications = steps = checks = extra_passes = deflated = refined = global_passes = skipped_tests = 0
-    skip_next = prev_cleaned = after_skip = False
+    prev_cleaned = after_skip = False
     may_skip = True
+    skip_left = 0  # tests still to skip in the current run
+    span = run = 1  # tests skipped per run (1 or 2), in the last run
     worst_loss = step_loss = 0.0
     next_check = min(n, k + max(b, (3 * k) // 4))
     history = []
@@ -677,10 +683,12 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
         # removed (with S w updated alongside) above ``reorth`` times the S-norm of w, and always in the
         # step after such a pass.  With two consecutive blocks orthogonal to the basis, the three-term
         # recurrence passes on to the next block only rounding (partial reorthogonalisation, Simon 1984):
-        # its test is skipped (at N = 16384 the loss then grew ~10x per block, from ~1e-15)
-        skipped = skip_next
-        skip_next = cleaned = False
+        # its test is skipped (at N = 16384 the loss then grew ~10x per block, from ~1e-15), and the next
+        # one's too while the first test after a single skip finds less than reorth / 10
+        skipped = skip_left > 0
+        cleaned = False
         if skipped:
+            skip_left -= 1
             skipped_tests += 1
         for npass in range(0 if skipped else 4):
             c_glob = _tdot(basis.sv[:, :m_old], w)
@@ -689,10 +697,14 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
             if npass == 0:
                 step_loss = float(loss.max())
                 worst_loss = max(worst_loss, step_loss)
-                if after_skip and step_loss > 10 * reorth:  # the skip let the loss grow: no more skips
-                    may_skip = False
-                    logger.info("block-krylov: loss of S-orthogonality %.1e after a skipped test; testing every "
-                                "block from here", loss.max())
+                if after_skip and step_loss > 10 * reorth:  # the skips let the loss grow: fewer, or none
+                    if run == 1:
+                        may_skip = False
+                        logger.info("block-krylov: loss of S-orthogonality %.1e after a skipped test; testing "
+                                    "every block from here", step_loss)
+                    span = 1
+                elif after_skip and run == 1 and step_loss <= 0.1 * reorth:
+                    span = 2
             if np.all(loss <= reorth) and not (prev_cleaned and npass == 0):
                 break
             _gemm_sub(w, basis.v[:, :m_old], c_glob)
@@ -708,7 +720,8 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
         if cleaned and prev_cleaned:
             # the forced block's own loss came from one uncleaned block two back: below ``reorth``, one step
             # of growth from rounding stays below it too (where every block loses more, nothing is skipped)
-            skip_next = may_skip and skip and step_loss <= reorth
+            if may_skip and skip and step_loss <= reorth:
+                skip_left = run = span
             prev_cleaned = False
         else:
             prev_cleaned = cleaned
