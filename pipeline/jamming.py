@@ -27,7 +27,8 @@ function of this module:
    from ``LOOSE_RUNG_MIN_N`` = 16384 on, 1e-2, :func:`rung_residual`).
    Each stage is one FIRE
    minimisation run as chunked kernel calls that carry FIRE's state over,
-   so that ``progress`` is called every ~0.2 s. From N = ``PARALLEL_MIN_N``
+   so that ``progress`` is called every ~0.2 s (the parallel kernel carries
+   its Verlet list over too, so its chunks are bit for bit one call). From N = ``PARALLEL_MIN_N``
    on the kernel runs in parallel over Numba's threads
    (:func:`kernels.jamming.fire_minimize_parallel`: forces gathered per
    particle, sums per fixed block of particles, so the packing does not
