@@ -550,9 +550,10 @@ def gemm(a, c, *, trans_a=False, trans_c=False):
 
 
 def gemm_sub(w, a, c):
-    """``w -= a c``, in place (dgemm with ``beta = 1``) when ``w`` is a Fortran-ordered float64 array.
+    """``w -= a c`` in place; returns ``w``.
 
-    Returns ``w`` (a new array when ``w`` cannot be overwritten: C-ordered or not float64).
+    One dgemm with ``beta = 1`` writing into ``w`` when ``w`` is a Fortran-ordered float64 array;
+    otherwise ``a c`` is formed and subtracted (a temporary of ``w``'s size).
 
     Examples
     --------
@@ -565,7 +566,8 @@ def gemm_sub(w, a, c):
         out = blas.dgemm(-1.0, a, c, 1.0, w, overwrite_c=1)
         if out is w:
             return w
-    return w - blas.dgemm(1.0, a, c)
+    w -= blas.dgemm(1.0, a, c)
+    return w
 
 
 # ----------------------------------------------------------------------------------------------

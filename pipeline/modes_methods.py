@@ -36,12 +36,11 @@ import warnings
 
 import numpy as np
 import scipy.linalg
-import scipy.linalg.blas as blas
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pipeline.errors import ConvergenceError, InputError, SolverError
-from pipeline.linalg import backend_names
+from pipeline.linalg import backend_names, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, RotationCondensation, condensed_damping_operator
 
 logger = logging.getLogger(__name__)
@@ -391,29 +390,10 @@ class _Basis:
         self.m += c
 
 
-def _tdot(a, w):
-    """``a^T w`` for a Fortran-ordered basis slice ``a`` and a Fortran-ordered block ``w`` (one BLAS call).
-
-    numpy's ``a.T @ w`` and ``a @ c`` with Fortran-ordered operands took about twice the time of the
-    memory-bound dgemm they are (N = 16384, a basis of 600: 42 against 23 ms).
-    """
-    return blas.dgemm(1.0, a, w, trans_a=1)
-
-
-def _gemm_sub(w, a, c):
-    """``w -= a c`` in place (dgemm with ``beta = 1``) for a Fortran-ordered float64 ``w``; returns ``w``."""
-    if w.dtype == np.float64 and w.flags.f_contiguous:
-        out = blas.dgemm(-1.0, a, c, 1.0, w, overwrite_c=1)
-        if out is w:
-            return w
-    w -= blas.dgemm(1.0, a, c)  # a C-ordered block (deflation, refinement): not in place
-    return w
-
-
 def _project_out(basis, w, lo, hi):
     """One classical Gram-Schmidt pass in the S inner product: ``w -= V C``, ``C = (S V)^T w`` over columns lo:hi."""
-    c = _tdot(basis.sv[:, lo:hi], w)
-    _gemm_sub(w, basis.v[:, lo:hi], c)
+    c = tdot(basis.sv[:, lo:hi], w)
+    gemm_sub(w, basis.v[:, lo:hi], c)
     return c
 
 
@@ -424,7 +404,7 @@ def _sym(a):
 def _cholqr_step(w, sw, ell):
     """``q = w L^-T``, ``S q = S w L^-T`` and ``R = L^T`` for the Cholesky factor L of ``w^T S w``."""
     inv = scipy.linalg.solve_triangular(ell, np.eye(ell.shape[0]), lower=True, check_finite=False).T
-    return blas.dgemm(1.0, w, inv), blas.dgemm(1.0, sw, inv), ell.T.copy()  # Fortran: appended to the basis
+    return gemm(w, inv), gemm(sw, inv), ell.T.copy()  # Fortran: appended to the basis
 
 
 def _s_orthonormalise(w, sw, rank, rng, basis):
@@ -437,7 +417,7 @@ def _s_orthonormalise(w, sw, rank, rng, basis):
     against the basis, with a zero row in R.  Returns ``q, sq, r, kappa`` (kappa: condition number
     of the kept part of ``w``), or raises :class:`SolverError` if S is not positive definite.
     """
-    gram = _tdot(w, sw)
+    gram = tdot(w, sw)
     gram = 0.5 * (gram + gram.T)
     if rank == w.shape[1]:  # fast path: Cholesky QR twice (CholQR2) of a well-conditioned block
         try:
@@ -445,7 +425,7 @@ def _s_orthonormalise(w, sw, rank, rng, basis):
             d = np.diag(ell)
             if d.min() > 1e-3 * d.max():
                 q, sq, r = _cholqr_step(w, sw, ell)
-                ell2 = np.linalg.cholesky(_sym(_tdot(q, sq)))
+                ell2 = np.linalg.cholesky(_sym(tdot(q, sq)))
                 q, sq, r2 = _cholqr_step(q, sq, ell2)
                 return q, sq, r2 @ r, float(d.max() / d.min()), 0
         except np.linalg.LinAlgError:
@@ -631,7 +611,7 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     def apply_s(x, fortran=True):
         t0 = time.perf_counter()
         out = np.asarray(s_op.matmat(x))
-        if fortran:  # a block: updated in place by _gemm_sub
+        if fortran:  # a block: updated in place by gemm_sub
             out = np.asfortranarray(out)
         timers["s"] += time.perf_counter() - t0
         return out
@@ -691,7 +671,7 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
             skip_left -= 1
             skipped_tests += 1
         for npass in range(0 if skipped else 4):
-            c_glob = _tdot(basis.sv[:, :m_old], w)
+            c_glob = tdot(basis.sv[:, :m_old], w)
             wnorm = np.sqrt(np.maximum(np.einsum("ij,ij->j", w, sw), 0.0))
             loss = np.abs(c_glob).max(axis=0) / np.maximum(wnorm, 1e-300)
             if npass == 0:
@@ -707,12 +687,12 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
                     span = 2
             if np.all(loss <= reorth) and not (prev_cleaned and npass == 0):
                 break
-            _gemm_sub(w, basis.v[:, :m_old], c_glob)
+            gemm_sub(w, basis.v[:, :m_old], c_glob)
             hcol += c_glob
             global_passes += 1
             cleaned = True
             if np.all(loss <= 1e-3):  # "twice is enough": a pass that removed little leaves w orthogonal
-                _gemm_sub(sw, basis.sv[:, :m_old], c_glob)  # a small correction: its roundoff is negligible
+                gemm_sub(sw, basis.sv[:, :m_old], c_glob)  # a small correction: its roundoff is negligible
                 break
             sw = apply_s(w)  # afresh: an update by S V C would carry the roundoff of the larger w
             extra_passes += 1
@@ -750,8 +730,8 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
         checks += 1
         # the sketches of the columns added since the last check, in one product each (per block, the
         # product read all of omega for 8 columns: about 1 s of 9 at N = 16384)
-        osv[:, sketched:m_old] = blas.dgemm(1.0, omega, basis.sv[:, sketched:m_old])
-        ov[:, sketched:m_old] = blas.dgemm(1.0, omega, basis.v[:, sketched:m_old])
+        osv[:, sketched:m_old] = gemm(omega, basis.sv[:, sketched:m_old])
+        ov[:, sketched:m_old] = gemm(omega, basis.v[:, sketched:m_old])
         sketched = m_old
         h = hmat[:m_old, :m_old]
         mu, y = _wanted_ritz(0.5 * (h + h.T), k)
@@ -759,7 +739,7 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
         if rb is not None:
             # s ||S V_{j+1} R E^T y|| through the Gram matrix of S V_{j+1} (b x b): the (n x k) product took
             # 0.1 s per check at N = 16384 (it can be full of subnormal numbers: converged pairs' rb ~ 1e-300)
-            gram = _tdot(sq, sq)
+            gram = tdot(sq, sq)
             sz = np.sqrt(np.maximum(np.einsum("ij,ik,kj->j", rb, gram, rb), 0.0)) / np.abs(mu)
             sxn = np.linalg.norm(osv[:, :m_old] @ y, axis=0)
             est = sz / np.maximum(2.0 * sxn - sz, 1e-300)
@@ -780,9 +760,9 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
                      worst)
         if mu.size == k and krylov_worst <= target:
             t = time.perf_counter()
-            x = blas.dgemm(1.0, basis.v[:, :m_old], y)
+            x = gemm(basis.v[:, :m_old], y)
             if rb is not None:
-                x = _gemm_sub(x, q, -rb / mu)
+                x = gemm_sub(x, q, -rb / mu)
             # C order for the sparse products and the element-wise residual (mixed orders took 0.3 s of it)
             x = np.ascontiguousarray(x)
             s_out = 1.0 / mu

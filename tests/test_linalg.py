@@ -204,7 +204,4 @@ def test_basis_products_agree_with_numpy_and_update_in_place(order):
     expect = w - v @ c
     out = pipeline.linalg.gemm_sub(w, v, c)
     np.testing.assert_allclose(out, expect, rtol=1e-13, atol=1e-12)
-    # in place exactly when w is a Fortran float64 block; a C-ordered w is left as it was
-    assert (out is w) == (order == "F")
-    if order == "C":
-        assert not np.allclose(w, expect)
+    assert out is w  # in place in either order (one dgemm into a Fortran w)

@@ -143,8 +143,10 @@ def test_block_krylov_k_at_the_limits(sparse_geometry, beta):
     for k, block in [(1, 1), (1, 32), (n - 1, 32), (n, 24)]:
         res = block_krylov(system, k, tol=1e-8, seed=1, block=block)
         assert res.eigenrate.shape == (k,)
-        # the slowest rate here (~2e-7) is known to dense only to ~3e-10 (its rounding floor)
-        np.testing.assert_allclose(res.eigenrate, full.eigenrate[:k], rtol=2e-9)
+        # dense (backward stable) knows each rate to a few eps times the largest rate (~1): the slowest
+        # here (~2e-7) only to ~3e-9 relative with one BLAS thread (7e-16 absolute), 3e-10 with two
+        floor = 10 * np.finfo(float).eps * full.eigenrate[-1]
+        np.testing.assert_allclose(res.eigenrate, full.eigenrate[:k], rtol=2e-9, atol=floor)
         assert _condensed_residual(system, res.eigenrate, res.vectors).max() < 2e-9
         if k >= n - 1:
             assert res.info["basis"] == n
