@@ -618,12 +618,17 @@ class RotationCondensation:
         bb, keep = self.bordered_damping, self.keep
         if not self.system.n_rotation:
             return spla.aslinearoperator(bb[keep][:, keep].tocsr())
-        b_k = bb[keep].tocsr()  # rows k, all bordered columns
+        # S x = B_kk x + B_k,phi phi(x) from the two blocks: no bordered vector to fill and gather
+        # (~8% of an S application, N = 16384, blocks of 8)
+        b_kk = bb[keep][:, keep].tocsr()
+        b_kr = self.b_rk.T.tocsr()
         n = keep.size
 
         def apply(x):
             x = np.asarray(x)
-            return np.asarray(b_k @ self.restore(x.reshape(n, -1))).reshape(x.shape)
+            xk = x.reshape(n, -1)
+            phi = self.lu.solve(np.ascontiguousarray(self.b_rk @ xk))
+            return np.asarray(b_kk @ xk - b_kr @ phi).reshape(x.shape)
 
         return spla.LinearOperator((n, n), matvec=apply, matmat=apply, rmatvec=apply, dtype=float)
 
