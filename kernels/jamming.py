@@ -797,7 +797,7 @@ def fire_minimize_verlet(
     ``verlet`` is the list a previous call returned (or :func:`no_verlet_list`):
     kept if still valid for ``y`` and the box, else rebuilt. Returns the six
     results of :func:`fire_minimize` and the list, to pass to the next call of
-    the same minimisation; ``y`` must not be changed in between (a new state
+    the same minimisation; ``y`` and ``box_ref`` must not change in between (a new state
     needs :func:`no_verlet_list`). ``y`` is wrapped into the box only when a
     list is built (wrapping changes the round-off of the later updates), so on
     return it may lie outside [0, box_ref) by up to the displacements since the
