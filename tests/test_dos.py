@@ -460,4 +460,7 @@ def test_cli_slq_round_trip_writes_errors_where_resolved(packing_factory, tmp_pa
         warnings.simplefilter("ignore", JamrheoWarning)
         direct = dos_dataset(packing, beta=1.0, s_min=1e-7, s_max=20.0, n_bins=16, method="slq", seed=4)
     for name in ("count", "dos", "dos_error"):
-        np.testing.assert_array_equal(ds[name].values, direct[name].values)
+        # the same seed, so the same probes; not bit for bit across processes (BLAS kernels depend on
+        # the arrays' alignment: once 2e-14 apart in a full-suite run at load ~3)
+        np.testing.assert_allclose(ds[name].values, direct[name].values, rtol=1e-12, atol=0)
+        assert np.array_equal(np.isnan(ds[name].values), np.isnan(direct[name].values))
