@@ -82,7 +82,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from kernels import jamming as _jm
-from pipeline.errors import ConvergenceError, InputError, UnjammedError
+from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
+from pipeline.linalg import factorize
 from pipeline.packing import DIM, ContactState, Packing, contact_state, residual_floor, z_isostatic
 
 logger = logging.getLogger(__name__)
@@ -125,6 +126,11 @@ FIRE_CHUNK_MIN = 200
 #: from this N on FIRE runs in parallel (:func:`fire_kernel`); below, starting the parallel
 #: loops costs more than they gain (results/benchmarks/packing_notes.md)
 PARALLEL_MIN_N = 8192
+#: from this N on Newton's enthalpy Hessian is factorised through :func:`pipeline.linalg.factorize`
+#: (sparse Cholesky where a backend is installed; it is positive definite at a stable packing:
+#: N = 65536 ~1.0 s PARDISO, ~0.7 s cvxopt, against ~3 s for the pivoting ``splu`` below it, a
+#: polish makes ~7); below, ``splu`` as before, so those packings stay bit for bit
+LINALG_NEWTON_MIN_N = 8192
 
 
 # --------------------------------------------------------------------------- state
@@ -653,10 +659,15 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
             break
         hess, rhs, mi = enthalpy_system(st, radius, box, p_target)
         try:
-            lu = spla.splu(hess, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
-                           options={"SymmetricMode": True})
-            step = lu.solve(rhs)
-        except RuntimeError:
+            if position.shape[0] >= LINALG_NEWTON_MIN_N:
+                # a Hessian that is not positive definite is redone by linalg's SuperLU (no pivoting);
+                # a bad step from it is caught below like any other
+                step = factorize(hess, "the enthalpy Hessian", reason="the enthalpy Hessian is singular").solve(rhs)
+            else:
+                lu = spla.splu(hess, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
+                               options={"SymmetricMode": True})
+                step = lu.solve(rhs)
+        except (RuntimeError, SolverError):
             logger.debug("Newton: singular Hessian at iteration %d", it)
             reason = f"singular enthalpy Hessian at Newton iteration {it}"
             break

@@ -20,6 +20,7 @@ from pipeline.jamming import (
     pressure_ladder,
     sample_radii,
 )
+from pipeline.linalg import available_backends, use_backend
 from pipeline.packing import Packing, contact_state, describe_packing
 
 CASES = [(64, 1e-2, 1), (128, 1e-3, 2), (256, 1e-4, 3), (128, 1e-6, 4)]
@@ -344,3 +345,24 @@ def test_ladder_rungs_are_looser_from_16384_disks():
 
     assert pj.rung_residual(1024) == pj.rung_residual(pj.LOOSE_RUNG_MIN_N - 1) == pj.FIRE_HANDOVER
     assert pj.rung_residual(pj.LOOSE_RUNG_MIN_N) == pj.LOOSE_RUNG_RESIDUAL > pj.FIRE_HANDOVER
+
+
+@pytest.mark.parametrize("backend", ["superlu", *[b for b in ("pardiso", "cvxopt") if b in available_backends()]])
+def test_newton_through_linalg_reaches_the_splu_packing(monkeypatch, backend):
+    """Newton's Hessian factorised by pipeline.linalg (the large-N path, forced) polishes to the same packing.
+
+    Same FIRE trajectory, so the Newton iterations start from the same state and converge
+    quadratically to the same minimum: positions agree to round-off, not bit for bit.
+    """
+    import pipeline.jamming as pj
+
+    ref = make_packing(256, 1e-3, seed=3)
+    monkeypatch.setattr(pj, "LINALG_NEWTON_MIN_N", 0)
+    with use_backend(backend):
+        new = make_packing(256, 1e-3, seed=3)
+    assert new.n_iterations == ref.n_iterations and new.meta["newton_iterations"] == ref.meta["newton_iterations"]
+    d = new.position - ref.position
+    d -= ref.box_length * np.round(d / ref.box_length)
+    assert np.abs(d).max() < 1e-9 * ref.radius.min()
+    assert new.box_length == pytest.approx(ref.box_length, rel=1e-12)
+    assert new.residual < _residual_bound(new) and abs(describe_packing(new)["pressure"] / 1e-3 - 1) < 1e-6
