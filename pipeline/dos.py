@@ -202,16 +202,6 @@ __all__ = [
 #: slicing 1.4 s; N = 2048 dense 41 s, slicing 2.2 s.
 AUTO_DENSE_BELOW = 768
 
-
-def resolve_method(method: str, n_particles: int) -> str:
-    """The counting method ``auto`` stands for at ``n_particles`` (:data:`AUTO_DENSE_BELOW`); others as given.
-
-    >>> resolve_method("auto", 256), resolve_method("auto", 4096), resolve_method("slq", 256)
-    ('dense', 'slicing', 'slq')
-    """
-    if method != "auto":
-        return method
-    return "dense" if n_particles < AUTO_DENSE_BELOW else "slicing"
 #: Relative moves of an edge whose count cannot be certified, tried in turn (:func:`slicing_counts`).
 EDGE_SHIFTS = (1e-9, 1e-7, 1e-5, 1e-3)
 #: A pivot of the LDL^T below this fraction of the largest entry of its row counts as zero.
@@ -232,6 +222,17 @@ SLQ_MIN_NODES = 1.0
 SLQ_CHANGE_SIGMAS = 2.0
 #: Bytes :func:`slq_counts` may use for the Lanczos bases of a batch of probes.
 SLQ_MEMORY = 256e6
+
+
+def resolve_method(method: str, n_particles: int) -> str:
+    """The counting method ``auto`` stands for at ``n_particles`` (:data:`AUTO_DENSE_BELOW`); others as given.
+
+    >>> resolve_method("auto", 256), resolve_method("auto", 4096), resolve_method("slq", 256)
+    ('dense', 'slicing', 'slq')
+    """
+    if method != "auto":
+        return method
+    return "dense" if n_particles < AUTO_DENSE_BELOW else "slicing"
 
 
 @dataclasses.dataclass(frozen=True)

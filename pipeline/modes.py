@@ -87,12 +87,13 @@ Methods (:func:`relaxational_modes`; implemented in :mod:`pipeline.modes_methods
     Block shift-invert Lanczos on ``T = K_kk^-1 S`` (self-adjoint in the S
     inner product) with the factorisations of ``shift-invert``: one
     multi-right-hand-side K solve and one S application per block of
-    vectors, S-orthogonalisation against the whole basis (BLAS-3), the
-    relative residuals estimated from the block-Lanczos relation and checked
-    on the condensed pencil before return
-    (:func:`pipeline.modes_methods.block_krylov`).  For k = 200, 1.3x
-    (N = 4096) and 2.3x (N = 16384) faster than ``shift-invert`` on a quiet
-    machine (``benchmarks/modes_benchmark.py --eig``, ``scale_benchmark.py``),
+    vectors, S-orthogonalisation against the whole basis (BLAS-3) where the
+    measured loss of S-orthogonality asks for it, the relative residuals
+    estimated from the block-Lanczos relation and checked on the condensed
+    pencil before return (:func:`pipeline.modes_methods.block_krylov`).  For
+    k = 200, 1.9-2.0x (N = 4096) and 2.8-3.7x (N = 16384) faster than
+    ``shift-invert`` with every backend on a quiet machine
+    (``benchmarks/modes_benchmark.py --eig``, ``scale_benchmark.py``),
     its pairs converged to ~1e-9 rather than ~1e-11 (both within ``tol``):
     the default for ``k``.
 
@@ -291,7 +292,7 @@ def relaxational_modes(
     method : {"dense", "lobpcg", "shift-invert", "block-krylov"}, optional
         Default: ``dense`` if ``k`` is None, else ``block-krylov`` (the fastest
         in the benchmark at every size and backend measured: k = 200 at
-        N = 4096 1.3x and at N = 16384 2.3x faster than ``shift-invert``,
+        N = 4096 1.9-2.0x and at N = 16384 2.8-3.7x faster than ``shift-invert``,
         ``results/benchmarks/modes_eig.json`` and ``scale.json``; ``shift-invert``
         5-100x faster than ``lobpcg``, ``modes.json``: scipy's LOBPCG stalls
         when rates are << 1).  ``dense`` with ``k`` returns the k slowest of
