@@ -61,12 +61,9 @@ __all__ = sorted(_API) + ["__version__"]
 def __getattr__(name):
     """Import a public name from its module on first use (PEP 562)."""
     if name == "__version__":  # importlib.metadata costs ~40 ms: only when asked for
-        from importlib.metadata import PackageNotFoundError, version
+        from pipeline.version import version  # release or development build: pipeline.version.describe()
 
-        try:
-            value = version("jamrheo")
-        except PackageNotFoundError:  # pragma: no cover - only when run from a bare tree
-            value = "0+unknown"
+        value = version()
         globals()[name] = value
         return value
     try:

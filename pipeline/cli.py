@@ -42,6 +42,19 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: print :func:`pipeline.version.describe` and exit (asked only when given: git runs)."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from pipeline.version import describe
+
+        print(describe())  # on stdout, as argparse's own version action
+        parser.exit(0)
+
+
 def _number(kind, minimum, strict):
     """Argparse type: a finite ``kind`` (float or int) that is > (strict) or >= ``minimum``.
 
@@ -494,6 +507,8 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
         description="jamrheo: linear viscoelastic response of jammed soft-disk packings.",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    parser.add_argument("--version", action=_VersionAction,
+                        help="print the version and whether it is a release or a development build, and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="SUBCOMMAND", parser_class=_Parser)
 
     p = sub.add_parser("pack", help="make one jammed packing at a target pressure",

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime
-import functools
 import hashlib
 import importlib.metadata
 import json
@@ -35,7 +34,6 @@ import logging
 import os
 import re
 import socket
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -44,6 +42,7 @@ import numpy
 
 import pipeline
 from pipeline.errors import InputError
+from pipeline.version import git_commit
 
 logger = logging.getLogger(__name__)
 
@@ -242,20 +241,9 @@ def _version(distribution: str) -> str:
         return "not installed"
 
 
-@functools.lru_cache(maxsize=1)
 def _git_commit() -> str:
-    """The commit of the code this process runs (asked once: later commits are not its code)."""
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return out.stdout.strip() if out.returncode == 0 else "unknown"
+    """The commit of the code this process runs (:func:`pipeline.version.git_commit`), or ``unknown``."""
+    return git_commit() or "unknown"
 
 
 def provenance() -> dict:

@@ -76,3 +76,40 @@ def test_wheel_carries_the_default_config_licence_and_console_script(wheel):
     version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
     assert f"\nVersion: {version}\n" in metadata
     assert "License-Expression: BSD-3-Clause" in metadata
+
+
+def _git(*args, cwd=ROOT):
+    return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, check=True).stdout.strip()
+
+
+def test_version_names_the_commit_of_a_checkout(capsys):
+    from pipeline.cli import main
+
+    if not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    line = capsys.readouterr().out.strip()
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
+    changes = ", with uncommitted changes" if dirty else ""
+    head = _git("rev-parse", "HEAD")
+    assert line in (f"jamrheo {version} (development build: git {head[:12]}{changes})",
+                    f"jamrheo {version} (release: git tag v{version}, {head[:12]})"), line
+
+
+def test_version_of_a_package_inside_another_repository_is_not_that_repository_s(tmp_path):
+    # a wheel installed into a virtual environment inside some git repository: its commit is not the code's
+    repo = tmp_path / "repo"
+    site = repo / "venv" / "site-packages" / "pipeline"
+    site.mkdir(parents=True)
+    shutil.copy(ROOT / "pipeline" / "version.py", site / "version.py")
+    _git("init", "-q", cwd=repo)
+    _git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "--allow-empty", "-m", "x", cwd=repo)
+    code = ("import importlib.util, sys; spec = importlib.util.spec_from_file_location('v', sys.argv[1]); "
+            "m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m); "
+            "print(m.git_commit(), m.describe())")
+    out = subprocess.run([sys.executable, "-c", code, str(site / "version.py")], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.startswith("None jamrheo ") and "(release: installed package, not a git checkout)" in out, out
