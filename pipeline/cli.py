@@ -27,9 +27,10 @@ import os
 import re
 import sys
 import time
+import warnings
 from pathlib import Path
 
-from pipeline.errors import InputError, JamrheoError
+from pipeline.errors import InputError, JamrheoError, JamrheoWarning
 
 logger = logging.getLogger(__name__)
 
@@ -194,6 +195,8 @@ def _cmd_pack(args) -> int:
     from pipeline.packing_io import write_packing
 
     kwargs = dict(seed=args.seed, distribution=args.distribution, polydispersity=args.polydispersity)
+    if args.protocol is not None:
+        kwargs["protocol"] = args.protocol  # make_packing refuses an unknown name in one line
     with _PackingProgress(args.n, args.pressure) as progress:
         if progress.wanted:
             kwargs["progress"] = progress
@@ -357,17 +360,31 @@ def _cmd_modes(args) -> int:
 
 def _cmd_dos(args) -> int:
     check_output(args.out, args.packing)
-    from pipeline.dos import check_dos_request, dos_dataset, resolve_method
-    from pipeline.resources import check_memory, dos_memory
+    from pipeline.dos import SLQ_PROBES, check_dos_request, dos_dataset, more_bins_than_modes, resolve_method
+    from pipeline.resources import check_disk, check_memory, dos_disk, dos_memory
     from pipeline.storage import write_dataset
 
     check_dos_request(args.s_min, args.s_max, args.n_bins, args.method, args.beta)
     _check_beta(args.beta)
+    options = {name: value for name, value in (("n_probe", args.n_probe), ("lanczos_steps", args.lanczos_steps))
+               if value is not None}
+    if options and args.method != "slq":
+        given = " and ".join(f"--{name.replace('_', '-')}" for name in options)
+        raise InputError(f"{given} set the stochastic Lanczos quadrature: give --method slq "
+                         f"(not {args.method})")
     packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
     method = resolve_method(args.method, packing.n_particles)  # N before rattler removal: an upper bound of N'
-    check_memory(dos_memory(packing.n_particles, method), f"D(s) of {packing.n_particles} disks by {method}")
-    ds = dos_dataset(packing, beta=args.beta, prestress=args.prestress, s_min=args.s_min, s_max=args.s_max,
-                     n_bins=args.n_bins, method=args.method, seed=args.seed)
+    what = f"D(s) of {packing.n_particles} disks in {args.n_bins} bins by {method}"
+    check_memory(dos_memory(packing.n_particles, method, args.n_bins, options.get("n_probe", SLQ_PROBES)), what)
+    check_disk(dos_disk(args.n_bins), args.out, what)
+    rattlers = int(packing.rattler.sum()) if packing.rattler is not None else 0
+    too_many = more_bins_than_modes(args.n_bins, 2 * (packing.n_particles - rattlers) - 1)
+    if too_many:
+        logger.warning("%s", too_many)
+    with warnings.catch_warnings():  # warned above, before the computation
+        warnings.filterwarnings("ignore", message=r".* bins for .* modes: more bins than", category=JamrheoWarning)
+        ds = dos_dataset(packing, beta=args.beta, prestress=args.prestress, s_min=args.s_min, s_max=args.s_max,
+                         n_bins=args.n_bins, method=args.method, seed=args.seed, **options)
     ds.attrs.update(checked)
     write_dataset(ds, args.out)
     inside = int(ds["count"].sum())
@@ -524,6 +541,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                         "or flat polydisperse")
     p.add_argument("--polydispersity", type=_positive_float, default=0.2,
                    help="relative width of the flat polydisperse distribution (default 0.2)")
+    p.add_argument("--protocol", default=None,
+                   help="jamming protocol, a name in pipeline.jamming.PROTOCOLS: 'ladder' (the default: "
+                        "the same parameters at every N) or 'fire' (the N-dependent protocol before issue 22)")
     p.add_argument("--out", required=True, help=f"output file: {_FORMATS}")
     p.set_defaults(func=_cmd_pack)
 
@@ -592,6 +612,11 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                         "errors, unresolved bins NaN), or auto (default: dense for small packings, slicing above)")
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the probe vectors of slicing (its certificate) and slq (default 0)")
+    p.add_argument("--n-probe", type=_number(int, 2, strict=False), default=None,
+                   help="probe vectors of slq (>= 2; default 30): its errors fall as 1/sqrt(n_probe)")
+    p.add_argument("--lanczos-steps", type=_number(int, 4, strict=False), default=None,
+                   help="Lanczos steps per probe of slq (>= 4, at most 2N'-1; default 150): more resolve "
+                        "more bins at the spectrum's edges")
     p.add_argument("--allow-unbalanced", action="store_true", help=_UNBALANCED)
     p.add_argument("--out", required=True, help="output netCDF file (not the input)")
     p.set_defaults(func=_cmd_dos)

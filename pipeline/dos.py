@@ -185,6 +185,7 @@ __all__ = [
     "DOSCounts",
     "EDGE_SHIFTS",
     "check_dos_request",
+    "more_bins_than_modes",
     "dos_edges",
     "dos_counts",
     "dense_counts",
@@ -329,6 +330,21 @@ def _check_edges(edges) -> np.ndarray:
     if not (np.all(np.isfinite(e)) and e[0] > 0 and np.all(np.diff(e) > 0)):
         raise InputError("edges must be finite, > 0 and strictly increasing")
     return e
+
+
+def more_bins_than_modes(n_bins: int, n_modes: int) -> str | None:
+    """The warning when ``n_bins`` exceeds ``n_modes`` (None if not).
+
+    More bins than modes leaves most of them empty: D(s) is then a list of
+    single modes, and the file grows with the bins, not with the physics.
+
+    >>> more_bins_than_modes(60, 2047) is None, more_bins_than_modes(1000, 127)[:20]
+    (True, '1000 bins for 127 mo')
+    """
+    if n_bins <= n_modes:
+        return None
+    return (f"{n_bins} bins for {n_modes} modes: more bins than modes leaves most of them empty "
+            f"(at most {n_modes} bins can hold a mode); use fewer bins")
 
 
 def _warn_outside(n_below, n_above, n_modes, edges, stacklevel=3):
@@ -1010,6 +1026,9 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
     s_min, s_max, n_bins, method = check_dos_request(s_min, s_max, n_bins, method, beta)
     edges = dos_edges(s_min, s_max, n_bins)
     system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
+    too_many = more_bins_than_modes(n_bins, 2 * system.n_particles - 1)
+    if too_many:
+        warnings.warn(too_many, JamrheoWarning, stacklevel=2)
     result = dos_counts(system, edges, method=method, seed=seed, **options)
     widths = np.diff(edges)
     norm = result.n_modes * widths

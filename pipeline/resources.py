@@ -26,6 +26,20 @@ refuse requests that cannot fit by far (``--n-omega 1e8`` would need
 terabytes), not to pack a node to the last byte. A study's estimate is its
 largest task times the number of tasks that run at once, plus the merge.
 
+A dos task adds :data:`DOS_BIN_BYTES` per bin (``slq``: its per-probe
+estimates, :data:`SLQ_BIN_BYTES` per probe and bin) to its method's.
+
+Disk: the files a request writes are estimated from what they store, as
+float64 values uncompressed plus :data:`FILE_OVERHEAD` per file (an upper
+bound: :func:`pipeline.storage.write_dataset` compresses, a D(s) file of
+3e6 bins took 12.7 bytes per bin against the 48 estimated), and refused
+(:func:`check_disk`) when they exceed the free space of the output's file
+system (:func:`available_disk`; :data:`DISK_LIMIT_VARIABLE`,
+``JAMRHEO_DISK_LIMIT``, sets it explicitly). A study's estimate is every
+task file and the merged datasets (:func:`task_disk`, :func:`merged_disk`)
+against the free space plus what the study directory already holds (its
+finished files count in the estimate).
+
 The limit is the memory available to this process (:func:`available_memory`):
 on Linux ``MemAvailable`` of ``/proc/meminfo``, lowered to what the cgroup
 (v2 ``memory.max``, v1 ``memory.limit_in_bytes``) leaves; elsewhere
@@ -44,17 +58,31 @@ import logging
 import math
 import os
 import re
+import shutil
 from pathlib import Path
 
 from pipeline.errors import InputError
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["response_memory", "modes_memory", "packing_memory", "study_memory", "available_memory",
-           "check_memory", "format_bytes", "parse_bytes", "check_scheduler", "LIMIT_VARIABLE"]
+__all__ = ["response_memory", "modes_memory", "packing_memory", "dos_memory", "study_memory",
+           "available_memory", "check_memory", "dos_disk", "task_disk", "merged_disk", "available_disk",
+           "check_disk", "format_bytes", "parse_bytes", "check_scheduler", "LIMIT_VARIABLE",
+           "DISK_LIMIT_VARIABLE"]
 
 #: Environment variable that sets the memory limit explicitly.
 LIMIT_VARIABLE = "JAMRHEO_MEMORY_LIMIT"
+#: Environment variable that sets the free disk space explicitly (bytes or with K, M, G, T).
+DISK_LIMIT_VARIABLE = "JAMRHEO_DISK_LIMIT"
+#: Bytes per bin of a dos task beside its method's (bin edges, histogram, the dataset's six
+#: float64 variables and the copies netCDF makes writing them): measured 120 at 3e6 bins (N = 64, dense).
+DOS_BIN_BYTES = 160
+#: ... and, for ``slq``, per probe and bin (the m- and m/2-step estimates, their difference and
+#: temporaries): measured ~1000 bytes per bin with 30 probes.
+SLQ_BIN_BYTES = 32
+#: Bytes of a netCDF file beside its data (HDF5 structures, attributes, provenance): measured 19 kB
+#: for a D(s) file of 10 bins, 50 kB for a packing file of 1024 disks (most of it data).
+FILE_OVERHEAD = 64 * 2**10
 #: The limit where the operating system tells nothing (bytes).
 FALLBACK_LIMIT = 2 * 2**30
 FILL = 10.0
@@ -146,18 +174,24 @@ def packing_memory(n_particles: int) -> int:
     return int(n * (2048 + 400 * math.log2(max(n, 2))))
 
 
-def dos_memory(n_particles: int, method: str) -> int:
+def dos_memory(n_particles: int, method: str, n_bins: int = 0, n_probe: int = 30) -> int:
     """Estimated extra bytes of one dos task (:func:`pipeline.dos.dos_dataset`), ``method`` resolved.
 
     ``dense``: the dense eigendecomposition; ``slicing`` and ``slq``: one
-    real sparse factorisation (or Lanczos vectors) at a time, as shift-invert's.
+    real sparse factorisation (or Lanczos vectors) at a time, as shift-invert's;
+    plus :data:`DOS_BIN_BYTES` per bin, and for ``slq`` :data:`SLQ_BIN_BYTES`
+    per probe and bin (``n_probe``, :data:`pipeline.dos.SLQ_PROBES` by default).
 
     Examples
     --------
     >>> dos_memory(16384, "slicing") < dos_memory(4096, "dense")
     True
+    >>> format_bytes(dos_memory(64, "dense", 10**8))  # the issue's --n-bins 1e8: measured 120 B per bin
+    '15 GiB'
     """
-    return modes_memory(n_particles) if method == "dense" else modes_memory(n_particles, 1, "shift-invert")
+    spectrum = modes_memory(n_particles) if method == "dense" else modes_memory(n_particles, 1, "shift-invert")
+    per_bin = DOS_BIN_BYTES + (SLQ_BIN_BYTES * int(n_probe) if method == "slq" else 0)
+    return int(spectrum + per_bin * int(n_bins))
 
 
 def study_memory(config, workers: int = 1, *, dos_method: str | None = None) -> int:
@@ -175,7 +209,8 @@ def study_memory(config, workers: int = 1, *, dos_method: str | None = None) -> 
     n = ens.n_particles
     task = max(packing_memory(n), response_memory(n, resp.n_omega, resp.method))
     if dos_method is not None:
-        task = max(task, dos_memory(n, dos_method))
+        dos = config.dos
+        task = max(task, dos_memory(n, dos_method, dos.n_bins, dos.n_probe))
     n_packings = len(ens.pressures) * ens.packings_per_pressure
     betas = set(resp.betas) | set(config.beta_sweep.betas if config.beta_sweep is not None else ())
     merged = 4 * 8 * n_packings * len(betas) * (resp.n_omega * 3 + 4)  # gstar.nc: a few copies
@@ -187,8 +222,87 @@ def study_memory(config, workers: int = 1, *, dos_method: str | None = None) -> 
     return int(max(1, workers) * task + merged)
 
 
+# ----------------------------------------------------------------------------- disk
+def dos_disk(n_bins: int) -> int:
+    """Bytes of a D(s) file of ``n_bins`` bins at most: six float64 variables per bin, uncompressed.
+
+    Examples
+    --------
+    >>> format_bytes(dos_disk(10**8))  # the issue's file: 0.9 GB written (compressed)
+    '4.5 GiB'
+    """
+    return int(FILE_OVERHEAD + 6 * 8 * int(n_bins))
+
+
+def _modes_count(n_particles: int, params: dict) -> int:
+    return int(params.get("count") or 2 * int(n_particles))
+
+
+def task_disk(kind: str, n_particles: int, params: dict) -> int:
+    """Bytes of one task file of a study at most (:mod:`pipeline.tasks`: ``kind`` and its ``params``).
+
+    Packing: positions, radius, rattler flag and forces of N disks; response:
+    G', G'', residual and frequencies per frequency; modes: eigenrate, eta_n,
+    Gamma_n, non-affinity and residual per mode; dos: :func:`dos_disk`.
+    """
+    n = int(n_particles)
+    if kind == "packing":
+        data = 8 * 8 * n
+    elif kind == "response":
+        data = 8 * (6 * int(params["n_omega"]) + 16)
+    elif kind == "modes":
+        data = 8 * 6 * _modes_count(n, params)
+    elif kind == "dos":
+        return dos_disk(params["n_bins"])
+    else:
+        raise ValueError(f"unknown task kind {kind!r}")
+    return int(FILE_OVERHEAD + data)
+
+
+def merged_disk(kind: str, n_particles: int, params: dict) -> int:
+    """Bytes one task adds to the merged datasets of its study (gstar.nc, modes.nc; dos.nc is per pressure)."""
+    if kind == "response":
+        return 8 * (3 * int(params["n_omega"]) + 8)
+    if kind == "modes":
+        return 8 * 4 * _modes_count(n_particles, params)
+    if kind == "dos":
+        return 8 * 2 * int(params["n_bins"])
+    return 8 * 4
+
+
+def available_disk(path) -> tuple[int, str]:
+    """Free bytes on the file system of ``path`` (its nearest existing directory), and where the number comes from."""
+    explicit = os.environ.get(DISK_LIMIT_VARIABLE)
+    if explicit:
+        return parse_bytes(explicit, DISK_LIMIT_VARIABLE), f"${DISK_LIMIT_VARIABLE}"
+    where = Path(path).expanduser().absolute()
+    while not where.is_dir() and where != where.parent:  # a file is replaced by a new one beside it
+        where = where.parent
+    try:
+        return int(shutil.disk_usage(where).free), f"free space on the file system of {where}"
+    except OSError:
+        return 2**62, "unknown: the file system does not tell"
+
+
+def check_disk(estimate: int, path, what: str, *, held: int = 0) -> None:
+    """Raise :class:`~pipeline.errors.InputError` if ``estimate`` bytes do not fit where ``path`` is written.
+
+    ``held``: bytes the output already holds there (files the estimate
+    counts that exist: a study's finished task files), added to the free space.
+    The message names the request, the estimate and the limit with its source.
+    """
+    free, source = available_disk(path)
+    limit = free + int(held)
+    logger.debug("%s: estimated %s on disk, limit %s (%s)", what, format_bytes(estimate), format_bytes(limit),
+                 source)
+    if estimate > limit:
+        have = f"the {format_bytes(free)} free" + (f" plus the {format_bytes(held)} it holds already" if held else "")
+        raise InputError(f"{what} needs up to {format_bytes(estimate)} of disk space in {path} (estimate, "
+                         f"uncompressed), more than {have} ({source}); set ${DISK_LIMIT_VARIABLE} to override")
+
+
 # ----------------------------------------------------------------------------- the limit
-def parse_bytes(text: str) -> int:
+def parse_bytes(text: str, variable: str = LIMIT_VARIABLE) -> int:
     """Bytes from ``"12G"``, ``"512M"``, ``"1e9"`` (binary units K, M, G, T).
 
     Examples
@@ -202,7 +316,7 @@ def parse_bytes(text: str) -> int:
     except ValueError:
         value = math.nan
     if not (math.isfinite(value) and value > 0):
-        raise InputError(f"{LIMIT_VARIABLE}: not a memory size: {text!r} (e.g. 8G, 512M or bytes)")
+        raise InputError(f"{variable}: not a size in bytes: {text!r} (e.g. 8G, 512M or bytes)")
     return int(value)
 
 

@@ -25,7 +25,9 @@ Safety (issue 10):
 * a run first removes the temporaries that killed runs left behind
   (:func:`pipeline.storage.clean_stale_temporaries`), and refuses a study
   whose estimated memory (:func:`pipeline.resources.study_memory`) exceeds
-  what is available;
+  what is available, or whose files (every task file and the merged
+  datasets, :func:`pipeline.resources.task_disk`) would not fit in the free
+  space of the results' file system plus what the study holds there already;
 * paths are resolved on the client: Dask workers get absolute paths, a
   marker file written by the client must be visible to every worker before
   any task runs, and every task file a worker reports written must be
@@ -61,7 +63,7 @@ from pipeline.errors import InputError, JamrheoWarning
 from pipeline.jamming import make_packing
 from pipeline.packing import check_force_balance
 from pipeline.packing_io import read_packing, write_packing
-from pipeline.resources import check_memory, study_memory
+from pipeline.resources import FILE_OVERHEAD, check_disk, check_memory, merged_disk, study_memory, task_disk
 from pipeline.storage import atomic_path, clean_stale_temporaries, exclusive_lock, write_dataset
 from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 
@@ -365,6 +367,29 @@ def _memory_estimate(config: StudyConfig, workers: int) -> int:
     return max(estimates)
 
 
+def study_disk(config: StudyConfig, results_root="results") -> tuple[int, int]:
+    """Bytes the study's files take once it is done (estimate), and the bytes of its finished task files.
+
+    Every task file not yet written at most (:func:`pipeline.resources.task_disk`),
+    the finished ones as they are, and the merged datasets
+    (:func:`pipeline.resources.merged_disk`, written anew by every run). The
+    second number is what the study directory holds of the first already:
+    :func:`run_study` refuses a study whose estimate exceeds the free space
+    plus that (:func:`pipeline.resources.check_disk`).
+    """
+    root = study_dir(config, results_root)
+    one_size = study_sizes(config)[0]
+    total = held = 0
+    for task in plan_tasks(config):
+        n = task.labels.get("n_particles", one_size)
+        path = root / task.relpath
+        size = path.stat().st_size if path.exists() else 0
+        total += (size or task_disk(task.kind, n, task.params)) + merged_disk(task.kind, n, task.params)
+        held += size
+    total += 3 * FILE_OVERHEAD * len(study_sizes(config))  # gstar.nc, modes.nc, dos.nc per size
+    return int(total), int(held)
+
+
 def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
               scheduler: str | None = None, progress=None, merge: bool = True) -> RunSummary:
     """Run (or resume) every task of a study, then merge the datasets.
@@ -393,7 +418,7 @@ def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
     ------
     InputError
         The study directory cannot be written; the study needs more memory
-        than is available (local runs); the scheduler cannot be reached; the
+        than is available (local runs) or more disk space than is free; the scheduler cannot be reached; the
         results directory is not shared with the Dask workers.
     """
     start = time.perf_counter()
@@ -402,6 +427,8 @@ def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
     if scheduler is None:
         check_memory(_memory_estimate(config, workers),
                      f"study {config.name!r} with {workers} worker{'s' if workers != 1 else ''}")
+    total, held = study_disk(config, results_root)
+    check_disk(total, root, f"study {config.name!r}", held=held)
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

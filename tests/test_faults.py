@@ -26,6 +26,7 @@ from pipeline.config import parse_config
 from pipeline.errors import InputError, JamrheoWarning
 from pipeline.packing import FORCE_BALANCE_TOLERANCE, describe_packing
 from pipeline.packing_io import read_packing, write_packing
+from pipeline.resources import format_bytes
 from pipeline.storage import CHECKSUM_ATTR, exclusive_lock, verify_checksum, write_dataset
 from pipeline.tasks import plan_tasks
 
@@ -280,6 +281,7 @@ method = "dense"
 """
 
 
+@pytest.mark.slow  # two CLI runs in subprocesses
 def test_two_runs_of_one_study_share_the_work(tmp_path):
     cfg = parse_config(PAIR, "pair.toml")
     (tmp_path / "pair.toml").write_text(PAIR)
@@ -350,6 +352,75 @@ def test_requests_that_cannot_fit_are_refused_with_estimate_and_limit(capsys, pa
                     phrase="study 'big' with 1 worker needs about")
     assert _snapshot(tmp_path) == {**before, "tiny.toml": _snapshot(tmp_path)["tiny.toml"]}
     assert not (tmp_path / "results").exists()
+
+
+def test_dos_requests_that_cannot_fit_in_memory_or_on_disk_are_refused(capsys, packing_file, tmp_path, monkeypatch):
+    """The issue's 1e8 bins: refused on memory (the bins' own arrays, ~120 B each) and on disk (48 B each)."""
+    before = _snapshot(tmp_path)
+    monkeypatch.setenv("JAMRHEO_MEMORY_LIMIT", "2G")
+    args = ("dos", packing_file, "--s-min", "1e-9", "--s-max", "10", "--out", tmp_path / "d.nc")
+    line = _one_line_error(capsys, *args, "--n-bins", "1e8", phrase="D(s) of 64 disks in 100000000 bins by dense "
+                                                                     "needs about 15 GiB of memory (estimate)")
+    assert "more than the 2.0 GiB available ($JAMRHEO_MEMORY_LIMIT)" in line
+    monkeypatch.delenv("JAMRHEO_MEMORY_LIMIT")
+    monkeypatch.setenv("JAMRHEO_DISK_LIMIT", "1M")
+    line = _one_line_error(capsys, *args, "--n-bins", "1e5", phrase="needs up to 4.6 MiB of disk space in")
+    assert "more than the 1.0 MiB free ($JAMRHEO_DISK_LIMIT)" in line
+    assert _snapshot(tmp_path) == before
+    # the estimate is an upper bound of the file written (compressed: ~13 bytes per bin of the 48 counted)
+    from pipeline.resources import dos_disk
+
+    monkeypatch.setenv("JAMRHEO_DISK_LIMIT", str(dos_disk(20000)))
+    code, _, lines = _cli(capsys, *args, "--n-bins", "20000")
+    assert code == 0, lines
+    assert (tmp_path / "d.nc").stat().st_size <= dos_disk(20000)
+    # the free space of the output's file system is the limit when nothing sets it
+    monkeypatch.delenv("JAMRHEO_DISK_LIMIT")
+    free = shutil.disk_usage(tmp_path).free
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**12, 10**12 - 4096, 4096))
+    line = _one_line_error(capsys, *args, "--n-bins", "1000", phrase="more than the 4.0 KiB free (free space on the "
+                                                                     f"file system of {tmp_path})")
+    assert free > 4096
+
+
+def test_more_bins_than_modes_is_warned_before_the_computation(capsys, caplog, packing_file, tmp_path):
+    n_modes = 2 * (64 - int(read_packing(packing_file).rattler.sum())) - 1
+    args = ("dos", packing_file, "--s-min", "1e-9", "--s-max", "10", "--n-bins")
+    with caplog.at_level("WARNING", logger="pipeline"):
+        code, _, _ = _cli(capsys, *args, n_modes + 1, "--out", tmp_path / "d.nc")
+    assert code == 0
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{n_modes + 1} bins for {n_modes} modes: more bins than modes leaves most of them empty "
+        f"(at most {n_modes} bins can hold a mode); use fewer bins"]
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="pipeline"):
+        code, _, _ = _cli(capsys, *args, n_modes, "--out", tmp_path / "e.nc")
+    assert code == 0 and caplog.records == []
+    from pipeline.dos import dos_dataset
+
+    with pytest.warns(JamrheoWarning, match=f"{n_modes + 1} bins for {n_modes} modes"):  # the library warns too
+        dos_dataset(read_packing(packing_file), beta=1.0, s_min=1e-9, s_max=10.0, n_bins=n_modes + 1)
+
+
+def test_a_study_that_cannot_fit_on_disk_is_refused_before_any_work(capsys, tiny_study, tmp_path, monkeypatch):
+    cfg, ref_root, _ = tiny_study
+    # the estimate bounds what the study wrote, and counts its finished task files as held
+    total, held = study.study_disk(cfg, tmp_path / "empty")
+    written = sum(p.stat().st_size for p in (ref_root / "tiny").rglob("*.nc"))
+    assert held == 0 and written <= total
+    done_total, done_held = study.study_disk(cfg, ref_root)
+    tasks = sum(p.stat().st_size for p in (ref_root / "tiny").rglob("*.nc") if p.parent.name in
+                ("packing", "response", "modes", "dos"))
+    assert done_held == tasks and done_total <= total
+    monkeypatch.setenv("JAMRHEO_DISK_LIMIT", "1K")
+    (tmp_path / "tiny.toml").write_text(cfg.source)
+    _one_line_error(capsys, "run", tmp_path / "tiny.toml", "--results", tmp_path / "results",
+                    phrase=f"study 'tiny' needs up to {format_bytes(total)} of disk space in")
+    assert not (tmp_path / "results").exists()
+    # a finished study needs only room for its merged datasets beyond what it holds
+    shutil.copytree(ref_root / "tiny", tmp_path / "copy" / "tiny")
+    monkeypatch.setenv("JAMRHEO_DISK_LIMIT", str(done_total - done_held + 1))
+    assert study.run_study(cfg, results_root=tmp_path / "copy").skipped == len(plan_tasks(cfg))
 
 
 # ----------------------------------------------------------------------------- 9. one line, never a traceback
