@@ -21,6 +21,8 @@ Schema (every key optional unless marked required)::
                                    #   (pipeline.packing.MODEL_PRESSURE_RANGE: small overlaps)
     packings_per_pressure = 50     # or, with a list of sizes, a list of the same length (one per size)
     seed = 0                       # base seed; each packing's seed is spawned from it
+    protocol = "ladder"            # jamming protocol (pipeline.jamming.PROTOCOLS): "ladder", the same
+                                   #   parameters at every N, or "fire", the N-dependent one before issue 22
 
     [response]
     betas = [1.0]                  # damping ratios b_perp/b_par in [0, 1e12]
@@ -43,6 +45,8 @@ Schema (every key optional unless marked required)::
     s_min = 1e-7
     s_max = 1e1
     method = "auto"                # auto | dense | slicing | slq: how dos tasks count the modes per bin
+    n_probe = 30                   # slq only: probe vectors (its errors fall as 1/sqrt(n_probe))
+    lanczos_steps = 150            # slq only: Lanczos steps per probe (more resolve the spectrum's edges)
 
     [beta_sweep]                   # optional: the paper's sec. V study
     pressure = 1e-3                # one of ensemble.pressures
@@ -95,6 +99,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import ConfigError, InputError
+from pipeline.jamming import DEFAULT_PROTOCOL, PROTOCOLS
 from pipeline.modes import DENSE_MAX_PARTICLES, MODES_METHODS, dense_size_limit
 from pipeline.packing import check_model_pressure
 from pipeline.response import RESPONSE_METHODS
@@ -131,6 +136,7 @@ class EnsembleSettings:
     pressures: tuple[float, ...] = ()
     packings_per_pressure: int | tuple[int, ...] = 50
     seed: int = 0
+    protocol: str = DEFAULT_PROTOCOL
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,6 +170,8 @@ class DOSSettings:
     s_min: float = 1e-7
     s_max: float = 1e1
     method: str = "auto"  # how dos tasks count the modes per bin (DOS_METHODS)
+    n_probe: int = 30  # slq's probe vectors (pipeline.dos.SLQ_PROBES; a test keeps them equal)
+    lanczos_steps: int = 150  # slq's Lanczos steps per probe (pipeline.dos.SLQ_STEPS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -392,6 +400,7 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         packings_per_pressure=c.integers(t, "ensemble", "packings_per_pressure", d.packings_per_pressure,
                                          minimum=1),
         seed=c.number(t, "ensemble", "seed", d.seed, integer=True, minimum=0),
+        protocol=c.choice(t, "ensemble", "protocol", d.protocol, tuple(PROTOCOLS)),
     )
     if ensemble.pressures is None:
         c.fail("ensemble.pressures", "is required")
@@ -453,9 +462,15 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         s_min=c.number(t, "dos", "s_min", d.s_min, minimum=0, exclusive=True),
         s_max=c.number(t, "dos", "s_max", d.s_max, minimum=0, exclusive=True),
         method=c.choice(t, "dos", "method", d.method, DOS_METHODS),
+        n_probe=c.number(t, "dos", "n_probe", d.n_probe, integer=True, minimum=2),
+        lanczos_steps=c.number(t, "dos", "lanczos_steps", d.lanczos_steps, integer=True, minimum=4),
     )
     if dos.s_max <= dos.s_min:
         c.fail("dos.s_max", f"empty range: s_max ({dos.s_max}) must exceed s_min ({dos.s_min})")
+    for key in ("n_probe", "lanczos_steps"):
+        if key in t and dos.method != "slq":
+            c.fail(f"dos.{key}", f"sets the stochastic Lanczos quadrature: it needs method = \"slq\" "
+                                 f"(not {dos.method!r})")
 
     beta_sweep = None
     if "beta_sweep" in data:

@@ -3,7 +3,7 @@
 A study is split into tasks, each with a key that hashes everything the
 task's result depends on (its parameters and the keys of the tasks it reads):
 
-* ``packing``  one jammed packing (N, size distribution, pressure, seed),
+* ``packing``  one jammed packing (N, size distribution, pressure, seed, jamming protocol),
 * ``response`` G*(omega) of one packing at one beta (eq. osc_eom),
 * ``modes``    relaxational modes of one packing at one beta (eq. geneigprob);
   with a ``[nonaffinity]`` table (and ``response.prestress`` off), also
@@ -29,7 +29,14 @@ job; merging their files is :func:`pipeline.datasets.merge_study`'s.
 
 Seeds: packing ``k`` at pressure ``p`` gets the seed spawned from
 ``SeedSequence(ensemble.seed, spawn_key=(crc32(p), k))``, so adding a
-pressure or more packings leaves the existing packings unchanged.
+pressure or more packings leaves the existing packings unchanged. A dos task
+by ``slq`` (whose estimates depend on its probe vectors) gets the seed
+spawned from ``SeedSequence(ensemble.seed, spawn_key=(crc32(p), k,
+crc32("dos"), crc32(beta)))`` (:func:`task_seed`) in its parameters, with
+``n_probe`` and ``lanczos_steps`` (``[dos]``): the tasks of different packings
+and betas draw independent probes. The exact methods (``dense``, ``slicing``:
+the same counts for every seed, which picks only slicing's certificate
+probes) keep seed 0 and their keys.
 """
 
 from __future__ import annotations
@@ -102,6 +109,22 @@ def packing_seed(base_seed: int, pressure: float, index: int) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
 
+def task_seed(base_seed: int, pressure: float, index: int, kind: str, beta: float) -> int:
+    """Seed of the ``kind`` task of packing ``index`` at ``pressure`` and ``beta`` (a dos task's probes).
+
+    Spawned as :func:`packing_seed` is, with the kind and beta in the key:
+    independent of the packing's own seed and of every other task's.
+
+    Examples
+    --------
+    >>> task_seed(1, 1e-3, 0, "dos", 1.0) == task_seed(1, 1e-3, 0, "dos", 1.0) != task_seed(1, 1e-3, 0, "dos", 0.1)
+    True
+    """
+    spawn_key = (zlib.crc32(f"{pressure:.12e}".encode()), index, zlib.crc32(kind.encode()),
+                 zlib.crc32(f"{beta:.12e}".encode()))
+    return int(np.random.SeedSequence(base_seed, spawn_key=spawn_key).generate_state(1, dtype=np.uint32)[0])
+
+
 def plan_tasks(config: StudyConfig) -> list[Task]:
     """All tasks of a study in a deterministic order: the queue that :func:`pipeline.study.run_study` runs.
 
@@ -129,7 +152,7 @@ def plan_tasks(config: StudyConfig) -> list[Task]:
     for k in range(ens.packings_per_pressure):
         for p in ens.pressures:
             params = {"n": ens.n_particles, "distribution": ens.distribution, "pressure": p,
-                      "seed": packing_seed(ens.seed, p, k)}
+                      "seed": packing_seed(ens.seed, p, k), "protocol": ens.protocol}
             if ens.distribution == "polydisperse":
                 params["polydispersity"] = ens.polydispersity
             pack = _task("packing", params, (), {"pressure": p, "packing": k})
@@ -152,6 +175,9 @@ def plan_tasks(config: StudyConfig) -> list[Task]:
                     dparams = {"beta": beta, "prestress": resp.prestress, "s_min": config.dos.s_min,
                                "s_max": config.dos.s_max, "n_bins": config.dos.n_bins,
                                "method": config.dos.method}
+                    if config.dos.method == "slq":  # the estimates depend on the probes (module docstring)
+                        dparams.update(seed=task_seed(ens.seed, p, k, "dos", beta), n_probe=config.dos.n_probe,
+                                       lanczos_steps=config.dos.lanczos_steps)
                     dependents.append(_task("dos", dparams, (pack.key,), labels))
             nonaff = config.nonaffinity
             if (nonaff is not None and nonaff.prestress and not resp.prestress and with_modes

@@ -143,6 +143,7 @@ def test_not_toml_and_missing_file(tmp_path):
         load_config(tmp_path / "absent.toml")
 
 
+@pytest.mark.slow  # CLI subprocesses
 def test_cli_rejects_bad_config_and_writes_nothing(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(BAD[0][0])
@@ -258,3 +259,18 @@ def test_finite_size_config_is_valid():
     # p N^2 from order 1 (the lowest pressure at the smallest size) to >> 1
     p = sorted(cfg.ensemble.pressures)
     assert p[0] * 256**2 < 3 and p[-1] * 256**2 > 100
+
+
+def test_slq_settings_of_the_dos_table():
+    from pipeline.dos import SLQ_PROBES, SLQ_STEPS
+
+    default = parse_config(MINIMAL).dos
+    assert (default.n_probe, default.lanczos_steps) == (SLQ_PROBES, SLQ_STEPS)
+    cfg = parse_config(MINIMAL + '[dos]\nmethod = "slq"\nn_probe = 8\nlanczos_steps = 40\n')
+    assert (cfg.dos.n_probe, cfg.dos.lanczos_steps) == (8, 40)
+    for bad, phrase in (("n_probe = 1", "dos.n_probe"), ("lanczos_steps = 3", "dos.lanczos_steps"),
+                        ("n_probe = 2.5", "must be an integer")):
+        with pytest.raises(ConfigError, match=phrase):
+            parse_config(MINIMAL + f'[dos]\nmethod = "slq"\n{bad}\n')
+    with pytest.raises(ConfigError, match=r"dos.n_probe.*needs method = \"slq\" \(not 'slicing'\)"):
+        parse_config(MINIMAL + '[dos]\nmethod = "slicing"\nn_probe = 8\n')

@@ -291,6 +291,7 @@ def _run(*args, cwd):
                           cwd=cwd, timeout=300)
 
 
+@pytest.mark.slow  # CLI subprocesses
 def test_cli_round_trip_and_bad_input(packing_factory, tmp_path):
     packing = packing_factory(64, 1e-2, seed=2)
     write_packing(packing, tmp_path / "p.nc")
@@ -441,6 +442,7 @@ def test_slq_warns_above_the_size_its_errors_were_calibrated_at(packing_factory,
         dos_counts(system, EDGES, method="slq", lanczos_steps=20)
 
 
+@pytest.mark.slow  # CLI subprocesses
 def test_cli_slq_round_trip_writes_errors_where_resolved(packing_factory, tmp_path):
     packing = packing_factory(128, 1e-3, seed=2)
     write_packing(packing, tmp_path / "p.nc")
@@ -464,3 +466,27 @@ def test_cli_slq_round_trip_writes_errors_where_resolved(packing_factory, tmp_pa
         # the arrays' alignment: once 2e-14 apart in a full-suite run at load ~3)
         np.testing.assert_allclose(ds[name].values, direct[name].values, rtol=1e-12, atol=0)
         assert np.array_equal(np.isnan(ds[name].values), np.isnan(direct[name].values))
+
+
+def test_cli_slq_options_reach_the_quadrature_and_need_slq(packing_factory, tmp_path):
+    packing = packing_factory(64, 1e-2, seed=2)
+    write_packing(packing, tmp_path / "p.nc")
+    args = ("dos", "p.nc", "--s-min", "1e-7", "--s-max", "20", "--n-bins", "8", "--seed", "3")
+    result = _run(*args, "--method", "slq", "--n-probe", "5", "--lanczos-steps", "24", "--out", "d.nc", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    with xr.open_dataset(tmp_path / "d.nc") as ds:
+        ds = ds.load()
+    assert (ds.attrs["slq_n_probe"], ds.attrs["slq_lanczos_steps"]) == (5, 24)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", JamrheoWarning)
+        direct = dos_dataset(packing, beta=1.0, s_min=1e-7, s_max=20.0, n_bins=8, method="slq", seed=3,
+                             n_probe=5, lanczos_steps=24)
+    np.testing.assert_allclose(ds["count"].values, direct["count"].values, rtol=1e-12, atol=0)
+    for options, phrase in ((("--n-probe", "5"), "--n-probe set the stochastic Lanczos quadrature: give --method slq"),
+                            (("--lanczos-steps", "24", "--method", "slicing"), "(not slicing)"),
+                            (("--method", "slq", "--n-probe", "1"), "must be >= 2"),
+                            (("--method", "slq", "--lanczos-steps", "3"), "must be >= 4")):
+        res = _run(*args, *options, "--out", "e.nc", cwd=tmp_path)
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode != 0 and len(lines) == 1 and phrase in lines[0], res.stderr
+    assert not (tmp_path / "e.nc").exists()

@@ -282,3 +282,50 @@ def test_shipped_single_size_plans_do_not_depend_on_the_new_settings(name):
         '[modes]\nmethod = "dense"\n', f'[modes]\nmethod = "dense"\ndense_limit = {n}\n')
     assert changed != text
     assert plan_tasks(parse_config(changed, name)) == base
+
+
+def test_slq_dos_tasks_draw_their_own_probes_and_carry_the_slq_settings():
+    from pipeline.dos import SLQ_PROBES, SLQ_STEPS
+
+    slq = '[modes]\nenabled = false\n[dos]\nmethod = "slq"\nn_bins = 20\n'
+    tasks = [t for t in plan_tasks(parse_config(CONFIG + slq)) if t.kind == "dos"]
+    seeds = [t.params["seed"] for t in tasks]
+    # one seed per (pressure, packing, beta): no two tasks share their probes, none is the packing's own seed
+    assert len(set(seeds)) == len(tasks) == 2 * 3 * 2 + 2 * 1
+    packing_seeds = {t.params["seed"] for t in plan_tasks(parse_config(CONFIG)) if t.kind == "packing"}
+    assert packing_seeds.isdisjoint(seeds)
+    assert {(t.params["n_probe"], t.params["lanczos_steps"]) for t in tasks} == {(SLQ_PROBES, SLQ_STEPS)}
+    # the seeds stay with their task when the study grows (another pressure, more packings)
+    grown = CONFIG.replace("pressures = [1e-2, 1e-3]", "pressures = [1e-2, 1e-3, 1e-4]").replace(
+        "packings_per_pressure = 3", "packings_per_pressure = 4")
+    more = {tuple(t.labels.items()): t.params["seed"] for t in plan_tasks(parse_config(grown + slq))
+            if t.kind == "dos"}
+    for t in tasks:
+        assert more[tuple(t.labels.items())] == t.params["seed"]
+    # n_probe and lanczos_steps are the config's, and part of the key
+    other = [t for t in plan_tasks(parse_config(CONFIG + slq + "n_probe = 8\nlanczos_steps = 40\n")) if t.kind == "dos"]
+    assert {(t.params["n_probe"], t.params["lanczos_steps"]) for t in other} == {(8, 40)}
+    assert {t.key for t in other}.isdisjoint(t.key for t in tasks)
+    # the exact methods keep seed 0 and their keys (their counts do not depend on it)
+    exact = [t for t in plan_tasks(parse_config(CONFIG + slq.replace('"slq"', '"slicing"'))) if t.kind == "dos"]
+    assert all("seed" not in t.params and "n_probe" not in t.params for t in exact)
+
+
+def test_slq_dos_task_runs_with_its_seed_and_settings(tmp_path, packing_factory):
+    from pipeline.study import execute_task
+
+    write_packing(packing_factory(64, 1e-2, seed=3), tmp_path / "p.nc")
+    params = {"beta": 1.0, "prestress": False, "s_min": 1e-7, "s_max": 10.0, "n_bins": 8, "method": "slq",
+              "seed": 11, "n_probe": 6, "lanczos_steps": 30}
+    outs = []
+    for seed in (11, 11, 12):
+        out = tmp_path / f"d{len(outs)}.nc"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", JamrheoWarning)
+            execute_task("dos", {**params, "seed": seed}, "k", str(out), (str(tmp_path / "p.nc"),))
+        with xr.open_dataset(out) as ds:
+            outs.append(ds.load())
+    assert outs[0].attrs["seed"] == 11 and outs[0].attrs["slq_n_probe"] == 6
+    assert outs[0].attrs["slq_lanczos_steps"] == 30
+    np.testing.assert_array_equal(outs[0]["count"].values, outs[1]["count"].values)
+    assert not np.array_equal(np.nan_to_num(outs[0]["count"].values), np.nan_to_num(outs[2]["count"].values))
