@@ -13,6 +13,12 @@ The cached packings must not be modified by the tests (copy them first).
 ``quick_study`` (the default config; the report and notebook tests) are
 studies run once into temporary results roots; tests must not modify their
 files (copy the directory first).
+
+Two tiers. ``python -m pytest`` runs the whole suite; ``python -m pytest --fast``
+(the same as ``-m "not slow"``) leaves out the tests marked ``slow``: those
+that run the whole quick study (every test using ``quick_study`` is marked
+here), that run the command line in subprocesses, and cases with N >= 1024.
+``-m slow`` runs the slow tier alone.
 """
 
 from __future__ import annotations
@@ -26,6 +32,28 @@ from pipeline.config import default_config_path, load_config, parse_config
 from pipeline.jamming import make_packing
 from pipeline.study import run_study
 from pipeline.tasks import plan_tasks
+
+
+def pytest_addoption(parser):
+    parser.addoption("--fast", action="store_true", default=False,
+                     help="the fast tier: leave out the tests marked slow (the same as -m 'not slow')")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: a slow test (the whole quick study, a CLI subprocess, N >= 1024); "
+                                       "left out by --fast")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark every test of the quick study slow; with ``--fast``, deselect the slow tier."""
+    for item in items:
+        if "quick_study" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
+    if config.getoption("--fast"):
+        slow = [item for item in items if item.get_closest_marker("slow")]
+        if slow:
+            config.hook.pytest_deselected(items=slow)
+            items[:] = [item for item in items if not item.get_closest_marker("slow")]
 
 
 @pytest.fixture(scope="session")

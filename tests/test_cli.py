@@ -37,6 +37,7 @@ def _assert_one_line_error(result):
     return lines[0]
 
 
+@pytest.mark.slow  # CLI subprocesses
 @pytest.mark.parametrize("command", [None, *SUBCOMMANDS])
 def test_help_works_for_every_subcommand(command):
     result = _run(*([command] if command else []), "--help")
@@ -48,6 +49,7 @@ def test_help_works_for_every_subcommand(command):
             assert sub in result.stdout
 
 
+@pytest.mark.slow  # CLI subprocesses
 def test_console_script_usage_says_jamrheo(tmp_path):
     script = shutil.which("jamrheo", path=str(Path(sys.executable).parent))
     if script is None:
@@ -90,6 +92,7 @@ def _number(values: dict, *patterns) -> float:
     raise AssertionError(f"none of {patterns} in {sorted(values)}")
 
 
+@pytest.mark.slow  # CLI subprocesses
 def test_pack_info_convert_info(tmp_path):
     made = _run("pack", "--n", 64, "--pressure", 1e-3, "--seed", 1, "--out", "f.nc", cwd=tmp_path)
     assert made.returncode == 0, made.stderr
@@ -122,6 +125,7 @@ def test_pack_info_convert_info(tmp_path):
     assert values_text == values
 
 
+@pytest.mark.slow  # CLI subprocesses
 @pytest.mark.parametrize(
     "args, phrase",
     [
@@ -151,6 +155,7 @@ def test_bad_input_is_one_line_error(tmp_path, args, phrase):
     assert not (tmp_path / "x.nc").exists() and not (tmp_path / "y.nc").exists()
 
 
+@pytest.mark.slow  # CLI subprocesses
 def test_report_of_a_finite_size_study_looks_for_each_size_dir(tmp_path):
     cfg = tmp_path / "fs.toml"
     cfg.write_text('[study]\nname = "fs"\n[ensemble]\nn_particles = [32, 64]\npressures = [1e-2]\n'
