@@ -651,12 +651,20 @@ def spectral(system: LinearSystem, omega, *, tol: float = 1e-10, modes: Modes | 
     Returns
     -------
     MethodResult
-        ``residual`` is ``||A x + a|| / ||a||`` of the strain-controlled
-        bordered system that every method reports (``A = K + i omega B``
-        over the interior DOFs, ``a = k_s + i omega b_s``, gamma = 1), with
-        ``x`` the modal field ``Q(omega) = sum_n v_n <v_n|sigma_hat> / (s_n + i omega)``
+        ``residual`` is ``||A x + a|| / max(||a||, f)`` of the
+        strain-controlled bordered system (``A = K + i omega B`` over the
+        interior DOFs, ``a = k_s + i omega b_s``, gamma = 1), with ``x`` the
+        modal field ``Q(omega) = sum_n v_n <v_n|sigma_hat> / (s_n + i omega)``
         rescaled to gamma = 1, rotations restored: the proof that the mode
-        sum solves eqn:osc_eom.
+        sum solves eqn:osc_eom. ``||a||``, the affine forces summed at the
+        particles, is what the other methods divide by; it vanishes where
+        the affine field is exact (a centro-symmetric crystal: ~1e-16, and the
+        mode sum's round-off ~1e-15 then read as a residual ~27).
+        ``f = sqrt(|k_c| + omega^2 b_c)`` (``k_c``, ``b_c`` the affine corners,
+        k = b_par = 1) is the norm of the affine forces the contacts carry
+        before that sum (exactly, at beta 0 or 1), which vanishes only without
+        contacts; on disordered packings ``||a||`` and ``f`` are of one order
+        (N = 128: 5.3 and 6.9 at omega = 1e-4, 679 and 98 at omega = 100).
 
     Raises
     ------
@@ -686,7 +694,9 @@ def spectral(system: LinearSystem, omega, *, tol: float = 1e-10, modes: Modes | 
     n = system.n_interior
     r = kq[:n] + 1j * omega[None, :] * bq[:n]
     a = system.stiffness_strain[:, None] + 1j * omega[None, :] * system.damping_strain[:, None]
-    residual = np.linalg.norm(r, axis=0) / np.linalg.norm(a, axis=0)
+    # the contacts' affine forces, which do not cancel where the particles' sum a does (docstring)
+    contact_forces = np.sqrt(abs(system.stiffness_corner) + omega**2 * system.damping_corner)
+    residual = np.linalg.norm(r, axis=0) / np.maximum(np.linalg.norm(a, axis=0), contact_forces)
     limit = max(tol, DIRECT_TOL)
     ok = residual <= limit
     failure = "" if np.all(ok) else f"spectral residual {residual.max():.2e} exceeds {limit:.1e}"
