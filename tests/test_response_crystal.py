@@ -42,11 +42,14 @@ triangular lattice: 7 x 8 disks, ``h = 7a/8``, ``l = 1.0078 a``.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from pipeline.gallery import jittered_network
 from pipeline.matrices import linear_system
+from pipeline.modes import relaxational_modes
 from pipeline.packing import Packing, contact_geometry
 from pipeline.response import complex_shear_modulus, high_frequency_limits, quasistatic_limits
 from pipeline.response_methods import spectral
@@ -99,14 +102,30 @@ def test_g_star_of_the_crystal_is_g0_plus_i_omega_eta0(geometry, beta, prestress
         assert np.max(np.abs(res.modulus / expected - 1)) < 1e-12, method
 
 
-@pytest.mark.xfail(strict=True, reason="spectral normalises its residual by ||a|| ~ 1e-16 when the affine field is "
-                                       "exact and reports ~27 for an exact G*")
-def test_spectral_on_the_crystal_is_exact_and_says_so(geometry):
-    system = linear_system(geometry, beta=1.0)
-    g0, eta0 = hand_values(1.0, False)
+@pytest.mark.parametrize("beta", [1.0, 0.0])
+def test_spectral_on_the_crystal_is_exact_and_says_so(geometry, beta):
+    """The affine field is exact, so ||a|| ~ 1e-16: the residual is read against the contacts' forces."""
+    system = linear_system(geometry, beta=beta)
+    g0, eta0 = hand_values(beta, False)
     res = spectral(system, OMEGA)
     np.testing.assert_allclose(res.modulus, g0 + 1j * OMEGA * eta0, rtol=1e-12)
-    assert res.converged.all()
+    assert res.converged.all() and res.failure == ""
+    assert np.all(res.residual < 1e-13)
+    a = system.stiffness_strain + 1j * OMEGA[:, None] * system.damping_strain
+    assert np.all(np.linalg.norm(a, axis=1) < 1e-12)  # the scale the other methods divide by vanishes here
+
+
+def test_spectral_residual_agrees_with_the_other_methods_on_a_disordered_packing(packing_factory):
+    """Where ||a|| does not vanish the residual is of the order of direct's (both at round-off)."""
+    system = linear_system(packing_factory(64, 1e-2, seed=3), beta=1.0)
+    res = spectral(system, OMEGA)
+    ref = complex_shear_modulus(system, OMEGA, method="direct", on_failure="raise")
+    np.testing.assert_allclose(res.modulus, ref.modulus, rtol=1e-9)
+    assert res.converged.all() and np.all(res.residual < 1e-11)
+    # and it still catches a wrong mode sum: every eigenrate 1% off
+    modes = relaxational_modes(system, method="dense")
+    wrong = spectral(system, OMEGA, modes=dataclasses.replace(modes, eigenrate=modes.eigenrate * 1.01))
+    assert not wrong.converged.any() and np.all(wrong.residual > 1e-6)
 
 
 # ----------------------------------------------------------------------------- jittered networks
