@@ -21,22 +21,23 @@ function of this module:
    built from a cell list (O(N) per force evaluation). Below p = 1e-2 the
    target is approached down a ladder of pressures
    (:func:`pressure_ladder`, a factor 10^(1/2) per stage), each stage
-   relaxed to the residual ``FIRE_HANDOVER`` from the previous one (looser
-   rungs were measured and not adopted below N = 16384: fewer rung steps, but
-   a slower target stage on average, ``results/benchmarks/packing_notes.md``;
-   from ``LOOSE_RUNG_MIN_N`` = 16384 on, 1e-2, :func:`rung_residual`).
-   Each stage is one FIRE
+   relaxed to the protocol's rung residual (1e-3, ``FIRE_HANDOVER``) from
+   the previous one. Each stage is one FIRE
    minimisation run as chunked kernel calls that carry FIRE's state over,
    so that ``progress`` is called every ~0.2 s (the parallel kernel carries
    its Verlet list over too, so its chunks are bit for bit one call). From N = ``PARALLEL_MIN_N``
    on the kernel runs in parallel over Numba's threads
    (:func:`kernels.jamming.fire_minimize_parallel`: forces gathered per
    particle, sums per fixed block of particles, so the packing does not
-   depend on the number of threads; :func:`fire_kernel`).
+   depend on the number of threads; :func:`fire_kernel`), with the thread
+   count of each call chosen from the measured speed of the calls
+   (:class:`ThreadChoice`: with another process on a core, two threads are
+   slower than one).
 3. Newton polish of the enthalpy over the non-rattlers and the box
    log-strain: the sparse Hessian (the stiffness of eqn:V with its
    pre-stress term, bordered by the box row, :func:`enthalpy_system`), one
-   particle pinned to remove the translations, a SuperLU solve; quadratic
+   particle pinned to remove the translations, a SuperLU solve (from
+   ``LINALG_NEWTON_MIN_N`` on :func:`pipeline.linalg.factorize`); quadratic
    convergence to the round-off floor.
 4. Rattler release: before Newton, and after every trial step, each rattler
    that still carries a force is moved, non-rattlers fixed, to the nearest
@@ -45,8 +46,10 @@ function of this module:
    collinear contacts: a saddle (transverse stiffness -f/r < 0) that FIRE
    leaves only at the rate of its tiny net force, and which held as a fixed
    wall would keep Newton's residual above its push.
-5. Pressure control at the target: if Newton fails (contact changes, no
-   decrease), FIRE continues from its last state to a hand-over residual 10x
+5. Pressure control at the target: FIRE relaxes to the protocol's first
+   hand-over residual min(1e-3, 1e-2 sqrt(p)); if Newton fails from there
+   (contact changes, no decrease: its basin shrinks near jamming and with
+   N), FIRE continues from its last state to a hand-over residual 10x
    tighter and Newton is retried, down to 1/10 of the tolerance; a FIRE
    state that already meets the criterion is accepted as it is (loaded
    rattler clusters in a cage FIRE is still opening, whose forces vanish
@@ -57,6 +60,28 @@ function of this module:
 Measured costs and the evidence for these choices (ladder spacing,
 hand-over residuals, rattler release) are in
 ``results/benchmarks/packing_notes.md`` and ``results/benchmarks/packing.json``.
+
+Protocols
+---------
+A jammed ensemble depends on its preparation history, so the parameters of
+steps 2 and 5 form a named :class:`Protocol` (``PROTOCOLS``), recorded in
+``Packing.meta["protocol"]`` and ``meta["protocol_parameters"]``:
+
+* ``"ladder"`` (the default, issue 22): the same parameters at every N and
+  on any number of threads: rungs relaxed to 1e-3, the first hand-over
+  min(1e-3, 1e-2 sqrt(p)), then 10x tighter after each failed polish;
+* ``"fire"``: the protocol before issue 22, kept as the baseline, whose
+  rungs are relaxed to 1e-2 only from N = ``LOOSE_RUNG_MIN_N`` = 16384 on
+  and whose first hand-over is multiplied by min(1, 1024 / N). Up to
+  N = 1024 it is ``"ladder"``; below N = 8192 its packings are bit for bit
+  those of the code before issue 22.
+
+The two are compared as ensembles (Delta z, phi, G0) in
+``results/benchmarks/protocol_ensemble.json``. A protocol whose parameters
+change must get a new name: a study's task keys hash the name, not the
+parameters. The choice of FIRE kernel (serial below ``PARALLEL_MIN_N``) and
+of Newton's factorisation (``LINALG_NEWTON_MIN_N``) change the round-off of
+the trajectory, not the protocol.
 
 Convergence criterion and round-off floor
 -----------------------------------------
@@ -73,10 +98,14 @@ clamped to ``max(tolerance, floor)`` with ``floor = 8 eps_64 L / <f>``
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import math
+import os
+import time
 from typing import NamedTuple
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -104,7 +133,8 @@ SKIN = 0.2
 FIRE_HANDOVER = 1e-3
 #: first pressure of the decompression ladder (half decades down to the target)
 LADDER_TOP = 1e-2
-#: from this N on the ladder's rungs are relaxed to LOOSE_RUNG_RESIDUAL only (:func:`rung_residual`)
+#: the "fire" protocol only: from this N on the ladder's rungs are relaxed to LOOSE_RUNG_RESIDUAL
+#: (:meth:`Protocol.rung_residual`)
 LOOSE_RUNG_MIN_N = 16384
 LOOSE_RUNG_RESIDUAL = 1e-2
 #: rattler forces below RATTLER_EPS * 1e-6 <f> are left alone
@@ -131,6 +161,188 @@ PARALLEL_MIN_N = 8192
 #: N = 65536 ~1.0 s PARDISO, ~0.7 s cvxopt, against ~3 s for the pivoting ``splu`` below it, a
 #: polish makes ~7); below, ``splu`` as before, so those packings stay bit for bit
 LINALG_NEWTON_MIN_N = 8192
+#: the parallel kernel's thread count is re-measured every this many chunks at first
+#: (:class:`ThreadChoice`; the interval doubles up to THREAD_PROBE_MAX while the choice holds)
+THREAD_PROBE_EVERY = 2
+THREAD_PROBE_MAX = 256
+#: a probe of the other thread count runs 1/THREAD_PROBE_FRACTION of a chunk (at least THREAD_PROBE_MIN steps)
+THREAD_PROBE_FRACTION = 8
+THREAD_PROBE_MIN = 16
+#: a thread count replaces the current one only if its chunks are this much faster per step
+THREAD_SWITCH_GAIN = 1.15
+
+
+# --------------------------------------------------------------------------- protocols
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """A jamming protocol: the parameters of the ladder, the FIRE stages and the Newton hand-over.
+
+    Every protocol minimises the enthalpy from the same random initial state
+    (:func:`initial_state`) down the same pressure ladder (:func:`pressure_ladder`)
+    to the same convergence criterion; they differ in how far each stage is relaxed
+    before the next, i.e. in the preparation history of the packing.
+
+    Attributes
+    ----------
+    name : str
+        The key in ``PROTOCOLS``, recorded in ``Packing.meta["protocol"]``.
+    rung_residual : float
+        FIRE residual max|F|/<f> to which each rung above the target is relaxed.
+    handover : float
+        First Newton hand-over residual at the target p: ``min(handover, handover_sqrt_p sqrt(p))``,
+        then 10x tighter after each failed polish (step 5 of the module docstring).
+    handover_sqrt_p : float
+    loose_rung_min_n : int or None
+        ``"fire"`` only (today's protocol, kept as the baseline): from this N on the rungs
+        are relaxed to ``loose_rung_residual`` instead.
+    loose_rung_residual : float or None
+    handover_reference_n : int or None
+        ``"fire"`` only: the first hand-over residual is multiplied by
+        ``min(1, handover_reference_n / N)``.
+    """
+
+    name: str
+    rung_residual: float
+    handover: float
+    handover_sqrt_p: float
+    loose_rung_min_n: int | None = None
+    loose_rung_residual: float | None = None
+    handover_reference_n: int | None = None
+    predictor: bool = False
+
+    def rung_residual_at(self, n: int) -> float:
+        """FIRE residual of the rungs above the target for N disks."""
+        if self.loose_rung_min_n is not None and n >= self.loose_rung_min_n:
+            return self.loose_rung_residual
+        return self.rung_residual
+
+    def handover_at(self, p_target: float, n: int) -> float:
+        """FIRE residual at which the first Newton polish at the target is tried."""
+        res = min(self.handover, self.handover_sqrt_p * math.sqrt(p_target))
+        if self.handover_reference_n is not None:
+            res *= min(1.0, self.handover_reference_n / n)
+        return res
+
+    def depends_on_n(self) -> bool:
+        """True if a parameter changes with N (the ``"fire"`` baseline)."""
+        return self.loose_rung_min_n is not None or self.handover_reference_n is not None
+
+    def parameters(self) -> dict:
+        """The parameters, as recorded in ``Packing.meta["protocol_parameters"]`` (JSON)."""
+        out = {k: v for k, v in dataclasses.asdict(self).items() if k != "name" and v is not None}
+        out.update(ladder_top=LADDER_TOP, ladder_factor=10 ** 0.5, fire_dt=FIRE_DT, skin=SKIN,
+                   initial_phi=INITIAL_PHI)
+        return out
+
+
+#: the jamming protocols :func:`make_packing` knows
+PROTOCOLS = {
+    # today's protocol up to issue 22 (the baseline): rungs and hand-over depend on N
+    # (looser rungs from 16384 on; a tighter first hand-over above N = 1024,
+    # results/benchmarks/packing_notes.md)
+    "fire": Protocol("fire", rung_residual=FIRE_HANDOVER, handover=FIRE_HANDOVER, handover_sqrt_p=1e-2,
+                     loose_rung_min_n=LOOSE_RUNG_MIN_N, loose_rung_residual=LOOSE_RUNG_RESIDUAL,
+                     handover_reference_n=1024),
+    # one protocol for every N (issue 22): the rungs of "fire" below 16384 disks, its
+    # hand-over at N <= 1024; a larger N's smaller Newton basin is met by the retries of step 5
+    "ladder": Protocol("ladder", rung_residual=FIRE_HANDOVER, handover=FIRE_HANDOVER, handover_sqrt_p=1e-2),
+    "ladder-predictor": Protocol("ladder-predictor", rung_residual=FIRE_HANDOVER, handover=FIRE_HANDOVER,
+                                 handover_sqrt_p=1e-2, predictor=True),
+}
+#: the protocol of :func:`make_packing` unless one is asked for
+DEFAULT_PROTOCOL = "ladder"
+
+
+def resolve_protocol(protocol) -> Protocol:
+    """The :class:`Protocol` of a name in ``PROTOCOLS`` (or a Protocol itself).
+
+    Raises
+    ------
+    InputError
+        For an unknown name.
+    """
+    if isinstance(protocol, Protocol):
+        return protocol
+    if protocol not in PROTOCOLS:
+        raise InputError(f"unknown jamming protocol {protocol!r} (expected one of {', '.join(PROTOCOLS)})")
+    return PROTOCOLS[protocol]
+
+
+class ThreadChoice:
+    """The Numba thread count of the parallel FIRE kernel, chosen from the measured wall time of its chunks.
+
+    The parallel kernel's trajectory does not depend on the number of threads
+    nor on how a stage is cut into calls (:func:`kernels.jamming.fire_minimize_verlet`),
+    so this choice changes the time a packing takes, never the packing. With
+    another process on one of the cores, every parallel region waits for the
+    descheduled thread, and two threads become slower than one (up to ~10x,
+    ``results/benchmarks/packing_contention.json``): the chunks are timed, and
+    every ``THREAD_PROBE_EVERY`` chunks (doubling up to ``THREAD_PROBE_MAX``
+    while the choice holds) one chunk runs with the other count (all threads
+    or one); the faster count per step (by ``THREAD_SWITCH_GAIN``) is kept.
+    The first two calls measure both counts. A probe is a short chunk
+    (``1 / THREAD_PROBE_FRACTION``), since with a busy core GNU OpenMP's
+    spinning threads make a two-thread step up to ~30x slower.
+
+    Parameters
+    ----------
+    most : int
+        The largest thread count to use (``numba.get_num_threads()`` when the
+        packing starts, at most the CPUs this process may run on).
+    """
+
+    def __init__(self, most: int):
+        self.most = max(1, int(most))
+        self.current = self.most
+        self.cost = {}  # thread count -> wall seconds per step of its last chunk
+        self.interval = THREAD_PROBE_EVERY
+        self.since = 0
+        self.log = []  # (threads, steps, wall seconds) of every chunk
+
+    @classmethod
+    def for_this_process(cls) -> ThreadChoice:
+        """Up to Numba's current thread count and the CPUs of this process's affinity mask."""
+        most = numba.get_num_threads()
+        if hasattr(os, "sched_getaffinity"):
+            most = min(most, len(os.sched_getaffinity(0)))
+        return cls(most)
+
+    def plan(self, chunk: int) -> tuple[int, int]:
+        """The thread count and the number of steps of the next call (``chunk`` steps unless a probe)."""
+        if self.most == 1:
+            return 1, chunk
+        other = 1 if self.current != 1 else self.most
+        short = min(chunk, max(THREAD_PROBE_MIN, chunk // THREAD_PROBE_FRACTION))
+        if self.current not in self.cost:
+            return self.current, short
+        if other not in self.cost or self.since >= self.interval:
+            return other, short
+        return self.current, chunk
+
+    def record(self, threads: int, steps: int, wall: float) -> None:
+        """The wall time of a chunk of ``steps`` steps on ``threads`` threads."""
+        self.log.append((threads, steps, wall))
+        if steps <= 0 or self.most == 1:
+            return
+        self.cost[threads] = wall / steps
+        if threads == self.current:
+            self.since += 1
+            return
+        # a probe of the other count
+        self.since = 0
+        if self.cost[threads] * THREAD_SWITCH_GAIN < self.cost.get(self.current, math.inf):
+            logger.debug("FIRE: %d threads instead of %d (%.3g against %.3g ms per step)", threads,
+                         self.current, 1e3 * self.cost[threads], 1e3 * self.cost.get(self.current, math.nan))
+            self.current, self.interval = threads, THREAD_PROBE_EVERY
+        else:
+            self.interval = min(2 * self.interval, THREAD_PROBE_MAX)
+
+    def summary(self) -> dict:
+        """Chunks and steps per thread count (for the packing's log)."""
+        out = {}
+        for threads, steps, _ in self.log:
+            out[threads] = out.get(threads, 0) + steps
+        return out
 
 
 # --------------------------------------------------------------------------- state
@@ -173,6 +385,8 @@ class JammingState:
         list is rebuilt.
     progress : callable, optional
         ``progress(stage, step, residual, pressure)`` (:func:`make_packing`).
+    threads : ThreadChoice, optional
+        The parallel kernel's thread count per chunk (None: Numba's current count).
     """
 
     reference: np.ndarray
@@ -187,6 +401,7 @@ class JammingState:
     fire_control: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6))
     progress: object = None
     verlet: tuple | None = None
+    threads: ThreadChoice | None = None
 
     def __post_init__(self):
         if self.velocity is None:
@@ -235,6 +450,7 @@ class _Outcome(NamedTuple):
     state: ContactState | None
     converged: bool
     why: str
+    stage: str = ""  # the stage that stopped: "decompress", "settle" (FIRE at the target) or "newton"
 
 
 # --------------------------------------------------------------------------- set-up
@@ -410,14 +626,23 @@ def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, bu
     state.fire_control[1] = 0.0  # dt = 0: a fresh start
     done = 0
     while True:
+        size, threads = chunk, None
+        if carry and state.threads is not None:
+            # the thread count and the chunk size change the time, not the trajectory (ThreadChoice)
+            threads, size = state.threads.plan(chunk)
         args = (state.reference, state.radius, state.box_reference, state.log_strain, p_goal, True,
-                state.box_mass, ftol, ptol, FIRE_DT, min(chunk, budget - done), state.skin, state.velocity,
+                state.box_mass, ftol, ptol, FIRE_DT, min(size, budget - done), state.skin, state.velocity,
                 state.fire_control)
         if carry:
             if state.verlet is None:
                 state.verlet = _jm.no_verlet_list()
+            if threads is not None:
+                numba.set_num_threads(threads)
+            start = time.perf_counter()
             log_strain, steps, status, ratio, pressure, _, state.verlet = _jm.fire_minimize_verlet(
                 *args, state.verlet)
+            if threads is not None:
+                state.threads.record(threads, steps, time.perf_counter() - start)
         else:
             log_strain, steps, status, ratio, pressure, _ = kernel(*args)
         state.log_strain = log_strain
@@ -659,14 +884,7 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
             break
         hess, rhs, mi = enthalpy_system(st, radius, box, p_target)
         try:
-            if position.shape[0] >= LINALG_NEWTON_MIN_N:
-                # a Hessian that is not positive definite is redone by linalg's SuperLU (no pivoting);
-                # a bad step from it is caught below like any other
-                step = factorize(hess, "the enthalpy Hessian", reason="the enthalpy Hessian is singular").solve(rhs)
-            else:
-                lu = spla.splu(hess, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
-                               options={"SymmetricMode": True})
-                step = lu.solve(rhs)
+            step = _enthalpy_step(hess, rhs, position.shape[0])
         except (RuntimeError, SolverError):
             logger.debug("Newton: singular Hessian at iteration %d", it)
             reason = f"singular enthalpy Hessian at Newton iteration {it}"
@@ -705,6 +923,46 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
     return _Polish(position, box, st, False, best, reason)
 
 
+def _enthalpy_step(hess, rhs, n: int) -> np.ndarray:
+    """Newton's step: ``hess @ step = rhs`` (linalg's factorisation from ``LINALG_NEWTON_MIN_N`` on, else splu).
+
+    Raises RuntimeError or SolverError for a singular Hessian.
+    """
+    if n >= LINALG_NEWTON_MIN_N:
+        # a Hessian that is not positive definite is redone by linalg's SuperLU (no pivoting);
+        # a bad step from it is caught by the caller like any other
+        return factorize(hess, "the enthalpy Hessian", reason="the enthalpy Hessian is singular").solve(rhs)
+    lu = spla.splu(hess, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01, options={"SymmetricMode": True})
+    return lu.solve(rhs)
+
+
+def _predict(state: JammingState, p_next: float) -> bool:
+    """Predictor along the ladder: one Newton step of the enthalpy at ``p_next`` from the relaxed rung.
+
+    The linear response of the rung's contact network to the pressure change
+    (and to its remaining forces): the next rung's FIRE starts from there.
+    Skipped (False) where the step is singular, non-finite or longer than 1/10
+    of the smallest radius.
+    """
+    position, box = state.configuration()
+    radius = state.radius
+    st = contact_state(position, radius, box)
+    if np.all(st.rattler):
+        return False
+    hess, rhs, mi = enthalpy_system(st, radius, box, p_next)
+    try:
+        step = _enthalpy_step(hess, rhs, state.n_particles)
+    except (RuntimeError, SolverError):
+        return False
+    if not np.all(np.isfinite(step)) or np.abs(step[:-1]).max() > 0.1 * radius.min():
+        return False
+    new = position.copy()
+    new[mi] += step[:-1].reshape(-1, 2)
+    new_box = box * math.exp(step[-1])
+    state.restart_from(_wrap(new * math.exp(step[-1]), new_box), new_box)
+    return True
+
+
 def _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de):
     """Debug record of one damped Newton trial step."""
     pairs_old = set(zip(st.i.tolist(), st.j.tolist()))
@@ -718,33 +976,21 @@ def _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de):
                  float(np.abs(new[w] - position[w] * math.exp(de)).max()))
 
 
-def rung_residual(n: int) -> float:
-    """FIRE residual to which each ladder rung above the target is relaxed (step 2).
-
-    ``FIRE_HANDOVER``; from N = ``LOOSE_RUNG_MIN_N`` on ``LOOSE_RUNG_RESIDUAL``,
-    which saves ~35k FIRE steps of rungs at N = 16384 for ~10k more at the target
-    on average (results/benchmarks/packing_notes.md).
-    """
-    return LOOSE_RUNG_RESIDUAL if n >= LOOSE_RUNG_MIN_N else FIRE_HANDOVER
-
-
-def _decompress(state: JammingState, ladder: list[float], max_steps: int) -> None:
+def _decompress(state: JammingState, ladder: list[float], max_steps: int, protocol: Protocol) -> None:
     """FIRE stages down the pressure ladder (all but its last rung, the target; step 2)."""
-    ftol = rung_residual(state.n_particles)
-    for p_goal in ladder[:-1]:
+    ftol = protocol.rung_residual_at(state.n_particles)
+    for k, p_goal in enumerate(ladder[:-1]):
         budget = max_steps - state.fire_steps
         if budget <= 0:
             break
         _fire_stage(state, p_goal, ftol, 1e-3, budget, "decompress")
-
-
-def _target_handover(p_target: float, n: int) -> float:
-    """FIRE residual at which the first Newton polish at the target is tried."""
-    return min(FIRE_HANDOVER, 1e-2 * math.sqrt(p_target)) * min(1.0, 1024.0 / n)
+        if protocol.predictor:
+            ok = _predict(state, ladder[k + 1])
+            logger.debug("predictor to p = %.3g: %s", ladder[k + 1], "taken" if ok else "skipped")
 
 
 def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
-                      pressure_tolerance: float, max_steps: int) -> _Outcome:
+                      pressure_tolerance: float, max_steps: int, protocol: Protocol) -> _Outcome:
     """Pressure control at the target: FIRE to the hand-over residual, then Newton (step 5).
 
     Repeated from Newton's last state with a 10x tighter hand-over residual
@@ -755,9 +1001,10 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
     radius = state.radius
     # Newton's basin shrinks with the soft modes near jamming and at large N
     # (hand-over residuals measured in results/benchmarks/packing_notes.md)
-    handover = _target_handover(p_target, n)
+    handover = protocol.handover_at(p_target, n)
     position = box = st = None
     why = f"max_steps={max_steps} FIRE steps used up during the decompression ladder"
+    stage = "decompress"
     for attempt in range(MAX_ATTEMPTS):
         budget = max_steps - state.fire_steps
         if attempt:
@@ -767,6 +1014,7 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
             if attempt:
                 why = f"max_steps={max_steps} FIRE steps used up ({why})"
             break
+        stage = "settle"
         status, ratio = _fire_stage(state, p_target, handover, min(1e-3, pressure_tolerance / 4), budget,
                                     "settle")
         if status == _jm.STATUS_MAX_STEPS and state.fire_steps >= max_steps:
@@ -786,6 +1034,7 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
         state.newton_iterations += polish.iterations or 0
         if polish.converged:
             return _Outcome(position, box, st, True, "")
+        stage = "newton"
         stalled = " (FIRE stalled: %d steps with P <= 0)" % _jm.FIRE_N_NEG_MAX \
             if status == _jm.STATUS_STALLED else ""
         if status == _jm.STATUS_MAX_STEPS:
@@ -801,7 +1050,7 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
         # continue FIRE from the Newton result
         state.restart_from(position, box)
         handover /= 10.0
-    return _Outcome(position, box, st, False, why)
+    return _Outcome(position, box, st, False, why, stage)
 
 
 # --------------------------------------------------------------------------- make_packing
@@ -837,11 +1086,13 @@ def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressu
 
 
 def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity=0.2,
-                 tolerance=1e-10, pressure_tolerance=0.01, max_steps=None, progress=None) -> Packing:
+                 tolerance=1e-10, pressure_tolerance=0.01, max_steps=None, progress=None,
+                 protocol=DEFAULT_PROTOCOL) -> Packing:
     """Make a jammed packing of N disks at a target pressure (enthalpy FIRE + Newton).
 
     See the module docstring for the protocol. Deterministic from ``seed``
-    (``numpy.random.Generator`` from ``SeedSequence(seed)``).
+    (``numpy.random.Generator`` from ``SeedSequence(seed)``) and the protocol:
+    the same packing whatever the number of Numba threads (:class:`ThreadChoice`).
 
     Parameters
     ----------
@@ -872,22 +1123,30 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         the iteration of the current polish); ``residual`` max |F_i| / <f>
         and ``pressure`` the virial pressure.  The packing does not depend on
         it.
+    protocol : str or Protocol
+        The jamming protocol, a key of ``PROTOCOLS``: ``"ladder"`` (the default,
+        the same parameters at every N) or ``"fire"`` (the protocol before issue 22,
+        whose rungs and first hand-over depend on N; its packings below N = 8192 are
+        those of that code bit for bit).
 
     Returns
     -------
     Packing
         With ``meta`` holding distribution, radius_ratio, target_pressure,
         z, delta_z, z_iso, n_rattlers, n_contacts, pressure_control, the
-        residual floor and the number of Newton iterations.
+        residual floor, the number of Newton iterations, ``protocol`` (its
+        name) and ``protocol_parameters`` (JSON of :meth:`Protocol.parameters`).
 
     Raises
     ------
     InputError
         For N < 4, non-finite or non-positive pressure, bad options.
     ConvergenceError
-        If FIRE + Newton do not converge; the message says why (``max_steps``
-        used up, FIRE stalled or out of continuation budget, the reason the
-        last Newton polish stopped).
+        If FIRE + Newton do not converge; the message names the stage that
+        stopped (``decompress``: the ladder, ``settle``: FIRE at the target,
+        ``newton``: the polish) and says why (``max_steps`` used up, FIRE
+        stalled or out of continuation budget, the reason the last Newton
+        polish stopped). No packing out of force balance is returned.
     UnjammedError
         If the state reached has no rigid backbone (all rattlers, or fewer
         contacts than the isostatic minimum d N' - d + 1).
@@ -902,6 +1161,7 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     """
     n, p_target = _validate(n, pressure, seed, distribution, polydispersity, tolerance,
                             pressure_tolerance, max_steps)
+    protocol = resolve_protocol(protocol)
     tolerance = float(tolerance)
     pressure_tolerance = float(pressure_tolerance)
     max_steps = 2000 * n + 200_000 if max_steps is None else int(max_steps)
@@ -910,9 +1170,16 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     state, dist_meta = initial_state(n, seed=seed, distribution=distribution,
                                      polydispersity=polydispersity)
     state.progress = progress
-    _decompress(state, pressure_ladder(p_target), max_steps)
-    outcome = _settle_at_target(state, p_target, tolerance, pressure_tolerance, max_steps)
-    label = f"N={n}, p={p_target:g}, seed={seed}"
+    state.threads = ThreadChoice.for_this_process() if fire_kernel(n) is _jm.fire_minimize_parallel else None
+    threads_before = numba.get_num_threads()
+    try:
+        _decompress(state, pressure_ladder(p_target), max_steps, protocol)
+        outcome = _settle_at_target(state, p_target, tolerance, pressure_tolerance, max_steps, protocol)
+    finally:
+        numba.set_num_threads(threads_before)
+    if state.threads is not None:
+        logger.debug("parallel FIRE steps by thread count: %s", state.threads.summary())
+    label = f"N={n}, p={p_target:g}, seed={seed}, protocol={protocol.name!r}"
     st = outcome.state
     if st is not None and np.all(st.rattler):
         raise UnjammedError(f"make_packing({label}): no rigid backbone, every particle is a rattler")
@@ -920,10 +1187,11 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         res = st.residual if st is not None else math.inf
         ptxt = f", p/p_target - 1 = {st.pressure / p_target - 1:.2g}" if st is not None else ""
         raise ConvergenceError(
-            f"make_packing({label}) did not converge: {outcome.why}; "
+            f"make_packing({label}) did not converge in stage {outcome.stage!r}: {outcome.why}; "
             f"{state.fire_steps} FIRE steps, residual {res:.3g} (tolerance {tolerance:g}){ptxt}")
     return _packing_record(state, outcome, seed=seed, p_target=p_target, tolerance=tolerance,
-                           meta={"distribution": distribution, **dist_meta})
+                           meta={"distribution": distribution, **dist_meta, "protocol": protocol.name,
+                                 "protocol_parameters": json.dumps(protocol.parameters(), sort_keys=True)})
 
 
 def _packing_record(state: JammingState, outcome: _Outcome, *, seed: int, p_target: float,

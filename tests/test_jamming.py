@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -340,11 +341,122 @@ def test_parallel_fire_kernel_minimises_like_the_serial_one():
     assert a[0] == pytest.approx(b[0], abs=1e-4)  # the same box within the pressure tolerance
 
 
-def test_ladder_rungs_are_looser_from_16384_disks():
+# --------------------------------------------------------------------------- protocols (issue 22)
+SIZES = (16, 256, 1024, 4096, 16384, 65536, 10 ** 6)
+
+
+def test_the_default_protocol_has_the_same_parameters_at_every_n():
+    """One protocol for every N: its rung and hand-over residuals do not change with N; "fire"'s do."""
     import pipeline.jamming as pj
 
-    assert pj.rung_residual(1024) == pj.rung_residual(pj.LOOSE_RUNG_MIN_N - 1) == pj.FIRE_HANDOVER
-    assert pj.rung_residual(pj.LOOSE_RUNG_MIN_N) == pj.LOOSE_RUNG_RESIDUAL > pj.FIRE_HANDOVER
+    default = pj.resolve_protocol(pj.DEFAULT_PROTOCOL)
+    assert not default.depends_on_n()
+    for p in (1e-2, 1e-4, 1e-7):
+        assert len({default.rung_residual_at(n) for n in SIZES}) == 1
+        assert len({default.handover_at(p, n) for n in SIZES}) == 1
+    fire = pj.resolve_protocol("fire")
+    assert fire.depends_on_n()
+    # the baseline as it was: looser rungs from 16384 on, the hand-over x min(1, 1024 / N)
+    assert fire.rung_residual_at(pj.LOOSE_RUNG_MIN_N - 1) == pj.FIRE_HANDOVER
+    assert fire.rung_residual_at(pj.LOOSE_RUNG_MIN_N) == pj.LOOSE_RUNG_RESIDUAL
+    assert fire.handover_at(1e-6, 4096) == pytest.approx(1e-5 / 4, rel=1e-12)
+    assert fire.handover_at(1e-6, 1024) == default.handover_at(1e-6, 4096) == pytest.approx(1e-5, rel=1e-12)
+    with pytest.raises(InputError, match="unknown jamming protocol 'nope'"):
+        make_packing(64, 1e-2, seed=1, protocol="nope")
+
+
+def test_fire_protocol_is_bit_identical_to_the_packings_before_issue_22():
+    """tests/data/fire_protocol_reference.npz: packings of the code before issue 22 (commit 0721680)."""
+    ref = np.load(Path(__file__).parent / "data" / "fire_protocol_reference.npz")
+    for n, p, seed in [(64, 1e-3, 1), (128, 1e-5, 2), (256, 1e-4, 3), (200, 1e-6, 4)]:
+        key = f"n{n}_p{p:g}_seed{seed}"
+        pk = make_packing(n, p, seed=seed, protocol="fire")
+        assert np.array_equal(pk.position, ref[key + "_position"]), key
+        assert pk.box_length == float(ref[key + "_box"]) and pk.n_iterations == int(ref[key + "_steps"])
+        assert pk.meta["newton_iterations"] == int(ref[key + "_newton"])
+
+
+def test_packing_metadata_names_the_protocol_and_its_parameters(tmp_path, packing_factory):
+    import json
+
+    import pipeline.jamming as pj
+    from pipeline.packing_io import read_packing, write_packing
+
+    for name in ("fire", pj.DEFAULT_PROTOCOL):
+        pk = packing_factory(64, 1e-3, 1, protocol=name)
+        write_packing(pk, tmp_path / f"{name}.nc")
+        back = read_packing(tmp_path / f"{name}.nc")
+        assert back.meta["protocol"] == name
+        params = json.loads(back.meta["protocol_parameters"])
+        assert params == json.loads(json.dumps(pj.PROTOCOLS[name].parameters()))
+        assert params["rung_residual"] == pj.PROTOCOLS[name].rung_residual
+    assert "loose_rung_min_n" in json.loads(packing_factory(64, 1e-3, 1, protocol="fire").meta["protocol_parameters"])
+
+
+def test_a_first_hand_over_outside_newtons_basin_is_retried_to_force_balance(monkeypatch, caplog):
+    """Without the N-dependent factor, a large N's first Newton polish may fail: the retries of step 5 finish it.
+
+    Simulated at N = 256 with a first hand-over at residual 0.3, where Newton
+    cannot converge (contacts still change): FIRE continues 10x tighter and the
+    packing is balanced at the target pressure, recomputed from its positions.
+    """
+    import logging
+
+    import pipeline.jamming as pj
+
+    loose = pj.Protocol("loose-handover", rung_residual=1e-3, handover=0.3, handover_sqrt_p=1e3)
+    with caplog.at_level(logging.DEBUG, logger="pipeline.jamming"):
+        pk = make_packing(256, 1e-4, seed=3, protocol=loose)
+    assert any("Newton did not converge" in r.message for r in caplog.records)
+    info = describe_packing(pk)
+    assert info["residual"] < _residual_bound(pk) and abs(info["pressure"] / 1e-4 - 1) < 0.01
+    assert pk.meta["protocol"] == "loose-handover"
+
+
+def test_thread_choice_switching_every_call_gives_the_same_packing(monkeypatch):
+    """The parallel kernel's thread count and call lengths, however chosen, never change the packing."""
+    import itertools
+
+    import numba
+
+    import pipeline.jamming as pj
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs two Numba threads")
+    monkeypatch.setattr(pj, "PARALLEL_MIN_N", 0)
+    ref = _with_threads(1, lambda: make_packing(600, 1e-3, seed=2))
+    plans = itertools.cycle([(2, 37), (1, 5), (2, 200), (1, 91)])
+    monkeypatch.setattr(pj.ThreadChoice, "plan", lambda self, chunk: next(plans))
+    monkeypatch.setattr(pj.ThreadChoice, "for_this_process", classmethod(lambda cls: cls(2)))
+    used = []
+    real = pj.ThreadChoice.record
+    monkeypatch.setattr(pj.ThreadChoice, "record", lambda self, t, s, w: (used.append(t), real(self, t, s, w)))
+    mixed = _with_threads(2, lambda: make_packing(600, 1e-3, seed=2))
+    assert set(used) == {1, 2}
+    assert np.array_equal(ref.position, mixed.position) and ref.box_length == mixed.box_length
+    assert ref.n_iterations == mixed.n_iterations
+
+
+def test_thread_choice_drops_to_one_thread_when_two_are_slower_and_back():
+    """With a busy core two threads are slower than one (measured up to ~30x): ThreadChoice moves, then returns."""
+    from pipeline.jamming import ThreadChoice
+
+    choice = ThreadChoice(2)
+    per_step = {2: 65e-3, 1: 1.1e-3}  # s per step: GNU OpenMP spinning beside a busy core, one thread
+    counts = []
+    for call in range(60):
+        if call == 30:
+            per_step = {2: 0.30e-3, 1: 0.55e-3}  # the other process ended
+        threads, steps = choice.plan(488)
+        choice.record(threads, steps, per_step[threads] * steps)
+        counts.append((threads, steps))
+    assert counts[:2] == [(2, 61), (1, 61)]  # both measured first, in short calls
+    # while two threads are slow they only run short probes, ever rarer
+    probes = [k for k, (t, s) in enumerate(counts[:30]) if t == 2]
+    assert all(counts[k][1] == 61 for k in probes) and np.all(np.diff(probes[1:]) > 2)
+    # after the change, back to two threads at the next probe, one thread only in probes
+    assert choice.current == 2 and all(s == 61 for t, s in counts[40:] if t == 1)
+    assert ThreadChoice(1).plan(488) == (1, 488)
 
 
 @pytest.mark.parametrize("backend", ["superlu", *[b for b in ("pardiso", "cvxopt") if b in available_backends()]])

@@ -61,8 +61,8 @@ def test_newton_failure_is_rescued_by_the_fire_retry(kind, monkeypatch, caplog):
 
 def test_newton_failure_with_fire_out_of_budget_says_so(monkeypatch):
     monkeypatch.setattr(spla, "splu", _singular)
-    with pytest.raises(ConvergenceError, match=r"max_steps=400 FIRE steps used up before FIRE reached the Newton "
-                                               r"hand-over residual .*; 400 FIRE steps"):
+    with pytest.raises(ConvergenceError, match=r"in stage 'settle': max_steps=400 FIRE steps used up before FIRE "
+                                               r"reached the Newton hand-over residual .*; 400 FIRE steps"):
         make_packing(16, 1e-2, seed=3, max_steps=400)
 
 
@@ -86,9 +86,9 @@ def test_fire_stall_and_newton_failure_end_in_a_clear_error(monkeypatch):
 
     monkeypatch.setattr(kernels.jamming, "fire_minimize", stalling)
     monkeypatch.setattr(spla, "splu", _singular)
-    with pytest.raises(ConvergenceError, match=r"the Newton polish failed after \d+ FIRE \+ Newton attempts .*FIRE "
-                                               r"stalled: 2000 steps with P <= 0.*singular enthalpy Hessian.*FIRE was "
-                                               r"already asked for 1/10 of the tolerance"):
+    with pytest.raises(ConvergenceError, match=r"in stage 'newton': the Newton polish failed after \d+ FIRE \+ "
+                                               r"Newton attempts .*FIRE stalled: 2000 steps with P <= 0.*singular "
+                                               r"enthalpy Hessian.*FIRE was already asked for 1/10 of the tolerance"):
         make_packing(16, 1e-2, seed=3)
     # the hand-over residual fell tenfold per attempt, from 1e-3
     np.testing.assert_allclose(calls[:3], [1e-3, 1e-4, 1e-5], rtol=1e-12)
@@ -98,3 +98,18 @@ def test_box_too_small_for_the_minimum_image_convention():
     """12 disks at p = 0.5: compression shrinks the box below two diameters plus the skin (found, not simulated)."""
     with pytest.raises(InputError, match="N = 12: the box became too small for the minimum image convention"):
         make_packing(12, 0.5, seed=0)
+
+
+def test_fire_out_of_budget_on_the_ladder_names_the_decompress_stage():
+    with pytest.raises(ConvergenceError, match=r"protocol='ladder'\) did not converge in stage 'decompress': "
+                                               r"max_steps=50 FIRE steps used up during the decompression ladder"):
+        make_packing(64, 1e-4, seed=0, max_steps=50)
+
+
+@pytest.mark.parametrize("protocol", ["fire", "ladder"])
+def test_every_protocol_fails_loudly_never_out_of_balance(protocol, monkeypatch):
+    """Newton always fails and FIRE gets the steps it needed with Newton: a ConvergenceError naming the stage."""
+    steps = make_packing(64, 1e-3, seed=1, protocol=protocol).n_iterations
+    monkeypatch.setattr(spla, "splu", _singular)
+    with pytest.raises(ConvergenceError, match=rf"protocol='{protocol}'\) did not converge in stage '(settle|newton)'"):
+        make_packing(64, 1e-3, seed=1, protocol=protocol, max_steps=steps)
