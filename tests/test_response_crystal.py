@@ -142,7 +142,7 @@ def affine_moduli(geometry, beta):
     return np.sum(par**2) / volume, np.sum(par**2 + beta * perp**2) / volume
 
 
-@pytest.mark.parametrize("seed", [0, 11])  # rigid seeds (the others of 0..11 at rows=8 have floppy modes)
+@pytest.mark.parametrize("seed", [0, 3, 7, 11])  # 3 and 7 drew floppy networks, made rigid (pipeline.gallery)
 def test_g0_is_below_the_affine_modulus_on_jittered_networks(seed):
     """Relaxing the non-affine displacements can only lower the energy: G0 <= G_affine, eta_inf <= eta_affine.
 
