@@ -38,8 +38,12 @@ Methods (implemented in :mod:`pipeline.response_methods`)
     ``V`` of ``(K + sigma_j B)^-1 [k_s, b_s]`` and its continuation by
     ``(K + sigma_j B)^-1 B``, and G* at every frequency from the Galerkin
     projection of the bordered system (exact at the shifts, variational
-    elsewhere).  Shifts are opened or extended greedily where the true
-    residual is worst until every residual is below ``tol``
+    elsewhere).  Shifts are opened or extended greedily where the estimated
+    error of G* is worst until the relative errors of G*, G' and G'' are
+    below ``rtol`` (default 1e-8), certified at the end by a bound from the
+    true residual r: ``|Omega Delta G*| <= sqrt 2 max(1, sigma/omega) r^H (K + sigma B)^-1 r``
+    (the error is quadratic in r), recorded in ``error_bound``; with
+    ``rtol=None``, the residual rule of earlier versions (``||A x + a|| / ||a|| <= tol``)
     (:func:`pipeline.response_methods.krylov`).  Fastest method in the benchmark at every size.
 ``spectral``
     Generalised eigendecomposition (all modes, :mod:`pipeline.modes`) and
@@ -49,7 +53,7 @@ Methods (implemented in :mod:`pipeline.response_methods`)
     The fastest method accurate on the benchmark for this size (see
     :func:`choose_method`).
 
-Where ``amg``, ``krylov`` or ``spectral`` miss ``tol`` at some frequencies,
+Where ``amg``, ``krylov`` or ``spectral`` miss ``tol`` (``krylov``: do not certify ``rtol``) at some frequencies,
 :func:`complex_shear_modulus` solves those with ``direct`` (``on_failure="fallback"``:
 marked in ``fallback``, the reason in ``info["fallback_reason"]``) or raises;
 ``direct`` is the reference and always raises.
@@ -91,6 +95,8 @@ _ON_FAILURE = ("fallback", "raise", "fail")
 #: What a method's unconverged frequencies lead to with ``on_failure="fallback"``: solved again by
 #: ``direct``, or an error whatever ``on_failure`` says (``raise``: direct is the reference).
 _WHEN_UNCONVERGED = {"direct": "raise", "spectral": "direct", "amg": "direct", "krylov": "direct"}
+#: Default target relative error of G*, G' and G'' (``krylov``'s stop rule, :func:`complex_shear_modulus`).
+DEFAULT_RTOL = 1e-8
 
 
 @dataclasses.dataclass
@@ -118,6 +124,13 @@ class ShearModulusResult:
         Seconds spent.
     info : dict
         Method details (shifts used by ``krylov``, failure messages, ...).
+    error_bound, storage_error_bound, loss_error_bound : (F,) float64
+        Relative error bounds on G*, G' and G'': certified by ``krylov`` with
+        ``rtol`` (:func:`pipeline.response_methods.krylov`), the first-order
+        estimate of ``direct`` (also at fallback frequencies), NaN where a
+        method gives none (``amg``, ``spectral``, ``krylov`` with ``rtol=None``).
+    rtol : float or None
+        The target relative error asked for (None: the residual rule).
     """
 
     omega: np.ndarray
@@ -129,6 +142,10 @@ class ShearModulusResult:
     requested: str
     wall_time: float = 0.0
     info: dict = dataclasses.field(default_factory=dict)
+    error_bound: np.ndarray | None = None
+    storage_error_bound: np.ndarray | None = None
+    loss_error_bound: np.ndarray | None = None
+    rtol: float | None = None
 
     @property
     def storage_modulus(self) -> np.ndarray:
@@ -166,10 +183,12 @@ def complex_shear_modulus(
     *,
     method: str = "auto",
     tol: float = 1e-10,
+    rtol: float | None = DEFAULT_RTOL,
     on_failure: str = "fallback",
     maxiter: int = 10,
     restart: int = 100,
     krylov_depth: int = 3,
+    krylov_options: dict | None = None,
 ) -> ShearModulusResult:
     """G*(omega) = sigma / gamma solving eqn:osc_eom (eqn:Gstar).
 
@@ -182,19 +201,26 @@ def complex_shear_modulus(
     method : {"auto", "direct", "amg", "krylov", "spectral"}
         See the module docstring.
     tol : float
-        Target relative residual ``||A x + a|| / ||a||`` for the iterative
-        methods (``amg``, ``krylov``); also the threshold above which any
-        method's result counts as failed.
+        Target relative residual ``||A x + a|| / ||a||`` for ``amg`` (and
+        ``krylov`` with ``rtol=None``); also the threshold above which the
+        residual of ``direct`` or ``spectral`` counts as failed.
+    rtol : float or None
+        Target relative error of G*, G' and G'' for ``krylov``, certified by
+        an error bound (recorded in ``error_bound``); None restores the
+        residual rule (``tol``) of earlier versions.
     on_failure : {"fallback", "raise", "fail"}
         What to do where ``amg``, ``krylov`` or ``spectral`` do not reach
-        ``tol``: solve those frequencies with ``direct`` (recorded in
-        ``fallback``), or
+        ``tol`` (``krylov``: do not certify ``rtol``): solve those
+        frequencies with ``direct`` (recorded in ``fallback``), or
         (``"raise"`` or its CLI synonym ``"fail"``) raise :class:`~pipeline.errors.SolverError`.
     maxiter, restart : int
         GMRES restarts and restart length (``amg``; at most
         ``maxiter * restart`` iterations).
     krylov_depth : int
         Krylov vectors per shift and right-hand side (``krylov``).
+    krylov_options : dict, optional
+        Further keywords of :func:`pipeline.response_methods.krylov`
+        (``max_basis``, ``max_shifts``, ...).
 
     Returns
     -------
@@ -215,11 +241,15 @@ def complex_shear_modulus(
         raise InputError(f"on_failure must be one of {_ON_FAILURE}, got {on_failure!r}")
     if not (isinstance(tol, (int, float)) and np.isfinite(tol) and 0 < tol < 1):
         raise InputError(f"tol must be in (0, 1), got {tol!r}")
+    if rtol is not None and not (isinstance(rtol, (int, float)) and np.isfinite(rtol) and 0 < rtol < 1):
+        raise InputError(f"rtol must be None or in (0, 1), got {rtol!r}")
     system = check_system(system)
     requested = choose_method(system, omega) if method == "auto" else method
-    options = {"amg": dict(maxiter=maxiter, restart=restart), "krylov": dict(depth=krylov_depth)}.get(requested, {})
+    options = {"amg": dict(maxiter=maxiter, restart=restart),
+               "krylov": dict(depth=krylov_depth, rtol=rtol, **(krylov_options or {}))}.get(requested, {})
     result = METHODS[requested](system, omega, tol=tol, **options)
     g, res, its = result.modulus.copy(), result.residual.copy(), result.iterations.copy()
+    bound = np.full((3, omega.size), np.nan) if result.error_bound is None else np.array(result.error_bound, float)
     used = np.array([requested] * omega.size, dtype=object)
     fallback = np.zeros(omega.size, bool)
     info = dict(result.info)
@@ -237,15 +267,17 @@ def complex_shear_modulus(
         if not rescue.converged.all():
             raise SolverError(f"{msg}; the direct fallback failed too: {rescue.failure}")
         g[bad], res[bad] = rescue.modulus, rescue.residual
+        bound[:, bad] = rescue.error_bound
         used[bad] = "direct"
         fallback[bad] = True
     wall = time.perf_counter() - t0
-    logger.info("G*(omega) at %d frequencies by %s in %.3g s (max residual %.2e)",
-                omega.size, requested, wall, float(np.max(res)))
+    logger.info("G*(omega) at %d frequencies by %s in %.3g s (max residual %.2e, max relative error bound %.2e)",
+                omega.size, requested, wall, float(np.max(res)), float(np.max(bound[np.isfinite(bound)], initial=-1)))
     return ShearModulusResult(
         omega=omega, modulus=np.asarray(g, complex), residual=np.asarray(res, float),
         iterations=np.asarray(its, np.int64), method=used.astype(str), fallback=fallback,
         requested=requested, wall_time=wall, info=info,
+        error_bound=bound[0], storage_error_bound=bound[1], loss_error_bound=bound[2], rtol=rtol,
     )
 
 

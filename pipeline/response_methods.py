@@ -78,7 +78,11 @@ class MethodResult:
         One-line account of the frequencies that did not converge ("" if none).
     info : dict
         Method details: ``failures`` (per-frequency messages, ``amg``),
-        ``shifts``, ``basis_size``, ``rounds`` (``krylov``).
+        ``shifts``, ``basis_size``, ``rounds``, ``certifications`` (``krylov``).
+    error_bound : (3, F) float64 or None
+        Relative error bounds on G*, G' and G'' per frequency: certified
+        (``krylov`` with ``rtol``), an estimate (``direct``: the correction
+        ``|a^T A^-1 r|`` one more solve with its LU would make), or None.
     """
 
     method: str
@@ -88,6 +92,7 @@ class MethodResult:
     iterations: np.ndarray
     failure: str = ""
     info: dict = dataclasses.field(default_factory=dict)
+    error_bound: np.ndarray | None = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -194,6 +199,67 @@ def _gstar(kc, bc, ks, bs, w, x, volume):
     return (kc + 1j * w * bc + a @ x) / volume
 
 
+#: Round-off unit of the residual ``r = A x + a`` (about 14 products per row) and of the sums of
+#: :func:`_stationary_gstar`: ``|delta r| <= ROUNDOFF (|A| |x| + |a|)`` elementwise, the standard
+#: bound for inner products of that length.
+ROUNDOFF = 16 * np.finfo(float).eps
+
+
+def _stationary_gstar(mats, omega, xr, xi, rr, ri, volume):
+    """G* in the stationary form and the round-off floor of its real and imaginary parts.
+
+    ``Omega G*(x) = c + 2 a^T x + x^T A x = c + (a + r)^T x`` with the
+    residual ``r = A x + a`` differs from the exact ``Omega G*`` by
+    ``r^T A^-1 r`` for any ``x`` (A complex symmetric): second order in the
+    residual, where ``c + a^T x`` errs by ``a^T A^-1 r``, first order (which
+    at low omega swamps the small G'').  The floor is the effect of the
+    round-off of ``r`` on the sum, ``ROUNDOFF |x|^T (|A| |x| + |a|)`` taken
+    part by part (G' and G''), with the absolute values of the matrices.
+
+    Parameters
+    ----------
+    mats : tuple
+        ``(|K|, |B|, k_s, b_s, k_c, b_c)``.
+    omega : (F,)
+    xr, xi, rr, ri : (n, F)
+        Real and imaginary parts of the fields and of their residuals.
+
+    Returns
+    -------
+    modulus : (F,) complex
+    floor : (2, F)
+        Round-off of G' and G'' (units of G).
+    """
+    k_abs, b_abs, ks, bs, kc, bc = mats
+    f = omega.size
+
+    def dot(u, v):
+        return np.einsum("ij,ij->j", u, v)
+
+    pr, pi = ks[:, None] + rr, omega[None, :] * bs[:, None] + ri  # a + r
+    value = kc + 1j * omega * bc + dot(pr, xr) - dot(pi, xi) + 1j * (dot(pr, xi) + dot(pi, xr))
+    ax = np.abs(np.hstack([xr, xi]))
+    kx, bx = np.asarray(k_abs @ ax), np.asarray(b_abs @ ax)
+    axr, axi, kxr, kxi, bxr, bxi = ax[:, :f], ax[:, f:], kx[:, :f], kx[:, f:], bx[:, :f], bx[:, f:]
+    aks, abs_ = np.abs(ks), np.abs(bs)
+    re = (abs(kc) + dot(axr, kxr) + dot(axi, kxi) + 2 * omega * dot(axr, bxi)
+          + 2 * (aks @ axr + omega * (abs_ @ axi)))
+    im = (omega * abs(bc) + 2 * dot(axr, kxi) + omega * (dot(axr, bxr) + dot(axi, bxi))
+          + 2 * (aks @ axi + omega * (abs_ @ axr)))
+    return value / volume, ROUNDOFF * np.vstack([re, im]) / volume
+
+
+def _relative_error(err, modulus, floor=None) -> np.ndarray:
+    """Relative errors (3, F) of G*, G' and G'' from a bound ``err`` on ``|Delta G*|`` (inf where a part is 0).
+
+    ``floor`` (2, F): the round-off of the real and imaginary parts, added.
+    """
+    floor = np.zeros((2, np.size(modulus))) if floor is None else floor
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.vstack([(err + np.hypot(*floor)) / np.abs(modulus), (err + floor[0]) / np.abs(modulus.real),
+                          (err + floor[1]) / np.abs(modulus.imag)])
+
+
 # ----------------------------------------------------------------------------------------------
 # direct
 
@@ -204,7 +270,8 @@ def _direct_one(k, b, ks, bs, w, analysis=None):
     rhs = -(ks + 1j * w * bs)
     x = lu.solve(rhs)
     x = x + lu.solve(rhs - a_mat @ x)  # one step of iterative refinement
-    return check_finite(x, f"direct solve at omega = {w:g}"), lu
+    x = check_finite(x, f"direct solve at omega = {w:g}")
+    return x, lu, a_mat @ x - rhs
 
 
 def direct(system: LinearSystem, omega, *, tol: float = 1e-10) -> MethodResult:
@@ -213,7 +280,10 @@ def direct(system: LinearSystem, omega, *, tol: float = 1e-10) -> MethodResult:
     SuperLU without pivoting (:func:`pipeline.linalg.factorize`, complex
     symmetric), one step of iterative refinement; the symbolic analysis of
     the first frequency is reused for the others (the sparsity pattern does
-    not depend on omega).
+    not depend on omega).  ``error_bound`` is an estimate, not a
+    certificate: the error ``|a^T A^-1 r|`` of ``G* = (c + a^T x) / Omega``
+    for the residual r, with the LU held, plus the round-off floor of
+    :func:`_stationary_gstar`.
 
     Parameters
     ----------
@@ -237,17 +307,24 @@ def direct(system: LinearSystem, omega, *, tol: float = 1e-10) -> MethodResult:
     out = np.empty(omega.size, complex)
     res = np.empty(omega.size)
     analysis = None  # the sparsity pattern of K + i omega B is the same for every omega > 0
+    err, floor = np.empty(omega.size), np.empty((2, omega.size))
+    mats = (abs(k), abs(b), ks, bs, kc, bc)
     for n, w in enumerate(omega):
-        x, lu = _direct_one(k, b, ks, bs, w, analysis)
+        x, lu, r = _direct_one(k, b, ks, bs, w, analysis)
         analysis = lu.analysis
         out[n] = _gstar(kc, bc, ks, bs, w, x, system.volume)
+        # Omega Delta G* = a^T A^-1 r exactly for any x (A symmetric), estimated with the LU held
+        err[n] = abs((ks + 1j * w * bs) @ lu.solve(r)) / system.volume
+        _, fl = _stationary_gstar(mats, np.array([w]), x.real[:, None], x.imag[:, None], r.real[:, None],
+                                  r.imag[:, None], system.volume)
+        floor[:, n] = fl[:, 0]
         res[n] = _relres(k, b, ks, bs, w, x)
     limit = max(tol, DIRECT_TOL)
     ok = res <= limit
     failure = "" if np.all(ok) else (
         f"direct solve residual {res.max():.2e} exceeds {limit:.1e} (ill-conditioned system)")
     return MethodResult("direct", out, res, ok, np.zeros(omega.size, np.int64), failure,
-                        {"backend": analysis.backend})
+                        {"backend": analysis.backend}, error_bound=_relative_error(err, out, floor))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -351,6 +428,9 @@ def amg(system: LinearSystem, omega, *, tol: float = 1e-10, maxiter: int = 10, r
 # ----------------------------------------------------------------------------------------------
 # rational Krylov
 
+#: Certification passes of ``krylov`` (all frequencies each) before the uncertified ones are reported.
+MAX_CERTIFICATIONS = 4
+
 
 class _Basis:
     """Growing orthonormal real basis V (stored by rows, ``vt = V^T``) with ``V^T K V`` and ``V^T B V``."""
@@ -441,8 +521,11 @@ class _Basis:
             start += qi.shape[1]
         return result
 
-    def residuals(self, omega, y, ks, bs):
-        """True ||A(omega) V y + a(omega)|| for each column of y (m, F)."""
+    def residual_parts(self, omega, y, ks, bs):
+        """Real and imaginary parts of the true residual ``A(omega) V y + a(omega)``, each (n, F), and ``V y``.
+
+        ``V y`` as one (n, 2F) array, real parts then imaginary parts.
+        """
         f = y.shape[1]
         # x = V [Re y, Im y], formed as a C-ordered array (no copy before the sparse products)
         x = gemm(np.asfortranarray(np.hstack([y.real, y.imag])), self.vt[: self.m].T, trans_a=True, trans_c=True).T
@@ -453,132 +536,92 @@ class _Basis:
         re -= bx[:, f:]
         re += ks[:, None]
         im += bx[:, :f]
+        return re, im, x
+
+    def residuals(self, omega, y, ks, bs):
+        """True ||A(omega) V y + a(omega)|| for each column of y (m, F)."""
+        re, im, _ = self.residual_parts(omega, y, ks, bs)
         return np.sqrt(np.einsum("ij,ij->j", re, re) + np.einsum("ij,ij->j", im, im))
 
 
-def _krylov_steps(history, blocks, worst, tol, growth):
-    """Blocks to add to a shift: extrapolated from the geometric fall of its worst residual with its blocks.
+@dataclasses.dataclass(eq=False)
+class _Shift:
+    """One real shift sigma of the rational Krylov basis and where its block sequence stands.
 
-    ``history`` lists (blocks, worst residual) of the earlier rounds of this
-    shift (appended to).  With two points the rate per block predicts the
-    blocks that bring ``worst`` to ``tol / 4``; the step is kept between 1
-    and the blocks so far; otherwise ``growth`` times the blocks so far.
+    Attributes
+    ----------
+    sigma : float
+    factor : pipeline.linalg.Factorization
+        Of ``K + sigma B`` (real, symmetric positive definite for a stable packing).
+    last : ndarray or None
+        B times the newest orthonormal columns of this shift (the next block
+        solves ``(K + sigma B) x = B q``); None before the first block, which
+        solves for ``[k_s, b_s]``.
+    blocks : int
+        Blocks added so far.
+    history : list of (int, float)
+        (blocks, worst estimate of its nearest frequencies) at each round it
+        was chosen (:func:`_krylov_steps`).
     """
-    history.append((blocks, worst))
-    steps = max(1, int(growth * blocks))
-    if len(history) >= 2:
-        (b0, r0), (b1, r1) = history[-2], history[-1]
-        if b1 > b0 and 0 < r1 < r0:
-            rate = (r1 / r0) ** (1.0 / (b1 - b0))
-            steps = int(np.ceil(np.log(0.25 * tol / r1) / np.log(rate)))
-    return int(min(max(steps, 1), max(blocks, 1)))
+
+    sigma: float
+    factor: object
+    last: np.ndarray | None = None
+    blocks: int = 0
+    history: list = dataclasses.field(default_factory=list)
 
 
-def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, max_shifts: int = 24,
-           max_basis: int = 800, spacing: float = 1e4, n_initial: int | None = None,
-           growth: float = 0.5) -> MethodResult:
-    """G* by adaptive block rational Krylov (moment matching) from one or two real shifts.
-
-    Each shift sigma carries a block Krylov sequence: its first block is
-    ``(K + sigma B)^-1 [k_s, b_s]``, each further block
-    ``(K + sigma B)^-1 B`` applied to the newest orthonormalised columns of
-    that shift (so the sequence does not collapse onto the dominant
-    eigenvectors); the blocks of all shifts are orthogonalised against the
-    basis together.  Greedy loop: the Galerkin-projected bordered system is
-    solved for every frequency at once (eigendecomposition of the small
-    pencil), and the true residual ``||K V y + i omega B V y + a||`` is
-    evaluated for the frequencies not yet converged (for all of them before
-    returning); while some exceed ``tol``, every shift nearest to an
-    unconverged frequency is extended by ``growth`` times its blocks so far
-    (the residual falls geometrically with the blocks, so few rounds are
-    needed), and a new shift (one more real factorisation) is opened only at
-    a frequency farther than a factor ``spacing`` from every shift.  One
-    factorisation per shift: the symbolic analysis is shared.
+class _ShiftedSpace:
+    """The algebra of ``krylov``: shifts, their factorisations and the basis they span, projected solves.
 
     Parameters
     ----------
-    system : LinearSystem
-    omega : array_like
-        Frequencies > 0.
-    tol : float
-        Target relative residual at every frequency.
-    depth : int
-        Krylov blocks of a new shift.
-    max_shifts, max_basis : int
-        Budget: shifts (real factorisations) and basis columns.
-    spacing : float
-        A new shift opens at an unconverged frequency farther than this
-        factor from every shift.
-    n_initial : int, optional
-        Initial shifts, log-spaced inside the frequency range (default: 2 if
-        it spans more than three decades, else 1).
-    growth : float
-        Blocks added to a shift per round, as a fraction of its blocks (at least one).
-
-    Returns
-    -------
-    MethodResult
-        ``info``: ``shifts``, ``basis_size``, ``rounds``, ``backend``.
-
-    Raises
-    ------
-    SolverError
-        A singular ``K + sigma B`` or non-finite projected solutions.
+    k, b, ks, bs, kc, bc :
+        The blocks of the bordered system (:func:`_blocks`).
+    volume : float
     """
-    system, omega = _validated(system, omega, tol)
-    k, b, ks, bs, kc, bc = _blocks(system)
-    vol = system.volume
-    lo, hi = float(omega.min()), float(omega.max())
-    shifts = {}  # shift -> [factorisation, B times its newest orthonormal columns or None, blocks so far]
-    rhs0 = np.asfortranarray(np.column_stack([ks, bs]))
-    basis = _Basis(k, b)
-    analysis = [None]
-    factors = []
 
-    def extend(steps):
-        """Extend shift s by steps[s] blocks, all shifts' blocks orthogonalised together."""
+    def __init__(self, k, b, ks, bs, kc, bc, volume):
+        self.k, self.b, self.ks, self.bs = k, b, ks, bs
+        self.kc, self.bc, self.volume = kc, bc, volume
+        self.mats = (abs(k), abs(b), ks, bs, kc, bc)
+        self.rhs0 = np.asfortranarray(np.column_stack([ks, bs]))
+        self.basis = _Basis(k, b)
+        self.shifts: dict[float, _Shift] = {}
+        self.analysis = None  # one symbolic analysis for every shift (same pattern)
+
+    def open(self, sigma: float) -> _Shift:
+        """Factorise ``K + sigma B`` and register the shift (no block yet)."""
+        lu = factorize((self.k + sigma * self.b).tocsc(), f"K + sigma B at sigma = {sigma:g}", analysis=self.analysis)
+        self.analysis = lu.analysis
+        self.shifts[sigma] = _Shift(sigma, lu)
+        return self.shifts[sigma]
+
+    def extend(self, steps: dict) -> int:
+        """Extend shift s by ``steps[s]`` blocks, all shifts' blocks orthogonalised together; columns added."""
         total = 0
         going = dict(steps)
         while going:
             keys = list(going)
-            blocks = []
-            for s in keys:
-                lu, b_last, _ = shifts[s]
-                blocks.append(lu.solve(rhs0 if b_last is None else b_last))
-            for s, (q, bq) in zip(keys, basis.extend(blocks)):
+            blocks = [self.shifts[s].factor.solve(self.rhs0 if self.shifts[s].last is None else self.shifts[s].last)
+                      for s in keys]
+            for s, (q, bq) in zip(keys, self.basis.extend(blocks)):
                 going[s] -= 1
                 if q.shape[1] == 0:
                     going[s] = 0
                     continue
                 total += q.shape[1]
-                shifts[s][1] = np.ascontiguousarray(bq)  # the next block solves (K + sigma B) x = B q
-                shifts[s][2] += 1
+                self.shifts[s].last = np.ascontiguousarray(bq)
+                self.shifts[s].blocks += 1
             going = {s: left for s, left in going.items() if left > 0}
         return total
 
-    def add_shift(s):
-        lu = factorize((k + s * b).tocsc(), f"K + sigma B at sigma = {s:g}", analysis=analysis[0])
-        analysis[0] = lu.analysis
-        factors.append(lu)
-        shifts[s] = [lu, None, 0]
-
-    if n_initial is None:
-        n_initial = 2 if hi > 1e3 * lo else 1
-    initial = np.geomspace(lo, hi, n_initial + 2)[1:-1] if hi > lo else [lo]
-    for s in initial:
-        add_shift(float(s))
-    extend({float(s): depth for s in initial})
-    n_rounds = 0
-    history = {}  # shift -> [(blocks, worst residual of the frequencies nearest to it)]
-    a_norm = np.sqrt(ks @ ks + omega**2 * (bs @ bs))  # ||a(omega)||, a = k_s + i omega b_s real parts
-    res = np.full(omega.size, np.inf)
-    active = np.ones(omega.size, bool)
-    final = True  # True when the residuals about to be computed cover every frequency
-    while True:
-        n_rounds += 1
+    def project(self, omega):
+        """Galerkin solution ``y`` (m, F) of ``V^T A V y = -V^T a`` and G* at every frequency at once."""
+        basis = self.basis
         m = basis.m
         kr, br = basis.kr[:m, :m], basis.br[:m, :m]
-        ksr, bsr = tdot(basis.vt[:m].T, rhs0).T  # V^T k_s, V^T b_s: one read of V
+        ksr, bsr = tdot(basis.vt[:m].T, self.rhs0).T  # V^T k_s, V^T b_s: one read of V
         # projected pencil: V^T K V z = lam V^T B V z (B positive definite), so that
         # (kr + i w br)^-1 = Z diag(1 / (lam + i w)) Z^T for every frequency at once
         try:
@@ -589,44 +632,363 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, depth: int = 3, m
             mats = kr[None, :, :] + 1j * omega[:, None, None] * br[None, :, :]
             rhs = -(ksr[None, :] + 1j * omega[:, None] * bsr[None, :])
             y = np.linalg.solve(mats, rhs[:, :, None])[:, :, 0].T  # (m, F)
-        out = (kc + 1j * omega * bc
-               + np.einsum("mf,mf->f", ksr[:, None] + 1j * omega[None, :] * bsr[:, None], y)) / vol
-        # true residuals, for the frequencies not yet converged (all of them on the last pass)
-        act = np.flatnonzero(active)
-        res[act] = basis.residuals(omega[act], y[:, act], ks, bs) / a_norm[act]
-        if not np.all(np.isfinite(res[act])):
+        # G* in the stationary form Omega G* = c + 2 a^T x + x^T A x (= c + a^T x at the projected
+        # solution): the round-off of y enters quadratically, not linearly (at p = 1e-4, omega = 1e-5,
+        # N = 256: 1e-13 against 4e-12 from c + a^T x)
+        terms = 2 * (ksr[:, None] + 1j * omega[None, :] * bsr[:, None]) * y + y * (kr @ y + 1j * omega * (br @ y))
+        return y, (self.kc + 1j * omega * self.bc + terms.sum(axis=0)) / self.volume
+
+    def certify(self, omega, y, psd_stiffness):
+        """G* of the fields ``x = V y`` with a certified bound on its error, and the relative residuals.
+
+        G* is evaluated in the stationary form of :func:`_stationary_gstar`,
+        whose error is ``r^T A^-1 r`` exactly for the residual ``r = A x + a``
+        of the computed ``x``.  With ``M = K + omega B`` (positive definite),
+        ``M^-1/2 A M^-1/2 = C + i (I - C)`` with ``C = M^-1/2 K M^-1/2`` symmetric:
+        normal, with eigenvalues ``kappa + i (1 - kappa)`` of modulus
+        ``>= 1/sqrt 2`` for every real kappa.  Hence
+        ``|Omega Delta G*| <= sqrt 2 r^H M^-1 r``, and
+        ``M^-1 <= max(1, sigma/omega) (K + sigma B)^-1`` for a shift sigma
+        with ``K + sigma B`` positive definite (``B >= 0``; for
+        ``sigma > omega`` also ``K >= 0``: ``psd_stiffness``).  The bound is
+        the smaller of those from the nearest valid shifts below and above
+        omega: one multi-column solve per shift with the factor it holds.
+
+        Returns
+        -------
+        modulus : (F,) complex
+        floor : (2, F)
+            Round-off of G' and G'' (:func:`_stationary_gstar`).
+        bound : (F,)
+            Bound on ``|Delta G*|`` from the residual (inf where no shift is valid).
+        residual : (F,)
+            ``||r|| / ||a||``.
+        """
+        re, im, x = self.basis.residual_parts(omega, y, self.ks, self.bs)
+        f = omega.size
+        modulus, floor = _stationary_gstar(self.mats, omega, x[:, :f], x[:, f:], re, im, self.volume)
+        a_norm = np.sqrt(self.ks @ self.ks + omega**2 * (self.bs @ self.bs))
+        residual = np.sqrt(np.einsum("ij,ij->j", re, re) + np.einsum("ij,ij->j", im, im)) / a_norm
+        bound = np.full(f, np.inf)
+        keys = np.array(sorted(s for s, sh in self.shifts.items() if sh.factor.positive_definite))
+        pos = np.searchsorted(keys, omega, side="right")  # keys[pos - 1] <= omega < keys[pos]
+        for idx in (pos - 1, pos) if psd_stiffness else (pos - 1,):
+            for i in np.unique(idx[(idx >= 0) & (idx < keys.size)]):
+                cols = np.flatnonzero(idx == i)
+                sigma, c = float(keys[i]), cols.size
+                z = self.shifts[sigma].factor.solve(np.ascontiguousarray(np.hstack([re[:, cols], im[:, cols]])))
+                quad = np.einsum("ij,ij->j", re[:, cols], z[:, :c]) + np.einsum("ij,ij->j", im[:, cols], z[:, c:])
+                b = np.sqrt(2.0) * np.maximum(1.0, sigma / omega[cols]) * np.abs(quad) / self.volume
+                bound[cols] = np.minimum(bound[cols], b)
+        return modulus, floor, bound, residual
+
+
+def _stiffness_is_semidefinite(system) -> bool:
+    """Whether K >= 0, as the bound of :meth:`_ShiftedSpace.certify` needs for shifts above omega.
+
+    Without pre-stress K is a sum of ``k a a^T`` over the contacts; with it,
+    K has no rotational entries, so K >= 0 exactly when its displacement
+    block ``K_uu`` is positive definite (grounded: no translations), which
+    the system's shared factorisation of ``K_uu`` tells (its pivots).
+    """
+    if not system.prestress:
+        return True
+    try:
+        return bool(system.factorization("K_uu").positive_definite)
+    except SolverError:  # singular K_uu: not positive definite
+        return False
+
+
+def _krylov_steps(history, blocks, worst, tol, growth):
+    """Blocks to add to a shift: extrapolated from the geometric fall of its worst residual with its blocks.
+
+    ``history`` lists (blocks, worst residual) of the earlier rounds of this
+    shift (appended to).  With two points the rate per block predicts the
+    blocks that bring ``worst`` to ``tol / 4``; the step is kept between 1
+    and the blocks so far; otherwise ``growth`` times the blocks so far.
+    The same extrapolation serves an error estimate in place of the residual.
+    """
+    steps = max(1, int(growth * blocks))
+    if not np.isfinite(worst):  # no estimate yet (the first round of the error rule): grow, record nothing
+        return int(min(steps, max(blocks, 1)))
+    history.append((blocks, worst))
+    if len(history) >= 2:
+        (b0, r0), (b1, r1) = history[-2], history[-1]
+        if b1 > b0 and 0 < r1 < r0:
+            rate = (r1 / r0) ** (1.0 / (b1 - b0))
+            steps = int(np.ceil(np.log(0.25 * tol / r1) / np.log(rate)))
+    return int(min(max(steps, 1), max(blocks, 1)))
+
+
+def _krylov_plan(shifts, omega_bad, worst_bad, target, *, spacing, max_shifts, growth):
+    """The shift policy of ``krylov``: open a shift, or how many blocks each shift gets.
+
+    Parameters
+    ----------
+    shifts : dict float -> _Shift
+    omega_bad, worst_bad : (B,) arrays
+        The frequencies that miss the target and their residuals or error estimates.
+    target : float
+
+    Returns
+    -------
+    new_shift : float or None
+        A frequency to open a shift at: the worst one if it lies farther than
+        ``spacing`` from every shift and the budget allows.
+    steps : dict float -> int
+        Otherwise, blocks for each shift nearest to a bad frequency
+        (:func:`_krylov_steps` on that shift's worst value).
+    """
+    keys = np.array(sorted(shifts))
+    dist = np.abs(np.log(omega_bad[:, None] / keys[None, :]))
+    iw = int(np.argmax(worst_bad))
+    if dist[iw].min() > np.log(spacing) and len(shifts) < max_shifts:
+        return float(omega_bad[iw]), {}
+    nearest = np.argmin(dist, axis=1)
+    steps = {}
+    for i in np.unique(nearest):
+        sh = shifts[float(keys[i])]
+        steps[sh.sigma] = _krylov_steps(sh.history, sh.blocks, float(worst_bad[nearest == i].max()), target, growth)
+    return None, steps
+
+
+class _ResidualRule:
+    """Stop rule ``rtol=None``: the true relative residual at most ``tol`` at every frequency.
+
+    Residuals are computed each round for the frequencies not yet below
+    ``tol``, and once more for all of them with the final basis.
+    """
+
+    def __init__(self, space, omega, tol):
+        self.space, self.omega, self.tol = space, omega, tol
+        self.a_norm = np.sqrt(space.ks @ space.ks + omega**2 * (space.bs @ space.bs))
+        self.residual = np.full(omega.size, np.inf)
+        self.at = np.full(omega.size, -1)  # basis size each residual was computed with
+        self.active = np.ones(omega.size, bool)
+        self.final = True  # True when the residuals about to be computed cover every frequency
+
+    def _residuals(self, idx, y):
+        sp_ = self.space
+        self.residual[idx] = sp_.basis.residuals(self.omega[idx], y[:, idx], sp_.ks, sp_.bs) / self.a_norm[idx]
+        self.at[idx] = sp_.basis.m
+
+    def pending(self, y, out):
+        """(frequencies to refine, their residuals, target), or None to evaluate the same basis again."""
+        act = np.flatnonzero(self.active)
+        self._residuals(act, y)
+        if not np.all(np.isfinite(self.residual[act])):
             raise SolverError("rational Krylov produced non-finite values (singular system)")
-        active = res > tol
-        if not active.any() and not final:
-            final = True  # re-check every frequency with the final basis
-            active[:] = True
+        self.active = self.residual > self.tol
+        if not self.active.any() and not self.final:
+            self.final = True  # re-check every frequency with the final basis
+            self.active[:] = True
+            return None
+        self.final = False
+        bad = np.flatnonzero(self.active)
+        return bad, self.residual[bad], self.tol
+
+    def finish(self, y, out):
+        """G*, residuals of the final basis everywhere, converged flags, no error bound, failure line."""
+        stale = np.flatnonzero(self.at != self.space.basis.m)
+        if stale.size:  # the budget ended the loop: residuals of earlier bases are not the final basis's
+            self._residuals(stale, y)
+        ok = self.residual <= self.tol
+        return out, self.residual, ok, None, _missed("krylov", self.tol, self.residual, ok)
+
+
+class _ErrorRule:
+    """Stop rule ``rtol``: a certified relative error of G*, G' and G'' at most ``rtol`` at every frequency.
+
+    Each round estimates the error at every frequency without touching an
+    n-vector: by the change of G* since the previous round (the error falls
+    geometrically with the blocks, so the change measures the previous
+    round's error).  Once every estimate is below ``rtol``, the bound of
+    :meth:`_ShiftedSpace.certify` is evaluated at all frequencies (the
+    certification).  The frequencies it does not certify are refined on the
+    quadratic model ``bound ~ c residual^2`` calibrated by it (the error is
+    quadratic in the residual), from the residuals of those frequencies only,
+    and certified again, at most :data:`MAX_CERTIFICATIONS` times.
+    """
+
+    def __init__(self, space, omega, rtol, psd_stiffness):
+        self.space, self.omega, self.rtol, self.psd = space, omega, rtol, psd_stiffness
+        self.modulus = None  # G* of the last certification
+        self.previous = None
+        self.calibration = None  # c per frequency once a certification failed somewhere
+        self.certified_at = -1  # basis size of the last certification
+        self.passes = 0
+        self.bound = np.full((3, omega.size), np.inf)
+        self.residual = np.full(omega.size, np.inf)
+        self.a_norm = np.sqrt(space.ks @ space.ks + omega**2 * (space.bs @ space.bs))
+
+    def _certify(self, y):
+        self.modulus, floor, bound, self.residual = self.space.certify(self.omega, y, self.psd)
+        if not np.all(np.isfinite(self.residual)):
+            raise SolverError("rational Krylov produced non-finite values (singular system)")
+        self.bound = _relative_error(bound, self.modulus, floor)
+        worst = self.bound.max(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.calibration = worst / self.residual**2
+        self.certified_at = self.space.basis.m
+        self.passes += 1
+        for sh in self.space.shifts.values():  # the estimates that follow are of another kind
+            sh.history.clear()
+        return worst
+
+    def _estimate(self, y, out):
+        if self.calibration is None:
+            est = np.full(self.omega.size, np.inf)
+            if self.previous is not None:
+                change = np.abs(out - self.previous)
+                est = _relative_error(change, out).max(axis=0)
+            self.previous = out
+            return est
+        todo = np.flatnonzero(~(self.bound.max(axis=0) <= self.rtol))
+        est = np.zeros(self.omega.size)
+        sp_ = self.space
+        res = sp_.basis.residuals(self.omega[todo], y[:, todo], sp_.ks, sp_.bs) / self.a_norm[todo]
+        est[todo] = self.calibration[todo] * res**2
+        return est
+
+    def pending(self, y, out):
+        """(frequencies to refine, their error estimates, target); none left when done or out of passes."""
+        if not np.all(np.isfinite(out)):
+            raise SolverError("rational Krylov produced non-finite values (singular system)")
+        est = self._estimate(y, out)
+        margin = 1.0 if self.calibration is None else 0.5  # the model is a model: certify a little below
+        if np.all(est <= margin * self.rtol):
+            est = self._certify(y)
+        bad = np.flatnonzero(~(est <= self.rtol))  # NaN (no shift to certify with) counts as bad
+        if self.passes >= MAX_CERTIFICATIONS:
+            bad = bad[:0]
+        return bad, est[bad], self.rtol
+
+    def finish(self, y, out):
+        """Certify the final basis (unless just done): G*, residuals, converged flags, bounds, failure line."""
+        if self.certified_at != self.space.basis.m:
+            self._certify(y)
+        worst = self.bound.max(axis=0)
+        ok = worst <= self.rtol
+        bad = np.flatnonzero(~ok)
+        failure = "" if not bad.size else (
+            f"krylov did not certify rtol {self.rtol:.1e} at {bad.size} of {ok.size} frequencies "
+            f"(worst relative error bound {np.max(worst[bad]):.2e})")
+        return self.modulus, self.residual, ok, self.bound, failure
+
+
+def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, rtol: float | None = 1e-8, depth: int = 3,
+           max_shifts: int = 24, max_basis: int = 800, spacing: float = 1e4, n_initial: int | None = None,
+           growth: float = 0.5) -> MethodResult:
+    """G* by adaptive block rational Krylov (moment matching) from real shifts, with a certified error.
+
+    Each shift sigma carries a block Krylov sequence: its first block is
+    ``(K + sigma B)^-1 [k_s, b_s]``, each further block
+    ``(K + sigma B)^-1 B`` applied to the newest orthonormalised columns of
+    that shift (so the sequence does not collapse onto the dominant
+    eigenvectors); the blocks of all shifts are orthogonalised against the
+    basis together (:class:`_ShiftedSpace`).  Greedy loop: the
+    Galerkin-projected bordered system is solved for every frequency at
+    once (eigendecomposition of the small pencil); while a frequency misses
+    the stop rule, every shift nearest to such a frequency is extended by a
+    number of blocks extrapolated from the geometric fall of its estimate
+    (:func:`_krylov_plan`), and a new shift (one more real factorisation)
+    is opened only at a frequency farther than a factor ``spacing`` from
+    every shift.  One symbolic analysis serves every shift.
+
+    Stop rules:
+
+    * ``rtol`` (default): the relative errors of G*, G' and G'' at most
+      ``rtol``, certified at the end by the bound
+      ``|Omega Delta G*| <= sqrt 2 max(1, sigma/omega) r^H (K + sigma B)^-1 r``
+      (:meth:`_ShiftedSpace.certify`: with a real basis the error is
+      ``r^T A^-1 r``, quadratic in the residual r, so a residual near
+      ``sqrt(rtol)`` suffices); see :class:`_ErrorRule`.  ``info["error_bound"]``.
+    * ``rtol=None``: the residual rule of earlier versions, the true relative
+      residual ``||A x + a|| / ||a|| <= tol`` at every frequency, no bound.
+
+    Parameters
+    ----------
+    system : LinearSystem
+    omega : array_like
+        Frequencies > 0.
+    tol : float
+        Target relative residual at every frequency (``rtol=None`` only).
+    rtol : float or None
+        Target relative error of G*, G' and G''; None for the residual rule.
+    depth : int
+        Krylov blocks of a new shift.
+    max_shifts, max_basis : int
+        Budget: shifts (real factorisations) and basis columns.
+    spacing : float
+        A new shift opens at an unconverged frequency farther than this
+        factor from every shift.
+    n_initial : int, optional
+        Initial shifts, log-spaced inside the frequency range (default: 2 if
+        it spans more than three decades, else 1).  With ``rtol`` and a K
+        that is not positive semidefinite (:func:`_stiffness_is_semidefinite`),
+        one more at the lowest frequency: the bound then needs a shift at or
+        below each frequency.
+    growth : float
+        Blocks added to a shift per round, as a fraction of its blocks (at least one).
+
+    Returns
+    -------
+    MethodResult
+        ``converged``: certified (``rtol``) or below ``tol``; ``error_bound``
+        (3, F) relative bounds on G*, G', G'' (``rtol``; None otherwise);
+        ``info``: ``shifts``, ``basis_size``, ``rounds``, ``certifications``,
+        ``backend``.
+
+    Raises
+    ------
+    InputError
+        ``rtol`` not None and not in (0, 1).
+    SolverError
+        A singular ``K + sigma B`` or non-finite projected solutions.
+    """
+    system, omega = _validated(system, omega, tol)
+    if rtol is not None and not (isinstance(rtol, (int, float)) and np.isfinite(rtol) and 0 < rtol < 1):
+        raise InputError(f"rtol must be None or in (0, 1), got {rtol!r}")
+    k, b, ks, bs, kc, bc = _blocks(system)
+    lo, hi = float(omega.min()), float(omega.max())
+    space = _ShiftedSpace(k, b, ks, bs, kc, bc, system.volume)
+    if n_initial is None:
+        n_initial = 2 if hi > 1e3 * lo else 1
+    initial = [float(s) for s in (np.geomspace(lo, hi, n_initial + 2)[1:-1] if hi > lo else [lo])]
+    psd = rtol is not None and _stiffness_is_semidefinite(system)
+    if rtol is not None and not psd and min(initial) > lo:
+        initial.insert(0, lo)  # the bound then needs a shift at or below each frequency
+    for s in initial:
+        space.open(s)
+    space.extend({s: depth for s in initial})
+    if rtol is None:
+        rule = _ResidualRule(space, omega, tol)
+    else:
+        rule = _ErrorRule(space, omega, rtol, psd_stiffness=psd)
+    n_rounds = 0
+    while True:
+        n_rounds += 1
+        y, out = space.project(omega)
+        todo = rule.pending(y, out)
+        if todo is None:
             continue
-        bad = np.flatnonzero(active)
-        if bad.size == 0 or m >= min(max_basis, system.n_interior):  # an orthonormal basis has at most n columns
+        bad, worst, target = todo
+        if bad.size == 0 or space.basis.m >= min(max_basis, system.n_interior):  # at most n columns
             break
-        final = False
-        keys = np.array(sorted(shifts))
-        dist = np.abs(np.log(omega[bad][:, None] / keys[None, :]))
-        iw = int(np.argmax(res[bad]))
-        if dist[iw].min() > np.log(spacing) and len(shifts) < max_shifts:
-            s_new = float(omega[bad][iw])
-            add_shift(s_new)
-            added = extend({s_new: depth})
-        else:
-            nearest = np.argmin(dist, axis=1)
-            steps = {}
-            for i in np.unique(nearest):
-                s = float(keys[i])
-                worst = float(res[bad][nearest == i].max())
-                steps[s] = _krylov_steps(history.setdefault(s, []), shifts[s][2], worst, tol, growth)
-            added = extend(steps)
-        if added == 0:
+        new, steps = _krylov_plan(space.shifts, omega[bad], worst, target, spacing=spacing,
+                                  max_shifts=max_shifts, growth=growth)
+        if new is not None:
+            space.open(new)
+            steps = {new: depth}
+        if space.extend(steps) == 0:
             break
-    its = np.full(omega.size, basis.m, np.int64)
-    ok = res <= tol
-    info = {"shifts": sorted(shifts), "basis_size": int(basis.m), "rounds": n_rounds,
-            "backend": backend_names(factors)}
-    return MethodResult("krylov", out, res, ok, its, _missed("krylov", tol, res, ok), info)
+    modulus, residual, ok, bound, failure = rule.finish(y, out)
+    its = np.full(omega.size, space.basis.m, np.int64)
+    info = {"shifts": sorted(space.shifts), "basis_size": int(space.basis.m), "rounds": n_rounds,
+            "backend": backend_names([sh.factor for sh in space.shifts.values()])}
+    if rtol is not None:
+        info["certifications"] = rule.passes
+    return MethodResult("krylov", modulus, residual, ok, its, failure, info, error_bound=bound)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -42,10 +42,14 @@ def test_methods_agree(geometry, beta, prestress):
     system = linear_system(geometry, beta=beta, prestress=prestress)
     ref = complex_shear_modulus(system, OMEGA, method="direct")
     assert np.all(ref.residual < 1e-12)
-    for method in ("amg", "krylov"):
-        res = complex_shear_modulus(system, OMEGA, method=method, on_failure="raise")
+    # krylov under the residual rule (rtol=None) and under the certified error rule (the default)
+    for method, rtol in (("amg", 1e-8), ("krylov", None), ("krylov", 1e-8)):
+        res = complex_shear_modulus(system, OMEGA, method=method, on_failure="raise", rtol=rtol)
         assert not res.fallback.any()
-        assert np.all(res.residual <= 1e-10)
+        if method == "amg" or rtol is None:
+            assert np.all(res.residual <= 1e-10)
+        else:
+            assert np.all(res.error_bound <= rtol) and np.all(res.loss_error_bound <= rtol)
         assert np.all(res.method == method)
         err = np.abs(res.modulus - ref.modulus) / np.abs(ref.modulus)
         assert err.max() < 1e-8, method
@@ -198,3 +202,98 @@ def test_negative_g0_is_reported(geometry):
     with pytest.warns(JamrheoWarning, match="G0"):
         g0, _ = quasistatic_limits(scaled)
     assert g0 < 0
+
+
+# ----------------------------------------------------------------------------- certified G* (krylov, rtol)
+
+WIDE = np.geomspace(1e-6, 1e3, 28)
+
+
+def _dense_reference(system, omega):
+    """G* by dense LU, one refinement step, in the stationary form ``c + (a + r)^T x`` (error ~ r^T A^-1 r)."""
+    k, b = system.stiffness.toarray(), system.damping.toarray()
+    ks, bs = system.stiffness_strain, system.damping_strain
+    out = []
+    for w in omega:
+        a_mat, a = k + 1j * w * b, ks + 1j * w * bs
+        x = np.linalg.solve(a_mat, -a)
+        x -= np.linalg.solve(a_mat, a_mat @ x + a)
+        r = a_mat @ x + a
+        out.append((system.stiffness_corner + 1j * w * system.damping_corner + (a + r) @ x) / system.volume)
+    return np.array(out)
+
+
+def _errors(g, ref):
+    """Relative errors of G*, G', G'' (3, F)."""
+    d = g - ref
+    return np.vstack([np.abs(d) / np.abs(ref), np.abs(d.real) / np.abs(ref.real), np.abs(d.imag) / np.abs(ref.imag)])
+
+
+@pytest.fixture(scope="module")
+def jammed(packing_factory):
+    return {p: contact_geometry(packing_factory(128, p, seed=3)) for p in (1e-2, 1e-4)}
+
+
+@pytest.mark.parametrize("pressure", [1e-2, 1e-4])
+@pytest.mark.parametrize("beta", [0.01, 1.0, 100.0])
+def test_krylov_error_bound_is_above_the_true_error(jammed, pressure, beta):
+    """The certified bound of G*, G', G'' exceeds the error against a dense reference, for bases of every size.
+
+    Small budgets (one shift, 2 .. 40 columns) give errors from O(1) down to
+    round-off; the full run certifies rtol = 1e-8. Nine decades of omega.
+    """
+    system = linear_system(jammed[pressure], beta=beta)
+    ref = _dense_reference(system, WIDE)
+    for budget in (2, 6, 12, 24, 40, None):
+        opts = {"max_basis": budget, "n_initial": 1, "depth": 1} if budget else {}
+        res = pipeline.response_methods.krylov(system, WIDE, rtol=1e-8, **opts)
+        err = _errors(res.modulus, ref)
+        assert res.error_bound.shape == (3, WIDE.size)
+        assert np.all(err <= res.error_bound), (budget, float(np.max(err / res.error_bound)))
+        if budget is None:
+            assert res.converged.all() and np.all(res.error_bound <= 1e-8) and np.all(err <= 1e-8)
+    small = pipeline.response_methods.krylov(system, WIDE, rtol=1e-8, max_basis=2, n_initial=1, depth=1)
+    assert not small.converged.all() and small.failure.startswith("krylov did not certify rtol 1.0e-08")
+
+
+@pytest.mark.parametrize("rtol", [1e-4, 1e-8])
+def test_krylov_honours_rtol_on_g_star_and_the_loss_modulus(jammed, rtol):
+    """The target rtol is met on G*, G' and G'' separately (G'' is the small one at low omega), and certified."""
+    system = linear_system(jammed[1e-4], beta=1.0)
+    ref = _dense_reference(system, WIDE)
+    res = complex_shear_modulus(system, WIDE, method="krylov", rtol=rtol)
+    err = _errors(res.modulus, ref)
+    assert not res.fallback.any() and res.rtol == rtol
+    for bound, e in zip((res.error_bound, res.storage_error_bound, res.loss_error_bound), err):
+        assert np.all(bound <= rtol) and np.all(e <= bound)
+    # a looser rtol takes fewer columns than the residual rule's 1e-10
+    if rtol == 1e-4:
+        old = complex_shear_modulus(system, WIDE, method="krylov", rtol=None)
+        assert res.info["basis_size"] < old.info["basis_size"]
+        assert np.all(np.isnan(old.error_bound)) and old.rtol is None and np.all(old.residual <= 1e-10)
+
+
+def test_uncertified_frequencies_fall_back_to_direct(jammed):
+    """A budget of 4 columns cannot certify 1e-8: those frequencies are solved by direct, with its estimate."""
+    system = linear_system(jammed[1e-2], beta=1.0)
+    ref = _dense_reference(system, WIDE)
+    res = complex_shear_modulus(system, WIDE, method="krylov", rtol=1e-8, krylov_options={"max_basis": 4})
+    assert res.fallback.any() and res.info["fallback_reason"].startswith("krylov did not certify rtol 1.0e-08")
+    assert np.all(res.method[res.fallback] == "direct") and np.all(res.method[~res.fallback] == "krylov")
+    err = _errors(res.modulus, ref)
+    assert np.all(err.max(axis=0) <= 1e-8)
+    assert np.all(np.isfinite(res.error_bound)) and np.all(res.loss_error_bound <= 1e-8)
+    with pytest.raises(SolverError, match="krylov did not certify rtol"):
+        complex_shear_modulus(system, WIDE, method="krylov", rtol=1e-8, krylov_options={"max_basis": 4},
+                              on_failure="raise")
+    for bad in (0.0, 1.0, float("nan"), "1e-8"):
+        with pytest.raises(InputError, match="rtol"):
+            complex_shear_modulus(system, WIDE, method="krylov", rtol=bad)
+
+
+def test_direct_error_estimate_is_above_its_error(jammed):
+    """The error_bound of direct (|a^T A^-1 r| with its LU, plus round-off) covers its error (dense reference)."""
+    for beta in (0.01, 100.0):
+        system = linear_system(jammed[1e-4], beta=beta)
+        res = pipeline.response_methods.direct(system, WIDE)
+        assert np.all(_errors(res.modulus, _dense_reference(system, WIDE)) <= res.error_bound)

@@ -222,7 +222,7 @@ def test_krylov_reports_the_true_residual_of_its_projection(system):
 
 def test_krylov_accepts_only_below_tol(system, reference):
     """With the two-vector basis (residuals r), tol = min(r)/3 fails everywhere, tol = 3 max(r) nowhere."""
-    two = dict(depth=1, max_basis=2, n_initial=1)
+    two = dict(depth=1, max_basis=2, n_initial=1, rtol=None)  # the residual rule
     r = krylov(system, OMEGA, tol=1e-10, **two).residual
     low = krylov(system, OMEGA, tol=float(r.min()) / 3, **two)
     assert not low.converged.any() and low.failure.startswith("krylov did not reach tol")
@@ -233,7 +233,7 @@ def test_krylov_accepts_only_below_tol(system, reference):
 def test_krylov_below_round_off_falls_back_to_direct():
     """A tolerance of 1e-17 is below the round-off of any residual (~1e-16): krylov fails, direct rescues all."""
     small = linear_system(jittered_network(rows=6), beta=1.0)
-    out = complex_shear_modulus(small, OMEGA, method="krylov", tol=1e-17)
+    out = complex_shear_modulus(small, OMEGA, method="krylov", tol=1e-17, rtol=None)  # the residual rule
     assert out.requested == "krylov" and out.info["basis_size"] > 0
     assert out.fallback.all() and np.all(out.method == "direct")
     np.testing.assert_allclose(out.modulus, direct(small, OMEGA, tol=1e-10).modulus, rtol=1e-12)
@@ -242,7 +242,7 @@ def test_krylov_below_round_off_falls_back_to_direct():
 
 def test_krylov_basis_never_exceeds_the_dimension(system):
     """An orthonormal basis of the n interior DOFs has at most n columns, however tight the tolerance."""
-    res = krylov(system, OMEGA, tol=1e-14)
+    res = krylov(system, OMEGA, tol=1e-14, rtol=None)  # the residual rule
     assert res.info["basis_size"] <= system.n_interior
     assert res.residual.max() < 1e-12  # the whole space solves the system to round-off
 
