@@ -468,26 +468,45 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _duration(seconds) -> str:
+    """``3.2 s``, ``4.5 min``, ``2.1 h``; ``?`` for None."""
+    if seconds is None:
+        return "?"
+    if seconds < 90:
+        return f"{seconds:.1f} s"
+    return f"{seconds / 60:.1f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
+
+
 def _cmd_status(args) -> int:
     from pipeline.config import multi_size
-    from pipeline.study import task_status
+    from pipeline.study import time_left
     from pipeline.tasks import study_dir
 
     config = _load_config(args.config)
-    per_size = task_status(config, results_root=args.results, per_size=True)
-    status = {}
-    for (_, kind), (done, total) in per_size.items():
-        d, t = status.get(kind, (0, 0))
-        status[kind] = (d + done, t + total)
+    rows = time_left(config, results_root=args.results)
     print(f"study {config.name} ({study_dir(config, args.results)}):")
-    for kind, (done, total) in status.items():
-        print(f"  {kind:<9} {done:>6} done  {total - done:>6} remaining  (of {total})")
     if multi_size(config):
-        for (n, kind), (done, total) in per_size.items():
-            print(f"  {f'N={n} {kind}':<16} {done:>6} done  {total - done:>6} remaining  (of {total})")
-    done = sum(d for d, _ in status.values())
-    total = sum(t for _, t in status.values())
-    print(f"  {'all':<9} {done:>6} done  {total - done:>6} remaining  (of {total})")
+        print(f"  {'size':<8} {'kind':<9} {'done':>6} {'remaining':>10} {'of':>6}  time left (one worker)")
+    else:
+        print(f"  {'kind':<9} {'done':>6} {'remaining':>10} {'of':>6}  time left (one worker)")
+    for (n, kind), row in rows.items():
+        done, total = row["done"], row["total"]
+        if row["time_left"] == 0:
+            left = "-"
+        elif row["time_left"] is None:
+            left = "? (no finished task recorded its time)"
+        else:
+            left = f"{_duration(row['time_left'])} (median {_duration(row['median_wall_time'])} of {row['recorded']})"
+        size = f"{f'N={n}':<8} " if multi_size(config) else ""
+        print(f"  {size}{kind:<9} {done:>6} {total - done:>10} {total:>6}  {left}")
+    done = sum(r["done"] for r in rows.values())
+    total = sum(r["total"] for r in rows.values())
+    unknown = [r for r in rows.values() if r["time_left"] is None]
+    left = sum(r["time_left"] for r in rows.values() if r["time_left"] is not None)
+    pending = [r for r in rows.values() if r["time_left"]]  # remaining, with a known time
+    known = (_duration(left) if pending else "?") + (" + unknown" if unknown and pending else "")
+    label = f"{'all':<8} {'':<9}" if multi_size(config) else f"{'all':<9}"
+    print(f"  {label} {done:>6} {total - done:>10} {total:>6}  {known if done < total else '-'}")
     return 0
 
 
@@ -650,8 +669,10 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("status", help="show what is done and what remains of a study, without running",
-                       description="List, per task kind, how many task files of the study are present "
-                                   "and valid and how many remain.")
+                       description="List, per task kind (and per size of a finite-size study), how many "
+                                   "task files of the study are present and valid, how many remain, and the "
+                                   "time they will take on one worker: the remaining count times the median "
+                                   "wall time of the finished tasks of the same size and kind.")
     p.add_argument("config", nargs="?", default=None, help="study config (default: configs/quick.toml)")
     p.add_argument("--results", default="results", help="results root directory (default results/)")
     p.set_defaults(func=_cmd_status)

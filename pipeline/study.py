@@ -53,6 +53,7 @@ from pathlib import Path
 
 import netCDF4
 import numba
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 from pipeline.config import StudyConfig, plans_dos, plans_modes, size_config, study_sizes
@@ -65,7 +66,7 @@ from pipeline.packing import check_force_balance
 from pipeline.packing_io import read_packing, write_packing
 from pipeline.resources import FILE_OVERHEAD, check_disk, check_memory, merged_disk, study_memory, task_disk
 from pipeline.storage import atomic_path, clean_stale_temporaries, exclusive_lock, write_dataset
-from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
+from pipeline.tasks import KINDS, plan_tasks, study_dir, task_file_is_valid
 
 logger = logging.getLogger(__name__)
 
@@ -540,6 +541,35 @@ def task_times(config: StudyConfig, results_root="results") -> list[dict]:
         rows.append({"kind": task.kind, **task.labels, "wall_time": float(wall),
                      "cpu_time": float(cpu) if cpu is not None else float("nan")})
     return rows
+
+
+def time_left(config: StudyConfig, results_root="results") -> dict:
+    """Per size and task kind: done, total, and the estimated seconds of the tasks that remain.
+
+    The estimate is the remaining count times the median wall time of the
+    same size's finished tasks of that kind (:func:`task_times`), the time of
+    one worker (with ``w`` workers, about ``1/w`` of it); None where no task
+    of that size and kind recorded its time.
+
+    Returns
+    -------
+    dict
+        ``{(n_particles, kind): {"done", "total", "recorded", "median_wall_time", "time_left"}}``
+        in plan order of the sizes, then :data:`pipeline.tasks.KINDS`.
+    """
+    status = task_status(config, results_root, per_size=True)
+    one_size = study_sizes(config)[0]
+    walls: dict = {}
+    for row in task_times(config, results_root):
+        walls.setdefault((row.get("n_particles", one_size), row["kind"]), []).append(row["wall_time"])
+    out = {}
+    for key, (done, total) in sorted(status.items(), key=lambda item: (item[0][0], KINDS.index(item[0][1]))):
+        recorded = walls.get(key, [])
+        median = float(np.median(recorded)) if recorded else None
+        left = 0.0 if done == total else (median * (total - done) if median is not None else None)
+        out[key] = {"done": done, "total": total, "recorded": len(recorded), "median_wall_time": median,
+                    "time_left": left}
+    return out
 
 
 def total_wall_time(config: StudyConfig, results_root="results") -> float | None:

@@ -6,6 +6,7 @@ Uses the tiny study of conftest.py (2 pressures x 2 packings, one beta: 4 packin
 
 import shutil
 
+import numpy as np
 import pytest
 
 import pipeline.study as study
@@ -56,3 +57,65 @@ def test_a_failed_packing_blocks_exactly_its_dependents(tiny_study, tmp_path, mo
     monkeypatch.setattr(study, "execute_task", real)
     again = study.run_study(cfg, results_root=tmp_path)
     assert (again.done, again.failed, again.blocked) == (3, 0, 0)
+
+
+SIZES = """
+[study]
+name = "sizes"
+[ensemble]
+n_particles = [32, 64]
+pressures = [1e-2]
+packings_per_pressure = 3
+seed = 1
+[response]
+betas = [1.0]
+n_omega = 4
+method = "direct"
+[modes]
+enabled = false
+[analyses]
+run = ["collapse"]
+"""
+
+
+def test_status_of_a_multi_size_study_per_size_with_the_time_left(tmp_path, capsys):
+    """Per size and kind: done, remaining, and remaining x the median recorded wall time of that size and kind."""
+    import re
+
+    import xarray as xr
+
+    from pipeline.cli import main
+    from pipeline.config import parse_config
+    from pipeline.storage import write_dataset
+
+    (tmp_path / "sizes.toml").write_text(SIZES)
+    cfg = parse_config(SIZES, tmp_path / "sizes.toml")
+    study.run_study(cfg, results_root=tmp_path, merge=False)
+    tasks = plan_tasks(cfg)
+    # give the response files of N = 64 known wall times (1, 2, 6 s), then lose one of them and a packing of N = 32
+    responses = [t for t in tasks if t.kind == "response" and t.labels["n_particles"] == 64]
+    for task, wall in zip(responses, (1.0, 2.0, 6.0)):
+        path = tmp_path / "sizes" / task.relpath
+        with xr.open_dataset(path) as ds:
+            ds = ds.load()
+        ds.attrs["task_wall_time"] = wall
+        write_dataset(ds, path)  # with its checksum: the attributes are part of it
+    (tmp_path / "sizes" / responses[2].relpath).unlink()
+    lost = next(t for t in tasks if t.kind == "packing" and t.labels["n_particles"] == 32)
+    (tmp_path / "sizes" / lost.relpath).unlink()
+    rows = study.time_left(cfg, results_root=tmp_path)
+    assert list(rows) == [(32, "packing"), (32, "response"), (64, "packing"), (64, "response")]
+    assert (rows[(64, "response")]["done"], rows[(64, "response")]["total"]) == (2, 3)
+    assert rows[(64, "response")]["time_left"] == pytest.approx(1.5)  # one left x median(1, 2)
+    assert (rows[(32, "packing")]["done"], rows[(32, "packing")]["total"]) == (2, 3)
+    walls = [r["wall_time"] for r in study.task_times(cfg, tmp_path)
+             if r["kind"] == "packing" and r["n_particles"] == 32]
+    assert rows[(32, "packing")]["time_left"] == pytest.approx(float(np.median(walls)))
+    assert rows[(64, "packing")]["time_left"] == 0.0
+    assert main(["status", str(tmp_path / "sizes.toml"), "--results", str(tmp_path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    table = {tuple(line.split()[:2]): line for line in out if re.match(r"\s+N=\d+ ", line)}
+    assert set(table) == {("N=32", "packing"), ("N=32", "response"), ("N=64", "packing"), ("N=64", "response")}
+    assert table[("N=64", "response")].split()[2:] == ["2", "1", "3", "1.5", "s", "(median", "1.5", "s", "of", "2)"]
+    assert table[("N=64", "packing")].split()[2:] == ["3", "0", "3", "-"]
+    assert out[-1].split()[:4] == ["all", "10", "2", "12"]
