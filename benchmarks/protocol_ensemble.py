@@ -38,6 +38,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "benchmarks" / "protocol_ensemble.json"
 QUANTITIES = ("delta_z", "phi", "g0")
+#: the packings themselves (positions, box, contacts), for the same-minimum check; not committed
+PACKINGS = Path(os.environ.get("JAMRHEO_ENSEMBLE_PACKINGS", "/tmp/jamrheo_protocol_ensemble"))
 
 
 def one(n, p, seed, protocol):
@@ -55,6 +57,9 @@ def one(n, p, seed, protocol):
         row.update(failed=str(exc), cpu_s=time.process_time() - c0)
         return row
     row["cpu_s"] = time.process_time() - c0
+    PACKINGS.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(PACKINGS / f"{protocol}_N{n}_p{p:g}_s{seed}.npz", position=pk.position,
+                        box=pk.box_length, contacts=pk.contacts, radius=pk.radius)
     info = describe_packing(pk)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", JamrheoWarning)  # a G0 <= 0 is recorded as it is
@@ -72,6 +77,27 @@ def one(n, p, seed, protocol):
 def _hash(position, box):
     import hashlib
     return hashlib.sha256(np.ascontiguousarray(position).tobytes() + np.float64(box).tobytes()).hexdigest()[:16]
+
+
+def _same_minimum(seeds, n, p, baseline, candidate):
+    """Per seed made by both: the same minimum (the same contact network, positions within 1e-6 radii)."""
+    same, shifts = 0, []
+    for seed in seeds:
+        try:
+            a = np.load(PACKINGS / f"{baseline}_N{n}_p{p:g}_s{seed}.npz")
+            b = np.load(PACKINGS / f"{candidate}_N{n}_p{p:g}_s{seed}.npz")
+        except FileNotFoundError:
+            continue
+        box = float(a["box"])
+        d = b["position"] - a["position"]
+        d -= box * np.round(d / box)
+        shift = float(np.abs(d).max() / a["radius"].min())
+        ca = {tuple(c) for c in np.sort(a["contacts"], axis=1).tolist()}
+        cb = {tuple(c) for c in np.sort(b["contacts"], axis=1).tolist()}
+        shifts.append(shift)
+        same += bool(ca == cb and shift < 1e-6)
+    return {"compared": len(shifts), "same": same,
+            "max_shift_over_radius_median": float(np.median(shifts)) if shifts else None}
 
 
 def compare(rows, baseline, candidate):
@@ -93,7 +119,9 @@ def compare(rows, baseline, candidate):
                            "cpu_s_mean": float(np.mean([r["cpu_s"] for r in ok])) if ok else None}
         a = {r["seed"]: r for r in sel[baseline] if "failed" not in r}
         b = {r["seed"]: r for r in sel[candidate] if "failed" not in r}
-        entry["identical_packings"] = sum(a[s]["position_hash"] == b[s]["position_hash"] for s in set(a) & set(b))
+        common = sorted(set(a) & set(b))
+        entry["identical_packings"] = sum(a[s]["position_hash"] == b[s]["position_hash"] for s in common)
+        entry["same_minimum"] = _same_minimum(common, n, p, baseline, candidate)
         verdict = True
         for q in QUANTITIES:
             xa = np.array([r[q] for r in a.values()])

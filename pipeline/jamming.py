@@ -208,7 +208,6 @@ class Protocol:
     loose_rung_min_n: int | None = None
     loose_rung_residual: float | None = None
     handover_reference_n: int | None = None
-    predictor: bool = False
 
     def rung_residual_at(self, n: int) -> float:
         """FIRE residual of the rungs above the target for N disks."""
@@ -246,8 +245,6 @@ PROTOCOLS = {
     # one protocol for every N (issue 22): the rungs of "fire" below 16384 disks, its
     # hand-over at N <= 1024; a larger N's smaller Newton basin is met by the retries of step 5
     "ladder": Protocol("ladder", rung_residual=FIRE_HANDOVER, handover=FIRE_HANDOVER, handover_sqrt_p=1e-2),
-    "ladder-predictor": Protocol("ladder-predictor", rung_residual=FIRE_HANDOVER, handover=FIRE_HANDOVER,
-                                 handover_sqrt_p=1e-2, predictor=True),
 }
 #: the protocol of :func:`make_packing` unless one is asked for
 DEFAULT_PROTOCOL = "ladder"
@@ -936,33 +933,6 @@ def _enthalpy_step(hess, rhs, n: int) -> np.ndarray:
     return lu.solve(rhs)
 
 
-def _predict(state: JammingState, p_next: float) -> bool:
-    """Predictor along the ladder: one Newton step of the enthalpy at ``p_next`` from the relaxed rung.
-
-    The linear response of the rung's contact network to the pressure change
-    (and to its remaining forces): the next rung's FIRE starts from there.
-    Skipped (False) where the step is singular, non-finite or longer than 1/10
-    of the smallest radius.
-    """
-    position, box = state.configuration()
-    radius = state.radius
-    st = contact_state(position, radius, box)
-    if np.all(st.rattler):
-        return False
-    hess, rhs, mi = enthalpy_system(st, radius, box, p_next)
-    try:
-        step = _enthalpy_step(hess, rhs, state.n_particles)
-    except (RuntimeError, SolverError):
-        return False
-    if not np.all(np.isfinite(step)) or np.abs(step[:-1]).max() > 0.1 * radius.min():
-        return False
-    new = position.copy()
-    new[mi] += step[:-1].reshape(-1, 2)
-    new_box = box * math.exp(step[-1])
-    state.restart_from(_wrap(new * math.exp(step[-1]), new_box), new_box)
-    return True
-
-
 def _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de):
     """Debug record of one damped Newton trial step."""
     pairs_old = set(zip(st.i.tolist(), st.j.tolist()))
@@ -979,14 +949,11 @@ def _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de):
 def _decompress(state: JammingState, ladder: list[float], max_steps: int, protocol: Protocol) -> None:
     """FIRE stages down the pressure ladder (all but its last rung, the target; step 2)."""
     ftol = protocol.rung_residual_at(state.n_particles)
-    for k, p_goal in enumerate(ladder[:-1]):
+    for p_goal in ladder[:-1]:
         budget = max_steps - state.fire_steps
         if budget <= 0:
             break
         _fire_stage(state, p_goal, ftol, 1e-3, budget, "decompress")
-        if protocol.predictor:
-            ok = _predict(state, ladder[k + 1])
-            logger.debug("predictor to p = %.3g: %s", ladder[k + 1], "taken" if ok else "skipped")
 
 
 def _settle_at_target(state: JammingState, p_target: float, tolerance: float,

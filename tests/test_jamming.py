@@ -478,3 +478,21 @@ def test_newton_through_linalg_reaches_the_splu_packing(monkeypatch, backend):
     assert np.abs(d).max() < 1e-9 * ref.radius.min()
     assert new.box_length == pytest.approx(ref.box_length, rel=1e-12)
     assert new.residual < _residual_bound(new) and abs(describe_packing(new)["pressure"] / 1e-3 - 1) < 1e-6
+
+
+def test_the_protocol_is_a_config_key_and_part_of_every_packing_task_key():
+    """[ensemble] protocol reaches make_packing through the task parameters; another protocol, other tasks."""
+    import pipeline.jamming as pj
+    from pipeline.config import parse_config
+    from pipeline.errors import ConfigError
+    from pipeline.tasks import plan_tasks
+
+    text = ('[study]\nname = "t"\n[ensemble]\npressures = [1e-3]\npackings_per_pressure = 1\n{}'
+            '[modes]\nenabled = false\n')
+    default, fire = (plan_tasks(parse_config(text.format(extra))) for extra in ("", 'protocol = "fire"\n'))
+    packs = [[t for t in tasks if t.kind == "packing"] for tasks in (default, fire)]
+    assert packs[0][0].params["protocol"] == pj.DEFAULT_PROTOCOL and packs[1][0].params["protocol"] == "fire"
+    # a packing made with another protocol is never taken for this one (keys hash the parameters)
+    assert {t.key for t in default}.isdisjoint(t.key for t in fire)
+    with pytest.raises(ConfigError, match="ensemble.protocol"):
+        parse_config(text.format('protocol = "nope"\n'))
