@@ -97,6 +97,7 @@ def _counted_with(system, edges, **options):
     return result, [str(w.message) for w in caught]
 
 
+@pytest.mark.slow  # N = 1024
 def test_slicing_counts_equal_dense_at_n1024(packing_factory):
     system = linear_system(packing_factory(1024, 1e-2, seed=0), beta=1.0)
     edges = dos_edges(1e-7, 20.0, 30)
