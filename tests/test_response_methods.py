@@ -37,7 +37,8 @@ def test_registry_and_common_signature(geometry):
     system = linear_system(geometry, beta=1.0)
     ref = direct(system, OMEGA, tol=1e-10)
     for name, solve in METHODS.items():
-        res = solve(system, OMEGA, tol=1e-10)
+        rule = {"rtol": None} if name == "krylov" else {}  # krylov's residual rule (its default certifies rtol)
+        res = solve(system, OMEGA, tol=1e-10, **rule)
         assert isinstance(res, MethodResult) and res.method == name
         assert res.modulus.shape == res.residual.shape == res.converged.shape == res.iterations.shape == OMEGA.shape
         assert res.modulus.dtype == complex and res.iterations.dtype == np.int64
