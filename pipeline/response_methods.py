@@ -562,6 +562,9 @@ class _Shift:
     history : list of (int, float)
         (blocks, worst estimate of its nearest frequencies) at each round it
         was chosen (:func:`_krylov_steps`).
+    rate : float or None
+        The last fall of that estimate per block, kept when the history is
+        restarted (a new kind of estimate: same rate, another scale).
     """
 
     sigma: float
@@ -569,6 +572,7 @@ class _Shift:
     last: np.ndarray | None = None
     blocks: int = 0
     history: list = dataclasses.field(default_factory=list)
+    rate: float | None = None
 
 
 class _ShiftedSpace:
@@ -699,15 +703,17 @@ def _stiffness_is_semidefinite(system) -> bool:
         return False
 
 
-def _krylov_steps(history, blocks, worst, tol, growth):
+def _krylov_steps(shift, worst, tol, growth):
     """Blocks to add to a shift: extrapolated from the geometric fall of its worst residual with its blocks.
 
-    ``history`` lists (blocks, worst residual) of the earlier rounds of this
-    shift (appended to).  With two points the rate per block predicts the
-    blocks that bring ``worst`` to ``tol / 4``; the step is kept between 1
-    and the blocks so far; otherwise ``growth`` times the blocks so far.
+    ``shift.history`` lists (blocks, worst residual) of the earlier rounds of
+    this shift (appended to).  With two points the rate per block predicts
+    the blocks that bring ``worst`` to ``tol / 4``; with one, the last rate
+    of an earlier history (``shift.rate``) if any; the step is kept between
+    1 and the blocks so far; otherwise ``growth`` times the blocks so far.
     The same extrapolation serves an error estimate in place of the residual.
     """
+    history, blocks = shift.history, shift.blocks
     steps = max(1, int(growth * blocks))
     if not np.isfinite(worst):  # no estimate yet (the first round of the error rule): grow, record nothing
         return int(min(steps, max(blocks, 1)))
@@ -715,8 +721,10 @@ def _krylov_steps(history, blocks, worst, tol, growth):
     if len(history) >= 2:
         (b0, r0), (b1, r1) = history[-2], history[-1]
         if b1 > b0 and 0 < r1 < r0:
-            rate = (r1 / r0) ** (1.0 / (b1 - b0))
-            steps = int(np.ceil(np.log(0.25 * tol / r1) / np.log(rate)))
+            shift.rate = (r1 / r0) ** (1.0 / (b1 - b0))
+            steps = int(np.ceil(np.log(0.25 * tol / r1) / np.log(shift.rate)))
+    elif shift.rate is not None and 0 < worst:
+        steps = int(np.ceil(np.log(0.25 * tol / worst) / np.log(shift.rate)))
     return int(min(max(steps, 1), max(blocks, 1)))
 
 
@@ -748,7 +756,7 @@ def _krylov_plan(shifts, omega_bad, worst_bad, target, *, spacing, max_shifts, g
     steps = {}
     for i in np.unique(nearest):
         sh = shifts[float(keys[i])]
-        steps[sh.sigma] = _krylov_steps(sh.history, sh.blocks, float(worst_bad[nearest == i].max()), target, growth)
+        steps[sh.sigma] = _krylov_steps(sh, float(worst_bad[nearest == i].max()), target, growth)
     return None, steps
 
 
@@ -813,7 +821,9 @@ class _ErrorRule:
     def __init__(self, space, omega, rtol, psd_stiffness):
         self.space, self.omega, self.rtol, self.psd = space, omega, rtol, psd_stiffness
         self.modulus = None  # G* of the last certification
-        self.previous = None
+        self.previous = None  # G* of the previous round
+        self.change = None  # its change from the round before
+        self.sizes = []  # basis size of each round
         self.calibration = None  # c per frequency once a certification failed somewhere
         self.certified_at = -1  # basis size of the last certification
         self.passes = 0
@@ -837,10 +847,20 @@ class _ErrorRule:
 
     def _estimate(self, y, out):
         if self.calibration is None:
+            # the change since the previous round is about that round's error; the error of this
+            # one is extrapolated from the fall of the change with the basis size
+            self.sizes.append(self.space.basis.m)
             est = np.full(self.omega.size, np.inf)
             if self.previous is not None:
-                change = np.abs(out - self.previous)
-                est = _relative_error(change, out).max(axis=0)
+                change = _relative_error(np.abs(out - self.previous), out).max(axis=0)
+                est = change.copy()
+                if self.change is not None and len(self.sizes) >= 3:
+                    m0, m1, m2 = self.sizes[-3:]
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        ratio = change / self.change
+                    fall = (ratio < 1) & (m1 > m0)
+                    est[fall] = change[fall] * ratio[fall] ** ((m2 - m1) / max(m1 - m0, 1))
+                self.change = change
             self.previous = out
             return est
         todo = np.flatnonzero(~(self.bound.max(axis=0) <= self.rtol))
