@@ -69,7 +69,13 @@ from pipeline.errors import InputError, JamrheoWarning
 from pipeline.matrices import linear_system
 from pipeline.modes import relaxational_modes
 from pipeline.packing_io import read_packing
-from pipeline.response import complex_shear_modulus, frequency_grid, high_frequency_limits, quasistatic_limits
+from pipeline.response import (
+    DEFAULT_RTOL,
+    complex_shear_modulus,
+    frequency_grid,
+    high_frequency_limits,
+    quasistatic_limits,
+)
 from pipeline.storage import COMPRESS_MIN_BYTES, write_dataset
 from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 
@@ -190,6 +196,8 @@ _RESPONSE_VARIABLES = {
     "storage_modulus": ("k", "storage modulus G'"),
     "loss_modulus": ("k", "loss modulus G''"),
     "residual": ("1", "relative residual ||(K + i omega B) Q - sigma|| / ||sigma||"),
+    "error_bound": ("1", "relative error bound of G* (certified by krylov, estimated by direct; NaN if none)"),
+    "loss_error_bound": ("1", "relative error bound of G'' (certified by krylov, estimated by direct; NaN if none)"),
     "iterations": ("1", "Krylov iterations (0 for direct)"),
     "fallback": ("1", "1 where the iterative method failed and direct was used"),
     "solver": ("1", "method that produced the value"),
@@ -227,6 +235,7 @@ def response_dataset(
     method: str = "auto",
     on_failure: str = "fallback",
     tol: float = 1e-10,
+    rtol: float | None = DEFAULT_RTOL,
 ):
     """G*(omega) of one packing as an xarray Dataset (the ``response`` CLI contract).
 
@@ -240,14 +249,15 @@ def response_dataset(
         Log-spaced frequency grid (:func:`pipeline.response.frequency_grid`).
     prestress : bool
         Pre-stress term of eqn:V.
-    method, on_failure, tol :
-        Passed to :func:`pipeline.response.complex_shear_modulus`.
+    method, on_failure, tol, rtol :
+        Passed to :func:`pipeline.response.complex_shear_modulus` (``rtol``:
+        the target relative error of G*, G', G'' that ``krylov`` certifies).
 
     Returns
     -------
     xarray.Dataset
         Coordinate ``omega``; float64 ``storage_modulus``, ``loss_modulus``,
-        ``residual`` (omega), ``iterations`` (int), ``fallback`` (0/1) and
+        ``residual``, ``error_bound``, ``loss_error_bound`` (omega), ``iterations`` (int), ``fallback`` (0/1) and
         ``solver`` (str) per frequency; attributes ``G0, eta0, G_inf,
         eta_inf, method, beta, prestress, n_particles`` (after rattler
         removal), ``n_rattlers``, ``delta_z`` (``2 M / N' - 4``),
@@ -257,7 +267,7 @@ def response_dataset(
     """
     omega = frequency_grid(omega_min, omega_max, n_omega)
     system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
-    result = complex_shear_modulus(system, omega, method=method, tol=tol, on_failure=on_failure)
+    result = complex_shear_modulus(system, omega, method=method, tol=tol, rtol=rtol, on_failure=on_failure)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", JamrheoWarning)
         g0, eta0 = quasistatic_limits(system)
@@ -268,6 +278,8 @@ def response_dataset(
         "storage_modulus": result.storage_modulus.astype(np.float64),
         "loss_modulus": result.loss_modulus.astype(np.float64),
         "residual": result.residual.astype(np.float64),
+        "error_bound": result.error_bound.astype(np.float64),
+        "loss_error_bound": result.loss_error_bound.astype(np.float64),
         "iterations": result.iterations.astype(np.int64),
         "fallback": result.fallback.astype(np.int8),
         "solver": result.method.astype(str),
@@ -283,7 +295,7 @@ def response_dataset(
             "G0": g0, "eta0": eta0, "G_inf": g_inf, "eta_inf": eta_inf,
             "method": result.requested, "beta": float(beta), "prestress": int(bool(prestress)),
             "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
-            "delta_z": system.delta_z, "tol": float(tol),
+            "delta_z": system.delta_z, "tol": float(tol), "rtol": float("nan") if rtol is None else float(rtol),
             "G0_units": "k", "eta0_units": "k tau0",
             "linalg_backend": result.info.get("backend", ""),
         },

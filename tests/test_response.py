@@ -297,3 +297,15 @@ def test_direct_error_estimate_is_above_its_error(jammed):
         system = linear_system(jammed[1e-4], beta=beta)
         res = pipeline.response_methods.direct(system, WIDE)
         assert np.all(_errors(res.modulus, _dense_reference(system, WIDE)) <= res.error_bound)
+
+
+def test_response_dataset_records_the_error_bounds_and_rtol(jammed):
+    """The study's per-task file carries rtol and the per-frequency bounds of G* and G'' beside the residual."""
+    from pipeline.datasets import response_dataset
+
+    ds = response_dataset(jammed[1e-2], beta=1.0, omega_min=1e-5, omega_max=1e2, n_omega=12, method="krylov",
+                          rtol=1e-6)
+    assert ds.attrs["rtol"] == 1e-6 and ds.attrs["method"] == "krylov"
+    for name in ("error_bound", "loss_error_bound"):
+        assert ds[name].dims == ("omega",) and np.all(ds[name].values <= 1e-6) and ds[name].attrs["long_name"]
+    assert np.all(ds["loss_error_bound"].values >= ds["error_bound"].values)  # |G''| <= |G*|
