@@ -47,6 +47,7 @@ def wheel(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.mark.slow  # builds the wheel (pip in a subprocess)
 def test_wheel_holds_every_module_of_the_source_tree_and_nothing_else(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     modules = {n for n in names if n.endswith(".py")}
@@ -62,6 +63,7 @@ def test_wheel_holds_every_module_of_the_source_tree_and_nothing_else(wheel):
                    for n in names for part in n.split("/")[:-1]), sorted(names)
 
 
+@pytest.mark.slow  # builds the wheel (pip in a subprocess)
 def test_wheel_carries_the_default_config_licence_and_console_script(wheel):
     with zipfile.ZipFile(wheel) as z:
         names = set(z.namelist())
