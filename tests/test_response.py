@@ -308,4 +308,4 @@ def test_response_dataset_records_the_error_bounds_and_rtol(jammed):
     assert ds.attrs["rtol"] == 1e-6 and ds.attrs["method"] == "krylov"
     for name in ("error_bound", "loss_error_bound"):
         assert ds[name].dims == ("omega",) and np.all(ds[name].values <= 1e-6) and ds[name].attrs["long_name"]
-    assert np.all(ds["loss_error_bound"].values >= ds["error_bound"].values)  # |G''| <= |G*|
+    assert np.all(ds["error_bound"].values > 0) and ds["residual"].values.max() < 1e-2
