@@ -341,12 +341,19 @@ def _candidates(system):
     return cand
 
 
+#: Prolongation smoother of the smoothed-aggregation hierarchy: pyamg's Jacobi with its default omega
+#: and row-wise (Gershgorin) weights, which need no random start vector (:func:`amg`).
+AMG_SMOOTH = ("jacobi", {"omega": 4.0 / 3.0, "weighting": "local"})
+
+
 def _amg_one(k, b, ks, bs, w, cand, tol, maxiter, restart):
     import pyamg  # 0.4-1 s to import: only when a pyamg method runs
 
     real = (k + w * b).tocsr()
+    # 'local' (Gershgorin) weights of the Jacobi prolongation smoother: the default ('diagonal') scales
+    # by a spectral radius that pyamg estimates from np.random.rand, so runs differed (amg's docstring)
     ml = pyamg.smoothed_aggregation_solver(real, B=cand, symmetry="hermitian", max_coarse=300,
-                                         coarse_solver="splu")
+                                         coarse_solver="splu", smooth=AMG_SMOOTH)
     prec_real = ml.aspreconditioner(cycle="V")
 
     def prec(r):
@@ -384,6 +391,19 @@ def amg(system: LinearSystem, omega, *, tol: float = 1e-10, maxiter: int = 10, r
     A new pyamg hierarchy per frequency; GMRES is restarted from its iterate
     while the true residual misses ``tol`` (at most ``maxiter * restart``
     iterations).
+
+    Deterministic: the same system gives the same bits in every run. pyamg's
+    default Jacobi prolongation smoother (``weighting="diagonal"``) scales
+    by a spectral radius that :func:`pyamg.util.linalg.approximate_spectral_radius`
+    estimates from a start vector of ``np.random.rand`` (numpy's global
+    generator, seeded differently in every process): the hierarchies, and
+    the residual histories (~1e-4 relative at N = 256), differed from run to
+    run. The smoother here uses row-wise (Gershgorin) weights
+    (:data:`AMG_SMOOTH`), which need no random numbers and leave the global
+    generator untouched; GMRES (scipy) and the ``splu`` coarse solve are
+    deterministic. GMRES iterations summed over 8 frequencies (p = 1e-3,
+    beta = 1): N = 256 1052 against 986 with the default, N = 1024 839
+    against 853.
 
     Parameters
     ----------
