@@ -115,3 +115,54 @@ def test_spectral_bad_input(geometry, monkeypatch):
     monkeypatch.setattr(pipeline.modes, "DENSE_MAX_PARTICLES", 10)
     with pytest.raises(SolverError, match="direct"):
         spectral(system, OMEGA)
+
+
+def test_krylov_reports_the_residual_of_its_final_basis_at_every_frequency(packing_factory, monkeypatch):
+    """Frequencies that converge in an early round report the residual of the final basis, not their round's.
+
+    The basis is caught as krylov builds it; the residual ``||(K + i omega B) V y + a|| / ||a||`` is then
+    recomputed from the sparse matrices and the Galerkin solution of the final basis, at every frequency.
+    """
+    import pipeline.response_methods as rm
+
+    spaces = []
+
+    class Spy(rm._ShiftedSpace):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            spaces.append(self)
+
+    monkeypatch.setattr(rm, "_ShiftedSpace", Spy)
+    system = linear_system(packing_factory(128, 1e-3, seed=1), beta=1.0)
+    omega = np.geomspace(1e-6, 1e2, 25)
+    res = krylov(system, omega, tol=1e-10, rtol=None)
+    assert res.converged.all() and res.info["rounds"] >= 3  # several rounds: frequencies converge apart
+    space = spaces[-1]
+    y, _ = space.project(omega)
+    x = space.basis.vt[: space.basis.m].T @ y
+    r = space.k @ x + 1j * omega * (space.b @ x) + (space.ks[:, None] + 1j * omega * space.bs[:, None])
+    a_norm = np.sqrt(space.ks @ space.ks + omega**2 * (space.bs @ space.bs))
+    fresh = np.linalg.norm(r, axis=0) / a_norm
+    np.testing.assert_allclose(res.residual, fresh, rtol=1e-3, atol=1e-16)
+    # the case is one where it matters: the residuals span decades across the frequencies
+    assert fresh.max() > 10 * fresh.min()
+
+
+def test_amg_gives_the_same_bits_whatever_the_global_random_state(packing_factory):
+    """pyamg's default smoother drew a random start vector from np.random: runs differed (~1e-4 in residuals).
+
+    N = 256: below ~100 unknowns pyamg's spectral-radius estimate is exact (no random start).
+    """
+    system = linear_system(packing_factory(256, 1e-3, seed=1), beta=1.0)
+    omega = np.geomspace(1e-4, 1e1, 3)
+    runs, untouched = [], []
+    for seed in (1, 2):
+        np.random.seed(seed)
+        before = np.random.get_state()[1].copy()
+        runs.append(amg(system, omega, tol=1e-10))
+        untouched.append(np.array_equal(np.random.get_state()[1], before))
+    a, b = runs
+    assert a.converged.all()
+    assert np.array_equal(a.residual, b.residual) and np.array_equal(a.modulus, b.modulus)
+    assert np.array_equal(a.iterations, b.iterations)
+    assert all(untouched)  # nor does it move the user's generator
