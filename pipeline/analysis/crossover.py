@@ -352,7 +352,7 @@ def no_sliding_viscosity(packing_or_system, *, penalty=1e6, tol=1e-12, max_iter=
         if residual < tol:
             break
         lam += penalty * sliding
-    eta = float(normal @ normal) / system.volume
+    eta = float(np.sum(normal * normal)) / system.volume   # numpy's sum, not BLAS ddot: the same on every CPU
     if residual > 1e-8:   # the multipliers diverge or stall: no field without sliding exists
         logger.warning("no_sliding_viscosity: no field without sliding (residual %.2g): eta_inf grows ~ beta",
                        residual)

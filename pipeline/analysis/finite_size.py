@@ -70,6 +70,7 @@ from pipeline.analysis.stats import (
     fit_power_law,
     mean_sem,
     resample_packings,
+    weighted_line,
 )
 from pipeline.analysis.variants import VariantTable, fit_with_systematics, run_variants, variant_grid
 from pipeline.errors import AnalysisError, JamrheoError
@@ -80,7 +81,8 @@ __all__ = [
     "QUANTITIES", "SIZE_ANALYSES", "SizeExponents", "size_exponents", "FiniteSizeCollapse", "finite_size_collapse",
     "ExtrapolationForm", "Extrapolation", "extrapolate", "PlainAnswer", "plain_answer", "EXTRAPOLATION_OMEGA",
     "EXTRAPOLATION_OMEGA_VARIANTS", "BAD_FIT_P", "FORMS_AGREE_SIGMA", "ANSWER_SIGMA", "ANSWER_RESOLUTION",
-    "SLOPE_X_MIN", "SLOPE_X_MIN_VARIANTS", "COLLAPSE_DEX_TOLERANCE", "dex_deviation",
+    "SLOPE_X_MIN", "SLOPE_X_MIN_VARIANTS", "LARGEST_SIZE_WEIGHT", "JACKKNIFE_MAX_PACKINGS", "jackknife_stratified",
+    "without_packing", "COLLAPSE_DEX_TOLERANCE", "dex_deviation",
 ]
 
 #: The exponents measured at every size (the names of ``summary.json``'s ``by_size`` entries).
@@ -111,6 +113,8 @@ ANSWER_SIGMA = 2.0
 #: A "yes" needs the limit's error at or below this: the precision (+-0.05) to which the paper quotes its
 #: exponents; a larger error consistent with the target is "not decided".
 ANSWER_RESOLUTION = 0.05
+#: A size carrying more than this fraction of the weight of x_inf makes the "limit" that size's value.
+LARGEST_SIZE_WEIGHT = 0.5
 #: The large-p N^2 slope of N Delta z is fitted over p N^2 >= this (main window) ...
 SLOPE_X_MIN = 100.0
 #: ... and over these windows for its systematic error.
@@ -152,12 +156,24 @@ class SizeExponents:
     results: dict
     failures: dict
     seconds: dict
+    jackknife: dict = field(default_factory=dict)
 
     def estimate(self, name) -> Estimate:
-        """The :class:`Estimate` of quantity ``name`` (:data:`QUANTITIES`); NaN when its analysis failed."""
+        """The :class:`Estimate` of quantity ``name`` (:data:`QUANTITIES`); NaN when its analysis failed.
+
+        Where a jackknife was run (``jackknife[name]`` = (bootstrap error, jackknife error)),
+        the statistical part is the larger of the two.
+        """
         analysis, attr = _SOURCES[name]
         r = self.results.get(analysis)
-        return NAN_ESTIMATE if r is None else getattr(r, attr)
+        if r is None:
+            return NAN_ESTIMATE
+        e = getattr(r, attr)
+        boot, jack = self.jackknife.get(name, (float("nan"), float("nan")))
+        if math.isfinite(jack) and not (jack <= e.error_statistical):
+            total = math.hypot(jack, e.error_systematic) if math.isfinite(e.error_systematic) else jack
+            return Estimate(e.value, total, jack, e.error_systematic)
+        return e
 
     def reason(self, name) -> str:
         """Why quantity ``name`` has no value ("" when it has one)."""
@@ -186,9 +202,70 @@ def _spectrum(dos, gstar):
     return dos
 
 
+def without_packing(ds, pressure_index, packing):
+    """``ds`` with packing ``packing`` at pressure ``pressure_index`` blanked (NaN): the analyses then ignore it."""
+    if ds is None:
+        return None
+    out = ds.copy(deep=True)
+    for name in list(out.variables):
+        v = out[name]
+        if "pressure" in v.dims and "packing" in v.dims and v.dtype.kind == "f":
+            sel = {"pressure": pressure_index, "packing": packing}
+            out[name] = v.copy(data=np.array(v.values))
+            out[name][sel] = np.nan
+    return out
+
+
+def jackknife_stratified(replicates) -> float:
+    """The delete-one jackknife error of a stratified sample: sqrt(sum_h (n_h - 1)/n_h sum_i (t_hi - t_h.)^2).
+
+    ``replicates``: ``{stratum: [estimate with packing i of the stratum left out, ...]}`` (NaN: a failed
+    refit, dropped). For one stratum this is the textbook sqrt((n - 1)/n sum (t_i - t_.)^2).
+
+    Examples
+    --------
+    >>> x = np.array([1.0, 2.0, 4.0, 7.0])
+    >>> loo = [(x.sum() - xi) / 3 for xi in x]               # the mean with x_i left out
+    >>> bool(np.isclose(jackknife_stratified({0: loo}), x.std(ddof=1) / 2))   # = the standard error of the mean
+    True
+    """
+    var = 0.0
+    for values in replicates.values():
+        t = np.asarray(values, float)
+        t = t[np.isfinite(t)]
+        if t.size > 1:
+            var += (t.size - 1) / t.size * float(np.sum((t - t.mean()) ** 2))
+    return math.sqrt(var) if var > 0 else float("nan")
+
+
+#: Sizes with at most this many packings per pressure get a jackknife error beside the bootstrap one.
+JACKKNIFE_MAX_PACKINGS = 8
+
+
+def _jackknife(jobs, gstar, dos, n_particles, beta):
+    """``{quantity: jackknife error}`` of the main fits of one size (packings left out one at a time)."""
+    base = gstar if gstar is not None else dos
+    n_p, n_k = base.sizes["pressure"], base.sizes["packing"]
+    valid = np.isfinite(base["delta_z"].transpose("pressure", "packing").values) if "delta_z" in base.variables \
+        else np.ones((n_p, n_k), bool)
+    reps = {q: {} for q in _SOURCES}
+    for h in range(n_p):
+        for k in np.flatnonzero(valid[h]):
+            g, d = without_packing(gstar, h, int(k)), without_packing(dos, h, int(k))
+            for analysis, fit in jobs.items():
+                try:
+                    r = fit(g, d)
+                except JamrheoError:
+                    r = None
+                for q, (a, attr) in _SOURCES.items():
+                    if a == analysis:
+                        reps[q].setdefault(h, []).append(float("nan") if r is None else getattr(r, attr).value)
+    return {q: jackknife_stratified(r) for q, r in reps.items() if r}
+
+
 def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), s_max=(0.1, 0.03),
                    delta_z=("z-4", "z-z_iso"), pressures=PRESSURE_SUBSETS, n_bootstrap=100, seed=0,
-                   beta=1.0, analyses=SIZE_ANALYSES) -> SizeExponents:
+                   beta=1.0, analyses=SIZE_ANALYSES, jackknife_max_packings=JACKKNIFE_MAX_PACKINGS) -> SizeExponents:
     """The exponents of one size with statistical and systematic errors (the reproduction's analyses).
 
     Parameters
@@ -208,6 +285,11 @@ def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), 
         Bootstrap over packings of the main fits.
     analyses : sequence
         The analyses to run (:data:`SIZE_ANALYSES`); the others are "not run".
+    jackknife_max_packings : int
+        With at most this many packings per pressure a bootstrap has few
+        distinct resamples: the main fits are also jackknifed (each packing
+        left out in turn, :func:`jackknife_stratified`) and the larger of the
+        two errors is the statistical one (:attr:`SizeExponents.jackknife`).
 
     Returns
     -------
@@ -248,7 +330,28 @@ def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), 
             continue
         results[name], failures[name], seconds[name] = _attempt(fn)
         logger.info("N = %d, %s: %s (%.1f s)", n_particles, name, failures[name] or "ok", seconds[name])
-    return SizeExponents(int(n_particles), results, failures, seconds)
+    jack = {}
+    base = gstar if gstar is not None else dos
+    if base is not None and "packing" in base.dims and 1 < base.sizes["packing"] <= jackknife_max_packings:
+        main = {"delta_z": lambda g, d: delta_z_scaling(g, beta=beta, definition=dzd[0], pressures=ps[0],
+                                                        n_bootstrap=0),
+                "collapse": lambda g, d: collapse_exponents(g, beta=beta, omega_max=om[0], distance=dzd[0],
+                                                            pressures=ps[0], n_bootstrap=0),
+                "collapse_sqrtp": lambda g, d: collapse_exponents(g, beta=beta, omega_max=om[0], distance="sqrt_p",
+                                                                  pressures=ps[0], n_bootstrap=0),
+                "dos": lambda g, d: dos_collapse(_spectrum(d, g), beta=beta, s_max=sm[0], distance=dzd[0],
+                                                 pressures=ps[0], n_bootstrap=0),
+                "dos_sqrtp": lambda g, d: dos_collapse(_spectrum(d, g), beta=beta, s_max=sm[0], distance="sqrt_p",
+                                                       pressures=ps[0], n_bootstrap=0)}
+        main = {a: f for a, f in main.items() if results.get(a) is not None}
+        t0 = time.perf_counter()
+        errors = _jackknife(main, gstar, dos, n_particles, beta)
+        for q, err in errors.items():
+            a, attr = _SOURCES[q]
+            jack[q] = (float(getattr(results[a], attr).error_statistical), err)
+        logger.info("N = %d: jackknife of %d fits over %d packings (%.1f s)", n_particles, len(main),
+                    int(base.sizes["packing"]), time.perf_counter() - t0)
+    return SizeExponents(int(n_particles), results, failures, seconds, jack)
 
 
 # --------------------------------------------------------------------------- N Delta z against p N^2
@@ -487,6 +590,7 @@ class ExtrapolationForm:
     chi2: float
     dof: int
     p_value: float
+    weights: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -496,8 +600,11 @@ class Extrapolation:
     ``value``: the main form's limit, ``error_statistical`` its fit error,
     ``error_systematic`` the largest deviation of the other forms' limits.
     ``decided`` is False (``reason`` says why) with fewer than three sizes, a
-    bad main fit (chi-square p-value below :data:`BAD_FIT_P`) or forms that
-    disagree by more than :data:`FORMS_AGREE_SIGMA` combined standard errors.
+    bad main fit (chi-square p-value below :data:`BAD_FIT_P`), forms that
+    disagree by more than :data:`FORMS_AGREE_SIGMA` combined standard errors,
+    a largest size carrying more than :data:`LARGEST_SIZE_WEIGHT` of the
+    weight of x_inf (``weights``), or no resolved drift (then the number is
+    :attr:`label`: the largest size's value, not a limit).
     ``drift`` is the main form's amplitude a (x changes with N when it differs
     from zero by more than two errors). ``sizes``/``values`` are the sizes
     used and their estimates; ``excluded`` the sizes left out, with reasons.
@@ -514,6 +621,27 @@ class Extrapolation:
     method: str
 
     @property
+    def weights(self) -> dict:
+        """``{N: c_N}``: the weight of each size in the main form's x_inf (they sum to one)."""
+        return {n: c for n, c in zip(self.sizes, self.forms[0].weights)} if self.forms else {}
+
+    @property
+    def largest_size_value(self) -> bool:
+        """Whether the "limit" is the largest size's value: it carries over half the weight, or no drift is resolved."""
+        w = self.weights
+        return bool(w) and (w[max(w)] > LARGEST_SIZE_WEIGHT or not self.drifts)
+
+    @property
+    def label(self) -> str:
+        """What the number is: "N -> infinity limit" or "the N = <largest> value, no resolved drift"."""
+        if not self.forms:
+            return "not computed"
+        if self.largest_size_value:
+            return (f"the N = {max(self.sizes)} value, no resolved drift" if not self.drifts else
+                    f"the N = {max(self.sizes)} value (it carries {self.weights[max(self.sizes)]:.0%} of the weight)")
+        return "N -> infinity limit"
+
+    @property
     def drift(self) -> Estimate:
         """The amplitude a of the main form (NaN without a fit)."""
         return self.forms[0].amplitude if self.forms else NAN_ESTIMATE
@@ -526,18 +654,34 @@ class Extrapolation:
 
 
 def _linear_fit(t, y, e, omega):
-    """Weighted least squares y = x_inf + a t (errors scaled by sqrt(chi2/dof) when that exceeds one)."""
+    """Weighted least squares y = x_inf + a t (errors scaled by sqrt(chi2/dof) when that exceeds one).
+
+    Closed-form 2 x 2 normal equations (no BLAS call: bit-reproducible).
+    ``weights``: x_inf = sum_i c_i y_i with c_i = w_i (S_tt - S_t t_i) / det,
+    which sum to one; a size with c_i > 1/2 decides the "limit" alone.
+
+    Examples
+    --------
+    >>> f = _linear_fit(np.array([1.0, 0.5, 0.25]), np.array([3.0, 2.5, 2.25]), np.ones(3), 1.0)
+    >>> round(f.limit.value, 12), round(f.amplitude.value, 12), round(sum(f.weights), 12)
+    (2.0, 1.0, 1.0)
+    """
     w = 1.0 / e**2
-    A = np.stack([np.ones_like(t), t], axis=1)
-    cov = np.linalg.pinv(A.T @ (A * w[:, None]))
-    coef = cov @ (A.T @ (w * y))
+    line = weighted_line(t, y, w)
+    if line is None:
+        nan = float("nan")
+        return ExtrapolationForm(float(omega), NAN_ESTIMATE, NAN_ESTIMATE, nan, int(t.size - 2), nan,
+                                 tuple(nan for _ in t))
+    x_inf, a, var_x, var_a, chi2 = line
     dof = t.size - 2
-    chi2 = float(np.sum(w * (y - A @ coef) ** 2))
     scale = max(1.0, chi2 / dof) if dof > 0 else 1.0
-    err = np.sqrt(np.diag(cov) * scale)
+    err = (math.sqrt(var_x * scale), math.sqrt(var_a * scale))
     p = float(chi2_distribution.sf(chi2, dof)) if dof > 0 else float("nan")
-    return ExtrapolationForm(float(omega), Estimate(float(coef[0]), float(err[0])),
-                             Estimate(float(coef[1]), float(err[1])), chi2, int(dof), p)
+    # x_inf = sum_i c_i y_i: c_i = w_i (S_tt - S_t t_i) / det, with det = S S_tt - S_t^2 = S_tt / var_x
+    s0, st, stt = float(np.sum(w)), float(np.sum(w * t)), float(np.sum(w * t * t))
+    weights = tuple(float(c) for c in w * (stt - st * t) / (s0 * stt - st * st))
+    return ExtrapolationForm(float(omega), Estimate(float(x_inf), err[0]), Estimate(float(a), err[1]), chi2,
+                             int(dof), p, weights)
 
 
 def extrapolate(name, estimates, *, omega=EXTRAPOLATION_OMEGA, variant_omegas=EXTRAPOLATION_OMEGA_VARIANTS,
@@ -598,6 +742,13 @@ def extrapolate(name, estimates, *, omega=EXTRAPOLATION_OMEGA, variant_omegas=EX
     elif main.p_value < bad_fit_p:
         why.append(f"the main fit (omega = {omega:g}) is bad: chi2 = {main.chi2:.3g} for {main.dof} degrees of "
                    f"freedom, p = {main.p_value:.2g} < {bad_fit_p:g}")
+    weights = dict(zip(sizes, main.weights))
+    if weights and weights[max(weights)] > LARGEST_SIZE_WEIGHT:
+        why.append(f"the largest size N = {max(weights)} carries {weights[max(weights)]:.0%} of the weight of "
+                   f"x_inf (more than {LARGEST_SIZE_WEIGHT:.0%}): the number is that size's value, not a limit")
+    a = main.amplitude
+    if not (math.isfinite(a.error) and a.error > 0 and abs(a.value) > 2 * a.error):
+        why.append(f"no drift with N resolved (a = {a.value:.3g} ± {a.error:.2g}): the fit does not test its form")
     for f in forms[1:]:
         z = abs(f.limit.value - main.limit.value) / math.hypot(f.limit.error, main.limit.error)
         if z > agree_sigma:

@@ -57,7 +57,8 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "CollapseResult", "collapse_exponents", "rescale_gstar", "QuasistaticScaling", "quasistatic_scaling",
-    "DeltaZScaling", "delta_z_scaling", "LossModulusSlope", "critical_loss_slope", "BetaZeroCheck",
+    "DeltaZScaling", "delta_z_scaling", "COMPONENTS", "paired_difference", "LossModulusSlope", "critical_loss_slope",
+    "BetaZeroCheck",
     "beta_zero_check",
 ]
 
@@ -68,8 +69,10 @@ __all__ = [
 class CollapseResult:
     """Critical collapse of G*(omega) (sec. III B).
 
-    ``quality`` is the Houdayer-Hartmann S at the optimum (G' and G'' jointly);
-    ``bootstrap`` holds the (mu, lambda) replicates; ``distance`` says how the
+    ``quality`` is the Houdayer-Hartmann S at the optimum (of G' and G''
+    jointly, or of the one ``component``); ``bootstrap`` holds the (mu,
+    lambda) replicates that succeeded, ``replicates`` all of them in the order
+    of the resamples (NaN rows: failed), so that two components can be paired; ``distance`` says how the
     distance to jamming was measured (:data:`pipeline.analysis.selection.DISTANCES`:
     with ``"sqrt_p"`` the exponents are those of ``(p/k)^(1/2)``), ``pressures``
     the pressure subset; ``variants`` the analysis variants behind the
@@ -90,6 +93,9 @@ class CollapseResult:
     distance: str = "z-4"
     pressures: str = "all"
     variants: VariantTable | None = field(default=None, repr=False)
+    component: str = "both"
+    replicates: np.ndarray | None = field(default=None, repr=False)
+    landscape: xr.DataArray | None = field(default=None, repr=False)
 
 
 def _valid_packings(arr):
@@ -117,21 +123,24 @@ def _ensemble_means(values, idx):
     return np.array([m for m, _ in stats]), np.array([e for _, e in stats])
 
 
-def _gstar_family(omega, gp, gpp, dist, idx, floor):
-    """The ensemble-mean G', G'' curves (log10) as one :class:`ScalingFamily` and the mean distances."""
-    m1, s1 = _ensemble_means(gp, idx)
-    m2, s2 = _ensemble_means(gpp, idx)
+#: The parts of G* a collapse can fit (:func:`collapse_exponents`): both, G' alone or G'' alone.
+COMPONENTS = {"both": ("storage", "loss"), "storage": ("storage",), "loss": ("loss",)}
+
+
+def _gstar_family(omega, parts, dist, idx, floor):
+    """The ensemble-mean curves (log10) of ``parts`` (G', G'' arrays) as one :class:`ScalingFamily`, mean distances."""
+    stats = [_ensemble_means(v, idx) for v in parts]
     mdist = np.array([np.nanmean(dist[a][i]) if i.size else np.nan for a, i in enumerate(idx)])
-    lw = np.broadcast_to(np.log10(omega), m1.shape)
-    fam = ScalingFamily(np.stack([lw, lw]), np.stack([_log10_positive(m1), _log10_positive(m2)]),
-                        np.stack([_log_error(m1, s1, floor), _log_error(m2, s2, floor)]))
+    lw = np.broadcast_to(np.log10(omega), stats[0][0].shape)
+    fam = ScalingFamily(np.stack([lw] * len(parts)), np.stack([_log10_positive(m) for m, _ in stats]),
+                        np.stack([_log_error(m, e, floor) for m, e in stats]))
     return fam, mdist
 
 
 def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstrap=100, seed=0, distance="z-4",
                        pressures="all", mu_grid=None, lambda_grid=None, relative_error_floor=0.01, min_overlap=0.5,
                        max_quality=10.0, min_points_per_curve=3, regrid=True, grid_radius=3,
-                       xatol=1e-4) -> CollapseResult:
+                       xatol=1e-4, component="both", landscape_grid=None) -> CollapseResult:
     """Fit mu and lambda of the critical scaling ansatz of G*(omega) (sec. III B).
 
     The ansatz ``G*/k = Delta z^mu  G*(omega tau0 / Delta z^lambda)`` is tested by
@@ -140,7 +149,7 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     (ensemble means over packings, ``Delta z`` the ensemble mean), for
     ``0 < omega tau0 < omega_max``. The objective is the Houdayer-Hartmann
     quality S (:mod:`pipeline.analysis.collapse`) of the G' and G'' families together
-    (their residual terms are pooled). Errors of the log ordinates are the
+    (their residual terms are pooled), or of one of them (``component``). Errors of the log ordinates are the
     standard errors of the ensemble means, at least ``relative_error_floor``.
     The minimum is located on the grid ``mu_grid x lambda_grid`` (one batched
     evaluation) and refined by Nelder-Mead; bootstrap replicates (packings
@@ -176,6 +185,13 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     xatol : float
         Nelder-Mead's tolerance in the exponents (bootstrap replicates use ten
         times it: their spread, not their last digit, is the error).
+    component : {"both", "storage", "loss"}
+        Collapse G' and G'' together (the paper's single (mu, lambda)), G'
+        alone or G'' alone. The bootstrap resamples do not depend on it (the
+        same packings are valid for every component), so replicate ``i`` of
+        two components is the same resample (:attr:`CollapseResult.replicates`).
+    landscape_grid : (mu values, lambda values), optional
+        Also evaluate S on this grid (:attr:`CollapseResult.landscape`, for the figure of S(mu, lambda)).
 
     Returns
     -------
@@ -191,6 +207,9 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
         Best S above ``max_quality``.
     """
     require_variables(gstar, ("storage_modulus", "loss_modulus"), "collapse_exponents")
+    if component not in COMPONENTS:
+        raise AnalysisError(f"collapse_exponents: component must be one of {', '.join(COMPONENTS)}, "
+                            f"got {component!r}")
     ds = select_beta(gstar, beta).transpose("pressure", "packing", "omega")
     ds = ds.isel(pressure=np.flatnonzero(pressure_subset(ds["pressure"].values, pressures)))
     omega = ds["omega"].values.astype(float)
@@ -202,12 +221,13 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     gpp = ds["loss_modulus"].values[..., win]
     dist = distance_to_jamming(ds, distance)
     valid = _valid_packings(gp) & _valid_packings(gpp) & np.isfinite(dist)
+    parts = [{"storage": gp, "loss": gpp}[c] for c in COMPONENTS[component]]
     mu_grid = np.linspace(0.2, 2.6, 13) if mu_grid is None else np.asarray(mu_grid, float)
     lambda_grid = np.linspace(0.6, 4.0, 18) if lambda_grid is None else np.asarray(lambda_grid, float)
 
     def prepared(idx):
         """The rescalable family of the ensemble idx and the log10 of its mean distances."""
-        fam, mdist = _gstar_family(omega, gp, gpp, dist, idx, relative_error_floor)
+        fam, mdist = _gstar_family(omega, parts, dist, idx, relative_error_floor)
         with np.errstate(invalid="ignore", divide="ignore"):
             ld = np.where(mdist > 0, np.log10(np.where(mdist > 0, mdist, 1.0)), np.nan)
         keep = np.isfinite(ld)
@@ -220,8 +240,8 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
         return objective_value(Terms(chi2.sum(-1), n_terms.sum(-1), n_points.sum(-1)), min_overlap)
 
     idx0 = resample_packings(valid, None)
-    fam0, mdist0 = _gstar_family(omega, gp, gpp, dist, idx0, relative_error_floor)   # for the checks
-    per_curve = fam0.valid.sum(axis=-1).min(axis=0)          # points of the poorer of G', G'' per pressure
+    fam0, mdist0 = _gstar_family(omega, parts, dist, idx0, relative_error_floor)   # for the checks
+    per_curve = fam0.valid.sum(axis=-1).min(axis=0)          # points of the poorer component per pressure
     usable = np.isfinite(mdist0) & (mdist0 > 0) & (per_curve >= min_points_per_curve)
     if usable.sum() < 2:
         raise AnalysisError(f"collapse_exponents needs at least two pressures with {min_points_per_curve} "
@@ -233,14 +253,25 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
         return Terms(chi2.sum(-1), n_terms.sum(-1), n_points.sum(-1))
 
     best = minimise_collapse(terms_of, (mu_grid, lambda_grid), min_overlap=min_overlap, xatol=xatol)
-    check_inside_grid(best.params, (mu_grid, lambda_grid), ("mu", "lambda"), "G*")
+    landscape = None
+    if landscape_grid is not None:
+        lm, ll = (np.asarray(g, float) for g in landscape_grid)
+        mesh = np.stack([m.ravel() for m in np.meshgrid(lm, ll, indexing="ij")], axis=1)
+        vals = np.concatenate([np.asarray(objective_value(terms_of(mesh[c:c + 64]), min_overlap), float).reshape(-1)
+                               for c in range(0, len(mesh), 64)])
+        landscape = xr.DataArray(vals.reshape(lm.size, ll.size), dims=("mu", "lambda"),
+                                 coords={"mu": lm, "lambda": ll},
+                                 attrs={"long_name": f"Houdayer-Hartmann S of the {component} collapse", "units": "1"})
+    what = {"both": "G*", "storage": "G'", "loss": "G''"}[component]
+    check_inside_grid(best.params, (mu_grid, lambda_grid), ("mu", "lambda"), what)
     if best.quality > max_quality:
-        raise CollapseError(f"G* does not collapse: best Houdayer-Hartmann quality S = {best.quality:.3g} "
+        raise CollapseError(f"{what} does not collapse: best Houdayer-Hartmann quality S = {best.quality:.3g} "
                             f"> {max_quality:g} at mu = {best.params[0]:.3g}, lambda = {best.params[1]:.3g}")
     # bootstrap: all replicates minimised together (a local grid around the optimum, then compass search)
     rng = as_generator(seed)
     reps_in = [prepared(resample_packings(valid, rng)) for _ in range(n_bootstrap)]
     minima = iter(())
+    replicates = np.full((n_bootstrap, 2), np.nan)
     if reps_in:
         stack = ScalingFamily.stack([r[0] for r in reps_in])
         lds = np.stack([r[1] for r in reps_in])
@@ -251,8 +282,11 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
         params, values = minimise_batch(batch, (mu_grid, lambda_grid), np.tile(best.params, (n_bootstrap, 1)),
                                         radius=grid_radius if regrid else 0, min_step=10 * xatol)
         minima = replicate_minima(params, values)
+        inside = np.all((params >= [mu_grid[0], lambda_grid[0]]) & (params <= [mu_grid[-1], lambda_grid[-1]]), axis=1)
+        kept = inside & (values <= max_quality)   # bootstrap_collapse's rule, kept in the order of the resamples
+        replicates[kept] = params[kept]
     reps, failed = bootstrap_collapse(lambda _rng: next(minima), n_bootstrap, rng, max_quality,
-                                      (mu_grid, lambda_grid), "G*")
+                                      (mu_grid, lambda_grid), what)
     mu, lam = best.params
     res = CollapseResult(
         mu=bootstrap_estimate(mu, reps[:, 0]), lambda_=bootstrap_estimate(lam, reps[:, 1]),
@@ -260,10 +294,35 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
         n_terms=best.terms.n_terms, n_points=best.terms.n_points, beta=float(beta), omega_max=float(omega_max),
         delta_z=xr.DataArray(mdist, dims="pressure", coords={"pressure": ds["pressure"].values},
                              attrs={"units": "1", "long_name": f"ensemble mean distance to jamming ({distance})"}),
-        bootstrap=reps, n_failed_replicates=failed, distance=distance, pressures=pressures)
-    logger.info("G* collapse (%s, %s, omega < %g): mu = %s, lambda = %s, Delta = %s, S = %.3g", distance, pressures,
-                omega_max, res.mu, res.lambda_, res.Delta, res.quality)
+        bootstrap=reps, n_failed_replicates=failed, distance=distance, pressures=pressures, component=component,
+        replicates=replicates, landscape=landscape)
+    logger.info("%s collapse (%s, %s, omega < %g): mu = %s, lambda = %s, Delta = %s, S = %.3g", what, distance,
+                pressures, omega_max, res.mu, res.lambda_, res.Delta, res.quality)
     return res
+
+
+def paired_difference(a: CollapseResult, b: CollapseResult, index=1) -> Estimate:
+    """``a - b`` of one exponent (``index`` 0: mu, 1: lambda) of two collapses of the same resamples.
+
+    The error is the standard deviation of the replicate differences over the
+    resamples that succeeded in both (:attr:`CollapseResult.replicates`): the
+    two fits share the packings, so their errors are correlated and a
+    quadrature sum would be wrong.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> r = CollapseResult(*(Estimate(1.0, 0.1),) * 3, 1.0, 1, 1, 1.0, 0.3, None, np.zeros((0, 2)))
+    >>> a = dataclasses.replace(r, lambda_=Estimate(2.0, 0.1), replicates=np.array([[1, 2.1], [1, 1.9], [1, np.nan]]))
+    >>> b = dataclasses.replace(r, lambda_=Estimate(1.5, 0.1), replicates=np.array([[1, 1.6], [1, 1.5], [1, 1.5]]))
+    >>> e = paired_difference(a, b); round(e.value, 12), round(e.error, 12)
+    (0.5, 0.070710678119)
+    """
+    va = (a.mu, a.lambda_)[index].value
+    vb = (b.mu, b.lambda_)[index].value
+    if a.replicates is None or b.replicates is None or a.replicates.shape != b.replicates.shape:
+        return Estimate(va - vb, float("nan"))
+    return bootstrap_estimate(va - vb, a.replicates[:, index] - b.replicates[:, index])
 
 
 def rescale_gstar(gstar: xr.Dataset, mu: float, lambda_: float, *, beta=1.0) -> xr.Dataset:

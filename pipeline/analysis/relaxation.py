@@ -57,7 +57,8 @@ class PronySeries:
     def relaxation_modulus(self, t):
         """``G_r(t) = G_e + sum_k g_k exp(-z_k t)`` at times ``t`` (in tau0, t > 0)."""
         t = np.asarray(t, float)
-        return self.G_e + np.exp(-np.multiply.outer(t, self.rates)) @ self.moduli
+        # elementwise product and numpy's sum, not a BLAS product: bit-identical on every CPU
+        return self.G_e + np.sum(np.exp(-np.multiply.outer(t, self.rates)) * self.moduli, axis=-1)
 
     def complex_modulus(self, omega):
         """``G*(omega)`` of the series (equal to :func:`complex_modulus_from_modes` of its modes)."""
@@ -143,9 +144,9 @@ def prony_series(eigenrate, mode_viscosity, *, volume, tol=4e-16) -> PronySeries
         out, der = np.empty_like(z), np.empty_like(z)
         for c in range(0, z.size, 256):
             r = 1.0 / (s - z[c:c + 256, None])
-            out[c:c + 256] = r @ a
+            out[c:c + 256] = np.sum(r * a, axis=-1)   # not BLAS: bit-identical on every CPU
             if slope:
-                der[c:c + 256] = (r * r) @ a
+                der[c:c + 256] = np.sum((r * r) * a, axis=-1)
         return (out, der) if slope else out
 
     # on (s_k, s_k+1), H(-z) increases from -inf (z -> s_k+) to +inf (z -> s_k+1-). Newton steps on

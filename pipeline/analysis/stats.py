@@ -33,7 +33,7 @@ from pipeline.errors import AnalysisError
 __all__ = [
     "LN10", "Estimate", "NAN_ESTIMATE", "bootstrap_estimate", "combine_errors", "as_generator",
     "resample_packings", "mean_sem",
-    "PowerLawFit", "fit_power_law", "local_log_slope", "slope_window", "spearman",
+    "PowerLawFit", "fit_power_law", "weighted_line", "local_log_slope", "slope_window", "spearman",
 ]
 
 #: ln 10: the error of log10(y) is (dy / y) / LN10.
@@ -217,21 +217,44 @@ def fit_power_law(x, y, dy=None, *, window=(0.0, np.inf), min_points=3) -> Power
                             f"[{window[0]:g}, {window[1]:g}], got {int(keep.sum())}")
     lx, ly = np.log(x[keep]), np.log(y[keep])
     sig = dy[keep] / y[keep] if have_errors else np.ones(lx.size)
-    w = 1.0 / sig**2
-    A = np.stack([np.ones_like(lx), lx], axis=1)
-    cov = np.linalg.inv(A.T @ (A * w[:, None]))
-    coef = cov @ (A.T @ (w * ly))
-    resid = ly - A @ coef
+    line = weighted_line(lx, ly, 1.0 / sig**2)
+    if line is None:
+        raise AnalysisError(f"power-law fit: the {int(keep.sum())} points in the window share one x")
+    intercept, slope, var_i, var_s, chi2_sum = line
     dof = lx.size - 2
-    chi2 = float(np.sum(w * resid**2) / dof) if dof > 0 else float("nan")
+    chi2 = chi2_sum / dof if dof > 0 else float("nan")
     if have_errors:
         scale = max(1.0, chi2) if dof > 0 else 1.0
     else:
         scale = chi2 if dof > 0 else float("nan")
-    err = np.sqrt(np.diag(cov) * scale)
-    amp = math.exp(coef[0])
-    return PowerLawFit(Estimate(float(coef[1]), float(err[1])), Estimate(amp, amp * float(err[0])),
+    amp = math.exp(intercept)
+    return PowerLawFit(Estimate(slope, math.sqrt(var_s * scale)), Estimate(amp, amp * math.sqrt(var_i * scale)),
                        chi2, int(lx.size), (float(window[0]), float(window[1])))
+
+
+def weighted_line(x, y, w):
+    """Weighted least squares ``y = a + b x``: ``(a, b, var a, var b, chi2)``, or None when all x coincide.
+
+    Closed-form sums (numpy's pairwise summation, no BLAS call): BLAS kernels
+    differ between CPUs (OpenBLAS picks one per processor, with or without
+    FMA), and a matrix product here made every re-analysis on another machine
+    differ in the last digits (issue 20, "Reproducible bytes").
+
+    Examples
+    --------
+    >>> a, b, va, vb, chi2 = weighted_line(np.array([0.0, 1.0, 2.0]), np.array([1.0, 3.0, 5.0]), np.ones(3))
+    >>> float(a), float(b), round(float(chi2), 12)
+    (1.0, 2.0, 0.0)
+    """
+    x, y, w = (np.asarray(v, float) for v in (x, y, w))
+    s0, sx, sxx = float(np.sum(w)), float(np.sum(w * x)), float(np.sum(w * x * x))
+    sy, sxy = float(np.sum(w * y)), float(np.sum(w * x * y))
+    det = s0 * sxx - sx * sx
+    if not det > 1e-300 * max(s0 * sxx, 1e-300):
+        return None
+    a, b = (sxx * sy - sx * sxy) / det, (s0 * sxy - sx * sy) / det
+    chi2 = float(np.sum(w * (y - a - b * x) ** 2))
+    return a, b, sxx / det, s0 / det, chi2
 
 
 def local_log_slope(y, x=None, dim=None):

@@ -1,0 +1,279 @@
+r"""What counts as a contact: Delta z against the contact threshold, and the weakest contacts and gaps.
+
+Near jamming Delta z is a small difference of two large numbers (z and 4), so
+it depends on how many weak contacts the packing has. The rule of the
+datasets is: a contact is an overlap delta_ij = rho_i + rho_j - r_ij > 0 in a
+packing whose force residual max_i |F_i| / <f> is below 1e-10
+(:func:`pipeline.jamming.make_packing`), rattlers (fewer than 3 contacts,
+removed iteratively) excluded. :func:`contact_threshold_sensitivity`
+recounts the contacts of the same packings with the stricter rules
+
+* overlap ``delta > t <delta>`` for ``t`` in :data:`OVERLAP_THRESHOLDS`, and
+* force ``f > f_min <f>`` for ``f_min`` in :data:`FORCE_THRESHOLDS`
+  (for the harmonic contact ``f = k delta``: the same rule in other units,
+  listed because other codes state it in forces),
+
+the rattlers removed again for each rule, and records the distribution of
+the smallest overlaps and of the smallest gaps ``g = r_ij - rho_i - rho_j > 0``
+(both in units of ``<delta>``): :func:`weak_contact_distribution`.
+
+The packings are one per pressure (and size), the packing index 0 of the
+study's ensemble: :func:`sample_packings` copies them from the study's
+packing task files when those exist, and otherwise makes them again with
+:func:`pipeline.jamming.make_packing` from the study's own seeds
+(:func:`pipeline.tasks.plan_tasks`); each is checked against the Delta z and
+phi that the merged dataset stores for the same packing, and the report says
+whether it matched.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from scipy.spatial import cKDTree
+
+from pipeline.analysis.stats import Estimate
+from pipeline.errors import AnalysisError
+from pipeline.packing import DIM, contact_state, remove_rattlers, validate_geometry
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "OVERLAP_THRESHOLDS", "FORCE_THRESHOLDS", "SAMPLE_DIR", "ContactThresholds", "contact_threshold_sensitivity",
+    "weak_contact_distribution", "delta_z_at_threshold", "sample_packings", "sample_path",
+]
+
+#: Overlap thresholds t / <delta> of issue 23 (0: the datasets' own rule, overlap > 0).
+OVERLAP_THRESHOLDS = (0.0, 1e-4, 1e-3, 1e-2)
+#: Force thresholds f / <f> (harmonic contacts: f = k delta).
+FORCE_THRESHOLDS = (1e-4, 1e-3)
+#: Where a study's sample packings live (under its results directory).
+SAMPLE_DIR = "packings_sample"
+
+
+def delta_z_at_threshold(i, j, strength, n, threshold):
+    """Delta z = z - 4 of the contacts whose ``strength`` exceeds ``threshold``, rattlers removed again.
+
+    Parameters
+    ----------
+    i, j : int arrays
+        The overlapping pairs (all of them, rattlers included).
+    strength : float array
+        Overlap or force of each pair.
+    n : int
+        Number of particles N.
+    threshold : float
+        Contacts with ``strength > threshold`` count.
+
+    Returns
+    -------
+    (delta_z, n_nonrattlers)
+
+    Examples
+    --------
+    >>> # a ring of 4 particles, each with 2 contacts: every particle is a rattler
+    >>> delta_z_at_threshold(np.array([0, 1, 2, 0]), np.array([1, 2, 3, 3]), np.ones(4), 4, 0.0)
+    (nan, 0)
+    """
+    keep = strength > threshold
+    pairs = np.stack([i[keep], j[keep]], axis=1)
+    rattler = remove_rattlers(pairs, n)
+    backbone = ~(rattler[pairs[:, 0]] | rattler[pairs[:, 1]]) if pairs.size else np.zeros(0, bool)
+    n_prime = int(n - np.count_nonzero(rattler))
+    if n_prime == 0:
+        return float("nan"), 0
+    return 2.0 * np.count_nonzero(backbone) / n_prime - 2 * DIM, n_prime
+
+
+def _gaps(position, radius, box, factor=1.2):
+    """Gaps g = r_ij - rho_i - rho_j > 0 of the non-touching pairs with r_ij < factor (rho_i + rho_j)."""
+    tree = cKDTree(np.mod(position, box), boxsize=box)
+    pairs = tree.query_pairs(factor * 2.0 * float(radius.max()), output_type="ndarray")
+    d = position[pairs[:, 1]] - position[pairs[:, 0]]
+    d -= box * np.round(d / box)
+    r = np.sqrt(np.sum(d * d, axis=1))
+    g = r - radius[pairs[:, 0]] - radius[pairs[:, 1]]
+    near = r < factor * (radius[pairs[:, 0]] + radius[pairs[:, 1]])
+    return np.sort(g[near & (g > 0)])
+
+
+def weak_contact_distribution(packing, *, n_smallest=None):
+    """The smallest overlaps and gaps of one packing, in units of the mean backbone overlap <delta>.
+
+    Returns ``(overlaps, gaps, mean_overlap)``: every backbone overlap delta / <delta>
+    and every gap g / <delta> of a near pair (r < 1.2 (rho_i + rho_j)), both ascending
+    (the first ``n_smallest`` of each when given).
+    """
+    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
+    st = contact_state(position, radius, box)
+    mean = float(st.mean_force)
+    if not mean > 0:
+        raise AnalysisError("weak_contact_distribution: the packing has no backbone")
+    ov = np.sort(st.overlap[st.backbone]) / mean
+    gaps = _gaps(position, radius, box) / mean
+    if n_smallest is not None:
+        ov, gaps = ov[:n_smallest], gaps[:n_smallest]
+    return ov, gaps, mean
+
+
+@dataclass(frozen=True)
+class ContactThresholds:
+    """Delta z of the sample packings under every contact rule (:func:`contact_threshold_sensitivity`).
+
+    ``table`` is a Dataset over (rule, pressure) [and ``n_particles``] with
+    ``delta_z`` (mean over the packings at that pressure; one packing per
+    pressure here) and ``relative_change`` = Delta z(rule) / Delta z(overlap > 0) - 1;
+    ``rules`` the rule labels ("overlap > 0", "overlap > 1e-4 <delta>", ...);
+    ``overlaps`` and ``gaps`` the per-pressure smallest overlaps and gaps in
+    units of <delta> (for the histogram P(delta / <delta>)); ``matched`` per
+    pressure whether the packing reproduces the dataset's Delta z and phi
+    (None when the dataset was not given); ``largest_change`` the largest
+    |relative_change| over every rule and pressure, with the rule and pressure.
+    """
+
+    table: xr.Dataset
+    rules: tuple
+    overlaps: dict
+    gaps: dict
+    matched: dict
+    largest_change: Estimate
+    largest_change_at: tuple
+    rule: str = "overlap > 0 at force residual < 1e-10, rattlers (< 3 contacts) removed iteratively"
+
+    def as_summary(self) -> dict:
+        """The ``contact_threshold_sensitivity`` entry of ``summary.json``: rule -> {pressure: mean Delta z}."""
+        tab = {}
+        for r, rule in enumerate(self.rules):
+            tab[rule] = {f"{p:g}": _none(self.table["delta_z"].values[r, a])
+                         for a, p in enumerate(self.table["pressure"].values)}
+        return {"value": float(self.largest_change.value), "error": None, "rule": self.rule,
+                "what": "value: the largest |Delta z(rule) / Delta z(overlap > 0) - 1| over the rules and pressures",
+                "largest_at": {"rule": self.largest_change_at[0], "pressure": self.largest_change_at[1]},
+                "table": tab,
+                "matches_dataset": {f"{p:g}": m for p, m in self.matched.items()}}
+
+
+def _none(x):
+    return float(x) if np.isfinite(x) else None
+
+
+def _rules(overlap_thresholds, force_thresholds):
+    out = [("overlap", t, "overlap > 0" if t == 0 else f"overlap > {t:g} <delta>") for t in overlap_thresholds]
+    out += [("force", f, f"force > {f:g} <f>") for f in force_thresholds]
+    return out
+
+
+def contact_threshold_sensitivity(packings, *, dataset=None, overlap_thresholds=OVERLAP_THRESHOLDS,
+                                  force_thresholds=FORCE_THRESHOLDS, n_smallest=200, atol=1e-12):
+    """Delta z of packings under stricter contact rules (module docstring), per pressure.
+
+    Parameters
+    ----------
+    packings : dict
+        ``{pressure: [Packing, ...]}``.
+    dataset : Dataset, optional
+        The merged dataset (``gstar.nc``) with the coords ``delta_z`` and ``phi``
+        over (pressure, packing); each packing's own Delta z (overlap > 0) and
+        phi are compared with packing index 0 of its pressure (within ``atol``).
+    n_smallest : int
+        How many of the smallest overlaps and gaps per pressure to keep.
+
+    Returns
+    -------
+    ContactThresholds
+    """
+    if not packings:
+        raise AnalysisError("contact_threshold_sensitivity: no packings")
+    rules = _rules(overlap_thresholds, force_thresholds)
+    pressures = sorted(packings, reverse=True)
+    dz = np.full((len(rules), len(pressures)), np.nan)
+    overlaps, gaps, matched = {}, {}, {}
+    for a, p in enumerate(pressures):
+        per_rule = [[] for _ in rules]
+        ov_all, gap_all = [], []
+        for packing in packings[p]:
+            position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
+            st = contact_state(position, radius, box)
+            n = radius.shape[0]
+            mean = float(st.mean_force)   # <delta> = <f> / k over the backbone of the datasets' rule
+            for r, (kind, t, _) in enumerate(rules):
+                # harmonic contacts: f = k delta, k = 1, so the force rule compares the same numbers
+                per_rule[r].append(delta_z_at_threshold(st.i, st.j, st.overlap, n, t * mean)[0])
+            ov, g, _ = weak_contact_distribution(packing, n_smallest=n_smallest)
+            ov_all.append(ov)
+            gap_all.append(g)
+        dz[:, a] = [np.nanmean(v) for v in per_rule]
+        overlaps[float(p)] = np.sort(np.concatenate(ov_all))[:n_smallest]
+        gaps[float(p)] = np.sort(np.concatenate(gap_all))[:n_smallest]
+        if dataset is not None:
+            first = packings[p][0]
+            ref = dataset.sel(pressure=p, method="nearest").isel(packing=0)
+            phi = float(np.pi * np.sum(np.asarray(first.radius) ** 2) / first.box_length ** 2)
+            matched[float(p)] = bool(abs(per_rule[0][0] - float(ref["delta_z"])) <= atol
+                                     and abs(phi - float(ref["phi"])) <= atol)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = dz / dz[0:1] - 1.0
+    k = np.nanargmax(np.abs(rel)) if np.isfinite(rel).any() else 0
+    r_k, a_k = np.unravel_index(k, rel.shape)
+    labels = tuple(lab for _, _, lab in rules)
+    table = xr.Dataset({"delta_z": (("rule", "pressure"), dz), "relative_change": (("rule", "pressure"), rel)},
+                       coords={"rule": list(labels), "pressure": np.asarray(pressures, float)})
+    table["delta_z"].attrs = {"units": "1", "long_name": "Delta z = z - 4 under the contact rule"}
+    largest = float(np.abs(rel[r_k, a_k])) if np.isfinite(rel[r_k, a_k]) else float("nan")
+    return ContactThresholds(table, labels, overlaps, gaps, matched, Estimate(largest, float("nan")),
+                             (labels[r_k], float(pressures[a_k])))
+
+
+# --------------------------------------------------------------------------- the sample packings
+
+def sample_path(root, n, pressure) -> Path:
+    """The sample packing of size ``n`` at ``pressure`` under a study's results directory ``root``."""
+    return Path(root) / SAMPLE_DIR / f"N{n}_p{pressure:.2e}_k0.nc"
+
+
+def sample_packings(config, results_root="results", *, make=True):
+    """One packing per pressure and size (index 0), in ``results/<study>/packings_sample/``.
+
+    For every size of ``config`` (:func:`pipeline.config.study_sizes`) and
+    pressure: the sample file when it exists; else the study's packing task
+    file of index 0, copied; else (``make=True``) the packing made again by
+    :func:`pipeline.jamming.make_packing` with the task's own parameters and
+    seed (deterministic from the seed). Returns ``{n: {pressure: Packing}}``
+    (sizes or pressures without a packing are left out).
+    """
+    from pipeline.config import size_config, study_sizes
+    from pipeline.jamming import make_packing
+    from pipeline.packing_io import read_packing, write_packing
+    from pipeline.tasks import plan_tasks, study_dir
+
+    root = study_dir(config, results_root)
+    out = {}
+    for n in study_sizes(config):
+        sub = size_config(config, n)
+        sub_root = study_dir(sub, results_root)
+        for task in plan_tasks(sub):
+            if task.kind != "packing" or task.labels["packing"] != 0:
+                continue
+            p = task.labels["pressure"]
+            path = sample_path(root, n, p)
+            if not path.exists():
+                source = sub_root / task.relpath
+                if source.exists():
+                    packing = read_packing(source)
+                    logger.info("sample packing N=%d p=%g copied from %s", n, p, source)
+                elif make:
+                    params = dict(task.params)
+                    n_, pressure = params.pop("n"), params.pop("pressure")
+                    logger.info("sample packing N=%d p=%g: making it (seed %s)", n, p, params.get("seed"))
+                    packing = make_packing(n_, pressure, **params)
+                    packing.meta.update(task_key=task.key)
+                else:
+                    continue
+                path.parent.mkdir(parents=True, exist_ok=True)
+                write_packing(packing, path)
+            out.setdefault(n, {})[float(p)] = read_packing(path)
+    return out
