@@ -163,6 +163,23 @@ def test_plain_answers(value, error, decided, answer):
     assert f"{value:.3f}" in a.statement
 
 
+@pytest.mark.parametrize("value, statistical, systematic, answer", [
+    (1.97, 0.012, 0.012, "yes"),          # 1.8 total errors off; 2.5 of either part alone: "no"
+    (1.97, 0.004, 0.030, "yes"),          # the statistical part alone puts it 7.5 errors off
+    (1.97, 0.030, 0.004, "yes"),          # the systematic part alone puts it 7.5 errors off
+    (2.00, 0.040, 0.040, "not decided"),  # total 0.057 > resolution 0.05; either part alone would say "yes"
+    (1.85, 0.030, 0.040, "no"),           # 3.0 total errors off
+])
+def test_plain_answers_use_both_parts_of_the_error(value, statistical, systematic, answer):
+    """The answer weighs the total error (statistical and systematic in quadrature), not one of the parts."""
+    total = math.hypot(statistical, systematic)
+    ex = Extrapolation("lambda", Estimate(value, total, statistical, systematic), (), SIZES, (), {}, True, "", "")
+    a = plain_answer(ex, 2.0)
+    assert a.answer == answer, a.statement
+    assert a.z == pytest.approx(abs(value - 2.0) / total)
+    assert f"± {total:.2g}" in a.statement
+
+
 # ----------------------------------------------------------------------------- one size
 
 def test_size_exponents_recovers_the_collapse_and_reports_what_failed():

@@ -242,6 +242,39 @@ def test_packing_out_of_force_balance_is_refused_unless_allowed(capsys, tmp_path
         assert ds.attrs["allow_unbalanced"] == 1 and ds.attrs["packing_residual"] == pytest.approx(residual)
 
 
+def test_force_balance_refusal_is_pinned_from_both_sides(capsys, tmp_path):
+    """A packing just below the tolerance is accepted, one just above refused (within 1.5x each side).
+
+    One disk moved by delta: the residual grows linearly with delta (1.7e-9 per 1e-12 here), so delta
+    picks a residual of 0.8 and 1.25 times the tolerance; both are recomputed before they are used. The
+    tolerance is the documented one (1e-8: --allow-unbalanced's help, the README), not read from the code.
+    """
+    from pipeline.packing import check_force_balance
+
+    tolerance = 1e-8
+
+    packing = read_packing(PACKING)
+
+    def moved(target):
+        position = packing.position.copy()
+        position[5, 0] += target / 1.686e-9 * 1e-12
+        return dataclasses.replace(packing, position=position, contacts=None, rattler=None, meta={})
+
+    below, above = moved(0.8 * tolerance), moved(1.25 * tolerance)
+    r_below, r_above = describe_packing(below)["residual"], describe_packing(above)["residual"]
+    assert 0.7 * tolerance < r_below < tolerance < r_above < 1.5 * tolerance
+    assert check_force_balance(below) == pytest.approx(r_below, rel=1e-12)
+    with pytest.raises(InputError, match=f"force residual max\\|F_i\\|/<f> = {r_above:.3g} > tolerance 1e-08"):
+        check_force_balance(above)
+    write_packing(below, tmp_path / "below.nc")
+    write_packing(above, tmp_path / "above.nc")
+    code, _, lines = _cli(capsys, "response", tmp_path / "below.nc", "--n-omega", "3", "--out", tmp_path / "r.nc")
+    assert code == 0, lines
+    _one_line_error(capsys, "response", tmp_path / "above.nc", "--n-omega", "3", "--out", tmp_path / "s.nc",
+                    phrase="not in force balance")
+    assert not (tmp_path / "s.nc").exists()
+
+
 def test_balanced_packing_records_the_check(capsys, packing_file, tmp_path):
     code, _, _ = _cli(capsys, "response", packing_file, "--out", tmp_path / "r.nc", "--n-omega", 4)
     assert code == 0

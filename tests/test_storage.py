@@ -8,6 +8,7 @@ import pytest
 import xarray as xr
 
 import pipeline
+from pipeline.errors import JamrheoWarning
 from pipeline.storage import (
     COMPRESS_MIN_BYTES,
     DEFAULT_COMPRESSION,
@@ -152,3 +153,28 @@ def test_small_variables_stay_contiguous_and_uncompressed(tmp_path):
             assert not back["x0"].encoding["zlib"] and back["x0"].encoding["contiguous"]
             np.testing.assert_array_equal(back["x0"].values, small["x0"].values)
         assert (tmp_path / "s.nc").stat().st_size < (tmp_path / "z.nc").stat().st_size
+
+
+def test_checksum_covers_the_global_and_variable_attributes(tmp_path):
+    """A dos task file's n_modes normalises D(s) in the merge: changing an attribute must fail verification."""
+    import netCDF4
+
+    from pipeline.tasks import task_file_is_valid
+
+    ds = xr.Dataset({"count": ("s", np.arange(1.0, 13.0), {"units": "1"})},
+                    attrs={"n_modes": 127, "method": "dense", "task_key": "k1"})
+    write_dataset(ds, tmp_path / "d.nc")
+    assert verify_checksum(tmp_path / "d.nc") is True
+    for target, name, value in ((None, "n_modes", 125), (None, "method", "slq"), ("count", "units", "s"),
+                                (None, "added", 1.0)):
+        path = tmp_path / f"{name}.nc"
+        path.write_bytes((tmp_path / "d.nc").read_bytes())
+        with netCDF4.Dataset(path, "a") as nc:
+            (nc if target is None else nc.variables[target]).setncattr(name, value)
+        assert verify_checksum(path) is False, name
+        with pytest.warns(JamrheoWarning, match="do not match their checksum"):
+            assert not task_file_is_valid(path, "k1")
+    # rewriting the same attributes in place leaves the file verified
+    with netCDF4.Dataset(tmp_path / "d.nc", "a") as nc:
+        nc.setncattr("n_modes", 127)
+    assert verify_checksum(tmp_path / "d.nc") is True
