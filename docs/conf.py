@@ -45,7 +45,9 @@ templates_path = ["_templates"]
 # ------------------------------------------------------------------ the API reference
 autosummary_generate = True
 autosummary_imported_members = False
-autodoc_default_options = {"members": True, "member-order": "bysource"}
+autodoc_default_options = {"members": True, "member-order": "bysource", "ignore-module-all": True}
+# ignore-module-all: a package page (pipeline, pipeline.analysis) documents its own docstring, not the names
+# it re-exports (each is documented in the module that defines it)
 autodoc_typehints = "none"  # numpydoc's Parameters sections say the types
 numpydoc_show_class_members = False  # autosummary lists them
 numpydoc_class_members_toctree = False

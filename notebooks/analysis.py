@@ -108,6 +108,16 @@ for name in analysis.REQUIRED + ("Gr_exponent", "loss_modulus_exponent", "eta_in
         print(f"{name:>30s}: {show(summary[name])}")
 
 
+def saved(ax_or_fig, name):
+    """Write a figure to ``OUT / name``; in a notebook (the documentation's tutorial) also show it inline."""
+    path = figures.save_figure(ax_or_fig, OUT / name)
+    if "ipykernel" in sys.modules:
+        from IPython.display import Image, display
+
+        display(Image(filename=str(path)))
+    return path
+
+
 def value(name, default):
     """The summary's value of ``name``, or ``default`` when it was not computed."""
     v = summary.get(name, {}).get("value")
@@ -121,13 +131,13 @@ def value(name, default):
 drawn = []
 if gstar is not None:
     ax = figures.plot_regimes(gstar)
-    drawn.append(figures.save_figure(ax, OUT / "fig2c_regimes.png"))
+    drawn.append(saved(ax, "fig2c_regimes.png"))
     ax = figures.plot_delta_z_scaling(analysis.delta_z_scaling(gstar, n_bootstrap=0))
-    drawn.append(figures.save_figure(ax, OUT / "delta_z_pressure.png"))
+    drawn.append(saved(ax, "delta_z_pressure.png"))
     a1, a2 = figures.new_axes(2)
     figures.plot_gstar(gstar, ax=a1)
     figures.plot_gstar_collapse(gstar, value("mu", 1.05), value("lambda", 1.95), ax=a2)
-    drawn.append(figures.save_figure(a1, OUT / "fig4_gstar.png"))
+    drawn.append(saved(a1, "fig4_gstar.png"))
 
 # %% [markdown]
 # ## Relaxational density of states (Fig. 5) and non-affinity (Fig. 6)
@@ -138,13 +148,13 @@ if dos is not None:
     a1, a2 = figures.new_axes(2)
     figures.plot_dos(dos, ax=a1)
     figures.plot_dos_collapse(dos, value("Delta_prime", 0.47), value("lambda_prime", 1.9), s_max=0.1, ax=a2)
-    drawn.append(figures.save_figure(a1, OUT / "fig5_dos.png"))
+    drawn.append(saved(a1, "fig5_dos.png"))
 fig6 = prestress if prestress is not None else modes
 if fig6 is not None:
     a1, a2 = figures.new_axes(2)
     figures.plot_nonaffinity(fig6, rescaled=False, ax=a1)
     figures.plot_nonaffinity(fig6, s_max=0.1, ax=a2)
-    drawn.append(figures.save_figure(a1, OUT / "fig6_nonaffinity.png"))
+    drawn.append(saved(a1, "fig6_nonaffinity.png"))
 
 # %% [markdown]
 # ## The beta sweep (Fig. 7) and the stress relaxation modulus
@@ -163,13 +173,13 @@ if gstar is not None and modes is not None:
         figures.plot_beta_gstar(gstar, pressure=bc.pressure, ax=axes[1])
         figures.plot_beta_viscosities(bc, ax=axes[2])
         figures.plot_beta_local_slopes(bc, ax=axes[3])
-        drawn.append(figures.save_figure(axes[0], OUT / "fig7_beta.png"))
+        drawn.append(saved(axes[0], "fig7_beta.png"))
         print(f"eta0 ~ beta^{bc.eta0_exponent.value:.3f}, eta_inf ~ beta^{bc.eta_inf_exponent.value:.3f} "
               f"at Delta z = {bc.delta_z:.3g}")
     volume = analysis.cell_volume_from_gstar(modes, gstar)["volume"]
     t = np.logspace(-2, 6, 81)
     gr = analysis.relaxation_modulus(modes, t, volume=volume, beta=1.0)
     ax = figures.plot_relaxation_modulus(gr, delta_z=gstar.delta_z.mean("packing"))
-    drawn.append(figures.save_figure(ax, OUT / "relaxation_modulus.png"))
+    drawn.append(saved(ax, "relaxation_modulus.png"))
 
 print("figures:", ", ".join(str(p) for p in drawn))

@@ -130,23 +130,21 @@ def schema_rows(config_module) -> tuple[dict[str, list[tuple[str, str, str, str,
                 default = "required"
             if table == "ensemble" and key == "pressures" or table == "study" and key == "name":
                 default = "required"
-            choices = ", ".join(f"``{c}``" for c in _choices(config_module, table, key, hints[key]))
+            choices = ", ".join(f"`{c}`" for c in _choices(config_module, table, key, hints[key]))
             out.append((key, _type_name(hints[key]), default, choices, comments.get(table, {}).get(key, "")))
         rows[table] = out
     return rows, problems
 
 
-def _table(headers: list[str], rows: list[list[str]], widths: list[int]) -> list[str]:
-    """An RST list-table."""
-    lines = [".. list-table::", "   :header-rows: 1", f"   :widths: {' '.join(map(str, widths))}", ""]
-    for row in [headers, *rows]:
-        lines.append(f"   * - {row[0] or ' '}")
-        lines.extend(f"     - {cell or ' '}" for cell in row[1:])
+def _table(headers: list[str], rows: list[list[str]]) -> list[str]:
+    """A Markdown pipe table (the pages are MyST: the directives' output is parsed as Markdown)."""
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(cell or " " for cell in row) + " |" for row in rows]
     return lines
 
 
 def _literal(text: str) -> str:
-    return f"``{text}``" if text else ""
+    return f"`{text.replace('|', chr(92) + '|')}`" if text else ""
 
 
 class ConfigSchema(Directive):
@@ -162,18 +160,20 @@ class ConfigSchema(Directive):
         comments = schema_comments(config_module.__doc__ or "")
         lines: list[str] = []
         for table, items in rows.items():
-            lines += [f".. rubric:: [{table}]", ""]
+            lines += [f"**`[{table}]`**", ""]
             if comments.get(table, {}).get(""):
-                lines += [comments[table][""].capitalize() + ".", ""]
+                first = comments[table][""]
+                lines += [first[0].upper() + first[1:] + ".", ""]
             lines += _table(["key", "type", "default", "allowed", "meaning"],
                             [[_literal(k), _literal(t), _literal(d) if d != "required" else "**required**", c,
-                              _escape(m)] for k, t, d, c, m in items], [14, 14, 12, 20, 40])
+                              _escape(m)] for k, t, d, c, m in items])
             lines.append("")
         return _parse(self, lines)
 
 
 def _escape(text: str) -> str:
-    return re.sub(r"([*`|_\\])", r"\\\1", text)
+    """Markdown-safe text in a table cell."""
+    return re.sub(r"([*`|_\\<>\[\]])", r"\\\1", text)
 
 
 def _parse(directive: Directive, lines: list[str]):
@@ -220,7 +220,7 @@ class SummaryTable(Directive):
         path = ROOT / self.arguments[0]
         self.state.document.settings.record_dependencies.add(str(path))
         rows = [[_literal(name), text] for name, text in _flatten(json.loads(path.read_text()))]
-        return _parse(self, _table(["summary.json key", "value ± error"], rows, [30, 70]))
+        return _parse(self, _table(["summary.json key", "value ± error"], rows))
 
 
 def _target_value(rec: dict) -> str:
@@ -247,8 +247,7 @@ class TargetsTable(Directive):
                                 if k not in ("value", "value_s", "peak_rss_gib", "target", "met"))
             rows.append([_literal(name), _target_value(rec), _escape(str(rec.get("target", ""))),
                          "yes" if rec.get("met") else "**no**", _escape(details)])
-        return _parse(self, _table(["target", "measured", "target value", "met?", "details"], rows,
-                                   [30, 14, 14, 8, 34]))
+        return _parse(self, _table(["target", "measured", "target value", "met?", "details"], rows))
 
 
 def _run_info(data: dict) -> tuple[str, str, str]:
@@ -275,8 +274,7 @@ class BenchmarkRuns(Directive):
             command = data.get("meta", data).get("command", "")
             command = " ".join(command) if isinstance(command, list) else str(command)
             rows.append([_literal(path.name), _literal(command), date, _literal(commit), load])
-        return _parse(self, _table(["file", "command", "date (UTC)", "commit", "load"], rows,
-                                   [16, 44, 18, 12, 10]))
+        return _parse(self, _table(["file", "command", "date (UTC)", "commit", "load"], rows))
 
 
 class _DocstringWarnings(logging_module.Filter):
