@@ -30,6 +30,7 @@ import time
 import warnings
 from pathlib import Path
 
+from pipeline import names
 from pipeline.errors import InputError, JamrheoError, JamrheoWarning
 
 logger = logging.getLogger(__name__)
@@ -555,7 +556,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                    help="target pressure p in units of k (1e-9 <= p <= 0.1, where the model of small "
                         "overlaps holds)")
     p.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed (default 0)")
-    p.add_argument("--distribution", choices=["bidisperse", "polydisperse"], default="bidisperse",
+    p.add_argument("--distribution", choices=names.DISTRIBUTIONS, default="bidisperse",
                    help="size distribution: 50:50 bidisperse with radius ratio 1.4 (default), "
                         "or flat polydisperse")
     p.add_argument("--polydispersity", type=_positive_float, default=0.2,
@@ -589,9 +590,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--omega-max", type=_positive_float, default=1e2, help="highest frequency")
     p.add_argument("--n-omega", type=_positive_int, default=36, help="number of log-spaced frequencies")
     p.add_argument("--prestress", action="store_true", help="include the pre-stress term of eq. V")
-    p.add_argument("--method", choices=["direct", "amg", "spectral", "krylov", "auto"], default="auto",
+    p.add_argument("--method", choices=names.RESPONSE_METHODS, default="auto",
                    help="solver (default auto)")
-    p.add_argument("--on-failure", choices=["fallback", "fail"], default="fallback",
+    p.add_argument("--on-failure", choices=names.FAILURE_POLICIES, default="fallback",
                    help="when an iterative solve does not converge: fall back to direct (default) or fail")
     p.add_argument("--allow-unbalanced", action="store_true", help=_UNBALANCED)
     p.add_argument("--out", required=True, help="output netCDF file (not the input)")
@@ -604,7 +605,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--beta", type=_nonnegative_float, default=1.0, help="damping ratio (0 <= beta <= 1e12, default 1)")
     p.add_argument("--prestress", action="store_true", help="include the pre-stress term of eq. V")
     p.add_argument("--k", type=_positive_int, default=None, help="number of slowest modes (default: all, dense)")
-    p.add_argument("--method", choices=["dense", "lobpcg", "shift-invert", "block-krylov"], default=None,
+    p.add_argument("--method", choices=names.MODES_METHODS, default=None,
                    help="eigensolver (default: dense for all modes, block-krylov for --k, "
                         "the benchmark's fastest; shift-invert is ARPACK's Lanczos, lobpcg the AMG-preconditioned "
                         "alternative)")
@@ -626,7 +627,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--s-min", type=_positive_float, required=True, help="lowest bin edge (rate, 1/tau0)")
     p.add_argument("--s-max", type=_positive_float, required=True, help="highest bin edge (> --s-min)")
     p.add_argument("--n-bins", type=_positive_int, required=True, help="number of log-spaced bins")
-    p.add_argument("--method", choices=["auto", "dense", "slicing", "slq"], default="auto",
+    p.add_argument("--method", choices=names.DOS_METHODS, default="auto",
                    help="dense eigenvalues, spectrum slicing, stochastic Lanczos quadrature (estimates with "
                         "errors, unresolved bins NaN), or auto (default: dense for small packings, slicing above)")
     p.add_argument("--seed", type=_nonnegative_int, default=0,

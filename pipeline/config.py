@@ -100,20 +100,19 @@ from typing import Any
 
 from pipeline.errors import ConfigError, InputError
 from pipeline.jamming import DEFAULT_PROTOCOL, PROTOCOLS
-from pipeline.modes import DENSE_MAX_PARTICLES, MODES_METHODS, dense_size_limit
+from pipeline.names import (
+    ANALYSES,
+    DELTA_Z_DEFINITIONS,
+    DENSE_MAX_PARTICLES,
+    DISTRIBUTIONS,
+    DOS_METHODS,
+    FAILURE_POLICIES,
+    MODES_METHODS,
+    PRESSURE_SUBSETS,
+    RESPONSE_METHODS,
+)
 from pipeline.packing import check_model_pressure
-from pipeline.response import RESPONSE_METHODS
 
-#: How a dos task may count the modes per bin of D(s) (``[dos] method``): ``auto`` and the methods of
-#: :data:`pipeline.dos.DOS_METHODS` (which imports this module's dependants, hence the copy; a test keeps
-#: them equal).
-DOS_METHODS = ("auto", "dense", "slicing", "slq")
-#: The analyses that ``[analyses] run`` may name.
-ANALYSES = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
-#: Definitions of Delta z that ``[analyses] variants_delta_z`` may name.
-DELTA_Z_DEFINITIONS = ("z-4", "z-z_iso")
-#: Pressure subsets that ``[analyses] variants_pressures`` may name.
-PRESSURE_SUBSETS = ("all", "drop_highest", "drop_lowest", "drop_both", "drop_two_highest")
 #: Largest damping ratio beta = b_perp / b_par: beyond it the b_par part of the
 #: damping matrix is below the round-off (1e-16) of the b_perp part times 1e4.
 MAX_BETA = 1e12
@@ -394,7 +393,7 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
     d = EnsembleSettings()
     ensemble = EnsembleSettings(
         n_particles=c.integers(t, "ensemble", "n_particles", d.n_particles, minimum=16),
-        distribution=c.choice(t, "ensemble", "distribution", d.distribution, ("bidisperse", "polydisperse")),
+        distribution=c.choice(t, "ensemble", "distribution", d.distribution, DISTRIBUTIONS),
         polydispersity=c.number(t, "ensemble", "polydispersity", d.polydispersity, minimum=0, exclusive=True),
         pressures=c.numbers(t, "ensemble", "pressures", None, minimum=0, exclusive=True),
         packings_per_pressure=c.integers(t, "ensemble", "packings_per_pressure", d.packings_per_pressure,
@@ -430,7 +429,7 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         n_omega=c.number(t, "response", "n_omega", d.n_omega, integer=True, minimum=2),
         method=c.choice(t, "response", "method", d.method, RESPONSE_METHODS),
         prestress=c.boolean(t, "response", "prestress", d.prestress),
-        on_failure=c.choice(t, "response", "on_failure", d.on_failure, ("fallback", "fail")),
+        on_failure=c.choice(t, "response", "on_failure", d.on_failure, FAILURE_POLICIES),
     )
     c.betas(response.betas, "response.betas")
     if response.omega_max <= response.omega_min:
@@ -449,9 +448,9 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         count=c.number(t, "modes", "count", d.count, integer=True, minimum=0),
         dense_limit=c.number(t, "modes", "dense_limit", d.dense_limit, integer=True, minimum=16),
     )
-    if modes.dense_limit > dense_size_limit():
+    if modes.dense_limit > DENSE_MAX_PARTICLES:
         c.fail("modes.dense_limit", f"{modes.dense_limit} exceeds the largest size dense eigensolves allow "
-                                    f"({dense_size_limit()}, pipeline.modes.dense_size_limit())")
+                                    f"({DENSE_MAX_PARTICLES}, pipeline.modes.dense_size_limit())")
     if modes.enabled and modes.method != "dense" and modes.count == 0:
         c.fail("modes.count", f"method {modes.method!r} computes the k slowest modes: set count > 0")
 

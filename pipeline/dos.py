@@ -165,7 +165,7 @@ import scipy.linalg
 import scipy.sparse as sp
 import xarray as xr
 
-from pipeline import linalg
+from pipeline import linalg, names
 from pipeline.datasets import cf_attributes, system_without_rattlers
 from pipeline.errors import InputError, JamrheoWarning, SolverError
 from pipeline.matrices import (
@@ -920,6 +920,8 @@ def slq_counts(system: LinearSystem, edges, *, seed: int = 0, n_probe: int = SLQ
 
 #: Name -> counting method (``auto`` resolves to one of them by :data:`AUTO_DENSE_BELOW`).
 DOS_METHODS = {"dense": dense_counts, "slicing": slicing_counts, "slq": slq_counts}
+if tuple(DOS_METHODS) != names.DOS_COUNTERS:  # the one list of names (pipeline.names)
+    raise ImportError(f"pipeline.dos.DOS_METHODS {tuple(DOS_METHODS)} differs from pipeline.names.DOS_COUNTERS")
 
 
 def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int = 0, **options) -> DOSCounts:

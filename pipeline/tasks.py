@@ -54,13 +54,14 @@ import numpy as np
 
 from pipeline.config import StudyConfig, multi_size, plans_dos, plans_modes, size_config, study_sizes
 from pipeline.errors import JamrheoWarning
+from pipeline.names import TASK_KINDS
 from pipeline.storage import verify_checksum
 
 logger = logging.getLogger(__name__)
 
 #: Bump when the meaning of a task's output changes, to invalidate old files.
 TASK_FORMAT = 1
-KINDS = ("packing", "response", "modes", "dos")
+KINDS = TASK_KINDS
 
 
 @dataclasses.dataclass(frozen=True)

@@ -274,3 +274,52 @@ def test_slq_settings_of_the_dos_table():
             parse_config(MINIMAL + f'[dos]\nmethod = "slq"\n{bad}\n')
     with pytest.raises(ConfigError, match=r"dos.n_probe.*needs method = \"slq\" \(not 'slicing'\)"):
         parse_config(MINIMAL + '[dos]\nmethod = "slicing"\nn_probe = 8\n')
+
+
+def test_every_registry_matches_the_one_list_of_names():
+    """pipeline.names holds every closed list; each registry that implements one has exactly its names."""
+    import numpy as np
+
+    import pipeline.config as config
+    import pipeline.report as report
+    from pipeline import names
+    from pipeline.analysis.selection import pressure_subset
+    from pipeline.cli import build_parser
+    from pipeline.dos import DOS_METHODS as COUNTERS
+    from pipeline.jamming import DISTRIBUTIONS
+    from pipeline.modes import DENSE_MAX_PARTICLES, dense_size_limit
+    from pipeline.modes_methods import METHODS as EIGENSOLVERS
+    from pipeline.response import RESPONSE_METHODS as RESPONSE
+    from pipeline.response_methods import METHODS as SOLVERS
+    from pipeline.tasks import KINDS
+
+    assert tuple(SOLVERS) == names.RESPONSE_SOLVERS and RESPONSE == names.RESPONSE_METHODS
+    assert tuple(EIGENSOLVERS) == names.MODES_METHODS == MODES_METHODS
+    assert tuple(COUNTERS) == names.DOS_COUNTERS and names.DOS_METHODS == ("auto", *COUNTERS)
+    assert DISTRIBUTIONS == names.DISTRIBUTIONS and KINDS == names.TASK_KINDS
+    assert tuple(report._CONFIG_ANALYSES) == names.ANALYSES
+    assert DENSE_MAX_PARTICLES == dense_size_limit() == names.DENSE_MAX_PARTICLES
+    pressures = np.array([1e-2, 1e-3, 1e-4, 1e-5, 1e-6])
+    for name in names.PRESSURE_SUBSETS:
+        assert pressure_subset(pressures, name).any()
+    # the config and the CLI read the lists, not copies
+    for name in ("ANALYSES", "DELTA_Z_DEFINITIONS", "PRESSURE_SUBSETS", "DOS_METHODS", "MODES_METHODS",
+                 "RESPONSE_METHODS", "DISTRIBUTIONS", "FAILURE_POLICIES"):
+        assert getattr(config, name) is getattr(names, name), name
+    parser = build_parser("jamrheo")
+    sub = next(a for a in parser._actions if a.dest == "command").choices
+    for command, option, expected in (("pack", "--distribution", names.DISTRIBUTIONS),
+                                      ("response", "--method", names.RESPONSE_METHODS),
+                                      ("response", "--on-failure", names.FAILURE_POLICIES),
+                                      ("modes", "--method", names.MODES_METHODS),
+                                      ("dos", "--method", names.DOS_METHODS)):
+        action = next(a for a in sub[command]._actions if option in a.option_strings)
+        assert tuple(action.choices) == expected, (command, option)
+
+
+def test_parsing_a_config_imports_no_eigensolver_or_g_star_method():
+    code = ("import sys, pipeline.config as c; c.load_config(c.default_config_path()); "
+            "print(sorted(m for m in ('pipeline.modes', 'pipeline.response', 'pipeline.response_methods', "
+            "'pipeline.modes_methods', 'pipeline.dos', 'pyamg') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
