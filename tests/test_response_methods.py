@@ -149,7 +149,7 @@ def test_krylov_reports_the_residual_of_its_final_basis_at_every_frequency(packi
 
 
 def test_amg_gives_the_same_bits_whatever_the_global_random_state(packing_factory):
-    """pyamg's default smoother drew a random start vector from np.random: runs differed (~1e-4 in residuals).
+    """With pyamg's default smoother (a random start vector from np.random) runs differed (~1e-4 in residuals).
 
     N = 256: below ~100 unknowns pyamg's spectral-radius estimate is exact (no random start).
     """
