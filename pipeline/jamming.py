@@ -134,7 +134,7 @@ FIRE_HANDOVER = 1e-3
 #: first pressure of the decompression ladder (half decades down to the target)
 LADDER_TOP = 1e-2
 #: the "fire" protocol only: from this N on the ladder's rungs are relaxed to LOOSE_RUNG_RESIDUAL
-#: (:meth:`Protocol.rung_residual`)
+#: (:meth:`Protocol.rung_residual_at`)
 LOOSE_RUNG_MIN_N = 16384
 LOOSE_RUNG_RESIDUAL = 1e-2
 #: rattler forces below RATTLER_EPS * 1e-6 <f> are left alone
@@ -272,14 +272,15 @@ class ThreadChoice:
     nor on how a stage is cut into calls (:func:`kernels.jamming.fire_minimize_verlet`),
     so this choice changes the time a packing takes, never the packing. With
     another process on one of the cores, every parallel region waits for the
-    descheduled thread, and two threads become slower than one (up to ~10x,
+    descheduled thread, and two threads become slower than one (with GNU
+    OpenMP, whose waiting threads spin, 7-12x at N = 16384,
     ``results/benchmarks/packing_contention.json``): the chunks are timed, and
     every ``THREAD_PROBE_EVERY`` chunks (doubling up to ``THREAD_PROBE_MAX``
     while the choice holds) one chunk runs with the other count (all threads
     or one); the faster count per step (by ``THREAD_SWITCH_GAIN``) is kept.
     The first two calls measure both counts. A probe is a short chunk
-    (``1 / THREAD_PROBE_FRACTION``), since with a busy core GNU OpenMP's
-    spinning threads make a two-thread step up to ~30x slower.
+    (``1 / THREAD_PROBE_FRACTION``): a probe of two threads beside a busy
+    core is that much slower than the chunks around it.
 
     Parameters
     ----------
