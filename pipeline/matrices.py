@@ -81,7 +81,6 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from kernels.assembly import damping_triplets, stiffness_triplets
 from pipeline.errors import InputError, UnjammedError
 from pipeline.linalg import factorize
 from pipeline.packing import contact_geometry
@@ -101,6 +100,10 @@ __all__ = [
 ]
 
 _GEOMETRY_FIELDS = ("radius", "i", "j", "rij", "distance", "force", "box_length")
+#: Up to this many particles K and B are assembled with numpy (:func:`stiffness_triplets_numpy`), the
+#: same triplets in the same order as the Numba kernels of :mod:`kernels.assembly`: a command on such a
+#: packing does not pay Numba's import and first dispatch (~0.5 s) for a few milliseconds of assembly.
+NUMPY_ASSEMBLY_MAX_N = 4096
 
 
 def full_dof_count(n_particles: int) -> int:
@@ -140,6 +143,61 @@ def _arrays(geometry):
     )
 
 
+def _contact_vectors(i, j, rij, dist, n):
+    """Index and entries of the normal and tangential contact vectors over (u_i, u_j, gamma), (M, 5) each.
+
+    The layout and arithmetic of ``kernels.assembly._contact_frame`` and
+    ``_fill_contact_vector``, vectorised over the contacts.
+    """
+    nx, ny = rij[:, 0] / dist, rij[:, 1] / dist
+    tx, ty = -ny, nx
+    e_par = 0.5 * dist * (nx * nx - ny * ny)
+    e_perp = -dist * nx * ny
+    idx = np.stack([2 * i, 2 * i + 1, 2 * j, 2 * j + 1, np.full_like(i, 3 * n)], axis=1)
+    normal = np.stack([-nx, -ny, nx, ny, e_par], axis=1)
+    tangent = np.stack([-tx, -ty, tx, ty, e_perp], axis=1)
+    return idx, normal, tangent
+
+
+def _outer_triplets(idx, vec, coef):
+    """``coef v v^T`` per contact as (M, m*m) rows, cols, values, in the kernels' loop order (p, then q)."""
+    m = idx.shape[1]
+    rows = np.repeat(idx, m, axis=1)
+    cols = np.tile(idx, (1, m))
+    vals = (coef[:, None, None] * vec[:, :, None] * vec[:, None, :]).reshape(-1, m * m)
+    return rows, cols, vals
+
+
+def stiffness_triplets_numpy(i, j, rij, distance, force, k, prestress, n_particles):
+    """COO triplets of K = d2U/dQ2 (eqn:V) by numpy: the arguments and result of the kernel ``stiffness_triplets``."""
+    idx, normal, tangent = _contact_vectors(i, j, rij, distance, n_particles)
+    parts = [_outer_triplets(idx, normal, np.full(i.size, float(k)))]
+    if prestress:
+        parts.append(_outer_triplets(idx, tangent, -force / distance))
+    return tuple(np.concatenate([p[c] for p in parts], axis=1).ravel() for c in range(3))
+
+
+def damping_triplets_numpy(i, j, rij, distance, radius, b_par, b_perp, n_particles):
+    """COO triplets of B = d2R/dQdot2 (eqn:R) by numpy: the arguments and result of the kernel ``damping_triplets``."""
+    idx, normal, tangent = _contact_vectors(i, j, rij, distance, n_particles)
+    parts = [_outer_triplets(idx, normal, np.full(i.size, float(b_par)))]
+    if b_perp > 0.0:
+        n = n_particles
+        widx = np.concatenate([idx, (2 * n + i)[:, None], (2 * n + j)[:, None]], axis=1)
+        wvec = np.concatenate([tangent, -radius[i][:, None], -radius[j][:, None]], axis=1)
+        parts.append(_outer_triplets(widx, wvec, np.full(i.size, float(b_perp))))
+    return tuple(np.concatenate([p[c] for p in parts], axis=1).ravel() for c in range(3))
+
+
+def _triplet_functions(n_particles):
+    """The assembly: numpy up to :data:`NUMPY_ASSEMBLY_MAX_N` particles, the Numba kernels above (imported then)."""
+    if n_particles <= NUMPY_ASSEMBLY_MAX_N:
+        return stiffness_triplets_numpy, damping_triplets_numpy
+    from kernels.assembly import damping_triplets, stiffness_triplets
+
+    return stiffness_triplets, damping_triplets
+
+
 def stiffness_matrix(geometry, *, prestress: bool = False, k: float = 1.0) -> sp.csr_matrix:
     """Full stiffness matrix K = d2U/dQ2 (eqn:V, eqn:KandB).
 
@@ -163,7 +221,7 @@ def stiffness_matrix(geometry, *, prestress: bool = False, k: float = 1.0) -> sp
     n = int(np.asarray(geometry.radius).shape[0])
     i, j, rij, dist = _arrays(geometry)
     force = np.ascontiguousarray(geometry.force, dtype=np.float64)
-    rows, cols, vals = stiffness_triplets(i, j, rij, dist, force, float(k), bool(prestress), n)
+    rows, cols, vals = _triplet_functions(n)[0](i, j, rij, dist, force, float(k), bool(prestress), n)
     size = full_dof_count(n)
     return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
 
@@ -191,7 +249,7 @@ def damping_matrix(geometry, *, beta: float, tau0: float = 1.0, k: float = 1.0) 
     i, j, rij, dist = _arrays(geometry)
     radius = np.ascontiguousarray(geometry.radius, dtype=np.float64)
     b_par = float(k) * float(tau0)
-    rows, cols, vals = damping_triplets(i, j, rij, dist, radius, b_par, beta * b_par, n)
+    rows, cols, vals = _triplet_functions(n)[1](i, j, rij, dist, radius, b_par, beta * b_par, n)
     size = full_dof_count(n)
     return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
 

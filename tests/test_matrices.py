@@ -345,3 +345,36 @@ def test_check_system(geometry):
     assert isinstance(system, LinearSystem)
     with pytest.raises(InputError, match="LinearSystem"):
         check_system(geometry)
+
+
+@pytest.mark.parametrize("prestress", [False, True])
+@pytest.mark.parametrize("beta", [0.0, 0.7])
+def test_numpy_assembly_equals_the_numba_kernels(packing_factory, monkeypatch, beta, prestress):
+    """Up to NUMPY_ASSEMBLY_MAX_N particles K and B come from numpy: the kernels' triplets, bit for bit.
+
+    Same triplets in the same order, hence the same CSR matrices; checked on a
+    jammed packing with rattlers removed, against the kernels forced by a threshold of 0.
+    """
+    import pipeline.matrices as pm
+    from kernels.assembly import damping_triplets, stiffness_triplets
+    from pipeline.packing import contact_geometry
+
+    g = contact_geometry(packing_factory(128, 1e-3, seed=2))
+    n = int(g.radius.size)
+    i, j = np.ascontiguousarray(g.i, np.int64), np.ascontiguousarray(g.j, np.int64)
+    rij, dist = np.ascontiguousarray(g.rij, float).reshape(-1, 2), np.ascontiguousarray(g.distance, float)
+    force, radius = np.ascontiguousarray(g.force, float), np.ascontiguousarray(g.radius, float)
+    for a, b in ((stiffness_triplets(i, j, rij, dist, force, 1.0, prestress, n),
+                  pm.stiffness_triplets_numpy(i, j, rij, dist, force, 1.0, prestress, n)),
+                 (damping_triplets(i, j, rij, dist, radius, 1.0, beta, n),
+                  pm.damping_triplets_numpy(i, j, rij, dist, radius, 1.0, beta, n))):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    assert n <= pm.NUMPY_ASSEMBLY_MAX_N
+    by_numpy = pm.linear_system(g, beta=beta, prestress=prestress)
+    monkeypatch.setattr(pm, "NUMPY_ASSEMBLY_MAX_N", 0)
+    by_kernels = pm.linear_system(g, beta=beta, prestress=prestress)
+    for name in ("stiffness", "damping"):
+        assert (getattr(by_numpy, name) != getattr(by_kernels, name)).nnz == 0
+    np.testing.assert_array_equal(by_numpy.stiffness_strain, by_kernels.stiffness_strain)
+    np.testing.assert_array_equal(by_numpy.damping_strain, by_kernels.damping_strain)
