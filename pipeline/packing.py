@@ -48,7 +48,6 @@ import math
 
 import numpy as np
 
-from kernels import jamming as _jm
 from pipeline.errors import InputError, PackingFileError, UnjammedError
 
 logger = logging.getLogger(__name__)
@@ -364,6 +363,86 @@ def wrap_positions(position: np.ndarray, box_length: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- contacts
+#: Up to this many particles :func:`contact_state` and :func:`remove_rattlers` run on numpy and SciPy's
+#: periodic k-d tree, with the kernels' arithmetic and contact order (bit for bit the kernels' result):
+#: reading or characterising such a packing does not import Numba (~0.5 s of a command's start-up).
+NUMPY_CONTACTS_MAX_N = 4096
+
+
+def _kernels():
+    from kernels import jamming  # Numba: imported only where a kernel runs
+
+    return jamming
+
+
+def _min_image(a, b, box, half):
+    """``b - a`` under the minimum image convention, as ``kernels.jamming._min_image`` computes it."""
+    d = b - a
+    return np.where(d > half, (b - box) - a, np.where(d < -half, b - (a - box), d))
+
+
+def _contacts_numpy(x, radius, box):
+    """The overlapping pairs i < j in the order of ``kernels.jamming.contacts`` (its cell list), by numpy.
+
+    Candidates from SciPy's periodic k-d tree within ``2 max(rho)``; the
+    kernel's tests (``dx^2 + dy^2 < (rho_i + rho_j)^2``, overlap > 0) on its
+    minimum-image arithmetic; then its enumeration order: cell of i
+    (x-major), i descending within a cell, neighbour cell offset (x, then
+    y), j descending; all pairs in (i, j) order below 3 cells per side.
+    """
+    from scipy.spatial import cKDTree
+
+    n = x.shape[0]
+    cut = 2.0 * float(radius.max()) if n else 0.0
+    empty = np.empty(0, np.int64)
+    if n < 2 or cut <= 0.0:
+        return empty, empty, np.empty((0, 2)), np.empty(0)
+    pairs = cKDTree(x, boxsize=box).query_pairs(cut * (1.0 + 1e-9), output_type="ndarray").astype(np.int64)
+    i, j = pairs[:, 0], pairs[:, 1]
+    half = 0.5 * box
+    dx = _min_image(x[i, 0], x[j, 0], box, half)
+    dy = _min_image(x[i, 1], x[j, 1], box, half)
+    c = radius[i] + radius[j]
+    d2 = dx * dx + dy * dy
+    d = np.sqrt(d2)
+    keep = (d2 < c * c) & (radius[i] + radius[j] - d > 0.0)
+    i, j, dx, dy, d = i[keep], j[keep], dx[keep], dy[keep], d[keep]
+    ncell = int(np.floor(box / cut))
+    if ncell < 3:
+        order = np.lexsort((j, i))
+    else:
+        width = box / ncell
+        cx = np.minimum((x[:, 0] / width).astype(np.int64), ncell - 1)
+        cy = np.minimum((x[:, 1] / width).astype(np.int64), ncell - 1)
+        off_x = (cx[j] - cx[i] + 1) % ncell  # neighbour offset -1, 0, +1 as 0, 1, 2
+        off_y = (cy[j] - cy[i] + 1) % ncell
+        order = np.lexsort((-j, off_y, off_x, -i, cx[i] * ncell + cy[i]))
+    return i[order], j[order], np.column_stack([dx[order], dy[order]]), d[order]
+
+
+def _net_forces_numpy(n, ci, cj, rij, dist, radius):
+    """``kernels.jamming.net_forces`` by numpy: the same sums in the same order (i, then j, per contact)."""
+    f = radius[ci] + radius[cj] - dist
+    fx, fy = f * rij[:, 0] / dist, f * rij[:, 1] / dist
+    force = np.zeros((n, 2))
+    idx = np.column_stack([ci, cj]).ravel()
+    np.add.at(force[:, 0], idx, np.column_stack([-fx, fx]).ravel())
+    np.add.at(force[:, 1], idx, np.column_stack([-fy, fy]).ravel())
+    return force
+
+
+def _remove_rattlers_numpy(n, ci, cj, min_contacts):
+    """``kernels.jamming.remove_rattlers`` by numpy: the ``min_contacts``-core, peeled round by round (unique)."""
+    rattler = np.zeros(n, bool)
+    while True:
+        alive = ~(rattler[ci] | rattler[cj])
+        count = np.bincount(ci[alive], minlength=n) + np.bincount(cj[alive], minlength=n)
+        new = ~rattler & (count < min_contacts)
+        if not new.any():
+            return rattler
+        rattler |= new
+
+
 def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float) -> ContactState:
     """Contacts, forces and rattlers of a configuration (everything recomputed).
 
@@ -387,13 +466,18 @@ def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float) -
         If two disks sit at the same position (no contact normal).
     """
     n = radius.shape[0]
-    ci, cj, rij, dist = _jm.contacts(position, radius, box_length)
+    if n <= NUMPY_CONTACTS_MAX_N:
+        contacts, net_forces, rattlers = _contacts_numpy, _net_forces_numpy, _remove_rattlers_numpy
+    else:
+        jm = _kernels()
+        contacts, net_forces, rattlers = jm.contacts, jm.net_forces, jm.remove_rattlers
+    ci, cj, rij, dist = contacts(position, radius, box_length)
     if np.any(dist <= 0.0):
         k = int(np.argmin(dist))
         raise InputError(f"disks {int(ci[k])} and {int(cj[k])} sit at the same position "
                          f"(no contact normal): not a packing")
-    force = _jm.net_forces(n, ci, cj, rij, dist, radius)
-    rattler = _jm.remove_rattlers(n, ci, cj, DIM + 1)
+    force = net_forces(n, ci, cj, rij, dist, radius)
+    rattler = rattlers(n, ci, cj, DIM + 1)
     f = radius[ci] + radius[cj] - dist
     pressure = float(np.sum(f * dist) / (2.0 * box_length * box_length))
     keep = ~(rattler[ci] | rattler[cj])
@@ -455,8 +539,8 @@ def remove_rattlers(contacts, n_particles: int, *, min_contacts: int = DIM + 1) 
     c = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
     if c.size and (c.min() < 0 or c.max() >= n_particles):
         raise InputError(f"contact indices out of range 0..{n_particles - 1}")
-    return _jm.remove_rattlers(int(n_particles), np.ascontiguousarray(c[:, 0]),
-                               np.ascontiguousarray(c[:, 1]), int(min_contacts))
+    peel = _remove_rattlers_numpy if n_particles <= NUMPY_CONTACTS_MAX_N else _kernels().remove_rattlers
+    return peel(int(n_particles), np.ascontiguousarray(c[:, 0]), np.ascontiguousarray(c[:, 1]), int(min_contacts))
 
 
 def describe_packing(packing: Packing) -> dict:

@@ -263,3 +263,24 @@ def test_contact_state_rejects_coincident_disks():
     x = np.array([[1.0, 1.0], [1.0, 1.0], [3.0, 3.0]])
     with pytest.raises(InputError, match="same position"):
         contact_state(x, np.full(3, 0.5), 10.0)
+
+
+@pytest.mark.parametrize("n,p,seed", [(16, 1e-2, 1), (64, 1e-2, 1), (256, 1e-4, 1), (200, 1e-3, 4)])
+def test_numpy_contacts_forces_and_rattlers_are_the_kernels(packing_factory, n, p, seed):
+    """Below NUMPY_CONTACTS_MAX_N contact_state runs on numpy: the kernels' contacts (same order), forces, rattlers.
+
+    Bit for bit, so that make_packing (which calls contact_state) is unchanged; N = 16 takes the kernel's
+    all-pairs branch, the others its cell list.
+    """
+    import pipeline.packing as pp
+
+    pk = packing_factory(n, p, seed=seed)
+    x = np.ascontiguousarray(pk.position, float)
+    r = np.ascontiguousarray(pk.radius, float)
+    a = jm.contacts(x, r, pk.box_length)
+    b = pp._contacts_numpy(x, r, pk.box_length)
+    for u, v in zip(a, b):
+        np.testing.assert_array_equal(u, v)
+    np.testing.assert_array_equal(jm.net_forces(n, *a, r), pp._net_forces_numpy(n, *a, r))
+    np.testing.assert_array_equal(jm.remove_rattlers(n, a[0], a[1], 3), pp._remove_rattlers_numpy(n, a[0], a[1], 3))
+    assert n <= pp.NUMPY_CONTACTS_MAX_N and a[0].size > n
