@@ -82,7 +82,6 @@ import scipy.linalg.blas as blas
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from kernels.ordering import elimination_tree, postorder
 from pipeline.errors import InputError, SolverError
 
 logger = logging.getLogger(__name__)
@@ -574,13 +573,64 @@ def gemm_sub(w, a, c):
 # superlu
 
 
+#: Up to this order the elimination tree and its postorder are computed in Python (the algorithms of
+#: :mod:`kernels.ordering`, the same result: 0.06 s at n = 11887, nnz = 1.8e5), above by the Numba
+#: kernels: a G* or modes command on a packing of up to ~4096 disks does not import Numba.
+PYTHON_ORDERING_MAX_N = 16384
+
+
+def _elimination_tree_python(indptr, indices, n):
+    """:func:`kernels.ordering.elimination_tree` (Liu's algorithm with path compression) on Python lists."""
+    parent, ancestor = [-1] * n, [-1] * n
+    ip, ix = indptr.tolist(), indices.tolist()
+    for j in range(n):
+        for p in range(ip[j], ip[j + 1]):
+            i = ix[p]
+            while i != -1 and i < j:
+                nxt = ancestor[i]
+                ancestor[i] = j
+                if nxt == -1:
+                    parent[i] = j
+                i = nxt
+    return np.array(parent, dtype=np.int64)
+
+
+def _postorder_python(parent):
+    """:func:`kernels.ordering.postorder` (depth first, children in index order) on Python lists."""
+    n = parent.shape[0]
+    par = parent.tolist()
+    head, nxt = [-1] * n, [-1] * n
+    for j in range(n - 1, -1, -1):
+        if par[j] != -1:
+            nxt[j], head[par[j]] = head[par[j]], j
+    post = []
+    for r in range(n):
+        if par[r] != -1:
+            continue
+        stack = [r]
+        while stack:
+            p = stack[-1]
+            c = head[p]
+            if c == -1:
+                post.append(stack.pop())
+            else:
+                head[p] = nxt[c]
+                stack.append(c)
+    return np.array(post, dtype=np.int64)
+
+
 def _postordered(a, order):
     """``order`` followed by the postorder of the elimination tree of ``a[order][:, order]``."""
     p = a[order][:, order]
     p = (p + p.T).tocsc()  # the pattern of A + A^T (the matrices are structurally symmetric anyway)
     p.sort_indices()
-    parent = elimination_tree(p.indptr.astype(np.int64), p.indices.astype(np.int64), p.shape[0])
-    return order[postorder(parent)]
+    if p.shape[0] <= PYTHON_ORDERING_MAX_N:
+        etree, post = _elimination_tree_python, _postorder_python
+    else:
+        from kernels.ordering import elimination_tree as etree  # Numba, only here
+        from kernels.ordering import postorder as post
+    parent = etree(p.indptr.astype(np.int64), p.indices.astype(np.int64), p.shape[0])
+    return order[post(parent)]
 
 
 class _SuperLU(Analysis):

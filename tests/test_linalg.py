@@ -205,3 +205,23 @@ def test_basis_products_agree_with_numpy_and_update_in_place(order):
     out = pipeline.linalg.gemm_sub(w, v, c)
     np.testing.assert_allclose(out, expect, rtol=1e-13, atol=1e-12)
     assert out is w  # in place in either order (one dgemm into a Fortran w)
+
+
+def test_python_elimination_tree_and_postorder_are_the_kernels(packing_factory):
+    """Below PYTHON_ORDERING_MAX_N the postorder comes from Python: the kernels' tree and order, exactly."""
+    import pipeline.linalg as pl
+    from pipeline.matrices import linear_system
+
+    system = linear_system(packing_factory(128, 1e-3, seed=2), beta=1.0)
+    rng = np.random.default_rng(5)
+    for a in ((system.stiffness + system.damping).tocsc(), (sp.random(60, 60, density=0.05, random_state=4)
+                                                              + sp.eye(60)).tocsc()):
+        order = rng.permutation(a.shape[0])
+        p = a[order][:, order]
+        p = (p + p.T).tocsc()
+        p.sort_indices()
+        args = (p.indptr.astype(np.int64), p.indices.astype(np.int64), p.shape[0])
+        parent = elimination_tree(*args)
+        np.testing.assert_array_equal(pl._elimination_tree_python(*args), parent)
+        np.testing.assert_array_equal(pl._postorder_python(parent), postorder(parent))
+        assert (parent == -1).sum() >= 1 and a.shape[0] <= pl.PYTHON_ORDERING_MAX_N
