@@ -74,13 +74,37 @@ def one(n, p, seed, protocol):
     return row
 
 
+def thread_check(n, p, seed, protocol):
+    """The same packing on 1 and on 2 Numba threads (the parallel kernel from N = PARALLEL_MIN_N on)."""
+    import numba
+
+    from pipeline.jamming import PARALLEL_MIN_N, make_packing
+
+    out = {"n": n, "pressure": p, "seed": seed, "protocol": protocol, "parallel_kernel": n >= PARALLEL_MIN_N,
+           "load": os.getloadavg()[0], "runs": []}
+    for threads in (1, 2):
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        t0, c0 = time.perf_counter(), time.process_time()
+        pk = make_packing(n, p, seed=seed, protocol=protocol)
+        out["runs"].append({"threads": numba.get_num_threads(), "wall_s": time.perf_counter() - t0,
+                            "cpu_s": time.process_time() - c0, "fire_steps": int(pk.n_iterations),
+                            "position_hash": _hash(pk.position, pk.box_length)})
+    out["identical"] = len({r["position_hash"] for r in out["runs"]}) == 1
+    return out
+
+
 def _hash(position, box):
     import hashlib
     return hashlib.sha256(np.ascontiguousarray(position).tobytes() + np.float64(box).tobytes()).hexdigest()[:16]
 
 
 def _same_minimum(seeds, n, p, baseline, candidate):
-    """Per seed made by both: the same minimum (the same contact network, positions within 1e-6 radii)."""
+    """Per seed made by both: the same contact network, and the largest position difference / smallest radius.
+
+    Two force-balanced states at the same pressure with the same contact network
+    are the same minimum; their positions still differ by the residual times the
+    compliance of the softest modes (up to ~1e-5 radii near jamming at tolerance 1e-10).
+    """
     same, shifts = 0, []
     for seed in seeds:
         try:
@@ -95,9 +119,9 @@ def _same_minimum(seeds, n, p, baseline, candidate):
         ca = {tuple(c) for c in np.sort(a["contacts"], axis=1).tolist()}
         cb = {tuple(c) for c in np.sort(b["contacts"], axis=1).tolist()}
         shifts.append(shift)
-        same += bool(ca == cb and shift < 1e-6)
-    return {"compared": len(shifts), "same": same,
-            "max_shift_over_radius_median": float(np.median(shifts)) if shifts else None}
+        same += bool(ca == cb)
+    return {"compared": len(shifts), "same_contact_network": same,
+            "shift_over_radius_max": float(np.max(shifts)) if shifts else None}
 
 
 def compare(rows, baseline, candidate):
@@ -155,17 +179,28 @@ def main(argv=None):
     ap.add_argument("--baseline", default="fire")
     ap.add_argument("--candidate", default="ladder")
     ap.add_argument("--report-only", action="store_true", help="only write the JSON from the cache")
+    ap.add_argument("--thread-check", nargs=3, metavar=("N", "P", "SEED"),
+                    help="make one packing on 1 and 2 threads, compare, store in the JSON "
+                         "(run with NUMBA_NUM_THREADS=2)")
     ap.add_argument("--shard", default="0/1", help="K/M: this process makes the seeds s with s %% M == K "
                     "(its own cache file; the report reads them all)")
     args = ap.parse_args(argv)
     _harness.pin_threads(1)
     k, m = (int(v) for v in args.shard.split("/"))
     cache = OUT.parent / f"{OUT.stem}.{k}of{m}.jsonl"
-    rows = [json.loads(line) for f in sorted(OUT.parent.glob(f"{OUT.stem}.*.jsonl"))
+    rows = [json.loads(line) for f in sorted(OUT.parent.glob(f"{OUT.stem}.*of*.jsonl"))
             for line in f.read_text().splitlines()]
     done = {(r["n"], r["pressure"], r["seed"], r["protocol"]) for r in rows}
     record = {**_harness.run_info(), "loadavg_start": _harness.load_average(),
               "baseline": args.baseline, "candidate": args.candidate}
+    checks_file = OUT.parent / f"{OUT.stem}.threads.jsonl"
+    if args.thread_check:
+        n, p, seed = args.thread_check
+        row = thread_check(int(n), float(p), int(seed), args.candidate)
+        print(json.dumps(row), flush=True)
+        with checks_file.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        args.report_only = True
     if not args.report_only:
         for seed in (s for s in range(1, args.packings + 1) if s % m == k):
             for n in args.n:
@@ -178,7 +213,9 @@ def main(argv=None):
                         rows.append(row)
                         with cache.open("a") as f:
                             f.write(json.dumps(row) + "\n")
+    checks = [json.loads(line) for line in checks_file.read_text().splitlines()] if checks_file.exists() else []
     record.update(loadavg_end=_harness.load_average(), comparison=compare(rows, args.baseline, args.candidate),
+                  thread_checks=checks,
                   caches=[str(f.relative_to(ROOT)) for f in sorted(OUT.parent.glob(f"{OUT.stem}.*.jsonl"))])
     _harness.write_json(record, OUT)
 
