@@ -49,7 +49,9 @@ __all__ = [
     "plot_nonaffinity", "plot_mode_viscosities", "plot_beta_dos", "plot_beta_gstar", "plot_beta_viscosities",
     "plot_beta_local_slopes", "plot_delta_z_scaling", "plot_relaxation_modulus", "plot_critical_relaxation",
     "benchmark_points", "plot_benchmark", "save_figure", "plot_delta_z_sizes", "plot_finite_size_collapse",
-    "plot_extrapolation",
+    "plot_extrapolation", "plot_collapse_landscape", "plot_exponents_against_paper", "plot_contact_thresholds",
+    "plot_weak_contacts", "pareto_front", "plot_benchmark_sizes", "plot_local_exponent_sizes", "plot_tau_star_sizes",
+    "PNG_METADATA",
 ]
 
 #: Relative error plotted for exact references (error 0) on the log axis.
@@ -70,12 +72,23 @@ def _axes(ax):
     return new_axes() if ax is None else ax
 
 
+#: PNG metadata: none (matplotlib writes its version as "Software"; a date or version would make every
+#: redrawn figure differ in bytes from the same data, issue 20).
+PNG_METADATA = {"Software": None}
+
+
 def save_figure(ax_or_fig, path, *, dpi=120) -> Path:
-    """Write the figure of ``ax_or_fig`` to ``path`` (PNG) atomically."""
+    """Write the figure of ``ax_or_fig`` to ``path`` (PNG) atomically; the same figure gives the same bytes.
+
+    No metadata (:data:`PNG_METADATA`) and a fixed ``svg.hashsalt`` (the ids of an SVG), so a figure
+    redrawn from unchanged data shows no diff in version control.
+    """
+    import matplotlib
+
     fig = ax_or_fig if isinstance(ax_or_fig, Figure) else ax_or_fig.figure
     path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi)
+    with matplotlib.rc_context({"svg.hashsalt": "jamrheo", "path.simplify": True}), atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi, metadata=PNG_METADATA)
     return path
 
 
@@ -333,24 +346,108 @@ def plot_nonaffinity(modes: xr.Dataset, *, beta=1.0, packing=0, s_max=None, resc
                      title=f"$\\beta$ = {beta:g}, packing {packing}")
 
 
-def plot_mode_viscosities(modes: xr.Dataset, *, beta=1.0, ax=None):
+def plot_mode_viscosities(modes: xr.Dataset, *, beta=1.0, medians=None, max_points=60000, ax=None):
     """Mode viscosities eta_n against eigenrates s_n, all packings, one colour per pressure.
 
     The paper assumes eta_n random and of order k tau0, independent of s_n
-    (text after eq. J). One line (markers) per pressure.
+    (text after eq. J). The points of all pressures are drawn in one random
+    order (a fixed seed; at most ``max_points``), so that no pressure's colour
+    hides the others; ``medians`` (the ``medians`` Dataset of
+    :func:`pipeline.analysis.mode_viscosity.viscosity_rate_exponent`) adds the
+    binned median of each pressure as a line with black-edged markers.
     """
     ax = _axes(ax)
     m = select_beta(modes, beta)
     pressures = m["pressure"].values.astype(float)
     dz = _mean_dz(m).values if "delta_z" in m.coords else np.full(pressures.size, np.nan)
     order = list(np.argsort(-pressures))
-    for c, a in zip(_colours(len(order)), order):
+    colours = dict(zip(order, _colours(len(order))))
+    xs, ys, cs = [], [], []
+    for a in order:
         eta = m["mode_viscosity"].transpose("pressure", ...).values[a].ravel()
         s = m["eigenrate"].transpose("pressure", ...).values[a].ravel()
         ok = _finite_positive(s, eta)
-        if ok.any():
-            ax.plot(s[ok], eta[ok], ".", ms=2, alpha=0.6, color=c, label=f"$\\Delta z$ = {dz[a]:.3g}")
-    return _log_axes(ax, r"$s_n\tau_0$", r"$\eta_n/(k\tau_0)$", title=f"mode viscosities, $\\beta$ = {beta:g}")
+        xs.append(s[ok])
+        ys.append(eta[ok])
+        cs.append(np.repeat(np.array(colours[a])[None], ok.sum(), axis=0))
+        ax.plot([], [], "o", ms=3, color=colours[a], label=f"$\\Delta z$ = {dz[a]:.3g}")
+    x, y, c = np.concatenate(xs), np.concatenate(ys), np.concatenate(cs)
+    pick = np.random.default_rng(0).permutation(x.size)[:max_points]
+    ax.scatter(x[pick], y[pick], s=1.5, c=c[pick], alpha=0.35, linewidths=0, rasterized=True)
+    if medians is not None:
+        for a in order:
+            p = pressures[a]
+            if p not in medians["pressure"].values:
+                continue
+            row = medians.sel(pressure=p)
+            lx, ly = row["log10_s"].values, row["log10_median_eta"].values
+            ok = np.isfinite(lx) & np.isfinite(ly)
+            if ok.any():
+                ax.plot(10 ** lx[ok], 10 ** ly[ok], "-o", color=colours[a], mec="k", mew=0.7, ms=4, lw=1.5)
+    return _log_axes(ax, r"$s_n\tau_0$", r"$\eta_n/(k\tau_0)$",
+                     title=f"mode viscosities, $\\beta$ = {beta:g}" + ("; lines: binned medians, s* < s < 0.1"
+                                                                       if medians is not None else ""))
+
+
+def plot_collapse_landscape(landscape: xr.DataArray, minima: dict, *, ax=None):
+    """The collapse quality S(mu, lambda) (log10, contours) with the minima of ``minima`` ({label: (mu, lambda)})."""
+    ax = _axes(ax)
+    v = np.log10(np.clip(landscape.values, 1e-3, None))
+    mu, lam = landscape["mu"].values, landscape["lambda"].values
+    cs = ax.contourf(lam, mu, v, levels=20, cmap="viridis")
+    ax.contour(lam, mu, v, levels=10, colors="k", linewidths=0.3)
+    ax.figure.colorbar(cs, ax=ax, label=r"$\log_{10} S$ of the joint G', G'' collapse")
+    markers = ["*", "o", "s", "D", "^"]
+    for i, (label, (m_, l_)) in enumerate(minima.items()):
+        if np.isfinite(m_) and np.isfinite(l_):
+            ax.plot(l_, m_, markers[i % len(markers)], color=f"C{i + 1}", mec="w", ms=10, label=label)
+    ax.set_xlabel(r"$\lambda$")
+    ax.set_ylabel(r"$\mu$")
+    ax.legend(fontsize=7, loc="best")
+    return ax
+
+
+def plot_exponents_against_paper(rows, *, ax=None):
+    """Every measured exponent against the paper's: ``rows`` of (label, ours, our error, paper, paper error).
+
+    Both error bars: ours (black) and the paper's quoted error or stated tolerance (grey band). The
+    x axis is the difference ours - paper, so exponents of different size share one axis.
+    """
+    ax = _axes(ax)
+    rows = [r for r in rows if np.isfinite(r[1])]
+    for i, (label, v, e, pv, pe) in enumerate(rows):
+        y = len(rows) - 1 - i
+        ax.fill_betweenx([y - 0.3, y + 0.3], -pe, pe, color="0.85", lw=0)
+        ax.errorbar([v - pv], [y], xerr=[e if np.isfinite(e) else 0.0], fmt="o", color="k", ms=4, capsize=3)
+    ax.axvline(0.0, color="0.4", lw=0.8)
+    ax.set_yticks(range(len(rows)))
+    ax.set_yticklabels([f"{r[0]} (paper {r[3]:g})" for r in reversed(rows)], fontsize=7)
+    ax.set_xlabel("this run - paper (black: our error; grey: the paper's error or tolerance)")
+    return ax
+
+
+def plot_contact_thresholds(result, *, ax=None):
+    """Delta z under each contact rule against p (:func:`~pipeline.analysis.contacts.contact_threshold_sensitivity`)."""
+    ax = _axes(ax)
+    t = result.table
+    p = t["pressure"].values
+    for i, rule in enumerate(result.rules):
+        ax.plot(p, t["delta_z"].values[i], "o-", ms=3, color=f"C{i}", label=rule)
+    return _log_axes(ax, "$p/k$", r"$\Delta z$ (one packing per pressure)", title="contact rules")
+
+
+def plot_weak_contacts(result, *, ax=None):
+    """The distribution of the smallest overlaps and gaps, P(delta / <delta>), per pressure."""
+    ax = _axes(ax)
+    ps = sorted(result.overlaps, reverse=True)
+    for c, p in zip(_colours(len(ps)), ps):
+        for values, ls in ((result.overlaps[p], "-"), (result.gaps[p], ":")):
+            v = np.sort(np.asarray(values, float))
+            v = v[v > 0]
+            if v.size:
+                ax.plot(v, np.arange(1, v.size + 1), ls, color=c, label=f"p/k = {p:g}" if ls == "-" else None)
+    return _log_axes(ax, r"$\delta/\langle\delta\rangle$ (solid: overlaps; dotted: gaps)",
+                     "number of contacts / gaps below (cumulative)", title="the weakest contacts and nearest gaps")
 
 
 # --------------------------------------------------------------------------- Fig. 7
@@ -654,7 +751,101 @@ def plot_benchmark(data, *, source=None, ax=None):
                            + f"; exact references at {ERROR_FLOOR:g}")
 
 
+def pareto_front(points):
+    """The points not beaten in both time and error by another: sorted by time, the running minimum of error.
+
+    Examples
+    --------
+    >>> [p["method"] for p in pareto_front([{"method": "a", "time": 1, "error": 1e-3},
+    ...     {"method": "b", "time": 2, "error": 1e-2}, {"method": "c", "time": 3, "error": 1e-9}])]
+    ['a', 'c']
+    """
+    front, best = [], math.inf
+    for p in sorted(points, key=lambda q: (q["time"], max(float(q["error"]), ERROR_FLOOR))):
+        e = max(float(p["error"]), ERROR_FLOOR)
+        if e < best:
+            front.append(p)
+            best = e
+    return front
+
+
+def plot_benchmark_sizes(data, *, source, title=None):
+    """Speed against accuracy, one panel per size N, the Pareto front of each drawn; returns the figure.
+
+    Successful runs only: failures belong in a table with their reasons in full (the report writes it,
+    :func:`benchmark_points`). One marker per method, the same in every panel.
+    """
+    pts = [p for p in benchmark_points(data) if p["source"] == source and p["ok"] and p["time"] is not None]
+    sizes = sorted({int(p["N"]) for p in pts})
+    if not sizes:
+        ax = new_axes()
+        ax.text(0.5, 0.5, f"no successful {source} benchmark runs", transform=ax.transAxes, ha="center")
+        return ax.figure
+    axes = new_axes(len(sizes), figsize=(3.6 * len(sizes) + 1.5, 3.8))
+    axes = axes if isinstance(axes, list) else [axes]
+    methods = sorted({p["method"] for p in pts})
+    markers = dict(zip(methods, "osD^v<>*pXhP"))
+    for ax, n in zip(axes, sizes):
+        here = [p for p in pts if int(p["N"]) == n]
+        for i, m in enumerate(methods):
+            mp = [p for p in here if p["method"] == m]
+            if mp:
+                ax.plot([p["time"] for p in mp], [max(float(p["error"]), ERROR_FLOOR) for p in mp], markers[m],
+                        ls="none", color=f"C{i % 10}", ms=6, mfc="none", label=m)
+        front = pareto_front(here)
+        ax.step([p["time"] for p in front], [max(float(p["error"]), ERROR_FLOOR) for p in front], where="post",
+                color="0.3", lw=1.0, ls="--", label="Pareto front")
+        _log_axes(ax, "wall time (s)", "worst relative error" if ax is axes[0] else "", legend=False,
+                  title=f"N = {n}")
+    handles, labels = axes[0].get_legend_handles_labels()
+    for ax in axes[1:]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    axes[-1].legend(handles, labels, fontsize=7, frameon=False, loc="center left", bbox_to_anchor=(1.02, 0.5))
+    if title:
+        axes[0].figure.suptitle(title, fontsize=9)
+    return axes[0].figure
+
+
 # --------------------------------------------------------------------------- several sizes (finite-size study)
+
+def plot_local_exponent_sizes(scalings: dict, *, ax=None):
+    """The local exponent d ln Delta z / d ln p against p for each size (``{N: DeltaZScaling}``), in one panel."""
+    ax = _axes(ax)
+    sizes = sorted(scalings)
+    for c, n in zip(_colours(len(sizes)), sizes):
+        t = scalings[n].table
+        p, le = t["pressure"].values, t["local_exponent"].values
+        order = np.argsort(p)
+        p, le = p[order], le[order]
+        ok = np.isfinite(le)
+        # the local exponent between p_i and p_i+1 sits at their geometric mean
+        pm = np.sqrt(p[:-1] * p[1:])
+        ax.plot(pm[ok[:-1]], le[:-1][ok[:-1]], "o-", color=c, ms=4, label=f"N = {n}")
+    ax.axhline(0.5, color="0.4", ls="--", lw=0.8, label="1/2")
+    ax.set_xscale("log")
+    ax.set_xlabel("$p/k$")
+    ax.set_ylabel(r"$d\ln\Delta z/d\ln p$")
+    ax.legend(fontsize=7, frameon=False)
+    return ax
+
+
+def plot_tau_star_sizes(gstars: dict, *, beta=1.0):
+    """tau* = eta0/G0 and G0 against p for every size (``{N: gstar Dataset}``); returns the figure (two panels)."""
+    a1, a2 = new_axes(2)
+    sizes = sorted(gstars)
+    for c, n in zip(_colours(len(sizes)), sizes):
+        g = select_beta(gstars[n], beta)
+        p = g["pressure"].values.astype(float)
+        g0 = g["G0"].mean("packing").values
+        tau = g["eta0"].mean("packing").values / g0
+        a1.plot(p, tau, "o-", color=c, ms=4, label=f"N = {n}")
+        a2.plot(p, g0, "o-", color=c, ms=4, label=f"N = {n}")
+    _log_axes(a1, "$p/k$", r"$\tau^*/\tau_0 = \langle\eta_0\rangle/\langle G_0\rangle$")
+    _log_axes(a2, "$p/k$", r"$\langle G_0\rangle/k$")
+    return a1.figure
 
 def plot_delta_z_sizes(scalings: dict, *, ax=None):
     """Delta z against p/k for each size N, with each size's fitted power law and a p^(1/2) guide.

@@ -48,7 +48,9 @@ from pathlib import Path
 from threadpoolctl import threadpool_limits
 
 from pipeline import figures as fg
+from pipeline.analysis import contacts as ct
 from pipeline.analysis import finite_size as fs
+from pipeline.analysis.gstar import paired_difference
 from pipeline.analysis.stats import NAN_ESTIMATE
 from pipeline.config import multi_size, size_config, size_packings, study_sizes
 from pipeline.errors import InputError, JamrheoError
@@ -74,12 +76,14 @@ LABELS = {
     "lambda_prime": "lambda' (D(s) collapse in Delta z)", "Delta_prime": "Delta' (D(s) collapse)",
     "delta_z_pressure_exponent": "x of Delta z ~ (p/k)^x", "mu_sqrtp": "mu in (p/k)^(1/2)",
     "lambda_sqrtp": "lambda in (p/k)^(1/2)", "lambda_prime_sqrtp": "lambda' in (p/k)^(1/2)",
+    "mu_storage": "mu of G' alone", "lambda_storage": "lambda of G' alone", "mu_loss": "mu of G'' alone",
+    "lambda_loss": "lambda of G'' alone",
 }
 
 #: The ``[analyses] run`` name that turns each analysis of a size on (the others of the list, e.g. the beta
 #: sweep or G_r(t), belong to the single-size report and are not part of this one).
 _CONFIG_NAME = {"delta_z": "collapse", "collapse": "collapse", "collapse_sqrtp": "collapse", "dos": "dos",
-                "dos_sqrtp": "dos"}
+                "dos_sqrtp": "dos", "collapse_storage": "collapse", "collapse_loss": "collapse"}
 
 #: The source files whose content enters the report's input hash.
 CODE_FILES = code_files(__file__)
@@ -132,15 +136,28 @@ def _entry(est, reason=""):
     return rec
 
 
-def finite_size_summary(sizes, per_size, extrapolations, collapse, collapse_reason, answers) -> dict:
+def _storage_minus_loss(r):
+    """lambda(G') - lambda(G'') of one size from the shared resamples, or None."""
+    st, lo = r.results.get("collapse_storage"), r.results.get("collapse_loss")
+    return None if st is None or lo is None else paired_difference(st, lo)
+
+
+def finite_size_summary(sizes, per_size, extrapolations, collapse, collapse_reason, answers, extra=None) -> dict:
     """The content of ``summary.json`` (module docstring); NaN as null with a ``"failed"`` reason."""
     by_size = {}
     for n in sizes:
         r = per_size[n]
         by_size[str(n)] = {q: _entry(r.estimate(q), r.reason(q)) for q in fs.QUANTITIES}
+        for q, (boot, jack) in r.jackknife.items():   # both errors; the larger is the statistical one
+            by_size[str(n)][q].update(error_bootstrap=_number(boot), error_jackknife=_number(jack))
+        diff = _storage_minus_loss(r)
+        by_size[str(n)]["lambda_storage_minus_loss"] = (
+            {"value": _number(diff.value), "error": _number(diff.error)} if diff is not None else
+            {"value": None, "error": None, "failed": "a separate G' or G'' collapse failed"})
     extrapolated = {}
     for q, ex in extrapolations.items():
         rec = _entry(ex.value, ex.reason)
+        rec.update(label=ex.label, weights={str(k): _number(v) for k, v in ex.weights.items()})
         rec.update(method=ex.method, decided=bool(ex.decided), reason=ex.reason, sizes=list(ex.sizes),
                    excluded={str(k): v for k, v in ex.excluded.items()},
                    forms=[{"omega": f.omega, "value": _number(f.limit.value), "error": _number(f.limit.error),
@@ -157,8 +174,12 @@ def finite_size_summary(sizes, per_size, extrapolations, collapse, collapse_reas
                "failed_sizes": {str(k): v for k, v in c.failed.items()}}
     else:
         fss = {"slope": {"value": None, "error": None, "failed": collapse_reason}, "failed": collapse_reason}
+    for key, value in (extra or {}).items():
+        if key == "best_b":
+            fss["best_b"] = value
+    out_extra = {k: v for k, v in (extra or {}).items() if k != "best_b"}
     return {"sizes": [int(n) for n in sizes], "by_size": by_size, "extrapolated": extrapolated,
-            "finite_size_collapse": fss,
+            **out_extra, "finite_size_collapse": fss,
             "answers": {a.question: {"answer": a.answer, "statement": a.statement, "target": a.target,
                                      "quantity": a.name} for a in answers}}
 
@@ -208,9 +229,11 @@ def _size_table(sizes, per_size, extrapolations):
             e = r.estimate(q)
             cells.append(_fmt(e) if math.isfinite(e.value) else f"failed: {r.reason(q)}")
         ex = extrapolations[q]
-        lim = _fmt(ex.value) + ("" if ex.decided or not math.isfinite(ex.value.value) else " (not decided)")
+        lim = _fmt(ex.value) + ("" if not math.isfinite(ex.value.value) else
+                                f" ({ex.label})" if ex.largest_size_value else
+                                "" if ex.decided else " (not decided)")
         rows.append((LABELS[q], *cells, lim))
-    return md_table(("quantity", *[f"N = {n}" for n in sizes], "N -> infinity"), rows)
+    return md_table(("quantity", *[f"N = {n}" for n in sizes], "x_inf of x(N) = x_inf + a/N"), rows)
 
 
 def _extrapolation_table(extrapolations):
@@ -220,11 +243,14 @@ def _extrapolation_table(extrapolations):
                           f"{f.amplitude.value:.3g} ± {f.amplitude.error:.2g}, chi2 = {f.chi2:.3g}/{f.dof}"
                           + (f" (p = {f.p_value:.2g})" if math.isfinite(f.p_value) else "") for f in ex.forms)
         excl = "; ".join(f"N = {n}: {r}" for n, r in ex.excluded.items())
-        rows.append((LABELS[q], _fmt(ex.value), "yes" if ex.decided else f"no: {ex.reason}",
+        weights = ", ".join(f"N = {n}: {w:.2f}" for n, w in ex.weights.items())
+        rows.append((LABELS[q], _fmt(ex.value) + (f" — {ex.label}" if ex.forms else ""),
+                     "yes" if ex.decided else f"no: {ex.reason}",
                      ("drifts" if ex.drifts else "no significant drift") if ex.forms else "—",
-                     forms or "—", excl or "none"))
+                     weights or "—", forms or "—", excl or "none"))
     return md_table(("quantity", "x_inf (main form; syst = spread of the forms)", "decided?",
-                      "drift with N (main-form a, 2 sigma)", "forms", "sizes left out"), rows)
+                      "drift with N (main-form a, 2 sigma)", "weight of each size in x_inf", "forms",
+                      "sizes left out"), rows)
 
 
 def _collapse_section(c, reason):
@@ -373,6 +399,175 @@ def _figures(inputs, per_size, extrapolations, collapse, fig_dir):
     return out
 
 
+def _attempt_one(fn):
+    try:
+        return fn(), ""
+    except JamrheoError as exc:
+        logger.warning("finite-size report: %s", exc)
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def _referee_analyses(config, results_root, inputs, n_bootstrap, seed):
+    """The analyses of issue 23 over all sizes: best GLN b, Delta z(N) at low/high p, the contact rules."""
+    gstars = {s.n: s.gstar for s in inputs}
+    # b: at most 30 bootstrap replicates (each a scalar search over the sizes' curves; its error needs no more)
+    out = {"best_b": _attempt_one(lambda: fs.best_collapse_exponent(gstars, n_bootstrap=min(n_bootstrap, 30),
+                                                                    seed=seed)),
+           "delta_z_n": _attempt_one(lambda: fs.delta_z_size_dependence(gstars))}
+    samples = ct.sample_packings(config, results_root, make=False)
+    contacts = {}
+    for s in inputs:
+        packs = samples.get(s.n)
+        if not packs or s.gstar is None:
+            contacts[s.n] = (None, "no sample packings (results/<study>/packings_sample/)" if not packs else
+                             "no gstar.nc")
+            continue
+        g = s.gstar.isel(beta=0) if "beta" in s.gstar.dims else s.gstar
+        contacts[s.n] = _attempt_one(lambda packs=packs, g=g: ct.contact_threshold_sensitivity(
+            {p: [pk] for p, pk in packs.items()}, dataset=g))
+    out["contacts"] = contacts
+    return out
+
+
+def _referee_summary(referee) -> dict:
+    out = {}
+    b, why = referee["best_b"]
+    out["best_b"] = ({**_entry(b.b), "houdayer_hartmann_S": _number(b.quality), "S_at_b_2": _number(b.quality_at_2),
+                      "definition": b.definition} if b is not None else {"value": None, "error": None, "failed": why})
+    d, why = referee["delta_z_n"]
+    if d is not None:
+        out["delta_z_one_over_n"] = {
+            "definition": d.definition, "split_pressure": d.split,
+            "groups": {k: {kk: (_number(vv) if isinstance(vv, float) else vv) for kk, vv in g.items()}
+                       for k, g in d.groups.items()},
+            "per_pressure": {f"{p:g}": {"value": _number(ex.value.value), "error": _number(ex.value.error),
+                                        "amplitude": _number(ex.drift.value),
+                                        "amplitude_error": _number(ex.drift.error),
+                                        "chi2": _number(ex.forms[0].chi2) if ex.forms else None,
+                                        "dof": ex.forms[0].dof if ex.forms else None,
+                                        "weights": {str(k): _number(v) for k, v in ex.weights.items()}}
+                             for p, ex in d.per_pressure.items()}}
+    else:
+        out["delta_z_one_over_n"] = {"value": None, "error": None, "failed": why}
+    out["contact_threshold_sensitivity"] = {str(n): (r.as_summary() if r is not None else
+                                                     {"value": None, "error": None, "failed": why})
+                                            for n, (r, why) in referee["contacts"].items()}
+    return out
+
+
+def _limit_meaning_section(sizes, per_size, extrapolations):
+    """Markdown: what the x_inf column is (weights, resolved drift) and the jackknife errors (issue 23 item 3)."""
+    dominated = [q for q, ex in extrapolations.items() if ex.forms and ex.largest_size_value]
+    md = ["## What the x_inf column is", "",
+          f"x_inf = sum_N c_N x(N) is a weighted sum of the sizes' values (the weights c_N of the main form, in the "
+          f"extrapolation table, sum to one). Where the largest size carries more than "
+          f"{fs.LARGEST_SIZE_WEIGHT:.0%} of the weight, or no drift a is resolved (|a| <= 2 errors), the number is "
+          f"called the N = {max(sizes)} value, no resolved drift, and not a limit; the extrapolation is then not "
+          f"decided. This applies to {len(dominated)} of {len(extrapolations)} quantities"
+          + (f" ({', '.join(dominated)})" if dominated else "") + ". The sizes' errors include their systematic "
+          "parts, which are correlated between sizes, so chi2 is small and does not test the 1/N form.", ""]
+    rows = []
+    for n in sizes:
+        for q, (boot, jack) in per_size[n].jackknife.items():
+            rows.append((f"N = {n}", LABELS[q], f"{boot:.2g}" if math.isfinite(boot) else "—",
+                         f"{jack:.2g}" if math.isfinite(jack) else "—",
+                         "jackknife" if math.isfinite(jack) and not jack <= boot else "bootstrap"))
+    if rows:
+        md += [f"Sizes with at most {fs.JACKKNIFE_MAX_PACKINGS} packings per pressure have few distinct bootstrap "
+               "resamples: their main fits are also jackknifed (each packing left out in turn, stratified by "
+               "pressure), and the larger error is the statistical one used above.", "",
+               md_table(("size", "quantity", "bootstrap error", "jackknife error", "used"), rows), ""]
+    return md
+
+
+def _components_sizes_section(sizes, per_size):
+    rows = []
+    for n in sizes:
+        r = per_size[n]
+        d = _storage_minus_loss(r)
+        cells = [_fmt(r.estimate(q)) for q in ("lambda", "lambda_storage", "lambda_loss")]
+        verdict = "—" if d is None or not math.isfinite(d.error) else (
+            f"{abs(d.value) / d.error:.1f} sigma: " + ("differ" if abs(d.value) > 2 * d.error else "agree"))
+        rows.append((f"N = {n}", *cells, _fmt(d) if d is not None else "—", verdict))
+    return ["## G' and G'' separately, per size", "",
+            md_table(("size", "lambda (joint)", "lambda (G' alone)", "lambda (G'' alone)",
+                      "lambda(G') - lambda(G'')", "G' against G''"), rows), "",
+            "The difference is bootstrapped over the resamples both fits share. Where G' and G'' differ beyond two "
+            "errors, one (mu, lambda) does not describe both at that size.", ""]
+
+
+def _referee_sections(referee):
+    md = []
+    d, why = referee["delta_z_n"]
+    if d is not None:
+        rows = []
+        for p, ex in d.per_pressure.items():
+            f = ex.forms[0] if ex.forms else None
+            rows.append((f"{p:g}", "low" if p <= d.split else "high", _fmt(ex.value),
+                         _fmt(ex.drift) if f else "—", f"{f.chi2:.3g}/{f.dof}" if f else "—",
+                         ", ".join(f"{k}: {v:.2f}" for k, v in ex.weights.items()) or "—"))
+        g = d.groups
+        md += ["## Delta z(N) = Delta z_inf + a/N at fixed pressure", "",
+               md_table(("p/k", "range", "Delta z_inf", "a", "chi2/dof", "weights"), rows), "",
+               f"The 1/N form against the packings' scatter (statistical errors only), {d.definition}: at p <= "
+               f"{d.split:g} chi2 = {g['low']['chi2']:.3g} for {g['low']['dof']} dof (p = {g['low']['p_value']:.2g}, "
+               f"{g['low']['resolved_drifts']} resolved drifts); above it chi2 = {g['high']['chi2']:.3g} for "
+               f"{g['high']['dof']} dof (p = {g['high']['p_value']:.2g}, {g['high']['resolved_drifts']} resolved "
+               "drifts). A p-value below 0.01 rejects 1/N corrections in that range.", ""]
+    else:
+        md += ["## Delta z(N) at fixed pressure", "", f"Not computed: {why}.", ""]
+    b, why = referee["best_b"]
+    md += ["## The GLN exponent b", "",
+           (f"The best collapse N Delta z = F(p N^b) ({b.definition}) has b = {_fmt(b.b)} (Houdayer-Hartmann S = "
+            f"{b.quality:.3g}; S = {b.quality_at_2:.3g} at GLN's b = 2; bootstrap over packings). "
+            + ("b = 2 lies within two errors." if abs(b.b.value - 2) <= 2 * b.b.error else
+               f"b differs from 2 by {abs(b.b.value - 2) / b.b.error:.1f} errors.")
+            if b is not None else f"Not computed: {why}."), ""]
+    rows = []
+    for n, (r, why) in referee["contacts"].items():
+        if r is None:
+            rows.append((f"N = {n}", "—", why))
+            continue
+        matched = sum(1 for m in r.matched.values() if m)
+        rows.append((f"N = {n}", f"{100 * r.largest_change.value:.2g} % ({r.largest_change_at[0]}, p/k = "
+                     f"{r.largest_change_at[1]:g})", f"{matched} of {len(r.matched)} sample packings reproduce "
+                     "the dataset's Delta z and phi"))
+    md += ["## What counts as a contact, per size", "",
+           "Delta z of one packing per pressure (index 0, `packings_sample/`) recounted with contacts defined by "
+           f"overlap > t <delta> (t in {list(ct.OVERLAP_THRESHOLDS)}) and force > f <f> (f in "
+           f"{list(ct.FORCE_THRESHOLDS)}); the datasets' rule is overlap > 0 at force residual < 1e-10 "
+           "(rattlers removed iteratively). The full table is in summary.json "
+           "(`contact_threshold_sensitivity`).", "",
+           md_table(("size", "largest relative change of Delta z", "check"), rows), ""]
+    return md
+
+
+def _referee_figures(inputs, per_size, fig_dir):
+    out = []
+
+    def figure(fname, title, draw, caption):
+        try:
+            fg.save_figure(draw(), fig_dir / fname)
+            out.append((fname, title, caption))
+        except Exception as exc:  # noqa: BLE001 - a figure that cannot be drawn is reported, not fatal
+            logger.warning("figure %s not drawn: %s", fname, exc)
+            out.append((None, title, f"Not drawn: {type(exc).__name__}: {exc}"))
+
+    dzs = {n: r.results.get("delta_z") for n, r in per_size.items() if r.results.get("delta_z") is not None}
+    if dzs:
+        figure("local_exponent_sizes.png", "The local exponent d ln Delta z / d ln p per size",
+               lambda: fg.plot_local_exponent_sizes(dzs),
+               "d ln Delta z / d ln p (Delta z = z - 4) between neighbouring pressures, at their geometric mean, for "
+               "every size; dashed: 1/2. Where Delta z(p) is not a clean power law these, not a fitted x, are the "
+               "result.")
+    gstars = {s.n: s.gstar for s in inputs if s.gstar is not None}
+    if gstars:
+        figure("tau_star_sizes.png", "tau* and G0 against p per size", lambda: fg.plot_tau_star_sizes(gstars),
+               "Left: tau* = <eta0>/<G0> against p/k; right: <G0> against p/k, every size. They need no Delta z "
+               "and no collapse, so they stand when Delta z(p) is not a power law.")
+    return out
+
+
 def _dos_source_note(s, r):
     d = r.results.get("dos")
     if s.spectrum is None:
@@ -490,10 +685,13 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
     extrapolations = {q: fs.extrapolate(q, {n: per_size[n].estimate(q) for n in sizes},
                                         reasons={n: per_size[n].reason(q) for n in sizes}) for q in fs.QUANTITIES}
     answers = [fs.plain_answer(extrapolations[q], target, question=question) for q, target, question in ANSWERS]
-    summ = finite_size_summary(sizes, per_size, extrapolations, collapse, collapse_reason, answers)
+    referee = _referee_analyses(config, results_root, inputs, n_bootstrap, seed)
+    summ = finite_size_summary(sizes, per_size, extrapolations, collapse, collapse_reason, answers,
+                               extra=_referee_summary(referee))
     if old:
         _refuse_less(root, old, summ)
     figures = _figures(inputs, per_size, extrapolations, collapse, fig_dir)
+    figures += _referee_figures(inputs, per_size, fig_dir)
     analysis_time = time.perf_counter() - t0
 
     size_times = {s.n: total_wall_time(size_config(config, s.n), results_root) for s in inputs}
@@ -525,6 +723,9 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
            f"disagreeing by more than {fs.FORMS_AGREE_SIGMA:g} combined standard errors. The sizes' errors "
            "include their systematic parts, which are correlated between sizes: the fits' chi2 is then small "
            "and the limits' errors conservative.", "", _extrapolation_table(extrapolations), ""]
+    md += _limit_meaning_section(sizes, per_size, extrapolations)
+    md += _components_sizes_section(sizes, per_size)
+    md += _referee_sections(referee)
     md += _collapse_section(collapse, collapse_reason)
     md += _answers_section(answers, config)
     md += _paper_paragraph(paper, per_size, extrapolations, collapse)

@@ -135,12 +135,20 @@ _FIELD_ANALYSIS = {
     "eta_n_spearman": "mode_viscosity", "beta0_max_relative_deviation": "beta_zero",
     "relaxation_exponent": "relaxation", "Gr_exponent": "relaxation", "Gr_power_law_decades": "relaxation",
     "loss_modulus_exponent": "loss_slope",
+    "mu_storage": "collapse_storage", "lambda_storage": "collapse_storage",
+    "storage_collapse_quality": "collapse_storage",
+    "mu_loss": "collapse_loss", "lambda_loss": "collapse_loss", "loss_collapse_quality": "collapse_loss",
+    "lambda_storage_minus_loss": "collapse_loss",
+    "eta_n_s_exponent": "mode_rate", "loss_slope_from_modes": "median_eta_loss",
+    "loss_slope_median_eta": "median_eta_loss", "loss_slope_eta_n_shift": "median_eta_loss",
+    "contact_threshold_sensitivity": "contacts",
 }
 
 #: Which analyses each config name runs (``[analyses] run``).
 _CONFIG_ANALYSES = {
-    "collapse": ("collapse", "collapse_sqrtp", "quasistatic", "delta_z"),
-    "dos": ("dos", "dos_sqrtp", "mode_viscosity"),
+    "collapse": ("collapse", "collapse_sqrtp", "quasistatic", "delta_z", "collapse_storage", "collapse_loss",
+                 "contacts"),
+    "dos": ("dos", "dos_sqrtp", "mode_viscosity", "mode_rate", "median_eta_loss"),
     "nonaffinity": ("nonaffinity",),
     "beta_crossover": ("beta_crossover", "beta_zero"),
     "relaxation": ("relaxation", "loss_slope"),
@@ -244,7 +252,11 @@ def _no_sliding(config, root):
 
 # --------------------------------------------------------------------------- running the analyses
 
-def _jobs(config, gstar, modes, dos, prestress, no_sliding, n_bootstrap, seed):
+#: The variants of the eta_n ~ s_n^kappa fit (its systematic error): window ends and bin width.
+RATE_VARIANTS = {"s_max": [0.1, 0.03], "s_min_factor": [1.0, 3.0], "bins_per_decade": [4, 8]}
+
+
+def _jobs(config, gstar, modes, dos, prestress, no_sliding, n_bootstrap, seed, samples=None):
     """``{name: (callable, needs)}`` of every analysis the report knows (needs: [(what, available)])."""
     opt = analysis_options(config)
     om, sm = list(opt["variants_omega_max"]), list(opt["variants_s_max"])
@@ -270,7 +282,7 @@ def _jobs(config, gstar, modes, dos, prestress, no_sliding, n_bootstrap, seed):
 
     def nonaffinity():
         res = with_variants(functools.partial(an.nonaffinity_collapse, fig6, packings=opt["nonaffinity_packings"]),
-                            {"s_max": sm},
+                            {"s_max": sm, "pressures": ps},
                             {"nonaffinity_slope": "slope", "nonaffinity_constant": "constant"}, **boot)
         if not res.constant_resolved:  # an unresolved constant is an upper bound, not a number with an error
             res = dataclasses.replace(res, constant=an.Estimate(res.constant.value, float("nan")))
@@ -308,7 +320,29 @@ def _jobs(config, gstar, modes, dos, prestress, no_sliding, n_bootstrap, seed):
                       (have_g, ("beta = 0 in the datasets (add 0 to the sweep's betas)", an.has_beta(gstar, 0.0)))),
         "relaxation": (lambda: an.relaxation_analysis(modes, gstar, **boot), (have_g, have_m, beta1)),
         "loss_slope": (lambda: an.critical_loss_slope(gstar, **boot), (have_g, beta1)),
+        # issue 23: G' and G'' alone, over the joint fit's variants and bootstrap (the same resamples)
+        "collapse_storage": (lambda: with_variants(
+            functools.partial(an.collapse_exponents, gstar, component="storage"),
+            {"omega_max": om, "distance": dzd, "pressures": ps}, {"mu_storage": "mu", "lambda_storage": "lambda_"},
+            **coarse, **boot), (have_g, beta1)),
+        "collapse_loss": (lambda: with_variants(
+            functools.partial(an.collapse_exponents, gstar, component="loss"),
+            {"omega_max": om, "distance": dzd, "pressures": ps}, {"mu_loss": "mu", "lambda_loss": "lambda_"},
+            **coarse, **boot), (have_g, beta1)),
+        "mode_rate": (lambda: with_variants(functools.partial(an.viscosity_rate_exponent, modes, gstar),
+                                            RATE_VARIANTS, {"eta_n_s_exponent": "kappa"}, **boot),
+                      (have_m, have_g, beta1)),
+        "median_eta_loss": (lambda: an.median_viscosity_loss_slope(modes, gstar, **boot), (have_m, have_g, beta1)),
+        "contacts": (lambda: an.contact_threshold_sensitivity(samples, dataset=select_beta_or_none(gstar)),
+                     (have_g, ("the sample packings (results/<study>/packings_sample/)", bool(samples)))),
     }
+
+
+def select_beta_or_none(gstar, beta=1.0):
+    """``gstar`` at ``beta`` (its per-packing delta_z and phi), or None."""
+    if gstar is None:
+        return None
+    return an.select_beta(gstar, beta) if an.has_beta(gstar, beta) else gstar.isel(beta=0)
 
 
 def _would_skip(config, jobs):
@@ -326,7 +360,7 @@ def _would_skip(config, jobs):
 
 
 def run_analyses(config, gstar, modes, *, dos=None, prestress_modes=None, no_sliding=None, n_bootstrap=100,
-                 seed=0) -> dict[str, AnalysisOutcome]:
+                 seed=0, samples=None) -> dict[str, AnalysisOutcome]:
     """Run the analyses of ``config.analyses.run`` on the datasets (None when missing).
 
     Returns ``{name: AnalysisOutcome}`` for every analysis the report knows
@@ -336,10 +370,13 @@ def run_analyses(config, gstar, modes, *, dos=None, prestress_modes=None, no_sli
     status "not run". ``dos`` (``dos.nc``) stands in for ``modes`` in the
     D(s) analyses when ``modes`` is None (no bootstrap then: statistical
     errors are NaN); ``prestress_modes`` are the modes of Fig. 6;
-    ``no_sliding`` the per-packing beta -> infinity limits of eta_inf.
+    ``no_sliding`` the per-packing beta -> infinity limits of eta_inf;
+    ``samples`` ``{pressure: [Packing]}`` for the contact rules. When G'
+    and G'' alone give lambdas that differ beyond their errors, the joint
+    collapse's errors include that spread (:func:`component_spread`).
     """
     requested = set(config.analyses.run)
-    jobs = _jobs(config, gstar, modes, dos, prestress_modes, no_sliding, n_bootstrap, seed)
+    jobs = _jobs(config, gstar, modes, dos, prestress_modes, no_sliding, n_bootstrap, seed, samples)
     out = {}
     for cfg_name, names in _CONFIG_ANALYSES.items():
         for name in names:
@@ -350,7 +387,45 @@ def run_analyses(config, gstar, modes, *, dos=None, prestress_modes=None, no_sli
             out[name] = _attempt(name, fn, needs)
             logger.info("analysis %s: %s (%.1f s)%s", name, out[name].status, out[name].seconds,
                         f": {out[name].reason}" if out[name].reason else "")
-    return out
+    return component_spread(out)
+
+
+#: G' and G'' lambdas farther apart than this many errors of their (paired) difference: the single
+#: (mu, lambda) ansatz fails at this precision, and the joint collapse's errors include their spread.
+COMPONENTS_DIFFER_SIGMA = 2.0
+
+
+def components_differ(outcomes):
+    """``(difference Estimate or None, bool)``: lambda_storage - lambda_loss and whether it is resolved."""
+    st, lo = outcomes.get("collapse_storage"), outcomes.get("collapse_loss")
+    if st is None or lo is None or st.status != "ok" or lo.status != "ok":
+        return None, False
+    diff = an.paired_difference(st.result, lo.result)
+    return diff, bool(math.isfinite(diff.error) and abs(diff.value) > COMPONENTS_DIFFER_SIGMA * diff.error)
+
+
+def component_spread(outcomes):
+    """The joint collapse with mu and lambda's systematic errors widened by the G'/G'' values, when they differ.
+
+    The storage and loss values enter as two more analysis variants
+    (:func:`pipeline.analysis.stats.combine_errors`: the largest deviation from the main value).
+    """
+    joint = outcomes.get("collapse")
+    diff, differ = components_differ(outcomes)
+    if joint is None or joint.status != "ok" or not differ:
+        return outcomes
+    r = joint.result
+    st, lo = outcomes["collapse_storage"].result, outcomes["collapse_loss"].result
+    v = r.variants
+    updates = {}
+    for attr, col in (("mu", "mu"), ("lambda_", "lambda")):
+        others = list(np.asarray(v.values[col], float)[1:]) if v is not None else []
+        stat = an.Estimate(getattr(r, attr).value, getattr(r, attr).error_statistical)
+        updates[attr] = an.combine_errors(stat, others + [getattr(st, attr).value, getattr(lo, attr).value])
+    joint.result = dataclasses.replace(r, **updates)
+    joint.notes.append(f"lambda(G') - lambda(G'') = {diff.value:.3f} ± {diff.error:.2g}: the errors of mu and lambda "
+                       "include the G'/G'' spread")
+    return outcomes
 
 
 def _finite(x):
@@ -365,12 +440,15 @@ def summary_dict(outcomes) -> dict:
                       dos_sqrtp=ok.get("dos_sqrtp"), nonaffinity=ok.get("nonaffinity"),
                       crossover=ok.get("beta_crossover"), viscosity=ok.get("mode_viscosity"),
                       beta_zero=ok.get("beta_zero"), relaxation=ok.get("relaxation"),
-                      loss_slope=ok.get("loss_slope"))
+                      loss_slope=ok.get("loss_slope"), storage=ok.get("collapse_storage"),
+                      loss=ok.get("collapse_loss"), storage_minus_loss=components_differ(outcomes)[0],
+                      rate=ok.get("mode_rate"), median_eta=ok.get("median_eta_loss"), contacts=ok.get("contacts"))
     for name in _FIELD_ANALYSIS:  # every known number, null with a reason when not computed
         base.setdefault(name, {"value": float("nan"), "error": float("nan")})
     out = {}
     for name, entry in base.items():
-        rec = {k: (float(v) if _finite(v) else None) for k, v in entry.items()}
+        rec = {k: (v if isinstance(v, (dict, str, list, bool)) else float(v) if _finite(v) else None)
+               for k, v in entry.items()}
         if rec["value"] is None:
             o = outcomes.get(_FIELD_ANALYSIS.get(name, ""))
             if o is None:
@@ -430,6 +508,10 @@ def _table_rows(outcomes, summ):
             verdict, z = agreement(entry["value"], entry["error"], pv, pe)
             if math.isfinite(z):
                 verdict += f" ({z:.1f} sigma)"
+            if basis != "quoted" and _finite(entry.get("error")) and entry["error"] > 0:
+                # the tolerance must not turn a many-sigma deviation into "agrees": say both
+                own = abs(entry["value"] - pv) / entry["error"]
+                verdict += f"; {own:.1f} sigma on our error alone"
         rows.append((label, ptext + ("" if basis == "quoted" else " [tolerance " + f"{pe:.2g}]"), ours, verdict))
 
     row("mu (G* collapse in Delta z, sec. III B)", "mu", "collapse")
@@ -618,9 +700,135 @@ def _scaling_section(outcomes, summ):
         text += "Measured in (p/k)^(1/2) none of the exponents moves towards the paper's. "
     if off_half:
         text += ("Finite size is one candidate for x != 1/2 (at the lowest pressures 1/Delta z approaches the box "
-                 "size); this report does not measure it.")
+                 "size); results/finite_size measures it. ")
+    if r.chi2_reduced > POOR_FIT_CHI2:
+        text += (f"But a single power law is a poor model of these data: chi2/dof = {r.chi2_reduced:.3g} "
+                 f"(> {POOR_FIT_CHI2:g}), the local exponents above drift with p, and x is an average over a "
+                 "curved Delta z(p) whose value depends on the pressures fitted. The local exponents, not x, are "
+                 "the result; whether x is near 1/2 is not a test of p^(1/2) scaling.")
+    elif not off_half:
+        text += "x is within two standard errors of 1/2, and the power law describes the data (chi2/dof "
+        text += f"= {r.chi2_reduced:.3g})."
+    return md + [text, ""]
+
+
+#: A power law with a reduced chi-square above this is a poor model of the data (the report says so).
+POOR_FIT_CHI2 = 3.0
+
+
+def _components_section(outcomes, summ):
+    """Markdown: G' and G'' collapsed alone against the joint collapse (issue 23 item 1)."""
+    names = ("collapse", "collapse_storage", "collapse_loss")
+    if any(outcomes.get(n) is None or outcomes[n].status == "not run" for n in names):
+        return []
+    rows = []
+    for n, label in zip(names, ("G' and G'' jointly (the paper's ansatz)", "G' alone", "G'' alone")):
+        o = outcomes[n]
+        if o.status != "ok":
+            rows.append((label, "—", "—", "—", f"{o.status}: {o.reason}"))
+            continue
+        r = o.result
+        key = {"collapse": ("mu", "lambda"), "collapse_storage": ("mu_storage", "lambda_storage"),
+               "collapse_loss": ("mu_loss", "lambda_loss")}[n]
+        rows.append((label, _fmt_entry(summ[key[0]]), _fmt_entry(summ[key[1]]), f"{r.quality:.3g}",
+                     f"{r.n_terms} of {r.n_points} points"))
+    diff, differ = components_differ(outcomes)
+    md = ["## One (mu, lambda), or two? G' and G'' collapsed separately", "",
+          md_table(("collapse", "mu", "lambda", "Houdayer-Hartmann S", "overlap"), rows), ""]
+    if diff is None:
+        return md + ["The separate collapses did not both succeed, so the ansatz is not tested here.", ""]
+    text = (f"The same variants and bootstrap resamples as the joint fit. lambda(G') - lambda(G'') = "
+            f"{_fmt(diff.value, diff.error)} (bootstrap of the difference over the shared resamples). ")
+    if differ:
+        text += (f"The two differ by {abs(diff.value) / diff.error:.1f} errors: the single-exponent ansatz "
+                 "G* = Delta z^mu G*(omega/Delta z^lambda) fails at this precision, which is why the joint S is "
+                 f"{outcomes['collapse'].result.quality:.3g} and not ~1. The joint mu and lambda above therefore "
+                 "carry the G'/G'' spread in their systematic errors (the storage and loss values counted as two "
+                 "more analysis variants), and the verdicts against the paper's 1.05(5) and 1.95(5) use those "
+                 "errors.")
     else:
-        text += "x is consistent with 1/2 within two standard errors."
+        text += ("They agree within two errors of the difference: one (mu, lambda) describes both at this "
+                 "precision, and S > 1 reflects the curvature of the master curves or underestimated errors, not "
+                 "two exponents.")
+    return md + [text, ""]
+
+
+def _mode_rate_section(outcomes, summ):
+    """Markdown: eta_n ~ s_n^kappa and Delta = Delta' (issue 23 item 2)."""
+    o = outcomes.get("mode_rate")
+    if o is None or o.status == "not run":
+        return []
+    md = ["## Is eta_n independent of s_n?", ""]
+    if o.status != "ok":
+        return md + [f"The fit of eta_n ~ s_n^kappa {o.status}: {o.reason}.", ""]
+    r = o.result
+    per = r.per_pressure
+    rows = [(f"{p:g}", f"{per['s_star'].values[a]:.3g}", int(per["n_modes"].values[a]),
+             _fmt(per["kappa"].values[a], per["kappa_error"].values[a]))
+            for a, p in enumerate(per["pressure"].values)]
+    md += [md_table(("p/k", "s* = <G0>/<eta0>", "modes in s* < s < 0.1", "kappa (binned medians)"), rows), ""]
+    k = summ["eta_n_s_exponent"]
+    text = (f"Pooled over the pressures (one slope, one intercept per pressure), median eta_n ~ s_n^kappa with "
+            f"kappa = {_fmt_entry(k)} over s* < s tau0 < 0.1 (bootstrap over packings; systematic: window ends "
+            f"{RATE_VARIANTS['s_max']} and {RATE_VARIANTS['s_min_factor']} s*, {RATE_VARIANTS['bins_per_decade']} "
+            "bins per decade). ")
+    zero = abs(k["value"]) <= 2 * k["error"] if _finite(k.get("error")) else False
+    text += ("kappa is consistent with zero: the data support eta_n independent of s_n in the critical range. "
+             if zero else f"kappa differs from zero by {abs(k['value']) / k['error']:.1f} errors: eta_n is not "
+             "independent of s_n, despite the small rank correlation (a weak power law has a small Spearman rho "
+             "when eta_n scatters by a decade at fixed s_n). ")
+    m = outcomes.get("median_eta_loss")
+    if m is not None and m.status == "ok":
+        mr = m.result
+        text += (f"G'' recomputed from the modes (eq. J) at p/k = {mr.pressure:g} over omega tau0 in "
+                 f"[{mr.window[0]:.3g}, {mr.window[1]:.3g}] (tau* = {mr.tau_star:.3g}): local slope "
+                 f"{_fmt(mr.slope.value, mr.slope.error)} with the measured eta_n, "
+                 f"{_fmt(mr.slope_median_eta.value, mr.slope_median_eta.error)} with every eta_n replaced by its "
+                 "packing's median; the s dependence of eta_n contributes "
+                 f"{_fmt(mr.difference.value, mr.difference.error)} to the slope. ")
+    elif m is not None:
+        text += f"(The G'' slope with median eta_n {m.status}: {m.reason}.) "
+    d, dp = summ.get("Delta", {}), summ.get("Delta_prime", {})
+    if d.get("value") is not None and dp.get("value") is not None and _finite(d.get("error")) \
+            and _finite(dp.get("error")):
+        z = abs(d["value"] - dp["value"]) / math.hypot(d["error"], dp["error"])
+        text += (f"Delta = mu/lambda = {_fmt_entry(d)} against Delta' = {_fmt_entry(dp)}: "
+                 + (f"they agree ({z:.1f} sigma), Delta = Delta' holds at this precision."
+                    if z <= 2 else f"{z:.1f} sigma apart, Delta = Delta' does not hold at this precision"
+                    + (f"; kappa = {k['value']:.3f} accounts for {k['value']:.3f} of Delta - Delta' = "
+                       f"{d['value'] - dp['value']:.3f}." if not zero else "."))
+                 )
+    return md + [text, ""]
+
+
+def _contacts_section(outcomes):
+    """Markdown: Delta z under other contact rules (issue 23 item 4)."""
+    o = outcomes.get("contacts")
+    if o is None or o.status == "not run":
+        return []
+    md = ["## What counts as a contact", ""]
+    if o.status != "ok":
+        return md + [f"Not computed: {o.reason}.", ""]
+    r = o.result
+    t = r.table
+    ps = t["pressure"].values
+    rows = [(rule, *(f"{t['delta_z'].values[i, a]:.4g} ({100 * t['relative_change'].values[i, a]:+.2g} %)"
+                     if i else f"{t['delta_z'].values[i, a]:.4g}" for a in range(ps.size)))
+            for i, rule in enumerate(r.rules)]
+    md += [md_table(("rule", *(f"p/k = {p:g}" for p in ps)), rows), ""]
+    matched = [p for p, m in r.matched.items() if m]
+    text = (f"The datasets' rule: {r.rule}. Delta z = z - 4 of one packing per pressure (packing 0 of the ensemble, "
+            f"committed in `packings_sample/`; {len(matched)} of {len(r.matched)} reproduce the dataset's Delta z "
+            f"and phi exactly) recounted with contacts defined by overlap > t <delta> and by force > f <f> (harmonic "
+            f"contacts: the same numbers in other units), the rattlers removed again for each rule. The largest "
+            f"change is {100 * r.largest_change.value:.2g} % ({r.largest_change_at[0]} at p/k = "
+            f"{r.largest_change_at[1]:g}). ")
+    smallest = {p: float(np.min(v)) if len(v) else float("nan") for p, v in r.overlaps.items()}
+    text += ("The smallest overlap per pressure, in units of <delta>: "
+             + ", ".join(f"{v:.2g} (p/k = {p:g})" for p, v in sorted(smallest.items(), reverse=True)) + ". ")
+    text += ("A rule whose threshold lies below the smallest overlap changes nothing: Delta z is then not an "
+             "artefact of how weak contacts are counted." if r.largest_change.value == 0 else
+             "Where Delta z moves, weak contacts decide part of the distance to jamming at that pressure.")
     return md + [text, ""]
 
 
@@ -701,13 +909,32 @@ def _draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, bench
                "ensemble mean). The dashed line has slope 1 (the Kelvin-Voigt loss modulus eta0 omega).")
         c = ok.get("collapse")
         mu, lam = (c.mu.value, c.lambda_.value) if c else (1.05, 1.95)
-        figure("fig4b_collapse.png", "Fig. 4b: critical collapse of G*",
-               lambda: fg.plot_gstar_collapse(gstar, mu, lam),
-               (f"(G*/k)/Delta z^mu against omega tau0/Delta z^lambda for omega tau0 < 0.3 with the fitted "
+        def draw4b():
+            a1, a2 = fg.new_axes(2)
+            fg.plot_gstar(gstar, ax=a1)
+            fg.plot_gstar_collapse(gstar, mu, lam, ax=a2)
+            return a1.figure
+        figure("fig4b_collapse.png", "Fig. 4b: critical collapse of G*", draw4b,
+               "Left: the raw ensemble-mean curves that the collapse rescales. Right: "
+               + (f"(G*/k)/Delta z^mu against omega tau0/Delta z^lambda for omega tau0 < 0.3 with the fitted "
                 f"mu = {mu:.3g}, lambda = {lam:.3g} (Houdayer-Hartmann S = {c.quality:.3g}). " if c else
                 "The collapse fit failed (see the analyses table), so the data are rescaled with the paper's "
                 "mu = 1.05, lambda = 1.95. ")
                + "Short dashes: slope 1; long dashes: slope Delta = mu/lambda.")
+        c_st, c_lo = ok.get("collapse_storage"), ok.get("collapse_loss")
+        if c is not None and c_st is not None and c_lo is not None:
+            minima = {"joint": (c.mu.value, c.lambda_.value), "G' alone": (c_st.mu.value, c_st.lambda_.value),
+                      "G'' alone": (c_lo.mu.value, c_lo.lambda_.value)}
+            ms, ls = [v[0] for v in minima.values()], [v[1] for v in minima.values()]
+
+            def draw_landscape():
+                grid = (np.linspace(min(ms) - 0.25, max(ms) + 0.25, 41), np.linspace(min(ls) - 0.4, max(ls) + 0.4, 41))
+                land = an.collapse_exponents(gstar, n_bootstrap=0, landscape_grid=grid).landscape
+                return fg.plot_collapse_landscape(land, minima)
+            figure("collapse_landscape.png", "The S(mu, lambda) landscape of the joint G* collapse", draw_landscape,
+                   "Houdayer-Hartmann S of the joint G', G'' collapse (log10, omega tau0 < 0.3, Delta z = z - 4, all "
+                   "pressures) on a 41 x 41 grid, with the joint minimum and the minima of G' alone and G'' alone. "
+                   "Where the separate minima lie apart, the joint optimum is a compromise between them.")
         dzs = ok.get("delta_z")
         if dzs is not None:
             figure("delta_z_pressure.png", "The scaling variable: Delta z against p",
@@ -723,17 +950,27 @@ def _draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, bench
                "colour per Delta z; the dashed line has slope -1/2 (D ~ s^-Delta' with Delta' = 1/2).")
         r = ok.get("dos")
         dp, lp = (r.Delta_prime.value, r.lambda_prime.value) if r else (0.47, 1.9)
-        figure("fig5b_dos_collapse.png", "Fig. 5b: collapse of D(s)",
-               lambda: fg.plot_dos_collapse(d, dp, lp, s_max=r.s_max if r else 0.1),
-               (f"s^Delta' D(s) against s/Delta z^lambda' (s tau0 <= {r.s_max:g}) with the fitted Delta' = "
+
+        def draw5b():
+            a1, a2 = fg.new_axes(2)
+            fg.plot_dos(d, ax=a1)
+            fg.plot_dos_collapse(d, dp, lp, s_max=r.s_max if r else 0.1, ax=a2)
+            return a1.figure
+        figure("fig5b_dos_collapse.png", "Fig. 5b: collapse of D(s)", draw5b,
+               "Left: the raw D(s) that the collapse rescales. Right: "
+               + (f"s^Delta' D(s) against s/Delta z^lambda' (s tau0 <= {r.s_max:g}) with the fitted Delta' = "
                 f"{dp:.3g}, lambda' = {lp:.3g}: the crossovers collapse and a plateau forms above them. " if r else
                 "The D(s) fit failed (see the analyses table); rescaled with the paper's Delta' = 0.47, "
                 "lambda' = 1.9. "))
         if modes is not None and an.has_beta(modes, 1.0):
+            rate = ok.get("mode_rate")
             figure("mode_viscosities.png", "Mode viscosities eta_n against s_n",
-                   lambda: fg.plot_mode_viscosities(modes),
-                   "Every mode of every packing at beta = 1: the paper assumes eta_n random, of order k tau0 "
-                   "and independent of s_n (text after eq. J); the table gives the rank correlation.")
+                   lambda: fg.plot_mode_viscosities(modes, medians=rate.medians if rate else None),
+                   "Every mode of every packing at beta = 1 (at most 60000 drawn, all pressures in one random "
+                   "order so that no colour hides another): the paper assumes eta_n random, of order k tau0 "
+                   "and independent of s_n (text after eq. J)"
+                   + ("; lines: the binned median of each pressure over s* < s < 0.1, whose slope is kappa "
+                      f"(pooled {rate.kappa.value:.3f} ± {rate.kappa.error:.2g})." if rate else "."))
     fig6 = prestress if (analysis_options(config)["nonaffinity_prestress"] and not config.response.prestress) \
         else modes
     if "nonaffinity" in run and fig6 is not None and an.has_beta(fig6, 1.0):
@@ -778,7 +1015,7 @@ def _draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, bench
                 return a1.figure
             figure("fig7b_beta_gstar.png", "Fig. 7b: G* of the beta sweep, eta0 and eta_inf against beta", draw7b,
                    "Left: ensemble-mean G' (open) and G'' (filled) for each beta of the sweep; the shear-thinning "
-                   "window narrows as beta falls. "
+                   "window narrows as beta falls. " + _steepest_eta_inf(bc)
                    + (f"Middle: eta0 and eta_inf against beta with power laws fitted in the shaded window "
                       f"{bc.strong_window[0]:.2g} < beta <= {bc.strong_window[1]:g} (exponents "
                       f"{bc.eta0_exponent.value:.3g} and {bc.eta_inf_exponent.value:.3g}; paper: 1 and 1/2)"
@@ -802,35 +1039,83 @@ def _draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, bench
                    f"G_r and G_r - G0 at p/k = {rr.pressure:g} with the power laws fitted over the shaded window "
                    f"(slopes {rr.exponent.value:.3f} and {rr.critical_exponent.value:.3f}); dotted: tau*. The "
                    "plateau G0 flattens G_r itself towards tau*; G_r - G0 is the critical relaxation.")
+    rows = _exponent_rows(ok)
+    if rows:
+        figure("exponents_vs_paper.png", "Every measured exponent against the paper's",
+               lambda: fg.plot_exponents_against_paper(rows),
+               "Each exponent of the table as this run minus the paper's value: black, our error (statistical "
+               "and systematic); grey band, the paper's quoted error or the stated tolerance of a prediction "
+               "without one.")
+    if ok.get("contacts") is not None:
+        ct = ok["contacts"]
+
+        def draw_contacts():
+            a1, a2 = fg.new_axes(2)
+            fg.plot_contact_thresholds(ct, ax=a1)
+            fg.plot_weak_contacts(ct, ax=a2)
+            return a1.figure
+        figure("contacts.png", "What counts as a contact", draw_contacts,
+               "Left: Delta z of one packing per pressure under each contact rule (the table of 'What counts as a "
+               "contact'). Right: the cumulative number of the smallest overlaps (solid) and of the smallest gaps "
+               "(dotted) in units of <delta>, per pressure: the weak contacts that a threshold would remove, and "
+               "the near contacts a compression would add.")
     bench = [Path(benchmarks_dir) / n for n in ("response.json", "modes.json")]
     bench = [p for p in bench if p.exists()]
     if bench:
-        def draw_bench():
-            axes = fg.new_axes(len(bench), figsize=(6.5 * len(bench), 6.0))
-            axes = axes if isinstance(axes, list) else [axes]
-            for ax, p in zip(axes, bench):
-                fg.plot_benchmark(p, ax=ax)
-                ax.set_title(f"{p.name}: speed against accuracy (exact references at 1e-16)", fontsize=9)
-            return axes[0].figure
-        figure("benchmarks.png", "Speed against accuracy of the solvers", draw_bench,
-               "Wall time against worst relative error, one point per method and size (label N) from "
-               + ", ".join(f"`{p}`" for p in bench) + ". G* errors are against the direct solve, eigenrate "
-               "errors against the dense solver (exact references plotted at 1e-16); red crosses and the "
-               "listed entries are failed or skipped runs. " + _benchmark_failures(bench))
+        for name, source, what in (("benchmarks.png", "response", "G*(omega) methods against the direct solve"),
+                                   ("benchmarks_modes.png", "modes", "eigenrate methods against the dense solver")):
+            if not any(p["source"] == source for p in fg.benchmark_points(bench)):
+                continue
+            figure(name, f"Speed against accuracy: {what}",
+                   functools.partial(fg.plot_benchmark_sizes, bench, source=source),
+                   f"Wall time against worst relative error, one panel per size N, {what} (exact references "
+                   "plotted at 1e-16), from " + ", ".join(f"`{p}`" for p in bench) + "; dashed: the Pareto front "
+                   "(no other run is both faster and more accurate). Failed or skipped runs are not drawn: they "
+                   "are listed, with their reasons in full, below.\n\n" + _benchmark_failures(bench, source))
     else:
         out.append((None, "Speed against accuracy of the solvers",
                     f"Not drawn: no response.json or modes.json in {benchmarks_dir}."))
     return out
 
 
-def _benchmark_failures(paths, most=12):
-    bad = [p for p in fg.benchmark_points(list(paths)) if not p["ok"]]
+def _benchmark_failures(paths, source):
+    """A markdown table of the failed or skipped benchmark runs of ``source``, every reason in full."""
+    bad = [p for p in fg.benchmark_points(list(paths)) if not p["ok"] and p["source"] == source]
     if not bad:
         return "No benchmark run failed."
-    items = [f"{p['source']} {p['method']} N={p['N']} p={p['pressure']} beta={p['beta']}: {p['reason']}"
-             for p in bad[:most]]
-    more = f"; and {len(bad) - most} more" if len(bad) > most else ""
-    return f"{len(bad)} runs failed or were skipped: " + "; ".join(items) + more + "."
+    rows = [(p["method"], p["N"], p["pressure"], p["beta"], "—" if p["time"] is None else f"{p['time']:.3g}",
+             str(p["reason"])) for p in bad]
+    return (f"{len(bad)} runs failed or were skipped:\n\n"
+            + md_table(("method", "N", "p/k", "beta", "time (s; projected or to failure)", "reason"), rows))
+
+
+def _steepest_eta_inf(bc):
+    """Caption text: the largest local slope of eta_inf(beta) and where it is reached."""
+    if bc is None or bc.local_slopes is None:
+        return ""
+    ls = bc.local_slopes["eta_inf"].values
+    if not np.isfinite(ls).any():
+        return ""
+    i = int(np.nanargmax(ls))
+    return (f"Right panel: the local slope d ln eta_inf / d ln beta reaches at most {ls[i]:.3f}, at beta = "
+            f"{float(bc.local_slopes['beta'].values[i]):g} (the paper's 1/2 would be a plateau at 0.5). ")
+
+
+def _exponent_rows(ok):
+    """(label, ours, error, paper, paper error) of every exponent in the table, for the figure."""
+    from pipeline.analysis import summary as headline
+    summ = headline(collapse=ok.get("collapse"), collapse_sqrtp=ok.get("collapse_sqrtp"),
+                    quasistatic=ok.get("quasistatic"), delta_z=ok.get("delta_z"), dos=ok.get("dos"),
+                    dos_sqrtp=ok.get("dos_sqrtp"), nonaffinity=ok.get("nonaffinity"),
+                    crossover=ok.get("beta_crossover"), relaxation=ok.get("relaxation"),
+                    loss_slope=ok.get("loss_slope"))
+    rows = []
+    for name, (pv, pe, _, _) in PAPER.items():
+        e = summ.get(name)
+        if name == "eta_n_spearman" or e is None or not _finite(e.get("value")):
+            continue
+        rows.append((name, float(e["value"]), float(e["error"]), pv, pe))
+    return rows
 
 
 def _provenance(datasets):
@@ -949,8 +1234,13 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
                                                      packings=config.beta_sweep.packings)]
                    if config.beta_sweep is not None and "beta_crossover" in config.analyses.run else [])
     prestress = open_merged(root / "modes_prestress.nc")   # Fig. 6's pre-stressed modes ([nonaffinity]), if any
+    # the contact rules: one packing per pressure (copied from the task files when they exist, never made here)
+    samples = {p: [pk] for p, pk in an.sample_packings(config, results_root, make=False).get(
+        int(config.ensemble.n_particles), {}).items()} if "collapse" in config.analyses.run else {}
+    sample_files = sorted((root / an.contacts.SAMPLE_DIR).glob("*.nc")) if samples else []
     digest = inputs_hash(config, {"gstar": gstar, "modes": modes, "dos": dos, "modes_prestress": prestress},
-                         n_bootstrap=n_bootstrap, seed=seed, benchmarks=bench, packing_files=sweep_files)
+                         n_bootstrap=n_bootstrap, seed=seed, benchmarks=bench,
+                         packing_files=list(sweep_files) + sample_files)
     cache_path = root / "report_inputs.json"
     report_path, summary_path = root / "report.md", root / "summary.json"
     if cache and cache_path.exists() and report_path.exists() and summary_path.exists():
@@ -976,7 +1266,7 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
                 _refuse(root, lost, why)
     no_sliding = _no_sliding(config, root) if sweep_files else None
     outcomes = run_analyses(config, gstar, modes, dos=dos, prestress_modes=prestress, no_sliding=no_sliding,
-                            n_bootstrap=n_bootstrap, seed=seed)
+                            n_bootstrap=n_bootstrap, seed=seed, samples=samples)
     summ = summary_dict(outcomes)
     lost = _lost(old, {k: v["value"] is not None for k, v in summ.items()})
     if lost:
@@ -999,7 +1289,10 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
            "or the stated tolerance of a prediction without one (table below); |ours - paper| <= sigma is *yes*, "
            "<= 2 sigma *within 2 sigma*, else *no*.", ""]
     md += _tolerance_section()
+    md += _components_section(outcomes, summ)
+    md += _mode_rate_section(outcomes, summ)
     md += _scaling_section(outcomes, summ)
+    md += _contacts_section(outcomes)
     md += _crossover_section(outcomes)
     md += ["## Analyses", "",
            md_table(("analysis", "status", "time (s)", "details"),

@@ -206,3 +206,17 @@ def test_benchmark_points_and_chart(tmp_path):
     ax2 = fg.new_axes()
     assert fg.plot_benchmark(MODES_JSON, ax=ax2) is ax2 and _n_lines(ax2) == 2
     assert fg.save_figure(ax, tmp_path / "bench.png").stat().st_size > 1000
+
+
+def test_a_redrawn_figure_has_the_same_bytes_and_no_version_metadata(tmp_path):
+    from pipeline.figures import new_axes, pareto_front, save_figure
+
+    def draw():
+        ax = new_axes()
+        ax.loglog([1, 10, 100], [1, 3, 9], "o-")
+        return ax
+    a, b = save_figure(draw(), tmp_path / "a.png"), save_figure(draw(), tmp_path / "b.png")
+    assert a.read_bytes() == b.read_bytes()
+    assert b"Software" not in a.read_bytes() and b"matplotlib" not in a.read_bytes().lower()
+    pts = [{"time": 1.0, "error": 1e-6}, {"time": 2.0, "error": 1e-3}, {"time": 3.0, "error": 0.0}]
+    assert [p["time"] for p in pareto_front(pts)] == [1.0, 3.0]

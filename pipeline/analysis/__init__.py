@@ -11,6 +11,8 @@ does). The modules follow the paper:
   (sec. III B), eqs. G0 and eta0, the beta = 0 law (eq. beta0);
 * :mod:`~pipeline.analysis.spectrum`: D(s) (sec. IV B, eq. dos), the
   non-affinity of the modes (eqs. Gamma, nonaff), the mode viscosities;
+* :mod:`~pipeline.analysis.mode_viscosity`: eta_n ~ s_n^kappa and what it does to G'';
+* :mod:`~pipeline.analysis.contacts`: Delta z under other contact rules, the weakest contacts;
 * :mod:`~pipeline.analysis.crossover`: strong against weak damping (sec. V);
 * :mod:`~pipeline.analysis.relaxation`: G_r(t) from the modes (eq. J, sec. IV D);
 * :mod:`~pipeline.analysis.headline`: the numbers of ``summary.json``;
@@ -53,6 +55,12 @@ Conventions
   on ``pipeline.analysis`` sees them all (the report collects their warnings).
 """
 
+from pipeline.analysis.contacts import (
+    ContactThresholds,
+    contact_threshold_sensitivity,
+    sample_packings,
+    weak_contact_distribution,
+)
 from pipeline.analysis.crossover import BetaCrossover, NoSlidingLimit, beta_crossover, no_sliding_viscosity
 from pipeline.analysis.finite_size import (
     Extrapolation,
@@ -74,10 +82,17 @@ from pipeline.analysis.gstar import (
     collapse_exponents,
     critical_loss_slope,
     delta_z_scaling,
+    paired_difference,
     quasistatic_scaling,
     rescale_gstar,
 )
 from pipeline.analysis.headline import REQUIRED, SPLIT_ERRORS, summary
+from pipeline.analysis.mode_viscosity import (
+    MedianViscosityLossSlope,
+    ViscosityRateExponent,
+    median_viscosity_loss_slope,
+    viscosity_rate_exponent,
+)
 from pipeline.analysis.relaxation import (
     PronySeries,
     RelaxationResult,
@@ -121,5 +136,7 @@ __all__ = [
     "RelaxationResult", "relaxation_analysis",
     "summary", "REQUIRED", "SPLIT_ERRORS",
     "SizeExponents", "size_exponents", "FiniteSizeCollapse", "finite_size_collapse", "Extrapolation", "extrapolate",
-    "PlainAnswer", "plain_answer",
+    "PlainAnswer", "plain_answer", "paired_difference", "ViscosityRateExponent", "viscosity_rate_exponent",
+    "MedianViscosityLossSlope", "median_viscosity_loss_slope", "ContactThresholds", "contact_threshold_sensitivity",
+    "sample_packings", "weak_contact_distribution",
 ]

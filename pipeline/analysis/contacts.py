@@ -150,7 +150,8 @@ class ContactThresholds:
         for r, rule in enumerate(self.rules):
             tab[rule] = {f"{p:g}": _none(self.table["delta_z"].values[r, a])
                          for a, p in enumerate(self.table["pressure"].values)}
-        return {"value": float(self.largest_change.value), "error": None, "rule": self.rule,
+        return {"value": float(self.largest_change.value), "error": None, "error_statistical": None,
+                "error_systematic": None, "rule": self.rule,
                 "what": "value: the largest |Delta z(rule) / Delta z(overlap > 0) - 1| over the rules and pressures",
                 "largest_at": {"rule": self.largest_change_at[0], "pressure": self.largest_change_at[1]},
                 "table": tab,

@@ -82,12 +82,13 @@ __all__ = [
     "ExtrapolationForm", "Extrapolation", "extrapolate", "PlainAnswer", "plain_answer", "EXTRAPOLATION_OMEGA",
     "EXTRAPOLATION_OMEGA_VARIANTS", "BAD_FIT_P", "FORMS_AGREE_SIGMA", "ANSWER_SIGMA", "ANSWER_RESOLUTION",
     "SLOPE_X_MIN", "SLOPE_X_MIN_VARIANTS", "LARGEST_SIZE_WEIGHT", "JACKKNIFE_MAX_PACKINGS", "jackknife_stratified",
-    "without_packing", "COLLAPSE_DEX_TOLERANCE", "dex_deviation",
+    "without_packing", "BestCollapseExponent", "best_collapse_exponent", "DeltaZSizeDependence",
+    "delta_z_size_dependence", "COLLAPSE_DEX_TOLERANCE", "dex_deviation",
 ]
 
 #: The exponents measured at every size (the names of ``summary.json``'s ``by_size`` entries).
 QUANTITIES = ("mu", "lambda", "lambda_prime", "Delta_prime", "delta_z_pressure_exponent", "mu_sqrtp",
-              "lambda_sqrtp", "lambda_prime_sqrtp")
+              "lambda_sqrtp", "lambda_prime_sqrtp", "mu_storage", "lambda_storage", "mu_loss", "lambda_loss")
 
 #: quantity -> (analysis, attribute of its result).
 _SOURCES = {
@@ -96,9 +97,11 @@ _SOURCES = {
     "Delta_prime": ("dos", "Delta_prime"), "lambda_prime": ("dos", "lambda_prime"),
     "lambda_prime_sqrtp": ("dos_sqrtp", "lambda_prime"),
     "delta_z_pressure_exponent": ("delta_z", "exponent"),
+    "mu_storage": ("collapse_storage", "mu"), "lambda_storage": ("collapse_storage", "lambda_"),
+    "mu_loss": ("collapse_loss", "mu"), "lambda_loss": ("collapse_loss", "lambda_"),
 }
 #: The analyses of one size, in the order they run.
-SIZE_ANALYSES = ("delta_z", "collapse", "collapse_sqrtp", "dos", "dos_sqrtp")
+SIZE_ANALYSES = ("delta_z", "collapse", "collapse_sqrtp", "dos", "dos_sqrtp", "collapse_storage", "collapse_loss")
 
 #: Main correction exponent of the extrapolation x(N) = x_inf + a N^-omega (module docstring: why).
 EXTRAPOLATION_OMEGA = 1.0
@@ -318,6 +321,13 @@ def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), 
             d, {"s_max": sm, "distance": dzd, "pressures": ps}, dos_fields, **coarse, **boot)),
         "dos_sqrtp": (spectrum, "dos.nc (or modes.nc)", lambda: fit_with_systematics(
             d, {"s_max": sm, "distance": ["sqrt_p"], "pressures": ps}, dos_fields, **coarse, **boot)),
+        # G' and G'' alone (issue 23): the joint fit's variants and bootstrap, the same resamples
+        "collapse_storage": (gstar, "gstar.nc", lambda: fit_with_systematics(
+            functools.partial(collapse_exponents, gstar, beta=beta, component="storage"),
+            {"omega_max": om, "distance": dzd, "pressures": ps}, collapse_fields, **coarse, **boot)),
+        "collapse_loss": (gstar, "gstar.nc", lambda: fit_with_systematics(
+            functools.partial(collapse_exponents, gstar, beta=beta, component="loss"),
+            {"omega_max": om, "distance": dzd, "pressures": ps}, collapse_fields, **coarse, **boot)),
     }
     results, failures, seconds = {}, {}, {}
     for name in SIZE_ANALYSES:
@@ -342,7 +352,12 @@ def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), 
                 "dos": lambda g, d: dos_collapse(_spectrum(d, g), beta=beta, s_max=sm[0], distance=dzd[0],
                                                  pressures=ps[0], n_bootstrap=0),
                 "dos_sqrtp": lambda g, d: dos_collapse(_spectrum(d, g), beta=beta, s_max=sm[0], distance="sqrt_p",
-                                                       pressures=ps[0], n_bootstrap=0)}
+                                                       pressures=ps[0], n_bootstrap=0),
+                "collapse_storage": lambda g, d: collapse_exponents(g, beta=beta, omega_max=om[0], distance=dzd[0],
+                                                                    pressures=ps[0], n_bootstrap=0,
+                                                                    component="storage"),
+                "collapse_loss": lambda g, d: collapse_exponents(g, beta=beta, omega_max=om[0], distance=dzd[0],
+                                                                 pressures=ps[0], n_bootstrap=0, component="loss")}
         main = {a: f for a, f in main.items() if results.get(a) is not None}
         t0 = time.perf_counter()
         errors = _jackknife(main, gstar, dos, n_particles, beta)
@@ -807,3 +822,126 @@ def plain_answer(extrapolation: Extrapolation, target, *, question=None, sigma=A
     else:
         answer, text = "yes", f"yes at {conf}: {nums}, error <= {resolution:g}"
     return PlainAnswer(q, extrapolation.name, float(target), answer, v, z, text)
+
+
+# --------------------------------------------------------------------------- the GLN exponent b, and Delta z(N)
+
+@dataclass(frozen=True)
+class BestCollapseExponent:
+    """The exponent b of the best collapse ``N Delta z = F(p N^b)`` (GLN: b = 2), by Houdayer-Hartmann S.
+
+    ``b`` has a bootstrap error over packings; ``quality`` is S at b, ``quality_at_2`` at b = 2;
+    ``scan`` the S(b) of the grid.
+    """
+
+    b: Estimate
+    quality: float
+    quality_at_2: float
+    scan: xr.DataArray
+    definition: str
+
+
+def _collapse_curves(scaled, b):
+    curves = []
+    for n, (x, y, dy, m, e) in sorted(scaled.items()):
+        xx = x / n**2 * float(n) ** b
+        ok = (xx > 0) & (y > 0) & np.isfinite(y)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            curves.append(Curve.clean(np.log10(np.where(ok, xx, np.nan)), np.log10(np.where(ok, y, np.nan)),
+                                      dy / (np.where(ok, y, np.nan) * LN10)))
+    return curves
+
+
+def _best_b(scaled, grid, min_overlap=0.3):
+    from scipy.optimize import minimize_scalar
+
+    from pipeline.analysis.collapse import objective_value
+
+    def s_of(b):
+        return float(objective_value(houdayer_hartmann_terms(_collapse_curves(scaled, b)), min_overlap))
+
+    values = np.array([s_of(b) for b in grid])
+    i = int(np.argmin(values))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    res = minimize_scalar(s_of, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
+    b = float(res.x) if res.fun <= values[i] else float(grid[i])
+    return b, s_of(b), values
+
+
+def best_collapse_exponent(data, *, definition="z-z_iso", b_grid=None, n_bootstrap=100, seed=0,
+                           relative_error_floor=0.01) -> BestCollapseExponent:
+    """Fit b of ``N Delta z = F(p N^b)``: the b minimising the Houdayer-Hartmann S of the sizes' curves.
+
+    GLN's scaling (PRL 109, 095704) has b = 2. The minimum is located on ``b_grid`` (default 1 to 3 in
+    steps of 0.05) and refined (bounded scalar search to 1e-3); bootstrap replicates (packings resampled
+    within each size and pressure) repeat the search on the grid points within 0.15 of the optimum.
+
+    Raises
+    ------
+    AnalysisError
+        Fewer than two sizes, or the best b at an end of the grid (no minimum inside).
+    """
+    per_size, failed = _size_table(data, definition)
+    if len(per_size) < 2:
+        raise AnalysisError(f"best_collapse_exponent needs two sizes with Delta z; got {len(per_size)}")
+    grid = np.round(np.arange(1.0, 3.0 + 1e-9, 0.05), 6) if b_grid is None else np.asarray(b_grid, float)
+    scaled = _scaled(per_size, lambda n, valid: resample_packings(valid, None), relative_error_floor)
+    b, quality, scan = _best_b(scaled, grid)
+    if b <= grid[0] or b >= grid[-1]:
+        raise AnalysisError(f"best_collapse_exponent: the best b = {b:.3g} lies at the end of [{grid[0]:g}, "
+                            f"{grid[-1]:g}]")
+    q2 = float(np.interp(2.0, grid, scan)) if grid[0] <= 2.0 <= grid[-1] else float("nan")
+    rng = as_generator(seed)
+    reps = []
+    for _ in range(n_bootstrap):
+        s = _scaled(per_size, lambda n, valid: resample_packings(valid, rng), relative_error_floor)
+        local = grid[np.abs(grid - b) <= 0.15 + 1e-9]
+        rb, _, _ = _best_b(s, local)
+        reps.append(rb)
+    est = bootstrap_estimate(b, reps) if n_bootstrap else Estimate(b, float("nan"))
+    return BestCollapseExponent(est, quality, q2, xr.DataArray(scan, dims="b", coords={"b": grid}), definition)
+
+
+@dataclass(frozen=True)
+class DeltaZSizeDependence:
+    """Delta z(N) = Delta z_inf + a / N at each pressure, and the test of that form at low and at high p.
+
+    ``per_pressure``: pressure -> :class:`Extrapolation` of the ensemble-mean Delta z over the sizes;
+    ``groups``: {"low": ..., "high": ...} with the summed chi2, dof and p-value of the 1/N fits of the
+    pressures at p <= ``split`` (low) and above.
+    """
+
+    per_pressure: dict
+    groups: dict
+    split: float
+    definition: str
+
+
+def delta_z_size_dependence(data, *, definition="z-4", split=1e-3) -> DeltaZSizeDependence:
+    """Fit ``Delta z = Delta z_inf + a/N`` at every pressure; test the 1/N form at p <= split and above.
+
+    The sizes' ensemble-mean Delta z with their standard errors (statistical only: the form is tested
+    against the scatter of the packings) are fitted by :func:`extrapolate` (main form omega = 1).
+    """
+    per_size, _ = _size_table(data, definition)
+    if len(per_size) < 3:
+        raise AnalysisError(f"delta_z_size_dependence needs three sizes; got {len(per_size)}")
+    pressures = sorted({float(p) for (ps, _, _) in per_size.values() for p in ps}, reverse=True)
+    out = {}
+    for p in pressures:
+        est = {}
+        for n, (ps, dz, valid) in per_size.items():
+            a = np.flatnonzero(np.isclose(ps, p, rtol=1e-9))
+            if a.size:
+                m, e = mean_sem(dz[a[0]], np.flatnonzero(valid[a[0]]))
+                est[n] = Estimate(float(m), float(e))
+        out[p] = extrapolate(f"Delta z at p = {p:g}", est, variant_omegas=())
+    groups = {}
+    for name, keep in (("low", lambda p: p <= split), ("high", lambda p: p > split)):
+        forms = [ex.forms[0] for p, ex in out.items() if keep(p) and ex.forms and ex.forms[0].dof > 0]
+        chi2 = float(sum(f.chi2 for f in forms))
+        dof = int(sum(f.dof for f in forms))
+        groups[name] = {"pressures": [p for p in out if keep(p)], "chi2": chi2, "dof": dof,
+                        "p_value": float(chi2_distribution.sf(chi2, dof)) if dof else float("nan"),
+                        "resolved_drifts": int(sum(1 for p, ex in out.items() if keep(p) and ex.drifts))}
+    return DeltaZSizeDependence(out, groups, float(split), definition)

@@ -23,7 +23,7 @@ REQUIRED = ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "eta0_beta_e
 
 #: Names whose entries always split the error into its statistical and systematic parts.
 SPLIT_ERRORS = ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "mu_sqrtp", "lambda_sqrtp",
-                "lambda_prime_sqrtp")
+                "lambda_prime_sqrtp", "mu_storage", "lambda_storage", "mu_loss", "lambda_loss", "eta_n_s_exponent")
 
 _NAN = float("nan")
 
@@ -34,7 +34,8 @@ def _number(x):
 
 def summary(*, collapse=None, collapse_sqrtp=None, quasistatic=None, quasistatic_sqrtp=None, delta_z=None,
             dos=None, dos_sqrtp=None, nonaffinity=None, crossover=None, viscosity=None, beta_zero=None,
-            relaxation=None, loss_slope=None) -> dict:
+            relaxation=None, loss_slope=None, storage=None, loss=None, storage_minus_loss=None, rate=None,
+            median_eta=None, contacts=None) -> dict:
     """``{name: {"value": v, "error": e, ...}}`` of the headline numbers (for ``summary.json``).
 
     Always has the names of :data:`REQUIRED` (NaN when the analysis was not
@@ -87,6 +88,19 @@ def summary(*, collapse=None, collapse_sqrtp=None, quasistatic=None, quasistatic
                    Gr_power_law_decades=_number(relaxation.slope_band_window[2]))
     if loss_slope is not None:
         out["loss_modulus_exponent"] = loss_slope.exponent
+    # issue 23: G' and G'' collapsed separately, eta_n ~ s_n^kappa, the contact rule
+    if storage is not None:
+        out.update(mu_storage=storage.mu, lambda_storage=storage.lambda_,
+                   storage_collapse_quality=_number(storage.quality))
+    if loss is not None:
+        out.update(mu_loss=loss.mu, lambda_loss=loss.lambda_, loss_collapse_quality=_number(loss.quality))
+    if storage_minus_loss is not None:
+        out["lambda_storage_minus_loss"] = storage_minus_loss
+    if rate is not None:
+        out["eta_n_s_exponent"] = rate.kappa
+    if median_eta is not None:
+        out.update(loss_slope_from_modes=median_eta.slope, loss_slope_median_eta=median_eta.slope_median_eta,
+                   loss_slope_eta_n_shift=median_eta.difference)
     result = {}
     for k, v in out.items():
         d = v.as_dict()
@@ -94,5 +108,7 @@ def summary(*, collapse=None, collapse_sqrtp=None, quasistatic=None, quasistatic
             d.setdefault("error_statistical", _NAN)
             d.setdefault("error_systematic", _NAN)
         result[k] = d
+    if contacts is not None:
+        result["contact_threshold_sensitivity"] = contacts.as_summary()
     return result
 

@@ -111,10 +111,10 @@ def _inputs(modes, gstar, beta):
     require_variables(modes, ("eigenrate", "mode_viscosity"), "viscosity_rate_exponent")
     require_variables(gstar, ("G0", "eta0"), "viscosity_rate_exponent")
     m = select_beta(modes, beta).transpose("pressure", "packing", "mode")
-    g = select_beta(gstar, beta).transpose("pressure", "packing")
+    g = select_beta(gstar, beta).sel(pressure=m["pressure"].values)   # the modes' pressure order
     s = m["eigenrate"].values.astype(float)
     eta = m["mode_viscosity"].values.astype(float)
-    g0, eta0 = g["G0"].values.astype(float), g["eta0"].values.astype(float)
+    g0, eta0 = (g[v].transpose("pressure", "packing").values.astype(float) for v in ("G0", "eta0"))
     with np.errstate(invalid="ignore", divide="ignore"):
         s_star = np.nanmean(g0, axis=1) / np.nanmean(eta0, axis=1)
     return m, s, eta, s_star
@@ -234,7 +234,7 @@ def median_viscosity_loss_slope(modes: xr.Dataset, gstar: xr.Dataset, *, beta=1.
     """
     require_variables(modes, ("eigenrate", "mode_viscosity"), "median_viscosity_loss_slope")
     m = select_beta(modes, beta).transpose("pressure", "packing", "mode")
-    g = select_beta(gstar, beta).transpose("pressure", "packing")
+    g = select_beta(gstar, beta)
     dz = m["delta_z"].transpose("pressure", "packing").values.astype(float)
     a = int(np.nanargmin(np.nanmean(dz, axis=1)))
     p = float(m["pressure"].values[a])

@@ -561,7 +561,7 @@ def _dex_spread(curves, edges):
 
 def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, min_per_bin=5, n_bootstrap=100,
                          seed=0, max_quality=10.0, packings=None, packing_bins=12,
-                         packing_min_per_bin=3) -> NonaffinityCollapse:
+                         packing_min_per_bin=3, pressures="all") -> NonaffinityCollapse:
     """Collapse of the non-affinity Gamma_n (eq. Gamma) according to eq. nonaff (sec. IV B, Fig. 6).
 
     Each mode gives ``x = s_n tau0 / (p/k)`` and ``y = 1 / (Gamma_n^2 p/k)``, ``p``
@@ -593,6 +593,9 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, m
     """
     require_variables(modes, ("eigenrate", "nonaffinity"), "nonaffinity_collapse")
     ds = select_beta(modes, beta).transpose("pressure", "packing", "mode")
+    # a pressure subset (pipeline.analysis.selection.pressure_subset): c moves with which pressures
+    # contribute modes with s < p, so the subsets are variants of its systematic error (issue 23)
+    ds = ds.isel(pressure=np.flatnonzero(pressure_subset(ds["pressure"].values, pressures)))
     if packings is not None:
         ds = ds.isel(packing=slice(0, int(packings)))
     pressures = ds["pressure"].values.astype(float)
