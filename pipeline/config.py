@@ -99,9 +99,9 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import ConfigError, InputError
-from pipeline.jamming import DEFAULT_PROTOCOL, PROTOCOLS
 from pipeline.names import (
     ANALYSES,
+    DEFAULT_PROTOCOL,
     DELTA_Z_DEFINITIONS,
     DENSE_MAX_PARTICLES,
     DISTRIBUTIONS,
@@ -109,6 +109,7 @@ from pipeline.names import (
     FAILURE_POLICIES,
     MODES_METHODS,
     PRESSURE_SUBSETS,
+    PROTOCOLS,
     RESPONSE_METHODS,
 )
 from pipeline.packing import check_model_pressure

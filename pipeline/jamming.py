@@ -111,6 +111,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from kernels import jamming as _jm
+from pipeline import names
 from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
 from pipeline.linalg import factorize
 from pipeline.packing import DIM, ContactState, Packing, contact_state, residual_floor, z_isostatic
@@ -248,6 +249,8 @@ PROTOCOLS = {
 }
 #: the protocol of :func:`make_packing` unless one is asked for
 DEFAULT_PROTOCOL = "ladder"
+if tuple(PROTOCOLS) != names.PROTOCOLS or DEFAULT_PROTOCOL != names.DEFAULT_PROTOCOL:  # the one list of names
+    raise ImportError(f"pipeline.jamming.PROTOCOLS {tuple(PROTOCOLS)} differ from pipeline.names.PROTOCOLS")
 
 
 def resolve_protocol(protocol) -> Protocol:

@@ -17,9 +17,13 @@ from __future__ import annotations
 __all__ = [
     "RESPONSE_SOLVERS", "RESPONSE_METHODS", "MODES_METHODS", "DOS_COUNTERS", "DOS_METHODS", "DISTRIBUTIONS",
     "FAILURE_POLICIES", "ANALYSES", "DELTA_Z_DEFINITIONS", "PRESSURE_SUBSETS", "TASK_KINDS",
-    "DENSE_MAX_PARTICLES",
+    "DENSE_MAX_PARTICLES", "PROTOCOLS", "DEFAULT_PROTOCOL",
 ]
 
+#: Jamming protocols of :func:`pipeline.jamming.make_packing` (the keys of ``pipeline.jamming.PROTOCOLS``).
+PROTOCOLS = ("fire", "ladder")
+#: The protocol of ``make_packing`` unless one is asked for.
+DEFAULT_PROTOCOL = "ladder"
 #: G*(omega) methods of :mod:`pipeline.response_methods` (eq. osc_eom), in the order of its error messages.
 RESPONSE_SOLVERS = ("direct", "amg", "krylov", "spectral")
 #: ... and ``auto``, which picks one of them (:func:`pipeline.response.complex_shear_modulus`).

@@ -52,7 +52,6 @@ from concurrent.futures import wait as futures_wait
 from pathlib import Path
 
 import netCDF4
-import numba
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -61,7 +60,6 @@ from pipeline.datasets import merge_study, modes_dataset, response_dataset
 from pipeline.dos import dos_dataset
 from pipeline.dos import resolve_method as resolve_dos_method
 from pipeline.errors import InputError, JamrheoWarning
-from pipeline.jamming import make_packing
 from pipeline.packing import check_force_balance
 from pipeline.packing_io import read_packing, write_packing
 from pipeline.resources import FILE_OVERHEAD, check_disk, check_memory, merged_disk, study_memory, task_disk
@@ -98,6 +96,8 @@ def _execute_task(kind, params, key, out, dep_paths):
     if kind == "packing":
         kwargs = dict(params)
         n, pressure = kwargs.pop("n"), kwargs.pop("pressure")
+        from pipeline.jamming import make_packing  # Numba: only a packing task needs it
+
         packing = make_packing(n, pressure, **kwargs)
         packing.meta.update(task_key=key, **spent())
         write_packing(packing, out)
@@ -135,6 +135,8 @@ def run_task(kind: str, params: dict, key: str, out: str, dep_paths: tuple[str, 
     the parallel FIRE kernel (large packings) for this task, default all of
     Numba's; the packing does not depend on it.
     """
+    import numba  # the threads of the FIRE kernel: imported where a task runs, not by `status`
+
     previous = numba.get_num_threads()
     if numba_threads is not None:
         numba.set_num_threads(max(1, min(int(numba_threads), numba.config.NUMBA_NUM_THREADS)))
