@@ -15,7 +15,9 @@ Warnings that come from the code's docstrings (unresolved references to private 
 undocumented constants, numpydoc citations, docutils markup in a docstring) are written to
 ``docs/_build/docstring_warnings.txt`` instead of failing the build, up to the committed limit
 ``jamrheo_docstring_warning_limit`` (conf.py); above it the build fails (a ratchet: the count can
-only go down). Every warning of the hand-written pages fails the build under ``-W``.
+only go down). The count is of the documents read in this build: an incremental build re-reads only
+what changed, so CI builds afresh (``-E``). Every warning of the hand-written pages fails the build
+under ``-W``.
 """
 
 from __future__ import annotations
