@@ -78,6 +78,19 @@ nb_execution_raise_on_error = True  # a failing tutorial fails the build
 nb_merge_streams = True
 
 
+def _skip_foreign(app, what, name, obj, skip, options):
+    """Leave out what a module imports from other packages (scipy's cKDTree in pipeline.analysis.contacts)."""
+    module = getattr(obj, "__module__", None)
+    if what == "module" and isinstance(module, str) and not module.startswith(("pipeline", "kernels")):
+        return True
+    return None
+
+
+def setup(app):
+    """Sphinx hook of this conf.py."""
+    app.connect("autodoc-skip-member", _skip_foreign)
+
+
 def _tutorial_study() -> Path:
     """The study the tutorial runs on (see the module docstring)."""
     if os.environ.get("JAMRHEO_STUDY"):
