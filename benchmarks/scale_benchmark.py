@@ -32,6 +32,24 @@ Sections (``--sections``; all but ``packing`` by default):
 ``startup``
     ``pipeline pack`` / ``response`` on N = 16 as processes against the
     computation itself (target: overhead <= 0.5 s).
+``numba_free``
+    Whole processes of ``--help``, ``--version``, ``info``, ``convert``,
+    ``status``, ``response`` and ``modes`` (N = 256, p = 1e-3) against
+    ``python -c "import numpy, scipy.sparse, xarray"`` and ``import numba``,
+    interleaved, wall and child CPU time; whether each imported numba
+    (``-X importtime``).  Targets: info and convert <= 0.15 s above the
+    baseline, response on N = 256 <= 0.5 s.  Writes
+    ``results/benchmarks/startup.json``.
+``certified``
+    ``krylov`` with its certified error rule (``rtol`` = 1e-8) against the
+    same run's baselines: at N = 4096 (p = 1e-3, beta = 1) the hand-written
+    SuperLU per omega and ``krylov`` under the residual rule (``rtol=None``,
+    tol = 1e-10), target >= 15x the hand-written baseline; at N = 16384
+    (p = 1e-4) in units, target <= 2.  And the certification table: at
+    ``--cert-sizes`` x p = 1e-2 .. 1e-5 x beta = 0.01, 1, 100, every
+    certified bound (G*, G', G'') against the error from a reference
+    refined with long-double residuals (error ~1e-16).  Writes
+    ``results/benchmarks/gstar_certified.json`` (not scale.json).
 
 Each section's run (command, commit, start and end time, load) is recorded in
 ``section_runs``, so a file merged from several runs says where each number
@@ -80,6 +98,8 @@ from pipeline.response import complex_shear_modulus
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "benchmarks" / "scale.json"
+OUT_CERTIFIED = ROOT / "results" / "benchmarks" / "gstar_certified.json"
+OUT_STARTUP = ROOT / "results" / "benchmarks" / "startup.json"
 #: The make_packing target rows of record (``benchmarks/packing_benchmark.py --targets``), where present.
 PACKING_TARGETS = OUT.parent / "packing_targets.json"
 OMEGA = np.geomspace(1e-5, 1e2, 36)
@@ -441,6 +461,192 @@ def packing_section(seeds, sizes):
 
 
 # ----------------------------------------------------------------------------------------------
+# certified G* (krylov's error rule)
+
+CERT_PRESSURES = (1e-2, 1e-3, 1e-4, 1e-5)
+CERT_BETAS = (0.01, 1.0, 100.0)
+RTOL = 1e-8
+
+
+def long_double_reference(system, omega, steps=3):
+    """G* to ~1e-16: complex LU per omega (pipeline.linalg), refinement with long-double residuals, stationary form.
+
+    ``Omega G* = c + (a + r)^T x`` errs by ``r^T A^-1 r`` (second order in the
+    long-double residual r), so the reference is limited by the long-double
+    arithmetic and the conditioning, far below the 1e-12 asked of it.
+    """
+    ld, cld = np.longdouble, np.clongdouble
+    k, b = system.stiffness.astype(ld).tocsr(), system.damping.astype(ld).tocsr()
+    ks, bs = system.stiffness_strain.astype(ld), system.damping_strain.astype(ld)
+    out = np.empty(omega.size, cld)
+    analysis = None
+    for n, w in enumerate(omega):
+        lu = linalg.factorize((system.stiffness + 1j * w * system.damping).tocsc(), "reference", analysis=analysis)
+        analysis = lu.analysis
+        a = ks + 1j * ld(w) * bs
+        x = lu.solve(-np.asarray(a, complex)).astype(cld)
+        for _ in range(steps + 1):
+            r = k @ x + 1j * ld(w) * (b @ x) + a
+            if _ < steps:
+                x = x - lu.solve(np.asarray(r, complex)).astype(cld)
+        out[n] = (ld(system.stiffness_corner) + 1j * ld(w) * ld(system.damping_corner) + np.sum((a + r) * x)) \
+            / ld(system.volume)
+    return out
+
+
+def _component_errors(g, ref):
+    d = np.asarray(g, np.clongdouble) - ref
+    return np.vstack([np.abs(d) / np.abs(ref), np.abs(d.real) / np.abs(ref.real),
+                      np.abs(d.imag) / np.abs(ref.imag)]).astype(float)
+
+
+def _gstar_case(system, rtol):
+    def run():
+        fresh = linear_system(system.geometry, beta=system.beta)  # no cached factors; assembly not timed
+        t0, c0 = time.perf_counter(), time.process_time()
+        r = complex_shear_modulus(fresh, OMEGA, method="krylov", tol=TOL, rtol=rtol)
+        rec = {"seconds": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+               "basis_size": r.info.get("basis_size"), "shifts": r.info.get("shifts"),
+               "rounds": r.info.get("rounds"), "certifications": r.info.get("certifications"),
+               "fallback": int(r.fallback.sum()), "max_residual": float(r.residual.max()), "modulus": r.modulus}
+        if rtol is not None:
+            rec["max_error_bound"] = float(np.nanmax(np.vstack([r.error_bound, r.storage_error_bound,
+                                                                 r.loss_error_bound])))
+        return rec
+    return run
+
+
+def _cpu_case(fn):
+    def run():
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        return {**out, "seconds": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
+    return run
+
+
+def certified_timing(repeat, sizes=(4096, 16384)):
+    """Certified krylov against the same run's hand-written SuperLU (N = 4096) or unit (N = 16384)."""
+    rows = []
+    for n, p, baseline in ((4096, 1e-3, "handwritten"), (16384, 1e-4, "unit")):
+        if n not in sizes:
+            continue
+        packing, _ = get_packing(n, p)
+        geom = contact_geometry(packing)
+        system = linear_system(geom, beta=1.0)
+        ref = long_double_reference(system, OMEGA)
+        cases = {f"krylov certified rtol {RTOL:g}": _gstar_case(system, RTOL),
+                 f"krylov residual rule tol {TOL:g}": _gstar_case(system, None)}
+        if baseline == "handwritten":
+            cases["hand-written SuperLU per omega"] = _cpu_case(
+                lambda: {"modulus": handwritten_superlu_gstar(system, OMEGA)})
+        else:
+            full = unit_matrix(geom)
+            cases["unit"] = _cpu_case(lambda: {"fill": time_unit(full)[1]})
+        res = rounds(cases, repeat)
+        base_name = "hand-written SuperLU per omega" if baseline == "handwritten" else "unit"
+        base, base_cpu = res[base_name]["median"], None
+        row = {"N": n, "pressure": p, "beta": 1.0, "n_interior": system.n_interior, "baseline": baseline,
+               "baseline_s": base, "cases": {}}
+        for name, rec in res.items():
+            last = rec.pop("last")
+            g = last.pop("modulus", None)
+            if g is not None:
+                err = _component_errors(g, ref)
+                rec["max_rel_error_vs_reference"] = {"G*": float(err[0].max()), "G'": float(err[1].max()),
+                                                     "G''": float(err[2].max())}
+            rec.update(last)
+            row["cases"][name] = rec
+        base_cpu = row["cases"][base_name].get("cpu_s")
+        for rec in row["cases"].values():
+            key = "speedup_vs_handwritten" if baseline == "handwritten" else "units"
+            rec[key] = base / rec["median"] if baseline == "handwritten" else rec["median"] / base
+            if base_cpu and rec.get("cpu_s"):
+                rec[key + "_cpu_last"] = (base_cpu / rec["cpu_s"]) if baseline == "handwritten" \
+                    else rec["cpu_s"] / base_cpu
+        rows.append(row)
+        logger.info("certified G* N=%d: %s", n, {k: (round(v["median"], 3), v.get("basis_size"))
+                                                 for k, v in row["cases"].items()})
+    return rows
+
+
+def certification_table(sizes, pressures=CERT_PRESSURES, betas=CERT_BETAS, path=None):
+    """Every certified bound against the long-double reference error, per (N, p, beta) and frequency.
+
+    Resumable: rows already in ``path`` are kept.
+    """
+    done = {}
+    if path is not None and path.exists():
+        for row in json.loads(path.read_text()).get("certification", []):
+            done[(row["N"], row["pressure"], row["beta"])] = row
+    rows = []
+    for n in sizes:
+        for p in pressures:
+            packing, _ = get_packing(n, p)
+            geom = contact_geometry(packing)
+            for beta in betas:
+                if (n, p, beta) in done:
+                    rows.append(done[(n, p, beta)])
+                    continue
+                system = linear_system(geom, beta=beta)
+                t0 = time.perf_counter()
+                ref = long_double_reference(system, OMEGA)
+                t_ref = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                r = complex_shear_modulus(system, OMEGA, method="krylov", tol=TOL, rtol=RTOL)
+                t_k = time.perf_counter() - t0
+                err = _component_errors(r.modulus, ref)
+                bound = np.vstack([r.error_bound, r.storage_error_bound, r.loss_error_bound])
+                ratio = bound / np.maximum(err, 1e-300)
+                row = {"N": n, "pressure": p, "beta": beta, "n_interior": system.n_interior,
+                       "basis_size": r.info.get("basis_size"), "certifications": r.info.get("certifications"),
+                       "fallback": int(r.fallback.sum()), "krylov_s": t_k, "reference_s": t_ref, "load": load(),
+                       "max_error": {c: float(e.max()) for c, e in zip(("G*", "G'", "G''"), err)},
+                       "max_bound": {c: float(b.max()) for c, b in zip(("G*", "G'", "G''"), bound)},
+                       "min_bound_over_error": {c: float(q.min()) for c, q in zip(("G*", "G'", "G''"), ratio)},
+                       "bound_below_error": int(np.sum(bound < err)),
+                       "all_bounds_above_error": bool(np.all(bound >= err)),
+                       "all_within_rtol": bool(np.all(bound <= RTOL))}
+                rows.append(row)
+                logger.info("certification N=%d p=%g beta=%g: m=%s fallback=%d, max err %.1e, max bound %.1e, "
+                            "min bound/err %.2g", n, p, beta, row["basis_size"], row["fallback"], err.max(),
+                            bound.max(), ratio.min())
+                if path is not None:
+                    rec = json.loads(path.read_text()) if path.exists() else {}
+                    rec["certification"] = rows + [v for k, v in done.items() if v not in rows]
+                    _harness.write_json(rec, path)
+    return rows
+
+
+def certified_section(repeat, sizes, quick=False):
+    """Writes OUT_CERTIFIED: timing at N = 4096, the certification table (resumable), timing at N = 16384."""
+    record = json.loads(OUT_CERTIFIED.read_text()) if OUT_CERTIFIED.exists() else {}
+    record["meta"] = {**_harness.run_info(("numpy", "scipy")), "rtol": RTOL, "tol": TOL,
+                      "omega": [float(OMEGA[0]), float(OMEGA[-1]), len(OMEGA)],
+                      "unit": "splu(K_full + B_full, permc_spec='MMD_AT_PLUS_A', diag_pivot_thresh=0)",
+                      "reference": "complex LU per omega (pipeline.linalg.factorize), 3 refinement steps with "
+                                   "long-double residuals, stationary form c + (a + r)^T x in long double",
+                      "loadavg_start": _harness.load_average()}
+    _harness.write_json(record, OUT_CERTIFIED)
+    record["timing"] = certified_timing(repeat, (4096,))
+    _harness.write_json(record, OUT_CERTIFIED)
+    record["certification"] = certification_table(sizes, path=OUT_CERTIFIED)
+    if not quick:
+        record["timing"] += certified_timing(repeat, (16384,))
+    record = {**json.loads(OUT_CERTIFIED.read_text()), "timing": record["timing"],
+              "certification": record["certification"], "meta": record["meta"]}
+    record["meta"]["loadavg_end"] = _harness.load_average()
+    record["meta"]["finished"] = _harness.utc_now()
+    record["summary"] = {
+        "every_bound_above_error": all(r["all_bounds_above_error"] for r in record["certification"]),
+        "cases": len(record["certification"]),
+        "fallback_frequencies": sum(r["fallback"] for r in record["certification"]),
+        "min_bound_over_error": min(min(r["min_bound_over_error"].values()) for r in record["certification"]),
+    }
+    _harness.write_json(record, OUT_CERTIFIED)
+    return {"written": str(OUT_CERTIFIED.relative_to(ROOT)), **record["summary"]}
+
+
+# ----------------------------------------------------------------------------------------------
 # start-up of the command line on a tiny input
 
 
@@ -498,6 +704,79 @@ def startup_section(repeat=5):
     row["load"] = load()
     logger.info("start-up: %s", row)
     return row
+
+
+def _child_run(cmd, cwd):
+    """Wall and CPU time (user + system of the child) of one process."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def numba_free_section(repeat=5):
+    """The commands that run no kernel, as whole processes against the bare imports (OUT_STARTUP)."""
+    import tempfile
+
+    py = sys.executable
+    packing, _ = get_packing(256, 1e-3)
+    with tempfile.TemporaryDirectory() as tmp:
+        pk = str(Path(tmp) / "p256.nc")
+        from pipeline.packing_io import write_packing
+
+        write_packing(packing, pk)
+        cfg = Path(tmp) / "tiny.toml"
+        cfg.write_text('[study]\nname = "tiny"\n[ensemble]\nn_particles = 48\npressures = [1e-2]\n'
+                       'packings_per_pressure = 2\nseed = 7\n')
+        out = str(Path(tmp) / "out")
+        cases = {
+            "baseline: import numpy, scipy.sparse, xarray": [py, "-c", "import numpy, scipy.sparse, xarray"],
+            "import numba": [py, "-c", "import numba"],
+            "--help": [py, "-m", "pipeline", "--help"],
+            "--version": [py, "-m", "pipeline", "--version"],
+            "info N=256": [py, "-m", "pipeline", "info", pk],
+            "convert N=256": [py, "-m", "pipeline", "convert", pk, "--out", str(Path(tmp) / "p.xyz")],
+            "status (empty study)": [py, "-m", "pipeline", "status", str(cfg), "--results", out],
+            "response N=256 (36 omega)": [py, "-m", "pipeline", "response", pk, "--out", str(Path(tmp) / "r.nc")],
+            "modes N=256 (all, dense)": [py, "-m", "pipeline", "modes", pk, "--out", str(Path(tmp) / "m.nc")],
+        }
+        imports_numba = {}
+        for name, cmd in cases.items():  # warm the page cache; record what each imports
+            for f in ("r.nc", "m.nc", "p.xyz"):
+                Path(tmp, f).unlink(missing_ok=True)
+            done = subprocess.run([cmd[0], "-X", "importtime", *cmd[1:]], cwd=ROOT, capture_output=True, text=True)
+            imports_numba[name] = any(line.rstrip().endswith("| numba") or line.rstrip().endswith(" numba")
+                                      for line in done.stderr.splitlines())
+        rec = {name: {"wall": [], "cpu": [], "loads": []} for name in cases}
+        for _ in range(repeat):
+            for name, cmd in cases.items():
+                for f in ("r.nc", "m.nc", "p.xyz"):
+                    Path(tmp, f).unlink(missing_ok=True)
+                wall, cpu = _child_run(cmd, ROOT)
+                rec[name]["wall"].append(wall)
+                rec[name]["cpu"].append(cpu)
+                rec[name]["loads"].append(load())
+    base = "baseline: import numpy, scipy.sparse, xarray"
+    b_wall, b_cpu = float(np.median(rec[base]["wall"])), float(np.median(rec[base]["cpu"]))
+    rows = {name: {"wall_median_s": float(np.median(v["wall"])), "cpu_median_s": float(np.median(v["cpu"])),
+                   "wall_above_baseline_s": float(np.median(v["wall"])) - b_wall,
+                   "cpu_above_baseline_s": float(np.median(v["cpu"])) - b_cpu,
+                   "imports_numba": imports_numba[name], "loads": v["loads"], "wall_s": v["wall"], "cpu_s": v["cpu"]}
+            for name, v in rec.items()}
+    targets = {"info <= 0.15 s above baseline": rows["info N=256"]["cpu_above_baseline_s"] <= 0.15,
+               "convert <= 0.15 s above baseline": rows["convert N=256"]["cpu_above_baseline_s"] <= 0.15,
+               "response N=256 <= 0.5 s above baseline":
+                   rows["response N=256 (36 omega)"]["cpu_above_baseline_s"] <= 0.5}
+    record = {"meta": {**_harness.run_info(("numpy", "scipy", "numba", "xarray")), "repeat": repeat,
+                       "note": "targets judged on child CPU time (the machine is shared; wall is recorded too)"},
+              "commands": rows, "targets_met_on_cpu": targets}
+    _harness.write_json(record, OUT_STARTUP)
+    logger.info("numba-free start-up: %s", {k: (round(v["wall_above_baseline_s"], 3),
+                                                round(v["cpu_above_baseline_s"], 3), v["imports_numba"])
+                                            for k, v in rows.items()})
+    return {"written": str(OUT_STARTUP.relative_to(ROOT)), "targets_met_on_cpu": targets}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -600,7 +879,10 @@ def targets(record):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sections", nargs="+", default=["linalg", "gstar", "modes", "large", "startup"],
-                    choices=["linalg", "gstar", "modes", "packing", "large", "startup"])
+                    choices=["linalg", "gstar", "modes", "packing", "large", "startup", "certified",
+                             "numba_free"])
+    ap.add_argument("--cert-sizes", type=int, nargs="+", default=[256, 1024, 4096],
+                    help="N of the certification table (section certified)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     ap.add_argument("--pack-sizes", type=int, nargs="*", default=[16384, 65536])
@@ -637,7 +919,9 @@ def main(argv=None):
                     "modes": lambda: modes_section(args.repeat),
                     "packing": lambda: packing_section(args.seeds, args.pack_sizes),
                     "large": lambda: large_section(path=args.large_packing),
-                    "startup": startup_section}
+                    "startup": startup_section,
+                    "certified": lambda: certified_section(args.repeat, args.cert_sizes, args.quick),
+                    "numba_free": numba_free_section}
         for name, build in builders.items():
             if name not in args.sections:
                 continue

@@ -271,8 +271,9 @@ def complex_shear_modulus(
         used[bad] = "direct"
         fallback[bad] = True
     wall = time.perf_counter() - t0
-    logger.info("G*(omega) at %d frequencies by %s in %.3g s (max residual %.2e, max relative error bound %.2e)",
-                omega.size, requested, wall, float(np.max(res)), float(np.max(bound[np.isfinite(bound)], initial=-1)))
+    finite = bound[np.isfinite(bound)]
+    logger.info("G*(omega) at %d frequencies by %s in %.3g s (max residual %.2e%s)", omega.size, requested, wall,
+                float(np.max(res)), f", max relative error bound {finite.max():.2e}" if finite.size else "")
     return ShearModulusResult(
         omega=omega, modulus=np.asarray(g, complex), residual=np.asarray(res, float),
         iterations=np.asarray(its, np.int64), method=used.astype(str), fallback=fallback,
