@@ -10,6 +10,8 @@ worst relative error of the ``--k`` (100) slowest eigenrates for
 * ``lobpcg``        LOBPCG + pyamg preconditioner (+ inverse-iteration polish);
 * ``baseline``      what a physicist writes by hand: scipy.linalg.eigh(K, B) on the full
                     (3N+1)^2 matrices: fails, B is singular (translations, rotations of K);
+                    where its Cholesky succeeds by round-off, every returned pair's residual is
+                    checked (:func:`pair_residuals`) and the row is failed if one exceeds 1e-8;
 * ``baseline-grounded``  eigh on the grounded bordered matrices with the rotations kept
                     (works; N' zero rates along the rotations come out and must be thrown away).
 
@@ -67,6 +69,18 @@ def _relerr(a, ref):
     a, ref = np.asarray(a), np.asarray(ref)
     m = min(a.size, ref.size)
     return float(np.max(np.abs(a[:m] / ref[:m] - 1)))
+
+
+#: Largest relative eigen-residual of a pair of the hand-written baseline that counts as solved.
+BASELINE_RESIDUAL = 1e-8
+
+
+def pair_residuals(k, b, w, v):
+    """``||K v - s B v|| / (||K v|| + |s| ||B v||)`` of each pair (the residual pipeline.modes reports)."""
+    kv, bv = k @ v, b @ v
+    scale = np.linalg.norm(kv, axis=0) + np.abs(w) * np.linalg.norm(bv, axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.linalg.norm(kv - bv * w, axis=0) / scale
 
 
 def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
@@ -155,8 +169,22 @@ def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
         bf = damping_matrix(geom, beta=beta).toarray()
         t = time.perf_counter()
         try:
-            scipy.linalg.eigh(kf, bf)
-            case["methods"]["baseline"] = {"time": time.perf_counter() - t}
+            w, v = scipy.linalg.eigh(kf, bf)
+            dt = time.perf_counter() - t
+            # a Cholesky of the singular B can succeed by round-off (N = 256, p = 1e-3, beta = 1e-3 once did):
+            # the pairs along its null space then solve nothing; the row passes only if every pair does
+            res = pair_residuals(kf, bf, w, v)
+            bad = ~(res <= BASELINE_RESIDUAL)
+            entry = {"time": dt, "n_pairs": int(w.size), "max_residual": float(np.nanmax(res)),
+                     "n_pairs_above_tol": int(bad.sum()), "residual_tol": BASELINE_RESIDUAL}
+            if bad.any():
+                fail("baseline", ArithmeticError(
+                    f"eigh(K, B) returned {w.size} pairs, {int(bad.sum())} of them with relative residual "
+                    f"||K v - s B v|| / (||K v|| + |s| ||B v||) above {BASELINE_RESIDUAL:g} (worst "
+                    f"{np.nanmax(res):.2g}): B is singular on the full DOFs (translations, rotations), its "
+                    f"Cholesky succeeded by round-off"))
+                entry["failed"] = case["methods"]["baseline"]["failed"]
+            case["methods"]["baseline"] = entry
         except Exception as exc:  # recorded, the run goes on
             logger.debug("%s: %s failed", tag, "baseline", exc_info=True)
             case["methods"]["baseline"] = {"time_to_failure": time.perf_counter() - t}
@@ -168,11 +196,18 @@ def bench_case(n, pressure, beta, k, dense_max, lobpcg_max, record, failures):
         kb = system.bordered_stiffness().toarray()
         bb = system.bordered_damping().toarray()
         try:
-            (w, _), dt = _timed(scipy.linalg.eigh, kb, bb)
+            (w, v), dt = _timed(scipy.linalg.eigh, kb, bb)
             n_rot = system.n_rotation
-            nonzero = np.sort(w)[n_rot:] if n_rot else np.sort(w)
+            order = np.argsort(w)
+            nonzero = w[order[n_rot:]]
+            res = pair_residuals(kb, bb, w[order[n_rot:]], v[:, order[n_rot:]])  # the rates it keeps
             entry = {"time": dt, "size": kb.shape[0], "n_zero_rates_discarded": n_rot,
-                     "largest_discarded": float(np.abs(np.sort(w)[:n_rot]).max()) if n_rot else 0.0}
+                     "largest_discarded": float(np.abs(w[order[:n_rot]]).max()) if n_rot else 0.0,
+                     "max_residual": float(np.nanmax(res)), "residual_tol": BASELINE_RESIDUAL}
+            bad = int(np.sum(~(res <= BASELINE_RESIDUAL)))
+            if bad:
+                raise ArithmeticError(f"eigh of the grounded pencil: {bad} kept pairs with residual above "
+                                      f"{BASELINE_RESIDUAL:g} (worst {np.nanmax(res):.2g})")
             if ref is not None:
                 entry["worst_relerr"] = _relerr(nonzero[:kk], ref[:kk])
             case["methods"]["baseline-grounded"] = entry
