@@ -279,9 +279,12 @@ def available_disk(path) -> tuple[int, str]:
     while not where.is_dir() and where != where.parent:  # a file is replaced by a new one beside it
         where = where.parent
     try:
-        return int(shutil.disk_usage(where).free), f"free space on the file system of {where}"
+        usage = shutil.disk_usage(where)
     except OSError:
+        usage = None
+    if usage is None or usage.total == 0:  # a pseudo file system (/proc): writing there fails on its own
         return 2**62, "unknown: the file system does not tell"
+    return int(usage.free), f"free space on the file system of {where}"
 
 
 def check_disk(estimate: int, path, what: str, *, held: int = 0) -> None:
