@@ -118,7 +118,10 @@ def test_spectral_with_wrong_rates_fails_and_falls_back_to_direct(system, refere
     n = system.n_interior
     r = (system.bordered_stiffness() @ q)[:n] + 1j * OMEGA * (system.bordered_damping() @ q)[:n]
     a = system.stiffness_strain[:, None] + 1j * OMEGA * system.damping_strain[:, None]
-    np.testing.assert_allclose(res.residual, np.linalg.norm(r, axis=0) / np.linalg.norm(a, axis=0), rtol=1e-6)
+    # divided by ||a|| or, where larger, the contacts' affine forces (spectral's docstring)
+    scale = np.maximum(np.linalg.norm(a, axis=0),
+                       np.sqrt(abs(system.stiffness_corner) + OMEGA**2 * system.damping_corner))
+    np.testing.assert_allclose(res.residual, np.linalg.norm(r, axis=0) / scale, rtol=1e-6)
     assert np.all((res.residual > 1e-6) & (res.residual < 1.0))
     assert np.all(np.abs(res.modulus / reference.modulus - 1) > 1e-6)  # the values really are wrong
     fixed = complex_shear_modulus(system, OMEGA, method="spectral")
