@@ -234,8 +234,27 @@ def _packing_files(config, root, pressure=None, packings=None):
         if packings is not None and k >= packings:
             continue
         path = Path(root) / task.relpath
+        if not path.exists():   # a packing file of an older task key (e.g. before a new task parameter)
+            path = _by_seed(Path(root) / Path(task.relpath).parent).get((int(task.params["seed"]), float(p)), path)
         if path.exists():
             out.append((p, k, path))
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _by_seed(directory):
+    """``{(seed, target pressure): path}`` of the packing files in ``directory`` (from their attributes).
+
+    The task key of a packing changes when a task parameter is added (issue 22 added ``protocol``), but
+    the packing is the same when made from the same seed and target pressure by the same protocol; the
+    report then finds the committed files of the older key.
+    """
+    out = {}
+    for path in sorted(Path(directory).glob("*.nc")):
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            seed, target = ds.attrs.get("seed"), ds.attrs.get("meta_target_pressure")
+        if seed is not None and target is not None:
+            out[(int(seed), float(target))] = path
     return out
 
 

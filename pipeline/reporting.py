@@ -97,9 +97,10 @@ def write_report_files(root, summary: dict, lines: list[str], *, digest: str, fi
         tmp.write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
     with atomic_path(report_path) as tmp:
         tmp.write_text("\n".join(lines))
+    # the cache holds only what the inputs determine (no time): re-analysing unchanged inputs changes no byte
+    # of summary.json or report_inputs.json (issue 20); the times are in report.md's provenance
     with atomic_path(root / "report_inputs.json") as tmp:
-        tmp.write_text(json.dumps({"hash": digest, "figures": [f[0] for f in figures if f[0]],
-                                   "seconds": seconds}, indent=1) + "\n")
+        tmp.write_text(json.dumps({"hash": digest, "figures": [f[0] for f in figures if f[0]]}, indent=1) + "\n")
     logger.info("wrote %s, %s and %d figures (%.1f s)", report_path, summary_path,
                 sum(1 for f in figures if f[0]), seconds)
     return report_path

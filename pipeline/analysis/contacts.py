@@ -240,8 +240,9 @@ def sample_packings(config, results_root="results", *, make=True):
     """One packing per pressure and size (index 0), in ``results/<study>/packings_sample/``.
 
     For every size of ``config`` (:func:`pipeline.config.study_sizes`) and
-    pressure: the sample file when it exists; else the study's packing task
-    file of index 0, copied; else (``make=True``) the packing made again by
+    pressure: the study's packing task file of index 0 when it exists (copied
+    over a sample that differs from it: a regenerated study refreshes its
+    samples); else the sample file; else (``make=True``) the packing made again by
     :func:`pipeline.jamming.make_packing` with the task's own parameters and
     seed (deterministic from the seed). Returns ``{n: {pressure: Packing}}``
     (sizes or pressures without a packing are left out).
@@ -261,20 +262,28 @@ def sample_packings(config, results_root="results", *, make=True):
                 continue
             p = task.labels["pressure"]
             path = sample_path(root, n, p)
-            if not path.exists():
-                source = sub_root / task.relpath
-                if source.exists():
-                    packing = read_packing(source)
+            source = sub_root / task.relpath
+            if source.exists():   # the study's own packing: it replaces a sample that differs from it
+                packing = read_packing(source)
+                if not (path.exists() and _same_geometry(read_packing(path), packing)):
                     logger.info("sample packing N=%d p=%g copied from %s", n, p, source)
-                elif make:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    write_packing(packing, path)
+            elif not path.exists():
+                if make:
                     params = dict(task.params)
                     n_, pressure = params.pop("n"), params.pop("pressure")
                     logger.info("sample packing N=%d p=%g: making it (seed %s)", n, p, params.get("seed"))
                     packing = make_packing(n_, pressure, **params)
                     packing.meta.update(task_key=task.key)
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    write_packing(packing, path)
                 else:
                     continue
-                path.parent.mkdir(parents=True, exist_ok=True)
-                write_packing(packing, path)
             out.setdefault(n, {})[float(p)] = read_packing(path)
     return out
+
+
+def _same_geometry(a, b):
+    return (a.box_length == b.box_length and np.array_equal(a.radius, b.radius)
+            and np.array_equal(a.position, b.position))
