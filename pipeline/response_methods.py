@@ -946,6 +946,11 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, rtol: float | Non
     * ``rtol=None``: the residual rule of earlier versions, the true relative
       residual ``||A x + a|| / ||a|| <= tol`` at every frequency, no bound.
 
+    The bound includes the round-off floor of evaluating G*
+    (:func:`_stationary_gstar`), ~1e-12 .. 1e-10 of G'' at low omega near
+    jamming: an ``rtol`` below it is not certified there, and those
+    frequencies fall back to ``direct`` in :func:`pipeline.response.complex_shear_modulus`.
+
     Parameters
     ----------
     system : LinearSystem
