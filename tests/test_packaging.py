@@ -85,10 +85,14 @@ def _git(*args, cwd=ROOT):
 
 
 def test_version_names_the_commit_of_a_checkout(capsys):
+    from pipeline import version as version_module
     from pipeline.cli import main
 
     if not (ROOT / ".git").exists():
         pytest.skip("not a git checkout")
+    # the commit is asked once per process (later commits are not its code): HEAD may have moved
+    # since an earlier test of this session asked, so ask afresh
+    version_module.git_commit.cache_clear()
     with pytest.raises(SystemExit) as exit_:
         main(["--version"])
     assert exit_.value.code == 0
