@@ -93,6 +93,7 @@ __all__ = [
     "ORDERINGS",
     "Analysis",
     "Factorization",
+    "BorderedSolve",
     "analyze",
     "factorize",
     "available_backends",
@@ -348,6 +349,60 @@ class Factorization:
         b = rhs.reshape(rhs.shape[0], -1)
         x = self.analysis.solve(self._factor, b)
         return x.ravel() if vec else x
+
+
+class BorderedSolve:
+    """Solves with a symmetric bordered matrix ``M = [[A, a], [a^T, c]]`` from a factorisation of A alone.
+
+    The strain of :class:`pipeline.matrices.LinearSystem` is such a dense
+    border of a sparse interior block.  Block elimination with the scalar
+    Schur complement: ``w = A^-1 a``, ``schur = c - a^T w``, and for a
+    right-hand side ``(b, beta)``: ``y = A^-1 b``, ``x_g = (beta - a^T y) /
+    schur``, ``x = y - w x_g``.  M is singular exactly when ``schur`` is 0
+    (for nonsingular A), and ``neg(M) = neg(A) + [schur < 0]`` (Haynsworth);
+    the caller checks ``schur`` as its problem requires.
+
+    Parameters
+    ----------
+    factor : Factorization
+        Of the interior block A.
+    a : (n,) float64
+        The border column.
+    c : float
+        The corner.
+    w : (n,) float64, optional
+        ``A^-1 a`` when the caller has solved it already (together with
+        other right-hand sides); else solved here.
+
+    Attributes
+    ----------
+    factor, a, w, schur :
+        As above.
+
+    Examples
+    --------
+    >>> import scipy.sparse as sp
+    >>> m = np.array([[4.0, 1.0, 1.0], [1.0, 3.0, 2.0], [1.0, 2.0, 5.0]])
+    >>> border = BorderedSolve(factorize(sp.csc_matrix(m[:2, :2]), "an example"), m[:2, 2], m[2, 2])
+    >>> x, xg = border.solve(np.array([[1.0], [2.0], [3.0]]))
+    >>> bool(np.allclose(m @ np.r_[x[:, 0], xg], [1.0, 2.0, 3.0]))
+    True
+    """
+
+    def __init__(self, factor: Factorization, a, c, w=None):
+        self.factor = factor
+        self.a = a
+        self.w = factor.solve(a) if w is None else w
+        self.schur = c - a @ self.w
+
+    def finish(self, y, beta):
+        """``(x, x_g)``, ``(n, k)`` and ``(k,)``, for right-hand sides ``(b, beta)`` with ``y = A^-1 b`` solved."""
+        xg = (beta - self.a @ y) / self.schur
+        return y - self.w[:, None] * xg[None, :], xg
+
+    def solve(self, rhs):
+        """``(x, x_g)``: ``M^-1 rhs`` for ``rhs`` ``(n + 1, k)``, split into interior ``(n, k)`` and border ``(k,)``."""
+        return self.finish(self.factor.solve(rhs[:-1]), rhs[-1])
 
 
 class Analysis:

@@ -40,7 +40,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pipeline.errors import ConvergenceError, InputError, SolverError
-from pipeline.linalg import backend_names, gemm, gemm_sub, tdot
+from pipeline.linalg import BorderedSolve, backend_names, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, RotationCondensation, condensed_damping_operator
 
 logger = logging.getLogger(__name__)
@@ -128,10 +128,8 @@ class _BorderedStiffnessSolve:
     def __init__(self, system: LinearSystem):
         nd = system.n_displacement
         self.lu = system.factorization("K_uu")  # shared with the quasistatic limit
-        self.k_u = system.stiffness_strain[:nd]
-        self.w = self.lu.solve(self.k_u)
-        self.schur = system.stiffness_corner - self.k_u @ self.w
-        if not np.isfinite(self.schur) or self.schur == 0:
+        self.border = BorderedSolve(self.lu, system.stiffness_strain[:nd], system.stiffness_corner)
+        if not np.isfinite(self.border.schur) or self.border.schur == 0:
             raise SolverError("the strain Schur complement of K is singular (G0 = 0)")
         self.n = nd + 1
 
@@ -139,11 +137,8 @@ class _BorderedStiffnessSolve:
         b = np.asarray(b, dtype=float)
         vec = b.ndim == 1
         b2 = b.reshape(self.n, -1)
-        y = self.lu.solve(b2[:-1])
-        xg = (b2[-1] - self.k_u @ y) / self.schur
         x = np.empty_like(b2)
-        x[:-1] = y - self.w[:, None] * xg[None, :]
-        x[-1] = xg
+        x[:-1], x[-1] = self.border.solve(b2)
         return x.ravel() if vec else x
 
 

@@ -180,7 +180,7 @@ def dos_memory(n_particles: int, method: str, n_bins: int = 0, n_probe: int = 30
     ``dense``: the dense eigendecomposition; ``slicing`` and ``slq``: one
     real sparse factorisation (or Lanczos vectors) at a time, as shift-invert's;
     plus :data:`DOS_BIN_BYTES` per bin, and for ``slq`` :data:`SLQ_BIN_BYTES`
-    per probe and bin (``n_probe``, :data:`pipeline.dos.SLQ_PROBES` by default).
+    per probe and bin (``n_probe``, :data:`pipeline.dos_methods.SLQ_PROBES` by default).
 
     Examples
     --------

@@ -430,14 +430,14 @@ def test_auto_never_picks_slq_and_slq_options_are_checked(packing_factory, monke
 
 
 def test_slq_warns_above_the_size_its_errors_were_calibrated_at(packing_factory, monkeypatch):
-    import pipeline.dos
+    import pipeline.dos_methods
 
     system = linear_system(packing_factory(64, 1e-2, seed=2), beta=1.0)
     n_modes = system.n_condensed
-    monkeypatch.setattr(pipeline.dos, "SLQ_CALIBRATED_MODES", n_modes - 1)
+    monkeypatch.setattr(pipeline.dos_methods, "SLQ_CALIBRATED_MODES", n_modes - 1)
     with pytest.warns(JamrheoWarning, match="not found calibrated"):
         dos_counts(system, EDGES, method="slq", lanczos_steps=20)
-    monkeypatch.setattr(pipeline.dos, "SLQ_CALIBRATED_MODES", n_modes)
+    monkeypatch.setattr(pipeline.dos_methods, "SLQ_CALIBRATED_MODES", n_modes)
     with warnings.catch_warnings():
         warnings.simplefilter("error", JamrheoWarning)
         dos_counts(system, EDGES, method="slq", lanczos_steps=20)
