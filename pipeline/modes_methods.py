@@ -363,7 +363,7 @@ def _condensed_residual(kk, s_op, w, v):
 # block-krylov
 
 
-class _Basis:
+class _SOrthonormalBasis:
     """Growing S-orthonormal basis ``V`` with ``S V`` stored beside it (Fortran order: column blocks contiguous)."""
 
     def __init__(self, n, capacity):
@@ -620,7 +620,7 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     target = tol * 1e-2
     rng = np.random.default_rng(seed)
     cap = min(n, limit + b)
-    basis = _Basis(n, cap)
+    basis = _SOrthonormalBasis(n, cap)
     basis.apply_s = apply_s
     omega = np.asfortranarray(rng.standard_normal((sketch, n)) / np.sqrt(sketch))
     osv = np.empty((sketch, cap))  # sketch of S V

@@ -452,7 +452,7 @@ def amg(system: LinearSystem, omega, *, tol: float = 1e-10, maxiter: int = 10, r
 MAX_CERTIFICATIONS = 4
 
 
-class _Basis:
+class _ReducedBasis:
     """Growing orthonormal real basis V (stored by rows, ``vt = V^T``) with ``V^T K V`` and ``V^T B V``."""
 
     def __init__(self, k, b, capacity=64):
@@ -610,7 +610,7 @@ class _ShiftedSpace:
         self.kc, self.bc, self.volume = kc, bc, volume
         self.mats = (abs(k), abs(b), ks, bs, kc, bc)
         self.rhs0 = np.asfortranarray(np.column_stack([ks, bs]))
-        self.basis = _Basis(k, b)
+        self.basis = _ReducedBasis(k, b)
         self.shifts: dict[float, _Shift] = {}
         self.analysis = None  # one symbolic analysis for every shift (same pattern)
 
