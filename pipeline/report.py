@@ -836,7 +836,8 @@ def _contacts_section(outcomes):
             for i, rule in enumerate(r.rules)]
     md += [md_table(("rule", *(f"p/k = {p:g}" for p in ps)), rows), ""]
     matched = [p for p, m in r.matched.items() if m]
-    text = (f"The datasets' rule: {r.rule}. Delta z = z - 4 of one packing per pressure (packing 0 of the ensemble, "
+    text = (f"The datasets' rule: {r.rule} (the largest residual of these packings: {r.max_residual:.2g}). "
+            "Delta z = z - 4 of one packing per pressure (packing 0 of the ensemble, "
             f"committed in `packings_sample/`; {len(matched)} of {len(r.matched)} reproduce the dataset's Delta z "
             f"and phi exactly) recounted with contacts defined by overlap > t <delta> and by force > f <f> (harmonic "
             f"contacts: the same numbers in other units), the rattlers removed again for each rule. The largest "

@@ -142,7 +142,9 @@ class ContactThresholds:
     matched: dict
     largest_change: Estimate
     largest_change_at: tuple
-    rule: str = "overlap > 0 at force residual < 1e-10, rattlers (< 3 contacts) removed iteratively"
+    max_residual: float = float("nan")
+    rule: str = ("overlap > 0 in a packing relaxed to force residual max|F_i|/<f> < 1e-10 (or the round-off floor "
+                 "8 eps L/<f> where that is larger), rattlers (< 3 contacts) removed iteratively")
 
     def as_summary(self) -> dict:
         """The ``contact_threshold_sensitivity`` entry of ``summary.json``: rule -> {pressure: mean Delta z}."""
@@ -151,7 +153,7 @@ class ContactThresholds:
             tab[rule] = {f"{p:g}": _none(self.table["delta_z"].values[r, a])
                          for a, p in enumerate(self.table["pressure"].values)}
         return {"value": float(self.largest_change.value), "error": None, "error_statistical": None,
-                "error_systematic": None, "rule": self.rule,
+                "error_systematic": None, "rule": self.rule, "max_force_residual": _none(self.max_residual),
                 "what": "value: the largest |Delta z(rule) / Delta z(overlap > 0) - 1| over the rules and pressures",
                 "largest_at": {"rule": self.largest_change_at[0], "pressure": self.largest_change_at[1]},
                 "table": tab,
@@ -193,12 +195,14 @@ def contact_threshold_sensitivity(packings, *, dataset=None, overlap_thresholds=
     pressures = sorted(packings, reverse=True)
     dz = np.full((len(rules), len(pressures)), np.nan)
     overlaps, gaps, matched = {}, {}, {}
+    residuals = []
     for a, p in enumerate(pressures):
         per_rule = [[] for _ in rules]
         ov_all, gap_all = [], []
         for packing in packings[p]:
             position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
             st = contact_state(position, radius, box)
+            residuals.append(float(st.residual))
             n = radius.shape[0]
             mean = float(st.mean_force)   # <delta> = <f> / k over the backbone of the datasets' rule
             for r, (kind, t, _) in enumerate(rules):
@@ -226,7 +230,7 @@ def contact_threshold_sensitivity(packings, *, dataset=None, overlap_thresholds=
     table["delta_z"].attrs = {"units": "1", "long_name": "Delta z = z - 4 under the contact rule"}
     largest = float(np.abs(rel[r_k, a_k])) if np.isfinite(rel[r_k, a_k]) else float("nan")
     return ContactThresholds(table, labels, overlaps, gaps, matched, Estimate(largest, float("nan")),
-                             (labels[r_k], float(pressures[a_k])))
+                             (labels[r_k], float(pressures[a_k])), max(residuals))
 
 
 # --------------------------------------------------------------------------- the sample packings
