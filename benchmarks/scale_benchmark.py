@@ -464,6 +464,7 @@ def packing_section(seeds, sizes):
 # certified G* (krylov's error rule)
 
 CERT_PRESSURES = (1e-2, 1e-3, 1e-4, 1e-5)
+FULL_NAME = "hand-written full-matrix SuperLU per omega (MMD_AT_PLUS_A, no pivoting)"
 CERT_BETAS = (0.01, 1.0, 100.0)
 RTOL = 1e-8
 
@@ -536,17 +537,22 @@ def certified_timing(repeat, sizes=(4096, 16384)):
         ref = long_double_reference(system, OMEGA)
         cases = {f"krylov certified rtol {RTOL:g}": _gstar_case(system, RTOL),
                  f"krylov residual rule tol {TOL:g}": _gstar_case(system, None)}
-        if baseline == "handwritten":
+        if baseline == "handwritten":  # the two hand-written variants of the gstar section; the faster is the base
             cases["hand-written SuperLU per omega"] = _cpu_case(
                 lambda: {"modulus": handwritten_superlu_gstar(system, OMEGA)})
+            full = full_matrices(system)
+            cases[FULL_NAME] = _cpu_case(lambda: {"modulus": handwritten_full_superlu_gstar(system, OMEGA, full)})
         else:
             full = unit_matrix(geom)
             cases["unit"] = _cpu_case(lambda: {"fill": time_unit(full)[1]})
         res = rounds(cases, repeat)
-        base_name = "hand-written SuperLU per omega" if baseline == "handwritten" else "unit"
-        base, base_cpu = res[base_name]["median"], None
+        if baseline == "handwritten":
+            base_name = min(("hand-written SuperLU per omega", FULL_NAME), key=lambda k: res[k]["median"])
+        else:
+            base_name = "unit"
+        base = res[base_name]["median"]
         row = {"N": n, "pressure": p, "beta": 1.0, "n_interior": system.n_interior, "baseline": baseline,
-               "baseline_s": base, "cases": {}}
+               "baseline_case": base_name, "baseline_s": base, "cases": {}}
         for name, rec in res.items():
             last = rec.pop("last")
             g = last.pop("modulus", None)
