@@ -182,6 +182,7 @@ def test_plain_answers_use_both_parts_of_the_error(value, statistical, systemati
 
 # ----------------------------------------------------------------------------- one size
 
+@pytest.mark.slow  # 99-110 s in results/benchmarks/tests.txt
 def test_size_exponents_recovers_the_collapse_and_reports_what_failed():
     gstar = make_gstar(np.random.default_rng(10), n_packings=5)
     res = size_exponents(gstar, None, n_particles=256, omega_max=(0.3, 0.1), delta_z=("z-4",),

@@ -469,6 +469,7 @@ def test_cli_slq_round_trip_writes_errors_where_resolved(packing_factory, tmp_pa
         assert np.array_equal(np.isnan(ds[name].values), np.isnan(direct[name].values))
 
 
+@pytest.mark.slow  # CLI subprocesses
 def test_cli_slq_options_reach_the_quadrature_and_need_slq(packing_factory, tmp_path):
     packing = packing_factory(64, 1e-2, seed=2)
     write_packing(packing, tmp_path / "p.nc")

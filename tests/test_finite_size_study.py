@@ -70,6 +70,7 @@ def finite_size(tmp_path_factory):
     return cfg, root, reference
 
 
+@pytest.mark.slow  # a whole (finite-size) study
 def test_each_size_has_its_datasets_in_its_directory(finite_size):
     cfg, root, _ = finite_size
     for n in study_sizes(cfg):
@@ -190,6 +191,7 @@ def test_interrupted_run_is_a_balanced_smaller_ensemble(tmp_path, monkeypatch):
     assert sum(t.kind != "packing" for t in done) == 2 * len(packed)  # each with its G* and D(s)
 
 
+@pytest.mark.slow  # a whole (finite-size) study on Dask
 def test_dask_runs_every_size_to_the_same_datasets(finite_size, tmp_path):
     distributed = pytest.importorskip("distributed")
     cfg, root, _ = finite_size

@@ -413,6 +413,7 @@ def test_a_first_hand_over_outside_newtons_basin_is_retried_to_force_balance(mon
     assert pk.meta["protocol"] == "loose-handover"
 
 
+@pytest.mark.slow  # 99 s in results/benchmarks/tests.txt
 def test_thread_choice_switching_every_call_gives_the_same_packing(monkeypatch):
     """The parallel kernel's thread count and call lengths, however chosen, never change the packing."""
     import itertools

@@ -85,6 +85,7 @@ def study(tmp_path_factory):
     return config, root
 
 
+@pytest.mark.slow  # a whole (finite-size) study
 def test_the_report_of_a_finite_size_study(study, tmp_path):
     config, root = study
     path = write_report(config, root, n_bootstrap=4, seed=1)
@@ -128,6 +129,7 @@ def test_the_report_of_a_finite_size_study(study, tmp_path):
     assert path.stat().st_mtime_ns == before
 
 
+@pytest.mark.slow  # a whole (finite-size) study
 def test_a_missing_size_is_reported_as_failed_and_never_replaces_more(study, tmp_path):
     config, root = study
     copy = tmp_path / "results"

@@ -45,6 +45,7 @@ def _run(env_extra):
     return res.stdout
 
 
+@pytest.mark.slow  # subprocesses
 @pytest.mark.skipif(sys.platform != "linux", reason="OPENBLAS_CORETYPE is an x86-64 Linux OpenBLAS setting")
 def test_analyses_give_the_same_bytes_with_other_blas_kernels_and_threads():
     a = _run({"OMP_NUM_THREADS": "1"})

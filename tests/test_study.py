@@ -29,6 +29,7 @@ def same_datasets(load_datasets):
     return check
 
 
+@pytest.mark.slow  # a study on a process pool and Dask
 def test_process_pool_and_dask_give_identical_datasets(tiny_study, same_datasets, tmp_path):
     distributed = pytest.importorskip("distributed")
     cfg, _, ref = tiny_study
