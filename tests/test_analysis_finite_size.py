@@ -194,7 +194,11 @@ def test_size_exponents_recovers_the_collapse_and_reports_what_failed():
     assert math.isfinite(res.estimate("lambda_sqrtp").value)
     for name in ("Delta_prime", "lambda_prime", "lambda_prime_sqrtp"):
         assert math.isnan(res.estimate(name).value) and "missing dos.nc" in res.reason(name)
-    assert set(res.results) == {"delta_z", "collapse", "collapse_sqrtp", "dos", "dos_sqrtp"}
+    assert set(res.results) == {"delta_z", "collapse", "collapse_sqrtp", "dos", "dos_sqrtp", "collapse_storage",
+                                "collapse_loss"}
+    # 5 packings per pressure: the jackknife ran beside the bootstrap and the larger is the statistical error
+    boot, jack = res.jackknife["mu"]
+    assert jack > 0 and res.estimate("mu").error_statistical == max(boot, jack)
     assert set(QUANTITIES) >= {"mu", "lambda", "Delta_prime"}
     one = size_exponents(gstar.isel(pressure=[2]), None, n_particles=256, n_bootstrap=0)
     assert one.results["collapse"] is None and "AnalysisError" in one.reason("mu")

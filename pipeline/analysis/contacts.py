@@ -152,7 +152,7 @@ class ContactThresholds:
         for r, rule in enumerate(self.rules):
             tab[rule] = {f"{p:g}": _none(self.table["delta_z"].values[r, a])
                          for a, p in enumerate(self.table["pressure"].values)}
-        return {"value": float(self.largest_change.value), "error": None, "error_statistical": None,
+        return {"value": _none(self.largest_change.value), "error": None, "error_statistical": None,
                 "error_systematic": None, "rule": self.rule, "max_force_residual": _none(self.max_residual),
                 "what": "value: the largest |Delta z(rule) / Delta z(overlap > 0) - 1| over the rules and pressures",
                 "largest_at": {"rule": self.largest_change_at[0], "pressure": self.largest_change_at[1]},
@@ -221,7 +221,8 @@ def contact_threshold_sensitivity(packings, *, dataset=None, overlap_thresholds=
             matched[float(p)] = bool(abs(per_rule[0][0] - float(ref["delta_z"])) <= atol
                                      and abs(phi - float(ref["phi"])) <= atol)
     with np.errstate(invalid="ignore", divide="ignore"):
-        rel = dz / dz[0:1] - 1.0
+        # relative to the datasets' rule; undefined (NaN) where that Delta z is 0 (an isostatic packing)
+        rel = np.where(dz[0:1] > 0, dz / np.where(dz[0:1] > 0, dz[0:1], 1.0) - 1.0, np.nan)
     k = np.nanargmax(np.abs(rel)) if np.isfinite(rel).any() else 0
     r_k, a_k = np.unravel_index(k, rel.shape)
     labels = tuple(lab for _, _, lab in rules)
