@@ -6,10 +6,13 @@ non-rattlers), the quasistatic shear modulus G0
 (:func:`pipeline.response.quasistatic_limits`, no pre-stress, beta = 1: G0
 does not depend on beta), the force residual recomputed from the positions
 (:func:`pipeline.packing.describe_packing`) against the tolerance and the
-round-off floor, FIRE steps and CPU time. Then per N and p: means with
-standard errors, the difference in units of the combined standard error,
-and the two-sample Kolmogorov-Smirnov p-value (``scipy.stats.ks_2samp``)
-of the default protocol against ``--baseline``.
+round-off floor, FIRE steps and CPU time. Then per N and p, over the seeds
+both protocols have made: means with standard errors, the difference in
+units of the combined standard error, the two-sample Kolmogorov-Smirnov
+p-value (``scipy.stats.ks_2samp``) of ``--candidate`` against ``--baseline``
+(``same``: within 2 combined SE and KS p > 0.01), and per seed whether the
+two packings are the same minimum (the same contact network; positions).
+``--thread-check N P SEED`` makes one packing on 1 and on 2 Numba threads.
 
 Runs seed-outermost (a run stopped part-way leaves every N, p with nearly
 the same number of packings), appending each packing's record to a
@@ -148,8 +151,9 @@ def compare(rows, baseline, candidate):
         entry["same_minimum"] = _same_minimum(common, n, p, baseline, candidate)
         verdict = True
         for q in QUANTITIES:
-            xa = np.array([r[q] for r in a.values()])
-            xb = np.array([r[q] for r in b.values()])
+            # the seeds both protocols have made (a run stopped part-way compares like with like)
+            xa = np.array([a[s][q] for s in common])
+            xb = np.array([b[s][q] for s in common])
             if min(xa.size, xb.size) < 3:
                 entry[q] = None
                 verdict = None
@@ -165,6 +169,7 @@ def compare(rows, baseline, candidate):
                         "ks_statistic": float(ks.statistic), "ks_pvalue": float(ks.pvalue), "same": same}
             if verdict is not None:
                 verdict = verdict and same
+        entry["seeds_compared"] = len(common)
         entry["same_ensemble"] = verdict
         out.append(entry)
     return out
