@@ -520,7 +520,8 @@ def _referee_sections(referee):
     md += ["## The GLN exponent b", "",
            (f"The best collapse N Delta z = F(p N^b) ({b.definition}) has b = {_fmt(b.b)} (Houdayer-Hartmann S = "
             f"{b.quality:.3g}; S = {b.quality_at_2:.3g} at GLN's b = 2; bootstrap over packings). "
-            + ("b = 2 lies within two errors." if abs(b.b.value - 2) <= 2 * b.b.error else
+            + ("(no bootstrap error: b is not tested against 2)" if not b.b.error > 0 else
+               "b = 2 lies within two errors." if abs(b.b.value - 2) <= 2 * b.b.error else
                f"b differs from 2 by {abs(b.b.value - 2) / b.b.error:.1f} errors.")
             if b is not None else f"Not computed: {why}."), ""]
     rows = []

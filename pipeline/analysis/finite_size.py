@@ -247,10 +247,11 @@ JACKKNIFE_MAX_PACKINGS = 8
 
 def _jackknife(jobs, gstar, dos, n_particles, beta):
     """``{quantity: jackknife error}`` of the main fits of one size (packings left out one at a time)."""
-    base = gstar if gstar is not None else dos
+    base = gstar
     n_p, n_k = base.sizes["pressure"], base.sizes["packing"]
-    valid = np.isfinite(base["delta_z"].transpose("pressure", "packing").values) if "delta_z" in base.variables \
-        else np.ones((n_p, n_k), bool)
+    dz = base["delta_z"] if "delta_z" in base.variables else None
+    valid = (np.isfinite(dz.transpose("pressure", "packing").values) if dz is not None and set(dz.dims) ==
+             {"pressure", "packing"} else np.ones((n_p, n_k), bool))
     reps = {q: {} for q in _SOURCES}
     for h in range(n_p):
         for k in np.flatnonzero(valid[h]):
@@ -341,7 +342,7 @@ def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), 
         results[name], failures[name], seconds[name] = _attempt(fn)
         logger.info("N = %d, %s: %s (%.1f s)", n_particles, name, failures[name] or "ok", seconds[name])
     jack = {}
-    base = gstar if gstar is not None else dos
+    base = gstar   # the packings to leave out are gstar.nc's (its per-packing Delta z)
     if base is not None and "packing" in base.dims and 1 < base.sizes["packing"] <= jackknife_max_packings:
         main = {"delta_z": lambda g, d: delta_z_scaling(g, beta=beta, definition=dzd[0], pressures=ps[0],
                                                         n_bootstrap=0),
