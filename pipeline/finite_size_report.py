@@ -36,6 +36,7 @@ naming what would be lost, unless ``force``).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -54,7 +55,15 @@ from pipeline.analysis.gstar import paired_difference
 from pipeline.analysis.stats import NAN_ESTIMATE
 from pipeline.config import multi_size, size_config, size_packings, study_sizes
 from pipeline.errors import InputError, JamrheoError
-from pipeline.reporting import code_files, dataset_digest, md_table, open_merged, parameter_rows, write_report_files
+from pipeline.reporting import (
+    code_files,
+    dataset_digest,
+    draw_figure,
+    md_table,
+    open_merged,
+    parameter_rows,
+    write_report_files,
+)
 from pipeline.storage import provenance
 from pipeline.study import task_times, total_wall_time
 from pipeline.tasks import study_dir
@@ -330,14 +339,7 @@ def _paper_paragraph(paper, per_size, extrapolations, collapse):
 
 def _figures(inputs, per_size, extrapolations, collapse, fig_dir):
     out = []
-
-    def figure(fname, title, draw, caption):
-        try:
-            fg.save_figure(draw(), fig_dir / fname)
-            out.append((fname, title, caption))
-        except Exception as exc:  # noqa: BLE001 - a figure that cannot be drawn is reported, not fatal
-            logger.warning("figure %s not drawn: %s", fname, exc)
-            out.append((None, title, f"Not drawn: {type(exc).__name__}: {exc}"))
+    figure = functools.partial(draw_figure, out, fig_dir)
 
     dzs = {n: r.results.get("delta_z") for n, r in per_size.items()}
     figure("delta_z_sizes.png", "Delta z against p per size", lambda: fg.plot_delta_z_sizes(dzs),
@@ -545,14 +547,7 @@ def _referee_sections(referee):
 
 def _referee_figures(inputs, per_size, fig_dir):
     out = []
-
-    def figure(fname, title, draw, caption):
-        try:
-            fg.save_figure(draw(), fig_dir / fname)
-            out.append((fname, title, caption))
-        except Exception as exc:  # noqa: BLE001 - a figure that cannot be drawn is reported, not fatal
-            logger.warning("figure %s not drawn: %s", fname, exc)
-            out.append((None, title, f"Not drawn: {type(exc).__name__}: {exc}"))
+    figure = functools.partial(draw_figure, out, fig_dir)
 
     dzs = {n: r.results.get("delta_z") for n, r in per_size.items() if r.results.get("delta_z") is not None}
     if dzs:

@@ -64,7 +64,15 @@ from pipeline.config import multi_size
 from pipeline.errors import InputError, JamrheoError
 from pipeline.finite_size_report import write_finite_size_report
 from pipeline.packing_io import read_packing
-from pipeline.reporting import code_files, dataset_digest, md_table, open_merged, parameter_rows, write_report_files
+from pipeline.reporting import (
+    code_files,
+    dataset_digest,
+    draw_figure,
+    md_table,
+    open_merged,
+    parameter_rows,
+    write_report_files,
+)
 from pipeline.storage import provenance
 from pipeline.tasks import plan_tasks, study_dir
 
@@ -904,15 +912,7 @@ def _draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, bench
     run = set(config.analyses.run)
     ok = {k: o.result for k, o in outcomes.items() if o.status == "ok"}
     out = []
-
-    def figure(fname, title, draw, caption):
-        try:
-            fig_or_ax = draw()
-            fg.save_figure(fig_or_ax, fig_dir / fname)
-            out.append((fname, title, caption() if callable(caption) else caption))
-        except Exception as exc:  # noqa: BLE001 - a figure that cannot be drawn is reported
-            logger.warning("figure %s not drawn: %s", fname, exc)
-            out.append((None, title, f"Not drawn: {type(exc).__name__}: {exc}"))
+    figure = functools.partial(draw_figure, out, fig_dir)
 
     g1 = gstar is not None and an.has_beta(gstar, 1.0)
     if "collapse" in run and g1:

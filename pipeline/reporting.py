@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from pipeline import figures as fg
 from pipeline.config import config_to_dict
 from pipeline.storage import atomic_path
 
@@ -59,6 +60,21 @@ def dataset_digest(ds, h) -> None:
         h.update(str(v.dims).encode())
         values = np.ascontiguousarray(v.values)
         h.update(values.tobytes() if values.dtype.kind != "O" else repr(values.tolist()).encode())
+
+
+def draw_figure(out: list, fig_dir: Path, fname: str, title: str, draw, caption) -> None:
+    """Draw one report figure to ``fig_dir / fname`` and list it in ``out`` as (file name, title, caption).
+
+    ``draw()`` returns the figure (or an axes of it); ``caption`` is a string or a callable giving one
+    after the drawing. A figure that cannot be drawn is listed as (None, title, "Not drawn: <reason>")
+    and logged: a report never fails on a figure.
+    """
+    try:
+        fg.save_figure(draw(), fig_dir / fname)
+        out.append((fname, title, caption() if callable(caption) else caption))
+    except Exception as exc:  # noqa: BLE001 - a figure that cannot be drawn is reported, not fatal
+        logger.warning("figure %s not drawn: %s", fname, exc)
+        out.append((None, title, f"Not drawn: {type(exc).__name__}: {exc}"))
 
 
 def md_table(header, rows) -> str:
