@@ -21,7 +21,7 @@ from (:func:`contact_geometry`). Its contact number z = 2 M / N' approaches
 the isostatic value z_c = 2 d = 4 at unjamming; at finite N' under periodic
 boundaries and p > 0 the bound is z_iso = 4 - 2 / N' (:func:`z_isostatic`).
 
-The force residual of a configuration is max_i |F_i| / <f> over the
+The force residual of a configuration is ``max_i |F_i| / <f>`` over the
 non-rattlers (F_i the net contact force on particle i, <f> the mean force
 of the backbone contacts): the convergence measure of the jamming protocol
 and of :func:`describe_packing`. The linear response of eqn:osc_eom is that
@@ -55,7 +55,7 @@ logger = logging.getLogger(__name__)
 DIM = 2
 #: Pressures p/k the model is used at (overlaps small against the disk size; module docstring).
 MODEL_PRESSURE_RANGE = (1e-9, 0.1)
-#: Largest force residual max_i |F_i| / <f> of a packing accepted for linear response.
+#: Largest force residual ``max_i |F_i| / <f>`` of a packing accepted for linear response.
 FORCE_BALANCE_TOLERANCE = 1e-8
 #: The round-off floor of the force residual, in units of eps_64 L / <f> (:func:`residual_floor`).
 RESIDUAL_FLOOR_FACTOR = 8.0
@@ -84,7 +84,7 @@ class Packing:
     n_iterations : int or None
         FIRE steps used to make it.
     residual : float or None
-        max |F_i| / mean contact force over non-rattlers.
+        ``max |F_i|`` / mean contact force over non-rattlers.
     meta : dict
         Anything else recorded (size distribution, target pressure, ...);
         written as netCDF attributes.
@@ -182,7 +182,7 @@ class ContactState:
     mean_force : float
         <f>, the mean force of the backbone contacts (0 without a backbone).
     residual : float
-        max_i |F_i| / <f> over the non-rattlers (inf without a backbone).
+        ``max_i |F_i| / <f>`` over the non-rattlers (inf without a backbone).
     """
 
     i: np.ndarray
@@ -550,7 +550,7 @@ def describe_packing(packing: Packing) -> dict:
     virial pressure p = sum_c f_c r_c / (2 L^2), packing fraction, contact
     number z = 2 M / N' over the N' non-rattlers, Delta z = z - 4, the
     finite-N isostatic value z_iso = 4 - 2/N' (:func:`z_isostatic`) and the
-    force residual max_i |F_i| / mean contact force over the non-rattlers.
+    force residual ``max_i |F_i|`` / mean contact force over the non-rattlers.
     Stored fields of ``packing`` are ignored, so this works on packings
     made elsewhere.
 
@@ -638,7 +638,7 @@ def check_force_balance(packing: Packing, *, tolerance: float = FORCE_BALANCE_TO
     ----------
     packing : Packing
     tolerance : float
-        Largest accepted max_i |F_i| / <f> over the non-rattlers; raised to
+        Largest accepted ``max_i |F_i| / <f>`` over the non-rattlers; raised to
         :func:`residual_floor` when that is larger.
     where : str, optional
         Names the packing in the message (a file name).

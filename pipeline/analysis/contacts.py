@@ -3,7 +3,7 @@ r"""What counts as a contact: Delta z against the contact threshold, and the wea
 Near jamming Delta z is a small difference of two large numbers (z and 4), so
 it depends on how many weak contacts the packing has. The rule of the
 datasets is: a contact is an overlap delta_ij = rho_i + rho_j - r_ij > 0 in a
-packing whose force residual max_i |F_i| / <f> is below 1e-10
+packing whose force residual ``max_i |F_i| / <f>`` is below 1e-10
 (:func:`pipeline.jamming.make_packing`), rattlers (fewer than 3 contacts,
 removed iteratively) excluded. :func:`contact_threshold_sensitivity`
 recounts the contacts of the same packings with the stricter rules
@@ -132,7 +132,7 @@ class ContactThresholds:
     units of <delta> (for the histogram P(delta / <delta>)); ``matched`` per
     pressure whether the packing reproduces the dataset's Delta z and phi
     (None when the dataset was not given); ``largest_change`` the largest
-    |relative_change| over every rule and pressure, with the rule and pressure.
+    ``|relative_change|`` over every rule and pressure, with the rule and pressure.
     """
 
     table: xr.Dataset

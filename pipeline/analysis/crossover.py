@@ -281,8 +281,8 @@ class NoSlidingLimit:
 
     ``viscosity`` is ``eta_inf(beta -> inf)`` in k tau0 (NaN if no field
     without sliding exists: then eta_inf grows without bound, ~ beta);
-    ``sliding_residual`` the largest |sliding| of the minimising field
-    relative to its largest |normal| relative displacement (the check that
+    ``sliding_residual`` the largest ``|sliding|`` of the minimising field
+    relative to its largest ``|normal|`` relative displacement (the check that
     the constraint holds), ``n_contacts`` the constraints, ``n_unknowns`` the
     displacements and rotations (3N' - 2), ``iterations`` those of the
     method of multipliers.

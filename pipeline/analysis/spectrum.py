@@ -671,7 +671,7 @@ class ModeViscosityStatistics:
     """Distribution of eta_n and its rank correlation with s_n (per pressure and pooled).
 
     The correlation is judged by its size, not its significance: with 10^5
-    modes any nonzero rho is "significant". ``threshold`` is the |rho| below
+    modes any nonzero rho is "significant". ``threshold`` is the ``|rho|`` below
     which eta_n and s_n count as uncorrelated (default 0.1, Cohen's
     conventional boundary of a small effect); ``uncorrelated`` says whether
     the pooled rho plus two standard errors stays below it.
