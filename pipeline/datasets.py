@@ -46,7 +46,7 @@ modulus, ``"k tau0"`` for a viscosity, ``"1/tau0"`` for a rate, ``"L^2"`` for
 an area), and its ``long_name`` says it too. The merged datasets are written
 zlib-compressed (lossless) in chunks of at most :data:`CHUNK_BYTES` that
 keep whole omega and mode axes (:func:`chunked_encoding`; variables under
-:data:`COMPRESS_MIN_BYTES` stay uncompressed); ``modes.nc`` keeps its
+:data:`pipeline.storage.COMPRESS_MIN_BYTES` stay uncompressed); ``modes.nc`` keeps its
 NaN-padded layout, which compresses well (2.4 MB -> 0.46 MB for the quick
 study).
 """
@@ -147,7 +147,7 @@ def cf_attributes(title: str) -> dict:
 def chunked_encoding(ds: xr.Dataset, split=("pressure", "beta", "packing"), max_bytes: int | None = None) -> dict:
     """How :func:`pipeline.storage.write_dataset` should store each numeric variable of ``ds``.
 
-    A variable smaller than :data:`COMPRESS_MIN_BYTES` is stored contiguous
+    A variable smaller than :data:`pipeline.storage.COMPRESS_MIN_BYTES` is stored contiguous
     and uncompressed: the chunk index that compression needs costs about 2 kB
     per variable, more than zlib saves on a few hundred values. A larger
     multi-dimensional variable is compressed (the storage default) in chunks:
@@ -246,7 +246,7 @@ def response_dataset(
     beta : float
         Damping ratio ``b_perp / b_par >= 0``.
     omega_min, omega_max, n_omega :
-        Log-spaced frequency grid (:func:`pipeline.response.frequency_grid`).
+        Log-spaced frequency grid (:func:`pipeline.response_methods.frequency_grid`).
     prestress : bool
         Pre-stress term of eqn:V.
     method, on_failure, tol, rtol :
@@ -595,12 +595,13 @@ def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max:
 
     Returns
     -------
-    Dataset in the ``dos.nc`` layout (module docstring); with ``dos_error(pressure, beta, s)``
-    (the task errors propagated in quadrature) where a task's error is non-zero; and the
-    per-packing counts that the bootstrap over packings of the D(s) collapse resamples
-    (:data:`pipeline.analysis.spectrum.PACKING_COUNTS`): ``packing_mode_count(pressure, packing,
-    beta, s)``, ``packing_n_modes(pressure, packing, beta)`` (NaN: no task file),
-    ``packing_delta_z`` and ``packing_n_particles`` (pressure, packing).
+    xarray.Dataset
+        In the ``dos.nc`` layout (module docstring); with ``dos_error(pressure, beta, s)``
+        (the task errors propagated in quadrature) where a task's error is non-zero; and the
+        per-packing counts that the bootstrap over packings of the D(s) collapse resamples
+        (:data:`pipeline.analysis.spectrum.PACKING_COUNTS`): ``packing_mode_count(pressure, packing,
+        beta, s)``, ``packing_n_modes(pressure, packing, beta)`` (NaN: no task file),
+        ``packing_delta_z`` and ``packing_n_particles`` (pressure, packing).
 
     Raises
     ------
@@ -672,10 +673,11 @@ def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max:
 
     Returns
     -------
-    Dataset with ``dos(pressure, beta, s)`` normalised so that the sum of
-    D ds over the bins equals the fraction of the ensemble's modes that fall
-    inside [s_min, s_max]; ``mode_count(pressure, beta, s)``;
-    ``n_packings(pressure, beta)``.
+    xarray.Dataset
+        ``dos(pressure, beta, s)`` normalised so that the sum of
+        D ds over the bins equals the fraction of the ensemble's modes that fall
+        inside [s_min, s_max]; ``mode_count(pressure, beta, s)``;
+        ``n_packings(pressure, beta)``.
 
     Examples
     --------

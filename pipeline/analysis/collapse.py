@@ -81,7 +81,9 @@ class Terms:
 
 
 def houdayer_hartmann_batch(x, y, dy, valid=None):
-    """Houdayer-Hartmann residual terms [HH04]_ of a batch of curve families, vectorised.
+    """Houdayer-Hartmann residual terms of a batch of curve families, vectorised.
+
+    S as defined in :mod:`pipeline.analysis.collapse` (Houdayer and Hartmann, Phys. Rev. B 70, 014418).
 
     Parameters
     ----------
@@ -232,7 +234,9 @@ def pad_curves(curves):
 
 
 def houdayer_hartmann_terms(curves) -> Terms:
-    """Residual terms of the Houdayer-Hartmann quality S [HH04]_ of a family of curves.
+    """Residual terms of the Houdayer-Hartmann quality S of a family of curves.
+
+    S as defined in :mod:`pipeline.analysis.collapse` (Houdayer and Hartmann, Phys. Rev. B 70, 014418).
 
     Parameters
     ----------

@@ -135,7 +135,7 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset | None, delta_z=None, *,
       ``max_quality``.
     * ``eta0(beta)``, ``eta_inf(beta)``: ensemble means (standard errors) of
       ``gstar.nc``'s ``eta0``/``eta_inf``, power laws fitted by
-      :func:`fit_power_law` in each window (paper: exponents 1 and 1/2 under
+      :func:`~pipeline.analysis.stats.fit_power_law` in each window (paper: exponents 1 and 1/2 under
       strong damping, 0 under weak damping). A window with fewer than
       ``min_points`` betas gives a NaN estimate for the weak window and raises
       :class:`AnalysisError` for the strong one.

@@ -152,7 +152,9 @@ class SizeExponents:
     """The analyses of one size: ``results[a]`` the result of analysis ``a`` (:data:`SIZE_ANALYSES`) or None.
 
     ``failures[a]`` says why analysis ``a`` has no result ("" when it has one;
-    a missing dataset or a failed fit), ``seconds[a]`` how long it took.
+    a missing dataset or a failed fit), ``seconds[a]`` how long it took,
+    ``jackknife[q]`` = (bootstrap error, jackknife error) of quantity ``q``
+    (:data:`QUANTITIES`) where its fit was also jackknifed.
     """
 
     n_particles: int
@@ -162,10 +164,14 @@ class SizeExponents:
     jackknife: dict = field(default_factory=dict)
 
     def estimate(self, name) -> Estimate:
-        """The :class:`Estimate` of quantity ``name`` (:data:`QUANTITIES`); NaN when its analysis failed.
+        """The estimate of quantity ``name`` (:data:`QUANTITIES`); NaN when its analysis failed.
 
         Where a jackknife was run (``jackknife[name]`` = (bootstrap error, jackknife error)),
         the statistical part is the larger of the two.
+
+        Returns
+        -------
+        pipeline.analysis.stats.Estimate
         """
         analysis, attr = _SOURCES[name]
         r = self.results.get(analysis)
@@ -220,10 +226,10 @@ def without_packing(ds, pressure_index, packing):
 
 
 def jackknife_stratified(replicates) -> float:
-    """The delete-one jackknife error of a stratified sample: sqrt(sum_h (n_h - 1)/n_h sum_i (t_hi - t_h.)^2).
+    """The delete-one jackknife error of a stratified sample: ``sqrt(sum_h (n_h - 1)/n_h sum_i (t_hi - t_h.)^2)``.
 
     ``replicates``: ``{stratum: [estimate with packing i of the stratum left out, ...]}`` (NaN: a failed
-    refit, dropped). For one stratum this is the textbook sqrt((n - 1)/n sum (t_i - t_.)^2).
+    refit, dropped). For one stratum this is the textbook ``sqrt((n - 1)/n sum (t_i - t_.)^2)``.
 
     Examples
     --------
@@ -293,7 +299,7 @@ def size_exponents(gstar, dos=None, *, n_particles, omega_max=(0.3, 0.1, 0.03), 
         With at most this many packings per pressure a bootstrap has few
         distinct resamples: the main fits are also jackknifed (each packing
         left out in turn, :func:`jackknife_stratified`) and the larger of the
-        two errors is the statistical one (:attr:`SizeExponents.jackknife`).
+        two errors is the statistical one (``jackknife`` of :class:`SizeExponents`).
 
     Returns
     -------

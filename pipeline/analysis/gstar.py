@@ -189,9 +189,9 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
         Collapse G' and G'' together (the paper's single (mu, lambda)), G'
         alone or G'' alone. The bootstrap resamples do not depend on it (the
         same packings are valid for every component), so replicate ``i`` of
-        two components is the same resample (:attr:`CollapseResult.replicates`).
+        two components is the same resample (``replicates`` of :class:`CollapseResult`).
     landscape_grid : (mu values, lambda values), optional
-        Also evaluate S on this grid (:attr:`CollapseResult.landscape`, for the figure of S(mu, lambda)).
+        Also evaluate S on this grid (``landscape`` of :class:`CollapseResult`, for the figure of S(mu, lambda)).
 
     Returns
     -------
@@ -305,7 +305,7 @@ def paired_difference(a: CollapseResult, b: CollapseResult, index=1) -> Estimate
     """``a - b`` of one exponent (``index`` 0: mu, 1: lambda) of two collapses of the same resamples.
 
     The error is the standard deviation of the replicate differences over the
-    resamples that succeeded in both (:attr:`CollapseResult.replicates`): the
+    resamples that succeeded in both (``replicates`` of :class:`CollapseResult`): the
     two fits share the packings, so their errors are correlated and a
     quadrature sum would be wrong.
 
@@ -372,7 +372,7 @@ def quasistatic_scaling(gstar: xr.Dataset, *, beta=1.0, distance="z-4", pressure
     Ensemble means of ``G0`` and ``eta0`` per pressure (errors: standard errors
     of the mean) against the ensemble mean distance to jamming (``distance``,
     :func:`pipeline.analysis.selection.distance_to_jamming`; pressure subset
-    ``pressures``), weighted least squares in log-log (:func:`fit_power_law`).
+    ``pressures``), weighted least squares in log-log (:func:`~pipeline.analysis.stats.fit_power_law`).
     ``lambda = mu + (lambda - mu)`` with the two errors added in quadrature (an
     approximation: the fits share Delta z). Paper: mu = 1, lambda - mu = 1.
     """
@@ -489,7 +489,7 @@ def critical_loss_slope(gstar: xr.Dataset, *, beta=1.0, n_bootstrap=100, seed=0,
 
     At the pressure with the smallest ensemble-mean Delta z, ``tau* = <eta0>/<G0>``
     (eq. eta0) and the ensemble-mean G'' (standard errors over packings) is
-    fitted by :func:`fit_power_law` for ``tau*^-b <= omega tau0 <= tau*^-a``
+    fitted by :func:`~pipeline.analysis.stats.fit_power_law` for ``tau*^-b <= omega tau0 <= tau*^-a``
     with ``(a, b)`` the first of ``window_fractions`` (the central half in
     log omega, away from the Kelvin-Voigt ends); error: bootstrap over
     packings, in quadrature with the largest deviation of the other windows

@@ -180,9 +180,9 @@ def relaxation_modulus(modes: xr.Dataset, t, *, volume, beta=None, where=None) -
     Each packing's ``(eigenrate, mode_viscosity)`` is turned into an exact
     Prony series by :func:`prony_series` (the generalized-Maxwell inverse of
     the series Kelvin-Voigt circuit of eq. J) and evaluated at ``t`` (t > 0;
-    the ``eta_inf delta(t)`` term is omitted). Use :func:`local_log_slope` on
+    the ``eta_inf delta(t)`` term is omitted). Use :func:`~pipeline.analysis.stats.local_log_slope` on
     the ensemble mean to see the ``G_r ~ t^(-Delta)``, Delta = 1/2, regime, and
-    :func:`slope_window` for its extent.
+    :func:`~pipeline.analysis.stats.slope_window` for its extent.
 
     Parameters
     ----------

@@ -11,7 +11,7 @@ what was missing.
 The analysis variants behind the systematic errors (:mod:`pipeline.analysis.variants`)
 choose here how the distance to jamming is measured (:data:`DISTANCES`,
 :func:`distance_to_jamming`) and which pressures enter a fit
-(:data:`PRESSURE_SUBSETS`, :func:`pressure_subset`).
+(:data:`pipeline.names.PRESSURE_SUBSETS`, :func:`pressure_subset`).
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ __all__ = [
 #: How the distance to jamming of a packing is measured: the excess coordination
 #: Delta z = z - 4 (as stored), Delta z = z - z_iso (z_iso = 4 - 2/N',
 #: :func:`pipeline.packing.z_isostatic`) (the config's
-#: :data:`pipeline.config.DELTA_Z_DEFINITIONS`), or the square root of the pressure
+#: :data:`pipeline.names.DELTA_Z_DEFINITIONS`), or the square root of the pressure
 #: (the paper's Delta z ~ (p/k)^(1/2)). The pressure subsets of the fit variants are
-#: :data:`pipeline.config.PRESSURE_SUBSETS`: all pressures, or dropping the highest
+#: :data:`pipeline.names.PRESSURE_SUBSETS`: all pressures, or dropping the highest
 #: pressure, the lowest, both, or the two highest.
 DISTANCES = tuple(DELTA_Z_DEFINITIONS) + ("sqrt_p",)
 
@@ -137,7 +137,7 @@ def distance_to_jamming(ds, definition="z-4"):
 
 
 def pressure_subset(pressures, name="all"):
-    """Boolean mask over ``pressures`` keeping the subset :data:`PRESSURE_SUBSETS` names.
+    """Boolean mask over ``pressures`` keeping the subset :data:`pipeline.names.PRESSURE_SUBSETS` names.
 
     Examples
     --------

@@ -739,7 +739,7 @@ def mode_viscosity_statistics(modes: xr.Dataset, *, beta=1.0, n_bins=30, n_boots
     ``log10 eta_n`` (probability density per decade on common bins), the median
     and the standard deviation of ``log10 eta_n``, and the Spearman rank
     correlation between eta_n and s_n with a bootstrap error (packings
-    resampled; :func:`_bootstrap_spearman`) and a two-sided permutation
+    resampled with replacement) and a two-sided permutation
     p-value (eta_n shuffled). Modes with non-finite or non-positive eta_n
     (modes not coupling to shear) are dropped. ``threshold``: the effect size
     below which the correlation counts as negligible
