@@ -626,7 +626,7 @@ def plans_dos(config: StudyConfig) -> bool:
 
 
 def load_config(path) -> StudyConfig:
-    """Read and validate a config file (see :func:`parse_config`)."""
+    """Read and validate a config file (see :func:`~pipeline.config.parse_config`)."""
     path = Path(path)
     try:
         text = path.read_text()

@@ -213,7 +213,7 @@ def plot_gstar(gstar: xr.Dataset, *, beta=1.0, ax=None):
 def plot_gstar_collapse(gstar: xr.Dataset, mu, lambda_, *, beta=1.0, omega_max=0.3, ax=None):
     """Fig. 4b: the critical collapse ``(G*/k)/Delta z^mu`` against ``omega tau0/Delta z^lambda``.
 
-    Uses :func:`pipeline.analysis.rescale_gstar` for ``omega tau0 < omega_max``
+    Uses :func:`pipeline.analysis.gstar.rescale_gstar` for ``omega tau0 < omega_max``
     (the fit window of sec. III B). Two lines per pressure plus the slope-1
     and slope-Delta (= mu/lambda) guides.
     """
@@ -257,7 +257,7 @@ def _dos_slice(dos, beta):
 def plot_dos(dos: xr.Dataset, *, beta=1.0, min_count=1, ax=None):
     """Fig. 5a: ensemble-averaged D(s) per Delta z with a slope -1/2 guide (D ~ s^-Delta').
 
-    ``dos`` is ``dos.nc`` or the ``dos`` of a :class:`~pipeline.analysis.DosCollapse`;
+    ``dos`` is ``dos.nc`` or the ``dos`` of a :class:`~pipeline.analysis.spectrum.DosCollapse`;
     bins with fewer than ``min_count`` modes are not drawn. One line per
     pressure plus the guide.
     """
@@ -303,7 +303,7 @@ def plot_nonaffinity(modes: xr.Dataset, *, beta=1.0, packing=0, s_max=None, resc
 
     ``rescaled=True`` (the paper's figure): ``1/(Gamma^2 p/k)`` against
     ``s tau0/(p/k)`` with a slope-one guide, and the fitted
-    ``c + A x^slope`` of a :class:`~pipeline.analysis.NonaffinityCollapse`
+    ``c + A x^slope`` of a :class:`~pipeline.analysis.spectrum.NonaffinityCollapse`
     passed as ``fit``; ``rescaled=False``: Gamma_n against s_n. One line
     (markers) per pressure, plus the guide and the fit.
     """
@@ -455,7 +455,7 @@ def plot_weak_contacts(result, *, ax=None):
 def plot_beta_dos(crossover, *, rescaled=False, min_count=1, ax=None):
     """Fig. 7a: D(s) of the beta sweep (one line per beta with modes).
 
-    ``crossover`` is a :class:`~pipeline.analysis.BetaCrossover`.
+    ``crossover`` is a :class:`~pipeline.analysis.crossover.BetaCrossover`.
     ``rescaled=True`` draws ``D/(beta tau0)`` against ``beta s tau0`` for
     beta > 0 (the collapse of eq. dos under strong damping); otherwise D(s)
     with a slope -1/2 guide.
@@ -596,7 +596,7 @@ def plot_delta_z_scaling(scaling, *, ax=None):
 def plot_critical_relaxation(result, *, ax=None):
     """``G_r - G0`` (the critical part) and ``G_r`` at the pressure closest to jamming, with both fits.
 
-    ``result`` is a :class:`~pipeline.analysis.RelaxationResult`. Two data lines,
+    ``result`` is a :class:`~pipeline.analysis.relaxation.RelaxationResult`. Two data lines,
     the two fitted power laws over the fit window (shaded) and tau* (dotted).
     """
     ax = _axes(ax)
@@ -624,7 +624,7 @@ def plot_critical_relaxation(result, *, ax=None):
 def plot_relaxation_modulus(gr: xr.DataArray, *, delta_z=None, beta=1.0, ax=None):
     """Ensemble-mean stress relaxation modulus G_r(t) per pressure, with a t^(-1/2) guide.
 
-    ``gr`` is :func:`pipeline.analysis.relaxation_modulus` output;
+    ``gr`` is :func:`pipeline.analysis.relaxation.relaxation_modulus` output;
     ``delta_z`` (per pressure, e.g. ``gstar.delta_z.mean("packing")``) labels
     the curves (else the pressure does). One line per pressure with data plus
     the guide, drawn from t = tau0 on the curve closest to jamming.

@@ -63,7 +63,7 @@ Cholesky factorisation that finds the matrix not positive definite is
 redone by ``superlu`` (logged).  :func:`use_backend` (or the environment
 variable ``JAMRHEO_LINALG_BACKEND``) changes the default for a block of
 code, e.g. a benchmark of each backend.  The backend that made a
-factorisation is recorded in :attr:`Factorization.backend`; the solvers
+factorisation is recorded in the ``backend`` of its :class:`Factorization`; the solvers
 report it in their ``info["backend"]`` and the datasets in the attribute
 ``linalg_backend``.
 """
@@ -522,7 +522,7 @@ def factorize(matrix, what: str, *, backend: str = "auto", ordering: str = "auto
         As for :func:`analyze`; ignored when ``analysis`` is given.
     analysis : Analysis, optional
         A previous analysis of a matrix with the same sparsity pattern
-        (:attr:`Factorization.analysis`), to skip the symbolic step.
+        (the ``analysis`` of a :class:`Factorization`), to skip the symbolic step.
 
     Returns
     -------

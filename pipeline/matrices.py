@@ -336,7 +336,7 @@ class LinearSystem:
         Returns
         -------
         pipeline.linalg.Factorization
-            Cached in :attr:`factors`.
+            Cached in the system's ``factors``.
 
         Raises
         ------
@@ -401,7 +401,7 @@ class LinearSystem:
 
     @property
     def sigma_hat(self) -> np.ndarray:
-        """Bordered |sigma_hat> = (0, ..., 0, Omega) (eqn:eom)."""
+        """Bordered ``|sigma_hat> = (0, ..., 0, Omega)`` (eqn:eom)."""
         s = np.zeros(self.n_interior + 1)
         s[-1] = self.volume
         return s

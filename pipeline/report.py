@@ -460,7 +460,7 @@ def _finite(x):
 
 
 def summary_dict(outcomes) -> dict:
-    """``summary.json`` content: :func:`pipeline.analysis.summary`; nulls with reasons."""
+    """``summary.json`` content: :func:`pipeline.analysis.headline.summary`; nulls with reasons."""
     ok = {k: o.result for k, o in outcomes.items() if o.status == "ok"}
     base = an.summary(collapse=ok.get("collapse"), collapse_sqrtp=ok.get("collapse_sqrtp"),
                       quasistatic=ok.get("quasistatic"), delta_z=ok.get("delta_z"), dos=ok.get("dos"),

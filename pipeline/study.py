@@ -557,7 +557,7 @@ def time_left(config: StudyConfig, results_root="results") -> dict:
     -------
     dict
         ``{(n_particles, kind): {"done", "total", "recorded", "median_wall_time", "time_left"}}``
-        in plan order of the sizes, then :data:`pipeline.tasks.KINDS`.
+        in plan order of the sizes, then :data:`pipeline.names.TASK_KINDS`.
     """
     status = task_status(config, results_root, per_size=True)
     one_size = study_sizes(config)[0]

@@ -17,7 +17,7 @@ task's result depends on (its parameters and the keys of the tasks it reads):
 A finite-size study (several sizes, :func:`pipeline.config.study_sizes`) is
 the union of its sizes' studies (:func:`pipeline.config.size_config`): their
 tasks keep their keys and live in ``N<n>/`` below the study directory
-(:attr:`Task.subdir`), in one queue ordered so that a partial run is a
+(the ``subdir`` of a :class:`Task`), in one queue ordered so that a partial run is a
 balanced, smaller ensemble at every size (:func:`plan_tasks`).
 
 Each task has one file, ``results/<study>/<kind>/<key>.nc``, that records
