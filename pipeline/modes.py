@@ -16,7 +16,7 @@ absolute relaxation rate, i.e. ``K v = s B v``, over the bordered DOFs of
   so for ``s != 0`` ``phi = -B_phi,phi^-1 B_phi,k v_k`` and the nonzero rates
   are those of the *condensed pencil* ``K_kk v = s S v`` with
   ``S = B_kk - B_k,phi B_phi,phi^-1 B_phi,k`` over k = (displacements of
-  particles 1..N'-1, gamma), size ``2N' - 1`` (:meth:`LinearSystem.condensed_stiffness`,
+  particles 1..N'-1, gamma), size ``2N' - 1`` (:meth:`~pipeline.matrices.LinearSystem.condensed_stiffness`,
   :class:`pipeline.matrices.RotationCondensation`).  At beta = 0 the rotations are
   absent and S is the bordered B.  S is positive definite for a rigid
   contact network; K_kk is positive definite for a stable packing
@@ -25,18 +25,23 @@ absolute relaxation rate, i.e. ``K v = s B v``, over the bordered DOFs of
 
 Eigenvectors are S-normalised, ``v^T S v = <s_n|B|s_n> = 1``, stored in the
 condensed layout; :meth:`Modes.bordered_vectors` restores the rotations
-(bordered layout of :class:`LinearSystem`).
+(bordered layout of :class:`~pipeline.matrices.LinearSystem`).
 
 Per-mode quantities
 -------------------
-``shear_coupling``   ``<s_n|sigma_hat> = Omega v_gamma``.
-``mode_viscosity``   ``eta_n = k <s_n|B|s_n> / |<s_n|sigma_hat>|^2`` (text after eqn:J).
-``nonaffinity``      ``Gamma_n``, ``Gamma_n^2 = mean_c (Delta u_perp)^2 / mean_c (Delta u_par)^2``
-                     over all contacts (eqn:Gamma), affine part ``gamma E r_ij`` included.
-``ur_residual``      ``|s_n - <K>/<B>| / |s_n|`` with the bordered K and B and the
-                     restored rotations (eqn:UR).
-``residual``         ``||K v - s B v|| / (||K v|| + |s| ||B v||)`` with the bordered
-                     sparse matrices (the condensed residual plus the rotational rows).
+``shear_coupling``
+    ``<s_n|sigma_hat> = Omega v_gamma``.
+``mode_viscosity``
+    ``eta_n = k <s_n|B|s_n> / |<s_n|sigma_hat>|^2`` (text after eqn:J).
+``nonaffinity``
+    ``Gamma_n``, ``Gamma_n^2 = mean_c (Delta u_perp)^2 / mean_c (Delta u_par)^2``
+    over all contacts (eqn:Gamma), affine part ``gamma E r_ij`` included.
+``ur_residual``
+    ``|s_n - <K>/<B>| / |s_n|`` with the bordered K and B and the
+    restored rotations (eqn:UR).
+``residual``
+    ``||K v - s B v|| / (||K v|| + |s| ||B v||)`` with the bordered
+    sparse matrices (the condensed residual plus the rotational rows).
 
 Complex compliance (eqn:J)
 --------------------------
@@ -54,7 +59,7 @@ pre-stress ``S = tau0 K`` so every rate is ``1/tau0`` and ``G* = G0 (1 + i omega
 (eqn:beta0).
 
 Methods (:func:`relaxational_modes`; implemented in :mod:`pipeline.modes_methods`)
----------------------------------------------------------------------------------
+----------------------------------------------------------------------------------
 ``dense``
     ``scipy.linalg.eigh(K_kk, S, driver="gvd")``: all ``2N' - 1`` modes;
     refused beyond :data:`DENSE_MAX_PARTICLES` particles.
@@ -81,8 +86,9 @@ Methods (:func:`relaxational_modes`; implemented in :mod:`pipeline.modes_methods
     so unconverged blocks are finished by block inverse iteration with
     Rayleigh-Ritz on ``[V, K^-1 S V]`` (one sparse LU of K, as for
     shift-invert; ``info["polish_sweeps"]``).  scipy's warnings are caught
-    and recorded in ``info["rounds"]``.  The benchmark
-    (``benchmarks/modes_benchmark.py``) shows shift-invert 5-100x faster.
+    and recorded in ``info["rounds"]``.  Shift-invert is much faster for
+    the k slowest modes (``results/benchmarks/modes.json``, made by
+    ``benchmarks/modes_benchmark.py``).
 ``block-krylov``
     Block shift-invert Lanczos on ``T = K_kk^-1 S`` (self-adjoint in the S
     inner product) with the factorisations of ``shift-invert``: one
@@ -90,12 +96,13 @@ Methods (:func:`relaxational_modes`; implemented in :mod:`pipeline.modes_methods
     vectors, S-orthogonalisation against the whole basis (BLAS-3) where the
     measured loss of S-orthogonality asks for it, the relative residuals
     estimated from the block-Lanczos relation and checked on the condensed
-    pencil before return (:func:`pipeline.modes_methods.block_krylov`).  For
-    k = 200, 1.9-2.0x (N = 4096) and 2.8-3.7x (N = 16384) faster than
-    ``shift-invert`` with every backend on a quiet machine
-    (``benchmarks/modes_benchmark.py --eig``, ``scale_benchmark.py``),
-    its pairs converged to ~1e-9 rather than ~1e-11 (both within ``tol``):
-    the default for ``k``.
+    pencil before return (:func:`pipeline.modes_methods.block_krylov`).
+    Faster than ``shift-invert`` for k = 200 with every backend, its pairs
+    converged less tightly (both within ``tol``); the times and residuals
+    are in ``results/benchmarks/modes_eig.json`` (N = 4096,
+    ``benchmarks/modes_benchmark.py --eig``) and ``scale.json`` (section
+    ``modes``, N = 16384, ``benchmarks/scale_benchmark.py``).  The default
+    for ``k``.
 
 Every method's pairs are checked on the bordered sparse matrices; a pair
 whose relative residual exceeds ``tol`` raises
@@ -291,10 +298,9 @@ def relaxational_modes(
         Number of slowest modes; None = all ``2N' - 1`` (dense).
     method : {"dense", "lobpcg", "shift-invert", "block-krylov"}, optional
         Default: ``dense`` if ``k`` is None, else ``block-krylov`` (the fastest
-        in the benchmark at every size and backend measured: k = 200 at
-        N = 4096 1.9-2.0x and at N = 16384 2.8-3.7x faster than ``shift-invert``,
+        in the benchmark at every size and backend measured, k = 200:
         ``results/benchmarks/modes_eig.json`` and ``scale.json``; ``shift-invert``
-        5-100x faster than ``lobpcg``, ``modes.json``: scipy's LOBPCG stalls
+        is much faster than ``lobpcg``, ``modes.json``: scipy's LOBPCG stalls
         when rates are << 1).  ``dense`` with ``k`` returns the k slowest of
         the full decomposition.
     tol : float, optional
