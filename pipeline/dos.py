@@ -10,9 +10,10 @@ rates condensed exactly, as in :mod:`pipeline.modes`).  A bin holds the rates
 This module validates a request, dispatches (:func:`dos_counts`) and writes the
 dataset (:func:`dos_dataset`); the methods are in :mod:`pipeline.dos_methods`.
 
-Methods (:data:`DOS_METHODS`, all called as ``method(system, edges, *, seed=0,
-**options) -> DOSCounts``)
-------------------------------------------------------------------------------
+Methods (:data:`DOS_METHODS`)
+-----------------------------
+All are called as ``method(system, edges, *, seed=0, **options) -> DOSCounts``.
+
 ``dense``
     All ``2N' - 1`` eigenrates by ``scipy.linalg.eigh(K_kk, S, eigvals_only=True)``
     (the dense solve of :mod:`pipeline.modes` without the eigenvectors), then
@@ -52,7 +53,8 @@ matrices of :class:`pipeline.matrices.LinearSystem` instead of the dense S:
   minimum-degree symmetric order without pivoting, so ``diag(U)`` is the D of
   ``L D L^T``; MKL PARDISO (``pardiso``, where installed; ``auto`` takes it
   for large systems) factorises with Bunch-Kaufman pivots inside its
-  supernodes and reports the inertia itself, ~3x faster.  One symbolic
+  supernodes and reports the inertia itself, faster (``results/benchmarks/dos.json``:
+  slicing with each backend).  One symbolic
   analysis serves every edge (the pattern of ``K - sigma B`` does not depend
   on sigma).
 
@@ -202,9 +204,9 @@ __all__ = [
 ]
 
 #: ``auto`` uses ``dense`` below this many particles N' (after rattler removal) and ``slicing``
-#: from there on. Measured at 60 bins, p = 1e-4, beta = 1 (``benchmarks/dos_benchmark.py``, section
-#: ``crossover``, one thread, load ~5): N = 512 dense 0.50 s, slicing 0.72 s; N = 1024 dense 3.3 s,
-#: slicing 1.4 s; N = 2048 dense 41 s, slicing 2.2 s.
+#: from there on: dense is the faster at N = 512, slicing from N = 1024 on (60 bins, p = 1e-4, beta = 1,
+#: one thread: the ``dense`` and ``slicing`` cases of ``results/benchmarks/dos.json``, section
+#: ``crossover`` of ``benchmarks/dos_benchmark.py``).
 AUTO_DENSE_BELOW = 768
 
 def resolve_method(method: str, n_particles: int) -> str:
