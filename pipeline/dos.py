@@ -165,7 +165,6 @@ import warnings
 import numpy as np
 import xarray as xr
 
-from pipeline import names
 from pipeline.datasets import cf_attributes, system_without_rattlers
 from pipeline.dos_methods import (
     EDGE_SHIFTS,
@@ -304,13 +303,13 @@ def _warn_outside(n_below, n_above, n_modes, edges, stacklevel=3):
 # the interface
 
 
-#: Name -> counting method (``auto`` resolves to one of them by :data:`AUTO_DENSE_BELOW`).
+#: Name -> counting method spec (``auto`` resolves to one of them by :data:`AUTO_DENSE_BELOW`); checked against
+#: :data:`pipeline.names.DOS_COUNTERS` where it is defined (:data:`pipeline.dos_methods.METHODS`).
 DOS_METHODS = METHODS
-if tuple(DOS_METHODS) != names.DOS_COUNTERS:  # the one list of names (pipeline.names)
-    raise ImportError(f"pipeline.dos.DOS_METHODS {tuple(DOS_METHODS)} differs from pipeline.names.DOS_COUNTERS")
 
 
-def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int = 0, **options) -> DOSCounts:
+def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int = 0, options: dict | None = None,
+               **keywords) -> DOSCounts:
     """Eigenrates of eqn:geneigprob per bin (module docstring).
 
     Parameters
@@ -323,9 +322,12 @@ def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int =
         ``auto``: ``dense`` below :data:`AUTO_DENSE_BELOW` particles, else ``slicing`` (never ``slq``).
     seed : int
         Seed of the method's random vectors.
-    **options
-        Passed to the method (``driver`` for dense; ``shifts``, ``backend`` for slicing;
-        ``n_probe``, ``lanczos_steps``, ``memory`` for slq).
+    options : dict, optional
+        Options of the method, checked against its spec (:data:`pipeline.dos_methods.METHODS`:
+        ``driver`` for dense; ``shifts``, ``backend`` for slicing; ``n_probe``, ``lanczos_steps``,
+        ``memory`` for slq).
+    **keywords
+        The same options as keywords (the form a study's task parameters take); ``options`` overrides them.
 
     Returns
     -------
@@ -362,7 +364,8 @@ def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int =
     method = resolve_method(method, system.n_particles)
     if method not in DOS_METHODS:
         raise InputError(f"unknown DOS method {method!r}; choose auto or one of {', '.join(DOS_METHODS)}")
-    result = DOS_METHODS[method](system, edges, seed=seed, **options)
+    spec = DOS_METHODS[method]
+    result = spec.function(system, edges, seed=seed, **spec.accept({**keywords, **(options or {})}))
     logger.info("D(s) of N'=%d by %s: %d bins, %d modes (%d below, %d above) in %.3g s", system.n_particles,
                 method, edges.size - 1, result.n_modes, result.info["n_below"], result.info["n_above"],
                 result.info["wall_time"])
@@ -371,7 +374,7 @@ def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int =
 
 
 def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, s_max: float, n_bins: int,
-                method: str = "auto", seed: int = 0, **options):
+                method: str = "auto", seed: int = 0, options: dict | None = None, **keywords):
     """D(s) of one packing as an xarray Dataset (the ``dos`` CLI contract).
 
     Parameters
@@ -386,8 +389,9 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
         Log-spaced bins, the edges of :func:`pipeline.datasets.density_of_states` (:func:`dos_edges`).
     method : {"auto", "dense", "slicing", "slq"}
     seed : int
-    **options
-        Passed to the method (:func:`dos_counts`).
+    options : dict, optional
+    **keywords
+        The method's options (:func:`dos_counts`).
 
     Returns
     -------
@@ -418,7 +422,7 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
     too_many = more_bins_than_modes(n_bins, 2 * system.n_particles - 1)
     if too_many:
         warnings.warn(too_many, JamrheoWarning, stacklevel=2)
-    result = dos_counts(system, edges, method=method, seed=seed, **options)
+    result = dos_counts(system, edges, method=method, seed=seed, options=options, **keywords)
     widths = np.diff(edges)
     norm = result.n_modes * widths
     pressure = getattr(packing, "pressure", None)

@@ -34,7 +34,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from pipeline import linalg
+from pipeline import linalg, names
 from pipeline.errors import InputError, JamrheoWarning, SolverError
 from pipeline.matrices import (
     LinearSystem,
@@ -43,6 +43,7 @@ from pipeline.matrices import (
     relative_displacement_operators,
 )
 from pipeline.modes import check_dense_size
+from pipeline.registry import MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
 
@@ -694,5 +695,11 @@ def slq_counts(system: LinearSystem, edges, *, seed: int = 0, n_probe: int = SLQ
     return DOSCounts(edges, count, error, "slq", int(n), info)
 
 
-#: Name -> counting method (:data:`pipeline.dos.DOS_METHODS`; ``auto``: :func:`pipeline.dos.resolve_method`).
-METHODS = {"dense": dense_counts, "slicing": slicing_counts, "slq": slq_counts}
+#: Name -> counting method spec (:class:`pipeline.registry.MethodSpec`; :data:`pipeline.dos.DOS_METHODS`;
+#: ``auto``: :func:`pipeline.dos.resolve_method`): the options each takes through :func:`pipeline.dos.dos_counts`.
+METHODS = {
+    "dense": MethodSpec("dense", dense_counts, options=("driver",), dense=True),
+    "slicing": MethodSpec("slicing", slicing_counts, options=("backend", "shifts")),
+    "slq": MethodSpec("slq", slq_counts, options=("n_probe", "lanczos_steps", "memory")),
+}
+check_registry(METHODS, names.DOS_COUNTERS, "pipeline.dos_methods.METHODS")

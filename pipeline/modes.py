@@ -146,7 +146,6 @@ __all__ = [
 DENSE_MAX_PARTICLES = 8192
 #: Names of the eigensolvers of :func:`relaxational_modes`.
 MODES_METHODS = tuple(EIGENSOLVERS)
-_DEFAULT_TOL = {"dense": 1e-8, "lobpcg": 1e-8, "shift-invert": 1e-8, "block-krylov": 1e-8}
 
 
 def dense_size_limit() -> int:
@@ -287,6 +286,7 @@ def relaxational_modes(
     driver: str = "gvd",
     lobpcg_shift: float = 0.0,
     ncv: int | None = None,
+    options: dict | None = None,
 ) -> Modes:
     """Eigenrates and modes of eqn:geneigprob (see the module docstring).
 
@@ -318,6 +318,11 @@ def relaxational_modes(
         Preconditioner matrix ``K_uu + shift B_uu`` (use > 0 if K is indefinite).
     ncv : int, optional
         ARPACK basis size (default ``max(2k+1, k+32)``).
+    options : dict, optional
+        Options of the eigensolver, checked against its spec (:data:`pipeline.modes_methods.METHODS`:
+        e.g. ``block``, ``sketch`` of ``block-krylov``, ``guard``, ``rounds`` of ``lobpcg``); they
+        override the keywords above. ``driver``, ``lobpcg_shift`` and ``ncv`` reach the eigensolver
+        whose spec lists them (``driver``, ``shift``, ``ncv``).
 
     Returns
     -------
@@ -338,22 +343,24 @@ def relaxational_modes(
     k = _check_k(k, n_total)
     if method is None:
         method = "dense" if k is None else "block-krylov"
-    if method not in MODES_METHODS:
-        raise InputError(f"unknown eigensolver {method!r}; choose one of {', '.join(MODES_METHODS)}")
-    if k is None and method != "dense":
+    if method not in EIGENSOLVERS:
+        raise InputError(f"unknown eigensolver {method!r}; choose one of {', '.join(EIGENSOLVERS)}")
+    spec = EIGENSOLVERS[method]
+    if k is None and not spec.all_modes:
         raise InputError(f"method {method!r} computes the k slowest modes: pass k (or use method='dense')")
     if tol is None:
-        tol = _DEFAULT_TOL[method]
+        tol = spec.tol
     if not (isinstance(tol, (int, float)) and np.isfinite(tol) and 0 < tol < 1):
         raise InputError(f"tol must be in (0, 1), got {tol!r}")
-    if method == "shift-invert" and k is not None and k >= n_total - 1:
-        raise InputError(f"shift-invert needs k < 2N'-2 = {n_total - 1}; use method='dense' for all modes")
+    if spec.spare_modes and k is not None and k > n_total - spec.spare_modes:
+        raise InputError(f"{method} needs k < 2N'-{spec.spare_modes} = {n_total - spec.spare_modes + 1}; "
+                         "use method='dense' for all modes")
 
-    if method == "dense":
+    if spec.dense:
         check_dense_size(system, "the dense eigensolver", "method='lobpcg' or 'shift-invert' with k")
-    options = {"dense": {"driver": driver}, "shift-invert": {"ncv": ncv}, "lobpcg": {"shift": lobpcg_shift},
-               "block-krylov": {}}[method]
-    pairs = EIGENSOLVERS[method](system, k, tol=tol, maxiter=maxiter, seed=seed, **options)
+    keywords = {"driver": driver, "ncv": ncv, "shift": lobpcg_shift}
+    chosen = {**{key: value for key, value in keywords.items() if key in spec.options}, **spec.accept(options)}
+    pairs = spec.function(system, k, tol=tol, maxiter=maxiter, seed=seed, **chosen)
     w, v, its, info = pairs.eigenrate, pairs.vectors, pairs.iterations, dict(pairs.info)
     if not np.all(np.isfinite(w)):
         raise SolverError(f"{method} eigensolver returned non-finite eigenrates")
@@ -369,7 +376,7 @@ def relaxational_modes(
         raise ConvergenceError(
             f"{method}: {bad.size} of {w.size} eigenpairs miss the relative residual tolerance {tol:.1e} "
             f"(worst {np.nanmax(d['residual']):.2e} at s = {w[bad[0]]:.3e}); "
-            + ("raise maxiter" if method != "dense" else "the pencil is ill-conditioned")
+            + ("the pencil is ill-conditioned" if spec.dense else "raise maxiter")
         )
     n_neg = int(np.sum(w <= 0))
     if n_neg:

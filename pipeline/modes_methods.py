@@ -39,9 +39,11 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from pipeline import names
 from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.linalg import BorderedSolve, backend_names, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, RotationCondensation, condensed_damping_operator
+from pipeline.registry import MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
 
@@ -805,5 +807,13 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     return EigenResult("block-krylov", s_out[order], x[:, order], applications, info)
 
 
-#: Name -> eigensolver, in the order of the error messages (``dense``, ``lobpcg``, ``shift-invert``).
-METHODS = {"dense": dense, "lobpcg": lobpcg, "shift-invert": shift_invert, "block-krylov": block_krylov}
+#: Name -> eigensolver spec (:class:`pipeline.registry.MethodSpec`), in the order of the error messages: the
+#: default relative eigen-residual, the options each takes through :func:`pipeline.modes.relaxational_modes`,
+#: whether it may return every mode (``k`` None) and how many it must leave (ARPACK: k < 2N' - 2).
+METHODS = {
+    "dense": MethodSpec("dense", dense, options=("driver",), tol=1e-8, dense=True, all_modes=True),
+    "lobpcg": MethodSpec("lobpcg", lobpcg, options=("shift", "guard", "rounds"), tol=1e-8),
+    "shift-invert": MethodSpec("shift-invert", shift_invert, options=("ncv",), tol=1e-8, spare_modes=2),
+    "block-krylov": MethodSpec("block-krylov", block_krylov, options=("block", "sketch", "reorth", "skip"), tol=1e-8),
+}
+check_registry(METHODS, names.MODES_METHODS, "pipeline.modes_methods.METHODS")

@@ -92,9 +92,6 @@ __all__ = [
 #: Names of the G* methods of :func:`complex_shear_modulus`, ``auto`` included.
 RESPONSE_METHODS = (*METHODS, "auto")
 _ON_FAILURE = ("fallback", "raise", "fail")
-#: What a method's unconverged frequencies lead to with ``on_failure="fallback"``: solved again by
-#: ``direct``, or an error whatever ``on_failure`` says (``raise``: direct is the reference).
-_WHEN_UNCONVERGED = {"direct": "raise", "spectral": "direct", "amg": "direct", "krylov": "direct"}
 #: Default target relative error of G*, G' and G'' (``krylov``'s stop rule, :func:`complex_shear_modulus`).
 DEFAULT_RTOL = 1e-8
 
@@ -189,6 +186,7 @@ def complex_shear_modulus(
     restart: int = 100,
     krylov_depth: int = 3,
     krylov_options: dict | None = None,
+    options: dict | None = None,
 ) -> ShearModulusResult:
     """G*(omega) = sigma / gamma solving eqn:osc_eom (eqn:Gstar).
 
@@ -219,8 +217,13 @@ def complex_shear_modulus(
     krylov_depth : int
         Krylov vectors per shift and right-hand side (``krylov``).
     krylov_options : dict, optional
-        Further keywords of :func:`pipeline.response_methods.krylov`
-        (``max_basis``, ``max_shifts``, ...).
+        ``options`` for ``krylov`` alone (ignored by the other methods), kept for earlier callers.
+    options : dict, optional
+        Options of the method, checked against its spec
+        (:data:`pipeline.response_methods.METHODS`: e.g. ``max_basis``, ``max_shifts`` of ``krylov``,
+        ``modes`` of ``spectral``); they override the keywords above. ``maxiter``, ``restart``,
+        ``krylov_depth`` and ``rtol`` reach the methods whose spec lists them
+        (``maxiter``, ``restart``, ``depth``, ``rtol``).
 
     Returns
     -------
@@ -235,8 +238,8 @@ def complex_shear_modulus(
     """
     t0 = time.perf_counter()
     omega = check_omega(omega)
-    if method not in RESPONSE_METHODS:
-        raise InputError(f"unknown method {method!r}; choose one of {', '.join(RESPONSE_METHODS)}")
+    if method != "auto" and method not in METHODS:
+        raise InputError(f"unknown method {method!r}; choose one of {', '.join((*METHODS, 'auto'))}")
     if on_failure not in _ON_FAILURE:
         raise InputError(f"on_failure must be one of {_ON_FAILURE}, got {on_failure!r}")
     if not (isinstance(tol, (int, float)) and np.isfinite(tol) and 0 < tol < 1):
@@ -245,9 +248,11 @@ def complex_shear_modulus(
         raise InputError(f"rtol must be None or in (0, 1), got {rtol!r}")
     system = check_system(system)
     requested = choose_method(system, omega) if method == "auto" else method
-    options = {"amg": dict(maxiter=maxiter, restart=restart),
-               "krylov": dict(depth=krylov_depth, rtol=rtol, **(krylov_options or {}))}.get(requested, {})
-    result = METHODS[requested](system, omega, tol=tol, **options)
+    spec = METHODS[requested]
+    keywords = {"maxiter": maxiter, "restart": restart, "depth": krylov_depth, "rtol": rtol}
+    chosen = {**{key: value for key, value in keywords.items() if key in spec.options},
+              **(spec.accept(krylov_options) if requested == "krylov" else {}), **spec.accept(options)}
+    result = spec.function(system, omega, tol=tol, **chosen)
     g, res, its = result.modulus.copy(), result.residual.copy(), result.iterations.copy()
     bound = np.full((3, omega.size), np.nan) if result.error_bound is None else np.array(result.error_bound, float)
     used = np.array([requested] * omega.size, dtype=object)
@@ -255,20 +260,20 @@ def complex_shear_modulus(
     info = dict(result.info)
     bad = np.flatnonzero(~result.converged)
     if bad.size:
-        policy = _WHEN_UNCONVERGED[requested]
+        policy = spec.when_unconverged
         msg = result.failure
         if policy == "raise":
             raise SolverError(msg)
         if on_failure != "fallback":
-            raise SolverError(msg + "; use method='direct' or on_failure='fallback'")
-        logger.warning("%s; falling back to direct there", msg)
+            raise SolverError(msg + f"; use method={policy!r} or on_failure='fallback'")
+        logger.warning("%s; falling back to %s there", msg, policy)
         info["fallback_reason"] = msg
-        rescue = METHODS["direct"](system, omega[bad], tol=tol)
+        rescue = METHODS[policy].function(system, omega[bad], tol=tol)
         if not rescue.converged.all():
-            raise SolverError(f"{msg}; the direct fallback failed too: {rescue.failure}")
+            raise SolverError(f"{msg}; the {policy} fallback failed too: {rescue.failure}")
         g[bad], res[bad] = rescue.modulus, rescue.residual
         bound[:, bad] = rescue.error_bound
-        used[bad] = "direct"
+        used[bad] = policy
         fallback[bad] = True
     wall = time.perf_counter() - t0
     finite = bound[np.isfinite(bound)]

@@ -34,11 +34,13 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg as spla
 
+from pipeline import names
 from pipeline.errors import InputError, SolverError
 from pipeline.linalg import backend_names, check_finite, factorize, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, RotationCondensation, check_system
 from pipeline.modes import Modes, check_dense_size, modal_compliance
 from pipeline.modes_methods import dense as dense_modes
+from pipeline.registry import MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
 
@@ -1110,5 +1112,14 @@ def spectral(system: LinearSystem, omega, *, tol: float = 1e-10, modes: Modes | 
     return MethodResult("spectral", g_star, residual, ok, np.zeros(omega.size, np.int64), failure)
 
 
-#: Name -> G* method, in the order of the error messages.
-METHODS = {"direct": direct, "amg": amg, "krylov": krylov, "spectral": spectral}
+#: Name -> G* method spec (:class:`pipeline.registry.MethodSpec`), in the order of the error messages: the
+#: options each takes through :func:`pipeline.response.complex_shear_modulus`, and where its unconverged
+#: frequencies go (``direct``, the reference, raises).
+METHODS = {
+    "direct": MethodSpec("direct", direct),
+    "amg": MethodSpec("amg", amg, options=("maxiter", "restart"), when_unconverged="direct"),
+    "krylov": MethodSpec("krylov", krylov, when_unconverged="direct",
+                         options=("rtol", "depth", "max_shifts", "max_basis", "spacing", "n_initial", "growth")),
+    "spectral": MethodSpec("spectral", spectral, options=("modes",), when_unconverged="direct", dense=True),
+}
+check_registry(METHODS, names.RESPONSE_SOLVERS, "pipeline.response_methods.METHODS")

@@ -23,7 +23,8 @@ def sparse_geometry():
 
 @pytest.mark.parametrize("beta", [1.0, 0.0])
 def test_common_signature_and_registry(sparse_geometry, beta):
-    assert METHODS == {"dense": dense, "lobpcg": lobpcg, "shift-invert": shift_invert, "block-krylov": block_krylov}
+    assert {name: spec.function for name, spec in METHODS.items()} == {
+        "dense": dense, "lobpcg": lobpcg, "shift-invert": shift_invert, "block-krylov": block_krylov}
     system = linear_system(sparse_geometry, beta=beta)
     full = dense(system, None, tol=1e-8)
     assert isinstance(full, EigenResult) and full.method == "dense" and full.iterations == 0
@@ -36,7 +37,7 @@ def test_common_signature_and_registry(sparse_geometry, beta):
     assert np.abs(v.T @ s @ v - np.eye(v.shape[1])).max() < 1e-9
     assert np.abs(v.T @ kc @ v - np.diag(full.eigenrate)).max() < 1e-9 * full.eigenrate.max()
     k = 6
-    for name, solve in METHODS.items():
+    for name, solve in ((name, spec.function) for name, spec in METHODS.items()):
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             res = solve(system, k, tol=1e-8, maxiter=None, seed=1)

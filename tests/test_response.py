@@ -67,7 +67,7 @@ def test_spectral_delegation(geometry):
 def test_dispatch_reaches_the_registry(geometry, monkeypatch):
     assert RESPONSE_METHODS == (*METHODS, "auto")
     system = linear_system(geometry, beta=1.0)
-    for name, solve in METHODS.items():
+    for name, solve in ((name, spec.function) for name, spec in METHODS.items()):
         res = complex_shear_modulus(system, OMEGA[:4], method=name)
         direct = solve(system, OMEGA[:4], tol=1e-10)
         assert res.requested == name and direct.method == name

@@ -11,6 +11,8 @@ hand in the docstring, or by a second computation of the same projection.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
@@ -262,13 +264,14 @@ def test_modes_acceptance_of_a_perturbed_pencil_solution(system, monkeypatch):
     accepted exactly when that is ``<= tol``.
     """
     eps = 1e-3
-    real = pipeline.modes.EIGENSOLVERS["dense"]
+    spec = pipeline.modes.EIGENSOLVERS["dense"]
+    real = spec.function
 
     def off(system, k=None, **kwargs):
         pairs = real(system, k, **kwargs)
         return EigenResult("dense", pairs.eigenrate * (1 + eps), pairs.vectors, 0, pairs.info)
 
-    monkeypatch.setitem(pipeline.modes.EIGENSOLVERS, "dense", off)
+    monkeypatch.setitem(pipeline.modes.EIGENSOLVERS, "dense", dataclasses.replace(spec, function=off))
     expected = eps / (2 + eps)
     modes = relaxational_modes(system, method="dense", tol=1.01 * expected)
     np.testing.assert_allclose(modes.residual, expected, rtol=1e-6)

@@ -32,11 +32,11 @@ def geometry():
 
 def test_registry_and_common_signature(geometry):
     assert list(METHODS) == ["direct", "amg", "krylov", "spectral"]
-    assert METHODS["direct"] is direct and METHODS["amg"] is amg
-    assert METHODS["krylov"] is krylov and METHODS["spectral"] is spectral
+    assert METHODS["direct"].function is direct and METHODS["amg"].function is amg
+    assert METHODS["krylov"].function is krylov and METHODS["spectral"].function is spectral
     system = linear_system(geometry, beta=1.0)
     ref = direct(system, OMEGA, tol=1e-10)
-    for name, solve in METHODS.items():
+    for name, solve in ((name, spec.function) for name, spec in METHODS.items()):
         rule = {"rtol": None} if name == "krylov" else {}  # krylov's residual rule (its default certifies rtol)
         res = solve(system, OMEGA, tol=1e-10, **rule)
         assert isinstance(res, MethodResult) and res.method == name
