@@ -16,7 +16,7 @@ method and frequency is the relative residual of the system actually solved,
 internal estimate).
 
 Methods (implemented in :mod:`pipeline.response_methods`)
---------------------------------------------------------
+---------------------------------------------------------
 ``direct``
     Sparse LU without pivoting (:func:`pipeline.linalg.factorize`: SuperLU in a postordered
     minimum-degree order) of ``A(omega)`` per frequency, one step of iterative refinement; the
@@ -308,7 +308,7 @@ def quasistatic_limits(system: LinearSystem):
     -------
     G0, eta0 : float
         Units k and k tau0.  ``G0 < 0`` (a packing unstable to shear, possible
-        with pre-stress) is returned with a :class:`JamrheoWarning`.
+        with pre-stress) is returned with a :class:`~pipeline.errors.JamrheoWarning`.
     """
     nd = system.n_displacement
     k_u = system.stiffness_strain[:nd]
