@@ -202,8 +202,8 @@ def _gstar(kc, bc, ks, bs, w, x, volume):
 
 
 #: Round-off unit of the residual ``r = A x + a`` (about 14 products per row) and of the sums of
-#: :func:`_stationary_gstar`: ``|delta r| <= ROUNDOFF (|A| |x| + |a|)`` elementwise, the standard
-#: bound for inner products of that length.
+#: the stationary form of G* (``_stationary_gstar``): ``|delta r| <= ROUNDOFF (|A| |x| + |a|)`` elementwise,
+#: the standard bound for inner products of that length.
 ROUNDOFF = 16 * np.finfo(float).eps
 
 
@@ -285,7 +285,7 @@ def direct(system: LinearSystem, omega, *, tol: float = 1e-10) -> MethodResult:
     not depend on omega).  ``error_bound`` is an estimate, not a
     certificate: the error ``|a^T A^-1 r|`` of ``G* = (c + a^T x) / Omega``
     for the residual r, with the LU held, plus the round-off floor of
-    :func:`_stationary_gstar`.
+    G* in its stationary form (:data:`ROUNDOFF`).
 
     Parameters
     ----------
@@ -928,12 +928,12 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, rtol: float | Non
     ``(K + sigma B)^-1 B`` applied to the newest orthonormalised columns of
     that shift (so the sequence does not collapse onto the dominant
     eigenvectors); the blocks of all shifts are orthogonalised against the
-    basis together (:class:`_ShiftedSpace`).  Greedy loop: the
+    basis together (``_ShiftedSpace``).  Greedy loop: the
     Galerkin-projected bordered system is solved for every frequency at
     once (eigendecomposition of the small pencil); while a frequency misses
     the stop rule, every shift nearest to such a frequency is extended by a
     number of blocks extrapolated from the geometric fall of its estimate
-    (:func:`_krylov_plan`), and a new shift (one more real factorisation)
+    (``_krylov_plan``), and a new shift (one more real factorisation)
     is opened only at a frequency farther than a factor ``spacing`` from
     every shift.  One symbolic analysis serves every shift.
 
@@ -942,14 +942,14 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, rtol: float | Non
     * ``rtol`` (default): the relative errors of G*, G' and G'' at most
       ``rtol``, certified at the end by the bound
       ``|Omega Delta G*| <= sqrt 2 max(1, sigma/omega) r^H (K + sigma B)^-1 r``
-      (:meth:`_ShiftedSpace.certify`: with a real basis the error is
+      (``_ShiftedSpace.certify``: with a real basis the error is
       ``r^T A^-1 r``, quadratic in the residual r, so a residual near
-      ``sqrt(rtol)`` suffices); see :class:`_ErrorRule`.  ``info["error_bound"]``.
+      ``sqrt(rtol)`` suffices); see ``_ErrorRule``.  ``info["error_bound"]``.
     * ``rtol=None``: the residual rule of earlier versions, the true relative
       residual ``||A x + a|| / ||a|| <= tol`` at every frequency, no bound.
 
     The bound includes the round-off floor of evaluating G*
-    (:func:`_stationary_gstar`), ~1e-12 .. 1e-10 of G'' at low omega near
+    (in its stationary form, :data:`ROUNDOFF`), ~1e-12 .. 1e-10 of G'' at low omega near
     jamming: an ``rtol`` below it is not certified there, and those
     frequencies fall back to ``direct`` in :func:`pipeline.response.complex_shear_modulus`.
 
@@ -972,7 +972,7 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, rtol: float | Non
     n_initial : int, optional
         Initial shifts, log-spaced inside the frequency range (default: 2 if
         it spans more than three decades, else 1).  With ``rtol`` and a K
-        that is not positive semidefinite (:func:`_stiffness_is_semidefinite`),
+        that is not positive semidefinite (``_stiffness_is_semidefinite``),
         one more at the lowest frequency: the bound then needs a shift at or
         below each frequency.
     growth : float
