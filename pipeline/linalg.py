@@ -35,8 +35,9 @@ Backends
     the chains of the elimination tree of a minimum-degree order are
     scattered and SuperLU's relaxed supernodes (which assume a postordered
     tree) span unrelated columns; postordered, the same fill is factorised
-    ~10x faster (N = 16384: 0.3 s instead of 3.3 s; section ``linalg`` of
-    ``benchmarks/scale_benchmark.py``).
+    faster, the more so the larger the system (``results/benchmarks/scale.json``,
+    section ``linalg``: SuperLU before and after the postorder at N = 4096 and
+    16384, ``benchmarks/scale_benchmark.py``).
 ``cvxopt``
     CHOLMOD's supernodal Cholesky in the ``cvxopt`` wheel (``pip install
     cvxopt``; GPL-3), AMD order computed once per pattern.

@@ -29,8 +29,8 @@ Methods (implemented in :mod:`pipeline.response_methods`)
     translations, and for beta > 0 the uniform rotation); a new hierarchy per
     frequency.  With the exact inverse of that matrix the preconditioned
     spectrum lies on the segment [1, i]; the V-cycle is much weaker near
-    jamming (~200 GMRES steps at low omega, N = 1024, p = 1e-3; see the
-    benchmark).  GMRES is restarted from its iterate while the true
+    jamming (~200 GMRES steps at low omega, N = 1024, p = 1e-3:
+    ``results/benchmarks/response.json``).  GMRES is restarted from its iterate while the true
     residual misses ``tol``; non-convergence is detected on the true residual.
 ``krylov``
     Adaptive block rational Krylov (moment matching) from real shifts:
