@@ -57,6 +57,11 @@ Schema (every key optional unless marked required)::
     prestress = true               # extra modes tasks with the pre-stress term (beta = 1)
     packings = 6                   # on the first `packings` packings of every pressure
 
+    [critical]                     # optional: the critical-regime report (issue 24, pipeline.critical_report)
+    bulk_p_n2 = 10.0               # points with p N^2 below this are finite-size: kept out of the bulk fits
+    window_decades = 1.0           # width in decades of pressure of the sliding windows of lambda and mu
+    window_start = 1e-3            # the windows move down from this p_max
+
     [analyses]
     run = ["collapse", "dos", "nonaffinity", "beta_crossover"]
     bootstrap = 100                # bootstrap replicates (over packings) for error bars
@@ -210,6 +215,15 @@ class NonaffinitySettings:
 
 
 @dataclasses.dataclass(frozen=True)
+class CriticalSettings:
+    """The optional ``[critical]`` table: the report of the critical regime (:mod:`pipeline.critical_report`)."""
+
+    bulk_p_n2: float = 10.0
+    window_decades: float = 1.0
+    window_start: float = 1e-3
+
+
+@dataclasses.dataclass(frozen=True)
 class StudyConfig:
     """A validated study config (see the module docstring for the schema)."""
 
@@ -221,6 +235,7 @@ class StudyConfig:
     analyses: AnalysesSettings
     beta_sweep: BetaSweepSettings | None = None
     nonaffinity: NonaffinitySettings | None = None
+    critical: CriticalSettings | None = None
     description: str = ""
     source: str = ""  # the config text, recorded as provenance
     path: str = "<string>"
@@ -355,6 +370,7 @@ _TABLES = {
     "dos": {f.name for f in dataclasses.fields(DOSSettings)},
     "beta_sweep": {f.name for f in dataclasses.fields(BetaSweepSettings)},
     "nonaffinity": {f.name for f in dataclasses.fields(NonaffinitySettings)},
+    "critical": {f.name for f in dataclasses.fields(CriticalSettings)},
     "analyses": {f.name for f in dataclasses.fields(AnalysesSettings)},
 }
 
@@ -539,9 +555,21 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
             c.fail("nonaffinity", f"needs the modes of every packing, which are not computed at n_particles = "
                                   f"{too_big[0]} (above modes.dense_limit {modes.dense_limit})")
 
+    critical = None
+    if "critical" in data:
+        t = c.table(data, "critical", _TABLES["critical"])
+        d = CriticalSettings()
+        critical = CriticalSettings(
+            bulk_p_n2=c.number(t, "critical", "bulk_p_n2", d.bulk_p_n2, minimum=0, exclusive=True),
+            window_decades=c.number(t, "critical", "window_decades", d.window_decades, minimum=0, exclusive=True),
+            window_start=c.number(t, "critical", "window_start", d.window_start, minimum=0, exclusive=True),
+        )
+        if "collapse" not in analyses.run:
+            c.fail("critical", "needs \"collapse\" in analyses.run (its window exponents are G* collapses)")
+
     return StudyConfig(name=name, description=description, ensemble=ensemble, response=response,
                        modes=modes, dos=dos, beta_sweep=beta_sweep, nonaffinity=nonaffinity,
-                       analyses=analyses, source=text, path=path)
+                       critical=critical, analyses=analyses, source=text, path=path)
 
 
 # ----------------------------------------------------------------------------- several sizes
