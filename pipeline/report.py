@@ -73,6 +73,7 @@ from pipeline.reporting import (
     parameter_rows,
     write_report_files,
 )
+from pipeline.response import no_sliding_viscosity
 from pipeline.storage import provenance
 from pipeline.tasks import plan_tasks, study_dir
 
@@ -274,7 +275,7 @@ def _no_sliding(config, root):
     files = _packing_files(config, root, pressure=sweep.pressure, packings=sweep.packings)
     if not files:
         return None
-    return [an.no_sliding_viscosity(read_packing(f)).viscosity for _, _, f in files]
+    return [no_sliding_viscosity(read_packing(f)).viscosity for _, _, f in files]
 
 
 # --------------------------------------------------------------------------- running the analyses

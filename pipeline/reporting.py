@@ -37,10 +37,11 @@ _HERE = Path(__file__).resolve().parent
 def code_files(report_module: str) -> tuple[Path, ...]:
     """The source files whose content enters a report's inputs hash.
 
-    The analyses, the figures, this module and the report module ``report_module`` (its ``__file__``).
+    The analyses, the figures, this module, the report module ``report_module`` (its ``__file__``) and
+    :mod:`pipeline.response` (the report solves :func:`pipeline.response.no_sliding_viscosity`).
     """
     return tuple(sorted((_HERE / "analysis").glob("*.py"))) + (
-        Path(report_module).resolve(), _HERE / "figures.py", Path(__file__).resolve())
+        Path(report_module).resolve(), _HERE / "figures.py", Path(__file__).resolve(), _HERE / "response.py")
 
 
 def open_merged(path):

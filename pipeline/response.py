@@ -59,7 +59,8 @@ marked in ``fallback``, the reason in ``info["fallback_reason"]``) or raises;
 ``direct`` is the reference and always raises.
 
 Closed-form limits (:func:`quasistatic_limits`, :func:`high_frequency_limits`)
-follow from the block structure.
+follow from the block structure; the beta -> infinity limit of eta_inf, a
+constrained minimisation, is :func:`no_sliding_viscosity`.
 """
 
 from __future__ import annotations
@@ -72,8 +73,14 @@ import warnings
 import numpy as np
 
 from pipeline.errors import InputError, JamrheoWarning, SolverError
-from pipeline.linalg import check_finite
-from pipeline.matrices import LinearSystem, RotationCondensation, check_system
+from pipeline.linalg import check_finite, factorize
+from pipeline.matrices import (
+    LinearSystem,
+    RotationCondensation,
+    check_system,
+    linear_system,
+    relative_displacement_operators,
+)
 from pipeline.response_methods import METHODS, check_omega, frequency_grid
 
 logger = logging.getLogger(__name__)
@@ -84,6 +91,8 @@ __all__ = [
     "complex_shear_modulus",
     "quasistatic_limits",
     "high_frequency_limits",
+    "NoSlidingLimit",
+    "no_sliding_viscosity",
     "choose_method",
     "check_omega",
     "frequency_grid",
@@ -344,3 +353,92 @@ def high_frequency_limits(system: LinearSystem):
     q = np.append(y, 1.0)
     g_inf = float(q @ (system.bordered_stiffness() @ q)) / system.volume
     return float(g_inf), float(eta_inf)
+
+
+# ----------------------------------------------------------------------------------------------
+# the beta -> infinity limit of eta_inf
+
+
+@dataclasses.dataclass(frozen=True)
+class NoSlidingLimit:
+    """The exact beta -> infinity limit of the high-frequency viscosity of one packing.
+
+    ``viscosity`` is ``eta_inf(beta -> inf)`` in k tau0 (NaN if no field
+    without sliding exists: then eta_inf grows without bound, ~ beta);
+    ``sliding_residual`` the largest ``|sliding|`` of the minimising field
+    relative to its largest ``|normal|`` relative displacement (the check that
+    the constraint holds), ``n_contacts`` the constraints, ``n_unknowns`` the
+    displacements and rotations (3N' - 2), ``iterations`` those of the
+    method of multipliers.
+    """
+
+    viscosity: float
+    sliding_residual: float
+    n_contacts: int
+    n_unknowns: int
+    iterations: int
+
+
+def no_sliding_viscosity(packing_or_system, *, penalty=1e6, tol=1e-12, max_iter=100) -> NoSlidingLimit:
+    """``eta_inf`` as beta -> infinity: the dissipation of the best field that does not slide at any contact.
+
+    At high frequency the response minimises the dissipation R of eqn:R at
+    unit strain rate (:func:`pipeline.response.high_frequency_limits`):
+    ``eta_inf(beta) Omega = min_y |P y + p|^2 + beta |S y + s|^2`` over the
+    displacements and rotations ``y`` (strain gamma = 1), ``P`` the normal
+    relative motion and ``S`` the sliding of every contact. It increases
+    with beta and, when a field without sliding exists, saturates at
+
+    ``eta_inf(inf) Omega = min |P y + p|^2  subject to  S y + s = 0``
+
+    (with rotations there are 3N' - 2 unknowns and about 2N' constraints, so
+    such fields exist below z ~ 6). On the feasible set the objective equals
+    ``Q(y) = |P y + p|^2 + |S y + s|^2``, which is positive definite (the
+    damping form at beta = 1), and the constrained minimum is found exactly by
+    the method of multipliers (augmented Lagrangian): with one sparse
+    factorisation of ``P^T P + (1 + r) S^T S`` (r = ``penalty``,
+    :func:`pipeline.linalg.factorize`), repeat
+    ``y = -(P^T P + (1 + r) S^T S)^-1 (P^T p + (1 + r) S^T s + S^T lam)``,
+    ``lam += r (S y + s)`` until the sliding is below ``tol`` relative to the
+    normal motion. This is the limit itself, not an extrapolation in beta:
+    the multipliers converge to the constrained minimiser for any r > 0
+    (r only sets the speed), redundant constraints included.
+
+    Parameters
+    ----------
+    packing_or_system : Packing, ContactGeometry or LinearSystem
+        A LinearSystem is rebuilt at beta = 1 from its geometry (its pre-stress
+        flag is irrelevant here: the damping does not contain it).
+
+    Raises
+    ------
+    SolverError
+        The damping form is singular (a floppy cluster that neither slides nor
+        compresses: not a rigid packing).
+    """
+    geometry = packing_or_system.geometry if isinstance(packing_or_system, LinearSystem) else packing_or_system
+    system = linear_system(geometry, beta=1.0)   # rotations stored as phi = rho theta at beta = 1
+    n = system.n_interior
+    par, _, slide = relative_displacement_operators(system)
+    par, slide = par.tocsc(), slide.tocsc()
+    P, p_g = par[:, :n], np.asarray(par[:, n].toarray()).ravel()
+    S, s_g = slide[:, :n], np.asarray(slide[:, n].toarray()).ravel()
+    w = 1.0 + float(penalty)
+    lu = factorize((P.T @ P + w * (S.T @ S)).tocsc(), "P^T P + (1 + r) S^T S (no-sliding limit)")
+    base = P.T @ p_g + w * (S.T @ s_g)
+    lam = np.zeros(S.shape[0])
+    residual = float("inf")
+    for it in range(1, max_iter + 1):
+        y = -lu.solve(base + S.T @ lam)
+        sliding = S @ y + s_g
+        normal = P @ y + p_g
+        residual = float(np.max(np.abs(sliding))) / max(float(np.max(np.abs(normal))), 1e-300)
+        if residual < tol:
+            break
+        lam += penalty * sliding
+    eta = float(np.sum(normal * normal)) / system.volume   # numpy's sum, not BLAS ddot: the same on every CPU
+    if residual > 1e-8:   # the multipliers diverge or stall: no field without sliding exists
+        logger.warning("no_sliding_viscosity: no field without sliding (residual %.2g): eta_inf grows ~ beta",
+                       residual)
+        eta = float("nan")
+    return NoSlidingLimit(eta, residual, int(S.shape[0]), int(n), it)

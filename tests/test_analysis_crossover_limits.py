@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from pipeline.analysis.crossover import beta_crossover, no_sliding_viscosity
+from pipeline.analysis.crossover import beta_crossover
 from pipeline.gallery import jittered_network
 from pipeline.matrices import linear_system
-from pipeline.response import high_frequency_limits
+from pipeline.response import high_frequency_limits, no_sliding_viscosity
 from tests.synthetic import make_gstar
 
 BETAS = (0.0, 1e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0, 3.0, 10.0, 100.0)

@@ -61,7 +61,7 @@ from pipeline.analysis.contacts import (
     sample_packings,
     weak_contact_distribution,
 )
-from pipeline.analysis.crossover import BetaCrossover, NoSlidingLimit, beta_crossover, no_sliding_viscosity
+from pipeline.analysis.crossover import BetaCrossover, beta_crossover
 from pipeline.analysis.finite_size import (
     Extrapolation,
     FiniteSizeCollapse,
@@ -128,7 +128,7 @@ __all__ = [
     "has_beta", "DISTANCES", "PRESSURE_SUBSETS", "VariantTable", "variant_grid", "fit_with_systematics",
     "CollapseResult", "collapse_exponents", "rescale_gstar", "QuasistaticScaling", "quasistatic_scaling",
     "DeltaZScaling", "delta_z_scaling", "LossModulusSlope", "critical_loss_slope",
-    "BetaZeroCheck", "beta_zero_check", "NoSlidingLimit", "no_sliding_viscosity",
+    "BetaZeroCheck", "beta_zero_check",
     "DosCollapse", "dos_collapse", "DosSource", "dos_source", "NonaffinityCollapse", "nonaffinity_collapse",
     "ModeViscosityStatistics", "mode_viscosity_statistics",
     "BetaCrossover", "beta_crossover",
