@@ -11,7 +11,7 @@ function and one spec entry.
 
 Method options are passed the same way in the three families: one
 ``options`` mapping (as :func:`scipy.optimize.minimize` takes them), checked
-against :attr:`MethodSpec.options` by :meth:`MethodSpec.accept` (an unknown
+against the spec's ``options`` by :meth:`MethodSpec.accept` (an unknown
 option is an :class:`~pipeline.errors.InputError` naming the ones the method
 takes).
 """
@@ -66,7 +66,7 @@ class MethodSpec:
     spare_modes: int = 0
 
     def accept(self, options: Mapping | None) -> dict:
-        """``options`` as a dict, checked against :attr:`options` (InputError naming the unknown one)."""
+        """``options`` as a dict, checked against the spec's ``options`` (InputError naming the unknown one)."""
         if options is None:
             return {}
         if not isinstance(options, Mapping):
