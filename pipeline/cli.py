@@ -433,6 +433,11 @@ def _write_report(config, results, bootstrap, force):
     from pipeline.study import total_wall_time
 
     n_bootstrap = config.analyses.bootstrap if bootstrap is None else bootstrap
+    if config.critical is not None:  # a critical-regime study (issue 24): its own report, from complete sizes
+        from pipeline.critical_report import write_critical_report
+
+        return write_critical_report(config, results, n_bootstrap=n_bootstrap, seed=config.analyses.seed,
+                                     wall_time=total_wall_time(config, results), force=force)
     return write_report(config, results, n_bootstrap=n_bootstrap, seed=config.analyses.seed,
                         wall_time=total_wall_time(config, results), force=force)
 

@@ -943,3 +943,104 @@ def plot_extrapolation(extrapolation, *, target=None, axis_omega=0.5, ax=None):
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=6.5, frameon=False)
     return ax
+
+
+# --------------------------------------------------------------------------- the critical regime (issue 24)
+
+def plot_critical_local_exponents(local: dict, asymptotic=None, *, ax=None):
+    """x(p) = d ln Delta z / d ln p per size with errors, and the two fits of the bulk points.
+
+    ``local`` maps N to a :class:`~pipeline.analysis.critical.LocalExponents`; filled markers are bulk
+    pairs (p N^2 >= the bulk cut), open ones finite-size. ``asymptotic`` (a
+    :class:`~pipeline.analysis.critical.DeltaZAsymptotic`, optional) adds the free exponent x (solid
+    horizontal line) and the local exponent 1/2 + B w p^w / (1 + B p^w) of the corrections-to-scaling
+    form (dash-dotted; not drawn when that fit failed); dashed: 1/2.
+    """
+    from pipeline.analysis.critical import correction_local_exponent
+
+    ax = new_axes() if ax is None else ax
+    sizes = sorted(local)
+    p_all = []
+    for c, n in zip(_colours(len(sizes)), sizes):
+        le = local[n]
+        x, e = le.values["delta_z"], le.error["delta_z"]
+        for bulk, fill in ((True, c), (False, "none")):
+            sel = (le.bulk == bulk) & np.isfinite(x)
+            if sel.any():
+                ax.errorbar(le.pressure[sel], x[sel], yerr=np.where(np.isfinite(e[sel]), e[sel], 0.0), fmt="o",
+                            ms=4, color=c, mfc=fill, capsize=0,
+                            label=f"N = {n}" + ("" if bulk else " (p N$^2$ < bulk cut)"))
+        p_all.append(le.pressure)
+    ax.axhline(0.5, color="0.4", ls="--", lw=0.8, label="1/2")
+    if asymptotic is not None and p_all:
+        p = np.concatenate(p_all)
+        pf = np.logspace(np.log10(np.nanmin(p)), np.log10(np.nanmax(p)), 60)
+        f = asymptotic.free
+        if math.isfinite(f.x.value):
+            ax.axhline(f.x.value, color="k", lw=1.0, label=f"free: x = {f.x.value:.3f} ± {f.x.error:.2g}")
+        corr = asymptotic.correction
+        if not corr.failed and math.isfinite(corr.w.value):
+            ax.plot(pf, correction_local_exponent(pf, corr.B.value, corr.w.value), "-.", color="C3", lw=1.0,
+                    label=f"$p^{{1/2}}(1 + B p^w)$: w = {corr.w.value:.2g}")
+        ax.set_title(f"preferred: {asymptotic.preferred} (Delta AICc {asymptotic.delta_aicc:.3g})", fontsize=9)
+    ax.set_xscale("log")
+    ax.set_xlabel("$p/k$")
+    ax.set_ylabel(r"$x = d\ln\Delta z/d\ln p$")
+    ax.legend(fontsize=7, frameon=False)
+    return ax
+
+
+def plot_window_exponents(windows: dict):
+    """The window exponents lambda and mu against p_min, per size; returns the figure (two panels).
+
+    ``windows`` maps N to a list of :class:`~pipeline.analysis.critical.WindowExponents`. Filled: in
+    Delta z, open: in (p/k)^(1/2); small markers: windows with a point below the bulk cut. Dotted: the
+    paper's lambda = 2 and mu = 1, for orientation, not fitted.
+    """
+    a1, a2 = new_axes(2)
+    sizes = sorted(windows)
+    for c, n in zip(_colours(len(sizes)), sizes):
+        ws = windows[n]
+        if not ws:
+            continue
+        pmin = np.array([w.p_min for w in ws])
+        bulk = np.array([w.bulk for w in ws])
+        for ax, names in ((a1, ("lambda_delta_z", "lambda_sqrtp")), (a2, ("mu_delta_z", "mu_sqrtp"))):
+            for name, fill, tag in ((names[0], c, r"$\Delta z$"), (names[1], "none", r"$(p/k)^{1/2}$")):
+                v = np.array([getattr(w, name).value for w in ws])
+                e = np.array([getattr(w, name).error for w in ws])
+                for b, ms in ((True, 5), (False, 3)):
+                    sel = (bulk == b) & np.isfinite(v)
+                    if sel.any():
+                        ax.errorbar(pmin[sel], v[sel], yerr=np.where(np.isfinite(e[sel]), e[sel], 0.0), fmt="o-",
+                                    ms=ms, lw=0.6, color=c, mfc=fill, capsize=0,
+                                    label=f"N = {n}, {tag}" if b else None)
+    for ax, target, label in ((a1, 2.0, r"$\lambda$"), (a2, 1.0, r"$\mu$")):
+        ax.axhline(target, color="0.4", ls=":", lw=1.0)
+        ax.set_xscale("log")
+        ax.set_xlabel(r"$p_{\min}/k$ of the one-decade window")
+        ax.set_ylabel(label)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6.5, frameon=False)
+    return a1.figure
+
+
+def plot_dos_cutoff(dos: xr.Dataset, cutoff: xr.Dataset, *, beta=1.0, min_count=1, ax=None):
+    """D(s) of the given pressures (Fig. 5a style) with each pressure's slowest-mode bin and the bin floor marked.
+
+    ``cutoff`` is :func:`~pipeline.analysis.critical.slowest_mode_cutoff` of ``dos``: a dotted vertical
+    line at the lower edge of the lowest non-empty bin of each pressure (its colour), a grey dashed one
+    at the lowest bin edge (the floor of the counts).
+    """
+    ax = plot_dos(dos, beta=beta, min_count=min_count, ax=ax)
+    d = _dos_slice(dos, beta)
+    dz = d["delta_z"].values if "delta_z" in d.coords else np.full(d.sizes["pressure"], np.nan)
+    order = [a for a in np.argsort(-np.nan_to_num(dz, nan=-1))]
+    colours = dict(zip(order, _colours(len(order))))
+    for a, p in enumerate(d["pressure"].values):
+        s0 = float(cutoff["s_slowest_lower"].sel(pressure=p))
+        if math.isfinite(s0):
+            ax.axvline(s0, color=colours.get(a, "k"), ls=":", lw=1.0)
+    ax.axvline(cutoff.attrs["s_floor"], color="0.5", ls="--", lw=0.8, label="bin floor")
+    ax.legend(fontsize=7, frameon=False)
+    return ax

@@ -161,3 +161,106 @@ def test_the_critical_table_of_the_config():
         parse_config(base + "[critical]\nwindow_decades = 0\n")
     with pytest.raises(Exception, match="needs \"collapse\" in analyses.run"):
         parse_config(base + '[critical]\n[analyses]\nrun = ["dos"]\n')
+
+
+# --------------------------------------------------------------------------- the report (pipeline.critical_report)
+
+REPORT_PRESSURES = [1e-3, 3e-4, 1e-4, 3e-5, 1e-5]
+REPORT_CONFIG = f"""
+[study]
+name = "crit_test"
+[ensemble]
+n_particles = [1024, 4096]
+pressures = {REPORT_PRESSURES}
+packings_per_pressure = [9, 10]
+[modes]
+enabled = false
+[analyses]
+run = ["collapse"]
+variants_omega_max = [0.3]
+variants_delta_z = ["z-4"]
+variants_pressures = ["all"]
+[critical]
+"""
+
+
+@pytest.fixture(scope="module")
+def report_study(tmp_path_factory):
+    """Two sizes' gstar.nc on disk (Delta z ~ p^0.55, mu = 1.05, lambda = 1.95), no task files."""
+    from pipeline.config import size_config
+    from pipeline.storage import write_dataset
+    from pipeline.tasks import study_dir
+
+    root = tmp_path_factory.mktemp("results")
+    config = parse_config(REPORT_CONFIG, "crit_test.toml")
+    rng = np.random.default_rng(11)
+    p = np.array(REPORT_PRESSURES)
+    for n, k in ((1024, 9), (4096, 10)):
+        g = make_gstar(rng, dz_means=2.0 * p**0.55, n_packings=k, noise=0.02)
+        g = g.assign_coords(pressure=p, n_particles=(("pressure", "packing"), np.full((p.size, k), float(n))))
+        write_dataset(g, study_dir(size_config(config, n), root) / "gstar.nc")
+    return config, root
+
+
+def _status(done):
+    """A task_status stand-in: ``done[N]`` is True (all of that size's tasks done) or False (half)."""
+    def status(config, results_root="results", per_size=False):
+        return {(n, kind): ((20, 20) if done[n] else (10, 20)) for n in (1024, 4096) for kind in ("packing", "response")}
+    return status
+
+
+def test_the_report_refuses_a_study_without_a_complete_size(report_study, monkeypatch):
+    from pipeline import critical_report
+    from pipeline.errors import InputError
+
+    config, root = report_study
+    monkeypatch.setattr(critical_report, "task_status", _status({1024: False, 4096: False}))
+    with pytest.raises(InputError, match="no size of study 'crit_test' is complete.*N = 4096: 20 of 40 tasks"):
+        critical_report.write_critical_report(config, root, n_bootstrap=3)
+    assert not (root / "crit_test" / "report.md").exists()
+    # without task files no size is complete (the datasets alone do not say that every task is done)
+    monkeypatch.undo()
+    with pytest.raises(InputError, match="N = 1024: 0 of 90 tasks done"):
+        critical_report.write_critical_report(config, root, n_bootstrap=3)
+
+
+@pytest.mark.slow  # a whole report (windows, collapses, figures) over two sizes: ~70 s
+def test_the_report_is_written_from_complete_sizes_only(report_study, monkeypatch):
+    import json
+
+    from pipeline import critical_report
+    from pipeline.errors import InputError
+
+    config, root = report_study
+    out = root / "crit_test"
+    # one complete size: reported alone, the other listed as not complete
+    monkeypatch.setattr(critical_report, "task_status", _status({1024: True, 4096: False}))
+    path = critical_report.write_critical_report(config, root, n_bootstrap=3, workers=1)
+    summ = json.loads((out / "summary.json").read_text())
+    assert summ["sizes"] == [1024] and summ["incomplete_sizes"] == {"4096": "20 of 40 tasks done"}
+    assert set(summ["local_exponents"]) == {"1024"} and "not complete" in path.read_text()
+    # both complete: every key of the issue, the answers one of the three words
+    monkeypatch.setattr(critical_report, "task_status", _status({1024: True, 4096: True}))
+    critical_report.write_critical_report(config, root, n_bootstrap=3, workers=1)
+    summ = json.loads((out / "summary.json").read_text())
+    assert summ["sizes"] == [1024, 4096]
+    le = summ["local_exponents"]["4096"]
+    assert set(le) >= {"pressure", "delta_z", "G0", "tau_star", "error"}
+    assert all(abs(x - 0.55) < 0.1 for x in le["delta_z"])
+    assert set(summ["delta_z_asymptotic"]) >= {"x_free", "correction", "preferred", "evidence"}
+    assert set(summ["delta_z_asymptotic"]["correction"]) >= {"A", "B", "w"}
+    w = summ["window_exponents"]["4096"][0]
+    assert set(w) >= {"p_max", "p_min", "lambda_delta_z", "mu_delta_z", "lambda_sqrtp", "mu_sqrtp"}
+    assert abs(w["lambda_delta_z"]["value"] - 1.95) < 0.15
+    assert set(summ["answers"]) == {"x_to_half", "lambda_delta_z_to_2", "mu_delta_z_to_1"}
+    assert all(a["answer"] in ("yes", "no", "not decided") for a in summ["answers"].values())
+    assert summ["answers"]["x_to_half"]["answer"] == "no"          # the synthetic x is 0.55
+    assert {"lambda_storage", "lambda_loss", "lambda"} <= set(summ["bulk_collapse"]["4096"])
+    figs = {f.name for f in (out / "figures").glob("*.png")}
+    assert {"local_exponents.png", "window_exponents.png", "gstar_collapse_lowest.png"} <= figs
+    # a size that is no longer complete: refused rather than reported with less, unless forced
+    monkeypatch.setattr(critical_report, "task_status", _status({1024: True, 4096: False}))
+    with pytest.raises(InputError, match="refusing to replace"):
+        critical_report.write_critical_report(config, root, n_bootstrap=3, workers=1)
+    critical_report.write_critical_report(config, root, n_bootstrap=3, workers=1, force=True)
+    assert json.loads((out / "summary.json").read_text())["sizes"] == [1024]
