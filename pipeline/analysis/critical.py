@@ -142,7 +142,7 @@ class LocalExponents:
     systematic_variants: dict = field(default_factory=dict)
 
     def estimate(self, q, i) -> Estimate:
-        """Pair ``i`` of quantity ``q`` as an :class:`Estimate` (statistical and systematic parts)."""
+        """Pair ``i`` of quantity ``q`` as a :class:`~pipeline.analysis.stats.Estimate` (statistical, systematic)."""
         stat = self.error_bootstrap[q][i]
         jack = self.error_jackknife[q][i]
         if math.isfinite(jack) and not jack <= stat:
@@ -418,7 +418,7 @@ class DeltaZAsymptotic:
 
     @property
     def strength(self) -> str:
-        """Burnham and Anderson's reading of |Delta AICc|: "none" (< 2), "positive" (2-6), "strong" (> 6)."""
+        """Burnham and Anderson's reading of ``|Delta AICc|``: "none" (< 2), "positive" (2-6), "strong" (> 6)."""
         d = abs(self.delta_aicc)
         if not math.isfinite(d):
             return "none"
