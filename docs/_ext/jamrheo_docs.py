@@ -12,12 +12,13 @@ dataclasses, or the reverse, is a build warning (an error under ``-W``), so the 
 each benchmark file of record was made.
 
 Warnings that come from the code's docstrings (unresolved references to private helpers or
-undocumented constants, numpydoc citations, docutils markup in a docstring) are written to
-``docs/_build/docstring_warnings.txt`` instead of failing the build, up to the committed limit
-``jamrheo_docstring_warning_limit`` (conf.py); above it the build fails (a ratchet: the count can
-only go down). The count is of the documents read in this build: an incremental build re-reads only
-what changed, so CI builds afresh (``-E``). Every warning of the hand-written pages fails the build
-under ``-W``.
+undocumented constants, numpydoc citations, docutils markup in a docstring) are listed in
+``docs/_build/docstring_warnings.txt``. While ``jamrheo_docstring_warning_limit`` (conf.py) is
+above 0 they are set aside instead of failing the build, up to that limit; above it the build fails
+(a ratchet: the count can only go down). At 0 (the default, when conf.py does not set it) nothing
+is set aside: a docstring warning is a warning like any other, an error under ``-W``. The count is
+of the documents read in this build: an incremental build re-reads only what changed, so CI builds
+afresh (``-E``). Every warning of the hand-written pages fails the build under ``-W``.
 """
 
 from __future__ import annotations
@@ -285,6 +286,7 @@ class _DocstringWarnings(logging_module.Filter):
     def __init__(self):
         super().__init__()
         self.records: list[str] = []
+        self.set_aside = False  # True while the limit is above 0 (config-inited)
 
     def filter(self, record) -> bool:
         if record.levelno < logging_module.WARNING:
@@ -295,24 +297,28 @@ class _DocstringWarnings(logging_module.Filter):
         where = f"{location} {record.getMessage()}"
         if "docstring of" in where or "<autosummary>" in where:
             self.records.append(f"{location}: {record.getMessage()}")
-            return False
+            return not self.set_aside
         return True
 
 
 _FILTER = _DocstringWarnings()
 
 
+def _set_aside_docstring_warnings(app, config):
+    _FILTER.set_aside = config.jamrheo_docstring_warning_limit > 0
+
+
 def _report_docstring_warnings(app, exception):
     if exception is not None:
         return
     out = Path(app.outdir).parent / "docstring_warnings.txt"
-    out.write_text("\n".join(_FILTER.records) + "\n")
+    out.write_text("".join(f"{r}\n" for r in _FILTER.records))
     limit = app.config.jamrheo_docstring_warning_limit
     n = len(_FILTER.records)
     message = f"{n} warnings from docstrings (limit {limit}), listed in {out}"
-    if n > limit:
+    if n > limit and _FILTER.set_aside:
         logger.warning("%s: fix the new ones", message)
-    else:
+    else:  # at limit 0 each of them was a warning already
         logger.info(message)
 
 
@@ -320,6 +326,7 @@ def setup(app):
     """Register the directives and the docstring-warning filter (Sphinx API)."""
     logging_module.getLogger("sphinx").addFilter(_FILTER)
     app.add_config_value("jamrheo_docstring_warning_limit", 0, "env")
+    app.connect("config-inited", _set_aside_docstring_warnings)
     app.connect("build-finished", _report_docstring_warnings)
     app.add_directive("targets-table", TargetsTable)
     app.add_directive("benchmark-runs", BenchmarkRuns)
