@@ -44,7 +44,8 @@ Methods (implemented in :mod:`pipeline.response_methods`)
     true residual r: ``|Omega Delta G*| <= sqrt 2 max(1, sigma/omega) r^H (K + sigma B)^-1 r``
     (the error is quadratic in r), recorded in ``error_bound``; with
     ``rtol=None``, the residual rule of earlier versions (``||A x + a|| / ||a|| <= tol``)
-    (:func:`pipeline.response_methods.krylov`).  Fastest method in the benchmark at every size.
+    (:func:`pipeline.response_methods.krylov`).  Fastest method in the benchmark at every size
+    (``results/benchmarks/response.json``).
 ``spectral``
     Generalised eigendecomposition (all modes, :mod:`pipeline.modes`) and
     the Kelvin-Voigt series (eqn:J); dense, refused beyond
