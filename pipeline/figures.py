@@ -1032,6 +1032,9 @@ def plot_dos_cutoff(dos: xr.Dataset, cutoff: xr.Dataset, *, beta=1.0, min_count=
     line at the lower edge of the lowest non-empty bin of each pressure (its colour), a grey dashed one
     at the lowest bin edge (the floor of the counts).
     """
+    # a merged dos.nc also holds the per-packing counts: keep the ensemble D(s) that plot_dos draws
+    dos = dos[["dos", "mode_count"]]
+    dos = dos.drop_dims([d for d in dos.dims if d not in ("pressure", "beta", "s")])
     ax = plot_dos(dos, beta=beta, min_count=min_count, ax=ax)
     d = _dos_slice(dos, beta)
     dz = d["delta_z"].values if "delta_z" in d.coords else np.full(d.sizes["pressure"], np.nan)

@@ -150,6 +150,15 @@ def test_the_slowest_mode_cutoff_and_the_bin_floor():
     assert cut["s_slowest_lower"].values[0] == pytest.approx(1e-7)
     assert cut["floor_below_slowest"].values.tolist() == [True, False]
     assert cut.attrs["s_floor"] == pytest.approx(1e-11)
+    # the figure marks each pressure's slowest bin and the floor
+    from pipeline import figures as fg
+
+    widths = np.diff(edges)
+    dos = dos.assign(dos=(("pressure", "beta", "s"), count / (count.sum(axis=2, keepdims=True) * widths)))
+    dos = dos.assign_coords(delta_z=("pressure", [0.1, 0.001]))
+    ax = fg.plot_dos_cutoff(dos, cut)
+    vertical = sorted(float(line.get_xdata()[0]) for line in ax.lines if len(set(line.get_xdata())) == 1)
+    assert vertical == pytest.approx([1e-11, 1e-11, 1e-7])      # pressure 2's slowest bin is the floor's
 
 
 def test_the_critical_table_of_the_config():
@@ -205,7 +214,8 @@ def report_study(tmp_path_factory):
 def _status(done):
     """A task_status stand-in: ``done[N]`` is True (all of that size's tasks done) or False (half)."""
     def status(config, results_root="results", per_size=False):
-        return {(n, kind): ((20, 20) if done[n] else (10, 20)) for n in (1024, 4096) for kind in ("packing", "response")}
+        return {(n, kind): ((20, 20) if done[n] else (10, 20)) for n in (1024, 4096)
+                for kind in ("packing", "response")}
     return status
 
 
@@ -264,3 +274,18 @@ def test_the_report_is_written_from_complete_sizes_only(report_study, monkeypatc
         critical_report.write_critical_report(config, root, n_bootstrap=3, workers=1)
     critical_report.write_critical_report(config, root, n_bootstrap=3, workers=1, force=True)
     assert json.loads((out / "summary.json").read_text())["sizes"] == [1024]
+
+
+def test_the_cli_picks_the_critical_report(monkeypatch, tmp_path):
+    from pipeline import cli, critical_report
+
+    calls = []
+
+    def stub(config, results_root, **options):
+        calls.append((config.name, results_root, options))
+        return tmp_path / "report.md"
+
+    monkeypatch.setattr(critical_report, "write_critical_report", stub)
+    cfg = parse_config(REPORT_CONFIG, "crit_test.toml")
+    assert cli._write_report(cfg, tmp_path, 7, False) == tmp_path / "report.md"
+    assert calls == [("crit_test", tmp_path, {"n_bootstrap": 7, "seed": 0, "wall_time": None, "force": False})]
