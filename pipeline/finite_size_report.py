@@ -622,7 +622,8 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
 
     Returns
     -------
-    Path of ``report.md``. Missing datasets and failing fits never raise: they are reported with their reason.
+    pathlib.Path
+        ``report.md``. Missing datasets and failing fits never raise: they are reported with their reason.
 
     Raises
     ------

@@ -1231,10 +1231,11 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
 
     Returns
     -------
-    Path of ``report.md``. Missing datasets and failing fits never raise:
-    they are reported with their reason. A finite-size study (several
-    sizes, :func:`pipeline.config.multi_size`) gets the report of
-    :func:`pipeline.finite_size_report.write_finite_size_report` instead.
+    pathlib.Path
+        ``report.md``. Missing datasets and failing fits never raise:
+        they are reported with their reason. A finite-size study (several
+        sizes, :func:`pipeline.config.multi_size`) gets the report of
+        :func:`pipeline.finite_size_report.write_finite_size_report` instead.
 
     Raises
     ------

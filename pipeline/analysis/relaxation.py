@@ -199,8 +199,9 @@ def relaxation_modulus(modes: xr.Dataset, t, *, volume, beta=None, where=None) -
 
     Returns
     -------
-    DataArray ``G_r(pressure, packing, beta, t)`` in units of k (NaN for
-    packings without modes).
+    xarray.DataArray
+        ``G_r(pressure, packing, beta, t)`` in units of k (NaN for
+        packings without modes).
     """
     require_variables(modes, ("eigenrate", "mode_viscosity"), "relaxation_modulus")
     ds = modes if beta is None else select_beta(modes, beta, keep_dim=True)
@@ -238,8 +239,9 @@ def cell_volume_from_gstar(modes: xr.Dataset, gstar: xr.Dataset, *, beta=1.0) ->
 
     Returns
     -------
-    Dataset over (pressure, packing) with ``volume``, ``volume_from_eta_inf``,
-    ``mismatch``; pass ``volume`` to :func:`relaxation_modulus`.
+    xarray.Dataset
+        Over (pressure, packing), with ``volume``, ``volume_from_eta_inf``,
+        ``mismatch``; pass ``volume`` to :func:`relaxation_modulus`.
     """
     require_variables(modes, ("eigenrate", "mode_viscosity"), "cell_volume_from_gstar")
     require_variables(gstar, ("G0", "eta_inf"), "cell_volume_from_gstar")
