@@ -229,7 +229,12 @@ def _answers(config, sizes, per_size, asym):
     crit = config.critical
     n = max(sizes)
     ws = [w for w in (per_size[n]["windows"][0] or []) if w.bulk]
-    low = ws[-1] if ws else None
+
+    def lowest(attr):
+        """The lowest bulk window whose ``attr`` was fitted (a failed fit there leaves the next one up)."""
+        ok = [w for w in ws if math.isfinite(getattr(w, attr).value)]
+        return ok[-1] if ok else (ws[-1] if ws else None)
+
     k = size_packings(config, n)
     p_floor = crit.bulk_p_n2 / n**2
     p_lowest = min(config.ensemble.pressures)
@@ -237,9 +242,12 @@ def _answers(config, sizes, per_size, asym):
               f"{crit.bulk_p_n2:g})" if p_floor < p_lowest * 0.99 else
               f"a larger N: at p = {p_lowest:g} the bulk needs N >= {math.sqrt(crit.bulk_p_n2 / p_lowest):.0f}, and "
               f"lower pressures N >= sqrt({crit.bulk_p_n2:g}/p)")
-    basis = (f"N = {n}, window {low.p_min:g} .. {low.p_max:g}" if low is not None else f"N = {n}: no bulk window")
+    def basis(low):
+        return f"N = {n}, window {low.p_min:g} .. {low.p_max:g}" if low is not None else f"N = {n}: no bulk window"
+
     out = {}
     # x: the slope of Delta z over the lowest bulk window; the global fits may contradict it
+    low = lowest("x_delta_z")
     x = low.x_delta_z if low is not None else NAN_ESTIMATE
     caveat = ""
     if asym is not None and math.isfinite(x.value) and x.error > 0:
@@ -255,12 +263,13 @@ def _answers(config, sizes, per_size, asym):
                       f"x = {asym.free.x.value:.4f} ± {asym.free.x.error:.2g} is preferred over the bulk points "
                       f"(Delta AICc = {asym.delta_aicc:.3g})")
     out["x_to_half"] = cr.critical_answer("x_to_half", x, question=QUESTIONS["x_to_half"],
-                                          basis=f"slope of ln Delta z against ln p, {basis}", n_packings=k,
+                                          basis=f"slope of ln Delta z against ln p, {basis(low)}", n_packings=k,
                                           caveat=caveat, needs=deeper)
     for key, attr in (("lambda_delta_z_to_2", "lambda_delta_z"), ("mu_delta_z_to_1", "mu_delta_z")):
+        low = lowest(attr)
         v = getattr(low, attr) if low is not None else NAN_ESTIMATE
-        out[key] = cr.critical_answer(key, v, question=QUESTIONS[key], basis=f"G* collapse in Delta z, {basis}",
-                                      n_packings=k, needs=deeper)
+        out[key] = cr.critical_answer(key, v, question=QUESTIONS[key],
+                                      basis=f"G* collapse in Delta z, {basis(low)}", n_packings=k, needs=deeper)
     return out
 
 
@@ -468,7 +477,10 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
                               else {"failed": per_size[n]["bulk"][1]} for n in sizes},
             "slowest_mode": {str(n): _cutoff_summary(per_size[n]["cutoff"][0]) if per_size[n]["cutoff"][0] is not None
                              else {"failed": per_size[n]["cutoff"][1]} for n in sizes},
-            "contact_rules": {str(n): (r.as_summary() if r is not None else {"failed": why})
+            "contact_rules": {str(n): ({**r.as_summary(), "local_exponent_shift": {
+                rule: _list(v) for rule, v in cr.contact_rule_shifts(per_size[n]["local"][0], r).items()}}
+                if r is not None and per_size[n]["local"][0] is not None else
+                ({"failed": why} if r is None else r.as_summary()))
                               for n, (r, why) in contacts.items()},
             "answers": {k: {"question": a.question, "answer": a.answer, "statement": a.statement,
                             "value": _est(a.value), "target": a.target, "alternative": a.alternative,
@@ -550,6 +562,14 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
         md += [f"- N = {n}: " + (f"largest relative change of Delta z {100 * r.largest_change.value:.2g} % "
                                  f"({r.largest_change_at[0]}, p/k = {r.largest_change_at[1]:g}); table in summary.json"
                                  if r is not None else why)]
+        le = per_size[n]["local"][0]
+        if r is not None and le is not None:
+            shifts = cr.contact_rule_shifts(le, r)
+            md += ["", md_table(("rule", *[f"{a:.2g}..{b:.2g}" for a, b in zip(le.p_low, le.p_high)]),
+                                [(rule, *[f"{v:+.3f}" if math.isfinite(v) else "—" for v in vals])
+                                 for rule, vals in shifts.items() if rule != "overlap > 0"]), "",
+                   "Shift of x = d ln Delta z / d ln p per pressure pair under each rule (one sample packing per "
+                   "pressure: an indication, not folded into the errors).", ""]
     md += ["", "## Figures", ""]
     for fname, title, caption in figures:
         md += [f"### {title}", ""] + ([f"![{title}](figures/{fname})", ""] if fname else []) + [caption, ""]

@@ -289,3 +289,15 @@ def test_the_cli_picks_the_critical_report(monkeypatch, tmp_path):
     cfg = parse_config(REPORT_CONFIG, "crit_test.toml")
     assert cli._write_report(cfg, tmp_path, 7, False) == tmp_path / "report.md"
     assert calls == [("crit_test", tmp_path, {"n_bootstrap": 7, "seed": 0, "wall_time": None, "force": False})]
+
+
+def test_a_contact_rule_that_scales_delta_z_by_a_power_of_p_shifts_x_by_that_power():
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(3)
+    le = cr.local_exponents(_delta_z_gstar(rng, 16384, lambda p: 2.0 * p**0.5), n_particles=16384, n_bootstrap=0)
+    rel = np.stack([np.zeros(PRESSURES.size), (PRESSURES / 1e-3) ** 0.04 - 1, np.full(PRESSURES.size, -0.2)])
+    table = xr.Dataset({"relative_change": (("rule", "pressure"), rel)}, coords={"pressure": PRESSURES})
+    shifts = cr.contact_rule_shifts(le, SimpleNamespace(table=table, rules=("overlap > 0", "power", "constant")))
+    assert np.allclose(shifts["overlap > 0"], 0) and np.allclose(shifts["constant"], 0)
+    assert np.allclose(shifts["power"], 0.04)

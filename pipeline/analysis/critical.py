@@ -59,7 +59,7 @@ __all__ = [
     "BULK_P_N2", "LOCAL_QUANTITIES", "CRITERION", "W_BOUNDS", "ALTERNATIVES", "TARGETS", "LocalExponents",
     "local_exponents", "FreeFit", "CorrectionFit", "DeltaZAsymptotic", "delta_z_asymptotic", "fit_free",
     "fit_correction", "aicc", "WindowExponents", "window_exponents", "window_pressures", "bulk_pressures",
-    "slowest_mode_cutoff", "CriticalAnswer", "critical_answer", "correction_local_exponent",
+    "slowest_mode_cutoff", "CriticalAnswer", "critical_answer", "correction_local_exponent", "contact_rule_shifts",
 ]
 
 #: Points with p N^2 below this are finite-size (Goodrich, Liu and Nagel's scaling variable): out of bulk fits.
@@ -248,6 +248,31 @@ def local_exponents(gstar, *, n_particles, definition="z-4", variants_delta_z=("
         bulk=p[:-1] * float(n_particles) ** 2 >= bulk_p_n2, values=values, error=error, error_bootstrap=boot,
         error_jackknife=jack, error_systematic=systematic, pressures=p, means=means, delta_z_error=pdz,
         definition=definition, bulk_p_n2=float(bulk_p_n2), n_packings=int(n_k), systematic_variants=variants)
+
+
+def contact_rule_shifts(local: LocalExponents, thresholds) -> dict:
+    """How much x(p) moves under the other contact rules: ``{rule: shift per pair}`` (NaN where not known).
+
+    ``thresholds`` is :func:`pipeline.analysis.contacts.contact_threshold_sensitivity` of the size's sample
+    packings (one per pressure): with ``c_r(p)`` the relative change of Delta z under rule r, the local
+    exponent of ``Delta z (1 + c_r)`` differs by ``[ln(1 + c_r(p_high)) - ln(1 + c_r(p_low))] / ln(p_high/p_low)``
+    (one packing per pressure: an indication of the rule's effect, not a variant of the ensemble).
+    """
+    tab = thresholds.table
+    tp = np.asarray(tab["pressure"].values, float)
+    out = {}
+    for r, rule in enumerate(thresholds.rules):
+        c = np.asarray(tab["relative_change"].values[r], float)
+
+        def at(p, c=c):
+            i = np.flatnonzero(np.isclose(tp, p, rtol=1e-9))
+            return c[i[0]] if i.size else np.nan
+
+        with np.errstate(invalid="ignore", divide="ignore"):
+            hi = np.log1p(np.array([at(p) for p in local.p_high]))
+            lo = np.log1p(np.array([at(p) for p in local.p_low]))
+            out[rule] = (hi - lo) / np.log(local.p_high / local.p_low)
+    return out
 
 
 # --------------------------------------------------------------------------- corrections to scaling
