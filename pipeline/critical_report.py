@@ -74,14 +74,42 @@ QUESTIONS = {"x_to_half": "x -> 1/2? (Delta z ~ p^x as p -> 0 at the largest siz
              "mu_delta_z_to_1": "mu -> 1 in Delta z? (G* collapse, lowest bulk window)"}
 
 
+def _last_run(config, results_root):
+    """The last entry of the study's ``run_log.jsonl`` (None without one)."""
+    path = study_dir(config, results_root) / "run_log.jsonl"
+    try:
+        lines = [line for line in path.read_text().splitlines() if line.strip()]
+        return json.loads(lines[-1]) if lines else None
+    except (OSError, ValueError):
+        return None
+
+
 def size_completeness(config, results_root="results") -> dict:
-    """``{N: (complete, "done of total tasks")}``: a size is complete when every one of its tasks is done."""
+    """``{N: (complete, "done of total tasks")}``: a size is complete when none of its tasks is left to run.
+
+    That is every task done, or, after a run that went through the whole queue (the last entry of
+    ``run_log.jsonl`` not interrupted, its failed and blocked tasks as many as the tasks not done), the
+    tasks not done are that run's failures (a packing that does not converge at its seed fails again):
+    the size is complete with them missing, and says so.
+    """
     status = task_status(config, results_root, per_size=True)
-    out = {}
+    counts = {}
     for n in study_sizes(config):
         rows = [v for (m, _), v in status.items() if m == n]
-        done, total = sum(d for d, _ in rows), sum(t for _, t in rows)
-        out[n] = (bool(total) and done == total, f"{done} of {total} tasks done")
+        counts[n] = (sum(d for d, _ in rows), sum(t for _, t in rows))
+    left = sum(t - d for d, t in counts.values())
+    last = _last_run(config, results_root)
+    finished = (last is not None and not last.get("interrupted", True) and left > 0
+                and int(last.get("failed", 0)) + int(last.get("blocked", 0)) == left)
+    out = {}
+    for n, (done, total) in counts.items():
+        if total and done == total:
+            out[n] = (True, f"{done} of {total} tasks done")
+        elif total and finished:
+            out[n] = (True, f"{done} of {total} tasks done; the other {total - done} failed in the last run, which "
+                            "went through the whole queue")
+        else:
+            out[n] = (False, f"{done} of {total} tasks done")
     return out
 
 
@@ -467,7 +495,8 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
               "bulk_p_n2": crit.bulk_p_n2, "protocol": config.ensemble.protocol,
               "contact_rule": ct.ContactThresholds.rule, "pressures": pressures,
               "beta": list(config.response.betas)}
-    summ = {"sizes": list(sizes), "incomplete_sizes": {str(n): w for n, w in incomplete.items()}, "limits": limits,
+    summ = {"sizes": list(sizes), "incomplete_sizes": {str(n): w for n, w in incomplete.items()},
+            "tasks": {str(n): complete[n][1] for n in sizes}, "limits": limits,
             "local_exponents": {str(n): _local_summary(per_size[n]["local"][0]) if per_size[n]["local"][0] else
                                 {"failed": per_size[n]["local"][1]} for n in sizes},
             "delta_z_asymptotic": _asymptotic_summary(asym) or {"failed": asym_reason},
@@ -497,6 +526,7 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
            "Units k = tau0 = 1. Numbers also in `summary.json`.", "",
            "## Limits of the answers", "",
            f"- sizes reported (complete): {', '.join(f'N = {n}' for n in sizes)}"
+           + "".join(f" (N = {n}: {complete[n][1]})" for n in sizes if "failed" in complete[n][1])
            + (f"; left out, not complete: {'; '.join(f'N = {n} ({w})' for n, w in incomplete.items())}"
               if incomplete else ""),
            "- p N^2 range: " + "; ".join(f"N = {n}: {pressures[0] * n**2:.3g} .. {pressures[-1] * n**2:.3g}"

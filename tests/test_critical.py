@@ -301,3 +301,22 @@ def test_a_contact_rule_that_scales_delta_z_by_a_power_of_p_shifts_x_by_that_pow
     shifts = cr.contact_rule_shifts(le, SimpleNamespace(table=table, rules=("overlap > 0", "power", "constant")))
     assert np.allclose(shifts["overlap > 0"], 0) and np.allclose(shifts["constant"], 0)
     assert np.allclose(shifts["power"], 0.04)
+
+
+def test_a_size_whose_missing_tasks_failed_in_a_whole_run_is_complete(report_study, monkeypatch):
+    import json
+
+    from pipeline import critical_report
+    from pipeline.tasks import study_dir
+
+    config, root = report_study
+    monkeypatch.setattr(critical_report, "task_status", _status({1024: True, 4096: False}))
+    log = study_dir(config, root) / "run_log.jsonl"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    for interrupted, failed, blocked, complete in ((True, 5, 15, False), (False, 5, 14, False), (False, 5, 15, True)):
+        log.write_text(json.dumps({"interrupted": interrupted, "failed": failed, "blocked": blocked}) + "\n")
+        got = critical_report.size_completeness(config, root)
+        assert got[1024] == (True, "40 of 40 tasks done")
+        assert got[4096][0] is complete and ("the other 20 failed" in got[4096][1]) is complete
+    log.unlink()
+    assert critical_report.size_completeness(config, root)[4096][0] is False
