@@ -267,7 +267,7 @@ def _answers(config, sizes, per_size, asym):
     p_floor = crit.bulk_p_n2 / n**2
     p_lowest = min(config.ensemble.pressures)
     deeper = (f"pressures below {p_lowest:g} at N = {n} (its bulk reaches down to p = {p_floor:.2g}, p N^2 = "
-              f"{crit.bulk_p_n2:g})" if p_floor < p_lowest * 0.99 else
+              f"{crit.bulk_p_n2:g})" if p_floor < p_lowest / 2 else
               f"a larger N: at p = {p_lowest:g} the bulk needs N >= {math.sqrt(crit.bulk_p_n2 / p_lowest):.0f}, and "
               f"lower pressures N >= sqrt({crit.bulk_p_n2:g}/p)")
     def basis(low):

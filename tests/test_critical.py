@@ -124,7 +124,8 @@ def test_answers_are_not_decided_when_the_errors_are_large():
     wide = ask(0.51, 0.04)
     assert wide.answer == "not decided" and "0.0075" in wide.statement
     assert wide.packings_needed == int(np.ceil(30 * (0.04 / 0.0075) ** 2))
-    assert ask(0.53, 0.004).answer == "no"
+    assert ask(0.53, 0.004).answer == "no" and ask(0.53, 0.004, needs="lower p").needs == ""
+    assert ask(0.51, 0.04, needs="lower p").needs.endswith("or lower p")
     assert ask(0.501, 0.004).answer == "yes"
     # consistent with both 1/2 and 0.53 is never a yes, however close to 1/2
     assert ask(0.5, 0.02).answer == "not decided"

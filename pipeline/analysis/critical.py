@@ -819,7 +819,7 @@ def critical_answer(key, value: Estimate, *, question, basis, n_packings, target
                          f"{sigma_d:.2g} would)")
         text = f"not decided: {why}; {nums}"
     packings = None
-    extra = needs
+    extra = needs if answer == "not decided" else ""
     if answer == "not decided" and not caveat:
         if syst >= sigma_d:
             extra = (f"more packings cannot decide: the systematic spread alone ({syst:.2g}) exceeds {sigma_d:.2g}; "
