@@ -956,6 +956,8 @@ def plot_critical_local_exponents(local: dict, asymptotic=None, *, ax=None):
     horizontal line) and the local exponent 1/2 + B w p^w / (1 + B p^w) of the corrections-to-scaling
     form (dash-dotted; not drawn when that fit failed); dashed: 1/2.
     """
+    from matplotlib.ticker import LogFormatterSciNotation
+
     from pipeline.analysis.critical import correction_local_exponent
 
     ax = new_axes() if ax is None else ax
@@ -984,6 +986,8 @@ def plot_critical_local_exponents(local: dict, asymptotic=None, *, ax=None):
                     label=f"$p^{{1/2}}(1 + B p^w)$: w = {corr.w.value:.2g}")
         ax.set_title(f"preferred: {asymptotic.preferred} (Delta AICc {asymptotic.delta_aicc:.3g})", fontsize=9)
     ax.set_xscale("log")
+    # minor labels (2x10^-5, 3x10^-5, ...) collide below ~2 decades; over less than one keep some
+    ax.xaxis.set_minor_formatter(LogFormatterSciNotation(minor_thresholds=(0.7, 0.3)))
     ax.set_xlabel("$p/k$")
     ax.set_ylabel(r"$x = d\ln\Delta z/d\ln p$")
     ax.legend(fontsize=7, frameon=False)
@@ -997,6 +1001,8 @@ def plot_window_exponents(windows: dict):
     Delta z, open: in (p/k)^(1/2); small markers: windows with a point below the bulk cut. Dotted: the
     paper's lambda = 2 and mu = 1, for orientation, not fitted.
     """
+    from matplotlib.ticker import LogFormatterSciNotation
+
     a1, a2 = new_axes(2)
     sizes = sorted(windows)
     for c, n in zip(_colours(len(sizes)), sizes):
@@ -1018,6 +1024,7 @@ def plot_window_exponents(windows: dict):
     for ax, target, label in ((a1, 2.0, r"$\lambda$"), (a2, 1.0, r"$\mu$")):
         ax.axhline(target, color="0.4", ls=":", lw=1.0)
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(LogFormatterSciNotation(minor_thresholds=(0.7, 0.3)))
         ax.set_xlabel(r"$p_{\min}/k$ of the one-decade window")
         ax.set_ylabel(label)
         if ax.get_legend_handles_labels()[0]:
