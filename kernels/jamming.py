@@ -81,7 +81,7 @@ def _wrap(y, box):
 
 @njit(cache=True, inline="always")
 def _add_if_close(y, radius, i, j, box, half, scale, skin, pi, pj, count):
-    """Record pair (i, j) if scale * |y_j - y_i| < rho_i + rho_j + skin; new count."""
+    """Record pair (i, j) if ``scale * abs(y_j - y_i) < rho_i + rho_j + skin``; new count."""
     dx = _min_image(y[i, 0], y[j, 0], box, half)
     dy = _min_image(y[i, 1], y[j, 1], box, half)
     c = (radius[i] + radius[j] + skin) / scale
@@ -95,7 +95,7 @@ def _add_if_close(y, radius, i, j, box, half, scale, skin, pi, pj, count):
 
 @njit(cache=True)
 def _fill_pairs(y, radius, box, scale, skin, pi, pj):
-    """Pairs i < j with scale * |y_j - y_i| < rho_i + rho_j + skin.
+    """Pairs i < j with ``scale * abs(y_j - y_i) < rho_i + rho_j + skin``.
 
     Uses a cell list when the box holds at least 3 cells per side, all pairs
     otherwise. ``y`` must be wrapped into [0, box). Returns the number of
@@ -443,7 +443,7 @@ def _pair_terms(y, radius, box, scale, pi, pj, gx, gy, ngx, ngy, fd, ff):
 
     All zero if the pair is not in contact; returns the number of contacts (an
     integer reduction: exact in any order, and it costs the vectorised loop
-    nothing, against a third of :func:`_pair_block_sums`). Branch-free, one array per term
+    nothing, against a third of ``_pair_block_sums``). Branch-free, one array per term
     (the loop vectorises: ``gx`` and ``ngx`` are distinct views, not one array
     indexed at p and P + 1 + p, which defeats the vectoriser). Storing both
     signs saves the gather the sign of each term (a third of its work).
@@ -502,9 +502,9 @@ def _pair_block_sums(fd, ff, lo, hi, sums, b):
 def _gather_blocks(slot, gxs, gys, fd, ff, fy, vy, sums):
     """Net forces by gather (each particle sums its own pairs in their order) and block sums.
 
-    ``sums[b, 2:]`` of block b (particles ``b * BLOCK`` ..): P = F.v, |v|^2, the
-    largest |F|^2 and sum |F|^2; ``sums[b, :2]``: sum f r and sum f of the pairs
-    ``b * m`` .. ``(b + 1) * m`` with m = ceil(P / blocks) (:func:`_pair_block_sums`),
+    ``sums[b, 2:]`` of block b (particles ``b * BLOCK`` ..): P = F.v, ``|v|^2``, the
+    largest ``|F|^2`` and sum ``|F|^2``; ``sums[b, :2]``: sum f r and sum f of the pairs
+    ``b * m`` .. ``(b + 1) * m`` with m = ceil(P / blocks) (``_pair_block_sums``),
     in the same parallel loop.
     """
     n = fy.shape[0]
@@ -544,8 +544,8 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gxs, gys, fd, ff, fy, vy,
 
     The same forces as :func:`verlet_forces`, bit for bit (each particle adds
     its pair forces in the order of the list), computed as pair terms
-    (:func:`_pair_terms`, in parallel over pairs, stored with both signs) gathered per particle
-    (:func:`_gather_blocks`, in parallel over blocks of ``BLOCK`` particles,
+    (``_pair_terms``, in parallel over pairs, stored with both signs) gathered per particle
+    (``_gather_blocks``, in parallel over blocks of ``BLOCK`` particles,
     with the pair sums over as many blocks of pairs):
     deterministic and independent of the number of threads, since every sum
     over particles is formed per block in a fixed order and then block by block.
@@ -574,11 +574,11 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gxs, gys, fd, ff, fy, vy,
     power : float
         sum_i F_i . v_i.
     vnorm2 : float
-        sum_i |v_i|^2.
+        ``sum_i |v_i|^2``.
     fmax2 : float
-        max_i |F_i|^2.
+        ``max_i |F_i|^2``.
     fnorm2 : float
-        sum_i |F_i|^2.
+        ``sum_i |F_i|^2``.
     """
     m = pi.shape[0] + 1
     contacts = _pair_terms(y, radius, box, scale, pi, pj, gxs[:m - 1], gys[:m - 1], gxs[m:2 * m - 1],
@@ -738,7 +738,7 @@ def no_verlet_list():
 
 @njit(cache=True)
 def _max_displacement2(y, y_build):
-    """The largest squared displacement |y_i - y_build_i|^2."""
+    """The largest squared displacement ``|y_i - y_build_i|^2``."""
     disp2 = 0.0
     for i in range(y.shape[0]):
         ddx = y[i, 0] - y_build[i, 0]
@@ -808,7 +808,7 @@ def fire_minimize_verlet(
 
     The kernel itself:
 
-    Forces by :func:`gather_forces` and the update by :func:`_fire_update_blocks`,
+    Forces by :func:`gather_forces` and the update by ``_fire_update_blocks``,
     both in parallel over blocks of ``BLOCK`` particles, every sum formed per block
     in a fixed order and then block by block: the trajectory does not depend on
     the number of threads (Numba's, ``NUMBA_NUM_THREADS`` or
@@ -945,8 +945,8 @@ def fire_minimize(
     with mass ``box_mass`` and generalised force
     -dH/d eps = sum_c f_c r_c - 2 p_target L**2.
 
-    Converged when max_i |F_i| / mean contact force < ftol and (if
-    ``box_dof``) |p / p_target - 1| < ptol.
+    Converged when ``max_i |F_i| / <f> < ftol`` (``<f>`` the mean contact force) and
+    (if ``box_dof``) ``|p / p_target - 1| < ptol``.
 
     Serial; :func:`fire_minimize_parallel` is the same minimisation in parallel.
 
@@ -977,7 +977,7 @@ def fire_minimize(
     status : int
         STATUS_* code.
     ratio : float
-        max |F_i| / mean contact force at exit.
+        ``max_i |F_i| / <f>`` at exit.
     pressure : float
         Virial pressure at exit.
     n_rebuilds : int

@@ -85,9 +85,9 @@ the trajectory, not the protocol.
 
 Convergence criterion and round-off floor
 -----------------------------------------
-Converged means ``residual = max_i |F_i| / <f>`` < ``tolerance`` over the
+Converged means ``residual = max_i |F_i| / <f> < tolerance`` over the
 non-rattlers (``<f>`` the mean contact force among them) and
-|p / p_target - 1| < ``pressure_tolerance``. Positions are float64 in
+``|p / p_target - 1| < pressure_tolerance``. Positions are float64 in
 [0, L), so each coordinate is only resolved to ulp(L) ~ 2.2e-16 L, which
 puts a floor of order eps_64 L k / <f> ~ eps_64 L / p on any residual
 computed from stored positions. The requested tolerance is therefore
@@ -150,7 +150,7 @@ MAX_ATTEMPTS = 16
 CONTINUATION_STEPS = 20_000
 #: Newton iterations of one polish
 NEWTON_MAX_ITER = 12
-#: FIRE steps x particles per kernel call (~0.2 s of work; see :func:`_fire_stage`)
+#: FIRE steps x particles per kernel call (~0.2 s of work; see ``_fire_stage``)
 FIRE_CHUNK_WORK = 8_000_000
 #: minimum FIRE steps per kernel call
 FIRE_CHUNK_MIN = 200
@@ -188,7 +188,7 @@ class Protocol:
     name : str
         The key in ``PROTOCOLS``, recorded in ``Packing.meta["protocol"]``.
     rung_residual : float
-        FIRE residual max|F|/<f> to which each rung above the target is relaxed.
+        FIRE residual ``max_i |F_i| / <f>`` to which each rung above the target is relaxed.
     handover : float
         First Newton hand-over residual at the target p: ``min(handover, handover_sqrt_p sqrt(p))``,
         then 10x tighter after each failed polish (step 5 of the module docstring).
@@ -606,7 +606,7 @@ def fire_kernel(n: int):
 
 def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, budget: int,
                 stage: str = "fire"):
-    """FIRE 2.0 on the enthalpy at ``p_goal`` until residual < ftol and |p/p_goal - 1| < ptol.
+    """FIRE 2.0 on the enthalpy at ``p_goal`` until residual < ftol and ``|p / p_goal - 1| < ptol``.
 
     One fresh FIRE minimisation, run as kernel calls of ``FIRE_CHUNK_WORK / N``
     steps (at least ``FIRE_CHUNK_MIN``) that carry FIRE's velocities and
@@ -866,7 +866,7 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
 
     r_i -> e^eps (r_i + u_i) (rattlers follow the box affinely and are then
     released, :func:`_release_rattlers`). A trial step is damped down to 1/8
-    until the merit residual + |p / p_target - 1| decreases.
+    until the merit ``residual + |p / p_target - 1|`` decreases.
     """
     position, st = _release_rattlers(position, radius, box)
     best = None
@@ -1080,10 +1080,10 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     polydispersity : float
         Relative full width w of the flat polydisperse distribution.
     tolerance : float
-        Target for max_i |F_i| / mean contact force over the non-rattlers;
+        Target for ``max_i |F_i| / <f>`` (``<f>`` the mean contact force) over the non-rattlers;
         raised to the round-off floor 8 eps_64 L / <f> if larger.
     pressure_tolerance : float
-        Allowed |p / p_target - 1|.
+        Allowed ``|p / p_target - 1|``.
     max_steps : int, optional
         Maximum total number of FIRE steps (default 2000 N + 200000).
     progress : callable, optional
@@ -1091,7 +1091,7 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         FIRE work and at every Newton iteration: ``stage`` is
         ``"decompress"`` (the ladder above the target), ``"settle"`` (FIRE at
         the target) or ``"newton"``; ``step`` the FIRE steps so far (Newton:
-        the iteration of the current polish); ``residual`` max |F_i| / <f>
+        the iteration of the current polish); ``residual`` ``max_i |F_i| / <f>``
         and ``pressure`` the virial pressure.  The packing does not depend on
         it.
     protocol : str or Protocol
