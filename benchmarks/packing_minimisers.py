@@ -73,6 +73,7 @@ class Enthalpy:
         self.built = (y.copy(), scale)
 
     def __call__(self, v):
+        """(H, gradient, residual max|F|/<f> over all disks, pressure, contacts) at v."""
         from kernels import jamming as jm
 
         n = self.n
@@ -219,6 +220,7 @@ def ladder_state(n, p0, seed):
 
 
 def fire_rung(state, p1):
+    """FIRE from ``state`` (a copy) to the rung at p1; a dict of counts."""
     from kernels import jamming as jm
     from pipeline.jamming import FIRE_DT
 
