@@ -1,10 +1,14 @@
 r"""The pieces both reports share.
 
 The study report (:mod:`pipeline.report`) and the finite-size report
-(:mod:`pipeline.finite_size_report`) share: reading merged datasets, the
-digest of their data for the inputs hash, markdown tables, the config's
-parameter table and the atomic writing of ``report.md``, ``summary.json`` and
-``report_inputs.json``.
+(:mod:`pipeline.finite_size_report`) share one skeleton: the cache (a report
+whose inputs hash matches ``report_inputs.json`` is not recomputed,
+:func:`up_to_date`), the refusal to replace a fuller report
+(:func:`old_summary`, :func:`refuse_less`) and the atomic writing of
+``report.md``, ``summary.json`` and ``report_inputs.json``
+(:func:`write_report_files`); and its pieces: reading merged datasets, the
+digest of their data for the inputs hash, markdown tables, the figures and
+the config's parameter table at the end of ``report.md``.
 
 Examples
 --------
@@ -25,11 +29,18 @@ import xarray as xr
 
 from pipeline import figures as fg
 from pipeline.config import config_to_dict
+from pipeline.errors import InputError
 from pipeline.storage import atomic_path
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["code_files", "dataset_digest", "md_table", "open_merged", "parameter_rows", "write_report_files"]
+__all__ = ["code_files", "config_block", "dataset_digest", "draw_figure", "figures_and_parameters", "md_table",
+           "old_summary", "open_merged", "parameter_rows", "refuse_less", "up_to_date", "write_report_files"]
+
+#: The modules whose code makes the reports' numbers, text and figures, beside the analyses (and the report
+#: module itself): their content enters the inputs hash of both reports.
+_REPORT_CODE = ("analyses.py", "report_text.py", "finite_size_text.py", "report_figures.py", "figures.py",
+                "reporting.py", "response.py")
 
 _HERE = Path(__file__).resolve().parent
 
@@ -37,11 +48,12 @@ _HERE = Path(__file__).resolve().parent
 def code_files(report_module: str) -> tuple[Path, ...]:
     """The source files whose content enters a report's inputs hash.
 
-    The analyses, the figures, this module, the report module ``report_module`` (its ``__file__``) and
-    :mod:`pipeline.response` (the report solves :func:`pipeline.response.no_sliding_viscosity`).
+    The analyses, the report module ``report_module`` (its ``__file__``), the table of analyses, the reports'
+    text and figures, this module and :mod:`pipeline.response` (the report solves
+    :func:`pipeline.response.no_sliding_viscosity`).
     """
-    return tuple(sorted((_HERE / "analysis").glob("*.py"))) + (
-        Path(report_module).resolve(), _HERE / "figures.py", Path(__file__).resolve(), _HERE / "response.py")
+    return tuple(sorted((_HERE / "analysis").glob("*.py"))) + (Path(report_module).resolve(),) + tuple(
+        _HERE / name for name in _REPORT_CODE)
 
 
 def open_merged(path):
@@ -121,3 +133,57 @@ def write_report_files(root, summary: dict, lines: list[str], *, digest: str, fi
     logger.info("wrote %s, %s and %d figures (%.1f s)", report_path, summary_path,
                 sum(1 for f in figures if f[0]), seconds)
     return report_path
+
+
+def up_to_date(root, digest: str) -> Path | None:
+    """``report.md`` of ``root`` when ``report_inputs.json`` holds ``digest`` and every file it lists exists, else None.
+
+    The cache of both reports: a report of unchanged inputs is returned, not recomputed.
+    """
+    root = Path(root)
+    cache_path, report_path = root / "report_inputs.json", root / "report.md"
+    if not (cache_path.exists() and report_path.exists() and (root / "summary.json").exists()):
+        return None
+    try:
+        cached = json.loads(cache_path.read_text())
+    except (OSError, ValueError):
+        cached = {}
+    if cached.get("hash") == digest and all((root / "figures" / f).exists() for f in cached.get("figures", [])):
+        logger.info("report of %s is up to date (inputs unchanged, %s): not recomputed", root, digest[:12])
+        return report_path
+    return None
+
+
+def old_summary(root) -> dict:
+    """The ``summary.json`` of an existing report in ``root`` ({} without one, or if it cannot be read)."""
+    path = Path(root) / "summary.json"
+    if not path.exists():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def refuse_less(root, lost, why: str = "") -> None:
+    """Raise :class:`~pipeline.errors.InputError` if ``lost``: names the existing report has, the new one not."""
+    if not lost:
+        return
+    raise InputError(f"refusing to replace {Path(root) / 'report.md'} with a report that has less: "
+                     + (f"{why}; " if why else "")
+                     + f"{len(lost)} of its numbers would be lost ({', '.join(lost[:6])}"
+                     f"{', ...' if len(lost) > 6 else ''}). Restore the missing data, or move the old report "
+                     "away, or force it (--force) to write a partial one")
+
+
+def figures_and_parameters(figures, config) -> list[str]:
+    """Markdown: the ``## Figures`` (``(file name or None, title, caption)``) and ``## Study parameters`` sections."""
+    md = ["## Figures", ""]
+    for fname, title, caption in figures:
+        md += [f"### {title}", ""] + ([f"![{title}](figures/{fname})", ""] if fname else []) + [caption, ""]
+    return md + ["## Study parameters", "", md_table(("parameter", "value"), parameter_rows(config)), ""]
+
+
+def config_block(config) -> list[str]:
+    """Markdown: the config file that made the report, verbatim (the end of ``report.md``)."""
+    return ["", "Config:", "", "```toml", config.source.rstrip(), "```", ""]

@@ -281,8 +281,8 @@ def test_every_registry_matches_the_one_list_of_names():
     import numpy as np
 
     import pipeline.config as config
-    import pipeline.report as report
     from pipeline import names
+    from pipeline.analyses import run_order
     from pipeline.analysis.selection import pressure_subset
     from pipeline.cli import build_parser
     from pipeline.dos import DOS_METHODS as COUNTERS
@@ -297,7 +297,7 @@ def test_every_registry_matches_the_one_list_of_names():
     assert tuple(EIGENSOLVERS) == names.MODES_METHODS == MODES_METHODS
     assert tuple(COUNTERS) == names.DOS_COUNTERS and names.DOS_METHODS == ("auto", *COUNTERS)
     assert DISTRIBUTIONS == names.DISTRIBUTIONS and KINDS == names.TASK_KINDS
-    assert tuple(report._CONFIG_ANALYSES) == names.ANALYSES
+    assert tuple(dict.fromkeys(spec.switch for spec in run_order())) == names.ANALYSES
     assert DENSE_MAX_PARTICLES == dense_size_limit() == names.DENSE_MAX_PARTICLES
     pressures = np.array([1e-2, 1e-3, 1e-4, 1e-5, 1e-6])
     for name in names.PRESSURE_SUBSETS:

@@ -13,7 +13,8 @@ import xarray as xr
 from pipeline import analysis as an
 from pipeline import report as rp
 from pipeline.config import AnalysesSettings
-from pipeline.errors import CollapseError
+from pipeline.errors import CollapseError, InputError
+from pipeline.report_text import BETA0_TOLERANCE
 
 ALL = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
 REQUIRED = ("mu", "lambda", "Delta", "Delta_prime", "lambda_prime", "eta0_beta_exponent", "eta_inf_beta_exponent")
@@ -69,7 +70,7 @@ def test_quick_numbers_finite_with_errors(quick_report):
 def test_quick_beta_zero_and_eta0_grows_with_beta(quick_report):
     _, summary = quick_report
     dev = summary["beta0_max_relative_deviation"]["value"]
-    assert dev is not None and dev < rp.BETA0_TOLERANCE
+    assert dev is not None and dev < BETA0_TOLERANCE
     assert summary["eta0_beta_exponent"]["value"] > 0.5
 
 
@@ -147,3 +148,43 @@ def test_agreement(value, error, paper, paper_error, verdict, z_expected):
     assert got == verdict
     if z_expected is not None:
         assert z == pytest.approx(z_expected, rel=1e-9)
+
+
+def test_every_number_and_figure_is_in_the_table_of_analyses(quick_report):
+    from pipeline.analyses import ANALYSES, summary_fields
+    from pipeline.report_figures import BENCHMARK_FIGURES
+
+    path, summary = quick_report
+    assert set(summary) == set(summary_fields())
+    drawn = json.loads((path.parent / "report_inputs.json").read_text())["figures"]
+    listed = {f for spec in ANALYSES.values() for f in spec.figures} | set(BENCHMARK_FIGURES)
+    assert drawn and set(drawn) <= listed
+
+
+def test_a_second_report_of_the_same_data_is_not_refused(quick_study, tmp_path, monkeypatch):
+    """The "never less" check before the analyses counts the sample packings: the contact rules are not lost.
+
+    It used to see no samples, take the contacts analysis for skipped, and refuse to replace a report whose
+    ``contact_threshold_sensitivity`` had a value (every report of the paper study made again without --force).
+    """
+    config, root = quick_study
+    shutil.copytree(root / config.name, tmp_path / config.name)
+    for name in ("report.md", "report_inputs.json"):
+        (tmp_path / config.name / name).unlink(missing_ok=True)
+    (tmp_path / config.name / "summary.json").write_text(json.dumps(
+        {"contact_threshold_sensitivity": {"value": 0.0, "error": None}, "mu": {"value": 1.0, "error": 0.1}}))
+
+    class Reached(Exception):
+        pass
+
+    def reached(*args, samples=None, **kwargs):
+        assert samples, "the sample packings reach the analyses"
+        raise Reached
+
+    monkeypatch.setattr(rp, "run_analyses", reached)
+    cfg = dataclasses.replace(config, analyses=AnalysesSettings(run=("collapse",)))
+    with pytest.raises(Reached):   # past the check: nothing would be lost
+        rp.write_report(cfg, tmp_path, benchmarks_dir=tmp_path / "none", n_bootstrap=0)
+    (tmp_path / config.name / "gstar.nc").unlink()
+    with pytest.raises(InputError, match="contact_threshold_sensitivity"):   # without gstar.nc it would be
+        rp.write_report(cfg, tmp_path, benchmarks_dir=tmp_path / "none", n_bootstrap=0)

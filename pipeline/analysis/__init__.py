@@ -26,6 +26,10 @@ measure, its minimiser and bootstrap), :mod:`~pipeline.analysis.stats`
 :mod:`~pipeline.analysis.selection` (a beta slice, required variables, Delta z).
 This package re-exports the analyses and their result types, so
 ``from pipeline import analysis as an; an.collapse_exponents(gstar)`` works.
+Which of them the reports run, on what, and what each gives ``summary.json``
+is the table :data:`pipeline.analyses.ANALYSES`. Nothing here solves the
+linear response: the beta -> infinity limit of eta_inf that the crossover
+uses is :func:`pipeline.response.no_sliding_viscosity`.
 
 Conventions
 -----------
