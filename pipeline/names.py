@@ -8,7 +8,7 @@ import time where they live in a module that reads this one
 (:data:`pipeline.dos.DOS_METHODS`) and in ``tests/test_config.py`` for the
 others (:data:`pipeline.response_methods.METHODS`,
 :data:`pipeline.modes_methods.METHODS`, :data:`pipeline.jamming.DISTRIBUTIONS`,
-the analyses of :mod:`pipeline.report`, the pressure subsets of
+the analyses of :mod:`pipeline.analyses`, the pressure subsets of
 :func:`pipeline.analysis.selection.pressure_subset`).
 """
 
@@ -39,7 +39,7 @@ DISTRIBUTIONS = ("bidisperse", "polydisperse")
 #: What an iterative G* method's unconverged frequencies lead to, as a user chooses it
 #: (``[response] on_failure``, ``response --on-failure``): solved again by direct, or the task fails.
 FAILURE_POLICIES = ("fallback", "fail")
-#: The analyses ``[analyses] run`` may name (:mod:`pipeline.report`).
+#: The analyses ``[analyses] run`` may name (:data:`pipeline.analyses.ANALYSES`).
 ANALYSES = ("collapse", "dos", "nonaffinity", "beta_crossover", "relaxation")
 #: Definitions of Delta z that ``[analyses] variants_delta_z`` may name.
 DELTA_Z_DEFINITIONS = ("z-4", "z-z_iso")

@@ -19,6 +19,8 @@ does). The modules follow the paper:
 * :mod:`~pipeline.analysis.variants`: the analysis variants behind the systematic errors;
 * :mod:`~pipeline.analysis.finite_size`: several sizes N: the exponents per size, the collapse
   N Delta z against p N^2 (Goodrich, Liu and Nagel 2012), the extrapolation N -> infinity;
+* :mod:`~pipeline.analysis.critical`: the critical regime (issue 24): local exponents x(p) per size,
+  Delta z = A p^(1/2) (1 + B p^w) against a free power law, sliding-window exponents, the answers;
 
 built on :mod:`~pipeline.analysis.collapse` (the Houdayer-Hartmann collapse
 measure, its minimiser and bootstrap), :mod:`~pipeline.analysis.stats`
