@@ -54,8 +54,11 @@ from pipeline.reporting import (
     dataset_digest,
     draw_figure,
     md_table,
+    old_summary,
     open_merged,
     parameter_rows,
+    refuse_less,
+    up_to_date,
     write_report_files,
 )
 from pipeline.storage import provenance
@@ -455,24 +458,11 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
         raise InputError(f"study {config.name!r}: the complete size(s) {missing} have no merged gstar.nc: run "
                          f"'jamrheo run {config.path}' to merge them")
     digest = critical_inputs_hash(config, inputs, n_bootstrap=n_bootstrap, seed=seed)
-    cache_path, report_path, summary_path = root / "report_inputs.json", root / "report.md", root / "summary.json"
-    if cache and cache_path.exists() and report_path.exists() and summary_path.exists():
-        try:
-            cached = json.loads(cache_path.read_text())
-        except (OSError, ValueError):
-            cached = {}
-        if cached.get("hash") == digest and all((fig_dir / f).exists() for f in cached.get("figures", [])):
-            logger.info("report of %s is up to date (inputs unchanged): not recomputed", root)
-            return report_path
-    if not force and summary_path.exists():
-        try:
-            old = json.loads(summary_path.read_text())
-        except (OSError, ValueError):
-            old = {}
-        lost = sorted(set(old.get("sizes") or []) - set(sizes))
-        if lost:
-            raise InputError(f"refusing to replace {report_path}: it reports N = {lost}, which are not complete now "
-                             "(force it with --force to write a report of fewer sizes)")
+    if cache and (cached := up_to_date(root, digest)) is not None:
+        return cached
+    if not force:
+        lost = sorted(set(old_summary(root).get("sizes") or []) - set(sizes))
+        refuse_less(root, [f"N = {n}" for n in lost], "sizes not complete now")
     opts = config.analyses
     options = {"omega_max": opts.variants_omega_max, "s_max": opts.variants_s_max, "delta_z": opts.variants_delta_z,
                "pressures": opts.variants_pressures, "n_bootstrap": n_bootstrap, "seed": seed,
