@@ -155,4 +155,3 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 _write_tutorial()
 _write_api_page()
 myst_substitutions = {"tutorial_study": str(study)}
-jamrheo_docstring_warning_limit = 15  # docs/_ext/jamrheo_docs.py: the count may only go down (0: none set aside)

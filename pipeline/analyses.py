@@ -1,4 +1,4 @@
-"""The table of the analyses the reports run: one :class:`AnalysisSpec` per analysis.
+"""The table of the analyses the reports run: one :class:`pipeline.analyses.AnalysisSpec` per analysis.
 
 Each entry of :data:`ANALYSES` says everything the reports need to know about
 an analysis: its name, the ``[analyses] run`` switch that turns it on
@@ -73,7 +73,7 @@ RENAMED = {"eta_s_spearman": "eta_n_spearman"}
 #: The variants of the eta_n ~ s_n^kappa fit (its systematic error): window ends and bin width.
 RATE_VARIANTS = {"s_max": [0.1, 0.03], "s_min_factor": [1.0, 3.0], "bins_per_decade": [4, 8]}
 
-#: The inputs an analysis may need (the names of :attr:`AnalysisSpec.needs`), with what their absence says.
+#: The inputs an analysis may need (the names of ``AnalysisSpec.needs``), with what their absence says.
 INPUTS = {
     "gstar": "gstar.nc",
     "modes": "modes.nc",

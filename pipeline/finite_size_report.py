@@ -294,7 +294,7 @@ def write_finite_size_report(config, results_root="results", *, n_bootstrap=100,
     force, cache : bool
         As :func:`pipeline.report.write_report`.
     paper : dict, optional
-        The paper's numbers, ``{name: (value, error, text, basis)}`` (:data:`pipeline.report.PAPER`, which
+        The paper's numbers, ``{name: (value, error, text, basis)}`` (:data:`pipeline.analyses.PAPER`, which
         :func:`~pipeline.report.write_report` passes): the paragraph relating the sizes to them.
     workers : int, optional
         Processes analysing the sizes in parallel (default: one per size, at most the CPU count; 1: in

@@ -1,4 +1,4 @@
-"""The jamming protocol: :func:`make_packing` (the packings of paper sec. II and III).
+"""The jamming protocol: :func:`pipeline.jamming.make_packing` (the packings of paper sec. II and III).
 
 Method
 ------

@@ -27,7 +27,7 @@ All files are written atomically (:func:`pipeline.storage.atomic_path`).
 
 Agreement rule of the table: with ``sigma = sqrt(e_ours^2 + e_paper^2)``,
 where ``e_paper`` is the paper's quoted error or, for a prediction without
-one, the stated tolerance of :data:`PAPER`, ``|ours - paper| <= sigma`` is
+one, the stated tolerance of :data:`pipeline.analyses.PAPER`, ``|ours - paper| <= sigma`` is
 "yes", ``<= 2 sigma`` "within 2 sigma", otherwise "no". The rank correlation
 of eta_n and s_n is judged by its size (an effect size, not a significance).
 
