@@ -404,7 +404,9 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     files record them where they do.
 
     The datasets carry the CF attributes of :func:`cf_attributes`, the
-    study's name and config, and ``linalg_backend`` (the distinct backends
+    study's name and config, ``protocol`` (the jamming protocol recorded by
+    the packing files; comma-separated if they differ) with its
+    ``protocol_parameters`` (JSON), and ``linalg_backend`` (the distinct backends
     of their task files); they are written compressed in the chunks of
     :func:`chunked_encoding`.
 
@@ -422,10 +424,13 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     phi = np.full(shape_pk, np.nan)
     n_particles = np.full(shape_pk, np.nan)
     volume = np.full(shape_pk, np.nan)
+    protocols = {}  # the jamming protocols that made the packings, as their files record them (issue 22)
 
     for task in tasks:
         if task.kind == "packing" and task_file_is_valid(root / task.relpath, task.key):
             packing = read_packing(root / task.relpath)
+            name = str(packing.meta.get("protocol", ""))
+            protocols.setdefault(name, str(packing.meta.get("protocol_parameters", "")))
             idx = pi[task.labels["pressure"]], task.labels["packing"]
             phi[idx] = packing.phi if packing.phi is not None else np.nan
             volume[idx] = packing.box_length ** 2
@@ -450,6 +455,11 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     }
     written = {}
     common_attrs = {"study": config.name, "config": config.source}
+    if protocols:
+        # one name (and its parameters) when one protocol made every packing, else all of them
+        common_attrs["protocol"] = ",".join(name or "unrecorded" for name in protocols)
+        if len(protocols) == 1:
+            common_attrs["protocol_parameters"] = next(iter(protocols.values()))
 
     def dataset_attrs(what):
         return {**cf_attributes(f"jamrheo study {config.name}: {what}"), **common_attrs}

@@ -2,6 +2,7 @@
 
 import dataclasses
 import datetime
+import json
 import re
 import shutil
 import sys
@@ -24,6 +25,7 @@ from pipeline.datasets import (
 from pipeline.errors import InputError, JamrheoWarning, UnjammedError
 from pipeline.gallery import jittered_network
 from pipeline.packing import contact_geometry
+from pipeline.packing_io import read_packing
 from pipeline.storage import write_dataset
 from pipeline.tasks import plan_tasks, study_dir
 
@@ -179,6 +181,32 @@ def test_merged_entries_are_the_task_files(tiny_study):
                 assert np.all(np.isnan(merged[n:]))
                 assert float(m["n_particles"].sel(pressure=where["pressure"], packing=where["packing"])) \
                     == ds.attrs["n_particles"]
+
+
+def test_merged_datasets_name_the_protocol_their_packings_record(tiny_study, tmp_path, monkeypatch):
+    cfg, ref_root, _ = tiny_study
+    shutil.copytree(ref_root / "tiny", tmp_path / "tiny")
+    merge_study(cfg, tmp_path)
+    packs = [read_packing(tmp_path / "tiny" / t.relpath) for t in plan_tasks(cfg) if t.kind == "packing"]
+    assert {p.meta["protocol"] for p in packs} == {cfg.ensemble.protocol}
+    for name in ("gstar.nc", "modes.nc", "dos.nc"):
+        with xr.open_dataset(tmp_path / "tiny" / name) as ds:
+            assert ds.attrs["protocol"] == cfg.ensemble.protocol
+            assert json.loads(ds.attrs["protocol_parameters"]) == json.loads(packs[0].meta["protocol_parameters"])
+    # a packing made otherwise shows up: both names, no single parameter set
+    first = tmp_path / "tiny" / next(t for t in plan_tasks(cfg) if t.kind == "packing").relpath
+
+    def read(path):
+        packing = read_packing(path)
+        if path == first:
+            packing.meta["protocol"] = "fire"
+        return packing
+
+    monkeypatch.setattr(datasets, "read_packing", read)
+    merge_study(cfg, tmp_path)
+    with xr.open_dataset(tmp_path / "tiny" / "gstar.nc") as ds:
+        assert set(ds.attrs["protocol"].split(",")) == {"fire", cfg.ensemble.protocol}
+        assert "protocol_parameters" not in ds.attrs
 
 
 def test_missing_task_files_are_nan(tiny_study, tmp_path):
