@@ -322,12 +322,39 @@ def _report_docstring_warnings(app, exception):
         logger.info(message)
 
 
+_HREF = re.compile(r'(?:href|src)="([^"#?]+)[^"]*"')
+
+
+def _check_internal_links(app, exception):
+    """Fail the build on a link or image of the HTML output that points to a missing local file.
+
+    Internal links only (no network): every ``href``/``src`` that is not a URL, ``mailto:`` or a
+    pure fragment must name a file of the output directory, relative to its page. Cross-references
+    are checked by ``-n``; this catches hand-written paths (Markdown links, raw HTML).
+    """
+    if exception is not None or app.builder.format != "html":
+        return
+    out = Path(app.outdir)
+    broken = []
+    for page in sorted(out.rglob("*.html")):
+        for target in _HREF.findall(page.read_text(encoding="utf-8", errors="replace")):
+            if re.match(r"[a-z][a-z0-9+.-]*:", target) or target.startswith("//"):
+                continue
+            if not (page.parent / target).exists():
+                broken.append(f"{page.relative_to(out)}: {target}")
+    if broken:
+        for b in broken[:20]:
+            logger.warning("broken internal link %s", b)
+        raise RuntimeError(f"{len(broken)} broken internal links in the HTML output (first: {broken[0]})")
+
+
 def setup(app):
     """Register the directives and the docstring-warning filter (Sphinx API)."""
     logging_module.getLogger("sphinx").addFilter(_FILTER)
     app.add_config_value("jamrheo_docstring_warning_limit", 0, "env")
     app.connect("config-inited", _set_aside_docstring_warnings)
     app.connect("build-finished", _report_docstring_warnings)
+    app.connect("build-finished", _check_internal_links)
     app.add_directive("targets-table", TargetsTable)
     app.add_directive("benchmark-runs", BenchmarkRuns)
     app.add_directive("config-schema", ConfigSchema)
