@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from pipeline.analysis.contacts import contact_threshold_sensitivity, delta_z_at_threshold, weak_contact_distribution
+from pipeline.errors import JamrheoWarning
 from pipeline.jamming import make_packing
 from pipeline.packing import describe_packing
 
@@ -41,3 +42,36 @@ def test_a_threshold_above_every_overlap_leaves_no_backbone(packings):
     dz0, _ = delta_z_at_threshold(st.i, st.j, st.overlap, 64, 0.0)
     dz1, _ = delta_z_at_threshold(st.i, st.j, st.overlap, 64, 0.999 * ov[0] * mean)
     assert dz1 == dz0
+
+
+def test_a_sample_packing_of_another_plan_is_never_used_and_is_remade_from_the_task(tiny_study, tmp_path):
+    """A committed sample made by an earlier plan (another protocol, seed) is stale without the task files.
+
+    The sample of (N, p, index 0) made by a different seed carries another task key: with ``make=False``
+    it is left out, with ``make=True`` it is replaced by the plan's own packing, which is the study's.
+    """
+    import shutil
+
+    from pipeline.analysis.contacts import sample_packings, sample_path
+    from pipeline.packing_io import read_packing, write_packing
+    from pipeline.tasks import plan_tasks
+
+    cfg, root, _ = tiny_study
+    task = next(t for t in plan_tasks(cfg) if t.kind == "packing" and t.labels["packing"] == 0)
+    study = tmp_path / "tiny"   # a checkout of the study: merged data and samples, no task files
+    stale = make_packing(cfg.ensemble.n_particles, task.labels["pressure"], seed=12345)
+    stale.meta.update(task_key="made-by-an-earlier-plan")
+    path = sample_path(study, cfg.ensemble.n_particles, task.labels["pressure"])
+    path.parent.mkdir(parents=True)
+    write_packing(stale, path)
+
+    with pytest.warns(JamrheoWarning, match="does not belong to task"):
+        kept = sample_packings(cfg, tmp_path, make=False)
+    assert task.labels["pressure"] not in kept.get(cfg.ensemble.n_particles, {})
+
+    with pytest.warns(JamrheoWarning, match="does not belong to task"):
+        made = sample_packings(cfg, tmp_path, make=True)[cfg.ensemble.n_particles][task.labels["pressure"]]
+    own = read_packing(root / "tiny" / task.relpath)
+    np.testing.assert_array_equal(made.position, own.position)
+    assert read_packing(path).meta["task_key"] == task.key
+    shutil.rmtree(study)

@@ -247,7 +247,9 @@ def sample_packings(config, results_root="results", *, make=True):
     For every size of ``config`` (:func:`pipeline.config.study_sizes`) and
     pressure: the study's packing task file of index 0 when it exists (copied
     over a sample that differs from it: a regenerated study refreshes its
-    samples); else the sample file; else (``make=True``) the packing made again by
+    samples); else the sample file if the task of the plan made it (its recorded
+    ``task_key``: a sample of an earlier plan, another protocol say, is stale and
+    never used); else (``make=True``) the packing made again by
     :func:`pipeline.jamming.make_packing` with the task's own parameters and
     seed (deterministic from the seed). Returns ``{n: {pressure: Packing}}``
     (sizes or pressures without a packing are left out).
@@ -255,7 +257,7 @@ def sample_packings(config, results_root="results", *, make=True):
     from pipeline.config import size_config, study_sizes
     from pipeline.jamming import make_packing
     from pipeline.packing_io import read_packing, write_packing
-    from pipeline.tasks import plan_tasks, study_dir
+    from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 
     root = study_dir(config, results_root)
     out = {}
@@ -274,7 +276,7 @@ def sample_packings(config, results_root="results", *, make=True):
                     logger.info("sample packing N=%d p=%g copied from %s", n, p, source)
                     path.parent.mkdir(parents=True, exist_ok=True)
                     write_packing(packing, path)
-            elif not path.exists():
+            elif not task_file_is_valid(path, task.key):  # absent, or made by another plan (protocol)
                 if make:
                     params = dict(task.params)
                     n_, pressure = params.pop("n"), params.pop("pressure")
