@@ -49,8 +49,15 @@ def pin_threads(n: int | None = None):
     """
     if n is None:
         n = int(os.environ.get("OMP_NUM_THREADS", "1"))
+    numba = sys.modules.get("numba")
     for var in THREAD_VARIABLES:
+        if var == "NUMBA_NUM_THREADS" and numba is not None:
+            # numba read its pool size at import: a changed variable makes its next compile
+            # raise ("Cannot set NUMBA_NUM_THREADS ... once the threads have been launched")
+            continue
         os.environ.setdefault(var, str(n))
+    if numba is not None:
+        numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
     os.environ.setdefault("XLA_FLAGS",
                           f"--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads={n}")
     os.environ.setdefault("JAX_PLATFORMS", "cpu")

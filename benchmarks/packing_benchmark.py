@@ -473,7 +473,7 @@ def plot(record, path):
         ns = [c["N"] for c in cs]
         ax1.loglog(ns, [c["ours"]["wall_s"] for c in cs], "o-", color=col,
                    label=f"ours make_packing p={p:g}")
-        pe = [(c["N"], c["peer"]["wall_s"], c["peer"]["status"]) for c in cs if "peer" in c]
+        pe = [(c["N"], c["peer"]["wall_s"], c["peer"]["status"]) for c in cs if "wall_s" in c.get("peer", {})]
         if pe:
             ax1.loglog([q[0] for q in pe], [q[1] for q in pe], "s--", color=col, mfc="none",
                        label=f"jax-md FIRE fixed box p={p:g}")
