@@ -483,6 +483,19 @@ def _duration(seconds) -> str:
     return f"{seconds / 60:.1f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
 
 
+def _cmd_merge(args) -> int:
+    from pipeline.study import merge_finished, task_status
+
+    config = _load_config(args.config)
+    written = merge_finished(config, results_root=args.results)
+    status = task_status(config, results_root=args.results)
+    done, total = sum(d for d, _ in status.values()), sum(t for _, t in status.values())
+    for n, paths in written.items():
+        print(f"N = {n}: " + (", ".join(paths.values()) if paths else "nothing finished to merge"))
+    print(f"study {config.name}: {done} of {total} tasks merged or held")
+    return 0
+
+
 def _cmd_status(args) -> int:
     from pipeline.config import multi_size
     from pipeline.study import time_left
@@ -673,6 +686,15 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                    help="bootstrap replicates for the error bars (default: the config's [analyses] bootstrap)")
     p.add_argument("--force", action="store_true", help=_FORCE)
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("merge", help="merge what a study has finished into its datasets, without running",
+                       description="Merge every finished task of the study (its task files, and what the "
+                                   "ledger tasks.nc of an earlier merge holds) into results/<study>/"
+                                   "{gstar,modes,dos}.nc and the ledger. A stopped long study commits its "
+                                   "partial results this way; 'run' resumes from them on any machine.")
+    p.add_argument("config", nargs="?", default=None, help="study config (default: configs/quick.toml)")
+    p.add_argument("--results", default="results", help="results root directory (default results/)")
+    p.set_defaults(func=_cmd_merge)
 
     p = sub.add_parser("status", help="show what is done and what remains of a study, without running",
                        description="List, per task kind (and per size of a finite-size study), how many "

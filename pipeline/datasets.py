@@ -66,6 +66,7 @@ import xarray as xr
 import pipeline
 from pipeline.config import StudyConfig
 from pipeline.errors import InputError, JamrheoWarning
+from pipeline.ledger import PACKING_FIELDS, PACKING_TEXT, read_ledger, task_cost, write_ledger
 from pipeline.matrices import linear_system
 from pipeline.modes import relaxational_modes
 from pipeline.packing_io import read_packing
@@ -426,17 +427,36 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     volume = np.full(shape_pk, np.nan)
     protocols = {}  # the jamming protocols that made the packings, as their files record them (issue 22)
 
+    # what an earlier merge holds (its ledger, gstar.nc, dos.nc), read before anything is rewritten: the
+    # results of tasks whose files are gone (another machine, a fresh clone) are taken from it
+    held = _held_results(root)
+    ledger_rows = []   # the finished tasks the datasets written here hold (pipeline.ledger)
+
     for task in tasks:
-        if task.kind == "packing" and task_file_is_valid(root / task.relpath, task.key):
+        if task.kind != "packing":
+            continue
+        idx = pi[task.labels["pressure"]], task.labels["packing"]
+        if task_file_is_valid(root / task.relpath, task.key):
             packing = read_packing(root / task.relpath)
-            name = str(packing.meta.get("protocol", ""))
-            protocols.setdefault(name, str(packing.meta.get("protocol_parameters", "")))
-            idx = pi[task.labels["pressure"]], task.labels["packing"]
-            phi[idx] = packing.phi if packing.phi is not None else np.nan
-            volume[idx] = packing.box_length ** 2
-            delta_z[idx] = packing.meta.get("delta_z", np.nan)
-            n_particles[idx] = packing.n_particles - int(np.count_nonzero(packing.rattler)) \
-                if packing.rattler is not None else np.nan
+            row = {"phi": packing.phi if packing.phi is not None else np.nan,
+                   "volume": packing.box_length ** 2,
+                   "delta_z": packing.meta.get("delta_z", np.nan),
+                   "n_particles": packing.n_particles - int(np.count_nonzero(packing.rattler))
+                   if packing.rattler is not None else np.nan,
+                   "protocol": str(packing.meta.get("protocol", "")),
+                   "protocol_parameters": str(packing.meta.get("protocol_parameters", ""))}
+            cost = task_cost(root / task.relpath)
+        elif task.key in held["ledger"] and not (root / task.relpath).exists():
+            row = held["ledger"][task.key]
+            cost = row.get("wall_time", np.nan), row.get("cpu_time", np.nan)
+        else:
+            continue
+        protocols.setdefault(row.get("protocol", ""), row.get("protocol_parameters", ""))
+        phi[idx], volume[idx] = row.get("phi", np.nan), row.get("volume", np.nan)
+        delta_z[idx], n_particles[idx] = row.get("delta_z", np.nan), row.get("n_particles", np.nan)
+        ledger_rows.append({**{k: row.get(k, np.nan) for k in PACKING_FIELDS},
+                            **{k: row.get(k, "") for k in PACKING_TEXT},
+                            "key": task.key, "kind": "packing", **_cost_fields(cost)})
 
     per_packing = {
         "delta_z": (("pressure", "packing"), delta_z,
@@ -475,6 +495,13 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
         for name in ("delta_z", "n_particles"):  # as the response solver counted them
             if name in ds.attrs:
                 per_packing[name][1][pi[task.labels["pressure"]], task.labels["packing"]] = float(ds.attrs[name])
+        ledger_rows.append({"key": task.key, "kind": "response", **_cost_fields(_attrs_cost(ds.attrs))})
+    for task, part, row, counted in _held_responses(tasks, root, held):
+        parts.append(part)
+        sources.append(held["gstar"])
+        for name, value in counted.items():  # as the earlier merge had them (the solver's counts)
+            per_packing[name][1][pi[task.labels["pressure"]], task.labels["packing"]] = value
+        ledger_rows.append({"key": task.key, "kind": "response", **_cost_fields(_row_cost(row))})
     if parts:
         combined = _combine(parts, grid, _TASK_DIMS + ("omega",))
         data_vars = {name: (_TASK_DIMS + ("omega",), combined[name].values, _attrs(*_RESPONSE_VARIABLES[name]))
@@ -532,6 +559,11 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
         written["dos"] = str(root / "dos.nc")
     if "dos" not in written:
         counted = list(_task_files(tasks, root, "dos"))
+        ledger_rows.extend({"key": task.key, "kind": "dos", **_cost_fields(_attrs_cost(ds.attrs))}
+                           for task, ds in counted)
+        for task, ds, row in _held_counts(tasks, root, held):
+            counted.append((task, ds))
+            ledger_rows.append({"key": task.key, "kind": "dos", **_cost_fields(_row_cost(row))})
         if counted:
             dos = dos_from_counts(counted, grid, config.dos.n_bins, config.dos.s_min, config.dos.s_max,
                                   delta_z=per_packing["delta_z"][1], n_particles=per_packing["n_particles"][1])
@@ -540,8 +572,105 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
             dos.attrs["dos_method"] = ",".join(dict.fromkeys(str(ds.attrs.get("method", "")) for _, ds in counted))
             write_dataset(dos, root / "dos.nc", encoding=chunked_encoding(dos))
             written["dos"] = str(root / "dos.nc")
+    held_in = [name for name in ("gstar", "dos") if name in written]
+    if held_in:  # last: a ledger never names results that are not written yet
+        kinds = {"packing"} | ({"response"} if "gstar" in written else set())
+        if "dos" in written and "dos_error" not in dos:  # estimated counts are not restorable (_held_counts)
+            kinds.add("dos")
+        write_ledger(root, [row for row in ledger_rows if row["kind"] in kinds],
+                     datasets=[f"{name}.nc" for name in held_in])
     logger.info("merged datasets: %s", ", ".join(written) or "none")
     return written
+
+
+def _cost_fields(cost) -> dict:
+    wall, cpu = cost if cost is not None else (np.nan, np.nan)
+    return {"wall_time": float(wall), "cpu_time": float(cpu)}
+
+
+def _attrs_cost(attrs):
+    wall = attrs.get("task_wall_time")
+    return None if wall is None else (float(wall), float(attrs.get("task_cpu_time", np.nan)))
+
+
+def _row_cost(row):
+    return row.get("wall_time", np.nan), row.get("cpu_time", np.nan)
+
+
+def _held_results(root) -> dict:
+    """What an earlier merge left in ``root``: ``{"ledger": rows by key, "gstar": Dataset|None, "dos": ...}``.
+
+    Loaded into memory (the files are rewritten by this merge); a dataset
+    the trusted ledger does not name is not used (:func:`pipeline.ledger.read_ledger`).
+    """
+    ledger = read_ledger(root)
+    held = {"ledger": ledger, "gstar": None, "dos": None}
+    if ledger:
+        for name in ("gstar", "dos"):
+            if (root / f"{name}.nc").exists():
+                held[name] = _open(root / f"{name}.nc")
+    return held
+
+
+def _held_entry(ds, task):
+    """The (pressure, packing, beta) indices of ``task`` in a held dataset, or None if it is not there."""
+    try:
+        return (int(np.flatnonzero(ds["pressure"].values == task.labels["pressure"])[0]),
+                int(np.flatnonzero(ds["packing"].values == task.labels["packing"])[0]),
+                int(np.flatnonzero(ds["beta"].values == task.labels["beta"])[0]))
+    except IndexError:
+        return None
+
+
+def _held_responses(tasks, root, held):
+    """``(task, part, ledger row, per-packing counts)`` for every response task without a valid file that ``held`` has.
+
+    The counts are the per-packing ``delta_z`` and ``n_particles`` the earlier merge wrote (the solver's).
+    """
+    gstar = held["gstar"]
+    if gstar is None:
+        return
+    for task in tasks:
+        row = held["ledger"].get(task.key)
+        if task.kind != "response" or row is None or row.get("kind") != "response" \
+                or (root / task.relpath).exists():  # a file (valid, or damaged: computed again)
+            continue
+        at = _held_entry(gstar, task)
+        if at is None:
+            continue
+        entry = gstar.isel(pressure=at[0], packing=at[1], beta=at[2])
+        part = entry[list(_GSTAR_FIELDS) + list(_GSTAR_SCALARS)].drop_vars(
+            [c for c in entry.coords if c != "omega"])
+        counted = {name: float(entry[name].values.item()) for name in ("delta_z", "n_particles")}
+        yield task, part.expand_dims({d: [task.labels[d]] for d in _TASK_DIMS}), row, counted
+
+
+def _held_counts(tasks, root, held):
+    """``(task, counts dataset, ledger row)`` for every dos task without a valid file whose exact counts ``held`` has.
+
+    The dataset has what :func:`dos_from_counts` reads of a dos task file.
+    Estimated counts (a held ``dos.nc`` with ``dos_error``) are not restored:
+    their per-packing errors are not kept.
+    """
+    dos = held["dos"]
+    if dos is None or "packing_mode_count" not in dos or "dos_error" in dos:
+        return
+    for task in tasks:
+        row = held["ledger"].get(task.key)
+        if task.kind != "dos" or row is None or row.get("kind") != "dos" \
+                or (root / task.relpath).exists():  # a file (valid, or damaged: computed again)
+            continue
+        at = _held_entry(dos, task)
+        if at is None:
+            continue
+        n_modes = float(dos["packing_n_modes"].values[at])
+        if not np.isfinite(n_modes):
+            continue
+        counts = xr.Dataset({"count": ("s", dos["packing_mode_count"].values[at]),
+                             "s_lower": ("s", dos["s_lower"].values), "s_upper": ("s", dos["s_upper"].values)},
+                            attrs={"n_modes": n_modes, "method": dos.attrs.get("dos_method", ""),
+                                   "linalg_backend": dos.attrs.get("linalg_backend", "")})
+        yield task, counts, row
 
 
 def _dos_coordinates(n_bins: int, s_min: float, s_max: float):

@@ -14,7 +14,10 @@ wall and CPU seconds (:func:`task_times`). Tasks run in-process
 cluster (``scheduler=ADDRESS``): every path calls the same
 :func:`execute_task`, so they give identical files. The finished task files
 are merged by :func:`pipeline.datasets.merge_study`; every run appends its
-summary to ``run_log.jsonl`` (:func:`total_wall_time`).
+summary to ``run_log.jsonl`` (:func:`total_wall_time`). Where the task files
+are gone but the merged datasets are there (committed, on another machine),
+a run resumes from them: the ledger beside them (:mod:`pipeline.ledger`)
+names the tasks they hold, which are done (:func:`finished_tasks`).
 
 Safety (issue 10):
 
@@ -51,7 +54,6 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor
 from concurrent.futures import wait as futures_wait
 from pathlib import Path
 
-import netCDF4
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -60,6 +62,7 @@ from pipeline.datasets import merge_study, modes_dataset, response_dataset
 from pipeline.dos import dos_dataset
 from pipeline.dos import resolve_method as resolve_dos_method
 from pipeline.errors import InputError, JamrheoWarning
+from pipeline.ledger import read_ledger, task_cost
 from pipeline.packing import check_force_balance
 from pipeline.packing_io import read_packing, write_packing
 from pipeline.resources import FILE_OVERHEAD, check_disk, check_memory, merged_disk, study_memory, task_disk
@@ -192,11 +195,46 @@ def task_status(config: StudyConfig, results_root="results", *, per_size: bool =
     root = study_dir(config, results_root)
     status = {}
     one_size = study_sizes(config)[0]
-    for task in plan_tasks(config):
+    tasks = plan_tasks(config)
+    finished = finished_tasks(tasks, root)
+    for task in tasks:
         key = (task.labels.get("n_particles", one_size), task.kind) if per_size else task.kind
         done, total = status.get(key, (0, 0))
-        status[key] = (done + task_file_is_valid(root / task.relpath, task.key), total + 1)
+        status[key] = (done + (task.key in finished), total + 1)
     return status
+
+
+def finished_tasks(tasks, root) -> set[str]:
+    """The keys of the ``tasks`` that are done: their file is valid, or the merged datasets hold them.
+
+    A response or dos task whose file is absent (a damaged one is computed
+    again) is done when the ledger beside the merged datasets of its size
+    lists it (:func:`pipeline.ledger.read_ledger`; the merge restores its
+    results from them); a packing without its file is done when the ledger
+    lists it and every task that reads it is done (it is not needed again).
+    Everything else is computed.
+    """
+    root = Path(root)
+    done = {task.key for task in tasks if task_file_is_valid(root / task.relpath, task.key)}
+    ledgers: dict[str, dict] = {}
+
+    def listed(task):
+        if task.subdir not in ledgers:
+            ledgers[task.subdir] = read_ledger(root / task.subdir if task.subdir else root)
+        row = ledgers[task.subdir].get(task.key)
+        return row is not None and row.get("kind") == task.kind
+
+    # only where the file is absent: a damaged or foreign file is computed again, as it always was
+    done |= {task.key for task in tasks if task.key not in done and task.kind in ("response", "dos")
+             and not (root / task.relpath).exists() and listed(task)}
+    readers: dict[str, list[str]] = {}
+    for task in tasks:
+        for dep in task.deps:
+            readers.setdefault(dep, []).append(task.key)
+    done |= {task.key for task in tasks if task.kind == "packing" and task.key not in done
+             and not (root / task.relpath).exists() and listed(task)
+             and all(reader in done for reader in readers.get(task.key, ()))}
+    return done
 
 
 class _NoProgress:
@@ -226,8 +264,9 @@ class _Queue:
         self.written: list = []
         self.invisible: list = []  # done by a Dask worker, but not visible here
         self.pending = []
+        finished = finished_tasks(tasks, root)
         for task in tasks:
-            if task_file_is_valid(root / task.relpath, task.key):
+            if task.key in finished:
                 summary.skipped += 1
                 self.state[task.key] = "done"
                 bar.update()
@@ -466,6 +505,24 @@ def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
     return summary
 
 
+def merge_finished(config: StudyConfig, results_root="results") -> dict:
+    """Merge what a study has finished, without running anything (``jamrheo merge``).
+
+    Every size's finished tasks (files, and the results the ledger of an
+    earlier merge holds) go into its merged datasets and ledger
+    (:func:`pipeline.datasets.merge_study`): how a stopped long study commits
+    its partial results, from which any machine resumes it.
+
+    Returns
+    -------
+    dict
+        ``{n_particles: {name: path}}`` of the datasets written per size.
+    """
+    results_root = Path(results_root).expanduser().resolve()
+    return {sub.ensemble.n_particles: merge_study(sub, results_root, tasks=plan_tasks(sub))
+            for sub in _size_configs(config)}
+
+
 def _dask_client(address: str):
     """A Dask ``Client`` of the scheduler at ``address``, or one line saying why there is none."""
     try:
@@ -527,21 +584,23 @@ def task_times(config: StudyConfig, results_root="results") -> list[dict]:
     """
     root = study_dir(config, results_root)
     rows = []
-    for task in plan_tasks(config):
+    tasks = plan_tasks(config)
+    finished = finished_tasks(tasks, root)
+    ledgers: dict[str, dict] = {}
+    for task in tasks:
+        if task.key not in finished:
+            continue
         path = root / task.relpath
-        if not path.exists():
+        if path.exists():
+            cost = task_cost(path)
+        else:  # restored from the merged datasets: the ledger kept its cost
+            if task.subdir not in ledgers:
+                ledgers[task.subdir] = read_ledger(root / task.subdir if task.subdir else root)
+            row = ledgers[task.subdir].get(task.key, {})
+            cost = (row["wall_time"], row.get("cpu_time", float("nan"))) if "wall_time" in row else None
+        if cost is None:
             continue
-        try:
-            with netCDF4.Dataset(path) as nc:
-                attrs = {name: nc.getncattr(name) for name in nc.ncattrs()}
-        except OSError:  # a partial file: not finished
-            continue
-        wall = attrs.get("task_wall_time", attrs.get("meta_task_wall_time"))
-        cpu = attrs.get("task_cpu_time", attrs.get("meta_task_cpu_time"))
-        if wall is None or attrs.get("task_key", attrs.get("meta_task_key")) != task.key:
-            continue
-        rows.append({"kind": task.kind, **task.labels, "wall_time": float(wall),
-                     "cpu_time": float(cpu) if cpu is not None else float("nan")})
+        rows.append({"kind": task.kind, **task.labels, "wall_time": cost[0], "cpu_time": cost[1]})
     return rows
 
 

@@ -216,6 +216,7 @@ def test_missing_task_files_are_nan(tiny_study, tmp_path):
     gone = [next(t for t in tasks if t.kind == kind) for kind in ("response", "modes")]
     for task in gone:
         (tmp_path / "tiny" / task.relpath).unlink()
+    (tmp_path / "tiny" / "tasks.nc").unlink()  # no earlier merge holds them (tests/test_ledger.py: when one does)
     merge_study(cfg, tmp_path)
     with xr.open_dataset(tmp_path / "tiny" / "gstar.nc") as g, xr.open_dataset(tmp_path / "tiny" / "modes.nc") as m:
         where = gone[0].labels

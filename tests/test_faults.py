@@ -292,6 +292,7 @@ def test_study_refuses_an_unbalanced_packing_task(study_copy, tmp_path):
     moved[0, 0] += 0.05
     write_packing(dataclasses.replace(packing, position=moved), packing_path)  # same key, valid checksum
     (results / "tiny" / response.relpath).unlink()
+    (results / "tiny" / "tasks.nc").unlink()  # no merged dataset holds the response: it must run
     summary = study.run_study(cfg, results_root=results, merge=False)
     assert summary.failed == 1 and "not in force balance" in summary.failures[0]
     assert not (results / "tiny" / response.relpath).exists()
@@ -344,6 +345,7 @@ def test_live_locks_are_respected_and_stale_ones_broken(study_copy):
     dependents = [t for t in tasks if packing.key in t.deps]
     for task in [packing, *dependents]:
         (results / "tiny" / task.relpath).unlink()
+    (results / "tiny" / "tasks.nc").unlink()  # no merged dataset holds them: they must run
     lock = study.lock_path(results / "tiny" / packing.relpath)
     # a live process holds the packing: this run leaves it and its dependents to that run
     with exclusive_lock(lock) as held:

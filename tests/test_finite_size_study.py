@@ -149,6 +149,8 @@ def test_status_and_resume(finite_size, tmp_path):
     for task in tasks:
         if task.deps and task.deps[0] in {p.key for p in lost}:
             (tmp_path / "fs" / task.relpath).unlink()
+    for n in (32, 64):  # and no earlier merge holds them (tests/test_ledger.py: when one does)
+        (tmp_path / "fs" / f"N{n}" / "tasks.nc").unlink()
     before = study.task_status(cfg, results_root=tmp_path)
     assert before["packing"] == (6, 8) and before["dos"] == (5, 8) and before["response"] == (6, 8)
     per_size = study.task_status(cfg, results_root=tmp_path, per_size=True)

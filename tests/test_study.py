@@ -172,9 +172,11 @@ def test_a_regeneration_restarts_the_wall_time(tiny_study, tmp_path):
     shutil.copytree(ref_root, root)
     first = study.total_wall_time(cfg, root)
     assert first is not None and first > 0
-    # every task file removed and the study run again: it skips nothing, so the old runs made other files
+    # every task file and the ledger of the merged datasets removed (a regeneration) and the study run
+    # again: it skips nothing, so the old runs made other files
     for kind in ("packing", "response", "modes"):
         shutil.rmtree(root / "tiny" / kind, ignore_errors=True)
+    (root / "tiny" / "tasks.nc").unlink()
     summary = study.run_study(cfg, results_root=root)
     assert summary.skipped == 0
     log = [json.loads(line) for line in (root / "tiny" / "run_log.jsonl").read_text().splitlines()]
