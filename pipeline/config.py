@@ -61,6 +61,7 @@ Schema (every key optional unless marked required)::
     bulk_p_n2 = 10.0               # points with p N^2 below this are finite-size: kept out of the bulk fits
     window_decades = 1.0           # width in decades of pressure of the sliding windows of lambda and mu
     window_start = 1e-3            # the windows move down from this p_max
+    compare_delta_z = ["z-4"]      # other Delta z definitions, reported beside the main one (not variants)
 
     [analyses]
     run = ["collapse", "dos", "nonaffinity", "beta_crossover"]
@@ -221,6 +222,9 @@ class CriticalSettings:
     bulk_p_n2: float = 10.0
     window_decades: float = 1.0
     window_start: float = 1e-3
+    #: Delta z definitions reported beside the main one (the first of ``analyses.variants_delta_z``),
+    #: each with its own local exponents and asymptotic fit: another observable, not a systematic variant
+    compare_delta_z: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -563,6 +567,7 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
             bulk_p_n2=c.number(t, "critical", "bulk_p_n2", d.bulk_p_n2, minimum=0, exclusive=True),
             window_decades=c.number(t, "critical", "window_decades", d.window_decades, minimum=0, exclusive=True),
             window_start=c.number(t, "critical", "window_start", d.window_start, minimum=0, exclusive=True),
+            compare_delta_z=c.names(t, "critical", "compare_delta_z", d.compare_delta_z, DELTA_Z_DEFINITIONS),
         )
         if "collapse" not in analyses.run:
             c.fail("critical", "needs \"collapse\" in analyses.run (its window exponents are G* collapses)")

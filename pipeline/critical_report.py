@@ -168,7 +168,11 @@ def _size_job(job):
                                       s_max=opts["s_max"], delta_z=opts["delta_z"], pressures=opts["pressures"],
                                       n_bootstrap=opts["n_bootstrap"], seed=opts["seed"]), "")
         cutoff = _attempt(lambda: cr.slowest_mode_cutoff(dos)) if dos is not None else (None, "no dos.nc")
-    return {"local": local, "windows": windows, "bulk": bulk, "cutoff": cutoff}
+        compared = {other: _attempt(functools.partial(
+            cr.local_exponents, gstar, n_particles=n, definition=other, variants_delta_z=(),
+            n_bootstrap=opts["n_bootstrap"], seed=opts["seed"], bulk_p_n2=crit.bulk_p_n2))
+            for other in crit.compare_delta_z if other != opts["delta_z"][0]}
+    return {"local": local, "windows": windows, "bulk": bulk, "cutoff": cutoff, "compared": compared}
 
 
 # --------------------------------------------------------------------------- summary.json
@@ -478,6 +482,10 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
     asym, asym_reason = _attempt(lambda: cr.delta_z_asymptotic(
         {n: inputs[n][0] for n in sizes}, definition=opts.variants_delta_z[0],
         variants_delta_z=opts.variants_delta_z[1:], bulk_p_n2=crit.bulk_p_n2, n_bootstrap=n_bootstrap, seed=seed))
+    compared_asym = {other: _attempt(functools.partial(
+        cr.delta_z_asymptotic, {n: inputs[n][0] for n in sizes}, definition=other, variants_delta_z=(),
+        bulk_p_n2=crit.bulk_p_n2, n_bootstrap=n_bootstrap, seed=seed))
+        for other in crit.compare_delta_z if other != opts.variants_delta_z[0]}
     answers = _answers(config, sizes, per_size, asym)
     contacts = _contacts(config, results_root, sizes, inputs)
     pressures = sorted(config.ensemble.pressures)
@@ -490,6 +498,14 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
             "local_exponents": {str(n): _local_summary(per_size[n]["local"][0]) if per_size[n]["local"][0] else
                                 {"failed": per_size[n]["local"][1]} for n in sizes},
             "delta_z_asymptotic": _asymptotic_summary(asym) or {"failed": asym_reason},
+            "compared_definitions": {other: {
+                "what": f"Delta z = {other}: another observable than the main {opts.variants_delta_z[0]}, reported "
+                        "beside it (not a systematic variant of it)",
+                "local_exponents": {str(n): _local_summary(per_size[n]["compared"][other][0])
+                                    if per_size[n]["compared"][other][0] else
+                                    {"failed": per_size[n]["compared"][other][1]} for n in sizes},
+                "delta_z_asymptotic": _asymptotic_summary(a) or {"failed": why}}
+                for other, (a, why) in compared_asym.items()},
             "window_exponents": {str(n): _window_summary(per_size[n]["windows"][0]) if per_size[n]["windows"][0]
                                  is not None else {"failed": per_size[n]["windows"][1]} for n in sizes},
             "bulk_collapse": {str(n): _bulk_summary(per_size[n]["bulk"][0]) if per_size[n]["bulk"][0] is not None
@@ -545,7 +561,16 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
         md += [f"### N = {n} ({size_packings(config, n)} packings per pressure)", "",
                _local_table(le) if le is not None else f"Failed: {why}.", ""]
     md += ["Errors: value ± total (stat: the larger of the bootstrap over packings and, for small ensembles, the "
-           "jackknife; syst: the other Delta z definitions, for x only).", ""]
+           "jackknife; syst: the other Delta z definitions of analyses.variants_delta_z, for x only).", ""]
+    for other, (a, why) in compared_asym.items():
+        md += [f"## Beside it: Delta z = {other}", "",
+               f"Another observable than the main Delta z = {opts.variants_delta_z[0]} (config `[critical] "
+               "compare_delta_z`), so not part of its error. Free power law on the bulk points: "
+               + (f"x = {_fmt(a.free.x)}" if a is not None and not a.free.failed else
+                  f"failed: {a.free.failed if a is not None else why}") + ".", ""]
+        for n in sizes:
+            le, why_n = per_size[n]["compared"][other]
+            md += [f"### N = {n}", "", _local_table(le) if le is not None else f"Failed: {why_n}.", ""]
     md += ["## Sliding one-decade windows", ""]
     for n in sizes:
         ws, why = per_size[n]["windows"]

@@ -167,6 +167,10 @@ def test_the_critical_table_of_the_config():
     cfg = parse_config(base + "[critical]\nbulk_p_n2 = 30\n")
     assert cfg.critical.bulk_p_n2 == 30.0 and cfg.critical.window_decades == 1.0
     assert parse_config(base).critical is None
+    assert cfg.critical.compare_delta_z == ()
+    assert parse_config(base + '[critical]\ncompare_delta_z = ["z-4"]\n').critical.compare_delta_z == ("z-4",)
+    with pytest.raises(Exception, match="critical.compare_delta_z.*unknown name 'z-3'"):
+        parse_config(base + '[critical]\ncompare_delta_z = ["z-3"]\n')
     with pytest.raises(Exception, match="critical.window_decades.*must be > 0"):
         parse_config(base + "[critical]\nwindow_decades = 0\n")
     with pytest.raises(Exception, match="needs \"collapse\" in analyses.run"):
@@ -191,6 +195,7 @@ variants_omega_max = [0.3]
 variants_delta_z = ["z-4"]
 variants_pressures = ["all"]
 [critical]
+compare_delta_z = ["z-z_iso"]
 """
 
 
@@ -267,6 +272,12 @@ def test_the_report_is_written_from_complete_sizes_only(report_study, monkeypatc
     assert all(a["answer"] in ("yes", "no", "not decided") for a in summ["answers"].values())
     assert summ["answers"]["x_to_half"]["answer"] == "no"          # the synthetic x is 0.55
     assert {"lambda_storage", "lambda_loss", "lambda"} <= set(summ["bulk_collapse"]["4096"])
+    # the other Delta z beside the main one, with its own numbers (z - z_iso > z - 4: a smaller local x)
+    other = summ["compared_definitions"]["z-z_iso"]
+    x_iso, x_4 = other["local_exponents"]["4096"]["delta_z"], le["delta_z"]
+    assert other["local_exponents"]["4096"]["definition"] == "z-z_iso"
+    assert all(a < b for a, b in zip(x_iso, x_4)) and "x_free" in other["delta_z_asymptotic"]
+    assert "Beside it: Delta z = z-z_iso" in (out / "report.md").read_text()
     figs = {f.name for f in (out / "figures").glob("*.png")}
     assert {"local_exponents.png", "window_exponents.png", "gstar_collapse_lowest.png"} <= figs
     # a size that is no longer complete: refused rather than reported with less, unless forced
