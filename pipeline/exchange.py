@@ -176,6 +176,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.dimension import dimension
 from pipeline.errors import InputError, PackingFileError
 from pipeline.packing import Packing, validate_contacts, validate_geometry, validate_rattler
 from pipeline.storage import atomic_path
@@ -728,7 +729,7 @@ def write_gsd(packing: Packing, path, *, float64_copy: bool = True) -> None:
         raise InputError(f"{where}: box length or radii out of the float32 range HOOMD stores")
     frame = hoomd.Frame()
     frame.configuration.step = 0
-    frame.configuration.dimensions = 2
+    frame.configuration.dimensions = dimension().d
     frame.configuration.box = np.array([box32, box32, 0, 0, 0, 0], dtype=np.float32)
     frame.particles.N = n
     frame.particles.types = [_GSD_TYPE]
@@ -793,8 +794,9 @@ def read_gsd(path) -> Packing:
     if n_frames > 1:
         logger.info("%s: %d frames, reading the last one", path, n_frames)
     dimensions = int(frame.configuration.dimensions)
-    if dimensions != 2:
-        raise PackingFileError(f"{where}: not a 2d frame (configuration.dimensions = {dimensions})")
+    d = dimension().d
+    if dimensions != d:
+        raise PackingFileError(f"{where}: not a {d}d frame (configuration.dimensions = {dimensions})")
     box6 = np.asarray(frame.configuration.box, dtype=np.float32).reshape(-1)
     if box6.shape != (6,) or box6[3:].any():
         raise PackingFileError(f"{where}: tilted or malformed box {box6.tolist()} (tilts must be 0)")
@@ -823,7 +825,7 @@ def _gsd_exact(log: dict, box32, xyz, diameter, where: str) -> Packing | None:
         return None
     position, radius, box = (np.asarray(log[name]) for name in names)
     n = xyz.shape[0]
-    consistent = (position.shape == (n, 2) and radius.shape == (n,) and box.size == 1
+    consistent = (position.shape == (n, dimension().d) and radius.shape == (n,) and box.size == 1
                   and position.dtype == np.float64 and radius.dtype == np.float64)
     if consistent:
         box = float(box.reshape(-1)[0])

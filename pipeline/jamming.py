@@ -93,6 +93,14 @@ puts a floor of order eps_64 L k / <f> ~ eps_64 L / p on any residual
 computed from stored positions. The requested tolerance is therefore
 clamped to ``max(tolerance, floor)`` with ``floor = 8 eps_64 L / <f>``
 (recorded in ``meta["residual_floor"]``).
+
+Dimension
+---------
+The counts and rules that depend on d (the isostatic minimum, Delta z, the
+packing fraction, the enthalpy's box terms d p L^d and d^2 p L^d) are asked
+of :mod:`pipeline.dimension`. Written for disks still: the FIRE kernels of
+:mod:`kernels.jamming` (x, y loops and cell lists), the cell numbering of
+:func:`initial_state` and the circle geometry of :func:`free_spot`.
 """
 
 from __future__ import annotations
@@ -112,9 +120,10 @@ import scipy.sparse.linalg as spla
 
 from kernels import jamming as _jm
 from pipeline import names
+from pipeline.dimension import dimension
 from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
 from pipeline.linalg import factorize
-from pipeline.packing import DIM, ContactState, Packing, contact_state, residual_floor, z_isostatic
+from pipeline.packing import ContactState, Packing, contact_state, residual_floor, z_isostatic
 
 logger = logging.getLogger(__name__)
 
@@ -539,14 +548,15 @@ def initial_state(n: int, *, seed: int, distribution: str = "bidisperse",
     >>> state.reference.shape, round(float(np.pi * np.sum(state.radius ** 2)) / state.box_reference ** 2, 2)
     ((64, 2), 0.86)
     """
+    dim = dimension()
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     radius, meta = sample_radii(n, distribution, polydispersity, rng)
-    box0 = math.sqrt(np.pi * np.sum(radius ** 2) / INITIAL_PHI)
+    box0 = dim.side_of_volume(dim.particle_volume(radius) / INITIAL_PHI)
     if 2.0 * radius.max() + SKIN >= 0.5 * box0 * 0.9:
         raise InputError(f"N = {n} is too small for the minimum image convention at this "
                          "size distribution (the box would be narrower than two diameters)")
-    y = rng.random((n, 2)) * box0
-    # number the disks along rows of cells (memory locality of the force loop)
+    y = rng.random((n, dim.d)) * box0
+    # number the disks along rows of cells (memory locality of the force loop; d = 2)
     width = box0 / max(1, int(box0 / (4.0 * radius.max())))
     cell = np.floor(y / width).astype(np.int64)
     order = np.lexsort((y[:, 0], cell[:, 1]))
@@ -731,7 +741,7 @@ def _release_rattlers(position, radius, box, st=None, max_iter=40):
     """Move rattlers (non-rattlers fixed) until they carry no force (step 4).
 
     Each loaded rattler is moved to the nearest position where it overlaps
-    no other disk (:func:`free_spot`); a rattler has fewer than 3 contacts,
+    no other disk (:func:`free_spot`); a rattler has fewer than d + 1 = 3 contacts,
     so in an energy minimum it carries no force and such a spot is what
     the minimisation would reach (a disk that truly cannot be freed would
     keep >= 3 contacts). If no free spot exists it is displaced by twice its
@@ -780,7 +790,7 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
     then the box log-strain eps. The u-u block is the stiffness of eqn:V
     with its pre-stress term, pair blocks k n n^T - (f / Delta r)(1 - n n^T)
     (rattlers held fixed); the u-eps column is -F_i - sum_j k Delta r_ij n_ij
-    and the eps-eps corner sum_c (Delta r_c^2 - f_c Delta r_c) + 4 p L^2.
+    and the eps-eps corner sum_c (Delta r_c^2 - f_c Delta r_c) + d^2 p L^d (4 p L^2 for disks).
 
     The pair blocks are the u-u part of
     :func:`kernels.assembly.stiffness_triplets` with ``prestress=True``
@@ -803,25 +813,27 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
     Returns
     -------
     hessian : scipy.sparse.csc_matrix
-        Shape (2 N' - 1, 2 N' - 1), N' the number of non-rattlers.
+        Shape (d (N' - 1) + 1, d (N' - 1) + 1), N' the number of non-rattlers.
     rhs : ndarray
         The generalised forces (F_i of the unpinned non-rattlers, then
-        sum_c f_c Delta r_c - 2 p L^2): Newton's step solves hessian @ step = rhs.
+        sum_c f_c Delta r_c - d p L^d): Newton's step solves hessian @ step = rhs.
     mi : (N' - 1,) int64
         The particle of each pair of u rows.
     """
     n = radius.shape[0]
+    dim = dimension()
+    d = dim.d
     ci, cj, rij, dist, f = st.i, st.j, st.rij, st.distance, st.overlap
     free = np.flatnonzero(~st.rattler)
     index = np.full(n, -1, dtype=np.int64)
     index[free[1:]] = np.arange(free.shape[0] - 1)  # pin free[0]
-    ndof = 2 * (free.shape[0] - 1) + 1
+    ndof = dim.grounded_displacements(free.shape[0]) + 1
     ie = ndof - 1
     nvec = rij / dist[:, None]
-    # pair blocks k nn - (f/d)(1 - nn)
+    # pair blocks k nn - (f/r)(1 - nn), the same in every d
     g = f / dist
     blocks = (1.0 + g)[:, None, None] * nvec[:, :, None] * nvec[:, None, :] \
-        - g[:, None, None] * np.eye(2)[None]
+        - g[:, None, None] * np.eye(d)[None]
     rows, cols, vals = [], [], []
     a = index[ci]
     b = index[cj]
@@ -829,10 +841,10 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
         ok = (p >= 0) & (q >= 0)
         if not np.any(ok):
             continue
-        for s in range(2):
-            for t in range(2):
-                rows.append(2 * p[ok] + s)
-                cols.append(2 * q[ok] + t)
+        for s in range(d):
+            for t in range(d):
+                rows.append(dim.displacement_index(p[ok], s))
+                cols.append(dim.displacement_index(q[ok], t))
                 vals.append(sign * blocks[ok, s, t])
     # mixed u-eps: -F_i - sum_j k d_ij n_ij  (n_ij from i to j)
     force = st.net_force
@@ -842,8 +854,9 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
     np.add.at(mixed, cj, kd)
     mi = free[1:]
     nu = ndof - 1
-    area = box * box
-    kee = np.sum(dist * dist - f * dist) + 4.0 * p_target * area
+    # H = U + p L^d with L = L_ref e^eps: dH/deps = d p L^d - sum f r, d2H/deps2 = d^2 p L^d + ...
+    area = dim.volume_by_products(box)
+    kee = np.sum(dist * dist - f * dist) + d * d * p_target * area
     kue = mixed[mi].ravel()
     # bordered enthalpy Hessian [[Kuu, kue], [kue^T, kee]]; the fixed-box block
     # alone can be singular (packings that are rigid only thanks to the box),
@@ -857,7 +870,7 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
                          shape=(ndof, ndof))
     rhs = np.empty(ndof)
     rhs[:-1] = force[mi].ravel()
-    rhs[-1] = np.sum(f * dist) - 2.0 * p_target * area
+    rhs[-1] = np.sum(f * dist) - d * p_target * area
     return hess, rhs, mi
 
 
@@ -903,7 +916,7 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
         accepted = False
         for damp in (1.0, 0.5, 0.25, 0.125):
             new = position.copy()
-            new[mi] += damp * step[:-1].reshape(-1, 2)
+            new[mi] += damp * step[:-1].reshape(-1, position.shape[1])
             de = damp * step[-1]
             new_box = box * math.exp(de)
             new = _wrap(new * math.exp(de), new_box)
@@ -1174,18 +1187,19 @@ def _packing_record(state: JammingState, outcome: _Outcome, *, seed: int, p_targ
     n_prime = int(np.count_nonzero(~rattler))
     keep = st.backbone
     m = int(np.count_nonzero(keep))
-    if n_prime == 0 or m < DIM * n_prime - DIM + 1:
+    dim = dimension()
+    if n_prime == 0 or m < dim.isostatic_contacts(n_prime):
         raise UnjammedError(
             f"N={n}, p={p_target:g}, seed={seed}: the minimised state is not jammed "
             f"({n_prime} non-rattlers, {m} contacts < isostatic minimum "
-            f"{DIM * n_prime - DIM + 1})")
+            f"{dim.isostatic_contacts(n_prime)})")
     contacts = np.stack([st.i[keep], st.j[keep]], axis=1).astype(np.int64)
-    z = 2.0 * m / n_prime
+    z = dim.coordination(m, n_prime)
     meta = {
         **meta,
         "target_pressure": p_target,
         "z": z,
-        "delta_z": z - 2 * DIM,
+        "delta_z": dim.delta_z(z),
         "z_iso": z_isostatic(n_prime),
         "n_rattlers": int(n - n_prime),
         "n_contacts": m,
@@ -1197,7 +1211,7 @@ def _packing_record(state: JammingState, outcome: _Outcome, *, seed: int, p_targ
     radius = state.radius
     packing = Packing(
         position=outcome.position, radius=radius, box_length=float(box), pressure=st.pressure,
-        phi=float(np.pi * np.sum(radius ** 2) / box ** 2), contacts=contacts,
+        phi=dim.packing_fraction(radius, box), contacts=contacts,
         rattler=rattler, seed=seed, n_iterations=int(state.fire_steps),
         residual=float(st.residual), meta=meta)
     logger.info("packing N=%d p=%.3g: phi=%.6f z=%.4f rattlers=%d residual=%.2e, "

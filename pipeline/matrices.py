@@ -69,6 +69,15 @@ length :attr:`LinearSystem.n_condensed`.
 :func:`relative_displacement_operators` gives the per-contact relative
 displacements of eqn:V and the sliding of eqn:R as sparse maps of bordered
 vectors.
+
+Dimension
+---------
+The counts, the strain ``E`` and the contact frame come from
+:mod:`pipeline.dimension` (d = 2 here). What is still written for disks is
+the sliding of eqn:R: one rotation per particle whose contact point moves
+along the one tangent ``t`` (``-rho_i`` and ``-rho_j`` at ``theta_i``,
+``theta_j`` in the sliding vector), here, in :func:`relative_displacement_operators`
+and in the Numba kernels of :mod:`kernels.assembly`.
 """
 
 from __future__ import annotations
@@ -81,6 +90,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from pipeline.dimension import dimension, dimension_of
 from pipeline.errors import InputError, UnjammedError
 from pipeline.linalg import factorize
 from pipeline.packing import contact_geometry
@@ -106,9 +116,13 @@ _GEOMETRY_FIELDS = ("radius", "i", "j", "rij", "distance", "force", "box_length"
 NUMPY_ASSEMBLY_MAX_N = 4096
 
 
-def full_dof_count(n_particles: int) -> int:
-    """Number of DOFs of the full model, 3 N' + 1 (displacements, rotations, strain)."""
-    return 3 * int(n_particles) + 1
+def full_dof_count(n_particles: int, dim=None) -> int:
+    """Number of DOFs of the full model, 3 N' + 1 in d = 2 (displacements, rotations, strain).
+
+    ``dim`` is a :class:`pipeline.dimension.Dimension` (default: disks);
+    :meth:`~pipeline.dimension.Dimension.full_dof_count`.
+    """
+    return (dim or dimension()).full_dof_count(n_particles)
 
 
 def _check_geometry(geometry) -> None:
@@ -138,24 +152,24 @@ def _arrays(geometry):
     return (
         np.ascontiguousarray(geometry.i, dtype=np.int64),
         np.ascontiguousarray(geometry.j, dtype=np.int64),
-        np.ascontiguousarray(geometry.rij, dtype=np.float64).reshape(-1, 2),
+        np.ascontiguousarray(geometry.rij, dtype=np.float64).reshape(-1, dimension_of(geometry).d),
         np.ascontiguousarray(geometry.distance, dtype=np.float64),
     )
 
 
-def _contact_vectors(i, j, rij, dist, n):
-    """Index and entries of the normal and tangential contact vectors over (u_i, u_j, gamma), (M, 5) each.
+def _contact_vectors(i, j, rij, dist, n, dim):
+    """Index and entries of the normal and tangential contact vectors over (u_i, u_j, gamma), (M, 2d+1) each.
 
     The layout and arithmetic of ``kernels.assembly._contact_frame`` and
-    ``_fill_contact_vector``, vectorised over the contacts.
+    ``_fill_contact_vector``, vectorised over the contacts; the frame is
+    :meth:`pipeline.dimension.Dimension.contact_frame` (one tangent in d = 2).
     """
-    nx, ny = rij[:, 0] / dist, rij[:, 1] / dist
-    tx, ty = -ny, nx
-    e_par = 0.5 * dist * (nx * nx - ny * ny)
-    e_perp = -dist * nx * ny
-    idx = np.stack([2 * i, 2 * i + 1, 2 * j, 2 * j + 1, np.full_like(i, 3 * n)], axis=1)
-    normal = np.stack([-nx, -ny, nx, ny, e_par], axis=1)
-    tangent = np.stack([-tx, -ty, tx, ty, e_perp], axis=1)
+    nrm, (tng,), e_par, (e_perp,) = dim.contact_frame(rij, dist)
+    axes = range(dim.d)
+    idx = np.stack([dim.displacement_index(i, a) for a in axes] + [dim.displacement_index(j, a) for a in axes]
+                   + [np.full_like(i, dim.strain_index(n))], axis=1)
+    normal = np.stack([-nrm[:, a] for a in axes] + [nrm[:, a] for a in axes] + [e_par], axis=1)
+    tangent = np.stack([-tng[:, a] for a in axes] + [tng[:, a] for a in axes] + [e_perp], axis=1)
     return idx, normal, tangent
 
 
@@ -170,7 +184,7 @@ def _outer_triplets(idx, vec, coef):
 
 def stiffness_triplets_numpy(i, j, rij, distance, force, k, prestress, n_particles):
     """COO triplets of K = d2U/dQ2 (eqn:V) by numpy: the arguments and result of the kernel ``stiffness_triplets``."""
-    idx, normal, tangent = _contact_vectors(i, j, rij, distance, n_particles)
+    idx, normal, tangent = _contact_vectors(i, j, rij, distance, n_particles, dimension())
     parts = [_outer_triplets(idx, normal, np.full(i.size, float(k)))]
     if prestress:
         parts.append(_outer_triplets(idx, tangent, -force / distance))
@@ -179,11 +193,13 @@ def stiffness_triplets_numpy(i, j, rij, distance, force, k, prestress, n_particl
 
 def damping_triplets_numpy(i, j, rij, distance, radius, b_par, b_perp, n_particles):
     """COO triplets of B = d2R/dQdot2 (eqn:R) by numpy: the arguments and result of the kernel ``damping_triplets``."""
-    idx, normal, tangent = _contact_vectors(i, j, rij, distance, n_particles)
+    dim = dimension()
+    idx, normal, tangent = _contact_vectors(i, j, rij, distance, n_particles, dim)
     parts = [_outer_triplets(idx, normal, np.full(i.size, float(b_par)))]
     if b_perp > 0.0:
-        n = n_particles
-        widx = np.concatenate([idx, (2 * n + i)[:, None], (2 * n + j)[:, None]], axis=1)
+        # d = 2: one rotation per disk, whose contact point slides by -rho theta along t (eqn:R)
+        rot = dim.rotation_offset(n_particles)
+        widx = np.concatenate([idx, (rot + i)[:, None], (rot + j)[:, None]], axis=1)
         wvec = np.concatenate([tangent, -radius[i][:, None], -radius[j][:, None]], axis=1)
         parts.append(_outer_triplets(widx, wvec, np.full(i.size, float(b_perp))))
     return tuple(np.concatenate([p[c] for p in parts], axis=1).ravel() for c in range(3))
@@ -222,7 +238,7 @@ def stiffness_matrix(geometry, *, prestress: bool = False, k: float = 1.0) -> sp
     i, j, rij, dist = _arrays(geometry)
     force = np.ascontiguousarray(geometry.force, dtype=np.float64)
     rows, cols, vals = _triplet_functions(n)[0](i, j, rij, dist, force, float(k), bool(prestress), n)
-    size = full_dof_count(n)
+    size = full_dof_count(n, dimension_of(geometry))
     return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
 
 
@@ -250,7 +266,7 @@ def damping_matrix(geometry, *, beta: float, tau0: float = 1.0, k: float = 1.0) 
     radius = np.ascontiguousarray(geometry.radius, dtype=np.float64)
     b_par = float(k) * float(tau0)
     rows, cols, vals = _triplet_functions(n)[1](i, j, rij, dist, radius, b_par, beta * b_par, n)
-    size = full_dof_count(n)
+    size = full_dof_count(n, dimension_of(geometry))
     return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
 
 
@@ -365,9 +381,15 @@ class LinearSystem:
         return int(np.asarray(self.geometry.radius).shape[0])
 
     @property
+    def dim(self):
+        """The :class:`pipeline.dimension.Dimension` of the packing (d = 2)."""
+        return dimension_of(self.geometry)
+
+    @property
     def delta_z(self) -> float:
-        """Excess coordination Delta z = z - 4 over the non-rattlers (z = 2M/N', paper sec. II)."""
-        return 2.0 * int(np.asarray(self.geometry.i).size) / self.n_particles - 4.0
+        """Excess coordination Delta z = z - z_c over the non-rattlers (z = 2M/N', z_c = 2d = 4, paper sec. II)."""
+        dim = self.dim
+        return dim.delta_z(dim.coordination(int(np.asarray(self.geometry.i).size), self.n_particles))
 
     @property
     def n_interior(self) -> int:
@@ -429,7 +451,7 @@ class LinearSystem:
         q = np.asarray(q)
         if q.shape[0] != self.n_interior + 1:
             raise InputError(f"expected a bordered vector of length {self.n_interior + 1}, got {q.shape[0]}")
-        out = np.zeros((full_dof_count(self.n_particles),) + q.shape[1:], dtype=np.result_type(q, float))
+        out = np.zeros((full_dof_count(self.n_particles, self.dim),) + q.shape[1:], dtype=np.result_type(q, float))
         scale = self.dof_scale.reshape((-1,) + (1,) * (q.ndim - 1))
         out[self.dof_index] = scale * q
         return out
@@ -518,10 +540,11 @@ def linear_system(packing_or_geometry, *, beta: float, prestress: bool = False) 
     _check_geometry(geometry)
     n = int(np.asarray(geometry.radius).shape[0])
     m = int(np.asarray(geometry.i).shape[0])
-    if n < 2 or m < 2 * (n - 1):
+    dim = dimension_of(geometry)
+    if n < 2 or m < dim.rigid_contacts(n):
         raise UnjammedError(
             f"packing is not rigid: {n} non-rattlers with {m} contacts "
-            f"(at least {2 * max(n - 1, 1)} needed)"
+            f"(at least {dim.rigid_contacts(max(n, 2))} needed)"
         )
     radius = np.asarray(geometry.radius, dtype=float)
     if not np.all(radius > 0):
@@ -530,15 +553,17 @@ def linear_system(packing_or_geometry, *, beta: float, prestress: bool = False) 
     b_full = damping_matrix(geometry, beta=beta)
 
     grounded = 0
-    disp = np.arange(2, 2 * n, dtype=np.int64)
+    # particle 0 grounded: the displacements of particles 1 .. N'-1
+    disp = np.arange(dim.displacement_index(1, 0), dim.rotation_offset(n), dtype=np.int64)
     index = [disp]
     scale = [np.ones(disp.size)]
     n_rot = 0
     if beta > 0:
-        index.append(2 * n + np.arange(n, dtype=np.int64))
+        n_rot = dim.rotations * n
+        index.append(dim.rotation_offset(n) + np.arange(n_rot, dtype=np.int64))
+        # phi = sqrt(beta) rho theta (d = 2: one rotation per disk, so the radii in particle order)
         scale.append(1.0 / (np.sqrt(beta) * radius))
-        n_rot = n
-    index.append(np.array([3 * n], dtype=np.int64))
+    index.append(np.array([dim.strain_index(n)], dtype=np.int64))
     scale.append(np.ones(1))
     dof_index = np.concatenate(index)
     dof_scale = np.concatenate(scale)
@@ -571,10 +596,10 @@ def linear_system(packing_or_geometry, *, beta: float, prestress: bool = False) 
         damping_strain=b_s,
         stiffness_corner=k_c,
         damping_corner=b_c,
-        volume=float(geometry.box_length) ** 2,
+        volume=dim.volume(float(geometry.box_length)),
         dof_index=dof_index,
         dof_scale=dof_scale,
-        n_displacement=2 * n - 2,
+        n_displacement=dim.grounded_displacements(n),
         n_rotation=n_rot,
         grounded=grounded,
     )
@@ -727,13 +752,15 @@ def relative_displacement_operators(system: LinearSystem):
         Translation invariant, so grounding does not affect them.
     """
     g = system.geometry
+    dim = system.dim
     i = np.asarray(g.i, dtype=np.int64)
     j = np.asarray(g.j, dtype=np.int64)
-    rij = np.asarray(g.rij, dtype=float).reshape(-1, 2)
+    rij = np.asarray(g.rij, dtype=float).reshape(-1, dim.d)
     dist = np.asarray(g.distance, dtype=float)
     nrm = rij / dist[:, None]
+    # d = 2: the one tangent t = z x n (pipeline.dimension.Dimension.contact_frame)
     tng = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
-    erij = rij * np.array([0.5, -0.5])
+    erij = rij * dim.strain_diagonal  # E r_ij, E diagonal
     m = i.size
     shape = (m, system.n_interior + 1)
     triplets = []
@@ -741,11 +768,11 @@ def relative_displacement_operators(system: LinearSystem):
         rows, cols, vals = [], [], []
         for part, sign in ((j, 1.0), (i, -1.0)):
             free = part != system.grounded
-            # particle p >= 1 has its displacement at 2 (p - 1) + axis (particle 0 grounded)
+            # particle p >= 1 has its displacement at d (p - 1) + axis (particle 0 grounded)
             idx = np.where(part > system.grounded, part - 1, part)
-            for axis in (0, 1):
+            for axis in range(dim.d):
                 rows.append(np.flatnonzero(free))
-                cols.append(2 * idx[free] + axis)
+                cols.append(dim.displacement_index(idx[free], axis))
                 vals.append(sign * e[free, axis])
         rows.append(np.arange(m))
         cols.append(np.full(m, system.strain_index))
@@ -753,7 +780,7 @@ def relative_displacement_operators(system: LinearSystem):
         triplets.append((rows, cols, vals))
     rows, cols, vals = (list(t) for t in triplets[1])
     if system.n_rotation:
-        # rho_i theta_i = rho_i dof_scale q (see LinearSystem.to_full)
+        # rho_i theta_i = rho_i dof_scale q (see LinearSystem.to_full); d = 2: one rotation per disk
         radius = np.asarray(g.radius, dtype=float)
         for part in (i, j):
             col = system.n_displacement + part

@@ -20,6 +20,8 @@ backbone) is what the stiffness and damping matrices of eqn:KandB are built
 from (:func:`contact_geometry`). Its contact number z = 2 M / N' approaches
 the isostatic value z_c = 2 d = 4 at unjamming; at finite N' under periodic
 boundaries and p > 0 the bound is z_iso = 4 - 2 / N' (:func:`z_isostatic`).
+Every such count and rule (d = 2) is asked of :mod:`pipeline.dimension`;
+the numpy contact search below mirrors the 2D cell list of the kernels.
 
 The force residual of a configuration is ``max_i |F_i| / <f>`` over the
 non-rattlers (F_i the net contact force on particle i, <f> the mean force
@@ -48,11 +50,11 @@ import math
 
 import numpy as np
 
+from pipeline.dimension import dimension, dimension_of
 from pipeline.errors import InputError, PackingFileError, UnjammedError
 
 logger = logging.getLogger(__name__)
 
-DIM = 2
 #: Pressures p/k the model is used at (overlaps small against the disk size; module docstring).
 MODEL_PRESSURE_RANGE = (1e-9, 0.1)
 #: Largest force residual ``max_i |F_i| / <f>`` of a packing accepted for linear response.
@@ -299,10 +301,11 @@ def validate_geometry(position, radius, box_length, where: str | None = None):
         reject(box_message, f"box_length must be positive, got {box}")
     position = np.asarray(position)
     radius = np.asarray(radius)
-    shape_message = (f"positions must have shape (N, 2) matching N radii, got {position.shape} "
+    d = dimension().d
+    shape_message = (f"positions must have shape (N, {d}) matching N radii, got {position.shape} "
                      f"and {radius.shape}")
-    if position.ndim != 2 or position.shape[1] != DIM:
-        reject(shape_message, f"position must have shape (N, 2), got {position.shape}")
+    if position.ndim != 2 or position.shape[1] != d:
+        reject(shape_message, f"position must have shape (N, {d}), got {position.shape}")
     if radius.ndim != 1:
         reject(shape_message, f"radius must have shape (N,), got {radius.shape}")
     n = radius.shape[0]
@@ -423,11 +426,11 @@ def _contacts_numpy(x, radius, box):
 def _net_forces_numpy(n, ci, cj, rij, dist, radius):
     """``kernels.jamming.net_forces`` by numpy: the same sums in the same order (i, then j, per contact)."""
     f = radius[ci] + radius[cj] - dist
-    fx, fy = f * rij[:, 0] / dist, f * rij[:, 1] / dist
-    force = np.zeros((n, 2))
+    force = np.zeros((n, rij.shape[1]))
     idx = np.column_stack([ci, cj]).ravel()
-    np.add.at(force[:, 0], idx, np.column_stack([-fx, fx]).ravel())
-    np.add.at(force[:, 1], idx, np.column_stack([-fy, fy]).ravel())
+    for axis in range(rij.shape[1]):
+        fa = f * rij[:, axis] / dist
+        np.add.at(force[:, axis], idx, np.column_stack([-fa, fa]).ravel())
     return force
 
 
@@ -476,10 +479,11 @@ def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float) -
         k = int(np.argmin(dist))
         raise InputError(f"disks {int(ci[k])} and {int(cj[k])} sit at the same position "
                          f"(no contact normal): not a packing")
+    dim = dimension()
     force = net_forces(n, ci, cj, rij, dist, radius)
-    rattler = rattlers(n, ci, cj, DIM + 1)
+    rattler = rattlers(n, ci, cj, dim.rattler_threshold)
     f = radius[ci] + radius[cj] - dist
-    pressure = float(np.sum(f * dist) / (2.0 * box_length * box_length))
+    pressure = float(dim.virial_pressure(np.sum(f * dist), box_length))
     keep = ~(rattler[ci] | rattler[cj])
     if np.any(~rattler) and np.any(keep):
         fmean = float(np.mean(f[keep]))
@@ -494,7 +498,7 @@ def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float) -
 
 
 def z_isostatic(n_nonrattlers: int) -> float:
-    """Isostatic contact number of a jammed periodic packing at p > 0 in d = 2.
+    """Isostatic contact number of a jammed periodic packing at p > 0 in d = 2 (:mod:`pipeline.dimension`).
 
     Goodrich, Liu and Nagel, PRL 109, 095704 (2012): a jammed packing of N'
     non-rattlers under periodic boundaries at positive pressure needs at least
@@ -511,12 +515,10 @@ def z_isostatic(n_nonrattlers: int) -> float:
     -------
     float
     """
-    if n_nonrattlers <= 0:
-        return math.nan
-    return 2.0 * (DIM * n_nonrattlers - DIM + 1) / n_nonrattlers
+    return dimension().z_isostatic(n_nonrattlers)
 
 
-def remove_rattlers(contacts, n_particles: int, *, min_contacts: int = DIM + 1) -> np.ndarray:
+def remove_rattlers(contacts, n_particles: int, *, min_contacts: int | None = None) -> np.ndarray:
     """Iteratively flag rattlers: particles with fewer than d + 1 = 3 contacts.
 
     A particle with fewer than ``min_contacts`` contacts is removed together
@@ -530,12 +532,14 @@ def remove_rattlers(contacts, n_particles: int, *, min_contacts: int = DIM + 1) 
     n_particles : int
         N.
     min_contacts : int, optional
-        Default d + 1 = 3.
+        Default d + 1 = 3 (:attr:`pipeline.dimension.Dimension.rattler_threshold`).
 
     Returns
     -------
     rattler : (N,) bool array
     """
+    if min_contacts is None:
+        min_contacts = dimension().rattler_threshold
     c = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
     if c.size and (c.min() < 0 or c.max() >= n_particles):
         raise InputError(f"contact indices out of range 0..{n_particles - 1}")
@@ -570,14 +574,15 @@ def describe_packing(packing: Packing) -> dict:
     n_r = int(np.count_nonzero(st.rattler))
     n_prime = n - n_r
     m = int(np.count_nonzero(st.backbone))
-    z = 2.0 * m / n_prime if n_prime > 0 else 0.0
+    dim = dimension_of(packing)
+    z = dim.coordination(m, n_prime) if n_prime > 0 else 0.0
     return {
         "N": int(n),
         "rattlers": n_r,
-        "phi": float(np.pi * np.sum(radius ** 2) / box ** 2),
+        "phi": dim.packing_fraction(radius, box),
         "pressure": st.pressure,
         "z": z,
-        "delta_z": z - 2 * DIM,
+        "delta_z": dim.delta_z(z),
         "z_iso": z_isostatic(n_prime),
         "contacts": m,
         "residual": float(st.residual),

@@ -1,11 +1,11 @@
 r"""What counts as a contact: Delta z against the contact threshold, and the weakest contacts and gaps.
 
-Near jamming Delta z is a small difference of two large numbers (z and 4), so
+Near jamming Delta z is a small difference of two large numbers (z and z_c = 2d = 4), so
 it depends on how many weak contacts the packing has. The rule of the
 datasets is: a contact is an overlap delta_ij = rho_i + rho_j - r_ij > 0 in a
 packing whose force residual ``max_i |F_i| / <f>`` is below 1e-10
-(:func:`pipeline.jamming.make_packing`), rattlers (fewer than 3 contacts,
-removed iteratively) excluded. :func:`contact_threshold_sensitivity`
+(:func:`pipeline.jamming.make_packing`), rattlers (fewer than d + 1 = 3 contacts,
+removed iteratively) excluded (the counts of :mod:`pipeline.dimension`). :func:`contact_threshold_sensitivity`
 recounts the contacts of the same packings with the stricter rules
 
 * overlap ``delta > t <delta>`` for ``t`` in :data:`OVERLAP_THRESHOLDS`, and
@@ -37,8 +37,9 @@ import xarray as xr
 from scipy.spatial import cKDTree
 
 from pipeline.analysis.stats import Estimate
+from pipeline.dimension import dimension, dimension_of
 from pipeline.errors import AnalysisError
-from pipeline.packing import DIM, contact_state, remove_rattlers, validate_geometry
+from pipeline.packing import contact_state, remove_rattlers, validate_geometry
 
 logger = logging.getLogger(__name__)
 
@@ -56,7 +57,7 @@ SAMPLE_DIR = "packings_sample"
 
 
 def delta_z_at_threshold(i, j, strength, n, threshold):
-    """Delta z = z - 4 of the contacts whose ``strength`` exceeds ``threshold``, rattlers removed again.
+    """Delta z = z - z_c (z - 4) of the contacts whose ``strength`` exceeds ``threshold``, rattlers removed again.
 
     Parameters
     ----------
@@ -86,7 +87,8 @@ def delta_z_at_threshold(i, j, strength, n, threshold):
     n_prime = int(n - np.count_nonzero(rattler))
     if n_prime == 0:
         return float("nan"), 0
-    return 2.0 * np.count_nonzero(backbone) / n_prime - 2 * DIM, n_prime
+    dim = dimension()
+    return dim.delta_z(dim.coordination(np.count_nonzero(backbone), n_prime)), n_prime
 
 
 def _gaps(position, radius, box, factor=1.2):
@@ -217,7 +219,7 @@ def contact_threshold_sensitivity(packings, *, dataset=None, overlap_thresholds=
         if dataset is not None:
             first = packings[p][0]
             ref = dataset.sel(pressure=p, method="nearest").isel(packing=0)
-            phi = float(np.pi * np.sum(np.asarray(first.radius) ** 2) / first.box_length ** 2)
+            phi = dimension_of(first).packing_fraction(np.asarray(first.radius), first.box_length)
             matched[float(p)] = bool(abs(per_rule[0][0] - float(ref["delta_z"])) <= atol
                                      and abs(phi - float(ref["phi"])) <= atol)
     with np.errstate(invalid="ignore", divide="ignore"):

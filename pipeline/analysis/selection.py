@@ -19,8 +19,8 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.config import DELTA_Z_DEFINITIONS, PRESSURE_SUBSETS
+from pipeline.dimension import dimension
 from pipeline.errors import AnalysisError
-from pipeline.packing import z_isostatic
 
 __all__ = [
     "DISTANCES", "PRESSURE_SUBSETS", "distance_to_jamming", "has_beta", "packing_delta_z", "pressure_subset",
@@ -28,8 +28,8 @@ __all__ = [
 ]
 
 #: How the distance to jamming of a packing is measured: the excess coordination
-#: Delta z = z - 4 (as stored), Delta z = z - z_iso (z_iso = 4 - 2/N',
-#: :func:`pipeline.packing.z_isostatic`) (the config's
+#: Delta z = z - 4 (as stored; z - z_c, z_c = 2d), Delta z = z - z_iso (z_iso = 4 - 2/N',
+#: :meth:`pipeline.dimension.Dimension.z_isostatic`) (the config's
 #: :data:`pipeline.names.DELTA_Z_DEFINITIONS`), or the square root of the pressure
 #: (the paper's Delta z ~ (p/k)^(1/2)). The pressure subsets of the fit variants are
 #: :data:`pipeline.names.PRESSURE_SUBSETS`: all pressures, or dropping the highest
@@ -105,7 +105,7 @@ def packing_delta_z(ds):
 def distance_to_jamming(ds, definition="z-4"):
     """Per-packing distance to jamming, float array (pressure, packing), as :data:`DISTANCES` defines it.
 
-    ``"z-4"`` is the stored ``delta_z``; ``"z-z_iso"`` adds ``4 - z_iso = 2/N'``
+    ``"z-4"`` is the stored ``delta_z``; ``"z-z_iso"`` adds ``z_c - z_iso = 2/N'`` (d = 2)
     with ``N'`` the ``n_particles`` coordinate (non-rattlers); ``"sqrt_p"`` is
     ``(p/k)^(1/2)`` of the ``pressure`` coordinate, wherever ``delta_z`` is
     finite. ``dos.nc`` has only the ensemble mean ``delta_z`` over pressure
@@ -133,7 +133,8 @@ def distance_to_jamming(ds, definition="z-4"):
     if "n_particles" not in ds.coords and "n_particles" not in ds.variables:
         raise AnalysisError("Delta z = z - z_iso needs the n_particles coordinate (non-rattlers per packing)")
     n = np.asarray(ds["n_particles"].values, float)
-    return dz + (4.0 - np.vectorize(z_isostatic, otypes=[float])(n))
+    dim = dimension()  # the datasets are of disks (issue 26 records d in them)
+    return dz + (dim.z_c - np.vectorize(dim.z_isostatic, otypes=[float])(n))
 
 
 def pressure_subset(pressures, name="all"):
