@@ -49,12 +49,39 @@ Backends
     CHOLMOD through scikit-sparse (``pip install scikit-sparse`` after
     ``apt-get install libsuitesparse-dev``; an optional extra, never
     required).
+``qdldl``
+    QDLDL (``pip install qdldl``; Apache-2.0, the bundled AMD BSD-3): a
+    scalar (not supernodal, no BLAS) LDL^T without pivoting in an AMD order,
+    permissive and wheel-only.  Mathematically the factorisation ``superlu``
+    makes here (symmetric order, diagonal pivots, ``D`` read for the
+    inertia), real matrices only, one right-hand side per library call.
+    QDLDL is written for quasi-definite matrices ``[[H, A^T], [A, -G]]``
+    (H, G positive definite), which have an LDL^T in every symmetric order;
+    the positive definite ``K + sigma B`` of ``krylov`` is one (G empty), and
+    for it the elimination is as stable as Cholesky's.  Never chosen by
+    ``auto`` (not in :data:`PREFERENCE`):
+    ``benchmarks/backend_benchmark.py`` (``results/benchmarks/backends.json``,
+    timed under load) finds the same inertia counts as PARDISO and SuperLU and
+    backward errors at round-off (~1e-15, 2-4x SuperLU's), but a numeric
+    factor 1.8x (N = 4096) to 2.3x (N = 16384) slower than ``superlu``'s and
+    10-17x slower than PARDISO's.  Its Python wrapper recomputes the AMD order for every
+    numeric factor (its ``update`` skips QDLDL's zero-pivot check and trusts
+    the pattern blindly, so it is not used).  A zero pivot, or a factor whose
+    probe solve has a normwise backward error above ``1e-8`` (a tiny pivot
+    that overflowed or grew the elimination), hands the matrix to ``superlu``
+    (logged, ``fallback_reason``).
 
 Symmetric indefinite matrices (``indefinite=True``: the ``K - sigma B``
 of spectrum slicing, :mod:`pipeline.dos`) are factorised by ``pardiso`` as
-real symmetric indefinite (mtype -2, Bunch-Kaufman pivots) or by
-``superlu``; :meth:`Factorization.inertia` gives their inertia (Sylvester's
-law), from PARDISO's report or from SuperLU's pivots.
+real symmetric indefinite (mtype -2, Bunch-Kaufman pivots), by ``superlu``
+or by ``qdldl``; :meth:`Factorization.inertia` gives their inertia
+(Sylvester's law), from PARDISO's report or from the pivots of SuperLU or
+QDLDL.  K - sigma B is not quasi-definite: its rotational block
+``-sigma B_phi,phi`` is negative definite, but its translational block
+``K_uu - sigma B_uu`` is indefinite for every sigma inside the spectrum
+(above the slowest eigenrate at the latest), so QDLDL's guarantee does not hold for it and, as for
+``superlu``, a count is only as good as the certification that spectrum
+slicing makes of it (pivot sizes, probe residuals).
 
 ``backend="auto"`` (the default, see :data:`PREFERENCE`) takes the first
 installed backend of the preference list for a real matrix of at least
@@ -90,6 +117,7 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "BACKENDS",
     "PREFERENCE",
+    "BY_NAME_ONLY",
     "SMALL_BELOW",
     "ORDERINGS",
     "Analysis",
@@ -108,12 +136,16 @@ __all__ = [
 ]
 
 #: Factorisation backends, with the module each needs (``superlu``: scipy, always there).
-BACKENDS = {"cholmod": "sksparse.cholmod", "pardiso": "pypardiso", "cvxopt": "cvxopt.cholmod", "superlu": "scipy"}
+BACKENDS = {"cholmod": "sksparse.cholmod", "pardiso": "pypardiso", "cvxopt": "cvxopt.cholmod", "superlu": "scipy",
+            "qdldl": "qdldl"}
 #: Order in which ``backend="auto"`` tries the backends for a real matrix, fastest first
 #: (``benchmarks/scale_benchmark.py``, ``results/benchmarks/scale.json``: at N = 16384 one numeric
 #: factorisation of K + sigma B takes ~0.08 s with PARDISO, ~0.12 s with cvxopt's CHOLMOD, 0.2-0.5 s
 #: with Debian's CHOLMOD (OpenBLAS or netlib BLAS) and ~0.3 s with the postordered SuperLU).
 PREFERENCE = ("pardiso", "cvxopt", "cholmod", "superlu")
+#: Backends used only when asked for by name (:func:`use_backend`, ``backend=``), never by ``auto``:
+#: ``qdldl`` is as accurate as ``superlu`` and ~2x slower from N = 4096 on (``results/benchmarks/backends.json``).
+BY_NAME_ONLY = ("qdldl",)
 #: Unknowns below which ``backend="auto"`` uses ``superlu`` without importing any optional backend
 SMALL_BELOW = 2000
 #: Fill-reducing orders of the ``superlu`` backend (``auto`` = ``MMD_AT_PLUS_A``), each
@@ -148,14 +180,16 @@ def _module(name):
 
 
 def available_backends() -> tuple:
-    """The installed backends, in the order of :data:`PREFERENCE`.
+    """The installed backends, in the order of :data:`PREFERENCE`, then those of :data:`BY_NAME_ONLY`.
+
+    The first is what ``auto`` takes for a large real matrix.
 
     Examples
     --------
     >>> "superlu" in available_backends()
     True
     """
-    return tuple(name for name in PREFERENCE if _module(name) is not None)
+    return tuple(name for name in (*PREFERENCE, *BY_NAME_ONLY) if _module(name) is not None)
 
 
 def _check_backend(name):
@@ -196,6 +230,7 @@ def _resolve(backend, complex_matrix, n, indefinite=False):
     ``auto`` takes ``superlu`` below :data:`SMALL_BELOW` unknowns (milliseconds for every backend:
     no optional library is imported), else the first backend of :data:`PREFERENCE` that imports
     (the later ones are not probed); for an ``indefinite`` matrix ``pardiso`` or ``superlu``.
+    ``qdldl`` is taken only by name, for definite and indefinite matrices alike (an LDL^T).
     """
     backend = _check_backend(backend)
     if backend == "auto":
@@ -257,7 +292,8 @@ class Factorization:
     positive_definite : bool or None
         Whether the (real symmetric) matrix is positive definite: True for a
         Cholesky factorisation, the sign of the pivots for ``superlu`` (LU
-        without pivoting: ``diag(U)`` is the D of ``L D L^T``), None if complex.
+        without pivoting: ``diag(U)`` is the D of ``L D L^T``) and ``qdldl``
+        (its D), None if complex.
     """
 
     def __init__(self, analysis, numeric, dtype, fallback_reason=""):
@@ -274,6 +310,8 @@ class Factorization:
         """Whether the matrix is positive definite (class docstring)."""
         if self.dtype.kind == "c":
             return None
+        if self.backend == "qdldl":
+            return bool(np.all(self._factor.pivots() > 0))
         if self.backend != "superlu":
             return True
         return bool(np.all(self._factor.lu.U.diagonal() > 0))
@@ -288,7 +326,10 @@ class Factorization:
         SuperLU kept the diagonal pivots: it swaps rows (with
         ``diag_pivot_thresh = 0``) only where a pivot is exactly zero, and then
         the row order differs from the column order; this raises
-        :class:`~pipeline.errors.SolverError`.  A Cholesky backend factorises
+        :class:`~pipeline.errors.SolverError`.  ``qdldl`` factorises ``P^T A P
+        = L D L^T`` without pivoting in an AMD order, the same congruence: its D
+        gives the inertia (an exactly zero pivot never reaches here, the matrix
+        went to ``superlu``).  A Cholesky backend factorises
         positive definite matrices only (an indefinite one falls back to
         ``superlu``, :meth:`Analysis.factorize`), so its inertia is ``(0, 0, n)``.
         ``pardiso`` of an ``indefinite`` analysis reports the inertia of its
@@ -302,8 +343,8 @@ class Factorization:
             A ``superlu`` pivot ``d_j`` with ``|d_j| <= rtol * max_k |A_jk|`` (the
             largest entry of its row of A) counts as zero (default 0: only exact
             zeros).  A tiny pivot means A is nearly singular or the elimination
-            without pivoting grew: its sign is not to be trusted.  Unused by
-            ``pardiso``.
+            without pivoting grew: its sign is not to be trusted.  The same for
+            a ``qdldl`` pivot; unused by ``pardiso``.
 
         Returns
         -------
@@ -314,7 +355,8 @@ class Factorization:
         InputError
             Complex matrix (inertia is defined for real symmetric ones here).
         SolverError
-            SuperLU swapped rows (an exactly zero pivot); PARDISO perturbed pivots.
+            SuperLU swapped rows (an exactly zero pivot); PARDISO perturbed pivots;
+            a QDLDL pivot is not finite.
 
         Examples
         --------
@@ -326,7 +368,7 @@ class Factorization:
         if self.dtype.kind == "c":
             raise InputError("inertia is defined here for real symmetric matrices; the factorised matrix is complex")
         n = self.shape[0]
-        if self.backend == "superlu" or isinstance(self._factor, _PardisoFactor) and self._factor.inertia:
+        if self.backend in ("superlu", "qdldl") or isinstance(self._factor, _PardisoFactor) and self._factor.inertia:
             return self._factor.inertia_of(rtol, self.analysis.what)
         return 0, 0, n
 
@@ -418,6 +460,9 @@ class Analysis:
         What the matrix is, for error messages.
     """
 
+    #: what a failed numeric factorisation (``_numeric`` returned a str) says of the matrix
+    FAILED = "is not positive definite"
+
     def __init__(self, backend, ordering, shape, what, reason):
         self.backend = backend
         self.ordering = ordering
@@ -437,8 +482,8 @@ class Analysis:
         if np.iscomplexobj(a.data) and self.backend != "superlu":
             raise InputError(f"the {self.backend} backend factorises real matrices only ({self.what} is complex)")
         numeric = self._numeric(a)  # a str: a Cholesky backend found the matrix not positive definite
-        if isinstance(numeric, str):
-            why = f"{self.backend}: {self.what} is not positive definite ({numeric})"
+        if isinstance(numeric, str):  # (or QDLDL met a zero pivot)
+            why = f"{self.backend}: {self.what} {self.FAILED} ({numeric})"
             logger.info("%s; factorising it with superlu (LU without pivoting) instead", why)
             lu = analyze(a, self.what, backend="superlu", reason=self.reason).factorize(a)
             lu.fallback_reason = why
@@ -471,7 +516,7 @@ def analyze(matrix, what: str, *, backend: str = "auto", ordering: str = "auto",
         whether it is complex) matters.
     what : str
         What the matrix is, for the error messages (``"K_uu"``, ...).
-    backend : {"auto", "cholmod", "pardiso", "cvxopt", "superlu"}, optional
+    backend : {"auto", "cholmod", "pardiso", "cvxopt", "superlu", "qdldl"}, optional
         ``auto``: :func:`default_backend`, i.e. the first installed backend of
         :data:`PREFERENCE` for a real matrix, ``superlu`` for a complex one.
         A backend that is not installed is replaced by ``superlu`` (logged).
@@ -484,9 +529,9 @@ def analyze(matrix, what: str, *, backend: str = "auto", ordering: str = "auto",
         The real symmetric matrices may be indefinite (e.g. ``K - sigma B``
         of spectrum slicing, :mod:`pipeline.dos`): ``pardiso`` then factorises
         them as real symmetric indefinite (mtype -2: Bunch-Kaufman pivoting
-        inside the supernodes, the inertia reported), ``superlu`` as always
-        (LU without pivoting, the inertia from the pivots), and the Cholesky
-        backends, which cannot, are replaced by ``superlu``.
+        inside the supernodes, the inertia reported), ``superlu`` and ``qdldl``
+        as always (LDL^T without pivoting, the inertia from the pivots), and the
+        Cholesky backends, which cannot, are replaced by ``superlu``.
 
     Returns
     -------
@@ -501,7 +546,7 @@ def analyze(matrix, what: str, *, backend: str = "auto", ordering: str = "auto",
         raise InputError(f"unknown ordering {ordering!r}; choose one of {', '.join(ORDERINGS)}")
     a = _csc(matrix)
     name = _resolve(backend, np.iscomplexobj(a.data), a.shape[0], indefinite)
-    cls = {"superlu": _SuperLU, "cvxopt": _Cvxopt, "pardiso": _Pardiso, "cholmod": _Cholmod}[name]
+    cls = {"superlu": _SuperLU, "cvxopt": _Cvxopt, "pardiso": _Pardiso, "cholmod": _Cholmod, "qdldl": _Qdldl}[name]
     if indefinite and name == "pardiso":
         cls = _PardisoIndefinite
     return cls(a, what, reason, ordering)
@@ -948,3 +993,90 @@ class _Cholmod(Analysis):
 
     def solve(self, f, b):
         return np.asarray(f.solve_A(b)).reshape(b.shape)
+
+
+# ----------------------------------------------------------------------------------------------
+# qdldl (QDLDL of the OSQP project: LDL^T without pivoting, AMD order)
+
+
+class _Qdldl(Analysis):
+    """QDLDL's LDL^T without pivoting in its AMD order, one ``qdldl.Solver`` per numeric factor.
+
+    The wrapper computes the AMD order, the elimination tree and the numeric
+    factor in one call, and offers no way to reuse the first two safely:
+    ``Solver.update`` ignores QDLDL's status (a zero pivot goes unreported)
+    and takes the new values in the order of the old pattern without checking
+    it (another pattern gives NaN or a wrong factor, silently).  So every
+    factor is a new ``Solver``; the AMD order is O(nnz), a small part of it.
+    """
+
+    FAILED = "cannot be factorised by LDL^T without pivoting (singular, or the elimination broke down or grew)"
+    #: largest normwise backward error of the probe solve that a factor must pass
+    BACKWARD_TOL = 1e-8
+
+    def __init__(self, a, what, reason, ordering):
+        super().__init__("qdldl", "AMD", a.shape, what, reason)
+        self.qdldl = _module("qdldl")
+        # the probe right-hand side of every factor of this pattern (fixed: the same matrix, the same verdict)
+        self.probe = np.random.default_rng(0).standard_normal(a.shape[0])
+
+    def _numeric(self, a):
+        up = sp.triu(a, format="csc")
+        up.sort_indices()
+        # QDLDL's elimination tree needs every diagonal entry stored (the last of its upper-triangular column):
+        # a structurally zero diagonal entry is refused there as "not upper triangular"; here a zero pivot
+        last = np.maximum(up.indptr[1:] - 1, 0)
+        if not np.all((np.diff(up.indptr) > 0) & (up.indices[last] == np.arange(a.shape[0]))):
+            return "a diagonal entry is structurally zero"
+        try:
+            solver = self.qdldl.Solver(up, upper=True)
+        except (RuntimeError, ValueError) as exc:  # "not quasi-definite": QDLDL met an exactly zero pivot
+            return str(exc)
+        # QDLDL reports exactly zero pivots only: a tiny one gives an overflowed (inf) or grown factor without a
+        # word.  One probe solve measures the normwise backward error ||r - A x|| / (||A|| ||x|| + ||r||) (inf
+        # norms), ~1e-16 for a stable elimination however ill-conditioned A is; ~2% of a factorisation's cost.
+        x = solver.solve(self.probe)
+        norm_a = float(abs(a).sum(axis=0).max())
+        err = float(np.abs(self.probe - a @ x).max() / (norm_a * np.abs(x).max() + np.abs(self.probe).max()))
+        if not err <= self.BACKWARD_TOL:  # also NaN: a non-finite factor
+            return f"backward error {err:.1e} of a probe solve"
+        return _QdldlFactor(solver, a)
+
+    def solve(self, f, b):
+        # the wrapper solves one right-hand side per call (qdldl-python issue 11, open since 2020)
+        out = np.empty(b.shape, dtype=float)
+        for j in range(b.shape[1]):
+            out[:, j] = f.solver.solve(np.ascontiguousarray(b[:, j]))
+        return out
+
+
+class _QdldlFactor:
+    """A ``qdldl.Solver`` and the factorised matrix (for the row scale of :meth:`Factorization.inertia`)."""
+
+    def __init__(self, solver, a):
+        self.solver = solver
+        self.a = a
+        self._pivots = None
+        self._perm = None
+
+    def pivots(self):
+        """D of ``P^T A P = L D L^T``, in factor order (copied out of the wrapper once, with L)."""
+        if self._pivots is None:
+            _, d, p = self.solver.factors()  # A = P (I + L) D (I + L)^T P^T with P[p[k], k] = 1
+            self._pivots, self._perm = np.asarray(d, dtype=float), np.asarray(p, dtype=np.int64)
+        return self._pivots
+
+    def inertia_of(self, rtol, what):
+        d = self.pivots()
+        if not np.all(np.isfinite(d)):
+            raise SolverError(f"inertia of {what}: QDLDL produced non-finite pivots (the elimination without "
+                              "pivoting overflowed: the matrix is singular or nearly so)")
+        if rtol:
+            # pivot k eliminates row perm[k] of A; its scale is the largest |entry| of that row (A symmetric)
+            scale = np.asarray(abs(self.a).max(axis=0).toarray()).ravel()[self._perm]
+            zero = np.abs(d) <= rtol * scale
+        else:
+            zero = d == 0
+        neg = int(np.count_nonzero((d < 0) & ~zero))
+        n_zero = int(np.count_nonzero(zero))
+        return neg, n_zero, int(d.size) - neg - n_zero

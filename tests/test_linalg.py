@@ -17,6 +17,8 @@ from pipeline.modes_methods import shift_invert
 from pipeline.response import high_frequency_limits, quasistatic_limits
 from pipeline.response_methods import direct, krylov
 
+needs_qdldl = pytest.mark.skipif("qdldl" not in available_backends(), reason="qdldl is not installed")
+
 
 @pytest.fixture(scope="module")
 def system():
@@ -109,7 +111,7 @@ def test_postorder_is_a_postorder_of_the_elimination_tree():
     assert all(rank[j] < rank[parent[j]] for j in range(40) if parent[j] >= 0)  # children first
 
 
-@pytest.mark.parametrize("backend", [b for b in INSTALLED if b != "superlu"])
+@pytest.mark.parametrize("backend", [b for b in INSTALLED if b not in ("superlu", "qdldl")])
 def test_indefinite_matrix_falls_back_to_superlu(backend):
     a = sp.csc_matrix(np.array([[2.0, 1.0, 0.0], [1.0, -3.0, 1.0], [0.0, 1.0, 2.0]]))
     f = factorize(a, "an indefinite matrix", backend=backend)
@@ -120,11 +122,12 @@ def test_indefinite_matrix_falls_back_to_superlu(backend):
 
 def test_missing_backend_falls_back_without_error(system, monkeypatch):
     a = (system.stiffness + system.damping).tocsc()
-    for name in ("cholmod", "pardiso", "cvxopt"):  # the import of every optional backend fails
+    optional = [name for name in pipeline.linalg.BACKENDS if name != "superlu"]
+    for name in optional:  # the import of every optional backend fails
         monkeypatch.setitem(pipeline.linalg.BACKENDS, name, f"jamrheo_missing_{name}")
     assert available_backends() == ("superlu",)
     monkeypatch.setattr(pipeline.linalg, "SMALL_BELOW", 10)
-    for backend in ("auto", "cholmod", "pardiso", "cvxopt"):
+    for backend in ("auto", *optional):
         f = factorize(a, "K + B", backend=backend)
         assert f.backend == "superlu"
         rhs = np.ones(a.shape[0])
@@ -225,3 +228,125 @@ def test_python_elimination_tree_and_postorder_are_the_kernels(packing_factory):
         np.testing.assert_array_equal(pl._elimination_tree_python(*args), parent)
         np.testing.assert_array_equal(pl._postorder_python(parent), postorder(parent))
         assert (parent == -1).sum() >= 1 and a.shape[0] <= pl.PYTHON_ORDERING_MAX_N
+
+
+# ----------------------------------------------------------------------------------------------
+# qdldl: LDL^T without pivoting (AMD order), by name only
+
+
+@pytest.fixture(scope="module")
+def jammed(packing_factory):
+    """The bordered interior K and B of a small jammed packing (the matrices of krylov and of slicing)."""
+    system = linear_system(packing_factory(128, 1e-3, seed=1), beta=1.0)
+    return system, system.stiffness.tocsc(), system.damping.tocsc()
+
+
+def _probe_residual(a, f, rng, k=2):
+    b = rng.standard_normal((a.shape[0], k))
+    x = f.solve(b)
+    return float(np.max(np.linalg.norm(a @ x - b, axis=0) / np.linalg.norm(b, axis=0)))
+
+
+@needs_qdldl
+def test_qdldl_solves_of_k_plus_sigma_b_agree_with_superlu_to_round_off(jammed):
+    system, k, b = jammed
+    rng = np.random.default_rng(7)
+    rhs = rng.standard_normal((k.shape[0], 3))
+    analysis = None
+    for sigma in (1e-6, 1e-3, 1.0, 1e2):
+        a = (k + sigma * b).tocsc()
+        f = factorize(a, "K + sigma B", backend="qdldl", analysis=analysis)
+        analysis = f.analysis
+        assert f.backend == "qdldl" and f.fallback_reason == "" and f.ordering == "AMD"
+        assert f.positive_definite and f.inertia() == (0, 0, a.shape[0])
+        x, ref = f.solve(rhs), factorize(a, "K + sigma B", backend="superlu").solve(rhs)
+        assert _residual(a, x, rhs) < 1e-12
+        np.testing.assert_allclose(x, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+
+
+@needs_qdldl
+def test_qdldl_refuses_complex_matrices_and_auto_never_takes_it(jammed, monkeypatch):
+    system, k, b = jammed
+    a = (k + 1j * 0.3 * b).tocsc()
+    lu = factorize(a, "K + i omega B", backend="qdldl")  # complex: resolved to superlu before any QDLDL call
+    assert lu.backend == "superlu" and lu.dtype.kind == "c"
+    rhs = np.ones(a.shape[0]) * (1 + 1j)
+    assert _residual(a, lu.solve(rhs), rhs) < 1e-12
+    real = factorize((k + 0.3 * b).tocsc(), "K + sigma B", backend="qdldl")
+    with pytest.raises(InputError, match="qdldl backend factorises real matrices only"):
+        real.analysis.factorize(a)
+    monkeypatch.setattr(pipeline.linalg, "SMALL_BELOW", 10)
+    assert "qdldl" in pipeline.linalg.BY_NAME_ONLY and "qdldl" not in pipeline.linalg.PREFERENCE
+    assert factorize((k + 0.3 * b).tocsc(), "K + sigma B").backend != "qdldl"
+    assert factorize((k - 0.3 * b).tocsc(), "K - sigma B", indefinite=True).backend != "qdldl"
+    with use_backend("qdldl"):
+        assert factorize((k + 0.3 * b).tocsc(), "K + sigma B").backend == "qdldl"
+
+
+@needs_qdldl
+def test_qdldl_zero_tiny_and_overflowed_pivots_go_to_superlu():
+    # an exactly zero pivot in any order (singular), and a zero diagonal that needs a row swap
+    for m in ([[1.0, 1.0], [1.0, 1.0]], [[0.0, 1.0], [1.0, 0.0]]):
+        a = sp.csc_matrix(np.array(m))
+        try:
+            f = factorize(a, "a matrix", backend="qdldl")
+        except SolverError as exc:  # superlu: singular
+            assert "sparse LU" in str(exc)
+        else:  # superlu pivoted: right solve, no inertia (a row swap)
+            assert f.backend == "superlu" and "structurally zero" in f.fallback_reason
+            np.testing.assert_allclose(a @ f.solve([1.0, 2.0]), [1.0, 2.0], rtol=1e-14)
+            with pytest.raises(SolverError, match="swapped"):
+                f.inertia()
+    # a tiny pivot that overflows the next one (1 / 5e-324 = inf): QDLDL says nothing, its probe solve does
+    a = sp.csc_matrix(np.array([[5e-324, 1.0, 0.0], [1.0, 1.0, 1.0], [0.0, 1.0, 3.0]]))
+    f = factorize(a, "an overflowing elimination", backend="qdldl")
+    assert f.backend == "superlu" and "backward error" in f.fallback_reason
+    # growth from a small pivot: 1e-14, then 1 - 1e14 (backward error ~1e-4, 1e-16 with pivoting)
+    a = sp.csc_matrix(np.array([[1e-14, 1.0, 0.0], [1.0, 1.0, 1.0], [0.0, 1.0, 3.0]]))
+    f = factorize(a, "a grown elimination", backend="qdldl")
+    assert f.backend == "superlu" and "cannot be factorised by LDL^T" in f.fallback_reason
+    assert "backward error" in f.fallback_reason
+
+
+def _pencil_counts(k, b, sigma, backend):
+    """neg(K - sigma B) on the interior block, from ``backend``'s LDL^T (pivots below 1e-12 of their row refused)."""
+    from pipeline.dos_methods import PIVOT_RTOL
+
+    a = (k - sigma * b).tocsc()
+    f = factorize(a, "K - sigma B", backend=backend, indefinite=True)
+    assert f.backend == backend, f.fallback_reason
+    neg, zero, pos = f.inertia(rtol=PIVOT_RTOL)
+    return (neg, zero, pos), _probe_residual(a, f, np.random.default_rng(3))
+
+
+@needs_qdldl
+def test_qdldl_inertia_of_k_minus_sigma_b_equals_superlu_pardiso_and_dense(jammed):
+    """Sylvester's counts of the indefinite pencil: QDLDL's pivots against SuperLU's, PARDISO's, eigvalsh."""
+    _, k, b = jammed
+    backends = [name for name in ("superlu", "pardiso") if name in INSTALLED]
+    for sigma in (1e-4, 3e-3, 0.05, 0.7, 3.0, 20.0):
+        m = (k - sigma * b).toarray()
+        exact = int(np.count_nonzero(np.linalg.eigvalsh(m) < 0))
+        counts, residual = _pencil_counts(k, b, sigma, "qdldl")
+        assert counts[1] == 0 and counts[0] == exact, (sigma, counts, exact)
+        assert residual < 1e-9, (sigma, residual)  # the probes of a certified count: M x = b to round-off
+        for other in backends:
+            assert _pencil_counts(k, b, sigma, other)[0] == counts, (sigma, other)
+
+
+@needs_qdldl
+def test_slicing_with_qdldl_counts_the_dense_histogram(jammed):
+    """Spectrum slicing with QDLDL (by name, through use_backend) certifies the same counts as dense and SuperLU."""
+    from pipeline.dos import dos_counts, dos_edges
+
+    system = jammed[0]
+    # no edge at 1: the model's degenerate rate s = 1/tau0 (pipeline.dos), split by rounding in the dense count
+    edges = dos_edges(3e-6, 3e1, 7)
+    dense = dos_counts(system, edges, method="dense")
+    ref = dos_counts(system, edges, method="slicing", backend="superlu")
+    with use_backend("qdldl"):
+        res = dos_counts(system, edges, method="slicing", backend="auto")
+    assert res.info["backend"] == "qdldl"
+    np.testing.assert_array_equal(res.count, dense.count)
+    np.testing.assert_array_equal(res.count, ref.count)
+    assert res.info["worst_probe_residual"] < 1e-9
