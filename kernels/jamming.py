@@ -950,6 +950,8 @@ def fire_minimize(
 
     Serial; :func:`fire_minimize_parallel` is the same minimisation in parallel.
 
+    Over 150 lines (issue 21's exception): a Numba kernel whose length is its FIRE loop.
+
     Parameters
     ----------
     y : (N, 2) float64

@@ -565,7 +565,14 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action=_VersionAction,
                         help="print the version and whether it is a release or a development build, and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="SUBCOMMAND", parser_class=_Parser)
+    _add_packing_commands(sub)
+    _add_solver_commands(sub)
+    _add_study_commands(sub)
+    return parser
 
+
+def _add_packing_commands(sub) -> None:
+    """The subcommands of one packing file: pack (make it), info (its contacts and pressure), convert."""
     p = sub.add_parser("pack", help="make one jammed packing at a target pressure",
                        description="Make one jammed packing of N disks at a target pressure "
                                    "(FIRE energy minimisation; rattlers identified and recorded).")
@@ -598,6 +605,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help=f"output file: {_FORMATS}; not the input")
     p.set_defaults(func=_cmd_convert)
 
+
+def _add_solver_commands(sub) -> None:
+    """The subcommands that solve one packing: response (G*, eq. osc_eom), modes and dos (eq. geneigprob)."""
     p = sub.add_parser("response", help="complex shear modulus G*(omega) of one packing",
                        description="Solve (K + i omega B) Q = sigma (paper eq. osc_eom) on a log grid of "
                                    "frequencies and write G'(omega), G''(omega) and residuals to netCDF.")
@@ -659,6 +669,9 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output netCDF file (not the input)")
     p.set_defaults(func=_cmd_dos)
 
+
+def _add_study_commands(sub) -> None:
+    """The subcommands of a study config: run, report, merge, status."""
     p = sub.add_parser("run", help="run (or resume) a study from a TOML config",
                        description="Make the study's packings, compute response and modes for every "
                                    "requested beta and omega, and merge them into results/<study>/"
@@ -704,8 +717,6 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("config", nargs="?", default=None, help="study config (default: configs/quick.toml)")
     p.add_argument("--results", default="results", help="results root directory (default results/)")
     p.set_defaults(func=_cmd_status)
-
-    return parser
 
 
 def _configure_logging(verbosity: int) -> None:

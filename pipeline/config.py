@@ -402,14 +402,33 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
             raise ConfigError(
                 f"config {path}: unknown table [{name}] (allowed: {', '.join(sorted(_TABLES))})"
             )
+    # the tables in the order their checks depend on each other: a config's first error is the one raised
+    name, description = _parse_study(c, data)
+    ensemble, sizes, fewest = _parse_ensemble(c, data)
+    response = _parse_response(c, data, sizes)
+    modes = _parse_modes(c, data)
+    dos = _parse_dos(c, data)
+    beta_sweep = _parse_beta_sweep(c, data, ensemble, fewest) if "beta_sweep" in data else None
+    analyses, too_big = _parse_analyses(c, data, sizes, modes)
+    nonaffinity = _parse_nonaffinity(c, data, modes, fewest, too_big) if "nonaffinity" in data else None
+    critical = _parse_critical(c, data, analyses) if "critical" in data else None
+    return StudyConfig(name=name, description=description, ensemble=ensemble, response=response,
+                       modes=modes, dos=dos, beta_sweep=beta_sweep, nonaffinity=nonaffinity,
+                       critical=critical, analyses=analyses, source=text, path=path)
 
+
+def _parse_study(c, data):
+    """``[study]``: the study's name (a plain directory name) and description."""
     t = c.table(data, "study", _TABLES["study"], required=True)
     name = c.string(t, "study", "name", None, required=True)
     if not _STUDY_NAME.fullmatch(name):
         c.fail("study.name", f"must be a plain directory name (letters, digits, '.', '_', '+', '-', "
                              f"starting with a letter or digit), got {name!r}")
-    description = c.string(t, "study", "description", "")
+    return name, c.string(t, "study", "description", "")
 
+
+def _parse_ensemble(c, data):
+    """``[ensemble]``, its sizes N (ascending) and the fewest packings per pressure of any size."""
     t = c.table(data, "ensemble", _TABLES["ensemble"], required=True)
     d = EnsembleSettings()
     ensemble = EnsembleSettings(
@@ -440,7 +459,11 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
             c.fail("ensemble.packings_per_pressure",
                    f"needs one count per size: {len(counts)} counts for the {len(sizes)} sizes {list(sizes)}")
     fewest = min(counts) if isinstance(counts, tuple) else counts
+    return ensemble, sizes, fewest
 
+
+def _parse_response(c, data, sizes):
+    """``[response]``: the betas and the frequency grid of G*(omega) (eq. osc_eom) and its solver."""
     t = c.table(data, "response", _TABLES["response"])
     d = ResponseSettings()
     response = ResponseSettings(
@@ -460,7 +483,11 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         c.fail("response.method",
                f"spectral needs a dense eigendecomposition, which does not fit at n_particles = "
                f"{max(sizes)} (limit {DENSE_MAX_PARTICLES}); use direct, amg, krylov or auto")
+    return response
 
+
+def _parse_modes(c, data):
+    """``[modes]``: the relaxational modes of eq. geneigprob (all, dense, or the ``count`` slowest)."""
     t = c.table(data, "modes", _TABLES["modes"])
     d = ModesSettings()
     modes = ModesSettings(
@@ -474,7 +501,11 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
                                     f"({DENSE_MAX_PARTICLES}, pipeline.modes.dense_size_limit())")
     if modes.enabled and modes.method != "dense" and modes.count == 0:
         c.fail("modes.count", f"method {modes.method!r} computes the k slowest modes: set count > 0")
+    return modes
 
+
+def _parse_dos(c, data):
+    """``[dos]``: the log-spaced bins of the relaxational density of states D(s) and how it is counted."""
     t = c.table(data, "dos", _TABLES["dos"])
     d = DOSSettings()
     dos = DOSSettings(
@@ -491,26 +522,32 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
         if key in t and dos.method != "slq":
             c.fail(f"dos.{key}", f"sets the stochastic Lanczos quadrature: it needs method = \"slq\" "
                                  f"(not {dos.method!r})")
+    return dos
 
-    beta_sweep = None
-    if "beta_sweep" in data:
-        t = c.table(data, "beta_sweep", _TABLES["beta_sweep"])
-        if "pressure" not in t:
-            c.fail("beta_sweep.pressure", "is required")
-        d = BetaSweepSettings(pressure=1.0)
-        beta_sweep = BetaSweepSettings(
-            pressure=c.number(t, "beta_sweep", "pressure", None, minimum=0, exclusive=True),
-            packings=c.number(t, "beta_sweep", "packings", d.packings, integer=True, minimum=1),
-            betas=c.numbers(t, "beta_sweep", "betas", d.betas, minimum=0, exclusive=False),
-        )
-        c.betas(beta_sweep.betas, "beta_sweep.betas")
-        if beta_sweep.pressure not in ensemble.pressures:
-            c.fail("beta_sweep.pressure",
-                   f"{beta_sweep.pressure} is not one of ensemble.pressures {list(ensemble.pressures)}")
-        if beta_sweep.packings > fewest:
-            c.fail("beta_sweep.packings",
-                   f"{beta_sweep.packings} exceeds ensemble.packings_per_pressure ({fewest})")
 
+def _parse_beta_sweep(c, data, ensemble, fewest):
+    """``[beta_sweep]``: the betas of the damping sweep (Fig. 7) at one of the ensemble's pressures."""
+    t = c.table(data, "beta_sweep", _TABLES["beta_sweep"])
+    if "pressure" not in t:
+        c.fail("beta_sweep.pressure", "is required")
+    d = BetaSweepSettings(pressure=1.0)
+    beta_sweep = BetaSweepSettings(
+        pressure=c.number(t, "beta_sweep", "pressure", None, minimum=0, exclusive=True),
+        packings=c.number(t, "beta_sweep", "packings", d.packings, integer=True, minimum=1),
+        betas=c.numbers(t, "beta_sweep", "betas", d.betas, minimum=0, exclusive=False),
+    )
+    c.betas(beta_sweep.betas, "beta_sweep.betas")
+    if beta_sweep.pressure not in ensemble.pressures:
+        c.fail("beta_sweep.pressure",
+               f"{beta_sweep.pressure} is not one of ensemble.pressures {list(ensemble.pressures)}")
+    if beta_sweep.packings > fewest:
+        c.fail("beta_sweep.packings",
+               f"{beta_sweep.packings} exceeds ensemble.packings_per_pressure ({fewest})")
+    return beta_sweep
+
+
+def _parse_analyses(c, data, sizes, modes):
+    """``[analyses]``, and the sizes too big for the dense modes that ``[modes]`` asks for."""
     t = c.table(data, "analyses", _TABLES["analyses"])
     run = t.get("run", list(AnalysesSettings().run))
     if not isinstance(run, list) or not all(isinstance(a, str) for a in run):
@@ -541,40 +578,41 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
                f"dense eigendecomposition does not fit at n_particles = {too_big[0]} (modes.dense_limit "
                f"{modes.dense_limit}); use lobpcg or shift-invert with modes.count > 0, or put \"dos\" in "
                f"analyses.run for D(s) from dos tasks")
+    return analyses, too_big
 
-    nonaffinity = None
-    if "nonaffinity" in data:
-        t = c.table(data, "nonaffinity", _TABLES["nonaffinity"])
-        d = NonaffinitySettings()
-        nonaffinity = NonaffinitySettings(
-            prestress=c.boolean(t, "nonaffinity", "prestress", d.prestress),
-            packings=c.number(t, "nonaffinity", "packings", d.packings, integer=True, minimum=1),
-        )
-        if nonaffinity.packings > fewest:
-            c.fail("nonaffinity.packings", f"{nonaffinity.packings} exceeds ensemble.packings_per_pressure "
-                                           f"({fewest})")
-        if not modes.enabled:
-            c.fail("nonaffinity", "needs [modes] enabled = true")
-        if too_big:
-            c.fail("nonaffinity", f"needs the modes of every packing, which are not computed at n_particles = "
-                                  f"{too_big[0]} (above modes.dense_limit {modes.dense_limit})")
 
-    critical = None
-    if "critical" in data:
-        t = c.table(data, "critical", _TABLES["critical"])
-        d = CriticalSettings()
-        critical = CriticalSettings(
-            bulk_p_n2=c.number(t, "critical", "bulk_p_n2", d.bulk_p_n2, minimum=0, exclusive=True),
-            window_decades=c.number(t, "critical", "window_decades", d.window_decades, minimum=0, exclusive=True),
-            window_start=c.number(t, "critical", "window_start", d.window_start, minimum=0, exclusive=True),
-            compare_delta_z=c.names(t, "critical", "compare_delta_z", d.compare_delta_z, DELTA_Z_DEFINITIONS),
-        )
-        if "collapse" not in analyses.run:
-            c.fail("critical", "needs \"collapse\" in analyses.run (its window exponents are G* collapses)")
+def _parse_nonaffinity(c, data, modes, fewest, too_big):
+    """``[nonaffinity]``: the extra modes of Fig. 6 (the non-affinity Gamma, eq. nonaff), with or without eq. V."""
+    t = c.table(data, "nonaffinity", _TABLES["nonaffinity"])
+    d = NonaffinitySettings()
+    nonaffinity = NonaffinitySettings(
+        prestress=c.boolean(t, "nonaffinity", "prestress", d.prestress),
+        packings=c.number(t, "nonaffinity", "packings", d.packings, integer=True, minimum=1),
+    )
+    if nonaffinity.packings > fewest:
+        c.fail("nonaffinity.packings", f"{nonaffinity.packings} exceeds ensemble.packings_per_pressure "
+                                       f"({fewest})")
+    if not modes.enabled:
+        c.fail("nonaffinity", "needs [modes] enabled = true")
+    if too_big:
+        c.fail("nonaffinity", f"needs the modes of every packing, which are not computed at n_particles = "
+                              f"{too_big[0]} (above modes.dense_limit {modes.dense_limit})")
+    return nonaffinity
 
-    return StudyConfig(name=name, description=description, ensemble=ensemble, response=response,
-                       modes=modes, dos=dos, beta_sweep=beta_sweep, nonaffinity=nonaffinity,
-                       critical=critical, analyses=analyses, source=text, path=path)
+
+def _parse_critical(c, data, analyses):
+    """``[critical]``: the critical-regime study (issue 24): bulk cut p N^2, sliding windows, compared Delta z."""
+    t = c.table(data, "critical", _TABLES["critical"])
+    d = CriticalSettings()
+    critical = CriticalSettings(
+        bulk_p_n2=c.number(t, "critical", "bulk_p_n2", d.bulk_p_n2, minimum=0, exclusive=True),
+        window_decades=c.number(t, "critical", "window_decades", d.window_decades, minimum=0, exclusive=True),
+        window_start=c.number(t, "critical", "window_start", d.window_start, minimum=0, exclusive=True),
+        compare_delta_z=c.names(t, "critical", "compare_delta_z", d.compare_delta_z, DELTA_Z_DEFINITIONS),
+    )
+    if "collapse" not in analyses.run:
+        c.fail("critical", "needs \"collapse\" in analyses.run (its window exponents are G* collapses)")
+    return critical
 
 
 # ----------------------------------------------------------------------------- several sizes

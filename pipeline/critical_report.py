@@ -446,21 +446,8 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
     t0 = time.perf_counter()
     root = study_dir(config, results_root)
     fig_dir = root / "figures"
-    complete = size_completeness(config, results_root)
-    sizes = tuple(n for n, (ok, _) in complete.items() if ok)
-    incomplete = {n: why for n, (ok, why) in complete.items() if not ok}
-    if not sizes:
-        raise InputError(f"no size of study {config.name!r} is complete ("
-                         + "; ".join(f"N = {n}: {why}" for n, why in incomplete.items())
-                         + "): the report is written from complete sizes only (see 'jamrheo status')")
-    inputs = {}
-    for n in sizes:
-        d = study_dir(size_config(config, n), results_root)
-        inputs[n] = (open_merged(d / "gstar.nc"), open_merged(d / "dos.nc"))
-    missing = [n for n in sizes if inputs[n][0] is None]
-    if missing:
-        raise InputError(f"study {config.name!r}: the complete size(s) {missing} have no merged gstar.nc: run "
-                         f"'jamrheo run {config.path}' to merge them")
+    complete, incomplete, inputs = _complete_inputs(config, results_root)
+    sizes = tuple(inputs)
     digest = critical_inputs_hash(config, inputs, n_bootstrap=n_bootstrap, seed=seed)
     if cache and (cached := up_to_date(root, digest)) is not None:
         return cached
@@ -478,52 +465,123 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
             per_size = dict(zip(sizes, pool.map(_size_job, jobs)))
     else:
         per_size = {n: _size_job(job) for n, job in zip(sizes, jobs)}
-    crit = config.critical
-    asym, asym_reason = _attempt(lambda: cr.delta_z_asymptotic(
-        {n: inputs[n][0] for n in sizes}, definition=opts.variants_delta_z[0],
-        variants_delta_z=opts.variants_delta_z[1:], bulk_p_n2=crit.bulk_p_n2, n_bootstrap=n_bootstrap, seed=seed))
-    compared_asym = {other: _attempt(functools.partial(
-        cr.delta_z_asymptotic, {n: inputs[n][0] for n in sizes}, definition=other, variants_delta_z=(),
-        bulk_p_n2=crit.bulk_p_n2, n_bootstrap=n_bootstrap, seed=seed))
-        for other in crit.compare_delta_z if other != opts.variants_delta_z[0]}
+    asym, asym_reason, compared_asym = _delta_z_fits(config, inputs, n_bootstrap=n_bootstrap, seed=seed)
     answers = _answers(config, sizes, per_size, asym)
     contacts = _contacts(config, results_root, sizes, inputs)
+    summ = _critical_summary(config, complete, incomplete, per_size, (asym, asym_reason), compared_asym, contacts,
+                             answers)
+    figures = _figures(sizes, per_size, inputs, asym, fig_dir)
+    analysis_time = time.perf_counter() - t0
+
+    md = _limits_section(config, complete, incomplete, sizes)
+    md += _answers_section(answers)
+    md += _asymptotic_section(asym, asym_reason)
+    md += _local_sections(config, sizes, per_size)
+    md += _compared_sections(config, sizes, per_size, compared_asym)
+    md += _window_sections(config, sizes, per_size)
+    md += _bulk_section(config, sizes, per_size)
+    md += _cutoff_section(sizes, per_size)
+    md += _contacts_section(contacts, per_size)
+    md += ["", "## Figures", ""]
+    for fname, title, caption in figures:
+        md += [f"### {title}", ""] + ([f"![{title}](figures/{fname})", ""] if fname else []) + [caption, ""]
+    md += ["## Study parameters", "", md_table(("parameter", "value"), parameter_rows(config)), ""]
+    md += _provenance_section(config, results_root, wall_time, analysis_time, workers, digest)
+    md += ["Config:", "", "```toml", config.source.rstrip(), "```", ""]
+    return write_report_files(root, summ, md, digest=digest, figures=figures, seconds=analysis_time)
+
+
+# --------------------------------------------------------------------------- the steps of the report
+
+def _complete_inputs(config, results_root):
+    """The sizes' completeness, the incomplete sizes' reasons and ``{N: (gstar, dos)}`` of the complete sizes.
+
+    Raises :class:`InputError` when no size is complete or a complete size has no merged ``gstar.nc``.
+    """
+    complete = size_completeness(config, results_root)
+    sizes = tuple(n for n, (ok, _) in complete.items() if ok)
+    incomplete = {n: why for n, (ok, why) in complete.items() if not ok}
+    if not sizes:
+        raise InputError(f"no size of study {config.name!r} is complete ("
+                         + "; ".join(f"N = {n}: {why}" for n, why in incomplete.items())
+                         + "): the report is written from complete sizes only (see 'jamrheo status')")
+    inputs = {}
+    for n in sizes:
+        d = study_dir(size_config(config, n), results_root)
+        inputs[n] = (open_merged(d / "gstar.nc"), open_merged(d / "dos.nc"))
+    missing = [n for n in sizes if inputs[n][0] is None]
+    if missing:
+        raise InputError(f"study {config.name!r}: the complete size(s) {missing} have no merged gstar.nc: run "
+                         f"'jamrheo run {config.path}' to merge them")
+    return complete, incomplete, inputs
+
+
+def _delta_z_fits(config, inputs, *, n_bootstrap, seed):
+    """The corrections-to-scaling fit of Delta z over the sizes, its failure reason, and the compared definitions'."""
+    opts, crit = config.analyses, config.critical
+    asym, asym_reason = _attempt(lambda: cr.delta_z_asymptotic(
+        {n: g for n, (g, _) in inputs.items()}, definition=opts.variants_delta_z[0],
+        variants_delta_z=opts.variants_delta_z[1:], bulk_p_n2=crit.bulk_p_n2, n_bootstrap=n_bootstrap, seed=seed))
+    compared_asym = {other: _attempt(functools.partial(
+        cr.delta_z_asymptotic, {n: g for n, (g, _) in inputs.items()}, definition=other, variants_delta_z=(),
+        bulk_p_n2=crit.bulk_p_n2, n_bootstrap=n_bootstrap, seed=seed))
+        for other in crit.compare_delta_z if other != opts.variants_delta_z[0]}
+    return asym, asym_reason, compared_asym
+
+
+def _or_failed(result, summary):
+    """``summary(result)`` of an attempted analysis ``(result, reason)``, else ``{"failed": reason}``."""
+    value, why = result
+    return summary(value) if value is not None else {"failed": why}
+
+
+def _critical_summary(config, complete, incomplete, per_size, asymptotic, compared_asym, contacts, answers):
+    """The ``summary.json`` of the report (module docstring)."""
+    sizes = tuple(per_size)
+    crit, main = config.critical, config.analyses.variants_delta_z[0]
+    asym, asym_reason = asymptotic
     pressures = sorted(config.ensemble.pressures)
     limits = {"p_N2": {str(n): [pressures[0] * n**2, pressures[-1] * n**2] for n in sizes},
               "bulk_p_n2": crit.bulk_p_n2, "protocol": config.ensemble.protocol,
               "contact_rule": ct.ContactThresholds.rule, "pressures": pressures,
               "beta": list(config.response.betas)}
-    summ = {"sizes": list(sizes), "incomplete_sizes": {str(n): w for n, w in incomplete.items()},
+    return {"sizes": list(sizes), "incomplete_sizes": {str(n): w for n, w in incomplete.items()},
             "tasks": {str(n): complete[n][1] for n in sizes}, "limits": limits,
             "local_exponents": {str(n): _local_summary(per_size[n]["local"][0]) if per_size[n]["local"][0] else
                                 {"failed": per_size[n]["local"][1]} for n in sizes},
             "delta_z_asymptotic": _asymptotic_summary(asym) or {"failed": asym_reason},
             "compared_definitions": {other: {
-                "what": f"Delta z = {other}: another observable than the main {opts.variants_delta_z[0]}, reported "
+                "what": f"Delta z = {other}: another observable than the main {main}, reported "
                         "beside it (not a systematic variant of it)",
                 "local_exponents": {str(n): _local_summary(per_size[n]["compared"][other][0])
                                     if per_size[n]["compared"][other][0] else
                                     {"failed": per_size[n]["compared"][other][1]} for n in sizes},
                 "delta_z_asymptotic": _asymptotic_summary(a) or {"failed": why}}
                 for other, (a, why) in compared_asym.items()},
-            "window_exponents": {str(n): _window_summary(per_size[n]["windows"][0]) if per_size[n]["windows"][0]
-                                 is not None else {"failed": per_size[n]["windows"][1]} for n in sizes},
-            "bulk_collapse": {str(n): _bulk_summary(per_size[n]["bulk"][0]) if per_size[n]["bulk"][0] is not None
-                              else {"failed": per_size[n]["bulk"][1]} for n in sizes},
-            "slowest_mode": {str(n): _cutoff_summary(per_size[n]["cutoff"][0]) if per_size[n]["cutoff"][0] is not None
-                             else {"failed": per_size[n]["cutoff"][1]} for n in sizes},
-            "contact_rules": {str(n): ({**r.as_summary(), "local_exponent_shift": {
-                rule: _list(v) for rule, v in cr.contact_rule_shifts(per_size[n]["local"][0], r).items()}}
-                if r is not None and per_size[n]["local"][0] is not None else
-                ({"failed": why} if r is None else r.as_summary()))
+            "window_exponents": {str(n): _or_failed(per_size[n]["windows"], _window_summary) for n in sizes},
+            "bulk_collapse": {str(n): _or_failed(per_size[n]["bulk"], _bulk_summary) for n in sizes},
+            "slowest_mode": {str(n): _or_failed(per_size[n]["cutoff"], _cutoff_summary) for n in sizes},
+            "contact_rules": {str(n): _contact_summary(r, why, per_size[n]["local"][0])
                               for n, (r, why) in contacts.items()},
             "answers": {k: {"question": a.question, "answer": a.answer, "statement": a.statement,
                             "value": _est(a.value), "target": a.target, "alternative": a.alternative,
                             "basis": a.basis, "packings_needed": a.packings_needed, "needs": a.needs or None}
                         for k, a in answers.items()}}
-    figures = _figures(sizes, per_size, inputs, asym, fig_dir)
-    analysis_time = time.perf_counter() - t0
 
+
+def _contact_summary(r, why, le):
+    """One size's contact-rule sensitivity with the shifts of the local exponents x under each rule."""
+    if r is None:
+        return {"failed": why}
+    if le is None:
+        return r.as_summary()
+    return {**r.as_summary(), "local_exponent_shift": {
+        rule: _list(v) for rule, v in cr.contact_rule_shifts(le, r).items()}}
+
+
+def _limits_section(config, complete, incomplete, sizes):
+    """The title, the question and the limits of the answers (sizes, p N^2, pressures, contact rule)."""
+    pressures = sorted(config.ensemble.pressures)
     md = [f"# Critical-regime study `{config.name}`", ""]
     if config.description:
         md += [config.description, ""]
@@ -537,12 +595,17 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
               if incomplete else ""),
            "- p N^2 range: " + "; ".join(f"N = {n}: {pressures[0] * n**2:.3g} .. {pressures[-1] * n**2:.3g}"
                                          for n in sizes)
-           + f"; bulk (fitted) points p N^2 >= {crit.bulk_p_n2:g}, the others are finite-size",
+           + f"; bulk (fitted) points p N^2 >= {config.critical.bulk_p_n2:g}, the others are finite-size",
            f"- pressures p/k = {pressures[0]:g} .. {pressures[-1]:g} ({len(pressures)}); beta = "
            f"{', '.join(f'{b:g}' for b in config.response.betas)}; jamming protocol `{config.ensemble.protocol}` "
            "(pinned; chosen by issue 22)",
            f"- contact rule: {ct.ContactThresholds.rule}", ""]
-    md += ["## Answers", ""]
+    return md
+
+
+def _answers_section(answers):
+    """The three answers with the rule that decides yes, no or not decided."""
+    md = ["## Answers", ""]
     for a in answers.values():
         md += [f"- **{a.question}** **{a.answer}**: {a.statement}" + (f". What would decide: {a.needs}" if
                                                                        a.answer == "not decided" and a.needs else "")]
@@ -554,31 +617,52 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
            "with the packings per pressure that would bring the error to |target - alternative| / "
            f"{2 * fs.ANSWER_SIGMA:g} (the statistical error falls as 1/sqrt(packings); the systematic part does "
            "not).", ""]
-    md += _asymptotic_section(asym, asym_reason)
-    md += ["## Local exponents per size", ""]
+    return md
+
+
+def _local_sections(config, sizes, per_size):
+    """The local exponents x, d ln G0/d ln p, d ln tau*/d ln p of every size."""
+    md = ["## Local exponents per size", ""]
     for n in sizes:
         le, why = per_size[n]["local"]
         md += [f"### N = {n} ({size_packings(config, n)} packings per pressure)", "",
                _local_table(le) if le is not None else f"Failed: {why}.", ""]
     md += ["Errors: value ± total (stat: the larger of the bootstrap over packings and, for small ensembles, the "
            "jackknife; syst: the other Delta z definitions of analyses.variants_delta_z, for x only).", ""]
+    return md
+
+
+def _compared_sections(config, sizes, per_size, compared_asym):
+    """The local exponents and free power law of each compared Delta z definition (``[critical] compare_delta_z``)."""
+    md = []
     for other, (a, why) in compared_asym.items():
         md += [f"## Beside it: Delta z = {other}", "",
-               f"Another observable than the main Delta z = {opts.variants_delta_z[0]} (config `[critical] "
-               "compare_delta_z`), so not part of its error. Free power law on the bulk points: "
+               f"Another observable than the main Delta z = {config.analyses.variants_delta_z[0]} (config "
+               "`[critical] compare_delta_z`), so not part of its error. Free power law on the bulk points: "
                + (f"x = {_fmt(a.free.x)}" if a is not None and not a.free.failed else
                   f"failed: {a.free.failed if a is not None else why}") + ".", ""]
         for n in sizes:
             le, why_n = per_size[n]["compared"][other]
             md += [f"### N = {n}", "", _local_table(le) if le is not None else f"Failed: {why_n}.", ""]
-    md += ["## Sliding one-decade windows", ""]
+    return md
+
+
+def _window_sections(config, sizes, per_size):
+    """The sliding one-decade window exponents of every size."""
+    opts = config.analyses
+    md = ["## Sliding one-decade windows", ""]
     for n in sizes:
         ws, why = per_size[n]["windows"]
         md += [f"### N = {n}", "", _window_table(ws) if ws is not None else f"Failed: {why}.", ""]
     md += [f"Each window's G* collapse (omega tau0 < {opts.variants_omega_max[0]:g}) with the bootstrap over packings; "
            f"syst: omega_max {list(opts.variants_omega_max)} and Delta z {list(opts.variants_delta_z)} (in (p/k)^(1/2) "
            "omega_max only). x of Delta z: the slope of ln <Delta z> against ln p over the window.", ""]
-    md += ["## G' and G'' collapsed separately and jointly, on the bulk pressures", ""]
+    return md
+
+
+def _bulk_section(config, sizes, per_size):
+    """The G', G'' and joint G* collapses on the bulk pressures, a column per size."""
+    md = ["## G' and G'' collapsed separately and jointly, on the bulk pressures", ""]
     rows = []
     for q in ("mu", "lambda", "mu_storage", "lambda_storage", "mu_loss", "lambda_loss", "mu_sqrtp", "lambda_sqrtp",
               "delta_z_pressure_exponent", "Delta_prime", "lambda_prime"):
@@ -590,8 +674,14 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
         rows.append((q, *cells))
     md += [md_table(("quantity", *[f"N = {n}" for n in sizes]), rows), "",
            "The analyses of the finite-size report (`pipeline.analysis.finite_size.size_exponents`) restricted to "
-           f"the pressures with p N^2 >= {crit.bulk_p_n2:g} (variants: omega_max, Delta z, pressure subsets).", ""]
-    md += ["## Where D(s) ends", ""]
+           f"the pressures with p N^2 >= {config.critical.bulk_p_n2:g} (variants: omega_max, Delta z, pressure "
+           "subsets).", ""]
+    return md
+
+
+def _cutoff_section(sizes, per_size):
+    """Where D(s) ends: the bins of the slowest modes against the bin floor, per size."""
+    md = ["## Where D(s) ends", ""]
     for n in sizes:
         c, why = per_size[n]["cutoff"]
         if c is None:
@@ -602,7 +692,12 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
                f"pressure's bin: {float(c['s_slowest_lower'].values[np.argmin(c['pressure'].values)]):.3g}); bin floor "
                f"{c.attrs['s_floor']:g}: " + ("below the slowest rate at every pressure" if ok else
                                               "**modes in the lowest bin: the floor may be above the slowest rate**")]
-    md += ["", "## Contact rules", ""]
+    return md
+
+
+def _contacts_section(contacts, per_size):
+    """The contact rules' change of Delta z and shift of the local exponent x, per size."""
+    md = ["", "## Contact rules", ""]
     for n, (r, why) in contacts.items():
         md += [f"- N = {n}: " + (f"largest relative change of Delta z {100 * r.largest_change.value:.2g} % "
                                  f"({r.largest_change_at[0]}, p/k = {r.largest_change_at[1]:g}); table in summary.json"
@@ -615,10 +710,11 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
                                  for rule, vals in shifts.items() if rule != "overlap > 0"]), "",
                    "Shift of x = d ln Delta z / d ln p per pressure pair under each rule (one sample packing per "
                    "pressure: an indication, not folded into the errors).", ""]
-    md += ["", "## Figures", ""]
-    for fname, title, caption in figures:
-        md += [f"### {title}", ""] + ([f"![{title}](figures/{fname})", ""] if fname else []) + [caption, ""]
-    md += ["## Study parameters", "", md_table(("parameter", "value"), parameter_rows(config)), ""]
+    return md
+
+
+def _provenance_section(config, results_root, wall_time, analysis_time, workers, digest):
+    """Wall times, the inputs' hash, the code version and the task costs per size and kind."""
     study_time = wall_time if wall_time is not None else total_wall_time(config, results_root)
     sums = {}
     for row in task_times(config, results_root):
@@ -627,15 +723,14 @@ def write_critical_report(config, results_root="results", *, n_bootstrap=100, se
         cpu = row["cpu_time"] if math.isfinite(row["cpu_time"]) else 0.0
         sums[key] = (c + 1, w + row["wall_time"], u + cpu)
     now = provenance()
-    md += ["## Provenance", "",
-           f"- study wall time: {study_time:.1f} s" if study_time is not None else "- study wall time: not recorded",
-           f"- analyses and figures of this report: {analysis_time:.1f} s ({workers} process"
-           f"{'es' if workers > 1 else ''})", f"- report inputs SHA-256 `{digest}`",
-           f"- report generated {now['created']} by jamrheo {now['jamrheo_version']} at git commit "
-           f"`{now['git_commit']}`", ""]
+    md = ["## Provenance", "",
+          f"- study wall time: {study_time:.1f} s" if study_time is not None else "- study wall time: not recorded",
+          f"- analyses and figures of this report: {analysis_time:.1f} s ({workers} process"
+          f"{'es' if workers > 1 else ''})", f"- report inputs SHA-256 `{digest}`",
+          f"- report generated {now['created']} by jamrheo {now['jamrheo_version']} at git commit "
+          f"`{now['git_commit']}`", ""]
     if sums:
         md += ["Task costs as the task files record them (summed over tasks):", "",
                md_table(("size", "kind", "tasks", "wall s", "CPU s"),
                         [(f"N = {n}", k, c, f"{w:.1f}", f"{u:.1f}") for (n, k), (c, w, u) in sorted(sums.items())]), ""]
-    md += ["Config:", "", "```toml", config.source.rstrip(), "```", ""]
-    return write_report_files(root, summ, md, digest=digest, figures=figures, seconds=analysis_time)
+    return md

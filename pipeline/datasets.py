@@ -53,6 +53,7 @@ study).
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import logging
 import os
@@ -420,18 +421,74 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     betas = sorted({t.labels["beta"] for t in tasks if t.kind == "response"})
     grid = {"pressure": pressures, "packing": np.arange(n_pack), "beta": betas}
     pi = {p: i for i, p in enumerate(pressures)}
-    shape_pk = (len(pressures), n_pack)
-    delta_z = np.full(shape_pk, np.nan)
-    phi = np.full(shape_pk, np.nan)
-    n_particles = np.full(shape_pk, np.nan)
-    volume = np.full(shape_pk, np.nan)
-    protocols = {}  # the jamming protocols that made the packings, as their files record them (issue 22)
 
     # what an earlier merge holds (its ledger, gstar.nc, dos.nc), read before anything is rewritten: the
     # results of tasks whose files are gone (another machine, a fresh clone) are taken from it
     held = _held_results(root)
     ledger_rows = []   # the finished tasks the datasets written here hold (pipeline.ledger)
+    per_packing, protocols = _packing_coordinates(tasks, root, held, pi, (len(pressures), n_pack), ledger_rows)
+    base_coords = {
+        "pressure": ("pressure", np.array(pressures), _attrs("k", "target pressure p")),
+        "packing": ("packing", np.arange(n_pack), _attrs("1", "packing index")),
+        "beta": ("beta", np.array(betas, dtype=float),
+                 _attrs("1", "damping ratio beta = b_perp / b_par")),
+    }
+    common_attrs = {"study": config.name, "config": config.source}
+    if protocols:
+        # one name (and its parameters) when one protocol made every packing, else all of them
+        common_attrs["protocol"] = ",".join(name or "unrecorded" for name in protocols)
+        if len(protocols) == 1:
+            common_attrs["protocol_parameters"] = next(iter(protocols.values()))
 
+    def dataset_attrs(what):
+        return {**cf_attributes(f"jamrheo study {config.name}: {what}"), **common_attrs}
+
+    study = _StudyGrid(root, grid, pi, base_coords, per_packing, dataset_attrs)
+    written = {}
+    _merge_gstar(study, tasks, held, ledger_rows, written)
+    # modes.nc and dos.nc; the pre-stressed modes of a [nonaffinity] table (tasks labelled
+    # prestress=True) go to modes_prestress.nc, never into modes.nc
+    every = list(_task_files(tasks, root, "modes"))
+    _merge_prestressed_modes(study, config, [(task, ds) for task, ds in every if task.labels.get("prestress")],
+                             written)
+    dos = _merge_modes(study, config, [(task, ds) for task, ds in every if not task.labels.get("prestress")],
+                       written)
+    if "dos" not in written:
+        dos = _merge_counts(study, config, tasks, held, ledger_rows, written)
+    held_in = [name for name in ("gstar", "dos") if name in written]
+    if held_in:  # last: a ledger never names results that are not written yet
+        kinds = {"packing"} | ({"response"} if "gstar" in written else set())
+        if "dos" in written and "dos_error" not in dos:  # estimated counts are not restorable (_held_counts)
+            kinds.add("dos")
+        write_ledger(root, [row for row in ledger_rows if row["kind"] in kinds],
+                     datasets=[f"{name}.nc" for name in held_in])
+    logger.info("merged datasets: %s", ", ".join(written) or "none")
+    return written
+
+
+@dataclasses.dataclass(frozen=True)
+class _StudyGrid:
+    """What every merged dataset of a study shares: its directory, grid, coordinates and attributes."""
+
+    root: os.PathLike      #: the study's directory
+    grid: dict             #: the full (pressure, packing, beta) grid, in the config's order
+    index: dict            #: pressure -> its index on the grid
+    coords: dict           #: the coordinates pressure, packing, beta (dims, values, attrs)
+    per_packing: dict      #: delta_z, phi, n_particles, volume over (pressure, packing): (dims, values, attrs)
+    attrs: object          #: what -> the global attributes of a dataset of ``what``
+
+
+def _packing_coordinates(tasks, root, held, pi, shape_pk, ledger_rows):
+    """The per-packing coordinates and the protocols that made the packings, from their files or the ledger.
+
+    A packing whose file is gone but which the trusted ledger lists is taken from the ledger; each
+    packing held goes into ``ledger_rows``.
+    """
+    delta_z = np.full(shape_pk, np.nan)
+    phi = np.full(shape_pk, np.nan)
+    n_particles = np.full(shape_pk, np.nan)
+    volume = np.full(shape_pk, np.nan)
+    protocols = {}  # the jamming protocols that made the packings, as their files record them (issue 22)
     for task in tasks:
         if task.kind != "packing":
             continue
@@ -467,24 +524,12 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
         "volume": (("pressure", "packing"), volume,
                    _attrs("L^2", "cell area Omega = L_box^2")),
     }
-    base_coords = {
-        "pressure": ("pressure", np.array(pressures), _attrs("k", "target pressure p")),
-        "packing": ("packing", np.arange(n_pack), _attrs("1", "packing index")),
-        "beta": ("beta", np.array(betas, dtype=float),
-                 _attrs("1", "damping ratio beta = b_perp / b_par")),
-    }
-    written = {}
-    common_attrs = {"study": config.name, "config": config.source}
-    if protocols:
-        # one name (and its parameters) when one protocol made every packing, else all of them
-        common_attrs["protocol"] = ",".join(name or "unrecorded" for name in protocols)
-        if len(protocols) == 1:
-            common_attrs["protocol_parameters"] = next(iter(protocols.values()))
+    return per_packing, protocols
 
-    def dataset_attrs(what):
-        return {**cf_attributes(f"jamrheo study {config.name}: {what}"), **common_attrs}
 
-    # ---- gstar.nc
+def _merge_gstar(study, tasks, held, ledger_rows, written):
+    """``gstar.nc``: the response task files and the responses an earlier merge holds (their ledger rows)."""
+    root, pi, per_packing = study.root, study.index, study.per_packing
     parts, sources = [], []
     for task, ds in _task_files(tasks, root, "response"):
         sources.append(ds)
@@ -502,85 +547,90 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
         for name, value in counted.items():  # as the earlier merge had them (the solver's counts)
             per_packing[name][1][pi[task.labels["pressure"]], task.labels["packing"]] = value
         ledger_rows.append({"key": task.key, "kind": "response", **_cost_fields(_row_cost(row))})
-    if parts:
-        combined = _combine(parts, grid, _TASK_DIMS + ("omega",))
-        data_vars = {name: (_TASK_DIMS + ("omega",), combined[name].values, _attrs(*_RESPONSE_VARIABLES[name]))
-                     for name in _GSTAR_FIELDS}
-        data_vars.update({name: (_TASK_DIMS, combined[name].values, _attrs(*meta))
-                          for name, meta in _GSTAR_SCALARS.items()})
-        coords = dict(base_coords)
-        coords["omega"] = ("omega", combined["omega"].values, _attrs(*_OMEGA))
-        coords.update(per_packing)
-        gstar = xr.Dataset(data_vars, coords=coords,
-                           attrs=dataset_attrs("complex shear modulus G*(omega) of jammed disk packings"))
-        gstar.attrs["linalg_backend"] = _backends(sources)
-        write_dataset(gstar, root / "gstar.nc", encoding=chunked_encoding(gstar))
-        written["gstar"] = str(root / "gstar.nc")
+    if not parts:
+        return
+    combined = _combine(parts, study.grid, _TASK_DIMS + ("omega",))
+    data_vars = {name: (_TASK_DIMS + ("omega",), combined[name].values, _attrs(*_RESPONSE_VARIABLES[name]))
+                 for name in _GSTAR_FIELDS}
+    data_vars.update({name: (_TASK_DIMS, combined[name].values, _attrs(*meta))
+                      for name, meta in _GSTAR_SCALARS.items()})
+    coords = dict(study.coords)
+    coords["omega"] = ("omega", combined["omega"].values, _attrs(*_OMEGA))
+    coords.update(per_packing)
+    gstar = xr.Dataset(data_vars, coords=coords,
+                       attrs=study.attrs("complex shear modulus G*(omega) of jammed disk packings"))
+    gstar.attrs["linalg_backend"] = _backends(sources)
+    write_dataset(gstar, root / "gstar.nc", encoding=chunked_encoding(gstar))
+    written["gstar"] = str(root / "gstar.nc")
 
-    # ---- modes.nc and dos.nc; the pre-stressed modes of a [nonaffinity] table (tasks labelled
-    # prestress=True) go to modes_prestress.nc, never into modes.nc
-    every = list(_task_files(tasks, root, "modes"))
-    stressed = [(task, ds) for task, ds in every if task.labels.get("prestress")]
-    if stressed:
-        parts = [ds[list(_MODES_FIELDS)].expand_dims({d: [task.labels[d]] for d in _TASK_DIMS})
-                 for task, ds in stressed]
-        n_stressed = config.nonaffinity.packings
-        sub_grid = {**grid, "packing": np.arange(n_stressed), "beta": [1.0]}
-        combined = _combine(parts, sub_grid, _TASK_DIMS + ("mode",))
-        coords = {**base_coords, "packing": ("packing", np.arange(n_stressed), base_coords["packing"][2]),
-                  "beta": ("beta", np.array([1.0]), base_coords["beta"][2]),
-                  "mode": ("mode", np.arange(combined.sizes["mode"]), _attrs(*_MODE_INDEX))}
-        coords.update({name: (dims, values[:, :n_stressed], attrs)
-                       for name, (dims, values, attrs) in per_packing.items()})
-        extra = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values, _attrs(*_MODES_VARIABLES[name]))
-                            for name in _MODES_FIELDS}, coords=coords,
-                           attrs=dataset_attrs("relaxational modes with the pre-stress term of eq. V"))
-        extra.attrs["prestress"] = 1
-        extra.attrs["linalg_backend"] = _backends(ds for _, ds in stressed)
-        write_dataset(extra, root / "modes_prestress.nc", encoding=chunked_encoding(extra))
-        written["modes_prestress"] = str(root / "modes_prestress.nc")
-    labelled = [(task, ds) for task, ds in every if not task.labels.get("prestress")]
+
+def _merge_prestressed_modes(study, config, stressed, written):
+    """``modes_prestress.nc``: the modes with the pre-stress term of eq. V of the first packings ([nonaffinity])."""
+    if not stressed:
+        return
+    base_coords = study.coords
+    parts = [ds[list(_MODES_FIELDS)].expand_dims({d: [task.labels[d]] for d in _TASK_DIMS})
+             for task, ds in stressed]
+    n_stressed = config.nonaffinity.packings
+    sub_grid = {**study.grid, "packing": np.arange(n_stressed), "beta": [1.0]}
+    combined = _combine(parts, sub_grid, _TASK_DIMS + ("mode",))
+    coords = {**base_coords, "packing": ("packing", np.arange(n_stressed), base_coords["packing"][2]),
+              "beta": ("beta", np.array([1.0]), base_coords["beta"][2]),
+              "mode": ("mode", np.arange(combined.sizes["mode"]), _attrs(*_MODE_INDEX))}
+    coords.update({name: (dims, values[:, :n_stressed], attrs)
+                   for name, (dims, values, attrs) in study.per_packing.items()})
+    extra = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values, _attrs(*_MODES_VARIABLES[name]))
+                        for name in _MODES_FIELDS}, coords=coords,
+                       attrs=study.attrs("relaxational modes with the pre-stress term of eq. V"))
+    extra.attrs["prestress"] = 1
+    extra.attrs["linalg_backend"] = _backends(ds for _, ds in stressed)
+    write_dataset(extra, study.root / "modes_prestress.nc", encoding=chunked_encoding(extra))
+    written["modes_prestress"] = str(study.root / "modes_prestress.nc")
+
+
+def _merge_modes(study, config, labelled, written):
+    """``modes.nc`` from the modes task files, and ``dos.nc`` from their eigenrates; returns D(s) (None: no modes)."""
     parts = [ds[list(_MODES_FIELDS)].expand_dims({d: [task.labels[d]] for d in _TASK_DIMS}) for task, ds in labelled]
-    if parts:
-        combined = _combine(parts, grid, _TASK_DIMS + ("mode",))
-        coords = dict(base_coords)
-        coords["mode"] = ("mode", np.arange(combined.sizes["mode"]), _attrs(*_MODE_INDEX))
-        coords.update(per_packing)
-        modes = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values, _attrs(*_MODES_VARIABLES[name]))
-                            for name in _MODES_FIELDS}, coords=coords,
-                           attrs=dataset_attrs("relaxational modes of jammed disk packings"))
-        modes.attrs["linalg_backend"] = _backends(ds for _, ds in labelled)
-        write_dataset(modes, root / "modes.nc", encoding=chunked_encoding(modes))
-        written["modes"] = str(root / "modes.nc")
-        dos = density_of_states(modes["eigenrate"], config.dos.n_bins, config.dos.s_min, config.dos.s_max)
-        dos.attrs.update(dataset_attrs("relaxational density of states D(s) of jammed disk packings"))
-        dos.attrs["linalg_backend"] = modes.attrs["linalg_backend"]
-        write_dataset(dos, root / "dos.nc", encoding=chunked_encoding(dos))
-        written["dos"] = str(root / "dos.nc")
-    if "dos" not in written:
-        counted = list(_task_files(tasks, root, "dos"))
-        ledger_rows.extend({"key": task.key, "kind": "dos", **_cost_fields(_attrs_cost(ds.attrs))}
-                           for task, ds in counted)
-        for task, ds, row in _held_counts(tasks, root, held):
-            counted.append((task, ds))
-            ledger_rows.append({"key": task.key, "kind": "dos", **_cost_fields(_row_cost(row))})
-        if counted:
-            dos = dos_from_counts(counted, grid, config.dos.n_bins, config.dos.s_min, config.dos.s_max,
-                                  delta_z=per_packing["delta_z"][1], n_particles=per_packing["n_particles"][1])
-            dos.attrs.update(dataset_attrs("relaxational density of states D(s) of jammed disk packings"))
-            dos.attrs["linalg_backend"] = _backends(ds for _, ds in counted)
-            dos.attrs["dos_method"] = ",".join(dict.fromkeys(str(ds.attrs.get("method", "")) for _, ds in counted))
-            write_dataset(dos, root / "dos.nc", encoding=chunked_encoding(dos))
-            written["dos"] = str(root / "dos.nc")
-    held_in = [name for name in ("gstar", "dos") if name in written]
-    if held_in:  # last: a ledger never names results that are not written yet
-        kinds = {"packing"} | ({"response"} if "gstar" in written else set())
-        if "dos" in written and "dos_error" not in dos:  # estimated counts are not restorable (_held_counts)
-            kinds.add("dos")
-        write_ledger(root, [row for row in ledger_rows if row["kind"] in kinds],
-                     datasets=[f"{name}.nc" for name in held_in])
-    logger.info("merged datasets: %s", ", ".join(written) or "none")
-    return written
+    if not parts:
+        return None
+    root = study.root
+    combined = _combine(parts, study.grid, _TASK_DIMS + ("mode",))
+    coords = dict(study.coords)
+    coords["mode"] = ("mode", np.arange(combined.sizes["mode"]), _attrs(*_MODE_INDEX))
+    coords.update(study.per_packing)
+    modes = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values, _attrs(*_MODES_VARIABLES[name]))
+                        for name in _MODES_FIELDS}, coords=coords,
+                       attrs=study.attrs("relaxational modes of jammed disk packings"))
+    modes.attrs["linalg_backend"] = _backends(ds for _, ds in labelled)
+    write_dataset(modes, root / "modes.nc", encoding=chunked_encoding(modes))
+    written["modes"] = str(root / "modes.nc")
+    dos = density_of_states(modes["eigenrate"], config.dos.n_bins, config.dos.s_min, config.dos.s_max)
+    dos.attrs.update(study.attrs("relaxational density of states D(s) of jammed disk packings"))
+    dos.attrs["linalg_backend"] = modes.attrs["linalg_backend"]
+    write_dataset(dos, root / "dos.nc", encoding=chunked_encoding(dos))
+    written["dos"] = str(root / "dos.nc")
+    return dos
+
+
+def _merge_counts(study, config, tasks, held, ledger_rows, written):
+    """``dos.nc`` from the dos tasks' counts per bin and the exact counts an earlier merge holds (None: no counts)."""
+    root = study.root
+    counted = list(_task_files(tasks, root, "dos"))
+    ledger_rows.extend({"key": task.key, "kind": "dos", **_cost_fields(_attrs_cost(ds.attrs))}
+                       for task, ds in counted)
+    for task, ds, row in _held_counts(tasks, root, held):
+        counted.append((task, ds))
+        ledger_rows.append({"key": task.key, "kind": "dos", **_cost_fields(_row_cost(row))})
+    if not counted:
+        return None
+    dos = dos_from_counts(counted, study.grid, config.dos.n_bins, config.dos.s_min, config.dos.s_max,
+                          delta_z=study.per_packing["delta_z"][1], n_particles=study.per_packing["n_particles"][1])
+    dos.attrs.update(study.attrs("relaxational density of states D(s) of jammed disk packings"))
+    dos.attrs["linalg_backend"] = _backends(ds for _, ds in counted)
+    dos.attrs["dos_method"] = ",".join(dict.fromkeys(str(ds.attrs.get("method", "")) for _, ds in counted))
+    write_dataset(dos, root / "dos.nc", encoding=chunked_encoding(dos))
+    written["dos"] = str(root / "dos.nc")
+    return dos
 
 
 def _cost_fields(cost) -> dict:

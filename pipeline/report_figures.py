@@ -35,151 +35,19 @@ def draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, benchm
     out = []
     figure = functools.partial(draw_figure, out, fig_dir)
 
-    g1 = gstar is not None and an.has_beta(gstar, 1.0)
-    if "collapse" in run and g1:
-        figure("fig2c_regimes.png", "Fig. 2c: three regimes of one packing",
-               lambda: fg.plot_regimes(gstar),
-               "Storage (open) and loss (filled) modulus of one packing at beta = 1 of the pressure closest "
-               "to jamming, with the quasistatic asymptotes G0 and eta0 omega (dotted) and the affine ones "
-               "G_inf and eta_inf omega (dash-dotted), all read from gstar.nc. The shaded bands mark "
-               "omega < G0/eta0 = 1/tau* (quasistatic) and omega > G_inf/eta_inf (affine); between them "
-               "lies the critical, shear-thinning regime.")
-        figure("fig4a_gstar.png", "Fig. 4a: G' and G'' against omega",
-               lambda: fg.plot_gstar(gstar),
-               "Ensemble-mean G' (open) and G'' (filled) at beta = 1, one colour per Delta z (legend: "
-               "ensemble mean). The dashed line has slope 1 (the Kelvin-Voigt loss modulus eta0 omega).")
-        c = ok.get("collapse")
-        mu, lam = (c.mu.value, c.lambda_.value) if c else (1.05, 1.95)
-        def draw4b():
-            a1, a2 = fg.new_axes(2)
-            fg.plot_gstar(gstar, ax=a1)
-            fg.plot_gstar_collapse(gstar, mu, lam, ax=a2)
-            return a1.figure
-        figure("fig4b_collapse.png", "Fig. 4b: critical collapse of G*", draw4b,
-               "Left: the raw ensemble-mean curves that the collapse rescales. Right: "
-               + (f"(G*/k)/Delta z^mu against omega tau0/Delta z^lambda for omega tau0 < 0.3 with the fitted "
-                f"mu = {mu:.3g}, lambda = {lam:.3g} (Houdayer-Hartmann S = {c.quality:.3g}). " if c else
-                "The collapse fit failed (see the analyses table), so the data are rescaled with the paper's "
-                "mu = 1.05, lambda = 1.95. ")
-               + "Short dashes: slope 1; long dashes: slope Delta = mu/lambda.")
-        c_st, c_lo = ok.get("collapse_storage"), ok.get("collapse_loss")
-        if c is not None and c_st is not None and c_lo is not None:
-            minima = {"joint": (c.mu.value, c.lambda_.value), "G' alone": (c_st.mu.value, c_st.lambda_.value),
-                      "G'' alone": (c_lo.mu.value, c_lo.lambda_.value)}
-            ms, ls = [v[0] for v in minima.values()], [v[1] for v in minima.values()]
-
-            def draw_landscape():
-                grid = (np.linspace(min(ms) - 0.25, max(ms) + 0.25, 41), np.linspace(min(ls) - 0.4, max(ls) + 0.4, 41))
-                land = an.collapse_exponents(gstar, n_bootstrap=0, landscape_grid=grid).landscape
-                return fg.plot_collapse_landscape(land, minima)
-            figure("collapse_landscape.png", "The S(mu, lambda) landscape of the joint G* collapse", draw_landscape,
-                   "Houdayer-Hartmann S of the joint G', G'' collapse (log10, omega tau0 < 0.3, Delta z = z - 4, all "
-                   "pressures) on a 41 x 41 grid, with the joint minimum and the minima of G' alone and G'' alone. "
-                   "Where the separate minima lie apart, the joint optimum is a compromise between them.")
-        dzs = ok.get("delta_z")
-        if dzs is not None:
-            figure("delta_z_pressure.png", "The scaling variable: Delta z against p",
-                   lambda: fg.plot_delta_z_scaling(dzs),
-                   f"Ensemble-mean Delta z ({dzs.definition}) against p/k with standard errors, the fitted power "
-                   f"law (slope {dzs.exponent.value:.3f}) and, dashed, the p^(1/2) that the paper's scaling "
-                   "variable assumes.")
+    if "collapse" in run and gstar is not None and an.has_beta(gstar, 1.0):
+        _gstar_figures(figure, gstar, ok)
     if "dos" in run and (dos is not None or ok.get("dos")):
-        d = ok["dos"].dos if ok.get("dos") else dos
-        figure("fig5a_dos.png", "Fig. 5a: relaxational density of states",
-               lambda: fg.plot_dos(d),
-               "Ensemble-averaged D(s) at beta = 1 (bins of the fit, or of dos.nc when the fit failed), one "
-               "colour per Delta z; the dashed line has slope -1/2 (D ~ s^-Delta' with Delta' = 1/2).")
-        r = ok.get("dos")
-        dp, lp = (r.Delta_prime.value, r.lambda_prime.value) if r else (0.47, 1.9)
-
-        def draw5b():
-            a1, a2 = fg.new_axes(2)
-            fg.plot_dos(d, ax=a1)
-            fg.plot_dos_collapse(d, dp, lp, s_max=r.s_max if r else 0.1, ax=a2)
-            return a1.figure
-        figure("fig5b_dos_collapse.png", "Fig. 5b: collapse of D(s)", draw5b,
-               "Left: the raw D(s) that the collapse rescales. Right: "
-               + (f"s^Delta' D(s) against s/Delta z^lambda' (s tau0 <= {r.s_max:g}) with the fitted Delta' = "
-                f"{dp:.3g}, lambda' = {lp:.3g}: the crossovers collapse and a plateau forms above them. " if r else
-                "The D(s) fit failed (see the analyses table); rescaled with the paper's Delta' = 0.47, "
-                "lambda' = 1.9. "))
-        if modes is not None and an.has_beta(modes, 1.0):
-            rate = ok.get("mode_rate")
-            figure("mode_viscosities.png", "Mode viscosities eta_n against s_n",
-                   lambda: fg.plot_mode_viscosities(modes, medians=rate.medians if rate else None),
-                   "Every mode of every packing at beta = 1 (at most 60000 drawn, all pressures in one random "
-                   "order so that no colour hides another): the paper assumes eta_n random, of order k tau0 "
-                   "and independent of s_n (text after eq. J)"
-                   + ("; lines: the binned median of each pressure over s* < s < 0.1, whose slope is kappa "
-                      f"(pooled {rate.kappa.value:.3f} ± {rate.kappa.error:.2g})." if rate else "."))
+        _dos_figures(figure, dos, modes, ok)
     fig6 = prestress if (analysis_options(config)["nonaffinity_prestress"] and not config.response.prestress) \
         else modes
     if "nonaffinity" in run and fig6 is not None and an.has_beta(fig6, 1.0):
-        na = ok.get("nonaffinity")
-        s_max = na.s_max if na is not None and hasattr(na, "s_max") else 0.1
-        pre = "with" if (fig6 is prestress or config.response.prestress) else "without"
-
-        def draw6():
-            a1, a2 = fg.new_axes(2)
-            fg.plot_nonaffinity(fig6, rescaled=False, ax=a1)
-            fg.plot_nonaffinity(fig6, s_max=s_max, fit=na, ax=a2)
-            return a1.figure
-        figure("fig6_nonaffinity.png", "Fig. 6: non-affinity Gamma of the modes", draw6,
-               f"Modes {pre} the pre-stress term of eq. V. Left: Gamma = Delta u_perp/Delta u_par of every mode of "
-               "one packing per pressure (no ensemble averaging) against its eigenrate. Right: the rescaling of "
-               f"eq. nonaff, 1/(Gamma^2 p/k) against s tau0/(p/k) for s tau0 <= {s_max:g}; dashed: slope one"
-               + (f"; solid: the fit c + A x^slope (c = {na.constant.value:.3g}, slope {na.slope.value:.3f}): "
-                  "the plateau at x < c is the pre-stress term c p/k of eq. dispersion00." if na else
-                  "; the fit failed (see the analyses table)."))
+        _nonaffinity_figure(figure, fig6, "with" if (fig6 is prestress or config.response.prestress) else "without",
+                            ok.get("nonaffinity"))
     if "beta_crossover" in run:
-        bc = ok.get("beta_crossover")
-        if bc is not None and bc.dos is not None:
-            def draw7a():
-                a1, a2 = fg.new_axes(2)
-                fg.plot_beta_dos(bc, ax=a1)
-                fg.plot_beta_dos(bc, rescaled=True, ax=a2)
-                return a1.figure
-            figure("fig7a_beta_dos.png", "Fig. 7a: D(s) of the beta sweep", draw7a,
-                   f"Left: D(s) at Delta z = {bc.delta_z:.3g} for each beta of the sweep (dashed: slope -1/2). "
-                   "Right: D/(beta tau0) against beta s tau0 for beta > 0, which collapses under strong "
-                   f"damping (beta > Delta z^2; S = {bc.collapse_quality:.3g}).")
-        if gstar is not None and config.beta_sweep is not None:
-            p_sweep = bc.pressure if bc is not None else config.beta_sweep.pressure
-
-            def draw7b():
-                if bc is None:
-                    return fg.plot_beta_gstar(gstar, pressure=p_sweep)
-                a1, a2, a3 = fg.new_axes(3)
-                fg.plot_beta_gstar(gstar, pressure=p_sweep, ax=a1)
-                fg.plot_beta_viscosities(bc, ax=a2)
-                fg.plot_beta_local_slopes(bc, ax=a3)
-                return a1.figure
-            figure("fig7b_beta_gstar.png", "Fig. 7b: G* of the beta sweep, eta0 and eta_inf against beta", draw7b,
-                   "Left: ensemble-mean G' (open) and G'' (filled) for each beta of the sweep; the shear-thinning "
-                   "window narrows as beta falls. " + _steepest_eta_inf(bc)
-                   + (f"Middle: eta0 and eta_inf against beta with power laws fitted in the shaded window "
-                      f"{bc.strong_window[0]:.2g} < beta <= {bc.strong_window[1]:g} (exponents "
-                      f"{bc.eta0_exponent.value:.3g} and {bc.eta_inf_exponent.value:.3g}; paper: 1 and 1/2)"
-                      + (f"; dotted: the exact beta -> infinity limit of eta_inf, {bc.eta_inf_limit.value:.3g}"
-                         if math.isfinite(bc.eta_inf_limit.value) else "")
-                      + ". Right: the local slopes d ln eta / d ln beta with the paper's 1 and 1/2 (dotted): eta_inf "
-                      "follows beta^(1/2) only in the window Delta z^2 << beta <~ 1 and saturates above it."
-                      if bc is not None else
-                      "The beta-crossover analysis failed (see the analyses table), so no viscosity panel."))
+        _beta_sweep_figures(figure, config, gstar, ok.get("beta_crossover"))
     if "relaxation" in run and ok.get("relaxation") is not None:
-        rr = ok["relaxation"]
-        figure("relaxation_modulus.png", "Stress relaxation modulus G_r(t)",
-               lambda: fg.plot_relaxation_modulus(rr.gr, delta_z=rr.delta_z),
-               "Ensemble-mean G_r(t) at beta = 1 from each packing's modes (exact Prony inversion of the series "
-               "Kelvin-Voigt circuit of eq. J; the eta_inf delta(t) term omitted; every packing at the fitted "
-               "pressure, the first 10 at the others); dashed: t^(-1/2), Hatano's "
-               f"critical relaxation. Fitted exponent {rr.exponent.value:.3f} ± {rr.exponent.error:.2g} over "
-               f"t in [{rr.window[0]:.3g}, {rr.window[1]:.3g}] tau0 at p/k = {rr.pressure:g}.")
-        if rr.critical is not None:
-            figure("relaxation_critical.png", "The critical part G_r - G0", lambda: fg.plot_critical_relaxation(rr),
-                   f"G_r and G_r - G0 at p/k = {rr.pressure:g} with the power laws fitted over the shaded window "
-                   f"(slopes {rr.exponent.value:.3f} and {rr.critical_exponent.value:.3f}); dotted: tau*. The "
-                   "plateau G0 flattens G_r itself towards tau*; G_r - G0 is the critical relaxation.")
+        _relaxation_figures(figure, ok["relaxation"])
     rows = _exponent_rows(outcomes)
     if rows:
         figure("exponents_vs_paper.png", "Every measured exponent against the paper's",
@@ -188,18 +56,180 @@ def draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, benchm
                "and systematic); grey band, the paper's quoted error or the stated tolerance of a prediction "
                "without one.")
     if ok.get("contacts") is not None:
-        ct = ok["contacts"]
+        _contacts_figure(figure, ok["contacts"])
+    _benchmark_figures(out, figure, benchmarks_dir)
+    return out
 
-        def draw_contacts():
+
+def _gstar_figures(figure, gstar, ok):
+    """Fig. 2c (three regimes), Fig. 4a (G', G''), Fig. 4b (their collapse), S(mu, lambda), Delta z against p."""
+    figure("fig2c_regimes.png", "Fig. 2c: three regimes of one packing",
+           lambda: fg.plot_regimes(gstar),
+           "Storage (open) and loss (filled) modulus of one packing at beta = 1 of the pressure closest "
+           "to jamming, with the quasistatic asymptotes G0 and eta0 omega (dotted) and the affine ones "
+           "G_inf and eta_inf omega (dash-dotted), all read from gstar.nc. The shaded bands mark "
+           "omega < G0/eta0 = 1/tau* (quasistatic) and omega > G_inf/eta_inf (affine); between them "
+           "lies the critical, shear-thinning regime.")
+    figure("fig4a_gstar.png", "Fig. 4a: G' and G'' against omega",
+           lambda: fg.plot_gstar(gstar),
+           "Ensemble-mean G' (open) and G'' (filled) at beta = 1, one colour per Delta z (legend: "
+           "ensemble mean). The dashed line has slope 1 (the Kelvin-Voigt loss modulus eta0 omega).")
+    c = ok.get("collapse")
+    mu, lam = (c.mu.value, c.lambda_.value) if c else (1.05, 1.95)
+    def draw4b():
+        a1, a2 = fg.new_axes(2)
+        fg.plot_gstar(gstar, ax=a1)
+        fg.plot_gstar_collapse(gstar, mu, lam, ax=a2)
+        return a1.figure
+    figure("fig4b_collapse.png", "Fig. 4b: critical collapse of G*", draw4b,
+           "Left: the raw ensemble-mean curves that the collapse rescales. Right: "
+           + (f"(G*/k)/Delta z^mu against omega tau0/Delta z^lambda for omega tau0 < 0.3 with the fitted "
+            f"mu = {mu:.3g}, lambda = {lam:.3g} (Houdayer-Hartmann S = {c.quality:.3g}). " if c else
+            "The collapse fit failed (see the analyses table), so the data are rescaled with the paper's "
+            "mu = 1.05, lambda = 1.95. ")
+           + "Short dashes: slope 1; long dashes: slope Delta = mu/lambda.")
+    c_st, c_lo = ok.get("collapse_storage"), ok.get("collapse_loss")
+    if c is not None and c_st is not None and c_lo is not None:
+        minima = {"joint": (c.mu.value, c.lambda_.value), "G' alone": (c_st.mu.value, c_st.lambda_.value),
+                  "G'' alone": (c_lo.mu.value, c_lo.lambda_.value)}
+        ms, ls = [v[0] for v in minima.values()], [v[1] for v in minima.values()]
+
+        def draw_landscape():
+            grid = (np.linspace(min(ms) - 0.25, max(ms) + 0.25, 41), np.linspace(min(ls) - 0.4, max(ls) + 0.4, 41))
+            land = an.collapse_exponents(gstar, n_bootstrap=0, landscape_grid=grid).landscape
+            return fg.plot_collapse_landscape(land, minima)
+        figure("collapse_landscape.png", "The S(mu, lambda) landscape of the joint G* collapse", draw_landscape,
+               "Houdayer-Hartmann S of the joint G', G'' collapse (log10, omega tau0 < 0.3, Delta z = z - 4, all "
+               "pressures) on a 41 x 41 grid, with the joint minimum and the minima of G' alone and G'' alone. "
+               "Where the separate minima lie apart, the joint optimum is a compromise between them.")
+    dzs = ok.get("delta_z")
+    if dzs is not None:
+        figure("delta_z_pressure.png", "The scaling variable: Delta z against p",
+               lambda: fg.plot_delta_z_scaling(dzs),
+               f"Ensemble-mean Delta z ({dzs.definition}) against p/k with standard errors, the fitted power "
+               f"law (slope {dzs.exponent.value:.3f}) and, dashed, the p^(1/2) that the paper's scaling "
+               "variable assumes.")
+
+
+def _dos_figures(figure, dos, modes, ok):
+    """Fig. 5a (the relaxational density of states D(s)), Fig. 5b (its collapse) and the mode viscosities eta_n."""
+    d = ok["dos"].dos if ok.get("dos") else dos
+    figure("fig5a_dos.png", "Fig. 5a: relaxational density of states",
+           lambda: fg.plot_dos(d),
+           "Ensemble-averaged D(s) at beta = 1 (bins of the fit, or of dos.nc when the fit failed), one "
+           "colour per Delta z; the dashed line has slope -1/2 (D ~ s^-Delta' with Delta' = 1/2).")
+    r = ok.get("dos")
+    dp, lp = (r.Delta_prime.value, r.lambda_prime.value) if r else (0.47, 1.9)
+
+    def draw5b():
+        a1, a2 = fg.new_axes(2)
+        fg.plot_dos(d, ax=a1)
+        fg.plot_dos_collapse(d, dp, lp, s_max=r.s_max if r else 0.1, ax=a2)
+        return a1.figure
+    figure("fig5b_dos_collapse.png", "Fig. 5b: collapse of D(s)", draw5b,
+           "Left: the raw D(s) that the collapse rescales. Right: "
+           + (f"s^Delta' D(s) against s/Delta z^lambda' (s tau0 <= {r.s_max:g}) with the fitted Delta' = "
+            f"{dp:.3g}, lambda' = {lp:.3g}: the crossovers collapse and a plateau forms above them. " if r else
+            "The D(s) fit failed (see the analyses table); rescaled with the paper's Delta' = 0.47, "
+            "lambda' = 1.9. "))
+    if modes is not None and an.has_beta(modes, 1.0):
+        rate = ok.get("mode_rate")
+        figure("mode_viscosities.png", "Mode viscosities eta_n against s_n",
+               lambda: fg.plot_mode_viscosities(modes, medians=rate.medians if rate else None),
+               "Every mode of every packing at beta = 1 (at most 60000 drawn, all pressures in one random "
+               "order so that no colour hides another): the paper assumes eta_n random, of order k tau0 "
+               "and independent of s_n (text after eq. J)"
+               + ("; lines: the binned median of each pressure over s* < s < 0.1, whose slope is kappa "
+                  f"(pooled {rate.kappa.value:.3f} ± {rate.kappa.error:.2g})." if rate else "."))
+
+
+def _nonaffinity_figure(figure, fig6, pre, na):
+    """Fig. 6: the non-affinity Gamma of the modes, raw and by eq. nonaff (``pre``: with or without eq. V's term)."""
+    s_max = na.s_max if na is not None and hasattr(na, "s_max") else 0.1
+
+    def draw6():
+        a1, a2 = fg.new_axes(2)
+        fg.plot_nonaffinity(fig6, rescaled=False, ax=a1)
+        fg.plot_nonaffinity(fig6, s_max=s_max, fit=na, ax=a2)
+        return a1.figure
+    figure("fig6_nonaffinity.png", "Fig. 6: non-affinity Gamma of the modes", draw6,
+           f"Modes {pre} the pre-stress term of eq. V. Left: Gamma = Delta u_perp/Delta u_par of every mode of "
+           "one packing per pressure (no ensemble averaging) against its eigenrate. Right: the rescaling of "
+           f"eq. nonaff, 1/(Gamma^2 p/k) against s tau0/(p/k) for s tau0 <= {s_max:g}; dashed: slope one"
+           + (f"; solid: the fit c + A x^slope (c = {na.constant.value:.3g}, slope {na.slope.value:.3f}): "
+              "the plateau at x < c is the pre-stress term c p/k of eq. dispersion00." if na else
+              "; the fit failed (see the analyses table)."))
+
+
+def _beta_sweep_figures(figure, config, gstar, bc):
+    """Fig. 7a (D(s) of the beta sweep) and Fig. 7b (its G*, eta0 and eta_inf against beta); ``bc`` None: it failed."""
+    if bc is not None and bc.dos is not None:
+        def draw7a():
             a1, a2 = fg.new_axes(2)
-            fg.plot_contact_thresholds(ct, ax=a1)
-            fg.plot_weak_contacts(ct, ax=a2)
+            fg.plot_beta_dos(bc, ax=a1)
+            fg.plot_beta_dos(bc, rescaled=True, ax=a2)
             return a1.figure
-        figure("contacts.png", "What counts as a contact", draw_contacts,
-               "Left: Delta z of one packing per pressure under each contact rule (the table of 'What counts as a "
-               "contact'). Right: the cumulative number of the smallest overlaps (solid) and of the smallest gaps "
-               "(dotted) in units of <delta>, per pressure: the weak contacts that a threshold would remove, and "
-               "the near contacts a compression would add.")
+        figure("fig7a_beta_dos.png", "Fig. 7a: D(s) of the beta sweep", draw7a,
+               f"Left: D(s) at Delta z = {bc.delta_z:.3g} for each beta of the sweep (dashed: slope -1/2). "
+               "Right: D/(beta tau0) against beta s tau0 for beta > 0, which collapses under strong "
+               f"damping (beta > Delta z^2; S = {bc.collapse_quality:.3g}).")
+    if gstar is not None and config.beta_sweep is not None:
+        p_sweep = bc.pressure if bc is not None else config.beta_sweep.pressure
+
+        def draw7b():
+            if bc is None:
+                return fg.plot_beta_gstar(gstar, pressure=p_sweep)
+            a1, a2, a3 = fg.new_axes(3)
+            fg.plot_beta_gstar(gstar, pressure=p_sweep, ax=a1)
+            fg.plot_beta_viscosities(bc, ax=a2)
+            fg.plot_beta_local_slopes(bc, ax=a3)
+            return a1.figure
+        figure("fig7b_beta_gstar.png", "Fig. 7b: G* of the beta sweep, eta0 and eta_inf against beta", draw7b,
+               "Left: ensemble-mean G' (open) and G'' (filled) for each beta of the sweep; the shear-thinning "
+               "window narrows as beta falls. " + _steepest_eta_inf(bc)
+               + (f"Middle: eta0 and eta_inf against beta with power laws fitted in the shaded window "
+                  f"{bc.strong_window[0]:.2g} < beta <= {bc.strong_window[1]:g} (exponents "
+                  f"{bc.eta0_exponent.value:.3g} and {bc.eta_inf_exponent.value:.3g}; paper: 1 and 1/2)"
+                  + (f"; dotted: the exact beta -> infinity limit of eta_inf, {bc.eta_inf_limit.value:.3g}"
+                     if math.isfinite(bc.eta_inf_limit.value) else "")
+                  + ". Right: the local slopes d ln eta / d ln beta with the paper's 1 and 1/2 (dotted): eta_inf "
+                  "follows beta^(1/2) only in the window Delta z^2 << beta <~ 1 and saturates above it."
+                  if bc is not None else
+                  "The beta-crossover analysis failed (see the analyses table), so no viscosity panel."))
+
+
+def _relaxation_figures(figure, rr):
+    """The stress relaxation modulus G_r(t) and its critical part G_r - G0."""
+    figure("relaxation_modulus.png", "Stress relaxation modulus G_r(t)",
+           lambda: fg.plot_relaxation_modulus(rr.gr, delta_z=rr.delta_z),
+           "Ensemble-mean G_r(t) at beta = 1 from each packing's modes (exact Prony inversion of the series "
+           "Kelvin-Voigt circuit of eq. J; the eta_inf delta(t) term omitted; every packing at the fitted "
+           "pressure, the first 10 at the others); dashed: t^(-1/2), Hatano's "
+           f"critical relaxation. Fitted exponent {rr.exponent.value:.3f} ± {rr.exponent.error:.2g} over "
+           f"t in [{rr.window[0]:.3g}, {rr.window[1]:.3g}] tau0 at p/k = {rr.pressure:g}.")
+    if rr.critical is not None:
+        figure("relaxation_critical.png", "The critical part G_r - G0", lambda: fg.plot_critical_relaxation(rr),
+               f"G_r and G_r - G0 at p/k = {rr.pressure:g} with the power laws fitted over the shaded window "
+               f"(slopes {rr.exponent.value:.3f} and {rr.critical_exponent.value:.3f}); dotted: tau*. The "
+               "plateau G0 flattens G_r itself towards tau*; G_r - G0 is the critical relaxation.")
+
+
+def _contacts_figure(figure, ct):
+    """What counts as a contact: Delta z under each contact rule, and the weakest overlaps and nearest gaps."""
+    def draw_contacts():
+        a1, a2 = fg.new_axes(2)
+        fg.plot_contact_thresholds(ct, ax=a1)
+        fg.plot_weak_contacts(ct, ax=a2)
+        return a1.figure
+    figure("contacts.png", "What counts as a contact", draw_contacts,
+           "Left: Delta z of one packing per pressure under each contact rule (the table of 'What counts as a "
+           "contact'). Right: the cumulative number of the smallest overlaps (solid) and of the smallest gaps "
+           "(dotted) in units of <delta>, per pressure: the weak contacts that a threshold would remove, and "
+           "the near contacts a compression would add.")
+
+
+def _benchmark_figures(out, figure, benchmarks_dir):
+    """The solvers' speed against accuracy (``results/benchmarks``), or why they are not drawn."""
     bench = [Path(benchmarks_dir) / n for n in ("response.json", "modes.json")]
     bench = [p for p in bench if p.exists()]
     if bench:
@@ -216,7 +246,6 @@ def draw_figures(config, outcomes, gstar, modes, dos, prestress, fig_dir, benchm
     else:
         out.append((None, "Speed against accuracy of the solvers",
                     f"Not drawn: no response.json or modes.json in {benchmarks_dir}."))
-    return out
 
 
 def _benchmark_failures(paths, source):

@@ -210,34 +210,14 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     if component not in COMPONENTS:
         raise AnalysisError(f"collapse_exponents: component must be one of {', '.join(COMPONENTS)}, "
                             f"got {component!r}")
-    ds = select_beta(gstar, beta).transpose("pressure", "packing", "omega")
-    ds = ds.isel(pressure=np.flatnonzero(pressure_subset(ds["pressure"].values, pressures)))
-    omega = ds["omega"].values.astype(float)
-    win = (omega > 0) & (omega < omega_max)
-    if win.sum() < min_points_per_curve:
-        raise AnalysisError(f"collapse_exponents: only {int(win.sum())} frequencies in 0 < omega < {omega_max}")
-    omega = omega[win]
-    gp = ds["storage_modulus"].values[..., win]
-    gpp = ds["loss_modulus"].values[..., win]
-    dist = distance_to_jamming(ds, distance)
-    valid = _valid_packings(gp) & _valid_packings(gpp) & np.isfinite(dist)
-    parts = [{"storage": gp, "loss": gpp}[c] for c in COMPONENTS[component]]
+    ds, omega, parts, dist, valid = _collapse_window(gstar, beta, pressures, omega_max, min_points_per_curve,
+                                                     distance, component)
     mu_grid = np.linspace(0.2, 2.6, 13) if mu_grid is None else np.asarray(mu_grid, float)
     lambda_grid = np.linspace(0.6, 4.0, 18) if lambda_grid is None else np.asarray(lambda_grid, float)
 
     def prepared(idx):
         """The rescalable family of the ensemble idx and the log10 of its mean distances."""
-        fam, mdist = _gstar_family(omega, parts, dist, idx, relative_error_floor)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ld = np.where(mdist > 0, np.log10(np.where(mdist > 0, mdist, 1.0)), np.nan)
-        keep = np.isfinite(ld)
-        fam.valid = fam.valid & np.broadcast_to(keep[None, :, None], fam.valid.shape)
-        return fam, np.where(keep, ld, 0.0), mdist
-
-    def objective(fam, ld, p):
-        """S at parameter points p (..., P, 2) = (mu, lambda): x = log w - lambda log d, y = log G - mu log d."""
-        chi2, n_terms, n_points = fam.terms((p[..., 1:2] * ld)[..., None, :], (p[..., 0:1] * ld)[..., None, :])
-        return objective_value(Terms(chi2.sum(-1), n_terms.sum(-1), n_points.sum(-1)), min_overlap)
+        return _rescalable_family(omega, parts, dist, idx, relative_error_floor)
 
     idx0 = resample_packings(valid, None)
     fam0, mdist0 = _gstar_family(omega, parts, dist, idx0, relative_error_floor)   # for the checks
@@ -253,15 +233,8 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
         return Terms(chi2.sum(-1), n_terms.sum(-1), n_points.sum(-1))
 
     best = minimise_collapse(terms_of, (mu_grid, lambda_grid), min_overlap=min_overlap, xatol=xatol)
-    landscape = None
-    if landscape_grid is not None:
-        lm, ll = (np.asarray(g, float) for g in landscape_grid)
-        mesh = np.stack([m.ravel() for m in np.meshgrid(lm, ll, indexing="ij")], axis=1)
-        vals = np.concatenate([np.asarray(objective_value(terms_of(mesh[c:c + 64]), min_overlap), float).reshape(-1)
-                               for c in range(0, len(mesh), 64)])
-        landscape = xr.DataArray(vals.reshape(lm.size, ll.size), dims=("mu", "lambda"),
-                                 coords={"mu": lm, "lambda": ll},
-                                 attrs={"long_name": f"Houdayer-Hartmann S of the {component} collapse", "units": "1"})
+    landscape = None if landscape_grid is None else _quality_landscape(terms_of, landscape_grid, min_overlap,
+                                                                       component)
     what = {"both": "G*", "storage": "G'", "loss": "G''"}[component]
     check_inside_grid(best.params, (mu_grid, lambda_grid), ("mu", "lambda"), what)
     if best.quality > max_quality:
@@ -270,21 +243,8 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     # bootstrap: all replicates minimised together (a local grid around the optimum, then compass search)
     rng = as_generator(seed)
     reps_in = [prepared(resample_packings(valid, rng)) for _ in range(n_bootstrap)]
-    minima = iter(())
-    replicates = np.full((n_bootstrap, 2), np.nan)
-    if reps_in:
-        stack = ScalingFamily.stack([r[0] for r in reps_in])
-        lds = np.stack([r[1] for r in reps_in])
-
-        def batch(rows, points):
-            return objective(stack.take(rows, new_axis=True), lds[rows][:, None, :], points)
-
-        params, values = minimise_batch(batch, (mu_grid, lambda_grid), np.tile(best.params, (n_bootstrap, 1)),
-                                        radius=grid_radius if regrid else 0, min_step=10 * xatol)
-        minima = replicate_minima(params, values)
-        inside = np.all((params >= [mu_grid[0], lambda_grid[0]]) & (params <= [mu_grid[-1], lambda_grid[-1]]), axis=1)
-        kept = inside & (values <= max_quality)   # bootstrap_collapse's rule, kept in the order of the resamples
-        replicates[kept] = params[kept]
+    minima, replicates = _replicate_minima(reps_in, best.params, (mu_grid, lambda_grid), n_bootstrap, min_overlap,
+                                           grid_radius if regrid else 0, 10 * xatol, max_quality)
     reps, failed = bootstrap_collapse(lambda _rng: next(minima), n_bootstrap, rng, max_quality,
                                       (mu_grid, lambda_grid), what)
     mu, lam = best.params
@@ -299,6 +259,74 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     logger.info("%s collapse (%s, %s, omega < %g): mu = %s, lambda = %s, Delta = %s, S = %.3g", what, distance,
                 pressures, omega_max, res.mu, res.lambda_, res.Delta, res.quality)
     return res
+
+
+def _collapse_window(gstar, beta, pressures, omega_max, min_points_per_curve, distance, component):
+    """The data of a collapse: G', G'' in the fit window 0 < omega tau0 < omega_max, distances, valid packings."""
+    ds = select_beta(gstar, beta).transpose("pressure", "packing", "omega")
+    ds = ds.isel(pressure=np.flatnonzero(pressure_subset(ds["pressure"].values, pressures)))
+    omega = ds["omega"].values.astype(float)
+    win = (omega > 0) & (omega < omega_max)
+    if win.sum() < min_points_per_curve:
+        raise AnalysisError(f"collapse_exponents: only {int(win.sum())} frequencies in 0 < omega < {omega_max}")
+    omega = omega[win]
+    gp = ds["storage_modulus"].values[..., win]
+    gpp = ds["loss_modulus"].values[..., win]
+    dist = distance_to_jamming(ds, distance)
+    valid = _valid_packings(gp) & _valid_packings(gpp) & np.isfinite(dist)
+    parts = [{"storage": gp, "loss": gpp}[c] for c in COMPONENTS[component]]
+    return ds, omega, parts, dist, valid
+
+
+def _rescalable_family(omega, parts, dist, idx, floor):
+    """The rescalable family of the ensemble idx, the log10 of its mean distances (0 where not finite), the means."""
+    fam, mdist = _gstar_family(omega, parts, dist, idx, floor)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ld = np.where(mdist > 0, np.log10(np.where(mdist > 0, mdist, 1.0)), np.nan)
+    keep = np.isfinite(ld)
+    fam.valid = fam.valid & np.broadcast_to(keep[None, :, None], fam.valid.shape)
+    return fam, np.where(keep, ld, 0.0), mdist
+
+
+def _collapse_quality(fam, ld, p, min_overlap):
+    """S at parameter points p (..., P, 2) = (mu, lambda): x = log w - lambda log d, y = log G - mu log d."""
+    chi2, n_terms, n_points = fam.terms((p[..., 1:2] * ld)[..., None, :], (p[..., 0:1] * ld)[..., None, :])
+    return objective_value(Terms(chi2.sum(-1), n_terms.sum(-1), n_points.sum(-1)), min_overlap)
+
+
+def _quality_landscape(terms_of, landscape_grid, min_overlap, component):
+    """The Houdayer-Hartmann S of the main ensemble on the grid ``landscape_grid`` (mu values, lambda values)."""
+    lm, ll = (np.asarray(g, float) for g in landscape_grid)
+    mesh = np.stack([m.ravel() for m in np.meshgrid(lm, ll, indexing="ij")], axis=1)
+    vals = np.concatenate([np.asarray(objective_value(terms_of(mesh[c:c + 64]), min_overlap), float).reshape(-1)
+                           for c in range(0, len(mesh), 64)])
+    return xr.DataArray(vals.reshape(lm.size, ll.size), dims=("mu", "lambda"), coords={"mu": lm, "lambda": ll},
+                        attrs={"long_name": f"Houdayer-Hartmann S of the {component} collapse", "units": "1"})
+
+
+def _replicate_minima(reps_in, start, grids, n_bootstrap, min_overlap, radius, min_step, max_quality):
+    """The bootstrap replicates' minima of S, minimised together from ``start``: an iterator, and the kept (mu, lambda).
+
+    The kept parameters (NaN where a replicate's minimum left the grid or exceeds ``max_quality``:
+    :func:`~pipeline.analysis.collapse.bootstrap_collapse`'s rule) are in the order of the resamples.
+    """
+    mu_grid, lambda_grid = grids
+    minima = iter(())
+    replicates = np.full((n_bootstrap, 2), np.nan)
+    if reps_in:
+        stack = ScalingFamily.stack([r[0] for r in reps_in])
+        lds = np.stack([r[1] for r in reps_in])
+
+        def batch(rows, points):
+            return _collapse_quality(stack.take(rows, new_axis=True), lds[rows][:, None, :], points, min_overlap)
+
+        params, values = minimise_batch(batch, grids, np.tile(start, (n_bootstrap, 1)), radius=radius,
+                                        min_step=min_step)
+        minima = replicate_minima(params, values)
+        inside = np.all((params >= [mu_grid[0], lambda_grid[0]]) & (params <= [mu_grid[-1], lambda_grid[-1]]), axis=1)
+        kept = inside & (values <= max_quality)
+        replicates[kept] = params[kept]
+    return minima, replicates
 
 
 def paired_difference(a: CollapseResult, b: CollapseResult, index=1) -> Estimate:
