@@ -47,7 +47,8 @@ from pipeline.registry import MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["EigenResult", "METHODS", "dense", "shift_invert", "lobpcg", "block_krylov"]
+__all__ = ["EigenResult", "METHODS", "dense", "shift_invert", "lobpcg", "block_krylov", "ReorthState", "reorth_step",
+           "next_check"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -502,6 +503,369 @@ def _pencil_residual(kk, x, s, sx):
     return norm(r) / (norm(kx) + np.abs(s) * norm(sx))
 
 
+@dataclasses.dataclass(frozen=True)
+class ReorthState:
+    """Where the partial S-reorthogonalisation of :func:`block_krylov` stands between two blocks.
+
+    The state of :func:`reorth_step`, which never changes it in place.
+
+    Attributes
+    ----------
+    prev_cleaned : bool
+        The previous block was orthogonalised against the whole basis, and not as the forced second
+        block of a pair (the next block is then orthogonalised whatever its loss, completing a pair).
+    after_skip : bool
+        The previous block's test was skipped.
+    may_skip : bool
+        Skipping is still allowed (False for good once a test after a single skip found the loss
+        above ``10 reorth``).
+    skip_left : int
+        Tests still to skip in the current run.
+    span : int
+        Tests to skip in the next run (1 or 2).
+    run : int
+        Tests skipped in the last run (1 or 2).
+    """
+
+    prev_cleaned: bool = False
+    after_skip: bool = False
+    may_skip: bool = True
+    skip_left: int = 0
+    span: int = 1
+    run: int = 1
+
+    @property
+    def skips_test(self) -> bool:
+        """Whether the next block's test is skipped (its loss is then not measured)."""
+        return self.skip_left > 0
+
+
+def reorth_step(state: ReorthState, loss: float | None, *, reorth: float, skip: bool = True
+                ) -> tuple[bool, ReorthState]:
+    """The partial S-reorthogonalisation schedule of :func:`block_krylov`: one block's decision, pure.
+
+    The coefficients of a new block against the whole basis measure its loss of S-orthogonality
+    (largest coefficient over the block's S-norm, ``loss``).  The block is orthogonalised against
+    the whole basis where the loss exceeds ``reorth``, and always in the block after such a pass
+    (Simon's partial reorthogonalisation, per block).  With two consecutive blocks orthogonal to
+    the basis the three-term recurrence passes only rounding on to the next block, whose test is
+    then skipped (``skip``) if the second of the two had lost less than ``reorth`` itself, and the
+    following block's too once the first test after a single skip found less than
+    ``reorth / 10``; a test after a double skip that finds more than ``10 reorth`` goes back to
+    single skips, after a single skip it ends the skipping (at N = 16384, k = 200: 27 of 75 tests
+    skipped, the loss never above 2.2e-11, the same 30 passes as without skipping).  The loss must
+    stay far below semi-orthogonality (sqrt(eps)): the pencil residual of a slow pair amplifies an
+    error of its vector by about ``||K|| / s`` (``reorth = 1e-8`` did not converge at N = 16384,
+    1e-10 needed 33 refinements against 2-3 at 1e-12).
+
+    Parameters
+    ----------
+    state : ReorthState
+        The schedule after the previous block (``ReorthState()`` before the first).
+    loss : float or None
+        The block's loss of S-orthogonality before any global pass; None, and only then, when
+        ``state.skips_test`` (the test is skipped and the loss not measured).
+    reorth : float
+        The loss above which a block is orthogonalised against the whole basis.
+    skip : bool
+        Whether tests may be skipped at all.
+
+    Returns
+    -------
+    orthogonalise : bool
+        Whether the block gets (at least) one global pass.
+    state : ReorthState
+        The schedule for the next block.
+
+    Examples
+    --------
+    Two orthogonalised blocks, then a test skipped:
+
+    >>> state, plan = ReorthState(), []
+    >>> for loss in [2e-12, 1e-13, None, 1e-13]:
+    ...     orth, state = reorth_step(state, loss, reorth=1e-12)
+    ...     plan.append("skip" if loss is None else "orth" if orth else "keep")
+    >>> plan
+    ['orth', 'orth', 'skip', 'keep']
+    """
+    if (loss is None) != state.skips_test:
+        raise InputError("reorth_step: loss must be None exactly when the state skips the test")
+    if loss is None:
+        return False, dataclasses.replace(state, prev_cleaned=False, after_skip=True, skip_left=state.skip_left - 1)
+    span, may_skip = state.span, state.may_skip
+    if state.after_skip and loss > 10 * reorth:  # the skips let the loss grow: fewer, or none
+        if state.run == 1:
+            may_skip = False
+        span = 1
+    elif state.after_skip and state.run == 1 and loss <= 0.1 * reorth:
+        span = 2
+    orthogonalise = state.prev_cleaned or not loss <= reorth
+    skip_left, run, prev_cleaned = state.skip_left, state.run, orthogonalise
+    if orthogonalise and state.prev_cleaned:
+        # the forced block's own loss came from one uncleaned block two back: below ``reorth``, one step
+        # of growth from rounding stays below it too (where every block loses more, nothing is skipped)
+        if may_skip and skip and loss <= reorth:
+            skip_left = run = span
+        prev_cleaned = False
+    return orthogonalise, ReorthState(prev_cleaned, False, may_skip, skip_left, span, run)
+
+
+def next_check(history: list, target: float, block: int, k: int, n: int) -> int:
+    """The basis size at which :func:`block_krylov` next estimates its residuals, pure.
+
+    Parameters
+    ----------
+    history : list of (int, float)
+        (basis size, worst estimated Krylov residual) of each check so far, oldest first.
+    target : float
+        The estimated residual the iteration stops at.
+    block : int
+        Block size: checks fall at the end of a block.
+    k : int
+        Number of wanted pairs.
+    n : int
+        Size of the pencil.
+
+    Returns
+    -------
+    int
+        Without a check yet, ``min(n, k + max(block, 3k/4))``.  Otherwise the log of the worst
+        estimate is extrapolated linearly in the basis size from the last two checks (where it
+        fell) to ``target``, a quarter of k (at least two blocks) further where it did not; the
+        step is 1 to ``max(4, 96 / block)`` blocks (k = 200: the check 2 blocks on was wasted).
+    """
+    if not history:
+        return min(n, k + max(block, (3 * k) // 4))
+    m_old, worst = history[-1]
+    ahead = max(2 * block, k // 4)
+    if len(history) >= 2 and 0 < worst < history[-2][1] < np.inf:
+        (m1, w1), (m2, w2) = history[-2], history[-1]
+        slope = (np.log(w2) - np.log(w1)) / (m2 - m1)
+        ahead = (np.log(target) - np.log(worst)) / slope
+    return m_old + int(np.clip(np.ceil(ahead / block), 1, max(4, 96 // block))) * block
+
+
+@dataclasses.dataclass
+class _KrylovCounts:
+    """What :func:`block_krylov` counts (its ``iterations`` and ``info``); see its Returns section."""
+
+    applications: int = 0
+    steps: int = 0
+    checks: int = 0
+    extra_passes: int = 0
+    deflated: int = 0
+    refined: int = 0
+    global_passes: int = 0
+    skipped_tests: int = 0
+    worst_loss: float = 0.0
+
+    def info(self) -> dict:
+        """The counts of ``info``, in its order (operator applications are ``iterations``)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "applications"}
+
+
+class _TimedOperators:
+    """``K_kk^-1`` and S of :func:`block_krylov`, with the seconds spent in each part of it."""
+
+    def __init__(self, system):
+        self.timers = {"factor": 0.0, "solve": 0.0, "s": 0.0, "orth": 0.0, "check": 0.0, "vectors": 0.0}
+        t = time.perf_counter()
+        self.kinv = _BorderedStiffnessSolve(system)
+        self.s_op = condensed_damping_operator(system)
+        self.kk = system.condensed_stiffness()
+        self.timers["factor"] = time.perf_counter() - t
+
+    def apply_s(self, x, fortran=True):
+        t0 = time.perf_counter()
+        out = np.asarray(self.s_op.matmat(x))
+        if fortran:  # a block: updated in place by gemm_sub
+            out = np.asfortranarray(out)
+        self.timers["s"] += time.perf_counter() - t0
+        return out
+
+    def solve_k(self, x):
+        t0 = time.perf_counter()
+        out = self.kinv(x)
+        self.timers["solve"] += time.perf_counter() - t0
+        return out
+
+
+class _Sketches:
+    """Gaussian sketches ``Omega S V`` and ``Omega V`` of the basis, for the norms ``||S x||`` and ``||x||``."""
+
+    def __init__(self, rng, rows, n, capacity):
+        self.omega = np.asfortranarray(rng.standard_normal((rows, n)) / np.sqrt(rows))
+        self.osv = np.empty((rows, capacity))
+        self.ov = np.empty((rows, capacity))
+        self.done = 0  # columns of V whose sketches are in osv, ov
+
+    def update(self, basis):
+        # the columns added since the last check, in one product each (per block, the product read all
+        # of omega for 8 columns: about 1 s of 9 at N = 16384)
+        m = basis.m
+        self.osv[:, self.done:m] = gemm(self.omega, basis.sv[:, self.done:m])
+        self.ov[:, self.done:m] = gemm(self.omega, basis.v[:, self.done:m])
+        self.done = m
+
+
+@dataclasses.dataclass(frozen=True)
+class _NewBlock:
+    """The next Krylov block ``q`` (S-orthonormal, with ``S q``) and its place in the relation T V = V H + q R E^T."""
+
+    q: np.ndarray
+    sq: np.ndarray
+    r: np.ndarray | None  # None: rank 0, the basis spans the space
+    j0: int  # first column of the block whose T-image gave q
+    rank: int
+
+
+def _global_passes(ops, basis, w, sw, hcol, schedule, counts, reorth, skip):
+    """S-orthogonalise ``w`` against the whole basis as :func:`reorth_step` decides; ``hcol`` updated in place.
+
+    Returns ``w, sw``, the schedule for the next block and whether this block's test was skipped.
+    """
+    m_old = basis.m
+    if schedule.skips_test:
+        counts.skipped_tests += 1
+        return w, sw, reorth_step(schedule, None, reorth=reorth, skip=skip)[1], True
+    for npass in range(4):
+        c_glob = tdot(basis.sv[:, :m_old], w)
+        wnorm = np.sqrt(np.maximum(np.einsum("ij,ij->j", w, sw), 0.0))
+        loss = np.abs(c_glob).max(axis=0) / np.maximum(wnorm, 1e-300)
+        if npass == 0:
+            step_loss = float(loss.max())
+            counts.worst_loss = max(counts.worst_loss, step_loss)
+            orthogonalise, after = reorth_step(schedule, step_loss, reorth=reorth, skip=skip)
+            if schedule.may_skip and not after.may_skip:
+                logger.info("block-krylov: loss of S-orthogonality %.1e after a skipped test; testing every block "
+                            "from here", step_loss)
+            if not orthogonalise:
+                break
+        elif np.all(loss <= reorth):
+            break
+        gemm_sub(w, basis.v[:, :m_old], c_glob)
+        hcol += c_glob
+        counts.global_passes += 1
+        if np.all(loss <= 1e-3):  # "twice is enough": a pass that removed little leaves w orthogonal
+            gemm_sub(sw, basis.sv[:, :m_old], c_glob)  # a small correction: its roundoff is negligible
+            break
+        sw = ops.apply_s(w)  # afresh: an update by S V C would carry the roundoff of the larger w
+        counts.extra_passes += 1
+    return w, sw, after, False
+
+
+def _lanczos_step(ops, basis, hmat, block, lo, schedule, counts, rng, *, reorth, skip):
+    """Append ``block`` to the basis and compute the next one: ``(_NewBlock, schedule)``; H filled in place.
+
+    One multi-right-hand-side K solve of the stored ``S V_j``, classical Gram-Schmidt against the
+    two newest blocks (from column ``lo``: the three-term recurrence), one S application, the global
+    passes of :func:`reorth_step` and the S-orthonormalisation, once more where it was ill-conditioned.
+    """
+    basis.append(block.q, block.sq)
+    m_old = basis.m  # the T-image of the newest block [j0, m_old) is computed in this step
+    j0 = m_old - block.q.shape[1]
+    w = ops.solve_k(basis.sv[:, j0:m_old])
+    counts.applications += m_old - j0
+    t = time.perf_counter()
+    hcol = np.zeros((m_old, w.shape[1]))
+    hcol[lo:] = _project_out(basis, w, lo, m_old)  # local: the two newest blocks (three-term recurrence)
+    ops.timers["orth"] += time.perf_counter() - t
+    sw = ops.apply_s(w)
+    t = time.perf_counter()
+    w, sw, schedule, skipped = _global_passes(ops, basis, w, sw, hcol, schedule, counts, reorth, skip)
+    rank = min(w.shape[1], basis.n - m_old)
+    q, sq, r = block.q, block.sq, None
+    if rank > 0:
+        q, sq, r, kappa, nbad = _s_orthonormalise(w, sw, rank, rng, basis)
+        counts.deflated += nbad
+        # an ill-conditioned block: its normalisation amplified the roundoff against V (by up to kappa;
+        # a block whose test was skipped is trusted only when well conditioned)
+        if kappa > (1e2 if skipped else 1e4):
+            c = _project_out(basis, q, 0, m_old)
+            sq = ops.apply_s(q)  # afresh: q = w M carried the roundoff of S w amplified by kappa
+            q, sq, r2, _, _ = _s_orthonormalise(q, sq, rank, rng, basis)
+            hcol += c @ r  # w = q_old r = (V c + q_new r2) r
+            r = r2 @ r
+            counts.extra_passes += 1
+        hmat[m_old:m_old + rank, j0:m_old] = r
+    hmat[:m_old, j0:m_old] = hcol
+    ops.timers["orth"] += time.perf_counter() - t
+    counts.steps += 1
+    return _NewBlock(q, sq, r, j0, rank), schedule
+
+
+@dataclasses.dataclass(frozen=True)
+class _RitzCheck:
+    """The wanted Ritz pairs ``(mu, y)`` of one check and their estimated residuals (:func:`_ritz_check`)."""
+
+    mu: np.ndarray
+    y: np.ndarray
+    rb: np.ndarray | None  # R_{j+1} E_j^T y (None: rank 0)
+    krylov: np.ndarray  # the Krylov part of the estimate
+    krylov_worst: float
+    estimate: np.ndarray  # the larger of it and the rounding floor
+
+
+def _ritz_check(ops, basis, hmat, sketches, new, k, k_norm):
+    """The k wanted Ritz pairs of the basis and their estimated relative residuals.
+
+    From the block-Lanczos relation ``T V = V H + V_{j+1} R_{j+1} E_j^T``: for a Ritz pair
+    ``(mu, y)`` the purified vector ``x = T V y / mu = V y + V_{j+1} R_{j+1} E_j^T y / mu``
+    (ARPACK's mode-3 purification) has ``K x - s S x = -s^2 S V_{j+1} R_{j+1} E_j^T y`` up to the
+    backward error of the K solves, so its relative residual is about
+    ``s ||S V_{j+1} R_{j+1} E_j^T y|| / (2 ||S x||)``, with ``||S x||`` from the sketch of ``S V``;
+    the estimate is at least the rounding floor of the vector of a slow rate.
+    """
+    m_old = basis.m
+    sketches.update(basis)
+    h = hmat[:m_old, :m_old]
+    mu, y = _wanted_ritz(0.5 * (h + h.T), k)
+    rb = new.r @ y[new.j0:m_old] if new.rank > 0 else None
+    if rb is not None:
+        # s ||S V_{j+1} R E^T y|| through the Gram matrix of S V_{j+1} (b x b): the (n x k) product took
+        # 0.1 s per check at N = 16384 (it can be full of subnormal numbers: converged pairs' rb ~ 1e-300)
+        gram = tdot(new.sq, new.sq)
+        sz = np.sqrt(np.maximum(np.einsum("ij,ik,kj->j", rb, gram, rb), 0.0)) / np.abs(mu)
+        sxn = np.linalg.norm(sketches.osv[:, :m_old] @ y, axis=0)
+        est = sz / np.maximum(2.0 * sxn - sz, 1e-300)
+    else:
+        sxn = np.linalg.norm(sketches.osv[:, :m_old] @ y, axis=0)
+        est = np.zeros(mu.size)  # the basis spans the space: exact up to rounding
+    # the rounding floor of a vector of a slow rate: K applied to the roundoff eps |x| of x
+    # (sqrt(m) terms of the sum V y): stopping ignores it, the refinement of _ritz_vectors removes it
+    floor = (np.finfo(float).eps * np.sqrt(m_old) * k_norm * np.linalg.norm(sketches.ov[:, :m_old] @ y, axis=0)
+             * np.abs(mu) / (2 * sxn))
+    krylov_worst = float(np.max(est)) if est.size else np.inf
+    return _RitzCheck(mu, y, rb, est, krylov_worst, np.maximum(est, floor))
+
+
+def _ritz_vectors(ops, basis, new, check, tol, counts):
+    """Purified Ritz vectors ``x``, rates ``s`` and their true relative residuals; one inverse iteration where needed.
+
+    A pair above ``tol / 10`` (a vector at the rounding floor of a very slow rate) gets one step
+    of inverse iteration.
+    """
+    mu = check.mu
+    x = gemm(basis.v[:, :basis.m], check.y)
+    if check.rb is not None:
+        x = gemm_sub(x, new.q, -check.rb / mu)
+    # C order for the sparse products and the element-wise residual (mixed orders took 0.3 s of it)
+    x = np.ascontiguousarray(x)
+    s_out = 1.0 / mu
+    # S applied afresh: (S V) y carries the rounding of S on every basis vector, up to eps cond(S)
+    # relative to S x where V y cancels (beta = 1e-3: the true residuals missed tol with it)
+    sx = ops.apply_s(x, fortran=False)
+    true = _pencil_residual(ops.kk, x, s_out, sx)
+    redo = np.flatnonzero(~(true <= tol * 0.1))
+    if redo.size:  # at the rounding floor of a very slow rate: one step of inverse iteration
+        xr = ops.solve_k(sx[:, redo]) * (1.0 / mu[redo])[None, :]
+        counts.applications += redo.size
+        counts.refined += redo.size
+        x[:, redo] = xr
+        true[redo] = _pencil_residual(ops.kk, xr, s_out[redo], ops.apply_s(xr))
+    return x, s_out, true
+
+
 def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, seed: int = 0,
                  block: int = 8, sketch: int = 64, reorth: float = 1e-12, skip: bool = True) -> EigenResult:
     """The k rates of smallest ``|s|`` by block shift-invert Lanczos with partial S-reorthogonalisation.
@@ -518,29 +882,16 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     projected matrix ``H = V^T S K^-1 S V`` is symmetric.
 
     The global S-orthogonalisation is partial (Simon's partial reorthogonalisation,
-    per block): the coefficients of the new block against the whole basis (classical
-    Gram-Schmidt with the stored ``S V``) measure its loss of S-orthogonality and are
-    removed where it exceeds ``reorth`` (a further pass where the test "twice is
-    enough" asks for one), and always in the block after such a pass.  With two
-    consecutive blocks orthogonal to the basis the three-term recurrence passes only
-    rounding on to the next block, whose test is then skipped (``skip``) if the
-    second of the two had lost less than ``reorth`` itself, and the following
-    block's too once the first test after a single skip found less than
-    ``reorth / 10``; a test after a double skip that finds more than ``10 reorth``
-    goes back to single skips, after a single skip it ends the skipping (at
-    N = 16384, k = 200: 27 of 75 tests skipped, the loss never above 2.2e-11, the
-    same 30 passes as without skipping).  The loss must stay far below
-    semi-orthogonality (sqrt(eps)): the pencil residual of a slow pair amplifies an
-    error of its vector by about ``||K|| / s`` (``reorth = 1e-8`` did not converge at
-    N = 16384, 1e-10 needed 33 refinements against 2-3 at 1e-12).
+    per block): the coefficients of the new block against the whole basis measure its
+    loss of S-orthogonality, removed where it exceeds ``reorth``; the schedule, and
+    when a test is skipped, is :func:`reorth_step`.
 
     Convergence is estimated from the block-Lanczos relation
-    ``T V = V H + V_{j+1} R_{j+1} E_j^T``: for a Ritz pair ``(mu, y)`` the purified
-    vector ``x = T V y / mu = V y + V_{j+1} R_{j+1} E_j^T y / mu`` (ARPACK's mode-3
-    purification) has ``K x - s S x = -s^2 S V_{j+1} R_{j+1} E_j^T y`` up to the
-    backward error of the K solves, so its relative residual is about
-    ``s ||S V_{j+1} R_{j+1} E_j^T y|| / (2 ||S x||)``, with ``||S x||`` from a random
-    sketch of ``S V``.  Checks are scheduled by extrapolating the worst estimate.
+    ``T V = V H + V_{j+1} R_{j+1} E_j^T``: the purified Ritz vector
+    ``x = V y + V_{j+1} R_{j+1} E_j^T y / mu`` (ARPACK's mode-3 purification) has the
+    relative residual ``s ||S V_{j+1} R_{j+1} E_j^T y|| / (2 ||S x||)`` up to the backward
+    error of the K solves, with ``||S x||`` from a random sketch of ``S V``.  Checks are
+    scheduled by extrapolating the worst estimate (:func:`next_check`).
     When the k wanted pairs' estimates reach ``tol / 100`` (as ARPACK in
     ``shift-invert``) their Ritz vectors are formed and their true relative
     residuals on the condensed pencil computed (one S application); a pair above
@@ -570,7 +921,7 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
         basis over its S-norm) above which it is orthogonalised against the whole basis.
     skip : bool
         Skip the tests of the one or two blocks after two consecutive orthogonalised
-        ones (above); False tests every block.
+        ones (:func:`reorth_step`); False tests every block.
 
     Returns
     -------
@@ -598,183 +949,38 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     limit = int(min(n, max(6 * k, k + 20 * b))) if maxiter is None else int(min(n, maxiter))
     if limit < k:
         raise InputError(f"block-krylov: maxiter = {maxiter} operator applications cannot give {k} eigenpairs")
-    timers = {"factor": 0.0, "solve": 0.0, "s": 0.0, "orth": 0.0, "check": 0.0, "vectors": 0.0}
-    t = time.perf_counter()
-    kinv = _BorderedStiffnessSolve(system)
-    s_op = condensed_damping_operator(system)
-    kk = system.condensed_stiffness()
-    timers["factor"] = time.perf_counter() - t
-
-    def apply_s(x, fortran=True):
-        t0 = time.perf_counter()
-        out = np.asarray(s_op.matmat(x))
-        if fortran:  # a block: updated in place by gemm_sub
-            out = np.asfortranarray(out)
-        timers["s"] += time.perf_counter() - t0
-        return out
-
-    def solve_k(x):
-        t0 = time.perf_counter()
-        out = kinv(x)
-        timers["solve"] += time.perf_counter() - t0
-        return out
-
+    ops = _TimedOperators(system)
     target = tol * 1e-2
     rng = np.random.default_rng(seed)
     cap = min(n, limit + b)
     basis = _SOrthonormalBasis(n, cap)
-    basis.apply_s = apply_s
-    omega = np.asfortranarray(rng.standard_normal((sketch, n)) / np.sqrt(sketch))
-    osv = np.empty((sketch, cap))  # sketch of S V
-    ov = np.empty((sketch, cap))  # sketch of V
-    k_norm = float(abs(kk).sum(axis=0).max())  # ||K||_1 >= ||K||_2 (symmetric)
+    basis.apply_s = ops.apply_s
+    sketches = _Sketches(rng, sketch, n, cap)
+    k_norm = float(abs(ops.kk).sum(axis=0).max())  # ||K||_1 >= ||K||_2 (symmetric)
     x0 = rng.standard_normal((n, b))
-    q, sq, _, _, _ = _s_orthonormalise(x0, apply_s(x0), b, rng, basis)
+    q, sq, _, _, _ = _s_orthonormalise(x0, ops.apply_s(x0), b, rng, basis)
+    new = _NewBlock(q, sq, None, 0, b)
     hmat = np.zeros((cap, cap))
-    applications = steps = checks = extra_passes = deflated = refined = global_passes = skipped_tests = 0
-    prev_cleaned = after_skip = False
-    may_skip = True
-    skip_left = 0  # tests still to skip in the current run
-    span = run = 1  # tests skipped per run (1 or 2), in the last run
-    worst_loss = step_loss = 0.0
-    next_check = min(n, k + max(b, (3 * k) // 4))
-    history = []
-    converged = False
-    est = true = None
-    lo = 0
-    sketched = 0  # columns of V whose sketches are in osv, ov
-    x = s_out = None
+    counts, schedule, history = _KrylovCounts(), ReorthState(), []
+    check = true = None
+    lo, converged = 0, False
     while True:
-        basis.append(q, sq)
-        m_old = basis.m  # the T-image of the newest block [j0, m_old) is computed in this step
-        j0 = m_old - q.shape[1]
-        w = solve_k(basis.sv[:, j0:m_old])
-        applications += m_old - j0
-        t = time.perf_counter()
-        hcol = np.zeros((m_old, w.shape[1]))
-        hcol[lo:] = _project_out(basis, w, lo, m_old)  # local: the two newest blocks (three-term recurrence)
-        timers["orth"] += time.perf_counter() - t
-        sw = apply_s(w)
-        t = time.perf_counter()
-        # global: the coefficients against the whole basis measure the loss of S-orthogonality; they are
-        # removed (with S w updated alongside) above ``reorth`` times the S-norm of w, and always in the
-        # step after such a pass.  With two consecutive blocks orthogonal to the basis, the three-term
-        # recurrence passes on to the next block only rounding (partial reorthogonalisation, Simon 1984):
-        # its test is skipped (at N = 16384 the loss then grew ~10x per block, from ~1e-15), and the next
-        # one's too while the first test after a single skip finds less than reorth / 10
-        skipped = skip_left > 0
-        cleaned = False
-        if skipped:
-            skip_left -= 1
-            skipped_tests += 1
-        for npass in range(0 if skipped else 4):
-            c_glob = tdot(basis.sv[:, :m_old], w)
-            wnorm = np.sqrt(np.maximum(np.einsum("ij,ij->j", w, sw), 0.0))
-            loss = np.abs(c_glob).max(axis=0) / np.maximum(wnorm, 1e-300)
-            if npass == 0:
-                step_loss = float(loss.max())
-                worst_loss = max(worst_loss, step_loss)
-                if after_skip and step_loss > 10 * reorth:  # the skips let the loss grow: fewer, or none
-                    if run == 1:
-                        may_skip = False
-                        logger.info("block-krylov: loss of S-orthogonality %.1e after a skipped test; testing "
-                                    "every block from here", step_loss)
-                    span = 1
-                elif after_skip and run == 1 and step_loss <= 0.1 * reorth:
-                    span = 2
-            if np.all(loss <= reorth) and not (prev_cleaned and npass == 0):
-                break
-            gemm_sub(w, basis.v[:, :m_old], c_glob)
-            hcol += c_glob
-            global_passes += 1
-            cleaned = True
-            if np.all(loss <= 1e-3):  # "twice is enough": a pass that removed little leaves w orthogonal
-                gemm_sub(sw, basis.sv[:, :m_old], c_glob)  # a small correction: its roundoff is negligible
-                break
-            sw = apply_s(w)  # afresh: an update by S V C would carry the roundoff of the larger w
-            extra_passes += 1
-        after_skip = skipped
-        if cleaned and prev_cleaned:
-            # the forced block's own loss came from one uncleaned block two back: below ``reorth``, one step
-            # of growth from rounding stays below it too (where every block loses more, nothing is skipped)
-            if may_skip and skip and step_loss <= reorth:
-                skip_left = run = span
-            prev_cleaned = False
-        else:
-            prev_cleaned = cleaned
-        rank = min(w.shape[1], n - m_old)
-        if rank > 0:
-            q, sq, r, kappa, nbad = _s_orthonormalise(w, sw, rank, rng, basis)
-            deflated += nbad
-            # an ill-conditioned block: its normalisation amplified the roundoff against V (by up to kappa;
-            # a block whose test was skipped is trusted only when well conditioned)
-            if kappa > (1e2 if skipped else 1e4):
-                c = _project_out(basis, q, 0, m_old)
-                sq = apply_s(q)  # afresh: q = w M carried the roundoff of S w amplified by kappa
-                q, sq, r2, _, _ = _s_orthonormalise(q, sq, rank, rng, basis)
-                hcol += c @ r  # w = q_old r = (V c + q_new r2) r
-                r = r2 @ r
-                extra_passes += 1
-            hmat[m_old:m_old + rank, j0:m_old] = r
-        hmat[:m_old, j0:m_old] = hcol
-        timers["orth"] += time.perf_counter() - t
-        steps += 1
-        lo = j0
-        last = rank == 0 or m_old + rank > limit
-        if not (last or m_old >= next_check):
+        new, schedule = _lanczos_step(ops, basis, hmat, new, lo, schedule, counts, rng, reorth=reorth, skip=skip)
+        lo = new.j0
+        last = new.rank == 0 or basis.m + new.rank > limit
+        if not (last or basis.m >= next_check(history, target, b, k, n)):
             continue
         t = time.perf_counter()
-        checks += 1
-        # the sketches of the columns added since the last check, in one product each (per block, the
-        # product read all of omega for 8 columns: about 1 s of 9 at N = 16384)
-        osv[:, sketched:m_old] = gemm(omega, basis.sv[:, sketched:m_old])
-        ov[:, sketched:m_old] = gemm(omega, basis.v[:, sketched:m_old])
-        sketched = m_old
-        h = hmat[:m_old, :m_old]
-        mu, y = _wanted_ritz(0.5 * (h + h.T), k)
-        rb = r @ y[j0:m_old] if rank > 0 else None
-        if rb is not None:
-            # s ||S V_{j+1} R E^T y|| through the Gram matrix of S V_{j+1} (b x b): the (n x k) product took
-            # 0.1 s per check at N = 16384 (it can be full of subnormal numbers: converged pairs' rb ~ 1e-300)
-            gram = tdot(sq, sq)
-            sz = np.sqrt(np.maximum(np.einsum("ij,ik,kj->j", rb, gram, rb), 0.0)) / np.abs(mu)
-            sxn = np.linalg.norm(osv[:, :m_old] @ y, axis=0)
-            est = sz / np.maximum(2.0 * sxn - sz, 1e-300)
-        else:
-            sxn = np.linalg.norm(osv[:, :m_old] @ y, axis=0)
-            est = np.zeros(mu.size)  # the basis spans the space: exact up to rounding
-        # the rounding floor of a vector of a slow rate: K applied to the roundoff eps |x| of x
-        # (sqrt(m) terms of the sum V y): stopping ignores it, the refinement below removes it
-        floor = (np.finfo(float).eps * np.sqrt(m_old) * k_norm * np.linalg.norm(ov[:, :m_old] @ y, axis=0)
-                 * np.abs(mu) / (2 * sxn))
-        krylov_est = est
-        krylov_worst = float(np.max(est)) if est.size else np.inf
-        est = np.maximum(est, floor)
-        worst = float(np.max(est)) if est.size else np.inf
-        timers["check"] += time.perf_counter() - t
-        history.append((m_old, krylov_worst))
-        logger.debug("block-krylov: basis %d, %d applications, worst estimated residual %.2e", m_old, applications,
-                     worst)
-        if mu.size == k and krylov_worst <= target:
+        counts.checks += 1
+        check = _ritz_check(ops, basis, hmat, sketches, new, k, k_norm)
+        ops.timers["check"] += time.perf_counter() - t
+        history.append((basis.m, check.krylov_worst))
+        logger.debug("block-krylov: basis %d, %d applications, worst estimated residual %.2e", basis.m,
+                     counts.applications, float(np.max(check.estimate)) if check.estimate.size else np.inf)
+        if check.mu.size == k and check.krylov_worst <= target:
             t = time.perf_counter()
-            x = gemm(basis.v[:, :m_old], y)
-            if rb is not None:
-                x = gemm_sub(x, q, -rb / mu)
-            # C order for the sparse products and the element-wise residual (mixed orders took 0.3 s of it)
-            x = np.ascontiguousarray(x)
-            s_out = 1.0 / mu
-            # S applied afresh: (S V) y carries the rounding of S on every basis vector, up to eps cond(S)
-            # relative to S x where V y cancels (beta = 1e-3: the true residuals missed tol with it)
-            sx = apply_s(x, fortran=False)
-            true = _pencil_residual(kk, x, s_out, sx)
-            redo = np.flatnonzero(~(true <= tol * 0.1))
-            if redo.size:  # at the rounding floor of a very slow rate: one step of inverse iteration
-                xr = solve_k(sx[:, redo]) * (1.0 / mu[redo])[None, :]
-                applications += redo.size
-                refined += redo.size
-                x[:, redo] = xr
-                true[redo] = _pencil_residual(kk, xr, s_out[redo], apply_s(xr))
-            timers["vectors"] += time.perf_counter() - t
+            x, s_out, true = _ritz_vectors(ops, basis, new, check, tol, counts)
+            ops.timers["vectors"] += time.perf_counter() - t
             if np.all(true <= tol * 0.1) or (last and np.all(true <= tol)):
                 converged = True
                 break
@@ -782,29 +988,19 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
                         int(np.sum(~(true <= tol * 0.1))), k, tol * 0.1)
         if last:
             break
-        # next check: extrapolate log(estimate) linearly in the basis size, 1 to max(4, 96 / block) blocks ahead
-        ahead = max(2 * b, k // 4)  # no slope yet: a quarter of k further (k = 200: the check 2 blocks on was wasted)
-        if len(history) >= 2 and 0 < krylov_worst < history[-2][1] < np.inf:
-            (m1, w1), (m2, w2) = history[-2], history[-1]
-            slope = (np.log(w2) - np.log(w1)) / (m2 - m1)
-            ahead = (np.log(target) - np.log(krylov_worst)) / slope
-        next_check = m_old + int(np.clip(np.ceil(ahead / b), 1, max(4, 96 // b))) * b
     if not converged:
-        nconv = int(np.sum(krylov_est <= target)) if est is not None else 0
+        nconv = int(np.sum(check.krylov <= target)) if check is not None else 0
         raise ConvergenceError(
             f"block-krylov did not converge: {nconv} of {k} eigenpairs reached the estimated residual {target:.1e} "
-            f"after {applications} operator applications (basis {basis.m} of {n}); raise maxiter or use "
+            f"after {counts.applications} operator applications (basis {basis.m} of {n}); raise maxiter or use "
             f"method='dense'"
         )
     order = np.argsort(s_out)
-    info = {"block": b, "basis": int(basis.m), "steps": steps, "checks": checks, "extra_passes": extra_passes,
-            "deflated": deflated, "refined": refined, "global_passes": global_passes,
-            "skipped_tests": skipped_tests, "worst_loss": worst_loss,
-            "estimated_residual": float(np.max(est)),
-            "condensed_residual": float(np.max(true)), "times": {a: round(v, 4) for a, v in timers.items()},
-            "wall": time.perf_counter() - t_start,
-            "backend": backend_names([kinv.lu, system.factors.get("B_phi_phi")])}
-    return EigenResult("block-krylov", s_out[order], x[:, order], applications, info)
+    info = {"block": b, "basis": int(basis.m), **counts.info(),
+            "estimated_residual": float(np.max(check.estimate)), "condensed_residual": float(np.max(true)),
+            "times": {a: round(v, 4) for a, v in ops.timers.items()}, "wall": time.perf_counter() - t_start,
+            "backend": backend_names([ops.kinv.lu, system.factors.get("B_phi_phi")])}
+    return EigenResult("block-krylov", s_out[order], x[:, order], counts.applications, info)
 
 
 #: Name -> eigensolver spec (:class:`pipeline.registry.MethodSpec`), in the order of the error messages: the
