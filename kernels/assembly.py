@@ -21,6 +21,12 @@ minimum image) and tangent ``t = (-n_y, n_x)``::
 
 with ``E = diag(1/2, -1/2)``, so ``n.E r = |r| (n_x^2 - n_y^2) / 2`` and
 ``t.E r = -|r| n_x n_y``.
+
+The normal part of K is ``k_c a a^T`` with the contact's normal stiffness
+``k_c = d2V/d delta^2``: one ``k`` for every contact in :func:`stiffness_triplets`
+(harmonic contacts, V = (k/2) delta^2), one per contact in
+:func:`stiffness_triplets_per_contact` (V = (k / alpha) delta^alpha,
+``k_c = (alpha - 1) k delta^(alpha - 2)``, e.g. Hertzian disks, alpha = 5/2).
 """
 
 from __future__ import annotations
@@ -109,6 +115,44 @@ def stiffness_triplets(i, j, rij, distance, force, k, prestress, n_particles):
         nx, ny, tx, ty, e_par, e_perp = _contact_frame(rij[c, 0], rij[c, 1], distance[c])
         _fill_contact_vector(idx, vec, a, b, g, nx, ny, e_par)
         pos = _add_outer(rows, cols, vals, pos, idx, vec, 5, k)
+        if prestress:
+            _fill_contact_vector(idx, vec, a, b, g, tx, ty, e_perp)
+            pos = _add_outer(rows, cols, vals, pos, idx, vec, 5, -force[c] / distance[c])
+    return rows, cols, vals
+
+
+@njit(cache=True)
+def stiffness_triplets_per_contact(i, j, rij, distance, force, stiffness, prestress, n_particles):
+    """:func:`stiffness_triplets` with a normal stiffness per contact (eqn:V with V = (k / alpha) delta^alpha).
+
+    Parameters
+    ----------
+    i, j, rij, distance, force, prestress, n_particles : as in :func:`stiffness_triplets`
+    stiffness : (M,) float64
+        Normal stiffness k_c = (alpha - 1) k delta_c^(alpha - 2) of each contact.
+
+    Returns
+    -------
+    rows, cols : (L,) int64
+    vals : (L,) float64
+        In the layout and order of :func:`stiffness_triplets`.
+    """
+    m_contacts = i.shape[0]
+    per = 50 if prestress else 25
+    n_trip = per * m_contacts
+    rows = np.empty(n_trip, np.int64)
+    cols = np.empty(n_trip, np.int64)
+    vals = np.empty(n_trip, np.float64)
+    idx = np.empty(5, np.int64)
+    vec = np.empty(5, np.float64)
+    g = 3 * n_particles
+    pos = 0
+    for c in range(m_contacts):
+        a = i[c]
+        b = j[c]
+        nx, ny, tx, ty, e_par, e_perp = _contact_frame(rij[c, 0], rij[c, 1], distance[c])
+        _fill_contact_vector(idx, vec, a, b, g, nx, ny, e_par)
+        pos = _add_outer(rows, cols, vals, pos, idx, vec, 5, stiffness[c])
         if prestress:
             _fill_contact_vector(idx, vec, a, b, g, tx, ty, e_perp)
             pos = _add_outer(rows, cols, vals, pos, idx, vec, 5, -force[c] / distance[c])

@@ -1,4 +1,4 @@
-"""Numba kernels for jammed packings of harmonic disks (paper sec. II, eqn:V).
+"""Numba kernels for jammed packings of soft disks (paper sec. II, eqn:V; Hertzian contacts: issue 26).
 
 Arrays in, arrays out, no I/O. All kernels are ``@njit(cache=True)`` and
 every helper they call lives in this module (Numba's cache does not notice
@@ -10,8 +10,14 @@ Conventions
   ``box_ref``; real positions are ``scale * y`` with ``scale = exp(log_strain)``
   (the box is a degree of freedom of the enthalpy minimisation).  At fixed
   box ``scale = 1`` and ``y`` are the real positions.
-* The pair potential is V = (k/2) delta^2 with delta = rho_i + rho_j - r_ij > 0
-  and k = 1, so the contact force magnitude is f_ij = delta_ij.
+* The pair potential is V = (k / alpha) delta^alpha with delta = rho_i + rho_j - r_ij > 0
+  and k = 1, so the contact force magnitude is f_ij = delta_ij^(alpha - 1).
+  The exponent alpha (``contact_exponent`` of the packing record) is the
+  last argument, ``exponent`` (``alpha`` is FIRE's mixing parameter), of the
+  force kernels and minimisers: 2 (harmonic, f = delta) when omitted;
+  alpha = 5/2 is the Hertzian law of disks. At alpha == 2.0 every
+  kernel runs the arithmetic it ran before the exponent existed (f = delta, no
+  power taken), so that harmonic packings stay bit for bit what they were.
 * Minimum-image differences are formed so that the periodic shift is applied
   to a coordinate first (exact by Sterbenz' lemma), before the subtraction
   of the two positions: the rounding error of ``r_j - r_i`` is then relative
@@ -236,8 +242,10 @@ def contacts(x, radius, box):
 
 
 @njit(cache=True)
-def net_forces(n, ci, cj, rij, dist, radius):
+def net_forces(n, ci, cj, rij, dist, radius, exponent=2.0):
     """Net contact force on every particle, F_i = sum_j f_ij (r_i - r_j)/r_ij.
+
+    ``f_ij = delta_ij^(alpha - 1)`` (module docstring; ``delta_ij`` itself at alpha = 2).
 
     Returns
     -------
@@ -248,6 +256,8 @@ def net_forces(n, ci, cj, rij, dist, radius):
         i = ci[c]
         j = cj[c]
         f = radius[i] + radius[j] - dist[c]
+        if exponent != 2.0:
+            f = f ** (exponent - 1.0)
         fx = f * rij[c, 0] / dist[c]
         fy = f * rij[c, 1] / dist[c]
         force[i, 0] -= fx
@@ -303,7 +313,7 @@ def remove_rattlers(n, ci, cj, min_contacts):
 
 
 @njit(cache=True)
-def verlet_forces(y, radius, box, scale, pi, pj, fy):
+def verlet_forces(y, radius, box, scale, pi, pj, fy, exponent=2.0):
     """Net contact forces over a Verlet list (the force evaluation of FIRE).
 
     Parameters
@@ -319,6 +329,8 @@ def verlet_forces(y, radius, box, scale, pi, pj, fy):
         Verlet list (:func:`neighbour_pairs`); the pairs that overlap are the contacts.
     fy : (N, 2) float64
         Output: the real net contact force on every particle (overwritten).
+    exponent : float, optional
+        Contact exponent: f_c = delta_c^(alpha - 1) (default 2, f_c = delta_c).
 
     Returns
     -------
@@ -328,7 +340,7 @@ def verlet_forces(y, radius, box, scale, pi, pj, fy):
         sum_c f_c.
     n_contacts : int
     energy : float
-        U = sum_c f_c^2 / 2 (k = 1).
+        U = sum_c delta_c^alpha / alpha (k = 1; sum_c f_c^2 / 2 at alpha = 2).
     """
     n = y.shape[0]
     half = 0.5 * box
@@ -349,6 +361,12 @@ def verlet_forces(y, radius, box, scale, pi, pj, fy):
         if d2 < s * s:
             d = np.sqrt(d2)
             f = s - d
+            if exponent != 2.0:
+                overlap = f
+                f = overlap ** (exponent - 1.0)
+                energy += f * overlap / exponent
+            else:
+                energy += 0.5 * f * f
             g = f / d
             fy[i, 0] -= g * dx
             fy[i, 1] -= g * dy
@@ -357,7 +375,6 @@ def verlet_forces(y, radius, box, scale, pi, pj, fy):
             virial += f * d
             fsum += f
             nc += 1
-            energy += 0.5 * f * f
     return virial, fsum, nc, energy
 
 
@@ -471,6 +488,36 @@ def _pair_terms(y, radius, box, scale, pi, pj, gx, gy, ngx, ngy, fd, ff):
     return nc
 
 
+@njit(cache=True, parallel=True, error_model="numpy")
+def _pair_terms_power(y, radius, box, scale, pi, pj, gx, gy, ngx, ngy, fd, ff, exponent):
+    """``_pair_terms`` with the force law f = delta^(alpha - 1) (alpha != 2; module docstring).
+
+    A loop of its own, so that the harmonic loop of ``_pair_terms`` stays the
+    one it was (f = delta, vectorised, no power).
+    """
+    half = 0.5 * box
+    nc = 0
+    for p in prange(pi.shape[0]):
+        i = pi[p]
+        j = pj[p]
+        dx = _min_image(y[i, 0], y[j, 0], box, half) * scale
+        dy = _min_image(y[i, 1], y[j, 1], box, half) * scale
+        d2 = dx * dx + dy * dy
+        s = radius[i] + radius[j]
+        d = np.sqrt(d2)
+        touch = d2 < s * s
+        f = (s - d) ** (exponent - 1.0) if touch else 0.0
+        g = f / d if touch else 0.0
+        gx[p] = g * dx
+        gy[p] = g * dy
+        ngx[p] = -(g * dx)
+        ngy[p] = -(g * dy)
+        fd[p] = f * d
+        ff[p] = f
+        nc += touch
+    return nc
+
+
 @njit(cache=True)
 def _pair_block_sums(fd, ff, lo, hi, sums, b):
     """``sums[b, :2]``: sum f r and sum f of the pairs lo .. hi - 1.
@@ -539,7 +586,7 @@ def _gather_blocks(slot, gxs, gys, fd, ff, fy, vy, sums):
 
 
 @njit(cache=True)
-def gather_forces(y, radius, box, scale, pi, pj, slot, gxs, gys, fd, ff, fy, vy, sums):
+def gather_forces(y, radius, box, scale, pi, pj, slot, gxs, gys, fd, ff, fy, vy, sums, exponent=2.0):
     """Net contact forces over a Verlet list, in parallel (the force evaluation of FIRE).
 
     The same forces as :func:`verlet_forces`, bit for bit (each particle adds
@@ -565,6 +612,8 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gxs, gys, fd, ff, fy, vy,
         Velocities (for the power P = F.v).
     sums : (ceil(N / BLOCK), 6) float64
         Work array.
+    exponent : float, optional
+        Contact exponent, f = delta^(alpha - 1) (default 2: ``_pair_terms``, f = delta).
 
     Returns
     -------
@@ -581,8 +630,12 @@ def gather_forces(y, radius, box, scale, pi, pj, slot, gxs, gys, fd, ff, fy, vy,
         ``sum_i |F_i|^2``.
     """
     m = pi.shape[0] + 1
-    contacts = _pair_terms(y, radius, box, scale, pi, pj, gxs[:m - 1], gys[:m - 1], gxs[m:2 * m - 1],
-                           gys[m:2 * m - 1], fd, ff)
+    if exponent == 2.0:
+        contacts = _pair_terms(y, radius, box, scale, pi, pj, gxs[:m - 1], gys[:m - 1], gxs[m:2 * m - 1],
+                               gys[m:2 * m - 1], fd, ff)
+    else:
+        contacts = _pair_terms_power(y, radius, box, scale, pi, pj, gxs[:m - 1], gys[:m - 1],
+                                     gxs[m:2 * m - 1], gys[m:2 * m - 1], fd, ff, exponent)
     _gather_blocks(slot, gxs, gys, fd, ff, fy, vy, sums)
     virial = 0.0
     fsum = 0.0
@@ -763,13 +816,14 @@ def fire_minimize_parallel(
     skin,
     vy,
     ctrl,
+    exponent=2.0,
 ):
     """:func:`fire_minimize` in parallel: the same arguments, results and FIRE 2.0 rules.
 
     One call of :func:`fire_minimize_verlet` with a fresh Verlet list (see there).
     """
     out = fire_minimize_verlet(y, radius, box_ref, log_strain, p_target, box_dof, box_mass, ftol, ptol, dt0,
-                               max_steps, skin, vy, ctrl, no_verlet_list())
+                               max_steps, skin, vy, ctrl, no_verlet_list(), exponent)
     _wrap(y, box_ref)
     return out[0], out[1], out[2], out[3], out[4], out[5]
 
@@ -791,6 +845,7 @@ def fire_minimize_verlet(
     vy,
     ctrl,
     verlet,
+    exponent=2.0,
 ):
     """:func:`fire_minimize_parallel` with its Verlet list carried between calls.
 
@@ -851,7 +906,7 @@ def fire_minimize_verlet(
     gx, gy, fd, ff = pair_work(pi.shape[0])
 
     virial, fsum, nc, power_y, vv, fmax2, f2sum = gather_forces(y, radius, box_ref, scale, pi, pj, slot,
-                                                             gx, gy, fd, ff, fy, vy, sums)
+                                                             gx, gy, fd, ff, fy, vy, sums, exponent)
     area = (box_ref * scale) ** 2
     steps = 0
     status = STATUS_MAX_STEPS
@@ -911,7 +966,7 @@ def fire_minimize_verlet(
             s_build = scale
             n_rebuilds += 1
         virial, fsum, nc, power_y, vv, fmax2, f2sum = gather_forces(y, radius, box_ref, scale, pi, pj,
-                                                                 slot, gx, gy, fd, ff, fy, vy, sums)
+                                                                 slot, gx, gy, fd, ff, fy, vy, sums, exponent)
     _save_fire_state(ctrl, ve, dt, alpha, n_pos, n_neg, total)
     built = np.full(1, s_build)
     return eps, steps, status, ratio, pressure, n_rebuilds, (pi, pj, slot, y_build, built)
@@ -933,6 +988,7 @@ def fire_minimize(
     skin,
     vy,
     ctrl,
+    exponent=2.0,
 ):
     """FIRE 2.0 minimisation of the enthalpy H = U + p_target * L**2 (or of U).
 
@@ -971,6 +1027,8 @@ def fire_minimize(
         ``dt = ctrl[1] = 0`` starts afresh (zero velocities, dt = dt0,
         alpha = alpha_start), so that a minimisation split into calls of a
         few steps each follows the same FIRE rules as one call.
+    exponent : float, optional
+        Contact exponent of V = (k / alpha) delta^alpha (default 2, harmonic).
 
     Returns
     -------
@@ -1003,7 +1061,7 @@ def fire_minimize(
     s_build = scale
     n_rebuilds = 1
 
-    virial, fsum, nc, energy = verlet_forces(y, radius, box_ref, scale, pi, pj, fy)
+    virial, fsum, nc, energy = verlet_forces(y, radius, box_ref, scale, pi, pj, fy, exponent)
     area = (box_ref * scale) ** 2
     steps = 0
     status = STATUS_MAX_STEPS
@@ -1077,7 +1135,7 @@ def fire_minimize(
             y_build[:, :] = y
             s_build = scale
             n_rebuilds += 1
-        virial, fsum, nc, energy = verlet_forces(y, radius, box_ref, scale, pi, pj, fy)
+        virial, fsum, nc, energy = verlet_forces(y, radius, box_ref, scale, pi, pj, fy, exponent)
     _wrap(y, box_ref)
     _save_fire_state(ctrl, ve, dt, alpha, n_pos, n_neg, total)
     return eps, steps, status, ratio, pressure, n_rebuilds

@@ -3,7 +3,9 @@
 Method
 ------
 :func:`make_packing` minimises the enthalpy H = U + p L^2, U the elastic
-energy of harmonic disks (eqn:V with k = 1, summed over the overlaps), with
+energy of the disks (eqn:V with k = 1, summed over the overlaps: harmonic,
+V = (k/2) delta^2, by default; V = (k / alpha) delta^alpha for another
+``contact_exponent`` alpha, 5/2 for Hertzian disks, issue 26), with
 the box log-strain eps (L = L_ref e^eps) as an extra degree of freedom, so
 that one minimisation reaches force balance *and* the target pressure
 (-dH/d eps = 2 L^2 (p - p_target)). The bulk modulus stays finite at
@@ -123,7 +125,16 @@ from pipeline import names
 from pipeline.dimension import dimension
 from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
 from pipeline.linalg import factorize
-from pipeline.packing import ContactState, Packing, contact_state, residual_floor, z_isostatic
+from pipeline.packing import (
+    CONTACT_EXPONENT,
+    ContactState,
+    Packing,
+    check_contact_exponent,
+    contact_state,
+    contact_stiffness,
+    residual_floor,
+    z_isostatic,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -397,6 +408,8 @@ class JammingState:
         ``progress(stage, step, residual, pressure)`` (:func:`make_packing`).
     threads : ThreadChoice, optional
         The parallel kernel's thread count per chunk (None: Numba's current count).
+    contact_exponent : float
+        alpha of the contact law V = (k / alpha) delta^alpha (2: harmonic).
     """
 
     reference: np.ndarray
@@ -412,6 +425,7 @@ class JammingState:
     progress: object = None
     verlet: tuple | None = None
     threads: ThreadChoice | None = None
+    contact_exponent: float = CONTACT_EXPONENT
 
     def __post_init__(self):
         if self.velocity is None:
@@ -644,6 +658,7 @@ def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, bu
         args = (state.reference, state.radius, state.box_reference, state.log_strain, p_goal, True,
                 state.box_mass, ftol, ptol, FIRE_DT, min(size, budget - done), state.skin, state.velocity,
                 state.fire_control)
+        exponent = float(state.contact_exponent)  # the kernels' last argument (harmonic arithmetic at 2.0)
         if carry:
             if state.verlet is None:
                 state.verlet = _jm.no_verlet_list()
@@ -651,11 +666,11 @@ def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, bu
                 numba.set_num_threads(threads)
             start = time.perf_counter()
             log_strain, steps, status, ratio, pressure, _, state.verlet = _jm.fire_minimize_verlet(
-                *args, state.verlet)
+                *args, state.verlet, exponent)
             if threads is not None:
                 state.threads.record(threads, steps, time.perf_counter() - start)
         else:
-            log_strain, steps, status, ratio, pressure, _ = kernel(*args)
+            log_strain, steps, status, ratio, pressure, _ = kernel(*args, exponent)
         state.log_strain = log_strain
         state.fire_steps += steps
         done += steps
@@ -737,7 +752,7 @@ def free_spot(q: int, position: np.ndarray, radius: np.ndarray, box: float):
     return position[q] + best
 
 
-def _release_rattlers(position, radius, box, st=None, max_iter=40):
+def _release_rattlers(position, radius, box, st=None, max_iter=40, contact_exponent=CONTACT_EXPONENT):
     """Move rattlers (non-rattlers fixed) until they carry no force (step 4).
 
     Each loaded rattler is moved to the nearest position where it overlaps
@@ -746,15 +761,16 @@ def _release_rattlers(position, radius, box, st=None, max_iter=40):
     the minimisation would reach (a disk that truly cannot be freed would
     keep >= 3 contacts). If no free spot exists it is displaced by twice its
     net force (with k = 1 this turns the overlap of a single contact into an
-    equal gap), every third step by its net force only (a steepest-descent
-    step of length 1/k). Stops when no rattler carries a force above
+    equal gap; a Hertzian force delta^(3/2) is smaller, and so is the step),
+    every third step by its net force only (a steepest-descent step of
+    length 1/k). Stops when no rattler carries a force above
     ``RATTLER_EPS`` * 1e-6 of the mean contact force, when the largest
     rattler force has not halved in 7 steps (a cluster of rattlers jammed in
     a cage that FIRE has not yet opened enough), or after ``max_iter`` steps.
-    Returns the new (position, ContactState).
+    Returns the new (position, ContactState), forces of ``contact_exponent``.
     """
     if st is None:
-        st = contact_state(position, radius, box)
+        st = contact_state(position, radius, box, contact_exponent)
     best, stale = math.inf, 0
     for it in range(max_iter):
         load = np.sum(st.net_force ** 2, axis=1)
@@ -779,7 +795,7 @@ def _release_rattlers(position, radius, box, st=None, max_iter=40):
                 spot = position[q] + factor * st.net_force[q]
             position[q] = spot
         position = _wrap(position, box)
-        st = contact_state(position, radius, box)
+        st = contact_state(position, radius, box, contact_exponent)
     return position, st
 
 
@@ -788,9 +804,13 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
 
     Variables: displacements u_i of the non-rattlers, the first one pinned,
     then the box log-strain eps. The u-u block is the stiffness of eqn:V
-    with its pre-stress term, pair blocks k n n^T - (f / Delta r)(1 - n n^T)
-    (rattlers held fixed); the u-eps column is -F_i - sum_j k Delta r_ij n_ij
-    and the eps-eps corner sum_c (Delta r_c^2 - f_c Delta r_c) + d^2 p L^d (4 p L^2 for disks).
+    with its pre-stress term, pair blocks k_c n n^T - (f / Delta r)(1 - n n^T)
+    (rattlers held fixed); the u-eps column is -F_i - sum_j k_c Delta r_ij n_ij
+    and the eps-eps corner sum_c (k_c Delta r_c^2 - f_c Delta r_c) + d^2 p L^d (4 p L^2 for disks).
+    The forces f_c = k delta_c^(alpha - 1) and normal stiffnesses
+    k_c = (alpha - 1) k delta_c^(alpha - 2) are those of the contact law of
+    ``st`` (its ``contact_exponent``); at
+    alpha = 2, k_c = k = 1 and the arithmetic is the harmonic one it was.
 
     The pair blocks are the u-u part of
     :func:`kernels.assembly.stiffness_triplets` with ``prestress=True``
@@ -823,7 +843,10 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
     n = radius.shape[0]
     dim = dimension()
     d = dim.d
-    ci, cj, rij, dist, f = st.i, st.j, st.rij, st.distance, st.overlap
+    ci, cj, rij, dist, f = st.i, st.j, st.rij, st.distance, st.force
+    harmonic = st.contact_exponent == 2.0
+    # normal stiffness k_c per contact (None: k = 1, the harmonic arithmetic kept as it was)
+    kc = None if harmonic else contact_stiffness(st.overlap, st.contact_exponent)
     free = np.flatnonzero(~st.rattler)
     index = np.full(n, -1, dtype=np.int64)
     index[free[1:]] = np.arange(free.shape[0] - 1)  # pin free[0]
@@ -832,7 +855,7 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
     nvec = rij / dist[:, None]
     # pair blocks k nn - (f/r)(1 - nn), the same in every d
     g = f / dist
-    blocks = (1.0 + g)[:, None, None] * nvec[:, :, None] * nvec[:, None, :] \
+    blocks = (1.0 + g if harmonic else kc + g)[:, None, None] * nvec[:, :, None] * nvec[:, None, :] \
         - g[:, None, None] * np.eye(d)[None]
     rows, cols, vals = [], [], []
     a = index[ci]
@@ -849,14 +872,14 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
     # mixed u-eps: -F_i - sum_j k d_ij n_ij  (n_ij from i to j)
     force = st.net_force
     mixed = -force.copy()
-    kd = dist[:, None] * nvec
+    kd = dist[:, None] * nvec if harmonic else (kc * dist)[:, None] * nvec
     np.add.at(mixed, ci, -kd)
     np.add.at(mixed, cj, kd)
     mi = free[1:]
     nu = ndof - 1
     # H = U + p L^d with L = L_ref e^eps: dH/deps = d p L^d - sum f r, d2H/deps2 = d^2 p L^d + ...
     area = dim.volume_by_products(box)
-    kee = np.sum(dist * dist - f * dist) + d * d * p_target * area
+    kee = np.sum((dist * dist if harmonic else kc * dist * dist) - f * dist) + d * d * p_target * area
     kue = mixed[mi].ravel()
     # bordered enthalpy Hessian [[Kuu, kue], [kue^T, kee]]; the fixed-box block
     # alone can be singular (packings that are rigid only thanks to the box),
@@ -874,14 +897,16 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
     return hess, rhs, mi
 
 
-def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_MAX_ITER, report=None) -> _Polish:
+def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_MAX_ITER, report=None,
+                   contact_exponent=CONTACT_EXPONENT) -> _Polish:
     """Newton iterations on the enthalpy over non-rattlers and the box log-strain (step 3).
 
     r_i -> e^eps (r_i + u_i) (rattlers follow the box affinely and are then
     released, :func:`_release_rattlers`). A trial step is damped down to 1/8
-    until the merit ``residual + |p / p_target - 1|`` decreases.
+    until the merit ``residual + |p / p_target - 1|`` decreases. Forces and
+    Hessian of the contact law of ``contact_exponent``.
     """
-    position, st = _release_rattlers(position, radius, box)
+    position, st = _release_rattlers(position, radius, box, contact_exponent=contact_exponent)
     best = None
     for it in range(max_iter + 1):
         if report is not None:
@@ -920,7 +945,7 @@ def _newton_polish(position, radius, box, p_target, tol, ptol, max_iter=NEWTON_M
             de = damp * step[-1]
             new_box = box * math.exp(de)
             new = _wrap(new * math.exp(de), new_box)
-            new, st_new = _release_rattlers(new, radius, new_box)
+            new, st_new = _release_rattlers(new, radius, new_box, contact_exponent=contact_exponent)
             merit_new = st_new.residual + abs(st_new.pressure / p_target - 1.0)
             if logger.isEnabledFor(logging.DEBUG):
                 _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de)
@@ -1006,14 +1031,14 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
                    f"Newton hand-over residual {handover:.1e} (FIRE residual {ratio:.3g})")
             break
         position, box = state.configuration()
-        st = contact_state(position, radius, box)
+        st = contact_state(position, radius, box, state.contact_exponent)
         tol_eff = max(tolerance, residual_floor(box, st.mean_force))
         if st.residual < tol_eff and abs(st.pressure / p_target - 1.0) < pressure_tolerance:
             # FIRE alone got there (every force, rattlers' too, is small)
             logger.debug("attempt %d: FIRE state meets the criterion, no Newton needed", attempt)
             return _Outcome(position, box, st, True, "")
         polish = _newton_polish(position, radius, box, p_target, tolerance, pressure_tolerance,
-                                report=state.report)
+                                report=state.report, contact_exponent=state.contact_exponent)
         position, box, st = polish.position, polish.box_length, polish.state
         state.newton_iterations += polish.iterations or 0
         if polish.converged:
@@ -1071,7 +1096,7 @@ def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressu
 
 def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity=0.2,
                  tolerance=1e-10, pressure_tolerance=0.01, max_steps=None, progress=None,
-                 protocol=DEFAULT_PROTOCOL) -> Packing:
+                 protocol=DEFAULT_PROTOCOL, contact_exponent=CONTACT_EXPONENT) -> Packing:
     """Make a jammed packing of N disks at a target pressure (enthalpy FIRE + Newton).
 
     See the module docstring for the protocol. Deterministic from ``seed``
@@ -1112,6 +1137,10 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         the same parameters at every N) or ``"fire"`` (the protocol before issue 22,
         whose rungs and first hand-over depend on N; its packings below N = 8192 are
         those of that code bit for bit).
+    contact_exponent : float
+        alpha of the contact law V = (k / alpha) delta^alpha, in (1, 4]: 2
+        (harmonic, the default: the packings of before, bit for bit) or 2.5
+        (Hertzian disks). The pressure is in units of k either way.
 
     Returns
     -------
@@ -1119,12 +1148,15 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         With ``meta`` holding distribution, radius_ratio, target_pressure,
         z, delta_z, z_iso, n_rattlers, n_contacts, pressure_control, the
         residual floor, the number of Newton iterations, ``protocol`` (its
-        name) and ``protocol_parameters`` (JSON of :meth:`Protocol.parameters`).
+        name), ``protocol_parameters`` (JSON of :meth:`Protocol.parameters`)
+        and, when it is not 2, ``contact_exponent`` (a record without it is
+        harmonic: harmonic packings and their files stay what they were).
 
     Raises
     ------
     InputError
-        For N < 4, non-finite or non-positive pressure, bad options.
+        For N < 4, non-finite or non-positive pressure, a contact exponent
+        outside (1, 4], bad options.
     ConvergenceError
         If FIRE + Newton do not converge; the message names the stage that
         stopped (``decompress``: the ladder, ``settle``: FIRE at the target,
@@ -1146,6 +1178,7 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     n, p_target = _validate(n, pressure, seed, distribution, polydispersity, tolerance,
                             pressure_tolerance, max_steps)
     protocol = resolve_protocol(protocol)
+    alpha = check_contact_exponent(contact_exponent)
     tolerance = float(tolerance)
     pressure_tolerance = float(pressure_tolerance)
     max_steps = 2000 * n + 200_000 if max_steps is None else int(max_steps)
@@ -1154,6 +1187,7 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     state, dist_meta = initial_state(n, seed=seed, distribution=distribution,
                                      polydispersity=polydispersity)
     state.progress = progress
+    state.contact_exponent = alpha
     state.threads = ThreadChoice.for_this_process() if fire_kernel(n) is _jm.fire_minimize_parallel else None
     threads_before = numba.get_num_threads()
     try:
@@ -1164,6 +1198,8 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     if state.threads is not None:
         logger.debug("parallel FIRE steps by thread count: %s", state.threads.summary())
     label = f"N={n}, p={p_target:g}, seed={seed}, protocol={protocol.name!r}"
+    if alpha != CONTACT_EXPONENT:
+        label += f", contact_exponent={alpha:g}"
     st = outcome.state
     if st is not None and np.all(st.rattler):
         raise UnjammedError(f"make_packing({label}): no rigid backbone, every particle is a rattler")
@@ -1173,9 +1209,13 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         raise ConvergenceError(
             f"make_packing({label}) did not converge in stage {outcome.stage!r}: {outcome.why}; "
             f"{state.fire_steps} FIRE steps, residual {res:.3g} (tolerance {tolerance:g}){ptxt}")
-    return _packing_record(state, outcome, seed=seed, p_target=p_target, tolerance=tolerance,
-                           meta={"distribution": distribution, **dist_meta, "protocol": protocol.name,
-                                 "protocol_parameters": json.dumps(protocol.parameters(), sort_keys=True)})
+    meta = {"distribution": distribution, **dist_meta, "protocol": protocol.name,
+            "protocol_parameters": json.dumps(protocol.parameters(), sort_keys=True)}
+    if alpha != CONTACT_EXPONENT:
+        # recorded only when not harmonic: a record (and file) without it means alpha = 2,
+        # so that every harmonic packing file keeps its bytes
+        meta["contact_exponent"] = alpha
+    return _packing_record(state, outcome, seed=seed, p_target=p_target, tolerance=tolerance, meta=meta)
 
 
 def _packing_record(state: JammingState, outcome: _Outcome, *, seed: int, p_target: float,

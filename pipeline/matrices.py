@@ -13,7 +13,7 @@ Degrees of freedom, over the N' particles left after rattler removal::
 eqn:osc_eom).  Per contact ``n = r_ij / |r_ij|`` and ``t = (-n_y, n_x)``
 (``t = z x n``)::
 
-    U = 1/2 sum [k (Delta u_par)^2 - (f_ij / r_ij) (Delta u_perp)^2]           (eqn:V)
+    U = 1/2 sum [k_ij (Delta u_par)^2 - (f_ij / r_ij) (Delta u_perp)^2]        (eqn:V)
     R = 1/2 sum [b_par (Delta udot_par)^2
                  + b_perp (Delta udot_perp - rho_i thetadot_i - rho_j thetadot_j)^2]   (eqn:R)
 
@@ -21,6 +21,18 @@ with ``Delta u_par = Delta u . n``, ``Delta u_perp = Delta u . t``,
 ``b_par = k tau0``, ``b_perp = beta k tau0`` (``beta >= 0``); the pre-stress
 term (``prestress=True``) is off by default, as in the paper.
 ``K = d2U/dQ2`` and ``B = d2R/dQdot2`` (eqn:KandB).
+
+Contact law: V = (k / alpha) delta^alpha, alpha the packing's
+``contact_exponent`` (:func:`pipeline.packing.contact_exponent_of`): the
+force f_ij = k delta_ij^(alpha - 1) and the normal stiffness
+k_ij = d2V/d delta^2 = (alpha - 1) k delta_ij^(alpha - 2) of each contact.
+Harmonic contacts (alpha = 2, the default) have k_ij = k for all, assembled
+as before; Hertzian disks have alpha = 5/2. The damping of eqn:R stays
+linear in the velocities (``b_par``, ``b_perp`` do not depend on delta) at
+every alpha. In units where k_eff = k <delta>^(alpha - 2), the typical
+contact stiffness, and tau_eff = b_par / k_eff, a non-harmonic packing's
+G* / k_eff against omega tau_eff is what a harmonic one's G* / k is against
+omega tau0 (the rescaling is the analyses' to do).
 
 Rotation sign convention: ``theta_i`` is counter-clockwise.  The contact point
 of disk i sits at ``r_i + rho_i n`` and moves with ``udot_i + thetadot_i z x
@@ -93,7 +105,7 @@ import scipy.sparse.linalg as spla
 from pipeline.dimension import dimension, dimension_of
 from pipeline.errors import InputError, UnjammedError
 from pipeline.linalg import factorize
-from pipeline.packing import contact_geometry
+from pipeline.packing import CONTACT_EXPONENT, contact_exponent_of, contact_geometry, contact_stiffness
 
 logger = logging.getLogger(__name__)
 
@@ -183,9 +195,14 @@ def _outer_triplets(idx, vec, coef):
 
 
 def stiffness_triplets_numpy(i, j, rij, distance, force, k, prestress, n_particles):
-    """COO triplets of K = d2U/dQ2 (eqn:V) by numpy: the arguments and result of the kernel ``stiffness_triplets``."""
+    """COO triplets of K = d2U/dQ2 (eqn:V) by numpy: the arguments and result of the kernel ``stiffness_triplets``.
+
+    ``k`` a number (every contact, ``stiffness_triplets``) or an (M,) array of
+    normal stiffnesses per contact (``stiffness_triplets_per_contact``).
+    """
     idx, normal, tangent = _contact_vectors(i, j, rij, distance, n_particles, dimension())
-    parts = [_outer_triplets(idx, normal, np.full(i.size, float(k)))]
+    coef = np.full(i.size, float(k)) if np.ndim(k) == 0 else np.asarray(k, dtype=np.float64)
+    parts = [_outer_triplets(idx, normal, coef)]
     if prestress:
         parts.append(_outer_triplets(idx, tangent, -force / distance))
     return tuple(np.concatenate([p[c] for p in parts], axis=1).ravel() for c in range(3))
@@ -205,13 +222,17 @@ def damping_triplets_numpy(i, j, rij, distance, radius, b_par, b_perp, n_particl
     return tuple(np.concatenate([p[c] for p in parts], axis=1).ravel() for c in range(3))
 
 
-def _triplet_functions(n_particles):
-    """The assembly: numpy up to :data:`NUMPY_ASSEMBLY_MAX_N` particles, the Numba kernels above (imported then)."""
+def _triplet_functions(n_particles, per_contact: bool = False):
+    """The assembly: numpy up to :data:`NUMPY_ASSEMBLY_MAX_N` particles, the Numba kernels above (imported then).
+
+    ``per_contact``: the stiffness kernel takes one normal stiffness per contact
+    (``stiffness_triplets_per_contact``) instead of one ``k``.
+    """
     if n_particles <= NUMPY_ASSEMBLY_MAX_N:
         return stiffness_triplets_numpy, damping_triplets_numpy
-    from kernels.assembly import damping_triplets, stiffness_triplets
+    from kernels.assembly import damping_triplets, stiffness_triplets, stiffness_triplets_per_contact
 
-    return stiffness_triplets, damping_triplets
+    return (stiffness_triplets_per_contact if per_contact else stiffness_triplets), damping_triplets
 
 
 def stiffness_matrix(geometry, *, prestress: bool = False, k: float = 1.0) -> sp.csr_matrix:
@@ -224,7 +245,9 @@ def stiffness_matrix(geometry, *, prestress: bool = False, k: float = 1.0) -> sp
     prestress : bool, optional
         Include the pre-stress term ``-(f_ij/r_ij) (Delta u_perp)^2``.
     k : float, optional
-        Contact stiffness (units: 1).
+        Contact stiffness (units: 1): the normal stiffness of a contact is
+        ``(alpha - 1) k delta^(alpha - 2)``, ``k`` for harmonic contacts
+        (alpha = 2; alpha is ``geometry.contact_exponent``, 2 if it has none).
 
     Returns
     -------
@@ -237,7 +260,15 @@ def stiffness_matrix(geometry, *, prestress: bool = False, k: float = 1.0) -> sp
     n = int(np.asarray(geometry.radius).shape[0])
     i, j, rij, dist = _arrays(geometry)
     force = np.ascontiguousarray(geometry.force, dtype=np.float64)
-    rows, cols, vals = _triplet_functions(n)[0](i, j, rij, dist, force, float(k), bool(prestress), n)
+    alpha = contact_exponent_of(geometry)
+    if alpha == CONTACT_EXPONENT:
+        # harmonic: one k for all contacts, the arithmetic of before
+        rows, cols, vals = _triplet_functions(n)[0](i, j, rij, dist, force, float(k), bool(prestress), n)
+    else:
+        overlap = np.ascontiguousarray(geometry.overlap, dtype=np.float64)
+        stiffness = float(k) * contact_stiffness(overlap, alpha)
+        rows, cols, vals = _triplet_functions(n, per_contact=True)[0](i, j, rij, dist, force, stiffness,
+                                                                     bool(prestress), n)
     size = full_dof_count(n, dimension_of(geometry))
     return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
 

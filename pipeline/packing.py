@@ -10,9 +10,16 @@ recomputes them from positions and radii. Packings are made by
 Model
 -----
 N disks of radii rho_i in a periodic square box of side L (volume
-Omega = L^2), harmonic repulsion V = (k/2) delta_ij^2 for overlaps
+Omega = L^2), repulsion V = (k / alpha) delta_ij^alpha for overlaps
 delta_ij = rho_i + rho_j - Delta r_ij > 0 (the elastic energy of eqn:V, with
-k = 1), so that a contact carries the repulsive force f_ij = k delta_ij.
+k = 1), so that a contact carries the repulsive force f_ij = k delta_ij^(alpha - 1)
+and has the normal stiffness (alpha - 1) k delta_ij^(alpha - 2)
+(:func:`contact_force`, :func:`contact_stiffness`). The contact exponent alpha
+is 2 (harmonic, f = k delta, the paper's model and the default) or 5/2
+(Hertzian disks, issue 26); a packing records it as ``meta["contact_exponent"]``
+only when it is not 2 (:func:`contact_exponent_of`: a record or file without
+it is harmonic, so that harmonic packing files keep their bytes), and
+:func:`check_contact_exponent` accepts (1, 4].
 Pressure is the virial p = sum_c f_c Delta r_c / (2 L^2), in units of k.
 Rattlers are the particles left with fewer than d + 1 = 3 contacts by
 iterative removal; the contact network of the remaining N' particles (the
@@ -61,6 +68,13 @@ MODEL_PRESSURE_RANGE = (1e-9, 0.1)
 FORCE_BALANCE_TOLERANCE = 1e-8
 #: The round-off floor of the force residual, in units of eps_64 L / <f> (:func:`residual_floor`).
 RESIDUAL_FLOOR_FACTOR = 8.0
+#: The contact exponent alpha of V = (k / alpha) delta^alpha when a packing does not say otherwise (harmonic).
+CONTACT_EXPONENT = 2.0
+#: The exponent of Hertzian disks (V ~ delta^(5/2)).
+HERTZ_EXPONENT = 2.5
+#: Contact exponents accepted, the half-open range (low, high]: a force that grows with the overlap
+#: (alpha > 1), up to alpha = 4.
+CONTACT_EXPONENT_RANGE = (1.0, 4.0)
 
 
 @dataclasses.dataclass
@@ -129,9 +143,11 @@ class ContactGeometry:
     overlap : (M,) float64
         delta_ij = rho_i + rho_j - Delta r_ij > 0.
     force : (M,) float64
-        Contact force f_ij = k delta_ij (k = 1), repulsive.
+        Contact force f_ij = k delta_ij^(alpha - 1) (k = 1), repulsive.
     box_length : float
         Side L of the periodic box.
+    contact_exponent : float
+        alpha of V = (k / alpha) delta^alpha (2: harmonic, f = k delta).
     """
 
     particle: np.ndarray
@@ -143,6 +159,7 @@ class ContactGeometry:
     overlap: np.ndarray
     force: np.ndarray
     box_length: float
+    contact_exponent: float = CONTACT_EXPONENT
 
     @property
     def n_particles(self) -> int:
@@ -172,7 +189,7 @@ class ContactState:
         Centre distance Delta r_ij.
     overlap : (M,) float64
         delta_ij = rho_i + rho_j - Delta r_ij > 0, equal to the contact force
-        f_ij = k delta_ij (k = 1).
+        f_ij = k delta_ij (k = 1) of harmonic contacts.
     net_force : (N, 2) float64
         Net contact force F_i on every particle.
     rattler : (N,) bool
@@ -185,6 +202,11 @@ class ContactState:
         <f>, the mean force of the backbone contacts (0 without a backbone).
     residual : float
         ``max_i |F_i| / <f>`` over the non-rattlers (inf without a backbone).
+    force : (M,) float64
+        The contact forces f_ij = k delta_ij^(alpha - 1) (:func:`contact_force`;
+        the ``overlap`` array itself at alpha = 2, and when not given).
+    contact_exponent : float
+        alpha of the contact law the forces are of.
     """
 
     i: np.ndarray
@@ -198,6 +220,86 @@ class ContactState:
     pressure: float
     mean_force: float
     residual: float
+    force: np.ndarray | None = None
+    contact_exponent: float = CONTACT_EXPONENT
+
+    def __post_init__(self):
+        if self.force is None:  # harmonic: the force is the overlap (k = 1)
+            object.__setattr__(self, "force", self.overlap)
+
+
+# --------------------------------------------------------------------------- contact law
+def check_contact_exponent(value) -> float:
+    """``value`` as a float if it is a contact exponent alpha in (1, 4]; else raise.
+
+    Raises
+    ------
+    InputError
+        Not a number in :data:`CONTACT_EXPONENT_RANGE`, in one line.
+
+    Examples
+    --------
+    >>> check_contact_exponent(2.5)
+    2.5
+    >>> check_contact_exponent(1)
+    Traceback (most recent call last):
+    ...
+    pipeline.errors.InputError: contact_exponent must be a number in (1, 4] (V = (k / alpha) delta^alpha: \
+2 harmonic, 2.5 Hertzian), got 1
+    """
+    lo, hi = CONTACT_EXPONENT_RANGE
+    why = (f"contact_exponent must be a number in ({lo:g}, {hi:g}] (V = (k / alpha) delta^alpha: "
+           f"2 harmonic, 2.5 Hertzian), got {value!r}")
+    if isinstance(value, (bool, np.bool_)) or isinstance(value, str):
+        raise InputError(why)
+    try:
+        alpha = float(value)
+    except (TypeError, ValueError):
+        raise InputError(why) from None
+    if not (math.isfinite(alpha) and lo < alpha <= hi):
+        raise InputError(why)
+    return alpha
+
+
+def contact_exponent_of(obj) -> float:
+    """The contact exponent alpha of a packing, contact geometry, contact state or linear system.
+
+    Its ``contact_exponent`` attribute, else a Packing's ``meta["contact_exponent"]``,
+    else :data:`CONTACT_EXPONENT` (harmonic: what a record without one means);
+    checked by :func:`check_contact_exponent`.
+
+    Examples
+    --------
+    >>> contact_exponent_of(Packing(np.zeros((1, 2)), np.ones(1), 4.0, meta={"contact_exponent": 2.5}))
+    2.5
+    >>> contact_exponent_of(object())
+    2.0
+    """
+    value = getattr(obj, "contact_exponent", None)
+    if value is None:
+        geometry = getattr(obj, "geometry", None)  # a linear system
+        if geometry is not None and not hasattr(obj, "meta"):
+            return contact_exponent_of(geometry)
+        value = (getattr(obj, "meta", None) or {}).get("contact_exponent", CONTACT_EXPONENT)
+    return check_contact_exponent(value)
+
+
+def contact_force(overlap, contact_exponent: float = CONTACT_EXPONENT):
+    """Contact forces f = k delta^(alpha - 1) (k = 1) of overlaps delta > 0 (eqn:V).
+
+    At alpha = 2 the ``overlap`` array itself (f = delta, no power taken), so
+    that harmonic forces are bit for bit what they were.
+    """
+    if contact_exponent == 2.0:
+        return overlap
+    return overlap ** (contact_exponent - 1.0)
+
+
+def contact_stiffness(overlap, contact_exponent: float = CONTACT_EXPONENT):
+    """Normal contact stiffnesses d2V/d delta^2 = (alpha - 1) k delta^(alpha - 2) (k = 1; ones at alpha = 2)."""
+    if contact_exponent == 2.0:
+        return np.ones_like(overlap)
+    return (contact_exponent - 1.0) * overlap ** (contact_exponent - 2.0)
 
 
 # --------------------------------------------------------------------------- validation
@@ -423,9 +525,9 @@ def _contacts_numpy(x, radius, box):
     return i[order], j[order], np.column_stack([dx[order], dy[order]]), d[order]
 
 
-def _net_forces_numpy(n, ci, cj, rij, dist, radius):
+def _net_forces_numpy(n, ci, cj, rij, dist, radius, exponent=CONTACT_EXPONENT):
     """``kernels.jamming.net_forces`` by numpy: the same sums in the same order (i, then j, per contact)."""
-    f = radius[ci] + radius[cj] - dist
+    f = contact_force(radius[ci] + radius[cj] - dist, exponent)
     force = np.zeros((n, rij.shape[1]))
     idx = np.column_stack([ci, cj]).ravel()
     for axis in range(rij.shape[1]):
@@ -446,7 +548,8 @@ def _remove_rattlers_numpy(n, ci, cj, min_contacts):
         rattler |= new
 
 
-def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float) -> ContactState:
+def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float,
+                  contact_exponent: float = CONTACT_EXPONENT) -> ContactState:
     """Contacts, forces and rattlers of a configuration (everything recomputed).
 
     No validation (this is the inner loop of the jamming protocol): the
@@ -458,6 +561,8 @@ def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float) -
     position : (N, 2) float64 array
     radius : (N,) float64 array
     box_length : float
+    contact_exponent : float, optional
+        alpha of the contact law, f = k delta^(alpha - 1) (not checked; 2 by default).
 
     Returns
     -------
@@ -480,9 +585,11 @@ def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float) -
         raise InputError(f"disks {int(ci[k])} and {int(cj[k])} sit at the same position "
                          f"(no contact normal): not a packing")
     dim = dimension()
-    force = net_forces(n, ci, cj, rij, dist, radius)
+    alpha = float(contact_exponent)
+    force = net_forces(n, ci, cj, rij, dist, radius, alpha)
     rattler = rattlers(n, ci, cj, dim.rattler_threshold)
-    f = radius[ci] + radius[cj] - dist
+    overlap = radius[ci] + radius[cj] - dist
+    f = contact_force(overlap, alpha)
     pressure = float(dim.virial_pressure(np.sum(f * dist), box_length))
     keep = ~(rattler[ci] | rattler[cj])
     if np.any(~rattler) and np.any(keep):
@@ -492,9 +599,9 @@ def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float) -
     else:
         fmean = 0.0
         residual = math.inf
-    return ContactState(i=ci, j=cj, rij=rij, distance=dist, overlap=f, net_force=force,
+    return ContactState(i=ci, j=cj, rij=rij, distance=dist, overlap=overlap, net_force=force,
                         rattler=rattler, backbone=keep, pressure=pressure, mean_force=fmean,
-                        residual=residual)
+                        residual=residual, force=f, contact_exponent=alpha)
 
 
 def z_isostatic(n_nonrattlers: int) -> float:
@@ -569,7 +676,7 @@ def describe_packing(packing: Packing) -> dict:
         "z_iso", "contacts", "residual".
     """
     position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
-    st = contact_state(position, radius, box)
+    st = contact_state(position, radius, box, contact_exponent_of(packing))
     n = radius.shape[0]
     n_r = int(np.count_nonzero(st.rattler))
     n_prime = n - n_r
@@ -669,7 +776,7 @@ def check_force_balance(packing: Packing, *, tolerance: float = FORCE_BALANCE_TO
 (no rigid backbone: every disk is a rattler)
     """
     position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, where)
-    st = contact_state(position, radius, box)
+    st = contact_state(position, radius, box, contact_exponent_of(packing))
     limit = max(float(tolerance), residual_floor(box, st.mean_force)) if st.mean_force > 0 else float(tolerance)
     residual = float(st.residual)
     if not residual <= limit:
@@ -691,7 +798,8 @@ def contact_geometry(packing: Packing) -> ContactGeometry:
     -------
     ContactGeometry
         Non-rattlers reindexed 0..N'-1; pairs i < j with r_ij = r_j - r_i
-        (minimum image), overlaps and forces f = k delta (k = 1).
+        (minimum image), overlaps and forces f = k delta^(alpha - 1) (k = 1; alpha of
+        :func:`contact_exponent_of`, f = k delta for harmonic packings).
 
     Raises
     ------
@@ -699,7 +807,8 @@ def contact_geometry(packing: Packing) -> ContactGeometry:
         If no particle is left after rattler removal.
     """
     position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
-    st = contact_state(position, radius, box)
+    alpha = contact_exponent_of(packing)
+    st = contact_state(position, radius, box, alpha)
     rattler = st.rattler
     if np.all(rattler):
         raise UnjammedError(
@@ -719,7 +828,7 @@ def contact_geometry(packing: Packing) -> ContactGeometry:
     dist = st.distance[keep].copy()
     overlap = radius[particle[i]] + radius[particle[j]] - dist
     return ContactGeometry(particle=particle, radius=radius[particle].copy(), i=i, j=j,
-                           rij=rij, distance=dist, overlap=overlap, force=overlap.copy(),
-                           box_length=box)
+                           rij=rij, distance=dist, overlap=overlap, force=contact_force(overlap, alpha).copy(),
+                           box_length=box, contact_exponent=alpha)
 
 

@@ -48,6 +48,10 @@ p = sum_contacts f r / (2 L**2).
         n_iterations  int     optional: FIRE steps used to make it
         meta_<key>            optional: the entries of ``Packing.meta`` (numbers,
                               strings, or 1-d arrays of them; bools are stored as 0/1)
+        meta_contact_exponent double  optional: alpha of the contact law
+                              V = (k / alpha) delta**alpha, in (1, 4]; written only
+                              when it is not 2 (a file without it is harmonic, so
+                              harmonic files are what they were before it existed)
         Conventions, title, jamrheo_version, git_commit, ..., created: provenance
                               (see :func:`pipeline.storage.provenance`), not read back
 
@@ -62,6 +66,7 @@ also be stored as 0/1 integers or booleans of any width.
     # pressure 0.001        <- optional scalar fields, read back
     # phi 0.8412
     # seed 12
+    # contact_exponent 2.5  <- only for a contact law other than harmonic (alpha = 2)
     0.12345 3.4567 0.5      <- one "x y radius" line per particle
     ...
 
@@ -69,8 +74,9 @@ The ``# box_length L`` comment (also ``# box_length = L`` or ``: L``) is
 required, once, normally as the first line. The comments ``# pressure``,
 ``# phi``, ``# residual`` (numbers) and ``# seed``, ``# n_iterations``
 (integers), in the same forms, are optional, at most once each, and read
-back into the packing's fields; every other line starting with ``#`` and
-blank lines are ignored. Columns are whitespace separated. The text format
+back into the packing's fields; ``# contact_exponent`` (a number in (1, 4],
+written only when it is not 2) is read back into ``meta``; every other line
+starting with ``#`` and blank lines are ignored. Columns are whitespace separated. The text format
 carries the geometry and these scalar fields: contacts and rattlers are
 recomputed by :func:`pipeline.packing.describe_packing`, ``meta`` is not kept
 (``.xyz`` keeps its scalar entries, netCDF all of it). Numbers are written
@@ -92,7 +98,14 @@ import numpy as np
 
 from pipeline.errors import InputError, PackingFileError
 from pipeline.exchange import EXCHANGE_SUFFIXES, read_exchange, read_gsd, write_exchange
-from pipeline.packing import Packing, validate_contacts, validate_geometry, validate_rattler
+from pipeline.packing import (
+    CONTACT_EXPONENT,
+    Packing,
+    check_contact_exponent,
+    validate_contacts,
+    validate_geometry,
+    validate_rattler,
+)
 from pipeline.storage import atomic_path, write_variables
 
 logger = logging.getLogger(__name__)
@@ -112,9 +125,37 @@ _FLOAT_ATTRS = ("pressure", "phi", "residual")
 _INT_ATTRS = ("seed", "n_iterations")
 _BOX_LINE = re.compile(r"^#\s*box_length\b\s*[:=]?\s*(.*?)\s*$")
 _FIELD_LINE = re.compile(r"^#\s*(pressure|phi|residual|seed|n_iterations)\b\s*[:=]?\s*(.*?)\s*$")
+#: The meta entry of the contact exponent (netCDF ``meta_contact_exponent``, text ``# contact_exponent``).
+_EXPONENT_KEY = "contact_exponent"
+_EXPONENT_LINE = re.compile(r"^#\s*contact_exponent\b\s*[:=]?\s*(.*?)\s*$")
 
 
 # --------------------------------------------------------------------------- validation
+def _file_exponent(value, where: str) -> float:
+    """The contact exponent a file records, checked (PackingFileError naming the file, one line)."""
+    if isinstance(value, np.ndarray) and value.size == 1:
+        value = value.reshape(-1)[0]
+    if isinstance(value, str):  # a text header
+        try:
+            value = float(value)
+        except ValueError:
+            pass  # refused below, with the text in the message
+    try:
+        return check_contact_exponent(value)
+    except InputError as exc:
+        raise PackingFileError(f"{where}: {exc}") from None
+
+
+def _written_exponent(packing: Packing, where: str):
+    """The contact exponent to write: None for a harmonic packing (alpha = 2 is what a file without one means)."""
+    value = (packing.meta or {}).get(_EXPONENT_KEY)
+    if value is None:
+        return None
+    try:
+        alpha = check_contact_exponent(value)
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
+    return None if alpha == CONTACT_EXPONENT else alpha
 
 
 # --------------------------------------------------------------------------- reading
@@ -237,6 +278,8 @@ def _read_netcdf(path: Path) -> Packing:
         for key, value in attrs.items()
         if key.startswith(_META_PREFIX)
     }
+    if _EXPONENT_KEY in meta:
+        meta[_EXPONENT_KEY] = _file_exponent(meta[_EXPONENT_KEY], where)
     return Packing(
         position=position,
         radius=radius,
@@ -288,6 +331,7 @@ def _read_text(path: Path) -> Packing:
     box_line = None
     rows = []
     header, header_lines = {}, {}
+    meta = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
         if not stripped:
@@ -301,6 +345,14 @@ def _read_text(path: Path) -> Packing:
                         f"{path}, line {lineno}: {key} given twice (first on line {header_lines[key]})")
                 header[key] = _text_field(path, lineno, key, value)
                 header_lines[key] = lineno
+                continue
+            exponent = _EXPONENT_LINE.match(stripped)
+            if exponent is not None:
+                if _EXPONENT_KEY in header_lines:
+                    raise PackingFileError(f"{path}, line {lineno}: {_EXPONENT_KEY} given twice "
+                                           f"(first on line {header_lines[_EXPONENT_KEY]})")
+                meta[_EXPONENT_KEY] = _file_exponent(exponent.group(1), f"{path}, line {lineno}")
+                header_lines[_EXPONENT_KEY] = lineno
                 continue
             match = _BOX_LINE.match(stripped)
             if match is None:
@@ -345,7 +397,7 @@ def _read_text(path: Path) -> Packing:
         )
     data = np.array(rows, dtype=np.float64).reshape(-1, 3)
     position, radius, box = validate_geometry(data[:, :2], data[:, 2], box, str(path))
-    return Packing(position=position, radius=radius, box_length=box, **header)
+    return Packing(position=position, radius=radius, box_length=box, meta=meta, **header)
 
 
 def _text_field(path: Path, lineno: int, key: str, value: str):
@@ -403,6 +455,9 @@ def _write_text(packing: Packing, position, radius, box, path: Path) -> None:
         value = None if value is None else float(value) if key in _FLOAT_ATTRS else int(value)
         if value is not None:
             header.append(f"# {key} {value!r}")
+    alpha = _written_exponent(packing, f"cannot write {path}")
+    if alpha is not None:
+        header.append(f"# {_EXPONENT_KEY} {alpha!r}")
     if packing.rattler is not None:
         header.append(f"# rattlers {int(np.count_nonzero(packing.rattler))}")
     data = np.column_stack([position, radius])
@@ -447,7 +502,11 @@ def _write_netcdf(packing: Packing, position, radius, box, path: Path, where: st
         if value is not None:
             value = int(value)
             attrs[key] = value if -(2**63) <= value < 2**63 else str(value)
+    alpha = _written_exponent(packing, where)
     for key, value in (packing.meta or {}).items():
+        if key == _EXPONENT_KEY:
+            # only a non-harmonic law is written (harmonic files keep their bytes)
+            value = alpha
         converted = _to_attr(key, value, where)
         if converted is not None:
             attrs[_META_PREFIX + str(key)] = converted
