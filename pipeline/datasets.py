@@ -66,6 +66,7 @@ import xarray as xr
 
 import pipeline
 from pipeline.config import StudyConfig
+from pipeline.dimension import dimension_of
 from pipeline.errors import InputError, JamrheoWarning
 from pipeline.ledger import PACKING_FIELDS, PACKING_TEXT, read_ledger, task_cost, write_ledger
 from pipeline.matrices import linear_system
@@ -496,7 +497,7 @@ def _packing_coordinates(tasks, root, held, pi, shape_pk, ledger_rows):
         if task_file_is_valid(root / task.relpath, task.key):
             packing = read_packing(root / task.relpath)
             row = {"phi": packing.phi if packing.phi is not None else np.nan,
-                   "volume": packing.box_length ** 2,
+                   "volume": dimension_of(packing).volume(packing.box_length),
                    "delta_z": packing.meta.get("delta_z", np.nan),
                    "n_particles": packing.n_particles - int(np.count_nonzero(packing.rattler))
                    if packing.rattler is not None else np.nan,

@@ -419,7 +419,7 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
     s_min, s_max, n_bins, method = check_dos_request(s_min, s_max, n_bins, method, beta)
     edges = dos_edges(s_min, s_max, n_bins)
     system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
-    too_many = more_bins_than_modes(n_bins, 2 * system.n_particles - 1)
+    too_many = more_bins_than_modes(n_bins, system.n_condensed)  # the 2N' - 1 relaxation rates
     if too_many:
         warnings.warn(too_many, JamrheoWarning, stacklevel=2)
     result = dos_counts(system, edges, method=method, seed=seed, options=options, **keywords)

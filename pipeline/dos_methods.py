@@ -358,8 +358,8 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
     t0 = time.perf_counter()
     system = check_system(system)
     edges = check_edges(edges)
-    if backend not in ("auto", "superlu", "pardiso"):
-        raise InputError(f"slicing needs the inertia of an indefinite LDL^T: backend auto, superlu or pardiso, "
+    if backend not in ("auto", "superlu", "pardiso", "qdldl"):
+        raise InputError(f"slicing needs the inertia of an indefinite LDL^T: backend auto, superlu, pardiso or qdldl, "
                          f"got {backend!r}")
     rng = np.random.default_rng(seed)
     pencil = _ShiftedPencil(system, backend, rng)

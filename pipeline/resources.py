@@ -61,6 +61,7 @@ import re
 import shutil
 from pathlib import Path
 
+from pipeline.dimension import dimension
 from pipeline.errors import InputError
 
 logger = logging.getLogger(__name__)
@@ -217,7 +218,7 @@ def study_memory(config, workers: int = 1, *, dos_method: str | None = None) -> 
     if modes.enabled:
         count = modes.count or None
         task = max(task, modes_memory(n, count, modes.method))
-        n_modes = count or 2 * n
+        n_modes = count or dimension().translations * n
         merged += 4 * 8 * n_packings * len(betas) * n_modes * 4  # modes.nc: four fields
     return int(max(1, workers) * task + merged)
 

@@ -347,6 +347,9 @@ def test_slicing_with_qdldl_counts_the_dense_histogram(jammed):
     with use_backend("qdldl"):
         res = dos_counts(system, edges, method="slicing", backend="auto")
     assert res.info["backend"] == "qdldl"
+    named = dos_counts(system, edges, method="slicing", backend="qdldl")   # by name as well
+    assert named.info["backend"] == "qdldl"
+    np.testing.assert_array_equal(named.count, res.count)
     np.testing.assert_array_equal(res.count, dense.count)
     np.testing.assert_array_equal(res.count, ref.count)
     assert res.info["worst_probe_residual"] < 1e-9
