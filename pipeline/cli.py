@@ -184,11 +184,13 @@ def _balanced_packing(path, allow_unbalanced: bool):
 
 # --------------------------------------------------------------------------- handlers
 def _cmd_pack(args) -> int:
-    from pipeline.packing import check_model_pressure
+    from pipeline.packing import check_contact_exponent, check_model_pressure
     from pipeline.resources import check_memory, packing_memory
 
     check_output(args.out)
     check_model_pressure(args.pressure)
+    if args.contact_exponent is not None:
+        check_contact_exponent(args.contact_exponent)  # one line, before any work
     check_memory(packing_memory(args.n), f"a packing of {args.n} disks")
 
     from pipeline.jamming import make_packing
@@ -198,12 +200,14 @@ def _cmd_pack(args) -> int:
     kwargs = dict(seed=args.seed, distribution=args.distribution, polydispersity=args.polydispersity)
     if args.protocol is not None:
         kwargs["protocol"] = args.protocol  # make_packing refuses an unknown name in one line
+    if args.contact_exponent is not None:
+        kwargs["contact_exponent"] = args.contact_exponent
     with _PackingProgress(args.n, args.pressure) as progress:
         if progress.wanted:
             kwargs["progress"] = progress
         packing = make_packing(args.n, args.pressure, **kwargs)
     write_packing(packing, args.out)
-    _print_description(describe_packing(packing), args.out)
+    _print_description(_description(packing, describe_packing(packing)), args.out)
     return 0
 
 
@@ -269,6 +273,15 @@ class _PackingProgress:
         return False
 
 
+def _description(packing, info: dict) -> dict:
+    """``info`` (:func:`pipeline.packing.describe_packing`) with the packing's contact law, last."""
+    from pipeline.packing import HERTZ_EXPONENT, contact_exponent_of
+
+    alpha = contact_exponent_of(packing)
+    law = {2.0: " (harmonic)", HERTZ_EXPONENT: " (Hertzian)"}.get(alpha, "")
+    return {**info, "contact_exponent": f"{alpha:g}{law}"}
+
+
 def _print_description(info: dict, path) -> None:
     print(f"packing: {path}")
     width = max(len(k) for k in info)
@@ -287,7 +300,7 @@ def _cmd_info(args) -> int:
         info = describe_packing(packing)
     except InputError as exc:  # name the file: describe_packing only sees arrays
         raise InputError(f"{args.file}: {exc}") from None
-    _print_description(info, args.file)
+    _print_description(_description(packing, info), args.file)
     return 0
 
 
@@ -589,10 +602,14 @@ def _add_packing_commands(sub) -> None:
     p.add_argument("--protocol", default=None,
                    help="jamming protocol, a name in pipeline.jamming.PROTOCOLS: 'ladder' (the default: "
                         "the same parameters at every N) or 'fire' (the N-dependent protocol before issue 22)")
+    p.add_argument("--contact-exponent", type=_finite_float, default=None,
+                   help="alpha of the contact law V = (k / alpha) delta^alpha, in (1, 4]: 2 harmonic (the "
+                        "default), 2.5 Hertzian disks")
     p.add_argument("--out", required=True, help=f"output file: {_FORMATS}")
     p.set_defaults(func=_cmd_pack)
 
-    p = sub.add_parser("info", help="print N, rattlers, phi, p, z, Delta z and the force residual of a packing",
+    p = sub.add_parser("info", help="print N, rattlers, phi, p, z, Delta z, the force residual and the contact "
+                                    "exponent of a packing",
                        description="Recompute contacts, rattlers, pressure and force residual of a "
                                    "packing file from positions and radii and print them.")
     p.add_argument("file", help=f"packing file: {_FORMATS} (detected from the content)")

@@ -23,6 +23,9 @@ Schema (every key optional unless marked required)::
     seed = 0                       # base seed; each packing's seed is spawned from it
     protocol = "ladder"            # jamming protocol (pipeline.jamming.PROTOCOLS): "ladder", the same
                                    #   parameters at every N, or "fire", the N-dependent one before issue 22
+    contact_exponent = 2.0         # alpha of the contact law V = (k / alpha) delta^alpha, in (1, 4]
+                                   #   (pipeline.packing.check_contact_exponent): 2 harmonic (the paper's),
+                                   #   2.5 Hertzian disks (issue 26); at 2 every task key is as before
 
     [response]
     betas = [1.0]                  # damping ratios b_perp/b_par in [0, 1e12]
@@ -90,7 +93,8 @@ without computing them (:func:`pipeline.dos.dos_dataset`).
 
 Besides the types and ranges of each key, a config is checked against the
 range of the model: pressures in :data:`pipeline.packing.MODEL_PRESSURE_RANGE`
-(harmonic contacts with overlaps small against the disk size) and betas up to
+(overlaps small against the disk size), contact exponents in
+:data:`pipeline.packing.CONTACT_EXPONENT_RANGE` and betas up to
 :data:`MAX_BETA` (beyond it b_par is below the round-off of b_perp in the
 damping matrix).
 """
@@ -118,7 +122,7 @@ from pipeline.names import (
     PROTOCOLS,
     RESPONSE_METHODS,
 )
-from pipeline.packing import check_model_pressure
+from pipeline.packing import CONTACT_EXPONENT, check_contact_exponent, check_model_pressure
 
 #: Largest damping ratio beta = b_perp / b_par: beyond it the b_par part of the
 #: damping matrix is below the round-off (1e-16) of the b_perp part times 1e4.
@@ -143,6 +147,7 @@ class EnsembleSettings:
     packings_per_pressure: int | tuple[int, ...] = 50
     seed: int = 0
     protocol: str = DEFAULT_PROTOCOL
+    contact_exponent: float = CONTACT_EXPONENT  # alpha of V = (k / alpha) delta^alpha (2: harmonic)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -332,6 +337,15 @@ class _Checker:
                 self.fail(key, str(exc))
         return values
 
+    def contact_exponent(self, table, name, key, default):
+        """The contact exponent alpha (:func:`pipeline.packing.check_contact_exponent`: a number in (1, 4])."""
+        if key not in table:
+            return default
+        try:
+            return check_contact_exponent(table[key])
+        except InputError as exc:
+            self.fail(f"{name}.{key}", str(exc))
+
     def betas(self, values, key):
         for value in values:
             if value > MAX_BETA:
@@ -440,6 +454,7 @@ def _parse_ensemble(c, data):
                                          minimum=1),
         seed=c.number(t, "ensemble", "seed", d.seed, integer=True, minimum=0),
         protocol=c.choice(t, "ensemble", "protocol", d.protocol, tuple(PROTOCOLS)),
+        contact_exponent=c.contact_exponent(t, "ensemble", "contact_exponent", d.contact_exponent),
     )
     if ensemble.pressures is None:
         c.fail("ensemble.pressures", "is required")

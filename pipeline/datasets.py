@@ -38,6 +38,12 @@ Every dataset built here carries the global attributes ``Conventions``
 ``source``, ``references`` (the paper), ``units_system`` and
 ``linalg_backend`` (the factorisation libraries that made its numbers),
 besides the provenance that :func:`pipeline.storage.write_dataset` adds.
+A dataset of packings whose contact law is not harmonic also carries
+``contact_exponent``, the alpha of V = (k / alpha) delta^alpha (2.5: Hertzian
+disks, issue 26; :func:`contact_law_attributes`); a dataset without it is of
+harmonic packings (alpha = 2), as a packing file without it is, so that
+harmonic datasets hold the attributes they held before the contact law had
+an exponent.
 All quantities
 are in the paper's reduced units (k = 1, tau0 = 1, lengths in the unit of
 the disk radii), so every variable has ``units = "1"`` (a UDUNITS string);
@@ -71,6 +77,7 @@ from pipeline.errors import InputError, JamrheoWarning
 from pipeline.ledger import PACKING_FIELDS, PACKING_TEXT, read_ledger, task_cost, write_ledger
 from pipeline.matrices import linear_system
 from pipeline.modes import relaxational_modes
+from pipeline.packing import CONTACT_EXPONENT, contact_exponent_of
 from pipeline.packing_io import read_packing
 from pipeline.response import (
     DEFAULT_RTOL,
@@ -85,7 +92,7 @@ from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 logger = logging.getLogger(__name__)
 
 __all__ = ["response_dataset", "modes_dataset", "merge_study", "density_of_states", "dos_from_counts",
-           "cf_attributes", "chunked_encoding", "system_without_rattlers"]
+           "cf_attributes", "chunked_encoding", "system_without_rattlers", "contact_law_attributes"]
 
 
 def _open(path):
@@ -145,6 +152,38 @@ def cf_attributes(title: str) -> dict:
         "references": REFERENCES,
         "units_system": UNITS_SYSTEM,
     }
+
+
+def contact_law_attributes(obj) -> dict:
+    """The global attributes of a dataset of one packing's results that name its contact law.
+
+    ``{"contact_exponent": alpha}`` when alpha (:func:`pipeline.packing.contact_exponent_of`
+    of a Packing, ContactGeometry or LinearSystem) is not 2, else ``{}``: a dataset
+    without the attribute is of harmonic contacts, as a packing file without it is
+    (module docstring).
+
+    Examples
+    --------
+    >>> from pipeline.packing import Packing
+    >>> contact_law_attributes(Packing(np.zeros((1, 2)), np.ones(1), 4.0, meta={"contact_exponent": 2.5}))
+    {'contact_exponent': 2.5}
+    >>> contact_law_attributes(Packing(np.zeros((1, 2)), np.ones(1), 4.0))
+    {}
+    """
+    alpha = contact_exponent_of(obj)
+    return {} if alpha == CONTACT_EXPONENT else {"contact_exponent": alpha}
+
+
+def _study_contact_exponent(tasks) -> dict:
+    """``{"contact_exponent": ...}`` of a study's packing tasks (their parameters), ``{}`` if all are harmonic.
+
+    One value when every packing has the same law (a config has one), else the
+    distinct values, comma-separated, as ``protocol`` is.
+    """
+    alphas = sorted({float(t.params.get("contact_exponent", CONTACT_EXPONENT)) for t in tasks if t.kind == "packing"})
+    if not alphas or alphas == [CONTACT_EXPONENT]:
+        return {}
+    return {"contact_exponent": alphas[0] if len(alphas) == 1 else ",".join(f"{a:g}" for a in alphas)}
 
 
 def chunked_encoding(ds: xr.Dataset, split=("pressure", "beta", "packing"), max_bytes: int | None = None) -> dict:
@@ -265,8 +304,10 @@ def response_dataset(
         eta_inf, method, beta, prestress, n_particles`` (after rattler
         removal), ``n_rattlers``, ``delta_z`` (``2 M / N' - 4``),
         ``linalg_backend`` (the sparse factorisation libraries used,
-        :func:`pipeline.linalg.backend_names`; "" if none) and the CF
-        attributes of :func:`cf_attributes`.
+        :func:`pipeline.linalg.backend_names`; "" if none),
+        ``contact_exponent`` when the packing's is not 2
+        (:func:`contact_law_attributes`) and the CF attributes of
+        :func:`cf_attributes`.
     """
     omega = frequency_grid(omega_min, omega_max, n_omega)
     system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
@@ -301,6 +342,7 @@ def response_dataset(
             "delta_z": system.delta_z, "tol": float(tol), "rtol": float("nan") if rtol is None else float(rtol),
             "G0_units": "k", "eta0_units": "k tau0",
             "linalg_backend": result.info.get("backend", ""),
+            **contact_law_attributes(packing),
         },
     )
     # a char array, not netCDF-4's variable-length string, which tools older than CF-1.8 reject
@@ -335,7 +377,8 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         :func:`pipeline.packing.describe_packing` and :func:`response_dataset`; it can be
         slightly negative at finite N, where z_iso = 4 - 2/N'),
         ``pressure, n_modes_total, iterations, wall_time``, ``linalg_backend``
-        (as in :func:`response_dataset`) and the CF attributes of
+        (as in :func:`response_dataset`), ``contact_exponent`` when not 2
+        (:func:`contact_law_attributes`) and the CF attributes of
         :func:`cf_attributes`.
     """
     system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
@@ -355,6 +398,7 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
             "pressure": float(pressure) if pressure is not None else float("nan"),
             "n_modes_total": int(modes.n_modes_total), "iterations": int(modes.iterations),
             "wall_time": float(modes.wall_time), "linalg_backend": modes.info.get("backend", ""),
+            **contact_law_attributes(packing),
         },
     )
 
@@ -409,8 +453,9 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     The datasets carry the CF attributes of :func:`cf_attributes`, the
     study's name and config, ``protocol`` (the jamming protocol recorded by
     the packing files; comma-separated if they differ) with its
-    ``protocol_parameters`` (JSON), and ``linalg_backend`` (the distinct backends
-    of their task files); they are written compressed in the chunks of
+    ``protocol_parameters`` (JSON), ``linalg_backend`` (the distinct backends
+    of their task files) and, when the packings' contact law is not harmonic,
+    ``contact_exponent`` (from the packing tasks' parameters); they are written compressed in the chunks of
     :func:`chunked_encoding`.
 
     Returns ``{name: path}`` of the datasets written.
@@ -435,6 +480,7 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
                  _attrs("1", "damping ratio beta = b_perp / b_par")),
     }
     common_attrs = {"study": config.name, "config": config.source}
+    common_attrs.update(_study_contact_exponent(tasks))  # only when not harmonic (module docstring)
     if protocols:
         # one name (and its parameters) when one protocol made every packing, else all of them
         common_attrs["protocol"] = ",".join(name or "unrecorded" for name in protocols)

@@ -167,3 +167,38 @@ def test_report_of_a_finite_size_study_looks_for_each_size_dir(tmp_path):
     (tmp_path / "res" / "fs" / "N64" / "gstar.nc").write_bytes(b"not a netCDF file")
     line = _assert_one_line_error(_run("report", cfg, "--results", tmp_path / "res", cwd=tmp_path))
     assert "N64/gstar.nc is corrupt" in line
+
+
+# --------------------------------------------------------------------------- the contact law (issue 26)
+def test_pack_with_a_hertzian_exponent_and_info_name_the_law(tmp_path, capsys):
+    """``pack --contact-exponent 2.5`` (in-process main()) writes a packing whose meta says 2.5; info prints it."""
+    from pipeline.cli import main
+    from pipeline.packing import check_force_balance, contact_exponent_of
+    from pipeline.packing_io import read_packing
+
+    out = tmp_path / "h.nc"
+    assert main(["pack", "--n", "32", "--pressure", "1e-2", "--seed", "3", "--contact-exponent", "2.5",
+                 "--out", str(out)]) == 0
+    packing = read_packing(out)
+    assert packing.meta["contact_exponent"] == 2.5 and contact_exponent_of(packing) == 2.5
+    check_force_balance(packing)  # under the Hertzian law
+    assert _info_values(capsys.readouterr().out)["contact_exponent"] == "2.5 (Hertzian)"
+    assert main(["info", str(out)]) == 0
+    values = _info_values(capsys.readouterr().out)
+    assert values["contact_exponent"] == "2.5 (Hertzian)" and _number(values, r"residual") < 1e-8
+    # a harmonic packing (no exponent given) records none and says so
+    plain = tmp_path / "p.txt"
+    assert main(["pack", "--n", "32", "--pressure", "1e-2", "--seed", "3", "--out", str(plain)]) == 0
+    assert "contact_exponent" not in plain.read_text()
+    assert _info_values(capsys.readouterr().out)["contact_exponent"] == "2 (harmonic)"
+
+
+@pytest.mark.parametrize("value", ["5", "1", "-2.5"])
+def test_pack_refuses_a_contact_exponent_outside_one_to_four_in_one_line(tmp_path, capsys, value):
+    from pipeline.cli import main
+
+    assert main(["pack", "--n", "32", "--pressure", "1e-2", "--contact-exponent", value,
+                 "--out", str(tmp_path / "x.nc")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pack: error: contact_exponent must be a number in (1, 4]" in err[0], err
+    assert not (tmp_path / "x.nc").exists()

@@ -323,3 +323,23 @@ def test_parsing_a_config_imports_no_eigensolver_or_g_star_method():
             "'pipeline.modes_methods', 'pipeline.dos', 'pyamg') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+# ----------------------------------------------------------------------------- the contact law (issue 26)
+def test_contact_exponent_defaults_to_harmonic_and_accepts_hertz():
+    assert parse_config(MINIMAL).ensemble.contact_exponent == 2.0
+    assert parse_config(MINIMAL + "contact_exponent = 2\n").ensemble.contact_exponent == 2.0
+    assert parse_config(MINIMAL + "contact_exponent = 2.5\n").ensemble.contact_exponent == 2.5
+    import pipeline.config as config
+
+    assert "contact_exponent = 2.0" in config.__doc__  # documented in the schema block
+
+
+@pytest.mark.parametrize("bad", ["5", "1", "0.5", "-2.5", "true", '"2.5"', "[2.5]", "inf", "nan"])
+def test_contact_exponent_outside_one_to_four_is_refused_in_one_line(bad):
+    with pytest.raises(ConfigError) as err:
+        parse_config(MINIMAL + f"contact_exponent = {bad}\n", "hertz.toml")
+    message = str(err.value)
+    assert "\n" not in message
+    assert message.startswith("config hertz.toml: key 'ensemble.contact_exponent': contact_exponent must be a "
+                              "number in (1, 4]"), message

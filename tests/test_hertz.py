@@ -329,3 +329,108 @@ def test_hertzian_g0_over_k_eff_is_of_the_harmonic_order():
         rescaled.append(g_z / k_eff)
     target = np.log(np.mean(harm))
     assert abs(np.log(np.mean(rescaled)) - target) < abs(np.log(np.mean(raw)) - target)
+
+
+# --------------------------------------------------------------------------- a Hertzian study (the wiring)
+#: A tiny Hertzian study: 2 pressures x 2 packings of 48 disks, G* by direct solves, D(s) by slicing (no modes).
+HERTZ_STUDY = """
+[study]
+name = "hertz"
+[ensemble]
+n_particles = 48
+pressures = [1e-2, 1e-3]
+packings_per_pressure = 2
+seed = 7
+contact_exponent = 2.5
+[response]
+betas = [1.0]
+omega_min = 1e-4
+omega_max = 1e1
+n_omega = 6
+method = "direct"
+[modes]
+enabled = false
+[dos]
+n_bins = 10
+s_min = 1e-6
+s_max = 1e1
+method = "slicing"
+[analyses]
+run = ["collapse", "dos"]
+"""
+
+
+def test_a_hertzian_study_runs_end_to_end_and_its_datasets_say_so(tmp_path):
+    import xarray as xr
+
+    from pipeline.config import parse_config
+    from pipeline.study import run_study
+    from pipeline.tasks import plan_tasks, study_dir
+
+    cfg = parse_config(HERTZ_STUDY, "hertz.toml")
+    assert cfg.ensemble.contact_exponent == ALPHA
+    tasks = plan_tasks(cfg)
+    assert {t.kind for t in tasks} == {"packing", "response", "dos"}
+    summary = run_study(cfg, results_root=tmp_path)
+    assert summary.failed == 0 and summary.done == len(tasks)
+    root = study_dir(cfg, tmp_path)
+    for name in ("gstar.nc", "dos.nc"):
+        with xr.open_dataset(root / name) as ds:
+            assert ds.attrs["contact_exponent"] == ALPHA, name
+            if name == "gstar.nc":
+                assert np.isfinite(ds["G0"].values).all() and (ds["G0"].values > 0).all()
+                assert np.isfinite(ds["storage_modulus"].values).all()
+            else:
+                assert ds.attrs["dos_method"] == "slicing"
+    for task in tasks:
+        if task.kind == "response":
+            with xr.open_dataset(root / task.relpath) as ds:
+                assert ds.attrs["contact_exponent"] == ALPHA
+        if task.kind != "packing":
+            continue
+        pk = read_packing(root / task.relpath)
+        assert contact_exponent_of(pk) == ALPHA
+        # in force balance under f = delta^(3/2), by hand, at its target pressure
+        net, f, i, j, pressure = _forces_by_hand(pk, ALPHA)
+        backbone = ~(pk.rattler[i] | pk.rattler[j])
+        bound = max(pk.meta["tolerance"], pk.meta["residual_floor"])
+        assert np.abs(net[~pk.rattler]).max() / f[backbone].mean() < 10 * bound
+        assert abs(pressure / task.labels["pressure"] - 1.0) < 0.01
+        assert check_force_balance(pk) < bound
+
+
+def test_harmonic_datasets_carry_no_contact_exponent(tiny_study, packing_factory):
+    """A harmonic dataset holds the attributes it held before the contact law had an exponent."""
+    from pipeline.datasets import contact_law_attributes, modes_dataset, response_dataset
+
+    _, _, datasets = tiny_study
+    for name, ds in datasets.items():
+        assert "contact_exponent" not in ds.attrs, name
+    pk = packing_factory(32, 1e-2, seed=3)
+    assert contact_law_attributes(pk) == {}
+    ds = response_dataset(pk, beta=1.0, omega_min=1e-2, omega_max=1.0, n_omega=3, method="direct")
+    assert "contact_exponent" not in ds.attrs
+    assert "contact_exponent" not in modes_dataset(pk, beta=1.0).attrs
+
+
+def test_per_packing_datasets_name_a_hertzian_law(hertz_small):
+    from pipeline.datasets import contact_law_attributes, modes_dataset, response_dataset
+
+    assert contact_law_attributes(hertz_small) == {"contact_exponent": ALPHA}
+    assert contact_law_attributes(contact_geometry(hertz_small)) == {"contact_exponent": ALPHA}
+    ds = response_dataset(hertz_small, beta=1.0, omega_min=1e-2, omega_max=1.0, n_omega=3, method="direct")
+    assert ds.attrs["contact_exponent"] == ALPHA
+    assert modes_dataset(hertz_small, beta=1.0).attrs["contact_exponent"] == ALPHA
+
+
+def test_contact_analyses_use_the_packings_law(hertz_small):
+    """The contact-threshold analysis reads forces and <delta> of the packing's own law (not f = delta)."""
+    from pipeline.analysis.contacts import contact_threshold_sensitivity, weak_contact_distribution
+
+    r = contact_threshold_sensitivity({1e-2: [hertz_small]})
+    assert r.max_residual < 1e-8                                   # force balance under the Hertzian law
+    assert r.table["delta_z"].values[0, 0] == pytest.approx(describe_packing(hertz_small)["delta_z"], abs=1e-12)
+    ov, _, mean = weak_contact_distribution(hertz_small)
+    st = contact_state(hertz_small.position, hertz_small.radius, hertz_small.box_length, ALPHA)
+    assert mean == pytest.approx(float(np.mean(st.overlap[st.backbone])), rel=1e-12)   # <delta>, not <f>
+    assert np.mean(ov) == pytest.approx(1.0, rel=1e-12)

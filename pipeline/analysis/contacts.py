@@ -11,7 +11,9 @@ recounts the contacts of the same packings with the stricter rules
 * overlap ``delta > t <delta>`` for ``t`` in :data:`OVERLAP_THRESHOLDS`, and
 * force ``f > f_min <f>`` for ``f_min`` in :data:`FORCE_THRESHOLDS`
   (for the harmonic contact ``f = k delta``: the same rule in other units,
-  listed because other codes state it in forces),
+  listed because other codes state it in forces; for the law
+  ``f = k delta^(alpha - 1)`` of a packing with another contact exponent,
+  :func:`pipeline.packing.contact_exponent_of`, a threshold on delta^(alpha - 1)),
 
 the rattlers removed again for each rule, and records the distribution of
 the smallest overlaps and of the smallest gaps ``g = r_ij - rho_i - rho_j > 0``
@@ -39,7 +41,7 @@ from scipy.spatial import cKDTree
 from pipeline.analysis.stats import Estimate
 from pipeline.dimension import dimension, dimension_of
 from pipeline.errors import AnalysisError
-from pipeline.packing import contact_state, remove_rattlers, validate_geometry
+from pipeline.packing import CONTACT_EXPONENT, contact_exponent_of, contact_state, remove_rattlers, validate_geometry
 
 logger = logging.getLogger(__name__)
 
@@ -111,8 +113,8 @@ def weak_contact_distribution(packing, *, n_smallest=None):
     (the first ``n_smallest`` of each when given).
     """
     position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
-    st = contact_state(position, radius, box)
-    mean = float(st.mean_force)
+    st = contact_state(position, radius, box, contact_exponent_of(packing))
+    mean = _mean_overlap(st)
     if not mean > 0:
         raise AnalysisError("weak_contact_distribution: the packing has no backbone")
     ov = np.sort(st.overlap[st.backbone]) / mean
@@ -120,6 +122,17 @@ def weak_contact_distribution(packing, *, n_smallest=None):
     if n_smallest is not None:
         ov, gaps = ov[:n_smallest], gaps[:n_smallest]
     return ov, gaps, mean
+
+
+def _mean_overlap(st) -> float:
+    """<delta> over the backbone contacts of a ContactState (0 without a backbone).
+
+    At alpha = 2 the state's mean force <f> itself (f = delta: the same
+    number, as before the contact law had an exponent).
+    """
+    if st.contact_exponent == CONTACT_EXPONENT or not st.mean_force > 0:
+        return float(st.mean_force)
+    return float(np.mean(st.overlap[st.backbone]))
 
 
 @dataclass(frozen=True)
@@ -203,13 +216,17 @@ def contact_threshold_sensitivity(packings, *, dataset=None, overlap_thresholds=
         ov_all, gap_all = [], []
         for packing in packings[p]:
             position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
-            st = contact_state(position, radius, box)
+            st = contact_state(position, radius, box, contact_exponent_of(packing))
             residuals.append(float(st.residual))
             n = radius.shape[0]
-            mean = float(st.mean_force)   # <delta> = <f> / k over the backbone of the datasets' rule
+            mean = _mean_overlap(st)      # <delta> over the backbone of the datasets' rule
             for r, (kind, t, _) in enumerate(rules):
-                # harmonic contacts: f = k delta, k = 1, so the force rule compares the same numbers
-                per_rule[r].append(delta_z_at_threshold(st.i, st.j, st.overlap, n, t * mean)[0])
+                # harmonic contacts: f = k delta, k = 1 (st.force is st.overlap), so the force rule compares
+                # the same numbers; otherwise f = delta^(alpha - 1) against t <f>
+                if kind == "force":
+                    per_rule[r].append(delta_z_at_threshold(st.i, st.j, st.force, n, t * st.mean_force)[0])
+                else:
+                    per_rule[r].append(delta_z_at_threshold(st.i, st.j, st.overlap, n, t * mean)[0])
             ov, g, _ = weak_contact_distribution(packing, n_smallest=n_smallest)
             ov_all.append(ov)
             gap_all.append(g)
