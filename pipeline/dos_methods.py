@@ -38,7 +38,6 @@ from pipeline import linalg, names
 from pipeline.errors import InputError, JamrheoWarning, SolverError
 from pipeline.matrices import (
     LinearSystem,
-    RotationCondensation,
     check_system,
     relative_displacement_operators,
 )
@@ -170,7 +169,7 @@ def dense_counts(system: LinearSystem, edges, *, seed: int = 0, driver: str = "g
     edges = check_edges(edges)
     check_dense_size(system, "the dense DOS", "method='slicing'")
     kk = system.condensed_stiffness().toarray()
-    s = RotationCondensation(system).dense()
+    s = system.rotation_condensation().dense()
     try:
         w = scipy.linalg.eigh(kk, s, eigvals_only=True, driver=driver, overwrite_a=True, overwrite_b=True,
                               check_finite=False)
@@ -468,7 +467,7 @@ class _CondensedPencil:
         self.keep = system.condensed_index
         self.n = self.keep.size
         self.k_kk = system.condensed_stiffness().tocsr()
-        self.s_op = RotationCondensation(system).operator()
+        self.s_op = system.rotation_condensation().operator()
         self.factor = system.factorization("B")
         self.border = linalg.BorderedSolve(self.factor, np.asarray(system.damping_strain, dtype=float),
                                            system.damping_corner)

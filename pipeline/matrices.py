@@ -369,6 +369,16 @@ class LinearSystem:
     grounded: int = 0
     factors: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
+    def rotation_condensation(self) -> RotationCondensation:
+        """The system's :class:`RotationCondensation`, built once and shared by its callers (issue 21).
+
+        Like :meth:`factorization`, kept in ``factors`` (under ``"rotation_condensation"``): the modes,
+        D(s), the spectral G* and the viscosity eta0 of one system all use the same one.
+        """
+        if "rotation_condensation" not in self.factors:
+            self.factors["rotation_condensation"] = RotationCondensation(self)
+        return self.factors["rotation_condensation"]
+
     def factorization(self, block: str):
         """The sparse factorisation of one SPD block, made once per system and shared by its users.
 
@@ -521,7 +531,7 @@ class LinearSystem:
         from the bordered K) the pencil (K_kk, S) has exactly the nonzero
         eigenrates of eqn:geneigprob.
         """
-        return RotationCondensation(self).dense()
+        return self.rotation_condensation().dense()
 
     def condensed_stiffness(self) -> sp.csr_matrix:
         """Bordered K with the (zero) rotational rows/columns dropped, (2N'-1, 2N'-1), strain last."""
@@ -761,7 +771,7 @@ class RotationCondensation:
 
 def condensed_damping_operator(system: LinearSystem) -> spla.LinearOperator:
     """Matrix-free exact Schur complement S over (displacements, gamma) (:meth:`RotationCondensation.operator`)."""
-    return RotationCondensation(system).operator()
+    return system.rotation_condensation().operator()
 
 
 def relative_displacement_operators(system: LinearSystem):

@@ -121,7 +121,6 @@ import numpy as np
 from pipeline.errors import ConvergenceError, InputError, JamrheoWarning, SolverError
 from pipeline.matrices import (
     LinearSystem,
-    RotationCondensation,
     check_system,
     relative_displacement_operators,
 )
@@ -227,7 +226,7 @@ class Modes:
 
     def bordered_vectors(self, system: LinearSystem) -> np.ndarray:
         """Eigenvectors in the bordered layout of ``system`` (rotations restored, ``(n+1, m)``)."""
-        return RotationCondensation(system).restore(self.vectors)
+        return system.rotation_condensation().restore(self.vectors)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -236,7 +235,7 @@ class Modes:
 
 def _diagnostics(system: LinearSystem, s: np.ndarray, vk: np.ndarray):
     """Bordered-matrix checks and per-mode quantities of condensed pairs (see the module docstring)."""
-    condensation = RotationCondensation(system)
+    condensation = system.rotation_condensation()
     vb = condensation.restore(vk)
     kb = system.bordered_stiffness()
     bb = condensation.bordered_damping

@@ -42,7 +42,7 @@ import scipy.sparse.linalg as spla
 from pipeline import names
 from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.linalg import BorderedSolve, backend_names, gemm, gemm_sub, tdot
-from pipeline.matrices import LinearSystem, RotationCondensation, condensed_damping_operator
+from pipeline.matrices import LinearSystem, condensed_damping_operator
 from pipeline.registry import MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
@@ -107,7 +107,7 @@ def dense(system: LinearSystem, k: int | None = None, *, tol: float = 1e-8, maxi
         S is not positive definite.
     """
     kk = system.condensed_stiffness().toarray()
-    s = RotationCondensation(system).dense()
+    s = system.rotation_condensation().dense()
     try:
         w, v = scipy.linalg.eigh(kk, s, driver=driver, overwrite_a=True, overwrite_b=True, check_finite=False)
     except np.linalg.LinAlgError as exc:

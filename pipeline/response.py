@@ -77,7 +77,6 @@ from pipeline.errors import InputError, JamrheoWarning, SolverError
 from pipeline.linalg import check_finite, factorize
 from pipeline.matrices import (
     LinearSystem,
-    RotationCondensation,
     check_system,
     linear_system,
     relative_displacement_operators,
@@ -324,7 +323,7 @@ def quasistatic_limits(system: LinearSystem):
     k_u = system.stiffness_strain[:nd]
     x0 = check_finite(system.factorization("K_uu").solve(-k_u), "quasistatic solve")
     g0 = (system.stiffness_corner + k_u @ x0) / system.volume
-    eta0 = RotationCondensation(system).quadratic_form(np.append(x0, 1.0)) / system.volume
+    eta0 = system.rotation_condensation().quadratic_form(np.append(x0, 1.0)) / system.volume
     if g0 <= 0:
         warnings.warn(
             f"quasistatic shear modulus G0 = {g0:.6g} <= 0: the packing is unstable to shear "

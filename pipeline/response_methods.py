@@ -37,7 +37,7 @@ import scipy.sparse.linalg as spla
 from pipeline import names
 from pipeline.errors import InputError, SolverError
 from pipeline.linalg import backend_names, check_finite, factorize, gemm, gemm_sub, tdot
-from pipeline.matrices import LinearSystem, RotationCondensation, check_system
+from pipeline.matrices import LinearSystem, check_system
 from pipeline.modes import Modes, check_dense_size, modal_compliance
 from pipeline.modes_methods import dense as dense_modes
 from pipeline.registry import MethodSpec, check_registry
@@ -1096,7 +1096,7 @@ def spectral(system: LinearSystem, omega, *, tol: float = 1e-10, modes: Modes | 
     g_star = 1.0 / modal_compliance(w, coupling**2 / system.volume, omega)
     coeff = coupling[:, None] / (w[:, None] + 1j * omega[None, :])  # (modes, F): modal amplitudes at sigma = 1
     # residual: Q = V C in the bordered layout, rescaled to gamma = 1
-    q = RotationCondensation(system).restore(v.astype(complex) @ coeff)
+    q = system.rotation_condensation().restore(v.astype(complex) @ coeff)
     q = q / q[-1][None, :]
     kq = system.bordered_stiffness() @ q
     bq = system.bordered_damping() @ q

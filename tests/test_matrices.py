@@ -378,3 +378,30 @@ def test_numpy_assembly_equals_the_numba_kernels(packing_factory, monkeypatch, b
         assert (getattr(by_numpy, name) != getattr(by_kernels, name)).nnz == 0
     np.testing.assert_array_equal(by_numpy.stiffness_strain, by_kernels.stiffness_strain)
     np.testing.assert_array_equal(by_numpy.damping_strain, by_kernels.damping_strain)
+
+
+def test_the_rotation_condensation_is_built_once_per_system(geometry, monkeypatch):
+    """The modes, eta0 and the condensed damping of one system share one condensation (issue 21 item 4).
+
+    Built twice, or once per caller, it would construct a second RotationCondensation: counted here.
+    """
+    import pipeline.matrices as matrices
+    from pipeline.modes import relaxational_modes
+    from pipeline.response import quasistatic_limits
+
+    built = []
+    real = matrices.RotationCondensation.__init__
+
+    def counting(self, system):
+        built.append(system)
+        real(self, system)
+
+    monkeypatch.setattr(matrices.RotationCondensation, "__init__", counting)
+    system = linear_system(geometry, beta=1.0)
+    assert system.rotation_condensation() is system.rotation_condensation()
+    dense = system.condensed_damping()
+    relaxational_modes(system, method="dense")
+    quasistatic_limits(system)
+    condensed_damping_operator(system).matmat(np.eye(system.n_condensed))
+    assert built == [system]
+    np.testing.assert_array_equal(dense, RotationCondensation(system).dense())  # the same numbers afresh
