@@ -165,7 +165,7 @@ import warnings
 import numpy as np
 import xarray as xr
 
-from pipeline.datasets import cf_attributes, system_without_rattlers
+from pipeline.datasets import cf_attributes, contact_law_attributes, system_without_rattlers
 from pipeline.dos_methods import (
     EDGE_SHIFTS,
     METHODS,
@@ -464,6 +464,7 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
             "n_factorizations": int(result.info.get("n_factorizations", 0)),
             "n_shifted_edges": len(result.info.get("shifted_edges", ())),
             "linalg_backend": result.info.get("backend", ""),
+            **contact_law_attributes(packing),
             **extra,
         },
     )

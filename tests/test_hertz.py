@@ -421,6 +421,12 @@ def test_per_packing_datasets_name_a_hertzian_law(hertz_small):
     ds = response_dataset(hertz_small, beta=1.0, omega_min=1e-2, omega_max=1.0, n_omega=3, method="direct")
     assert ds.attrs["contact_exponent"] == ALPHA
     assert modes_dataset(hertz_small, beta=1.0).attrs["contact_exponent"] == ALPHA
+    from pipeline.dos import dos_dataset
+
+    counts = dos_dataset(hertz_small, beta=1.0, s_min=1e-6, s_max=20.0, n_bins=6)
+    assert counts.attrs["contact_exponent"] == ALPHA
+    harmonic = dos_dataset(make_packing(32, 1e-2, seed=3), beta=1.0, s_min=1e-6, s_max=20.0, n_bins=6)
+    assert "contact_exponent" not in harmonic.attrs
 
 
 def test_contact_analyses_use_the_packings_law(hertz_small):
