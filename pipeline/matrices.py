@@ -372,12 +372,15 @@ class LinearSystem:
     def rotation_condensation(self) -> RotationCondensation:
         """The system's :class:`RotationCondensation`, built once and shared by its callers (issue 21).
 
-        Like :meth:`factorization`, kept in ``factors`` (under ``"rotation_condensation"``): the modes,
-        D(s), the spectral G* and the viscosity eta0 of one system all use the same one.
+        The modes, D(s), the spectral G* and the viscosity eta0 of one system all use the same one
+        (its factor of ``B_phi,phi`` is :meth:`factorization`'s). Kept on the instance, not in
+        ``factors``, which holds factorisations only.
         """
-        if "rotation_condensation" not in self.factors:
-            self.factors["rotation_condensation"] = RotationCondensation(self)
-        return self.factors["rotation_condensation"]
+        held = self.__dict__.get("_rotation_condensation")
+        if held is None:
+            held = RotationCondensation(self)
+            object.__setattr__(self, "_rotation_condensation", held)  # a cache of a frozen dataclass
+        return held
 
     def factorization(self, block: str):
         """The sparse factorisation of one SPD block, made once per system and shared by its users.
