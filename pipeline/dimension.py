@@ -168,7 +168,7 @@ class Dimension:
         rij : (M, d) float64
             Minimum-image vectors r_j - r_i.
         distance : (M,) float64
-            |r_ij|.
+            The contact distances ``|r_ij|``.
 
         Returns
         -------

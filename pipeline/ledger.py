@@ -44,6 +44,7 @@ LEDGER = "tasks.nc"
 RESTORABLE = ("packing", "response", "dos")
 #: Per-packing numbers a packing row carries (the merge's per-packing coordinates and attributes).
 PACKING_FIELDS = ("phi", "volume", "delta_z", "n_particles")
+#: Per-packing text entries a packing row carries (the jamming protocol, as the packing files record it).
 PACKING_TEXT = ("protocol", "protocol_parameters")
 
 
