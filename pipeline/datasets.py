@@ -719,6 +719,17 @@ def _held_entry(ds, task):
         return None
 
 
+def _held_tasks(tasks, root, held, kind):
+    """``(task, ledger row)`` for every ``kind`` task the held ledger lists and whose file is absent.
+
+    A file that is there (valid, or damaged: then computed again) is never replaced by held results.
+    """
+    for task in tasks:
+        row = held["ledger"].get(task.key)
+        if task.kind == kind and row is not None and row.get("kind") == kind and not (root / task.relpath).exists():
+            yield task, row
+
+
 def _held_responses(tasks, root, held):
     """``(task, part, ledger row, per-packing counts)`` for every response task without a valid file that ``held`` has.
 
@@ -727,11 +738,7 @@ def _held_responses(tasks, root, held):
     gstar = held["gstar"]
     if gstar is None:
         return
-    for task in tasks:
-        row = held["ledger"].get(task.key)
-        if task.kind != "response" or row is None or row.get("kind") != "response" \
-                or (root / task.relpath).exists():  # a file (valid, or damaged: computed again)
-            continue
+    for task, row in _held_tasks(tasks, root, held, "response"):
         at = _held_entry(gstar, task)
         if at is None:
             continue
@@ -752,11 +759,7 @@ def _held_counts(tasks, root, held):
     dos = held["dos"]
     if dos is None or "packing_mode_count" not in dos or "dos_error" in dos:
         return
-    for task in tasks:
-        row = held["ledger"].get(task.key)
-        if task.kind != "dos" or row is None or row.get("kind") != "dos" \
-                or (root / task.relpath).exists():  # a file (valid, or damaged: computed again)
-            continue
+    for task, row in _held_tasks(tasks, root, held, "dos"):
         at = _held_entry(dos, task)
         if at is None:
             continue
