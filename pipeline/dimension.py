@@ -27,14 +27,17 @@ and the product ``L * L`` where it multiplied (:meth:`Dimension.volume_by_produc
 the two differ in the last bit for about one L in a thousand), ``math.sqrt``
 for the side of a square (:meth:`Dimension.side_of_volume`).
 
-Only d = 2 is built (:data:`SUPPORTED_DIMENSIONS`); three dimensions are
-issue 26. The pieces that are not a formula in d are marked there: the
-tangent frame and the sliding of eqn:R (one tangent ``t = z x n`` and one
-rotation per disk in d = 2; two tangents and three rotations in d = 3), the
-shape of ``E`` in d = 3 (``diag(1/2, -1/2, 0)``) and the unit-ball volume.
-What does not ask this module yet (the Numba kernels' d = 2 loops, the
-2D-only geometry of the jamming protocol's rattler release, the file
-formats) says so in its own docstring.
+Both d = 2 and d = 3 are described here (:data:`SUPPORTED_DIMENSIONS`;
+spheres are issue 26). The pieces that are not a formula in d are written
+per dimension: the tangent frame and the sliding of eqn:R (one tangent
+``t = z x n`` and one rotation per disk in d = 2; two tangents, three
+rotations and the rotation axes ``n x t_k`` in d = 3,
+:meth:`Dimension.rotation_axes`), the shape of ``E`` in d = 3
+(``diag(1/2, -1/2, 0)``) and the unit-ball volume. That this module
+describes d = 3 does not mean every layer builds it: what does not ask this
+module yet (the Numba kernels' d = 2 loops, the 2D-only geometry of the
+jamming protocol's rattler release, the file formats) says so in its own
+docstring, and a packing record says its dimension.
 
 Examples
 --------
@@ -59,12 +62,13 @@ __all__ = ["DIM", "SUPPORTED_DIMENSIONS", "Dimension", "dimension", "dimension_o
 
 #: The dimension of a packing that does not say otherwise (disks).
 DIM = 2
-#: The dimensions the model is built for (d = 3 is issue 26).
-SUPPORTED_DIMENSIONS = (2,)
+#: The dimensions this module describes (the layers that build d = 3 say so: issue 26).
+SUPPORTED_DIMENSIONS = (2, 3)
 #: Volume of the unit ball in d dimensions (the disk area of radius 1 in d = 2).
-_UNIT_BALL = {2: math.pi}
-#: Diagonal of the pure-shear strain E in d dimensions (eqn:Gstar; diag(1/2, -1/2) in the plane).
-_STRAIN_DIAGONAL = {2: (0.5, -0.5)}
+_UNIT_BALL = {2: math.pi, 3: 4.0 * math.pi / 3.0}
+#: Diagonal of the pure-shear strain E in d dimensions (eqn:Gstar; diag(1/2, -1/2) in the x-y plane,
+#: and 0 along z in d = 3, so that Omega G gamma^2 / 2 is the elastic energy in both).
+_STRAIN_DIAGONAL = {2: (0.5, -0.5), 3: (0.5, -0.5, 0.0)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,10 +90,10 @@ class Dimension:
 
     Examples
     --------
-    >>> Dimension(3)
+    >>> Dimension(4)
     Traceback (most recent call last):
     ...
-    pipeline.errors.InputError: dimension d = 3 is not built (supported: 2)
+    pipeline.errors.InputError: dimension d = 4 is not built (supported: 2, 3)
     """
 
     d: int
@@ -186,12 +190,47 @@ class Dimension:
         >>> n.tolist(), t.tolist(), en.tolist(), et.tolist()
         ([[0.0, 1.0]], [[-1.0, 0.0]], [-1.0], [-0.0])
         """
+        if self.d == 3:
+            return _contact_frame_3d(rij, distance)
         nx, ny = rij[:, 0] / distance, rij[:, 1] / distance
         normal = np.stack([nx, ny], axis=1)
         tangent = np.stack([-ny, nx], axis=1)
         e_normal = 0.5 * distance * (nx * nx - ny * ny)
         e_tangent = -distance * nx * ny
         return normal, (tangent,), e_normal, (e_tangent,)
+
+    def rotation_axes(self, normal, tangents):
+        """The axes ``n x t_k`` through which the rotations enter the sliding of eqn:R.
+
+        The sliding of a contact along its tangent ``t_k`` is
+        ``t_k . (Delta u - (rho_i theta_i + rho_j theta_j) x n)``
+        ``= t_k . Delta u - (rho_i theta_i + rho_j theta_j) . (n x t_k)``: the
+        rotation vector theta_i enters with the coefficient ``-rho_i (n x t_k)``.
+        In d = 2 theta_i is the z component alone and ``n x t = z``, so each
+        axis is the scalar 1 (eqn:R as the paper writes it: ``- rho_i theta_i``).
+        In d = 3 with ``t_2 = n x t_1`` the axes are ``t_2`` and ``-t_1``; the
+        spin about ``n`` does not enter (it is not damped at that contact).
+
+        Parameters
+        ----------
+        normal : (M, d) float64
+        tangents : tuple of (M, d) float64
+            As :meth:`contact_frame` returns them.
+
+        Returns
+        -------
+        tuple of (M, d (d - 1) / 2) float64
+            One array per tangent: the coefficients of the rotation components.
+
+        Examples
+        --------
+        >>> n, t, _, _ = dimension(3).contact_frame(np.array([[0.0, 0.0, 2.0]]), np.array([2.0]))
+        >>> [np.allclose(a, np.cross(n, tk)) for a, tk in zip(dimension(3).rotation_axes(n, t), t)]
+        [True, True]
+        """
+        if self.d == 2:
+            return tuple(np.ones((normal.shape[0], 1)) for _ in tangents)
+        return tuple(np.cross(normal, t) for t in tangents)
 
     # ---------------------------------------------------------------- contact numbers
     @property
@@ -279,8 +318,32 @@ class Dimension:
         return float(self.particle_volume(radius) / self.volume(box_length))
 
     def side_of_volume(self, volume) -> float:
-        """The side L of a box of volume ``volume`` (``math.sqrt`` in d = 2, correctly rounded)."""
+        """The side L of a box of volume ``volume`` (``math.sqrt`` in d = 2, correctly rounded; ``cbrt`` in d = 3)."""
+        if self.d == 3:
+            return float(np.cbrt(volume))
         return math.sqrt(volume)
+
+
+def _contact_frame_3d(rij, distance):
+    """The contact frame of :meth:`Dimension.contact_frame` in d = 3: two tangents with ``t_2 = n x t_1``.
+
+    ``t_1`` is ``a x n`` normalised, with ``a`` the axis (z, or x where the
+    normal is within ~25 degrees of z) far from ``n``; every result that the
+    model computes is a sum over both tangents, which does not depend on
+    this choice (the tangent-plane projector ``1 - n n^T`` does not).
+    """
+    normal = rij / distance[:, None]
+    axis = np.zeros_like(normal)
+    near_z = np.abs(normal[:, 2]) > 0.9
+    axis[~near_z, 2] = 1.0
+    axis[near_z, 0] = 1.0
+    t1 = np.cross(axis, normal)
+    t1 /= np.linalg.norm(t1, axis=1)[:, None]
+    t2 = np.cross(normal, t1)
+    e = np.array(_STRAIN_DIAGONAL[3])
+    e_r = distance[:, None] * normal * e  # E r_ij
+    e_normal = np.einsum("ij,ij->i", normal, e_r)
+    return normal, (t1, t2), e_normal, (np.einsum("ij,ij->i", t1, e_r), np.einsum("ij,ij->i", t2, e_r))
 
 
 @functools.lru_cache(maxsize=None)
@@ -298,8 +361,9 @@ def dimension(d: int = DIM) -> Dimension:
 def dimension_of(obj) -> Dimension:
     """The dimension of a packing, contact geometry, contact state or linear system.
 
-    Read from the object's ``dim`` attribute, which none has yet (issue 26
-    adds it to the packing record); :data:`DIM` otherwise.
+    Read from the object's ``dim`` attribute (the packing record, the contact
+    geometry and the contact state have one, the width of their coordinate
+    arrays); :data:`DIM` for an object without one.
 
     Examples
     --------

@@ -123,6 +123,11 @@ class Packing:
         """Number of disks N, rattlers included."""
         return int(self.radius.shape[0])
 
+    @property
+    def dim(self) -> int:
+        """The dimension d, the width of ``position`` (2: disks; :mod:`pipeline.dimension`)."""
+        return int(self.position.shape[1])
+
 
 @dataclasses.dataclass(frozen=True)
 class ContactGeometry:
@@ -170,6 +175,11 @@ class ContactGeometry:
     def n_contacts(self) -> int:
         """Number of contacts M among the non-rattlers."""
         return int(self.i.shape[0])
+
+    @property
+    def dim(self) -> int:
+        """The dimension d, the width of ``rij`` (:mod:`pipeline.dimension`)."""
+        return int(self.rij.shape[1])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,6 +236,11 @@ class ContactState:
     def __post_init__(self):
         if self.force is None:  # harmonic: the force is the overlap (k = 1)
             object.__setattr__(self, "force", self.overlap)
+
+    @property
+    def dim(self) -> int:
+        """The dimension d, the width of ``net_force`` (:mod:`pipeline.dimension`)."""
+        return int(self.net_force.shape[1])
 
 
 # --------------------------------------------------------------------------- contact law
