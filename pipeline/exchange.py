@@ -98,7 +98,10 @@ One frame of the ``hoomd`` schema written with :mod:`gsd.hoomd`::
                                        JSON-representable entries of ``Packing.meta``
 
 The ``log/jamrheo/*`` chunks are omitted with ``write_gsd(..., float64_copy=False)``
-(plain HOOMD file). GSD stores any dtype in a chunk, but HOOMD-blue reads
+(plain HOOMD file), all but one: a packing of a contact law other than the
+harmonic one (``meta["contact_exponent"]`` alpha != 2) always carries
+``log/jamrheo/contact_exponent`` (float64, (1,)), so that a Hertzian packing
+never reads back as a harmonic one, whichever fields are read. GSD stores any dtype in a chunk, but HOOMD-blue reads
 float32 positions and diameters, so the standard fields stay float32.
 
 *What float32 loses.* float32 has a 24-bit significand: a centred coordinate
@@ -178,7 +181,15 @@ import numpy as np
 
 from pipeline.dimension import dimension
 from pipeline.errors import InputError, PackingFileError
-from pipeline.packing import Packing, validate_contacts, validate_geometry, validate_rattler
+from pipeline.packing import (
+    CONTACT_EXPONENT,
+    Packing,
+    check_contact_exponent,
+    contact_exponent_of,
+    validate_contacts,
+    validate_geometry,
+    validate_rattler,
+)
 from pipeline.storage import atomic_path
 
 logger = logging.getLogger(__name__)
@@ -746,6 +757,9 @@ def write_gsd(packing: Packing, path, *, float64_copy: bool = True) -> None:
         if packing.rattler is not None:
             log[_GSD_LOG + "rattler"] = validate_rattler(packing.rattler, n, where).astype(np.uint8)
         log[_GSD_LOG + "metadata"] = np.frombuffer(_gsd_metadata(packing, path), dtype=np.uint8)
+    alpha = contact_exponent_of(packing)
+    if alpha != CONTACT_EXPONENT:  # the contact law is physics, not precision: kept in a plain file too
+        frame.log[_GSD_LOG + "contact_exponent"] = np.array([alpha], dtype=np.float64)
     try:
         with atomic_path(path) as tmp:
             with hoomd.open(tmp, "w") as trajectory:
@@ -815,7 +829,21 @@ def read_gsd(path) -> Packing:
     position, radius, box = validate_geometry(position, 0.5 * diameter.astype(np.float64), box, where)
     logger.warning("%s: positions and radii are float32 (relative error ~6e-8): the force balance of a "
                    "jammed packing is lost; minimise it again before computing a response", where)
-    return Packing(position=position, radius=radius, box_length=box, meta={PRECISION_KEY: "float32"})
+    meta = {PRECISION_KEY: "float32"}
+    if _GSD_LOG + "contact_exponent" in frame.log:
+        meta["contact_exponent"] = _gsd_contact_exponent(frame.log, where)
+    return Packing(position=position, radius=radius, box_length=box, meta=meta)
+
+
+def _gsd_contact_exponent(log: dict, where: str) -> float:
+    """The alpha of ``log/jamrheo/contact_exponent`` (PackingFileError unless one number in (1, 4])."""
+    value = np.asarray(log[_GSD_LOG + "contact_exponent"]).reshape(-1)
+    try:
+        if value.size != 1:
+            raise InputError(f"{value.size} values, not one")
+        return check_contact_exponent(float(value[0]))
+    except (InputError, TypeError, ValueError) as exc:
+        raise PackingFileError(f"{where}: log/{_GSD_LOG}contact_exponent: {exc}") from None
 
 
 def _gsd_exact(log: dict, box32, xyz, diameter, where: str) -> Packing | None:

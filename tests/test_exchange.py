@@ -27,7 +27,7 @@ from pipeline.exchange import (
     write_exchange,
     write_gsd,
 )
-from pipeline.packing import Packing
+from pipeline.packing import Packing, contact_exponent_of
 
 FAST = settings(max_examples=25, deadline=None)
 
@@ -209,6 +209,40 @@ def test_gsd_appended_frame_falls_back_to_float32(tmp_path, caplog):
     assert "do not match" in caplog.text
     np.testing.assert_allclose(back.position, packing.position + [0.125, 0], atol=1e-6)
     assert back.meta == {"position_precision": "float32"} and back.pressure is None
+
+
+@pytest.mark.parametrize("how", [".xyz", ".data", ".gsd", "plain .gsd", "changed .gsd"])
+def test_a_hertzian_packing_never_reads_back_as_harmonic(tmp_path, how):
+    """The contact law (meta contact_exponent, alpha = 5/2) survives every format, the float32-only GSD too."""
+    packing = Packing(position=np.array([[0.5, 0.5], [2.25, 1.0], [3.0, 3.5]]), radius=np.array([0.5, 0.6, 0.7]),
+                      box_length=4.0, pressure=1e-3, meta={"contact_exponent": 2.5})
+    path = tmp_path / ("pk" + how.split()[-1])
+    if how == ".xyz" or how == ".data":
+        write_exchange(packing, path)
+    else:
+        write_gsd(packing, path, float64_copy=how == ".gsd")
+    if how == "changed .gsd":  # a frame whose float64 copies no longer match: read from the float32 fields
+        with gsd.hoomd.open(path, "r+") as trajectory:
+            frame = trajectory[0]
+            frame.particles.position = frame.particles.position + np.float32([0.125, 0, 0])
+            trajectory.append(frame)
+    back = read_exchange(path)
+    assert contact_exponent_of(back) == 2.5
+    harmonic = Packing(position=packing.position, radius=packing.radius, box_length=4.0)
+    write_gsd(harmonic, tmp_path / "h.gsd", float64_copy=False)
+    with gsd.hoomd.open(tmp_path / "h.gsd", "r") as trajectory:  # a harmonic plain file stays plain HOOMD
+        assert not any(key.startswith("jamrheo/") for key in trajectory[0].log)
+
+
+def test_a_malformed_contact_exponent_chunk_is_refused(tmp_path):
+    path = tmp_path / "bad.gsd"
+    frame = _gsd_frame()
+    frame.log["jamrheo/contact_exponent"] = np.array([7.0])
+    with gsd.hoomd.open(path, "w") as trajectory:
+        trajectory.append(frame)
+    with pytest.raises(PackingFileError, match="contact_exponent") as info:
+        read_exchange(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
 
 
 def test_meta_that_is_not_scalar(tmp_path):
