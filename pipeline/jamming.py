@@ -121,8 +121,9 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from kernels import jamming as _jm
+from kernels import jamming3d as _jm3
 from pipeline import names
-from pipeline.dimension import dimension
+from pipeline.dimension import DIM, dimension
 from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
 from pipeline.linalg import factorize
 from pipeline.packing import (
@@ -133,7 +134,6 @@ from pipeline.packing import (
     contact_state,
     contact_stiffness,
     residual_floor,
-    z_isostatic,
 )
 
 logger = logging.getLogger(__name__)
@@ -441,6 +441,11 @@ class JammingState:
         """Number of disks N."""
         return int(self.radius.shape[0])
 
+    @property
+    def dim(self) -> int:
+        """The dimension d, the width of ``reference`` (2: disks, 3: spheres)."""
+        return int(self.reference.shape[1])
+
     def configuration(self):
         """Real positions (wrapped into [0, L)) and box side L of the current state."""
         scale = math.exp(self.log_strain)
@@ -528,14 +533,14 @@ def sample_radii(n: int, distribution: str, polydispersity: float, rng: np.rando
 
 
 def initial_state(n: int, *, seed: int, distribution: str = "bidisperse",
-                  polydispersity: float = 0.2):
+                  polydispersity: float = 0.2, dim: int = DIM):
     """The random initial state :func:`make_packing` starts from (step 1 of the module docstring).
 
     Radii from :func:`sample_radii`, then uniform random positions in a box
-    at packing fraction ``INITIAL_PHI``, both drawn from
-    ``numpy.random.default_rng(SeedSequence(seed))``; the disks are then
-    numbered along rows of cells. The arguments are those of
-    :func:`make_packing` and are not validated again.
+    (a cube in d = 3) at packing fraction ``INITIAL_PHI``, both drawn from
+    ``numpy.random.default_rng(SeedSequence(seed))``; the particles are then
+    numbered along rows of cells (x fastest, then y, then z). The arguments
+    are those of :func:`make_packing` and are not validated again.
 
     Parameters
     ----------
@@ -543,6 +548,8 @@ def initial_state(n: int, *, seed: int, distribution: str = "bidisperse",
     seed : int
     distribution : {"bidisperse", "polydisperse"}
     polydispersity : float
+    dim : int
+        The dimension d (2: disks, 3: spheres).
 
     Returns
     -------
@@ -562,7 +569,7 @@ def initial_state(n: int, *, seed: int, distribution: str = "bidisperse",
     >>> state.reference.shape, round(float(np.pi * np.sum(state.radius ** 2)) / state.box_reference ** 2, 2)
     ((64, 2), 0.86)
     """
-    dim = dimension()
+    dim = dimension(dim)
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     radius, meta = sample_radii(n, distribution, polydispersity, rng)
     box0 = dim.side_of_volume(dim.particle_volume(radius) / INITIAL_PHI)
@@ -570,10 +577,10 @@ def initial_state(n: int, *, seed: int, distribution: str = "bidisperse",
         raise InputError(f"N = {n} is too small for the minimum image convention at this "
                          "size distribution (the box would be narrower than two diameters)")
     y = rng.random((n, dim.d)) * box0
-    # number the disks along rows of cells (memory locality of the force loop; d = 2)
+    # number the particles along rows of cells (memory locality of the force loop)
     width = box0 / max(1, int(box0 / (4.0 * radius.max())))
     cell = np.floor(y / width).astype(np.int64)
-    order = np.lexsort((y[:, 0], cell[:, 1]))
+    order = np.lexsort((y[:, 0], cell[:, 1])) if dim.d == 2 else np.lexsort((y[:, 0], cell[:, 1], cell[:, 2]))
     y = np.ascontiguousarray(y[order])
     radius = np.ascontiguousarray(radius[order])
     mean_diam = 2.0 * float(np.mean(radius))
@@ -618,13 +625,17 @@ def _wrap(position: np.ndarray, box: float) -> np.ndarray:
     return position
 
 
-def fire_kernel(n: int):
+def fire_kernel(n: int, dim: int = DIM):
     """The FIRE kernel of N disks: the parallel one from ``PARALLEL_MIN_N`` on, else the serial one.
 
     :func:`kernels.jamming.fire_minimize_parallel` gives the same trajectory
     with any number of threads, but not the serial kernel's (its sums are
     ordered differently), so a packing depends on N and the seed only.
+    Spheres (``dim = 3``) have the serial :func:`kernels.jamming3d.fire_minimize`
+    at every N (no parallel 3D kernel is written yet).
     """
+    if dim == 3:
+        return _jm3.fire_minimize
     return _jm.fire_minimize_parallel if n >= PARALLEL_MIN_N else _jm.fire_minimize
 
 
@@ -643,7 +654,7 @@ def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, bu
     kernel's (status, residual).
     """
     chunk = max(FIRE_CHUNK_MIN, FIRE_CHUNK_WORK // state.n_particles)
-    kernel = fire_kernel(state.n_particles)
+    kernel = fire_kernel(state.n_particles, state.dim)
     # the parallel kernel carries its Verlet list from call to call (and stage to stage):
     # a fresh list per chunk (serial, ~30 ms at N = 65536) cost ~12% of a chunk's time on
     # two threads, and with the list carried the chunks are bit for bit one call
@@ -705,10 +716,14 @@ def free_spot(q: int, position: np.ndarray, radius: np.ndarray, box: float):
 
     Returns
     -------
-    (2,) float64 or None
+    (d,) float64 or None
         The new position of disk ``q`` (not wrapped), or None if every
         candidate overlaps.
+
+    Spheres (``position`` of width 3) are freed by :func:`free_spot_3d`.
     """
+    if position.shape[1] == 3:
+        return free_spot_3d(q, position, radius, box)
     rq = radius[q]
     d = position - position[q]
     d -= box * np.round(d / box)
@@ -750,6 +765,113 @@ def free_spot(q: int, position: np.ndarray, radius: np.ndarray, box: float):
     cand = cand[free]
     best = cand[np.argmin(np.hypot(cand[:, 0], cand[:, 1]))]
     return position[q] + best
+
+
+def free_spot_3d(q: int, position: np.ndarray, radius: np.ndarray, box: float):
+    """:func:`free_spot` for spheres: the nearest position of sphere ``q`` where it overlaps nothing.
+
+    The candidates of the 2D geometry, one dimension up: the current
+    position; its radial projection out of the exclusion sphere (radius
+    rho_q + rho_j, enlarged by ``RATTLER_GAP``) of each nearby sphere; on the
+    intersection circle of every pair of exclusion spheres, its point
+    nearest the current position; and the two intersection points of every
+    triple. A rattler has at most three contacts; squeezed between two nearly
+    collinear ones, or three nearly coplanar ones, it sits at a saddle that
+    FIRE leaves only at the rate of its tiny net force (the 2D case), and
+    the nearest free spot lies on such a circle or at such a point. Moves are
+    limited to rho_q.
+
+    Parameters
+    ----------
+    q : int
+    position : (N, 3) float64
+        Positions in [0, box).
+    radius : (N,) float64
+    box : float
+
+    Returns
+    -------
+    (3,) float64 or None
+        The new position (not wrapped), or None if every candidate overlaps.
+    """
+    rq = radius[q]
+    d = position - position[q]
+    d -= box * np.round(d / box)
+    dist = np.linalg.norm(d, axis=1)
+    reach = radius + rq
+    near = np.flatnonzero(dist < reach + 2.0 * rq)
+    near = near[near != q]
+    a, r = d[near], reach[near] * (1.0 + RATTLER_GAP)
+    rd = dist[near]
+    cand = [np.zeros((1, 3))]
+    pos = rd > 0
+    if np.any(pos):
+        cand.append(a[pos] - a[pos] / rd[pos][:, None] * r[pos][:, None])
+    close = np.flatnonzero(rd < r + rq)
+    if close.shape[0] >= 2:
+        cand += _sphere_pair_candidates(a, r, close)
+    if close.shape[0] >= 3:
+        cand += _sphere_triple_candidates(a, r, close)
+    cand = np.concatenate(cand)
+    cand = cand[np.linalg.norm(cand, axis=1) < rq]
+    gap = np.linalg.norm(cand[:, None, :] - a[None, :, :], axis=2) - reach[near][None, :]
+    free = np.all(gap > 0.0, axis=1) if near.shape[0] else np.ones(cand.shape[0], bool)
+    if not np.any(free):
+        return None
+    cand = cand[free]
+    return position[q] + cand[np.argmin(np.linalg.norm(cand, axis=1))]
+
+
+def _sphere_pair_candidates(a, r, close):
+    """On each intersection circle of two exclusion spheres (centres ``a``, radii ``r``), the point nearest 0."""
+    j, k = np.triu_indices(close.shape[0], 1)
+    j, k = close[j], close[k]
+    c = a[k] - a[j]
+    cc = np.linalg.norm(c, axis=1)
+    ok = (cc > 0) & (cc < r[j] + r[k]) & (cc > np.abs(r[j] - r[k]))
+    j, k, c, cc = j[ok], k[ok], c[ok], cc[ok]
+    if not j.size:
+        return []
+    e = c / cc[:, None]
+    s = (r[j] ** 2 - r[k] ** 2 + cc ** 2) / (2.0 * cc)
+    h = np.sqrt(np.maximum(r[j] ** 2 - s ** 2, 0.0))
+    mid = a[j] + s[:, None] * e
+    # the direction in the circle's plane towards the origin (any in-plane direction if 0 is on the axis)
+    w = -mid - np.sum(-mid * e, axis=1)[:, None] * e
+    wn = np.linalg.norm(w, axis=1)
+    axis = np.where(np.abs(e[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    fallback = np.cross(e, axis)
+    fallback /= np.linalg.norm(fallback, axis=1)[:, None]
+    u = np.where((wn > 0)[:, None], w / np.where(wn > 0, wn, 1.0)[:, None], fallback)
+    return [mid + h[:, None] * u]
+
+
+def _sphere_triple_candidates(a, r, close):
+    """The two intersection points of every triple of exclusion spheres (trilateration)."""
+    m = close.shape[0]
+    idx = np.array([(x, y, z) for x in range(m) for y in range(x + 1, m) for z in range(y + 1, m)],
+                   dtype=np.int64).reshape(-1, 3)
+    j, k, l3 = close[idx[:, 0]], close[idx[:, 1]], close[idx[:, 2]]
+    pk, pl = a[k] - a[j], a[l3] - a[j]
+    dk = np.linalg.norm(pk, axis=1)
+    ok = dk > 0
+    ex = pk / np.where(ok, dk, 1.0)[:, None]
+    i_ = np.sum(ex * pl, axis=1)
+    ey = pl - i_[:, None] * ex
+    ny = np.linalg.norm(ey, axis=1)
+    ok &= ny > 1e-12 * np.maximum(dk, 1.0)  # three centres on a line: no pair of points
+    ey /= np.where(ok, ny, 1.0)[:, None]
+    ez = np.cross(ex, ey)
+    jy = np.sum(ey * pl, axis=1)
+    x = (r[j] ** 2 - r[k] ** 2 + dk ** 2) / (2.0 * np.where(ok, dk, 1.0))
+    y = (r[j] ** 2 - r[l3] ** 2 + i_ ** 2 + jy ** 2) / (2.0 * np.where(ok, jy, 1.0)) - i_ * x / np.where(ok, jy, 1.0)
+    z2 = r[j] ** 2 - x ** 2 - y ** 2
+    ok &= z2 >= 0
+    if not np.any(ok):
+        return []
+    z = np.sqrt(np.where(ok, z2, 0.0))
+    base = a[j] + x[:, None] * ex + y[:, None] * ey
+    return [(base + z[:, None] * ez)[ok], (base - z[:, None] * ez)[ok]]
 
 
 def _release_rattlers(position, radius, box, st=None, max_iter=40, contact_exponent=CONTACT_EXPONENT):
@@ -841,7 +963,7 @@ def enthalpy_system(st: ContactState, radius: np.ndarray, box: float, p_target: 
         The particle of each pair of u rows.
     """
     n = radius.shape[0]
-    dim = dimension()
+    dim = dimension(st.dim)
     d = dim.d
     ci, cj, rij, dist, f = st.i, st.j, st.rij, st.distance, st.force
     harmonic = st.contact_exponent == 2.0
@@ -1064,8 +1186,9 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
 
 # --------------------------------------------------------------------------- make_packing
 def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressure_tolerance,
-              max_steps):
-    """Check make_packing's arguments; return (N, p_target)."""
+              max_steps, dim=DIM):
+    """Check make_packing's arguments; return (N, p_target, d)."""
+    d = dimension(dim).d  # InputError, one line, for a dim other than 2 or 3
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
         raise InputError(f"N must be an integer, got {n!r}")
     if n < 4:
@@ -1091,12 +1214,12 @@ def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressu
         raise InputError(f"seed must be a non-negative integer, got {seed!r}")
     if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) < 1):
         raise InputError(f"max_steps must be a positive integer, got {max_steps!r}")
-    return int(n), pressure
+    return int(n), pressure, d
 
 
 def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity=0.2,
                  tolerance=1e-10, pressure_tolerance=0.01, max_steps=None, progress=None,
-                 protocol=DEFAULT_PROTOCOL, contact_exponent=CONTACT_EXPONENT) -> Packing:
+                 protocol=DEFAULT_PROTOCOL, contact_exponent=CONTACT_EXPONENT, dim=DIM) -> Packing:
     """Make a jammed packing of N disks at a target pressure (enthalpy FIRE + Newton).
 
     See the module docstring for the protocol. Deterministic from ``seed``
@@ -1175,8 +1298,8 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     >>> pk.meta["z"] > pk.meta["z_iso"]
     True
     """
-    n, p_target = _validate(n, pressure, seed, distribution, polydispersity, tolerance,
-                            pressure_tolerance, max_steps)
+    n, p_target, d = _validate(n, pressure, seed, distribution, polydispersity, tolerance,
+                               pressure_tolerance, max_steps, dim)
     protocol = resolve_protocol(protocol)
     alpha = check_contact_exponent(contact_exponent)
     tolerance = float(tolerance)
@@ -1185,10 +1308,10 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     if progress is not None and not callable(progress):
         raise InputError(f"progress must be callable, got {type(progress).__name__}")
     state, dist_meta = initial_state(n, seed=seed, distribution=distribution,
-                                     polydispersity=polydispersity)
+                                     polydispersity=polydispersity, dim=d)
     state.progress = progress
     state.contact_exponent = alpha
-    state.threads = ThreadChoice.for_this_process() if fire_kernel(n) is _jm.fire_minimize_parallel else None
+    state.threads = ThreadChoice.for_this_process() if fire_kernel(n, d) is _jm.fire_minimize_parallel else None
     threads_before = numba.get_num_threads()
     try:
         _decompress(state, pressure_ladder(p_target), max_steps, protocol)
@@ -1198,6 +1321,8 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     if state.threads is not None:
         logger.debug("parallel FIRE steps by thread count: %s", state.threads.summary())
     label = f"N={n}, p={p_target:g}, seed={seed}, protocol={protocol.name!r}"
+    if d != DIM:
+        label += f", dim={d}"
     if alpha != CONTACT_EXPONENT:
         label += f", contact_exponent={alpha:g}"
     st = outcome.state
@@ -1227,7 +1352,7 @@ def _packing_record(state: JammingState, outcome: _Outcome, *, seed: int, p_targ
     n_prime = int(np.count_nonzero(~rattler))
     keep = st.backbone
     m = int(np.count_nonzero(keep))
-    dim = dimension()
+    dim = dimension(state.dim)
     if n_prime == 0 or m < dim.isostatic_contacts(n_prime):
         raise UnjammedError(
             f"N={n}, p={p_target:g}, seed={seed}: the minimised state is not jammed "
@@ -1240,7 +1365,7 @@ def _packing_record(state: JammingState, outcome: _Outcome, *, seed: int, p_targ
         "target_pressure": p_target,
         "z": z,
         "delta_z": dim.delta_z(z),
-        "z_iso": z_isostatic(n_prime),
+        "z_iso": dim.z_isostatic(n_prime),
         "n_rattlers": int(n - n_prime),
         "n_contacts": m,
         "pressure_control": PRESSURE_CONTROL,

@@ -57,7 +57,7 @@ import math
 
 import numpy as np
 
-from pipeline.dimension import dimension, dimension_of
+from pipeline.dimension import DIM, SUPPORTED_DIMENSIONS, dimension, dimension_of
 from pipeline.errors import InputError, PackingFileError, UnjammedError
 
 logger = logging.getLogger(__name__)
@@ -346,11 +346,11 @@ def validate_rattler(rattler, n: int, where: str) -> np.ndarray:
     return rattler.astype(bool)
 
 
-def validate_geometry(position, radius, box_length, where: str | None = None):
+def validate_geometry(position, radius, box_length, where: str | None = None, dim: int = DIM):
     """Check and normalise the geometry of a packing: the one validator of positions, radii and L.
 
     Checked, in this order: L is a finite positive number; ``position`` has
-    shape (N, 2) and ``radius`` shape (N,); for a file, at least 2 particles
+    shape (N, d) and ``radius`` shape (N,); for a file, at least 2 particles
     and numeric arrays; positions and radii are finite; every radius is
     positive; for arrays handed to a computation, the minimum image
     condition. The arrays are converted to float64 and positions outside
@@ -359,12 +359,12 @@ def validate_geometry(position, radius, box_length, where: str | None = None):
 
     Parameters
     ----------
-    position : (N, 2) array_like
-        Disk centres.
+    position : (N, d) array_like
+        Disk (sphere) centres.
     radius : (N,) array_like
-        Disk radii.
+        Disk (sphere) radii.
     box_length : float
-        Side L of the periodic square box.
+        Side L of the periodic square box (cube).
     where : str, optional
         What the arrays belong to. A string (a file name, or ``"cannot write
         <file>"``) for packing files (:mod:`pipeline.packing_io`): every
@@ -373,10 +373,14 @@ def validate_geometry(position, radius, box_length, where: str | None = None):
         computation (:func:`describe_packing`, :func:`contact_geometry`): the
         box must also be wide enough for the minimum image convention of the
         contact kernels, L / 2 > the largest diameter.
+    dim : int, optional
+        The dimension d the arrays must have (2, disks, by default; 3,
+        spheres). A ``dim`` outside :data:`pipeline.dimension.SUPPORTED_DIMENSIONS`
+        raises InputError.
 
     Returns
     -------
-    position : (N, 2) float64, C-contiguous
+    position : (N, d) float64, C-contiguous
         A new array, wrapped into ``[0, L)``.
     radius : (N,) float64, C-contiguous
     box_length : float
@@ -418,7 +422,7 @@ def validate_geometry(position, radius, box_length, where: str | None = None):
         reject(box_message, f"box_length must be positive, got {box}")
     position = np.asarray(position)
     radius = np.asarray(radius)
-    d = dimension().d
+    d = dimension(dim).d
     shape_message = (f"positions must have shape (N, {d}) matching N radii, got {position.shape} "
                      f"and {radius.shape}")
     if position.ndim != 2 or position.shape[1] != d:
@@ -495,6 +499,28 @@ def _kernels():
     return jamming
 
 
+def _kernels_3d():
+    from kernels import jamming3d  # Numba: imported only where a kernel runs
+
+    return jamming3d
+
+
+def record_dim(packing) -> int:
+    """The dimension a packing record's arrays claim: the width of ``position`` if it is 2 or 3, else 2.
+
+    What :func:`describe_packing`, :func:`check_force_balance` and
+    :func:`contact_geometry` validate a record against (a width other than 2
+    or 3 is then refused by :func:`validate_geometry` as a bad d = 2 shape).
+
+    Examples
+    --------
+    >>> record_dim(Packing(np.zeros((4, 3)), np.ones(4), 10.0)), record_dim(Packing(np.zeros((4, 5)), np.ones(4), 10.0))
+    (3, 2)
+    """
+    shape = np.shape(packing.position)
+    return int(shape[1]) if len(shape) == 2 and shape[1] in SUPPORTED_DIMENSIONS else DIM
+
+
 def _min_image(a, b, box, half):
     """``b - a`` under the minimum image convention, as ``kernels.jamming._min_image`` computes it."""
     d = b - a
@@ -540,6 +566,33 @@ def _contacts_numpy(x, radius, box):
     return i[order], j[order], np.column_stack([dx[order], dy[order]]), d[order]
 
 
+def _contacts_numpy_3d(x, radius, box):
+    """The overlapping pairs i < j of spheres in the order of ``kernels.jamming3d.contacts`` (ascending i, j).
+
+    Candidates from SciPy's periodic k-d tree within ``2 max(rho)``; the
+    kernel's test (overlap > 0) on its minimum-image arithmetic, so that the
+    contacts and their vectors are the kernel's bit for bit.
+    """
+    from scipy.spatial import cKDTree
+
+    n = x.shape[0]
+    cut = 2.0 * float(radius.max()) if n else 0.0
+    empty = np.empty(0, np.int64)
+    if n < 2 or cut <= 0.0:
+        return empty, empty, np.empty((0, 3)), np.empty(0)
+    pairs = cKDTree(x, boxsize=box).query_pairs(cut * (1.0 + 1e-9), output_type="ndarray").astype(np.int64)
+    i, j = pairs[:, 0], pairs[:, 1]
+    half = 0.5 * box
+    dx = _min_image(x[i, 0], x[j, 0], box, half)
+    dy = _min_image(x[i, 1], x[j, 1], box, half)
+    dz = _min_image(x[i, 2], x[j, 2], box, half)
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    keep = radius[i] + radius[j] - d > 0.0
+    i, j, dx, dy, dz, d = i[keep], j[keep], dx[keep], dy[keep], dz[keep], d[keep]
+    order = np.lexsort((j, i))
+    return i[order], j[order], np.column_stack([dx[order], dy[order], dz[order]]), d[order]
+
+
 def _net_forces_numpy(n, ci, cj, rij, dist, radius, exponent=CONTACT_EXPONENT):
     """``kernels.jamming.net_forces`` by numpy: the same sums in the same order (i, then j, per contact)."""
     f = contact_force(radius[ci] + radius[cj] - dist, exponent)
@@ -573,7 +626,10 @@ def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float,
 
     Parameters
     ----------
-    position : (N, 2) float64 array
+    position : (N, d) float64 array
+        d = 2 (disks) or 3 (spheres), the width of the array; in d = 3 the
+        contacts are in ascending (i, j) order (``kernels.jamming3d.contacts``)
+        and a rattler has fewer than 4 contacts.
     radius : (N,) float64 array
     box_length : float
     contact_exponent : float, optional
@@ -589,17 +645,21 @@ def contact_state(position: np.ndarray, radius: np.ndarray, box_length: float,
         If two disks sit at the same position (no contact normal).
     """
     n = radius.shape[0]
+    dim = dimension(position.shape[1])
     if n <= NUMPY_CONTACTS_MAX_N:
         contacts, net_forces, rattlers = _contacts_numpy, _net_forces_numpy, _remove_rattlers_numpy
+        if dim.d == 3:
+            contacts = _contacts_numpy_3d
     else:
         jm = _kernels()
         contacts, net_forces, rattlers = jm.contacts, jm.net_forces, jm.remove_rattlers
+        if dim.d == 3:
+            contacts, net_forces = _kernels_3d().contacts, _kernels_3d().net_forces
     ci, cj, rij, dist = contacts(position, radius, box_length)
     if np.any(dist <= 0.0):
         k = int(np.argmin(dist))
         raise InputError(f"disks {int(ci[k])} and {int(cj[k])} sit at the same position "
                          f"(no contact normal): not a packing")
-    dim = dimension()
     alpha = float(contact_exponent)
     force = net_forces(n, ci, cj, rij, dist, radius, alpha)
     rattler = rattlers(n, ci, cj, dim.rattler_threshold)
@@ -690,7 +750,8 @@ def describe_packing(packing: Packing) -> dict:
         Keys, in order: "N", "rattlers", "phi", "pressure", "z", "delta_z",
         "z_iso", "contacts", "residual".
     """
-    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
+    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length,
+                                              dim=record_dim(packing))
     st = contact_state(position, radius, box, contact_exponent_of(packing))
     n = radius.shape[0]
     n_r = int(np.count_nonzero(st.rattler))
@@ -705,7 +766,7 @@ def describe_packing(packing: Packing) -> dict:
         "pressure": st.pressure,
         "z": z,
         "delta_z": dim.delta_z(z),
-        "z_iso": z_isostatic(n_prime),
+        "z_iso": dim.z_isostatic(n_prime),
         "contacts": m,
         "residual": float(st.residual),
     }
@@ -790,7 +851,8 @@ def check_force_balance(packing: Packing, *, tolerance: float = FORCE_BALANCE_TO
     pipeline.errors.InputError: not in force balance: force residual max|F_i|/<f> = inf > tolerance 1e-08 \
 (no rigid backbone: every disk is a rattler)
     """
-    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, where)
+    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, where,
+                                              dim=record_dim(packing))
     st = contact_state(position, radius, box, contact_exponent_of(packing))
     limit = max(float(tolerance), residual_floor(box, st.mean_force)) if st.mean_force > 0 else float(tolerance)
     residual = float(st.residual)
@@ -821,7 +883,8 @@ def contact_geometry(packing: Packing) -> ContactGeometry:
     UnjammedError
         If no particle is left after rattler removal.
     """
-    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
+    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length,
+                                              dim=record_dim(packing))
     alpha = contact_exponent_of(packing)
     st = contact_state(position, radius, box, alpha)
     rattler = st.rattler
