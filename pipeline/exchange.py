@@ -9,8 +9,14 @@ suffix                    format                       read by
 ``.xyz``, ``.extxyz``     extended XYZ                 ``ase.io.read``, OVITO, VMD, ...
 ``.gsd``                  HOOMD-blue GSD (one frame)   ``gsd.hoomd.open``, HOOMD-blue, OVITO
 ``.data``                 LAMMPS data, atom_style      LAMMPS ``read_data``, OVITO
-                          sphere, 2d
+                          sphere, 2d or 3d
 ========================  ===========================  =====================================
+
+Every format holds disks (d = 2) and spheres (d = 3, issue 26); the schemas
+below are written for disks, and *Spheres* at the end says what changes.
+A file says its dimension and a reader returns a packing of that
+dimension; ``read_exchange(path, dim=...)`` refuses, in one line, a file of
+the other one.
 
 What each keeps (the details are under each schema below):
 
@@ -165,6 +171,23 @@ section must hold exactly N lines of 7 columns, or 10 with image flags (as
 (sorted by id on reading); a style hint other than ``# sphere`` is an error.
 Positions are taken relative to ``xlo``, ``ylo`` (exact when those are 0, as
 here) and the box must be square.
+
+Spheres (d = 3)
+---------------
+What changes for a packing of spheres in a periodic cube of side L:
+
+* ``.xyz``: ``Lattice="L 0 0 0 L 0 0 0 L"``, ``pbc="T T T"`` and the z
+  column. Read as spheres when the z coordinates differ (a disk packing has
+  one z for every particle, whatever its ``pbc`` says: ASE writes disks with
+  ``pbc="T T T"`` too); the cell must then be the cube and ``pbc``, if given,
+  periodic in z.
+* ``.gsd``: ``configuration/dimensions`` 3, ``box`` ``[L, L, L, 0, 0, 0]``,
+  positions centred in all three coordinates, and ``log/jamrheo/position``
+  of shape (N, 3). The reader takes the dimension from
+  ``configuration/dimensions`` (a 3d frame must be in a cube).
+* ``.data``: the title says ``dimension 3``, ``0 L zlo zhi`` and the z
+  column (``dimension 3`` is the LAMMPS default). Read as spheres when the z
+  coordinates differ; the box must then be a cube, z taken relative to ``zlo``.
 """
 
 from __future__ import annotations
@@ -237,6 +260,15 @@ _SKIP = object()
 
 
 # --------------------------------------------------------------------------- dispatch
+def _check_dim(packing: Packing, dim, path: Path) -> Packing:
+    """``packing``, or PackingFileError if ``dim`` is given and the file holds another dimension."""
+    if dim is not None and packing.dim != dim:
+        what = {2: "disks", 3: "spheres"}
+        raise PackingFileError(f"{path}: a {packing.dim}d packing ({what.get(packing.dim, '?')}), "
+                               f"expected a {dim}d one ({what.get(dim, '?')})")
+    return packing
+
+
 def _format_of(path: Path, error):
     fmt = EXCHANGE_SUFFIXES.get(path.suffix.lower())
     if fmt is None:
@@ -245,7 +277,7 @@ def _format_of(path: Path, error):
     return fmt
 
 
-def read_exchange(path) -> Packing:
+def read_exchange(path, dim: int | None = None) -> Packing:
     """Read a packing from an exchange file, the format chosen by its suffix.
 
     Parameters
@@ -253,6 +285,9 @@ def read_exchange(path) -> Packing:
     path : str or path-like
         ``.xyz``/``.extxyz`` (extended XYZ), ``.gsd`` (HOOMD-blue) or
         ``.data`` (LAMMPS data); see the module docstring for the schemas.
+    dim : {2, 3}, optional
+        The dimension the caller needs: a file of the other one is refused.
+        None (default) returns the file's own.
 
     Returns
     -------
@@ -263,8 +298,8 @@ def read_exchange(path) -> Packing:
     Raises
     ------
     PackingFileError
-        Unknown suffix, or the file is missing, unreadable or malformed; the
-        message names the file and the problem.
+        Unknown suffix, the file is missing, unreadable or malformed, or not
+        of dimension ``dim``; the message names the file and the problem.
 
     Examples
     --------
@@ -290,8 +325,8 @@ pressure=0.001 seed=7 meta_distribution="bidisperse"
     path = Path(path)
     fmt = _format_of(path, PackingFileError)
     packing = _READERS[fmt](path)
-    logger.debug("read %s (%s): N=%d, L=%g", path, fmt, packing.n_particles, packing.box_length)
-    return packing
+    logger.debug("read %s (%s): N=%d, L=%g, d=%d", path, fmt, packing.n_particles, packing.box_length, packing.dim)
+    return _check_dim(packing, dim, path)
 
 
 def write_exchange(packing: Packing, path) -> None:
@@ -493,6 +528,13 @@ def _packing_fields(items: dict, where: str) -> dict:
     return fields
 
 
+def _geometry_to_write(packing: Packing, where: str):
+    """Validated (position, radius, box, d) of a packing to write, in its own dimension."""
+    position = np.asarray(packing.position)
+    dim = position.shape[1] if position.ndim == 2 and position.shape[1] in (2, 3) else dimension().d
+    return (*validate_geometry(packing.position, packing.radius, packing.box_length, where, dim=dim), dim)
+
+
 def _slab(radius: np.ndarray) -> float:
     """Thickness of the z slab: the largest disk diameter."""
     return float(2.0 * radius.max())
@@ -517,13 +559,15 @@ def write_xyz(packing: Packing, path) -> None:
     """
     path = Path(path)
     where = f"cannot write {path}"
-    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, where)
-    b, lz = f"{box:.17g}", f"{_slab(radius):.17g}"
-    comment = [f'Lattice="{b} 0 0 0 {b} 0 0 0 {lz}"', f"Properties={_XYZ_PROPERTIES}", 'pbc="T T F"']
+    position, radius, box, dim = _geometry_to_write(packing, where)
+    b = f"{box:.17g}"
+    lz, pbc = (b, 'pbc="T T T"') if dim == 3 else (f"{_slab(radius):.17g}", 'pbc="T T F"')
+    comment = [f'Lattice="{b} 0 0 0 {b} 0 0 0 {lz}"', f"Properties={_XYZ_PROPERTIES}", pbc]
     comment += _format_items(_metadata_items(packing, path))
     lines = [str(radius.shape[0]), " ".join(comment)]
-    lines += [f"{_XYZ_SPECIES} {x:.17g} {y:.17g} 0 {r:.17g}"
-              for (x, y), r in zip(position.tolist(), radius.tolist())]
+    xyz = position if dim == 3 else np.column_stack([position, np.zeros(radius.shape[0])])
+    lines += [f"{_XYZ_SPECIES} {x:.17g} {y:.17g} {z:.17g} {r:.17g}"
+              for (x, y, z), r in zip(xyz.tolist(), radius.tolist())]
     _write_text(path, "\n".join(lines) + "\n", where)
     logger.info("wrote extended XYZ %s (N=%d)", path, radius.shape[0])
 
@@ -579,16 +623,16 @@ def read_xyz(path) -> Packing:
     info = _parse_key_values(lines[first + 1], where)
     if "Lattice" not in info:
         raise PackingFileError(f"{where}: missing box: no Lattice=\"...\" on the comment line")
-    box = _xyz_box(info.pop("Lattice"), where)
-    if "pbc" in info:
-        _xyz_check_pbc(info.pop("pbc"), where)
+    lattice = info.pop("Lattice")
+    box = _xyz_box(lattice, where)
+    periodic_z = _xyz_check_pbc(info.pop("pbc"), where) if "pbc" in info else None
     pos_col, pos_dim, rad_col, ncol = _xyz_properties(info.pop("Properties", "species:S:1:pos:R:3"), where)
-    origin = np.zeros(2)
+    origin = np.zeros(3)
     if "Origin" in info:
         values = str(info.pop("Origin")).split()
         if len(values) != 3:
             raise PackingFileError(f"{where}: Origin must be three numbers, got {values!r}")
-        origin = np.array([_float(v, where, "Origin") for v in values[:2]])
+        origin = np.array([_float(v, where, "Origin") for v in values])
     data = np.empty((n, pos_dim + 1))
     for k in range(n):
         lineno = first + 3 + k
@@ -598,11 +642,15 @@ def read_xyz(path) -> Packing:
                 f"{path}, line {lineno}: wrong column count: Properties gives {ncol} columns, got {len(tokens)}")
         values = tokens[pos_col:pos_col + pos_dim] + [tokens[rad_col]]
         data[k] = [_float(v, f"{path}, line {lineno}", "column") for v in values]
-    if pos_dim == 3 and n and np.ptp(data[:, 2]) != 0:
-        raise PackingFileError(
-            f"{path}: not a 2d packing: z coordinates differ (from {data[:, 2].min()} to {data[:, 2].max()})")
-    position = data[:, :2] - origin if origin.any() else data[:, :2]
-    position, radius, box = validate_geometry(position, data[:, -1], box, str(path))
+    # a disk packing has one z for every particle (whatever its pbc says: ASE writes disks with pbc T T T too)
+    dim = 3 if pos_dim == 3 and n and np.ptp(data[:, 2]) != 0 else 2
+    if dim == 3:
+        if periodic_z is False:
+            raise PackingFileError(f"{where}: z coordinates differ (a 3d packing) but pbc is not periodic in z")
+        _xyz_cube(lattice, box, where)
+    origin = origin[:dim]
+    position = data[:, :dim] - origin if origin.any() else data[:, :dim]
+    position, radius, box = validate_geometry(position, data[:, -1], box, str(path), dim=dim)
     return Packing(position=position, radius=radius, box_length=box, **_packing_fields(info, where))
 
 
@@ -615,6 +663,7 @@ def _xyz_check_pbc(pbc, where: str) -> None:
         raise PackingFileError(f"{where}: pbc must be three T/F flags, got {pbc!r}")
     if not (flags[0] and flags[1]):
         raise PackingFileError(f"{where}: not a periodic packing: pbc={pbc!r} (x and y must be T)")
+    return flags[2]
 
 
 def _xyz_box(lattice, where: str) -> float:
@@ -629,6 +678,14 @@ def _xyz_box(lattice, where: str) -> float:
     if not (a[0] > 0 and math.isfinite(a[0])) or abs(b[1] - a[0]) > 1e-12 * a[0]:
         raise PackingFileError(f"{where}: not a square box: side lengths {a[0]} and {b[1]}")
     return float(a[0])
+
+
+def _xyz_cube(lattice, box: float, where: str) -> None:
+    """PackingFileError unless the Lattice of a 3d packing is the cube 'L 0 0 0 L 0 0 0 L'."""
+    c = np.array([_float(v, where, "Lattice entry") for v in str(lattice).split()]).reshape(3, 3)[2]
+    if c[0] != 0 or c[1] != 0 or abs(c[2] - box) > 1e-12 * box:
+        raise PackingFileError(f"{where}: a 3d packing needs a cubic box 'L 0 0 0 L 0 0 0 L', "
+                               f"got the third Lattice vector {c.tolist()} with L = {box}")
 
 
 def _xyz_properties(properties, where: str):
@@ -665,14 +722,14 @@ def _import_gsd(where: str, error):
 
 
 def _hoomd_fields(position: np.ndarray, radius: np.ndarray, box: float):
-    """HOOMD's float32 box side, (N, 3) centred positions in [-L/2, L/2) and diameters."""
+    """HOOMD's float32 box side, (N, 3) centred positions in [-L/2, L/2) and diameters (z = 0 for disks)."""
     box32 = np.float32(box)
     half = box32 / np.float32(2)
     centred = (position - 0.5 * box).astype(np.float32)
     centred[centred >= half] -= box32
     centred[centred < -half] += box32
     xyz = np.zeros((position.shape[0], 3), dtype=np.float32)
-    xyz[:, :2] = centred
+    xyz[:, :position.shape[1]] = centred
     return box32, xyz, (2.0 * radius).astype(np.float32)
 
 
@@ -733,15 +790,15 @@ def write_gsd(packing: Packing, path, *, float64_copy: bool = True) -> None:
     path = Path(path)
     where = f"cannot write {path}"
     hoomd = _import_gsd(where, InputError)
-    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, where)
+    position, radius, box, dim = _geometry_to_write(packing, where)
     n = radius.shape[0]
     box32, xyz, diameter = _hoomd_fields(position, radius, box)
     if not (np.isfinite(box32) and np.isfinite(diameter).all() and (diameter > 0).all()):
         raise InputError(f"{where}: box length or radii out of the float32 range HOOMD stores")
     frame = hoomd.Frame()
     frame.configuration.step = 0
-    frame.configuration.dimensions = dimension().d
-    frame.configuration.box = np.array([box32, box32, 0, 0, 0, 0], dtype=np.float32)
+    frame.configuration.dimensions = dim
+    frame.configuration.box = np.array([box32, box32, box32 if dim == 3 else 0, 0, 0, 0], dtype=np.float32)
     frame.particles.N = n
     frame.particles.types = [_GSD_TYPE]
     frame.particles.typeid = np.zeros(n, dtype=np.uint32)
@@ -775,7 +832,7 @@ def read_gsd(path) -> Packing:
     Parameters
     ----------
     path : str or path-like
-        A ``hoomd``-schema GSD file with a 2d frame in a square box.
+        A ``hoomd``-schema GSD file: a 2d frame in a square box or a 3d one in a cube.
 
     Returns
     -------
@@ -787,8 +844,8 @@ def read_gsd(path) -> Packing:
     Raises
     ------
     PackingFileError
-        The file is missing, not a GSD file, truncated, not 2d, not a square
-        box, or ``gsd`` is not installed.
+        The file is missing, not a GSD file, truncated, neither 2d in a square
+        box nor 3d in a cube, or ``gsd`` is not installed.
     """
     path = Path(path)
     hoomd = _import_gsd(str(path), PackingFileError)
@@ -807,26 +864,27 @@ def read_gsd(path) -> Packing:
     where = f"{path}, frame {n_frames - 1}"
     if n_frames > 1:
         logger.info("%s: %d frames, reading the last one", path, n_frames)
-    dimensions = int(frame.configuration.dimensions)
-    d = dimension().d
-    if dimensions != d:
-        raise PackingFileError(f"{where}: not a {d}d frame (configuration.dimensions = {dimensions})")
+    d = int(frame.configuration.dimensions)
+    if d not in (2, 3):
+        raise PackingFileError(f"{where}: not a 2d or 3d frame (configuration.dimensions = {d})")
     box6 = np.asarray(frame.configuration.box, dtype=np.float32).reshape(-1)
     if box6.shape != (6,) or box6[3:].any():
         raise PackingFileError(f"{where}: tilted or malformed box {box6.tolist()} (tilts must be 0)")
     if box6[0] != box6[1]:
         raise PackingFileError(f"{where}: not a square box: Lx = {box6[0]}, Ly = {box6[1]}")
+    if d == 3 and box6[2] != box6[0]:
+        raise PackingFileError(f"{where}: not a cubic box: Lx = {box6[0]}, Lz = {box6[2]}")
     n = int(frame.particles.N)
     xyz = np.asarray(frame.particles.position, dtype=np.float32).reshape(n, 3)
     diameter = np.asarray(frame.particles.diameter, dtype=np.float32).reshape(n)
-    if xyz[:, 2].any():
+    if d == 2 and xyz[:, 2].any():
         raise PackingFileError(f"{where}: not a 2d frame: particles with z != 0")
-    exact = _gsd_exact(frame.log, box6[0], xyz, diameter, where)
+    exact = _gsd_exact(frame.log, box6[0], xyz, diameter, where, d)
     if exact is not None:
         return exact
     box = float(box6[0])
-    position = xyz[:, :2].astype(np.float64) + 0.5 * box
-    position, radius, box = validate_geometry(position, 0.5 * diameter.astype(np.float64), box, where)
+    position = xyz[:, :d].astype(np.float64) + 0.5 * box
+    position, radius, box = validate_geometry(position, 0.5 * diameter.astype(np.float64), box, where, dim=d)
     logger.warning("%s: positions and radii are float32 (relative error ~6e-8): the force balance of a "
                    "jammed packing is lost; minimise it again before computing a response", where)
     meta = {PRECISION_KEY: "float32"}
@@ -846,14 +904,14 @@ def _gsd_contact_exponent(log: dict, where: str) -> float:
         raise PackingFileError(f"{where}: log/{_GSD_LOG}contact_exponent: {exc}") from None
 
 
-def _gsd_exact(log: dict, box32, xyz, diameter, where: str) -> Packing | None:
+def _gsd_exact(log: dict, box32, xyz, diameter, where: str, d: int) -> Packing | None:
     """The exact packing from ``log/jamrheo/*`` if those copies describe this frame, else None."""
     names = [_GSD_LOG + name for name in ("position", "radius", "box_length")]
     if not all(name in log for name in names):
         return None
     position, radius, box = (np.asarray(log[name]) for name in names)
     n = xyz.shape[0]
-    consistent = (position.shape == (n, dimension().d) and radius.shape == (n,) and box.size == 1
+    consistent = (position.shape == (n, d) and radius.shape == (n,) and box.size == 1
                   and position.dtype == np.float64 and radius.dtype == np.float64)
     if consistent:
         box = float(box.reshape(-1)[0])
@@ -864,7 +922,7 @@ def _gsd_exact(log: dict, box32, xyz, diameter, where: str) -> Packing | None:
         logger.warning("%s: the float64 copies in log/%s* do not match the frame's HOOMD fields (the "
                        "frame was changed after jamrheo wrote it): using the float32 fields", where, _GSD_LOG)
         return None
-    position, radius, box = validate_geometry(position, radius, box, where)
+    position, radius, box = validate_geometry(position, radius, box, where, dim=d)
     fields = {}
     if _GSD_LOG + "contacts" in log:
         fields["contacts"] = validate_contacts(np.asarray(log[_GSD_LOG + "contacts"]).reshape(-1, 2), n, where)
@@ -892,7 +950,7 @@ def _gsd_exact(log: dict, box32, xyz, diameter, where: str) -> Packing | None:
 
 # --------------------------------------------------------------------------- LAMMPS data
 def write_lammps_data(packing: Packing, path) -> None:
-    """Write ``packing`` as a LAMMPS data file for ``atom_style sphere`` in 2d.
+    """Write ``packing`` as a LAMMPS data file for ``atom_style sphere``, 2d or 3d (the packing's own).
 
     Parameters
     ----------
@@ -909,10 +967,11 @@ def write_lammps_data(packing: Packing, path) -> None:
     """
     path = Path(path)
     where = f"cannot write {path}"
-    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, where)
+    position, radius, box, dim = _geometry_to_write(packing, where)
     n = radius.shape[0]
     half = 0.5 * _slab(radius)
-    lines = [f"LAMMPS data file: jamrheo packing of {n} disks (atom_style sphere, dimension 2)"]
+    what = "spheres" if dim == 3 else "disks"
+    lines = [f"LAMMPS data file: jamrheo packing of {n} {what} (atom_style sphere, dimension {dim})"]
     dropped = []
     for key, value in _metadata_items(packing, path):
         line = f"{_LAMMPS_META}{key}={_format_value(value)}"
@@ -923,11 +982,13 @@ def write_lammps_data(packing: Packing, path) -> None:
     if dropped:
         logger.info("%s: metadata %s too long for a LAMMPS header line, not written", path, ", ".join(dropped))
     b = f"{box:.17g}"
+    z_bounds = f"0 {b} zlo zhi" if dim == 3 else f"{-half:.17g} {half:.17g} zlo zhi"
     lines += ["", f"{n} atoms", "1 atom types", "",
-              f"0 {b} xlo xhi", f"0 {b} ylo yhi", f"{-half:.17g} {half:.17g} zlo zhi", "",
+              f"0 {b} xlo xhi", f"0 {b} ylo yhi", z_bounds, "",
               "Atoms # sphere", ""]
-    lines += [f"{i} 1 {d:.17g} {_LAMMPS_DENSITY:.17g} {x:.17g} {y:.17g} 0"
-              for i, ((x, y), d) in enumerate(zip(position.tolist(), (2.0 * radius).tolist()), start=1)]
+    xyz = position if dim == 3 else np.column_stack([position, np.zeros(n)])
+    lines += [f"{i} 1 {d:.17g} {_LAMMPS_DENSITY:.17g} {x:.17g} {y:.17g} {z:.17g}"
+              for i, ((x, y, z), d) in enumerate(zip(xyz.tolist(), (2.0 * radius).tolist()), start=1)]
     _write_text(path, "\n".join(lines) + "\n", where)
     logger.info("wrote LAMMPS data %s (N=%d)", path, n)
 
@@ -941,7 +1002,7 @@ def _is_number(token: str) -> bool:
 
 
 def read_lammps_data(path) -> Packing:
-    """Read a packing from a LAMMPS data file (``atom_style sphere``, 2d).
+    """Read a packing from a LAMMPS data file (``atom_style sphere``, 2d or 3d).
 
     Parameters
     ----------
@@ -1004,13 +1065,28 @@ def read_lammps_data(path) -> Packing:
     repeated = ids[1:][ids[1:] == ids[:-1]]
     if repeated.size:
         raise PackingFileError(f"{path}: atom id {int(repeated[0])} appears twice in the Atoms section")
-    if n and np.ptp(rows[:, 3]) != 0:
-        raise PackingFileError(f"{path}: not a 2d packing: z coordinates differ "
-                               f"(from {rows[:, 3].min()} to {rows[:, 3].max()})")
-    position = rows[:, 1:3] - np.array([xlo, ylo]) if (xlo or ylo) else rows[:, 1:3]
-    position, radius, box = validate_geometry(position, 0.5 * rows[:, 0], lx, str(path))
+    dim = 3 if n and np.ptp(rows[:, 3]) != 0 else 2  # a 2d packing has one z for every atom
+    lo = np.array([xlo, ylo])
+    if dim == 3:
+        lo = np.append(lo, _lammps_cube(path, header, lx))
+    position = rows[:, 1:1 + dim] - lo if lo.any() else rows[:, 1:1 + dim]
+    position, radius, box = validate_geometry(position, 0.5 * rows[:, 0], lx, str(path), dim=dim)
     return Packing(position=position, radius=radius, box_length=box,
                    **_packing_fields(items, f"{path} (# jamrheo: header lines)"))
+
+
+def _lammps_cube(path: Path, header: dict, lx: float) -> float:
+    """The zlo of a 3d packing's box, after checking that 'zlo zhi' makes it a cube of side ``lx``."""
+    if "zlo zhi" not in header:
+        raise PackingFileError(f"{path}: z coordinates differ (a 3d packing) but there is no 'zlo zhi' header line")
+    numbers, lineno = header["zlo zhi"]
+    if len(numbers) != 2:
+        raise PackingFileError(f"{path}, line {lineno}: 'zlo zhi' needs two numbers, got {numbers}")
+    zlo, zhi = (float(v) for v in numbers)
+    if abs((zhi - zlo) - lx) > 1e-12 * lx:
+        raise PackingFileError(f"{path}: z coordinates differ (a 3d packing) but the box is not a cube: "
+                               f"x extent {lx}, z extent {zhi - zlo}")
+    return zlo
 
 
 def _lammps_atoms(path: Path, lines: list[str], start: int, n: int):

@@ -358,7 +358,9 @@ XYZ_CASES = {
     "not a number": (lambda t: t.replace("X 0.5", "X zero", 1), "not a number"),
     "unterminated quote": (lambda t: t.replace('pbc="T T F"', 'pbc="T T F'), "unterminated"),
     "bad seed": (lambda t: t.replace("seed=4", "seed=4.5"), "seed is not an integer"),
-    "3d": (lambda t: t.replace("X 0.5 0.5 0 ", "X 0.5 0.5 1 "), "not a 2d packing"),
+    "3d, not a cube": (lambda t: t.replace('pbc="T T F"', 'pbc="T T T"').replace("X 0.5 0.5 0 ", "X 0.5 0.5 1 "),
+                       "cubic box"),
+    "3d, not periodic in z (pbc F)": (lambda t: t.replace("X 0.5 0.5 0 ", "X 0.5 0.5 1 "), "not periodic in z"),
     "negative radius": (lambda t: t.replace(" 0.5\n", " -0.5\n", 1), "radius"),
     "empty": (lambda t: "", "empty file"),
 }
@@ -378,6 +380,7 @@ DATA_CASES = {
     "duplicate id": (lambda t: t.replace("\n2 1 ", "\n1 1 "), "appears twice"),
     "bad metadata": (lambda t: t.replace("seed=4", 'seed="four"'), "seed is not an integer"),
     "empty": (lambda t: "  \n", "empty file"),
+    "3d, not a cube": (lambda t: t.replace(" 1 0.5 0.5 0", " 1 0.5 0.5 0.25"), "not a cube"),
 }
 
 
@@ -412,7 +415,8 @@ def _gsd_frame(**changes):
     ("truncated", "cannot read as a HOOMD GSD file"),
     ("junk", "cannot read as a HOOMD GSD file"),
     ("empty", "cannot read as a HOOMD GSD file"),
-    ("3d", "not a 2d frame"),
+    ("3d", "not a cubic box"),
+    ("4d", "not a 2d or 3d frame"),
     ("z", "not a 2d frame"),
     ("rectangle", "not a square box"),
     ("tilted", "tilted"),
@@ -426,6 +430,7 @@ def test_malformed_gsd(tmp_path, case, message):
         path.write_bytes({"truncated": data[: len(data) // 2], "junk": b"not a gsd file" * 10, "empty": b""}[case])
     else:
         frame = {"3d": lambda: _gsd_frame(dimensions=3),
+                 "4d": lambda: _gsd_frame(dimensions=4),
                  "z": lambda: _gsd_frame(position=np.float32([[0, 0, 0], [1, 1, 0.5]])),
                  "rectangle": lambda: _gsd_frame(box=[4, 5, 0, 0, 0, 0]),
                  "tilted": lambda: _gsd_frame(box=[4, 4, 0, 0.5, 0, 0]),
@@ -465,3 +470,60 @@ def test_write_errors_leave_nothing_behind(tmp_path, suffix):
     with pytest.raises(InputError, match="cannot write"):
         write_exchange(_small_packing(), tmp_path / "file" / f"pk{suffix}")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+# ----------------------------------------------------------------------------- spheres (d = 3)
+def _sphere_packing(seed=0, n=6):
+    rng = np.random.default_rng(seed)
+    box = 5.0 + rng.random()
+    return Packing(position=rng.random((n, 3)) * box, radius=0.3 + 0.2 * rng.random(n), box_length=box,
+                   pressure=1e-4, seed=seed, meta={"contact_exponent": 2.5, "distribution": "polydisperse"})
+
+
+@pytest.mark.parametrize("suffix", [".xyz", ".data", ".gsd"])
+def test_sphere_round_trip_exact_and_refused_as_disks(tmp_path, suffix):
+    packing = _sphere_packing()
+    path = tmp_path / ("pk" + suffix)
+    write_exchange(packing, path)
+    back = read_exchange(path)
+    assert back.dim == 3 and back.box_length == packing.box_length
+    np.testing.assert_array_equal(back.position, packing.position)
+    np.testing.assert_array_equal(back.radius, packing.radius)
+    assert back.pressure == 1e-4 and back.meta["contact_exponent"] == 2.5
+    assert read_exchange(path, dim=3).dim == 3
+    with pytest.raises(PackingFileError, match="a 3d packing \\(spheres\\), expected a 2d one") as info:
+        read_exchange(path, dim=2)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+    disks = tmp_path / ("disks" + suffix)
+    write_exchange(_small_packing(), disks)
+    assert read_exchange(disks).dim == 2
+    with pytest.raises(PackingFileError, match="a 2d packing \\(disks\\), expected a 3d one"):
+        read_exchange(disks, dim=3)
+
+
+def test_spheres_as_the_field_reads_them(tmp_path):
+    """ASE sees a periodic cube and the z column; HOOMD a 3d frame in a cube; float32 fields keep d = 3."""
+    packing = _sphere_packing(seed=2)
+    box = packing.box_length
+    write_exchange(packing, tmp_path / "pk.xyz")
+    atoms = ase.io.read(tmp_path / "pk.xyz")
+    assert atoms.pbc.tolist() == [True, True, True]
+    np.testing.assert_array_equal(atoms.cell.array, np.diag([box] * 3))
+    np.testing.assert_array_equal(atoms.positions, packing.position)
+    write_gsd(packing, tmp_path / "plain.gsd", float64_copy=False)
+    with gsd.hoomd.open(tmp_path / "plain.gsd", "r") as trajectory:
+        frame = trajectory[0]
+        assert frame.configuration.dimensions == 3
+        np.testing.assert_array_equal(frame.configuration.box[:3], np.float32([box] * 3))
+        assert np.ptp(frame.particles.position[:, 2]) > 0
+    back = read_gsd(tmp_path / "plain.gsd")
+    assert back.dim == 3 and back.meta["contact_exponent"] == 2.5
+    assert _periodic_error(back.position, packing.position, box).max() <= 2**-23 * box
+
+
+def test_disks_written_by_ase_with_pbc_everywhere_stay_disks(tmp_path):
+    atoms = ase.Atoms("X2", positions=[[0.5, 0.5, 0.7], [2.0, 2.5, 0.7]], cell=[4, 4, 2], pbc=True)
+    atoms.arrays["radius"] = np.array([0.5, 0.6])
+    ase.io.write(tmp_path / "disks.xyz", atoms, format="extxyz")
+    back = read_exchange(tmp_path / "disks.xyz", dim=2)
+    assert back.dim == 2 and back.position.tolist() == [[0.5, 0.5], [2.0, 2.5]]
