@@ -2,7 +2,7 @@
 
 Model (units k = 1, tau0 = 1)
 -----------------------------
-Degrees of freedom, over the N' particles left after rattler removal::
+Degrees of freedom, over the N' particles left after rattler removal (d = 2; d = 3 below)::
 
     Q = (u_1x, u_1y, ..., u_N'x, u_N'y, theta_1 .. theta_N', gamma)
 
@@ -85,11 +85,42 @@ vectors.
 Dimension
 ---------
 The counts, the strain ``E`` and the contact frame come from
-:mod:`pipeline.dimension` (d = 2 here). What is still written for disks is
-the sliding of eqn:R: one rotation per particle whose contact point moves
-along the one tangent ``t`` (``-rho_i`` and ``-rho_j`` at ``theta_i``,
-``theta_j`` in the sliding vector), here, in :func:`relative_displacement_operators`
-and in the Numba kernels of :mod:`kernels.assembly`.
+:mod:`pipeline.dimension`, read from the geometry (``dimension_of``: the
+width of ``rij``). d = 2 is assembled as above, by numpy up to
+:data:`NUMPY_ASSEMBLY_MAX_N` particles and by the Numba kernels of
+:mod:`kernels.assembly` (written for disks) above.
+
+d = 3 (spheres, issue 26) is assembled by numpy at every size. Its layout is
+``(u_1x, u_1y, u_1z, ..., theta_1x, theta_1y, theta_1z, ..., gamma)``,
+``E = diag(1/2, -1/2, 0)``, ``Omega = L^3``; each contact has two tangents
+``t_1``, ``t_2 = n x t_1`` (:meth:`pipeline.dimension.Dimension.contact_frame`)
+and::
+
+    U = 1/2 sum [k_ij (Delta u_par)^2 - (f_ij / r_ij) |Delta u_perp|^2]
+    R = 1/2 sum [b_par (Delta udot_par)^2
+                 + b_perp sum_k (t_k . (Delta udot - (rho_i thetadot_i + rho_j thetadot_j) x n))^2]
+
+(the contact point of i at ``r_i + rho_i n`` moves with
+``udot_i + thetadot_i x rho_i n``, that of j at ``r_j - rho_j n`` with
+``udot_j - thetadot_j x rho_j n``; ``sum_k (t_k . a)^2 = |(1 - n n^T) a|^2``
+does not depend on the choice of ``t_1``). The rotations enter the sliding
+along ``t_k`` through ``-rho_i (n x t_k)``
+(:meth:`pipeline.dimension.Dimension.rotation_axes`), so a spin about the
+normal of a contact is not damped at that contact.
+
+The rotational block of B in d = 3 is
+``B_theta,theta: theta^T B theta = b_perp sum_c |(1 - n n^T)(rho_i theta_i + rho_j theta_j)|^2``.
+Its null vectors are the rotations with ``rho_i theta_i + rho_j theta_j``
+parallel to ``n_ij`` at every contact: 3 N' unknowns against 2 M = z N'
+conditions (z ~ 2d = 6 for a jammed packing), so a disordered contact network
+has none, which ``tests/test_matrices3d.py`` checks (the smallest eigenvalue
+of ``B_phi,phi`` of a jammed sphere packing and of an FCC crystal, both away
+from zero). Lattices that are bipartite along every axis have them (a
+simple-cubic crystal: alternating spins about x in planes normal to y and z);
+there, as for a bipartite disk network in d = 2, the factorisation of
+``B_phi,phi`` fails with :class:`~pipeline.errors.SolverError` rather than
+return a wrong G*. Such a null vector has no stiffness, no damping and no
+coupling to any other DOF (B is semi-definite), so it does not enter G* at all.
 """
 
 from __future__ import annotations
@@ -174,15 +205,18 @@ def _contact_vectors(i, j, rij, dist, n, dim):
 
     The layout and arithmetic of ``kernels.assembly._contact_frame`` and
     ``_fill_contact_vector``, vectorised over the contacts; the frame is
-    :meth:`pipeline.dimension.Dimension.contact_frame` (one tangent in d = 2).
+    :meth:`pipeline.dimension.Dimension.contact_frame`. Returns the index, the
+    normal vector and a tuple of d - 1 tangential vectors (one in d = 2), and
+    the frame's normals and tangents (for the rotation axes of eqn:R).
     """
-    nrm, (tng,), e_par, (e_perp,) = dim.contact_frame(rij, dist)
+    nrm, tngs, e_par, e_perps = dim.contact_frame(rij, dist)
     axes = range(dim.d)
     idx = np.stack([dim.displacement_index(i, a) for a in axes] + [dim.displacement_index(j, a) for a in axes]
                    + [np.full_like(i, dim.strain_index(n))], axis=1)
     normal = np.stack([-nrm[:, a] for a in axes] + [nrm[:, a] for a in axes] + [e_par], axis=1)
-    tangent = np.stack([-tng[:, a] for a in axes] + [tng[:, a] for a in axes] + [e_perp], axis=1)
-    return idx, normal, tangent
+    tangents = tuple(np.stack([-tng[:, a] for a in axes] + [tng[:, a] for a in axes] + [e_perp], axis=1)
+                     for tng, e_perp in zip(tngs, e_perps))
+    return idx, normal, tangents, (nrm, tngs)
 
 
 def _outer_triplets(idx, vec, coef):
@@ -194,41 +228,69 @@ def _outer_triplets(idx, vec, coef):
     return rows, cols, vals
 
 
+def _dimension_of_vectors(rij):
+    """The :class:`~pipeline.dimension.Dimension` of an (M, d) array of contact vectors."""
+    return dimension(int(np.shape(rij)[1]))
+
+
 def stiffness_triplets_numpy(i, j, rij, distance, force, k, prestress, n_particles):
     """COO triplets of K = d2U/dQ2 (eqn:V) by numpy: the arguments and result of the kernel ``stiffness_triplets``.
 
     ``k`` a number (every contact, ``stiffness_triplets``) or an (M,) array of
-    normal stiffnesses per contact (``stiffness_triplets_per_contact``).
+    normal stiffnesses per contact (``stiffness_triplets_per_contact``). The
+    dimension is the width of ``rij``: in d = 3 (no kernel) the pre-stress
+    term ``-(f/r) |Delta u_perp|^2`` is one rank-one term per tangent, their
+    sum the tangent-plane projector ``1 - n n^T``.
     """
-    idx, normal, tangent = _contact_vectors(i, j, rij, distance, n_particles, dimension())
+    idx, normal, tangents, _ = _contact_vectors(i, j, rij, distance, n_particles, _dimension_of_vectors(rij))
     coef = np.full(i.size, float(k)) if np.ndim(k) == 0 else np.asarray(k, dtype=np.float64)
     parts = [_outer_triplets(idx, normal, coef)]
     if prestress:
-        parts.append(_outer_triplets(idx, tangent, -force / distance))
+        parts.extend(_outer_triplets(idx, tangent, -force / distance) for tangent in tangents)
     return tuple(np.concatenate([p[c] for p in parts], axis=1).ravel() for c in range(3))
 
 
 def damping_triplets_numpy(i, j, rij, distance, radius, b_par, b_perp, n_particles):
-    """COO triplets of B = d2R/dQdot2 (eqn:R) by numpy: the arguments and result of the kernel ``damping_triplets``."""
-    dim = dimension()
-    idx, normal, tangent = _contact_vectors(i, j, rij, distance, n_particles, dim)
+    """COO triplets of B = d2R/dQdot2 (eqn:R) by numpy: the arguments and result of the kernel ``damping_triplets``.
+
+    One rank-one term ``b_par v v^T`` per contact for the normal part and one
+    ``b_perp w_k w_k^T`` per tangent ``t_k`` for the sliding
+    ``t_k . (Delta udot - (rho_i thetadot_i + rho_j thetadot_j) x n)``, whose
+    rotation entries are ``-rho_i (n x t_k)`` at ``theta_i`` (and likewise for
+    j; :meth:`pipeline.dimension.Dimension.rotation_axes`). In d = 2 that is the
+    scalar ``-rho_i`` of the one rotation per disk, the kernel's arithmetic;
+    in d = 3 (no kernel) the three rotation components of particle p sit at
+    ``rotation_offset + 3 p + a``.
+    """
+    dim = _dimension_of_vectors(rij)
+    idx, normal, tangents, (nrm, tngs) = _contact_vectors(i, j, rij, distance, n_particles, dim)
     parts = [_outer_triplets(idx, normal, np.full(i.size, float(b_par)))]
     if b_perp > 0.0:
-        # d = 2: one rotation per disk, whose contact point slides by -rho theta along t (eqn:R)
         rot = dim.rotation_offset(n_particles)
-        widx = np.concatenate([idx, (rot + i)[:, None], (rot + j)[:, None]], axis=1)
-        wvec = np.concatenate([tangent, -radius[i][:, None], -radius[j][:, None]], axis=1)
-        parts.append(_outer_triplets(widx, wvec, np.full(i.size, float(b_perp))))
+        coef = np.full(i.size, float(b_perp))
+        if dim.d == 2:
+            # one rotation per disk, whose contact point slides by -rho theta along t (eqn:R)
+            widx = np.concatenate([idx, (rot + i)[:, None], (rot + j)[:, None]], axis=1)
+            wvec = np.concatenate([tangents[0], -radius[i][:, None], -radius[j][:, None]], axis=1)
+            parts.append(_outer_triplets(widx, wvec, coef))
+        else:
+            nr = dim.rotations
+            comps = np.arange(nr)
+            widx = np.concatenate([idx, rot + nr * i[:, None] + comps, rot + nr * j[:, None] + comps], axis=1)
+            for tangent, axis in zip(tangents, dim.rotation_axes(nrm, tngs)):
+                wvec = np.concatenate([tangent, -radius[i][:, None] * axis, -radius[j][:, None] * axis], axis=1)
+                parts.append(_outer_triplets(widx, wvec, coef))
     return tuple(np.concatenate([p[c] for p in parts], axis=1).ravel() for c in range(3))
 
 
-def _triplet_functions(n_particles, per_contact: bool = False):
+def _triplet_functions(n_particles, per_contact: bool = False, dim=None):
     """The assembly: numpy up to :data:`NUMPY_ASSEMBLY_MAX_N` particles, the Numba kernels above (imported then).
 
     ``per_contact``: the stiffness kernel takes one normal stiffness per contact
-    (``stiffness_triplets_per_contact``) instead of one ``k``.
+    (``stiffness_triplets_per_contact``) instead of one ``k``. The kernels are
+    written for d = 2: in d = 3 (``dim``) the assembly is numpy at every size.
     """
-    if n_particles <= NUMPY_ASSEMBLY_MAX_N:
+    if n_particles <= NUMPY_ASSEMBLY_MAX_N or (dim is not None and dim.d != 2):
         return stiffness_triplets_numpy, damping_triplets_numpy
     from kernels.assembly import damping_triplets, stiffness_triplets, stiffness_triplets_per_contact
 
@@ -253,23 +315,24 @@ def stiffness_matrix(geometry, *, prestress: bool = False, k: float = 1.0) -> sp
     -------
     scipy.sparse.csr_matrix
         Symmetric, shape (3N'+1, 3N'+1) in the layout
-        ``(u_1x, u_1y, ..., theta_1..theta_N', gamma)``; the rotational rows
-        and columns are zero.
+        ``(u_1x, u_1y, ..., theta_1..theta_N', gamma)`` in d = 2, (6N'+1, 6N'+1)
+        in d = 3 (module docstring); the rotational rows and columns are zero.
     """
     _check_geometry(geometry)
     n = int(np.asarray(geometry.radius).shape[0])
     i, j, rij, dist = _arrays(geometry)
     force = np.ascontiguousarray(geometry.force, dtype=np.float64)
     alpha = contact_exponent_of(geometry)
+    dim = dimension_of(geometry)
     if alpha == CONTACT_EXPONENT:
         # harmonic: one k for all contacts, the arithmetic of before
-        rows, cols, vals = _triplet_functions(n)[0](i, j, rij, dist, force, float(k), bool(prestress), n)
+        rows, cols, vals = _triplet_functions(n, dim=dim)[0](i, j, rij, dist, force, float(k), bool(prestress), n)
     else:
         overlap = np.ascontiguousarray(geometry.overlap, dtype=np.float64)
         stiffness = float(k) * contact_stiffness(overlap, alpha)
-        rows, cols, vals = _triplet_functions(n, per_contact=True)[0](i, j, rij, dist, force, stiffness,
-                                                                     bool(prestress), n)
-    size = full_dof_count(n, dimension_of(geometry))
+        rows, cols, vals = _triplet_functions(n, per_contact=True, dim=dim)[0](i, j, rij, dist, force, stiffness,
+                                                                              bool(prestress), n)
+    size = full_dof_count(n, dim)
     return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
 
 
@@ -287,8 +350,8 @@ def damping_matrix(geometry, *, beta: float, tau0: float = 1.0, k: float = 1.0) 
     Returns
     -------
     scipy.sparse.csr_matrix
-        Symmetric positive semidefinite, shape (3N'+1, 3N'+1), same layout as
-        :func:`stiffness_matrix`.
+        Symmetric positive semidefinite, shape (3N'+1, 3N'+1) in d = 2,
+        (6N'+1, 6N'+1) in d = 3, same layout as :func:`stiffness_matrix`.
     """
     beta = _check_beta(beta)
     _check_geometry(geometry)
@@ -296,8 +359,9 @@ def damping_matrix(geometry, *, beta: float, tau0: float = 1.0, k: float = 1.0) 
     i, j, rij, dist = _arrays(geometry)
     radius = np.ascontiguousarray(geometry.radius, dtype=np.float64)
     b_par = float(k) * float(tau0)
-    rows, cols, vals = _triplet_functions(n)[1](i, j, rij, dist, radius, b_par, beta * b_par, n)
-    size = full_dof_count(n, dimension_of(geometry))
+    dim = dimension_of(geometry)
+    rows, cols, vals = _triplet_functions(n, dim=dim)[1](i, j, rij, dist, radius, b_par, beta * b_par, n)
+    size = full_dof_count(n, dim)
     return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
 
 
@@ -315,16 +379,20 @@ def _check_beta(beta) -> float:
 class LinearSystem:
     """The smallest exact linear model of one packing (see the module docstring).
 
-    Interior DOF layout (length ``n = n_interior``)::
+    Interior DOF layout (length ``n = n_interior``), d = 2::
 
         q[0 : 2N'-2]            u_x, u_y of non-rattlers 1 .. N'-1 (particle 0 grounded)
         q[2N'-2 : 2N'-2+N']     phi_i = sqrt(beta) rho_i theta_i, i = 0..N'-1 (only if beta > 0)
+
+    and in d = 3 the ``3N'-3`` displacements ``u_x, u_y, u_z`` of particles
+    1 .. N'-1, then (beta > 0) the ``3N'`` components
+    ``phi_ia = sqrt(beta) rho_i theta_ia`` at ``3N'-3 + 3 i + a``.
 
     and the strain ``gamma`` as a border, index ``n`` of the bordered vectors
     (length ``n + 1``).  The bordered matrices are
     ``[[stiffness, stiffness_strain], [stiffness_strain^T, stiffness_corner]]``
     (likewise for damping); they equal ``P^T K_full P`` and ``P^T B_full P``
-    with ``P`` the (3N'+1) x (n+1) selection-and-scaling matrix
+    with ``P`` the (full) x (n+1) selection-and-scaling matrix (full = 3N'+1 in d = 2, 6N'+1 in d = 3)
     ``Q_full[dof_index[c]] = dof_scale[c] q[c]``.
 
     Attributes
@@ -339,13 +407,13 @@ class LinearSystem:
     stiffness_corner, damping_corner : float
         K_gamma,gamma and B_gamma,gamma.
     volume : float
-        Omega = L^2.
+        Omega = L^d.
     dof_index : (n + 1,) int64
-        Full-layout index of each bordered DOF (last entry 3N').
+        Full-layout index of each bordered DOF (last entry 3N' in d = 2, 6N' in d = 3).
     dof_scale : (n + 1,) float64
         ``Q_full[dof_index] = dof_scale * q``.
     n_displacement, n_rotation : int
-        2N' - 2 and (N' if beta > 0 else 0).
+        d (N' - 1) and (d (d - 1) / 2 N' if beta > 0 else 0).
     grounded : int
         Index (among non-rattlers) of the grounded particle.
     factors : dict
@@ -426,7 +494,7 @@ class LinearSystem:
 
     @property
     def dim(self):
-        """The :class:`pipeline.dimension.Dimension` of the packing (d = 2)."""
+        """The :class:`pipeline.dimension.Dimension` of the packing (the width of its ``rij``)."""
         return dimension_of(self.geometry)
 
     @property
@@ -447,7 +515,7 @@ class LinearSystem:
 
     @property
     def n_condensed(self) -> int:
-        """2N' - 1: condensed DOFs (displacements and gamma, rotations eliminated)."""
+        """Condensed DOFs, d (N' - 1) + 1 (displacements and gamma, rotations eliminated)."""
         return self.n_displacement + 1
 
     @property
@@ -487,7 +555,7 @@ class LinearSystem:
         return self._bordered(self.damping, self.damping_strain, self.damping_corner)
 
     def to_full(self, q) -> np.ndarray:
-        """Map a bordered vector (or (n+1, k) block) to the full layout (3N'+1, ...).
+        """Map a bordered vector (or (n+1, k) block) to the full layout (3N'+1, ... in d = 2; 6N'+1 in d = 3).
 
         The grounded particle's displacement (and, at beta = 0, every rotation)
         is zero; ``theta_i = phi_i / (sqrt(beta) rho_i)``.
@@ -529,7 +597,7 @@ class LinearSystem:
         """Dense damping over (displacements, gamma) with the rotations eliminated exactly.
 
         ``S = B_kk - B_k,phi B_phi,phi^-1 B_phi,k`` (k = displacements + strain),
-        shape (2N'-1, 2N'-1), strain last (:meth:`RotationCondensation.dense`).
+        shape (n_condensed, n_condensed) (2N'-1 in d = 2), strain last (:meth:`RotationCondensation.dense`).
         At beta = 0 this is the bordered B.  With ``K_kk`` (rotations dropped
         from the bordered K) the pencil (K_kk, S) has exactly the nonzero
         eigenrates of eqn:geneigprob.
@@ -537,7 +605,7 @@ class LinearSystem:
         return self.rotation_condensation().dense()
 
     def condensed_stiffness(self) -> sp.csr_matrix:
-        """Bordered K with the (zero) rotational rows/columns dropped, (2N'-1, 2N'-1), strain last."""
+        """Bordered K with the (zero) rotational rows/columns dropped, (n_condensed, n_condensed), strain last."""
         kb = self.bordered_stiffness()
         keep = self.condensed_index
         return kb[keep][:, keep].tocsr()
@@ -576,7 +644,7 @@ def linear_system(packing_or_geometry, *, beta: float, prestress: bool = False) 
     InputError
         beta < 0 or a malformed geometry.
     UnjammedError
-        Fewer than two particles, or fewer contacts than the 2(N'-1) needed
+        Fewer than two particles, or fewer contacts than the d (N'-1) needed
         for a rigid packing.
     """
     beta = _check_beta(beta)
@@ -605,8 +673,9 @@ def linear_system(packing_or_geometry, *, beta: float, prestress: bool = False) 
     if beta > 0:
         n_rot = dim.rotations * n
         index.append(dim.rotation_offset(n) + np.arange(n_rot, dtype=np.int64))
-        # phi = sqrt(beta) rho theta (d = 2: one rotation per disk, so the radii in particle order)
-        scale.append(1.0 / (np.sqrt(beta) * radius))
+        # phi = sqrt(beta) rho theta, component by component (d = 2: one rotation per disk, the radii
+        # in particle order; d = 3: each radius three times, the rotations of particle p at 3 p + a)
+        scale.append(1.0 / (np.sqrt(beta) * (radius if dim.rotations == 1 else np.repeat(radius, dim.rotations))))
     index.append(np.array([dim.strain_index(n)], dtype=np.int64))
     scale.append(np.ones(1))
     dof_index = np.concatenate(index)
@@ -675,8 +744,11 @@ class RotationCondensation:
     available dense (:meth:`dense`), matrix-free (:meth:`operator`) and as the
     quadratic form ``v_k^T S v_k = min_phi Q^T B Q`` (:meth:`quadratic_form`).
     One sparse factorisation of ``B_phi,phi`` (positive definite for a
-    contact network without a bipartite component; Cholesky where a backend
-    is installed, :func:`pipeline.linalg.factorize`) serves all of them.  At
+    contact network without a bipartite component in d = 2, and for a
+    disordered sphere packing in d = 3: module docstring; Cholesky where a
+    backend is installed, :func:`pipeline.linalg.factorize`) serves all of
+    them. The same code serves d = 3, where ``B_phi,phi`` has 3 x 3 blocks
+    (the three rotations of each sphere).  At
     beta = 0 there are no rotations and S is the bordered B.
 
     Parameters
@@ -705,7 +777,7 @@ class RotationCondensation:
 
         Parameters
         ----------
-        vk : (2N'-1,) or (2N'-1, m) array, real or complex
+        vk : (n_condensed,) or (n_condensed, m) array, real or complex
             Condensed vector(s) (displacements, gamma).
 
         Returns
@@ -722,7 +794,7 @@ class RotationCondensation:
         return out
 
     def dense(self) -> np.ndarray:
-        """S as a dense (2N'-1, 2N'-1) array, symmetrised.
+        """S as a dense (n_condensed, n_condensed) array (2N'-1 in d = 2), symmetrised.
 
         ``S = B_kk - B_k,phi (B_phi,phi^-1 B_phi,k)``: one solve with the
         sparse LU and a sparse-times-dense product (O(N'^2) work instead of
@@ -791,9 +863,18 @@ def relative_displacement_operators(system: LinearSystem):
 
     Returns
     -------
-    par, perp, slide : scipy.sparse.csr_matrix, (M, n+1)
-        Applied to a bordered vector or a block of them (real or complex).
-        Translation invariant, so grounding does not affect them.
+    par : scipy.sparse.csr_matrix, (M, n+1)
+        ``Delta u_par`` of each contact.
+    perp, slide : scipy.sparse.csr_matrix, ((d - 1) M, n+1)
+        ``Delta u . t_k`` and the sliding along each tangent ``t_k``: the M
+        rows of ``t_1``, then (d = 3) the M rows of ``t_2``, so that a sum of
+        squares over the rows is a sum over contacts of ``|Delta u_perp|^2``
+        (M rows in d = 2, as before). In d = 3 the sliding along ``t_k`` is
+        ``t_k . Delta u - (rho_i theta_i + rho_j theta_j) . (n x t_k)``
+        (:meth:`pipeline.dimension.Dimension.rotation_axes`).
+
+    All three apply to a bordered vector or a block of them (real or
+    complex) and are translation invariant, so grounding does not affect them.
     """
     g = system.geometry
     dim = system.dim
@@ -802,13 +883,17 @@ def relative_displacement_operators(system: LinearSystem):
     rij = np.asarray(g.rij, dtype=float).reshape(-1, dim.d)
     dist = np.asarray(g.distance, dtype=float)
     nrm = rij / dist[:, None]
-    # d = 2: the one tangent t = z x n (pipeline.dimension.Dimension.contact_frame)
-    tng = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+    if dim.d == 2:
+        # the one tangent t = z x n (pipeline.dimension.Dimension.contact_frame)
+        tngs = (np.stack([-nrm[:, 1], nrm[:, 0]], axis=1),)
+    else:
+        tngs = dim.contact_frame(rij, dist)[1]
     erij = rij * dim.strain_diagonal  # E r_ij, E diagonal
     m = i.size
     shape = (m, system.n_interior + 1)
-    triplets = []
-    for e in (nrm, tng):
+
+    def projection(e):
+        """Rows, columns and values of ``e . Delta u`` (displacements and the affine strain part)."""
         rows, cols, vals = [], [], []
         for part, sign in ((j, 1.0), (i, -1.0)):
             free = part != system.grounded
@@ -821,16 +906,29 @@ def relative_displacement_operators(system: LinearSystem):
         rows.append(np.arange(m))
         cols.append(np.full(m, system.strain_index))
         vals.append(np.sum(e * erij, axis=1))
-        triplets.append((rows, cols, vals))
-    rows, cols, vals = (list(t) for t in triplets[1])
+        return rows, cols, vals
+
+    def stacked(triplets):
+        """One (k M, n+1) map from k per-contact triplet lists, the rows of list k at k M + c."""
+        rows = [r + k * m for k, t in enumerate(triplets) for r in t[0]]
+        cols = [c for t in triplets for c in t[1]]
+        vals = [v for t in triplets for v in t[2]]
+        return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                             shape=(len(triplets) * m, shape[1]))
+
+    perp = [projection(t) for t in tngs]
+    slide = [tuple(list(x) for x in t) for t in perp]
     if system.n_rotation:
-        # rho_i theta_i = rho_i dof_scale q (see LinearSystem.to_full); d = 2: one rotation per disk
+        # rho_i theta_i = rho_i dof_scale q (see LinearSystem.to_full), theta_i entering the sliding along
+        # t_k with the coefficient -rho_i (n x t_k) (d = 2: one rotation per disk, the coefficient -rho_i)
         radius = np.asarray(g.radius, dtype=float)
-        for part in (i, j):
-            col = system.n_displacement + part
-            rows.append(np.arange(m))
-            cols.append(col)
-            vals.append(-radius[part] * system.dof_scale[col])
-    triplets.append((rows, cols, vals))
-    return tuple(sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=shape)
-                 for r, c, v in triplets)
+        nr = dim.rotations
+        for (rows, cols, vals), axis in zip(slide, dim.rotation_axes(nrm, tngs)):
+            for part in (i, j):
+                for a in range(nr):
+                    col = system.n_displacement + nr * part + a
+                    rows.append(np.arange(m))
+                    cols.append(col)
+                    vals.append(-radius[part] * system.dof_scale[col] if nr == 1
+                                else -radius[part] * axis[:, a] * system.dof_scale[col])
+    return stacked([projection(nrm)]), stacked(perp), stacked(slide)
