@@ -74,7 +74,7 @@ import pipeline
 from pipeline.config import StudyConfig
 from pipeline.dimension import dimension_of
 from pipeline.errors import InputError, JamrheoWarning
-from pipeline.ledger import PACKING_FIELDS, PACKING_TEXT, read_ledger, task_cost, write_ledger
+from pipeline.ledger import PACKING_FIELDS, PACKING_TEXT, held_tasks, read_ledger, task_cost, write_ledger
 from pipeline.matrices import linear_system
 from pipeline.modes import relaxational_modes
 from pipeline.packing import CONTACT_EXPONENT, contact_exponent_of
@@ -720,14 +720,15 @@ def _held_entry(ds, task):
 
 
 def _held_tasks(tasks, root, held, kind):
-    """``(task, ledger row)`` for every ``kind`` task the held ledger lists and whose file is absent.
+    """``(task, ledger row)`` for every ``kind`` task the held ledger holds (:func:`pipeline.ledger.held_tasks`).
 
     A file that is there (valid, or damaged: then computed again) is never replaced by held results.
     """
-    for task in tasks:
-        row = held["ledger"].get(task.key)
-        if task.kind == kind and row is not None and row.get("kind") == kind and not (root / task.relpath).exists():
-            yield task, row
+    of_kind = [task for task in tasks if task.kind == kind]
+    rows = held_tasks(of_kind, root, lambda task: held["ledger"])
+    for task in of_kind:
+        if task.key in rows:
+            yield task, rows[task.key]
 
 
 def _held_responses(tasks, root, held):

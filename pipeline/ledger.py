@@ -21,6 +21,12 @@ exact (``dos.nc``'s ``packing_mode_count``; an estimated count's per-packing
 error is not kept, so ``slq`` tasks are computed again) and ``packing``
 (through its reading tasks). ``modes`` tasks are not restored: their files
 are needed again, and so are their packings.
+
+Which tasks the merged datasets hold is one rule, :func:`held_tasks`: the run
+and ``status`` (:func:`pipeline.study.finished_tasks`) and the merge (which
+restores those results, :func:`pipeline.datasets.merge_study`) both ask it.
+A study's ledgers (one per size directory) are read through
+:class:`StudyLedgers`, each once however many callers ask.
 """
 
 from __future__ import annotations
@@ -42,6 +48,8 @@ logger = logging.getLogger(__name__)
 LEDGER = "tasks.nc"
 #: Task kinds whose results a merged dataset holds completely.
 RESTORABLE = ("packing", "response", "dos")
+#: The restorable kinds whose results, not only their packings' numbers, the merged datasets hold.
+RESULT_KINDS = tuple(kind for kind in RESTORABLE if kind != "packing")
 #: Per-packing numbers a packing row carries (the merge's per-packing coordinates and attributes).
 PACKING_FIELDS = ("phi", "volume", "delta_z", "n_particles")
 #: Per-packing text entries a packing row carries (the jamming protocol, as the packing files record it).
@@ -129,3 +137,79 @@ def read_ledger(root) -> dict[str, dict]:
         row = {k: v for k, v in row.items() if not (isinstance(v, float) and np.isnan(v)) and v != ""}
         rows[row["key"]] = row
     return rows
+
+
+class StudyLedgers:
+    """The ledgers of one study directory (``root`` and its ``N<n>/`` size directories), each read once.
+
+    Reading a ledger verifies it and every merged dataset it names
+    (:func:`read_ledger`); a ledger is read only when a caller first asks
+    for the rows of a task of its directory.
+
+    Parameters
+    ----------
+    root : path
+        The study directory (:func:`pipeline.tasks.study_dir`).
+    """
+
+    def __init__(self, root):
+        self.root = Path(root)
+        self._rows: dict[str, dict] = {}
+
+    def rows(self, task) -> dict[str, dict]:
+        """The rows by key of the ledger of ``task``'s directory (``task.subdir``, "" for the study's own)."""
+        if task.subdir not in self._rows:
+            self._rows[task.subdir] = read_ledger(self.root / task.subdir if task.subdir else self.root)
+        return self._rows[task.subdir]
+
+
+def held_tasks(tasks, root, ledger_rows, done=frozenset()) -> dict[str, dict]:
+    """The rule of the ledger: the ``tasks`` that the merged datasets hold without their task file.
+
+    * A task of a kind of :data:`RESULT_KINDS` is held when the ledger lists
+      its key with its kind and its file is absent. A file that is there is
+      never replaced by held results: a valid one is used, a damaged one is
+      computed again.
+    * A packing is held when the ledger lists it, its file is absent, and
+      every task that reads it is done (in ``done``) or held: it is not needed
+      again.
+
+    Parameters
+    ----------
+    tasks : list of pipeline.tasks.Task
+        The plan (:func:`pipeline.tasks.plan_tasks`), or the part of it asked about.
+    root : path
+        The study directory the tasks' ``relpath`` are relative to.
+    ledger_rows : callable
+        ``ledger_rows(task)``: the rows by key of the ledger of the task's
+        directory (:meth:`StudyLedgers.rows`, or one directory's :func:`read_ledger`);
+        called only for tasks whose file is absent.
+    done : set of str
+        The keys of the tasks whose files are valid.
+
+    Returns
+    -------
+    dict
+        ``{key: ledger row}`` of the held tasks.
+    """
+    root = Path(root)
+
+    def listed(task):
+        if (root / task.relpath).exists():
+            return None
+        row = ledger_rows(task).get(task.key)
+        return row if row is not None and row.get("kind") == task.kind else None
+
+    held = {}
+    for task in tasks:
+        if task.kind in RESULT_KINDS and task.key not in done and (row := listed(task)) is not None:
+            held[task.key] = row
+    readers: dict[str, list[str]] = {}
+    for task in tasks:
+        for dep in task.deps:
+            readers.setdefault(dep, []).append(task.key)
+    for task in tasks:
+        if task.kind == "packing" and task.key not in done and (row := listed(task)) is not None \
+                and all(reader in done or reader in held for reader in readers.get(task.key, ())):
+            held[task.key] = row
+    return held

@@ -62,7 +62,7 @@ from pipeline.datasets import merge_study, modes_dataset, response_dataset
 from pipeline.dos import dos_dataset
 from pipeline.dos import resolve_method as resolve_dos_method
 from pipeline.errors import InputError, JamrheoWarning
-from pipeline.ledger import read_ledger, task_cost
+from pipeline.ledger import StudyLedgers, held_tasks, task_cost
 from pipeline.packing import check_force_balance
 from pipeline.packing_io import read_packing, write_packing
 from pipeline.resources import FILE_OVERHEAD, check_disk, check_memory, merged_disk, study_memory, task_disk
@@ -193,10 +193,13 @@ def task_status(config: StudyConfig, results_root="results", *, per_size: bool =
     of a finite-size study counted apart).
     """
     root = study_dir(config, results_root)
-    status = {}
-    one_size = study_sizes(config)[0]
     tasks = plan_tasks(config)
-    finished = finished_tasks(tasks, root)
+    return _count_done(tasks, finished_tasks(tasks, root), study_sizes(config)[0], per_size)
+
+
+def _count_done(tasks, finished, one_size, per_size) -> dict:
+    """:func:`task_status` of the planned ``tasks`` whose keys ``finished`` are done."""
+    status = {}
     for task in tasks:
         key = (task.labels.get("n_particles", one_size), task.kind) if per_size else task.kind
         done, total = status.get(key, (0, 0))
@@ -204,37 +207,21 @@ def task_status(config: StudyConfig, results_root="results", *, per_size: bool =
     return status
 
 
-def finished_tasks(tasks, root) -> set[str]:
+def finished_tasks(tasks, root, *, ledgers: StudyLedgers | None = None) -> set[str]:
     """The keys of the ``tasks`` that are done: their file is valid, or the merged datasets hold them.
 
-    A response or dos task whose file is absent (a damaged one is computed
-    again) is done when the ledger beside the merged datasets of its size
-    lists it (:func:`pipeline.ledger.read_ledger`; the merge restores its
-    results from them); a packing without its file is done when the ledger
-    lists it and every task that reads it is done (it is not needed again).
-    Everything else is computed.
+    A task without a valid file is done when the ledger beside the merged
+    datasets of its size holds it (:func:`pipeline.ledger.held_tasks`, the
+    rule the merge restores by: a response or dos task listed there whose
+    file is absent, a packing listed there whose readers are all done).
+    Everything else is computed. ``ledgers``: the study's ledgers, read once
+    for every caller that shares them (:class:`pipeline.ledger.StudyLedgers`;
+    default: read here).
     """
     root = Path(root)
     done = {task.key for task in tasks if task_file_is_valid(root / task.relpath, task.key)}
-    ledgers: dict[str, dict] = {}
-
-    def listed(task):
-        if task.subdir not in ledgers:
-            ledgers[task.subdir] = read_ledger(root / task.subdir if task.subdir else root)
-        row = ledgers[task.subdir].get(task.key)
-        return row is not None and row.get("kind") == task.kind
-
-    # only where the file is absent: a damaged or foreign file is computed again, as it always was
-    done |= {task.key for task in tasks if task.key not in done and task.kind in ("response", "dos")
-             and not (root / task.relpath).exists() and listed(task)}
-    readers: dict[str, list[str]] = {}
-    for task in tasks:
-        for dep in task.deps:
-            readers.setdefault(dep, []).append(task.key)
-    done |= {task.key for task in tasks if task.kind == "packing" and task.key not in done
-             and not (root / task.relpath).exists() and listed(task)
-             and all(reader in done for reader in readers.get(task.key, ()))}
-    return done
+    ledgers = StudyLedgers(root) if ledgers is None else ledgers
+    return done | set(held_tasks(tasks, root, ledgers.rows, done))
 
 
 class _NoProgress:
@@ -583,10 +570,14 @@ def task_times(config: StudyConfig, results_root="results") -> list[dict]:
         ``packing``, ``beta``, and ``n_particles`` in a finite-size study).
     """
     root = study_dir(config, results_root)
-    rows = []
     tasks = plan_tasks(config)
-    finished = finished_tasks(tasks, root)
-    ledgers: dict[str, dict] = {}
+    ledgers = StudyLedgers(root)
+    return _costs(tasks, finished_tasks(tasks, root, ledgers=ledgers), root, ledgers)
+
+
+def _costs(tasks, finished, root, ledgers) -> list[dict]:
+    """:func:`task_times` of the planned ``tasks`` whose keys ``finished`` are done."""
+    rows = []
     for task in tasks:
         if task.key not in finished:
             continue
@@ -594,9 +585,7 @@ def task_times(config: StudyConfig, results_root="results") -> list[dict]:
         if path.exists():
             cost = task_cost(path)
         else:  # restored from the merged datasets: the ledger kept its cost
-            if task.subdir not in ledgers:
-                ledgers[task.subdir] = read_ledger(root / task.subdir if task.subdir else root)
-            row = ledgers[task.subdir].get(task.key, {})
+            row = ledgers.rows(task).get(task.key, {})
             cost = (row["wall_time"], row.get("cpu_time", float("nan"))) if "wall_time" in row else None
         if cost is None:
             continue
@@ -610,7 +599,8 @@ def time_left(config: StudyConfig, results_root="results") -> dict:
     The estimate is the remaining count times the median wall time of the
     same size's finished tasks of that kind (:func:`task_times`), the time of
     one worker (with ``w`` workers, about ``1/w`` of it); None where no task
-    of that size and kind recorded its time.
+    of that size and kind recorded its time. The task files and ledgers are
+    read and verified once (:func:`finished_tasks`) for both the counts and the costs.
 
     Returns
     -------
@@ -618,10 +608,14 @@ def time_left(config: StudyConfig, results_root="results") -> dict:
         ``{(n_particles, kind): {"done", "total", "recorded", "median_wall_time", "time_left"}}``
         in plan order of the sizes, then :data:`pipeline.names.TASK_KINDS`.
     """
-    status = task_status(config, results_root, per_size=True)
+    root = study_dir(config, results_root)
+    tasks = plan_tasks(config)
+    ledgers = StudyLedgers(root)
+    finished = finished_tasks(tasks, root, ledgers=ledgers)
     one_size = study_sizes(config)[0]
+    status = _count_done(tasks, finished, one_size, per_size=True)
     walls: dict = {}
-    for row in task_times(config, results_root):
+    for row in _costs(tasks, finished, root, ledgers):
         walls.setdefault((row.get("n_particles", one_size), row["kind"]), []).append(row["wall_time"])
     out = {}
     for key, (done, total) in sorted(status.items(), key=lambda item: (item[0][0], KINDS.index(item[0][1]))):

@@ -196,3 +196,36 @@ def test_merge_commits_what_is_finished_and_loses_nothing_held(counts_study, tmp
     after = _data(tmp_path / "counts")
     for name in before:
         assert before[name].identical(after[name]), name
+
+
+def test_status_reads_each_task_file_and_ledger_once_and_agrees_with_the_run(counts_study, tmp_path, monkeypatch):
+    """`jamrheo status` (time_left): one validation per task file, one read of the ledger, and the run's finished set.
+
+    Half of the task files gone: the counts come from the files and the ledger together, and equal what
+    task_status and a run (which then skips exactly the finished tasks) find.
+    """
+    import pipeline.ledger as ledger
+
+    cfg, ref_root = counts_study
+    shutil.copytree(ref_root / "counts", tmp_path / "counts")
+    tasks = plan_tasks(cfg)
+    for task in tasks[::2]:  # packings 0 and 2 of the plan and every response
+        (tmp_path / "counts" / task.relpath).unlink()
+    victim = next(t for t in tasks[::2] if t.kind == "response" and t.deps[0] in {p.key for p in tasks[::2]})
+    from pipeline.ledger import write_ledger
+
+    held = read_ledger(tmp_path / "counts")
+    write_ledger(tmp_path / "counts", [row for key, row in held.items() if key != victim.key],
+                 datasets=["gstar.nc", "dos.nc"])  # that response is not held: it and its packing are to do
+    validated, read = [], []
+    real_valid, real_read = study.task_file_is_valid, ledger.read_ledger
+    monkeypatch.setattr(study, "task_file_is_valid", lambda path, key: validated.append(key) or real_valid(path, key))
+    monkeypatch.setattr(ledger, "read_ledger", lambda root: read.append(root) or real_read(root))
+    rows = study.time_left(cfg, tmp_path)
+    assert sorted(validated) == sorted(t.key for t in tasks) and len(read) == 1
+    status = study.task_status(cfg, tmp_path, per_size=True)
+    assert {key: (row["done"], row["total"]) for key, row in rows.items()} == status
+    assert sum(row["recorded"] for row in rows.values()) == len(study.task_times(cfg, tmp_path))
+    monkeypatch.undo()
+    summary = study.run_study(cfg, results_root=tmp_path, merge=False)
+    assert summary.skipped == sum(done for done, _ in status.values()) == 10 and summary.done == 2
