@@ -2,13 +2,13 @@
 
 Method
 ------
-:func:`make_packing` minimises the enthalpy H = U + p L^2, U the elastic
+:func:`make_packing` minimises the enthalpy H = U + p L^d (L^2 for disks), U the elastic
 energy of the disks (eqn:V with k = 1, summed over the overlaps: harmonic,
 V = (k/2) delta^2, by default; V = (k / alpha) delta^alpha for another
 ``contact_exponent`` alpha, 5/2 for Hertzian disks, issue 26), with
 the box log-strain eps (L = L_ref e^eps) as an extra degree of freedom, so
 that one minimisation reaches force balance *and* the target pressure
-(-dH/d eps = 2 L^2 (p - p_target)). The bulk modulus stays finite at
+(-dH/d eps = d L^d (p - p_target)). The bulk modulus stays finite at
 jamming, so the box mode is stiff and converges as fast as the particles,
 and no sequence of separate minimisations at fixed packing fraction (with
 re-jamming and unjamming between them) is needed. The steps, each a
@@ -99,10 +99,21 @@ clamped to ``max(tolerance, floor)`` with ``floor = 8 eps_64 L / <f>``
 Dimension
 ---------
 The counts and rules that depend on d (the isostatic minimum, Delta z, the
-packing fraction, the enthalpy's box terms d p L^d and d^2 p L^d) are asked
-of :mod:`pipeline.dimension`. Written for disks still: the FIRE kernels of
-:mod:`kernels.jamming` (x, y loops and cell lists), the cell numbering of
-:func:`initial_state` and the circle geometry of :func:`free_spot`.
+packing fraction, the enthalpy's box terms d p L^d and d^2 p L^d, the
+rattler threshold d + 1) are asked of :mod:`pipeline.dimension`.
+``make_packing(..., dim=3)`` makes spheres in a periodic cube (issue 26)
+with the same protocol, every step above and every parameter of
+:class:`Protocol` (and ``INITIAL_PHI``, ``FIRE_DT``, ``SKIN``, the ladder) the
+same as for disks, so that the two ensembles are prepared alike: the
+initial state is random in a cube at phi = 0.86 (an infinite-temperature
+start well above phi_c ~ 0.64, which the first FIRE stage decompresses);
+FIRE is :func:`kernels.jamming3d.fire_minimize` (serial at every N: no
+parallel 3D kernel yet, which changes the time, not the protocol); the
+Newton polish is the same bordered enthalpy Hessian in d = 3
+(:func:`enthalpy_system`); the rattler release frees spheres with
+:func:`free_spot_3d`. What stays for disks only: the parallel kernel and
+:class:`ThreadChoice`. The FIRE kernels of :mod:`kernels.jamming` are those
+of disks, unchanged, so that d = 2 stays bit for bit what it was.
 """
 
 from __future__ import annotations
@@ -878,7 +889,7 @@ def _release_rattlers(position, radius, box, st=None, max_iter=40, contact_expon
     """Move rattlers (non-rattlers fixed) until they carry no force (step 4).
 
     Each loaded rattler is moved to the nearest position where it overlaps
-    no other disk (:func:`free_spot`); a rattler has fewer than d + 1 = 3 contacts,
+    no other disk (:func:`free_spot`, spheres :func:`free_spot_3d`); a rattler has fewer than d + 1 contacts,
     so in an energy minimum it carries no force and such a spot is what
     the minimisation would reach (a disk that truly cannot be freed would
     keep >= 3 contacts). If no free spot exists it is displaced by twice its
@@ -1220,7 +1231,7 @@ def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressu
 def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity=0.2,
                  tolerance=1e-10, pressure_tolerance=0.01, max_steps=None, progress=None,
                  protocol=DEFAULT_PROTOCOL, contact_exponent=CONTACT_EXPONENT, dim=DIM) -> Packing:
-    """Make a jammed packing of N disks at a target pressure (enthalpy FIRE + Newton).
+    """Make a jammed packing of N disks (or spheres, ``dim=3``) at a target pressure (enthalpy FIRE + Newton).
 
     See the module docstring for the protocol. Deterministic from ``seed``
     (``numpy.random.Generator`` from ``SeedSequence(seed)``) and the protocol:
@@ -1264,6 +1275,11 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         alpha of the contact law V = (k / alpha) delta^alpha, in (1, 4]: 2
         (harmonic, the default: the packings of before, bit for bit) or 2.5
         (Hertzian disks). The pressure is in units of k either way.
+    dim : {2, 3}
+        The dimension: 2 (disks in a periodic square, the default) or 3
+        (spheres in a periodic cube, the same protocol; module docstring).
+        The record's ``dim`` is the width of its positions. N must be at least
+        ~48 in d = 3 (minimum image convention).
 
     Returns
     -------
@@ -1279,7 +1295,7 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     ------
     InputError
         For N < 4, non-finite or non-positive pressure, a contact exponent
-        outside (1, 4], bad options.
+        outside (1, 4], a dim other than 2 or 3, bad options.
     ConvergenceError
         If FIRE + Newton do not converge; the message names the stage that
         stopped (``decompress``: the ladder, ``settle``: FIRE at the target,

@@ -30,6 +30,15 @@ boundaries and p > 0 the bound is z_iso = 4 - 2 / N' (:func:`z_isostatic`).
 Every such count and rule (d = 2) is asked of :mod:`pipeline.dimension`;
 the numpy contact search below mirrors the 2D cell list of the kernels.
 
+Spheres (d = 3, issue 26) are the same model in a periodic cube (Omega = L^3):
+a record's dimension is the width of its ``position`` array (``Packing.dim``),
+p = sum_c f_c Delta r_c / (3 L^3), rattlers have fewer than d + 1 = 4 contacts,
+z_c = 6 and z_iso = 6 - 4 / N'; :func:`contact_state` and the functions
+built on it (:func:`describe_packing`, :func:`check_force_balance`,
+:func:`contact_geometry`) take (N, 3) positions, with the contacts in
+ascending (i, j) order (``kernels.jamming3d.contacts``, and its numpy mirror
+below ``NUMPY_CONTACTS_MAX_N``).
+
 The force residual of a configuration is ``max_i |F_i| / <f>`` over the
 non-rattlers (F_i the net contact force on particle i, <f> the mean force
 of the backbone contacts): the convergence measure of the jamming protocol
@@ -83,8 +92,9 @@ class Packing:
 
     Attributes
     ----------
-    position : (N, 2) float64 array
-        Disk centres, wrapped into ``[0, box_length)``.
+    position : (N, d) float64 array
+        Disk centres (d = 2), or sphere centres in a periodic cube (d = 3),
+        wrapped into ``[0, box_length)``; its width is the record's ``dim``.
     radius : (N,) float64 array
         Disk radii (positive).
     box_length : float
@@ -94,7 +104,7 @@ class Packing:
     contacts : (M, 2) int64 array or None
         Pairs i < j with overlap delta_ij > 0 among the non-rattlers.
     rattler : (N,) bool array or None
-        True for particles removed by iterative rattler removal (< 3 contacts).
+        True for particles removed by iterative rattler removal (< d + 1 contacts).
     seed : int or None
         Seed the packing was made from (None for imported packings).
     n_iterations : int or None
@@ -141,7 +151,7 @@ class ContactGeometry:
         Radii rho_i of the non-rattlers.
     i, j : (M,) int64
         Contacting pairs, ``i < j``, indices into ``particle``.
-    rij : (M, 2) float64
+    rij : (M, d) float64
         Minimum-image vector r_j - r_i.
     distance : (M,) float64
         Centre distance Delta r_ij.
@@ -193,21 +203,21 @@ class ContactState:
     ----------
     i, j : (M,) int64
         Every overlapping pair, ``i < j``, rattlers included.
-    rij : (M, 2) float64
+    rij : (M, d) float64
         Minimum-image vector r_j - r_i.
     distance : (M,) float64
         Centre distance Delta r_ij.
     overlap : (M,) float64
         delta_ij = rho_i + rho_j - Delta r_ij > 0, equal to the contact force
         f_ij = k delta_ij (k = 1) of harmonic contacts.
-    net_force : (N, 2) float64
+    net_force : (N, d) float64
         Net contact force F_i on every particle.
     rattler : (N,) bool
-        Iterative rattler removal (fewer than d + 1 = 3 contacts).
+        Iterative rattler removal (fewer than d + 1 contacts: 3 disks, 4 spheres).
     backbone : (M,) bool
         Contacts between two non-rattlers.
     pressure : float
-        Virial pressure p = sum_c f_c Delta r_c / (2 L^2) over all contacts.
+        Virial pressure p = sum_c f_c Delta r_c / (d L^d) over all contacts.
     mean_force : float
         <f>, the mean force of the backbone contacts (0 without a backbone).
     residual : float
@@ -700,8 +710,9 @@ def z_isostatic(n_nonrattlers: int) -> float:
     return dimension().z_isostatic(n_nonrattlers)
 
 
-def remove_rattlers(contacts, n_particles: int, *, min_contacts: int | None = None) -> np.ndarray:
-    """Iteratively flag rattlers: particles with fewer than d + 1 = 3 contacts.
+def remove_rattlers(contacts, n_particles: int, *, min_contacts: int | None = None,
+                    dim: int = DIM) -> np.ndarray:
+    """Iteratively flag rattlers: particles with fewer than d + 1 contacts (3 for disks, 4 for spheres).
 
     A particle with fewer than ``min_contacts`` contacts is removed together
     with its contacts, which may turn its neighbours into rattlers; repeated
@@ -714,14 +725,16 @@ def remove_rattlers(contacts, n_particles: int, *, min_contacts: int | None = No
     n_particles : int
         N.
     min_contacts : int, optional
-        Default d + 1 = 3 (:attr:`pipeline.dimension.Dimension.rattler_threshold`).
+        Default d + 1 (:attr:`pipeline.dimension.Dimension.rattler_threshold`).
+    dim : int, optional
+        The dimension d of that default (2: disks).
 
     Returns
     -------
     rattler : (N,) bool array
     """
     if min_contacts is None:
-        min_contacts = dimension().rattler_threshold
+        min_contacts = dimension(dim).rattler_threshold
     c = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
     if c.size and (c.min() < 0 or c.max() >= n_particles):
         raise InputError(f"contact indices out of range 0..{n_particles - 1}")
@@ -732,10 +745,11 @@ def remove_rattlers(contacts, n_particles: int, *, min_contacts: int | None = No
 def describe_packing(packing: Packing) -> dict:
     """Recompute the characterisation of a packing from positions, radii and L only.
 
-    Contacts (overlap > 0), rattlers (iterative removal, < 3 contacts), the
-    virial pressure p = sum_c f_c r_c / (2 L^2), packing fraction, contact
-    number z = 2 M / N' over the N' non-rattlers, Delta z = z - 4, the
-    finite-N isostatic value z_iso = 4 - 2/N' (:func:`z_isostatic`) and the
+    Contacts (overlap > 0), rattlers (iterative removal, < d + 1 contacts), the
+    virial pressure p = sum_c f_c r_c / (d L^d), packing fraction, contact
+    number z = 2 M / N' over the N' non-rattlers, Delta z = z - 2 d, the
+    finite-N isostatic value z_iso = 2 d - 2 (d - 1) / N' (:func:`z_isostatic` for
+    d = 2) and the
     force residual ``max_i |F_i|`` / mean contact force over the non-rattlers.
     Stored fields of ``packing`` are ignored, so this works on packings
     made elsewhere.

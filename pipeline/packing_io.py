@@ -30,9 +30,10 @@ p = sum_contacts f r / (2 L**2).
 **netCDF** (``.nc``, NETCDF4/HDF5 format; classic netCDF is also read)::
 
     dimensions:
-        particle = N ;  xy = 2 ;  contact = M ;  pair = 2
+        particle = N ;  xy = 2 (xyz = 3 for spheres) ;  contact = M ;  pair = 2
     variables:
         double position(particle, xy)  ; disk centres, wrapped into [0, box_length)
+                                       ;   (position(particle, xyz): sphere centres)
         double radius(particle)        ; disk radii, > 0
         int    contacts(contact, pair) ; optional: 0-based indices i < j of touching
                                        ;   non-rattler pairs (overlap > 0)
@@ -40,6 +41,10 @@ p = sum_contacts f r / (2 L**2).
                                        ;   (CF flag_values/flag_meanings)
     global attributes:
         box_length    double  required: side L of the periodic square box (area L**2)
+                              or cube (volume L**3)
+        dim           int     optional: the dimension d, 3 for spheres in a cube; written
+                              only when it is not 2 (a file without it holds disks, so
+                              the files of disks are what they were before it existed)
         pressure      double  optional: virial pressure p / k
         phi           double  optional: packing fraction sum(pi r**2) / L**2
         residual      double  optional: max |F_i| / mean contact force (non-rattlers)
@@ -57,7 +62,10 @@ p = sum_contacts f r / (2 L**2).
 
 Every variable has ``units`` and ``long_name`` attributes. Only ``position``,
 ``radius`` and ``box_length`` are required to read a file; ``rattler`` may
-also be stored as 0/1 integers or booleans of any width.
+also be stored as 0/1 integers or booleans of any width. The width of
+``position`` must be the file's ``dim`` (2 when absent): a file of three
+columns without ``dim = 3`` is refused, and :func:`read_packing` with
+``dim=`` refuses, in one line, a file of the other dimension.
 
 **Text** (``.txt``, ``.dat`` or any other extension)::
 
@@ -69,6 +77,9 @@ also be stored as 0/1 integers or booleans of any width.
     # contact_exponent 2.5  <- only for a contact law other than harmonic (alpha = 2)
     0.12345 3.4567 0.5      <- one "x y radius" line per particle
     ...
+
+Spheres (d = 3) add ``# dim 3`` to the header and have one "x y z radius"
+line per particle; a text file without ``# dim`` holds disks.
 
 The ``# box_length L`` comment (also ``# box_length = L`` or ``: L``) is
 required, once, normally as the first line. The comments ``# pressure``,
@@ -96,12 +107,14 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.dimension import DIM, SUPPORTED_DIMENSIONS, dimension
 from pipeline.errors import InputError, PackingFileError
 from pipeline.exchange import EXCHANGE_SUFFIXES, read_exchange, read_gsd, write_exchange
 from pipeline.packing import (
     CONTACT_EXPONENT,
     Packing,
     check_contact_exponent,
+    record_dim,
     validate_contacts,
     validate_geometry,
     validate_rattler,
@@ -128,6 +141,13 @@ _FIELD_LINE = re.compile(r"^#\s*(pressure|phi|residual|seed|n_iterations)\b\s*[:
 #: The meta entry of the contact exponent (netCDF ``meta_contact_exponent``, text ``# contact_exponent``).
 _EXPONENT_KEY = "contact_exponent"
 _EXPONENT_LINE = re.compile(r"^#\s*contact_exponent\b\s*[:=]?\s*(.*?)\s*$")
+#: The attribute (netCDF) and header line (text) of the dimension, written only when it is not 2.
+_DIM_KEY = "dim"
+_DIM_LINE = re.compile(r"^#\s*dim\b\s*[:=]?\s*(.*?)\s*$")
+#: The coordinate dimension of ``position`` in a netCDF file, by d.
+_COORD_DIM = {2: "xy", 3: "xyz"}
+#: The columns of a text packing, by d.
+_TEXT_COLUMNS = {2: "x y radius", 3: "x y z radius"}
 
 
 # --------------------------------------------------------------------------- validation
@@ -158,8 +178,27 @@ def _written_exponent(packing: Packing, where: str):
     return None if alpha == CONTACT_EXPONENT else alpha
 
 
+def _file_dim(value, where: str) -> int:
+    """The dimension a file records (its ``dim`` attribute or ``# dim`` line): 2 or 3, else PackingFileError."""
+    if isinstance(value, np.ndarray) and value.size == 1:
+        value = value.reshape(-1)[0]
+    if isinstance(value, np.generic):
+        value = value.item()
+    try:
+        d = int(value) if float(value) == int(float(value)) else None
+    except (TypeError, ValueError, OverflowError):
+        d = None
+    if d not in SUPPORTED_DIMENSIONS:
+        raise PackingFileError(f"{where}: dim must be 2 (disks) or 3 (spheres), got {value!r}")
+    return d
+
+
+def _dimension_name(d: int) -> str:
+    return {2: "2D packing of disks", 3: "3D packing of spheres"}[d]
+
+
 # --------------------------------------------------------------------------- reading
-def read_packing(path) -> Packing:
+def read_packing(path, dim: int | None = None) -> Packing:
     """Read a packing file of either format (see the module docstring for the schema).
 
     Parameters
@@ -169,6 +208,9 @@ def read_packing(path) -> Packing:
         from the file's content in the order of the module docstring (netCDF
         or GSD signature bytes first), so a text file named ``.nc`` or a
         netCDF file named ``.dat`` is read correctly.
+    dim : {2, 3}, optional
+        The dimension the caller requires; None (the default) takes the
+        file's (``Packing.dim`` says which).
 
     Returns
     -------
@@ -179,9 +221,14 @@ def read_packing(path) -> Packing:
     Raises
     ------
     PackingFileError
-        The file is missing, unreadable, not a packing, or malformed; the
-        message names the file and the problem.
+        The file is missing, unreadable, not a packing, or malformed, or
+        holds a packing of another dimension than ``dim``; the message names
+        the file and the problem, in one line.
+    InputError
+        ``dim`` is neither None, 2 nor 3.
     """
+    if dim is not None:
+        dim = dimension(dim).d
     path = Path(path)
     try:
         with open(path, "rb") as fh:
@@ -209,7 +256,10 @@ def read_packing(path) -> Packing:
         packing = read_exchange(path)
     else:
         packing = _read_text(path)
-    logger.debug("read %s: N=%d, L=%g", path, packing.n_particles, packing.box_length)
+    if dim is not None and packing.dim != dim:
+        raise PackingFileError(f"{path}: a {_dimension_name(packing.dim)}, where a "
+                               f"{_dimension_name(dim)} is required")
+    logger.debug("read %s: N=%d, d=%d, L=%g", path, packing.n_particles, packing.dim, packing.box_length)
     return packing
 
 
@@ -255,8 +305,9 @@ def _read_netcdf(path: Path) -> Packing:
             )
     if "box_length" not in attrs:
         raise PackingFileError(f"{where}: missing global attribute 'box_length'")
+    d = _file_dim(attrs[_DIM_KEY], where) if _DIM_KEY in attrs else DIM
     position, radius, box = validate_geometry(
-        variables["position"], variables["radius"], _scalar(attrs["box_length"]), where
+        variables["position"], variables["radius"], _scalar(attrs["box_length"]), where, dim=d
     )
     n = radius.shape[0]
     contacts = variables.get("contacts")
@@ -332,6 +383,7 @@ def _read_text(path: Path) -> Packing:
     rows = []
     header, header_lines = {}, {}
     meta = {}
+    d = DIM
     for lineno, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
         if not stripped:
@@ -354,6 +406,16 @@ def _read_text(path: Path) -> Packing:
                 meta[_EXPONENT_KEY] = _file_exponent(exponent.group(1), f"{path}, line {lineno}")
                 header_lines[_EXPONENT_KEY] = lineno
                 continue
+            dim_line = _DIM_LINE.match(stripped)
+            if dim_line is not None:
+                if _DIM_KEY in header_lines:
+                    raise PackingFileError(f"{path}, line {lineno}: {_DIM_KEY} given twice "
+                                           f"(first on line {header_lines[_DIM_KEY]})")
+                if rows:
+                    raise PackingFileError(f"{path}, line {lineno}: '# dim' must come before the particle lines")
+                d = _file_dim(dim_line.group(1), f"{path}, line {lineno}")
+                header_lines[_DIM_KEY] = lineno
+                continue
             match = _BOX_LINE.match(stripped)
             if match is None:
                 continue
@@ -374,29 +436,29 @@ def _read_text(path: Path) -> Packing:
             box_line = lineno
             continue
         fields = stripped.split()
-        if len(fields) != 3:
+        if len(fields) != d + 1:
             raise PackingFileError(
-                f"{path}, line {lineno}: wrong column count: expected 3 columns "
-                f"'x y radius', got {len(fields)}"
+                f"{path}, line {lineno}: wrong column count: expected {d + 1} columns "
+                f"'{_TEXT_COLUMNS[d]}', got {len(fields)}"
             )
         try:
-            x, y, r = (float(f) for f in fields)
+            values = tuple(float(f) for f in fields)
         except ValueError:
             raise PackingFileError(
                 f"{path}, line {lineno}: not a number in {stripped!r}"
             ) from None
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(r)):
+        if not all(math.isfinite(v) for v in values):
             raise PackingFileError(f"{path}, line {lineno}: non-finite value (NaN or inf) in {stripped!r}")
-        if r <= 0:
-            raise PackingFileError(f"{path}, line {lineno}: negative or zero radius {r}")
-        rows.append((x, y, r))
+        if values[-1] <= 0:
+            raise PackingFileError(f"{path}, line {lineno}: negative or zero radius {values[-1]}")
+        rows.append(values)
     if box is None:
         raise PackingFileError(
             f"{path}: missing box length: no '# box_length L' comment line "
             "(a text packing starts with '# box_length L', then one 'x y radius' line per particle)"
         )
-    data = np.array(rows, dtype=np.float64).reshape(-1, 3)
-    position, radius, box = validate_geometry(data[:, :2], data[:, 2], box, str(path))
+    data = np.array(rows, dtype=np.float64).reshape(-1, d + 1)
+    position, radius, box = validate_geometry(data[:, :d], data[:, d], box, str(path), dim=d)
     return Packing(position=position, radius=radius, box_length=box, meta=meta, **header)
 
 
@@ -434,7 +496,9 @@ def write_packing(packing: Packing, path) -> None:
     """
     path = Path(path)
     where = f"cannot write {path}"
-    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, where)
+    # the exchange writers validate the dimension they write themselves (pipeline.exchange)
+    d = record_dim(packing)
+    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, where, dim=d)
     try:
         if path.suffix.lower() in _NETCDF_SUFFIXES:
             _write_netcdf(packing, position, radius, box, path, where)
@@ -448,8 +512,13 @@ def write_packing(packing: Packing, path) -> None:
 
 
 def _write_text(packing: Packing, position, radius, box, path: Path) -> None:
+    d = position.shape[1]
     header = [f"# box_length {box:.17g}"]
-    header.append(f"# jamrheo packing: {radius.shape[0]} disks, columns: x y radius")
+    if d == DIM:
+        header.append(f"# jamrheo packing: {radius.shape[0]} disks, columns: x y radius")
+    else:
+        header.append(f"# jamrheo packing: {radius.shape[0]} spheres, columns: {_TEXT_COLUMNS[d]}")
+        header.append(f"# {_DIM_KEY} {d}")
     for key in _FLOAT_ATTRS + _INT_ATTRS:
         value = getattr(packing, key)
         value = None if value is None else float(value) if key in _FLOAT_ATTRS else int(value)
@@ -469,10 +538,13 @@ def _write_text(packing: Packing, position, radius, box, path: Path) -> None:
 
 def _write_netcdf(packing: Packing, position, radius, box, path: Path, where: str) -> None:
     n = radius.shape[0]
+    d = position.shape[1]
+    disks = d == DIM  # the strings of a file of disks are what they were before d = 3
     length = {"units": LENGTH_UNITS, "comment": f"lengths in the {LENGTH_UNITS_NOTE}"}
     variables = {
-        "position": (("particle", "xy"), position, {"long_name": "disk centre position", **length}),
-        "radius": (("particle",), radius, {"long_name": "disk radius", **length}),
+        "position": (("particle", _COORD_DIM[d]), position,
+                     {"long_name": "disk centre position" if disks else "sphere centre position", **length}),
+        "radius": (("particle",), radius, {"long_name": "disk radius" if disks else "sphere radius", **length}),
     }
     if packing.contacts is not None:
         contacts = validate_contacts(packing.contacts, n, where)
@@ -482,15 +554,18 @@ def _write_netcdf(packing: Packing, position, radius, box, path: Path, where: st
     if packing.rattler is not None:
         rattler = validate_rattler(packing.rattler, n, where)
         variables["rattler"] = (("particle",), rattler.astype(np.int8),
-                                {"long_name": "rattler flag (fewer than 3 contacts after iterative removal)",
+                                {"long_name": f"rattler flag (fewer than {d + 1} contacts after iterative removal)",
                                  "units": "1", "flag_values": np.array([0, 1], dtype=np.int8),
                                  "flag_meanings": "backbone rattler"})
     attrs = {
-        "title": "jammed packing of soft disks in a periodic square box",
+        "title": "jammed packing of soft disks in a periodic square box" if disks
+        else "jammed packing of soft spheres in a periodic cube",
         "Conventions": "CF-1.8",
         "box_length": box,
         "box_length_units": LENGTH_UNITS_NOTE,
     }
+    if not disks:
+        attrs[_DIM_KEY] = np.int32(d)
     for key in _FLOAT_ATTRS:
         value = getattr(packing, key)
         if value is not None:
