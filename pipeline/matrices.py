@@ -116,11 +116,16 @@ conditions (z ~ 2d = 6 for a jammed packing), so a disordered contact network
 has none, which ``tests/test_matrices3d.py`` checks (the smallest eigenvalue
 of ``B_phi,phi`` of a jammed sphere packing and of an FCC crystal, both away
 from zero). Lattices that are bipartite along every axis have them (a
-simple-cubic crystal: alternating spins about x in planes normal to y and z);
-there, as for a bipartite disk network in d = 2, the factorisation of
-``B_phi,phi`` fails with :class:`~pipeline.errors.SolverError` rather than
-return a wrong G*. Such a null vector has no stiffness, no damping and no
-coupling to any other DOF (B is semi-definite), so it does not enter G* at all.
+simple-cubic crystal: spins about x alternating from plane to plane along y
+and z, of any amplitude in each plane normal to x, 3 n in all for n^3 spheres);
+there, as for a bipartite disk network in d = 2, a sparse LU of ``B_phi,phi``
+can succeed with pivots at round-off, so in d = 3 its factorisation is
+checked by one solve (``_refuse_undamped_rotations``: a condition estimate above
+:data:`UNDAMPED_ROTATION_CONDITION`) and refused with
+:class:`~pipeline.errors.SolverError` rather than condense through a
+singular block. Such a null vector has no stiffness, no damping and no
+coupling to any other DOF (B is semi-definite), so it does not enter G*;
+but a solve through the singular block amplifies round-off along it.
 """
 
 from __future__ import annotations
@@ -134,7 +139,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pipeline.dimension import dimension, dimension_of
-from pipeline.errors import InputError, UnjammedError
+from pipeline.errors import InputError, SolverError, UnjammedError
 from pipeline.linalg import factorize
 from pipeline.packing import CONTACT_EXPONENT, contact_exponent_of, contact_geometry, contact_stiffness
 
@@ -157,6 +162,10 @@ _GEOMETRY_FIELDS = ("radius", "i", "j", "rij", "distance", "force", "box_length"
 #: same triplets in the same order as the Numba kernels of :mod:`kernels.assembly`: a command on such a
 #: packing does not pay Numba's import and first dispatch (~0.5 s) for a few milliseconds of assembly.
 NUMPY_ASSEMBLY_MAX_N = 4096
+#: In d = 3 a factorisation of ``B_phi,phi`` whose solve of a random right-hand side grows by more than
+#: this (an estimate of its condition number; ``B_phi,phi`` is O(1) after the ``sqrt(beta) rho`` rescaling)
+#: means undamped rotations (module docstring): refused instead of condensing through a singular block.
+UNDAMPED_ROTATION_CONDITION = 1e12
 
 
 def full_dof_count(n_particles: int, dim=None) -> int:
@@ -484,7 +493,10 @@ class LinearSystem:
                 mat, reason = self.damping[rot, rot], "the rotational block of B is singular"
             else:
                 raise InputError(f"unknown block {block!r} (K_uu, B, or B_phi_phi with beta > 0)")
-            self.factors[block] = factorize(mat.tocsc(), block, reason=reason)
+            factor = factorize(mat.tocsc(), block, reason=reason)
+            if block == "B_phi_phi" and self.dim.d == 3:
+                _refuse_undamped_rotations(mat, factor)
+            self.factors[block] = factor
         return self.factors[block]
 
     @property
@@ -609,6 +621,25 @@ class LinearSystem:
         kb = self.bordered_stiffness()
         keep = self.condensed_index
         return kb[keep][:, keep].tocsr()
+
+
+def _refuse_undamped_rotations(b_rot, factor) -> None:
+    """Raise SolverError if the factorised ``B_phi,phi`` (d = 3) is singular: rotations no contact damps.
+
+    A sparse LU of a singular semi-definite matrix can succeed with pivots at
+    round-off (and a Cholesky backend falls back to it), so the factorisation
+    alone does not tell. One solve of a random right-hand side ``x`` does:
+    ``|B|_inf |y| / |x|`` with ``y = B^-1 x`` is at least the condition number
+    along ``x``, O(1) to O(10) for a sphere packing and ~1e16 with a null
+    vector (module docstring: a simple-cubic crystal of n^3 spheres has 3 n).
+    """
+    x = np.random.default_rng(0).standard_normal(b_rot.shape[0])
+    y = factor.solve(x)
+    growth = float(abs(b_rot).sum(axis=1).max()) * np.linalg.norm(y) / np.linalg.norm(x)
+    if not growth <= UNDAMPED_ROTATION_CONDITION:
+        raise SolverError(f"the rotational block of B is singular (condition estimate {growth:.1e}): some "
+                          "rotations are not damped at any contact (rho_i theta_i + rho_j theta_j along n_ij at "
+                          "every contact, e.g. a simple-cubic crystal); not a disordered sphere packing")
 
 
 def _geometry_of(packing_or_geometry):

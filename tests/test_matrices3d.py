@@ -213,22 +213,24 @@ def test_stiffness_is_the_finite_difference_hessian(spheres, prestress):
 
 @pytest.mark.parametrize("beta", [0.0, 1.0])
 def test_damping_is_the_finite_difference_hessian_of_the_dissipation(beta):
-    """B_ab = d/dqdot_b of dR/dqdot_a by central differences of R (exact for a quadratic R up to round-off).
+    """B_ab = R(h e_a + h e_b) - R(h e_a) - R(h e_b) + R(0) over h^2: the second difference of R, exact for a quadratic.
 
-    The damping does not depend on the contact law (eqn:R stays linear), so one geometry serves.
+    R is evaluated from the contact points' velocities (:func:`dissipation`), with
+    h = 1 (any h gives B up to round-off). The damping does not depend on the
+    contact law (eqn:R stays linear), so one geometry serves.
     """
     g = random_spheres()
     b = damping_matrix(g, beta=beta).toarray()
     size = b.shape[0]
     assert size == 6 * g.n_particles + 1
-    h = 1e-3
     eye = np.eye(size)
+    single = dissipation(g, eye, beta)
     fd = np.empty((size, size))
-    for c in range(size):  # column c: the gradient of R at e_c, by central differences along every b
-        plus = eye[:, [c]] + h * eye
-        minus = eye[:, [c]] - h * eye
-        fd[:, c] = (dissipation(g, plus, beta) - dissipation(g, minus, beta)) / (2 * h)
-    assert np.abs(b - fd).max() < 1e-9 * np.abs(b).max()
+    for a in range(size):  # row a: R(e_a + e_b) for every b >= a, one batch
+        pair = dissipation(g, eye[:, [a]] + eye[:, a:], beta)
+        fd[a, a:] = fd[a:, a] = pair - single[a] - single[a:]
+    assert dissipation(g, np.zeros((size, 1)), beta)[0] == 0.0
+    assert np.abs(b - fd).max() < 1e-12 * np.abs(b).max()
     qdot = np.random.default_rng(2).normal(size=(size, 3))
     for b_beta in (beta, 0.3):
         b = damping_matrix(g, beta=b_beta).toarray()
@@ -389,3 +391,62 @@ def test_g_star_of_the_fcc_crystal_is_g0_plus_i_omega_eta0(crystal, beta, prestr
     if beta > 0:  # the rotational block is positive definite (no undamped spins in the crystal)
         ev = np.linalg.eigvalsh(system.damping[system.rotation_slice, system.rotation_slice].toarray())
         assert ev.min() > 1e-2 * ev.max()
+
+
+# ----------------------------------------------------------------------------- a jammed sphere packing
+
+
+@pytest.fixture(scope="module", params=[2.0, 2.5], ids=["harmonic", "hertz"])
+def jammed(request, packing_factory):
+    return packing_factory(64, 1e-2, seed=1, dim=3, contact_exponent=request.param)
+
+
+def test_jammed_sphere_packing_has_positive_definite_rotational_damping(jammed):
+    """B_phi,phi > 0: no rotation of a jammed sphere packing is undamped (module docstring of matrices).
+
+    Its null vectors would need rho_i theta_i + rho_j theta_j parallel to n_ij at all
+    2 M = z N' > 3 N' tangential conditions; the smallest eigenvalue is far from round-off.
+    """
+    system = linear_system(jammed, beta=1.0)
+    assert system.dim.d == 3 and system.delta_z > 0
+    counts = np.bincount(np.r_[system.geometry.i, system.geometry.j])
+    assert counts.min() >= 4  # rattlers (fewer than d + 1 contacts) are removed
+    ev = np.linalg.eigvalsh(system.damping[system.rotation_slice, system.rotation_slice].toarray())
+    assert ev.min() > 1e-2 * ev.max()
+    system.factorization("B_phi_phi")  # and the condensation's factorisation succeeds
+
+
+@pytest.mark.parametrize("beta,prestress", [(1.0, False), (0.1, True), (0.0, False)])
+def test_direct_and_krylov_agree_on_a_jammed_sphere_packing(jammed, beta, prestress):
+    system = linear_system(jammed, beta=beta, prestress=prestress)
+    omega = np.geomspace(1e-4, 1e2, 9)
+    direct = complex_shear_modulus(system, omega, method="direct", on_failure="raise")
+    krylov = complex_shear_modulus(system, omega, method="krylov", on_failure="raise")
+    assert not krylov.fallback.any() and np.all(krylov.method == "krylov")  # krylov's own values, not direct's
+    assert np.all(direct.residual < 1e-10)
+    assert np.max(np.abs(krylov.modulus / direct.modulus - 1)) < 1e-8
+    # G' rises from G0 > 0 and G'' / omega falls from eta0: the viscoelastic response of a damped packing
+    assert np.all(direct.modulus.real > 0) and np.all(np.diff(direct.modulus.real) >= -1e-12)
+    assert np.all(np.diff(direct.modulus.imag / omega) <= 1e-12 * direct.modulus.imag[0] / omega[0])
+
+
+def test_undamped_rotations_of_a_simple_cubic_crystal_are_refused():
+    """A simple-cubic crystal has 3 n rotational null vectors of B (n^3 spheres): refused, not condensed.
+
+    At every contact along x, rho (theta_i + theta_j) must be parallel to x: spins about x of
+    opposite sign on neighbours along y and z, any amplitude per plane x = const. The LU of such a
+    B_phi,phi succeeds with pivots at round-off; the condition check of the factorisation catches it.
+    """
+    from pipeline.errors import SolverError
+
+    n = 4
+    pos = np.array([(x, y, z) for x in range(n) for y in range(n) for z in range(n)], dtype=float)
+    g = sphere_geometry(pos, np.full(n**3, 0.52), float(n))
+    assert g.n_contacts == 3 * n**3
+    system = linear_system(g, beta=1.0)
+    ev = np.linalg.eigvalsh(system.damping[system.rotation_slice, system.rotation_slice].toarray())
+    assert np.sum(ev < 1e-12 * ev.max()) == 3 * n
+    with pytest.raises(SolverError, match="rotations are not damped"):
+        system.condensed_damping()
+    # while the FCC crystal's passes the same check
+    linear_system(fcc(), beta=1.0).factorization("B_phi_phi")
