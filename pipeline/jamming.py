@@ -389,9 +389,9 @@ class JammingState:
 
     Attributes
     ----------
-    reference : (N, 2) float64
+    reference : (N, d) float64
         Reference positions y (real positions e^eps y), modified in place by
-        the FIRE kernel.
+        the FIRE kernel; its width is the dimension (:attr:`dim`).
     radius : (N,) float64
         Disk radii, in the order of ``reference``.
     box_reference : float
@@ -406,7 +406,7 @@ class JammingState:
         FIRE steps so far.
     newton_iterations : int
         Newton iterations so far.
-    velocity : (N, 2) float64
+    velocity : (N, d) float64
         FIRE velocities of ``reference`` (carried between the calls of one stage).
     fire_control : (6,) float64
         FIRE's own state between those calls (:func:`kernels.jamming.fire_minimize`).

@@ -88,7 +88,10 @@ CONTACT_EXPONENT_RANGE = (1.0, 4.0)
 
 @dataclasses.dataclass
 class Packing:
-    """A periodic packing of disks in a square box of side ``box_length``.
+    """A periodic packing of disks in a square box of side ``box_length`` (or of spheres in a cube).
+
+    The dimension d is the width of ``position`` (:attr:`dim`: 2 for disks,
+    3 for spheres, issue 26).
 
     Attributes
     ----------
