@@ -25,11 +25,16 @@ def _per_packing_coords(dz):
 
 
 def make_gstar(rng, *, dz_means=DZ, n_packings=6, betas=(1.0,), mu=MU, lam=LAM, master=None,
-               noise=0.05, omega=np.logspace(-6, 1, 36)):
+               noise=0.05, omega=np.logspace(-6, 1, 36), k_eff=None):
     """gstar.nc-like dataset: G* = A Dz^mu F(omega / Dz^lambda), F(x) = (1 + i x)^(mu/lambda).
 
     ``master(a) -> F`` may give a different master curve per pressure index a.
     The last packing of the first pressure is a failed task (all NaN).
+    ``k_eff(dz) -> k_eff / k`` makes a dataset of a contact law other than the
+    harmonic one (contact_exponent 2.5) whose scaling holds in the units k_eff,
+    tau_eff = tau0 k / k_eff (pipeline.analysis.units): G*(omega) / k_eff =
+    A Dz^mu F(omega tau_eff / Dz^lambda), eta0 unchanged, and the per-packing
+    ``contact_stiffness`` coordinate.
     """
     n_p, n_k, n_b, n_w = len(dz_means), n_packings, len(betas), omega.size
     dz = dz_means[:, None] * (1 + 0.03 * rng.standard_normal((n_p, n_k)))
@@ -40,10 +45,11 @@ def make_gstar(rng, *, dz_means=DZ, n_packings=6, betas=(1.0,), mu=MU, lam=LAM, 
         F = (lambda x: (1 + 1j * x) ** delta) if master is None else master(a)
         for k in range(n_k):
             amp = 1 + noise * rng.standard_normal()
-            x = omega / dz[a, k] ** lam
-            g = amp * dz[a, k] ** mu * F(x) * (1 + noise * rng.standard_normal(n_w))
+            ke = 1.0 if k_eff is None else k_eff(dz[a, k])
+            x = omega / ke / dz[a, k] ** lam
+            g = ke * amp * dz[a, k] ** mu * F(x) * (1 + noise * rng.standard_normal(n_w))
             gs[a, k, :] = g
-            scal["G0"][a, k] = amp * dz[a, k] ** mu
+            scal["G0"][a, k] = ke * amp * dz[a, k] ** mu
             scal["eta0"][a, k] = amp * dz[a, k] ** (mu - lam) * delta
             scal["G_inf"][a, k], scal["eta_inf"][a, k] = 1.0, 1.0
     gs[0, -1] = np.nan
@@ -56,7 +62,10 @@ def make_gstar(rng, *, dz_means=DZ, n_packings=6, betas=(1.0,), mu=MU, lam=LAM, 
     data = {"storage_modulus": (dims4, gs.real), "loss_modulus": (dims4, gs.imag),
             "residual": (dims4, np.zeros(gs.shape))}
     data.update({k: (dims3, v) for k, v in scal.items()})
-    return xr.Dataset(data, coords=coords)
+    if k_eff is None:
+        return xr.Dataset(data, coords=coords)
+    coords["contact_stiffness"] = (("pressure", "packing"), np.vectorize(k_eff)(dz))
+    return xr.Dataset(data, coords=coords, attrs={"contact_exponent": 2.5})
 
 
 def sample_rates(rng, n, s_star, dprime, *, band=0.3, s_min=1e-7):

@@ -50,6 +50,7 @@ from pipeline.analysis.stats import (
     mean_sem,
     resample_packings,
 )
+from pipeline.analysis.units import effective_stiffness
 from pipeline.analysis.variants import VariantTable, fit_with_systematics, run_variants, variant_grid
 from pipeline.errors import AnalysisError, JamrheoError
 
@@ -81,7 +82,11 @@ ALTERNATIVES = {"x_to_half": 0.53, "lambda_delta_z_to_2": 1.87, "mu_delta_z_to_1
 
 
 def _per_packing(gstar, definition, beta):
-    """Ascending pressures and the per-packing arrays (pressure, packing): Delta z, G0, eta0."""
+    """Ascending pressures and the per-packing arrays (pressure, packing): Delta z, G0, eta0.
+
+    In the units k_eff, tau_eff of a contact law other than the harmonic one
+    (:mod:`pipeline.analysis.units`).
+    """
     ds = select_beta(gstar, beta) if "beta" in gstar.dims else gstar
     ds = ds.transpose("pressure", "packing", ...)
     p = np.asarray(ds["pressure"].values, float)
@@ -90,6 +95,9 @@ def _per_packing(gstar, definition, beta):
     for name in ("G0", "eta0"):
         out[name] = (np.asarray(ds[name].values, float)[order] if name in ds.variables
                      else np.full(out["delta_z"].shape, np.nan))
+    k_eff = effective_stiffness(ds)
+    if k_eff is not None:  # G0 / k_eff; eta0 is already in k_eff tau_eff = k tau0, so tau* comes out / tau_eff
+        out["G0"] = out["G0"] / k_eff[order]
     return p[order], out
 
 

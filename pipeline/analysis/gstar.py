@@ -50,6 +50,7 @@ from pipeline.analysis.stats import (
     mean_sem,
     resample_packings,
 )
+from pipeline.analysis.units import CONTACT_STIFFNESS, effective_stiffness, ensemble_stiffness
 from pipeline.analysis.variants import VariantTable
 from pipeline.errors import AnalysisError, CollapseError
 
@@ -127,11 +128,20 @@ def _ensemble_means(values, idx):
 COMPONENTS = {"both": ("storage", "loss"), "storage": ("storage",), "loss": ("loss",)}
 
 
-def _gstar_family(omega, parts, dist, idx, floor):
-    """The ensemble-mean curves (log10) of ``parts`` (G', G'' arrays) as one :class:`ScalingFamily`, mean distances."""
+def _gstar_family(omega, parts, dist, idx, floor, k_eff=None):
+    """The ensemble-mean curves (log10) of ``parts`` (G', G'' arrays) as one :class:`ScalingFamily`, mean distances.
+
+    ``k_eff`` (pressure, packing), for a contact law other than the harmonic
+    one: ``parts`` are then already G / k_eff, and each pressure's
+    ``log10 omega tau0`` becomes ``log10 omega tau_eff`` with the mean k_eff of
+    the packings ``idx`` (:mod:`pipeline.analysis.units`).
+    """
     stats = [_ensemble_means(v, idx) for v in parts]
     mdist = np.array([np.nanmean(dist[a][i]) if i.size else np.nan for a, i in enumerate(idx)])
     lw = np.broadcast_to(np.log10(omega), stats[0][0].shape)
+    if k_eff is not None:
+        kbar = np.array([np.nanmean(k_eff[a][i]) if i.size else np.nan for a, i in enumerate(idx)])
+        lw = lw - np.log10(kbar)[:, None]
     fam = ScalingFamily(np.stack([lw] * len(parts)), np.stack([_log10_positive(m) for m, _ in stats]),
                         np.stack([_log_error(m, e, floor) for m, e in stats]))
     return fam, mdist
@@ -210,17 +220,17 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
     if component not in COMPONENTS:
         raise AnalysisError(f"collapse_exponents: component must be one of {', '.join(COMPONENTS)}, "
                             f"got {component!r}")
-    ds, omega, parts, dist, valid = _collapse_window(gstar, beta, pressures, omega_max, min_points_per_curve,
-                                                     distance, component)
+    ds, omega, parts, dist, valid, k_eff = _collapse_window(gstar, beta, pressures, omega_max,
+                                                            min_points_per_curve, distance, component)
     mu_grid = np.linspace(0.2, 2.6, 13) if mu_grid is None else np.asarray(mu_grid, float)
     lambda_grid = np.linspace(0.6, 4.0, 18) if lambda_grid is None else np.asarray(lambda_grid, float)
 
     def prepared(idx):
         """The rescalable family of the ensemble idx and the log10 of its mean distances."""
-        return _rescalable_family(omega, parts, dist, idx, relative_error_floor)
+        return _rescalable_family(omega, parts, dist, idx, relative_error_floor, k_eff)
 
     idx0 = resample_packings(valid, None)
-    fam0, mdist0 = _gstar_family(omega, parts, dist, idx0, relative_error_floor)   # for the checks
+    fam0, mdist0 = _gstar_family(omega, parts, dist, idx0, relative_error_floor, k_eff)   # for the checks
     per_curve = fam0.valid.sum(axis=-1).min(axis=0)          # points of the poorer component per pressure
     usable = np.isfinite(mdist0) & (mdist0 > 0) & (per_curve >= min_points_per_curve)
     if usable.sum() < 2:
@@ -262,25 +272,37 @@ def collapse_exponents(gstar: xr.Dataset, *, omega_max=0.3, beta=1.0, n_bootstra
 
 
 def _collapse_window(gstar, beta, pressures, omega_max, min_points_per_curve, distance, component):
-    """The data of a collapse: G', G'' in the fit window 0 < omega tau0 < omega_max, distances, valid packings."""
+    """The data of a collapse: G', G'' in the fit window 0 < omega tau0 < omega_max, distances, valid packings.
+
+    For a contact law other than the harmonic one the moduli are G / k_eff and
+    the window is ``0 < omega tau_eff < omega_max`` at each pressure (the mean
+    k_eff of its packings; :mod:`pipeline.analysis.units`); the last value
+    returned is k_eff (pressure, packing), None for harmonic contacts.
+    """
     ds = select_beta(gstar, beta).transpose("pressure", "packing", "omega")
     ds = ds.isel(pressure=np.flatnonzero(pressure_subset(ds["pressure"].values, pressures)))
     omega = ds["omega"].values.astype(float)
-    win = (omega > 0) & (omega < omega_max)
+    k_eff = effective_stiffness(ds)
+    kbar = None if k_eff is None else ensemble_stiffness(ds)
+    top = omega_max if kbar is None else omega_max * np.nanmax(kbar)   # omega tau_eff = omega tau0 / (k_eff / k)
+    win = (omega > 0) & (omega < top)
     if win.sum() < min_points_per_curve:
         raise AnalysisError(f"collapse_exponents: only {int(win.sum())} frequencies in 0 < omega < {omega_max}")
     omega = omega[win]
     gp = ds["storage_modulus"].values[..., win]
     gpp = ds["loss_modulus"].values[..., win]
+    if k_eff is not None:
+        outside = omega[None, :] >= omega_max * kbar[:, None]   # (pressure, omega): beyond this pressure's window
+        gp, gpp = (np.where(outside[:, None, :], np.nan, g / k_eff[..., None]) for g in (gp, gpp))
     dist = distance_to_jamming(ds, distance)
     valid = _valid_packings(gp) & _valid_packings(gpp) & np.isfinite(dist)
     parts = [{"storage": gp, "loss": gpp}[c] for c in COMPONENTS[component]]
-    return ds, omega, parts, dist, valid
+    return ds, omega, parts, dist, valid, k_eff
 
 
-def _rescalable_family(omega, parts, dist, idx, floor):
+def _rescalable_family(omega, parts, dist, idx, floor, k_eff=None):
     """The rescalable family of the ensemble idx, the log10 of its mean distances (0 where not finite), the means."""
-    fam, mdist = _gstar_family(omega, parts, dist, idx, floor)
+    fam, mdist = _gstar_family(omega, parts, dist, idx, floor, k_eff)
     with np.errstate(invalid="ignore", divide="ignore"):
         ld = np.where(mdist > 0, np.log10(np.where(mdist > 0, mdist, 1.0)), np.nan)
     keep = np.isfinite(ld)
@@ -357,16 +379,25 @@ def rescale_gstar(gstar: xr.Dataset, mu: float, lambda_: float, *, beta=1.0) -> 
     """Ensemble-mean G', G'' rescaled by the ansatz of sec. III B (for Fig. 4b).
 
     Returns a Dataset over (pressure, omega) with ``x = omega / Delta z^lambda``,
-    ``storage_scaled = G' / Delta z^mu``, ``loss_scaled = G'' / Delta z^mu``.
+    ``storage_scaled = G' / Delta z^mu``, ``loss_scaled = G'' / Delta z^mu``;
+    in the units k_eff, tau_eff of a contact law other than the harmonic one
+    (:mod:`pipeline.analysis.units`), as :func:`collapse_exponents` fits them.
     """
     ds = select_beta(gstar, beta)
     dz = ds["delta_z"].mean("packing")
+    gp, gpp, omega = ds["storage_modulus"], ds["loss_modulus"], ds["omega"]
+    k, t = "k", "tau0"
+    if effective_stiffness(ds) is not None:
+        k_eff = ds[CONTACT_STIFFNESS]
+        gp, gpp = gp / k_eff, gpp / k_eff
+        omega = omega / k_eff.mean("packing")
+        k, t = "k_eff", "tau_eff"
     out = xr.Dataset({
-        "x": (ds["omega"] / dz**lambda_).assign_attrs(units="1", long_name="omega tau0 / Delta z^lambda"),
-        "storage_scaled": (ds["storage_modulus"].mean("packing") / dz**mu).assign_attrs(
-            units="1", long_name="(G'/k) / Delta z^mu"),
-        "loss_scaled": (ds["loss_modulus"].mean("packing") / dz**mu).assign_attrs(
-            units="1", long_name="(G''/k) / Delta z^mu"),
+        "x": (omega / dz**lambda_).assign_attrs(units="1", long_name=f"omega {t} / Delta z^lambda"),
+        "storage_scaled": (gp.mean("packing") / dz**mu).assign_attrs(
+            units="1", long_name=f"(G'/{k}) / Delta z^mu"),
+        "loss_scaled": (gpp.mean("packing") / dz**mu).assign_attrs(
+            units="1", long_name=f"(G''/{k}) / Delta z^mu"),
     })
     return out.assign_coords(delta_z=dz)
 
@@ -388,8 +419,11 @@ class QuasistaticScaling:
     variants: VariantTable | None = field(default=None, repr=False)
 
 
-def _per_pressure(ds, name, dist):
+def _per_pressure(ds, name, dist, scale=None):
+    """Ensemble means and standard errors per pressure of ``ds[name]`` (divided by ``scale`` per packing, if given)."""
     v = np.where(np.isfinite(dist), ds[name].transpose("pressure", "packing").values.astype(float), np.nan)
+    if scale is not None:
+        v = v / scale
     return _ensemble_means(v, resample_packings(np.isfinite(v), None))
 
 
@@ -403,14 +437,17 @@ def quasistatic_scaling(gstar: xr.Dataset, *, beta=1.0, distance="z-4", pressure
     ``pressures``), weighted least squares in log-log (:func:`~pipeline.analysis.stats.fit_power_law`).
     ``lambda = mu + (lambda - mu)`` with the two errors added in quadrature (an
     approximation: the fits share Delta z). Paper: mu = 1, lambda - mu = 1.
+    For a contact law other than the harmonic one G0 is G0 / k_eff
+    (:mod:`pipeline.analysis.units`; eta0 / (k_eff tau_eff) is eta0 / (k tau0)).
     """
     require_variables(gstar, ("G0", "eta0"), "quasistatic_scaling")
     ds = select_beta(gstar, beta)
     ds = ds.isel(pressure=np.flatnonzero(pressure_subset(ds["pressure"].values, pressures)))
     dist = distance_to_jamming(ds.transpose("pressure", "packing", ...), distance)
     table = {}
+    k_eff = effective_stiffness(ds.transpose("pressure", "packing", ...))
     for name in ("G0", "eta0"):
-        table[name], table[name + "_error"] = _per_pressure(ds, name, dist)
+        table[name], table[name + "_error"] = _per_pressure(ds, name, dist, k_eff if name == "G0" else None)
     mdz = np.array([np.nanmean(row) if np.isfinite(row).any() else np.nan for row in dist])
     g0 = fit_power_law(mdz, table["G0"], table["G0_error"], min_points=min_points)
     eta = fit_power_law(mdz, table["eta0"], table["eta0_error"], min_points=min_points)

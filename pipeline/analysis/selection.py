@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.analysis.units import effective_stiffness
 from pipeline.config import DELTA_Z_DEFINITIONS, PRESSURE_SUBSETS
 from pipeline.dimension import dimension
 from pipeline.errors import AnalysisError
@@ -108,7 +109,8 @@ def distance_to_jamming(ds, definition="z-4"):
     ``"z-4"`` is the stored ``delta_z``; ``"z-z_iso"`` adds ``z_c - z_iso = 2/N'`` (d = 2)
     with ``N'`` the ``n_particles`` coordinate (non-rattlers); ``"sqrt_p"`` is
     ``(p/k)^(1/2)`` of the ``pressure`` coordinate, wherever ``delta_z`` is
-    finite. ``dos.nc`` has only the ensemble mean ``delta_z`` over pressure
+    finite, and ``(p/k_eff)^(1/2)`` for a contact law other than the harmonic
+    one (:mod:`pipeline.analysis.units`). ``dos.nc`` has only the ensemble mean ``delta_z`` over pressure
     and gives a (pressure,) array (``"z-z_iso"`` needs an ``n_particles``
     coordinate there too).
 
@@ -128,8 +130,11 @@ def distance_to_jamming(ds, definition="z-4"):
     if definition == "z-4":
         return dz
     if definition == "sqrt_p":
-        p = np.asarray(ds["pressure"].values, float)
-        return np.where(np.isfinite(dz), np.sqrt(p).reshape((-1,) + (1,) * (dz.ndim - 1)), np.nan)
+        p = np.asarray(ds["pressure"].values, float).reshape((-1,) + (1,) * (dz.ndim - 1))
+        k_eff = effective_stiffness(ds)  # None for harmonic contacts: (p/k)^(1/2) itself
+        if k_eff is not None:  # (p / k_eff)^(1/2), the overlap scale of any contact law (analysis.units)
+            p = p / k_eff.reshape(k_eff.shape + (1,) * (dz.ndim - k_eff.ndim))
+        return np.where(np.isfinite(dz), np.sqrt(p), np.nan)
     if "n_particles" not in ds.coords and "n_particles" not in ds.variables:
         raise AnalysisError("Delta z = z - z_iso needs the n_particles coordinate (non-rattlers per packing)")
     n = np.asarray(ds["n_particles"].values, float)

@@ -1,0 +1,142 @@
+r"""The natural units of a contact law other than the harmonic one: k_eff and tau_eff (issue 26).
+
+For the contact potential ``V = (k / alpha) delta^alpha`` the stiffness of a
+contact is ``dF/d delta = (alpha - 1) k delta^(alpha - 2)``. At alpha = 2 (the
+paper's harmonic disks, eqn:V) it is k for every contact, and the paper's
+units, k and ``tau0 = b_par / k``, are the natural ones. At alpha != 2
+(Hertzian contacts: alpha = 5/2) the contacts stiffen with their overlap; near
+jamming, where delta -> 0, k is no longer a scale of the response, and the
+moduli and time scales pick up powers of the pressure that have nothing to do
+with the critical point. The natural units are then, per packing,
+
+* ``k_eff = < (alpha - 1) k delta^(alpha - 2) >``, the mean over the contacts
+  of the non-rattlers of the normal stiffness that K of eqn:KandB holds (the
+  ``contact_stiffness`` coordinate of the datasets, :data:`CONTACT_STIFFNESS`);
+* ``tau_eff = b_par / k_eff = tau0 k / k_eff``, the relaxation time of an
+  isolated contact of stiffness k_eff (the damping law of eqn:R stays linear).
+
+The analyses rescale with them (:func:`effective_stiffness` gives k_eff / k):
+
+* moduli: ``G / k -> G / k_eff`` (G', G'', G0, G_inf);
+* frequencies: ``omega tau0 -> omega tau_eff = omega tau0 (k / k_eff)``; in a
+  collapse of ensemble means this shifts each pressure's log omega by
+  ``-log10 <k_eff / k>`` (:func:`ensemble_stiffness`);
+* viscosities are unchanged: ``eta / (k_eff tau_eff) = eta / (k tau0)``, since
+  ``k_eff tau_eff = b_par = k tau0``;
+* times: ``tau* / tau0 -> tau* / tau_eff = (eta0 / G0) k_eff / (k tau0)``;
+* pressure: ``p / k -> p / k_eff``: the distance ``(p/k)^(1/2)`` becomes
+  ``(p / k_eff)^(1/2)``, which is proportional to the typical overlap in every
+  contact law (``p ~ k_eff delta``), as ``(p/k)^(1/2)`` is for harmonic disks.
+
+The scaling argument expects the exponents in Delta z to be the harmonic ones
+in these units; the report of a Hertzian study says whether they are.
+
+At alpha = 2, ``k_eff = k`` and ``tau_eff = tau0`` exactly: a harmonic dataset
+(no ``contact_exponent`` attribute, :func:`pipeline.datasets.contact_law_attributes`)
+is not rescaled at all, so every harmonic number stays bit for bit what it was.
+
+Examples
+--------
+>>> import numpy as np, xarray as xr
+>>> ds = xr.Dataset(coords={"pressure": [1e-3, 1e-4], "packing": [0, 1],
+...                         "contact_stiffness": (("pressure", "packing"), [[0.3, 0.5], [0.1, 0.1]])},
+...                 attrs={"contact_exponent": 2.5})
+>>> effective_stiffness(ds).tolist()
+[[0.3, 0.5], [0.1, 0.1]]
+>>> ensemble_stiffness(ds).tolist()
+[0.4, 0.1]
+>>> effective_stiffness(xr.Dataset()) is None   # harmonic: nothing to rescale
+True
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.errors import AnalysisError
+
+__all__ = ["CONTACT_STIFFNESS", "contact_exponent_of_dataset", "effective_stiffness", "ensemble_stiffness",
+           "mean_contact_stiffness"]
+
+#: Name of the per-packing coordinate that holds k_eff / k (only in datasets of alpha != 2).
+CONTACT_STIFFNESS = "contact_stiffness"
+#: The harmonic contact exponent (:data:`pipeline.packing.CONTACT_EXPONENT`), whose datasets are not rescaled.
+_HARMONIC = 2.0
+
+
+def mean_contact_stiffness(overlap, contact_exponent: float) -> float:
+    """k_eff / k = < (alpha - 1) delta^(alpha - 2) > over the contacts ``overlap`` (delta > 0); 1 at alpha = 2.
+
+    Examples
+    --------
+    >>> round(mean_contact_stiffness(np.array([1e-2, 4e-2]), 2.5), 12)   # 1.5 <delta^(1/2)> = 1.5 (0.1 + 0.2) / 2
+    0.225
+    >>> mean_contact_stiffness(np.array([1e-2, 4e-2]), 2.0)
+    1.0
+    """
+    overlap = np.asarray(overlap, float)
+    if contact_exponent == _HARMONIC:
+        return 1.0
+    if overlap.size == 0:
+        return float("nan")
+    return float((contact_exponent - 1.0) * np.mean(overlap ** (contact_exponent - 2.0)))
+
+
+def contact_exponent_of_dataset(ds) -> float:
+    """The contact exponent alpha of a dataset: its ``contact_exponent`` attribute, 2 (harmonic) without one.
+
+    Raises
+    ------
+    AnalysisError
+        The attribute holds several values (a merge of studies of different
+        contact laws), which no analysis can put in one set of units.
+    """
+    value = ds.attrs.get("contact_exponent", _HARMONIC)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise AnalysisError(f"the dataset mixes contact laws (contact_exponent = {value!r}): "
+                            "analyse each law on its own") from None
+
+
+def effective_stiffness(ds):
+    """k_eff / k per packing, a float array shaped like the ``contact_stiffness`` coordinate; None if harmonic.
+
+    None means: nothing to rescale (alpha = 2, k_eff = k exactly), and the
+    callers leave their arrays untouched.
+
+    Raises
+    ------
+    AnalysisError
+        alpha != 2 but the dataset has no ``contact_stiffness`` coordinate
+        (a dataset written before k_eff was stored: run the study again), or
+        it holds a value that is not finite and positive where the packing
+        has results.
+    """
+    alpha = contact_exponent_of_dataset(ds)
+    if alpha == _HARMONIC:
+        return None
+    if CONTACT_STIFFNESS not in ds.coords and CONTACT_STIFFNESS not in ds.variables:
+        raise AnalysisError(f"a dataset of contact exponent alpha = {alpha:g} needs the per-packing "
+                            f"{CONTACT_STIFFNESS} coordinate (k_eff) to be analysed in its natural units; "
+                            "it has none (made before k_eff was stored: run the study again)")
+    k_eff = np.asarray(ds[CONTACT_STIFFNESS].values, float)
+    bad = np.isfinite(k_eff) & ~(k_eff > 0)
+    if bad.any():
+        raise AnalysisError(f"{CONTACT_STIFFNESS} must be positive, got {k_eff[bad].ravel()[0]!r}")
+    return k_eff
+
+
+def ensemble_stiffness(ds):
+    """The ensemble mean k_eff / k per pressure (NaN-aware over packings; axis 1), None if harmonic.
+
+    The collapse of ensemble-mean curves shifts each pressure's ``log10 omega``
+    by ``-log10`` of it (module docstring).
+    """
+    k_eff = effective_stiffness(ds)
+    if k_eff is None:
+        return None
+    out = np.full(k_eff.shape[0], np.nan)
+    rows = np.isfinite(k_eff).any(axis=1)
+    out[rows] = np.nanmean(k_eff[rows], axis=1)
+    return out

@@ -1,0 +1,95 @@
+"""The natural units k_eff, tau_eff of a contact law other than the harmonic one (pipeline.analysis.units).
+
+A synthetic dataset obeys the harmonic scaling ansatz in the units k_eff and
+tau_eff = tau0 k / k_eff, with k_eff / k = 5 Delta z (it varies tenfold over the
+pressures): the analyses must recover the ansatz's exponents from it, and the
+same data read as harmonic (no contact_exponent attribute) must not.
+"""
+
+import numpy as np
+import pytest
+
+from pipeline.analysis.critical import local_exponents
+from pipeline.analysis.gstar import collapse_exponents, quasistatic_scaling, rescale_gstar
+from pipeline.analysis.selection import distance_to_jamming
+from pipeline.analysis.units import effective_stiffness, ensemble_stiffness, mean_contact_stiffness
+from pipeline.errors import AnalysisError
+from tests.synthetic import LAM, MU, make_gstar
+
+
+def _k_eff(dz):
+    return 5.0 * dz
+
+
+def _as_harmonic(ds):
+    out = ds.drop_vars("contact_stiffness")
+    out.attrs = {}
+    return out
+
+
+def test_collapse_in_effective_units_recovers_the_ansatz_and_harmonic_units_do_not():
+    gstar = make_gstar(np.random.default_rng(2), k_eff=_k_eff)
+    res = collapse_exponents(gstar, n_bootstrap=4, seed=3)
+    for est, true in ((res.mu, MU), (res.lambda_, LAM)):
+        assert abs(est.value - true) < 0.05 and abs(est.value - true) < 4 * est.error + 0.01
+    assert res.quality < 5
+    # read as harmonic, G ~ Dz^(mu + 1) and omega ~ Dz^(lambda + 1): a different (or no) collapse
+    try:
+        wrong = collapse_exponents(_as_harmonic(gstar), n_bootstrap=0, mu_grid=np.linspace(0.2, 3.0, 15),
+                                   lambda_grid=np.linspace(0.6, 4.4, 20))
+        assert abs(wrong.mu.value - MU) > 0.5
+    except AnalysisError:  # CollapseError is one: no collapse at all in the wrong units
+        pass
+    scaled = rescale_gstar(gstar, MU, LAM)
+    assert "k_eff" in scaled["storage_scaled"].attrs["long_name"]
+    # the rescaled curves of the smallest and largest Delta z coincide where both are defined (one master curve)
+    x = np.log10(scaled["x"].transpose("pressure", "omega").values)
+    y = np.log10(scaled["storage_scaled"].transpose("pressure", "omega").values)
+    lo, hi = x[-1], x[1]
+    xs = np.linspace(max(lo.min(), hi.min()), min(lo.max(), hi.max()), 5)
+    assert np.allclose(np.interp(xs, lo, y[-1]), np.interp(xs, hi, y[1]), atol=0.1)
+
+
+def test_quasistatic_and_local_exponents_in_effective_units():
+    gstar = make_gstar(np.random.default_rng(7), k_eff=_k_eff)
+    res = quasistatic_scaling(gstar)
+    assert abs(res.mu.value - MU) < 0.05 and abs(res.lambda_.value - LAM) < 0.07
+    assert abs(quasistatic_scaling(_as_harmonic(gstar)).mu.value - (MU + 1)) < 0.05  # G0 ~ k_eff Dz^mu
+    local = local_exponents(gstar, n_particles=1024, variants_delta_z=(), n_bootstrap=0).values
+    # tau* / tau_eff ~ Dz^-lambda and G0 / k_eff ~ Dz^mu, with Delta z ~ p^(1/2) in this dataset
+    assert np.nanmedian(local["G0"]) == pytest.approx(MU / 2, abs=0.05)
+    assert np.nanmedian(local["tau_star"]) == pytest.approx(-LAM / 2, abs=0.05)
+
+
+def test_sqrt_p_is_the_overlap_scale_p_over_k_eff():
+    gstar = make_gstar(np.random.default_rng(1), k_eff=_k_eff)
+    dist = distance_to_jamming(gstar.isel(beta=0), "sqrt_p")
+    k = gstar["contact_stiffness"].values
+    p = gstar["pressure"].values[:, None]
+    expected = np.where(np.isfinite(gstar["delta_z"].values), np.sqrt(p / k), np.nan)
+    np.testing.assert_allclose(dist, expected, rtol=1e-15)
+    harmonic = distance_to_jamming(_as_harmonic(gstar).isel(beta=0), "sqrt_p")
+    assert np.array_equal(harmonic, np.where(np.isfinite(expected), np.sqrt(p) + 0 * k, np.nan), equal_nan=True)
+
+
+def test_harmonic_datasets_are_not_rescaled_and_missing_k_eff_is_refused():
+    gstar = make_gstar(np.random.default_rng(3))
+    assert effective_stiffness(gstar) is None and ensemble_stiffness(gstar) is None
+    hertz = make_gstar(np.random.default_rng(3), k_eff=_k_eff)
+    np.testing.assert_allclose(ensemble_stiffness(hertz), np.nanmean(hertz["contact_stiffness"].values, axis=1))
+    with pytest.raises(AnalysisError, match="needs the per-packing contact_stiffness"):
+        collapse_exponents(hertz.drop_vars("contact_stiffness"), n_bootstrap=0)
+    mixed = hertz.assign_attrs(contact_exponent="2,2.5")
+    with pytest.raises(AnalysisError, match="mixes contact laws"):
+        quasistatic_scaling(mixed)
+    bad = hertz.assign_coords(contact_stiffness=-hertz["contact_stiffness"])
+    with pytest.raises(AnalysisError, match="must be positive"):
+        quasistatic_scaling(bad)
+
+
+def test_mean_contact_stiffness_is_the_mean_normal_stiffness():
+    delta = np.array([1e-4, 4e-4, 9e-4])
+    # (alpha - 1) k delta^(alpha - 2): 1.5 delta^(1/2) for Hertz, k itself for harmonic contacts
+    assert mean_contact_stiffness(delta, 2.5) == pytest.approx(1.5 * np.mean([1e-2, 2e-2, 3e-2]), rel=1e-14)
+    assert mean_contact_stiffness(delta, 2.0) == 1.0
+    assert np.isnan(mean_contact_stiffness(np.array([]), 2.5))
