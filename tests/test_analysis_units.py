@@ -93,3 +93,14 @@ def test_mean_contact_stiffness_is_the_mean_normal_stiffness():
     assert mean_contact_stiffness(delta, 2.5) == pytest.approx(1.5 * np.mean([1e-2, 2e-2, 3e-2]), rel=1e-14)
     assert mean_contact_stiffness(delta, 2.0) == 1.0
     assert np.isnan(mean_contact_stiffness(np.array([]), 2.5))
+
+
+def test_z_iso_distance_asks_the_dataset_dimension():
+    gstar = make_gstar(np.random.default_rng(4))
+    dz = gstar["delta_z"].values
+    n = gstar["n_particles"].values
+    np.testing.assert_allclose(distance_to_jamming(gstar, "z-z_iso"), dz + 2 / n, rtol=1e-14)
+    spheres = gstar.assign_attrs(dim=3)   # z_c - z_iso = 2 (d - 1) / N' = 4 / N'
+    np.testing.assert_allclose(distance_to_jamming(spheres, "z-z_iso"), dz + 4 / n, rtol=1e-14)
+    with pytest.raises(AnalysisError, match="dim attribute"):
+        distance_to_jamming(gstar.assign_attrs(dim=4), "z-z_iso")

@@ -20,12 +20,12 @@ import numpy as np
 
 from pipeline.analysis.units import effective_stiffness
 from pipeline.config import DELTA_Z_DEFINITIONS, PRESSURE_SUBSETS
-from pipeline.dimension import dimension
-from pipeline.errors import AnalysisError
+from pipeline.dimension import DIM, dimension
+from pipeline.errors import AnalysisError, InputError
 
 __all__ = [
-    "DISTANCES", "PRESSURE_SUBSETS", "distance_to_jamming", "has_beta", "packing_delta_z", "pressure_subset",
-    "require_variables", "select_beta",
+    "DISTANCES", "PRESSURE_SUBSETS", "dimension_of_dataset", "distance_to_jamming", "has_beta", "packing_delta_z",
+    "pressure_subset", "require_variables", "select_beta",
 ]
 
 #: How the distance to jamming of a packing is measured: the excess coordination
@@ -106,8 +106,9 @@ def packing_delta_z(ds):
 def distance_to_jamming(ds, definition="z-4"):
     """Per-packing distance to jamming, float array (pressure, packing), as :data:`DISTANCES` defines it.
 
-    ``"z-4"`` is the stored ``delta_z``; ``"z-z_iso"`` adds ``z_c - z_iso = 2/N'`` (d = 2)
-    with ``N'`` the ``n_particles`` coordinate (non-rattlers); ``"sqrt_p"`` is
+    ``"z-4"`` is the stored ``delta_z``; ``"z-z_iso"`` adds ``z_c - z_iso = 2 (d - 1)/N'``
+    (2/N' for disks; d from :func:`dimension_of_dataset`) with ``N'`` the
+    ``n_particles`` coordinate (non-rattlers); ``"sqrt_p"`` is
     ``(p/k)^(1/2)`` of the ``pressure`` coordinate, wherever ``delta_z`` is
     finite, and ``(p/k_eff)^(1/2)`` for a contact law other than the harmonic
     one (:mod:`pipeline.analysis.units`). ``dos.nc`` has only the ensemble mean ``delta_z`` over pressure
@@ -138,8 +139,29 @@ def distance_to_jamming(ds, definition="z-4"):
     if "n_particles" not in ds.coords and "n_particles" not in ds.variables:
         raise AnalysisError("Delta z = z - z_iso needs the n_particles coordinate (non-rattlers per packing)")
     n = np.asarray(ds["n_particles"].values, float)
-    dim = dimension()  # the datasets are of disks (issue 26 records d in them)
+    dim = dimension_of_dataset(ds)
     return dz + (dim.z_c - np.vectorize(dim.z_isostatic, otypes=[float])(n))
+
+
+def dimension_of_dataset(ds):
+    """The :class:`~pipeline.dimension.Dimension` of a dataset: its ``dim`` attribute, d = 2 (disks) without one.
+
+    Raises
+    ------
+    AnalysisError
+        The attribute is not a dimension the model describes.
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> dimension_of_dataset(xr.Dataset()).d, dimension_of_dataset(xr.Dataset(attrs={"dim": 3})).z_c
+    (2, 6)
+    """
+    value = ds.attrs.get("dim", DIM)
+    try:
+        return dimension(int(value))
+    except (InputError, TypeError, ValueError):
+        raise AnalysisError(f"the dataset's dim attribute is not a dimension 2 or 3: {value!r}") from None
 
 
 def pressure_subset(pressures, name="all"):
