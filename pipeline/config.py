@@ -38,7 +38,7 @@ Schema (every key optional unless marked required)::
 
     [modes]
     enabled = true
-    method = "dense"               # dense | lobpcg | shift-invert
+    method = "dense"               # dense | lobpcg | shift-invert | block-krylov
     count = 0                      # 0 = all modes (dense); else the k slowest
     dense_limit = 8192             # largest N with dense modes tasks (pipeline.modes.dense_size_limit());
                                    #   above it D(s) comes from dos tasks

@@ -27,7 +27,7 @@ All are called as ``method(system, edges, *, seed=0, **options) -> DOSCounts``.
     one factorisation of B in all (:func:`~pipeline.dos_methods.slq_counts`); bins the quadrature
     cannot resolve are NaN.
 ``auto``
-    ``dense`` for fewer than :data:`AUTO_DENSE_BELOW` particles, ``slicing``
+    ``dense`` for fewer than :data:`pipeline.dos_methods.AUTO_DENSE_BELOW` particles, ``slicing``
     from there on (the crossover measured by ``benchmarks/dos_benchmark.py``).
     Never ``slq``: ``auto`` is exact.
 
@@ -167,6 +167,8 @@ import xarray as xr
 
 from pipeline.datasets import cf_attributes, contact_law_attributes, system_without_rattlers
 from pipeline.dos_methods import (
+    AUTO,
+    AUTO_DENSE_BELOW,
     EDGE_SHIFTS,
     METHODS,
     SLQ_PROBES,
@@ -202,21 +204,20 @@ __all__ = [
     "dos_dataset",
 ]
 
-#: ``auto`` uses ``dense`` below this many particles N' (after rattler removal) and ``slicing``
-#: from there on: dense is the faster at N = 512, slicing from N = 1024 on (60 bins, p = 1e-4, beta = 1,
-#: one thread: the ``dense`` and ``slicing`` cases of ``results/benchmarks/dos.json``, section
-#: ``crossover`` of ``benchmarks/dos_benchmark.py``).
-AUTO_DENSE_BELOW = 768
 
 def resolve_method(method: str, n_particles: int) -> str:
-    """The counting method ``auto`` stands for at ``n_particles`` (:data:`AUTO_DENSE_BELOW`); others as given.
+    """The counting method ``auto`` stands for at ``n_particles``; others as given.
+
+    ``auto`` is the rule of the table, :data:`pipeline.dos_methods.AUTO`
+    (:func:`~pipeline.dos_methods.choose_counter`), with this module's ``AUTO_DENSE_BELOW``
+    (:data:`pipeline.dos_methods.AUTO_DENSE_BELOW` unless set here).
 
     >>> resolve_method("auto", 256), resolve_method("auto", 4096), resolve_method("slq", 256)
     ('dense', 'slicing', 'slq')
     """
     if method != "auto":
         return method
-    return "dense" if n_particles < AUTO_DENSE_BELOW else "slicing"
+    return AUTO.choose(n_particles, AUTO_DENSE_BELOW)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -303,7 +304,7 @@ def _warn_outside(n_below, n_above, n_modes, edges, stacklevel=3):
 # the interface
 
 
-#: Name -> counting method spec (``auto`` resolves to one of them by :data:`AUTO_DENSE_BELOW`); checked against
+#: Name -> counting method spec (``auto`` resolves to one of them, :func:`resolve_method`); checked against
 #: :data:`pipeline.names.DOS_COUNTERS` where it is defined (:data:`pipeline.dos_methods.METHODS`).
 DOS_METHODS = METHODS
 
@@ -319,7 +320,8 @@ def dos_counts(system: LinearSystem, edges, *, method: str = "auto", seed: int =
     edges : (M + 1,) array
         Bin edges, ascending, > 0 (:func:`dos_edges` for the log-spaced bins of ``dos.nc``).
     method : {"auto", "dense", "slicing", "slq"}
-        ``auto``: ``dense`` below :data:`AUTO_DENSE_BELOW` particles, else ``slicing`` (never ``slq``).
+        ``auto``: ``dense`` below :data:`pipeline.dos_methods.AUTO_DENSE_BELOW` particles, else ``slicing``
+        (never ``slq``; :func:`resolve_method`).
     seed : int
         Seed of the method's random vectors.
     options : dict, optional

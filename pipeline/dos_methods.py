@@ -7,8 +7,9 @@ Every method is called as::
 with ``system`` a :class:`pipeline.matrices.LinearSystem` and ``edges`` the
 ascending bin edges (> 0); the counts are of the eigenrates of the condensed
 pencil ``K_kk v = s S v`` (eqn:geneigprob) per bin, ``e_i <= s < e_{i+1}``,
-the last bin closed.  :data:`METHODS` maps the names to the functions;
-:func:`pipeline.dos.dos_counts` dispatches (``auto``) and warns about the
+the last bin closed.  :data:`METHODS` maps the names to their specs (the
+function, its options, its memory estimate), :data:`AUTO` is ``auto``'s choice
+(:func:`choose_counter`); :func:`pipeline.dos.dos_counts` dispatches and warns about the
 rates outside the range.  The methods, their certification and where they
 fail are described in the module docstring of :mod:`pipeline.dos`.
 
@@ -41,14 +42,19 @@ from pipeline.matrices import (
     check_system,
     relative_displacement_operators,
 )
+from pipeline.memory_model import DOS_BIN_BYTES, SLQ_BIN_BYTES
 from pipeline.modes import check_dense_size
-from pipeline.registry import MethodSpec, check_registry
+from pipeline.modes_methods import METHODS as EIGENSOLVERS
+from pipeline.registry import AutoRule, MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
     "DOSCounts",
     "METHODS",
+    "AUTO",
+    "AUTO_DENSE_BELOW",
+    "choose_counter",
     "EDGE_SHIFTS",
     "PIVOT_RTOL",
     "CERTIFY_FACTOR",
@@ -86,6 +92,11 @@ SLQ_MIN_NODES = 1.0
 SLQ_CHANGE_SIGMAS = 2.0
 #: Bytes :func:`slq_counts` may use for the Lanczos bases of a batch of probes.
 SLQ_MEMORY = 256e6
+#: ``auto`` (:func:`choose_counter`) uses ``dense`` below this many particles N' (after rattler removal) and
+#: ``slicing`` from there on: dense is the faster at N = 512, slicing from N = 1024 on (60 bins, p = 1e-4,
+#: beta = 1, one thread: the ``dense`` and ``slicing`` cases of ``results/benchmarks/dos.json``, section
+#: ``crossover`` of ``benchmarks/dos_benchmark.py``).
+AUTO_DENSE_BELOW = 768
 
 
 @dataclasses.dataclass(frozen=True)
@@ -694,11 +705,47 @@ def slq_counts(system: LinearSystem, edges, *, seed: int = 0, n_probe: int = SLQ
     return DOSCounts(edges, count, error, "slq", int(n), info)
 
 
-#: Name -> counting method spec (:class:`pipeline.registry.MethodSpec`; :data:`pipeline.dos.DOS_METHODS`;
-#: ``auto``: :func:`pipeline.dos.resolve_method`): the options each takes through :func:`pipeline.dos.dos_counts`.
+# ---------------------------------------------------------------------------------------------
+# the memory estimates (pipeline.resources) and auto's choice, read from the table below
+
+
+def _dense_counts_memory(n_particles: int, n_bins: int, n_probe: int) -> int:
+    """The dense eigendecomposition (the estimate of the eigensolver ``dense``) and the bins."""
+    return int(EIGENSOLVERS["dense"].memory(n_particles, None) + DOS_BIN_BYTES * int(n_bins))
+
+
+def _slicing_memory(n_particles: int, n_bins: int, n_probe: int) -> int:
+    """One real sparse factorisation at a time (the estimate of ``shift-invert`` for one mode) and the bins."""
+    return int(EIGENSOLVERS["shift-invert"].memory(n_particles, 1) + DOS_BIN_BYTES * int(n_bins))
+
+
+def _slq_memory(n_particles: int, n_bins: int, n_probe: int) -> int:
+    """As slicing's (one factorisation, the Lanczos vectors), and per bin the estimates of every probe."""
+    per_bin = DOS_BIN_BYTES + SLQ_BIN_BYTES * int(n_probe)
+    return int(EIGENSOLVERS["shift-invert"].memory(n_particles, 1) + per_bin * int(n_bins))
+
+
+def choose_counter(n_particles: int, dense_below: int = AUTO_DENSE_BELOW) -> str:
+    """The counting method ``auto`` stands for at ``n_particles``: ``dense`` below ``dense_below``, else ``slicing``.
+
+    Never ``slq``: ``auto`` is exact. :func:`pipeline.dos.resolve_method` passes the
+    ``AUTO_DENSE_BELOW`` of :mod:`pipeline.dos` (this module's value, re-exported there, where a
+    benchmark or a test may set it).
+
+    >>> choose_counter(256), choose_counter(4096), choose_counter(256, dense_below=0)
+    ('dense', 'slicing', 'slicing')
+    """
+    return "dense" if n_particles < dense_below else "slicing"
+
+
+#: Name -> counting method spec (:class:`pipeline.registry.MethodSpec`; :data:`pipeline.dos.DOS_METHODS`): the
+#: options each takes through :func:`pipeline.dos.dos_counts` and its memory estimate
+#: (:func:`pipeline.resources.dos_memory`).
 METHODS = {
-    "dense": MethodSpec("dense", dense_counts, options=("driver",), dense=True),
-    "slicing": MethodSpec("slicing", slicing_counts, options=("backend", "shifts")),
-    "slq": MethodSpec("slq", slq_counts, options=("n_probe", "lanczos_steps", "memory")),
+    "dense": MethodSpec("dense", dense_counts, options=("driver",), dense=True, memory=_dense_counts_memory),
+    "slicing": MethodSpec("slicing", slicing_counts, options=("backend", "shifts"), memory=_slicing_memory),
+    "slq": MethodSpec("slq", slq_counts, options=("n_probe", "lanczos_steps", "memory"), memory=_slq_memory),
 }
-check_registry(METHODS, names.DOS_COUNTERS, "pipeline.dos_methods.METHODS")
+#: ``auto``: :func:`choose_counter` (:func:`pipeline.dos.resolve_method`), which takes ``dense`` or ``slicing``.
+AUTO = AutoRule(choose_counter, candidates=("dense", "slicing"))
+check_registry(METHODS, names.DOS_COUNTERS, "pipeline.dos_methods.METHODS", auto=AUTO)

@@ -124,6 +124,7 @@ from pipeline.matrices import (
     check_system,
     relative_displacement_operators,
 )
+from pipeline.modes_methods import AUTO as DEFAULT_EIGENSOLVER
 from pipeline.modes_methods import METHODS as EIGENSOLVERS
 
 logger = logging.getLogger(__name__)
@@ -296,7 +297,8 @@ def relaxational_modes(
     k : int, optional
         Number of slowest modes; None = all ``2N' - 1`` (dense).
     method : {"dense", "lobpcg", "shift-invert", "block-krylov"}, optional
-        Default: ``dense`` if ``k`` is None, else ``block-krylov`` (the fastest
+        Default (:func:`pipeline.modes_methods.default_eigensolver`, the table's rule
+        :data:`pipeline.modes_methods.AUTO`): ``dense`` if ``k`` is None, else ``block-krylov`` (the fastest
         in the benchmark at every size and backend measured, k = 200:
         ``results/benchmarks/modes_eig.json`` and ``scale.json``; ``shift-invert``
         is much faster than ``lobpcg``, ``modes.json``: scipy's LOBPCG stalls
@@ -341,7 +343,7 @@ def relaxational_modes(
     n_total = system.n_condensed
     k = _check_k(k, n_total)
     if method is None:
-        method = "dense" if k is None else "block-krylov"
+        method = DEFAULT_EIGENSOLVER.choose(k)
     if method not in EIGENSOLVERS:
         raise InputError(f"unknown eigensolver {method!r}; choose one of {', '.join(EIGENSOLVERS)}")
     spec = EIGENSOLVERS[method]

@@ -11,7 +11,9 @@ the condensed layout (displacements of particles 1..N'-1, gamma), rates
 ascending; :func:`pipeline.modes.relaxational_modes` validates the
 arguments, normalises the vectors, checks every pair on the bordered sparse
 matrices and computes the per-mode quantities.  :data:`METHODS` maps the
-method names to the functions.  The methods are described in the module
+method names to their specs (the function, its default tolerance, options and
+memory estimate); :data:`AUTO` is the method taken when none is named
+(:func:`default_eigensolver`).  The methods are described in the module
 docstring of :mod:`pipeline.modes`.
 
 ``dense``
@@ -43,12 +45,13 @@ from pipeline import names
 from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.linalg import BorderedSolve, backend_names, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, condensed_damping_operator
-from pipeline.registry import MethodSpec, check_registry
+from pipeline.memory_model import DENSE_COPIES, dense_bytes, matrix_bytes, sparse_factor_bytes, unknowns
+from pipeline.registry import AutoRule, MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["EigenResult", "METHODS", "dense", "shift_invert", "lobpcg", "block_krylov", "ReorthState", "reorth_step",
-           "next_check"]
+__all__ = ["EigenResult", "METHODS", "AUTO", "default_eigensolver", "dense", "shift_invert", "lobpcg", "block_krylov",
+           "ReorthState", "reorth_step", "next_check"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1003,13 +1006,71 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     return EigenResult("block-krylov", s_out[order], x[:, order], counts.applications, info)
 
 
+# ---------------------------------------------------------------------------------------------
+# the memory estimates (pipeline.resources) and the default method, read from the table below
+
+
+def _dense_memory(n_particles: int, k: int | None = None) -> int:
+    """The dense eigendecomposition: :data:`pipeline.memory_model.DENSE_COPIES` copies of ``n_c x n_c``."""
+    return int(matrix_bytes(n_particles) + dense_bytes(n_particles, DENSE_COPIES))
+
+
+def _iterative_memory(n_particles: int, k: int, factor: float, block: float) -> int:
+    """The matrices, a factorisation (or AMG hierarchy), the vector block and the k x k projected problems."""
+    return int(matrix_bytes(n_particles) + factor + block + 8.0 * k * k * 4)
+
+
+def _arpack_block(n_particles: int, k: int) -> float:
+    """The ARPACK / LOBPCG block: 3 max(2k + 1, 20) vectors of length n_c."""
+    return 8.0 * 2 * int(n_particles) * 3 * max(2 * k + 1, 20)
+
+
+def _lobpcg_memory(n_particles: int, k: int | None) -> int:
+    """The LOBPCG block and the AMG hierarchy of the preconditioner (~10 matrices)."""
+    k = int(k or 1)
+    return _iterative_memory(n_particles, k, 10 * matrix_bytes(n_particles), _arpack_block(n_particles, k))
+
+
+def _shift_invert_memory(n_particles: int, k: int | None) -> int:
+    """One real sparse LU of the stiffness and the ARPACK basis."""
+    k = int(k or 1)
+    return _iterative_memory(n_particles, k, sparse_factor_bytes(unknowns(n_particles), False),
+                             _arpack_block(n_particles, k))
+
+
+def _block_krylov_memory(n_particles: int, k: int | None) -> int:
+    """One real sparse LU, V and S V of up to max(6k, k + 160) columns, and the projected matrix."""
+    k = int(k or 1)
+    cols = min(2 * int(n_particles), max(6 * k, k + 160))
+    block = 8.0 * 2 * 2 * int(n_particles) * cols + 8.0 * cols * cols
+    return _iterative_memory(n_particles, k, sparse_factor_bytes(unknowns(n_particles), False), block)
+
+
+def default_eigensolver(k: int | None) -> str:
+    """The eigensolver :func:`pipeline.modes.relaxational_modes` takes when none is named.
+
+    ``dense`` for all modes (``k`` None), ``block-krylov`` for the ``k`` slowest (the fastest in the
+    benchmarks: the module docstring of :mod:`pipeline.modes`).
+
+    >>> default_eigensolver(None), default_eigensolver(200)
+    ('dense', 'block-krylov')
+    """
+    return "dense" if k is None else "block-krylov"
+
+
 #: Name -> eigensolver spec (:class:`pipeline.registry.MethodSpec`), in the order of the error messages: the
 #: default relative eigen-residual, the options each takes through :func:`pipeline.modes.relaxational_modes`,
-#: whether it may return every mode (``k`` None) and how many it must leave (ARPACK: k < 2N' - 2).
+#: whether it may return every mode (``k`` None), how many it must leave (ARPACK: k < 2N' - 2) and its memory
+#: estimate (:func:`pipeline.resources.modes_memory`).
 METHODS = {
-    "dense": MethodSpec("dense", dense, options=("driver",), tol=1e-8, dense=True, all_modes=True),
-    "lobpcg": MethodSpec("lobpcg", lobpcg, options=("shift", "guard", "rounds"), tol=1e-8),
-    "shift-invert": MethodSpec("shift-invert", shift_invert, options=("ncv",), tol=1e-8, spare_modes=2),
-    "block-krylov": MethodSpec("block-krylov", block_krylov, options=("block", "sketch", "reorth", "skip"), tol=1e-8),
+    "dense": MethodSpec("dense", dense, options=("driver",), tol=1e-8, dense=True, all_modes=True,
+                        memory=_dense_memory),
+    "lobpcg": MethodSpec("lobpcg", lobpcg, options=("shift", "guard", "rounds"), tol=1e-8, memory=_lobpcg_memory),
+    "shift-invert": MethodSpec("shift-invert", shift_invert, options=("ncv",), tol=1e-8, spare_modes=2,
+                               memory=_shift_invert_memory),
+    "block-krylov": MethodSpec("block-krylov", block_krylov, options=("block", "sketch", "reorth", "skip"), tol=1e-8,
+                               memory=_block_krylov_memory),
 }
-check_registry(METHODS, names.MODES_METHODS, "pipeline.modes_methods.METHODS")
+#: ``method=None``: :func:`default_eigensolver`.
+AUTO = AutoRule(default_eigensolver, candidates=("dense", "block-krylov"))
+check_registry(METHODS, names.MODES_METHODS, "pipeline.modes_methods.METHODS", auto=AUTO)

@@ -6,8 +6,13 @@ eigensolvers of :mod:`pipeline.modes_methods`, the D(s) counters of
 from the method's name (the one of :mod:`pipeline.names`) to a frozen
 :class:`MethodSpec`.  Dispatch (:func:`pipeline.response.complex_shear_modulus`,
 :func:`pipeline.modes.relaxational_modes`, :func:`pipeline.dos.dos_counts`)
-reads nothing about a method but its spec, so adding a method is adding its
-function and one spec entry.
+reads nothing about a method but its spec, and so does the memory estimate
+(:func:`pipeline.resources.response_memory`, :func:`~pipeline.resources.modes_memory`,
+:func:`~pipeline.resources.dos_memory`, from each spec's ``memory``), so adding a
+method is adding its function and one spec entry. Each family also keeps one
+:class:`AutoRule`, ``AUTO``: the method it takes when the caller names none
+(``auto``; the eigensolvers' ``method=None``) and the methods that rule may
+return, which bound the memory of ``auto`` before the choice can be made.
 
 Method options are passed the same way in the three families: one
 ``options`` mapping (as :func:`scipy.optimize.minimize` takes them), checked
@@ -24,7 +29,7 @@ from collections.abc import Callable, Mapping
 
 from pipeline.errors import InputError
 
-__all__ = ["MethodSpec", "WHEN_UNCONVERGED", "check_registry"]
+__all__ = ["MethodSpec", "AutoRule", "WHEN_UNCONVERGED", "check_registry", "spec_of"]
 
 #: What a spec may say of its unconverged results: ``raise`` (an error whatever the caller's policy), or the
 #: name of the method of the same registry that solves them again (G*: ``direct``, the reference).
@@ -54,6 +59,12 @@ class MethodSpec:
         (Eigensolvers) can return every mode, so ``k`` may be None.
     spare_modes : int
         (Eigensolvers) ``k`` may be at most ``n_modes - spare_modes`` (ARPACK needs k < n - 1).
+    memory : callable
+        The estimate of the extra bytes the method allocates, from the shapes alone, in the family's
+        signature: G* ``memory(n_particles, n_omega)``, eigensolvers ``memory(n_particles, k)`` (``k``
+        None: all modes), D(s) ``memory(n_particles, n_bins, n_probe)``; an int (built from the pieces of
+        :mod:`pipeline.memory_model`, read by :mod:`pipeline.resources`). Required: a spec without one is
+        incomplete (:meth:`problems`).
     """
 
     name: str
@@ -64,6 +75,7 @@ class MethodSpec:
     dense: bool = False
     all_modes: bool = False
     spare_modes: int = 0
+    memory: Callable | None = None
 
     def accept(self, options: Mapping | None) -> dict:
         """``options`` as a dict, checked against the spec's ``options`` (InputError naming the unknown one)."""
@@ -99,14 +111,67 @@ class MethodSpec:
             out.append(f"{self.name}: falls back to {self.when_unconverged!r}, which is not registered")
         if not (isinstance(self.spare_modes, int) and self.spare_modes >= 0):
             out.append(f"{self.name}: spare_modes {self.spare_modes!r} must be an integer >= 0")
+        if not callable(self.memory):
+            out.append(f"{self.name}: no memory estimate (memory {self.memory!r} is not callable)")
         return out
 
 
-def check_registry(registry: Mapping, names: tuple[str, ...], where: str) -> None:
-    """Raise ImportError unless ``registry`` holds complete specs under exactly ``names`` (in that order)."""
+@dataclasses.dataclass(frozen=True)
+class AutoRule:
+    """The method a family takes when the caller names none, and the methods it may take.
+
+    Attributes
+    ----------
+    choose : callable
+        Returns a registered name from the family's arguments: G* ``choose(system, omega)``,
+        eigensolvers ``choose(k)``, D(s) ``choose(n_particles, dense_below)``.
+    candidates : tuple of str
+        Every name ``choose`` may return. A memory estimate of ``auto`` made where ``choose`` cannot
+        be asked (the G* rule needs the system) is the largest of theirs.
+    """
+
+    choose: Callable[..., str]
+    candidates: tuple[str, ...]
+
+    def problems(self, registry: Mapping) -> list[str]:
+        """What is inconsistent with ``registry`` (empty if nothing)."""
+        out = [] if callable(self.choose) else [f"auto: choose {self.choose!r} is not callable"]
+        if not self.candidates:
+            out.append("auto: no candidates")
+        out += [f"auto may choose {name!r}, which is not registered" for name in self.candidates
+                if name not in registry]
+        return out
+
+
+def check_registry(registry: Mapping, names: tuple[str, ...], where: str, auto: AutoRule | None = None) -> None:
+    """Raise ImportError unless ``registry`` holds complete specs under exactly ``names`` (in that order).
+
+    ``auto``: the family's :class:`AutoRule`, whose candidates must be registered.
+    """
     if tuple(registry) != tuple(names):
         raise ImportError(f"{where} {tuple(registry)} differs from pipeline.names {tuple(names)}")
     problems = [p for spec in registry.values()
                 for p in (spec.problems(registry) if isinstance(spec, MethodSpec) else [f"{spec!r} is no MethodSpec"])]
+    if auto is not None:
+        problems += auto.problems(registry)
     if problems:
         raise ImportError(f"{where}: " + "; ".join(problems))
+
+
+def spec_of(registry: Mapping, method: str, what: str) -> MethodSpec:
+    """The spec of ``method`` in ``registry``; an unregistered name is an InputError in one line.
+
+    ``what`` names the family in the message (``"G* method"``, ``"eigensolver"``, ``"D(s) method"``).
+
+    Examples
+    --------
+    >>> spec_of({}, "magic", "G* method")
+    Traceback (most recent call last):
+    ...
+    pipeline.errors.InputError: unknown G* method 'magic'; choose one of: none registered
+    """
+    try:
+        return registry[method]
+    except (KeyError, TypeError):
+        known = ", ".join(registry) or "none registered"
+        raise InputError(f"unknown {what} {method!r}; choose one of: {known}") from None

@@ -26,8 +26,14 @@ refuse requests that cannot fit by far (``--n-omega 1e8`` would need
 terabytes), not to pack a node to the last byte. A study's estimate is its
 largest task times the number of tasks that run at once, plus the merge.
 
-A dos task adds :data:`DOS_BIN_BYTES` per bin (``slq``: its per-probe
-estimates, :data:`SLQ_BIN_BYTES` per probe and bin) to its method's.
+A dos task adds :data:`~pipeline.memory_model.DOS_BIN_BYTES` per bin (``slq``: its per-probe
+estimates, :data:`~pipeline.memory_model.SLQ_BIN_BYTES` per probe and bin) to its method's.
+
+Each method's estimate is the ``memory`` of its spec (:class:`pipeline.registry.MethodSpec`),
+written beside the method from the pieces of :mod:`pipeline.memory_model` (where the constants
+are); :func:`response_memory`, :func:`modes_memory` and :func:`dos_memory` read the tables
+(``METHODS`` of :mod:`pipeline.response_methods`, :mod:`pipeline.modes_methods`,
+:mod:`pipeline.dos_methods`) and refuse a method that is not in them.
 
 Disk: the files a request writes are estimated from what they store, as
 float64 values uncompressed plus :data:`FILE_OVERHEAD` per file (an upper
@@ -63,6 +69,7 @@ from pathlib import Path
 
 from pipeline.dimension import dimension
 from pipeline.errors import InputError
+from pipeline.registry import spec_of
 
 logger = logging.getLogger(__name__)
 
@@ -75,42 +82,30 @@ __all__ = ["response_memory", "modes_memory", "packing_memory", "dos_memory", "s
 LIMIT_VARIABLE = "JAMRHEO_MEMORY_LIMIT"
 #: Environment variable that sets the free disk space explicitly (bytes or with K, M, G, T).
 DISK_LIMIT_VARIABLE = "JAMRHEO_DISK_LIMIT"
-#: Bytes per bin of a dos task beside its method's (bin edges, histogram, the dataset's six
-#: float64 variables and the copies netCDF makes writing them): measured 120 at 3e6 bins (N = 64, dense).
-DOS_BIN_BYTES = 160
-#: ... and, for ``slq``, per probe and bin (the m- and m/2-step estimates, their difference and
-#: temporaries): measured ~1000 bytes per bin with 30 probes.
-SLQ_BIN_BYTES = 32
 #: Bytes of a netCDF file beside its data (HDF5 structures, attributes, provenance): measured 19 kB
 #: for a D(s) file of 10 bins, 50 kB for a packing file of 1024 disks (most of it data).
 FILE_OVERHEAD = 64 * 2**10
 #: The limit where the operating system tells nothing (bytes).
 FALLBACK_LIMIT = 2 * 2**30
-FILL = 10.0
-KRYLOV_BYTES = 80
-DENSE_COPIES = 7
-_SPARSE_BYTES_PER_UNKNOWN = 2 * 40 * 12  # K and B: ~40 entries per row (value and index)
 _UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
 
 
-def _unknowns(n_particles: int) -> int:
-    return 3 * int(n_particles) + 1
-
-
-def _factor(n: int, complex_values: bool) -> float:
-    size = FILL * n * math.log2(max(n, 2))
-    return size * (2 * 16 if complex_values else 8)
-
-
-def _dense(n_particles: int, copies: int) -> float:
-    n_c = 2 * int(n_particles)
-    return copies * 8.0 * n_c * n_c
+def _estimate(registry, methods: tuple[str, ...], what: str, *shape) -> int:
+    """The largest ``memory`` of the specs of ``methods`` in ``registry`` (InputError for an unregistered one)."""
+    specs = [spec_of(registry, method, what) for method in methods]
+    return max(int(spec.memory(*shape)) for spec in specs)
 
 
 def response_memory(n_particles: int, n_omega: int, method: str = "auto") -> int:
     """Estimated extra bytes of G*(omega) of one packing (eq. osc_eom), by method.
 
-    ``auto`` takes the largest of the methods it may choose.
+    The estimate is the method's spec's ``memory`` (:data:`pipeline.response_methods.METHODS`);
+    ``auto`` takes the largest of the methods it may choose (:data:`pipeline.response_methods.AUTO`).
+
+    Raises
+    ------
+    InputError
+        ``method`` is not registered (nor ``auto``).
 
     Examples
     --------
@@ -119,27 +114,23 @@ def response_memory(n_particles: int, n_omega: int, method: str = "auto") -> int
     >>> response_memory(64, 10**8) > 10**12  # the issue's --n-omega 1e8
     True
     """
-    n = _unknowns(n_particles)
-    n_omega = int(n_omega)
-    matrices = _SPARSE_BYTES_PER_UNKNOWN * n
-    per_omega = 64 * n_omega  # the result arrays
-    estimates = {
-        "direct": _factor(n, True) + 16 * n * 4,
-        "krylov": _factor(n, False) + KRYLOV_BYTES * n * n_omega,
-        "amg": 16 * n * 120 + 10 * matrices,
-        "spectral": _dense(n_particles, 6) + 16 * 2 * int(n_particles) * n_omega,
-    }
-    if method == "auto":
-        chosen = max(estimates["direct"], estimates["krylov"])
-    else:
-        chosen = estimates.get(method, max(estimates.values()))
-    return int(matrices + per_omega + chosen)
+    from pipeline.response_methods import AUTO, METHODS  # the solver stack: only when an estimate is asked for
+
+    methods = AUTO.candidates if method == "auto" else (method,)
+    return _estimate(METHODS, methods, "G* method", n_particles, n_omega)
 
 
 def modes_memory(n_particles: int, k: int | None = None, method: str | None = None) -> int:
     """Estimated extra bytes of the relaxational modes of one packing (eq. geneigprob).
 
-    ``method`` None is the CLI's default: dense for all modes, block-krylov for ``k``.
+    The estimate is the eigensolver's spec's ``memory`` (:data:`pipeline.modes_methods.METHODS`);
+    ``method`` None is the default of :func:`pipeline.modes.relaxational_modes`
+    (:data:`pipeline.modes_methods.AUTO`: dense for all modes, block-krylov for ``k``).
+
+    Raises
+    ------
+    InputError
+        ``method`` is not registered.
 
     Examples
     --------
@@ -148,19 +139,11 @@ def modes_memory(n_particles: int, k: int | None = None, method: str | None = No
     >>> modes_memory(1024, 200) < modes_memory(1024)
     True
     """
+    from pipeline.modes_methods import AUTO, METHODS
+
     if method is None:
-        method = "dense" if k is None else "block-krylov"
-    n = _unknowns(n_particles)
-    matrices = _SPARSE_BYTES_PER_UNKNOWN * n
-    if method == "dense":
-        return int(matrices + _dense(n_particles, DENSE_COPIES))
-    k = int(k or 1)
-    block = 8.0 * 2 * int(n_particles) * 3 * max(2 * k + 1, 20)
-    if method == "block-krylov":  # V and S V of up to max(6k, k + 160) columns, and the projected matrix
-        cols = min(2 * int(n_particles), max(6 * k, k + 160))
-        block = 8.0 * 2 * 2 * int(n_particles) * cols + 8.0 * cols * cols
-    factor = _factor(n, False) if method in ("shift-invert", "block-krylov") else 10 * matrices  # lobpcg: AMG
-    return int(matrices + factor + block + 8.0 * k * k * 4)
+        method = AUTO.choose(k)
+    return _estimate(METHODS, (method,), "eigensolver", n_particles, k)
 
 
 def packing_memory(n_particles: int) -> int:
@@ -178,10 +161,17 @@ def packing_memory(n_particles: int) -> int:
 def dos_memory(n_particles: int, method: str, n_bins: int = 0, n_probe: int = 30) -> int:
     """Estimated extra bytes of one dos task (:func:`pipeline.dos.dos_dataset`), ``method`` resolved.
 
-    ``dense``: the dense eigendecomposition; ``slicing`` and ``slq``: one
-    real sparse factorisation (or Lanczos vectors) at a time, as shift-invert's;
-    plus :data:`DOS_BIN_BYTES` per bin, and for ``slq`` :data:`SLQ_BIN_BYTES`
-    per probe and bin (``n_probe``, :data:`pipeline.dos_methods.SLQ_PROBES` by default).
+    The counter's spec's ``memory`` (:data:`pipeline.dos_methods.METHODS`): ``dense``, the dense
+    eigendecomposition; ``slicing`` and ``slq``, one real sparse factorisation (or Lanczos vectors)
+    at a time, as shift-invert's; plus :data:`pipeline.memory_model.DOS_BIN_BYTES` per bin, and for
+    ``slq`` :data:`pipeline.memory_model.SLQ_BIN_BYTES` per probe and bin (``n_probe``,
+    :data:`pipeline.dos_methods.SLQ_PROBES` by default). ``auto`` (unresolved) takes the largest of
+    the methods it may choose (:data:`pipeline.dos_methods.AUTO`).
+
+    Raises
+    ------
+    InputError
+        ``method`` is not registered (nor ``auto``).
 
     Examples
     --------
@@ -190,9 +180,10 @@ def dos_memory(n_particles: int, method: str, n_bins: int = 0, n_probe: int = 30
     >>> format_bytes(dos_memory(64, "dense", 10**8))  # the issue's --n-bins 1e8: measured 120 B per bin
     '15 GiB'
     """
-    spectrum = modes_memory(n_particles) if method == "dense" else modes_memory(n_particles, 1, "shift-invert")
-    per_bin = DOS_BIN_BYTES + (SLQ_BIN_BYTES * int(n_probe) if method == "slq" else 0)
-    return int(spectrum + per_bin * int(n_bins))
+    from pipeline.dos_methods import AUTO, METHODS
+
+    methods = AUTO.candidates if method == "auto" else (method,)
+    return _estimate(METHODS, methods, "D(s) method", n_particles, n_bins, n_probe)
 
 
 def study_memory(config, workers: int = 1, *, dos_method: str | None = None) -> int:

@@ -51,8 +51,8 @@ Methods (implemented in :mod:`pipeline.response_methods`)
     the Kelvin-Voigt series (eqn:J); dense, refused beyond
     :data:`pipeline.modes.DENSE_MAX_PARTICLES` particles.
 ``auto``
-    The fastest method accurate on the benchmark for this size (see
-    :func:`choose_method`).
+    The fastest method accurate on the benchmark for this size (the rule of the table,
+    :data:`pipeline.response_methods.AUTO`: :func:`pipeline.response_methods.choose_method`).
 
 Where ``amg``, ``krylov`` or ``spectral`` miss ``tol`` (``krylov``: do not certify ``rtol``) at some frequencies,
 :func:`complex_shear_modulus` solves those with ``direct`` (``on_failure="fallback"``:
@@ -81,7 +81,7 @@ from pipeline.matrices import (
     linear_system,
     relative_displacement_operators,
 )
-from pipeline.response_methods import METHODS, check_omega, frequency_grid
+from pipeline.response_methods import AUTO, METHODS, check_omega, choose_method, frequency_grid
 
 logger = logging.getLogger(__name__)
 
@@ -168,21 +168,6 @@ class ShearModulusResult:
 # dispatch
 
 
-def choose_method(system: LinearSystem, omega) -> str:
-    """The method ``auto`` picks: ``krylov``, except ``direct`` for <= 3 frequencies or tiny systems.
-
-    From ``benchmarks/response_benchmark.py`` (``results/benchmarks/response.json``):
-    on 36 frequencies the rational Krylov method was the fastest method
-    within 1e-8 of ``direct`` at every size (N = 256 .. 16384), both
-    pressures and both beta; one complex LU is cheaper than building a basis
-    when only a few frequencies are asked for.
-    """
-    omega = np.atleast_1d(omega)
-    if omega.size <= 3 or system.n_interior < 200:
-        return "direct"
-    return "krylov"
-
-
 def complex_shear_modulus(
     system: LinearSystem,
     omega,
@@ -256,7 +241,7 @@ def complex_shear_modulus(
     if rtol is not None and not (isinstance(rtol, (int, float)) and np.isfinite(rtol) and 0 < rtol < 1):
         raise InputError(f"rtol must be None or in (0, 1), got {rtol!r}")
     system = check_system(system)
-    requested = choose_method(system, omega) if method == "auto" else method
+    requested = AUTO.choose(system, omega) if method == "auto" else method
     spec = METHODS[requested]
     keywords = {"maxiter": maxiter, "restart": restart, "depth": krylov_depth, "rtol": rtol}
     chosen = {**{key: value for key, value in keywords.items() if key in spec.options},

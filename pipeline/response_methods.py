@@ -12,8 +12,9 @@ the method must reach to count as converged at a frequency (see
 frequency; what happens where a method did not converge (fall back to
 ``direct``, keep and flag, or raise) is decided once, by
 :func:`pipeline.response.complex_shear_modulus`.  :data:`METHODS` maps the
-names to the functions; the methods are described in the module docstring
-of :mod:`pipeline.response`.
+names to their specs (the function, its options, its fallback, its memory
+estimate); :data:`AUTO` is ``auto``'s choice (:func:`choose_method`). The
+methods are described in the module docstring of :mod:`pipeline.response`.
 
 ``direct``
     :func:`direct`: a sparse LU of ``K + i omega B`` per frequency, the reference.
@@ -38,14 +39,17 @@ from pipeline import names
 from pipeline.errors import InputError, SolverError
 from pipeline.linalg import backend_names, check_finite, factorize, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, check_system
+from pipeline.memory_model import KRYLOV_BYTES, dense_bytes, matrix_bytes, sparse_factor_bytes, unknowns
 from pipeline.modes import Modes, check_dense_size, modal_compliance
 from pipeline.modes_methods import dense as dense_modes
-from pipeline.registry import MethodSpec, check_registry
+from pipeline.registry import AutoRule, MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
     "METHODS",
+    "AUTO",
+    "choose_method",
     "MethodResult",
     "direct",
     "amg",
@@ -1112,14 +1116,66 @@ def spectral(system: LinearSystem, omega, *, tol: float = 1e-10, modes: Modes | 
     return MethodResult("spectral", g_star, residual, ok, np.zeros(omega.size, np.int64), failure)
 
 
+# ----------------------------------------------------------------------------------------------
+# the memory estimates (pipeline.resources) and auto's choice, read from the table below
+
+
+def _gstar_memory(n_particles: int, n_omega: int, own: float) -> int:
+    """``own`` bytes of a method plus what every method holds: the sparse matrices and the result arrays."""
+    return int(matrix_bytes(n_particles) + 64 * int(n_omega) + own)
+
+
+def _direct_memory(n_particles: int, n_omega: int) -> int:
+    """One complex sparse LU at a time (frequency by frequency) and its solves."""
+    n = unknowns(n_particles)
+    return _gstar_memory(n_particles, n_omega, sparse_factor_bytes(n, True) + 16 * n * 4)
+
+
+def _amg_memory(n_particles: int, n_omega: int) -> int:
+    """~120 complex vectors (the GMRES basis of ``restart`` = 100 and its work) and the AMG hierarchy (~10 matrices)."""
+    n = unknowns(n_particles)
+    return _gstar_memory(n_particles, n_omega, 16 * n * 120 + 10 * matrix_bytes(n_particles))
+
+
+def _krylov_memory(n_particles: int, n_omega: int) -> int:
+    """One real sparse LU per shift at a time, and the basis and projected solves at every frequency at once."""
+    n = unknowns(n_particles)
+    return _gstar_memory(n_particles, n_omega, sparse_factor_bytes(n, False) + KRYLOV_BYTES * n * int(n_omega))
+
+
+def _spectral_memory(n_particles: int, n_omega: int) -> int:
+    """The dense eigendecomposition (6 copies of ``n_c x n_c``) and the modal sums at every frequency."""
+    return _gstar_memory(n_particles, n_omega,
+                         dense_bytes(n_particles, 6) + 16 * 2 * int(n_particles) * int(n_omega))
+
+
+def choose_method(system: LinearSystem, omega) -> str:
+    """The method ``auto`` picks: ``krylov``, except ``direct`` for <= 3 frequencies or tiny systems.
+
+    From ``benchmarks/response_benchmark.py`` (``results/benchmarks/response.json``):
+    on 36 frequencies the rational Krylov method was the fastest method
+    within 1e-8 of ``direct`` at every size (N = 256 .. 16384), both
+    pressures and both beta; one complex LU is cheaper than building a basis
+    when only a few frequencies are asked for.
+    """
+    omega = np.atleast_1d(omega)
+    if omega.size <= 3 or system.n_interior < 200:
+        return "direct"
+    return "krylov"
+
+
 #: Name -> G* method spec (:class:`pipeline.registry.MethodSpec`), in the order of the error messages: the
-#: options each takes through :func:`pipeline.response.complex_shear_modulus`, and where its unconverged
-#: frequencies go (``direct``, the reference, raises).
+#: options each takes through :func:`pipeline.response.complex_shear_modulus`, where its unconverged
+#: frequencies go (``direct``, the reference, raises) and its memory estimate
+#: (:func:`pipeline.resources.response_memory`).
 METHODS = {
-    "direct": MethodSpec("direct", direct),
-    "amg": MethodSpec("amg", amg, options=("maxiter", "restart"), when_unconverged="direct"),
-    "krylov": MethodSpec("krylov", krylov, when_unconverged="direct",
+    "direct": MethodSpec("direct", direct, memory=_direct_memory),
+    "amg": MethodSpec("amg", amg, options=("maxiter", "restart"), when_unconverged="direct", memory=_amg_memory),
+    "krylov": MethodSpec("krylov", krylov, when_unconverged="direct", memory=_krylov_memory,
                          options=("rtol", "depth", "max_shifts", "max_basis", "spacing", "n_initial", "growth")),
-    "spectral": MethodSpec("spectral", spectral, options=("modes",), when_unconverged="direct", dense=True),
+    "spectral": MethodSpec("spectral", spectral, options=("modes",), when_unconverged="direct", dense=True,
+                           memory=_spectral_memory),
 }
-check_registry(METHODS, names.RESPONSE_SOLVERS, "pipeline.response_methods.METHODS")
+#: ``auto``: :func:`choose_method`, which takes ``direct`` or ``krylov``.
+AUTO = AutoRule(choose_method, candidates=("direct", "krylov"))
+check_registry(METHODS, names.RESPONSE_SOLVERS, "pipeline.response_methods.METHODS", auto=AUTO)

@@ -18,16 +18,19 @@ import pipeline.modes
 import pipeline.response
 from pipeline import names
 from pipeline.dos import dos_counts, dos_edges
+from pipeline.dos_methods import AUTO as DOS_AUTO
 from pipeline.dos_methods import METHODS as DOS_SPECS
 from pipeline.dos_methods import DOSCounts
 from pipeline.errors import InputError, SolverError
 from pipeline.gallery import jittered_network
 from pipeline.matrices import linear_system
 from pipeline.modes import relaxational_modes
+from pipeline.modes_methods import AUTO as MODES_AUTO
 from pipeline.modes_methods import METHODS as MODES_SPECS
 from pipeline.modes_methods import EigenResult
 from pipeline.registry import MethodSpec, check_registry
 from pipeline.response import complex_shear_modulus
+from pipeline.response_methods import AUTO as RESPONSE_AUTO
 from pipeline.response_methods import METHODS as RESPONSE_SPECS
 from pipeline.response_methods import MethodResult
 
@@ -39,14 +42,25 @@ def system():
     return linear_system(jittered_network(rows=6, seed=2), beta=1.0)
 
 
-@pytest.mark.parametrize("registry, listed", [(RESPONSE_SPECS, names.RESPONSE_SOLVERS),
-                                              (MODES_SPECS, names.MODES_METHODS),
-                                              (DOS_SPECS, names.DOS_COUNTERS)])
-def test_every_spec_is_complete(registry, listed):
+@pytest.mark.parametrize("registry, listed, auto", [(RESPONSE_SPECS, names.RESPONSE_SOLVERS, RESPONSE_AUTO),
+                                                    (MODES_SPECS, names.MODES_METHODS, MODES_AUTO),
+                                                    (DOS_SPECS, names.DOS_COUNTERS, DOS_AUTO)])
+def test_every_spec_is_complete(registry, listed, auto):
     assert tuple(registry) == listed
     for name, spec in registry.items():
         assert isinstance(spec, MethodSpec) and spec.name == name and spec.problems(registry) == []
-    check_registry(registry, listed, "registry")  # does not raise
+    assert auto.problems(registry) == [] and set(auto.candidates) <= set(registry)
+    check_registry(registry, listed, "registry", auto=auto)  # does not raise
+
+
+def test_auto_is_the_rule_of_the_table(system):
+    """``auto`` (and the eigensolvers' default) dispatch to what the family's AutoRule chooses."""
+    many, few = np.logspace(-3, 1, 8), np.logspace(-3, 1, 3)
+    for omega in (many, few):
+        assert complex_shear_modulus(system, omega).requested == RESPONSE_AUTO.choose(system, omega)
+    assert relaxational_modes(system).method == MODES_AUTO.choose(None) == "dense"
+    assert relaxational_modes(system, k=4).method == MODES_AUTO.choose(4) == "block-krylov"
+    assert dos_counts(system, dos_edges(1e-4, 10, 4)).method == DOS_AUTO.choose(system.n_particles) == "dense"
 
 
 def test_an_incomplete_spec_is_refused():
@@ -103,7 +117,8 @@ def test_a_toy_gstar_method_dispatches_through_its_spec(system, monkeypatch):
         return MethodResult("toy", exact.modulus * np.where(ok, 1.0, scale), exact.residual, ok,
                             np.zeros(omega.size, np.int64), "toy missed half")
 
-    registry = {**RESPONSE_SPECS, "toy": MethodSpec("toy", toy, options=("scale",), when_unconverged="direct")}
+    registry = {**RESPONSE_SPECS, "toy": MethodSpec("toy", toy, options=("scale",), when_unconverged="direct",
+                                                    memory=RESPONSE_SPECS["direct"].memory)}
     assert check_registry(registry, (*names.RESPONSE_SOLVERS, "toy"), "toy") is None
     monkeypatch.setattr(pipeline.response, "METHODS", registry)
     ref = complex_shear_modulus(system, OMEGA, method="direct")
