@@ -25,7 +25,7 @@ Lengths are in the length unit of the radii (packings made by
 :func:`pipeline.jamming.make_packing` have small-disk diameter 1 when
 bidisperse, mean diameter 1 when polydisperse); the pressure is in units of
 the contact stiffness k (harmonic repulsion V = (k/2) delta**2, paper sec. II),
-p = sum_contacts f r / (2 L**2).
+p = sum_contacts f r / (2 L**2) (spheres: / (3 L**3)).
 
 **netCDF** (``.nc``, NETCDF4/HDF5 format; classic netCDF is also read)::
 
@@ -47,6 +47,7 @@ p = sum_contacts f r / (2 L**2).
                               the files of disks are what they were before it existed)
         pressure      double  optional: virial pressure p / k
         phi           double  optional: packing fraction sum(pi r**2) / L**2
+                              (spheres: sum(4 pi r**3 / 3) / L**3)
         residual      double  optional: max |F_i| / mean contact force (non-rattlers)
         seed          int     optional: seed the packing was made from (a decimal
                               string if it does not fit in int64)
