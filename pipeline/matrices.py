@@ -90,7 +90,8 @@ width of ``rij``). d = 2 is assembled as above, by numpy up to
 :data:`NUMPY_ASSEMBLY_MAX_N` particles and by the Numba kernels of
 :mod:`kernels.assembly` (written for disks) above.
 
-d = 3 (spheres, issue 26) is assembled by numpy at every size. Its layout is
+d = 3 (spheres, issue 26) is assembled by numpy at every size, as sums over
+the per-contact maps of :func:`contact_maps` (one sparse product). Its layout is
 ``(u_1x, u_1y, u_1z, ..., theta_1x, theta_1y, theta_1z, ..., gamma)``,
 ``E = diag(1/2, -1/2, 0)``, ``Omega = L^3``; each contact has two tangents
 ``t_1``, ``t_2 = n x t_1`` (:meth:`pipeline.dimension.Dimension.contact_frame`)
@@ -154,6 +155,7 @@ __all__ = [
     "full_dof_count",
     "check_system",
     "condensed_damping_operator",
+    "contact_maps",
     "relative_displacement_operators",
 ]
 
@@ -292,6 +294,59 @@ def damping_triplets_numpy(i, j, rij, distance, radius, b_par, b_perp, n_particl
     return tuple(np.concatenate([p[c] for p in parts], axis=1).ravel() for c in range(3))
 
 
+def _contact_rows(index, vec, size) -> sp.csr_matrix:
+    """One CSR row per contact: its contact vector ``vec`` (M, m) at the columns ``index`` (M, m)."""
+    m, width = index.shape
+    rows = sp.csr_matrix((vec.ravel(), index.ravel(), np.arange(0, m * width + 1, width)), shape=(m, size))
+    rows.eliminate_zeros()  # the components a tangent frame has exactly zero (t_1 = a x n has none along a)
+    return rows
+
+
+def _weighted_gram(maps, weights) -> sp.csr_matrix:
+    """``sum_p C_p^T diag(w_p) C_p`` of per-contact row maps ``C_p`` (M, size): one sparse product."""
+    c = sp.vstack(maps, format="csr")
+    return (c.T.tocsr() @ (sp.diags(np.concatenate(weights)) @ c)).tocsr()
+
+
+def contact_maps(i, j, rij, distance, radius, n_particles):
+    """The contact vectors of eqn:V and eqn:R as sparse maps of full-layout vectors, one row per contact.
+
+    Parameters
+    ----------
+    i, j : (M,) int64
+    rij : (M, d) float64
+    distance, radius : (M,) and (N',) float64
+    n_particles : int
+
+    Returns
+    -------
+    normal : scipy.sparse.csr_matrix, (M, full)
+        ``Delta u_par = n . (u_j - u_i + gamma E r_ij)``.
+    tangents, sliding : tuple of scipy.sparse.csr_matrix, (M, full)
+        Per tangent ``t_k``: ``t_k . Delta u`` and the sliding
+        ``t_k . Delta u - (rho_i theta_i + rho_j theta_j) . (n x t_k)``
+        (:meth:`pipeline.dimension.Dimension.rotation_axes`).
+
+    ``K = normal^T diag(k_c) normal - sum_k tangents_k^T diag(f / r) tangents_k``
+    and ``B = b_par normal^T normal + b_perp sum_k sliding_k^T sliding_k``: the
+    d = 3 assembly (:func:`stiffness_matrix`, :func:`damping_matrix`), the same
+    contact vectors as :func:`stiffness_triplets_numpy` and
+    :func:`damping_triplets_numpy`, summed by one sparse product instead of
+    (M, 13 x 13) triplets (~7x less memory at N' = 64000 spheres).
+    """
+    dim = _dimension_of_vectors(rij)
+    size = dim.full_dof_count(n_particles)
+    idx, normal, tangents, (nrm, tngs) = _contact_vectors(i, j, rij, distance, n_particles, dim)
+    rot = dim.rotation_offset(n_particles)
+    nr = dim.rotations
+    comps = np.arange(nr)
+    widx = np.concatenate([idx, rot + nr * i[:, None] + comps, rot + nr * j[:, None] + comps], axis=1)
+    sliding = tuple(_contact_rows(widx, np.concatenate([t, -radius[i][:, None] * a, -radius[j][:, None] * a],
+                                                        axis=1), size)
+                    for t, a in zip(tangents, dim.rotation_axes(nrm, tngs)))
+    return _contact_rows(idx, normal, size), tuple(_contact_rows(idx, t, size) for t in tangents), sliding
+
+
 def _triplet_functions(n_particles, per_contact: bool = False, dim=None):
     """The assembly: numpy up to :data:`NUMPY_ASSEMBLY_MAX_N` particles, the Numba kernels above (imported then).
 
@@ -333,6 +388,15 @@ def stiffness_matrix(geometry, *, prestress: bool = False, k: float = 1.0) -> sp
     force = np.ascontiguousarray(geometry.force, dtype=np.float64)
     alpha = contact_exponent_of(geometry)
     dim = dimension_of(geometry)
+    if dim.d != 2:
+        stiffness = contact_stiffness(np.ascontiguousarray(geometry.overlap, dtype=np.float64), alpha)
+        radius = np.ascontiguousarray(geometry.radius, dtype=np.float64)
+        normal, tangents, _ = contact_maps(i, j, rij, dist, radius, n)
+        maps, weights = [normal], [float(k) * stiffness]
+        if prestress:
+            maps.extend(tangents)
+            weights.extend(-force / dist for _ in tangents)
+        return _weighted_gram(maps, weights)
     if alpha == CONTACT_EXPONENT:
         # harmonic: one k for all contacts, the arithmetic of before
         rows, cols, vals = _triplet_functions(n, dim=dim)[0](i, j, rij, dist, force, float(k), bool(prestress), n)
@@ -369,6 +433,13 @@ def damping_matrix(geometry, *, beta: float, tau0: float = 1.0, k: float = 1.0) 
     radius = np.ascontiguousarray(geometry.radius, dtype=np.float64)
     b_par = float(k) * float(tau0)
     dim = dimension_of(geometry)
+    if dim.d != 2:
+        normal, _, sliding = contact_maps(i, j, rij, dist, radius, n)
+        maps, weights = [normal], [np.full(i.size, b_par)]
+        if beta > 0:
+            maps.extend(sliding)
+            weights.extend(np.full(i.size, beta * b_par) for _ in sliding)
+        return _weighted_gram(maps, weights)
     rows, cols, vals = _triplet_functions(n, dim=dim)[1](i, j, rij, dist, radius, b_par, beta * b_par, n)
     size = full_dof_count(n, dim)
     return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()

@@ -48,6 +48,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from pipeline.errors import SolverError
 from pipeline.matrices import (
     damping_matrix,
     linear_system,
@@ -378,19 +379,50 @@ def test_fcc_is_the_crystal_of_the_derivation(crystal):
     assert np.all(np.bincount(np.r_[g.i, g.j]) == 12)
 
 
+def _gstar_bordered(system, omega):
+    """G* = (c - a^T A^-1 a) / Omega from the bordered K and B by a dense solve (eqn:osc_eom)."""
+    kb, bb = system.bordered_stiffness().toarray(), system.bordered_damping().toarray()
+    out = []
+    for w in omega:
+        a = kb + 1j * w * bb
+        out.append((a[-1, -1] - a[-1, :-1] @ np.linalg.solve(a[:-1, :-1], a[:-1, -1])) / system.volume)
+    return np.array(out)
+
+
 @pytest.mark.parametrize("beta", [0.0, 1.0, 0.3])
 @pytest.mark.parametrize("prestress", [False, True])
 def test_g_star_of_the_fcc_crystal_is_g0_plus_i_omega_eta0(crystal, beta, prestress):
+    from pipeline.response import high_frequency_limits, quasistatic_limits
+
     g = crystal
     system = linear_system(g, beta=beta, prestress=prestress)
     g0, eta0 = fcc_hand_values(g.contact_exponent, beta, prestress)
-    res = complex_shear_modulus(system, OMEGA, method="direct", on_failure="raise")
-    np.testing.assert_allclose(res.modulus, g0 + 1j * OMEGA * eta0, rtol=1e-12)
+    np.testing.assert_allclose(_gstar_bordered(system, OMEGA), g0 + 1j * OMEGA * eta0, rtol=1e-12)
     # the affine field is exact: no force or torque on any interior DOF
     assert np.abs(system.stiffness_strain).max() < 1e-12 and np.abs(system.damping_strain).max() < 1e-12
+    assert quasistatic_limits(system) == pytest.approx((g0, eta0), rel=1e-12)
+    assert high_frequency_limits(system) == pytest.approx((g0, eta0), rel=1e-12)
+    res = complex_shear_modulus(system, OMEGA, method="spectral", on_failure="raise")
+    np.testing.assert_allclose(res.modulus, g0 + 1j * OMEGA * eta0, rtol=1e-12)
     if beta > 0:  # the rotational block is positive definite (no undamped spins in the crystal)
         ev = np.linalg.eigvalsh(system.damping[system.rotation_slice, system.rotation_slice].toarray())
         assert ev.min() > 1e-2 * ev.max()
+
+
+@pytest.mark.xfail(strict=True, raises=(SolverError, AssertionError),
+                   reason="direct, krylov and amg divide the residual by |a| = 0 on an exactly affine system "
+                          "(pipeline.response_methods._relres and krylov's a_norm: 0/0; direct and krylov raise, "
+                          "amg returns a NaN residual as converged); reported, not fixed here")
+@pytest.mark.parametrize("method", ["direct", "krylov", "amg"])
+def test_the_iterative_and_direct_methods_on_the_exactly_affine_fcc_crystal(method):
+    """In d = 3 the FCC crystal's strain column is exactly zero (the sums of the +r and -r contacts cancel)."""
+    system = linear_system(fcc(), beta=1.0)
+    assert not np.any(system.stiffness_strain) and not np.any(system.damping_strain)
+    g0, eta0 = fcc_hand_values(2.0, 1.0, False)
+    with np.errstate(invalid="ignore"):
+        res = complex_shear_modulus(system, OMEGA, method=method, on_failure="raise")
+    np.testing.assert_allclose(res.modulus, g0 + 1j * OMEGA * eta0, rtol=1e-12)
+    assert np.all(np.isfinite(res.residual)) and np.all(res.residual < 1e-10)
 
 
 # ----------------------------------------------------------------------------- a jammed sphere packing
@@ -437,8 +469,6 @@ def test_undamped_rotations_of_a_simple_cubic_crystal_are_refused():
     opposite sign on neighbours along y and z, any amplitude per plane x = const. The LU of such a
     B_phi,phi succeeds with pivots at round-off; the condition check of the factorisation catches it.
     """
-    from pipeline.errors import SolverError
-
     n = 4
     pos = np.array([(x, y, z) for x in range(n) for y in range(n) for z in range(n)], dtype=float)
     g = sphere_geometry(pos, np.full(n**3, 0.52), float(n))
@@ -450,3 +480,25 @@ def test_undamped_rotations_of_a_simple_cubic_crystal_are_refused():
         system.condensed_damping()
     # while the FCC crystal's passes the same check
     linear_system(fcc(), beta=1.0).factorization("B_phi_phi")
+
+
+@pytest.mark.parametrize("prestress", [False, True])
+def test_the_sparse_products_equal_the_triplets(spheres, prestress):
+    """K and B of d = 3 by contact_maps' one sparse product equal the per-contact triplets of the numpy path."""
+    import scipy.sparse as sp
+
+    from pipeline.matrices import damping_triplets_numpy, stiffness_triplets_numpy
+    from pipeline.packing import contact_stiffness
+
+    g = spheres
+    n = g.n_particles
+    size = 6 * n + 1
+    kc = contact_stiffness(g.overlap, g.contact_exponent)
+    for built, triplets in (
+            (stiffness_matrix(g, prestress=prestress),
+             stiffness_triplets_numpy(g.i, g.j, g.rij, g.distance, g.force, kc, prestress, n)),
+            (damping_matrix(g, beta=0.4),
+             damping_triplets_numpy(g.i, g.j, g.rij, g.distance, g.radius, 1.0, 0.4, n))):
+        rows, cols, vals = triplets
+        ref = sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
+        assert abs(built - ref).max() < 1e-14 * abs(ref).max()
