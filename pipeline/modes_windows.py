@@ -543,6 +543,24 @@ def _converge(lan, count, lo, hi, tol, limit, next_check, what):
                 f"vectors (limit {limit}); raise maxiter or use method='block-krylov'")
 
 
+def _next_check(history, target, block, count, n):
+    """The basis size of a window's next check: as :func:`pipeline.modes_methods.next_check`, in finer steps.
+
+    The first at ``count + max(block, count / 2)``; then the log of the worst estimate extrapolated
+    linearly in the basis size to ``target`` (a quarter of the count ahead where it did not fall), in
+    steps of 1 to ``max(2, count / (4 block))`` blocks: a window's check (a Ritz decomposition of its
+    small projected matrix) costs little next to the basis vectors a late one wastes.
+    """
+    if not history:
+        return min(n, count + max(block, count // 2))
+    m_old, worst = history[-1]
+    ahead = max(block, count // 4)
+    if len(history) >= 2 and 0 < worst < history[-2][1] < np.inf:
+        (m1, w1), (m2, w2) = history[-2], history[-1]
+        ahead = (math.log(target) - math.log(worst)) / ((math.log(w2) - math.log(w1)) / (m2 - m1))
+    return m_old + int(np.clip(math.ceil(ahead / block), 1, max(2, math.ceil(count / (4 * block))))) * block
+
+
 def _gap_edge(s, first, last):
     """An edge ``sqrt(s_{i-1} s_i)`` in the widest relative gap for ``i`` in ``[first, last)``; returns ``(edge, i)``.
 
@@ -607,10 +625,10 @@ def _find_edge(pencil, low, high, below, above, guess, points, trials):
 
 
 def _upper_edge(pencil, k, points, lower):
-    """A certified edge above ``lower`` with ``k`` to ``1.5 k + 8`` eigenrates below it: ``(factor, trials)``.
+    """A certified edge above ``lower`` with ``k`` to ``k + max(8, 0.15 k)`` eigenrates below it: ``(factor, trials)``.
 
     Starts from the log-log extrapolation of ``points`` (rate, count) to ``k + 5 %`` and corrects by the
-    count at each trial (:func:`_find_edge`); a count above ``1.5 k + 8`` is accepted only when no trial
+    count at each trial (:func:`_find_edge`); a larger count is accepted only when no trial
     gave one in range.
 
     Raises
@@ -623,7 +641,7 @@ def _upper_edge(pencil, k, points, lower):
     below = max(((s, c) for s, c in points if c < k), default=(lower, 0))
     trials = []
     guess = max(_log_log(points, target), 1.05 * below[0])
-    res = _find_edge(pencil, k, math.floor(1.5 * k + 8), below, None, guess, points, trials)
+    res = _find_edge(pencil, k, k + max(8, math.ceil(0.15 * k)), below, None, guess, points, trials)
     if res is None:
         raise SolverError(f"windows: no edge with {k} eigenrates below it after {UPPER_EDGE_TRIALS} trials "
                           f"({trials}); use method='block-krylov'")
@@ -800,8 +818,8 @@ def windows(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, se
     ConvergenceError
         A window did not converge within ``maxiter``.
     """
-    # modes_methods registers this method, so its names are imported when the method runs, not at import
-    from pipeline.modes_methods import EigenResult, next_check
+    # modes_methods registers this method, so its result type is imported when the method runs, not at import
+    from pipeline.modes_methods import EigenResult
 
     t_start = time.perf_counter()
     system = check_system(system)
@@ -815,7 +833,7 @@ def windows(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, se
     ops.timers["factor"] += time.perf_counter() - t
     given = _check_edges(edges)
     first, at_edge, applications = _first_window(system, ops, k, n_windows, b, maxiter, rng, sketch, tol, pencil,
-                                                 next_check, None if given is None else given[0])
+                                                 _next_check, None if given is None else given[0])
     parts, edges, counts, trials = [first], [0.0, first.upper], [0, first.count], []
     if given is not None:
         t = time.perf_counter()
@@ -850,7 +868,7 @@ def windows(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, se
     for j in range(1, len(edges) - 1):
         if counts[j + 1] > counts[j] and counts[j] < k:
             part, apps = _inner_window(pencil, ops, edges[j], edges[j + 1], counts[j:j + 2], b, maxiter, rng,
-                                       sketch, tol, next_check, j)
+                                       sketch, tol, _next_check, j)
             parts.append(part)
             applications += apps
     for part in parts:
