@@ -332,7 +332,8 @@ def contact_maps(i, j, rij, distance, radius, n_particles):
     d = 3 assembly (:func:`stiffness_matrix`, :func:`damping_matrix`), the same
     contact vectors as :func:`stiffness_triplets_numpy` and
     :func:`damping_triplets_numpy`, summed by one sparse product instead of
-    (M, 13 x 13) triplets (~7x less memory at N' = 64000 spheres).
+    (M, 13 x 13) triplets (which hold every product of a contact's entries
+    before the sum: several times the memory of the matrix).
     """
     dim = _dimension_of_vectors(rij)
     size = dim.full_dof_count(n_particles)
@@ -659,13 +660,15 @@ class LinearSystem:
         q : (n+1,) array, real or complex
             Bordered DOF vector (interior + gamma), e.g. a mode or a response field.
         sliding : bool, optional
-            Also return the sliding ``Delta u_perp - rho_i theta_i - rho_j theta_j``.
+            Also return the sliding ``Delta u_perp - rho_i theta_i - rho_j theta_j`` (d = 2; its
+            components along ``t_k`` in d = 3, module docstring).
 
         Returns
         -------
-        par, perp[, slide] : (M,) arrays
+        par, perp[, slide] : (M,), ((d - 1) M,)[, ((d - 1) M,)] arrays
             ``Delta u_par`` and ``Delta u_perp`` including the affine ``gamma E r_ij``
-            (:func:`relative_displacement_operators`).  Translation invariant, so
+            (:func:`relative_displacement_operators`; in d = 3 the components along
+            ``t_1`` of every contact, then along ``t_2``).  Translation invariant, so
             grounding does not affect them.
         """
         q = np.asarray(q)
