@@ -96,6 +96,16 @@ def test_hertzian_sphere_packing(packing_factory):
     assert pk.contacts.shape[0] >= 3 * int(np.count_nonzero(~pk.rattler)) - 2
 
 
+def test_polydisperse_sphere_packing(packing_factory):
+    pk = packing_factory(128, 1e-3, 3, dim=3, distribution="polydisperse")
+    info = describe_packing(pk)
+    assert info["residual"] < _bound(pk) and abs(info["pressure"] / 1e-3 - 1) < 0.01
+    assert pk.meta["distribution"] == "polydisperse" and pk.radius.min() < pk.radius.max()
+    count = np.bincount(pk.contacts.ravel(), minlength=128)
+    assert count[~pk.rattler].min() >= 4
+    assert pk.contacts.shape[0] >= 3 * int(np.count_nonzero(~pk.rattler)) - 2
+
+
 def test_sphere_packing_is_deterministic_and_records_the_2d_protocol(packing_factory):
     import json
 
