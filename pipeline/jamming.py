@@ -391,7 +391,7 @@ class JammingState:
     ----------
     reference : (N, d) float64
         Reference positions y (real positions e^eps y), modified in place by
-        the FIRE kernel; its width is the dimension (:attr:`dim`).
+        the FIRE kernel; its width is the dimension (``dim``).
     radius : (N,) float64
         Disk radii, in the order of ``reference``.
     box_reference : float

@@ -90,7 +90,7 @@ CONTACT_EXPONENT_RANGE = (1.0, 4.0)
 class Packing:
     """A periodic packing of disks in a square box of side ``box_length`` (or of spheres in a cube).
 
-    The dimension d is the width of ``position`` (:attr:`dim`: 2 for disks,
+    The dimension d is the width of ``position`` (``dim``: 2 for disks,
     3 for spheres, issue 26).
 
     Attributes
