@@ -502,3 +502,37 @@ def test_the_sparse_products_equal_the_triplets(spheres, prestress):
         rows, cols, vals = triplets
         ref = sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
         assert abs(built - ref).max() < 1e-14 * abs(ref).max()
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.3])
+def test_the_rotation_condensation_in_3d_has_the_nonzero_eigenrates(beta):
+    """Three rotations per sphere eliminated through B_phi,phi: (K_kk, S) has the nonzero rates of (K, B).
+
+    And S = B_kk - B_k,phi B_phi,phi^-1 B_phi,k three ways (dense, matrix-free, quadratic form
+    ``min_phi Q^T B Q``) against a dense Schur complement.
+    """
+    from pipeline.matrices import condensed_damping_operator
+
+    g = random_spheres(seed=6)
+    system = linear_system(g, beta=beta)
+    kc = system.condensed_stiffness().toarray()
+    s = system.condensed_damping()
+    assert s.shape == (3 * g.n_particles - 2,) * 2
+    rates = np.sort(scipy.linalg.eigh(kc, s, eigvals_only=True))
+    kb, bb = system.bordered_stiffness().toarray(), system.bordered_damping().toarray()
+    full = np.sort(scipy.linalg.eigh(kb, bb, eigvals_only=True))  # B > 0 over the bordered DOFs
+    nonzero = full[np.abs(full) > 1e-9 * full.max()]
+    assert nonzero.size == rates.size and np.all(rates > 0)
+    np.testing.assert_allclose(nonzero, rates, rtol=1e-8)
+    keep, rot = system.condensed_index, np.arange(system.n_displacement, system.n_interior)
+    ref = bb[np.ix_(keep, keep)]
+    if beta > 0:
+        ref = ref - bb[np.ix_(keep, rot)] @ np.linalg.solve(bb[np.ix_(rot, rot)], bb[np.ix_(rot, keep)])
+    np.testing.assert_allclose(s, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    x = np.random.default_rng(7).normal(size=s.shape[0])
+    np.testing.assert_allclose(condensed_damping_operator(system) @ x, ref @ x, rtol=1e-10)
+    assert system.rotation_condensation().quadratic_form(x) == pytest.approx(x @ ref @ x, rel=1e-10)
+    # the restored rotations balance the torques: the rotational rows of B (v_k, phi) vanish
+    if beta > 0:
+        q = system.rotation_condensation().restore(x)
+        assert np.abs((bb @ q)[rot]).max() < 1e-12 * np.abs(bb).max() * np.abs(x).max()
