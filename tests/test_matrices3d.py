@@ -536,3 +536,33 @@ def test_the_rotation_condensation_in_3d_has_the_nonzero_eigenrates(beta):
     if beta > 0:
         q = system.rotation_condensation().restore(x)
         assert np.abs((bb @ q)[rot]).max() < 1e-12 * np.abs(bb).max() * np.abs(x).max()
+
+
+@pytest.mark.parametrize("alpha", [2.0, 2.5])
+def test_a_planar_layer_of_spheres_has_the_disks_matrices(alpha):
+    """Spheres with their centres in the plane z = 0 carry the 2D K and B on (u_x, u_y, theta_z, gamma).
+
+    In the plane ``E = diag(1/2, -1/2, 0)`` is the 2D strain; the tangent-plane projector restricted to
+    x-y is ``t t^T`` with the disks' tangent ``t = z x n``, and ``theta_z`` enters the sliding along t
+    through ``-rho (n x t)_z = -rho``: the 3D assembly (frame, rotation axes, layout) meets the 2D one,
+    which is built by other code (the Numba kernels' arithmetic), to round-off.
+    """
+    import dataclasses
+
+    from pipeline.gallery import jittered_network
+
+    g2 = jittered_network(6, 0, force_scale=1.0)
+    g2 = dataclasses.replace(g2, contact_exponent=alpha, force=np.asarray(contact_force(g2.overlap, alpha)))
+    g3 = dataclasses.replace(g2, rij=np.column_stack([g2.rij, np.zeros(g2.n_contacts)]))
+    assert g3.dim == 3
+    n = g2.n_particles
+    pick = np.r_[np.column_stack([3 * np.arange(n), 3 * np.arange(n) + 1]).ravel(),
+                 3 * n + 3 * np.arange(n) + 2, 6 * n]
+    rest = np.setdiff1d(np.arange(6 * n + 1), pick)
+    pairs = [(stiffness_matrix(g2, prestress=p), stiffness_matrix(g3, prestress=p)) for p in (False, True)]
+    pairs.append((damping_matrix(g2, beta=0.7), damping_matrix(g3, beta=0.7)))
+    for m2, m3 in pairs:
+        m2, m3 = m2.toarray(), m3.toarray()
+        np.testing.assert_allclose(m3[np.ix_(pick, pick)], m2, rtol=0, atol=1e-14 * np.abs(m2).max())
+        # and the out-of-plane motion is decoupled from the in-plane one
+        assert np.abs(m3[np.ix_(rest, pick)]).max() < 1e-14 * np.abs(m2).max()
