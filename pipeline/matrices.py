@@ -551,7 +551,9 @@ class LinearSystem:
         ------
         SolverError
             The block is singular (floppy modes, an unjammed packing, a
-            bipartite contact network for ``B_phi_phi``).
+            bipartite contact network for ``B_phi_phi``; in d = 3 a
+            ``B_phi_phi`` with undamped rotations is detected by a condition
+            estimate, ``_refuse_undamped_rotations``).
         """
         if block not in self.factors:
             nd = self.n_displacement
