@@ -348,14 +348,14 @@ def contact_maps(i, j, rij, distance, radius, n_particles):
     return _contact_rows(idx, normal, size), tuple(_contact_rows(idx, t, size) for t in tangents), sliding
 
 
-def _triplet_functions(n_particles, per_contact: bool = False, dim=None):
+def _triplet_functions(n_particles, per_contact: bool = False):
     """The assembly: numpy up to :data:`NUMPY_ASSEMBLY_MAX_N` particles, the Numba kernels above (imported then).
 
     ``per_contact``: the stiffness kernel takes one normal stiffness per contact
     (``stiffness_triplets_per_contact``) instead of one ``k``. The kernels are
-    written for d = 2: in d = 3 (``dim``) the assembly is numpy at every size.
+    written for d = 2 (d = 3 is assembled by :func:`contact_maps`).
     """
-    if n_particles <= NUMPY_ASSEMBLY_MAX_N or (dim is not None and dim.d != 2):
+    if n_particles <= NUMPY_ASSEMBLY_MAX_N:
         return stiffness_triplets_numpy, damping_triplets_numpy
     from kernels.assembly import damping_triplets, stiffness_triplets, stiffness_triplets_per_contact
 
@@ -400,12 +400,12 @@ def stiffness_matrix(geometry, *, prestress: bool = False, k: float = 1.0) -> sp
         return _weighted_gram(maps, weights)
     if alpha == CONTACT_EXPONENT:
         # harmonic: one k for all contacts, the arithmetic of before
-        rows, cols, vals = _triplet_functions(n, dim=dim)[0](i, j, rij, dist, force, float(k), bool(prestress), n)
+        rows, cols, vals = _triplet_functions(n)[0](i, j, rij, dist, force, float(k), bool(prestress), n)
     else:
         overlap = np.ascontiguousarray(geometry.overlap, dtype=np.float64)
         stiffness = float(k) * contact_stiffness(overlap, alpha)
-        rows, cols, vals = _triplet_functions(n, per_contact=True, dim=dim)[0](i, j, rij, dist, force, stiffness,
-                                                                              bool(prestress), n)
+        rows, cols, vals = _triplet_functions(n, per_contact=True)[0](i, j, rij, dist, force, stiffness,
+                                                                     bool(prestress), n)
     size = full_dof_count(n, dim)
     return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
 
@@ -441,7 +441,7 @@ def damping_matrix(geometry, *, beta: float, tau0: float = 1.0, k: float = 1.0) 
             maps.extend(sliding)
             weights.extend(np.full(i.size, beta * b_par) for _ in sliding)
         return _weighted_gram(maps, weights)
-    rows, cols, vals = _triplet_functions(n, dim=dim)[1](i, j, rij, dist, radius, b_par, beta * b_par, n)
+    rows, cols, vals = _triplet_functions(n)[1](i, j, rij, dist, radius, b_par, beta * b_par, n)
     size = full_dof_count(n, dim)
     return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
 
