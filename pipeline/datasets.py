@@ -4,7 +4,8 @@ The schema is stable (other tools read it); it is documented in the README.
 
 Per task (one packing, one beta): :func:`response_dataset` (G*(omega), the
 ``response`` command and task) and :func:`modes_dataset` (the relaxational
-modes, the ``modes`` command and task). :func:`merge_study` combines a
+modes, the ``modes`` command and task); per packing of a beta sweep:
+:func:`no_sliding_dataset` (the ``no_sliding`` task). :func:`merge_study` combines a
 study's task files into:
 
 ``gstar.nc``
@@ -12,7 +13,12 @@ study's task files into:
     ``storage_modulus``, ``loss_modulus``, ``residual`` over all four;
     ``G0``, ``eta0``, ``G_inf``, ``eta_inf`` over ``(pressure, packing, beta)``;
     per-packing coordinates ``delta_z``, ``phi``, ``n_particles``, ``volume``
-    (the cell area Omega = L^2 that eq. J divides by) over ``(pressure, packing)``.
+    (the cell area Omega = L^2 that eq. J divides by) over ``(pressure, packing)``;
+    in a study with a beta sweep, also the exact beta -> infinity limit of
+    eta_inf of the sweep's packings (its ``no_sliding`` tasks,
+    :func:`no_sliding_dataset`): ``eta_inf_no_sliding``, ``no_sliding_residual``
+    and ``no_sliding_iterations`` over ``(pressure, packing)``, NaN where not
+    computed (a study merged before these were tasks has none of them).
 ``modes.nc``
     dims ``(pressure, packing, beta, mode)``; ``eigenrate`` (ascending),
     ``mode_viscosity``, ``shear_coupling``, ``nonaffinity``, NaN-padded where
@@ -84,6 +90,7 @@ from pipeline.response import (
     complex_shear_modulus,
     frequency_grid,
     high_frequency_limits,
+    no_sliding_viscosity,
     quasistatic_limits,
 )
 from pipeline.storage import COMPRESS_MIN_BYTES, write_dataset
@@ -91,8 +98,9 @@ from pipeline.tasks import plan_tasks, study_dir, task_file_is_valid
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["response_dataset", "modes_dataset", "merge_study", "density_of_states", "dos_from_counts",
-           "cf_attributes", "chunked_encoding", "system_without_rattlers", "contact_law_attributes"]
+__all__ = ["response_dataset", "modes_dataset", "no_sliding_dataset", "merge_study", "density_of_states",
+           "dos_from_counts", "cf_attributes", "chunked_encoding", "system_without_rattlers",
+           "contact_law_attributes"]
 
 
 def _open(path):
@@ -403,6 +411,49 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
     )
 
 
+#: ``(reduced_units, long_name)`` of the beta -> infinity limit of a no_sliding task (and of gstar.nc,
+#: whose names add the ``no_sliding_`` prefix to the last two).
+_NO_SLIDING_VARIABLES = {
+    "eta_inf_no_sliding": ("k tau0", "exact beta -> infinity limit of eta_inf (no sliding at any contact; "
+                                     "NaN: no such field, eta_inf grows ~ beta)"),
+    "residual": ("1", "largest |sliding| / largest |normal| relative displacement of the minimising field"),
+    "iterations": ("1", "iterations of the method of multipliers"),
+}
+
+
+def no_sliding_dataset(packing, *, penalty: float, tol: float, max_iter: int):
+    """The beta -> infinity limit of eta_inf of one packing as an xarray Dataset (the ``no_sliding`` task).
+
+    Parameters
+    ----------
+    packing : Packing or ContactGeometry
+    penalty, tol, max_iter :
+        Passed to :func:`pipeline.response.no_sliding_viscosity` (the task's
+        parameters, :data:`pipeline.tasks.NO_SLIDING`).
+
+    Returns
+    -------
+    xarray.Dataset
+        Scalars ``eta_inf_no_sliding`` (k tau0), ``residual`` (the
+        ``sliding_residual`` of :class:`pipeline.response.NoSlidingLimit`: the
+        check that the constraint holds) and ``iterations``; attributes
+        ``n_contacts``, ``n_unknowns``, the parameters, ``contact_exponent`` when not
+        2 (:func:`contact_law_attributes`) and the CF attributes of :func:`cf_attributes`.
+    """
+    limit = no_sliding_viscosity(packing, penalty=penalty, tol=tol, max_iter=max_iter)
+    values = {"eta_inf_no_sliding": np.float64(limit.viscosity), "residual": np.float64(limit.sliding_residual),
+              "iterations": np.int64(limit.iterations)}
+    return xr.Dataset(
+        {name: ((), value, _attrs(*_NO_SLIDING_VARIABLES[name])) for name, value in values.items()},
+        attrs={
+            **cf_attributes("jamrheo: beta -> infinity limit of eta_inf of one packing"),
+            "n_contacts": int(limit.n_contacts), "n_unknowns": int(limit.n_unknowns),
+            "penalty": float(penalty), "tol": float(tol), "max_iter": int(max_iter),
+            **contact_law_attributes(packing),
+        },
+    )
+
+
 # ----------------------------------------------------------------------------- the merge
 #: The labels of a response or modes task, which place its file in the merged datasets.
 _TASK_DIMS = ("pressure", "packing", "beta")
@@ -414,6 +465,9 @@ _GSTAR_SCALARS = {
     "eta_inf": ("k tau0", "high-frequency viscosity lim G''/omega (omega -> inf)"),
 }
 _MODES_FIELDS = ("eigenrate", "mode_viscosity", "shear_coupling", "nonaffinity")
+#: gstar.nc's names of a no_sliding task's variables (per packing, over ``(pressure, packing)``).
+_NO_SLIDING_FIELDS = {"eta_inf_no_sliding": "eta_inf_no_sliding", "residual": "no_sliding_residual",
+                      "iterations": "no_sliding_iterations"}
 
 
 def _task_files(tasks, root, kind):
@@ -504,7 +558,7 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
         dos = _merge_counts(study, config, tasks, held, ledger_rows, written)
     held_in = [name for name in ("gstar", "dos") if name in written]
     if held_in:  # last: a ledger never names results that are not written yet
-        kinds = {"packing"} | ({"response"} if "gstar" in written else set())
+        kinds = {"packing"} | ({"response", "no_sliding"} if "gstar" in written else set())
         if "dos" in written and "dos_error" not in dos:  # estimated counts are not restorable (_held_counts)
             kinds.add("dos")
         write_ledger(root, [row for row in ledger_rows if row["kind"] in kinds],
@@ -601,6 +655,7 @@ def _merge_gstar(study, tasks, held, ledger_rows, written):
                  for name in _GSTAR_FIELDS}
     data_vars.update({name: (_TASK_DIMS, combined[name].values, _attrs(*meta))
                       for name, meta in _GSTAR_SCALARS.items()})
+    data_vars.update(_merge_no_sliding(study, tasks, held, ledger_rows))
     coords = dict(study.coords)
     coords["omega"] = ("omega", combined["omega"].values, _attrs(*_OMEGA))
     coords.update(per_packing)
@@ -609,6 +664,39 @@ def _merge_gstar(study, tasks, held, ledger_rows, written):
     gstar.attrs["linalg_backend"] = _backends(sources)
     write_dataset(gstar, root / "gstar.nc", encoding=chunked_encoding(gstar))
     written["gstar"] = str(root / "gstar.nc")
+
+
+def _merge_no_sliding(study, tasks, held, ledger_rows) -> dict:
+    """gstar.nc's per-packing beta -> infinity limits: the no_sliding task files and those an earlier merge holds.
+
+    ``{}`` when the study has none (no beta sweep, or none computed yet): its gstar.nc has what it had
+    before these were tasks. NaN where a packing has none.
+    """
+    root, pi = study.root, study.index
+    shape = (len(study.grid["pressure"]), len(study.grid["packing"]))
+    values = {name: np.full(shape, np.nan) for name in _NO_SLIDING_FIELDS.values()}
+    found = False
+    for task, ds in _task_files(tasks, root, "no_sliding"):
+        at = pi[task.labels["pressure"]], task.labels["packing"]
+        for name, merged in _NO_SLIDING_FIELDS.items():
+            values[merged][at] = float(ds[name].values)
+        ledger_rows.append({"key": task.key, "kind": "no_sliding", **_cost_fields(_attrs_cost(ds.attrs))})
+        found = True
+    gstar = held["gstar"]
+    if gstar is not None and "no_sliding_residual" in gstar:  # a study merged before they were tasks has none
+        for task, row in _held_tasks(tasks, root, held, "no_sliding"):
+            at = _held_entry(gstar, task)
+            if at is None or not np.isfinite(gstar["no_sliding_residual"].values[at[:2]]):
+                continue
+            for merged in _NO_SLIDING_FIELDS.values():
+                values[merged][pi[task.labels["pressure"]], task.labels["packing"]] = float(
+                    gstar[merged].values[at[:2]])
+            ledger_rows.append({"key": task.key, "kind": "no_sliding", **_cost_fields(_row_cost(row))})
+            found = True
+    if not found:
+        return {}
+    return {merged: (("pressure", "packing"), values[merged], _attrs(*_NO_SLIDING_VARIABLES[name]))
+            for name, merged in _NO_SLIDING_FIELDS.items()}
 
 
 def _merge_prestressed_modes(study, config, stressed, written):
@@ -710,11 +798,14 @@ def _held_results(root) -> dict:
 
 
 def _held_entry(ds, task):
-    """The (pressure, packing, beta) indices of ``task`` in a held dataset, or None if it is not there."""
+    """The (pressure, packing, beta) indices of ``task`` in a held dataset, or None if it is not there.
+
+    A task without a beta (a no_sliding task) has the beta index 0: its entries are per packing.
+    """
     try:
         return (int(np.flatnonzero(ds["pressure"].values == task.labels["pressure"])[0]),
                 int(np.flatnonzero(ds["packing"].values == task.labels["packing"])[0]),
-                int(np.flatnonzero(ds["beta"].values == task.labels["beta"])[0]))
+                int(np.flatnonzero(ds["beta"].values == task.labels["beta"])[0]) if "beta" in task.labels else 0)
     except IndexError:
         return None
 

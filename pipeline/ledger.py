@@ -16,7 +16,9 @@ without committing its task files: its partial results are committed only
 through its own merge, and the next run starts from them.
 
 Restorable kinds (:data:`RESTORABLE`): ``response`` (its G*(omega),
-residual and limits are all in ``gstar.nc``), ``dos`` when its counts are
+residual and limits are all in ``gstar.nc``), ``no_sliding`` (the beta ->
+infinity limit of eta_inf, its residual and iterations, per packing in
+``gstar.nc``), ``dos`` when its counts are
 exact (``dos.nc``'s ``packing_mode_count``; an estimated count's per-packing
 error is not kept, so ``slq`` tasks are computed again) and ``packing``
 (through its reading tasks). ``modes`` tasks are not restored: their files
@@ -47,7 +49,7 @@ logger = logging.getLogger(__name__)
 #: The ledger's file name, in the directory of the merged datasets it describes.
 LEDGER = "tasks.nc"
 #: Task kinds whose results a merged dataset holds completely.
-RESTORABLE = ("packing", "response", "dos")
+RESTORABLE = ("packing", "response", "dos", "no_sliding")
 #: The restorable kinds whose results, not only their packings' numbers, the merged datasets hold.
 RESULT_KINDS = tuple(kind for kind in RESTORABLE if kind != "packing")
 #: Per-packing numbers a packing row carries (the merge's per-packing coordinates and attributes).

@@ -46,7 +46,7 @@ DELTA_Z_DEFINITIONS = ("z-4", "z-z_iso")
 #: Pressure subsets that ``[analyses] variants_pressures`` may name.
 PRESSURE_SUBSETS = ("all", "drop_highest", "drop_lowest", "drop_both", "drop_two_highest")
 #: Kinds of the tasks of a study (:mod:`pipeline.tasks`).
-TASK_KINDS = ("packing", "response", "modes", "dos")
+TASK_KINDS = ("packing", "response", "modes", "dos", "no_sliding")
 #: Largest number of particles of the dense methods (:data:`pipeline.modes.DENSE_MAX_PARTICLES`, which
 #: a test keeps equal): the config's default ``[modes] dense_limit`` and its upper bound.
 DENSE_MAX_PARTICLES = 8192

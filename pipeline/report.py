@@ -15,7 +15,9 @@ into ``results/<study>/figures/*.png`` and writes
   used for every prediction the paper states without an error, and why; the
   scaling variable Delta z(p) and the collapse exponents in (p/k)^(1/2); the
   beta sweep with its local slopes and the exact beta -> infinity limit of
-  eta_inf; the status of every analysis (a fit that fails is reported with
+  eta_inf (a result of the study: its ``no_sliding`` tasks store it in
+  ``gstar.nc``; the report reads it and solves nothing, and says so plainly
+  when a study merged before these were tasks lacks it); the status of every analysis (a fit that fails is reported with
   its reason, never hidden); the figures with captions, the study parameters
   and the provenance;
 * ``summary.json``: ``{name: {"value": v, "error": e}}`` with at least the
@@ -55,7 +57,7 @@ import time
 import warnings
 from pathlib import Path
 
-import xarray as xr
+import numpy as np
 
 from pipeline import analysis as an
 from pipeline import report_text as tx
@@ -73,7 +75,6 @@ from pipeline.analyses import (
 from pipeline.config import multi_size
 from pipeline.errors import JamrheoError
 from pipeline.finite_size_report import write_finite_size_report
-from pipeline.packing_io import read_packing
 from pipeline.report_figures import draw_figures
 from pipeline.report_text import agreement
 from pipeline.reporting import (
@@ -88,14 +89,13 @@ from pipeline.reporting import (
     up_to_date,
     write_report_files,
 )
-from pipeline.response import no_sliding_viscosity
-from pipeline.tasks import plan_tasks, study_dir
+from pipeline.tasks import study_dir
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "AnalysisOutcome", "PAPER", "TOLERANCE", "RENAMED", "agreement", "analysis_options", "inputs_hash",
-    "run_analyses", "summary_dict", "write_report",
+    "AnalysisOutcome", "NO_SLIDING_MISSING", "PAPER", "TOLERANCE", "RENAMED", "agreement", "analysis_options",
+    "inputs_hash", "run_analyses", "summary_dict", "write_report",
 ]
 
 
@@ -151,52 +151,41 @@ def _attempt(name, fn, missing=()):
 
 # --------------------------------------------------------------------------- extra inputs
 
-
-def _packing_files(config, root, pressure=None, packings=None):
-    """``[(pressure, packing index, path)]`` of the study's packing task files that exist (optionally filtered)."""
-    out = []
-    for task in plan_tasks(config):
-        if task.kind != "packing":
-            continue
-        p, k = task.labels["pressure"], task.labels["packing"]
-        if pressure is not None and p != pressure:
-            continue
-        if packings is not None and k >= packings:
-            continue
-        path = Path(root) / task.relpath
-        if not path.exists():   # a packing file of an older task key (e.g. before a new task parameter)
-            path = _by_seed(Path(root) / Path(task.relpath).parent).get((int(task.params["seed"]), float(p)), path)
-        if path.exists():
-            out.append((p, k, path))
-    return out
+#: Why a report has no beta -> infinity limit of eta_inf: the study's gstar.nc lacks the stored limits
+#: (it was merged before they were tasks of the study, :mod:`pipeline.tasks`). The report never solves them.
+NO_SLIDING_MISSING = ("the exact beta -> infinity limits of eta_inf are not in gstar.nc (a study merged before "
+                      "they were tasks of the study): `jamrheo run CONFIG` computes them, one no_sliding task "
+                      "per packing of the beta sweep, and merges them into gstar.nc")
 
 
-@functools.lru_cache(maxsize=8)
-def _by_seed(directory):
-    """``{(seed, target pressure): path}`` of the packing files in ``directory`` (from their attributes).
+def _no_sliding(config, gstar):
+    """Per packing of the beta sweep, in packing order: the stored beta -> infinity limits of eta_inf.
 
-    The task key of a packing changes when a task parameter is added (issue 22 added ``protocol``), but
-    the packing is the same when made from the same seed and target pressure by the same protocol; the
-    report then finds the committed files of the older key.
+    ``gstar.nc``'s ``eta_inf_no_sliding`` at the sweep's pressure and first
+    ``packings`` packings, where ``no_sliding_residual`` says the study's
+    no_sliding task computed it (:func:`pipeline.datasets.merge_study`); None
+    when there is none (:data:`NO_SLIDING_MISSING`).
     """
-    out = {}
-    for path in sorted(Path(directory).glob("*.nc")):
-        with xr.open_dataset(path, engine="netcdf4") as ds:
-            seed, target = ds.attrs.get("seed"), ds.attrs.get("meta_target_pressure")
-        if seed is not None and target is not None:
-            out[(int(seed), float(target))] = path
-    return out
-
-
-def _no_sliding(config, root):
-    """Per packing of the beta sweep: the exact beta -> infinity limit of eta_inf (None without packing files)."""
     sweep = config.beta_sweep
-    if sweep is None:
+    if sweep is None or gstar is None or "eta_inf_no_sliding" not in gstar:
         return None
-    files = _packing_files(config, root, pressure=sweep.pressure, packings=sweep.packings)
-    if not files:
+    at = np.flatnonzero(gstar["pressure"].values == sweep.pressure)
+    if at.size == 0:
         return None
-    return [no_sliding_viscosity(read_packing(f)).viscosity for _, _, f in files]
+    limits, residual = (gstar[name].transpose("pressure", "packing").values[at[0], :sweep.packings]
+                        for name in ("eta_inf_no_sliding", "no_sliding_residual"))
+    computed = np.isfinite(residual)
+    return [float(v) for v in limits[computed]] if computed.any() else None
+
+
+def _note_missing_no_sliding(outcomes, summ) -> None:
+    """Say in report.md and summary.json that the limits are missing, and how they are computed."""
+    o = outcomes.get("beta_crossover")
+    if o is not None and o.status == "ok":
+        o.notes.append(NO_SLIDING_MISSING)
+    for name in ("eta_inf_no_sliding", "eta_inf_saturation"):
+        if name in summ and summ[name].get("value") is None:
+            summ[name]["reason"] = NO_SLIDING_MISSING
 
 
 # --------------------------------------------------------------------------- running the analyses
@@ -219,7 +208,8 @@ def run_analyses(config, gstar, modes, *, dos=None, prestress_modes=None, no_sli
     status "not run". ``dos`` (``dos.nc``) stands in for ``modes`` in the
     D(s) analyses when ``modes`` is None (no bootstrap then: statistical
     errors are NaN); ``prestress_modes`` are the modes of Fig. 6;
-    ``no_sliding`` the per-packing beta -> infinity limits of eta_inf;
+    ``no_sliding`` the per-packing beta -> infinity limits of eta_inf (as
+    ``gstar.nc`` stores them: ``_no_sliding``);
     ``samples`` ``{pressure: [Packing]}`` for the contact rules. When G'
     and G'' alone give lambdas that differ beyond their errors, the joint
     collapse's errors include that spread (:func:`pipeline.analyses.component_spread`).
@@ -341,9 +331,6 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     opts = analysis_options(config)
     bench = [Path(benchmarks_dir) / n for n in ("response.json", "modes.json")]
     bench = [p for p in bench if p.exists()]
-    sweep_files = ([f for _, _, f in _packing_files(config, root, pressure=config.beta_sweep.pressure,
-                                                     packings=config.beta_sweep.packings)]
-                   if config.beta_sweep is not None and "beta_crossover" in config.analyses.run else [])
     prestress = open_merged(root / "modes_prestress.nc")   # Fig. 6's pre-stressed modes ([nonaffinity]), if any
     # the contact rules: one packing per pressure (copied from the task files when they exist, never made here)
     samples = {p: [pk] for p, pk in an.sample_packings(config, results_root, make=False).get(
@@ -351,7 +338,7 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     sample_files = sorted((root / an.contacts.SAMPLE_DIR).glob("*.nc")) if samples else []
     digest = inputs_hash(config, {"gstar": gstar, "modes": modes, "dos": dos, "modes_prestress": prestress},
                          n_bootstrap=n_bootstrap, seed=seed, benchmarks=bench,
-                         packing_files=list(sweep_files) + sample_files)
+                         packing_files=sample_files)
     if cache and (cached := up_to_date(root, digest)) is not None:
         return cached
     old = {} if force else old_summary(root)
@@ -367,10 +354,13 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
                 why = "; ".join(sorted({f"{name}: {reason}" for name, reason in skipped.items()
                                         if any(fields.get(RENAMED.get(k, k)) == name for k in lost)}))
                 refuse_less(root, lost, why)
-    no_sliding = _no_sliding(config, root) if sweep_files else None
+    swept = config.beta_sweep is not None and "beta_crossover" in config.analyses.run
+    no_sliding = _no_sliding(config, gstar) if swept else None
     outcomes = run_analyses(config, gstar, modes, dos=dos, prestress_modes=prestress, no_sliding=no_sliding,
                             n_bootstrap=n_bootstrap, seed=seed, samples=samples)
     summ = summary_dict(outcomes)
+    if swept and no_sliding is None:
+        _note_missing_no_sliding(outcomes, summ)
     lost = _lost(old, {k: v["value"] is not None for k, v in summ.items()})
     if lost:
         refuse_less(root, lost, "; ".join(sorted({summ.get(RENAMED.get(k, k), {}).get("reason", "not computed")

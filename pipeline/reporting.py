@@ -40,7 +40,7 @@ __all__ = ["code_files", "config_block", "dataset_digest", "draw_figure", "figur
 #: The modules whose code makes the reports' numbers, text and figures, beside the analyses (and the report
 #: module itself): their content enters the inputs hash of both reports.
 _REPORT_CODE = ("analyses.py", "report_text.py", "finite_size_text.py", "report_figures.py", "figures.py",
-                "reporting.py", "response.py")
+                "reporting.py")
 
 _HERE = Path(__file__).resolve().parent
 
@@ -49,8 +49,8 @@ def code_files(report_module: str) -> tuple[Path, ...]:
     """The source files whose content enters a report's inputs hash.
 
     The analyses, the report module ``report_module`` (its ``__file__``), the table of analyses, the reports'
-    text and figures, this module and :mod:`pipeline.response` (the report solves
-    :func:`pipeline.response.no_sliding_viscosity`).
+    text and figures and this module. No solver: a report solves nothing (the beta -> infinity limit of
+    eta_inf is a result of the study, read from ``gstar.nc``), so a solver's code is not an input of it.
     """
     return tuple(sorted((_HERE / "analysis").glob("*.py"))) + (Path(report_module).resolve(),) + tuple(
         _HERE / name for name in _REPORT_CODE)

@@ -58,7 +58,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from pipeline.config import StudyConfig, plans_dos, plans_modes, size_config, study_sizes
-from pipeline.datasets import merge_study, modes_dataset, response_dataset
+from pipeline.datasets import merge_study, modes_dataset, no_sliding_dataset, response_dataset
 from pipeline.dos import dos_dataset
 from pipeline.dos import resolve_method as resolve_dos_method
 from pipeline.errors import InputError, JamrheoWarning
@@ -115,6 +115,8 @@ def _execute_task(kind, params, key, out, dep_paths):
         ds = modes_dataset(packing, k=count or None, **kwargs)
     elif kind == "dos":
         ds = dos_dataset(packing, **params)
+    elif kind == "no_sliding":
+        ds = no_sliding_dataset(packing, **params)
     else:  # pragma: no cover - plan_tasks makes only the kinds above
         raise ValueError(f"unknown task kind {kind!r}")
     ds.attrs.update(task_key=key, packing_residual=residual, **spent())
@@ -413,10 +415,19 @@ def study_disk(config: StudyConfig, results_root="results") -> tuple[int, int]:
         n = task.labels.get("n_particles", one_size)
         path = root / task.relpath
         size = path.stat().st_size if path.exists() else 0
-        total += (size or task_disk(task.kind, n, task.params)) + merged_disk(task.kind, n, task.params)
+        total += (size or _task_disk(task, n)) + merged_disk(task.kind, n, task.params)
         held += size
     total += 3 * FILE_OVERHEAD * len(study_sizes(config))  # gstar.nc, modes.nc, dos.nc per size
     return int(total), int(held)
+
+
+def _task_disk(task, n: int) -> int:
+    """:func:`pipeline.resources.task_disk` of ``task``; a no_sliding file (three scalars) is one file's overhead.
+
+    ``task_disk`` does not know the no_sliding kind (it raises for a kind it does not know); its
+    few bytes of data are within the overhead.
+    """
+    return FILE_OVERHEAD if task.kind == "no_sliding" else task_disk(task.kind, n, task.params)
 
 
 def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,

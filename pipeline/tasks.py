@@ -15,7 +15,13 @@ task's result depends on (its parameters and the keys of the tasks it reads):
 * ``dos``      the modes per bin of D(s) of one packing at one beta, counted
   without computing the modes (:func:`pipeline.dos.dos_dataset`), instead of
   ``modes`` tasks where these are not computed (:func:`pipeline.config.plans_dos`:
-  N above ``modes.dense_limit``, or ``[modes]`` disabled).
+  N above ``modes.dense_limit``, or ``[modes]`` disabled);
+* ``no_sliding`` the exact beta -> infinity limit of eta_inf of one packing of a beta sweep
+  (:func:`pipeline.response.no_sliding_viscosity` with :data:`NO_SLIDING`, sec. V), one per packing
+  of ``[beta_sweep]`` (its pressure, its first ``packings``) when the analysis that uses it is wanted
+  (``"beta_crossover"`` in ``[analyses] run``, as dos tasks follow ``"dos"``): a result of the
+  study, stored with the response in ``gstar.nc`` (:func:`pipeline.datasets.merge_study`), so that
+  no report solves it. A new kind: the keys of the other kinds are what they were.
 
 A finite-size study (several sizes, :func:`pipeline.config.study_sizes`) is
 the union of its sizes' studies (:func:`pipeline.config.size_config`): their
@@ -66,6 +72,9 @@ logger = logging.getLogger(__name__)
 #: Bump when the meaning of a task's output changes, to invalidate old files.
 TASK_FORMAT = 1
 KINDS = TASK_KINDS
+#: The parameters of a ``no_sliding`` task: those of :func:`pipeline.response.no_sliding_viscosity`
+#: (its defaults, with which the report solved it before it was a task; a test keeps them equal).
+NO_SLIDING = {"penalty": 1e6, "tol": 1e-12, "max_iter": 100}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,7 +143,8 @@ def plan_tasks(config: StudyConfig) -> list[Task]:
     """All tasks of a study in a deterministic order: the queue that :func:`pipeline.study.run_study` runs.
 
     One size: packings first, then the response, modes and dos tasks that
-    read them; within each, the packing index varies slowest, so that a
+    read them (and, on a packing of the beta sweep, its ``no_sliding`` task
+    after them); within each, the packing index varies slowest, so that a
     partial run is a smaller but balanced ensemble.
 
     Several sizes: the union of the tasks of every size's study
@@ -150,6 +160,7 @@ def plan_tasks(config: StudyConfig) -> list[Task]:
         return _plan_sizes(config)
     ens, resp, modes = config.ensemble, config.response, config.modes
     with_modes, with_dos = plans_modes(config), plans_dos(config)
+    with_limits = config.beta_sweep is not None and "beta_crossover" in config.analyses.run
     packings: list[Task] = []
     dependents: list[Task] = []
     # packing index outermost: a run stopped part-way leaves every pressure with
@@ -166,7 +177,8 @@ def plan_tasks(config: StudyConfig) -> list[Task]:
             packings.append(pack)
             betas = list(resp.betas)
             sweep = config.beta_sweep
-            if sweep is not None and p == sweep.pressure and k < sweep.packings:
+            swept = sweep is not None and p == sweep.pressure and k < sweep.packings
+            if swept:
                 betas += [b for b in sweep.betas if b not in betas]
             for beta in betas:
                 labels = {"pressure": p, "packing": k, "beta": beta}
@@ -186,6 +198,8 @@ def plan_tasks(config: StudyConfig) -> list[Task]:
                         dparams.update(seed=task_seed(ens.seed, p, k, "dos", beta), n_probe=config.dos.n_probe,
                                        lanczos_steps=config.dos.lanczos_steps)
                     dependents.append(_task("dos", dparams, (pack.key,), labels))
+            if swept and with_limits:  # the beta -> infinity limit of the sweep's eta_inf: per packing, beta-free
+                dependents.append(_task("no_sliding", dict(NO_SLIDING), (pack.key,), {"pressure": p, "packing": k}))
             nonaff = config.nonaffinity
             if (nonaff is not None and nonaff.prestress and not resp.prestress and with_modes
                     and k < nonaff.packings):

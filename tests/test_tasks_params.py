@@ -95,8 +95,8 @@ def _keys(alpha_line="", n="64"):
 @pytest.mark.parametrize("n", ["64", "[32, 128]"])  # modes tasks; a finite-size study with dos tasks at N = 128
 def test_an_explicit_harmonic_exponent_leaves_every_task_key_as_it_was(n):
     plain, tasks = _keys(n=n)
-    assert {t.kind for t in tasks} == ({"packing", "response", "modes"} if n == "64"
-                                       else {"packing", "response", "modes", "dos"})
+    assert {t.kind for t in tasks} == ({"packing", "response", "modes", "no_sliding"} if n == "64"
+                                       else {"packing", "response", "modes", "dos", "no_sliding"})
     assert _keys("contact_exponent = 2.0", n)[0] == plain
     assert _keys("contact_exponent = 2", n)[0] == plain
     assert all("contact_exponent" not in t.params for t in tasks)
