@@ -356,6 +356,9 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
                 refuse_less(root, lost, why)
     swept = config.beta_sweep is not None and "beta_crossover" in config.analyses.run
     no_sliding = _no_sliding(config, gstar) if swept else None
+    if old and swept and no_sliding is None:  # before any work, too: the committed limits are not stored
+        refuse_less(root, _lost(old, {**{RENAMED.get(name, name): True for name in old},
+                                      "eta_inf_no_sliding": False, "eta_inf_saturation": False}), NO_SLIDING_MISSING)
     outcomes = run_analyses(config, gstar, modes, dos=dos, prestress_modes=prestress, no_sliding=no_sliding,
                             n_bootstrap=n_bootstrap, seed=seed, samples=samples)
     summ = summary_dict(outcomes)

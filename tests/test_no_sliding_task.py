@@ -177,8 +177,10 @@ def test_the_report_reads_the_stored_limit_and_without_it_says_so(sweep_study, t
     # a study merged before the limits were tasks: its gstar.nc has none of them
     old = gstar.drop_vars(list(LIMITS))
     write_dataset(old, tmp_path / "sweep" / "gstar.nc")
-    with pytest.raises(InputError, match="jamrheo run CONFIG"):
-        write_report(cfg, tmp_path, n_bootstrap=4, cache=False)
+    with monkeypatch.context() as m:  # refused before any analysis runs
+        m.setattr(report, "run_analyses", lambda *args, **kwargs: pytest.fail("analyses ran"))
+        with pytest.raises(InputError, match="jamrheo run CONFIG"):
+            write_report(cfg, tmp_path, n_bootstrap=4, cache=False)
     write_report(cfg, tmp_path, n_bootstrap=4, cache=False, force=True)
     summary = json.loads((tmp_path / "sweep" / "summary.json").read_text())
     assert summary["eta_inf_no_sliding"]["value"] is None
