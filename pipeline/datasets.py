@@ -83,7 +83,7 @@ from pipeline.errors import InputError, JamrheoWarning
 from pipeline.ledger import PACKING_FIELDS, PACKING_TEXT, held_tasks, read_ledger, task_cost, write_ledger
 from pipeline.matrices import linear_system
 from pipeline.modes import relaxational_modes
-from pipeline.packing import CONTACT_EXPONENT, contact_exponent_of
+from pipeline.packing import CONTACT_EXPONENT, contact_exponent_of, contact_stiffness
 from pipeline.packing_io import read_packing
 from pipeline.response import (
     DEFAULT_RTOL,
@@ -108,6 +108,9 @@ def _open(path):
         return ds.load()
 
 
+#: The per-packing coordinate (and response-file attribute) of k_eff / k, only in studies of alpha != 2
+#: (:mod:`pipeline.analysis.units`).
+CONTACT_STIFFNESS = "contact_stiffness"
 #: The CF version the datasets follow (global attribute ``Conventions``).
 CONVENTIONS = "CF-1.10"
 #: The paper the datasets reproduce (global attribute ``references``); its source gives no journal reference.
@@ -180,6 +183,20 @@ def contact_law_attributes(obj) -> dict:
     """
     alpha = contact_exponent_of(obj)
     return {} if alpha == CONTACT_EXPONENT else {"contact_exponent": alpha}
+
+
+def _effective_stiffness_attributes(system) -> dict:
+    """``{"contact_stiffness": k_eff / k}`` of a linear system of contacts other than harmonic ones, else ``{}``.
+
+    k_eff = <(alpha - 1) k delta^(alpha - 2)> over the contacts of the
+    non-rattlers, the unit of the analyses of such a study
+    (:mod:`pipeline.analysis.units`); harmonic datasets hold nothing new.
+    """
+    alpha = contact_exponent_of(system)
+    if alpha == CONTACT_EXPONENT:
+        return {}
+    overlap = system.geometry.overlap
+    return {CONTACT_STIFFNESS: float(np.mean(contact_stiffness(overlap, alpha))) if overlap.size else float("nan")}
 
 
 def _study_contact_exponent(tasks) -> dict:
@@ -313,7 +330,9 @@ def response_dataset(
         removal), ``n_rattlers``, ``delta_z`` (``2 M / N' - 4``),
         ``linalg_backend`` (the sparse factorisation libraries used,
         :func:`pipeline.linalg.backend_names`; "" if none),
-        ``contact_exponent`` when the packing's is not 2
+        ``contact_exponent`` and ``contact_stiffness`` (k_eff / k, the mean
+        of :func:`pipeline.packing.contact_stiffness` over the non-rattlers'
+        contacts, :data:`CONTACT_STIFFNESS`) when the packing's alpha is not 2
         (:func:`contact_law_attributes`) and the CF attributes of
         :func:`cf_attributes`.
     """
@@ -351,6 +370,7 @@ def response_dataset(
             "G0_units": "k", "eta0_units": "k tau0",
             "linalg_backend": result.info.get("backend", ""),
             **contact_law_attributes(packing),
+            **_effective_stiffness_attributes(system),
         },
     )
     # a char array, not netCDF-4's variable-length string, which tools older than CF-1.8 reject
@@ -641,12 +661,16 @@ def _merge_gstar(study, tasks, held, ledger_rows, written):
         for name in ("delta_z", "n_particles"):  # as the response solver counted them
             if name in ds.attrs:
                 per_packing[name][1][pi[task.labels["pressure"]], task.labels["packing"]] = float(ds.attrs[name])
+        if CONTACT_STIFFNESS in ds.attrs:
+            _stiffness_row(per_packing)[pi[task.labels["pressure"]], task.labels["packing"]] = \
+                float(ds.attrs[CONTACT_STIFFNESS])
         ledger_rows.append({"key": task.key, "kind": "response", **_cost_fields(_attrs_cost(ds.attrs))})
     for task, part, row, counted in _held_responses(tasks, root, held):
         parts.append(part)
         sources.append(held["gstar"])
         for name, value in counted.items():  # as the earlier merge had them (the solver's counts)
-            per_packing[name][1][pi[task.labels["pressure"]], task.labels["packing"]] = value
+            values = _stiffness_row(per_packing) if name == CONTACT_STIFFNESS else per_packing[name][1]
+            values[pi[task.labels["pressure"]], task.labels["packing"]] = value
         ledger_rows.append({"key": task.key, "kind": "response", **_cost_fields(_row_cost(row))})
     if not parts:
         return
@@ -822,6 +846,20 @@ def _held_tasks(tasks, root, held, kind):
             yield task, rows[task.key]
 
 
+def _stiffness_row(per_packing) -> np.ndarray:
+    """The (pressure, packing) array of k_eff / k in ``per_packing``, added (NaN) at its first use.
+
+    Only studies of a contact law other than the harmonic one have it, so
+    harmonic datasets keep exactly the coordinates they had.
+    """
+    if CONTACT_STIFFNESS not in per_packing:
+        shape = per_packing["delta_z"][1].shape
+        per_packing[CONTACT_STIFFNESS] = (("pressure", "packing"), np.full(shape, np.nan),
+                                          _attrs("1", "k_eff / k = <(alpha - 1) delta^(alpha - 2)> over the contacts "
+                                                      "of the non-rattlers (pipeline.analysis.units)"))
+    return per_packing[CONTACT_STIFFNESS][1]
+
+
 def _held_responses(tasks, root, held):
     """``(task, part, ledger row, per-packing counts)`` for every response task without a valid file that ``held`` has.
 
@@ -837,7 +875,8 @@ def _held_responses(tasks, root, held):
         entry = gstar.isel(pressure=at[0], packing=at[1], beta=at[2])
         part = entry[list(_GSTAR_FIELDS) + list(_GSTAR_SCALARS)].drop_vars(
             [c for c in entry.coords if c != "omega"])
-        counted = {name: float(entry[name].values.item()) for name in ("delta_z", "n_particles")}
+        counted = {name: float(entry[name].values.item()) for name in ("delta_z", "n_particles", CONTACT_STIFFNESS)
+                   if name in entry.coords}
         yield task, part.expand_dims({d: [task.labels[d]] for d in _TASK_DIMS}), row, counted
 
 

@@ -12,7 +12,7 @@ import pytest
 from pipeline.analysis.critical import local_exponents
 from pipeline.analysis.gstar import collapse_exponents, quasistatic_scaling, rescale_gstar
 from pipeline.analysis.selection import distance_to_jamming
-from pipeline.analysis.units import effective_stiffness, ensemble_stiffness, mean_contact_stiffness
+from pipeline.analysis.units import effective_stiffness, ensemble_stiffness
 from pipeline.errors import AnalysisError
 from tests.synthetic import LAM, MU, make_gstar
 
@@ -85,14 +85,6 @@ def test_harmonic_datasets_are_not_rescaled_and_missing_k_eff_is_refused():
     bad = hertz.assign_coords(contact_stiffness=-hertz["contact_stiffness"])
     with pytest.raises(AnalysisError, match="must be positive"):
         quasistatic_scaling(bad)
-
-
-def test_mean_contact_stiffness_is_the_mean_normal_stiffness():
-    delta = np.array([1e-4, 4e-4, 9e-4])
-    # (alpha - 1) k delta^(alpha - 2): 1.5 delta^(1/2) for Hertz, k itself for harmonic contacts
-    assert mean_contact_stiffness(delta, 2.5) == pytest.approx(1.5 * np.mean([1e-2, 2e-2, 3e-2]), rel=1e-14)
-    assert mean_contact_stiffness(delta, 2.0) == 1.0
-    assert np.isnan(mean_contact_stiffness(np.array([]), 2.5))
 
 
 def test_z_iso_distance_asks_the_dataset_dimension():

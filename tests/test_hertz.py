@@ -364,6 +364,7 @@ def test_a_hertzian_study_runs_end_to_end_and_its_datasets_say_so(tmp_path):
     import xarray as xr
 
     from pipeline.config import parse_config
+    from pipeline.datasets import merge_study
     from pipeline.study import run_study
     from pipeline.tasks import plan_tasks, study_dir
 
@@ -397,6 +398,23 @@ def test_a_hertzian_study_runs_end_to_end_and_its_datasets_say_so(tmp_path):
         assert np.abs(net[~pk.rattler]).max() / f[backbone].mean() < 10 * bound
         assert abs(pressure / task.labels["pressure"] - 1.0) < 0.01
         assert check_force_balance(pk) < bound
+    # k_eff / k = <(alpha - 1) delta^(alpha - 2)> over each packing's backbone contacts, the analyses' unit
+    with xr.open_dataset(root / "gstar.nc") as ds:
+        k_eff = ds["contact_stiffness"].transpose("pressure", "packing").values
+        pressures = list(ds["pressure"].values)
+    for task in tasks:
+        if task.kind == "packing":
+            geometry = contact_geometry(read_packing(root / task.relpath))
+            expected = np.mean((ALPHA - 1.0) * geometry.overlap ** (ALPHA - 2.0))
+            at = pressures.index(task.labels["pressure"]), task.labels["packing"]
+            assert k_eff[at] == pytest.approx(expected, rel=1e-12)
+    # the committed datasets alone (no task files) merge to the same k_eff: the ledger restores it
+    for task in tasks:
+        if task.kind == "response":
+            (root / task.relpath).unlink()
+    merge_study(cfg, results_root=tmp_path)
+    with xr.open_dataset(root / "gstar.nc") as ds:
+        np.testing.assert_array_equal(ds["contact_stiffness"].transpose("pressure", "packing").values, k_eff)
 
 
 def test_harmonic_datasets_carry_no_contact_exponent(tiny_study, packing_factory):
@@ -406,6 +424,7 @@ def test_harmonic_datasets_carry_no_contact_exponent(tiny_study, packing_factory
     _, _, datasets = tiny_study
     for name, ds in datasets.items():
         assert "contact_exponent" not in ds.attrs, name
+        assert "contact_stiffness" not in ds.variables, name
     pk = packing_factory(32, 1e-2, seed=3)
     assert contact_law_attributes(pk) == {}
     ds = response_dataset(pk, beta=1.0, omega_min=1e-2, omega_max=1.0, n_omega=3, method="direct")

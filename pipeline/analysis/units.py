@@ -10,8 +10,10 @@ moduli and time scales pick up powers of the pressure that have nothing to do
 with the critical point. The natural units are then, per packing,
 
 * ``k_eff = < (alpha - 1) k delta^(alpha - 2) >``, the mean over the contacts
-  of the non-rattlers of the normal stiffness that K of eqn:KandB holds (the
-  ``contact_stiffness`` coordinate of the datasets, :data:`CONTACT_STIFFNESS`);
+  of the non-rattlers of the normal stiffness that K of eqn:KandB holds
+  (:func:`pipeline.packing.contact_stiffness`), stored per packing by the
+  response tasks as the ``contact_stiffness`` coordinate of the datasets
+  (:data:`pipeline.datasets.CONTACT_STIFFNESS`);
 * ``tau_eff = b_par / k_eff = tau0 k / k_eff``, the relaxation time of an
   isolated contact of stiffness k_eff (the damping law of eqn:R stays linear).
 
@@ -53,33 +55,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.datasets import CONTACT_STIFFNESS
 from pipeline.errors import AnalysisError
+from pipeline.packing import CONTACT_EXPONENT
 
-__all__ = ["CONTACT_STIFFNESS", "contact_exponent_of_dataset", "effective_stiffness", "ensemble_stiffness",
-           "mean_contact_stiffness"]
-
-#: Name of the per-packing coordinate that holds k_eff / k (only in datasets of alpha != 2).
-CONTACT_STIFFNESS = "contact_stiffness"
+__all__ = ["CONTACT_STIFFNESS", "contact_exponent_of_dataset", "effective_stiffness", "ensemble_stiffness"]
 #: The harmonic contact exponent (:data:`pipeline.packing.CONTACT_EXPONENT`), whose datasets are not rescaled.
-_HARMONIC = 2.0
 
-
-def mean_contact_stiffness(overlap, contact_exponent: float) -> float:
-    """k_eff / k = < (alpha - 1) delta^(alpha - 2) > over the contacts ``overlap`` (delta > 0); 1 at alpha = 2.
-
-    Examples
-    --------
-    >>> round(mean_contact_stiffness(np.array([1e-2, 4e-2]), 2.5), 12)   # 1.5 <delta^(1/2)> = 1.5 (0.1 + 0.2) / 2
-    0.225
-    >>> mean_contact_stiffness(np.array([1e-2, 4e-2]), 2.0)
-    1.0
-    """
-    overlap = np.asarray(overlap, float)
-    if contact_exponent == _HARMONIC:
-        return 1.0
-    if overlap.size == 0:
-        return float("nan")
-    return float((contact_exponent - 1.0) * np.mean(overlap ** (contact_exponent - 2.0)))
 
 
 def contact_exponent_of_dataset(ds) -> float:
@@ -91,7 +73,7 @@ def contact_exponent_of_dataset(ds) -> float:
         The attribute holds several values (a merge of studies of different
         contact laws), which no analysis can put in one set of units.
     """
-    value = ds.attrs.get("contact_exponent", _HARMONIC)
+    value = ds.attrs.get("contact_exponent", CONTACT_EXPONENT)
     try:
         return float(value)
     except (TypeError, ValueError):
@@ -114,7 +96,7 @@ def effective_stiffness(ds):
         has results.
     """
     alpha = contact_exponent_of_dataset(ds)
-    if alpha == _HARMONIC:
+    if alpha == CONTACT_EXPONENT:
         return None
     if CONTACT_STIFFNESS not in ds.coords and CONTACT_STIFFNESS not in ds.variables:
         raise AnalysisError(f"a dataset of contact exponent alpha = {alpha:g} needs the per-packing "
