@@ -33,7 +33,12 @@ returned silently.  The k slowest of the pairs found are returned; the counts pe
 ``info["windows"]``.
 
 The method needs a stable packing (``K_kk`` positive definite) and gaps between the eigenrates for
-its edges (at ``beta = 0`` without pre-stress every rate is ``1 / tau0``: use ``dense``).
+its edges (at ``beta = 0`` without pre-stress every rate is ``1 / tau0``: use ``dense``).  Its cost
+against ``block-krylov``, ``shift-invert`` and LOBPCG preconditioned by a factor of ``K + sigma B`` is
+in ``results/benchmarks/modes_windows.json`` (``benchmarks/modes_windows_benchmark.py``): each window
+needs a basis of about twice its count plus the 100-150 vectors a single shift-invert run also needs
+(N = 1024: windows of 73 and 76 rates took 240 and 290 vectors, block-krylov 504 for all 200), and
+its factorisations, so the start-up is paid once per window.
 """
 
 from __future__ import annotations
@@ -71,6 +76,8 @@ EDGE_SHIFTS = (1e-9, 1e-7, 1e-5, 1e-3)
 #: Largest S-overlap ``|x_i^T S x_j| / (||x_i||_S ||x_j||_S)`` of two pairs of different windows: above it they are one
 #: mode counted twice.
 OVERLAP_MAX = 0.1
+#: Relative width below which converged rates of window 0 without a gap are a cluster (:func:`_cluster_window`).
+CLUSTER_WIDTH = 1e-6
 #: Trials of an edge at most (one factorisation each).
 UPPER_EDGE_TRIALS = 10
 #: Slack of the window bounds for a Ritz value, relative to the upper edge (the rounding of a converged rate).
@@ -571,6 +578,28 @@ def _gap_edge(s, first, last):
     return float(math.sqrt(s[best - 1] * s[best])), best
 
 
+def _cluster_window(lan, pencil, s, k, tol, limit, next_check, ops):
+    """Window 0 when its converged rates have no gap (a cluster, e.g. every rate ``1 / tau0`` at beta = 0).
+
+    Edges just outside the cluster, ``s_1 (1 - CLUSTER_WIDTH)`` and ``s_max (1 + CLUSTER_WIDTH)``: no rate
+    may lie below the first and at least k below the second, so any k converged S-orthonormal pairs inside
+    are k slowest modes (their rates certified to the cluster's width).  Returns ``(s, x, sx, res, lo, hi)``.
+    """
+    t = time.perf_counter()
+    lo = pencil.count(float(s[0]) * (1 - CLUSTER_WIDTH), shifts=())
+    ops.timers["factor"] += time.perf_counter() - t
+    if lo.count != 0:
+        raise SolverError(f"windows: {lo.count} eigenrates below the cluster at s = {s[0]:.6g} that window 0 did "
+                          "not find; use method='block-krylov'")
+    if s.size < k:
+        s, x, sx, res = _converge(lan, k, -np.inf, np.inf, tol, max(limit, k), next_check, "window 0 (a cluster)")
+        order = np.argsort(s)
+        s, x, sx, res = s[order], x[:, order], sx[:, order], res[order]
+    else:
+        s, x, sx, res = None, None, None, None
+    return s, x, sx, res, lo
+
+
 def _log_log(points, target):
     """The rate at which the count interpolates (or extrapolates, from the last two points) to ``target``.
 
@@ -678,6 +707,11 @@ def _first_window(system, ops, k, n_windows, b, maxiter, rng, sketch, tol, penci
     ops.timers["factor"] += time.perf_counter() - t
     c1 = min(k, math.ceil(k / n_windows))
     want = min(n - 2, c1 + max(2, c1 // 8)) if at_edge is None else at_edge.count
+    if want == 0:  # a given first edge below the slowest rate: an empty window
+        empty = np.zeros((n, 0))
+        stats = {"basis": 0, "applications": 0, "steps": 0, "checks": 0, "refined": 0, "deflated": 0,
+                 "count_below_shift": 0, "backend": kfac.backend}
+        return _WindowPairs(0.0, at_edge.sigma, 0.0, 0, np.zeros(0), empty, empty, np.zeros(0), stats), at_edge, 0
     limit = _window_limit(want, b, n, maxiter)
     if limit < want:
         raise InputError(f"windows: maxiter = {maxiter} cannot give the {want} pairs of the first window")
@@ -688,6 +722,10 @@ def _first_window(system, ops, k, n_windows, b, maxiter, rng, sketch, tol, penci
     s, x, sx, res = s[order], x[:, order], sx[:, order], res[order]
     if at_edge is None:
         edge, _ = _gap_edge(s, c1, want)
+        if not edge > s[0] * (1 + CLUSTER_WIDTH):  # no gap among the top ones: the widest below them
+            edge, _ = _gap_edge(s, 1, want)
+        if not edge > s[0] * (1 + CLUSTER_WIDTH):
+            return _first_cluster(lan, pencil, s, x, sx, res, k, tol, limit, next_check, ops, kfac)
         t = time.perf_counter()
         at_edge = pencil.count(edge)
         ops.timers["factor"] += time.perf_counter() - t
@@ -705,6 +743,25 @@ def _first_window(system, ops, k, n_windows, b, maxiter, rng, sketch, tol, penci
              "refined": lan.refined, "deflated": lan.deflated, "count_below_shift": 0, "backend": kfac.backend}
     pairs = _WindowPairs(0.0, edge, 0.0, count, s[keep], x[:, keep], sx[:, keep], res[keep], stats)
     return pairs, at_edge, lan.applications
+
+
+def _first_cluster(lan, pencil, s, x, sx, res, k, tol, limit, next_check, ops, kfac):
+    """:func:`_first_window` for a cluster (:func:`_cluster_window`): the k slowest, the cluster's edges and counts."""
+    found = _cluster_window(lan, pencil, s, k, tol, limit, next_check, ops)
+    if found[0] is not None:
+        s, x, sx, res = found[:4]
+    lo = found[4]
+    t = time.perf_counter()
+    hi = pencil.count(float(s[k - 1]) * (1 + CLUSTER_WIDTH), shifts=())
+    ops.timers["factor"] += time.perf_counter() - t
+    if hi.count < k or not np.all(s[:k] > lo.sigma):
+        raise SolverError(f"windows: a cluster of eigenrates at s = {s[0]:.6g} holds {hi.count} below "
+                          f"{hi.sigma:.6g}, fewer than k = {k}; use method='block-krylov'")
+    stats = {"basis": int(lan.m), "applications": int(lan.applications), "steps": lan.steps, "checks": lan.checks,
+             "refined": lan.refined, "deflated": lan.deflated, "count_below_shift": 0, "backend": kfac.backend,
+             "cluster": True, "cluster_edges": [lo.sigma, hi.sigma], "cluster_count": int(hi.count)}
+    pairs = _WindowPairs(0.0, hi.sigma, 0.0, int(hi.count), s[:k], x[:, :k], sx[:, :k], res[:k], stats)
+    return pairs, hi, lan.applications
 
 
 def _inner_window(pencil, ops, lo, hi, counts, b, maxiter, rng, sketch, tol, next_check, index):
@@ -805,8 +862,9 @@ def windows(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, se
         (per window: ``lower``, ``upper``, ``shift``, ``count`` from the inertia, ``found``,
         ``count_below_shift``, basis, applications, steps, checks, refined and deflated pairs,
         ``condensed_residual``), ``edges`` and ``counts`` (eigenrates below each edge),
-        ``upper_edge_trials``, ``n_found``, ``n_factorizations`` (``K_uu`` included),
-        ``worst_overlap`` between windows, ``condensed_residual``, ``times``, ``wall``, ``backend``.
+        ``edge_trials`` (the trial edges of steps 2 and 3 and their counts), ``n_found``,
+        ``n_factorizations`` (``K_uu`` included), ``worst_overlap`` between windows,
+        ``condensed_residual``, ``times``, ``wall``, ``backend``.
 
     Raises
     ------
@@ -871,8 +929,8 @@ def windows(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, se
                                        sketch, tol, _next_check, j)
             parts.append(part)
             applications += apps
-    for part in parts:
-        if part.s.size != part.count:
+    for part in parts:  # a cluster's window holds k of its count (_cluster_window)
+        if part.s.size != (k if part.stats.get("cluster") else part.count):
             raise SolverError(f"windows: {part.s.size} pairs in [{part.lower:.6g}, {part.upper:.6g}), the inertia "
                               f"counts {part.count}")
     overlap = _check_distinct(parts)
@@ -882,7 +940,7 @@ def windows(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, se
     order = np.argsort(s)[:k]
     backends = [first.stats["backend"]] + [p.stats["backend"] for p in parts[1:]]
     info = {"n_windows": len(parts), "windows": [p.info() for p in parts], "edges": [float(e) for e in edges],
-            "counts": [int(c) for c in counts], "upper_edge_trials": trials, "n_found": int(s.size),
+            "counts": [int(c) for c in counts], "edge_trials": trials, "n_found": int(s.size),
             "n_factorizations": 1 + pencil.factorizations, "worst_overlap": overlap,
             "condensed_residual": float(np.max(res[order])), "times": {a: round(v, 4) for a, v in ops.timers.items()},
             "wall": time.perf_counter() - t_start,

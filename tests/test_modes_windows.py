@@ -185,3 +185,30 @@ def test_options_and_registry_entry(systems):
     assert (modes_windows.PIVOT_RTOL, modes_windows.CERTIFY_FACTOR, modes_windows.N_PROBES,
             modes_windows.EDGE_SHIFTS) == (dos_methods.PIVOT_RTOL, dos_methods.CERTIFY_FACTOR, dos_methods.N_PROBES,
                                            dos_methods.EDGE_SHIFTS)
+
+
+def test_empty_first_window(systems):
+    """A first edge below the slowest rate leaves window 0 empty; the others still give the k slowest."""
+    system, full = systems[1.0]
+    res = windows(system, 12, edges=[0.5 * full[0], np.sqrt(full[12] * full[13])], seed=2)
+    check_against_dense(system, full, res, 12, 1e-8)
+    assert [w["count"] for w in res.info["windows"]] == [0, 13]
+
+
+@pytest.mark.parametrize("n_windows", [1, 2])
+def test_cluster_at_beta_zero(geometry, n_windows):
+    """At beta = 0 without pre-stress every rate is 1 (S = tau0 K, eqn:beta0): a cluster, no gap for an edge.
+
+    The cluster's edges certify that no rate lies below it and at least k in it.
+    """
+    system = linear_system(geometry, beta=0.0)
+    res = windows(system, 10, n_windows=n_windows, seed=1)
+    np.testing.assert_allclose(res.eigenrate, 1.0, rtol=1e-8)
+    assert condensed_residual(system, res.eigenrate, res.vectors).max() <= 1e-8
+    v = res.vectors
+    gram = v.T @ system.condensed_damping() @ v
+    d = np.sqrt(np.diag(gram))
+    assert np.abs(gram / np.outer(d, d) - np.eye(10)).max() < 1e-6  # 10 independent modes of the cluster
+    (window,) = res.info["windows"]
+    assert window["cluster"] and window["found"] == 10
+    assert window["count"] == res.info["counts"][-1] == system.n_condensed  # every rate is below 1 + 1e-6
