@@ -583,8 +583,9 @@ def _contacts_numpy_3d(x, radius, box):
     """The overlapping pairs i < j of spheres in the order of ``kernels.jamming3d.contacts`` (ascending i, j).
 
     Candidates from SciPy's periodic k-d tree within ``2 max(rho)``; the
-    kernel's test (overlap > 0) on its minimum-image arithmetic, so that the
-    contacts and their vectors are the kernel's bit for bit.
+    kernel's tests (``dx^2 + dy^2 + dz^2 < (rho_i + rho_j)^2``, overlap > 0) on
+    its minimum-image arithmetic, so that the contacts and their vectors are
+    the kernel's bit for bit.
     """
     from scipy.spatial import cKDTree
 
@@ -599,8 +600,10 @@ def _contacts_numpy_3d(x, radius, box):
     dx = _min_image(x[i, 0], x[j, 0], box, half)
     dy = _min_image(x[i, 1], x[j, 1], box, half)
     dz = _min_image(x[i, 2], x[j, 2], box, half)
-    d = np.sqrt(dx * dx + dy * dy + dz * dz)
-    keep = radius[i] + radius[j] - d > 0.0
+    c = radius[i] + radius[j]
+    d2 = dx * dx + dy * dy + dz * dz
+    d = np.sqrt(d2)
+    keep = (d2 < c * c) & (radius[i] + radius[j] - d > 0.0)  # the kernel's two tests (its list, then overlap)
     i, j, dx, dy, dz, d = i[keep], j[keep], dx[keep], dy[keep], dz[keep], d[keep]
     order = np.lexsort((j, i))
     return i[order], j[order], np.column_stack([dx[order], dy[order], dz[order]]), d[order]
