@@ -4,6 +4,7 @@ For N in ``--sizes`` (default 256 1024), p = 1e-4, beta = 1, k in ``--ks`` (defa
 LOBPCG block ``k + guard`` exceeds a fifth of the ``2N' - 1`` modes is skipped for every method):
 
 * ``windows``       :func:`pipeline.modes_windows.windows` (default windows, block 8);
+* ``windows-1``     the same with one window: shift-invert at 0 and one inertia count that certifies it;
 * ``block-krylov``  :func:`pipeline.modes_methods.block_krylov` (the default eigensolver for k);
 * ``shift-invert``  :func:`pipeline.modes_methods.shift_invert` (ARPACK);
 * ``lobpcg-factor`` :func:`scipy.sparse.linalg.lobpcg` on the Jacobi-scaled condensed pencil
@@ -47,7 +48,7 @@ from pipeline.errors import JamrheoError
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "benchmarks" / "modes_windows.json"
-METHODS = ("windows", "block-krylov", "shift-invert", "lobpcg-factor", "lobpcg-factor-inside")
+METHODS = ("windows", "windows-1", "block-krylov", "shift-invert", "lobpcg-factor", "lobpcg-factor-inside")
 #: LOBPCG variants: (sigma / s_k, guard as a function of k)
 LOBPCG = {"lobpcg-factor": (1.1, lambda k: max(8, k // 10)), "lobpcg-factor-inside": (0.5, lambda k: max(8, k // 4))}
 
@@ -148,8 +149,9 @@ def run_method(name, geom, k, s_k, seed):
         frac, guard = LOBPCG[name]
         s, x, its, info = lobpcg_factor(system, k, frac * s_k, guard=guard(k), seed=seed)
     else:
-        fn = {"windows": windows, "block-krylov": block_krylov, "shift-invert": shift_invert}[name]
-        res = fn(system, k, tol=1e-8, seed=seed)
+        fn = {"windows": windows, "windows-1": windows, "block-krylov": block_krylov,
+              "shift-invert": shift_invert}[name]
+        res = fn(system, k, tol=1e-8, seed=seed, **({"n_windows": 1} if name == "windows-1" else {}))
         s, x, its, info = res.eigenrate, res.vectors, res.iterations, dict(res.info)
     seconds = time.perf_counter() - t0
     return seconds, s, x, its, info, system
@@ -200,7 +202,7 @@ def case(n, k, repeat, seed=1):
                  "units": float(np.median(times[name])) / unit, "iterations": int(its),
                  "worst_residual": float(res.max()), "all_within_1e-8": bool(res.max() <= 1e-8),
                  "worst_relative_difference_vs_block_krylov": float(np.max(np.abs(s / ref - 1)))}
-        if name == "windows":
+        if name.startswith("windows"):
             entry["windows"] = [{key: w[key] for key in ("lower", "upper", "shift", "count", "found", "basis",
                                                          "applications", "count_below_shift")}
                                 for w in info["windows"]]
