@@ -93,6 +93,11 @@ _nonnegative_int = _number(int, 0, strict=False)
 #: The smallest N ``pack`` accepts (below it the minimum image convention fails for bidisperse disks).
 MIN_PARTICLES = 16
 _particle_count = _number(int, MIN_PARTICLES, strict=False)
+#: The dimensions ``pack --dim`` takes (:data:`pipeline.dimension.SUPPORTED_DIMENSIONS`, written here so
+#: that building the parser imports no numpy; a test keeps the two equal).
+DIMENSIONS = (2, 3)
+#: What the particles of a packing of each dimension are called in messages.
+_PARTICLES = {2: "disks", 3: "spheres"}
 _NEGATIVE_NUMBER = re.compile(r"-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|-inf(inity)?|-nan", re.IGNORECASE)
 
 
@@ -191,13 +196,15 @@ def _cmd_pack(args) -> int:
     check_model_pressure(args.pressure)
     if args.contact_exponent is not None:
         check_contact_exponent(args.contact_exponent)  # one line, before any work
-    check_memory(packing_memory(args.n), f"a packing of {args.n} disks")
+    check_memory(packing_memory(args.n), f"a packing of {args.n} {_PARTICLES[args.dim]}")
 
     from pipeline.jamming import make_packing
     from pipeline.packing import describe_packing
     from pipeline.packing_io import write_packing
 
     kwargs = dict(seed=args.seed, distribution=args.distribution, polydispersity=args.polydispersity)
+    if args.dim != 2:
+        kwargs["dim"] = args.dim  # d = 2 calls make_packing as before
     if args.protocol is not None:
         kwargs["protocol"] = args.protocol  # make_packing refuses an unknown name in one line
     if args.contact_exponent is not None:
@@ -273,13 +280,22 @@ class _PackingProgress:
         return False
 
 
+def _particles(packing) -> str:
+    """"disks" or "spheres": the particles of ``packing`` (its dimension, the width of its positions)."""
+    from pipeline.dimension import dimension_of
+
+    return _PARTICLES[dimension_of(packing).d]
+
+
 def _description(packing, info: dict) -> dict:
-    """``info`` (:func:`pipeline.packing.describe_packing`) with the packing's contact law, last."""
+    """``info`` (:func:`pipeline.packing.describe_packing`) with the dimension (first) and contact law (last)."""
+    from pipeline.dimension import dimension_of
     from pipeline.packing import HERTZ_EXPONENT, contact_exponent_of
 
+    d = dimension_of(packing).d
     alpha = contact_exponent_of(packing)
     law = {2.0: " (harmonic)", HERTZ_EXPONENT: " (Hertzian)"}.get(alpha, "")
-    return {**info, "contact_exponent": f"{alpha:g}{law}"}
+    return {"dim": f"{d} ({_PARTICLES[d]})", **info, "contact_exponent": f"{alpha:g}{law}"}
 
 
 def _print_description(info: dict, path) -> None:
@@ -326,7 +342,8 @@ def _cmd_response(args) -> int:
     _check_beta(args.beta)
     packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
     check_memory(response_memory(packing.n_particles, args.n_omega, args.method),
-                 f"G*(omega) of {packing.n_particles} disks at {args.n_omega} frequencies by {args.method}")
+                 f"G*(omega) of {packing.n_particles} {_particles(packing)} at {args.n_omega} frequencies by "
+                 f"{args.method}")
     ds = response_dataset(
         packing,
         beta=args.beta,
@@ -357,7 +374,7 @@ def _cmd_modes(args) -> int:
     packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
     what = "all modes" if args.k is None else f"the {args.k} slowest modes"
     check_memory(modes_memory(packing.n_particles, args.k, args.method),
-                 f"{what} of {packing.n_particles} disks by {args.method or 'the default method'}")
+                 f"{what} of {packing.n_particles} {_particles(packing)} by {args.method or 'the default method'}")
     ds = modes_dataset(
         packing,
         beta=args.beta,
@@ -374,6 +391,7 @@ def _cmd_modes(args) -> int:
 
 def _cmd_dos(args) -> int:
     check_output(args.out, args.packing)
+    from pipeline.dimension import dimension_of
     from pipeline.dos import SLQ_PROBES, check_dos_request, dos_dataset, more_bins_than_modes, resolve_method
     from pipeline.resources import check_disk, check_memory, dos_disk, dos_memory
     from pipeline.storage import write_dataset
@@ -388,11 +406,13 @@ def _cmd_dos(args) -> int:
                          f"(not {args.method})")
     packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
     method = resolve_method(args.method, packing.n_particles)  # N before rattler removal: an upper bound of N'
-    what = f"D(s) of {packing.n_particles} disks in {args.n_bins} bins by {method}"
+    what = f"D(s) of {packing.n_particles} {_particles(packing)} in {args.n_bins} bins by {method}"
     check_memory(dos_memory(packing.n_particles, method, args.n_bins, options.get("n_probe", SLQ_PROBES)), what)
     check_disk(dos_disk(args.n_bins), args.out, what)
     rattlers = int(packing.rattler.sum()) if packing.rattler is not None else 0
-    too_many = more_bins_than_modes(args.n_bins, 2 * (packing.n_particles - rattlers) - 1)
+    # the d (N' - 1) + 1 relaxation rates (2N' - 1 disks, 3N' - 2 spheres)
+    too_many = more_bins_than_modes(args.n_bins, dimension_of(packing).grounded_displacements(
+        packing.n_particles - rattlers) + 1)
     if too_many:
         logger.warning("%s", too_many)
     with warnings.catch_warnings():  # warned above, before the computation
@@ -587,9 +607,12 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
 def _add_packing_commands(sub) -> None:
     """The subcommands of one packing file: pack (make it), info (its contacts and pressure), convert."""
     p = sub.add_parser("pack", help="make one jammed packing at a target pressure",
-                       description="Make one jammed packing of N disks at a target pressure "
+                       description="Make one jammed packing of N disks (or spheres, --dim 3) at a target pressure "
                                    "(FIRE energy minimisation; rattlers identified and recorded).")
-    p.add_argument("--n", type=_particle_count, required=True, help=f"number of disks (>= {MIN_PARTICLES})")
+    p.add_argument("--n", type=_particle_count, required=True,
+                   help=f"number of disks or spheres (>= {MIN_PARTICLES}; spheres: ~48 or more)")
+    p.add_argument("--dim", type=int, choices=DIMENSIONS, default=2,
+                   help="dimension: 2 (disks in a periodic square, the default) or 3 (spheres in a periodic cube)")
     p.add_argument("--pressure", type=_finite_float, required=True,
                    help="target pressure p in units of k (1e-9 <= p <= 0.1, where the model of small "
                         "overlaps holds)")
@@ -604,7 +627,7 @@ def _add_packing_commands(sub) -> None:
                         "the same parameters at every N) or 'fire' (the N-dependent protocol before issue 22)")
     p.add_argument("--contact-exponent", type=_finite_float, default=None,
                    help="alpha of the contact law V = (k / alpha) delta^alpha, in (1, 4]: 2 harmonic (the "
-                        "default), 2.5 Hertzian disks")
+                        "default), 2.5 Hertzian disks or spheres")
     p.add_argument("--out", required=True, help=f"output file: {_FORMATS}")
     p.set_defaults(func=_cmd_pack)
 

@@ -26,6 +26,9 @@ Schema (every key optional unless marked required)::
     contact_exponent = 2.0         # alpha of the contact law V = (k / alpha) delta^alpha, in (1, 4]
                                    #   (pipeline.packing.check_contact_exponent): 2 harmonic (the paper's),
                                    #   2.5 Hertzian disks (issue 26); at 2 every task key is as before
+    dim = 2                        # the dimension: 2 (disks in a periodic square, the paper's) or 3
+                                   #   (spheres in a periodic cube, issue 26); one per config: a study
+                                   #   of both dimensions is two configs (a list is refused)
 
     [response]
     betas = [1.0]                  # damping ratios b_perp/b_par in [0, 1e12]
@@ -108,6 +111,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from pipeline.dimension import DIM, SUPPORTED_DIMENSIONS
 from pipeline.errors import ConfigError, InputError
 from pipeline.names import (
     ANALYSES,
@@ -148,6 +152,7 @@ class EnsembleSettings:
     seed: int = 0
     protocol: str = DEFAULT_PROTOCOL
     contact_exponent: float = CONTACT_EXPONENT  # alpha of V = (k / alpha) delta^alpha (2: harmonic)
+    dim: int = DIM  # the dimension d of the packings (pipeline.dimension.SUPPORTED_DIMENSIONS), one per config
 
 
 @dataclasses.dataclass(frozen=True)
@@ -346,6 +351,24 @@ class _Checker:
         except InputError as exc:
             self.fail(f"{name}.{key}", str(exc))
 
+    def dimension(self, table, name, key, default):
+        """The dimension d: the integer 2 or 3 (:data:`pipeline.dimension.SUPPORTED_DIMENSIONS`), one per config.
+
+        A list (a study mixing dimensions) is refused: the packings of one
+        config, and so its datasets and analyses (z_c = 2d, Omega = L^d), have
+        one dimension.
+        """
+        if key not in table:
+            return default
+        value, full = table[key], f"{name}.{key}"
+        allowed = " or ".join(str(d) for d in SUPPORTED_DIMENSIONS)
+        if isinstance(value, list):
+            self.fail(full, f"one dimension per config, got {value!r}: a study of several dimensions is one "
+                            "config per dimension")
+        if isinstance(value, bool) or not isinstance(value, int) or value not in SUPPORTED_DIMENSIONS:
+            self.fail(full, f"must be {allowed} (2: disks, 3: spheres), got {value!r}")
+        return int(value)
+
     def betas(self, values, key):
         for value in values:
             if value > MAX_BETA:
@@ -455,6 +478,7 @@ def _parse_ensemble(c, data):
         seed=c.number(t, "ensemble", "seed", d.seed, integer=True, minimum=0),
         protocol=c.choice(t, "ensemble", "protocol", d.protocol, tuple(PROTOCOLS)),
         contact_exponent=c.contact_exponent(t, "ensemble", "contact_exponent", d.contact_exponent),
+        dim=c.dimension(t, "ensemble", "dim", d.dim),
     )
     if ensemble.pressures is None:
         c.fail("ensemble.pressures", "is required")

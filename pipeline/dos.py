@@ -5,7 +5,10 @@ D(s) of one packing is the histogram of the eigenrates of the condensed pencil
 normalised as ``dos.nc`` is (:func:`pipeline.datasets.density_of_states`):
 ``D = count / (n_modes * bin width)`` with ``n_modes = 2N' - 1`` the number of
 nonzero-rate modes (the translations are grounded and the N' rotational zero
-rates condensed exactly, as in :mod:`pipeline.modes`).  A bin holds the rates
+rates condensed exactly, as in :mod:`pipeline.modes`).  For spheres (d = 3)
+``n_modes = 3N' - 2`` and the ``3N'`` rotational zero rates are condensed; the
+``2N' - 1`` below is then ``3N' - 2`` (:attr:`pipeline.matrices.LinearSystem.n_condensed`)
+everywhere.  A bin holds the rates
 ``e_i <= s < e_{i+1}``, the last one ``e_{M-1} <= s <= e_M`` (``numpy.histogram``).
 This module validates a request, dispatches (:func:`dos_counts`) and writes the
 dataset (:func:`dos_dataset`); the methods are in :mod:`pipeline.dos_methods`.
@@ -43,7 +46,12 @@ matrices of :class:`pipeline.matrices.LinearSystem` instead of the dense S:
   (K has no rotational entries), and its Schur complement is
   ``K_kk - sigma B_kk + sigma B_k,phi B_phi,phi^-1 B_phi,k = K_kk - sigma S``.
   Haynsworth's inertia additivity gives
-  ``neg(M) = N'_rot + neg(K_kk - sigma S)`` (``N'_rot = N'`` at beta > 0, 0 at beta = 0).
+  ``neg(M) = N'_rot + neg(K_kk - sigma S)`` with ``N'_rot`` the rotational unknowns,
+  :attr:`pipeline.matrices.LinearSystem.n_rotation`: ``d (d - 1) / 2 N'`` at beta > 0 (``N'`` for
+  disks, ``3 N'`` for spheres), 0 at beta = 0.  In d = 3 a spin about a contact normal is not
+  damped at that contact, but every rotation is damped at some contact of a disordered sphere
+  packing (``B_phi,phi`` positive definite; :mod:`pipeline.matrices` refuses a packing with an
+  undamped rotation), so the condensation leaves none and all ``3 N'`` rotations enter the shift.
 * Strain.  gamma is a dense border of the interior block ``A = M_int``:
   ``neg(M) = neg(A) + [c - a^T A^-1 a < 0]`` with ``a, c`` the strain column
   and corner of M; the scalar Schur complement costs one solve with A's factor.

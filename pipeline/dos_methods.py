@@ -451,16 +451,17 @@ def probe_covariance_operator(system: LinearSystem):
 
     Returns
     -------
-    d : scipy.sparse.csr_matrix, (2M, n+1)
-        The normal relative displacements, then the sliding.
-    w : (2M,) float64
+    d : scipy.sparse.csr_matrix, (d M, n+1)
+        The normal relative displacements (M rows), then the sliding ((d - 1) M rows: along the one
+        tangent of each contact in d = 2, along ``t_1`` then ``t_2`` in d = 3).
+    w : (d M,) float64
         ``b_par`` for the normal rows, ``b_perp`` for the sliding rows.
     """
     system = check_system(system)
     par, _, slide = relative_displacement_operators(system)
-    m = par.shape[0]
     d = sp.vstack([par, slide], format="csr")
-    w = np.concatenate([np.ones(m), np.full(m, float(system.beta))])
+    # M normal rows, (d - 1) M sliding rows (one per contact and tangent, d = 3: t_1 then t_2)
+    w = np.concatenate([np.ones(par.shape[0]), np.full(slide.shape[0], float(system.beta))])
     return d, w
 
 

@@ -8,15 +8,18 @@ absolute relaxation rate, i.e. ``K v = s B v``, over the bordered DOFs of
 :class:`pipeline.matrices.LinearSystem` (interior DOFs and the strain
 ``gamma``: stress-free relaxation, ``sigma = 0``).
 
-* The two translations are removed exactly by grounding particle 0
+* The two translations (d in d dimensions) are removed exactly by grounding particle 0
   (:func:`pipeline.matrices.linear_system`).
 * K has no rotational entries, so (K, B) has N' exact zero rates along the
-  rotations.  They are eliminated exactly, never found and thrown away: the
-  rotational rows of eqn:geneigprob read ``s (B_phi,k v_k + B_phi,phi phi) = 0``,
+  rotations (3N' for spheres, d = 3: three rotations each).  They are
+  eliminated exactly, never found and thrown away: the rotational rows of
+  eqn:geneigprob read ``s (B_phi,k v_k + B_phi,phi phi) = 0``,
   so for ``s != 0`` ``phi = -B_phi,phi^-1 B_phi,k v_k`` and the nonzero rates
   are those of the *condensed pencil* ``K_kk v = s S v`` with
   ``S = B_kk - B_k,phi B_phi,phi^-1 B_phi,k`` over k = (displacements of
-  particles 1..N'-1, gamma), size ``2N' - 1`` (:meth:`~pipeline.matrices.LinearSystem.condensed_stiffness`,
+  particles 1..N'-1, gamma), size ``2N' - 1`` (``3N' - 2`` in d = 3;
+  :attr:`~pipeline.matrices.LinearSystem.n_condensed`,
+  :meth:`~pipeline.matrices.LinearSystem.condensed_stiffness`,
   :class:`pipeline.matrices.RotationCondensation`).  At beta = 0 the rotations are
   absent and S is the bordered B.  S is positive definite for a rigid
   contact network; K_kk is positive definite for a stable packing
@@ -35,7 +38,10 @@ Per-mode quantities
     ``eta_n = k <s_n|B|s_n> / |<s_n|sigma_hat>|^2`` (text after eqn:J).
 ``nonaffinity``
     ``Gamma_n``, ``Gamma_n^2 = mean_c (Delta u_perp)^2 / mean_c (Delta u_par)^2``
-    over all contacts (eqn:Gamma), affine part ``gamma E r_ij`` included.
+    over all contacts (eqn:Gamma), affine part ``gamma E r_ij`` included.  In
+    d = 3 the tangential relative displacement of a contact is a 2-vector and
+    ``(Delta u_perp)^2 = |Delta u - (n . Delta u) n|^2``, the sum over the two
+    tangents ``t_1``, ``t_2`` (which does not depend on their choice).
 ``ur_residual``
     ``|s_n - <K>/<B>| / |s_n|`` with the bordered K and B and the
     restored rotations (eqn:UR).
@@ -107,6 +113,12 @@ Methods (:func:`relaxational_modes`; implemented in :mod:`pipeline.modes_methods
 Every method's pairs are checked on the bordered sparse matrices; a pair
 whose relative residual exceeds ``tol`` raises
 :class:`~pipeline.errors.ConvergenceError` (never returned silently).
+
+Every method works on sphere packings (d = 3: ``3N' - 2`` modes; ``lobpcg``'s
+aggregation takes the three translations as candidates); ``tests/test_methods3d.py``
+checks them, eta_n and Gamma_n against ``dense`` and against the full-layout
+fields. :data:`DENSE_MAX_PARTICLES` counts particles in either dimension (a
+sphere system's dense matrices are (3/2)^2 those of as many disks).
 """
 
 from __future__ import annotations
@@ -258,20 +270,28 @@ def _diagnostics(system: LinearSystem, s: np.ndarray, vk: np.ndarray):
         eta = vbv / coupling**2
     d_par, d_perp, _ = relative_displacement_operators(system)
     par2 = np.mean(np.asarray(d_par @ vb) ** 2, axis=0)
-    perp2 = np.mean(np.asarray(d_perp @ vb) ** 2, axis=0)
+    # |Delta u_perp|^2 per contact: the d - 1 tangential components (rows k M + c) summed, then the
+    # mean over the M contacts (d = 2: one component, the sum of one term is exact)
+    tangential = np.asarray(d_perp @ vb).reshape(system.dim.d - 1, d_par.shape[0], -1)
+    perp2 = np.mean(np.sum(tangential**2, axis=0), axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
         gamma_n = np.sqrt(perp2 / par2)
     return dict(residual=residual, ur_residual=ur, shear_coupling=coupling, mode_viscosity=eta,
                 nonaffinity=gamma_n, vbv=vbv)
 
 
-def _check_k(k, n_total):
+def _mode_count_formula(dim, spare: int = 1) -> str:
+    """``dN'-c``, the number of relaxational modes d (N' - 1) + 1 less ``spare - 1``, as messages write it."""
+    return f"{dim.d}N'-{dim.d - 1 + spare - 1}"
+
+
+def _check_k(k, n_total, dim):
     if k is None:
         return None
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
         raise InputError(f"k (number of slowest modes) must be a positive integer, got {k!r}")
     if k > n_total:
-        raise InputError(f"k = {k} exceeds the number of relaxational modes 2N'-1 = {n_total}")
+        raise InputError(f"k = {k} exceeds the number of relaxational modes {_mode_count_formula(dim)} = {n_total}")
     return int(k)
 
 
@@ -341,7 +361,7 @@ def relaxational_modes(
     t0 = time.perf_counter()
     system = check_system(system)
     n_total = system.n_condensed
-    k = _check_k(k, n_total)
+    k = _check_k(k, n_total, system.dim)
     if method is None:
         method = DEFAULT_EIGENSOLVER.choose(k)
     if method not in EIGENSOLVERS:
@@ -354,7 +374,8 @@ def relaxational_modes(
     if not (isinstance(tol, (int, float)) and np.isfinite(tol) and 0 < tol < 1):
         raise InputError(f"tol must be in (0, 1), got {tol!r}")
     if spec.spare_modes and k is not None and k > n_total - spec.spare_modes:
-        raise InputError(f"{method} needs k < 2N'-{spec.spare_modes} = {n_total - spec.spare_modes + 1}; "
+        raise InputError(f"{method} needs k < {_mode_count_formula(system.dim, spec.spare_modes)} = "
+                         f"{n_total - spec.spare_modes + 1}; "
                          "use method='dense' for all modes")
 
     if spec.dense:

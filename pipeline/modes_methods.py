@@ -225,9 +225,11 @@ def _lobpcg_preconditioner(system: LinearSystem, shift: float, scale: np.ndarray
         mat = mat + shift * system.damping[:nd, :nd]
     d = sp.diags(scale[:nd])
     mat = (d @ mat @ d).tocsr()
-    cand = np.zeros((nd, 2))
-    cand[0::2, 0] = 1.0 / scale[0:nd:2]
-    cand[1::2, 1] = 1.0 / scale[1:nd:2]
+    # the d rigid translations (displacements stored particle by particle, d per particle)
+    dim = system.dim.d
+    cand = np.zeros((nd, dim))
+    for axis in range(dim):
+        cand[axis::dim, axis] = 1.0 / scale[axis:nd:dim]
     ml = pyamg.smoothed_aggregation_solver(mat, B=cand, symmetry="hermitian", max_coarse=500)
     prec = ml.aspreconditioner(cycle="V")
     cdiag = (system.stiffness_corner + shift * system.damping_corner) * scale[-1] ** 2

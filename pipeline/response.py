@@ -25,9 +25,9 @@ Methods (implemented in :mod:`pipeline.response_methods`)
 ``amg``
     GMRES on the complex system, preconditioned by a smoothed-aggregation
     pyamg V-cycle of the real SPD matrix ``K + omega B`` (cycled separately on
-    real and imaginary parts; near-null-space candidates: the two rigid
-    translations, and for beta > 0 the uniform rotation); a new hierarchy per
-    frequency.  With the exact inverse of that matrix the preconditioned
+    real and imaginary parts; near-null-space candidates: the d rigid
+    translations, and for beta > 0 the uniform rotation about each of the
+    d (d - 1) / 2 axes); a new hierarchy per frequency.  With the exact inverse of that matrix the preconditioned
     spectrum lies on the segment [1, i]; the V-cycle is much weaker near
     jamming (~200 GMRES steps at low omega, N = 1024, p = 1e-3:
     ``results/benchmarks/response.json``).  GMRES is restarted from its iterate while the true
@@ -62,6 +62,19 @@ marked in ``fallback``, the reason in ``info["fallback_reason"]``) or raises;
 Closed-form limits (:func:`quasistatic_limits`, :func:`high_frequency_limits`)
 follow from the block structure; the beta -> infinity limit of eta_inf, a
 constrained minimisation, is :func:`no_sliding_viscosity`.
+
+Dimension
+---------
+Every method and limit works on the bordered system of either dimension
+(:class:`pipeline.matrices.LinearSystem`: disks, d = 2, or spheres, d = 3,
+with ``Omega = L^3``, three displacements and three rotations per sphere);
+nothing here depends on d but ``amg``'s near-null-space candidates, which are
+built per axis. ``tests/test_methods3d.py`` checks every method on sphere
+packings against ``direct``, the limits against the modal sums of eqn:J and
+eqn:beta0 (harmonic contacts: with Hertzian ones the damping stays linear, so
+``B != tau0 K`` and eqn:beta0 does not hold). The memory estimates and
+``auto``'s rule were measured on disks (:mod:`pipeline.memory_model` counts
+``3 N + 1`` unknowns; a sphere system has about ``6 N``).
 """
 
 from __future__ import annotations
@@ -353,7 +366,7 @@ class NoSlidingLimit:
     ``sliding_residual`` the largest ``|sliding|`` of the minimising field
     relative to its largest ``|normal|`` relative displacement (the check that
     the constraint holds), ``n_contacts`` the constraints, ``n_unknowns`` the
-    displacements and rotations (3N' - 2), ``iterations`` those of the
+    displacements and rotations (3N' - 2; 6N' - 3 for spheres), ``iterations`` those of the
     method of multipliers.
     """
 
@@ -377,7 +390,10 @@ def no_sliding_viscosity(packing_or_system, *, penalty=1e6, tol=1e-12, max_iter=
     ``eta_inf(inf) Omega = min |P y + p|^2  subject to  S y + s = 0``
 
     (with rotations there are 3N' - 2 unknowns and about 2N' constraints, so
-    such fields exist below z ~ 6). On the feasible set the objective equals
+    such fields exist below z ~ 6; for spheres, d = 3, there are 6N' - 3
+    unknowns and 2M constraints, more than the unknowns as soon as M exceeds the
+    isostatic count 3N' - 2, so a jammed sphere packing generically has none:
+    the viscosity is NaN and eta_inf grows ~ beta). On the feasible set the objective equals
     ``Q(y) = |P y + p|^2 + |S y + s|^2``, which is positive definite (the
     damping form at beta = 1), and the constrained minimum is found exactly by
     the method of multipliers (augmented Lagrangian): with one sparse

@@ -338,12 +338,21 @@ def direct(system: LinearSystem, omega, *, tol: float = 1e-10) -> MethodResult:
 
 
 def _candidates(system):
+    """Near-null-space candidates of ``K + omega B`` for the aggregation (:func:`amg`).
+
+    The d rigid translations (the displacements along each axis, stored particle by particle) and,
+    for beta > 0, the uniform (rescaled) rotation about each of the d (d - 1) / 2 axes: one column in
+    d = 2, three in d = 3 (the rotations of sphere p at ``3 p + a``).
+    """
     nd = system.n_displacement
-    cand = np.zeros((system.n_interior, 3 if system.n_rotation else 2))
-    cand[0:nd:2, 0] = 1.0
-    cand[1:nd:2, 1] = 1.0
+    d, nr = system.dim.d, system.dim.rotations
+    cand = np.zeros((system.n_interior, d + nr if system.n_rotation else d))
+    for axis in range(d):
+        cand[axis:nd:d, axis] = 1.0
     if system.n_rotation:
-        cand[system.rotation_slice, 2] = 1.0
+        rot = system.rotation_slice
+        for a in range(nr):
+            cand[rot.start + a:rot.stop:nr, d + a] = 1.0
     return cand
 
 
