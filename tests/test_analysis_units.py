@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline.analysis.critical import local_exponents
-from pipeline.analysis.gstar import collapse_exponents, quasistatic_scaling, rescale_gstar
+from pipeline.analysis.gstar import collapse_exponents, delta_z_scaling, quasistatic_scaling, rescale_gstar
 from pipeline.analysis.selection import distance_to_jamming
 from pipeline.analysis.units import effective_stiffness, ensemble_stiffness
 from pipeline.errors import AnalysisError
@@ -96,3 +96,15 @@ def test_z_iso_distance_asks_the_dataset_dimension():
     np.testing.assert_allclose(distance_to_jamming(spheres, "z-z_iso"), dz + 4 / n, rtol=1e-14)
     with pytest.raises(AnalysisError, match="dim attribute"):
         distance_to_jamming(gstar.assign_attrs(dim=4), "z-z_iso")
+
+
+def test_delta_z_against_p_over_k_eff():
+    """In the synthetic ensemble Delta z = 2 p^(1/2) with p the overlap scale: p / k_eff restores exponent 1/2."""
+    hertz = make_gstar(np.random.default_rng(8), k_eff=_k_eff)
+    kbar = np.nanmean(hertz["contact_stiffness"].values, axis=1)
+    lab = hertz.assign_coords(pressure=hertz["pressure"].values * kbar)   # p/k = (p/k_eff) k_eff/k
+    res = delta_z_scaling(lab, n_bootstrap=0)
+    assert res.exponent.value == pytest.approx(0.5, abs=0.01)
+    np.testing.assert_allclose(res.table["p_over_k_eff"].values, hertz["pressure"].values, rtol=1e-12)
+    # read as harmonic the same ensemble has Delta z ~ (p/k)^(1/3), since p/k ~ Delta z^3 here
+    assert delta_z_scaling(_as_harmonic(lab), n_bootstrap=0).exponent.value == pytest.approx(1 / 3, abs=0.01)

@@ -486,8 +486,10 @@ def delta_z_scaling(gstar: xr.Dataset, *, beta=1.0, definition="z-4", pressures=
     """Fit the ensemble's ``Delta z ~ (p/k)^exponent`` (the paper assumes 1/2: Delta z ~ Delta phi^(1/2) ~ p^(1/2)).
 
     Ensemble mean Delta z per pressure (``definition``: ``"z-4"`` or
-    ``"z-z_iso"``) against the pressure coordinate, weighted least squares in
-    log-log; the exponent's error is the standard deviation over
+    ``"z-z_iso"``) against the pressure coordinate (``p / <k_eff>`` for a
+    contact law other than the harmonic one, :mod:`pipeline.analysis.units`:
+    the overlap scale, so that the exponent is comparable with the harmonic
+    1/2), weighted least squares in log-log; the exponent's error is the standard deviation over
     ``n_bootstrap`` replicates of the packings resampled within each pressure
     (the fit error without bootstrap).
 
@@ -503,7 +505,9 @@ def delta_z_scaling(gstar: xr.Dataset, *, beta=1.0, definition="z-4", pressures=
         raise AnalysisError("delta_z_scaling: the distance must be a Delta z (z-4 or z-z_iso), not sqrt_p")
     ds = select_beta(gstar, beta) if "beta" in gstar.dims else gstar
     ds = ds.isel(pressure=np.flatnonzero(pressure_subset(ds["pressure"].values, pressures)))
-    p = ds["pressure"].values.astype(float)
+    pressure = ds["pressure"].values.astype(float)
+    kbar = ensemble_stiffness(ds.transpose("pressure", "packing", ...))
+    p = pressure if kbar is None else pressure / kbar   # p / k_eff for a contact law other than the harmonic one
     dz = distance_to_jamming(ds, definition)
     valid = np.isfinite(dz)
     mean, sem = _ensemble_means(dz, resample_packings(valid, None))
@@ -523,8 +527,10 @@ def delta_z_scaling(gstar: xr.Dataset, *, beta=1.0, definition="z-4", pressures=
         ls = np.diff(np.log(mean[order])) / np.diff(np.log(p[order]))
     local[order[:-1]] = ls
     table = xr.Dataset({"delta_z": ("pressure", mean), "delta_z_error": ("pressure", sem),
-                        "local_exponent": ("pressure", local)}, coords={"pressure": p})
+                        "local_exponent": ("pressure", local)}, coords={"pressure": pressure})
     table["local_exponent"].attrs["long_name"] = "d ln Delta z / d ln p between this and the next higher pressure"
+    if kbar is not None:
+        table["p_over_k_eff"] = ("pressure", p, {"long_name": "p / <k_eff>, the pressure the fit uses"})
     return DeltaZScaling(exponent, fit.amplitude, fit.chi2_reduced, table, definition, pressures)
 
 
