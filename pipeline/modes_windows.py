@@ -26,7 +26,7 @@ Certificate: every count is certified as in spectrum slicing (pivots and probe r
 window returns exactly its count of pairs, each with its Ritz value inside the window and its
 relative residual ``||K x - s S x|| / (||K x|| + |s| ||S x||)`` on the condensed pencil ``<= tol / 10``
 (``<= tol`` after the last allowed step), the next-nearest converged Ritz value of the window must
-lie outside it (else the window holds more eigenrates than its count: :class:`SolverError`), and
+lie outside it (else the window holds more eigenrates than its count: :class:`~pipeline.errors.SolverError`), and
 pairs of different windows must be S-orthogonal (none counted twice).  A window that does not
 converge within its basis limit raises :class:`~pipeline.errors.ConvergenceError`: nothing is
 returned silently.  The k slowest of the pairs found are returned; the counts per window are in
@@ -80,7 +80,8 @@ OVERLAP_MAX = 0.1
 CLUSTER_WIDTH = 1e-6
 #: Trials of an edge at most (one factorisation each).
 UPPER_EDGE_TRIALS = 10
-#: Slack of the window bounds for a Ritz value, relative to the upper edge (the rounding of a converged rate).
+#: Margin, relative to the upper edge, by which a further converged Ritz value must lie inside a window to be taken as
+#: a rate beyond the window's count (the rounding of a rate on an edge); the window's own rates lie strictly inside.
 WINDOW_SLACK = 1e-10
 
 
@@ -527,7 +528,7 @@ def _converge(lan, count, lo, hi, tol, limit, next_check, what):
             worst = float(np.max(ritz.estimate[:count]))
             history.append((lan.m, worst))
             wanted = ritz.s[:count]
-            inside = bool(np.all((wanted >= lo - slack) & (wanted < hi + slack)))
+            inside = bool(np.all((wanted >= lo) & (wanted < hi)))  # strictly: a rate on an edge fails loudly
             logger.debug("windows: %s, basis %d, worst estimated residual %.2e, inside %s", what, lan.m, worst, inside)
             if worst <= target and inside:
                 x, s, sx, true = lan.vectors(ritz, count, tol)
