@@ -212,3 +212,10 @@ def test_cluster_at_beta_zero(geometry, n_windows):
     (window,) = res.info["windows"]
     assert window["cluster"] and window["found"] == 10
     assert window["count"] == res.info["counts"][-1] == system.n_condensed  # every rate is below 1 + 1e-6
+
+
+def test_sphere_packing(packing_factory):
+    """Spheres in d = 3 (N = 64, three rotations each condensed out): the same certificate."""
+    system = linear_system(packing_factory(64, 1e-2, seed=1, dim=3), beta=1.0)
+    full = dense(system, None).eigenrate
+    check_against_dense(system, full, windows(system, 20, seed=0), 20, 1e-8)
