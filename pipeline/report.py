@@ -73,8 +73,10 @@ from pipeline.analyses import (
     summary_fields,
 )
 from pipeline.config import multi_size
+from pipeline.datasets import CONTACT_STIFFNESS
 from pipeline.errors import JamrheoError
 from pipeline.finite_size_report import write_finite_size_report
+from pipeline.packing import CONTACT_EXPONENT
 from pipeline.report_figures import draw_figures
 from pipeline.report_text import agreement
 from pipeline.reporting import (
@@ -287,6 +289,24 @@ def _lost(old, new_values):
             and not new_values.get(RENAMED.get(name, name), False)]
 
 
+#: The harmonic study a study of another contact law is compared with (its summary.json, under results_root).
+HARMONIC_REFERENCE = "paper"
+
+
+def _harmonic_reference(results_root):
+    """``(summary or None, where)`` of the harmonic reference study (:data:`HARMONIC_REFERENCE`)."""
+    root = Path(results_root) / HARMONIC_REFERENCE
+    return old_summary(root) or None, str(root / "summary.json")
+
+
+def _k_eff_range(gstar):
+    """(min, max) over pressures of the ensemble mean k_eff / k of ``gstar``, or None."""
+    if gstar is None or CONTACT_STIFFNESS not in gstar.coords:
+        return None
+    means = np.nanmean(gstar[CONTACT_STIFFNESS].transpose("pressure", "packing").values, axis=1)
+    return float(np.nanmin(means)), float(np.nanmax(means))
+
+
 def write_report(config, results_root="results", *, benchmarks_dir="results/benchmarks", n_bootstrap=100,
                  seed=0, wall_time=None, force=False, cache=True) -> Path:
     """Analyse a study's datasets and write ``report.md``, ``summary.json`` and ``figures/*.png``.
@@ -331,6 +351,8 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     opts = analysis_options(config)
     bench = [Path(benchmarks_dir) / n for n in ("response.json", "modes.json")]
     bench = [p for p in bench if p.exists()]
+    if float(config.ensemble.contact_exponent) != CONTACT_EXPONENT:  # its report compares with the harmonic one
+        bench += [p for p in [Path(_harmonic_reference(results_root)[1])] if p.exists()]
     prestress = open_merged(root / "modes_prestress.nc")   # Fig. 6's pre-stressed modes ([nonaffinity]), if any
     # the contact rules: one packing per pressure (copied from the task files when they exist, never made here)
     samples = {p: [pk] for p, pk in an.sample_packings(config, results_root, make=False).get(
@@ -374,8 +396,12 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     md = [f"# Reproduction report: study `{config.name}`", ""]
     if config.description:
         md += [config.description, ""]
-    md += ["Reproducing B. P. Tighe, *Critical viscoelastic response in jammed solids*. Units k = tau0 = 1. "
+    alpha = float(config.ensemble.contact_exponent)
+    units = "k = tau0 = 1" if alpha == CONTACT_EXPONENT else "k_eff, tau_eff (see *The contact law*)"
+    md += ["Reproducing B. P. Tighe, *Critical viscoelastic response in jammed solids*. Units " + units + ". "
            f"Datasets: `{root}/{{gstar,modes,dos}}.nc`; numbers also in `summary.json`.", ""]
+    if alpha != CONTACT_EXPONENT:
+        md += tx.contact_law_section(alpha, summ, *_harmonic_reference(results_root), _k_eff_range(gstar))
     md += ["## The paper's numbers against this run", "",
            md_table(("quantity", "paper", "this run", "agrees?"), tx.table_rows(outcomes, summ)), "",
            "Errors: value ± total (stat = bootstrap standard deviation over packings, "

@@ -19,7 +19,7 @@ from pipeline.storage import provenance
 
 __all__ = ["BETA0_TOLERANCE", "POOR_FIT_CHI2", "finite", "agreement", "table_rows", "details", "variants_section",
            "scaling_section", "components_section", "mode_rate_section", "contacts_section", "crossover_section",
-           "tolerance_section", "provenance_lines"]
+           "tolerance_section", "provenance_lines", "HARMONIC_COMPARED", "contact_law_section"]
 
 
 #: beta = 0 (eq. beta0) counts as exact below this max relative deviation (solver tolerance ~1e-10).
@@ -439,6 +439,62 @@ def crossover_section(outcomes):
         text += ("The exact beta -> infinity limit of eta_inf was not computed (it needs the packing files of the "
                  "sweep).")
     return md + [text, ""]
+
+
+#: The summary keys a study of another contact law compares with the harmonic reference (issue 26).
+HARMONIC_COMPARED = ("mu", "lambda", "Delta", "mu_sqrtp", "lambda_sqrtp", "mu_quasistatic", "lambda_quasistatic",
+                     "delta_z_pressure_exponent")
+
+
+def contact_law_section(alpha, summ, harmonic, harmonic_source, k_eff_range=None):
+    """Markdown: the units of a contact law other than the harmonic one and its exponents against the harmonic ones.
+
+    ``harmonic`` is the ``summary.json`` content of a harmonic study of the
+    same analyses (``harmonic_source`` names it), or None. A quantity is
+    *harmonic* when |this - harmonic| <= 2 sigma (both total errors in
+    quadrature), *not harmonic* beyond; nothing is decided without both
+    errors. ``k_eff_range`` is (min, max) of the ensemble mean k_eff / k over
+    the pressures, if known.
+    """
+    md = ["## The contact law", "",
+          f"Contacts of V = (k / alpha) delta^alpha with alpha = {alpha:g}. Moduli, frequencies, times and the "
+          "pressure of the analyses are in the natural units of this law, k_eff = <(alpha - 1) k delta^(alpha - 2)> "
+          "(the mean over each packing's contacts of the stiffness K holds) and tau_eff = tau0 k / k_eff: G / k_eff, "
+          "omega tau_eff, tau* / tau_eff, (p / k_eff)^(1/2) (`pipeline.analysis.units`; viscosities are unchanged, "
+          "k_eff tau_eff = k tau0). The damping of eq. R stays linear."]
+    if k_eff_range is not None and all(finite(v) for v in k_eff_range):
+        md[-1] += f" Over this study's pressures k_eff / k = {k_eff_range[0]:.3g} ... {k_eff_range[1]:.3g}."
+    md.append("")
+    if harmonic is None:
+        return md + [f"No harmonic reference to compare with ({harmonic_source} not found).", ""]
+    rows, verdicts = [], {}
+    for name in HARMONIC_COMPARED:
+        mine, ref = summ.get(name, {}), harmonic.get(name, {})
+        verdict, z = agreement(mine.get("value"), mine.get("error"), ref.get("value") if finite(ref.get("value"))
+                               else float("nan"), ref.get("error"))
+        if not finite(ref.get("value")):
+            verdict = "no reference"
+        elif finite(mine.get("value")) and not (finite(mine.get("error")) and finite(ref.get("error"))):
+            verdict, z = "not decided (an error is missing)", float("nan")
+        word = {"yes": "harmonic", "within 2 sigma": "harmonic", "no": "not harmonic"}.get(verdict, verdict)
+        verdicts[name] = word
+        rows.append((name, _fmt_entry(ref) if finite(ref.get("value")) else "n/a",
+                     _fmt_entry(mine) if finite(mine.get("value")) else "n/a",
+                     word + (f" ({z:.1f} sigma)" if math.isfinite(z) else "")))
+    md += [f"Against the harmonic disks of `{harmonic_source}` (the same analyses and variants; *harmonic*: within "
+           "2 sigma, sigma the two total errors in quadrature):", "",
+           md_table(("quantity", "harmonic", "this study", "verdict"), rows), ""]
+    core = [verdicts.get(n) for n in ("mu", "lambda")]
+    if all(v == "harmonic" for v in core):
+        md += ["The exponents of the G* collapse in Delta z are the harmonic ones, as the scaling argument expects "
+               "once lengths and times are measured in k_eff and tau_eff.", ""]
+    elif "not harmonic" in core:
+        md += ["The exponents of the G* collapse in Delta z are not the harmonic ones at this precision: "
+               + ", ".join(n for n in ("mu", "lambda") if verdicts.get(n) == "not harmonic") + " differ(s).", ""]
+    else:
+        md += ["Whether the exponents of the G* collapse in Delta z are the harmonic ones is not decided "
+               "(a value or an error is missing).", ""]
+    return md
 
 
 def tolerance_section():

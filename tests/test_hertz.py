@@ -459,3 +459,42 @@ def test_contact_analyses_use_the_packings_law(hertz_small):
     st = contact_state(hertz_small.position, hertz_small.radius, hertz_small.box_length, ALPHA)
     assert mean == pytest.approx(float(np.mean(st.overlap[st.backbone])), rel=1e-12)   # <delta>, not <f>
     assert np.mean(ov) == pytest.approx(1.0, rel=1e-12)
+
+
+# --------------------------------------------------------------------------- the report of another contact law
+def _entry(value, error):
+    return {"value": value, "error": error, "error_statistical": error / 2, "error_systematic": error / 2}
+
+
+def test_the_report_says_whether_the_exponents_are_the_harmonic_ones():
+    from pipeline.report_text import contact_law_section
+
+    harmonic = {"mu": _entry(1.0, 0.05), "lambda": _entry(1.9, 0.08)}
+    same = {"mu": _entry(1.05, 0.05), "lambda": _entry(1.85, 0.1)}
+    text = "\n".join(contact_law_section(2.5, same, harmonic, "ref/summary.json", (0.01, 0.2)))
+    assert "alpha = 2.5" in text and "k_eff / k = 0.01 ... 0.2" in text
+    assert "| mu | 1 ± 0.05" in text and "are the harmonic ones" in text
+    # lambda 2.4 +- 0.05 against 1.9 +- 0.08: 5.3 sigma apart
+    other = {"mu": _entry(1.05, 0.05), "lambda": _entry(2.4, 0.05)}
+    text = "\n".join(contact_law_section(2.5, other, harmonic, "ref/summary.json"))
+    assert "not harmonic (5.3 sigma)" in text and "are not the harmonic ones" in text and "lambda differ" in text
+    no_error = {"mu": _entry(1.05, 0.05), "lambda": {"value": 1.9, "error": None}}
+    assert "is not decided" in "\n".join(contact_law_section(2.5, no_error, harmonic, "ref/summary.json"))
+    assert "not found" in "\n".join(contact_law_section(2.5, same, None, "ref/summary.json"))
+
+
+def test_a_hertzian_report_is_in_k_eff_units_and_compares_with_the_harmonic_reference(tmp_path):
+    import json
+
+    from pipeline.config import parse_config
+    from pipeline.report import write_report
+    from pipeline.study import run_study
+
+    cfg = parse_config(HERTZ_STUDY.replace('run = ["collapse", "dos"]', 'run = ["collapse"]'), "hertz.toml")
+    assert run_study(cfg, results_root=tmp_path).failed == 0
+    (tmp_path / "paper").mkdir()
+    (tmp_path / "paper" / "summary.json").write_text(json.dumps({"mu": _entry(1.0, 0.05),
+                                                                  "lambda": _entry(1.9, 0.08)}))
+    report = write_report(cfg, results_root=tmp_path, n_bootstrap=2).read_text()
+    assert "Units k_eff, tau_eff" in report and "## The contact law" in report
+    assert f"`{tmp_path / 'paper' / 'summary.json'}`" in report
