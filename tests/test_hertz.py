@@ -360,6 +360,7 @@ run = ["collapse", "dos"]
 """
 
 
+@pytest.mark.slow  # a whole study, run and merged twice
 def test_a_hertzian_study_runs_end_to_end_and_its_datasets_say_so(tmp_path):
     import xarray as xr
 
@@ -483,6 +484,7 @@ def test_the_report_says_whether_the_exponents_are_the_harmonic_ones():
     assert "not found" in "\n".join(contact_law_section(2.5, same, None, "ref/summary.json"))
 
 
+@pytest.mark.slow  # a study and its report (about 30 s)
 def test_a_hertzian_report_is_in_k_eff_units_and_compares_with_the_harmonic_reference(tmp_path):
     import json
 
