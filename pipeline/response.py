@@ -54,6 +54,12 @@ Methods (implemented in :mod:`pipeline.response_methods`)
     The fastest method accurate on the benchmark for this size (the rule of the table,
     :data:`pipeline.response_methods.AUTO`: :func:`pipeline.response_methods.choose_method`).
 
+An exactly affine system (strain column ``k_s = b_s = 0``, e.g. a
+centrosymmetric crystal such as the FCC one of ``tests/test_matrices3d.py``)
+has ``x = 0`` and ``G* = (k_c + i omega b_c) / Omega`` exactly; ``direct``,
+``krylov`` and ``amg`` return that with residual 0 instead of dividing by
+``||a|| = 0`` (:mod:`pipeline.response_methods`).
+
 Where ``amg``, ``krylov`` or ``spectral`` miss ``tol`` (``krylov``: do not certify ``rtol``) at some frequencies,
 :func:`complex_shear_modulus` solves those with ``direct`` (``on_failure="fallback"``:
 marked in ``fallback``, the reason in ``info["fallback_reason"]``) or raises;

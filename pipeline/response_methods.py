@@ -205,6 +205,26 @@ def _gstar(kc, bc, ks, bs, w, x, volume):
     return (kc + 1j * w * bc + a @ x) / volume
 
 
+def _exactly_affine(system: LinearSystem, omega: np.ndarray, name: str) -> MethodResult | None:
+    """The exact G* of a system whose strain column is exactly zero, else None (``direct``, ``krylov``, ``amg``).
+
+    With ``k_s = b_s = 0`` (an exactly affine packing: a centrosymmetric
+    crystal, where the forces of the ``+r`` and ``-r`` contacts of an affine
+    shear cancel, e.g. the FCC crystal of ``tests/test_matrices3d.py``),
+    ``A x = -a`` has the solution ``x = 0`` at every omega and
+    ``G* = (k_c + i omega b_c) / Omega``. The relative residual
+    ``||A x + a|| / ||a||`` is 0/0 there; it is reported as 0, since
+    ``A x + a = 0`` exactly, and the error bound is the rounding of that
+    expression. A disordered packing never has an exactly zero column.
+    """
+    if np.any(system.stiffness_strain) or np.any(system.damping_strain):
+        return None
+    modulus = (system.stiffness_corner + 1j * omega * system.damping_corner) / system.volume
+    size = omega.size
+    return MethodResult(name, modulus, np.zeros(size), np.ones(size, bool), np.zeros(size, np.int64), "",
+                        {"exactly_affine": True}, error_bound=np.full((3, size), 4 * np.finfo(float).eps))
+
+
 #: Round-off unit of the residual ``r = A x + a`` (about 14 products per row) and of the sums of
 #: the stationary form of G* (``_stationary_gstar``): ``|delta r| <= ROUNDOFF (|A| |x| + |a|)`` elementwise,
 #: the standard bound for inner products of that length.
@@ -309,6 +329,8 @@ def direct(system: LinearSystem, omega, *, tol: float = 1e-10) -> MethodResult:
         ``A(omega)`` is singular.
     """
     system, omega = _validated(system, omega, tol)
+    if (affine := _exactly_affine(system, omega, "direct")) is not None:
+        return affine
     k, b, ks, bs, kc, bc = _blocks(system)
     out = np.empty(omega.size, complex)
     res = np.empty(omega.size)
@@ -436,6 +458,8 @@ def amg(system: LinearSystem, omega, *, tol: float = 1e-10, maxiter: int = 10, r
         ``info["failures"]``: a message per frequency that missed ``tol``.
     """
     system, omega = _validated(system, omega, tol)
+    if (affine := _exactly_affine(system, omega, "amg")) is not None:
+        return affine
     k, b, ks, bs, kc, bc = _blocks(system)
     cand = _candidates(system)
     out = np.empty(omega.size, complex)
@@ -1009,6 +1033,8 @@ def krylov(system: LinearSystem, omega, *, tol: float = 1e-10, rtol: float | Non
     system, omega = _validated(system, omega, tol)
     if rtol is not None and not (isinstance(rtol, (int, float)) and np.isfinite(rtol) and 0 < rtol < 1):
         raise InputError(f"rtol must be None or in (0, 1), got {rtol!r}")
+    if (affine := _exactly_affine(system, omega, "krylov")) is not None:
+        return affine
     k, b, ks, bs, kc, bc = _blocks(system)
     lo, hi = float(omega.min()), float(omega.max())
     space = _ShiftedSpace(k, b, ks, bs, kc, bc, system.volume)

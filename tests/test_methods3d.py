@@ -13,6 +13,9 @@ pre-stress term. References, none of them the method under test:
   ``G_inf = sum a_n s_n / A^2`` with ``A = sum a_n`` (omega -> infinity).
   Against :func:`pipeline.response.quasistatic_limits` and
   :func:`~pipeline.response.high_frequency_limits` (sparse solves).
+* The FCC crystal (G0 and eta0 by hand, ``tests/test_matrices3d.py``):
+  ``G* = G0 + i omega eta0`` exactly with every method, at the lattice origin
+  (an exactly zero strain column) and shifted (a round-off one).
 * beta = 0 without pre-stress (eqn:beta0), harmonic contacts: ``B = tau0 K``, so
   ``G* = G0 (1 + i omega tau0)`` exactly, every rate is ``1 / tau0`` and
   ``eta0 = G_inf = eta_inf = G0`` (tau0 = 1), with every method. (Hertzian
@@ -45,6 +48,7 @@ from pipeline.errors import ConfigError, JamrheoWarning
 from pipeline.jamming import make_packing
 from pipeline.matrices import damping_matrix, linear_system, relative_displacement_operators
 from pipeline.modes import relaxational_modes
+from pipeline.packing import ContactGeometry, contact_force
 from pipeline.response import (
     complex_shear_modulus,
     high_frequency_limits,
@@ -166,6 +170,55 @@ def test_eta_inf_grows_like_beta_without_a_field_that_does_not_slide(packings, c
     assert np.all(np.diff(eta) > 0)
     # eta_inf(beta) = c beta + O(1): the slope between the two largest betas is c to O(1/beta^2)
     assert (eta[-1] - eta[-2]) / (1e6 - 1e4) == pytest.approx(c, rel=1e-6)
+
+
+# ------------------------------------------------------------------------------------ the FCC crystal
+FCC_CELLS, FCC_A, FCC_RHO = 2, 1.0, 0.36
+
+
+def fcc_geometry(alpha, origin):
+    """The FCC crystal of ``tests/test_matrices3d.py`` in 2^3 cells (32 spheres, 192 contacts), shifted."""
+    basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+    cells = np.array([(x, y, z) for x in range(FCC_CELLS) for y in range(FCC_CELLS) for z in range(FCC_CELLS)])
+    pos = FCC_A * (cells[:, None, :] + basis[None, :, :]).reshape(-1, 3) + np.asarray(origin)
+    box = FCC_CELLS * FCC_A
+    i, j = np.triu_indices(pos.shape[0], 1)
+    rij = pos[j] - pos[i]
+    rij -= box * np.round(rij / box)
+    dist = np.linalg.norm(rij, axis=1)
+    keep = dist < 2 * FCC_RHO
+    i, j, rij, dist = i[keep], j[keep], rij[keep], dist[keep]
+    overlap = 2 * FCC_RHO - dist
+    return ContactGeometry(particle=np.arange(pos.shape[0]), radius=np.full(pos.shape[0], FCC_RHO),
+                           i=i.astype(np.int64), j=j.astype(np.int64), rij=rij, distance=dist, overlap=overlap,
+                           force=np.asarray(contact_force(overlap, alpha), dtype=float).copy(),
+                           box_length=float(box), contact_exponent=float(alpha))
+
+
+@pytest.mark.parametrize("origin", [(0.0, 0.0, 0.0), (0.7, 1.3, 0.9)], ids=["exact", "shifted"])
+@pytest.mark.parametrize("alpha, beta, prestress", [(2.0, 1.0, False), (2.5, 0.3, True), (2.0, 0.0, False)])
+def test_fcc_crystal_g_star_with_every_method(origin, alpha, beta, prestress):
+    """G* = G0 + i omega eta0 of the FCC crystal (derived in tests/test_matrices3d.py) by every method.
+
+    ``G0 = k_c / (2 a) - 3 f / (sqrt 2 a^2)`` (the second term with pre-stress), ``eta0 = (1 + 3 beta) / (2 a)``.
+    At the lattice origin the strain column of the system is exactly zero (the affine shortcut of the
+    sparse methods); shifted, it is round-off (~1e-16) and every method solves.
+    """
+    system = linear_system(fcc_geometry(alpha, origin), beta=beta, prestress=prestress)
+    assert system.n_particles == 32 and system.geometry.i.size == 192
+    assert (not np.any(system.stiffness_strain)) == (origin[0] == 0.0)
+    delta = 2 * FCC_RHO - FCC_A / np.sqrt(2)
+    g0 = (alpha - 1) * delta ** (alpha - 2) / (2 * FCC_A)
+    if prestress:
+        g0 -= 3 * delta ** (alpha - 1) / (np.sqrt(2) * FCC_A**2)
+    eta0 = (1 + 3 * beta) / (2 * FCC_A)
+    exact = g0 + 1j * OMEGA * eta0
+    for method in ("direct", "krylov", "amg", "spectral", "auto"):
+        res = complex_shear_modulus(system, OMEGA, method=method, on_failure="raise")
+        assert _rel(res.modulus, exact) < 1e-12, method
+        assert np.all(res.residual < 1e-6), method
+    assert quasistatic_limits(system) == pytest.approx((g0, eta0), rel=1e-12)
+    assert high_frequency_limits(system) == pytest.approx((g0, eta0), rel=1e-12)
 
 
 # ------------------------------------------------------------------------------------------- modes
