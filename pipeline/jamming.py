@@ -111,7 +111,12 @@ FIRE is :func:`kernels.jamming3d.fire_minimize` (serial at every N: no
 parallel 3D kernel yet, which changes the time, not the protocol); the
 Newton polish is the same bordered enthalpy Hessian in d = 3
 (:func:`enthalpy_system`); the rattler release frees spheres with
-:func:`free_spot_3d`. What stays for disks only: the parallel kernel and
+:func:`free_spot_3d`. One step is added for spheres (6., ``_check_minimum``):
+the converged state is refused (ConvergenceError) if the inertia of its
+enthalpy Hessian shows a negative eigenvalue, a saddle that Newton can reach
+from a hand-over near it (about 1 in 40 sphere packings of N <= 200 at
+p <= 1e-4; none of 48 packings of disks), and ``meta["stability_check"]``
+records the check. What stays for disks only: the parallel kernel and
 :class:`ThreadChoice`. The FIRE kernels of :mod:`kernels.jamming` are those
 of disks, unchanged, so that d = 2 stays bit for bit what it was.
 """
@@ -1352,11 +1357,49 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
             f"{state.fire_steps} FIRE steps, residual {res:.3g} (tolerance {tolerance:g}){ptxt}")
     meta = {"distribution": distribution, **dist_meta, "protocol": protocol.name,
             "protocol_parameters": json.dumps(protocol.parameters(), sort_keys=True)}
+    if d == 3:
+        meta["stability_check"] = _check_minimum(st, state.radius, outcome.box_length, p_target, label)
     if alpha != CONTACT_EXPONENT:
         # recorded only when not harmonic: a record (and file) without it means alpha = 2,
         # so that every harmonic packing file keeps its bytes
         meta["contact_exponent"] = alpha
     return _packing_record(state, outcome, seed=seed, p_target=p_target, tolerance=tolerance, meta=meta)
+
+
+def _check_minimum(st: ContactState, radius: np.ndarray, box: float, p_target: float, label: str) -> str:
+    """Refuse a converged state that is a saddle of the enthalpy, not a minimum (spheres, step 6).
+
+    Newton converges to the stationary point nearest its start, and near
+    jamming a FIRE hand-over can lie near a saddle, whose negative mode is
+    the pre-stress instability of a marginal packing (extended, of order -p;
+    measured on sphere packings of N <= 200 at p <= 1e-4: about 1 in 40). The
+    inertia of the SuperLU factor of the bordered enthalpy Hessian
+    (:func:`enthalpy_system`; Sylvester's law) counts its negative
+    eigenvalues: one factorisation, the cost of a Newton step. Run for
+    d = 3 only, so that the packings of disks stay bit for bit what they were
+    (none of 48 checked by hand had a negative eigenvalue).
+
+    Returns
+    -------
+    str
+        The record's ``meta["stability_check"]``.
+
+    Raises
+    ------
+    ConvergenceError
+        The Hessian has a negative eigenvalue (the message says how many).
+    """
+    hess, _, _ = enthalpy_system(st, radius, box, p_target)
+    try:
+        negative, zero, _ = factorize(hess, "the enthalpy Hessian", backend="superlu").inertia()
+    except SolverError as exc:  # an exactly zero pivot: the sign count cannot be trusted
+        logger.warning("make_packing(%s): the stability check could not count the negative modes: %s", label, exc)
+        return "not checked (exactly zero pivot)"
+    if negative:
+        raise ConvergenceError(
+            f"make_packing({label}) converged to a saddle of the enthalpy, not a minimum: its Hessian has "
+            f"{negative} negative eigenvalue(s) (a mechanically unstable state; try another seed)")
+    return f"enthalpy Hessian: 0 negative, {zero} zero eigenvalues (SuperLU inertia)"
 
 
 def _packing_record(state: JammingState, outcome: _Outcome, *, seed: int, p_target: float,

@@ -56,6 +56,18 @@ def test_sphere_packing_is_in_force_balance_at_the_target_pressure(packing_facto
     # the rattlers' forces too are released (none pushes on the backbone)
     st = contact_state(pk.position, pk.radius, pk.box_length)
     assert np.sqrt(np.sum(st.net_force ** 2, axis=1)).max() < _bound(pk) * st.mean_force
+    # a minimum of the enthalpy, not a saddle: the dense spectrum agrees with the recorded inertia check
+    hess = enthalpy_system(st, pk.radius, pk.box_length, p)[0].toarray()
+    assert np.linalg.eigvalsh(hess)[0] > 0
+    assert pk.meta["stability_check"].startswith("enthalpy Hessian: 0 negative")
+
+
+def test_a_saddle_of_the_enthalpy_is_refused():
+    """N = 128, p = 1e-4, seed 0: Newton converges to a saddle (one extended negative mode, ~ -p / 2)."""
+    from pipeline.errors import ConvergenceError
+
+    with pytest.raises(ConvergenceError, match=r"converged to a saddle of the enthalpy.*1 negative eigenvalue"):
+        make_packing(128, 1e-4, seed=0, dim=3)
 
 
 @pytest.mark.parametrize("n, p, seed", CASES)
