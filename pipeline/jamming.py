@@ -111,12 +111,21 @@ FIRE is :func:`kernels.jamming3d.fire_minimize` (serial at every N: no
 parallel 3D kernel yet, which changes the time, not the protocol); the
 Newton polish is the same bordered enthalpy Hessian in d = 3
 (:func:`enthalpy_system`); the rattler release frees spheres with
-:func:`free_spot_3d`. One step is added for spheres (6., ``_check_minimum``):
-the converged state is refused (ConvergenceError) if the inertia of its
-enthalpy Hessian shows a negative eigenvalue, a saddle that Newton can reach
-from a hand-over near it (about 1 in 40 sphere packings of N <= 200 at
-p <= 1e-4; none of 48 packings of disks), and ``meta["stability_check"]``
-records the check. What stays for disks only: the parallel kernel and
+:func:`free_spot_3d`. One step is added for spheres:
+
+6. Saddles: Newton converges to the stationary point nearest its start,
+   and near jamming a hand-over can lie near a saddle of the enthalpy (an
+   extended pre-stress instability of order -p: 1 in 44 sphere packings of
+   N <= 200 at p = 1e-2 ... 1e-6 before this step, none of 48 packings of
+   disks). After every converged polish the inertia of the enthalpy Hessian
+   counts its negative eigenvalues (one SuperLU factorisation); at a saddle
+   the particles and the box are moved ``SADDLE_STEP`` of the smallest radius
+   along the most negative mode and step 5 goes on (FIRE to the hand-over,
+   Newton), counted in ``meta["saddle_escapes"]``. The state returned is
+   checked once more (``meta["stability_check"]``) and refused
+   (ConvergenceError) if it is still a saddle.
+
+What stays for disks only: the parallel kernel and
 :class:`ThreadChoice`. The FIRE kernels of :mod:`kernels.jamming` are those
 of disks, unchanged, so that d = 2 stays bit for bit what it was.
 """
@@ -186,6 +195,10 @@ MAX_ATTEMPTS = 16
 CONTINUATION_STEPS = 20_000
 #: Newton iterations of one polish
 NEWTON_MAX_ITER = 12
+#: spheres (step 6): the step down from a saddle of the enthalpy, in units of the smallest radius (the
+#: largest particle displacement along the negative mode); a step of the order of the overlaps
+#: (0.1 <delta>) is too small: FIRE meets its hand-over there at once and Newton returns to the saddle
+SADDLE_STEP = 1e-3
 #: FIRE steps x particles per kernel call (~0.2 s of work; see ``_fire_stage``)
 FIRE_CHUNK_WORK = 8_000_000
 #: minimum FIRE steps per kernel call
@@ -426,6 +439,8 @@ class JammingState:
         The parallel kernel's thread count per chunk (None: Numba's current count).
     contact_exponent : float
         alpha of the contact law V = (k / alpha) delta^alpha (2: harmonic).
+    saddle_escapes : int
+        Spheres: the Newton results that were saddles of the enthalpy and were left (step 6).
     """
 
     reference: np.ndarray
@@ -442,6 +457,7 @@ class JammingState:
     verlet: tuple | None = None
     threads: ThreadChoice | None = None
     contact_exponent: float = CONTACT_EXPONENT
+    saddle_escapes: int = 0
 
     def __post_init__(self):
         if self.velocity is None:
@@ -1179,6 +1195,15 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
                                 report=state.report, contact_exponent=state.contact_exponent)
         position, box, st = polish.position, polish.box_length, polish.state
         state.newton_iterations += polish.iterations or 0
+        if polish.converged and state.dim == 3:
+            escape = _saddle_escape(st, radius, position, box, p_target)
+            if escape is not None:
+                # a saddle (step 6): FIRE goes on downhill from a small step along its negative mode
+                logger.debug("attempt %d: Newton reached a saddle; FIRE continues along its negative mode", attempt)
+                state.saddle_escapes += 1
+                state.restart_from(*escape)
+                why = "every Newton polish converged to a saddle of the enthalpy"
+                continue
         if polish.converged:
             return _Outcome(position, box, st, True, "")
         stage = "newton"
@@ -1359,6 +1384,7 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
             "protocol_parameters": json.dumps(protocol.parameters(), sort_keys=True)}
     if d == 3:
         meta["stability_check"] = _check_minimum(st, state.radius, outcome.box_length, p_target, label)
+        meta["saddle_escapes"] = int(state.saddle_escapes)
     if alpha != CONTACT_EXPONENT:
         # recorded only when not harmonic: a record (and file) without it means alpha = 2,
         # so that every harmonic packing file keeps its bytes
@@ -1366,14 +1392,50 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     return _packing_record(state, outcome, seed=seed, p_target=p_target, tolerance=tolerance, meta=meta)
 
 
+def _saddle_escape(st: ContactState, radius: np.ndarray, position: np.ndarray, box: float, p_target: float):
+    """A configuration a small step down from a saddle of the enthalpy, or None at a minimum (spheres, step 6).
+
+    The negative eigenvalues are counted by the inertia of the enthalpy
+    Hessian (:func:`enthalpy_system`, one SuperLU factorisation). At a saddle
+    the most negative mode is found by shift-invert Lanczos about -p (a
+    pre-stress instability is of that order, and every eigenvalue in [-2 p, 0)
+    is nearer to -p than any positive one), and the particles and the box are
+    moved along it by ``SADDLE_STEP`` of the smallest radius (the largest
+    particle displacement; the sign fixed by its largest component), from
+    where FIRE descends. Returns (position, box) or None (a minimum, or no negative
+    mode found: the final check of :func:`make_packing` then refuses the state).
+    """
+    hess, _, mi = enthalpy_system(st, radius, box, p_target)
+    try:
+        negative = factorize(hess, "the enthalpy Hessian", backend="superlu").inertia()[0]
+    except SolverError:
+        return None
+    if not negative:
+        return None
+    k = min(negative + 3, hess.shape[0] - 2)
+    try:
+        vals, vecs = spla.eigsh(hess, k=k, sigma=-p_target, which="LM")
+    except (RuntimeError, spla.ArpackError):
+        return None
+    if vals.min() >= 0:
+        return None
+    mode = vecs[:, int(np.argmin(vals))]
+    u = mode[:-1].reshape(-1, position.shape[1])
+    scale = SADDLE_STEP * float(radius.min()) / float(np.sqrt(np.max(np.sum(u * u, axis=1))))
+    if mode[int(np.argmax(np.abs(mode)))] < 0:
+        scale = -scale
+    new = position.copy()
+    new[mi] += scale * u
+    factor = math.exp(scale * mode[-1])
+    return _wrap(new * factor, box * factor), box * factor
+
+
 def _check_minimum(st: ContactState, radius: np.ndarray, box: float, p_target: float, label: str) -> str:
     """Refuse a converged state that is a saddle of the enthalpy, not a minimum (spheres, step 6).
 
-    Newton converges to the stationary point nearest its start, and near
-    jamming a FIRE hand-over can lie near a saddle, whose negative mode is
-    the pre-stress instability of a marginal packing (extended, of order -p;
-    measured on sphere packings of N <= 200 at p <= 1e-4: about 1 in 40). The
-    inertia of the SuperLU factor of the bordered enthalpy Hessian
+    The last guard of step 6 (module docstring), after the escapes of
+    ``_saddle_escape``; it also covers a state FIRE alone brought to the
+    criterion. The inertia of the SuperLU factor of the bordered enthalpy Hessian
     (:func:`enthalpy_system`; Sylvester's law) counts its negative
     eigenvalues: one factorisation, the cost of a Newton step. Run for
     d = 3 only, so that the packings of disks stay bit for bit what they were

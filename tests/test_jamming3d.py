@@ -62,11 +62,22 @@ def test_sphere_packing_is_in_force_balance_at_the_target_pressure(packing_facto
     assert pk.meta["stability_check"].startswith("enthalpy Hessian: 0 negative")
 
 
-def test_a_saddle_of_the_enthalpy_is_refused():
-    """N = 128, p = 1e-4, seed 0: Newton converges to a saddle (one extended negative mode, ~ -p / 2)."""
+def test_a_saddle_of_the_enthalpy_is_left_for_a_minimum(monkeypatch):
+    """N = 128, p = 1e-4, seed 0: Newton's first result is a saddle (one extended negative mode, ~ -p / 2).
+
+    The protocol steps off it along the negative mode and finds a minimum; without the escape
+    (a step of zero) Newton returns to the saddle and the final check refuses it.
+    """
+    import pipeline.jamming as pj
     from pipeline.errors import ConvergenceError
 
-    with pytest.raises(ConvergenceError, match=r"converged to a saddle of the enthalpy.*1 negative eigenvalue"):
+    pk = make_packing(128, 1e-4, seed=0, dim=3)
+    assert pk.meta["saddle_escapes"] == 1
+    st = contact_state(pk.position, pk.radius, pk.box_length)
+    assert np.linalg.eigvalsh(enthalpy_system(st, pk.radius, pk.box_length, 1e-4)[0].toarray())[0] > 0
+    assert describe_packing(pk)["residual"] < _bound(pk)
+    monkeypatch.setattr(pj, "SADDLE_STEP", 0.0)
+    with pytest.raises(ConvergenceError, match="saddle of the enthalpy"):
         make_packing(128, 1e-4, seed=0, dim=3)
 
 
