@@ -109,6 +109,13 @@ Methods (:func:`relaxational_modes`; implemented in :mod:`pipeline.modes_methods
     ``benchmarks/modes_benchmark.py --eig``) and ``scale.json`` (section
     ``modes``, N = 16384, ``benchmarks/scale_benchmark.py``).  The default
     for ``k``.
+``windows``
+    The wanted band split into 2-4 windows whose counts are certified by
+    inertia (Sylvester's law, as D(s) slicing counts them): one
+    factorisation and a block shift-invert Lanczos per window, for exactly
+    the window's count of pairs; no mode missed, none counted twice
+    (:func:`pipeline.modes_windows.windows`). Certified but slower than
+    block-krylov at N <= 1024 (``results/benchmarks/modes_windows.json``).
 
 Every method's pairs are checked on the bordered sparse matrices; a pair
 whose relative residual exceeds ``tol`` raises
@@ -316,7 +323,7 @@ def relaxational_modes(
         From :func:`pipeline.matrices.linear_system`.
     k : int, optional
         Number of slowest modes; None = all ``2N' - 1`` (dense).
-    method : {"dense", "lobpcg", "shift-invert", "block-krylov"}, optional
+    method : {"dense", "lobpcg", "shift-invert", "block-krylov", "windows"}, optional
         Default (:func:`pipeline.modes_methods.default_eigensolver`, the table's rule
         :data:`pipeline.modes_methods.AUTO`): ``dense`` if ``k`` is None, else ``block-krylov`` (the fastest
         in the benchmark at every size and backend measured, k = 200:

@@ -46,6 +46,7 @@ from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.linalg import BorderedSolve, backend_names, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, condensed_damping_operator
 from pipeline.memory_model import DENSE_COPIES, dense_bytes, matrix_bytes, sparse_factor_bytes, unknowns
+from pipeline.modes_windows import windows, windows_memory
 from pipeline.registry import AutoRule, MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
@@ -1072,6 +1073,8 @@ METHODS = {
                                memory=_shift_invert_memory),
     "block-krylov": MethodSpec("block-krylov", block_krylov, options=("block", "sketch", "reorth", "skip"), tol=1e-8,
                                memory=_block_krylov_memory),
+    "windows": MethodSpec("windows", windows, options=("n_windows", "edges", "block", "sketch", "backend"), tol=1e-8,
+                          spare_modes=2, memory=windows_memory),
 }
 #: ``method=None``: :func:`default_eigensolver`.
 AUTO = AutoRule(default_eigensolver, candidates=("dense", "block-krylov"))

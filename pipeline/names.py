@@ -29,7 +29,7 @@ RESPONSE_SOLVERS = ("direct", "amg", "krylov", "spectral")
 #: ... and ``auto``, which picks one of them (:func:`pipeline.response.complex_shear_modulus`).
 RESPONSE_METHODS = (*RESPONSE_SOLVERS, "auto")
 #: Eigensolvers of :func:`pipeline.modes.relaxational_modes` (eq. geneigprob).
-MODES_METHODS = ("dense", "lobpcg", "shift-invert", "block-krylov")
+MODES_METHODS = ("dense", "lobpcg", "shift-invert", "block-krylov", "windows")
 #: Counting methods of :func:`pipeline.dos.dos_counts` (D(s) from bin counts).
 DOS_COUNTERS = ("dense", "slicing", "slq")
 #: ... and ``auto`` (dense for small packings, slicing above).

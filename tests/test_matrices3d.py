@@ -409,10 +409,6 @@ def test_g_star_of_the_fcc_crystal_is_g0_plus_i_omega_eta0(crystal, beta, prestr
         assert ev.min() > 1e-2 * ev.max()
 
 
-@pytest.mark.xfail(strict=True, raises=(SolverError, AssertionError),
-                   reason="direct, krylov and amg divide the residual by |a| = 0 on an exactly affine system "
-                          "(pipeline.response_methods._relres and krylov's a_norm: 0/0; direct and krylov raise, "
-                          "amg returns a NaN residual as converged); reported, not fixed here")
 @pytest.mark.parametrize("method", ["direct", "krylov", "amg"])
 def test_the_iterative_and_direct_methods_on_the_exactly_affine_fcc_crystal(method):
     """In d = 3 the FCC crystal's strain column is exactly zero (the sums of the +r and -r contacts cancel)."""

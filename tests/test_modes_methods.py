@@ -13,6 +13,7 @@ from pipeline.gallery import jittered_network
 from pipeline.matrices import linear_system
 from pipeline.modes import relaxational_modes
 from pipeline.modes_methods import METHODS, EigenResult, block_krylov, dense, lobpcg, shift_invert
+from pipeline.modes_windows import windows
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +25,8 @@ def sparse_geometry():
 @pytest.mark.parametrize("beta", [1.0, 0.0])
 def test_common_signature_and_registry(sparse_geometry, beta):
     assert {name: spec.function for name, spec in METHODS.items()} == {
-        "dense": dense, "lobpcg": lobpcg, "shift-invert": shift_invert, "block-krylov": block_krylov}
+        "dense": dense, "lobpcg": lobpcg, "shift-invert": shift_invert, "block-krylov": block_krylov,
+        "windows": windows}
     system = linear_system(sparse_geometry, beta=beta)
     full = dense(system, None, tol=1e-8)
     assert isinstance(full, EigenResult) and full.method == "dense" and full.iterations == 0
