@@ -123,7 +123,13 @@ Newton polish is the same bordered enthalpy Hessian in d = 3
    along the most negative mode and step 5 goes on (FIRE to the hand-over,
    Newton), counted in ``meta["saddle_escapes"]``. The state returned is
    checked once more (``meta["stability_check"]``) and refused
-   (ConvergenceError) if it is still a saddle.
+   (ConvergenceError) if it is still a saddle. Near a saddle FIRE also
+   slows down (its residual can even grow: 4 of 48 sphere packings at
+   N <= 200, p <= 1e-5 spent every FIRE step of ``max_steps`` short of the
+   hand-over), so for spheres the first FIRE stage at the target gets the
+   budget of a continuation too (at most the steps spent so far, at least
+   ``CONTINUATION_STEPS``), after which Newton and this step are tried
+   as after any continuation.
 
 What stays for disks only: the parallel kernel and
 :class:`ThreadChoice`. The FIRE kernels of :mod:`kernels.jamming` are those
@@ -1170,8 +1176,9 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
     stage = "decompress"
     for attempt in range(MAX_ATTEMPTS):
         budget = max_steps - state.fire_steps
-        if attempt:
-            # a FIRE continuation gets at most as many steps as were spent so far
+        if attempt or state.dim == 3:
+            # a FIRE continuation gets at most as many steps as were spent so far (spheres: the first
+            # settle too, so that a FIRE slowed near a saddle hands over to Newton and step 6)
             budget = min(budget, max(CONTINUATION_STEPS, state.fire_steps))
         if budget <= 0:
             if attempt:
