@@ -49,7 +49,8 @@ A dataset of packings whose contact law is not harmonic also carries
 disks, issue 26; :func:`contact_law_attributes`); a dataset without it is of
 harmonic packings (alpha = 2), as a packing file without it is, so that
 harmonic datasets hold the attributes they held before the contact law had
-an exponent.
+an exponent. Likewise a dataset of spheres carries ``dim`` = 3
+(:func:`model_attributes`); one without it is of disks.
 All quantities
 are in the paper's reduced units (k = 1, tau0 = 1, lengths in the unit of
 the disk radii), so every variable has ``units = "1"`` (a UDUNITS string);
@@ -78,7 +79,7 @@ import xarray as xr
 
 import pipeline
 from pipeline.config import StudyConfig
-from pipeline.dimension import dimension_of
+from pipeline.dimension import DIM, dimension_of
 from pipeline.errors import InputError, JamrheoWarning
 from pipeline.ledger import PACKING_FIELDS, PACKING_TEXT, held_tasks, read_ledger, task_cost, write_ledger
 from pipeline.matrices import linear_system
@@ -100,7 +101,7 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["response_dataset", "modes_dataset", "no_sliding_dataset", "merge_study", "density_of_states",
            "dos_from_counts", "cf_attributes", "chunked_encoding", "system_without_rattlers",
-           "contact_law_attributes"]
+           "contact_law_attributes", "model_attributes"]
 
 
 def _open(path):
@@ -197,6 +198,38 @@ def _effective_stiffness_attributes(system) -> dict:
         return {}
     overlap = system.geometry.overlap
     return {CONTACT_STIFFNESS: float(np.mean(contact_stiffness(overlap, alpha))) if overlap.size else float("nan")}
+
+
+def model_attributes(obj) -> dict:
+    """The global attributes of a dataset of one packing's results that name its model: contact law and dimension.
+
+    :func:`contact_law_attributes` plus ``{"dim": d}`` when the packing's
+    dimension (:func:`pipeline.dimension.dimension_of`) is not 2: a dataset
+    without ``dim`` is of disks, as every dataset before spheres was
+    (:func:`pipeline.analysis.selection.dimension_of_dataset` reads it).
+
+    Examples
+    --------
+    >>> from pipeline.packing import Packing
+    >>> model_attributes(Packing(np.zeros((2, 3)), np.ones(2), 4.0))
+    {'dim': 3}
+    >>> model_attributes(Packing(np.zeros((2, 2)), np.ones(2), 4.0))
+    {}
+    """
+    d = dimension_of(obj).d
+    return {**contact_law_attributes(obj), **({} if d == DIM else {"dim": d})}
+
+
+def _study_model(tasks) -> dict:
+    """The contact exponent and dimension of a study's packing tasks (:func:`_study_contact_exponent`, ``dim``).
+
+    ``dim`` only when not 2; a config has one dimension (pipeline.config refuses a list).
+    """
+    dims = sorted({int(t.params.get("dim", DIM)) for t in tasks if t.kind == "packing"})
+    out = _study_contact_exponent(tasks)
+    if dims and dims != [DIM]:
+        out["dim"] = dims[0] if len(dims) == 1 else ",".join(map(str, dims))
+    return out
 
 
 def _study_contact_exponent(tasks) -> dict:
@@ -369,7 +402,7 @@ def response_dataset(
             "delta_z": system.delta_z, "tol": float(tol), "rtol": float("nan") if rtol is None else float(rtol),
             "G0_units": "k", "eta0_units": "k tau0",
             "linalg_backend": result.info.get("backend", ""),
-            **contact_law_attributes(packing),
+            **model_attributes(packing),
             **_effective_stiffness_attributes(system),
         },
     )
@@ -426,7 +459,7 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
             "pressure": float(pressure) if pressure is not None else float("nan"),
             "n_modes_total": int(modes.n_modes_total), "iterations": int(modes.iterations),
             "wall_time": float(modes.wall_time), "linalg_backend": modes.info.get("backend", ""),
-            **contact_law_attributes(packing),
+            **model_attributes(packing),
         },
     )
 
@@ -469,7 +502,7 @@ def no_sliding_dataset(packing, *, penalty: float, tol: float, max_iter: int):
             **cf_attributes("jamrheo: beta -> infinity limit of eta_inf of one packing"),
             "n_contacts": int(limit.n_contacts), "n_unknowns": int(limit.n_unknowns),
             "penalty": float(penalty), "tol": float(tol), "max_iter": int(max_iter),
-            **contact_law_attributes(packing),
+            **model_attributes(packing),
         },
     )
 
@@ -554,7 +587,7 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
                  _attrs("1", "damping ratio beta = b_perp / b_par")),
     }
     common_attrs = {"study": config.name, "config": config.source}
-    common_attrs.update(_study_contact_exponent(tasks))  # only when not harmonic (module docstring)
+    common_attrs.update(_study_model(tasks))  # only when not harmonic disks (module docstring)
     if protocols:
         # one name (and its parameters) when one protocol made every packing, else all of them
         common_attrs["protocol"] = ",".join(name or "unrecorded" for name in protocols)

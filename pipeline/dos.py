@@ -173,7 +173,7 @@ import warnings
 import numpy as np
 import xarray as xr
 
-from pipeline.datasets import cf_attributes, contact_law_attributes, system_without_rattlers
+from pipeline.datasets import cf_attributes, model_attributes, system_without_rattlers
 from pipeline.dos_methods import (
     AUTO,
     AUTO_DENSE_BELOW,
@@ -474,7 +474,7 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
             "n_factorizations": int(result.info.get("n_factorizations", 0)),
             "n_shifted_edges": len(result.info.get("shifted_edges", ())),
             "linalg_backend": result.info.get("backend", ""),
-            **contact_law_attributes(packing),
+            **model_attributes(packing),
             **extra,
         },
     )

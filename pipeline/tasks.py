@@ -6,7 +6,8 @@ task's result depends on (its parameters and the keys of the tasks it reads):
 * ``packing``  one jammed packing (N, size distribution, pressure, seed, jamming protocol, and the
   contact exponent alpha of ``[ensemble] contact_exponent`` only when it is not 2: a harmonic
   packing's parameters, and so its key and those of every task that reads it, are what they
-  were before the contact law had an exponent; a Hertzian one, alpha = 2.5, has other keys),
+  were before the contact law had an exponent; a Hertzian one, alpha = 2.5, has other keys;
+  the same for ``[ensemble] dim``, in the parameters only for spheres, d = 3),
 * ``response`` G*(omega) of one packing at one beta (eq. osc_eom),
 * ``modes``    relaxational modes of one packing at one beta (eq. geneigprob);
   with a ``[nonaffinity]`` table (and ``response.prestress`` off), also
@@ -62,6 +63,7 @@ import netCDF4
 import numpy as np
 
 from pipeline.config import StudyConfig, multi_size, plans_dos, plans_modes, size_config, study_sizes
+from pipeline.dimension import DIM
 from pipeline.errors import JamrheoWarning
 from pipeline.names import TASK_KINDS
 from pipeline.packing import CONTACT_EXPONENT
@@ -173,6 +175,8 @@ def plan_tasks(config: StudyConfig) -> list[Task]:
                 params["polydispersity"] = ens.polydispersity
             if ens.contact_exponent != CONTACT_EXPONENT:  # harmonic packings keep their keys (module docstring)
                 params["contact_exponent"] = ens.contact_exponent
+            if ens.dim != DIM:  # so do disks: the dimension enters the key of spheres only
+                params["dim"] = ens.dim
             pack = _task("packing", params, (), {"pressure": p, "packing": k})
             packings.append(pack)
             betas = list(resp.betas)
