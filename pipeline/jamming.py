@@ -104,8 +104,9 @@ rattler threshold d + 1) are asked of :mod:`pipeline.dimension`.
 ``make_packing(..., dim=3)`` makes spheres in a periodic cube (issue 26)
 with the same protocol, every step above and every parameter of
 :class:`Protocol` (and ``INITIAL_PHI``, ``FIRE_DT``, ``SKIN``, the ladder) the
-same as for disks, so that the two ensembles are prepared alike: the
-initial state is random in a cube at phi = 0.86 (an infinite-temperature
+same as for disks, so that the two ensembles are prepared alike (step 6
+below is added for spheres, and their ``meta["protocol_parameters"]`` say so:
+``saddle_step``, ``first_settle_budget``): the initial state is random in a cube at phi = 0.86 (an infinite-temperature
 start well above phi_c ~ 0.64, which the first FIRE stage decompresses);
 FIRE is :func:`kernels.jamming3d.fire_minimize` (serial at every N: no
 parallel 3D kernel yet, which changes the time, not the protocol); the
@@ -1387,8 +1388,12 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         raise ConvergenceError(
             f"make_packing({label}) did not converge in stage {outcome.stage!r}: {outcome.why}; "
             f"{state.fire_steps} FIRE steps, residual {res:.3g} (tolerance {tolerance:g}){ptxt}")
+    parameters = protocol.parameters()
+    if d == 3:
+        # step 6 and the first settle's budget, for spheres only (module docstring)
+        parameters.update(saddle_step=SADDLE_STEP, first_settle_budget="continuation")
     meta = {"distribution": distribution, **dist_meta, "protocol": protocol.name,
-            "protocol_parameters": json.dumps(protocol.parameters(), sort_keys=True)}
+            "protocol_parameters": json.dumps(parameters, sort_keys=True)}
     if d == 3:
         meta["stability_check"] = _check_minimum(st, state.radius, outcome.box_length, p_target, label)
         meta["saddle_escapes"] = int(state.saddle_escapes)

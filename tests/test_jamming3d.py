@@ -138,8 +138,10 @@ def test_sphere_packing_is_deterministic_and_records_the_2d_protocol(packing_fac
     again = make_packing(128, 1e-2, seed=1, dim=3)
     assert np.array_equal(pk.position, again.position) and pk.box_length == again.box_length
     assert pk.meta["protocol"] == pj.DEFAULT_PROTOCOL
-    assert json.loads(pk.meta["protocol_parameters"]) == json.loads(
-        packing_factory(64, 1e-2, 1).meta["protocol_parameters"])  # the same parameters as for disks
+    disks = json.loads(packing_factory(64, 1e-2, 1).meta["protocol_parameters"])
+    # the parameters of disks, and those of step 6 (spheres only)
+    assert json.loads(pk.meta["protocol_parameters"]) == {**disks, "saddle_step": pj.SADDLE_STEP,
+                                                          "first_settle_budget": "continuation"}
     state, _ = initial_state(128, seed=1, dim=3)
     assert state.reference.shape == (128, 3)
     assert 4 / 3 * np.pi * np.sum(state.radius ** 3) / state.box_reference ** 3 == pytest.approx(INITIAL_PHI)
