@@ -105,9 +105,10 @@ rattler threshold d + 1) are asked of :mod:`pipeline.dimension`.
 with the same protocol, every step above and every parameter of
 :class:`Protocol` (and ``INITIAL_PHI``, ``FIRE_DT``, ``SKIN``, the ladder) the
 same as for disks, so that the two ensembles are prepared alike (step 6
-below is added for spheres, and their ``meta["protocol_parameters"]`` say so:
-``saddle_step``, ``first_settle_budget``): the initial state is random in a cube at phi = 0.86 (an infinite-temperature
-start well above phi_c ~ 0.64, which the first FIRE stage decompresses);
+below is added for spheres, and their ``meta["protocol_parameters"]`` say
+so: ``saddle_step``, ``first_settle_budget``): the initial state is random
+in a cube at phi = 0.86 (an infinite-temperature start well above
+phi_c ~ 0.64, which the first FIRE stage decompresses);
 FIRE is :func:`kernels.jamming3d.fire_minimize` (serial at every N: no
 parallel 3D kernel yet, which changes the time, not the protocol); the
 Newton polish is the same bordered enthalpy Hessian in d = 3
