@@ -111,7 +111,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from pipeline.dimension import DIM, SUPPORTED_DIMENSIONS
+from pipeline.dimension import DIM, SUPPORTED_DIMENSIONS, dimension
 from pipeline.errors import ConfigError, InputError
 from pipeline.names import (
     ANALYSES,
@@ -442,8 +442,8 @@ def parse_config(text: str, path: str = "<string>") -> StudyConfig:
     # the tables in the order their checks depend on each other: a config's first error is the one raised
     name, description = _parse_study(c, data)
     ensemble, sizes, fewest = _parse_ensemble(c, data)
-    response = _parse_response(c, data, sizes)
-    modes = _parse_modes(c, data)
+    response = _parse_response(c, data, sizes, ensemble.dim)
+    modes = _parse_modes(c, data, ensemble.dim)
     dos = _parse_dos(c, data)
     beta_sweep = _parse_beta_sweep(c, data, ensemble, fewest) if "beta_sweep" in data else None
     analyses, too_big = _parse_analyses(c, data, sizes, modes)
@@ -501,7 +501,7 @@ def _parse_ensemble(c, data):
     return ensemble, sizes, fewest
 
 
-def _parse_response(c, data, sizes):
+def _parse_response(c, data, sizes, dim=DIM):
     """``[response]``: the betas and the frequency grid of G*(omega) (eq. osc_eom) and its solver."""
     t = c.table(data, "response", _TABLES["response"])
     d = ResponseSettings()
@@ -518,26 +518,33 @@ def _parse_response(c, data, sizes):
     if response.omega_max <= response.omega_min:
         c.fail("response.omega_max",
                f"empty omega range: omega_max ({response.omega_max}) must exceed omega_min ({response.omega_min})")
-    if response.method == "spectral" and max(sizes) > DENSE_MAX_PARTICLES:
+    cap = dimension(dim).largest_dense(DENSE_MAX_PARTICLES)  # DENSE_MAX_PARTICLES disks, 5461 spheres
+    if response.method == "spectral" and max(sizes) > cap:
         c.fail("response.method",
                f"spectral needs a dense eigendecomposition, which does not fit at n_particles = "
-               f"{max(sizes)} (limit {DENSE_MAX_PARTICLES}); use direct, amg, krylov or auto")
+               f"{max(sizes)} (limit {cap}); use direct, amg, krylov or auto")
     return response
 
 
-def _parse_modes(c, data):
-    """``[modes]``: the relaxational modes of eq. geneigprob (all, dense, or the ``count`` slowest)."""
+def _parse_modes(c, data, dim=DIM):
+    """``[modes]``: the relaxational modes of eq. geneigprob (all, dense, or the ``count`` slowest).
+
+    The default ``dense_limit`` is the largest size dense eigensolves allow in
+    the config's dimension (:func:`pipeline.modes.dense_size_limit`: 8192
+    disks, 5461 spheres, the same matrix size).
+    """
     t = c.table(data, "modes", _TABLES["modes"])
-    d = ModesSettings()
+    cap = dimension(dim).largest_dense(DENSE_MAX_PARTICLES)
+    d = ModesSettings(dense_limit=cap)
     modes = ModesSettings(
         enabled=c.boolean(t, "modes", "enabled", d.enabled),
         method=c.choice(t, "modes", "method", d.method, MODES_METHODS),
         count=c.number(t, "modes", "count", d.count, integer=True, minimum=0),
         dense_limit=c.number(t, "modes", "dense_limit", d.dense_limit, integer=True, minimum=16),
     )
-    if modes.dense_limit > DENSE_MAX_PARTICLES:
+    if modes.dense_limit > cap:
         c.fail("modes.dense_limit", f"{modes.dense_limit} exceeds the largest size dense eigensolves allow "
-                                    f"({DENSE_MAX_PARTICLES}, pipeline.modes.dense_size_limit())")
+                                    f"({cap} in d = {dim}, pipeline.modes.dense_size_limit())")
     if modes.enabled and modes.method != "dense" and modes.count == 0:
         c.fail("modes.count", f"method {modes.method!r} computes the k slowest modes: set count > 0")
     return modes

@@ -268,6 +268,21 @@ class Dimension:
         """Contacts needed, at the least, for a rigid backbone at fixed box: d (N' - 1)."""
         return self.d * (n_nonrattlers - 1)
 
+    def largest_dense(self, disk_limit: int) -> int:
+        """Largest N' whose condensed eigenproblem is no larger than that of ``disk_limit`` disks.
+
+        The condensed pencil of eq. geneigprob has d N' - d + 1 unknowns (the
+        displacements less the d translations, plus the strain): 2 L - 1 for
+        L disks. The dense limit of disks (:data:`pipeline.names.DENSE_MAX_PARTICLES`)
+        is thereby one of matrix size, the same in every dimension.
+
+        Examples
+        --------
+        >>> dimension(2).largest_dense(8192), dimension(3).largest_dense(8192)
+        (8192, 5461)
+        """
+        return (2 * int(disk_limit) - 2 + self.d) // self.d
+
     @staticmethod
     def coordination(n_contacts: int, n_nonrattlers: int) -> float:
         """Contact number z = 2 M / N' (each contact has two ends; the same in every d)."""

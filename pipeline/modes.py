@@ -137,6 +137,7 @@ import warnings
 
 import numpy as np
 
+from pipeline.dimension import DIM, dimension
 from pipeline.errors import ConvergenceError, InputError, JamrheoWarning, SolverError
 from pipeline.matrices import (
     LinearSystem,
@@ -167,9 +168,12 @@ DENSE_MAX_PARTICLES = 8192
 MODES_METHODS = tuple(EIGENSOLVERS)
 
 
-def dense_size_limit() -> int:
-    """Largest N' for dense eigensolves (:data:`DENSE_MAX_PARTICLES`)."""
-    return int(DENSE_MAX_PARTICLES)
+def dense_size_limit(dim: int = DIM) -> int:
+    """Largest N' for dense eigensolves: :data:`DENSE_MAX_PARTICLES` disks, or spheres of as large matrices.
+
+    (:meth:`pipeline.dimension.Dimension.largest_dense`: 5461 spheres.)
+    """
+    return dimension(dim).largest_dense(DENSE_MAX_PARTICLES)
 
 
 def check_dense_size(system: LinearSystem, what: str, sparse_methods: str) -> None:
@@ -183,7 +187,7 @@ def check_dense_size(system: LinearSystem, what: str, sparse_methods: str) -> No
     sparse_methods : str
         The methods to use instead (ends the message).
     """
-    limit = dense_size_limit()
+    limit = dense_size_limit(system.dim)
     if system.n_particles > limit:
         n = system.n_condensed
         raise SolverError(

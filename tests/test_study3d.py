@@ -75,3 +75,17 @@ def test_a_sphere_study_runs_and_its_datasets_say_d_3(tmp_path):
 def test_disk_task_keys_do_not_name_a_dimension():
     cfg = parse_config(SPHERES.replace("dim = 3\n", "").replace("n_particles = 64", "n_particles = 32"), "d.toml")
     assert all("dim" not in t.params for t in plan_tasks(cfg))
+
+
+def test_the_dense_limit_is_one_of_matrix_size_in_every_dimension():
+    from pipeline.errors import ConfigError
+    from pipeline.modes import dense_size_limit
+
+    assert dense_size_limit() == 8192 and dense_size_limit(3) == 5461   # 2 x 8192 - 1 = 3 x 5461 - 2
+    assert parse_config(SPHERES, "s.toml").modes.dense_limit == 5461
+    assert parse_config(SPHERES.replace("dim = 3\n", ""), "d.toml").modes.dense_limit == 8192
+    with pytest.raises(ConfigError, match="5461 in d = 3"):
+        parse_config(SPHERES.replace("[modes]\n", "[modes]\ndense_limit = 6000\n"), "s.toml")
+    with pytest.raises(ConfigError, match="limit 5461"):
+        parse_config(SPHERES.replace("n_particles = 64", "n_particles = 6000")
+                     .replace('method = "direct"', 'method = "spectral"'), "s.toml")
