@@ -385,4 +385,5 @@ def dimension_of(obj) -> Dimension:
     >>> dimension_of(object()).d
     2
     """
-    return dimension(getattr(obj, "dim", DIM))
+    d = getattr(obj, "dim", DIM)
+    return d if isinstance(d, Dimension) else dimension(d)  # a LinearSystem's dim is its Dimension

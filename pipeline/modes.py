@@ -187,7 +187,7 @@ def check_dense_size(system: LinearSystem, what: str, sparse_methods: str) -> No
     sparse_methods : str
         The methods to use instead (ends the message).
     """
-    limit = dense_size_limit(system.dim)
+    limit = dense_size_limit(system.dim.d)
     if system.n_particles > limit:
         n = system.n_condensed
         raise SolverError(

@@ -248,7 +248,7 @@ def test_unstable_prestressed_network_reports_negative_rates(geometry):
 
 
 def test_method_names_and_dense_limit(geometry):
-    assert MODES_METHODS == tuple(EIGENSOLVERS) == ("dense", "lobpcg", "shift-invert", "block-krylov")
+    assert MODES_METHODS == tuple(EIGENSOLVERS) == ("dense", "lobpcg", "shift-invert", "block-krylov", "windows")
     assert dense_size_limit() == DENSE_MAX_PARTICLES
     system = linear_system(geometry, beta=1.0)
     check_dense_size(system, "x", "y")  # small: no error
