@@ -33,11 +33,12 @@ per dimension: the tangent frame and the sliding of eqn:R (one tangent
 ``t = z x n`` and one rotation per disk in d = 2; two tangents, three
 rotations and the rotation axes ``n x t_k`` in d = 3,
 :meth:`Dimension.rotation_axes`), the shape of ``E`` in d = 3
-(``diag(1/2, -1/2, 0)``) and the unit-ball volume. That this module
-describes d = 3 does not mean every layer builds it: what does not ask this
-module yet (the Numba kernels' d = 2 loops, the 2D-only geometry of the
-jamming protocol's rattler release, the file formats) says so in its own
-docstring, and a packing record says its dimension.
+(``diag(1/2, -1/2, 0)``) and the unit-ball volume. Every layer builds
+both: the jamming kernels (``kernels/jamming.py`` for disks,
+``kernels/jamming3d.py`` for spheres, each with its own loops), the
+rattler release, the matrices (numpy assembly for spheres), every method,
+the packing files and the exchange formats; a packing record, a linear
+system and a dataset say their dimension (:func:`dimension_of`).
 
 Examples
 --------
