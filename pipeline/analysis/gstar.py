@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -136,7 +137,10 @@ def _gstar_family(omega, parts, dist, idx, floor, k_eff=None):
     ``log10 omega tau0`` becomes ``log10 omega tau_eff`` with the mean k_eff of
     the packings ``idx`` (:mod:`pipeline.analysis.units`).
     """
-    stats = [_ensemble_means(v, idx) for v in parts]
+    with warnings.catch_warnings():
+        if k_eff is not None:  # a pressure's frequencies beyond its omega tau_eff window are all NaN by design
+            warnings.filterwarnings("ignore", "Mean of empty slice|Degrees of freedom", RuntimeWarning)
+        stats = [_ensemble_means(v, idx) for v in parts]
     mdist = np.array([np.nanmean(dist[a][i]) if i.size else np.nan for a, i in enumerate(idx)])
     lw = np.broadcast_to(np.log10(omega), stats[0][0].shape)
     if k_eff is not None:
