@@ -96,6 +96,7 @@ def test_a_correction_that_the_points_cannot_determine_is_a_failed_fit():
     assert "needs at least 4 points" in cr.fit_correction(p[:3], y[:3], y[:3] * 1e-3).failed
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 def test_window_exponents_tell_delta_z_from_sqrt_p():
     """G* = Dz^mu F(omega/Dz^lambda) with Dz ~ p^0.55: lambda in (p/k)^(1/2) is 2 x 0.55 x lambda in Dz."""
     rng = np.random.default_rng(7)

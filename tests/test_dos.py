@@ -351,6 +351,7 @@ def _slq_and_exact(packing_factory, edges, seed=3, **options):
     return system, result, _spectrum(system)
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 def test_slq_agrees_with_the_dense_spectrum_within_its_errors(packing_factory):
     # 30 probes; count_error is the larger of the sample error and the exact Hutchinson error of sphere
     # probes (pipeline.dos docstring). 4 errors over ~17 resolved bins: seeds 0..11 give max |z| 1.2..2.2,
@@ -378,6 +379,7 @@ def test_slq_agrees_with_the_dense_spectrum_within_its_errors(packing_factory):
     assert set(result.info["unresolved"]) == set(np.flatnonzero(~ok).tolist())
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 def test_slq_coarse_bins_agree_with_dense(packing_factory):
     # 6 bins where m = 150 steps resolve the N = 256 spectrum; no edge at 1. 4 errors: seeds 0..11 give
     # max |z| 0.5..3.1 over the 6 bins (3.1 once: the estimates are chi-square-like with ~20 dof)

@@ -133,6 +133,7 @@ def test_task_files_record_their_cost(finite_size):
         sorted((n, p, k) for n in (32, 64) for p in (1e-1, 1e-2) for k in (0, 1))
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 def test_status_and_resume(finite_size, tmp_path):
     cfg, root, _ = finite_size
     shutil.copytree(root / "fs", tmp_path / "fs")

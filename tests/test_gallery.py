@@ -32,6 +32,7 @@ def test_jittered_network_is_reproducible_and_can_be_cut():
     assert not np.array_equal(jittered_network(seed=4).radius, a.radius)
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 @pytest.mark.parametrize("rows", [6, 8, 12])
 def test_jittered_network_is_rigid_for_every_seed(rows):
     """Two zero modes of K_uu (the box's translations) and G0 > 0, for seeds that drew floppy networks too.

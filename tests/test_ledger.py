@@ -102,6 +102,7 @@ def _run(cfg, root, ran, real):
         mp.undo()
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 def test_an_extended_study_computes_only_its_new_tasks(counts_study, tmp_path):
     """A third pressure added after the task files are gone: only its tasks are computed.
 
@@ -168,6 +169,7 @@ def test_a_packing_whose_readers_are_not_all_held_is_made_again(counts_study, tm
     assert summary.done == 2
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 def test_estimated_counts_are_computed_again(tmp_path):
     """Estimated (slq) counts carry per-packing errors the merged dos.nc does not keep: they are never restored."""
     cfg = _config(dos="slq")

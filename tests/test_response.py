@@ -234,6 +234,7 @@ def jammed(packing_factory):
     return {p: contact_geometry(packing_factory(128, p, seed=3)) for p in (1e-2, 1e-4)}
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 @pytest.mark.parametrize("pressure", [1e-2, 1e-4])
 @pytest.mark.parametrize("beta", [0.01, 1.0, 100.0])
 def test_krylov_error_bound_is_above_the_true_error(jammed, pressure, beta):
@@ -256,6 +257,7 @@ def test_krylov_error_bound_is_above_the_true_error(jammed, pressure, beta):
     assert not small.converged.all() and small.failure.startswith("krylov did not certify rtol 1.0e-08")
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 @pytest.mark.parametrize("rtol", [1e-4, 1e-8])
 def test_krylov_honours_rtol_on_g_star_and_the_loss_modulus(jammed, rtol):
     """The target rtol is met on G*, G' and G'' separately (G'' is the small one at low omega), and certified."""

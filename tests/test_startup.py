@@ -12,6 +12,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from pipeline.packing_io import write_packing
 
 SCRIPT = """
@@ -25,6 +27,7 @@ print(json.dumps({"rcs": rcs, "loaded": loaded}))
 """
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 def test_commands_without_kernels_import_no_numba(packing_factory, tmp_path):
     path = tmp_path / "p.nc"
     write_packing(packing_factory(64, 1e-2, seed=1), path)

@@ -138,6 +138,7 @@ def test_progress_advances_once_per_task_as_it_finishes(tiny_study, tmp_path, mo
     assert [e for e in events if e[0] == "close"] == [("close",)]
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 def test_process_pool_starts_dependents_before_the_last_packing(tiny_study, tmp_path, monkeypatch):
     # one queue, no stage barrier: while one worker makes a slow last packing, the other runs the
     # response and modes tasks of the packings that are done
@@ -166,6 +167,7 @@ def test_process_pool_starts_dependents_before_the_last_packing(tiny_study, tmp_
     assert early and len(early) <= sum(1 for t in tasks if t.deps and t.deps[0] != slow.key)
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 def test_a_regeneration_restarts_the_wall_time(tiny_study, tmp_path):
     cfg, ref_root, _ = tiny_study
     root = tmp_path / "res"

@@ -30,6 +30,7 @@ def test_resume_recomputes_a_file_that_belongs_to_another_task(tiny_study, load_
         assert ds.drop_attrs(deep=False).identical(data[name].drop_attrs(deep=False)), name
 
 
+@pytest.mark.slow  # fast tier under 60 s (#21 item 6): among its slowest
 def test_a_failed_packing_blocks_exactly_its_dependents(tiny_study, tmp_path, monkeypatch):
     """The packing fails: its response and modes tasks are not run (blocked), every other task is done."""
     cfg, _, _ = tiny_study
