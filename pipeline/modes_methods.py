@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 import warnings
 
@@ -46,13 +47,21 @@ from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.linalg import BorderedSolve, backend_names, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, condensed_damping_operator
 from pipeline.memory_model import DENSE_COPIES, dense_bytes, matrix_bytes, sparse_factor_bytes, unknowns
-from pipeline.modes_windows import windows, windows_memory
+from pipeline.modes_windows import ShiftedPencil, windows, windows_memory
 from pipeline.registry import AutoRule, MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["EigenResult", "METHODS", "AUTO", "default_eigensolver", "dense", "shift_invert", "lobpcg", "block_krylov",
-           "ReorthState", "reorth_step", "next_check"]
+           "ReorthState", "reorth_step", "next_check", "inertia_certificate", "CERTIFY_MARGIN", "CERTIFY_CLUSTER"]
+
+#: Largest relative margin above the k-th rate of the shift whose inertia count certifies block-krylov's
+#: pairs (:func:`inertia_certificate`; the shift is the geometric mean of ``s_k`` and the next Ritz rate
+#: where that is nearer).
+CERTIFY_MARGIN = 1e-2
+#: Smallest relative margin of that shift: far above the error of a converged rate (quadratic in its
+#: residual) and the rounding of the count, below which rates next to ``s_k`` are taken as one cluster.
+CERTIFY_CLUSTER = 1e-6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -872,8 +881,184 @@ def _ritz_vectors(ops, basis, new, check, tol, counts):
     return x, s_out, true
 
 
+def _try(pencil, rates, sigma):
+    """One inertia count at ``sigma``: ``(count or None, rates below sigma, the record of the try)``."""
+    f = pencil.factor(sigma)
+    found = int(np.count_nonzero(rates < f.sigma))
+    return f.count, found, {"sigma": f.sigma, "count": f.count, "found": found, "reason": f.reason,
+                            "probe_residual": f.residual, "backend": f.backend}
+
+
+def inertia_certificate(pencil: ShiftedPencil, rates, *, next_rate: float = np.inf, shift: float | None = None
+                        ) -> dict:
+    """Certify by Sylvester inertia that no eigenrate of eqn:geneigprob below the largest of ``rates`` is missing.
+
+    ``rates`` are converged eigenrates (each with a small residual).  The number of eigenrates below a
+    shift ``sigma`` just above ``s_k = max(rates)`` is read from one factorisation of ``K_b - sigma B_b``
+    (:class:`pipeline.modes_windows.ShiftedPencil`, as in spectrum slicing); it must equal the number of
+    ``rates`` below ``sigma``.  The shift is ``s_k min(sqrt(next_rate / s_k), 1 + CERTIFY_MARGIN)``
+    (between ``s_k`` and the next Ritz rate, which lies above the next eigenrate, so this may be above
+    it), then ``s_k (1 + CERTIFY_CLUSTER)`` if that count was larger or not certified.  Where both counts
+    exceed the rates found, the rates within ``CERTIFY_CLUSTER`` of ``s_k`` are a cluster if the count just
+    below it, at ``s_c (1 - CERTIFY_CLUSTER)``, equals the rates found there: every eigenrate below the
+    cluster is then found, and the returned rates are the slowest up to the cluster's width.
+
+    Parameters
+    ----------
+    pencil : ShiftedPencil
+        Of the system the rates belong to.
+    rates : (m,) float
+        The converged rates.
+    next_rate : float
+        The next Ritz rate above ``s_k`` (inf: unknown).
+    shift : float, optional
+        Count at this shift only (a refined run re-checks the shift that failed).
+
+    Returns
+    -------
+    dict
+        ``status`` (``certified``, ``cluster``, ``missed``: more eigenrates below the shift than
+        rates, ``spurious``: fewer, ``uncertified``: no count could be certified, ``not applicable``:
+        a rate ``<= 0``), ``certified`` (bool), ``shift``, ``count``, ``found`` (rates below the shift),
+        ``tries`` (every count made), ``factorizations``, ``time``.
+    """
+    t0, f0 = time.perf_counter(), pencil.factorizations
+    rates = np.sort(np.asarray(rates, dtype=float))
+    out = {"status": "not applicable", "certified": False, "shift": None, "count": None, "found": int(rates.size),
+           "tries": []}
+
+    def done(status, sigma=None, count=None, found=None):
+        out.update(status=status, certified=status in ("certified", "cluster"), shift=sigma, count=count,
+                   found=found, factorizations=pencil.factorizations - f0, time=time.perf_counter() - t0)
+        return out
+
+    if not (rates.size and rates[0] > 0):  # negative rates (an unstable packing): the count at sigma > 0 only
+        return done("not applicable")
+    s_k = float(rates[-1])
+    if shift is not None:
+        shifts = [float(shift)]
+    else:
+        shifts = [s_k * (1 + CERTIFY_CLUSTER)]
+        if next_rate > s_k * (1 + 2 * CERTIFY_CLUSTER) ** 2:
+            shifts.insert(0, s_k * min(math.sqrt(next_rate / s_k), 1 + CERTIFY_MARGIN))
+    over = None  # the nearest certified count above the rates found
+    for sigma in shifts:
+        count, found, rec = _try(pencil, rates, sigma)
+        out["tries"].append(rec)
+        if count is None:
+            continue
+        if count == found:
+            return done("certified", rec["sigma"], count, found)
+        if count < found:
+            return done("spurious", rec["sigma"], count, found)
+        over = rec
+    if over is None:
+        return done("uncertified")
+    if shift is not None:  # a re-check of the shift that failed: no cluster search above it
+        return done("missed", over["sigma"], over["count"], over["found"])
+    # more eigenrates below the shift than found: a cluster at s_k (some of its rates not returned) or a miss
+    s_c = float(rates[np.searchsorted(rates, s_k * (1 - CERTIFY_CLUSTER))])
+    count, found, rec = _try(pencil, rates, s_c * (1 - CERTIFY_CLUSTER))
+    out["tries"].append(rec)
+    if count is not None and count == found:
+        out["cluster"] = {"lower": rec["sigma"], "upper": over["sigma"], "count": over["count"] - count,
+                          "found": int(rates.size) - found}
+        return done("cluster", over["sigma"], over["count"], over["found"])
+    return done("missed", over["sigma"], over["count"], over["found"])
+
+
+def _next_ritz_rate(hmat, m, want):
+    """The rate ``1 / mu`` of the ``want + 1``-th largest Ritz value of the projected H (inf: none or ``mu <= 0``)."""
+    if want >= m:
+        return np.inf
+    h = hmat[:m, :m]
+    mu = float(scipy.linalg.eigvalsh(0.5 * (h + h.T), subset_by_index=[m - want - 1, m - want - 1],
+                                     check_finite=False)[0])
+    return 1.0 / mu if mu > 0 else np.inf
+
+
+class _Certifier:
+    """The inertia certificate of :func:`block_krylov` and its verdict: return, iterate on for more pairs, or raise."""
+
+    def __init__(self, system, seed):
+        self.system, self.seed = system, seed
+        self.pencil = None
+        self.record = None
+        self.time = 0.0
+
+    def check(self, hmat, m, s_out, want, k, last, limit):
+        """True: certified (``self.record``); else the number of pairs to iterate on for.
+
+        Raises
+        ------
+        SolverError
+            Fewer eigenrates than pairs below the shift, a count that cannot be certified, or a miss
+            that iterating on for more pairs did not repair.
+        ConvergenceError
+            A miss, and no room in the basis to iterate on.
+        """
+        t = time.perf_counter()
+        if self.pencil is None:  # its own generator: the pairs do not depend on whether they are certified
+            self.pencil = ShiftedPencil(self.system, "auto", np.random.default_rng(self.seed))
+        refined = self.record is not None
+        shift = self.record["shift"] if refined else None
+        rec = inertia_certificate(self.pencil, s_out, shift=shift,
+                                  next_rate=np.inf if refined else _next_ritz_rate(hmat, m, want))
+        rec["refined_pairs"] = want - k
+        self.record = rec
+        self.time += time.perf_counter() - t
+        rec["time"] = self.time
+        status = rec["status"]
+        logger.debug("block-krylov: inertia certificate %s (%s)", status, rec["tries"])
+        if status in ("certified", "cluster"):
+            return True
+        if status == "not applicable":
+            logger.info("block-krylov: a rate <= 0 (an unstable packing): the pairs are not certified by inertia")
+            return True
+        where = f"below s = {rec['shift']:.6g}" if rec["shift"] is not None else f"above s_k = {np.max(s_out):.6g}"
+        if status == "missed" and not refined and not last and rec["count"] <= limit:
+            logger.info("block-krylov: the inertia counts %d eigenrates %s, %d found: iterating on for all of them",
+                        rec["count"], where, rec["found"])
+            return int(rec["count"])
+        if status == "missed" and not refined:
+            raise ConvergenceError(
+                f"block-krylov: the inertia counts {rec['count']} eigenrates {where}, the converged pairs hold "
+                f"{rec['found']} (a mode the Lanczos missed), and the basis limit {limit} leaves no room to iterate "
+                f"on; raise maxiter or use method='windows' or 'dense'")
+        raise SolverError(
+            f"block-krylov: inertia certificate failed ({status}): {rec['count']} eigenrates {where}, "
+            f"{rec['found']} converged pairs there{' after iterating on for them' if refined else ''} "
+            f"(counts tried: {[(t['sigma'], t['count']) for t in rec['tries']]}); use method='windows' or 'dense'")
+
+
+def _krylov_sizes(n, k, block, maxiter):
+    """The block size and the largest basis of :func:`block_krylov` (its ``InputError`` checks)."""
+    if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1:
+        raise InputError(f"block-krylov: block must be a positive integer, got {block!r}")
+    b = int(min(block, n))
+    limit = int(min(n, max(6 * k, k + 20 * b))) if maxiter is None else int(min(n, maxiter))
+    if limit < k:
+        raise InputError(f"block-krylov: maxiter = {maxiter} operator applications cannot give {k} eigenpairs")
+    return b, limit
+
+
+def _krylov_result(system, ops, basis, b, counts, check, true, s_out, x, k, certifier, t_start):
+    """The :class:`EigenResult` of :func:`block_krylov`: the k slowest converged pairs, ascending, and its info."""
+    order = np.argsort(s_out)[:k]
+    if certifier is not None:
+        ops.timers["certificate"] = certifier.time
+    info = {"block": b, "basis": int(basis.m), **counts.info(),
+            "estimated_residual": float(np.max(check.estimate[order])),
+            "condensed_residual": float(np.max(true[order])),
+            "times": {a: round(v, 4) for a, v in ops.timers.items()}, "wall": time.perf_counter() - t_start,
+            "backend": backend_names([ops.kinv.lu, system.factors.get("B_phi_phi")]),
+            "certificate": None if certifier is None else certifier.record}
+    return EigenResult("block-krylov", s_out[order], x[:, order], counts.applications, info)
+
+
 def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, seed: int = 0,
-                 block: int = 8, sketch: int = 64, reorth: float = 1e-12, skip: bool = True) -> EigenResult:
+                 block: int = 8, sketch: int = 64, reorth: float = 1e-12, skip: bool = True,
+                 certify: bool = True) -> EigenResult:
     """The k rates of smallest ``|s|`` by block shift-invert Lanczos with partial S-reorthogonalisation.
 
     The pencil ``K_kk v = s S v`` of eqn:geneigprob is solved as the largest-``|mu|``
@@ -904,6 +1089,15 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     ``tol / 10`` (a vector at the rounding floor of very slow rates) gets one step of
     inverse iteration, and if any is still above, the iteration goes on.
 
+    Certificate (``certify``): a Lanczos method may skip a mode whose component in the start block
+    is tiny, so the converged pairs are checked by one Sylvester inertia count
+    (:func:`inertia_certificate`, a factorisation of ``K_b - sigma B_b`` as the ``windows`` method
+    makes) at a shift just above ``s_k``: it must count exactly the k rates found (or, for a cluster
+    at ``s_k``, every rate below the cluster).  Where it counts more, the iteration goes on until that
+    many pairs have converged, which must then match the count at the same shift; otherwise
+    (fewer rates than pairs, a count that cannot be certified, a mode still missing) nothing is
+    returned: :class:`~pipeline.errors.SolverError` or :class:`~pipeline.errors.ConvergenceError`.
+
     Parameters
     ----------
     system : LinearSystem
@@ -928,6 +1122,9 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     skip : bool
         Skip the tests of the one or two blocks after two consecutive orthogonalised
         ones (:func:`reorth_step`); False tests every block.
+    certify : bool
+        Certify the pairs by an inertia count (one indefinite sparse factorisation); False skips it
+        (the pairs are the same).
 
     Returns
     -------
@@ -936,25 +1133,24 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
         refinement included); ``info``: block, basis size, steps, checks, extra
         orthogonalisation passes, deflated directions, refined pairs, global passes,
         skipped tests, the worst measured loss of S-orthogonality, the worst
-        estimated and true condensed residuals, time per part.
+        estimated and true condensed residuals, time per part, and ``certificate`` (the record of
+        :func:`inertia_certificate`: ``status``, ``shift``, ``count``, ``found``, ``tries``,
+        ``time``; None when ``certify`` is False).
 
     Raises
     ------
     InputError
         A bad ``block`` or a ``maxiter`` below k.
     SolverError
-        K (or its strain Schur complement) is singular, or S is not positive definite.
+        K (or its strain Schur complement) is singular, or S is not positive definite; the inertia
+        certificate failed.
     ConvergenceError
-        The k pairs did not converge within ``maxiter`` operator applications.
+        The k pairs (or the pairs the certificate asked for) did not converge within ``maxiter``
+        operator applications.
     """
     t_start = time.perf_counter()
     n = system.n_condensed
-    if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1:
-        raise InputError(f"block-krylov: block must be a positive integer, got {block!r}")
-    b = int(min(block, n))
-    limit = int(min(n, max(6 * k, k + 20 * b))) if maxiter is None else int(min(n, maxiter))
-    if limit < k:
-        raise InputError(f"block-krylov: maxiter = {maxiter} operator applications cannot give {k} eigenpairs")
+    b, limit = _krylov_sizes(n, k, block, maxiter)
     ops = _TimedOperators(system)
     target = tol * 1e-2
     rng = np.random.default_rng(seed)
@@ -969,44 +1165,45 @@ def block_krylov(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=Non
     hmat = np.zeros((cap, cap))
     counts, schedule, history = _KrylovCounts(), ReorthState(), []
     check = true = None
-    lo, converged = 0, False
+    lo, converged, want = 0, False, k
+    certifier = _Certifier(system, seed) if certify else None
     while True:
         new, schedule = _lanczos_step(ops, basis, hmat, new, lo, schedule, counts, rng, reorth=reorth, skip=skip)
         lo = new.j0
         last = new.rank == 0 or basis.m + new.rank > limit
-        if not (last or basis.m >= next_check(history, target, b, k, n)):
+        if not (last or basis.m >= next_check(history, target, b, want, n)):
             continue
         t = time.perf_counter()
         counts.checks += 1
-        check = _ritz_check(ops, basis, hmat, sketches, new, k, k_norm)
+        check = _ritz_check(ops, basis, hmat, sketches, new, want, k_norm)
         ops.timers["check"] += time.perf_counter() - t
         history.append((basis.m, check.krylov_worst))
         logger.debug("block-krylov: basis %d, %d applications, worst estimated residual %.2e", basis.m,
                      counts.applications, float(np.max(check.estimate)) if check.estimate.size else np.inf)
-        if check.mu.size == k and check.krylov_worst <= target:
+        if check.mu.size == want and check.krylov_worst <= target:
             t = time.perf_counter()
             x, s_out, true = _ritz_vectors(ops, basis, new, check, tol, counts)
             ops.timers["vectors"] += time.perf_counter() - t
             if np.all(true <= tol * 0.1) or (last and np.all(true <= tol)):
-                converged = True
-                break
+                verdict = True if certifier is None else certifier.check(hmat, basis.m, s_out, want, k, last, limit)
+                if verdict is True:
+                    converged = True
+                    break
+                want = verdict  # the inertia counts more rates below its shift: iterate on for all of them
+                history.clear()
+                continue
             logger.info("block-krylov: %d of %d pairs above %.1e after refinement; iterating on",
-                        int(np.sum(~(true <= tol * 0.1))), k, tol * 0.1)
+                        int(np.sum(~(true <= tol * 0.1))), want, tol * 0.1)
         if last:
             break
     if not converged:
         nconv = int(np.sum(check.krylov <= target)) if check is not None else 0
         raise ConvergenceError(
-            f"block-krylov did not converge: {nconv} of {k} eigenpairs reached the estimated residual {target:.1e} "
+            f"block-krylov did not converge: {nconv} of {want} eigenpairs reached the estimated residual {target:.1e} "
             f"after {counts.applications} operator applications (basis {basis.m} of {n}); raise maxiter or use "
             f"method='dense'"
         )
-    order = np.argsort(s_out)
-    info = {"block": b, "basis": int(basis.m), **counts.info(),
-            "estimated_residual": float(np.max(check.estimate)), "condensed_residual": float(np.max(true)),
-            "times": {a: round(v, 4) for a, v in ops.timers.items()}, "wall": time.perf_counter() - t_start,
-            "backend": backend_names([ops.kinv.lu, system.factors.get("B_phi_phi")])}
-    return EigenResult("block-krylov", s_out[order], x[:, order], counts.applications, info)
+    return _krylov_result(system, ops, basis, b, counts, check, true, s_out, x, k, certifier, t_start)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1071,7 +1268,8 @@ METHODS = {
     "lobpcg": MethodSpec("lobpcg", lobpcg, options=("shift", "guard", "rounds"), tol=1e-8, memory=_lobpcg_memory),
     "shift-invert": MethodSpec("shift-invert", shift_invert, options=("ncv",), tol=1e-8, spare_modes=2,
                                memory=_shift_invert_memory),
-    "block-krylov": MethodSpec("block-krylov", block_krylov, options=("block", "sketch", "reorth", "skip"), tol=1e-8,
+    "block-krylov": MethodSpec("block-krylov", block_krylov, options=("block", "sketch", "reorth", "skip", "certify"),
+                               tol=1e-8,
                                memory=_block_krylov_memory),
     "windows": MethodSpec("windows", windows, options=("n_windows", "edges", "block", "sketch", "backend"), tol=1e-8,
                           spare_modes=2, memory=windows_memory),
