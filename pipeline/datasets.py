@@ -34,6 +34,15 @@ study's task files into:
     same numbers, plus the attribute ``dos_method`` and, where a count is
     estimated (``slq``), ``dos_error``.
 
+A study of a contact law other than the harmonic one (alpha != 2) also
+carries k_eff / k, the unit of its analyses (:mod:`pipeline.analysis.units`),
+as every task file of it records it (attribute ``contact_stiffness``,
+:func:`effective_stiffness_attributes`): the per-packing coordinate
+``contact_stiffness(pressure, packing)`` of ``gstar.nc`` and ``modes.nc``, and
+in ``dos.nc`` its ensemble mean ``contact_stiffness(pressure)`` (and, from dos
+tasks, ``packing_contact_stiffness(pressure, packing)``). Harmonic datasets
+have none of them.
+
 Entries that were not computed (a failed task, a beta only in the beta
 sweep) are NaN.
 
@@ -101,7 +110,7 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["response_dataset", "modes_dataset", "no_sliding_dataset", "merge_study", "density_of_states",
            "dos_from_counts", "cf_attributes", "chunked_encoding", "system_without_rattlers",
-           "contact_law_attributes", "model_attributes"]
+           "contact_law_attributes", "model_attributes", "effective_stiffness_attributes"]
 
 
 def _open(path):
@@ -186,12 +195,15 @@ def contact_law_attributes(obj) -> dict:
     return {} if alpha == CONTACT_EXPONENT else {"contact_exponent": alpha}
 
 
-def _effective_stiffness_attributes(system) -> dict:
+def effective_stiffness_attributes(system) -> dict:
     """``{"contact_stiffness": k_eff / k}`` of a linear system of contacts other than harmonic ones, else ``{}``.
 
     k_eff = <(alpha - 1) k delta^(alpha - 2)> over the contacts of the
     non-rattlers, the unit of the analyses of such a study
     (:mod:`pipeline.analysis.units`); harmonic datasets hold nothing new.
+    The response, modes and dos task files all record it
+    (:func:`response_dataset`, :func:`modes_dataset`, :func:`pipeline.dos.dos_dataset`),
+    so that every merged dataset of such a study carries it.
     """
     alpha = contact_exponent_of(system)
     if alpha == CONTACT_EXPONENT:
@@ -403,7 +415,7 @@ def response_dataset(
             "G0_units": "k", "eta0_units": "k tau0",
             "linalg_backend": result.info.get("backend", ""),
             **model_attributes(packing),
-            **_effective_stiffness_attributes(system),
+            **effective_stiffness_attributes(system),
         },
     )
     # a char array, not netCDF-4's variable-length string, which tools older than CF-1.8 reject
@@ -438,9 +450,10 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         :func:`pipeline.packing.describe_packing` and :func:`response_dataset`; it can be
         slightly negative at finite N, where z_iso = 4 - 2/N'),
         ``pressure, n_modes_total, iterations, wall_time``, ``linalg_backend``
-        (as in :func:`response_dataset`), ``contact_exponent`` when not 2
-        (:func:`contact_law_attributes`) and the CF attributes of
-        :func:`cf_attributes`.
+        (as in :func:`response_dataset`), ``contact_exponent`` and
+        ``contact_stiffness`` (k_eff / k, :func:`effective_stiffness_attributes`)
+        when alpha is not 2 (:func:`contact_law_attributes`) and the CF
+        attributes of :func:`cf_attributes`.
     """
     system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
     modes = relaxational_modes(system, k=k, method=method, tol=tol, seed=seed, maxiter=maxiter)
@@ -460,6 +473,7 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
             "n_modes_total": int(modes.n_modes_total), "iterations": int(modes.iterations),
             "wall_time": float(modes.wall_time), "linalg_backend": modes.info.get("backend", ""),
             **model_attributes(packing),
+            **effective_stiffness_attributes(system),
         },
     )
 
@@ -603,6 +617,7 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     # modes.nc and dos.nc; the pre-stressed modes of a [nonaffinity] table (tasks labelled
     # prestress=True) go to modes_prestress.nc, never into modes.nc
     every = list(_task_files(tasks, root, "modes"))
+    _record_stiffness(per_packing, pi, every)   # k_eff of packings without a response file (alpha != 2 only)
     _merge_prestressed_modes(study, config, [(task, ds) for task, ds in every if task.labels.get("prestress")],
                              written)
     dos = _merge_modes(study, config, [(task, ds) for task, ds in every if not task.labels.get("prestress")],
@@ -815,8 +830,11 @@ def _merge_counts(study, config, tasks, held, ledger_rows, written):
         ledger_rows.append({"key": task.key, "kind": "dos", **_cost_fields(_row_cost(row))})
     if not counted:
         return None
+    _record_stiffness(study.per_packing, study.index, counted)
+    stiffness = study.per_packing.get(CONTACT_STIFFNESS)   # only when alpha != 2
     dos = dos_from_counts(counted, study.grid, config.dos.n_bins, config.dos.s_min, config.dos.s_max,
-                          delta_z=study.per_packing["delta_z"][1], n_particles=study.per_packing["n_particles"][1])
+                          delta_z=study.per_packing["delta_z"][1], n_particles=study.per_packing["n_particles"][1],
+                          contact_stiffness=None if stiffness is None else stiffness[1])
     dos.attrs.update(study.attrs("relaxational density of states D(s) of jammed disk packings"))
     dos.attrs["linalg_backend"] = _backends(ds for _, ds in counted)
     dos.attrs["dos_method"] = ",".join(dict.fromkeys(str(ds.attrs.get("method", "")) for _, ds in counted))
@@ -893,6 +911,20 @@ def _stiffness_row(per_packing) -> np.ndarray:
     return per_packing[CONTACT_STIFFNESS][1]
 
 
+def _record_stiffness(per_packing, pi, labelled):
+    """Put the k_eff / k of the task files ``(task, dataset)`` that record one into ``per_packing``.
+
+    A packing's k_eff does not depend on the task (the same contacts in its
+    response, modes and dos files), so this only fills in the packings
+    without a response file; harmonic task files record none, and then
+    nothing is added.
+    """
+    for task, ds in labelled:
+        if CONTACT_STIFFNESS in ds.attrs:
+            _stiffness_row(per_packing)[pi[task.labels["pressure"]], task.labels["packing"]] = \
+                float(ds.attrs[CONTACT_STIFFNESS])
+
+
 def _held_responses(tasks, root, held):
     """``(task, part, ledger row, per-packing counts)`` for every response task without a valid file that ``held`` has.
 
@@ -930,10 +962,12 @@ def _held_counts(tasks, root, held):
         n_modes = float(dos["packing_n_modes"].values[at])
         if not np.isfinite(n_modes):
             continue
+        stiffness = ({CONTACT_STIFFNESS: float(dos[_PACKING_STIFFNESS].values[at[:2]])}
+                     if _PACKING_STIFFNESS in dos else {})   # k_eff of a packing of alpha != 2, as it was merged
         counts = xr.Dataset({"count": ("s", dos["packing_mode_count"].values[at]),
                              "s_lower": ("s", dos["s_lower"].values), "s_upper": ("s", dos["s_upper"].values)},
                             attrs={"n_modes": n_modes, "method": dos.attrs.get("dos_method", ""),
-                                   "linalg_backend": dos.attrs.get("linalg_backend", "")})
+                                   "linalg_backend": dos.attrs.get("linalg_backend", ""), **stiffness})
         yield task, counts, row
 
 
@@ -943,8 +977,27 @@ def _dos_coordinates(n_bins: int, s_min: float, s_max: float):
     return edges, np.diff(edges), np.sqrt(edges[1:] * edges[:-1])
 
 
-def _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delta_z) -> xr.Dataset:
-    """The ``dos.nc`` layout (module docstring) of ensemble counts and densities."""
+#: dos.nc's per-packing k_eff / k (pressure, packing) in a study of dos tasks of alpha != 2 (beside
+#: ``packing_delta_z``); its ensemble mean is the coordinate ``contact_stiffness(pressure)``.
+_PACKING_STIFFNESS = "packing_" + CONTACT_STIFFNESS
+
+
+def _ensemble_mean(values):
+    """The mean over packings (axis 1) of the finite entries of a (pressure, packing) array; NaN where none."""
+    finite = np.isfinite(values)
+    n_finite = finite.sum(axis=1)
+    return np.where(n_finite > 0, np.where(finite, values, 0.0).sum(axis=1) / np.maximum(n_finite, 1), np.nan)
+
+
+def _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delta_z,
+                 contact_stiffness=None) -> xr.Dataset:
+    """The ``dos.nc`` layout (module docstring) of ensemble counts and densities.
+
+    ``contact_stiffness`` (pressure, packing), k_eff / k of a study of alpha
+    != 2, becomes its ensemble mean per pressure, the coordinate
+    ``contact_stiffness(pressure)`` with which the D(s) analysis rescales
+    each pressure (:func:`pipeline.analysis.spectrum.dos_source`); None (harmonic): no such coordinate.
+    """
     coords = {
         "pressure": np.asarray(pressures),
         "beta": np.asarray(betas),
@@ -953,11 +1006,11 @@ def _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delt
         "s_upper": ("s", edges[1:], _attrs("1/tau0", "upper bin edge")),
     }
     if delta_z is not None:
-        finite = np.isfinite(delta_z)
-        n_finite = finite.sum(axis=1)
-        mean_dz = np.where(n_finite > 0, np.where(finite, delta_z, 0.0).sum(axis=1) / np.maximum(n_finite, 1),
-                           np.nan)
-        coords["delta_z"] = ("pressure", mean_dz, _attrs("1", "ensemble mean excess coordination"))
+        coords["delta_z"] = ("pressure", _ensemble_mean(delta_z), _attrs("1", "ensemble mean excess coordination"))
+    if contact_stiffness is not None:
+        coords[CONTACT_STIFFNESS] = ("pressure", _ensemble_mean(np.asarray(contact_stiffness, dtype=float)),
+                                     _attrs("1", "ensemble mean k_eff / k = <(alpha - 1) delta^(alpha - 2)> "
+                                                 "(pipeline.analysis.units)"))
     out = xr.Dataset(
         {
             "dos": (("pressure", "beta", "s"), dos,
@@ -974,7 +1027,7 @@ def _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delt
 
 
 def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max: float, *, delta_z=None,
-                    n_particles=None) -> xr.Dataset:
+                    n_particles=None, contact_stiffness=None) -> xr.Dataset:
     """The ensemble D(s) of a study from its dos tasks' counts per bin (:func:`pipeline.dos.dos_dataset`).
 
     The counts of every packing at one pressure and beta are summed and
@@ -995,6 +1048,10 @@ def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max:
         The bins (``[dos]``): every task's bin edges must be these.
     delta_z, n_particles : array (pressure, packing), optional
         Per-packing Delta z (averaged into the coordinate ``delta_z``) and N' (after rattler removal).
+    contact_stiffness : array (pressure, packing), optional
+        Per-packing k_eff / k of a study of alpha != 2 (:func:`effective_stiffness_attributes`),
+        averaged into the coordinate ``contact_stiffness(pressure)`` and kept per packing as
+        ``packing_contact_stiffness``; None (harmonic): neither.
 
     Returns
     -------
@@ -1004,7 +1061,8 @@ def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max:
         per-packing counts that the bootstrap over packings of the D(s) collapse resamples
         (:data:`pipeline.analysis.spectrum.PACKING_COUNTS`): ``packing_mode_count(pressure, packing,
         beta, s)``, ``packing_n_modes(pressure, packing, beta)`` (NaN: no task file),
-        ``packing_delta_z`` and ``packing_n_particles`` (pressure, packing).
+        ``packing_delta_z`` and ``packing_n_particles`` (pressure, packing) and, given
+        ``contact_stiffness``, ``packing_contact_stiffness``.
 
     Raises
     ------
@@ -1049,7 +1107,7 @@ def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max:
         if outside > 0.5:
             warnings.warn(f"{outside:.0f} of {n_modes[a, b]:.0f} modes at pressure {pressures[a]}, beta "
                           f"{betas[b]} lie outside the DOS range [{s_min}, {s_max}]", JamrheoWarning, stacklevel=2)
-    out = _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delta_z)
+    out = _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delta_z, contact_stiffness)
     out = out.assign_coords(packing=("packing", np.asarray(packings), _attrs("1", "packing index")))
     out["packing_mode_count"] = (("pressure", "packing", "beta", "s"), per_count,
                                  _attrs("1", "modes per bin of each packing"))
@@ -1057,7 +1115,10 @@ def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max:
                               _attrs("1", "non-zero modes of each packing (in the bins or not)"))
     for name, values, what in (("packing_delta_z", delta_z, "excess coordination Delta z = z - 4 of each packing"),
                                ("packing_n_particles", n_particles,
-                                "particles of each packing after rattler removal")):
+                                "particles of each packing after rattler removal"),
+                               (_PACKING_STIFFNESS, contact_stiffness,
+                                "k_eff / k = <(alpha - 1) delta^(alpha - 2)> of each packing "
+                                "(pipeline.analysis.units)")):
         if values is not None:
             out[name] = (("pressure", "packing"), np.asarray(values, dtype=float), _attrs("1", what))
     if np.any(count_var > 0):
@@ -1080,7 +1141,9 @@ def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max:
         ``dos(pressure, beta, s)`` normalised so that the sum of
         D ds over the bins equals the fraction of the ensemble's modes that fall
         inside [s_min, s_max]; ``mode_count(pressure, beta, s)``;
-        ``n_packings(pressure, beta)``.
+        ``n_packings(pressure, beta)``; the ensemble means of the
+        coordinates ``delta_z`` and (alpha != 2) ``contact_stiffness`` of
+        ``eigenrate``, if it has them, over ``pressure``.
 
     Examples
     --------
@@ -1112,5 +1175,7 @@ def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max:
             counts[a, b] = np.histogram(rates, bins=edges)[0]
             dos[a, b] = counts[a, b] / (rates.size * widths)
     delta_z = eigenrate["delta_z"].values if "delta_z" in eigenrate.coords else None
+    stiffness = (eigenrate[CONTACT_STIFFNESS].transpose("pressure", "packing").values
+                 if CONTACT_STIFFNESS in eigenrate.coords else None)   # only a study of alpha != 2 has it
     return _dos_dataset(eigenrate["pressure"].values, eigenrate["beta"].values, edges, centres, dos, counts,
-                        n_packings, delta_z)
+                        n_packings, delta_z, stiffness)

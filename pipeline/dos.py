@@ -173,7 +173,7 @@ import warnings
 import numpy as np
 import xarray as xr
 
-from pipeline.datasets import cf_attributes, model_attributes, system_without_rattlers
+from pipeline.datasets import cf_attributes, effective_stiffness_attributes, model_attributes, system_without_rattlers
 from pipeline.dos_methods import (
     AUTO,
     AUTO_DENSE_BELOW,
@@ -412,8 +412,11 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
         ``n_below``, ``n_above``, ``beta``, ``prestress``, ``n_particles``
         (after rattler removal), ``n_rattlers``, ``delta_z``, ``pressure``,
         ``s_min``, ``s_max``, ``n_bins``, ``seed``, ``wall_time``,
-        ``n_factorizations``, ``n_shifted_edges``, ``linalg_backend`` and the CF
-        attributes of :func:`pipeline.datasets.cf_attributes`; for ``slq`` also
+        ``n_factorizations``, ``n_shifted_edges``, ``linalg_backend``,
+        ``contact_exponent`` and ``contact_stiffness`` (k_eff / k,
+        :func:`pipeline.datasets.effective_stiffness_attributes`) when the
+        packing's alpha is not 2, and the CF attributes of
+        :func:`pipeline.datasets.cf_attributes`; for ``slq`` also
         ``slq_n_probe``, ``slq_lanczos_steps``, ``slq_n_unresolved``,
         ``slq_unresolved_bins`` (comma-separated bin indices, count and
         dos NaN there), ``slq_unresolved_below``, ``slq_unresolved_above``
@@ -475,6 +478,7 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
             "n_shifted_edges": len(result.info.get("shifted_edges", ())),
             "linalg_backend": result.info.get("backend", ""),
             **model_attributes(packing),
+            **effective_stiffness_attributes(system),
             **extra,
         },
     )

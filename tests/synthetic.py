@@ -86,11 +86,16 @@ def sample_rates(rng, n, s_star, dprime, *, band=0.3, s_min=1e-7):
     return np.sort(np.concatenate([slow, fast]))
 
 
-def make_modes(rng, *, dz_means, n_packings=8, betas=(1.0,), modes_of=None, n_modes=500):
+def make_modes(rng, *, dz_means, n_packings=8, betas=(1.0,), modes_of=None, n_modes=500, k_eff=None):
     """modes.nc-like dataset; ``modes_of(a, k, b, dz) -> dict`` gives eigenrate etc. of one packing.
 
     Packings have different mode counts (NaN padding); the last packing of the
     first pressure failed.
+    ``k_eff(dz) -> k_eff / k`` makes a dataset of a contact law other than the
+    harmonic one (contact_exponent 2.5), as ``make_gstar(k_eff=...)`` does:
+    ``modes_of`` then gives the rates in the units tau_eff = tau0 k / k_eff
+    (pipeline.analysis.units), stored as s tau0 = s tau_eff (k_eff / k), with the
+    per-packing ``contact_stiffness`` coordinate (NaN for the failed packing).
     """
     n_p, n_k, n_b = len(dz_means), n_packings, len(betas)
     dz = dz_means[:, None] * (1 + 0.02 * rng.standard_normal((n_p, n_k)))
@@ -102,10 +107,17 @@ def make_modes(rng, *, dz_means, n_packings=8, betas=(1.0,), modes_of=None, n_mo
             continue
         m = n_modes + int(rng.integers(0, 20))
         vals = modes_of(a, k, b, dz[a, k], m)
+        if k_eff is not None:
+            vals = {**vals, "eigenrate": np.asarray(vals["eigenrate"]) * k_eff(dz[a, k])}
         order = np.argsort(vals["eigenrate"])
         for nm in names:
             arr[nm][a, k, b, :m] = np.asarray(vals.get(nm, np.ones(m)))[order]
     coords = _per_packing_coords(dz)
     coords.update(beta=("beta", np.array(betas, float)), mode=("mode", np.arange(m_max)))
     dims = ("pressure", "packing", "beta", "mode")
-    return xr.Dataset({nm: (dims, v) for nm, v in arr.items()}, coords=coords)
+    if k_eff is None:
+        return xr.Dataset({nm: (dims, v) for nm, v in arr.items()}, coords=coords)
+    stiffness = np.vectorize(k_eff)(dz)
+    stiffness[0, -1] = np.nan   # the failed packing: no task file, no k_eff
+    coords["contact_stiffness"] = (("pressure", "packing"), stiffness)
+    return xr.Dataset({nm: (dims, v) for nm, v in arr.items()}, coords=coords, attrs={"contact_exponent": 2.5})

@@ -12,6 +12,17 @@ Input: ``modes.nc``, or for the D(s) collapse the bin counts of ``dos.nc``
 sizes where not all modes can be computed, with the same bootstrap over
 packings; per-pressure counts without it; :mod:`pipeline.datasets`);
 statistics conventions in :mod:`pipeline.analysis.stats`.
+
+Units of a contact law other than the harmonic one (alpha != 2,
+:mod:`pipeline.analysis.units`): the D(s) collapse is done in ``tau_eff =
+tau0 k / k_eff``. Rates become ``s tau_eff = s tau0 / (k_eff / k)`` and the
+density per unit rate ``D / tau_eff = (D / tau0) (k_eff / k)`` (the counts,
+and so the Poisson errors, do not change), each pressure with the ensemble
+mean k_eff of its packings (of the resampled ones in a bootstrap replicate),
+as the G* collapse shifts log omega (:func:`dos_natural_units`); the fit
+window ``s_max`` and ``plateau_x_min`` are then in ``s tau_eff``. The bins
+stay those of the data, in ``s tau0``. Harmonic datasets are not rescaled
+(the same operations as before k_eff existed).
 """
 
 from __future__ import annotations
@@ -48,6 +59,7 @@ from pipeline.analysis.stats import (
     resample_packings,
     spearman,
 )
+from pipeline.analysis.units import CONTACT_STIFFNESS, effective_stiffness
 from pipeline.analysis.variants import VariantTable
 from pipeline.datasets import density_of_states
 from pipeline.errors import AnalysisError, CollapseError, JamrheoWarning
@@ -55,7 +67,7 @@ from pipeline.errors import AnalysisError, CollapseError, JamrheoWarning
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "DosCollapse", "dos_collapse", "dos_bin_range", "DosSource", "dos_source", "PACKING_COUNTS",
+    "DosCollapse", "dos_collapse", "dos_bin_range", "DosSource", "dos_source", "PACKING_COUNTS", "dos_natural_units",
     "NonaffinityCollapse", "nonaffinity_collapse",
     "ModeViscosityStatistics", "mode_viscosity_statistics",
 ]
@@ -113,8 +125,49 @@ def dos_bin_range(s, n_bins, s_range):
     return float(s_range[0]), float(s_range[1]), int(n_bins)
 
 
-def _dos_of(s, idx, pressures, dz, edges):
-    """density_of_states of the packings idx[a] of each pressure a (NaN-padded to equal counts)."""
+def _mean_stiffness(k_eff, idx):
+    """The mean k_eff / k of the packings ``idx[a]`` of each pressure a, as the G* collapse takes it (NaN: none)."""
+    return np.array([np.nanmean(k_eff[a][i]) if i.size else np.nan for a, i in enumerate(idx)])
+
+
+def _with_stiffness(dos, k_eff, idx):
+    """``dos`` with the coordinate ``contact_stiffness(pressure)``, the mean k_eff / k of ``idx``; as is if harmonic."""
+    if k_eff is None:
+        return dos
+    return dos.assign_coords({CONTACT_STIFFNESS: ("pressure", _mean_stiffness(k_eff, idx))})
+
+
+def dos_natural_units(dos: xr.Dataset):
+    """``(s, D)``, (pressure, s) arrays: a binned D(s) in the units of its contact law (module docstring).
+
+    Without a ``contact_stiffness(pressure)`` coordinate (harmonic contacts)
+    the bin centres ``s tau0`` and ``D / tau0`` as they are; with one (the
+    ensemble mean k_eff / k of each pressure, as :func:`dos_source` binds it)
+    ``s tau_eff = s tau0 / (k_eff / k)`` and ``D / tau_eff = (D / tau0) (k_eff / k)``.
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> d = xr.Dataset({"dos": (("pressure", "s"), [[1.0, 2.0]])}, coords={"s": [0.1, 1.0]})
+    >>> [a.tolist() for a in dos_natural_units(d)]
+    [[[0.1, 1.0]], [[1.0, 2.0]]]
+    >>> [a.tolist() for a in dos_natural_units(d.assign_coords(contact_stiffness=("pressure", [0.5])))]
+    [[[0.2, 2.0]], [[0.5, 1.0]]]
+    """
+    s = dos["s"].values
+    D = dos["dos"].values
+    if CONTACT_STIFFNESS not in dos.coords:
+        return np.broadcast_to(s, D.shape), D
+    kbar = dos[CONTACT_STIFFNESS].values[:, None]
+    return s[None, :] / kbar, D * kbar
+
+
+def _dos_of(s, idx, pressures, dz, edges, k_eff=None):
+    """density_of_states of the packings idx[a] of each pressure a (NaN-padded to equal counts).
+
+    ``k_eff`` (pressure, packing), alpha != 2: the result also has their mean
+    k_eff / k per pressure (:func:`_with_stiffness`).
+    """
     n_max = max(1, max(i.size for i in idx))
     arr = np.full((s.shape[0], n_max, 1, s.shape[2]), np.nan)
     dzm = np.full(s.shape[0], np.nan)
@@ -131,15 +184,17 @@ def _dos_of(s, idx, pressures, dz, edges):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r".* lie outside the DOS range", category=JamrheoWarning)
         out = density_of_states(rates, n_bins, s_lo, s_hi).isel(beta=0, drop=True)
-    return out.assign_coords(delta_z=("pressure", dzm))
+    return _with_stiffness(out.assign_coords(delta_z=("pressure", dzm)), k_eff, idx)
 
 
 def _dos_family(dos, s_max, min_count):
-    """The binned D(s) per pressure as a :class:`ScalingFamily` (x = log10 s, y = log10 D, Poisson errors)."""
-    s = dos["s"].values
-    D = dos["dos"].values
+    """The binned D(s) per pressure as a :class:`ScalingFamily` (x = log10 s, y = log10 D, Poisson errors).
+
+    s and D in the units of the contact law (:func:`dos_natural_units`), ``s <= s_max`` in them.
+    """
+    s, D = dos_natural_units(dos)
     cnt = dos["mode_count"].values
-    ls = np.broadcast_to(np.log10(s), D.shape)
+    ls = np.log10(s)
     ok = (cnt >= min_count) & (s <= s_max) & (D > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
         Y = np.where(ok, np.log10(np.where(ok, D, 1.0)), np.nan)
@@ -177,18 +232,18 @@ def _dos_terms(fam, ldz, plateau_x_min, min_plateau_points):
 
 
 def _dos_curves(dos, dzm, dprime, lprime, s_max, min_count, plateau_x_min):
-    s = dos["s"].values
-    D = dos["dos"].values
+    """The rescaled curves of each pressure and their plateau points (s, D as in :func:`_dos_family`)."""
+    s, D = dos_natural_units(dos)
     cnt = dos["mode_count"].values
     curves, plateau = [], []
     ls = np.log10(s)
     for a in range(D.shape[0]):
         if not np.isfinite(dzm[a]) or dzm[a] <= 0:
             continue
-        ok = (cnt[a] >= min_count) & (s <= s_max) & (D[a] > 0)
+        ok = (cnt[a] >= min_count) & (s[a] <= s_max) & (D[a] > 0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            x = ls - lprime * math.log10(dzm[a])
-            y = dprime * ls + np.log10(D[a])
+            x = ls[a] - lprime * math.log10(dzm[a])
+            y = dprime * ls[a] + np.log10(D[a])
             dy = 1.0 / (np.sqrt(cnt[a]) * LN10)
         c = Curve.clean(x[ok], y[ok], dy[ok])
         curves.append(c)
@@ -225,6 +280,9 @@ class DosSource:
     coordinate; ``valid`` the (pressure, packing) mask of the packings that
     can be resampled (None: the source has no packings, no bootstrap).
     ``kind`` is ``"eigenrates"``, ``"packing counts"`` or ``"pressure counts"``.
+    For a contact law other than the harmonic one the binned D(s) also has
+    the coordinate ``contact_stiffness(pressure)``, the mean k_eff / k of its
+    packings, which :func:`dos_natural_units` applies.
     """
 
     kind: str
@@ -249,7 +307,27 @@ def _per_packing_distance(ds, distance):
     return distance_to_jamming(xr.Dataset(coords=coords), distance)
 
 
-def _counts_of(cnt, n_modes, idx, pressures, dz, bins):
+def _packing_stiffness(ds):
+    """k_eff / k (pressure, packing) of a per-packing count dataset (``packing_contact_stiffness``); None if harmonic.
+
+    Raises
+    ------
+    AnalysisError
+        alpha != 2 and no per-packing k_eff (:func:`pipeline.analysis.units.effective_stiffness`).
+    """
+    name = "packing_" + CONTACT_STIFFNESS
+    if name in ds.variables:
+        values = ds[name].transpose("pressure", "packing").values
+        return effective_stiffness(xr.Dataset(coords={CONTACT_STIFFNESS: (("pressure", "packing"), values)},
+                                              attrs=ds.attrs))
+    k_eff = effective_stiffness(ds)
+    if k_eff is not None and k_eff.ndim != 2:
+        raise AnalysisError(f"per-packing D(s) counts of a contact law other than the harmonic one need the "
+                            f"per-packing k_eff, {name}(pressure, packing); the dataset has only its mean per pressure")
+    return k_eff
+
+
+def _counts_of(cnt, n_modes, idx, pressures, dz, bins, k_eff=None):
     """The ensemble D(s) of the packings idx[a] from per-packing bin counts (normalised as density_of_states)."""
     n_p, n_s = cnt.shape[0], cnt.shape[2]
     counts = np.zeros((n_p, n_s))
@@ -264,8 +342,9 @@ def _counts_of(cnt, n_modes, idx, pressures, dz, bins):
         if total > 0:
             dos[a] = counts[a] / (total * widths)
         dzm[a] = np.nanmean(dz[a, i])
-    return xr.Dataset({"dos": (("pressure", "s"), dos), "mode_count": (("pressure", "s"), counts)},
-                      coords={"pressure": pressures, "delta_z": ("pressure", dzm), **bins.coords})
+    out = xr.Dataset({"dos": (("pressure", "s"), dos), "mode_count": (("pressure", "s"), counts)},
+                     coords={"pressure": pressures, "delta_z": ("pressure", dzm), **bins.coords})
+    return _with_stiffness(out, k_eff, idx)
 
 
 def dos_source(ds: xr.Dataset, *, beta=1.0, distance="z-4", n_bins=40, s_range=None) -> DosSource:
@@ -281,36 +360,52 @@ def dos_source(ds: xr.Dataset, *, beta=1.0, distance="z-4", n_bins=40, s_range=N
         The distance to jamming of the ``delta_z`` coordinate of the binned D(s)
         (:func:`pipeline.analysis.selection.distance_to_jamming`).
     n_bins, s_range
-        The log bins of eigenrates (:func:`dos_bin_range`); bin counts keep their own bins.
+        The log bins of eigenrates (:func:`dos_bin_range`), in ``s tau0``; bin counts keep their own bins.
+
+    For a contact law other than the harmonic one (module docstring) the
+    eigenrates and per-packing counts need the per-packing k_eff / k
+    (``contact_stiffness(pressure, packing)`` of ``modes.nc``,
+    ``packing_contact_stiffness`` of a ``dos.nc`` of counts), ``dos.nc``'s
+    per-pressure counts its mean ``contact_stiffness(pressure)``; packings
+    without a finite k_eff are left out.
 
     Raises
     ------
     AnalysisError
-        A variable the source needs is missing, or ``beta`` is not in it.
+        A variable the source needs is missing (k_eff at alpha != 2 among
+        them), or ``beta`` is not in it.
     """
     if "eigenrate" in ds.variables:
         sel, s = _eigenrates(ds, beta)
         dz = distance_to_jamming(sel, distance)
+        k_eff = effective_stiffness(sel)
         valid = np.isfinite(s).any(axis=2) & np.isfinite(dz)
+        if k_eff is not None:
+            valid &= np.isfinite(k_eff)
         edges = dos_bin_range(np.where(valid[..., None], s, np.nan), n_bins, s_range)
         pressures = sel["pressure"].values
         return DosSource("eigenrates", pressures, valid,
                          lambda idx: _dos_of(s, resample_packings(valid, None) if idx is None else idx, pressures,
-                                             dz, edges))
+                                             dz, edges, k_eff))
     if all(name in ds.variables for name in PACKING_COUNTS):
         sel = select_beta(ds, beta)
         cnt = np.nan_to_num(sel[PACKING_COUNTS[0]].transpose("pressure", "packing", "s").values.astype(float))
         n_modes = np.nan_to_num(sel[PACKING_COUNTS[1]].transpose("pressure", "packing").values.astype(float))
         dz = _per_packing_distance(sel, distance)
+        k_eff = _packing_stiffness(sel)
         valid = (n_modes > 0) & np.isfinite(dz)
+        if k_eff is not None:
+            valid &= np.isfinite(k_eff)
         pressures = sel["pressure"].values
         bins = xr.Dataset(coords={"s": sel["s"].values, "s_lower": ("s", sel["s_lower"].values),
                                   "s_upper": ("s", sel["s_upper"].values)})
         return DosSource("packing counts", pressures, valid,
                          lambda idx: _counts_of(cnt, n_modes, resample_packings(valid, None) if idx is None else idx,
-                                                pressures, dz, bins))
+                                                pressures, dz, bins, k_eff))
     require_variables(ds, ("dos", "mode_count", "delta_z"), "dos_collapse of a dos.nc dataset")
     dos0 = select_beta(ds, beta).drop_dims("packing", errors="ignore").transpose("pressure", "s")
+    if effective_stiffness(dos0) is None and CONTACT_STIFFNESS in dos0.variables:
+        dos0 = dos0.drop_vars(CONTACT_STIFFNESS)   # read as harmonic: nothing to rescale (dos_natural_units)
     dos0 = dos0.assign_coords(delta_z=("pressure", distance_to_jamming(dos0, distance)))
     return DosSource("pressure counts", dos0["pressure"].values, None, lambda idx: dos0)
 
@@ -327,7 +422,11 @@ def dos_collapse(modes: xr.Dataset, *, beta=1.0, n_bins=40, s_range=None, s_max=
     ``y = log10[s^Delta' D(s)]`` against ``x = log10[s / Delta z^lambda']``,
     using bins with at least ``min_count`` modes and ``s tau0 <= s_max`` (the
     band at s tau0 ~ 1 does not scale); errors are Poisson,
-    ``dy = 1 / (sqrt(count) ln 10)``.
+    ``dy = 1 / (sqrt(count) ln 10)``. For a contact law other than the
+    harmonic one s and D are in the units tau_eff of each pressure's mean
+    k_eff (module docstring, :func:`dos_natural_units`), and so are ``s_max``
+    and ``plateau_x_min``; the stored ``dos`` keeps ``s tau0`` with the
+    coordinate ``contact_stiffness(pressure)``.
 
     Objective: the pooled normalised squared residuals of
 
