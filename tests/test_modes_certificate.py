@@ -131,3 +131,14 @@ def test_certificate_in_three_dimensions(packing_factory):
     assert cert["status"] == "certified" and cert["count"] == k
     full = dense(system, None).eigenrate
     assert full[k - 1] < cert["shift"] < full[k]
+
+
+def test_certify_is_an_option_of_relaxational_modes(systems):
+    from pipeline.modes import relaxational_modes
+
+    system, full = systems[1.0]
+    default = relaxational_modes(system, k=8, seed=1)
+    assert default.method == "block-krylov" and default.info["certificate"]["status"] == "certified"
+    plain = relaxational_modes(system, k=8, seed=1, options={"certify": False})
+    assert plain.info["certificate"] is None
+    assert np.array_equal(plain.eigenrate, default.eigenrate) and np.array_equal(plain.vectors, default.vectors)
