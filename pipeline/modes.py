@@ -108,7 +108,10 @@ Methods (:func:`relaxational_modes`; implemented in :mod:`pipeline.modes_methods
     are in ``results/benchmarks/modes_eig.json`` (N = 4096,
     ``benchmarks/modes_benchmark.py --eig``) and ``scale.json`` (section
     ``modes``, N = 16384, ``benchmarks/scale_benchmark.py``).  The default
-    for ``k``.
+    for ``k``. Its result is certified by one inertia count just above the
+    k-th rate (``certify=True``, :func:`pipeline.modes_methods.inertia_certificate`;
+    ``info["certificate"]``): a missed mode is iterated for, a spurious one
+    raises, never returned silently.
 ``windows``
     The wanted band split into 2-4 windows whose counts are certified by
     inertia (Sylvester's law, as D(s) slicing counts them): one
