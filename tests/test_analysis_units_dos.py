@@ -182,3 +182,102 @@ def test_task_files_of_a_hertzian_packing_record_k_eff():
     harmonic = make_packing(32, 1e-2, seed=3)
     assert "contact_stiffness" not in dos_dataset(harmonic, beta=1.0, s_min=1e-6, s_max=20.0, n_bins=6).attrs
     assert "contact_stiffness" not in modes_dataset(harmonic, beta=1.0).attrs
+
+
+# --------------------------------------------------------------------------- the merged datasets of a Hertzian study
+#: A tiny Hertzian study (2 pressures x 2 packings of 48 disks); ``{spectrum}`` is its modes or dos table.
+HERTZ = """
+[study]
+name = "hertz_dos"
+[ensemble]
+n_particles = 48
+pressures = [1e-2, 1e-3]
+packings_per_pressure = 2
+seed = 7
+contact_exponent = 2.5
+[response]
+betas = [1.0]
+omega_min = 1e-3
+omega_max = 1e1
+n_omega = 3
+method = "direct"
+{spectrum}
+[dos]
+n_bins = 10
+s_min = 1e-6
+s_max = 1e2
+method = "slicing"
+[analyses]
+run = ["collapse", "dos"]
+"""
+
+
+def _run(tmp_path, spectrum):
+    from pipeline.config import parse_config
+    from pipeline.study import run_study
+    from pipeline.tasks import plan_tasks, study_dir
+
+    cfg = parse_config(HERTZ.replace("{spectrum}", spectrum), "hertz_dos.toml")
+    tasks = plan_tasks(cfg)
+    assert run_study(cfg, results_root=tmp_path).failed == 0
+    root = study_dir(cfg, tmp_path)
+    with xr.open_dataset(root / "gstar.nc") as g:
+        k_eff = g["contact_stiffness"].transpose("pressure", "packing").values
+    assert np.isfinite(k_eff).all() and (k_eff > 0).all()
+    return cfg, tasks, root, k_eff
+
+
+def _load(path):
+    with xr.open_dataset(path) as ds:
+        return ds.load()
+
+
+@pytest.mark.slow  # a study, merged twice
+def test_a_study_of_dos_tasks_stores_k_eff_in_dos_nc_and_keeps_it_without_its_task_files(tmp_path):
+    from pipeline.datasets import merge_study
+
+    cfg, tasks, root, k_eff = _run(tmp_path, "[modes]\nenabled = false")
+    assert "dos" in {t.kind for t in tasks} and "modes" not in {t.kind for t in tasks}
+    pressures = list(cfg.ensemble.pressures)
+    for task in tasks:
+        if task.kind == "dos":   # each dos file's k_eff is its response file's, bit for bit
+            at = pressures.index(task.labels["pressure"]), task.labels["packing"]
+            assert _load(root / task.relpath).attrs["contact_stiffness"] == k_eff[at]
+    dos = _load(root / "dos.nc")
+    np.testing.assert_array_equal(dos["packing_contact_stiffness"].transpose("pressure", "packing").values, k_eff)
+    np.testing.assert_allclose(dos["contact_stiffness"].values, k_eff.mean(axis=1), rtol=1e-15)
+    assert dos["contact_stiffness"].dims == ("pressure",)
+    src = dos_source(dos)   # the per-packing counts, with the mean k_eff of all packings at each pressure
+    assert src.kind == "packing counts"
+    np.testing.assert_allclose(src.binned(None)["contact_stiffness"].values, k_eff.mean(axis=1), rtol=1e-15)
+    # the committed datasets alone (no response or dos files) merge to the same dos.nc k_eff: the ledger
+    for task in tasks:
+        if task.kind in ("response", "dos"):
+            (root / task.relpath).unlink()
+    merge_study(cfg, results_root=tmp_path)
+    again = _load(root / "dos.nc")
+    for name in ("contact_stiffness", "packing_contact_stiffness"):
+        np.testing.assert_array_equal(again[name].values, dos[name].values)
+
+
+@pytest.mark.slow  # a study, merged twice
+def test_modes_nc_of_a_hertzian_study_has_k_eff_from_its_modes_files(tmp_path):
+    from pipeline.datasets import merge_study
+    from pipeline.ledger import LEDGER
+
+    cfg, tasks, root, k_eff = _run(tmp_path, '[modes]\nmethod = "dense"')
+    modes = _load(root / "modes.nc")
+    np.testing.assert_array_equal(modes["contact_stiffness"].transpose("pressure", "packing").values, k_eff)
+    dos = _load(root / "dos.nc")   # from the eigenrates: the ensemble mean per pressure
+    np.testing.assert_allclose(dos["contact_stiffness"].values, k_eff.mean(axis=1), rtol=1e-15)
+    assert "packing_contact_stiffness" not in dos
+    # without the response files (and no earlier merge to restore them from) the modes files give k_eff alone
+    for task in tasks:
+        if task.kind == "response":
+            (root / task.relpath).unlink()
+    for name in (LEDGER, "gstar.nc"):
+        (root / name).unlink()
+    merge_study(cfg, results_root=tmp_path)
+    assert not (root / "gstar.nc").exists()
+    again = _load(root / "modes.nc")
+    np.testing.assert_array_equal(again["contact_stiffness"].transpose("pressure", "packing").values, k_eff)
