@@ -250,8 +250,9 @@ def plot_gstar_collapse(gstar: xr.Dataset, mu, lambda_, *, beta=1.0, omega_max=0
 # --------------------------------------------------------------------------- Fig. 5
 
 def _dos_slice(dos, beta):
+    """D(s) over (pressure, s) at ``beta``; a dos.nc of dos tasks also holds per-packing counts, not drawn."""
     d = select_beta(dos, beta) if "beta" in dos.dims else dos
-    return d.transpose("pressure", "s")
+    return d.drop_dims("packing", errors="ignore").transpose("pressure", "s")
 
 
 def plot_dos(dos: xr.Dataset, *, beta=1.0, min_count=1, ax=None):

@@ -74,6 +74,7 @@ from pipeline.analyses import (
 )
 from pipeline.config import multi_size
 from pipeline.datasets import CONTACT_STIFFNESS
+from pipeline.dimension import DIM, dimension
 from pipeline.errors import JamrheoError
 from pipeline.finite_size_report import write_finite_size_report
 from pipeline.packing import CONTACT_EXPONENT
@@ -402,6 +403,12 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
            f"Datasets: `{root}/{{gstar,modes,dos}}.nc`; numbers also in `summary.json`.", ""]
     if alpha != CONTACT_EXPONENT:
         md += tx.contact_law_section(alpha, summ, *_harmonic_reference(results_root), _k_eff_range(gstar))
+    if config.ensemble.dim != DIM:
+        z_c = dimension(config.ensemble.dim).z_c
+        md += [f"**Spheres, d = {config.ensemble.dim}.** Delta z = z - z_c = z - {z_c} (isostatic z_c = 2d); "
+               f"the Delta z definition that configs and tables call `z-4` is this z - z_c, and `z-z_iso` adds "
+               f"2 (d - 1)/N'. The paper's numbers below are those of disks (d = 2): the table says how far "
+               "the spheres' exponents are from them, not whether a prediction for spheres holds.", ""]
     md += ["## The paper's numbers against this run", "",
            md_table(("quantity", "paper", "this run", "agrees?"), tx.table_rows(outcomes, summ)), "",
            "Errors: value ± total (stat = bootstrap standard deviation over packings, "

@@ -220,3 +220,15 @@ def test_a_redrawn_figure_has_the_same_bytes_and_no_version_metadata(tmp_path):
     assert b"Software" not in a.read_bytes() and b"matplotlib" not in a.read_bytes().lower()
     pts = [{"time": 1.0, "error": 1e-6}, {"time": 2.0, "error": 1e-3}, {"time": 3.0, "error": 0.0}]
     assert [p["time"] for p in pareto_front(pts)] == [1.0, 3.0]
+
+
+def test_dos_plots_of_a_dos_nc_with_per_packing_counts(data):
+    """A dos.nc made from dos tasks also holds (pressure, packing, beta, s) counts: the figures draw D(s) alone."""
+    _, _, dos = data
+    counts = xr.DataArray(np.ones((PRESSURES.size, N_PACK) + dos["mode_count"].sel(beta=1.0).shape[1:]),
+                          dims=("pressure", "packing", "s"))
+    with_packings = dos.assign(packing_mode_count=counts.expand_dims(beta=dos["beta"].values, axis=2))
+    ax = fg.plot_dos(with_packings)
+    assert _n_lines(ax) == PRESSURES.size + 1
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), fg.plot_dos(dos).lines[0].get_ydata())
+    assert _n_lines(fg.plot_dos_collapse(with_packings, 0.5, 2.0, s_max=0.1)) == PRESSURES.size

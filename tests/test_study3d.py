@@ -70,6 +70,11 @@ def test_a_sphere_study_runs_and_its_datasets_say_d_3(tmp_path):
             pk = read_packing(root / task.relpath)
             at = list(g["pressure"].values).index(task.labels["pressure"]), task.labels["packing"]
             assert g["volume"].values[at] == pytest.approx(pk.box_length ** 3, rel=1e-15)
+    # the report says it is of spheres and what its Delta z is
+    from pipeline.report import write_report
+
+    report = write_report(cfg, results_root=tmp_path, n_bootstrap=2).read_text()
+    assert "**Spheres, d = 3.** Delta z = z - z_c = z - 6" in report
 
 
 def test_disk_task_keys_do_not_name_a_dimension():
