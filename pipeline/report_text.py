@@ -443,7 +443,7 @@ def crossover_section(outcomes):
 
 #: The summary keys a study of another contact law compares with the harmonic reference (issue 26).
 HARMONIC_COMPARED = ("mu", "lambda", "Delta", "mu_sqrtp", "lambda_sqrtp", "mu_quasistatic", "lambda_quasistatic",
-                     "delta_z_pressure_exponent")
+                     "Delta_prime", "lambda_prime", "lambda_prime_sqrtp", "delta_z_pressure_exponent")
 
 
 def contact_law_section(alpha, summ, harmonic, harmonic_source, k_eff_range=None):
