@@ -41,7 +41,7 @@ Schema (every key optional unless marked required)::
 
     [modes]
     enabled = true
-    method = "dense"               # dense | lobpcg | shift-invert | block-krylov
+    method = "dense"               # dense | lobpcg | shift-invert | block-krylov | windows
     count = 0                      # 0 = all modes (dense); else the k slowest
     dense_limit = 8192             # largest N with dense modes tasks (pipeline.modes.dense_size_limit());
                                    #   above it D(s) comes from dos tasks
@@ -118,6 +118,8 @@ from pipeline.names import (
     DEFAULT_PROTOCOL,
     DELTA_Z_DEFINITIONS,
     DENSE_MAX_PARTICLES,
+    DENSE_MODES_METHODS,
+    DENSE_RESPONSE_SOLVERS,
     DISTRIBUTIONS,
     DOS_METHODS,
     FAILURE_POLICIES,
@@ -519,7 +521,7 @@ def _parse_response(c, data, sizes, dim=DIM):
         c.fail("response.omega_max",
                f"empty omega range: omega_max ({response.omega_max}) must exceed omega_min ({response.omega_min})")
     cap = dimension(dim).largest_dense(DENSE_MAX_PARTICLES)  # DENSE_MAX_PARTICLES disks, 5461 spheres
-    if response.method == "spectral" and max(sizes) > cap:
+    if response.method in DENSE_RESPONSE_SOLVERS and max(sizes) > cap:
         c.fail("response.method",
                f"spectral needs a dense eigendecomposition, which does not fit at n_particles = "
                f"{max(sizes)} (limit {cap}); use direct, amg, krylov or auto")
@@ -545,7 +547,7 @@ def _parse_modes(c, data, dim=DIM):
     if modes.dense_limit > cap:
         c.fail("modes.dense_limit", f"{modes.dense_limit} exceeds the largest size dense eigensolves allow "
                                     f"({cap} in d = {dim}, pipeline.modes.dense_size_limit())")
-    if modes.enabled and modes.method != "dense" and modes.count == 0:
+    if modes.enabled and modes.method not in DENSE_MODES_METHODS and modes.count == 0:
         c.fail("modes.count", f"method {modes.method!r} computes the k slowest modes: set count > 0")
     return modes
 
@@ -618,7 +620,7 @@ def _parse_analyses(c, data, sizes, modes):
     )
     if analyses.spearman_threshold >= 1:
         c.fail("analyses.spearman_threshold", f"must be < 1, got {analyses.spearman_threshold!r}")
-    too_big = [n for n in sizes if modes.enabled and modes.method == "dense" and n > modes.dense_limit]
+    too_big = [n for n in sizes if modes.enabled and modes.method in DENSE_MODES_METHODS and n > modes.dense_limit]
     if too_big and "dos" not in analyses.run:
         c.fail("modes.method",
                f"dense eigendecomposition does not fit at n_particles = {too_big[0]} (modes.dense_limit "
@@ -729,7 +731,7 @@ def plans_modes(config: StudyConfig) -> bool:
     """
     n = _single(config, "plans_modes")
     modes = config.modes
-    return modes.enabled and (modes.method != "dense" or n <= modes.dense_limit)
+    return modes.enabled and (modes.method not in DENSE_MODES_METHODS or n <= modes.dense_limit)
 
 
 def plans_dos(config: StudyConfig) -> bool:

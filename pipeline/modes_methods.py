@@ -1276,4 +1276,5 @@ METHODS = {
 }
 #: ``method=None``: :func:`default_eigensolver`.
 AUTO = AutoRule(default_eigensolver, candidates=("dense", "block-krylov"))
-check_registry(METHODS, names.MODES_METHODS, "pipeline.modes_methods.METHODS", auto=AUTO)
+check_registry(METHODS, names.MODES_METHODS, "pipeline.modes_methods.METHODS", auto=AUTO,
+               dense=names.DENSE_MODES_METHODS)

@@ -17,7 +17,7 @@ from __future__ import annotations
 __all__ = [
     "RESPONSE_SOLVERS", "RESPONSE_METHODS", "MODES_METHODS", "DOS_COUNTERS", "DOS_METHODS", "DISTRIBUTIONS",
     "FAILURE_POLICIES", "ANALYSES", "DELTA_Z_DEFINITIONS", "PRESSURE_SUBSETS", "TASK_KINDS",
-    "DENSE_MAX_PARTICLES", "PROTOCOLS", "DEFAULT_PROTOCOL",
+    "DENSE_MAX_PARTICLES", "PROTOCOLS", "DEFAULT_PROTOCOL", "DENSE_RESPONSE_SOLVERS", "DENSE_MODES_METHODS",
 ]
 
 #: Jamming protocols of :func:`pipeline.jamming.make_packing` (the keys of ``pipeline.jamming.PROTOCOLS``).
@@ -28,8 +28,12 @@ DEFAULT_PROTOCOL = "ladder"
 RESPONSE_SOLVERS = ("direct", "amg", "krylov", "spectral")
 #: ... and ``auto``, which picks one of them (:func:`pipeline.response.complex_shear_modulus`).
 RESPONSE_METHODS = (*RESPONSE_SOLVERS, "auto")
+#: The G* methods that need the dense eigendecomposition (their specs say ``dense``; the registry checks it).
+DENSE_RESPONSE_SOLVERS = ("spectral",)
 #: Eigensolvers of :func:`pipeline.modes.relaxational_modes` (eq. geneigprob).
 MODES_METHODS = ("dense", "lobpcg", "shift-invert", "block-krylov", "windows")
+#: The eigensolvers that need the dense matrices and return every mode (specs ``dense`` and ``all_modes``).
+DENSE_MODES_METHODS = ("dense",)
 #: Counting methods of :func:`pipeline.dos.dos_counts` (D(s) from bin counts).
 DOS_COUNTERS = ("dense", "slicing", "slq")
 #: ... and ``auto`` (dense for small packings, slicing above).

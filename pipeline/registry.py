@@ -143,13 +143,20 @@ class AutoRule:
         return out
 
 
-def check_registry(registry: Mapping, names: tuple[str, ...], where: str, auto: AutoRule | None = None) -> None:
+def check_registry(registry: Mapping, names: tuple[str, ...], where: str, auto: AutoRule | None = None,
+                   dense: tuple[str, ...] | None = None) -> None:
     """Raise ImportError unless ``registry`` holds complete specs under exactly ``names`` (in that order).
 
-    ``auto``: the family's :class:`AutoRule`, whose candidates must be registered.
+    ``auto``: the family's :class:`AutoRule`, whose candidates must be registered. ``dense``: the list
+    of :mod:`pipeline.names` that says which methods need the dense matrices (the config reads it,
+    without importing the solvers): it must be exactly the specs with ``dense``.
     """
     if tuple(registry) != tuple(names):
         raise ImportError(f"{where} {tuple(registry)} differs from pipeline.names {tuple(names)}")
+    if dense is not None:
+        marked = tuple(name for name, spec in registry.items() if getattr(spec, "dense", False))
+        if marked != tuple(dense):
+            raise ImportError(f"{where}: the dense methods {marked} differ from pipeline.names {tuple(dense)}")
     problems = [p for spec in registry.values()
                 for p in (spec.problems(registry) if isinstance(spec, MethodSpec) else [f"{spec!r} is no MethodSpec"])]
     if auto is not None:

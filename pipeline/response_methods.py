@@ -1213,4 +1213,5 @@ METHODS = {
 }
 #: ``auto``: :func:`choose_method`, which takes ``direct`` or ``krylov``.
 AUTO = AutoRule(choose_method, candidates=("direct", "krylov"))
-check_registry(METHODS, names.RESPONSE_SOLVERS, "pipeline.response_methods.METHODS", auto=AUTO)
+check_registry(METHODS, names.RESPONSE_SOLVERS, "pipeline.response_methods.METHODS", auto=AUTO,
+               dense=names.DENSE_RESPONSE_SOLVERS)

@@ -53,6 +53,14 @@ def test_every_spec_is_complete(registry, listed, auto):
     check_registry(registry, listed, "registry", auto=auto)  # does not raise
 
 
+def test_the_dense_lists_the_config_reads_are_the_specs_dense_methods():
+    """config.py tells dense methods by pipeline.names (it imports no solver): the registries keep those lists true."""
+    assert tuple(n for n, s in RESPONSE_SPECS.items() if s.dense) == names.DENSE_RESPONSE_SOLVERS
+    assert tuple(n for n, s in MODES_SPECS.items() if s.dense and s.all_modes) == names.DENSE_MODES_METHODS
+    with pytest.raises(ImportError, match="dense methods"):
+        check_registry(RESPONSE_SPECS, names.RESPONSE_SOLVERS, "toy", dense=("spectral", "direct"))
+
+
 def test_auto_is_the_rule_of_the_table(system):
     """``auto`` (and the eigensolvers' default) dispatch to what the family's AutoRule chooses."""
     many, few = np.logspace(-3, 1, 8), np.logspace(-3, 1, 3)
