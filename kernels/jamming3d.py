@@ -9,7 +9,7 @@ here: rattler removal is :func:`kernels.jamming.remove_rattlers`, called with
 ``min_contacts = d + 1 = 4``.
 
 Conventions (those of :mod:`kernels.jamming`, in three coordinates)
-------------------------------------------------------------------
+-------------------------------------------------------------------
 * Positions are stored in a *reference* periodic cube of side ``box_ref``;
   real positions are ``scale * y`` with ``scale = exp(log_strain)`` (the box
   is a degree of freedom of the enthalpy minimisation). At fixed box

@@ -47,7 +47,7 @@ matrices of :class:`pipeline.matrices.LinearSystem` instead of the dense S:
   ``K_kk - sigma B_kk + sigma B_k,phi B_phi,phi^-1 B_phi,k = K_kk - sigma S``.
   Haynsworth's inertia additivity gives
   ``neg(M) = N'_rot + neg(K_kk - sigma S)`` with ``N'_rot`` the rotational unknowns,
-  :attr:`pipeline.matrices.LinearSystem.n_rotation`: ``d (d - 1) / 2 N'`` at beta > 0 (``N'`` for
+  ``LinearSystem.n_rotation``: ``d (d - 1) / 2 N'`` at beta > 0 (``N'`` for
   disks, ``3 N'`` for spheres), 0 at beta = 0.  In d = 3 a spin about a contact normal is not
   damped at that contact, but every rotation is damped at some contact of a disordered sphere
   packing (``B_phi,phi`` positive definite; :mod:`pipeline.matrices` refuses a packing with an

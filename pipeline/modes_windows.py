@@ -76,7 +76,7 @@ EDGE_SHIFTS = (1e-9, 1e-7, 1e-5, 1e-3)
 #: Largest S-overlap ``|x_i^T S x_j| / (||x_i||_S ||x_j||_S)`` of two pairs of different windows: above it they are one
 #: mode counted twice.
 OVERLAP_MAX = 0.1
-#: Relative width below which converged rates of window 0 without a gap are a cluster (:func:`_cluster_window`).
+#: Relative width below which converged rates of window 0 without a gap are a cluster (``_cluster_window``).
 CLUSTER_WIDTH = 1e-6
 #: Trials of an edge at most (one factorisation each).
 UPPER_EDGE_TRIALS = 10

@@ -451,7 +451,7 @@ def contact_law_section(alpha, summ, harmonic, harmonic_source, k_eff_range=None
 
     ``harmonic`` is the ``summary.json`` content of a harmonic study of the
     same analyses (``harmonic_source`` names it), or None. A quantity is
-    *harmonic* when |this - harmonic| <= 2 sigma (both total errors in
+    *harmonic* when ``|this - harmonic| <= 2 sigma`` (both total errors in
     quadrature), *not harmonic* beyond; nothing is decided without both
     errors. ``k_eff_range`` is (min, max) of the ensemble mean k_eff / k over
     the pressures, if known.
