@@ -202,13 +202,13 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.dimension import dimension
 from pipeline.errors import InputError, PackingFileError
 from pipeline.packing import (
     CONTACT_EXPONENT,
     Packing,
     check_contact_exponent,
     contact_exponent_of,
+    record_dim,
     validate_contacts,
     validate_geometry,
     validate_rattler,
@@ -530,8 +530,7 @@ def _packing_fields(items: dict, where: str) -> dict:
 
 def _geometry_to_write(packing: Packing, where: str):
     """Validated (position, radius, box, d) of a packing to write, in its own dimension."""
-    position = np.asarray(packing.position)
-    dim = position.shape[1] if position.ndim == 2 and position.shape[1] in (2, 3) else dimension().d
+    dim = record_dim(packing)
     return (*validate_geometry(packing.position, packing.radius, packing.box_length, where, dim=dim), dim)
 
 
