@@ -199,10 +199,14 @@ def _cmd_pack(args) -> int:
     check_memory(packing_memory(args.n), f"a packing of {args.n} {_PARTICLES[args.dim]}")
 
     from pipeline.jamming import make_packing
+    from pipeline.jamming_checkpoint import checkpoint_path
     from pipeline.packing import describe_packing
     from pipeline.packing_io import write_packing
 
-    kwargs = dict(seed=args.seed, distribution=args.distribution, polydispersity=args.polydispersity)
+    # a packing that takes longer than a minute can be stopped and resumed by the same command
+    resume = checkpoint_path(args.out)
+    kwargs = dict(seed=args.seed, distribution=args.distribution, polydispersity=args.polydispersity,
+                  checkpoint=resume)
     if args.dim != 2:
         kwargs["dim"] = args.dim  # d = 2 calls make_packing as before
     if args.protocol is not None:
@@ -214,6 +218,7 @@ def _cmd_pack(args) -> int:
             kwargs["progress"] = progress
         packing = make_packing(args.n, args.pressure, **kwargs)
     write_packing(packing, args.out)
+    resume.unlink(missing_ok=True)  # only once the packing is stored
     _print_description(_description(packing, describe_packing(packing)), args.out)
     return 0
 
@@ -608,7 +613,10 @@ def _add_packing_commands(sub) -> None:
     """The subcommands of one packing file: pack (make it), info (its contacts and pressure), convert."""
     p = sub.add_parser("pack", help="make one jammed packing at a target pressure",
                        description="Make one jammed packing of N disks (or spheres, --dim 3) at a target pressure "
-                                   "(FIRE energy minimisation; rattlers identified and recorded).")
+                                   "(FIRE energy minimisation; rattlers identified and recorded). A packing "
+                                   "that runs longer than a minute saves its state to OUT.resume every minute; "
+                                   "the same command run again resumes from it and makes the same packing, "
+                                   "and the file is removed once OUT is written.")
     p.add_argument("--n", type=_particle_count, required=True,
                    help=f"number of disks or spheres (>= {MIN_PARTICLES}; spheres: ~48 or more)")
     p.add_argument("--dim", type=int, choices=DIMENSIONS, default=2,

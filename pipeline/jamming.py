@@ -155,7 +155,7 @@ import scipy.sparse.linalg as spla
 
 from kernels import jamming as _jm
 from kernels import jamming3d as _jm3
-from pipeline import names
+from pipeline import jamming_checkpoint, names
 from pipeline.dimension import DIM, dimension
 from pipeline.errors import ConvergenceError, InputError, SolverError, UnjammedError
 from pipeline.linalg import factorize
@@ -449,6 +449,14 @@ class JammingState:
         alpha of the contact law V = (k / alpha) delta^alpha (2: harmonic).
     saddle_escapes : int
         Spheres: the Newton results that were saddles of the enthalpy and were left (step 6).
+    checkpoint : PackingCheckpoint, optional
+        Where the FIRE stages save the state every so often (:mod:`pipeline.jamming_checkpoint`).
+    where : dict
+        Where the protocol is: ``{"phase": "decompress", "rung": i}`` or ``{"phase": "settle",
+        "attempt": a, "handover": h, "why": ...}`` (what a checkpoint records beside the state).
+    resume : dict, optional
+        A checkpoint's ``where`` with the stage's ``done`` steps and ``budget``, until the stage it
+        names has taken them over (:meth:`take_resume`).
     """
 
     reference: np.ndarray
@@ -466,6 +474,9 @@ class JammingState:
     threads: ThreadChoice | None = None
     contact_exponent: float = CONTACT_EXPONENT
     saddle_escapes: int = 0
+    checkpoint: object = None
+    where: dict = dataclasses.field(default_factory=dict)
+    resume: dict | None = None
 
     def __post_init__(self):
         if self.velocity is None:
@@ -491,6 +502,17 @@ class JammingState:
         scale = math.exp(self.log_strain)
         box = self.box_reference * scale
         return _wrap(self.reference * scale, box), box
+
+    def resumes(self, phase: str) -> dict | None:
+        """The checkpoint's ``where`` if the run resumes in ``phase`` (``"decompress"`` or ``"settle"``)."""
+        return self.resume if self.resume is not None and self.resume["phase"] == phase else None
+
+    def take_resume(self):
+        """``(done, budget)`` of the stage a checkpoint was saved in (once), else None."""
+        if self.resume is None:
+            return None
+        resume, self.resume = self.resume, None
+        return int(resume["done"]), int(resume["budget"])
 
     def restart_from(self, position: np.ndarray, box_length: float) -> None:
         """Make ``position`` in a box of side ``box_length`` the new reference state."""
@@ -691,7 +713,10 @@ def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, bu
     the same trajectory as one call; the serial kernel builds a new list per
     call (kept: the packings below ``PARALLEL_MIN_N`` stay bit for bit).  Updates
     ``state`` (reference positions, log-strain, step count); returns the
-    kernel's (status, residual).
+    kernel's (status, residual). With ``state.checkpoint`` the state is saved
+    between two calls every so often, and the stage a checkpoint was saved in
+    goes on from its calls (``state.resume``), so that the calls are those of
+    an uninterrupted run.
     """
     chunk = max(FIRE_CHUNK_MIN, FIRE_CHUNK_WORK // state.n_particles)
     kernel = fire_kernel(state.n_particles, state.dim)
@@ -699,8 +724,12 @@ def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, bu
     # a fresh list per chunk (serial, ~30 ms at N = 65536) cost ~12% of a chunk's time on
     # two threads, and with the list carried the chunks are bit for bit one call
     carry = kernel is _jm.fire_minimize_parallel
-    state.fire_control[1] = 0.0  # dt = 0: a fresh start
-    done = 0
+    resumed = state.take_resume()
+    if resumed is None:
+        state.fire_control[1] = 0.0  # dt = 0: a fresh start
+        done = 0
+    else:  # the stage of a checkpoint: its FIRE controls, steps done and budget
+        done, budget = resumed
     while True:
         size, threads = chunk, None
         if carry and state.threads is not None:
@@ -728,6 +757,8 @@ def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, bu
         state.report(stage, state.fire_steps, ratio, pressure)
         if status != _jm.STATUS_MAX_STEPS or done >= budget:
             break
+        if state.checkpoint is not None and state.checkpoint.due():
+            state.checkpoint.save(state, {**state.where, "done": done, "budget": budget})
     if status == _jm.STATUS_BOX_TOO_SMALL:
         raise InputError(f"N = {state.n_particles}: the box became too small for the minimum image "
                          "convention")
@@ -1153,10 +1184,17 @@ def _log_trial(it, damp, merit, merit_new, step, st, st_new, new, position, de):
 def _decompress(state: JammingState, ladder: list[float], max_steps: int, protocol: Protocol) -> None:
     """FIRE stages down the pressure ladder (all but its last rung, the target; step 2)."""
     ftol = protocol.rung_residual_at(state.n_particles)
-    for p_goal in ladder[:-1]:
+    first = 0
+    if state.resume is not None:  # a checkpoint: from its rung on, or past the ladder
+        resume = state.resumes("decompress")
+        first = resume["rung"] if resume is not None else len(ladder)
+    for rung, p_goal in enumerate(ladder[:-1]):
+        if rung < first:
+            continue
         budget = max_steps - state.fire_steps
         if budget <= 0:
             break
+        state.where = {"phase": "decompress", "rung": rung}
         _fire_stage(state, p_goal, ftol, 1e-3, budget, "decompress")
 
 
@@ -1176,7 +1214,11 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
     position = box = st = None
     why = f"max_steps={max_steps} FIRE steps used up during the decompression ladder"
     stage = "decompress"
-    for attempt in range(MAX_ATTEMPTS):
+    first = 0
+    resume = state.resumes("settle")
+    if resume is not None:  # a checkpoint saved in this attempt's FIRE stage
+        first, handover, why = resume["attempt"], resume["handover"], resume["why"]
+    for attempt in range(first, MAX_ATTEMPTS):
         budget = max_steps - state.fire_steps
         if attempt or state.dim == 3:
             # a FIRE continuation gets at most as many steps as were spent so far (spheres: the first
@@ -1186,7 +1228,10 @@ def _settle_at_target(state: JammingState, p_target: float, tolerance: float,
             if attempt:
                 why = f"max_steps={max_steps} FIRE steps used up ({why})"
             break
+        if resume is not None and attempt == first:
+            budget = int(resume["budget"])  # the stage's budget when it began (the text of a failure)
         stage = "settle"
+        state.where = {"phase": "settle", "attempt": attempt, "handover": handover, "why": why}
         status, ratio = _fire_stage(state, p_target, handover, min(1e-3, pressure_tolerance / 4), budget,
                                     "settle")
         if status == _jm.STATUS_MAX_STEPS and state.fire_steps >= max_steps:
@@ -1269,7 +1314,8 @@ def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressu
 
 def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity=0.2,
                  tolerance=1e-10, pressure_tolerance=0.01, max_steps=None, progress=None,
-                 protocol=DEFAULT_PROTOCOL, contact_exponent=CONTACT_EXPONENT, dim=DIM) -> Packing:
+                 protocol=DEFAULT_PROTOCOL, contact_exponent=CONTACT_EXPONENT, dim=DIM, checkpoint=None,
+                 checkpoint_every=None) -> Packing:
     """Make a jammed packing of N disks (or spheres, ``dim=3``) at a target pressure (enthalpy FIRE + Newton).
 
     See the module docstring for the protocol. Deterministic from ``seed``
@@ -1319,6 +1365,15 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         (spheres in a periodic cube, the same protocol; module docstring).
         The record's ``dim`` is the width of its positions. N must be at least
         ~48 in d = 3 (minimum image convention).
+    checkpoint : str or Path, optional
+        A resume file (:mod:`pipeline.jamming_checkpoint`): the state is saved to it every
+        ``checkpoint_every`` seconds of FIRE, and a call with the same arguments and the
+        same file starts where the saved run stopped; the packing is the same bit for bit.
+        A file of another run (other arguments or jamming code) is ignored with a warning.
+        The file is left in place: remove it once the packing is stored.
+    checkpoint_every : float, optional
+        Seconds of wall time between two saves (default
+        :data:`pipeline.jamming_checkpoint.CHECKPOINT_SECONDS`, 60).
 
     Returns
     -------
@@ -1367,6 +1422,12 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     state.progress = progress
     state.contact_exponent = alpha
     state.threads = ThreadChoice.for_this_process() if fire_kernel(n, d) is _jm.fire_minimize_parallel else None
+    if checkpoint is not None:
+        _attach_checkpoint(state, checkpoint, checkpoint_every, dict(
+            n=n, pressure=p_target, seed=int(seed), distribution=distribution, polydispersity=float(polydispersity),
+            tolerance=tolerance, pressure_tolerance=pressure_tolerance, max_steps=max_steps, protocol=protocol.name,
+            protocol_parameters=protocol.parameters(), contact_exponent=alpha, dim=d,
+            chunk=[FIRE_CHUNK_WORK, FIRE_CHUNK_MIN], parallel_min_n=PARALLEL_MIN_N))
     threads_before = numba.get_num_threads()
     try:
         _decompress(state, pressure_ladder(p_target), max_steps, protocol)
@@ -1403,6 +1464,29 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         # so that every harmonic packing file keeps its bytes
         meta["contact_exponent"] = alpha
     return _packing_record(state, outcome, seed=seed, p_target=p_target, tolerance=tolerance, meta=meta)
+
+
+def _attach_checkpoint(state: JammingState, path, every, key: dict) -> None:
+    """Give ``state`` its resume file, and the saved state of that file if it is of this run."""
+    try:
+        every = float(jamming_checkpoint.CHECKPOINT_SECONDS if every is None else every)
+    except (TypeError, ValueError):
+        every = math.nan
+    if not (math.isfinite(every) and every >= 0):
+        raise InputError(f"checkpoint_every must be a number of seconds >= 0, got {every!r}")
+    state.checkpoint = jamming_checkpoint.PackingCheckpoint(path, key, every)
+    saved = state.checkpoint.load()
+    if saved is None:
+        return
+    fields, state.verlet, where = saved
+    for name, value in fields.items():
+        if isinstance(getattr(state, name), np.ndarray):
+            getattr(state, name)[...] = value
+        else:
+            setattr(state, name, type(getattr(state, name))(value))
+    state.resume = where
+    logger.info("make_packing resumes from %s at FIRE step %d (%s)", path, state.fire_steps,
+                ", ".join(f"{k} {v}" for k, v in where.items() if k != "why"))
 
 
 def _saddle_escape(st: ContactState, radius: np.ndarray, position: np.ndarray, box: float, p_target: float):

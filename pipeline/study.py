@@ -100,10 +100,14 @@ def _execute_task(kind, params, key, out, dep_paths):
         kwargs = dict(params)
         n, pressure = kwargs.pop("n"), kwargs.pop("pressure")
         from pipeline.jamming import make_packing  # Numba: only a packing task needs it
+        from pipeline.jamming_checkpoint import checkpoint_path
 
-        packing = make_packing(n, pressure, **kwargs)
+        # a packing of an hour survives a stopped run: the next run resumes it (the same bits)
+        resume = checkpoint_path(out)
+        packing = make_packing(n, pressure, **kwargs, checkpoint=resume)
         packing.meta.update(task_key=key, **spent())
         write_packing(packing, out)
+        resume.unlink(missing_ok=True)  # only once the packing is stored
         return out
     packing = read_packing(dep_paths[0])
     residual = check_force_balance(packing, where=dep_paths[0])
