@@ -236,8 +236,9 @@ def main(argv=None):
     with _harness.pin_threads(args.threads):
         record = {**_harness.run_info(("numpy", "scipy")), "blas_threads": args.threads,
                   "uptime_start": uptime(), "backends_available": list(backends),
-                  "note": "indicative timings: measured on a loaded 2-core machine (see the uptime of each row); "
-                          "the residuals, counts and agreement of the rates do not depend on the load",
+                  "note": ("the load of every row is in its uptime lines; timings count only where it is below ~1.2 "
+                           "(one BLAS thread on 2 cores); the residuals, counts and agreement of the rates do "
+                           "not depend on the load"),
                   "rows": []}
         for n in args.sizes:
             for k in args.ks:
