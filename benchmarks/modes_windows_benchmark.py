@@ -159,7 +159,7 @@ def run_method(name, geom, k, s_k, seed):
 
 def inertia_check(system, s, k):
     """Eigenrates below ``s_k (1 + 1e-6)`` by inertia (k if no slow mode was missed)."""
-    from pipeline.modes_windows import ShiftedPencil
+    from pipeline.pencil import ShiftedPencil
 
     pencil = ShiftedPencil(system, "auto", np.random.default_rng(0))
     return int(pencil.count(float(s[k - 1]) * (1 + 1e-6)).count)

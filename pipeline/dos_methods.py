@@ -45,6 +45,7 @@ from pipeline.matrices import (
 from pipeline.memory_model import DOS_BIN_BYTES, SLQ_BIN_BYTES
 from pipeline.modes import check_dense_size
 from pipeline.modes_methods import METHODS as EIGENSOLVERS
+from pipeline.pencil import CERTIFY_FACTOR, EDGE_SHIFTS, N_PROBES, PIVOT_RTOL, ShiftedPencil
 from pipeline.registry import AutoRule, MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
@@ -55,6 +56,7 @@ __all__ = [
     "AUTO",
     "AUTO_DENSE_BELOW",
     "choose_counter",
+    # the certification constants of pipeline.pencil, re-exported
     "EDGE_SHIFTS",
     "PIVOT_RTOL",
     "CERTIFY_FACTOR",
@@ -72,14 +74,6 @@ __all__ = [
     "probe_covariance_operator",
 ]
 
-#: Relative moves of an edge whose count cannot be certified, tried in turn (:func:`slicing_counts`).
-EDGE_SHIFTS = (1e-9, 1e-7, 1e-5, 1e-3)
-#: A pivot of the LDL^T below this fraction of the largest entry of its row counts as zero.
-PIVOT_RTOL = 1e-13
-#: A count is certified when the probes' relative residual is below 1 / (CERTIFY_FACTOR sqrt(n)) (:mod:`pipeline.dos`).
-CERTIFY_FACTOR = 1e3
-#: Random probe vectors per factorisation.
-N_PROBES = 2
 #: Default probe vectors of :func:`slq_counts`.
 SLQ_PROBES = 30
 #: Default Lanczos steps per probe of :func:`slq_counts`.
@@ -199,137 +193,12 @@ def dense_counts(system: LinearSystem, edges, *, seed: int = 0, driver: str = "g
 # spectrum slicing
 
 
-def _on_pattern(pattern: sp.csc_matrix, a) -> np.ndarray:
-    """The entries of ``a`` at the positions of ``pattern`` (CSC, sorted; a's pattern inside it)."""
-    a = sp.coo_matrix(a)
-    n = pattern.shape[0]
-    lin_p = np.repeat(np.arange(n, dtype=np.int64), np.diff(pattern.indptr)) * n + pattern.indices
-    lin_a = a.col.astype(np.int64) * n + a.row
-    pos = np.searchsorted(lin_p, lin_a)
-    out = np.zeros(pattern.nnz)
-    np.add.at(out, pos, a.data)
-    return out
-
-
-@dataclasses.dataclass
-class _Count:
-    count: int | None
-    reason: str = ""
-    residual: float = float("nan")
-    seconds: float = 0.0
-
-
-class _ShiftedPencil:
-    """``M(sigma) = K_b - sigma B_b`` over the bordered DOFs, scaled, factorised per sigma, counted, certified.
-
-    What is factorised is the congruent ``M^ = D M D`` (same inertia): the
-    rotations scaled by ``1/sqrt(sigma)`` (their block becomes ``-B_phi,phi``,
-    O(1) at any sigma, so the rotational eigenvalues ``~ -sigma`` do not look
-    like a near-singular M at small sigma), then every DOF by ``1 /
-    sqrt(P_ii)``, ``P_ii = |K_ii| + sigma (D_rot B_b D_rot)_ii`` (unit
-    diagonal of the positive companion: the strain border, ``~ N``, is O(1) too).
-    """
-
-    def __init__(self, system: LinearSystem, backend: str, rng):
-        self.system = system
-        k_in = system.stiffness.tocsc()
-        b_in = system.damping.tocsc()
-        pattern = (abs(k_in) + abs(b_in)).tocsc()
-        pattern.sum_duplicates()
-        pattern.sort_indices()
-        self.indices, self.indptr, self.shape = pattern.indices, pattern.indptr, pattern.shape
-        self.columns = np.repeat(np.arange(self.shape[0], dtype=np.int64), np.diff(self.indptr))
-        self.k_data = _on_pattern(pattern, k_in)
-        self.b_data = _on_pattern(pattern, b_in)
-        self.rot = np.zeros(self.shape[0], dtype=bool)
-        self.rot[system.rotation_slice] = True
-        self.k_diag, self.b_diag = k_in.diagonal(), b_in.diagonal()
-        self.k_s, self.b_s = system.stiffness_strain, system.damping_strain
-        self.k_c, self.b_c = system.stiffness_corner, system.damping_corner
-        t0 = time.perf_counter()
-        self.analysis = linalg.analyze(pattern, "K - sigma B", backend=backend, indefinite=True,
-                                       reason="sigma is an eigenrate or the packing is floppy")
-        self.analysis_time = time.perf_counter() - t0
-        self.rng = rng
-        self.n = self.shape[0] + 1
-        self.factorizations = 0
-        self.factorization_time = 0.0
-        self.backends = []
-
-    def scaled(self, sigma):
-        """``(A^, a^, c^)``: the interior block, strain column and corner of ``D M(sigma) D``."""
-        rot_scale = np.where(self.rot, 1.0 / math.sqrt(sigma), 1.0)
-        # |K_ii|: with pre-stress a diagonal entry of K can be negative; any positive scaling is a congruence
-        d = rot_scale / np.sqrt((np.abs(self.k_diag) + sigma * self.b_diag) * rot_scale**2)
-        d_g = 1.0 / math.sqrt(abs(self.k_c) + sigma * self.b_c)
-        data = (self.k_data - sigma * self.b_data) * d[self.indices] * d[self.columns]
-        a_mat = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
-        a = (self.k_s - sigma * self.b_s) * d * d_g  # K has no strain-rotation coupling
-        return a_mat, a, (self.k_c - sigma * self.b_c) * d_g**2
-
-    def check_damping(self) -> None:
-        """Refuse a bordered damping that is not positive definite: Sylvester's count needs S and B_phi,phi > 0.
-
-        One factorisation of the Jacobi-scaled interior B with the same analysis, and its strain Schur complement.
-        """
-        d = 1.0 / np.sqrt(self.b_diag)
-        data = self.b_data * d[self.indices] * d[self.columns]
-        bhat = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
-        why = ("the damping matrix B is not positive definite on the grounded DOFs (a floppy damping network or a "
-               "bipartite contact network, B_phi,phi singular): spectrum slicing cannot count eigenrates")
-        if not np.all(self.b_diag > 0):
-            raise SolverError(why)
-        try:
-            f = self.analysis.factorize(bhat)
-            neg, zero, _ = f.inertia(rtol=PIVOT_RTOL)
-        except SolverError:
-            raise SolverError(why) from None
-        finally:
-            self.factorizations += 1
-        border = linalg.BorderedSolve(f, self.b_s * d, self.b_c)
-        if neg or zero or not border.schur > PIVOT_RTOL * self.b_c:
-            raise SolverError(why)
-
-    def count(self, sigma: float) -> _Count:
-        """``neg(M(sigma))``, or a count of None with the reason it cannot be certified."""
-        t0 = time.perf_counter()
-        a_mat, a, c = self.scaled(sigma)
-        t1 = time.perf_counter()
-        try:
-            f = self.analysis.factorize(a_mat)
-        except SolverError as exc:
-            return _Count(None, f"factorisation failed ({exc})", seconds=time.perf_counter() - t0)
-        finally:
-            self.factorizations += 1
-            self.factorization_time += time.perf_counter() - t1
-        if f.backend not in self.backends:
-            self.backends.append(f.backend)
-        try:
-            neg, zero, _ = f.inertia(rtol=PIVOT_RTOL)
-        except SolverError as exc:
-            return _Count(None, str(exc), seconds=time.perf_counter() - t0)
-        if zero:
-            return _Count(None, f"{zero} pivots below {PIVOT_RTOL:g} of their row", seconds=time.perf_counter() - t0)
-        # probes: x = M^-1 b through the bordered solve; r = M x - b = -E x for the factorised M + E
-        b = self.rng.standard_normal((self.n, N_PROBES))
-        solved = f.solve(np.column_stack([a, b[:-1]]))  # A^-1 a with the probes: one multi-RHS solve
-        border = linalg.BorderedSolve(f, a, c, w=solved[:, 0])
-        schur = border.schur
-        if not (np.isfinite(schur) and schur != 0):
-            return _Count(None, "the strain Schur complement is zero", seconds=time.perf_counter() - t0)
-        x_in, xg = border.finish(solved[:, 1:], b[-1])
-        r = np.vstack([a_mat @ x_in + a[:, None] * xg[None, :], (a @ x_in + c * xg)[None, :]]) - b
-        residual = float(np.max(np.linalg.norm(r, axis=0) / np.linalg.norm(b, axis=0)))
-        seconds = time.perf_counter() - t0
-        if not residual < 1.0 / (CERTIFY_FACTOR * math.sqrt(self.n)):
-            return _Count(None, f"probe residual {residual:.1e}: sigma within the resolution of an eigenrate, "
-                                "or growth without pivoting", residual, seconds)
-        return _Count(int(neg + (schur < 0)), "", residual, seconds)
-
-
 def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str = "auto",
                    shifts=EDGE_SHIFTS) -> DOSCounts:
     """Exact bin counts by spectrum slicing (Sylvester's law of inertia; :mod:`pipeline.dos`).
+
+    One certified factorisation of ``K_b - sigma B_b`` per edge (:meth:`pipeline.pencil.ShiftedPencil.factor`,
+    counts only: ``solves=False``); an edge whose count is not certified is moved by ``shifts``.
 
     Parameters
     ----------
@@ -372,9 +241,8 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
         raise InputError(f"slicing needs the inertia of an indefinite LDL^T: backend auto, superlu, pardiso or qdldl, "
                          f"got {backend!r}")
     rng = np.random.default_rng(seed)
-    pencil = _ShiftedPencil(system, backend, rng)
+    pencil = ShiftedPencil(system, backend, rng, solves=False, label="spectrum slicing")
     pencil.check_damping()
-    n_rot = system.n_rotation
     n_modes = system.n_condensed
     last = edges.size - 1
     cumulative = np.zeros(edges.size, dtype=np.int64)
@@ -382,17 +250,17 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
     shifted = []
     residuals = []
     for i, edge in enumerate(edges):
-        res = pencil.count(edge)
+        res = pencil.factor(edge)
         if res.count is None:
             direction = 1.0 if i == last else -1.0  # numpy.histogram: [e_i, e_i+1), the last bin closed
             first_reason = res.reason
             for delta in shifts:
                 sigma = edge * (1.0 + direction * delta)
-                res = pencil.count(sigma)
+                res = pencil.factor(sigma)
                 logger.debug("edge %d (%.6g) moved by %+.0e: %s", i, edge, direction * delta,
                              res.reason or "certified")
                 if res.count is not None:
-                    other = pencil.count(edge * (1.0 - direction * delta))
+                    other = pencil.factor(edge * (1.0 - direction * delta))
                     on_edge = abs(other.count - res.count) if other.count is not None else None
                     shifted.append({"index": i, "nominal": float(edge), "used": float(sigma),
                                     "delta": float(direction * delta), "reason": first_reason,
@@ -404,11 +272,8 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
                     f"spectrum slicing: the count at edge {i} (s = {edge:.6g}) cannot be certified even with the "
                     f"edge moved by {max(shifts):g} ({res.reason}; first: {first_reason}): an eigenrate cluster "
                     "on the edge or an unstable elimination; use method='dense' or other edges")
-        cumulative[i] = res.count - n_rot
+        cumulative[i] = res.count  # in 0..n_modes, else the pencil raised
         residuals.append(res.residual)
-        if not 0 <= cumulative[i] <= n_modes:
-            raise SolverError(f"spectrum slicing: {cumulative[i]} eigenrates below s = {used[i]:.6g} is outside "
-                              f"0..{n_modes}: the rotational damping block is not positive definite")
     if np.any(np.diff(used) <= 0) or np.any(np.diff(cumulative) < 0):
         raise SolverError("spectrum slicing: the counts at the edges are not monotonic (edges closer than the "
                           "edge moves, or an uncertified count); use fewer bins or method='dense'")

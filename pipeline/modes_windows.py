@@ -4,8 +4,8 @@ The condensed pencil ``K_kk v = s S v`` of eqn:geneigprob (:mod:`pipeline.modes`
 window.  Sylvester's law of inertia counts the eigenrates below a shift ``sigma`` exactly: the
 bordered ``M(sigma) = K_b - sigma B_b`` (rotations kept) is congruent to
 ``diag(-sigma B_phi,phi, K_kk - sigma S)``, so ``neg(M(sigma)) - N_rot`` eigenrates lie below
-``sigma`` (:func:`pipeline.dos_methods.slicing_counts` reads the same count, with the same scaling
-and certification: :class:`ShiftedPencil`).  :func:`windows` then
+``sigma`` (:class:`pipeline.pencil.ShiftedPencil`, which also gives the counts of
+:func:`pipeline.dos_methods.slicing_counts`, with the same scaling and certification).  :func:`windows` then
 
 1. runs block shift-invert Lanczos at ``sigma = 0`` (``K_kk^-1`` from the factorisation of the
    grounded ``K_uu`` that ``shift-invert`` and ``block-krylov`` use, strain as a dense border) until the
@@ -50,29 +50,19 @@ import time
 
 import numpy as np
 import scipy.linalg
-import scipy.sparse as sp
 
 from pipeline import linalg
 from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.matrices import LinearSystem, check_system, condensed_damping_operator
 from pipeline.memory_model import matrix_bytes, sparse_factor_bytes, unknowns
+from pipeline.pencil import CERTIFY_FACTOR, EDGE_SHIFTS, N_PROBES, PIVOT_RTOL, ShiftedFactor, ShiftedPencil
 
 logger = logging.getLogger(__name__)
 
+# ShiftedPencil, ShiftedFactor and the certification constants are pipeline.pencil's, re-exported
 __all__ = ["windows", "windows_memory", "default_window_count", "ShiftedPencil", "ShiftedFactor",
            "PIVOT_RTOL", "CERTIFY_FACTOR", "N_PROBES", "EDGE_SHIFTS", "OVERLAP_MAX"]
 
-#: A pivot below this fraction of the largest entry of its row counts as zero
-#: (as :data:`pipeline.dos_methods.PIVOT_RTOL`).
-PIVOT_RTOL = 1e-13
-#: A count is certified when the probes' relative residual is below 1 / (CERTIFY_FACTOR sqrt(n))
-#: (as :data:`pipeline.dos_methods.CERTIFY_FACTOR`).
-CERTIFY_FACTOR = 1e3
-#: Random probe vectors per factorisation (as :data:`pipeline.dos_methods.N_PROBES`).
-N_PROBES = 2
-#: Relative moves of an edge whose count cannot be certified, tried in turn
-#: (as :data:`pipeline.dos_methods.EDGE_SHIFTS`).
-EDGE_SHIFTS = (1e-9, 1e-7, 1e-5, 1e-3)
 #: Largest S-overlap ``|x_i^T S x_j| / (||x_i||_S ||x_j||_S)`` of two pairs of different windows: above it they are one
 #: mode counted twice.
 OVERLAP_MAX = 0.1
@@ -95,164 +85,7 @@ def default_window_count(k: int) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# the shifted pencil: counts and solves
-
-
-def _values_on_pattern(pattern: sp.csc_matrix, a) -> np.ndarray:
-    """The entries of ``a`` at the positions of ``pattern`` (CSC, sorted; a's pattern inside it)."""
-    a = sp.coo_matrix(a)
-    n = pattern.shape[0]
-    lin_p = np.repeat(np.arange(n, dtype=np.int64), np.diff(pattern.indptr)) * n + pattern.indices
-    lin_a = a.col.astype(np.int64) * n + a.row
-    out = np.zeros(pattern.nnz)
-    np.add.at(out, np.searchsorted(lin_p, lin_a), a.data)
-    return out
-
-
-class ShiftedFactor:
-    """One factorisation of ``M(sigma) = K_b - sigma B_b``: its certified count and solves with ``K_kk - sigma S``.
-
-    Attributes
-    ----------
-    sigma : float
-        The shift.
-    count : int or None
-        Eigenrates of eqn:geneigprob below ``sigma`` (None: not certified, see ``reason``).
-    reason : str
-        Why the count is not certified ("" if it is).
-    residual : float
-        Worst relative residual of the probe solves.
-    backend : str
-        The factorisation backend.
-    """
-
-    def __init__(self, sigma, count, reason, residual, backend, solver=None):
-        self.sigma = float(sigma)
-        self.count = count
-        self.reason = reason
-        self.residual = residual
-        self.backend = backend
-        self._solver = solver
-
-    def solve(self, r: np.ndarray) -> np.ndarray:
-        """``(K_kk - sigma S)^-1 r`` for a block ``r`` of condensed vectors, ``(2N'-1, m)``."""
-        return self._solver(r)
-
-
-class ShiftedPencil:
-    """``M(sigma) = K_b - sigma B_b`` over the bordered DOFs, scaled, factorised per sigma, counted, certified.
-
-    As spectrum slicing (:func:`pipeline.dos_methods.slicing_counts`), what is factorised is the
-    congruent ``D M D`` (same inertia): the rotations scaled by ``1/sqrt(sigma)`` (their block
-    becomes ``-B_phi,phi``), then every DOF by ``1/sqrt(P_ii)``, ``P_ii = |K_ii| + sigma (D_rot B_b
-    D_rot)_ii``.  Eliminating the rotations from ``M(sigma)`` leaves ``K_kk - sigma S``, so the
-    condensed part of ``M(sigma)^-1 (r, 0)`` is ``(K_kk - sigma S)^-1 r`` (:meth:`ShiftedFactor.solve`).
-
-    Parameters
-    ----------
-    system : LinearSystem
-    backend : str
-        Factorisation backend of the indefinite ``M(sigma)`` (``auto``, ``superlu``, ``pardiso``, ``qdldl``).
-    rng : numpy.random.Generator
-        Of the probe vectors.
-    """
-
-    def __init__(self, system: LinearSystem, backend: str, rng):
-        k_in, b_in = system.stiffness.tocsc(), system.damping.tocsc()
-        pattern = (abs(k_in) + abs(b_in)).tocsc()
-        pattern.sum_duplicates()
-        pattern.sort_indices()
-        self.indices, self.indptr, self.shape = pattern.indices, pattern.indptr, pattern.shape
-        self.columns = np.repeat(np.arange(self.shape[0], dtype=np.int64), np.diff(self.indptr))
-        self.k_data, self.b_data = _values_on_pattern(pattern, k_in), _values_on_pattern(pattern, b_in)
-        self.rot = np.zeros(self.shape[0], dtype=bool)
-        self.rot[system.rotation_slice] = True
-        self.k_diag, self.b_diag = k_in.diagonal(), b_in.diagonal()
-        self.k_s, self.b_s = system.stiffness_strain, system.damping_strain
-        self.k_c, self.b_c = system.stiffness_corner, system.damping_corner
-        self.nd, self.n_rot = system.n_displacement, system.n_rotation
-        self.analysis = linalg.analyze(pattern, "K - sigma B", backend=backend, indefinite=True,
-                                       reason="sigma is an eigenrate or the packing is floppy")
-        self.rng = rng
-        self.n = self.shape[0] + 1
-        self.factorizations = 0
-        self.factorization_time = 0.0
-
-    def _scaled(self, sigma):
-        rot_scale = np.where(self.rot, 1.0 / math.sqrt(sigma), 1.0)
-        d = rot_scale / np.sqrt((np.abs(self.k_diag) + sigma * self.b_diag) * rot_scale**2)
-        d_g = 1.0 / math.sqrt(abs(self.k_c) + sigma * self.b_c)
-        data = (self.k_data - sigma * self.b_data) * d[self.indices] * d[self.columns]
-        a_mat = sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
-        a = (self.k_s - sigma * self.b_s) * d * d_g  # K has no strain-rotation coupling
-        return a_mat, a, (self.k_c - sigma * self.b_c) * d_g**2, d, d_g
-
-    def factor(self, sigma: float) -> ShiftedFactor:
-        """Factorise ``M(sigma)`` (``sigma > 0``); the count is None where it cannot be certified."""
-        t0 = time.perf_counter()
-        a_mat, a, c, d, d_g = self._scaled(sigma)
-        try:
-            f = self.analysis.factorize(a_mat)
-        except SolverError as exc:
-            return ShiftedFactor(sigma, None, f"factorisation failed ({exc})", math.nan, "")
-        finally:
-            self.factorizations += 1
-            self.factorization_time += time.perf_counter() - t0
-        b = self.rng.standard_normal((self.n, N_PROBES))
-        solved = f.solve(np.column_stack([a, b[:-1]]))
-        border = linalg.BorderedSolve(f, a, c, w=solved[:, 0])
-        nd = self.nd
-
-        def solve(r):
-            r = np.asarray(r, dtype=float).reshape(nd + 1, -1)
-            rhs = np.zeros((self.n, r.shape[1]))
-            rhs[:nd] = r[:-1] * d[:nd, None]
-            rhs[-1] = r[-1] * d_g
-            x, xg = border.solve(rhs)
-            out = np.empty_like(r)
-            out[:-1] = x[:nd] * d[:nd, None]
-            out[-1] = xg * d_g
-            return out
-
-        if not (np.isfinite(border.schur) and border.schur != 0):
-            return ShiftedFactor(sigma, None, "the strain Schur complement is zero", math.nan, f.backend, solve)
-        x_in, xg = border.finish(solved[:, 1:], b[-1])
-        r = np.vstack([a_mat @ x_in + a[:, None] * xg[None, :], (a @ x_in + c * xg)[None, :]]) - b
-        residual = float(np.max(np.linalg.norm(r, axis=0) / np.linalg.norm(b, axis=0)))
-        try:
-            neg, zero, _ = f.inertia(rtol=PIVOT_RTOL)
-        except SolverError as exc:
-            return ShiftedFactor(sigma, None, str(exc), residual, f.backend, solve)
-        if zero:
-            return ShiftedFactor(sigma, None, f"{zero} pivots below {PIVOT_RTOL:g} of their row", residual,
-                                 f.backend, solve)
-        if not residual < 1.0 / (CERTIFY_FACTOR * math.sqrt(self.n)):
-            return ShiftedFactor(sigma, None, f"probe residual {residual:.1e}", residual, f.backend, solve)
-        count = int(neg + (border.schur < 0)) - self.n_rot
-        if not 0 <= count <= nd + 1:
-            raise SolverError(f"windows: {count} eigenrates below s = {sigma:.6g} is outside 0..{nd + 1}: the "
-                              "rotational damping block is not positive definite")
-        return ShiftedFactor(sigma, count, "", residual, f.backend, solve)
-
-    def count(self, sigma: float, shifts=EDGE_SHIFTS) -> ShiftedFactor:
-        """A certified count at ``sigma``, or at ``sigma`` moved down by the first of ``shifts`` that certifies.
-
-        Raises
-        ------
-        SolverError
-            No move certifies the count.
-        """
-        res = self.factor(sigma)
-        first = res.reason
-        for delta in shifts:
-            if res.count is not None:
-                return res
-            res = self.factor(sigma * (1.0 - delta))
-        if res.count is not None:
-            return res
-        raise SolverError(f"windows: the eigenrate count at s = {sigma:.6g} cannot be certified even with the edge "
-                          f"moved by {max(shifts):g} ({res.reason}; first: {first}): a cluster of eigenrates there or "
-                          "an unstable elimination; use method='block-krylov'")
+# the factor at sigma = 0
 
 
 class _StiffnessFactor:
@@ -888,7 +721,7 @@ def windows(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, se
     rng = np.random.default_rng(seed)
     ops = _Operators(system)
     t = time.perf_counter()
-    pencil = ShiftedPencil(system, backend, rng)
+    pencil = ShiftedPencil(system, backend, rng, label="windows", remedy="use method='block-krylov'")
     ops.timers["factor"] += time.perf_counter() - t
     given = _check_edges(edges)
     first, at_edge, applications = _first_window(system, ops, k, n_windows, b, maxiter, rng, sketch, tol, pencil,
