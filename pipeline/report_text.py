@@ -19,7 +19,7 @@ from pipeline.storage import provenance
 
 __all__ = ["BETA0_TOLERANCE", "POOR_FIT_CHI2", "finite", "agreement", "table_rows", "details", "variants_section",
            "scaling_section", "components_section", "mode_rate_section", "contacts_section", "crossover_section",
-           "tolerance_section", "provenance_lines", "HARMONIC_COMPARED", "contact_law_section"]
+           "tolerance_section", "provenance_lines", "HARMONIC_COMPARED", "contact_law_section", "DOS_SOURCES"]
 
 
 #: beta = 0 (eq. beta0) counts as exact below this max relative deviation (solver tolerance ~1e-10).
@@ -28,6 +28,10 @@ BETA0_TOLERANCE = 1e-6
 
 #: A power law with a reduced chi-square above this is a poor model of the data (the report says so).
 POOR_FIT_CHI2 = 3.0
+
+#: Where a D(s) collapse read its D(s) (:attr:`pipeline.analysis.spectrum.DosCollapse.source`), for its details.
+DOS_SOURCES = {"eigenrates": "modes.nc", "packing counts": "the per-packing counts of dos.nc",
+               "pressure counts": "the binned dos.nc (no bootstrap)"}
 
 
 def finite(x):
@@ -167,7 +171,7 @@ def details(o):
         return (f"Delta z ({r.definition}) ~ p^{r.exponent.value:.3f}, chi2/dof = {r.chi2_reduced:.3g}; local "
                 f"exponents from high to low p: {loc}" + _variant_note(r))
     if o.name in ("dos", "dos_sqrtp"):
-        src = "modes.nc" if r.bootstrap.size or r.n_failed_replicates else "the binned dos.nc (no bootstrap)"
+        src = DOS_SOURCES.get(r.source, r.source)
         return (f"distance {r.distance}, from {src}; objective {r.quality:.3g} (collapse S {r.collapse_quality:.3g}, "
                 f"plateau flatness {r.flatness:.3g}, {r.n_plateau_points} plateau points), s tau0 <= {r.s_max:g}; "
                 f"bootstrap {len(r.bootstrap)} used, {r.n_failed_replicates} failed" + _variant_note(r))

@@ -6,15 +6,20 @@ pressures): the analyses must recover the ansatz's exponents from it, and the
 same data read as harmonic (no contact_exponent attribute) must not.
 """
 
+import types
+
 import numpy as np
 import pytest
+import xarray as xr
 
 from pipeline.analysis.critical import local_exponents
 from pipeline.analysis.gstar import collapse_exponents, delta_z_scaling, quasistatic_scaling, rescale_gstar
 from pipeline.analysis.selection import distance_to_jamming
+from pipeline.analysis.spectrum import dos_collapse
 from pipeline.analysis.units import effective_stiffness, ensemble_stiffness
+from pipeline.datasets import dos_from_counts
 from pipeline.errors import AnalysisError
-from tests.synthetic import LAM, MU, make_gstar
+from tests.synthetic import LAM, MU, make_gstar, make_modes, sample_rates
 
 
 def _k_eff(dz):
@@ -108,3 +113,72 @@ def test_delta_z_against_p_over_k_eff():
     np.testing.assert_allclose(res.table["p_over_k_eff"].values, hertz["pressure"].values, rtol=1e-12)
     # read as harmonic the same ensemble has Delta z ~ (p/k)^(1/3), since p/k ~ Delta z^3 here
     assert delta_z_scaling(_as_harmonic(lab), n_bootstrap=0).exponent.value == pytest.approx(1 / 3, abs=0.01)
+
+
+# --------------------------------------------------------------------------- D(s) in (p / k_eff)^(1/2) (issue 26)
+#: Delta z per pressure and the exponents of the synthetic D(s) (eq. dos: s* tau_eff ~ Delta z^lambda').
+DOS_DZ = np.array([0.03, 0.06, 0.12, 0.24])
+DOS_DP, DOS_LP = 0.47, 1.9
+DOS_BINS = 30
+DOS_FIT = {"s_max": 0.3, "plateau_x_min": 10.0}
+
+
+def _hertzian_modes(seed):
+    """Eigenrates of the 2D Hertzian scaling: k_eff / k = 5 Delta z and p / k_eff = (Delta z / 2)^2.
+
+    So k_eff ~ p^(1/3) and (p / k_eff)^(1/2) ~ Delta z, as in Hertzian disks
+    (k_eff ~ delta^(1/2), p ~ k_eff delta); the lab pressure p / k ~ Delta z^3.
+    """
+    rng = np.random.default_rng(seed)
+    modes = make_modes(rng, dz_means=DOS_DZ, n_packings=8, n_modes=800, k_eff=_k_eff,
+                       modes_of=lambda a, k, b, dz, m: {"eigenrate": sample_rates(rng, m, dz**DOS_LP, DOS_DP)})
+    dz = modes["delta_z"].values.copy()
+    dz[~np.isfinite(modes["eigenrate"].values).any(axis=(2, 3))] = np.nan   # the failed task
+    return modes.assign_coords(delta_z=(("pressure", "packing"), dz),
+                               pressure=_k_eff(DOS_DZ) * (DOS_DZ / 2) ** 2)
+
+
+def _per_packing_counts(modes):
+    """The dos.nc of per-packing bin counts that dos tasks of the same modes merge to (datasets.dos_from_counts)."""
+    s = modes["eigenrate"].transpose("pressure", "packing", "beta", "mode").values
+    lo, hi = np.nanmin(s) / 1.001, np.nanmax(s) * 1.001
+    edges = np.logspace(np.log10(lo), np.log10(hi), DOS_BINS + 1)
+    files = []
+    for a, k in np.ndindex(*s.shape[:2]):
+        rates = s[a, k, 0][np.isfinite(s[a, k, 0])]
+        if rates.size:   # the failed task has no file
+            task = types.SimpleNamespace(labels={"pressure": float(modes["pressure"][a]), "packing": k, "beta": 1.0},
+                                         describe=lambda: "synthetic")
+            files.append((task, xr.Dataset({"count": ("s", np.histogram(rates, bins=edges)[0].astype(float)),
+                                            "s_lower": ("s", edges[:-1]), "s_upper": ("s", edges[1:])},
+                                           attrs={"n_modes": float(rates.size)})))
+    grid = {"pressure": list(modes["pressure"].values), "packing": list(modes["packing"].values), "beta": [1.0]}
+    out = dos_from_counts(files, grid, DOS_BINS, lo, hi, delta_z=modes["delta_z"].values,
+                          n_particles=modes["n_particles"].values, contact_stiffness=modes["contact_stiffness"].values)
+    return out.assign_attrs(modes.attrs).drop_vars(["dos", "mode_count"]), (lo, hi)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 26: spectrum._per_packing_distance builds the dataset for "
+                   "distance_to_jamming without the contact law and k_eff, so sqrt_p of per-packing D(s) counts "
+                   "is (p/k)^(1/2), not (p/k_eff)^(1/2); the fix is in pipeline/analysis/spectrum.py")
+def test_dos_collapse_in_sqrt_p_over_k_eff_from_every_source_recovers_lambda_prime():
+    """The D(s) lambda' in (p / k_eff)^(1/2) is lambda' in Delta z here, from eigenrates and per-packing counts.
+
+    The Hertz study's D(s) comes from per-packing counts (spectrum slicing); in (p/k)^(1/2) ~ Delta z^(3/2)
+    instead the same collapse gives lambda' / (3/2) (1.31 for the study's lambda' ~ 1.95).
+    """
+    modes = _hertzian_modes(seed=4)
+    counts, s_range = _per_packing_counts(modes)
+    p = modes["pressure"].values[:, None]
+    k = modes["contact_stiffness"].values
+    expected = np.nanmean(np.where(np.isfinite(modes["delta_z"].values), np.sqrt(p / k), np.nan), axis=1)
+    np.testing.assert_allclose(expected, DOS_DZ / 2, rtol=0.03)   # (p / k_eff)^(1/2) ~ Delta z by construction
+    kw = {"distance": "sqrt_p", "n_bootstrap": 4, "seed": 3, **DOS_FIT}
+    a = dos_collapse(modes, n_bins=DOS_BINS, s_range=s_range, **kw)
+    b = dos_collapse(counts, **kw)
+    assert (a.source, b.source) == ("eigenrates", "packing counts")
+    for res in (a, b):   # the distance each source puts on the binned D(s): the per-packing mean of (p/k_eff)^(1/2)
+        np.testing.assert_allclose(res.dos["delta_z"].values, expected, rtol=1e-12)
+    assert abs(a.lambda_prime.value - DOS_LP) < 0.3 and abs(a.Delta_prime.value - DOS_DP) < 0.05
+    np.testing.assert_allclose([b.Delta_prime.value, b.lambda_prime.value],
+                               [a.Delta_prime.value, a.lambda_prime.value], rtol=1e-9)
