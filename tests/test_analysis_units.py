@@ -158,9 +158,6 @@ def _per_packing_counts(modes):
     return out.assign_attrs(modes.attrs).drop_vars(["dos", "mode_count"]), (lo, hi)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 26: spectrum._per_packing_distance builds the dataset for "
-                   "distance_to_jamming without the contact law and k_eff, so sqrt_p of per-packing D(s) counts "
-                   "is (p/k)^(1/2), not (p/k_eff)^(1/2); the fix is in pipeline/analysis/spectrum.py")
 def test_dos_collapse_in_sqrt_p_over_k_eff_from_every_source_recovers_lambda_prime():
     """The D(s) lambda' in (p / k_eff)^(1/2) is lambda' in Delta z here, from eigenrates and per-packing counts.
 

@@ -98,9 +98,12 @@ def test_force_kernels_follow_the_hertzian_law(hertz_small):
     assert nc == f.size and fsum == pytest.approx(f.sum(), rel=1e-13)
     overlap = f ** (1.0 / 1.5)
     assert energy == pytest.approx(np.sum(overlap ** ALPHA) / ALPHA, rel=1e-13)
-    np.testing.assert_allclose(fy, net, atol=1e-15 * f.max() * 10)
+    # two summation orders of a disk's <= 8 contact forces: each off by <= 8^2 eps f_max (1e-14 f_max was too
+    # tight: 1.1e-14 f_max on one machine's code generation)
+    atol = 2 * 8 ** 2 * np.finfo(float).eps * f.max()
+    np.testing.assert_allclose(fy, net, atol=atol)
     ci, cj, rij, dist = jm.contacts(y, r, box)  # the kernel contact_state uses above NUMPY_CONTACTS_MAX_N
-    np.testing.assert_allclose(jm.net_forces(n, ci, cj, rij, dist, r, ALPHA), net, atol=1e-15 * f.max() * 10)
+    np.testing.assert_allclose(jm.net_forces(n, ci, cj, rij, dist, r, ALPHA), net, atol=atol)
     si, sj = jm.pairs_by_particle(n, pi, pj)
     slot = jm.incidence_table(n, si, sj)
     gx, gy, fd, ff = jm.pair_work(si.shape[0])
@@ -108,7 +111,7 @@ def test_force_kernels_follow_the_hertzian_law(hertz_small):
     fy2 = np.empty_like(y)
     out = jm.gather_forces(y, r, box, 1.0, si, sj, slot, gx, gy, fd, ff, fy2, np.zeros_like(y), sums, ALPHA)
     assert out[0] == pytest.approx(virial, rel=1e-13) and out[2] == nc
-    np.testing.assert_allclose(fy2, fy, atol=1e-15 * f.max() * 10)
+    np.testing.assert_allclose(fy2, fy, atol=atol)
 
 
 # --------------------------------------------------------------------------- Hessians

@@ -292,8 +292,18 @@ class DosSource:
 
 
 def _per_packing_distance(ds, distance):
-    """(pressure, packing) distance to jamming of a per-packing count dataset (see :data:`PACKING_COUNTS`)."""
+    """(pressure, packing) distance to jamming of a per-packing count dataset (see :data:`PACKING_COUNTS`).
+
+    For a contact law other than the harmonic one the dataset handed to
+    :func:`~pipeline.analysis.selection.distance_to_jamming` carries the law
+    and the per-packing k_eff / k (:func:`_packing_stiffness`), so that
+    ``"sqrt_p"`` is ``(p / k_eff)^(1/2)`` of each packing, as for eigenrates
+    (without them it was ``(p/k)^(1/2)``: issue 26), and it carries the
+    dimension, so that ``"z-z_iso"`` of spheres is z - 6 + 4/N' (it was the
+    disks' z - 4 + 2/N'). Harmonic disks: as before.
+    """
     coords = {"pressure": ds["pressure"].values}
+    attrs = {}
     if "packing_delta_z" in ds.variables:
         coords["delta_z"] = (("pressure", "packing"), ds["packing_delta_z"].transpose("pressure", "packing").values)
     elif "delta_z" in ds.variables and ds["delta_z"].dims == ("pressure", "packing"):
@@ -304,7 +314,13 @@ def _per_packing_distance(ds, distance):
         if name in ds.variables and set(ds[name].dims) == {"pressure", "packing"}:
             coords["n_particles"] = (("pressure", "packing"), ds[name].transpose("pressure", "packing").values)
             break
-    return distance_to_jamming(xr.Dataset(coords=coords), distance)
+    k_eff = _packing_stiffness(ds)
+    if k_eff is not None:
+        coords[CONTACT_STIFFNESS] = (("pressure", "packing"), k_eff)
+        attrs["contact_exponent"] = ds.attrs["contact_exponent"]
+    if "dim" in ds.attrs:  # spheres: z_iso = 2d - 2(d - 1)/N' of d = 3 (without it, the disks' 4 - 2/N')
+        attrs["dim"] = ds.attrs["dim"]
+    return distance_to_jamming(xr.Dataset(coords=coords, attrs=attrs), distance)
 
 
 def _packing_stiffness(ds):
