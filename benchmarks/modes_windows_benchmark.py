@@ -17,7 +17,7 @@ LOBPCG block ``k + guard`` exceeds a fifth of the ``2N' - 1`` modes is skipped f
   the same with ``sigma = 0.5 s_k`` (inside the band) and ``guard = max(8, k // 4)``; rounds of warm restarts
   whose absolute tolerance is tightened to ``tol / 3`` of the current slowest rate (at most 4 rounds of
   at most ``--lobpcg-maxiter`` iterations); its count is checked by inertia: exactly k eigenrates below
-  ``s_k (1 + 1e-6)`` (:class:`pipeline.modes_windows.ShiftedPencil`).
+  ``s_k (1 + 1e-6)`` (:class:`pipeline.pencil.ShiftedPencil`).
 
 Each method runs on a fresh :class:`pipeline.matrices.LinearSystem` (its factorisations inside the
 timing) in ``--repeat`` interleaved rounds with one hand-written SuperLU factorisation of the full

@@ -47,7 +47,8 @@ from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.linalg import BorderedSolve, backend_names, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, condensed_damping_operator
 from pipeline.memory_model import DENSE_COPIES, dense_bytes, matrix_bytes, sparse_factor_bytes, unknowns
-from pipeline.modes_windows import ShiftedPencil, windows, windows_memory
+from pipeline.modes_windows import windows, windows_memory
+from pipeline.pencil import ShiftedPencil
 from pipeline.registry import AutoRule, MethodSpec, check_registry
 
 logger = logging.getLogger(__name__)
@@ -999,7 +1000,7 @@ class _Certifier:
         """
         t = time.perf_counter()
         if self.pencil is None:  # its own generator: the pairs do not depend on whether they are certified
-            self.pencil = ShiftedPencil(self.system, "auto", np.random.default_rng(self.seed))
+            self.pencil = ShiftedPencil(self.system, "auto", np.random.default_rng(self.seed), label="block-krylov")
         refined = self.record is not None
         shift = self.record["shift"] if refined else None
         rec = inertia_certificate(self.pencil, s_out, shift=shift,

@@ -11,7 +11,14 @@ bordered ``M(sigma) = K_b - sigma B_b`` (rotations kept) is congruent to
    grounded ``K_uu`` that ``shift-invert`` and ``block-krylov`` use, strain as a dense border) until the
    ``c_1 + g`` slowest pairs have converged (``c_1 = ceil(k / J)``), and puts the first edge
    ``sigma_1`` in the widest relative gap among the top ``g`` of them; its inertia count must equal
-   the pairs found below it (more: the iteration goes on until it finds them; fewer: an error);
+   the pairs found below it (more: the iteration goes on until it finds them; fewer: an error).
+   If they have not converged within the window's basis limit, the iteration goes on (without
+   ``maxiter``) to block-krylov's basis for all k, ``max(6 k, k + 20 block)``, at most what
+   :func:`windows_memory` budgets; failing that (or with ``maxiter``), the converged slowest pairs
+   before the first unconverged one are kept (at least two), ``sigma_1`` is put in a gap among
+   them, certified by its count as above (more than they give: :class:`~pipeline.errors.ConvergenceError`,
+   no room left to iterate on), and the rest is left to the later windows, of about ``c_1``
+   each (one more window where needed);
 2. finds an upper edge ``sigma_J`` whose count is ``>= k``: a power law ``N(s) ~ s^a`` fitted to the
    converged rates of the first window predicts it, and the count there corrects it (log-log secant,
    one factorisation per trial);
@@ -55,13 +62,11 @@ from pipeline import linalg
 from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.matrices import LinearSystem, check_system, condensed_damping_operator
 from pipeline.memory_model import matrix_bytes, sparse_factor_bytes, unknowns
-from pipeline.pencil import CERTIFY_FACTOR, EDGE_SHIFTS, N_PROBES, PIVOT_RTOL, ShiftedFactor, ShiftedPencil
+from pipeline.pencil import ShiftedPencil
 
 logger = logging.getLogger(__name__)
 
-# ShiftedPencil, ShiftedFactor and the certification constants are pipeline.pencil's, re-exported
-__all__ = ["windows", "windows_memory", "default_window_count", "ShiftedPencil", "ShiftedFactor",
-           "PIVOT_RTOL", "CERTIFY_FACTOR", "N_PROBES", "EDGE_SHIFTS", "OVERLAP_MAX"]
+__all__ = ["windows", "windows_memory", "default_window_count", "OVERLAP_MAX"]
 
 #: Largest S-overlap ``|x_i^T S x_j| / (||x_i||_S ||x_j||_S)`` of two pairs of different windows: above it they are one
 #: mode counted twice.
@@ -170,6 +175,19 @@ class _WindowLanczos:
         x0 = rng.standard_normal((n, block))
         self.q, self.sq, _ = self._orthonormalise(x0, ops.apply_s(x0), block)
         self.r, self.j0 = None, 0
+
+    def reserve(self, cap):
+        """Room for a basis of ``cap`` vectors: the arrays grown (their contents copied), never shrunk."""
+        if cap <= self.cap:
+            return
+        m, b = self.m, self.b
+        v, sv = np.empty((self.ops.n, cap), order="F"), np.empty((self.ops.n, cap), order="F")
+        v[:, :m], sv[:, :m] = self.v[:, :m], self.sv[:, :m]
+        h = np.zeros((cap + b, cap))
+        h[:self.cap + b, :self.cap] = self.h
+        osv = np.empty((self.osv.shape[0], cap))
+        osv[:, :m] = self.osv[:, :m]
+        self.v, self.sv, self.h, self.osv, self.cap = v, sv, h, osv, cap
 
     def _orthonormalise(self, w, sw, rank, floor=0.0):
         """S-orthonormal ``q`` (and ``S q``), ``w = q R``; directions at the rounding floor replaced by random ones.
@@ -349,6 +367,7 @@ def _converge(lan, count, lo, hi, tol, limit, next_check, what):
     slack = WINDOW_SLACK * hi if np.isfinite(hi) else 0.0
     history = []
     n = lan.ops.n
+    lan.reserve(min(n, limit + lan.b))  # a window iterated on for more pairs may get a larger limit than its basis
     while True:
         more = lan.step()
         last = not more or lan.m + lan.b > limit
@@ -378,10 +397,13 @@ def _converge(lan, count, lo, hi, tol, limit, next_check, what):
             if ritz.s.size:
                 ok = (ritz.estimate <= target) & (ritz.s >= lo - slack) & (ritz.s < hi + slack)
                 found = int(np.count_nonzero(ok))
+            if np.isfinite(lo) or np.isfinite(hi):
+                wanted = f"{found} of the {count} eigenrates its inertia counts in [{lo:.6g}, {hi:.6g})"
+            else:  # window 0 before its edge is placed: no count yet, the pairs it wants are the slowest
+                wanted = f"{found} of the {count} slowest pairs it wants (no edge placed yet, so no inertia count)"
             raise ConvergenceError(
-                f"windows: {what} did not converge: {found} of the {count} eigenrates its inertia counts in "
-                f"[{lo:.6g}, {hi:.6g}) reached the estimated residual {target:.1e} with a basis of {lan.m} "
-                f"vectors (limit {limit}); raise maxiter or use method='block-krylov'")
+                f"windows: {what} did not converge: {wanted} reached the estimated residual {target:.1e} with a "
+                f"basis of {lan.m} vectors (limit {limit}); raise maxiter or use method='block-krylov'")
 
 
 def _next_check(history, target, block, count, n):
@@ -551,10 +573,33 @@ def _first_window(system, ops, k, n_windows, b, maxiter, rng, sketch, tol, penci
         raise InputError(f"windows: maxiter = {maxiter} cannot give the {want} pairs of the first window")
     lan = _WindowLanczos(kfac, ops, b, min(n, limit + b), rng, sketch)
     lo, hi = (-np.inf, np.inf) if at_edge is None else (0.0, at_edge.sigma)
-    s, x, sx, res = _converge(lan, want, lo, hi, tol, limit, next_check, "window 0 (the slowest)")
+    partial = failure = None
+    try:
+        s, x, sx, res = _converge(lan, want, lo, hi, tol, limit, next_check, "window 0 (the slowest)")
+    except ConvergenceError as exc:
+        if at_edge is not None:
+            raise
+        failure = exc
+        limit, (s, x, sx, res) = _first_window_rescue(lan, want, k, b, n, maxiter, tol, limit, next_check, exc)
+        partial = s.size < want
     order = np.argsort(s)
     s, x, sx, res = s[order], x[:, order], sx[:, order], res[order]
-    if at_edge is None:
+    if partial:  # the converged slowest rates only: the edge in a gap among them, the rest to the later windows
+        edge = _prefix_edge(s)
+        if edge is None:
+            raise failure
+        t = time.perf_counter()
+        at_edge = pencil.count(edge)
+        ops.timers["factor"] += time.perf_counter() - t
+        below = int(np.count_nonzero(s < edge))
+        if at_edge.count > below:  # a slow mode missed, and no room left in the basis to iterate on for it
+            raise ConvergenceError(
+                f"windows: window 0 (the slowest) did not converge within its basis limit {limit}, and the inertia "
+                f"counts {at_edge.count} eigenrates below s = {at_edge.sigma:.6g} where its {s.size} converged "
+                f"pairs give {below}; raise maxiter or use method='block-krylov'") from failure
+        logger.info("windows: window 0 converged %d of the %d slowest pairs it wants within a basis of %d: its edge "
+                    "%.6g below %d of them, the rest to the later windows", s.size, want, lan.m, at_edge.sigma, below)
+    elif at_edge is None:
         edge, _ = _gap_edge(s, c1, want)
         if not edge > s[0] * (1 + CLUSTER_WIDTH):  # no gap among the top ones: the widest below them
             edge, _ = _gap_edge(s, 1, want)
@@ -575,8 +620,73 @@ def _first_window(system, ops, k, n_windows, b, maxiter, rng, sketch, tol, penci
     keep = np.flatnonzero(s < edge)
     stats = {"basis": int(lan.m), "applications": int(lan.applications), "steps": lan.steps, "checks": lan.checks,
              "refined": lan.refined, "deflated": lan.deflated, "count_below_shift": 0, "backend": kfac.backend}
+    if partial is not None:  # the rescue of a window 0 that did not converge within its own limit
+        stats.update({"rescued": "prefix" if partial else "grown", "wanted": int(want), "limit": int(limit)})
     pairs = _WindowPairs(0.0, edge, 0.0, count, s[keep], x[:, keep], sx[:, keep], res[keep], stats)
     return pairs, at_edge, lan.applications
+
+
+def _first_window_rescue(lan, want, k, b, n, maxiter, tol, limit, next_check, exc):
+    """Window 0 without an edge that did not converge within ``limit``: ``(limit, (s, x, sx, residual))``.
+
+    Without ``maxiter``, the iteration goes on to the basis block-krylov would use for all k pairs,
+    ``max(6 k, k + 20 block)``, at most the columns :func:`windows_memory` budgets for a window
+    (:func:`_budget_columns`); if that does not converge either (or ``maxiter`` is given), the
+    converged prefix of the slowest pairs (:func:`_converged_prefix`) is returned, fewer than ``want``.
+    The caller places the edge and certifies it by inertia as for a converged window.  (N = 16384,
+    k = 50: window 0 of 28 pairs converged 12 within its 188 vectors; going on took it to 232 and the
+    run 6.9 s, the prefix of 10 below its edge and two later windows 8.3 s, block-krylov 4.4 s; load 6-7.)
+
+    Raises
+    ------
+    ConvergenceError
+        ``exc``, fewer than two of the slowest pairs converged (no gap for an edge between them).
+    """
+    grown = min(_window_limit(k, b, n, maxiter), _budget_columns(k, n))
+    if maxiter is None and grown > limit:
+        logger.info("windows: window 0 did not converge within %d vectors: going on to %d (block-krylov's for k = %d)",
+                    limit, grown, k)
+        limit = grown
+        try:
+            return limit, _converge(lan, want, -np.inf, np.inf, tol, limit, next_check, "window 0 (the slowest)")
+        except ConvergenceError as again:
+            exc = again
+    found = _converged_prefix(lan, tol)
+    if found is None:
+        raise exc
+    return limit, found
+
+
+def _converged_prefix(lan, tol):
+    """The slowest Ritz pairs of a shift-invert basis at 0 that have converged, all before the first that has not.
+
+    As :func:`_converge` accepts at its last step: estimated residual ``<= tol / 100``, true ``<= tol``
+    (after one refinement step where it is above ``tol / 10``).  Returns ``(s, x, sx, residual)`` in
+    Ritz order, or None if fewer than two.
+    """
+    ritz = lan.ritz()
+    ok = ritz.estimate <= 0.01 * tol
+    m = int(ok.size if ok.all() else np.argmin(ok))
+    if m < 2:
+        return None
+    x, s, sx, true = lan.vectors(ritz, m, tol)
+    good = true <= tol
+    m = int(good.size if good.all() else np.argmin(good))
+    if m < 2:
+        return None
+    return s[:m], x[:, :m], sx[:, :m], true[:m]
+
+
+def _prefix_edge(s):
+    """An edge in the widest relative gap among the top ``max(2, m / 8)`` of ``m`` converged rates, else among all.
+
+    ``s`` ascending; None where no gap is wider than :data:`CLUSTER_WIDTH`.
+    """
+    m = s.size
+    edge, _ = _gap_edge(s, max(1, m - max(2, m // 8)), m)
+    if not edge > s[0] * (1 + CLUSTER_WIDTH):
+        edge, _ = _gap_edge(s, 1, m)
+    return edge if edge > s[0] * (1 + CLUSTER_WIDTH) else None
 
 
 def _first_cluster(lan, pencil, s, x, sx, res, k, tol, limit, next_check, ops, kfac):
@@ -673,7 +783,9 @@ def windows(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, se
         (estimated) and checks ``tol / 10`` (true).
     maxiter : int, optional
         Largest basis (operator applications) of each window; default ``max(6 c, c + 20 block)`` for a
-        window of c pairs.
+        window of c pairs (window 0, if not converged within it: the same for k pairs, at most the
+        columns :func:`windows_memory` budgets).  Window 0 stopped by it keeps its converged slowest
+        pairs (module docstring, step 1).
     seed : int
         Seed of the random starting blocks, sketches and probe vectors.
     n_windows : int, optional
@@ -695,8 +807,9 @@ def windows(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, se
         ``iterations``: operator applications of all windows (refinement included); ``info``: ``windows``
         (per window: ``lower``, ``upper``, ``shift``, ``count`` from the inertia, ``found``,
         ``count_below_shift``, basis, applications, steps, checks, refined and deflated pairs,
-        ``condensed_residual``), ``edges`` and ``counts`` (eigenrates below each edge),
-        ``edge_trials`` (the trial edges of steps 2 and 3 and their counts), ``n_found``,
+        ``condensed_residual``; window 0 not converged within its own limit: ``rescued``, ``"grown"`` or
+        ``"prefix"``, the ``wanted`` pairs and its last ``limit``), ``edges`` and ``counts`` (eigenrates
+        below each edge), ``edge_trials`` (the trial edges of steps 2 and 3 and their counts), ``n_found``,
         ``n_factorizations`` (``K_uu`` included), ``worst_overlap`` between windows,
         ``condensed_residual``, ``times``, ``wall``, ``backend``.
 
@@ -743,8 +856,11 @@ def windows(system: LinearSystem, k: int, *, tol: float = 1e-8, maxiter=None, se
         top, trials = _upper_edge(pencil, k, points, first.upper)
         points += [(p["sigma"], p["count"]) for p in trials]
         trials = list(trials)
-        step = (top.count - first.count) / (n_windows - 1)
-        for j in range(1, n_windows - 1):  # interior edges of about equal counts (within a quarter of one)
+        later = n_windows - 1
+        if first.stats.get("rescued") == "prefix":  # a short window 0: the later windows of about c_1 each, as planned
+            later = max(later, math.ceil((k - first.count) / min(k, math.ceil(k / n_windows))))
+        step = (top.count - first.count) / later
+        for j in range(1, later):  # interior edges of about equal counts (within a quarter of one)
             target = first.count + step * j
             if not counts[-1] < target < top.count:
                 continue
@@ -796,6 +912,12 @@ def _backends(names, system):
 # the memory estimate (pipeline.resources, through the spec of pipeline.modes_methods.METHODS)
 
 
+def _budget_columns(k: int, n: int) -> int:
+    """Basis columns :func:`windows_memory` budgets per window: ``max(6 c, c + 160)``, ``c = 1.5 k / J + 8`` (<= n)."""
+    count = math.ceil(1.5 * k / default_window_count(k)) + 8
+    return min(n, max(6 * count, count + 160))
+
+
 def windows_memory(n_particles: int, k: int | None) -> int:
     """Bytes of :func:`windows`: the matrices, two sparse factors (``K_uu``, ``K - sigma B``), a window's basis.
 
@@ -805,8 +927,7 @@ def windows_memory(n_particles: int, k: int | None) -> int:
     """
     k = int(k or 1)
     n_c = 2 * int(n_particles)
-    count = math.ceil(1.5 * k / default_window_count(k)) + 8
-    cols = min(n_c, max(6 * count, count + 160))
+    cols = _budget_columns(k, n_c)
     basis = 8.0 * 2 * n_c * cols + 8.0 * cols * cols
     found = 8.0 * 2 * n_c * (1.5 * k + 8)
     factors = 2 * sparse_factor_bytes(unknowns(n_particles), False)

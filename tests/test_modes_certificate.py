@@ -15,7 +15,7 @@ from pipeline.errors import SolverError
 from pipeline.gallery import jittered_network
 from pipeline.matrices import linear_system
 from pipeline.modes_methods import block_krylov, dense, inertia_certificate
-from pipeline.modes_windows import ShiftedPencil
+from pipeline.pencil import ShiftedPencil
 
 
 @pytest.fixture(scope="module", autouse=True)

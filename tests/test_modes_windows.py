@@ -11,7 +11,8 @@ from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.gallery import jittered_network
 from pipeline.matrices import linear_system
 from pipeline.modes_methods import EigenResult, block_krylov, dense
-from pipeline.modes_windows import ShiftedPencil, windows, windows_memory
+from pipeline.modes_windows import windows, windows_memory
+from pipeline.pencil import CERTIFY_FACTOR, EDGE_SHIFTS, N_PROBES, PIVOT_RTOL, ShiftedPencil
 from pipeline.registry import MethodSpec
 
 EPS = np.finfo(float).eps
@@ -143,7 +144,7 @@ def test_wrong_counts_are_detected(systems, monkeypatch):
     true_count = ShiftedPencil.count
 
     def shifted(offset, above):
-        def count(self, sigma, shifts=modes_windows.EDGE_SHIFTS):
+        def count(self, sigma, shifts=EDGE_SHIFTS):
             res = true_count(self, sigma, shifts)
             if res.sigma > above:
                 res.count += offset
@@ -181,10 +182,10 @@ def test_options_and_registry_entry(systems):
     assert spec.problems({"windows": spec}) == []
     sizes = [windows_memory(n, k) for n, k in ((1024, 50), (1024, 200), (16384, 200))]
     assert all(isinstance(b, int) and b > 0 for b in sizes) and sizes[0] < sizes[1] < sizes[2]
-    # the counts are certified as spectrum slicing certifies them
-    assert (modes_windows.PIVOT_RTOL, modes_windows.CERTIFY_FACTOR, modes_windows.N_PROBES,
-            modes_windows.EDGE_SHIFTS) == (dos_methods.PIVOT_RTOL, dos_methods.CERTIFY_FACTOR, dos_methods.N_PROBES,
-                                           dos_methods.EDGE_SHIFTS)
+    # the counts are certified as spectrum slicing certifies them: windows counts with pipeline.pencil's class
+    assert modes_windows.ShiftedPencil is ShiftedPencil
+    assert (PIVOT_RTOL, CERTIFY_FACTOR, N_PROBES, EDGE_SHIFTS) == (dos_methods.PIVOT_RTOL, dos_methods.CERTIFY_FACTOR,
+                                                                   dos_methods.N_PROBES, dos_methods.EDGE_SHIFTS)
 
 
 def test_empty_first_window(systems):
@@ -219,3 +220,50 @@ def test_sphere_packing(packing_factory):
     system = linear_system(packing_factory(64, 1e-2, seed=1, dim=3), beta=1.0)
     full = dense(system, None).eigenrate
     check_against_dense(system, full, windows(system, 20, seed=0), 20, 1e-8)
+
+
+@pytest.mark.parametrize("beta, k, maxiter", [(1.0, 20, 88), (100.0, 20, 88), (0.01, 30, 104)])
+def test_first_window_stopped_by_maxiter_keeps_its_converged_prefix(systems, beta, k, maxiter):
+    """Window 0 that has not converged its wanted pairs within maxiter (an error before): the slowest converged ones.
+
+    Its edge goes in a gap among them, certified by the inertia count as for a converged window 0, and a
+    later window finds the rest: the k slowest rates are still the dense ones.
+    """
+    system, full = systems[beta]
+    res = windows(system, k, maxiter=maxiter, n_windows=1, seed=1)
+    first = res.info["windows"][0]
+    assert first["rescued"] == "prefix" and first["basis"] <= maxiter
+    # fewer than the pairs it wanted: window 0 alone did not converge, as the ConvergenceError it raised before said
+    assert first["found"] < first["wanted"] and first["found"] >= 1
+    assert len(res.info["windows"]) == 2 and res.info["counts"][1] == first["count"] < k
+    check_against_dense(system, full, res, k, 1e-8)
+
+
+def test_first_window_goes_on_to_the_basis_of_all_k(systems, monkeypatch):
+    """Without maxiter, window 0 short at its own limit goes on towards block-krylov's basis for k pairs, converges.
+
+    (At most the basis windows_memory budgets for a window: 228 columns here, block-krylov's 240.)
+    """
+    system, full = systems[1.0]
+    own_limit = modes_windows._window_limit
+    calls = []
+
+    def limit(count, block, n, maxiter):  # window 0's own limit (the first asked for) as small as 4 c
+        calls.append(count)
+        return min(own_limit(count, block, n, maxiter), 4 * count) if len(calls) == 1 else own_limit(
+            count, block, n, maxiter)
+
+    monkeypatch.setattr(modes_windows, "_window_limit", limit)
+    res = windows(system, 40, n_windows=2, seed=1)
+    first = res.info["windows"][0]
+    assert first["rescued"] == "grown" and first["wanted"] == calls[0] == 22
+    assert 4 * first["wanted"] < first["basis"] <= first["limit"] <= own_limit(40, 8, system.n_condensed, None)
+    check_against_dense(system, full, res, 40, 1e-8)
+
+
+def test_first_window_without_an_edge_says_so(systems):
+    """Too few converged pairs for an edge: ConvergenceError naming no count (window 0 has no edge yet)."""
+    system, _ = systems[1.0]
+    with pytest.raises(ConvergenceError, match="no edge placed yet") as exc:
+        windows(system, 20, maxiter=24, n_windows=1, seed=1)
+    assert "inf" not in str(exc.value)

@@ -14,7 +14,7 @@ from threadpoolctl import threadpool_limits
 from pipeline import dos_methods, modes_windows
 from pipeline.errors import SolverError
 from pipeline.matrices import linear_system
-from pipeline.pencil import CERTIFY_FACTOR, ShiftedPencil
+from pipeline.pencil import CERTIFY_FACTOR, EDGE_SHIFTS, N_PROBES, PIVOT_RTOL, ShiftedPencil
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -107,7 +107,7 @@ def test_both_callers_use_the_one_pencil(systems):
     """Spectrum slicing and ``windows`` count with this class and its constants (one implementation)."""
     assert modes_windows.ShiftedPencil is ShiftedPencil
     assert (dos_methods.PIVOT_RTOL, dos_methods.CERTIFY_FACTOR, dos_methods.N_PROBES, dos_methods.EDGE_SHIFTS) == (
-        modes_windows.PIVOT_RTOL, modes_windows.CERTIFY_FACTOR, modes_windows.N_PROBES, modes_windows.EDGE_SHIFTS)
+        PIVOT_RTOL, CERTIFY_FACTOR, N_PROBES, EDGE_SHIFTS)
     system, rates = systems[1.0, True]
     edges = np.array([s for s, _ in _shifts_in_gaps(rates, [3, 30, 90])])
     sliced = dos_methods.slicing_counts(system, edges, seed=0, backend="superlu")
