@@ -896,7 +896,7 @@ def inertia_certificate(pencil: ShiftedPencil, rates, *, next_rate: float = np.i
 
     ``rates`` are converged eigenrates (each with a small residual).  The number of eigenrates below a
     shift ``sigma`` just above ``s_k = max(rates)`` is read from one factorisation of ``K_b - sigma B_b``
-    (:class:`pipeline.modes_windows.ShiftedPencil`, as in spectrum slicing); it must equal the number of
+    (:class:`pipeline.pencil.ShiftedPencil`, as in spectrum slicing); it must equal the number of
     ``rates`` below ``sigma``.  The shift is ``s_k min(sqrt(next_rate / s_k), 1 + CERTIFY_MARGIN)``
     (between ``s_k`` and the next Ritz rate, which lies above the next eigenrate, so this may be above
     it), then ``s_k (1 + CERTIFY_CLUSTER)`` if that count was larger or not certified.  Where both counts
