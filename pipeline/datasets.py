@@ -13,7 +13,8 @@ study's task files into:
     ``storage_modulus``, ``loss_modulus``, ``residual`` over all four;
     ``G0``, ``eta0``, ``G_inf``, ``eta_inf`` over ``(pressure, packing, beta)``;
     per-packing coordinates ``delta_z``, ``phi``, ``n_particles``, ``volume``
-    (the cell area Omega = L^2 that eq. J divides by) over ``(pressure, packing)``;
+    (the cell area Omega = L^2 that eq. J divides by; the cell volume L^3 of
+    spheres) over ``(pressure, packing)``;
     in a study with a beta sweep, also the exact beta -> infinity limit of
     eta_inf of the sweep's packings (its ``no_sliding`` tasks,
     :func:`no_sliding_dataset`): ``eta_inf_no_sliding``, ``no_sliding_residual``
@@ -65,7 +66,18 @@ are in the paper's reduced units (k = 1, tau0 = 1, lengths in the unit of
 the disk radii), so every variable has ``units = "1"`` (a UDUNITS string);
 the attribute ``reduced_units`` of a variable names its scale (``"k"`` for a
 modulus, ``"k tau0"`` for a viscosity, ``"1/tau0"`` for a rate, ``"L^2"`` for
-an area), and its ``long_name`` says it too. The merged datasets are written
+an area), and its ``long_name`` says it too.
+
+The texts that depend on the dimension come from the dimension of the
+packings a dataset is made of (:func:`pipeline.dimension.dimension_of` of
+the packing of a task file, the packing tasks' ``dim`` in a merge): in a
+dataset of spheres ``source`` and ``units_system`` name spheres, Delta z
+is ``z - 6`` (z - z_c, z_c = 2d), the per-packing ``volume`` is the cell
+volume Omega = L_box^3 (``"L^3"``), ``shear_coupling`` (Omega v_gamma) is
+in units of ``"L^3"``, and a modulus or pressure (a force per area, k L /
+L^2) is in units of ``"k L^-1"``, a viscosity of ``"k tau0 L^-1"``
+(:func:`reduced_units_in`). A dataset of disks holds the texts it always did,
+byte for byte. The merged datasets are written
 zlib-compressed (lossless) in chunks of at most :data:`CHUNK_BYTES` that
 keep whole omega and mode axes (:func:`chunked_encoding`; variables under
 :data:`pipeline.storage.COMPRESS_MIN_BYTES` stay uncompressed); ``modes.nc`` keeps its
@@ -88,7 +100,7 @@ import xarray as xr
 
 import pipeline
 from pipeline.config import StudyConfig
-from pipeline.dimension import DIM, dimension_of
+from pipeline.dimension import DIM, dimension, dimension_of
 from pipeline.errors import InputError, JamrheoWarning
 from pipeline.ledger import PACKING_FIELDS, PACKING_TEXT, held_tasks, read_ledger, task_cost, write_ledger
 from pipeline.matrices import linear_system
@@ -132,14 +144,58 @@ UNITS_SYSTEM = ("k = 1, tau0 = 1 (contact stiffness k, microscopic time tau0 = b
                 "is v k tau0)")
 #: Upper bound on the uncompressed size of one chunk of a merged dataset's variable.
 CHUNK_BYTES = 2**20
+#: What the particles of a dataset of dimension d are called (its ``source``, ``units_system`` and titles).
+PARTICLE_NAMES = {2: "disk", 3: "sphere"}
 
 
-def _attrs(reduced_units, long_name):
-    """CF variable attributes of a quantity in the reduced units ``reduced_units`` ("1": dimensionless)."""
+def reduced_units_in(reduced_units: str, dim: int = DIM) -> str:
+    """The reduced units, in ``dim`` dimensions, of a quantity whose units for disks are ``reduced_units``.
+
+    Disks' units are returned as they are. In d = 3 a modulus or a pressure,
+    a force per area, is k L / L^2 = k L^-1 (k, the contact stiffness, is a
+    force per length), a viscosity k tau0 L^-1, and an area L^2 (the cell's
+    Omega, :meth:`pipeline.dimension.Dimension.volume`; ``shear_coupling`` =
+    Omega v_gamma) is the volume L^3. Rates, times and numbers are the same
+    in every dimension.
+
+    Examples
+    --------
+    >>> reduced_units_in("k"), reduced_units_in("k", 3), reduced_units_in("L^2", 3), reduced_units_in("1/tau0", 3)
+    ('k', 'k L^-1', 'L^3', '1/tau0')
+    """
+    d = dimension(dim).d
+    if d == DIM:
+        return reduced_units
+    return {"k": f"k L^{2 - d}", "k tau0": f"k tau0 L^{2 - d}", "L^2": f"L^{d}"}.get(reduced_units, reduced_units)
+
+
+def _attrs(reduced_units, long_name, dim=DIM):
+    """CF variable attributes of a quantity in the reduced units ``reduced_units`` ("1": dimensionless).
+
+    ``reduced_units`` are those of disks, converted to ``dim`` dimensions (:func:`reduced_units_in`).
+    """
+    reduced_units = reduced_units_in(reduced_units, dim)
     if reduced_units == "1":
         return {"units": "1", "long_name": long_name}
     return {"units": "1", "long_name": f"{long_name}, in units of {reduced_units}",
             "reduced_units": reduced_units}
+
+
+def _delta_z_text(dim=DIM) -> str:
+    """``"excess coordination Delta z = z - z_c"`` with z_c = 2d written out (``z - 4`` for disks)."""
+    return f"excess coordination Delta z = z - {dimension(dim).z_c}"
+
+
+def _volume_attrs(dim=DIM) -> dict:
+    """The attributes of the per-packing ``volume``: the cell area Omega = L_box^2 of disks, L_box^3 of spheres."""
+    d = dimension(dim).d
+    return _attrs("L^2", "cell area Omega = L_box^2" if d == 2 else f"cell volume Omega = L_box^{d}", d)
+
+
+def units_system(dim: int = DIM) -> str:
+    """The global attribute ``units_system`` of a dataset of ``dim`` dimensions (:data:`UNITS_SYSTEM` for disks)."""
+    d = dimension(dim).d
+    return UNITS_SYSTEM if d == DIM else UNITS_SYSTEM.replace("disk radii", f"{PARTICLE_NAMES[d]} radii")
 
 
 def _command_line() -> str:
@@ -154,24 +210,30 @@ def _command_line() -> str:
     return shlex.join(argv)
 
 
-def cf_attributes(title: str) -> dict:
+def cf_attributes(title: str, *, dim: int = DIM) -> dict:
     """The CF-1.10 global attributes (sec. 2.6.2) of a dataset called ``title``, created now.
+
+    ``dim``: the dimension of the dataset's packings, named by ``source``
+    ("soft disks (2d)", "soft spheres (3d)") and ``units_system``.
 
     Examples
     --------
     >>> attrs = cf_attributes("G*(omega) of one packing")
     >>> attrs["Conventions"], sorted(attrs)  # doctest: +NORMALIZE_WHITESPACE
     ('CF-1.10', ['Conventions', 'history', 'references', 'source', 'title', 'units_system'])
+    >>> cf_attributes("t", dim=3)["source"].rsplit(" of ", 1)[1]
+    'frictionless viscous soft spheres (3d), from their stiffness and damping matrices'
     """
+    d = dimension(dim).d
     now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     return {
         "Conventions": CONVENTIONS,
         "title": title,
         "history": f"{now}: {_command_line()}",
         "source": f"jamrheo {pipeline.__version__}: linear viscoelastic response of jammed packings of "
-                  "frictionless viscous soft disks (2d), from their stiffness and damping matrices",
+                  f"frictionless viscous soft {PARTICLE_NAMES[d]}s ({d}d), from their stiffness and damping matrices",
         "references": REFERENCES,
-        "units_system": UNITS_SYSTEM,
+        "units_system": units_system(d),
     }
 
 
@@ -232,12 +294,26 @@ def model_attributes(obj) -> dict:
     return {**contact_law_attributes(obj), **({} if d == DIM else {"dim": d})}
 
 
+def _study_dimensions(tasks) -> list[int]:
+    """The distinct dimensions of a study's packing tasks (their parameters; none: disks), ascending."""
+    return sorted({int(t.params.get("dim", DIM)) for t in tasks if t.kind == "packing"})
+
+
+def _study_dimension(tasks) -> int:
+    """The dimension whose texts a study's merged datasets carry: that of its packing tasks, d = 2 if not one.
+
+    A config has one dimension (pipeline.config refuses a list), so a study has one.
+    """
+    dims = _study_dimensions(tasks)
+    return dims[0] if len(dims) == 1 else DIM
+
+
 def _study_model(tasks) -> dict:
     """The contact exponent and dimension of a study's packing tasks (:func:`_study_contact_exponent`, ``dim``).
 
     ``dim`` only when not 2; a config has one dimension (pipeline.config refuses a list).
     """
-    dims = sorted({int(t.params.get("dim", DIM)) for t in tasks if t.kind == "packing"})
+    dims = _study_dimensions(tasks)
     out = _study_contact_exponent(tasks)
     if dims and dims != [DIM]:
         out["dim"] = dims[0] if len(dims) == 1 else ",".join(map(str, dims))
@@ -304,6 +380,8 @@ def chunked_encoding(ds: xr.Dataset, split=("pressure", "beta", "packing"), max_
 
 # ----------------------------------------------------------------------------- per-task datasets
 #: ``(reduced_units, long_name)`` of the per-frequency variables of a response dataset (and gstar.nc).
+#: The reduced units of these tables are those of disks; :func:`_attrs` writes them in the dataset's
+#: dimension (:func:`reduced_units_in`).
 _RESPONSE_VARIABLES = {
     "storage_modulus": ("k", "storage modulus G'"),
     "loss_modulus": ("k", "loss modulus G''"),
@@ -372,15 +450,18 @@ def response_dataset(
         ``residual``, ``error_bound``, ``loss_error_bound`` (omega), ``iterations`` (int), ``fallback`` (0/1) and
         ``solver`` (str) per frequency; attributes ``G0, eta0, G_inf,
         eta_inf, method, beta, prestress, n_particles`` (after rattler
-        removal), ``n_rattlers``, ``delta_z`` (``2 M / N' - 4``),
+        removal), ``n_rattlers``, ``delta_z`` (``2 M / N' - 2d``: ``- 4`` for disks),
         ``linalg_backend`` (the sparse factorisation libraries used,
         :func:`pipeline.linalg.backend_names`; "" if none),
         ``contact_exponent`` and ``contact_stiffness`` (k_eff / k, the mean
         of :func:`pipeline.packing.contact_stiffness` over the non-rattlers'
         contacts, :data:`CONTACT_STIFFNESS`) when the packing's alpha is not 2
         (:func:`contact_law_attributes`) and the CF attributes of
-        :func:`cf_attributes`.
+        :func:`cf_attributes`; the texts of its variables and attributes in the
+        packing's dimension (module docstring), ``dim`` for spheres
+        (:func:`model_attributes`).
     """
+    d = dimension_of(packing).d
     omega = frequency_grid(omega_min, omega_max, n_omega)
     system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
     result = complex_shear_modulus(system, omega, method=method, tol=tol, rtol=rtol, on_failure=on_failure)
@@ -400,19 +481,19 @@ def response_dataset(
         "fallback": result.fallback.astype(np.int8),
         "solver": result.method.astype(str),
     }
-    data_vars = {name: ("omega", v, _attrs(*_RESPONSE_VARIABLES[name])) for name, v in values.items()}
+    data_vars = {name: ("omega", v, _attrs(*_RESPONSE_VARIABLES[name], d)) for name, v in values.items()}
     data_vars["fallback"][2].update(flag_values=np.array([0, 1], dtype=np.int8),
                                     flag_meanings="requested_method direct_fallback")
     ds = xr.Dataset(
         data_vars,
-        coords={"omega": ("omega", omega, _attrs(*_OMEGA))},
+        coords={"omega": ("omega", omega, _attrs(*_OMEGA, d))},
         attrs={
-            **cf_attributes("jamrheo: complex shear modulus G*(omega) of one packing"),
+            **cf_attributes("jamrheo: complex shear modulus G*(omega) of one packing", dim=d),
             "G0": g0, "eta0": eta0, "G_inf": g_inf, "eta_inf": eta_inf,
             "method": result.requested, "beta": float(beta), "prestress": int(bool(prestress)),
             "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
             "delta_z": system.delta_z, "tol": float(tol), "rtol": float("nan") if rtol is None else float(rtol),
-            "G0_units": "k", "eta0_units": "k tau0",
+            "G0_units": reduced_units_in("k", d), "eta0_units": reduced_units_in("k tau0", d),
             "linalg_backend": result.info.get("backend", ""),
             **model_attributes(packing),
             **effective_stiffness_attributes(system),
@@ -446,26 +527,28 @@ def modes_dataset(packing, *, beta: float, prestress: bool = False, k: int | Non
         ``mode_viscosity``, ``shear_coupling``, ``nonaffinity``, ``residual``,
         ``ur_residual`` (mode); attributes ``method, beta, prestress,
         n_particles`` (after rattler removal), ``n_rattlers``, ``delta_z``
-        (``z - 4`` over the non-rattlers, the paper's Delta z = z - z_c, as in
+        (``z - 2d`` over the non-rattlers, ``z - 4`` for disks, the paper's Delta z = z - z_c, as in
         :func:`pipeline.packing.describe_packing` and :func:`response_dataset`; it can be
-        slightly negative at finite N, where z_iso = 4 - 2/N'),
+        slightly negative at finite N, where z_iso = 2d - 2(d - 1)/N'),
         ``pressure, n_modes_total, iterations, wall_time``, ``linalg_backend``
         (as in :func:`response_dataset`), ``contact_exponent`` and
         ``contact_stiffness`` (k_eff / k, :func:`effective_stiffness_attributes`)
         when alpha is not 2 (:func:`contact_law_attributes`) and the CF
-        attributes of :func:`cf_attributes`.
+        attributes of :func:`cf_attributes`; the texts in the packing's
+        dimension (module docstring: ``shear_coupling`` in units of L^d).
     """
+    d = dimension_of(packing).d
     system, n_rattlers = system_without_rattlers(packing, beta=beta, prestress=prestress)
     modes = relaxational_modes(system, k=k, method=method, tol=tol, seed=seed, maxiter=maxiter)
     pressure = getattr(packing, "pressure", None)
     mode = np.arange(len(modes), dtype=np.int64)
 
     return xr.Dataset(
-        {name: ("mode", np.asarray(getattr(modes, name), dtype=np.float64), _attrs(*meta))
+        {name: ("mode", np.asarray(getattr(modes, name), dtype=np.float64), _attrs(*meta, d))
          for name, meta in _MODES_VARIABLES.items()},
-        coords={"mode": ("mode", mode, _attrs(*_MODE_INDEX))},
+        coords={"mode": ("mode", mode, _attrs(*_MODE_INDEX, d))},
         attrs={
-            **cf_attributes("jamrheo: relaxational modes of one packing"),
+            **cf_attributes("jamrheo: relaxational modes of one packing", dim=d),
             "method": modes.method, "beta": float(beta), "prestress": int(bool(prestress)),
             "n_particles": int(system.n_particles), "n_rattlers": int(n_rattlers),
             "delta_z": system.delta_z,
@@ -507,13 +590,14 @@ def no_sliding_dataset(packing, *, penalty: float, tol: float, max_iter: int):
         ``n_contacts``, ``n_unknowns``, the parameters, ``contact_exponent`` when not
         2 (:func:`contact_law_attributes`) and the CF attributes of :func:`cf_attributes`.
     """
+    d = dimension_of(packing).d
     limit = no_sliding_viscosity(packing, penalty=penalty, tol=tol, max_iter=max_iter)
     values = {"eta_inf_no_sliding": np.float64(limit.viscosity), "residual": np.float64(limit.sliding_residual),
               "iterations": np.int64(limit.iterations)}
     return xr.Dataset(
-        {name: ((), value, _attrs(*_NO_SLIDING_VARIABLES[name])) for name, value in values.items()},
+        {name: ((), value, _attrs(*_NO_SLIDING_VARIABLES[name], d)) for name, value in values.items()},
         attrs={
-            **cf_attributes("jamrheo: beta -> infinity limit of eta_inf of one packing"),
+            **cf_attributes("jamrheo: beta -> infinity limit of eta_inf of one packing", dim=d),
             "n_contacts": int(limit.n_contacts), "n_unknowns": int(limit.n_unknowns),
             "penalty": float(penalty), "tol": float(tol), "max_iter": int(max_iter),
             **model_attributes(packing),
@@ -577,11 +661,13 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     ``protocol_parameters`` (JSON), ``linalg_backend`` (the distinct backends
     of their task files) and, when the packings' contact law is not harmonic,
     ``contact_exponent`` (from the packing tasks' parameters); they are written compressed in the chunks of
-    :func:`chunked_encoding`.
+    :func:`chunked_encoding`. Their texts are in the dimension of the packing tasks (``dim`` in their
+    parameters for spheres; module docstring).
 
     Returns ``{name: path}`` of the datasets written.
     """
     tasks = plan_tasks(config) if tasks is None else tasks
+    d = _study_dimension(tasks)
     root = study_dir(config, results_root)
     pressures = list(config.ensemble.pressures)
     n_pack = config.ensemble.packings_per_pressure
@@ -593,9 +679,9 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
     # results of tasks whose files are gone (another machine, a fresh clone) are taken from it
     held = _held_results(root)
     ledger_rows = []   # the finished tasks the datasets written here hold (pipeline.ledger)
-    per_packing, protocols = _packing_coordinates(tasks, root, held, pi, (len(pressures), n_pack), ledger_rows)
+    per_packing, protocols = _packing_coordinates(tasks, root, held, pi, (len(pressures), n_pack), ledger_rows, d)
     base_coords = {
-        "pressure": ("pressure", np.array(pressures), _attrs("k", "target pressure p")),
+        "pressure": ("pressure", np.array(pressures), _attrs("k", "target pressure p", d)),
         "packing": ("packing", np.arange(n_pack), _attrs("1", "packing index")),
         "beta": ("beta", np.array(betas, dtype=float),
                  _attrs("1", "damping ratio beta = b_perp / b_par")),
@@ -609,9 +695,9 @@ def merge_study(config: StudyConfig, results_root="results", tasks=None) -> dict
             common_attrs["protocol_parameters"] = next(iter(protocols.values()))
 
     def dataset_attrs(what):
-        return {**cf_attributes(f"jamrheo study {config.name}: {what}"), **common_attrs}
+        return {**cf_attributes(f"jamrheo study {config.name}: {what}", dim=d), **common_attrs}
 
-    study = _StudyGrid(root, grid, pi, base_coords, per_packing, dataset_attrs)
+    study = _StudyGrid(root, grid, pi, base_coords, per_packing, dataset_attrs, d)
     written = {}
     _merge_gstar(study, tasks, held, ledger_rows, written)
     # modes.nc and dos.nc; the pre-stressed modes of a [nonaffinity] table (tasks labelled
@@ -645,13 +731,20 @@ class _StudyGrid:
     coords: dict           #: the coordinates pressure, packing, beta (dims, values, attrs)
     per_packing: dict      #: delta_z, phi, n_particles, volume over (pressure, packing): (dims, values, attrs)
     attrs: object          #: what -> the global attributes of a dataset of ``what``
+    dim: int = DIM         #: the dimension of the packings, whose texts the datasets carry
+
+    @property
+    def particles(self) -> str:
+        """What the packings are of, for the titles: ``"disk"`` or ``"sphere"``."""
+        return PARTICLE_NAMES[self.dim]
 
 
-def _packing_coordinates(tasks, root, held, pi, shape_pk, ledger_rows):
+def _packing_coordinates(tasks, root, held, pi, shape_pk, ledger_rows, dim=DIM):
     """The per-packing coordinates and the protocols that made the packings, from their files or the ledger.
 
     A packing whose file is gone but which the trusted ledger lists is taken from the ledger; each
-    packing held goes into ``ledger_rows``.
+    packing held goes into ``ledger_rows``. ``dim``: the packings' dimension (the texts of Delta z
+    and of the volume).
     """
     delta_z = np.full(shape_pk, np.nan)
     phi = np.full(shape_pk, np.nan)
@@ -686,12 +779,11 @@ def _packing_coordinates(tasks, root, held, pi, shape_pk, ledger_rows):
 
     per_packing = {
         "delta_z": (("pressure", "packing"), delta_z,
-                    _attrs("1", "excess coordination Delta z = z - 4 (rattlers removed)")),
+                    _attrs("1", f"{_delta_z_text(dim)} (rattlers removed)")),
         "phi": (("pressure", "packing"), phi, _attrs("1", "packing fraction")),
         "n_particles": (("pressure", "packing"), n_particles,
                         _attrs("1", "number of particles after rattler removal")),
-        "volume": (("pressure", "packing"), volume,
-                   _attrs("L^2", "cell area Omega = L_box^2")),
+        "volume": (("pressure", "packing"), volume, _volume_attrs(dim)),
     }
     return per_packing, protocols
 
@@ -723,16 +815,17 @@ def _merge_gstar(study, tasks, held, ledger_rows, written):
     if not parts:
         return
     combined = _combine(parts, study.grid, _TASK_DIMS + ("omega",))
-    data_vars = {name: (_TASK_DIMS + ("omega",), combined[name].values, _attrs(*_RESPONSE_VARIABLES[name]))
+    data_vars = {name: (_TASK_DIMS + ("omega",), combined[name].values,
+                        _attrs(*_RESPONSE_VARIABLES[name], study.dim))
                  for name in _GSTAR_FIELDS}
-    data_vars.update({name: (_TASK_DIMS, combined[name].values, _attrs(*meta))
+    data_vars.update({name: (_TASK_DIMS, combined[name].values, _attrs(*meta, study.dim))
                       for name, meta in _GSTAR_SCALARS.items()})
     data_vars.update(_merge_no_sliding(study, tasks, held, ledger_rows))
     coords = dict(study.coords)
-    coords["omega"] = ("omega", combined["omega"].values, _attrs(*_OMEGA))
+    coords["omega"] = ("omega", combined["omega"].values, _attrs(*_OMEGA, study.dim))
     coords.update(per_packing)
     gstar = xr.Dataset(data_vars, coords=coords,
-                       attrs=study.attrs("complex shear modulus G*(omega) of jammed disk packings"))
+                       attrs=study.attrs(f"complex shear modulus G*(omega) of jammed {study.particles} packings"))
     gstar.attrs["linalg_backend"] = _backends(sources)
     write_dataset(gstar, root / "gstar.nc", encoding=chunked_encoding(gstar))
     written["gstar"] = str(root / "gstar.nc")
@@ -767,7 +860,7 @@ def _merge_no_sliding(study, tasks, held, ledger_rows) -> dict:
             found = True
     if not found:
         return {}
-    return {merged: (("pressure", "packing"), values[merged], _attrs(*_NO_SLIDING_VARIABLES[name]))
+    return {merged: (("pressure", "packing"), values[merged], _attrs(*_NO_SLIDING_VARIABLES[name], study.dim))
             for name, merged in _NO_SLIDING_FIELDS.items()}
 
 
@@ -783,10 +876,11 @@ def _merge_prestressed_modes(study, config, stressed, written):
     combined = _combine(parts, sub_grid, _TASK_DIMS + ("mode",))
     coords = {**base_coords, "packing": ("packing", np.arange(n_stressed), base_coords["packing"][2]),
               "beta": ("beta", np.array([1.0]), base_coords["beta"][2]),
-              "mode": ("mode", np.arange(combined.sizes["mode"]), _attrs(*_MODE_INDEX))}
+              "mode": ("mode", np.arange(combined.sizes["mode"]), _attrs(*_MODE_INDEX, study.dim))}
     coords.update({name: (dims, values[:, :n_stressed], attrs)
                    for name, (dims, values, attrs) in study.per_packing.items()})
-    extra = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values, _attrs(*_MODES_VARIABLES[name]))
+    extra = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values,
+                               _attrs(*_MODES_VARIABLES[name], study.dim))
                         for name in _MODES_FIELDS}, coords=coords,
                        attrs=study.attrs("relaxational modes with the pre-stress term of eq. V"))
     extra.attrs["prestress"] = 1
@@ -803,16 +897,18 @@ def _merge_modes(study, config, labelled, written):
     root = study.root
     combined = _combine(parts, study.grid, _TASK_DIMS + ("mode",))
     coords = dict(study.coords)
-    coords["mode"] = ("mode", np.arange(combined.sizes["mode"]), _attrs(*_MODE_INDEX))
+    coords["mode"] = ("mode", np.arange(combined.sizes["mode"]), _attrs(*_MODE_INDEX, study.dim))
     coords.update(study.per_packing)
-    modes = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values, _attrs(*_MODES_VARIABLES[name]))
+    modes = xr.Dataset({name: (_TASK_DIMS + ("mode",), combined[name].values,
+                               _attrs(*_MODES_VARIABLES[name], study.dim))
                         for name in _MODES_FIELDS}, coords=coords,
-                       attrs=study.attrs("relaxational modes of jammed disk packings"))
+                       attrs=study.attrs(f"relaxational modes of jammed {study.particles} packings"))
     modes.attrs["linalg_backend"] = _backends(ds for _, ds in labelled)
     write_dataset(modes, root / "modes.nc", encoding=chunked_encoding(modes))
     written["modes"] = str(root / "modes.nc")
-    dos = density_of_states(modes["eigenrate"], config.dos.n_bins, config.dos.s_min, config.dos.s_max)
-    dos.attrs.update(study.attrs("relaxational density of states D(s) of jammed disk packings"))
+    dos = density_of_states(modes["eigenrate"], config.dos.n_bins, config.dos.s_min, config.dos.s_max,
+                            dim=study.dim)
+    dos.attrs.update(study.attrs(f"relaxational density of states D(s) of jammed {study.particles} packings"))
     dos.attrs["linalg_backend"] = modes.attrs["linalg_backend"]
     write_dataset(dos, root / "dos.nc", encoding=chunked_encoding(dos))
     written["dos"] = str(root / "dos.nc")
@@ -834,8 +930,8 @@ def _merge_counts(study, config, tasks, held, ledger_rows, written):
     stiffness = study.per_packing.get(CONTACT_STIFFNESS)   # only when alpha != 2
     dos = dos_from_counts(counted, study.grid, config.dos.n_bins, config.dos.s_min, config.dos.s_max,
                           delta_z=study.per_packing["delta_z"][1], n_particles=study.per_packing["n_particles"][1],
-                          contact_stiffness=None if stiffness is None else stiffness[1])
-    dos.attrs.update(study.attrs("relaxational density of states D(s) of jammed disk packings"))
+                          contact_stiffness=None if stiffness is None else stiffness[1], dim=study.dim)
+    dos.attrs.update(study.attrs(f"relaxational density of states D(s) of jammed {study.particles} packings"))
     dos.attrs["linalg_backend"] = _backends(ds for _, ds in counted)
     dos.attrs["dos_method"] = ",".join(dict.fromkeys(str(ds.attrs.get("method", "")) for _, ds in counted))
     write_dataset(dos, root / "dos.nc", encoding=chunked_encoding(dos))
@@ -990,13 +1086,14 @@ def _ensemble_mean(values):
 
 
 def _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delta_z,
-                 contact_stiffness=None) -> xr.Dataset:
+                 contact_stiffness=None, dim=DIM) -> xr.Dataset:
     """The ``dos.nc`` layout (module docstring) of ensemble counts and densities.
 
     ``contact_stiffness`` (pressure, packing), k_eff / k of a study of alpha
     != 2, becomes its ensemble mean per pressure, the coordinate
     ``contact_stiffness(pressure)`` with which the D(s) analysis rescales
     each pressure (:func:`pipeline.analysis.spectrum.dos_source`); None (harmonic): no such coordinate.
+    ``dim``: the packings' dimension (the units of the pressure).
     """
     coords = {
         "pressure": np.asarray(pressures),
@@ -1021,13 +1118,13 @@ def _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delt
         },
         coords=coords,
     )
-    out["pressure"].attrs.update(_attrs("k", "target pressure p"))
+    out["pressure"].attrs.update(_attrs("k", "target pressure p", dim))
     out["beta"].attrs.update(_attrs("1", "damping ratio beta = b_perp / b_par"))
     return out
 
 
 def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max: float, *, delta_z=None,
-                    n_particles=None, contact_stiffness=None) -> xr.Dataset:
+                    n_particles=None, contact_stiffness=None, dim: int = DIM) -> xr.Dataset:
     """The ensemble D(s) of a study from its dos tasks' counts per bin (:func:`pipeline.dos.dos_dataset`).
 
     The counts of every packing at one pressure and beta are summed and
@@ -1052,6 +1149,8 @@ def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max:
         Per-packing k_eff / k of a study of alpha != 2 (:func:`effective_stiffness_attributes`),
         averaged into the coordinate ``contact_stiffness(pressure)`` and kept per packing as
         ``packing_contact_stiffness``; None (harmonic): neither.
+    dim : int, optional
+        The packings' dimension (2: disks): the texts of Delta z and the units of the pressure.
 
     Returns
     -------
@@ -1107,13 +1206,13 @@ def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max:
         if outside > 0.5:
             warnings.warn(f"{outside:.0f} of {n_modes[a, b]:.0f} modes at pressure {pressures[a]}, beta "
                           f"{betas[b]} lie outside the DOS range [{s_min}, {s_max}]", JamrheoWarning, stacklevel=2)
-    out = _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delta_z, contact_stiffness)
+    out = _dos_dataset(pressures, betas, edges, centres, dos, counts, n_packings, delta_z, contact_stiffness, dim)
     out = out.assign_coords(packing=("packing", np.asarray(packings), _attrs("1", "packing index")))
     out["packing_mode_count"] = (("pressure", "packing", "beta", "s"), per_count,
                                  _attrs("1", "modes per bin of each packing"))
     out["packing_n_modes"] = (("pressure", "packing", "beta"), per_modes,
                               _attrs("1", "non-zero modes of each packing (in the bins or not)"))
-    for name, values, what in (("packing_delta_z", delta_z, "excess coordination Delta z = z - 4 of each packing"),
+    for name, values, what in (("packing_delta_z", delta_z, f"{_delta_z_text(dim)} of each packing"),
                                ("packing_n_particles", n_particles,
                                 "particles of each packing after rattler removal"),
                                (_PACKING_STIFFNESS, contact_stiffness,
@@ -1127,13 +1226,16 @@ def dos_from_counts(task_datasets, grid: dict, n_bins: int, s_min: float, s_max:
     return out
 
 
-def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max: float) -> xr.Dataset:
+def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max: float, *,
+                      dim: int = DIM) -> xr.Dataset:
     """Ensemble-averaged relaxational density of states D(s) on log-spaced bins.
 
     Parameters
     ----------
     eigenrate : DataArray with dims (pressure, packing, beta, mode)
         NaN entries (padding, failed tasks) are ignored.
+    dim : int, optional
+        The packings' dimension (2: disks): the units of the pressure coordinate.
 
     Returns
     -------
@@ -1178,4 +1280,4 @@ def density_of_states(eigenrate: xr.DataArray, n_bins: int, s_min: float, s_max:
     stiffness = (eigenrate[CONTACT_STIFFNESS].transpose("pressure", "packing").values
                  if CONTACT_STIFFNESS in eigenrate.coords else None)   # only a study of alpha != 2 has it
     return _dos_dataset(eigenrate["pressure"].values, eigenrate["beta"].values, edges, centres, dos, counts,
-                        n_packings, delta_z, stiffness)
+                        n_packings, delta_z, stiffness, dim)

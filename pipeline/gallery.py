@@ -20,9 +20,11 @@ _ADDED_OVERLAP = 0.01
 
 
 def floppy_modes(geometry: ContactGeometry) -> tuple[int, bool]:
-    """Floppy modes of a contact network and whether it resists shear, from the rank of K (eqn:V).
+    """Floppy modes of a disk contact network and whether it resists shear, from the rank of K (eqn:V).
 
-    The translation block of the stiffness matrix without pre-stress,
+    For disks (d = 2, as every network of this module is; the count below,
+    two displacements per disk and two rigid translations, is theirs): the
+    translation block of the stiffness matrix without pre-stress,
     ``K_uu``, has rank ``2N - 2 - f`` (``f`` floppy modes beside the two rigid
     translations of the periodic box); the network resists shear (G0 > 0)
     when the strain column adds one more rank, i.e. the affine forces are not

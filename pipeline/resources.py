@@ -26,6 +26,52 @@ refuse requests that cannot fit by far (``--n-omega 1e8`` would need
 terabytes), not to pack a node to the last byte. A study's estimate is its
 largest task times the number of tasks that run at once, plus the merge.
 
+Spheres (``dim=3``, issue 26)
+-----------------------------
+Every estimate takes the dimension (``dim``; :func:`study_memory` reads
+``config.ensemble.dim``); d = 2 is the default and its estimates are the
+ones above, bit for bit. In d = 3 a sphere has 3 displacements and 3
+rotations, so ``n = 6 N + 1`` and ``n_c = 3 N``
+(:func:`pipeline.memory_model.unknowns`, :func:`~pipeline.memory_model.condensed_unknowns`);
+it has ~2d = 6 contacts (z ~ 6 against 4), so K and B hold more entries per
+row (:data:`~pipeline.memory_model.SPARSE_BYTES_PER_UNKNOWN_3D`); and the
+fill of a sparse factor grows faster with n than in 2d: nested dissection
+of a 3d network leaves a top separator of ~n^(2/3) unknowns, whose dense
+block alone has n^(4/3) entries (against n log n in 2d), and the
+minimum-degree order of SuperLU (every complex LU, ``direct``) does worse,
+so the factor holds ``FILL_3D * n^(5/3)`` entries
+(:data:`~pipeline.memory_model.FILL_3D`, :data:`~pipeline.memory_model.FILL_3D_EXPONENT`)
+in place of ``FILL * n log2 n``; :func:`packing_memory` adds the factor
+of Newton's Hessian.
+
+Measured by ``benchmarks/fill3d_benchmark.py`` (``results/benchmarks/fill3d.json``)
+on ``make_packing(N, 1e-3, seed=1, dim=3)`` at beta = 1, one BLAS thread:
+SuperLU's nnz(L + U) of the full K + B (``splu``, ``MMD_AT_PLUS_A``, the
+unit of ``benchmarks/scale_benchmark.py``) is 2.9e5, 1.3e6, 3.9e6, 1.28e7
+and 4.0e7 at N = 200, 500, 1000, 2000 and 4000 (n = 6N + 1), and 1.32e8 at
+N = 8000 (the same measurement, run once apart from the benchmark): 2.0-2.1
+n^(5/3) at every size, while nnz / n^(4/3) rose from 23 to 76 (the disks of
+the same N and seed: 5-7 n log2 n, the 2d FILL's 7-8); the interior K + B
+that the solvers factorise fills the same (SuperLU of the linear system:
+within 1 %), and PARDISO's nested-dissection nnz(L) of it is 14-21
+n^(4/3) (23 at N = 8000), so with PARDISO a real factor is over-estimated
+(~6x its values at N = 4000).
+The peak resident growth of ``direct`` at 3 frequencies (its solvers run
+once before), 20, 59, 168 and 495 MB at N = 200, 500, 1000 and 2000, is
+below its estimate, 23, 99, 303 and 941 MB (1.14x to 1.9x the peak, which
+is 2.4-4.4 times the 16-byte values of its LU); that of ``make_packing``,
+3.3, 8.2, 15 and 78 MB, below :func:`packing_memory`, 4.1, 17, 51 and 156
+MB; and the numpy assembly of the matrices peaked at 2030 bytes per unknown
+(tracemalloc), below :data:`~pipeline.memory_model.SPARSE_BYTES_PER_UNKNOWN_3D`
+(2880).
+
+The method specs' ``memory`` functions count in the pieces of
+:mod:`pipeline.memory_model` without a dimension; the functions here call
+them inside :func:`pipeline.memory_model.estimating`, so that the pieces
+count spheres. (A term a spec writes as ``2 * n_particles`` itself, not as
+:func:`~pipeline.memory_model.condensed_unknowns`, still counts 2N: the
+Krylov and LOBPCG blocks, the spectral G* sums.)
+
 A dos task adds :data:`~pipeline.memory_model.DOS_BIN_BYTES` per bin (``slq``: its per-probe
 estimates, :data:`~pipeline.memory_model.SLQ_BIN_BYTES` per probe and bin) to its method's.
 
@@ -67,8 +113,9 @@ import re
 import shutil
 from pathlib import Path
 
-from pipeline.dimension import dimension
+from pipeline.dimension import DIM, dimension
 from pipeline.errors import InputError
+from pipeline.memory_model import estimating, sparse_factor_bytes
 from pipeline.registry import spec_of
 
 logger = logging.getLogger(__name__)
@@ -90,17 +137,22 @@ FALLBACK_LIMIT = 2 * 2**30
 _UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
 
 
-def _estimate(registry, methods: tuple[str, ...], what: str, *shape) -> int:
-    """The largest ``memory`` of the specs of ``methods`` in ``registry`` (InputError for an unregistered one)."""
+def _estimate(registry, methods: tuple[str, ...], what: str, *shape, dim: int = DIM) -> int:
+    """The largest ``memory`` of the specs of ``methods`` in ``registry`` (InputError for an unregistered one).
+
+    The specs count in the pieces of :mod:`pipeline.memory_model`, here in dimension ``dim``.
+    """
     specs = [spec_of(registry, method, what) for method in methods]
-    return max(int(spec.memory(*shape)) for spec in specs)
+    with estimating(dim):
+        return max(int(spec.memory(*shape)) for spec in specs)
 
 
-def response_memory(n_particles: int, n_omega: int, method: str = "auto") -> int:
+def response_memory(n_particles: int, n_omega: int, method: str = "auto", *, dim: int = DIM) -> int:
     """Estimated extra bytes of G*(omega) of one packing (eq. osc_eom), by method.
 
     The estimate is the method's spec's ``memory`` (:data:`pipeline.response_methods.METHODS`);
     ``auto`` takes the largest of the methods it may choose (:data:`pipeline.response_methods.AUTO`).
+    ``dim``: 2 (disks) or 3 (spheres; module docstring).
 
     Raises
     ------
@@ -113,19 +165,22 @@ def response_memory(n_particles: int, n_omega: int, method: str = "auto") -> int
     '475 MiB'
     >>> response_memory(64, 10**8) > 10**12  # the issue's --n-omega 1e8
     True
+    >>> response_memory(1024, 36, "direct", dim=3) > response_memory(1024, 36, "direct")  # spheres
+    True
     """
     from pipeline.response_methods import AUTO, METHODS  # the solver stack: only when an estimate is asked for
 
     methods = AUTO.candidates if method == "auto" else (method,)
-    return _estimate(METHODS, methods, "G* method", n_particles, n_omega)
+    return _estimate(METHODS, methods, "G* method", n_particles, n_omega, dim=dim)
 
 
-def modes_memory(n_particles: int, k: int | None = None, method: str | None = None) -> int:
+def modes_memory(n_particles: int, k: int | None = None, method: str | None = None, *, dim: int = DIM) -> int:
     """Estimated extra bytes of the relaxational modes of one packing (eq. geneigprob).
 
     The estimate is the eigensolver's spec's ``memory`` (:data:`pipeline.modes_methods.METHODS`);
     ``method`` None is the default of :func:`pipeline.modes.relaxational_modes`
     (:data:`pipeline.modes_methods.AUTO`: dense for all modes, block-krylov for ``k``).
+    ``dim``: 2 (disks) or 3 (spheres; module docstring).
 
     Raises
     ------
@@ -143,11 +198,17 @@ def modes_memory(n_particles: int, k: int | None = None, method: str | None = No
 
     if method is None:
         method = AUTO.choose(k)
-    return _estimate(METHODS, (method,), "eigensolver", n_particles, k)
+    return _estimate(METHODS, (method,), "eigensolver", n_particles, k, dim=dim)
 
 
-def packing_memory(n_particles: int) -> int:
-    """Estimated extra bytes of :func:`pipeline.jamming.make_packing` for N disks.
+def packing_memory(n_particles: int, *, dim: int = DIM) -> int:
+    """Estimated extra bytes of :func:`pipeline.jamming.make_packing` for N disks (or spheres, ``dim=3``).
+
+    ``N (2 kB + 400 B log2 N)`` for disks. Spheres add the factor of Newton's enthalpy Hessian
+    (3N displacements and the box, factorised by ``splu``: L and U, twice the real factor of
+    :func:`pipeline.memory_model.sparse_factor_bytes`), whose 3d fill dominates from N ~ 500 on:
+    measured 3.3, 8.2, 15 and 78 MB at N = 200, 500, 1000 and 2000 (p = 1e-3), estimated 4.1,
+    17, 51 and 156 MB (the module docstring).
 
     Examples
     --------
@@ -155,10 +216,14 @@ def packing_memory(n_particles: int) -> int:
     '27 MiB'
     """
     n = int(n_particles)
-    return int(n * (2048 + 400 * math.log2(max(n, 2))))
+    d = dimension(dim)
+    per_particle = int(n * (2048 + 400 * math.log2(max(n, 2))))
+    if d.d == 2:
+        return per_particle
+    return int(per_particle + 2 * sparse_factor_bytes(d.translations * n + 1, False, dim=d.d))
 
 
-def dos_memory(n_particles: int, method: str, n_bins: int = 0, n_probe: int = 30) -> int:
+def dos_memory(n_particles: int, method: str, n_bins: int = 0, n_probe: int = 30, *, dim: int = DIM) -> int:
     """Estimated extra bytes of one dos task (:func:`pipeline.dos.dos_dataset`), ``method`` resolved.
 
     The counter's spec's ``memory`` (:data:`pipeline.dos_methods.METHODS`): ``dense``, the dense
@@ -166,7 +231,8 @@ def dos_memory(n_particles: int, method: str, n_bins: int = 0, n_probe: int = 30
     at a time, as shift-invert's; plus :data:`pipeline.memory_model.DOS_BIN_BYTES` per bin, and for
     ``slq`` :data:`pipeline.memory_model.SLQ_BIN_BYTES` per probe and bin (``n_probe``,
     :data:`pipeline.dos_methods.SLQ_PROBES` by default). ``auto`` (unresolved) takes the largest of
-    the methods it may choose (:data:`pipeline.dos_methods.AUTO`).
+    the methods it may choose (:data:`pipeline.dos_methods.AUTO`). ``dim``: 2 (disks) or 3
+    (spheres; module docstring).
 
     Raises
     ------
@@ -183,7 +249,7 @@ def dos_memory(n_particles: int, method: str, n_bins: int = 0, n_probe: int = 30
     from pipeline.dos_methods import AUTO, METHODS
 
     methods = AUTO.candidates if method == "auto" else (method,)
-    return _estimate(METHODS, methods, "D(s) method", n_particles, n_bins, n_probe)
+    return _estimate(METHODS, methods, "D(s) method", n_particles, n_bins, n_probe, dim=dim)
 
 
 def study_memory(config, workers: int = 1, *, dos_method: str | None = None) -> int:
@@ -192,24 +258,25 @@ def study_memory(config, workers: int = 1, *, dos_method: str | None = None) -> 
     Parameters
     ----------
     config : StudyConfig
+        Its ``ensemble.dim`` is the dimension of every estimate (2: disks, 3: spheres).
     workers : int
         Tasks that run at once (local processes).
     dos_method : str, optional
         The resolved method of the study's dos tasks (None: it has none).
     """
     ens, resp, modes = config.ensemble, config.response, config.modes
-    n = ens.n_particles
-    task = max(packing_memory(n), response_memory(n, resp.n_omega, resp.method))
+    n, dim = ens.n_particles, getattr(ens, "dim", DIM)
+    task = max(packing_memory(n, dim=dim), response_memory(n, resp.n_omega, resp.method, dim=dim))
     if dos_method is not None:
         dos = config.dos
-        task = max(task, dos_memory(n, dos_method, dos.n_bins, dos.n_probe))
+        task = max(task, dos_memory(n, dos_method, dos.n_bins, dos.n_probe, dim=dim))
     n_packings = len(ens.pressures) * ens.packings_per_pressure
     betas = set(resp.betas) | set(config.beta_sweep.betas if config.beta_sweep is not None else ())
     merged = 4 * 8 * n_packings * len(betas) * (resp.n_omega * 3 + 4)  # gstar.nc: a few copies
     if modes.enabled:
         count = modes.count or None
-        task = max(task, modes_memory(n, count, modes.method))
-        n_modes = count or dimension().translations * n
+        task = max(task, modes_memory(n, count, modes.method, dim=dim))
+        n_modes = count or dimension(dim).translations * n  # every mode: d (N' - 1) + 1 <= d N
         merged += 4 * 8 * n_packings * len(betas) * n_modes * 4  # modes.nc: four fields
     return int(max(1, workers) * task + merged)
 
@@ -226,24 +293,26 @@ def dos_disk(n_bins: int) -> int:
     return int(FILE_OVERHEAD + 6 * 8 * int(n_bins))
 
 
-def _modes_count(n_particles: int, params: dict) -> int:
-    return int(params.get("count") or 2 * int(n_particles))
+def _modes_count(n_particles: int, params: dict, dim: int = DIM) -> int:
+    """The modes of a modes task: its ``count``, or all of them, at most d N."""
+    return int(params.get("count") or dimension(dim).translations * int(n_particles))
 
 
-def task_disk(kind: str, n_particles: int, params: dict) -> int:
+def task_disk(kind: str, n_particles: int, params: dict, *, dim: int = DIM) -> int:
     """Bytes of one task file of a study at most (:mod:`pipeline.tasks`: ``kind`` and its ``params``).
 
-    Packing: positions, radius, rattler flag and forces of N disks; response:
-    G', G'', residual and frequencies per frequency; modes: eigenrate, eta_n,
-    Gamma_n, non-affinity and residual per mode; dos: :func:`dos_disk`.
+    Packing: positions, radius, rattler flag and forces of N disks (8 values each; spheres have
+    one more coordinate, ``dim=3``); response: G', G'', residual and frequencies per frequency;
+    modes: eigenrate, eta_n, Gamma_n, non-affinity and residual per mode (all modes: d N); dos:
+    :func:`dos_disk`.
     """
     n = int(n_particles)
     if kind == "packing":
-        data = 8 * 8 * n
+        data = 8 * (6 + dimension(dim).d) * n
     elif kind == "response":
         data = 8 * (6 * int(params["n_omega"]) + 16)
     elif kind == "modes":
-        data = 8 * 6 * _modes_count(n, params)
+        data = 8 * 6 * _modes_count(n, params, dim)
     elif kind == "dos":
         return dos_disk(params["n_bins"])
     else:
@@ -251,12 +320,15 @@ def task_disk(kind: str, n_particles: int, params: dict) -> int:
     return int(FILE_OVERHEAD + data)
 
 
-def merged_disk(kind: str, n_particles: int, params: dict) -> int:
-    """Bytes one task adds to the merged datasets of its study (gstar.nc, modes.nc; dos.nc is per pressure)."""
+def merged_disk(kind: str, n_particles: int, params: dict, *, dim: int = DIM) -> int:
+    """Bytes one task adds to the merged datasets of its study (gstar.nc, modes.nc; dos.nc is per pressure).
+
+    ``dim``: the dimension of the study's packings (all the modes of N spheres are 3N).
+    """
     if kind == "response":
         return 8 * (3 * int(params["n_omega"]) + 8)
     if kind == "modes":
-        return 8 * 4 * _modes_count(n_particles, params)
+        return 8 * 4 * _modes_count(n_particles, params, dim)
     if kind == "dos":
         return 8 * 2 * int(params["n_bins"])
     return 8 * 4

@@ -487,3 +487,65 @@ def test_dos_from_counts_propagates_errors_and_refuses_other_bins():
     with pytest.warns(JamrheoWarning, match="outside the DOS range"):
         counted = dos_from_counts(_counted(wide), {**grid, "packing": np.arange(1)}, 8, 1e-4, 10.0)
     assert float((counted["dos"] * (counted["s_upper"] - counted["s_lower"])).sum()) < 1
+
+
+# ----------------------------------------------------------------------------- the dimension's texts (issue 26)
+_TIME = {"k": 0, "tau0": 1, "L": 0}
+_NUMBER = {"k": 0, "tau0": 0, "L": 0}
+
+
+@pytest.fixture(scope="module")
+def spheres(packing_factory):
+    return packing_factory(64, 1e-2, seed=1, dim=3)
+
+
+def test_sphere_task_datasets_name_spheres_and_their_units(spheres, packing):
+    """A dataset of spheres says spheres and counts its units in d = 3; one of disks says what it always did."""
+    kwargs = dict(beta=1.0, omega_min=1e-3, omega_max=10.0, n_omega=3, method="direct")
+    g3, g2 = response_dataset(spheres, **kwargs), response_dataset(packing, **kwargs)
+    m3, m2 = modes_dataset(spheres, beta=1.0, method="dense"), modes_dataset(packing, beta=1.0, method="dense")
+    for ds in (g3, m3):
+        assert ds.attrs["dim"] == 3
+        assert "soft spheres (3d)" in ds.attrs["source"] and "disk" not in ds.attrs["source"]
+        assert "sphere radii" in ds.attrs["units_system"] and "disk" not in ds.attrs["units_system"]
+    for ds in (g2, m2):
+        assert "dim" not in ds.attrs and "soft disks (2d)" in ds.attrs["source"]
+        assert ds.attrs["units_system"] == datasets.UNITS_SYSTEM
+    # a modulus is a force per area, k L / L^(d-1): k for disks, k L^-1 for spheres; a viscosity is G tau0
+    for ds, length in ((g2, 0), (g3, -1)):
+        modulus = {"k": 1, "tau0": 0, "L": length}
+        for name in ("storage_modulus", "loss_modulus"):
+            assert _units(ds[name]) == modulus, name
+        assert _dimension(ds.attrs["G0_units"]) == modulus
+        assert _dimension(ds.attrs["eta0_units"]) == _plus(modulus, _TIME)
+        assert _plus(_units(ds["omega"]), _TIME) == _NUMBER
+    # <s_n|sigma_hat> = Omega v_gamma is a volume (L^d); eta_n is a viscosity; s_n a rate, as for disks
+    for modes, gstar, d in ((m2, g2, 2), (m3, g3, 3)):
+        assert _units(modes["shear_coupling"]) == {"k": 0, "tau0": 0, "L": d}
+        assert _units(modes["mode_viscosity"]) == _plus(_units(gstar["storage_modulus"]), _TIME)
+        assert _plus(_units(modes["eigenrate"]), _TIME) == _NUMBER
+        assert _units(modes["mode_viscosity"]) == _plus(_units(gstar["loss_modulus"]), _TIME)
+
+
+def test_the_texts_of_merged_sphere_datasets_are_in_three_dimensions():
+    """Delta z = z - z_c with z_c = 2d, the pressure a force per area, the source and title of spheres."""
+    rates = _rates(np.logspace(-3, 0, 50))
+    disks, spheres = density_of_states(rates, 8, 1e-4, 1e1), density_of_states(rates, 8, 1e-4, 1e1, dim=3)
+    assert _units(disks["pressure"]) == {"k": 1, "tau0": 0, "L": 0}
+    assert _units(spheres["pressure"]) == {"k": 1, "tau0": 0, "L": -1}
+    xr.testing.assert_identical(disks.drop_vars("pressure"), spheres.drop_vars("pressure"))  # only the units differ
+    from pipeline.datasets import dos_from_counts
+
+    grid = {"pressure": [1e-2], "packing": np.arange(1), "beta": [1.0]}
+    for d, z_c in ((2, 4), (3, 6)):
+        counted = dos_from_counts(_counted({(1e-2, 0): np.logspace(-3, 0.5, 30)}), grid, 8, 1e-4, 10.0,
+                                  delta_z=np.array([[0.2]]), dim=d)
+        long_name = counted["packing_delta_z"].attrs["long_name"]
+        assert long_name == f"excess coordination Delta z = z - {z_c} of each packing"
+    assert cf_attributes("t")["source"].endswith("of frictionless viscous soft disks (2d), from their stiffness "
+                                                 "and damping matrices")
+    assert cf_attributes("t", dim=3)["source"].endswith("of frictionless viscous soft spheres (3d), from their "
+                                                        "stiffness and damping matrices")
+    assert cf_attributes("t")["units_system"] == datasets.UNITS_SYSTEM
+    with pytest.raises(InputError, match="d = 4"):
+        cf_attributes("t", dim=4)

@@ -167,3 +167,104 @@ def test_the_tables_leaves_import_no_solver():
             "'pipeline.response', 'pipeline.modes', 'pipeline.dos', 'kernels', 'numba'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+# ----------------------------------------------------------------------------- spheres (issue 26)
+def test_disk_estimates_with_dim_2_are_todays_bit_for_bit():
+    from pipeline.resources import packing_memory
+
+    for n in SIZES:
+        assert packing_memory(n) == packing_memory(n, dim=2) == int(n * (2048 + 400 * math.log2(max(n, 2))))
+        for method in (*names.RESPONSE_SOLVERS, "auto"):
+            assert response_memory(n, 36, method, dim=2) == reference_response(n, 36, method), method
+        for method in (*(m for m in names.MODES_METHODS if m != "windows"), None):
+            assert modes_memory(n, 50, method, dim=2) == reference_modes(n, 50, method), method
+        for method in names.DOS_COUNTERS:
+            assert dos_memory(n, method, 60, 30, dim=2) == reference_dos(n, method, 60, 30), method
+
+
+def test_the_pieces_count_six_unknowns_per_sphere_inside_an_estimate_of_spheres():
+    from pipeline import memory_model as mm
+
+    assert (mm.unknowns(1000, dim=3), mm.condensed_unknowns(1000, dim=3)) == (6001, 3000)
+    assert (mm.unknowns(1000), mm.condensed_unknowns(1000)) == (3001, 2000)
+    with mm.estimating(3):  # what the specs' memory functions see when resources estimates spheres
+        assert mm.unknowns(1000) == 6001 and mm.dense_bytes(1000, 1) == 8.0 * 3000**2
+        assert mm.matrix_bytes(1000) == mm.matrix_bytes(1000, dim=3) > mm.matrix_bytes(1000, dim=2)
+        assert mm.unknowns(1000, dim=2) == 3001  # an explicit dimension wins
+    assert mm.unknowns(1000) == 3001
+    with pytest.raises(ZeroDivisionError), mm.estimating(3):
+        1 / 0
+    assert mm.estimate_dimension() == 2  # restored after an exception too
+    with pytest.raises(InputError, match="d = 4"), mm.estimating(4):
+        pass
+    # fill ~ n^(4/3) against n log2 n: the 3D factor outgrows the 2D one without bound
+    ratios = [mm.sparse_factor_bytes(n, False, dim=3) / mm.sparse_factor_bytes(n, False) for n in (10**3, 10**5, 10**7)]
+    assert ratios[0] < ratios[1] < ratios[2] and ratios[2] > 5 * ratios[0]
+
+
+def test_sphere_estimates_are_their_specs_in_three_dimensions_and_exceed_the_disks():
+    from pipeline.memory_model import estimating
+    from pipeline.resources import packing_memory
+
+    for n in (64, 1024, 16384):
+        assert packing_memory(n, dim=3) > packing_memory(n)
+        for method in names.RESPONSE_SOLVERS:
+            with estimating(3):
+                spec = RESPONSE_SPECS[method].memory(n, 36)
+            assert response_memory(n, 36, method, dim=3) == spec > response_memory(n, 36, method), method
+        assert response_memory(n, 36, dim=3) > response_memory(n, 36)
+        for method in (*(m for m in names.MODES_METHODS if m != "windows"), None):
+            assert modes_memory(n, 50, method, dim=3) > modes_memory(n, 50, method), method
+        for method in names.DOS_COUNTERS:
+            assert dos_memory(n, method, 60, dim=3) > dos_memory(n, method, 60), method
+
+
+def test_a_study_of_spheres_is_estimated_in_three_dimensions():
+    from pipeline.config import parse_config
+    from pipeline.resources import study_memory
+
+    text = ("[study]\nname = 's'\n[ensemble]\n{dim}n_particles = 512\npressures = [1e-2]\npackings_per_pressure = 2\n"
+            "[response]\nbetas = [1.0]\nn_omega = 12\nmethod = 'direct'\n[modes]\nmethod = 'dense'\n")
+    disks, spheres = (parse_config(text.format(dim=dim), "s.toml") for dim in ("", "dim = 3\n"))
+    assert spheres.ensemble.dim == 3
+    for workers in (1, 2):
+        assert study_memory(spheres, workers) > study_memory(disks, workers)
+        # at least the largest task of spheres at once, which is modes (dense) or G* (direct)
+        task = max(modes_memory(512, None, "dense", dim=3), response_memory(512, 12, "direct", dim=3))
+        assert study_memory(spheres, workers) >= workers * task
+
+
+@pytest.mark.parametrize("n_particles", [216, 512])
+def test_the_sphere_factor_estimate_bounds_the_measured_factor(packing_factory, n_particles):
+    """The 3D fill model bounds the factors of a sphere packing's K + B (measured), and is no vacuous bound.
+
+    The full K + B at beta = 1 (the unit of benchmarks/scale_benchmark.py, with which FILL_3D was
+    calibrated) and what the direct G* factorises, the interior K + i omega B, both by SuperLU in a
+    minimum-degree order; bytes of the factor: values (16 B complex, 8 B real) and a 4 B row index.
+    """
+    import scipy.sparse.linalg as spla
+
+    from pipeline.matrices import damping_matrix, linear_system, stiffness_matrix
+    from pipeline.memory_model import sparse_factor_bytes, unknowns
+    from pipeline.packing import contact_geometry
+
+    def fill(matrix):
+        lu = spla.splu(matrix.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0)
+        return lu.L.nnz + lu.U.nnz
+
+    spheres = packing_factory(n_particles, 1e-3, seed=1, dim=3)
+    geometry = contact_geometry(spheres)
+    full = fill(stiffness_matrix(geometry) + damping_matrix(geometry, beta=1.0))
+    system = linear_system(spheres, beta=1.0)
+    interior = fill(system.stiffness + 1j * system.damping)
+    n = unknowns(n_particles, dim=3)
+    for measured in (full, interior):
+        assert sparse_factor_bytes(n, True, dim=3) >= (16 + 4) * measured
+        assert sparse_factor_bytes(n, False, dim=3) >= (8 + 4) * measured
+        assert response_memory(n_particles, 3, "direct", dim=3) >= (16 + 4) * measured
+    assert sparse_factor_bytes(n, False, dim=3) <= 4 * (8 + 4) * full  # a bound of the right size
+    # the disks of the same N and seed fill less per unknown and per n log2 n: the 3D fill grows faster
+    disks = contact_geometry(packing_factory(n_particles, 1e-3, seed=1))
+    full_2d, n_2d = fill(stiffness_matrix(disks) + damping_matrix(disks, beta=1.0)), unknowns(n_particles)
+    assert full / (n * math.log2(n)) > full_2d / (n_2d * math.log2(n_2d))

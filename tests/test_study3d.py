@@ -55,11 +55,23 @@ def test_a_sphere_study_runs_and_its_datasets_say_d_3(tmp_path):
         else:
             with xr.open_dataset(root / task.relpath) as ds:
                 assert ds.attrs["dim"] == 3, task.kind
+                if task.kind == "response":  # its texts are of spheres (pipeline.datasets)
+                    assert "soft spheres (3d)" in ds.attrs["source"] and ds.attrs["G0_units"] == "k L^-1"
     for name in ("gstar.nc", "dos.nc"):
         with xr.open_dataset(root / name) as ds:
             assert ds.attrs["dim"] == 3 and dimension_of_dataset(ds).z_c == 6, name
+            assert "soft spheres (3d)" in ds.attrs["source"] and "sphere packings" in ds.attrs["title"], name
+            assert "disk" not in ds.attrs["source"] + ds.attrs["title"] + ds.attrs["units_system"], name
+            assert ds["pressure"].attrs["reduced_units"] == "k L^-1", name   # a force per area in d = 3
+    with xr.open_dataset(root / "dos.nc") as dos:
+        assert dos["packing_delta_z"].attrs["long_name"] == "excess coordination Delta z = z - 6 of each packing"
     with xr.open_dataset(root / "gstar.nc") as g:
         g = g.load()
+    assert g["delta_z"].attrs["long_name"] == "excess coordination Delta z = z - 6 (rattlers removed)"
+    assert g["volume"].attrs["reduced_units"] == "L^3"
+    assert g["volume"].attrs["long_name"].startswith("cell volume Omega = L_box^3")
+    assert g["G0"].attrs["reduced_units"] == g["storage_modulus"].attrs["reduced_units"] == "k L^-1"
+    assert g["eta0"].attrs["reduced_units"] == "k tau0 L^-1"
     # Delta z = z - 6 as the packings count it, and z - z_iso adds 2 (d - 1) / N' = 4 / N'
     dz, n = g["delta_z"].values, g["n_particles"].values
     assert np.all(np.isfinite(dz)) and np.all(dz > -1e-12)
