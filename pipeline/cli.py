@@ -196,7 +196,7 @@ def _cmd_pack(args) -> int:
     check_model_pressure(args.pressure)
     if args.contact_exponent is not None:
         check_contact_exponent(args.contact_exponent)  # one line, before any work
-    check_memory(packing_memory(args.n), f"a packing of {args.n} {_PARTICLES[args.dim]}")
+    check_memory(packing_memory(args.n, dim=args.dim), f"a packing of {args.n} {_PARTICLES[args.dim]}")
 
     from pipeline.jamming import make_packing
     from pipeline.jamming_checkpoint import checkpoint_path
@@ -341,12 +341,13 @@ def _cmd_response(args) -> int:
             f"--omega-max ({args.omega_max}) must exceed --omega-min ({args.omega_min})"
         )
     from pipeline.datasets import response_dataset
+    from pipeline.dimension import dimension_of
     from pipeline.resources import check_memory, response_memory
     from pipeline.storage import write_dataset
 
     _check_beta(args.beta)
     packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
-    check_memory(response_memory(packing.n_particles, args.n_omega, args.method),
+    check_memory(response_memory(packing.n_particles, args.n_omega, args.method, dim=dimension_of(packing).d),
                  f"G*(omega) of {packing.n_particles} {_particles(packing)} at {args.n_omega} frequencies by "
                  f"{args.method}")
     ds = response_dataset(
@@ -372,13 +373,14 @@ def _cmd_response(args) -> int:
 def _cmd_modes(args) -> int:
     check_output(args.out, args.packing)
     from pipeline.datasets import modes_dataset
+    from pipeline.dimension import dimension_of
     from pipeline.resources import check_memory, modes_memory
     from pipeline.storage import write_dataset
 
     _check_beta(args.beta)
     packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
     what = "all modes" if args.k is None else f"the {args.k} slowest modes"
-    check_memory(modes_memory(packing.n_particles, args.k, args.method),
+    check_memory(modes_memory(packing.n_particles, args.k, args.method, dim=dimension_of(packing).d),
                  f"{what} of {packing.n_particles} {_particles(packing)} by {args.method or 'the default method'}")
     ds = modes_dataset(
         packing,
@@ -412,7 +414,8 @@ def _cmd_dos(args) -> int:
     packing, checked = _balanced_packing(args.packing, args.allow_unbalanced)
     method = resolve_method(args.method, packing.n_particles)  # N before rattler removal: an upper bound of N'
     what = f"D(s) of {packing.n_particles} {_particles(packing)} in {args.n_bins} bins by {method}"
-    check_memory(dos_memory(packing.n_particles, method, args.n_bins, options.get("n_probe", SLQ_PROBES)), what)
+    check_memory(dos_memory(packing.n_particles, method, args.n_bins, options.get("n_probe", SLQ_PROBES),
+                            dim=dimension_of(packing).d), what)
     check_disk(dos_disk(args.n_bins), args.out, what)
     rattlers = int(packing.rattler.sum()) if packing.rattler is not None else 0
     # the d (N' - 1) + 1 relaxation rates (2N' - 1 disks, 3N' - 2 spheres)

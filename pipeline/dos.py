@@ -174,6 +174,7 @@ import numpy as np
 import xarray as xr
 
 from pipeline.datasets import cf_attributes, effective_stiffness_attributes, model_attributes, system_without_rattlers
+from pipeline.dimension import dimension_of
 from pipeline.dos_methods import (
     AUTO,
     AUTO_DENSE_BELOW,
@@ -465,7 +466,8 @@ def dos_dataset(packing, *, beta: float, prestress: bool = False, s_min: float, 
             "s_upper": ("s", edges[1:], {**rate, "long_name": "upper bin edge, in units of 1/tau0"}),
         },
         attrs={
-            **cf_attributes("jamrheo: relaxational density of states D(s) of one packing"),
+            **cf_attributes("jamrheo: relaxational density of states D(s) of one packing",
+                            dim=dimension_of(packing).d),
             "method": result.method, "n_modes": int(result.n_modes),
             "n_below": int(result.info["n_below"]), "n_above": int(result.info["n_above"]),
             "beta": float(beta), "prestress": int(bool(prestress)),

@@ -46,7 +46,14 @@ from pipeline import names
 from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.linalg import BorderedSolve, backend_names, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, condensed_damping_operator
-from pipeline.memory_model import DENSE_COPIES, dense_bytes, matrix_bytes, sparse_factor_bytes, unknowns
+from pipeline.memory_model import (
+    DENSE_COPIES,
+    condensed_unknowns,
+    dense_bytes,
+    matrix_bytes,
+    sparse_factor_bytes,
+    unknowns,
+)
 from pipeline.modes_windows import windows, windows_memory
 from pipeline.pencil import ShiftedPencil
 from pipeline.registry import AutoRule, MethodSpec, check_registry
@@ -1223,7 +1230,7 @@ def _iterative_memory(n_particles: int, k: int, factor: float, block: float) -> 
 
 def _arpack_block(n_particles: int, k: int) -> float:
     """The ARPACK / LOBPCG block: 3 max(2k + 1, 20) vectors of length n_c."""
-    return 8.0 * 2 * int(n_particles) * 3 * max(2 * k + 1, 20)
+    return 8.0 * condensed_unknowns(n_particles) * 3 * max(2 * k + 1, 20)
 
 
 def _lobpcg_memory(n_particles: int, k: int | None) -> int:
@@ -1242,8 +1249,9 @@ def _shift_invert_memory(n_particles: int, k: int | None) -> int:
 def _block_krylov_memory(n_particles: int, k: int | None) -> int:
     """One real sparse LU, V and S V of up to max(6k, k + 160) columns, and the projected matrix."""
     k = int(k or 1)
-    cols = min(2 * int(n_particles), max(6 * k, k + 160))
-    block = 8.0 * 2 * 2 * int(n_particles) * cols + 8.0 * cols * cols
+    n_c = condensed_unknowns(n_particles)
+    cols = min(n_c, max(6 * k, k + 160))
+    block = 8.0 * 2 * n_c * cols + 8.0 * cols * cols
     return _iterative_memory(n_particles, k, sparse_factor_bytes(unknowns(n_particles), False), block)
 
 

@@ -61,7 +61,7 @@ import scipy.linalg
 from pipeline import linalg
 from pipeline.errors import ConvergenceError, InputError, SolverError
 from pipeline.matrices import LinearSystem, check_system, condensed_damping_operator
-from pipeline.memory_model import matrix_bytes, sparse_factor_bytes, unknowns
+from pipeline.memory_model import condensed_unknowns, matrix_bytes, sparse_factor_bytes, unknowns
 from pipeline.pencil import ShiftedPencil
 
 logger = logging.getLogger(__name__)
@@ -926,7 +926,7 @@ def windows_memory(n_particles: int, k: int | None) -> int:
     columns) are kept until the end.
     """
     k = int(k or 1)
-    n_c = 2 * int(n_particles)
+    n_c = condensed_unknowns(n_particles)
     cols = _budget_columns(k, n_c)
     basis = 8.0 * 2 * n_c * cols + 8.0 * cols * cols
     found = 8.0 * 2 * n_c * (1.5 * k + 8)

@@ -39,7 +39,14 @@ from pipeline import names
 from pipeline.errors import InputError, SolverError
 from pipeline.linalg import backend_names, check_finite, factorize, gemm, gemm_sub, tdot
 from pipeline.matrices import LinearSystem, check_system
-from pipeline.memory_model import KRYLOV_BYTES, dense_bytes, matrix_bytes, sparse_factor_bytes, unknowns
+from pipeline.memory_model import (
+    KRYLOV_BYTES,
+    condensed_unknowns,
+    dense_bytes,
+    matrix_bytes,
+    sparse_factor_bytes,
+    unknowns,
+)
 from pipeline.modes import Modes, check_dense_size, modal_compliance
 from pipeline.modes_methods import dense as dense_modes
 from pipeline.registry import AutoRule, MethodSpec, check_registry
@@ -1181,7 +1188,7 @@ def _krylov_memory(n_particles: int, n_omega: int) -> int:
 def _spectral_memory(n_particles: int, n_omega: int) -> int:
     """The dense eigendecomposition (6 copies of ``n_c x n_c``) and the modal sums at every frequency."""
     return _gstar_memory(n_particles, n_omega,
-                         dense_bytes(n_particles, 6) + 16 * 2 * int(n_particles) * int(n_omega))
+                         dense_bytes(n_particles, 6) + 16 * condensed_unknowns(n_particles) * int(n_omega))
 
 
 def choose_method(system: LinearSystem, omega) -> str:

@@ -419,19 +419,20 @@ def study_disk(config: StudyConfig, results_root="results") -> tuple[int, int]:
         n = task.labels.get("n_particles", one_size)
         path = root / task.relpath
         size = path.stat().st_size if path.exists() else 0
-        total += (size or _task_disk(task, n)) + merged_disk(task.kind, n, task.params)
+        dim = config.ensemble.dim
+        total += (size or _task_disk(task, n, dim)) + merged_disk(task.kind, n, task.params, dim=dim)
         held += size
     total += 3 * FILE_OVERHEAD * len(study_sizes(config))  # gstar.nc, modes.nc, dos.nc per size
     return int(total), int(held)
 
 
-def _task_disk(task, n: int) -> int:
+def _task_disk(task, n: int, dim: int = 2) -> int:
     """:func:`pipeline.resources.task_disk` of ``task``; a no_sliding file (three scalars) is one file's overhead.
 
     ``task_disk`` does not know the no_sliding kind (it raises for a kind it does not know); its
     few bytes of data are within the overhead.
     """
-    return FILE_OVERHEAD if task.kind == "no_sliding" else task_disk(task.kind, n, task.params)
+    return FILE_OVERHEAD if task.kind == "no_sliding" else task_disk(task.kind, n, task.params, dim=dim)
 
 
 def run_study(config: StudyConfig, *, results_root="results", workers: int = 1,
