@@ -149,7 +149,8 @@ def _run_child(n, p, seed, method):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def chart_section(sizes, pressures, repeat, seed=1):
+def chart_section(sizes, pressures, repeat, seed=1, record=None):
+    """The chart's rows; with ``record``, each row is written to ``three_d.json`` as soon as it is done."""
     from scale_benchmark import time_unit, unit_matrix
 
     from pipeline.packing import contact_geometry
@@ -194,6 +195,9 @@ def chart_section(sizes, pressures, repeat, seed=1):
                 f"{e['peak_rss_increase_mb']:.0f} MB" if "median_s" in e else f"{m} FAILED"
                 for m, e in row["methods"].items()), flush=True)
             rows.append(row)
+            if record is not None:  # a stopped run keeps its finished rows
+                record["chart"]["rows"] = rows
+                _harness.write_json(record, OUT)
     return rows
 
 
@@ -220,8 +224,9 @@ def main(argv=None):
                                  "rows": targets_section(args.pressures, args.seeds, args.fire_threads)}
             _harness.write_json(record, OUT)
         if "chart" in args.sections:
-            record["chart"] = {"omega": [OMEGA_CHART[0], OMEGA_CHART[-1], len(OMEGA_CHART)],
-                               "rows": chart_section(args.chart_sizes, args.chart_pressures, args.repeat)}
+            record["chart"] = {"omega": [OMEGA_CHART[0], OMEGA_CHART[-1], len(OMEGA_CHART)], "rows": [],
+                               "load_start": _harness.load_average()}
+            chart_section(args.chart_sizes, args.chart_pressures, args.repeat, record=record)
         record["load_end"] = _harness.load_average()
         _harness.write_json(record, OUT)
     print(f"wrote {OUT}")
