@@ -410,7 +410,7 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
                f"2 (d - 1)/N'. The paper's numbers below are those of disks (d = 2): the table says how far "
                "the spheres' exponents are from them, not whether a prediction for spheres holds.", ""]
     md += ["## The paper's numbers against this run", "",
-           md_table(("quantity", "paper", "this run", "agrees?"), tx.table_rows(outcomes, summ)), "",
+           md_table(("quantity", "paper", "this run", "agrees?"), tx.table_rows(outcomes, summ, alpha)), "",
            "Errors: value ± total (stat = bootstrap standard deviation over packings, "
            f"{n_bootstrap} replicates resampled within each pressure; syst = the largest deviation of an analysis "
            "variant from the main value: fit windows, Delta z = z - 4 or z - z_iso, pressure subsets, listed "
@@ -420,12 +420,12 @@ def write_report(config, results_root="results", *, benchmarks_dir="results/benc
     md += tx.tolerance_section()
     md += tx.components_section(outcomes, summ)
     md += tx.mode_rate_section(outcomes, summ)
-    md += tx.scaling_section(outcomes, summ)
+    md += tx.scaling_section(outcomes, summ, alpha)
     md += tx.contacts_section(outcomes)
     md += tx.crossover_section(outcomes)
     md += ["## Analyses", "",
            md_table(("analysis", "status", "time (s)", "details"),
-                     [(o.name, o.status, f"{o.seconds:.1f}", tx.details(o)) for o in outcomes.values()]), ""]
+                     [(o.name, o.status, f"{o.seconds:.1f}", tx.details(o, alpha)) for o in outcomes.values()]), ""]
     notes = [(o.name, n) for o in outcomes.values() for n in o.notes]
     if notes:
         md += ["Warnings raised during the analyses:", ""] + [f"- {name}: {n}" for name, n in notes] + [""]

@@ -4,6 +4,11 @@ Every function here reads analysis outcomes (:class:`pipeline.report.AnalysisOut
 outcome`` in the order of :func:`pipeline.analyses.run_order`) and the ``summary.json`` content
 (:func:`pipeline.report.summary_dict`) and returns markdown lines or table rows; nothing here computes
 a number that ``summary.json`` does not hold, except the verdicts of :func:`agreement`.
+
+The texts name the variables the analyses used: for a contact law other than the harmonic one
+(``alpha`` != 2, :mod:`pipeline.analysis.units`) the pressure is ``p/k_eff`` and the times are in
+``tau_eff`` (the keyword ``alpha`` of :func:`table_rows`, :func:`details` and :func:`scaling_section`);
+harmonic texts are those of ``k`` and ``tau0``, as before the contact law had an exponent.
 """
 
 from __future__ import annotations
@@ -14,6 +19,8 @@ import numpy as np
 import xarray as xr
 
 from pipeline.analyses import PAPER, RATE_VARIANTS, components_differ
+from pipeline.dimension import dimension
+from pipeline.packing import CONTACT_EXPONENT
 from pipeline.reporting import md_table
 from pipeline.storage import provenance
 
@@ -32,6 +39,17 @@ POOR_FIT_CHI2 = 3.0
 #: Where a D(s) collapse read its D(s) (:attr:`pipeline.analysis.spectrum.DosCollapse.source`), for its details.
 DOS_SOURCES = {"eigenrates": "modes.nc", "packing counts": "the per-packing counts of dos.nc",
                "pressure counts": "the binned dos.nc (no bootstrap)"}
+
+
+def _units(alpha):
+    """``(k, tau)``: the names of the stiffness and time units the analyses of contact exponent ``alpha`` use.
+
+    Examples
+    --------
+    >>> _units(2.0), _units(2.5)
+    (('k', 'tau0'), ('k_eff', 'tau_eff'))
+    """
+    return ("k", "tau0") if float(alpha) == CONTACT_EXPONENT else ("k_eff", "tau_eff")
 
 
 def finite(x):
@@ -68,9 +86,14 @@ def _fmt_entry(entry):
     return text
 
 
-def table_rows(outcomes, summ):
-    """Rows (quantity, paper, this run, agrees?) of the paper's table (module docstring of :mod:`pipeline.report`)."""
+def table_rows(outcomes, summ, alpha=CONTACT_EXPONENT):
+    """Rows (quantity, paper, this run, agrees?) of the paper's table (module docstring of :mod:`pipeline.report`).
+
+    ``alpha``, the contact exponent of the study, decides the pressure variable the labels name:
+    ``(p/k)^(1/2)``, or ``(p/k_eff)^(1/2)`` for a contact law other than the harmonic one.
+    """
     rows = []
+    k, _ = _units(alpha)
 
     def row(label, name, analysis):
         pv, pe, ptext, basis = PAPER[name]
@@ -94,14 +117,14 @@ def table_rows(outcomes, summ):
     row("mu (G* collapse in Delta z, sec. III B)", "mu", "collapse")
     row("lambda (G* collapse in Delta z)", "lambda", "collapse")
     row("Delta = mu/lambda", "Delta", "collapse")
-    row("mu of the G* collapse in (p/k)^(1/2)", "mu_sqrtp", "collapse_sqrtp")
-    row("lambda of the G* collapse in (p/k)^(1/2)", "lambda_sqrtp", "collapse_sqrtp")
+    row(f"mu of the G* collapse in (p/{k})^(1/2)", "mu_sqrtp", "collapse_sqrtp")
+    row(f"lambda of the G* collapse in (p/{k})^(1/2)", "lambda_sqrtp", "collapse_sqrtp")
     row("mu from G0 ~ Delta z^mu (eq. G0)", "mu_quasistatic", "quasistatic")
     row("lambda - mu from eta0 ~ Delta z^-(lambda-mu) (eq. eta0)", "lambda_minus_mu_quasistatic", "quasistatic")
-    row("Delta z ~ (p/k)^x: the scaling variable", "delta_z_pressure_exponent", "delta_z")
+    row(f"Delta z ~ (p/{k})^x: the scaling variable", "delta_z_pressure_exponent", "delta_z")
     row("Delta' (D(s) collapse, sec. IV B)", "Delta_prime", "dos")
     row("lambda' (D(s) collapse in Delta z)", "lambda_prime", "dos")
-    row("lambda' of the D(s) collapse in (p/k)^(1/2)", "lambda_prime_sqrtp", "dos_sqrtp")
+    row(f"lambda' of the D(s) collapse in (p/{k})^(1/2)", "lambda_prime_sqrtp", "dos_sqrtp")
     row("slope of 1/(Gamma^2 p) against s/p (eq. nonaff, Fig. 6)", "nonaffinity_slope", "nonaffinity")
     row("eta0 ~ beta^x, Delta z^2 << beta <= beta_max (sec. V)", "eta0_beta_exponent", "beta_crossover")
     row("eta_inf ~ beta^x, Delta z^2 << beta <= beta_max (sec. V)", "eta_inf_beta_exponent", "beta_crossover")
@@ -153,14 +176,19 @@ def _variant_note(r):
     return f"; {len(v.options)} analysis variants ({v.n_failed} failed)"
 
 
-def details(o):
-    """The details cell of one analysis in the report's status table (its reason when it did not succeed)."""
+def details(o, alpha=CONTACT_EXPONENT):
+    """The details cell of one analysis in the report's status table (its reason when it did not succeed).
+
+    ``alpha``: the study's contact exponent; the collapse windows and the Delta z(p) fit are then
+    named in the units they were taken in (``omega tau_eff``, ``s tau_eff``, ``p/k_eff``).
+    """
     r = o.result
     if o.status != "ok":
         return o.reason
+    k, tau = _units(alpha)
     if o.name in ("collapse", "collapse_sqrtp"):
         return (f"distance {r.distance}; Houdayer-Hartmann S = {r.quality:.3g} over {r.n_terms} of {r.n_points} "
-                f"points, omega tau0 < {r.omega_max:g}; bootstrap {len(r.bootstrap)} replicates used, "
+                f"points, omega {tau} < {r.omega_max:g}; bootstrap {len(r.bootstrap)} replicates used, "
                 f"{r.n_failed_replicates} failed" + _variant_note(r))
     if o.name == "quasistatic":
         return (f"G0 fit chi2/dof = {r.G0_fit.chi2_reduced:.3g} ({r.G0_fit.n_points} pressures); "
@@ -168,12 +196,13 @@ def details(o):
                 f"{_fmt(r.lambda_.value, r.lambda_.error)}" + _variant_note(r))
     if o.name == "delta_z":
         loc = ", ".join(f"{x:.3f}" for x in r.table["local_exponent"].values if np.isfinite(x))
-        return (f"Delta z ({r.definition}) ~ p^{r.exponent.value:.3f}, chi2/dof = {r.chi2_reduced:.3g}; local "
+        p = "p" if k == "k" else f"(p/{k})"
+        return (f"Delta z ({r.definition}) ~ {p}^{r.exponent.value:.3f}, chi2/dof = {r.chi2_reduced:.3g}; local "
                 f"exponents from high to low p: {loc}" + _variant_note(r))
     if o.name in ("dos", "dos_sqrtp"):
         src = DOS_SOURCES.get(r.source, r.source)
         return (f"distance {r.distance}, from {src}; objective {r.quality:.3g} (collapse S {r.collapse_quality:.3g}, "
-                f"plateau flatness {r.flatness:.3g}, {r.n_plateau_points} plateau points), s tau0 <= {r.s_max:g}; "
+                f"plateau flatness {r.flatness:.3g}, {r.n_plateau_points} plateau points), s {tau} <= {r.s_max:g}; "
                 f"bootstrap {len(r.bootstrap)} used, {r.n_failed_replicates} failed" + _variant_note(r))
     if o.name == "mode_viscosity":
         med = ", ".join(f"{v:.3g}" for v in r.median.values)
@@ -236,28 +265,43 @@ def variants_section(outcomes):
     return md
 
 
-def scaling_section(outcomes, summ):
-    """Markdown: the ensemble's Delta z(p) and how the Delta z and (p/k)^(1/2) exponents relate."""
+def scaling_section(outcomes, summ, alpha=CONTACT_EXPONENT):
+    """Markdown: the ensemble's Delta z(p) and how the Delta z and (p/k)^(1/2) exponents relate.
+
+    For a contact law other than the harmonic one (``alpha`` != 2) the fit and the collapses use
+    p/k_eff (:func:`pipeline.analysis.gstar.delta_z_scaling`): the table gets its column and the
+    text names it.
+    """
     o = outcomes.get("delta_z")
     if o is None or o.status != "ok":
         return []
     r = o.result
     x = r.exponent
+    k, _ = _units(alpha)
+    pk = f"(p/{k})"
+    local = "local exponent d ln Delta z / d ln p" if k == "k" else f"local exponent d ln Delta z / d ln {pk}"
+    fitted = r.table["p_over_k_eff"].values if k != "k" and "p_over_k_eff" in r.table else None
+    rows = [(f"{p:g}", *(() if fitted is None else (f"{fitted[a]:.3g}",)), _fmt(d, e),
+             f"{s:.3f}" if np.isfinite(s) else "—")
+            for a, (p, d, e, s) in enumerate(zip(r.table["pressure"].values, r.table["delta_z"].values,
+                                                 r.table["delta_z_error"].values, r.table["local_exponent"].values))]
     md = ["## The scaling variable", "",
-          md_table(("p/k", "Delta z (" + r.definition + ")", "local exponent d ln Delta z / d ln p"),
-                    [(f"{p:g}", _fmt(d, e), f"{s:.3f}" if np.isfinite(s) else "—")
-                     for p, d, e, s in zip(r.table["pressure"].values, r.table["delta_z"].values,
-                                           r.table["delta_z_error"].values, r.table["local_exponent"].values)]), ""]
-    text = (f"The paper measures the distance to jamming by Delta z and relates it to the pressure through "
-            f"Delta z ~ Delta phi^(1/2) ~ (p/k)^(1/2). In this ensemble Delta z ~ (p/k)^x with "
-            f"x = {_fmt_entry(summ['delta_z_pressure_exponent'])}. A collapse exponent e measured in Delta z is "
-            f"2 x e when measured in (p/k)^(1/2): ")
+          md_table(("p/k", *(() if fitted is None else (f"p/<{k}>",)), "Delta z (" + r.definition + ")", local),
+                   rows), ""]
+    text = ("The paper measures the distance to jamming by Delta z and relates it to the pressure through "
+            "Delta z ~ Delta phi^(1/2) ~ (p/k)^(1/2). ")
+    if k != "k":
+        text += (f"For this contact law the analyses use p/{k} instead, which is proportional to the typical "
+                 "overlap as p/k is for harmonic contacts (p ~ k_eff delta; *The contact law*). ")
+    text += (f"In this ensemble Delta z ~ {pk}^x with "
+             f"x = {_fmt_entry(summ['delta_z_pressure_exponent'])}. A collapse exponent e measured in Delta z is "
+             f"2 x e when measured in {pk}^(1/2): ")
     pairs = []
     for name, twin in (("mu", "mu_sqrtp"), ("lambda", "lambda_sqrtp"), ("lambda_prime", "lambda_prime_sqrtp")):
         a, b = summ.get(name, {}), summ.get(twin, {})
         if a.get("value") is not None and b.get("value") is not None:
             pairs.append(f"{name} = {a['value']:.3f} in Delta z gives 2 x {name} = {2 * x.value * a['value']:.3f}, "
-                         f"and the direct collapse in (p/k)^(1/2) gives {twin} = {_fmt_entry(b)}")
+                         f"and the direct collapse in {pk}^(1/2) gives {twin} = {_fmt_entry(b)}")
     text += ("; ".join(pairs) + ". ") if pairs else "(the twin collapses were not computed). "
     closer, farther = [], []
     for name, twin in (("mu", "mu_sqrtp"), ("lambda", "lambda_sqrtp"), ("lambda_prime", "lambda_prime_sqrtp")):
@@ -268,14 +312,14 @@ def scaling_section(outcomes, summ):
                 f"{name} ({a:.3f} -> {b:.3f}, paper {paper:g})")
     off_half = abs(x.value - 0.5) > 2 * x.error if math.isfinite(x.error) else False
     if closer:
-        text += ("Measured in (p/k)^(1/2) the exponents move towards the paper's for " + ", ".join(closer)
+        text += (f"Measured in {pk}^(1/2) the exponents move towards the paper's for " + ", ".join(closer)
                  + (("; not for " + ", ".join(farther)) if farther else "") + ". ")
         if not farther and off_half:
             text += ("So the gap between this run's Delta z exponents and the paper's lies in how Delta z depends "
                      "on p in these packings (x differs from 1/2 by more than two standard errors), not in G* "
                      "itself. ")
     elif farther:
-        text += "Measured in (p/k)^(1/2) none of the exponents moves towards the paper's. "
+        text += f"Measured in {pk}^(1/2) none of the exponents moves towards the paper's. "
     if off_half:
         text += ("Finite size is one candidate for x != 1/2 (at the lowest pressures 1/Delta z approaches the box "
                  "size); results/finite_size measures it. ")
@@ -376,7 +420,7 @@ def mode_rate_section(outcomes, summ):
 
 
 def contacts_section(outcomes):
-    """Markdown: Delta z under other contact rules (issue 23 item 4)."""
+    """Markdown: Delta z under other contact rules (issue 23 item 4), Delta z = z - 2d of the packings' d."""
     o = outcomes.get("contacts")
     if o is None or o.status == "not run":
         return []
@@ -391,11 +435,15 @@ def contacts_section(outcomes):
             for i, rule in enumerate(r.rules)]
     md += [md_table(("rule", *(f"p/k = {p:g}" for p in ps)), rows), ""]
     matched = [p for p, m in r.matched.items() if m]
+    alpha = r.contact_exponent
+    force = ("harmonic contacts: the same numbers in other units" if alpha == CONTACT_EXPONENT else
+             f"for the law f = k delta^(alpha - 1) of these packings, alpha = {alpha:g}: a threshold on "
+             f"delta^{alpha - 1:g}")
     text = (f"The datasets' rule: {r.rule} (the largest residual of these packings: {r.max_residual:.2g}). "
-            "Delta z = z - 4 of one packing per pressure (packing 0 of the ensemble, "
+            f"Delta z = z - {dimension(r.dim).z_c} of one packing per pressure (packing 0 of the ensemble, "
             f"committed in `packings_sample/`; {len(matched)} of {len(r.matched)} reproduce the dataset's Delta z "
-            f"and phi exactly) recounted with contacts defined by overlap > t <delta> and by force > f <f> (harmonic "
-            f"contacts: the same numbers in other units), the rattlers removed again for each rule. The largest "
+            f"and phi exactly) recounted with contacts defined by overlap > t <delta> and by force > f <f> ({force}"
+            f"), the rattlers removed again for each rule. The largest "
             f"change is {100 * r.largest_change.value:.2g} % ({r.largest_change_at[0]} at p/k = "
             f"{r.largest_change_at[1]:g}). ")
     smallest = {p: float(np.min(v)) if len(v) else float("nan") for p, v in r.overlaps.items()}

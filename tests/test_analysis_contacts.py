@@ -75,3 +75,62 @@ def test_a_sample_packing_of_another_plan_is_never_used_and_is_remade_from_the_t
     np.testing.assert_array_equal(made.position, own.position)
     assert read_packing(path).meta["task_key"] == task.key
     shutil.rmtree(study)
+
+
+@pytest.fixture(scope="module")
+def spheres():
+    return {p: [make_packing(96, p, seed=1, dim=3)] for p in (1e-2, 1e-3)}
+
+
+def test_spheres_are_counted_with_their_own_rattler_rule_and_z_c(spheres):
+    """Spheres, d = 3 (issue 26): rattlers have < 4 contacts, Delta z = z - 6, as the packing's own record says."""
+    import xarray as xr
+
+    from pipeline.analysis.contacts import datasets_rule
+
+    pressures = sorted(spheres, reverse=True)
+    desc = [describe_packing(spheres[p][0]) for p in pressures]
+    # the merged dataset's coords of packing 0: what the report compares each sample with
+    ds = xr.Dataset(coords={"pressure": pressures, "packing": [0],
+                            "delta_z": (("pressure", "packing"), [[d["delta_z"]] for d in desc]),
+                            "phi": (("pressure", "packing"), [[d["phi"]] for d in desc])})
+    r = contact_threshold_sensitivity(spheres, dataset=ds)
+    assert r.dim == 3 and r.rule == datasets_rule(3) and "(< 4 contacts)" in r.rule
+    assert r.as_summary()["rule"] == r.rule and "z - 6" in r.table["delta_z"].attrs["long_name"]
+    assert all(r.matched.values()) and len(r.matched) == 2
+    for a, p in enumerate(r.table["pressure"].values):
+        pk = spheres[p][0]
+        dz = r.table["delta_z"].values[:, a]
+        # the datasets' rule is the packing's own Delta z = z - 2d over its non-rattlers
+        assert dz[0] == pytest.approx(pk.meta["delta_z"], abs=1e-12)
+        assert dz[0] == pytest.approx(pk.meta["z"] - 6, abs=1e-12)
+        # every stricter rule only removes contacts: the variants lie at or below overlap > 0
+        assert np.all(dz[np.isfinite(dz)] <= dz[0] + 1e-12)
+        overlap_rules = [i for i, rule in enumerate(r.rules) if rule.startswith("overlap")]
+        assert np.all(np.diff(dz[overlap_rules]) <= 1e-12)
+        # harmonic spheres: force > f <f> is overlap > f <delta>
+        assert dz[r.rules.index("force > 0.001 <f>")] == dz[r.rules.index("overlap > 0.001 <delta>")]
+
+
+def test_the_sphere_count_differs_from_the_disk_rule_applied_to_spheres(spheres):
+    """delta_z_at_threshold with dim = 3 peels particles with < 4 contacts; the disk rule would keep them."""
+    from pipeline.packing import contact_state, validate_geometry
+
+    pk = spheres[1e-3][0]
+    st = contact_state(*validate_geometry(pk.position, pk.radius, pk.box_length, dim=3))
+    dz3, n3 = delta_z_at_threshold(st.i, st.j, st.overlap, 96, 0.0, dim=3)
+    assert n3 == 96 - pk.meta["n_rattlers"]
+    assert dz3 == pytest.approx(pk.meta["delta_z"], abs=1e-12)
+    dz2, n2 = delta_z_at_threshold(st.i, st.j, st.overlap, 96, 0.0)   # disks: z - 4, rattlers < 3 contacts
+    assert n2 >= n3 and dz2 > dz3 + 1.5       # z - 4 against z - 6 on (nearly) the same backbone
+
+
+def test_disks_keep_the_disk_rule_and_mixed_dimensions_are_refused(packings, spheres):
+    from pipeline.analysis.contacts import ContactThresholds, datasets_rule
+    from pipeline.errors import AnalysisError
+
+    r = contact_threshold_sensitivity(packings)
+    assert r.dim == 2 and r.rule == ContactThresholds.rule == datasets_rule(2) and "(< 3 contacts)" in r.rule
+    assert "z - 4" in r.table["delta_z"].attrs["long_name"]
+    with pytest.raises(AnalysisError, match="mix dimensions"):
+        contact_threshold_sensitivity({1e-2: packings[1e-2], 1e-3: spheres[1e-3]})

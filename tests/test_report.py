@@ -188,3 +188,61 @@ def test_a_second_report_of_the_same_data_is_not_refused(quick_study, tmp_path, 
     (tmp_path / config.name / "gstar.nc").unlink()
     with pytest.raises(InputError, match="contact_threshold_sensitivity"):   # without gstar.nc it would be
         rp.write_report(cfg, tmp_path, benchmarks_dir=tmp_path / "none", n_bootstrap=0)
+
+
+def _text_outcomes(gstar, packings):
+    """The outcomes the wording of the table, the scaling and the contacts sections reads (the rest not run)."""
+    from pipeline.analyses import run_order
+
+    out = {s.name: rp.AnalysisOutcome(s.name, "not run", reason="not in this test") for s in run_order()}
+    out["collapse"] = rp.AnalysisOutcome("collapse", "ok", an.collapse_exponents(gstar, n_bootstrap=4, seed=1))
+    out["collapse_sqrtp"] = rp.AnalysisOutcome("collapse_sqrtp", "ok", an.collapse_exponents(
+        gstar, n_bootstrap=4, seed=1, distance="sqrt_p"))
+    out["delta_z"] = rp.AnalysisOutcome("delta_z", "ok", an.delta_z_scaling(gstar, n_bootstrap=8))
+    out["contacts"] = rp.AnalysisOutcome("contacts", "ok", an.contact_threshold_sensitivity(packings))
+    return out
+
+
+def test_texts_name_p_over_k_eff_for_another_contact_law_and_stay_harmonic_otherwise():
+    """Issue 26: a Hertzian study's analyses use (p/k_eff)^(1/2) and tau_eff; its report must say so."""
+    import numpy as np
+
+    from pipeline import report_text as tx
+    from pipeline.jamming import make_packing
+    from tests.synthetic import make_gstar
+
+    texts = {}
+    for alpha, k_eff in ((2.0, None), (2.5, lambda dz: 0.1 + dz)):
+        g = make_gstar(np.random.default_rng(4), noise=0.03, k_eff=k_eff)
+        pk = {p: [make_packing(32, p, seed=3, contact_exponent=alpha)] for p in (1e-2, 1e-3)}
+        o = _text_outcomes(g, pk)
+        summ = rp.summary_dict(o)
+        labels = [row[0] for row in tx.table_rows(o, summ, alpha)]
+        scaling = tx.scaling_section(o, summ, alpha)
+        texts[alpha] = ("\n".join(labels), "\n".join(scaling), "\n".join(tx.contacts_section(o)),
+                        "\n".join(tx.details(v, alpha) for v in o.values()))
+        if k_eff is not None:   # the p/<k_eff> column holds the pressures the fit used
+            fitted = o["delta_z"].result.table["p_over_k_eff"].values
+            rows = [line.split(" | ") for line in scaling[2].splitlines()[2:]]
+            np.testing.assert_allclose([float(r[1]) for r in rows], fitted, rtol=5e-3)
+    harmonic, hertz = texts[2.0], texts[2.5]
+    assert "mu of the G* collapse in (p/k)^(1/2)" in harmonic[0] and "k_eff" not in harmonic[0]
+    assert not any("k_eff" in t or "tau_eff" in t for t in harmonic)
+    assert "omega tau0 < 0.3" in harmonic[3] and "~ p^" in harmonic[3]
+    for name in ("mu of the G* collapse", "lambda of the G* collapse", "lambda' of the D(s) collapse"):
+        assert f"{name} in (p/k_eff)^(1/2)" in hertz[0]
+    assert "Delta z ~ (p/k_eff)^x" in hertz[0] and "(p/k)" not in hertz[0]
+    assert "Delta z ~ (p/k_eff)^x with" in hertz[1] and "direct collapse in (p/k_eff)^(1/2)" in hertz[1]
+    assert "d ln (p/k_eff)" in hertz[1]
+    assert "omega tau_eff < 0.3" in hertz[3] and "~ (p/k_eff)^" in hertz[3]
+    assert "same numbers in other units" in harmonic[2] and "delta^1.5" in hertz[2]
+
+
+def test_contacts_section_of_spheres_says_their_rattler_rule_and_z_c():
+    from pipeline import report_text as tx
+    from pipeline.jamming import make_packing
+
+    for dim, z_c, rattler in ((2, 4, 3), (3, 6, 4)):
+        r = an.contact_threshold_sensitivity({1e-2: [make_packing(64, 1e-2, seed=1, dim=dim)]})
+        text = "\n".join(tx.contacts_section({"contacts": rp.AnalysisOutcome("contacts", "ok", r)}))
+        assert f"Delta z = z - {z_c} of one packing" in text and f"rattlers (< {rattler} contacts)" in text

@@ -1,12 +1,13 @@
 r"""What counts as a contact: Delta z against the contact threshold, and the weakest contacts and gaps.
 
-Near jamming Delta z is a small difference of two large numbers (z and z_c = 2d = 4), so
-it depends on how many weak contacts the packing has. The rule of the
+Near jamming Delta z is a small difference of two large numbers (z and z_c = 2d: 4 for
+disks, 6 for spheres), so it depends on how many weak contacts the packing has. The rule of the
 datasets is: a contact is an overlap delta_ij = rho_i + rho_j - r_ij > 0 in a
 packing whose force residual ``max_i |F_i| / <f>`` is below 1e-10
-(:func:`pipeline.jamming.make_packing`), rattlers (fewer than d + 1 = 3 contacts,
-removed iteratively) excluded (the counts of :mod:`pipeline.dimension`). :func:`contact_threshold_sensitivity`
-recounts the contacts of the same packings with the stricter rules
+(:func:`pipeline.jamming.make_packing`), rattlers (fewer than d + 1 contacts: 3 for disks,
+4 for spheres, removed iteratively) excluded (the counts of :mod:`pipeline.dimension`; the
+dimension is the packing record's own, :func:`pipeline.dimension.dimension_of`).
+:func:`contact_threshold_sensitivity` recounts the contacts of the same packings with the stricter rules
 
 * overlap ``delta > t <delta>`` for ``t`` in :data:`OVERLAP_THRESHOLDS`, and
 * force ``f > f_min <f>`` for ``f_min`` in :data:`FORCE_THRESHOLDS`
@@ -39,7 +40,7 @@ import xarray as xr
 from scipy.spatial import cKDTree
 
 from pipeline.analysis.stats import Estimate
-from pipeline.dimension import dimension, dimension_of
+from pipeline.dimension import DIM, dimension, dimension_of
 from pipeline.errors import AnalysisError
 from pipeline.packing import CONTACT_EXPONENT, contact_exponent_of, contact_state, remove_rattlers, validate_geometry
 
@@ -47,7 +48,7 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "OVERLAP_THRESHOLDS", "FORCE_THRESHOLDS", "SAMPLE_DIR", "ContactThresholds", "contact_threshold_sensitivity",
-    "weak_contact_distribution", "delta_z_at_threshold", "sample_packings", "sample_path",
+    "weak_contact_distribution", "delta_z_at_threshold", "datasets_rule", "sample_packings", "sample_path",
 ]
 
 #: Overlap thresholds t / <delta> of issue 23 (0: the datasets' own rule, overlap > 0).
@@ -58,8 +59,23 @@ FORCE_THRESHOLDS = (1e-4, 1e-3)
 SAMPLE_DIR = "packings_sample"
 
 
-def delta_z_at_threshold(i, j, strength, n, threshold):
-    """Delta z = z - z_c (z - 4) of the contacts whose ``strength`` exceeds ``threshold``, rattlers removed again.
+def datasets_rule(dim: int = DIM) -> str:
+    """The datasets' contact rule in words, with the rattler threshold d + 1 of dimension ``dim``.
+
+    Examples
+    --------
+    >>> datasets_rule(3).endswith("rattlers (< 4 contacts) removed iteratively")
+    True
+    """
+    return ("overlap > 0 in a packing relaxed to force residual max|F_i|/<f> < 1e-10 (or the round-off floor "
+            f"8 eps L/<f> where that is larger), rattlers (< {dimension(dim).rattler_threshold} contacts) "
+            "removed iteratively")
+
+
+def delta_z_at_threshold(i, j, strength, n, threshold, dim: int = DIM):
+    """Delta z = z - z_c (z - 4 for disks, z - 6 for spheres) of the contacts whose ``strength`` exceeds ``threshold``.
+
+    The rattlers (fewer than d + 1 contacts) are removed again under the rule.
 
     Parameters
     ----------
@@ -71,6 +87,9 @@ def delta_z_at_threshold(i, j, strength, n, threshold):
         Number of particles N.
     threshold : float
         Contacts with ``strength > threshold`` count.
+    dim : int, optional
+        The dimension d of the packing (2, disks, by default; 3, spheres):
+        its rattler threshold d + 1 and z_c = 2 d (:mod:`pipeline.dimension`).
 
     Returns
     -------
@@ -84,13 +103,13 @@ def delta_z_at_threshold(i, j, strength, n, threshold):
     """
     keep = strength > threshold
     pairs = np.stack([i[keep], j[keep]], axis=1)
-    rattler = remove_rattlers(pairs, n)
+    rattler = remove_rattlers(pairs, n, dim=dim)
     backbone = ~(rattler[pairs[:, 0]] | rattler[pairs[:, 1]]) if pairs.size else np.zeros(0, bool)
     n_prime = int(n - np.count_nonzero(rattler))
     if n_prime == 0:
         return float("nan"), 0
-    dim = dimension()
-    return dim.delta_z(dim.coordination(np.count_nonzero(backbone), n_prime)), n_prime
+    d = dimension(dim)
+    return d.delta_z(d.coordination(np.count_nonzero(backbone), n_prime)), n_prime
 
 
 def _gaps(position, radius, box, factor=1.2):
@@ -110,9 +129,10 @@ def weak_contact_distribution(packing, *, n_smallest=None):
 
     Returns ``(overlaps, gaps, mean_overlap)``: every backbone overlap delta / <delta>
     and every gap g / <delta> of a near pair (r < 1.2 (rho_i + rho_j)), both ascending
-    (the first ``n_smallest`` of each when given).
+    (the first ``n_smallest`` of each when given). Disks or spheres: the packing's own dimension.
     """
-    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
+    position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length,
+                                              dim=dimension_of(packing).d)
     st = contact_state(position, radius, box, contact_exponent_of(packing))
     mean = _mean_overlap(st)
     if not mean > 0:
@@ -147,7 +167,10 @@ class ContactThresholds:
     units of <delta> (for the histogram P(delta / <delta>)); ``matched`` per
     pressure whether the packing reproduces the dataset's Delta z and phi
     (None when the dataset was not given); ``largest_change`` the largest
-    ``|relative_change|`` over every rule and pressure, with the rule and pressure.
+    ``|relative_change|`` over every rule and pressure, with the rule and pressure;
+    ``rule`` the datasets' rule in words (:func:`datasets_rule`; the class
+    attribute is that of disks), ``dim`` the packings' dimension and
+    ``contact_exponent`` their contact law's alpha.
     """
 
     table: xr.Dataset
@@ -158,8 +181,9 @@ class ContactThresholds:
     largest_change: Estimate
     largest_change_at: tuple
     max_residual: float = float("nan")
-    rule: str = ("overlap > 0 in a packing relaxed to force residual max|F_i|/<f> < 1e-10 (or the round-off floor "
-                 "8 eps L/<f> where that is larger), rattlers (< 3 contacts) removed iteratively")
+    rule: str = datasets_rule(DIM)
+    dim: int = DIM
+    contact_exponent: float = CONTACT_EXPONENT
 
     def as_summary(self) -> dict:
         """The ``contact_threshold_sensitivity`` entry of ``summary.json``: rule -> {pressure: mean Delta z}."""
@@ -206,6 +230,13 @@ def contact_threshold_sensitivity(packings, *, dataset=None, overlap_thresholds=
     """
     if not packings:
         raise AnalysisError("contact_threshold_sensitivity: no packings")
+    # one dimension and one contact law for all: the rules, z_c and the rattler threshold depend on them
+    dims = {dimension_of(pk).d for pks in packings.values() for pk in pks}
+    alphas = {contact_exponent_of(pk) for pks in packings.values() for pk in pks}
+    if len(dims) != 1 or len(alphas) != 1:
+        raise AnalysisError(f"contact_threshold_sensitivity: the packings mix dimensions {sorted(dims)} or contact "
+                            f"exponents {sorted(alphas)}: analyse each on its own")
+    (dim,), (alpha,) = dims, alphas
     rules = _rules(overlap_thresholds, force_thresholds)
     pressures = sorted(packings, reverse=True)
     dz = np.full((len(rules), len(pressures)), np.nan)
@@ -215,8 +246,8 @@ def contact_threshold_sensitivity(packings, *, dataset=None, overlap_thresholds=
         per_rule = [[] for _ in rules]
         ov_all, gap_all = [], []
         for packing in packings[p]:
-            position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length)
-            st = contact_state(position, radius, box, contact_exponent_of(packing))
+            position, radius, box = validate_geometry(packing.position, packing.radius, packing.box_length, dim=dim)
+            st = contact_state(position, radius, box, alpha)
             residuals.append(float(st.residual))
             n = radius.shape[0]
             mean = _mean_overlap(st)      # <delta> over the backbone of the datasets' rule
@@ -224,9 +255,9 @@ def contact_threshold_sensitivity(packings, *, dataset=None, overlap_thresholds=
                 # harmonic contacts: f = k delta, k = 1 (st.force is st.overlap), so the force rule compares
                 # the same numbers; otherwise f = delta^(alpha - 1) against t <f>
                 if kind == "force":
-                    per_rule[r].append(delta_z_at_threshold(st.i, st.j, st.force, n, t * st.mean_force)[0])
+                    per_rule[r].append(delta_z_at_threshold(st.i, st.j, st.force, n, t * st.mean_force, dim)[0])
                 else:
-                    per_rule[r].append(delta_z_at_threshold(st.i, st.j, st.overlap, n, t * mean)[0])
+                    per_rule[r].append(delta_z_at_threshold(st.i, st.j, st.overlap, n, t * mean, dim)[0])
             ov, g, _ = weak_contact_distribution(packing, n_smallest=n_smallest)
             ov_all.append(ov)
             gap_all.append(g)
@@ -247,10 +278,11 @@ def contact_threshold_sensitivity(packings, *, dataset=None, overlap_thresholds=
     labels = tuple(lab for _, _, lab in rules)
     table = xr.Dataset({"delta_z": (("rule", "pressure"), dz), "relative_change": (("rule", "pressure"), rel)},
                        coords={"rule": list(labels), "pressure": np.asarray(pressures, float)})
-    table["delta_z"].attrs = {"units": "1", "long_name": "Delta z = z - 4 under the contact rule"}
+    table["delta_z"].attrs = {"units": "1",
+                              "long_name": f"Delta z = z - {dimension(dim).z_c} under the contact rule"}
     largest = float(np.abs(rel[r_k, a_k])) if np.isfinite(rel[r_k, a_k]) else float("nan")
     return ContactThresholds(table, labels, overlaps, gaps, matched, Estimate(largest, float("nan")),
-                             (labels[r_k], float(pressures[a_k])), max(residuals))
+                             (labels[r_k], float(pressures[a_k])), max(residuals), datasets_rule(dim), dim, alpha)
 
 
 # --------------------------------------------------------------------------- the sample packings
