@@ -7,6 +7,30 @@ and the narrowing of the shear-thinning window of G' as beta falls.
 
 Input: ``gstar.nc`` and ``modes.nc`` with several betas at one pressure
 (:mod:`pipeline.datasets`); statistics conventions in :mod:`pipeline.analysis.stats`.
+
+Units of a contact law other than the harmonic one (alpha != 2,
+:mod:`pipeline.analysis.units`): the analysis is done in ``k_eff`` and
+``tau_eff = tau0 k / k_eff``, with ``kbar = <k_eff / k>`` the ensemble mean of
+the sweep pressure's packings (the same packings at every beta, so one kbar
+for the whole sweep):
+
+* ``beta = b_perp / b_par`` is a ratio of two linear dampers and ``Delta z`` a
+  count: neither depends on the contact law, so the windows
+  ``beta_min_factor Delta z^2 < beta`` and ``beta < weak_factor Delta z^2``
+  (the crossover ``beta ~ (q*)^2 ~ Delta z^2`` of the dispersion relation
+  eq. dispersion0, ``s tau_eff ~ (q^2 + c p/k_eff) / (q^2 + c' beta)``) stay as they are;
+* viscosities are unchanged, ``eta / (k_eff tau_eff) = eta / (k tau0)`` (eta0,
+  eta_inf, the no-sliding limit, their exponents in beta);
+* D(s), eq. dos: ``D / (beta tau_eff)`` against ``beta s tau_eff``, with
+  ``s tau_eff = s tau0 / kbar`` and ``D / tau_eff = (D / tau0) kbar``
+  (:func:`pipeline.analysis.spectrum.dos_natural_units`); the slow-mode cut is
+  ``s tau_eff < s_max``. At one pressure this moves every curve by the same
+  amount, so it is the cut, not the collapse, that changes;
+* the shear-thinning window of G': ``G' / k_eff`` per packing against
+  ``omega tau_eff = omega tau0 / kbar`` (its ends ``omega_lower``,
+  ``omega_upper`` in ``1 / tau_eff``; ``width_decades`` does not depend on the unit).
+
+Harmonic datasets are not rescaled (kbar = 1): the same operations as before.
 """
 
 from __future__ import annotations
@@ -20,7 +44,7 @@ import xarray as xr
 
 from pipeline.analysis.collapse import Curve, houdayer_hartmann_terms, objective_value
 from pipeline.analysis.selection import packing_delta_z, require_variables
-from pipeline.analysis.spectrum import dos_bin_range
+from pipeline.analysis.spectrum import dos_bin_range, dos_natural_units
 from pipeline.analysis.stats import (
     LN10,
     NAN_ESTIMATE,
@@ -32,6 +56,12 @@ from pipeline.analysis.stats import (
     local_log_slope,
     mean_sem,
     slope_window,
+)
+from pipeline.analysis.units import (
+    CONTACT_STIFFNESS,
+    common_contact_exponent,
+    effective_stiffness,
+    ensemble_stiffness,
 )
 from pipeline.datasets import density_of_states
 from pipeline.errors import AnalysisError, CollapseError, JamrheoWarning
@@ -61,7 +91,13 @@ class BetaCrossover:
     frequency interval where the local slope d ln G' / d ln omega of the
     ensemble-mean G' lies in ``slope_band`` (ends interpolated),
     ``omega_lower``, ``omega_upper`` and ``width_decades = log10(upper/lower)``
-    (0 when the slope never enters the band).
+    (0 when the slope never enters the band); for a contact law other than the
+    harmonic one in ``G' / k_eff`` and ``omega tau_eff`` (module docstring).
+    ``contact_stiffness`` is the ensemble-mean k_eff / k of the sweep's
+    packings (1: harmonic), so ``tau_eff = tau0 / contact_stiffness`` and
+    ``p / k_eff = pressure / contact_stiffness``; ``dos`` keeps the bins of
+    the data (``s tau0``) and then carries it as its ``contact_stiffness``
+    coordinate (:func:`pipeline.analysis.spectrum.dos_natural_units`).
     """
 
     pressure: float
@@ -82,6 +118,7 @@ class BetaCrossover:
     eta_inf_limit: Estimate = NAN_ESTIMATE
     saturation: float = float("nan")
     window_betas: tuple = ()
+    contact_stiffness: float = 1.0
 
 
 def _viscosity_means(v, idx):
@@ -115,7 +152,8 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset | None, delta_z=None, *,
         weak damping ``0 < beta < weak_factor Delta z^2``. ``strong_factor``
         is the former name of ``beta_min_factor``.
     s_max : float
-        Slow modes used in the D(s) collapse: ``s tau0 < s_max`` (paper 0.1).
+        Slow modes used in the D(s) collapse: ``s tau0 < s_max`` (paper 0.1);
+        ``s tau_eff < s_max`` for a contact law other than the harmonic one.
     n_bootstrap, seed : int
         Bootstrap over packings of the viscosity exponents.
     no_sliding : array_like, optional
@@ -137,10 +175,20 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset | None, delta_z=None, *,
       strong damping, 0 under weak damping). A window with fewer than
       ``min_points`` betas gives a NaN estimate for the weak window and raises
       :class:`AnalysisError` for the strong one.
+    * alpha != 2: D(s) and G' in the natural units k_eff, tau_eff (module
+      docstring); the viscosities and the beta windows need no rescaling.
+
+    Raises
+    ------
+    AnalysisError
+        No beta sweep, too few betas in the strong window or D(s) curves,
+        alpha != 2 without the per-packing ``contact_stiffness`` (k_eff), or
+        gstar and modes of different contact laws.
     """
     if strong_factor is not None:
         beta_min_factor = strong_factor
     require_variables(gstar, ("storage_modulus", "eta0", "eta_inf"), "beta_crossover")
+    common_contact_exponent(gstar=gstar, modes=modes)
     packing_delta_z(gstar)
     dzm = np.nanmean(gstar["delta_z"].transpose("pressure", "packing").values.astype(float), axis=1)
     # pressures carrying the sweep: the most betas with a finite eta0
@@ -155,6 +203,11 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset | None, delta_z=None, *,
     pressure = float(gstar["pressure"].values[a])
     dz = float(dzm[a])
     g = gstar.isel(pressure=a)
+    # k_eff / k of the sweep's packings (None: harmonic, nothing is rescaled)
+    k_eff = effective_stiffness(gstar.transpose("pressure", "packing", ...))
+    kbar = None if k_eff is None else float(ensemble_stiffness(gstar.transpose("pressure", "packing", ...))[a])
+    if kbar is not None and not np.isfinite(kbar):
+        raise AnalysisError(f"beta_crossover: no packing at p/k = {pressure:g} has a finite {CONTACT_STIFFNESS}")
     betas = g["beta"].values.astype(float)
     lo_strong, lo_weak = beta_min_factor * dz**2, weak_factor * dz**2
     strong = (betas > lo_strong) & (betas <= beta_max)
@@ -218,6 +271,9 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset | None, delta_z=None, *,
     # shear-thinning window
     omega = g["omega"].values.astype(float)
     gp = g["storage_modulus"].transpose("beta", "packing", "omega").values.astype(float)
+    if kbar is not None:   # G' / k_eff of each packing against omega tau_eff (module docstring)
+        gp = gp / k_eff[a][None, :, None]
+        omega = omega / kbar
     th = np.array([slope_window(omega, np.nanmean(gp[i], axis=0) if np.isfinite(gp[i]).any()
                                     else np.full(omega.size, np.nan), slope_band) for i in range(betas.size)])
     cb = {"beta": betas}
@@ -228,17 +284,36 @@ def beta_crossover(gstar: xr.Dataset, modes: xr.Dataset | None, delta_z=None, *,
         eta0_weak_exponent=exponent("eta0", weak, False), eta_inf_weak_exponent=exponent("eta_inf", weak, False),
         strong_window=(lo_strong, float(beta_max)), weak_window=(0.0, lo_weak),
         thinning=xr.Dataset({"omega_lower": ("beta", th[:, 0]), "omega_upper": ("beta", th[:, 1]),
-                             "width_decades": ("beta", th[:, 2])}, coords=cb),
+                             "width_decades": ("beta", th[:, 2])}, coords=cb,
+                            attrs={"omega_units": "1/tau0" if kbar is None else "1/tau_eff"}),
         slope_band=tuple(slope_band), local_slopes=xr.Dataset(slopes, coords=cb), eta_inf_limit=limit,
-        saturation=saturation, window_betas=tuple(float(b) for b in betas[window_idx]))
+        saturation=saturation, window_betas=tuple(float(b) for b in betas[window_idx]),
+        contact_stiffness=1.0 if kbar is None else kbar)
+
+
+def _sweep_stiffness(ds):
+    """Ensemble-mean k_eff / k of one pressure's ``modes.nc`` (per packing) or ``dos.nc`` (its mean); None: harmonic."""
+    k_eff = effective_stiffness(ds)
+    if k_eff is None:
+        return None
+    if not np.isfinite(k_eff).any():
+        raise AnalysisError(f"beta_crossover: the D(s) of the sweep pressure has no finite {CONTACT_STIFFNESS}")
+    return float(np.nanmean(k_eff))
 
 
 def _beta_dos(modes, pressure, betas, dz, s_max, n_bins, s_range, min_count, max_quality):
-    """D(s) per beta at ``pressure`` and the collapse of D/beta against beta s for beta > Delta z^2 (eq. dos)."""
+    """D(s) per beta at ``pressure`` and the collapse of D/beta against beta s for beta > Delta z^2 (eq. dos).
+
+    For a contact law other than the harmonic one, D / (beta tau_eff) against
+    beta s tau_eff for s tau_eff <= s_max (module docstring); the returned D(s)
+    keeps its bins in s tau0 and has the coordinate ``contact_stiffness(beta)``,
+    the one kbar of the sweep's packings.
+    """
     if modes is None:
         return None, float("nan"), ()
     if "eigenrate" in modes.variables:
         m = modes.sel(pressure=pressure, method="nearest")
+        kbar = _sweep_stiffness(m)
         s = m["eigenrate"].transpose("beta", "packing", "mode").values.astype(float)
         s = np.where(np.isfinite(s) & (s > 0), s, np.nan)
         s_lo, s_hi, nb = dos_bin_range(s, n_bins, s_range)
@@ -250,20 +325,27 @@ def _beta_dos(modes, pressure, betas, dz, s_max, n_bins, s_range, min_count, max
     else:
         require_variables(modes, ("dos", "mode_count"), "beta_crossover's D(s) of a dos.nc dataset")
         dos = modes.sel(pressure=pressure, method="nearest")
+        kbar = _sweep_stiffness(dos)
         dos = dos.drop_vars([c for c in ("pressure", "delta_z") if c in dos.coords])
     curves, used = [], []
     dos_betas = dos["beta"].values.astype(float)
+    if kbar is not None:   # the same packings at every beta: one k_eff / k for the sweep
+        dos = dos.assign_coords({CONTACT_STIFFNESS: ("beta", np.full(dos_betas.size, kbar))})
+        s_nat, D_nat = dos_natural_units(dos)
     for b in np.flatnonzero((dos_betas > dz**2) & np.isin(dos_betas, betas)):
         beta = float(dos_betas[b])
         D, cnt, sc = dos["dos"].values[b], dos["mode_count"].values[b], dos["s"].values
+        if kbar is not None:   # D / tau_eff against s tau_eff
+            D, sc = D_nat[b], s_nat[b]
         ok = (cnt >= min_count) & (sc <= s_max) & (D > 0)
         if ok.sum() >= 2:
             curves.append(Curve.clean(np.log10(beta * sc[ok]), np.log10(D[ok] / beta),
                                       1.0 / (np.sqrt(cnt[ok]) * LN10)))
             used.append(beta)
     if len(curves) < 2:
+        unit = "" if kbar is None else " tau_eff"
         raise AnalysisError(f"beta_crossover: the D(s) collapse needs two betas > Delta z^2 = {dz**2:.3g} with "
-                            f"slow modes (s <= {s_max:g}); got {len(curves)}")
+                            f"slow modes (s{unit} <= {s_max:g}); got {len(curves)}")
     quality = objective_value(houdayer_hartmann_terms(curves), 0.0)
     if quality > max_quality:
         raise CollapseError(f"D/beta against beta s does not collapse at Delta z = {dz:.3g}: "

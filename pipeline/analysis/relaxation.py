@@ -11,6 +11,30 @@ The modes of a packing form a series circuit of Kelvin-Voigt elements
   response's G0 and eta_inf (``modes.nc`` does not store it).
 * :func:`relaxation_analysis` fits ``G_r ~ t^(-Delta)`` (Hatano's t^(-1/2)) in
   the critical regime ``tau0 << t << tau*`` at the pressure closest to jamming.
+
+Units of a contact law other than the harmonic one (alpha != 2,
+:mod:`pipeline.analysis.units`): :func:`relaxation_analysis` works in ``k_eff``
+and ``tau_eff = tau0 k / k_eff`` (``kbar = <k_eff / k>`` of the fitted
+pressure's packings, ``tau_eff = tau0 / kbar``):
+
+* moduli ``G_r / k_eff`` and ``(G_r - G0) / k_eff``, per packing;
+* times ``t / tau_eff = (t / tau0) kbar``, and
+  ``tau* / tau_eff = <eta0 / (k tau0)> / <G0 / k_eff>`` (as
+  :func:`pipeline.analysis.critical.local_exponents` takes it);
+* the critical regime ``tau_eff << t << tau*``: the fit windows are
+  ``(tau*/tau_eff)^a <= t / tau_eff <= (tau*/tau_eff)^b`` and the check
+  ``tau* > 100 tau_eff``.
+
+The exponents are logarithmic slopes, which the units do not alter; the
+windows move (by a factor kbar^(1 - a) at the lower end, kbar^(1 - b) at the
+upper). The circuit itself needs no rescaling: ``s_n`` (1/tau0) and ``eta_n``
+(k tau0) give G* in k (eq. J), and the eq. J volume ``G0 sum 1/(eta_n s_n)``
+is a volume in every contact law. :func:`relaxation_modulus` and the fields
+of :class:`RelaxationResult` that are drawn over it (``gr``, ``tau_star``,
+``window``, ``slope_band_window``) stay in k and tau0; ``critical`` is the
+fitted ``(G_r - G0) / k_eff`` (on the grid t / tau0) and ``contact_stiffness``
+is kbar. Harmonic datasets are not rescaled (kbar = 1 exactly): the same
+numbers as before.
 """
 
 from __future__ import annotations
@@ -24,6 +48,7 @@ import xarray as xr
 
 from pipeline.analysis.selection import require_variables, select_beta
 from pipeline.analysis.stats import NAN_ESTIMATE, Estimate, combine_errors, fit_power_law, slope_window
+from pipeline.analysis.units import common_contact_exponent, effective_stiffness
 from pipeline.errors import AnalysisError
 
 logger = logging.getLogger(__name__)
@@ -277,6 +302,12 @@ class RelaxationResult:
     ``critical_windows`` (the fractions ``(a, b)`` of the window
     ``tau*^a <= t/tau0 <= tau*^b``; ``critical_slopes`` their values);
     ``critical`` is the ensemble mean of ``G_r - G0`` at that pressure.
+    For a contact law other than the harmonic one (module docstring) the fits
+    are of ``G_r / k_eff`` and ``(G_r - G0) / k_eff`` (``critical``) over
+    windows placed in ``t / tau_eff``; ``tau_star`` and the windows are given
+    in tau0 (``tau* / tau_eff = tau_star contact_stiffness``), with
+    ``contact_stiffness`` the ensemble-mean k_eff / k of the fitted pressure
+    (1: harmonic).
     """
 
     gr: xr.DataArray
@@ -291,6 +322,7 @@ class RelaxationResult:
     critical_windows: tuple = ()
     critical_slopes: tuple = ()
     critical: xr.DataArray | None = None
+    contact_stiffness: float = 1.0
 
 
 def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_bootstrap=100, seed=0,
@@ -316,6 +348,10 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
     fitted over the same window, bootstrap error likewise, and a systematic
     error from the other ``window_fractions`` (the largest deviation, in
     quadrature): ``critical_exponent`` (paper -Delta = -1/2).
+
+    For a contact law other than the harmonic one all of this is in k_eff and
+    tau_eff (module docstring): ``tau* / tau_eff``, windows
+    ``(tau*/tau_eff)^a <= t / tau_eff <= (tau*/tau_eff)^b``, moduli / k_eff.
 
     Parameters
     ----------
@@ -344,9 +380,12 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
     Raises
     ------
     AnalysisError
-        No positive eigenrates, tau* <= 100 tau0 (no critical regime), or too
-        few points in the fit window.
+        No positive eigenrates, tau* <= 100 tau0 (tau_eff; no critical regime),
+        too few points in the fit window, alpha != 2 without the per-packing
+        ``contact_stiffness`` (k_eff) of ``gstar.nc``, or modes and gstar of
+        different contact laws.
     """
+    common_contact_exponent(modes=modes, gstar=gstar)
     vol = cell_volume_from_gstar(modes, gstar, beta=beta)
     s = select_beta(modes, beta)["eigenrate"].values
     s = s[np.isfinite(s) & (s > 0)]
@@ -359,17 +398,27 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
     dz = g1["delta_z"].mean("packing", skipna=True)
     a = int(np.nanargmin(dz.values))
     pressure = float(g1["pressure"].values[a])
-    tau_star = float(np.nanmean(g1["eta0"].values[a]) / np.nanmean(g1["G0"].values[a]))
+    k_eff = effective_stiffness(g1.transpose("pressure", "packing", ...))
+    if k_eff is None:
+        tau_star = float(np.nanmean(g1["eta0"].values[a]) / np.nanmean(g1["G0"].values[a]))
+        kbar, unit = 1.0, "tau0"
+    else:   # tau* / tau_eff = <eta0> / <G0 / k_eff>; tau_eff = tau0 / kbar
+        k_eff = k_eff[a]
+        tau_star = float(np.nanmean(g1["eta0"].values[a]) / np.nanmean(g1["G0"].values[a] / k_eff))
+        kbar, unit = float(np.nanmean(k_eff)), "tau_eff"
     if not (np.isfinite(tau_star) and tau_star > 100.0):
-        raise AnalysisError(f"relaxation: tau* = eta0/G0 = {tau_star:.3g} tau0 at p/k = {pressure:g} leaves no "
-                            "critical regime tau0 << t << tau* to fit")
+        raise AnalysisError(f"relaxation: tau* = eta0/G0 = {tau_star:.3g} {unit} at p/k = {pressure:g} leaves no "
+                            f"critical regime {unit} << t << tau* to fit")
+    tau_eff = 1.0 / kbar   # in tau0; exactly 1 for harmonic contacts, whose windows are then unchanged
     where = np.ones((modes.sizes["pressure"], modes.sizes["packing"]), bool)
     if figure_packings is not None:
         where[:, figure_packings:] = False
     where[int(np.argmin(np.abs(modes["pressure"].values.astype(float) - pressure)))] = True
     gr = relaxation_modulus(modes, t, volume=vol["volume"], beta=beta, where=where)
-    window = (tau_star**0.25, tau_star**0.75)  # the central half, in log t, of tau0 < t < tau*
+    window = (tau_eff * tau_star**0.25, tau_eff * tau_star**0.75)  # the central half, in log t, of tau0 < t < tau*
     one = gr.isel(pressure=a, beta=0).transpose("packing", "t").values
+    if k_eff is not None:   # G_r / k_eff of each packing
+        one = one / k_eff[:, None]
     have = np.isfinite(one).any(axis=1)
     mean = np.nanmean(one[have], axis=0)
     sem = np.nanstd(one[have], axis=0, ddof=1) / math.sqrt(have.sum()) if have.sum() > 1 else None
@@ -384,12 +433,14 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
     mism = float(np.nanmax(vol["mismatch"].values)) if np.isfinite(vol["mismatch"].values).any() else float("nan")
     # the critical part G_r - G0
     g0 = g1["G0"].transpose("pressure", "packing").values[a]
+    if k_eff is not None:
+        g0 = g0 / k_eff
     crit = one - g0[:, None]
     crit_mean = np.nanmean(crit[have], axis=0)
     crit_sem = np.nanstd(crit[have], axis=0, ddof=1) / math.sqrt(have.sum()) if have.sum() > 1 else None
     slopes = []
     for lo, hi in window_fractions:
-        w = (tau_star**lo, tau_star**hi)
+        w = (tau_eff * tau_star**lo, tau_eff * tau_star**hi)
         try:
             slopes.append(fit_power_law(t, crit_mean, crit_sem, window=w, min_points=4).exponent)
         except AnalysisError:
@@ -398,7 +449,7 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
             slopes.append(NAN_ESTIMATE)
     reps = []
     rng = np.random.default_rng(seed)
-    w0 = (tau_star ** window_fractions[0][0], tau_star ** window_fractions[0][1])
+    w0 = (tau_eff * tau_star ** window_fractions[0][0], tau_eff * tau_star ** window_fractions[0][1])
     for _ in range(n_bootstrap if packs.size > 1 else 0):
         pick = rng.choice(packs, size=packs.size, replace=True)
         try:
@@ -408,8 +459,9 @@ def relaxation_analysis(modes, gstar, *, beta=1.0, points_per_decade=10, n_boots
     main = slopes[0]
     stat = Estimate(main.value, float(np.std(reps, ddof=1)) if len(reps) > 1 else main.error)
     critical = combine_errors(stat, [e.value for e in slopes[1:]])
-    return RelaxationResult(gr, dz, mism, pressure, tau_star, exponent, window, tuple(band), critical,
+    units = {"units": "k", "long_name": "ensemble mean G_r(t) - G0"} if k_eff is None else \
+        {"units": "k_eff", "long_name": "ensemble mean (G_r(t) - G0) / k_eff"}
+    return RelaxationResult(gr, dz, mism, pressure, tau_eff * tau_star, exponent, window, tuple(band), critical,
                             tuple(tuple(float(x) for x in f) for f in window_fractions),
                             tuple(float(e.value) for e in slopes),
-                            xr.DataArray(crit_mean, dims="t", coords={"t": t},
-                                         attrs={"units": "k", "long_name": "ensemble mean G_r(t) - G0"}))
+                            xr.DataArray(crit_mean, dims="t", coords={"t": t}, attrs=units), kbar)

@@ -59,7 +59,8 @@ from pipeline.datasets import CONTACT_STIFFNESS
 from pipeline.errors import AnalysisError
 from pipeline.packing import CONTACT_EXPONENT
 
-__all__ = ["CONTACT_STIFFNESS", "contact_exponent_of_dataset", "effective_stiffness", "ensemble_stiffness"]
+__all__ = ["CONTACT_STIFFNESS", "contact_exponent_of_dataset", "common_contact_exponent", "effective_stiffness",
+           "ensemble_stiffness"]
 #: The harmonic contact exponent (:data:`pipeline.packing.CONTACT_EXPONENT`), whose datasets are not rescaled.
 
 
@@ -79,6 +80,34 @@ def contact_exponent_of_dataset(ds) -> float:
     except (TypeError, ValueError):
         raise AnalysisError(f"the dataset mixes contact laws (contact_exponent = {value!r}): "
                             "analyse each law on its own") from None
+
+
+def common_contact_exponent(**datasets) -> float:
+    """The contact exponent alpha that the named datasets share (None entries skipped).
+
+    An analysis that combines two datasets (``modes.nc`` with ``gstar.nc``)
+    puts both in the units of one contact law.
+
+    Raises
+    ------
+    AnalysisError
+        Two of them are of different contact laws (or one mixes laws).
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> common_contact_exponent(modes=xr.Dataset(attrs={"contact_exponent": 2.5}),
+    ...                         gstar=xr.Dataset(attrs={"contact_exponent": 2.5}))
+    2.5
+    >>> common_contact_exponent(modes=xr.Dataset(), gstar=None)   # harmonic
+    2.0
+    """
+    alphas = {name: contact_exponent_of_dataset(ds) for name, ds in datasets.items() if ds is not None}
+    if len(set(alphas.values())) > 1:
+        listed = ", ".join(f"{name} alpha = {alpha:g}" for name, alpha in alphas.items())
+        raise AnalysisError(f"the datasets are of different contact laws ({listed}): analyse the datasets of one "
+                            "study together")
+    return next(iter(alphas.values()), float(CONTACT_EXPONENT))
 
 
 def effective_stiffness(ds):
