@@ -45,7 +45,7 @@ QUANTITIES = ("delta_z", "phi", "g0")
 PACKINGS = Path(os.environ.get("JAMRHEO_ENSEMBLE_PACKINGS", "/tmp/jamrheo_protocol_ensemble"))
 
 
-def one(n, p, seed, protocol):
+def one(n, p, seed, protocol, dim=2):
     from pipeline.errors import ConvergenceError, JamrheoWarning
     from pipeline.jamming import make_packing
     from pipeline.matrices import linear_system
@@ -53,15 +53,18 @@ def one(n, p, seed, protocol):
     from pipeline.response import quasistatic_limits
 
     row = {"n": n, "pressure": p, "seed": seed, "protocol": protocol, "load": os.getloadavg()[0]}
+    if dim != 2:
+        row["dim"] = dim
     c0 = time.process_time()
     try:
-        pk = make_packing(n, p, seed=seed, protocol=protocol)
+        pk = make_packing(n, p, seed=seed, protocol=protocol, **({"dim": dim} if dim != 2 else {}))
     except ConvergenceError as exc:
         row.update(failed=str(exc), cpu_s=time.process_time() - c0)
         return row
     row["cpu_s"] = time.process_time() - c0
     PACKINGS.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(PACKINGS / f"{protocol}_N{n}_p{p:g}_s{seed}.npz", position=pk.position,
+    np.savez_compressed(PACKINGS / (f"{protocol}_N{n}_p{p:g}_s{seed}" + ("_d3" if dim == 3 else "") + ".npz"),
+                        position=pk.position,
                         box=pk.box_length, contacts=pk.contacts, radius=pk.radius)
     info = describe_packing(pk)
     with warnings.catch_warnings():
@@ -187,9 +190,14 @@ def main(argv=None):
     ap.add_argument("--thread-check", nargs=3, metavar=("N", "P", "SEED"),
                     help="make one packing on 1 and 2 threads, compare, store in the JSON "
                          "(run with NUMBA_NUM_THREADS=2)")
+    ap.add_argument("--dim", type=int, choices=(2, 3), default=2,
+                    help="3: spheres, written to protocol_ensemble_spheres.json and its own caches")
     ap.add_argument("--shard", default="0/1", help="K/M: this process makes the seeds s with s %% M == K "
                     "(its own cache file; the report reads them all)")
     args = ap.parse_args(argv)
+    global OUT
+    if args.dim == 3:  # spheres: their own record and caches (Delta z = z - 6 there: the packings' own meta)
+        OUT = OUT.with_name("protocol_ensemble_spheres.json")
     _harness.pin_threads(1)
     k, m = (int(v) for v in args.shard.split("/"))
     cache = OUT.parent / f"{OUT.stem}.{k}of{m}.jsonl"
@@ -197,7 +205,7 @@ def main(argv=None):
             for line in f.read_text().splitlines()]
     done = {(r["n"], r["pressure"], r["seed"], r["protocol"]) for r in rows}
     record = {**_harness.run_info(), "loadavg_start": _harness.load_average(),
-              "baseline": args.baseline, "candidate": args.candidate}
+              "baseline": args.baseline, "candidate": args.candidate, "dim": args.dim}
     checks_file = OUT.parent / f"{OUT.stem}.threads.jsonl"
     if args.thread_check:
         n, p, seed = args.thread_check
@@ -213,7 +221,7 @@ def main(argv=None):
                     for prot in args.protocols:
                         if (n, p, seed, prot) in done:
                             continue
-                        row = one(n, p, seed, prot)
+                        row = one(n, p, seed, prot, args.dim)
                         print(json.dumps(row), flush=True)
                         rows.append(row)
                         with cache.open("a") as f:

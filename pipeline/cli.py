@@ -635,7 +635,9 @@ def _add_packing_commands(sub) -> None:
                    help="relative width of the flat polydisperse distribution (default 0.2)")
     p.add_argument("--protocol", default=None,
                    help="jamming protocol, a name in pipeline.jamming.PROTOCOLS: 'ladder' (the default: "
-                        "the same parameters at every N) or 'fire' (the N-dependent protocol before issue 22)")
+                        "the same parameters at every N), 'ladder-stable' (the same with a FIRE time step "
+                        "inside the stability limit of spheres: 3-4x faster for --dim 3; disks as 'ladder') or "
+                        "'fire' (the N-dependent protocol before issue 22)")
     p.add_argument("--contact-exponent", type=_finite_float, default=None,
                    help="alpha of the contact law V = (k / alpha) delta^alpha, in (1, 4]: 2 harmonic (the "
                         "default), 2.5 Hertzian disks or spheres")

@@ -76,10 +76,15 @@ steps 2 and 5 form a named :class:`Protocol` (``PROTOCOLS``), recorded in
   rungs are relaxed to 1e-2 only from N = ``LOOSE_RUNG_MIN_N`` = 16384 on
   and whose first hand-over is multiplied by min(1, 1024 / N). Up to
   N = 1024 it is ``"ladder"``; below N = 8192 its packings are bit for bit
-  those of the code before issue 22.
+  those of the code before issue 22;
+* ``"ladder-stable"`` (issue 26): ``"ladder"`` with FIRE's time step for
+  spheres inside the stability limit of their stiffest contacts
+  (``Protocol.sphere_fire_dt`` = 0.035 instead of 0.05: 3-4x fewer FIRE
+  steps); disks get ``"ladder"``'s packings bit for bit.
 
-The two are compared as ensembles (Delta z, phi, G0) in
-``results/benchmarks/protocol_ensemble.json``. A protocol whose parameters
+``"fire"`` and ``"ladder"`` are compared as ensembles (Delta z, phi, G0) in
+``results/benchmarks/protocol_ensemble.json``, ``"ladder"`` and
+``"ladder-stable"`` for spheres in ``protocol_ensemble_spheres.json``. A protocol whose parameters
 change must get a new name: a study's task keys hash the name, not the
 parameters. The choice of FIRE kernel (serial below ``PARALLEL_MIN_N``) and
 of Newton's factorisation (``LINALG_NEWTON_MIN_N``) change the round-off of
@@ -257,6 +262,15 @@ class Protocol:
     handover_reference_n : int or None
         ``"fire"`` only: the first hand-over residual is multiplied by
         ``min(1, handover_reference_n / N)``.
+    sphere_fire_dt : float or None
+        ``"ladder-stable"`` only: FIRE's time step for spheres (d = 3) instead of ``FIRE_DT``
+        (disks keep ``FIRE_DT``). FIRE's largest step is 10 dt; with ``FIRE_DT`` = 0.05 that is
+        0.5, and a sphere's stiffest mode (unit mass, up to ~12 close neighbours, omega_max ~
+        sqrt(2 z_max k / m) ~ 5) then has omega_max dt_max ~ 2.4, beyond the stability limit 2 of
+        the semi-implicit Euler step (disks: ~1.7, inside it), so FIRE keeps restarting. 0.035
+        puts spheres at the disks' margin (results/benchmarks/packing_notes.md: N = 1000, p = 1e-4,
+        seeds 1-2, FIRE steps 235k at 0.05, 65k at 0.025, 61k at 0.035, 1.2M at 0.1; disks at 0.025
+        as at 0.05).
     """
 
     name: str
@@ -266,6 +280,11 @@ class Protocol:
     loose_rung_min_n: int | None = None
     loose_rung_residual: float | None = None
     handover_reference_n: int | None = None
+    sphere_fire_dt: float | None = None
+
+    def fire_dt_at(self, dim: int) -> float:
+        """FIRE's time step in d dimensions (``FIRE_DT`` unless ``sphere_fire_dt`` for spheres)."""
+        return self.sphere_fire_dt if dim == 3 and self.sphere_fire_dt is not None else FIRE_DT
 
     def rung_residual_at(self, n: int) -> float:
         """FIRE residual of the rungs above the target for N disks."""
@@ -303,6 +322,9 @@ PROTOCOLS = {
     # one protocol for every N (issue 22): the rungs of "fire" below 16384 disks, its
     # hand-over at N <= 1024; a larger N's smaller Newton basin is met by the retries of step 5
     "ladder": Protocol("ladder", rung_residual=FIRE_HANDOVER, handover=FIRE_HANDOVER, handover_sqrt_p=1e-2),
+    # "ladder" with FIRE inside its stability limit for spheres (sphere_fire_dt); disks: "ladder" bit for bit
+    "ladder-stable": Protocol("ladder-stable", rung_residual=FIRE_HANDOVER, handover=FIRE_HANDOVER,
+                              handover_sqrt_p=1e-2, sphere_fire_dt=0.035),
 }
 #: the protocol of :func:`make_packing` unless one is asked for
 DEFAULT_PROTOCOL = "ladder"
@@ -449,6 +471,8 @@ class JammingState:
         alpha of the contact law V = (k / alpha) delta^alpha (2: harmonic).
     saddle_escapes : int
         Spheres: the Newton results that were saddles of the enthalpy and were left (step 6).
+    fire_dt : float
+        FIRE's initial time step (the protocol's :meth:`Protocol.fire_dt_at`).
     checkpoint : PackingCheckpoint, optional
         Where the FIRE stages save the state every so often (:mod:`pipeline.jamming_checkpoint`).
     where : dict
@@ -474,6 +498,7 @@ class JammingState:
     threads: ThreadChoice | None = None
     contact_exponent: float = CONTACT_EXPONENT
     saddle_escapes: int = 0
+    fire_dt: float = FIRE_DT
     checkpoint: object = None
     where: dict = dataclasses.field(default_factory=dict)
     resume: dict | None = None
@@ -736,7 +761,7 @@ def _fire_stage(state: JammingState, p_goal: float, ftol: float, ptol: float, bu
             # the thread count and the chunk size change the time, not the trajectory (ThreadChoice)
             threads, size = state.threads.plan(chunk)
         args = (state.reference, state.radius, state.box_reference, state.log_strain, p_goal, True,
-                state.box_mass, ftol, ptol, FIRE_DT, min(size, budget - done), state.skin, state.velocity,
+                state.box_mass, ftol, ptol, state.fire_dt, min(size, budget - done), state.skin, state.velocity,
                 state.fire_control)
         exponent = float(state.contact_exponent)  # the kernels' last argument (harmonic arithmetic at 2.0)
         if carry:
@@ -1353,7 +1378,8 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         it.
     protocol : str or Protocol
         The jamming protocol, a key of ``PROTOCOLS``: ``"ladder"`` (the default,
-        the same parameters at every N) or ``"fire"`` (the protocol before issue 22,
+        the same parameters at every N), ``"ladder-stable"`` (the same with a stable
+        FIRE time step for spheres; disks as ``"ladder"``) or ``"fire"`` (the protocol before issue 22,
         whose rungs and first hand-over depend on N; its packings below N = 8192 are
         those of that code bit for bit).
     contact_exponent : float
@@ -1421,6 +1447,7 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
                                      polydispersity=polydispersity, dim=d)
     state.progress = progress
     state.contact_exponent = alpha
+    state.fire_dt = protocol.fire_dt_at(d)
     state.threads = ThreadChoice.for_this_process() if fire_kernel(n, d) is _jm.fire_minimize_parallel else None
     if checkpoint is not None:
         _attach_checkpoint(state, checkpoint, checkpoint_every, dict(

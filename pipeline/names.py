@@ -21,7 +21,7 @@ __all__ = [
 ]
 
 #: Jamming protocols of :func:`pipeline.jamming.make_packing` (the keys of ``pipeline.jamming.PROTOCOLS``).
-PROTOCOLS = ("fire", "ladder")
+PROTOCOLS = ("fire", "ladder", "ladder-stable")
 #: The protocol of ``make_packing`` unless one is asked for.
 DEFAULT_PROTOCOL = "ladder"
 #: G*(omega) methods of :mod:`pipeline.response_methods` (eq. osc_eom), in the order of its error messages.

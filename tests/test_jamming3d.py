@@ -357,3 +357,22 @@ def test_disk_packings_are_bit_for_bit_those_before_spheres():
         assert np.array_equal(pk.position, ref[key + "_position"])
         assert pk.box_length == float(ref[key + "_box"]) and pk.n_iterations == int(ref[key + "_steps"])
         assert pk.meta["newton_iterations"] == int(ref[key + "_newton"])
+
+
+def test_ladder_stable_is_ladder_for_disks_and_a_stable_fire_step_for_spheres():
+    """"ladder-stable" changes only the spheres' FIRE time step: disks bit for bit "ladder", spheres balanced."""
+    import json
+
+    from pipeline.jamming import FIRE_DT, PROTOCOLS, make_packing
+
+    assert PROTOCOLS["ladder-stable"].fire_dt_at(2) == FIRE_DT == PROTOCOLS["ladder"].fire_dt_at(3)
+    assert PROTOCOLS["ladder-stable"].fire_dt_at(3) < FIRE_DT
+    a = make_packing(64, 1e-3, seed=2, protocol="ladder")
+    b = make_packing(64, 1e-3, seed=2, protocol="ladder-stable")
+    assert np.array_equal(a.position, b.position) and a.n_iterations == b.n_iterations
+    assert b.meta["protocol"] == "ladder-stable"
+    s = make_packing(64, 1e-3, seed=2, dim=3, protocol="ladder-stable")
+    params = json.loads(s.meta["protocol_parameters"])
+    assert params["sphere_fire_dt"] == PROTOCOLS["ladder-stable"].sphere_fire_dt
+    assert check_force_balance(s) < 1e-8 and abs(s.pressure / 1e-3 - 1) < 0.01
+    assert s.meta["stability_check"].startswith("enthalpy Hessian: 0 negative")
