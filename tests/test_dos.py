@@ -69,13 +69,15 @@ def _assert_same_counts(result, rates, edges):
 def test_slicing_counts_equal_the_dense_spectrum_in_every_bin(packing_factory, n, pressure, beta, prestress):
     system = linear_system(packing_factory(n, pressure, seed=2), beta=beta, prestress=prestress)
     rates = _spectrum(system)
+    results = {}
     for method in ("slicing", "dense"):
         result, warned = _counted(system, EDGES, method)
         assert result.method == method
         _assert_same_counts(result, rates, EDGES)
         outside = result.info["n_below"] + result.info["n_above"]
         assert bool(warned) == bool(outside), warned  # warned exactly when modes fall outside
-    sliced = _counted(system, EDGES, "slicing")[0]
+        results[method] = result
+    sliced = results["slicing"]  # the counts checked above (a second slicing run is the same deterministic run)
     assert sliced.info["backend"] == "superlu"
     assert sliced.info["n_factorizations"] >= EDGES.size + 1  # every edge and the damping check
 
