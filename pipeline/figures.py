@@ -39,6 +39,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from pipeline.analysis import rescale_gstar, select_beta
+from pipeline.analysis.units import effective_stiffness
 from pipeline.errors import AnalysisError
 from pipeline.storage import atomic_path
 
@@ -306,10 +307,15 @@ def plot_nonaffinity(modes: xr.Dataset, *, beta=1.0, packing=0, s_max=None, resc
     ``s tau0/(p/k)`` with a slope-one guide, and the fitted
     ``c + A x^slope`` of a :class:`~pipeline.analysis.spectrum.NonaffinityCollapse`
     passed as ``fit``; ``rescaled=False``: Gamma_n against s_n. One line
-    (markers) per pressure, plus the guide and the fit.
+    (markers) per pressure, plus the guide and the fit. For a contact law
+    other than the harmonic one the rescaled panel is drawn in the units the
+    fit was made in (:mod:`pipeline.analysis.spectrum`): ``1/(Gamma^2 p/k_eff)``
+    with the packing's k_eff against ``s tau_eff/(p/k_eff)`` (= ``s tau0/(p/k)``),
+    and ``s_max`` cuts ``s tau_eff``; the raw panel stays in ``s tau0``.
     """
     ax = _axes(ax)
     m = select_beta(modes, beta)
+    k_eff = effective_stiffness(m.transpose("pressure", "packing", ...)) if rescaled else None
     pressures = m["pressure"].values.astype(float)
     dz = _mean_dz(m).values if "delta_z" in m.coords else np.full(pressures.size, np.nan)
     order = list(np.argsort(-pressures))
@@ -318,13 +324,16 @@ def plot_nonaffinity(modes: xr.Dataset, *, beta=1.0, packing=0, s_max=None, resc
     for c, a in zip(cols, order):
         one = m.isel(pressure=a, packing=packing)
         s, gam = one["eigenrate"].values, one["nonaffinity"].values
-        ok = _finite_positive(s, gam)
+        ke = 1.0 if k_eff is None else float(k_eff[a, packing])   # k_eff / k of this packing
+        ok = _finite_positive(s, gam) & bool(np.isfinite(ke))
         if s_max is not None:
-            ok &= s <= s_max
+            ok &= (s <= s_max) if k_eff is None else (s / ke <= s_max)
         if not ok.any():
             continue
         p = pressures[a]
-        if rescaled:
+        if rescaled and k_eff is not None:
+            x, y = s[ok] / p, ke / (gam[ok] ** 2 * p)
+        elif rescaled:
             x, y = s[ok] / p, 1.0 / (gam[ok] ** 2 * p)
         else:
             x, y = s[ok], gam[ok]
@@ -342,6 +351,9 @@ def plot_nonaffinity(modes: xr.Dataset, *, beta=1.0, packing=0, s_max=None, resc
             c_, A_, b_ = float(fit.constant.value), float(fit.amplitude.value), float(fit.slope.value)
             ax.plot(xf, c_ + A_ * xf**b_, "-", color="k", lw=1.0,
                     label=f"fit {c_:.2g} + {A_:.2g} x^{b_:.2f}")
+        if k_eff is not None:
+            return _log_axes(ax, r"$s\tau_{\rm eff}/(p/k_{\rm eff})$", r"$1/(\Gamma^2 p/k_{\rm eff})$",
+                             title=f"$\\beta$ = {beta:g}, packing {packing}")
         return _log_axes(ax, r"$s\tau_0/(p/k)$", r"$1/(\Gamma^2 p/k)$", title=f"$\\beta$ = {beta:g}, packing {packing}")
     return _log_axes(ax, r"$s\tau_0$", r"$\Gamma = \Delta u^\perp/\Delta u^\parallel$",
                      title=f"$\\beta$ = {beta:g}, packing {packing}")
@@ -599,12 +611,21 @@ def plot_critical_relaxation(result, *, ax=None):
 
     ``result`` is a :class:`~pipeline.analysis.relaxation.RelaxationResult`. Two data lines,
     the two fitted power laws over the fit window (shaded) and tau* (dotted).
+    The moduli are drawn in the unit of ``result.critical`` (its ``units``
+    attribute): k, or k_eff for a contact law other than the harmonic one,
+    where the fit was of ``(G_r - G0) / k_eff`` and ``G_r`` is drawn as
+    ``<G_r> / <k_eff>`` (``result.contact_stiffness``; the fit's
+    ``<G_r / k_eff>`` up to the spread of k_eff between packings). Times stay
+    in tau0 (the fit window and tau* are given in tau0).
     """
     ax = _axes(ax)
     crit = result.critical
     t = crit["t"].values
     one = result.gr.sel(pressure=result.pressure).mean("packing", skipna=True)
     one = one.isel(beta=0) if "beta" in one.dims else one
+    natural = crit.attrs.get("units", "k") == "k_eff"
+    if natural:   # G_r in the unit of the critical part
+        one = one / result.contact_stiffness
     ax.plot(t, one.values, "-", color="C0", lw=1.2, label=r"$G_r$")
     ax.plot(t, crit.values, "-", color="C3", lw=1.2, label=r"$G_r - G_0$")
     lo, hi = result.window
@@ -617,7 +638,8 @@ def plot_critical_relaxation(result, *, ax=None):
                     label=f"slope {est.value:.3f}")
     ax.axvspan(lo, hi, color="0.93", zorder=0)
     ax.axvline(result.tau_star, color="0.5", ls=":", lw=0.8, label=r"$\tau^*$")
-    return _log_axes(ax, r"$t/\tau_0$", r"$G/k$", title=f"critical relaxation at p/k = {result.pressure:g}")
+    return _log_axes(ax, r"$t/\tau_0$", r"$G/k_{\rm eff}$" if natural else r"$G/k$",
+                     title=f"critical relaxation at p/k = {result.pressure:g}")
 
 
 # --------------------------------------------------------------------------- G_r(t)

@@ -19,6 +19,7 @@ import numpy as np
 import xarray as xr
 
 from pipeline.analyses import PAPER, RATE_VARIANTS, components_differ
+from pipeline.analysis.units import CONTACT_STIFFNESS
 from pipeline.dimension import dimension
 from pipeline.packing import CONTACT_EXPONENT
 from pipeline.reporting import md_table
@@ -125,7 +126,8 @@ def table_rows(outcomes, summ, alpha=CONTACT_EXPONENT):
     row("Delta' (D(s) collapse, sec. IV B)", "Delta_prime", "dos")
     row("lambda' (D(s) collapse in Delta z)", "lambda_prime", "dos")
     row(f"lambda' of the D(s) collapse in (p/{k})^(1/2)", "lambda_prime_sqrtp", "dos_sqrtp")
-    row("slope of 1/(Gamma^2 p) against s/p (eq. nonaff, Fig. 6)", "nonaffinity_slope", "nonaffinity")
+    gp = "p" if k == "k" else f"p/{k}"   # y of eq. nonaff: 1/(Gamma^2 p/k_eff) for another contact law
+    row(f"slope of 1/(Gamma^2 {gp}) against s/p (eq. nonaff, Fig. 6)", "nonaffinity_slope", "nonaffinity")
     row("eta0 ~ beta^x, Delta z^2 << beta <= beta_max (sec. V)", "eta0_beta_exponent", "beta_crossover")
     row("eta_inf ~ beta^x, Delta z^2 << beta <= beta_max (sec. V)", "eta_inf_beta_exponent", "beta_crossover")
     row("G_r - G0 ~ t^x in the critical regime (sec. IV D)", "relaxation_exponent", "relaxation")
@@ -157,7 +159,7 @@ def table_rows(outcomes, summ, alpha=CONTACT_EXPONENT):
     if o.status == "ok":
         c = o.result.constant
         resolved = getattr(o.result, "constant_resolved", True)
-        rows.append(("constant c of eq. nonaff (the plateau of 1/(Gamma^2 p))", "order one (no number)",
+        rows.append((f"constant c of eq. nonaff (the plateau of 1/(Gamma^2 {gp}))", "order one (no number)",
                      _fmt(c.value, c.error) + ("" if resolved else " (not resolved: an upper bound)"),
                      "n/a (no paper number)"))
     o = outcomes["beta_crossover"]
@@ -207,7 +209,8 @@ def details(o, alpha=CONTACT_EXPONENT):
     if o.name == "mode_viscosity":
         med = ", ".join(f"{v:.3g}" for v in r.median.values)
         rho = ", ".join(f"{v:.3f}" for v in r.spearman.values)
-        return (f"median eta_n per pressure (k tau0): {med}; Spearman(eta_n, s_n) per pressure: {rho}; pooled "
+        sn = "s_n" if k == "k" else "s_n tau_eff"   # the rates the correlation was taken with
+        return (f"median eta_n per pressure (k tau0): {med}; Spearman(eta_n, {sn}) per pressure: {rho}; pooled "
                 f"{r.spearman_pooled.value:.3f} ± {r.spearman_pooled.error:.2g} (threshold {r.threshold:g})")
     if o.name == "nonaffinity":
         pm = r.plateau_modes.values if r.plateau_modes is not None else np.array([np.nan])
@@ -220,7 +223,7 @@ def details(o, alpha=CONTACT_EXPONENT):
                 f"between pressures {r.dex_spread:.2g} decades; S of the ensemble means {r.pooled_quality:.3g} "
                 f"(grows with the sample size, not used); fit c = {r.constant.value:.3g}, A = "
                 f"{r.amplitude.value:.3g}, slope = {r.slope.value:.3f} ± {r.slope.error:.2g}; modes with "
-                f"s tau0 < p/k per packing: median {np.nanmedian(pm):.3g}, max {np.nanmax(pm):.3g}"
+                f"s {tau} < p/{k} per packing: median {np.nanmedian(pm):.3g}, max {np.nanmax(pm):.3g}"
                 + _variant_note(r))
     if o.name == "beta_crossover":
         return (f"p/k = {r.pressure:g}, Delta z = {r.delta_z:.3g}; D/beta against beta s collapse S = "
@@ -233,13 +236,19 @@ def details(o, alpha=CONTACT_EXPONENT):
     if o.name == "relaxation":
         lo, hi, dec = r.slope_band_window
         sl = ", ".join(f"[{w[0]:.2g}, {w[1]:.2g}]: {v:.3f}" for w, v in zip(r.critical_windows, r.critical_slopes))
-        return (f"p/k = {r.pressure:g}, tau* = eta0/G0 = {r.tau_star:.3g} tau0, fit window t in "
-                f"[{r.window[0]:.3g}, {r.window[1]:.3g}]; G_r - G0 slopes over windows tau*^[a, b]: {sl}; local "
+        # another contact law: tau* / tau_eff = tau_star kbar, the windows (tau*/tau_eff)^[a, b] in t / tau_eff
+        star = "" if k == "k" else f" ({r.tau_star * r.contact_stiffness:.3g} tau_eff)"
+        wins = "tau*^[a, b]" if k == "k" else "t/tau_eff in (tau*/tau_eff)^[a, b], of (G_r - G0)/k_eff"
+        return (f"p/k = {r.pressure:g}, tau* = eta0/G0 = {r.tau_star:.3g} tau0{star}, fit window t in "
+                f"[{r.window[0]:.3g}, {r.window[1]:.3g}]; G_r - G0 slopes over windows {wins}: {sl}; local "
                 f"slope of G_r within [-0.6, -0.4] over {dec:.2g} decades; eq. J volume consistency (G0 vs "
                 f"eta_inf) {r.volume_mismatch:.2g}")
     if o.name == "loss_slope":
         sl = ", ".join(f"[{w[0]:.2g}, {w[1]:.2g}]: {v:.3f}" for w, v in zip(r.windows, r.slopes))
-        return f"p/k = {r.pressure:g}, tau* = {r.tau_star:.3g} tau0; slopes over omega tau0 in tau*^-[b, a]: {sl}"
+        if k == "k":
+            return f"p/k = {r.pressure:g}, tau* = {r.tau_star:.3g} tau0; slopes over omega tau0 in tau*^-[b, a]: {sl}"
+        return (f"p/k = {r.pressure:g}, tau* = {r.tau_star:.3g} tau0 ({r.tau_star * r.contact_stiffness:.3g} "
+                f"tau_eff); slopes of G''/k_eff over omega tau_eff in (tau*/tau_eff)^-[b, a]: {sl}")
     return ""
 
 
@@ -372,7 +381,14 @@ def components_section(outcomes, summ):
 
 
 def mode_rate_section(outcomes, summ):
-    """Markdown: eta_n ~ s_n^kappa and Delta = Delta' (issue 23 item 2)."""
+    """Markdown: eta_n ~ s_n^kappa and Delta = Delta' (issue 23 item 2).
+
+    The window of kappa is named in the rates it was taken in: ``s tau0``, or
+    ``s tau_eff`` for a contact law other than the harmonic one, which the
+    result says by its ``contact_stiffness`` per pressure
+    (:class:`pipeline.analysis.mode_viscosity.ViscosityRateExponent`; its
+    ``s_star`` stays in ``s tau0``).
+    """
     o = outcomes.get("mode_rate")
     if o is None or o.status == "not run":
         return []
@@ -381,13 +397,17 @@ def mode_rate_section(outcomes, summ):
         return md + [f"The fit of eta_n ~ s_n^kappa {o.status}: {o.reason}.", ""]
     r = o.result
     per = r.per_pressure
+    harmonic = CONTACT_STIFFNESS not in per.variables
     rows = [(f"{p:g}", f"{per['s_star'].values[a]:.3g}", int(per["n_modes"].values[a]),
              _fmt(per["kappa"].values[a], per["kappa_error"].values[a]))
             for a, p in enumerate(per["pressure"].values)]
-    md += [md_table(("p/k", "s* = <G0>/<eta0>", "modes in s* < s < 0.1", "kappa (binned medians)"), rows), ""]
+    head = (("s* = <G0>/<eta0>", "modes in s* < s < 0.1") if harmonic else
+            ("s* tau0 = <k_eff/k> <G0/k_eff>/<eta0>", "modes in s* < s tau_eff < 0.1"))
+    md += [md_table(("p/k", *head, "kappa (binned medians)"), rows), ""]
     k = summ["eta_n_s_exponent"]
+    rate = "s tau0" if harmonic else "s tau_eff"
     text = (f"Pooled over the pressures (one slope, one intercept per pressure), median eta_n ~ s_n^kappa with "
-            f"kappa = {_fmt_entry(k)} over s* < s tau0 < 0.1 (bootstrap over packings; systematic: window ends "
+            f"kappa = {_fmt_entry(k)} over s* < {rate} < 0.1 (bootstrap over packings; systematic: window ends "
             f"{RATE_VARIANTS['s_max']} and {RATE_VARIANTS['s_min_factor']} s*, {RATE_VARIANTS['bins_per_decade']} "
             "bins per decade). ")
     zero = abs(k["value"]) <= 2 * k["error"] if finite(k.get("error")) else False

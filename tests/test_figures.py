@@ -232,3 +232,54 @@ def test_dos_plots_of_a_dos_nc_with_per_packing_counts(data):
     assert _n_lines(ax) == PRESSURES.size + 1
     np.testing.assert_array_equal(ax.lines[0].get_ydata(), fg.plot_dos(dos).lines[0].get_ydata())
     assert _n_lines(fg.plot_dos_collapse(with_packings, 0.5, 2.0, s_max=0.1)) == PRESSURES.size
+
+
+def _hertzian(ds, stiffness):
+    """``ds`` labelled as a dataset of alpha = 2.5 with k_eff / k = ``stiffness[a]`` at pressure a (issue 26)."""
+    k = np.repeat(np.asarray(stiffness, float)[:, None], ds.sizes["packing"], axis=1)
+    return ds.assign_coords(contact_stiffness=(("pressure", "packing"), k)).assign_attrs(contact_exponent=2.5)
+
+
+def test_nonaffinity_plot_is_drawn_in_the_units_of_the_fit(data):
+    """Issue 26: for a non-harmonic law, 1/(Gamma^2 p/k_eff) against s tau_eff/(p/k_eff), cut at s tau_eff."""
+    _, modes, _ = data
+    stiffness = np.array([0.8, 0.5, 0.2])
+    hertz = _hertzian(modes, stiffness)
+    ax = fg.plot_nonaffinity(hertz, s_max=0.1)
+    assert ax.get_ylabel() == r"$1/(\Gamma^2 p/k_{\rm eff})$" and "tau_{\\rm eff}" in ax.get_xlabel()
+    # per pressure: y = (k_eff/k) / (Gamma^2 p/k) = (k_eff/k)(1 + x), the modes with s tau_eff <= 0.1
+    drawn = 0
+    for a, p in enumerate(PRESSURES):
+        rates = modes["eigenrate"].sel(beta=1.0).isel(pressure=a, packing=0).values
+        lines = [ln for ln in ax.lines if ln.get_label().startswith(f"p/k = {p:.2g} ")]
+        assert len(lines) == (np.sum(rates / stiffness[a] <= 0.1) > 0)
+        for ln in lines:
+            x, y = ln.get_xdata(), ln.get_ydata()
+            assert np.allclose(y, stiffness[a] * (1 + x)) and x.size == np.sum(rates / stiffness[a] <= 0.1)
+            drawn += 1
+    assert drawn == PRESSURES.size
+    # harmonic: the same axes as before
+    ax = fg.plot_nonaffinity(modes, s_max=0.1)
+    assert ax.get_ylabel() == r"$1/(\Gamma^2 p/k)$"
+    assert np.allclose(ax.lines[0].get_ydata(), 1 + ax.lines[0].get_xdata())
+    assert fg.plot_nonaffinity(hertz, rescaled=False).get_xlabel() == r"$s\tau_0$"   # raw: the stored rates
+
+
+def test_critical_relaxation_is_labelled_by_the_units_of_its_fit(data):
+    """Issue 26: G_r and G_r - G0 in k, or both in k_eff when the fit was of (G_r - G0)/k_eff."""
+    import dataclasses
+
+    gstar, modes, _ = data
+    r = an.relaxation_analysis(modes, gstar, n_bootstrap=0)
+    ax = fg.plot_critical_relaxation(r)
+    assert ax.get_ylabel() == "$G/k$"
+    mean = r.gr.sel(pressure=r.pressure).isel(beta=0).mean("packing", skipna=True).values
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), mean)
+    # a result in the natural units of another contact law (k_eff / k = 0.01): both data lines in k_eff
+    crit = r.critical.copy(data=r.critical.values / 0.01)
+    crit.attrs = {"units": "k_eff", "long_name": "ensemble mean (G_r(t) - G0) / k_eff"}
+    hertz = dataclasses.replace(r, critical=crit, contact_stiffness=0.01)
+    ax = fg.plot_critical_relaxation(hertz)
+    assert ax.get_ylabel() == r"$G/k_{\rm eff}$"
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), mean / 0.01, rtol=1e-12)
+    np.testing.assert_array_equal(ax.lines[1].get_ydata(), crit.values)

@@ -51,7 +51,13 @@ from pipeline.analysis.stats import (
     mean_sem,
     resample_packings,
 )
-from pipeline.analysis.units import CONTACT_STIFFNESS, effective_stiffness, ensemble_stiffness
+from pipeline.analysis.units import (
+    CONTACT_STIFFNESS,
+    critical_frequency_window,
+    critical_time,
+    effective_stiffness,
+    ensemble_stiffness,
+)
 from pipeline.analysis.variants import VariantTable
 from pipeline.errors import AnalysisError, CollapseError
 
@@ -548,7 +554,12 @@ class LossModulusSlope:
     only ``gstar.nc``. ``exponent`` (paper: Delta = 1/2 predicted, 0.54 from
     the collapse) has a bootstrap error over packings and a systematic one
     over ``windows`` (fractions ``(a, b)``: ``tau*^-b <= omega tau0 <= tau*^-a``);
-    ``slopes`` are the values in each window.
+    ``slopes`` are the values in each window. For a contact law other than
+    the harmonic one (:mod:`pipeline.analysis.units`) the slopes are those of
+    ``G'' / k_eff`` over ``(tau*/tau_eff)^-b <= omega tau_eff <= (tau*/tau_eff)^-a``;
+    ``tau_star`` is given in tau0 (``tau* / tau_eff = tau_star contact_stiffness``)
+    and ``contact_stiffness`` is the ensemble-mean k_eff / k of the fitted
+    pressure (1: harmonic), ``tau_eff = tau0 / contact_stiffness``.
     """
 
     exponent: Estimate
@@ -556,6 +567,7 @@ class LossModulusSlope:
     tau_star: float
     windows: tuple
     slopes: tuple
+    contact_stiffness: float = 1.0
 
 
 def critical_loss_slope(gstar: xr.Dataset, *, beta=1.0, n_bootstrap=100, seed=0,
@@ -570,26 +582,45 @@ def critical_loss_slope(gstar: xr.Dataset, *, beta=1.0, n_bootstrap=100, seed=0,
     packings, in quadrature with the largest deviation of the other windows
     (a window with fewer than three frequencies is left out).
 
+    For a contact law other than the harmonic one all of this is in k_eff and
+    tau_eff (:mod:`pipeline.analysis.units`), as
+    :func:`pipeline.analysis.mode_viscosity.median_viscosity_loss_slope` takes
+    its G'' slope: ``tau* / tau_eff = <eta0> / <G0 / k_eff>``
+    (:func:`~pipeline.analysis.units.critical_time`), ``G'' / k_eff`` per
+    packing, the windows ``(tau*/tau_eff)^-b <= omega tau_eff <= (tau*/tau_eff)^-a``
+    (:func:`~pipeline.analysis.units.critical_frequency_window`) and the check
+    ``tau* > 100 tau_eff``. The slope is a logarithmic one, which the units do
+    not alter; what they move is where the windows lie (near jamming
+    ``tau_eff >> tau0``: a window placed in tau0 lies partly in the band
+    above ``1/tau_eff``).
+
     Raises
     ------
     AnalysisError
-        tau* <= 100 tau0 (no critical regime) or too few frequencies in a window.
+        tau* <= 100 tau0 (tau_eff; no critical regime), too few frequencies in
+        a window, or alpha != 2 without the per-packing ``contact_stiffness`` (k_eff).
     """
     require_variables(gstar, ("loss_modulus", "G0", "eta0"), "critical_loss_slope")
     g = select_beta(gstar, beta)
     dz = g["delta_z"].transpose("pressure", "packing").values.astype(float)
     a = int(np.nanargmin(np.nanmean(dz, axis=1)))
     one = g.isel(pressure=a)
-    tau = float(np.nanmean(one["eta0"].values) / np.nanmean(one["G0"].values))
+    k_eff = effective_stiffness(g.transpose("pressure", "packing", ...))
+    if k_eff is not None:
+        k_eff = k_eff[a]
+    tau, kbar = critical_time(one["eta0"].values, one["G0"].values, k_eff)
+    unit = "tau0" if k_eff is None else "tau_eff"
     if not (np.isfinite(tau) and tau > 100.0):
-        raise AnalysisError(f"critical_loss_slope: tau* = {tau:.3g} tau0 leaves no critical regime")
+        raise AnalysisError(f"critical_loss_slope: tau* = {tau:.3g} {unit} leaves no critical regime")
     w = one["omega"].values.astype(float)
     gpp = one["loss_modulus"].transpose("packing", "omega").values.astype(float)
+    if k_eff is not None:   # G'' / k_eff of each packing (a packing without k_eff drops out)
+        gpp = gpp / k_eff[:, None]
     packs = np.flatnonzero(np.isfinite(gpp).any(axis=1))
     mean, sem = mean_sem(gpp, packs)
 
-    def fit(m, e, fr, need=4):
-        return fit_power_law(w, m, e, window=(tau ** -fr[1], tau ** -fr[0]), min_points=need).exponent
+    def fit(m, e, fr, need=4):   # the window in omega tau0: kbar = 1 exactly for harmonic contacts
+        return fit_power_law(w, m, e, window=critical_frequency_window(tau, kbar, fr), min_points=need).exponent
 
     def variant(fr):  # a window variant with too few frequencies is left out
         try:
@@ -605,8 +636,8 @@ def critical_loss_slope(gstar: xr.Dataset, *, beta=1.0, n_bootstrap=100, seed=0,
         reps.append(fit(*mean_sem(gpp, pick), window_fractions[0]).value)
     stat = bootstrap_estimate(slopes[0].value, reps) if len(reps) > 1 else slopes[0]
     return LossModulusSlope(combine_errors(stat, [e.value for e in slopes[1:]]), float(g["pressure"].values[a]),
-                            tau, tuple(tuple(float(x) for x in f) for f in window_fractions),
-                            tuple(float(e.value) for e in slopes))
+                            tau / kbar, tuple(tuple(float(x) for x in f) for f in window_fractions),
+                            tuple(float(e.value) for e in slopes), kbar)
 
 
 # --------------------------------------------------------------------------- beta = 0 (eq. beta0)

@@ -3,7 +3,8 @@
 * :func:`dos_collapse` fits Delta' and lambda' of the density of relaxation
   rates, ``s^Delta' D(s)`` against ``s / Delta z^lambda'`` (sec. IV B, Fig. 5b).
 * :func:`nonaffinity_collapse` fits eq. nonaff,
-  ``1/(Gamma^2 p/k) = c + A (s tau0 / (p/k))^slope`` (Fig. 6).
+  ``1/(Gamma^2 p/k) = c + A (s tau0 / (p/k))^slope`` (Fig. 6; ``p/k_eff`` and
+  ``s tau_eff`` for a contact law other than the harmonic one).
 * :func:`mode_viscosity_statistics` checks the assumption (text after eq. J)
   that the mode viscosities eta_n are random and independent of s_n.
 
@@ -23,6 +24,25 @@ as the G* collapse shifts log omega (:func:`dos_natural_units`); the fit
 window ``s_max`` and ``plateau_x_min`` are then in ``s tau_eff``. The bins
 stay those of the data, in ``s tau0``. Harmonic datasets are not rescaled
 (the same operations as before k_eff existed).
+
+The non-affinity collapse in these units: ``Gamma_n`` (eq. Gamma) is a ratio
+of mean squared relative displacements over the contacts
+(:mod:`pipeline.modes`, ``nonaffinity``), with no stiffness in it, so it is
+the same number in every unit. Eq. UR with the stiffness k_eff of the
+contacts and the pre-stress ``f/r ~ p`` gives eq. dispersion00 as
+``s tau_eff ~ (Gamma^-2 + c p/k_eff) / (Gamma^-2 + c' beta)`` and eq. nonaff as
+``1/Gamma^2 ~ (p/k_eff) [const + s tau_eff / (p/k_eff)]``: the collapse is of
+``y = 1/(Gamma^2 p/k_eff) = (k_eff/k) / (Gamma^2 p/k)`` against
+``x = s tau_eff / (p/k_eff) = s tau0 / (p/k)`` (x is ``s b_par / p`` in every
+unit: unchanged), for the slow modes ``s tau_eff <= s_max``. Each mode takes
+the k_eff of its own packing, as the per-packing ``(p/k_eff)^(1/2)`` of
+:func:`~pipeline.analysis.selection.distance_to_jamming` and the moduli
+``G / k_eff`` do; packings without a finite k_eff are left out. The
+correlation of eta_n with s_n (:func:`mode_viscosity_statistics`) is taken
+with ``s tau_eff`` of each packing (eta_n needs no rescaling, ``k_eff tau_eff
+= k tau0``), per pressure and pooled over the pressures; pooled in ``s tau0``
+it would rank the modes of a pressure with a small k_eff / k as slower than
+they are.
 """
 
 from __future__ import annotations
@@ -576,6 +596,12 @@ class NonaffinityCollapse:
     ``plateau_modes`` counts, per packing, the modes with ``s tau0 < p/k``
     (x < 1: where eq. nonaff's plateau lies when c ~ 1). ``prestress`` is the
     modes dataset's pre-stress flag (None when it does not say).
+
+    For a contact law other than the harmonic one (module docstring) y, c and
+    A are those of ``1/(Gamma^2 p/k_eff)`` (x is unchanged, and so is the
+    count ``plateau_modes``: x < 1 is ``s tau_eff < p/k_eff``), the cut was
+    ``s tau_eff <= s_max``, and ``contact_stiffness`` holds the ensemble-mean
+    k_eff / k of each pressure's packings (None: harmonic).
     """
 
     constant: Estimate
@@ -594,6 +620,7 @@ class NonaffinityCollapse:
     prestress: bool | None = None
     n_packings: int = 0
     variants: VariantTable | None = field(default=None, repr=False)
+    contact_stiffness: xr.DataArray | None = field(default=None, repr=False)
 
     @property
     def crossover(self) -> float:
@@ -601,16 +628,30 @@ class NonaffinityCollapse:
         return float((self.constant.value / self.amplitude.value) ** (1.0 / self.slope.value))
 
 
-def _nonaff_points(ds, idx_per_p, pressures, s_max):
+def _nonaff_points(ds, idx_per_p, pressures, s_max, k_eff=None):
+    """x, y of eq. nonaff and the pressure index of every slow mode of the packings ``idx_per_p[a]``.
+
+    ``x = s tau0 / (p/k)``, ``y = 1/(Gamma^2 p/k)`` with ``s tau0 <= s_max``;
+    with ``k_eff`` (pressure, packing) k_eff / k, alpha != 2 (module
+    docstring): ``y = 1/(Gamma^2 p/k_eff)`` and ``s tau_eff <= s_max``, each
+    mode with its packing's k_eff.
+    """
     xs, ys, ps = [], [], []
     s = ds["eigenrate"].values
     g = ds["nonaffinity"].values
     for a, idx in enumerate(idx_per_p):
         p = float(pressures[a])
         sa, ga = s[a, idx].ravel(), g[a, idx].ravel()
-        ok = np.isfinite(sa) & np.isfinite(ga) & (sa > 0) & (ga > 0) & (sa <= s_max)
-        xs.append(sa[ok] / p)
-        ys.append(1.0 / (ga[ok] ** 2 * p))
+        if k_eff is None:
+            ok = np.isfinite(sa) & np.isfinite(ga) & (sa > 0) & (ga > 0) & (sa <= s_max)
+            xs.append(sa[ok] / p)
+            ys.append(1.0 / (ga[ok] ** 2 * p))
+        else:   # k_eff / k of each mode's packing
+            ka = np.broadcast_to(k_eff[a, idx][..., None], s[a, idx].shape).ravel()
+            with np.errstate(invalid="ignore"):
+                ok = np.isfinite(sa) & np.isfinite(ga) & (sa > 0) & (ga > 0) & (sa / ka <= s_max)
+            xs.append(sa[ok] / p)
+            ys.append(ka[ok] / (ga[ok] ** 2 * p))
         ps.append(np.full(ok.sum(), a))
     return np.concatenate(xs), np.concatenate(ys), np.concatenate(ps)
 
@@ -705,6 +746,20 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, m
         The coarser common bins (over the same x range) and the minimum count
         per bin of the one-packing-per-pressure curves of ``collapse_quality``
         (one packing has far fewer slow modes than the ensemble).
+
+    For a contact law other than the harmonic one (module docstring):
+    ``y = 1/(Gamma_n^2 p/k_eff)`` with the k_eff of each mode's packing,
+    ``x = s_n tau_eff / (p/k_eff)`` (= ``s_n tau0 / (p/k)``) and the slow
+    modes ``s_n tau_eff <= s_max``; packings without a finite k_eff are left
+    out.
+
+    Raises
+    ------
+    AnalysisError
+        Too few slow modes or populated bins, or alpha != 2 without the
+        per-packing ``contact_stiffness`` (k_eff).
+    CollapseError
+        ``collapse_quality`` above ``max_quality``.
     """
     require_variables(modes, ("eigenrate", "nonaffinity"), "nonaffinity_collapse")
     ds = select_beta(modes, beta).transpose("pressure", "packing", "mode")
@@ -715,11 +770,15 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, m
         ds = ds.isel(packing=slice(0, int(packings)))
     pressures = ds["pressure"].values.astype(float)
     valid = np.isfinite(ds["eigenrate"].values).any(axis=2) & np.isfinite(ds["nonaffinity"].values).any(axis=2)
+    k_eff = effective_stiffness(ds)   # None: harmonic, nothing is rescaled
+    if k_eff is not None:
+        valid &= np.isfinite(k_eff)
+    unit, stiff = ("", "p") if k_eff is None else (" tau_eff", "p/k_eff")
     idx0 = resample_packings(valid, None)
-    x, y, pa = _nonaff_points(ds, idx0, pressures, s_max)
+    x, y, pa = _nonaff_points(ds, idx0, pressures, s_max, k_eff)
     if x.size < 4 * min_per_bin:
         raise AnalysisError(f"nonaffinity_collapse: only {x.size} modes with finite positive Gamma and "
-                            f"0 < s <= {s_max:g}")
+                            f"0 < s{unit} <= {s_max:g}")
     lx = np.log10(x)
     edges = np.linspace(lx.min(), lx.max() + 1e-9, n_bins + 1)
     curves = _pressure_curves(x, y, pa, pressures.size, edges, min_per_bin)
@@ -733,14 +792,14 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, m
         rows = [np.array([k]) if valid[a, k] else np.empty(0, int) for a in range(pressures.size)]
         if sum(r.size for r in rows) < 2:
             continue
-        xk, yk, pk = _nonaff_points(ds, rows, pressures, s_max)
+        xk, yk, pk = _nonaff_points(ds, rows, pressures, s_max, k_eff)
         ck = [c for c in _pressure_curves(xk, yk, pk, pressures.size, pedges, packing_min_per_bin) if c is not None]
         if sum(c.x.size >= 2 for c in ck) >= 2:
             per_packing.append(objective_value(houdayer_hartmann_terms(ck), 0.0))
     per_packing = np.array(per_packing, float)
     quality = float(np.median(per_packing)) if per_packing.size else pooled
     if quality > max_quality:
-        raise CollapseError(f"1/(Gamma^2 p) against s/p does not collapse: median Houdayer-Hartmann S of one "
+        raise CollapseError(f"1/(Gamma^2 {stiff}) against s/p does not collapse: median Houdayer-Hartmann S of one "
                             f"packing per pressure = {quality:.3g} > {max_quality:g} (spread between pressures "
                             f"{spread:.2g} decades)")
     xm, ym, em, n = _binned_log_mean(x, y, edges, min_per_bin)
@@ -750,7 +809,7 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, m
     reps = []
     # with one packing per pressure every replicate is the data itself: no bootstrap error (NaN)
     for _ in range(n_bootstrap if valid.sum(axis=1).max() > 1 else 0):
-        xb, yb, _ = _nonaff_points(ds, resample_packings(valid, rng), pressures, s_max)
+        xb, yb, _ = _nonaff_points(ds, resample_packings(valid, rng), pressures, s_max, k_eff)
         b = _binned_log_mean(xb, yb, edges, min_per_bin)
         try:
             reps.append(_fit_nonaff(b[0], b[1], b[2], p0))
@@ -764,19 +823,24 @@ def nonaffinity_collapse(modes: xr.Dataset, *, beta=1.0, s_max=0.1, n_bins=24, m
                        c.value, 10 ** np.nanmin(ym))
         c = Estimate(c.value, float("nan"))
     A = bootstrap_estimate(10 ** p0[1], 10 ** reps[:, 1])
+    long_name = ("binned log10[1/(Gamma^2 p/k)] against log10[s tau0/(p/k)]" if k_eff is None else
+                 "binned log10[1/(Gamma^2 p/k_eff)] against log10[s tau_eff/(p/k_eff)]")
     binned = xr.Dataset({"log10_y": ("bin", ym), "log10_y_error": ("bin", em), "count": ("bin", n)},
-                        coords={"log10_x": ("bin", xm)},
-                        attrs={"long_name": "binned log10[1/(Gamma^2 p/k)] against log10[s tau0/(p/k)]"})
+                        coords={"log10_x": ("bin", xm)}, attrs={"long_name": long_name})
     s_all = ds["eigenrate"].values
     below = np.where(valid, (np.isfinite(s_all) & (s_all > 0) & (s_all < pressures[:, None, None])).sum(axis=2),
                      -1).astype(float)
     plateau_modes = xr.DataArray(np.where(below >= 0, below, np.nan), dims=("pressure", "packing"),
                                  coords={"pressure": pressures}, attrs={"long_name": "modes with s tau0 < p/k"})
     flag = modes.attrs.get("prestress")
+    stiffness = None if k_eff is None else xr.DataArray(
+        _mean_stiffness(k_eff, idx0), dims="pressure", coords={"pressure": pressures},
+        attrs={"long_name": "ensemble mean k_eff / k of the packings used"})
     return NonaffinityCollapse(
         c, A, bootstrap_estimate(p0[2], reps[:, 2]), quality, float(beta), float(s_max), resolved, binned, reps,
         packing_qualities=per_packing, dex_spread=spread, pooled_quality=float(pooled), plateau_modes=plateau_modes,
-        prestress=None if flag is None else bool(int(flag)), n_packings=int(valid.sum()))
+        prestress=None if flag is None else bool(int(flag)), n_packings=int(valid.sum()),
+        contact_stiffness=stiffness)
 
 
 # --------------------------------------------------------------------------- mode viscosities (text after eq. J)
@@ -858,12 +922,25 @@ def mode_viscosity_statistics(modes: xr.Dataset, *, beta=1.0, n_bins=30, n_boots
     p-value (eta_n shuffled). Modes with non-finite or non-positive eta_n
     (modes not coupling to shear) are dropped. ``threshold``: the effect size
     below which the correlation counts as negligible
-    (:class:`ModeViscosityStatistics`).
+    (:class:`ModeViscosityStatistics`). For a contact law other than the
+    harmonic one the rates are ``s_n tau_eff`` of each mode's packing (module
+    docstring), in the correlations per pressure and pooled; eta_n is
+    unchanged (``eta / (k_eff tau_eff) = eta / (k tau0)``), and packings
+    without a finite k_eff are left out.
+
+    Raises
+    ------
+    AnalysisError
+        Fewer than ten usable modes, or alpha != 2 without the per-packing
+        ``contact_stiffness`` (k_eff).
     """
     require_variables(modes, ("eigenrate", "mode_viscosity"), "mode_viscosity_statistics")
     ds = select_beta(modes, beta).transpose("pressure", "packing", "mode")
     s = ds["eigenrate"].values.astype(float)
     eta = ds["mode_viscosity"].values.astype(float)
+    k_eff = effective_stiffness(ds)
+    if k_eff is not None:   # s tau_eff = s tau0 / (k_eff / k) of each packing; NaN k_eff: the packing drops out
+        s = s / k_eff[..., None]
     ok = np.isfinite(s) & np.isfinite(eta) & (s > 0) & (eta > 0)
     if ok.sum() < 10:
         raise AnalysisError(f"mode_viscosity_statistics: only {int(ok.sum())} modes with finite positive eta_n")

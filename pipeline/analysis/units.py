@@ -60,7 +60,7 @@ from pipeline.errors import AnalysisError
 from pipeline.packing import CONTACT_EXPONENT
 
 __all__ = ["CONTACT_STIFFNESS", "contact_exponent_of_dataset", "common_contact_exponent", "effective_stiffness",
-           "ensemble_stiffness"]
+           "ensemble_stiffness", "critical_time", "critical_frequency_window"]
 #: The harmonic contact exponent (:data:`pipeline.packing.CONTACT_EXPONENT`), whose datasets are not rescaled.
 
 
@@ -151,3 +151,52 @@ def ensemble_stiffness(ds):
     rows = np.isfinite(k_eff).any(axis=1)
     out[rows] = np.nanmean(k_eff[rows], axis=1)
     return out
+
+
+def critical_time(eta0, g0, k_eff=None):
+    """``(tau*, kbar)`` of one pressure's packings: tau* in the natural time unit, kbar = <k_eff / k>.
+
+    Harmonic (``k_eff`` None): ``tau* / tau0 = <eta0> / <G0>`` (eq. eta0 over
+    eq. G0) and kbar = 1.0 exactly, the operations the analyses did before
+    k_eff existed. Otherwise ``tau* / tau_eff = <eta0 / (k tau0)> / <G0 / k_eff>``
+    (G0 / k_eff per packing; the viscosity needs no rescaling, module
+    docstring) and kbar the NaN-aware mean of ``k_eff``; ``tau* / tau0`` is
+    then ``tau* / tau_eff / kbar``.
+
+    Parameters
+    ----------
+    eta0, g0 : array_like
+        Per packing, in ``k tau0`` and ``k``.
+    k_eff : array_like, optional
+        k_eff / k of the same packings (:func:`effective_stiffness` of that pressure).
+
+    Examples
+    --------
+    >>> critical_time([10.0, 30.0], [0.1, 0.1])
+    (200.0, 1.0)
+    >>> critical_time([10.0, 30.0], [0.001, 0.003], [0.01, 0.03])
+    (200.0, 0.02)
+    """
+    if k_eff is None:
+        return float(np.nanmean(eta0) / np.nanmean(g0)), 1.0
+    k_eff = np.asarray(k_eff, float)
+    return float(np.nanmean(eta0) / np.nanmean(np.asarray(g0, float) / k_eff)), float(np.nanmean(k_eff))
+
+
+def critical_frequency_window(tau_star, kbar, fractions):
+    """``(lo, hi)`` in omega tau0 of the window ``(tau*/tau)^-b <= omega tau <= (tau*/tau)^-a`` of the critical regime.
+
+    ``tau_star`` and ``kbar`` as :func:`critical_time` gives them (tau = tau0,
+    kbar = 1 for harmonic contacts, whose window ``tau*^-b <= omega tau0 <=
+    tau*^-a`` is then computed by the same operations as before; tau =
+    tau_eff otherwise, ``omega tau0 = kbar omega tau_eff``); ``fractions`` is
+    ``(a, b)``.
+
+    Examples
+    --------
+    >>> critical_frequency_window(1e4, 1.0, (0.25, 0.75))
+    (0.001, 0.1)
+    >>> [round(w, 12) for w in critical_frequency_window(1e4, 0.01, (0.25, 0.75))]
+    [1e-05, 0.001]
+    """
+    return kbar * tau_star ** -fractions[1], kbar * tau_star ** -fractions[0]
