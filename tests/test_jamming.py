@@ -461,15 +461,17 @@ def test_thread_choice_drops_to_one_thread_when_two_are_slower_and_back():
 
 
 @pytest.mark.parametrize("backend", ["superlu", *[b for b in ("pardiso", "cvxopt") if b in available_backends()]])
-def test_newton_through_linalg_reaches_the_splu_packing(monkeypatch, backend):
+def test_newton_through_linalg_reaches_the_splu_packing(monkeypatch, packing_factory, backend):
     """Newton's Hessian factorised by pipeline.linalg (the large-N path, forced) polishes to the same packing.
 
     Same FIRE trajectory, so the Newton iterations start from the same state and converge
-    quadratically to the same minimum: positions agree to round-off, not bit for bit.
+    quadratically to the same minimum: positions agree to round-off, not bit for bit. The
+    reference is the default path's packing, ``make_packing(256, 1e-3, seed=3)`` made once per
+    session (packing_factory, deterministic; only read here) for every backend.
     """
     import pipeline.jamming as pj
 
-    ref = make_packing(256, 1e-3, seed=3)
+    ref = packing_factory(256, 1e-3, seed=3)
     monkeypatch.setattr(pj, "LINALG_NEWTON_MIN_N", 0)
     with use_backend(backend):
         new = make_packing(256, 1e-3, seed=3)
