@@ -146,6 +146,9 @@ def _dos_figures(figure, dos, modes, ok):
 def _nonaffinity_figure(figure, fig6, pre, na):
     """Fig. 6: the non-affinity Gamma of the modes, raw and by eq. nonaff (``pre``: with or without eq. V's term)."""
     s_max = na.s_max if na is not None and hasattr(na, "s_max") else 0.1
+    # a contact law other than the harmonic one: the fit's natural units (spectrum.nonaffinity_collapse)
+    natural = na is not None and getattr(na, "contact_stiffness", None) is not None
+    k, tau = ("k_eff", "tau_eff") if natural else ("k", "tau0")
 
     def draw6():
         a1, a2 = fg.new_axes(2)
@@ -155,9 +158,9 @@ def _nonaffinity_figure(figure, fig6, pre, na):
     figure("fig6_nonaffinity.png", "Fig. 6: non-affinity Gamma of the modes", draw6,
            f"Modes {pre} the pre-stress term of eq. V. Left: Gamma = Delta u_perp/Delta u_par of every mode of "
            "one packing per pressure (no ensemble averaging) against its eigenrate. Right: the rescaling of "
-           f"eq. nonaff, 1/(Gamma^2 p/k) against s tau0/(p/k) for s tau0 <= {s_max:g}; dashed: slope one"
+           f"eq. nonaff, 1/(Gamma^2 p/{k}) against s {tau}/(p/{k}) for s {tau} <= {s_max:g}; dashed: slope one"
            + (f"; solid: the fit c + A x^slope (c = {na.constant.value:.3g}, slope {na.slope.value:.3f}): "
-              "the plateau at x < c is the pre-stress term c p/k of eq. dispersion00." if na else
+              f"the plateau at x < c is the pre-stress term c p/{k} of eq. dispersion00." if na else
               "; the fit failed (see the analyses table)."))
 
 
