@@ -19,11 +19,26 @@ Two tiers. ``python -m pytest`` runs the whole suite; ``python -m pytest --fast`
 that run the whole quick study (every test using ``quick_study`` is marked
 here), that run the command line in subprocesses, and cases with N >= 1024.
 ``-m slow`` runs the slow tier alone.
+
+``OMP_WAIT_POLICY`` is ``PASSIVE`` for the tests unless set already. The parallel
+FIRE tests force two Numba threads (past ``pipeline.jamming.ThreadChoice``, which
+makes that choice from measured times in a study); with GNU OpenMP, Numba's
+threading layer here, a thread waiting at one of the kernel's barriers spins, and
+beside a busy core each step waits for the descheduled thread's next time slice
+(results/benchmarks/packing_notes.md, docs/model.md). ``make_packing(600, 1e-3,
+seed=2)`` on two threads at load 4.3 on 2 cores: 38.7 s with the active wait, 0.24 s
+passive (0.18 s on one thread). The wait policy changes no number (the kernel's
+trajectory depends on neither the thread count nor the chunking, and those tests
+assert it bit for bit); it keeps the fast tier's time from depending on the load.
 """
 
 from __future__ import annotations
 
 import functools
+import os
+
+# read once, when libgomp loads (Numba's first parallel launch): before any test runs
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import pytest
 import xarray as xr
