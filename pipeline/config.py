@@ -22,7 +22,9 @@ Schema (every key optional unless marked required)::
     packings_per_pressure = 50     # or, with a list of sizes, a list of the same length (one per size)
     seed = 0                       # base seed; each packing's seed is spawned from it
     protocol = "ladder"            # jamming protocol (pipeline.jamming.PROTOCOLS): "ladder", the same
-                                   #   parameters at every N, or "fire", the N-dependent one before issue 22
+                                   #   parameters at every N, or "fire", the N-dependent one before issue 22;
+                                   #   not given: "ladder" for disks, "ladder-stable" for spheres (dim = 3:
+                                   #   the same with a FIRE time step inside the spheres' stability limit)
     contact_exponent = 2.0         # alpha of the contact law V = (k / alpha) delta^alpha, in (1, 4]
                                    #   (pipeline.packing.check_contact_exponent): 2 harmonic (the paper's),
                                    #   2.5 Hertzian disks (issue 26); at 2 every task key is as before
@@ -127,6 +129,7 @@ from pipeline.names import (
     PRESSURE_SUBSETS,
     PROTOCOLS,
     RESPONSE_METHODS,
+    default_protocol,
 )
 from pipeline.packing import CONTACT_EXPONENT, check_contact_exponent, check_model_pressure
 
@@ -478,7 +481,9 @@ def _parse_ensemble(c, data):
         packings_per_pressure=c.integers(t, "ensemble", "packings_per_pressure", d.packings_per_pressure,
                                          minimum=1),
         seed=c.number(t, "ensemble", "seed", d.seed, integer=True, minimum=0),
-        protocol=c.choice(t, "ensemble", "protocol", d.protocol, tuple(PROTOCOLS)),
+        # not given: the default of the dimension ("ladder" for disks, "ladder-stable" for spheres)
+        protocol=c.choice(t, "ensemble", "protocol", default_protocol(c.dimension(t, "ensemble", "dim", d.dim)),
+                          tuple(PROTOCOLS)),
         contact_exponent=c.contact_exponent(t, "ensemble", "contact_exponent", d.contact_exponent),
         dim=c.dimension(t, "ensemble", "dim", d.dim),
     )

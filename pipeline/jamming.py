@@ -69,7 +69,7 @@ A jammed ensemble depends on its preparation history, so the parameters of
 steps 2 and 5 form a named :class:`Protocol` (``PROTOCOLS``), recorded in
 ``Packing.meta["protocol"]`` and ``meta["protocol_parameters"]``:
 
-* ``"ladder"`` (the default, issue 22): the same parameters at every N and
+* ``"ladder"`` (the default for disks, issue 22): the same parameters at every N and
   on any number of threads: rungs relaxed to 1e-3, the first hand-over
   min(1e-3, 1e-2 sqrt(p)), then 10x tighter after each failed polish;
 * ``"fire"``: the protocol before issue 22, kept as the baseline, whose
@@ -77,7 +77,7 @@ steps 2 and 5 form a named :class:`Protocol` (``PROTOCOLS``), recorded in
   and whose first hand-over is multiplied by min(1, 1024 / N). Up to
   N = 1024 it is ``"ladder"``; below N = 8192 its packings are bit for bit
   those of the code before issue 22;
-* ``"ladder-stable"`` (issue 26): ``"ladder"`` with FIRE's time step for
+* ``"ladder-stable"`` (issue 26, the default for spheres): ``"ladder"`` with FIRE's time step for
   spheres inside the stability limit of their stiffest contacts
   (``Protocol.sphere_fire_dt`` = 0.035 instead of 0.05: 3-4x fewer FIRE
   steps); disks get ``"ladder"``'s packings bit for bit.
@@ -108,8 +108,11 @@ packing fraction, the enthalpy's box terms d p L^d and d^2 p L^d, the
 rattler threshold d + 1) are asked of :mod:`pipeline.dimension`.
 ``make_packing(..., dim=3)`` makes spheres in a periodic cube (issue 26)
 with the same protocol, every step above and every parameter of
-:class:`Protocol` (and ``INITIAL_PHI``, ``FIRE_DT``, ``SKIN``, the ladder) the
-same as for disks, so that the two ensembles are prepared alike (step 6
+:class:`Protocol` (and ``INITIAL_PHI``, ``SKIN``, the ladder) the
+same as for disks, so that the two ensembles are prepared alike, except
+FIRE's time step under the default ``"ladder-stable"`` (0.035 instead of
+``FIRE_DT``: a sphere's stiffest contacts make 0.05 unstable; ``"ladder"``
+keeps 0.05 for spheres too) (step 6
 below is added for spheres, and their ``meta["protocol_parameters"]`` say
 so: ``saddle_step``, ``first_settle_budget``): the initial state is random
 in a cube at phi = 0.86 (an infinite-temperature start well above
@@ -1339,7 +1342,7 @@ def _validate(n, pressure, seed, distribution, polydispersity, tolerance, pressu
 
 def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity=0.2,
                  tolerance=1e-10, pressure_tolerance=0.01, max_steps=None, progress=None,
-                 protocol=DEFAULT_PROTOCOL, contact_exponent=CONTACT_EXPONENT, dim=DIM, checkpoint=None,
+                 protocol=None, contact_exponent=CONTACT_EXPONENT, dim=DIM, checkpoint=None,
                  checkpoint_every=None) -> Packing:
     """Make a jammed packing of N disks (or spheres, ``dim=3``) at a target pressure (enthalpy FIRE + Newton).
 
@@ -1376,10 +1379,11 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
         the iteration of the current polish); ``residual`` ``max_i |F_i| / <f>``
         and ``pressure`` the virial pressure.  The packing does not depend on
         it.
-    protocol : str or Protocol
-        The jamming protocol, a key of ``PROTOCOLS``: ``"ladder"`` (the default,
-        the same parameters at every N), ``"ladder-stable"`` (the same with a stable
-        FIRE time step for spheres; disks as ``"ladder"``) or ``"fire"`` (the protocol before issue 22,
+    protocol : str or Protocol, optional
+        The jamming protocol, a key of ``PROTOCOLS``: ``"ladder"`` (the default for
+        disks, the same parameters at every N), ``"ladder-stable"`` (the default for
+        spheres: the same with a stable FIRE time step for spheres, the same ensemble;
+        disks as ``"ladder"``) or ``"fire"`` (the protocol before issue 22,
         whose rungs and first hand-over depend on N; its packings below N = 8192 are
         those of that code bit for bit).
     contact_exponent : float
@@ -1436,7 +1440,7 @@ def make_packing(n, pressure, *, seed, distribution="bidisperse", polydispersity
     """
     n, p_target, d = _validate(n, pressure, seed, distribution, polydispersity, tolerance,
                                pressure_tolerance, max_steps, dim)
-    protocol = resolve_protocol(protocol)
+    protocol = resolve_protocol(names.default_protocol(d) if protocol is None else protocol)
     alpha = check_contact_exponent(contact_exponent)
     tolerance = float(tolerance)
     pressure_tolerance = float(pressure_tolerance)

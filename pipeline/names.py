@@ -17,13 +17,28 @@ from __future__ import annotations
 __all__ = [
     "RESPONSE_SOLVERS", "RESPONSE_METHODS", "MODES_METHODS", "DOS_COUNTERS", "DOS_METHODS", "DISTRIBUTIONS",
     "FAILURE_POLICIES", "ANALYSES", "DELTA_Z_DEFINITIONS", "PRESSURE_SUBSETS", "TASK_KINDS",
-    "DENSE_MAX_PARTICLES", "PROTOCOLS", "DEFAULT_PROTOCOL", "DENSE_RESPONSE_SOLVERS", "DENSE_MODES_METHODS",
+    "DENSE_MAX_PARTICLES", "PROTOCOLS", "DEFAULT_PROTOCOL", "DEFAULT_SPHERE_PROTOCOL", "default_protocol",
+    "DENSE_RESPONSE_SOLVERS", "DENSE_MODES_METHODS",
 ]
 
 #: Jamming protocols of :func:`pipeline.jamming.make_packing` (the keys of ``pipeline.jamming.PROTOCOLS``).
 PROTOCOLS = ("fire", "ladder", "ladder-stable")
-#: The protocol of ``make_packing`` unless one is asked for.
+#: The protocol of ``make_packing`` for disks unless one is asked for.
 DEFAULT_PROTOCOL = "ladder"
+#: ... and for spheres: "ladder" with a FIRE time step inside their stability limit, the same ensemble at
+#: 2-4x fewer FIRE steps (results/benchmarks/protocol_ensemble_spheres.json)
+DEFAULT_SPHERE_PROTOCOL = "ladder-stable"
+
+
+def default_protocol(dim: int) -> str:
+    """The jamming protocol of d dimensions unless one is asked for (``DEFAULT_PROTOCOL`` for disks).
+
+    Examples
+    --------
+    >>> default_protocol(2), default_protocol(3)
+    ('ladder', 'ladder-stable')
+    """
+    return DEFAULT_SPHERE_PROTOCOL if int(dim) == 3 else DEFAULT_PROTOCOL
 #: G*(omega) methods of :mod:`pipeline.response_methods` (eq. osc_eom), in the order of its error messages.
 RESPONSE_SOLVERS = ("direct", "amg", "krylov", "spectral")
 #: ... and ``auto``, which picks one of them (:func:`pipeline.response.complex_shear_modulus`).

@@ -343,3 +343,14 @@ def test_contact_exponent_outside_one_to_four_is_refused_in_one_line(bad):
     assert "\n" not in message
     assert message.startswith("config hertz.toml: key 'ensemble.contact_exponent': contact_exponent must be a "
                               "number in (1, 4]"), message
+
+
+def test_the_default_protocol_follows_the_dimension(tmp_path):
+    """No [ensemble] protocol: "ladder" for disks, "ladder-stable" for spheres; a given one is kept."""
+    from pipeline.config import load_config
+
+    base = '[study]\nname = "x"\n[ensemble]\nn_particles = 64\npressures = [1e-2]\npackings_per_pressure = 1\n'
+    for extra, want in (("", "ladder"), ("dim = 3\n", "ladder-stable"), ('dim = 3\nprotocol = "ladder"\n', "ladder")):
+        path = tmp_path / "c.toml"
+        path.write_text(base + extra)
+        assert load_config(path).ensemble.protocol == want

@@ -63,7 +63,9 @@ def test_sphere_packing_is_in_force_balance_at_the_target_pressure(packing_facto
 
 
 def test_a_saddle_of_the_enthalpy_is_left_for_a_minimum(monkeypatch):
-    """N = 128, p = 1e-4, seed 0: Newton's first result is a saddle (one extended negative mode, ~ -p / 2).
+    """N = 128, p = 1e-4, seed 0, "ladder": Newton's first result is a saddle (one extended negative mode, ~ -p / 2).
+
+    (A case of the "ladder" protocol: "ladder-stable", the spheres' default, takes another path from this seed.)
 
     The protocol steps off it along the negative mode and finds a minimum; without the escape
     (a step of zero) Newton returns to the saddle and the final check refuses it.
@@ -71,14 +73,14 @@ def test_a_saddle_of_the_enthalpy_is_left_for_a_minimum(monkeypatch):
     import pipeline.jamming as pj
     from pipeline.errors import ConvergenceError
 
-    pk = make_packing(128, 1e-4, seed=0, dim=3)
+    pk = make_packing(128, 1e-4, seed=0, dim=3, protocol="ladder")
     assert pk.meta["saddle_escapes"] == 1
     st = contact_state(pk.position, pk.radius, pk.box_length)
     assert np.linalg.eigvalsh(enthalpy_system(st, pk.radius, pk.box_length, 1e-4)[0].toarray())[0] > 0
     assert describe_packing(pk)["residual"] < _bound(pk)
     monkeypatch.setattr(pj, "SADDLE_STEP", 0.0)
     with pytest.raises(ConvergenceError, match="saddle of the enthalpy"):
-        make_packing(128, 1e-4, seed=0, dim=3)
+        make_packing(128, 1e-4, seed=0, dim=3, protocol="ladder")
 
 
 @pytest.mark.parametrize("n, p, seed", CASES)
@@ -130,6 +132,7 @@ def test_polydisperse_sphere_packing(packing_factory):
 
 
 def test_sphere_packing_is_deterministic_and_records_the_2d_protocol(packing_factory):
+    """Spheres default to "ladder-stable": the disks' parameters, FIRE's sphere time step and step 6's."""
     import json
 
     import pipeline.jamming as pj
@@ -137,11 +140,16 @@ def test_sphere_packing_is_deterministic_and_records_the_2d_protocol(packing_fac
     pk = packing_factory(128, 1e-2, 1, dim=3)
     again = make_packing(128, 1e-2, seed=1, dim=3)
     assert np.array_equal(pk.position, again.position) and pk.box_length == again.box_length
-    assert pk.meta["protocol"] == pj.DEFAULT_PROTOCOL
+    assert pk.meta["protocol"] == "ladder-stable" != pj.DEFAULT_PROTOCOL
     disks = json.loads(packing_factory(64, 1e-2, 1).meta["protocol_parameters"])
-    # the parameters of disks, and those of step 6 (spheres only)
-    assert json.loads(pk.meta["protocol_parameters"]) == {**disks, "saddle_step": pj.SADDLE_STEP,
-                                                          "first_settle_budget": "continuation"}
+    # the parameters of disks, the spheres' FIRE time step, and those of step 6 (spheres only)
+    assert json.loads(pk.meta["protocol_parameters"]) == {
+        **disks, "sphere_fire_dt": pj.PROTOCOLS["ladder-stable"].sphere_fire_dt, "saddle_step": pj.SADDLE_STEP,
+        "first_settle_budget": "continuation"}
+    # asked for, "ladder" makes spheres with the disks' parameters (and step 6's)
+    old = make_packing(128, 1e-2, seed=1, dim=3, protocol="ladder")
+    assert json.loads(old.meta["protocol_parameters"]) == {**disks, "saddle_step": pj.SADDLE_STEP,
+                                                           "first_settle_budget": "continuation"}
     state, _ = initial_state(128, seed=1, dim=3)
     assert state.reference.shape == (128, 3)
     assert 4 / 3 * np.pi * np.sum(state.radius ** 3) / state.box_reference ** 3 == pytest.approx(INITIAL_PHI)

@@ -66,7 +66,8 @@ E3 = np.diag([0.5, -0.5, 0.0])
 
 @pytest.fixture(scope="module")
 def packings():
-    return {law: make_packing(64, 1e-3, seed=seed, dim=3, contact_exponent=alpha)
+    # "ladder": the packings these checks were written on (the eta_inf slope's O(1/beta) term is packing-dependent)
+    return {law: make_packing(64, 1e-3, seed=seed, dim=3, contact_exponent=alpha, protocol="ladder")
             for law, (seed, alpha) in LAWS.items()}
 
 
