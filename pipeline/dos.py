@@ -86,7 +86,7 @@ probability ~``(1/CERTIFY_FACTOR)^2``, and then every ``M + t E``, t in
 [0, 1], is nonsingular: M has the inertia of the factor.  The test fails
 when sigma is within the resolution of an eigenrate (M nearly singular) or
 the elimination without pivoting grew; it needs no norm estimate.  An
-edge that fails is moved off by a relative ``delta`` of :data:`~pipeline.dos_methods.EDGE_SHIFTS`
+edge that fails is moved off by a relative ``delta`` of :data:`~pipeline.pencil.EDGE_SHIFTS`
 (down, the last edge up: a rate on an edge counts in the bin above it, the
 last edge's in the last bin, as ``numpy.histogram`` has it) and counted
 again; the move, the number of rates within ``delta`` of the edge and the

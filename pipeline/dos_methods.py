@@ -215,7 +215,7 @@ def slicing_counts(system: LinearSystem, edges, *, seed: int = 0, backend: str =
         chooses (pardiso for large systems if installed).  The Cholesky backends cannot
         factorise the indefinite ``K - sigma B``.
     shifts : sequence of float
-        Relative moves of an edge whose count cannot be certified (:data:`EDGE_SHIFTS`).
+        Relative moves of an edge whose count cannot be certified (:data:`pipeline.pencil.EDGE_SHIFTS`).
 
     Returns
     -------

@@ -11,7 +11,7 @@ particles before rattler removal (an upper bound of N').
 The dimension
 -------------
 Every piece takes ``dim`` (2 or 3, :mod:`pipeline.dimension`); left out (None) it is the
-dimension of the estimate being made, :data:`DIM` (disks) unless :func:`estimating` says
+dimension of the estimate being made, :data:`pipeline.dimension.DIM` (disks) unless :func:`estimating` says
 otherwise. The method specs' ``memory`` functions call the pieces without a dimension, so that
 :mod:`pipeline.resources` estimates spheres by calling them inside ``with estimating(3):``;
 outside such a block every piece returns, bit for bit, the disk estimate it always did.

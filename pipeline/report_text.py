@@ -37,7 +37,7 @@ BETA0_TOLERANCE = 1e-6
 #: A power law with a reduced chi-square above this is a poor model of the data (the report says so).
 POOR_FIT_CHI2 = 3.0
 
-#: Where a D(s) collapse read its D(s) (:attr:`pipeline.analysis.spectrum.DosCollapse.source`), for its details.
+#: Where a D(s) collapse read its D(s) (``pipeline.analysis.spectrum.DosCollapse.source``), for its details.
 DOS_SOURCES = {"eigenrates": "modes.nc", "packing counts": "the per-packing counts of dos.nc",
                "pressure counts": "the binned dos.nc (no bootstrap)"}
 
