@@ -6,6 +6,8 @@ from known exponents with noise. Imported by the ``tests/test_analysis_*.py``
 files as ``tests.synthetic``.
 """
 
+import types
+
 import numpy as np
 import xarray as xr
 
@@ -121,3 +123,24 @@ def make_modes(rng, *, dz_means, n_packings=8, betas=(1.0,), modes_of=None, n_mo
     stiffness[0, -1] = np.nan   # the failed packing: no task file, no k_eff
     coords["contact_stiffness"] = (("pressure", "packing"), stiffness)
     return xr.Dataset({nm: (dims, v) for nm, v in arr.items()}, coords=coords, attrs={"contact_exponent": 2.5})
+
+
+def count_files(modes, edges):
+    """The dos task files (task, dataset of bin counts) of the modes' packings, and their grid.
+
+    What :func:`pipeline.datasets.dos_from_counts` merges: one file per packing with a finite rate (the
+    failed task has none), its counts of the eigenrates in ``edges``.
+    """
+    s = modes["eigenrate"].transpose("pressure", "packing", "beta", "mode").values
+    files = []
+    for a, k in np.ndindex(*s.shape[:2]):
+        rates = s[a, k, 0][np.isfinite(s[a, k, 0])]
+        if rates.size == 0:   # the failed task: no file
+            continue
+        task = types.SimpleNamespace(labels={"pressure": float(modes["pressure"][a]), "packing": k, "beta": 1.0},
+                                     describe=lambda: "synthetic")
+        files.append((task, xr.Dataset({"count": ("s", np.histogram(rates, bins=edges)[0].astype(float)),
+                                        "s_lower": ("s", edges[:-1]), "s_upper": ("s", edges[1:])},
+                                       attrs={"n_modes": float(rates.size)})))
+    grid = {"pressure": list(modes["pressure"].values), "packing": list(modes["packing"].values), "beta": [1.0]}
+    return files, grid

@@ -6,11 +6,9 @@ pressures): the analyses must recover the ansatz's exponents from it, and the
 same data read as harmonic (no contact_exponent attribute) must not.
 """
 
-import types
 
 import numpy as np
 import pytest
-import xarray as xr
 
 from pipeline.analysis.critical import local_exponents
 from pipeline.analysis.gstar import collapse_exponents, delta_z_scaling, quasistatic_scaling, rescale_gstar
@@ -19,7 +17,7 @@ from pipeline.analysis.spectrum import dos_collapse
 from pipeline.analysis.units import effective_stiffness, ensemble_stiffness
 from pipeline.datasets import dos_from_counts
 from pipeline.errors import AnalysisError
-from tests.synthetic import LAM, MU, make_gstar, make_modes, sample_rates
+from tests.synthetic import LAM, MU, count_files, make_gstar, make_modes, sample_rates
 
 
 def _k_eff(dz):
@@ -143,16 +141,7 @@ def _per_packing_counts(modes):
     s = modes["eigenrate"].transpose("pressure", "packing", "beta", "mode").values
     lo, hi = np.nanmin(s) / 1.001, np.nanmax(s) * 1.001
     edges = np.logspace(np.log10(lo), np.log10(hi), DOS_BINS + 1)
-    files = []
-    for a, k in np.ndindex(*s.shape[:2]):
-        rates = s[a, k, 0][np.isfinite(s[a, k, 0])]
-        if rates.size:   # the failed task has no file
-            task = types.SimpleNamespace(labels={"pressure": float(modes["pressure"][a]), "packing": k, "beta": 1.0},
-                                         describe=lambda: "synthetic")
-            files.append((task, xr.Dataset({"count": ("s", np.histogram(rates, bins=edges)[0].astype(float)),
-                                            "s_lower": ("s", edges[:-1]), "s_upper": ("s", edges[1:])},
-                                           attrs={"n_modes": float(rates.size)})))
-    grid = {"pressure": list(modes["pressure"].values), "packing": list(modes["packing"].values), "beta": [1.0]}
+    files, grid = count_files(modes, edges)
     out = dos_from_counts(files, grid, DOS_BINS, lo, hi, delta_z=modes["delta_z"].values,
                           n_particles=modes["n_particles"].values, contact_stiffness=modes["contact_stiffness"].values)
     return out.assign_attrs(modes.attrs).drop_vars(["dos", "mode_count"]), (lo, hi)

@@ -11,7 +11,6 @@ without k_eff is refused in one line, and the task files and merged D(s)
 datasets carry k_eff.
 """
 
-import types
 import warnings
 
 import numpy as np
@@ -21,7 +20,7 @@ import xarray as xr
 from pipeline.analysis.spectrum import dos_bin_range, dos_collapse, dos_natural_units, dos_source
 from pipeline.datasets import density_of_states, dos_from_counts
 from pipeline.errors import AnalysisError, CollapseError, JamrheoWarning
-from tests.synthetic import make_modes, sample_rates
+from tests.synthetic import count_files, make_modes, sample_rates
 
 DZ = np.array([0.03, 0.06, 0.12, 0.24])
 DP, LP = 0.47, 1.9
@@ -58,18 +57,7 @@ def _counts(modes, s_range):
     """dos.nc as a study of dos tasks merges it (pipeline.datasets.dos_from_counts) from the same modes."""
     lo, hi, n = dos_bin_range(None, N_BINS, s_range)
     edges = np.logspace(np.log10(lo), np.log10(hi), n + 1)
-    s = modes["eigenrate"].transpose("pressure", "packing", "beta", "mode").values
-    files = []
-    for a, k in np.ndindex(*s.shape[:2]):
-        rates = s[a, k, 0][np.isfinite(s[a, k, 0])]
-        if rates.size == 0:   # the failed task: no file
-            continue
-        task = types.SimpleNamespace(labels={"pressure": float(modes["pressure"][a]), "packing": k, "beta": 1.0},
-                                     describe=lambda: "synthetic")
-        files.append((task, xr.Dataset({"count": ("s", np.histogram(rates, bins=edges)[0].astype(float)),
-                                        "s_lower": ("s", edges[:-1]), "s_upper": ("s", edges[1:])},
-                                       attrs={"n_modes": float(rates.size)})))
-    grid = {"pressure": list(modes["pressure"].values), "packing": list(modes["packing"].values), "beta": [1.0]}
+    files, grid = count_files(modes, edges)
     k_eff = modes["contact_stiffness"].values if "contact_stiffness" in modes.coords else None
     with warnings.catch_warnings():   # the bins leave no mode out here, but say so if they did
         warnings.filterwarnings("ignore", message=r".* lie outside the DOS range", category=JamrheoWarning)
